@@ -197,9 +197,11 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
         v.append(f"missing dimension '{TEST_DIM}'")
         raise SchemaError(v, source)
     reg = variables()
+    # a dataset without samples is a loading programme (tests to simulate): no sample variable needed
+    programme = ds.sizes.get(STEP_DIM, 0) == 0
     for name, spec in reg.items():
         present = name in ds.variables
-        if spec.get("required") and not present:
+        if spec.get("required") and not present and not (programme and spec["role"] == "sample"):
             v.append(f"missing {'coordinate' if spec['role'] == 'test' else 'variable'} '{name}'")
             continue
         if not present:
