@@ -1,0 +1,382 @@
+"""Element-test drivers: loading programmes, simulation of a dataset's tests, the ``simulate`` verb.
+
+Loading programmes (strain controlled, compression positive, kPa):
+
+* ``"drained"``   -- triaxial compression at constant cell pressure (d sigma_r = 0, so dq/dp' = 3);
+* ``"undrained"`` -- triaxial compression at constant volume (d eps_v = 0); the excess pore pressure is
+  ``u = p - p'`` with ``p`` the total mean stress of the drained-equivalent path (cell pressure
+  constant: ``p = confinement + q/3``);
+* ``"isotropic"`` -- isotropic compression (eps_r = eps_a, q = 0), from p' = confinement;
+* ``"constant_p"`` -- triaxial compression at constant mean effective stress.
+
+:func:`test_programme` builds a schema dataset of tests without samples; :func:`simulate` runs every
+test of a dataset through a model (any object with the interface of ``.notes/HELPERS.md``) and returns
+the simulated tests in the same schema.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import xarray as xr
+
+from .exceptions import ModelError, SchemaError, TriaxdsError
+from .schema import STEP_DIM, TEST_DIM, build_tests, validate
+
+LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
+#: axial strain range simulated when a test gives none [1]
+DEFAULT_EPS_MAX = 0.3
+#: strain increments per test used by :func:`simulate` unless told otherwise
+DEFAULT_INCREMENTS = 2000
+_OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
+
+
+# ---------------------------------------------------------------------------------------------
+# loading programmes as datasets
+# ---------------------------------------------------------------------------------------------
+def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max=None,
+                   source: str = "programme", test_id=None) -> xr.Dataset:
+    """A schema dataset of tests without samples: a loading programme to :func:`simulate`.
+
+    Arguments broadcast like numpy: scalars repeat, arrays of equal length pair element-wise
+    (``Cu=[1, 2, 5], confinement=100`` gives three tests).
+
+    Parameters
+    ----------
+    material : str or sequence of str
+    Cu : coefficient of uniformity [1]
+    confinement : effective confining stress at the start of shearing [kPa]
+    e0 : void ratio at the start of shearing [1]
+    drainage : ``"drained"`` or ``"undrained"``
+    eps_max : axial strain at the end of the test [1], optional (stored as the per-test
+        coordinate ``eps_max``; :func:`simulate` uses 0.3 where it is absent)
+    source : value of the ``source`` coordinate (default ``"programme"``)
+    test_id : optional identifiers (default generated from the keys)
+
+    Returns
+    -------
+    xarray.Dataset with ``test`` entries and zero ``step`` samples.
+
+    Raises
+    ------
+    SchemaError
+        arrays of different lengths, unknown drainage, invalid values.
+    """
+    cols = {"material": material, "Cu": Cu, "confinement": confinement, "e0": e0, "drainage": drainage,
+            "source": source}
+    if eps_max is not None:
+        cols["eps_max"] = eps_max
+    if test_id is not None:
+        cols["test_id"] = test_id
+    arrays = {}
+    for k, v in cols.items():
+        a = np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id") else float) \
+            if not isinstance(v, str) else np.asarray(v, dtype=object)
+        if a.ndim > 1:
+            raise SchemaError(f"test_programme: '{k}' must be a scalar or a 1-D sequence, got shape {a.shape}")
+        arrays[k] = a
+    lengths = {k: a.size for k, a in arrays.items() if a.ndim == 1}
+    sizes = set(lengths.values()) - {1}
+    if len(sizes) > 1:
+        raise SchemaError("test_programme: arrays of different lengths cannot be paired: "
+                          + ", ".join(f"{k} has {n}" for k, n in lengths.items() if n != 1))
+    n = sizes.pop() if sizes else 1
+    for k, a in arrays.items():
+        if a.size == 0:
+            raise SchemaError(f"test_programme: '{k}' is empty")
+        arrays[k] = np.broadcast_to(a.reshape(-1) if a.ndim else a, (n,))
+    bad = sorted({str(d) for d in arrays["drainage"]} - {"drained", "undrained"})
+    if bad:
+        raise SchemaError(f"test_programme: drainage {bad} not allowed (use 'drained' or 'undrained')")
+    if "eps_max" in arrays and not (np.all(arrays["eps_max"] > 0) and np.all(arrays["eps_max"] <= 1.0)):
+        raise SchemaError("test_programme: 'eps_max' must be in (0, 1]")
+    tests = []
+    for i in range(n):
+        t = {k: (str(a[i]) if a.dtype == object else float(a[i])) for k, a in arrays.items()}
+        t["eps_a"] = np.empty(0)
+        tests.append(t)
+    return build_tests(tests, attrs={"title": "triaxds loading programme"})
+
+
+# not a pytest test, although its name starts with "test" (tests import it by name)
+test_programme.__test__ = False
+
+
+# ---------------------------------------------------------------------------------------------
+# simulation
+# ---------------------------------------------------------------------------------------------
+def _model_for(model, material: str):
+    """The model that covers ``material`` (a single model or a mapping material -> model)."""
+    from .presets import canonical_material
+
+    key = canonical_material(material)
+    if isinstance(model, dict):
+        table = {canonical_material(k): m for k, m in model.items()}
+        if key not in table:
+            raise ModelError(f"no model parameters for material {material!r} (models given for {sorted(table)})")
+        return table[key]
+    own = getattr(model, "material", None)
+    if own is not None and canonical_material(own) != key:
+        raise ModelError(f"{getattr(model, 'source', type(model).__name__)} has parameters for material {own!r}, "
+                         f"not for {material!r}; pass a mapping {{material: model}} to simulate several materials")
+    return model
+
+
+def _test_eps_max(ds: xr.Dataset, i: int, default: float) -> float:
+    if "eps_a" in ds.data_vars and ds.sizes.get(STEP_DIM, 0) > 0:
+        row = np.asarray(ds["eps_a"].values[i], dtype=float)
+        if np.isfinite(row).any() and np.nanmax(row) > 0:
+            return float(np.nanmax(row))
+    if "eps_max" in ds.coords or "eps_max" in ds.variables:
+        v = float(ds["eps_max"].values[i])
+        if np.isfinite(v) and v > 0:
+            return v
+    return float(default)
+
+
+def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS, eps_max=None,
+             progress: bool = False, **opts) -> xr.Dataset:
+    """Simulate every test of a dataset with a model; return the simulated tests in the schema.
+
+    For each test of ``like`` the programme is its material, Cu, confinement (p'0), drainage, e0 and
+    strain range: the largest recorded ``eps_a`` when the test has samples, else its ``eps_max``
+    coordinate, else ``eps_max`` (argument) or 0.3.  Tests are grouped by model and drainage and each
+    group is integrated in one ``model.integrate_batch`` call.
+
+    Parameters
+    ----------
+    model : a model (``ModelCu``, ``ModelIg``, ...) or a mapping ``material -> model``
+        A model with a ``material`` attribute only simulates tests of that material.
+    like : schema dataset (with or without samples; e.g. from :func:`test_programme` or an archive)
+    n_increments : strain increments per test
+    eps_max : default axial strain range [1] for tests that give none (default 0.3)
+    progress : show a tqdm bar over the batches
+    **opts : passed to ``integrate_batch``
+
+    Returns
+    -------
+    xarray.Dataset
+        Schema dataset, ``source = model.source``, one test per test of ``like`` (tests that differ
+        only by their source are simulated once), samples ``eps_a, eps_v, q, p, e, u``.
+        Attributes ``model`` (JSON of ``model.to_dict()``), ``integration`` (JSON of the settings),
+        ``model_source`` and ``like_title``.
+
+    Raises
+    ------
+    ModelError
+        a test without e0, a material the model has no parameters for, a failed integration.
+    """
+    validate(like)
+    n_inc = int(n_increments)
+    if n_inc < 1:
+        raise ModelError(f"n_increments must be >= 1, got {n_increments}")
+    default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
+    n = like.sizes[TEST_DIM]
+    mat = [str(x) for x in like["material"].values]
+    drn = [str(x) for x in like["drainage"].values]
+    cu = np.asarray(like["Cu"].values, dtype=float)
+    p0 = np.asarray(like["confinement"].values, dtype=float)
+    e0 = np.asarray(like["e0"].values, dtype=float)
+    ids = [str(x) for x in like["test_id"].values]
+    emax = np.array([_test_eps_max(like, i, default) for i in range(n)])
+    for i in range(n):
+        if not np.isfinite(e0[i]):
+            raise ModelError(f"test {ids[i]!r}: e0 is NaN; a model needs the void ratio at the start of shearing")
+    # tests that differ only by source (data and DEM of the same programme) are simulated once
+    keys: dict = {}
+    for i in range(n):
+        k = (mat[i], f"{cu[i]:.9g}", f"{p0[i]:.9g}", drn[i], f"{e0[i]:.9g}")
+        if k in keys:
+            j = keys[k]
+            emax[j] = max(emax[j], emax[i])
+        else:
+            keys[k] = i
+    keep = sorted(keys.values())
+    models = {i: _model_for(model, mat[i]) for i in keep}
+    groups: dict = {}
+    for i in keep:
+        groups.setdefault((id(models[i]), drn[i]), []).append(i)
+    results: dict[int, dict] = {}
+    infos = []
+    it = groups.items()
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(list(it), desc="simulate", unit="batch")
+    for (_, loading), idx in it:
+        m = models[idx[0]]
+        idx_a = np.asarray(idx)
+        try:
+            out = m.integrate_batch(loading, Cu=cu[idx_a], confinement=p0[idx_a], e0=e0[idx_a],
+                                    eps_max=emax[idx_a], n_increments=n_inc, **opts)
+        except TriaxdsError as exc:
+            raise type(exc)(f"{m.source}, {loading} tests {[ids[i] for i in idx]}: {exc}") from None
+        for name in ("eps_a", "q", "p"):
+            if name not in out:
+                raise ModelError(f"{m.source}.integrate_batch returned no '{name}'")
+        for r, i in enumerate(idx):
+            results[i] = {k: np.asarray(out[k][r], dtype=float) for k in _OUTPUTS if k in out}
+        info = dict(out.get("info", {}))
+        infos.append({"source": m.source, "loading": loading, "tests": [ids[i] for i in idx],
+                      **{k: v for k, v in info.items() if _jsonable(v)}})
+    sources = sorted({m.source for m in models.values()})
+    source = sources[0] if len(sources) == 1 else "+".join(sources)
+    tests = []
+    for i in keep:
+        m = models[i]
+        t = {"test_id": f"{ids[i]}:{m.source}", "material": mat[i], "source": m.source, "Cu": float(cu[i]),
+             "confinement": float(p0[i]), "drainage": drn[i], "e0": float(e0[i])}
+        t.update(results[i])
+        tests.append(t)
+    model_dicts = {}
+    for m in models.values():
+        model_dicts.setdefault(m.source if len(sources) == 1 and not isinstance(model, dict)
+                               else f"{getattr(m, 'material', None)}:{m.source}", m.to_dict())
+    attrs = {
+        "title": f"{source} simulations",
+        "source": source,
+        "model_source": source,
+        "model": json.dumps(model_dicts[next(iter(model_dicts))] if len(model_dicts) == 1 else model_dicts),
+        "integration": json.dumps({"n_increments": n_inc, "default_eps_max": default,
+                                   "options": {k: v for k, v in opts.items() if _jsonable(v)},
+                                   "batches": infos}, default=str),
+        "like_title": str(like.attrs.get("title", "")),
+    }
+    return build_tests(tests, attrs=attrs)
+
+
+def _jsonable(v) -> bool:
+    try:
+        json.dumps(v, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+# ---------------------------------------------------------------------------------------------
+# single programmes as arrays (isotropic and constant-p compression are not schema tests)
+# ---------------------------------------------------------------------------------------------
+def _run(model, loading, Cu, confinement, e0, eps_max, n_increments, **opts) -> dict:
+    return model.integrate_batch(loading, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
+                                 n_increments=n_increments, **opts)
+
+
+def drained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS,
+                        **opts) -> dict:
+    """Drained triaxial compression (constant cell pressure, strain controlled): arrays (n, n_increments+1)."""
+    return _run(model, "drained", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+def undrained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX,
+                          n_increments=DEFAULT_INCREMENTS, **opts) -> dict:
+    """Undrained triaxial compression (constant volume); ``u`` = total minus effective mean stress."""
+    return _run(model, "undrained", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+def isotropic_compression(model, *, Cu, confinement, e0, eps_max=0.01, n_increments=DEFAULT_INCREMENTS,
+                          **opts) -> dict:
+    """Isotropic compression from p' = confinement (eps_r = eps_a, so eps_v = 3 eps_a up to 3 eps_max)."""
+    return _run(model, "isotropic", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+def constant_p_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX,
+                           n_increments=DEFAULT_INCREMENTS, **opts) -> dict:
+    """Triaxial compression at constant mean effective stress p' = confinement."""
+    return _run(model, "constant_p", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------------------------
+_MODELS = {"model-cu": ("triaxds.models", "ModelCu"), "model-ig": ("triaxds.models", "ModelIg")}
+
+
+def _floats(text: str, name: str):
+    try:
+        vals = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ModelError(f"--{name}: expected numbers separated by commas, got {text!r}") from None
+    if not vals:
+        raise ModelError(f"--{name}: no value given")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def register_cli(subparsers) -> None:
+    """Add the ``simulate`` verb."""
+    p = subparsers.add_parser(
+        "simulate", help="simulate triaxial tests with Model-Cu or Model-Ig",
+        description="Simulate drained or undrained triaxial compression tests with a constitutive model and "
+                    "write them to an archive group /simulations/<model>.",
+        epilog="example: triaxds simulate --model model-cu --preset hostun --cu 2.5 --confinement 100 "
+               "--e0 0.9 --drained -o out.nc\n"
+               "         triaxds simulate --model model-cu --preset dem --like dem.nc -o dem.nc")
+    p.add_argument("--model", required=True, choices=sorted(_MODELS), help="constitutive model")
+    p.add_argument("--preset", required=True, help="parameter preset (e.g. dem, glass_beads, hostun)")
+    p.add_argument("--params", help="TOML/JSON parameter file overriding the preset's parameters")
+    p.add_argument("--hardening", help="Model-Cu hardening law: kp_equals_Gp (default) or printed")
+    p.add_argument("--like", metavar="ARCHIVE", help="simulate the tests of this archive's /tests group")
+    p.add_argument("--like-group", default="tests", help="group of --like to read (default tests)")
+    p.add_argument("--material", help="material name of the tests (default: the preset's)")
+    p.add_argument("--cu", help="Cu, comma-separated list allowed")
+    p.add_argument("--confinement", help="p'0 [kPa], comma-separated list allowed")
+    p.add_argument("--e0", help="void ratio at the start of shearing, comma-separated list allowed")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--drained", dest="drainage", action="store_const", const="drained")
+    g.add_argument("--undrained", dest="drainage", action="store_const", const="undrained")
+    p.add_argument("--eps-max", default="0.3", help="axial strain at the end [1] (default 0.3)")
+    p.add_argument("--increments", type=int, default=DEFAULT_INCREMENTS, help="strain increments per test")
+    p.add_argument("-o", "--output", required=True, help="archive to write (group /simulations/<model>)")
+    p.add_argument("--group", help="archive group (default simulations/<model with _>)")
+    p.set_defaults(func=_cli_simulate)
+
+
+def _cli_simulate(args) -> int:
+    import importlib
+
+    from .io import to_archive
+    from .presets import get_preset
+
+    mod, cls_name = _MODELS[args.model]
+    try:
+        cls = getattr(importlib.import_module(mod), cls_name)
+    except (ImportError, AttributeError):
+        raise ModelError(f"model {args.model!r} is not available in this installation") from None
+    kw = {}
+    if args.hardening:
+        kw["hardening"] = args.hardening
+    model = cls.from_preset(args.preset, **kw)
+    if args.params:
+        from pathlib import Path
+
+        text = Path(args.params)
+        pcls = type(model.params)
+        newp = pcls.from_json(text) if text.suffix == ".json" else pcls.from_toml(text)
+        model = cls(newp, material=getattr(model, "material", None), **kw)
+    if args.like:
+        from .io import open_archive
+
+        tree = open_archive(args.like)
+        grp = "/" + args.like_group.strip("/")
+        try:
+            like = tree[grp].to_dataset()
+        except KeyError:
+            raise ModelError(f"{args.like}: no group {grp}") from None
+    else:
+        missing = [f"--{n}" for n, v in (("cu", args.cu), ("confinement", args.confinement), ("e0", args.e0))
+                   if v is None]
+        if missing or args.drainage is None:
+            raise ModelError(f"simulate: give {', '.join(missing + ([] if args.drainage else ['--drained or --undrained']))}"
+                             " (or --like ARCHIVE)")
+        material = args.material or get_preset(args.preset).get("material", args.preset)
+        like = test_programme(material=material, Cu=_floats(args.cu, "cu"),
+                              confinement=_floats(args.confinement, "confinement"), e0=_floats(args.e0, "e0"),
+                              drainage=args.drainage, eps_max=_floats(args.eps_max, "eps-max"))
+    em = _floats(args.eps_max, "eps-max")
+    # a list of eps_max is stored per test by test_programme; a single value is also the default range
+    ds = simulate(model, like=like, n_increments=args.increments, eps_max=None if isinstance(em, list) else em)
+    group = args.group or f"simulations/{args.model.replace('-', '_')}"
+    path = to_archive(ds, args.output, group=group)
+    print(f"{ds.sizes[TEST_DIM]} test(s) simulated with {model.source} -> {path}:/{group.strip('/')}")
+    return 0
+

@@ -1,0 +1,276 @@
+"""Fits of Model-Ig's critical state line (Eq. 13) and of its grading relation (Eq. 14), as in Fig. 19.
+
+* :func:`fit_csl_ig` -- Eq. 13, ``v_cs = (v_ref - dv) + dv exp[-(p'/p_cs)^beta]``, to critical states of
+  several gradings at once: ``p_cs``, ``beta``, ``dv`` shared by all gradings, one ``v_ref`` per grading
+  (Fig. 19a).  Any of ``p_cs, beta, dv`` can be held at a given value.
+* :func:`fit_vref_ig` -- Eq. 14, ``v_ref = v0 - v_g I_g + dv``, a straight line through the fitted
+  ``v_ref`` against the grading index (Fig. 19b).
+
+Both return xarray datasets: each estimate as a variable with ``units`` and ``long_name``, its standard
+error as ``<name>_stderr`` (NaN for a held value or where the fit has no degrees of freedom), and the
+goodness of fit in the attributes.  Least squares in specific volume v = 1 + e, by lmfit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from ..equations import specific_volume_csl_ig
+from ..exceptions import FitError
+
+# critical states of triaxds.critical_state.extract_critical_state are p_cs, e_cs (+ at_critical_state)
+_P_NAMES = ("p_cs", "p", "p_crit", "p_c")
+_E_NAMES = ("e_cs", "e", "e_crit", "e_c")
+
+_ATTRS = {
+    "p_cs": {"units": "kPa", "long_name": "reference stress of the Model-Ig CSL (Eq. 13)"},
+    "beta": {"units": "1", "long_name": "shape exponent of the Model-Ig CSL (Eq. 13)"},
+    "dv": {"units": "1", "long_name": "specific-volume range Delta v of the Model-Ig CSL (Eq. 13)"},
+    "v_ref": {"units": "1", "long_name": "specific volume of the Model-Ig CSL at p' = 0 (Eq. 13)"},
+    "v0": {"units": "1", "long_name": "v_ref - Delta v of the single-size grading, I_g = 0 (Eq. 14)"},
+    "v_g": {"units": "1", "long_name": "decrease of v_ref per unit grading index (Eq. 14)"},
+}
+
+
+def _pick(ds, names, given, what):
+    if given is not None:
+        if given not in ds.variables:
+            raise FitError(f"critical states have no variable '{given}' ({what})")
+        return given
+    for n in names:
+        if n in ds.variables:
+            return n
+    raise FitError(f"critical states have no '{names[0]}' variable ({what}; looked for {list(names)})")
+
+
+def _as_points(cs, grading, p_name, e_name, include_all=False):
+    if isinstance(cs, xr.Dataset):
+        if "material" in cs.variables and np.unique(cs["material"].values.astype(str)).size > 1:
+            raise FitError(f"critical states of several materials {sorted(set(cs['material'].values.astype(str)))}: "
+                           "fit one material at a time")
+        if not include_all and "at_critical_state" in cs.variables:
+            flag = np.asarray(cs["at_critical_state"].values).astype(bool)
+            if not flag.any():
+                raise FitError("no test is flagged at_critical_state (pass include_all=True to use them anyway)")
+            cs = cs.isel({cs["at_critical_state"].dims[0]: np.flatnonzero(flag)})
+        pn = _pick(cs, _P_NAMES, p_name, "mean effective stress at critical state")
+        en = _pick(cs, _E_NAMES, e_name, "void ratio at critical state")
+        if grading not in cs.variables:
+            raise FitError(f"critical states have no '{grading}' coordinate (the grading of each test)")
+        p, e, g = xr.broadcast(cs[pn], cs[en], cs[grading])
+        p, e, g = (np.asarray(a.values, dtype=float).ravel() for a in (p, e, g))
+    elif isinstance(cs, dict) or hasattr(cs, "columns"):
+        try:
+            p = np.asarray(cs[p_name or "p"], dtype=float).ravel()
+            e = np.asarray(cs[e_name or "e"], dtype=float).ravel()
+            g = np.asarray(cs[grading], dtype=float).ravel()
+        except KeyError as exc:
+            raise FitError(f"critical states have no column {exc}") from None
+    else:
+        raise FitError(f"critical states must be an xarray Dataset, a DataFrame or a dict, got {type(cs).__name__}")
+    ok = np.isfinite(p) & np.isfinite(e) & np.isfinite(g)
+    p, e, g = p[ok], e[ok], g[ok]
+    if np.any(p <= 0):
+        raise FitError("critical-state mean effective stress must be positive")
+    return p, e, g
+
+
+def csl_ig_residual(v, p, v_ref, dv, p_cs, beta):
+    """Residual v - v_cs(p') of Eq. 13 [1]."""
+    return v - specific_volume_csl_ig(p, v_ref, dv, p_cs, beta)
+
+
+def fit_csl_ig(cs, *, grading: str = "Cu", p_cs: float | None = None, beta: float | None = None,
+               dv: float | None = None, p_name: str | None = None, e_name: str | None = None,
+               include_all: bool = False) -> xr.Dataset:
+    r"""Fit Eq. 13 to critical states of one material, several gradings (Fig. 19a).
+
+    .. math:: v_{cs} = (v_{ref,g} - \Delta v) + \Delta v \exp[-(p'/p_{cs})^{\beta}]
+
+    Parameters
+    ----------
+    cs : xarray.Dataset (or DataFrame / dict of arrays) of critical states of one material with the
+        mean effective stress (``p_cs`` as :func:`triaxds.critical_state.extract_critical_state` names
+        it, or ``p``) [kPa], the void ratio (``e_cs`` or ``e``) [1] and the grading coordinate
+        ``grading`` (default ``"Cu"``) of each point.  Tests not flagged ``at_critical_state`` are
+        left out unless ``include_all``.
+    grading : name of the coordinate that distinguishes gradings; one v_ref is fitted per value.
+    p_cs, beta, dv : hold that parameter at the given value instead of fitting it.
+    p_name, e_name : names of the stress and void-ratio variables (default: found by name).
+
+    Returns
+    -------
+    xarray.Dataset with ``p_cs, beta, dv`` (scalars), ``v_ref`` (dimension ``grading``), each with
+    ``<name>_stderr``; ``n_points`` per grading; attrs ``equation, method, chisqr, redchi, rmse,
+    nfev, success, held``.
+
+    Raises
+    ------
+    FitError
+        missing variables, fewer points than free parameters, or a failed fit.
+    """
+    import lmfit
+
+    p, e, g = _as_points(cs, grading, p_name, e_name, include_all)
+    v = 1.0 + e
+    keys = np.unique(np.round(g, 9))
+    idx = np.searchsorted(keys, np.round(g, 9))
+    held = {k: val for k, val in (("p_cs", p_cs), ("beta", beta), ("dv", dv)) if val is not None}
+    n_free = keys.size + 3 - len(held)
+    if p.size <= n_free:
+        raise FitError(f"Eq. 13 fit: {p.size} critical-state points for {n_free} free parameters "
+                       f"({keys.size} gradings); need more points")
+    for k in range(keys.size):
+        if np.unique(np.round(p[idx == k], 6)).size < 1:
+            raise FitError(f"Eq. 13 fit: grading {grading} = {keys[k]:g} has no point")
+    if len(held) < 3 and np.unique(np.round(p, 6)).size < 3:
+        raise FitError("Eq. 13 fit: critical states at fewer than three pressures cannot fix the CSL's shape")
+
+    def residual(pars):
+        vals = pars.valuesdict()
+        vr = np.array([vals[f"v_ref_{k}"] for k in range(keys.size)])[idx]
+        return csl_ig_residual(v, p, vr, vals["dv"], vals["p_cs"], vals["beta"])
+
+    gm = float(np.exp(np.mean(np.log(p))))
+    best = None
+    starts = [(b0, f * gm) for b0 in (0.15, 0.4, 1.0) for f in (0.3, 1.0, 3.0)]
+    for b0, pc0 in starts:
+        pars = lmfit.Parameters()
+        pars.add("p_cs", value=held.get("p_cs", pc0), min=1e-6, vary="p_cs" not in held)
+        pars.add("beta", value=held.get("beta", b0), min=1e-4, max=10.0, vary="beta" not in held)
+        dv0 = held.get("dv", 0.3)
+        pars.add("dv", value=dv0, min=1e-6, max=10.0, vary="dv" not in held)
+        for k in range(keys.size):
+            vk = v[idx == k]
+            pk = p[idx == k]
+            # start on the CSL through the grading's lowest-stress point
+            guess = vk[np.argmin(pk)] + dv0 * (1 - np.exp(-((pk.min() / pars["p_cs"].value) ** pars["beta"].value)))
+            pars.add(f"v_ref_{k}", value=float(guess))
+        try:
+            res = lmfit.minimize(residual, pars, method="leastsq")
+        except (ValueError, FloatingPointError):
+            continue
+        if np.isfinite(res.chisqr) and (best is None or res.chisqr < best.chisqr):
+            best = res
+    if best is None or not np.isfinite(best.chisqr):
+        raise FitError("Eq. 13 fit did not converge from any starting point")
+    out = {}
+    for name in ("p_cs", "beta", "dv"):
+        par = best.params[name]
+        err = par.stderr if (par.vary and par.stderr is not None) else np.nan
+        out[name] = ((), float(par.value), dict(_ATTRS[name]))
+        out[f"{name}_stderr"] = ((), float(err), {"units": _ATTRS[name]["units"],
+                                                  "long_name": f"standard error of {name}"})
+    vr = [best.params[f"v_ref_{k}"] for k in range(keys.size)]
+    out["v_ref"] = ((grading,), np.array([x.value for x in vr], float), dict(_ATTRS["v_ref"]))
+    out["v_ref_stderr"] = ((grading,), np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
+                           {"units": "1", "long_name": "standard error of v_ref"})
+    out["n_points"] = ((grading,), np.bincount(idx, minlength=keys.size).astype(np.int64),
+                       {"units": "1", "long_name": "critical states per grading"})
+    resid = residual(best.params)
+    ds = xr.Dataset(out, coords={grading: (grading, keys, {"units": "1", "long_name": "coefficient of uniformity"
+                                                            if grading == "Cu" else grading})})
+    ds.attrs = {
+        "title": "Model-Ig critical state line (Eq. 13) fit",
+        "equation": "v_cs = (v_ref - dv) + dv exp[-(p/p_cs)^beta]  (paper Eq. 13; Muir Wood et al. 2010)",
+        "method": "lmfit leastsq on specific volume v = 1 + e, best of 9 starts",
+        "chisqr": float(best.chisqr),
+        "redchi": float(best.redchi) if np.isfinite(best.redchi) else np.nan,
+        "rmse": float(np.sqrt(np.mean(resid ** 2))),
+        "nfev": int(best.nfev),
+        "success": int(bool(best.success)),
+        "n_points": int(p.size),
+        "held": ",".join(sorted(held)),
+    }
+    return ds
+
+
+def fit_vref_ig(fit: xr.Dataset | None = None, *, v_ref=None, I_g=None, Cu=None, dv: float | None = None,
+                v_ref_stderr=None, weighted: bool = False) -> xr.Dataset:
+    r"""Fit the linear grading relation of Eq. 14 to v_ref against I_g (Fig. 19b).
+
+    .. math:: v_{ref} = v_0 - v_g I_g + \Delta v
+
+    Parameters
+    ----------
+    fit : result of :func:`fit_csl_ig` (gives v_ref per Cu, its standard error, and dv); or give
+    v_ref, I_g (or Cu, converted by :func:`triaxds.models.model_ig.grading_index`) and dv directly.
+    v_ref_stderr : standard errors of v_ref (used as weights when ``weighted``).
+    weighted : weight the points by 1/stderr (default False: the paper's plain line).
+
+    Returns
+    -------
+    xarray.Dataset with ``v0, v_g`` and their ``_stderr``; per grading ``I_g``, ``v_ref``,
+    ``v_ref_line`` (the fitted line) and ``residual``; attrs as :func:`fit_csl_ig`.
+
+    Raises
+    ------
+    FitError
+        fewer than two gradings, or no dv.
+    """
+    import lmfit
+
+    from .model_ig import grading_index
+
+    grading_dim = "grading"
+    if fit is not None:
+        if "v_ref" not in fit:
+            raise FitError("fit_vref_ig: the fit has no 'v_ref' (pass the result of fit_csl_ig)")
+        grading_dim = fit["v_ref"].dims[0]
+        vr = np.asarray(fit["v_ref"].values, float)
+        err = np.asarray(fit["v_ref_stderr"].values, float) if "v_ref_stderr" in fit else np.full(vr.size, np.nan)
+        cu = np.asarray(fit[grading_dim].values, float)
+        ig = grading_index(cu) if I_g is None else np.asarray(I_g, float)
+        dv = float(fit["dv"]) if dv is None else float(dv)
+    else:
+        if v_ref is None or (I_g is None and Cu is None):
+            raise FitError("fit_vref_ig: give a fit_csl_ig result, or v_ref with I_g (or Cu)")
+        vr = np.atleast_1d(np.asarray(v_ref, float))
+        ig = np.atleast_1d(np.asarray(I_g, float)) if I_g is not None else grading_index(np.atleast_1d(Cu))
+        cu = np.atleast_1d(np.asarray(Cu, float)) if Cu is not None else np.full(vr.size, np.nan)
+        err = np.full(vr.size, np.nan) if v_ref_stderr is None else np.atleast_1d(np.asarray(v_ref_stderr, float))
+        if dv is None:
+            raise FitError("fit_vref_ig: dv (Delta v of Eq. 13) is needed")
+    if vr.shape != ig.shape:
+        raise FitError(f"fit_vref_ig: {vr.size} v_ref values for {ig.size} grading indices")
+    if np.unique(np.round(ig, 12)).size < 2:
+        raise FitError("fit_vref_ig: the v_ref - I_g line needs at least two gradings")
+    w = np.ones_like(vr)
+    if weighted:
+        if not np.all(np.isfinite(err) & (err > 0)):
+            raise FitError("fit_vref_ig: weighted fit needs a positive standard error for every v_ref")
+        w = 1.0 / err
+
+    def residual(pars):
+        return w * (vr - (pars["v0"].value - pars["v_g"].value * ig + dv))
+
+    pars = lmfit.Parameters()
+    slope, icpt = np.polyfit(ig, vr - dv, 1)
+    pars.add("v0", value=float(icpt))
+    pars.add("v_g", value=float(-slope))
+    res = lmfit.minimize(residual, pars, method="leastsq")
+    line = res.params["v0"].value - res.params["v_g"].value * ig + dv
+    out = {}
+    for name in ("v0", "v_g"):
+        par = res.params[name]
+        out[name] = ((), float(par.value), dict(_ATTRS[name]))
+        out[f"{name}_stderr"] = ((), float(par.stderr) if par.stderr is not None else np.nan,
+                                 {"units": "1", "long_name": f"standard error of {name}"})
+    out["dv"] = ((), float(dv), dict(_ATTRS["dv"]))
+    out["I_g"] = ((grading_dim,), ig, {"units": "1", "long_name": "grading index"})
+    out["v_ref"] = ((grading_dim,), vr, dict(_ATTRS["v_ref"]))
+    out["v_ref_line"] = ((grading_dim,), line, {"units": "1", "long_name": "v_ref on the fitted Eq. 14 line"})
+    out["residual"] = ((grading_dim,), vr - line, {"units": "1", "long_name": "v_ref - fitted line"})
+    ds = xr.Dataset(out, coords={grading_dim: (grading_dim, cu, {"units": "1", "long_name": "coefficient of uniformity"})})
+    ds.attrs = {
+        "title": "Model-Ig grading relation (Eq. 14) fit",
+        "equation": "v_ref = v0 - v_g I_g + dv  (paper Eq. 14)",
+        "method": "lmfit leastsq" + (", weights 1/stderr(v_ref)" if weighted else ", unweighted"),
+        "chisqr": float(res.chisqr),
+        "rmse": float(np.sqrt(np.mean((vr - line) ** 2))),
+        "nfev": int(res.nfev),
+        "success": int(bool(res.success)),
+        "n_points": int(vr.size),
+    }
+    return ds

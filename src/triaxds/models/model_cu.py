@@ -1,0 +1,415 @@
+r"""Model-Cu: the paper's grading-dependent elastoplastic model (Eqs. 5-12).
+
+Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to Continuous
+Modeling", J. Eng. Mech., section "Constitutive Modeling"; REFERENCE.md §3.
+
+Model (triaxial variables p', q, eps_v, eps_d = eps_a - eps_v/3; compression positive; kPa)
+
+* hypoelasticity, Eqs. 5-7: d eps_v^e = dp'/K, d eps_d^e = dq/(3G),
+  G = G0 p_at (2.97-e)^2/(1+e) (p'/p_at)^n, K likewise with K0 (G0, K0 dimensionless);
+* shear yield, Eq. 8: f_S = eta - H, eta = q/p';
+* hyperbolic hardening, Eq. 9: H = M_p x/(k_p + x), x = eps_d^p (accumulated plastic deviatoric strain),
+  with the hardening constant k_p a named choice (REFERENCE.md §3):
+  ``"kp_equals_Gp"`` (default): k_p = G_p;  ``"printed"``: k_p = M_p p'/(G_p K) as Eq. 9 is printed;
+* stress dilatancy, Eq. 10: d eps_v^p = D (M_pt - eta) d eps_d^p;
+* interlocking, Eqs. 11-12: tan phi_p = (e_c/e) tan phi_mu, tan phi_pt = (e/e_c) tan phi_mu,
+  M = 6 sin phi/(3 - sin phi), with e_c from Eq. 3 at the current p' and e_ref, lambda from Eq. 4 with the
+  specimen's Cu (or given directly for a single grading);
+* no compression cap (the paper gives none): isotropic compression is elastic.
+
+Strain measure: small-strain (engineering) increments relative to the specimen at the start of shearing,
+e = e0 - (1 + e0) eps_v, as laboratory and DEM data report them.
+
+Integration scheme (per strain increment d eps_a, one unknown per loading constraint)
+
+* elastic moduli and the dilatancy direction D (M_pt - eta) are taken at the start of the increment;
+* the loading constraint (drained: d sigma_r = 0; undrained: d eps_v = 0; isotropic: eps_r = eps_a;
+  constant p': dp' = 0) makes d eps_v, dp', dq and de linear in the plastic multiplier dl = d eps_d^p;
+* elastic trial (dl = 0) evaluated with M_p, k_p at the trial state; if f_S > tol the increment is plastic
+  and the consistency condition f_S(end of increment) = 0 is solved for dl by a safeguarded Newton
+  iteration (bracketed, analytic derivative including the dependence of M_p and k_p on e and p'), so the
+  accepted state satisfies |f_S| <= ``f_tol`` (1e-10 by default; the tests assert < 1e-8) on every
+  plastic step; unloading (f_S < 0 at the trial state) is elastic;
+* a failed return mapping is retried with the increment split in 2, 4, ... up to ``max_split``;
+  a NaN or a failure raises :class:`~triaxds.exceptions.ModelError`; p' below ``p_min_ratio`` x p'0
+  (static liquefaction of a loose undrained specimen) ends that test, the rest of its samples are NaN and
+  a ``RuntimeWarning`` names it (``on_liquefaction="raise"`` raises instead).
+
+Accuracy: first order in the increment; with 2,000 increments over 30 % axial strain halving the
+increment changes q by < 0.5 % and e by < 0.002 (tests/test_model_cu.py).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from ..equations import (P_AT, XI_PAPER, critical_void_ratio, elastic_modulus, peak_friction_angle,
+                         phase_transformation_angle, stress_ratio_from_friction)
+from ..exceptions import ModelError
+from . import _kernels_cu as _k
+from .params import CuParameters
+
+HARDENING = ("kp_equals_Gp", "printed")
+LOADINGS = tuple(_k.LOADING_CODES)
+
+
+class ModelCu:
+    """The paper's Model-Cu.
+
+    Parameters
+    ----------
+    params : CuParameters or mapping (Table 3 keys, see :mod:`triaxds.presets`)
+    hardening : ``"kp_equals_Gp"`` (default, k_p = G_p) or ``"printed"`` (k_p = M_p p'/(G_p K))
+    xi : CSL exponent of Eq. 3 [1] (0.9 in the paper)
+    p_at : reference pressure [kPa] (101.3)
+    material : material the parameters belong to (``simulate`` refuses other materials); None: any
+    f_tol : yield-surface tolerance |f_S| of the return mapping [1]
+    max_iter, max_split : Newton iterations per increment, largest split of an increment
+    p_min_ratio : p'/p'0 below which a test is ended (liquefaction)
+    """
+
+    source = "Model-Cu"
+
+    def __init__(self, params, *, hardening: str = "kp_equals_Gp", xi: float = XI_PAPER, p_at: float = P_AT,
+                 material: str | None = None, f_tol: float = 1e-10, max_iter: int = 60, max_split: int = 64,
+                 p_min_ratio: float = 1e-3):
+        self.params = CuParameters.from_dict(params) if not isinstance(params, CuParameters) else params
+        if hardening not in HARDENING:
+            raise ModelError(f"Model-Cu: hardening {hardening!r} unknown (choose from {list(HARDENING)})")
+        for name, v, lo, hi in (("xi", xi, 0.0, 5.0), ("p_at", p_at, 0.0, 1e6), ("f_tol", f_tol, 0.0, 1e-6),
+                                ("p_min_ratio", p_min_ratio, 0.0, 0.5)):
+            if not (isinstance(v, (int, float)) and lo < float(v) <= hi):
+                raise ModelError(f"Model-Cu: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
+        if int(max_iter) < 2 or int(max_split) < 1:
+            raise ModelError("Model-Cu: max_iter must be >= 2 and max_split >= 1")
+        self.hardening = hardening
+        self.xi = float(xi)
+        self.p_at = float(p_at)
+        self.material = material
+        self.f_tol = float(f_tol)
+        self.max_iter = int(max_iter)
+        self.max_split = int(max_split)
+        self.p_min_ratio = float(p_min_ratio)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_preset(cls, name: str, **kwargs) -> "ModelCu":
+        """Model-Cu with a preset of :mod:`triaxds.presets` (``"dem"``, ``"glass_beads"``, ``"hostun"``)."""
+        from ..presets import get_preset
+
+        pre = get_preset(name)
+        if pre.get("model", "Model-Cu") != cls.source:
+            raise ModelError(f"preset {name!r} is for {pre.get('model')}, not {cls.source}")
+        kwargs.setdefault("xi", pre.get("xi", XI_PAPER))
+        kwargs.setdefault("material", pre.get("material", name))
+        return cls(pre["parameters"], **kwargs)
+
+    def to_dict(self) -> dict:
+        """Parameters and choices, JSON-able (the inverse is :meth:`from_dict`)."""
+        return {"model": self.source, "material": self.material, "hardening": self.hardening,
+                "hardening_law": ("k_p = G_p" if self.hardening == "kp_equals_Gp" else "k_p = M_p p'/(G_p K)"),
+                "xi": self.xi, "p_at": self.p_at, "f_tol": self.f_tol, "parameters": self.params.to_dict(),
+                "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
+                "elastic_constants": "G0, K0 dimensionless (REFERENCE.md section 3)",
+                "strain_measure": "small strain, e = e0 - (1 + e0) eps_v"}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelCu":
+        if d.get("model", cls.source) != cls.source:
+            raise ModelError(f"parameters are for {d.get('model')!r}, not {cls.source}")
+        kw = {k: d[k] for k in ("hardening", "xi", "p_at", "material", "f_tol") if k in d}
+        return cls(d["parameters"], **kw)
+
+    def __repr__(self):
+        return f"ModelCu(material={self.material!r}, hardening={self.hardening!r}, xi={self.xi}, {self.params})"
+
+    # ------------------------------------------------------------------ closed-form state quantities
+    @property
+    def M(self) -> float:
+        """Critical stress ratio M = 6 sin(phi_mu)/(3 - sin(phi_mu)) [1]."""
+        return float(stress_ratio_from_friction(self.params.phi_mu))
+
+    def csl(self, Cu):
+        """(e_ref, lambda) of the CSL for the coefficient of uniformity ``Cu`` (Eq. 4)."""
+        e_ref, lam = self.params.csl(np.asarray(Cu, dtype=float))
+        return np.broadcast_to(e_ref, np.shape(Cu)) * 1.0, np.broadcast_to(lam, np.shape(Cu)) * 1.0
+
+    def critical_void_ratio(self, p, Cu):
+        """e_c(p') for a grading (Eqs. 3-4) [1]."""
+        e_ref, lam = self.csl(Cu)
+        return critical_void_ratio(np.asarray(p, dtype=float), e_ref, lam, self.xi, self.p_at)
+
+    def state_parameter(self, e, p, Cu):
+        """psi = e - e_c(p') [1]."""
+        return np.asarray(e, dtype=float) - self.critical_void_ratio(p, Cu)
+
+    # ------------------------------------------------------------------ integration
+    def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every):
+        if loading not in _k.LOADING_CODES:
+            raise ModelError(f"Model-Cu: loading {loading!r} unknown (choose from {list(LOADINGS)})")
+        try:
+            cu, p0, e0_, em = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
+                                                    for v in (Cu, confinement, e0, eps_max)))
+        except ValueError:
+            raise ModelError("Model-Cu: Cu, confinement, e0 and eps_max must be scalars or arrays of one length") from None
+        cu, p0, e0_, em = (np.ascontiguousarray(a, dtype=float) for a in (cu, p0, e0_, em))
+        for name, a, lo, hi in (("Cu", cu, 1.0, 1e3), ("confinement", p0, 0.0, 1e5), ("e0", e0_, 0.0, 2.97),
+                                ("eps_max", em, 0.0, 1.0)):
+            bad = ~np.isfinite(a) | (a <= lo if name != "Cu" else a < lo) | (a > hi if name != "e0" else a >= hi)
+            if bad.any():
+                j = int(np.flatnonzero(bad)[0])
+                raise ModelError(f"Model-Cu: '{name}' = {a[j]!r} (specimen {j}) outside the valid range "
+                                 f"({lo:g}, {hi:g})")
+        if path is None:
+            n = int(n_increments)
+            if n < 1:
+                raise ModelError(f"Model-Cu: n_increments must be >= 1, got {n_increments}")
+            path = np.linspace(0.0, 1.0, n + 1)
+        else:
+            path = np.ascontiguousarray(path, dtype=float)
+            if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
+                raise ModelError("Model-Cu: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
+            if path[0] != 0.0:
+                raise ModelError("Model-Cu: 'path' must start at 0 (the start of shearing)")
+        ninc = path.size - 1
+        r = int(record_every)
+        if r < 1 or ninc % r:
+            raise ModelError(f"Model-Cu: record_every={record_every} must divide the {ninc} increments")
+        e_ref, lam = self.csl(cu)
+        ec0 = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
+        if (ec0 <= 0).any():
+            j = int(np.flatnonzero(ec0 <= 0)[0])
+            raise ModelError(f"Model-Cu: critical void ratio e_c = {ec0[j]:.3g} <= 0 for specimen {j} "
+                             f"(Cu = {cu[j]:g}, p' = {p0[j]:g} kPa): parameters outside their domain")
+        return _k.LOADING_CODES[loading], cu, p0, e0_, em, path, r, np.ascontiguousarray(e_ref), \
+            np.ascontiguousarray(lam)
+
+    def integrate_batch(self, loading, *, Cu, confinement, e0, eps_max, n_increments: int = 2000, path=None,
+                        record_every: int = 1, on_liquefaction: str = "truncate") -> dict:
+        """Integrate many specimens of one loading programme (numba kernel).
+
+        Parameters
+        ----------
+        loading : ``"drained"``, ``"undrained"``, ``"isotropic"`` or ``"constant_p"``
+        Cu, confinement, e0, eps_max : scalars or arrays (n,), broadcast
+            grading [1], p'0 [kPa], void ratio at the start [1], final axial strain [1]
+        n_increments : equal axial-strain increments (ignored when ``path`` is given)
+        path : optional 1-D array of eps_a/eps_max values starting at 0 (unloading-reloading allowed)
+        record_every : keep every k-th increment (memory for large batches)
+        on_liquefaction : ``"truncate"`` (NaN after p' < p_min, with a warning) or ``"raise"``
+
+        Returns
+        -------
+        dict of float arrays (n, n_increments/record_every + 1): ``eps_a, eps_v, q, p, e, u`` and
+        ``eps_dp`` (plastic deviatoric strain), and ``info`` (max |f_S| over plastic steps, counts, status).
+        """
+        if on_liquefaction not in ("truncate", "raise"):
+            raise ModelError(f"on_liquefaction must be 'truncate' or 'raise', got {on_liquefaction!r}")
+        code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(loading, Cu, confinement, e0, eps_max,
+                                                                  n_increments, path, record_every)
+        ns = cu.size
+        nrec = (path.size - 1) // r + 1
+        out = {k: np.empty((ns, nrec)) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
+        status = np.zeros(ns, dtype=np.int64)
+        max_f = np.zeros(ns)
+        n_pl = np.zeros(ns, dtype=np.int64)
+        n_it = np.zeros(ns, dtype=np.int64)
+        n_sp = np.zeros(ns, dtype=np.int64)
+        pr = self.params
+        _k.integrate_kernel(code, path, em, p0, e0_, e_ref, lam, self.xi, self.p_at,
+                            math.tan(math.radians(pr.phi_mu)), pr.G0, pr.K0, pr.n, pr.G_p, pr.D,
+                            _k.KP_PRINTED if self.hardening == "printed" else _k.KP_EQUALS_GP,
+                            self.f_tol, self.max_iter, self.max_split, self.p_min_ratio * p0, r,
+                            out["eps_a"], out["eps_v"], out["q"], out["p"], out["e"], out["eps_dp"],
+                            status, max_f, n_pl, n_it, n_sp)
+        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, on_liquefaction,
+                            cu=cu, e0=e0_)
+
+    def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, on_liquefaction, cu, e0):
+        failed = np.flatnonzero((status != _k.OK) & (status != _k.LIQUEFIED))
+        if failed.size:
+            j = int(failed[0])
+            raise ModelError(f"Model-Cu {loading} integration failed for {failed.size} specimen(s), first "
+                             f"specimen {j} (Cu = {cu[j]:g}, p'0 = {p0[j]:g} kPa, e0 = {e0[j]:g}): "
+                             f"{_k.STATUS_TEXT[int(status[j])]}")
+        liq = np.flatnonzero(status == _k.LIQUEFIED)
+        if liq.size:
+            msg = (f"Model-Cu {loading}: {liq.size} specimen(s) reached p' < {self.p_min_ratio:g} p'0 (static "
+                   f"liquefaction) and end early, first specimen {int(liq[0])} (Cu = {cu[liq[0]]:g}, "
+                   f"p'0 = {p0[liq[0]]:g} kPa, e0 = {e0[liq[0]]:g})")
+            if on_liquefaction == "raise":
+                raise ModelError(msg)
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        ok_rows = status == _k.OK
+        for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp"):
+            if not np.isfinite(out[k][ok_rows]).all():  # never silently
+                raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
+        if loading == "undrained":
+            # constant cell pressure: total p = p'0 + q/3 (back pressure as datum)
+            out["u"] = (p0[:, None] + out["q"] / 3.0) - out["p"]
+        else:
+            out["u"] = np.where(np.isfinite(out["p"]), 0.0, np.nan)
+        out["info"] = {
+            "loading": loading, "hardening": self.hardening, "f_tol": self.f_tol,
+            "max_abs_f": float(max_f.max()) if max_f.size else 0.0,
+            "plastic_steps": int(n_pl.sum()), "newton_iterations": int(n_it.sum()),
+            "split_increments": int(n_sp.sum()), "liquefied": [int(j) for j in liq],
+            "status": [_k.STATUS_TEXT[int(s)] for s in status] if status.size <= 100 else
+            {"ok": int((status == _k.OK).sum()), "liquefied": int(liq.size)},
+            "scheme": "backward-Euler consistency (safeguarded Newton), explicit moduli and dilatancy",
+        }
+        return out
+
+    def integrate_reference(self, loading, *, Cu, confinement, e0, eps_max, n_increments: int = 2000,
+                            path=None, on_liquefaction: str = "truncate") -> dict:
+        """Same scheme as :meth:`integrate_batch`, plain scalar Python (for tests; slow).
+
+        Uses :mod:`triaxds.equations` directly (trigonometric forms of Eqs. 11-12) and a finite-difference
+        Newton derivative, so it checks the kernel's closed forms and analytic derivative.
+        """
+        code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(loading, Cu, confinement, e0, eps_max,
+                                                                  n_increments, path, 1)
+        ns, nrec = cu.size, path.size
+        out = {k: np.full((ns, nrec), np.nan) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
+        status = np.zeros(ns, dtype=np.int64)
+        max_f = np.zeros(ns)
+        n_pl = np.zeros(ns, dtype=np.int64)
+        n_it = np.zeros(ns, dtype=np.int64)
+        n_sp = np.zeros(ns, dtype=np.int64)
+        for i in range(ns):
+            rows, st, mf, npl, nit, nsp = integrate_reference(
+                self, code, path * float(em[i]), float(p0[i]), float(e0_[i]), float(e_ref[i]), float(lam[i]))
+            for j, row in enumerate(rows):
+                for k, v in zip(("eps_a", "eps_v", "q", "p", "e", "eps_dp"), row):
+                    out[k][i, j] = v
+            status[i], max_f[i], n_pl[i], n_it[i], n_sp[i] = st, mf, npl, nit, nsp
+        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, on_liquefaction, cu=cu, e0=e0_)
+
+
+# ---------------------------------------------------------------------------------------------
+# plain scalar reference implementation
+# ---------------------------------------------------------------------------------------------
+def _ref_end_state(model, lmb, st, e0, loading, deps, K, G, d):
+    """State at the end of an increment for plastic multiplier ``lmb`` (loading constraint solved)."""
+    p, q, e, x = st
+    if loading == _k.DRAINED:        # dq = 3 dp with dq = 3G(deps - dev/3 - lmb), dp = K(dev - d lmb)
+        dev = (3.0 * G * deps - 3.0 * G * lmb + 3.0 * K * d * lmb) / (G + 3.0 * K)
+    elif loading == _k.UNDRAINED:
+        dev = 0.0
+    elif loading == _k.ISOTROPIC:
+        dev = 3.0 * deps
+    else:                            # constant p
+        dev = d * lmb
+    p1 = p + K * (dev - d * lmb)
+    q1 = q + 3.0 * G * (deps - dev / 3.0 - lmb)
+    e1 = e - (1.0 + e0) * dev
+    return p1, q1, e1, x + lmb, dev
+
+
+def _ref_yield(model, p, q, e, x, e_ref, lam):
+    """f_S = eta - H (Eqs. 8-9, 11) at a state, with the equations module's functions."""
+    pr = model.params
+    ec = critical_void_ratio(p, e_ref, lam, model.xi, model.p_at)
+    mp = stress_ratio_from_friction(peak_friction_angle(e, ec, pr.phi_mu))
+    if model.hardening == "printed":
+        kp = mp * p / (pr.G_p * elastic_modulus(pr.K0, e, p, pr.n, model.p_at))
+    else:
+        kp = pr.G_p
+    return q / p - mp * x / (kp + x)
+
+
+def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
+    pr = model.params
+    p, q, e, x = st
+    K = elastic_modulus(pr.K0, e, p, pr.n, model.p_at)
+    G = elastic_modulus(pr.G0, e, p, pr.n, model.p_at)
+    ec = critical_void_ratio(p, e_ref, lam, model.xi, model.p_at)
+    mpt = stress_ratio_from_friction(phase_transformation_angle(e, ec, pr.phi_mu))
+    d = pr.D * (mpt - q / p)
+
+    def f_of(lmb):
+        p1, q1, e1, x1, dev = _ref_end_state(model, lmb, st, e0, loading, deps, K, G, d)
+        return _ref_yield(model, p1, q1, e1, x1, e_ref, lam), (p1, q1, e1, x1), dev
+
+    f, s1, dev = f_of(0.0)
+    if not s1[0] > 0.0:
+        return _k.NO_CONVERGENCE, st, 0.0, 0.0, 0, False
+    if f <= model.f_tol:
+        return _k.OK, s1, dev, 0.0, 0, False
+    lo, hi = 0.0, math.inf
+    # p' is linear in the multiplier: bracket the root below p' = 0
+    pb = _ref_end_state(model, 1.0, st, e0, loading, deps, K, G, d)[0] - s1[0]
+    if pb < 0.0:
+        hi = (s1[0] - p_min) / (-pb)   # p' = p_min there
+        if hi <= 0.0:
+            return _k.LIQUEFIED, st, 0.0, 0.0, 0, False
+    lmb = 0.0
+    for it in range(model.max_iter):
+        if f > 0.0:
+            lo = lmb
+        else:
+            hi = lmb
+        if math.isfinite(hi) and hi - lo <= 1e-13 * hi:
+            return _k.LIQUEFIED, st, 0.0, 0.0, it + 1, True
+        h = max(1e-7 * lmb, 1e-12)
+        fp = f_of(lmb + h)[0]
+        fm = f_of(lmb - h)[0] if lmb - h > 0.0 else f
+        df = (fp - fm) / (h if lmb - h <= 0.0 else 2.0 * h)
+        new = lmb - f / df if df < 0.0 else -1.0
+        if not (lo < new < hi):
+            new = 0.5 * (lo + hi) if math.isfinite(hi) else 2.0 * lo + 1e-8
+        lmb = new
+        f, s1, dev = f_of(lmb)
+        if not math.isfinite(f):
+            return _k.NAN, st, 0.0, 0.0, it + 1, True
+        if abs(f) <= model.f_tol:
+            return _k.OK, s1, dev, abs(f), it + 1, True
+    return _k.NO_CONVERGENCE, st, 0.0, 0.0, model.max_iter, True
+
+
+def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam):
+    """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values).
+
+    Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max |f|, plastic steps, iterations, splits).
+    """
+    st = (p0, 0.0, e0, 0.0)
+    eps_v = 0.0
+    rows = [(float(eps_path[0]), 0.0, 0.0, p0, e0, 0.0)]
+    mf, npl, nit, nsp = 0.0, 0, 0, 0
+    status = _k.OK
+    p_min = model.p_min_ratio * p0
+    for k in range(len(eps_path) - 1):
+        deps = float(eps_path[k + 1] - eps_path[k])
+        nsub = 1
+        while True:
+            s, ev, good, code = st, 0.0, True, _k.OK
+            sub_pl, sub_mf = 0, 0.0
+            for _ in range(nsub):
+                code, s, dv, fa, its, pl = _ref_increment(model, s, e0, loading_code, deps / nsub, e_ref, lam, p_min)
+                nit += its
+                if code != _k.OK or s[0] < p_min or not (0.0 < s[2] < 2.97):
+                    if code == _k.OK:
+                        code = _k.LIQUEFIED if s[0] < p_min else _k.BAD_STATE
+                    good = False
+                    break
+                sub_pl += int(pl)
+                sub_mf = max(sub_mf, fa)
+                ev += dv
+            if good:
+                npl += sub_pl
+                mf = max(mf, sub_mf)
+                break
+            if code in (_k.BAD_STATE, _k.NAN) or nsub >= model.max_split or (code == _k.LIQUEFIED and s[0] < p_min):
+                status = code
+                break
+            nsub *= 2
+            nsp += 1
+        if status != _k.OK:
+            break
+        st = s
+        eps_v += ev
+        rows.append((float(eps_path[k + 1]), eps_v, st[1], st[0], st[2], st[3]))
+    return rows, status, mf, npl, nit, nsp

@@ -1,0 +1,217 @@
+"""Typed, validated model parameters with units and ranges; dict / TOML / JSON round trips.
+
+A parameter set is a frozen dataclass whose fields carry ``units``, ``long_name`` and a valid range in
+their metadata (see :func:`param`).  Invalid values raise :class:`~triaxds.exceptions.ModelError`
+naming the parameter.  :class:`Parameters` is the base class; :class:`CuParameters` holds Model-Cu's
+Table 3 parameters.  Other models subclass :class:`Parameters` the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, ClassVar
+
+import tomli_w
+
+from ..exceptions import ModelError
+
+
+def param(units: str, long_name: str, lo: float | None = None, hi: float | None = None, *,
+          lo_open: bool = False, hi_open: bool = False, default=dataclasses.MISSING, eq: str = ""):
+    """A dataclass field with units, description and valid range ``[lo, hi]`` (``lo_open``: ``lo`` excluded)."""
+    meta = {"units": units, "long_name": long_name, "min": lo, "max": hi,
+            "min_open": lo_open, "max_open": hi_open, "equation": eq}
+    if default is dataclasses.MISSING:
+        return dataclasses.field(metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameters:
+    """Base class of the model parameter sets: validation, dict, TOML and JSON round trips."""
+
+    model: ClassVar[str] = ""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ModelError(f"{self.model} parameter '{f.name}' must be a number, got {v!r}")
+            v = float(v)
+            object.__setattr__(self, f.name, v)
+            m = f.metadata
+            if not math.isfinite(v):
+                raise ModelError(f"{self.model} parameter '{f.name}' is not finite ({v})")
+            lo, hi = m.get("min"), m.get("max")
+            if lo is not None and (v < lo or (m.get("min_open") and v == lo)):
+                raise ModelError(f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
+                                 f"must be {'>' if m.get('min_open') else '>='} {lo:g}")
+            if hi is not None and (v > hi or (m.get("max_open") and v == hi)):
+                raise ModelError(f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
+                                 f"must be {'<' if m.get('max_open') else '<='} {hi:g}")
+        self._check()
+
+    def _check(self):
+        """Cross-field checks (override)."""
+
+    # ---------------------------------------------------------------- description
+    @classmethod
+    def spec(cls) -> dict[str, dict]:
+        """Field name -> {units, long_name, min, max, ...}."""
+        return {f.name: dict(f.metadata) for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    # ---------------------------------------------------------------- dicts
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        """Build from a mapping; unknown or missing parameters raise :class:`ModelError`."""
+        if isinstance(d, cls):
+            return d
+        if not isinstance(d, dict):
+            raise ModelError(f"{cls.model} parameters must be a mapping, got {type(d).__name__}")
+        known = set(cls.names())
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ModelError(f"unknown {cls.model} parameter(s) {unknown} (known: {sorted(known)})")
+        missing = [f.name for f in dataclasses.fields(cls)
+                   if f.name not in d and f.default is dataclasses.MISSING]
+        if missing:
+            raise ModelError(f"missing {cls.model} parameter(s) {missing}")
+        return cls(**{k: v for k, v in d.items()})
+
+    def to_dict(self) -> dict[str, float]:
+        """Parameters as a plain dict (parameters that are not set are left out)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+    def replace(self, **changes):
+        """A copy with some parameters changed (validated)."""
+        unknown = sorted(set(changes) - set(self.names()))
+        if unknown:
+            raise ModelError(f"unknown {self.model} parameter(s) {unknown}")
+        return dataclasses.replace(self, **changes)
+
+    # ---------------------------------------------------------------- files
+    def to_toml(self, path=None) -> str:
+        """TOML text ``[parameters]`` (with a ``[units]`` table); written to ``path`` when given."""
+        doc = {"model": self.model, "parameters": self.to_dict(),
+               "units": {k: s["units"] for k, s in self.spec().items() if k in self.to_dict()}}
+        text = tomli_w.dumps(doc)
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    @classmethod
+    def from_toml(cls, path_or_text):
+        """Read parameters written by :meth:`to_toml` (a path or TOML text)."""
+        text, where = _read_text(path_or_text, ".toml")
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ModelError(f"{where}: not valid TOML ({exc})") from None
+        return cls._from_doc(doc, where)
+
+    def to_json(self, path=None) -> str:
+        doc = {"model": self.model, "parameters": self.to_dict(),
+               "units": {k: s["units"] for k, s in self.spec().items() if k in self.to_dict()}}
+        text = json.dumps(doc, indent=2)
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    @classmethod
+    def from_json(cls, path_or_text):
+        text, where = _read_text(path_or_text, ".json")
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ModelError(f"{where}: not valid JSON ({exc})") from None
+        return cls._from_doc(doc, where)
+
+    @classmethod
+    def _from_doc(cls, doc, where):
+        if not isinstance(doc, dict):
+            raise ModelError(f"{where}: expected a table of parameters")
+        if "model" in doc and doc["model"] != cls.model:
+            raise ModelError(f"{where}: parameters are for {doc['model']!r}, not {cls.model!r}")
+        params = doc.get("parameters", doc)
+        try:
+            return cls.from_dict(dict(params))
+        except ModelError as exc:
+            raise ModelError(f"{where}: {exc}") from None
+
+
+def _read_text(path_or_text, suffix):
+    if isinstance(path_or_text, Path) or (isinstance(path_or_text, str) and "\n" not in path_or_text
+                                          and str(path_or_text).endswith(suffix)):
+        p = Path(path_or_text)
+        if not p.is_file():
+            raise ModelError(f"{p}: parameter file not found")
+        return p.read_text(encoding="utf-8"), str(p)
+    return str(path_or_text), "<text>"
+
+
+_GRADING = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+
+
+@dataclasses.dataclass(frozen=True)
+class CuParameters(Parameters):
+    """Model-Cu parameters (Table 3 of the paper).
+
+    Either the six grading-law coefficients (Eq. 4, for any Cu) or, for a single-grading material,
+    ``e_ref`` and ``lam`` directly (Eq. 3).  ``G0`` and ``K0`` are dimensionless (REFERENCE.md §3).
+    """
+
+    model: ClassVar[str] = "Model-Cu"
+
+    phi_mu: float = param("degree", "intergranular (critical-state) friction angle", 0.0, 60.0,
+                          lo_open=True, eq="Eqs. 11-12")
+    G0: float = param("1", "shear modulus constant", 0.0, 1e5, lo_open=True, eq="Eq. 6")
+    K0: float = param("1", "bulk modulus constant", 0.0, 1e5, lo_open=True, eq="Eq. 7")
+    n: float = param("1", "elastic pressure exponent", 0.0, 1.0, eq="Eqs. 6-7")
+    G_p: float = param("1", "plastic hardening constant (initial slope of eta - eps_d^p)", 0.0, 10.0,
+                       lo_open=True, eq="Eq. 9")
+    D: float = param("1", "dilatancy constant", 0.0, 10.0, eq="Eq. 10")
+    a_e: float | None = param("1", "e_ref grading law a_e,ref", 0.0, 5.0, lo_open=True, default=None, eq="Eq. 4a")
+    b_e: float | None = param("1", "e_ref grading law b_e,ref", -5.0, 5.0, default=None, eq="Eq. 4a")
+    c_e: float | None = param("1", "e_ref grading law c_e,ref", 0.0, 100.0, default=None, eq="Eq. 4a")
+    a_lambda: float | None = param("1", "lambda grading law a_lambda", -1.0, 2.0, default=None, eq="Eq. 4b")
+    b_lambda: float | None = param("1", "lambda grading law b_lambda", -2.0, 2.0, default=None, eq="Eq. 4b")
+    c_lambda: float | None = param("1", "lambda grading law c_lambda", 0.0, 100.0, default=None, eq="Eq. 4b")
+    e_ref: float | None = param("1", "CSL reference void ratio (single grading)", 0.0, 5.0, lo_open=True,
+                                default=None, eq="Eq. 3")
+    lam: float | None = param("1", "CSL slope lambda (single grading)", 0.0, 2.0, default=None, eq="Eq. 3")
+
+    def _check(self):
+        g = [getattr(self, k) is not None for k in _GRADING]
+        direct = [self.e_ref is not None, self.lam is not None]
+        if any(direct) and any(g):
+            raise ModelError("Model-Cu parameters: give either the grading law (a_e, b_e, c_e, a_lambda, b_lambda, "
+                             "c_lambda) or e_ref and lam, not both")
+        if any(direct) and not all(direct):
+            raise ModelError(f"Model-Cu parameters: '{'lam' if self.e_ref is not None else 'e_ref'}' is missing "
+                             "(e_ref and lam go together)")
+        if not any(direct) and not all(g):
+            missing = [k for k, ok in zip(_GRADING, g) if not ok]
+            raise ModelError(f"missing Model-Cu parameter(s) {missing} (or give e_ref and lam)")
+
+    @property
+    def uses_grading_law(self) -> bool:
+        return self.e_ref is None
+
+    def csl(self, cu):
+        """``(e_ref, lambda)`` for a coefficient of uniformity (Eq. 4, or the direct values)."""
+        from ..equations import grading_law
+
+        if not self.uses_grading_law:
+            return self.e_ref, self.lam
+        return (grading_law(cu, self.a_e, self.b_e, self.c_e),
+                grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda))

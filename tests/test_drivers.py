@@ -1,0 +1,131 @@
+"""Loading programmes, simulate() and the ``triaxds simulate`` verb."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from triaxds import drivers
+from triaxds.cli import main
+from triaxds.exceptions import ModelError, SchemaError
+from triaxds.models import ModelCu
+from triaxds.schema import validate
+
+
+def test_programme_broadcasting():
+    ds = drivers.test_programme(material="hostun", Cu=[1.1, 2.5, 5.0], confinement=100, e0=0.8,
+                                drainage="drained", eps_max=0.25)
+    validate(ds)
+    assert ds.sizes["test"] == 3 and ds.sizes["step"] == 0
+    np.testing.assert_array_equal(ds["Cu"].values, [1.1, 2.5, 5.0])
+    np.testing.assert_array_equal(ds["confinement"].values, [100, 100, 100])
+    assert list(ds["source"].values) == ["programme"] * 3
+    np.testing.assert_array_equal(ds["eps_max"].values, 0.25)
+    # equal-length arrays pair element-wise
+    ds = drivers.test_programme(material="glass_beads", Cu=[1.1, 10.0], confinement=[100, 400], e0=[0.6, 0.5],
+                                drainage=["drained", "undrained"])
+    assert list(zip(ds["Cu"].values, ds["confinement"].values, ds["drainage"].values)) == \
+        [(1.1, 100.0, "drained"), (10.0, 400.0, "undrained")]
+    assert "eps_max" not in ds.variables
+
+
+def test_programme_errors():
+    with pytest.raises(SchemaError, match="different lengths"):
+        drivers.test_programme(material="dem", Cu=[1, 2, 3], confinement=[100, 200], e0=0.7)
+    with pytest.raises(SchemaError, match="drainage"):
+        drivers.test_programme(material="dem", Cu=1.0, confinement=100, e0=0.7, drainage="cyclic")
+    with pytest.raises(SchemaError, match="eps_max"):
+        drivers.test_programme(material="dem", Cu=1.0, confinement=100, e0=0.7, eps_max=2.0)
+    with pytest.raises(SchemaError, match="confinement"):
+        drivers.test_programme(material="dem", Cu=1.0, confinement=-5, e0=0.7)
+    with pytest.raises(SchemaError, match="same keys"):
+        drivers.test_programme(material="dem", Cu=[1.0, 1.0], confinement=100, e0=0.7)
+
+
+def test_simulate_programme_matches_direct_integration():
+    m = ModelCu.from_preset("hostun")
+    prog = drivers.test_programme(material="hostun", Cu=[1.1, 2.5, 2.5], confinement=[100, 400, 400],
+                                  e0=[0.75, 0.66, 0.66], drainage=["drained", "drained", "undrained"],
+                                  eps_max=[0.2, 0.3, 0.25])
+    ds = drivers.simulate(m, like=prog, n_increments=500)
+    validate(ds)
+    assert ds.sizes["test"] == 3 and set(ds["source"].values) == {"Model-Cu"}
+    assert ds.attrs["source"] == "Model-Cu"
+    attrs = json.loads(ds.attrs["model"])
+    assert attrs["hardening"] == "kp_equals_Gp" and attrs["parameters"]["D"] == 0.8
+    integ = json.loads(ds.attrs["integration"])
+    assert integ["n_increments"] == 500 and all(b["max_abs_f"] < 1e-8 for b in integ["batches"])
+    for v in ("eps_a", "q", "p", "e", "u", "eps_v"):
+        assert ds[v].attrs["units"] and ds[v].attrs["long_name"]
+    # each test equals its own integration (grouping by drainage does not mix tests)
+    direct = m.integrate_batch("undrained", Cu=2.5, confinement=400, e0=0.66, eps_max=0.25, n_increments=500)
+    np.testing.assert_allclose(ds["q"].values[2], direct["q"][0], rtol=1e-12)
+    np.testing.assert_allclose(ds["u"].values[2], direct["u"][0], rtol=1e-12)
+    assert ds["eps_a"].values[0, -1] == pytest.approx(0.2) and ds["eps_a"].values[1, -1] == pytest.approx(0.3)
+    assert np.all(ds["u"].values[:2] == 0)
+
+
+def test_simulate_uses_data_strain_range_and_is_reproducible():
+    m = ModelCu.from_preset("dem")
+    prog = drivers.test_programme(material="dem", Cu=[1.0, 3.6], confinement=500, e0=0.687, eps_max=0.15)
+    first = drivers.simulate(m, like=prog, n_increments=300)
+    # a dataset with samples: its largest eps_a sets the range (here 0.15), e0 etc. are kept
+    again = drivers.simulate(m, like=first, n_increments=300, eps_max=0.5)
+    np.testing.assert_allclose(again["q"].values, first["q"].values, rtol=1e-12)
+    # no eps_max anywhere: the default
+    bare = drivers.test_programme(material="dem", Cu=1.0, confinement=500, e0=0.687)
+    d = drivers.simulate(m, like=bare, n_increments=100)
+    assert d["eps_a"].values[0, -1] == pytest.approx(drivers.DEFAULT_EPS_MAX)
+
+
+def test_simulate_material_checks():
+    dem = ModelCu.from_preset("dem")
+    prog = drivers.test_programme(material=["dem", "hostun"], Cu=1.5, confinement=200, e0=0.7)
+    with pytest.raises(ModelError, match="hostun"):
+        drivers.simulate(dem, like=prog, n_increments=50)
+    both = drivers.simulate({"dem": dem, "Hostun sand": ModelCu.from_preset("hostun")}, like=prog, n_increments=50)
+    assert both.sizes["test"] == 2
+    # the two materials really used their own parameters
+    assert both["q"].values[0, -1] != pytest.approx(both["q"].values[1, -1], rel=0.05)
+    with pytest.raises(ModelError, match="glass_beads"):
+        drivers.simulate({"dem": dem}, like=drivers.test_programme(material="glass_beads", Cu=1.5,
+                                                                   confinement=200, e0=0.7), n_increments=50)
+    nan_e0 = drivers.test_programme(material="dem", Cu=1.0, confinement=100, e0=np.nan)
+    with pytest.raises(ModelError, match="e0"):
+        drivers.simulate(dem, like=nan_e0)
+
+
+def test_isotropic_and_constant_p_drivers():
+    m = ModelCu.from_preset("glass_beads")
+    iso = drivers.isotropic_compression(m, Cu=2.0, confinement=50, e0=0.6, eps_max=0.002, n_increments=200)
+    assert np.all(np.diff(iso["p"][0]) > 0) and np.all(iso["q"] == 0)
+    cp = drivers.constant_p_compression(m, Cu=2.0, confinement=200, e0=0.6, eps_max=0.1, n_increments=200)
+    np.testing.assert_allclose(cp["p"], 200, rtol=1e-10)
+    assert cp["q"][0, -1] > 0
+
+
+def test_cli_simulate_writes_archive(tmp_path, capsys):
+    from triaxds.io import archive as io
+    out = tmp_path / "out.nc"
+    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "1.1,2.5", "--confinement", "100",
+               "--e0", "0.75", "--drained", "--eps-max", "0.2", "--increments", "200", "-o", str(out)])
+    assert rc == 0
+    tree = io.open_archive(out)
+    ds = tree["/simulations/model_cu"].to_dataset()
+    assert ds.sizes["test"] == 2 and set(ds["source"].values) == {"Model-Cu"}
+    assert float(np.nanmax(ds["eps_a"].values)) == pytest.approx(0.2)
+    # --like: simulate the archive's own tests again (undrained this time through a new programme)
+    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--like", str(out),
+               "--like-group", "simulations/model_cu", "--increments", "200", "-o", str(out), "--group",
+               "simulations/again"])
+    assert rc == 0
+    again = io.open_archive(out)["/simulations/again"].to_dataset()
+    np.testing.assert_allclose(again["q"].values, ds["q"].values, rtol=1e-10)
+    # bad input: one line, exit 2
+    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "1.1", "--confinement", "100",
+               "-o", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--e0" in err[0]
