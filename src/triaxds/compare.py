@@ -1,0 +1,422 @@
+"""Side-by-side comparison of tests: data against Model-Cu, Model-Ig or any other source.
+
+:func:`compare` pairs every test of a *reference* dataset (measured or DEM tests) with the test of
+each *candidate* source (a simulation) that has the same keys -- ``material, Cu, confinement,
+drainage`` exactly (floats to a relative 1e-6) and ``e0`` within ``e0_tol`` -- and computes, on a common
+axial-strain axis (both curves linearly interpolated onto ``step``-spaced strains spanning the overlap
+of their ``eps_a`` ranges), per test and per candidate:
+
+* ``rmse_<v>``: root-mean-square difference of variable ``v`` (``q``, ``p``, ``e``, ``eps_v``, ``u``)
+  over the common axis, sqrt(mean((cand - ref)^2));
+* ``nrmse_<v>``: ``rmse_<v>`` divided by the *range* (max - min) of the reference curve over the same
+  axis (NaN where that range is zero, e.g. ``u`` of a drained test);
+* ``peak_q_error`` = q_peak(cand) - q_peak(ref) [kPa], ``peak_q_rel_error`` = that / q_peak(ref),
+  ``eps_peak_error`` = eps_a at the candidate's peak - at the reference's peak [1] (peaks on the axis);
+* ``cs_q_error``, ``cs_p_error``, ``cs_e_error``: critical-state errors, candidate minus reference of the
+  means over the final ``cs_window`` (0.05 = the paper's last 5 % of axial strain) of the common axis.
+
+Signed errors are candidate minus reference.  Reference tests without a match for a candidate have
+``matched = 0`` and NaN metrics; they, and candidate tests matching no reference test, are listed in
+the attributes ``unmatched_reference_tests`` / ``unmatched_candidate_tests`` and reported with a
+warning -- never dropped silently.  The result has no object dtypes and can be written to the archive
+group ``/comparison``; :func:`ranked_table` ranks the candidates.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from .exceptions import SchemaError, TriaxdsError
+from .schema import STEP_DIM, TEST_DIM, cf_attrs
+
+#: variables compared when both datasets hold them
+VARIABLES = ("q", "p", "e", "eps_v", "u")
+DEFAULT_KEYS = ("material", "Cu", "confinement", "drainage", "e0")
+#: default e0 tolerance for matching tests [1]
+E0_TOL = 0.005
+#: relative tolerance for matching the other float keys (Cu, confinement)
+KEY_RTOL = 1e-6
+
+
+class ComparisonWarning(UserWarning):
+    """Tests of the reference or a candidate found no partner."""
+
+
+# ------------------------------------------------------------------------------------------------
+# pure metric functions (one each)
+# ------------------------------------------------------------------------------------------------
+def common_axis(eps_ref, eps_cand, step: float) -> np.ndarray:
+    """Axial strains ``lo, lo + step, ..., hi`` (hi included) over the overlap of two strain ranges [1]."""
+    lo = max(np.nanmin(eps_ref), np.nanmin(eps_cand))
+    hi = min(np.nanmax(eps_ref), np.nanmax(eps_cand))
+    if not hi > lo:
+        return np.empty(0)
+    n = int(np.floor((hi - lo) / step + 1e-9))
+    axis = lo + step * np.arange(n + 1)
+    if hi - axis[-1] > 1e-9 * step:
+        axis = np.append(axis, hi)
+    return axis
+
+
+def resample(eps, values, axis) -> np.ndarray:
+    """Linear interpolation of one curve onto ``axis`` (NaN samples ignored; NaN if < 2 remain)."""
+    eps = np.asarray(eps, float)
+    values = np.asarray(values, float)
+    ok = np.isfinite(eps) & np.isfinite(values)
+    if ok.sum() < 2:
+        return np.full(axis.shape, np.nan)
+    return np.interp(axis, eps[ok], values[ok], left=np.nan, right=np.nan)
+
+
+def rmse(reference, candidate) -> float:
+    r"""Root-mean-square error :math:`\sqrt{\overline{(c - r)^2}}` over points where both are finite."""
+    d = np.asarray(candidate, float) - np.asarray(reference, float)
+    d = d[np.isfinite(d)]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else np.nan
+
+
+def normalised_rmse(reference, candidate) -> float:
+    """RMSE divided by the range (max - min) of the reference; NaN for a flat reference."""
+    r = np.asarray(reference, float)
+    ok = np.isfinite(r) & np.isfinite(np.asarray(candidate, float))
+    if not ok.any():
+        return np.nan
+    span = float(np.max(r[ok]) - np.min(r[ok]))
+    return rmse(reference, candidate) / span if span > 0 else np.nan
+
+
+def peak(axis, values) -> tuple[float, float]:
+    """(maximum value, strain at the maximum) of a curve on ``axis``; the first maximum if tied."""
+    v = np.asarray(values, float)
+    if not np.isfinite(v).any():
+        return np.nan, np.nan
+    j = int(np.nanargmax(v))
+    return float(v[j]), float(axis[j])
+
+
+def final_mean(axis, values, window: float) -> float:
+    """Mean of a curve over the final ``window`` of axial strain (``axis >= axis[-1] - window``)."""
+    v = np.asarray(values, float)
+    if axis.size == 0:
+        return np.nan
+    sel = (axis >= axis[-1] - window - 1e-12) & np.isfinite(v)
+    return float(np.mean(v[sel])) if sel.any() else np.nan
+
+
+# ------------------------------------------------------------------------------------------------
+# matching
+# ------------------------------------------------------------------------------------------------
+def _key_match(ref: xr.Dataset, i: int, cand: xr.Dataset, keys, e0_tol: float) -> np.ndarray:
+    mask = np.ones(cand.sizes[TEST_DIM], dtype=bool)
+    for k in keys:
+        if k not in ref.variables or k not in cand.variables:
+            raise SchemaError(f"compare: key '{k}' is missing from the {'reference' if k not in ref.variables else 'candidate'}")
+        rv = ref[k].values[i]
+        cv = cand[k].values
+        if cv.dtype.kind in "fiu":
+            rv = float(rv)
+            cv = cv.astype(float)
+            if k == "e0":
+                close = np.abs(cv - rv) <= e0_tol
+                close |= np.isnan(cv) & np.isnan(rv)
+            else:
+                close = np.isclose(cv, rv, rtol=KEY_RTOL, atol=0.0) | (np.isnan(cv) & np.isnan(rv))
+            mask &= close
+        else:
+            mask &= np.array([str(x).strip().lower() == str(rv).strip().lower() for x in cv])
+    return np.flatnonzero(mask)
+
+
+def _split_sources(candidates) -> list[tuple[str, xr.Dataset]]:
+    out = []
+    for c in candidates:
+        if not isinstance(c, xr.Dataset):
+            raise SchemaError(f"compare: candidates must be tests datasets, got {type(c).__name__}")
+        if "source" not in c.variables:
+            raise SchemaError("compare: a candidate has no 'source' coordinate")
+        srcs = list(dict.fromkeys(str(s) for s in c["source"].values))
+        for s in srcs:
+            sub = c.isel({TEST_DIM: np.flatnonzero(c["source"].values.astype(str) == s)})
+            if any(s == name for name, _ in out):
+                raise SchemaError(f"compare: candidate source {s!r} is given twice")
+            out.append((s, sub))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# the comparison
+# ------------------------------------------------------------------------------------------------
+def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001, keys=DEFAULT_KEYS,
+            e0_tol: float = E0_TOL, cs_window: float = 0.05, variables=VARIABLES) -> xr.Dataset:
+    """Compare each candidate source with the reference tests, test by test.
+
+    Parameters
+    ----------
+    reference : tests dataset (schema ``triaxds-1.0``), e.g. measured or DEM tests
+    *candidates : tests datasets; each distinct ``source`` value in them is one candidate
+    step : spacing of the common axial-strain axis [1]
+    keys : test coordinates that pair tests (floats: ``e0`` within ``e0_tol``, others to 1e-6 relative)
+    e0_tol : tolerance on the initial void ratio [1]
+    cs_window : final axial-strain window of the critical-state means [1] (0.05, as the paper)
+    variables : sample variables to compare where both tests hold them
+
+    Returns
+    -------
+    xarray.Dataset on dimensions ``test`` (the reference tests, with their keys as coordinates) and
+    ``candidate`` (source names): ``matched``, ``candidate_test_id``, ``n_points``, ``eps_overlap``,
+    ``rmse_<v>``, ``nrmse_<v>`` for each compared variable, ``peak_q_error``, ``peak_q_rel_error``,
+    ``eps_peak_error``, ``cs_q_error``, ``cs_p_error``, ``cs_e_error``; every variable with units and
+    long_name.  Attributes list unmatched tests and state the normalisation.
+
+    Raises
+    ------
+    SchemaError
+        no candidates, a missing key, a non-positive step.
+    """
+    if not candidates:
+        raise SchemaError("compare: give at least one candidate dataset")
+    if not step > 0:
+        raise SchemaError(f"compare: step must be positive, got {step}")
+    if not isinstance(reference, xr.Dataset) or TEST_DIM not in reference.dims:
+        raise SchemaError("compare: the reference must be a tests dataset with a 'test' dimension")
+    cands = _split_sources(candidates)
+    names = [n for n, _ in cands]
+    nt, nc = reference.sizes[TEST_DIM], len(cands)
+    variables = [v for v in variables if v in reference.data_vars]
+    nan = lambda: np.full((nt, nc), np.nan)  # noqa: E731
+    res = {f"rmse_{v}": nan() for v in variables}
+    res.update({f"nrmse_{v}": nan() for v in variables})
+    for k in ("peak_q_error", "peak_q_rel_error", "eps_peak_error", "cs_q_error", "cs_p_error", "cs_e_error",
+              "eps_overlap"):
+        res[k] = nan()
+    matched = np.zeros((nt, nc), np.int8)
+    npts = np.zeros((nt, nc), np.int64)
+    cand_id = np.full((nt, nc), "", dtype=object)
+    ref_ids = [str(x) for x in reference["test_id"].values]
+    unmatched_ref: dict[str, list[str]] = {n: [] for n in names}
+    used: dict[str, set] = {n: set() for n in names}
+    ambiguous = []
+    eps_r_all = np.asarray(reference["eps_a"].values, float)
+    for c, (name, cand) in enumerate(cands):
+        eps_c_all = np.asarray(cand["eps_a"].values, float)
+        cids = [str(x) for x in cand["test_id"].values]
+        for i in range(nt):
+            hits = _key_match(reference, i, cand, keys, e0_tol)
+            if hits.size == 0:
+                unmatched_ref[name].append(ref_ids[i])
+                continue
+            if hits.size > 1:
+                d = np.abs(cand["e0"].values[hits].astype(float) - float(reference["e0"].values[i])) \
+                    if "e0" in keys else np.zeros(hits.size)
+                order = np.argsort(d, kind="stable")
+                if d.size > 1 and d[order[0]] == d[order[1]]:
+                    ambiguous.append(f"{ref_ids[i]} -> {name}: {[cids[h] for h in hits]}")
+                hits = hits[order]
+            j = int(hits[0])
+            used[name].add(j)
+            cand_id[i, c] = cids[j]
+            eps_r, eps_c = eps_r_all[i], eps_c_all[j]
+            if not (np.isfinite(eps_r).sum() >= 2 and np.isfinite(eps_c).sum() >= 2):
+                unmatched_ref[name].append(ref_ids[i] + " (no samples)")
+                continue
+            axis = common_axis(eps_r, eps_c, step)
+            if axis.size < 2:
+                unmatched_ref[name].append(ref_ids[i] + " (no strain overlap)")
+                continue
+            matched[i, c] = 1
+            npts[i, c] = axis.size
+            res["eps_overlap"][i, c] = axis[-1] - axis[0]
+            curves = {}
+            for v in variables:
+                if v not in cand.data_vars:
+                    continue
+                r = resample(eps_r, reference[v].values[i], axis)
+                k = resample(eps_c, cand[v].values[j], axis)
+                curves[v] = (r, k)
+                res[f"rmse_{v}"][i, c] = rmse(r, k)
+                res[f"nrmse_{v}"][i, c] = normalised_rmse(r, k)
+            if "q" in curves:
+                (qr, epr), (qc, epc) = peak(axis, curves["q"][0]), peak(axis, curves["q"][1])
+                res["peak_q_error"][i, c] = qc - qr
+                res["peak_q_rel_error"][i, c] = (qc - qr) / qr if qr else np.nan
+                res["eps_peak_error"][i, c] = epc - epr
+            for v in ("q", "p", "e"):
+                if v in curves:
+                    res[f"cs_{v}_error"][i, c] = (final_mean(axis, curves[v][1], cs_window)
+                                                  - final_mean(axis, curves[v][0], cs_window))
+    unmatched_cand = {n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in used[n]]
+                      for n, cand in cands}
+    ds = _assemble(reference, names, res, matched, npts, cand_id, variables)
+    ds.attrs = {
+        "title": "comparison of tests with candidate sources",
+        "reference_sources": ",".join(dict.fromkeys(str(s) for s in reference["source"].values)),
+        "candidates": ",".join(names),
+        "keys": ",".join(keys),
+        "e0_tolerance": float(e0_tol),
+        "strain_step": float(step),
+        "cs_window": float(cs_window),
+        "normalisation": "nrmse = rmse / (max - min) of the reference curve over the common strain axis",
+        "common_axis": "eps_a from max(start) to min(end) of the two tests, spacing strain_step, linear interpolation",
+        "sign": "errors are candidate minus reference",
+        "unmatched_reference_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_ref.items() if v),
+        "unmatched_candidate_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_cand.items() if v),
+        "ambiguous_matches": "; ".join(ambiguous),
+    }
+    n_ur = sum(len(v) for v in unmatched_ref.values())
+    n_uc = sum(len(v) for v in unmatched_cand.values())
+    if n_ur or n_uc:
+        warnings.warn(f"compare: {n_ur} reference test/candidate pair(s) without a match "
+                      f"({ds.attrs['unmatched_reference_tests'] or 'none'}); {n_uc} candidate test(s) matching no "
+                      f"reference test ({ds.attrs['unmatched_candidate_tests'] or 'none'})",
+                      ComparisonWarning, stacklevel=2)
+    if ambiguous:
+        warnings.warn(f"compare: ambiguous matches, the first was used: {ds.attrs['ambiguous_matches']}",
+                      ComparisonWarning, stacklevel=2)
+    return ds
+
+
+_UNITS = {"q": "kPa", "p": "kPa", "u": "kPa", "e": "1", "eps_v": "1"}
+
+
+def _assemble(reference, names, res, matched, npts, cand_id, variables) -> xr.Dataset:
+    dims = (TEST_DIM, "candidate")
+    data = {
+        "matched": (dims, matched, {"units": "1", "long_name": "reference test matched by the candidate (1) or not (0)"}),
+        "candidate_test_id": (dims, np.asarray(cand_id, dtype=str), {"long_name": "test_id of the matched candidate test"}),
+        "n_points": (dims, npts, {"units": "1", "long_name": "points of the common axial-strain axis"}),
+        "eps_overlap": (dims, res["eps_overlap"], {"units": "1", "long_name": "axial-strain range compared"}),
+    }
+    for v in variables:
+        name = cf_attrs(v)["long_name"] if v in _UNITS else v
+        data[f"rmse_{v}"] = (dims, res[f"rmse_{v}"], {"units": _UNITS.get(v, "1"),
+                                                      "long_name": f"root-mean-square error of {name}"})
+        data[f"nrmse_{v}"] = (dims, res[f"nrmse_{v}"], {"units": "1",
+                                                        "long_name": f"RMSE of {name} / range of the reference"})
+    data["peak_q_error"] = (dims, res["peak_q_error"], {"units": "kPa", "long_name": "peak deviator stress error"})
+    data["peak_q_rel_error"] = (dims, res["peak_q_rel_error"],
+                                {"units": "1", "long_name": "peak deviator stress error / reference peak"})
+    data["eps_peak_error"] = (dims, res["eps_peak_error"],
+                              {"units": "1", "long_name": "error of the axial strain at peak deviator stress"})
+    data["cs_q_error"] = (dims, res["cs_q_error"], {"units": "kPa", "long_name": "critical-state deviator stress error"})
+    data["cs_p_error"] = (dims, res["cs_p_error"],
+                          {"units": "kPa", "long_name": "critical-state mean effective stress error"})
+    data["cs_e_error"] = (dims, res["cs_e_error"], {"units": "1", "long_name": "critical-state void ratio error"})
+    coords = {"candidate": ("candidate", np.asarray(names, dtype=str), {"long_name": "candidate source"})}
+    for k in ("test_id", "material", "source", "Cu", "confinement", "drainage", "e0"):
+        if k in reference.variables:
+            vals = reference[k].values
+            vals = vals.astype(str) if vals.dtype.kind in "OUS" else vals.astype(float)
+            coords[k if k != "source" else "reference_source"] = (TEST_DIM, vals, cf_attrs(k))
+    return xr.Dataset(data, coords=coords)
+
+
+# ------------------------------------------------------------------------------------------------
+# ranking
+# ------------------------------------------------------------------------------------------------
+def ranked_table(comparison: xr.Dataset) -> pd.DataFrame:
+    """Rank the candidates of a :func:`compare` result (best first).
+
+    Columns: ``n_matched``, ``nrmse_q`` and ``nrmse_vol`` (mean over matched tests of the normalised
+    RMSE of q and of the volumetric variable -- e where both hold it, else eps_v, and u for undrained
+    tests), ``abs_peak_q_rel_error``, ``abs_eps_peak_error``, ``abs_cs_q_error`` [kPa],
+    ``abs_cs_e_error``, and ``score`` = mean of ``nrmse_q`` and ``nrmse_vol`` (the ranking key);
+    ``rank`` 1 is the best.
+    """
+    if "candidate" not in comparison.dims:
+        raise SchemaError("ranked_table: not a comparison dataset (no 'candidate' dimension)")
+    rows = []
+    undrained = (comparison["drainage"].values.astype(str) == "undrained") if "drainage" in comparison.coords \
+        else np.zeros(comparison.sizes[TEST_DIM], bool)
+    for c, name in enumerate(comparison["candidate"].values.astype(str)):
+        m = comparison["matched"].values[:, c] == 1
+
+        def col(var):
+            return comparison[var].values[:, c] if var in comparison else np.full(m.size, np.nan)
+
+        vol = col("nrmse_e").copy()
+        vol = np.where(np.isfinite(vol), vol, col("nrmse_eps_v"))
+        vol = np.where(undrained, col("nrmse_u"), vol)
+
+        def mean(a):
+            a = np.asarray(a, float)[m]
+            a = a[np.isfinite(a)]
+            return float(np.mean(a)) if a.size else np.nan
+
+        nq, nv = mean(col("nrmse_q")), mean(vol)
+        parts = [x for x in (nq, nv) if np.isfinite(x)]
+        rows.append({"candidate": name, "n_matched": int(m.sum()), "nrmse_q": nq, "nrmse_vol": nv,
+                     "abs_peak_q_rel_error": mean(np.abs(col("peak_q_rel_error"))),
+                     "abs_eps_peak_error": mean(np.abs(col("eps_peak_error"))),
+                     "abs_cs_q_error": mean(np.abs(col("cs_q_error"))),
+                     "abs_cs_e_error": mean(np.abs(col("cs_e_error"))),
+                     "score": float(np.mean(parts)) if parts else np.nan})
+    table = pd.DataFrame(rows).sort_values("score", na_position="last", kind="stable").reset_index(drop=True)
+    table.insert(0, "rank", np.arange(1, len(table) + 1))
+    return table
+
+
+# ------------------------------------------------------------------------------------------------
+# command line
+# ------------------------------------------------------------------------------------------------
+def register_cli(subparsers) -> None:
+    """Add ``triaxds compare ARCHIVE [--reference G] [--candidates G1,G2] [--step S] [--e0-tol T]``."""
+    p = subparsers.add_parser(
+        "compare", help="compare simulated tests with the reference tests of an archive",
+        description="Pair the tests of the reference group with those of each candidate group, print a "
+                    "ranked table and store the comparison in the archive group /comparison.")
+    p.add_argument("archive", help="netCDF archive (triaxds)")
+    p.add_argument("--reference", default="tests", help="reference tests group (default: tests)")
+    p.add_argument("--candidates", default=None,
+                   help="comma-separated candidate groups (default: every group under simulations/)")
+    p.add_argument("--step", type=float, default=0.001, help="strain step of the common axis (default 0.001)")
+    p.add_argument("--e0-tol", type=float, default=E0_TOL, help=f"e0 matching tolerance (default {E0_TOL})")
+    p.add_argument("--group", default="comparison", help="group to store the result in (default: comparison)")
+    p.add_argument("--no-store", action="store_true", help="print only; do not write the archive")
+    p.set_defaults(func=_cli_compare)
+
+
+def _group_dataset(tree, path: str, archive) -> xr.Dataset:
+    from .exceptions import ArchiveError
+
+    key = "/" + "/".join(x for x in path.split("/") if x)
+    try:
+        node = tree[key]
+    except KeyError:
+        raise ArchiveError(f"{archive}: no group '{key}'") from None
+    return node.to_dataset(inherit=False)
+
+
+def _cli_compare(args) -> int:
+    from .io.archive import open_archive, to_archive
+
+    tree = open_archive(args.archive)
+    ref = _group_dataset(tree, args.reference, args.archive)
+    if args.candidates:
+        groups = [g.strip() for g in args.candidates.split(",") if g.strip()]
+    else:
+        try:
+            sims = tree["/simulations"]
+        except KeyError:
+            raise TriaxdsError(f"{args.archive}: no group 'simulations'; name the candidates with --candidates") from None
+        groups = [f"simulations/{k}" for k in sims.children]
+    if not groups:
+        raise TriaxdsError(f"{args.archive}: no candidate groups")
+    cands = [_group_dataset(tree, g, args.archive) for g in groups]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ComparisonWarning)
+        comp = compare(ref, *cands, step=args.step, e0_tol=args.e0_tol)
+    for w in caught:
+        print(f"warning: {w.message}")
+    comp.attrs["reference_group"] = args.reference
+    comp.attrs["candidate_groups"] = ",".join(groups)
+    table = ranked_table(comp)
+    with pd.option_context("display.width", 160, "display.max_columns", 20, "display.float_format", "{:.4g}".format):
+        print(table.to_string(index=False))
+    if not args.no_store:
+        to_archive(comp, args.archive, group=args.group, mode="a")
+        print(f"stored /{args.group.strip('/')} in {args.archive}")
+    return 0

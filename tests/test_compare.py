@@ -1,0 +1,180 @@
+"""compare(): matching, hand-computed metrics, self-comparison, unmatched tests, archive, CLI, figure."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from triaxds.compare import ComparisonWarning, common_axis, compare, ranked_table
+from triaxds.exceptions import SchemaError
+from triaxds.schema import build_tests
+
+EPS5 = np.array([0.0, 0.001, 0.002, 0.003, 0.004])
+
+
+def _test(source, q, e=None, *, eps=EPS5, cu=1.1, pc=100.0, e0=0.7, drainage="drained", tid=None):
+    t = {"material": "glass_beads", "source": source, "Cu": cu, "confinement": pc, "drainage": drainage,
+         "e0": e0, "eps_a": np.asarray(eps, float), "q": np.asarray(q, float),
+         "p": pc + np.asarray(q, float) / 3}
+    if e is not None:
+        t["e"] = np.asarray(e, float)
+    if tid:
+        t["test_id"] = tid
+    return t
+
+
+def test_metrics_by_hand_on_five_points():
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], [0.70, 0.69, 0.68, 0.67, 0.66])])
+    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 6], [0.70, 0.69, 0.68, 0.67, 0.64])])
+    c = compare(ref, cand, step=0.001, cs_window=0.0015)
+    g = c.isel(test=0, candidate=0)
+    # differences in q: 0 0 0 0 2 -> RMSE = sqrt(4/5); reference range 4
+    assert float(g["rmse_q"]) == pytest.approx(math.sqrt(4 / 5), rel=1e-12)
+    assert float(g["nrmse_q"]) == pytest.approx(math.sqrt(4 / 5) / 4, rel=1e-12)
+    # differences in e: 0 0 0 0 -0.02 -> RMSE = sqrt(0.0004/5); range 0.04
+    assert float(g["rmse_e"]) == pytest.approx(math.sqrt(0.0004 / 5), rel=1e-9)
+    assert float(g["nrmse_e"]) == pytest.approx(math.sqrt(0.0004 / 5) / 0.04, rel=1e-9)
+    # p = p0 + q/3: differences 0 0 0 0 2/3
+    assert float(g["rmse_p"]) == pytest.approx(math.sqrt((2 / 3) ** 2 / 5), rel=1e-12)
+    # peaks: 6 vs 4 at the same strain
+    assert float(g["peak_q_error"]) == pytest.approx(2.0)
+    assert float(g["peak_q_rel_error"]) == pytest.approx(0.5)
+    assert float(g["eps_peak_error"]) == 0.0
+    # critical state: final 0.0015 of strain = the last two points; q means 4.5 vs 3.5, e 0.655 vs 0.665
+    assert float(g["cs_q_error"]) == pytest.approx(1.0)
+    assert float(g["cs_e_error"]) == pytest.approx(-0.01)
+    assert int(g["n_points"]) == 5 and int(g["matched"]) == 1
+    assert str(g["candidate_test_id"].values) == str(cand["test_id"].values[0])
+
+
+def test_peak_strain_error_and_interpolation_by_hand():
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4])])
+    # peak 5 at eps = 0.002, reference peak 4 at 0.004
+    cand = build_tests([_test("Model-X", [0, 1, 5, 3, 4])])
+    g = compare(ref, cand).isel(test=0, candidate=0)
+    assert float(g["peak_q_error"]) == pytest.approx(1.0)
+    assert float(g["eps_peak_error"]) == pytest.approx(-0.002)
+    assert float(g["rmse_q"]) == pytest.approx(math.sqrt(9 / 5))
+    # a candidate on another strain grid, sampled from the same straight line: zero error after interpolation;
+    # the common axis is the overlap [0.001, 0.003] of the two ranges
+    line = build_tests([_test("Model-Y", [1, 1.5, 2, 2.5, 3], eps=[0.001, 0.0015, 0.002, 0.0025, 0.003])])
+    h = compare(ref, line, step=0.0005).isel(test=0, candidate=0)
+    assert float(h["rmse_q"]) == pytest.approx(0.0, abs=1e-12)
+    assert int(h["n_points"]) == 5 and float(h["eps_overlap"]) == pytest.approx(0.002)
+    np.testing.assert_allclose(common_axis(EPS5, [0.001, 0.0032], 0.001), [0.001, 0.002, 0.003, 0.0032])
+
+
+def test_unmatched_tests_are_listed_and_warned():
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], tid="A"),
+                       _test("experiment", [0, 1, 2, 3, 4], cu=5.0, tid="B")])
+    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 4], tid="A-sim"),
+                        _test("Model-X", [0, 1, 2, 3, 4], pc=400.0, tid="C-sim")])
+    with pytest.warns(ComparisonWarning, match="without a match"):
+        c = compare(ref, cand)
+    assert c.sizes["test"] == 2  # nothing dropped
+    assert list(c["matched"].values[:, 0]) == [1, 0]
+    assert np.isnan(c["rmse_q"].values[1, 0])
+    assert "B" in c.attrs["unmatched_reference_tests"]
+    assert "C-sim" in c.attrs["unmatched_candidate_tests"]
+    assert float(c["rmse_q"].values[0, 0]) == 0.0
+
+
+def test_e0_tolerance_decides_matching():
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], e0=0.700)])
+    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 4], e0=0.703)])
+    assert int(compare(ref, cand, e0_tol=0.005)["matched"].values[0, 0]) == 1
+    with pytest.warns(ComparisonWarning):
+        assert int(compare(ref, cand, e0_tol=0.001)["matched"].values[0, 0]) == 0
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    from triaxds.drivers import simulate
+    from triaxds.models import ModelCu, ModelIg
+
+    tests = []
+    for cu, e0s in ((5.0, (0.45, 0.42)), (20.0, (0.37, 0.34))):
+        for pc, e0 in zip((100.0, 400.0), e0s):
+            tests.append({"material": "glass_beads", "source": "programme", "Cu": cu, "confinement": pc,
+                          "drainage": "drained", "e0": e0, "eps_a": np.array([0.0, 0.25]),
+                          "q": np.array([0.0, 1.0]), "p": np.array([pc, pc])})
+    like = build_tests(tests)
+    ig = simulate(ModelIg.from_preset("glass_beads_ig"), like, n_increments=500)
+    cu = simulate(ModelCu.from_preset("glass_beads"), like, n_increments=500)
+    return ig, cu
+
+
+def test_self_comparison_is_zero_other_model_positive(simulated):
+    ig, cu = simulated
+    c = compare(ig, ig, cu)
+    assert list(c["candidate"].values) == ["Model-Ig", "Model-Cu"]
+    assert c["matched"].values.all()
+    for v in ("rmse_q", "nrmse_q", "rmse_e", "rmse_p", "peak_q_error", "eps_peak_error", "cs_q_error", "cs_e_error"):
+        assert np.all(c[v].sel(candidate="Model-Ig").values == 0.0), v
+    assert np.all(c["rmse_q"].sel(candidate="Model-Cu").values > 1.0)
+    assert np.all(c["rmse_e"].sel(candidate="Model-Cu").values > 1e-4)
+    table = ranked_table(c)
+    assert list(table["candidate"]) == ["Model-Ig", "Model-Cu"]
+    assert table["score"].iloc[0] == 0.0 < table["score"].iloc[1]
+    assert list(table["rank"]) == [1, 2] and list(table["n_matched"]) == [4, 4]
+    for name in c.variables:
+        assert c[name].dtype.kind != "O", name
+        if name in c.data_vars and name != "candidate_test_id":
+            assert "units" in c[name].attrs and "long_name" in c[name].attrs, name
+
+
+def test_archive_group_and_cli(simulated, tmp_path, capsys):
+    from triaxds.cli import main
+    from triaxds.io.archive import open_archive, to_archive
+
+    ig, cu = simulated
+    # the "data" are the Model-Ig simulations relabelled as experiments
+    data = ig.assign_coords(source=("test", np.full(ig.sizes["test"], "experiment")),
+                            test_id=("test", [f"exp-{i}" for i in range(ig.sizes["test"])]))
+    path = tmp_path / "a.nc"
+    to_archive(data, path, group="tests", mode="w")
+    to_archive(ig, path, group="simulations/model_ig")
+    to_archive(cu, path, group="simulations/model_cu")
+    rc = main(["compare", str(path), "--reference", "tests",
+               "--candidates", "simulations/model_cu,simulations/model_ig"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    lines = [ln for ln in out.splitlines() if "Model-" in ln]
+    assert lines[0].split()[:2] == ["1", "Model-Ig"] and lines[1].split()[:2] == ["2", "Model-Cu"]
+    tree = open_archive(path)
+    stored = tree["/comparison"].to_dataset()
+    assert set(stored["candidate"].values) == {"Model-Cu", "Model-Ig"}
+    np.testing.assert_array_equal(stored["rmse_q"].sel(candidate="Model-Ig").values, 0.0)
+    assert stored["rmse_q"].attrs["units"] == "kPa"
+
+
+def test_bad_input():
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4])])
+    with pytest.raises(SchemaError, match="candidate"):
+        compare(ref)
+    with pytest.raises(SchemaError, match="step"):
+        compare(ref, ref, step=0.0)
+    with pytest.raises(SchemaError, match="key 'nonsense'"):
+        compare(ref, ref, keys=("material", "nonsense"))
+
+
+def test_side_by_side_figure(simulated, tmp_path):
+    from triaxds.figures.compare import combine_sources, plot_comparison
+
+    ig, cu = simulated
+    comb = combine_sources(cu, ig)
+    assert comb.sizes["test"] == 8
+    out = tmp_path / "fig21.png"
+    fig = plot_comparison(comb, path=out, title="glass beads")
+    assert out.stat().st_size > 10_000
+    axes = fig.axes
+    assert len(axes) == 8  # 2 gradings x 2 confinements, q-eps_a and e-p' each
+    # every panel shows one curve per source
+    assert all(len(ax.get_lines()) == 2 for ax in axes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(SchemaError):
+            plot_comparison(comb, Cu=2.5)
