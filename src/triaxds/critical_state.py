@@ -1,0 +1,1245 @@
+"""Critical-state analysis: extraction of critical states, M, the CSL (Eq. 3) and its grading law (Eq. 4).
+
+Paper: Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to
+Continuous Modeling", J. Eng. Mech., sections "Grading Dependency of CSL" and "Experimental Evidence";
+REFERENCE.md §2.
+
+Extraction (:func:`extract_critical_state`)
+    The paper averages the plateau over the final 5 % of axial strain ("Because the stress-strain curves
+    were not smooth, the stress plateau was averaged over the final 5% axial strains").  The window is
+    in strain units: ``eps_a`` in ``[eps_end - window, eps_end]`` with ``window = 0.05``.  On top of the
+    averages a *stationarity test* judges whether the test really ended at critical state: robust
+    (Theil-Sen) slopes over the window of
+
+    * ``rate_q = (dq/deps_a) / p_cs`` and ``rate_p = (dp'/deps_a) / p_cs``  (stresses, normalised),
+    * ``rate_eta = d(q/p')/deps_a``  (stress ratio; the test of the undrained stress path),
+    * ``rate_e = de/deps_a``  (void ratio; the test of drained volume change),
+
+    must all be below :data:`DEFAULT_RATE_THRESHOLDS` in magnitude.  Why these numbers: a quantity that
+    still moves at rate r approaches its limit within about r * eps_0, with eps_0 ~ 5-10 % strain the
+    decay length of the approach.  ``|de/deps_a| < 0.02`` bounds the remaining change of e to ~0.001-0.002
+    (the scatter of measured critical void ratios, and 0.001 over the window itself);
+    ``|rate_q|, |rate_p|, |rate_eta| < 0.5`` bound the stress drift to 2.5 % of p' over the window, loose
+    enough that DEM stress noise of a few per cent (sampled every 0.05 % strain) does not trigger it.
+    A test failing any criterion keeps its averages but gets ``at_critical_state = False`` and a
+    ``reason`` such as ``"still dilating (de/deps_a = +0.071, |limit| 0.02)"``; the fits skip it.
+
+    Degenerate tests are *flagged* (values NaN, reason stated) rather than raised, so that one bad test
+    does not stop the analysis of a programme; ``errors="raise"`` turns them into :class:`FitError`:
+    a record shorter than the window, a window with no finite q/p', fewer than ``min_points`` samples
+    in the window.  The void ratio comes from ``e``; else from ``e0`` and ``eps_v``
+    (``e = e0 - (1 + e0) eps_v``); else, for an undrained test, ``e = e0`` (constant volume); else
+    ``e_cs`` is NaN and a drained test is flagged (its volume change cannot be checked).
+
+Fits (lmfit)
+    :func:`fit_M` (q = M p' through the origin, per material), :func:`fit_csl` (Eq. 3 per material and
+    grading), :func:`fit_grading_law` (Eq. 4 over the gradings, weighted by the stage-one standard
+    errors), :func:`fit_csl_joint` (Eqs. 3+4 on all critical states of a material at once) and
+    :func:`compare_csl_routes`.  Each fit returns a :class:`FitResult`: ``.dataset`` is an
+    :class:`xarray.Dataset` (parameters and ``<name>_stderr`` as variables, fit statistics, a
+    ``correlation`` variable, the lmfit fit reports as string attributes; storable in an archive) and
+    ``.lmfit`` the lmfit ``ModelResult`` objects keyed by the fitted group.  Every function that
+    takes a fit accepts a :class:`FitResult` or its dataset (e.g. read back from an archive).
+    Only tests flagged ``at_critical_state`` are used unless ``include_all=True``.
+    Ill-posed fits raise :class:`FitError` naming the material/grading and the problem.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import schema
+from .equations import P_AT, XI_PAPER, critical_void_ratio, friction_from_stress_ratio, grading_law
+from .exceptions import FitError, SchemaError
+
+#: stationarity limits over the window: |rate| below these (per unit axial strain) -- see module doc
+DEFAULT_RATE_THRESHOLDS = {"q": 0.5, "p": 0.5, "eta": 0.5, "e": 0.02}
+#: the paper's window: the final 5 % of axial strain (absolute strain)
+DEFAULT_WINDOW = 0.05
+#: fewest finite samples in the window for a stationarity test
+DEFAULT_MIN_POINTS = 5
+#: Theil-Sen works on at most this many (bin-averaged) points per window, O(n^2) pairs
+_THEIL_SEN_MAX_POINTS = 200
+#: stresses are normalised by max(p_cs, this fraction of the confinement): a liquefied test (p' -> 0)
+#: is not judged on noise divided by zero
+_P_FLOOR_FRACTION = 0.01
+
+GRADING_PARAMS = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+
+
+# =============================================================================================
+# stress ratio, void ratio, state parameter
+# =============================================================================================
+def stress_ratio(ds: xr.Dataset) -> xr.DataArray:
+    r"""Stress ratio :math:`\eta = q / p'` [1] of every sample (NaN where p' <= 0)."""
+    q, p = ds["q"], ds["p"]
+    eta = (q / p.where(p > 0)).rename("eta")
+    eta.attrs = {"units": "1", "long_name": "stress ratio q/p'"}
+    return eta
+
+
+def void_ratio_from_strain(e0, eps_v):
+    r"""Void ratio from the initial void ratio and the volumetric strain (compression positive).
+
+    .. math:: e = e_0 - (1 + e_0)\, \varepsilon_v
+
+    Parameters: e0 [1], eps_v [1].  Returns e [1].
+    """
+    return e0 - (1.0 + e0) * eps_v
+
+
+def void_ratio(ds: xr.Dataset) -> tuple[xr.DataArray, list[str]]:
+    """Void ratio of every sample and, per test, where it came from.
+
+    Order of preference per test: the ``e`` variable; ``e0`` and ``eps_v``
+    (:func:`void_ratio_from_strain`); ``e0`` for an undrained test (constant volume).  Returns the
+    (test, step) DataArray (NaN where unknown) and a list of source labels per test
+    (``"e"``, ``"e0+eps_v"``, ``"e0 (undrained)"`` or ``""``).
+    """
+    shape = ds["eps_a"].shape
+    out = np.full(shape, np.nan)
+    src = []
+    e_var = np.asarray(ds["e"].values, float) if "e" in ds.variables else None
+    ev = np.asarray(ds["eps_v"].values, float) if "eps_v" in ds.variables else None
+    e0 = np.asarray(ds["e0"].values, float) if "e0" in ds.variables else np.full(shape[0], np.nan)
+    drainage = [str(x) for x in ds["drainage"].values] if "drainage" in ds.variables else [""] * shape[0]
+    eps = np.asarray(ds["eps_a"].values, float)
+    for i in range(shape[0]):
+        if e_var is not None and np.isfinite(e_var[i]).any():
+            out[i] = e_var[i]
+            src.append("e")
+        elif ev is not None and np.isfinite(ev[i]).any() and np.isfinite(e0[i]):
+            out[i] = void_ratio_from_strain(e0[i], ev[i])
+            src.append("e0+eps_v")
+        elif drainage[i] == "undrained" and np.isfinite(e0[i]):
+            out[i] = np.where(np.isfinite(eps[i]), e0[i], np.nan)
+            src.append("e0 (undrained)")
+        else:
+            src.append("")
+    da = xr.DataArray(out, dims=ds["eps_a"].dims, name="e", attrs=schema.cf_attrs("e"))
+    return da, src
+
+
+def state_parameter(ds: xr.Dataset, e_ref, lam, xi=XI_PAPER, p_at=P_AT) -> xr.DataArray:
+    r"""State parameter :math:`\psi = e - e_c(p')` [1] of every sample (Been & Jefferies 1985),
+    with :math:`e_c` from Eq. 3 (:func:`triaxds.equations.critical_void_ratio`).
+
+    ``e_ref``, ``lam``, ``xi`` may be scalars or DataArrays along ``test`` (e.g. Eq. 4 evaluated at
+    each test's Cu).  The void ratio is taken as in :func:`void_ratio`.
+    """
+    e, _ = void_ratio(ds)
+    ec = critical_void_ratio(ds["p"], e_ref, lam, xi, p_at)
+    psi = (e - ec).rename("psi")
+    psi.attrs = {"units": "1", "long_name": "state parameter e - e_c(p')"}
+    return psi
+
+
+# =============================================================================================
+# robust slope (pure)
+# =============================================================================================
+def theil_sen_slope(x, y) -> tuple[float, float]:
+    """Theil-Sen slope (median of pairwise slopes) of y(x) and a robust standard error.
+
+    Finite pairs only; windows with more than 200 points are first averaged into 200 consecutive
+    bins (the pairwise median is O(n^2)).  The standard error is 1.4826 MAD of the residuals about the
+    Theil-Sen line over sqrt(sum (x - mean x)^2).  Returns (nan, nan) for fewer than 2 points.
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    n = x.size
+    if n > _THEIL_SEN_MAX_POINTS:
+        g = np.arange(n) * _THEIL_SEN_MAX_POINTS // n
+        cnt = np.bincount(g)
+        x = np.bincount(g, x) / cnt
+        y = np.bincount(g, y) / cnt
+        n = x.size
+    if n < 2:
+        return np.nan, np.nan
+    i, j = np.triu_indices(n, 1)
+    dx = x[j] - x[i]
+    good = dx != 0
+    if not good.any():
+        return np.nan, np.nan
+    slope = float(np.median((y[j] - y[i])[good] / dx[good]))
+    resid = y - slope * x
+    resid = resid - np.median(resid)
+    sig = 1.4826 * np.median(np.abs(resid))
+    sxx = float(np.sum((x - x.mean()) ** 2))
+    se = float(sig / np.sqrt(sxx)) if sxx > 0 else np.nan
+    return slope, se
+
+
+# =============================================================================================
+# extraction
+# =============================================================================================
+_WINDOW_VARS = ("q", "p", "e", "eta")
+_LONG = {"q": "deviator stress", "p": "mean effective stress", "e": "void ratio", "eta": "stress ratio q/p'"}
+_UNITS = {"q": "kPa", "p": "kPa", "e": "1", "eta": "1"}
+_RATE_LONG = {
+    "q": "rate of deviator stress over the window, (dq/deps_a)/p_cs",
+    "p": "rate of mean effective stress over the window, (dp'/deps_a)/p_cs",
+    "e": "rate of void ratio over the window, de/deps_a",
+    "eta": "rate of stress ratio over the window, d(q/p')/deps_a",
+}
+_RATE_WORDS = {
+    "q": ("q still rising", "q still falling"),
+    "p": ("p' still rising", "p' still falling"),
+    "eta": ("stress ratio still rising", "stress ratio still falling"),
+    "e": ("still dilating", "still contracting"),
+}
+_RATE_SYMBOL = {"q": "(dq/deps_a)/p_cs", "p": "(dp/deps_a)/p_cs", "eta": "deta/deps_a", "e": "de/deps_a"}
+
+
+def window_critical_state(eps, q, p, e, *, window=DEFAULT_WINDOW, thresholds=None,
+                          min_points=DEFAULT_MIN_POINTS, drained=True, p_floor=0.0) -> dict:
+    """Critical state of one test from its samples (pure numpy; see :func:`extract_critical_state`).
+
+    Returns a dict with ``q_cs, p_cs, e_cs, eta_cs`` (window means), ``*_std`` (window standard
+    deviations), ``rate_*`` and ``rate_*_stderr`` (normalised Theil-Sen slopes), ``n_window``,
+    ``eps_end``, ``degenerate`` (bool), ``at_critical_state`` and ``reason``.
+    """
+    thr = dict(DEFAULT_RATE_THRESHOLDS)
+    thr.update(thresholds or {})
+    eps = np.asarray(eps, float)
+    q = np.asarray(q, float)
+    p = np.asarray(p, float)
+    e = np.asarray(e, float) if e is not None else np.full_like(eps, np.nan)
+    out = {f"{v}_cs": np.nan for v in _WINDOW_VARS}
+    out.update({f"{v}_cs_std": np.nan for v in _WINDOW_VARS})
+    out.update({f"rate_{v}": np.nan for v in _WINDOW_VARS})
+    out.update({f"rate_{v}_stderr": np.nan for v in _WINDOW_VARS})
+    out.update(n_window=0, eps_end=np.nan, degenerate=True, at_critical_state=False, reason="")
+    fin = np.isfinite(eps)
+    if not fin.any():
+        out["reason"] = "no samples"
+        return out
+    eps_end = float(np.max(eps[fin]))
+    eps_start = float(np.min(eps[fin]))
+    out["eps_end"] = eps_end
+    if eps_end - eps_start < window * (1 - 1e-9):
+        out["reason"] = (f"record shorter than the window: it spans {eps_end - eps_start:.4g} of axial strain "
+                         f"(to eps_a = {eps_end:.4g}), the window is {window:g}")
+        return out
+    inw = fin & (eps >= eps_end - window * (1 + 1e-9))
+    stress_ok = inw & np.isfinite(q) & np.isfinite(p)
+    n = int(stress_ok.sum())
+    out["n_window"] = n
+    if n == 0:
+        out["reason"] = f"no finite q and p' in the window eps_a in [{eps_end - window:.4g}, {eps_end:.4g}]"
+        return out
+    if n < min_points:
+        out["reason"] = f"only {n} sample(s) with finite q and p' in the window; at least {min_points} needed"
+        return out
+    out["degenerate"] = False
+    x = eps[stress_ok]
+    vals = {"q": q[stress_ok], "p": p[stress_ok], "e": e[stress_ok]}
+    vals["eta"] = np.where(vals["p"] > 0, vals["q"] / np.where(vals["p"] > 0, vals["p"], 1.0), np.nan)
+    for v in _WINDOW_VARS:
+        y = vals[v]
+        if np.isfinite(y).sum() >= 1:
+            out[f"{v}_cs"] = float(np.nanmean(y))
+            out[f"{v}_cs_std"] = float(np.nanstd(y, ddof=1)) if np.isfinite(y).sum() > 1 else np.nan
+    norm = max(out["p_cs"], p_floor) if np.isfinite(out["p_cs"]) else np.nan
+    reasons = []
+    for v in ("e", "q", "p", "eta"):
+        y = vals[v]
+        if np.isfinite(y).sum() < min_points:
+            continue
+        s, se = theil_sen_slope(x, y)
+        if v in ("q", "p"):
+            s, se = s / norm, se / norm
+        out[f"rate_{v}"], out[f"rate_{v}_stderr"] = s, se
+        if np.isfinite(s) and abs(s) > thr[v]:
+            word = _RATE_WORDS[v][0 if s > 0 else 1]
+            reasons.append(f"{word} ({_RATE_SYMBOL[v]} = {s:+.3g}, |limit| {thr[v]:g})")
+    if drained and not np.isfinite(vals["e"]).any():
+        reasons.append("volume change unknown (no e, no eps_v with e0): de/deps_a cannot be checked")
+    out["reason"] = "; ".join(reasons)
+    out["at_critical_state"] = not reasons
+    return out
+
+
+def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, rate_thresholds: dict | None = None,
+                           *, min_points: int = DEFAULT_MIN_POINTS, errors: str = "flag") -> xr.Dataset:
+    """Critical state of every test: window averages, spreads and a stationarity test.
+
+    Parameters
+    ----------
+    ds : tests dataset (schema triaxds-1.0)
+    window : float
+        Width of the final window in axial strain [1] (0.05: the paper's "final 5 % of axial strain").
+    rate_thresholds : dict, optional
+        Limits on ``|rate|`` per unit axial strain for ``"q"``, ``"p"`` (normalised by p_cs), ``"eta"``
+        and ``"e"``; defaults :data:`DEFAULT_RATE_THRESHOLDS` (see the module docstring for why).
+    min_points : int
+        Fewest finite samples in the window (default 5).
+    errors : {"flag", "raise"}
+        Degenerate tests (record shorter than the window, NaN-only window, too few samples) are
+        flagged with NaN values (default) or raise :class:`FitError`.
+
+    Returns
+    -------
+    xarray.Dataset
+        Indexed by ``test`` with every test coordinate; ``q_cs, p_cs, e_cs, eta_cs`` [window means],
+        ``q_cs_std ...`` [window standard deviations], ``rate_q, rate_p, rate_e, rate_eta`` (and
+        ``_stderr``), ``n_window``, ``eps_a_end``, ``at_critical_state`` (bool), ``reason`` (str, ''
+        when at critical state) and ``e_source`` (str).  Thresholds and window are in the attributes.
+    """
+    if errors not in ("flag", "raise"):
+        raise ValueError(f"errors must be 'flag' or 'raise', got {errors!r}")
+    if not isinstance(ds, xr.Dataset):
+        raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
+    missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
+    if missing:
+        raise SchemaError(f"tests dataset lacks variable(s) {missing} needed for the critical state")
+    if not (np.isfinite(window) and window > 0):
+        raise FitError(f"window must be a positive axial strain, got {window!r}")
+    thr = dict(DEFAULT_RATE_THRESHOLDS)
+    unknown = set(rate_thresholds or {}) - set(thr)
+    if unknown:
+        raise FitError(f"unknown rate threshold(s) {sorted(unknown)}; known: {sorted(thr)}")
+    thr.update(rate_thresholds or {})
+    ds = ds.transpose(schema.TEST_DIM, ...) if schema.STEP_DIM in ds.dims else ds
+    eps = np.asarray(ds["eps_a"].values, float)
+    q = np.asarray(ds["q"].values, float)
+    p = np.asarray(ds["p"].values, float)
+    e_da, e_src = void_ratio(ds)
+    e = np.asarray(e_da.values, float)
+    ntest = ds.sizes[schema.TEST_DIM]
+    drainage = [str(x) for x in ds["drainage"].values] if "drainage" in ds.variables else ["drained"] * ntest
+    conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.zeros(ntest)
+    rows = []
+    for i in range(ntest):
+        floor = _P_FLOOR_FRACTION * conf[i] if np.isfinite(conf[i]) else 0.0
+        r = window_critical_state(eps[i], q[i], p[i], e[i], window=window, thresholds=thr, min_points=min_points,
+                                  drained=drainage[i] != "undrained", p_floor=floor)
+        if r["degenerate"] and errors == "raise":
+            tid = str(ds["test_id"].values[i]) if "test_id" in ds.variables else str(i)
+            raise FitError(f"test {tid}: {r['reason']}")
+        rows.append(r)
+    dim = schema.TEST_DIM
+    data = {}
+    for v in _WINDOW_VARS:
+        data[f"{v}_cs"] = ((dim,), np.array([r[f"{v}_cs"] for r in rows]),
+                           {"units": _UNITS[v], "long_name": f"{_LONG[v]} at critical state (mean over the final window)"})
+        data[f"{v}_cs_std"] = ((dim,), np.array([r[f"{v}_cs_std"] for r in rows]),
+                               {"units": _UNITS[v], "long_name": f"standard deviation of the {_LONG[v]} over the final window"})
+    for v in ("q", "p", "e", "eta"):
+        data[f"rate_{v}"] = ((dim,), np.array([r[f"rate_{v}"] for r in rows]),
+                             {"units": "1", "long_name": _RATE_LONG[v] + " (Theil-Sen slope)",
+                              "threshold": float(thr[v])})
+        data[f"rate_{v}_stderr"] = ((dim,), np.array([r[f"rate_{v}_stderr"] for r in rows]),
+                                    {"units": "1", "long_name": "robust standard error of " + _RATE_LONG[v]})
+    data["n_window"] = ((dim,), np.array([r["n_window"] for r in rows], dtype=np.int64),
+                        {"units": "1", "long_name": "number of samples in the final window"})
+    data["eps_a_end"] = ((dim,), np.array([r["eps_end"] for r in rows]),
+                         {"units": "1", "long_name": "final axial strain of the test"})
+    data["at_critical_state"] = ((dim,), np.array([bool(r["at_critical_state"]) for r in rows], dtype=bool),
+                                 {"long_name": "test ended at critical state (stationary over the final window)",
+                                  "units": "1"})
+    data["reason"] = ((dim,), np.array([r["reason"] for r in rows], dtype=str),
+                      {"long_name": "why the test is not at critical state ('' when it is)"})
+    data["e_source"] = ((dim,), np.array(e_src, dtype=str),
+                        {"long_name": "origin of the void ratio (e; e0+eps_v; e0 (undrained); '' unknown)"})
+    coords = {c: ds[c] for c in ds.coords if ds[c].dims == (dim,)}
+    out = xr.Dataset(data, coords=coords)
+    for c in coords:
+        if c in schema.variables():
+            out[c].attrs = schema.cf_attrs(c)
+    out.attrs = {
+        "title": "critical states extracted from triaxial tests",
+        "method": ("mean over the final window of axial strain (Li et al., 'Grading Dependency of CSL': the "
+                   "final 5 %); stationarity by Theil-Sen slopes over the window"),
+        "window": float(window),
+        "window_units": "1 (axial strain)",
+        "min_points": int(min_points),
+        **{f"rate_threshold_{k}": float(v) for k, v in thr.items()},
+        "schema": ds.attrs.get("schema", schema.SCHEMA_VERSION),
+        "Conventions": schema.CONVENTIONS,
+    }
+    return out
+
+
+# =============================================================================================
+# fit results
+# =============================================================================================
+@dataclass(frozen=True)
+class FitResult:
+    """Result of a triaxds fit.
+
+    Attributes
+    ----------
+    dataset : xarray.Dataset
+        Parameters, ``<name>_stderr``, fit statistics, ``correlation`` and the lmfit reports (attrs
+        ``fit_report_<group>``); storable with :func:`triaxds.to_archive`.
+    lmfit : dict
+        lmfit ``ModelResult`` per fitted group, keyed ``(material,)``, ``(material, Cu)`` or
+        ``(material, law)``.
+    """
+
+    dataset: xr.Dataset
+    lmfit: dict = field(default_factory=dict)
+
+    def report(self) -> str:
+        """All lmfit fit reports, one block per group."""
+        return "\n\n".join(f"[{', '.join(map(str, k))}]\n{r.fit_report()}" for k, r in self.lmfit.items())
+
+    def __repr__(self) -> str:
+        return f"FitResult({len(self.lmfit)} lmfit result(s))\n{self.dataset!r}"
+
+
+def _as_dataset(obj) -> xr.Dataset:
+    if isinstance(obj, FitResult):
+        return obj.dataset
+    if isinstance(obj, xr.Dataset):
+        return obj
+    raise FitError(f"expected a FitResult or an xarray.Dataset, got {type(obj).__name__}")
+
+
+def _attr_key(*parts) -> str:
+    s = "_".join(f"{p:g}" if isinstance(p, float) else str(p) for p in parts)
+    return "fit_report_" + re.sub(r"[^A-Za-z0-9_]", "_", s.replace(".", "p"))
+
+
+def _stats(res) -> dict:
+    """Fit statistics of an lmfit result (NaN where undefined, e.g. zero degrees of freedom)."""
+    nfree = int(res.nfree)
+    out = {"chisqr": float(res.chisqr), "n_points": int(res.ndata), "nfree": nfree}
+    out["redchi"] = float(res.chisqr / nfree) if nfree > 0 else np.nan
+    aic, bic = float(getattr(res, "aic", np.nan)), float(getattr(res, "bic", np.nan))
+    out["aic"] = aic if np.isfinite(aic) else np.nan
+    out["bic"] = bic if np.isfinite(bic) else np.nan
+    return out
+
+
+_STAT_ATTRS = {
+    "chisqr": "chi-square of the fit (sum of squared, weighted residuals)",
+    "redchi": "reduced chi-square (chisqr / nfree; NaN at zero degrees of freedom)",
+    "aic": "Akaike information criterion",
+    "bic": "Bayesian information criterion",
+    "n_points": "number of points fitted",
+    "nfree": "degrees of freedom (points - varied parameters)",
+}
+
+
+def _param_values(res, names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values, standard errors and the correlation matrix of ``names`` (fixed ones: stderr and corr NaN)."""
+    k = len(names)
+    val = np.array([res.params[n].value for n in names], float)
+    err = np.array([res.params[n].stderr if res.params[n].stderr is not None else np.nan for n in names], float)
+    for i, n in enumerate(names):
+        if not res.params[n].vary:
+            err[i] = np.nan
+    corr = np.full((k, k), np.nan)
+    for i, a in enumerate(names):
+        if not res.params[a].vary:
+            continue
+        corr[i, i] = 1.0
+        for j, b in enumerate(names):
+            c = (res.params[a].correl or {}).get(b)
+            if c is not None:
+                corr[i, j] = c
+    return val, err, corr
+
+
+def _require(cond: bool, msg: str):
+    if not cond:
+        raise FitError(msg)
+
+
+def _select_cs(cs: xr.Dataset, include_all: bool, need: tuple[str, ...], what: str) -> xr.Dataset:
+    """Tests of ``cs`` usable for a fit: at critical state (unless include_all), finite ``need``."""
+    cs = _as_dataset(cs)
+    for v in need + ("material",):
+        if v not in cs.variables:
+            raise FitError(f"{what}: critical-state dataset lacks '{v}' (use extract_critical_state)")
+    mask = np.ones(cs.sizes[schema.TEST_DIM], bool)
+    if not include_all and "at_critical_state" in cs.variables:
+        mask &= np.asarray(cs["at_critical_state"].values).astype(bool)
+    for v in need:
+        mask &= np.isfinite(np.asarray(cs[v].values, float))
+    if not mask.any():
+        nflag = int((~np.asarray(cs["at_critical_state"].values).astype(bool)).sum()) if "at_critical_state" in cs else 0
+        raise FitError(f"{what}: no usable critical state ({cs.sizes[schema.TEST_DIM]} test(s), {nflag} not at "
+                       f"critical state, others lacking finite {list(need)}); pass include_all=True to use flagged tests")
+    return cs.isel({schema.TEST_DIM: np.flatnonzero(mask)})
+
+
+def _materials(cs: xr.Dataset) -> list[str]:
+    return sorted({str(m) for m in cs["material"].values})
+
+
+def _corr_coords(names, dim_a="param", dim_b="param_b"):
+    return {dim_a: (dim_a, list(names), {"long_name": "parameter"}),
+            dim_b: (dim_b, list(names), {"long_name": "parameter"})}
+
+
+_PARAM_ATTRS = {
+    "M": ("1", "critical stress ratio q/p' (q = M p' through the origin)"),
+    "phi_cs": ("degree", "critical-state friction angle in triaxial compression, sin(phi) = 3M/(6+M)"),
+    "e_ref": ("1", "reference void ratio of the CSL, Eq. 3"),
+    "lambda": ("1", "CSL slope parameter lambda, Eq. 3"),
+    "xi": ("1", "CSL exponent xi, Eq. 3"),
+    "a_e": ("1", "grading law of e_ref, Eq. 4a: a_e + b_e exp(-c_e Cu)"),
+    "b_e": ("1", "grading law of e_ref, Eq. 4a: b_e"),
+    "c_e": ("1", "grading law of e_ref, Eq. 4a: c_e"),
+    "a_lambda": ("1", "grading law of lambda, Eq. 4b: a_lambda + b_lambda exp(-c_lambda Cu)"),
+    "b_lambda": ("1", "grading law of lambda, Eq. 4b: b_lambda"),
+    "c_lambda": ("1", "grading law of lambda, Eq. 4b: c_lambda"),
+}
+
+
+def _pattrs(name: str, stderr: bool = False) -> dict:
+    units, long = _PARAM_ATTRS[name]
+    if stderr:
+        return {"units": units, "long_name": f"standard error of {name}: {long}"}
+    return {"units": units, "long_name": long}
+
+
+# =============================================================================================
+# M: q = M p' through the origin
+# =============================================================================================
+def _model_M():
+    import lmfit
+
+    def line(p, M):
+        return M * p
+
+    return lmfit.Model(line, independent_vars=["p"])
+
+
+def fit_M_arrays(p, q):
+    """lmfit fit of q = M p' through the origin (unweighted, stderr from the residual scatter)."""
+    p = np.asarray(p, float)
+    q = np.asarray(q, float)
+    model = _model_M()
+    params = model.make_params(M=float(np.sum(p * q) / np.sum(p * p)))
+    return model.fit(q, params, p=p)
+
+
+def fit_M(cs, *, include_all: bool = False) -> FitResult:
+    """Critical stress ratio M per material: q_cs = M p_cs through the origin (lmfit, least squares in q).
+
+    ``phi_cs`` follows from M by :func:`triaxds.equations.friction_from_stress_ratio` (triaxial
+    compression), its standard error by the delta method.  Needs at least two critical states per
+    material (one would be matched exactly, without error estimate): :class:`FitError` otherwise.
+    """
+    cs = _select_cs(cs, include_all, ("q_cs", "p_cs"), "fit_M")
+    mats = _materials(cs)
+    res_all, rows = {}, []
+    attrs = {}
+    for m in mats:
+        sub = cs.isel({schema.TEST_DIM: np.flatnonzero(cs["material"].values.astype(str) == m)})
+        p = np.asarray(sub["p_cs"].values, float)
+        q = np.asarray(sub["q_cs"].values, float)
+        _require(p.size >= 2, f"fit_M, material '{m}': a single critical state; M needs at least two "
+                              "(one is matched exactly and has no error estimate)")
+        _require(np.all(p > 0), f"fit_M, material '{m}': non-positive p' at critical state")
+        res = fit_M_arrays(p, q)
+        res_all[(m,)] = res
+        val, err, corr = _param_values(res, ["M"])
+        Mv, Me = val[0], err[0]
+        phi = float(friction_from_stress_ratio(Mv))
+        h = 1e-6
+        dphi = (friction_from_stress_ratio(Mv + h) - friction_from_stress_ratio(Mv - h)) / (2 * h)
+        rows.append(dict(M=Mv, M_stderr=Me, phi_cs=phi, phi_cs_stderr=abs(dphi) * Me, corr=corr, **_stats(res)))
+        attrs[_attr_key(m)] = res.fit_report()
+    d = ("material",)
+    data = {
+        "M": (d, [r["M"] for r in rows], _pattrs("M")),
+        "M_stderr": (d, [r["M_stderr"] for r in rows], _pattrs("M", True)),
+        "phi_cs": (d, [r["phi_cs"] for r in rows], _pattrs("phi_cs")),
+        "phi_cs_stderr": (d, [r["phi_cs_stderr"] for r in rows], _pattrs("phi_cs", True)),
+        "correlation": (d + ("param", "param_b"), np.array([r["corr"] for r in rows]),
+                        {"units": "1", "long_name": "correlation of the fitted parameters"}),
+    }
+    for s, long in _STAT_ATTRS.items():
+        units = "kPa2" if s == "chisqr" else "1"
+        dtype = np.int64 if s in ("n_points", "nfree") else float
+        data[s] = (d, np.array([r[s] for r in rows], dtype=dtype), {"units": units, "long_name": long})
+    data["redchi"][2]["units"] = "kPa2"
+    ds = xr.Dataset(data, coords={"material": ("material", mats, {"long_name": "material name"}),
+                                  **_corr_coords(["M"])})
+    ds.attrs = {"title": "critical stress ratio M per material", "model": "q = M p' (through the origin)",
+                "method": "lmfit least squares on q, standard errors scaled by the residual scatter",
+                "include_all": int(include_all), **attrs}
+    return FitResult(ds, res_all)
+
+
+# =============================================================================================
+# Eq. 3 per material and grading
+# =============================================================================================
+def _model_csl(p_at: float):
+    import lmfit
+
+    def csl(p, e_ref, lam, xi):
+        return critical_void_ratio(p, e_ref, lam, xi, p_at)
+
+    return lmfit.Model(csl, independent_vars=["p"])
+
+
+def _linear_csl(p, e, xi, p_at, w=None):
+    """Weighted linear least squares of e = e_ref - lam x, x = (p/p_at)^xi; returns (e_ref, lam, ssr)."""
+    x = (p / p_at) ** xi
+    w = np.ones_like(p) if w is None else w
+    A = np.column_stack([np.ones_like(x), -x]) * w[:, None]
+    sol, *_ = np.linalg.lstsq(A, e * w, rcond=None)
+    r = (e - (sol[0] - sol[1] * x)) * w
+    return float(sol[0]), float(sol[1]), float(r @ r)
+
+
+def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
+    """lmfit fit of Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, to critical states (p', e).
+
+    ``xi`` a number: fixed; ``None``: fitted (started from a grid search).  ``sigma_e`` [1], the known
+    standard deviation of e, makes the errors absolute (residuals / sigma_e, no rescaling by the
+    scatter); without it the standard errors are scaled by the residual scatter (needs a spare point).
+    Raises :class:`FitError` for too few points or too narrow a range of pressures.
+    """
+
+    p = np.asarray(p, float)
+    e = np.asarray(e, float)
+    fit_xi = xi is None
+    npar = 3 if fit_xi else 2
+    n = p.size
+    _require(n >= 2, f"{label}: a single critical state; Eq. 3 needs at least {npar + (sigma_e is None)} "
+                     "at different pressures")
+    _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
+    npress = np.unique(np.round(np.log(p), 6)).size
+    _require(npress >= 2, f"{label}: all {n} critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted "
+                          "without a range of pressures")
+    _require(npress >= npar, f"{label}: {npress} distinct pressures cannot determine {npar} parameters "
+                             "(e_ref, lambda, xi)")
+    need = npar + (0 if sigma_e is not None else 1)
+    _require(n >= need, f"{label}: {n} critical states for {npar} parameters; at least {need} needed "
+                        + ("" if sigma_e is not None else "for an error estimate (or give sigma_e)"))
+    if fit_xi:
+        grid = np.linspace(0.05, 2.0, 79)
+        ssr = [_linear_csl(p, e, g, p_at)[2] for g in grid]
+        xi0 = float(grid[int(np.argmin(ssr))])
+    else:
+        xi0 = float(xi)
+    er0, lam0, _ = _linear_csl(p, e, xi0, p_at)
+    model = _model_csl(p_at)
+    params = model.make_params(e_ref=er0, lam=lam0, xi=xi0)
+    params["xi"].vary = fit_xi
+    if fit_xi:
+        params["xi"].min = 1e-3
+    kw = {}
+    if sigma_e is not None:
+        _require(np.all(np.asarray(sigma_e) > 0), f"{label}: sigma_e must be positive")
+        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
+    res = model.fit(e, params, p=p, **kw)
+    _check_covar(res, label)
+    return res
+
+
+def _check_covar(res, label):
+    if not res.success:
+        raise FitError(f"{label}: the fit did not converge ({res.message})")
+    if res.covar is None or any(res.params[n].stderr is None for n in res.var_names):
+        raise FitError(f"{label}: no covariance (the parameters are not determined by these points)")
+
+
+def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT,
+            errors: str = "raise") -> FitResult:
+    """Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, per material and grading (Cu), with lmfit.
+
+    Parameters
+    ----------
+    cs : critical states (:func:`extract_critical_state`)
+    xi : float or None
+        Fixed exponent (0.9 as in the paper) or ``None``: fitted per grading.
+    include_all : bool
+        Use tests not flagged ``at_critical_state`` too.
+    sigma_e : float, optional
+        Known standard deviation of e_cs [1]: absolute errors (otherwise scaled by the scatter).
+    p_at : float
+        Reference pressure [kPa] (101.3).
+    errors : {"raise", "skip"}
+        A grading that cannot be fitted raises :class:`FitError` (default) or is left NaN with its
+        message in the ``fit_message`` variable.
+
+    Returns
+    -------
+    FitResult
+        Dataset on ``(material, Cu)`` (NaN where a material lacks that Cu): ``e_ref, lambda, xi`` and
+        ``_stderr`` (xi_stderr NaN when fixed), ``p_min, p_max``, statistics, ``correlation``.
+    """
+    if errors not in ("raise", "skip"):
+        raise ValueError(f"errors must be 'raise' or 'skip', got {errors!r}")
+    cs = _select_cs(cs, include_all, ("p_cs", "e_cs"), "fit_csl")
+    mats = _materials(cs)
+    cus = np.unique(np.round(np.asarray(cs["Cu"].values, float), 9))
+    names = ["e_ref", "lam", "xi"]
+    shape = (len(mats), len(cus))
+    V = {k: np.full(shape, np.nan) for k in ("e_ref", "lambda", "xi", "e_ref_stderr", "lambda_stderr",
+                                              "xi_stderr", "p_min", "p_max", "chisqr", "redchi", "aic", "bic")}
+    N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
+    corr = np.full(shape + (3, 3), np.nan)
+    msg = np.full(shape, "", dtype=object)
+    res_all, attrs = {}, {}
+    mat_arr = cs["material"].values.astype(str)
+    cu_arr = np.round(np.asarray(cs["Cu"].values, float), 9)
+    for i, m in enumerate(mats):
+        for j, cu in enumerate(cus):
+            sel = (mat_arr == m) & (cu_arr == cu)
+            if not sel.any():
+                msg[i, j] = "no critical state"
+                continue
+            p = np.asarray(cs["p_cs"].values, float)[sel]
+            e = np.asarray(cs["e_cs"].values, float)[sel]
+            label = f"fit_csl, material '{m}', Cu = {cu:g}"
+            try:
+                res = fit_csl_arrays(p, e, xi, sigma_e=sigma_e, p_at=p_at, label=label)
+            except FitError as exc:
+                if errors == "raise":
+                    raise
+                msg[i, j] = str(exc)
+                N["n_points"][i, j] = p.size
+                continue
+            res_all[(m, float(cu))] = res
+            val, err, c = _param_values(res, names)
+            for k, name in enumerate(("e_ref", "lambda", "xi")):
+                V[name][i, j] = val[k]
+                V[name + "_stderr"][i, j] = err[k]
+            corr[i, j] = c
+            V["p_min"][i, j], V["p_max"][i, j] = p.min(), p.max()
+            st = _stats(res)
+            for k in ("chisqr", "redchi", "aic", "bic"):
+                V[k][i, j] = st[k]
+            N["n_points"][i, j], N["nfree"][i, j] = st["n_points"], st["nfree"]
+            attrs[_attr_key(m, "Cu", float(cu))] = res.fit_report()
+    d = ("material", "Cu")
+    data = {}
+    for name in ("e_ref", "lambda", "xi"):
+        data[name] = (d, V[name], _pattrs(name))
+        data[name + "_stderr"] = (d, V[name + "_stderr"], _pattrs(name, True))
+    if xi is not None:
+        data["xi_stderr"][2]["comment"] = "NaN: xi fixed"
+    data["p_min"] = (d, V["p_min"], {"units": "kPa", "long_name": "smallest p' of the critical states fitted"})
+    data["p_max"] = (d, V["p_max"], {"units": "kPa", "long_name": "largest p' of the critical states fitted"})
+    chi_units = "1"
+    for s, long in _STAT_ATTRS.items():
+        arr = N[s] if s in N else V[s]
+        data[s] = (d, arr, {"units": chi_units, "long_name": long})
+    data["correlation"] = (d + ("param", "param_b"), corr,
+                           {"units": "1", "long_name": "correlation of the fitted parameters"})
+    data["fit_message"] = (d, msg.astype(str), {"long_name": "why a grading was not fitted ('' when fitted)"})
+    ds = xr.Dataset(data, coords={"material": ("material", mats, {"long_name": "material name"}),
+                                  "Cu": ("Cu", cus, schema.cf_attrs("Cu")),
+                                  **_corr_coords(["e_ref", "lambda", "xi"])})
+    ds.attrs = {
+        "title": "critical state lines per material and grading (Eq. 3)",
+        "model": "e_c = e_ref - lambda (p'/p_at)^xi  (Li & Wang 1998; paper Eq. 3)",
+        "p_at": float(p_at), "p_at_units": "kPa",
+        "xi_mode": "fitted" if xi is None else "fixed",
+        "xi_fixed_value": float("nan") if xi is None else float(xi),
+        "errors": ("absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter"),
+        "sigma_e": float("nan") if sigma_e is None else float(np.mean(sigma_e)),
+        "include_all": int(include_all),
+        **attrs,
+    }
+    return FitResult(ds, res_all)
+
+
+# =============================================================================================
+# Eq. 4 over gradings
+# =============================================================================================
+def _model_grading():
+    import lmfit
+
+    def law(cu, a, b, c):
+        return grading_law(cu, a, b, c)
+
+    return lmfit.Model(law, independent_vars=["cu"])
+
+
+def _linear_ab(cu, y, c, w):
+    """Weighted least squares of y = a + b exp(-c Cu) for each c of an array (normal equations, batched).
+
+    Returns arrays a, b and the weighted sum of squared residuals, one entry per c.
+    """
+    c = np.atleast_1d(np.asarray(c, float))
+    X = np.exp(-c[:, None] * cu[None, :]) * w[None, :]          # (nc, n)
+    one = np.broadcast_to(w, X.shape)
+    A = np.stack([one, X], axis=-1)                               # (nc, n, 2)
+    yw = y * w
+    ata = np.einsum("knp,knq->kpq", A, A)
+    aty = np.einsum("knp,n->kp", A, yw)
+    sol = np.linalg.solve(ata + 1e-300 * np.eye(2), aty[..., None])[..., 0]
+    r = yw[None, :] - np.einsum("knp,kp->kn", A, sol)
+    return sol[:, 0], sol[:, 1], np.einsum("kn,kn->k", r, r)
+
+
+def fit_grading_law_arrays(cu, y, sigma=None, *, absolute_sigma=True, label="Eq. 4"):
+    """lmfit fit of Eq. 4, y = a + b exp(-c Cu), started from a grid search over c.
+
+    ``sigma``: standard errors of y (the stage-one fits) used as weights 1/sigma; with
+    ``absolute_sigma`` (default) they are taken as absolute (errors not rescaled by the scatter; the
+    only error estimate at zero degrees of freedom).  Needs >= 3 distinct Cu; with exactly 3 the curve
+    passes through the points (nfree = 0) and a :class:`UserWarning` says so.
+    """
+    cu = np.asarray(cu, float)
+    y = np.asarray(y, float)
+    ncu = np.unique(np.round(cu, 9)).size
+    _require(ncu >= 2, f"{label}: one grading only (Cu = {cu[0]:g}); Eq. 4 a + b exp(-c Cu) needs at "
+                       "least 3 distinct Cu")
+    _require(ncu >= 3, f"{label}: {ncu} distinct Cu ({', '.join(f'{x:g}' for x in np.unique(cu))}); "
+                       "Eq. 4 a + b exp(-c Cu) has 3 parameters and needs at least 3 distinct Cu")
+    if sigma is not None:
+        sigma = np.asarray(sigma, float)
+        _require(bool(np.all(np.isfinite(sigma) & (sigma > 0))),
+                 f"{label}: stage-one standard errors must be finite and positive to weight Eq. 4 "
+                 f"(got {sigma}); refit stage one with a spare point or sigma_e, or pass weighted=False")
+        w = 1.0 / sigma
+    else:
+        w = np.ones_like(y)
+    if ncu == 3 and not (sigma is not None and absolute_sigma):
+        raise FitError(f"{label}: exactly 3 distinct Cu for 3 parameters (zero degrees of freedom) and no "
+                       "absolute errors: the standard errors cannot be estimated")
+    grid = np.geomspace(1e-3, 20.0, 120)
+    a0, b0, ssr = _linear_ab(cu, y, grid, w)
+    k = int(np.nanargmin(ssr))
+    model = _model_grading()
+    params = model.make_params(a=a0[k], b=b0[k], c=grid[k])
+    kw = dict(weights=w, scale_covar=not (sigma is not None and absolute_sigma))
+    res = model.fit(y, params, cu=cu, **kw)
+    try:
+        _check_covar(res, label)
+    except FitError as exc:
+        raise FitError(f"{exc}; Eq. 4 is not determined by these points (best c = {res.params['c'].value:.3g}, "
+                       f"b = {res.params['b'].value:.3g}: the curve tends to a step through single points)") from None
+    if res.nfree == 0:
+        warnings.warn(f"{label}: zero degrees of freedom (3 gradings, 3 parameters): the curve passes through "
+                      "every point; standard errors come from the stage-one errors only and the goodness of "
+                      "fit cannot be judged", UserWarning, stacklevel=3)
+    return res
+
+
+_LAW_PARAMS = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
+
+
+def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True) -> FitResult:
+    """Eq. 4 across gradings, per material: e_ref(Cu) = a_e + b_e exp(-c_e Cu) (4a) and
+    lambda(Cu) = a_lambda + b_lambda exp(-c_lambda Cu) (4b) -- the paper's second stage.
+
+    Parameters
+    ----------
+    csl : FitResult or Dataset of :func:`fit_csl`
+    weighted : bool
+        Weight each grading by 1/stderr of its stage-one value (default); ``False``: unweighted,
+        standard errors from the scatter.
+    absolute_sigma : bool
+        Take the stage-one errors as absolute (default; the errors then propagate the stage-one
+        uncertainty and exist even at zero degrees of freedom) or as relative weights only.
+
+    Returns
+    -------
+    FitResult
+        Dataset on ``material``: ``a_e .. c_lambda`` and ``_stderr``, ``xi`` (the stage-one exponent,
+        averaged over the gradings when it was fitted); statistics on ``(material, law)``;
+        ``correlation`` on ``(material, law, param, param_b)`` with param = a, b, c; ``Cu_min, Cu_max``.
+    """
+    ds = _as_dataset(csl)
+    for v in ("e_ref", "lambda", "e_ref_stderr", "lambda_stderr"):
+        if v not in ds.variables:
+            raise FitError(f"fit_grading_law: input lacks '{v}' (expected the result of fit_csl)")
+    mats = [str(m) for m in ds["material"].values]
+    laws = ["e_ref", "lambda"]
+    P = {n: np.full(len(mats), np.nan) for ps in _LAW_PARAMS.values() for n in ps}
+    PE = {n: np.full(len(mats), np.nan) for n in P}
+    S = {k: np.full((len(mats), 2), np.nan) for k in ("chisqr", "redchi", "aic", "bic")}
+    NI = {k: np.zeros((len(mats), 2), np.int64) for k in ("n_points", "nfree")}
+    corr = np.full((len(mats), 2, 3, 3), np.nan)
+    xi_m = np.full(len(mats), np.nan)
+    cu_min = np.full(len(mats), np.nan)
+    cu_max = np.full(len(mats), np.nan)
+    res_all, attrs = {}, {}
+    for i, m in enumerate(mats):
+        sub = ds.sel(material=m)
+        cu = np.asarray(sub["Cu"].values, float)
+        for k, law in enumerate(laws):
+            y = np.asarray(sub[law].values, float)
+            s = np.asarray(sub[law + "_stderr"].values, float)
+            ok = np.isfinite(y)
+            label = f"fit_grading_law, material '{m}', {law}(Cu)"
+            _require(ok.sum() >= 1, f"{label}: no fitted grading")
+            if ok.sum() == 1:
+                raise FitError(f"{label}: one grading only (Cu = {cu[ok][0]:g}); Eq. 4 a + b exp(-c Cu) needs "
+                               "at least 3 distinct Cu")
+            res = fit_grading_law_arrays(cu[ok], y[ok], s[ok] if weighted else None,
+                                         absolute_sigma=absolute_sigma, label=label)
+            res_all[(m, law)] = res
+            val, err, c = _param_values(res, ["a", "b", "c"])
+            for n, v, e in zip(_LAW_PARAMS[law], val, err):
+                P[n][i], PE[n][i] = v, e
+            corr[i, k] = c
+            st = _stats(res)
+            for key in S:
+                S[key][i, k] = st[key]
+            NI["n_points"][i, k], NI["nfree"][i, k] = st["n_points"], st["nfree"]
+            attrs[_attr_key(m, law)] = res.fit_report()
+            cu_min[i], cu_max[i] = np.nanmin(cu[ok]), np.nanmax(cu[ok])
+        xi_m[i] = float(np.nanmean(np.asarray(sub["xi"].values, float)))
+    d = ("material",)
+    data = {}
+    for n in P:
+        data[n] = (d, P[n], _pattrs(n))
+        data[n + "_stderr"] = (d, PE[n], _pattrs(n, True))
+    data["xi"] = (d, xi_m, {"units": "1", "long_name": "CSL exponent xi of the stage-one fits (mean over gradings)"})
+    data["Cu_min"] = (d, cu_min, {"units": "1", "long_name": "smallest Cu fitted"})
+    data["Cu_max"] = (d, cu_max, {"units": "1", "long_name": "largest Cu fitted"})
+    for s, long in _STAT_ATTRS.items():
+        arr = NI[s] if s in NI else S[s]
+        data[s] = (d + ("law",), arr, {"units": "1", "long_name": long})
+    data["correlation"] = (d + ("law", "param", "param_b"), corr,
+                           {"units": "1", "long_name": "correlation of a, b, c of each grading law"})
+    for v in ("p_min", "p_max"):
+        if v in ds.variables:
+            fn = np.nanmin if v == "p_min" else np.nanmax
+            data[v] = (d, np.array([fn(np.asarray(ds[v].sel(material=m).values, float)) for m in mats]),
+                       dict(ds[v].attrs))
+    ds_out = xr.Dataset(data, coords={"material": ("material", mats, {"long_name": "material name"}),
+                                      "law": ("law", laws, {"long_name": "CSL parameter described by Eq. 4"}),
+                                      **_corr_coords(["a", "b", "c"])})
+    ds_out.attrs = {
+        "title": "grading laws of the CSL parameters (Eq. 4), two-stage route",
+        "model": "e_ref = a_e + b_e exp(-c_e Cu) (4a); lambda = a_lambda + b_lambda exp(-c_lambda Cu) (4b)",
+        "weights": ("1/stderr of the stage-one fits" if weighted else "none"),
+        "errors": ("absolute (stage-one errors propagated)" if (weighted and absolute_sigma)
+                   else "scaled by the residual scatter"),
+        "p_at": float(ds.attrs.get("p_at", P_AT)), "p_at_units": "kPa",
+        "xi_mode": str(ds.attrs.get("xi_mode", "fixed")),
+        **attrs,
+    }
+    if (NI["nfree"] == 0).any():
+        ds_out.attrs["warning"] = ("zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
+                                   "passes through the points; errors are the propagated stage-one errors")
+    return FitResult(ds_out, res_all)
+
+
+# =============================================================================================
+# joint fit: Eqs. 3 + 4 on all critical states of a material
+# =============================================================================================
+def csl_joint_model(p, cu, a_e, b_e, c_e, a_lambda, b_lambda, c_lambda, xi=XI_PAPER, p_at=P_AT):
+    r"""Critical void ratio of Eq. 3 with e_ref and lambda from Eq. 4:
+
+    .. math:: e_c = [a_e + b_e e^{-c_e C_u}] - [a_\lambda + b_\lambda e^{-c_\lambda C_u}] (p'/p_{at})^\xi
+    """
+    return critical_void_ratio(p, grading_law(cu, a_e, b_e, c_e), grading_law(cu, a_lambda, b_lambda, c_lambda),
+                               xi, p_at)
+
+
+def _joint_init(p, cu, e, xi, p_at):
+    """Grid over (c_e, c_lambda) with the four linear parameters by least squares (batched)."""
+    x = (p / p_at) ** xi
+    grid = np.geomspace(1e-2, 10.0, 28)
+    E = np.exp(-grid[:, None] * cu[None, :])                      # (ng, n)
+    ng, n = E.shape
+    A = np.empty((ng, ng, n, 4))
+    A[..., 0] = 1.0
+    A[..., 1] = E[:, None, :]
+    A[..., 2] = -x
+    A[..., 3] = -x * E[None, :, :]
+    A = A.reshape(ng * ng, n, 4)
+    ata = np.einsum("knp,knq->kpq", A, A)
+    aty = np.einsum("knp,n->kp", A, e)
+    ridge = 1e-12 * np.trace(ata, axis1=1, axis2=2)[:, None, None] * np.eye(4)
+    sol = np.linalg.solve(ata + ridge, aty[..., None])[..., 0]
+    r = e[None, :] - np.einsum("knp,kp->kn", A, sol)
+    k = int(np.argmin(np.einsum("kn,kn->k", r, r)))
+    i, j = divmod(k, ng)
+    s = sol[k]
+    return dict(a_e=s[0], b_e=s[1], c_e=grid[i], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j])
+
+
+def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="joint CSL"):
+    """lmfit fit of :func:`csl_joint_model` (six parameters, seven with ``xi=None``) to (p', Cu, e)."""
+    import lmfit
+
+    p, cu, e = (np.asarray(a, float) for a in (p, cu, e))
+    fit_xi = xi is None
+    npar = 7 if fit_xi else 6
+    ncu = np.unique(np.round(cu, 9)).size
+    _require(p.size >= 2, f"{label}: a single critical state; the joint fit needs more than {npar}")
+    _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
+    _require(ncu >= 3, f"{label}: {ncu} distinct Cu; Eq. 4 needs at least 3 distinct Cu")
+    _require(np.unique(np.round(np.log(p), 6)).size >= 2,
+             f"{label}: all critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted")
+    need = npar + (0 if sigma_e is not None else 1)
+    _require(p.size >= need, f"{label}: {p.size} critical states for {npar} parameters; at least {need} needed")
+    if fit_xi:
+        xis = np.linspace(0.1, 1.6, 16)
+        xi0 = min(xis, key=lambda g: float(np.sum((e - csl_joint_model(p, cu, xi=g, p_at=p_at,
+                                                                         **_joint_init(p, cu, e, g, p_at))) ** 2)))
+    else:
+        xi0 = float(xi)
+    init = _joint_init(p, cu, e, xi0, p_at)
+
+    def f(p, cu, a_e, b_e, c_e, a_lambda, b_lambda, c_lambda, xi):
+        return csl_joint_model(p, cu, a_e, b_e, c_e, a_lambda, b_lambda, c_lambda, xi, p_at)
+
+    model = lmfit.Model(f, independent_vars=["p", "cu"])
+    params = model.make_params(**init, xi=xi0)
+    params["xi"].vary = fit_xi
+    if fit_xi:
+        params["xi"].min = 1e-3
+    kw = {}
+    if sigma_e is not None:
+        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
+    res = model.fit(e, params, p=p, cu=cu, **kw)
+    _check_covar(res, label)
+    return res
+
+
+def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT) -> FitResult:
+    """Eqs. 3 and 4 fitted at once to all critical states of each material (six parameters
+    ``a_e, b_e, c_e, a_lambda, b_lambda, c_lambda``; ``xi`` fixed, or fitted with ``xi=None``).
+
+    Needs at least 3 distinct Cu, a range of pressures and more points than parameters (or
+    ``sigma_e``).  Returns a :class:`FitResult` whose dataset is on ``material`` (parameters and
+    ``_stderr``, ``xi``, statistics, ``correlation`` on (material, param, param_b), the data range
+    ``p_min, p_max, Cu_min, Cu_max``).
+    """
+    cs = _select_cs(cs, include_all, ("p_cs", "e_cs", "Cu"), "fit_csl_joint")
+    mats = _materials(cs)
+    names = list(GRADING_PARAMS) + ["xi"]
+    rows, res_all, attrs = [], {}, {}
+    for m in mats:
+        sel = cs["material"].values.astype(str) == m
+        p = np.asarray(cs["p_cs"].values, float)[sel]
+        e = np.asarray(cs["e_cs"].values, float)[sel]
+        cu = np.asarray(cs["Cu"].values, float)[sel]
+        res = fit_csl_joint_arrays(p, cu, e, xi, sigma_e=sigma_e, p_at=p_at,
+                                   label=f"fit_csl_joint, material '{m}'")
+        res_all[(m,)] = res
+        val, err, c = _param_values(res, names)
+        rows.append(dict(val=val, err=err, corr=c, rng=(p.min(), p.max(), cu.min(), cu.max()), **_stats(res)))
+        attrs[_attr_key(m)] = res.fit_report()
+    d = ("material",)
+    data = {}
+    for k, n in enumerate(names):
+        data[n] = (d, np.array([r["val"][k] for r in rows]), _pattrs(n))
+        data[n + "_stderr"] = (d, np.array([r["err"][k] for r in rows]), _pattrs(n, True))
+    for k, (v, units, long) in enumerate((("p_min", "kPa", "smallest p' fitted"), ("p_max", "kPa", "largest p' fitted"),
+                                          ("Cu_min", "1", "smallest Cu fitted"), ("Cu_max", "1", "largest Cu fitted"))):
+        data[v] = (d, np.array([r["rng"][k] for r in rows]), {"units": units, "long_name": long})
+    for s, long in _STAT_ATTRS.items():
+        dtype = np.int64 if s in ("n_points", "nfree") else float
+        data[s] = (d, np.array([r[s] for r in rows], dtype=dtype), {"units": "1", "long_name": long})
+    data["correlation"] = (d + ("param", "param_b"), np.array([r["corr"] for r in rows]),
+                           {"units": "1", "long_name": "correlation of the fitted parameters"})
+    ds = xr.Dataset(data, coords={"material": ("material", mats, {"long_name": "material name"}),
+                                  **_corr_coords(names)})
+    ds.attrs = {
+        "title": "critical state lines with their grading law, joint fit (Eqs. 3 and 4)",
+        "model": "e_c = [a_e + b_e exp(-c_e Cu)] - [a_lambda + b_lambda exp(-c_lambda Cu)] (p'/p_at)^xi",
+        "p_at": float(p_at), "p_at_units": "kPa",
+        "xi_mode": "fitted" if xi is None else "fixed",
+        "errors": ("absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter"),
+        "include_all": int(include_all),
+        **attrs,
+    }
+    return FitResult(ds, res_all)
+
+
+def compare_csl_routes(two_stage, joint, *, n_grid: int = 60) -> xr.Dataset:
+    """Side-by-side parameters of the two-stage route (:func:`fit_grading_law`) and the joint fit
+    (:func:`fit_csl_joint`), per material, and the difference in e_c over the data range.
+
+    Returns a Dataset on ``(material, param)``: ``two_stage``, ``two_stage_stderr``, ``joint``,
+    ``joint_stderr``, ``difference`` (joint - two-stage), ``difference_sigma`` (difference over the
+    combined standard error); on ``material``: ``e_c_max_abs_difference`` and ``e_c_rms_difference``
+    over p' in [p_min, p_max] (log-spaced) and Cu in [Cu_min, Cu_max] of the joint fit's data.
+    """
+    a, b = _as_dataset(two_stage), _as_dataset(joint)
+    mats = [str(m) for m in b["material"].values if str(m) in set(map(str, a["material"].values))]
+    _require(bool(mats), "compare_csl_routes: no material in both fits")
+    names = list(GRADING_PARAMS)
+    shape = (len(mats), len(names))
+    A, AE, B, BE = (np.full(shape, np.nan) for _ in range(4))
+    dmax = np.full(len(mats), np.nan)
+    drms = np.full(len(mats), np.nan)
+    p_at_a = float(a.attrs.get("p_at", P_AT))
+    p_at_b = float(b.attrs.get("p_at", P_AT))
+    for i, m in enumerate(mats):
+        sa, sb = a.sel(material=m), b.sel(material=m)
+        for k, n in enumerate(names):
+            A[i, k], AE[i, k] = float(sa[n]), float(sa[n + "_stderr"])
+            B[i, k], BE[i, k] = float(sb[n]), float(sb[n + "_stderr"])
+        pp = np.geomspace(float(sb["p_min"]), float(sb["p_max"]), n_grid)
+        cc = np.linspace(float(sb["Cu_min"]), float(sb["Cu_max"]), n_grid)
+        P, C = np.meshgrid(pp, cc)
+        xi_a = float(sa["xi"]) if "xi" in sa else XI_PAPER
+        ea = csl_joint_model(P, C, *A[i], xi=xi_a, p_at=p_at_a)
+        eb = csl_joint_model(P, C, *B[i], xi=float(sb["xi"]), p_at=p_at_b)
+        dmax[i] = float(np.max(np.abs(eb - ea)))
+        drms[i] = float(np.sqrt(np.mean((eb - ea) ** 2)))
+    d2 = ("material", "param")
+    out = xr.Dataset(
+        {
+            "two_stage": (d2, A, {"units": "1", "long_name": "parameter of the two-stage route (Eq. 3 per Cu, then Eq. 4)"}),
+            "two_stage_stderr": (d2, AE, {"units": "1", "long_name": "standard error, two-stage route"}),
+            "joint": (d2, B, {"units": "1", "long_name": "parameter of the joint fit of Eqs. 3 and 4"}),
+            "joint_stderr": (d2, BE, {"units": "1", "long_name": "standard error, joint fit"}),
+            "difference": (d2, B - A, {"units": "1", "long_name": "joint minus two-stage"}),
+            "difference_sigma": (d2, (B - A) / np.sqrt(AE ** 2 + BE ** 2),
+                                 {"units": "1", "long_name": "difference over the combined standard error"}),
+            "e_c_max_abs_difference": (("material",), dmax, {"units": "1", "long_name":
+                                       "largest |e_c(joint) - e_c(two-stage)| over the data range of p' and Cu"}),
+            "e_c_rms_difference": (("material",), drms, {"units": "1", "long_name":
+                                   "root-mean-square e_c(joint) - e_c(two-stage) over the data range"}),
+        },
+        coords={"material": ("material", mats, {"long_name": "material name"}),
+                "param": ("param", names, {"long_name": "parameter of Eq. 4"})},
+    )
+    out.attrs = {"title": "two-stage versus joint CSL fit"}
+    return out
+
+
+# =============================================================================================
+# tables and command line
+# =============================================================================================
+def critical_state_table(cs: xr.Dataset) -> str:
+    """Plain-text table of a critical-state dataset (one line per test)."""
+    cs = _as_dataset(cs)
+    head = f"{'test_id':<34} {'material':<12} {'Cu':>6} {'conf':>7} {'q_cs':>9} {'p_cs':>9} {'e_cs':>7} {'eta_cs':>6}  CS  reason"
+    lines = [head, "-" * len(head)]
+    for i in range(cs.sizes[schema.TEST_DIM]):
+        r = cs.isel({schema.TEST_DIM: i})
+        lines.append(f"{str(r['test_id'].values)[:34]:<34} {str(r['material'].values)[:12]:<12} {float(r['Cu']):6.3g} "
+                     f"{float(r['confinement']):7.4g} {float(r['q_cs']):9.4g} {float(r['p_cs']):9.4g} "
+                     f"{float(r['e_cs']):7.4f} {float(r['eta_cs']):6.3f}  {'yes' if bool(r['at_critical_state']) else 'no ':<3} "
+                     f"{str(r['reason'].values)}")
+    return "\n".join(lines)
+
+
+def parameter_table(m=None, csl=None, law=None, joint=None) -> str:
+    """Plain-text table of the fitted parameters (any of the four fits may be omitted)."""
+    out = []
+    if m is not None:
+        m = _as_dataset(m)
+        out.append("critical stress ratio (q = M p')")
+        for mat in m["material"].values:
+            s = m.sel(material=mat)
+            out.append(f"  {str(mat):<14} M = {float(s.M):.4f} +- {float(s.M_stderr):.4f}   phi_cs = {float(s.phi_cs):.2f} "
+                       f"+- {float(s.phi_cs_stderr):.2f} deg   (n = {int(s.n_points)})")
+    if csl is not None:
+        c = _as_dataset(csl)
+        out.append(f"CSL per grading, Eq. 3 (xi {c.attrs.get('xi_mode', '')})")
+        for mat in c["material"].values:
+            for cu in c["Cu"].values:
+                s = c.sel(material=mat, Cu=cu)
+                if not np.isfinite(float(s.e_ref)):
+                    continue
+                xi_txt = f"{float(s.xi):.3f}" + (f" +- {float(s.xi_stderr):.3f}" if np.isfinite(float(s.xi_stderr)) else "")
+                out.append(f"  {str(mat):<14} Cu = {float(cu):6.3g}  e_ref = {float(s.e_ref):.4f} +- {float(s.e_ref_stderr):.4f}"
+                           f"  lambda = {float(s['lambda']):.5f} +- {float(s.lambda_stderr):.5f}  xi = {xi_txt}"
+                           f"  (n = {int(s.n_points)})")
+    for title, obj in (("grading law, two-stage (Eq. 4)", law), ("grading law, joint fit (Eqs. 3+4)", joint)):
+        if obj is None:
+            continue
+        g = _as_dataset(obj)
+        out.append(title)
+        for mat in g["material"].values:
+            s = g.sel(material=mat)
+            parts = [f"{n} = {float(s[n]):.4g} +- {float(s[n + '_stderr']):.2g}" for n in GRADING_PARAMS]
+            out.append(f"  {str(mat):<14} " + ", ".join(parts))
+    return "\n".join(out)
+
+
+def _open_group(path: Path, group: str) -> xr.Dataset:
+    from .exceptions import ArchiveError
+    from .io.archive import open_archive
+
+    tree = open_archive(path)
+    g = "/" + group.strip("/")
+    try:
+        node = tree[g]
+    except KeyError:
+        raise ArchiveError(f"{path}: no group '{g}'" + (" (run 'triaxds critical-state' first)"
+                                                        if g == "/critical_state" else "")) from None
+    return node.to_dataset(inherit=False)
+
+
+def _cmd_critical_state(args) -> int:
+    from .io.archive import to_archive
+
+    ds = _open_group(args.archive, args.group)
+    cs = extract_critical_state(ds, window=args.window)
+    cs.attrs["source_group"] = "/" + args.group.strip("/")
+    to_archive(cs, args.archive, group="critical_state")
+    print(critical_state_table(cs))
+    n_ok = int(cs["at_critical_state"].sum())
+    print(f"\n{n_ok} of {cs.sizes[schema.TEST_DIM]} test(s) at critical state; written to {args.archive}:/critical_state")
+    return 0
+
+
+def _parse_xi(text: str):
+    if text.strip().lower() == "fit":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise FitError(f"--xi must be a number or 'fit', got {text!r}") from None
+    if not v > 0:
+        raise FitError(f"--xi must be positive, got {v}")
+    return v
+
+
+def _cmd_fit_csl(args) -> int:
+    from .io.archive import to_archive
+
+    cs = _open_group(args.archive, "critical_state")
+    xi = _parse_xi(args.xi)
+    m = fit_M(cs, include_all=args.include_all)
+    csl = fit_csl(cs, xi=xi, include_all=args.include_all, errors="skip")
+    law = fit_grading_law(csl)
+    joint = fit_csl_joint(cs, xi=xi, include_all=args.include_all)
+    cmp = compare_csl_routes(law, joint)
+    to_archive({"fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
+                "fits/csl_joint": joint.dataset, "fits/csl_comparison": cmp}, args.archive)
+    print(parameter_table(m, csl, law, joint))
+    for mat in cmp["material"].values:
+        print(f"  {str(mat):<14} max |e_c joint - e_c two-stage| over the data = "
+              f"{float(cmp['e_c_max_abs_difference'].sel(material=mat)):.4f}")
+    print(f"\nwritten to {args.archive}: /fits/M, /fits/csl, /fits/grading_law, /fits/csl_joint, /fits/csl_comparison")
+    return 0
+
+
+def register_cli(subparsers) -> None:
+    """Add ``triaxds critical-state ARCHIVE`` and ``triaxds fit-csl ARCHIVE``."""
+    p = subparsers.add_parser("critical-state", help="extract the critical state of every test into /critical_state",
+                              description="Average the final window of axial strain of every test, test its "
+                                          "stationarity, write the group /critical_state and print a table.")
+    p.add_argument("archive", type=Path)
+    p.add_argument("--window", type=float, default=DEFAULT_WINDOW,
+                   help="final window of axial strain (default 0.05, the paper's 5 %%)")
+    p.add_argument("--group", default="tests", help="tests group to analyse (default tests)")
+    p.set_defaults(func=_cmd_critical_state)
+    p = subparsers.add_parser("fit-csl", help="fit M, Eq. 3 per grading, Eq. 4 and the joint fit to /critical_state",
+                              description="Fit q = M p', Eq. 3 per material and grading, Eq. 4 (two-stage) and the "
+                                          "joint Eq. 3+4 fit; write /fits/M, /fits/csl, /fits/grading_law, "
+                                          "/fits/csl_joint and print the parameters.")
+    p.add_argument("archive", type=Path)
+    p.add_argument("--xi", default=str(XI_PAPER), help="CSL exponent: a number (default 0.9) or 'fit'")
+    p.add_argument("--include-all", action="store_true", help="use tests not flagged at critical state too")
+    p.set_defaults(func=_cmd_fit_csl)
+
+
+__all__ = [
+    "DEFAULT_RATE_THRESHOLDS", "DEFAULT_WINDOW", "FitResult", "stress_ratio", "void_ratio", "void_ratio_from_strain",
+    "state_parameter", "theil_sen_slope", "window_critical_state", "extract_critical_state", "fit_M", "fit_M_arrays",
+    "fit_csl", "fit_csl_arrays", "fit_grading_law", "fit_grading_law_arrays", "fit_csl_joint",
+    "fit_csl_joint_arrays", "csl_joint_model", "compare_csl_routes", "critical_state_table", "parameter_table",
+    "register_cli",
+]

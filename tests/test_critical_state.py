@@ -1,0 +1,263 @@
+"""Extraction of critical states: window averages (the paper's final 5 % of axial strain), the
+stationarity test, noise, derived void ratios, undrained paths, degenerate records and the real
+Bío-Bío drained tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.stats
+
+import triaxds
+from triaxds import critical_state as csm
+from triaxds.equations import critical_void_ratio
+from triaxds.exceptions import FitError, SchemaError
+
+EPS = np.round(np.arange(0.0, 0.4 + 1e-12, 0.0005), 10)    # 0.05 % strain steps to 40 % (DEM-like output)
+S3 = 500.0
+M = 0.737
+P_CS = S3 / (1 - M / 3)
+Q_CS = M * P_CS
+E_CS = 0.72
+
+
+def drained_curve(kind="cs", rng=None, q_noise=0.0, e_noise=0.0):
+    """Drained compression reaching q = M p' with a peak; e approaches E_CS ('cs'), or keeps dilating
+    (de/deps_a = +0.1) or contracting (-0.06) to the end."""
+    x = EPS
+    q = Q_CS * (1 - np.exp(-x / 0.01)) + 0.3 * Q_CS * (x / 0.03) * np.exp(1 - x / 0.03)
+    if kind == "cs":
+        e = E_CS - 0.03 * np.exp(-x / 0.04)
+    elif kind == "dilating":
+        e = E_CS - 0.04 + 0.1 * x
+    else:
+        e = E_CS + 0.03 - 0.06 * x
+    if rng is not None:
+        q = q + rng.normal(0, q_noise * Q_CS, x.size) * (x > 0)
+        e = e + rng.normal(0, e_noise, x.size)
+    return dict(eps_a=x.copy(), q=q, p=S3 + q / 3, e=e)
+
+
+def make_ds(curves, **common):
+    tests = []
+    for i, c in enumerate(curves):
+        t = dict(material="dem", source="DEM", Cu=1.0 + i, confinement=S3, drainage="drained", e0=np.nan)
+        t.update(common)
+        t.update(c)
+        tests.append(t)
+    return triaxds.build_tests(tests)
+
+
+def test_stress_ratio_and_accessor():
+    ds = make_ds([drained_curve()])
+    eta = ds.triax.eta
+    assert eta.attrs["units"] == "1" and "stress ratio" in eta.attrs["long_name"]
+    np.testing.assert_allclose(eta.values, ds.q.values / ds.p.values)
+    cs = ds.triax.critical_state(window=0.05)
+    xr_cs = csm.extract_critical_state(ds, window=0.05)
+    assert cs.identical(xr_cs)
+
+
+def test_window_is_the_final_five_percent_of_axial_strain():
+    # a linear ramp of q: the window mean is the value at the middle of [eps_end - 0.05, eps_end]
+    c = drained_curve()
+    c["q"] = 100.0 + 1000.0 * c["eps_a"]
+    c["p"] = S3 + c["q"] / 3
+    short = drained_curve()
+    for k in short:
+        short[k] = short[k][: 501]                             # ends at 25 % strain: NaN-padded in ds
+    ds = make_ds([c, short])
+    cs = csm.extract_critical_state(ds, window=0.05)
+    assert float(cs.q_cs[0]) == pytest.approx(100.0 + 1000.0 * 0.375, rel=1e-9)
+    assert int(cs.n_window[0]) == 101 and float(cs.eps_a_end[0]) == pytest.approx(0.4)
+    # rate_q = (dq/deps_a)/p_cs = 1000 / p_cs: above the limit, flagged as still rising
+    assert float(cs.rate_q[0]) == pytest.approx(1000.0 / float(cs.p_cs[0]), rel=1e-6)
+    assert not bool(cs.at_critical_state[0]) and "q still rising" in str(cs.reason.values[0])
+    w = short["eps_a"] >= 0.25 - 0.05 - 1e-12
+    assert float(cs.e_cs[1]) == pytest.approx(short["e"][w].mean(), rel=1e-12)
+    assert float(cs.e_cs_std[1]) == pytest.approx(short["e"][w].std(ddof=1), rel=1e-9)
+    # every test coordinate is carried over
+    for c_ in triaxds.schema.TEST_COORDS:
+        assert c_ in cs.coords
+    for v in cs.data_vars:
+        if cs[v].dtype.kind in "fiub":
+            assert "units" in cs[v].attrs and "long_name" in cs[v].attrs, v
+
+
+def test_noisy_dem_curves_give_stable_values_and_flags():
+    """DEM stresses are not smooth (paper): q noise sd 3 % of q_cs, e noise sd 5e-4, 0.05 % sampling."""
+    vals, flags = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        ds = make_ds([drained_curve("cs", rng, 0.03, 5e-4), drained_curve("dilating", rng, 0.03, 5e-4),
+                      drained_curve("contracting", rng, 0.03, 5e-4)])
+        cs = csm.extract_critical_state(ds)
+        vals.append([float(cs.q_cs[0]), float(cs.p_cs[0]), float(cs.e_cs[0]), float(cs.eta_cs[0])])
+        flags.append([bool(x) for x in cs.at_critical_state.values])
+        r = [str(x) for x in cs.reason.values]
+        assert r[0] == ""
+        assert r[1].startswith("still dilating") and "q still" not in r[1]
+        assert r[2].startswith("still contracting")
+    vals = np.array(vals)
+    assert np.all(np.array(flags) == [True, False, False])
+    # window means: the noise averages out (sd of the mean ~ 0.03 Q_CS / sqrt(101) ~ 0.3 %)
+    assert np.all(np.abs(vals[:, 0] / Q_CS - 1) < 0.01)
+    assert np.all(np.abs(vals[:, 1] / P_CS - 1) < 0.004)
+    assert np.all(np.abs(vals[:, 2] - E_CS) < 1e-3)            # e(0.375) - E_CS = -3e-4 with e noise
+    assert np.all(np.abs(vals[:, 3] - M) < 0.01)
+    assert np.std(vals[:, 0]) / Q_CS < 0.005
+
+
+def test_smooth_curve_still_softening_is_flagged():
+    c = drained_curve()
+    c2 = drained_curve()
+    # softening that has not ended: q falls by 0.8 Q_CS per unit strain to the end (4 % over the window)
+    c2["q"] = Q_CS * (1 + 0.8 * (0.4 - c2["eps_a"])) * (1 - np.exp(-c2["eps_a"] / 0.01))
+    c2["p"] = S3 + c2["q"] / 3
+    cs = csm.extract_critical_state(make_ds([c, c2]))
+    assert list(cs.at_critical_state.values) == [True, False]
+    assert "q still falling" in str(cs.reason.values[1])
+    # relaxing the threshold (documented knob) lets it pass
+    loose = csm.extract_critical_state(make_ds([c, c2]), rate_thresholds={"q": 5.0, "p": 5.0, "eta": 5.0})
+    assert bool(loose.at_critical_state[1])
+
+
+def test_void_ratio_from_e0_and_eps_v_and_missing():
+    c = drained_curve()
+    e0 = float(c["e"][0])
+    eps_v = (e0 - c["e"]) / (1 + e0)          # e = e0 - (1 + e0) eps_v
+    with_e = make_ds([c])
+    derived = make_ds([dict(eps_a=c["eps_a"], q=c["q"], p=c["p"], eps_v=eps_v)], e0=e0)
+    none = make_ds([dict(eps_a=c["eps_a"], q=c["q"], p=c["p"])])
+    a = csm.extract_critical_state(with_e)
+    b = csm.extract_critical_state(derived)
+    n = csm.extract_critical_state(none)
+    assert float(b.e_cs[0]) == pytest.approx(float(a.e_cs[0]), abs=1e-12)
+    assert str(a.e_source.values[0]) == "e" and str(b.e_source.values[0]) == "e0+eps_v"
+    assert bool(b.at_critical_state[0])
+    assert np.isnan(float(n.e_cs[0])) and str(n.e_source.values[0]) == ""
+    assert not bool(n.at_critical_state[0])
+    assert "volume change unknown" in str(n.reason.values[0])
+    assert np.isfinite(float(n.q_cs[0]))                      # the stresses are still reported
+
+
+def test_undrained_tests_judged_on_the_stress_path():
+    x = EPS
+    e0 = 0.80
+    # undrained: p' falls then stabilises at 300 kPa with q = M p' (critical state) ...
+    p_ok = 300.0 + 200.0 * np.exp(-x / 0.03)
+    q_ok = M * 300.0 * (1 - np.exp(-x / 0.02))
+    # ... or keeps falling (pore pressure still rising) at the end
+    p_bad = 500.0 - 600.0 * x
+    q_bad = M * p_bad * (1 - np.exp(-x / 0.02))
+    tests = [dict(material="hostun", source="experiment", Cu=c, confinement=500.0, drainage="undrained", e0=e0,
+                  eps_a=x, q=q, p=p) for c, q, p in ((1.1, q_ok, p_ok), (2.5, q_bad, p_bad))]
+    cs = csm.extract_critical_state(triaxds.build_tests(tests))
+    assert list(cs.at_critical_state.values) == [True, False]
+    assert str(cs.e_source.values[0]) == "e0 (undrained)" and float(cs.e_cs[0]) == pytest.approx(e0)
+    assert "p' still falling" in str(cs.reason.values[1]) and "q still falling" in str(cs.reason.values[1])
+    assert float(cs.rate_e[0]) == 0.0
+
+
+def test_degenerate_records_are_flagged_or_raise():
+    good = drained_curve()
+    short = {k: v[: 61] for k, v in drained_curve().items()}        # 0 .. 3 % strain < the 5 % window
+    nan_win = drained_curve()
+    nan_win["q"][-150:] = np.nan                                     # the final 7.5 % of q missing
+    nan_win["p"][-150:] = np.nan
+    sparse = {k: v[::200] for k, v in drained_curve().items()}      # 10 % steps: 1 sample in the window
+    ds = make_ds([good, short, nan_win, sparse])
+    cs = csm.extract_critical_state(ds)
+    assert list(cs.at_critical_state.values) == [True, False, False, False]
+    r = [str(x) for x in cs.reason.values]
+    assert "record shorter than the window" in r[1] and "0.03" in r[1]
+    assert "no finite q and p' in the window" in r[2]
+    assert "only 1 sample(s)" in r[3] and "at least 5" in r[3]
+    for i in (1, 2, 3):
+        assert np.isnan(float(cs.q_cs[i])) and np.isnan(float(cs.e_cs[i]))
+    with pytest.raises(FitError, match="record shorter than the window"):
+        csm.extract_critical_state(ds.isel(test=[0, 1]), errors="raise")
+    with pytest.raises(FitError, match="no finite q and p'"):
+        csm.extract_critical_state(ds.isel(test=[2]), errors="raise")
+    with pytest.raises(FitError, match="window must be a positive"):
+        csm.extract_critical_state(ds, window=0.0)
+    with pytest.raises(FitError, match="unknown rate threshold"):
+        csm.extract_critical_state(ds, rate_thresholds={"dq": 1.0})
+    with pytest.raises(SchemaError, match="lacks variable"):
+        csm.extract_critical_state(ds.drop_vars("q"))
+
+
+def test_theil_sen_matches_scipy_and_resists_outliers():
+    rng = np.random.default_rng(0)
+    x = np.linspace(0.35, 0.4, 101)
+    y = 2.0 + 0.3 * x + rng.normal(0, 0.01, x.size)
+    s, se = csm.theil_sen_slope(x, y)
+    assert s == pytest.approx(scipy.stats.theilslopes(y, x).slope, rel=1e-12)
+    assert 0 < se < 0.2
+    y[::10] += 5.0                       # 10 % wild outliers
+    s2, _ = csm.theil_sen_slope(x, y)
+    assert abs(s2 - 0.3) < 0.3
+    # long windows are bin-averaged to 200 points; the slope of a line is unchanged
+    xl = np.linspace(0, 1, 5001)
+    assert csm.theil_sen_slope(xl, 3 * xl + 1)[0] == pytest.approx(3.0)
+    assert np.isnan(csm.theil_sen_slope([1.0], [2.0])[0])
+
+
+def test_state_parameter():
+    c = drained_curve()
+    ds = make_ds([c])
+    psi = csm.state_parameter(ds, e_ref=0.9, lam=0.02, xi=0.9)
+    ec = critical_void_ratio(c["p"], 0.9, 0.02, 0.9)
+    np.testing.assert_allclose(psi.values[0], c["e"] - ec)
+    assert psi.attrs["units"] == "1"
+
+
+# ---------------------------------------------------------------------------------------------
+# real data: Bío-Bío sand, drained triaxial compression (shared/data/biobio, kokerozas/
+# AdvanceHypoplasticModel2026 @ 6d9427f, measured data attributed to a thesis by Cuitiño)
+# ---------------------------------------------------------------------------------------------
+def biobio_drained(shared_data):
+    from triaxds.io import combine, read_table
+
+    meta = pd.read_csv(shared_data / "biobio" / "TMD_tmd_biobio_cuitino.txt", sep=";", header=None,
+                       names=["eps_max", "p0", "e0"])
+    tests = []
+    for i, row in enumerate(meta.itertuples(), start=1):
+        path = shared_data / "biobio" / f"TMD_DR{i}.dat"
+        # the file's "p" is s' = (sigma1 + sigma3)/2 at constant sigma3 = p0 (p = p0 + q/2), not the
+        # schema's p' = (sigma1 + 2 sigma3)/3: it is not read, read_table derives p' = p0 + q/3
+        d = pd.read_csv(path, sep="\t")
+        np.testing.assert_allclose(d["p"], row.p0 + d["q"] / 2, atol=1e-6)
+        ds = read_table(path, columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
+                        units={"eps_a": "%", "q": "kPa", "eps_v": "%"}, delimiter="\t", material="biobio",
+                        Cu=1.0, confinement=float(row.p0), drainage="drained", e0=float(row.e0), test_id=f"DR{i}")
+        np.testing.assert_allclose(ds["p"].values[0, : len(d)], row.p0 + d["q"].values / 3)
+        tests.append(ds)
+    return combine(tests)
+
+
+def test_biobio_drained_tests(shared_data):
+    ds = biobio_drained(shared_data)
+    cs = csm.extract_critical_state(ds)
+    reason = [str(r) for r in cs.reason.values]
+    print(csm.critical_state_table(cs))
+    # all four specimens (e0 = 0.890, 0.738, 0.688, 0.644) still dilate over the final 5 % (eps_v keeps
+    # falling to the end of every file): none is at critical state under de/deps_a < 0.02
+    assert not cs.at_critical_state.values.any()
+    assert all(r.startswith("still dilating") for r in reason)
+    rate_e = cs.rate_e.values
+    assert np.all(rate_e > 0.02) and np.all(rate_e < 0.1)
+    assert np.argmin(rate_e) == 0                           # the loosest specimen is closest to stationary
+    # the two densest specimens are also still hardening in q at the end (q rises over 25-30 %)
+    assert "q still rising" in reason[2] and "q still rising" in reason[3]
+    assert "q still" not in reason[0] and "q still" not in reason[1]
+    # consistent with the flags: at nearly the same p' (197-217 kPa) the "critical" void ratios differ by
+    # ~0.1, which a unique CSL would not allow
+    assert np.ptp(cs.p_cs.values) < 25 and np.ptp(cs.e_cs.values) > 0.08
+    # stress ratio at the end of the tests: phi ~ 36-40 degrees, a sand
+    phi = triaxds.equations.friction_from_stress_ratio(cs.eta_cs.values)
+    assert np.all((phi > 35) & (phi < 41))
+    # with a looser, stated limit on de/deps_a the loose specimen passes, the dilating dense ones do not
+    loose = csm.extract_critical_state(ds, rate_thresholds={"e": 0.05})
+    assert list(loose.at_critical_state.values) == [True, False, False, False]

@@ -1,0 +1,394 @@
+"""Fits of M, Eq. 3 (CSL) and Eq. 4 (grading law): recovery of the paper's Table 3, coverage of the
+standard errors, an independent published CSL, degenerate inputs, archive and CLI.
+
+Synthetic programmes (stated here, used throughout):
+- DEM: Cu = 1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0 (paper, Table 1); confinements 100, 200, 500, 1000, 1500,
+  2000, 2500 kPa (the paper: "100 to 2,500 kPa").
+- glass beads and Hostun sand: Cu = 1.1, 1.4, 2.5, 5, 10, 20 (the text names 1.1, 5 and 20; Fig. 10 spans
+  ~1-20); drained tests at 100, 200 and 400 kPa (paper: "confining pressures of 100, 200, and 400 kPa").
+- Drained triaxial compression ends at q = M p' with p' = sigma_3 / (1 - M/3); e_cs from Eqs. 3-4 with
+  Table 3 and xi = 0.9, plus Gaussian noise of sd 0.002 on e (a typical accuracy of a measured e_cs).
+"""
+
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import triaxds
+from triaxds import critical_state as csm
+from triaxds.equations import critical_void_ratio, friction_from_stress_ratio, grading_law
+from triaxds.exceptions import FitError
+
+# Table 3 of the paper (Eq. 4 parameters) and the measured M (Figs. 7, 11, 12)
+TABLE3 = {
+    "dem": dict(a_e=0.354, b_e=0.624, c_e=0.356, a_lambda=5.61e-4, b_lambda=4.39e-3, c_lambda=1.85, M=0.737),
+    "glass_beads": dict(a_e=0.338, b_e=0.42, c_e=0.201, a_lambda=4.82e-4, b_lambda=2.04e-3, c_lambda=0.265, M=0.81),
+    "hostun": dict(a_e=0.590, b_e=0.181, c_e=0.123, a_lambda=4.62e-3, b_lambda=5.79e-3, c_lambda=0.139, M=1.13),
+}
+CU = {"dem": [1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0], "glass_beads": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0],
+      "hostun": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0]}
+CONF = {"dem": [100.0, 200.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0], "glass_beads": [100.0, 200.0, 400.0],
+        "hostun": [100.0, 200.0, 400.0]}
+SD_E = 0.002
+LAW_NAMES = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
+
+
+def true_curves(mat, cu):
+    t = TABLE3[mat]
+    return (grading_law(cu, t["a_e"], t["b_e"], t["c_e"]), grading_law(cu, t["a_lambda"], t["b_lambda"], t["c_lambda"]))
+
+
+def programme(mat):
+    cus = np.array(CU[mat])
+    p = np.array(CONF[mat]) / (1.0 - TABLE3[mat]["M"] / 3.0)
+    return cus, p
+
+
+def synthetic_cs(mats, rng, sd=SD_E, q_noise=0.0):
+    """A critical-state dataset (as extract_critical_state returns) for the programmes above."""
+    rows = []
+    for mat in mats:
+        cus, p = programme(mat)
+        er, la = true_curves(mat, cus)
+        for k, cu in enumerate(cus):
+            for j, s3 in enumerate(CONF[mat]):
+                e = critical_void_ratio(p[j], er[k], la[k]) + rng.normal(0.0, sd)
+                q = TABLE3[mat]["M"] * p[j] * (1 + rng.normal(0.0, q_noise)) if q_noise else TABLE3[mat]["M"] * p[j]
+                rows.append((mat, cu, s3, p[j], q, e))
+    n = len(rows)
+    return xr.Dataset(
+        {"p_cs": ("test", [r[3] for r in rows], {"units": "kPa", "long_name": "p"}),
+         "q_cs": ("test", [r[4] for r in rows], {"units": "kPa", "long_name": "q"}),
+         "e_cs": ("test", [r[5] for r in rows], {"units": "1", "long_name": "e"}),
+         "at_critical_state": ("test", np.ones(n, bool))},
+        coords={"test_id": ("test", [f"t{i}" for i in range(n)]), "material": ("test", [r[0] for r in rows]),
+                "Cu": ("test", [r[1] for r in rows]), "confinement": ("test", [r[2] for r in rows]),
+                "drainage": ("test", ["drained"] * n), "source": ("test", ["synthetic"] * n),
+                "e0": ("test", np.full(n, np.nan))})
+
+
+# ---------------------------------------------------------------------------------------------
+# recovery through the public API
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("mat", ["dem", "glass_beads", "hostun"])
+def test_recovery_of_table3_grading_laws(mat):
+    cs = synthetic_cs([mat], np.random.default_rng(7))
+    # DEM: 7 pressures per grading, errors from the scatter; lab: 3 pressures (1 dof), errors from sigma_e
+    sigma = None if mat == "dem" else SD_E
+    csl = triaxds.fit_csl(cs, xi=0.9, sigma_e=sigma)
+    law = triaxds.fit_grading_law(csl)
+    joint = triaxds.fit_csl_joint(cs, xi=0.9, sigma_e=sigma)
+    cug = np.linspace(1.0, 20.0, 191)
+    er_true, _ = true_curves(mat, cug)
+    for fit in (law.dataset, joint.dataset):
+        s = fit.sel(material=mat)
+        er = grading_law(cug, float(s.a_e), float(s.b_e), float(s.c_e))
+        assert np.max(np.abs(er - er_true)) < 0.01
+    # the per-grading CSLs recover e_ref(Cu) at the data's Cu
+    cus, _ = programme(mat)
+    er_cu, _ = true_curves(mat, cus)
+    got = csl.dataset["e_ref"].sel(material=mat).values
+    assert np.all(np.abs(got - er_cu) < 4 * csl.dataset["e_ref_stderr"].sel(material=mat).values)
+    # both routes agree within their errors and give nearly the same CSL over the data range
+    cmp = csm.compare_csl_routes(law, joint)
+    assert float(cmp["e_c_max_abs_difference"].sel(material=mat)) < 0.005
+    assert np.all(np.abs(cmp["difference_sigma"].values) < 3)
+    # the lmfit objects are there, one per fitted group
+    assert set(csl.lmfit) == {(mat, float(c)) for c in cus}
+    assert set(law.lmfit) == {(mat, "e_ref"), (mat, "lambda")}
+    assert "[[Variables]]" in csl.dataset.attrs[[k for k in csl.dataset.attrs if k.startswith("fit_report_")][0]]
+
+
+def _one_repetition(mat, rng, sigma_e):
+    """Stage one, stage two and the joint fit on one noisy programme; returns hits |est - true| <= stderr."""
+    cus, p = programme(mat)
+    er_t, la_t = true_curves(mat, cus)
+    E = critical_void_ratio(p[None, :], er_t[:, None], la_t[:, None]) + rng.normal(0.0, SD_E, (cus.size, p.size))
+    hits, est = {"e_ref": [], "lambda": []}, {"e_ref": [], "lambda": []}
+    errs = {"e_ref": [], "lambda": []}
+    for k in range(cus.size):
+        r = csm.fit_csl_arrays(p, E[k], 0.9, sigma_e=sigma_e)
+        for name, pn, t in (("e_ref", "e_ref", er_t[k]), ("lambda", "lam", la_t[k])):
+            est[name].append(r.params[pn].value)
+            errs[name].append(r.params[pn].stderr)
+            hits[name].append(abs(r.params[pn].value - t) <= r.params[pn].stderr)
+    out = {k: float(np.mean(v)) for k, v in hits.items()}
+    cug = np.linspace(1.0, 20.0, 96)
+    for law, names in LAW_NAMES.items():
+        r = csm.fit_grading_law_arrays(cus, np.array(est[law]), np.array(errs[law]))
+        for n, pn in zip(names, "abc"):
+            out[n] = abs(r.params[pn].value - TABLE3[mat][n]) <= r.params[pn].stderr
+        if law == "e_ref":
+            out["max_de_ref"] = float(np.max(np.abs(grading_law(cug, *(r.params[x].value for x in "abc"))
+                                                    - true_curves(mat, cug)[0])))
+    r = csm.fit_csl_joint_arrays(np.tile(p, cus.size), np.repeat(cus, p.size), E.ravel(), 0.9, sigma_e=sigma_e)
+    for n in csm.GRADING_PARAMS:
+        out["joint_" + n] = abs(r.params[n].value - TABLE3[mat][n]) <= r.params[n].stderr
+    return out
+
+
+@pytest.mark.parametrize("mat,sigma_e,nrep", [("dem", None, 100), ("hostun", SD_E, 100), ("glass_beads", SD_E, 80)])
+def test_coverage_of_one_sigma_errors(mat, sigma_e, nrep):
+    """Over seeded repetitions the 1-sigma intervals hold the true value ~68 % of the time.
+
+    DEM errors come from the scatter (5 dof per grading: expected coverage of stage one 63.7 %, t_5);
+    the lab programmes have 3 pressures per grading (1 dof), so the stated measurement error sigma_e
+    is used.  Lab lambda is weakly constrained (glass beads: lambda changes e by only ~0.006 over
+    137-548 kPa, 3 sigma), Eq. 4b is barely identified and its linearised errors are conservative
+    (measured coverage 0.8-0.96, asserted 0.5-0.97); a rare repetition where Eq. 4b degenerates into
+    a step raises FitError (counted, at most 3 %).
+    """
+    rng = np.random.default_rng(2024)
+    res, failed = [], 0
+    for _ in range(nrep):
+        try:
+            res.append(_one_repetition(mat, rng, sigma_e))
+        except FitError:
+            failed += 1
+    assert failed <= 0.03 * nrep
+    cov = {k: float(np.mean([r[k] for r in res])) for k in res[0] if k != "max_de_ref"}
+    print(mat, "coverage", {k: round(v, 3) for k, v in cov.items()}, "failed", failed)
+    # e_ref(Cu) within 0.01 over Cu in [1, 20] in (nearly) every repetition
+    de = np.array([r["max_de_ref"] for r in res])
+    print(mat, "max |de_ref| over [1, 20]: median", np.median(de), "95 %", np.quantile(de, 0.95))
+    assert np.quantile(de, 0.95) < 0.01
+    conservative = {"a_lambda", "b_lambda", "c_lambda", "joint_a_lambda", "joint_b_lambda", "joint_c_lambda"}
+    for k, v in cov.items():
+        if mat != "dem" and k in conservative:
+            assert 0.5 <= v <= 0.97, (k, v)
+        else:
+            assert 0.5 <= v <= 0.85, (k, v)
+
+
+def test_two_stage_errors_unreliable_with_one_dof_but_joint_fit_pools():
+    """Three pressures per grading leave stage one with 1 dof: scatter-scaled errors then cover the true
+    e_ref only ~50 % of the time (t_1: P(|t| < 1) = 0.5), while the joint fit (18 points, 6 parameters)
+    keeps ~68 %.  A statement about the method, measured."""
+    rng = np.random.default_rng(11)
+    res = [_one_repetition("hostun", rng, None) for _ in range(60)]
+    stage1 = np.mean([r["e_ref"] for r in res])
+    joint = np.mean([np.mean([r["joint_" + n] for n in csm.GRADING_PARAMS]) for r in res])
+    assert 0.35 < stage1 < 0.62
+    assert 0.55 < joint < 0.85
+    assert joint > stage1 + 0.05
+
+
+def test_xi_fitted_recovers_paper_value():
+    cs = synthetic_cs(["dem"], np.random.default_rng(3), sd=0.0005)
+    csl = triaxds.fit_csl(cs, xi=None).dataset
+    xi = csl["xi"].sel(material="dem").values
+    err = csl["xi_stderr"].sel(material="dem").values
+    assert csl.attrs["xi_mode"] == "fitted"
+    assert np.all(np.isfinite(err)) and np.all(err > 0)
+    # lambda small at large Cu: xi is loosely determined there; check the pooled estimate and the z-scores
+    w = 1 / err**2
+    assert abs(np.sum(w * xi) / np.sum(w) - 0.9) < 0.05
+    assert np.mean(np.abs(xi - 0.9) < 2 * err) >= 5 / 7
+    joint = triaxds.fit_csl_joint(cs, xi=None).dataset.sel(material="dem")
+    assert abs(float(joint.xi) - 0.9) < 3 * float(joint.xi_stderr)
+
+
+def test_li_wang_1998_toyoura_csl():
+    """Independent check of Eq. 3: Li & Wang (1998) fitted Verdugo & Ishihara's (1996) Toyoura sand with
+    e_ref = 0.934, lambda = 0.019, xi = 0.7, p_at = 101 kPa.  Points from that CSL over 10-3000 kPa with
+    sd 0.002 are fitted back with xi free."""
+    rng = np.random.default_rng(1998)
+    p = np.geomspace(10.0, 3000.0, 14)
+    e = critical_void_ratio(p, 0.934, 0.019, 0.7, 101.0) + rng.normal(0, 0.002, p.size)
+    r = csm.fit_csl_arrays(p, e, None, p_at=101.0)
+    for name, true in (("e_ref", 0.934), ("lam", 0.019), ("xi", 0.7)):
+        assert abs(r.params[name].value - true) < 2.5 * r.params[name].stderr, name
+    assert abs(r.params["xi"].value - 0.7) < 0.08
+    # the published line itself: e_c(100 kPa) = 0.934 - 0.019 (100/101)^0.7 = 0.9152
+    assert critical_void_ratio(100.0, 0.934, 0.019, 0.7, 101.0) == pytest.approx(0.9152, abs=1e-4)
+
+
+def test_fit_M_and_friction_angle():
+    assert friction_from_stress_ratio(0.737) == pytest.approx(19.2, abs=0.05)   # paper: M = 0.737 <-> 19.2 deg
+    cs = synthetic_cs(["dem", "hostun"], np.random.default_rng(5), q_noise=0.02)
+    fm = triaxds.fit_M(cs)
+    ds = fm.dataset
+    for mat in ("dem", "hostun"):
+        s = ds.sel(material=mat)
+        assert abs(float(s.M) - TABLE3[mat]["M"]) < 3 * float(s.M_stderr)
+        assert 0 < float(s.M_stderr) < 0.01
+        assert float(s.phi_cs) == pytest.approx(friction_from_stress_ratio(float(s.M)))
+        assert float(s.phi_cs_stderr) > 0
+    # the fit is q on p through the origin: a dataset with M = 1.13 exactly gives back 1.13, 28.4 deg
+    exact = triaxds.fit_M(synthetic_cs(["hostun"], np.random.default_rng(0))).dataset.sel(material="hostun")
+    assert float(exact.M) == pytest.approx(1.13, rel=1e-9)
+    assert float(exact.phi_cs) == pytest.approx(28.4, abs=0.05)   # Table 3: phi_mu = 28.4 for Hostun
+
+
+def test_flagged_tests_are_skipped_unless_include_all():
+    cs = synthetic_cs(["dem"], np.random.default_rng(9))
+    bad = cs.copy(deep=True)
+    k = int(np.argmax(bad["p_cs"].values))
+    bad["q_cs"][k] = 1.5 * bad["q_cs"][k]
+    bad["at_critical_state"][k] = False
+    m_clean = float(triaxds.fit_M(bad).dataset.M[0])
+    m_all = float(triaxds.fit_M(bad, include_all=True).dataset.M[0])
+    assert m_clean == pytest.approx(0.737, rel=1e-9)
+    assert m_all > 0.74
+
+
+# ---------------------------------------------------------------------------------------------
+# degenerate inputs
+# ---------------------------------------------------------------------------------------------
+def test_single_critical_state_is_an_error():
+    cs = synthetic_cs(["dem"], np.random.default_rng(1)).isel(test=[0])
+    with pytest.raises(FitError, match="single critical state"):
+        triaxds.fit_M(cs)
+    with pytest.raises(FitError, match="single critical state"):
+        triaxds.fit_csl(cs)
+
+
+def test_all_points_at_one_pressure_is_an_error():
+    cs = synthetic_cs(["dem"], np.random.default_rng(1))
+    one_p = cs.isel(test=np.flatnonzero(cs.confinement.values == 500.0))
+    # three repeat tests per grading, all at 500 kPa (p' = 500 / (1 - 0.737/3) = 662.8 kPa)
+    rep = xr.concat([one_p.assign(e_cs=one_p.e_cs + 0.001 * i) for i in range(3)], dim="test")
+    with pytest.raises(FitError, match=r"all 3 critical states at p' = 662.8 kPa; Eq. 3 cannot be fitted"):
+        triaxds.fit_csl(rep)
+    with pytest.raises(FitError, match="single critical state"):
+        triaxds.fit_csl(one_p)
+    # same pressure repeated within one grading
+    p = np.full(5, 300.0)
+    with pytest.raises(FitError, match="Eq. 3 cannot be fitted"):
+        csm.fit_csl_arrays(p, 0.7 + 0.001 * np.arange(5))
+    with pytest.raises(FitError, match="Eq. 3 cannot be fitted"):
+        csm.fit_csl_joint_arrays(p, np.array([1.0, 2, 3, 4, 5]), 0.7 + 0.001 * np.arange(5))
+
+
+def test_grading_law_needs_three_gradings():
+    rng = np.random.default_rng(2)
+    cs = synthetic_cs(["dem"], rng)
+    one = cs.where(cs.Cu == 1.0, drop=True)
+    one["at_critical_state"] = one["at_critical_state"].astype(bool)
+    csl_one = triaxds.fit_csl(one)
+    with pytest.raises(FitError, match="one grading only"):
+        triaxds.fit_grading_law(csl_one)
+    with pytest.raises(FitError, match="Eq. 4 needs at least 3 distinct Cu"):
+        triaxds.fit_csl_joint(one)
+    two = triaxds.fit_csl(cs.where(cs.Cu.isin([1.0, 6.0]), drop=True).assign(
+        at_critical_state=lambda d: d.at_critical_state.astype(bool)))
+    with pytest.raises(FitError, match="2 distinct Cu"):
+        triaxds.fit_grading_law(two)
+    three = triaxds.fit_csl(cs.where(cs.Cu.isin([1.0, 1.6, 6.0]), drop=True).assign(
+        at_critical_state=lambda d: d.at_critical_state.astype(bool)))
+    with pytest.warns(UserWarning, match="zero degrees of freedom"):
+        law3 = triaxds.fit_grading_law(three).dataset
+    assert np.all(law3["nfree"].values == 0)
+    assert "zero degrees of freedom" in law3.attrs["warning"]
+    assert np.all(np.isnan(law3["redchi"].values))
+    assert np.all(np.isfinite(law3["a_e_stderr"].values))       # propagated stage-one errors
+    # without absolute errors there is nothing to estimate the errors from
+    with pytest.raises(FitError, match="zero degrees of freedom"):
+        triaxds.fit_grading_law(three, absolute_sigma=False)
+
+
+def test_nothing_at_critical_state_is_an_error():
+    cs = synthetic_cs(["dem"], np.random.default_rng(1))
+    cs["at_critical_state"][:] = False
+    with pytest.raises(FitError, match="no usable critical state"):
+        triaxds.fit_csl(cs)
+    cs2 = synthetic_cs(["dem"], np.random.default_rng(1))
+    cs2["e_cs"][:] = np.nan        # e.g. NaN-only windows: values NaN
+    with pytest.raises(FitError, match="no usable critical state"):
+        triaxds.fit_csl_joint(cs2)
+
+
+def test_errors_skip_records_the_message():
+    cs = synthetic_cs(["dem"], np.random.default_rng(1))
+    keep = ~((cs.Cu == 6.0) & (cs.confinement != 500.0))
+    cs = cs.isel(test=np.flatnonzero(keep.values))
+    with pytest.raises(FitError, match="Cu = 6"):
+        triaxds.fit_csl(cs)
+    ds = triaxds.fit_csl(cs, errors="skip").dataset
+    assert "single critical state" in str(ds["fit_message"].sel(material="dem", Cu=6.0).values)
+    assert np.isnan(float(ds["e_ref"].sel(material="dem", Cu=6.0)))
+    assert str(ds["fit_message"].sel(material="dem", Cu=1.0).values) == ""
+
+
+# ---------------------------------------------------------------------------------------------
+# storage: archive round trip and CLI
+# ---------------------------------------------------------------------------------------------
+def _check_storable(ds):
+    for name, v in ds.variables.items():
+        assert v.dtype.kind != "O", name
+        if v.dtype.kind in "fiu" and name not in ds.dims:
+            assert "units" in v.attrs and "long_name" in v.attrs, name
+    for k, v in ds.attrs.items():
+        assert not isinstance(v, dict), k
+
+
+def test_fit_datasets_round_trip_through_archive(tmp_path):
+    from triaxds.io.archive import open_archive, to_archive
+
+    cs = synthetic_cs(["dem", "hostun"], np.random.default_rng(4), q_noise=0.01)
+    m = triaxds.fit_M(cs)
+    csl = triaxds.fit_csl(cs, sigma_e=SD_E)
+    law = triaxds.fit_grading_law(csl)
+    joint = triaxds.fit_csl_joint(cs, sigma_e=SD_E)
+    cmp = csm.compare_csl_routes(law, joint)
+    groups = {"fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
+              "fits/csl_joint": joint.dataset, "fits/csl_comparison": cmp}
+    for g in groups.values():
+        _check_storable(g)
+    path = tmp_path / "fits.nc"
+    to_archive(groups, path, mode="w")
+    tree = open_archive(path)
+    for g, ds in groups.items():
+        back = tree["/" + g].to_dataset(inherit=False)
+        xr.testing.assert_allclose(back, ds)
+    # a fit read back from the archive feeds the next stage and the comparison
+    back_csl = tree["/fits/csl"].to_dataset(inherit=False)
+    law2 = triaxds.fit_grading_law(back_csl)
+    xr.testing.assert_allclose(law2.dataset[list(csm.GRADING_PARAMS)], law.dataset[list(csm.GRADING_PARAMS)])
+    assert "correlation" in joint.dataset and joint.dataset["correlation"].dims == ("material", "param", "param_b")
+
+
+def test_cli_critical_state_and_fit_csl(tmp_path, capsys):
+    from triaxds.cli import main
+    from triaxds.io.archive import open_archive, to_archive
+
+    rng = np.random.default_rng(8)
+    tests = []
+    for mat in ("dem",):
+        cus, p_end = programme(mat)
+        er, la = true_curves(mat, cus)
+        for k, cu in enumerate(cus[[0, 2, 4, 6]]):
+            for s3 in (100.0, 500.0, 1000.0, 2500.0):
+                eps = np.linspace(0, 0.4, 401)
+                pc = s3 / (1 - 0.737 / 3)
+                qc = 0.737 * pc
+                q = qc * (1 - np.exp(-eps / 0.02)) + rng.normal(0, 0.01 * qc, eps.size) * (eps > 0)
+                ec = critical_void_ratio(pc, *true_curves(mat, cu)) + rng.normal(0, SD_E)
+                e = ec + 0.02 * np.exp(-eps / 0.05)
+                tests.append(dict(material=mat, source="DEM", Cu=float(cu), confinement=s3, drainage="drained",
+                                  e0=float(e[0]), eps_a=eps, q=q, p=s3 + q / 3, e=e))
+    ds = triaxds.build_tests(tests)
+    path = tmp_path / "a.nc"
+    to_archive(ds, path, mode="w")
+    assert main(["critical-state", str(path), "--window", "0.05"]) == 0
+    out = capsys.readouterr().out
+    assert "16 of 16 test(s) at critical state" in out
+    assert main(["fit-csl", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "M = 0.73" in out and "a_e" in out
+    tree = open_archive(path)
+    for g in ("/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law", "/fits/csl_joint"):
+        assert g in [n.path for n in tree.subtree]
+    assert tree["/critical_state"].to_dataset()["at_critical_state"].dtype == bool
+    assert main(["fit-csl", str(path), "--xi", "fit"]) == 0
+    assert "fitted" in open_archive(path)["/fits/csl"].to_dataset().attrs["xi_mode"]
+    capsys.readouterr()
+    assert main(["fit-csl", str(path), "--xi", "abc"]) == 2
+    assert "--xi must be a number or 'fit'" in capsys.readouterr().err
+    empty = tmp_path / "b.nc"
+    to_archive(ds, empty, mode="w")
+    assert main(["fit-csl", str(empty)]) == 2
+    assert "critical-state" in capsys.readouterr().err
