@@ -16,6 +16,8 @@ _EXPORTS = {
     "combine": "tables",
     "read_ags4": "ags4",
     "read_gdslab": "gdslab",
+    "write_netcdf": "archive",
+    "ags4_to_archive": "ags4",
 }
 #: submodules that add CLI verbs through their own ``register_cli``
 _CLI_SUBMODULES = ("archive", "tables", "ags4")
