@@ -1,0 +1,336 @@
+"""AGS4 files (``python-ags4``): triaxial summaries at failure and particle-size distributions.
+
+AGS4 triaxial groups hold one row per specimen (and stage) with values *at failure* only, not
+curves, so :func:`read_ags4` does not return the curve schema but an :class:`xarray.DataTree`:
+
+``/triaxial_total``  (TRIG + TRIT, total-stress tests: UU)       dimension ``specimen``
+``/triaxial_effective``  (TREG + TRET, effective-stress tests: CU, CD)  dimension ``specimen``
+``/grading``  (GRAG + GRAT)   dimensions ``specimen`` and ``sieve``
+
+One ``specimen`` entry per data row of TRIT/TRET (a stage of a multistage test is its own entry,
+coordinate ``stage``).  Coordinates: the AGS key fields ``loca_id, samp_top, samp_ref, samp_type,
+samp_id, spec_ref, spec_dpth``; TRIG/TREG fields (test type, condition, method, and for TREG the
+cohesion and friction angle) are joined to each row by those keys.  Numeric fields keep their AGS
+heading in the attribute ``ags_heading`` and are converted from the file's UNIT row: stresses to
+kPa, strains to fractions (1), angles to degrees, everything else kept in its (CF-readable) unit;
+a field whose UNIT is empty takes the unit of the AGS4 standard dictionary.  Derived at failure
+(effective groups): ``sigma3_eff = cell_pressure - pore_pressure``, ``p = sigma3_eff + q/3``,
+``eta = q/p``.  Grading: ``size`` [mm], ``passing`` [1] (sorted by size, NaN-padded), and per specimen
+``d10, d30, d50, d60, Cu, Cc`` (log-linear interpolation, :mod:`triaxds.grading`; NaN where the data
+do not bracket the fraction) next to the reported ``Cu_reported`` (GRAG_UC).
+
+Malformed files (unreadable, no UNIT/TYPE row, none of the groups, an unknown unit or one of the
+wrong dimension, text in a numeric field) raise :class:`~triaxds.exceptions.ReadError`.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .. import grading
+from ..exceptions import ReadError
+from .tables import _norm_unit, ureg
+
+KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
+_NUMERIC_TYPE = re.compile(r"^\d+(DP|SF|SCI)$")
+#: heading -> (variable name, expected kind, long name)
+FIELDS = {
+    "TRIT_SDIA": ("diameter", "length", "specimen diameter"),
+    "TRIT_SLEN": ("length", "length", "specimen length"),
+    "TRIT_IMC": ("initial_water_content", "fraction%", "initial water content"),
+    "TRIT_FMC": ("final_water_content", "fraction%", "final water content"),
+    "TRIT_CELL": ("cell_pressure", "stress", "total cell pressure"),
+    "TRIT_DEVF": ("q", "stress", "corrected deviator stress at failure"),
+    "TRIT_BDEN": ("bulk_density", "density", "initial bulk density"),
+    "TRIT_DDEN": ("dry_density", "density", "initial dry density"),
+    "TRIT_STRN": ("eps_a", "strain", "axial strain at failure"),
+    "TRIT_CU": ("cu", "stress", "undrained shear strength at failure"),
+    "TRET_SDIA": ("diameter", "length", "specimen diameter"),
+    "TRET_LEN": ("length", "length", "specimen length"),
+    "TRET_IMC": ("initial_water_content", "fraction%", "initial water content"),
+    "TRET_FMC": ("final_water_content", "fraction%", "final water content"),
+    "TRET_BDEN": ("bulk_density", "density", "initial bulk density"),
+    "TRET_DDEN": ("dry_density", "density", "initial dry density"),
+    "TRET_CONP": ("consolidation_stress", "stress", "effective stress at end of consolidation / start of shear"),
+    "TRET_CELL": ("cell_pressure", "stress", "total cell pressure during shearing"),
+    "TRET_PWPI": ("pore_pressure_initial", "stress", "pore water pressure at start of shear"),
+    "TRET_STRR": ("strain_rate", "rate", "rate of axial strain during shear"),
+    "TRET_STRN": ("eps_a", "strain", "axial strain at failure"),
+    "TRET_DEVF": ("q", "stress", "deviator stress at failure"),
+    "TRET_PWPF": ("pore_pressure", "stress", "pore water pressure at failure"),
+    "TRET_STV": ("eps_v", "strain", "volumetric strain at failure (drained only)"),
+    "TREG_COH": ("cohesion", "stress", "cohesion intercept"),
+    "TREG_PHI": ("phi", "angle", "effective angle of friction"),
+    "GRAT_SIZE": ("size", "length", "sieve or particle size"),
+    "GRAT_PERP": ("passing", "strain", "mass fraction passing"),
+    "GRAG_UC": ("Cu_reported", "ratio", "uniformity coefficient d60/d10 reported in the file"),
+}
+_TARGET = {"stress": "kPa", "strain": "1", "angle": "degree", "length": "mm"}
+_DIM = {"stress": "[pressure]", "length": "[length]", "density": "[mass] / [length] ** 3"}
+_TEXT = {"TRIG_TYPE": "test_type", "TRIG_COND": "condition", "TRIG_METH": "method", "TRIT_MODE": "failure_mode",
+         "TREG_TYPE": "test_type", "TREG_COND": "condition", "TREG_METH": "method", "TREG_FCR": "failure_criterion",
+         "TRET_MODE": "failure_mode", "SPEC_DESC": "description"}
+
+
+def _load(path: Path):
+    from python_ags4 import AGS4
+
+    if not path.exists():
+        raise ReadError(path, "no such file")
+    if path.stat().st_size == 0:
+        raise ReadError(path, "empty file")
+    try:
+        tables, _ = AGS4.AGS4_to_dataframe(str(path))
+    except Exception as exc:
+        raise ReadError(path, f"not a readable AGS4 file: {exc}") from None
+    if not tables:
+        raise ReadError(path, "no AGS4 groups found (not an AGS4 file?)")
+    return tables
+
+
+def _group(path, tables, name, required=False):
+    """(data rows as dict of str arrays, units, types) of an AGS4 group, or None when absent."""
+    if name not in tables:
+        if required:
+            raise ReadError(path, f"group {name} missing (groups: {sorted(tables)})", name)
+        return None
+    df = tables[name]
+    head = df["HEADING"].astype(str)
+    if not (head == "UNIT").any() or not (head == "TYPE").any():
+        raise ReadError(path, f"group {name} has no UNIT or TYPE row", name)
+    units = df[head == "UNIT"].iloc[0].to_dict()
+    types = df[head == "TYPE"].iloc[0].to_dict()
+    data = df[head == "DATA"].drop(columns="HEADING").astype(str)
+    return {c: data[c].to_numpy() for c in data.columns}, units, types
+
+
+@functools.cache
+def _dictionary_units(group: str) -> dict:
+    """Units of the AGS4 standard dictionary (v4.1.1) for a group, by heading."""
+    from python_ags4 import AGS4
+
+    f = Path(AGS4.__file__).with_name("Standard_dictionary_v4_1_1.ags")
+    tables, _ = AGS4.AGS4_to_dataframe(str(f))
+    d = tables["DICT"]
+    d = d[(d["DICT_GRP"] == group) & (d["DICT_TYPE"] == "HEADING")]
+    return dict(zip(d["DICT_HDNG"], d["DICT_UNIT"]))
+
+
+def _numeric(path, group, heading, raw, unit, kind):
+    vals = np.full(raw.size, np.nan)
+    for i, s in enumerate(raw):
+        s = s.strip()
+        if s == "":
+            continue
+        try:
+            vals[i] = float(s.lstrip("<>#~"))
+        except ValueError:
+            raise ReadError(path, f"group {group}, data row {i + 1}: text {s!r} in a numeric field", heading) from None
+    u = _norm_unit(unit or "1").replace("deg", "degree") if unit else "1"
+    if u in ("degreeree",):
+        u = "degree"
+    try:
+        q = ureg().Quantity(vals, u)
+    except Exception:
+        raise ReadError(path, f"group {group}: unknown unit {unit!r}", heading) from None
+    target = _TARGET.get(kind)
+    if kind == "fraction%":
+        target = "percent"
+    if kind in _DIM and not q.check(_DIM[kind]):
+        raise ReadError(path, f"group {group}: unit {unit!r} is not a {kind} unit", heading)
+    if target is not None:
+        try:
+            q = q.to(target)
+        except Exception:
+            raise ReadError(path, f"group {group}: unit {unit!r} cannot be converted to {target!r}", heading) from None
+        out_unit = {"percent": "%", "degree": "degree"}.get(target, target)
+    else:
+        out_unit = unit or "1"
+    return np.asarray(q.magnitude, dtype=float), out_unit
+
+
+def _key_tuples(rows: dict, n: int):
+    empty = [""] * n
+    cols = [[str(x).strip() for x in rows[k]] if k in rows else empty for k in KEYS]
+    return list(zip(*cols)) if n else []
+
+
+def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
+    test = _group(path, tables, test_grp)
+    if test is None:
+        return None
+    rows, units, types = test
+    n = len(next(iter(rows.values()))) if rows else 0
+    dict_units = None
+    data_vars, keep = {}, np.zeros(n, dtype=bool)
+    for h, raw in rows.items():
+        if h not in FIELDS:
+            continue
+        name, kind, long_name = FIELDS[h]
+        unit = str(units.get(h, "")).strip()
+        if not unit and kind not in ("ratio",):
+            dict_units = dict_units or _dictionary_units(test_grp)
+            unit = str(dict_units.get(h, "")).strip()
+        if kind == "rate" and unit:
+            vals = np.array([float(x) if x.strip() else np.nan for x in raw])
+            out_unit = unit.replace("%/hr", "percent/hour")
+        else:
+            vals, out_unit = _numeric(path, test_grp, h, raw, unit, kind)
+        keep |= np.isfinite(vals)
+        data_vars[name] = ("specimen", vals, {"units": out_unit, "long_name": long_name, "ags_heading": h})
+    if not data_vars:
+        raise ReadError(path, f"group {test_grp} holds none of the expected fields {sorted(k for k in FIELDS if k.startswith(test_grp))}",
+                        test_grp)
+    idx = np.flatnonzero(keep)  # rows with no value at all are placeholders
+    keys = _key_tuples(rows, n)
+    coords = {k.lower(): ("specimen", np.array([keys[i][j] for i in idx], dtype=str), {"long_name": f"AGS4 key {k}"})
+              for j, k in enumerate(KEYS)}
+    for c in ("samp_top", "spec_dpth"):
+        v = np.array([float(x) if x else np.nan for x in coords[c][1]])
+        coords[c] = ("specimen", v, {"units": "m", "long_name": f"AGS4 key {c.upper()}"})
+    tesn = rows.get(f"{test_grp}_TESN")
+    coords["stage"] = ("specimen", np.array([str(tesn[i]).strip() if tesn is not None else "" for i in idx], dtype=str),
+                       {"long_name": "test/stage reference"})
+    ds = xr.Dataset({k: (d, v[idx], a) for k, (d, v, a) in data_vars.items()}, coords=coords)
+    for h, name in _TEXT.items():
+        if h.startswith(test_grp) and h in rows:
+            ds[name] = ("specimen", np.array([rows[h][i].strip() for i in idx], dtype=str), {"long_name": name.replace("_", " ")})
+    gen = _group(path, tables, gen_grp)
+    if gen is not None:
+        grows, gunits, _ = gen
+        m = len(next(iter(grows.values()))) if grows else 0
+        lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
+        pos = [lookup.get(keys[i]) for i in idx]
+        for h, name in _TEXT.items():
+            if (h.startswith(gen_grp) or h == "SPEC_DESC") and h in grows:
+                ds[name] = ("specimen", np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
+                            {"long_name": name.replace("_", " ")})
+        for h in ("TREG_COH", "TREG_PHI"):
+            if h in grows:
+                name, kind, long_name = FIELDS[h]
+                vals, out_unit = _numeric(path, gen_grp, h, grows[h], str(gunits.get(h, "")).strip(), kind)
+                ds[name] = ("specimen", np.array([vals[p] if p is not None else np.nan for p in pos]),
+                            {"units": out_unit, "long_name": long_name, "ags_heading": h})
+    if "cell_pressure" in ds and "pore_pressure" in ds and "q" in ds:
+        s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
+        p = s3 + ds["q"].values / 3.0
+        ds["sigma3_eff"] = ("specimen", s3, {"units": "kPa", "long_name": "effective radial stress at failure "
+                                                                        "(cell - pore pressure)"})
+        ds["p"] = ("specimen", p, {"units": "kPa", "long_name": "mean effective stress at failure sigma3' + q/3"})
+        ds["eta"] = ("specimen", ds["q"].values / p, {"units": "1", "long_name": "stress ratio q/p' at failure"})
+    ds.attrs = {"ags_groups": f"{gen_grp}+{test_grp}", "comment": "values at failure, one entry per specimen/stage row"}
+    return ds
+
+
+def _grading_dataset(path, tables) -> xr.Dataset | None:
+    grat = _group(path, tables, "GRAT")
+    if grat is None:
+        return None
+    rows, units, _ = grat
+    n = len(rows["GRAT_SIZE"])
+    size, su = _numeric(path, "GRAT", "GRAT_SIZE", rows["GRAT_SIZE"], str(units.get("GRAT_SIZE", "")).strip() or "mm", "length")
+    perp_unit = str(units.get("GRAT_PERP", "")).strip() or "%"
+    passing, _ = _numeric(path, "GRAT", "GRAT_PERP", rows["GRAT_PERP"], perp_unit, "strain")
+    keys = _key_tuples(rows, n)
+    order = list(dict.fromkeys(keys))
+    nmax = max(keys.count(k) for k in order)
+    S = np.full((len(order), nmax), np.nan)
+    P = np.full((len(order), nmax), np.nan)
+    members: dict = {}
+    for j, k in enumerate(keys):
+        if np.isfinite(size[j]) and np.isfinite(passing[j]):
+            members.setdefault(k, []).append(j)
+    for i, k in enumerate(order):
+        sel = members.get(k, [])
+        sel.sort(key=lambda j: size[j])
+        S[i, : len(sel)] = size[sel]
+        P[i, : len(sel)] = passing[sel]
+    stats = {name: np.full(len(order), np.nan) for name in ("d10", "d30", "d50", "d60")}
+    for i in range(len(order)):
+        ok = np.isfinite(S[i])
+        if ok.sum() < 2:
+            continue
+        s, pp = S[i, ok], np.maximum.accumulate(np.clip(P[i, ok], 0, 1))  # rounding may break monotony
+        for name, frac in (("d10", 0.1), ("d30", 0.3), ("d50", 0.5), ("d60", 0.6)):
+            stats[name][i] = grading.characteristic_size(s, pp, frac)
+    coords = {k.lower(): ("specimen", np.array([o[j] for o in order], dtype=str), {"long_name": f"AGS4 key {k}"})
+              for j, k in enumerate(KEYS)}
+    for c in ("samp_top", "spec_dpth"):
+        coords[c] = ("specimen", np.array([float(x) if x else np.nan for x in coords[c][1]]),
+                     {"units": "m", "long_name": f"AGS4 key {c.upper()}"})
+    ds = xr.Dataset({"size": (("specimen", "sieve"), S, {"units": "mm", "long_name": "sieve or particle size",
+                                                         "ags_heading": "GRAT_SIZE"}),
+                     "passing": (("specimen", "sieve"), P, {"units": "1", "long_name": "mass fraction passing",
+                                                           "ags_heading": "GRAT_PERP"})}, coords=coords)
+    for name, v in stats.items():
+        ds[name] = ("specimen", v, {"units": "mm", "long_name": f"size with {name[1:]} % passing (log-linear)"})
+    ds["Cu"] = ("specimen", stats["d60"] / stats["d10"], {"units": "1", "long_name": "coefficient of uniformity d60/d10"})
+    ds["Cc"] = ("specimen", stats["d30"] ** 2 / (stats["d10"] * stats["d60"]),
+                {"units": "1", "long_name": "coefficient of curvature d30^2/(d10 d60)"})
+    grag = _group(path, tables, "GRAG")
+    if grag is not None:
+        grows, gunits, _ = grag
+        m = len(next(iter(grows.values())))
+        lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
+        pos = [lookup.get(k) for k in order]
+        for h, name, long_name in (("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
+                                   ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
+                                   ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)")):
+            if h in grows:
+                kind = "ratio" if h == "GRAG_UC" else "length"
+                vals, out_unit = _numeric(path, "GRAG", h, grows[h], str(gunits.get(h, "")).strip() or
+                                          ("mm" if kind == "length" else ""), kind)
+                ds[name] = ("specimen", np.array([vals[p] if p is not None else np.nan for p in pos]),
+                            {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h})
+    ds.attrs = {"ags_groups": "GRAG+GRAT"}
+    return ds
+
+
+def read_ags4(path) -> xr.DataTree:
+    """Read the triaxial summary (TRIG/TRIT, TREG/TRET) and grading (GRAG/GRAT) groups of an AGS4 file.
+
+    Returns an :class:`xarray.DataTree` with the groups ``triaxial_total``, ``triaxial_effective`` and
+    ``grading`` that the file holds (structure in the module docstring).  Raises
+    :class:`~triaxds.exceptions.ReadError` for a malformed file or when none of them is present.
+    """
+    path = Path(path)
+    tables = _load(path)
+    out = {}
+    for name, (tg, gg) in {"triaxial_total": ("TRIT", "TRIG"), "triaxial_effective": ("TRET", "TREG")}.items():
+        if gg in tables and tg not in tables:
+            raise ReadError(path, f"group {gg} present without its results group {tg}", tg)
+        ds = _specimen_dataset(path, tg, gg, tables)
+        if ds is not None and ds.sizes.get("specimen", 0):
+            out[f"/{name}"] = ds
+    if "GRAG" in tables and "GRAT" not in tables:
+        raise ReadError(path, "group GRAG present without its results group GRAT", "GRAT")
+    g = _grading_dataset(path, tables)
+    if g is not None:
+        out["/grading"] = g
+    if not out:
+        raise ReadError(path, "none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found "
+                              f"(groups: {sorted(tables)})", "TRIT")
+    attrs = {"source_file": path.name, "comment": "AGS4 summary values at failure and particle-size distributions"}
+    proj = _group(path, tables, "PROJ")
+    if proj is not None and "PROJ_NAME" in proj[0] and len(proj[0]["PROJ_NAME"]):
+        attrs["project"] = str(proj[0]["PROJ_NAME"][0]).strip()
+    out["/"] = xr.Dataset(attrs=attrs)
+    return xr.DataTree.from_dict(out)
+
+
+def ags4_to_archive(path, archive, group: str = "ags4") -> list[str]:
+    """Read an AGS4 file and write its groups under ``/<group>/`` of an archive; return the group paths."""
+    from .archive import to_archive
+
+    tree = read_ags4(path)
+    groups = {f"{group}/{Path(path).stem}/{node.name}": node.to_dataset() for node in tree.children.values()}
+    to_archive(groups, archive)
+    return ["/" + g for g in groups]
+
+
+__all__ = ["read_ags4", "ags4_to_archive", "FIELDS"]

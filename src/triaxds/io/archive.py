@@ -1,0 +1,593 @@
+"""netCDF4 archives of triaxds data: one file holds one :class:`xarray.DataTree`.
+
+Group layout (a convention the whole project relies on)
+-------------------------------------------------------
+``/tests``
+    measured and DEM tests (a schema ``triaxds-1.0`` tests dataset);
+``/simulations/<name>``
+    simulated tests (same schema), one group per model run;
+``/critical_state``, ``/fits/...``, ``/calibration/...``, ``/comparison``
+    analyses (free structure, every variable with ``units`` and ``long_name``).
+
+A :class:`xarray.Dataset` given to :func:`to_archive` without ``group`` goes to ``/tests``.  Every
+group whose dataset holds ``eps_a`` on ``(test, step)`` (and ``/tests`` always) is a *tests group*
+and is validated with :func:`triaxds.schema.validate` on write and on read.
+
+Root attributes: ``title`` (a default unless given), ``schema`` (``triaxds-1.0``), ``Conventions`` (``CF-1.10``), ``history`` (one line
+appended per write), ``software_version`` (``triaxds <version>``).  Numeric variables are written
+with zlib compression (level 4, shuffle).
+
+Attribute encoding
+------------------
+netCDF attributes hold strings, numbers and 1-D numeric arrays only.  Every other attribute value
+(dict, bool, None, a list of strings or of mixed types, a one-element list, nested lists ...) is
+written as a JSON string prefixed with :data:`JSON_MARKER` and decoded on read, so that
+``xr.testing.assert_identical`` holds for every variable, attribute and string coordinate of a
+round trip.  A string-valued dimension coordinate (e.g. ``material`` of a gridded view) is not a
+CF coordinate variable: it is written as an auxiliary coordinate on dimension ``<dim>_label``
+(recorded in :data:`STRDIM_ATTR`) and swapped back on read.  A :class:`pandas.MultiIndex` never reaches the file: it is reset to its level
+coordinates and the dataset attribute :data:`MULTIINDEX_ATTR` records the levels, which
+:func:`open_archive` sets back as the index.
+
+Writes are atomic: the whole tree is written to a temporary file in the target's folder, then
+moved over the target with :func:`os.replace`.  Adding groups to an existing archive (``mode="a"``)
+first reads the archive fully into memory and then writes the union (new groups replace groups of
+the same path; every other group is kept).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import glob
+import json
+import numbers
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from .. import __version__, schema
+from ..exceptions import ArchiveError, SchemaError
+
+#: prefix of attribute strings that hold JSON-encoded values
+JSON_MARKER = "triaxds-json:"
+#: dataset attribute recording MultiIndex levels reset before writing
+MULTIINDEX_ATTR = "triaxds_multiindex"
+#: the group a Dataset goes to when no group is given
+TESTS_GROUP = "tests"
+#: dataset attribute recording string-valued dimension coordinates written as auxiliary coordinates
+STRDIM_ATTR = "triaxds_string_dims"
+_LABEL_SUFFIX = "_label"
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_CDF_MAGIC = b"CDF"
+_COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
+
+
+# --------------------------------------------------------------------------------------------
+# attribute encoding
+# --------------------------------------------------------------------------------------------
+def _is_plain_number(x) -> bool:
+    return isinstance(x, (numbers.Number, np.number)) and not isinstance(x, (bool, np.bool_, complex, np.complexfloating))
+
+
+def _netcdf_native(value) -> bool:
+    """True if netCDF holds ``value`` as an attribute and gives back an equivalent value."""
+    if isinstance(value, str):
+        return not value.startswith(JSON_MARKER)
+    if _is_plain_number(value):
+        return not (isinstance(value, int) and not -(2**63) <= value < 2**63)
+    if isinstance(value, np.ndarray):
+        return value.ndim == 1 and value.size >= 2 and value.dtype.kind in "iuf"
+    if isinstance(value, (list, tuple)):
+        # a one-element list comes back as a scalar; mixed int/float would come back as floats
+        return (len(value) >= 2 and all(_is_plain_number(x) for x in value)
+                and len({isinstance(x, (numbers.Integral, np.integer)) for x in value}) == 1)
+    return False
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    if isinstance(obj, (_dt.datetime, _dt.date)):
+        return obj.isoformat()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"attribute value of type {type(obj).__name__} cannot be stored")
+
+
+def encode_attrs(attrs: Mapping, where: str = "") -> dict:
+    """Return ``attrs`` with every value netCDF cannot hold encoded as a marked JSON string."""
+    out = {}
+    for k, v in attrs.items():
+        if _netcdf_native(v):
+            out[k] = v
+            continue
+        try:
+            out[k] = JSON_MARKER + json.dumps(v, default=_json_default)
+        except (TypeError, ValueError) as exc:
+            raise ArchiveError(f"attribute '{k}'{' of ' + where if where else ''} cannot be written: {exc}") from None
+    return out
+
+
+def decode_attrs(attrs: Mapping) -> dict:
+    """Inverse of :func:`encode_attrs`."""
+    out = {}
+    for k, v in attrs.items():
+        if isinstance(v, str) and v.startswith(JSON_MARKER):
+            out[k] = json.loads(v[len(JSON_MARKER):])
+        else:
+            out[k] = v
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# dataset encoding
+# --------------------------------------------------------------------------------------------
+def _encode_dataset(ds: xr.Dataset, where: str) -> tuple[xr.Dataset, dict]:
+    """Dataset ready for netCDF (attrs encoded, MultiIndex reset) and its per-variable encoding."""
+    ds = ds.drop_encoding()
+    multi = {}
+    for dim, idx in ds.xindexes.items():
+        if isinstance(idx.to_pandas_index(), pd.MultiIndex) and dim in ds.dims:
+            multi[dim] = list(idx.to_pandas_index().names)
+    if multi:
+        if MULTIINDEX_ATTR in ds.attrs:
+            raise ArchiveError(f"{where}: attribute '{MULTIINDEX_ATTR}' is reserved")
+        ds = ds.reset_index(list(multi))
+        ds.attrs[MULTIINDEX_ATTR] = multi
+    # CF: a coordinate variable (same name as its dimension) must be numeric; string labels are
+    # auxiliary coordinates.  Such a dimension is written as "<dim>_label" and swapped back on read.
+    str_dims = [d for d in ds.dims if d in ds.variables and ds[d].dtype.kind in "USO"]
+    if str_dims:
+        if STRDIM_ATTR in ds.attrs:
+            raise ArchiveError(f"{where}: attribute '{STRDIM_ATTR}' is reserved")
+        clash = [f"{d}{_LABEL_SUFFIX}" for d in str_dims if f"{d}{_LABEL_SUFFIX}" in ds.dims]
+        if clash:
+            raise ArchiveError(f"{where}: dimension name(s) {clash} are reserved")
+        ds = ds.drop_indexes(str_dims).rename_dims({d: f"{d}{_LABEL_SUFFIX}" for d in str_dims})
+        ds.attrs[STRDIM_ATTR] = str_dims
+    for name, var in ds.variables.items():
+        if var.dtype.kind == "O":
+            vals = var.values.ravel()
+            if not all(isinstance(x, str) for x in vals):
+                raise ArchiveError(f"{where}: variable '{name}' holds Python objects that are not strings")
+        if var.dtype.kind == "c":
+            raise ArchiveError(f"{where}: variable '{name}' is complex; netCDF cannot hold it")
+    ds.attrs = encode_attrs(ds.attrs, where)
+    for name in ds.variables:
+        ds[name].attrs = encode_attrs(ds[name].attrs, f"{where} variable '{name}'")
+    encoding = {}
+    for name, var in ds.variables.items():
+        if var.dtype.kind in "iufb" and var.ndim > 0:
+            encoding[name] = dict(_COMPRESSION)
+            if var.dims == (name,):
+                # CF 2.5.1: a coordinate variable must not carry _FillValue
+                encoding[name]["_FillValue"] = None
+    return ds, encoding
+
+
+def _decode_dataset(ds: xr.Dataset) -> xr.Dataset:
+    ds = ds.copy()
+    ds.attrs = decode_attrs(ds.attrs)
+    for name in ds.variables:
+        ds[name].attrs = decode_attrs(ds[name].attrs)
+        # variable-length strings come back as objects; give back numpy str arrays as written
+        if ds[name].dtype.kind == "O":
+            vals = np.asarray(ds[name].values)
+            if all(isinstance(x, str) for x in vals.ravel()):
+                ds[name] = ds[name].copy(data=vals.astype(str))
+    str_dims = ds.attrs.pop(STRDIM_ATTR, None)
+    if str_dims:
+        ds = ds.swap_dims({f"{d}{_LABEL_SUFFIX}": d for d in str_dims})
+    multi = ds.attrs.pop(MULTIINDEX_ATTR, None)
+    if multi:
+        ds = ds.set_index({dim: levels for dim, levels in multi.items()})
+    return ds
+
+
+def is_tests_group(path: str, ds: xr.Dataset) -> bool:
+    """True for ``/tests`` and for any group holding ``eps_a`` on ``(test, step)``."""
+    if path.strip("/") == TESTS_GROUP:
+        return True
+    return "eps_a" in ds.variables and ds["eps_a"].dims == (schema.TEST_DIM, schema.STEP_DIM)
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------
+def _norm_group(group: str) -> str:
+    g = "/" + "/".join(p for p in str(group).split("/") if p)
+    return g
+
+
+def _as_groups(obj, group: str | None) -> dict[str, xr.Dataset]:
+    """Normalise what :func:`to_archive` accepts into ``{"/path": Dataset}`` (root as ``"/"``)."""
+    if isinstance(obj, xr.DataArray):
+        if obj.name is None:
+            raise ArchiveError("a DataArray needs a name to be archived")
+        obj = obj.to_dataset()
+    if isinstance(obj, xr.Dataset):
+        return {_norm_group(group or TESTS_GROUP): obj}
+    if isinstance(obj, xr.DataTree):
+        base = _norm_group(group or "/")
+        out = {}
+        for node in obj.subtree:
+            # inherited coordinates are the parent's: store each node's own variables only
+            ds = node.to_dataset(inherit=False)
+            rel = node.relative_to(obj)
+            path = _norm_group(base + "/" + rel) if rel != "." else base
+            if path == "/" or ds.variables or ds.attrs or not node.children:
+                out[path] = ds
+        return out
+    if isinstance(obj, Mapping):
+        out = {}
+        for k, v in obj.items():
+            if isinstance(v, xr.DataArray):
+                v = v.to_dataset()
+            if not isinstance(v, xr.Dataset):
+                raise ArchiveError(f"group '{k}': expected an xarray.Dataset, got {type(v).__name__}")
+            out[_norm_group(_norm_group(group or "/") + "/" + str(k))] = v
+        return out
+    raise ArchiveError(f"cannot archive an object of type {type(obj).__name__}")
+
+
+def to_archive(obj, path, group: str | None = None, mode: str = "a") -> Path:
+    """Write ``obj`` into the netCDF4 archive ``path`` (atomically).
+
+    Parameters
+    ----------
+    obj : xarray.Dataset, xarray.DataArray, xarray.DataTree or mapping of group -> Dataset
+        A Dataset goes to ``group`` (default ``/tests``); a DataTree is mounted at ``group``
+        (default the root, its root attributes join the archive's root attributes).
+    path : str or Path
+        The archive file.
+    group : str, optional
+        Group path such as ``"tests"``, ``"simulations/model-cu"`` or ``"fits/csl"``.
+    mode : {"a", "w"}
+        ``"a"`` (default) keeps every group already in an existing archive (groups written now
+        replace groups of the same path); ``"w"`` starts a new archive.
+
+    Returns
+    -------
+    Path
+        The archive path.
+
+    Raises
+    ------
+    SchemaError
+        A tests group does not follow the schema.
+    ArchiveError
+        The existing archive is unreadable, or an attribute or variable cannot be stored.
+    """
+    path = Path(path)
+    if mode not in ("a", "w"):
+        raise ArchiveError(f"{path}: mode must be 'a' or 'w', got {mode!r}")
+    new = _as_groups(obj, group)
+    for gpath, ds in new.items():
+        if gpath != "/" and is_tests_group(gpath, ds):
+            schema.validate(ds, source=f"{path}:{gpath}")
+    groups: dict[str, xr.Dataset] = {}
+    if mode == "a" and path.exists():
+        old = open_archive(path, validate=False)
+        groups = {p: node.to_dataset(inherit=False) for p, node in _node_items(old)}
+    root_attrs = dict(groups.get("/", xr.Dataset()).attrs)
+    root_new = new.pop("/", None)
+    if root_new is not None:
+        if root_new.variables:
+            raise ArchiveError(f"{path}: the archive root holds attributes only; put data in a group")
+        root_attrs.update(root_new.attrs)
+    groups.update(new)
+    written = ", ".join(sorted(new)) or "/"
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    line = f"{stamp} triaxds {__version__} to_archive: wrote {written}"
+    history = root_attrs.get("history")
+    root_attrs.setdefault("title", "triaxds archive of triaxial tests of granular materials")
+    root_attrs.update(
+        schema=schema.SCHEMA_VERSION,
+        Conventions=schema.CONVENTIONS,
+        history=f"{history}\n{line}" if history else line,
+        software_version=f"triaxds {__version__}",
+    )
+    groups["/"] = xr.Dataset(attrs=root_attrs)
+    encoded, encoding = {}, {}
+    for gpath, ds in groups.items():
+        enc_ds, enc = _encode_dataset(ds, f"{path}:{gpath}")
+        encoded[gpath] = enc_ds
+        if enc:
+            encoding[gpath] = enc
+    try:
+        tree = xr.DataTree.from_dict(encoded)
+    except Exception as exc:  # alignment of parent/child coordinates
+        raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
+        os.replace(tmp, path)
+    except Exception as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        if isinstance(exc, (ArchiveError, SchemaError)):
+            raise
+        raise ArchiveError(f"{path}: writing failed: {exc}") from exc
+    return path
+
+
+def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
+    """Write one dataset as a flat (group-less) netCDF4 file with the archive's encoding, atomically.
+
+    For tools that do not read groups.  ``attrs`` are added to the file's global attributes (the
+    schema, Conventions and software attributes of an archive root are set as for an archive).
+    :func:`open_archive` reads such a file back as a tree whose root holds the dataset.
+    """
+    path = Path(path)
+    if is_tests_group("/", ds):
+        schema.validate(ds, source=str(path))
+    out = ds.copy()
+    out.attrs = {**ds.attrs, **dict(attrs or {})}
+    out.attrs.setdefault("title", "triaxds dataset")
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    line = f"{stamp} triaxds {__version__} write_netcdf"
+    out.attrs["history"] = f"{out.attrs['history']}\n{line}" if out.attrs.get("history") else line
+    out.attrs.update(schema=schema.SCHEMA_VERSION, Conventions=schema.CONVENTIONS,
+                     software_version=f"triaxds {__version__}")
+    enc_ds, enc = _encode_dataset(out, str(path))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
+        os.replace(tmp, path)
+    except Exception as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise ArchiveError(f"{path}: writing failed: {exc}") from exc
+    return path
+
+
+def _node_items(tree: xr.DataTree):
+    for node in tree.subtree:
+        yield node.path, node
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+def _check_file(path: Path, require_schema: bool = True, group: str | None = None) -> None:
+    """Raise :class:`ArchiveError` for a missing, empty, foreign or other-version file (or group)."""
+    if not path.exists():
+        raise ArchiveError(f"{path}: no such file")
+    if path.is_dir():
+        raise ArchiveError(f"{path}: is a folder, not a netCDF file")
+    size = path.stat().st_size
+    if size == 0:
+        raise ArchiveError(f"{path}: empty file")
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if not (head.startswith(_HDF5_MAGIC) or head.startswith(_CDF_MAGIC)):
+        raise ArchiveError(f"{path}: not a netCDF file (foreign format)")
+    import netCDF4
+
+    try:
+        with netCDF4.Dataset(path, "r") as nc:
+            ver = nc.getncattr("schema") if "schema" in nc.ncattrs() else None
+            if group is not None:
+                node = nc
+                for part in [p for p in group.split("/") if p]:
+                    if part not in node.groups:
+                        raise ArchiveError(f"{path}: no group '{group}' (groups: {sorted(nc.groups)})")
+                    node = node.groups[part]
+    except OSError as exc:
+        raise ArchiveError(f"{path}: cannot be opened as netCDF (truncated or corrupt): {exc}") from None
+    if ver is None:
+        if require_schema:
+            raise ArchiveError(f"{path}: netCDF file without a 'schema' attribute: not a triaxds archive")
+        return
+    if ver != schema.SCHEMA_VERSION:
+        raise ArchiveError(f"{path}: archive of schema {ver!r}; this triaxds reads {schema.SCHEMA_VERSION!r}")
+
+
+def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bool = True) -> xr.DataTree:
+    """Open a triaxds archive as an :class:`xarray.DataTree`.
+
+    Parameters
+    ----------
+    path : str or Path
+    chunks : optional
+        ``None`` (default) reads the whole archive into memory and closes the file; anything
+        else (``{}``, ``"auto"``, a mapping of dims) opens it lazily with dask.
+    validate : bool
+        Validate every tests group with :func:`triaxds.schema.validate` (default True).
+    require_schema : bool
+        Refuse netCDF files without a root ``schema`` attribute (default True).
+
+    Raises
+    ------
+    ArchiveError
+        Missing, empty, truncated, foreign or other-schema-version file (the message names it).
+    SchemaError
+        A tests group violates the schema.
+    """
+    path = Path(path)
+    _check_file(path, require_schema)
+    try:
+        tree = xr.open_datatree(path, engine="netcdf4", chunks=chunks)
+        if chunks is None:
+            tree = tree.load()
+            tree.close()
+    except Exception as exc:
+        raise ArchiveError(f"{path}: cannot be read (truncated or corrupt?): {exc}") from None
+    decoded = {}
+    for p, node in _node_items(tree):
+        decoded[p] = _decode_dataset(node.to_dataset(inherit=False))
+    out = xr.DataTree.from_dict(decoded)
+    if chunks is not None:
+        out.set_close(tree.close)
+    if validate:
+        for p, node in _node_items(out):
+            ds = node.to_dataset(inherit=False)
+            if p != "/" and is_tests_group(p, ds):
+                schema.validate(ds, source=f"{path}:{p}")
+    return out
+
+
+def _expand(paths) -> list[Path]:
+    if isinstance(paths, (str, os.PathLike)):
+        s = str(paths)
+        if any(c in s for c in "*?["):
+            found = sorted(glob.glob(s))
+            if not found:
+                raise ArchiveError(f"{s}: no file matches")
+            return [Path(f) for f in found]
+        return [Path(s)]
+    out = []
+    for p in paths:
+        out.extend(_expand(p))
+    if not out:
+        raise ArchiveError("no archive given")
+    return out
+
+
+def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
+    """Open the tests group of many archives lazily (dask) as one dataset along ``test``.
+
+    Like :func:`xarray.open_mfdataset`: each file's ``group`` is opened with dask chunks
+    (``chunks`` default ``{}``: one chunk per variable and file), padded with NaN to the longest
+    ``step`` and concatenated along ``test``.  Data stay on disk until computed; per-test
+    coordinates (small) are loaded to check that the test keys are unique across files
+    (:class:`SchemaError` otherwise); a ``test_id`` repeated across files is prefixed with the
+    file's stem (``"<stem>:<test_id>"``).
+
+    Parameters
+    ----------
+    paths : str, Path, glob pattern or iterable of those
+    group : str
+        The group to open in every file (default ``tests``).
+    chunks : optional
+        dask chunks for :func:`xarray.open_dataset` (default ``{}``).
+    """
+    files = _expand(paths)
+    chunks = {} if chunks is None else chunks
+    parts = []
+    for f in files:
+        # checked with netCDF4 first: asking xarray's cached opener for a missing group can crash HDF5
+        _check_file(f, group=group)
+        try:
+            ds = xr.open_dataset(f, group=group, engine="netcdf4", chunks=chunks)
+        except Exception as exc:
+            raise ArchiveError(f"{f}: group '{group}' cannot be read: {exc}") from None
+        for c in ds.coords:
+            ds[c] = ds[c].load()
+        parts.append(_decode_dataset(ds))
+    nstep = max(p.sizes.get(schema.STEP_DIM, 0) for p in parts)
+    padded = []
+    for p in parts:
+        n = p.sizes.get(schema.STEP_DIM, 0)
+        if n < nstep:
+            p = p.pad({schema.STEP_DIM: (0, nstep - n)})
+        padded.append(p)
+    out = xr.concat(padded, dim=schema.TEST_DIM, data_vars="all", coords="different", compat="equals",
+                    join="outer", combine_attrs="drop_conflicts")
+    for c in schema.TEST_COORDS:
+        if c in out.coords and out[c].dtype.kind == "O":
+            out[c] = out[c].astype(str)
+    if all(k in out.coords for k in schema.TEST_COORDS[1:]):
+        keys = schema.test_key_table(out)
+        if len(set(keys)) < len(keys):
+            raise SchemaError("tests with the same keys (material, source, Cu, confinement, drainage, e0) "
+                              "appear in more than one archive", ", ".join(map(str, files)))
+    if "test_id" in out.coords:
+        ids = [str(x) for x in out["test_id"].values]
+        if len(set(ids)) < len(ids):
+            # default ids (built from the keys and a running index) repeat across archives: make them
+            # unique with the file name (and its position when two files share a name)
+            stems = [f.stem if [g.stem for g in files].count(f.stem) == 1 else f"{f.stem}[{k}]"
+                     for k, f in enumerate(files)]
+            prefix = np.concatenate([[s] * p.sizes[schema.TEST_DIM] for s, p in zip(stems, padded)])
+            new_ids = np.array([f"{s}:{i}" for s, i in zip(prefix, ids)], dtype=str)
+            out = out.assign_coords(test_id=(schema.TEST_DIM, new_ids, out["test_id"].attrs))
+    return out
+
+
+def tests_groups(tree: xr.DataTree) -> dict[str, xr.Dataset]:
+    """``{group path: dataset}`` of every tests group of an archive tree."""
+    return {p: node.to_dataset(inherit=False) for p, node in _node_items(tree)
+            if is_tests_group(p, node.to_dataset(inherit=False)) and (p != "/" or node.to_dataset().variables)}
+
+
+# --------------------------------------------------------------------------------------------
+# command line: validate, info
+# --------------------------------------------------------------------------------------------
+def _cmd_validate(args) -> int:
+    tree = open_archive(args.file, validate=False, require_schema=False)
+    groups = tests_groups(tree)
+    if not groups:
+        print(f"{args.file}: no tests group (no group holds eps_a on (test, step))")
+        return 2
+    bad = 0
+    for p, ds in groups.items():
+        try:
+            schema.validate(ds)
+        except SchemaError as exc:
+            bad += 1
+            print(f"{args.file}:{p}: {len(exc.violations)} violation(s)")
+            for v in exc.violations:
+                print(f"  - {v}")
+        else:
+            print(f"{args.file}:{p}: OK ({ds.sizes[schema.TEST_DIM]} tests)")
+    return 2 if bad else 0
+
+
+def _fmt_values(vals) -> str:
+    vals = np.asarray(vals)
+    if vals.dtype.kind in "fiu":
+        u = np.unique(vals[np.isfinite(vals)])
+        return ", ".join(f"{x:g}" for x in u)
+    return ", ".join(sorted({str(x) for x in vals}))
+
+
+def info_lines(tree: xr.DataTree, name: str = "") -> list[str]:
+    """Human-readable summary of an archive (groups, tests, materials, Cu, confinements, sources)."""
+    root = tree.attrs
+    lines = [f"{name}: schema {root.get('schema', '?')}, {root.get('software_version', '')}".rstrip(", ")]
+    lines.append("groups: " + ", ".join(p for p, _ in _node_items(tree) if p != "/"))
+    for p, ds in tests_groups(tree).items():
+        n = ds.sizes.get(schema.TEST_DIM, 0)
+        lines.append(f"{p}: {n} tests, {ds.sizes.get(schema.STEP_DIM, 0)} steps")
+        for key, label in (("material", "materials"), ("Cu", "Cu"), ("confinement", "confinements [kPa]"),
+                           ("drainage", "drainage"), ("source", "sources"), ("e0", "e0")):
+            if key in ds.variables:
+                lines.append(f"  {label}: {_fmt_values(ds[key].values)}")
+    return lines
+
+
+def _cmd_info(args) -> int:
+    tree = open_archive(args.file, validate=False, require_schema=False)
+    print("\n".join(info_lines(tree, str(args.file))))
+    return 0
+
+
+def register_cli(subparsers) -> None:
+    """Add ``triaxds validate FILE`` and ``triaxds info FILE``."""
+    p = subparsers.add_parser("validate", help="validate every tests group of an archive or netCDF file",
+                              description="Validate every tests group of a triaxds archive (or plain netCDF "
+                                          "file); print OK or the violations; exit 2 on violations.")
+    p.add_argument("file", type=Path)
+    p.set_defaults(func=_cmd_validate)
+    p = subparsers.add_parser("info", help="summarise an archive (groups, tests, materials, Cu, confinements)")
+    p.add_argument("file", type=Path)
+    p.set_defaults(func=_cmd_info)
+
+
+__all__ = ["to_archive", "open_archive", "open_tests", "write_netcdf", "tests_groups", "is_tests_group", "encode_attrs",
+           "decode_attrs", "info_lines", "register_cli", "JSON_MARKER", "TESTS_GROUP"]
+
