@@ -37,6 +37,8 @@ _EXPORTS = {
     "combine": "triaxds.io",
     "read_ags4": "triaxds.io",
     "read_gdslab": "triaxds.io",
+    "write_netcdf": "triaxds.io",
+    "ags4_to_archive": "triaxds.io",
     "extract_critical_state": "triaxds.critical_state",
     "fit_M": "triaxds.critical_state",
     "fit_csl": "triaxds.critical_state",
