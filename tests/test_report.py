@@ -1,0 +1,440 @@
+"""Reports (HTML and Markdown) of an archive: sections by group, escaping, provenance, the CLI, a browser check."""
+
+from __future__ import annotations
+
+import hashlib
+import html as _html
+import json
+import os
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import triaxds
+from triaxds import report
+from triaxds.cli import main as cli_main
+
+EVIL = "<script>alert(1)</script>"
+P_AT = 101.3
+# Hostun-like grading law (REFERENCE.md Table 3) used to make the synthetic critical states
+LAW = dict(a_e=0.590, b_e=0.181, c_e=0.123, a_lambda=4.62e-3, b_lambda=5.79e-3, c_lambda=0.139)
+
+
+def _ec(p, cu):
+    e_ref = LAW["a_e"] + LAW["b_e"] * np.exp(-LAW["c_e"] * cu)
+    lam = LAW["a_lambda"] + LAW["b_lambda"] * np.exp(-LAW["c_lambda"] * cu)
+    return e_ref - lam * (p / P_AT) ** 0.9
+
+
+def _curve(material, source, cu, pc, drainage, e0, m=1.13, shift=0.0, n=120):
+    """A smooth drained-like triaxial curve ending at critical state (q = M p, e on the Eq. 3 CSL)."""
+    eps = np.linspace(0.0, 0.3, n)
+    q_cs = 3 * m * pc / (3 - m)  # drained path p = pc + q/3 meets q = M p there
+    q = q_cs * (1 + shift) * eps / (0.01 + eps) * (1 + 0.3 * np.exp(-eps / 0.04) * (eps / 0.04))
+    if drainage == "undrained":
+        q = 0.6 * q
+        p = np.maximum(pc - 0.2 * q, 1.0)
+    else:
+        p = pc + q / 3
+    ec = _ec(p[-1], cu)
+    e = ec + (e0 - ec) * np.exp(-eps / 0.05)
+    return dict(material=material, source=source, Cu=cu, confinement=pc, drainage=drainage, e0=e0,
+                eps_a=eps, q=q, p=p, e=e, eps_v=(e0 - e) / (1 + e0))
+
+
+def _tests(source="experiment", shift=0.0, materials=("hostun", EVIL)):
+    out = []
+    for mat in materials:
+        for cu in (1.5, 3.0, 6.0):
+            for pc in (100.0, 400.0):
+                out.append(_curve(mat, source, cu, pc, "drained", 0.80, shift=shift))
+        out.append(_curve(mat, source, 3.0, 400.0, "undrained", 0.85, shift=shift))
+    return triaxds.build_tests(out)
+
+
+def _critical_states(ds):
+    cs = ds[["test_id"]].reset_coords().drop_vars("test_id")
+    last = {k: ds[k].isel(step=-1).values for k in ("q", "p", "e")}
+    ok = np.ones(ds.sizes["test"], bool)
+    mats = [str(m) for m in ds.material.values]
+    ok[[mats.index(m) for m in dict.fromkeys(mats)]] = False  # the first test of each material is flagged
+    reason = np.where(ok, "", f"still dilating at the end of the test ({EVIL})")
+    cs = xr.Dataset(
+        {"q_cs": ("test", last["q"], {"units": "kPa", "long_name": "deviator stress at critical state"}),
+         "p_cs": ("test", last["p"], {"units": "kPa", "long_name": "mean effective stress at critical state"}),
+         "e_cs": ("test", last["e"], {"units": "1", "long_name": "void ratio at critical state"}),
+         "eta_cs": ("test", last["q"] / last["p"], {"units": "1", "long_name": "stress ratio at critical state"}),
+         "at_critical_state": ("test", ok, {"long_name": "test reached critical state"}),
+         "reason": ("test", reason.astype(str), {"long_name": "why not at critical state"})},
+        coords={c: ("test", ds[c].values) for c in triaxds.schema.TEST_COORDS})
+    cs.attrs["triaxds_kind"] = "critical_state"
+    return cs
+
+
+def _fits(materials):
+    nm = len(materials)
+    ones = np.ones(nm)
+    fit_m = xr.Dataset({"M": ("material", 1.13 * ones, {"units": "1", "long_name": "critical stress ratio"}),
+                        "M_stderr": ("material", 0.004 * ones, {"units": "1", "long_name": "standard error of M"}),
+                        "ndata": ("material", 12 * ones.astype(int), {"units": "1", "long_name": "points"}),
+                        "redchi": ("material", 2.5 * ones, {"units": "kPa2", "long_name": "reduced chi-square"})},
+                       coords={"material": list(materials)},
+                       attrs={"fit_report": f"[[Fit Statistics]]\n    # data points = 12\n  material {EVIL}\n"})
+    cus = np.array([1.5, 3.0, 6.0])
+    e_ref = LAW["a_e"] + LAW["b_e"] * np.exp(-LAW["c_e"] * cus)
+    lam = LAW["a_lambda"] + LAW["b_lambda"] * np.exp(-LAW["c_lambda"] * cus)
+    dims = ("material", "Cu")
+    fit_csl = xr.Dataset(
+        {"e_ref": (dims, np.tile(e_ref, (nm, 1)), {"units": "1", "long_name": "reference void ratio"}),
+         "e_ref_stderr": (dims, np.full((nm, 3), 0.003), {"units": "1", "long_name": "standard error of e_ref"}),
+         "lambda": (dims, np.tile(lam, (nm, 1)), {"units": "1", "long_name": "CSL slope"}),
+         "lambda_stderr": (dims, np.full((nm, 3), 4e-4), {"units": "1", "long_name": "standard error of lambda"}),
+         "xi": (dims, np.full((nm, 3), 0.9), {"units": "1", "long_name": "CSL exponent (fixed)"}),
+         "xi_stderr": (dims, np.full((nm, 3), np.nan), {"units": "1", "long_name": "standard error of xi"}),
+         "corr_e_ref_lambda": (dims, np.full((nm, 3), 0.87), {"units": "1", "long_name": "correlation"})},
+        coords={"material": list(materials), "Cu": ("Cu", cus, {"units": "1"})})
+    names = list(LAW)
+    law = {k: ("material", LAW[k] * ones, {"units": "1", "long_name": k}) for k in names}
+    law.update({f"{k}_stderr": ("material", 0.05 * LAW[k] * ones, {"units": "1", "long_name": f"stderr {k}"})
+                for k in names})
+    corr = np.tile(np.eye(6), (nm, 1, 1))
+    corr[:, 0, 1] = corr[:, 1, 0] = -0.95
+    law["correlation"] = (("material", "param", "param_j"), corr, {"units": "1", "long_name": "correlation"})
+    fit_law = xr.Dataset(law, coords={"material": list(materials), "param": names, "param_j": names})
+    joint = fit_law.copy(deep=True)
+    joint["a_e"] = joint["a_e"] + 0.002
+    return fit_m, fit_csl, fit_law, joint
+
+
+def _archive_tree(groups=("tests", "simulations", "critical_state", "fits", "calibration", "comparison")):
+    data = _tests()
+    mats = list(dict.fromkeys(str(m) for m in data.material.values))
+    tree = {}
+    if "tests" in groups:
+        tree["/tests"] = data
+    if "simulations" in groups:
+        tree["/simulations/model_cu"] = _tests("Model-Cu", shift=0.05)
+        tree["/simulations/model_ig"] = _tests("Model-Ig", shift=-0.08)
+    if "critical_state" in groups:
+        tree["/critical_state"] = _critical_states(data)
+    if "fits" in groups:
+        fit_m, fit_csl, fit_law, joint = _fits(mats)
+        tree["/fits/M"], tree["/fits/csl"], tree["/fits/grading_law"], tree["/fits/csl_joint"] = \
+            fit_m, fit_csl, fit_law, joint
+    if "calibration" in groups:
+        cal = xr.Dataset({k: ((), v, {"units": "1", "long_name": k}) for k, v in
+                          dict(G0=34.0, K0=45.0, G_p=0.004, D=0.8, phi_mu=28.4).items()})
+        for k, v in dict(G0=1.2, G_p=3e-4, D=0.05, phi_mu=0.3).items():
+            cal[f"{k}_stderr"] = ((), v, {"units": "1", "long_name": f"stderr {k}"})
+        cal.attrs.update(model="Model-Cu", material=EVIL, triaxds_kind="calibration")
+        tree["/calibration/model_cu_hostun"] = cal
+    if "comparison" in groups:
+        n = data.sizes["test"]
+        rng = np.random.default_rng(1)
+        # the layout of triaxds.compare.compare: (test, candidate); Model-Cu fits better than Model-Ig
+        scale = np.array([1.0, 3.0])
+        cmp = xr.Dataset({m: (("test", "candidate"), rng.uniform(0.5, 1.0, (n, 2)) * scale * f, {"units": u, "long_name": m})
+                          for m, u, f in (("rmse_q", "kPa", 10.0), ("nrmse_q", "1", 0.05), ("nrmse_e", "1", 0.04),
+                                          ("peak_q_error", "kPa", 8.0))},
+                         coords={"candidate": ["Model-Cu", "Model-Ig"], "test_id": ("test", data.test_id.values),
+                                 "material": ("test", data.material.values)})
+        cmp["matched"] = (("test", "candidate"), np.ones((n, 2), np.int8), {"units": "1", "long_name": "matched"})
+        cmp.attrs["unmatched_reference_tests"] = f"Model-Ig: {EVIL}-extra"
+        tree["/comparison"] = cmp
+    root = xr.Dataset(attrs={"schema": triaxds.SCHEMA_VERSION, "title": f"Synthetic archive {EVIL}",
+                             "history": "2025-01-01 created by the test suite\n2025-01-02 fits added"})
+    tree["/"] = root
+    return xr.DataTree.from_dict(tree)
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory):
+    path = tmp_path_factory.mktemp("arch") / "full.nc"
+    _archive_tree().to_netcdf(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def input_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("inputs") / "biobio_tests.csv"
+    path.write_text("eps_a,q,p\n0,0,100\n0.1,150,150\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def html_report(archive, input_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "report.html"
+    report.build_report(archive, out, inputs=[input_file])
+    return out
+
+
+@pytest.fixture(scope="module")
+def md_report(archive, tmp_path_factory):
+    return report.build_report(archive, tmp_path_factory.mktemp("md") / "lab notes.md", format="md",
+                               title="Lab [notes]")
+
+
+def _section_ids(text):
+    return set(re.findall(r'<section class="card" id="([^"]+)"', text))
+
+
+def test_html_has_every_section_and_is_self_contained(html_report):
+    text = html_report.read_text()
+    assert _section_ids(text) == {"inventory", "critical-states", "fits", "calibration", "comparison", "provenance"}
+    # self-contained: figures embedded, no external resource at all
+    assert not re.search(r'(src|href)="(https?:)?//', text)
+    assert "<link" not in text and "<script" not in text
+    imgs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
+    # per material: tests, critical states, grading law, q and e comparisons (two materials)
+    assert len(imgs) == 10
+    import base64
+
+    assert all(base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n" for b in imgs)
+    # few conditions per material: the paper's Fig. 21 layout of triaxds.figures.compare, per drainage
+    assert 'alt="data vs models (drained) of hostun"' in text and 'alt="data vs models (undrained) of hostun"' in text
+    # parameter tables carry value ± standard error from the fit groups
+    assert "1.13 ± 0.004" in text and "0.59 ± 0.029" in text
+    assert "0.9 ± —" in text  # a fixed parameter is not given a spurious error
+    # correlation matrix (strong correlation highlighted) and lmfit report text
+    assert 'class="num strong">-0.95<' in text and "[[Fit Statistics]]" in text
+    # critical-state flags: one flagged test per material, its reason shown
+    assert text.count("still dilating at the end of the test") == 2
+    # comparison: candidates ranked overall and per material (Model-Cu first), unmatched tests listed
+    ranked = text[text.index("Ranked candidates"):text.index("Per-test metrics")]
+    rows = re.findall(r"<tr><td>([^<]*)</td><td class=\"num\">(\d)</td><td>(Model-\w\w)</td>", ranked)
+    assert len(rows) == 6 and all((r[1] == "1") == (r[2] == "Model-Cu") for r in rows), rows
+    assert "Reference tests without a match: Model-Ig: &lt;script&gt;" in text
+
+
+def test_script_material_is_inert_in_html_and_md(html_report, md_report):
+    text = html_report.read_text()
+    assert EVIL not in text and "<script" not in text
+    assert _html.escape(EVIL, quote=False) in text
+    mdt = md_report.read_text()
+    assert EVIL not in mdt and "<script" not in mdt
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in mdt
+
+
+def test_md_escape_neutralises_markdown():
+    s = report.md_escape("a|b *x* _y_ [l](http://e) <b> `c` # h $m$\nnext")
+    assert "|" not in s.replace("\\|", "")
+    assert "[l](" not in s and "<b>" not in s and "\n" not in s
+    assert s.startswith("a\\|b \\*x\\* \\_y\\_ \\[l\\]")
+
+
+def test_markdown_figures_beside_and_links_resolve(md_report, tmp_path):
+    out = md_report
+    tmp_path = out.parent
+    text = out.read_text()
+    files = tmp_path / "lab notes_files"
+    pngs = sorted(files.glob("*.png"))
+    assert len(pngs) == 10 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    from urllib.parse import unquote
+
+    assert sorted(tmp_path / unquote(link) for link in links) == pngs
+    assert text.startswith("# Lab \\[notes\\]")
+    # tables are well-formed: every row of a table has as many cells as its header
+    for block in re.findall(r"((?:^\|.*\|\n)+)", text, flags=re.M):
+        rows = block.strip().splitlines()
+        ncell = {len(re.split(r"(?<!\\)\|", r)) for r in rows}
+        assert len(ncell) == 1, rows[:3]
+    # rebuilding from a smaller archive replaces the figure folder (no stale figures, no temporary files)
+    report.build_report(_archive_tree(("tests",)), tmp_path / "again.md", format="md")
+    assert len(list((tmp_path / "again_files").glob("*.png"))) == 2
+    report.build_report(_archive_tree(("tests",)), out, format="md")
+    assert len(list(files.glob("*.png"))) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again.md", "again_files", "lab notes.md", "lab notes_files"]
+
+
+def test_sections_follow_the_groups(tmp_path):
+    tree = _archive_tree(groups=("tests",))
+    out = report.build_report(tree, tmp_path / "only_tests.html")
+    text = out.read_text()
+    assert _section_ids(text) == {"inventory", "provenance"}
+    for path in ("/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law", "/fits/csl_joint",
+                 "/calibration/&lt;name&gt;", "/comparison", "/simulations/&lt;name&gt;"):
+        assert f"({path} absent)" in text
+    assert text.count("data:image/png;base64,") == 2  # one tests figure per material
+    # critical states and fits without simulations: no comparison section, but the fit figures
+    tree = _archive_tree(groups=("tests", "critical_state", "fits"))
+    text = report.build_report(tree, tmp_path / "fits.html").read_text()
+    assert _section_ids(text) == {"inventory", "critical-states", "fits", "provenance"}
+    assert "(/fits/M absent)" not in text and "(/comparison absent)" in text
+
+
+def test_kind_attribute_wins_over_path():
+    tree = xr.DataTree.from_dict({"/misc/cs": _critical_states(_tests(materials=("m",))),
+                                  "/other": _tests(materials=("m",))})
+    groups = report.discover_groups(tree)
+    assert [p for p, _ in groups["critical_state"]] == ["/misc/cs"]
+    assert [p for p, _ in groups["tests"]] == ["/other"]  # tests-shaped dataset found by content
+
+
+def test_provenance_has_checksums_version_and_history(html_report, archive, input_file):
+    text = html_report.read_text()
+    prov = text[text.index('id="provenance"'):]
+    assert hashlib.sha256(input_file.read_bytes()).hexdigest() in prov
+    assert hashlib.sha256(archive.read_bytes()).hexdigest() in prov
+    assert "biobio_tests.csv" in prov and triaxds.__version__ in prov
+    assert "fits added" in prov and "report created (UTC)" in prov
+
+
+def test_large_archive_stays_compact(tmp_path):
+    tests = []
+    for k in range(40):
+        for cu in (1.2, 2.0, 4.0, 8.0):
+            tests.append(_curve("big", "experiment", cu, 50.0 + 10 * k, "drained", 0.8, n=40))
+    data = triaxds.build_tests(tests)
+    sims = triaxds.build_tests([dict(t, source="Model-Cu") for t in tests])
+    tree = xr.DataTree.from_dict({"/tests": data, "/simulations/cu": sims})
+    text = report.build_report(tree, tmp_path / "big.html").read_text()
+    # 160 tests: one tests figure, one q and one e comparison figure, not hundreds
+    assert text.count("data:image/png;base64,") == 3
+    assert "showing 12 of 160 conditions" in text
+    # the 160-row per-test table is folded away
+    assert re.search(r"<details class=\"table\"><summary>All tests of big <span class=\"count\">320 rows", text)
+
+
+def test_bad_input_is_a_triaxds_error(tmp_path):
+    with pytest.raises(triaxds.ArchiveError, match="not found"):
+        report.build_report(tmp_path / "missing.nc", tmp_path / "r.html")
+    junk = tmp_path / "junk.nc"
+    junk.write_text("this is not netCDF")
+    with pytest.raises(triaxds.ArchiveError, match="junk.nc"):
+        report.build_report(junk, tmp_path / "r.html")
+    foreign = tmp_path / "foreign.nc"
+    xr.Dataset({"x": ("t", [1.0, 2.0])}).to_netcdf(foreign)
+    with pytest.raises(triaxds.ArchiveError, match="not a triaxds archive"):
+        report.build_report(foreign, tmp_path / "r.html")
+    with pytest.raises(triaxds.ReadError, match="nope.csv"):
+        report.build_report(_archive_tree(("tests",)), tmp_path / "r.html", inputs=[tmp_path / "nope.csv"])
+    with pytest.raises(triaxds.TriaxdsError, match="format"):
+        report.build_report(_archive_tree(("tests",)), tmp_path / "r.pdf", format="pdf")
+    assert not (tmp_path / "r.html").exists()
+
+
+def test_cli_report(input_file, tmp_path, capsys):
+    archive = triaxds.to_archive(_tests(materials=("m",)), tmp_path / "small.nc", mode="w")
+    out = tmp_path / "cli.md"
+    assert cli_main(["report", str(archive), "-o", str(out), "--title", "CLI", "--input", str(input_file)]) == 0
+    text = out.read_text()  # format from the suffix
+    assert text.startswith("# CLI") and (tmp_path / "cli_files").is_dir()
+    assert hashlib.sha256(input_file.read_bytes()).hexdigest() in text
+    assert capsys.readouterr().out.strip() == str(out)
+    assert cli_main(["report", str(tmp_path / "none.nc"), "-o", str(tmp_path / "x.html")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("triaxds: error:") and "none.nc" in err and len(err.splitlines()) == 1
+
+
+_CHECK_JS = """
+<script>
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var r = {n: imgs.length, broken: imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); }).length,
+           text: document.body.innerText.length, height: document.body.scrollHeight};
+  var d = document.createElement('pre'); d.id = 'triaxds-check'; d.textContent = JSON.stringify(r);
+  document.body.appendChild(d);
+});
+</script>
+"""
+
+
+def _chromium():
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.fail("headless Chromium not found: install the Debian package 'chromium' (CI's .ci/run does)")
+    return exe
+
+
+def _chromium_run(exe, args, profile, timeout=90):
+    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync",
+           "--disable-dev-shm-usage", f"--user-data-dir={profile}", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.browser
+def test_report_renders_in_headless_chromium(html_report, tmp_path):
+    exe = _chromium()
+    page = tmp_path / "check.html"
+    text = html_report.read_text()
+    page.write_text(text.replace("</body>", _CHECK_JS + "</body>"))
+    res = _chromium_run(exe, ["--virtual-time-budget=10000", "--dump-dom", page.as_uri()], tmp_path / "profile")
+    m = re.search(r'<pre id="triaxds-check">([^<]+)</pre>', res.stdout)
+    assert m, f"Chromium did not run the check (rc {res.returncode}): {res.stderr[-500:]}"
+    r = json.loads(m.group(1))
+    assert r["n"] == 10 and r["broken"] == 0, r
+    assert r["text"] > 2000 and r["height"] > 2000, r
+    # the rendered page is not blank: a screenshot of its top has ink of several colours
+    shot = tmp_path / "shot.png"
+    res = _chromium_run(exe, ["--window-size=1280,1600", "--hide-scrollbars", f"--screenshot={shot}",
+                              html_report.as_uri()], tmp_path / "profile2")
+    assert shot.is_file(), f"no screenshot (rc {res.returncode}): {res.stderr[-500:]}"
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(shot)[..., :3]
+    assert img.shape[0] >= 1000 and img.shape[1] >= 1200
+    colours = np.unique((img.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
+    assert img.std() > 0.05 and len(colours) > 50
+
+
+def test_report_of_the_real_pipeline(tmp_path, monkeypatch):
+    """Critical states, fits and comparison from triaxds' own functions, stored with to_archive, reported."""
+    from triaxds.compare import compare
+    from triaxds.critical_state import compare_csl_routes, extract_critical_state, fit_csl, fit_csl_joint, \
+        fit_grading_law, fit_M
+
+    rng = np.random.default_rng(7)
+
+    def programme(source, shift):
+        tests = []
+        for cu in (1.5, 3.0, 6.0):
+            for pc in (100.0, 200.0, 400.0):
+                t = _curve("hostun", source, cu, pc, "drained", 0.8, shift=shift)
+                t["e"] = t["e"] + rng.normal(0, 0.002)  # scatter of the critical states, so fits have errors
+                t["q"] = t["q"] * (1 + rng.normal(0, 0.01))
+                tests.append(t)
+        return triaxds.build_tests(tests)
+
+    data = programme("experiment", 0.0)
+    sims = {"model_cu": programme("Model-Cu", 0.05), "model_ig": programme("Model-Ig", -0.08)}
+    cs = extract_critical_state(data)
+    m, csl = fit_M(cs), fit_csl(cs)
+    with pytest.warns(UserWarning, match="zero degrees of freedom"):  # three gradings, three parameters
+        law = fit_grading_law(csl)
+    joint = fit_csl_joint(cs)
+    cmp = compare(data, *sims.values())
+    path = tmp_path / "pipeline.nc"
+    triaxds.to_archive({"tests": data, **{f"simulations/{k}": v for k, v in sims.items()}, "critical_state": cs,
+                        "fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
+                        "fits/csl_joint": joint.dataset, "fits/csl_comparison": compare_csl_routes(law, joint),
+                        "comparison": cmp}, path, mode="w")
+    # the report draws the CSL figures with triaxds.figures.csl (not its own fallback) for these groups
+    from triaxds.figures import csl as csl_figures
+
+    calls = []
+    for name in ("plot_csl", "plot_grading_law"):
+        orig = getattr(csl_figures, name)
+        monkeypatch.setattr(csl_figures, name, lambda *a, _o=orig, _n=name, **k: calls.append(_n) or _o(*a, **k))
+    out = report.build_report(path, tmp_path / "pipeline.html")
+    assert calls == ["plot_csl", "plot_grading_law"]
+    if os.environ.get("TRIAXDS_KEEP_REPORT"):  # to look at the page by hand
+        shutil.copy(out, os.environ["TRIAXDS_KEEP_REPORT"])
+    text = out.read_text()
+    assert _section_ids(text) == {"inventory", "critical-states", "fits", "comparison", "provenance"}
+    # the numbers of the fits are the ones shown
+    M, se = float(m.dataset.M.values[0]), float(m.dataset.M_stderr.values[0])
+    assert f"{report.fmt(M)} ± {report.fmt(se, 2)}" in text
+    a_e = float(joint.dataset.a_e.values[0])
+    assert report.fmt(a_e) in text and "Two-stage vs joint fit of Eq. 4" in text
+    assert "lmfit reports" in text and "[[Model]]" in text
+    # ranked comparison: Model-Cu (5 % off) ranks before Model-Ig (8 % off)
+    ranked = text[text.index("Ranked candidates"):]
+    assert ranked.index("Model-Cu") < ranked.index("Model-Ig")
+    # provenance carries the archive's history line written by to_archive
+    assert "to_archive: wrote" in text
