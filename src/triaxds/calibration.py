@@ -1,0 +1,1240 @@
+r"""Calibration of Model-Cu and Model-Ig against triaxial tests (lmfit), one parameter set per material.
+
+Paper: Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to
+Continuous Modeling", J. Eng. Mech., section "Calibration of Model Constants"; REFERENCE.md §3.
+
+:func:`calibrate` -- least squares on chosen curves
+    For every selected test ``i`` and chosen curve ``v`` (``q``, ``eps_v`` or ``e`` against ``eps_a``;
+    ``u`` or ``p`` for undrained tests) the residual at the data's samples ``k`` is
+
+    .. math:: r_{ivk} = \sqrt{w_{iv}}\,\frac{v^{sim}_i(\varepsilon_{a,k}) - v^{data}_{ik}}
+                         {R_{iv}\sqrt{N_{iv}}}
+
+    with :math:`R_{iv}` the *range* (max - min) of that curve in that test's data and :math:`N_{iv}`
+    its number of samples, so that the cost (lmfit ``chisqr``) is
+    :math:`\sum_{iv} w_{iv}\,\mathrm{NRMSE}_{iv}^2`: every curve of every test counts equally whatever
+    its units and sampling, and ``NRMSE = RMSE / range`` is the metric of :mod:`triaxds.compare`.
+    The model is re-integrated at every evaluation on the *batch* path: one
+    ``model.integrate_batch`` call per drainage for all selected tests, ``n_increments`` equal
+    increments up to the test's largest ``eps_a``, interpolated linearly onto the data's ``eps_a``.
+    A trial parameter set whose integration fails (:class:`~triaxds.exceptions.ModelError`, static
+    liquefaction) gets residual 1 (a 100 % range error) at every affected sample.
+
+    Parameters are the fields of the model's parameter object (``CuParameters``: ``phi_mu, G0, K0,
+    n, G_p, D, a_e ... c_lambda`` or ``e_ref, lam``; ``IgParameters``: ``p_cs, beta, dv, v0, v_g, a,
+    M, A, k_R, k_D, G0, K0, n``); spellings that differ only by case and underscores (``Gp``,
+    ``phimu``, ``kR``) are accepted when unambiguous, and ``lambda`` means ``lam``.  A new model is
+    built from the modified parameter object at each evaluation (``Parameters.replace``, so every
+    value is validated).  The fit uses scipy's trust-region-reflective solver through lmfit
+    (``method="least_squares"``; any other lmfit method name is passed through), with a
+    forward-difference Jacobian whose step is relative to each parameter's scale (|start value|),
+    and ``x_scale`` set to those scales, so parameters of very different magnitudes (G_p = 0.004,
+    G0 = 263) are treated alike.  Standard errors and correlations are lmfit's (covariance
+    (J^T J)^-1 scaled by the reduced chi-square).
+
+Ill-posed calibrations (documented policy; tests/test_calibration.py)
+    *Raised* as :class:`~triaxds.exceptions.CalibrationError` before any fit: no test selected, tests
+    of several materials, a test lacking a chosen curve (or with a constant one), an unknown
+    parameter (the message lists the valid names), a parameter both varied and fixed, bounds with
+    lower >= upper or outside the parameter's valid range, bounds that exclude the starting value
+    (naming the parameter), and a varied parameter *without influence* at the start (its scaled
+    Jacobian column is below :data:`INFLUENCE_RTOL` of the largest one).
+    *After* the fit the result is checked for: a parameter without influence at the optimum, an
+    undefined or non-finite standard error, a correlation with |r| > :data:`CORRELATION_LIMIT`
+    (parameters not separately identifiable) and a parameter ending on a bound (the bounds exclude
+    the best fit).  With ``on_ill_posed="raise"`` (default) that raises CalibrationError naming the
+    parameter(s), with the finished :class:`CalibrationResult` as ``exc.result``; with
+    ``on_ill_posed="flag"`` the result is returned with ``success = False``, the reasons in
+    ``message`` and a :class:`CalibrationWarning`.  A successful result never hides one of these.
+
+:func:`calibrate_paper_recipe` -- the paper's procedure for Model-Cu
+    (1) grading-law parameters a_e ... c_lambda from the Eq. 3+4 joint fit of the critical states
+    (:func:`triaxds.critical_state.fit_csl_joint`) when they cover >= 3 gradings; for a single grading
+    e_ref and lambda from Eq. 3 (:func:`~triaxds.critical_state.fit_csl`), or e_ref alone (lambda kept)
+    when the critical states span less than a factor 2 in p'; the starting CSL is kept when no test
+    reached critical state (the step says so);
+    (2) K0 and n from an isotropic compression test when one is given (elastic in Model-Cu: Eq. 7
+    integrated by the model's ``"isotropic"`` loading), and G0 from K0 with Poisson's ratio 0.2:
+    G/K = 3(1 - 2 nu)/(2(1 + nu)) = 0.75, i.e. K0/G0 = 4/3 as in Table 3; without an isotropic test
+    G0 is fitted on the drained test's curves (which hold the initial slope) with K0 tied to it by
+    the same ratio;
+    (3) G_p, D and phi_mu from one drained test (default: the drained test at the highest
+    confinement, then the smallest Cu -- the paper used 500 kPa for DEM and 400 kPa otherwise);
+    (4) prediction of every other test with that single set, reported per test (NRMSE of each curve for
+    the starting and the calibrated set, and :func:`triaxds.compare.compare`).
+
+Uncertainty: :meth:`CalibrationResult.sample_posterior` runs lmfit's ``Minimizer.emcee`` (emcee)
+from the optimum with a tqdm progress bar (``progress=True``) and small defaults.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
+from .schema import TEST_DIM, validate
+
+#: equal strain increments per test used in the residual evaluations
+DEFAULT_INCREMENTS = 500
+#: curves fitted by default, per drainage
+DEFAULT_CURVES = {"drained": ("q", "eps_v"), "undrained": ("q", "u")}
+#: curves allowed per drainage
+ALLOWED_CURVES = {"drained": ("q", "eps_v", "e", "p"), "undrained": ("q", "u", "p")}
+#: a varied parameter whose scaled Jacobian column is below this fraction of the largest has no influence
+INFLUENCE_RTOL = 1e-6
+#: |correlation| above this: the parameters are not separately identifiable
+CORRELATION_LIMIT = 0.9999
+#: a parameter within this fraction of its bound range of a bound ended on it
+BOUND_RTOL = 1e-6
+#: relative forward-difference step of the Jacobian (times each parameter's scale)
+JAC_STEP = 1e-4
+#: residual given to each sample of a failed or liquefied trial integration (a 100 % range error)
+FAIL_RESIDUAL = 1.0
+#: Poisson's ratio of the paper's recipe and the ratio G0/K0 = G/K = 3(1 - 2 nu)/(2(1 + nu)) it implies
+POISSON_RATIO = 0.2
+ALIASES = {"lambda": "lam", "phi": "phi_mu"}
+_UNITS = {"q": "kPa", "p": "kPa", "u": "kPa", "eps_v": "1", "e": "1"}
+
+
+class CalibrationWarning(UserWarning):
+    """A calibration finished but is ill-posed (``on_ill_posed="flag"``)."""
+
+
+def shear_to_bulk_ratio(nu: float = POISSON_RATIO) -> float:
+    r"""G/K of isotropic elasticity from Poisson's ratio: :math:`G/K = 3(1-2\nu)/(2(1+\nu))` [1] (0.75 at 0.2)."""
+    return 3.0 * (1.0 - 2.0 * nu) / (2.0 * (1.0 + nu))
+
+
+# =============================================================================================
+# parameter names and bounds
+# =============================================================================================
+def parameter_names(model) -> list[str]:
+    """Names of the parameters of ``model`` that are set (fields of its parameter object)."""
+    return list(model.params.to_dict())
+
+
+def resolve_name(name: str, model) -> str:
+    """The parameter field name meant by ``name`` (exact, alias, or case/underscore-insensitive if unique)."""
+    fields = type(model.params).names()
+    name = str(name).strip()
+    if name in fields:
+        return name
+    if name in ALIASES and ALIASES[name] in fields:
+        return ALIASES[name]
+    key = name.replace("_", "").lower()
+    hits = [f for f in fields if f.replace("_", "").lower() == key]
+    if len(hits) == 1:
+        return hits[0]
+    valid = ", ".join(parameter_names(model))
+    if len(hits) > 1:
+        raise CalibrationError(f"{model.source} parameter name {name!r} is ambiguous ({hits}); valid names: {valid}")
+    raise CalibrationError(f"unknown {model.source} parameter {name!r}; valid names: {valid}")
+
+
+def default_bounds(model, name: str, value: float) -> tuple[float, float]:
+    """Bounds of a varied parameter: [value/20, 20 value] within its valid range (the valid range when the
+    range allows negative values or the value is 0)."""
+    spec = type(model.params).spec()[name]
+    lo = -np.inf if spec["min"] is None else float(spec["min"])
+    hi = np.inf if spec["max"] is None else float(spec["max"])
+    if spec.get("min_open"):
+        lo = lo + 1e-9 * max(abs(value), 1.0)
+    if spec.get("max_open"):
+        hi = hi - 1e-9 * max(abs(value), 1.0)
+    if value > 0 and lo >= 0:
+        lo, hi = max(lo, value / 20.0), min(hi, value * 20.0)
+    return lo, hi
+
+
+def _check_bounds(model, name, lo, hi, value):
+    spec = type(model.params).spec()[name]
+    units = spec["units"]
+    if not (lo < hi):
+        raise CalibrationError(f"bounds of '{name}': lower {lo:g} must be below upper {hi:g}")
+    vlo, vhi = spec["min"], spec["max"]
+    if (vlo is not None and (lo < vlo or (spec.get("min_open") and lo == vlo))) or \
+            (vhi is not None and (hi > vhi or (spec.get("max_open") and hi == vhi))):
+        raise CalibrationError(f"bounds of '{name}' [{lo:g}, {hi:g}] {units} leave its valid range "
+                               f"[{vlo}, {vhi}]")
+    if not (lo <= value <= hi):
+        raise CalibrationError(f"bounds of '{name}' [{lo:g}, {hi:g}] {units} exclude its starting value {value:g}: "
+                               "widen the bounds or start inside them")
+
+
+def with_params(model, values: dict):
+    """A copy of ``model`` whose parameter object has ``values`` changed (validated by the parameter class)."""
+    new = copy.copy(model)
+    new.params = model.params.replace(**values)
+    return new
+
+
+# =============================================================================================
+# data: tests and curves
+# =============================================================================================
+@dataclass
+class _Curve:
+    test: int
+    name: str
+    eps: np.ndarray
+    y: np.ndarray
+    range: float
+    weight: float
+
+    @property
+    def norm(self) -> float:
+        return self.range * math.sqrt(self.eps.size) / math.sqrt(self.weight)
+
+
+def _curve_values(ds: xr.Dataset, i: int, name: str) -> np.ndarray | None:
+    if name in ds.data_vars:
+        return np.asarray(ds[name].values[i], dtype=float)
+    if name == "e" and "eps_v" in ds.data_vars:  # laboratory convention e = e0 - (1 + e0) eps_v
+        e0 = float(ds["e0"].values[i])
+        return e0 - (1.0 + e0) * np.asarray(ds["eps_v"].values[i], dtype=float)
+    if name == "eps_v" and "e" in ds.data_vars:
+        e0 = float(ds["e0"].values[i])
+        return (e0 - np.asarray(ds["e"].values[i], dtype=float)) / (1.0 + e0)
+    return None
+
+
+def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
+    """The tests of ``data`` to calibrate on: ``tests`` (test_id values or integer positions) and/or
+    coordinate selectors (``Cu=...``, ``confinement=...``, ``drainage=...``)."""
+    from .schema import sel_tests
+
+    if not isinstance(data, xr.Dataset) or TEST_DIM not in data.dims:
+        raise CalibrationError("calibration data must be a tests dataset (schema triaxds-1.0)")
+    ds = data
+    if keys:
+        ds = sel_tests(ds, **{k: v for k, v in keys.items() if v is not None})
+    if tests is not None:
+        tests = [tests] if isinstance(tests, (str, int, np.integer)) else list(tests)
+        ids = [str(x) for x in ds["test_id"].values]
+        idx = []
+        for t in tests:
+            if isinstance(t, (int, np.integer)) and not isinstance(t, bool):
+                if not 0 <= int(t) < len(ids):
+                    raise CalibrationError(f"test position {t} out of range (0..{len(ids) - 1})")
+                idx.append(int(t))
+            elif str(t) in ids:
+                idx.append(ids.index(str(t)))
+            else:
+                raise CalibrationError(f"test {t!r} not in the data (tests: {ids})")
+        ds = ds.isel({TEST_DIM: idx})
+    if ds.sizes[TEST_DIM] == 0:
+        raise CalibrationError("no tests selected for the calibration"
+                               + (f" (selectors {keys})" if keys else ""))
+    return ds
+
+
+def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
+    ids = [str(x) for x in ds["test_id"].values]
+    drn = [str(x) for x in ds["drainage"].values]
+    if curves is None:
+        per = dict(DEFAULT_CURVES)
+    elif isinstance(curves, dict):
+        unknown = sorted(set(curves) - set(ALLOWED_CURVES))
+        if unknown:
+            raise CalibrationError(f"curves: unknown drainage {unknown} (use {sorted(ALLOWED_CURVES)})")
+        per = {**DEFAULT_CURVES, **{k: tuple([v] if isinstance(v, str) else v) for k, v in curves.items()}}
+    else:
+        c = tuple([curves] if isinstance(curves, str) else curves)
+        per = {"drained": c, "undrained": c}
+    w_curve, w_test = {}, {}
+    for k, v in (weights or {}).items():
+        if k in _UNITS:
+            w_curve[k] = float(v)
+        elif str(k) in ids:
+            w_test[str(k)] = float(v)
+        else:
+            raise CalibrationError(f"weights: {k!r} is neither a curve ({sorted(_UNITS)}) nor a selected test ({ids})")
+        if not (math.isfinite(float(v)) and float(v) > 0):
+            raise CalibrationError(f"weights: weight of {k!r} must be positive, got {v!r}")
+    out = []
+    for i in range(ds.sizes[TEST_DIM]):
+        if drn[i] not in ALLOWED_CURVES:
+            raise CalibrationError(f"test {ids[i]!r}: drainage {drn[i]!r} cannot be calibrated on")
+        if not np.isfinite(float(ds["e0"].values[i])):
+            raise CalibrationError(f"test {ids[i]!r}: e0 is NaN; the model needs the void ratio at the start")
+        names = per[drn[i]]
+        if not names:
+            raise CalibrationError(f"test {ids[i]!r}: no curve chosen for {drn[i]} tests")
+        eps_all = np.asarray(ds["eps_a"].values[i], dtype=float)
+        for name in names:
+            if name not in ALLOWED_CURVES[drn[i]]:
+                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} cannot be fitted on a {drn[i]} test "
+                                       f"(allowed: {list(ALLOWED_CURVES[drn[i]])})")
+            y = _curve_values(ds, i, name)
+            if y is None:
+                raise CalibrationError(f"test {ids[i]!r} has no curve {name!r} (variables: {sorted(ds.data_vars)})")
+            ok = np.isfinite(y) & np.isfinite(eps_all)
+            if ok.sum() < 3:
+                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} has {int(ok.sum())} finite samples (need 3)")
+            eps, yy = eps_all[ok], y[ok]
+            rng = float(np.max(yy) - np.min(yy))
+            if not rng > 0:
+                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} is constant; it cannot be normalised "
+                                       "by its range (choose other curves)")
+            out.append(_Curve(i, name, eps, yy, rng, w_curve.get(name, 1.0) * w_test.get(ids[i], 1.0)))
+    return out
+
+
+class _Problem:
+    """Residuals of one calibration: the selected tests, their curves and the batch integration."""
+
+    def __init__(self, model, ds: xr.Dataset, curves, weights, n_increments: int, options: dict):
+        self.model = model
+        self.ds = ds
+        self.ids = [str(x) for x in ds["test_id"].values]
+        self.curves = _build_curves(ds, curves, weights)
+        self.n_increments = int(n_increments)
+        if self.n_increments < 1:
+            raise CalibrationError(f"n_increments must be >= 1, got {n_increments}")
+        self.options = dict(options or {})
+        drn = [str(x) for x in ds["drainage"].values]
+        emax = np.array([max(float(np.nanmax(c.eps)) for c in self.curves if c.test == i) for i in range(len(drn))])
+        self.groups = {}
+        for d in dict.fromkeys(drn):
+            idx = np.array([i for i in range(len(drn)) if drn[i] == d])
+            self.groups[d] = (idx, np.asarray(ds["Cu"].values, float)[idx],
+                              np.asarray(ds["confinement"].values, float)[idx],
+                              np.asarray(ds["e0"].values, float)[idx], emax[idx])
+        self.offsets = np.cumsum([0] + [c.eps.size for c in self.curves])
+        self.ndata = int(self.offsets[-1])
+        self.n_model_evals = 0
+        self.n_failed = 0
+        self.bar = None
+
+    def run(self, model):
+        """Simulated curves on the data's strains: list aligned with self.curves (NaN where failed)."""
+        sims: dict[int, dict] = {}
+        failed: set[int] = set()
+        for d, (idx, cu, p0, e0, emax) in self.groups.items():
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    out = model.integrate_batch(d, Cu=cu, confinement=p0, e0=e0, eps_max=emax,
+                                                n_increments=self.n_increments, **self.options)
+            except ModelError:
+                failed.update(int(i) for i in idx)
+                continue
+            for r, i in enumerate(idx):
+                sims[int(i)] = {k: out[k][r] for k in ("eps_a", "eps_v", "q", "p", "e", "u") if k in out}
+        self.n_model_evals += 1
+        if self.bar is not None:
+            self.bar.update(1)
+        res = []
+        for c in self.curves:
+            if c.test in failed:
+                res.append(np.full(c.eps.size, np.nan))
+                continue
+            s = sims[c.test]
+            x, y = s["eps_a"], s[c.name]
+            good = np.isfinite(x) & np.isfinite(y)
+            v = np.interp(c.eps, x[good], y[good]) if good.sum() >= 2 else np.full(c.eps.size, np.nan)
+            if good.sum() >= 2:
+                v[c.eps > x[good][-1] + 1e-12] = np.nan  # liquefied before this strain
+            res.append(v)
+        return res
+
+    def residual_from_sims(self, sims) -> np.ndarray:
+        r = np.empty(self.ndata)
+        for k, (c, v) in enumerate(zip(self.curves, sims)):
+            rr = (v - c.y) / c.norm
+            bad = ~np.isfinite(rr)
+            if bad.any():
+                self.n_failed += 1
+                rr[bad] = FAIL_RESIDUAL * math.sqrt(c.weight) / math.sqrt(c.eps.size)
+            r[self.offsets[k]:self.offsets[k + 1]] = rr
+        return r
+
+    def residual(self, model) -> np.ndarray:
+        return self.residual_from_sims(self.run(model))
+
+    def metrics(self, sims) -> dict:
+        """rmse, nrmse per curve (NaN where the simulation failed)."""
+        rmse = np.array([math.sqrt(np.mean((v - c.y) ** 2)) if np.isfinite(v).all() else np.nan
+                         for c, v in zip(self.curves, sims)])
+        return {"rmse": rmse, "nrmse": rmse / np.array([c.range for c in self.curves])}
+
+
+# =============================================================================================
+# result
+# =============================================================================================
+@dataclass
+class CalibrationResult:
+    """Outcome of :func:`calibrate`.
+
+    Attributes
+    ----------
+    name : label (the archive group is ``/calibration/<name>``)
+    model : the calibrated model (same class and options as the starting model)
+    params : the calibrated parameter object (``CuParameters`` / ``IgParameters``; ``to_toml``, ``to_json``)
+    initial_params : the starting parameter object
+    minimizer_result : the lmfit ``MinimizerResult`` (``params`` with stderr and correlations)
+    simulated : schema dataset of the calibrated model for the calibrated tests (:func:`triaxds.drivers.simulate`)
+    metrics : dataset on ``fit`` (one entry per test and curve): nrmse at the start and at the end
+    success, message : False and the reasons when the calibration is ill-posed (module docstring)
+    varied, fixed : names varied; values fixed by the caller
+    cost, cost_initial : sum of w NRMSE^2 at the end and at the start
+    nfev : residual evaluations (each one batch integration per drainage), elapsed_s : wall time [s]
+    """
+
+    name: str
+    model: object
+    params: object
+    initial_params: object
+    minimizer_result: object
+    simulated: xr.Dataset | None
+    metrics: xr.Dataset
+    success: bool
+    message: str
+    varied: list
+    fixed: dict
+    tied: dict
+    bounds: dict
+    cost: float
+    cost_initial: float
+    nfev: int
+    elapsed_s: float
+    method: str
+    n_increments: int
+    tests: list
+    normalisation: str
+    ill_posed: list = field(default_factory=list)
+    posterior: object = None
+    _problem: object = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ values
+    @property
+    def values(self) -> dict:
+        """Calibrated values of the varied (and tied) parameters."""
+        return {k: getattr(self.params, k) for k in list(self.varied) + list(self.tied)}
+
+    @property
+    def stderr(self) -> dict:
+        """lmfit standard errors of the varied parameters (NaN where undefined)."""
+        out = {}
+        for k in self.varied:
+            s = self.minimizer_result.params[k].stderr
+            out[k] = float(s) if s is not None and np.isfinite(s) else float("nan")
+        return out
+
+    @property
+    def correlation(self) -> np.ndarray:
+        """Correlation matrix of the varied parameters (order of ``varied``; NaN where undefined)."""
+        n = len(self.varied)
+        c = np.full((n, n), np.nan)
+        for i, a in enumerate(self.varied):
+            cor = self.minimizer_result.params[a].correl
+            if cor is None:
+                continue
+            c[i, i] = 1.0
+            for j, b in enumerate(self.varied):
+                if b in cor:
+                    c[i, j] = cor[b]
+        return c
+
+    def report(self) -> str:
+        """lmfit's fit report plus the per-test metrics."""
+        import lmfit
+
+        lines = [f"calibration {self.name!r} of {self.model.source} on {len(self.tests)} test(s): "
+                 f"{'success' if self.success else 'ILL-POSED: ' + self.message}",
+                 f"cost (sum w NRMSE^2): {self.cost_initial:.5g} -> {self.cost:.5g}, {self.nfev} evaluations, "
+                 f"{self.elapsed_s:.2f} s", lmfit.fit_report(self.minimizer_result)]
+        m = self.metrics
+        for k in range(m.sizes["fit"]):
+            lines.append(f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s}: NRMSE "
+                         f"{float(m['nrmse_initial'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ serialisation
+    def _doc(self) -> dict:
+        cal = {"name": self.name, "success": bool(self.success), "message": self.message,
+               "varied": list(self.varied), "tied": dict(self.tied),
+               "stderr": {k: v for k, v in self.stderr.items() if np.isfinite(v)},
+               "cost": float(self.cost), "cost_initial": float(self.cost_initial), "nfev": int(self.nfev),
+               "method": self.method, "tests": list(self.tests), "normalisation": self.normalisation,
+               "n_increments": int(self.n_increments)}
+        choices = {k: v for k, v in self.model.to_dict().items()
+                   if k in ("hardening", "xi", "p_at", "state_terms", "material") and v not in (None, "")}
+        return {"model": self.params.model, "parameters": self.params.to_dict(),
+                "units": {k: s["units"] for k, s in type(self.params).spec().items() if k in self.params.to_dict()},
+                "model_options": choices, "calibration": cal}
+
+    def to_toml(self, path=None) -> str:
+        """TOML of the calibrated parameters (``[parameters]``, ``[units]``, ``[model_options]``,
+        ``[calibration]``); readable by ``CuParameters.from_toml`` / ``IgParameters.from_toml``."""
+        import tomli_w
+
+        text = tomli_w.dumps(self._doc())
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    def to_json(self, path=None) -> str:
+        """JSON with the same content as :meth:`to_toml`."""
+        text = json.dumps(self._doc(), indent=2)
+        if path is not None:
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    def to_dataset(self) -> xr.Dataset:
+        """The calibration as a dataset for the archive group ``/calibration/<name>``.
+
+        Each parameter of the set is a scalar variable (its units, long_name, ``varied``, bounds),
+        with ``<name>_stderr`` and ``<name>_initial``; ``correlation`` on (param, param_b) over the
+        varied parameters; per fitted curve (dimension ``fit``) ``nrmse``, ``nrmse_initial``,
+        ``n_points``, ``weight``; fit statistics ``cost``, ``cost_initial``, ``chisqr``, ``redchi``,
+        ``aic``, ``bic``, ``nfev``, ``success``.
+        """
+        spec = type(self.params).spec()
+        res = self.minimizer_result
+        data = {}
+        err = self.stderr
+        for k, v in self.params.to_dict().items():
+            s = spec[k]
+            lo, hi = self.bounds.get(k, (np.nan, np.nan))
+            attrs = {"units": s["units"], "long_name": s["long_name"],
+                     "varied": int(k in self.varied), "tied": self.tied.get(k, ""),
+                     "fixed_by_user": int(k in self.fixed), "lower_bound": float(lo), "upper_bound": float(hi)}
+            if s.get("equation"):
+                attrs["equation"] = s["equation"]
+            data[k] = ((), float(v), attrs)
+            data[f"{k}_stderr"] = ((), float(err.get(k, np.nan)),
+                                   {"units": s["units"], "long_name": f"standard error of the {s['long_name']}"})
+            data[f"{k}_initial"] = ((), float(getattr(self.initial_params, k)),
+                                    {"units": s["units"], "long_name": f"starting value of the {s['long_name']}"})
+        names = list(self.varied)
+        data["correlation"] = (("param", "param_b"), self.correlation,
+                               {"units": "1", "long_name": "correlation of the varied parameters (lmfit)"})
+        m = self.metrics
+        for k in ("nrmse", "nrmse_initial", "n_points", "weight"):
+            data[k] = m[k]
+        stats = {"cost": (self.cost, "cost: sum over tests and curves of w NRMSE^2 at the end"),
+                 "cost_initial": (self.cost_initial, "cost at the starting parameters"),
+                 "chisqr": (float(res.chisqr), "chi-square of the normalised residuals (= cost)"),
+                 "redchi": (float(res.redchi) if res.nfree > 0 else np.nan, "reduced chi-square"),
+                 "aic": (float(res.aic), "Akaike information criterion"),
+                 "bic": (float(res.bic), "Bayesian information criterion")}
+        for k, (v, long) in stats.items():
+            data[k] = ((), float(v), {"units": "1", "long_name": long})
+        data["nfev"] = ((), np.int64(self.nfev), {"units": "1", "long_name": "residual evaluations (batch integrations)"})
+        data["n_data"] = ((), np.int64(res.ndata), {"units": "1", "long_name": "residuals (data samples) fitted"})
+        data["success"] = ((), np.int8(self.success), {"units": "1", "long_name": "calibration well posed (1) or not (0)"})
+        coords = {"param": ("param", np.asarray(names, dtype=str), {"long_name": "varied parameter"}),
+                  "param_b": ("param_b", np.asarray(names, dtype=str), {"long_name": "varied parameter"})}
+        coords.update({k: m[k].variable for k in ("test_id", "curve")})
+        ds = xr.Dataset(data, coords=coords)
+        ds.attrs = {"title": f"calibration {self.name} of {self.model.source}",
+                    "model": json.dumps(self.model.to_dict(), default=str), "model_source": self.model.source,
+                    "method": self.method, "message": self.message, "tests": ",".join(self.tests),
+                    "normalisation": self.normalisation, "n_increments": int(self.n_increments),
+                    "elapsed_s": float(self.elapsed_s),
+                    "reference": "Li, Liu, Dano & Hicher, J. Eng. Mech., 'Calibration of Model Constants'"}
+        return ds
+
+    def to_archive(self, path, group: str | None = None):
+        """Write :meth:`to_dataset` to ``/calibration/<name>`` (and the simulated tests to
+        ``/simulations/calibration_<name>``) of the archive ``path``."""
+        from .io import to_archive
+
+        group = (group or f"calibration/{self.name}").strip("/")
+        out = {group: self.to_dataset()}
+        if self.simulated is not None:
+            out[f"simulations/calibration_{self.name}"] = self.simulated
+        return to_archive(out, path)
+
+    # ------------------------------------------------------------------ posterior
+    def sample_posterior(self, *, steps: int = 300, nwalkers: int | None = None, burn: int = 100, thin: int = 2,
+                         progress: bool = True, seed=None):
+        """Posterior of the varied parameters with lmfit's ``Minimizer.emcee`` started at the optimum.
+
+        The noise level is an extra parameter (``__lnsigma``, lmfit's ``is_weighted=False``) on the
+        normalised residuals.  Flat priors inside the bounds.  Returns the emcee ``MinimizerResult``
+        (``flatchain``: a pandas DataFrame of samples in the parameters' units) and stores it as
+        ``posterior``.  Small defaults (300 steps, 4 walkers per parameter, burn 100): a few seconds.
+        """
+        import lmfit
+
+        prob = self._problem
+        if prob is None:
+            raise CalibrationError("this result holds no residual problem to sample (re-run calibrate)")
+        pars = self.minimizer_result.params.copy()
+        varied = list(self.varied)
+
+        def resid(p):
+            return prob.residual(with_params(self.model, {k: p[k].value for k in varied + list(self.tied)}))
+
+        # noise of the normalised residuals: start at their scatter at the optimum
+        r = np.asarray(self.minimizer_result.residual, float)
+        sig = float(np.std(r)) if r.size and np.std(r) > 0 else 1e-3
+        pars.add("__lnsigma", value=math.log(sig), min=math.log(sig) - 5.0, max=math.log(sig) + 5.0)
+        nw = int(nwalkers or max(4 * (len(varied) + 1), 8))
+        mini = lmfit.Minimizer(resid, pars, nan_policy="raise")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            post = mini.emcee(params=pars, steps=int(steps), nwalkers=nw, burn=int(burn), thin=int(thin),
+                              is_weighted=False, progress=progress, seed=seed)
+        self.posterior = post
+        return post
+
+
+# =============================================================================================
+# calibrate
+# =============================================================================================
+def _jac_factory(problem, model, varied, tied, scales, params_holder):
+    def jac(pars, *args, **kws):
+        base = {k: pars[k].value for k in varied + list(tied)}
+        r0 = problem.residual(with_params(model, base))
+        J = np.empty((r0.size, len(varied)))
+        for j, k in enumerate(varied):
+            h = JAC_STEP * scales[k]
+            p = pars[k]
+            if p.max is not None and np.isfinite(p.max) and base[k] + h > p.max:
+                h = -h  # step inwards at the upper bound
+            old = p.value
+            p.value = old + h
+            pars.update_constraints()
+            vals = {kk: pars[kk].value for kk in varied + list(tied)}
+            J[:, j] = (problem.residual(with_params(model, vals)) - r0) / h
+            p.value = old
+            pars.update_constraints()
+        params_holder["jac"] = J
+        return J
+    return jac
+
+
+def _influence(J, scales, varied) -> np.ndarray:
+    """Scaled column norms ||dr/dx_j|| x_scale_j (sensitivity of the residuals to a relative change)."""
+    return np.array([np.linalg.norm(J[:, j]) * scales[k] for j, k in enumerate(varied)])
+
+
+def _ill_posed_after(mres, J, scales, varied, bounds) -> list[str]:
+    problems = []
+    infl = _influence(J, scales, varied)
+    top = float(np.max(infl)) if infl.size else 0.0
+    for j, k in enumerate(varied):
+        if not infl[j] > INFLUENCE_RTOL * top or top == 0.0:
+            problems.append(f"parameter '{k}' has no influence on the fitted curves at the optimum")
+    for k in varied:
+        p = mres.params[k]
+        if p.stderr is None or not np.isfinite(p.stderr) or p.stderr <= 0:
+            problems.append(f"standard error of '{k}' is undefined (singular or non-positive covariance)")
+    for a_i, a in enumerate(varied):
+        cor = mres.params[a].correl or {}
+        for b in varied[a_i + 1:]:
+            c = cor.get(b)
+            if c is not None and (not np.isfinite(c) or abs(c) > CORRELATION_LIMIT):
+                problems.append(f"parameters '{a}' and '{b}' are not separately identifiable (correlation {c:.6f})")
+    for k in varied:
+        lo, hi = bounds[k]
+        v = mres.params[k].value
+        span = (hi - lo) if np.isfinite(hi - lo) else max(abs(v), 1.0)
+        for b, side in ((lo, "lower"), (hi, "upper")):
+            if np.isfinite(b) and abs(v - b) <= BOUND_RTOL * span:
+                problems.append(f"parameter '{k}' ended on its {side} bound {b:g}: the bounds exclude the best fit")
+    return problems
+
+
+def _fill_errors(mres, J, varied) -> None:
+    """Standard errors and correlations from the Jacobian at the optimum where lmfit gave none
+    (methods without a covariance): cov = (J^T J)^-1 chisqr/nfree, as lmfit's least_squares."""
+    if all(mres.params[k].stderr is not None for k in varied) or mres.nfree <= 0:
+        return
+    try:
+        cov = np.linalg.inv(J.T @ J) * (mres.chisqr / mres.nfree)
+    except np.linalg.LinAlgError:
+        return
+    d = np.sqrt(np.where(np.diag(cov) > 0, np.diag(cov), np.nan))
+    mres.covar = cov
+    for i, a in enumerate(varied):
+        mres.params[a].stderr = float(d[i])
+        mres.params[a].correl = {b: float(cov[i, j] / (d[i] * d[j])) for j, b in enumerate(varied) if j != i}
+
+
+def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights: dict | None = None,
+              method: str = "least_squares", bounds: dict | None = None, curves=None,
+              n_increments: int = DEFAULT_INCREMENTS, *, tests=None, tied: dict | None = None,
+              name: str = "calibration", on_ill_posed: str = "raise", max_nfev: int | None = None,
+              simulate_result: bool = True, options: dict | None = None, progress: bool = False,
+              **selectors) -> CalibrationResult:
+    """Fit parameters of a Model-Cu / Model-Ig instance to tests by least squares (module docstring).
+
+    Parameters
+    ----------
+    model : ModelCu or ModelIg (its parameters are the starting values; its options are kept)
+    data : tests dataset (schema triaxds-1.0)
+    vary : names of the parameters to fit (e.g. ``["G_p", "D", "phi_mu"]``)
+    fixed : ``{name: value}`` set before the fit and kept
+    weights : ``{curve: w}`` and/or ``{test_id: w}`` multiplying w_iv (default 1)
+    method : lmfit method (``"least_squares"``: trust-region reflective, the default)
+    bounds : ``{name: (lower, upper)}`` (default :func:`default_bounds`)
+    curves : list of curve names for every test, or ``{"drained": [...], "undrained": [...]}``
+        (default ``q, eps_v`` drained, ``q, u`` undrained)
+    n_increments : equal strain increments per test in each model evaluation
+    tests : test_id values or positions to use (default all, after ``selectors``)
+    tied : ``{name: "lmfit expression of other parameters"}``, e.g. ``{"K0": "G0 / 0.75"}``
+    name : label of the result (archive group ``/calibration/<name>``)
+    on_ill_posed : ``"raise"`` (CalibrationError, result attached as ``exc.result``) or ``"flag"``
+    max_nfev : largest number of residual evaluations of the solver
+    simulate_result : also simulate the calibrated tests with :func:`triaxds.drivers.simulate`
+    options : extra keyword arguments of ``integrate_batch``
+    progress : show a tqdm counter of the model evaluations
+    **selectors : test coordinates (``Cu=``, ``confinement=``, ``drainage=``, ``e0=``, ``material=``)
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    CalibrationError
+        ill-posed calibrations (module docstring), a model that fails at the starting or final values.
+    """
+    import lmfit
+
+    t0 = time.perf_counter()
+    if on_ill_posed not in ("raise", "flag"):
+        raise CalibrationError(f"on_ill_posed must be 'raise' or 'flag', got {on_ill_posed!r}")
+    if not hasattr(model, "params") or not hasattr(model.params, "replace"):
+        raise CalibrationError(f"calibrate needs a model with a parameter object (ModelCu, ModelIg), got "
+                               f"{type(model).__name__}")
+    try:
+        validate(data)
+    except TriaxdsError as exc:
+        raise CalibrationError(f"calibration data: {exc}") from None
+    ds = select_tests(data, tests, **selectors)
+    mats = sorted({str(m) for m in ds["material"].values})
+    if len(mats) > 1:
+        raise CalibrationError(f"one parameter set per material: the selected tests are of {mats}; select one")
+    vary = [vary] if isinstance(vary, str) else list(vary or [])
+    if not vary:
+        raise CalibrationError("no parameter to vary")
+    varied = [resolve_name(v, model) for v in vary]
+    dup = sorted({v for v in varied if varied.count(v) > 1})
+    if dup:
+        raise CalibrationError(f"parameter(s) {dup} named more than once in vary")
+    fixed = {resolve_name(k, model): float(v) for k, v in (fixed or {}).items()}
+    tied = {resolve_name(k, model): str(v) for k, v in (tied or {}).items()}
+    both = sorted((set(varied) & set(fixed)) | (set(varied) & set(tied)) | (set(fixed) & set(tied)))
+    if both:
+        raise CalibrationError(f"parameter(s) {both} given more than one role (vary, fixed, tied)")
+    current = model.params.to_dict()
+    for k in varied + list(tied):
+        if k not in current:
+            raise CalibrationError(f"parameter '{k}' is not set in this {model.source} parameter set "
+                                   f"(set: {list(current)})")
+    try:
+        start_model = with_params(model, fixed) if fixed else model
+    except ModelError as exc:
+        raise CalibrationError(f"fixed values: {exc}") from None
+    mat = mats[0]
+    if getattr(start_model, "material", None) not in (None, "", mat):
+        start_model = copy.copy(start_model)
+        start_model.material = mat  # the calibrated set belongs to the data's material
+    start = start_model.params.to_dict()
+    user_bounds = {resolve_name(k, model): v for k, v in (bounds or {}).items()}
+    unused = sorted(set(user_bounds) - set(varied))
+    if unused:
+        raise CalibrationError(f"bounds given for parameter(s) {unused} that are not varied (varied: {varied})")
+    bnds, scales = {}, {}
+    for k in varied:
+        if k in user_bounds:
+            try:
+                lo, hi = (float(x) for x in user_bounds[k])
+            except (TypeError, ValueError):
+                raise CalibrationError(f"bounds of '{k}' must be a pair (lower, upper), got {user_bounds[k]!r}") from None
+        else:
+            lo, hi = default_bounds(model, k, start[k])
+        _check_bounds(model, k, lo, hi, start[k])
+        bnds[k] = (lo, hi)
+        scales[k] = abs(start[k]) if start[k] != 0 else ((hi - lo) / 2 if np.isfinite(hi - lo) else 1.0)
+
+    problem = _Problem(start_model, ds, curves, weights, n_increments, options)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=f"calibrate {name}", unit="eval")
+        problem.bar = bar
+
+    pars = lmfit.Parameters()
+    # varied first, in the caller's order: lmfit's var_names (the Jacobian's columns) follow it
+    for k in varied:
+        pars.add(k, value=start[k], min=bnds[k][0], max=bnds[k][1], vary=True)
+    for k, v in start.items():
+        if k not in varied and k not in tied:
+            pars.add(k, value=v, vary=False)
+    for k, expr in tied.items():
+        try:
+            pars.add(k, expr=expr)
+        except Exception as exc:  # lmfit: NameError / SyntaxError in the expression
+            raise CalibrationError(f"tied parameter '{k}': bad expression {expr!r} ({exc})") from None
+    try:
+        pars.update_constraints()
+    except Exception as exc:
+        raise CalibrationError(f"tied parameters: {exc}") from None
+    active = varied + list(tied)
+
+    def values_of(p):
+        return {k: p[k].value for k in active}
+
+    def model_of(p):
+        return with_params(start_model, values_of(p))
+
+    try:
+        m0 = model_of(pars)
+    except ModelError as exc:
+        raise CalibrationError(f"starting parameters: {exc}") from None
+    sims0 = problem.run(m0)
+    if any(not np.isfinite(v).all() for v in sims0):
+        bad = sorted({problem.ids[c.test] for c, v in zip(problem.curves, sims0) if not np.isfinite(v).all()})
+        raise CalibrationError(f"{model.source} fails (or liquefies) at the starting parameters for test(s) {bad}")
+    r0 = problem.residual_from_sims(sims0)
+    cost0 = float(r0 @ r0)
+    holder: dict = {}
+    jac = _jac_factory(problem, start_model, varied, tied, scales, holder)
+    J0 = jac(pars)
+    infl = _influence(J0, scales, varied)
+    top = float(infl.max())
+    dead = [k for k, s in zip(varied, infl) if not s > INFLUENCE_RTOL * top or top == 0.0]
+    if dead:
+        raise CalibrationError(
+            f"parameter(s) {dead} have no influence on the chosen curves ({', '.join(sorted({c.name for c in problem.curves}))}) "
+            f"of test(s) {problem.ids} at the starting values (scaled sensitivity "
+            f"{', '.join(f'{k}: {s:.2g}' for k, s in zip(varied, infl))}): they cannot be calibrated from these "
+            "tests; fix them or add tests that depend on them")
+
+    def resid(p):
+        try:
+            return problem.residual(model_of(p))
+        except ModelError:  # invalid combination (e.g. e_c <= 0): a failed evaluation
+            problem.n_failed += 1
+            return np.full(problem.ndata, FAIL_RESIDUAL / math.sqrt(problem.ndata))
+
+    mini = lmfit.Minimizer(resid, pars, nan_policy="raise")
+    kws = {}
+    if method == "least_squares":
+        kws = {"jac": jac, "x_scale": np.array([scales[k] for k in varied]), "max_nfev": max_nfev}
+    elif method == "leastsq":
+        kws = {"Dfun": jac, "max_nfev": max_nfev}
+    elif max_nfev is not None:
+        kws = {"max_nfev": max_nfev}
+    try:
+        mres = mini.minimize(method=method, **kws)
+    except (ValueError, TypeError) as exc:
+        raise CalibrationError(f"lmfit method {method!r} failed: {exc}") from None
+    final_vals = values_of(mres.params)
+    try:
+        fmodel = with_params(start_model, final_vals)
+    except ModelError as exc:
+        raise CalibrationError(f"calibrated parameters are invalid: {exc}") from None
+    simsf = problem.run(fmodel)
+    rf = problem.residual_from_sims(simsf)
+    J = jac(mres.params)
+    if bar is not None:
+        bar.close()
+        problem.bar = None
+    _fill_errors(mres, J, varied)
+    problems = _ill_posed_after(mres, J, scales, varied, bnds)
+    if any(not np.isfinite(v).all() for v in simsf):
+        problems.append("the calibrated model fails (or liquefies) on some test")
+    if not mres.success:
+        problems.append(f"the solver did not converge ({mres.message})")
+    m_start, m_end = problem.metrics(sims0), problem.metrics(simsf)
+    fit = np.arange(len(problem.curves))
+    metrics = xr.Dataset(
+        {"nrmse": (("fit",), m_end["nrmse"], {"units": "1", "long_name": "RMSE / data range of the curve, calibrated"}),
+         "nrmse_initial": (("fit",), m_start["nrmse"],
+                           {"units": "1", "long_name": "RMSE / data range of the curve, starting parameters"}),
+         "n_points": (("fit",), np.array([c.eps.size for c in problem.curves], np.int64),
+                      {"units": "1", "long_name": "data samples of the curve"}),
+         "weight": (("fit",), np.array([c.weight for c in problem.curves]), {"units": "1", "long_name": "weight w of the curve"})},
+        coords={"fit": ("fit", fit, {"long_name": "fitted curve (test, curve)"}),
+                "test_id": ("fit", np.array([problem.ids[c.test] for c in problem.curves], dtype=str),
+                            {"long_name": "test identifier"}),
+                "curve": ("fit", np.array([c.name for c in problem.curves], dtype=str),
+                          {"long_name": "fitted variable (against eps_a)"})})
+    simulated = None
+    if simulate_result:
+        from .drivers import simulate
+
+        try:
+            simulated = simulate(fmodel, ds, n_increments=n_increments, **(options or {}))
+        except TriaxdsError as exc:
+            problems.append(f"simulation of the calibrated tests failed: {exc}")
+    result = CalibrationResult(
+        name=str(name), model=fmodel, params=fmodel.params, initial_params=start_model.params,
+        minimizer_result=mres, simulated=simulated, metrics=metrics, success=not problems,
+        message="; ".join(problems) if problems else "calibration well posed and converged",
+        varied=varied, fixed=fixed, tied=tied, bounds=bnds, cost=float(rf @ rf), cost_initial=cost0,
+        nfev=problem.n_model_evals, elapsed_s=time.perf_counter() - t0, method=method,
+        n_increments=int(n_increments), tests=list(problem.ids),
+        normalisation=("residual = sqrt(w) (sim - data) / (range of the data curve in that test * sqrt(samples)); "
+                       "cost = sum of w NRMSE^2 over tests and curves"),
+        ill_posed=problems, _problem=problem)
+    if problems:
+        msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems)
+        if on_ill_posed == "raise":
+            exc = CalibrationError(msg)
+            exc.result = result
+            raise exc
+        warnings.warn(msg, CalibrationWarning, stacklevel=2)
+    return result
+
+
+# =============================================================================================
+# the paper's recipe
+# =============================================================================================
+def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n"),
+                  n_increments: int = DEFAULT_INCREMENTS):
+    """K0 and n from an isotropic compression test (Model-Cu's elastic compression, Eq. 7).
+
+    The model's ``"isotropic"`` loading from p'0 = ``p[0]`` up to the largest ``eps_v`` is compared with
+    the measured p'(eps_v); residual (p_sim - p)/range(p).  Returns the lmfit MinimizerResult.
+    """
+    import lmfit
+
+    p = np.asarray(p, float)
+    ev = np.asarray(eps_v, float)
+    ok = np.isfinite(p) & np.isfinite(ev)
+    p, ev = p[ok], ev[ok]
+    if p.size < 3 or not (np.ptp(p) > 0) or not (ev.max() > 0):
+        raise CalibrationError("isotropic test: need >= 3 samples with increasing p' and eps_v > 0")
+    order = np.argsort(ev)
+    p, ev = p[order], ev[order]
+    names = [resolve_name(v, model) for v in vary]
+    pars = lmfit.Parameters()
+    for k in names:
+        v = getattr(model.params, k)
+        lo, hi = default_bounds(model, k, v)
+        pars.add(k, value=v, min=lo, max=hi)
+    rng = float(np.ptp(p))
+
+    def resid(pp):
+        m = with_params(model, {k: pp[k].value for k in names})
+        try:
+            out = m.integrate_batch("isotropic", Cu=Cu, confinement=float(p[0]), e0=e0, eps_max=float(ev.max()) / 3.0,
+                                    n_increments=n_increments)
+        except ModelError:
+            return np.full(p.size, FAIL_RESIDUAL)
+        return (np.interp(ev, out["eps_v"][0], out["p"][0]) - p) / rng
+
+    res = lmfit.minimize(resid, pars, method="least_squares", x_scale=np.array([abs(pars[k].value) or 1.0 for k in names]),
+                         diff_step=1e-4)
+    return res
+
+
+@dataclass
+class RecipeResult:
+    """Outcome of :func:`calibrate_paper_recipe`.
+
+    ``steps``: what each stage did (text); ``csl_fit``: the critical-state FitResult used (or None);
+    ``isotropic_fit``: lmfit result of K0, n (or None); ``calibration``: the drained-test
+    :class:`CalibrationResult`; ``model``: the final model; ``prediction``: every test simulated with
+    it; ``start_prediction``: the same with the starting set; ``metrics``: per test and curve NRMSE
+    with the starting and the final set and the test's role (calibration / prediction);
+    ``comparison``: :func:`triaxds.compare.compare` of the data with ``prediction``.
+    """
+
+    model: object
+    params: object
+    calibration: CalibrationResult
+    steps: list
+    csl_fit: object
+    isotropic_fit: object
+    prediction: xr.Dataset
+    start_prediction: xr.Dataset
+    metrics: xr.Dataset
+    comparison: xr.Dataset | None
+    calibration_test: str
+
+    def report(self) -> str:
+        lines = ["paper recipe (Calibration of Model Constants):"] + [f"  {s}" for s in self.steps]
+        m = self.metrics
+        for k in range(m.sizes["fit"]):
+            lines.append(f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s} ({m['role'].values[k]}): "
+                         f"NRMSE start {float(m['nrmse_start'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}")
+        return "\n".join(lines)
+
+
+def _curve_metrics(data: xr.Dataset, sim: xr.Dataset, curves=None) -> tuple[list, list, np.ndarray]:
+    """NRMSE (by the data range) of each test's curves, the simulated tests taken in the same order."""
+    cv = _build_curves(data, curves, None)
+    out = []
+    for c in cv:
+        x = np.asarray(sim["eps_a"].values[c.test], float)
+        y = _curve_values(sim, c.test, c.name)
+        good = np.isfinite(x) & np.isfinite(y)
+        v = np.interp(c.eps, x[good], y[good])
+        v[c.eps > x[good][-1] + 1e-12] = np.nan
+        out.append(math.sqrt(np.mean((v - c.y) ** 2)) / c.range if np.isfinite(v).all() else np.nan)
+    ids = [str(x) for x in data["test_id"].values]
+    return [ids[c.test] for c in cv], [c.name for c in cv], np.array(out)
+
+
+def _simulate_like(model, data, n_increments):
+    """Simulated tests in the order of ``data`` (drivers.simulate merges duplicates; order restored)."""
+    from .drivers import simulate
+
+    sim = simulate(model, data, n_increments=n_increments)
+    sid = [str(x).rsplit(":", 1)[0] for x in sim["test_id"].values]
+    ids = [str(x) for x in data["test_id"].values]
+    if sid != ids:
+        keys = lambda d, i: (f"{float(d['Cu'].values[i]):.9g}", f"{float(d['confinement'].values[i]):.9g}",  # noqa: E731
+                             str(d['drainage'].values[i]), f"{float(d['e0'].values[i]):.9g}")
+        table = {keys(sim, j): j for j in range(sim.sizes[TEST_DIM])}
+        sim = sim.isel({TEST_DIM: [table[keys(data, i)] for i in range(len(ids))]})
+    return sim
+
+
+def _default_calibration_test(ds: xr.Dataset) -> str:
+    drn = np.array([str(x) for x in ds["drainage"].values])
+    idx = np.flatnonzero(drn == "drained")
+    if idx.size == 0:
+        raise CalibrationError("the paper's recipe calibrates on a drained test: the data have none")
+    p0 = np.asarray(ds["confinement"].values, float)[idx]
+    cu = np.asarray(ds["Cu"].values, float)[idx]
+    order = np.lexsort((cu, -p0))
+    return str(ds["test_id"].values[idx[order[0]]])
+
+
+def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, critical_states=None, *,
+                           isotropic: dict | None = None, vary=("G_p", "D", "phi_mu"), curves=None,
+                           n_increments: int = DEFAULT_INCREMENTS, on_ill_posed: str = "raise",
+                           name: str = "paper_recipe", **kwargs) -> RecipeResult:
+    """The paper's calibration procedure for Model-Cu (module docstring, steps 1-4).
+
+    Parameters
+    ----------
+    model : ModelCu, or a preset name (``"dem"``, ``"glass_beads"``, ``"hostun"``): the starting set
+    data : tests dataset of one material (all its gradings and confinements)
+    calibration_test : test_id of the drained test for G_p, D, phi_mu (default: highest confinement,
+        then smallest Cu)
+    critical_states : dataset of :func:`triaxds.critical_state.extract_critical_state` (default: extracted
+        from ``data``); ``False`` keeps the starting CSL
+    isotropic : optional isotropic compression test ``{"p": [...], "eps_v": [...], "e0": float, "Cu": float}``
+    vary : parameters of the drained-test fit (G0 joins them when no isotropic test is given)
+    **kwargs : passed to :func:`calibrate` (weights, bounds, method, ...)
+    """
+    from .models import ModelCu
+
+    if isinstance(model, str):
+        model = ModelCu.from_preset(model)
+    elif isinstance(model, type):
+        raise CalibrationError("give a model instance or a preset name (the starting parameters)")
+    if not isinstance(model, ModelCu):
+        raise CalibrationError(f"the paper's recipe is Model-Cu's; got {type(model).__name__} (use calibrate)")
+    validate(data)
+    mats = sorted({str(m) for m in data["material"].values})
+    if len(mats) != 1:
+        raise CalibrationError(f"the recipe gives one parameter set per material: the data hold {mats}")
+    steps: list[str] = []
+    current = model
+    csl_fit = None
+    # (1) CSL from the critical states
+    if critical_states is not False:
+        from .critical_state import extract_critical_state, fit_csl, fit_csl_joint
+
+        cs = extract_critical_state(data) if critical_states is None else critical_states
+        at = np.asarray(cs["at_critical_state"].values, bool)
+        cs_ok = cs.isel({TEST_DIM: np.flatnonzero(at)})
+        n_cu = len(np.unique(np.round(np.asarray(cs_ok["Cu"].values, float), 9)))
+        if cs_ok.sizes[TEST_DIM] == 0:
+            steps.append("CSL: no test reached critical state (stationarity test); the starting CSL is kept")
+        elif n_cu >= 3:
+            try:
+                csl_fit = fit_csl_joint(cs_ok, xi=current.xi, p_at=current.p_at)
+            except FitError as exc:
+                if critical_states is not None:
+                    raise CalibrationError(f"CSL joint fit (Eqs. 3-4): {exc}") from None
+                steps.append(f"CSL: joint fit failed ({exc}); the starting CSL is kept")
+            else:
+                vals = {k: float(csl_fit.dataset[k].values[0]) for k in
+                        ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")}
+                current = _replace_csl(current, vals)
+                steps.append("CSL: a_e..c_lambda from the joint Eq. 3+4 fit of "
+                             f"{cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings: "
+                             + ", ".join(f"{k} = {v:.4g}" for k, v in vals.items()))
+        elif n_cu == 1 and len(np.unique(np.round(np.asarray(data["Cu"].values, float), 9))) == 1:
+            p = np.asarray(cs_ok["p_cs"].values, float)
+            e = np.asarray(cs_ok["e_cs"].values, float)
+            if p.size >= 3 and p.max() / p.min() >= 2.0:
+                csl_fit = fit_csl(cs_ok, xi=current.xi, p_at=current.p_at)
+                vals = {"e_ref": float(csl_fit.dataset["e_ref"].values.ravel()[0]),
+                        "lam": float(csl_fit.dataset["lambda"].values.ravel()[0])}
+                steps.append(f"CSL: e_ref = {vals['e_ref']:.4g}, lambda = {vals['lam']:.4g} from the Eq. 3 fit of "
+                             f"{p.size} critical states (single grading)")
+            else:
+                cu = float(cs_ok["Cu"].values[0])
+                lam = float(current.params.csl(cu)[1])
+                vals = {"e_ref": float(np.mean(e + lam * (p / current.p_at) ** current.xi)), "lam": lam}
+                steps.append(f"CSL: critical states span p' {p.min():.4g}-{p.max():.4g} kPa only: e_ref = "
+                             f"{vals['e_ref']:.4g} from them with lambda = {lam:.4g} kept (single grading)")
+            current = _replace_csl(current, vals)
+        else:
+            steps.append(f"CSL: critical states of {n_cu} grading(s) only cannot fix Eq. 4 (needs >= 3); "
+                         "the starting grading law is kept")
+    else:
+        steps.append("CSL: kept from the starting parameters (critical_states=False)")
+    ratio = shear_to_bulk_ratio(POISSON_RATIO)
+    iso_fit = None
+    vary = [resolve_name(v, current) for v in vary]
+    tied = {}
+    # (2) elasticity
+    if isotropic is not None:
+        iso_fit = fit_isotropic(current, isotropic["p"], isotropic["eps_v"], e0=float(isotropic["e0"]),
+                                Cu=float(isotropic.get("Cu", 1.0)), n_increments=n_increments)
+        k0, n = iso_fit.params["K0"].value, iso_fit.params["n"].value
+        current = with_params(current, {"K0": k0, "n": n, "G0": ratio * k0})
+        steps.append(f"elasticity: K0 = {k0:.4g}, n = {n:.3g} from the isotropic compression test; "
+                     f"G0 = {ratio:.2f} K0 = {ratio * k0:.4g} (Poisson's ratio {POISSON_RATIO})")
+    else:
+        if "G0" not in vary and "K0" not in vary:
+            vary = vary + ["G0"]
+        tied = {"K0": f"G0 / {ratio!r}"}
+        current = with_params(current, {"K0": current.params.G0 / ratio})
+        steps.append(f"elasticity: no isotropic test; G0 fitted on the drained test with K0 = G0/{ratio:.2f} "
+                     f"(Poisson's ratio {POISSON_RATIO}), n = {current.params.n:g} kept")
+    # (3) one drained test
+    ctest = str(calibration_test) if calibration_test is not None else _default_calibration_test(data)
+    cal = calibrate(current, data, vary=vary, tied=tied, tests=[ctest], curves=curves, n_increments=n_increments,
+                    on_ill_posed=on_ill_posed, name=name, **kwargs)
+    steps.append(f"drained test {ctest}: " + ", ".join(f"{k} = {v:.4g}" for k, v in cal.values.items())
+                 + f" (cost {cal.cost_initial:.4g} -> {cal.cost:.4g})")
+    # (4) prediction of every test with the single set
+    pred = _simulate_like(cal.model, data, n_increments)
+    start_model = copy.copy(model)
+    start_model.material = mats[0]
+    start_pred = _simulate_like(start_model, data, n_increments)
+    tid, cname, nr = _curve_metrics(data, pred, curves)
+    _, _, nr0 = _curve_metrics(data, start_pred, curves)
+    role = np.array(["calibration" if t == ctest else "prediction" for t in tid])
+    metrics = xr.Dataset(
+        {"nrmse": (("fit",), nr, {"units": "1", "long_name": "RMSE / data range, calibrated set"}),
+         "nrmse_start": (("fit",), nr0, {"units": "1", "long_name": "RMSE / data range, starting set"})},
+        coords={"test_id": ("fit", np.array(tid, dtype=str), {"long_name": "test identifier"}),
+                "curve": ("fit", np.array(cname, dtype=str), {"long_name": "variable (against eps_a)"}),
+                "role": ("fit", role, {"long_name": "calibration test or prediction"})})
+    comparison = None
+    try:
+        from .compare import compare
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            comparison = compare(data, pred)
+    except ImportError:
+        pass
+    steps.append(f"prediction: {data.sizes[TEST_DIM]} test(s) simulated with the single calibrated set")
+    return RecipeResult(model=cal.model, params=cal.params, calibration=cal, steps=steps, csl_fit=csl_fit,
+                        isotropic_fit=iso_fit, prediction=pred, start_prediction=start_pred, metrics=metrics,
+                        comparison=comparison, calibration_test=ctest)
+
+
+def _replace_csl(model, vals: dict):
+    """Model-Cu with its CSL given by ``vals`` (grading law or e_ref/lam; the other form removed)."""
+    from .models.params import _GRADING
+
+    d = model.params.to_dict()
+    for k in list(_GRADING) + ["e_ref", "lam"]:
+        d.pop(k, None)
+    d.update(vals)
+    new = copy.copy(model)
+    new.params = type(model.params).from_dict(d)
+    return new
+
+
+# =============================================================================================
+# command line
+# =============================================================================================
+_MODELS = {"model-cu": "ModelCu", "model-ig": "ModelIg"}
+
+
+def _pairs(text: str | None) -> dict:
+    out = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise CalibrationError(f"--fixed: expected name=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise CalibrationError(f"--fixed: value of {k.strip()!r} is not a number ({v!r})") from None
+    return out
+
+
+def register_cli(subparsers) -> None:
+    """Add the ``calibrate`` verb."""
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate Model-Cu or Model-Ig parameters on tests of an archive",
+        description="Fit model parameters by least squares to tests of an archive's /tests group (curves "
+                    "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
+                    "by its data range); write the parameters as TOML and store the calibration in the archive.",
+        epilog="example: triaxds calibrate tests.nc --model model-cu --preset hostun --tests T1,T2 "
+               "--vary G_p,D,phi_mu -o params.toml")
+    p.add_argument("archive", metavar="ARCHIVE", help="archive with a /tests group")
+    p.add_argument("--model", required=True, choices=sorted(_MODELS), help="constitutive model")
+    p.add_argument("--preset", help="starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)")
+    p.add_argument("--params", help="TOML/JSON file of starting parameters (overrides the preset's)")
+    p.add_argument("--tests", help="test_id values, comma-separated")
+    p.add_argument("--cu", type=float, help="select tests of this Cu")
+    p.add_argument("--confinement", type=float, help="select tests of this confinement [kPa]")
+    p.add_argument("--drainage", choices=["drained", "undrained"], help="select tests of this drainage")
+    p.add_argument("--vary", required=True, help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu)")
+    p.add_argument("--fixed", help="name=value pairs, comma-separated, set and kept")
+    p.add_argument("--curves", help="curves to fit, comma-separated (default q,eps_v drained; q,u undrained)")
+    p.add_argument("--increments", type=int, default=DEFAULT_INCREMENTS, help="strain increments per evaluation")
+    p.add_argument("-o", "--output", required=True, help="TOML file of the calibrated parameters")
+    p.add_argument("--group", help="archive group (default calibration/<name>)")
+    p.add_argument("--name", default="cli", help="calibration name (default cli)")
+    p.add_argument("--flag-ill-posed", action="store_true",
+                   help="write an ill-posed calibration (success = false) instead of failing")
+    p.set_defaults(func=_cli_calibrate)
+
+
+def _cli_calibrate(args) -> int:
+    from . import models
+    from .io import open_archive
+
+    cls = getattr(models, _MODELS[args.model])
+    preset = args.preset or ("dem" if args.model == "model-cu" else "glass_beads_ig")
+    model = cls.from_preset(preset)
+    if args.params:
+        path = Path(args.params)
+        pcls = type(model.params)
+        newp = pcls.from_json(path) if path.suffix == ".json" else pcls.from_toml(path)
+        model = copy.copy(model)
+        model.params = newp
+    tree = open_archive(args.archive)
+    try:
+        data = tree["/tests"].to_dataset()
+    except KeyError:
+        raise CalibrationError(f"{args.archive}: no /tests group") from None
+    sel = {k: v for k, v in (("Cu", args.cu), ("confinement", args.confinement), ("drainage", args.drainage))
+           if v is not None}
+    tests = [t.strip() for t in args.tests.split(",") if t.strip()] if args.tests else None
+    curves = [c.strip() for c in args.curves.split(",") if c.strip()] if args.curves else None
+    res = calibrate(model, data, vary=[v.strip() for v in args.vary.split(",") if v.strip()],
+                    fixed=_pairs(args.fixed), tests=tests, curves=curves, n_increments=args.increments,
+                    name=args.name, on_ill_posed="flag" if args.flag_ill_posed else "raise", **sel)
+    res.to_toml(args.output)
+    group = (args.group or f"calibration/{args.name}").strip("/")
+    res.to_archive(args.archive, group=group)
+    print(f"{model.source} calibrated on {len(res.tests)} test(s) ({'success' if res.success else 'ILL-POSED'}): "
+          + ", ".join(f"{k} = {v:.5g}" for k, v in res.values.items())
+          + f"; cost {res.cost_initial:.4g} -> {res.cost:.4g}; {res.nfev} evaluations, {res.elapsed_s:.2f} s"
+          + f" -> {args.output}, {args.archive}:/{group}")
+    return 0

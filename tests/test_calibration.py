@@ -1,0 +1,295 @@
+"""Calibration of Model-Cu / Model-Ig (paper section "Calibration of Model Constants").
+
+Recovery tests: data simulated with a Table 3 set (and the paper's Model-Ig glass-bead set) with noise --
+q multiplied by (1 + 0.01 N(0,1)), eps_v plus 2e-4 N(0,1) (seeded) -- every 10th of 1,000 increments
+kept; the fit integrates 500 increments (so the discretisation differs too) from values 30 % off.
+
+Real data: Bio-Bio sand drained tests (../shared/data/biobio, from kokerozas/AdvanceHypoplasticModel2026,
+thesis data of Cuitino; p0 = 100 kPa, e0 = 0.890/0.738/0.688/0.644).  Bio-Bio's grading is not in the
+files: Cu = 1.5 is a placeholder (as in test_tables.py); it does not enter Model-Cu when e_ref and lambda
+are given directly.  All four tests are at one pressure, so lambda cannot be fitted: lambda = 0.03 is an
+assumption and e_ref follows from the loosest test's end state on Eq. 3.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from triaxds import CalibrationError
+from triaxds.calibration import (CalibrationWarning, calibrate, calibrate_paper_recipe, resolve_name,
+                                 shear_to_bulk_ratio, with_params)
+from triaxds.drivers import isotropic_compression, simulate, test_programme
+from triaxds.equations import critical_void_ratio
+from triaxds.models import CuParameters, ModelCu, ModelIg
+
+SIX = ["G_p", "D", "phi_mu", "G0", "K0", "n"]
+OFF = [1.3, 0.7, 1.3, 0.7, 1.3, 0.7]  # starting values 30 % off the truth
+
+
+def _noisy(ds, seed=1, thin=10):
+    rng = np.random.default_rng(seed)
+    ds = ds.isel(step=slice(0, None, thin)).copy(deep=True)
+    ds["q"] = ds.q * (1 + 0.01 * rng.standard_normal(ds.q.shape))
+    ds["eps_v"] = ds.eps_v + 2e-4 * rng.standard_normal(ds.eps_v.shape)
+    return ds.drop_vars(["e"])  # calibrate on eps_v, the measured quantity
+
+
+@pytest.fixture(scope="module")
+def hostun_data():
+    true = ModelCu.from_preset("hostun")
+    prog = test_programme(material="hostun", Cu=[1.5, 3.0, 6.0], confinement=[100, 200, 400], e0=[0.80, 0.85, 0.75],
+                          eps_max=0.25, test_id=["H1", "H2", "H3"])
+    return true, _noisy(simulate(true, prog, n_increments=1000))
+
+
+@pytest.fixture(scope="module")
+def hostun_fit(hostun_data):
+    true, data = hostun_data
+    start = with_params(true, {k: getattr(true.params, k) * f for k, f in zip(SIX, OFF)})
+    return true, data, calibrate(start, data, vary=SIX, name="hostun6")
+
+
+# ------------------------------------------------------------------------------------------------
+# parameter recovery
+# ------------------------------------------------------------------------------------------------
+def test_model_cu_six_parameters_recovered_from_three_noisy_drained_tests(hostun_fit):
+    true, data, res = hostun_fit
+    assert res.success, res.message
+    # tolerances: the plastic parameters are well determined, the elastic ones share the small-strain part
+    tol = {"G_p": 0.05, "D": 0.03, "phi_mu": 0.01, "G0": 0.10, "K0": 0.10, "n": 0.10}
+    for k, t in tol.items():
+        assert res.values[k] == pytest.approx(getattr(true.params, k), rel=t), k
+        assert 0 < res.stderr[k] < 0.1 * abs(res.values[k]), k
+    # the fit reaches the noise floor: 1 % noise on q is an NRMSE of ~0.003-0.006 per curve
+    assert res.cost < 1e-3 < 0.1 < res.cost_initial
+    assert float(res.metrics["nrmse"].max()) < 0.02
+    assert (res.metrics["nrmse"] < res.metrics["nrmse_initial"]).all()
+    c = res.correlation
+    assert c.shape == (6, 6) and np.allclose(np.diag(c), 1) and np.allclose(c, c.T, atol=1e-8)
+
+
+def test_model_ig_a_and_A_recovered():
+    true = ModelIg.from_preset("glass_beads_ig")
+    prog = test_programme(material="glass_beads", Cu=[1.1, 3.0], confinement=[100, 400], e0=[0.62, 0.60],
+                          eps_max=0.25)
+    data = _noisy(simulate(true, prog, n_increments=1000), seed=2)
+    start = with_params(true, {"a": 0.0016 * 1.3, "A": 0.9 * 0.7})
+    res = calibrate(start, data, vary=["a", "A"])
+    assert res.success
+    assert res.values["a"] == pytest.approx(0.0016, rel=0.03)
+    assert res.values["A"] == pytest.approx(0.9, rel=0.03)
+    assert res.model.state_terms == true.state_terms  # options kept
+
+
+def test_undrained_tests_fit_q_and_u():
+    true = ModelCu.from_preset("hostun")
+    prog = test_programme(material="hostun", Cu=[1.5, 3.0], confinement=[200, 400], e0=[0.70, 0.70],
+                          drainage="undrained", eps_max=0.2)
+    data = simulate(true, prog, n_increments=1000).isel(step=slice(0, None, 10))
+    start = with_params(true, {"D": 0.8 * 0.7, "phi_mu": 28.4 * 1.3})
+    res = calibrate(start, data, vary=["D", "phi_mu"])
+    assert list(res.metrics["curve"].values) == ["q", "u", "q", "u"]  # undrained default curves
+    assert res.values["D"] == pytest.approx(0.8, rel=0.01)
+    assert res.values["phi_mu"] == pytest.approx(28.4, rel=0.005)
+
+
+# ------------------------------------------------------------------------------------------------
+# result: serialisation, archive, simulated dataset, posterior
+# ------------------------------------------------------------------------------------------------
+def test_result_round_trips_toml_json_and_archive(hostun_fit, tmp_path):
+    from triaxds.io import open_archive
+
+    _, data, res = hostun_fit
+    path = tmp_path / "p.toml"
+    res.to_toml(path)
+    back = CuParameters.from_toml(path)
+    assert back == res.params
+    assert "hostun6" in res.report() and "NRMSE" in res.report()
+    doc = json.loads(res.to_json())
+    assert doc["calibration"]["varied"] == SIX and doc["parameters"]["G_p"] == res.params.G_p
+    arch = res.to_archive(tmp_path / "a.nc")
+    tree = open_archive(arch)
+    ds = tree["/calibration/hostun6"].to_dataset()
+    assert float(ds["phi_mu"]) == pytest.approx(res.params.phi_mu)
+    assert ds["phi_mu"].attrs["units"] == "degree" and ds["phi_mu"].attrs["varied"] == 1
+    assert float(ds["G_p_stderr"]) == pytest.approx(res.stderr["G_p"])
+    assert float(ds["cost"]) == pytest.approx(res.cost) and int(ds["success"]) == 1
+    for name, v in ds.variables.items():
+        if name not in ("param", "param_b", "fit", "test_id", "curve"):
+            assert "units" in v.attrs and "long_name" in v.attrs, name
+    sim = tree["/simulations/calibration_hostun6"].to_dataset()
+    # the simulated tests are the calibrated model's: same end q as a fresh simulation
+    fresh = simulate(res.model, data, n_increments=res.n_increments)
+    np.testing.assert_allclose(sim["q"].values[:, -1], fresh["q"].values[:, -1], rtol=1e-12)
+
+
+def test_posterior_with_emcee_matches_lmfit_errors(hostun_data):
+    true, data = hostun_data
+    start = with_params(true, {"G_p": 0.004 * 1.3, "D": 0.8 * 0.7})
+    res = calibrate(start, data, vary=["G_p", "D"], simulate_result=False)
+    post = res.sample_posterior(steps=80, burn=20, nwalkers=12, progress=False, seed=3)
+    chain = post.flatchain
+    for k in ("G_p", "D"):
+        assert abs(chain[k].mean() - res.values[k]) < 3 * res.stderr[k]
+        assert 0.3 < chain[k].std() / res.stderr[k] < 3.0
+
+
+# ------------------------------------------------------------------------------------------------
+# ill-posed calibrations
+# ------------------------------------------------------------------------------------------------
+def test_parameter_without_influence_is_refused():
+    """v_g (Eq. 14) moves the CSL by v_g I_g; single-size specimens (Cu = 1) have I_g = 0."""
+    true = ModelIg.from_preset("glass_beads_ig")
+    prog = test_programme(material="glass_beads", Cu=1.0, confinement=[100, 400], e0=0.6, eps_max=0.2)
+    data = simulate(true, prog, n_increments=400)
+    with pytest.raises(CalibrationError, match=r"\['v_g'\] have no influence"):
+        calibrate(true, data, vary=["a", "v_g"])
+
+
+def test_non_identifiable_pair_is_reported(hostun_data):
+    """a_e and b_e of Eq. 4a act only through e_ref = a_e + b_e exp(-c_e Cu): one grading cannot separate them."""
+    true, data = hostun_data
+    one = data.isel(test=[0])
+    start = with_params(true, {"a_e": 0.59 * 1.05})
+    with pytest.raises(CalibrationError, match="'a_e' and 'b_e' are not separately identifiable") as exc:
+        calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False)
+    assert exc.value.result.success is False
+    with pytest.warns(CalibrationWarning, match="a_e"):
+        res = calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False, on_ill_posed="flag")
+    assert not res.success and "b_e" in res.message
+    assert int(res.to_dataset()["success"]) == 0
+
+
+def test_bounds_that_exclude_the_start_or_the_best_fit(hostun_data):
+    true, data = hostun_data
+    with pytest.raises(CalibrationError, match=r"'phi_mu' \[30, 35\] degree exclude its starting value 28.4"):
+        calibrate(true, data, vary=["phi_mu"], bounds={"phi_mu": (30, 35)})
+    # the data need phi_mu = 28.4: bounds [20, 25] hold the start 22 but exclude the best fit
+    start = with_params(true, {"phi_mu": 22.0})
+    with pytest.raises(CalibrationError, match="'phi_mu' ended on its upper bound 25"):
+        calibrate(start, data, vary=["phi_mu", "D"], bounds={"phi_mu": (20, 25)}, simulate_result=False)
+    with pytest.raises(CalibrationError, match="'G_p'.*valid range"):
+        calibrate(true, data, vary=["G_p"], bounds={"G_p": (-1, 1)})
+
+
+def test_bad_selections_and_names(hostun_data):
+    true, data = hostun_data
+    with pytest.raises(CalibrationError, match="no tests selected"):
+        calibrate(true, data, vary=["D"], Cu=99.0)
+    with pytest.raises(CalibrationError, match="has no curve 'eps_v'"):
+        calibrate(true, data.drop_vars(["eps_v"]), vary=["D"])
+    with pytest.raises(CalibrationError, match=r"unknown Model-Cu parameter 'Gq'; valid names: phi_mu, G0"):
+        calibrate(true, data, vary=["Gq"])
+    with pytest.raises(CalibrationError, match="curve 'u' cannot be fitted on a drained test"):
+        calibrate(true, data, vary=["D"], curves=["q", "u"])
+    with pytest.raises(CalibrationError, match="curve 'eps_v' is constant"):
+        calibrate(true, data.assign(eps_v=data.eps_v * 0), vary=["D"])
+    with pytest.raises(CalibrationError, match="not set in this Model-Cu parameter set"):
+        calibrate(true, data, vary=["e_ref"])
+    with pytest.raises(CalibrationError, match="more than one role"):
+        calibrate(true, data, vary=["D"], fixed={"D": 1.0})
+    two = xr.concat([data.isel(test=[0]), data.isel(test=[1]).assign_coords(material=("test", ["other"]))], "test")
+    with pytest.raises(CalibrationError, match="one parameter set per material"):
+        calibrate(true, two, vary=["D"])
+    assert resolve_name("Gp", true) == "G_p" and resolve_name("lambda", true) == "lam"
+    assert resolve_name("kR", ModelIg.from_preset()) == "k_R"
+    with pytest.raises(CalibrationError, match="ambiguous"):
+        resolve_name("a_", ModelIg.from_preset())  # 'a' and 'A'
+
+
+# ------------------------------------------------------------------------------------------------
+# the paper's recipe
+# ------------------------------------------------------------------------------------------------
+def test_paper_recipe_recovers_the_dem_set_and_predicts_every_grading():
+    true = ModelCu.from_preset("dem")
+    cu = np.repeat([1.0, 1.4, 1.8, 3.6, 6.0], 2)
+    prog = test_programme(material="dem", Cu=cu, confinement=np.tile([100.0, 500.0], 5), e0=0.687, eps_max=0.4)
+    data = simulate(true, prog, n_increments=800).isel(step=slice(0, None, 8))
+    # critical states on the true CSL with noise 0.002 in e (7 gradings x 4 pressures)
+    rng = np.random.default_rng(3)
+    cuc, pc = np.repeat([1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0], 4), np.tile([100.0, 300.0, 900.0, 2500.0], 7)
+    er, lam = true.csl(cuc)
+    cs = xr.Dataset({"p_cs": ("test", pc), "q_cs": ("test", true.M * pc),
+                     "e_cs": ("test", critical_void_ratio(pc, er, lam, 0.9, 101.3) + 0.002 * rng.standard_normal(28)),
+                     "at_critical_state": ("test", np.ones(28, bool))},
+                    coords={"Cu": ("test", cuc), "material": ("test", ["dem"] * 28),
+                            "test_id": ("test", [f"cs{i}" for i in range(28)])})
+    iso = isotropic_compression(true, Cu=1.0, confinement=100.0, e0=0.7, eps_max=0.01, n_increments=400)
+    iso = {"p": iso["p"][0], "eps_v": iso["eps_v"][0], "e0": 0.7, "Cu": 1.0}
+    f = dict(zip(["G_p", "D", "phi_mu", "K0", "G0", "n", "a_e", "b_e", "c_e"], [1.3, 0.7, 1.3, 0.7, 0.7, 1.3, 1.3, 0.7, 1.3]))
+    start = with_params(true, {k: getattr(true.params, k) * v for k, v in f.items()})
+    rr = calibrate_paper_recipe(start, data, critical_states=cs, isotropic=iso)
+    assert rr.calibration_test.startswith("dem-programme-Cu1-p500")  # highest confinement, smallest Cu
+    assert rr.params.K0 == pytest.approx(350, rel=0.03) and rr.params.n == pytest.approx(0.5, rel=0.03)
+    assert rr.params.G0 == pytest.approx(shear_to_bulk_ratio(0.2) * rr.params.K0) and shear_to_bulk_ratio(0.2) == 0.75
+    for k in ("G_p", "D", "phi_mu"):
+        assert getattr(rr.params, k) == pytest.approx(getattr(true.params, k), rel=0.05), k
+    for k in ("a_e", "b_e", "c_e"):
+        assert getattr(rr.params, k) == pytest.approx(getattr(true.params, k), rel=0.1), k
+    m = rr.metrics
+    pred = m.where(m.role == "prediction", drop=True)
+    assert pred.sizes["fit"] == 18
+    assert float(pred["nrmse"].max()) < 0.03 < float(pred["nrmse_start"].min())
+    assert int(rr.comparison["matched"].sum()) == 10
+
+
+@pytest.fixture(scope="module")
+def biobio(shared_data):
+    from triaxds.io.tables import combine, read_table
+
+    folder = shared_data / "biobio"
+    meta = [tuple(float(x) for x in ln.split(";")) for ln in (folder / "TMD_tmd_biobio_cuitino.txt").read_text().split()]
+    assert [m[2] for m in meta] == [0.890, 0.738, 0.688, 0.644]
+    tests = [read_table(folder / f"TMD_DR{i + 1}.dat", columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
+                        units={"eps_a": "%", "q": "kPa", "eps_v": "%"}, material="biobio", Cu=1.5,
+                        confinement=p0, drainage="drained", e0=e0, source="experiment")
+             for i, (_, p0, e0) in enumerate(meta)]
+    return combine(tests)
+
+
+def test_biobio_calibrated_on_one_density_predicts_the_others(biobio):
+    from triaxds.critical_state import extract_critical_state
+
+    cs = extract_critical_state(biobio)
+    assert not cs["at_critical_state"].values.any()  # still dilating: the CSL cannot be fitted
+    lam = 0.03  # assumption (single pressure); e_ref from the loosest test's end state on Eq. 3
+    e_ref = float(cs.e_cs[0]) + lam * (float(cs.p_cs[0]) / 101.3) ** 0.9
+    par = {k: v for k, v in ModelCu.from_preset("hostun").params.to_dict().items()
+           if k not in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")}
+    start = ModelCu({**par, "e_ref": e_ref, "lam": lam}, material="biobio")
+    rr = calibrate_paper_recipe(start, biobio, calibration_test="TMD_DR3")
+    assert "no test reached critical state" in rr.steps[0]
+    cal = rr.calibration
+    assert cal.success and cal.cost < 0.1 * cal.cost_initial
+    assert set(cal.varied) == {"G_p", "D", "phi_mu", "G0"} and rr.params.K0 == pytest.approx(rr.params.G0 / 0.75)
+    m = rr.metrics
+    for k in range(m.sizes["fit"]):
+        # every curve of every test, the three predicted densities included, beats the uncalibrated start
+        assert float(m.nrmse[k]) < float(m.nrmse_start[k]), (str(m.test_id[k].values), str(m.curve[k].values))
+    q = m.where(m.curve == "q", drop=True)
+    assert float(q["nrmse"].max()) < 0.1  # q of all four densities within 10 % of the data range
+    print("\n" + rr.report())
+
+
+# ------------------------------------------------------------------------------------------------
+# command line
+# ------------------------------------------------------------------------------------------------
+def test_cli_calibrate_writes_toml_and_archive_group(hostun_data, tmp_path, capsys):
+    from triaxds.cli import main
+    from triaxds.io import open_archive, to_archive
+
+    true, data = hostun_data
+    arch = to_archive(data.assign_coords(source=("test", ["experiment"] * 3)), tmp_path / "t.nc")
+    out = tmp_path / "params.toml"
+    rc = main(["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--tests", "H1:Model-Cu,H3:Model-Cu",
+               "--vary", "Gp,D", "--fixed", "phi_mu=28.4", "-o", str(out), "--name", "cli1"])
+    assert rc == 0
+    back = CuParameters.from_toml(out)
+    assert back.G_p == pytest.approx(0.004, rel=0.05) and back.D == pytest.approx(0.8, rel=0.05)
+    tree = open_archive(arch)
+    assert float(tree["/calibration/cli1"].to_dataset()["D"]) == pytest.approx(back.D)
+    rc = main(["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--vary", "Gq", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "unknown Model-Cu parameter 'Gq'; valid names: phi_mu, G0, K0, n, G_p, D" in err
