@@ -64,6 +64,10 @@ _EXPORTS = {
     "simulate": "triaxds.drivers",
     "compare": "triaxds.compare",
     "calibrate": "triaxds.calibration",
+    "calibrate_paper_recipe": "triaxds.calibration",
+    "CalibrationResult": "triaxds.calibration",
+    "RecipeResult": "triaxds.calibration",
+    "fit_isotropic": "triaxds.calibration",
     "build_report": "triaxds.report",
 }
 _SUBMODULES = {"schema", "io", "grading", "critical_state", "models", "presets", "drivers", "calibration",
