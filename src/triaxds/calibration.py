@@ -1182,9 +1182,7 @@ def register_cli(subparsers) -> None:
         "calibrate", help="calibrate Model-Cu or Model-Ig parameters on tests of an archive",
         description="Fit model parameters by least squares to tests of an archive's /tests group (curves "
                     "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
-                    "by its data range); write the parameters as TOML and store the calibration in the archive.",
-        epilog="example: triaxds calibrate tests.nc --model model-cu --preset hostun --tests T1,T2 "
-               "--vary G_p,D,phi_mu -o params.toml")
+                    "by its data range); write the parameters as TOML and store the calibration in the archive.")
     p.add_argument("archive", metavar="ARCHIVE", help="archive with a /tests group")
     p.add_argument("--model", required=True, choices=sorted(_MODELS), help="constitutive model")
     p.add_argument("--preset", help="starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)")

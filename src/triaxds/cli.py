@@ -27,6 +27,46 @@ CLI_MODULES = (
 )
 
 
+#: one worked example per verb, shown by ``triaxds VERB --help`` (a test checks every verb has one)
+EXAMPLES = {
+    "validate": "triaxds validate campaign.nc",
+    "info": "triaxds info campaign.nc",
+    "import": "triaxds import table TMD_DR1.dat --columns eps1=eps_a,q=q,epsv=eps_v "
+              "--units eps_a=%,q=kPa,eps_v=% --material biobio --cu 1.5 --drainage drained "
+              "--confinement 100 --e0 0.89 -o biobio.nc",
+    "import table": "triaxds import table TMD_DR1.dat TMD_DR2.dat --columns eps1=eps_a,q=q,epsv=eps_v "
+                    "--units eps_a=%,q=kPa,eps_v=% --material biobio --cu 1.5 --drainage drained "
+                    "--confinement 100 --e0 0.89,0.738 -o biobio.nc",
+    "import ags4": "triaxds import ags4 site.ags -o site.nc",
+    "import gdslab": "triaxds import gdslab test1.csv --height-mm 200 --diameter-mm 100 --material sand "
+                     "--cu 2.1 --drainage drained --e0 0.71 -o lab.nc",
+    "critical-state": "triaxds critical-state campaign.nc --window 0.05",
+    "fit-csl": "triaxds fit-csl campaign.nc --xi 0.9",
+    "simulate": "triaxds simulate --model model-cu --preset hostun --cu 2.5 --confinement 100 --e0 0.9 "
+                "--drained -o out.nc\n  triaxds simulate --model model-cu --preset dem --like dem.nc -o dem.nc",
+    "compare": "triaxds compare study.nc --reference tests --candidates simulations/model_cu",
+    "calibrate": "triaxds calibrate study.nc --model model-cu --preset hostun --tests T1 --vary G_p,D,phi_mu "
+                 "-o params.toml",
+    "report": "triaxds report study.nc -o report.html",
+    "dem": "triaxds dem campaign src/triaxds/data/dem_campaign.toml -o campaign.nc --workers 2",
+    "dem run": "triaxds dem run spec.toml -o one.nc",
+    "dem campaign": "triaxds dem campaign src/triaxds/data/dem_campaign.toml -o campaign.nc --workers 2",
+    "reproduce": "triaxds reproduce --out demo_output",
+}
+
+
+def _add_examples(parser: argparse.ArgumentParser, prefix: str = "") -> None:
+    """Put the example of every (sub-)verb into its ``--help`` epilog."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                verb = f"{prefix} {name}".strip()
+                if verb in EXAMPLES:
+                    sub.epilog = "example:\n  " + EXAMPLES[verb]
+                    sub.formatter_class = argparse.RawDescriptionHelpFormatter
+                _add_examples(sub, verb)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """ArgumentParser whose errors are one line on stderr and exit status 2."""
 
@@ -50,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.register_cli(sub)
+    _add_examples(parser)
     return parser
 
 

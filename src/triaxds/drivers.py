@@ -307,10 +307,7 @@ def register_cli(subparsers) -> None:
     p = subparsers.add_parser(
         "simulate", help="simulate triaxial tests with Model-Cu or Model-Ig",
         description="Simulate drained or undrained triaxial compression tests with a constitutive model and "
-                    "write them to an archive group /simulations/<model>.",
-        epilog="example: triaxds simulate --model model-cu --preset hostun --cu 2.5 --confinement 100 "
-               "--e0 0.9 --drained -o out.nc\n"
-               "         triaxds simulate --model model-cu --preset dem --like dem.nc -o dem.nc")
+                    "write them to an archive group /simulations/<model>.")
     p.add_argument("--model", required=True, choices=sorted(_MODELS), help="constitutive model")
     p.add_argument("--preset", required=True, help="parameter preset (e.g. dem, glass_beads, hostun)")
     p.add_argument("--params", help="TOML/JSON parameter file overriding the preset's parameters")
