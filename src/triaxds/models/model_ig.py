@@ -108,37 +108,26 @@ ModelIgParams = IgParameters  # alias
 
 
 def grading_index(cu):
-    r"""Grading index I_g of a Talbot grading from its coefficient of uniformity.
+    r"""Grading index I_g of Talbot gradings, element-wise (:func:`triaxds.grading.grading_index`).
 
-    Uses :func:`triaxds.grading.grading_index` when that module exists; otherwise the closed form
-    (REFERENCE.md §4) for a Talbot grading on a log(d) axis:
+    For a Talbot grading on a log(d) axis (REFERENCE.md §4):
 
     .. math:: I_g = \alpha_{lim} / \alpha = \alpha_{lim} \ln C_u / \ln 6,\qquad \alpha_{lim} = 0.4
 
     Parameters
     ----------
-    cu : coefficient of uniformity [1] (>= 1)
+    cu : coefficient of uniformity [1] (>= 1), scalar or array
 
     Returns
     -------
     I_g [1] (0 for a single size, 1 for the limiting fractal grading Cu = 6^2.5)
     """
+    from ..grading import grading_index as _gi
+
     cu = np.asarray(cu, dtype=float)
     if np.any(~np.isfinite(cu)) or np.any(cu < 1.0):
         raise ModelError(f"Cu must be finite and >= 1 to compute the grading index, got {cu}")
-    try:
-        from ..grading import grading_index as _gi
-    except ImportError:
-        return _grading_index_talbot(cu)
-    # grading.grading_index is scalar: apply it element-wise
-    return np.vectorize(lambda c: float(_gi(cu=float(c))), otypes=[float])(cu)
-
-
-def _grading_index_talbot(cu):
-    cu = np.asarray(cu, dtype=float)
-    if np.any(~np.isfinite(cu)) or np.any(cu < 1.0):
-        raise ModelError(f"Cu must be finite and >= 1 to compute the grading index, got {cu}")
-    return ALPHA_LIM * np.log(cu) / np.log(6.0)
+    return np.vectorize(lambda c: float(_gi(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
 
 
 # ------------------------------------------------------------------------------------------------
