@@ -366,13 +366,26 @@ def _first_per_key(ds: xr.Dataset) -> xr.Dataset:
     return ds.isel(test=keep)
 
 
+#: report kinds of the groups that are not at their conventional path (the lab analyses, the DEM comparison)
+_GROUP_KINDS = {
+    "critical_state_lab": "critical_state",
+    "fits_lab/M": "fit_M",
+    "fits_lab/csl": "fit_csl",
+    "fits_lab/grading_law": "fit_grading_law",
+    "comparison_dem": "comparison",
+}
+
+
 def _stage_outputs(ctx, out):
     from .io.archive import to_archive
     from .report import build_report
 
     archive = out.out_dir / "archive.nc"
     tmp = out.out_dir / "archive.nc.partial"
-    groups = {k: v for k, v in ctx["groups"].items()}
+    groups = {}
+    for path, ds in ctx["groups"].items():
+        kind = _GROUP_KINDS.get(path)
+        groups[path] = ds.assign_attrs(triaxds_kind=kind) if kind else ds
     if tmp.exists():
         tmp.unlink()
     to_archive(groups, tmp, mode="w")
