@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .io.atomic import write_text
 from .exceptions import ArchiveError, ReadError, TriaxdsError
 
 __all__ = ["build_report", "discover_groups", "register_cli", "md_escape", "GROUP_KINDS"]
@@ -1333,16 +1334,6 @@ def _environment(fmt_: str):
 # ---------------------------------------------------------------------------------------------
 # public API
 # ---------------------------------------------------------------------------------------------
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def build_report(archive_or_tree, path, *, format: str = "html", title: str | None = None,  # noqa: A002
@@ -1428,7 +1419,7 @@ def build_report(archive_or_tree, path, *, format: str = "html", title: str | No
     env = _environment(format)
     if format == "html":
         text = env.get_template("report.html").render(**ctx, embed=True)
-        _atomic_write_text(out, text)
+        write_text(out, text)
         return out
     # Markdown: figures as PNG files in <stem>_files/, written to a temporary folder first
     files_dir = out.with_name(f"{out.stem}_files")
@@ -1445,7 +1436,7 @@ def build_report(archive_or_tree, path, *, format: str = "html", title: str | No
             os.replace(tmp_dir, files_dir)
         else:
             tmp_dir.rmdir()
-        _atomic_write_text(out, text)
+        write_text(out, text)
     finally:
         if tmp_dir.exists():
             shutil.rmtree(tmp_dir, ignore_errors=True)

@@ -29,6 +29,7 @@ import numpy as np
 import xarray as xr
 
 from .exceptions import TriaxdsError
+from .io.atomic import write_text
 
 PAPER_DEM_M = 0.737
 GRADING_LAW_NAMES = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
@@ -381,15 +382,11 @@ def _stage_outputs(ctx, out):
     from .report import build_report
 
     archive = out.out_dir / "archive.nc"
-    tmp = out.out_dir / "archive.nc.partial"
     groups = {}
     for path, ds in ctx["groups"].items():
         kind = _GROUP_KINDS.get(path)
         groups[path] = ds.assign_attrs(triaxds_kind=kind) if kind else ds
-    if tmp.exists():
-        tmp.unlink()
-    to_archive(groups, tmp, mode="w")
-    tmp.replace(archive)
+    to_archive(groups, archive, mode="w")  # atomic: an earlier archive survives a failed write
     report = build_report(archive, out.out_dir / "report.html", title="triaxds: the paper reproduced")
     out.files.extend([archive, Path(report)])
     return f"{len(groups)} groups"
@@ -440,10 +437,10 @@ def reproduce(out_dir, *, run_dem: bool = False, workers: int | None = None, sch
         except (TriaxdsError, NotImplementedError, FileNotFoundError) as exc:
             out.missing.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0]))
         out.timings[name] = time.perf_counter() - t0
-    (out.out_dir / "summary.txt").write_text(out.table() + "\n", encoding="utf-8")
-    (out.out_dir / "summary.json").write_text(json.dumps(
+    write_text(out.out_dir / "summary.txt", out.table() + "\n")
+    write_text(out.out_dir / "summary.json", json.dumps(
         {"rows": [list(map(_jsonable, r)) for r in out.rows], "missing": out.missing, "timings": out.timings},
-        indent=1), encoding="utf-8")
+        indent=1))
     return out
 
 

@@ -42,7 +42,6 @@ import glob
 import json
 import numbers
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -52,6 +51,7 @@ import xarray as xr
 
 from .. import __version__, schema
 from ..exceptions import ArchiveError, SchemaError
+from .atomic import atomic_path
 
 #: prefix of attribute strings that hold JSON-encoded values
 JSON_MARKER = "triaxds-json:"
@@ -307,17 +307,12 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a") -> Path:
         tree = xr.DataTree.from_dict(encoded)
     except Exception as exc:  # alignment of parent/child coordinates
         raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
+    except (ArchiveError, SchemaError):
+        raise
     except Exception as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, (ArchiveError, SchemaError)):
-            raise
         raise ArchiveError(f"{path}: writing failed: {exc}") from exc
     return path
 
@@ -341,15 +336,10 @@ def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
     out.attrs.update(schema=schema.SCHEMA_VERSION, Conventions=schema.CONVENTIONS,
                      software_version=f"triaxds {__version__}")
     enc_ds, enc = _encode_dataset(out, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
     except Exception as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         raise ArchiveError(f"{path}: writing failed: {exc}") from exc
     return path
 
