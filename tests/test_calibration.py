@@ -237,7 +237,7 @@ def test_paper_recipe_recovers_the_dem_set_and_predicts_every_grading():
 
 @pytest.fixture(scope="module")
 def biobio(shared_data):
-    from triaxds.io.tables import combine, read_table
+    from triaxds import combine, read_table
 
     folder = shared_data / "biobio"
     meta = [tuple(float(x) for x in ln.split(";")) for ln in (folder / "TMD_tmd_biobio_cuitino.txt").read_text().split()]

@@ -218,7 +218,7 @@ def test_state_parameter():
 # AdvanceHypoplasticModel2026 @ 6d9427f, measured data attributed to a thesis by Cuitiño)
 # ---------------------------------------------------------------------------------------------
 def biobio_drained(shared_data):
-    from triaxds.io import combine, read_table
+    from triaxds import combine, read_table
 
     meta = pd.read_csv(shared_data / "biobio" / "TMD_tmd_biobio_cuitino.txt", sep=";", header=None,
                        names=["eps_max", "p0", "e0"])

@@ -26,7 +26,7 @@ from .exceptions import (  # noqa: E402
     SchemaError,
     TriaxdsError,
 )
-from .schema import SCHEMA_VERSION, build_tests, validate  # noqa: E402
+from .schema import SCHEMA_VERSION, build_tests, combine, validate  # noqa: E402
 
 # public name -> module that defines it
 _EXPORTS = {
@@ -34,7 +34,6 @@ _EXPORTS = {
     "open_archive": "triaxds.io",
     "open_tests": "triaxds.io",
     "read_table": "triaxds.io",
-    "combine": "triaxds.io",
     "read_ags4": "triaxds.io",
     "read_gdslab": "triaxds.io",
     "write_netcdf": "triaxds.io",
@@ -76,7 +75,7 @@ _SUBMODULES = {"schema", "io", "grading", "critical_state", "models", "presets",
 __all__ = sorted(
     set(_EXPORTS)
     | {"ArchiveError", "CalibrationError", "DEMError", "FitError", "ModelError", "ReadError", "SchemaError",
-       "TriaxdsError", "SCHEMA_VERSION", "build_tests", "validate"}
+       "TriaxdsError", "SCHEMA_VERSION", "build_tests", "combine", "validate"}
 )
 
 

@@ -1013,7 +1013,7 @@ def _default_calibration_test(ds: xr.Dataset) -> str:
 def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, critical_states=None, *,
                            isotropic: dict | None = None, vary=("G_p", "D", "phi_mu"), curves=None,
                            n_increments: int = DEFAULT_INCREMENTS, on_ill_posed: str = "raise",
-                           name: str = "paper_recipe", **kwargs) -> RecipeResult:
+                           name: str = "paper_recipe", include_all: bool = False, **kwargs) -> RecipeResult:
     """The paper's calibration procedure for Model-Cu (module docstring, steps 1-4).
 
     Parameters
@@ -1026,6 +1026,8 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
         from ``data``); ``False`` keeps the starting CSL
     isotropic : optional isotropic compression test ``{"p": [...], "eps_v": [...], "e0": float, "Cu": float}``
     vary : parameters of the drained-test fit (G0 joins them when no isotropic test is given)
+    include_all : use every test's final-window average as its critical state (the paper's method for
+        its noisy DEM curves), not only the tests that pass the stationarity test
     **kwargs : passed to :func:`calibrate` (weights, bounds, method, ...)
     """
     from .models import ModelCu
@@ -1048,14 +1050,14 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
         from .critical_state import extract_critical_state, fit_csl, fit_csl_joint
 
         cs = extract_critical_state(data) if critical_states is None else critical_states
-        at = np.asarray(cs["at_critical_state"].values, bool)
+        at = np.asarray(cs["at_critical_state"].values, bool) | include_all
         cs_ok = cs.isel({TEST_DIM: np.flatnonzero(at)})
         n_cu = len(np.unique(np.round(np.asarray(cs_ok["Cu"].values, float), 9)))
         if cs_ok.sizes[TEST_DIM] == 0:
             steps.append("CSL: no test reached critical state (stationarity test); the starting CSL is kept")
         elif n_cu >= 3:
             try:
-                csl_fit = fit_csl_joint(cs_ok, xi=current.xi, p_at=current.p_at)
+                csl_fit = fit_csl_joint(cs_ok, xi=current.xi, p_at=current.p_at, include_all=True)  # cs_ok is chosen
             except FitError as exc:
                 if critical_states is not None:
                     raise CalibrationError(f"CSL joint fit (Eqs. 3-4): {exc}") from None
@@ -1063,7 +1065,11 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
             else:
                 vals = {k: float(csl_fit.dataset[k].values[0]) for k in
                         ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")}
-                current = _replace_csl(current, vals)
+                try:
+                    current = _replace_csl(current, vals)
+                except ModelError as exc:  # the fit ran but gave no usable Model-Cu CSL
+                    raise CalibrationError(f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid "
+                                           f"Model-Cu CSL: {exc}") from None
                 steps.append("CSL: a_e..c_lambda from the joint Eq. 3+4 fit of "
                              f"{cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings: "
                              + ", ".join(f"{k} = {v:.4g}" for k, v in vals.items()))
@@ -1071,7 +1077,7 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
             p = np.asarray(cs_ok["p_cs"].values, float)
             e = np.asarray(cs_ok["e_cs"].values, float)
             if p.size >= 3 and p.max() / p.min() >= 2.0:
-                csl_fit = fit_csl(cs_ok, xi=current.xi, p_at=current.p_at)
+                csl_fit = fit_csl(cs_ok, xi=current.xi, p_at=current.p_at, include_all=True)  # cs_ok is chosen
                 vals = {"e_ref": float(csl_fit.dataset["e_ref"].values.ravel()[0]),
                         "lam": float(csl_fit.dataset["lambda"].values.ravel()[0])}
                 steps.append(f"CSL: e_ref = {vals['e_ref']:.4g}, lambda = {vals['lam']:.4g} from the Eq. 3 fit of "

@@ -31,7 +31,7 @@ import pandas as pd
 import xarray as xr
 
 from .exceptions import SchemaError, TriaxdsError
-from .schema import STEP_DIM, TEST_DIM, cf_attrs
+from .schema import TEST_DIM, cf_attrs
 
 #: variables compared when both datasets hold them
 VARIABLES = ("q", "p", "e", "eps_v", "u")

@@ -32,6 +32,9 @@ from .exceptions import TriaxdsError
 from .io.atomic import write_text
 
 PAPER_DEM_M = 0.737
+#: DEM critical states as the paper took them: the final-5 % average of every test, whether or not
+#: it passes triaxds' stationarity test (the DEM curves are noisy; the flags are kept and reported)
+DEM_INCLUDE_ALL = True
 GRADING_LAW_NAMES = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
 
 #: the laboratory programmes of the paper (Figs. 11-18, 21).  The paper does not print the initial
@@ -97,12 +100,12 @@ def _param(fit_ds: xr.Dataset, name: str, **sel) -> float:
 def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | None):
     from . import dem
 
+    from .dem.campaign import campaign_spec_path
+
     if run_dem:
-        specs = dem.campaign_specs(dem.CAMPAIGN_SPEC)
-        ds = dem.campaign(specs, workers=workers, scheduler=scheduler)
-        ctx["notes"].append(f"DEM campaign rerun: {ds.sizes['test']} tests")
+        ds = dem.campaign(dem.campaign_specs(campaign_spec_path()), workers=workers or 2, scheduler=scheduler)
     else:
-        ds = dem.load_campaign()
+        ds = dem.load_campaign().load()
     ctx["groups"]["tests"] = ds
     ctx["dem"] = ds
     return f"{ds.sizes['test']} DEM tests"
@@ -116,13 +119,27 @@ def _stage_dem_fits(ctx, out):
     cs = extract_critical_state(ds)
     ctx["groups"]["critical_state"] = cs
     ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
-    out.rows.append(("DEM critical states", "tests at critical state", f"{ok}/{cs.sizes['test']}", None,
-                     "stationarity test over the final 5 % of strain"))
-    fm = fit_M(cs)
+    out.rows.append(("DEM critical states", "pass the stationarity test", f"{ok}/{cs.sizes['test']}", None,
+                     "rates over the final 5 % of strain"))
+    # the paper's method for its noisy DEM curves: the final-5 % average of every test is its critical
+    # state (DEM_INCLUDE_ALL); the stationarity flags stay in /critical_state and in the report
+    fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
     ctx["groups"]["fits/M"] = fm.dataset
     m = _param(fm.dataset, "M")
     out.rows.append(("DEM fits", "M", m, PAPER_DEM_M, f"+/- {_param(fm.dataset, 'M_stderr'):.2g}"))
-    csl = fit_csl(cs)
+    eta = np.asarray(cs["eta_cs"].values, float)
+    for cu in np.unique(np.asarray(cs["Cu"].values, float)):
+        sel = np.isclose(np.asarray(cs["Cu"].values, float), cu)
+        out.rows.append(("DEM critical states", f"mean eta_cs at Cu = {cu:.3g}", float(np.nanmean(eta[sel])),
+                         PAPER_DEM_M, f"{int(sel.sum())} tests"))
+    # Eq. 3 needs at least three pressures per grading: gradings with fewer are named and left out
+    cu_all = np.round(np.asarray(cs["Cu"].values, float), 9)
+    conf = np.asarray(cs["confinement"].values, float)
+    enough = [c for c in np.unique(cu_all) if np.unique(conf[cu_all == c]).size >= 3]
+    for c in sorted(set(np.unique(cu_all)) - set(enough)):
+        out.missing.append((f"DEM CSL at Cu = {c:.3g}", f"only {np.unique(conf[cu_all == c]).size} pressure(s)"))
+    cs_fit = cs.isel(test=np.flatnonzero(np.isin(cu_all, enough)))
+    csl = fit_csl(cs_fit, include_all=DEM_INCLUDE_ALL)
     ctx["groups"]["fits/csl"] = csl.dataset
     try:
         law = fit_grading_law(csl)
@@ -134,7 +151,7 @@ def _stage_dem_fits(ctx, out):
         for k in GRADING_LAW_NAMES:
             out.rows.append(("DEM fits (Eq. 4)", k, _param(law.dataset, k), dem_preset["parameters"][k], "two-stage"))
     try:
-        joint = fit_csl_joint(cs)
+        joint = fit_csl_joint(cs_fit, include_all=DEM_INCLUDE_ALL)
         ctx["groups"]["fits/csl_joint"] = joint.dataset
     except TriaxdsError as exc:
         out.missing.append(("DEM joint CSL fit", str(exc)))
@@ -174,7 +191,7 @@ def _stage_dem_calibration(ctx, out):
         warnings.simplefilter("ignore")
         rec = calibrate_paper_recipe("dem", data, calibration_test=ctest,
                                      critical_states=ctx["groups"].get("critical_state"), n_increments=600,
-                                     on_ill_posed="flag")
+                                     on_ill_posed="flag", include_all=DEM_INCLUDE_ALL)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
     ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
     if rec.comparison is not None:
@@ -231,7 +248,7 @@ def _stage_lab_simulations(ctx, out):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             sims.append(simulate(model, like=prog, n_increments=2000))
-    from .io.tables import combine
+    from .schema import combine
 
     lab = combine(sims)
     ctx["lab"] = lab

@@ -289,6 +289,53 @@ def test_key_table(ds: xr.Dataset, keys: Iterable[str] = TEST_COORDS[1:]) -> lis
     return list(zip(*cols))
 
 
+def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
+    """Concatenate tests datasets along ``test`` (NaN-padding ``step``) and re-validate.
+
+    Per-test coordinates present in some datasets only are filled (``""`` for strings, NaN for
+    numbers); per-sample variables missing from a dataset are NaN there.  Duplicate test keys or
+    ids raise :class:`~triaxds.exceptions.SchemaError`.
+    """
+    datasets = list(datasets)
+    if not datasets:
+        raise SchemaError("nothing to combine")
+    for i, ds in enumerate(datasets):
+        if not isinstance(ds, xr.Dataset) or TEST_DIM not in ds.dims:
+            raise SchemaError(f"item {i} is not a tests dataset")
+    nstep = max(ds.sizes.get(STEP_DIM, 0) for ds in datasets)
+    coords: dict[str, str] = {}
+    samples: dict[str, dict] = {}
+    for ds in datasets:
+        for c in ds.coords:
+            if ds[c].dims == (TEST_DIM,):
+                coords.setdefault(c, ds[c].dtype.kind)
+        for v in ds.data_vars:
+            if ds[v].dims == (TEST_DIM, STEP_DIM):
+                samples.setdefault(v, dict(ds[v].attrs))
+    parts = []
+    for ds in datasets:
+        ds = ds.drop_encoding()
+        n = ds.sizes.get(STEP_DIM, 0)
+        if n < nstep:
+            ds = ds.pad({STEP_DIM: (0, nstep - n)})
+        for c, kind in coords.items():
+            if c not in ds.coords:
+                fill = np.full(ds.sizes[TEST_DIM], "" if kind in "USO" else np.nan,
+                               dtype=str if kind in "USO" else float)
+                ds = ds.assign_coords({c: (TEST_DIM, fill)})
+        for v, attrs in samples.items():
+            if v not in ds.data_vars:
+                ds[v] = ((TEST_DIM, STEP_DIM), np.full((ds.sizes[TEST_DIM], nstep), np.nan), attrs)
+        parts.append(ds)
+    out = xr.concat(parts, dim=TEST_DIM, data_vars="all", coords="different", compat="equals",
+                    join="outer", combine_attrs="drop_conflicts")
+    for c, kind in coords.items():
+        if kind in "USO":
+            out[c] = out[c].astype(str)
+    out = apply_cf(out)
+    return validate(out)
+
+
 # --------------------------------------------------------------------------------------------
 # selection and gridding
 # --------------------------------------------------------------------------------------------

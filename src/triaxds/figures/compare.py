@@ -11,7 +11,7 @@ import numpy as np
 import xarray as xr
 
 from ..exceptions import SchemaError
-from ..schema import STEP_DIM, TEST_DIM, apply_cf
+from ..schema import TEST_DIM, combine
 
 #: line style per source (others cycle through the default colours)
 STYLES = {
@@ -23,20 +23,8 @@ STYLES = {
 
 
 def combine_sources(*datasets: xr.Dataset) -> xr.Dataset:
-    """Concatenate tests datasets along ``test`` (``step`` NaN-padded to the longest record)."""
-    if not datasets:
-        raise SchemaError("combine_sources: no datasets")
-    n = max(d.sizes.get(STEP_DIM, 0) for d in datasets)
-    padded = []
-    for d in datasets:
-        d = d.drop_vars([v for v in d.variables if v not in d.coords and STEP_DIM not in d[v].dims
-                         and TEST_DIM not in d[v].dims], errors="ignore")
-        if d.sizes.get(STEP_DIM, 0) < n:
-            d = d.pad({STEP_DIM: (0, n - d.sizes[STEP_DIM])}, constant_values=np.nan)
-        padded.append(d)
-    out = xr.concat(padded, dim=TEST_DIM, data_vars="all", coords="different", compat="equals",
-                    join="outer", combine_attrs="drop_conflicts")
-    return apply_cf(out)
+    """Data, Model-Cu and Model-Ig tests in one dataset for the figures (:func:`triaxds.schema.combine`)."""
+    return combine(datasets)
 
 
 def _sources_in(grid) -> list[str]:

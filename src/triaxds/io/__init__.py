@@ -13,7 +13,6 @@ _EXPORTS = {
     "open_archive": "archive",
     "open_tests": "archive",
     "read_table": "tables",
-    "combine": "tables",
     "read_ags4": "ags4",
     "read_gdslab": "gdslab",
     "write_netcdf": "archive",

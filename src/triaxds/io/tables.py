@@ -2,7 +2,7 @@
 
 :func:`read_table` reads one file (one test), maps its columns to schema names, converts units
 with pint to the internal units (strain as a fraction, kPa, compression positive), derives what
-follows from what is given and validates the result.  :func:`combine` joins one-test datasets.
+follows from what is given and validates the result; :func:`triaxds.schema.combine` joins datasets.
 
 Input names accepted in ``columns`` (besides the schema's per-sample variables ``eps_a, eps_v, q,
 p, e, u`` and the DEM diagnostics):
@@ -52,6 +52,7 @@ import numpy as np
 import xarray as xr
 
 from .. import schema
+from ..schema import combine
 from ..exceptions import ReadError, SchemaError
 
 #: names ``columns`` may map to that are not stored but converted (see the module docstring)
@@ -523,56 +524,6 @@ def _check_p(path, vals, sigma3, drained, meta):
 
 
 # --------------------------------------------------------------------------------------------
-# combine
-# --------------------------------------------------------------------------------------------
-def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
-    """Concatenate tests datasets along ``test`` (NaN-padding ``step``) and re-validate.
-
-    Per-test coordinates present in some datasets only are filled (``""`` for strings, NaN for
-    numbers); per-sample variables missing from a dataset are NaN there.  Duplicate test keys or
-    ids raise :class:`~triaxds.exceptions.SchemaError`.
-    """
-    datasets = list(datasets)
-    if not datasets:
-        raise SchemaError("nothing to combine")
-    for i, ds in enumerate(datasets):
-        if not isinstance(ds, xr.Dataset) or schema.TEST_DIM not in ds.dims:
-            raise SchemaError(f"item {i} is not a tests dataset")
-    nstep = max(ds.sizes.get(schema.STEP_DIM, 0) for ds in datasets)
-    coords: dict[str, str] = {}
-    samples: dict[str, dict] = {}
-    for ds in datasets:
-        for c in ds.coords:
-            if ds[c].dims == (schema.TEST_DIM,):
-                coords.setdefault(c, ds[c].dtype.kind)
-        for v in ds.data_vars:
-            if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM):
-                samples.setdefault(v, dict(ds[v].attrs))
-    parts = []
-    for ds in datasets:
-        ds = ds.drop_encoding()
-        n = ds.sizes.get(schema.STEP_DIM, 0)
-        if n < nstep:
-            ds = ds.pad({schema.STEP_DIM: (0, nstep - n)})
-        for c, kind in coords.items():
-            if c not in ds.coords:
-                fill = np.full(ds.sizes[schema.TEST_DIM], "" if kind in "USO" else np.nan,
-                               dtype=str if kind in "USO" else float)
-                ds = ds.assign_coords({c: (schema.TEST_DIM, fill)})
-        for v, attrs in samples.items():
-            if v not in ds.data_vars:
-                ds[v] = ((schema.TEST_DIM, schema.STEP_DIM), np.full((ds.sizes[schema.TEST_DIM], nstep), np.nan), attrs)
-        parts.append(ds)
-    out = xr.concat(parts, dim=schema.TEST_DIM, data_vars="all", coords="different", compat="equals",
-                    join="outer", combine_attrs="drop_conflicts")
-    for c, kind in coords.items():
-        if kind in "USO":
-            out[c] = out[c].astype(str)
-    out = schema.apply_cf(out)
-    return schema.validate(out)
-
-
-# --------------------------------------------------------------------------------------------
 # command line: triaxds import {table, ags4, gdslab}
 # --------------------------------------------------------------------------------------------
 def _pairs(text: str | None, what: str) -> dict:
@@ -706,5 +657,5 @@ def register_cli(subparsers) -> None:
     g.set_defaults(func=_cmd_gdslab)
 
 
-__all__ = ["read_table", "combine", "parse_table", "convert", "as_kpa", "void_ratio",
+__all__ = ["read_table", "parse_table", "convert", "as_kpa", "void_ratio",
            "volumetric_strain_from_void_ratio", "mean_stress", "pore_pressure", "register_cli"]

@@ -447,11 +447,7 @@ class ModelIg:
 
     def to_dict(self) -> dict:
         """JSON-able parameters and choices (stored in the attributes of simulated datasets)."""
-        gi_source = "triaxds.grading.grading_index"
-        try:
-            from .. import grading  # noqa: F401
-        except ImportError:
-            gi_source = "Talbot closed form I_g = alpha_lim ln(Cu)/ln 6, alpha_lim = 0.4"
+        gi_source = "triaxds.grading.grading_index (Talbot: I_g = alpha_lim / alpha, alpha_lim = 0.4)"
         return {
             "model": SOURCE,
             "reference": "Muir Wood et al. (2010); paper Eqs. 13-14",
