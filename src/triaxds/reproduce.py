@@ -35,6 +35,8 @@ PAPER_DEM_M = 0.737
 #: DEM critical states as the paper took them: the final-5 % average of every test, whether or not
 #: it passes triaxds' stationarity test (the DEM curves are noisy; the flags are kept and reported)
 DEM_INCLUDE_ALL = True
+#: calibration bounds for the YADE spheres, whose contacts are much stiffer than the paper's PFC3D set
+DEM_BOUNDS = {"G0": (10.0, 1.0e5), "G_p": (1.0e-6, 0.1), "D": (0.05, 10.0), "phi_mu": (5.0, 45.0)}
 GRADING_LAW_NAMES = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
 
 #: the laboratory programmes of the paper (Figs. 11-18, 21).  The paper does not print the initial
@@ -191,14 +193,17 @@ def _stage_dem_calibration(ctx, out):
         warnings.simplefilter("ignore")
         rec = calibrate_paper_recipe("dem", data, calibration_test=ctest,
                                      critical_states=ctx["groups"].get("critical_state"), n_increments=600,
-                                     on_ill_posed="flag", include_all=DEM_INCLUDE_ALL)
+                                     on_ill_posed="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
     ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
     if rec.comparison is not None:
         ctx["groups"]["comparison_dem"] = rec.comparison
     from .presets import dem as dem_preset
 
-    for k, v in rec.calibration.values.items():
+    cal = rec.calibration
+    out.rows.append(("DEM calibration", "cost (sum w NRMSE^2)", cal.cost, None,
+                     f"start {cal.cost_initial:.3g}; " + ("well posed" if cal.success else f"FLAGGED: {cal.message}")))
+    for k, v in cal.values.items():
         out.rows.append(("DEM calibration", k, v, dem_preset["parameters"].get(k), f"on {ctest}"))
     met = rec.metrics
     role = np.asarray(met["role"].values, str)
