@@ -1,0 +1,243 @@
+"""DEM campaigns on dask.distributed with a resumable cache, the shipped campaign, and the CLI verbs.
+
+``campaign(specs)`` prepares each distinct specimen once (tests that differ only in confinement or
+shearing share it, as in the paper), runs the tests on a dask cluster (a LocalCluster by default, or
+an existing scheduler address), shows a tqdm progress bar, keeps every finished run in
+``cache_dir/runs/<cache_key>.nc`` (an interrupted campaign resumes from there) and reports failed runs
+without losing the others.  The result is one schema dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..exceptions import DEMError
+from ..schema import build_tests
+from .runner import finish, prepare, run
+from .spec import TestSpec, campaign_specs
+
+DEFAULT_CACHE = Path(os.environ.get("TRIAXDS_DEM_CACHE", str(Path.home() / ".cache" / "triaxds" / "dem")))
+
+
+# ------------------------------------------------------------------------------ worker functions
+def _prep_task(spec_dict: dict, cache_dir: str) -> dict:
+    spec = TestSpec.from_dict(spec_dict)
+    return prepare(spec, cache_dir, timeout_s=spec.timeout_s)
+
+
+def _run_task(spec_dict: dict, cache_dir: str, _prep=None) -> str:
+    """Run one test (or take it from the cache); return the path of its cached netCDF file."""
+    spec = TestSpec.from_dict(spec_dict)
+    out = Path(cache_dir) / "runs" / f"{spec.cache_key()}.nc"
+    if out.exists():
+        return str(out)
+    ds = run(spec, cache_dir=cache_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return str(out)
+
+
+def _read_run(path) -> xr.Dataset:
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return ds.load()
+
+
+def _test_dicts(ds: xr.Dataset) -> list[dict]:
+    """Per-test dicts (for build_tests) of a schema dataset, padding stripped."""
+    out = []
+    sample = [k for k in ds.data_vars if ds[k].dims == ("test", "step")]
+    coords = [k for k in ds.coords if ds[k].dims == ("test",)]
+    for i in range(ds.sizes["test"]):
+        n = int(np.sum(np.isfinite(ds["eps_a"].values[i])))
+        t = {k: ds[k].values[i].item() for k in coords}
+        for k in sample:
+            t[k] = ds[k].values[i, :n]
+        out.append(t)
+    return out
+
+
+def combine(datasets, attrs=None) -> xr.Dataset:
+    """One schema dataset from several (NaN-padded to the longest test)."""
+    tests = [t for ds in datasets for t in _test_dicts(ds)]
+    return finish(build_tests(tests, attrs=attrs or {}))
+
+
+def _spec_order(spec: TestSpec) -> float:
+    # the longest runs first (low confinement, wide gradings, many spheres): shortest makespan
+    return spec.n_particles * (1.0 + spec.Cu) / np.sqrt(spec.confinement)
+
+
+def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=None, *,
+             progress: bool = True, attrs=None, raise_on_failure: bool = False, order: str = "given"):
+    """Run many TestSpecs on dask.distributed; return one combined schema dataset.
+
+    Failed runs are reported (stderr, and ``ds.attrs["failures"]``: JSON test_id -> error message, see
+    :func:`failures`) without losing the others; ``raise_on_failure=True`` raises DEMError instead.
+    ``order="given"`` runs the specs in the given priority order (as :func:`campaign_specs` returns
+    them); ``"cost"`` runs the longest first.  Finished runs are cached under ``cache_dir`` (default
+    ``$TRIAXDS_DEM_CACHE`` or ``~/.cache/triaxds/dem``) by :meth:`TestSpec.cache_key`.
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+    from tqdm.auto import tqdm
+
+    specs = list(specs)
+    if not specs:
+        raise DEMError("campaign: no test specifications")
+    cache = Path(cache_dir or DEFAULT_CACHE)
+    cache.mkdir(parents=True, exist_ok=True)
+    ids = [s.test_id() for s in specs]
+    if len(set(ids)) != len(ids):
+        raise DEMError("campaign: two specifications give the same test_id (Cu, confinement, seed)")
+    t0 = time.time()
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=":0")
+        client = Client(cluster)
+    failed: dict[str, str] = {}
+    paths: dict[str, str] = {}
+    try:
+        todo = []
+        ordered = specs if order == "given" else sorted(specs, key=_spec_order, reverse=True)
+        for s in ordered:
+            p = cache / "runs" / f"{s.cache_key()}.nc"
+            if p.exists():
+                paths[s.test_id()] = str(p)
+            else:
+                todo.append(s)
+        preps = {}
+        futs = {}
+        for k, s in enumerate(todo):
+            pk = s.preparation_key()
+            if pk not in preps:
+                preps[pk] = client.submit(_prep_task, s.to_dict(), str(cache), key=f"prep-{pk}",
+                                          priority=2 * (len(todo) - k) + 1, pure=False)
+            f = client.submit(_run_task, s.to_dict(), str(cache), preps[pk], key=f"run-{s.cache_key()}",
+                              priority=2 * (len(todo) - k), pure=False)
+            futs[f.key] = (f, s)
+        bar = tqdm(total=len(specs), initial=len(paths), desc="DEM campaign", unit="run", disable=not progress)
+        for f in as_completed([f for f, _ in futs.values()]):
+            s = futs[f.key][1]
+            if f.status == "finished":
+                paths[s.test_id()] = f.result()
+            else:
+                exc = f.exception()
+                failed[s.test_id()] = f"{type(exc).__name__}: {exc}"
+                tqdm.write(f"DEM run {s.test_id()} failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+            bar.update(1)
+        bar.close()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    if raise_on_failure and failed:
+        raise DEMError("campaign: failed runs: " + "; ".join(f"{k}: {v}" for k, v in failed.items()))
+    done = [paths[s.test_id()] for s in specs if s.test_id() in paths]
+    if not done:
+        raise DEMError("campaign: every run failed: " + "; ".join(f"{k}: {v[:300]}" for k, v in failed.items()))
+    dsets = [_read_run(p) for p in done]
+    info = dict(attrs or {})
+    info.update({
+        "title": "triaxds DEM campaign (YADE): drained triaxial tests on Talbot-graded spheres",
+        "source_detail": "triaxds.dem.campaign",
+        "engine_version": dsets[0].attrs.get("engine_version", "YADE"),
+        "n_runs": len(dsets), "n_failed": len(failed), "failures": json.dumps(failed),
+        "campaign_wall_time_s": time.time() - t0,
+        "runs": json.dumps([{k: d.attrs.get(k) for k in ("wall_time_s", "wall_time_test_s", "wall_time_preparation_s",
+                                                          "iterations_test", "iterations_preparation", "strain_rate",
+                                                          "inertial_number_max_recorded", "e0_achieved", "mu_ini")}
+                            | {"test_id": str(d["test_id"].values[0])} for d in dsets], default=float),
+    })
+    return combine(dsets, attrs=info)
+
+
+def failures(ds: xr.Dataset) -> dict:
+    """The failed runs of a campaign dataset: test_id -> error message."""
+    return json.loads(ds.attrs.get("failures", "{}"))
+
+
+# ------------------------------------------------------------------------------ shipped data
+def campaign_spec_path() -> Path:
+    return Path(str(resources.files("triaxds") / "data" / "dem_campaign.toml"))
+
+
+def load_campaign() -> xr.Dataset:
+    """The shipped reduced DEM campaign (``triaxds/data/dem_campaign.nc``), a schema dataset."""
+    p = Path(str(resources.files("triaxds") / "data" / "dem_campaign.nc"))
+    if not p.exists():
+        raise DEMError(f"{p}: the shipped DEM campaign is missing (regenerate it with "
+                       f"`triaxds dem campaign {campaign_spec_path()} -o {p}`)")
+    from ..io.archive import open_tests
+
+    return open_tests(p)
+
+
+# ------------------------------------------------------------------------------ CLI
+def _cmd_run(args) -> int:
+    spec = TestSpec.from_toml(args.spec)
+    ds = run(spec, cache_dir=args.cache)
+    _write(ds, args.output)
+    print(f"{spec.test_id()}: e0 = {ds.attrs['e0_achieved']:.4f}, mu_ini = {ds.attrs['mu_ini']:.4g}, "
+          f"{ds.attrs['wall_time_s']:.0f} s -> {args.output}")
+    return 0
+
+
+def _write(ds, path):
+    try:
+        from ..io.archive import to_archive
+    except ImportError:  # pragma: no cover - archive module missing
+        ds.to_netcdf(path)
+        return
+    to_archive(ds, path, group="tests", mode="w")
+
+
+def _cmd_campaign(args) -> int:
+    specs = campaign_specs(args.spec)
+    text = Path(args.spec).read_text()
+    ds = campaign(specs, workers=args.workers, scheduler=args.scheduler,
+                  cache_dir=args.cache or DEFAULT_CACHE, attrs={"campaign_spec": text})
+    _write(ds, args.output)
+    failed = failures(ds)
+    print(f"{ds.sizes['test']} runs -> {args.output}; {len(failed)} failed")
+    for k, v in failed.items():
+        print(f"  {k}: {v.splitlines()[0]}")
+    return 1 if failed else 0
+
+
+def register_cli(subparsers) -> None:
+    p = subparsers.add_parser("dem", help="DEM triaxial tests in YADE (single runs and campaigns)")
+    sub = p.add_subparsers(dest="dem_command", metavar="VERB")
+    r = sub.add_parser("run", help="run one DEM test from a TestSpec TOML")
+    r.add_argument("spec", help="TOML file with a [test] table of TestSpec fields")
+    r.add_argument("-o", "--output", required=True, help="output archive (.nc)")
+    r.add_argument("--cache", default=None, help="folder keeping the prepared specimen")
+    r.set_defaults(func=_cmd_run)
+    c = sub.add_parser("campaign", help="run a campaign TOML on dask.distributed (resumable)")
+    c.add_argument("spec", help="campaign TOML ([defaults], [[grading]], [[extra]])")
+    c.add_argument("-o", "--output", required=True, help="output archive (.nc)")
+    c.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
+    c.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    c.add_argument("--cache", default=None, help=f"run cache folder (default {DEFAULT_CACHE})")
+    c.set_defaults(func=_cmd_campaign)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+__all__ = ["campaign", "combine", "failures", "load_campaign", "register_cli", "campaign_spec_path"]
