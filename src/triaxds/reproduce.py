@@ -35,6 +35,9 @@ PAPER_DEM_M = 0.737
 #: DEM critical states as the paper took them: the final-5 % average of every test, whether or not
 #: it passes triaxds' stationarity test (the DEM curves are noisy; the flags are kept and reported)
 DEM_INCLUDE_ALL = True
+#: smallest c * (Cu_max - Cu_min) of an Eq. 4 fit told apart from a straight line: below it the
+#: exponential has no curvature left over the gradings to fix c (b -> infinity, c -> 0)
+LINEAR_LIMIT = 1e-3
 #: calibration bounds for the YADE spheres, whose contacts are much stiffer than the paper's PFC3D set
 DEM_BOUNDS = {"G0": (10.0, 1.0e5), "G_p": (1.0e-6, 0.1), "D": (0.05, 10.0), "phi_mu": (5.0, 45.0)}
 GRADING_LAW_NAMES = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
@@ -148,8 +151,16 @@ def _stage_dem_fits(ctx, out):
     except TriaxdsError as exc:
         out.missing.append(("DEM Eq. 4 fit", str(exc)))
         law = None
+    flat = []
     if law is not None:
+        span = float(np.ptp(np.asarray(csl.dataset["Cu"].values, float)))
+        flat = [k for k in ("c_e", "c_lambda") if _param(law.dataset, k) * span < LINEAR_LIMIT]
+        if flat:
+            out.missing.append(("DEM Eq. 4 fit", f"{', '.join(flat)} * Cu range < {LINEAR_LIMIT:g}: no curvature over "
+                                "the shipped gradings, the exponential is not determined (values kept in "
+                                "/fits/grading_law, not compared with Table 3)"))
         ctx["groups"]["fits/grading_law"] = law.dataset
+    if law is not None and not flat:
         for k in GRADING_LAW_NAMES:
             out.rows.append(("DEM fits (Eq. 4)", k, _param(law.dataset, k), dem_preset["parameters"][k], "two-stage"))
     try:
@@ -174,6 +185,7 @@ def _stage_dem_fits(ctx, out):
 
 def _stage_dem_calibration(ctx, out):
     from .calibration import calibrate_paper_recipe
+    from .exceptions import CalibrationError
     from .schema import sel_tests
 
     ds = ctx["dem"]
@@ -189,11 +201,19 @@ def _stage_dem_calibration(ctx, out):
             seen.add(k)
             keep.append(i)
     data = ds.isel(test=keep)
+    cs = ctx["groups"].get("critical_state")
+    recipe = dict(calibration_test=ctest, n_increments=600, on_ill_posed="flag", include_all=DEM_INCLUDE_ALL,
+                  bounds=DEM_BOUNDS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rec = calibrate_paper_recipe("dem", data, calibration_test=ctest,
-                                     critical_states=ctx["groups"].get("critical_state"), n_increments=600,
-                                     on_ill_posed="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS)
+        try:
+            rec = calibrate_paper_recipe("dem", data, critical_states=cs, **recipe)
+        except CalibrationError as exc:
+            # no grading law from these gradings: calibrate and predict within the calibration grading
+            out.missing.append(("DEM prediction of other gradings", str(exc).splitlines()[0]))
+            one = sel_tests(data, Cu=float(sel["Cu"].values[0]))
+            rec = calibrate_paper_recipe("dem", one, critical_states=sel_tests(cs, Cu=float(sel["Cu"].values[0])),
+                                         **recipe)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
     ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
     if rec.comparison is not None:

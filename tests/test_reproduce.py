@@ -1,0 +1,90 @@
+"""The main job (`triaxds reproduce`, what `make demo` runs) on the shipped data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import triaxds
+from triaxds import cli
+from triaxds.presets import PRESETS
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    code = cli.main(["reproduce", "--out", str(out), "--no-progress"])
+    assert code == 0
+    return out
+
+
+def _rows(demo):
+    summary = json.loads((demo / "summary.json").read_text())
+    return summary, {(r[0], r[1]): r[2] for r in summary["rows"]}
+
+
+def test_every_stage_ran(demo):
+    summary, rows = _rows(demo)
+    stages = {r[0] for r in summary["rows"]}
+    for stage in ("DEM fits", "DEM CSL (Eq. 3)", "DEM calibration", "DEM prediction", "hostun fit-back",
+                  "glass_beads fit-back", "Model-Ig vs Model-Cu"):
+        assert stage in stages, stage
+    # what could not be done is named with its reason, never silently dropped: the shipped DEM gradings
+    # (measured Cu 1.0-2.7) are too narrow for the exponential of Eq. 4
+    for name, reason in summary["missing"]:
+        assert name.startswith("DEM") and ("Eq. 4" in name + reason or "Eqs. 3-4" in reason), (name, reason)
+    for f in ("archive.nc", "report.html", "summary.txt", "figures/dem_csl.png", "figures/fig21_model_ig_vs_cu.png"):
+        assert (demo / f).stat().st_size > 0, f
+
+
+def test_archive_holds_data_and_both_models(demo):
+    tree = triaxds.open_archive(demo / "archive.nc")
+    groups = set(tree.groups)
+    for g in ("/tests", "/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law",
+              "/simulations/model_cu_lab", "/simulations/model_ig_fig21", "/comparison"):
+        assert g in groups, g
+    sources = {str(s) for s in tree["simulations/model_ig_fig21"].to_dataset()["source"].values}
+    assert sources == {"Model-Ig"}
+    assert {str(s) for s in tree["tests"].to_dataset()["source"].values} == {"DEM"}
+
+
+def test_lab_fit_back_recovers_table_3(demo):
+    # the simulated lab programmes, fitted back through extraction + Eq. 3 + Eq. 4, give Table 3 again
+    _, rows = _rows(demo)
+    for material in ("hostun", "glass_beads"):
+        assert rows[(f"{material} fit-back", "max |e_ref error| Cu 1-20")] < 0.01
+        pars = PRESETS[material]["parameters"]
+        for k in ("a_e", "b_e", "c_e"):
+            assert rows[(f"{material} fit-back", k)] == pytest.approx(pars[k], rel=0.05), (material, k)
+        m_model = triaxds.ModelCu.from_preset(material).M
+        assert rows[(f"{material} fit-back", "M")] == pytest.approx(m_model, rel=0.02)
+
+
+def test_dem_critical_state_ratio_is_grading_independent(demo):
+    # the paper's method: final-5 % averages of every test; one M for every grading
+    tree = triaxds.open_archive(demo / "archive.nc")
+    cs = tree["critical_state"].to_dataset()
+    eta = np.asarray(cs["eta_cs"].values, float)
+    cu = np.round(np.asarray(cs["Cu"].values, float), 6)
+    per_grading = np.array([eta[cu == c].mean() for c in np.unique(cu)])
+    assert np.unique(cu).size == 7
+    assert np.std(per_grading) / np.mean(per_grading) < 0.05
+    m = float(tree["fits/M"].to_dataset()["M"].values.ravel()[0])
+    assert abs(per_grading.mean() - m) / m < 0.1
+
+
+def test_dem_csl_moves_down_as_cu_grows(demo):
+    tree = triaxds.open_archive(demo / "archive.nc")
+    csl = tree["fits/csl"].to_dataset()
+    e_ref = np.asarray(csl["e_ref"].values, float).ravel()
+    cus = np.asarray(csl["Cu"].values, float)
+    order = np.argsort(cus)
+    assert np.all(np.diff(e_ref[np.isfinite(e_ref)][order]) < 0)
+
+
+def test_dem_calibration_improves_and_predicts(demo):
+    _, rows = _rows(demo)
+    assert rows[("DEM calibration", "cost (sum w NRMSE^2)")] < 0.2 * 0.3
+    assert rows[("DEM prediction", "median NRMSE q")] < 0.3
