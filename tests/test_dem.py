@@ -19,7 +19,7 @@ import pytest
 
 from triaxds.dem import TestSpec, campaign, campaign_specs, run
 from triaxds.dem.campaign import failures
-from triaxds.dem import grading as gr
+from triaxds import grading as gr
 from triaxds.exceptions import DEMError
 from triaxds.schema import validate
 
@@ -109,8 +109,8 @@ def test_truncated_talbot_mass_distribution():
 def test_measured_cu_limits():
     # a barely truncated Talbot grading has Cu = 6^(1/alpha) (Eq. 2); Cu = 1 is monodisperse
     d = gr.talbot_diameters(20000, gr.alpha_from_cu(1.6), 1.0, 0.05)
-    assert gr.measured_cu(d) == pytest.approx(1.6, rel=0.01)
-    assert gr.measured_cu(gr.talbot_diameters(50, math.inf, 1.0, 1.0)) == pytest.approx(1.0)
+    assert gr.sphere_cu(d) == pytest.approx(1.6, rel=0.01)
+    assert gr.sphere_cu(gr.talbot_diameters(50, math.inf, 1.0, 1.0)) == pytest.approx(1.0)
     # truncation narrows the grading: d_min = d_max / 6 cannot carry Cu = 6
     s = TestSpec(Cu=6.0)
     assert s.d_min_used == pytest.approx(s.d_max / 6)

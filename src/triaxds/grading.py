@@ -273,11 +273,62 @@ def talbot_sizes(cu, d_max, d_min, n, seed=None) -> np.ndarray:
     alpha = alpha_from_cu(cu)
     if not np.isfinite(alpha):
         return np.full(n, float(d_max))
-    u = rng.random(n)
+    return _talbot_number_quantile(rng.random(n), alpha, d_max, d_min)
+
+
+def _talbot_number_quantile(u, alpha, d_max, d_min):
+    """Diameter at cumulative number fraction ``u`` of a truncated Talbot grading.
+
+    Number density g(d) ∝ d^(alpha - 4) on [d_min, d_M] (mass density / particle mass ∝ d^3), so
+    d = (d_min^k + u (d_M^k - d_min^k))^(1/k), k = alpha - 3 (log-uniform when k = 0).
+    """
     k = alpha - 3.0
     if abs(k) < 1e-12:
         return d_min * (d_max / d_min) ** u
     return (d_min ** k + u * (d_max ** k - d_min ** k)) ** (1.0 / k)
+
+
+# --------------------------------------------------------------------------------------------
+# sphere specimens (DEM)
+# --------------------------------------------------------------------------------------------
+def talbot_diameters(n: int, alpha: float, d_max: float, d_min: float) -> np.ndarray:
+    """``n`` sphere diameters of a Talbot grading truncated at ``d_min``, largest first [unit of d_max].
+
+    The number distribution is inverted at the stratified quantiles (i + 1/2)/n (no sampling noise),
+    so a specimen of n spheres reproduces F(d) = (d^alpha - d_min^alpha)/(d_M^alpha - d_min^alpha);
+    alpha = inf (Cu = 1) gives a monodisperse specimen of diameter d_M.
+    """
+    n = int(n)
+    if not np.isfinite(alpha) or d_min >= d_max:
+        return np.full(n, float(d_max))
+    d = _talbot_number_quantile((np.arange(n) + 0.5) / n, alpha, d_max, d_min)
+    return np.sort(d)[::-1]
+
+
+def sphere_size(diameters, fraction: float) -> float:
+    """d_X of a set of spheres: the size with a mass fraction ``fraction`` finer (mass ∝ d^3).
+
+    Linear between the sorted spheres, each sphere's mass step centred on it, so a monodisperse
+    set gives d_X = d.
+    """
+    d = np.sort(np.asarray(diameters, dtype=float))
+    m = np.cumsum(d ** 3)
+    m = m / m[-1]
+    mc = m - 0.5 * d ** 3 / np.sum(d ** 3)
+    return float(np.interp(fraction, mc, d))
+
+
+def sphere_cu(diameters) -> float:
+    """Coefficient of uniformity Cu = d60/d10 of a set of spheres (mass basis)  [1]."""
+    return sphere_size(diameters, 0.6) / sphere_size(diameters, 0.1)
+
+
+def truncation_size(alpha: float, d_max: float, mass_cut: float, ratio_max: float) -> float:
+    """Truncation size of a DEM Talbot grading: cut the finest ``mass_cut`` of the untruncated mass, but
+    no finer than d_max / ratio_max:  d_min = d_max max(mass_cut^(1/alpha), 1/ratio_max)."""
+    if not np.isfinite(alpha):
+        return float(d_max)
+    return float(d_max * max(mass_cut ** (1.0 / alpha), 1.0 / ratio_max))
 
 
 def mass_passing(diameters, sizes) -> np.ndarray:
@@ -291,4 +342,5 @@ def mass_passing(diameters, sizes) -> np.ndarray:
 
 __all__ = ["talbot_passing", "cu_from_alpha", "alpha_from_cu", "cc_from_alpha", "talbot_size",
            "truncated_talbot_passing", "truncated_talbot_size", "characteristic_size", "d10", "d30", "d50",
-           "d60", "cu_cc", "fit_talbot", "grading_index", "talbot_sizes", "mass_passing", "ALPHA_LIM"]
+           "d60", "cu_cc", "fit_talbot", "grading_index", "talbot_sizes", "mass_passing", "talbot_diameters",
+           "sphere_size", "sphere_cu", "truncation_size", "ALPHA_LIM"]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
@@ -21,7 +20,8 @@ import numpy as np
 import xarray as xr
 
 from ..exceptions import DEMError
-from ..schema import build_tests
+from ..io.atomic import atomic_path
+from ..schema import combine as schema_combine
 from .runner import finish, prepare, run
 from .spec import TestSpec, campaign_specs
 
@@ -41,15 +41,8 @@ def _run_task(spec_dict: dict, cache_dir: str, _prep=None) -> str:
     if out.exists():
         return str(out)
     ds = run(spec, cache_dir=cache_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         ds.to_netcdf(tmp, engine="netcdf4")
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return str(out)
 
 
@@ -58,24 +51,11 @@ def _read_run(path) -> xr.Dataset:
         return ds.load()
 
 
-def _test_dicts(ds: xr.Dataset) -> list[dict]:
-    """Per-test dicts (for build_tests) of a schema dataset, padding stripped."""
-    out = []
-    sample = [k for k in ds.data_vars if ds[k].dims == ("test", "step")]
-    coords = [k for k in ds.coords if ds[k].dims == ("test",)]
-    for i in range(ds.sizes["test"]):
-        n = int(np.sum(np.isfinite(ds["eps_a"].values[i])))
-        t = {k: ds[k].values[i].item() for k in coords}
-        for k in sample:
-            t[k] = ds[k].values[i, :n]
-        out.append(t)
-    return out
-
-
 def combine(datasets, attrs=None) -> xr.Dataset:
-    """One schema dataset from several (NaN-padded to the longest test)."""
-    tests = [t for ds in datasets for t in _test_dicts(ds)]
-    return finish(build_tests(tests, attrs=attrs or {}))
+    """One schema dataset from several runs (:func:`triaxds.schema.combine`), with the campaign attributes."""
+    ds = schema_combine(datasets)
+    ds.attrs = {"schema": ds.attrs.get("schema"), "Conventions": ds.attrs.get("Conventions"), **dict(attrs or {})}
+    return finish(ds)
 
 
 def _spec_order(spec: TestSpec) -> float:

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import DEMError
-from . import grading as _grading
+from .. import grading as _grading
 
 #: mu_ini of the paper for e0 = 0.687 at 500 kPa (section "Isotropic Compression Stage")
 PAPER_MU_INI = {1.0: 0.0265, 1.2: 0.0375, 1.4: 0.085, 1.6: 0.14, 1.8: 0.291}
@@ -37,7 +37,7 @@ _TEST_ONLY = ("confinement", "drainage", "eps_max", "record_interval", "strain_r
 class TestSpec:
     """One DEM specimen + drained triaxial test.
 
-    Grading: truncated Talbot law (:mod:`triaxds.dem.grading`) with exponent ``alpha`` (None: from the
+    Grading: truncated Talbot law (:func:`triaxds.grading.talbot_diameters`) with exponent ``alpha`` (None: from the
     nominal ``Cu`` by Eq. 2), maximum size ``d_max`` [m] and truncation ``d_min`` [m] (None: cut the
     finest ``mass_cut`` of the Talbot mass, no finer than ``d_max / ratio_max``).  The dataset's ``Cu``
     coordinate is the *measured* d60/d10 of the generated spheres; the nominal Cu is kept in the attrs.
@@ -120,7 +120,7 @@ class TestSpec:
     def d_min_used(self) -> float:
         if self.d_min is not None:
             return float(self.d_min)
-        return _grading.d_min_for(self.alpha_used, self.d_max, self.mass_cut, self.ratio_max)
+        return _grading.truncation_size(self.alpha_used, self.d_max, self.mass_cut, self.ratio_max)
 
     @property
     def e_generation_used(self) -> float:
@@ -143,13 +143,13 @@ class TestSpec:
 
     def grading_summary(self) -> dict:
         d = self.diameters()
-        d50 = _grading.characteristic_size(d, 0.5)
+        d50 = _grading.sphere_size(d, 0.5)
         m = d ** 3
         rho = self.density * np.where((self.mass_scaling_d > 0) & (d < self.mass_scaling_d),
                                       (self.mass_scaling_d / d) ** 3, 1.0)
         return {"Cu_nominal": self.Cu, "alpha": self.alpha_used, "d_max": self.d_max, "d_min": self.d_min_used,
-                "Cu_measured": _grading.measured_cu(d), "d10": _grading.characteristic_size(d, 0.1),
-                "d50": d50, "d60": _grading.characteristic_size(d, 0.6),
+                "Cu_measured": _grading.sphere_cu(d), "d10": _grading.sphere_size(d, 0.1),
+                "d50": d50, "d60": _grading.sphere_size(d, 0.6),
                 "rho_eff": float(np.sum(rho * m) / np.sum(m))}
 
     # ------------------------------------------------------------------ serialisation

@@ -62,11 +62,11 @@ def check_clock(spec):
 
 
 # ----------------------------------------------------------------------------------------------
-# specimen: the parent computes the diameters (triaxds.dem.grading; triaxds is not
+# specimen: the parent computes the diameters (triaxds.grading.talbot_diameters; triaxds is not
 # importable here; the parent passes the diameters explicitly, this is only the consumer)
 # ----------------------------------------------------------------------------------------------
 def build_specimen(spec):
-    d = np.asarray(spec["_diameters"], dtype=float)  # [m], from the parent (triaxds.dem.grading)
+    d = np.asarray(spec["_diameters"], dtype=float)  # [m], from the parent (triaxds.grading)
     rng = np.random.RandomState(spec["seed"])
     c = spec
     rho = c["density"]
