@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 import tomli_w
 
 from ..exceptions import ModelError
+from ..io.atomic import write_text
 
 
 def param(units: str, long_name: str, lo: float | None = None, hi: float | None = None, *,
@@ -100,14 +101,19 @@ class Parameters:
         return dataclasses.replace(self, **changes)
 
     # ---------------------------------------------------------------- files
-    def to_toml(self, path=None) -> str:
-        """TOML text ``[parameters]`` (with a ``[units]`` table); written to ``path`` when given."""
-        doc = {"model": self.model, "parameters": self.to_dict(),
-               "units": {k: s["units"] for k, s in self.spec().items() if k in self.to_dict()}}
-        text = tomli_w.dumps(doc)
+    def _document(self) -> dict:
+        values = self.to_dict()
+        return {"model": self.model, "parameters": values,
+                "units": {k: s["units"] for k, s in self.spec().items() if k in values}}
+
+    def _emit(self, text: str, path) -> str:
         if path is not None:
-            Path(path).write_text(text, encoding="utf-8")
+            write_text(path, text)
         return text
+
+    def to_toml(self, path=None) -> str:
+        """TOML text ``[parameters]`` (with a ``[units]`` table); written to ``path`` (atomically) when given."""
+        return self._emit(tomli_w.dumps(self._document()), path)
 
     @classmethod
     def from_toml(cls, path_or_text):
@@ -120,12 +126,8 @@ class Parameters:
         return cls._from_doc(doc, where)
 
     def to_json(self, path=None) -> str:
-        doc = {"model": self.model, "parameters": self.to_dict(),
-               "units": {k: s["units"] for k, s in self.spec().items() if k in self.to_dict()}}
-        text = json.dumps(doc, indent=2)
-        if path is not None:
-            Path(path).write_text(text, encoding="utf-8")
-        return text
+        """JSON text of the same document as :meth:`to_toml`; written to ``path`` (atomically) when given."""
+        return self._emit(json.dumps(self._document(), indent=2), path)
 
     @classmethod
     def from_json(cls, path_or_text):
