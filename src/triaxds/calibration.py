@@ -1211,7 +1211,7 @@ def register_cli(subparsers) -> None:
 
 def _cli_calibrate(args) -> int:
     from . import models
-    from .io import open_archive
+    from .io.archive import read_group
 
     cls = getattr(models, _MODELS[args.model])
     preset = args.preset or ("dem" if args.model == "model-cu" else "glass_beads_ig")
@@ -1222,11 +1222,7 @@ def _cli_calibrate(args) -> int:
         newp = pcls.from_json(path) if path.suffix == ".json" else pcls.from_toml(path)
         model = copy.copy(model)
         model.params = newp
-    tree = open_archive(args.archive)
-    try:
-        data = tree["/tests"].to_dataset()
-    except KeyError:
-        raise CalibrationError(f"{args.archive}: no /tests group") from None
+    data = read_group(args.archive, "tests")
     sel = {k: v for k, v in (("Cu", args.cu), ("confinement", args.confinement), ("drainage", args.drainage))
            if v is not None}
     tests = [t.strip() for t in args.tests.split(",") if t.strip()] if args.tests else None

@@ -379,22 +379,11 @@ def register_cli(subparsers) -> None:
     p.set_defaults(func=_cli_compare)
 
 
-def _group_dataset(tree, path: str, archive) -> xr.Dataset:
-    from .exceptions import ArchiveError
-
-    key = "/" + "/".join(x for x in path.split("/") if x)
-    try:
-        node = tree[key]
-    except KeyError:
-        raise ArchiveError(f"{archive}: no group '{key}'") from None
-    return node.to_dataset(inherit=False)
-
-
 def _cli_compare(args) -> int:
-    from .io.archive import open_archive, to_archive
+    from .io.archive import open_archive, read_group, to_archive
 
     tree = open_archive(args.archive)
-    ref = _group_dataset(tree, args.reference, args.archive)
+    ref = read_group(tree, args.reference, name=args.archive)
     if args.candidates:
         groups = [g.strip() for g in args.candidates.split(",") if g.strip()]
     else:
@@ -405,7 +394,7 @@ def _cli_compare(args) -> int:
         groups = [f"simulations/{k}" for k in sims.children]
     if not groups:
         raise TriaxdsError(f"{args.archive}: no candidate groups")
-    cands = [_group_dataset(tree, g, args.archive) for g in groups]
+    cands = [read_group(tree, g, name=args.archive) for g in groups]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ComparisonWarning)
         comp = compare(ref, *cands, step=args.step, e0_tol=args.e0_tol)

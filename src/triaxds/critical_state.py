@@ -1157,24 +1157,10 @@ def parameter_table(m=None, csl=None, law=None, joint=None) -> str:
     return "\n".join(out)
 
 
-def _open_group(path: Path, group: str) -> xr.Dataset:
-    from .exceptions import ArchiveError
-    from .io.archive import open_archive
-
-    tree = open_archive(path)
-    g = "/" + group.strip("/")
-    try:
-        node = tree[g]
-    except KeyError:
-        raise ArchiveError(f"{path}: no group '{g}'" + (" (run 'triaxds critical-state' first)"
-                                                        if g == "/critical_state" else "")) from None
-    return node.to_dataset(inherit=False)
-
-
 def _cmd_critical_state(args) -> int:
-    from .io.archive import to_archive
+    from .io.archive import read_group, to_archive
 
-    ds = _open_group(args.archive, args.group)
+    ds = read_group(args.archive, args.group)
     cs = extract_critical_state(ds, window=args.window)
     cs.attrs["source_group"] = "/" + args.group.strip("/")
     to_archive(cs, args.archive, group="critical_state")
@@ -1197,9 +1183,9 @@ def _parse_xi(text: str):
 
 
 def _cmd_fit_csl(args) -> int:
-    from .io.archive import to_archive
+    from .io.archive import read_group, to_archive
 
-    cs = _open_group(args.archive, "critical_state")
+    cs = read_group(args.archive, "critical_state", hint=" (run 'triaxds critical-state' first)")
     xi = _parse_xi(args.xi)
     m = fit_M(cs, include_all=args.include_all)
     csl = fit_csl(cs, xi=xi, include_all=args.include_all, errors="skip")

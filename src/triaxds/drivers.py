@@ -351,14 +351,9 @@ def _cli_simulate(args) -> int:
         newp = pcls.from_json(text) if text.suffix == ".json" else pcls.from_toml(text)
         model = cls(newp, material=getattr(model, "material", None), **kw)
     if args.like:
-        from .io import open_archive
+        from .io.archive import read_group
 
-        tree = open_archive(args.like)
-        grp = "/" + args.like_group.strip("/")
-        try:
-            like = tree[grp].to_dataset()
-        except KeyError:
-            raise ModelError(f"{args.like}: no group {grp}") from None
+        like = read_group(args.like, args.like_group)
     else:
         missing = [f"--{n}" for n, v in (("cu", args.cu), ("confinement", args.confinement), ("e0", args.e0))
                    if v is None]

@@ -193,14 +193,7 @@ def _stage_dem_calibration(ctx, out):
     if sel.sizes["test"] == 0:
         raise TriaxdsError("no DEM test at Cu = 1.0, 500 kPa to calibrate on")
     ctest = str(sel["test_id"].values[0])
-    # only one test per programme (the first seed) for the prediction
-    keep, seen = [], set()
-    for i in range(ds.sizes["test"]):
-        k = (float(ds["Cu"].values[i]), float(ds["confinement"].values[i]))
-        if k not in seen:
-            seen.add(k)
-            keep.append(i)
-    data = ds.isel(test=keep)
+    data = _first_per_key(ds)  # one test per programme (the first seed) for the prediction
     cs = ctx["groups"].get("critical_state")
     recipe = dict(calibration_test=ctest, n_increments=600, on_ill_posed="flag", include_all=DEM_INCLUDE_ALL,
                   bounds=DEM_BOUNDS)
@@ -400,6 +393,7 @@ def _stage_figures(ctx, out):
 
 
 def _first_per_key(ds: xr.Dataset) -> xr.Dataset:
+    """The first test of each (Cu, confinement, drainage): one seed per programme."""
     keep, seen = [], set()
     for i in range(ds.sizes["test"]):
         k = (float(ds["Cu"].values[i]), float(ds["confinement"].values[i]), str(ds["drainage"].values[i]))

@@ -430,6 +430,22 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
     return out
 
 
+def read_group(archive, group: str, *, name=None, hint: str = "") -> xr.Dataset:
+    """One group of an archive (a path, or an opened DataTree with its file ``name``) as a Dataset.
+
+    Inherited coordinates are not included.  Raises :class:`ArchiveError` naming the archive, the
+    group, the groups the archive has and ``hint``.
+    """
+    tree = archive if isinstance(archive, xr.DataTree) else open_archive(archive)
+    name = archive if name is None and not isinstance(archive, xr.DataTree) else name
+    key = "/" + "/".join(x for x in str(group).split("/") if x)
+    try:
+        return tree[key].to_dataset(inherit=False)
+    except KeyError:
+        have = ", ".join(g for g in tree.groups if g != "/")
+        raise ArchiveError(f"{name or 'archive'}: no group '{key}'{hint} (groups: {have or 'none'})") from None
+
+
 def _expand(paths) -> list[Path]:
     if isinstance(paths, (str, os.PathLike)):
         s = str(paths)
@@ -578,6 +594,6 @@ def register_cli(subparsers) -> None:
     p.set_defaults(func=_cmd_info)
 
 
-__all__ = ["to_archive", "open_archive", "open_tests", "write_netcdf", "tests_groups", "is_tests_group", "encode_attrs",
+__all__ = ["to_archive", "open_archive", "read_group", "open_tests", "write_netcdf", "tests_groups", "is_tests_group", "encode_attrs",
            "decode_attrs", "info_lines", "register_cli", "JSON_MARKER", "TESTS_GROUP"]
 
