@@ -160,15 +160,54 @@ def _param(fit_ds: xr.Dataset, name: str, **sel) -> float:
 def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | None):
     from . import dem
 
-    from .dem.campaign import campaign_spec_path
+    from .dem.campaign import archive_groups, campaign_spec_path
 
     if run_dem:
         ds = dem.campaign(dem.campaign_specs(campaign_spec_path()), workers=workers or 2, scheduler=scheduler)
+        groups = archive_groups(ds)
+        ds, periodic = groups["tests"], groups.get("tests_periodic")
     else:
         ds = dem.load_campaign().load()
+        try:
+            periodic = dem.load_campaign("periodic").load()
+        except TriaxdsError:
+            periodic = None
     ctx["groups"]["tests"] = ds
     ctx["dem"] = ds
+    if periodic is not None:
+        ctx["groups"]["tests_periodic"] = periodic
+        ctx["dem_periodic"] = periodic
     return f"{ds.sizes['test']} DEM tests"
+
+
+def _dem_quasi_static_rows(ds, out, where: str) -> None:
+    """Rows: how many tests are quasi-static, and the worst evidence (issue 14)."""
+    if "quasi_static" not in ds.coords and "quasi_static" not in ds:
+        out.missing.append((f"DEM quasi-static evidence ({where})", "the archive has no quasi_static flags"))
+        return
+    qs = np.asarray(ds["quasi_static"].values, bool)
+    out.rows.append((f"DEM quasi-static", f"{where}: tests quasi-static", f"{int(qs.sum())}/{qs.size}", None,
+                     "final 5 %: walls = contacts within 2 %, unbalanced-force ratio limit"))
+    if "qs_stress_difference" in ds and where == "walls":
+        out.rows.append(("DEM quasi-static", f"{where}: max wall-contact difference",
+                         float(np.nanmax(ds["qs_stress_difference"].values)), 0.02, "axial, lateral, eta"))
+    if "qs_unbalanced_force_ratio" in ds:
+        out.rows.append(("DEM quasi-static", f"{where}: max unbalanced-force ratio",
+                         float(np.nanmax(ds["qs_unbalanced_force_ratio"].values)), None, "window means"))
+    for tid, ok, why in zip(np.asarray(ds["test_id"].values, str), qs, np.asarray(ds["quasi_static_reason"].values, str)):
+        if not ok:
+            out.missing.append((f"DEM quasi-static: {tid}", why))
+
+
+def _paper_e_c(cu: float, p: float) -> float:
+    """Critical void ratio of Table 3's DEM laws (Eqs. 3-4) at nominal ``cu`` and ``p`` [kPa]."""
+    from .equations import critical_void_ratio, grading_law
+    from .presets import dem as dem_preset
+
+    pars = dem_preset["parameters"]
+    e_ref = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
+    lam = float(grading_law(cu, pars["a_lambda"], pars["b_lambda"], pars["c_lambda"]))
+    return float(critical_void_ratio(p, e_ref, lam))
 
 
 def _stage_dem_fits(ctx, out):
@@ -176,8 +215,29 @@ def _stage_dem_fits(ctx, out):
     from .presets import dem as dem_preset
 
     ds = ctx["dem"]
+    _dem_quasi_static_rows(ds, out, "walls")
+    if "dem_periodic" in ctx:
+        _dem_quasi_static_rows(ctx["dem_periodic"], out, "periodic")
     cs = extract_critical_state(ds)
     ctx["groups"]["critical_state"] = cs
+    # e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa) and the critical void ratio at
+    # 500 kPa of every grading against Table 3's laws, first seed at each (Cu, confinement)
+    first = _first_per_key(ds)
+    cs_first = cs.isel(test=[int(np.flatnonzero(np.asarray(cs["test_id"].values) == t)[0])
+                             for t in np.asarray(first["test_id"].values)])
+    for i in range(first.sizes["test"]):
+        cu, p = float(first["Cu"].values[i]), float(first["confinement"].values[i])
+        if p != 500.0:
+            continue
+        meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
+        if cu <= 1.8:
+            out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687,
+                             f"500 kPa{meas}"))
+        else:
+            out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), None,
+                             f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"))
+        out.rows.append(("DEM critical states", f"e_c(500 kPa) at Cu = {cu:g}", float(cs_first["e_cs"].values[i]),
+                         _paper_e_c(cu, 500.0), "final 5 %; paper: Table 3 via Eqs. 3-4"))
     ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
     out.rows.append(("DEM critical states", "pass the stationarity test", f"{ok}/{cs.sizes['test']}", None,
                      "changes of e, q/p', q, p' over the final 5 % of strain"))
@@ -192,42 +252,69 @@ def _stage_dem_fits(ctx, out):
         sel = np.isclose(np.asarray(cs["Cu"].values, float), cu)
         out.rows.append(("DEM critical states", f"mean eta_cs at Cu = {cu:.3g}", float(np.nanmean(eta[sel])),
                          PAPER_DEM_M, f"{int(sel.sum())} tests"))
-    # Eq. 3 needs at least three pressures per grading: gradings with fewer are named and left out
+    # Eq. 3 per grading (two parameters, xi fixed) needs at least three pressures for a standard error:
+    # gradings with fewer are named; Eq. 4 then comes from the joint Eq. 3+4 fit of all critical states
     cu_all = np.round(np.asarray(cs["Cu"].values, float), 9)
     conf = np.asarray(cs["confinement"].values, float)
-    enough = [c for c in np.unique(cu_all) if np.unique(conf[cu_all == c]).size >= 3]
-    for c in sorted(set(np.unique(cu_all)) - set(enough)):
-        out.missing.append((f"DEM CSL at Cu = {c:.3g}", f"only {np.unique(conf[cu_all == c]).size} pressure(s)"))
-    cs_fit = cs.isel(test=np.flatnonzero(np.isin(cu_all, enough)))
-    csl = fit_csl(cs_fit, include_all=DEM_INCLUDE_ALL)
-    ctx["groups"]["fits/csl"] = csl.dataset
-    try:
-        law = fit_grading_law(csl)
-    except TriaxdsError as exc:
-        out.missing.append(("DEM Eq. 4 fit", str(exc)))
-        law = None
+    n_conf = {c: np.unique(conf[cu_all == c]).size for c in np.unique(cu_all)}
+    enough = [c for c, n in n_conf.items() if n >= 3]
+    for c in sorted(set(n_conf) - set(enough)):
+        out.missing.append((f"DEM CSL (Eq. 3) at Cu = {c:.3g}", f"{n_conf[c]} pressure(s) "
+                            f"({', '.join(f'{x:g}' for x in np.unique(conf[cu_all == c]))} kPa): a per-grading fit "
+                            "needs 3; the grading enters the joint Eq. 3+4 fit"))
+    csl = law = None
     flat = []
-    if law is not None:
-        span = float(np.ptp(np.asarray(csl.dataset["Cu"].values, float)))
-        flat = [k for k in ("c_e", "c_lambda") if _param(law.dataset, k) * span < LINEAR_LIMIT]
-        if flat:
-            out.missing.append(("DEM Eq. 4 fit", f"{', '.join(flat)} * Cu range < {LINEAR_LIMIT:g}: no curvature over "
-                                "the shipped gradings, the exponential is not determined (values kept in "
-                                "/fits/grading_law, not compared with Table 3)"))
-        ctx["groups"]["fits/grading_law"] = law.dataset
-    if law is not None and not flat:
+    if enough:
+        csl = fit_csl(cs.isel(test=np.flatnonzero(np.isin(cu_all, enough))), include_all=DEM_INCLUDE_ALL)
+        ctx["groups"]["fits/csl"] = csl.dataset
+        try:
+            law = fit_grading_law(csl)
+        except TriaxdsError as exc:
+            out.missing.append(("DEM Eq. 4 fit (two-stage)", str(exc)))
+    else:
+        out.missing.append(("DEM Eq. 4 fit (two-stage)", "no grading has 3 pressures for its own Eq. 3 fit"))
+    pars = dem_preset["parameters"]
+    cu_range = f"nominal Cu {np.min(cu_all):g}-{np.max(cu_all):g}"
+    span = float(np.ptp(cu_all))
+
+    def law_rows(ds, stage, how):
+        bad = []
+        for k in ("c_e", "c_lambda"):
+            v, se = _param(ds, k), _param(ds, f"{k}_stderr")
+            if not (np.isfinite(v) and np.isfinite(se) and se < abs(v)) or abs(v) * span < LINEAR_LIMIT:
+                bad.append(k)
+                why = ("standard error not below the value" if not (np.isfinite(se) and se < abs(v))
+                       else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c")
+                out.missing.append((stage, f"{k} = {v:.3g} +/- {se:.2g} over {cu_range}: not determined by the "
+                                    f"shipped gradings ({why}); its line of Eq. 4 is kept in the archive, not "
+                                    "compared with Table 3"))
         for k in GRADING_LAW_NAMES:
-            out.rows.append(("DEM fits (Eq. 4)", k, _param(law.dataset, k), dem_preset["parameters"][k], "two-stage"))
+            if ("c_e" in bad and k.endswith("_e")) or ("c_lambda" in bad and k.endswith("_lambda")):
+                continue
+            v, se = _param(ds, k), _param(ds, f"{k}_stderr")
+            if not (np.isfinite(se) and se < abs(v)):
+                out.missing.append((stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below "
+                                    "the value)"))
+                continue
+            out.rows.append((stage, k, v, pars[k], f"{how}, +/- {se:.2g}"))
+        return bad
+
+    if law is not None:
+        ctx["groups"]["fits/grading_law"] = law.dataset
+        flat = law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage")
+    joint = None
     try:
-        joint = fit_csl_joint(cs_fit, include_all=DEM_INCLUDE_ALL)
+        joint = fit_csl_joint(cs, include_all=DEM_INCLUDE_ALL)
         ctx["groups"]["fits/csl_joint"] = joint.dataset
     except TriaxdsError as exc:
-        out.missing.append(("DEM joint CSL fit", str(exc)))
+        out.missing.append(("DEM joint CSL fit (Eqs. 3-4)", str(exc)))
+    if joint is not None:
+        law_rows(joint.dataset, "DEM fits (Eqs. 3-4 joint)", f"joint fit of {cs.sizes['test']} critical states")
+        ctx["dem_joint"] = joint
     # e_ref by grading against Table 3's Eq. 4a: how far the YADE spheres sit from PFC3D's
-    pars = dem_preset["parameters"]
     from .equations import grading_law
 
-    for cu in np.unique(np.asarray(csl.dataset["Cu"].values, float)):
+    for cu in (enough if csl is not None else []):
         try:
             e_ref = _param(csl.dataset, "e_ref", Cu=cu)
         except KeyError:
@@ -235,7 +322,45 @@ def _stage_dem_fits(ctx, out):
         paper = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
         out.rows.append(("DEM CSL (Eq. 3)", f"e_ref at Cu = {cu:g}", e_ref, paper, "Table 3 via Eq. 4a"))
     ctx["fits"] = {"M": fm, "csl": csl, "law": law}
+    if "dem_periodic" in ctx:
+        _dem_periodic_check(ctx, out, cs, m)
     return f"M = {m:.3f}"
+
+
+def _window_mean(ds, name: str, i: int, window: float = 0.05) -> float:
+    eps = np.asarray(ds["eps_a"].values[i], float)
+    v = np.asarray(ds[name].values[i], float)
+    sel = np.isfinite(eps) & (eps >= np.nanmax(eps) - window - 1e-12) & np.isfinite(v)
+    return float(np.mean(v[sel])) if sel.any() else float("nan")
+
+
+def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
+    """The periodic cell as an independent check: M, and e_c against the wall box and its interior."""
+    from .critical_state import extract_critical_state, fit_csl, fit_M
+
+    per = ctx["dem_periodic"]
+    cs = extract_critical_state(per)
+    ctx["groups"]["critical_state_periodic"] = cs
+    fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
+    ctx["groups"]["fits_periodic/M"] = fm.dataset
+    out.rows.append(("DEM periodic check", "M (periodic cell)", _param(fm.dataset, "M"), m_walls,
+                     f"+/- {_param(fm.dataset, 'M_stderr'):.2g}; 'paper' column: M of the wall box"))
+    walls = ctx["dem"]
+    for i in range(per.sizes["test"]):
+        cu, p = float(per["Cu"].values[i]), float(per["confinement"].values[i])
+        j = [k for k in range(walls.sizes["test"]) if float(walls["Cu"].values[k]) == cu
+             and float(walls["confinement"].values[k]) == p]
+        if not j:
+            continue
+        e_box = float(cs_walls["e_cs"].values[j[0]])
+        e_int = _window_mean(walls, "e_interior", j[0]) if "e_interior" in walls else float("nan")
+        out.rows.append(("DEM periodic check", f"e_c at Cu = {cu:g}, {p:g} kPa", float(cs["e_cs"].values[i]), e_box,
+                         f"periodic vs wall box; wall-box interior {e_int:.4f}"))
+    try:
+        csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL)
+        ctx["groups"]["fits_periodic/csl"] = csl.dataset
+    except TriaxdsError as exc:
+        out.missing.append(("DEM periodic CSL fit", str(exc)))
 
 
 def _stage_dem_calibration(ctx, out):
@@ -519,6 +644,12 @@ def _stage_figures(ctx, out):
         save(plot_csl(ctx["groups"]["critical_state"], f["M"], f["csl"]), "dem_csl.png")
         if f["law"] is not None:
             save(plot_grading_law(f["csl"], f["law"]), "dem_grading_law.png")
+    if "dem_joint" in ctx:
+        from .figures.csl import plot_csl_surface
+
+        cs = ctx["groups"]["critical_state"]
+        save(plot_csl_surface(ctx["dem_joint"], material=str(cs["material"].values[0]),
+                              cus=tuple(float(c) for c in np.unique(cs["Cu"].values))), "dem_csl_joint.png")
     if "fits_lab/csl" in ctx["groups"]:
         cs = ctx["groups"]["critical_state_lab"]
         for material in LAB_PROGRAMMES:
@@ -567,6 +698,9 @@ def _first_per_key(ds: xr.Dataset) -> xr.Dataset:
 
 #: report kinds of the groups that are not at their conventional path (the lab analyses, the DEM comparison)
 _GROUP_KINDS = {
+    "critical_state_periodic": "critical_state",
+    "fits_periodic/M": "fit_M",
+    "fits_periodic/csl": "fit_csl",
     "critical_state_lab": "critical_state",
     "fits_lab/M": "fit_M",
     "fits_lab/csl": "fit_csl",
