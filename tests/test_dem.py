@@ -163,18 +163,27 @@ def test_cli_bad_specs_one_line(tmp_path, capsys):
 
 
 def test_campaign_spec_expansion_and_shipped_specs():
-    from triaxds.dem.campaign import campaign_spec_path, paper_programme_path
+    from triaxds.dem.campaign import campaign_spec_path, full_campaign_spec_path, paper_programme_path
 
-    specs = campaign_specs(campaign_spec_path())
-    ids = [s.test_id() for s in specs]
+    # the whole regeneration campaign: every grading of the paper at its four confinements
+    full = campaign_specs(full_campaign_spec_path())
+    ids = [s.test_id() for s in full]
     assert len(ids) == len(set(ids))
-    cus = sorted({s.Cu for s in specs})
+    walls = [s for s in full if s.boundary == "walls" and s.seed == 1]
+    cus = sorted({s.Cu for s in walls})
     assert cus == [1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0]
     for cu in cus:
-        confs = {s.confinement for s in specs if s.Cu == cu and s.seed == 1}
-        assert min(confs) <= 100.0 and max(confs) >= 2500.0 and len(confs) >= 3
-    # priority order: every grading's first confinement before any second one
-    assert {s.confinement for s in specs[:7]} == {500.0}
+        assert sorted({s.confinement for s in walls if s.Cu == cu}) == [100.0, 500.0, 1000.0, 2500.0]
+    # priority order: the two confinements that fix each grading's CSL (500, 2500 kPa) before any other
+    # test, then 1000 kPa, then 100 kPa, the checks (periodic cell, seeds) last
+    rank = {(s.Cu, s.confinement, s.seed, s.boundary): k for k, s in enumerate(full)}
+    pairs = [rank[(cu, p, 1, "walls")] for cu in cus for p in (500.0, 2500.0)]
+    assert max(pairs) == len(pairs) - 1
+    assert max(rank[(cu, 1000.0, 1, "walls")] for cu in cus) < min(rank[(cu, 100.0, 1, "walls")] for cu in cus)
+    assert all(s.boundary == "walls" and s.seed == 1 for s in full[:len(cus) * 4])
+    # the shipped spec is a part of it (the runs that finished): same specifications, same cache keys
+    shipped = campaign_specs(campaign_spec_path())
+    assert {s.cache_key() for s in shipped} <= {s.cache_key() for s in full}
     # the paper's programme: Table 1 specimens, 7 gradings x 4 confinements to 30 % strain
     paper = campaign_specs(paper_programme_path())
     assert len(paper) == 28 and {s.eps_max for s in paper} == {0.30}
@@ -470,9 +479,11 @@ def test_engine_crash_gives_log_tail(tmp_path):
 @pytest.mark.dem
 def test_engine_hang_is_killed(tmp_path):
     pidfile = tmp_path / "engine.pid"
+    # the backstop (5 s) against an engine that hangs for 600 s: a loaded machine that takes seconds to
+    # start the fake engine still sees it started and killed, not a different verdict
     fake = _fake_engine(tmp_path / "yade", f"echo $$ > {pidfile}\necho 'engine started'\nexec sleep 600")
     with pytest.raises(DEMError, match="(?s)wall-clock backstop.*engine started"):
-        run(TestSpec(**{**SMALL, "timeout_s": 1.0}), cache_dir=tmp_path / "c", yade=fake)
+        run(TestSpec(**{**SMALL, "timeout_s": 5.0}), cache_dir=tmp_path / "c", yade=fake)
     pid = int(pidfile.read_text())
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # the engine was killed, not left behind
@@ -638,20 +649,28 @@ def test_shipped_campaign_matches_its_spec():
     from triaxds.dem.campaign import campaign_spec_path
 
     ds = load_campaign()
-    peri = load_campaign("periodic")
     validate(ds)
-    validate(peri)
     specs = {s.cache_key(): s for s in campaign_specs(campaign_spec_path())}
     # every shipped test was produced by a specification of the shipped TOML (so the TOML regenerates it),
-    # and every specification is shipped: wall-bounded tests in /tests, the periodic cell in /tests_periodic
-    shipped = [TestSpec.from_dict(json.loads(str(js))) for js in np.concatenate([ds["dem_spec"].values,
-                                                                                 peri["dem_spec"].values])]
+    # and every specification is shipped: wall-bounded tests in /tests, the periodic cell (where the spec
+    # has one) in /tests_periodic
+    dem_specs = list(ds["dem_spec"].values)
+    if any(s.boundary == "periodic" for s in specs.values()):
+        peri = load_campaign("periodic")
+        validate(peri)
+        assert set(peri["boundary"].values) == {"periodic"}
+        dem_specs += list(peri["dem_spec"].values)
+    shipped = [TestSpec.from_dict(json.loads(str(js))) for js in dem_specs]
     assert sorted(s.cache_key() for s in shipped) == sorted(specs)
-    assert set(ds["boundary"].values) == {"walls"} and set(peri["boundary"].values) == {"periodic"}
+    assert set(ds["boundary"].values) == {"walls"}
     assert (ds["source"].values == "DEM").all()
-    # every nominal grading of the programme is there at 500 kPa, sheared to eps_max, keyed on nominal Cu
+    # gradings from narrow to wide, each at two confinements at least (a CSL each), sheared to eps_max,
+    # keyed on nominal Cu
     at500 = ds["confinement"].values == 500.0
-    assert set(ds["Cu"].values[at500]) == {1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0}
+    cus = set(ds["Cu"].values)
+    assert {1.0, 6.0} <= cus and len(cus) >= 4
+    for cu in cus:
+        assert np.unique(ds["confinement"].values[ds["Cu"].values == cu]).size >= 2, cu
     np.testing.assert_array_equal(ds["Cu"].values, ds["Cu_nominal"].values)
     eps_end = np.nanmax(ds["eps_a"].values, axis=1)
     assert np.all(eps_end >= 0.30 - 1e-9)

@@ -327,9 +327,19 @@ def load_campaign(boundary: str = "walls") -> xr.Dataset:
                        f"`triaxds dem campaign {campaign_spec_path()} -o {p}`)")
     if boundary not in ("walls", "periodic"):
         raise DEMError(f"load_campaign: boundary is 'walls' or 'periodic', not {boundary!r}")
-    from ..io.archive import open_tests
+    from ..io.archive import _file_groups, open_tests
 
-    return open_tests(p, group="tests" if boundary == "walls" else PERIODIC_GROUP)
+    group = "tests" if boundary == "walls" else PERIODIC_GROUP
+    if group not in [g.strip("/") for g in _file_groups(p)]:
+        raise DEMError(f"{p}: the shipped DEM campaign has no {boundary} tests (group '{group}'; its spec "
+                       f"{campaign_spec_path().name} names none)")
+    return open_tests(p, group=group)
+
+
+def full_campaign_spec_path() -> Path:
+    """The whole quasi-static regeneration campaign (7 gradings x 4 confinements and the checks, about 4
+    core-hours) of which the shipped campaign (:func:`campaign_spec_path`) is the part that was run."""
+    return Path(str(resources.files("triaxds") / "data" / "dem_campaign_full.toml"))
 
 
 def paper_programme_path() -> Path:
@@ -337,6 +347,7 @@ def paper_programme_path() -> Path:
     return Path(str(resources.files("triaxds") / "data" / "dem_paper_programme.toml"))
 
 
-__all__ = ["campaign", "combine", "failures", "load_campaign", "campaign_spec_path", "paper_programme_path",
+__all__ = ["campaign", "combine", "failures", "load_campaign", "campaign_spec_path", "full_campaign_spec_path",
+           "paper_programme_path",
            "archive_groups", "PERIODIC_GROUP",
            "estimate", "estimate_cost", "format_cost", "run_cached", "read_run", "threads_for"]
