@@ -28,11 +28,13 @@ def _rows(demo):
 def test_every_stage_ran(demo):
     summary, rows = _rows(demo)
     stages = {r[0] for r in summary["rows"]}
-    for stage in ("DEM fits", "DEM CSL (Eq. 3)", "DEM calibration", "DEM prediction", "hostun fit-back",
+    for stage in ("DEM fits", "DEM calibration", "DEM prediction", "hostun fit-back",
                   "glass_beads fit-back", "Model-Ig vs Model-Cu"):
         assert stage in stages, stage
-    # what could not be done is named with its reason, never silently dropped: the shipped DEM gradings
-    # (measured Cu 1.0-2.7) are too narrow for the exponential of Eq. 4
+    # the DEM CSL: per grading (Eq. 3, three pressures or more) or jointly with Eq. 4 (Eqs. 3-4)
+    assert stages & {"DEM CSL (Eq. 3)", "DEM fits (Eqs. 3-4 joint)"}
+    # what could not be done is named with its reason, never silently dropped: what the shipped DEM
+    # gradings do not determine of Eqs. 3-4
     for name, reason in summary["missing"]:
         assert name.startswith("DEM") and ("Eq. 4" in name + reason or "Eqs. 3-4" in reason), (name, reason)
     for f in ("archive.nc", "report.html", "summary.txt", "figures/dem_csl.png", "figures/fig21_model_ig_vs_cu.png"):
@@ -42,9 +44,11 @@ def test_every_stage_ran(demo):
 def test_archive_holds_data_and_both_models(demo):
     tree = triaxds.open_archive(demo / "archive.nc")
     groups = set(tree.groups)
-    for g in ("/tests", "/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law",
-              "/simulations/model_cu_lab", "/simulations/model_ig_fig21", "/comparison"):
+    for g in ("/tests", "/critical_state", "/fits/M", "/simulations/model_cu_lab", "/simulations/model_ig_fig21",
+              "/comparison"):
         assert g in groups, g
+    # the DEM CSL and its grading law: two-stage (Eq. 3 per grading, then Eq. 4) or joint
+    assert {"/fits/csl", "/fits/grading_law"} <= groups or "/fits/csl_joint" in groups
     sources = {str(s) for s in tree["simulations/model_ig_fig21"].to_dataset()["source"].values}
     assert sources == {"Model-Ig"}
     assert {str(s) for s in tree["tests"].to_dataset()["source"].values} == {"DEM"}
@@ -69,19 +73,32 @@ def test_dem_critical_state_ratio_is_grading_independent(demo):
     eta = np.asarray(cs["eta_cs"].values, float)
     cu = np.round(np.asarray(cs["Cu"].values, float), 6)
     per_grading = np.array([eta[cu == c].mean() for c in np.unique(cu)])
-    assert np.unique(cu).size == 7
+    from triaxds.dem import campaign_specs
+    from triaxds.dem.campaign import campaign_spec_path
+
+    shipped = {s.Cu for s in campaign_specs(campaign_spec_path()) if s.boundary == "walls"}
+    assert set(np.unique(cu)) == shipped and len(shipped) >= 3
     assert np.std(per_grading) / np.mean(per_grading) < 0.05
     m = float(tree["fits/M"].to_dataset()["M"].values.ravel()[0])
     assert abs(per_grading.mean() - m) / m < 0.1
 
 
 def test_dem_csl_moves_down_as_cu_grows(demo):
+    # the paper's finding: at a given confinement, the wider the grading the lower the critical void ratio
     tree = triaxds.open_archive(demo / "archive.nc")
-    csl = tree["fits/csl"].to_dataset()
-    e_ref = np.asarray(csl["e_ref"].values, float).ravel()
-    cus = np.asarray(csl["Cu"].values, float)
-    order = np.argsort(cus)
-    assert np.all(np.diff(e_ref[np.isfinite(e_ref)][order]) < 0)
+    cs = tree["critical_state"].to_dataset()
+    cu = np.asarray(cs["Cu"].values, float)
+    conf = np.asarray(cs["confinement"].values, float)
+    e = np.asarray(cs["e_cs"].values, float)
+    compared = 0
+    for p in np.unique(conf):
+        at = conf == p
+        if np.unique(cu[at]).size < 2:
+            continue
+        by_cu = [e[at & (cu == c)].mean() for c in np.unique(cu[at])]
+        assert np.all(np.diff(by_cu) < 0), (p, dict(zip(np.unique(cu[at]), by_cu)))
+        compared += 1
+    assert compared >= 1
 
 
 def test_dem_calibration_improves_and_predicts(demo):

@@ -261,7 +261,7 @@ def _stage_dem_fits(ctx, out):
     for c in sorted(set(n_conf) - set(enough)):
         out.missing.append((f"DEM CSL (Eq. 3) at Cu = {c:.3g}", f"{n_conf[c]} pressure(s) "
                             f"({', '.join(f'{x:g}' for x in np.unique(conf[cu_all == c]))} kPa): a per-grading fit "
-                            "needs 3; the grading enters the joint Eq. 3+4 fit"))
+                            "needs 3; the grading enters the joint fit of Eqs. 3-4"))
     csl = law = None
     flat = []
     if enough:
