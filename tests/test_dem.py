@@ -664,13 +664,13 @@ def test_shipped_campaign_matches_its_spec():
     assert sorted(s.cache_key() for s in shipped) == sorted(specs)
     assert set(ds["boundary"].values) == {"walls"}
     assert (ds["source"].values == "DEM").all()
-    # gradings from narrow to wide, each at two confinements at least (a CSL each), sheared to eps_max,
-    # keyed on nominal Cu
+    # gradings from narrow to wide, three of them at least at two confinements (Eqs. 3-4 jointly need
+    # more points than their six parameters), sheared to eps_max, keyed on nominal Cu
     at500 = ds["confinement"].values == 500.0
     cus = set(ds["Cu"].values)
-    assert {1.0, 6.0} <= cus and len(cus) >= 4
-    for cu in cus:
-        assert np.unique(ds["confinement"].values[ds["Cu"].values == cu]).size >= 2, cu
+    assert {1.0, 6.0} <= cus and cus <= {1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0}
+    n_conf = {cu: np.unique(ds["confinement"].values[ds["Cu"].values == cu]).size for cu in cus}
+    assert sum(n >= 2 for n in n_conf.values()) >= 3 and ds.sizes["test"] > 6, n_conf
     np.testing.assert_array_equal(ds["Cu"].values, ds["Cu_nominal"].values)
     eps_end = np.nanmax(ds["eps_a"].values, axis=1)
     assert np.all(eps_end >= 0.30 - 1e-9)

@@ -36,7 +36,8 @@ def test_every_stage_ran(demo):
     # what could not be done is named with its reason, never silently dropped: what the shipped DEM
     # gradings do not determine of Eqs. 3-4
     for name, reason in summary["missing"]:
-        assert name.startswith("DEM") and ("Eq. 4" in name + reason or "Eqs. 3-4" in reason), (name, reason)
+        assert name.startswith("DEM") and ("Eq. 3" in name + reason or "Eq. 4" in name + reason
+                                           or "Eqs. 3-4" in name + reason), (name, reason)
     for f in ("archive.nc", "report.html", "summary.txt", "figures/dem_csl.png", "figures/fig21_model_ig_vs_cu.png"):
         assert (demo / f).stat().st_size > 0, f
 

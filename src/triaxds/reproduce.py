@@ -220,24 +220,25 @@ def _stage_dem_fits(ctx, out):
         _dem_quasi_static_rows(ctx["dem_periodic"], out, "periodic")
     cs = extract_critical_state(ds)
     ctx["groups"]["critical_state"] = cs
-    # e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa) and the critical void ratio at
-    # 500 kPa of every grading against Table 3's laws, first seed at each (Cu, confinement)
+    # e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa), and the critical void ratio of every
+    # test (first seed at each Cu and confinement) against Table 3's laws at the same p' (Eqs. 3-4)
     first = _first_per_key(ds)
     cs_first = cs.isel(test=[int(np.flatnonzero(np.asarray(cs["test_id"].values) == t)[0])
                              for t in np.asarray(first["test_id"].values)])
-    for i in range(first.sizes["test"]):
+    order = np.lexsort((np.asarray(first["confinement"].values, float), np.asarray(first["Cu"].values, float)))
+    for i in order:
         cu, p = float(first["Cu"].values[i]), float(first["confinement"].values[i])
-        if p != 500.0:
-            continue
-        meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
-        if cu <= 1.8:
-            out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687,
-                             f"500 kPa{meas}"))
-        else:
-            out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), None,
-                             f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"))
-        out.rows.append(("DEM critical states", f"e_c(500 kPa) at Cu = {cu:g}", float(cs_first["e_cs"].values[i]),
-                         _paper_e_c(cu, 500.0), "final 5 %; paper: Table 3 via Eqs. 3-4"))
+        if p == 500.0:
+            meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
+            if cu <= 1.8:
+                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687,
+                                 f"500 kPa{meas}"))
+            else:
+                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), None,
+                                 f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"))
+        p_cs = float(cs_first["p_cs"].values[i])
+        out.rows.append(("DEM critical states", f"e_c at Cu = {cu:g}, {p:g} kPa", float(cs_first["e_cs"].values[i]),
+                         _paper_e_c(cu, p_cs), f"final 5 %, p' = {p_cs:.0f} kPa; paper: Table 3 via Eqs. 3-4"))
     ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
     out.rows.append(("DEM critical states", "pass the stationarity test", f"{ok}/{cs.sizes['test']}", None,
                      "changes of e, q/p', q, p' over the final 5 % of strain"))
@@ -383,10 +384,21 @@ def _stage_dem_calibration(ctx, out):
             rec = calibrate_paper_recipe("dem", data, critical_states=cs, **recipe)
         except CalibrationError as exc:
             # no grading law from these gradings: calibrate and predict within the calibration grading
-            out.missing.append(("DEM prediction of other gradings", str(exc).splitlines()[0]))
-            one = sel_tests(data, Cu=float(sel["Cu"].values[0]))
-            rec = calibrate_paper_recipe("dem", one, critical_states=sel_tests(cs, Cu=float(sel["Cu"].values[0])),
-                                         **recipe)
+            cu0 = float(sel["Cu"].values[0])
+            others = sorted({float(c) for c in np.asarray(data["Cu"].values, float)} - {cu0})
+            out.missing.append((f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
+                                "not run: their CSL needs Eq. 4, which the shipped critical states do not determine "
+                                f"({str(exc).splitlines()[0]})"))
+            one = sel_tests(data, Cu=cu0)
+            cs_one = sel_tests(cs, Cu=cu0)
+            try:
+                rec = calibrate_paper_recipe("dem", one, critical_states=cs_one, **recipe)
+            except CalibrationError:
+                two = _csl_through_two(cs_one)
+                if two is None:
+                    raise
+                out.missing.append((f"DEM CSL of the calibration grading (Cu = {cu0:g})", two["source"]))
+                rec = calibrate_paper_recipe("dem", one, csl=two, **recipe)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
     ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
     if rec.comparison is not None:
@@ -403,8 +415,44 @@ def _stage_dem_calibration(ctx, out):
             out.rows.append(("DEM prediction", f"median NRMSE {c}", float(np.nanmedian(met["nrmse"].values[pred])),
                              None, f"start {float(np.nanmedian(met['nrmse_start'].values[pred])):.3g}, "
                                    f"{int(pred.sum())} tests"))
+    # per grading: which of the predicted gradings have their CSL determined by the shipped data (the
+    # joint Eq. 3+4 fit, where its parameters have standard errors below their values)
+    tid = np.asarray(met["test_id"].values, str)
+    cu_of = dict(zip(np.asarray(data["test_id"].values, str), np.asarray(data["Cu"].values, float)))
+    joint = ctx.get("dem_joint")
+    undetermined = str(joint.dataset["not_determined"].values[0]) if joint is not None else ""
+    for cu in sorted({cu_of[t] for t in tid[role == "prediction"] if t in cu_of}):
+        sel = (role == "prediction") & np.isin(tid, [t for t, c in cu_of.items() if c == cu])
+        for c in ("q", "eps_v"):
+            s = sel & (curve == c)
+            if s.any():
+                out.rows.append(("DEM prediction", f"NRMSE {c} at Cu = {cu:g}", float(np.nanmedian(met["nrmse"].values[s])),
+                                 None, f"{int(s.sum())} test(s)"))
+    if undetermined:
+        out.missing.append(("DEM prediction of other gradings: CSL", "the predicted gradings' CSL comes from the joint "
+                            f"fit of Eqs. 3-4, which the shipped data do not fully determine ({undetermined}): the "
+                            "predictions above use it as fitted"))
     ctx["recipe"] = rec
     return rec.calibration.message or "calibrated"
+
+
+def _csl_through_two(cs) -> dict | None:
+    """Eq. 3 (xi = 0.9) through the critical states of one grading at two pressures: exact, so with no
+    standard error; None unless there are exactly two pressures a factor 2 apart and lambda > 0."""
+    from .equations import P_AT, XI_PAPER
+
+    p = np.asarray(cs["p_cs"].values, float)
+    e = np.asarray(cs["e_cs"].values, float)
+    ok = np.isfinite(p) & np.isfinite(e) & (p > 0)
+    p, e = p[ok], e[ok]
+    if np.unique(np.round(p, 6)).size != 2 or p.max() / p.min() < 2.0:
+        return None
+    slope, e_ref = np.polyfit((p / P_AT) ** XI_PAPER, e, 1)
+    if not slope < 0:
+        return None
+    return {"e_ref": float(e_ref), "lambda": float(-slope),
+            "source": f"Eq. 3 through its {p.size} critical states at p' = {p.min():.0f} and {p.max():.0f} kPa "
+                      f"(e_ref = {e_ref:.4f}, lambda = {-slope:.4g}, xi = {XI_PAPER:g}): exact, no standard error"}
 
 
 def _calibration_rows(out, stage, cal, paper: dict | None, ctest: str) -> None:
