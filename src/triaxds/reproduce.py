@@ -380,10 +380,12 @@ def _stage_dem_calibration(ctx, out):
                   bounds=DEM_BOUNDS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        fell_back = False
         try:
             rec = calibrate_paper_recipe("dem", data, critical_states=cs, **recipe)
         except CalibrationError as exc:
             # no grading law from these gradings: calibrate and predict within the calibration grading
+            fell_back = True
             cu0 = float(sel["Cu"].values[0])
             others = sorted({float(c) for c in np.asarray(data["Cu"].values, float)} - {cu0})
             out.missing.append((f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
@@ -428,7 +430,7 @@ def _stage_dem_calibration(ctx, out):
             if s.any():
                 out.rows.append(("DEM prediction", f"NRMSE {c} at Cu = {cu:g}", float(np.nanmedian(met["nrmse"].values[s])),
                                  None, f"{int(s.sum())} test(s)"))
-    if undetermined:
+    if undetermined and not fell_back:
         out.missing.append(("DEM prediction of other gradings: CSL", "the predicted gradings' CSL comes from the joint "
                             f"fit of Eqs. 3-4, which the shipped data do not fully determine ({undetermined}): the "
                             "predictions above use it as fitted"))
