@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -114,7 +115,9 @@ def test_simulate_puts_each_batch_into_its_rows_and_records_every_kth(monkeypatc
                                   confinement=[500, 100, 200, 400, 500], e0=[0.687, 0.70, 0.60, 0.8, 0.687],
                                   drainage=["drained", "undrained", "undrained", "drained", "drained"],
                                   source=["programme"] * 4 + ["DEM"], eps_max=[0.2, 0.3, 0.25, 0.1, 0.3])
-    ds = drivers.simulate(models, like=prog, n_increments=400)
+    # the dense Cu = 3.6 DEM specimen liquefies (p' -> 0 undrained): flagged with a warning, not raised
+    with pytest.warns(RuntimeWarning, match=r"1 liquefied.*Cu = 3.6.*static liquefaction"):
+        ds = drivers.simulate(models, like=prog, n_increments=400)
     validate(ds)
     assert calls == {"dem": 1, "hostun": 1}  # once per model, not once per test
     assert ds.sizes["test"] == 4 and list(ds["material"].values) == ["dem", "hostun", "dem", "hostun"]
@@ -123,13 +126,15 @@ def test_simulate_puts_each_batch_into_its_rows_and_records_every_kth(monkeypatc
     assert ds["eps_a"].values[0, -1] == pytest.approx(0.3)
     for i, emax in enumerate([0.3, 0.3, 0.25, 0.1]):
         m = models[str(ds["material"].values[i])]
-        direct = m.integrate_batch(str(ds["drainage"].values[i]), Cu=float(ds["Cu"][i]),
-                                   confinement=float(ds["confinement"][i]), e0=float(ds["e0"][i]), eps_max=emax,
-                                   n_increments=400)
+        with pytest.warns(RuntimeWarning, match="liquefaction") if i == 2 else contextlib.nullcontext():
+            direct = m.integrate_batch(str(ds["drainage"].values[i]), Cu=float(ds["Cu"][i]),
+                                       confinement=float(ds["confinement"][i]), e0=float(ds["e0"][i]), eps_max=emax,
+                                       n_increments=400)
         for v in ("eps_a", "eps_v", "q", "p", "e", "u"):
             # a specimen's integration does not depend on its batch: equal to the last bit
             np.testing.assert_array_equal(ds[v].values[i], direct[v][0], err_msg=v)
-    thin = drivers.simulate(models, like=prog, n_increments=400, record_every=40)
+    with pytest.warns(RuntimeWarning, match="liquefaction"):
+        thin = drivers.simulate(models, like=prog, n_increments=400, record_every=40)
     assert thin.sizes["step"] == 11 and json.loads(thin.attrs["integration"])["record_every"] == 40
     for v in ("eps_a", "q", "p", "e", "u"):
         np.testing.assert_array_equal(thin[v].values, ds[v].values[:, ::40], err_msg=v)

@@ -255,3 +255,120 @@ def test_a_third_model_is_found_by_the_command_line(lepp, tmp_path, monkeypatch,
     ds = open_tests(out, group="simulations/lepp")
     np.testing.assert_allclose(ds["q"].values[:, -1], [1.2 * 100 / 0.6, 1.2 * 300 / 0.6])
     assert "LEPP" in capsys.readouterr().out
+
+
+class _RunawayLEPP(LinearElasticPerfectlyPlastic):
+    """The double with a runaway for dense specimens (e0 < 0.6): p' grows as 100 exp(60 eps_a) kPa times
+    p'0, passing the schema's 1e5 kPa at eps_a = ln(1e5 / (100 p'0)) / 60 -- as NorSand's dense undrained
+    Bio-Bio runs reached 1e9 kPa."""
+
+    def integrate_batch(self, loading, **kw):
+        out = super().integrate_batch(loading, **kw)
+        dense = np.atleast_1d(np.asarray(kw["e0"], float)) < 0.6
+        out["p"][dense] = 100.0 * out["p"][dense] * np.exp(60.0 * out["eps_a"][dense])
+        return out
+
+
+def test_a_runaway_specimen_is_flagged_and_the_others_kept():
+    """simulate flags a specimen that leaves the schema's range (p' > 1e5 kPa) -- status 'failed', the reason,
+    NaN from the first step out of range -- and keeps the others exactly; errors='raise' names it."""
+    import json
+
+    import triaxds
+
+    model = _RunawayLEPP(TRUE, material="toy_sand")
+    prog = test_programme(material="toy_sand", Cu=1.5, confinement=[100.0, 100.0, 200.0], e0=[0.7, 0.55, 0.7],
+                          drainage="undrained", eps_max=0.2)
+    with pytest.warns(RuntimeWarning, match=r"1 specimen\(s\) flagged \(1 failed\).*p = .* kPa .*is above 100000"):
+        sim = simulate(model, prog, n_increments=200)
+    plain = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
+    p = sim["p"].values
+    eps = sim["eps_a"].values[1]
+    cut = np.log(1e5 / (100.0 * 100.0)) / 60.0              # where the runaway passes 1e5 kPa
+    inside = np.isfinite(p[1])
+    assert inside.any() and not inside.all()
+    assert np.all(eps[inside] <= cut) and np.nanmax(eps) > cut - 0.2 / 200  # kept up to the last step in range
+    assert np.all(p[1][inside] <= 1e5)
+    assert np.all(np.isnan(sim["q"].values[1][~inside]))    # every variable cut at the same step
+    for i in (0, 2):                                         # the others untouched
+        np.testing.assert_array_equal(p[i], plain["p"].values[i])
+    batch = json.loads(sim.attrs["integration"])["batches"][0]
+    assert batch["status"] == ["ok", "failed", "ok"]
+    triaxds.validate(sim)
+    with pytest.raises(ModelError, match=r"specimen 1 .*e0 = 0.55\): p = .* is above 100000"):
+        simulate(model, prog, n_increments=200, errors="raise")
+
+
+# ------------------------------------------------------------------------------------------------
+# with_csl and --option: a model's CSL from a fit, a model's options from the command line
+# ------------------------------------------------------------------------------------------------
+def _cu_csl_fit(e_ref: float, lam: float):
+    """A real ``fit_csl`` dataset (Eq. 3 of DEM-preset simulations), its values replaced by a chosen CSL."""
+    from triaxds.critical_state import extract_critical_state, fit_csl
+
+    prog = test_programme(material="dem", Cu=2.0, confinement=[100.0, 300.0, 600.0], e0=0.7, drainage="drained",
+                          eps_max=0.3)
+    fit = fit_csl(extract_critical_state(simulate(ModelCu.from_preset("dem"), prog, n_increments=300)),
+                  include_all=True).dataset
+    return fit.assign(e_ref=fit["e_ref"] * 0 + e_ref, **{"lambda": fit["lambda"] * 0 + lam})
+
+
+def test_with_csl_gives_model_cu_the_fitted_csl_and_model_ig_refuses_eq3():
+    """Model-Cu.with_csl puts Eq. 3 of the fit in the model exactly (e_c = e_ref - lambda (p'/p_at)^xi with the
+    fit's xi and p_at); Model-Ig's CSL is Eq. 13, which an Eq. 3 fit does not determine: a clear error."""
+    fit = _cu_csl_fit(0.80, 0.02)
+    model = ModelCu.from_preset("dem").with_csl(fit)
+    p = np.array([50.0, 500.0, 2000.0])
+    xi, p_at = float(fit["xi"].values.ravel()[0]), float(fit.attrs["p_at"])
+    np.testing.assert_allclose(model.critical_void_ratio(p, 2.0), 0.80 - 0.02 * (p / p_at) ** xi, rtol=1e-12)
+    with pytest.raises(ModelError, match=r"no grading Cu = 3"):
+        ModelCu.from_preset("dem").with_csl(fit, Cu=3.0)
+    with pytest.raises(ModelError, match=r"Eq. 13 .*does not determine it"):
+        ModelIg.from_preset().with_csl(fit)
+
+
+def test_simulate_csl_from_and_option_on_the_command_line(tmp_path, capsys):
+    """``simulate --csl-from ARCHIVE:fits/csl``: long drained tests end on the fitted CSL (e_end = e_c(p'_end) of
+    the fit, not of the preset); ``--option`` reaches the model (``hardening=printed`` is ``--hardening printed``)
+    and an unknown option is one line naming it, exit 2."""
+    from triaxds.cli import main
+    from triaxds.io.archive import open_tests, to_archive
+
+    fit = _cu_csl_fit(0.80, 0.02)
+    src = tmp_path / "fits.nc"
+    to_archive({"fits/csl": fit}, src)
+    out = tmp_path / "sim.nc"
+    base = ["simulate", "--model", "model-cu", "--preset", "dem", "--cu", "2", "--confinement", "100,400",
+            "--e0", "0.78,0.73", "--drained", "--eps-max", "1.0", "--increments", "1000"]
+    assert main([*base, "--csl-from", f"{src}:fits/csl", "-o", str(out)]) == 0
+    ds = open_tests(out, group="simulations/model_cu")
+    p_end, e_end = ds["p"].values[:, -1], ds["e"].values[:, -1]
+    xi, p_at = float(fit["xi"].values.ravel()[0]), float(fit.attrs["p_at"])
+    np.testing.assert_allclose(e_end, 0.80 - 0.02 * (p_end / p_at) ** xi, atol=3e-3)
+    assert np.all(np.abs(e_end - ModelCu.from_preset("dem").critical_void_ratio(p_end, 2.0)) > 0.05)
+
+    a, b = tmp_path / "a.nc", tmp_path / "b.nc"
+    assert main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--option", "hardening=printed", "-o",
+                 str(a)]) == 0
+    assert main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--hardening", "printed", "-o",
+                 str(b)]) == 0
+    qa = open_tests(a, group="simulations/model_cu")["q"].values
+    qb = open_tests(b, group="simulations/model_cu")["q"].values
+    np.testing.assert_array_equal(qa, qb)
+    capsys.readouterr()
+    assert main([*base, "--option", "bogus=1", "-o", str(tmp_path / "c.nc")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "bogus" in err and "hardening" in err
+
+
+def test_with_options_builds_norsand_with_its_options():
+    """``--option`` goes through :func:`with_options`: NorSand's ocr, cap_softening reach the constructor, which
+    validates them; an unknown name lists the model's options."""
+    from triaxds.models.protocol import model_options, with_options
+
+    ns = NorSand.from_preset("nerlerk_270_1")
+    assert {"ocr", "strain", "cap_softening", "pore_fluid_modulus"} <= set(model_options(ns))
+    new = with_options(ns, {"ocr": 2.0, "cap_softening": False})
+    assert new.ocr == 2.0 and new.cap_softening is False and new.params == ns.params
+    with pytest.raises(ModelError, match=r"unknown option\(s\) \['oc'\].*ocr"):
+        with_options(ns, {"oc": 2.0})

@@ -63,7 +63,7 @@ def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
             time.sleep(0.002)
         for k in range({rounds}):
             ds = xr.Dataset({{"x": ("n", [float(k), 1.0], {{"units": "1", "long_name": tag}})}})
-            triaxds.to_archive(ds, {str(path)!r}, group=f"comparison/{{tag}}{{k}}")
+            triaxds.to_archive(ds, {str(path)!r}, group=f"analysis/{{tag}}{{k}}")
         print("done", tag)
     """
     procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code), tag], stdout=subprocess.PIPE,
@@ -76,7 +76,7 @@ def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
     tree = triaxds.open_archive(path)
-    want = {f"/comparison/{t}{k}" for t in "ab" for k in range(rounds)}
+    want = {f"/analysis/{t}{k}" for t in "ab" for k in range(rounds)}
     assert want <= set(tree.groups), sorted(want - set(tree.groups))
     xr.testing.assert_identical(tree["tests"].to_dataset(), _tests())
     # every write left one history line: 1 + 2 x rounds
@@ -100,13 +100,13 @@ def test_a_held_lock_times_out_with_a_clear_error(tmp_path, monkeypatch):
     try:
         holding.wait(10)
         with pytest.raises(triaxds.ArchiveError, match=r"a\.nc: another process is writing it") as err:
-            triaxds.to_archive(_small("x"), path, group="comparison")
+            triaxds.to_archive(_small("x"), path, group="analysis")
         assert len(str(err.value).splitlines()) == 1 and ".a.nc.lock" in str(err.value)
     finally:
         release.set()
         t.join()
-    triaxds.to_archive(_small("x"), path, group="comparison")  # the lock is free again
-    assert "/comparison" in triaxds.open_archive(path).groups
+    triaxds.to_archive(_small("x"), path, group="analysis")  # the lock is free again
+    assert "/analysis" in triaxds.open_archive(path).groups
 
 
 def test_lock_is_reentrant_and_released_by_a_killed_holder(tmp_path):
@@ -122,7 +122,7 @@ def test_lock_is_reentrant_and_released_by_a_killed_holder(tmp_path):
     """)
     assert p.stdout.readline().strip() == "held"
     p.send_signal(signal.SIGKILL)
-    p.wait()
+    p.communicate(timeout=30)  # waits and closes the pipes (no ResourceWarning)
     with atomic.locked(path, timeout=5):  # the kernel dropped the dead holder's lock
         pass
 
@@ -145,13 +145,13 @@ def _poison(path, group, name, value, variable=None):
 def test_hostile_json_attributes_raise_archive_error_naming_them(tmp_path, variable, name, value, message):
     path = tmp_path / "a.nc"
     triaxds.to_archive(_tests(), path)
-    triaxds.to_archive(_small("c"), path, group="comparison")
+    triaxds.to_archive(_small("c"), path, group="analysis")
     _poison(path, "tests", name, value, variable)
     with pytest.raises(triaxds.ArchiveError, match=message) as err:
         triaxds.open_archive(path)
     assert "a.nc:/tests" in str(err.value) and len(str(err.value)) < 400
     # the rest of the archive stays readable: another group, and the tests group of open_tests
-    np.testing.assert_array_equal(archive.read_group(path, "comparison")["x"].values, [1.0, 2.0])
+    np.testing.assert_array_equal(archive.read_group(path, "analysis")["x"].values, [1.0, 2.0])
     with pytest.raises(triaxds.ArchiveError, match=name):
         triaxds.open_tests(path)
 
@@ -189,7 +189,7 @@ def test_written_files_and_folders_follow_the_umask(tmp_path, umask):
     try:
         path = tmp_path / "a.nc"
         triaxds.to_archive(_tests(), path)
-        triaxds.to_archive(_small("c"), path, group="comparison")  # an append rewrites the file
+        triaxds.to_archive(_small("c"), path, group="analysis")  # an append rewrites the file
         flat = archive.write_netcdf(_tests(), tmp_path / "flat.nc")
         text = atomic.write_text(tmp_path / "summary.txt", "ok\n")
         folder = atomic.make_temp_dir(tmp_path / "figs")
@@ -227,7 +227,7 @@ def test_replacing_a_file_keeps_its_mode(tmp_path):
     path = tmp_path / "a.nc"
     triaxds.to_archive(_tests(), path)
     os.chmod(path, 0o640)
-    triaxds.to_archive(_small("c"), path, group="comparison")
+    triaxds.to_archive(_small("c"), path, group="analysis")
     assert path.stat().st_mode & 0o777 == 0o640
 
 
@@ -253,7 +253,7 @@ def _kill_while_writing(path, tmp_path):
         time.sleep(0.002)
     time.sleep(0.05)
     p.send_signal(signal.SIGKILL)
-    p.wait()
+    p.communicate(timeout=30)  # waits and closes the pipes
     return p.returncode
 
 
@@ -275,7 +275,7 @@ def test_sigkill_during_a_write_keeps_the_archive_and_the_next_write_cleans_up(t
     mine.write_bytes(b"live")
     foreign = tmp_path / ".a.nc.notours.tmp"
     foreign.write_bytes(b"x")
-    triaxds.to_archive(_small("c"), path, group="comparison")
+    triaxds.to_archive(_small("c"), path, group="analysis")
     assert sorted(p.name for p in tmp_path.glob(".a.nc.*.tmp")) == sorted([mine.name, foreign.name])
     tree = triaxds.open_archive(path)
     xr.testing.assert_identical(tree["tests"].to_dataset(), _tests())
@@ -415,7 +415,7 @@ def test_full_disk_is_named_and_the_old_archive_kept(tmp_path, monkeypatch):
     monkeypatch.setattr(atomic, "disk_full", lambda folder, need=2**20: True)
     monkeypatch.setattr(archive, "disk_full", lambda folder, need=2**20: True)
     with pytest.raises(triaxds.ArchiveError, match=r"a\.nc: writing failed: no space left on the device") as err:
-        triaxds.to_archive(_small("c"), path, group="comparison")
+        triaxds.to_archive(_small("c"), path, group="analysis")
     assert len(str(err.value).splitlines()) == 1 and path.read_bytes() == before
     assert not list(tmp_path.glob(".a.nc.*.tmp"))
     # a plain write (a report, a summary) that hits ENOSPC

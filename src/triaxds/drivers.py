@@ -17,13 +17,19 @@ and returns the simulated tests in the same schema.
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Iterable
 
 import numpy as np
 import xarray as xr
 
 from .exceptions import ModelError, SchemaError, TriaxdsError
-from .models.protocol import LOADINGS, check_result  # noqa: F401  (LOADINGS: the programmes simulate runs)
+from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate runs)
+    LOADINGS,
+    check_result,
+    flag_message,
+    flag_out_of_range,
+)
 from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
 
 #: axial strain range simulated when a test gives none [1]
@@ -169,7 +175,9 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     xarray.Dataset
         Schema dataset, ``source = model.source``, one test per test of ``like`` (tests that differ
         only by their source are simulated once), samples ``eps_a, eps_v, q, p, e, u``; a test the model
-        flagged (liquefied, failed) has NaN samples after its end.  Attributes ``model`` (JSON of
+        flagged (liquefied, failed, or run away out of the schema's range, e.g. p' above 1e5 kPa:
+        :func:`triaxds.models.protocol.flag_out_of_range`) has NaN samples after its end, and the other
+        tests are kept.  Attributes ``model`` (JSON of
         ``model.to_dict()``, called once per model), ``integration`` (JSON of the settings and, per batch,
         the ``status`` and ``messages`` of every test), ``model_source`` and ``like_title``.
 
@@ -231,6 +239,12 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         except TriaxdsError as exc:
             raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
         check_result(out, idx.size, m.source)
+        # a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch
+        ran_away = flag_out_of_range(out, m.source, loading, cu[idx], p0[idx], e0[idx],
+                                     errors=str(opts.get("errors", "flag")))
+        if ran_away:
+            warnings.warn(flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx],
+                                       e0[idx]), RuntimeWarning, stacklevel=2)
         for name in _OUTPUTS:
             a = np.asarray(out[name], dtype=float)
             if single:

@@ -39,6 +39,78 @@ def _start_model(args, *, hardening: str | None = None):
     return _model_class(args.model).from_preset(args.preset or _default_preset(args.model), **kw)
 
 
+def _option_value(text: str):
+    """The value of ``--option name=value``: true/false, an integer, a number (inf allowed), else the text."""
+    low = text.strip().lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text.strip()
+
+
+def _with_options(model, args):
+    """The model with the ``--option name=value`` settings (validated by the model's constructor)."""
+    from ..models.protocol import with_options
+
+    opts = {}
+    for item in args.option or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ModelError(f"--option: expected name=value, got {item!r}")
+        opts[name.strip()] = _option_value(value)
+    return with_options(model, opts) if opts else model
+
+
+def _csl_group(spec: str, archives: list) -> tuple:
+    """(archive, group) of ``--csl-from [ARCHIVE:]GROUP``: the named archive, else the first existing one of
+    ``archives`` (the --like archive, then the output)."""
+    from pathlib import Path
+
+    head, sep, tail = spec.rpartition(":")
+    if sep and head and Path(head).is_file():
+        return head, tail
+    for a in archives:
+        if a and Path(a).is_file():
+            return a, spec
+    raise ModelError(f"--csl-from {spec}: no archive holds it (give ARCHIVE:GROUP, or --like ARCHIVE)")
+
+
+def _with_csl_from(model, spec: str, archives: list, tests=None):
+    """The model with its CSL from a fit group (``--csl-from``), for the material and grading of ``tests``."""
+    import numpy as np
+
+    from ..io.archive import read_group
+
+    if not hasattr(model, "with_csl"):
+        raise ModelError(f"--csl-from: {model.source} has no CSL to set from a fit")
+    path, group = _csl_group(spec, archives)
+    fit = read_group(path, group, name=path)
+    material, cu = getattr(model, "material", None), None
+    if tests is not None:
+        mats = sorted({str(m) for m in tests["material"].values})
+        material = material or (mats[0] if len(mats) == 1 else None)
+        cus = np.unique(np.asarray(tests["Cu"].values, float))
+        cu = float(cus[0]) if cus.size == 1 and np.isfinite(cus[0]) else None
+    try:
+        return model.with_csl(fit, material=material, Cu=cu)
+    except ModelError as exc:
+        raise ModelError(f"--csl-from {path}:/{group.strip('/')}: {exc}") from None
+
+
+def _add_model_options(p) -> None:
+    p.add_argument("--option", action="append", metavar="NAME=VALUE",
+                   help="a model option, repeatable (e.g. NorSand ocr=2, strain=engineering, cap_softening=false, "
+                        "pore_fluid_modulus=2e6; Model-Cu hardening=printed, xi=0.7; Model-Ig state_terms=...)")
+
+
 def _value_text(res, k, v) -> str:
     """``k = v`` of a calibrated parameter, or ``k not determined`` (standard error above its value)."""
     bad = [m for m in res.ill_posed if f"'{k}'" in m and "not determined" in m]
@@ -61,7 +133,12 @@ def register_simulate(subparsers) -> None:
     p.add_argument("--preset", help="parameter preset (e.g. dem, glass_beads, hostun)")
     p.add_argument("--params", help="TOML/JSON parameter file (e.g. written by triaxds calibrate): the model, its "
                                     "parameters and options; a material without a preset needs only this")
-    p.add_argument("--hardening", help="Model-Cu hardening law: kp_equals_Gp (default) or printed")
+    p.add_argument("--hardening", help="Model-Cu hardening law: kp_equals_Gp (default) or printed "
+                                       "(the same as --option hardening=...)")
+    _add_model_options(p)
+    p.add_argument("--csl-from", metavar="[ARCHIVE:]GROUP",
+                   help="set the model's CSL from a fit group, e.g. fits/csl or fits/grading_law (of ARCHIVE, else of "
+                        "the --like archive, else of the output archive)")
     p.add_argument("--like", metavar="ARCHIVE", help="simulate the tests of this archive's /tests group")
     p.add_argument("--like-group", default="tests", help="group of --like to read (default tests)")
     p.add_argument("--material", type=_nonempty, help="material name of the tests (default: the preset's)")
@@ -86,7 +163,7 @@ def _cmd_simulate(args) -> int:
 
     if not args.params and not args.preset:
         raise ModelError("simulate: give --preset or --params")
-    model = _start_model(args, hardening=args.hardening)
+    model = _with_options(_start_model(args, hardening=args.hardening), args)
     if args.like:
         like = read_group(args.like, args.like_group)
     else:
@@ -102,6 +179,8 @@ def _cmd_simulate(args) -> int:
         like = test_programme(material=material, Cu=_floats(args.cu, "cu"),
                               confinement=_floats(args.confinement, "confinement"), e0=_floats(args.e0, "e0"),
                               drainage=args.drainage, eps_max=_floats(args.eps_max, "eps-max"))
+    if args.csl_from:
+        model = _with_csl_from(model, args.csl_from, [args.like, args.output], like)
     em = _floats(args.eps_max, "eps-max")
     # a list of eps_max is stored per test by test_programme; a single value is also the default range
     ds = simulate(model, like=like, n_increments=args.increments, eps_max=None if isinstance(em, list) else em)
@@ -145,8 +224,10 @@ def register_calibrate(subparsers) -> None:
     r.add_argument("--csl", help="the CSL to use: name=value pairs, e.g. e_ref=0.934,lambda=0.019,xi=0.7 (or "
                                  "lambda= alone: e_ref from the critical states; or a_e..c_lambda)")
     r.add_argument("--csl-source", help="where --csl comes from (a citation, recorded with the result)")
-    r.add_argument("--csl-from", metavar="GROUP", help="take the CSL from a fit group of the archive, e.g. fits/csl "
-                                                       "or fits/grading_law")
+    p.add_argument("--csl-from", metavar="GROUP", help="take the CSL from a fit group of the archive, e.g. fits/csl "
+                                                       "or fits/grading_law (with --recipe: the recipe's CSL step; "
+                                                       "without: the starting model's CSL, kept in the fit)")
+    _add_model_options(p)
     r.add_argument("--calibration-pressure", type=float, metavar="KPA",
                    help="pressure of the calibration test (default: the paper's, 500 kPa DEM, 400 kPa lab)")
     r.add_argument("--include-all", action="store_true",
@@ -191,7 +272,7 @@ def _cmd_calibrate(args) -> int:
     from ..calibration import calibrate, calibrate_paper_recipe
     from ..io.archive import open_archive, read_group
 
-    model = _start_model(args)
+    model = _with_options(_start_model(args), args)
     tree = open_archive(args.archive)
     data = read_group(tree, "tests", name=args.archive)
     if args.material:
@@ -242,6 +323,11 @@ def _cmd_calibrate(args) -> int:
     else:
         if not args.vary:
             raise CalibrationError("--vary is required (or --recipe)")
+        if args.csl_from:
+            from ..schema import sel_tests
+
+            model = _with_csl_from(model, f"{args.archive}:{args.csl_from}", [args.archive],
+                                   sel_tests(data, **sel) if sel else data)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
             res = calibrate(model, data, vary=_names(args.vary) or [], tests=_names(args.tests),

@@ -43,6 +43,7 @@ increment changes q by < 0.5 % and e by < 0.002 (tests/test_model_cu.py).
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
@@ -60,6 +61,7 @@ from ..equations import (
 from ..exceptions import ModelError
 from . import _kernels_cu as _k
 from .params import CuParameters
+from .protocol import GRADING_LAW as _GRADING_NAMES
 from .protocol import check_errors, excess_pore_pressure, flag_message, record_slice
 from .registry import register
 
@@ -135,6 +137,28 @@ class ModelCu:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {cls.source}")
         kw = {k: d[k] for k in ("hardening", "xi", "p_at", "material", "f_tol") if k in d}
         return cls(d["parameters"], **kw)
+
+    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> ModelCu:
+        """A copy whose CSL is a triaxds fit (the optional ``with_csl`` of the model protocol).
+
+        ``fit``: a FitResult or dataset of :func:`~triaxds.critical_state.fit_csl` (Eq. 3 of one grading:
+        ``e_ref``, ``lam``) or of :func:`~triaxds.critical_state.fit_grading_law` /
+        :func:`~triaxds.critical_state.fit_csl_joint` (Eq. 4: ``a_e ... c_lambda``), e.g. ``/fits/csl`` of an
+        archive (:func:`triaxds.models.protocol.csl_from_fit`).  The fit's exponent xi and reference
+        pressure p_at become the model's, so the CSL is the fitted one exactly.
+        """
+        from .protocol import csl_from_fit
+
+        c = csl_from_fit(fit, material=material, Cu=Cu)
+        keep = {k: v for k, v in self.params.to_dict().items() if k not in (*_GRADING_NAMES, "e_ref", "lam")}
+        vals = dict(c["values"]) if c["form"] == "grading" else {"e_ref": c["values"]["e_ref"],
+                                                                  "lam": c["values"]["lambda"]}
+        new = copy.copy(self)
+        new.params = CuParameters.from_dict({**keep, **vals})
+        new.xi, new.p_at = float(c["xi"]), float(c["p_at"])
+        if c["material"] is not None and self.material is None:
+            new.material = c["material"]
+        return new
 
     def _repr_html_(self) -> str:
         from .protocol import repr_html

@@ -43,6 +43,7 @@ scipy's brentq) kept to check it.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import warnings
@@ -523,6 +524,30 @@ class ModelIg:
         model = cls(d["parameters"], state_terms=d.get("state_terms", "additive"), material=d.get("material") or None)
         model.preset = str(d.get("preset", ""))
         return model
+
+    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> ModelIg:
+        """A copy whose CSL (Eqs. 13-14) is a triaxds fit: :func:`~triaxds.models.ig_fits.fit_csl_ig` (``p_ref,
+        beta, dv``) and/or :func:`~triaxds.models.ig_fits.fit_vref_ig` (``v0, v_g``, with its ``dv``), a
+        FitResult or its dataset.  Model-Ig's CSL is not the power law of Eq. 3: a fit of Eq. 3 or Eq. 4
+        cannot give it, and is refused with a :class:`ModelError` saying so.  ``material`` names the
+        parameters' material; ``Cu`` is not used (Eq. 14 covers every grading).
+        """
+        ds = getattr(fit, "dataset", fit)
+        if not hasattr(ds, "data_vars"):
+            raise ModelError(f"with_csl: expected a FitResult or an xarray.Dataset, got {type(fit).__name__}")
+        names = [k for k in ("p_ref", "beta", "dv", "v0", "v_g") if k in ds and ds[k].ndim == 0]
+        if not names:
+            raise ModelError("with_csl: Model-Ig's CSL is Eq. 13 (p_ref, beta, dv) with Eq. 14 (v0, v_g): give a "
+                             "fit_csl_ig or fit_vref_ig result; an Eq. 3 / Eq. 4 fit (e_ref, lambda, a_e ...) does "
+                             f"not determine it (variables: {sorted(map(str, ds.data_vars))})")
+        vals = {k: float(ds[k].values) for k in names}
+        if not all(math.isfinite(v) for v in vals.values()):
+            raise ModelError(f"with_csl: the fit's Eq. 13/14 values are not finite ({vals})")
+        new = copy.copy(self)
+        new.params = self.params.replace(**vals)
+        if material is not None:
+            new.material = material
+        return new
 
     def _repr_html_(self) -> str:
         from .protocol import repr_html

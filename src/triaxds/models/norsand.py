@@ -330,45 +330,17 @@ class NorSand:
         A fit made with another reference pressure p_at is converted exactly,
         lambda' = lambda (p_at,model / p_at,fit)^xi.
         """
-        ds = getattr(fit, "dataset", fit)
-        if not hasattr(ds, "data_vars"):
-            raise ModelError(f"with_csl: expected a FitResult or an xarray.Dataset of a CSL fit, got {type(fit).__name__}")
-        p_fit = float(ds.attrs.get("p_at", P_AT))
-        sub = ds
-        if "material" in sub.dims:
-            mats = [str(m) for m in sub["material"].values]
-            if material is None and len(mats) != 1:
-                raise ModelError(f"with_csl: the fit holds materials {mats}; choose one with material=")
-            key = mats[0] if material is None else str(material)
-            if key not in mats:
-                raise ModelError(f"with_csl: material {key!r} is not in the fit (materials {mats})")
-            sub = sub.sel(material=key)
-            material = key
-        if all(k in sub for k in _GRADING):
-            vals = {k: float(sub[k].values) for k in _GRADING}
-            vals["xi"] = float(sub["xi"].values)
-            scale = (self.p_at / p_fit) ** vals["xi"]
+        from .protocol import csl_from_fit
+
+        c = csl_from_fit(fit, material=material, Cu=Cu)
+        material = c["material"]
+        scale = (self.p_at / c["p_at"]) ** c["xi"]
+        if c["form"] == "grading":
+            vals = {**c["values"], "xi": c["xi"]}
             vals["a_lambda"] *= scale
             vals["b_lambda"] *= scale
-            form = "grading"
-        elif all(k in sub for k in ("e_ref", "lambda", "xi")):
-            if "Cu" in sub.dims:
-                cus = np.asarray(sub["Cu"].values, float)
-                ok = np.isfinite(np.asarray(sub["e_ref"].values, float))
-                if Cu is None and ok.sum() != 1:
-                    raise ModelError(f"with_csl: the fit holds gradings Cu = {cus[ok].tolist()}; choose one with Cu=")
-                j = int(np.flatnonzero(ok)[0]) if Cu is None else int(np.argmin(np.abs(cus - float(Cu))))
-                if Cu is not None and not np.isclose(cus[j], float(Cu), rtol=1e-6):
-                    raise ModelError(f"with_csl: no grading Cu = {Cu:g} in the fit (Cu = {cus.tolist()})")
-                sub = sub.isel(Cu=j)
-            vals = {"e_ref": float(sub["e_ref"].values), "xi": float(sub["xi"].values)}
-            vals["lam"] = float(sub["lambda"].values) * (self.p_at / p_fit) ** vals["xi"]
-            form = "power"
         else:
-            raise ModelError("with_csl: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, "
-                             f"xi (fit_grading_law, fit_csl_joint); variables: {sorted(ds.data_vars)}")
-        if not all(math.isfinite(v) for v in vals.values()):
-            raise ModelError(f"with_csl: the fit's {form} CSL is not finite ({vals}); was it fitted?")
+            vals = {"e_ref": c["values"]["e_ref"], "xi": c["xi"], "lam": c["values"]["lambda"] * scale}
         base = {k: v for k, v in self.params.to_dict().items()
                 if k not in ("Gamma", "lam", "e_ref", "xi", *_GRADING)}
         new = copy.copy(self)

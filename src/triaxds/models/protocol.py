@@ -99,6 +99,91 @@ class TriaxialModel(Protocol):
                         **options) -> dict: ...
 
 
+#: the coefficients of the paper's grading law (Eq. 4)
+GRADING_LAW = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+
+
+def csl_from_fit(fit, *, material: str | None = None, Cu: float | None = None, who: str = "with_csl") -> dict:
+    """The CSL of a triaxds fit, for a model's ``with_csl`` (the optional protocol method).
+
+    ``fit`` is a FitResult or the dataset of :func:`~triaxds.critical_state.fit_csl` (Eq. 3 per grading:
+    ``e_ref, lambda, xi`` on (material, Cu)), :func:`~triaxds.critical_state.fit_grading_law` or
+    :func:`~triaxds.critical_state.fit_csl_joint` (Eq. 4: ``a_e ... c_lambda, xi`` on material), e.g. the
+    group ``/fits/csl`` of an archive.  ``material`` and ``Cu`` pick the entry when the fit holds several.
+
+    Returns ``{"form": "power" | "grading", "values": {...}, "xi", "p_at", "material"}`` with ``values``
+    ``{"e_ref", "lambda"}`` or the six grading-law coefficients.  A parameter the data did not determine
+    (``<name>_determined = 0``) or a non-finite one is a :class:`ModelError` naming it.
+    """
+    from ..equations import P_AT
+
+    ds = getattr(fit, "dataset", fit)
+    if not hasattr(ds, "data_vars"):
+        raise ModelError(f"{who}: expected a FitResult or an xarray.Dataset of a CSL fit, got {type(fit).__name__}")
+    p_fit = float(ds.attrs.get("p_at", P_AT))
+    sub = ds
+    if "material" in sub.dims:
+        mats = [str(m) for m in sub["material"].values]
+        if material is None and len(mats) != 1:
+            raise ModelError(f"{who}: the fit holds materials {mats}; choose one with material=")
+        key = mats[0] if material is None else str(material)
+        if key not in mats:
+            raise ModelError(f"{who}: material {key!r} is not in the fit (materials {mats})")
+        sub = sub.sel(material=key)
+        material = key
+    if all(k in sub for k in GRADING_LAW):
+        names, form = list(GRADING_LAW), "grading"
+    elif all(k in sub for k in ("e_ref", "lambda", "xi")):
+        names, form = ["e_ref", "lambda"], "power"
+        if "Cu" in sub.dims:
+            cus = np.asarray(sub["Cu"].values, float)
+            ok = np.isfinite(np.asarray(sub["e_ref"].values, float))
+            if Cu is None and ok.sum() != 1:
+                raise ModelError(f"{who}: the fit holds gradings Cu = {cus[ok].tolist()}; choose one with Cu=")
+            j = int(np.flatnonzero(ok)[0]) if Cu is None else int(np.argmin(np.abs(np.nan_to_num(cus, nan=np.inf)
+                                                                                  - float(Cu))))
+            if Cu is not None and not np.isclose(cus[j], float(Cu), rtol=1e-6):
+                raise ModelError(f"{who}: no grading Cu = {Cu:g} in the fit (Cu = {cus.tolist()})")
+            sub = sub.isel(Cu=j)
+    else:
+        raise ModelError(f"{who}: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, xi "
+                         f"(fit_grading_law, fit_csl_joint); variables: {sorted(map(str, ds.data_vars))}")
+    bad = [n for n in names if f"{n}_determined" in sub and not int(sub[f"{n}_determined"].values)]
+    if bad:
+        why = str(sub["not_determined"].values) if "not_determined" in sub else ""
+        raise ModelError(f"{who}: the fit does not determine {bad}" + (f" ({why})" if why else ""))
+    vals = {n: float(sub[n].values) for n in names}
+    xi = float(sub["xi"].values)
+    if not all(np.isfinite(v) for v in [*vals.values(), xi]):
+        raise ModelError(f"{who}: the fit's {form} CSL is not finite ({vals}, xi = {xi}); was it fitted?")
+    return {"form": form, "values": vals, "xi": xi, "p_at": p_fit, "material": material}
+
+
+def model_options(model) -> list[str]:
+    """Names of a model's options: the keyword-only arguments of its constructor (``material`` aside),
+    each kept as the attribute of the same name (Model-Cu ``hardening, xi, p_at ...``, NorSand ``ocr, strain,
+    cap_softening, pore_fluid_modulus ...``, Model-Ig ``state_terms``)."""
+    import inspect
+
+    sig = inspect.signature(type(model).__init__)
+    return [k for k, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY and k != "material"]
+
+
+def with_options(model, options: dict):
+    """A copy of ``model`` with some options changed (``--option name=value`` of the command line), built
+    by the model's constructor, which validates the values; an unknown name is a :class:`ModelError`
+    listing the model's options."""
+    allowed = model_options(model)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ModelError(f"{model.source}: unknown option(s) {unknown} (its options: {', '.join(allowed)})")
+    current = {k: getattr(model, k) for k in allowed if hasattr(model, k)}
+    new = type(model)(model.params, material=getattr(model, "material", None), **{**current, **options})
+    if hasattr(model, "preset"):
+        new.preset = model.preset
+    return new
+
+
 def repr_html(model) -> str:
     """HTML summary of a model for Jupyter (``_repr_html_``): its name, material and modelling choices, and a
     table of its parameters with units and meaning (from the model's parameter registry)."""
@@ -154,6 +239,64 @@ def check_result(out: dict, n: int, source: str) -> dict:
     return out
 
 
+def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: str = "flag") -> list[int]:
+    """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range.
+
+    A model that runs away (p' growing without bound in a dense undrained test, a void ratio below zero)
+    produces values no test can hold: above ``valid_max`` or below ``valid_min`` of the schema registry
+    (``data_schema/triaxds-1.0.json``: p' <= 1e5 kPa, 0 <= e <= 5 ...) or non-finite.  Each such specimen
+    is *flagged*, as the protocol promises for a failed specimen: its samples from the first offending
+    step on are NaN in every array, its ``status`` becomes ``"failed"`` and ``info["messages"]`` says where
+    and why; the other specimens are kept.  With ``errors="raise"`` a :class:`ModelError` names the first.
+    ``out`` is changed in place; returns the rows flagged here.
+    """
+    from ..schema import variables
+
+    reg = variables()
+    arrays = {k: np.asarray(out[k], dtype=float) for k in ARRAYS}
+    n, m = arrays["q"].shape
+    first = np.full(n, m, dtype=np.int64)
+    why = [""] * n
+    for k, a in arrays.items():
+        spec = reg.get(k, {})
+        lo, hi = spec.get("valid_min"), spec.get("valid_max")
+        with np.errstate(invalid="ignore"):
+            bad = np.isinf(a)
+            if lo is not None:
+                bad |= a < lo
+            if hi is not None:
+                bad |= a > hi
+        rows = np.flatnonzero(bad.any(axis=1))
+        for i in rows:
+            j = int(np.argmax(bad[i]))
+            if j < first[i]:
+                first[i] = j
+                lim = f"above {hi:g}" if hi is not None and a[i, j] > hi else f"below {lo:g}" if lo is not None \
+                    and a[i, j] < lo else "not finite"
+                why[i] = (f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
+                          f"is {lim}, outside the schema's range (the integration ran away): samples from there on "
+                          "are NaN").replace("  ", " ")
+    flagged = [int(i) for i in np.flatnonzero(first < m)]
+    if not flagged:
+        return []
+    if errors == "raise":
+        r = flagged[0]
+        raise ModelError(f"{source} {loading}: specimen {r} (Cu = {float(np.ravel(cu)[r]):g}, p'0 = "
+                         f"{float(np.ravel(p0)[r]):g} kPa, e0 = {float(np.ravel(e0)[r]):g}): {why[r]}")
+    status = np.asarray(out["status"]).astype(object)
+    messages = list(out["info"].get("messages", [""] * n))
+    for r in flagged:
+        for k in ARRAYS:
+            arrays[k][r, first[r]:] = np.nan
+        status[r] = "failed"
+        messages[r] = f"{messages[r]}; {why[r]}" if messages[r] else why[r]
+    for k in ARRAYS:
+        out[k] = arrays[k]
+    out["status"] = status.astype(str)
+    out["info"]["messages"] = messages
+    return flagged
+
+
 def excess_pore_pressure(loading: str, p0, q, p) -> np.ndarray:
     r"""Excess pore pressure u [kPa] of the result layout, (n, m), NaN where p' is NaN.
 
@@ -184,14 +327,19 @@ def flag_message(source: str, loading: str, status, messages, cu, p0, e0) -> str
 __all__ = [
     "ARRAYS",
     "ERRORS",
+    "GRADING_LAW",
     "INFO_KEYS",
     "LOADINGS",
     "STATUSES",
     "TriaxialModel",
     "check_errors",
     "check_result",
+    "csl_from_fit",
     "excess_pore_pressure",
     "flag_message",
+    "flag_out_of_range",
+    "model_options",
     "record_slice",
     "repr_html",
+    "with_options",
 ]
