@@ -81,7 +81,7 @@ def test_grading_index_closed_form_equals_numeric_area_ratio(cu):
 
 
 def test_grading_index_reference_values():
-    # REFERENCE.md §4: Cu = 1.1 gives about 0.02 on a log axis (the paper prints 0.0043)
+    # docs/science.md, "Grading index I_g": Cu = 1.1 gives about 0.02 on a log axis (the paper prints 0.0043)
     assert g.grading_index(cu=1.1) == pytest.approx(0.4 * np.log(1.1) / np.log(6), rel=1e-12)
     assert 0.019 < g.grading_index(cu=1.1) < 0.022
     assert g.grading_index(cu=88.18) == pytest.approx(1.0, abs=1e-4)

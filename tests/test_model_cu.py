@@ -1,4 +1,4 @@
-"""Model-Cu (paper Eqs. 5-12, REFERENCE.md §3 and §6): behaviours, limit cases, numerics."""
+"""Model-Cu (paper Eqs. 5-12, docs/science.md "Model-Cu"): behaviours, limit cases, numerics."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def test_dem_dense_uniform_peaks_softens_dilates_wide_grading_contracts(dem):
     cu = np.array([1.0, 1.57, 3.6])
     r = dem.integrate_batch("drained", Cu=cu, confinement=500, e0=0.687, eps_max=0.4, n_increments=2000)
     q, ev, ea = r["q"], r["eps_v"], r["eps_a"]
-    # Cu = 1.0: peak near 11 % (REFERENCE §3, k_p = G_p), then softening, net dilation
+    # Cu = 1.0: peak near 11 % (docs/science.md: k_p = G_p), then softening, net dilation
     j = int(np.argmax(q[0]))
     assert 0.08 < ea[0, j] < 0.14
     assert q[0, -1] < 0.97 * q[0, j]
@@ -141,7 +141,7 @@ def test_large_strain_reaches_critical_state(dem):
 
 
 def test_printed_hardening_has_no_peak(dem):
-    # REFERENCE §3: Eq. 9 as printed (k_p ~ 0.4) gives no peak and no critical state by 40 %,
+    # docs/science.md, Model-Cu decisions: Eq. 9 as printed (k_p ~ 0.4) gives no peak and no critical state by 40 %,
     # while k_p = G_p (default) peaks near 11 % (test above)
     printed = ModelCu.from_preset("dem", hardening="printed")
     kw = dict(Cu=1.0, confinement=500, e0=0.687, eps_max=0.4, n_increments=2000)

@@ -4,7 +4,8 @@ r"""Calibration of constitutive models against triaxial tests (lmfit), one param
 (Model-Cu, Model-Ig, ...); :func:`calibrate_paper_recipe` is the paper's procedure for Model-Cu.
 
 Paper: Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to
-Continuous Modeling", J. Eng. Mech., section "Calibration of Model Constants"; REFERENCE.md §3.
+Continuous Modeling", J. Eng. Mech. 141(6) (2015), doi:10.1061/(ASCE)EM.1943-7889.0000866, section "Calibration of Model
+Constants"; see docs/science.md, "Model-Cu".
 
 :func:`calibrate` -- least squares on chosen curves
     For every selected test ``i`` and chosen curve ``v`` (``q``, ``eps_v`` or ``e`` against ``eps_a``;

@@ -1,8 +1,8 @@
 """Critical-state analysis: extraction of critical states, M, the CSL (Eq. 3) and its grading law (Eq. 4).
 
 Paper: Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to
-Continuous Modeling", J. Eng. Mech., sections "Grading Dependency of CSL" and "Experimental Evidence";
-REFERENCE.md §2.
+Continuous Modeling", J. Eng. Mech. 141(6) (2015), doi:10.1061/(ASCE)EM.1943-7889.0000866, sections "Grading
+Dependency of CSL" and "Experimental Evidence"; see docs/science.md, "Critical state".
 
 Extraction (:func:`extract_critical_state`)
     The paper averages the plateau over the final 5 % of axial strain ("Because the stress-strain curves

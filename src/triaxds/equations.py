@@ -99,7 +99,7 @@ def elastic_modulus(k0, e, p, n, p_at=P_AT):
 
     .. math:: G = G_0\, p_{at} \frac{(2.97-e)^2}{1+e} \left(\frac{p'}{p_{at}}\right)^n
 
-    and the same with :math:`K_0` for K.  :math:`G_0`, :math:`K_0` are dimensionless (REFERENCE.md §3:
+    and the same with :math:`K_0` for K.  :math:`G_0`, :math:`K_0` are dimensionless (docs/science.md, "Model-Cu":
     the usual convention of this model family; Table 3 prints "kPa").
 
     Parameters

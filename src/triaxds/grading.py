@@ -5,7 +5,7 @@ Coefficients (Eq. 2): Cu = d60/d10 = 6^(1/alpha), Cc = d30^2/(d10 d60) = 1.5^(1/
 of d_M; alpha = 3 - D with D the fractal dimension (D = 2.6 -> alpha = 0.4 -> Cu = 88.2).
 
 From sieve data the characteristic sizes d10, d30, d50, d60 are interpolated linearly in log(d)
-between sieve sizes (REFERENCE.md §1).  Passing is a mass fraction in [0, 1] everywhere here.
+between sieve sizes (docs/science.md, "Grading").  Passing is a mass fraction in [0, 1] everywhere here.
 
 A Talbot grading with alpha >= ~1 has no minimum size; a DEM specimen needs a truncation d_min:
 :func:`talbot_sizes` samples the truncated grading F(d) = (d^alpha - d_min^alpha)/(d_M^alpha - d_min^alpha).
@@ -183,7 +183,7 @@ def fit_talbot(sizes, passing) -> dict:
 
 
 # --------------------------------------------------------------------------------------------
-# grading index (REFERENCE.md §4)
+# grading index (docs/science.md, "Grading index I_g")
 # --------------------------------------------------------------------------------------------
 def _talbot_log_area(alpha, size_ratio):
     """∫ F d(ln d) of a Talbot grading over [r d_M, d_M] = (1 - r^alpha)/alpha (r = 0: 1/alpha)."""
@@ -193,7 +193,7 @@ def _talbot_log_area(alpha, size_ratio):
 
 
 def grading_index(cu=None, *, sizes=None, passing=None, alpha_lim: float = ALPHA_LIM, size_ratio: float | None = None):
-    """Grading index I_g (Muir Wood et al. 2010; REFERENCE.md §4).
+    """Grading index I_g (Muir Wood et al. 2010; docs/science.md, "Grading index I_g").
 
     Definition: on a log(d) axis, I_g is the area between the current grading F(d) and the
     single-size grading (a step from 0 to 1 at d_M), divided by the same area for the limiting

@@ -3,7 +3,7 @@
 Model-Cu: Table 3 of Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials:
 From Discrete to Continuous Modeling", J. Eng. Mech. (ASCE) -- one set per material, calibrated on
 one drained test after isotropic consolidation (DEM at 500 kPa, glass beads and Hostun sand at
-400 kPa) and used for every grading.  ``G0`` and ``K0`` are dimensionless (REFERENCE.md §3; the
+400 kPa) and used for every grading.  ``G0`` and ``K0`` are dimensionless (docs/science.md, "Model-Cu"; the
 paper's table prints "kPa").  ``M_measured`` is the critical stress ratio the paper measured
 (Figs. 7, 11, 12); Model-Cu does not use it: it derives M = 6 sin(phi_mu) / (3 - sin(phi_mu)).
 

@@ -1,6 +1,6 @@
 """TestSpec: a DEM specimen and triaxial test specification (TOML-loadable, hashable for caching).
 
-Defaults follow the paper (Li et al., Tables 1-2; REFERENCE.md §5): linear contacts, sphere kn = 1.5e8
+Defaults follow the paper (Li et al. 2015, Tables 1-2; docs/science.md, "The DEM programme"): linear contacts, sphere kn = 1.5e8
 N/m and ks = 1.0e8 N/m, friction 0.5, density 2,630 kg/m^3, frictionless walls kn = ks = 1.5e7 N/m,
 local damping 0.628, zero gravity, isotropic 15 kPa with a reduced friction mu_ini tuned so that
 e = e0 after consolidation to 500 kPa, drained shearing at 2 %/s capped by an inertial number.

@@ -1,7 +1,8 @@
 r"""Model-Cu: the paper's grading-dependent elastoplastic model (Eqs. 5-12).
 
 Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to Continuous
-Modeling", J. Eng. Mech., section "Constitutive Modeling"; REFERENCE.md §3.
+Modeling", J. Eng. Mech. 141(6) (2015), doi:10.1061/(ASCE)EM.1943-7889.0000866, section "Constitutive Modeling";
+see docs/science.md, "Model-Cu".
 
 Model (triaxial variables p', q, eps_v, eps_d = eps_a - eps_v/3; compression positive; kPa)
 
@@ -9,7 +10,7 @@ Model (triaxial variables p', q, eps_v, eps_d = eps_a - eps_v/3; compression pos
   G = G0 p_at (2.97-e)^2/(1+e) (p'/p_at)^n, K likewise with K0 (G0, K0 dimensionless);
 * shear yield, Eq. 8: f_S = eta - H, eta = q/p';
 * hyperbolic hardening, Eq. 9: H = M_p x/(k_p + x), x = eps_d^p (accumulated plastic deviatoric strain),
-  with the hardening constant k_p a named choice (REFERENCE.md §3):
+  with the hardening constant k_p a named choice (docs/science.md, "Decisions where the print is ambiguous"):
   ``"kp_equals_Gp"`` (default): k_p = G_p;  ``"printed"``: k_p = M_p p'/(G_p K) as Eq. 9 is printed;
 * stress dilatancy, Eq. 10: d eps_v^p = D (M_pt - eta) d eps_d^p;
 * interlocking, Eqs. 11-12: tan phi_p = (e_c/e) tan phi_mu, tan phi_pt = (e/e_c) tan phi_mu,
@@ -127,7 +128,7 @@ class ModelCu:
                 "hardening_law": ("k_p = G_p" if self.hardening == "kp_equals_Gp" else "k_p = M_p p'/(G_p K)"),
                 "xi": self.xi, "p_at": self.p_at, "f_tol": self.f_tol, "parameters": self.params.to_dict(),
                 "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
-                "elastic_constants": "G0, K0 dimensionless (REFERENCE.md section 3)",
+                "elastic_constants": "G0, K0 dimensionless (docs/science.md, Model-Cu)",
                 "strain_measure": "small strain, e = e0 - (1 + e0) eps_v"}
 
     @classmethod

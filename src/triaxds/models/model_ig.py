@@ -15,7 +15,7 @@ Wood 1999; Muir Wood 2004) whose critical state line depends on the grading inde
                                    = A (M (1 + k_D psi) - eta) (multiplicative)
 * elasticity: Model-Cu's hypoelastic law, Eqs. 6-7 (the paper gives none for Model-Ig).
 
-Why additive by default: REFERENCE.md §4 transcribes the model with the state terms added to M, and the
+Why additive by default: docs/science.md ("Model-Ig") writes the model with the state terms added to M, and the
 paper quotes k_R = 2 and k_D = 0.1 without saying they multiply M; the additive reading takes those
 numbers literally as stress-ratio changes per unit psi (the Been & Jefferies-type linear
 eta_p - M = -k_R psi).  The multiplicative reading (Gajo & Muir Wood 1999) scales both by M (= 0.81 for
@@ -122,7 +122,7 @@ _ORDER = ("p_ref", "beta", "dv", "v0", "v_g", "a", "M", "A", "k_R", "k_D", "G0",
 def grading_index(cu):
     r"""Grading index I_g of Talbot gradings, element-wise (:func:`triaxds.grading.grading_index`).
 
-    For a Talbot grading on a log(d) axis (REFERENCE.md §4):
+    For a Talbot grading on a log(d) axis (docs/science.md, "Grading index I_g"):
 
     .. math:: I_g = \alpha_{lim} / \alpha = \alpha_{lim} \ln C_u / \ln 6,\qquad \alpha_{lim} = 0.4
 

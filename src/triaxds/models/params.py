@@ -188,7 +188,7 @@ class CuParameters(Parameters):
     """Model-Cu parameters (Table 3 of the paper).
 
     Either the six grading-law coefficients (Eq. 4, for any Cu) or, for a single-grading material,
-    ``e_ref`` and ``lam`` directly (Eq. 3).  ``G0`` and ``K0`` are dimensionless (REFERENCE.md §3).
+    ``e_ref`` and ``lam`` directly (Eq. 3).  ``G0`` and ``K0`` are dimensionless (docs/science.md, "Model-Cu").
     """
 
     model: ClassVar[str] = "Model-Cu"
