@@ -165,12 +165,6 @@ def dilatancy_ig(eta, psi, m, a_dil, k_d, multiplicative):
 
 
 @register_jitable
-def hardening_ig(x, a):
-    r"""Hyperbolic hardening :math:`\eta/\eta_p = x/(a + x)`, x = plastic deviatoric strain [1]."""
-    return x / (a + x)
-
-
-@register_jitable
 def _end_state(mode, dea, dx, d, k, g, p, q, v, v_init):
     # closed-form solution of: dp = K (dev - D dx), dq = 3G (dea - dev/3 - dx), + drainage constraint
     if mode == 0:  # drained, constant radial stress: dq = 3 dp
@@ -214,7 +208,7 @@ def _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
     detap = -(par[6] * par[8] if mult else par[8]) * dpsi
     xx = x + dx
     den = par[5] + xx
-    h = xx / den                                       # hardening_ig
+    h = xx / den                                       # hyperbolic hardening eta/eta_p = x/(a + x)
     f = q1 / p1 - etap * h
     df = (dq1 * p1 - q1 * dp1) / (p1 * p1) - detap * h - etap * par[5] / (den * den)
     return f, df, True, p1, q1, v1, dev, psi
