@@ -99,6 +99,18 @@ def test_kernel_closed_forms_match_equations():
             eq.stress_ratio_from_friction(eq.phase_transformation_angle(e, ec, phi)), rel=1e-13)
 
 
+
+def test_void_ratio_from_strain_conserves_the_solids_and_matches_the_kernel(dem):
+    """One e(eps_v) for every module (equations.void_ratio_from_strain): the volume of solids V_s = V/(1 + e) is
+    constant, so (1 + e)/(1 + e0) = 1 - eps_v; its inverse gives eps_v back; the kernel's incremental update
+    follows it along a drained test."""
+    e0, ev = 0.687, np.linspace(-0.05, 0.1, 7)
+    e = eq.void_ratio_from_strain(e0, ev)
+    np.testing.assert_allclose((1.0 + e) / (1.0 + e0), 1.0 - ev, rtol=1e-14)
+    np.testing.assert_allclose(eq.volumetric_strain_from_void_ratio(e, e0), ev, atol=1e-15)
+    r = dem.integrate_batch("drained", Cu=2.0, confinement=500, e0=e0, eps_max=0.2, n_increments=400)
+    np.testing.assert_allclose(r["e"][0], eq.void_ratio_from_strain(e0, r["eps_v"][0]), atol=1e-12)
+
 # --------------------------------------------------------------------------- §6 behaviours
 def test_dem_dense_uniform_peaks_softens_dilates_wide_grading_contracts(dem):
     cu = np.array([1.0, 1.57, 3.6])

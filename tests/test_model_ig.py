@@ -330,3 +330,20 @@ def test_p_ref_is_the_reference_stress_and_the_old_p_cs_is_read():
     with pytest.raises(ModelError, match="both 'p_cs'"):
         IgParameters.from_dict({**full, "p_cs": 1.0})
     assert ModelIg.from_preset("glass_beads_ig").params.p_ref == 506.5
+
+
+def test_an_unknown_cu_is_refused_by_name_and_i_g_can_be_given_directly(model):
+    """Model-Ig places its CSL by I_g (Eq. 14): a test of unknown Cu is refused with an error naming Cu and the
+    tests; I_g given directly replaces Cu, and I_g = alpha_lim ln Cu / ln 6 reproduces the Cu = 3 tests."""
+    from triaxds.drivers import simulate, test_programme
+
+    kw = dict(material=model.material, confinement=[100.0, 300.0], e0=0.7, drainage="drained", eps_max=0.1)
+    unknown = test_programme(Cu=np.nan, **kw)
+    with pytest.raises(ModelError, match=r"tests \[.*Cunan.*\]: Model-Ig needs a known grading: Cu .*nan"):
+        simulate(model, unknown, n_increments=100)
+    known = test_programme(Cu=3.0, **kw)
+    ig = 0.4 * np.log(3.0) / np.log(6.0)
+    by_cu = simulate(model, known, n_increments=100)
+    by_ig = simulate(model, unknown, n_increments=100, I_g=ig)
+    np.testing.assert_allclose(by_ig["q"].values, by_cu["q"].values, rtol=1e-12)
+    np.testing.assert_allclose(by_ig["e"].values, by_cu["e"].values, rtol=1e-12)

@@ -85,6 +85,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
 from .presets import PAPER
 from .results import FitResult, Result
@@ -220,11 +221,9 @@ def _curve_values(ds: xr.Dataset, i: int, name: str) -> np.ndarray | None:
     if name in ds.data_vars:
         return np.asarray(ds[name].values[i], dtype=float)
     if name == "e" and "eps_v" in ds.data_vars:  # laboratory convention e = e0 - (1 + e0) eps_v
-        e0 = float(ds["e0"].values[i])
-        return e0 - (1.0 + e0) * np.asarray(ds["eps_v"].values[i], dtype=float)
+        return void_ratio_from_strain(float(ds["e0"].values[i]), np.asarray(ds["eps_v"].values[i], dtype=float))
     if name == "eps_v" and "e" in ds.data_vars:
-        e0 = float(ds["e0"].values[i])
-        return (e0 - np.asarray(ds["e"].values[i], dtype=float)) / (1.0 + e0)
+        return volumetric_strain_from_void_ratio(np.asarray(ds["e"].values[i], dtype=float), float(ds["e0"].values[i]))
     return None
 
 

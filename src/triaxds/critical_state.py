@@ -77,7 +77,14 @@ import numpy as np
 import xarray as xr
 
 from . import schema
-from .equations import P_AT, XI_PAPER, critical_void_ratio, friction_from_stress_ratio, grading_law
+from .equations import (
+    P_AT,
+    XI_PAPER,
+    critical_void_ratio,
+    friction_from_stress_ratio,
+    grading_law,
+    void_ratio_from_strain,
+)
 from .exceptions import FitError, SchemaError
 from .results import FitResult, Result, as_dataset
 
@@ -108,21 +115,11 @@ def stress_ratio(ds: xr.Dataset) -> xr.DataArray:
     return eta
 
 
-def void_ratio_from_strain(e0, eps_v):
-    r"""Void ratio from the initial void ratio and the volumetric strain (compression positive).
-
-    .. math:: e = e_0 - (1 + e_0)\, \varepsilon_v
-
-    Parameters: e0 [1], eps_v [1].  Returns e [1].
-    """
-    return e0 - (1.0 + e0) * eps_v
-
-
 def void_ratio(ds: xr.Dataset) -> tuple[xr.DataArray, list[str]]:
     """Void ratio of every sample and, per test, where it came from.
 
     Order of preference per test: the ``e`` variable; ``e0`` and ``eps_v``
-    (:func:`void_ratio_from_strain`); ``e0`` for an undrained test (constant volume).  Returns the
+    (:func:`triaxds.equations.void_ratio_from_strain`); ``e0`` for an undrained test (constant volume).  Returns the
     (test, step) DataArray (NaN where unknown) and a list of source labels per test
     (``"e"``, ``"e0+eps_v"``, ``"e0 (undrained)"`` or ``""``).
     """
@@ -1525,6 +1522,5 @@ __all__ = [
     "stress_ratio",
     "theil_sen_slope",
     "void_ratio",
-    "void_ratio_from_strain",
     "window_critical_state",
 ]

@@ -187,3 +187,41 @@ def reference_volume_ig(i_g, v0, v_g, dv):
     v0, v_g, dv : [1]
     """
     return v0 - v_g * i_g + dv
+
+
+@register_jitable
+def void_ratio_from_strain(e0, eps_v):
+    r"""Void ratio from the initial void ratio and the volumetric strain (small strain, compression positive).
+
+    .. math:: e = e_0 - (1 + e_0)\, \varepsilon_v
+
+    the volume of solids being constant: :math:`\varepsilon_v = -\Delta V / V_0 = (e_0 - e)/(1 + e_0)`.
+
+    Parameters
+    ----------
+    e0 : initial void ratio [1]
+    eps_v : volumetric strain [1], compression positive
+
+    Returns
+    -------
+    e [1]
+    """
+    return e0 - (1.0 + e0) * eps_v
+
+
+@register_jitable
+def volumetric_strain_from_void_ratio(e, e0):
+    r"""Volumetric strain from the void ratio, the inverse of :func:`void_ratio_from_strain`.
+
+    .. math:: \varepsilon_v = (e_0 - e) / (1 + e_0)
+
+    Parameters
+    ----------
+    e : void ratio [1]
+    e0 : initial void ratio [1]
+
+    Returns
+    -------
+    eps_v [1], compression positive
+    """
+    return (e0 - e) / (1.0 + e0)

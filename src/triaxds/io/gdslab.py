@@ -33,8 +33,9 @@ import numpy as np
 import xarray as xr
 
 from .. import schema
+from ..equations import void_ratio_from_strain
 from ..exceptions import ReadError, SchemaError
-from .tables import DEFAULT_STRAIN_TOLERANCE, monotonic_strain, parse_table, void_ratio
+from .tables import DEFAULT_STRAIN_TOLERANCE, monotonic_strain, parse_table
 from .units import as_kpa, convert
 
 _UNIT = re.compile(r"^(.*?)\s*\(([^)]*)\)\s*$")
@@ -157,7 +158,7 @@ def read_gdslab(path, *, height_mm: float, diameter_mm: float, e0: float | None 
     if eps_v is not None:
         test["eps_v"] = eps_v
         if e0 is not None:
-            test["e"] = void_ratio(float(e0), eps_v)
+            test["e"] = void_ratio_from_strain(float(e0), eps_v)
     test.update({k: v for k, v in test_metadata.items()})
     test["source_file"] = path.name
     test["dropped_samples"] = dropped

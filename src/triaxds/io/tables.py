@@ -93,6 +93,7 @@ import numpy as np
 import xarray as xr
 
 from .. import schema
+from ..equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from ..exceptions import ReadError, SchemaError
 from ..schema import combine  # noqa: F401  (kept importable from here)
 from .units import as_kpa, convert, norm_unit, ureg
@@ -369,16 +370,6 @@ def find_column(path, names: list | None, src, ncols: int, target: str, header_p
 # --------------------------------------------------------------------------------------------
 # derivations (pure, internal units)
 # --------------------------------------------------------------------------------------------
-def void_ratio(e0, eps_v):
-    """e = e0 - (1 + e0) eps_v  [1], eps_v compression positive."""
-    return e0 - (1.0 + e0) * eps_v
-
-
-def volumetric_strain_from_void_ratio(e, e0):
-    """eps_v = (e0 - e) / (1 + e0)  [1]."""
-    return (e0 - e) / (1.0 + e0)
-
-
 def mean_stress(sigma3, q, u=0.0):
     """p' = sigma_3' + q/3 - u  [kPa] on a constant-sigma_3 path (u = 0 drained)."""
     return sigma3 + q / 3.0 - u
@@ -748,7 +739,7 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
         elif not drained:
             _derive("eps_v", 0.0, "eps_v = 0 (undrained: constant volume)")
     if "e" not in vals and "eps_v" in vals and np.isfinite(e0):
-        _derive("e", void_ratio(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
+        _derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
 
     test = {k: meta.pop(k) for k in list(meta) if k in _TEST_KEYS}
     test.setdefault("source", "experiment")
@@ -838,6 +829,4 @@ __all__ = [
     "pore_pressure",
     "read_table",
     "unit_token",
-    "void_ratio",
-    "volumetric_strain_from_void_ratio",
 ]

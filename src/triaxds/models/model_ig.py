@@ -56,6 +56,8 @@ from numba.extending import register_jitable
 
 from ..equations import P_AT, reference_volume_ig, specific_volume_csl_ig
 from ..exceptions import ModelError
+from ..grading import ALPHA_LIM
+from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
 from ._kernels_cu import _elastic_factor
 from .params import Parameters, param
@@ -65,8 +67,6 @@ from .registry import register
 SOURCE = "Model-Ig"
 #: the yield condition ``|f| = |eta - eta_p x/(a+x)|`` holds to this at the end of every plastic step [1]
 F_TOL = 1e-9
-#: limiting Talbot exponent of the grading index (fractal dimension 2.6 -> alpha = 3 - 2.6)
-ALPHA_LIM = 0.4
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
 STATE_TERMS = ("additive", "multiplicative")
 _STATUS = {
@@ -134,12 +134,11 @@ def grading_index(cu):
     -------
     I_g [1] (0 for a single size, 1 for the limiting fractal grading Cu = 6^2.5)
     """
-    from ..grading import grading_index as _gi
-
     cu = np.asarray(cu, dtype=float)
     if np.any(~np.isfinite(cu)) or np.any(cu < 1.0):
-        raise ModelError(f"Cu must be finite and >= 1 to compute the grading index, got {cu}")
-    return np.vectorize(lambda c: float(_gi(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
+        raise ModelError(f"Model-Ig needs a known grading: Cu must be finite and >= 1 to compute the grading index "
+                         f"I_g, got Cu = {cu} (give the grading's Cu, or I_g directly)")
+    return np.vectorize(lambda c: float(_talbot_grading_index(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
 
 
 # ------------------------------------------------------------------------------------------------
