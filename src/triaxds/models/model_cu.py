@@ -63,7 +63,15 @@ from ..exceptions import ModelError
 from . import _kernels_cu as _k
 from .params import CuParameters
 from .protocol import GRADING_LAW as _GRADING_NAMES
-from .protocol import check_errors, excess_pore_pressure, flag_message, record_slice
+from .protocol import (
+    batch_arrays,
+    check_errors,
+    check_range,
+    excess_pore_pressure,
+    flag_message,
+    record_slice,
+    strain_path,
+)
 from .registry import register
 
 HARDENING = ("kp_equals_Gp", "printed")
@@ -193,35 +201,17 @@ class ModelCu:
     def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"Model-Cu: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        try:
-            cu, p0, e0_, em = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
-                                                    for v in (Cu, confinement, e0, eps_max)))
-        except ValueError:
-            raise ModelError("Model-Cu: Cu, confinement, e0 and eps_max must be scalars or arrays of one length") from None
-        cu, p0, e0_, em = (np.ascontiguousarray(a, dtype=float) for a in (cu, p0, e0_, em))
+        cu, p0, e0_, em = batch_arrays("Model-Cu", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
         if np.isnan(cu).any():  # an unknown grading: fine when the CSL is given directly (Cu unused)
             if self.params.uses_grading_law:
                 raise ModelError("Model-Cu: 'Cu' unknown (NaN) but the parameters give the CSL by the grading law "
                                  "(Eq. 4), which needs the specimen's Cu")
             cu = np.where(np.isnan(cu), 1.0, cu)
-        for name, a, lo, hi in (("Cu", cu, 1.0, 1e3), ("confinement", p0, 0.0, 1e5), ("e0", e0_, 0.0, 2.97),
-                                ("eps_max", em, 0.0, 1.0)):
-            bad = ~np.isfinite(a) | (a <= lo if name != "Cu" else a < lo) | (a > hi if name != "e0" else a >= hi)
-            if bad.any():
-                j = int(np.flatnonzero(bad)[0])
-                raise ModelError(f"Model-Cu: '{name}' = {a[j]!r} (specimen {j}) outside the valid range "
-                                 f"({lo:g}, {hi:g})")
-        if path is None:
-            n = int(n_increments)
-            if n < 1:
-                raise ModelError(f"Model-Cu: n_increments must be >= 1, got {n_increments}")
-            path = np.linspace(0.0, 1.0, n + 1)
-        else:
-            path = np.ascontiguousarray(path, dtype=float)
-            if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
-                raise ModelError("Model-Cu: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if path[0] != 0.0:
-                raise ModelError("Model-Cu: 'path' must start at 0 (the start of shearing)")
+        check_range("Model-Cu", "Cu", cu, 1.0, 1e3, lo_allowed=True)
+        check_range("Model-Cu", "confinement", p0, 0.0, 1e5)
+        check_range("Model-Cu", "e0", e0_, 0.0, 2.97, hi_allowed=False)
+        check_range("Model-Cu", "eps_max", em, 0.0, 1.0)
+        path = strain_path("Model-Cu", n_increments, path)
         r = record_slice(path.size - 1, record_every, "Model-Cu")
         e_ref, lam = self.csl(cu)
         ec0 = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)

@@ -61,7 +61,15 @@ from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
 from ._kernels_cu import _elastic_factor
 from .params import Parameters, param
-from .protocol import check_errors, excess_pore_pressure, flag_message, record_slice
+from .protocol import (
+    batch_arrays,
+    check_errors,
+    check_range,
+    excess_pore_pressure,
+    flag_message,
+    record_slice,
+    strain_path,
+)
 from .registry import register
 
 SOURCE = "Model-Ig"
@@ -635,27 +643,14 @@ class ModelIg:
         if loading not in LOADINGS:
             raise ModelError(f"unknown loading {loading!r} (known: {LOADINGS})")
         mode = LOADINGS.index(loading)
-        cu_arr, p0, e0a, emax = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float))
-                                                      for a in (Cu, confinement, e0, eps_max)))
+        cu_arr, p0, e0a, emax = batch_arrays(SOURCE, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
         n = cu_arr.size
-        for name, arr in (("confinement", p0), ("e0", e0a)):
-            if np.any(~np.isfinite(arr)) or np.any(arr <= 0):
-                raise ModelError(f"'{name}' must be finite and positive for Model-Ig, got {arr}")
+        check_range(SOURCE, "confinement", p0, 0.0, math.inf)
+        check_range(SOURCE, "e0", e0a, 0.0, math.inf)
         i_g = self._ig(cu_arr if I_g is None else None, I_g)
         i_g = np.broadcast_to(np.atleast_1d(i_g), (n,)).astype(float)
-        if np.any(~np.isfinite(emax)) or np.any(emax <= 0):
-            raise ModelError(f"'eps_max' must be finite and positive, got {emax}")
-        if path is None:
-            n_increments = int(n_increments)
-            if n_increments < 1:
-                raise ModelError(f"n_increments must be >= 1, got {n_increments}")
-            frac = np.linspace(0.0, 1.0, n_increments + 1)
-        else:
-            frac = np.ascontiguousarray(path, dtype=float)
-            if frac.ndim != 1 or frac.size < 2 or np.any(~np.isfinite(frac)):
-                raise ModelError("Model-Ig: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if frac[0] != 0.0:
-                raise ModelError("Model-Ig: 'path' must start at 0 (the start of shearing)")
+        check_range(SOURCE, "eps_max", emax, 0.0, math.inf)
+        frac = strain_path(SOURCE, n_increments, path)
         r = record_slice(frac.size - 1, record_every, SOURCE)
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
         mult = self.state_terms == "multiplicative"

@@ -85,7 +85,7 @@ from ..exceptions import ModelError
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
 from .params import Parameters, param
-from .protocol import check_errors, flag_message, record_slice
+from .protocol import batch_arrays, check_errors, check_range, flag_message, record_slice, strain_path
 from .registry import register
 
 SOURCE = "NorSand"
@@ -371,40 +371,19 @@ class NorSand:
     def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"NorSand: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        try:
-            cu, p0, e0_, em, rr = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
-                                                        for v in (Cu, confinement, e0, eps_max,
-                                                                  self.ocr if ocr is None else ocr)))
-        except (ValueError, TypeError):
-            raise ModelError("NorSand: Cu, confinement, e0, eps_max and ocr must be scalars or arrays of one "
-                             "length") from None
-        cu, p0, e0_, em, rr = (np.ascontiguousarray(a, dtype=float) for a in (cu, p0, e0_, em, rr))
+        cu, p0, e0_, em, rr = batch_arrays("NorSand", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
+                                           ocr=self.ocr if ocr is None else ocr)
         em_hi = 1.0 if self.strain == "engineering" else 0.999
-        checks = [("confinement", p0, 0.0, 1e5), ("e0", e0_, 0.0, 5.0), ("eps_max", em, 0.0, em_hi)]
         if self.params.csl_form == "grading":   # only the grading law (Eq. 4) reads Cu; else it may be unknown
-            checks.insert(0, ("Cu", cu, 1.0, 1e3))
-        for name, a, lo, hi in checks:
-            bad = ~np.isfinite(a) | (a < lo if name == "Cu" else a <= lo) | \
-                (a >= hi if name == "e0" else a > hi)
-            if bad.any():
-                j = int(np.flatnonzero(bad)[0])
-                raise ModelError(f"NorSand: '{name}' = {a[j]:g} (specimen {j}) outside the valid range "
-                                 f"({lo:g}, {hi:g})" + (" for natural strain" if name == "eps_max" else ""))
+            check_range("NorSand", "Cu", cu, 1.0, 1e3, lo_allowed=True)
+        check_range("NorSand", "confinement", p0, 0.0, 1e5)
+        check_range("NorSand", "e0", e0_, 0.0, 5.0, hi_allowed=False)
+        check_range("NorSand", "eps_max", em, 0.0, em_hi, note=" for natural strain" if em_hi < 1.0 else "")
         for j, r_ in enumerate(rr):
             _check_ocr(float(r_), j)
-        if path is None:
-            n = int(n_increments)
-            if n < 1:
-                raise ModelError(f"NorSand: n_increments must be >= 1, got {n_increments}")
-            path = np.linspace(0.0, 1.0, n + 1)
-        else:
-            path = np.ascontiguousarray(path, dtype=float)
-            if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
-                raise ModelError("NorSand: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if path[0] != 0.0:
-                raise ModelError("NorSand: 'path' must start at 0 (the start of shearing)")
-            if path.max() * em.max() > em_hi:
-                raise ModelError(f"NorSand: the path reaches eps_a = {path.max() * em.max():g}, beyond {em_hi:g}")
+        path = strain_path("NorSand", n_increments, path)
+        if path.max() * em.max() > em_hi:
+            raise ModelError(f"NorSand: the path reaches eps_a = {path.max() * em.max():g}, beyond {em_hi:g}")
         r = record_slice(path.size - 1, record_every, SOURCE)
         st = self.initial_state(cu, p0, e0_, rr)
         return cu, p0, e0_, em, rr, path, r, st

@@ -297,6 +297,46 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
     return flagged
 
 
+def batch_arrays(source: str, **values) -> tuple[np.ndarray, ...]:
+    """The per-specimen inputs of ``integrate_batch`` (scalars or arrays (n,)) broadcast to one length, as
+    contiguous float arrays in the order given; arrays of different lengths are a :class:`ModelError`."""
+    try:
+        arrays = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in values.values()))
+    except (ValueError, TypeError):
+        raise ModelError(f"{source}: {', '.join(values)} must be scalars or arrays of one length") from None
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+
+
+def check_range(source: str, name: str, a: np.ndarray, lo: float, hi: float, *, lo_allowed: bool = False,
+                hi_allowed: bool = True, note: str = "") -> None:
+    """Refuse a specimen input outside its range: non-finite, below ``lo`` (equal to it unless ``lo_allowed``)
+    or above ``hi`` (equal to it if not ``hi_allowed``); the :class:`ModelError` names the input, the value
+    and the specimen."""
+    a = np.asarray(a, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(a) | ((a < lo) if lo_allowed else (a <= lo)) | ((a > hi) if hi_allowed else (a >= hi))
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ModelError(f"{source}: '{name}' = {a.ravel()[j]:g} (specimen {j}) outside the valid range "
+                         f"({lo:g}, {hi:g}){note}")
+
+
+def strain_path(source: str, n_increments: int, path=None) -> np.ndarray:
+    """The loading path of ``integrate_batch`` as eps_a / eps_max values from 0: ``n_increments`` equal
+    increments, or the given ``path`` (1-D, finite, from 0; unloading-reloading allowed), checked."""
+    if path is None:
+        n = int(n_increments)
+        if n < 1:
+            raise ModelError(f"{source}: n_increments must be >= 1, got {n_increments}")
+        return np.linspace(0.0, 1.0, n + 1)
+    path = np.ascontiguousarray(path, dtype=float)
+    if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
+        raise ModelError(f"{source}: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
+    if path[0] != 0.0:
+        raise ModelError(f"{source}: 'path' must start at 0 (the start of shearing)")
+    return path
+
+
 def excess_pore_pressure(loading: str, p0, q, p) -> np.ndarray:
     r"""Excess pore pressure u [kPa] of the result layout, (n, m), NaN where p' is NaN.
 
@@ -332,7 +372,9 @@ __all__ = [
     "LOADINGS",
     "STATUSES",
     "TriaxialModel",
+    "batch_arrays",
     "check_errors",
+    "check_range",
     "check_result",
     "csl_from_fit",
     "excess_pore_pressure",
@@ -341,5 +383,6 @@ __all__ = [
     "model_options",
     "record_slice",
     "repr_html",
+    "strain_path",
     "with_options",
 ]
