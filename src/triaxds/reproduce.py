@@ -307,7 +307,7 @@ def recipe_nrmse(rec) -> dict:
 
 def _stage_grainlearning(ctx, out):
     """Real experimental curves: the GrainLearning digitised drained tests on Toyoura sand."""
-    from .calibration import calibrate_paper_recipe
+    from .calibration import CalibrationWarning, calibrate_paper_recipe
     from .critical_state import extract_critical_state, fit_csl_all
 
     stage = "GrainLearning (lab)"
@@ -334,7 +334,11 @@ def _stage_grainlearning(ctx, out):
         own = [w for w in why.split("; ") if w.startswith(k)]
         out.rows.append((stage, f"Eq. 3 {k} (final-window averages)", "not determined" if own else
                          float(np.ravel(c[k].values)[0]), None, own[0] if own else "include_all"))
-    rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, errors="flag")
+    # errors="flag": the parameters these tests cannot determine are reported in the summary rows and the
+    # report ("not determined"), so their CalibrationWarning is not repeated on the console
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, errors="flag")
     ctx["grainlearning_recipe"] = rec
     ctx["groups"]["grainlearning/calibration"] = rec.calibration.to_dataset()
     ctx["groups"]["grainlearning/simulations/model_cu"] = rec.prediction
