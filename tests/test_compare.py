@@ -218,3 +218,20 @@ def test_prediction_that_stops_early_is_scored_on_the_overlap_and_ranked_failed(
     assert row["n_failed"] == 1 and row["status"].startswith("FAILED") and np.isnan(row["score"])
     assert tab.set_index("candidate").loc["Model-X", "status"] == "ok"
     assert int(c.sel(candidate="Model-X")["complete"].item()) == 1
+
+
+def test_sel_tests_and_compare_pair_tests_by_one_rule():
+    """One rule of "same conditions" (schema.key_matches): e0 within 0.005, Cu and p'0 to 1e-6, strings ignoring
+    case; sel_tests selects exactly the candidates compare pairs with a reference test."""
+    from triaxds.schema import MATCH_E0_ATOL, key_matches, sel_tests
+
+    assert MATCH_E0_ATOL == 0.005
+    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], e0=0.700, tid="R")])
+    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 4], e0=e0, tid=f"C{j}") for j, e0 in
+                        enumerate([0.7049, 0.6952, 0.7051, 0.6949])])
+    with pytest.warns(ComparisonWarning):   # two candidate tests have no partner
+        c = compare(ref, cand)
+    paired = str(c["candidate_test_id"].isel(test=0, candidate=0).values)
+    chosen = sel_tests(cand, e0=0.700, Cu=1.1 * (1 + 1e-7), material="GLASS_BEADS ")
+    assert list(chosen["test_id"].values) == ["C0", "C1"] and paired in {"C0", "C1"}
+    np.testing.assert_array_equal(key_matches([np.nan, 1.0], np.nan, "Cu"), [True, False])

@@ -37,15 +37,13 @@ import pandas as pd
 import xarray as xr
 
 from .exceptions import SchemaError
-from .schema import TEST_DIM, apply_group_cf, cf_attrs, index_tests
+from .schema import MATCH_E0_ATOL, TEST_DIM, apply_group_cf, cf_attrs, index_tests, key_matches
 
 #: variables compared when both datasets hold them
 VARIABLES = ("q", "p", "e", "eps_v", "u")
 DEFAULT_KEYS = ("material", "Cu", "confinement", "drainage", "e0")
-#: default e0 tolerance for matching tests [1]
-E0_TOL = 0.005
-#: relative tolerance for matching the other float keys (Cu, confinement)
-KEY_RTOL = 1e-6
+#: default e0 tolerance for matching tests [1] (the one rule: :func:`triaxds.schema.key_matches`)
+E0_TOL = MATCH_E0_ATOL
 #: a candidate covering less than this fraction of the reference's strain range is incomplete (failed)
 COMPLETE_OVERLAP = 0.99
 
@@ -123,19 +121,7 @@ def _key_match(ref: xr.Dataset, i: int, cand: xr.Dataset, keys, e0_tol: float) -
     for k in keys:
         if k not in ref.variables or k not in cand.variables:
             raise SchemaError(f"compare: key '{k}' is missing from the {'reference' if k not in ref.variables else 'candidate'}")
-        rv = ref[k].values[i]
-        cv = cand[k].values
-        if cv.dtype.kind in "fiu":
-            rv = float(rv)
-            cv = cv.astype(float)
-            if k == "e0":
-                close = np.abs(cv - rv) <= e0_tol
-                close |= np.isnan(cv) & np.isnan(rv)
-            else:
-                close = np.isclose(cv, rv, rtol=KEY_RTOL, atol=0.0) | (np.isnan(cv) & np.isnan(rv))
-            mask &= close
-        else:
-            mask &= np.array([str(x).strip().lower() == str(rv).strip().lower() for x in cv])
+        mask &= key_matches(cand[k].values, ref[k].values[i], k, e0_tol=e0_tol)
     return np.flatnonzero(mask)
 
 

@@ -435,11 +435,39 @@ def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
 # --------------------------------------------------------------------------------------------
 # selection and gridding
 # --------------------------------------------------------------------------------------------
+#: two tests are of the same conditions when their e0 differ by at most this [1] (a void ratio is measured to
+#: about 0.005: lab records and DEM seeds of one programme differ by that much) ...
+MATCH_E0_ATOL = 0.005
+#: ... and their other float keys (Cu, confinement [kPa]) agree to this relative tolerance [1]
+MATCH_RTOL = 1e-6
+
+
+def key_matches(values, want, key: str, *, e0_tol: float = MATCH_E0_ATOL) -> np.ndarray:
+    """Which of the tests' ``values`` of key ``key`` match ``want``: the one rule of "same test conditions"
+    used by :func:`sel_tests`, :func:`triaxds.compare.compare` and the report's panels.
+
+    Floats: ``e0`` within ``e0_tol`` (absolute, default :data:`MATCH_E0_ATOL`), the others within
+    :data:`MATCH_RTOL` (relative); NaN (unknown) matches NaN.  Strings: equal after stripping, ignoring case.
+
+    Returns a boolean array of the shape of ``values``.
+    """
+    vals = np.asarray(values)
+    if vals.dtype.kind in "fiu":
+        v = vals.astype(float)
+        w = float(want)
+        with np.errstate(invalid="ignore"):
+            close = np.abs(v - w) <= e0_tol if key == "e0" else np.isclose(v, w, rtol=MATCH_RTOL, atol=0.0)
+        return close | (np.isnan(v) & np.isnan(w))
+    w_ = str(want).strip().lower()
+    return np.array([str(x).strip().lower() == w_ for x in vals.ravel()], dtype=bool).reshape(vals.shape)
+
+
 def sel_tests(ds: xr.Dataset, **keys) -> xr.Dataset:
     """Select the tests whose coordinates match ``keys`` (a value or a list of values each).
 
-    Floats match with a relative tolerance of 1e-9; strings exactly.  Raises :class:`SchemaError`
-    for an unknown key.
+    Values match by :func:`key_matches` (``e0`` within 0.005, other floats to 1e-6 relative, strings ignoring
+    case), the rule that pairs tests in :func:`triaxds.compare.compare`.  Raises :class:`SchemaError` for an
+    unknown key.
     """
     mask = np.ones(ds.sizes[TEST_DIM], dtype=bool)
     for k, want in keys.items():
@@ -449,10 +477,7 @@ def sel_tests(ds: xr.Dataset, **keys) -> xr.Dataset:
         wants = list(want) if isinstance(want, (list, tuple, set, np.ndarray)) else [want]
         m = np.zeros_like(mask)
         for w in wants:
-            if vals.dtype.kind in "fiu":
-                m |= np.isclose(vals.astype(float), float(w), rtol=1e-9, atol=0.0)
-            else:
-                m |= np.array([str(x) == str(w) for x in vals])
+            m |= key_matches(vals, w, k)
         mask &= m
     return ds.isel({TEST_DIM: np.flatnonzero(mask)})
 
