@@ -37,13 +37,15 @@ import pandas as pd
 import xarray as xr
 
 from .exceptions import SchemaError
-from .schema import MATCH_E0_ATOL, TEST_DIM, apply_group_cf, cf_attrs, index_tests, key_matches
+from .schema import MATCH_E0_ATOL, MATCH_RTOL, TEST_DIM, apply_group_cf, cf_attrs, index_tests, key_matches
 
 #: variables compared when both datasets hold them
 VARIABLES = ("q", "p", "e", "eps_v", "u")
 DEFAULT_KEYS = ("material", "Cu", "confinement", "drainage", "e0")
 #: default e0 tolerance for matching tests [1] (the one rule: :func:`triaxds.schema.key_matches`)
 E0_TOL = MATCH_E0_ATOL
+#: relative tolerance for matching the other float keys (Cu, confinement) [1]
+KEY_RTOL = MATCH_RTOL
 #: a candidate covering less than this fraction of the reference's strain range is incomplete (failed)
 COMPLETE_OVERLAP = 0.99
 
