@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -51,7 +53,12 @@ def test_csl_figure(hostun_fits, tmp_path):
     a, b = fig.axes[:2]
     assert b.get_xscale() == "log"
     assert len(b.lines) == 6                               # Eq. 3 once per Cu
-    assert "M = 1.13" in [t.get_text() for t in a.get_legend().get_texts()][-1]
+    texts = [t.get_text() for t in b.get_legend().get_texts()]
+    assert any(t.startswith("q = M p', M = 1.13") for t in texts)
+    assert {"Cu = 1.1", "Cu = 20", "p'0 = 100 kPa", "p'0 = 400 kPa", "not at critical state (1)"} <= set(texts)
+    # every critical state is drawn (the flagged one as an open symbol)
+    assert sum(len(c.get_offsets()) for c in a.collections) == cs.sizes["test"]
+    assert a.get_xlabel().endswith("[kPa]") and b.get_ylabel().endswith("[-]")
     # the fitted M line passes through the data: its end point matches M p'
     x, y = a.lines[0].get_data()
     assert y[-1] / x[-1] == pytest.approx(float(m.dataset.M[0]))
@@ -79,6 +86,34 @@ def test_grading_law_figure_band(hostun_fits, tmp_path):
     fig2 = fig_csl.plot_csl_surface(joint, material="hostun")
     _saved(fig2, tmp_path / "surface.png", min_width=300)
     assert len(fig2.axes[0].lines) == 5
+
+
+def test_grading_law_band_is_never_the_root_of_a_negative_variance(hostun_fits):
+    # a stored correlation that is not positive semi-definite (rounded, or a parameter at a bound): the band is
+    # left out there instead of sqrt(negative) (which numpy turns into NaN with a RuntimeWarning)
+    _, _, _, law, _ = hostun_fits
+    ds = law.dataset.copy(deep=True)
+    corr = ds["correlation"].values
+    li = list(ds["law"].values).index("e_ref")
+    corr[0, li, 0, 1] = corr[0, li, 1, 0] = -1.0  # with J = (1, e^-cCu, -b Cu e^-cCu): var < 0 where the
+    corr[0, li, 0, 2] = corr[0, li, 2, 0] = 1.0   # three terms are of one size
+    corr[0, li, 1, 2] = corr[0, li, 2, 1] = 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mid, lo, hi = fig_csl.grading_band(ds, "e_ref", np.linspace(1, 20, 50), material="hostun")
+    assert np.isfinite(mid).all() and (~np.isfinite(lo)).any() and np.array_equal(np.isfinite(lo), np.isfinite(hi))
+
+
+def test_stage_one_values_with_errors_larger_than_themselves_are_not_shown_as_results(hostun_fits):
+    _, _, csl, law, _ = hostun_fits
+    ds = csl.dataset.copy(deep=True)
+    ds["lambda_stderr"][0, 2] = 10 * abs(float(ds["lambda"][0, 2]))
+    fig = fig_csl.plot_grading_law(ds, law)
+    b = fig.axes[1]
+    texts = [t.get_text() for t in b.get_legend().get_texts()]
+    assert "not determined (σ > |value|): 1" in texts
+    bars = [c for c in b.containers]  # the error-bar container of the determined values
+    assert len(bars[0].lines[0].get_xdata()) == ds.sizes["Cu"] - 1
 
 
 def test_figure_needs_material_when_several(hostun_fits):

@@ -1,25 +1,37 @@
-"""Side-by-side figures of data, Model-Cu and Model-Ig, like the paper's Fig. 21.
+"""Figures of data against Model-Cu and Model-Ig: the paper's Fig. 21 layout, and small multiples for large
+programmes.
 
-One row per (grading, confinement): deviator stress against axial strain (left) and void ratio against
-mean effective stress (right), one curve per source, all read from the gridded view
-(``ds.triax.to_grid()``) of a dataset that combines the sources (:func:`combine_sources`).
+A *condition* is a (Cu, confinement, drainage, e0) of the tests; tests of different sources (data, models)
+belong to one condition when Cu and confinement agree to :data:`triaxds.compare.KEY_RTOL` and e0 to
+:data:`triaxds.compare.E0_TOL` -- the tolerances :func:`triaxds.compare.compare` pairs tests with, so a
+panel shows the tests the metrics compare.  Every test of a condition is drawn (replicates, several
+densities), each source in its own style.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import xarray as xr
 
+from ..compare import E0_TOL, KEY_RTOL
+from ..critical_state import void_ratio
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM, combine
+from .base import (figure_inches, grid_figure, iter_test_blocks, label, log_stress_axis, padded_log_range, per_test, root_figure,
+                   style_axes, thin)
 
 #: line style per source (others cycle through the default colours)
 STYLES = {
     "experiment": {"color": "black", "ls": "none", "marker": "o", "ms": 3, "mfc": "none"},
     "DEM": {"color": "black", "ls": "none", "marker": "s", "ms": 3, "mfc": "none"},
-    "Model-Cu": {"color": "tab:red", "ls": "-", "lw": 1.6},
-    "Model-Ig": {"color": "tab:blue", "ls": "--", "lw": 1.6},
+    "Model-Cu": {"color": "tab:red", "ls": "-", "lw": 1.5},
+    "Model-Ig": {"color": "tab:blue", "ls": "--", "lw": 1.5},
 }
+_OTHER = ("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive")
+#: markers per data curve at most (the curve keeps every sample; markers are thinned to stay readable)
+MARKERS_PER_CURVE = 30
 
 
 def combine_sources(*datasets: xr.Dataset) -> xr.Dataset:
@@ -27,89 +39,283 @@ def combine_sources(*datasets: xr.Dataset) -> xr.Dataset:
     return combine(datasets)
 
 
-def _sources_in(grid) -> list[str]:
-    order = ["experiment", "DEM", "Model-Cu", "Model-Ig"]
-    have = [str(s) for s in grid["source"].values]
-    return [s for s in order if s in have] + [s for s in have if s not in order]
+def _style(source: str, order: list[str]) -> dict:
+    if source in STYLES:
+        return dict(STYLES[source])
+    k = order.index(source) if source in order else 0
+    return {"color": _OTHER[k % len(_OTHER)], "ls": "-.", "lw": 1.3}
 
 
-def plot_comparison(combined: xr.Dataset, *, material: str | None = None, drainage: str = "drained",
-                    Cu=None, confinement=None, step: float = 0.002, path=None, title: str | None = None):
-    """Fig. 21-style panels: q-eps_a and e-p' per grading and confinement, one curve per source.
+def _sources(datasets) -> list[str]:
+    have = list(dict.fromkeys(str(s) for d in datasets for s in np.asarray(d["source"].values).astype(str)))
+    first = [s for s in ("experiment", "DEM", "Model-Cu", "Model-Ig") if s in have]
+    return first + [s for s in have if s not in first]
+
+
+def _e0_groups(e0: np.ndarray, tol: float = E0_TOL) -> list[float]:
+    """Representative e0 of each cluster of values closer than ``tol`` (NaN: one group)."""
+    v = np.sort(e0[np.isfinite(e0)])
+    groups: list[list[float]] = []
+    for x in v:
+        if groups and x - groups[-1][-1] <= tol:
+            groups[-1].append(float(x))
+        else:
+            groups.append([float(x)])
+    out = [float(np.mean(g)) for g in groups]
+    return out + ([np.nan] if (~np.isfinite(e0)).any() else [])
+
+
+def conditions(ds: xr.Dataset) -> list[tuple[float, float, str, float]]:
+    """The distinct (Cu, confinement, drainage, e0) conditions of ``ds``, sorted; e0 values closer than
+    :data:`~triaxds.compare.E0_TOL` are one condition."""
+    c = per_test(ds)
+    cu = np.asarray(c["Cu"].values, float)
+    pc = np.asarray(c["confinement"].values, float)
+    dr = np.asarray(c["drainage"].values).astype(str)
+    e0 = np.asarray(c["e0"].values, float) if "e0" in c else np.full(cu.size, np.nan)
+    out = []
+    keys = {}
+    for i in range(cu.size):
+        keys.setdefault((round(float(cu[i]), 9), round(float(pc[i]), 9), str(dr[i])), []).append(i)
+    for (a, b, d), idx in sorted(keys.items()):
+        for g in _e0_groups(e0[idx]):
+            out.append((a, b, d, g))
+    return out
+
+
+def matching(ds: xr.Dataset, cond) -> np.ndarray:
+    """Positions of the tests of ``ds`` in condition ``cond`` (the tolerances of :func:`triaxds.compare.compare`)."""
+    c = per_test(ds)
+    cu, pc, dr, e0 = cond
+    m = np.isclose(np.asarray(c["Cu"].values, float), cu, rtol=KEY_RTOL, atol=0.0)
+    m &= np.isclose(np.asarray(c["confinement"].values, float), pc, rtol=KEY_RTOL, atol=0.0)
+    m &= np.asarray(c["drainage"].values).astype(str) == dr
+    if e0 is not None and np.isfinite(e0) and "e0" in c:
+        ev = np.asarray(c["e0"].values, float)
+        m &= ~np.isfinite(ev) | (np.abs(ev - e0) <= E0_TOL)
+    return np.flatnonzero(m)
+
+
+def spread(conds: Sequence, limit: int) -> list:
+    """At most ``limit`` conditions, evenly spread over the sorted list (all of them when fewer)."""
+    if len(conds) <= limit:
+        return list(conds)
+    idx = np.unique(np.round(np.linspace(0, len(conds) - 1, limit)).astype(int))
+    return [conds[i] for i in idx]
+
+
+def _curves(ds: xr.Dataset, idx: np.ndarray, what: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(source, x, y) of the tests ``idx`` of ``ds``: q-eps_a [%, kPa] or e-p' [kPa, 1]."""
+    if idx.size == 0:
+        return []
+    sub = ds.isel({TEST_DIM: idx})
+    out = []
+    for block in iter_test_blocks(sub, ("eps_a", "q", "p", "e", "eps_v")):
+        src = np.asarray(block["source"].values).astype(str)
+        if what == "q":
+            x, y = 100 * np.asarray(block["eps_a"].values, float), np.asarray(block["q"].values, float)
+        else:
+            x, y = np.asarray(block["p"].values, float), np.asarray(void_ratio(block)[0].values, float)
+        for i in range(src.size):
+            xi, yi = x[i], y[i]
+            if what == "e":
+                keep = (xi > 0) & (yi > 0)  # a log axis; a void ratio <= 0 cannot be right
+                xi, yi = xi[keep], yi[keep]
+            xi, yi = thin(xi, yi)
+            if xi.size:
+                out.append((src[i], xi, yi))
+    return out
+
+
+def _draw(ax, curves, order, used: dict) -> None:
+    for src, x, y in curves:
+        st = _style(src, order)
+        if st.get("marker"):
+            st["markevery"] = max(1, x.size // MARKERS_PER_CURVE)
+        (line,) = ax.plot(x, y, **st)
+        used.setdefault(src, line)
+
+
+def _as_list(datasets) -> list[xr.Dataset]:
+    if isinstance(datasets, xr.Dataset):
+        datasets = [datasets]
+    datasets = [d for d in datasets if d is not None]
+    for d in datasets:
+        if not isinstance(d, xr.Dataset) or TEST_DIM not in d.dims or "source" not in d.variables:
+            raise SchemaError("comparison figure: expected tests datasets with a 'source' coordinate")
+    if not datasets:
+        raise SchemaError("comparison figure: no tests given")
+    return datasets
+
+
+def _subset(ds: xr.Dataset, material, drainage) -> xr.Dataset:
+    c = per_test(ds)
+    m = np.ones(c.sizes[TEST_DIM], bool)
+    if material is not None:
+        m &= np.asarray(c["material"].values).astype(str) == str(material)
+    if drainage is not None:
+        m &= np.asarray(c["drainage"].values).astype(str) == str(drainage)
+    return ds.isel({TEST_DIM: np.flatnonzero(m)})
+
+
+def plot_comparison(combined, *, material: str | None = None, drainage: str = "drained", Cu=None, confinement=None,
+                    path=None, title: str | None = None, fig=None):
+    """Fig. 21-style panels: q-eps_a and e-log p' per condition, one curve per test, styled by source.
+
+    One row per condition (Cu, p'0, e0) of the chosen material and drainage that has a test; every test of a
+    condition is drawn (replicates and every density: nothing is dropped).
 
     Parameters
     ----------
-    combined : tests dataset holding several sources (see :func:`combine_sources`)
+    combined : tests dataset holding several sources (see :func:`combine_sources`), or a sequence of tests
+        datasets (one per source)
     material : material to plot (default: the only one present)
     drainage : "drained" (default) or "undrained"
-    Cu, confinement : values to plot (default: every value present); one row per combination that
-        has at least one test
-    step : strain step of the gridded view [1]
+    Cu, confinement : values to plot (default: every value present)
     path : save the figure there (PNG, PDF ...) when given
+    title : figure title
+    fig : figure or SubFigure to draw on (default: a new one)
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    sets = _as_list(combined)
+    mats = sorted({str(m) for d in sets for m in np.asarray(d["material"].values).astype(str)})
+    if material is None:
+        if len(mats) != 1:
+            raise SchemaError(f"plot_comparison: several materials {mats}; choose one with material=")
+        material = mats[0]
+    sets = [s for s in (_subset(d, material, drainage) for d in sets) if s.sizes[TEST_DIM]]
+    if not sets:
+        raise SchemaError(f"plot_comparison: no {drainage} tests of material {material!r}")
+    conds = list(dict.fromkeys(c for s in sets for c in conditions(s)))
+    conds = sorted(set(conds), key=lambda c: (c[0], c[1], np.nan_to_num(c[3], nan=-1.0)))
+    if Cu is not None:
+        conds = [c for c in conds if np.isclose(np.atleast_1d(Cu).astype(float), c[0], rtol=KEY_RTOL).any()]
+    if confinement is not None:
+        conds = [c for c in conds if np.isclose(np.atleast_1d(confinement).astype(float), c[1], rtol=KEY_RTOL).any()]
+    conds = _merge_e0(conds)
+    if not conds:
+        have = sorted({(c[0], c[1]) for s in sets for c in conditions(s)})
+        raise SchemaError(f"plot_comparison: none of the requested gradings and confinements has data "
+                          f"(have (Cu, p'0): {have})")
+    order = _sources(sets)
+    fig, axes = grid_figure(fig, nrows=len(conds), ncols=2, panel=(3.6, 2.1), top=0.75, right=0.3, hgap=0.85)
+    used: dict = {}
+    for r, cond in enumerate(conds):
+        axq, axe = axes[r]
+        cu, pc, _, e0 = cond
+        qc, ec = [], []
+        for s in sets:
+            idx = matching(s, cond)
+            qc += _curves(s, idx, "q")
+            ec += _curves(s, idx, "e")
+        _draw(axq, qc, order, used)
+        _draw(axe, ec, order, used)
+        head = f"{material}, Cu = {cu:g}, p'0 = {pc:g} kPa" + (f", e0 = {e0:.3f}" if np.isfinite(e0) else "")
+        axq.set_title(head, fontsize=8.5)
+        axe.set_title(f"{head}: e-log p'", fontsize=8.5)
+        axq.set_xlabel(label("eps_a"), fontsize=9)
+        axq.set_ylabel(label("q"), fontsize=9)
+        axe.set_xlabel(label("p"), fontsize=9)
+        axe.set_ylabel(label("e"), fontsize=9)
+        if ec:
+            log_stress_axis(axe, *padded_log_range(np.concatenate([c[1] for c in ec]), 1.1))
+        else:
+            axe.text(0.5, 0.5, "no void ratio recorded", transform=axe.transAxes, ha="center", fontsize=8,
+                     color="0.4")
+        for ax in (axq, axe):
+            style_axes(ax)
+    root = root_figure(axes[0, 0])
+    _top_legend(fig, used, title)
+    if path is not None:
+        root.savefig(path, dpi=110)
+    return root
+
+
+def _merge_e0(conds):
+    """Conditions of several sources whose e0 agree within E0_TOL become one (the first)."""
+    out = []
+    for c in conds:
+        if out and out[-1][:3] == c[:3] and np.isfinite(c[3]) and np.isfinite(out[-1][3]) \
+                and abs(out[-1][3] - c[3]) <= E0_TOL:
+            continue
+        out.append(c)
+    return out
+
+
+def plot_comparison_panels(datasets, *, what: str = "q", conds=None, max_panels: int = 12, fig=None,
+                           title: str | None = None):
+    """Small multiples for large programmes: one panel per condition, every test of it, styled by source.
+
+    Parameters
+    ----------
+    datasets : tests dataset(s): the first gives the conditions (typically the measured tests), the others
+        are drawn where they match
+    what : ``"q"`` (q [kPa] against eps_a [%]) or ``"e"`` (e [-] against p' [kPa], logarithmic)
+    conds : the conditions to draw (see :func:`conditions`); default: those of the first dataset, at most
+        ``max_panels`` of them evenly spread (:func:`spread`)
+    max_panels : largest number of panels
+    fig : figure or SubFigure to draw on (default: a new one)
     title : figure title
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
+    if what not in ("q", "e"):
+        raise SchemaError(f"plot_comparison_panels: what must be 'q' or 'e', got {what!r}")
+    sets = _as_list(datasets)
+    conds = spread(conditions(sets[0]), max_panels) if conds is None else list(conds)
+    if not conds:
+        raise SchemaError("plot_comparison_panels: no condition to draw")
+    n = len(conds)
+    ncol = min(4, n)
+    nrow = -(-n // ncol)
+    fig, axes = grid_figure(fig, nrows=nrow, ncols=ncol, panel=(2.2, 1.7), left=0.9, bottom=0.75, top=0.75,
+                            wgap=0.55, hgap=0.6)
+    order = _sources(sets)
+    used: dict = {}
+    for k, cond in enumerate(conds):
+        ax = axes[k // ncol][k % ncol]
+        curves = [c for s in sets for c in _curves(s, matching(s, cond), what)]
+        _draw(ax, curves, order, used)
+        cu, pc, dr, e0 = cond
+        ttl = f"Cu {cu:.3g}, {pc:.4g} kPa, {dr}"
+        if e0 is not None and np.isfinite(e0):
+            ttl += f", e0 {e0:.3f}"
+        ax.set_title(ttl, fontsize=7.5)
+        if what == "e" and curves:
+            log_stress_axis(ax, *padded_log_range(np.concatenate([c[1] for c in curves]), 1.1))
+        style_axes(ax)
+        ax.tick_params(labelsize=7)
+    for k in range(n, nrow * ncol):
+        axes[k // ncol][k % ncol].set_visible(False)
+    xl, yl = (label("eps_a"), label("q")) if what == "q" else (label("p"), label("e"))
+    fig.supxlabel(xl, fontsize=9, y=0.12 / _height(fig))
+    fig.supylabel(yl, fontsize=9, x=0.12 / _width(fig))
+    _top_legend(fig, used, title)
+    return root_figure(axes[0, 0])
 
-    mats = sorted({str(m) for m in combined["material"].values})
-    if material is None:
-        if len(mats) != 1:
-            raise SchemaError(f"plot_comparison: several materials {mats}; choose one with material=")
-        material = mats[0]
-    sub = combined.triax.sel_tests(material=material, drainage=drainage)
-    if sub.sizes[TEST_DIM] == 0:
-        raise SchemaError(f"plot_comparison: no {drainage} tests of material {material!r}")
-    grid = sub.triax.to_grid(step=step)
-    if "e0" in grid.dims:  # several densities per grading: keep the first of each
-        grid = grid.isel(e0=0)
-    cus = np.atleast_1d(Cu) if Cu is not None else np.asarray(grid["Cu"].values)
-    pcs = np.atleast_1d(confinement) if confinement is not None else np.asarray(grid["confinement"].values)
-    sources = _sources_in(grid)
-    rows = []
-    have_cu, have_pc = np.asarray(grid["Cu"].values, float), np.asarray(grid["confinement"].values, float)
-    for cu in cus:
-        for pc in pcs:
-            if not (np.isclose(have_cu, cu).any() and np.isclose(have_pc, pc).any()):
-                continue
-            cu = have_cu[np.isclose(have_cu, cu)][0]
-            pc = have_pc[np.isclose(have_pc, pc)][0]
-            g = grid.sel(material=material, drainage=drainage, Cu=cu, confinement=pc)
-            if np.isfinite(g["q"].values).any():
-                rows.append((float(cu), float(pc), g))
-    if not rows:
-        raise SchemaError(f"plot_comparison: none of the requested gradings and confinements has data "
-                          f"(Cu: {sorted(set(have_cu))}, confinement: {sorted(set(have_pc))} kPa)")
-    fig, axes = plt.subplots(len(rows), 2, figsize=(9.0, 3.1 * len(rows)), squeeze=False, constrained_layout=True)
-    eps = grid["eps_a"].values
-    for r, (cu, pc, g) in enumerate(rows):
-        axq, axe = axes[r]
-        for s in sources:
-            if s not in g["source"].values:
-                continue
-            gs = g.sel(source=s)
-            q = gs["q"].values
-            if not np.isfinite(q).any():
-                continue
-            style = dict(STYLES.get(s, {"ls": "-"}))
-            if style.get("marker"):
-                style["markevery"] = max(1, int(np.isfinite(q).sum() // 30))
-            axq.plot(100 * eps, q, label=s, **style)
-            if "e" in gs and np.isfinite(gs["e"].values).any():
-                axe.plot(gs["p"].values, gs["e"].values, label=s, **style)
-        axq.set_xlabel("axial strain eps_a [%]")
-        axq.set_ylabel("deviator stress q [kPa]")
-        axq.set_title(f"{material}, Cu = {cu:g}, p'0 = {pc:g} kPa", fontsize=9)
-        axe.set_xlabel("mean effective stress p' [kPa]")
-        axe.set_ylabel("void ratio e [1]")
-        axe.set_title(f"e - p', Cu = {cu:g}, p'0 = {pc:g} kPa", fontsize=9)
-        for ax in (axq, axe):
-            ax.grid(alpha=0.3)
-        axq.legend(fontsize=8, loc="best")
+
+def _height(fig) -> float:
+    return figure_inches(fig)[1]
+
+
+def _width(fig) -> float:
+    return figure_inches(fig)[0]
+
+
+def _top_legend(fig, used: dict, title) -> None:
+    """The sources' legend (and the title) in the top margin of a grid figure."""
+    h = _height(fig)
     if title:
-        fig.suptitle(title)
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
+        fig.suptitle(title, fontsize=10, y=1 - 0.08 / h, va="top")
+    if used:
+        fig.legend(list(used.values()), list(used.keys()), loc="upper center", ncols=len(used), fontsize=8,
+                   frameon=False, bbox_to_anchor=(0.5, 1 - (0.3 if title else 0.05) / h))
+
+
+__all__ = ["STYLES", "combine_sources", "conditions", "matching", "plot_comparison", "plot_comparison_panels",
+           "spread"]
