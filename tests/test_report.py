@@ -189,13 +189,19 @@ def test_html_has_every_section_and_is_self_contained(html_report):
     assert not re.search(r'(src|href)="(https?:)?//', text)
     assert "<link" not in text and "<script" not in text
     imgs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
-    # per material: tests, critical states, grading law, q and e comparisons (two materials)
-    assert len(imgs) == 10
+    # per material (two): the tests (drained, undrained), critical states, Mohr-Coulomb, grading law, and data vs
+    # models (drained, undrained) -- each drawn by triaxds.figures
+    assert len(imgs) == 14
     import base64
 
     assert all(base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n" for b in imgs)
+    drawn = re.findall(r'<figure data-figure="([^"]+)">', text)
+    assert sorted(set(drawn)) == ["triaxds.figures.compare.plot_comparison", "triaxds.figures.csl.plot_csl",
+                                  "triaxds.figures.csl.plot_grading_law", "triaxds.figures.mohr.plot_mohr_coulomb",
+                                  "triaxds.figures.tests.plot_tests"]
+    assert drawn.count("triaxds.figures.tests.plot_tests") == 4 and "Figure not drawn" not in text
     # few conditions per material: the paper's Fig. 21 layout of triaxds.figures.compare, per drainage
-    assert 'alt="data vs models (drained) of hostun"' in text and 'alt="data vs models (undrained) of hostun"' in text
+    assert 'alt="data vs models, drained of hostun"' in text and 'alt="data vs models, undrained of hostun"' in text
     # parameter tables carry value ± standard error from the fit groups
     assert "1.13 ± 0.004" in text and "0.59 ± 0.029" in text
     assert "0.9 ± —" in text  # a fixed parameter is not given a spurious error
@@ -232,7 +238,7 @@ def test_markdown_figures_beside_and_links_resolve(md_report, tmp_path):
     text = out.read_text()
     files = tmp_path / "lab notes_files"
     pngs = sorted(files.glob("*.png"))
-    assert len(pngs) == 10 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    assert len(pngs) == 14 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     from urllib.parse import unquote
 
@@ -245,9 +251,9 @@ def test_markdown_figures_beside_and_links_resolve(md_report, tmp_path):
         assert len(ncell) == 1, rows[:3]
     # rebuilding from a smaller archive replaces the figure folder (no stale figures, no temporary files)
     report.build_report(_archive_tree(("tests",)), tmp_path / "again.md", format="md")
-    assert len(list((tmp_path / "again_files").glob("*.png"))) == 2
+    assert len(list((tmp_path / "again_files").glob("*.png"))) == 4
     report.build_report(_archive_tree(("tests",)), out, format="md")
-    assert len(list(files.glob("*.png"))) == 2
+    assert len(list(files.glob("*.png"))) == 4
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again.md", "again_files", "lab notes.md", "lab notes_files"]
 
 
@@ -259,7 +265,7 @@ def test_sections_follow_the_groups(tmp_path):
     for path in ("/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law", "/fits/csl_joint",
                  "/calibration/&lt;name&gt;", "/comparison", "/simulations/&lt;name&gt;"):
         assert f"({path} absent)" in text
-    assert text.count("data:image/png;base64,") == 2  # one tests figure per material
+    assert text.count("data:image/png;base64,") == 4  # one tests figure per material and drainage
     # critical states and fits without simulations: no comparison section, but the fit figures
     tree = _archive_tree(groups=("tests", "critical_state", "fits"))
     text = report.build_report(tree, tmp_path / "fits.html").read_text()
@@ -368,7 +374,7 @@ def test_report_renders_in_headless_chromium(html_report, tmp_path):
     m = re.search(r'<pre id="triaxds-check">([^<]+)</pre>', res.stdout)
     assert m, f"Chromium did not run the check (rc {res.returncode}): {res.stderr[-500:]}"
     r = json.loads(m.group(1))
-    assert r["n"] == 10 and r["broken"] == 0, r
+    assert r["n"] == 14 and r["broken"] == 0, r
     assert r["text"] > 2000 and r["height"] > 2000, r
     # the rendered page is not blank: a screenshot of its top has ink of several colours
     shot = tmp_path / "shot.png"
@@ -383,7 +389,7 @@ def test_report_renders_in_headless_chromium(html_report, tmp_path):
     assert img.std() > 0.05 and len(colours) > 50
 
 
-def test_report_of_the_real_pipeline(tmp_path, monkeypatch):
+def test_report_of_the_real_pipeline(tmp_path):
     """Critical states, fits and comparison from triaxds' own functions, stored with to_archive, reported."""
     from triaxds.compare import compare
     from triaxds.critical_state import compare_csl_routes, extract_critical_state, fit_csl, fit_csl_joint, \
@@ -414,18 +420,15 @@ def test_report_of_the_real_pipeline(tmp_path, monkeypatch):
                         "fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
                         "fits/csl_joint": joint.dataset, "fits/csl_comparison": compare_csl_routes(law, joint),
                         "comparison": cmp}, path, mode="w")
-    # the report draws the CSL figures with triaxds.figures.csl (not its own fallback) for these groups
-    from triaxds.figures import csl as csl_figures
-
-    calls = []
-    for name in ("plot_csl", "plot_grading_law"):
-        orig = getattr(csl_figures, name)
-        monkeypatch.setattr(csl_figures, name, lambda *a, _o=orig, _n=name, **k: calls.append(_n) or _o(*a, **k))
     out = report.build_report(path, tmp_path / "pipeline.html")
-    assert calls == ["plot_csl", "plot_grading_law"]
     if os.environ.get("TRIAXDS_KEEP_REPORT"):  # to look at the page by hand
         shutil.copy(out, os.environ["TRIAXDS_KEEP_REPORT"])
     text = out.read_text()
+    # every figure drawn by triaxds.figures, none failed
+    drawn = re.findall(r'<figure data-figure="([^"]+)">', text)
+    assert drawn == ["triaxds.figures.tests.plot_tests", "triaxds.figures.csl.plot_csl",
+                     "triaxds.figures.mohr.plot_mohr_coulomb", "triaxds.figures.csl.plot_grading_law"] \
+        + ["triaxds.figures.compare.plot_comparison_panels"] * 2  # nine conditions: small multiples of q and e
     assert _section_ids(text) == {"inventory", "critical-states", "fits", "comparison", "provenance"}
     # the numbers of the fits are the ones shown
     M, se = float(m.dataset.M.values[0]), float(m.dataset.M_stderr.values[0])
@@ -438,3 +441,105 @@ def test_report_of_the_real_pipeline(tmp_path, monkeypatch):
     assert ranked.index("Model-Cu") < ranked.index("Model-Ig")
     # provenance carries the archive's history line written by to_archive
     assert "to_archive: wrote" in text
+
+
+def test_a_failing_figure_is_named_not_replaced(tmp_path, monkeypatch):
+    # Eq. 3 fails inside triaxds.figures.csl.plot_csl: the report names that figure and its error, and draws
+    # no other figure in its place
+    import triaxds.figures.csl as csl_figures
+
+    def broken(*args, **kwargs):
+        raise ValueError("Eq. 3 exploded")
+
+    monkeypatch.setattr(csl_figures, "critical_void_ratio", broken)
+    with pytest.warns(report.FigureWarning, match=r"triaxds\.figures\.csl\.plot_csl\) failed: ValueError: Eq. 3"):
+        out = report.build_report(_archive_tree(), tmp_path / "broken.html")
+    text = out.read_text()
+    assert text.count("Figure not drawn:") == 2  # the CSL figure of each material
+    assert text.count("<code>triaxds.figures.csl.plot_csl</code> failed: ValueError: Eq. 3 exploded") == 2
+    drawn = re.findall(r'<figure data-figure="([^"]+)">', text)
+    assert len(drawn) == 12 and "triaxds.figures.csl.plot_csl" not in drawn
+    assert '<span class="n">2</span><span class="l">figures failed</span>' in text
+    with pytest.warns(report.FigureWarning):
+        md = report.build_report(_archive_tree(("critical_state", "fits")), tmp_path / "broken.md", format="md")
+    assert "**Figure not drawn:** " in md.read_text()
+    assert "<code>triaxds.figures.csl.plot_csl</code> failed: ValueError: Eq. 3 exploded" in md.read_text()
+
+
+def test_values_that_cannot_be_right_are_not_shown_as_results(tmp_path):
+    tree = _archive_tree(("critical_state", "fits"))
+    cs = tree["critical_state"].to_dataset()
+    e = cs["e_cs"].values.copy()
+    e[1] = -0.05  # a negative void ratio
+    tree["critical_state"] = xr.DataTree(cs.assign(e_cs=("test", e, cs["e_cs"].attrs)))
+    csl = tree["fits/csl"].to_dataset()
+    se = csl["lambda_stderr"].values.copy()
+    se[0, 0] = 0.05  # an error ten times its value (lambda ~ 0.0093)
+    tree["fits/csl"] = xr.DataTree(csl.assign(lambda_stderr=(csl["lambda_stderr"].dims, se)))
+    text = report.build_report(tree, tmp_path / "honest.html").read_text()
+    assert "impossible (-0.05 ≤ 0)" in text
+    lam = float(csl["lambda"].values[0, 0])
+    assert f"not determined ({report.fmt(lam)} ± 0.05)" in text
+    assert f"{report.fmt(lam)} ± 0.05<" not in text  # never as a plain result
+    assert "value(s) not determined by the data" in text
+
+
+def _count_blocks(monkeypatch, per_block: int, module) -> list[int]:
+    """Blocks of ``per_block`` tests (of 120 samples, six variables), counted where ``module`` reads them."""
+    from triaxds.figures import base
+
+    seen = []
+    orig = base.iter_test_blocks
+
+    def counting(ds, variables, **kw):
+        for b in orig(ds, variables, **kw):
+            seen.append(b.sizes["test"])
+            yield b
+
+    monkeypatch.setattr(base, "BLOCK_BYTES", 8 * 120 * 6 * per_block)
+    monkeypatch.setattr(module, "iter_test_blocks", counting)
+    return seen
+
+
+def test_tests_read_block_by_block_give_the_same_report(tmp_path, monkeypatch):
+    path = tmp_path / "blocks.nc"
+    triaxds.to_archive(_tests(), path, mode="w")
+    one = report.build_report(path, tmp_path / "one.html").read_text()
+    import triaxds.report.discover as discover
+
+    seen = _count_blocks(monkeypatch, 3, discover)
+    many = report.build_report(path, tmp_path / "many.html").read_text()
+    assert max(seen) <= 3 and len(seen) >= 5
+
+    def tables(t):
+        return re.sub(r"report created \(UTC\)</td><td>[^<]*|created [^<]*UTC|base64,[A-Za-z0-9+/=]+", "", t)
+
+    assert tables(one) == tables(many)
+
+
+def test_critical_state_verb_reads_blocks_and_gives_the_same_states(tmp_path, monkeypatch):
+    from triaxds.critical_state import extract_critical_state
+    from triaxds.figures import base
+
+    data = _tests()
+    path = triaxds.to_archive(data, tmp_path / "cs.nc", mode="w")
+    sizes = _count_blocks(monkeypatch, 4, base)
+    assert cli_main(["critical-state", str(path)]) == 0
+    assert sizes == [4, 4, 4, 2]
+    got = triaxds.open_archive(path)["critical_state"].to_dataset()
+    want = extract_critical_state(data)
+    for v in want.data_vars:
+        np.testing.assert_array_equal(got[v].values, want[v].values)
+    assert got.attrs["source_group"] == "/tests"
+
+
+def test_cli_names_a_failed_figure_in_one_line(tmp_path, monkeypatch, capsys):
+    import triaxds.figures.csl as csl_figures
+
+    archive = triaxds.to_archive({"critical_state": _critical_states(_tests(materials=("m",)))}, tmp_path / "cs.nc",
+                                 mode="w")
+    monkeypatch.setattr(csl_figures, "_scatter", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("no ink")))
+    assert cli_main(["report", str(archive), "-o", str(tmp_path / "r.html")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["triaxds: warning: report: figure 'm: critical states in q–p′ and e–log p′; colour = Cu, marker "
+                   "= confinement' (triaxds.figures.csl.plot_csl) failed: RuntimeError: no ink"]

@@ -11,11 +11,29 @@ from ..exceptions import FitError
 
 
 def _cmd_critical_state(args) -> int:
-    from ..critical_state import critical_state_table, extract_critical_state
-    from ..io.archive import read_group, to_archive
+    import xarray as xr
 
-    ds = read_group(args.archive, args.group)
-    cs = extract_critical_state(ds, window=args.window)
+    from ..critical_state import critical_state_table, extract_critical_state
+    from ..figures.base import iter_test_blocks, per_test
+    from ..io.archive import open_archive, read_group, to_archive
+
+    # the tests are read lazily and analysed block by block (each test's critical state is its own), so that
+    # memory does not grow with the archive; each block is validated as the whole group would have been
+    tree = open_archive(args.archive, chunks={}, validate=False)
+    try:
+        ds = read_group(tree, args.group, name=args.archive)
+        where = f"{args.archive}:/{args.group.strip('/')}"
+        schema.validate(per_test(ds).assign_attrs(ds.attrs), source=where)
+        samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+        parts = []
+        for block in iter_test_blocks(ds, samples):
+            block = schema.validate(block.assign_attrs(ds.attrs), source=where)
+            parts.append(extract_critical_state(block, window=args.window))
+        if not parts:  # no tests: the analysis says what is missing
+            parts.append(extract_critical_state(ds.load(), window=args.window))
+    finally:
+        tree.close()
+    cs = parts[0] if len(parts) == 1 else xr.concat(parts, dim=schema.TEST_DIM, combine_attrs="override")
     cs.attrs["source_group"] = "/" + args.group.strip("/")
     to_archive(cs, args.archive, group="critical_state")
     print(critical_state_table(cs))

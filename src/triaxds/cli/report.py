@@ -8,7 +8,10 @@ from ._args import _add_output
 
 
 def _cmd_report(args) -> int:
-    from ..report import build_report
+    import sys
+    import warnings
+
+    from ..report import FigureWarning, build_report
 
     fmt_ = args.format
     out = args.output
@@ -16,7 +19,14 @@ def _cmd_report(args) -> int:
         fmt_ = "md" if out is not None and Path(out).suffix.lower() in (".md", ".markdown") else "html"
     if out is None:
         out = Path(args.archive).with_suffix(".html" if fmt_ == "html" else ".md")
-    written = build_report(args.archive, out, format=fmt_, title=args.title, inputs=args.input or None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FigureWarning)
+        written = build_report(args.archive, out, format=fmt_, title=args.title, inputs=args.input or None)
+    for w in caught:  # a figure that failed is named in the report; here one line each
+        if issubclass(w.category, FigureWarning):
+            print(f"triaxds: warning: {w.message}".splitlines()[0], file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     print(written)
     return 0
 

@@ -1,0 +1,196 @@
+"""What an archive holds, for the report: its groups by kind, opened lazily, and per-test summaries of the tests
+groups computed block by block (so that the report's memory does not grow with the archive's samples).
+
+Group kinds are found by a ``triaxds_kind`` attribute where the writer set one, else by the group's path
+(``/tests``, ``/simulations/<name>``, ``/fits/csl`` ...); a tests-shaped dataset elsewhere counts as tests
+(or as a simulation when its ``source`` names a model).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .. import schema
+from ..exceptions import ArchiveError
+from ..figures.base import iter_test_blocks, per_test
+from ..figures.mohr import peak_states
+
+#: kinds of archive groups the report knows, in the order of the report
+GROUP_KINDS = ("tests", "simulation", "critical_state", "fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint",
+               "fit_csl_comparison", "calibration", "comparison")
+#: human-readable names of the kinds (for the inventory)
+KIND_TITLES = {
+    "tests": "measured / DEM tests",
+    "simulation": "model simulations",
+    "critical_state": "critical states",
+    "fit_M": "critical stress ratio M",
+    "fit_csl": "critical-state lines, Eq. 3",
+    "fit_grading_law": "grading law, Eq. 4 (two-stage)",
+    "fit_csl_joint": "grading law, Eq. 4 (joint fit)",
+    "fit_csl_comparison": "two-stage vs joint Eq. 4 fits",
+    "calibration": "calibrated parameter sets",
+    "comparison": "comparison metrics",
+}
+#: the group each kind is expected at (used in the 'absent' lines of the inventory)
+KIND_PATHS = {
+    "tests": "/tests", "simulation": "/simulations/<name>", "critical_state": "/critical_state",
+    "fit_M": "/fits/M", "fit_csl": "/fits/csl", "fit_grading_law": "/fits/grading_law",
+    "fit_csl_joint": "/fits/csl_joint", "fit_csl_comparison": "/fits/csl_comparison",
+    "calibration": "/calibration/<name>", "comparison": "/comparison",
+}
+#: kinds whose groups hold samples (test x step): kept lazy, read block by block
+SAMPLE_KINDS = ("tests", "simulation")
+
+
+def open_source(archive_or_tree):
+    """``(tree, path or None)`` from an archive path (opened lazily), an xarray.DataTree or a tests Dataset."""
+    if isinstance(archive_or_tree, xr.DataTree):
+        return archive_or_tree, None
+    if isinstance(archive_or_tree, xr.Dataset):
+        return xr.DataTree.from_dict({"/tests": archive_or_tree}), None
+    if not isinstance(archive_or_tree, (str, os.PathLike)):
+        raise ArchiveError(f"expected an archive path, an xarray.DataTree or a Dataset, got "
+                           f"{type(archive_or_tree).__name__}")
+    from ..io.archive import open_archive
+
+    path = Path(archive_or_tree)
+    if not path.exists():
+        raise ArchiveError(f"{path}: archive not found")
+    if not path.is_file():
+        raise ArchiveError(f"{path}: not a file")
+    # lazy (dask): the samples stay on disk and are read block by block; the tests groups are validated
+    # block by block as the report reads them (summarise_tests)
+    return open_archive(path, chunks={}, validate=False, require_schema=False), path
+
+
+def _kind_from_attr(value: str) -> str | None:
+    v = str(value).strip().lower().replace("-", "_").replace(" ", "_").replace("/", "_")
+    if v in GROUP_KINDS:
+        return v
+    if v.startswith("fit"):
+        v2 = v.removeprefix("fits").removeprefix("fit").strip("_")
+        for k in ("M", "csl_comparison", "csl_joint", "grading_law", "csl"):
+            if v2.lower() == k.lower():
+                return f"fit_{k}"
+        if v2 in ("m", "stress_ratio", "critical_stress_ratio"):
+            return "fit_M"
+        if "comparison" in v2 or "routes" in v2:
+            return "fit_csl_comparison"
+        if "joint" in v2:
+            return "fit_csl_joint"
+        if "grading" in v2:
+            return "fit_grading_law"
+        if "csl" in v2:
+            return "fit_csl"
+    if v in ("test", "tests_dataset", "dataset", "measured", "dem"):
+        return "tests"
+    for prefix, kind in (("simulat", "simulation"), ("critical", "critical_state"), ("calibrat", "calibration"),
+                         ("compar", "comparison")):
+        if v.startswith(prefix):
+            return kind
+    return None
+
+
+def _kind_from_path(path: str) -> str | None:
+    parts = [p for p in path.strip("/").split("/") if p]
+    if not parts:
+        return None
+    top = parts[0].lower()
+    if top == "tests" and len(parts) == 1:
+        return "tests"
+    if top == "simulations" and len(parts) == 2:
+        return "simulation"
+    if top == "critical_state" and len(parts) == 1:
+        return "critical_state"
+    if top == "fits" and len(parts) == 2:
+        return {"m": "fit_M", "csl": "fit_csl", "grading_law": "fit_grading_law", "csl_joint": "fit_csl_joint",
+                "csl_comparison": "fit_csl_comparison"}.get(parts[1].lower())
+    if top == "calibration" and len(parts) == 2:
+        return "calibration"
+    if top == "comparison" and len(parts) == 1:
+        return "comparison"
+    return None
+
+
+def _looks_like_tests(ds: xr.Dataset) -> bool:
+    return "test" in ds.dims and "step" in ds.dims and all(v in ds.variables for v in ("eps_a", "q", "p"))
+
+
+def discover_groups(tree: xr.DataTree) -> dict[str, list[tuple[str, xr.Dataset]]]:
+    """Groups of an archive by kind: ``{kind: [(path, dataset), ...]}`` for the kinds in :data:`GROUP_KINDS`.
+
+    The kind comes from the group's ``triaxds_kind`` attribute when present, else from its path
+    (``/tests``, ``/simulations/<name>``, ``/fits/csl`` ...); a tests-shaped dataset elsewhere counts as
+    tests (or simulation when its ``source`` names a model).  Groups of tests stay as opened (lazy for an
+    archive opened with chunks); the other groups (one value per test at most) are loaded.
+    """
+    found: dict[str, list] = {k: [] for k in GROUP_KINDS}
+    for node in tree.subtree:
+        ds = node.to_dataset(inherit=False)
+        if not ds.data_vars and not ds.attrs.get("triaxds_kind"):
+            continue
+        kind = _kind_from_attr(ds.attrs["triaxds_kind"]) if "triaxds_kind" in ds.attrs else None
+        kind = kind or _kind_from_path(node.path)
+        if kind is None and _looks_like_tests(ds):
+            srcs = {str(s) for s in np.atleast_1d(ds["source"].values)} if "source" in ds.variables else set()
+            kind = "simulation" if srcs and all(s.lower().startswith("model") for s in srcs) else "tests"
+        if kind is not None:
+            found[kind].append((node.path, ds if kind in SAMPLE_KINDS else ds.load()))
+    return found
+
+
+def is_archive(tree: xr.DataTree, groups) -> bool:
+    """True when the tree has a group the report knows or a triaxds schema attribute."""
+    if any(groups.values()):
+        return True
+    return str(tree.attrs.get("schema", "")).startswith("triaxds")
+
+
+@dataclass
+class TestSummary:
+    """Per-test summaries of one tests group, from one pass over its samples.
+
+    Attributes
+    ----------
+    coords : the per-test coordinates (loaded)
+    max_eps_a : largest axial strain of each test [1]
+    n_samples : finite samples of each test
+    peaks : :func:`triaxds.figures.mohr.peak_states` of the tests (None without q and p)
+    """
+
+    coords: xr.Dataset
+    max_eps_a: np.ndarray
+    n_samples: np.ndarray
+    peaks: xr.Dataset | None
+
+
+def summarise_tests(ds: xr.Dataset, where: str) -> TestSummary:
+    """One pass over a tests group, block by block: validate each block against the schema
+    (:func:`triaxds.schema.validate`, naming ``where``), and keep the per-test summaries.
+
+    The coordinates are validated once for the whole group (unique ids and keys across blocks); the samples
+    block by block, so that only one block is in memory at a time.
+    """
+    coords = per_test(ds)
+    if ds.sizes.get(schema.STEP_DIM, 0) == 0:
+        n = coords.sizes[schema.TEST_DIM]
+        return TestSummary(coords, np.full(n, np.nan), np.zeros(n, int), None)
+    schema.validate(coords.assign_attrs(ds.attrs), source=where)
+    samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+    max_eps, n_samples, peaks = [], [], []
+    has_qp = "q" in ds.variables and "p" in ds.variables
+    for block in iter_test_blocks(ds, samples):
+        schema.validate(block.assign_attrs(ds.attrs), source=where)
+        eps = np.asarray(block["eps_a"].values, float)
+        fin = np.isfinite(eps)
+        n_samples.append(fin.sum(axis=1))
+        max_eps.append(np.where(fin.any(axis=1), np.nanmax(np.where(fin, eps, -np.inf), axis=1), np.nan))
+        if has_qp:
+            peaks.append(peak_states(block))
+    peak_ds = xr.concat(peaks, dim=schema.TEST_DIM) if peaks else None
+    return TestSummary(coords, np.concatenate(max_eps), np.concatenate(n_samples), peak_ds)

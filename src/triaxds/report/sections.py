@@ -1,0 +1,702 @@
+"""The sections of a report, one function each, from the archive's groups (:mod:`triaxds.report.discover`) to
+content blocks (:mod:`triaxds.report.blocks`).
+
+======================  ==========================================  ==========================================
+section                 archive groups                              shows
+======================  ==========================================  ==========================================
+test inventory          ``/tests``, ``/simulations/<name>``         per material: sources, Cu, confinements,
+                                                                    drainage, e0, number of tests; every test
+                                                                    in the plots lab users draw
+                                                                    (:func:`triaxds.figures.plot_tests`)
+critical states         ``/critical_state``                         per-test q_cs, p_cs, e_cs, eta_cs and flags;
+                                                                    CSL and Mohr-Coulomb figures
+fits                    ``/fits/M``, ``/fits/csl``,                 parameters with standard errors, fit
+                        ``/fits/grading_law``, ``/fits/csl_joint``  statistics, correlations, lmfit reports,
+                                                                    grading-law figures (Eqs. 3-4)
+calibration             ``/calibration/<name>``                     calibrated parameter sets
+comparison              ``/comparison`` and the simulations         data vs Model-Cu vs Model-Ig figures and
+                                                                    the per-test metrics
+provenance              root attributes, ``inputs``                 triaxds version, input files with SHA-256,
+                                                                    creation time, settings, history
+======================  ==========================================  ==========================================
+
+Every figure is drawn by :mod:`triaxds.figures` through :class:`~triaxds.report.blocks.Figures`: a figure that
+fails is named in the report with its error, never replaced.  Tests are read block by block (the per-test
+summaries of :func:`~triaxds.report.discover.summarise_tests`, and the figures' own block reading).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import importlib
+import itertools
+import platform
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
+from ..figures.csl import plot_csl, plot_grading_law
+from ..figures.mohr import plot_mohr_coulomb
+from ..figures.tests import plot_tests
+from ..schema import TEST_DIM
+from .blocks import (OPEN_ROWS, Cell, Figures, as_bool, attr_text, fmt, fmt_list, fmt_range, heading, is_missing,
+                     para, pre, slug, table, value_cell)
+from .discover import GROUP_KINDS, KIND_TITLES, TestSummary
+
+#: names of fit statistics (shown in the statistics table, not as parameters)
+FIT_STATISTICS = ("ndata", "n_data", "n_points", "npoints", "n_tests", "nvarys", "n_varys", "nfree", "nfev",
+                  "chisqr", "chi_square", "redchi", "reduced_chi_square", "aic", "bic", "rsquared", "r_squared",
+                  "r2", "rmse", "residual_std", "success", "method", "message", "converged", "status",
+                  "n_materials", "n_gradings", "ier", "p_min", "p_max", "cu_min", "cu_max", "fit_message")
+#: quantities that cannot be zero or negative: such a value is shown as impossible, not as a result
+POSITIVE = {"e_ref", "e_cs", "e_c", "e0", "a_e", "M", "lambda", "p_cs", "G0", "K0", "G_p", "phi_mu", "phi_cs", "D"}
+#: largest number of panels in one small-multiples figure
+MAX_PANELS = 12
+#: up to this many conditions per drainage the comparison uses the paper's Fig. 21 layout
+FIG21_MAX_ROWS = 6
+
+
+# ---------------------------------------------------------------------------------------------
+# data helpers
+# ---------------------------------------------------------------------------------------------
+def _str(ds, name, n=None) -> np.ndarray:
+    if name in ds.variables:
+        return np.asarray(ds[name].values).astype(str)
+    return np.array(["—"] * (n if n is not None else ds.sizes.get(TEST_DIM, 0)))
+
+
+def _num(ds, name) -> np.ndarray:
+    if name in ds.variables:
+        return np.asarray(ds[name].values, float)
+    return np.full(ds.sizes.get(TEST_DIM, 0), np.nan)
+
+
+def materials(ds) -> list[str]:
+    """The materials of a dataset, in order of appearance ([""] without a material coordinate)."""
+    if "material" in ds.variables:
+        return list(dict.fromkeys(str(m) for m in np.atleast_1d(ds["material"].values)))
+    return [""]
+
+
+def sel_material(ds, material: str):
+    """The part of ``ds`` of one material, by position (a lazy dataset stays lazy)."""
+    if "material" not in ds.variables or material == "":
+        return ds
+    m = ds["material"]
+    if m.ndim == 0:
+        return ds if str(m.values) == material else ds.isel({d: slice(0, 0) for d in ds.dims})
+    idx = np.flatnonzero(np.asarray(m.values).astype(str) == material)
+    return ds.isel({m.dims[0]: idx})
+
+
+def _fit_rows(fit: xr.Dataset | None, material: str):
+    if fit is None:
+        return None
+    sub = sel_material(fit, material)
+    if any(sub.sizes.get(d, 1) == 0 for d in sub.dims):
+        return None
+    return sub
+
+
+def _scalar(ds, name):
+    if ds is None or name not in ds.variables:
+        return None
+    v = np.asarray(ds[name].values, float).ravel()
+    v = v[np.isfinite(v)]
+    return float(v[0]) if v.size else None
+
+
+def _first(groups, kind):
+    return groups[kind][0][1] if groups[kind] else None
+
+
+# ---------------------------------------------------------------------------------------------
+# test inventory
+# ---------------------------------------------------------------------------------------------
+def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figures, absent_lines: list[str]) -> dict:
+    """Archive groups, tests per material and source, every test listed, and the test figures per material."""
+    blocks: list[dict] = []
+    rows = []
+    for kind in GROUP_KINDS:
+        for path, ds in groups[kind]:
+            dims = ", ".join(f"{d}: {n}" for d, n in ds.sizes.items()) or "—"
+            rows.append([path, KIND_TITLES[kind], dims, len(ds.data_vars)])
+    if rows:
+        blocks.append(table(["group", "kind", "dimensions", "variables"], rows, "Archive groups", collapsed=False))
+    for line in absent_lines:
+        blocks.append(para(line, cls="absent"))
+    test_sets = [(p, ds) for p, ds in groups["tests"] + groups["simulation"] if TEST_DIM in ds.dims]
+    if not test_sets:
+        blocks.append(para("The archive holds no tests (no /tests or /simulations group).", cls="absent"))
+        return dict(id="inventory", title="Test inventory", blocks=blocks)
+    mats = list(dict.fromkeys(m for p, _ in test_sets for m in materials(summaries[p].coords)))
+    summary = []
+    for mat in mats:
+        for path, _ in test_sets:
+            c = sel_material(summaries[path].coords, mat)
+            if c.sizes.get(TEST_DIM, 0) == 0:
+                continue
+            srcs = _str(c, "source")
+            for src in dict.fromkeys(srcs):
+                t = c.isel({TEST_DIM: np.flatnonzero(srcs == src)})
+                summary.append([mat, src, path, fmt_list(_num(t, "Cu")), fmt_list(_num(t, "confinement")),
+                                fmt_list(_str(t, "drainage")), fmt_range(_num(t, "e0")), int(t.sizes[TEST_DIM])])
+    blocks.append(table(["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
+                        summary, "Tests per material and source", collapsed=len(summary) > 3 * OPEN_ROWS))
+    fit_m, fit_csl, law = _first(groups, "fit_M"), _first(groups, "fit_csl"), _first(groups, "fit_grading_law")
+    tests_paths = [p for p, _ in groups["tests"]]
+    for mat in mats:
+        blocks.append(heading(f"Material {mat}" if mat else "Tests", anchor=f"inv-{slug(mat)}"))
+        detail, found = [], []
+        for path, ds in test_sets:
+            s = summaries[path]
+            pos = np.flatnonzero(_str(s.coords, "material") == mat) if mat else np.arange(s.coords.sizes[TEST_DIM])
+            if pos.size == 0:
+                continue
+            found.append((path, ds.isel({TEST_DIM: pos}), s.coords.isel({TEST_DIM: pos})))
+            c = s.coords.isel({TEST_DIM: pos})
+            cols = [_str(c, "test_id"), _str(c, "source"), _num(c, "Cu").tolist(), _num(c, "confinement").tolist(),
+                    _str(c, "drainage"), _num(c, "e0").tolist(), (100 * s.max_eps_a[pos]).tolist(),
+                    s.n_samples[pos].tolist()]
+            detail.extend(zip(*cols))
+        blocks.append(table(["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
+                            detail, f"All tests of {mat}" if mat else "All tests", collapsed=True))
+        # the figures show the measured tests of the material, else its first simulated set
+        ref = next((f for f in found if f[0] in tests_paths), found[0] if found else None)
+        if ref is None or ref[1].sizes.get("step", 0) == 0:
+            continue
+        path, sub, sub_coords = ref
+        src = fmt_list(_str(sub_coords, "source"))
+        drains = list(dict.fromkeys(_str(sub, "drainage")))
+        for dr in drains:
+            part = sub.isel({TEST_DIM: np.flatnonzero(_str(sub, "drainage") == dr)})
+            n = part.sizes[TEST_DIM]
+            lines = [x for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
+                     if f is not None and _fit_rows(f, mat) is not None]
+            blocks.append(figures.draw(
+                f"tests-{dr}", mat, f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
+                + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ") + "q/p′–ε_a, stress paths q–p′ and e–log p′"
+                + (f" with {' and '.join(lines)} from the fits" if lines else "") + "; colour = Cu",
+                plot_tests, part, fit_m=fit_m, csl=fit_csl, law=law if fit_csl is None else None,
+                title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}"))
+    return dict(id="inventory", title="Test inventory", blocks=blocks)
+
+
+# ---------------------------------------------------------------------------------------------
+# critical states
+# ---------------------------------------------------------------------------------------------
+def _peaks_for(cs: xr.Dataset, summaries: dict[str, TestSummary], groups):
+    """Peak states of the tests the critical states came from (their ``source_group``, else /tests)."""
+    src = cs.attrs.get("source_group")
+    order = ([src] if src else []) + [p for p, _ in groups["tests"]] + [p for p, _ in groups["simulation"]]
+    for p in order:
+        if p in summaries and summaries[p].peaks is not None:
+            return p, summaries[p].peaks
+    return None, None
+
+
+def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
+    """Critical states per material (flags and reasons), the CSL figure and the Mohr-Coulomb envelopes."""
+    if not groups["critical_state"]:
+        return None
+    path, cs = groups["critical_state"][0]
+    fit_m, fit_csl, law = _first(groups, "fit_M"), _first(groups, "fit_csl"), _first(groups, "fit_grading_law")
+    n = cs.sizes.get(TEST_DIM, 0)
+    ok_all = np.array([as_bool(x) for x in cs["at_critical_state"].values]) if "at_critical_state" in cs else \
+        np.ones(n, bool)
+    blocks = [para(f"{n} test(s) in {path}; {int(ok_all.sum())} at critical state, {int((~ok_all).sum())} flagged. "
+                   "Flagged tests ended while still dilating, contracting or changing stress; the reason is given "
+                   "per test.")]
+    summ = []
+    for mat in materials(cs):
+        sub = sel_material(cs, mat)
+        okm = np.array([as_bool(x) for x in sub["at_critical_state"].values]) if "at_critical_state" in sub else \
+            np.ones(sub.sizes.get(TEST_DIM, 0), bool)
+        eta = _num(sub, "eta_cs")[okm] if okm.any() else np.array([np.nan])
+        summ.append([mat, int(okm.size), Cell(int(okm.sum()), "num ok"),
+                     Cell(int((~okm).sum()), "num bad" if (~okm).any() else "num"),
+                     float(np.nanmean(eta)) if np.isfinite(eta).any() else float("nan"),
+                     float(np.nanstd(eta)) if np.isfinite(eta).sum() > 1 else float("nan")])
+    blocks.append(table(["material", "tests", "at critical state", "flagged", "mean η_cs (flag-free)", "std η_cs"],
+                        summ, "Critical states per material", collapsed=False))
+    cols = [c for c in ("q_cs", "p_cs", "e_cs", "eta_cs") if c in cs]
+    spread_of = {c: next((s for s in (f"{c}_std", f"{c}_spread", f"{c}_sd") if s in cs), None) for c in cols}
+    names = {"q_cs": "q_cs [kPa]", "p_cs": "p′_cs [kPa]", "e_cs": "e_cs", "eta_cs": "η_cs"}
+    peaks_path, peaks = _peaks_for(cs, summaries, groups)
+    for mat in materials(cs):
+        sub = sel_material(cs, mat)
+        m = sub.sizes[TEST_DIM]
+        blocks.append(heading(f"Material {mat}" if mat else "Critical states", anchor=f"cs-{slug(mat)}"))
+        flags = [as_bool(x) for x in sub["at_critical_state"].values] if "at_critical_state" in sub else [True] * m
+        reasons = _str(sub, "reason", m)
+        values = {c: _num(sub, c) for c in cols}
+        spreads = {c: _num(sub, spread_of[c]) if spread_of[c] else None for c in cols}
+        rows = []
+        for i, (tid, cu, pc, dr, e0) in enumerate(zip(_str(sub, "test_id", m), _num(sub, "Cu"), _num(sub, "confinement"),
+                                                      _str(sub, "drainage", m), _num(sub, "e0"))):
+            row = [tid, cu, pc, dr, e0]
+            for c in cols:
+                se = spreads[c][i] if spreads[c] is not None else None
+                row.append(_spread_cell(values[c][i], se, positive=c in POSITIVE))
+            row.append(flags[i])
+            row.append(reasons[i] if not flags[i] and "reason" in sub.variables else "")
+            rows.append(row)
+        blocks.append(table(["test", "Cu", "confinement [kPa]", "drainage", "e0"] + [names[c] for c in cols]
+                            + ["at critical state", "reason"], rows, f"Critical states of {mat}".strip()))
+        if "p_cs" in sub and m > 0:
+            lines = "the fitted M line" if _fit_rows(fit_m, mat) is not None else ""
+            if _fit_rows(fit_csl, mat) is not None or _fit_rows(law, mat) is not None:
+                lines += (" and " if lines else "") + "the CSLs (Eq. 3)"
+            blocks.append(figures.draw("critical states", mat, f"{mat}: critical states in q–p′ and e–log p′"
+                                       + (f" with {lines}" if lines else "") + "; colour = Cu, marker = confinement",
+                                       plot_csl, cs, fit_m, fit_csl, law=law if fit_csl is None else None, material=mat))
+            pm = sel_material(peaks, mat) if peaks is not None else None
+            if pm is not None and pm.sizes[TEST_DIM]:
+                blocks.append(figures.draw(
+                    "Mohr-Coulomb", mat, f"{mat}: Mohr circles at the peak stress ratio ({peaks_path}) and at critical "
+                    "state, Mohr-Coulomb envelopes (c′ = 0) with the friction angles at peak and at critical state",
+                    plot_mohr_coulomb, pm, cs, fit_m=_fit_rows(fit_m, mat), material=mat))
+            else:
+                blocks.append(para(f"No Mohr-Coulomb figure for {mat}: the peak states need the tests' samples "
+                                   "(no tests group of this material).", cls="absent"))
+    return dict(id="critical-states", title="Critical states", blocks=blocks)
+
+
+def _spread_cell(v, se, *, positive: bool) -> Cell:
+    """A critical-state value with the spread of its final window (not a fit error: never "not determined")."""
+    if is_missing(v):
+        return Cell("—", "num")
+    if positive and float(v) <= 0:
+        return Cell(f"impossible ({fmt(float(v))} ≤ 0)", "num bad")
+    if se is None or is_missing(se):
+        return Cell(fmt(float(v)), "num")
+    return Cell(f"{fmt(float(v))} ± {fmt(float(se), 2)}", "num")
+
+
+# ---------------------------------------------------------------------------------------------
+# fits
+# ---------------------------------------------------------------------------------------------
+def _index_dims(ds: xr.Dataset, names: Sequence[str]) -> tuple[str, ...]:
+    dims: list[str] = []
+    for n in names:
+        for d in ds[n].dims:
+            if d not in dims:
+                dims.append(d)
+    return tuple(dims)
+
+
+def param_names(ds: xr.Dataset) -> tuple[list[str], list[str], list[str]]:
+    """(parameters, statistics, other) data variables of a fit dataset."""
+    params, stats, other = [], [], []
+    for name in ds.data_vars:
+        if name.endswith("_stderr") or name.endswith("_init") or name.endswith("_vary"):
+            continue
+        if "corr" in name.lower():
+            if ds[name].ndim >= 2 and not any(d in ("material", "Cu", "test") for d in ds[name].dims[-2:]):
+                other.append(name)  # a matrix over two parameter dimensions
+            else:
+                stats.append(name)  # one correlation coefficient per fit
+        elif f"{name}_stderr" in ds.data_vars:
+            params.append(name)
+        elif name.lower() in FIT_STATISTICS or ds[name].dtype.kind in "USOb" or name.lower().startswith("n_"):
+            stats.append(name)
+        else:
+            params.append(name)
+    return params, stats, other
+
+
+def _iter_index(ds: xr.Dataset, dims: Sequence[str]):
+    """Yield (labels dict, selection dict) over the product of ``dims``."""
+    for combo in itertools.product(*[range(ds.sizes[d]) for d in dims]):
+        sel = dict(zip(dims, combo))
+        yield {d: (ds[d].values[i] if d in ds.coords else i) for d, i in sel.items()}, sel
+
+
+def _is_report_attr(key: str, value) -> bool:
+    return isinstance(value, str) and ("report" in key.lower() or "correl" in key.lower()) and bool(value.strip())
+
+
+def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs=()) -> list[dict]:
+    """Parameters (value ± standard error), statistics, correlations, settings and lmfit reports of a fit."""
+    blocks = [heading(title, anchor=anchor)]
+    params, stats, other = param_names(ds)
+    desc = ds.attrs.get("description") or ds.attrs.get("title") or ds.attrs.get("long_name")
+    if desc:
+        blocks.append(para(str(desc)))
+    if ds.attrs.get("warning"):
+        blocks.append(para(f"Warning: {attr_text(ds.attrs['warning'])}", cls="warn"))
+    if not params and not stats:
+        blocks.append(para(f"{path} holds no parameters.", cls="absent"))
+        return blocks
+    dims = _index_dims(ds, params) if params else _index_dims(ds, stats)
+    rows, undetermined = [], 0
+    for labels, sel in _iter_index(ds, dims):
+        row = [fmt(v) for v in labels.values()]
+        anyval = False
+        for p in params:
+            da = ds[p].isel({d: i for d, i in sel.items() if d in ds[p].dims})
+            if da.ndim:
+                row.append("…")
+                continue
+            if da.dtype.kind not in "fiub":
+                row.append(da.values.item())
+                continue
+            v = float(da.values)
+            se = None
+            if f"{p}_stderr" in ds:
+                sda = ds[f"{p}_stderr"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_stderr"].dims})
+                se = float(sda.values) if sda.ndim == 0 else None
+            fixed = False
+            if f"{p}_vary" in ds:
+                fixed = not as_bool(ds[f"{p}_vary"].isel({d: i for d, i in sel.items()
+                                                           if d in ds[f"{p}_vary"].dims}).values)
+            anyval |= not is_missing(v)
+            c = value_cell(v, se, fixed=fixed, positive=p in POSITIVE)
+            undetermined += "bad" in c.cls
+            row.append(c)
+        if anyval:
+            rows.append(row)
+    units = {p: ds[p].attrs.get("units") for p in params}
+    cols = list(dims) + [f"{p} [{units[p]}]" if units[p] not in (None, "", "1") else p for p in params]
+    blocks.append(table(cols, rows, f"Parameters ({path}): value ± standard error",
+                        note="" if not undetermined else f"{undetermined} value(s) not determined by the data "
+                        "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
+                        "shown in red, not as results."))
+    if stats:
+        sdims = _index_dims(ds, stats)
+        srows = []
+        for labels, sel in _iter_index(ds, sdims):
+            row = [fmt(v) for v in labels.values()]
+            for s in stats:
+                da = ds[s].isel({d: i for d, i in sel.items() if d in ds[s].dims})
+                row.append(da.values.item() if da.ndim == 0 else "…")
+            srows.append(row)
+        blocks.append(table(list(sdims) + stats, srows, "Fit statistics"))
+    for name in other:  # correlation matrices: rows = (fit index..., parameter), columns = parameters
+        da = ds[name]
+        d1, d2 = da.dims[-2:]
+        if da.sizes[d1] < 2:  # a one-parameter fit has no correlations worth a table
+            continue
+        lead = list(da.dims[:-2])
+        pn1 = [str(x) for x in (da[d1].values if d1 in da.coords else range(da.sizes[d1]))]
+        pn2 = [str(x) for x in (da[d2].values if d2 in da.coords else range(da.sizes[d2]))]
+        crow = []
+        for labels, sel in _iter_index(ds[[name]], lead):
+            vals = np.asarray(da.isel(sel).values, float)
+            if not np.isfinite(vals).any():
+                continue
+            for i, pname in enumerate(pn1):
+                if not np.isfinite(vals[i]).any():
+                    continue  # a fixed parameter has no correlations
+                r = [fmt(v) for v in labels.values()] + [pname]
+                for j in range(len(pn2)):
+                    v = vals[i, j]
+                    r.append(Cell(fmt(v, 3), "num" + (" strong" if np.isfinite(v) and i != j and abs(v) > 0.9 else "")))
+                crow.append(r)
+        if crow:
+            blocks.append(table(lead + [""] + pn2, crow, f"Correlations of the parameters ({name}; |r| > 0.9 "
+                                                           "highlighted)"))
+    settings = [[k, attr_text(v)] for k, v in ds.attrs.items()
+                if k not in ("title", "description", "long_name", "triaxds_kind", "warning", *skip_attrs)
+                and not _is_report_attr(k, v)]
+    if settings:
+        blocks.append(table(["setting", "value"], settings, "Fit settings", collapsed=len(settings) > 6))
+    reports = [(k, v) for k, v in ds.attrs.items() if _is_report_attr(k, v)]
+    if reports:
+        text = "\n\n".join(f"[{k.removeprefix('fit_report_') or k}]\n{v.strip()}" for k, v in reports)
+        blocks.append(pre(text, caption=f"lmfit report{'s' if len(reports) > 1 else ''} ({len(reports)})"))
+    return blocks
+
+
+def _routes_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
+    """The two-stage vs joint comparison stored by ``triaxds fit-csl`` (``/fits/csl_comparison``)."""
+    blocks = [heading("Two-stage vs joint fit of Eq. 4", anchor="fit-compare")]
+    if "param" in cmp.dims:
+        rows = []
+        for mat in materials(cmp):
+            sub = sel_material(cmp, mat)
+            for k, par in enumerate(str(x) for x in sub["param"].values):
+                g = sub.isel(param=k)
+                d, ds_ = _scalar(g, "difference"), _scalar(g, "difference_sigma")
+                rows.append([mat, par, value_cell(_scalar(g, "two_stage"), _scalar(g, "two_stage_stderr")),
+                             value_cell(_scalar(g, "joint"), _scalar(g, "joint_stderr")),
+                             d if d is not None else float("nan"), ds_ if ds_ is not None else float("nan")])
+        blocks.append(table(["material", "parameter", "two-stage", "joint", "joint − two-stage", "difference / σ"],
+                            rows, f"Eq. 4 parameters by both routes ({path})"))
+    diffs = [v for v in ("e_c_max_abs_difference", "e_c_rms_difference") if v in cmp]
+    if diffs:
+        rows = [[mat] + [_scalar(sel_material(cmp, mat), v) for v in diffs] for mat in materials(cmp)]
+        blocks.append(table(["material"] + ["max |Δe_c|" if "max" in v else "rms Δe_c" for v in diffs], rows,
+                            "Difference of the critical void ratio over the data range (joint − two-stage)",
+                            collapsed=False))
+    return blocks
+
+
+def fits_section(groups, figures: Figures) -> dict | None:
+    """Fits of M, Eq. 3 and Eq. 4 (tables), both routes of Eq. 4 side by side, the grading-law figures."""
+    kinds = [("fit_M", "Critical stress ratio M (q = M p′)"),
+             ("fit_csl", "Critical-state lines, Eq. 3: e_c = e_ref − λ (p′/p_at)^ξ"),
+             ("fit_grading_law", "Grading law, Eq. 4 (two-stage): e_ref, λ = a + b exp(−c Cu)"),
+             ("fit_csl_joint", "Grading law, Eq. 4 (joint fit of all critical states)")]
+    if not any(groups[k] for k, _ in kinds) and not groups["fit_csl_comparison"]:
+        return None
+    blocks = []
+    for kind, title in kinds:
+        for path, ds in groups[kind]:
+            blocks.extend(fit_blocks(title, path, ds, anchor=f"fit-{slug(path)}"))
+    for path, ds in groups["fit_csl_comparison"]:
+        blocks.extend(_routes_blocks(path, ds))
+    law, joint, fit_csl = _first(groups, "fit_grading_law"), _first(groups, "fit_csl_joint"), _first(groups, "fit_csl")
+    if law is not None and joint is not None and not groups["fit_csl_comparison"]:
+        names = [n for n in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda") if n in law and n in joint]
+        rows = []
+        for mat in dict.fromkeys(materials(law) + materials(joint)):
+            a, b = _fit_rows(law, mat), _fit_rows(joint, mat)
+            if a is None or b is None:
+                continue
+            for n in names:
+                va, vb = _scalar(a, n), _scalar(b, n)
+                rows.append([mat, n, value_cell(va, _scalar(a, f"{n}_stderr")),
+                             value_cell(vb, _scalar(b, f"{n}_stderr")),
+                             (vb - va) if va is not None and vb is not None else float("nan")])
+        if rows:
+            blocks.append(heading("Two-stage vs joint fit of Eq. 4", anchor="fit-compare"))
+            blocks.append(table(["material", "parameter", "two-stage", "joint", "joint − two-stage"], rows,
+                                "Eq. 4 parameters by both routes"))
+    if fit_csl is not None or law is not None or joint is not None:
+        mats = list(dict.fromkeys(sum((materials(d) for d in (fit_csl, law, joint) if d is not None), [])))
+        for mat in mats:
+            one = _fit_rows(fit_csl, mat)
+            has_cu = one is not None and "Cu" in one.dims and one.sizes.get("Cu", 0) > 0
+            if not has_cu and _fit_rows(law, mat) is None and _fit_rows(joint, mat) is None:
+                continue
+            blocks.append(heading(f"Material {mat}" if mat else "Grading law", anchor=f"fitfig-{slug(mat)}"))
+            blocks.append(figures.draw("grading law", mat, f"{mat}: e_ref and λ against Cu, Eq. 3 per grading "
+                                       "(error bars: 1 standard error) and the Eq. 4 curves".strip(),
+                                       plot_grading_law, fit_csl if has_cu else None,
+                                       law if _fit_rows(law, mat) is not None else None,
+                                       material=mat, joint=joint if _fit_rows(joint, mat) is not None else None))
+    return dict(id="fits", title="Fits: M, Eq. 3 and Eq. 4", blocks=blocks)
+
+
+# ---------------------------------------------------------------------------------------------
+# calibration
+# ---------------------------------------------------------------------------------------------
+def calibration_section(groups) -> dict | None:
+    """The calibrated parameter sets, one table each."""
+    if not groups["calibration"]:
+        return None
+    blocks, summary = [], []
+    for path, ds in groups["calibration"]:
+        name = path.rstrip("/").split("/")[-1]
+        blocks.append(heading(f"Parameter set {name}", anchor=f"cal-{slug(path)}"))
+        info = [(k, ds.attrs[k]) for k in ("model", "source", "material", "method", "tests", "vary", "fixed",
+                                           "success", "message", "created") if k in ds.attrs]
+        if info:
+            blocks.append(table(["", ""], [[k, attr_text(v)] for k, v in info], "Calibration", collapsed=False))
+        params, stats, _ = param_names(ds)
+        if params or stats:
+            blocks.extend(fit_blocks("Parameters", path, ds, anchor=f"calp-{slug(path)}",
+                                     skip_attrs=[k for k, _ in info])[1:])
+        else:  # parameters only as attributes (e.g. a model's to_dict)
+            skip = {"triaxds_kind", "history", "schema", "Conventions"} | {k for k, _ in info}
+            rows = [[k, attr_text(v)] for k, v in ds.attrs.items()
+                    if k not in skip and (not isinstance(v, str) or len(v) < 200)]
+            blocks.append(table(["parameter", "value"], rows, "Parameters"))
+        for key, val in ds.attrs.items():
+            if isinstance(val, str) and len(val) >= 200 and key != "history":
+                blocks.append(pre(val, caption=key))
+        summary.append([path, attr_text(ds.attrs.get("model", ds.attrs.get("source", "—"))),
+                        attr_text(ds.attrs.get("material", "—")), len(params)])
+    blocks.insert(0, table(["group", "model", "material", "parameters"], summary, "Calibrated parameter sets",
+                           collapsed=False))
+    return dict(id="calibration", title="Calibrated parameter sets", blocks=blocks)
+
+
+# ---------------------------------------------------------------------------------------------
+# comparison
+# ---------------------------------------------------------------------------------------------
+def _ranked(cmp: xr.Dataset):
+    """Ranked candidates (:func:`triaxds.compare.ranked_table`) as a DataFrame, or None for a foreign layout."""
+    from ..compare import ranked_table
+    from ..exceptions import TriaxdsError
+
+    try:
+        return ranked_table(cmp)
+    except (TriaxdsError, KeyError, ValueError):  # a foreign comparison layout: the generic tables still show it
+        return None
+
+
+def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
+    """Comparison metrics: candidates ranked (overall and per material) and the per-test table (folded)."""
+    import pandas as pd
+
+    blocks = []
+    num = [v for v in cmp.data_vars if cmp[v].dtype.kind in "fiu" and cmp[v].ndim >= 1]
+    if "candidate" in cmp.dims and "test" in cmp.dims:
+        mats = materials(cmp)
+        frames = []
+        for mat in ([""] if len(mats) == 1 else [""] + mats):
+            r = _ranked(cmp if mat == "" else sel_material(cmp, mat))
+            if r is None:
+                frames = []
+                break
+            r.insert(0, "material", mat or ("all" if len(mats) > 1 else mats[0]))
+            frames.append(r)
+        if frames:
+            df = pd.concat(frames, ignore_index=True)
+            df = df[[c for c in df.columns if not df[c].isna().all()]]
+            blocks.append(para("Score = mean of the normalised RMSE of q and of the volumetric variable (e, else "
+                               "ε_v; u for undrained tests); rank 1 is the best. Errors are candidate minus "
+                               "reference."))
+            blocks.append(table(list(df.columns), df.itertuples(index=False), "Ranked candidates",
+                                collapsed=len(df) > 3 * OPEN_ROWS))
+        keys = [c for c in ("test_id", "material", "Cu", "confinement", "drainage", "e0") if c in cmp.variables]
+        metrics = [v for v in num if set(cmp[v].dims) == {"test", "candidate"}]
+        metrics = [v for v in metrics if np.isfinite(np.asarray(cmp[v].values, float)).any()]
+        cands = [str(c) for c in cmp["candidate"].values]
+        kv = [np.asarray(cmp[k].values) for k in keys]
+        mv = [np.asarray(cmp[v].transpose("test", "candidate").values) for v in metrics]
+        rows = []
+        for i in range(cmp.sizes["test"]):
+            for c, cand in enumerate(cands):
+                row = [k[i] for k in kv] + [cand] + [m[i, c] for m in mv]
+                rows.append([x.item() if isinstance(x, np.generic) else x for x in row])
+        blocks.append(table(keys + ["candidate"] + metrics, rows, f"Per-test metrics ({path})", collapsed=True))
+    elif num:
+        df = cmp[num].to_dataframe().reset_index().dropna(subset=num, how="all")
+        group_cols = [c for c in ("material", "candidate", "source", "model", "variable") if c in df.columns]
+        if group_cols:
+            g = df.groupby(group_cols, dropna=False)[num].mean(numeric_only=True).reset_index()
+            blocks.append(table(group_cols + [f"mean {n}" for n in num], g[group_cols + num].itertuples(index=False),
+                                "Mean metrics", collapsed=False))
+        order = [c for c in df.columns if c not in num] + num
+        blocks.append(table(order, df[order].itertuples(index=False), f"Per-test metrics ({path})", collapsed=True))
+    else:
+        blocks.append(para(f"{path} holds no numeric metrics.", cls="absent"))
+    for key, label in (("unmatched_reference_tests", "Reference tests without a match"),
+                       ("unmatched_candidate_tests", "Simulated tests matching no reference test"),
+                       ("ambiguous_matches", "Ambiguous matches (the closest e0 was used)"),
+                       ("unmatched", "Unmatched tests")):
+        val = cmp.attrs.get(key)
+        if val is not None and str(attr_text(val)).strip():
+            blocks.append(para(f"{label}: {attr_text(val)}", cls="absent"))
+    settings = [[k, attr_text(v)] for k, v in cmp.attrs.items()
+                if k not in ("title", "triaxds_kind", "unmatched_reference_tests", "unmatched_candidate_tests",
+                             "ambiguous_matches", "unmatched")]
+    if settings:
+        blocks.append(table(["setting", "value"], settings, "Comparison settings", collapsed=True))
+    return blocks
+
+
+def comparison_section(groups, summaries, figures: Figures) -> dict | None:
+    """Data vs models per material: the Fig. 21 layout for small programmes, small multiples for large ones."""
+    sims = groups["simulation"]
+    if not groups["comparison"] and not sims:
+        return None
+    blocks = []
+    refs = [(p, ds) for p, ds in groups["tests"] if TEST_DIM in ds.dims and ds.sizes.get("step", 0)]
+    sim_sets = [(p, ds) for p, ds in sims if TEST_DIM in ds.dims and ds.sizes.get("step", 0)]
+    if sim_sets:
+        mats = list(dict.fromkeys(m for p, _ in refs + sim_sets for m in materials(summaries[p].coords)))
+        for mat in mats:
+            ref_m = [d for d in (sel_material(ds, mat) for _, ds in refs) if d.sizes[TEST_DIM]]
+            sim_m = [d for d in (sel_material(ds, mat) for _, ds in sim_sets) if d.sizes[TEST_DIM]]
+            if not sim_m:
+                continue
+            base = ref_m or sim_m
+            conds = sorted(set(c for d in base for c in conditions(d)), key=lambda c: (c[0], c[1], c[2], np.nan_to_num(c[3], nan=-1.0)))
+            srcs = fmt_list(str(s) for d in ref_m + sim_m for s in _str(d, "source"))
+            blocks.append(heading(f"Material {mat}" if mat else "Data vs models", anchor=f"cmp-{slug(mat)}"))
+            drains = list(dict.fromkeys(c[2] for c in conds))
+            if all(sum(c[2] == dr for c in conds) <= FIG21_MAX_ROWS for dr in drains):
+                for dr in drains:  # few conditions: the paper's Fig. 21 layout, every test of each condition
+                    blocks.append(figures.draw(f"data vs models, {dr}", mat,
+                                               f"{mat}, {dr}: q–ε_a and e–log p′ per grading, confinement and e0; "
+                                               f"every test of {srcs}", plot_comparison, ref_m + sim_m, material=mat,
+                                               drainage=dr))
+                continue
+            shown = spread(conds, MAX_PANELS)
+            note = "" if len(shown) == len(conds) else f" (showing {len(shown)} of {len(conds)} conditions)"
+            for what, label in (("q", "q–ε_a"), ("e", "e–log p′")):
+                if what == "e" and not any(v in d.variables for d in ref_m + sim_m for v in ("e", "eps_v")):
+                    continue
+                blocks.append(figures.draw(f"data vs models, {label}", mat, f"{mat}: {label}, every test of each "
+                                           f"condition shown, {srcs}{note}", plot_comparison_panels,
+                                           ref_m + sim_m, what=what, conds=shown))
+    for path, cmp in groups["comparison"]:
+        blocks.append(heading("Comparison metrics", anchor=f"cmpt-{slug(path)}"))
+        blocks.extend(comparison_table_blocks(path, cmp))
+    if not blocks:
+        return None
+    return dict(id="comparison", title="Data vs Model-Cu vs Model-Ig", blocks=blocks)
+
+
+# ---------------------------------------------------------------------------------------------
+# provenance
+# ---------------------------------------------------------------------------------------------
+def sha256(path: Path) -> str:
+    """SHA-256 of a file, read in 1 MiB pieces."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for piece in iter(lambda: fh.read(1 << 20), b""):
+            h.update(piece)
+    return h.hexdigest()
+
+
+def provenance_section(tree, archive_path, inputs, settings) -> dict:
+    """Versions, settings, input files with checksums, the archive's attributes and history."""
+    from .. import __version__
+
+    blocks = []
+    rows = [["triaxds version", __version__],
+            ["report created (UTC)", _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()],
+            ["Python", platform.python_version()]]
+    for mod in ("numpy", "xarray", "lmfit", "matplotlib", "jinja2"):
+        m = sys.modules.get(mod)
+        if m is None:
+            try:
+                m = importlib.import_module(mod)
+            except ImportError:
+                continue
+        rows.append([mod, getattr(m, "__version__", "?")])
+    for k, v in settings.items():
+        rows.append([f"setting: {k}", attr_text(v)])
+    blocks.append(table(["", ""], rows, "Report", collapsed=False))
+    files = []
+    if archive_path is not None:
+        files.append(["archive", archive_path.name, archive_path.stat().st_size, Cell(sha256(archive_path), "hash")])
+    for f in inputs:
+        files.append(["input", f.name, f.stat().st_size, Cell(sha256(f), "hash")])
+    if files:
+        blocks.append(table(["role", "file", "size [bytes]", "SHA-256"], files, "Input files", collapsed=False))
+    attrs = dict(tree.attrs)
+    if attrs:
+        hist = attrs.pop("history", None)
+        arows = [[k, attr_text(v)] for k, v in attrs.items()]
+        if arows:
+            blocks.append(table(["attribute", "value"], arows, "Archive attributes"))
+        if hist:
+            blocks.append(pre(attr_text(hist) if not isinstance(hist, str) else hist, caption="Archive history",
+                              collapsed=False))
+    grows = []
+    for node in tree.subtree:
+        if node.path == "/":
+            continue
+        for k in ("history", "created", "date_created", "triaxds_version", "settings", "source_file", "input_files",
+                  "sha256"):
+            if k in node.attrs:
+                grows.append([node.path, k, attr_text(node.attrs[k])])
+    if grows:
+        blocks.append(table(["group", "attribute", "value"], grows, "Group provenance"))
+    return dict(id="provenance", title="Provenance", blocks=blocks)
+
+
+__all__ = ["FIT_STATISTICS", "POSITIVE", "calibration_section", "comparison_section", "comparison_table_blocks",
+           "critical_state_section", "fit_blocks", "fits_section", "inventory_section", "materials", "param_names",
+           "provenance_section", "sel_material", "sha256"]
