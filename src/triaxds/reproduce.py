@@ -346,46 +346,45 @@ def _stage_model_ig(ctx, out):
 
 
 def _stage_figures(ctx, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .figures import plot_comparison, plot_csl, plot_grading_law, plot_mohr_coulomb, plot_tests
 
     figdir = out.out_dir / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     written = []
 
-    def save(fig, name):
+    def save(fig, name):  # triaxds figures are plain matplotlib Figures: nothing to close
         path = figdir / name
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-        plt.close(fig)
+        fig.savefig(path, dpi=130)
         written.append(path)
 
-    from .figures.csl import plot_csl, plot_grading_law
-
+    groups = ctx["groups"]
     if "fits" in ctx:
         f = ctx["fits"]
-        save(plot_csl(ctx["groups"]["critical_state"], f["M"], f["csl"]), "dem_csl.png")
+        save(plot_csl(groups["critical_state"], f["M"], f["csl"]), "dem_csl.png")
         if f["law"] is not None:
             save(plot_grading_law(f["csl"], f["law"]), "dem_grading_law.png")
-    if "fits_lab/csl" in ctx["groups"]:
-        cs = ctx["groups"]["critical_state_lab"]
+    if "fits_lab/csl" in groups:
+        cs, fit_m, fit_csl = groups["critical_state_lab"], groups["fits_lab/M"], groups["fits_lab/csl"]
+        lab = ctx["lab"]
         for material in LAB_PROGRAMMES:
-            save(plot_csl(cs, ctx["groups"]["fits_lab/M"], ctx["groups"]["fits_lab/csl"], material=material),
-                 f"{material}_csl.png")
+            save(plot_csl(cs, fit_m, fit_csl, material=material), f"{material}_csl.png")
+            tests = lab.isel(test=np.flatnonzero(np.asarray(lab["material"].values, str) == material))
+            # the plots lab users draw, every test of the programme, with the fitted CSL
+            for drainage in ("drained", "undrained"):
+                part = tests.isel(test=np.flatnonzero(np.asarray(tests["drainage"].values, str) == drainage))
+                if part.sizes["test"]:
+                    save(plot_tests(part, fit_m=fit_m, csl=fit_csl, title=f"{material}: {drainage} tests (Model-Cu)"),
+                         f"{material}_{drainage}_tests.png")
+            save(plot_mohr_coulomb(tests, cs, fit_m=fit_m, material=material), f"{material}_mohr_coulomb.png")
     if "fig21" in ctx:
-        from .figures.compare import combine_sources, plot_comparison
-
-        save(plot_comparison(combine_sources(*ctx["fig21"]), material="glass_beads"), "fig21_model_ig_vs_cu.png")
+        save(plot_comparison(list(ctx["fig21"]), material="glass_beads"), "fig21_model_ig_vs_cu.png")
     if "recipe" in ctx:
-        from .figures.compare import combine_sources, plot_comparison
-
         rec = ctx["recipe"]
         dem_ds = ctx["dem"]
         ref = dem_ds.isel(test=np.flatnonzero(np.isclose(dem_ds["confinement"].values, 500.0)))
         sim = rec.prediction.isel(test=np.flatnonzero(np.isclose(rec.prediction["confinement"].values, 500.0)))
-        try:
-            save(plot_comparison(combine_sources(_first_per_key(ref), sim)), "dem_vs_model_cu_500kPa.png")
+        try:  # every DEM test (all seeds) at the gradings predicted, 500 kPa, against the prediction
+            save(plot_comparison([ref, sim], Cu=np.unique(sim["Cu"].values)), "dem_vs_model_cu_500kPa.png")
         except TriaxdsError as exc:
             out.missing.append(("figure DEM vs Model-Cu", str(exc)))
     out.files.extend(written)
