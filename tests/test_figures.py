@@ -195,6 +195,21 @@ def test_thinning_keeps_the_ends_and_the_peak():
     assert tx.size <= 50 and tx[0] == 0 and tx[-1] == 1 and ty.max() == y.max()
 
 
+def test_thinning_many_curves_at_once_is_thinning_each():
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.uniform(0, 1, (6, 700)), axis=1)
+    y = np.sin(x / 40) + rng.normal(0, 0.01, x.shape)
+    x[1, 500:] = y[1, 500:] = np.nan  # NaN padding
+    x[2, 10:] = np.nan  # a short record
+    y[3, 200] = np.nan  # a gap inside the record: thinned one by one
+    x[4, :] = np.nan  # nothing to draw
+    got = base.thin_rows(x, y, 50)
+    for i in range(6):
+        want = base.thin(x[i], y[i], 50)
+        np.testing.assert_array_equal(np.unique(np.column_stack(got[i]), axis=0),
+                                      np.unique(np.column_stack(want), axis=0))
+
+
 @pytest.mark.parametrize("lo, hi", [(90.0, 150.0), (150.0, 1300.0), (330.0, 660.0), (20.0, 2000.0), (1.0, 1e5)])
 def test_log_tick_labels_never_overlap(lo, hi):
     # the glass-bead CSL spans less than a decade: matplotlib labelled every minor tick there and they collided

@@ -446,6 +446,37 @@ def thin(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> tuple[np.ndarra
     return x[ok], y[ok]
 
 
+def vertices_per_curve(n_tests: int) -> int:
+    """How many vertices a curve keeps when ``n_tests`` curves share a panel (fewer when they overlap anyway)."""
+    return MAX_VERTICES if n_tests <= 100 else (120 if n_tests <= 1000 else 60)
+
+
+def thin_rows(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`thin` of every row of 2-D ``x``, ``y`` (tests x samples), vectorised for the usual records whose
+    finite samples come first (NaN padding at the end); other rows go through :func:`thin` one by one."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    count = ok.sum(axis=1)
+    # a row is a "prefix" when its finite samples are exactly its first `count` samples
+    prefix = (ok == (np.arange(ok.shape[1])[None, :] < count[:, None])).all(axis=1)
+    out: list = [None] * x.shape[0]
+    rows = np.flatnonzero(prefix & (count > n))
+    if rows.size:
+        c = count[rows]
+        grid = (np.linspace(0.0, 1.0, n - 2)[None, :] * (c - 1)[:, None] + 1e-9).astype(int)
+        yy = np.where(ok[rows], y[rows], np.nan)
+        ext = np.stack([np.nanargmax(yy, axis=1), np.nanargmin(yy, axis=1)], axis=1)
+        idx = np.sort(np.concatenate([grid, ext], axis=1), axis=1)
+        xs = np.take_along_axis(x[rows], idx, axis=1)
+        ys = np.take_along_axis(y[rows], idx, axis=1)
+        for k, r in enumerate(rows):
+            out[r] = (xs[k], ys[k])
+    for r in np.flatnonzero(prefix & (count <= n)):
+        out[r] = (x[r, : count[r]], y[r, : count[r]])
+    for r in np.flatnonzero(~prefix):
+        out[r] = thin(x[r], y[r], n)
+    return out
+
+
 def add_curves(ax, curves, colours, styles, *, lw: float = 1.0, alpha: float = 0.9, zorder: float = 2.0) -> int:
     """Add curves ``[(x, y), ...]`` as one LineCollection per line style; returns how many were drawn."""
     from matplotlib.collections import LineCollection

@@ -36,8 +36,9 @@ from ..critical_state import _as_dataset, stress_ratio, void_ratio
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
-from .base import (Encoding, add_curves, axes_for, figure_inches, fit_row, grid_figure, iter_test_blocks, label, line_width,
-                   log_stress_axis, padded_log_range, per_test, root_figure, scale, style_axes, thin)
+from .base import (Encoding, add_curves, axes_for, figure_inches, fit_row, grid_figure, iter_test_blocks, label,
+                   line_width, log_stress_axis, padded_log_range, per_test, root_figure, scale, style_axes,
+                   thin_rows, vertices_per_curve)
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,7 @@ def _draw(ds: xr.Dataset, panels: dict, enc: Encoding, lw: float) -> dict:
     """Draw every test of ``ds`` on the axes of ``panels`` ({kind: ax}), reading ``ds`` block by block."""
     needs = sorted({v for k in panels for v in PANELS[k].needs} | {"eps_a"})
     drawn = {k: _Drawn() for k in panels}
+    n_vertices = vertices_per_curve(enc.n)
     for block in iter_test_blocks(ds, needs):
         colours, styles = enc.colours(block), enc.styles(block)
         for kind, ax in panels.items():
@@ -103,14 +105,10 @@ def _draw(ds: xr.Dataset, panels: dict, enc: Encoding, lw: float) -> dict:
             use = np.flatnonzero(_mask(block, panel))
             if use.size == 0:
                 continue
-            x, y = _values(block, panel.x), _values(block, panel.y)
-            curves = []
-            for i in use:
-                xi, yi = x[i], y[i]
-                if panel.xlog:  # a logarithmic axis shows positive stresses only
-                    keep = xi > 0
-                    xi, yi = xi[keep], yi[keep]
-                curves.append(thin(xi, yi))
+            x, y = _values(block, panel.x)[use], _values(block, panel.y)[use]
+            if panel.xlog:  # a logarithmic axis shows positive stresses only
+                x = np.where(x > 0, x, np.nan)
+            curves = thin_rows(x, y, n_vertices)
             got = [(c, colours[i], styles[i]) for c, i in zip(curves, use) if c[0].size]
             if got:
                 d = drawn[kind]
