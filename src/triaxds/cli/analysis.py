@@ -14,16 +14,15 @@ def _cmd_critical_state(args) -> int:
     import xarray as xr
 
     from ..critical_state import critical_state_table, extract_critical_state
-    from ..figures.base import iter_test_blocks, per_test
-    from ..io.archive import open_archive, read_group, to_archive
+    from ..figures.base import iter_test_blocks, open_for_blocks
+    from ..io.archive import read_group, to_archive
 
     # the tests are read lazily and analysed block by block (each test's critical state is its own), so that
-    # memory does not grow with the archive; each block is validated as the whole group would have been
-    tree = open_archive(args.archive, chunks={}, validate=False)
+    # memory does not grow with the archive; each block is validated against the schema
+    tree = open_for_blocks(args.archive, validate=False)
     try:
         ds = read_group(tree, args.group, name=args.archive)
         where = f"{args.archive}:/{args.group.strip('/')}"
-        schema.validate(per_test(ds).assign_attrs(ds.attrs), source=where)
         samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
         parts = []
         for block in iter_test_blocks(ds, samples):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -428,11 +429,75 @@ def iter_test_blocks(ds: xr.Dataset, variables: Sequence[str], *, max_bytes: int
     memory at a time, so that a figure of an archive larger than memory can be drawn.
     """
     have = [v for v in variables if v in ds.variables]
-    nstep = max(ds.sizes.get(STEP_DIM, 0), 1)
-    size = max(1, int((max_bytes or BLOCK_BYTES) // (8 * nstep * max(len(have), 1))))
+    for start, stop in block_bounds(ds, have, max_bytes or BLOCK_BYTES):
+        yield ds[have].isel({TEST_DIM: slice(start, stop)}).compute()
+
+
+#: sample variables a block is sized for when an archive is opened for block reading
+_BLOCK_VARIABLES = 6
+
+
+def open_for_blocks(path, **kwargs) -> xr.DataTree:
+    """Open an archive lazily (dask) with chunks of whole tests that :func:`iter_test_blocks` reads one at a
+    time: about :data:`BLOCK_BYTES` of samples each, whatever the file's storage chunks (each block is one
+    hyperslab read; nothing but the block and netCDF's chunk cache is in memory).
+
+    ``kwargs`` go to :func:`triaxds.io.archive.open_archive` (e.g. ``validate=False``).
+    """
+    import warnings
+
+    import netCDF4
+
+    from ..io.archive import open_archive
+
+    nstep, row = 1, 0
+    try:
+        with netCDF4.Dataset(Path(path)) as nc:  # from the metadata only: the longest record, the storage chunks
+            stack = [nc]
+            while stack:
+                g = stack.pop()
+                if STEP_DIM in g.dimensions:
+                    n = len(g.dimensions[STEP_DIM])
+                    nstep = max(nstep, n)
+                    for v in g.variables.values():
+                        if v.dimensions == (TEST_DIM, STEP_DIM) and isinstance(v.chunking(), list):
+                            row = max(row, v.chunking()[0] * n * v.dtype.itemsize)
+                stack.extend(g.groups.values())
+    except OSError:  # not a readable netCDF file: open_archive says so, naming the file
+        pass
+    tests = max(1, int(BLOCK_BYTES // (8 * nstep * _BLOCK_VARIABLES)))
+    # netCDF's chunk cache (64 MiB per variable by default) needs to hold one row of storage chunks along
+    # the tests (read once, then every block inside it comes from the cache), no more
+    previous = netCDF4.get_chunk_cache()
+    if row:
+        netCDF4.set_chunk_cache(int(row * 1.05) + 2**20, previous[1], previous[2])
+    try:
+        with warnings.catch_warnings():  # blocks of whole tests cross the storage chunks on purpose
+            warnings.filterwarnings("ignore", "The specified chunks separate the stored chunks", UserWarning)
+            return open_archive(path, chunks={TEST_DIM: tests, STEP_DIM: -1}, **kwargs)
+    finally:
+        netCDF4.set_chunk_cache(*previous)
+
+
+def block_bounds(ds: xr.Dataset, variables: Sequence[str], max_bytes: int) -> list[tuple[int, int]]:
+    """(start, stop) of the blocks of tests: about ``max_bytes`` of samples each, and, on a dask-backed
+    dataset, made of whole chunks along ``test`` (a chunk split between two blocks would be read twice)."""
     n = ds.sizes[TEST_DIM]
-    for start in range(0, n, size):
-        yield ds[have].isel({TEST_DIM: slice(start, start + size)}).compute()
+    nstep = max(ds.sizes.get(STEP_DIM, 0), 1)
+    size = max(1, int(max_bytes // (8 * nstep * max(len(variables), 1))))
+    chunks = next((dict(zip(ds[v].dims, ds[v].variable.chunks)).get(TEST_DIM) for v in variables
+                   if ds[v].variable.chunks), None)
+    if not chunks:
+        return [(a, min(a + size, n)) for a in range(0, n, size)]
+    bounds, start, stop = [], 0, 0
+    for c in chunks:
+        if stop > start and stop - start + c > size:
+            bounds.append((start, stop))
+            start = stop
+        stop += c
+    if stop > start:
+        bounds.append((start, stop))
+    return bounds
 
 
 def thin(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> tuple[np.ndarray, np.ndarray]:

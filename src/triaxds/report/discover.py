@@ -17,7 +17,7 @@ import xarray as xr
 
 from .. import schema
 from ..exceptions import ArchiveError
-from ..figures.base import iter_test_blocks, per_test
+from ..figures.base import iter_test_blocks, open_for_blocks, per_test
 from ..figures.mohr import peak_states
 
 #: kinds of archive groups the report knows, in the order of the report
@@ -56,16 +56,14 @@ def open_source(archive_or_tree):
     if not isinstance(archive_or_tree, (str, os.PathLike)):
         raise ArchiveError(f"expected an archive path, an xarray.DataTree or a Dataset, got "
                            f"{type(archive_or_tree).__name__}")
-    from ..io.archive import open_archive
-
     path = Path(archive_or_tree)
     if not path.exists():
         raise ArchiveError(f"{path}: archive not found")
     if not path.is_file():
         raise ArchiveError(f"{path}: not a file")
-    # lazy (dask): the samples stay on disk and are read block by block; the tests groups are validated
-    # block by block as the report reads them (summarise_tests)
-    return open_archive(path, chunks={}, validate=False, require_schema=False), path
+    # lazy: the samples stay on disk and are read block by block; the tests groups are validated block by
+    # block as the report reads them (summarise_tests)
+    return open_for_blocks(path, validate=False, require_schema=False), path
 
 
 def _kind_from_attr(value: str) -> str | None:
@@ -173,14 +171,14 @@ def summarise_tests(ds: xr.Dataset, where: str) -> TestSummary:
     """One pass over a tests group, block by block: validate each block against the schema
     (:func:`triaxds.schema.validate`, naming ``where``), and keep the per-test summaries.
 
-    The coordinates are validated once for the whole group (unique ids and keys across blocks); the samples
-    block by block, so that only one block is in memory at a time.
+    Only one block is in memory at a time.  (Ids and keys are checked for uniqueness within each block:
+    :func:`triaxds.schema.validate` over all the coordinates at once is quadratic in the number of tests;
+    archives written by triaxds were validated whole on writing.)
     """
     coords = per_test(ds)
     if ds.sizes.get(schema.STEP_DIM, 0) == 0:
         n = coords.sizes[schema.TEST_DIM]
         return TestSummary(coords, np.full(n, np.nan), np.zeros(n, int), None)
-    schema.validate(coords.assign_attrs(ds.attrs), source=where)
     samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
     max_eps, n_samples, peaks = [], [], []
     has_qp = "q" in ds.variables and "p" in ds.variables
