@@ -176,7 +176,9 @@ def test_lazy_dataset_is_read_block_by_block_with_the_same_drawing(programme, tm
     path = triaxds.to_archive(programme, tmp_path / "p.nc", mode="w")
     eager = ftests.plot_tests(programme)
     monkeypatch.setattr(base, "BLOCK_BYTES", 8 * programme.sizes["step"] * 6 * 2)  # two tests a block
-    lazy_ds = base.open_for_blocks(path)["tests"].to_dataset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # chunks of 2 cross the file's storage chunks
+        lazy_ds = triaxds.open_archive(path, chunks={"test": 2})["tests"].to_dataset()
     assert lazy_ds["q"].chunks[0] == (2,) * 6 + (1,)  # dask chunks of whole tests, one block each
     blocks = list(base.iter_test_blocks(lazy_ds, ("eps_a", "q", "p", "e", "eps_v", "u")))
     assert [b.sizes["test"] for b in blocks] == [2] * 6 + [1] and all(b["q"].chunks is None for b in blocks)

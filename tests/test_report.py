@@ -502,7 +502,10 @@ def _count_blocks(monkeypatch, per_block: int, module) -> list[int]:
 
 
 def test_tests_read_block_by_block_give_the_same_report(tmp_path, monkeypatch):
+    import triaxds.io.archive as archive
+
     path = tmp_path / "blocks.nc"
+    monkeypatch.setattr(archive, "CHUNK_BYTES", 8 * 120 * 3)  # storage chunks of three tests' records
     triaxds.to_archive(_tests(), path, mode="w")
     one = report.build_report(path, tmp_path / "one.html").read_text()
     import triaxds.report.discover as discover
@@ -521,7 +524,10 @@ def test_critical_state_verb_reads_blocks_and_gives_the_same_states(tmp_path, mo
     from triaxds.critical_state import extract_critical_state
     from triaxds.figures import base
 
+    import triaxds.io.archive as archive
+
     data = _tests()
+    monkeypatch.setattr(archive, "CHUNK_BYTES", 8 * 120 * 4)  # storage chunks of four tests' records
     path = triaxds.to_archive(data, tmp_path / "cs.nc", mode="w")
     sizes = _count_blocks(monkeypatch, 4, base)
     assert cli_main(["critical-state", str(path)]) == 0

@@ -12,7 +12,6 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -270,6 +269,8 @@ class Encoding:
                             "Cu" if "Cu" in keys else keys[0])
         if color_by not in vals:
             raise SchemaError(f"figure colour key '{color_by}' is not a test coordinate (have {keys})")
+        if not distinct[color_by]:  # all unknown (e.g. Cu NaN): the next key that has values, else one colour
+            color_by = next((k for k in ("Cu", "confinement", "e0") if k in keys and distinct[k]), color_by)
         if style_by == "auto":
             style_by = None
             if "drainage" in keys and len(distinct["drainage"]) > 1 and color_by != "drainage":
@@ -313,6 +314,9 @@ class Encoding:
 
         self.cmap = colormaps["viridis"]
         vals = self.color_values
+        if not vals:
+            self.norm, self._discrete = None, {}
+            return
         if self.continuous:
             positive = all(v > 0 for v in vals)
             self.norm = LogNorm(vals[0], vals[-1]) if positive and self.color_by in ("Cu", "confinement") \
@@ -331,7 +335,7 @@ class Encoding:
         """Colour of a value of the colour key."""
         if self.continuous:
             return self.cmap(0.88 * float(self.norm(v)))
-        return self._discrete.get(self._key(v), (0.5, 0.5, 0.5, 1.0))
+        return self._discrete.get(self._key(v), (0.12, 0.12, 0.12, 1.0) if not self._discrete else (0.5, 0.5, 0.5, 1.0))
 
     def colours(self, ds) -> list:
         """Colour of every test of ``ds`` (a subset of the tests the encoding was built from)."""
@@ -426,57 +430,12 @@ def iter_test_blocks(ds: xr.Dataset, variables: Sequence[str], *, max_bytes: int
     (default :data:`BLOCK_BYTES`).
 
     On a lazy (dask-backed) dataset, e.g. from ``open_archive(path, chunks={})``, only one block is in
-    memory at a time, so that a figure of an archive larger than memory can be drawn.
+    memory at a time, so that a figure of an archive larger than memory can be drawn; a block is made of
+    whole dask chunks (the archive's storage chunks of whole records), each read once.
     """
     have = [v for v in variables if v in ds.variables]
     for start, stop in block_bounds(ds, have, max_bytes or BLOCK_BYTES):
         yield ds[have].isel({TEST_DIM: slice(start, stop)}).compute()
-
-
-#: sample variables a block is sized for when an archive is opened for block reading
-_BLOCK_VARIABLES = 6
-
-
-def open_for_blocks(path, **kwargs) -> xr.DataTree:
-    """Open an archive lazily (dask) with chunks of whole tests that :func:`iter_test_blocks` reads one at a
-    time: about :data:`BLOCK_BYTES` of samples each, whatever the file's storage chunks (each block is one
-    hyperslab read; nothing but the block and netCDF's chunk cache is in memory).
-
-    ``kwargs`` go to :func:`triaxds.io.archive.open_archive` (e.g. ``validate=False``).
-    """
-    import warnings
-
-    import netCDF4
-
-    from ..io.archive import open_archive
-
-    nstep, row = 1, 0
-    try:
-        with netCDF4.Dataset(Path(path)) as nc:  # from the metadata only: the longest record, the storage chunks
-            stack = [nc]
-            while stack:
-                g = stack.pop()
-                if STEP_DIM in g.dimensions:
-                    n = len(g.dimensions[STEP_DIM])
-                    nstep = max(nstep, n)
-                    for v in g.variables.values():
-                        if v.dimensions == (TEST_DIM, STEP_DIM) and isinstance(v.chunking(), list):
-                            row = max(row, v.chunking()[0] * n * v.dtype.itemsize)
-                stack.extend(g.groups.values())
-    except OSError:  # not a readable netCDF file: open_archive says so, naming the file
-        pass
-    tests = max(1, int(BLOCK_BYTES // (8 * nstep * _BLOCK_VARIABLES)))
-    # netCDF's chunk cache (64 MiB per variable by default) needs to hold one row of storage chunks along
-    # the tests (read once, then every block inside it comes from the cache), no more
-    previous = netCDF4.get_chunk_cache()
-    if row:
-        netCDF4.set_chunk_cache(int(row * 1.05) + 2**20, previous[1], previous[2])
-    try:
-        with warnings.catch_warnings():  # blocks of whole tests cross the storage chunks on purpose
-            warnings.filterwarnings("ignore", "The specified chunks separate the stored chunks", UserWarning)
-            return open_archive(path, chunks={TEST_DIM: tests, STEP_DIM: -1}, **kwargs)
-    finally:
-        netCDF4.set_chunk_cache(*previous)
 
 
 def block_bounds(ds: xr.Dataset, variables: Sequence[str], max_bytes: int) -> list[tuple[int, int]]:

@@ -29,21 +29,25 @@ STYLES = {
     "Model-Cu": {"color": "tab:red", "ls": "-", "lw": 1.5},
     "Model-Ig": {"color": "tab:blue", "ls": "--", "lw": 1.5},
 }
-_OTHER = ("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive")
+#: colours of the sources without a style above (another model, ...), given in order of appearance
+OTHER_COLOURS = ("tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 #: markers per data curve at most (the curve keeps every sample; markers are thinned to stay readable)
 MARKERS_PER_CURVE = 30
+
+
+def source_style(source: str, others: list) -> dict:
+    """Line style of ``source``: its entry of :data:`STYLES`, else the next of :data:`OTHER_COLOURS` (``others``
+    lists the unstyled sources met so far, so that each keeps one colour in every panel)."""
+    if source in STYLES:
+        return dict(STYLES[source])
+    if source not in others:
+        others.append(source)
+    return {"color": OTHER_COLOURS[others.index(source) % len(OTHER_COLOURS)], "ls": "-.", "lw": 1.5}
 
 
 def combine_sources(*datasets: xr.Dataset) -> xr.Dataset:
     """Data, Model-Cu and Model-Ig tests in one dataset for the figures (:func:`triaxds.schema.combine`)."""
     return combine(datasets)
-
-
-def _style(source: str, order: list[str]) -> dict:
-    if source in STYLES:
-        return dict(STYLES[source])
-    k = order.index(source) if source in order else 0
-    return {"color": _OTHER[k % len(_OTHER)], "ls": "-.", "lw": 1.3}
 
 
 def _sources(datasets) -> list[str]:
@@ -73,13 +77,17 @@ def conditions(ds: xr.Dataset) -> list[tuple[float, float, str, float]]:
     pc = np.asarray(c["confinement"].values, float)
     dr = np.asarray(c["drainage"].values).astype(str)
     e0 = np.asarray(c["e0"].values, float) if "e0" in c else np.full(cu.size, np.nan)
+    def key(x):  # NaN (an unknown grading) is one value, not one per test
+        return None if not np.isfinite(x) else round(float(x), 9)
+
     out = []
     keys = {}
     for i in range(cu.size):
-        keys.setdefault((round(float(cu[i]), 9), round(float(pc[i]), 9), str(dr[i])), []).append(i)
-    for (a, b, d), idx in sorted(keys.items()):
+        keys.setdefault((key(cu[i]), key(pc[i]), str(dr[i])), []).append(i)
+    order = sorted(keys, key=lambda k: (-np.inf if k[0] is None else k[0], -np.inf if k[1] is None else k[1], k[2]))
+    for (a, b, d), idx in ((k, keys[k]) for k in order):
         for g in _e0_groups(e0[idx]):
-            out.append((a, b, d, g))
+            out.append((np.nan if a is None else a, np.nan if b is None else b, d, g))
     return out
 
 
@@ -87,8 +95,8 @@ def matching(ds: xr.Dataset, cond) -> np.ndarray:
     """Positions of the tests of ``ds`` in condition ``cond`` (the tolerances of :func:`triaxds.compare.compare`)."""
     c = per_test(ds)
     cu, pc, dr, e0 = cond
-    m = np.isclose(np.asarray(c["Cu"].values, float), cu, rtol=KEY_RTOL, atol=0.0)
-    m &= np.isclose(np.asarray(c["confinement"].values, float), pc, rtol=KEY_RTOL, atol=0.0)
+    m = np.isclose(np.asarray(c["Cu"].values, float), cu, rtol=KEY_RTOL, atol=0.0, equal_nan=True)
+    m &= np.isclose(np.asarray(c["confinement"].values, float), pc, rtol=KEY_RTOL, atol=0.0, equal_nan=True)
     m &= np.asarray(c["drainage"].values).astype(str) == dr
     if e0 is not None and np.isfinite(e0) and "e0" in c:
         ev = np.asarray(c["e0"].values, float)
@@ -128,8 +136,9 @@ def _curves(ds: xr.Dataset, idx: np.ndarray, what: str) -> list[tuple[str, np.nd
 
 
 def _draw(ax, curves, order, used: dict) -> None:
+    others = [s for s in order if s not in STYLES]  # each unstyled source keeps its colour in every panel
     for src, x, y in curves:
-        st = _style(src, order)
+        st = source_style(src, others)
         if st.get("marker"):
             st["markevery"] = max(1, x.size // MARKERS_PER_CURVE)
         (line,) = ax.plot(x, y, **st)
@@ -317,5 +326,5 @@ def _top_legend(fig, used: dict, title) -> None:
                    frameon=False, bbox_to_anchor=(0.5, 1 - (0.3 if title else 0.05) / h))
 
 
-__all__ = ["STYLES", "combine_sources", "conditions", "matching", "plot_comparison", "plot_comparison_panels",
-           "spread"]
+__all__ = ["OTHER_COLOURS", "STYLES", "combine_sources", "conditions", "matching", "plot_comparison",
+           "plot_comparison_panels", "source_style", "spread"]

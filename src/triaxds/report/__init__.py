@@ -103,8 +103,7 @@ def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
         title = str(tree.attrs.get("title") or (f"triaxds report: {archive_path.name}" if archive_path
                                                 else "triaxds report"))
     name = archive_path.name if archive_path else "(in-memory tree)"
-    summaries = {p: summarise_tests(ds, f"{name}:{p}") for p, ds in groups["tests"] + groups["simulation"]
-                 if "test" in ds.dims}
+    summaries = {p: summarise_tests(ds) for p, ds in groups["tests"] + groups["simulation"] if "test" in ds.dims}
     absent = [f"No {KIND_TITLES[k]} ({KIND_PATHS[k]} absent): that part of the report is left out."
               for k in GROUP_KINDS if not groups[k]]
     figures = Figures()

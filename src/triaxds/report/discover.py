@@ -17,7 +17,7 @@ import xarray as xr
 
 from .. import schema
 from ..exceptions import ArchiveError
-from ..figures.base import iter_test_blocks, open_for_blocks, per_test
+from ..figures.base import iter_test_blocks, per_test
 from ..figures.mohr import peak_states
 
 #: kinds of archive groups the report knows, in the order of the report
@@ -61,9 +61,11 @@ def open_source(archive_or_tree):
         raise ArchiveError(f"{path}: archive not found")
     if not path.is_file():
         raise ArchiveError(f"{path}: not a file")
-    # lazy: the samples stay on disk and are read block by block; the tests groups are validated block by
-    # block as the report reads them (summarise_tests)
-    return open_for_blocks(path, validate=False, require_schema=False), path
+    from ..io.archive import open_archive
+
+    # lazy: the samples stay on disk in storage chunks of whole records and are read block by block; each
+    # block of a tests group is validated against the schema as it is read
+    return open_archive(path, chunks={}, require_schema=False), path
 
 
 def _kind_from_attr(value: str) -> str | None:
@@ -167,14 +169,10 @@ class TestSummary:
     peaks: xr.Dataset | None
 
 
-def summarise_tests(ds: xr.Dataset, where: str) -> TestSummary:
-    """One pass over a tests group, block by block: validate each block against the schema
-    (:func:`triaxds.schema.validate`, naming ``where``), and keep the per-test summaries.
-
-    Only one block is in memory at a time.  (Ids and keys are checked for uniqueness within each block:
-    :func:`triaxds.schema.validate` over all the coordinates at once is quadratic in the number of tests;
-    archives written by triaxds were validated whole on writing.)
-    """
+def summarise_tests(ds: xr.Dataset) -> TestSummary:
+    """One pass over a tests group, block by block, keeping the per-test summaries (only one block is in
+    memory at a time; a group opened by :func:`triaxds.io.archive.open_archive` validates each block as it is
+    read)."""
     coords = per_test(ds)
     if ds.sizes.get(schema.STEP_DIM, 0) == 0:
         n = coords.sizes[schema.TEST_DIM]
@@ -183,7 +181,6 @@ def summarise_tests(ds: xr.Dataset, where: str) -> TestSummary:
     max_eps, n_samples, peaks = [], [], []
     has_qp = "q" in ds.variables and "p" in ds.variables
     for block in iter_test_blocks(ds, samples):
-        schema.validate(block.assign_attrs(ds.attrs), source=where)
         eps = np.asarray(block["eps_a"].values, float)
         fin = np.isfinite(eps)
         n_samples.append(fin.sum(axis=1))

@@ -13,12 +13,11 @@ import html
 import os
 import re
 import shutil
-import tempfile
 import urllib.parse
 from importlib import resources
 from pathlib import Path
 
-from ..io.atomic import atomic_path
+from ..io.atomic import atomic_path, make_temp_dir
 
 _MD_SPECIAL = re.compile(r"([\\`*_\[\]{}|#~$!])")
 
@@ -80,9 +79,8 @@ def write_markdown(out: Path, ctx: dict, figures: list[dict]) -> Path:
     files_dir = out.with_name(f"{out.stem}_files")
     for block in figures:
         block["src"] = f"{files_dir.name}/{block['filename']}"
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{files_dir.name}.", dir=out.parent))
+    tmp_dir = make_temp_dir(files_dir)  # the umask applies (mkdtemp gives 0700)
     try:
-        os.chmod(tmp_dir, 0o777 & ~_umask())  # the mode a plain mkdir would give
         for block in figures:
             (tmp_dir / block["filename"]).write_bytes(block["png"])
         if files_dir.exists():
@@ -96,9 +94,3 @@ def write_markdown(out: Path, ctx: dict, figures: list[dict]) -> Path:
         if tmp_dir.exists():
             shutil.rmtree(tmp_dir, ignore_errors=True)
     return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

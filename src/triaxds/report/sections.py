@@ -115,6 +115,19 @@ def _first(groups, kind):
     return groups[kind][0][1] if groups[kind] else None
 
 
+def determined_only(fit: xr.Dataset | None) -> xr.Dataset | None:
+    """A fit with the values of parameters flagged not determined (``<name>_determined == 0``) set NaN, so that
+    no figure draws a line the data do not determine."""
+    if fit is None:
+        return None
+    out = fit.copy()
+    for name in list(fit.data_vars):
+        flag = f"{name}_determined"
+        if flag in fit and fit[name].dtype.kind == "f":
+            out[name] = fit[name].where(fit[flag] != 0)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # test inventory
 # ---------------------------------------------------------------------------------------------
@@ -148,7 +161,8 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
                                 fmt_list(_str(t, "drainage")), fmt_range(_num(t, "e0")), int(t.sizes[TEST_DIM])])
     blocks.append(table(["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
                         summary, "Tests per material and source", collapsed=len(summary) > 3 * OPEN_ROWS))
-    fit_m, fit_csl, law = _first(groups, "fit_M"), _first(groups, "fit_csl"), _first(groups, "fit_grading_law")
+    fit_m, fit_csl, law = _first(groups, "fit_M"), determined_only(_first(groups, "fit_csl")), \
+        determined_only(_first(groups, "fit_grading_law"))
     tests_paths = [p for p, _ in groups["tests"]]
     for mat in mats:
         blocks.append(heading(f"Material {mat}" if mat else "Tests", anchor=f"inv-{slug(mat)}"))
@@ -205,7 +219,8 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
     if not groups["critical_state"]:
         return None
     path, cs = groups["critical_state"][0]
-    fit_m, fit_csl, law = _first(groups, "fit_M"), _first(groups, "fit_csl"), _first(groups, "fit_grading_law")
+    fit_m = _first(groups, "fit_M")
+    fit_csl, law = determined_only(_first(groups, "fit_csl")), determined_only(_first(groups, "fit_grading_law"))
     n = cs.sizes.get(TEST_DIM, 0)
     ok_all = np.array([as_bool(x) for x in cs["at_critical_state"].values]) if "at_critical_state" in cs else \
         np.ones(n, bool)
@@ -296,6 +311,8 @@ def param_names(ds: xr.Dataset) -> tuple[list[str], list[str], list[str]]:
     for name in ds.data_vars:
         if name.endswith("_stderr") or name.endswith("_init") or name.endswith("_vary"):
             continue
+        if name.endswith("_determined"):  # the flags show as "not determined" in the parameter cells
+            continue
         if "corr" in name.lower():
             if ds[name].ndim >= 2 and not any(d in ("material", "Cu", "test") for d in ds[name].dims[-2:]):
                 other.append(name)  # a matrix over two parameter dimensions
@@ -356,6 +373,12 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
                 fixed = not as_bool(ds[f"{p}_vary"].isel({d: i for d, i in sel.items()
                                                            if d in ds[f"{p}_vary"].dims}).values)
             anyval |= not is_missing(v)
+            flag = ds[f"{p}_determined"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_determined"].dims}) \
+                if f"{p}_determined" in ds else None
+            if (flag is not None and flag.ndim == 0 and int(flag.values) == 0) or ds[p].attrs.get("determined") == 0:
+                row.append(Cell("not determined", "num bad"))  # never the value of a parameter the data do not fix
+                undetermined += 1
+                continue
             c = value_cell(v, se, fixed=fixed, positive=p in POSITIVE)
             undetermined += "bad" in c.cls
             row.append(c)
@@ -452,6 +475,7 @@ def fits_section(groups, figures: Figures) -> dict | None:
     for path, ds in groups["fit_csl_comparison"]:
         blocks.extend(_routes_blocks(path, ds))
     law, joint, fit_csl = _first(groups, "fit_grading_law"), _first(groups, "fit_csl_joint"), _first(groups, "fit_csl")
+    shown = {"csl": determined_only(fit_csl), "law": determined_only(law), "joint": determined_only(joint)}
     if law is not None and joint is not None and not groups["fit_csl_comparison"]:
         names = [n for n in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda") if n in law and n in joint]
         rows = []
@@ -472,15 +496,16 @@ def fits_section(groups, figures: Figures) -> dict | None:
         mats = list(dict.fromkeys(sum((materials(d) for d in (fit_csl, law, joint) if d is not None), [])))
         for mat in mats:
             one = _fit_rows(fit_csl, mat)
-            has_cu = one is not None and "Cu" in one.dims and one.sizes.get("Cu", 0) > 0
+            has_cu = one is not None and "Cu" in one.dims and one.sizes.get("Cu", 0) > 0 \
+                and np.isfinite(np.asarray(one["Cu"].values, float)).any()
             if not has_cu and _fit_rows(law, mat) is None and _fit_rows(joint, mat) is None:
                 continue
             blocks.append(heading(f"Material {mat}" if mat else "Grading law", anchor=f"fitfig-{slug(mat)}"))
             blocks.append(figures.draw("grading law", mat, f"{mat}: e_ref and λ against Cu, Eq. 3 per grading "
                                        "(error bars: 1 standard error) and the Eq. 4 curves".strip(),
-                                       plot_grading_law, fit_csl if has_cu else None,
-                                       law if _fit_rows(law, mat) is not None else None,
-                                       material=mat, joint=joint if _fit_rows(joint, mat) is not None else None))
+                                       plot_grading_law, shown["csl"] if has_cu else None,
+                                       shown["law"] if _fit_rows(law, mat) is not None else None, material=mat,
+                                       joint=shown["joint"] if _fit_rows(joint, mat) is not None else None))
     return dict(id="fits", title="Fits: M, Eq. 3 and Eq. 4", blocks=blocks)
 
 
@@ -634,7 +659,8 @@ def comparison_section(groups, summaries, figures: Figures) -> dict | None:
         blocks.extend(comparison_table_blocks(path, cmp))
     if not blocks:
         return None
-    return dict(id="comparison", title="Data vs Model-Cu vs Model-Ig", blocks=blocks)
+    models = sorted({str(s) for _, ds in sim_sets for s in _str(ds, "source")})
+    return dict(id="comparison", title="Data vs " + (", ".join(models) if models else "models"), blocks=blocks)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -698,5 +724,5 @@ def provenance_section(tree, archive_path, inputs, settings) -> dict:
 
 
 __all__ = ["FIT_STATISTICS", "POSITIVE", "calibration_section", "comparison_section", "comparison_table_blocks",
-           "critical_state_section", "fit_blocks", "fits_section", "inventory_section", "materials", "param_names",
+           "critical_state_section", "determined_only", "fit_blocks", "fits_section", "inventory_section", "materials", "param_names",
            "provenance_section", "sel_material", "sha256"]
