@@ -286,6 +286,16 @@ def test_comparison_shows_every_density(programme):
     assert sum(len(ax.lines) for ax in panels.axes) == 2 * und.sizes["test"]
 
 
+def test_comparison_titles_name_an_unknown_grading(programme):
+    # a lab file without a grading (Cu NaN): the panel says "Cu unknown", never "Cu = nan"
+    dr = programme.isel(test=np.flatnonzero(programme.drainage.values == "drained")[:2])
+    dr = dr.assign_coords(Cu=("test", np.full(dr.sizes["test"], np.nan)))
+    titles = [ax.get_title() for ax in fcompare.plot_comparison(dr, drainage="drained").axes]
+    titles += [ax.get_title() for ax in fcompare.plot_comparison_panels([dr], what="q").axes]
+    assert titles and all("nan" not in t for t in titles)
+    assert any("Cu unknown" in t for t in titles)
+
+
 def test_figures_display_inline_in_jupyter(programme, tmp_path):
     import nbformat
     from nbclient import NotebookClient

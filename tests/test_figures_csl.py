@@ -116,6 +116,23 @@ def test_stage_one_values_with_errors_larger_than_themselves_are_not_shown_as_re
     assert len(bars[0].lines[0].get_xdata()) == ds.sizes["Cu"] - 1
 
 
+def test_a_grading_law_not_determined_draws_no_curve_and_says_so(hostun_fits):
+    # the report passes fits whose undetermined parameters are NaN: no line, and no legend entry naming one
+    _, _, csl, law, joint = hostun_fits
+    lw, jt = law.dataset.copy(deep=True), joint.dataset.copy(deep=True)
+    for name in ("b_lambda", "c_lambda"):
+        lw[name][:] = np.nan
+        jt[name][:] = np.nan
+    fig = fig_csl.plot_grading_law(csl, lw, joint=jt)
+    a, b = fig.axes[:2]
+    texts = [t.get_text() for t in b.get_legend().get_texts()]
+    assert len(a.lines) >= 2
+    assert "Eq. 4, two-stage (1σ band)" in texts and "Eqs. 3+4, joint" in texts  # e_ref is determined
+    assert "Eq. 4 two-stage for λ: not determined, not drawn" in texts
+    assert "Eqs. 3+4 joint for λ: not determined, not drawn" in texts
+    assert all(np.isfinite(np.asarray(ln.get_ydata(), float)).any() for ln in b.lines)  # no all-NaN line
+
+
 def test_figure_needs_material_when_several(hostun_fits):
     cs, *_ = hostun_fits
     two = xr.concat([cs, cs.assign_coords(material=("test", ["dem"] * cs.sizes["test"]))], dim="test")

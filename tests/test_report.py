@@ -549,3 +549,11 @@ def test_cli_names_a_failed_figure_in_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["triaxds: warning: report: figure 'm: critical states in q–p′ and e–log p′; colour = Cu, marker "
                    "= confinement' (triaxds.figures.csl.plot_csl) failed: RuntimeError: no ink"]
+
+
+def test_test_figure_caption_names_the_colour_the_figure_uses(tmp_path):
+    # one grading at two pressures (as a lab's Toyoura programme): the figure colours by confinement,
+    # and the caption must say so, not "colour = Cu"
+    ds = triaxds.build_tests([_curve("toyoura", "experiment", 1.5, pc, "drained", 0.80) for pc in (100.0, 400.0)])
+    text = report.build_report(xr.DataTree.from_dict({"tests": ds}), tmp_path / "one_grading.html").read_text()
+    assert "colour = confinement p′0" in text and "colour = Cu" not in text

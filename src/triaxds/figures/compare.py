@@ -222,7 +222,8 @@ def plot_comparison(combined, *, material: str | None = None, drainage: str = "d
             ec += _curves(s, idx, "e")
         _draw(axq, qc, order, used)
         _draw(axe, ec, order, used)
-        head = f"{material}, Cu = {cu:g}, p'0 = {pc:g} kPa" + (f", e0 = {e0:.3f}" if np.isfinite(e0) else "")
+        head = f"{material}, " + (f"Cu = {cu:g}, " if np.isfinite(cu) else "Cu unknown, ") + f"p'0 = {pc:g} kPa" \
+            + (f", e0 = {e0:.3f}" if np.isfinite(e0) else "")
         axq.set_title(head, fontsize=8.5)
         axe.set_title(f"{head}: e-log p'", fontsize=8.5)
         axq.set_xlabel(label("eps_a"), fontsize=9)
@@ -291,7 +292,7 @@ def plot_comparison_panels(datasets, *, what: str = "q", conds=None, max_panels:
         curves = [c for s in sets for c in _curves(s, matching(s, cond), what)]
         _draw(ax, curves, order, used)
         cu, pc, dr, e0 = cond
-        ttl = f"Cu {cu:.3g}, {pc:.4g} kPa, {dr}"
+        ttl = (f"Cu {cu:.3g}" if np.isfinite(cu) else "Cu unknown") + f", {pc:.4g} kPa, {dr}"
         if e0 is not None and np.isfinite(e0):
             ttl += f", e0 {e0:.3f}"
         ax.set_title(ttl, fontsize=7.5)

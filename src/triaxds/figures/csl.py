@@ -249,17 +249,25 @@ def plot_grading_law(csl=None, law=None, *, material: str | None = None, joint=N
                 ax.plot(cu_pts[undetermined], y[undetermined], "o", ms=4, color="0.6", mfc="none", zorder=4)
                 handles.append((Line2D([], [], color="0.6", marker="o", mfc="none", ls="none"),
                                 f"not determined (σ > |value|): {int(undetermined.sum())}"))
+        # a law whose parameters are not determined (NaN, e.g. the report's determined_only) has no curve:
+        # the legend says so instead of naming a line that is not there
         if law is not None:
             mid, lo, hi = grading_band(law, which, cug, material=mat, method=band, n_samples=n_samples, seed=seed)
-            ax.fill_between(cug, lo, hi, color="tab:blue", alpha=0.25, lw=0)
-            ax.plot(cug, mid, color="tab:blue", lw=1.3)
-            handles.append((Line2D([], [], color="tab:blue", lw=1.3), "Eq. 4, two-stage (1σ band)"))
+            if np.isfinite(mid).any():
+                ax.fill_between(cug, lo, hi, color="tab:blue", alpha=0.25, lw=0)
+                ax.plot(cug, mid, color="tab:blue", lw=1.3)
+                handles.append((Line2D([], [], color="tab:blue", lw=1.3), "Eq. 4, two-stage (1σ band)"))
+            else:
+                handles.append((Line2D([], [], ls="none"), f"Eq. 4 two-stage for {sym}: not determined, not drawn"))
         if joint is not None:
             j = fit_row(joint, mat)
             if j is not None:
-                ax.plot(cug, grading_law(cug, *(float(j[n]) for n in _LAW_NAMES[which])), "--", color="tab:red",
-                        lw=1.1)
-                handles.append((Line2D([], [], color="tab:red", lw=1.1, ls="--"), "Eqs. 3+4, joint"))
+                yj = grading_law(cug, *(float(j[n]) for n in _LAW_NAMES[which]))
+                if np.isfinite(yj).any():
+                    ax.plot(cug, yj, "--", color="tab:red", lw=1.1)
+                    handles.append((Line2D([], [], color="tab:red", lw=1.1, ls="--"), "Eqs. 3+4, joint"))
+                else:
+                    handles.append((Line2D([], [], ls="none"), f"Eqs. 3+4 joint for {sym}: not determined, not drawn"))
         if truth is not None:
             ax.plot(cug, grading_law(cug, *(truth[n] for n in _LAW_NAMES[which])), ":", color="0.3", lw=1.1)
             handles.append((Line2D([], [], color="0.3", lw=1.1, ls=":"), "reference"))

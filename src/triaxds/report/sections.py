@@ -40,6 +40,7 @@ import numpy as np
 import xarray as xr
 
 from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
+from ..figures.base import Encoding
 from ..figures.csl import plot_csl, plot_grading_law
 from ..figures.mohr import plot_mohr_coulomb
 from ..figures.tests import plot_tests
@@ -47,6 +48,8 @@ from ..schema import TEST_DIM
 from .blocks import (OPEN_ROWS, Cell, Figures, as_bool, attr_text, fmt, fmt_list, fmt_range, heading, is_missing,
                      para, pre, slug, table, value_cell)
 from .discover import GROUP_KINDS, KIND_TITLES, TestSummary
+
+_KEY_NAMES = {"Cu": "Cu", "confinement": "confinement p′0", "e0": "e0"}
 
 #: names of fit statistics (shown in the statistics table, not as parameters)
 FIT_STATISTICS = ("ndata", "n_data", "n_points", "npoints", "n_tests", "nvarys", "n_varys", "nfree", "nfev",
@@ -188,14 +191,17 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
         src = fmt_list(_str(sub_coords, "source"))
         drains = list(dict.fromkeys(_str(sub, "drainage")))
         for dr in drains:
-            part = sub.isel({TEST_DIM: np.flatnonzero(_str(sub, "drainage") == dr)})
+            rows = np.flatnonzero(_str(sub, "drainage") == dr)
+            part = sub.isel({TEST_DIM: rows})
             n = part.sizes[TEST_DIM]
+            # the caption names the colour the figure picks (Cu, else confinement, else e0)
+            colour = _KEY_NAMES.get(k := Encoding(sub_coords.isel({TEST_DIM: rows})).color_by, k)
             lines = [x for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
                      if f is not None and _fit_rows(f, mat) is not None]
             blocks.append(figures.draw(
                 f"tests-{dr}", mat, f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
                 + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ") + "q/p′–ε_a, stress paths q–p′ and e–log p′"
-                + (f" with {' and '.join(lines)} from the fits" if lines else "") + "; colour = Cu",
+                + (f" with {' and '.join(lines)} from the fits" if lines else "") + f"; colour = {colour}",
                 plot_tests, part, fit_m=fit_m, csl=fit_csl, law=law if fit_csl is None else None,
                 title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}"))
     return dict(id="inventory", title="Test inventory", blocks=blocks)
