@@ -11,13 +11,26 @@ from ..exceptions import FitError
 
 
 def _cmd_critical_state(args) -> int:
-    from ..critical_state import critical_state_table, extract_critical_state
-    from ..io.archive import read_group, to_archive
+    import xarray as xr
 
-    ds = read_group(args.archive, args.group)
-    cs = extract_critical_state(ds, window=args.window, max_delta_e=args.max_delta_e,
-                                max_delta_eta=args.max_delta_eta, max_delta_q=args.max_delta_q,
-                                max_delta_p=args.max_delta_p)
+    from ..critical_state import critical_state_table, extract_critical_state
+    from ..figures.base import iter_test_blocks
+    from ..io.archive import open_archive, read_group, to_archive
+
+    limits = dict(window=args.window, max_delta_e=args.max_delta_e, max_delta_eta=args.max_delta_eta,
+                  max_delta_q=args.max_delta_q, max_delta_p=args.max_delta_p)
+    # the tests are read lazily and analysed block by block (each test's critical state is its own), so that
+    # memory does not grow with the archive; open_archive validates each block as it is read
+    tree = open_archive(args.archive, chunks={})
+    try:
+        ds = read_group(tree, args.group, name=args.archive)
+        samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+        parts = [extract_critical_state(block, **limits) for block in iter_test_blocks(ds, samples)]
+        if not parts:  # no tests: the analysis says what is missing
+            parts.append(extract_critical_state(ds.load(), **limits))
+    finally:
+        tree.close()
+    cs = parts[0] if len(parts) == 1 else xr.concat(parts, dim=schema.TEST_DIM, combine_attrs="override")
     cs.attrs["source_group"] = "/" + args.group.strip("/")
     to_archive(cs, args.archive, group="critical_state")
     print(critical_state_table(cs))
