@@ -41,7 +41,7 @@ def make_archive(n: int, path: Path) -> Path:
     from triaxds.models import ModelCu
 
     per = n // (len(MATERIALS) * len(CUS) * 2)  # (confinement, e0) pairs per material, grading and drainage
-    n_conf = max(1, int(round(np.sqrt(per * 1.6))))
+    n_conf = max(1, round(np.sqrt(per * 1.6)))
     while per % n_conf:
         n_conf -= 1
     n_e0 = per // n_conf

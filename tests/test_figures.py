@@ -5,6 +5,7 @@ its labels with units, is not blank, takes ax=, displays inline in Jupyter, and 
 from __future__ import annotations
 
 import io
+import itertools
 import warnings
 
 import matplotlib.image as mpimg
@@ -14,9 +15,11 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 import triaxds
-from triaxds.critical_state import extract_critical_state, fit_csl, fit_M
+from triaxds.critical_state import extract_critical_state, fit_M
 from triaxds.equations import critical_void_ratio, friction_from_stress_ratio, grading_law
-from triaxds.figures import base, compare as fcompare, mohr, tests as ftests
+from triaxds.figures import base, mohr
+from triaxds.figures import compare as fcompare
+from triaxds.figures import tests as ftests
 from triaxds.models import ModelCu
 from triaxds.presets import PRESETS
 
@@ -110,7 +113,7 @@ def test_stress_path_csl_is_q_equals_M_p(programme):
     M = float(m.dataset["M"].values[0])
     assert y[-1] / x[-1] == pytest.approx(M)
     # drained paths at constant radial stress rise with slope 3 from p'0
-    seg = [s for c in ax.collections for s in c.get_segments()][0]
+    seg = next(s for c in ax.collections for s in c.get_segments())
     dq, dp = seg[-1, 1] - seg[0, 1], seg[-1, 0] - seg[0, 0]
     assert dq / dp == pytest.approx(3.0, rel=1e-6)
     assert any(t.startswith("CSL q = M p', M = ") for t in _legend_texts(fig))
@@ -235,7 +238,7 @@ def test_log_tick_labels_never_overlap(lo, hi):
     boxes = [t.get_window_extent(r) for t in inside]
     assert len(boxes) >= 2
     boxes.sort(key=lambda b: b.x0)
-    for a, b in zip(boxes, boxes[1:]):
+    for a, b in itertools.pairwise(boxes):
         assert a.x1 < b.x0, (lo, hi, [t.get_text() for t in ax.get_xticklabels()])
     assert not any(t.get_text() for t in ax.xaxis.get_minorticklabels())
 

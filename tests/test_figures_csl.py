@@ -94,10 +94,10 @@ def test_grading_law_band_is_never_the_root_of_a_negative_variance(hostun_fits):
     _, _, _, law, _ = hostun_fits
     ds = law.dataset.copy(deep=True)
     corr = ds["correlation"].values
-    li = list(ds["law"].values).index("e_ref")
-    corr[0, li, 0, 1] = corr[0, li, 1, 0] = -1.0  # with J = (1, e^-cCu, -b Cu e^-cCu): var < 0 where the
-    corr[0, li, 0, 2] = corr[0, li, 2, 0] = 1.0   # three terms are of one size
-    corr[0, li, 1, 2] = corr[0, li, 2, 1] = 1.0
+    a, b, c = (list(ds["param"].values).index(k) for k in ("a_e", "b_e", "c_e"))
+    corr[0, a, b] = corr[0, b, a] = -1.0  # with J = (1, e^-cCu, -b Cu e^-cCu): var < 0 where the
+    corr[0, a, c] = corr[0, c, a] = 1.0   # three terms are of one size
+    corr[0, b, c] = corr[0, c, b] = 1.0
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         mid, lo, hi = fig_csl.grading_band(ds, "e_ref", np.linspace(1, 20, 50), material="hostun")

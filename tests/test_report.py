@@ -9,6 +9,7 @@ import os
 import re
 import shutil
 import subprocess
+import warnings
 
 import numpy as np
 import pytest
@@ -17,10 +18,11 @@ import xarray as xr
 import triaxds
 from triaxds import report
 from triaxds.cli import main as cli_main
+from triaxds.compare import ComparisonWarning, compare
 
 EVIL = "<script>alert(1)</script>"
 P_AT = 101.3
-# Hostun-like grading law (REFERENCE.md Table 3) used to make the synthetic critical states
+# Hostun-like grading law (Eq. 4 with the paper's Table 3 values) used to make the synthetic critical states
 LAW = dict(a_e=0.590, b_e=0.181, c_e=0.123, a_lambda=4.62e-3, b_lambda=5.79e-3, c_lambda=0.139)
 
 
@@ -57,57 +59,52 @@ def _tests(source="experiment", shift=0.0, materials=("hostun", EVIL)):
 
 
 def _critical_states(ds):
-    cs = ds[["test_id"]].reset_coords().drop_vars("test_id")
-    last = {k: ds[k].isel(step=-1).values for k in ("q", "p", "e")}
-    ok = np.ones(ds.sizes["test"], bool)
+    """The critical states the code extracts (:func:`extract_critical_state`), the first test of each material
+    flagged by hand, with a reason that carries the hostile material name (escaping)."""
+    from triaxds.critical_state import extract_critical_state
+
+    cs = extract_critical_state(ds)
     mats = [str(m) for m in ds.material.values]
-    ok[[mats.index(m) for m in dict.fromkeys(mats)]] = False  # the first test of each material is flagged
-    reason = np.where(ok, "", f"still dilating at the end of the test ({EVIL})")
-    cs = xr.Dataset(
-        {"q_cs": ("test", last["q"], {"units": "kPa", "long_name": "deviator stress at critical state"}),
-         "p_cs": ("test", last["p"], {"units": "kPa", "long_name": "mean effective stress at critical state"}),
-         "e_cs": ("test", last["e"], {"units": "1", "long_name": "void ratio at critical state"}),
-         "eta_cs": ("test", last["q"] / last["p"], {"units": "1", "long_name": "stress ratio at critical state"}),
-         "at_critical_state": ("test", ok, {"long_name": "test reached critical state"}),
-         "reason": ("test", reason.astype(str), {"long_name": "why not at critical state"})},
-        coords={c: ("test", ds[c].values) for c in triaxds.schema.TEST_COORDS})
-    cs.attrs["triaxds_kind"] = "critical_state"
-    return cs
+    first = [mats.index(m) for m in dict.fromkeys(mats)]
+    ok = cs["at_critical_state"].values.copy()
+    reason = cs["reason"].values.astype(object)
+    ok[first] = False
+    reason[first] = f"still dilating at the end of the test ({EVIL})"
+    return cs.assign(at_critical_state=(cs["at_critical_state"].dims, ok, cs["at_critical_state"].attrs),
+                     reason=(cs["reason"].dims, reason.astype(str), cs["reason"].attrs))
 
 
 def _fits(materials):
-    nm = len(materials)
-    ones = np.ones(nm)
-    fit_m = xr.Dataset({"M": ("material", 1.13 * ones, {"units": "1", "long_name": "critical stress ratio"}),
-                        "M_stderr": ("material", 0.004 * ones, {"units": "1", "long_name": "standard error of M"}),
-                        "ndata": ("material", 12 * ones.astype(int), {"units": "1", "long_name": "points"}),
-                        "redchi": ("material", 2.5 * ones, {"units": "kPa2", "long_name": "reduced chi-square"})},
-                       coords={"material": list(materials)},
-                       attrs={"fit_report": f"[[Fit Statistics]]\n    # data points = 12\n  material {EVIL}\n"})
-    cus = np.array([1.5, 3.0, 6.0])
-    e_ref = LAW["a_e"] + LAW["b_e"] * np.exp(-LAW["c_e"] * cus)
-    lam = LAW["a_lambda"] + LAW["b_lambda"] * np.exp(-LAW["c_lambda"] * cus)
-    dims = ("material", "Cu")
-    fit_csl = xr.Dataset(
-        {"e_ref": (dims, np.tile(e_ref, (nm, 1)), {"units": "1", "long_name": "reference void ratio"}),
-         "e_ref_stderr": (dims, np.full((nm, 3), 0.003), {"units": "1", "long_name": "standard error of e_ref"}),
-         "lambda": (dims, np.tile(lam, (nm, 1)), {"units": "1", "long_name": "CSL slope"}),
-         "lambda_stderr": (dims, np.full((nm, 3), 4e-4), {"units": "1", "long_name": "standard error of lambda"}),
-         "xi": (dims, np.full((nm, 3), 0.9), {"units": "1", "long_name": "CSL exponent (fixed)"}),
-         "xi_stderr": (dims, np.full((nm, 3), np.nan), {"units": "1", "long_name": "standard error of xi"}),
-         "corr_e_ref_lambda": (dims, np.full((nm, 3), 0.87), {"units": "1", "long_name": "correlation"})},
-        coords={"material": list(materials), "Cu": ("Cu", cus, {"units": "1"})})
-    names = list(LAW)
-    law = {k: ("material", LAW[k] * ones, {"units": "1", "long_name": k}) for k in names}
-    law.update({f"{k}_stderr": ("material", 0.05 * LAW[k] * ones, {"units": "1", "long_name": f"stderr {k}"})
-                for k in names})
-    corr = np.tile(np.eye(6), (nm, 1, 1))
-    corr[:, 0, 1] = corr[:, 1, 0] = -0.95
-    law["correlation"] = (("material", "param", "param_j"), corr, {"units": "1", "long_name": "correlation"})
-    fit_law = xr.Dataset(law, coords={"material": list(materials), "param": names, "param_j": names})
-    joint = fit_law.copy(deep=True)
-    joint["a_e"] = joint["a_e"] + 0.002
-    return fit_m, fit_csl, fit_law, joint
+    """M, Eq. 3 per grading, Eq. 4 by both routes, as :func:`fit_csl_all` writes them, on the critical states of a
+    larger programme of the same materials (four gradings, four pressures, scatter in e and q: fits with errors)."""
+    from triaxds.critical_state import extract_critical_state, fit_csl_all
+
+    rng = np.random.default_rng(3)
+    tests = []
+    for mat in materials:
+        for cu in (1.5, 3.0, 6.0, 10.0):
+            for pc in (100.0, 200.0, 400.0, 800.0):
+                t = _curve(mat, "experiment", cu, pc, "drained", 0.80)
+                t["e"] = t["e"] + rng.normal(0, 0.002)
+                t["q"] = t["q"] * (1 + rng.normal(0, 0.005))
+                tests.append(t)
+    fits = fit_csl_all(extract_critical_state(triaxds.build_tests(tests)))
+    g = fits.groups()
+    g["fits/M"].attrs["fit_report"] = f"[[Fit Statistics]]\n    # data points = 16\n  material {EVIL}\n"
+    return g["fits/M"], g["fits/csl"], g["fits/grading_law"], g["fits/csl_joint"]
+
+
+def _calibration(data):
+    """Model-Cu calibrated (the code's calibration group) on one test of the hostile-named material."""
+    from triaxds.calibration import calibrate
+    from triaxds.models import ModelCu
+
+    one = triaxds.schema.sel_tests(data, material=EVIL, Cu=3.0, confinement=400.0, drainage="drained")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", triaxds.calibration.CalibrationWarning)  # Model-Cu on a synthetic curve
+        res = calibrate(ModelCu.from_preset("hostun", material=EVIL), one, vary=["phi_mu", "G_p"], n_increments=150,
+                        simulate_result=False, name="model_cu_hostun", errors="flag")
+    return res.dataset
 
 
 def _archive_tree(groups=("tests", "simulations", "critical_state", "fits", "calibration", "comparison")):
@@ -126,27 +123,21 @@ def _archive_tree(groups=("tests", "simulations", "critical_state", "fits", "cal
         tree["/fits/M"], tree["/fits/csl"], tree["/fits/grading_law"], tree["/fits/csl_joint"] = \
             fit_m, fit_csl, fit_law, joint
     if "calibration" in groups:
-        cal = xr.Dataset({k: ((), v, {"units": "1", "long_name": k}) for k, v in
-                          dict(G0=34.0, K0=45.0, G_p=0.004, D=0.8, phi_mu=28.4).items()})
-        for k, v in dict(G0=1.2, G_p=3e-4, D=0.05, phi_mu=0.3).items():
-            cal[f"{k}_stderr"] = ((), v, {"units": "1", "long_name": f"stderr {k}"})
-        cal.attrs.update(model="Model-Cu", material=EVIL, triaxds_kind="calibration")
-        tree["/calibration/model_cu_hostun"] = cal
+        tree["/calibration/model_cu_hostun"] = _calibration(data)
     if "comparison" in groups:
-        n = data.sizes["test"]
-        rng = np.random.default_rng(1)
-        # the layout of triaxds.compare.compare: (test, candidate); Model-Cu fits better than Model-Ig
-        scale = np.array([1.0, 3.0])
-        cmp = xr.Dataset({m: (("test", "candidate"), rng.uniform(0.5, 1.0, (n, 2)) * scale * f, {"units": u, "long_name": m})
-                          for m, u, f in (("rmse_q", "kPa", 10.0), ("nrmse_q", "1", 0.05), ("nrmse_e", "1", 0.04),
-                                          ("peak_q_error", "kPa", 8.0))},
-                         coords={"candidate": ["Model-Cu", "Model-Ig"], "test_id": ("test", data.test_id.values),
-                                 "material": ("test", data.material.values)})
-        cmp["matched"] = (("test", "candidate"), np.ones((n, 2), np.int8), {"units": "1", "long_name": "matched"})
-        cmp.attrs["unmatched_reference_tests"] = f"Model-Ig: {EVIL}-extra"
-        tree["/comparison"] = cmp
+        # the code's comparison (triaxds.compare.compare): Model-Cu (5 % off) fits better than Model-Ig (8 % off);
+        # one Model-Ig test is missing, so a reference test of the hostile-named material has no match
+        ig = tree["/simulations/model_ig"] if "simulations" in groups else _tests("Model-Ig", shift=-0.08)
+        ig = ig.isel(test=[i for i in range(ig.sizes["test"]) if i != ig.sizes["test"] - 1])
+        cu = tree["/simulations/model_cu"] if "simulations" in groups else _tests("Model-Cu", shift=0.05)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ComparisonWarning)
+            tree["/comparison"] = compare(data, cu, ig)
     root = xr.Dataset(attrs={"schema": triaxds.SCHEMA_VERSION, "title": f"Synthetic archive {EVIL}",
                              "history": "2025-01-01 created by the test suite\n2025-01-02 fits added"})
+    for path, g in tree.items():  # every group as the registry has it (the checks of to_archive)
+        kind = triaxds.schema.kind_of(path, g)
+        triaxds.schema.validate_group(g, kind) if kind else triaxds.validate(g)
     tree["/"] = root
     return xr.DataTree.from_dict(tree)
 
@@ -182,8 +173,10 @@ def _section_ids(text):
     return set(re.findall(r'<section class="card" id="([^"]+)"', text))
 
 
-def test_html_has_every_section_and_is_self_contained(html_report):
+def test_html_has_every_section_and_is_self_contained(html_report, archive):
     text = html_report.read_text()
+    groups = triaxds.open_archive(archive)
+    fit_m, law = groups["fits/M"].to_dataset(), groups["fits/grading_law"].to_dataset()
     assert _section_ids(text) == {"inventory", "critical-states", "fits", "calibration", "comparison", "provenance"}
     # self-contained: figures embedded, no external resource at all
     assert not re.search(r'(src|href)="(https?:)?//', text)
@@ -203,10 +196,15 @@ def test_html_has_every_section_and_is_self_contained(html_report):
     # few conditions per material: the paper's Fig. 21 layout of triaxds.figures.compare, per drainage
     assert 'alt="data vs models, drained of hostun"' in text and 'alt="data vs models, undrained of hostun"' in text
     # parameter tables carry value ± standard error from the fit groups
-    assert "1.13 ± 0.004" in text and "0.59 ± 0.029" in text
+    for ds, k in ((fit_m, "M"), (law, "a_e"), (law, "b_lambda")):
+        v, se = float(ds[k].values[0]), float(ds[f"{k}_stderr"].values[0])
+        assert f"{report.fmt(v)} ± {report.fmt(se, 2)}" in text, k
     assert "0.9 ± —" in text  # a fixed parameter is not given a spurious error
-    # correlation matrix (strong correlation highlighted) and lmfit report text
-    assert 'class="num strong">-0.95<' in text and "[[Fit Statistics]]" in text
+    # correlation matrix (|r| > 0.9 highlighted: Eq. 4's a and b are strongly correlated) and lmfit report text
+    corr = law["correlation"].values[0]
+    strong = corr[~np.eye(corr.shape[0], dtype=bool) & (np.abs(corr) > 0.9)]
+    assert strong.size and all(f'class="num strong">{report.fmt(r, 3)}<' in text for r in strong)
+    assert "[[Fit Statistics]]" in text
     # critical-state flags: one flagged test per material, its reason shown
     assert text.count("still dilating at the end of the test") == 2
     # comparison: candidates ranked overall and per material (Model-Cu first), unmatched tests listed
@@ -392,8 +390,14 @@ def test_report_renders_in_headless_chromium(html_report, tmp_path):
 def test_report_of_the_real_pipeline(tmp_path):
     """Critical states, fits and comparison from triaxds' own functions, stored with to_archive, reported."""
     from triaxds.compare import compare
-    from triaxds.critical_state import compare_csl_routes, extract_critical_state, fit_csl, fit_csl_joint, \
-        fit_grading_law, fit_M
+    from triaxds.critical_state import (
+        compare_csl_routes,
+        extract_critical_state,
+        fit_csl,
+        fit_csl_joint,
+        fit_grading_law,
+        fit_M,
+    )
 
     rng = np.random.default_rng(7)
 
@@ -521,10 +525,9 @@ def test_tests_read_block_by_block_give_the_same_report(tmp_path, monkeypatch):
 
 
 def test_critical_state_verb_reads_blocks_and_gives_the_same_states(tmp_path, monkeypatch):
+    import triaxds.io.archive as archive
     from triaxds.critical_state import extract_critical_state
     from triaxds.figures import base
-
-    import triaxds.io.archive as archive
 
     data = _tests()
     monkeypatch.setattr(archive, "CHUNK_BYTES", 8 * 120 * 4)  # storage chunks of four tests' records

@@ -24,7 +24,7 @@ def _cmd_critical_state(args) -> int:
     tree = open_archive(args.archive, chunks={})
     try:
         ds = read_group(tree, args.group, name=args.archive)
-        samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+        samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
         parts = [extract_critical_state(block, **limits) for block in iter_test_blocks(ds, samples)]
         if not parts:  # no tests: the analysis says what is missing
             parts.append(extract_critical_state(ds.load(), **limits))

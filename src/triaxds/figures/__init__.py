@@ -25,8 +25,16 @@ from .compare import combine_sources, plot_comparison, plot_comparison_panels
 from .csl import grading_band, plot_csl, plot_csl_surface, plot_grading_law
 from .lab import plot_lab_curves
 from .mohr import peak_states, plot_mohr_coulomb
-from .tests import (plot_deviator_stress, plot_mean_stress, plot_pore_pressure, plot_stress_path, plot_stress_ratio,
-                    plot_tests, plot_void_ratio, plot_volumetric_strain)
+from .tests import (
+                    plot_deviator_stress,
+                    plot_mean_stress,
+                    plot_pore_pressure,
+                    plot_stress_path,
+                    plot_stress_ratio,
+                    plot_tests,
+                    plot_void_ratio,
+                    plot_volumetric_strain,
+)
 
 __all__ = ["combine_sources", "grading_band", "peak_states", "plot_comparison", "plot_comparison_panels", "plot_csl",
            "plot_csl_surface", "plot_deviator_stress", "plot_grading_law", "plot_lab_curves", "plot_mean_stress",

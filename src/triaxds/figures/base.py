@@ -10,6 +10,7 @@ returns that axes' figure.
 from __future__ import annotations
 
 import io
+import itertools
 import math
 from collections.abc import Iterator, Sequence
 
@@ -158,7 +159,7 @@ def log_ticks(lo: float, hi: float, length_px: float = 300.0, font_px: float = 1
 
     def fits(ticks):
         return all(pos(b) - pos(a) >= (_label_width(a, font_px) + _label_width(b, font_px)) / 2 + 0.8 * font_px
-                   for a, b in zip(ticks, ticks[1:]))
+                   for a, b in itertools.pairwise(ticks))
 
     best: list[float] = []
     for mant in _LOG_MANTISSAS:

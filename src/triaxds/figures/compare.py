@@ -2,8 +2,8 @@
 programmes.
 
 A *condition* is a (Cu, confinement, drainage, e0) of the tests; tests of different sources (data, models)
-belong to one condition when Cu and confinement agree to :data:`triaxds.compare.KEY_RTOL` and e0 to
-:data:`triaxds.compare.E0_TOL` -- the tolerances :func:`triaxds.compare.compare` pairs tests with, so a
+belong to one condition by :func:`triaxds.schema.key_matches` (Cu and confinement to 1e-6 relative, e0 within
+0.005) -- the rule :func:`triaxds.compare.compare` pairs tests with, so a
 panel shows the tests the metrics compare.  Every test of a condition is drawn (replicates, several
 densities), each source in its own style.
 """
@@ -18,9 +18,19 @@ import xarray as xr
 from ..compare import E0_TOL, KEY_RTOL
 from ..critical_state import void_ratio
 from ..exceptions import SchemaError
-from ..schema import TEST_DIM, combine
-from .base import (figure_inches, grid_figure, iter_test_blocks, label, log_stress_axis, padded_log_range, per_test, root_figure,
-                   style_axes, thin)
+from ..schema import TEST_DIM, combine, key_matches
+from .base import (
+    figure_inches,
+    grid_figure,
+    iter_test_blocks,
+    label,
+    log_stress_axis,
+    padded_log_range,
+    per_test,
+    root_figure,
+    style_axes,
+    thin,
+)
 
 #: line style per source (others cycle through the default colours)
 STYLES = {
@@ -95,12 +105,12 @@ def matching(ds: xr.Dataset, cond) -> np.ndarray:
     """Positions of the tests of ``ds`` in condition ``cond`` (the tolerances of :func:`triaxds.compare.compare`)."""
     c = per_test(ds)
     cu, pc, dr, e0 = cond
-    m = np.isclose(np.asarray(c["Cu"].values, float), cu, rtol=KEY_RTOL, atol=0.0, equal_nan=True)
-    m &= np.isclose(np.asarray(c["confinement"].values, float), pc, rtol=KEY_RTOL, atol=0.0, equal_nan=True)
-    m &= np.asarray(c["drainage"].values).astype(str) == dr
+    m = key_matches(np.asarray(c["Cu"].values, float), cu, "Cu")
+    m &= key_matches(np.asarray(c["confinement"].values, float), pc, "confinement")
+    m &= key_matches(np.asarray(c["drainage"].values).astype(str), dr, "drainage")
     if e0 is not None and np.isfinite(e0) and "e0" in c:
         ev = np.asarray(c["e0"].values, float)
-        m &= ~np.isfinite(ev) | (np.abs(ev - e0) <= E0_TOL)
+        m &= ~np.isfinite(ev) | key_matches(ev, e0, "e0")   # a test of unknown e0 belongs to every e0
     return np.flatnonzero(m)
 
 

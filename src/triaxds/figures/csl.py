@@ -16,8 +16,20 @@ from ..critical_state import _as_dataset, csl_joint_model
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
-from .base import (MARKERS, Encoding, axes_for, fit_row, label, log_stress_axis, new_figure, padded_log_range,
-                   pick_material, root_figure, select, style_axes)
+from .base import (
+    MARKERS,
+    Encoding,
+    axes_for,
+    fit_row,
+    label,
+    log_stress_axis,
+    new_figure,
+    padded_log_range,
+    pick_material,
+    root_figure,
+    select,
+    style_axes,
+)
 
 _LABEL = {"dem": "DEM spheres", "glass_beads": "glass beads", "hostun": "Hostun sand"}
 _LAW_NAMES = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
@@ -172,11 +184,9 @@ def grading_band(law, which: str, cu, *, material: str, method: str = "delta", n
     names = _LAW_NAMES[which]
     mu = np.array([float(ds[n]) for n in names])
     se = np.array([float(ds[n + "_stderr"]) for n in names])
-    if "law" in ds["correlation"].dims:
-        corr = np.asarray(ds["correlation"].sel(law=which).values, float)
-    else:  # joint fit: param x param over all parameters
-        idx = [list(map(str, ds["param"].values)).index(n) for n in names]
-        corr = np.asarray(ds["correlation"].values, float)[np.ix_(idx, idx)]
+    # the one correlation layout of the fit groups: (param, param_b) over the parameters as named
+    idx = [list(map(str, ds["param"].values)).index(n) for n in names]
+    corr = np.asarray(ds["correlation"].values, float)[np.ix_(idx, idx)]
     corr = np.where(np.isfinite(corr), corr, 0.0)
     np.fill_diagonal(corr, 1.0)
     cov = corr * np.outer(se, se)
@@ -322,4 +332,4 @@ def plot_csl_surface(joint, *, material: str, p=None, cus=(1.0, 2.0, 5.0, 10.0, 
     return fig
 
 
-__all__ = ["plot_csl", "plot_grading_law", "grading_band", "plot_csl_surface"]
+__all__ = ["grading_band", "plot_csl", "plot_csl_surface", "plot_grading_law"]

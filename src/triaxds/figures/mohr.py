@@ -21,8 +21,18 @@ from ..critical_state import _as_dataset, fit_M
 from ..equations import friction_from_stress_ratio
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
-from .base import (LINE_STYLES, Encoding, axes_for, fit_row, iter_test_blocks, label, per_test, pick_material,
-                   select, style_axes)
+from .base import (
+    LINE_STYLES,
+    Encoding,
+    axes_for,
+    fit_row,
+    iter_test_blocks,
+    label,
+    per_test,
+    pick_material,
+    select,
+    style_axes,
+)
 
 PEAK_VARIABLES = {
     "p_peak": ("kPa", "mean effective stress at the peak stress ratio"),

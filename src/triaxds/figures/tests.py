@@ -36,9 +36,25 @@ from ..critical_state import _as_dataset, stress_ratio, void_ratio
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
-from .base import (Encoding, add_curves, axes_for, figure_inches, fit_row, grid_figure, iter_test_blocks, label,
-                   line_width, log_stress_axis, padded_log_range, per_test, root_figure, scale, style_axes,
-                   thin_rows, vertices_per_curve)
+from .base import (
+    Encoding,
+    add_curves,
+    axes_for,
+    figure_inches,
+    fit_row,
+    grid_figure,
+    iter_test_blocks,
+    label,
+    line_width,
+    log_stress_axis,
+    padded_log_range,
+    per_test,
+    root_figure,
+    scale,
+    style_axes,
+    thin_rows,
+    vertices_per_curve,
+)
 
 
 @dataclass(frozen=True)
@@ -236,7 +252,7 @@ def _eq3_curves(ax, sets, enc: Encoding, coords, *, ls: str, name: str, callable
         return [(Line2D([], [], color="black", lw=1.2, ls=ls), name)]
     if not sets:
         return []
-    for mat, cu, e_ref, lam, xi, p_at in sets:
+    for _mat, cu, e_ref, lam, xi, p_at in sets:
         colour = enc.colour_of_value(cu) if enc.color_by == "Cu" else "black"
         e = critical_void_ratio(pp, e_ref, lam, xi, p_at)
         ax.plot(pp, np.where(e > 0, e, np.nan), color=colour, lw=1.2, ls=ls, zorder=4)

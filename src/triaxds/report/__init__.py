@@ -25,17 +25,25 @@ from ..exceptions import ArchiveError, ReadError, TriaxdsError
 from .blocks import FIG_DPI, OPEN_ROWS, Figures, fmt
 from .discover import GROUP_KINDS, KIND_PATHS, KIND_TITLES, discover_groups, is_archive, open_source, summarise_tests
 from .render import md_escape, write_html, write_markdown
-from .sections import (MAX_PANELS, calibration_section, comparison_section, critical_state_section, fits_section,
-                       inventory_section, materials, provenance_section)
+from .sections import (
+    MAX_PANELS,
+    calibration_section,
+    comparison_section,
+    critical_state_section,
+    fits_section,
+    inventory_section,
+    materials,
+    provenance_section,
+)
 
-__all__ = ["build_report", "discover_groups", "md_escape", "fmt", "GROUP_KINDS", "FigureWarning"]
+__all__ = ["GROUP_KINDS", "FigureWarning", "build_report", "discover_groups", "fmt", "md_escape"]
 
 
 class FigureWarning(UserWarning):
     """A figure of a report could not be drawn; the report names it and its error in its place."""
 
 
-def build_report(archive_or_tree, path, *, format: str = "html", title: str | None = None,  # noqa: A002
+def build_report(archive_or_tree, path, *, format: str = "html", title: str | None = None,
                  inputs: Sequence[str | os.PathLike] | None = None) -> Path:
     """Write a report of an archive (HTML, self-contained; or Markdown with PNG figures beside it).
 
@@ -91,7 +99,7 @@ def build_report(archive_or_tree, path, *, format: str = "html", title: str | No
             tree.close()
 
 
-def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:  # noqa: A002
+def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
     from .. import __version__
 
     groups = discover_groups(tree)
@@ -128,7 +136,7 @@ def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
         warnings.warn(f"report: figure '{f['caption']}' ({f['function']}) failed: {f['error']}", FigureWarning,
                       stacklevel=3)
     ctx = dict(title=title, sections=sections, summary=summary, version=__version__, archive_name=name,
-               created=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"))
+               created=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"))
     if format == "html":
         return write_html(out, ctx)
     return write_markdown(out, ctx, figures.items)

@@ -110,7 +110,7 @@ def attr_text(v) -> str:
 class Cell:
     """A table cell: text plus an optional CSS class (``ok``, ``bad``, ``num``, ``warn``)."""
 
-    __slots__ = ("text", "cls")
+    __slots__ = ("cls", "text")
 
     def __init__(self, text, cls: str = ""):
         self.text = text

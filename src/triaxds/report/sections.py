@@ -39,14 +39,29 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
 from ..figures.base import Encoding
+from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
 from ..figures.csl import plot_csl, plot_grading_law
 from ..figures.mohr import plot_mohr_coulomb
 from ..figures.tests import plot_tests
 from ..schema import TEST_DIM
-from .blocks import (OPEN_ROWS, Cell, Figures, as_bool, attr_text, fmt, fmt_list, fmt_range, heading, is_missing,
-                     para, pre, slug, table, value_cell)
+from .blocks import (
+    OPEN_ROWS,
+    Cell,
+    Figures,
+    as_bool,
+    attr_text,
+    fmt,
+    fmt_list,
+    fmt_range,
+    heading,
+    is_missing,
+    para,
+    pre,
+    slug,
+    table,
+    value_cell,
+)
 from .discover import GROUP_KINDS, KIND_TITLES, TestSummary
 
 _KEY_NAMES = {"Cu": "Cu", "confinement": "confinement p′0", "e0": "e0"}
@@ -499,7 +514,7 @@ def fits_section(groups, figures: Figures) -> dict | None:
             blocks.append(table(["material", "parameter", "two-stage", "joint", "joint − two-stage"], rows,
                                 "Eq. 4 parameters by both routes"))
     if fit_csl is not None or law is not None or joint is not None:
-        mats = list(dict.fromkeys(sum((materials(d) for d in (fit_csl, law, joint) if d is not None), [])))
+        mats = list(dict.fromkeys(m for d in (fit_csl, law, joint) if d is not None for m in materials(d)))
         for mat in mats:
             one = _fit_rows(fit_csl, mat)
             has_cu = one is not None and "Cu" in one.dims and one.sizes.get("Cu", 0) > 0 \
@@ -687,7 +702,7 @@ def provenance_section(tree, archive_path, inputs, settings) -> dict:
 
     blocks = []
     rows = [["triaxds version", __version__],
-            ["report created (UTC)", _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()],
+            ["report created (UTC)", _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()],
             ["Python", platform.python_version()]]
     for mod in ("numpy", "xarray", "lmfit", "matplotlib", "jinja2"):
         m = sys.modules.get(mod)
