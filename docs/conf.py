@@ -55,6 +55,15 @@ def _dem_page_if_there(app, docname, source) -> None:
         source[0] = source[0].replace("```{toctree}\n:maxdepth: 2\n:caption: DEM\n\ndem\n```\n", "")
 
 
+def _skip_inherited_matplotlib(app, what, name, obj, skip, options):
+    """Figure subclasses get matplotlib's generated ``set`` (its docstring uses matplotlib's own roles): the
+    reference documents triaxds' members only."""
+    if name == "set" and "matplotlib" in getattr(obj, "__module__", "") + getattr(obj, "__qualname__", ""):
+        return True
+    return None
+
+
 def setup(app):
     app.connect("builder-inited", _write_schema_page)
     app.connect("source-read", _dem_page_if_there)
+    app.connect("autodoc-skip-member", _skip_inherited_matplotlib)

@@ -1,7 +1,7 @@
 """The ``triaxds`` command line: the only code of triaxds that parses arguments or prints.
 
-One module per verb family (:mod:`.io`: validate, info, import; :mod:`.analysis`: critical-state, fit-csl;
-:mod:`.models`: simulate, calibrate; :mod:`.compare`; :mod:`.report`; :mod:`.dem`; :mod:`.reproduce`), each
+One module per verb family (``cli.io``: validate, info, import; ``cli.analysis``: critical-state, fit-csl;
+``cli.models``: simulate, calibrate; ``cli.compare``; ``cli.report``; ``cli.dem``; ``cli.reproduce``), each
 with a ``register(subparsers)`` function that adds sub-parsers and sets ``func`` (called with the parsed
 arguments, returning an exit status); they share the argument helpers of :mod:`._args`.  Errors raised as
 :class:`~triaxds.exceptions.TriaxdsError` (and argument errors) print one line and exit 2.

@@ -1,17 +1,17 @@
 """The plots lab users draw of triaxial tests, one function each, and an overview that puts them together.
 
-=========================  ==========================================  ===============================
-function                   plot                                        tests drawn
-=========================  ==========================================  ===============================
-:func:`plot_deviator_stress`  q - eps_a                                 all
-:func:`plot_volumetric_strain`  eps_v - eps_a                           drained
-:func:`plot_pore_pressure`    excess pore pressure u - eps_a            undrained
-:func:`plot_mean_stress`      p' - eps_a                                undrained
-:func:`plot_stress_ratio`     q/p' - eps_a (and M)                      all
-:func:`plot_stress_path`      q - p' with the CSL q = M p'              all
-:func:`plot_void_ratio`       e - log p' with the CSL (Eq. 3) and NCL   all
-:func:`plot_tests`            the above on one figure                   all
-=========================  ==========================================  ===============================
+==================================  ==========================================  ===========
+function                            plot                                        tests drawn
+==================================  ==========================================  ===========
+:func:`plot_deviator_stress`        q - eps_a                                   all
+:func:`plot_volumetric_strain`      eps_v - eps_a                               drained
+:func:`plot_pore_pressure`          excess pore pressure u - eps_a              undrained
+:func:`plot_mean_stress`            p' - eps_a                                  undrained
+:func:`plot_stress_ratio`           q/p' - eps_a (and M)                        all
+:func:`plot_stress_path`            q - p' with the CSL q = M p'                all
+:func:`plot_void_ratio`             e - log p' with the CSL (Eq. 3) and NCL     all
+:func:`plot_tests`                  the above on one figure                     all
+==================================  ==========================================  ===========
 
 Every test of the dataset is drawn (curves thinned to at most :data:`~triaxds.figures.base.MAX_VERTICES`
 vertices), coloured by grading (a legend, or a colour bar when there are many) with the confinement or the
