@@ -3,7 +3,9 @@
 Archives of 1,000 / 5,000 / 20,000 Model-Cu tests of 501 samples (500 increments; two materials, five
 gradings, drained and undrained, confinements 50-800 kPa, a spread of e0) are simulated once and cached
 (``--cache``, default ``$TMPDIR/triaxds-bench-report``).  Each verb runs in a fresh process on its own copy
-of the archive; the peak resident memory is the child's ``ru_maxrss`` (``os.wait4``), the raw data size is
+of the archive; the peak resident memory is the child's own high-water mark (``VmHWM`` of
+``/proc/self/status`` read at its exit: ``ru_maxrss`` would report the parent's memory when the parent,
+which simulated the archive, is the larger of the two, because Linux carries it over the exec), the raw data size is
 that of the per-sample variables in memory (float64).  ``critical-state`` writes ``/critical_state``
 into the copy, which the report then shows.
 
@@ -85,16 +87,32 @@ def run(args: list[str], pythonpath: Path | None) -> tuple[float, float, float, 
     if pythonpath is not None:
         env["PYTHONPATH"] = str(pythonpath)
     t = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "triaxds.cli", *args], env=env, stdout=subprocess.DEVNULL,
+    fd, hwm_file = tempfile.mkstemp(suffix=".hwm")
+    os.close(fd)
+    child = ("import atexit, runpy, sys\n"
+             "def _hwm():\n"
+             "    with open('/proc/self/status') as f:\n"
+             "        kb = next(line.split()[1] for line in f if line.startswith('VmHWM:'))\n"
+             f"    open({hwm_file!r}, 'w').write(kb)\n"
+             "atexit.register(_hwm)\n"
+             "sys.argv = ['triaxds', *sys.argv[1:]]\n"
+             "runpy.run_module('triaxds.cli', run_name='__main__')\n")
+    proc = subprocess.Popen([sys.executable, "-c", child, *args], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
+    try:
+        peak_mb = int(Path(hwm_file).read_text()) / 1024
+    except (OSError, ValueError):
+        peak_mb = float("nan")
+    finally:
+        os.unlink(hwm_file)
     wall = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace").strip()
     proc.stderr.close()
     code = os.waitstatus_to_exitcode(status)
     if code != 0:
         print(f"  {' '.join(args[:1])} exited {code}: {err.splitlines()[-1] if err else ''}")
-    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, code
+    return wall, usage.ru_utime + usage.ru_stime, peak_mb, code
 
 
 def measure(src: Path, work: Path, label: str, pythonpath: Path | None) -> dict:

@@ -33,8 +33,8 @@ coordinates and the dataset attribute :data:`MULTIINDEX_ATTR` records the levels
 
 Writes are atomic and durable (:mod:`triaxds.io.atomic`): the whole tree is written to a temporary
 file in the target's folder, fsynced, then moved over the target with :func:`os.replace`.  Adding
-groups to an existing archive (``mode="a"``) first reads the archive fully into memory and then
-writes the union (new groups replace groups of the same path; every other group is kept); the
+groups to an existing archive (``mode="a"``) opens the archive lazily and writes the union, streaming
+the kept groups chunk by chunk (memory does not grow with the archive) (new groups replace groups of the same path; every other group is kept); the
 advisory lock ``.NAME.lock`` is held from that read to the rename, so concurrent writers of one
 archive (two shells, dask workers) take turns and no group is lost.
 
@@ -421,8 +421,11 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: st
     # waits instead of writing a union that misses this one's group (a lost update)
     with locked(path):
         groups: dict[str, xr.Dataset] = {}
+        old = None
         if mode == "a" and path.exists():
-            old = open_archive(path, validate=False)
+            # opened lazily: the kept groups stream from the old file into the new one chunk by chunk,
+            # so that an append (a critical-state group beside 100,000 tests) does not hold the archive
+            old = open_archive(path, chunks={}, validate=False)
             groups = {p: node.to_dataset(inherit=False) for p, node in _node_items(old)}
         root_attrs = dict(groups.get("/", xr.Dataset()).attrs)
         root_new = new.pop("/", None)
@@ -456,12 +459,17 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: st
         except Exception as exc:  # alignment of parent/child coordinates
             raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
         try:
-            with atomic_path(path) as tmp:
+            # no chunk cache on the new file either: HDF5 would keep up to 64 MiB of written chunks per
+            # variable until the file is closed (+400 MB for an append beside 20,000 tests)
+            with atomic_path(path) as tmp, _no_chunk_cache():
                 tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
         except (ArchiveError, SchemaError):
             raise
         except Exception as exc:
             raise ArchiveError(f"{path}: writing failed: {_write_problem(path, exc)}") from exc
+        finally:
+            if old is not None:
+                old.close()
     return path
 
 
@@ -486,7 +494,7 @@ def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
                      software_version=f"triaxds {__version__}")
     enc_ds, enc = _encode_dataset(out, str(path))
     try:
-        with locked(path), atomic_path(path) as tmp:
+        with locked(path), atomic_path(path) as tmp, _no_chunk_cache():
             enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
     except ArchiveError:
         raise
@@ -594,12 +602,14 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
 
 @contextlib.contextmanager
 def _no_chunk_cache():
-    """Open files without HDF5's per-variable chunk cache (64 MiB by default in netCDF-C).
+    """Open or create files without HDF5's per-variable chunk cache (64 MiB by default in netCDF-C).
 
     Lazily opened files stay open, and each variable's cache keeps the chunks it decompressed: the
     memory of a compute then grows with every file and variable read.  dask reads whole storage
-    chunks (blocks of tests), once each, so the cache saves nothing.  The setting is the library's
-    default at the time a file is opened; it is restored at once.
+    chunks (blocks of tests), once each, so the cache saves nothing; a new file is written in whole
+    storage chunks (numpy arrays at once, dask chunks that are storage chunks), so it saves nothing
+    there either.  The setting is the library's default at the time a file is opened; it is restored
+    at once.
     """
     import netCDF4
 
