@@ -16,7 +16,7 @@ from triaxds.models.model_ig import (
     peak_stress_ratio,
 )
 
-PAPER = {"p_cs": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
+PAPER = {"p_ref": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
          "a": 0.0016, "M": 0.81, "A": 0.9, "k_R": 2.0, "k_D": 0.1}
 
 
@@ -66,7 +66,7 @@ def test_ends_at_M_on_its_own_csl(model, loading, e0):
     # and it converges: the errors at 3.0 are smaller than at 1.0
     short = model.integrate_batch(loading, Cu=[1.1, 1.1, 20.0], confinement=[400.0, 100.0, 400.0], e0=e0,
                                   eps_max=1.0, n_increments=2000)
-    d_eta1, d_v1 = _end_errors(model, short)
+    _d_eta1, d_v1 = _end_errors(model, short)
     assert np.all(np.abs(d_v) < np.abs(d_v1))
     assert out["info"]["max_abs_f"] <= F_TOL
     if loading == "undrained":
@@ -263,24 +263,24 @@ def _synthetic_critical_states(noise=0.0, seed=0):
 def test_fit_csl_ig_recovers_known_parameters():
     from triaxds.models.ig_fits import fit_csl_ig, fit_vref_ig
 
-    cs, cus, v_ref = _synthetic_critical_states()
-    fit = fit_csl_ig(cs)
-    assert float(fit["p_cs"]) == pytest.approx(506.5, rel=1e-4)
+    cs, _cus, v_ref = _synthetic_critical_states()
+    fit = fit_csl_ig(cs).dataset
+    assert float(fit["p_ref"]) == pytest.approx(506.5, rel=1e-4)
     assert float(fit["beta"]) == pytest.approx(0.145, rel=1e-4)
     assert float(fit["dv"]) == pytest.approx(0.3, rel=1e-4)
     np.testing.assert_allclose(fit["v_ref"].values, v_ref, rtol=1e-5)
-    for name in ("p_cs", "beta", "dv", "v_ref"):
+    for name in ("p_ref", "beta", "dv", "v_ref"):
         assert "units" in fit[name].attrs and "long_name" in fit[name].attrs
         assert f"{name}_stderr" in fit
-    lin = fit_vref_ig(fit)
+    lin = fit_vref_ig(fit).dataset
     assert float(lin["v0"]) == pytest.approx(1.57, rel=1e-4)
     assert float(lin["v_g"]) == pytest.approx(0.57, rel=1e-3)
     # with scatter: estimates within a few standard errors, standard errors positive
     cs_n, _, _ = _synthetic_critical_states(noise=0.003, seed=3)
-    fn = fit_csl_ig(cs_n, dv=0.3)  # dv held at the paper's value, as the paper does (Muir Wood et al.)
+    fn = fit_csl_ig(cs_n, dv=0.3).dataset  # dv held at the paper's value, as the paper does (Muir Wood et al.)
     assert float(fn["dv"]) == 0.3 and np.isnan(float(fn["dv_stderr"]))
     assert abs(float(fn["beta"]) - 0.145) < 4 * float(fn["beta_stderr"]) + 1e-3
-    ln = fit_vref_ig(fn)
+    ln = fit_vref_ig(fn).dataset
     assert abs(float(ln["v_g"]) - 0.57) < 4 * float(ln["v_g_stderr"]) + 1e-3
     for v in list(fn.variables) + list(ln.variables):
         assert fn.get(v, ln.get(v)).dtype.kind != "O"
@@ -289,7 +289,7 @@ def test_fit_csl_ig_recovers_known_parameters():
 def test_fit_csl_ig_reads_extracted_critical_states():
     from triaxds.models.ig_fits import fit_csl_ig
 
-    cs, _, v_ref = _synthetic_critical_states()
+    cs, _, _v_ref = _synthetic_critical_states()
     cs = cs.rename(p="p_cs", e="e_cs")
     # two spoiled points flagged as not at critical state: left out unless include_all
     e = cs["e_cs"].values.copy()
@@ -297,10 +297,10 @@ def test_fit_csl_ig_reads_extracted_critical_states():
     flag = np.ones(e.size, bool)
     flag[[0, 9]] = False
     cs = cs.assign(e_cs=("test", e), at_critical_state=("test", flag))
-    fit = fit_csl_ig(cs)
+    fit = fit_csl_ig(cs).dataset
     assert float(fit["beta"]) == pytest.approx(0.145, rel=1e-4)
     assert fit.attrs["n_points"] == e.size - 2
-    assert abs(float(fit_csl_ig(cs, include_all=True)["beta"]) - 0.145) > 1e-3
+    assert abs(float(fit_csl_ig(cs, include_all=True).dataset["beta"]) - 0.145) > 1e-3
 
 
 def test_fits_reject_ill_posed_input():
@@ -313,3 +313,37 @@ def test_fits_reject_ill_posed_input():
         fit_vref_ig(v_ref=[1.8], I_g=[0.1], dv=0.3)
     with pytest.raises(FitError, match="'p'"):
         fit_csl_ig(cs.drop_vars("p"))
+
+
+def test_p_ref_is_the_reference_stress_and_the_old_p_cs_is_read():
+    """p_cs means p' at critical state in triaxds; Model-Ig's Eq. 13 reference stress is p_ref.  Parameter
+    mappings and files written before the rename (with p_cs) are read as p_ref; both names at once are refused."""
+    from triaxds.models.model_ig import IgParameters
+
+    full = {**PAPER, "G0": 60.0, "K0": 80.0, "n": 0.5}
+    new = IgParameters.from_dict(full)
+    old = IgParameters.from_dict({("p_cs" if k == "p_ref" else k): v for k, v in full.items()})
+    assert old == new and new.p_ref == 506.5 and not hasattr(new, "p_cs")
+    text = new.to_toml().replace("p_ref", "p_cs")
+    assert IgParameters.from_toml(text) == new
+    assert new.replace(p_cs=400.0).p_ref == 400.0
+    with pytest.raises(ModelError, match="both 'p_cs'"):
+        IgParameters.from_dict({**full, "p_cs": 1.0})
+    assert ModelIg.from_preset("glass_beads_ig").params.p_ref == 506.5
+
+
+def test_an_unknown_cu_is_refused_by_name_and_i_g_can_be_given_directly(model):
+    """Model-Ig places its CSL by I_g (Eq. 14): a test of unknown Cu is refused with an error naming Cu and the
+    tests; I_g given directly replaces Cu, and I_g = alpha_lim ln Cu / ln 6 reproduces the Cu = 3 tests."""
+    from triaxds.drivers import simulate, test_programme
+
+    kw = dict(material=model.material, confinement=[100.0, 300.0], e0=0.7, drainage="drained", eps_max=0.1)
+    unknown = test_programme(Cu=np.nan, **kw)
+    with pytest.raises(ModelError, match=r"tests \[.*Cunan.*\]: Model-Ig needs a known grading: Cu .*nan"):
+        simulate(model, unknown, n_increments=100)
+    known = test_programme(Cu=3.0, **kw)
+    ig = 0.4 * np.log(3.0) / np.log(6.0)
+    by_cu = simulate(model, known, n_increments=100)
+    by_ig = simulate(model, unknown, n_increments=100, I_g=ig)
+    np.testing.assert_allclose(by_ig["q"].values, by_cu["q"].values, rtol=1e-12)
+    np.testing.assert_allclose(by_ig["e"].values, by_cu["e"].values, rtol=1e-12)

@@ -17,12 +17,19 @@ and returns the simulated tests in the same schema.
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Iterable
 
 import numpy as np
 import xarray as xr
 
 from .exceptions import ModelError, SchemaError, TriaxdsError
-from .models.protocol import LOADINGS, check_result  # noqa: F401  (LOADINGS: the programmes simulate runs)
+from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate runs)
+    LOADINGS,
+    check_result,
+    flag_message,
+    flag_out_of_range,
+)
 from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
 
 #: axial strain range simulated when a test gives none [1]
@@ -93,14 +100,14 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
         raise SchemaError("test_programme: 'eps_max' must be in (0, 1]")
     tests = []
     for i in range(n):
-        t = {k: (str(a[i]) if a.dtype == object else float(a[i])) for k, a in arrays.items()}
+        t: dict = {k: (str(a[i]) if a.dtype == object else float(a[i])) for k, a in arrays.items()}
         t["eps_a"] = np.empty(0)
         tests.append(t)
     return build_tests(tests, attrs={"title": "triaxds loading programme"})
 
 
 # not a pytest test, although its name starts with "test" (tests import it by name)
-test_programme.__test__ = False
+test_programme.__test__ = False  # type: ignore[attr-defined]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,8 +163,9 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     like : schema dataset (with or without samples; e.g. from :func:`test_programme` or an archive)
     n_increments : strain increments per test
     eps_max : default axial strain range [1] for tests that give none (default 0.3)
-    record_every : keep every k-th increment (it must divide ``n_increments``): ``n_increments /
-        record_every + 1`` samples a test, for large programmes; the integration uses every increment
+    record_every : keep every k-th increment (it must divide ``n_increments``):
+        ``n_increments / record_every + 1`` samples a test, for large programmes; the integration uses every
+        increment
     progress : show a tqdm bar over the batches
     **opts : passed to ``integrate_batch`` (e.g. ``errors="raise"``: a liquefied or failed test raises
         instead of being flagged)
@@ -167,7 +175,9 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     xarray.Dataset
         Schema dataset, ``source = model.source``, one test per test of ``like`` (tests that differ
         only by their source are simulated once), samples ``eps_a, eps_v, q, p, e, u``; a test the model
-        flagged (liquefied, failed) has NaN samples after its end.  Attributes ``model`` (JSON of
+        flagged (liquefied, failed, or run away out of the schema's range, e.g. p' above 1e5 kPa:
+        :func:`triaxds.models.protocol.flag_out_of_range`) has NaN samples after its end, and the other
+        tests are kept.  Attributes ``model`` (JSON of
         ``model.to_dict()``, called once per model), ``integration`` (JSON of the settings and, per batch,
         the ``status`` and ``messages`` of every test), ``model_source`` and ``like_title``.
 
@@ -211,7 +221,7 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     groups: dict = {}
     for r, key in enumerate(zip(model_of.tolist(), drn[keep].tolist())):
         groups.setdefault(key, []).append(r)
-    it = groups.items()
+    it: Iterable = groups.items()
     if progress:
         from tqdm.auto import tqdm
 
@@ -229,17 +239,23 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         except TriaxdsError as exc:
             raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
         check_result(out, idx.size, m.source)
-        for k in _OUTPUTS:
-            a = np.asarray(out[k], dtype=float)
+        # a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch
+        ran_away = flag_out_of_range(out, m.source, loading, cu[idx], p0[idx], e0[idx],
+                                     errors=str(opts.get("errors", "flag")))
+        if ran_away:
+            warnings.warn(flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx],
+                                       e0[idx]), RuntimeWarning, stacklevel=2)
+        for name in _OUTPUTS:
+            a = np.asarray(out[name], dtype=float)
             if single:
-                arrays[k] = a                          # the kernel's array is the dataset's variable
+                arrays[name] = a                       # the kernel's array is the dataset's variable
                 continue
-            if k not in arrays or arrays[k].shape[1] < a.shape[1]:
+            if name not in arrays or arrays[name].shape[1] < a.shape[1]:
                 grown = np.full((keep.size, a.shape[1]), np.nan)
-                if k in arrays:
-                    grown[:, :arrays[k].shape[1]] = arrays[k]
-                arrays[k] = grown
-            arrays[k][rows_a, :a.shape[1]] = a
+                if name in arrays:
+                    grown[:, :arrays[name].shape[1]] = arrays[name]
+                arrays[name] = grown
+            arrays[name][rows_a, :a.shape[1]] = a
         info = dict(out["info"])
         infos.append({"source": m.source, "loading": loading, "tests": ids[idx].tolist(),
                       "status": [str(s) for s in out["status"]],
@@ -249,10 +265,10 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
     model_dicts: dict = {}
     for m_ in models:                                  # to_dict() once per model
-        key = (m_.source if len(sources) == 1 and not isinstance(model, dict)
+        mkey = (m_.source if len(sources) == 1 and not isinstance(model, dict)
                else f"{getattr(m_, 'material', None)}:{m_.source}")
-        if key not in model_dicts:
-            model_dicts[key] = m_.to_dict()
+        if mkey not in model_dicts:
+            model_dicts[mkey] = m_.to_dict()
     attrs = {
         "title": f"{source} simulations",
         "source": source,

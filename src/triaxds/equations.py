@@ -99,7 +99,7 @@ def elastic_modulus(k0, e, p, n, p_at=P_AT):
 
     .. math:: G = G_0\, p_{at} \frac{(2.97-e)^2}{1+e} \left(\frac{p'}{p_{at}}\right)^n
 
-    and the same with :math:`K_0` for K.  :math:`G_0`, :math:`K_0` are dimensionless (REFERENCE.md §3:
+    and the same with :math:`K_0` for K.  :math:`G_0`, :math:`K_0` are dimensionless (docs/science.md, "Model-Cu":
     the usual convention of this model family; Table 3 prints "kPa").
 
     Parameters
@@ -155,24 +155,24 @@ def phase_transformation_angle(e, e_c, phi_mu_deg):
 
 
 @register_jitable
-def specific_volume_csl_ig(p, v_ref, dv, p_cs, beta):
+def specific_volume_csl_ig(p, v_ref, dv, p_ref, beta):
     r"""Critical specific volume of Model-Ig, Eq. 13 (Muir Wood et al. 2010).
 
-    .. math:: v_{cs} = (v_{ref} - \Delta v) + \Delta v \exp[-(p'/p_{cs})^{\beta}]
+    .. math:: v_{cs} = (v_{ref} - \Delta v) + \Delta v \exp[-(p'/p_{ref})^{\beta}]
 
     Parameters
     ----------
     p : mean effective stress [kPa]
     v_ref : specific volume of the CSL at p' = 0 [1]
     dv : Delta v [1]
-    p_cs : reference stress [kPa]
+    p_ref : reference stress [kPa] (the paper's p_cs; triaxds keeps p_cs for p' at critical state)
     beta : shape exponent [1]
 
     Returns
     -------
     v_cs = 1 + e_cs [1]
     """
-    return (v_ref - dv) + dv * np.exp(-((p / p_cs) ** beta))
+    return (v_ref - dv) + dv * np.exp(-((p / p_ref) ** beta))
 
 
 @register_jitable
@@ -187,3 +187,41 @@ def reference_volume_ig(i_g, v0, v_g, dv):
     v0, v_g, dv : [1]
     """
     return v0 - v_g * i_g + dv
+
+
+@register_jitable
+def void_ratio_from_strain(e0, eps_v):
+    r"""Void ratio from the initial void ratio and the volumetric strain (small strain, compression positive).
+
+    .. math:: e = e_0 - (1 + e_0)\, \varepsilon_v
+
+    the volume of solids being constant: :math:`\varepsilon_v = -\Delta V / V_0 = (e_0 - e)/(1 + e_0)`.
+
+    Parameters
+    ----------
+    e0 : initial void ratio [1]
+    eps_v : volumetric strain [1], compression positive
+
+    Returns
+    -------
+    e [1]
+    """
+    return e0 - (1.0 + e0) * eps_v
+
+
+@register_jitable
+def volumetric_strain_from_void_ratio(e, e0):
+    r"""Volumetric strain from the void ratio, the inverse of :func:`void_ratio_from_strain`.
+
+    .. math:: \varepsilon_v = (e_0 - e) / (1 + e_0)
+
+    Parameters
+    ----------
+    e : void ratio [1]
+    e0 : initial void ratio [1]
+
+    Returns
+    -------
+    eps_v [1], compression positive
+    """
+    return (e0 - e) / (1.0 + e0)

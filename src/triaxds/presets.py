@@ -3,7 +3,7 @@
 Model-Cu: Table 3 of Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials:
 From Discrete to Continuous Modeling", J. Eng. Mech. (ASCE) -- one set per material, calibrated on
 one drained test after isotropic consolidation (DEM at 500 kPa, glass beads and Hostun sand at
-400 kPa) and used for every grading.  ``G0`` and ``K0`` are dimensionless (REFERENCE.md §3; the
+400 kPa) and used for every grading.  ``G0`` and ``K0`` are dimensionless (docs/science.md, "Model-Cu"; the
 paper's table prints "kPa").  ``M_measured`` is the critical stress ratio the paper measured
 (Figs. 7, 11, 12); Model-Cu does not use it: it derives M = 6 sin(phi_mu) / (3 - sin(phi_mu)).
 
@@ -16,6 +16,7 @@ preset names to them.  The ``"model"`` entry names a model of the registry
 from __future__ import annotations
 
 import re
+from typing import Any
 
 #: the source paper of Model-Cu and of Table 3
 PAPER = ("Li, G., Liu, Y.-J., Dano, C. & Hicher, P.-Y. (2015). Grading-Dependent Behavior of Granular Materials: "
@@ -73,7 +74,7 @@ hostun = {
 }
 
 #: preset name -> preset dict
-PRESETS = {"dem": dem, "glass_beads": glass_beads, "hostun": hostun}
+PRESETS: dict[str, dict[str, Any]] = {"dem": dem, "glass_beads": glass_beads, "hostun": hostun}
 #: the paper's calibration pressure [kPa] for a material without a preset: 400 kPa for laboratory
 #: tests (glass beads, Hostun sand), 500 kPa for DEM ("Calibration of Model Constants")
 CALIBRATION_PRESSURE = {"DEM": 500.0, "experiment": 400.0}
@@ -94,7 +95,7 @@ glass_beads_ig = {
     "elasticity": "not given for Model-Ig in the paper: G0 = 60, K0 = 80, n = 0.5 are Model-Cu's glass-bead "
                   "values (Table 3, dimensionless)",
     "parameters": {
-        "p_cs": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
+        "p_ref": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
         "a": 0.0016, "M": 0.81, "A": 0.9, "k_R": 2.0, "k_D": 0.1,
         "G0": 60.0, "K0": 80.0, "n": 0.5,
     },

@@ -159,7 +159,6 @@ def _param(fit_ds: xr.Dataset, name: str, **sel) -> float:
 # ------------------------------------------------------------------------------------------------
 def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | None):
     from . import dem
-
     from .dem.campaign import campaign_spec_path
 
     if run_dem:
@@ -250,7 +249,7 @@ def _stage_dem_calibration(ctx, out):
     ctest = str(sel["test_id"].values[0])
     data = _first_per_key(ds)  # one test per programme (the first seed) for the prediction
     cs = ctx["groups"].get("critical_state")
-    recipe = dict(calibration_test=ctest, n_increments=600, on_ill_posed="flag", include_all=DEM_INCLUDE_ALL,
+    recipe = dict(calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL,
                   bounds=DEM_BOUNDS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -308,7 +307,7 @@ def recipe_nrmse(rec) -> dict:
 
 def _stage_grainlearning(ctx, out):
     """Real experimental curves: the GrainLearning digitised drained tests on Toyoura sand."""
-    from .calibration import calibrate_paper_recipe
+    from .calibration import CalibrationWarning, calibrate_paper_recipe
     from .critical_state import extract_critical_state, fit_csl_all
 
     stage = "GrainLearning (lab)"
@@ -335,7 +334,11 @@ def _stage_grainlearning(ctx, out):
         own = [w for w in why.split("; ") if w.startswith(k)]
         out.rows.append((stage, f"Eq. 3 {k} (final-window averages)", "not determined" if own else
                          float(np.ravel(c[k].values)[0]), None, own[0] if own else "include_all"))
-    rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, on_ill_posed="flag")
+    # errors="flag": the parameters these tests cannot determine are reported in the summary rows and the
+    # report ("not determined"), so their CalibrationWarning is not repeated on the console
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, errors="flag")
     ctx["grainlearning_recipe"] = rec
     ctx["groups"]["grainlearning/calibration"] = rec.calibration.to_dataset()
     ctx["groups"]["grainlearning/simulations/model_cu"] = rec.prediction

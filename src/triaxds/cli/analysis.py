@@ -24,7 +24,7 @@ def _cmd_critical_state(args) -> int:
     tree = open_archive(args.archive, chunks={})
     try:
         ds = read_group(tree, args.group, name=args.archive)
-        samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+        samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
         parts = [extract_critical_state(block, **limits) for block in iter_test_blocks(ds, samples)]
         if not parts:  # no tests: the analysis says what is missing
             parts.append(extract_critical_state(ds.load(), **limits))
@@ -67,7 +67,7 @@ def _cmd_fit_csl(args) -> int:
     if fits.comparison is not None:
         cmp = fits.comparison
         for mat in cmp["material"].values:
-            print(f"  {str(mat):<14} max |e_c joint - e_c two-stage| over the data = "
+            print(f"  {mat!s:<14} max |e_c joint - e_c two-stage| over the data = "
                   f"{float(cmp['e_c_max_abs_difference'].sel(material=mat)):.4f}")
     written = ", ".join("/" + g for g in groups)
     recorded = [k for k in ("grading_law", "csl_joint") if k in fits.notes and k not in {g.split("/")[-1] for g in groups}]

@@ -1,7 +1,8 @@
 r"""Model-Cu: the paper's grading-dependent elastoplastic model (Eqs. 5-12).
 
 Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to Continuous
-Modeling", J. Eng. Mech., section "Constitutive Modeling"; REFERENCE.md §3.
+Modeling", J. Eng. Mech. 141(6) (2015), doi:10.1061/(ASCE)EM.1943-7889.0000866, section "Constitutive Modeling";
+see docs/science.md, "Model-Cu".
 
 Model (triaxial variables p', q, eps_v, eps_d = eps_a - eps_v/3; compression positive; kPa)
 
@@ -9,7 +10,7 @@ Model (triaxial variables p', q, eps_v, eps_d = eps_a - eps_v/3; compression pos
   G = G0 p_at (2.97-e)^2/(1+e) (p'/p_at)^n, K likewise with K0 (G0, K0 dimensionless);
 * shear yield, Eq. 8: f_S = eta - H, eta = q/p';
 * hyperbolic hardening, Eq. 9: H = M_p x/(k_p + x), x = eps_d^p (accumulated plastic deviatoric strain),
-  with the hardening constant k_p a named choice (REFERENCE.md §3):
+  with the hardening constant k_p a named choice (docs/science.md, "Decisions where the print is ambiguous"):
   ``"kp_equals_Gp"`` (default): k_p = G_p;  ``"printed"``: k_p = M_p p'/(G_p K) as Eq. 9 is printed;
 * stress dilatancy, Eq. 10: d eps_v^p = D (M_pt - eta) d eps_d^p;
 * interlocking, Eqs. 11-12: tan phi_p = (e_c/e) tan phi_mu, tan phi_pt = (e/e_c) tan phi_mu,
@@ -28,7 +29,7 @@ Integration scheme (per strain increment d eps_a, one unknown per loading constr
 * elastic trial (dl = 0) evaluated with M_p, k_p at the trial state; if f_S > tol the increment is plastic
   and the consistency condition f_S(end of increment) = 0 is solved for dl by a safeguarded Newton
   iteration (bracketed, analytic derivative including the dependence of M_p and k_p on e and p'), so the
-  accepted state satisfies |f_S| <= ``f_tol`` (1e-10 by default; the tests assert < 1e-8) on every
+  accepted state satisfies ``|f_S|`` <= ``f_tol`` (1e-10 by default; the tests assert < 1e-8) on every
   plastic step; unloading (f_S < 0 at the trial state) is elastic;
 * a failed return mapping is retried with the increment split in 2, 4, ... up to ``max_split``;
   a NaN or a failure, and p' below ``p_min_ratio`` x p'0 (static liquefaction of a loose undrained
@@ -43,17 +44,34 @@ increment changes q by < 0.5 % and e by < 0.002 (tests/test_model_cu.py).
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
 import numpy as np
 
-from ..equations import (P_AT, XI_PAPER, critical_void_ratio, elastic_modulus, peak_friction_angle,
-                         phase_transformation_angle, stress_ratio_from_friction)
+from ..equations import (
+    P_AT,
+    XI_PAPER,
+    critical_void_ratio,
+    elastic_modulus,
+    peak_friction_angle,
+    phase_transformation_angle,
+    stress_ratio_from_friction,
+)
 from ..exceptions import ModelError
 from . import _kernels_cu as _k
 from .params import CuParameters
-from .protocol import check_errors, excess_pore_pressure, flag_message, record_slice
+from .protocol import GRADING_LAW as _GRADING_NAMES
+from .protocol import (
+    batch_arrays,
+    check_errors,
+    check_range,
+    excess_pore_pressure,
+    flag_message,
+    record_slice,
+    strain_path,
+)
 from .registry import register
 
 HARDENING = ("kp_equals_Gp", "printed")
@@ -71,7 +89,7 @@ class ModelCu:
     xi : CSL exponent of Eq. 3 [1] (0.9 in the paper)
     p_at : reference pressure [kPa] (101.3)
     material : material the parameters belong to (``simulate`` refuses other materials); None: any
-    f_tol : yield-surface tolerance |f_S| of the return mapping [1]
+    f_tol : yield-surface tolerance ``|f_S|`` of the return mapping [1]
     max_iter, max_split : Newton iterations per increment, largest split of an increment
     p_min_ratio : p'/p'0 below which a test is ended (liquefaction)
     """
@@ -101,7 +119,7 @@ class ModelCu:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_preset(cls, name: str, **kwargs) -> "ModelCu":
+    def from_preset(cls, name: str, **kwargs) -> ModelCu:
         """Model-Cu with a preset of :mod:`triaxds.presets` (``"dem"``, ``"glass_beads"``, ``"hostun"``)."""
         from ..presets import get_preset
 
@@ -118,16 +136,43 @@ class ModelCu:
                 "hardening_law": ("k_p = G_p" if self.hardening == "kp_equals_Gp" else "k_p = M_p p'/(G_p K)"),
                 "xi": self.xi, "p_at": self.p_at, "f_tol": self.f_tol, "parameters": self.params.to_dict(),
                 "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
-                "elastic_constants": "G0, K0 dimensionless (REFERENCE.md section 3)",
+                "elastic_constants": "G0, K0 dimensionless (docs/science.md, Model-Cu)",
                 "strain_measure": "small strain, e = e0 - (1 + e0) eps_v"}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelCu":
+    def from_dict(cls, d: dict) -> ModelCu:
         """Model-Cu from :meth:`to_dict` output."""
         if d.get("model", cls.source) != cls.source:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {cls.source}")
         kw = {k: d[k] for k in ("hardening", "xi", "p_at", "material", "f_tol") if k in d}
         return cls(d["parameters"], **kw)
+
+    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> ModelCu:
+        """A copy whose CSL is a triaxds fit (the optional ``with_csl`` of the model protocol).
+
+        ``fit``: a FitResult or dataset of :func:`~triaxds.critical_state.fit_csl` (Eq. 3 of one grading:
+        ``e_ref``, ``lam``) or of :func:`~triaxds.critical_state.fit_grading_law` /
+        :func:`~triaxds.critical_state.fit_csl_joint` (Eq. 4: ``a_e ... c_lambda``), e.g. ``/fits/csl`` of an
+        archive (:func:`triaxds.models.protocol.csl_from_fit`).  The fit's exponent xi and reference
+        pressure p_at become the model's, so the CSL is the fitted one exactly.
+        """
+        from .protocol import csl_from_fit
+
+        c = csl_from_fit(fit, material=material, Cu=Cu)
+        keep = {k: v for k, v in self.params.to_dict().items() if k not in (*_GRADING_NAMES, "e_ref", "lam")}
+        vals = dict(c["values"]) if c["form"] == "grading" else {"e_ref": c["values"]["e_ref"],
+                                                                  "lam": c["values"]["lambda"]}
+        new = copy.copy(self)
+        new.params = CuParameters.from_dict({**keep, **vals})
+        new.xi, new.p_at = float(c["xi"]), float(c["p_at"])
+        if c["material"] is not None and self.material is None:
+            new.material = c["material"]
+        return new
+
+    def _repr_html_(self) -> str:
+        from .protocol import repr_html
+
+        return repr_html(self)
 
     def __repr__(self):
         return f"ModelCu(material={self.material!r}, hardening={self.hardening!r}, xi={self.xi}, {self.params})"
@@ -156,35 +201,17 @@ class ModelCu:
     def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"Model-Cu: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        try:
-            cu, p0, e0_, em = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
-                                                    for v in (Cu, confinement, e0, eps_max)))
-        except ValueError:
-            raise ModelError("Model-Cu: Cu, confinement, e0 and eps_max must be scalars or arrays of one length") from None
-        cu, p0, e0_, em = (np.ascontiguousarray(a, dtype=float) for a in (cu, p0, e0_, em))
+        cu, p0, e0_, em = batch_arrays("Model-Cu", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
         if np.isnan(cu).any():  # an unknown grading: fine when the CSL is given directly (Cu unused)
             if self.params.uses_grading_law:
                 raise ModelError("Model-Cu: 'Cu' unknown (NaN) but the parameters give the CSL by the grading law "
                                  "(Eq. 4), which needs the specimen's Cu")
             cu = np.where(np.isnan(cu), 1.0, cu)
-        for name, a, lo, hi in (("Cu", cu, 1.0, 1e3), ("confinement", p0, 0.0, 1e5), ("e0", e0_, 0.0, 2.97),
-                                ("eps_max", em, 0.0, 1.0)):
-            bad = ~np.isfinite(a) | (a <= lo if name != "Cu" else a < lo) | (a > hi if name != "e0" else a >= hi)
-            if bad.any():
-                j = int(np.flatnonzero(bad)[0])
-                raise ModelError(f"Model-Cu: '{name}' = {a[j]!r} (specimen {j}) outside the valid range "
-                                 f"({lo:g}, {hi:g})")
-        if path is None:
-            n = int(n_increments)
-            if n < 1:
-                raise ModelError(f"Model-Cu: n_increments must be >= 1, got {n_increments}")
-            path = np.linspace(0.0, 1.0, n + 1)
-        else:
-            path = np.ascontiguousarray(path, dtype=float)
-            if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
-                raise ModelError("Model-Cu: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if path[0] != 0.0:
-                raise ModelError("Model-Cu: 'path' must start at 0 (the start of shearing)")
+        check_range("Model-Cu", "Cu", cu, 1.0, 1e3, lo_allowed=True)
+        check_range("Model-Cu", "confinement", p0, 0.0, 1e5)
+        check_range("Model-Cu", "e0", e0_, 0.0, 2.97, hi_allowed=False)
+        check_range("Model-Cu", "eps_max", em, 0.0, 1.0)
+        path = strain_path("Model-Cu", n_increments, path)
         r = record_slice(path.size - 1, record_every, "Model-Cu")
         e_ref, lam = self.csl(cu)
         ec0 = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
@@ -323,7 +350,7 @@ def _ref_yield(model, p, q, e, x, e_ref, lam):
 
 def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
     pr = model.params
-    p, q, e, x = st
+    p, q, e, _x = st
     K = elastic_modulus(pr.K0, e, p, pr.n, model.p_at)
     G = elastic_modulus(pr.G0, e, p, pr.n, model.p_at)
     ec = critical_void_ratio(p, e_ref, lam, model.xi, model.p_at)
@@ -373,7 +400,7 @@ def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
 def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam):
     """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values).
 
-    Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max |f|, plastic steps, iterations, splits).
+    Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max ``|f|``, plastic steps, iterations, splits).
     """
     st = (p0, 0.0, e0, 0.0)
     eps_v = 0.0
