@@ -13,7 +13,7 @@ Data sets
       Cuitiño; no licence to redistribute: not shipped).  Calibration test: DR3 (e0 = 0.688).  No test reaches
       critical state and all share one pressure, so the CSL slope is an assumption shared by Model-Cu and
       NorSand (Eq. 3, lambda = 0.03, xi = 0.9, p_at = 101.3 kPa, as tests/test_calibration.py) with e_ref
-      calibrated; Model-Ig keeps its Eq. 13 shape (glass-bead p_cs, beta, dv) with v0 calibrated.
+      calibrated; Model-Ig keeps its Eq. 13 shape (glass-bead p_ref, beta, dv) with v0 calibrated.
       Varied: Model-Cu e_ref, phi_mu, G_p, D, G0 (K0 = G0/0.75); Model-Ig v0, M, a, A, k_R, G0 (K0 = G0/0.75);
       NorSand e_ref, M_tc, chi_tc, H0, G_ref (N = 0.4, H_y = 200, m_G = 0.4, nu = 0.15 kept).
     * GrainLearning digitised drained tests on Toyoura sand (0.2, 0.5, 1.0 MPa; GrainLearning/grainLearning,
@@ -39,9 +39,9 @@ import numpy as np
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from triaxds import calibrate, combine, compare, read_table, simulate  # noqa: E402
-from triaxds.exceptions import TriaxdsError  # noqa: E402
-from triaxds.models import ModelCu, ModelIg, NorSand  # noqa: E402
+from triaxds import calibrate, combine, compare, read_table, simulate
+from triaxds.exceptions import TriaxdsError
+from triaxds.models import ModelCu, ModelIg, NorSand
 
 XI, LAM, P_AT = 0.9, 0.03, 101.3
 
@@ -127,7 +127,7 @@ def study(name, data, calibration_test, csl, n_increments, fit_csl_position):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = calibrate(model, data, vary=vary, tied=tied, tests=[calibration_test], n_increments=n_increments,
-                            name=model_name, on_ill_posed="flag", simulate_result=False)
+                            name=model_name, errors="flag", simulate_result=False)
             sims, failed = [], []
             for i in range(data.sizes["test"]):   # one by one: a model may leave the schema's range (p' > 1e5 kPa)
                 try:

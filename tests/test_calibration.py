@@ -20,8 +20,14 @@ import pytest
 import xarray as xr
 
 from triaxds import CalibrationError
-from triaxds.calibration import (CalibrationWarning, calibrate, calibrate_paper_recipe, resolve_name,
-                                 shear_to_bulk_ratio, with_params)
+from triaxds.calibration import (
+    CalibrationWarning,
+    calibrate,
+    calibrate_paper_recipe,
+    resolve_name,
+    shear_to_bulk_ratio,
+    with_params,
+)
 from triaxds.drivers import isotropic_compression, simulate, test_programme
 from triaxds.equations import critical_void_ratio
 from triaxds.models import CuParameters, ModelCu, ModelIg
@@ -57,7 +63,7 @@ def hostun_fit(hostun_data):
 # parameter recovery
 # ------------------------------------------------------------------------------------------------
 def test_model_cu_six_parameters_recovered_from_three_noisy_drained_tests(hostun_fit):
-    true, data, res = hostun_fit
+    true, _data, res = hostun_fit
     assert res.success, res.message
     # tolerances: the plastic parameters are well determined, the elastic ones share the small-strain part
     tol = {"G_p": 0.05, "D": 0.03, "phi_mu": 0.01, "G0": 0.10, "K0": 0.10, "n": 0.10}
@@ -159,7 +165,7 @@ def test_non_identifiable_pair_is_reported(hostun_data):
         calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False)
     assert exc.value.result.success is False
     with pytest.warns(CalibrationWarning, match="a_e"):
-        res = calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False, on_ill_posed="flag")
+        res = calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False, errors="flag")
     assert not res.success and "b_e" in res.message
     assert int(res.to_dataset()["success"]) == 0
 
@@ -329,7 +335,7 @@ def test_recipe_on_a_twelve_test_hostun_programme():
 def test_recipe_never_keeps_a_preset_csl_silently(grainlearning_data):
     """GrainLearning's Toyoura tests are all still dilating: no CSL from them.  The recipe refuses; a
     published CSL passed by the caller is used and named; csl='start' keeps the starting set's on request."""
-    from triaxds.critical_state import fit_csl, extract_critical_state
+    from triaxds.critical_state import extract_critical_state, fit_csl
     from triaxds.reproduce import grainlearning_tests
 
     gl = grainlearning_tests()
@@ -338,7 +344,8 @@ def test_recipe_never_keeps_a_preset_csl_silently(grainlearning_data):
         calibrate_paper_recipe("hostun", gl)
     li_wang = {"e_ref": 0.934, "lambda": 0.019, "xi": 0.7, "p_at": 101.0,
                "source": "Li & Wang (1998), Toyoura sand (Verdugo & Ishihara 1996)"}
-    rr = calibrate_paper_recipe("hostun", gl, csl=li_wang, n_increments=300, on_ill_posed="flag")
+    with pytest.warns(CalibrationWarning, match="ill-posed"):  # one drained test does not fix G0 here
+        rr = calibrate_paper_recipe("hostun", gl, csl=li_wang, n_increments=300, errors="flag")
     assert rr.csl_source == "given by the caller (Li & Wang (1998), Toyoura sand (Verdugo & Ishihara 1996))"
     assert rr.model.xi == 0.7 and rr.model.p_at == 101.0 and rr.params.e_ref == 0.934
     assert rr.calibration_test == "GL-0.5MPa"        # nearest the paper's 400 kPa
@@ -348,7 +355,8 @@ def test_recipe_never_keeps_a_preset_csl_silently(grainlearning_data):
     with pytest.raises(CalibrationError, match=r"'Cu' unknown \(NaN\) but the parameters give the CSL by the "
                                                r"grading law"):
         calibrate_paper_recipe("hostun", gl, csl="start", n_increments=300)
-    kept = calibrate_paper_recipe(rr.model, gl, csl="start", n_increments=300, on_ill_posed="flag")
+    with pytest.warns(CalibrationWarning, match="ill-posed"):
+        kept = calibrate_paper_recipe(rr.model, gl, csl="start", n_increments=300, errors="flag")
     assert kept.csl_source.startswith("the starting parameters (kept on request") and kept.params.e_ref == 0.934
     # a fit dataset as the CSL (e.g. /fits/csl of an archive): an Eq. 3 fit of one grading
     cs = extract_critical_state(gl)
@@ -367,7 +375,7 @@ def test_cli_calibrate_writes_toml_and_archive_group(hostun_data, tmp_path, caps
     from triaxds.cli import main
     from triaxds.io import open_archive, to_archive
 
-    true, data = hostun_data
+    _true, data = hostun_data
     arch = to_archive(data.assign_coords(source=("test", ["experiment"] * 3)), tmp_path / "t.nc")
     out = tmp_path / "params.toml"
     rc = main(["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--tests", "H1:Model-Cu,H3:Model-Cu",
@@ -380,3 +388,15 @@ def test_cli_calibrate_writes_toml_and_archive_group(hostun_data, tmp_path, caps
     rc = main(["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--vary", "Gq", "-o", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and "unknown Model-Cu parameter 'Gq'; valid names: phi_mu, G0, K0, n, G_p, D" in err
+
+
+def test_one_spelling_for_flag_or_raise():
+    """calibrate, the recipe, fit_csl and the models all say errors="flag" | "raise"; the old spellings
+    (on_ill_posed=, errors="skip") still work, with a DeprecationWarning, and a wrong value is refused."""
+    from triaxds.calibration import _errors_argument
+
+    assert _errors_argument("flag", None) == "flag"
+    with pytest.warns(DeprecationWarning, match="errors='raise' or errors='flag'"):
+        assert _errors_argument("raise", "flag") == "flag"
+    with pytest.raises(CalibrationError, match="errors must be 'raise' or 'flag'"):
+        _errors_argument("skip", None)

@@ -12,7 +12,6 @@ Synthetic programmes (stated here, used throughout):
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import xarray as xr
@@ -99,7 +98,7 @@ def test_recovery_of_table3_grading_laws(mat):
     # the lmfit objects are there, one per fitted group
     assert set(csl.lmfit) == {(mat, float(c)) for c in cus}
     assert set(law.lmfit) == {(mat, "e_ref"), (mat, "lambda")}
-    assert "[[Variables]]" in csl.dataset.attrs[[k for k in csl.dataset.attrs if k.startswith("fit_report_")][0]]
+    assert "[[Variables]]" in csl.dataset.attrs[next(k for k in csl.dataset.attrs if k.startswith("fit_report_"))]
 
 
 def _one_repetition(mat, rng, sigma_e):
@@ -307,7 +306,7 @@ def test_errors_skip_records_the_message():
     cs = cs.isel(test=np.flatnonzero(keep.values))
     with pytest.raises(FitError, match="Cu = 6"):
         triaxds.fit_csl(cs)
-    ds = triaxds.fit_csl(cs, errors="skip").dataset
+    ds = triaxds.fit_csl(cs, errors="flag").dataset
     assert "single critical state" in str(ds["fit_message"].sel(material="dem", Cu=6.0).values)
     assert np.isnan(float(ds["e_ref"].sel(material="dem", Cu=6.0)))
     assert str(ds["fit_message"].sel(material="dem", Cu=1.0).values) == ""
@@ -358,9 +357,9 @@ def test_cli_critical_state_and_fit_csl(tmp_path, capsys):
     rng = np.random.default_rng(8)
     tests = []
     for mat in ("dem",):
-        cus, p_end = programme(mat)
-        er, la = true_curves(mat, cus)
-        for k, cu in enumerate(cus[[0, 2, 4, 6]]):
+        cus, _p_end = programme(mat)
+        _er, _la = true_curves(mat, cus)
+        for _k, cu in enumerate(cus[[0, 2, 4, 6]]):
             for s3 in (100.0, 500.0, 1000.0, 2500.0):
                 eps = np.linspace(0, 0.4, 401)
                 pc = s3 / (1 - 0.737 / 3)
@@ -475,7 +474,7 @@ def test_one_grading_gives_M_and_eq3_and_records_eq4_not_determined(tmp_path):
     rng = np.random.default_rng(12)
     cs = _hostun_four_pressures(rng, cus=(2.5,))
     fits = csm.fit_csl_all(cs, sigma_e=SD_E)
-    er, la = true_curves("hostun", np.array([2.5]))
+    er, _la = true_curves("hostun", np.array([2.5]))
     c = fits.csl.dataset
     assert abs(float(c.e_ref.squeeze()) - er[0]) < 3 * float(c.e_ref_stderr.squeeze())
     assert fits.law is None and fits.joint is None
@@ -492,3 +491,20 @@ def test_one_grading_gives_M_and_eq3_and_records_eq4_not_determined(tmp_path):
     assert "Cu unknown" in f2.notes["grading_law"] and "Cu unknown" in f2.table()
     with pytest.raises(FitError, match=r"Cu unknown \(NaN\).*needs each test's Cu"):
         triaxds.fit_csl_joint(nan_cu)
+
+
+def test_fit_csl_errors_flag_and_the_old_skip():
+    """errors="flag" leaves an unfittable grading NaN with its reason; "skip" is its deprecated spelling."""
+    import xarray as xr
+
+    cs = xr.Dataset({"p_cs": ("test", [100.0, 100.0, 50.0, 100.0, 200.0]),
+                     "e_cs": ("test", [0.8, 0.81, 0.9, 0.85, 0.8]), "q_cs": ("test", [80.0, 81, 40, 80, 160])},
+                    coords={"material": ("test", ["s"] * 5), "Cu": ("test", [1.0, 1.0, 2.0, 2.0, 2.0])})
+    flagged = triaxds.fit_csl(cs, errors="flag").dataset
+    assert "all 2 critical states at p' = 100 kPa" in str(flagged["fit_message"].sel(material="s", Cu=1.0).values)
+    assert np.isnan(float(flagged["e_ref"].sel(material="s", Cu=1.0)))
+    with pytest.warns(DeprecationWarning, match="errors='flag'"):
+        old = triaxds.fit_csl(cs, errors="skip").dataset
+    xr.testing.assert_identical(old, flagged)
+    with pytest.raises(triaxds.FitError, match="errors must be 'raise' or 'flag'"):
+        triaxds.fit_csl(cs, errors="ignore")

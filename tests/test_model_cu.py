@@ -1,4 +1,4 @@
-"""Model-Cu (paper Eqs. 5-12, REFERENCE.md §3 and §6): behaviours, limit cases, numerics."""
+"""Model-Cu (paper Eqs. 5-12, docs/science.md "Model-Cu"): behaviours, limit cases, numerics."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def test_params_validation_and_round_trips(tmp_path):
 
 def test_single_grading_e_ref_lambda_direct(dem):
     e_ref, lam = dem.csl(1.6)
-    direct = {k: v for k, v in PRESETS["dem"]["parameters"].items() if not k[0] in "abc" or k == "D"}
+    direct = {k: v for k, v in PRESETS["dem"]["parameters"].items() if k[0] not in "abc" or k == "D"}
     direct.update(e_ref=float(e_ref), lam=float(lam))
     m = ModelCu(direct)
     kw = dict(confinement=500, e0=0.687, eps_max=0.2, n_increments=400)
@@ -99,12 +99,24 @@ def test_kernel_closed_forms_match_equations():
             eq.stress_ratio_from_friction(eq.phase_transformation_angle(e, ec, phi)), rel=1e-13)
 
 
+
+def test_void_ratio_from_strain_conserves_the_solids_and_matches_the_kernel(dem):
+    """One e(eps_v) for every module (equations.void_ratio_from_strain): the volume of solids V_s = V/(1 + e) is
+    constant, so (1 + e)/(1 + e0) = 1 - eps_v; its inverse gives eps_v back; the kernel's incremental update
+    follows it along a drained test."""
+    e0, ev = 0.687, np.linspace(-0.05, 0.1, 7)
+    e = eq.void_ratio_from_strain(e0, ev)
+    np.testing.assert_allclose((1.0 + e) / (1.0 + e0), 1.0 - ev, rtol=1e-14)
+    np.testing.assert_allclose(eq.volumetric_strain_from_void_ratio(e, e0), ev, atol=1e-15)
+    r = dem.integrate_batch("drained", Cu=2.0, confinement=500, e0=e0, eps_max=0.2, n_increments=400)
+    np.testing.assert_allclose(r["e"][0], eq.void_ratio_from_strain(e0, r["eps_v"][0]), atol=1e-12)
+
 # --------------------------------------------------------------------------- §6 behaviours
 def test_dem_dense_uniform_peaks_softens_dilates_wide_grading_contracts(dem):
     cu = np.array([1.0, 1.57, 3.6])
     r = dem.integrate_batch("drained", Cu=cu, confinement=500, e0=0.687, eps_max=0.4, n_increments=2000)
     q, ev, ea = r["q"], r["eps_v"], r["eps_a"]
-    # Cu = 1.0: peak near 11 % (REFERENCE §3, k_p = G_p), then softening, net dilation
+    # Cu = 1.0: peak near 11 % (docs/science.md: k_p = G_p), then softening, net dilation
     j = int(np.argmax(q[0]))
     assert 0.08 < ea[0, j] < 0.14
     assert q[0, -1] < 0.97 * q[0, j]
@@ -141,7 +153,7 @@ def test_large_strain_reaches_critical_state(dem):
 
 
 def test_printed_hardening_has_no_peak(dem):
-    # REFERENCE §3: Eq. 9 as printed (k_p ~ 0.4) gives no peak and no critical state by 40 %,
+    # docs/science.md, Model-Cu decisions: Eq. 9 as printed (k_p ~ 0.4) gives no peak and no critical state by 40 %,
     # while k_p = G_p (default) peaks near 11 % (test above)
     printed = ModelCu.from_preset("dem", hardening="printed")
     kw = dict(Cu=1.0, confinement=500, e0=0.687, eps_max=0.4, n_increments=2000)

@@ -40,7 +40,10 @@ _EXPORTS = {
     "compare_csl_routes": "triaxds.critical_state",
     "state_parameter": "triaxds.critical_state",
     "stress_ratio": "triaxds.critical_state",
-    "FitResult": "triaxds.critical_state",
+    "FitResult": "triaxds.results",
+    "Result": "triaxds.results",
+    "CSLFits": "triaxds.critical_state",
+    "fit_csl_all": "triaxds.critical_state",
     "plot_csl": "triaxds.figures.csl",
     "plot_grading_law": "triaxds.figures.csl",
     "TriaxialModel": "triaxds.models",
@@ -69,7 +72,8 @@ _EXPORTS = {
 }
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
 _SUBMODULES = ("accessor", "calibration", "cli", "critical_state", "dem", "drivers", "equations", "exceptions",
-               "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce", "schema")
+               "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce", "results", "schema",
+               "schema_doc")
 
 
 class _Package(types.ModuleType):
@@ -104,27 +108,95 @@ from .schema import SCHEMA_VERSION, build_tests, combine, validate  # noqa: E402
 if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers and IDEs
     from .calibration import CalibrationResult, RecipeResult, calibrate, calibrate_paper_recipe, fit_isotropic
     from .compare import compare, ranked_table
-    from .critical_state import (FitResult, compare_csl_routes, extract_critical_state, fit_csl, fit_csl_joint,
-                                 fit_grading_law, fit_M, state_parameter, stress_ratio)
+    from .critical_state import (
+        CSLFits,
+        compare_csl_routes,
+        extract_critical_state,
+        fit_csl,
+        fit_csl_all,
+        fit_csl_joint,
+        fit_grading_law,
+        fit_M,
+        state_parameter,
+        stress_ratio,
+    )
     from .drivers import simulate, test_programme
     from .figures.compare import combine_sources, plot_comparison
     from .figures.csl import plot_csl, plot_grading_law
-    from .io import (ags4_to_archive, open_archive, open_tests, read_ags4, read_gdslab, read_table, to_archive,
-                     write_netcdf)
+    from .io import (
+        ags4_to_archive,
+        open_archive,
+        open_tests,
+        read_ags4,
+        read_gdslab,
+        read_table,
+        to_archive,
+        write_netcdf,
+    )
     from .models import MODELS, CuParameters, IgParameters, ModelCu, ModelIg, NorSand, NorSandParameters, TriaxialModel
     from .models.ig_fits import fit_csl_ig, fit_vref_ig
     from .presets import PRESETS
     from .report import build_report
+    from .results import FitResult, Result
 
 __all__ = [
-    "ArchiveError", "CalibrationError", "CalibrationResult", "CuParameters", "DEMError", "FitError", "FitResult",
-    "IgParameters", "MODELS", "ModelCu", "ModelError", "ModelIg", "NorSand", "NorSandParameters", "PRESETS", "ReadError", "RecipeResult",
-    "SCHEMA_VERSION", "SchemaError", "TriaxialModel", "TriaxdsError", "ags4_to_archive", "build_report",
-    "build_tests", "calibrate", "calibrate_paper_recipe", "combine", "combine_sources", "compare",
-    "compare_csl_routes", "extract_critical_state", "fit_M", "fit_csl", "fit_csl_ig", "fit_csl_joint",
-    "fit_grading_law", "fit_isotropic", "fit_vref_ig", "open_archive", "open_tests", "plot_comparison", "plot_csl",
-    "plot_grading_law", "ranked_table", "read_ags4", "read_gdslab", "read_table", "simulate", "state_parameter",
-    "stress_ratio", "test_programme", "to_archive", "validate", "write_netcdf",
+    "MODELS",
+    "PRESETS",
+    "SCHEMA_VERSION",
+    "ArchiveError",
+    "CSLFits",
+    "CalibrationError",
+    "CalibrationResult",
+    "CuParameters",
+    "DEMError",
+    "FitError",
+    "FitResult",
+    "IgParameters",
+    "ModelCu",
+    "ModelError",
+    "ModelIg",
+    "NorSand",
+    "NorSandParameters",
+    "ReadError",
+    "RecipeResult",
+    "Result",
+    "SchemaError",
+    "TriaxdsError",
+    "TriaxialModel",
+    "ags4_to_archive",
+    "build_report",
+    "build_tests",
+    "calibrate",
+    "calibrate_paper_recipe",
+    "combine",
+    "combine_sources",
+    "compare",
+    "compare_csl_routes",
+    "extract_critical_state",
+    "fit_M",
+    "fit_csl",
+    "fit_csl_all",
+    "fit_csl_ig",
+    "fit_csl_joint",
+    "fit_grading_law",
+    "fit_isotropic",
+    "fit_vref_ig",
+    "open_archive",
+    "open_tests",
+    "plot_comparison",
+    "plot_csl",
+    "plot_grading_law",
+    "ranked_table",
+    "read_ags4",
+    "read_gdslab",
+    "read_table",
+    "simulate",
+    "state_parameter",
+    "stress_ratio",
+    "test_programme",
+    "to_archive",
+    "validate",
+    "write_netcdf",
 ]
 
 

@@ -4,7 +4,8 @@ r"""Calibration of constitutive models against triaxial tests (lmfit), one param
 (Model-Cu, Model-Ig, ...); :func:`calibrate_paper_recipe` is the paper's procedure for Model-Cu.
 
 Paper: Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete to
-Continuous Modeling", J. Eng. Mech., section "Calibration of Model Constants"; REFERENCE.md §3.
+Continuous Modeling", J. Eng. Mech. 141(6) (2015), doi:10.1061/(ASCE)EM.1943-7889.0000866, section "Calibration of Model
+Constants"; see docs/science.md, "Model-Cu".
 
 :func:`calibrate` -- least squares on chosen curves
     For every selected test ``i`` and chosen curve ``v`` (``q``, ``eps_v`` or ``e`` against ``eps_a``;
@@ -24,13 +25,13 @@ Continuous Modeling", J. Eng. Mech., section "Calibration of Model Constants"; R
     liquefaction) gets residual 1 (a 100 % range error) at every affected sample.
 
     Parameters are the fields of the model's parameter object (``CuParameters``: ``phi_mu, G0, K0,
-    n, G_p, D, a_e ... c_lambda`` or ``e_ref, lam``; ``IgParameters``: ``p_cs, beta, dv, v0, v_g, a,
+    n, G_p, D, a_e ... c_lambda`` or ``e_ref, lam``; ``IgParameters``: ``p_ref, beta, dv, v0, v_g, a,
     M, A, k_R, k_D, G0, K0, n``); spellings that differ only by case and underscores (``Gp``,
     ``phimu``, ``kR``) are accepted when unambiguous, and ``lambda`` means ``lam``.  A new model is
     built from the modified parameter object at each evaluation (``Parameters.replace``, so every
     value is validated).  The fit uses scipy's trust-region-reflective solver through lmfit
     (``method="least_squares"``; any other lmfit method name is passed through), with a
-    forward-difference Jacobian whose step is relative to each parameter's scale (|start value|),
+    forward-difference Jacobian whose step is relative to each parameter's scale (``|start value|``),
     and ``x_scale`` set to those scales, so parameters of very different magnitudes (G_p = 0.004,
     G0 = 263) are treated alike.  Standard errors and correlations are lmfit's (covariance
     (J^T J)^-1 scaled by the reduced chi-square).
@@ -44,11 +45,11 @@ Ill-posed calibrations (documented policy; tests/test_calibration.py)
     Jacobian column is below :data:`INFLUENCE_RTOL` of the largest one).
     *After* the fit the result is checked for: a parameter without influence at the optimum, an
     undefined or non-finite standard error, a parameter *not determined* (standard error larger than
-    its value: the data do not even fix its sign), a correlation with |r| > :data:`CORRELATION_LIMIT`
+    its value: the data do not even fix its sign), a correlation with ``|r|`` > :data:`CORRELATION_LIMIT`
     (parameters not separately identifiable) and a parameter ending on a bound (the bounds exclude
-    the best fit).  With ``on_ill_posed="raise"`` (default) that raises CalibrationError naming the
+    the best fit).  With ``errors="raise"`` (default) that raises CalibrationError naming the
     parameter(s), with the finished :class:`CalibrationResult` as ``exc.result``; with
-    ``on_ill_posed="flag"`` the result is returned with ``success = False``, the reasons in
+    ``errors="flag"`` (the spelling of the models and the critical states) the result is returned with ``success = False``, the reasons in
     ``message`` and a :class:`CalibrationWarning`.  A successful result never hides one of these.
 
 :func:`calibrate_paper_recipe` -- the paper's procedure for Model-Cu
@@ -84,9 +85,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
 from .presets import PAPER
-from .schema import TEST_DIM, validate
+from .results import FitResult, Result
+from .schema import TEST_DIM, apply_group_cf, validate
 
 #: equal strain increments per test used in the residual evaluations
 DEFAULT_INCREMENTS = 500
@@ -96,7 +99,7 @@ DEFAULT_CURVES = {"drained": ("q", "eps_v"), "undrained": ("q", "u")}
 ALLOWED_CURVES = {"drained": ("q", "eps_v", "e", "p"), "undrained": ("q", "u", "p")}
 #: a varied parameter whose scaled Jacobian column is below this fraction of the largest has no influence
 INFLUENCE_RTOL = 1e-6
-#: |correlation| above this: the parameters are not separately identifiable
+#: ``|correlation|`` above this: the parameters are not separately identifiable
 CORRELATION_LIMIT = 0.9999
 #: a parameter within this fraction of its bound range of a bound ended on it
 BOUND_RTOL = 1e-6
@@ -114,7 +117,19 @@ _UNITS = {"q": "kPa", "p": "kPa", "u": "kPa", "eps_v": "1", "e": "1"}
 
 
 class CalibrationWarning(UserWarning):
-    """A calibration finished but is ill-posed (``on_ill_posed="flag"``)."""
+    """A calibration finished but is ill-posed (``errors="flag"``)."""
+
+
+def _errors_argument(errors: str, on_ill_posed: str | None) -> str:
+    """``errors`` validated (``"raise"`` or ``"flag"``, as the models spell it); ``on_ill_posed`` is its
+    deprecated spelling."""
+    if on_ill_posed is not None:
+        warnings.warn("calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
+                      DeprecationWarning, stacklevel=3)
+        errors = on_ill_posed
+    if errors not in ("raise", "flag"):
+        raise CalibrationError(f"errors must be 'raise' or 'flag', got {errors!r}")
+    return errors
 
 
 def shear_to_bulk_ratio(nu: float = POISSON_RATIO) -> float:
@@ -206,11 +221,9 @@ def _curve_values(ds: xr.Dataset, i: int, name: str) -> np.ndarray | None:
     if name in ds.data_vars:
         return np.asarray(ds[name].values[i], dtype=float)
     if name == "e" and "eps_v" in ds.data_vars:  # laboratory convention e = e0 - (1 + e0) eps_v
-        e0 = float(ds["e0"].values[i])
-        return e0 - (1.0 + e0) * np.asarray(ds["eps_v"].values[i], dtype=float)
+        return void_ratio_from_strain(float(ds["e0"].values[i]), np.asarray(ds["eps_v"].values[i], dtype=float))
     if name == "eps_v" and "e" in ds.data_vars:
-        e0 = float(ds["e0"].values[i])
-        return (e0 - np.asarray(ds["e"].values[i], dtype=float)) / (1.0 + e0)
+        return volumetric_strain_from_void_ratio(np.asarray(ds["e"].values[i], dtype=float), float(ds["e0"].values[i]))
     return None
 
 
@@ -381,8 +394,9 @@ class _Problem:
 # result
 # =============================================================================================
 @dataclass
-class CalibrationResult:
-    """Outcome of :func:`calibrate`.
+class CalibrationResult(Result):
+    """Outcome of :func:`calibrate`: a :class:`triaxds.results.Result` (``.dataset``: :meth:`to_dataset`,
+    ``.lmfit``: ``{("calibration", name): MinimizerResult}``).
 
     Attributes
     ----------
@@ -425,6 +439,28 @@ class CalibrationResult:
     #: what the caller recorded about the calibration (the recipe: ``csl_source``, ``calibration_test``)
     notes: dict = field(default_factory=dict)
     _problem: object = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ the Result interface
+    @property
+    def dataset(self) -> xr.Dataset:  # type: ignore[override]
+        """The calibration as the dataset of its archive group (:meth:`to_dataset`)."""
+        return self.to_dataset()
+
+    @property
+    def lmfit(self) -> dict:  # type: ignore[override]
+        """The lmfit ``MinimizerResult`` of the calibration."""
+        return {("calibration", self.name): self.minimizer_result}
+
+    @property
+    def group(self) -> str:  # type: ignore[override]
+        return f"calibration/{self.name}"
+
+    def _html_extra(self) -> str:
+        import html
+
+        state = "well posed" if self.success else "ILL-POSED: " + self.message
+        return (f"<p>{html.escape(self.model.source)} on {len(self.tests)} test(s): {html.escape(state)}; cost "
+                f"{self.cost_initial:.4g} &rarr; {self.cost:.4g} in {self.nfev} evaluations</p>")
 
     # ------------------------------------------------------------------ values
     @property
@@ -521,8 +557,8 @@ class CalibrationResult:
         for k, v in self.params.to_dict().items():
             s = spec[k]
             lo, hi = self.bounds.get(k, (np.nan, np.nan))
-            attrs = {"units": s["units"], "long_name": s["long_name"],
-                     "varied": int(k in self.varied), "tied": self.tied.get(k, ""),
+            # units and long_name: the model's parameter registry, through the group registry (apply_group_cf)
+            attrs = {"varied": int(k in self.varied), "tied": self.tied.get(k, ""),
                      "fixed_by_user": int(k in self.fixed), "lower_bound": float(lo), "upper_bound": float(hi)}
             if s.get("equation"):
                 attrs["equation"] = s["equation"]
@@ -535,30 +571,22 @@ class CalibrationResult:
                 if why:
                     attrs["not_determined"] = "; ".join(why)
             data[k] = ((), float(v), attrs)
-            data[f"{k}_stderr"] = ((), float(err.get(k, np.nan)),
-                                   {"units": s["units"], "long_name": f"standard error of the {s['long_name']}"})
-            data[f"{k}_initial"] = ((), float(getattr(self.initial_params, k)),
-                                    {"units": s["units"], "long_name": f"starting value of the {s['long_name']}"})
+            data[f"{k}_stderr"] = ((), float(err.get(k, np.nan)))
+            data[f"{k}_initial"] = ((), float(getattr(self.initial_params, k)))
         names = list(self.varied)
-        data["correlation"] = (("param", "param_b"), self.correlation,
-                               {"units": "1", "long_name": "correlation of the varied parameters (lmfit)"})
+        data["correlation"] = (("param", "param_b"), self.correlation)
         m = self.metrics
         for k in ("nrmse", "nrmse_initial", "n_points", "weight"):
             data[k] = m[k]
-        stats = {"cost": (self.cost, "cost: sum over tests and curves of w NRMSE^2 at the end"),
-                 "cost_initial": (self.cost_initial, "cost at the starting parameters"),
-                 "chisqr": (float(res.chisqr), "chi-square of the normalised residuals (= cost)"),
-                 "redchi": (float(res.redchi) if res.nfree > 0 else np.nan, "reduced chi-square"),
-                 "aic": (float(res.aic), "Akaike information criterion"),
-                 "bic": (float(res.bic), "Bayesian information criterion")}
-        for k, (v, long) in stats.items():
-            data[k] = ((), float(v), {"units": "1", "long_name": long})
-        data["nfev"] = ((), np.int64(self.nfev), {"units": "1", "long_name": "residual evaluations (batch integrations)"})
-        data["n_data"] = ((), np.int64(res.ndata), {"units": "1", "long_name": "residuals (data samples) fitted"})
-        data["success"] = ((), np.int8(self.success), {"units": "1", "long_name": "calibration well posed and every "
-                                                       "varied parameter determined (1) or not (0)"})
-        coords = {"param": ("param", np.asarray(names, dtype=str), {"long_name": "varied parameter"}),
-                  "param_b": ("param_b", np.asarray(names, dtype=str), {"long_name": "varied parameter"})}
+        stats = {"cost": self.cost, "cost_initial": self.cost_initial, "chisqr": float(res.chisqr),
+                 "redchi": float(res.redchi) if res.nfree > 0 else np.nan, "aic": float(res.aic),
+                 "bic": float(res.bic)}
+        for k, v in stats.items():
+            data[k] = ((), float(v))
+        data["nfev"] = ((), np.int64(self.nfev))
+        data["n_data"] = ((), np.int64(res.ndata))
+        data["success"] = ((), np.int8(self.success))
+        coords = {"param": ("param", np.asarray(names, dtype=str)), "param_b": ("param_b", np.asarray(names, dtype=str))}
         coords.update({k: m[k].variable for k in ("test_id", "curve")})
         ds = xr.Dataset(data, coords=coords)
         ds.attrs = {"title": f"calibration {self.name} of {self.model.source}",
@@ -568,7 +596,7 @@ class CalibrationResult:
                     "elapsed_s": float(self.elapsed_s),
                     "reference": PAPER + ", 'Calibration of Model Constants'",
                     **{k: str(v) for k, v in self.notes.items()}}
-        return ds
+        return apply_group_cf(ds, "calibration")
 
     def to_archive(self, path, group: str | None = None):
         """Write :meth:`to_dataset` to ``/calibration/<name>`` (and the simulated tests to
@@ -593,6 +621,9 @@ class CalibrationResult:
         """
         import lmfit
 
+        from ._optional import require
+
+        require("emcee", "sampling the posterior of a calibration")
         prob = self._problem
         if prob is None:
             raise CalibrationError("this result holds no residual problem to sample (re-run calibrate)")
@@ -697,9 +728,9 @@ def _fill_errors(mres, J, varied) -> None:
 def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights: dict | None = None,
               method: str = "least_squares", bounds: dict | None = None, curves=None,
               n_increments: int = DEFAULT_INCREMENTS, *, tests=None, tied: dict | None = None,
-              name: str = "calibration", on_ill_posed: str = "raise", max_nfev: int | None = None,
+              name: str = "calibration", errors: str = "raise", max_nfev: int | None = None,
               simulate_result: bool = True, options: dict | None = None, progress: bool = False,
-              **selectors) -> CalibrationResult:
+              on_ill_posed: str | None = None, **selectors) -> CalibrationResult:
     """Fit parameters of a model to tests by least squares (module docstring).
 
     Parameters
@@ -718,7 +749,9 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     tests : test_id values or positions to use (default all, after ``selectors``)
     tied : ``{name: "lmfit expression of other parameters"}``, e.g. ``{"K0": "G0 / 0.75"}``
     name : label of the result (archive group ``/calibration/<name>``)
-    on_ill_posed : ``"raise"`` (CalibrationError, result attached as ``exc.result``) or ``"flag"``
+    errors : ``"raise"`` (CalibrationError, result attached as ``exc.result``) or ``"flag"`` (the result with
+        ``success = False`` and a :class:`CalibrationWarning`)
+    on_ill_posed : deprecated spelling of ``errors``
     max_nfev : largest number of residual evaluations of the solver
     simulate_result : also simulate the calibrated tests with :func:`triaxds.drivers.simulate`
     options : extra keyword arguments of ``integrate_batch``
@@ -737,8 +770,7 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     import lmfit
 
     t0 = time.perf_counter()
-    if on_ill_posed not in ("raise", "flag"):
-        raise CalibrationError(f"on_ill_posed must be 'raise' or 'flag', got {on_ill_posed!r}")
+    errors = _errors_argument(errors, on_ill_posed)
     if not hasattr(model, "params") or not hasattr(model.params, "replace"):
         raise CalibrationError(f"calibrate needs a model with a parameter object (a TriaxialModel), got "
                                f"{type(model).__name__}")
@@ -811,11 +843,11 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     for k, expr in tied.items():
         try:
             pars.add(k, expr=expr)
-        except Exception as exc:  # lmfit: NameError / SyntaxError in the expression
+        except Exception as exc:  # noqa: BLE001 - asteval re-raises whatever the expression raised (NameError, SyntaxError, ZeroDivisionError ...)
             raise CalibrationError(f"tied parameter '{k}': bad expression {expr!r} ({exc})") from None
     try:
         pars.update_constraints()
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - as above: evaluating the tied expressions can raise anything
         raise CalibrationError(f"tied parameters: {exc}") from None
     active = varied + list(tied)
 
@@ -919,7 +951,7 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
         ill_posed=problems, _problem=problem)
     if problems:
         msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems)
-        if on_ill_posed == "raise":
+        if errors == "raise":
             exc = CalibrationError(msg)
             exc.result = result
             raise exc
@@ -935,7 +967,13 @@ def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n
     """K0 and n from an isotropic compression test (Model-Cu's elastic compression, Eq. 7).
 
     The model's ``"isotropic"`` loading from p'0 = ``p[0]`` up to the largest ``eps_v`` is compared with
-    the measured p'(eps_v); residual (p_sim - p)/range(p).  Returns the lmfit MinimizerResult.
+    the measured p'(eps_v); residual (p_sim - p)/range(p).
+
+    Returns
+    -------
+    FitResult
+        ``.dataset``: the fitted parameters (``K0``, ``n`` ...) and their ``_stderr`` with the model's
+        units and long names, ``chisqr``, ``nfev``; ``.lmfit``: ``{("isotropic",): MinimizerResult}``.
     """
     import lmfit
 
@@ -966,16 +1004,29 @@ def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n
 
     res = lmfit.minimize(resid, pars, method="least_squares", x_scale=np.array([abs(pars[k].value) or 1.0 for k in names]),
                          diff_step=1e-4)
-    return res
+    spec = type(model.params).spec()
+    data: dict = {}
+    for k in names:
+        err = res.params[k].stderr
+        data[k] = ((), float(res.params[k].value), {"units": spec[k]["units"], "long_name": spec[k]["long_name"]})
+        data[f"{k}_stderr"] = ((), float(err) if err is not None else np.nan,
+                               {"units": spec[k]["units"], "long_name": f"standard error of the {spec[k]['long_name']}"})
+    data["chisqr"] = ((), float(res.chisqr), {"units": "1", "long_name": "chi-square of the residuals (p_sim - p)/range(p)"})
+    data["nfev"] = ((), np.int64(res.nfev), {"units": "1", "long_name": "model evaluations"})
+    ds = xr.Dataset(data, attrs={"title": f"{model.source} elasticity from an isotropic compression test",
+                                 "model_source": model.source, "e0": float(e0), "Cu": float(Cu)})
+    return FitResult(ds, {("isotropic",): res})
 
 
 @dataclass
-class RecipeResult:
-    """Outcome of :func:`calibrate_paper_recipe`.
+class RecipeResult(Result):
+    """Outcome of :func:`calibrate_paper_recipe`, a :class:`triaxds.results.Result`: ``.dataset`` is the
+    calibration's (with ``csl_source`` and ``calibration_test`` in its attributes), ``.lmfit`` holds the
+    lmfit results of every stage (the CSL fit, the isotropic fit, the one-test calibration).
 
     ``steps``: what each stage did (text); ``csl_source``: where the CSL of the final set came from
     (a fit of the data's critical states, or the CSL the caller passed); ``csl_fit``: the critical-state
-    FitResult used (or None); ``isotropic_fit``: lmfit result of K0, n (or None); ``calibration``: the
+    FitResult used (or None); ``isotropic_fit``: the FitResult of K0, n (or None); ``calibration``: the
     one-test :class:`CalibrationResult`; ``calibration_test`` and ``calibration_choice`` (why that
     test); ``model``: the final model; ``prediction``: every test simulated with it;
     ``start_prediction``: the same with the starting set; ``metrics``: per test and curve NRMSE with the
@@ -996,6 +1047,42 @@ class RecipeResult:
     calibration_test: str
     csl_source: str = ""
     calibration_choice: str = ""
+
+    @property
+    def dataset(self) -> xr.Dataset:  # type: ignore[override]
+        """The calibrated set as the dataset of its archive group (the calibration's)."""
+        return self.calibration.to_dataset()
+
+    @property
+    def lmfit(self) -> dict:  # type: ignore[override]
+        """lmfit results of every stage: ``("csl", ...)`` of the CSL fit, ``("isotropic",)``, ``("calibration", name)``."""
+        out = {}
+        if isinstance(self.csl_fit, Result):
+            out.update({("csl", *k): v for k, v in self.csl_fit.lmfit.items()})
+        if isinstance(self.isotropic_fit, Result):
+            out.update(self.isotropic_fit.lmfit)
+        out.update(self.calibration.lmfit)
+        return out
+
+    @property
+    def group(self) -> str:  # type: ignore[override]
+        return self.calibration.group
+
+    def to_archive(self, path, group: str | None = None):
+        """Write the calibration (``/calibration/<name>``), the prediction of every test
+        (``/simulations/<name>_prediction``) and its comparison with the data (``/comparison_<name>``)."""
+        from .io import to_archive
+
+        name = self.calibration.name
+        out = {(group or self.group).strip("/"): self.dataset, f"simulations/{name}_prediction": self.prediction}
+        if self.comparison is not None:
+            out[f"comparison_{name}"] = self.comparison
+        return to_archive(out, path)
+
+    def _html_extra(self) -> str:
+        import html
+
+        return "<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in self.steps) + "</ul>"
 
     def report(self) -> str:
         lines = ["paper recipe (Calibration of Model Constants):"] + [f"  {s}" for s in self.steps]
@@ -1141,7 +1228,6 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
     """The CSL step of the recipe: (model with its CSL, where it came from, the fit used, steps)."""
     from .critical_state import FitResult, extract_critical_state, fit_csl, fit_csl_joint
 
-    steps = []
     if isinstance(csl, str):
         if csl != "start":
             raise CalibrationError(f"csl must be a mapping, a fit dataset or 'start', got {csl!r}")
@@ -1262,8 +1348,8 @@ def _csl_text(model) -> str:
 def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, critical_states=None, *,
                            csl=None, calibration_pressure: float | None = None, isotropic: dict | None = None,
                            vary=("G_p", "D", "phi_mu"), curves=None, n_increments: int = DEFAULT_INCREMENTS,
-                           on_ill_posed: str = "raise", name: str = "paper_recipe", include_all: bool = False,
-                           **kwargs) -> RecipeResult:
+                           errors: str = "raise", name: str = "paper_recipe", include_all: bool = False,
+                           on_ill_posed: str | None = None, **kwargs) -> RecipeResult:
     """The paper's calibration procedure for Model-Cu (module docstring, steps 1-4).
 
     Parameters
@@ -1320,7 +1406,7 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     if isotropic is not None:
         iso_fit = fit_isotropic(current, isotropic["p"], isotropic["eps_v"], e0=float(isotropic["e0"]),
                                 Cu=float(isotropic.get("Cu", 1.0)), n_increments=n_increments)
-        k0, n = iso_fit.params["K0"].value, iso_fit.params["n"].value
+        k0, n = float(iso_fit.dataset["K0"]), float(iso_fit.dataset["n"])
         current = with_params(current, {"K0": k0, "n": n, "G0": ratio * k0})
         steps.append(f"elasticity: K0 = {k0:.4g}, n = {n:.3g} from the isotropic compression test; "
                      f"G0 = {ratio:.2f} K0 = {ratio * k0:.4g} (Poisson's ratio {POISSON_RATIO})")
@@ -1351,7 +1437,7 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     steps.append(f"calibration test: {choice}")
     start = current  # the starting set with the recipe's CSL and elasticity: what the one-test fit improves
     cal = calibrate(current, data, vary=vary, tied=tied, tests=[ctest], curves=curves, n_increments=n_increments,
-                    on_ill_posed=on_ill_posed, name=name, **kwargs)
+                    errors=_errors_argument(errors, on_ill_posed), name=name, **kwargs)
     cal.notes.update(csl_source=csl_source, calibration_test=choice)
     if "NOT DETERMINED" in steps[0]:
         cal.notes["csl_not_determined"] = steps[0].split("NOT DETERMINED by these critical states: ", 1)[1]

@@ -203,8 +203,12 @@ def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=No
     Failed runs are reported (stderr, and ``ds.attrs["failures"]``: JSON test_id -> error message, see
     :func:`failures`) without losing the others; ``raise_on_failure=True`` raises DEMError instead.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
     from tqdm.auto import tqdm
+
+    from .._optional import require
+
+    dd = require("dask.distributed", "a DEM campaign")
+    Client, LocalCluster, as_completed = dd.Client, dd.LocalCluster, dd.as_completed
 
     specs = list(specs)
     if not specs:

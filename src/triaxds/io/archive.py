@@ -33,8 +33,8 @@ coordinates and the dataset attribute :data:`MULTIINDEX_ATTR` records the levels
 
 Writes are atomic and durable (:mod:`triaxds.io.atomic`): the whole tree is written to a temporary
 file in the target's folder, fsynced, then moved over the target with :func:`os.replace`.  Adding
-groups to an existing archive (``mode="a"``) first reads the archive fully into memory and then
-writes the union (new groups replace groups of the same path; every other group is kept); the
+groups to an existing archive (``mode="a"``) opens the archive lazily and writes the union, streaming
+the kept groups chunk by chunk (memory does not grow with the archive) (new groups replace groups of the same path; every other group is kept); the
 advisory lock ``.NAME.lock`` is held from that read to the rename, so concurrent writers of one
 archive (two shells, dask workers) take turns and no group is lost.
 
@@ -53,8 +53,9 @@ import json
 import numbers
 import os
 import unicodedata
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -237,7 +238,7 @@ def _encode_dataset(ds: xr.Dataset, where: str) -> tuple[xr.Dataset, dict]:
     ds.attrs = encode_attrs(ds.attrs, where)
     for name in ds.variables:
         ds[name].attrs = encode_attrs(ds[name].attrs, f"{where} variable '{name}'")
-    encoding = {}
+    encoding: dict[Hashable, dict[str, Any]] = {}
     for name, var in ds.variables.items():
         if var.dtype.kind in "iufb" and var.ndim > 0:
             encoding[name] = dict(_COMPRESSION)
@@ -332,6 +333,14 @@ def _decode_dataset(ds: xr.Dataset, where: str = "") -> xr.Dataset:
     return ds
 
 
+def _validate_derived(gpath: str, ds: xr.Dataset, source: str) -> None:
+    """Validate a derived group (critical states, fits, calibration, comparison) against the registry of
+    ``data_schema/triaxds-1.0-groups.json``; a group of no registered kind is stored as it is."""
+    kind = schema.kind_of(gpath, ds)
+    if kind is not None:
+        schema.validate_group(ds, kind, source=source)
+
+
 def is_tests_group(path: str, ds: xr.Dataset) -> bool:
     """True for ``/tests`` and for any group holding ``eps_a`` on ``(test, step)``."""
     if path.strip("/") == TESTS_GROUP:
@@ -417,12 +426,17 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: st
             # test_id is what identifies a test: the test index follows it (after assign_coords(test_id=...))
             new[gpath] = ds = schema.index_tests(ds)
             schema.validate(ds, source=f"{path}:{gpath}")
+        elif gpath != "/":
+            _validate_derived(gpath, ds, f"{path}:{gpath}")
     # held from the read of the old archive to the rename of the new one: a concurrent append
     # waits instead of writing a union that misses this one's group (a lost update)
     with locked(path):
         groups: dict[str, xr.Dataset] = {}
+        old = None
         if mode == "a" and path.exists():
-            old = open_archive(path, validate=False)
+            # opened lazily: the kept groups stream from the old file into the new one chunk by chunk,
+            # so that an append (a critical-state group beside 100,000 tests) does not hold the archive
+            old = open_archive(path, chunks={}, validate=False)
             groups = {p: node.to_dataset(inherit=False) for p, node in _node_items(old)}
         root_attrs = dict(groups.get("/", xr.Dataset()).attrs)
         root_new = new.pop("/", None)
@@ -432,7 +446,7 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: st
             root_attrs.update(root_new.attrs)
         groups.update(new)
         written = ", ".join(sorted(new)) or "/"
-        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
         line = f"{stamp} triaxds {__version__} to_archive: wrote {written}"
         if note:
             line += "; " + " ".join(str(note).split())  # one line per write
@@ -453,15 +467,20 @@ def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: st
                 encoding[gpath] = enc
         try:
             tree = xr.DataTree.from_dict(encoded)
-        except Exception as exc:  # alignment of parent/child coordinates
+        except ValueError as exc:  # alignment of parent/child coordinates (xarray's AlignmentError is one)
             raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
         try:
-            with atomic_path(path) as tmp:
+            # no chunk cache on the new file either: HDF5 would keep up to 64 MiB of written chunks per
+            # variable until the file is closed (+400 MB for an append beside 20,000 tests)
+            with atomic_path(path) as tmp, _no_chunk_cache():
                 tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
         except (ArchiveError, SchemaError):
             raise
-        except Exception as exc:
+        except Exception as exc:  # any failure of the netCDF writer is one ArchiveError; the old file is kept
             raise ArchiveError(f"{path}: writing failed: {_write_problem(path, exc)}") from exc
+        finally:
+            if old is not None:
+                old.close()
     return path
 
 
@@ -479,18 +498,18 @@ def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
     out = ds.copy()
     out.attrs = {**ds.attrs, **dict(attrs or {})}
     out.attrs.setdefault("title", "triaxds dataset")
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     line = f"{stamp} triaxds {__version__} write_netcdf"
     out.attrs["history"] = f"{out.attrs['history']}\n{line}" if out.attrs.get("history") else line
     out.attrs.update(schema=schema.SCHEMA_VERSION, Conventions=schema.CONVENTIONS,
                      software_version=f"triaxds {__version__}")
     enc_ds, enc = _encode_dataset(out, str(path))
     try:
-        with locked(path), atomic_path(path) as tmp:
+        with locked(path), atomic_path(path) as tmp, _no_chunk_cache():
             enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
     except ArchiveError:
         raise
-    except Exception as exc:
+    except Exception as exc:  # as in to_archive: one ArchiveError, the old file kept
         raise ArchiveError(f"{path}: writing failed: {_write_problem(path, exc)}") from exc
     return path
 
@@ -571,7 +590,7 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
         if chunks is None:
             tree = tree.load()
             tree.close()
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - netCDF4/HDF5 and xarray's decoders raise many types on a damaged file (OSError, RuntimeError, KeyError, IndexError ...)
         raise ArchiveError(f"{path}: cannot be read (truncated or corrupt?): {exc}") from None
     decoded = {}
     for p, node in _node_items(tree):
@@ -583,9 +602,11 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
         if validate and p != "/" and is_tests_group(p, decoded[p]):
             # lazily opened data are checked block by block when computed (schema.validate)
             decoded[p] = schema.validate(decoded[p], source=f"{path}:{p}")
+        elif validate and p != "/":
+            _validate_derived(p, decoded[p], f"{path}:{p}")
     try:
         out = xr.DataTree.from_dict(decoded)
-    except Exception as exc:  # a group whose coordinates conflict with its parent's
+    except ValueError as exc:  # a group whose coordinates conflict with its parent's (AlignmentError)
         raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
     if chunks is not None:
         out.set_close(tree.close)
@@ -594,12 +615,14 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
 
 @contextlib.contextmanager
 def _no_chunk_cache():
-    """Open files without HDF5's per-variable chunk cache (64 MiB by default in netCDF-C).
+    """Open or create files without HDF5's per-variable chunk cache (64 MiB by default in netCDF-C).
 
     Lazily opened files stay open, and each variable's cache keeps the chunks it decompressed: the
     memory of a compute then grows with every file and variable read.  dask reads whole storage
-    chunks (blocks of tests), once each, so the cache saves nothing.  The setting is the library's
-    default at the time a file is opened; it is restored at once.
+    chunks (blocks of tests), once each, so the cache saves nothing; a new file is written in whole
+    storage chunks (numpy arrays at once, dask chunks that are storage chunks), so it saves nothing
+    there either.  The setting is the library's default at the time a file is opened; it is restored
+    at once.
     """
     import netCDF4
 
@@ -621,7 +644,7 @@ def read_group(archive, group: str, *, name=None, hint: str = "") -> xr.Dataset:
     if not isinstance(archive, xr.DataTree):
         return _read_one_group(Path(archive), key, hint)
     try:
-        return archive[key].to_dataset(inherit=False)
+        return archive[key].to_dataset(inherit=False)  # type: ignore[call-arg]  # a DataTree node, not a DataArray
     except KeyError:
         have = ", ".join(g for g in archive.groups if g != "/")
         raise ArchiveError(f"{name or 'archive'}: no group '{key}'{hint} (groups: {have or 'none'})") from None
@@ -653,17 +676,20 @@ def _read_one_group(path: Path, key: str, hint: str = "") -> xr.Dataset:
     try:
         with xr.open_dataset(path, group=key, engine="netcdf4") as raw:
             ds = raw.load()
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - a damaged file: any type from netCDF4/HDF5 (see open_archive)
         raise ArchiveError(f"{path}: group '{key}' cannot be read (truncated or corrupt?): {exc}") from None
     ds = _decode_dataset(ds, f"{path}:{key}")
     if key != "/" and is_tests_group(key, ds):
         ds = schema.validate(ds, source=f"{path}:{key}")
+    elif key != "/":
+        _validate_derived(key, ds, f"{path}:{key}")
     return ds
 
 
 @dataclasses.dataclass
 class ValidationReport:
-    """What :func:`validate_archive` found: violations per tests group, stale temporaries removed."""
+    """What :func:`validate_archive` found: violations per group (tests and derived), stale temporaries
+    removed, tests per tests group."""
 
     path: Path
     groups: dict[str, list[str]]
@@ -672,16 +698,18 @@ class ValidationReport:
 
     @property
     def ok(self) -> bool:
-        """True when every tests group follows the schema (and there is at least one)."""
-        return bool(self.groups) and not any(self.groups.values())
+        """True when every group follows the schema (and there is at least one tests group)."""
+        return bool(self.n_tests) and not any(self.groups.values())
 
 
 def validate_archive(path) -> ValidationReport:
-    """Validate every tests group of an archive (or plain netCDF file) and clean up after killed writers.
+    """Validate every group of an archive (or plain netCDF file) and clean up after killed writers.
 
     Stale temporaries of dead writers of ``path`` (``.NAME.<host>-<pid>.<token>.tmp``, see
     :func:`triaxds.io.atomic.clean_stale`) are removed first.  Each tests group is checked with
-    :func:`triaxds.schema.validate`; the report lists its violations (empty when valid).
+    :func:`triaxds.schema.validate`, each derived group of a registered kind (critical states, fits,
+    calibrations, comparisons) with :func:`triaxds.schema.validate_group`; the report lists the violations
+    of each (empty when valid).
 
     Raises
     ------
@@ -697,6 +725,19 @@ def validate_archive(path) -> ValidationReport:
         sizes[p] = int(ds.sizes.get(schema.TEST_DIM, 0))
         try:
             schema.validate(ds)
+        except SchemaError as exc:
+            groups[p] = list(exc.violations)
+        else:
+            groups[p] = []
+    for p, node in _node_items(tree):
+        ds = node.to_dataset(inherit=False)
+        if p == "/" or p in groups or is_tests_group(p, ds):
+            continue
+        kind = schema.kind_of(p, ds)
+        if kind is None:
+            continue
+        try:
+            schema.validate_group(ds, kind)
         except SchemaError as exc:
             groups[p] = list(exc.violations)
         else:
@@ -741,14 +782,15 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
     """
     files = _expand(paths)
     chunks = {} if chunks is None else chunks
-    parts, opened = [], []
+    parts: list[xr.Dataset] = []
+    opened: list[xr.Dataset] = []
     for f in files:
         # checked with netCDF4 first: asking xarray's cached opener for a missing group can crash HDF5
         _check_file(f, group=group)
         try:
             with _no_chunk_cache():
                 ds = xr.open_dataset(f, group=group, engine="netcdf4", chunks=chunks)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a damaged file: any type from netCDF4/HDF5 (see open_archive)
             for o in opened:
                 o.close()
             raise ArchiveError(f"{f}: group '{group}' cannot be read: {exc}") from None
@@ -793,7 +835,11 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
         out = schema.index_tests(out)
     # structure now, sample values block by block when computed
     out = schema.validate(out, source=", ".join(map(str, files)) if len(files) < 4 else f"{files[0]} and {len(files) - 1} more")
-    out.set_close(lambda: [o.close() for o in opened])  # out.close() closes every file, as open_mfdataset
+    def close_all() -> None:  # out.close() closes every file, as open_mfdataset
+        for o in opened:
+            o.close()
+
+    out.set_close(close_all)
     return out
 
 
@@ -846,6 +892,21 @@ def info_lines(tree: xr.DataTree, name: str = "") -> list[str]:
     return lines
 
 
-__all__ = ["to_archive", "open_archive", "read_group", "open_tests", "write_netcdf", "tests_groups", "is_tests_group", "encode_attrs",
-           "decode_attrs", "decode_json", "printable", "validate_archive", "ValidationReport", "info_lines",
-           "JSON_MARKER", "TESTS_GROUP"]
+__all__ = [
+    "JSON_MARKER",
+    "TESTS_GROUP",
+    "ValidationReport",
+    "decode_attrs",
+    "decode_json",
+    "encode_attrs",
+    "info_lines",
+    "is_tests_group",
+    "open_archive",
+    "open_tests",
+    "printable",
+    "read_group",
+    "tests_groups",
+    "to_archive",
+    "validate_archive",
+    "write_netcdf",
+]

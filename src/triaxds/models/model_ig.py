@@ -4,7 +4,8 @@ The paper ("Discussion", Eqs. 13-14, Figs. 19-21) compares its Model-Cu with the
 Maeda & Nukudani (2010), "Model-Ig", a Mohr-Coulomb hardening / Severn-Trent type model (Gajo & Muir
 Wood 1999; Muir Wood 2004) whose critical state line depends on the grading index I_g:
 
-* CSL (Eq. 13):  v_cs = (v_ref - dv) + dv exp[-(p'/p_cs)^beta],  v = 1 + e
+* CSL (Eq. 13):  v_cs = (v_ref - dv) + dv exp[-(p'/p_ref)^beta],  v = 1 + e (p_ref: the reference stress,
+  written p_cs in the paper and in triaxds before 0.2; p_cs means p' at critical state everywhere in triaxds)
 * grading (Eq. 14): v_ref = v0 - v_g I_g + dv
 * state parameter: psi = v - v_cs(p')
 * yield / hardening: f = eta - eta_p x/(a + x),  eta = q/p',  x = eps_q^p (plastic deviatoric strain)
@@ -14,7 +15,7 @@ Wood 1999; Muir Wood 2004) whose critical state line depends on the grading inde
                                    = A (M (1 + k_D psi) - eta) (multiplicative)
 * elasticity: Model-Cu's hypoelastic law, Eqs. 6-7 (the paper gives none for Model-Ig).
 
-Why additive by default: REFERENCE.md §4 transcribes the model with the state terms added to M, and the
+Why additive by default: docs/science.md ("Model-Ig") writes the model with the state terms added to M, and the
 paper quotes k_R = 2 and k_D = 0.1 without saying they multiply M; the additive reading takes those
 numbers literally as stress-ratio changes per unit psi (the Been & Jefferies-type linear
 eta_p - M = -k_R psi).  The multiplicative reading (Gajo & Muir Wood 1999) scales both by M (= 0.81 for
@@ -42,6 +43,7 @@ scipy's brentq) kept to check it.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import warnings
@@ -54,17 +56,25 @@ from numba.extending import register_jitable
 
 from ..equations import P_AT, reference_volume_ig, specific_volume_csl_ig
 from ..exceptions import ModelError
+from ..grading import ALPHA_LIM
+from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
 from ._kernels_cu import _elastic_factor
 from .params import Parameters, param
-from .protocol import check_errors, excess_pore_pressure, flag_message, record_slice
+from .protocol import (
+    batch_arrays,
+    check_errors,
+    check_range,
+    excess_pore_pressure,
+    flag_message,
+    record_slice,
+    strain_path,
+)
 from .registry import register
 
 SOURCE = "Model-Ig"
-#: the yield condition |f| = |eta - eta_p x/(a+x)| holds to this at the end of every plastic step [1]
+#: the yield condition ``|f| = |eta - eta_p x/(a+x)|`` holds to this at the end of every plastic step [1]
 F_TOL = 1e-9
-#: limiting Talbot exponent of the grading index (fractal dimension 2.6 -> alpha = 3 - 2.6)
-ALPHA_LIM = 0.4
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
 STATE_TERMS = ("additive", "multiplicative")
 _STATUS = {
@@ -91,8 +101,10 @@ class IgParameters(Parameters):
     """
 
     model: ClassVar[str] = SOURCE
+    #: p_ref was called p_cs, the name of p' at critical state everywhere else in triaxds
+    RENAMED: ClassVar[dict[str, str]] = {"p_cs": "p_ref"}
 
-    p_cs: float = param("kPa", "reference stress of the CSL", 0.0, 1e6, lo_open=True, eq="Eq. 13")
+    p_ref: float = param("kPa", "reference stress of the CSL", 0.0, 1e6, lo_open=True, eq="Eq. 13")
     beta: float = param("1", "shape exponent of the CSL", 0.0, 10.0, lo_open=True, eq="Eq. 13")
     dv: float = param("1", "specific-volume range Delta v of the CSL", 0.0, 5.0, lo_open=True, eq="Eq. 13")
     v0: float = param("1", "v_ref - Delta v of the single-size material (I_g = 0)", 1.0, 6.0, lo_open=True,
@@ -112,13 +124,13 @@ class IgParameters(Parameters):
         return np.array([getattr(self, k) for k in _ORDER], dtype=float)
 
 
-_ORDER = ("p_cs", "beta", "dv", "v0", "v_g", "a", "M", "A", "k_R", "k_D", "G0", "K0", "n")
+_ORDER = ("p_ref", "beta", "dv", "v0", "v_g", "a", "M", "A", "k_R", "k_D", "G0", "K0", "n")
 
 
 def grading_index(cu):
     r"""Grading index I_g of Talbot gradings, element-wise (:func:`triaxds.grading.grading_index`).
 
-    For a Talbot grading on a log(d) axis (REFERENCE.md §4):
+    For a Talbot grading on a log(d) axis (docs/science.md, "Grading index I_g"):
 
     .. math:: I_g = \alpha_{lim} / \alpha = \alpha_{lim} \ln C_u / \ln 6,\qquad \alpha_{lim} = 0.4
 
@@ -130,12 +142,11 @@ def grading_index(cu):
     -------
     I_g [1] (0 for a single size, 1 for the limiting fractal grading Cu = 6^2.5)
     """
-    from ..grading import grading_index as _gi
-
     cu = np.asarray(cu, dtype=float)
     if np.any(~np.isfinite(cu)) or np.any(cu < 1.0):
-        raise ModelError(f"Cu must be finite and >= 1 to compute the grading index, got {cu}")
-    return np.vectorize(lambda c: float(_gi(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
+        raise ModelError(f"Model-Ig needs a known grading: Cu must be finite and >= 1 to compute the grading index "
+                         f"I_g, got Cu = {cu} (give the grading's Cu, or I_g directly)")
+    return np.vectorize(lambda c: float(_talbot_grading_index(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -158,12 +169,6 @@ def dilatancy_ig(eta, psi, m, a_dil, k_d, multiplicative):
     if multiplicative:
         return a_dil * (m * (1.0 + k_d * psi) - eta)
     return a_dil * (m + k_d * psi - eta)
-
-
-@register_jitable
-def hardening_ig(x, a):
-    r"""Hyperbolic hardening :math:`\eta/\eta_p = x/(a + x)`, x = plastic deviatoric strain [1]."""
-    return x / (a + x)
 
 
 @register_jitable
@@ -210,13 +215,13 @@ def _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
     detap = -(par[6] * par[8] if mult else par[8]) * dpsi
     xx = x + dx
     den = par[5] + xx
-    h = xx / den                                       # hardening_ig
+    h = xx / den                                       # hyperbolic hardening eta/eta_p = x/(a + x)
     f = q1 / p1 - etap * h
     df = (dq1 * p1 - q1 * dp1) / (p1 * p1) - detap * h - etap * par[5] / (den * den)
     return f, df, True, p1, q1, v1, dev, psi
 
 
-#: |f| at which the root of a pass is accepted (1,000 times below :data:`F_TOL`)
+#: ``|f|`` at which the root of a pass is accepted (1,000 times below :data:`F_TOL`)
 F_SOLVE = 1e-12
 
 
@@ -226,7 +231,7 @@ def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
 
     Safeguarded Newton iteration (analytic derivative, bracket [lo, hi] with f(lo) > 0 > f(hi) or an
     inadmissible hi, bisection where a Newton step leaves it) from ``guess`` (extrapolated from the last
-    increments' roots; 0: none), to |f| < :data:`F_SOLVE`.  f decreases with the plastic increment, so
+    increments' roots; 0: none), to ``|f|`` < :data:`F_SOLVE`.  f decreases with the plastic increment, so
     f(guess) >= 0 proves f(0) > 0 (plastic); otherwise the elastic trial f(0) decides.  Returns (status,
     dx, admissible, p', q, v, d eps_v, psi, f) at the root: status 0 ok, 4 not bracketed.
     """
@@ -319,7 +324,7 @@ def _kernel_range(start, stop, mode, mult, par, p0, e0, v_ref, eps_max, path, re
             # pass 1: start-of-increment moduli and dilatancy
             g1 = (3.0 * a1 - 3.0 * a2 + a3) if a3 > 0.0 else ((2.0 * a1 - a2) if a2 > 0.0 else a1)
             guess = max(g1 - 2.0 * err1, 0.5 * g1)
-            st, dx1, ok1, p1, q1, v1, dev1, psi1, f1 = _solve_dx(mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr,
+            st, dx1, ok1, p1, q1, v1, _dev1, psi1, _f1 = _solve_dx(mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr,
                                                                  mult, guess)
             if st != 0 or not (p1 > 0.0) or not ok1:
                 status[i] = 4 if st != 0 else (2 if not (p1 > 0.0) else 1)
@@ -405,7 +410,7 @@ def integrate_reference(params: IgParameters, loading: str, *, p0: float, e0: fl
     v_ref = reference_volume_ig(i_g, par.v0, par.v_g, par.dv)
 
     def vcs(pp):
-        return (v_ref - par.dv) + par.dv * math.exp(-((pp / par.p_cs) ** par.beta))
+        return (v_ref - par.dv) + par.dv * math.exp(-((pp / par.p_ref) ** par.beta))
 
     def eta_p(psi):
         return par.M * (1 - par.k_R * psi) if mult else par.M - par.k_R * psi
@@ -474,8 +479,8 @@ class ModelIg:
 
     Parameters
     ----------
-    params : IgParameters or mapping with keys p_cs [kPa], beta, dv, v0, v_g, a, M, A, k_R, k_D,
-        G0, K0, n (all [1] except p_cs).
+    params : IgParameters or mapping with keys p_ref [kPa], beta, dv, v0, v_g, a, M, A, k_R, k_D,
+        G0, K0, n (all [1] except p_ref; the former name p_cs is accepted).
     state_terms : "additive" (default: eta_p = M - k_R psi, D = A(M + k_D psi - eta)) or
         "multiplicative" (eta_p = M(1 - k_R psi), D = A(M(1 + k_D psi) - eta)).  See the module
         docstring for why additive is the default.
@@ -521,6 +526,35 @@ class ModelIg:
         model.preset = str(d.get("preset", ""))
         return model
 
+    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> ModelIg:
+        """A copy whose CSL (Eqs. 13-14) is a triaxds fit: :func:`~triaxds.models.ig_fits.fit_csl_ig` (``p_ref,
+        beta, dv``) and/or :func:`~triaxds.models.ig_fits.fit_vref_ig` (``v0, v_g``, with its ``dv``), a
+        FitResult or its dataset.  Model-Ig's CSL is not the power law of Eq. 3: a fit of Eq. 3 or Eq. 4
+        cannot give it, and is refused with a :class:`ModelError` saying so.  ``material`` names the
+        parameters' material; ``Cu`` is not used (Eq. 14 covers every grading).
+        """
+        ds = getattr(fit, "dataset", fit)
+        if not hasattr(ds, "data_vars"):
+            raise ModelError(f"with_csl: expected a FitResult or an xarray.Dataset, got {type(fit).__name__}")
+        names = [k for k in ("p_ref", "beta", "dv", "v0", "v_g") if k in ds and ds[k].ndim == 0]
+        if not names:
+            raise ModelError("with_csl: Model-Ig's CSL is Eq. 13 (p_ref, beta, dv) with Eq. 14 (v0, v_g): give a "
+                             "fit_csl_ig or fit_vref_ig result; an Eq. 3 / Eq. 4 fit (e_ref, lambda, a_e ...) does "
+                             f"not determine it (variables: {sorted(map(str, ds.data_vars))})")
+        vals = {k: float(ds[k].values) for k in names}
+        if not all(math.isfinite(v) for v in vals.values()):
+            raise ModelError(f"with_csl: the fit's Eq. 13/14 values are not finite ({vals})")
+        new = copy.copy(self)
+        new.params = self.params.replace(**vals)
+        if material is not None:
+            new.material = material
+        return new
+
+    def _repr_html_(self) -> str:
+        from .protocol import repr_html
+
+        return repr_html(self)
+
     def __repr__(self):
         return f"ModelIg({self.params.to_dict()}, state_terms={self.state_terms!r})"
 
@@ -554,7 +588,7 @@ class ModelIg:
         """Critical specific volume v_cs(p') of Eq. 13 for a grading (Cu or I_g) [1]."""
         i_g = self._ig(Cu, I_g)
         pr = self.params
-        return specific_volume_csl_ig(np.asarray(p, dtype=float), self.reference_volume(i_g), pr.dv, pr.p_cs, pr.beta)
+        return specific_volume_csl_ig(np.asarray(p, dtype=float), self.reference_volume(i_g), pr.dv, pr.p_ref, pr.beta)
 
     def state_parameter(self, e, p, *, Cu=None, I_g=None):
         """psi = v - v_cs(p') with v = 1 + e [1]."""
@@ -609,27 +643,14 @@ class ModelIg:
         if loading not in LOADINGS:
             raise ModelError(f"unknown loading {loading!r} (known: {LOADINGS})")
         mode = LOADINGS.index(loading)
-        cu_arr, p0, e0a, emax = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float))
-                                                      for a in (Cu, confinement, e0, eps_max)))
+        cu_arr, p0, e0a, emax = batch_arrays(SOURCE, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
         n = cu_arr.size
-        for name, arr in (("confinement", p0), ("e0", e0a)):
-            if np.any(~np.isfinite(arr)) or np.any(arr <= 0):
-                raise ModelError(f"'{name}' must be finite and positive for Model-Ig, got {arr}")
+        check_range(SOURCE, "confinement", p0, 0.0, math.inf)
+        check_range(SOURCE, "e0", e0a, 0.0, math.inf)
         i_g = self._ig(cu_arr if I_g is None else None, I_g)
         i_g = np.broadcast_to(np.atleast_1d(i_g), (n,)).astype(float)
-        if np.any(~np.isfinite(emax)) or np.any(emax <= 0):
-            raise ModelError(f"'eps_max' must be finite and positive, got {emax}")
-        if path is None:
-            n_increments = int(n_increments)
-            if n_increments < 1:
-                raise ModelError(f"n_increments must be >= 1, got {n_increments}")
-            frac = np.linspace(0.0, 1.0, n_increments + 1)
-        else:
-            frac = np.ascontiguousarray(path, dtype=float)
-            if frac.ndim != 1 or frac.size < 2 or np.any(~np.isfinite(frac)):
-                raise ModelError("Model-Ig: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if frac[0] != 0.0:
-                raise ModelError("Model-Ig: 'path' must start at 0 (the start of shearing)")
+        check_range(SOURCE, "eps_max", emax, 0.0, math.inf)
+        frac = strain_path(SOURCE, n_increments, path)
         r = record_slice(frac.size - 1, record_every, SOURCE)
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
         mult = self.state_terms == "multiplicative"
@@ -686,7 +707,7 @@ class ModelIg:
             "I_g": i_g,
             "v_ref": v_ref,
             "max_abs_f_per_test": max_f,
-            "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_cs,
+            "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_ref,
                                                        self.params.beta),
         }
         return out

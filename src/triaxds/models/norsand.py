@@ -18,28 +18,28 @@ References
 Equation numbers: J&B's where we could verify them (the comments of NorTxl2 cite Eqs. C.36, D.58, D.79 and
 Section D.7.2); otherwise the chapter of J&B and the number in C&J.
 
-Model (triaxial compression: Lode angle 30 deg, M = M_tc; compression positive; p', q, p_i in [kPa])
+Model (triaxial compression: Lode angle 30 deg, M = M_tc; compression positive; p', q, p_i in [kPa])::
 
-====  ==========================================================================  ==========================
-(1)   CSL, semi-log: e_c = Gamma - lambda ln p'  (p' in kPa)                     J&B Ch. 2; C&J Eq. 2
-      or the power law of the paper's Eq. 3: e_c = e_ref - lambda (p'/p_at)^xi,  C&J Eq. 3 ("curved" CSL);
-      with e_ref, lambda from the grading law (paper's Eq. 4) for a Cu           Li et al., Eqs. 3-4
-(2)   state parameter psi = e - e_c(p'); image psi_i = e - e_c(p_i)              J&B Ch. 2; C&J Eq. 4
-(3)   chi_i = chi_tc / (1 - lambda chi_tc / M_tc)   [1]                          J&B App. C; C&J below Eq. 6
-      (lambda: local natural-log slope of the CSL at p'0)
-(4)   M_i = M_tc (1 - chi_i N |psi_i| / M_tc)   [1]                              J&B App. C; C&J Eq. 6
-(5)   yield surface f = q/p' - M_i (1 + ln(p_i/p')) = 0                           J&B Ch. 3; C&J Eq. 5
-(6)   flow rule (normality): D^p = d eps_v^p / d eps_q^p = M_i - eta              J&B Ch. 3
-(7)   hardening limit p_i,max = p' exp(-chi_i psi_i / M_i) (D_min = chi_i psi_i)  J&B Ch. 3; C&J Eq. 8
-(8)   H = H0 - H_y psi, H >= 10 (NorTxl2's cut-off)   [1]                         J&B Ch. 3
-(9)   hardening dp_i/d eps_q^p = H (p'/p_i)(p_i,max - p_i)                        J&B Ch. 3, App. D; C&J Eq. 8
-(10)  cap softening (undrained): + p_i (eta/eta_L) dp'/p' / (1 + chi_i lambda/M_tc),  J&B Sec. D.7.2, Eq. D.58;
-      eta_L = M_i - chi_i psi_i, dp' = -K D^p d eps_q^p                          C&J Eq. 9
-(11)  elasticity G = G_ref (p'/p_ref)^m (or G = I_r p', m = 1), K = G 2(1+nu)/(3(1-2nu))  J&B Ch. 3; C&J Eq. 1
-(12)  initial image stress p_i0 = R p'0 exp(eta0/M_i - 1) = R p'0 / e for an     NorTxl2; C&J "OCR"
-      isotropic start (R = OCR on the image stress; R = 1: normally consolidated,
-      the yield surface through the start state)
-====  ==========================================================================  ==========================
+    ====  ==========================================================================  ==========================
+    (1)   CSL, semi-log: e_c = Gamma - lambda ln p'  (p' in kPa)                     J&B Ch. 2; C&J Eq. 2
+          or the power law of the paper's Eq. 3: e_c = e_ref - lambda (p'/p_at)^xi,  C&J Eq. 3 ("curved" CSL);
+          with e_ref, lambda from the grading law (paper's Eq. 4) for a Cu           Li et al., Eqs. 3-4
+    (2)   state parameter psi = e - e_c(p'); image psi_i = e - e_c(p_i)              J&B Ch. 2; C&J Eq. 4
+    (3)   chi_i = chi_tc / (1 - lambda chi_tc / M_tc)   [1]                          J&B App. C; C&J below Eq. 6
+          (lambda: local natural-log slope of the CSL at p'0)
+    (4)   M_i = M_tc (1 - chi_i N |psi_i| / M_tc)   [1]                              J&B App. C; C&J Eq. 6
+    (5)   yield surface f = q/p' - M_i (1 + ln(p_i/p')) = 0                           J&B Ch. 3; C&J Eq. 5
+    (6)   flow rule (normality): D^p = d eps_v^p / d eps_q^p = M_i - eta              J&B Ch. 3
+    (7)   hardening limit p_i,max = p' exp(-chi_i psi_i / M_i) (D_min = chi_i psi_i)  J&B Ch. 3; C&J Eq. 8
+    (8)   H = H0 - H_y psi, H >= 10 (NorTxl2's cut-off)   [1]                         J&B Ch. 3
+    (9)   hardening dp_i/d eps_q^p = H (p'/p_i)(p_i,max - p_i)                        J&B Ch. 3, App. D; C&J Eq. 8
+    (10)  cap softening (undrained): + p_i (eta/eta_L) dp'/p' / (1 + chi_i lambda/M_tc),  J&B Sec. D.7.2, Eq. D.58;
+          eta_L = M_i - chi_i psi_i, dp' = -K D^p d eps_q^p                          C&J Eq. 9
+    (11)  elasticity G = G_ref (p'/p_ref)^m (or G = I_r p', m = 1), K = G 2(1+nu)/(3(1-2nu))  J&B Ch. 3; C&J Eq. 1
+    (12)  initial image stress p_i0 = R p'0 exp(eta0/M_i - 1) = R p'0 / e for an     NorTxl2; C&J "OCR"
+          isotropic start (R = OCR on the image stress; R = 1: normally consolidated,
+          the yield surface through the start state)
+    ====  ==========================================================================  ==========================
 
 Strain measures: eps_q = eps_a - eps_v/3; NorSand is integrated in natural (Hencky) strain increments as
 NorTxl2 does (``strain="natural"``, default: d eps_a = ln((1 - eps_a,k)/(1 - eps_a,k+1)),
@@ -58,7 +58,7 @@ Integration scheme (per axial-strain increment; one unknown, the plastic multipl
 * elastic trial (dl = 0); if f > ``f_tol`` the increment is plastic and the consistency condition
   f = 0 at the *end* of the increment (Eq. 5 with M_i and psi_i of the end state) is solved for dl by a
   safeguarded Newton iteration (bracketed by p' > p_min and p_i > 0, analytic derivative), so that every
-  accepted plastic step has |f| <= ``f_tol`` (1e-10 by default; ``info["max_abs_f"]`` records the
+  accepted plastic step has ``|f|`` <= ``f_tol`` (1e-10 by default; ``info["max_abs_f"]`` records the
   largest; the tests assert it).  J&B's NorTxl2 imposes the same condition in rate form (Eq. D.79) with
   forward Euler steps in plastic strain;
 * a failed return mapping is retried with the increment split in 2, 4, ... up to ``max_split``; p' below
@@ -85,7 +85,7 @@ from ..exceptions import ModelError
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
 from .params import Parameters, param
-from .protocol import check_errors, flag_message, record_slice
+from .protocol import batch_arrays, check_errors, check_range, flag_message, record_slice, strain_path
 from .registry import register
 
 SOURCE = "NorSand"
@@ -210,7 +210,7 @@ class NorSand:
         constant volume; NorTxl2 uses 1e6)
     p_at : reference pressure of the power-law CSL and of G_ref [kPa] (101.3)
     material : material the parameters belong to (``simulate`` refuses other materials); None: any
-    f_tol : yield-surface tolerance |f| of the return mapping [1]
+    f_tol : yield-surface tolerance ``|f|`` of the return mapping [1]
     max_iter, max_split : Newton iterations per increment, largest split of an increment
     p_min_ratio : p'/p'0 below which a test is ended (static liquefaction)
     """
@@ -252,7 +252,7 @@ class NorSand:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_preset(cls, name: str, **overrides) -> "NorSand":
+    def from_preset(cls, name: str, **overrides) -> NorSand:
         """NorSand with a preset of :mod:`triaxds.presets` (``"nerlerk_270_1"``, ...).
 
         ``overrides`` may hold parameter values (completing a preset that gives only the CSL, M_tc and
@@ -297,7 +297,7 @@ class NorSand:
                 "strain_measure": "reported eps_v = (e0 - e)/(1 + e0); increments " + self.strain}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NorSand":
+    def from_dict(cls, d: dict) -> NorSand:
         """NorSand from :meth:`to_dict` output."""
         if d.get("model", SOURCE) != SOURCE:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {SOURCE}")
@@ -308,11 +308,16 @@ class NorSand:
         model.preset = str(d.get("preset", ""))
         return model
 
+    def _repr_html_(self) -> str:
+        from .protocol import repr_html
+
+        return repr_html(self)
+
     def __repr__(self):
         return (f"NorSand(material={self.material!r}, csl={self.params.csl_form!r}, ocr={self.ocr}, "
                 f"strain={self.strain!r}, {self.params})")
 
-    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> "NorSand":
+    def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> NorSand:
         """A copy whose CSL is a triaxds fit: ``/fits/csl`` (:func:`~triaxds.critical_state.fit_csl`, Eq. 3 per
         grading: ``e_ref, lambda, xi`` on (material, Cu)) or ``/fits/grading_law`` / ``/fits/csl_joint``
         (Eq. 4: ``a_e ... c_lambda, xi`` on material).
@@ -325,45 +330,17 @@ class NorSand:
         A fit made with another reference pressure p_at is converted exactly,
         lambda' = lambda (p_at,model / p_at,fit)^xi.
         """
-        ds = getattr(fit, "dataset", fit)
-        if not hasattr(ds, "data_vars"):
-            raise ModelError(f"with_csl: expected a FitResult or an xarray.Dataset of a CSL fit, got {type(fit).__name__}")
-        p_fit = float(ds.attrs.get("p_at", P_AT))
-        sub = ds
-        if "material" in sub.dims:
-            mats = [str(m) for m in sub["material"].values]
-            if material is None and len(mats) != 1:
-                raise ModelError(f"with_csl: the fit holds materials {mats}; choose one with material=")
-            key = mats[0] if material is None else str(material)
-            if key not in mats:
-                raise ModelError(f"with_csl: material {key!r} is not in the fit (materials {mats})")
-            sub = sub.sel(material=key)
-            material = key
-        if all(k in sub for k in _GRADING):
-            vals = {k: float(sub[k].values) for k in _GRADING}
-            vals["xi"] = float(sub["xi"].values)
-            scale = (self.p_at / p_fit) ** vals["xi"]
+        from .protocol import csl_from_fit
+
+        c = csl_from_fit(fit, material=material, Cu=Cu)
+        material = c["material"]
+        scale = (self.p_at / c["p_at"]) ** c["xi"]
+        if c["form"] == "grading":
+            vals = {**c["values"], "xi": c["xi"]}
             vals["a_lambda"] *= scale
             vals["b_lambda"] *= scale
-            form = "grading"
-        elif all(k in sub for k in ("e_ref", "lambda", "xi")):
-            if "Cu" in sub.dims:
-                cus = np.asarray(sub["Cu"].values, float)
-                ok = np.isfinite(np.asarray(sub["e_ref"].values, float))
-                if Cu is None and ok.sum() != 1:
-                    raise ModelError(f"with_csl: the fit holds gradings Cu = {cus[ok].tolist()}; choose one with Cu=")
-                j = int(np.flatnonzero(ok)[0]) if Cu is None else int(np.argmin(np.abs(cus - float(Cu))))
-                if Cu is not None and not np.isclose(cus[j], float(Cu), rtol=1e-6):
-                    raise ModelError(f"with_csl: no grading Cu = {Cu:g} in the fit (Cu = {cus.tolist()})")
-                sub = sub.isel(Cu=j)
-            vals = {"e_ref": float(sub["e_ref"].values), "xi": float(sub["xi"].values)}
-            vals["lam"] = float(sub["lambda"].values) * (self.p_at / p_fit) ** vals["xi"]
-            form = "power"
         else:
-            raise ModelError("with_csl: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, "
-                             f"xi (fit_grading_law, fit_csl_joint); variables: {sorted(ds.data_vars)}")
-        if not all(math.isfinite(v) for v in vals.values()):
-            raise ModelError(f"with_csl: the fit's {form} CSL is not finite ({vals}); was it fitted?")
+            vals = {"e_ref": c["values"]["e_ref"], "xi": c["xi"], "lam": c["values"]["lambda"] * scale}
         base = {k: v for k, v in self.params.to_dict().items()
                 if k not in ("Gamma", "lam", "e_ref", "xi", *_GRADING)}
         new = copy.copy(self)
@@ -394,40 +371,19 @@ class NorSand:
     def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"NorSand: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        try:
-            cu, p0, e0_, em, rr = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
-                                                        for v in (Cu, confinement, e0, eps_max,
-                                                                  self.ocr if ocr is None else ocr)))
-        except (ValueError, TypeError):
-            raise ModelError("NorSand: Cu, confinement, e0, eps_max and ocr must be scalars or arrays of one "
-                             "length") from None
-        cu, p0, e0_, em, rr = (np.ascontiguousarray(a, dtype=float) for a in (cu, p0, e0_, em, rr))
+        cu, p0, e0_, em, rr = batch_arrays("NorSand", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
+                                           ocr=self.ocr if ocr is None else ocr)
         em_hi = 1.0 if self.strain == "engineering" else 0.999
-        checks = [("confinement", p0, 0.0, 1e5), ("e0", e0_, 0.0, 5.0), ("eps_max", em, 0.0, em_hi)]
         if self.params.csl_form == "grading":   # only the grading law (Eq. 4) reads Cu; else it may be unknown
-            checks.insert(0, ("Cu", cu, 1.0, 1e3))
-        for name, a, lo, hi in checks:
-            bad = ~np.isfinite(a) | (a < lo if name == "Cu" else a <= lo) | \
-                (a >= hi if name == "e0" else a > hi)
-            if bad.any():
-                j = int(np.flatnonzero(bad)[0])
-                raise ModelError(f"NorSand: '{name}' = {a[j]:g} (specimen {j}) outside the valid range "
-                                 f"({lo:g}, {hi:g})" + (" for natural strain" if name == "eps_max" else ""))
+            check_range("NorSand", "Cu", cu, 1.0, 1e3, lo_allowed=True)
+        check_range("NorSand", "confinement", p0, 0.0, 1e5)
+        check_range("NorSand", "e0", e0_, 0.0, 5.0, hi_allowed=False)
+        check_range("NorSand", "eps_max", em, 0.0, em_hi, note=" for natural strain" if em_hi < 1.0 else "")
         for j, r_ in enumerate(rr):
             _check_ocr(float(r_), j)
-        if path is None:
-            n = int(n_increments)
-            if n < 1:
-                raise ModelError(f"NorSand: n_increments must be >= 1, got {n_increments}")
-            path = np.linspace(0.0, 1.0, n + 1)
-        else:
-            path = np.ascontiguousarray(path, dtype=float)
-            if path.ndim != 1 or path.size < 2 or not np.isfinite(path).all():
-                raise ModelError("NorSand: 'path' must be a 1-D array of at least 2 finite values (eps_a/eps_max)")
-            if path[0] != 0.0:
-                raise ModelError("NorSand: 'path' must start at 0 (the start of shearing)")
-            if path.max() * em.max() > em_hi:
-                raise ModelError(f"NorSand: the path reaches eps_a = {path.max() * em.max():g}, beyond {em_hi:g}")
+        path = strain_path("NorSand", n_increments, path)
+        if path.max() * em.max() > em_hi:
+            raise ModelError(f"NorSand: the path reaches eps_a = {path.max() * em.max():g}, beyond {em_hi:g}")
         r = record_slice(path.size - 1, record_every, SOURCE)
         st = self.initial_state(cu, p0, e0_, rr)
         return cu, p0, e0_, em, rr, path, r, st
@@ -503,7 +459,7 @@ class NorSand:
         check_errors(errors)
         if options:
             raise ModelError(f"unknown NorSand integration option(s) {sorted(options)}")
-        cu, p0, e0_, em, rr, path, r, st = self._inputs(loading, Cu, confinement, e0, eps_max, n_increments, path,
+        cu, p0, e0_, em, _rr, path, r, st = self._inputs(loading, Cu, confinement, e0, eps_max, n_increments, path,
                                                         record_every, ocr)
         code = _k.LOADING_CODES[loading]
         ns = cu.size
@@ -600,7 +556,7 @@ def _ref_strains(loading, deps, dlam, dil, K, G, k_fluid):
 
 
 def _ref_increment(model, loading, st, e0, deps, c, p_min):
-    """One increment: (code, new state, |f|, plastic) with the brentq root of f at the end state."""
+    """One increment: (code, new state, ``|f|``, plastic) with the brentq root of f at the end state."""
     from scipy.optimize import brentq
 
     p, q, e, pi, x = st
@@ -618,7 +574,7 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     eta = q / p
     dil = float(eq.plastic_dilatancy(eta, mi))
     if loading == "isotropic":
-        dev, dp, dq = _ref_strains(loading, deps, 0.0, dil, K, G, model.pore_fluid_modulus)
+        dev, dp, _dq = _ref_strains(loading, deps, 0.0, dil, K, G, model.pore_fluid_modulus)
         return _k.OK, (p + dp, q, e - v * dev, pi * (p + dp) / p, x), 0.0, False
     h = float(eq.hardening_rate(p, pi, eq.maximum_image_stress(p, psii, mi, chi_i),
                                 eq.hardening_modulus(psi, pr.H0, pr.H_y, H_FLOOR)))
@@ -681,7 +637,7 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
 def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf):
     """Plain-Python NorSand integration of one specimen along ``eps_path`` (absolute engineering eps_a values).
 
-    Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max |f|, plastic steps, 0, splits).
+    Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max ``|f|``, plastic steps, 0, splits).
     """
     st = (p0, 0.0, e0, p_i0, 0.0)
     rows = [(float(eps_path[0]), 0.0, 0.0, p0, e0, p_i0, 0.0)]
@@ -721,4 +677,4 @@ def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form,
     return rows, status, mf, npl, 0, nsp
 
 
-__all__ = ["NorSand", "NorSandParameters", "integrate_reference", "H_FLOOR"]
+__all__ = ["H_FLOOR", "NorSand", "NorSandParameters", "integrate_reference"]
