@@ -28,10 +28,21 @@ def groups():
     """Every kind of derived group, as the code writes them, on the shipped DEM campaign."""
     ds = load_campaign()
     cs = extract_critical_state(ds)
-    fits = fit_csl_all(cs, include_all=True)
+    # the fits on a programme that determines every one of them (three pressures per grading; the shipped
+    # DEM campaign has two): Model-Cu's Hostun set, simulated
+    hostun = ModelCu.from_preset("hostun")
+    cus, ps = np.meshgrid([1.1, 1.4, 2.5, 5.0, 10.0, 20.0], [100.0, 200.0, 400.0])
+    e0 = [float(hostun.critical_void_ratio(p, c)) + 0.02 for c, p in zip(cus.ravel(), ps.ravel())]
+    prog = triaxds.test_programme(material="hostun", Cu=cus.ravel(), confinement=ps.ravel(), e0=e0, eps_max=0.3)
+    fits = fit_csl_all(triaxds.simulate(hostun, like=prog).triax.critical_state(), include_all=True)
     model = ModelCu.from_preset("dem")
     one = ds.isel(test=[int(np.argmax(ds["confinement"].values))])
-    cal = calibrate(model, one, vary=["phi_mu"], n_increments=150, simulate_result=False, name="dem")
+    import warnings
+
+    with warnings.catch_warnings():  # the fixture needs the group, not a well-posed calibration
+        warnings.simplefilter("ignore")
+        cal = calibrate(model, one, vary=["phi_mu"], n_increments=150, simulate_result=False, name="dem",
+                        errors="flag")
     sim = simulate(model, ds, n_increments=150)
     cmp = triaxds.compare(ds, sim)
     out = {"tests": ds, "critical_state": cs, **fits.groups(), "calibration/dem": cal.dataset,

@@ -124,6 +124,8 @@ def flag_tests(ds):
                            boundary=str(bounds[i])))
     out = ds.assign_coords(quasi_static=("test", np.array([r["quasi_static"] for r in rows], bool)),
                            quasi_static_reason=("test", np.array([r["reason"] for r in rows], str)))
+    out["quasi_static"].attrs.update({"units": "1", "long_name": "test is quasi-static over the critical-state "
+                                      "window (see quasi_static_reason)"})
     for k in ("stress_difference", "unbalanced_force_ratio", "kinetic_energy_ratio"):
         out[f"qs_{k}"] = xr.DataArray(np.array([r[k] for r in rows], float), dims=("test",))
     return out
