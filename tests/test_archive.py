@@ -69,7 +69,7 @@ def test_root_attributes_history_and_compression(tmp_path, tests_ds):
     triaxds.to_archive(tests_ds, path)
     triaxds.to_archive(tests_ds.isel(test=[0]), path, group="simulations/one")
     root = triaxds.open_archive(path).attrs
-    assert root["schema"] == "triaxds-1.0" and root["Conventions"] == "CF-1.10"
+    assert root["schema"] == triaxds.SCHEMA_VERSION and root["Conventions"] == "CF-1.10"
     assert root["software_version"] == f"triaxds {triaxds.__version__}"
     lines = root["history"].splitlines()
     assert len(lines) == 2 and "/tests" in lines[0] and "/simulations/one" in lines[1]
@@ -231,7 +231,7 @@ def test_schema_docs_match_registry():
         assert name in declared, f"{name} missing from data_schema/example.cdl"
         assert cdl_units.get(name) == spec.get("units"), name
     assert declared == set(schema.variables())
-    assert ':schema = "triaxds-1.0"' in cdl and ':Conventions = "CF-1.10"' in cdl
+    assert f':schema = "{schema.SCHEMA_VERSION}"' in cdl and ':Conventions = "CF-1.10"' in cdl
 
 
 def test_lazy_open_is_dask_backed_chunked_by_blocks_of_tests_and_validates_on_compute(tmp_path, monkeypatch):

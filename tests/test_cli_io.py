@@ -3,6 +3,7 @@
 import netCDF4
 import pytest
 
+import triaxds
 from triaxds.cli import main
 
 
@@ -22,7 +23,7 @@ def test_import_table_info_validate(biobio_data, tmp_path, capsys):
     assert "4 test(s)" in o
     rc, o, e = _run(capsys, "info", out)
     assert rc == 0 and "/tests: 4 tests" in o and "materials: biobio" in o and "Cu: 1.5" in o
-    assert "e0: 0.644, 0.688, 0.738, 0.89" in o and "schema triaxds-1.0" in o
+    assert "e0: 0.644, 0.688, 0.738, 0.89" in o and f"schema {triaxds.SCHEMA_VERSION}" in o
     rc, o, e = _run(capsys, "validate", out)
     assert rc == 0 and "OK (4 tests)" in o
     # a second import appends to /tests; the same test again is refused (duplicate test_id), archive untouched

@@ -2,7 +2,7 @@
 
 Implements Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete
 to Continuous Modeling", J. Eng. Mech. (ASCE).  Triaxial tests live in labelled xarray datasets
-(schema ``triaxds-1.0``) exchanged as netCDF archives; critical states, the CSL (Eq. 3) and its
+(schema ``triaxds-1.1``) exchanged as netCDF archives; critical states, the CSL (Eq. 3) and its
 grading law (Eq. 4) are fitted with lmfit; Model-Cu, Model-Ig and NorSand simulate element tests; DEM runs
 on YADE.
 

@@ -1,13 +1,20 @@
-"""The triaxds data schema (``triaxds-1.0``): variable registry, construction, CF metadata, validation.
+"""The triaxds data schema (``triaxds-1.1``): variable registry, construction, CF metadata, validation.
 
-A triaxds *tests dataset* holds one entry of the ``test`` dimension per triaxial test and the samples
-of each test along ``step`` (NaN-padded where tests differ in length).  Per-test coordinates are
-``test_id, material, source, Cu, confinement, drainage, e0``; per-sample variables are ``eps_a, q, p``
-(required) and ``eps_v, e, u`` (where known), plus DEM diagnostics.  Units inside triaxds: kPa for
-stresses, strain as a fraction, compression positive.
+A triaxds *tests dataset* holds one entry of the ``test`` dimension per test (or per stage of a
+specimen) and the samples of each test along ``step`` (NaN-padded where tests differ in length).
+Per-test coordinates are ``test_id, material, source, Cu, confinement, drainage, e0`` and, new in
+1.1, ``test_type`` (triaxial compression or extension, isotropic or one-dimensional compression;
+absent: every test is a triaxial compression test, as in 1.0), ``specimen`` and ``stage`` (a
+consolidation stage recorded as its own entry next to the shearing that follows it).  Per-sample
+variables are ``eps_a`` and, where the test type needs them, ``q, p`` (triaxial), ``p, e``
+(isotropic compression) or ``sigma_a, e`` (oedometer), plus ``eps_v, e, u, sigma_a, sigma_r`` where
+known and DEM diagnostics.  Units inside triaxds: kPa for stresses, strain as a fraction,
+compression positive.
 
-The machine-readable registry lives in ``data_schema/triaxds-1.0.json``; it drives the CF attributes
-(:func:`apply_cf`), the validation (:func:`validate`) and the schema documentation.
+The machine-readable registries live in ``data_schema/triaxds-<version>.json``; they drive the CF
+attributes (:func:`apply_cf`), the validation (:func:`validate`) and the schema documentation.  A
+dataset is validated by the rules of the version it declares (global attribute ``schema``): 1.0
+archives are read and validated as they were written.
 """
 
 from __future__ import annotations
@@ -23,7 +30,9 @@ import xarray as xr
 
 from .exceptions import SchemaError
 
-SCHEMA_VERSION = "triaxds-1.0"
+SCHEMA_VERSION = "triaxds-1.1"
+#: schema versions this triaxds reads (each dataset is validated by the rules of its own version)
+READABLE_VERSIONS = ("triaxds-1.0", "triaxds-1.1")
 CONVENTIONS = "CF-1.10"
 TEST_DIM = "test"
 STEP_DIM = "step"
@@ -32,37 +41,71 @@ TEST_COORDS = ("test_id", "material", "source", "Cu", "confinement", "drainage",
 #: coordinates that identify a test for matching and gridding (e0 last: it separates densities)
 GRID_KEYS = ("material", "Cu", "confinement", "drainage", "source")
 DRAINAGE_VALUES = ("drained", "undrained")
+#: the test type of a test whose dataset has no ``test_type`` (every 1.0 test)
+DEFAULT_TEST_TYPE = "triaxial_compression"
+#: test types of triaxial shearing and of compression (the loading stress is p' or sigma_a')
+SHEAR_TYPES = ("triaxial_compression", "triaxial_extension")
+COMPRESSION_TYPES = ("isotropic_compression", "oedometer")
+TEST_TYPES = SHEAR_TYPES + COMPRESSION_TYPES
+STAGES = ("", "consolidation", "shearing")
 
 
-def _registry_path() -> Path:
+def _registry_path(version: str = SCHEMA_VERSION) -> Path:
     # Installed wheels carry data_schema/ inside the package; an editable checkout has it at the root.
     try:
-        packaged = resources.files("triaxds") / "data_schema" / f"{SCHEMA_VERSION}.json"
+        packaged = resources.files("triaxds") / "data_schema" / f"{version}.json"
         if packaged.is_file():
             return Path(str(packaged))
     except (ModuleNotFoundError, TypeError):  # pragma: no cover - odd importers
         pass
-    return Path(__file__).resolve().parents[2] / "data_schema" / f"{SCHEMA_VERSION}.json"
+    return Path(__file__).resolve().parents[2] / "data_schema" / f"{version}.json"
 
 
 @functools.cache
-def load_registry() -> dict:
-    """Return the schema registry (``data_schema/triaxds-1.0.json``) as a dict."""
-    with open(_registry_path(), encoding="utf-8") as fh:
+def load_registry(version: str = SCHEMA_VERSION) -> dict:
+    """Return the schema registry of ``version`` (``data_schema/<version>.json``) as a dict."""
+    if version not in READABLE_VERSIONS:
+        raise SchemaError(f"schema version {version!r} is not one this triaxds reads ({list(READABLE_VERSIONS)})")
+    with open(_registry_path(version), encoding="utf-8") as fh:
         reg = json.load(fh)
-    if reg.get("schema") != SCHEMA_VERSION:  # pragma: no cover - packaging error
-        raise SchemaError(f"registry file declares schema {reg.get('schema')!r}, expected {SCHEMA_VERSION!r}")
+    if reg.get("schema") != version:  # pragma: no cover - packaging error
+        raise SchemaError(f"registry file declares schema {reg.get('schema')!r}, expected {version!r}")
     return reg
 
 
-def variables() -> dict[str, dict]:
+def variables(version: str = SCHEMA_VERSION) -> dict[str, dict]:
     """Registry entries by variable name (name -> dict of role, units, long_name, range ...)."""
-    return load_registry()["variables"]
+    return load_registry(version)["variables"]
 
 
 def sample_variables() -> list[str]:
     """Names of the per-sample (test, step) variables the schema knows."""
     return [k for k, v in variables().items() if v["role"] == "sample"]
+
+
+def test_type_spec(test_type: str) -> dict:
+    """Registry entry of a test type (``long_name``, direction of ``eps_a``, variables it needs ...)."""
+    types = load_registry()["test_types"]
+    if test_type not in types:
+        raise SchemaError(f"unknown test_type {test_type!r} (known: {list(types)})")
+    return types[test_type]
+
+
+def test_types(ds: xr.Dataset) -> np.ndarray:
+    """The test type of every test (str array on ``test``): ``test_type``, else all :data:`DEFAULT_TEST_TYPE`."""
+    n = ds.sizes.get(TEST_DIM, 0)
+    if "test_type" in ds.variables and ds["test_type"].dims == (TEST_DIM,):
+        vals = np.asarray(ds["test_type"].values).astype(str)
+        return np.where(vals == "", DEFAULT_TEST_TYPE, vals)
+    return np.full(n, DEFAULT_TEST_TYPE, dtype=f"<U{len(DEFAULT_TEST_TYPE)}")
+
+
+def select_test_types(ds: xr.Dataset, types: str | Sequence[str]) -> xr.Dataset:
+    """The tests of ``ds`` whose test type is one of ``types`` (order kept)."""
+    types = (types,) if isinstance(types, str) else tuple(types)
+    for t in types:
+        test_type_spec(t)
+    return ds.isel({TEST_DIM: np.flatnonzero(np.isin(test_types(ds), types))})
 
 
 def cf_attrs(name: str) -> dict:
@@ -88,7 +131,9 @@ def build_tests(tests: Sequence[Mapping], *, attrs: Mapping | None = None, valid
         per-sample variables (``eps_a, q, p`` and optionally ``eps_v, e, u`` or any registered extra),
         all in internal units (kPa, strain as a fraction, compression positive).  A test without
         samples is allowed (a loading programme to be simulated).
-        Any further scalar key is stored as a per-test coordinate (e.g. ``eps_max``).
+        ``test_type`` (default ``"triaxial_compression"``), ``specimen`` and ``stage`` (default ``""``:
+        a test of its own) are per-test keys too.  Any further scalar key is stored as a per-test
+        coordinate (e.g. ``eps_max``).
     attrs : mapping, optional
         Global attributes of the dataset.
     validate_result : bool
@@ -104,6 +149,8 @@ def build_tests(tests: Sequence[Mapping], *, attrs: Mapping | None = None, valid
     reg = variables()
     sample_names: list[str] = []
     extra_coords: list[str] = []
+    defaults = {"test_type": DEFAULT_TEST_TYPE, "specimen": "", "stage": ""}
+    tests = [{"test_type": DEFAULT_TEST_TYPE, **t} for t in tests]
     for t in tests:
         for k, v in t.items():
             if k in TEST_COORDS:
@@ -134,6 +181,8 @@ def build_tests(tests: Sequence[Mapping], *, attrs: Mapping | None = None, valid
                 vals.append(t[k])
             elif k in TEST_COORDS:
                 raise SchemaError(f"test {i}: missing per-test key '{k}'")
+            elif k in defaults:
+                vals.append(defaults[k])
             else:
                 vals.append(np.nan)
         spec = reg.get(k)
@@ -214,20 +263,31 @@ def _listed(msgs: list[str], what: str) -> list[str]:
     return msgs[:MAX_LISTED] + [f"... and {len(msgs) - MAX_LISTED} more test(s) with {what}"]
 
 
-def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[str] | None = None) -> list[str]:
+def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[str] | None = None,
+                     rows: Mapping | None = None) -> list[str]:
     """Violations of the value rules of a registered variable (pure function of its values).
 
     Rules: finite values only (``inf``/``-inf`` are never valid data; NaN is padding or unknown),
     the range ``valid_min``..``valid_max`` (``exclusive_min`` for an open lower bound), NaN in a
-    per-test coordinate unless ``allow_nan``, and for ``monotonic: increasing`` a non-decreasing record
-    with NaN only as trailing padding.  ``vals`` holds whole records (rows) for the monotonic rule;
-    ``ids`` names the rows.  Vectorised: O(n) in the number of values.
+    per-test coordinate unless ``allow_nan``, and for ``monotonic`` a record that does not reverse
+    (non-decreasing; non-increasing for a triaxial extension test) with NaN only as trailing padding.
+    ``vals`` holds whole records (rows) for the record rules; ``ids`` names the rows.
+
+    ``rows`` (per-row arrays, from the test types of the rows; :func:`_row_rules`): ``direction``
+    (+1 increasing, -1 decreasing), ``q_min`` (lowest q a row may hold [kPa]: compression types allow
+    q < 0 only by measurement noise), ``need`` (rows whose test type needs finite values of the
+    variable) and ``types`` (the test types, for the messages).  Vectorised: O(n) in the number of values.
     """
     v: list[str] = []
     vals = np.asarray(vals, dtype=float)
     units = spec.get("units") or ""
     nan = np.isnan(vals)
     inf = np.isinf(vals)
+    rows = rows or {}
+
+    def tid(i):
+        return str(ids[i]) if ids is not None else str(i)
+
     if inf.any():
         pos = vals[inf] > 0
         signs = [s for s, there in (("-inf", not pos.all()), ("inf", pos.any())) if there]
@@ -239,58 +299,217 @@ def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[s
     if lo is not None and finite.size:
         bad = (finite <= lo) if spec.get("exclusive_min") else (finite < lo)
         if bad.any():
-            v.append(f"'{name}' has {int(bad.sum())} value(s) below {lo} {units}".rstrip() + f" (min {finite.min():g})")
+            word = "at or below" if spec.get("exclusive_min") else "below"
+            v.append(f"'{name}' has {int(bad.sum())} value(s) {word} {lo} {units}".rstrip() + f" (min {finite.min():g})")
     if hi is not None and finite.size and (finite > hi).any():
         v.append(f"'{name}' has {int((finite > hi).sum())} value(s) above {hi} (max {finite.max():g})")
-    if spec.get("monotonic") == "increasing" and vals.ndim == 2 and vals.size:
+    if vals.ndim == 2 and vals.size and rows.get("need") is not None:
+        need = np.asarray(rows["need"], bool)
+        empty = need & ~(~nan & ~inf).any(axis=1)
+        types = rows.get("types")
+        v += _listed([f"'{name}' of test {tid(i)} has no value; a {types[i] if types is not None else ''} test "
+                      f"needs it".replace("a  test", "the test") for i in np.flatnonzero(empty)], f"no '{name}'")
+    if vals.ndim == 2 and vals.size and rows.get("q_min") is not None:
+        qmin = np.asarray(rows["q_min"], float)
+        with np.errstate(invalid="ignore"):
+            low = np.where(np.isfinite(vals), vals, np.inf).min(axis=1)
+        bad = np.flatnonzero(low < qmin)
+        types = rows.get("types")
+        v += _listed([f"'{name}' of test {tid(i)} falls to {low[i]:g} {units}: q < 0 beyond measurement noise is "
+                      f"triaxial extension (test_type 'triaxial_extension'), not "
+                      f"{types[i] if types is not None else DEFAULT_TEST_TYPE}" for i in bad], "q < 0")
+    if spec.get("monotonic") and vals.ndim == 2 and vals.size:
         n, m = vals.shape
+        direction = np.asarray(rows.get("direction", np.ones(n)), float)
+        signed = vals * direction[:, None]
         have = ~nan
         any_ = have.any(axis=1)
         last = m - 1 - np.argmax(have[:, ::-1], axis=1)
         inside = np.arange(m)[None, :] <= last[:, None]
         hole = (inside & nan).any(axis=1) & any_
         with np.errstate(invalid="ignore"):
-            dec = (np.diff(vals, axis=1) < 0) & have[:, 1:] & have[:, :-1]
+            dec = (np.diff(signed, axis=1) < 0) & have[:, 1:] & have[:, :-1]
         down = dec.any(axis=1) & ~hole
         first = np.argmax(dec, axis=1) + 1
 
-        def tid(i):
-            return str(ids[i]) if ids is not None else str(i)
-
         v += _listed([f"'{name}' of test {tid(i)} has NaN inside the record (only trailing padding is allowed)"
                       for i in np.flatnonzero(hole)], "NaN inside the record")
-        v += _listed([f"'{name}' of test {tid(i)} is not monotonic: decreases at step {int(first[i])}"
-                      for i in np.flatnonzero(down)], "decreasing values")
+        v += _listed([f"'{name}' of test {tid(i)} is not monotonic: "
+                      f"{'decreases' if direction[i] > 0 else 'increases (triaxial extension: eps_a decreases)'} "
+                      f"at step {int(first[i])}" for i in np.flatnonzero(down)], "reversing values")
     return v
 
 
-def _checked_lazily(arr, name: str, spec: Mapping, ids: np.ndarray, source: str | None):
+def _row_rules(ds: xr.Dataset, version: str) -> dict[str, dict]:
+    """Per-row rules of the sample variables from the test types (``value_violations(rows=...)``)."""
+    reg = load_registry(version)
+    if "test_types" not in reg or TEST_DIM not in ds.dims:
+        return {}
+    types = test_types(ds)
+    specs = reg["test_types"]
+    known = np.isin(types, list(specs))
+    direction = np.array([-1.0 if specs.get(t, {}).get("eps_a") == "decreasing" else 1.0 for t in types])
+    out: dict[str, dict] = {"eps_a": {"direction": direction, "types": types}}
+    conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.full(types.size, np.nan)
+    nonneg = np.array([bool(specs.get(t, {}).get("q_nonnegative")) for t in types])
+    # compression of every kind holds q >= 0, up to the noise of a load cell near zero load
+    noise = float(reg.get("q_noise_fraction", 0.05)) * np.where(np.isfinite(conf), conf, 0.0)
+    out["q"] = {"q_min": np.where(nonneg, -noise, -np.inf), "types": types}
+    for name in reg["variables"]:
+        need = np.array([name in specs.get(t, {}).get("needs", ()) for t in types]) & known
+        if need.any():
+            out.setdefault(name, {"types": types})["need"] = need
+    return out
+
+
+def _checked_lazily(arr, name: str, spec: Mapping, ids: np.ndarray, source: str | None, rows: Mapping | None = None):
     """The dask array ``arr`` with its value rules checked block by block when it is computed."""
+    rows = rows or {}
 
     def check(block, block_info=None):
         start, stop = block_info[0]["array-location"][0]
-        bad = value_violations(name, spec, block, ids[start:stop])
+        sub = {k: (v[start:stop] if isinstance(v, np.ndarray) else v) for k, v in rows.items()}
+        bad = value_violations(name, spec, block, ids[start:stop], sub)
         if bad:
             raise SchemaError(bad, source)
         return block
 
-    if spec.get("monotonic") and arr.ndim == 2 and len(arr.chunks[1]) > 1:
+    if (spec.get("monotonic") or rows.get("need") is not None or rows.get("q_min") is not None) \
+            and arr.ndim == 2 and len(arr.chunks[1]) > 1:
         # the record rules need whole rows: check on row blocks, hand back the caller's chunks
         return arr.rechunk({1: -1}).map_blocks(check, dtype=arr.dtype, meta=arr._meta).rechunk(arr.chunks)
     return arr.map_blocks(check, dtype=arr.dtype, meta=arr._meta)
 
 
+def _test_type_violations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
+    """Rules of 1.1 on the per-test coordinates: drainage and stage allowed for each test type, the
+    stages of a specimen (one consolidation, one shearing, of matching types)."""
+    v: list[str] = []
+    specs = reg["test_types"]
+    types = test_types(ds)
+    n = types.size
+    names = ids if ids is not None else np.arange(n).astype(str)
+    bad_type = sorted(set(types.tolist()) - set(specs))
+    if bad_type:
+        return v  # reported by the 'allowed' rule of test_type
+    drn = np.asarray(ds["drainage"].values).astype(str) if "drainage" in ds.variables else np.full(n, "drained")
+    stage = np.asarray(ds["stage"].values).astype(str) if "stage" in ds.variables else np.full(n, "")
+    spec_id = np.asarray(ds["specimen"].values).astype(str) if "specimen" in ds.variables else np.full(n, "")
+    msgs = []
+    for i in range(n):
+        t = specs[types[i]]
+        if drn[i] not in t["drainage"]:
+            msgs.append(f"test {names[i]}: a {types[i]} test is {' or '.join(t['drainage'])}, not {drn[i]}")
+        if stage[i] not in t["stage"]:
+            msgs.append(f"test {names[i]}: a {types[i]} test cannot be a {str(stage[i])!r} stage "
+                        f"(allowed: {[s for s in t['stage'] if s]})")
+        if stage[i] and not spec_id[i].strip():
+            msgs.append(f"test {names[i]}: a {stage[i]} stage needs the 'specimen' it belongs to")
+    v += _listed(msgs, "a test type that does not allow its drainage or stage")
+    staged = [i for i in range(n) if spec_id[i].strip()]
+    by_spec: dict[str, list[int]] = {}
+    for i in staged:
+        by_spec.setdefault(spec_id[i], []).append(i)
+    dup = []
+    for s, members in by_spec.items():
+        st = [stage[i] for i in members]
+        for which in ("consolidation", "shearing"):
+            if st.count(which) > 1:
+                dup.append(f"specimen {s!r} has {st.count(which)} {which} stages (one of each is allowed)")
+    v += _listed(dup, "repeated stages")
+    return v
+
+
+def _pairs_of_stages(ds: xr.Dataset) -> list[tuple[int, int]]:
+    """(consolidation row, shearing row) of every specimen that has both stages."""
+    if "specimen" not in ds.variables or "stage" not in ds.variables:
+        return []
+    spec_id = np.asarray(ds["specimen"].values).astype(str)
+    stage = np.asarray(ds["stage"].values).astype(str)
+    cons = {s: i for i, (s, st) in enumerate(zip(spec_id, stage)) if s.strip() and st == "consolidation"}
+    return [(cons[s], i) for i, (s, st) in enumerate(zip(spec_id, stage)) if st == "shearing" and s in cons]
+
+
+def _last(row: np.ndarray) -> float:
+    ok = np.flatnonzero(np.isfinite(row))
+    return float(row[ok[-1]]) if ok.size else float("nan")
+
+
+def _first(row: np.ndarray) -> float:
+    ok = np.flatnonzero(np.isfinite(row))
+    return float(row[ok[0]]) if ok.size else float("nan")
+
+
+def _sample_relations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
+    """Rules that relate several variables (in-memory data only): q = sigma_a - sigma_r and
+    p = (sigma_a + 2 sigma_r)/3 where all four are given, and the join of a consolidation stage to the
+    shearing that follows it (final e, p', q of the consolidation = e0 and the first p', q of the shearing)."""
+    v: list[str] = []
+    n = ds.sizes[TEST_DIM]
+    names = ids if ids is not None else np.arange(n).astype(str)
+
+    def arr(name):
+        return np.asarray(ds[name].transpose(TEST_DIM, STEP_DIM).values, float) if name in ds.variables else None
+
+    sa, sr, q, p = arr("sigma_a"), arr("sigma_r"), arr("q"), arr("p")
+    tol = float(reg.get("stress_identity_tolerance", 1e-3))
+    msgs = []
+    if sa is not None and sr is not None:
+        scale = np.nanmax(np.abs(np.where(np.isfinite(sa), sa, np.nan)), axis=1, initial=0.0) if sa.size else np.zeros(n)
+        for name, want, got in (("q", lambda: sa - sr, q), ("p", lambda: (sa + 2.0 * sr) / 3.0, p)):
+            if got is None:
+                continue
+            with np.errstate(invalid="ignore"):
+                dev = np.abs(got - want())
+            dev = np.where(np.isfinite(dev), dev, 0.0)
+            worst = dev.max(axis=1) if dev.size else np.zeros(n)
+            for i in np.flatnonzero(worst > tol * scale + 1e-6):
+                formula = "sigma_a - sigma_r" if name == "q" else "(sigma_a + 2 sigma_r)/3"
+                msgs.append(f"'{name}' of test {names[i]} differs from {formula} by up to {worst[i]:.4g} kPa")
+    v += _listed(msgs, "stresses that contradict each other")
+    join = reg.get("stage_join_tolerance", {"e": 0.005, "stress": 0.02})
+    e = arr("e")
+    e0 = np.asarray(ds["e0"].values, float) if "e0" in ds.variables else np.full(n, np.nan)
+    msgs = []
+    for c, s in _pairs_of_stages(ds):
+        if e is not None and np.isfinite(e0[s]):
+            ec = _last(e[c])
+            if np.isfinite(ec) and abs(ec - e0[s]) > join["e"]:
+                msgs.append(f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at e = {ec:.4g}, "
+                            f"the shearing starts at e0 = {e0[s]:.4g} (more than {join['e']:g} apart)")
+        for name, a in (("p", p), ("q", q)):
+            if a is None:
+                continue
+            end, start = _last(a[c]), _first(a[s])
+            ref = max(abs(_last(p[c])) if p is not None else 0.0, abs(_first(p[s])) if p is not None else 0.0, 1e-9)
+            if np.isfinite(end) and np.isfinite(start) and abs(end - start) > join["stress"] * ref:
+                msgs.append(f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at {name} = "
+                            f"{end:.4g} kPa, the shearing starts at {name} = {start:.4g} kPa (more than "
+                            f"{100 * join['stress']:g} % of p' apart)")
+    v += _listed(msgs, "stages that do not join")
+    return v
+
+
 def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     """Check a tests dataset against the schema; raise :class:`SchemaError` listing every violation.
 
-    Checked: schema version, dimensions, required variables and coordinates, canonical units,
-    finite values, value ranges (``valid_min``/``valid_max``), allowed values of ``drainage``,
-    monotonic axial strain within each test (NaN only as trailing padding), unique ``test_id`` and a
-    ``test`` index equal to it.  Two tests with the same keys (material, Cu, confinement, drainage, e0)
-    and different ids are replicates, not an error.  O(n) in the size of the dataset.
+    The rules are those of the version the dataset declares (global attribute ``schema``; none: the
+    current one, :data:`SCHEMA_VERSION`).  Checked: schema version, dimensions, required variables and
+    coordinates, canonical units, finite values, value ranges (``valid_min``/``valid_max``), allowed
+    values of ``drainage`` (and in 1.1 of ``test_type`` and ``stage``), axial strain monotonic within
+    each test (non-decreasing; non-increasing for triaxial extension; NaN only as trailing padding),
+    unique ``test_id`` and a ``test`` index equal to it.  New in 1.1: the variables each test type
+    needs (q and p for triaxial tests, p and e for isotropic compression, sigma_a and e for an
+    oedometer) hold values; q < 0 beyond measurement noise (5 % of the confinement) only in triaxial
+    extension; drainage and stage allowed for the test type; one consolidation and one shearing stage
+    per specimen; and, for data in memory, q = sigma_a - sigma_r and p = (sigma_a + 2 sigma_r)/3 where
+    all four are given and a consolidation stage that ends where its shearing starts (e, p', q).  Two
+    tests with the same keys (material, Cu, confinement, drainage, e0) and different ids are
+    replicates, not an error.  O(n) in the size of the dataset.
 
     Lazy (dask) per-sample variables are not read: the structure, units and per-test coordinates are
-    checked now, and the values block by block when they are computed (:class:`SchemaError` then).
+    checked now, and the values block by block when they are computed (:class:`SchemaError` then);
+    the rules that relate several variables are left to the in-memory check (e.g. on writing).
 
     Returns
     -------
@@ -302,15 +521,18 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected an xarray.Dataset, got {type(ds).__name__}", source)
     ver = ds.attrs.get("schema")
-    if ver is not None and ver != SCHEMA_VERSION:
-        v.append(f"schema version {ver!r} is not {SCHEMA_VERSION!r}")
+    if ver is not None and ver not in READABLE_VERSIONS:
+        v.append(f"schema version {ver!r} is not one this triaxds reads ({', '.join(READABLE_VERSIONS)})")
+    version = ver if ver in READABLE_VERSIONS else SCHEMA_VERSION
     if TEST_DIM not in ds.dims:
         v.append(f"missing dimension '{TEST_DIM}'")
         raise SchemaError(v, source)
-    reg = variables()
+    registry = load_registry(version)
+    reg = registry["variables"]
     # a dataset without samples is a loading programme (tests to simulate): no sample variable needed
     programme = ds.sizes.get(STEP_DIM, 0) == 0
     ids = np.asarray(ds["test_id"].values).astype(str) if "test_id" in ds.variables else None
+    rules = {} if programme else _row_rules(ds, version)
     lazy: dict[str, Mapping] = {}
     for name, spec in reg.items():
         present = name in ds.variables
@@ -318,6 +540,10 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
             v.append(f"missing {'coordinate' if spec['role'] == 'test' else 'variable'} '{name}'")
             continue
         if not present:
+            need = rules.get(name, {}).get("need")
+            if need is not None and need.any():
+                kinds = sorted(set(rules[name]["types"][need].tolist()))
+                v.append(f"missing variable '{name}' (needed by {', '.join(kinds)} tests)")
             continue
         da = ds[name]
         want_dims = (TEST_DIM,) if spec["role"] == "test" else (TEST_DIM, STEP_DIM)
@@ -341,14 +567,19 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
                 v.append(f"'{name}' has no units attribute (expected '{spec['units']}')")
             elif spec.get("units") is not None and str(units) != spec["units"]:
                 v.append(f"'{name}' has units '{units}', expected '{spec['units']}'")
-            if is_lazy(da.data):
+            if spec["role"] == "sample" and da.dims == (TEST_DIM, STEP_DIM) and is_lazy(da.data):
                 lazy[name] = spec
-            else:
-                v += value_violations(name, spec, da.values, ids)
+            elif spec["role"] == "test" or not programme:
+                v += value_violations(name, spec, da.transpose(*want_dims).values, ids, rules.get(name))
         if "allowed" in spec:
-            bad = sorted(set(np.unique(np.asarray(da.values).astype(str))) - set(spec["allowed"]))
+            vals = np.asarray(da.values).astype(str)
+            if name == "test_type":
+                vals = vals[vals != ""]  # '' (filled by combine) is the default type
+            bad = sorted(set(np.unique(vals)) - set(spec["allowed"]))
             if bad:
                 v.append(f"'{name}' has value(s) {bad}, allowed {list(spec['allowed'])}")
+    if "test_types" in registry:
+        v += _test_type_violations(ds, registry, ids)
     if ids is not None:
         uniq, counts = np.unique(ids, return_counts=True)
         dup = uniq[counts > 1]
@@ -360,6 +591,8 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
             if not np.array_equal(index, ids):
                 v.append(f"the '{TEST_DIM}' index differs from test_id for {int((index != ids).sum())} test(s) "
                          "(call triaxds.schema.index_tests(ds) after changing test_id)")
+    if "test_types" in registry and not programme and not lazy and not v:
+        v += _sample_relations(ds, registry, ids)
     if v:
         raise SchemaError(v, source)
     if not lazy:
@@ -368,7 +601,7 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     for name, spec in lazy.items():
         out[name] = out[name].copy(data=_checked_lazily(ds[name].data, name, spec,
                                                         ids if ids is not None else np.arange(ds.sizes[TEST_DIM]).astype(str),
-                                                        source))
+                                                        source, rules.get(name)))
     return out
 
 
@@ -416,8 +649,9 @@ def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
             ds = ds.pad({STEP_DIM: (0, nstep - n)})
         for c, kind in coords.items():
             if c not in ds.coords:
-                fill = np.full(ds.sizes[TEST_DIM], "" if kind in "USO" else np.nan,
-                               dtype=str if kind in "USO" else float)
+                blank = DEFAULT_TEST_TYPE if c == "test_type" else ""  # a 1.0 dataset's tests are compression
+                fill = np.full(ds.sizes[TEST_DIM], blank if kind in "USO" else np.nan,
+                               dtype=f"<U{max(len(blank), 1)}" if kind in "USO" else float)
                 ds = ds.assign_coords({c: (TEST_DIM, fill)})
         for v, attrs in samples.items():
             if v not in ds.data_vars:

@@ -3,7 +3,7 @@
 Group layout (a convention the whole project relies on)
 -------------------------------------------------------
 ``/tests``
-    measured and DEM tests (a schema ``triaxds-1.0`` tests dataset);
+    measured and DEM tests (a schema ``triaxds-1.1`` tests dataset);
 ``/simulations/<name>``
     simulated tests (same schema), one group per model run;
 ``/critical_state``, ``/fits/...``, ``/calibration/...``, ``/comparison``
@@ -13,7 +13,7 @@ A :class:`xarray.Dataset` given to :func:`to_archive` without ``group`` goes to 
 group whose dataset holds ``eps_a`` on ``(test, step)`` (and ``/tests`` always) is a *tests group*
 and is validated with :func:`triaxds.schema.validate` on write and on read.
 
-Root attributes: ``title`` (a default unless given), ``schema`` (``triaxds-1.0``), ``Conventions`` (``CF-1.10``), ``history`` (one line
+Root attributes: ``title`` (a default unless given), ``schema`` (``triaxds-1.1``; 1.0 archives are read too), ``Conventions`` (``CF-1.10``), ``history`` (one line
 appended per write), ``software_version`` (``triaxds <version>``).  Numeric variables are written
 with zlib compression (level 1, shuffle) in storage chunks of whole records of blocks of tests
 (:func:`storage_chunks`), the way tests are read.
@@ -538,8 +538,9 @@ def _check_file(path: Path, require_schema: bool = True, group: str | None = Non
         if require_schema:
             raise ArchiveError(f"{path}: netCDF file without a 'schema' attribute: not a triaxds archive")
         return
-    if ver != schema.SCHEMA_VERSION:
-        raise ArchiveError(f"{path}: archive of schema {ver!r}; this triaxds reads {schema.SCHEMA_VERSION!r}")
+    if ver not in schema.READABLE_VERSIONS:
+        raise ArchiveError(f"{path}: archive of schema {ver!r}; this triaxds reads "
+                           f"{', '.join(repr(v) for v in schema.READABLE_VERSIONS)}")
 
 
 def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bool = True) -> xr.DataTree:
@@ -840,7 +841,8 @@ def info_lines(tree: xr.DataTree, name: str = "") -> list[str]:
         n = ds.sizes.get(schema.TEST_DIM, 0)
         lines.append(f"{printable(p)}: {n} tests, {ds.sizes.get(schema.STEP_DIM, 0)} steps")
         for key, label in (("material", "materials"), ("Cu", "Cu"), ("confinement", "confinements [kPa]"),
-                           ("drainage", "drainage"), ("source", "sources"), ("e0", "e0")):
+                           ("drainage", "drainage"), ("source", "sources"), ("e0", "e0"),
+                           ("test_type", "test types"), ("stage", "stages")):
             if key in ds.variables:
                 lines.append(f"  {label}: {_fmt_values(ds[key].values)}")
     return lines
