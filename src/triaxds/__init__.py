@@ -66,9 +66,10 @@ _EXPORTS = {
     "RecipeResult": "triaxds.calibration",
     "fit_isotropic": "triaxds.calibration",
     "build_report": "triaxds.report",
+    "fit_ncl": "triaxds.compression",
 }
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
-_SUBMODULES = ("accessor", "calibration", "cli", "critical_state", "dem", "drivers", "equations", "exceptions",
+_SUBMODULES = ("accessor", "calibration", "cli", "compression", "critical_state", "dem", "drivers", "equations", "exceptions",
                "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce", "schema")
 
 
@@ -104,6 +105,7 @@ from .schema import SCHEMA_VERSION, build_tests, combine, validate  # noqa: E402
 if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers and IDEs
     from .calibration import CalibrationResult, RecipeResult, calibrate, calibrate_paper_recipe, fit_isotropic
     from .compare import compare, ranked_table
+    from .compression import fit_ncl
     from .critical_state import (FitResult, compare_csl_routes, extract_critical_state, fit_csl, fit_csl_joint,
                                  fit_grading_law, fit_M, state_parameter, stress_ratio)
     from .drivers import simulate, test_programme
@@ -122,7 +124,7 @@ __all__ = [
     "SCHEMA_VERSION", "SchemaError", "TriaxialModel", "TriaxdsError", "ags4_to_archive", "build_report",
     "build_tests", "calibrate", "calibrate_paper_recipe", "combine", "combine_sources", "compare",
     "compare_csl_routes", "extract_critical_state", "fit_M", "fit_csl", "fit_csl_ig", "fit_csl_joint",
-    "fit_grading_law", "fit_isotropic", "fit_vref_ig", "open_archive", "open_tests", "plot_comparison", "plot_csl",
+    "fit_grading_law", "fit_isotropic", "fit_ncl", "fit_vref_ig", "open_archive", "open_tests", "plot_comparison", "plot_csl",
     "plot_grading_law", "ranked_table", "read_ags4", "read_gdslab", "read_table", "simulate", "state_parameter",
     "stress_ratio", "test_programme", "to_archive", "validate", "write_netcdf",
 ]

@@ -604,7 +604,7 @@ def _pattrs(name: str, stderr: bool = False) -> dict:
 
 
 #: physical lower limits of fitted parameters, (limit, limit excluded): a value beyond one is not a result
-PHYSICAL_MIN = {"M": (0.0, True), "e_ref": (0.0, True), "lambda": (0.0, False), "xi": (0.0, True),
+PHYSICAL_MIN = {"M": (0.0, True), "e_ref": (0.0, True), "e_N": (0.0, True), "lambda": (0.0, False), "xi": (0.0, True),
                 "a_e": (0.0, True), "c_e": (0.0, True), "a_lambda": (0.0, False), "c_lambda": (0.0, True)}
 
 

@@ -321,17 +321,170 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
     return ds
 
 
-def read_ags4(path) -> xr.DataTree:
-    """Read the triaxial summary (TRIG/TRIT, TREG/TRET) and grading (GRAG/GRAT) groups of an AGS4 file.
+def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="error",
+                       stress_tolerance=None) -> xr.Dataset | None:
+    """Oedometer tests of CONG/CONS as schema tests (``test_type = "oedometer"``), first loading only.
 
-    Returns an :class:`xarray.DataTree` with the groups ``triaxial_total``, ``triaxial_effective`` and
-    ``grading`` that the file holds (structure in the module docstring).  Raises
+    One test per CONG specimen (its CONS rows by increment number): samples at the end of each
+    increment, ``sigma_a`` = CONS_INCF (the vertical effective stress) [kPa], ``e`` = CONS_INCE;
+    ``e0`` = CONG_IVR (the initial void ratio; else CONS_IVR of the first increment), ``eps_a = eps_v
+    = (e0 - e)/(1 + e0)`` (eps_r = 0), ``confinement`` = the stress of the first increment.  No
+    lateral stress in AGS4: ``sigma_r``, ``q`` and ``p`` are not given.  An unloading increment is a
+    ReadError naming the specimen (cyclic loading is out of scope) unless ``on_reversal="truncate"``,
+    which keeps the first loading branch and records what was dropped in ``dropped_samples``.
+    """
+    from .. import schema
+    from .tables import DEFAULT_STRESS_TOLERANCE, first_loading
+
+    cons = _group(path, tables, "CONS")
+    if cons is None:
+        return None
+    rows, units, _ = cons
+    n = len(next(iter(rows.values()))) if rows else 0
+    for h in ("CONS_INCF", "CONS_INCE"):
+        if h not in rows:
+            raise ReadError(path, f"group CONS has no {h} (stress and void ratio at the end of each increment)", h)
+    stress, _ = _numeric(path, "CONS", "CONS_INCF", rows["CONS_INCF"],
+                         str(units.get("CONS_INCF", "")).strip() or "kPa", "stress")
+    e_end, _ = _numeric(path, "CONS", "CONS_INCE", rows["CONS_INCE"], "", "ratio")
+    e_start = (_numeric(path, "CONS", "CONS_IVR", rows["CONS_IVR"], "", "ratio")[0] if "CONS_IVR" in rows
+               else np.full(n, np.nan))
+    incn = np.array([str(x).strip() for x in rows.get("CONS_INCN", [str(i + 1) for i in range(n)])])
+    keys = _key_tuples(rows, n)
+    gen = _group(path, tables, "CONG")
+    g_lookup, grows, gunits = {}, {}, {}
+    if gen is not None:
+        grows, gunits, _ = gen
+        m = len(next(iter(grows.values()))) if grows else 0
+        g_lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
+        g_ivr = (_numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0] if "CONG_IVR" in grows
+                 else np.full(m, np.nan))
+        g_num = {h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
+                 for h in ("CONG_SDIA", "CONG_HIGT") if h in grows}
+    tol = DEFAULT_STRESS_TOLERANCE if stress_tolerance is None else float(stress_tolerance)
+    tests, comments = [], {}
+    order = list(dict.fromkeys(keys))
+    used_ids: set[str] = set()
+    for k in order:
+        idx = [i for i in range(n) if keys[i] == k]
+
+        def incr(i):
+            try:
+                return float(incn[i])
+            except ValueError:
+                return float(idx.index(i))
+        idx.sort(key=incr)
+        s, e = stress[idx], e_end[idx].copy()
+        # the void ratio at the end of an increment is the one at the start of the next (the same state),
+        # which files often give to more decimals (Portadown: CONS_IVR 3DP, CONS_INCE 2DP)
+        nxt = np.array([e_start[j] for j in idx[1:]] + [np.nan])
+        e = np.where(np.isfinite(nxt), nxt, e)
+        ok = np.isfinite(s) & np.isfinite(e)
+        if not ok.any():
+            continue
+        idx = [i for i, good in zip(idx, ok) if good]
+        s, e = s[ok], e[ok]
+        label = " ".join(x for x in k if x)
+        lines = np.array([i + 1 for i in idx])
+        gi = g_lookup.get(k)
+        e0 = float(g_ivr[gi]) if gi is not None and np.isfinite(g_ivr[gi]) else float(e_start[idx[0]])
+        if not np.isfinite(e0):
+            raise ReadError(path, f"oedometer test {label}: no initial void ratio (CONG_IVR or CONS_IVR)", "CONG_IVR")
+        try:
+            keep, note = first_loading(s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path,
+                                       lines=lines, field="CONS_INCF")
+        except ReadError as exc:
+            raise ReadError(path, f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): "
+                                  f"{exc.problem.replace('line', 'data row')}", "CONS_INCF") from None
+        note = note.replace("line", "data row")
+        s, e = s[keep], e[keep]
+        if s.size < 2:
+            raise ReadError(path, f"oedometer test {label}: fewer than two increments of first loading", "CONS_INCF")
+        tid = "_".join(x for x in k if x) or f"CONS_{len(tests) + 1}"
+        while tid in used_ids:
+            tid += "_"
+        used_ids.add(tid)
+        desc = str(grows["SPEC_DESC"][gi]).strip() if gi is not None and "SPEC_DESC" in grows else ""
+        eps = (e0 - e) / (1.0 + e0)
+        t = dict(test_id=tid, material=material or desc or k[0] or "unknown", source="experiment",
+                 Cu=float("nan") if Cu is None else float(Cu), confinement=float(s[0]), drainage="drained",
+                 e0=e0, test_type="oedometer", sigma_a=s, e=e, eps_a=eps, eps_v=eps,
+                 dropped_samples=note, description=desc,
+                 **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)})
+        if gi is not None:
+            for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height")):
+                if h in g_num:
+                    t[name] = float(g_num[h][gi])
+            if "CONG_TYPE" in grows:
+                t["ags_test_type"] = str(grows["CONG_TYPE"][gi]).strip()
+        for c in ("samp_top", "spec_dpth"):
+            if isinstance(t[c], str):
+                t[c] = float("nan")
+        tests.append(t)
+    if not tests:
+        return None
+    try:
+        ds = schema.build_tests(tests)
+    except Exception as exc:
+        raise ReadError(path, f"oedometer tests (CONG/CONS): {exc}") from None
+    ds["eps_a"].attrs["comment"] = "eps_a = eps_v = (e0 - e)/(1 + e0), e0 = CONG_IVR (eps_r = 0)"
+    ds["sigma_a"].attrs["ags_heading"] = "CONS_INCF"
+    ds["e"].attrs["ags_heading"] = "CONS_INCE"
+    ds["e"].attrs["comment"] = ("void ratio at the end of each increment: CONS_IVR of the next increment where given "
+                                "(the same state), else CONS_INCE")
+    ds["e0"].attrs["comment"] = "initial void ratio CONG_IVR"
+    for c in ("samp_top", "spec_dpth"):
+        ds[c].attrs = {"units": "m", "long_name": f"AGS4 key {c.upper()}"}
+    for c in ("loca_id", "samp_ref", "samp_type", "samp_id", "spec_ref"):
+        ds[c].attrs = {"long_name": f"AGS4 key {c.upper()}"}
+    for c, unit in (("diameter", "mm"), ("height", "mm")):
+        if c in ds.variables:
+            ds[c].attrs = {"units": unit, "long_name": f"specimen {c} (CONG_{'SDIA' if c == 'diameter' else 'HIGT'})"}
+    ds["dropped_samples"].attrs = {"long_name": "increments of an unloading stage dropped, and why ('' when none)"}
+    ds.attrs.update(ags_groups="CONG+CONS", comment="oedometer tests, first loading (end of each increment)")
+    return ds
+
+
+def read_ags4(path, *, oedometer: bool = False, on_reversal: str = "error", material: str | None = None,
+              Cu: float | None = None, stress_tolerance: float | None = None) -> xr.DataTree:
+    """Read the triaxial summary (TRIG/TRIT, TREG/TRET), grading (GRAG/GRAT) and, when asked, the
+    oedometer (CONG/CONS) groups of an AGS4 file.
+
+    Parameters
+    ----------
+    path : str or Path
+    oedometer : bool
+        Read CONG/CONS as schema oedometer tests (node ``oedometer``; :func:`_oedometer_dataset`).  When
+        False (default) and the file has them, the root attribute ``groups_not_read`` says so.
+    on_reversal : {"error", "truncate"}
+        An unloading increment of an oedometer test: an error (default: cyclic loading is out of
+        scope) or keep the first loading branch (recorded per test in ``dropped_samples``).
+    material, Cu : name and grading of the oedometer tests (default: the specimen description, Cu unknown)
+    stress_tolerance : step back of the stress read as noise (:func:`triaxds.io.tables.first_loading`)
+
+    Returns an :class:`xarray.DataTree` with the groups ``triaxial_total``, ``triaxial_effective``,
+    ``grading`` and ``oedometer`` that the file holds (structure in the module docstring).  Raises
     :class:`~triaxds.exceptions.ReadError` for a malformed file or when none of them is present.
     """
     path = Path(path)
     tables = _load(path)
     out = {}
     dropped = []
+    not_read = ""
+    if "CONG" in tables and "CONS" not in tables:
+        raise ReadError(path, "group CONG present without its results group CONS", "CONS")
+    if oedometer:
+        o = _oedometer_dataset(path, tables, material=material, Cu=Cu, on_reversal=on_reversal,
+                               stress_tolerance=stress_tolerance)
+        if o is not None:
+            out["/oedometer"] = o
+        elif "CONS" in tables:
+            dropped.append("AGS4 group CONS left out: none of its rows holds a stress and a void ratio")
+    elif "CONS" in tables:
+        rows = _group(path, tables, "CONS")[0]
+        nspec = len(set(_key_tuples(rows, len(next(iter(rows.values()))) if rows else 0)))
+        not_read = (f"CONG/CONS: {nspec} oedometer test(s) not read (read_ags4(..., oedometer=True), "
+                    "triaxds import ags4 --oedometer)")
     for name, (tg, gg) in {"triaxial_total": ("TRIT", "TRIG"), "triaxial_effective": ("TRET", "TREG")}.items():
         if gg in tables and tg not in tables:
             raise ReadError(path, f"group {gg} present without its results group {tg}", tg)
@@ -350,11 +503,16 @@ def read_ags4(path) -> xr.DataTree:
     for msg in dropped:
         warnings.warn(f"{path.name}: {msg}", UserWarning, stacklevel=2)
     if not out:
-        raise ReadError(path, "none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found "
+        if not_read:
+            raise ReadError(path, f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found; {not_read}", "CONS")
+        raise ReadError(path, "none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT, CONG/CONS found "
                               f"(groups: {sorted(tables)})" if not dropped else "; ".join(dropped), "TRIT")
-    attrs = {"source_file": path.name, "comment": "AGS4 summary values at failure and particle-size distributions"}
+    attrs = {"source_file": path.name, "comment": "AGS4 summary values at failure, particle-size distributions"
+                                                  + (" and oedometer tests" if "/oedometer" in out else "")}
     if dropped:
         attrs["dropped_groups"] = "; ".join(dropped)
+    if not_read:
+        attrs["groups_not_read"] = not_read
     proj = _group(path, tables, "PROJ")
     if proj is not None and "PROJ_NAME" in proj[0] and len(proj[0]["PROJ_NAME"]):
         attrs["project"] = str(proj[0]["PROJ_NAME"][0]).strip()
@@ -362,11 +520,14 @@ def read_ags4(path) -> xr.DataTree:
     return xr.DataTree.from_dict(out)
 
 
-def ags4_to_archive(path, archive, group: str = "ags4") -> list[str]:
-    """Read an AGS4 file and write its groups under ``/<group>/`` of an archive; return the group paths."""
+def ags4_to_archive(path, archive, group: str = "ags4", **options) -> list[str]:
+    """Read an AGS4 file and write its groups under ``/<group>/`` of an archive; return the group paths.
+
+    ``options`` go to :func:`read_ags4` (``oedometer=True``, ``on_reversal``, ``material``, ``Cu``).
+    """
     from .archive import to_archive
 
-    tree = read_ags4(path)
+    tree = read_ags4(path, **options)
     groups = {f"{group}/{Path(path).stem}/{node.name}": node.to_dataset() for node in tree.children.values()}
     note = tree.attrs.get("dropped_groups")
     to_archive(groups, archive, note=f"{Path(path).name}: {note}" if note else None)

@@ -454,9 +454,148 @@ def monotonic_strain(eps_a, *, tolerance: float = DEFAULT_STRAIN_TOLERANCE, nois
 
 
 # --------------------------------------------------------------------------------------------
+# first loading of a compression test
+# --------------------------------------------------------------------------------------------
+#: largest step back of the loading stress of a compression test read as noise, relative to the largest
+#: stress reached so far [1]: a load-cell or pressure-transducer reading wanders by well under 1 %; an
+#: unloading stage steps back by a factor (oedometer decrements halve or quarter the load)
+DEFAULT_STRESS_TOLERANCE = 0.02
+
+
+def first_loading(stress, *, tolerance: float = DEFAULT_STRESS_TOLERANCE, noise: str = "drop",
+                  on_reversal: str = "error", path=None, lines=None, field: str = "sigma_a"):
+    """Samples of the first loading branch of a compression test (isotropic, oedometer).
+
+    A sample whose loading stress lies below the largest reached so far by at most ``tolerance`` [1] of
+    it is noise (dropped, or kept with ``noise="keep"``); a larger step back is an unloading stage.
+    Cyclic loading (unloading-reloading) is out of the scope of triaxds: an unloading stage is a
+    :class:`ReadError` that says so, unless ``on_reversal="truncate"``, which keeps the first loading
+    branch and records what was dropped (never silently).
+
+    Returns
+    -------
+    keep : bool array of the samples kept, note : text recording what was done ('' when nothing)
+    """
+    s = np.asarray(stress, float)
+    if not (np.isfinite(tolerance) and 0 <= tolerance < 1):
+        raise ReadError(path, f"stress_tolerance must be a fraction in [0, 1), got {tolerance!r}", field)
+    if (s <= 0).any():
+        lines_ = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
+        j = int(np.flatnonzero(s <= 0)[0])
+        raise ReadError(path, f"the loading stress {field} is {s[j]:g} kPa at line {lines_[j]}: a compression "
+                              "test is loaded by a positive effective stress", field)
+    if on_reversal not in ON_REVERSAL:
+        raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
+    lines = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
+    top = np.maximum.accumulate(s)
+    itop = np.array([int(np.flatnonzero(s[: k + 1] == top[k])[-1]) for k in range(s.size)]) if s.size else s
+    back = 1.0 - s / top
+    big = np.flatnonzero(back > tolerance * (1 + 1e-9))
+    notes = []
+    keep = np.ones(s.size, bool)
+    if big.size:
+        k = int(big[0])
+        j = int(itop[k])
+        if on_reversal == "error":
+            raise ReadError(path, f"an unloading stage at line {lines[k]}: {field} falls from {s[j]:g} kPa (line "
+                                  f"{lines[j]}) to {s[k]:g} kPa; cyclic loading (unloading-reloading) is out of the "
+                                  "scope of triaxds, which stores first loading: pass on_reversal='truncate' "
+                                  "(--on-reversal truncate) to keep the first loading branch", field)
+        keep[j + 1:] = False
+        notes.append(f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
+                     f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')")
+    noisy = np.flatnonzero(keep & (back > 0))
+    if noisy.size:
+        notes.append(f"{noisy.size} sample(s) at line(s) {_runs(lines[noisy])} "
+                     f"{'dropped' if noise == 'drop' else 'kept'}: {field} stepped back by at most "
+                     f"{100 * back[noisy].max():.2g} % (noise, <= tolerance {100 * tolerance:g} %)")
+        if noise == "drop":
+            keep[noisy] = False
+    return keep, "; ".join(notes)
+
+
+# --------------------------------------------------------------------------------------------
 # read_table
 # --------------------------------------------------------------------------------------------
-_TEST_KEYS = ("material", "source", "Cu", "confinement", "drainage", "e0", "test_id")
+_TEST_KEYS = ("material", "source", "Cu", "confinement", "drainage", "e0", "test_id", "test_type", "specimen",
+              "stage")
+#: header lines ``# name = value`` a file may carry its test keys in (the CSV files of triaxds.io.export)
+_META_LINE = re.compile(r"^\s*#\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
+
+
+def header_metadata(path, *, comment: str = "#") -> dict:
+    """Test keys stated in a file's header as ``# name = value`` lines (``# material = hostun``).
+
+    Only the per-test keys of the schema are read (``test_id, material, source, Cu, confinement,
+    drainage, e0, test_type, specimen, stage``), and only above the first data line; numbers are
+    returned as floats, ``confinement`` as written (a number in kPa or with units, ``"0.5 MPa"``).
+    """
+    out: dict = {}
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig", errors="replace")
+    except OSError:
+        return out
+    for ln in text.splitlines():
+        s = ln.strip()
+        if not s:
+            continue
+        if not s.startswith(comment or "#"):
+            toks = _split(s, _guess_delimiter(s))
+            if toks and all(_is_num(t) for t in toks) and any(toks):
+                break  # the data begin
+            continue
+        m = _META_LINE.match(s.replace(comment, "#", 1) if comment else s)
+        if not m or m.group(1) not in _TEST_KEYS:
+            continue
+        key, value = m.group(1), m.group(2).strip().strip('"')
+        if key in ("Cu", "e0"):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ReadError(path, f"header line '{s}': {key} is not a number", key) from None
+        out[key] = value
+    return out
+
+
+def _same_value(a, b) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        try:
+            return math.isclose(as_kpa(a), as_kpa(b), rel_tol=1e-9)
+        except (ReadError, TypeError, ValueError):
+            return str(a).strip() == str(b).strip()
+    a, b = float(a), float(b)
+    return (np.isnan(a) and np.isnan(b)) or math.isclose(a, b, rel_tol=1e-9)
+
+
+def _merge_metadata(path, given: Mapping, stated: Mapping) -> dict:
+    """The caller's test keys, completed by the file's header; a contradiction is an error naming both
+    (``test_id`` excepted: the caller may rename a test)."""
+    meta = dict(stated)
+    for k, v in given.items():
+        if v is None:
+            continue
+        if k in stated and k != "test_id" and not _same_value(v, stated[k]):
+            raise ReadError(path, f"{k} conflict: the file's header states {stated[k]!r}, the call gives {v!r}", k)
+        meta[k] = v
+    return meta
+
+
+def _default_columns(path, tab) -> dict:
+    """``columns`` when none are given: every column named after a schema or input name maps to it."""
+    known = set(schema.sample_variables()) | set(INPUT_ONLY) - {"ignore"}
+    if tab.names is None:
+        raise ReadError(path, "columns= not given and the file has no names row to take the schema names from",
+                        "columns")
+    out = {}
+    for n in tab.names:
+        m = _TRAILING_UNIT.match(n)
+        stem = m.group(1).strip() if m and m.group(1).strip() else n
+        if stem in known and stem not in out.values():
+            out[n] = stem
+    if not out:
+        raise ReadError(path, f"columns= not given and no column is named after a schema variable (columns: "
+                              f"{tab.names}); pass columns={{file name: schema name}}", "columns")
+    return out
 
 
 def _same_units(a: str, b: str) -> bool:
@@ -466,19 +605,21 @@ def _same_units(a: str, b: str) -> bool:
         return False
 
 
-def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimiter: str | None = None,
+def read_table(path, *, columns: Mapping | None = None, units: Mapping | None = None, delimiter: str | None = None,
                skiprows: int | None = None, comment: str = "#", extension_positive: bool | Sequence[str] = False,
                check_strain_units: bool = True, strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
                strain_noise: str = "drop", on_reversal: str = "error", back_pressure=None,
-               **test_metadata) -> xr.Dataset:
-    """Read one triaxial test from a delimited or whitespace text file (file shapes: module docstring).
+               stress_tolerance: float = DEFAULT_STRESS_TOLERANCE, **test_metadata) -> xr.Dataset:
+    """Read one test from a delimited or whitespace text file (file shapes: module docstring).
 
     Parameters
     ----------
     path : str or Path
-    columns : mapping
+    columns : mapping, optional
         File column name (as in the names row, or without its trailing unit; or a 0-based position)
         -> schema or input name (module docstring), e.g. ``{"eps1": "eps_a", "q": "q", "epsv": "eps_v"}``.
+        Default: every column whose name (without its unit) is a schema or input name maps to it (the
+        CSV files written by :func:`triaxds.io.export.to_csv`).
     units : mapping, optional
         Schema/input name -> units of the file (``"%"``, ``"1"``, ``"kPa"``, ``"MPa"`` ...).  Needed for
         every strain and stress column whose unit the file does not state (units row or a unit in the
@@ -489,7 +630,7 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
         Lines to skip before looking for the header.
     comment : str
         Leading character of comment lines (default ``#``; a commented last header line still names
-        the columns).
+        the columns).  Header lines ``# name = value`` give test keys (:func:`header_metadata`).
     extension_positive : bool or sequence of names
         The file's strains are extension positive: their sign is flipped to compression positive
         (True: every strain column; or the names to flip).
@@ -500,26 +641,60 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
     strain_noise : {"drop", "keep"}
         What to do with the noisy samples (recorded in the coordinate ``dropped_samples``).
     on_reversal : {"error", "truncate"}
-        A larger step back (unloading): an error, or keep the first loading branch only.
+        A larger step back (unloading; in a compression test, of the loading stress): an error, or keep
+        the first loading branch only (recorded).
     back_pressure : float or str, optional
         Back pressure [kPa, or a string with units] subtracted from a ``pore_pressure`` (total) column;
         default: the pore pressure at the first sample.
+    stress_tolerance : float
+        Compression tests: largest step back of the loading stress read as noise, as a fraction of the
+        largest stress so far (default 0.02; :func:`first_loading`).
     **test_metadata
-        ``material``, ``drainage`` (required), ``Cu`` (default NaN: unknown grading), ``confinement``
-        (kPa, or a string with units; derived when absent), ``e0`` (derived from e when absent; required
-        otherwise, ``e0=nan`` to import without a void ratio), ``source`` (default ``"experiment"``),
-        ``test_id`` (default: the file stem) and any further scalar, stored as a per-test coordinate.
+        ``material`` (required), ``test_type`` (default ``"triaxial_compression"``; also
+        ``"triaxial_extension"``, ``"isotropic_compression"``, ``"oedometer"``), ``drainage`` (required
+        for triaxial tests; compression tests are drained), ``Cu`` (default NaN: unknown grading),
+        ``confinement`` (kPa, or a string with units; derived when absent), ``e0`` (derived from e when
+        absent; required otherwise, ``e0=nan`` to import a triaxial test without a void ratio),
+        ``source`` (default ``"experiment"``), ``test_id`` (default: the file stem), ``specimen`` and
+        ``stage`` (a stage of a specimen) and any further scalar, stored as a per-test coordinate.  Keys
+        the call does not give are taken from the file's header lines ``# name = value``; a key both give
+        must agree (module docstring).
 
     Returns
     -------
     xarray.Dataset
         A validated one-test schema dataset, with per-test coordinates ``derived`` (comma-separated
         names of the derived quantities), ``source_file`` (the file name) and ``dropped_samples``
-        (what the axial-strain check dropped or held, and why; '' when nothing).
+        (what the axial-strain and first-loading checks dropped or held, and why; '' when nothing).
     """
+    path = Path(path)
+    tab = parse_table(path, delimiter=delimiter, skiprows=skiprows, comment=comment)
+    meta = _merge_metadata(path, test_metadata, header_metadata(path, comment=comment))
+    if columns is None:
+        columns = _default_columns(path, tab)
+    return table_to_test(path, tab, columns=columns, units=units, extension_positive=extension_positive,
+                         check_strain_units=check_strain_units, strain_tolerance=strain_tolerance,
+                         strain_noise=strain_noise, on_reversal=on_reversal, back_pressure=back_pressure,
+                         stress_tolerance=stress_tolerance, **meta)
+
+
+def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None = None,
+                  extension_positive: bool | Sequence[str] = False, check_strain_units: bool = True,
+                  strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE, strain_noise: str = "drop",
+                  on_reversal: str = "error", back_pressure=None, stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+                  **test_metadata) -> xr.Dataset:
+    """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters)."""
     path = Path(path)
     units = dict(units or {})
     meta = dict(test_metadata)
+    test_type = str(meta.pop("test_type", None) or schema.DEFAULT_TEST_TYPE)
+    if test_type not in schema.TEST_TYPES:
+        raise ReadError(path, f"test_type must be one of {list(schema.TEST_TYPES)}, got {test_type!r}", "test_type")
+    compression = test_type in schema.COMPRESSION_TYPES
+    if compression:
+        if meta.get("drainage") not in (None, "drained"):
+            raise ReadError(path, f"a {test_type} test is drained, not {meta['drainage']!r}", "drainage")
+        meta["drainage"] = "drained"
     for key in ("material", "drainage"):
         if meta.get(key) is None:
             raise ReadError(path, f"test metadata '{key}' is required", key)
@@ -543,7 +718,6 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
     if "u" in targets and "pore_pressure" in targets:
         raise ReadError(path, "map either 'u' (excess pore pressure) or 'pore_pressure' (total), not both", "u")
 
-    tab = parse_table(path, delimiter=delimiter, skiprows=skiprows, comment=comment)
     data, linenos = tab.data, tab.lines
     raw: dict[str, np.ndarray] = {}
     file_units: dict[str, str | None] = {}
@@ -589,17 +763,31 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
     for name in flip:
         if name in vals:
             vals[name] = -vals[name]
+    if compression:
+        return _compression_test(path, vals, units, linenos, meta, test_type, targets,
+                                 strain_tolerance=strain_tolerance, strain_noise=strain_noise,
+                                 on_reversal=on_reversal, back_pressure=back_pressure,
+                                 stress_tolerance=stress_tolerance)
 
     if "eps_a" not in vals:
         raise ReadError(path, f"no column maps to the axial strain 'eps_a' (mapped: {targets})", "eps_a")
     eps_a = vals["eps_a"]
     if len(eps_a) < 2:
         raise ReadError(path, "fewer than two samples", "eps_a")
-    if (np.diff(eps_a) < 0).any() and eps_a[-1] < 0 and eps_a[-1] < eps_a[0] and not extension_positive:
-        raise ReadError(path, "axial strain is negative and decreasing: an extension-positive record? "
-                              "(pass extension_positive=True to flip the strain signs)", "eps_a")
-    kept, eps_a, dropped, _ = monotonic_strain(eps_a, tolerance=float(strain_tolerance), noise=strain_noise,
+    extension = test_type == "triaxial_extension"
+    if not extension and (np.diff(eps_a) < 0).any() and eps_a[-1] < 0 and eps_a[-1] < eps_a[0] \
+            and not extension_positive:
+        raise ReadError(path, "axial strain is negative and decreasing: a triaxial extension test (pass "
+                              "test_type='triaxial_extension') or an extension-positive record (pass "
+                              "extension_positive=True to flip the strain signs)?", "eps_a")
+    if extension and eps_a[-1] > eps_a[0]:
+        raise ReadError(path, "a triaxial extension test whose axial strain increases: compression positive, the "
+                              "axial strain of extension decreases (an extension-positive record? pass "
+                              "extension_positive=True)", "eps_a")
+    sign = -1.0 if extension else 1.0  # the noise check runs on the strain in the direction of loading
+    kept, eps_a, dropped, _ = monotonic_strain(sign * eps_a, tolerance=float(strain_tolerance), noise=strain_noise,
                                                on_reversal=on_reversal, path=path, lines=linenos)
+    eps_a = sign * eps_a
     vals = {k: v[kept] for k, v in vals.items()}
     vals["eps_a"] = eps_a
     linenos = linenos[kept]
@@ -747,6 +935,7 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
         _derive("e", void_ratio(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
 
     test = {k: meta.pop(k) for k in list(meta) if k in _TEST_KEYS}
+    test["test_type"] = test_type
     test.setdefault("source", "experiment")
     test.setdefault("test_id", path.stem)
     test["confinement"] = sigma3
@@ -762,6 +951,11 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
     if "p_check" in vals:
         test["p_check"] = float(vals.pop("p_check"))
     test.update(vals)
+    return _build_one(path, test, comments)
+
+
+def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
+    """The validated one-test dataset of an importer, with the attributes of its bookkeeping coordinates."""
     try:
         ds = schema.build_tests([test])
     except SchemaError as exc:
@@ -771,12 +965,162 @@ def read_table(path, *, columns: Mapping, units: Mapping | None = None, delimite
             ds[name].attrs["comment"] = text
     ds["derived"].attrs = {"long_name": "quantities derived on import (comma-separated)"}
     ds["source_file"].attrs = {"long_name": "file the test was imported from"}
-    ds["dropped_samples"].attrs = {"long_name": "samples the axial-strain check dropped or held, and why "
-                                                "('' when none)"}
+    ds["dropped_samples"].attrs = {"long_name": "samples the axial-strain and first-loading checks dropped or "
+                                                "held, and why ('' when none)"}
     if "p_check" in ds.variables:
         ds["p_check"].attrs = {"units": "1", "long_name": "largest relative departure of the imported p from "
                                                           "sigma_3' + q/3 (- u)"}
     return ds
+
+
+def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_type: str, targets, *,
+                      strain_tolerance, strain_noise, on_reversal, back_pressure, stress_tolerance) -> xr.Dataset:
+    """The compression branch of :func:`table_to_test`: isotropic or one-dimensional (oedometer) first loading.
+
+    Stresses: isotropic compression is loaded by p' (a ``p`` column, or sigma_a'/sigma_r', or the cell
+    pressure less the pore or back pressure) with q = 0 unless measured; an oedometer by sigma_a' (the
+    vertical effective stress), with sigma_r' (the lateral stress: a column, or the cell pressure less
+    the pore or back pressure in a triaxial cell) where measured, which gives q = sigma_a' - sigma_r' and
+    p' = (sigma_a' + 2 sigma_r')/3.  Strains: eps_v = (e0 - e)/(1 + e0) from the void ratio; an oedometer
+    has eps_r = 0, so eps_a = eps_v; isotropic compression of an isotropic material has eps_a = eps_v/3
+    where the axial strain is not measured.  The void ratio e = e0 - (1 + e0) eps_v where not given.
+    """
+    derived: list[str] = []
+    comments: dict[str, str] = {}
+    n = len(next(iter(vals.values())))
+    if n < 2:
+        raise ReadError(path, "fewer than two samples", targets[0] if targets else None)
+
+    def _derive(name, value, how):
+        vals[name] = np.asarray(value, dtype=float) * np.ones(n)
+        derived.append(name)
+        comments[name] = f"derived: {how}"
+
+    ub = as_kpa(back_pressure, path=path, field="back_pressure")
+    for name in ("u", "stress_ratio", "s"):
+        if name in vals:
+            raise ReadError(path, f"a {test_type} test has no {name!r} (drained first loading): map the column to "
+                                  "'ignore'", name)
+    pore = vals.pop("pore_pressure", None)
+    cell = vals.pop("cell_pressure", None)
+    if cell is not None:
+        if pore is not None:
+            s3, how = cell - pore, "sigma_r' = cell_pressure - pore_pressure"
+        elif np.isfinite(ub):
+            s3, how = cell - ub, f"sigma_r' = cell_pressure - back_pressure ({ub:g} kPa)"
+        else:
+            raise ReadError(path, "a cell_pressure (total radial stress) needs the pore_pressure column or "
+                                  "back_pressure= to give the effective radial stress", "cell_pressure")
+        if "sigma_r" in vals:
+            raise ReadError(path, "map either sigma_r or cell_pressure, not both", "sigma_r")
+        vals["sigma_r"] = s3
+        derived.append("sigma_r")
+        comments["sigma_r"] = f"derived: {how}"
+    elif pore is not None:
+        raise ReadError(path, "a pore_pressure column needs the cell_pressure to give the effective stress",
+                        "pore_pressure")
+    sa, sr = vals.get("sigma_a"), vals.get("sigma_r")
+    if test_type == "isotropic_compression":
+        if "p" not in vals:
+            if sa is not None and sr is not None:
+                _derive("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3")
+            elif sr is not None or sa is not None:
+                _derive("p", sr if sr is not None else sa, "p = sigma' (isotropic: sigma_a' = sigma_r')")
+            else:
+                raise ReadError(path, "an isotropic compression test needs p': map a column to 'p', to 'sigma_r' or "
+                                      "'sigma_a', or give cell_pressure with pore_pressure or back_pressure=", "p")
+        if "q" not in vals:
+            if sa is not None and sr is not None:
+                _derive("q", sa - sr, "q = sigma_a' - sigma_r'")
+            else:
+                _derive("q", 0.0, "q = 0 (isotropic compression)")
+        if sa is None or sr is None:  # one principal stress alone is p' itself: not stored twice
+            vals.pop("sigma_a", None)
+            vals.pop("sigma_r", None)
+        stress_name = "p"
+    else:
+        if sa is None:
+            raise ReadError(path, f"an oedometer test needs the vertical effective stress: map a column to 'sigma_a' "
+                                  f"(mapped: {targets})", "sigma_a")
+        if sr is not None:
+            for name, value, how in (("q", sa - sr, "q = sigma_a' - sigma_r'"),
+                                     ("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3")):
+                if name in vals:
+                    tol = _P_TOL * max(float(np.max(np.abs(sa))), 1e-9)
+                    k = int(np.argmax(np.abs(vals[name] - value)))
+                    if abs(vals[name][k] - value[k]) > tol:
+                        raise ReadError(path, f"{name} disagrees with {how.split(' = ')[1]} by "
+                                              f"{abs(vals[name][k] - value[k]):.4g} kPa at line {linenos[k]}", name)
+                    vals[name] = value  # consistent to the schema's tolerance by construction
+                else:
+                    _derive(name, value, how)
+        else:
+            for name in ("q", "p"):
+                if name in vals:
+                    raise ReadError(path, f"an oedometer test with {name!r} but no lateral stress: map the lateral "
+                                          "stress to 'sigma_r' (q and p' follow from sigma_a' and sigma_r')", name)
+        stress_name = "sigma_a"
+    keep, dropped = first_loading(vals[stress_name], tolerance=float(stress_tolerance), noise=strain_noise,
+                                  on_reversal=on_reversal, path=path, lines=linenos, field=stress_name)
+    vals = {k: v[keep] for k, v in vals.items()}
+    linenos = linenos[keep]
+    n = int(keep.sum())
+    if n < 2:
+        raise ReadError(path, "fewer than two samples of first loading", stress_name)
+
+    e0_given = meta.get("e0") is not None
+    e0 = float(meta["e0"]) if e0_given else float("nan")
+    if "e" in vals and not np.isfinite(e0):
+        e0 = float(vals["e"][0])
+        derived.append("e0")
+    if not np.isfinite(e0):
+        raise ReadError(path, f"a {test_type} test needs the void ratio: map a column to 'e' or give e0 (the void "
+                              "ratio at the start of loading)", "e0")
+    oedo = test_type == "oedometer"
+    if "eps_v" not in vals:
+        if "e" in vals:
+            _derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
+        elif "eps_a" in vals:
+            _derive("eps_v", vals["eps_a"] * (1.0 if oedo else 3.0),
+                    "eps_v = eps_a (oedometer: eps_r = 0)" if oedo else "eps_v = 3 eps_a (isotropic strain)")
+        else:
+            raise ReadError(path, f"a {test_type} test needs a strain or the void ratio: map a column to 'e', 'eps_v' "
+                                  "or 'eps_a'", "e")
+    if "eps_a" not in vals:
+        _derive("eps_a", vals["eps_v"] * (1.0 if oedo else 1.0 / 3.0),
+                "eps_a = eps_v (oedometer: eps_r = 0)" if oedo else "eps_a = eps_v / 3 (isotropic strain)")
+    elif oedo and "eps_v" in vals and "eps_v" not in derived:
+        dev = float(np.max(np.abs(vals["eps_v"] - vals["eps_a"])))
+        if dev > max(1e-4, 0.05 * float(np.max(np.abs(vals["eps_a"])))):
+            raise ReadError(path, f"eps_v and eps_a of an oedometer test differ by up to {dev:.3g}: eps_r = 0 makes "
+                                  "them equal (a triaxial test? check the column mapping)", "eps_v")
+    if "e" not in vals:
+        _derive("e", void_ratio(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
+    kept, eps_a, note, _ = monotonic_strain(vals["eps_a"], tolerance=float(strain_tolerance), noise=strain_noise,
+                                            on_reversal=on_reversal, path=path, lines=linenos)
+    vals = {k: v[kept] for k, v in vals.items()}
+    vals["eps_a"] = eps_a
+    dropped = "; ".join(x for x in (dropped, note) if x)
+    conf = as_kpa(meta.pop("confinement", None), path=path)
+    if not np.isfinite(conf):
+        conf = float(vals[stress_name][0])
+        derived.append("confinement")
+    test = {k: meta.pop(k) for k in list(meta) if k in _TEST_KEYS}
+    test["test_type"] = test_type
+    test.setdefault("source", "experiment")
+    test.setdefault("test_id", Path(path).stem)
+    test["confinement"] = conf
+    test["Cu"] = float(test["Cu"])
+    test["e0"] = e0
+    for k, v in meta.items():
+        if np.ndim(v) != 0:
+            raise ReadError(path, f"test metadata {k!r} must be a scalar", k)
+        test[k] = v
+    test["derived"] = ",".join(derived)
+    test["source_file"] = Path(path).name
+    test["dropped_samples"] = dropped
+    test.update(vals)
+    return _build_one(path, test, comments)
 
 
 def _check_p(path, vals, expected, drained, u, cell=None):
@@ -821,6 +1165,7 @@ def _check_p(path, vals, expected, drained, u, cell=None):
                   f"{100 * dev.max():.1f} % of max p (sample {j}); kept as given", UserWarning, stacklevel=3)
 
 
-__all__ = ["read_table", "parse_table", "Table", "find_column", "unit_token", "monotonic_strain", "convert", "as_kpa",
+__all__ = ["read_table", "table_to_test", "parse_table", "Table", "find_column", "unit_token", "monotonic_strain",
+           "first_loading", "header_metadata", "convert", "as_kpa", "DEFAULT_STRESS_TOLERANCE",
            "void_ratio", "volumetric_strain_from_void_ratio", "mean_stress", "pore_pressure", "excess_pore_pressure",
            "DEFAULT_STRAIN_TOLERANCE"]

@@ -1,0 +1,443 @@
+r"""Normal compression lines (NCL) of isotropic and one-dimensional (oedometer) compression tests.
+
+A compression test of the schema (``test_type`` ``isotropic_compression`` or ``oedometer``, first
+loading only) records the void ratio e against the effective stress it is loaded by: p' in isotropic
+compression, sigma_a' (the vertical effective stress) in an oedometer, or p' there too where the
+lateral stress was measured.  Two forms of the normal compression line are fitted with lmfit:
+
+``"log"`` (the semi-logarithmic line of critical-state soil mechanics)
+    :math:`e = e_N - \lambda \ln(s / p_{ref})`, :math:`p_{ref}` = 1 kPa, so that e_N is the void ratio
+    on the NCL at 1 kPa (Schofield & Wroth 1968, *Critical State Soil Mechanics*, ch. 6; Atkinson &
+    Bransby 1978).  The compression index of an oedometer test is
+    :math:`C_c = -\mathrm{d}e / \mathrm{d}\log_{10}\sigma'_v = \lambda \ln 10` (Terzaghi & Peck 1948).
+    With a constant ratio K0 = sigma_r'/sigma_a' on one-dimensional first loading, p' = sigma_a'(1 + 2 K0)/3
+    is proportional to sigma_a', so lambda is the same in e-ln p' and in e-ln sigma_a'; only e_N differs.
+``"power"`` (the form of the critical-state line, Eq. 3 of the paper)
+    :math:`e = e_{ref} - \lambda (s/p_{at})^{\xi}` (Li & Wang 1998; Li, Liu, Dano & Hicher 2015, Eq. 3),
+    with xi fixed or fitted; it follows the curvature of sand NCLs, which flatten at low stress and
+    steepen where grains crush.
+
+The paper's Model-Cu has no yield surface in compression (no cap): isotropic loading is elastic in it
+and it has no normal compression line of its own (:mod:`triaxds.drivers`).  The NCL is therefore a
+property of the data, fitted here, and not a model parameter.
+
+Fits run per test (``by="test"``, the default: sands have no unique NCL at the pressures of a lab,
+loose and dense specimens of one sand follow separate lines until grains crush; Pestana & Whittle
+1995) or pooled per material and grading (``by="grading"``, e.g. clays, or the consolidation stages of
+one density).  ``stress_min`` leaves out the start of a record (seating, or the recompression of an
+overconsolidated specimen) so that the line is fitted on the normally consolidated part.  Every fit
+has standard errors (scaled by the residual scatter, or absolute given ``sigma_e``) and the
+"not determined" flags of :func:`triaxds.critical_state.not_determined` (a standard error above its
+value, e_N or e_ref <= 0, lambda < 0).  The result is a :class:`NCLFit`: a
+:class:`~triaxds.critical_state.FitResult` whose dataset can be stored in an archive, and whose
+:meth:`NCLFit.curve` gives e(s) for a test or grading, e.g. for the e-log p' figure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from . import schema
+from .critical_state import (_STAT_ATTRS, FitResult, _attr_key, _corr_coords, _cu_label, _determination,
+                             _param_values, _require, _same_cu, _stats, fit_csl_arrays, format_value)
+from .equations import P_AT, critical_void_ratio
+from .exceptions import FitError, SchemaError
+
+#: forms of the normal compression line (module docstring)
+NCL_FORMS = ("log", "power")
+#: reference stress of the semi-logarithmic NCL [kPa]: e_N is the void ratio at 1 kPa
+P_REF = 1.0
+#: how the tests are grouped for a fit
+GROUPINGS = ("test", "grading")
+_LN10 = float(np.log(10.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# equations
+# ---------------------------------------------------------------------------------------------
+def ncl_void_ratio(s, e_N, lam, p_ref=P_REF):
+    r"""Void ratio on the semi-logarithmic normal compression line, :math:`e = e_N - \lambda \ln(s/p_{ref})`.
+
+    Parameters
+    ----------
+    s : effective stress p' or sigma_a' [kPa]
+    e_N : void ratio on the NCL at ``p_ref`` [1]
+    lam : slope lambda = -de/d(ln s) [1]
+    p_ref : reference stress [kPa] (1 kPa)
+
+    Returns
+    -------
+    e [1]
+
+    References: Schofield & Wroth (1968), Critical State Soil Mechanics, ch. 6.
+    """
+    return e_N - lam * np.log(np.asarray(s, dtype=float) / p_ref)
+
+
+def compression_index(lam):
+    r"""Compression index :math:`C_c = -\mathrm{d}e/\mathrm{d}\log_{10} s = \lambda \ln 10` [1] of the slope
+    lambda = -de/d(ln s) [1] (Terzaghi & Peck 1948)."""
+    return np.asarray(lam, dtype=float) * _LN10
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+# ---------------------------------------------------------------------------------------------
+def loading_stress(ds: xr.Dataset, stress: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """The effective stress each compression test is loaded by, and its name, per test.
+
+    ``stress``: ``"auto"`` (p' for isotropic compression, sigma_a' for an oedometer), ``"p"`` or
+    ``"sigma_a"``.  Returns ``(values (test, step) [kPa], names (test,))``; NaN where the test does not
+    have the variable.
+    """
+    if stress not in ("auto", "p", "sigma_a"):
+        raise FitError(f"stress must be 'auto', 'p' or 'sigma_a', got {stress!r}")
+    types = schema.test_types(ds)
+    n, m = ds.sizes[schema.TEST_DIM], ds.sizes.get(schema.STEP_DIM, 0)
+
+    def arr(name):
+        if name in ds.variables:
+            return np.asarray(ds[name].transpose(schema.TEST_DIM, schema.STEP_DIM).values, float)
+        return np.full((n, m), np.nan)
+
+    names = np.array([stress if stress != "auto" else ("sigma_a" if t == "oedometer" else "p") for t in types])
+    p, sa = arr("p"), arr("sigma_a")
+    return np.where((names == "sigma_a")[:, None], sa, p), names
+
+
+def _compression_tests(ds: xr.Dataset) -> xr.Dataset:
+    if not isinstance(ds, xr.Dataset) or schema.TEST_DIM not in ds.dims:
+        raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
+    sub = schema.select_test_types(ds, schema.COMPRESSION_TYPES)
+    if sub.sizes[schema.TEST_DIM] == 0:
+        have = sorted(set(schema.test_types(ds).tolist()))
+        raise FitError(f"fit_ncl: no isotropic or oedometer compression test among the {ds.sizes[schema.TEST_DIM]} "
+                       f"given (test types: {have})")
+    return sub
+
+
+# ---------------------------------------------------------------------------------------------
+# fits
+# ---------------------------------------------------------------------------------------------
+def _model_log(p_ref: float):
+    import lmfit
+
+    def ncl(s, e_N, lam):
+        return ncl_void_ratio(s, e_N, lam, p_ref)
+
+    return lmfit.Model(ncl, independent_vars=["s"])
+
+
+def fit_ncl_arrays(s, e, form: str = "log", *, xi=None, sigma_e=None, p_ref: float = P_REF, p_at: float = P_AT,
+                   label: str = "NCL"):
+    """lmfit fit of a normal compression line to points (s [kPa], e [1]) of first loading.
+
+    ``form="log"``: e = e_N - lambda ln(s/p_ref) (parameters ``e_N, lam``); ``"power"``: Eq. 3's form
+    e = e_ref - lambda (s/p_at)^xi (``e_ref, lam, xi``; ``xi`` None: fitted, a number: fixed).
+    ``sigma_e`` [1], the known standard deviation of e, makes the errors absolute; without it they are
+    scaled by the residual scatter, which needs a point more than there are parameters.
+
+    Raises
+    ------
+    FitError
+        unknown form, NaN or non-positive stresses, fewer points than the errors need, a single stress.
+    """
+    if form not in NCL_FORMS:
+        raise FitError(f"{label}: form must be one of {list(NCL_FORMS)}, got {form!r}")
+    s = np.asarray(s, float).ravel()
+    e = np.asarray(e, float).ravel()
+    _require(s.size == e.size, f"{label}: {s.size} stresses and {e.size} void ratios")
+    _require(bool(np.isfinite(s).all() and np.isfinite(e).all()), f"{label}: NaN or inf among the points")
+    _require(bool((s > 0).all()), f"{label}: the stresses must be positive (min {s.min():g} kPa)")
+    if form == "power":
+        return fit_csl_arrays(s, e, xi, sigma_e=sigma_e, p_at=p_at, label=label)
+    n = s.size
+    need = 2 + (0 if sigma_e is not None else 1)
+    _require(n >= need, f"{label}: {n} point(s) for 2 parameters (e_N, lambda); at least {need} needed"
+                        + ("" if sigma_e is not None else " for an error estimate (or give sigma_e)"))
+    _require(np.unique(np.round(np.log(s), 9)).size >= 2, f"{label}: all points at s = {s[0]:.4g} kPa; an NCL "
+                                                          "needs a range of stresses")
+    x = np.log(s / p_ref)
+    slope, intercept = np.polyfit(x, e, 1)
+    model = _model_log(p_ref)
+    params = model.make_params(e_N=float(intercept), lam=float(-slope))
+    kw = {}
+    if sigma_e is not None:
+        _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
+        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), s.shape), scale_covar=False)
+    res = model.fit(e, params, s=s, **kw)
+    if not res.success or res.covar is None or any(res.params[k].stderr is None for k in res.var_names):
+        raise FitError(f"{label}: no covariance (the parameters are not determined by these points)")
+    return res
+
+
+_NCL_ATTRS = {
+    "e_N": ("1", "void ratio on the normal compression line at p_ref, e = e_N - lambda ln(s/p_ref)"),
+    "lambda": ("1", "slope of the normal compression line, -de/d(ln s)"),
+    "Cc": ("1", "compression index -de/d(log10 s) = lambda ln 10"),
+    "e_ref": ("1", "reference void ratio of the power-form NCL, e = e_ref - lambda (s/p_at)^xi (Eq. 3's form)"),
+    "xi": ("1", "exponent of the power-form NCL (Eq. 3's form)"),
+}
+
+
+def _names(form: str) -> tuple[list[str], list[str]]:
+    """(lmfit parameter names, dataset names) of a form."""
+    if form == "log":
+        return ["e_N", "lam"], ["e_N", "lambda"]
+    return ["e_ref", "lam", "xi"], ["e_ref", "lambda", "xi"]
+
+
+@dataclass(frozen=True)
+class NCLFit(FitResult):
+    """Normal compression lines fitted by :func:`fit_ncl` (a :class:`~triaxds.critical_state.FitResult`).
+
+    ``dataset`` is on ``test`` (``by="test"``) or on ``material, Cu`` (``by="grading"``, laid out like
+    :func:`~triaxds.critical_state.fit_csl`); ``lmfit`` holds the lmfit results by test id or by
+    ``(material, Cu)``.
+    """
+
+    def curve(self, key=None):
+        """e(s) [1] of the NCL of a test id (``by="test"``) or of ``(material, Cu)`` (``by="grading"``).
+
+        Without ``key``: the only line of the fit.  A line whose parameters are not determined raises
+        :class:`FitError` (its numbers are no result).
+        """
+        ds = self.dataset
+        form = ds.attrs["form"]
+        if ds.attrs["by"] == "test":
+            ids = [str(x) for x in ds["test_id"].values]
+            if key is None:
+                _require(len(ids) == 1, f"NCLFit.curve: {len(ids)} lines; name a test ({ids[:5]}...)")
+                key = ids[0]
+            _require(str(key) in ids, f"NCLFit.curve: no NCL of test {key!r} (tests: {ids[:10]})")
+            one = ds.isel({schema.TEST_DIM: ids.index(str(key))})
+        else:
+            mats = [str(x) for x in ds["material"].values]
+            cus = np.asarray(ds["Cu"].values, float)
+            if key is None:
+                _require(len(mats) == 1 and cus.size == 1, "NCLFit.curve: several lines; give (material, Cu)")
+                key = (mats[0], float(cus[0]))
+            mat, cu = key
+            _require(mat in mats, f"NCLFit.curve: no NCL of material {mat!r}")
+            hit = np.flatnonzero(_same_cu(np.round(cus, 9), round(float(cu), 9)) if np.isfinite(cu) else np.isnan(cus))
+            _require(hit.size == 1, f"NCLFit.curve: no NCL of material {mat!r}, {_cu_label(float(cu))}")
+            one = ds.isel(material=mats.index(mat), Cu=int(hit[0]))
+        why = str(one["not_determined"].values)
+        _require(not why and np.isfinite(float(one["lambda"])), f"NCLFit.curve: the NCL of {key!r} is not "
+                                                                  f"determined ({why or 'not fitted'})")
+        lam = float(one["lambda"])
+        if form == "log":
+            e_n, p_ref = float(one["e_N"]), float(ds.attrs["p_ref"])
+            return lambda s: ncl_void_ratio(s, e_n, lam, p_ref)
+        e_ref, xi, p_at = float(one["e_ref"]), float(one["xi"]), float(ds.attrs["p_at"])
+        return lambda s: critical_void_ratio(np.asarray(s, float), e_ref, lam, xi, p_at)
+
+    def table(self) -> str:
+        """One line per NCL: the parameters with their standard errors (or why not determined)."""
+        ds = self.dataset
+        form = ds.attrs["form"]
+        names = ["e_N", "lambda", "Cc"] if form == "log" else ["e_ref", "lambda", "xi"]
+        rows = []
+        for idx in np.ndindex(ds["lambda"].shape):
+            sel = dict(zip(ds["lambda"].dims, idx))
+            one = ds.isel(sel)
+            if not np.isfinite(float(one["lambda"])):
+                continue
+            why = str(one["not_determined"].values)
+            label = (str(one["test_id"].values) if ds.attrs["by"] == "test"
+                     else f"{one['material'].values}, {_cu_label(float(one['Cu']))}")
+            cells = []
+            for n in names:
+                err = float(one[f"{n}_stderr"]) if f"{n}_stderr" in one else np.nan
+                reason = "; ".join(r for r in why.split("; ") if r.startswith(n.replace("Cc", "lambda") + ":")
+                                   or r.startswith(f"{n.replace('Cc', 'lambda')} ="))
+                cells.append(f"{n} = {format_value(float(one[n]), err, reason)}")
+            rows.append(f"{label}: " + ", ".join(cells) + f" ({int(one['n_points'])} points, "
+                        f"{float(one['s_min']):.4g}-{float(one['s_max']):.4g} kPa in {one['stress'].values})")
+        return "\n".join(rows)
+
+
+#: lower bound of a fitted xi (:func:`triaxds.critical_state.fit_csl_arrays`); a fit that ends there is degenerate
+_XI_FLOOR = 1e-3
+
+
+def _flag_degenerate(data: dict, dims, V: dict, names, *, xi_fitted: bool) -> None:
+    """Mark as not determined what the generic rules let through: a zero standard error (points exactly on
+    the line, e.g. rounded data: no error estimate) and, in the power form, a fitted xi on its lower bound
+    (the data follow the log form; the power form then trades e_ref against lambda without limit)."""
+    reasons = data["not_determined"][1].astype(object)
+    for idx in np.ndindex(V["lambda"].shape):
+        if not np.isfinite(V["lambda"][idx]):
+            continue
+        extra = []
+        if xi_fitted and V["xi"][idx] <= _XI_FLOOR * 1.01:
+            extra += [f"{n}: xi ends on its lower bound {_XI_FLOOR:g} (the points follow the log form, use "
+                      "form='log')" for n in names]
+        extra += [f"{n}: zero standard error (the points lie exactly on the line: no error estimate)"
+                  for n in names if V[n + "_stderr"][idx] == 0.0]
+        for why in extra:
+            name = why.split(":", 1)[0]
+            data[f"{name}_determined"][1][idx] = 0
+            reasons[idx] = f"{reasons[idx]}; {why}" if reasons[idx] else why
+    data["not_determined"] = (dims, reasons.astype(str), data["not_determined"][2])
+
+
+def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, stress: str = "auto",
+            stress_min: float | None = None, sigma_e=None, p_ref: float = P_REF, p_at: float = P_AT,
+            errors: str = "raise") -> NCLFit:
+    r"""Fit the normal compression line of compression tests (isotropic, oedometer) with lmfit.
+
+    Parameters
+    ----------
+    ds : tests dataset; its ``isotropic_compression`` and ``oedometer`` tests are fitted, the others left out
+    form : ``"log"`` (:math:`e = e_N - \lambda \ln(s/p_{ref})`) or ``"power"`` (:math:`e = e_{ref} -
+        \lambda (s/p_{at})^\xi`, Eq. 3's form); module docstring
+    by : ``"test"`` (one line per test) or ``"grading"`` (one line per material and Cu, pooling its tests)
+    xi : power form only: None (fitted) or a fixed exponent [1]
+    stress : ``"auto"`` (p' for isotropic compression, sigma_a' for oedometers), ``"p"`` or ``"sigma_a"``
+    stress_min : fit only the points at s >= stress_min [kPa] (the normally consolidated part); default all
+    sigma_e : known standard deviation of e [1]: absolute errors (otherwise scaled by the scatter)
+    p_ref : reference stress of the log form [kPa] (1);  p_at : reference stress of the power form [kPa] (101.3)
+    errors : ``"raise"`` (a line that cannot be fitted raises :class:`FitError`) or ``"skip"`` (left NaN,
+        its reason in ``fit_message``)
+
+    Returns
+    -------
+    NCLFit
+        Dataset with ``e_N, lambda, Cc`` (log form) or ``e_ref, lambda, xi`` (power form), each with
+        ``_stderr``; ``s_min, s_max`` [kPa] of the points fitted, ``stress`` (the stress named), fit
+        statistics, ``correlation``, ``<name>_determined`` and ``not_determined``.  Attributes: form,
+        equation, p_ref or p_at, how the errors were scaled, stress_min.
+    """
+    if form not in NCL_FORMS:
+        raise FitError(f"fit_ncl: form must be one of {list(NCL_FORMS)}, got {form!r}")
+    if by not in GROUPINGS:
+        raise FitError(f"fit_ncl: by must be one of {list(GROUPINGS)}, got {by!r}")
+    if errors not in ("raise", "skip"):
+        raise FitError(f"fit_ncl: errors must be 'raise' or 'skip', got {errors!r}")
+    if form == "log" and xi is not None:
+        raise FitError("fit_ncl: xi is a parameter of the power form only (form='power')")
+    if stress_min is not None and not (np.isfinite(stress_min) and stress_min > 0):
+        raise FitError(f"fit_ncl: stress_min must be a positive stress in kPa, got {stress_min!r}")
+    sub = _compression_tests(ds)
+    if "e" not in sub.variables:
+        raise FitError("fit_ncl: the compression tests have no void ratio 'e'")
+    svals, snames = loading_stress(sub, stress)
+    evals = np.asarray(sub["e"].transpose(schema.TEST_DIM, schema.STEP_DIM).values, float)
+    ids = np.asarray(sub["test_id"].values).astype(str)
+    mats = np.asarray(sub["material"].values).astype(str)
+    cu = np.round(np.asarray(sub["Cu"].values, float), 9)
+    lo = float(stress_min) if stress_min is not None else 0.0
+
+    def points(rows):
+        s = np.concatenate([svals[i] for i in rows])
+        e = np.concatenate([evals[i] for i in rows])
+        ok = np.isfinite(s) & np.isfinite(e) & (s > 0) & (s >= lo)
+        return s[ok], e[ok]
+
+    if by == "test":
+        groups = [((ids[i],), [i]) for i in range(ids.size)]
+        shape, dims = (ids.size,), (schema.TEST_DIM,)
+        where = {(ids[i],): (i,) for i in range(ids.size)}
+    else:
+        umats = sorted(set(mats.tolist()))
+        ucus = np.unique(cu, equal_nan=True)
+        shape, dims = (len(umats), ucus.size), ("material", "Cu")
+        groups, where = [], {}
+        for a, m in enumerate(umats):
+            for b, c in enumerate(ucus):
+                rows = [i for i in range(ids.size) if mats[i] == m and _same_cu(np.array([cu[i]]), c)[0]]
+                if rows:
+                    groups.append(((m, float(c)), rows))
+                where[(m, float(c))] = (a, b)
+    pnames, dnames = _names(form)
+    V = {k: np.full(shape, np.nan) for k in dnames + [n + "_stderr" for n in dnames] +
+         ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]}
+    N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
+    corr = np.full(shape + (len(dnames), len(dnames)), np.nan)
+    msg = np.full(shape, "", dtype=object)
+    stress_of = np.full(shape, "", dtype=object)
+    results, reports = {}, {}
+    for key, rows in groups:
+        idx = where[key]
+        used = sorted({str(snames[i]) for i in rows})
+        stress_of[idx] = ",".join(used)
+        label = (f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}")
+        if len(used) > 1:
+            msg[idx] = f"{label}: tests loaded by different stresses ({used}); pass stress='p' or 'sigma_a'"
+            if errors == "raise":
+                raise FitError(msg[idx])
+            continue
+        s, e = points(rows)
+        try:
+            _require(s.size > 0, f"{label}: no point with a finite {used[0]} >= {lo:g} kPa and a void ratio")
+            res = fit_ncl_arrays(s, e, form, xi=xi, sigma_e=sigma_e, p_ref=p_ref, p_at=p_at, label=label)
+        except FitError as exc:
+            if errors == "raise":
+                raise
+            msg[idx] = str(exc)
+            N["n_points"][idx] = s.size
+            continue
+        results[key if by == "grading" else key[0]] = res
+        val, err, c = _param_values(res, pnames)
+        for k, name in enumerate(dnames):
+            V[name][idx], V[name + "_stderr"][idx] = val[k], err[k]
+        corr[idx] = c
+        V["s_min"][idx], V["s_max"][idx] = s.min(), s.max()
+        st = _stats(res)
+        for k in ("chisqr", "redchi", "aic", "bic"):
+            V[k][idx] = st[k]
+        N["n_points"][idx], N["nfree"][idx] = st["n_points"], st["nfree"]
+        reports[_attr_key(*key)] = res.fit_report()
+    data = {}
+    for name in dnames:
+        units, long = _NCL_ATTRS[name]
+        data[name] = (dims, V[name], {"units": units, "long_name": long})
+        data[name + "_stderr"] = (dims, V[name + "_stderr"], {"units": units, "long_name": f"standard error of {name}"})
+    if form == "log":
+        units, long = _NCL_ATTRS["Cc"]
+        data["Cc"] = (dims, compression_index(V["lambda"]), {"units": units, "long_name": long})
+        data["Cc_stderr"] = (dims, compression_index(V["lambda_stderr"]), {"units": units,
+                                                                           "long_name": "standard error of Cc"})
+    elif xi is not None:
+        data["xi_stderr"][2]["comment"] = "NaN: xi fixed"
+    data["s_min"] = (dims, V["s_min"], {"units": "kPa", "long_name": "smallest stress of the points fitted"})
+    data["s_max"] = (dims, V["s_max"], {"units": "kPa", "long_name": "largest stress of the points fitted"})
+    data["stress"] = (dims, stress_of.astype(str), {"long_name": "effective stress the NCL is a function of "
+                                                                 "(p: mean, sigma_a: axial)"})
+    for s_, long in _STAT_ATTRS.items():
+        data[s_] = (dims, N[s_] if s_ in N else V[s_], {"units": "1", "long_name": long})
+    data["correlation"] = (dims + ("param", "param_b"), corr,
+                           {"units": "1", "long_name": "correlation of the fitted parameters"})
+    data["fit_message"] = (dims, msg.astype(str), {"long_name": "why a line was not fitted ('' when fitted)"})
+    flagged = [n for n in dnames if not (n == "xi" and xi is not None)]
+    _determination(data, flagged, dims, {n: V[n] for n in flagged}, {n: V[n + "_stderr"] for n in flagged},
+                   unfitted=~np.isfinite(V["lambda"]))
+    _flag_degenerate(data, dims, V, flagged, xi_fitted=form == "power" and xi is None)
+    if by == "test":
+        coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
+    else:
+        coords = {"material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
+                  "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu"))}
+    out = xr.Dataset(data, coords={**coords, **_corr_coords(dnames)})
+    equation = ("e = e_N - lambda ln(s/p_ref)" if form == "log" else "e = e_ref - lambda (s/p_at)^xi (Eq. 3's form)")
+    out.attrs = {
+        "title": "normal compression lines of compression tests (first loading)",
+        "form": form, "by": by, "model": equation,
+        "p_ref": float(p_ref), "p_at": float(p_at), "stress_units": "kPa",
+        "xi_mode": ("fitted" if xi is None else "fixed") if form == "power" else "none",
+        "xi_fixed_value": float(xi) if xi is not None else float("nan"),
+        "stress_min": float(lo),
+        "errors": "absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter",
+        "references": ("Schofield & Wroth 1968 (log form); Li & Wang 1998 and Li, Liu, Dano & Hicher 2015, "
+                       "J. Eng. Mech., Eq. 3 (power form)"),
+        **reports,
+    }
+    return NCLFit(out, results)
+
+
+__all__ = ["NCL_FORMS", "P_REF", "NCLFit", "compression_index", "fit_ncl", "fit_ncl_arrays", "loading_stress",
+           "ncl_void_ratio"]
