@@ -339,9 +339,9 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
         return s[ok], e[ok]
 
     if by == "test":
-        groups = [((ids[i],), [i]) for i in range(ids.size)]
+        groups = [((str(ids[i]),), [i]) for i in range(ids.size)]
         shape, dims = (ids.size,), (schema.TEST_DIM,)
-        where = {(ids[i],): (i,) for i in range(ids.size)}
+        where = {(str(ids[i]),): (i,) for i in range(ids.size)}
     else:
         umats = sorted(set(mats.tolist()))
         ucus = np.unique(cu, equal_nan=True)

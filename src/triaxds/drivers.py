@@ -7,7 +7,26 @@ Loading programmes (strain controlled, compression positive, kPa):
   ``u = p - p'`` with ``p`` the total mean stress of the drained-equivalent path (cell pressure
   constant: ``p = confinement + q/3``);
 * ``"isotropic"`` -- isotropic compression (eps_r = eps_a, q = 0), from p' = confinement;
+* ``"oedometric"`` -- one-dimensional compression (eps_r = 0, so eps_v = eps_a), from an isotropic
+  state p' = confinement;
 * ``"constant_p"`` -- triaxial compression at constant mean effective stress.
+
+The test types of the schema map to them (:data:`LOADING_OF_TYPE`): triaxial compression by its
+drainage, ``isotropic_compression`` to ``"isotropic"`` and ``oedometer`` to ``"oedometric"``, both run
+to a stress (:func:`compression_to_stress`: the data's largest loading stress, or ``stress_max``).
+
+What the models do there.  None of triaxds's models has a yield surface in compression (a *cap*): the
+paper's Model-Cu has only the shear yield surface f_S = eta - H (Eq. 8), and Model-Ig and NorSand
+as implemented here likewise harden in shear only, so isotropic compression is elastic in all of them (Eqs. 6-7; the
+void ratio follows the elastic law, with no normal compression line), and no cap is invented here.
+In one-dimensional compression q grows with the load, so the shear mechanism yields from the first
+increment (H = 0 at the start) and its dilatancy adds to the elastic compression: the stress ratio
+falls from 1 to a K0 of the model within about 1 % strain and then drifts slowly with the density
+(Model-Cu, Hostun preset from 50 kPa: K0 = 0.46 at 5 % and 0.48 at 10 % strain, against Jaky's
+1 - sin phi_mu = 0.52), but the volume change stays that of elasticity and shear, not of a normal
+compression line.  Each result says so in its ``compression`` attribute.  Triaxial extension is not
+simulated: the models' yield conditions and M (6 sin phi/(3 - sin phi)) are those of triaxial
+compression, so q < 0 never yields; :func:`simulate` refuses extension tests, naming them.
 
 :func:`test_programme` builds a schema dataset of tests without samples; :func:`simulate` runs every
 test of a dataset through a model (any object that follows :class:`triaxds.models.protocol.TriaxialModel`)
@@ -23,10 +42,22 @@ import xarray as xr
 
 from .exceptions import ModelError, SchemaError, TriaxdsError
 from .models.protocol import LOADINGS, check_result  # noqa: F401  (LOADINGS: the programmes simulate runs)
+from . import schema
 from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
 
 #: axial strain range simulated when a test gives none [1]
 DEFAULT_EPS_MAX = 0.3
+#: the loading programme of the compression test types (triaxial compression: its drainage)
+LOADING_OF_TYPE = {"isotropic_compression": "isotropic", "oedometer": "oedometric"}
+#: first axial-strain range tried by :func:`compression_to_stress` [1] (doubled until the stress is reached)
+_EPS_START = 0.01
+#: a shearing stage that starts at |q0| above this fraction of p'0 was consolidated anisotropically
+_Q0_ISOTROPIC = 0.02
+#: what the models do in compression (recorded on every simulated compression test; module docstring)
+COMPRESSION_NOTE = ("no yield surface in compression (no cap; the paper gives none): isotropic compression is "
+                    "elastic (Eqs. 6-7) and gives no normal compression line; in one-dimensional compression "
+                    "(eps_r = 0) q grows and the shear mechanism (Eqs. 8-10) yields, its dilatancy added to the "
+                    "elastic compression")
 #: strain increments per test used by :func:`simulate` unless told otherwise
 DEFAULT_INCREMENTS = 2000
 _OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
@@ -36,7 +67,8 @@ _OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
 # loading programmes as datasets
 # ---------------------------------------------------------------------------------------------
 def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max=None,
-                   source: str = "programme", test_id=None) -> xr.Dataset:
+                   source: str = "programme", test_id=None, test_type="triaxial_compression",
+                   stress_max=None) -> xr.Dataset:
     """A schema dataset of tests without samples: a loading programme to :func:`simulate`.
 
     Arguments broadcast like numpy: scalars repeat, arrays of equal length pair element-wise
@@ -53,6 +85,10 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
         coordinate ``eps_max``; :func:`simulate` uses 0.3 where it is absent)
     source : value of the ``source`` coordinate (default ``"programme"``)
     test_id : optional identifiers (default generated from the keys)
+    test_type : ``"triaxial_compression"`` (default), ``"isotropic_compression"`` or ``"oedometer"``
+        (simulated from p'0 = confinement to ``stress_max``)
+    stress_max : compression tests: the stress to load to [kPa] (p' isotropic, sigma_a' oedometer),
+        stored as the per-test coordinate ``stress_max``
 
     Returns
     -------
@@ -69,9 +105,12 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
         cols["eps_max"] = eps_max
     if test_id is not None:
         cols["test_id"] = test_id
+    cols["test_type"] = test_type
+    if stress_max is not None:
+        cols["stress_max"] = stress_max
     arrays = {}
     for k, v in cols.items():
-        a = np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id") else float) \
+        a = np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id", "test_type") else float) \
             if not isinstance(v, str) else np.asarray(v, dtype=object)
         if a.ndim > 1:
             raise SchemaError(f"test_programme: '{k}' must be a scalar or a 1-D sequence, got shape {a.shape}")
@@ -91,6 +130,14 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
         raise SchemaError(f"test_programme: drainage {bad} not allowed (use 'drained' or 'undrained')")
     if "eps_max" in arrays and not (np.all(arrays["eps_max"] > 0) and np.all(arrays["eps_max"] <= 1.0)):
         raise SchemaError("test_programme: 'eps_max' must be in (0, 1]")
+    bad = sorted({str(t) for t in arrays["test_type"]} - set(schema.TEST_TYPES))
+    if bad:
+        raise SchemaError(f"test_programme: test_type {bad} unknown (known: {list(schema.TEST_TYPES)})")
+    comp = np.isin(arrays["test_type"].astype(str), list(LOADING_OF_TYPE))
+    if comp.any() and ("stress_max" not in arrays or not np.all(np.isfinite(arrays["stress_max"][comp]))):
+        raise SchemaError("test_programme: compression tests need stress_max, the stress to load them to [kPa]")
+    if comp.any() and np.any(np.asarray(arrays["drainage"])[comp] != "drained"):
+        raise SchemaError("test_programme: compression tests are drained")
     tests = []
     for i in range(n):
         t = {k: (str(a[i]) if a.dtype == object else float(a[i])) for k, a in arrays.items()}
@@ -139,15 +186,68 @@ def _eps_max_of_tests(ds: xr.Dataset, default: float) -> np.ndarray:
     return em
 
 
+def _stress_max_of_tests(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Stress each compression test is loaded to [kPa]: its ``stress_max`` coordinate, else the largest
+    loading stress of its record (p' isotropic, sigma_a' oedometer); NaN for the other tests."""
+    n = types.size
+    out = np.full(n, np.nan)
+    given = np.asarray(ds["stress_max"].values, dtype=float) if "stress_max" in ds.variables else np.full(n, np.nan)
+    have = ds.sizes.get(STEP_DIM, 0) > 0
+
+    def rows(name):
+        return np.asarray(ds[name].transpose(TEST_DIM, STEP_DIM).values, float) if name in ds.data_vars else None
+
+    p, q, sa = (rows(v) if have else None for v in ("p", "q", "sigma_a"))
+    for i, t in enumerate(types.tolist()):
+        if t not in LOADING_OF_TYPE:
+            continue
+        if np.isfinite(given[i]):
+            out[i] = given[i]
+            continue
+        rec = None
+        if t == "isotropic_compression" and p is not None:
+            rec = p[i]
+        elif t == "oedometer":
+            rec = sa[i] if sa is not None else (p[i] + 2.0 * q[i] / 3.0 if p is not None and q is not None else None)
+        if rec is not None and np.isfinite(rec).any():
+            out[i] = float(np.nanmax(rec))
+        else:
+            raise ModelError(f"test {str(ids[i])!r} ({t}): no stress to load it to (give the per-test coordinate "
+                             "stress_max [kPa], e.g. test_programme(..., stress_max=...))")
+    return out
+
+
+def _check_isotropic_start(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray, p0: np.ndarray) -> None:
+    """The drivers start shearing from an isotropic state (q = 0): a record whose shearing starts (eps_a = 0)
+    at q0 != 0 (K0 or anisotropic consolidation) cannot be simulated as if it did.  A record whose first
+    sample lies further on (digitised curves often begin at the first marker) says nothing of q0."""
+    if ds.sizes.get(STEP_DIM, 0) == 0 or "q" not in ds.data_vars:
+        return
+    q = np.asarray(ds["q"].transpose(TEST_DIM, STEP_DIM).values, float)
+    eps = np.asarray(ds["eps_a"].transpose(TEST_DIM, STEP_DIM).values, float)
+    for i, t in enumerate(types.tolist()):
+        if t not in ("triaxial_compression", "triaxial_extension"):
+            continue
+        ok = np.flatnonzero(np.isfinite(q[i]) & np.isfinite(eps[i]))
+        if ok.size and abs(eps[i, ok[0]]) <= 1e-6 and abs(q[i, ok[0]]) > _Q0_ISOTROPIC * p0[i]:
+            raise ModelError(f"test {str(ids[i])!r} starts shearing at q0 = {q[i, ok[0]]:.4g} kPa (p'0 = {p0[i]:g} kPa): "
+                             "it was consolidated anisotropically (K0), and the drivers start shearing from an "
+                             "isotropic state (q = 0); it is not simulated as if it had been")
+
+
 def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS, eps_max=None,
              record_every: int = 1, progress: bool = False, **opts) -> xr.Dataset:
     """Simulate every test of a dataset with a model; return the simulated tests in the schema.
 
     For each test of ``like`` the programme is its material, Cu, confinement (p'0), drainage, e0 and
     strain range: the largest recorded ``eps_a`` when the test has samples, else its ``eps_max``
-    coordinate, else ``eps_max`` (argument) or 0.3.  Tests are grouped by model and drainage and each
-    group is integrated in one ``model.integrate_batch`` call, whose (test, step) arrays become the
-    dataset's variables as they are (several groups: copied once into their rows).
+    coordinate, else ``eps_max`` (argument) or 0.3.  Compression tests (``test_type``
+    ``isotropic_compression``, ``oedometer``; consolidation stages too) run isotropic or one-dimensional
+    compression from p'0 to their ``stress_max`` coordinate, else to the largest loading stress of their
+    record (:func:`compression_to_stress`; what the models do there: module docstring).  Triaxial
+    extension tests and shearing that starts at q0 != 0 (K0 consolidation) are refused, naming them.
+    Tests are grouped by model and loading and each group is integrated in one call, whose (test, step)
+    arrays become the dataset's variables as they are (several groups: copied once into their rows).
 
     Parameters
     ----------
@@ -166,16 +266,19 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     -------
     xarray.Dataset
         Schema dataset, ``source = model.source``, one test per test of ``like`` (tests that differ
-        only by their source are simulated once), samples ``eps_a, eps_v, q, p, e, u``; a test the model
-        flagged (liquefied, failed) has NaN samples after its end.  Attributes ``model`` (JSON of
-        ``model.to_dict()``, called once per model), ``integration`` (JSON of the settings and, per batch,
-        the ``status`` and ``messages`` of every test), ``model_source`` and ``like_title``.
+        only by their source are simulated once), ``test_type`` as in ``like``, samples ``eps_a, eps_v, q,
+        p, e, u`` (and ``sigma_a, sigma_r`` of compression tests); a test the model flagged (liquefied,
+        failed) has NaN samples after its end.  Attributes ``model`` (JSON of ``model.to_dict()``, called
+        once per model), ``integration`` (JSON of the settings and, per batch, the ``status`` and
+        ``messages`` of every test), ``model_source``, ``like_title`` and, when compression tests were
+        simulated, ``compression`` (what the model does in compression: no cap, elastic).
 
     Raises
     ------
     ModelError
         a test without e0, a material the model has no parameters for, a failed integration with
-        ``errors="raise"``, a ``record_every`` that does not divide ``n_increments``.
+        ``errors="raise"``, a ``record_every`` that does not divide ``n_increments``, a triaxial extension
+        test, a K0-consolidated shearing, a compression test with no stress to load it to.
     """
     validate(like)
     n_inc = int(n_increments)
@@ -195,13 +298,24 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     bad = np.flatnonzero(~np.isfinite(e0))
     if bad.size:
         raise ModelError(f"test {ids[bad[0]]!r}: e0 is NaN; a model needs the void ratio at the start of shearing")
+    types = schema.test_types(like)
+    ext = np.flatnonzero(types == "triaxial_extension")
+    if ext.size:
+        raise ModelError(f"test(s) {ids[ext][:5].tolist()}: triaxial extension is not simulated: the models' yield "
+                         "conditions and M = 6 sin(phi)/(3 - sin(phi)) are those of triaxial compression (Model-Cu, "
+                         "Eq. 8), so q < 0 never yields; select the other tests "
+                         "(triaxds.schema.select_test_types)")
+    load = np.array([LOADING_OF_TYPE.get(t, d) for t, d in zip(types.tolist(), drn.tolist())], dtype=object)
+    smax = _stress_max_of_tests(like, types, ids)
+    _check_isotropic_start(like, types, ids, p0)
     # tests that differ only by source (data and DEM of the same programme) are simulated once
     keys: dict = {}
-    for i, k in enumerate(zip(mat.tolist(), (f"{x:.9g}" for x in cu), (f"{x:.9g}" for x in p0), drn.tolist(),
+    for i, k in enumerate(zip(mat.tolist(), (f"{x:.9g}" for x in cu), (f"{x:.9g}" for x in p0), load.tolist(),
                               (f"{x:.9g}" for x in e0))):
         j = keys.setdefault(k, i)
         if j != i:
             emax[j] = max(emax[j], emax[i])
+            smax[j] = np.fmax(smax[j], smax[i])
     keep = np.array(sorted(keys.values()), dtype=np.int64)
     # the model of each material, resolved once per material
     by_material = {m_: _model_for(model, m_) for m_ in dict.fromkeys(mat[keep].tolist())}
@@ -209,7 +323,7 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     index = {id(m_): j for j, m_ in enumerate(models)}
     model_of = np.array([index[id(by_material[m_])] for m_ in mat[keep].tolist()], dtype=np.int64)
     groups: dict = {}
-    for r, key in enumerate(zip(model_of.tolist(), drn[keep].tolist())):
+    for r, key in enumerate(zip(model_of.tolist(), load[keep].tolist())):
         groups.setdefault(key, []).append(r)
     it = groups.items()
     if progress:
@@ -224,14 +338,20 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         rows_a = np.asarray(rows, dtype=np.int64)
         idx = keep[rows_a]
         try:
-            out = m.integrate_batch(loading, Cu=cu[idx], confinement=p0[idx], e0=e0[idx], eps_max=emax[idx],
-                                    n_increments=n_inc, record_every=rec, **opts)
+            if loading in LOADING_OF_TYPE.values():
+                out = compression_to_stress(m, loading, Cu=cu[idx], confinement=p0[idx], e0=e0[idx],
+                                            stress_max=smax[idx], n_increments=n_inc, record_every=rec, **opts)
+            else:
+                out = m.integrate_batch(loading, Cu=cu[idx], confinement=p0[idx], e0=e0[idx], eps_max=emax[idx],
+                                        n_increments=n_inc, record_every=rec, **opts)
         except TriaxdsError as exc:
             raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
         check_result(out, idx.size, m.source)
-        for k in _OUTPUTS:
+        for k in _OUTPUTS + ("sigma_a", "sigma_r"):
+            if k not in out:
+                continue
             a = np.asarray(out[k], dtype=float)
-            if single:
+            if single and k in _OUTPUTS:
                 arrays[k] = a                          # the kernel's array is the dataset's variable
                 continue
             if k not in arrays or arrays[k].shape[1] < a.shape[1]:
@@ -263,6 +383,8 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
                                    "batches": infos}, default=_plain),
         "like_title": str(like.attrs.get("title", "")),
     }
+    if any(ld in LOADING_OF_TYPE.values() for _, ld in groups):
+        attrs["compression"] = COMPRESSION_NOTE
     coords = {
         "test_id": (TEST_DIM, np.char.add(np.char.add(ids[keep], ":"), src_of)),
         "material": (TEST_DIM, mat[keep]),
@@ -271,8 +393,9 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         "confinement": (TEST_DIM, p0[keep]),
         "drainage": (TEST_DIM, drn[keep]),
         "e0": (TEST_DIM, e0[keep]),
+        "test_type": (TEST_DIM, types[keep]),
     }
-    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS if k in arrays}
+    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
     return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
 
 
@@ -289,11 +412,123 @@ def _jsonable(v) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------
-# single programmes as arrays (isotropic and constant-p compression are not schema tests)
+# single programmes as arrays
 # ---------------------------------------------------------------------------------------------
 def _run(model, loading, Cu, confinement, e0, eps_max, n_increments, **opts) -> dict:
     return model.integrate_batch(loading, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
                                  n_increments=n_increments, **opts)
+
+
+def loading_stress(loading: str, p, q):
+    r"""The effective stress a compression programme is loaded by [kPa]: p' (``"isotropic"``) or
+    :math:`\\sigma'_a = p' + 2q/3` (``"oedometric"``)."""
+    if loading == "isotropic":
+        return np.asarray(p, dtype=float)
+    if loading == "oedometric":
+        return np.asarray(p, dtype=float) + 2.0 * np.asarray(q, dtype=float) / 3.0
+    raise ModelError(f"loading {loading!r} is not a compression programme (isotropic, oedometric)")
+
+
+def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_max, n_increments=DEFAULT_INCREMENTS,
+                          eps_start: float = _EPS_START, record_every: int = 1, **opts) -> dict:
+    r"""Isotropic or one-dimensional compression from p' = confinement up to a stress, strain controlled.
+
+    The model integrates ``n_increments`` equal axial-strain increments over a range that starts at
+    ``eps_start`` and is doubled, specimen by specimen, until the loading stress (:func:`loading_stress`:
+    p' isotropic, sigma_a' oedometric) reaches ``stress_max``; each record is then cut at that stress (the
+    last sample interpolated linearly in eps_a onto it) and NaN-padded after.  A specimen that cannot
+    reach it (the model ends it first, or the strain would exceed 100 %) is flagged ``"failed"`` with
+    the reason (a ``RuntimeWarning``, or a ModelError with ``errors="raise"``).
+
+    Parameters
+    ----------
+    model : a :class:`~triaxds.models.protocol.TriaxialModel`
+    loading : ``"isotropic"`` or ``"oedometric"``
+    Cu [1], confinement p'0 [kPa], e0 [1], stress_max [kPa] : scalars or arrays (n,), broadcast
+    n_increments, record_every, **opts : as for ``integrate_batch``
+
+    Returns
+    -------
+    dict in the result layout of :class:`~triaxds.models.protocol.TriaxialModel`, plus ``sigma_a``,
+    ``sigma_r`` (n, m) [kPa]; ``info`` adds ``eps_max`` (n,), the strain range each specimen needed,
+    ``stress_max`` and ``compression`` (:data:`COMPRESSION_NOTE`).
+    """
+    import warnings
+
+    if loading not in LOADING_OF_TYPE.values():
+        raise ModelError(f"compression_to_stress: loading {loading!r} is not isotropic or oedometric")
+    errors = opts.pop("errors", "flag")
+    if errors not in ("flag", "raise"):
+        raise ModelError(f"errors must be 'flag' or 'raise', got {errors!r}")
+    cu, p0, e0_, smax = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
+                                              for v in (Cu, confinement, e0, stress_max)))
+    n = cu.size
+    source = getattr(model, "source", type(model).__name__)
+    bad = ~np.isfinite(smax) | (smax <= p0)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ModelError(f"{source} {loading}: stress_max = {smax[j]:g} kPa must exceed the starting stress "
+                         f"p'0 = {p0[j]:g} kPa (specimen {j})")
+    what = "p'" if loading == "isotropic" else "sigma_a'"
+    em = np.full(n, float(eps_start))
+    out = None
+    status = np.full(n, "ok", dtype=object)
+    messages = [""] * n
+    n_pl = np.zeros(n, dtype=np.int64)
+    max_f = 0.0
+    info: dict = {}
+    todo = np.arange(n)
+    while todo.size:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # reported below, once, for the final runs
+            res = model.integrate_batch(loading, Cu=cu[todo], confinement=p0[todo], e0=e0_[todo], eps_max=em[todo],
+                                        n_increments=n_increments, record_every=record_every, errors="flag", **opts)
+        if out is None:
+            out = {k: np.full((n, np.shape(res["q"])[1]), np.nan) for k in _OUTPUTS}
+            info = {k: v for k, v in res["info"].items() if k not in ("messages", "n_plastic_steps", "max_abs_f")}
+        top = np.nanmax(np.where(np.isnan(res["p"]), -np.inf, loading_stress(loading, res["p"], res["q"])), axis=1)
+        again = []
+        for r, i in enumerate(todo):
+            reached = top[r] >= smax[i]
+            if not reached and res["status"][r] == "ok" and em[i] < 1.0:
+                again.append(i)
+                continue
+            for k in _OUTPUTS:
+                out[k][i] = res[k][r]
+            n_pl[i] = int(np.asarray(res["info"]["n_plastic_steps"])[r])
+            max_f = max(max_f, float(res["info"]["max_abs_f"]))
+            if not reached:
+                status[i] = "failed"
+                why = res["info"]["messages"][r] or "the axial strain reached 100 %"
+                messages[i] = f"{why}, before {what} reached {smax[i]:g} kPa (it reached {top[r]:.4g} kPa)"
+        todo = np.asarray(again, dtype=np.int64)
+        em[todo] = np.minimum(2.0 * em[todo], 1.0)
+    # cut every record at its stress: the first sample at or above stress_max is moved onto it
+    s_all = loading_stress(loading, out["p"], out["q"])
+    for i in np.flatnonzero(status == "ok"):
+        k = int(np.argmax(s_all[i] >= smax[i]))
+        if k > 0:
+            w = (smax[i] - s_all[i, k - 1]) / (s_all[i, k] - s_all[i, k - 1])
+            for name in _OUTPUTS:
+                out[name][i, k] = out[name][i, k - 1] + w * (out[name][i, k] - out[name][i, k - 1])
+        for name in _OUTPUTS:
+            out[name][i, k + 1:] = np.nan
+    out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
+    out["sigma_r"] = out["p"] - out["q"] / 3.0
+    out["status"] = np.array([str(x) for x in status])
+    info.update(loading=loading, messages=messages, n_plastic_steps=n_pl, max_abs_f=max_f, eps_max=em,
+                stress_max=smax, compression=COMPRESSION_NOTE,
+                control=f"strain controlled, the record cut where {what} reaches stress_max")
+    out["info"] = info
+    flagged = np.flatnonzero(out["status"] != "ok")
+    if flagged.size:
+        j = int(flagged[0])
+        msg = (f"{source} {loading}: {flagged.size} specimen(s) flagged, first specimen {j} (Cu = {cu[j]:g}, "
+               f"p'0 = {p0[j]:g} kPa, e0 = {e0_[j]:g}): {messages[j]}")
+        if errors == "raise":
+            raise ModelError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return out
 
 
 def drained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS,
@@ -309,9 +544,27 @@ def undrained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX
 
 
 def isotropic_compression(model, *, Cu, confinement, e0, eps_max=0.01, n_increments=DEFAULT_INCREMENTS,
-                          **opts) -> dict:
-    """Isotropic compression from p' = confinement (eps_r = eps_a, so eps_v = 3 eps_a up to 3 eps_max)."""
+                          stress_max=None, **opts) -> dict:
+    """Isotropic compression from p' = confinement (eps_r = eps_a, so eps_v = 3 eps_a up to 3 eps_max), or up
+    to p' = ``stress_max`` [kPa] when given (:func:`compression_to_stress`).  Elastic in every model of
+    triaxds (module docstring)."""
+    if stress_max is not None:
+        return compression_to_stress(model, "isotropic", Cu=Cu, confinement=confinement, e0=e0,
+                                     stress_max=stress_max, n_increments=n_increments, **opts)
     return _run(model, "isotropic", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+def oedometric_compression(model, *, Cu, confinement, e0, eps_max=0.05, n_increments=DEFAULT_INCREMENTS,
+                           stress_max=None, **opts) -> dict:
+    """One-dimensional compression (eps_r = 0, eps_v = eps_a) from an isotropic p' = confinement, to
+    ``eps_max`` or to sigma_a' = ``stress_max`` [kPa] when given (:func:`compression_to_stress`)."""
+    if stress_max is not None:
+        return compression_to_stress(model, "oedometric", Cu=Cu, confinement=confinement, e0=e0,
+                                     stress_max=stress_max, n_increments=n_increments, **opts)
+    out = _run(model, "oedometric", Cu, confinement, e0, eps_max, n_increments, **opts)
+    out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
+    out["sigma_r"] = out["p"] - out["q"] / 3.0
+    return out
 
 
 def constant_p_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX,

@@ -22,8 +22,9 @@ from numba import njit
 from ..equations import critical_void_ratio, elastic_modulus
 from ..parallel import run_chunks
 
-DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P = 0, 1, 2, 3
-LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P}
+DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
+LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P,
+                 "oedometric": OEDOMETRIC}
 KP_EQUALS_GP, KP_PRINTED = 0, 1
 
 # status codes per specimen
@@ -103,6 +104,9 @@ def _increment(deps, loading, p, q, e, x, ec, e0, e_ref, lam, xi, p_at, tan_mu, 
         beta = 0.0
     elif loading == ISOTROPIC:                     # eps_r = eps_a: d eps_d = 0
         alpha = 3.0 * deps
+        beta = 0.0
+    elif loading == OEDOMETRIC:                    # eps_r = 0: d eps_v = d eps_a
+        alpha = deps
         beta = 0.0
     else:                                          # constant p': d eps_v = d eps_v^p
         alpha = 0.0

@@ -301,6 +301,8 @@ def _ref_end_state(model, lmb, st, e0, loading, deps, K, G, d):
         dev = 0.0
     elif loading == _k.ISOTROPIC:
         dev = 3.0 * deps
+    elif loading == _k.OEDOMETRIC:   # eps_r = 0
+        dev = deps
     else:                            # constant p
         dev = d * lmb
     p1 = p + K * (dev - d * lmb)

@@ -65,7 +65,7 @@ SOURCE = "Model-Ig"
 F_TOL = 1e-9
 #: limiting Talbot exponent of the grading index (fractal dimension 2.6 -> alpha = 3 - 2.6)
 ALPHA_LIM = 0.4
-LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
+LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
 STATE_TERMS = ("additive", "multiplicative")
 _STATUS = {
     1: "NaN or infinite state",
@@ -175,8 +175,10 @@ def _end_state(mode, dea, dx, d, k, g, p, q, v, v_init):
         dev = 0.0
     elif mode == 2:  # isotropic
         dev = 3.0 * dea
-    else:  # constant p'
+    elif mode == 3:  # constant p'
         dev = d * dx
+    else:  # oedometric, eps_r = 0
+        dev = dea
     p1 = p + k * (dev - d * dx)
     q1 = q + 3.0 * g * (dea - dev / 3.0 - dx)
     v1 = v - v_init * dev
@@ -389,6 +391,9 @@ def _ref_increment(mode, dea, dx, d, k, g):
     elif loading == "isotropic":
         mat[2] = [1.0, 0.0, 0.0]
         rhs[2] = 3.0 * dea
+    elif loading == "oedometric":
+        mat[2] = [1.0, 0.0, 0.0]
+        rhs[2] = dea
     else:
         mat[2] = [0.0, 1.0, 0.0]
     return np.linalg.solve(mat, rhs)

@@ -594,6 +594,9 @@ def _ref_strains(loading, deps, dlam, dil, K, G, k_fluid):
     elif loading == "isotropic":
         a[2] = [1.0, 0.0, 0.0]
         b[2] = 3.0 * deps
+    elif loading == "oedometric":      # eps_r = 0
+        a[2] = [1.0, 0.0, 0.0]
+        b[2] = deps
     else:
         a[2] = [0.0, 1.0, 0.0]
     return np.linalg.solve(a, b)

@@ -20,8 +20,9 @@ from .norsand_eqs import (cap_softening_rate, critical_void_ratio_ns, csl_slope,
                           hardening_rate, image_stress_ratio, limiting_stress_ratio, maximum_image_stress,
                           shear_modulus)
 
-DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P = 0, 1, 2, 3
-LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P}
+DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
+LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P,
+                 "oedometric": OEDOMETRIC}
 NATURAL, ENGINEERING = 0, 1
 
 # status codes per specimen
@@ -82,6 +83,9 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
         beta = dil * kmod / (k_fluid + kmod) if k_fluid < 1e300 else 0.0
     elif loading == ISOTROPIC:                     # eps_r = eps_a
         alpha = 3.0 * deps
+        beta = 0.0
+    elif loading == OEDOMETRIC:                    # eps_r = 0: d eps_v = d eps_a
+        alpha = deps
         beta = 0.0
     else:                                          # constant p': d eps_v = d eps_v^p
         alpha = 0.0

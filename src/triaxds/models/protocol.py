@@ -14,7 +14,7 @@ import numpy as np
 from ..exceptions import ModelError
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
-LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
+LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
 #: the per-sample arrays of a result, each of shape (n specimens, m samples)
 ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
 #: values of the per-specimen ``status`` array
@@ -52,7 +52,8 @@ class TriaxialModel(Protocol):
         Integrate n specimens of one loading programme, strain controlled, compression positive.
 
         loading : ``"drained"`` (constant cell pressure, dq = 3 dp'), ``"undrained"`` (d eps_v = 0),
-            ``"isotropic"`` (eps_r = eps_a) or ``"constant_p"`` (dp' = 0).
+            ``"isotropic"`` (eps_r = eps_a), ``"constant_p"`` (dp' = 0) or ``"oedometric"`` (eps_r = 0:
+            one-dimensional compression).
         Cu [1], confinement p'0 [kPa], e0 [1], eps_max [1] : scalars or arrays (n,), broadcast.
         n_increments : equal axial-strain increments from 0 to eps_max (ignored when ``path`` is given).
         path : optional 1-D array of eps_a / eps_max values starting at 0 (it may decrease: unloading).
