@@ -35,6 +35,16 @@ class TriaxAccessor:
 
         return extract_critical_state(self._ds, window=window, **kwargs)
 
+    def ncl(self, form: str = "log", **kwargs):
+        """Normal compression lines of the compression tests (:func:`triaxds.compression.fit_ncl`)."""
+        from .compression import fit_ncl
+
+        return fit_ncl(self._ds, form, **kwargs)
+
+    def select(self, *test_types: str) -> xr.Dataset:
+        """The tests of the given test types (:func:`triaxds.schema.select_test_types`)."""
+        return schema.select_test_types(self._ds, test_types)
+
     @property
     def eta(self) -> xr.DataArray:
         """Stress ratio eta = q / p' [1] (:func:`triaxds.critical_state.stress_ratio`)."""

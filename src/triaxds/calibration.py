@@ -220,7 +220,7 @@ def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
     from .schema import sel_tests
 
     if not isinstance(data, xr.Dataset) or TEST_DIM not in data.dims:
-        raise CalibrationError("calibration data must be a tests dataset (schema triaxds-1.0)")
+        raise CalibrationError("calibration data must be a tests dataset (schema triaxds-1.1)")
     ds = data
     if keys:
         ds = sel_tests(ds, **{k: v for k, v in keys.items() if v is not None})
@@ -241,6 +241,15 @@ def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
     if ds.sizes[TEST_DIM] == 0:
         raise CalibrationError("no tests selected for the calibration"
                                + (f" (selectors {keys})" if keys else ""))
+    from .schema import test_types
+
+    types = test_types(ds)
+    other = np.flatnonzero(types != "triaxial_compression")
+    if other.size:
+        j = int(other[0])
+        raise CalibrationError(f"test {str(ds['test_id'].values[j])!r} is a {types[j]} test: calibration fits "
+                               "triaxial compression curves (select those tests, or give an isotropic test to the "
+                               "recipe's isotropic=)")
     return ds
 
 
@@ -930,6 +939,37 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
 # =============================================================================================
 # the paper's recipe
 # =============================================================================================
+def _recipe_test_types(data: xr.Dataset, isotropic):
+    """(isotropic test as a dict, the triaxial compression tests of ``data``, a note) for the recipe.
+
+    ``isotropic`` may name an ``isotropic_compression`` test of ``data`` (e.g. the consolidation stage of
+    the calibration specimen, ``"T1/consolidation"``); the recipe's other steps use the triaxial
+    compression tests only (the others are named in the note)."""
+    from .schema import select_test_types, test_types
+
+    types = test_types(data)
+    ids = [str(x) for x in data["test_id"].values]
+    if isinstance(isotropic, str):
+        if isotropic not in ids:
+            raise CalibrationError(f"isotropic test {isotropic!r} is not among the data's tests")
+        i = ids.index(isotropic)
+        if types[i] != "isotropic_compression":
+            raise CalibrationError(f"test {isotropic!r} is a {types[i]} test, not an isotropic compression test")
+        t = data.isel({TEST_DIM: i})
+        ev = t["eps_v"].values if "eps_v" in t else 3.0 * t["eps_a"].values
+        isotropic = {"p": np.asarray(t["p"].values, float), "eps_v": np.asarray(ev, float) - float(np.nanmin(ev)),
+                     "e0": float(t["e0"]), "Cu": float(t["Cu"]) if np.isfinite(float(t["Cu"])) else 1.0}
+    other = types != "triaxial_compression"
+    note = ""
+    if other.any():
+        note = (f"{int(other.sum())} test(s) of other types left out of the one-test recipe: "
+                + ", ".join(np.asarray(ids)[other][:10]))
+        data = select_test_types(data, "triaxial_compression")
+        if data.sizes[TEST_DIM] == 0:
+            raise CalibrationError("the recipe calibrates on triaxial compression tests: the data hold none")
+    return isotropic, data, note
+
+
 def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n"),
                   n_increments: int = DEFAULT_INCREMENTS):
     """K0 and n from an isotropic compression test (Model-Cu's elastic compression, Eq. 7).
@@ -1285,7 +1325,8 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
         :class:`CalibrationError` says so and asks for ``csl``.
     calibration_pressure : the pressure [kPa] of the calibration test (default: the paper's, see
         :func:`choose_calibration_test`)
-    isotropic : optional isotropic compression test ``{"p": [...], "eps_v": [...], "e0": float, "Cu": float}``
+    isotropic : optional isotropic compression test ``{"p": [...], "eps_v": [...], "e0": float, "Cu": float}``,
+        or the test_id of an ``isotropic_compression`` test of ``data`` (a consolidation stage)
     vary : parameters of the one-test fit (G0 joins them when no isotropic test is given)
     include_all : use every test's final-window average as its critical state (the paper's method for
         its noisy DEM curves), not only the tests that pass the stationarity test
@@ -1305,6 +1346,7 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
         raise CalibrationError("give a model instance or a preset name (the starting parameters)")
     _check_recipe_model(model)
     validate(data)
+    isotropic, data, type_note = _recipe_test_types(data, isotropic)
     mats = sorted({str(m) for m in data["material"].values})
     if len(mats) != 1:
         raise CalibrationError(f"the recipe gives one parameter set per material: the data hold {mats}")
@@ -1312,6 +1354,8 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     start_model.material = mats[0]  # the calibrated set belongs to the data's material
     # (1) CSL: fitted to the data's critical states, or the caller's; never the starting set's unasked
     current, csl_source, csl_fit, steps = _resolve_csl(start_model, data, csl, critical_states, include_all, mats[0])
+    if type_note:
+        steps.insert(0, type_note)
     ratio = shear_to_bulk_ratio(POISSON_RATIO)
     iso_fit = None
     vary = [resolve_name(v, current) for v in vary]

@@ -37,7 +37,7 @@ import pandas as pd
 import xarray as xr
 
 from .exceptions import SchemaError
-from .schema import TEST_DIM, cf_attrs, index_tests
+from .schema import TEST_DIM, cf_attrs, index_tests, test_types
 
 #: variables compared when both datasets hold them
 VARIABLES = ("q", "p", "e", "eps_v", "u")
@@ -158,13 +158,30 @@ def _split_sources(candidates) -> list[tuple[str, xr.Dataset]]:
 # ------------------------------------------------------------------------------------------------
 # the comparison
 # ------------------------------------------------------------------------------------------------
+def _triaxial_compression(ds: xr.Dataset, role: str) -> tuple[xr.Dataset, str]:
+    """The triaxial compression tests of ``ds`` and a note naming the others left out ('' when none)."""
+    if not isinstance(ds, xr.Dataset) or TEST_DIM not in ds.dims:
+        return ds, ""
+    types = test_types(ds)
+    other = types != "triaxial_compression"
+    if not other.any():
+        return ds, ""
+    if other.all():
+        raise SchemaError(f"compare: the {role} holds no triaxial compression test (test types: "
+                          f"{sorted(set(types.tolist()))}); compare scores triaxial compression curves")
+    ids = np.asarray(ds["test_id"].values).astype(str)[other]
+    note = f"{role}: {int(other.sum())} test(s) of other types left out ({', '.join(ids[:10])})"
+    return ds.isel({TEST_DIM: np.flatnonzero(~other)}), note
+
+
 def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001, keys=DEFAULT_KEYS,
             e0_tol: float = E0_TOL, cs_window: float = 0.05, variables=VARIABLES) -> xr.Dataset:
     """Compare each candidate source with the reference tests, test by test.
 
     Parameters
     ----------
-    reference : tests dataset (schema ``triaxds-1.0``), e.g. measured or DEM tests
+    reference : tests dataset (schema ``triaxds-1.1``), e.g. measured or DEM tests; its triaxial compression
+        tests are compared (tests of other types, in it or in the candidates, are named in ``left_out``)
     *candidates : tests datasets; each distinct ``source`` value in them is one candidate
     step : spacing of the common axial-strain axis [1]
     keys : test coordinates that pair tests (floats: ``e0`` within ``e0_tol``, others to 1e-6 relative)
@@ -192,6 +209,11 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
         raise SchemaError(f"compare: step must be positive, got {step}")
     if not isinstance(reference, xr.Dataset) or TEST_DIM not in reference.dims:
         raise SchemaError("compare: the reference must be a tests dataset with a 'test' dimension")
+    # the metrics are those of triaxial compression curves: other test types are left out, said so
+    reference, left_out = _triaxial_compression(reference, "reference")
+    kept = [_triaxial_compression(c, "candidate") for c in candidates]
+    candidates = tuple(c for c, _ in kept)
+    left_out = "; ".join(x for x in [left_out] + [w for _, w in kept] if x)
     cands = _split_sources(candidates)
     names = [n for n, _ in cands]
     nt, nc = reference.sizes[TEST_DIM], len(cands)
@@ -280,6 +302,8 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
         "unmatched_candidate_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_cand.items() if v),
         "ambiguous_matches": "; ".join(ambiguous),
     }
+    if left_out:
+        ds.attrs["left_out"] = left_out
     n_ur = sum(len(v) for v in unmatched_ref.values())
     n_uc = sum(len(v) for v in unmatched_cand.values())
     if n_ur or n_uc:

@@ -365,7 +365,8 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
 
     Parameters
     ----------
-    ds : tests dataset (schema triaxds-1.0)
+    ds : tests dataset (schema triaxds-1.1); only its triaxial compression tests are analysed (the others
+        are named in the attribute ``left_out``)
     window : float
         Width of the final window in axial strain [1] (0.05: the paper's "final 5 % of axial strain").
     max_delta_e : float, optional
@@ -394,6 +395,19 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
         raise ValueError(f"errors must be 'flag' or 'raise', got {errors!r}")
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
+    # critical states (and M, Eq. 3) are of triaxial compression: other test types are left out, said so
+    types = schema.test_types(ds) if schema.TEST_DIM in ds.dims else np.array([])
+    other = types != "triaxial_compression"
+    left_out = ""
+    if other.any():
+        ids_out = np.asarray(ds["test_id"].values).astype(str)[other] if "test_id" in ds.variables else []
+        kinds = sorted(set(types[other].tolist()))
+        left_out = (f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
+                    f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else ""))
+        if other.all():
+            raise FitError(f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
+                           "critical states need sheared specimens")
+        ds = ds.isel({schema.TEST_DIM: np.flatnonzero(~other)})
     missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
     if missing:
         raise SchemaError(f"tests dataset lacks variable(s) {missing} needed for the critical state")
@@ -463,6 +477,8 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
         "schema": ds.attrs.get("schema", schema.SCHEMA_VERSION),
         "Conventions": schema.CONVENTIONS,
     }
+    if left_out:
+        out.attrs["left_out"] = left_out
     return out
 
 
