@@ -69,6 +69,12 @@ FIELDS = {
     "TRET_DEVF": ("q", "stress", "deviator stress at failure"),
     "TRET_PWPF": ("pore_pressure", "stress", "pore water pressure at failure"),
     "TRET_STV": ("eps_v", "strain", "volumetric strain at failure (drained only)"),
+    "TRET_BACK": ("back_pressure", "stress", "final back pressure applied prior to shearing"),
+    "TRET_VERT": ("consolidation_axial_strain", "strain", "vertical strain at end of consolidation"),
+    "TRET_VOLM": ("consolidation_volumetric_strain", "strain", "volumetric strain at end of consolidation"),
+    "TRET_IVR": ("initial_void_ratio", "ratio", "initial voids ratio"),
+    "TRET_CVP": ("consolidation_vertical_stress", "stress", "effective vertical pressure at end of consolidation"),
+    "TRET_CRP": ("consolidation_radial_stress", "stress", "effective radial pressure at end of consolidation"),
     "TREG_COH": ("cohesion", "stress", "cohesion intercept"),
     "TREG_PHI": ("phi", "angle", "effective angle of friction"),
     "GRAT_SIZE": ("size", "length", "sieve or particle size"),
@@ -87,7 +93,8 @@ _TARGET = {"stress": "kPa", "strain": "1", "angle": "degree", "length": "mm"}
 _DIM = {"stress": "[pressure]", "length": "[length]", "density": "[mass] / [length] ** 3"}
 _TEXT = {"TRIG_TYPE": "test_type", "TRIG_COND": "condition", "TRIG_METH": "method", "TRIT_MODE": "failure_mode",
          "TREG_TYPE": "test_type", "TREG_COND": "condition", "TREG_METH": "method", "TREG_FCR": "failure_criterion",
-         "TRET_MODE": "failure_mode", "SPEC_DESC": "description"}
+         "TRET_MODE": "failure_mode", "TRET_CONS": "consolidation", "TRET_DRN": "drainage_condition",
+         "SPEC_DESC": "description"}
 
 
 def _load(path: Path):
