@@ -1,6 +1,6 @@
 """The ``triaxds`` command line: the only code of triaxds that parses arguments or prints.
 
-One module per verb family (:mod:`.io`: validate, info, import; :mod:`.analysis`: critical-state, fit-csl;
+One module per verb family (:mod:`.io`: validate, info, import, export; :mod:`.analysis`: critical-state, fit-csl;
 :mod:`.models`: simulate, calibrate; :mod:`.compare`; :mod:`.report`; :mod:`.dem`; :mod:`.reproduce`), each
 with a ``register(subparsers)`` function that adds sub-parsers and sets ``func`` (called with the parsed
 arguments, returning an exit status); they share the argument helpers of :mod:`._args`.  Errors raised as
@@ -42,6 +42,9 @@ EXAMPLES = {
                     "  triaxds import table und.txt --columns \"eps_a=eps_a,u=pore_pressure,q=q\" --material sand "
                     "--drainage undrained --confinement 300 --back-pressure 400 --e0 0.70 -o und.nc",
     "import ags4": "triaxds import ags4 site.ags -o site.nc",
+    "export": "triaxds export lab.nc --format csv -o lab_csv/\n"
+              "  triaxds export lab.nc --format xlsx --units q=MPa,eps_a=% -o lab.xlsx\n"
+              "  triaxds export lab.nc --format ags4 -o lab.ags",
     "import gdslab": "triaxds import gdslab test1.csv --height-mm 200 --diameter-mm 100 --material sand "
                      "--cu 2.1 --drainage drained --e0 0.71 -o lab.nc",
     "critical-state": "triaxds critical-state campaign.nc --window 0.05 --max-delta-e 0.005",

@@ -1,4 +1,4 @@
-"""Verbs on archives and files: ``validate``, ``info`` and ``import {table, ags4, gdslab}``."""
+"""Verbs on archives and files: ``validate``, ``info``, ``import {table, ags4, gdslab}`` and ``export``."""
 
 from __future__ import annotations
 
@@ -48,11 +48,11 @@ def _cmd_info(args) -> int:
 def _cmd_table(args) -> int:
     from ..io.tables import read_table
 
-    columns = {}
-    for k, v in _pairs(args.columns, "columns").items():
-        columns[int(k) if k.isdigit() else k] = v
-    if not columns:
-        raise ReadError(None, "--columns is required (e.g. eps1=eps_a,q=q)", "columns")
+    columns = None  # default: the columns named after schema names (the CSV files of triaxds export)
+    if args.columns is not None:
+        columns = {int(k) if k.isdigit() else k: v for k, v in _pairs(args.columns, "columns").items()}
+        if not columns:
+            raise ReadError(None, "--columns: no FILECOLUMN=name pair given (e.g. eps1=eps_a,q=q)", "columns")
     units = _pairs(args.units, "units")
     n = len(args.files)
     e0s = _per_file(args.e0, n, "e0")
@@ -61,7 +61,8 @@ def _cmd_table(args) -> int:
     ids = _per_file(args.test_id, n, "test-id", conv=str)
     tests = []
     for f, e0, conf, cu, tid in zip(args.files, e0s, confs, cus, ids):
-        meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source)
+        meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source,
+                    test_type=args.test_type)
         if e0 is not None:
             meta["e0"] = e0
         if conf is not None:
@@ -86,7 +87,12 @@ def _cmd_table(args) -> int:
 def _cmd_ags4(args) -> int:
     from ..io.ags4 import ags4_to_archive
 
-    groups = ags4_to_archive(args.file, args.output)
+    options = {"oedometer": True, "on_reversal": args.on_reversal} if args.oedometer else {}
+    if args.material is not None:
+        options["material"] = args.material
+    if args.cu is not None:
+        options["Cu"] = args.cu
+    groups = ags4_to_archive(args.file, args.output, **options)
     print(f"{args.output}: wrote {', '.join(groups)}")
     return 0
 
@@ -98,7 +104,11 @@ def _cmd_gdslab(args) -> int:
     tests = []
     for f, e0, cu, conf in zip(args.files, _per_file(args.e0, n, "e0"), _per_file(args.cu, n, "cu"),
                                _per_file(args.confinement, n, "confinement", conv=str)):
-        meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source)
+        meta = dict(material=args.material, Cu=cu, source=args.source)
+        if args.drainage is not None:
+            meta["drainage"] = args.drainage
+        if args.test_type is not None:
+            meta["test_type"] = args.test_type
         if conf is not None:
             meta["confinement"] = conf
         tests.append(read_gdslab(f, height_mm=args.height_mm, diameter_mm=args.diameter_mm, e0=e0, **meta))
@@ -108,13 +118,37 @@ def _cmd_gdslab(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------
+# export
+# --------------------------------------------------------------------------------------------
+def _cmd_export(args) -> int:
+    import warnings
+
+    from ..io.export import export_archive
+
+    units = _pairs(args.units, "units")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        files = export_archive(args.archive, args.output, args.format, groups=args.group,
+                               layout=args.layout.replace("-", "_"), units=units)
+    for w in caught:
+        print(f"warning: {w.message}")
+    where = files[0] if len(files) == 1 else f"{args.output} ({len(files)} files)"
+    print(f"{where}: wrote {args.format}" + (f" (units {args.units})" if args.units else ""))
+    return 0
+
+
 def _metadata_args(p, files_help: str) -> None:
     p.add_argument("files", nargs="+", type=Path, metavar="FILE", help=files_help)
-    p.add_argument("--material", required=True, type=_nonempty)
+    p.add_argument("--material", type=_nonempty,
+                   help="material name (required unless the file's header states it: '# material = ...')")
     p.add_argument("--cu", action="append", metavar="CU",
                    help="coefficient of uniformity (one value, or one per file: repeat or comma list; "
                         "default: unknown, NaN)")
-    p.add_argument("--drainage", required=True, choices=list(schema.DRAINAGE_VALUES))
+    p.add_argument("--drainage", choices=list(schema.DRAINAGE_VALUES),
+                   help="drainage of the shearing (required for triaxial tests; compression tests are drained)")
+    p.add_argument("--test-type", choices=list(schema.TEST_TYPES), default=None,
+                   help="triaxial_compression (default), triaxial_extension, isotropic_compression or oedometer")
     p.add_argument("--confinement", action="append", metavar="KPA",
                    help="effective confinement in kPa or with units ('0.5MPa'); one or one per file")
     p.add_argument("--e0", action="append", metavar="E0",
@@ -125,7 +159,7 @@ def _metadata_args(p, files_help: str) -> None:
 
 
 def register(subparsers) -> None:
-    """Add ``validate FILE``, ``info FILE`` and ``import`` with the sub-verbs ``table``, ``ags4``, ``gdslab``."""
+    """Add ``validate FILE``, ``info FILE``, ``import`` (sub-verbs ``table``, ``ags4``, ``gdslab``) and ``export``."""
     p = subparsers.add_parser("validate", help="validate every tests group of an archive or netCDF file",
                               description="Validate every tests group of a triaxds archive (or plain netCDF "
                                           "file); print OK or the violations; exit 2 on violations.")
@@ -140,7 +174,8 @@ def register(subparsers) -> None:
     imp.set_defaults(func=lambda args: (imp.print_help(), 2)[1])
     t = sub.add_parser("table", help="delimited/whitespace text tables (one test per file)")
     _metadata_args(t, "text files, one test each")
-    t.add_argument("--columns", required=True, help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v")
+    t.add_argument("--columns", help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v (default: the "
+                                     "columns named after schema variables, as triaxds export writes them)")
     t.add_argument("--units", help="name=unit pairs, e.g. eps_a=%%,q=kPa,eps_v=%%")
     t.add_argument("--test-id", action="append", help="test identifiers (default: file stems)")
     t.add_argument("--delimiter", default=None, type=_nonempty, help="field separator (default: comma, "
@@ -160,6 +195,11 @@ def register(subparsers) -> None:
     t.set_defaults(func=_cmd_table)
     a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")
     a.add_argument("file", type=Path)
+    a.add_argument("--oedometer", action="store_true", help="also read the oedometer tests of CONG/CONS")
+    a.add_argument("--on-reversal", choices=ON_REVERSAL, default="error",
+                   help="an unloading increment of an oedometer test: error (default) or keep the first loading")
+    a.add_argument("--material", type=_nonempty, help="material of the oedometer tests (default: SPEC_DESC)")
+    a.add_argument("--cu", type=float, help="coefficient of uniformity of the oedometer tests (default: unknown)")
     _add_output(a)
     a.set_defaults(func=_cmd_ags4)
     g = sub.add_parser("gdslab", help="GDSLAB-style test exports")
@@ -167,3 +207,16 @@ def register(subparsers) -> None:
     g.add_argument("--height-mm", type=float, required=True)
     g.add_argument("--diameter-mm", type=float, required=True)
     g.set_defaults(func=_cmd_gdslab)
+
+    e = subparsers.add_parser("export", help="export the tests of an archive to CSV, Excel or AGS4",
+                              description="Export the tests groups of an archive: CSV (one file per test in a "
+                                          "folder, or a long table), xlsx (one sheet per group) or AGS4 (TREG/TRET "
+                                          "at failure, CONG/CONS); names and units are written in the file.")
+    e.add_argument("archive", type=Path, metavar="ARCHIVE")
+    e.add_argument("--format", required=True, choices=["csv", "xlsx", "ags4"])
+    e.add_argument("--layout", choices=["per-test", "long"], default="per-test",
+                   help="csv: one file per test in the folder -o (default) or one long table -o")
+    e.add_argument("--group", action="append", help="tests group to export (repeat; default: every tests group)")
+    e.add_argument("--units", help="output units, name=unit pairs converted with pint, e.g. q=MPa,eps_a=%%")
+    _add_output(e, "file to write (a folder for csv one file per test)")
+    e.set_defaults(func=_cmd_export)

@@ -1,4 +1,4 @@
-"""Input/output: netCDF archives (:mod:`.archive`) and importers of lab, DEM and AGS4 files.
+"""Input/output: netCDF archives (:mod:`.archive`), importers of lab, DEM and AGS4 files, exports (:mod:`.export`).
 
 Public names are imported from their submodule on first use.
 """
@@ -17,6 +17,11 @@ _EXPORTS = {
     "read_gdslab": "gdslab",
     "write_netcdf": "archive",
     "ags4_to_archive": "ags4",
+    "to_csv": "export",
+    "to_xlsx": "export",
+    "to_ags4": "export",
+    "read_csv_long": "export",
+    "read_xlsx": "export",
 }
 
 
