@@ -91,6 +91,12 @@ def test_csv_per_test_read_back_by_read_table_alone(lab, tmp_path):
     assert [f.name for f in files] == [f"{t}.csv" for t in lab["test_id"].values]
     back = schema.combine([read_table(f) for f in files])  # no columns, units nor metadata: the file says them
     _same_tests(lab, back)
+    # undrained model output (u, p, q: read_table checks p' = sigma_3' + q/3 - u again), two groups: two folders
+    und = _undrained()
+    files = export.to_csv({"tests": lab, "simulations/model_cu": und}, tmp_path / "two")
+    sims = [f for f in files if f.parent == tmp_path / "two" / "simulations" / "model_cu"]
+    assert len(sims) == 2 and len(files) == 6
+    _same_tests(und.drop_vars("back_pressure"), schema.combine([read_table(f) for f in sims]))
 
 
 def test_csv_units_asked_are_converted_by_si_factors_and_stated(lab, tmp_path):

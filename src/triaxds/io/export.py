@@ -697,10 +697,18 @@ def _dictionary_order(group: str, headings: list[str]) -> list[str]:
 
 
 def ags4_errors(path) -> dict:
-    """python-ags4's own check of an AGS4 file: ``{rule: [messages]}``, empty when there is no error.
+    """python-ags4's own check of an AGS4 file against the AGS4 rules (standard dictionary 4.1.1).
 
-    The checker's summary entries (``Metadata``, ``Summary of data``, informative ``FYI`` lines) are
-    left out; what remains are violations of the AGS4 rules.
+    Parameters
+    ----------
+    path : str or Path
+        An AGS4 file.
+
+    Returns
+    -------
+    dict
+        ``{rule: [messages]}``, empty when the file breaks no rule.  The checker's summary entries
+        (``Metadata``, ``Summary of data``, informative ``FYI`` lines) are left out.
     """
     from python_ags4 import AGS4
 

@@ -829,13 +829,7 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         _derive("u", excess_pore_pressure(pore, ub), how)
     cell = vals.pop("cell_pressure", None)
     if cell is not None:
-        if pore is not None:
-            s3_series, how = cell - pore, "sigma_3' = cell_pressure - pore_pressure"
-        elif np.isfinite(ub):
-            s3_series, how = cell - ub, f"sigma_3' = cell_pressure - back_pressure ({ub:g} kPa)"
-        else:
-            raise ReadError(path, "a cell_pressure (total radial stress) needs the pore_pressure column or "
-                                  "back_pressure= to give the effective radial stress", "cell_pressure")
+        s3_series, how = _effective_radial(path, cell, pore, ub, "sigma_3'")
         if "sigma_r" in vals:
             _agree(vals["sigma_r"], s3_series, "sigma_r (sigma_3') and cell_pressure - pore pressure", "sigma_r")
         else:
@@ -954,6 +948,16 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
     return _build_one(path, test, comments)
 
 
+def _effective_radial(path, cell, pore, ub: float, name: str):
+    """(sigma_r' = cell_pressure - pore_pressure, or - back_pressure; how) [kPa]; ReadError when neither is given."""
+    if pore is not None:
+        return cell - pore, f"{name} = cell_pressure - pore_pressure"
+    if np.isfinite(ub):
+        return cell - ub, f"{name} = cell_pressure - back_pressure ({ub:g} kPa)"
+    raise ReadError(path, "a cell_pressure (total radial stress) needs the pore_pressure column or "
+                          "back_pressure= to give the effective radial stress", "cell_pressure")
+
+
 def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
     """The validated one-test dataset of an importer, with the attributes of its bookkeeping coordinates."""
     try:
@@ -1004,13 +1008,7 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
     pore = vals.pop("pore_pressure", None)
     cell = vals.pop("cell_pressure", None)
     if cell is not None:
-        if pore is not None:
-            s3, how = cell - pore, "sigma_r' = cell_pressure - pore_pressure"
-        elif np.isfinite(ub):
-            s3, how = cell - ub, f"sigma_r' = cell_pressure - back_pressure ({ub:g} kPa)"
-        else:
-            raise ReadError(path, "a cell_pressure (total radial stress) needs the pore_pressure column or "
-                                  "back_pressure= to give the effective radial stress", "cell_pressure")
+        s3, how = _effective_radial(path, cell, pore, ub, "sigma_r'")
         if "sigma_r" in vals:
             raise ReadError(path, "map either sigma_r or cell_pressure, not both", "sigma_r")
         vals["sigma_r"] = s3
