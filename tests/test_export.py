@@ -196,7 +196,7 @@ def test_ags4_units_asked_in_the_unit_row(lab, tmp_path):
 
 def test_ags4_of_isotropic_tests_only_is_an_error(lab, tmp_path):
     iso = lab.isel(test=[list(lab["test_type"].values).index("isotropic_compression")])
-    with pytest.raises(ArchiveError, match="no test can be written to AGS4"):
+    with pytest.raises(ArchiveError, match="nothing can be written to AGS4"):
         export.to_ags4(iso, tmp_path / "none.ags")
     assert not (tmp_path / "none.ags").exists()
 
@@ -277,3 +277,39 @@ def test_cli_export_bad_input_one_line(tmp_path, capsys, lab, args, msg):
     rc, o, e = _run(capsys, "export", nc, *args, "-o", tmp_path / "out")
     assert rc == 2 and msg in e and len(e.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# AGS4 summaries of real files (BGS, OGL v3): import, export, import again gives the same values
+# --------------------------------------------------------------------------------------------
+def _assert_same_summary(a, b):
+    assert dict(a.sizes) == dict(b.sizes)
+    for v in list(a.data_vars) + [c for c in a.coords]:
+        x, y = a[v].values, b[v].values
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(y, x, rtol=1e-12, atol=0, equal_nan=True, err_msg=v)
+        else:
+            assert list(x) == list(y), v
+        assert a[v].attrs == b[v].attrs, v
+
+
+def test_ags4_summaries_of_a_real_file_written_back_identical(test_data, tmp_path):
+    src = test_data / "ags4_bgs" / "19-0217_PortadownFAS1_AGS_20200717.ags"
+    tree = read_ags4(src, oedometer=True, on_reversal="truncate")
+    groups = {f"ags4/portadown/{k}": tree[k].to_dataset() for k in ("triaxial_total", "triaxial_effective")}
+    path = export.to_ags4(groups, tmp_path / "back.ags")
+    assert export.ags4_errors(path) == {}
+    back = read_ags4(path)
+    for k in ("triaxial_total", "triaxial_effective"):  # TRIG/TRIT (UU) and TREG/TRET (CU) rows, keys, stages
+        _assert_same_summary(tree[k].to_dataset(), back[k].to_dataset())
+
+
+def test_cli_import_ags4_export_import_again(test_data, tmp_path, capsys):
+    src = test_data / "ags4_bgs" / "hindley_mill_embankment_FRA01.ags"
+    rc, o, e = _run(capsys, "import", "ags4", src, "-o", tmp_path / "site.nc")
+    assert rc == 0, e
+    rc, o, e = _run(capsys, "export", tmp_path / "site.nc", "--format", "ags4", "-o", tmp_path / "site.ags")
+    assert rc == 0, e
+    assert export.ags4_errors(tmp_path / "site.ags") == {}
+    _assert_same_summary(read_ags4(src)["triaxial_effective"].to_dataset(),
+                         read_ags4(tmp_path / "site.ags")["triaxial_effective"].to_dataset())

@@ -24,7 +24,9 @@ Excel      :func:`to_xlsx`: one sheet per group (a     :func:`read_xlsx` (double
 AGS4       :func:`to_ags4` (python-ags4): triaxial     :func:`triaxds.io.ags4.read_ags4` (``oedometer=True``
            tests as TREG/TRET summaries at failure     for CONG/CONS); half a unit of the last decimal of
            (maximum of ``|q|``), oedometer tests as    each field's TYPE (0.005 kPa for stresses in kPa,
-           CONG/CONS increments                        5e-7 for strains, 5e-5 for void ratios)
+           CONG/CONS increments; the TRIG/TRIT and     5e-7 for strains, 5e-5 for void ratios); the AGS4
+           TREG/TRET summaries of an AGS4 import       summaries: the same values (each field written
+           written back                                with the decimals that keep it unchanged)
 =========  ==========================================  =============================================
 
 Output units other than the internal ones (kPa, strain as a fraction) are asked per variable,
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import io
 import math
 import re
@@ -474,10 +477,26 @@ _TRET = {
     "TRET_IVR": ("e0", "1", "", 1e-4),
 }
 #: variables of the --units option that set the unit of AGS4 fields
-_AGS_UNIT_OF = {"q": ("TRET_DEVF",), "eps_a": ("TRET_STRN",), "eps_v": ("TRET_STV",),
-                "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL"), "p": ("TRET_CONP",),
+_AGS_UNIT_OF = {"q": ("TRET_DEVF", "TRIT_DEVF"), "eps_a": ("TRET_STRN", "TRIT_STRN"), "eps_v": ("TRET_STV",),
+                "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL", "TRIT_CELL"), "p": ("TRET_CONP",),
                 "sigma_a": ("CONS_INCF",)}
 KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
+#: AGS4 summary groups of :func:`triaxds.io.ags4.read_ags4` (attribute ``ags_groups``) -> (general, test group)
+SUMMARY_GROUPS = {"TRIG+TRIT": ("TRIG", "TRIT"), "TREG+TRET": ("TREG", "TRET")}
+_MAX_DECIMALS = 8
+
+
+@functools.cache
+def _dictionary(group: str) -> dict[str, tuple[str, str]]:
+    """``{heading: (unit, type)}`` of a group in the AGS4 standard dictionary v4.1.1, in its order."""
+    from python_ags4 import AGS4
+
+    f = Path(AGS4.__file__).with_name("Standard_dictionary_v4_1_1.ags")
+    with contextlib.redirect_stdout(io.StringIO()):
+        tables, _ = AGS4.AGS4_to_dataframe(str(f))
+    d = tables["DICT"]
+    d = d[(d["DICT_GRP"] == group) & (d["DICT_TYPE"] == "HEADING")]
+    return {h: (str(u), str(t)) for h, u, t in zip(d["DICT_HDNG"], d["DICT_UNIT"], d["DICT_DTYP"])}
 
 
 def _decimals(resolution: float, internal: str, unit: str) -> int:
@@ -488,9 +507,19 @@ def _decimals(resolution: float, internal: str, unit: str) -> int:
     return max(0, math.ceil(-math.log10(r) - 1e-9))
 
 
+def _exact_decimals(values, least: int = 0) -> int:
+    """The fewest decimals (at least ``least``, at most 8) that write ``values`` without changing them (1e-9)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    for d in range(least, _MAX_DECIMALS + 1):
+        if np.allclose(np.round(v, d), v, rtol=1e-9, atol=0):
+            return d
+    return _MAX_DECIMALS
+
+
 def _ags_unit(unit: str) -> str:
-    """A pint unit as AGS4 spells it (``%``, ``kPa``, ``MPa``, ``Mg/m3``)."""
-    return {"percent": "%", "1": ""}.get(unit, unit)
+    """A unit as AGS4 spells it (``%``, ``kPa``, ``deg``, ``%/hr``; ``-`` for a dimensionless one)."""
+    return {"percent": "%", "1": "-", "degree": "deg", "percent/hour": "%/hr"}.get(unit, unit)
 
 
 def _failure(one: xr.Dataset) -> int | None:
@@ -501,21 +530,100 @@ def _failure(one: xr.Dataset) -> int | None:
     return int(np.nanargmax(q))
 
 
-def _group_frame(heading: list[str], unit: list[str], dtype: list[str], rows: list[list[str]]) -> pd.DataFrame:
-    return pd.DataFrame([["UNIT"] + unit, ["TYPE"] + dtype] + [["DATA"] + r for r in rows],
-                        columns=["HEADING"] + heading)
+class _AgsGroup:
+    """The DATA rows of one AGS4 group: numbers (with a unit and decimals per heading) and text."""
+
+    def __init__(self, name: str):
+        self.name, self.rows, self.units, self.decimals = name, [], {}, {}
+
+    def number(self, heading: str, unit: str, decimals: int) -> None:
+        if self.units.get(heading, unit) != unit:  # one UNIT per heading: the caller converted
+            raise ArchiveError(f"AGS4 group {self.name}: {heading} in {self.units[heading]!r} and {unit!r}")
+        self.units[heading] = unit
+        self.decimals[heading] = max(self.decimals.get(heading, 0), decimals)
+
+    def frame(self, key_decimals: int) -> pd.DataFrame:
+        seen = list(dict.fromkeys(h for r in self.rows for h in r))
+        order = list(_dictionary(self.name))  # AGS4 rule 7: the dictionary's order
+        heads = sorted(seen, key=lambda h: (order.index(h) if h in order else len(order), seen.index(h)))
+        unit, dtype = [], []
+        for h in heads:
+            dict_unit, dict_type = _dictionary(self.name).get(h, ("", "X"))
+            if h in ("SAMP_TOP", "SPEC_DPTH"):
+                unit.append("m"), dtype.append(f"{key_decimals}DP")
+            elif h in self.units:
+                unit.append(self.units[h]), dtype.append(f"{self.decimals[h]}DP")
+            else:
+                unit.append(dict_unit if dict_type in ("DT", "T") else ""), dtype.append(dict_type or "X")
+        data = []
+        for r in self.rows:
+            row = []
+            for h in heads:
+                v = r.get(h, "")
+                if h in self.units:
+                    v = "" if v is None or not np.isfinite(v) else f"{float(v):.{self.decimals[h]}f}"
+                row.append(str(v))
+            data.append(row)
+        return pd.DataFrame([["UNIT"] + unit, ["TYPE"] + dtype] + [["DATA"] + r for r in data],
+                            columns=["HEADING"] + heads)
 
 
-def _ags_value(v, decimals: int | None) -> str:
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return ""
-    if decimals is None:
-        return str(v)
-    return f"{float(v):.{decimals}f}"
+def _key_text(v, decimals: int) -> str:
+    if isinstance(v, (float, np.floating)):
+        return "" if not np.isfinite(v) else f"{float(v):.{decimals}f}"
+    return str(v).strip()
+
+
+def _is_summary(ds: xr.Dataset) -> bool:
+    return "specimen" in ds.dims and ds.attrs.get("ags_groups") in SUMMARY_GROUPS
+
+
+def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int, unit_of: Mapping) -> None:
+    """TRIG/TRIT or TREG/TRET rows of an AGS4 summary dataset of :func:`~triaxds.io.ags4.read_ags4`."""
+    from .ags4 import _TEXT
+
+    gen, test = SUMMARY_GROUPS[ds.attrs["ags_groups"]]
+    keys = [[_key_text(v, key_dec) for v in ds[k.lower()].values] for k in KEYS]
+    numeric = {}
+    for name, var in ds.data_vars.items():
+        h = var.attrs.get("ags_heading", "")
+        if not h.startswith((gen + "_", test + "_")):
+            continue  # derived at reading (sigma3_eff, p, eta)
+        src = str(var.attrs.get("units") or "1")
+        want = unit_of.get(h) or _dictionary(h.split("_")[0]).get(h, ("", ""))[0]
+        try:
+            vals = _convert(var.values, src, want, name) if want else np.asarray(var.values, dtype=float)
+            unit = want if want else ("" if norm_unit(src) == "1" else _ags_unit(src))
+        except ReadError:  # a unit pint does not convert to the dictionary's: kept as read, and said so
+            vals, unit = np.asarray(var.values, dtype=float), _ags_unit(src)
+        numeric[h] = (vals, unit, _exact_decimals(vals))
+    text = {h: ds[name].values for h, name in _TEXT.items()
+            if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars}
+    general: dict[tuple, dict] = {}
+    for i in range(ds.sizes["specimen"]):
+        key = {k: keys[j][i] for j, k in enumerate(KEYS)}
+        t = tuple(key.values())
+        grow = general.setdefault(t, dict(key))
+        trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
+        for h, (vals, unit, d) in numeric.items():
+            row, grp = (grow, gen) if h.startswith(gen + "_") else (trow, test)
+            groups.setdefault(grp, _AgsGroup(grp)).number(h, unit, d)
+            row[h] = float(vals[i])
+        for h, vals in text.items():
+            row = trow if h.startswith(test + "_") else grow
+            row[h] = str(vals[i]).strip()
+            if _dictionary(h.split("_")[0] if not h.startswith("SPEC_") else gen).get(h, ("", ""))[1] == "PA" and row[h]:
+                abbr.add((h, row[h], "as given in the source file"))
+        groups.setdefault(test, _AgsGroup(test)).rows.append(trow)
+        if key["SAMP_TYPE"]:
+            abbr.add(("SAMP_TYPE", key["SAMP_TYPE"], "as given in the source file"))
+    groups.setdefault(gen, _AgsGroup(gen)).rows.extend(general.values())
 
 
 def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = None, origin: str = "") -> Path:
-    """Write tests as an AGS4 file (python-ags4) that passes python-ags4's checker.
+    """Write tests, and AGS4 summaries read by :func:`~triaxds.io.ags4.read_ags4`, as an AGS4 file.
+
+    Written with python-ags4; the file passes python-ags4's checker (:func:`ags4_errors`).
 
     Triaxial tests (compression and extension, drained and undrained) become effective-stress
     summaries at failure, TREG (one row per test: ``TREG_TYPE`` CD or CU, ``TREG_FCR`` the failure
@@ -529,64 +637,88 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     cell pressure.  Oedometer tests become CONG (``CONG_IVR`` = e0) and CONS (one increment per
     sample: ``CONS_INCF`` = sigma_a [kPa], ``CONS_INCE`` = e, ``CONS_IVR`` = e at its start).
     Isotropic compression tests have no AGS4 group: they are left out with a warning, and named in
-    ``TRAN_RMKS``.  Locations are the groups (``LOCA_ID`` = the group path), samples the tests
+    ``TRAN_REM``.  Locations are the groups (``LOCA_ID`` = the group path), samples the tests
     (``SAMP_ID`` = the test id).
+
+    AGS4 summaries (datasets on ``specimen`` with the attribute ``ags_groups`` ``TRIG+TRIT`` or
+    ``TREG+TRET``, as :func:`~triaxds.io.ags4.read_ags4` and ``triaxds import ags4`` store them) are
+    written back to their groups with their own keys, every field that has an ``ags_heading``, in the
+    dictionary's unit, with the fewest decimals that write each value unchanged: read back, they are
+    the same values.
 
     Parameters
     ----------
     data : xarray.Dataset, mapping of group -> Dataset, or xarray.DataTree
+        Tests datasets and/or AGS4 summary datasets.
     path : str or Path
         The ``.ags`` file (written atomically).
     units : mapping, optional
-        Output units: ``q`` (TRET_DEVF), ``eps_a`` (TRET_STRN), ``eps_v`` (TRET_STV), ``u`` (pore and
-        cell pressures), ``p`` (TRET_CONP), ``sigma_a`` (CONS_INCF); the UNIT row says them, and the
-        decimals of each field follow (0.01 kPa, 1e-6 strain).
+        Output units: ``q`` (TRET_DEVF, TRIT_DEVF), ``eps_a`` (TRET_STRN, TRIT_STRN), ``eps_v``
+        (TRET_STV), ``u`` (pore and cell pressures), ``p`` (TRET_CONP), ``sigma_a`` (CONS_INCF); the
+        UNIT row says them, and the decimals of each field follow (0.01 kPa, 1e-6 strain).
     project : str, optional
         ``PROJ_NAME`` (default: the origin, or ``triaxds export``).
     origin : str
-        Where the data come from, written in ``TRAN_RMKS``.
+        Where the data come from, written in ``TRAN_REM``.
 
     Returns
     -------
     Path
-        ``path``.  Raises :class:`~triaxds.exceptions.ArchiveError` when no test can be written.
+        ``path``.  Raises :class:`~triaxds.exceptions.ArchiveError` when nothing can be written.
     """
     from python_ags4 import AGS4
 
-    groups = _as_groups(data)
+    if isinstance(data, xr.Dataset):
+        data = {"tests": data}
+    elif isinstance(data, xr.DataTree):
+        data = {p.strip("/"): n.to_dataset(inherit=False) for p, n in
+                ((n.path, n) for n in data.subtree) if p != "/" or n.to_dataset().variables}
+        data = {g: ds for g, ds in data.items() if _is_summary(ds) or ("eps_a" in ds and ds["eps_a"].dims ==
+                                                                        (schema.TEST_DIM, schema.STEP_DIM))}
+    summaries = {g: ds for g, ds in dict(data).items() if isinstance(ds, xr.Dataset) and _is_summary(ds)}
+    tests = _as_groups({g: ds for g, ds in dict(data).items() if g not in summaries}) if len(summaries) < len(data) else {}
     path = Path(path)
     known = set(_AGS_UNIT_OF)
     for k in units or {}:
         if k not in known:
             raise ReadError(None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(known)})", "units")
     u = _check_units(units, known)
-    unit_of = {h: _ags_unit(d) for h, (_, _, d, _) in _TRET.items()}
+    unit_of = {h: _ags_unit(d) if d else "" for h, (_, _, d, _) in _TRET.items()}
     unit_of["CONS_INCF"] = "kPa"
+    asked = {}
     for k, heads in _AGS_UNIT_OF.items():
         if k in u:
             for h in heads:  # a dimensionless unit is '-': an empty UNIT means the dictionary's (%)
-                unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
-    for h, unit in unit_of.items():  # dimension checks (MPa for a strain is an error here, not in the file)
-        internal = _TRET[h][1] if h in _TRET else "kPa"
-        if unit:
-            _convert(1.0, internal, unit, h)
+                asked[h] = unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
+    for k, unit in u.items():  # dimension checks (MPa for a strain is an error here, not in the file)
+        _convert(1.0, "1" if k.startswith("eps") else "kPa", unit, k)
     dec = {h: _decimals(r, i, unit_of[h]) for h, (_, i, _, r) in _TRET.items()}
     dec["CONS_INCF"] = _decimals(0.01, "kPa", unit_of["CONS_INCF"])
 
-    loca, samp, treg, tret, cong, cons, left = [], [], [], [], [], [], []
-    abbr = set()
-    for g, ds in groups.items():
+    groups: dict[str, _AgsGroup] = {}
+    loca: dict[str, str] = {}
+    abbr: set = set()
+    left = []
+    key_dec = _exact_decimals(np.concatenate([np.asarray(ds[c].values, dtype=float) for ds in summaries.values()
+                                              for c in ("samp_top", "spec_dpth") if c in ds.coords] or [np.zeros(0)]),
+                              least=2)
+    for g, ds in summaries.items():
+        for loc in dict.fromkeys(str(x).strip() for x in ds["loca_id"].values):
+            loca.setdefault(loc, f"from triaxds group /{g}")
+        _summary_rows(g, ds, groups, abbr, key_dec, asked)
+    for g, ds in tests.items():
         ds = ds.load()
         loc = g[:80]
-        loca.append([loc, f"triaxds group /{g}"])
+        loca.setdefault(loc, f"triaxds group /{g}")
         types = schema.test_types(ds)
         for i in range(ds.sizes[schema.TEST_DIM]):
             one = ds.isel({schema.TEST_DIM: i})
             tid = str(one["test_id"].values[()])
             tt = str(types[i])
-            key = [loc, "", "", "", tid, "1", ""]
+            key = dict(zip(KEYS, [loc, "", "", "", tid, "1", ""]))
             material = str(one["material"].values[()])
             e0 = float(one["e0"].values[()])
+            cu = float(one["Cu"].values[()])
             if tt in schema.SHEAR_TYPES:
                 j = _failure(one)
                 if j is None:
@@ -600,100 +732,85 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                 at = {"confinement": s3, "cell_pressure": s3 + back, "back_pressure": back, "q": float(one["q"].values[j]),
                       "eps_a": float(one["eps_a"].values[j]), "pore_pressure": back + uf,
                       "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan, "e0": e0}
-                row = []
+                trow = dict(key, TRET_TESN="1", TRET_DRN=str(one["drainage"].values[()]),
+                            TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}")
+                tret = groups.setdefault("TRET", _AgsGroup("TRET"))
                 for h, (name, internal, _, _) in _TRET.items():
                     v = at[name]
                     if np.isfinite(v) and unit_of[h] and norm_unit(unit_of[h]) != norm_unit(internal):
                         v = float(_convert(v, internal, unit_of[h], h))
-                    row.append(_ags_value(v, dec[h]))
+                    tret.number(h, unit_of[h], dec[h])
+                    trow[h] = v
+                tret.rows.append(trow)
                 ttype = "CD" if drained else "CU"
                 abbr.add(("TREG_TYPE", ttype, "consolidated drained" if drained else "consolidated undrained"))
                 mode = "triaxial extension" if tt == "triaxial_extension" else "triaxial compression"
-                treg.append(key + [material, ttype, "maximum |deviator stress|",
-                                   f"{mode}; triaxds test {tid}, Cu = {float(one['Cu'].values[()]):g}, "
-                                   f"source {one['source'].values[()]}"])
-                tret.append(key + ["1"] + row + [str(one["drainage"].values[()]),
-                                                 f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}"])
+                groups.setdefault("TREG", _AgsGroup("TREG")).rows.append(dict(
+                    key, SPEC_DESC=material, TREG_TYPE=ttype, TREG_FCR="maximum |deviator stress|",
+                    TREG_REM=f"{mode}; triaxds test {tid}, Cu = {cu:g}, source {one['source'].values[()]}"))
             elif tt == "oedometer":
                 ok = np.isfinite(one["sigma_a"].values) & np.isfinite(one["e"].values)
-                s = one["sigma_a"].values[ok]
-                e = one["e"].values[ok]
+                s, e = one["sigma_a"].values[ok], one["e"].values[ok]
                 if s.size < 2:
                     left.append(f"/{g} {tid} (fewer than two increments)")
                     continue
                 if unit_of["CONS_INCF"] != "kPa":
                     s = _convert(s, "kPa", unit_of["CONS_INCF"], "CONS_INCF")
-                cong.append(key + [material, _ags_value(e0 if np.isfinite(e0) else e[0], 4),
-                                   f"triaxds test {tid}, Cu = {float(one['Cu'].values[()]):g}"])
-                e_start = np.concatenate([[e0 if np.isfinite(e0) else e[0]], e[:-1]])
+                start = e0 if np.isfinite(e0) else float(e[0])
+                cong = groups.setdefault("CONG", _AgsGroup("CONG"))
+                cong.number("CONG_IVR", "", 4)
+                cong.rows.append(dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}"))
+                cons = groups.setdefault("CONS", _AgsGroup("CONS"))
+                for h, unit, d in (("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]), ("CONS_IVR", "", 4),
+                                   ("CONS_INCE", "", 4)):
+                    cons.number(h, unit, d)
+                e_start = np.concatenate([[start], e[:-1]])
                 for n in range(s.size):
-                    cons.append(key + [str(n + 1), _ags_value(float(s[n]), dec["CONS_INCF"]),
-                                       _ags_value(float(e_start[n]), 4), _ags_value(float(e[n]), 4)])
+                    cons.rows.append(dict(key, CONS_INCN=str(n + 1), CONS_INCF=float(s[n]), CONS_IVR=float(e_start[n]),
+                                          CONS_INCE=float(e[n])))
             else:
                 left.append(f"/{g} {tid} ({tt}: no AGS4 group)")
-    if not tret and not cons:
-        raise ArchiveError(f"{path}: no test can be written to AGS4 (triaxial tests go to TREG/TRET, oedometer "
-                           f"tests to CONG/CONS); left out: {'; '.join(left) or 'none'}")
+    if not any(groups.get(k) and groups[k].rows for k in ("TRIT", "TRET", "CONS")):
+        raise ArchiveError(f"{path}: nothing can be written to AGS4 (triaxial tests go to TREG/TRET, oedometer "
+                           f"tests to CONG/CONS, AGS4 summaries to their groups); left out: {'; '.join(left) or 'none'}")
     if left:
         warnings.warn(f"{path.name}: left out of the AGS4 file: {'; '.join(left)}", UserWarning, stacklevel=2)
     today = _dt.date.today().isoformat()
     remark = (f"triaxds {__version__} export{(' of ' + origin) if origin else ''}; values at failure = largest |q|"
               + (f"; left out: {'; '.join(left)}" if left else ""))
-    key_h, key_u, key_t = list(KEYS), ["", "m", "", "", "", "", "m"], ["ID", "2DP", "X", "PA", "ID", "X", "2DP"]
-    tables = {
-        "PROJ": _group_frame(["PROJ_ID", "PROJ_NAME"], ["", ""], ["ID", "X"],
-                             [["TRIAXDS", project or origin or "triaxds export"]]),
-        "TRAN": _group_frame(["TRAN_ISNO", "TRAN_DATE", "TRAN_PROD", "TRAN_STAT", "TRAN_AGS", "TRAN_RECV",
-                              "TRAN_DLIM", "TRAN_RCON", "TRAN_REM"],
-                             ["", "yyyy-mm-dd", "", "", "", "", "", "", ""], ["X", "DT", "X", "X", "X", "X", "X", "X", "X"],
-                             [["1", today, f"triaxds {__version__}", "export", "4.1.1", "not stated", "|", "+", remark]]),
+    head = {
+        "PROJ": [dict(PROJ_ID="TRIAXDS", PROJ_NAME=project or origin or "triaxds export")],
+        "TRAN": [dict(TRAN_ISNO="1", TRAN_DATE=today, TRAN_PROD=f"triaxds {__version__}", TRAN_STAT="export",
+                      TRAN_AGS="4.1.1", TRAN_RECV="not stated", TRAN_DLIM="|", TRAN_RCON="+", TRAN_REM=remark)],
+        "LOCA": [dict(LOCA_ID=k, LOCA_REM=v) for k, v in loca.items()],
+        "SAMP": [dict(zip(KEYS[:5], t)) for t in dict.fromkeys(
+            tuple(r[k] for k in KEYS[:5]) for name in ("TRIG", "TREG", "CONG") if name in groups
+            for r in groups[name].rows)],
     }
-    used_units, used_types = {"m", "yyyy-mm-dd"}, {"ID", "X", "PA", "DT", "2DP"}
-    tables["LOCA"] = _group_frame(["LOCA_ID", "LOCA_REM"], ["", ""], ["ID", "X"], loca)
-    samples = list(dict.fromkeys(tuple(r[:5]) for r in treg + cong))
-    tables["SAMP"] = _group_frame(key_h[:5], key_u[:5], key_t[:5], [list(s) for s in samples])
-    if treg:
-        heads = list(_TRET)
-        tables["TREG"] = _group_frame(key_h + ["SPEC_DESC", "TREG_TYPE", "TREG_FCR", "TREG_REM"],
-                                      key_u + ["", "", "", ""], key_t + ["X", "PA", "X", "X"], treg)
-        t_units = [unit_of[h] for h in heads]
-        t_types = [f"{dec[h]}DP" for h in heads]
-        tables["TRET"] = _group_frame(key_h + ["TRET_TESN"] + heads + ["TRET_DRN", "TRET_REM"],
-                                      key_u + [""] + t_units + ["", ""], key_t + ["X"] + t_types + ["X", "X"], tret)
-        used_units |= set(t_units)
-        used_types |= set(t_types)
-    if cong:
-        tables["CONG"] = _group_frame(key_h + ["SPEC_DESC", "CONG_IVR", "CONG_REM"], key_u + ["", "", ""],
-                                      key_t + ["X", "4DP", "X"], cong)
-        ctype = f"{dec['CONS_INCF']}DP"
-        tables["CONS"] = _group_frame(key_h + ["CONS_INCN", "CONS_INCF", "CONS_IVR", "CONS_INCE"],
-                                      key_u + ["", unit_of["CONS_INCF"], "", ""], key_t + ["X", ctype, "4DP", "4DP"], cons)
-        used_units.add(unit_of["CONS_INCF"])
-        used_types |= {ctype, "4DP"}
-    _TYPE_DESC = {"ID": "Unique identifier", "X": "Text", "PA": "Text listed in ABBR group", "DT": "Date time",
-                  "PT": "Text listed in TYPE group", "PU": "Text listed in UNIT group"}
-    used_types |= {"PT", "PU"}
-    tables["ABBR"] = _group_frame(["ABBR_HDNG", "ABBR_CODE", "ABBR_DESC"], ["", "", ""], ["X", "X", "X"],
-                                  [list(a) for a in sorted(abbr)])
-    tables["TYPE"] = _group_frame(["TYPE_TYPE", "TYPE_DESC"], ["", ""], ["X", "X"],
-                                  [[t, _TYPE_DESC.get(t, f"Value with {t[:-2]} decimal places")]
-                                   for t in sorted(used_types)])
-    tables["UNIT"] = _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["", ""], ["X", "X"],
-                                  [[x, x] for x in sorted(x for x in used_units if x)])
-    order = ["PROJ", "TRAN", "ABBR", "TYPE", "UNIT", "LOCA", "SAMP", "TREG", "TRET", "CONG", "CONS"]
-    tables = {k: tables[k] for k in order if k in tables}
-    headings = {k: _dictionary_order(k, list(df.columns[1:])) for k, df in tables.items()}
+    for name, rows in head.items():
+        groups.setdefault(name, _AgsGroup(name)).rows.extend(rows)
+    frames = {name: groups[name].frame(key_dec) for name in
+              ("PROJ", "TRAN", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS") if name in groups}
+    used_units = sorted({x for df in frames.values() for x in df.iloc[0, 1:] if x})
+    used_types = sorted({x for df in frames.values() for x in df.iloc[1, 1:] if x} | {"X"})
+    type_desc = {"ID": "Unique identifier", "X": "Text", "PA": "Text listed in ABBR group", "DT": "Date time",
+                 "PT": "Text listed in TYPE group", "PU": "Text listed in UNIT group"}
+    meta = {"ABBR": _group_frame(["ABBR_HDNG", "ABBR_CODE", "ABBR_DESC"], ["X", "X", "X"], sorted(abbr)),
+            "TYPE": _group_frame(["TYPE_TYPE", "TYPE_DESC"], ["X", "X"],
+                                 [(t, type_desc.get(t, f"Value with {t[:-2]} decimal places")) for t in used_types]),
+            "UNIT": _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["X", "X"], [(x, x) for x in used_units])}
+    order = ["PROJ", "TRAN", "ABBR", "TYPE", "UNIT", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS"]
+    tables = {k: (meta.get(k) if k in meta else frames[k]) for k in order if k in meta or k in frames}
+    headings = {k: list(df.columns) for k, df in tables.items()}
     with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()):  # python-ags4 prints notes
         AGS4.dataframe_to_AGS4(tables, headings, str(tmp), warnings=False)
     return path
 
 
-def _dictionary_order(group: str, headings: list[str]) -> list[str]:
-    """``HEADING`` and ``headings`` in the order of the AGS4 standard dictionary (AGS4 rule 7)."""
-    from .ags4 import _dictionary_units
-
-    order = list(_dictionary_units(group))
-    return ["HEADING"] + sorted(headings, key=lambda h: (order.index(h) if h in order else len(order), headings.index(h)))
+def _group_frame(heading: list[str], dtype: list[str], rows) -> pd.DataFrame:
+    """A text-only AGS4 group (ABBR, TYPE, UNIT) as python-ags4 writes it."""
+    return pd.DataFrame([["UNIT"] + [""] * len(heading), ["TYPE"] + dtype] + [["DATA", *r] for r in rows],
+                        columns=["HEADING"] + heading)
 
 
 def ags4_errors(path) -> dict:
@@ -746,12 +863,16 @@ def export_archive(archive, output, fmt: str, *, groups=None, layout: str = "per
         raise ReadError(None, f"--format must be one of {list(FORMATS)}, got {fmt!r}", "format")
     tree = open_archive(archive)
     found = {p.strip("/") or "tests": ds for p, ds in tests_groups(tree).items()}
+    if fmt == "ags4":  # and the AGS4 summaries an 'import ags4' stored
+        found.update({n.path.strip("/"): n.to_dataset(inherit=False) for n in tree.subtree
+                      if _is_summary(n.to_dataset(inherit=False))})
     if not found:
-        raise ArchiveError(f"{archive}: no tests group (no group holds eps_a on (test, step))")
+        raise ArchiveError(f"{archive}: no tests group (no group holds eps_a on (test, step))"
+                           + (" and no AGS4 summary group" if fmt == "ags4" else ""))
     if groups:
         missing = [g for g in groups if g.strip("/") not in found]
         if missing:
-            raise ArchiveError(f"{archive}: no tests group {', '.join(missing)} (tests groups: "
+            raise ArchiveError(f"{archive}: no tests group {', '.join(missing)} (groups to export: "
                                f"{', '.join('/' + g for g in found)})")
         found = {g.strip("/"): found[g.strip("/")] for g in groups}
     origin = Path(archive).name
