@@ -313,3 +313,10 @@ def test_cli_import_ags4_export_import_again(test_data, tmp_path, capsys):
     assert export.ags4_errors(tmp_path / "site.ags") == {}
     _assert_same_summary(read_ags4(src)["triaxial_effective"].to_dataset(),
                          read_ags4(tmp_path / "site.ags")["triaxial_effective"].to_dataset())
+
+
+def test_xlsx_refuses_more_samples_than_a_sheet_holds(lab, tmp_path, monkeypatch):
+    monkeypatch.setattr(export, "XLSX_MAX_ROWS", 50)  # the real limit, 1,048,576 rows, scaled down
+    with pytest.raises(ArchiveError, match="more than the 48 rows an Excel sheet holds"):
+        export.to_xlsx(lab, tmp_path / "big.xlsx")
+    assert not (tmp_path / "big.xlsx").exists()

@@ -58,6 +58,8 @@ from .units import norm_unit, ureg
 
 FORMATS = ("csv", "xlsx", "ags4")
 LAYOUTS = ("per_test", "long")
+#: rows of an Excel sheet (names and units rows included)
+XLSX_MAX_ROWS = 1_048_576
 #: unit written in a units row for a text column
 TEXT_UNIT = "-"
 _SHEET_BAD = re.compile(r"[\[\]:*?/\\]")
@@ -394,6 +396,9 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
     for g, ds in groups.items():
         u = _check_units(units, _sample_names(ds))
         df, unit_row = _long_frame(ds, u)
+        if len(df) + 2 > XLSX_MAX_ROWS:
+            raise ArchiveError(f"{path}: group /{g} has {len(df)} samples, more than the {XLSX_MAX_ROWS - 2} rows "
+                               "an Excel sheet holds; export it as CSV (one file per test)")
         base = _SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests"
         name, i = base, 1
         while name.lower() in used:
