@@ -211,7 +211,8 @@ def register(subparsers) -> None:
     e = subparsers.add_parser("export", help="export the tests of an archive to CSV, Excel or AGS4",
                               description="Export the tests groups of an archive: CSV (one file per test in a "
                                           "folder, or a long table), xlsx (one sheet per group) or AGS4 (TREG/TRET "
-                                          "at failure, CONG/CONS); names and units are written in the file.")
+                                          "at failure, CONG/CONS, and the AGS4 summaries 'import ags4' stored); "
+                                          "names and units are written in the file.")
     e.add_argument("archive", type=Path, metavar="ARCHIVE")
     e.add_argument("--format", required=True, choices=["csv", "xlsx", "ags4"])
     e.add_argument("--layout", choices=["per-test", "long"], default="per-test",

@@ -116,7 +116,7 @@ def _convert(values, src: str, dst: str, name: str) -> np.ndarray:
         q = ureg().Quantity(np.asarray(values, dtype=float), norm_unit(src))
         return np.asarray(q.to(norm_unit(dst)).magnitude, dtype=float)
     except Exception:
-        raise ReadError(None, f"--units: {name} is in {src!r}, which cannot be converted to {dst!r}", "units") from None
+        raise ReadError(None, f"{name} is in {src!r}, which cannot be converted to {dst!r}", "units") from None
 
 
 def _sample_names(ds: xr.Dataset) -> list[str]:
@@ -255,10 +255,9 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
         names = _sample_names(ds)
         u = _check_units(units, names)
         keys = _test_keys(ds)
-        ds = ds.load()
         used: set[str] = set()
         for i in range(ds.sizes[schema.TEST_DIM]):
-            one = ds.isel({schema.TEST_DIM: i})
+            one = ds.isel({schema.TEST_DIM: i}).load()  # one test in memory at a time (lazy archives)
             ok = np.isfinite(one["eps_a"].values)
             lines = _header_lines(origin or f"/{g}", u)
             for k in keys:
