@@ -14,6 +14,7 @@ import xarray as xr
 
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
+from .base import new_figure, root_figure
 
 _PANELS = {"drained": (("eps_a", "q"), ("eps_a", "eps_v"), ("p", "q")),
            "undrained": (("eps_a", "q"), ("eps_a", "u"), ("p", "q"))}
@@ -37,7 +38,7 @@ def _partner(data: xr.Dataset, i: int, pred: xr.Dataset) -> int | None:
 
 
 def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, nrmse: dict | None = None,
-                    title: str | None = None, path=None, roles: dict | None = None):
+                    title: str | None = None, path=None, roles: dict | None = None, fig=None):
     """Figure of measured tests and their predicted curves (module docstring).
 
     Parameters
@@ -47,18 +48,19 @@ def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, n
     nrmse : optional ``{test_id: "text"}`` shown in the legend (e.g. per-test NRMSE)
     roles : optional ``{test_id: "calibration" | "prediction"}`` shown in the legend
     title : figure title; path : save there when given
+    fig : figure or SubFigure to draw on (default: a new one)
 
     Returns
     -------
     matplotlib.figure.Figure (one row per drainage present, three panels each)
     """
-    import matplotlib.pyplot as plt
+    from matplotlib import rcParams
 
     if TEST_DIM not in data.dims or data.sizes[TEST_DIM] == 0:
         raise SchemaError("plot_lab_curves: no tests to plot")
     drainages = [d for d in ("drained", "undrained") if d in set(str(x) for x in data["drainage"].values)]
-    fig, axes = plt.subplots(len(drainages), 3, figsize=(15.5, 4.2 * len(drainages)), squeeze=False)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = new_figure(fig, nrows=len(drainages), ncols=3, figsize=(15.5, 4.2 * len(drainages)))
+    colours = rcParams["axes.prop_cycle"].by_key()["color"]
     for r, drn in enumerate(drainages):
         idx = [i for i in range(data.sizes[TEST_DIM]) if str(data["drainage"].values[i]) == drn]
         for n, i in enumerate(idx):
@@ -100,10 +102,10 @@ def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, n
             axes[r, 1].set_ylabel("volumetric strain eps_v [%] (dilation up)")
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    root = root_figure(axes[0, 0])
     if path is not None:
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-    return fig
+        root.savefig(path, dpi=130)
+    return root
 
 
 __all__ = ["plot_lab_curves"]
