@@ -248,3 +248,36 @@ def test_ncl_fit_refuses_what_it_cannot_determine():
     with pytest.raises(triaxds.FitError, match="not determined"):
         power.curve()
     assert ncl_void_ratio(100.0, 1.649, 0.13) == pytest.approx(1.649 - 0.13 * np.log(100))
+
+
+def test_ncl_fitted_on_an_isotropic_fixture_is_drawn_on_the_e_log_p_figure(tmp_path):
+    """The figures module's e-log p' plot draws the fitted NCL (dash-dot) over the data: on the stress
+    range of the record the drawn line is the line the fixture was generated from (Eq. 3's power form,
+    e_ref = 0.72, lambda = 0.015, xi = 0.8) within 0.002 in e (the noise is 0.0005), the axis is
+    logarithmic in kPa, and the figure is not blank."""
+    import matplotlib.image as mpimg
+
+    from triaxds.figures import plot_void_ratio
+
+    dense = triaxds.read_table(FIX / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"}, material="sand",
+                               test_type="isotropic_compression", test_id="ISO-D1")
+    fit = fit_ncl(dense, "power")
+    fig = plot_void_ratio(dense, ncl=fit.curve("ISO-D1"))
+    ax = fig.axes[0]
+    dashdot = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-."]
+    assert len(dashdot) == 1
+    p, e = np.asarray(dashdot[0].get_xdata(), float), np.asarray(dashdot[0].get_ydata(), float)
+    t = TRUTH["iso_dense_MPa"]
+    on = (p >= t["p_from"]) & (p <= t["p_to"])
+    assert on.sum() > 20
+    truth = t["e_ref"] - t["lam"] * (p[on] / 101.3) ** t["xi"]
+    assert np.max(np.abs(e[on] - truth)) < 0.002
+    # the data are drawn too: a curve through the record's (p', e)
+    rec_p, rec_e = dense.p.values[0], dense.e.values[0]
+    ok = np.isfinite(rec_p)
+    segments = [seg for c in ax.collections for seg in c.get_segments() if len(seg) > 10]
+    assert any(np.allclose(np.interp(rec_p[ok], seg[:, 0], seg[:, 1]), rec_e[ok], atol=1e-6) for seg in segments)
+    assert ax.get_xscale() == "log" and "kPa" in ax.get_xlabel()
+    assert any("NCL" in txt.get_text() for txt in ax.get_legend().get_texts())
+    fig.savefig(tmp_path / "ncl.png", dpi=80)
+    assert mpimg.imread(tmp_path / "ncl.png")[..., :3].std() > 0.02
