@@ -2,7 +2,7 @@
 
 Implements Li, Liu, Dano & Hicher, "Grading-Dependent Behavior of Granular Materials: From Discrete
 to Continuous Modeling", J. Eng. Mech. (ASCE).  Triaxial tests live in labelled xarray datasets
-(schema ``triaxds-1.0``) exchanged as netCDF archives; critical states, the CSL (Eq. 3) and its
+(schema ``triaxds-1.1``) exchanged as netCDF archives; critical states, the CSL (Eq. 3) and its
 grading law (Eq. 4) are fitted with lmfit; Model-Cu, Model-Ig and NorSand simulate element tests; DEM runs
 on YADE.
 
@@ -69,11 +69,12 @@ _EXPORTS = {
     "RecipeResult": "triaxds.calibration",
     "fit_isotropic": "triaxds.calibration",
     "build_report": "triaxds.report",
+    "fit_ncl": "triaxds.compression",
 }
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
-_SUBMODULES = ("accessor", "calibration", "cli", "critical_state", "dem", "drivers", "equations", "exceptions",
-               "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce", "results", "schema",
-               "schema_doc")
+_SUBMODULES = ("accessor", "calibration", "cli", "compression", "critical_state", "dem", "drivers", "equations",
+               "exceptions", "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce",
+               "results", "schema", "schema_doc")
 
 
 class _Package(types.ModuleType):
@@ -108,6 +109,7 @@ from .schema import SCHEMA_VERSION, build_tests, combine, validate  # noqa: E402
 if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers and IDEs
     from .calibration import CalibrationResult, RecipeResult, calibrate, calibrate_paper_recipe, fit_isotropic
     from .compare import compare, ranked_table
+    from .compression import fit_ncl
     from .critical_state import (
         CSLFits,
         compare_csl_routes,
@@ -180,6 +182,7 @@ __all__ = [
     "fit_csl_joint",
     "fit_grading_law",
     "fit_isotropic",
+    "fit_ncl",
     "fit_vref_ig",
     "open_archive",
     "open_tests",

@@ -14,7 +14,7 @@ import numpy as np
 from ..exceptions import ModelError
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
-LOADINGS = ("drained", "undrained", "isotropic", "constant_p")
+LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
 #: the per-sample arrays of a result, each of shape (n specimens, m samples)
 ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
 #: values of the per-specimen ``status`` array
@@ -54,7 +54,8 @@ class TriaxialModel(Protocol):
         programme, strain controlled, compression positive.
 
         loading : ``"drained"`` (constant cell pressure, dq = 3 dp'), ``"undrained"`` (d eps_v = 0),
-            ``"isotropic"`` (eps_r = eps_a) or ``"constant_p"`` (dp' = 0).
+            ``"isotropic"`` (eps_r = eps_a), ``"constant_p"`` (dp' = 0) or ``"oedometric"`` (eps_r = 0:
+            one-dimensional compression).
         Cu [1], confinement p'0 [kPa], e0 [1], eps_max [1] : scalars or arrays (n,), broadcast.
         n_increments : equal axial-strain increments from 0 to eps_max (ignored when ``path`` is given).
         path : optional 1-D array of eps_a / eps_max values starting at 0 (it may decrease: unloading).
@@ -244,7 +245,7 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
 
     A model that runs away (p' growing without bound in a dense undrained test, a void ratio below zero)
     produces values no test can hold: above ``valid_max`` or below ``valid_min`` of the schema registry
-    (``data_schema/triaxds-1.0.json``: p' <= 1e5 kPa, 0 <= e <= 5 ...) or non-finite.  Each such specimen
+    (``data_schema/triaxds-1.1.json``: p' <= 1e5 kPa, 0 <= e <= 20 ...) or non-finite.  Each such specimen
     is *flagged*, as the protocol promises for a failed specimen: its samples from the first offending
     step on are NaN in every array, its ``status`` becomes ``"failed"`` and ``info["messages"]`` says where
     and why; the other specimens are kept.  With ``errors="raise"`` a :class:`ModelError` names the first.
@@ -253,7 +254,9 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
     from ..schema import variables
 
     reg = variables()
-    arrays = {k: np.asarray(out[k], dtype=float) for k in ARRAYS}
+    # the principal stresses of a compression test (when the kernel gave them) are cut with the rest
+    keys = ARRAYS + tuple(k for k in ("sigma_a", "sigma_r") if k in out)
+    arrays = {k: np.asarray(out[k], dtype=float) for k in keys}
     n, m = arrays["q"].shape
     first = np.full(n, m, dtype=np.int64)
     why = [""] * n
@@ -286,11 +289,11 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
     status = np.asarray(out["status"]).astype(object)
     messages = list(out["info"].get("messages", [""] * n))
     for r in flagged:
-        for k in ARRAYS:
+        for k in keys:
             arrays[k][r, first[r]:] = np.nan
         status[r] = "failed"
         messages[r] = f"{messages[r]}; {why[r]}" if messages[r] else why[r]
-    for k in ARRAYS:
+    for k in keys:
         out[k] = arrays[k]
     out["status"] = status.astype(str)
     out["info"]["messages"] = messages
