@@ -21,7 +21,7 @@ from triaxds.io.ags4 import read_ags4
 from triaxds.io.gdslab import read_gdslab, read_gdslab_stages
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compression_shapes import TRUTH, fixture  # noqa: E402
+from compression_shapes import TRUTH, fixture
 
 FIX = Path(__file__).resolve().parent / "data" / "fixtures" / "compression"
 PORTADOWN = Path(__file__).resolve().parent / "data" / "ags4_bgs" / "19-0217_PortadownFAS1_AGS_20200717.ags"

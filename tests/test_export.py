@@ -14,9 +14,9 @@ nothing half-written.
 from __future__ import annotations
 
 import numpy as np
-import xarray as xr
 import pandas as pd
 import pytest
+import xarray as xr
 
 from triaxds import schema
 from triaxds.cli import main
@@ -274,7 +274,7 @@ def test_cli_import_export_reimport(tmp_path, capsys):
 def test_cli_export_bad_input_one_line(tmp_path, capsys, lab, args, msg):
     nc = tmp_path / "lab.nc"
     to_archive(lab, nc)
-    rc, o, e = _run(capsys, "export", nc, *args, "-o", tmp_path / "out")
+    rc, _, e = _run(capsys, "export", nc, *args, "-o", tmp_path / "out")
     assert rc == 2 and msg in e and len(e.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
 
@@ -306,9 +306,9 @@ def test_ags4_summaries_of_a_real_file_written_back_identical(test_data, tmp_pat
 
 def test_cli_import_ags4_export_import_again(test_data, tmp_path, capsys):
     src = test_data / "ags4_bgs" / "hindley_mill_embankment_FRA01.ags"
-    rc, o, e = _run(capsys, "import", "ags4", src, "-o", tmp_path / "site.nc")
+    rc, _, e = _run(capsys, "import", "ags4", src, "-o", tmp_path / "site.nc")
     assert rc == 0, e
-    rc, o, e = _run(capsys, "export", tmp_path / "site.nc", "--format", "ags4", "-o", tmp_path / "site.ags")
+    rc, _, e = _run(capsys, "export", tmp_path / "site.nc", "--format", "ags4", "-o", tmp_path / "site.ags")
     assert rc == 0, e
     assert export.ags4_errors(tmp_path / "site.ags") == {}
     _assert_same_summary(read_ags4(src)["triaxial_effective"].to_dataset(),

@@ -19,7 +19,7 @@ from triaxds.io.gdslab import read_gdslab_stages
 from triaxds.models import ModelCu
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compression_shapes import fixture  # noqa: E402
+from compression_shapes import fixture
 
 FIX = Path(__file__).resolve().parent / "data" / "fixtures" / "compression"
 

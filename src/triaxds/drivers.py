@@ -46,6 +46,7 @@ from . import schema
 from .exceptions import ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate runs)
     LOADINGS,
+    batch_arrays,
     check_result,
     flag_message,
     flag_out_of_range,
@@ -469,17 +470,14 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
     ``sigma_r`` (n, m) [kPa]; ``info`` adds ``eps_max`` (n,), the strain range each specimen needed,
     ``stress_max`` and ``compression`` (:data:`COMPRESSION_NOTE`).
     """
-    import warnings
-
     if loading not in LOADING_OF_TYPE.values():
         raise ModelError(f"compression_to_stress: loading {loading!r} is not isotropic or oedometric")
     errors = opts.pop("errors", "flag")
     if errors not in ("flag", "raise"):
         raise ModelError(f"errors must be 'flag' or 'raise', got {errors!r}")
-    cu, p0, e0_, smax = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float))
-                                              for v in (Cu, confinement, e0, stress_max)))
-    n = cu.size
     source = getattr(model, "source", type(model).__name__)
+    cu, p0, e0_, smax = batch_arrays(source, Cu=Cu, confinement=confinement, e0=e0, stress_max=stress_max)
+    n = cu.size
     bad = ~np.isfinite(smax) | (smax <= p0)
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
@@ -487,7 +485,7 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
                          f"p'0 = {p0[j]:g} kPa (specimen {j})")
     what = "p'" if loading == "isotropic" else "sigma_a'"
     em = np.full(n, float(eps_start))
-    out = None
+    out: dict = {}  # the result layout, made at the first run (its number of records is the model's)
     status = np.full(n, "ok", dtype=object)
     messages = [""] * n
     n_pl = np.zeros(n, dtype=np.int64)
@@ -499,7 +497,7 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
             warnings.simplefilter("ignore", RuntimeWarning)  # reported below, once, for the final runs
             res = model.integrate_batch(loading, Cu=cu[todo], confinement=p0[todo], e0=e0_[todo], eps_max=em[todo],
                                         n_increments=n_increments, record_every=record_every, errors="flag", **opts)
-        if out is None:
+        if not out:
             out = {k: np.full((n, np.shape(res["q"])[1]), np.nan) for k in _OUTPUTS}
             info = {k: v for k, v in res["info"].items() if k not in ("messages", "n_plastic_steps", "max_abs_f")}
         top = np.nanmax(np.where(np.isnan(res["p"]), -np.inf, loading_stress(loading, res["p"], res["q"])), axis=1)
@@ -522,13 +520,13 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
     # cut every record at its stress: the first sample at or above stress_max is moved onto it
     s_all = loading_stress(loading, out["p"], out["q"])
     for i in np.flatnonzero(status == "ok"):
-        k = int(np.argmax(s_all[i] >= smax[i]))
-        if k > 0:
-            w = (smax[i] - s_all[i, k - 1]) / (s_all[i, k] - s_all[i, k - 1])
+        cut = int(np.argmax(s_all[i] >= smax[i]))
+        if cut > 0:
+            w = (smax[i] - s_all[i, cut - 1]) / (s_all[i, cut] - s_all[i, cut - 1])
             for name in _OUTPUTS:
-                out[name][i, k] = out[name][i, k - 1] + w * (out[name][i, k] - out[name][i, k - 1])
+                out[name][i, cut] = out[name][i, cut - 1] + w * (out[name][i, cut] - out[name][i, cut - 1])
         for name in _OUTPUTS:
-            out[name][i, k + 1:] = np.nan
+            out[name][i, cut + 1:] = np.nan
     out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
     out["sigma_r"] = out["p"] - out["q"] / 3.0
     out["status"] = np.array([str(x) for x in status])

@@ -40,7 +40,7 @@ import xarray as xr
 from .. import grading
 from .._optional import require
 from ..equations import volumetric_strain_from_void_ratio
-from ..exceptions import ReadError
+from ..exceptions import ReadError, SchemaError
 from .units import norm_unit, ureg
 
 KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
@@ -373,17 +373,19 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
         g_num = {h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
                  for h in ("CONG_SDIA", "CONG_HIGT") if h in grows}
     tol = DEFAULT_STRESS_TOLERANCE if stress_tolerance is None else float(stress_tolerance)
-    tests, comments = [], {}
+    tests: list[dict] = []
     order = list(dict.fromkeys(keys))
     used_ids: set[str] = set()
     for k in order:
         idx = [i for i in range(n) if keys[i] == k]
+        # increments by CONS_INCN, in file order where it is not a number (list.sort empties idx meanwhile)
+        filed = {i: r for r, i in enumerate(idx)}
 
-        def incr(i):
+        def incr(i, filed=filed):
             try:
                 return float(incn[i])
             except ValueError:
-                return float(idx.index(i))
+                return float(filed[i])
         idx.sort(key=incr)
         s, e = stress[idx], e_end[idx].copy()
         # the void ratio at the end of an increment is the one at the start of the next (the same state),
@@ -436,8 +438,8 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
         return None
     try:
         ds = schema.build_tests(tests)
-    except Exception as exc:
-        raise ReadError(path, f"oedometer tests (CONG/CONS): {exc}") from None
+    except SchemaError as exc:
+        raise ReadError(path, f"oedometer tests (CONG/CONS): {'; '.join(exc.violations)}") from None
     ds["eps_a"].attrs["comment"] = "eps_a = eps_v = (e0 - e)/(1 + e0), e0 = CONG_IVR (eps_r = 0)"
     ds["sigma_a"].attrs["ags_heading"] = "CONS_INCF"
     ds["e"].attrs["ags_heading"] = "CONS_INCE"

@@ -44,8 +44,10 @@ import io
 import math
 import re
 import warnings
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -54,7 +56,7 @@ import xarray as xr
 from .. import __version__, schema
 from ..exceptions import ArchiveError, ReadError, SchemaError
 from .atomic import atomic_path
-from .units import norm_unit, ureg
+from .units import convert, norm_unit
 
 FORMATS = ("csv", "xlsx", "ags4")
 LAYOUTS = ("per_test", "long")
@@ -101,8 +103,8 @@ def _check_units(units: Mapping | None, names) -> dict[str, str]:
         if k not in names:
             raise ReadError(None, f"--units: {k!r} is not a variable of the export (variables: {sorted(names)})", "units")
         try:
-            ureg().Quantity(1.0, norm_unit(u))
-        except Exception:
+            convert(np.ones(1), u, u, field="units")  # pint's parser, as the readers use it
+        except ReadError:
             raise ReadError(None, f"--units: unknown unit {u!r} for {k}", "units") from None
         out[k] = str(u).strip()
     return out
@@ -113,15 +115,14 @@ def _convert(values, src: str, dst: str, name: str) -> np.ndarray:
     if norm_unit(src) == norm_unit(dst):
         return np.asarray(values, dtype=float)
     try:
-        q = ureg().Quantity(np.asarray(values, dtype=float), norm_unit(src))
-        return np.asarray(q.to(norm_unit(dst)).magnitude, dtype=float)
-    except Exception:
+        return convert(values, src, dst, field="units")
+    except ReadError:
         raise ReadError(None, f"{name} is in {src!r}, which cannot be converted to {dst!r}", "units") from None
 
 
 def _sample_names(ds: xr.Dataset) -> list[str]:
     """Per-sample variables (on test, step) in the order eps_a first, then registry order, then the rest."""
-    names = [k for k in ds.data_vars if ds[k].dims == (schema.TEST_DIM, schema.STEP_DIM)
+    names = [str(k) for k in ds.data_vars if ds[k].dims == (schema.TEST_DIM, schema.STEP_DIM)
              and np.issubdtype(ds[k].dtype, np.number)]
     reg = list(schema.variables())
     return sorted(names, key=lambda k: (k != "eps_a", reg.index(k) if k in reg else len(reg), names.index(k)))
@@ -129,7 +130,7 @@ def _sample_names(ds: xr.Dataset) -> list[str]:
 
 def _test_keys(ds: xr.Dataset) -> list[str]:
     """Per-test coordinates (on ``test`` only), the schema's first."""
-    keys = [k for k in ds.coords if ds[k].dims == (schema.TEST_DIM,) and k != schema.TEST_DIM]  # not the index
+    keys = [str(k) for k in ds.coords if ds[k].dims == (schema.TEST_DIM,) and k != schema.TEST_DIM]  # not the index
     first = [k for k in schema.TEST_COORDS + ("test_type", "specimen", "stage") if k in keys]
     return first + [k for k in keys if k not in first]
 
@@ -177,7 +178,7 @@ def _with_units_row(df: pd.DataFrame, unit_row: list[str], bracket: bool) -> pd.
 
 
 def _header_lines(origin: str, units: Mapping) -> list[str]:
-    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     lines = [f"# triaxds {__version__} export ({schema.SCHEMA_VERSION}) {now}" + (f" of {origin}" if origin else "")]
     lines.append("# compression positive; units in the units row under the names"
                  + ("; converted with pint: " + ", ".join(f"{k} to {u}" for k, u in units.items()) if units else ""))
@@ -276,7 +277,7 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
                 unit_row.append(str(dst))
             df = _with_units_row(pd.DataFrame(cols), unit_row, bracket=True)
             text = "\n".join(lines) + "\n" + df.to_csv(index=False, lineterminator="\n", na_rep="nan")
-            target = folder / f"{_safe_name(one['test_id'].values[()], used)}.csv"
+            target = folder / f"{_safe_name(str(one['test_id'].values[()]), used)}.csv"
             with atomic_path(target) as tmp:
                 Path(tmp).write_text(text, encoding="utf-8")
             written.append(target)
@@ -358,7 +359,7 @@ def read_csv_long(path) -> xr.Dataset:
         skip += 1
     try:
         df = pd.read_csv(path, skiprows=skip, dtype=str, keep_default_na=False, encoding="utf-8-sig")
-    except Exception as exc:
+    except (ValueError, OSError) as exc:  # pandas' ParserError and EmptyDataError, a UnicodeDecodeError
         raise ReadError(path, f"not a readable CSV table: {exc}") from None
     if len(df) < 1:
         raise ReadError(path, "no units row and no data under the names row")
@@ -446,9 +447,11 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
     path = Path(path)
     if not path.exists():
         raise ReadError(path, "no such file")
+    from openpyxl.utils.exceptions import InvalidFileException
+
     try:
         book = pd.read_excel(path, sheet_name=None, dtype=object, engine="openpyxl")
-    except Exception as exc:
+    except (zipfile.BadZipFile, InvalidFileException, ValueError, KeyError, OSError) as exc:
         raise ReadError(path, f"not a readable xlsx workbook: {exc}") from None
     about = book.pop("about", None)
     group_of = {}
@@ -538,7 +541,10 @@ class _AgsGroup:
     """The DATA rows of one AGS4 group: numbers (with a unit and decimals per heading) and text."""
 
     def __init__(self, name: str):
-        self.name, self.rows, self.units, self.decimals = name, [], {}, {}
+        self.name = name
+        self.rows: list[dict[str, Any]] = []
+        self.units: dict[str, str] = {}
+        self.decimals: dict[str, int] = {}
 
     def number(self, heading: str, unit: str, decimals: int) -> None:
         if self.units.get(heading, unit) != unit:  # one UNIT per heading: the caller converted
@@ -554,11 +560,13 @@ class _AgsGroup:
         for h in heads:
             dict_unit, dict_type = _dictionary(self.name).get(h, ("", "X"))
             if h in ("SAMP_TOP", "SPEC_DPTH"):
-                unit.append("m"), dtype.append(f"{key_decimals}DP")
+                u, t = "m", f"{key_decimals}DP"
             elif h in self.units:
-                unit.append(self.units[h]), dtype.append(f"{self.decimals[h]}DP")
+                u, t = self.units[h], f"{self.decimals[h]}DP"
             else:
-                unit.append(dict_unit if dict_type in ("DT", "T") else ""), dtype.append(dict_type or "X")
+                u, t = (dict_unit if dict_type in ("DT", "T") else ""), (dict_type or "X")
+            unit.append(u)
+            dtype.append(t)
         data = []
         for r in self.rows:
             row = []
@@ -596,7 +604,7 @@ def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int,
         src = str(var.attrs.get("units") or "1")
         want = unit_of.get(h) or _dictionary(h.split("_")[0]).get(h, ("", ""))[0]
         try:
-            vals = _convert(var.values, src, want, name) if want else np.asarray(var.values, dtype=float)
+            vals = _convert(var.values, src, want, str(name)) if want else np.asarray(var.values, dtype=float)
             unit = want if want else ("" if norm_unit(src) == "1" else _ags_unit(src))
         except ReadError:  # a unit pint does not convert to the dictionary's: kept as read, and said so
             vals, unit = np.asarray(var.values, dtype=float), _ags_unit(src)
@@ -605,7 +613,7 @@ def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int,
             if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars}
     general: dict[tuple, dict] = {}
     for i in range(ds.sizes["specimen"]):
-        key = {k: keys[j][i] for j, k in enumerate(KEYS)}
+        key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
         t = tuple(key.values())
         grow = general.setdefault(t, dict(key))
         trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
@@ -736,8 +744,8 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                 at = {"confinement": s3, "cell_pressure": s3 + back, "back_pressure": back, "q": float(one["q"].values[j]),
                       "eps_a": float(one["eps_a"].values[j]), "pore_pressure": back + uf,
                       "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan, "e0": e0}
-                trow = dict(key, TRET_TESN="1", TRET_DRN=str(one["drainage"].values[()]),
-                            TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}")
+                trow: dict[str, Any] = dict(key, TRET_TESN="1", TRET_DRN=str(one["drainage"].values[()]),
+                                            TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}")
                 tret = groups.setdefault("TRET", _AgsGroup("TRET"))
                 for h, (name, internal, _, _) in _TRET.items():
                     v = at[name]
@@ -793,7 +801,7 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     }
     for name, rows in head.items():
         groups.setdefault(name, _AgsGroup(name)).rows.extend(rows)
-    frames = {name: groups[name].frame(key_dec) for name in
+    frames: dict[str, pd.DataFrame] = {name: groups[name].frame(key_dec) for name in
               ("PROJ", "TRAN", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS") if name in groups}
     used_units = sorted({x for df in frames.values() for x in df.iloc[0, 1:] if x})
     used_types = sorted({x for df in frames.values() for x in df.iloc[1, 1:] if x} | {"X"})
@@ -804,7 +812,8 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                                  [(t, type_desc.get(t, f"Value with {t[:-2]} decimal places")) for t in used_types]),
             "UNIT": _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["X", "X"], [(x, x) for x in used_units])}
     order = ["PROJ", "TRAN", "ABBR", "TYPE", "UNIT", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS"]
-    tables = {k: (meta.get(k) if k in meta else frames[k]) for k in order if k in meta or k in frames}
+    tables: dict[str, pd.DataFrame] = {k: (meta[k] if k in meta else frames[k]) for k in order
+                                       if k in meta or k in frames}
     headings = {k: list(df.columns) for k, df in tables.items()}
     with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()):  # python-ags4 prints notes
         AGS4.dataframe_to_AGS4(tables, headings, str(tmp), warnings=False)
@@ -887,5 +896,14 @@ def export_archive(archive, output, fmt: str, *, groups=None, layout: str = "per
     return [to_ags4(found, output, units=units, origin=origin)]
 
 
-__all__ = ["to_csv", "read_csv_long", "to_xlsx", "read_xlsx", "to_ags4", "ags4_errors", "export_archive",
-           "FORMATS", "LAYOUTS"]
+__all__ = [
+    "FORMATS",
+    "LAYOUTS",
+    "ags4_errors",
+    "export_archive",
+    "read_csv_long",
+    "read_xlsx",
+    "to_ags4",
+    "to_csv",
+    "to_xlsx",
+]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -286,8 +287,8 @@ def read_gdslab_stages(path, *, height_mm: float, diameter_mm: float, e0: float,
     _check_specimen(path, height_mm, diameter_mm, e0)
     spec = str(test_metadata.pop("test_id", path.stem))
     common = {k: test_metadata[k] for k in ("material", "Cu", "source") if k in test_metadata}
-    checks = dict(strain_tolerance=strain_tolerance, strain_noise=strain_noise, on_reversal=on_reversal,
-                  stress_tolerance=stress_tolerance, volume_sign=volume_sign)
+    checks: dict[str, Any] = dict(strain_tolerance=strain_tolerance, strain_noise=strain_noise,
+                                  on_reversal=on_reversal, stress_tolerance=stress_tolerance, volume_sign=volume_sign)
     cons = read_gdslab(path, height_mm=height_mm, diameter_mm=diameter_mm, e0=e0, stage=consolidation_stage,
                        test_type="isotropic_compression" if consolidation == "isotropic" else "oedometer",
                        test_id=f"{spec}/consolidation", **common, **checks)

@@ -581,7 +581,7 @@ def _default_columns(path, tab) -> dict:
     if tab.names is None:
         raise ReadError(path, "columns= not given and the file has no names row to take the schema names from",
                         "columns")
-    out = {}
+    out: dict[str, str] = {}
     for n in tab.names:
         m = _TRAILING_UNIT.match(n)
         stem = m.group(1).strip() if m and m.group(1).strip() else n
