@@ -296,8 +296,9 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
     Parameters
     ----------
     ds : tests dataset; its ``isotropic_compression`` and ``oedometer`` tests are fitted, the others left out
-    form : ``"log"`` (:math:`e = e_N - \lambda \ln(s/p_{ref})`) or ``"power"`` (:math:`e = e_{ref} -
-        \lambda (s/p_{at})^\xi`, Eq. 3's form); module docstring
+    form : ``"log"`` or ``"power"`` (module docstring)
+        ``"log"``: :math:`e = e_N - \lambda \ln(s/p_{ref})`; ``"power"``: :math:`e = e_{ref} - \lambda (s/p_{at})^\xi`
+        (Eq. 3's form)
     by : ``"test"`` (one line per test) or ``"grading"`` (one line per material and Cu, pooling its tests)
     xi : power form only: None (fitted) or a fixed exponent [1]
     stress : ``"auto"`` (p' for isotropic compression, sigma_a' for oedometers), ``"p"`` or ``"sigma_a"``

@@ -20,7 +20,8 @@ CSV        :func:`to_csv`, ``layout="long"``: one      :func:`read_csv_long` (sa
            columns, a names row and a units row
 Excel      :func:`to_xlsx`: one sheet per group (a     :func:`read_xlsx` (doubles: the same precision)
            long table, names row, units row) and a
-           sheet ``about`` (group of each sheet, units)
+           sheet ``about`` (group of each sheet,
+           units)
 AGS4       :func:`to_ags4` (python-ags4): triaxial     :func:`triaxds.io.ags4.read_ags4` (``oedometer=True``
            tests as TREG/TRET summaries at failure     for CONG/CONS); half a unit of the last decimal of
            (maximum of ``|q|``), oedometer tests as    each field's TYPE (0.005 kPa for stresses in kPa,
@@ -639,7 +640,7 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
 
     Triaxial tests (compression and extension, drained and undrained) become effective-stress
     summaries at failure, TREG (one row per test: ``TREG_TYPE`` CD or CU, ``TREG_FCR`` the failure
-    criterion, ``SPEC_DESC`` the material) and TRET (``TRET_TESN`` 1): at the sample of largest |q|
+    criterion, ``SPEC_DESC`` the material) and TRET (``TRET_TESN`` 1): at the sample of largest ``|q|``
     (q < 0 for extension), ``TRET_DEVF`` = q [kPa], ``TRET_STRN`` = eps_a [%], ``TRET_STV`` = eps_v
     [%] (drained), ``TRET_CONP`` = the confinement sigma_3' at the start of shearing [kPa],
     ``TRET_BACK = TRET_PWPI`` = the back pressure u_b (the per-test coordinate ``back_pressure``,
