@@ -35,9 +35,19 @@ def _tests_section() -> list[str]:
         rules = [r for r, on in (("required", s.get("required")), ("unique", s.get("unique")),
                                  ("not empty", s.get("nonempty")), ("NaN allowed", s.get("allow_nan")),
                                  (f"one of {', '.join(s.get('allowed', []))}", "allowed" in s),
-                                 ("increasing within a test", s.get("monotonic") == "increasing")) if on]
+                                 ("increasing within a test", s.get("monotonic") == "increasing"),
+                                 ("monotonic within a test, in the direction of its test type",
+                                  s.get("monotonic") == "by_test_type")) if on]
         out.append(f"| `{name}` | {'per-test coordinate' if s['role'] == 'test' else 'per sample'} | {dims} | "
                    f"{s['dtype']} | {_cell(s.get('units'))} | {_cell(s['long_name'])} | {_range(s)} | {'; '.join(rules)} |")
+    if reg.get("test_types"):
+        out += ["", f"Test types (`test_type`; a test without one is a `{reg.get('default_test_type', '')}` test):", "",
+                "| test_type | long_name | eps_a | needs | drainage | stage |", "|---|---|---|---|---|---|"]
+        for name, t in reg["test_types"].items():
+            stages = ", ".join(f"`{x}`" if x else "none" for x in t.get("stage", ()))
+            out.append(f"| `{name}` | {_cell(t.get('long_name'))} | {_cell(t.get('eps_a'))} | "
+                       f"{_cell(', '.join(t.get('needs', ())))} | {_cell(', '.join(t.get('drainage', ())))} | "
+                       f"{_cell(stages)} |")
     return out
 
 
