@@ -99,6 +99,9 @@ def test_power_form_recovers_the_generating_isotropic_lines():
         assert np.sqrt(float(one.redchi)) == pytest.approx(t["sigma_e"], rel=0.35)
     e = fit.curve("ISO-D1")(np.array([101.3]))
     assert float(e[0]) == pytest.approx(TRUTH["iso_dense_MPa"]["e_ref"] - TRUTH["iso_dense_MPa"]["lam"], abs=0.002)
+    # the lmfit report names each line by its test id (and the result stores under fits/ncl, its registry path)
+    assert [b.splitlines()[0] for b in fit.report().split("\n\n[")][:1] == ["[ISO-L1]"]
+    assert "\n\n[ISO-D1]\n" in fit.report() and fit.group == "fits/ncl"
 
 
 def test_k0_compression_with_lateral_stress_gives_q_p_and_the_same_slope_in_p_and_sigma_a():

@@ -61,7 +61,8 @@ class Result:
         blocks = []
         for k, r in self.lmfit.items():
             text = r.fit_report() if hasattr(r, "fit_report") else lmfit.fit_report(r)
-            blocks.append(f"[{', '.join(map(str, k))}]\n{text}")
+            label = k if isinstance(k, str) else ", ".join(map(str, k))  # a test id, or (material, Cu)
+            blocks.append(f"[{label}]\n{text}")
         return "\n\n".join(blocks)
 
     def to_archive(self, path, group: str | None = None):
