@@ -1,13 +1,16 @@
 """Every group triaxds writes into an archive follows the registry of data_schema/ and survives a round trip.
 
 The derived groups (critical states, the fits of M, Eq. 3 and Eq. 4, the comparison of the two Eq. 4
-routes, a calibration, a comparison) are made by the code itself from the shipped DEM campaign -- the
-names the code writes, not names a test invents -- validated against ``data_schema/triaxds-1.0-groups.json``,
+routes, a calibration, a comparison, the normal compression lines of a compression test) are made by the code itself from the shipped DEM campaign (the NCLs from an isotropic test of the
+compression fixtures) -- the
+names the code writes, not names a test invents -- validated against ``data_schema/triaxds-1.1-groups.json``,
 written, read back identical and validated again.  The registry is strict: a variable it does not know,
 a missing one, wrong units or a hand-written long name is a SchemaError naming them, and nothing is written.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,12 +19,14 @@ import xarray as xr
 import triaxds
 from triaxds import schema
 from triaxds.calibration import calibrate
+from triaxds.compression import fit_ncl
 from triaxds.critical_state import extract_critical_state, fit_csl_all
 from triaxds.dem import load_campaign
 from triaxds.drivers import simulate
 from triaxds.io.archive import validate_archive
 from triaxds.models import ModelCu
 
+COMPRESSION = Path(__file__).resolve().parent / "data" / "fixtures" / "compression"
 
 @pytest.fixture(scope="module")
 def groups():
@@ -45,8 +50,11 @@ def groups():
                         errors="flag")
     sim = simulate(model, ds, n_increments=150)
     cmp = triaxds.compare(ds, sim)
+    iso = triaxds.read_table(COMPRESSION / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"},
+                             material="sand", test_type="isotropic_compression", test_id="ISO-D1")
     out = {"tests": ds, "critical_state": cs, **fits.groups(), "calibration/dem": cal.dataset,
-           "simulations/model_cu": sim, "comparison": cmp}
+           "simulations/model_cu": sim, "comparison": cmp, "compression": iso,
+           "fits/ncl": fit_ncl(iso).dataset, "fits/ncl_grading": fit_ncl(iso, "power", by="grading").dataset}
     return out
 
 
@@ -56,7 +64,8 @@ def test_every_kind_is_made_and_registered(groups):
 
 
 @pytest.mark.parametrize("path", ["critical_state", "fits/M", "fits/csl", "fits/grading_law", "fits/csl_joint",
-                                  "fits/csl_comparison", "calibration/dem", "comparison"])
+                                  "fits/csl_comparison", "calibration/dem", "comparison", "fits/ncl",
+                                  "fits/ncl_grading"])
 def test_group_validates_on_write_and_after_a_round_trip(groups, path, tmp_path):
     g = groups[path]
     schema.validate_group(g)
@@ -100,7 +109,8 @@ def test_a_group_out_of_the_registry_is_refused(groups, tmp_path):
 
 def test_one_correlation_layout(groups):
     """Every fit stores its correlations on (..., param, param_b) over the parameters as named in the group."""
-    for path in ("fits/M", "fits/csl", "fits/grading_law", "fits/csl_joint", "calibration/dem"):
+    for path in ("fits/M", "fits/csl", "fits/grading_law", "fits/csl_joint", "calibration/dem", "fits/ncl",
+                 "fits/ncl_grading"):
         g = groups[path]
         corr = g["correlation"]
         assert corr.dims[-2:] == ("param", "param_b"), path
@@ -113,7 +123,7 @@ def test_one_correlation_layout(groups):
 
 def test_attributes_come_from_the_registry(groups):
     """units and long_name of a derived variable are the registry's (one source for code, checks and docs)."""
-    for path in ("critical_state", "fits/csl", "comparison"):
+    for path in ("critical_state", "fits/csl", "comparison", "fits/ncl", "fits/ncl_grading"):
         g = groups[path]
         spec = schema.group_variables(g.attrs[schema.KIND_ATTR])
         for name in g.data_vars:

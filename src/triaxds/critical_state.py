@@ -355,7 +355,8 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
 
     Parameters
     ----------
-    ds : tests dataset (schema triaxds-1.0)
+    ds : tests dataset (schema triaxds-1.1); only its triaxial compression tests are analysed (the others
+        are named in the attribute ``left_out``)
     window : float
         Width of the final window in axial strain [1] (0.05: the paper's "final 5 % of axial strain").
     max_delta_e : float, optional
@@ -384,6 +385,19 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
         raise ValueError(f"errors must be 'flag' or 'raise', got {errors!r}")
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
+    # critical states (and M, Eq. 3) are of triaxial compression: other test types are left out, said so
+    types = schema.test_types(ds) if schema.TEST_DIM in ds.dims else np.array([])
+    other = types != "triaxial_compression"
+    left_out = ""
+    if other.any():
+        ids_out = np.asarray(ds["test_id"].values).astype(str)[other] if "test_id" in ds.variables else []
+        kinds = sorted(set(types[other].tolist()))
+        left_out = (f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
+                    f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else ""))
+        if other.all():
+            raise FitError(f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
+                           "critical states need sheared specimens")
+        ds = ds.isel({schema.TEST_DIM: np.flatnonzero(~other)})
     missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
     if missing:
         raise SchemaError(f"tests dataset lacks variable(s) {missing} needed for the critical state")
@@ -414,7 +428,7 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
         tid = str(ds["test_id"].values[i]) if "test_id" in ds.variables else str(i)
         raise FitError(f"test {tid}: {r['reason'][i]}")
     dim = schema.TEST_DIM
-    # units and long names come from the registry (data_schema/triaxds-1.0-groups.json, apply_group_cf)
+    # units and long names come from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)
     data: dict = {}
     for v in _WINDOW_VARS:
         data[f"{v}_cs"] = ((dim,), r[f"{v}_cs"])
@@ -443,6 +457,8 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
         "schema": ds.attrs.get("schema", schema.SCHEMA_VERSION),
         "Conventions": schema.CONVENTIONS,
     }
+    if left_out:
+        out.attrs["left_out"] = left_out
     return schema.apply_group_cf(out, "critical_state")
 
 
@@ -526,7 +542,7 @@ def _corr_coords(names, dim_a="param", dim_b="param_b"):
 
 
 #: physical lower limits of fitted parameters, (limit, limit excluded): a value beyond one is not a result
-PHYSICAL_MIN = {"M": (0.0, True), "e_ref": (0.0, True), "lambda": (0.0, False), "xi": (0.0, True),
+PHYSICAL_MIN = {"M": (0.0, True), "e_ref": (0.0, True), "e_N": (0.0, True), "lambda": (0.0, False), "xi": (0.0, True),
                 "a_e": (0.0, True), "c_e": (0.0, True), "a_lambda": (0.0, False), "c_lambda": (0.0, True)}
 
 

@@ -1,7 +1,7 @@
 """The data-schema page of the documentation, generated from the registry.
 
-:func:`markdown` renders ``data_schema/triaxds-1.0.json`` (the tests datasets) and
-``data_schema/triaxds-1.0-groups.json`` (the derived groups: critical states, fits, calibrations,
+:func:`markdown` renders ``data_schema/triaxds-1.1.json`` (the tests datasets) and
+``data_schema/triaxds-1.1-groups.json`` (the derived groups: critical states, fits, calibrations,
 comparisons) as one Markdown page; ``docs/conf.py`` writes it to ``docs/schema.md`` at every build, so
 the page cannot drift from what :func:`triaxds.schema.validate` and
 :func:`triaxds.schema.validate_group` check.
@@ -35,9 +35,19 @@ def _tests_section() -> list[str]:
         rules = [r for r, on in (("required", s.get("required")), ("unique", s.get("unique")),
                                  ("not empty", s.get("nonempty")), ("NaN allowed", s.get("allow_nan")),
                                  (f"one of {', '.join(s.get('allowed', []))}", "allowed" in s),
-                                 ("increasing within a test", s.get("monotonic") == "increasing")) if on]
+                                 ("increasing within a test", s.get("monotonic") == "increasing"),
+                                 ("monotonic within a test, in the direction of its test type",
+                                  s.get("monotonic") == "by_test_type")) if on]
         out.append(f"| `{name}` | {'per-test coordinate' if s['role'] == 'test' else 'per sample'} | {dims} | "
                    f"{s['dtype']} | {_cell(s.get('units'))} | {_cell(s['long_name'])} | {_range(s)} | {'; '.join(rules)} |")
+    if reg.get("test_types"):
+        out += ["", f"Test types (`test_type`; a test without one is a `{reg.get('default_test_type', '')}` test):", "",
+                "| test_type | long_name | eps_a | needs | drainage | stage |", "|---|---|---|---|---|---|"]
+        for name, t in reg["test_types"].items():
+            stages = ", ".join(f"`{x}`" if x else "none" for x in t.get("stage", ()))
+            out.append(f"| `{name}` | {_cell(t.get('long_name'))} | {_cell(t.get('eps_a'))} | "
+                       f"{_cell(', '.join(t.get('needs', ())))} | {_cell(', '.join(t.get('drainage', ())))} | "
+                       f"{_cell(stages)} |")
     return out
 
 
@@ -51,6 +61,9 @@ def _group_section(kind: str, g: dict) -> list[str]:
     out += [f"| `{k}` | {_cell(v)} |" for k, v in g["dimensions"].items()]
     if g.get("test_coordinates"):
         out += ["", "The per-test coordinates of the tests datasets are kept, with their units."]
+    if g.get("attributes"):
+        out += ["", "| attribute | meaning |", "|---|---|"]
+        out += [f"| `{k}` | {_cell(a)} |" for k, a in g["attributes"].items()]
     out += ["", "| name | dims | dtype | units | long_name | required |", "|---|---|---|---|---|---|"]
     for name, s in schema.group_variables(kind).items():
         label = f"`{name}`" + (" (coordinate)" if s["coordinate"] else "")
@@ -63,8 +76,9 @@ def markdown() -> str:
     """The schema page (Markdown): the tests registry, the conventions of the derived groups and every
     registered group with its dimensions and variables."""
     greg = schema.load_group_registry()
+    v = schema.SCHEMA_VERSION
     out = ["# The data schema", "",
-           "Generated from the registry in `data_schema/` (`triaxds-1.0.json`, `triaxds-1.0-groups.json`), which also "
+           f"Generated from the registry in `data_schema/` (`{v}.json`, `{v}-groups.json`), which also "
            "drives the validation (`triaxds.validate`, `triaxds.schema.validate_group`, `triaxds validate FILE`) and "
            "the CF attributes (`units`, `long_name`) triaxds writes. Internal units: kPa for stresses, strain as "
            "a fraction (units `1`), compression positive. The archive layout, encoding and storage are "
