@@ -108,8 +108,12 @@ def stage(name, data, work):
         tree = triaxds.open_archive(work / "big.nc", chunks={})
         dt = time.perf_counter() - t
         q = tree["tests"]["q"]
-        out = dict(seconds=dt, peak_mb=_peak_mb() - base, dask=bool(hasattr(q.data, "dask")),
-                   chunks=str(tuple(len(c) for c in q.data.chunks)) if hasattr(q.data, "chunks") else "-")
+        out = dict(
+            seconds=dt,
+            peak_mb=_peak_mb() - base,
+            dask=bool(hasattr(q.data, "dask")),
+            chunks=str(tuple(len(c) for c in q.data.chunks)) if hasattr(q.data, "chunks") else "-",
+        )
     elif name == "compute_lazy":
         tree = triaxds.open_archive(work / "big.nc", chunks={})
         base = _reset_peak()
@@ -125,8 +129,10 @@ def stage(name, data, work):
         n = int(name.split("_")[1])
         ds = _load_input(data)
         reps = -(-n // ds.sizes["test"])
-        big = xr.concat([ds.assign_coords(test_id=("test", [f"{r}:{i}" for i in ds.test_id.values]))
-                         for r in range(reps)], dim="test").isel(test=slice(0, n))
+        big = xr.concat(
+            [ds.assign_coords(test_id=("test", [f"{r}:{i}" for i in ds.test_id.values])) for r in range(reps)],
+            dim="test",
+        ).isel(test=slice(0, n))
         big = schema.index_tests(big) if hasattr(schema, "index_tests") else big
         base = _reset_peak()
         t = time.perf_counter()
@@ -161,8 +167,11 @@ def stage(name, data, work):
         from triaxds.io import archive
 
         rows = []
-        settings = [("none", {}), *[(f"zlib{lv}", {"zlib": True, "complevel": lv, "shuffle": False}) for lv in (1, 4)],
-                    *[(f"zlib{lv}+shuffle", {"zlib": True, "complevel": lv, "shuffle": True}) for lv in (1, 2, 4, 6, 9)]]
+        settings = [
+            ("none", {}),
+            *[(f"zlib{lv}", {"zlib": True, "complevel": lv, "shuffle": False}) for lv in (1, 4)],
+            *[(f"zlib{lv}+shuffle", {"zlib": True, "complevel": lv, "shuffle": True}) for lv in (1, 2, 4, 6, 9)],
+        ]
         for label, comp in settings:
             old = archive._COMPRESSION
             archive._COMPRESSION = comp
@@ -216,9 +225,14 @@ def _make_data(n, path):
     from triaxds.models import ModelCu
 
     rng = np.random.default_rng(16)
-    prog = triaxds.test_programme(material="hostun", Cu=rng.uniform(1, 6, n), confinement=rng.uniform(50, 800, n),
-                                  e0=rng.uniform(0.6, 0.8, n), drainage=["drained"] * (n // 2) + ["undrained"] * (n - n // 2),
-                                  eps_max=0.3)
+    prog = triaxds.test_programme(
+        material="hostun",
+        Cu=rng.uniform(1, 6, n),
+        confinement=rng.uniform(50, 800, n),
+        e0=rng.uniform(0.6, 0.8, n),
+        drainage=["drained"] * (n // 2) + ["undrained"] * (n - n // 2),
+        eps_max=0.3,
+    )
     sim = triaxds.simulate(ModelCu.from_preset("hostun"), prog, n_increments=500)
     sim = sim.drop_vars("test")  # the input file holds the data only (both implementations read it)
     sim.attrs = {k: v for k, v in sim.attrs.items() if isinstance(v, str)}
@@ -228,8 +242,9 @@ def _make_data(n, path):
 
 def _baseline_src(rev, dest):
     try:
-        arc = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src", "data_schema"], capture_output=True,
-                             check=True).stdout
+        arc = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", rev, "src", "data_schema"], capture_output=True, check=True
+        ).stdout
     except (OSError, subprocess.CalledProcessError) as exc:
         print(f"baseline {rev} not available ({exc}); 'before' columns left out")
         return None
@@ -267,26 +282,30 @@ def main(argv=None):
         data = tmp / "input.nc"
         t = time.perf_counter()
         sizes = _make_data(n, data)
-        print(f"data: {sizes['test']} tests x {sizes['step']} steps (Model-Cu), made in {time.perf_counter() - t:.1f} s")
+        print(
+            f"data: {sizes['test']} tests x {sizes['step']} steps (Model-Cu), made in {time.perf_counter() - t:.1f} s"
+        )
         impls = {"after": ROOT / "src"}
         (tmp / "base").mkdir()
         b = _baseline_src(args.baseline, tmp / "base")
         if b is not None:
             impls = {"before": b, **impls}
-        stages = [("write", f"archive write, {n} tests", "seconds", "s"),
-                  ("write", "  file size", "size_mb", "MB"),
-                  ("write", "  peak memory", "peak_mb", "MB"),
-                  ("open_lazy", f"open_archive(chunks={{}}), {n} tests", "seconds", "s"),
-                  ("open_lazy", "  peak memory", "peak_mb", "MB"),
-                  ("compute_lazy", "  then q.max().compute()", "seconds", "s"),
-                  ("compute_lazy", "  peak memory", "peak_mb", "MB"),
-                  ("open_eager", f"open_archive() eager, {n} tests", "seconds", "s"),
-                  ("validate_10000", "validate, 10,000 tests", "seconds", "s"),
-                  ("validate_30000", "validate, 30,000 tests", "seconds", "s"),
-                  ("many_5", "open_tests 5 files, compute eta max: peak memory", "peak_mb", "MB"),
-                  ("many_10", "open_tests 10 files, compute eta max: peak memory", "peak_mb", "MB"),
-                  ("many_20", "open_tests 20 files, compute eta max: peak memory", "peak_mb", "MB"),
-                  ("many_20", "open_tests 20 files: time", "seconds", "s")]
+        stages = [
+            ("write", f"archive write, {n} tests", "seconds", "s"),
+            ("write", "  file size", "size_mb", "MB"),
+            ("write", "  peak memory", "peak_mb", "MB"),
+            ("open_lazy", f"open_archive(chunks={{}}), {n} tests", "seconds", "s"),
+            ("open_lazy", "  peak memory", "peak_mb", "MB"),
+            ("compute_lazy", "  then q.max().compute()", "seconds", "s"),
+            ("compute_lazy", "  peak memory", "peak_mb", "MB"),
+            ("open_eager", f"open_archive() eager, {n} tests", "seconds", "s"),
+            ("validate_10000", "validate, 10,000 tests", "seconds", "s"),
+            ("validate_30000", "validate, 30,000 tests", "seconds", "s"),
+            ("many_5", "open_tests 5 files, compute eta max: peak memory", "peak_mb", "MB"),
+            ("many_10", "open_tests 10 files, compute eta max: peak memory", "peak_mb", "MB"),
+            ("many_20", "open_tests 20 files, compute eta max: peak memory", "peak_mb", "MB"),
+            ("many_20", "open_tests 20 files: time", "seconds", "s"),
+        ]
         results = {}
         for impl, src in impls.items():
             work = tmp / impl
@@ -299,16 +318,20 @@ def main(argv=None):
             bb = results.get(("before", st), {"error": "-"})
             print(f"{label:<52} {_fmt(bb, key, unit):>14} {_fmt(a, key, unit):>14} {_ratio(bb, a, key):>13}")
         lazy = results[("after", "open_lazy")]
-        print(f"\nafter: lazy arrays are dask-backed: {lazy.get('dask')}; storage/dask chunks per dimension: "
-              f"{lazy.get('chunks')}")
+        print(
+            f"\nafter: lazy arrays are dask-backed: {lazy.get('dask')}; storage/dask chunks per dimension: "
+            f"{lazy.get('chunks')}"
+        )
         comp = _run_stage("compression", ROOT / "src", data, tmp / "after")
         if "rows" in comp:
             print(f"\ncompression of the {n}-test archive (this checkout's layout; ratios against no compression)")
             none = comp["rows"][0]
             print(f"{'setting':<16} {'write s':>8} {'read s':>8} {'size MB':>9} {'size ratio':>11}")
             for r in comp["rows"]:
-                print(f"{r['setting']:<16} {r['write_s']:8.2f} {r['read_s']:8.2f} {r['size_mb']:9.1f} "
-                      f"{none['size_mb'] / r['size_mb']:10.2f}x")
+                print(
+                    f"{r['setting']:<16} {r['write_s']:8.2f} {r['read_s']:8.2f} {r['size_mb']:9.1f} "
+                    f"{none['size_mb'] / r['size_mb']:10.2f}x"
+                )
         else:
             print("compression study failed:", comp)
 

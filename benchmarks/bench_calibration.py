@@ -29,8 +29,9 @@ OFF = [1.3, 0.7, 1.3, 0.7, 1.3, 0.7]
 
 def main(repeat: int = 3) -> None:
     true = ModelCu.from_preset("hostun")
-    prog = test_programme(material="hostun", Cu=[1.5, 3.0, 6.0], confinement=[100, 200, 400],
-                          e0=[0.80, 0.85, 0.75], eps_max=0.25)
+    prog = test_programme(
+        material="hostun", Cu=[1.5, 3.0, 6.0], confinement=[100, 200, 400], e0=[0.80, 0.85, 0.75], eps_max=0.25
+    )
     t = time.perf_counter()
     data = simulate(true, prog, n_increments=1000)  # also compiles the numba kernel
     print(f"data simulated (incl. JIT compilation) in {time.perf_counter() - t:.2f} s")
@@ -44,9 +45,11 @@ def main(repeat: int = 3) -> None:
         t = time.perf_counter()
         res = calibrate(start, data, vary=SIX, simulate_result=False)
         times.append(time.perf_counter() - t)
-    print(f"6-parameter calibration, 3 drained tests: best {min(times):.3f} s of {repeat} "
-          f"(target < 10 s), {res.nfev} model evaluations (batch integrations of 3 tests, "
-          f"{res.n_increments} increments each), {min(times) / res.nfev * 1e3:.2f} ms per evaluation")
+    print(
+        f"6-parameter calibration, 3 drained tests: best {min(times):.3f} s of {repeat} "
+        f"(target < 10 s), {res.nfev} model evaluations (batch integrations of 3 tests, "
+        f"{res.n_increments} increments each), {min(times) / res.nfev * 1e3:.2f} ms per evaluation"
+    )
     print(f"cost {res.cost_initial:.4g} -> {res.cost:.4g}; success: {res.success}")
     for k in SIX:
         print(f"  {k:7s} true {getattr(true.params, k):10.5g}  fitted {res.values[k]:10.5g} +- {res.stderr[k]:.2g}")

@@ -55,8 +55,12 @@ def plain_yade(spec: TestSpec, state: str, rate: float, iterations: int, work: P
     out = work / "plain.json"
     job = {"spec": engine_job(spec), "state": state, "rate": rate, "iterations": int(iterations), "out": str(out)}
     (work / "plain_job.json").write_text(json.dumps(job))
-    subprocess.run([engine(), "-n", "-j1", "-x", str(script), str(work / "plain_job.json")], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [engine(), "-n", "-j1", "-x", str(script), str(work / "plain_job.json")],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     r = json.loads(out.read_text())
     return r["iterations"] / r["seconds"]
 
@@ -75,21 +79,38 @@ def main(argv=None) -> int:
         last = None
         for n in sizes:
             # absolute damping: the plain script's engines (the fluctuation mode adds a periodic cell)
-            spec = TestSpec(Cu=args.Cu, n_particles=n, e0=None, eps_max=args.eps, confinement=500.0, strain_rate=None,
-                            inertial_number_max=2.5e-3, damping_mode="absolute", timeout_s=1800.0)
+            spec = TestSpec(
+                Cu=args.Cu,
+                n_particles=n,
+                e0=None,
+                eps_max=args.eps,
+                confinement=500.0,
+                strain_rate=None,
+                inertial_number_max=2.5e-3,
+                damping_mode="absolute",
+                timeout_s=1800.0,
+            )
             t0 = time.time()
             ds = run(spec, cache_dir=tmp / f"n{n}")
             wall = time.time() - t0
             info = json.loads(ds["dem_run"].item())
-            rows.append({"n": n, "wall_s": wall, "prep_s": ds.attrs["wall_time_preparation_s"],
-                         "test_s": ds.attrs["wall_time_test_s"],
-                         "its_per_s": info["iterations_shear"] / info["wall_time_shear_s"]})
+            rows.append(
+                {
+                    "n": n,
+                    "wall_s": wall,
+                    "prep_s": ds.attrs["wall_time_preparation_s"],
+                    "test_s": ds.attrs["wall_time_test_s"],
+                    "its_per_s": info["iterations_shear"] / info["wall_time_shear_s"],
+                }
+            )
             last = (spec, ds, info, tmp / f"n{n}")
         print(f"wall time against particle count (Cu = {args.Cu:.1f}, 500 kPa, eps_a to {100 * args.eps:.1f} %)")
         print(f"{'spheres':>8} {'total s':>8} {'prep s':>8} {'test s':>8} {'shear it/s':>11} {'it/s x spheres':>15}")
         for r in rows:
-            print(f"{r['n']:8d} {r['wall_s']:8.1f} {r['prep_s']:8.1f} {r['test_s']:8.1f} {r['its_per_s']:11.0f} "
-                  f"{r['its_per_s'] * r['n']:15.3g}")
+            print(
+                f"{r['n']:8d} {r['wall_s']:8.1f} {r['prep_s']:8.1f} {r['test_s']:8.1f} {r['its_per_s']:11.0f} "
+                f"{r['its_per_s'] * r['n']:15.3g}"
+            )
         # wrapper overhead on the largest specimen: alternate triaxds and plain runs, best of each
         spec, ds, info, cache = last
         state = json.loads(ds["dem_run"].item())["preparation"]["state"]
@@ -101,11 +122,15 @@ def main(argv=None) -> int:
                 i2 = json.loads(d2["dem_run"].item())
                 ours.append(i2["iterations_shear"] / i2["wall_time_shear_s"])
         best_ours, best_plain = max(ours), max(plain)
-        print(f"\nwrapper overhead ({spec.n_particles} spheres, {info['iterations_shear']} shearing iterations, "
-              f"best of {args.repeat}):")
+        print(
+            f"\nwrapper overhead ({spec.n_particles} spheres, {info['iterations_shear']} shearing iterations, "
+            f"best of {args.repeat}):"
+        )
         print(f"  triaxds runner : {best_ours:9.0f} it/s   (runs: {', '.join(f'{x:.0f}' for x in ours)})")
         print(f"  plain YADE     : {best_plain:9.0f} it/s   (runs: {', '.join(f'{x:.0f}' for x in plain)})")
-        print(f"  ratio triaxds/plain = {best_ours / best_plain:.3f}  (overhead {100 * (1 - best_ours / best_plain):+.1f} %)")
+        print(
+            f"  ratio triaxds/plain = {best_ours / best_plain:.3f}  (overhead {100 * (1 - best_ours / best_plain):+.1f} %)"
+        )
     return 0
 
 

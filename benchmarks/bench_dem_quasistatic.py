@@ -49,14 +49,38 @@ PAPER_M = 0.737
 
 
 def base_spec(n: int, eps_max: float, d_max: float = 0.08) -> TestSpec:
-    return TestSpec(Cu=1.0, n_particles=n, d_max=d_max, confinement=500.0, e0=None, mu_ini=0.0265, strain_rate=None,
-                    eps_max=eps_max, record_interval=0.0025, local_damping=0.628, timeout_s=4 * 3600.0, seed=1)
+    return TestSpec(
+        Cu=1.0,
+        n_particles=n,
+        d_max=d_max,
+        confinement=500.0,
+        e0=None,
+        mu_ini=0.0265,
+        strain_rate=None,
+        eps_max=eps_max,
+        record_interval=0.0025,
+        local_damping=0.628,
+        timeout_s=4 * 3600.0,
+        seed=1,
+    )
 
 
 def summarise(ds) -> dict:
     """Critical-state window means of one run (final WINDOW of axial strain)."""
-    v = {k: ds[k].values[0] for k in ("eps_a", "q", "p", "q_contact", "p_contact", "e", "e_interior",
-                                      "unbalanced_force_ratio", "kinetic_energy_ratio")}
+    v = {
+        k: ds[k].values[0]
+        for k in (
+            "eps_a",
+            "q",
+            "p",
+            "q_contact",
+            "p_contact",
+            "e",
+            "e_interior",
+            "unbalanced_force_ratio",
+            "kinetic_energy_ratio",
+        )
+    }
     m = window_mask(v["eps_a"], WINDOW)
     mean = {k: float(np.nanmean(x[m])) for k, x in v.items()}
     ei = v["e_interior"][m]
@@ -66,26 +90,38 @@ def summarise(ds) -> dict:
     for a in (0.15, 0.20, 0.25):
         w = (v["eps_a"] >= a - 1e-12) & (v["eps_a"] <= a + 0.05 + 1e-12)
         wins.append(np.nanmean(v["q_contact"][w]) / np.nanmean(v["p_contact"][w]))
-    return {"M_wall": mean["q"] / mean["p"], "M_contact": mean["q_contact"] / mean["p_contact"],
-            "M_scatter": float(np.std(wins, ddof=1)),
-            "e_cs": mean["e"], "e_interior": float(np.nanmean(ei)) if np.isfinite(ei).any() else float("nan"),
-            "stress_difference": float(ds["qs_stress_difference"].values[0]),
-            "unbalanced": mean["unbalanced_force_ratio"], "kinetic": mean["kinetic_energy_ratio"],
-            "quasi_static": bool(ds["quasi_static"].values[0]), "e0": float(ds["e0"].values[0]),
-            "iterations": int(run["iterations_shear"]), "test_s": float(ds.attrs["wall_time_test_s"]),
-            "I": float(ds["inertial_number_max"].values[0]), "rate": float(ds["strain_rate"].values[0])}
+    return {
+        "M_wall": mean["q"] / mean["p"],
+        "M_contact": mean["q_contact"] / mean["p_contact"],
+        "M_scatter": float(np.std(wins, ddof=1)),
+        "e_cs": mean["e"],
+        "e_interior": float(np.nanmean(ei)) if np.isfinite(ei).any() else float("nan"),
+        "stress_difference": float(ds["qs_stress_difference"].values[0]),
+        "unbalanced": mean["unbalanced_force_ratio"],
+        "kinetic": mean["kinetic_energy_ratio"],
+        "quasi_static": bool(ds["quasi_static"].values[0]),
+        "e0": float(ds["e0"].values[0]),
+        "iterations": int(run["iterations_shear"]),
+        "test_s": float(ds.attrs["wall_time_test_s"]),
+        "I": float(ds["inertial_number_max"].values[0]),
+        "rate": float(ds["strain_rate"].values[0]),
+    }
 
 
 def table_md(rows) -> str:
-    head = ("| setting | I | rate [1/s] | M walls | M contacts | scatter of M | e_cs | e interior | wall-contact diff. | "
-            "unbalanced ratio | KE ratio | quasi-static | shear iterations |")
+    head = (
+        "| setting | I | rate [1/s] | M walls | M contacts | scatter of M | e_cs | e interior | wall-contact diff. | "
+        "unbalanced ratio | KE ratio | quasi-static | shear iterations |"
+    )
     lines = [head, "|" + "---|" * 13]
     for r in rows:
-        lines.append(f"| {r['label']} | {r['I']:.2g} | {r['rate']:.3g} | {r['M_wall']:.3f} | {r['M_contact']:.3f} | "
-                     f"{r['M_scatter']:.3f} | "
-                     f"{r['e_cs']:.4f} | {r['e_interior']:.4f} | {100 * r['stress_difference']:.1f} % | "
-                     f"{r['unbalanced']:.3g} | {r['kinetic']:.3g} | {'yes' if r['quasi_static'] else 'no'} | "
-                     f"{r['iterations']:,} |")
+        lines.append(
+            f"| {r['label']} | {r['I']:.2g} | {r['rate']:.3g} | {r['M_wall']:.3f} | {r['M_contact']:.3f} | "
+            f"{r['M_scatter']:.3f} | "
+            f"{r['e_cs']:.4f} | {r['e_interior']:.4f} | {100 * r['stress_difference']:.1f} % | "
+            f"{r['unbalanced']:.3g} | {r['kinetic']:.3g} | {'yes' if r['quasi_static'] else 'no'} | "
+            f"{r['iterations']:,} |"
+        )
     return "\n".join(lines)
 
 
@@ -106,8 +142,15 @@ def figure(rows, path: Path) -> None:
         if walls:
             a0.plot(i, [100 * r["stress_difference"] for r in rs], "o-", color=c, label=f"{label}: walls vs contacts")
         a0.plot(i, [r["unbalanced"] * 100 for r in rs], "^:", color=c, label=f"{label}: 100 x unbalanced-force ratio")
-        a1.errorbar(i, [r["M_contact"] for r in rs], yerr=[r["M_scatter"] for r in rs], fmt="o-", color=c,
-                    capsize=3, label=f"{label}: contacts")
+        a1.errorbar(
+            i,
+            [r["M_contact"] for r in rs],
+            yerr=[r["M_scatter"] for r in rs],
+            fmt="o-",
+            color=c,
+            capsize=3,
+            label=f"{label}: contacts",
+        )
         if walls:
             a1.plot(i, [r["M_wall"] for r in rs], "s--", color=c, mfc="none", label=f"{label}: walls")
         a2.plot(i, [r["e_cs"] for r in rs], "o-", color=c, label=f"{label}: box" if walls else label)
@@ -160,15 +203,22 @@ def main(argv=None) -> int:
             path = run_cached(spec, args.cache)
             r = summarise(read_run(path)) | {"label": label, "boundary": boundary}
             rows.append(r)
-            print(f"{label:<40} I={rate:<7.2g} M walls {r['M_wall']:.3f} contacts {r['M_contact']:.3f} "
-                  f"e_cs {r['e_cs']:.4f} interior {r['e_interior']:.4f} diff {100 * r['stress_difference']:.1f} % "
-                  f"unb {r['unbalanced']:.3g} KE {r['kinetic']:.3g} ({time.time() - t:.0f} s)", flush=True)
+            print(
+                f"{label:<40} I={rate:<7.2g} M walls {r['M_wall']:.3f} contacts {r['M_contact']:.3f} "
+                f"e_cs {r['e_cs']:.4f} interior {r['e_interior']:.4f} diff {100 * r['stress_difference']:.1f} % "
+                f"unb {r['unbalanced']:.3g} KE {r['kinetic']:.3g} ({time.time() - t:.0f} s)",
+                flush=True,
+            )
     if args.with_8mm:
         small = base_spec(args.n, args.eps_max, d_max=0.008)
         for label, boundary, mode, damping in MODES[:3]:
-            spec = small.replace(inertial_number_max=2.5e-3, boundary=boundary, damping_mode=mode, shear_damping=damping)
-            r = summarise(read_run(run_cached(spec, args.cache))) | {"label": "8 mm spheres: " + label,
-                                                                     "boundary": boundary}
+            spec = small.replace(
+                inertial_number_max=2.5e-3, boundary=boundary, damping_mode=mode, shear_damping=damping
+            )
+            r = summarise(read_run(run_cached(spec, args.cache))) | {
+                "label": "8 mm spheres: " + label,
+                "boundary": boundary,
+            }
             rows.append(r)
     order = [m[0] for m in MODES] + ["8 mm spheres: " + m[0] for m in MODES]
     rows.sort(key=lambda r: (order.index(r["label"]), -r["I"]))

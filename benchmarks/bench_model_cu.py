@@ -31,8 +31,9 @@ def rate_batch(model, n_spec, n_inc=N_INC, repeat=3):
     best = np.inf
     for _ in range(repeat if n_spec < 10000 else 1):
         t = time.process_time()  # CPU time of this process: per core, robust to a busy machine
-        r = model.integrate_batch("drained", Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=n_inc,
-                                  record_every=rec)
+        r = model.integrate_batch(
+            "drained", Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=n_inc, record_every=rec
+        )
         best = min(best, time.process_time() - t)
     assert r["info"]["max_abs_f"] < 1e-8
     return n_spec * n_inc / best, best, r["info"]
@@ -41,8 +42,9 @@ def rate_batch(model, n_spec, n_inc=N_INC, repeat=3):
 def rate_reference(model, n_spec=2, n_inc=500):
     cu = np.linspace(1.0, 6.0, n_spec)
     t = time.process_time()
-    model.integrate_batch("drained", Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=n_inc,
-                          reference=True)
+    model.integrate_batch(
+        "drained", Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=n_inc, reference=True
+    )
     dt = time.process_time() - t
     return n_spec * n_inc / dt, dt
 
@@ -61,9 +63,11 @@ def main(argv=None):
     for n in (1, 100, 1000 if args.quick else 10000):
         with threads(1):
             rate, dt, info = rate_batch(model, n)
-        print(f"batch {n:6d} x {N_INC} increments: {rate / 1e6:6.2f} M specimen-increments/s "
-              f"({dt:.3f} s, {info['newton_iterations'] / max(int(info['n_plastic_steps'].sum()), 1):.2f} Newton evaluations "
-              f"per plastic step, max|f| {info['max_abs_f']:.1e}), {rate / ref:,.0f} x reference")
+        print(
+            f"batch {n:6d} x {N_INC} increments: {rate / 1e6:6.2f} M specimen-increments/s "
+            f"({dt:.3f} s, {info['newton_iterations'] / max(int(info['n_plastic_steps'].sum()), 1):.2f} Newton evaluations "
+            f"per plastic step, max|f| {info['max_abs_f']:.1e}), {rate / ref:,.0f} x reference"
+        )
     nt = default_threads()
     cu = np.linspace(1.0, 6.0, n)
     kw = dict(Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=N_INC, record_every=50)
@@ -76,7 +80,9 @@ def main(argv=None):
                 wall[k] = min(wall.get(k, np.inf), time.perf_counter() - t)
             wall[(k, "q")] = r["q"]
     same = np.array_equal(wall[(1, "q")], wall[(nt, "q")], equal_nan=True)
-    print(f"batch {n:6d} on {nt} threads: {wall[1] / wall[nt]:.2f} x one thread (wall, best of 3; bit-identical: {same})")
+    print(
+        f"batch {n:6d} on {nt} threads: {wall[1] / wall[nt]:.2f} x one thread (wall, best of 3; bit-identical: {same})"
+    )
 
 
 if __name__ == "__main__":

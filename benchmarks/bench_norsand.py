@@ -62,7 +62,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     n_spec, n_inc = (200 if args.quick else 2000), 2000
     models = batches(n_spec)
-    for name, (m, kw) in models.items():   # compile (or load the numba cache) outside the timing
+    for name, (m, kw) in models.items():  # compile (or load the numba cache) outside the timing
         t = time.perf_counter()
         first = {"Cu": 1.0, "e0": 0.687, **{k: np.atleast_1d(v)[:1] for k, v in kw.items()}}
         m.integrate_batch("drained", eps_max=0.3, n_increments=10, **first)
@@ -82,14 +82,16 @@ def main(argv=None):
             r = info[name]
             n_pl = max(int(np.sum(r["info"]["n_plastic_steps"])), 1)
             flagged = int(np.sum(r["status"] != "ok"))
-            print(f"{loading:9s} {name:8s}: {1e-6 / best[name]:6.2f} M specimen-increments/s "
-                  f"({1e9 * best[name]:.0f} ns each; {r['info']['newton_iterations'] / n_pl:.2f} residual evaluations per plastic "
-                  f"step; max|f| {r['info']['max_abs_f']:.1e}; {flagged} specimen(s) flagged)")
+            print(
+                f"{loading:9s} {name:8s}: {1e-6 / best[name]:6.2f} M specimen-increments/s "
+                f"({1e9 * best[name]:.0f} ns each; {r['info']['newton_iterations'] / n_pl:.2f} residual evaluations per plastic "
+                f"step; max|f| {r['info']['max_abs_f']:.1e}; {flagged} specimen(s) flagged)"
+            )
         print(f"{loading:9s} ratio NorSand / Model-Cu per specimen-increment: {best['NorSand'] / best['Model-Cu']:.2f}")
 
 
 if __name__ == "__main__":
     import warnings
 
-    warnings.simplefilter("ignore", RuntimeWarning)   # liquefied loose undrained specimens are flagged, not errors
+    warnings.simplefilter("ignore", RuntimeWarning)  # liquefied loose undrained specimens are flagged, not errors
     main()

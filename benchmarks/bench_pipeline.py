@@ -46,6 +46,7 @@ except ImportError:  # before issue 16: one thread only
     def threads(n):
         return contextlib.nullcontext()
 
+
 N_INC = 2000
 
 
@@ -99,14 +100,41 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec):
     code, cu, p0, e0_, em, path, r, e_ref, lam = model._inputs(loading, cu, p0, e0, emax, n_inc, None, rec)
     ns, nrec = cu.size, (path.size - 1) // r + 1
     outs = [np.empty((ns, nrec)) for _ in range(6)]
-    ints = [np.zeros(ns, dtype=np.int64), np.zeros(ns), np.zeros(ns, dtype=np.int64), np.zeros(ns, dtype=np.int64),
-            np.zeros(ns, dtype=np.int64)]
+    ints = [
+        np.zeros(ns, dtype=np.int64),
+        np.zeros(ns),
+        np.zeros(ns, dtype=np.int64),
+        np.zeros(ns, dtype=np.int64),
+        np.zeros(ns, dtype=np.int64),
+    ]
     pr = model.params
     import math
 
-    args = (code, path, em, p0, e0_, e_ref, lam, model.xi, model.p_at, math.tan(math.radians(pr.phi_mu)), pr.G0,
-            pr.K0, pr.n, pr.G_p, pr.D, _k.KP_EQUALS_GP, model.f_tol, model.max_iter, model.max_split,
-            model.p_min_ratio * p0, r, *outs, *ints)
+    args = (
+        code,
+        path,
+        em,
+        p0,
+        e0_,
+        e_ref,
+        lam,
+        model.xi,
+        model.p_at,
+        math.tan(math.radians(pr.phi_mu)),
+        pr.G0,
+        pr.K0,
+        pr.n,
+        pr.G_p,
+        pr.D,
+        _k.KP_EQUALS_GP,
+        model.f_tol,
+        model.max_iter,
+        model.max_split,
+        model.p_min_ratio * p0,
+        r,
+        *outs,
+        *ints,
+    )
     if hasattr(_k, "integrate_range"):
         _k.integrate_range(0, ns, *args)
     else:
@@ -118,8 +146,10 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec):
 def row_simulate(sizes):
     model = ModelCu.from_preset("dem")
     print(f"\n## simulate (Model-Cu, DEM preset, drained, {N_INC} increments) against the bare kernel, one thread")
-    print(f"{'tests':>7} {'record':>6} {'kernel us/inc':>13} {'simulate us/inc':>15} {'ratio':>6} {'peak MB sim':>11} "
-          f"{'peak MB kernel':>14}  goal <= 1.3 from 100 tests")
+    print(
+        f"{'tests':>7} {'record':>6} {'kernel us/inc':>13} {'simulate us/inc':>15} {'ratio':>6} {'peak MB sim':>11} "
+        f"{'peak MB kernel':>14}  goal <= 1.3 from 100 tests"
+    )
     for n in sizes:
         cu = np.linspace(1.0, 6.0, n) if n > 1 else np.array([2.0])
         prog = test_programme(material="dem", Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3)
@@ -127,11 +157,17 @@ def row_simulate(sizes):
         repeat = 3 if n <= 10000 else 1
         with threads(1):
             simulate(model, prog.isel(test=[0]), n_increments=10)  # compile / load cache
-            tk, ts = paired(lambda: _kernel_call(model, "drained", cu, 500.0, 0.687, 0.3, N_INC, rec),
-                            lambda: simulate(model, prog, n_increments=N_INC, record_every=rec), repeat=repeat)
+            tk, ts = paired(
+                lambda: _kernel_call(model, "drained", cu, 500.0, 0.687, 0.3, N_INC, rec),
+                lambda: simulate(model, prog, n_increments=N_INC, record_every=rec),
+                repeat=repeat,
+            )
             ms = peak_mb(lambda: simulate(model, prog, n_increments=N_INC, record_every=rec)) if n <= 10000 else np.nan
-            mk = peak_mb(lambda: _kernel_call(model, "drained", cu, 500.0, 0.687, 0.3, N_INC, rec)) \
-                if n <= 10000 else np.nan
+            mk = (
+                peak_mb(lambda: _kernel_call(model, "drained", cu, 500.0, 0.687, 0.3, N_INC, rec))
+                if n <= 10000
+                else np.nan
+            )
         per = n * N_INC / 1e6
         print(f"{n:7d} {rec:6d} {tk / per:13.3f} {ts / per:15.3f} {ts / tk:6.2f} {ms:11.1f} {mk:14.1f}")
 
@@ -148,8 +184,11 @@ def row_ig(sizes):
         with threads(1):
             ig_model.integrate_batch("drained", **{**kw, "n_increments": 10, "record_every": 1})
             cu_model.integrate_batch("drained", **{**kw, "n_increments": 10, "record_every": 1})
-            tc, ti = paired(lambda: cu_model.integrate_batch("drained", **kw),
-                            lambda: ig_model.integrate_batch("drained", **kw), repeat=3 if n <= 10000 else 1)
+            tc, ti = paired(
+                lambda: cu_model.integrate_batch("drained", **kw),
+                lambda: ig_model.integrate_batch("drained", **kw),
+                repeat=3 if n <= 10000 else 1,
+            )
         per = n * N_INC / 1e6
         print(f"{n:7d} {tc / per:15.3f} {ti / per:15.3f} {ti / tc:6.2f}")
 
@@ -162,8 +201,9 @@ def _cs_data(n, seed=16):
     drn = np.where(rng.random(n) < 0.3, "undrained", "drained")
     e0 = rng.uniform(0.60, 0.75, n)
     conf = rng.choice([100.0, 200.0, 500.0, 1000.0], n)
-    prog = test_programme(material="dem", Cu=cu, confinement=conf, e0=e0, drainage=drn,
-                          eps_max=rng.uniform(0.2, 0.4, n))
+    prog = test_programme(
+        material="dem", Cu=cu, confinement=conf, e0=e0, drainage=drn, eps_max=rng.uniform(0.2, 0.4, n)
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # the loose undrained ones liquefy: flagged, on purpose
         ds = simulate(model, prog, n_increments=600)
@@ -181,16 +221,22 @@ def _reference_extract(ds):
     e = np.asarray(void_ratio(ds)[0].values, float)
     conf = np.asarray(ds["confinement"].values, float)
     drn = [str(x) for x in ds["drainage"].values]
-    return [window_critical_state(eps[i], q[i], p[i], e[i], drained=drn[i] != "undrained",
-                                  p_floor=_P_FLOOR_FRACTION * conf[i]) for i in range(len(drn))]
+    return [
+        window_critical_state(
+            eps[i], q[i], p[i], e[i], drained=drn[i] != "undrained", p_floor=_P_FLOOR_FRACTION * conf[i]
+        )
+        for i in range(len(drn))
+    ]
 
 
 def row_critical_state(sizes):
     from triaxds.critical_state import extract_critical_state
 
     print("\n## extract_critical_state against the per-test reference (601 samples a test), one thread")
-    print(f"{'tests':>7} {'reference s':>11} {'new s':>8} {'speed-up':>8} {'flags equal':>11} {'peak MB new':>11} "
-          f"{'peak MB ref':>11}  goal < 2 s at 10,000")
+    print(
+        f"{'tests':>7} {'reference s':>11} {'new s':>8} {'speed-up':>8} {'flags equal':>11} {'peak MB new':>11} "
+        f"{'peak MB ref':>11}  goal < 2 s at 10,000"
+    )
     for n in sizes:
         ds = _cs_data(n)
         with threads(1):
@@ -245,8 +291,10 @@ def row_joint(sizes):
     p, cu, e = _joint_points(100)
     cs.fit_csl_joint_arrays(p, cu, e)  # imports and first-call allocations outside the measurements
     print("\n## fit_csl_joint: starting-value search and whole fit, against the previous (784, n, 4) search")
-    print(f"{'points':>7} {'data MB':>7} {'prev init MB':>12} {'new init MB':>11} {'fit MB':>7} {'prev init s':>11} "
-          f"{'new init s':>10} {'fit s':>7} {'same start':>10}  goal: O(1) beyond the data")
+    print(
+        f"{'points':>7} {'data MB':>7} {'prev init MB':>12} {'new init MB':>11} {'fit MB':>7} {'prev init s':>11} "
+        f"{'new init s':>10} {'fit s':>7} {'same start':>10}  goal: O(1) beyond the data"
+    )
     for n in sizes:
         p, cu, e = _joint_points(n)
         data_mb = 3 * p.nbytes / 1e6
@@ -258,7 +306,9 @@ def row_joint(sizes):
             tp, tn = np.nan, best(lambda: cs._joint_init(p, cu, e, 0.9, P_AT), repeat=1)[0]
             same = "-"
         else:
-            tp, tn = paired(lambda: _previous_joint_init(p, cu, e, 0.9, P_AT), lambda: cs._joint_init(p, cu, e, 0.9, P_AT))
+            tp, tn = paired(
+                lambda: _previous_joint_init(p, cu, e, 0.9, P_AT), lambda: cs._joint_init(p, cu, e, 0.9, P_AT)
+            )
             a, b = _previous_joint_init(p, cu, e, 0.9, P_AT), cs._joint_init(p, cu, e, 0.9, P_AT)
             same = str(a["c_e"] == b["c_e"] and a["c_lambda"] == b["c_lambda"])
         tf = best(lambda: cs.fit_csl_joint_arrays(p, cu, e), repeat=1)[0]
@@ -272,8 +322,14 @@ def row_threads(n):
     ig_model = ModelIg.from_preset("glass_beads_ig")
     cu = np.linspace(1.0, 6.0, n)
     kw = dict(Cu=cu, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=N_INC, record_every=50)
-    kwi = dict(Cu=np.linspace(1.1, 6.0, n), confinement=400.0, e0=np.linspace(0.55, 0.7, n), eps_max=0.3,
-               n_increments=N_INC, record_every=50)
+    kwi = dict(
+        Cu=np.linspace(1.1, 6.0, n),
+        confinement=400.0,
+        e0=np.linspace(0.55, 0.7, n),
+        eps_max=0.3,
+        n_increments=N_INC,
+        record_every=50,
+    )
     ds = _cs_data(n)
     print(f"\n## threads: wall time on 2 threads against 1 ({n} specimens / tests)")
     print(f"{'stage':>22} {'1 thread s':>10} {'2 threads s':>11} {'speed-up':>8} {'identical':>9}  goal >= 1.8")
@@ -286,6 +342,7 @@ def row_threads(n):
         def run(k):
             with threads(k):
                 res[k] = fn()
+
         t1, t2 = paired(lambda: run(1), lambda: run(2), clock=time.perf_counter)
         print(f"{label:>22} {t1:10.3f} {t2:11.3f} {t1 / t2:8.2f} {same(res[1], res[2])!s:>9}")
 

@@ -52,8 +52,9 @@ def make_archive(n: int, path: Path) -> Path:
     parts = []
     for mat in MATERIALS:
         c, p, e, d = np.meshgrid(CUS, conf, e0, ["drained", "undrained"], indexing="ij")
-        prog = triaxds.test_programme(material=mat, Cu=c.ravel(), confinement=p.ravel(), e0=e.ravel(),
-                                      drainage=d.ravel())
+        prog = triaxds.test_programme(
+            material=mat, Cu=c.ravel(), confinement=p.ravel(), e0=e.ravel(), drainage=d.ravel()
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # loose undrained specimens liquefy: flagged, the test ends early
             parts.append(triaxds.simulate(ModelCu.from_preset(mat), prog, n_increments=N_INCREMENTS))
@@ -89,16 +90,19 @@ def run(args: list[str], pythonpath: Path | None) -> tuple[float, float, float, 
     t = time.perf_counter()
     fd, hwm_file = tempfile.mkstemp(suffix=".hwm")
     os.close(fd)
-    child = ("import atexit, runpy, sys\n"
-             "def _hwm():\n"
-             "    with open('/proc/self/status') as f:\n"
-             "        kb = next(line.split()[1] for line in f if line.startswith('VmHWM:'))\n"
-             f"    open({hwm_file!r}, 'w').write(kb)\n"
-             "atexit.register(_hwm)\n"
-             "sys.argv = ['triaxds', *sys.argv[1:]]\n"
-             "runpy.run_module('triaxds.cli', run_name='__main__')\n")
-    proc = subprocess.Popen([sys.executable, "-c", child, *args], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    child = (
+        "import atexit, runpy, sys\n"
+        "def _hwm():\n"
+        "    with open('/proc/self/status') as f:\n"
+        "        kb = next(line.split()[1] for line in f if line.startswith('VmHWM:'))\n"
+        f"    open({hwm_file!r}, 'w').write(kb)\n"
+        "atexit.register(_hwm)\n"
+        "sys.argv = ['triaxds', *sys.argv[1:]]\n"
+        "runpy.run_module('triaxds.cli', run_name='__main__')\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", child, *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     try:
         peak_mb = int(Path(hwm_file).read_text()) / 1024
@@ -123,8 +127,9 @@ def measure(src: Path, work: Path, label: str, pythonpath: Path | None) -> dict:
     html = work / f"{label}.html"
     size = html.stat().st_size / 2**20 if html.exists() else float("nan")
     arch.unlink()
-    return dict(cs_t=cs_t, cs_c=cs_c, cs_m=cs_m, rep_t=rep_t, rep_c=rep_c, rep_m=rep_m, ok=cs_rc == 0 and rep_rc == 0,
-                html=size)
+    return dict(
+        cs_t=cs_t, cs_c=cs_c, cs_m=cs_m, rep_t=rep_t, rep_c=rep_c, rep_m=rep_m, ok=cs_rc == 0 and rep_rc == 0, html=size
+    )
 
 
 def main(argv=None) -> int:
@@ -155,26 +160,34 @@ def main(argv=None) -> int:
 
 
 def _print(rows, baseline) -> None:
-    head = (f"{'tests':>6} {'raw MB':>7} {'file MB':>7} | {'report wall s':>13} {'CPU s':>6} {'peak MB':>8} "
-            f"{'HTML MB':>7} | {'crit.-state wall s':>18} {'CPU s':>6} {'peak MB':>8}")
+    head = (
+        f"{'tests':>6} {'raw MB':>7} {'file MB':>7} | {'report wall s':>13} {'CPU s':>6} {'peak MB':>8} "
+        f"{'HTML MB':>7} | {'crit.-state wall s':>18} {'CPU s':>6} {'peak MB':>8}"
+    )
     print(head)
     for n, raw, size, new, base in rows:
         for tag, r in (("", new), (f"  baseline {baseline}", base)):
             if r is None:
                 continue
-            line = (f"{n:>6} {raw:>7.0f} {size:>7.0f} | {r['rep_t']:>13.1f} {r['rep_c']:>6.1f} {r['rep_m']:>8.0f} "
-                    f"{r['html']:>7.1f} | {r['cs_t']:>18.1f} {r['cs_c']:>6.1f} {r['cs_m']:>8.0f}{tag}")
+            line = (
+                f"{n:>6} {raw:>7.0f} {size:>7.0f} | {r['rep_t']:>13.1f} {r['rep_c']:>6.1f} {r['rep_m']:>8.0f} "
+                f"{r['html']:>7.1f} | {r['cs_t']:>18.1f} {r['cs_c']:>6.1f} {r['cs_m']:>8.0f}{tag}"
+            )
             if not r["ok"]:
                 line += "  (a verb failed: see above)"
             print(line)
         if base:
-            print(f"{'':>6} ratios baseline/new: report wall {base['rep_t'] / new['rep_t']:.1f}x, CPU "
-                  f"{base['rep_c'] / new['rep_c']:.1f}x, peak memory {base['rep_m'] / new['rep_m']:.1f}x; "
-                  f"critical-state peak memory {base['cs_m'] / new['cs_m']:.1f}x")
+            print(
+                f"{'':>6} ratios baseline/new: report wall {base['rep_t'] / new['rep_t']:.1f}x, CPU "
+                f"{base['rep_c'] / new['rep_c']:.1f}x, peak memory {base['rep_m'] / new['rep_m']:.1f}x; "
+                f"critical-state peak memory {base['cs_m'] / new['cs_m']:.1f}x"
+            )
     if len(rows) > 1:
         (n0, r0, _, a, _), (n1, r1, _, b, _) = rows[0], rows[-1]
-        print(f"growth {n0} -> {n1} tests: raw data +{r1 - r0:.0f} MB; report peak +{b['rep_m'] - a['rep_m']:.0f} MB, "
-              f"critical-state peak +{b['cs_m'] - a['cs_m']:.0f} MB")
+        print(
+            f"growth {n0} -> {n1} tests: raw data +{r1 - r0:.0f} MB; report peak +{b['rep_m'] - a['rep_m']:.0f} MB, "
+            f"critical-state peak +{b['cs_m'] - a['cs_m']:.0f} MB"
+        )
     sys.stdout.flush()
 
 

@@ -50,17 +50,38 @@ def biobio(folder: Path):
     """The seven Bío-Bío tests as one schema dataset (``source = experiment``)."""
     tests = []
     for kind, meta_file, cols, units in (
-            ("drained", "TMD_tmd_biobio_cuitino.txt", {"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
-             {"eps_a": "%", "q": "kPa", "eps_v": "%"}),
-            ("undrained", "TMU_TMU_biobiosand.txt", {"eps1": "eps_a", "q": "q", "u": "u"},
-             {"eps_a": "%", "q": "kPa", "u": "kPa"})):
+        (
+            "drained",
+            "TMD_tmd_biobio_cuitino.txt",
+            {"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
+            {"eps_a": "%", "q": "kPa", "eps_v": "%"},
+        ),
+        (
+            "undrained",
+            "TMU_TMU_biobiosand.txt",
+            {"eps1": "eps_a", "q": "q", "u": "u"},
+            {"eps_a": "%", "q": "kPa", "u": "kPa"},
+        ),
+    ):
         meta = [tuple(float(x) for x in ln.split(";")) for ln in (folder / meta_file).read_text().split()]
         stem = "TMD_DR" if kind == "drained" else "TMU_TMU"
         for i, (_, p0, e0) in enumerate(meta, start=1):
             # the files' "p" column is not p' (s' drained, sigma_1' undrained): read_table derives p'
-            tests.append(read_table(folder / f"{stem}{i}.dat", columns=cols, units=units, delimiter="\t",
-                                    material="biobio", Cu=1.5, confinement=p0, drainage=kind, e0=e0,
-                                    source="experiment", test_id=f"{'DR' if kind == 'drained' else 'TMU'}{i}"))
+            tests.append(
+                read_table(
+                    folder / f"{stem}{i}.dat",
+                    columns=cols,
+                    units=units,
+                    delimiter="\t",
+                    material="biobio",
+                    Cu=1.5,
+                    confinement=p0,
+                    drainage=kind,
+                    e0=e0,
+                    source="experiment",
+                    test_id=f"{'DR' if kind == 'drained' else 'TMU'}{i}",
+                )
+            )
     return combine(tests)
 
 
@@ -94,10 +115,14 @@ def starting_models(material, csl, fit_csl_position):
     calibrated too when ``fit_csl_position`` (the tests do not fix the CSL).  Model-Ig's CSL has its own form
     (Eq. 13): its position v0 is always calibrated."""
     cu = ModelCu.from_preset("hostun")
-    par = {k: v for k, v in cu.params.to_dict().items() if k not in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda",
-                                                                        "c_lambda")}
-    cu = ModelCu({**par, "e_ref": csl["e_ref"], "lam": csl["lam"]}, xi=csl["xi"], p_at=csl.get("p_at", P_AT),
-                 material=material)
+    par = {
+        k: v
+        for k, v in cu.params.to_dict().items()
+        if k not in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+    }
+    cu = ModelCu(
+        {**par, "e_ref": csl["e_ref"], "lam": csl["lam"]}, xi=csl["xi"], p_at=csl.get("p_at", P_AT), material=material
+    )
     ig = ModelIg.from_preset("glass_beads_ig")
     ig.material = material
     ns = NorSand.from_preset("nerlerk_270_1", material=material)
@@ -113,61 +138,93 @@ def starting_models(material, csl, fit_csl_position):
 def _fit_like(csl, material):
     import xarray as xr
 
-    return xr.Dataset({"e_ref": ("material", [csl["e_ref"]]), "lambda": ("material", [csl["lam"]]),
-                       "xi": ("material", [csl["xi"]])}, coords={"material": [material]},
-                      attrs={"p_at": csl.get("p_at", P_AT)})
+    return xr.Dataset(
+        {"e_ref": ("material", [csl["e_ref"]]), "lambda": ("material", [csl["lam"]]), "xi": ("material", [csl["xi"]])},
+        coords={"material": [material]},
+        attrs={"p_at": csl.get("p_at", P_AT)},
+    )
 
 
 def study(name, data, calibration_test, csl, n_increments, fit_csl_position):
-    print(f"\n=== {name}: calibration on {calibration_test}, predicting "
-          f"{[t for t in data['test_id'].values.astype(str) if t != calibration_test]}")
+    print(
+        f"\n=== {name}: calibration on {calibration_test}, predicting "
+        f"{[t for t in data['test_id'].values.astype(str) if t != calibration_test]}"
+    )
     rows = []
-    for model_name, (model, vary, tied) in starting_models(str(data["material"].values[0]), csl,
-                                                                       fit_csl_position).items():
+    for model_name, (model, vary, tied) in starting_models(
+        str(data["material"].values[0]), csl, fit_csl_position
+    ).items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = calibrate(model, data, vary=vary, tied=tied, tests=[calibration_test], n_increments=n_increments,
-                            name=model_name, errors="flag", simulate_result=False)
+            res = calibrate(
+                model,
+                data,
+                vary=vary,
+                tied=tied,
+                tests=[calibration_test],
+                n_increments=n_increments,
+                name=model_name,
+                errors="flag",
+                simulate_result=False,
+            )
             sims, failed = [], []
-            for i in range(data.sizes["test"]):   # one by one: a model may leave the schema's range (p' > 1e5 kPa)
+            for i in range(data.sizes["test"]):  # one by one: a model may leave the schema's range (p' > 1e5 kPa)
                 try:
                     sims.append(simulate(res.model, data.isel(test=[i]), n_increments=n_increments))
                 except TriaxdsError as exc:
                     failed.append(f"{data['test_id'].values[i]}: {str(exc)[:120]}")
-            status_of = {t.split(":")[0]: st for one in sims for t, st in
-                         zip(one["test_id"].values.astype(str), _status(one))}
+            status_of = {
+                t.split(":")[0]: st for one in sims for t, st in zip(one["test_id"].values.astype(str), _status(one))
+            }
             sim = combine(sims)
             comp = compare(data, sim)
         ids = data["test_id"].values.astype(str)
         drained = data["drainage"].values.astype(str) == "drained"
         pred = ids != calibration_test
         out = {"model": model_name, "success": res.success, "cost": res.cost, "values": res.values, "failed": failed}
-        for label, mask, var in (("drained q", drained, "nrmse_q"), ("drained eps_v", drained, "nrmse_eps_v"),
-                                 ("undrained q", ~drained, "nrmse_q"), ("undrained u", ~drained, "nrmse_u")):
+        for label, mask, var in (
+            ("drained q", drained, "nrmse_q"),
+            ("drained eps_v", drained, "nrmse_eps_v"),
+            ("undrained q", ~drained, "nrmse_q"),
+            ("undrained u", ~drained, "nrmse_u"),
+        ):
             v = np.asarray(_metric(comp, var), float)[pred & mask]
             status = [status_of.get(t, "failed") for t, m_ in zip(ids, pred & mask) if m_]
-            out[label] = (float(np.nanmedian(v)) if v.size and np.isfinite(v).any() else np.nan,
-                          float(np.nanmax(v)) if v.size and np.isfinite(v).any() else np.nan,
-                          sum(s != "ok" for s in status))
+            out[label] = (
+                float(np.nanmedian(v)) if v.size and np.isfinite(v).any() else np.nan,
+                float(np.nanmax(v)) if v.size and np.isfinite(v).any() else np.nan,
+                sum(s != "ok" for s in status),
+            )
         out["n_flagged"] = sum(status_of.get(t, "failed") != "ok" for t in ids[pred])
         cal = float(np.asarray(_metric(comp, "nrmse_q"))[ids == calibration_test][0])
         out["calibration q"] = cal
         vol = np.where(drained, _metric(comp, "nrmse_eps_v"), _metric(comp, "nrmse_u"))
-        out["per_test"] = {t: (float(a), float(b), status_of.get(t, "failed")) for t, a, b in
-                           zip(ids, _metric(comp, "nrmse_q"), vol)}
+        out["per_test"] = {
+            t: (float(a), float(b), status_of.get(t, "failed")) for t, a, b in zip(ids, _metric(comp, "nrmse_q"), vol)
+        }
         rows.append(out)
     hdr = ["drained q", "drained eps_v", "undrained q", "undrained u"]
-    print("NRMSE of the predicted tests, median / worst (a failed test counts over the part it reached); "
-          "flagged = predicted tests the model could not finish")
+    print(
+        "NRMSE of the predicted tests, median / worst (a failed test counts over the part it reached); "
+        "flagged = predicted tests the model could not finish"
+    )
     print(f"{'model':9s} {'cal. q':>7s} " + " ".join(f"{h + ' med/worst':>24s}" for h in hdr) + "  flagged")
     for r in rows:
         cells = " ".join(f"{r[h][0]:10.3f} / {r[h][1]:10.3f} " if np.isfinite(r[h][0]) else f"{'-':>24s}" for h in hdr)
-        print(f"{r['model']:9s} {r['calibration q']:7.3f} {cells}  {r['n_flagged']}"
-              + ("" if r["success"] else "  (ill-posed calibration, flagged)"))
+        print(
+            f"{r['model']:9s} {r['calibration q']:7.3f} {cells}  {r['n_flagged']}"
+            + ("" if r["success"] else "  (ill-posed calibration, flagged)")
+        )
     print("per test, NRMSE of q / of eps_v (drained) or u (undrained), and the model's status:")
     for t in data["test_id"].values.astype(str):
-        print(f"  {t:5s}" + ("  (calibration)" if t == calibration_test else "") + "".join(
-            f"   {r['model']}: {r['per_test'][t][0]:.3f} / {r['per_test'][t][1]:.3f} {r['per_test'][t][2]}" for r in rows))
+        print(
+            f"  {t:5s}"
+            + ("  (calibration)" if t == calibration_test else "")
+            + "".join(
+                f"   {r['model']}: {r['per_test'][t][0]:.3f} / {r['per_test'][t][1]:.3f} {r['per_test'][t][2]}"
+                for r in rows
+            )
+        )
     for r in rows:
         print(f"  {r['model']}: " + ", ".join(f"{k} = {v:.4g}" for k, v in r["values"].items()))
         for f in r["failed"]:
@@ -204,8 +261,14 @@ def main(argv=None):
         study("Bío-Bío sand", data, "DR3", csl, args.increments, fit_csl_position=True)
     else:
         print(f"Bío-Bío data not found at {folder} (unlicensed third-party data; pass --shared)")
-    study("GrainLearning Toyoura sand", grainlearning(), "GL-0.5MPa", toyoura_csl(), args.increments,
-          fit_csl_position=False)
+    study(
+        "GrainLearning Toyoura sand",
+        grainlearning(),
+        "GL-0.5MPa",
+        toyoura_csl(),
+        args.increments,
+        fit_csl_position=False,
+    )
 
 
 if __name__ == "__main__":

@@ -37,12 +37,32 @@ def concurrent_appends(tmp: Path, trials: int) -> tuple[int, int, list[str]]:
     kept, failures = 0, []
     for k in range(trials):
         out = tmp / f"c{k}.nc"
-        subprocess.run(_cmd(*SIM, "--cu", "1.5", "--confinement", "100", "-o", str(out), "--group", "tests"),
-                       check=True, capture_output=True)
-        procs = [subprocess.Popen(_cmd(*SIM, "--cu", cu, "--confinement", "100,400", "--increments", "300",
-                                       "-o", str(out), "--group", f"simulations/{g}"),
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                 for g, cu in (("a", "1.2,2.5"), ("b", "3.0,4.5"))]
+        subprocess.run(
+            _cmd(*SIM, "--cu", "1.5", "--confinement", "100", "-o", str(out), "--group", "tests"),
+            check=True,
+            capture_output=True,
+        )
+        procs = [
+            subprocess.Popen(
+                _cmd(
+                    *SIM,
+                    "--cu",
+                    cu,
+                    "--confinement",
+                    "100,400",
+                    "--increments",
+                    "300",
+                    "-o",
+                    str(out),
+                    "--group",
+                    f"simulations/{g}",
+                ),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for g, cu in (("a", "1.2,2.5"), ("b", "3.0,4.5"))
+        ]
         res = [p.communicate() + (p.returncode,) for p in procs]
         import triaxds
 
@@ -61,15 +81,31 @@ def kills(tmp: Path, n: int, seed: int = 13) -> tuple[int, int, int, int]:
 
     rng = random.Random(seed)
     out = tmp / "k.nc"
-    subprocess.run(_cmd(*SIM, "--cu", "1.5", "--confinement", "100", "-o", str(out), "--group", "tests"),
-                   check=True, capture_output=True)
+    subprocess.run(
+        _cmd(*SIM, "--cu", "1.5", "--confinement", "100", "-o", str(out), "--group", "tests"),
+        check=True,
+        capture_output=True,
+    )
     before = out.read_bytes()
     survived, killed_mid_write = 0, 0
     for k in range(n):
-        p = subprocess.Popen(_cmd(*SIM, "--cu", ",".join(f"{1 + i / 100:.2f}" for i in range(500)),
-                                  "--confinement", ",".join(("100", "400") * 250), "--increments", "2000", "-o", str(out),
-                                  "--group", f"simulations/big{k}"),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            _cmd(
+                *SIM,
+                "--cu",
+                ",".join(f"{1 + i / 100:.2f}" for i in range(500)),
+                "--confinement",
+                ",".join(("100", "400") * 250),
+                "--increments",
+                "2000",
+                "-o",
+                str(out),
+                "--group",
+                f"simulations/big{k}",
+            ),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         deadline = time.monotonic() + 120
         while not list(tmp.glob(f".k.nc.*-{p.pid}.*.tmp")) and p.poll() is None and time.monotonic() < deadline:
             time.sleep(0.002)
@@ -88,8 +124,11 @@ def kills(tmp: Path, n: int, seed: int = 13) -> tuple[int, int, int, int]:
             pass
         before = out.read_bytes()
     left_after_kills = len(list(tmp.glob(".k.nc.*.tmp")))
-    subprocess.run(_cmd(*SIM, "--cu", "2.0", "--confinement", "100", "-o", str(out), "--group", "simulations/last"),
-                   check=True, capture_output=True)
+    subprocess.run(
+        _cmd(*SIM, "--cu", "2.0", "--confinement", "100", "-o", str(out), "--group", "simulations/last"),
+        check=True,
+        capture_output=True,
+    )
     from triaxds.io.archive import validate_archive
 
     validate_archive(out)
@@ -109,8 +148,10 @@ def main(argv=None):
         for f in fails:
             print("  ", f)
         s, n, mid, left, orphans = kills(tmp, args.kills)
-        print(f"kills: archive intact after {s}/{n} SIGKILLs ({mid} during the write); temporaries present "
-              f"after the last kill: {left}; orphan files after the next write and validate: {orphans}")
+        print(
+            f"kills: archive intact after {s}/{n} SIGKILLs ({mid} during the write); temporaries present "
+            f"after the last kill: {left}; orphan files after the next write and validate: {orphans}"
+        )
         modes = {oct(f.stat().st_mode & 0o777) for f in tmp.glob("*.nc")}
         umask = os.umask(0)
         os.umask(umask)

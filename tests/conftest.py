@@ -28,8 +28,10 @@ def shared_folder(name: str) -> Path:
     """``SHARED_DATA/name``; skip (or fail when TRIAXDS_REQUIRE_SHARED_DATA=1) when it is absent."""
     folder = SHARED_DATA / name
     if not folder.is_dir():
-        msg = (f"{name} data are not redistributable and were not found at {folder} "
-               "(set TRIAXDS_SHARED_DATA to the folder that holds them)")
+        msg = (
+            f"{name} data are not redistributable and were not found at {folder} "
+            "(set TRIAXDS_SHARED_DATA to the folder that holds them)"
+        )
         if REQUIRE_SHARED_DATA:
             pytest.fail(msg + "; TRIAXDS_REQUIRE_SHARED_DATA is set, so this test may not skip")
         pytest.skip(msg)

@@ -47,8 +47,7 @@ def inject_strain_noise(eps, steps, at):
 def aligned_units_row(path, t):
     """Drained record: Axial strain [%], Volumetric strain [%], Deviator stress [kPa],
     Mean effective stress [kPa], eta = q/p [-], Void ratio [-]."""
-    names = ["Axial strain", "Volumetric strain", "Deviator stress", "Mean effective stress", "eta = q/p",
-             "Void ratio"]
+    names = ["Axial strain", "Volumetric strain", "Deviator stress", "Mean effective stress", "eta = q/p", "Void ratio"]
     unit = ["[%]", "[%]", "[kPa]", "[kPa]", "[-]", "[-]"]
     cols = [100 * t["eps_a"], 100 * t["eps_v"], t["q"], t["p"], t["q"] / t["p"], t["e"]]
     widths = [max(len(n), len(u)) + 2 for n, u in zip(names, unit)]
@@ -130,8 +129,14 @@ def grainlearning_arrays(level: str) -> dict:
     raw = raw[:, :5]
     s3 = GL_CONFINEMENT[level]
     eps_a, eps_v, r = raw[:, 3] / 100, raw[:, 0] / 100, raw[:, 4]
-    return {"eps_a": eps_a, "eps_v": eps_v, "q": (r - 1) * s3, "p": s3 * (r + 2) / 3,
-            "e": GL_E0 - (1 + GL_E0) * eps_v, "confinement": s3}
+    return {
+        "eps_a": eps_a,
+        "eps_v": eps_v,
+        "q": (r - 1) * s3,
+        "p": s3 * (r + 2) / 3,
+        "e": GL_E0 - (1 + GL_E0) * eps_v,
+        "confinement": s3,
+    }
 
 
 def write_grainlearning_fixtures(folder=FIXTURES):

@@ -95,14 +95,21 @@ def test_ags4_archive_round_trip(portadown, tmp_path, test_data):
 def test_malformed_ags4(test_data, tmp_path):
     text = (test_data / "ags4_bgs" / HINDLEY).read_text(encoding="utf-8", errors="replace")
     bad_unit = tmp_path / "bad_unit.ags"
-    bad_unit.write_text(text.replace('"UNIT","","m","","","","","m","","mm","mm","%","%","Mg/m3","Mg/m3","","","kPa"',
-                                     '"UNIT","","m","","","","","m","","mm","mm","%","%","Mg/m3","Mg/m3","","","furlong"', 1))
+    bad_unit.write_text(
+        text.replace(
+            '"UNIT","","m","","","","","m","","mm","mm","%","%","Mg/m3","Mg/m3","","","kPa"',
+            '"UNIT","","m","","","","","m","","mm","mm","%","%","Mg/m3","Mg/m3","","","furlong"',
+            1,
+        )
+    )
     assert bad_unit.read_text() != text
     with pytest.raises(triaxds.ReadError, match="unit 'furlong'") as err:
         read_ags4(bad_unit)
     assert "bad_unit.ags" in str(err.value) and err.value.field == "TRET_CONP"
     no_groups = tmp_path / "none.ags"
-    no_groups.write_text('"GROUP","PROJ"\n"HEADING","PROJ_ID","PROJ_NAME"\n"UNIT","",""\n"TYPE","ID","X"\n"DATA","1","x"\n')
+    no_groups.write_text(
+        '"GROUP","PROJ"\n"HEADING","PROJ_ID","PROJ_NAME"\n"UNIT","",""\n"TYPE","ID","X"\n"DATA","1","x"\n'
+    )
     with pytest.raises(triaxds.ReadError, match="none of the groups"):
         read_ags4(no_groups)
     empty = tmp_path / "empty.ags"
@@ -112,8 +119,11 @@ def test_malformed_ags4(test_data, tmp_path):
     # TREG without TRET: the results group is missing
     lines = text.splitlines()
     start = lines.index('"GROUP","TRET"')
-    end = next(i for i in range(start + 1, len(lines)) if lines[i].startswith('"GROUP"')) if any(
-        ln.startswith('"GROUP"') for ln in lines[start + 1:]) else len(lines)
+    end = (
+        next(i for i in range(start + 1, len(lines)) if lines[i].startswith('"GROUP"'))
+        if any(ln.startswith('"GROUP"') for ln in lines[start + 1 :])
+        else len(lines)
+    )
     missing = tmp_path / "missing.ags"
     missing.write_text("\n".join(lines[:start] + lines[end:]) + "\n")
     with pytest.raises(triaxds.ReadError, match="TREG present without its results group TRET"):

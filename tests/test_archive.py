@@ -17,18 +17,42 @@ from triaxds.io import archive
 def _test(**kw):
     n = kw.pop("n", 6)
     eps = np.linspace(0, 0.25, n)
-    base = dict(material="hostun", source="experiment", Cu=1.5, confinement=100.0, drainage="drained", e0=0.7,
-                eps_a=eps, q=300 * eps / (0.02 + eps), p=100 + 100 * eps / (0.02 + eps), eps_v=-0.1 * eps)
+    base = dict(
+        material="hostun",
+        source="experiment",
+        Cu=1.5,
+        confinement=100.0,
+        drainage="drained",
+        e0=0.7,
+        eps_a=eps,
+        q=300 * eps / (0.02 + eps),
+        p=100 + 100 * eps / (0.02 + eps),
+        eps_v=-0.1 * eps,
+    )
     base.update(kw)
     return base
 
 
 @pytest.fixture
 def tests_ds():
-    ds = triaxds.build_tests([_test(), _test(Cu=2.5, n=9), _test(material="glass beads", drainage="undrained",
-                                                                   e0=float("nan"), u=np.linspace(0, 40, 4), n=4)])
-    ds.attrs.update(params={"M": 0.737, "choices": ["a", 1]}, flag=True, nothing=None, names=["a", "b"],
-                    one=[1.0], pair=(1, 2), mixed=[1, 2.5], arr=np.array([1.0, 2.0]), note="plain")
+    ds = triaxds.build_tests(
+        [
+            _test(),
+            _test(Cu=2.5, n=9),
+            _test(material="glass beads", drainage="undrained", e0=float("nan"), u=np.linspace(0, 40, 4), n=4),
+        ]
+    )
+    ds.attrs.update(
+        params={"M": 0.737, "choices": ["a", 1]},
+        flag=True,
+        nothing=None,
+        names=["a", "b"],
+        one=[1.0],
+        pair=(1, 2),
+        mixed=[1, 2.5],
+        arr=np.array([1.0, 2.0]),
+        note="plain",
+    )
     ds["q"].attrs["fit"] = {"ok": False}
     return ds
 
@@ -36,14 +60,19 @@ def tests_ds():
 def test_round_trip_identical_every_group(tmp_path, tests_ds):
     path = tmp_path / "a.nc"
     grid = tests_ds.triax.sel_tests(material="hostun").triax.to_grid(step=0.05)
-    mi = xr.Dataset({"v": ("x", [1.0, 2.0, 3.0], {"units": "1", "long_name": "value"})},
-                    coords=xr.Coordinates.from_pandas_multiindex(
-                        pd.MultiIndex.from_arrays([["a", "a", "b"], [1, 2, 1]], names=["k", "l"]), "x"))
-    cs = xr.Dataset({"M": ("material", [0.737, 0.81], {"units": "1", "long_name": "critical stress ratio"})},
-                    coords={"material": ("material", ["DEM", "glass beads"], {"long_name": "material name"})},
-                    attrs={"method": {"window": 0.05}})
+    mi = xr.Dataset(
+        {"v": ("x", [1.0, 2.0, 3.0], {"units": "1", "long_name": "value"})},
+        coords=xr.Coordinates.from_pandas_multiindex(
+            pd.MultiIndex.from_arrays([["a", "a", "b"], [1, 2, 1]], names=["k", "l"]), "x"
+        ),
+    )
+    cs = xr.Dataset(
+        {"M": ("material", [0.737, 0.81], {"units": "1", "long_name": "critical stress ratio"})},
+        coords={"material": ("material", ["DEM", "glass beads"], {"long_name": "material name"})},
+        attrs={"method": {"window": 0.05}},
+    )
     sim = tests_ds.assign_coords(source=("test", ["Model-Cu"] * 3))
-    triaxds.to_archive(tests_ds, path)                      # a Dataset without group goes to /tests
+    triaxds.to_archive(tests_ds, path)  # a Dataset without group goes to /tests
     triaxds.to_archive(cs, path, group="analysis/M")  # a group of no registered kind is stored as it is
     triaxds.to_archive({"fits/grid": grid, "fits/mi": mi}, path)
     triaxds.to_archive(sim, path, group="simulations/model-cu")
@@ -60,8 +89,9 @@ def test_round_trip_identical_every_group(tmp_path, tests_ds):
     assert back.test_id.dtype.kind == "U"
     # grid selection still works after the round trip (string dims restored as indexes)
     g = tree["fits/grid"].to_dataset()
-    assert float(g.q.sel(material="hostun", Cu=2.5, confinement=100, drainage="drained", source="experiment",
-                         eps_a=0.25)) == pytest.approx(300 * 0.25 / 0.27)
+    assert float(
+        g.q.sel(material="hostun", Cu=2.5, confinement=100, drainage="drained", source="experiment", eps_a=0.25)
+    ) == pytest.approx(300 * 0.25 / 0.27)
 
 
 def test_root_attributes_history_and_compression(tmp_path, tests_ds):
@@ -131,8 +161,14 @@ def test_bad_files_name_the_file(tmp_path, tests_ds):
     other.write_bytes(data)
     with netCDF4.Dataset(other, "a") as nc:
         nc.setncattr("schema", "triaxds-0.9")
-    cases = {trunc: "truncated|corrupt", empty: "empty file", text: "not a netCDF file",
-             plain: "not a triaxds archive", other: "triaxds-0.9", tmp_path / "missing.nc": "no such file"}
+    cases = {
+        trunc: "truncated|corrupt",
+        empty: "empty file",
+        text: "not a netCDF file",
+        plain: "not a triaxds archive",
+        other: "triaxds-0.9",
+        tmp_path / "missing.nc": "no such file",
+    }
     for f, msg in cases.items():
         with pytest.raises(triaxds.ArchiveError, match=msg) as err:
             triaxds.open_archive(f)
@@ -155,8 +191,9 @@ def test_tests_group_validated_on_read(tmp_path, tests_ds):
 def test_open_tests_lazy_many_archives(tmp_path, tests_ds):
     a, b = tmp_path / "a.nc", tmp_path / "b.nc"
     triaxds.to_archive(tests_ds, a)
-    long = triaxds.build_tests([_test(material="dem", source="DEM", n=12), _test(material="dem", source="DEM",
-                                                                            Cu=3.6, n=3)])
+    long = triaxds.build_tests(
+        [_test(material="dem", source="DEM", n=12), _test(material="dem", source="DEM", Cu=3.6, n=3)]
+    )
     triaxds.to_archive(long, b)
     ds = triaxds.open_tests(str(tmp_path / "*.nc"))
     assert hasattr(ds.q.data, "dask")  # lazy
@@ -176,11 +213,12 @@ def _cf_report(path, tmp_path):
 
     CheckSuite.load_all_available_checkers()
     out = tmp_path / f"{path.stem}.json"
-    ComplianceChecker.run_checker(str(path), ["cf:1.10"], 0, "normal", output_filename=str(out),
-                                  output_format="json")
+    ComplianceChecker.run_checker(str(path), ["cf:1.10"], 0, "normal", output_filename=str(out), output_format="json")
     rep = json.loads(out.read_text())["cf:1.10"]
-    failed = {pr: [m for r in rep[pr] if r["value"][0] < r["value"][1] for m in r["msgs"]]
-              for pr in ("high_priorities", "medium_priorities")}
+    failed = {
+        pr: [m for r in rep[pr] if r["value"][0] < r["value"][1] for m in r["msgs"]]
+        for pr in ("high_priorities", "medium_priorities")
+    }
     return rep, failed
 
 
@@ -200,16 +238,18 @@ def test_ioos_compliance_checker_cf(tmp_path, tests_ds):
     assert rep["high_count"] == 0 and failed["high_priorities"] == []
     tree = triaxds.open_archive(path)
     for g in ("tests", "fits/grid"):
-        flat = archive.write_netcdf(tree[g].to_dataset(), tmp_path / f"flat_{g.replace('/', '_')}.nc",
-                                    attrs={"history": tree.attrs["history"]})
+        flat = archive.write_netcdf(
+            tree[g].to_dataset(), tmp_path / f"flat_{g.replace('/', '_')}.nc", attrs={"history": tree.attrs["history"]}
+        )
         rep, failed = _cf_report(flat, tmp_path)
         assert rep["scored_points"] > 50  # the variables were really checked
         assert failed["high_priorities"] == [], failed
         if g == "tests":
             assert failed["medium_priorities"] == [], failed
         # the flat file reads back as the same dataset
-        xr.testing.assert_identical(triaxds.open_archive(flat).to_dataset().drop_attrs(),
-                                    tree[g].to_dataset().drop_attrs())
+        xr.testing.assert_identical(
+            triaxds.open_archive(flat).to_dataset().drop_attrs(), tree[g].to_dataset().drop_attrs()
+        )
 
 
 def test_schema_docs_match_registry():
@@ -276,7 +316,9 @@ def test_lazy_open_is_dask_backed_chunked_by_blocks_of_tests_and_validates_on_co
     with pytest.warns(UserWarning, match="separate the stored chunks"):  # xarray's advice; the point here
         lazy = triaxds.open_archive(path, chunks={"test": 16, "step": 100})
     assert lazy["tests"]["eps_a"].data.chunks[1] == (100, 100, 100, 1)
-    with pytest.raises(triaxds.SchemaError, match="not monotonic: decreases at step 200"), \
-            dask.config.set(scheduler="synchronous"):
+    with (
+        pytest.raises(triaxds.SchemaError, match="not monotonic: decreases at step 200"),
+        dask.config.set(scheduler="synchronous"),
+    ):
         lazy["tests"]["eps_a"].compute()
     lazy.close()

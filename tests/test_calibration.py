@@ -47,8 +47,14 @@ def _noisy(ds, seed=1, thin=10):
 @pytest.fixture(scope="module")
 def hostun_data():
     true = ModelCu.from_preset("hostun")
-    prog = test_programme(material="hostun", Cu=[1.5, 3.0, 6.0], confinement=[100, 200, 400], e0=[0.80, 0.85, 0.75],
-                          eps_max=0.25, test_id=["H1", "H2", "H3"])
+    prog = test_programme(
+        material="hostun",
+        Cu=[1.5, 3.0, 6.0],
+        confinement=[100, 200, 400],
+        e0=[0.80, 0.85, 0.75],
+        eps_max=0.25,
+        test_id=["H1", "H2", "H3"],
+    )
     return true, _noisy(simulate(true, prog, n_increments=1000))
 
 
@@ -80,8 +86,7 @@ def test_model_cu_six_parameters_recovered_from_three_noisy_drained_tests(hostun
 
 def test_model_ig_a_and_A_recovered():
     true = ModelIg.from_preset("glass_beads_ig")
-    prog = test_programme(material="glass_beads", Cu=[1.1, 3.0], confinement=[100, 400], e0=[0.62, 0.60],
-                          eps_max=0.25)
+    prog = test_programme(material="glass_beads", Cu=[1.1, 3.0], confinement=[100, 400], e0=[0.62, 0.60], eps_max=0.25)
     data = _noisy(simulate(true, prog, n_increments=1000), seed=2)
     start = with_params(true, {"a": 0.0016 * 1.3, "A": 0.9 * 0.7})
     res = calibrate(start, data, vary=["a", "A"])
@@ -93,8 +98,9 @@ def test_model_ig_a_and_A_recovered():
 
 def test_undrained_tests_fit_q_and_u():
     true = ModelCu.from_preset("hostun")
-    prog = test_programme(material="hostun", Cu=[1.5, 3.0], confinement=[200, 400], e0=[0.70, 0.70],
-                          drainage="undrained", eps_max=0.2)
+    prog = test_programme(
+        material="hostun", Cu=[1.5, 3.0], confinement=[200, 400], e0=[0.70, 0.70], drainage="undrained", eps_max=0.2
+    )
     data = simulate(true, prog, n_increments=1000).isel(step=slice(0, None, 10))
     start = with_params(true, {"D": 0.8 * 0.7, "phi_mu": 28.4 * 1.3})
     res = calibrate(start, data, vary=["D", "phi_mu"])
@@ -219,14 +225,24 @@ def test_paper_recipe_recovers_the_dem_set_and_predicts_every_grading():
     rng = np.random.default_rng(3)
     cuc, pc = np.repeat([1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0], 4), np.tile([100.0, 300.0, 900.0, 2500.0], 7)
     er, lam = true.csl(cuc)
-    cs = xr.Dataset({"p_cs": ("test", pc), "q_cs": ("test", true.M * pc),
-                     "e_cs": ("test", critical_void_ratio(pc, er, lam, 0.9, 101.3) + 0.002 * rng.standard_normal(28)),
-                     "at_critical_state": ("test", np.ones(28, bool))},
-                    coords={"Cu": ("test", cuc), "material": ("test", ["dem"] * 28),
-                            "test_id": ("test", [f"cs{i}" for i in range(28)])})
+    cs = xr.Dataset(
+        {
+            "p_cs": ("test", pc),
+            "q_cs": ("test", true.M * pc),
+            "e_cs": ("test", critical_void_ratio(pc, er, lam, 0.9, 101.3) + 0.002 * rng.standard_normal(28)),
+            "at_critical_state": ("test", np.ones(28, bool)),
+        },
+        coords={
+            "Cu": ("test", cuc),
+            "material": ("test", ["dem"] * 28),
+            "test_id": ("test", [f"cs{i}" for i in range(28)]),
+        },
+    )
     iso = isotropic_compression(true, Cu=1.0, confinement=100.0, e0=0.7, eps_max=0.01, n_increments=400)
     iso = {"p": iso["p"][0], "eps_v": iso["eps_v"][0], "e0": 0.7, "Cu": 1.0}
-    f = dict(zip(["G_p", "D", "phi_mu", "K0", "G0", "n", "a_e", "b_e", "c_e"], [1.3, 0.7, 1.3, 0.7, 0.7, 1.3, 1.3, 0.7, 1.3]))
+    f = dict(
+        zip(["G_p", "D", "phi_mu", "K0", "G0", "n", "a_e", "b_e", "c_e"], [1.3, 0.7, 1.3, 0.7, 0.7, 1.3, 1.3, 0.7, 1.3])
+    )
     start = with_params(true, {k: getattr(true.params, k) * v for k, v in f.items()})
     rr = calibrate_paper_recipe(start, data, critical_states=cs, isotropic=iso)
     assert rr.calibration_test.startswith("dem-programme-Cu1-p500")  # highest confinement, smallest Cu
@@ -248,12 +264,23 @@ def biobio(biobio_data):
     from triaxds import combine, read_table
 
     folder = biobio_data
-    meta = [tuple(float(x) for x in ln.split(";")) for ln in (folder / "TMD_tmd_biobio_cuitino.txt").read_text().split()]
+    meta = [
+        tuple(float(x) for x in ln.split(";")) for ln in (folder / "TMD_tmd_biobio_cuitino.txt").read_text().split()
+    ]
     assert [m[2] for m in meta] == [0.890, 0.738, 0.688, 0.644]
-    tests = [read_table(folder / f"TMD_DR{i + 1}.dat", columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
-                        units={"eps_a": "%", "q": "kPa", "eps_v": "%"}, material="biobio",
-                        confinement=p0, drainage="drained", e0=e0, source="experiment")
-             for i, (_, p0, e0) in enumerate(meta)]
+    tests = [
+        read_table(
+            folder / f"TMD_DR{i + 1}.dat",
+            columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
+            units={"eps_a": "%", "q": "kPa", "eps_v": "%"},
+            material="biobio",
+            confinement=p0,
+            drainage="drained",
+            e0=e0,
+            source="experiment",
+        )
+        for i, (_, p0, e0) in enumerate(meta)
+    ]
     return combine(tests)
 
 
@@ -267,15 +294,21 @@ def test_biobio_calibrated_on_one_density_predicts_the_others(biobio):
 
     cs = extract_critical_state(biobio)
     assert list(cs["at_critical_state"].values) == [True, True, False, False]
-    with pytest.raises(CalibrationError, match=r"CSL of material 'biobio' is not determined: its 2 critical "
-                                               r"state\(s\).*span p' 197.5-204.8 kPa.*pass csl="):
+    with pytest.raises(
+        CalibrationError,
+        match=r"CSL of material 'biobio' is not determined: its 2 critical "
+        r"state\(s\).*span p' 197.5-204.8 kPa.*pass csl=",
+    ):
         calibrate_paper_recipe("hostun", biobio)
     with pytest.raises(CalibrationError, match=r"do not lie on one CSL.*TMD_DR1: 0.9.*TMD_DR2: 0.8"):
         calibrate_paper_recipe("hostun", biobio, csl={"lambda": 0.03})
-    rr = calibrate_paper_recipe("hostun", biobio, critical_states=cs.isel(test=[0]),
-                                csl={"lambda": 0.03, "source": "assumed"})
-    assert rr.csl_source.startswith("e_ref from 1 critical state(s)") and "lambda = 0.03 given by the caller" \
-        in rr.csl_source
+    rr = calibrate_paper_recipe(
+        "hostun", biobio, critical_states=cs.isel(test=[0]), csl={"lambda": 0.03, "source": "assumed"}
+    )
+    assert (
+        rr.csl_source.startswith("e_ref from 1 critical state(s)")
+        and "lambda = 0.03 given by the caller" in rr.csl_source
+    )
     assert rr.calibration_test == "TMD_DR3" and "median density" in rr.calibration_choice
     # e_ref puts DR1's end state on the CSL: e_c(p'_cs) = e_cs
     assert rr.params.e_ref - 0.03 * (float(cs.p_cs[0]) / 101.3) ** 0.9 == pytest.approx(float(cs.e_cs[0]))
@@ -339,21 +372,32 @@ def test_recipe_never_keeps_a_preset_csl_silently(grainlearning_data):
     from triaxds.reproduce import grainlearning_tests
 
     gl = grainlearning_tests()
-    with pytest.raises(CalibrationError, match=r"none of its 3 test\(s\) reached critical state \(GL-0.2MPa: still "
-                                               r"dilating.*pass csl="):
+    with pytest.raises(
+        CalibrationError,
+        match=r"none of its 3 test\(s\) reached critical state \(GL-0.2MPa: still "
+        r"dilating.*pass csl=",
+    ):
         calibrate_paper_recipe("hostun", gl)
-    li_wang = {"e_ref": 0.934, "lambda": 0.019, "xi": 0.7, "p_at": 101.0,
-               "source": "Li & Wang (1998), Toyoura sand (Verdugo & Ishihara 1996)"}
+    li_wang = {
+        "e_ref": 0.934,
+        "lambda": 0.019,
+        "xi": 0.7,
+        "p_at": 101.0,
+        "source": "Li & Wang (1998), Toyoura sand (Verdugo & Ishihara 1996)",
+    }
     with pytest.warns(CalibrationWarning, match="ill-posed"):  # one drained test does not fix G0 here
         rr = calibrate_paper_recipe("hostun", gl, csl=li_wang, n_increments=300, errors="flag")
     assert rr.csl_source == "given by the caller (Li & Wang (1998), Toyoura sand (Verdugo & Ishihara 1996))"
     assert rr.model.xi == 0.7 and rr.model.p_at == 101.0 and rr.params.e_ref == 0.934
-    assert rr.calibration_test == "GL-0.5MPa"        # nearest the paper's 400 kPa
+    assert rr.calibration_test == "GL-0.5MPa"  # nearest the paper's 400 kPa
     assert rr.model.material == "toyoura_gl" and "csl_source" in rr.calibration.to_dataset().attrs
     assert "Li & Wang" in rr.calibration.to_toml()
     # the Hostun preset's CSL is a grading law: it needs a Cu these tests do not have
-    with pytest.raises(CalibrationError, match=r"'Cu' unknown \(NaN\) but the parameters give the CSL by the "
-                                               r"grading law"):
+    with pytest.raises(
+        CalibrationError,
+        match=r"'Cu' unknown \(NaN\) but the parameters give the CSL by the "
+        r"grading law",
+    ):
         calibrate_paper_recipe("hostun", gl, csl="start", n_increments=300)
     with pytest.warns(CalibrationWarning, match="ill-posed"):
         kept = calibrate_paper_recipe(rr.model, gl, csl="start", n_increments=300, errors="flag")
@@ -378,8 +422,26 @@ def test_cli_calibrate_writes_toml_and_archive_group(hostun_data, tmp_path, caps
     _true, data = hostun_data
     arch = to_archive(data.assign_coords(source=("test", ["experiment"] * 3)), tmp_path / "t.nc")
     out = tmp_path / "params.toml"
-    rc = main(["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--tests", "H1:Model-Cu,H3:Model-Cu",
-               "--vary", "Gp,D", "--fixed", "phi_mu=28.4", "-o", str(out), "--name", "cli1"])
+    rc = main(
+        [
+            "calibrate",
+            str(arch),
+            "--model",
+            "model-cu",
+            "--preset",
+            "hostun",
+            "--tests",
+            "H1:Model-Cu,H3:Model-Cu",
+            "--vary",
+            "Gp,D",
+            "--fixed",
+            "phi_mu=28.4",
+            "-o",
+            str(out),
+            "--name",
+            "cli1",
+        ]
+    )
     assert rc == 0
     back = CuParameters.from_toml(out)
     assert back.G_p == pytest.approx(0.004, rel=0.05) and back.D == pytest.approx(0.8, rel=0.05)

@@ -22,8 +22,22 @@ VERBS = dict(_verbs(cli.build_parser()))
 
 
 def test_all_capabilities_have_verbs():
-    for verb in ("validate", "info", "import table", "import ags4", "import gdslab", "critical-state", "fit-csl",
-                 "simulate", "compare", "calibrate", "report", "dem run", "dem campaign", "reproduce"):
+    for verb in (
+        "validate",
+        "info",
+        "import table",
+        "import ags4",
+        "import gdslab",
+        "critical-state",
+        "fit-csl",
+        "simulate",
+        "compare",
+        "calibrate",
+        "report",
+        "dem run",
+        "dem campaign",
+        "reproduce",
+    ):
         assert verb in VERBS
 
 

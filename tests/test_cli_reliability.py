@@ -48,30 +48,66 @@ def archive(tmp_path, capsys):
 def test_bad_numbers_and_names_are_refused(tmp_path, capsys):
     out = tmp_path / "x.nc"
     base = ["simulate", "--model", "model-cu", "--preset", "hostun", "--drained", "-o", out]
-    for cu, conf, e0, needle in (("inf", "100", "0.7", "'Cu' has 1 non-finite value(s) (inf)"),
-                                 ("2", "100", "inf", "'e0' has 1 non-finite value(s) (inf)"),
-                                 ("2", "-inf", "0.7", "'confinement' has 1 non-finite value(s) (-inf)")):
+    for cu, conf, e0, needle in (
+        ("inf", "100", "0.7", "'Cu' has 1 non-finite value(s) (inf)"),
+        ("2", "100", "inf", "'e0' has 1 non-finite value(s) (inf)"),
+        ("2", "-inf", "0.7", "'confinement' has 1 non-finite value(s) (-inf)"),
+    ):
         _one_line(*_run(capsys, *base, "--cu", cu, f"--confinement={conf}", "--e0", e0)[::2], needle)
     _one_line(*_run(capsys, *SIM, "--e0", "0.7", "--material", "", "-o", out)[::2], "--material: must not be empty")
     assert not out.exists()
     f = tmp_path / "t.csv"
     f.write_text("eps,q\n0,0\n1,10\n2,15\n")
-    table = ["import", "table", f, "--columns", "eps=eps_a,q=q", "--units", "eps_a=%,q=kPa", "--cu", "1.5",
-             "--drainage", "drained", "--confinement", "100", "--e0", "0.7", "-o", out]
+    table = [
+        "import",
+        "table",
+        f,
+        "--columns",
+        "eps=eps_a,q=q",
+        "--units",
+        "eps_a=%,q=kPa",
+        "--cu",
+        "1.5",
+        "--drainage",
+        "drained",
+        "--confinement",
+        "100",
+        "--e0",
+        "0.7",
+        "-o",
+        out,
+    ]
     _one_line(*_run(capsys, *table, "--material", "  ")[::2], "--material: must not be empty")
     _one_line(*_run(capsys, *table, "--material", "m", "--delimiter", "")[::2], "--delimiter: must not be empty")
     g = tmp_path / "g.csv"
     g.write_text("Stage Number,Axial Displacement (mm)\n1,0\n")
-    gds = ["import", "gdslab", g, "--diameter-mm", "50", "--material", "m", "--cu", "2", "--drainage", "drained",
-           "--e0", "0.7", "-o", out]
+    gds = [
+        "import",
+        "gdslab",
+        g,
+        "--diameter-mm",
+        "50",
+        "--material",
+        "m",
+        "--cu",
+        "2",
+        "--drainage",
+        "drained",
+        "--e0",
+        "0.7",
+        "-o",
+        out,
+    ]
     _one_line(*_run(capsys, *gds, "--height-mm", "inf")[::2], "dimensions must be positive and finite: height_mm = inf")
 
 
 def test_binary_parameter_file(tmp_path, capsys):
     binary = tmp_path / "p.toml"
     binary.write_bytes(bytes(range(256)) * 3)
-    _one_line(*_run(capsys, *SIM, "--e0", "0.7", "--params", binary, "-o", tmp_path / "x.nc")[::2],
-              "p.toml: not a UTF-8 text file")
+    _one_line(
+        *_run(capsys, *SIM, "--e0", "0.7", "--params", binary, "-o", tmp_path / "x.nc")[::2],
+        "p.toml: not a UTF-8 text file",
+    )
 
 
 def test_info_on_a_foreign_netcdf_and_escaped_names(tmp_path, capsys, archive):
@@ -81,9 +117,21 @@ def test_info_on_a_foreign_netcdf_and_escaped_names(tmp_path, capsys, archive):
         nc.createVariable("v", "f8", ("x",))[:] = [1.0, 2.0]
     _one_line(*_run(capsys, "info", foreign)[::2], "not a triaxds archive")
     eps = np.linspace(0, 0.2, 5)
-    evil = triaxds.build_tests([dict(material="sand\x1b]0;owned\x07\x1b[2J", source="experiment", Cu=1.5,
-                                     confinement=100.0, drainage="drained", e0=0.7, eps_a=eps, q=100 * eps,
-                                     p=100 + 30 * eps)])
+    evil = triaxds.build_tests(
+        [
+            dict(
+                material="sand\x1b]0;owned\x07\x1b[2J",
+                source="experiment",
+                Cu=1.5,
+                confinement=100.0,
+                drainage="drained",
+                e0=0.7,
+                eps_a=eps,
+                q=100 * eps,
+                p=100 + 30 * eps,
+            )
+        ]
+    )
     path = tmp_path / "evil.nc"
     triaxds.to_archive(evil, path)
     for verb in ("info", "validate"):
@@ -126,14 +174,20 @@ def test_report_to_a_folder_a_read_only_folder_and_a_full_disk(tmp_path, capsys,
 
 
 def test_validate_cleans_up_after_a_killed_writer(tmp_path, capsys, archive):
-    p = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
         import numpy as np, triaxds
         eps = np.linspace(0, 0.3, 2000)
         ds = triaxds.build_tests([dict(material="m", source="Model-Cu", Cu=1 + i / 100, confinement=100.0,
                                        drainage="drained", e0=0.7, eps_a=eps, q=300 * eps + i, p=100 + 100 * eps)
                                   for i in range(800)])
         triaxds.to_archive(ds, {str(archive)!r}, group="simulations/big")
-    """)])
+    """),
+        ]
+    )
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(f".a.nc.*-{p.pid}.*.tmp")):
         assert p.poll() is None and time.monotonic() < deadline

@@ -16,9 +16,17 @@ EPS5 = np.array([0.0, 0.001, 0.002, 0.003, 0.004])
 
 
 def _test(source, q, e=None, *, eps=EPS5, cu=1.1, pc=100.0, e0=0.7, drainage="drained", tid=None):
-    t = {"material": "glass_beads", "source": source, "Cu": cu, "confinement": pc, "drainage": drainage,
-         "e0": e0, "eps_a": np.asarray(eps, float), "q": np.asarray(q, float),
-         "p": pc + np.asarray(q, float) / 3}
+    t = {
+        "material": "glass_beads",
+        "source": source,
+        "Cu": cu,
+        "confinement": pc,
+        "drainage": drainage,
+        "e0": e0,
+        "eps_a": np.asarray(eps, float),
+        "q": np.asarray(q, float),
+        "p": pc + np.asarray(q, float) / 3,
+    }
     if e is not None:
         t["e"] = np.asarray(e, float)
     if tid:
@@ -68,10 +76,12 @@ def test_peak_strain_error_and_interpolation_by_hand():
 
 
 def test_unmatched_tests_are_listed_and_warned():
-    ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], tid="A"),
-                       _test("experiment", [0, 1, 2, 3, 4], cu=5.0, tid="B")])
-    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 4], tid="A-sim"),
-                        _test("Model-X", [0, 1, 2, 3, 4], pc=400.0, tid="C-sim")])
+    ref = build_tests(
+        [_test("experiment", [0, 1, 2, 3, 4], tid="A"), _test("experiment", [0, 1, 2, 3, 4], cu=5.0, tid="B")]
+    )
+    cand = build_tests(
+        [_test("Model-X", [0, 1, 2, 3, 4], tid="A-sim"), _test("Model-X", [0, 1, 2, 3, 4], pc=400.0, tid="C-sim")]
+    )
     with pytest.warns(ComparisonWarning, match="without a match"):
         c = compare(ref, cand)
     assert c.sizes["test"] == 2  # nothing dropped
@@ -98,9 +108,19 @@ def simulated():
     tests = []
     for cu, e0s in ((5.0, (0.45, 0.42)), (20.0, (0.37, 0.34))):
         for pc, e0 in zip((100.0, 400.0), e0s):
-            tests.append({"material": "glass_beads", "source": "programme", "Cu": cu, "confinement": pc,
-                          "drainage": "drained", "e0": e0, "eps_a": np.array([0.0, 0.25]),
-                          "q": np.array([0.0, 1.0]), "p": np.array([pc, pc])})
+            tests.append(
+                {
+                    "material": "glass_beads",
+                    "source": "programme",
+                    "Cu": cu,
+                    "confinement": pc,
+                    "drainage": "drained",
+                    "e0": e0,
+                    "eps_a": np.array([0.0, 0.25]),
+                    "q": np.array([0.0, 1.0]),
+                    "p": np.array([pc, pc]),
+                }
+            )
     like = build_tests(tests)
     ig = simulate(ModelIg.from_preset("glass_beads_ig"), like, n_increments=500)
     cu = simulate(ModelCu.from_preset("glass_beads"), like, n_increments=500)
@@ -132,14 +152,17 @@ def test_archive_group_and_cli(simulated, tmp_path, capsys):
 
     ig, cu = simulated
     # the "data" are the Model-Ig simulations relabelled as experiments
-    data = ig.assign_coords(source=("test", np.full(ig.sizes["test"], "experiment")),
-                            test_id=("test", [f"exp-{i}" for i in range(ig.sizes["test"])]))
+    data = ig.assign_coords(
+        source=("test", np.full(ig.sizes["test"], "experiment")),
+        test_id=("test", [f"exp-{i}" for i in range(ig.sizes["test"])]),
+    )
     path = tmp_path / "a.nc"
     to_archive(data, path, group="tests", mode="w")
     to_archive(ig, path, group="simulations/model_ig")
     to_archive(cu, path, group="simulations/model_cu")
-    rc = main(["compare", str(path), "--reference", "tests",
-               "--candidates", "simulations/model_cu,simulations/model_ig"])
+    rc = main(
+        ["compare", str(path), "--reference", "tests", "--candidates", "simulations/model_cu,simulations/model_ig"]
+    )
     out = capsys.readouterr().out
     assert rc == 0
     lines = [ln for ln in out.splitlines() if "Model-" in ln]
@@ -188,8 +211,7 @@ def test_prediction_that_stops_early_is_scored_on_the_overlap_and_ranked_failed(
     from triaxds.drivers import simulate, test_programme
     from triaxds.models import ModelCu
 
-    prog = test_programme(material="hostun", Cu=2.5, confinement=400.0, e0=0.90, drainage="undrained",
-                          eps_max=0.3)
+    prog = test_programme(material="hostun", Cu=2.5, confinement=400.0, e0=0.90, drainage="undrained", eps_max=0.3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         liq = simulate(ModelCu.from_preset("hostun"), prog, n_increments=600)
@@ -198,8 +220,15 @@ def test_prediction_that_stops_early_is_scored_on_the_overlap_and_ranked_failed(
     assert stop < 0.1  # liquefied early
     # the reference: the same record up to the stop, then held at its last state to 30 % strain
     ok = np.isfinite(liq.q.values[0])
-    t_ref = {"material": "hostun", "source": "experiment", "Cu": 2.5, "confinement": 400.0, "drainage": "undrained",
-             "e0": 0.90, "eps_a": np.r_[eps[ok], np.linspace(stop + 0.001, 0.3, 50)]}
+    t_ref = {
+        "material": "hostun",
+        "source": "experiment",
+        "Cu": 2.5,
+        "confinement": 400.0,
+        "drainage": "undrained",
+        "e0": 0.90,
+        "eps_a": np.r_[eps[ok], np.linspace(stop + 0.001, 0.3, 50)],
+    }
     for v in ("q", "p", "u"):
         y = liq[v].values[0][ok]
         t_ref[v] = np.r_[y, np.full(50, y[-1])]
@@ -211,9 +240,9 @@ def test_prediction_that_stops_early_is_scored_on_the_overlap_and_ranked_failed(
         c = compare(ref, truncated, worse)
     g = c.sel(candidate="Model-Cu-liquefied").isel(test=0)
     assert float(g["overlap_fraction"]) == pytest.approx(stop / 0.3, rel=0.02) and int(g["complete"]) == 0
-    assert float(g["nrmse_q"]) < 1e-3                 # perfect over the part it covers ...
+    assert float(g["nrmse_q"]) < 1e-3  # perfect over the part it covers ...
     tab = ranked_table(c)
-    assert list(tab["candidate"]) == ["Model-X", "Model-Cu-liquefied"]          # ... and still ranked last
+    assert list(tab["candidate"]) == ["Model-X", "Model-Cu-liquefied"]  # ... and still ranked last
     row = tab.set_index("candidate").loc["Model-Cu-liquefied"]
     assert row["n_failed"] == 1 and row["status"].startswith("FAILED") and np.isnan(row["score"])
     assert tab.set_index("candidate").loc["Model-X", "status"] == "ok"
@@ -227,9 +256,10 @@ def test_sel_tests_and_compare_pair_tests_by_one_rule():
 
     assert MATCH_E0_ATOL == 0.005
     ref = build_tests([_test("experiment", [0, 1, 2, 3, 4], e0=0.700, tid="R")])
-    cand = build_tests([_test("Model-X", [0, 1, 2, 3, 4], e0=e0, tid=f"C{j}") for j, e0 in
-                        enumerate([0.7049, 0.6952, 0.7051, 0.6949])])
-    with pytest.warns(ComparisonWarning):   # two candidate tests have no partner
+    cand = build_tests(
+        [_test("Model-X", [0, 1, 2, 3, 4], e0=e0, tid=f"C{j}") for j, e0 in enumerate([0.7049, 0.6952, 0.7051, 0.6949])]
+    )
+    with pytest.warns(ComparisonWarning):  # two candidate tests have no partner
         c = compare(ref, cand)
     paired = str(c["candidate_test_id"].isel(test=0, candidate=0).values)
     chosen = sel_tests(cand, e0=0.700, Cu=1.1 * (1 + 1e-7), material="GLASS_BEADS ")

@@ -33,20 +33,31 @@ def test_fixtures_are_the_files_the_generator_writes():
 
 
 def iso_loose():
-    return triaxds.read_table(FIX / "iso_loose_total_pressures.txt",
-                              columns={"Time": "ignore", "Cell pressure": "cell_pressure",
-                                       "Pore pressure": "pore_pressure", "Volumetric strain": "eps_v",
-                                       "Axial strain": "eps_a"},
-                              material="sand", test_type="isotropic_compression",
-                              e0=fixture("iso_loose_total_pressures.txt")[1]["e0"], test_id="ISO-L1")
+    return triaxds.read_table(
+        FIX / "iso_loose_total_pressures.txt",
+        columns={
+            "Time": "ignore",
+            "Cell pressure": "cell_pressure",
+            "Pore pressure": "pore_pressure",
+            "Volumetric strain": "eps_v",
+            "Axial strain": "eps_a",
+        },
+        material="sand",
+        test_type="isotropic_compression",
+        e0=fixture("iso_loose_total_pressures.txt")[1]["e0"],
+        test_id="ISO-L1",
+    )
 
 
 def oedometer_clay():
-    return triaxds.read_table(FIX / "oedometer_clay_increments.txt",
-                              columns={"Increment": "ignore", "Vertical stress": "sigma_a", "Void ratio": "e",
-                                       "Settlement": "ignore"},
-                              material="clay", test_type="oedometer", test_id="OED-C1",
-                              e0=fixture("oedometer_clay_increments.txt")[1]["e0"])
+    return triaxds.read_table(
+        FIX / "oedometer_clay_increments.txt",
+        columns={"Increment": "ignore", "Vertical stress": "sigma_a", "Void ratio": "e", "Settlement": "ignore"},
+        material="clay",
+        test_type="oedometer",
+        test_id="OED-C1",
+        e0=fixture("oedometer_clay_increments.txt")[1]["e0"],
+    )
 
 
 def test_isotropic_test_from_total_pressures_with_a_back_pressure():
@@ -67,10 +78,10 @@ def test_oedometer_in_units_of_a_lab_sheet_and_its_compression_index():
     compression index is the generating Cc = 0.13 ln 10 = 0.299 within its standard error (x 3)."""
     ds = oedometer_clay()
     t = TRUTH["oedometer_clay_increments"]
-    assert list(ds.sigma_a.dropna("step").values[0]) == [12.5 * 2 ** k for k in range(9)]
-    assert "q" not in ds and "p" not in ds                      # no lateral stress: q, p' unknown
+    assert list(ds.sigma_a.dropna("step").values[0]) == [12.5 * 2**k for k in range(9)]
+    assert "q" not in ds and "p" not in ds  # no lateral stress: q, p' unknown
     eps = ds.eps_a.values[0]
-    assert np.allclose(eps, ds.eps_v.values[0]) and np.all(np.diff(eps) > 0)   # eps_r = 0
+    assert np.allclose(eps, ds.eps_v.values[0]) and np.all(np.diff(eps) > 0)  # eps_r = 0
     fit = fit_ncl(ds, stress_min=100.0)
     one = fit.dataset.sel(test="OED-C1")
     assert int(one.n_points) == 6 and float(one.s_min) == 100.0 and str(one.stress.values) == "sigma_a"
@@ -86,9 +97,14 @@ def test_oedometer_in_units_of_a_lab_sheet_and_its_compression_index():
 def test_power_form_recovers_the_generating_isotropic_lines():
     """Both isotropic fixtures were made from Eq. 3's form e = e_ref - lambda (p'/p_at)^xi with noise of e
     0.0008 and 0.0005: the fit finds the three parameters within 3 standard errors."""
-    dense = triaxds.read_table(FIX / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"}, material="sand",
-                               test_type="isotropic_compression", test_id="ISO-D1")
-    assert float(dense.p.max()) == pytest.approx(4000.0)          # MPa converted
+    dense = triaxds.read_table(
+        FIX / "iso_dense_MPa.csv",
+        columns={"p'": "p", "Void ratio": "e"},
+        material="sand",
+        test_type="isotropic_compression",
+        test_id="ISO-D1",
+    )
+    assert float(dense.p.max()) == pytest.approx(4000.0)  # MPa converted
     fit = fit_ncl(triaxds.combine([iso_loose(), dense]), "power")
     for tid, key in (("ISO-L1", "iso_loose_total_pressures"), ("ISO-D1", "iso_dense_MPa")):
         one, t = fit.dataset.sel(test=tid), TRUTH[key]
@@ -105,9 +121,13 @@ def test_power_form_recovers_the_generating_isotropic_lines():
 
 
 def test_k0_compression_with_lateral_stress_gives_q_p_and_the_same_slope_in_p_and_sigma_a():
-    ds = triaxds.read_table(FIX / "oedometer_sand_K0_cell.csv",
-                            columns={"sigma_a'": "sigma_a", "sigma_r'": "sigma_r", "e": "e"},
-                            material="sand", test_type="oedometer", test_id="K0-1")
+    ds = triaxds.read_table(
+        FIX / "oedometer_sand_K0_cell.csv",
+        columns={"sigma_a'": "sigma_a", "sigma_r'": "sigma_r", "e": "e"},
+        material="sand",
+        test_type="oedometer",
+        test_id="K0-1",
+    )
     t = ds.sel(test="K0-1")
     k0 = (t.sigma_r / t.sigma_a).dropna("step")
     assert float(k0.mean()) == pytest.approx(TRUTH["oedometer_sand_K0_cell"]["K0"], abs=0.005)
@@ -124,16 +144,21 @@ def test_k0_compression_with_lateral_stress_gives_q_p_and_the_same_slope_in_p_an
 
 def test_an_unloading_stage_is_an_error_that_says_so_or_an_explicit_first_loading_branch():
     kw = dict(columns={"Vertical stress": "sigma_a", "Void ratio": "e"}, material="clay", test_type="oedometer")
-    with pytest.raises(triaxds.ReadError, match=r"unloading stage at line 10: sigma_a falls from 800 kPa .* cyclic "
-                                                r"loading .* out of the scope"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"unloading stage at line 10: sigma_a falls from 800 kPa .* cyclic "
+        r"loading .* out of the scope",
+    ):
         triaxds.read_table(FIX / "oedometer_unload_reload.txt", **kw)
     ds = triaxds.read_table(FIX / "oedometer_unload_reload.txt", on_reversal="truncate", **kw)
     assert ds.sizes["step"] == 7 and float(ds.sigma_a.max()) == 800.0
     note = str(ds.dropped_samples.values[0])
     assert "5 sample(s) from line 10 on dropped" in note and "unloading stage" in note
     t = TRUTH["oedometer_unload_reload"]
-    one = fit_ncl(ds).dataset.isel(test=0)          # the first loading is the NCL itself (no noise; e to 4 decimals)
-    assert float(one["lambda"]) == pytest.approx(t["lam"], rel=1e-3) and float(one["e_N"]) == pytest.approx(t["e_N"], abs=1e-3)
+    one = fit_ncl(ds).dataset.isel(test=0)  # the first loading is the NCL itself (no noise; e to 4 decimals)
+    assert float(one["lambda"]) == pytest.approx(t["lam"], rel=1e-3) and float(one["e_N"]) == pytest.approx(
+        t["e_N"], abs=1e-3
+    )
 
 
 def test_stress_noise_is_not_an_unloading_stage():
@@ -145,10 +170,15 @@ def test_stress_noise_is_not_an_unloading_stage():
 
 
 def test_extension_test_from_a_file_with_negative_strain_and_q():
-    kw = dict(columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
-              material="sand", drainage="drained", e0=0.74, confinement=100.0)
+    kw = dict(
+        columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
+        material="sand",
+        drainage="drained",
+        e0=0.74,
+        confinement=100.0,
+    )
     with pytest.raises(triaxds.ReadError, match="test_type='triaxial_extension'"):
-        triaxds.read_table(FIX / "extension_drained.csv", **kw)   # read as compression: refused, with the fix
+        triaxds.read_table(FIX / "extension_drained.csv", **kw)  # read as compression: refused, with the fix
     ds = triaxds.read_table(FIX / "extension_drained.csv", test_type="triaxial_extension", **kw)
     t = ds.isel(test=0)
     assert str(t.test_type.values) == "triaxial_extension"
@@ -162,8 +192,16 @@ def test_extension_test_from_a_file_with_negative_strain_and_q():
 
 def test_gdslab_consolidation_and_shearing_are_two_stages_that_join():
     info = fixture("gdslab_two_stages.csv")[1]
-    ds = read_gdslab_stages(FIX / "gdslab_two_stages.csv", height_mm=info["height_mm"], diameter_mm=info["diameter_mm"],
-                            e0=info["e0"], material="sand", Cu=1.8, drainage="drained", test_id="S1")
+    ds = read_gdslab_stages(
+        FIX / "gdslab_two_stages.csv",
+        height_mm=info["height_mm"],
+        diameter_mm=info["diameter_mm"],
+        e0=info["e0"],
+        material="sand",
+        Cu=1.8,
+        drainage="drained",
+        test_id="S1",
+    )
     assert list(ds.test_id.values) == ["S1/consolidation", "S1"]
     assert list(ds.stage.values) == ["consolidation", "shearing"] and set(ds.specimen.values) == {"S1"}
     cons, shear = ds.sel(test="S1/consolidation"), ds.sel(test="S1")
@@ -180,8 +218,15 @@ def test_gdslab_consolidation_and_shearing_are_two_stages_that_join():
     q = shear.q.dropna("step").values
     assert np.allclose(q[1:], 330 * eps[1:] / (0.01 + eps[1:]), atol=2.0)
     # the shearing stage alone, read as before, is the same record
-    alone = read_gdslab(FIX / "gdslab_two_stages.csv", height_mm=info["height_mm"], diameter_mm=info["diameter_mm"],
-                        stage=2, material="sand", Cu=1.8, drainage="drained")
+    alone = read_gdslab(
+        FIX / "gdslab_two_stages.csv",
+        height_mm=info["height_mm"],
+        diameter_mm=info["diameter_mm"],
+        stage=2,
+        material="sand",
+        Cu=1.8,
+        drainage="drained",
+    )
     assert float(alone.confinement[0]) == pytest.approx(300.0)
 
 
@@ -192,14 +237,17 @@ def test_ags4_oedometer_groups_of_a_real_file():
     imported stresses and void ratios is the one the laboratory reported (CONS_INMV)."""
     tree = read_ags4(PORTADOWN)
     assert "oedometer" not in tree.children and "20 oedometer test(s) not read" in tree.attrs["groups_not_read"]
-    with pytest.raises(triaxds.ReadError, match=r"oedometer test CBH02 .* unloading stage at data row 4: CONS_INCF "
-                                                r"falls from 80 kPa"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"oedometer test CBH02 .* unloading stage at data row 4: CONS_INCF "
+        r"falls from 80 kPa",
+    ):
         read_ags4(PORTADOWN, oedometer=True)
     ds = read_ags4(PORTADOWN, oedometer=True, on_reversal="truncate")["oedometer"].to_dataset()
     assert ds.sizes["test"] == 20 and set(schema.test_types(ds)) == {"oedometer"}
     assert all("unloading stage" in str(n) for n in ds.dropped_samples.values)
-    assert float(ds.e0.sel(test="CBH02_2.00_16_U_3_2.00")) == 5.684            # CONG_IVR
-    assert float(ds.e.max()) > 10                                                # peats: e up to 13
+    assert float(ds.e0.sel(test="CBH02_2.00_16_U_3_2.00")) == 5.684  # CONG_IVR
+    assert float(ds.e.max()) > 10  # peats: e up to 13
     # m_v = (e1 - e2) / ((1 + e1) (sigma2 - sigma1)) [m2/MN] against the file's CONS_INMV, increments 2 on
     from python_ags4 import AGS4
 
@@ -208,8 +256,12 @@ def test_ags4_oedometer_groups_of_a_real_file():
     ratios = []
     for i in range(ds.sizes["test"]):
         t = ds.isel(test=i)
-        rows = cons[(cons.LOCA_ID == str(t.loca_id.values)) & (cons.SPEC_REF == str(t.spec_ref.values))
-                    & (cons.SAMP_REF == str(t.samp_ref.values)) & (cons.SAMP_TOP.astype(float) == float(t.samp_top))]
+        rows = cons[
+            (cons.LOCA_ID == str(t.loca_id.values))
+            & (cons.SPEC_REF == str(t.spec_ref.values))
+            & (cons.SAMP_REF == str(t.samp_ref.values))
+            & (cons.SAMP_TOP.astype(float) == float(t.samp_top))
+        ]
         s, e = t.sigma_a.dropna("step").values, t.e.dropna("step").values
         for k in range(1, s.size):
             mv = (e[k - 1] - e[k]) / ((1 + e[k - 1]) * (s[k] - s[k - 1])) * 1000.0
@@ -236,16 +288,27 @@ def test_ncl_fit_refuses_what_it_cannot_determine():
     with pytest.raises(triaxds.FitError, match="2 point"):
         fit_ncl(ds, stress_min=1600.0)
     with pytest.raises(triaxds.FitError, match="no isotropic or oedometer compression test"):
-        fit_ncl(triaxds.read_table(FIX / "extension_drained.csv", test_type="triaxial_extension", material="sand",
-                                   drainage="drained", e0=0.74, confinement=100.0,
-                                   columns={"Axial strain": "eps_a", "Deviator stress": "q",
-                                            "Volumetric strain": "eps_v"}))
+        fit_ncl(
+            triaxds.read_table(
+                FIX / "extension_drained.csv",
+                test_type="triaxial_extension",
+                material="sand",
+                drainage="drained",
+                e0=0.74,
+                confinement=100.0,
+                columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
+            )
+        )
     skipped = fit_ncl(ds, stress_min=1600.0, errors="skip").dataset
     assert np.isnan(float(skipped["lambda"][0])) and "2 point" in str(skipped.fit_message.values[0])
     # the power form on a log-linear line: xi runs to its bound and nothing is reported as a result
-    lin = triaxds.read_table(FIX / "oedometer_unload_reload.txt", columns={"Vertical stress": "sigma_a",
-                                                                          "Void ratio": "e"},
-                             material="clay", test_type="oedometer", on_reversal="truncate")
+    lin = triaxds.read_table(
+        FIX / "oedometer_unload_reload.txt",
+        columns={"Vertical stress": "sigma_a", "Void ratio": "e"},
+        material="clay",
+        test_type="oedometer",
+        on_reversal="truncate",
+    )
     power = fit_ncl(lin, "power")
     assert "xi ends on its lower bound" in str(power.dataset.not_determined.values[0])
     with pytest.raises(triaxds.FitError, match="not determined"):
@@ -262,8 +325,13 @@ def test_ncl_fitted_on_an_isotropic_fixture_is_drawn_on_the_e_log_p_figure(tmp_p
 
     from triaxds.figures import plot_void_ratio
 
-    dense = triaxds.read_table(FIX / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"}, material="sand",
-                               test_type="isotropic_compression", test_id="ISO-D1")
+    dense = triaxds.read_table(
+        FIX / "iso_dense_MPa.csv",
+        columns={"p'": "p", "Void ratio": "e"},
+        material="sand",
+        test_type="isotropic_compression",
+        test_id="ISO-D1",
+    )
     fit = fit_ncl(dense, "power")
     fig = plot_void_ratio(dense, ncl=fit.curve("ISO-D1"))
     ax = fig.axes[0]

@@ -14,7 +14,7 @@ from triaxds import critical_state as csm
 from triaxds.equations import critical_void_ratio
 from triaxds.exceptions import FitError, SchemaError
 
-EPS = np.round(np.arange(0.0, 0.4 + 1e-12, 0.0005), 10)    # 0.05 % strain steps to 40 % (DEM-like output)
+EPS = np.round(np.arange(0.0, 0.4 + 1e-12, 0.0005), 10)  # 0.05 % strain steps to 40 % (DEM-like output)
 S3 = 500.0
 M = 0.737
 P_CS = S3 / (1 - M / 3)
@@ -66,7 +66,7 @@ def test_window_is_the_final_five_percent_of_axial_strain():
     c["p"] = S3 + c["q"] / 3
     short = drained_curve()
     for k in short:
-        short[k] = short[k][: 501]                             # ends at 25 % strain: NaN-padded in ds
+        short[k] = short[k][:501]  # ends at 25 % strain: NaN-padded in ds
     ds = make_ds([c, short])
     cs = csm.extract_critical_state(ds, window=0.05)
     assert float(cs.q_cs[0]) == pytest.approx(100.0 + 1000.0 * 0.375, rel=1e-9)
@@ -90,8 +90,13 @@ def test_noisy_dem_curves_give_stable_values_and_flags():
     vals, flags = [], []
     for seed in range(20):
         rng = np.random.default_rng(seed)
-        ds = make_ds([drained_curve("cs", rng, 0.03, 5e-4), drained_curve("dilating", rng, 0.03, 5e-4),
-                      drained_curve("contracting", rng, 0.03, 5e-4)])
+        ds = make_ds(
+            [
+                drained_curve("cs", rng, 0.03, 5e-4),
+                drained_curve("dilating", rng, 0.03, 5e-4),
+                drained_curve("contracting", rng, 0.03, 5e-4),
+            ]
+        )
         cs = csm.extract_critical_state(ds)
         vals.append([float(cs.q_cs[0]), float(cs.p_cs[0]), float(cs.e_cs[0]), float(cs.eta_cs[0])])
         flags.append([bool(x) for x in cs.at_critical_state.values])
@@ -104,7 +109,7 @@ def test_noisy_dem_curves_give_stable_values_and_flags():
     # window means: the noise averages out (sd of the mean ~ 0.03 Q_CS / sqrt(101) ~ 0.3 %)
     assert np.all(np.abs(vals[:, 0] / Q_CS - 1) < 0.01)
     assert np.all(np.abs(vals[:, 1] / P_CS - 1) < 0.004)
-    assert np.all(np.abs(vals[:, 2] - E_CS) < 1e-3)            # e(0.375) - E_CS = -3e-4 with e noise
+    assert np.all(np.abs(vals[:, 2] - E_CS) < 1e-3)  # e(0.375) - E_CS = -3e-4 with e noise
     assert np.all(np.abs(vals[:, 3] - M) < 0.01)
     assert np.std(vals[:, 0]) / Q_CS < 0.005
 
@@ -126,7 +131,7 @@ def test_smooth_curve_still_softening_is_flagged():
 def test_void_ratio_from_e0_and_eps_v_and_missing():
     c = drained_curve()
     e0 = float(c["e"][0])
-    eps_v = (e0 - c["e"]) / (1 + e0)          # e = e0 - (1 + e0) eps_v
+    eps_v = (e0 - c["e"]) / (1 + e0)  # e = e0 - (1 + e0) eps_v
     with_e = make_ds([c])
     derived = make_ds([dict(eps_a=c["eps_a"], q=c["q"], p=c["p"], eps_v=eps_v)], e0=e0)
     none = make_ds([dict(eps_a=c["eps_a"], q=c["q"], p=c["p"])])
@@ -139,7 +144,7 @@ def test_void_ratio_from_e0_and_eps_v_and_missing():
     assert np.isnan(float(n.e_cs[0])) and str(n.e_source.values[0]) == ""
     assert not bool(n.at_critical_state[0])
     assert "volume change unknown" in str(n.reason.values[0])
-    assert np.isfinite(float(n.q_cs[0]))                      # the stresses are still reported
+    assert np.isfinite(float(n.q_cs[0]))  # the stresses are still reported
 
 
 def test_undrained_tests_judged_on_the_stress_path():
@@ -151,8 +156,20 @@ def test_undrained_tests_judged_on_the_stress_path():
     # ... or keeps falling (pore pressure still rising) at the end
     p_bad = 500.0 - 600.0 * x
     q_bad = M * p_bad * (1 - np.exp(-x / 0.02))
-    tests = [dict(material="hostun", source="experiment", Cu=c, confinement=500.0, drainage="undrained", e0=e0,
-                  eps_a=x, q=q, p=p) for c, q, p in ((1.1, q_ok, p_ok), (2.5, q_bad, p_bad))]
+    tests = [
+        dict(
+            material="hostun",
+            source="experiment",
+            Cu=c,
+            confinement=500.0,
+            drainage="undrained",
+            e0=e0,
+            eps_a=x,
+            q=q,
+            p=p,
+        )
+        for c, q, p in ((1.1, q_ok, p_ok), (2.5, q_bad, p_bad))
+    ]
     cs = csm.extract_critical_state(triaxds.build_tests(tests))
     assert list(cs.at_critical_state.values) == [True, False]
     assert str(cs.e_source.values[0]) == "e0 (undrained)" and float(cs.e_cs[0]) == pytest.approx(e0)
@@ -162,11 +179,11 @@ def test_undrained_tests_judged_on_the_stress_path():
 
 def test_degenerate_records_are_flagged_or_raise():
     good = drained_curve()
-    short = {k: v[: 61] for k, v in drained_curve().items()}        # 0 .. 3 % strain < the 5 % window
+    short = {k: v[:61] for k, v in drained_curve().items()}  # 0 .. 3 % strain < the 5 % window
     nan_win = drained_curve()
-    nan_win["q"][-150:] = np.nan                                     # the final 7.5 % of q missing
+    nan_win["q"][-150:] = np.nan  # the final 7.5 % of q missing
     nan_win["p"][-150:] = np.nan
-    sparse = {k: v[::200] for k, v in drained_curve().items()}      # 10 % steps: 1 sample in the window
+    sparse = {k: v[::200] for k, v in drained_curve().items()}  # 10 % steps: 1 sample in the window
     ds = make_ds([good, short, nan_win, sparse])
     cs = csm.extract_critical_state(ds)
     assert list(cs.at_critical_state.values) == [True, False, False, False]
@@ -195,7 +212,7 @@ def test_theil_sen_matches_scipy_and_resists_outliers():
     s, se = csm.theil_sen_slope(x, y)
     assert s == pytest.approx(scipy.stats.theilslopes(y, x).slope, rel=1e-12)
     assert 0 < se < 0.2
-    y[::10] += 5.0                       # 10 % wild outliers
+    y[::10] += 5.0  # 10 % wild outliers
     s2, _ = csm.theil_sen_slope(x, y)
     assert abs(s2 - 0.3) < 0.3
     # long windows are bin-averaged to 200 points; the slope of a line is unchanged
@@ -220,8 +237,7 @@ def test_state_parameter():
 def biobio_drained(biobio_data):
     from triaxds import combine, read_table
 
-    meta = pd.read_csv(biobio_data / "TMD_tmd_biobio_cuitino.txt", sep=";", header=None,
-                       names=["eps_max", "p0", "e0"])
+    meta = pd.read_csv(biobio_data / "TMD_tmd_biobio_cuitino.txt", sep=";", header=None, names=["eps_max", "p0", "e0"])
     tests = []
     for i, row in enumerate(meta.itertuples(), start=1):
         path = biobio_data / f"TMD_DR{i}.dat"
@@ -229,9 +245,18 @@ def biobio_drained(biobio_data):
         # schema's p' = (sigma1 + 2 sigma3)/3: it is not read, read_table derives p' = p0 + q/3
         d = pd.read_csv(path, sep="\t")
         np.testing.assert_allclose(d["p"], row.p0 + d["q"] / 2, atol=1e-6)
-        ds = read_table(path, columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
-                        units={"eps_a": "%", "q": "kPa", "eps_v": "%"}, delimiter="\t", material="biobio",
-                        Cu=1.0, confinement=float(row.p0), drainage="drained", e0=float(row.e0), test_id=f"DR{i}")
+        ds = read_table(
+            path,
+            columns={"eps1": "eps_a", "q": "q", "epsv": "eps_v"},
+            units={"eps_a": "%", "q": "kPa", "eps_v": "%"},
+            delimiter="\t",
+            material="biobio",
+            Cu=1.0,
+            confinement=float(row.p0),
+            drainage="drained",
+            e0=float(row.e0),
+            test_id=f"DR{i}",
+        )
         np.testing.assert_allclose(ds["p"].values[0, : len(d)], row.p0 + d["q"].values / 3)
         tests.append(ds)
     return combine(tests)
@@ -286,8 +311,14 @@ def test_model_cu_loose_accepted_dense_rejected():
     m = ModelCu.from_preset("hostun")
     p0 = np.array([100.0, 200.0, 400.0])
     ec = m.critical_void_ratio(p0, 2.5)
-    prog = test_programme(material="hostun", Cu=2.5, confinement=np.r_[p0, p0], e0=np.r_[ec + 0.03, ec - 0.08],
-                          drainage="drained", eps_max=0.3)
+    prog = test_programme(
+        material="hostun",
+        Cu=2.5,
+        confinement=np.r_[p0, p0],
+        e0=np.r_[ec + 0.03, ec - 0.08],
+        drainage="drained",
+        eps_max=0.3,
+    )
     cs = csm.extract_critical_state(simulate(m, prog, n_increments=1500))
     assert list(cs.at_critical_state.values) == [True] * 3 + [False] * 3
     loose = cs.isel(test=slice(0, 3))

@@ -11,14 +11,20 @@ from triaxds import _window_stats as ws
 from triaxds import critical_state as csm
 from triaxds.parallel import threads
 
-KEYS = [f"{v}_cs" for v in ("q", "p", "e", "eta")] + [f"{v}_cs_std" for v in ("q", "p", "e", "eta")] + \
-    [f"delta_{v}" for v in ("q", "p", "e", "eta")] + [f"delta_{v}_stderr" for v in ("q", "p", "e", "eta")] + \
-    ["n_window", "eps_end"]
+KEYS = (
+    [f"{v}_cs" for v in ("q", "p", "e", "eta")]
+    + [f"{v}_cs_std" for v in ("q", "p", "e", "eta")]
+    + [f"delta_{v}" for v in ("q", "p", "e", "eta")]
+    + [f"delta_{v}_stderr" for v in ("q", "p", "e", "eta")]
+    + ["n_window", "eps_end"]
+)
 
 
 def _reference(eps, q, p, e, drained, floor, **kw):
-    return [csm.window_critical_state(eps[i], q[i], p[i], e[i], drained=bool(drained[i]), p_floor=float(floor[i]),
-                                      **kw) for i in range(eps.shape[0])]
+    return [
+        csm.window_critical_state(eps[i], q[i], p[i], e[i], drained=bool(drained[i]), p_floor=float(floor[i]), **kw)
+        for i in range(eps.shape[0])
+    ]
 
 
 def _assert_same(batch, ref):
@@ -52,22 +58,23 @@ def _programme(seed=11, n=400, m=801):
         k = int(rng.integers(3, m + 1))
         x = np.linspace(0.0, end, k)
         qcs = 0.8 * conf[i] * rng.uniform(0.8, 1.2)
-        q_i = qcs * (1 - np.exp(-x / 0.01)) * (1 + rng.uniform(-0.5, 0.5) * x) \
-            + rng.normal(0, rng.choice([0.0, 0.01, 0.05]) * qcs, k)
+        q_i = qcs * (1 - np.exp(-x / 0.01)) * (1 + rng.uniform(-0.5, 0.5) * x) + rng.normal(
+            0, rng.choice([0.0, 0.01, 0.05]) * qcs, k
+        )
         p_i = conf[i] + q_i / 3 if drained[i] else conf[i] * np.exp(-x / rng.uniform(0.005, 0.5))
         e_i = 0.7 + rng.uniform(-0.3, 0.3) * x + rng.normal(0, rng.choice([0.0, 1e-3]), k)
         kind = rng.integers(0, 8)
         if kind == 1:
-            e_i[:] = np.nan                       # volume change unknown
+            e_i[:] = np.nan  # volume change unknown
         elif kind == 2:
-            q_i[rng.random(k) < 0.3] = np.nan     # holes in the stresses
+            q_i[rng.random(k) < 0.3] = np.nan  # holes in the stresses
         elif kind == 3:
             e_i[rng.random(k) < 0.5] = np.nan
         elif kind == 4:
-            p_i[-k // 3:] = 0.0                   # p' = 0: no stress ratio there
+            p_i[-k // 3 :] = 0.0  # p' = 0: no stress ratio there
         eps[i, :k], q[i, :k], p[i, :k], e[i, :k] = x, q_i, p_i, e_i
-    eps[0] = np.nan                               # no samples
-    eps[1, 3:] = np.nan                           # three samples only
+    eps[0] = np.nan  # no samples
+    eps[1, 3:] = np.nan  # three samples only
     return eps, q, p, e, drained, 0.01 * conf
 
 
@@ -77,8 +84,9 @@ def test_batch_equals_per_test_reference_bit_for_bit(n_threads):
     kw = dict(window=csm.DEFAULT_WINDOW, min_points=csm.DEFAULT_MIN_POINTS)
     ref = _reference(eps, q, p, e, drained, floor, limits=csm.DEFAULT_MAX_CHANGE, **kw)
     with threads(n_threads):
-        batch = csm._window_critical_states(eps, q, p, e, limits=csm.DEFAULT_MAX_CHANGE, drained=drained,
-                                            p_floor=floor, **kw)
+        batch = csm._window_critical_states(
+            eps, q, p, e, limits=csm.DEFAULT_MAX_CHANGE, drained=drained, p_floor=floor, **kw
+        )
     _assert_same(batch, ref)
     # the programme exercised every branch: degenerate kinds, > 200 points in a window, flags both ways
     codes = ws.window_stats(eps, q, p, e, kw["window"], kw["min_points"])["code"]
@@ -106,8 +114,17 @@ def test_extract_critical_state_on_the_shipped_campaign_equals_the_reference():
     e = np.asarray(csm.void_ratio(ds)[0].values, float)
     conf = np.asarray(ds["confinement"].values, float)
     drained = np.array([str(d) != "undrained" for d in ds["drainage"].values])
-    ref = _reference(eps, q, p, e, drained, 0.01 * conf, window=csm.DEFAULT_WINDOW,
-                     limits=csm.DEFAULT_MAX_CHANGE, min_points=csm.DEFAULT_MIN_POINTS)
+    ref = _reference(
+        eps,
+        q,
+        p,
+        e,
+        drained,
+        0.01 * conf,
+        window=csm.DEFAULT_WINDOW,
+        limits=csm.DEFAULT_MAX_CHANGE,
+        min_points=csm.DEFAULT_MIN_POINTS,
+    )
     np.testing.assert_array_equal(cs["at_critical_state"].values, [r["at_critical_state"] for r in ref])
     for k in ("q_cs", "p_cs", "e_cs", "delta_e", "delta_q"):
         np.testing.assert_array_equal(cs[k].values, [r[k] for r in ref], err_msg=k)
@@ -129,7 +146,7 @@ def test_median_of_pairwise_slopes_is_numpys_median():
         elif kind == 2:
             y = np.round(rng.normal(0, 1, k), 1)
         else:
-            y = x ** 2 + 1e-3 * rng.standard_normal(k)
+            y = x**2 + 1e-3 * rng.standard_normal(k)
         i, j = np.triu_indices(k, 1)
         dx = x[j] - x[i]
         good = dx != 0
@@ -186,14 +203,14 @@ def test_joint_fit_memory_does_not_grow_with_the_points():
     import tracemalloc
 
     p, cu, e = _csl_points(50000, 5)
-    csm.fit_csl_joint_arrays(p[:100], cu[:100], e[:100])      # imports and first-call allocations
+    csm.fit_csl_joint_arrays(p[:100], cu[:100], e[:100])  # imports and first-call allocations
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
     res = csm.fit_csl_joint_arrays(p, cu, e)
     peak = tracemalloc.get_traced_memory()[1] - base
     tracemalloc.stop()
     data = 3 * p.nbytes
-    assert peak < 12 * data + 16e6, peak                   # lmfit's residual and Jacobian are O(n) of the data's size
+    assert peak < 12 * data + 16e6, peak  # lmfit's residual and Jacobian are O(n) of the data's size
     # and the fit recovers the parameters it was generated with (Eqs. 3 + 4)
     v = res.params.valuesdict()
     assert v["a_e"] == pytest.approx(0.60, abs=0.01) and v["c_e"] == pytest.approx(0.80, rel=0.1)

@@ -27,10 +27,16 @@ TABLE3 = {
     "glass_beads": dict(a_e=0.338, b_e=0.42, c_e=0.201, a_lambda=4.82e-4, b_lambda=2.04e-3, c_lambda=0.265, M=0.81),
     "hostun": dict(a_e=0.590, b_e=0.181, c_e=0.123, a_lambda=4.62e-3, b_lambda=5.79e-3, c_lambda=0.139, M=1.13),
 }
-CU = {"dem": [1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0], "glass_beads": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0],
-      "hostun": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0]}
-CONF = {"dem": [100.0, 200.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0], "glass_beads": [100.0, 200.0, 400.0],
-        "hostun": [100.0, 200.0, 400.0]}
+CU = {
+    "dem": [1.0, 1.2, 1.4, 1.6, 1.8, 3.6, 6.0],
+    "glass_beads": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0],
+    "hostun": [1.1, 1.4, 2.5, 5.0, 10.0, 20.0],
+}
+CONF = {
+    "dem": [100.0, 200.0, 500.0, 1000.0, 1500.0, 2000.0, 2500.0],
+    "glass_beads": [100.0, 200.0, 400.0],
+    "hostun": [100.0, 200.0, 400.0],
+}
 SD_E = 0.002
 LAW_NAMES = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
 
@@ -59,14 +65,22 @@ def synthetic_cs(mats, rng, sd=SD_E, q_noise=0.0):
                 rows.append((mat, cu, s3, p[j], q, e))
     n = len(rows)
     return xr.Dataset(
-        {"p_cs": ("test", [r[3] for r in rows], {"units": "kPa", "long_name": "p"}),
-         "q_cs": ("test", [r[4] for r in rows], {"units": "kPa", "long_name": "q"}),
-         "e_cs": ("test", [r[5] for r in rows], {"units": "1", "long_name": "e"}),
-         "at_critical_state": ("test", np.ones(n, bool))},
-        coords={"test_id": ("test", [f"t{i}" for i in range(n)]), "material": ("test", [r[0] for r in rows]),
-                "Cu": ("test", [r[1] for r in rows]), "confinement": ("test", [r[2] for r in rows]),
-                "drainage": ("test", ["drained"] * n), "source": ("test", ["synthetic"] * n),
-                "e0": ("test", np.full(n, np.nan))})
+        {
+            "p_cs": ("test", [r[3] for r in rows], {"units": "kPa", "long_name": "p"}),
+            "q_cs": ("test", [r[4] for r in rows], {"units": "kPa", "long_name": "q"}),
+            "e_cs": ("test", [r[5] for r in rows], {"units": "1", "long_name": "e"}),
+            "at_critical_state": ("test", np.ones(n, bool)),
+        },
+        coords={
+            "test_id": ("test", [f"t{i}" for i in range(n)]),
+            "material": ("test", [r[0] for r in rows]),
+            "Cu": ("test", [r[1] for r in rows]),
+            "confinement": ("test", [r[2] for r in rows]),
+            "drainage": ("test", ["drained"] * n),
+            "source": ("test", ["synthetic"] * n),
+            "e0": ("test", np.full(n, np.nan)),
+        },
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,8 +135,9 @@ def _one_repetition(mat, rng, sigma_e):
         for n, pn in zip(names, "abc"):
             out[n] = abs(r.params[pn].value - TABLE3[mat][n]) <= r.params[pn].stderr
         if law == "e_ref":
-            out["max_de_ref"] = float(np.max(np.abs(grading_law(cug, *(r.params[x].value for x in "abc"))
-                                                    - true_curves(mat, cug)[0])))
+            out["max_de_ref"] = float(
+                np.max(np.abs(grading_law(cug, *(r.params[x].value for x in "abc")) - true_curves(mat, cug)[0]))
+            )
     r = csm.fit_csl_joint_arrays(np.tile(p, cus.size), np.repeat(cus, p.size), E.ravel(), 0.9, sigma_e=sigma_e)
     for n in csm.GRADING_PARAMS:
         out["joint_" + n] = abs(r.params[n].value - TABLE3[mat][n]) <= r.params[n].stderr
@@ -206,7 +221,7 @@ def test_li_wang_1998_toyoura_csl():
 
 
 def test_fit_M_and_friction_angle():
-    assert friction_from_stress_ratio(0.737) == pytest.approx(19.2, abs=0.05)   # paper: M = 0.737 <-> 19.2 deg
+    assert friction_from_stress_ratio(0.737) == pytest.approx(19.2, abs=0.05)  # paper: M = 0.737 <-> 19.2 deg
     cs = synthetic_cs(["dem", "hostun"], np.random.default_rng(5), q_noise=0.02)
     fm = triaxds.fit_M(cs)
     ds = fm.dataset
@@ -219,7 +234,7 @@ def test_fit_M_and_friction_angle():
     # the fit is q on p through the origin: a dataset with M = 1.13 exactly gives back 1.13, 28.4 deg
     exact = triaxds.fit_M(synthetic_cs(["hostun"], np.random.default_rng(0))).dataset.sel(material="hostun")
     assert float(exact.M) == pytest.approx(1.13, rel=1e-9)
-    assert float(exact.phi_cs) == pytest.approx(28.4, abs=0.05)   # Table 3: phi_mu = 28.4 for Hostun
+    assert float(exact.phi_cs) == pytest.approx(28.4, abs=0.05)  # Table 3: phi_mu = 28.4 for Hostun
 
 
 def test_flagged_tests_are_skipped_unless_include_all():
@@ -272,18 +287,22 @@ def test_grading_law_needs_three_gradings():
         triaxds.fit_grading_law(csl_one)
     with pytest.raises(FitError, match="Eq. 4 needs at least 3 distinct Cu"):
         triaxds.fit_csl_joint(one)
-    two = triaxds.fit_csl(cs.where(cs.Cu.isin([1.0, 6.0]), drop=True).assign(
-        at_critical_state=lambda d: d.at_critical_state.astype(bool)))
+    two = triaxds.fit_csl(
+        cs.where(cs.Cu.isin([1.0, 6.0]), drop=True).assign(at_critical_state=lambda d: d.at_critical_state.astype(bool))
+    )
     with pytest.raises(FitError, match="2 distinct Cu"):
         triaxds.fit_grading_law(two)
-    three = triaxds.fit_csl(cs.where(cs.Cu.isin([1.0, 1.6, 6.0]), drop=True).assign(
-        at_critical_state=lambda d: d.at_critical_state.astype(bool)))
+    three = triaxds.fit_csl(
+        cs.where(cs.Cu.isin([1.0, 1.6, 6.0]), drop=True).assign(
+            at_critical_state=lambda d: d.at_critical_state.astype(bool)
+        )
+    )
     with pytest.warns(UserWarning, match="zero degrees of freedom"):
         law3 = triaxds.fit_grading_law(three).dataset
     assert np.all(law3["nfree"].values == 0)
     assert "zero degrees of freedom" in law3.attrs["warning"]
     assert np.all(np.isnan(law3["redchi"].values))
-    assert np.all(np.isfinite(law3["a_e_stderr"].values))       # propagated stage-one errors
+    assert np.all(np.isfinite(law3["a_e_stderr"].values))  # propagated stage-one errors
     # without absolute errors there is nothing to estimate the errors from
     with pytest.raises(FitError, match="zero degrees of freedom"):
         triaxds.fit_grading_law(three, absolute_sigma=False)
@@ -295,7 +314,7 @@ def test_nothing_at_critical_state_is_an_error():
     with pytest.raises(FitError, match="no usable critical state"):
         triaxds.fit_csl(cs)
     cs2 = synthetic_cs(["dem"], np.random.default_rng(1))
-    cs2["e_cs"][:] = np.nan        # e.g. NaN-only windows: values NaN
+    cs2["e_cs"][:] = np.nan  # e.g. NaN-only windows: values NaN
     with pytest.raises(FitError, match="no usable critical state"):
         triaxds.fit_csl_joint(cs2)
 
@@ -333,8 +352,13 @@ def test_fit_datasets_round_trip_through_archive(tmp_path):
     law = triaxds.fit_grading_law(csl)
     joint = triaxds.fit_csl_joint(cs, sigma_e=SD_E)
     cmp = csm.compare_csl_routes(law, joint)
-    groups = {"fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
-              "fits/csl_joint": joint.dataset, "fits/csl_comparison": cmp}
+    groups = {
+        "fits/M": m.dataset,
+        "fits/csl": csl.dataset,
+        "fits/grading_law": law.dataset,
+        "fits/csl_joint": joint.dataset,
+        "fits/csl_comparison": cmp,
+    }
     for g in groups.values():
         _check_storable(g)
     path = tmp_path / "fits.nc"
@@ -367,8 +391,20 @@ def test_cli_critical_state_and_fit_csl(tmp_path, capsys):
                 q = qc * (1 - np.exp(-eps / 0.02)) + rng.normal(0, 0.01 * qc, eps.size) * (eps > 0)
                 ec = critical_void_ratio(pc, *true_curves(mat, cu)) + rng.normal(0, SD_E)
                 e = ec + 0.02 * np.exp(-eps / 0.05)
-                tests.append(dict(material=mat, source="DEM", Cu=float(cu), confinement=s3, drainage="drained",
-                                  e0=float(e[0]), eps_a=eps, q=q, p=s3 + q / 3, e=e))
+                tests.append(
+                    dict(
+                        material=mat,
+                        source="DEM",
+                        Cu=float(cu),
+                        confinement=s3,
+                        drainage="drained",
+                        e0=float(e[0]),
+                        eps_a=eps,
+                        q=q,
+                        p=s3 + q / 3,
+                        e=e,
+                    )
+                )
     ds = triaxds.build_tests(tests)
     path = tmp_path / "a.nc"
     to_archive(ds, path, mode="w")
@@ -405,12 +441,18 @@ def _hostun_four_pressures(rng, cus=(1.1, 1.4, 2.5, 5.0, 10.0, 20.0), conf=(50.0
     rows = [(c, pp, e) for k, c in enumerate(cus) for pp, e in zip(p, E[k])]
     n = len(rows)
     return xr.Dataset(
-        {"p_cs": ("test", [r[1] for r in rows], {"units": "kPa", "long_name": "p"}),
-         "q_cs": ("test", [t["M"] * r[1] for r in rows], {"units": "kPa", "long_name": "q"}),
-         "e_cs": ("test", [r[2] for r in rows], {"units": "1", "long_name": "e"}),
-         "at_critical_state": ("test", np.ones(n, bool))},
-        coords={"test_id": ("test", [f"t{i}" for i in range(n)]), "material": ("test", ["hostun"] * n),
-                "Cu": ("test", [r[0] for r in rows])})
+        {
+            "p_cs": ("test", [r[1] for r in rows], {"units": "kPa", "long_name": "p"}),
+            "q_cs": ("test", [t["M"] * r[1] for r in rows], {"units": "kPa", "long_name": "q"}),
+            "e_cs": ("test", [r[2] for r in rows], {"units": "1", "long_name": "e"}),
+            "at_critical_state": ("test", np.ones(n, bool)),
+        },
+        coords={
+            "test_id": ("test", [f"t{i}" for i in range(n)]),
+            "material": ("test", ["hostun"] * n),
+            "Cu": ("test", [r[0] for r in rows]),
+        },
+    )
 
 
 def test_two_stage_errors_pooled_over_gradings_have_nominal_coverage():
@@ -445,10 +487,10 @@ def test_not_determined_parameters_are_flagged_never_results():
     assert csm.not_determined("e_ref", 0.9, 0.01) == ""
     assert "outside the physical range" in csm.not_determined("e_ref", -0.2, 0.01)
     assert "outside the physical range" in csm.not_determined("lambda", -0.001, 0.0001)
-    assert csm.not_determined("lambda", 0.0, 0.0) == ""            # lambda = 0: a flat CSL, allowed
+    assert csm.not_determined("lambda", 0.0, 0.0) == ""  # lambda = 0: a flat CSL, allowed
     assert "outside the physical range" in csm.not_determined("c_e", 0.0, 0.1)
     assert "outside the physical range" in csm.not_determined("M", -1.0, 0.1)
-    assert "outside the physical range" in csm.not_determined("a_e", -1.29e4, 2.4e8)   # the old demo's a_e
+    assert "outside the physical range" in csm.not_determined("a_e", -1.29e4, 2.4e8)  # the old demo's a_e
     assert "exceeds its magnitude" in csm.not_determined("b_e", 466.0, 800.0)
     assert "no standard error" in csm.not_determined("b_e", 0.2, np.nan)
     assert csm.not_determined("xi", 0.9, np.nan, fixed=True) == ""
@@ -457,10 +499,19 @@ def test_not_determined_parameters_are_flagged_never_results():
     p = np.array([100.0, 110.0, 120.0, 130.0])
     e = 0.8 - 0.002 * (p / 101.3) ** 0.9 + rng.normal(0, 0.002, p.size)
     n = p.size
-    cs = xr.Dataset({"p_cs": ("test", p), "q_cs": ("test", 1.2 * p), "e_cs": ("test", e),
-                     "at_critical_state": ("test", np.ones(n, bool))},
-                    coords={"material": ("test", ["m"] * n), "Cu": ("test", [2.0] * n),
-                            "test_id": ("test", [f"t{i}" for i in range(n)])})
+    cs = xr.Dataset(
+        {
+            "p_cs": ("test", p),
+            "q_cs": ("test", 1.2 * p),
+            "e_cs": ("test", e),
+            "at_critical_state": ("test", np.ones(n, bool)),
+        },
+        coords={
+            "material": ("test", ["m"] * n),
+            "Cu": ("test", [2.0] * n),
+            "test_id": ("test", [f"t{i}" for i in range(n)]),
+        },
+    )
     csl = triaxds.fit_csl(cs).dataset
     assert int(csl["lambda_determined"].item()) == 0 and int(csl["e_ref_determined"].item()) == 1
     assert "lambda" in str(csl["not_determined"].item())
@@ -497,9 +548,14 @@ def test_fit_csl_errors_flag_and_the_old_skip():
     """errors="flag" leaves an unfittable grading NaN with its reason; "skip" is its deprecated spelling."""
     import xarray as xr
 
-    cs = xr.Dataset({"p_cs": ("test", [100.0, 100.0, 50.0, 100.0, 200.0]),
-                     "e_cs": ("test", [0.8, 0.81, 0.9, 0.85, 0.8]), "q_cs": ("test", [80.0, 81, 40, 80, 160])},
-                    coords={"material": ("test", ["s"] * 5), "Cu": ("test", [1.0, 1.0, 2.0, 2.0, 2.0])})
+    cs = xr.Dataset(
+        {
+            "p_cs": ("test", [100.0, 100.0, 50.0, 100.0, 200.0]),
+            "e_cs": ("test", [0.8, 0.81, 0.9, 0.85, 0.8]),
+            "q_cs": ("test", [80.0, 81, 40, 80, 160]),
+        },
+        coords={"material": ("test", ["s"] * 5), "Cu": ("test", [1.0, 1.0, 2.0, 2.0, 2.0])},
+    )
     flagged = triaxds.fit_csl(cs, errors="flag").dataset
     assert "all 2 critical states at p' = 100 kPa" in str(flagged["fit_message"].sel(material="s", Cu=1.0).values)
     assert np.isnan(float(flagged["e_ref"].sel(material="s", Cu=1.0)))

@@ -21,18 +21,36 @@ import numpy as np
 import pytest
 
 from triaxds import grading as gr
-from triaxds.dem import TestSpec, campaign, campaign_specs, run
-from triaxds.dem import quasistatic
+from triaxds.dem import TestSpec, campaign, campaign_specs, quasistatic, run
 from triaxds.dem.campaign import estimate, estimate_cost, failures
 from triaxds.dem.runner import clean_stale
 from triaxds.dem.spec import TABLE1, table1_specimen
 from triaxds.exceptions import DEMError
 from triaxds.schema import validate
 
-SMALL = dict(Cu=1.4, n_particles=250, confinement=200.0, eps_max=0.03, record_interval=0.0025, e0=None,
-             strain_rate=None, inertial_number_max=2.5e-3, timeout_s=600.0, seed=3, interior_interval=0.015)
-TINY = dict(Cu=1.2, n_particles=100, eps_max=0.005, record_interval=0.0025, e0=None, strain_rate=None,
-            inertial_number_max=2.5e-3, timeout_s=600.0)
+SMALL = dict(
+    Cu=1.4,
+    n_particles=250,
+    confinement=200.0,
+    eps_max=0.03,
+    record_interval=0.0025,
+    e0=None,
+    strain_rate=None,
+    inertial_number_max=2.5e-3,
+    timeout_s=600.0,
+    seed=3,
+    interior_interval=0.015,
+)
+TINY = dict(
+    Cu=1.2,
+    n_particles=100,
+    eps_max=0.005,
+    record_interval=0.0025,
+    e0=None,
+    strain_rate=None,
+    inertial_number_max=2.5e-3,
+    timeout_s=600.0,
+)
 
 
 def _rec(ds, name):
@@ -48,8 +66,19 @@ def _fake_engine(path: Path, body: str) -> str:
 
 # ------------------------------------------------------------------------------ specification
 def test_spec_toml_round_trip(tmp_path):
-    spec = TestSpec(Cu=1.6, n_particles=321, e0=None, strain_rate=None, mu_ini=0.12, d_min=0.003,
-                    confinement=750.0, seed=7, label="x", boundary="periodic", shear_damping=0.05)
+    spec = TestSpec(
+        Cu=1.6,
+        n_particles=321,
+        e0=None,
+        strain_rate=None,
+        mu_ini=0.12,
+        d_min=0.003,
+        confinement=750.0,
+        seed=7,
+        label="x",
+        boundary="periodic",
+        shear_damping=0.05,
+    )
     p = tmp_path / "s.toml"
     p.write_text(spec.to_toml())
     back = TestSpec.from_toml(p)
@@ -73,8 +102,13 @@ def test_cache_key_stability():
     assert a.cache_key() == "c442d0a9c19f73e1"
     # the same key in a fresh interpreter with another hash seed (keys name files of the run cache)
     code = "from triaxds.dem import TestSpec; print(TestSpec(Cu=1.2, confinement=500, n_particles=800).cache_key())"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env=dict(os.environ, PYTHONHASHSEED="12345")).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=dict(os.environ, PYTHONHASHSEED="12345"),
+    ).stdout.strip()
     assert out == a.cache_key()
 
 
@@ -107,10 +141,10 @@ def test_spec_bad_input(tmp_path):
         TestSpec.from_toml(tmp_path / "missing.toml")
     with pytest.raises(DEMError, match="is a directory"):
         TestSpec.from_toml(tmp_path)
-    bad.write_text("[[grading]]\nCu = 1.2\nn_particles = 100\nconfinements = \"abc\"\n")
+    bad.write_text('[[grading]]\nCu = 1.2\nn_particles = 100\nconfinements = "abc"\n')
     with pytest.raises(DEMError, match="confinements.*list of numbers"):
         campaign_specs(bad)
-    bad.write_text("[[grading]]\nCu = \"abc\"\nn_particles = 100\n")
+    bad.write_text('[[grading]]\nCu = "abc"\nn_particles = 100\n')
     with pytest.raises(DEMError, match=r"\[\[grading\]\] #1.*Cu: expected float"):
         campaign_specs(bad)
 
@@ -147,8 +181,13 @@ def test_engine_path_in_a_spec_is_refused(tmp_path):
 def test_cli_bad_specs_one_line(tmp_path, capsys):
     from triaxds.cli import main
 
-    cases = {"dir": None, "garbage.toml": b"\x00\x01\xfe\xff not toml", "cu.toml": b'[test]\nCu = "abc"\nn_particles = 100\n',
-             "empty.toml": b"", "confs.toml": b'[[grading]]\nCu = 1.2\nn_particles = 100\nconfinements = "abc"\n'}
+    cases = {
+        "dir": None,
+        "garbage.toml": b"\x00\x01\xfe\xff not toml",
+        "cu.toml": b'[test]\nCu = "abc"\nn_particles = 100\n',
+        "empty.toml": b"",
+        "confs.toml": b'[[grading]]\nCu = 1.2\nn_particles = 100\nconfinements = "abc"\n',
+    }
     for name, content in cases.items():
         path = tmp_path / name
         if content is None:
@@ -180,7 +219,7 @@ def test_campaign_spec_expansion_and_shipped_specs():
     pairs = [rank[(cu, p, 1, "walls")] for cu in cus for p in (500.0, 2500.0)]
     assert max(pairs) == len(pairs) - 1
     assert max(rank[(cu, 1000.0, 1, "walls")] for cu in cus) < min(rank[(cu, 100.0, 1, "walls")] for cu in cus)
-    assert all(s.boundary == "walls" and s.seed == 1 for s in full[:len(cus) * 4])
+    assert all(s.boundary == "walls" and s.seed == 1 for s in full[: len(cus) * 4])
     # the shipped spec is a part of it (the runs that finished): same specifications, same cache keys
     shipped = campaign_specs(campaign_spec_path())
     assert {s.cache_key() for s in shipped} <= {s.cache_key() for s in full}
@@ -201,7 +240,7 @@ def test_truncated_talbot_mass_distribution():
     alpha, dmax, dmin = 1.4, 8.0, 1.5
     d = gr.talbot_diameters(4000, alpha, dmax, dmin)
     sizes = np.array([2.0, 3.0, 4.5, 6.0, 7.5])
-    expected = (sizes ** alpha - dmin ** alpha) / (dmax ** alpha - dmin ** alpha)
+    expected = (sizes**alpha - dmin**alpha) / (dmax**alpha - dmin**alpha)
     np.testing.assert_allclose(gr.mass_passing(d, sizes), expected, atol=2e-3)
     assert d.min() >= dmin and d.max() <= dmax
 
@@ -220,7 +259,7 @@ def test_measured_cu_limits():
 def test_table1_specimens():
     # Table 1's Cu = 1.0 specimen: 3,588 spheres of 8 cm fill the 96 x 192 x 96 cm box at e = 0.835
     e, box, n = TABLE1[1.0]
-    vs = n * math.pi / 6 * 8.0 ** 3
+    vs = n * math.pi / 6 * 8.0**3
     assert np.prod(box) / vs - 1.0 == pytest.approx(e, abs=0.005)
     s = TestSpec(**table1_specimen(1.0))
     np.testing.assert_allclose(np.array(s.grading_summary()["box_generation"]) * 1e2, box, rtol=2e-3)
@@ -313,8 +352,18 @@ def test_small_specimen_schema_and_attrs(small_run):
     assert eps[-1] >= spec.eps_max and np.all(np.diff(eps) > 0)
     # records every record_interval of axial strain (first one at the start of shearing)
     assert n == pytest.approx(spec.eps_max / spec.record_interval + 1, abs=1)
-    for v in ("eps_a", "q", "p", "e", "eps_v", "coordination_number", "inertial_number", "q_contact",
-              "sigma_unbalanced_axial", "kinetic_energy_ratio"):
+    for v in (
+        "eps_a",
+        "q",
+        "p",
+        "e",
+        "eps_v",
+        "coordination_number",
+        "inertial_number",
+        "q_contact",
+        "sigma_unbalanced_axial",
+        "kinetic_energy_ratio",
+    ):
         assert "units" in ds[v].attrs and "long_name" in ds[v].attrs
     # the per-test quasi-static flag and its reason, consistent with the recorded evidence
     qs = bool(ds["quasi_static"].item())
@@ -439,9 +488,21 @@ def test_periodic_cell(periodic_run, small_run):
 def test_mu_ini_calibration(tmp_path):
     # a 120-sphere specimen (loose: wall layers of a 5-diameter box): e at 300 kPa after preparation
     # with mu_ini within 0.006 of a target between the e reached with mu_ini = 0.05 and 0.5
-    spec = TestSpec(Cu=1.4, n_particles=120, e0=0.90, e0_tol=0.006, calibration_pressure=300.0, mu_ini=0.5,
-                    confinement=300.0, eps_max=0.0025, record_interval=0.0025, strain_rate=None,
-                    inertial_number_max=2.5e-3, max_calibration_trials=6, timeout_s=600.0)
+    spec = TestSpec(
+        Cu=1.4,
+        n_particles=120,
+        e0=0.90,
+        e0_tol=0.006,
+        calibration_pressure=300.0,
+        mu_ini=0.5,
+        confinement=300.0,
+        eps_max=0.0025,
+        record_interval=0.0025,
+        strain_rate=None,
+        inertial_number_max=2.5e-3,
+        max_calibration_trials=6,
+        timeout_s=600.0,
+    )
     ds = run(spec, cache_dir=tmp_path)
     trials = json.loads(ds.attrs["calibration_trials"])
     assert len(trials) >= 1
@@ -552,8 +613,22 @@ def test_killing_dem_run_kills_the_engine(tmp_path, sig):
     p = tmp_path / "s.toml"
     p.write_text(spec.to_toml())
     cache = tmp_path / "cache"
-    proc = subprocess.Popen([sys.executable, "-m", "triaxds.cli", "dem", "run", str(p), "-o", str(tmp_path / "o.nc"),
-                             "--cache", str(cache)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "triaxds.cli",
+            "dem",
+            "run",
+            str(p),
+            "-o",
+            str(tmp_path / "o.nc"),
+            "--cache",
+            str(cache),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         eng = _wait_for(lambda: _engine_children(proc.pid), what="YADE started")[0]
         _wait_for(lambda: list(cache.glob("prep-*/prepare_job.json")), what="job written")
@@ -598,11 +673,16 @@ def test_campaign_survives_a_lost_worker(tmp_path):
     # with its worker, every run is delivered once
     from dask.distributed import LocalCluster
 
-    specs = [TestSpec(**{**TINY, "n_particles": 150, "eps_max": 0.01}, confinement=c, seed=s)
-             for s in (1, 2) for c in (300.0, 600.0)]
+    specs = [
+        TestSpec(**{**TINY, "n_particles": 150, "eps_max": 0.01}, confinement=c, seed=s)
+        for s in (1, 2)
+        for c in (300.0, 600.0)
+    ]
     killed = {}
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      resources={"cores": 1}) as cluster:
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", resources={"cores": 1}
+    ) as cluster:
+
         def killer():
             def busy():
                 for w in cluster.workers.values():
@@ -610,6 +690,7 @@ def test_campaign_survives_a_lost_worker(tmp_path):
                     if pid and _engine_children(pid):
                         return pid, _engine_children(pid)[0]
                 return None
+
             pid, eng = _wait_for(busy, what="an engine running on a worker")
             killed["engine"] = eng
             os.kill(pid, signal.SIGKILL)

@@ -16,8 +16,9 @@ from triaxds.schema import validate
 
 
 def test_programme_broadcasting():
-    ds = drivers.test_programme(material="hostun", Cu=[1.1, 2.5, 5.0], confinement=100, e0=0.8,
-                                drainage="drained", eps_max=0.25)
+    ds = drivers.test_programme(
+        material="hostun", Cu=[1.1, 2.5, 5.0], confinement=100, e0=0.8, drainage="drained", eps_max=0.25
+    )
     validate(ds)
     assert ds.sizes["test"] == 3 and ds.sizes["step"] == 0
     np.testing.assert_array_equal(ds["Cu"].values, [1.1, 2.5, 5.0])
@@ -25,10 +26,13 @@ def test_programme_broadcasting():
     assert list(ds["source"].values) == ["programme"] * 3
     np.testing.assert_array_equal(ds["eps_max"].values, 0.25)
     # equal-length arrays pair element-wise
-    ds = drivers.test_programme(material="glass_beads", Cu=[1.1, 10.0], confinement=[100, 400], e0=[0.6, 0.5],
-                                drainage=["drained", "undrained"])
-    assert list(zip(ds["Cu"].values, ds["confinement"].values, ds["drainage"].values)) == \
-        [(1.1, 100.0, "drained"), (10.0, 400.0, "undrained")]
+    ds = drivers.test_programme(
+        material="glass_beads", Cu=[1.1, 10.0], confinement=[100, 400], e0=[0.6, 0.5], drainage=["drained", "undrained"]
+    )
+    assert list(zip(ds["Cu"].values, ds["confinement"].values, ds["drainage"].values)) == [
+        (1.1, 100.0, "drained"),
+        (10.0, 400.0, "undrained"),
+    ]
     assert "eps_max" not in ds.variables
 
 
@@ -48,9 +52,14 @@ def test_programme_errors():
 
 def test_simulate_programme_matches_direct_integration():
     m = ModelCu.from_preset("hostun")
-    prog = drivers.test_programme(material="hostun", Cu=[1.1, 2.5, 2.5], confinement=[100, 400, 400],
-                                  e0=[0.75, 0.66, 0.66], drainage=["drained", "drained", "undrained"],
-                                  eps_max=[0.2, 0.3, 0.25])
+    prog = drivers.test_programme(
+        material="hostun",
+        Cu=[1.1, 2.5, 2.5],
+        confinement=[100, 400, 400],
+        e0=[0.75, 0.66, 0.66],
+        drainage=["drained", "drained", "undrained"],
+        eps_max=[0.2, 0.3, 0.25],
+    )
     ds = drivers.simulate(m, like=prog, n_increments=500)
     validate(ds)
     assert ds.sizes["test"] == 3 and set(ds["source"].values) == {"Model-Cu"}
@@ -92,8 +101,11 @@ def test_simulate_material_checks():
     # the two materials really used their own parameters
     assert both["q"].values[0, -1] != pytest.approx(both["q"].values[1, -1], rel=0.05)
     with pytest.raises(ModelError, match="glass_beads"):
-        drivers.simulate({"dem": dem}, like=drivers.test_programme(material="glass_beads", Cu=1.5,
-                                                                   confinement=200, e0=0.7), n_increments=50)
+        drivers.simulate(
+            {"dem": dem},
+            like=drivers.test_programme(material="glass_beads", Cu=1.5, confinement=200, e0=0.7),
+            n_increments=50,
+        )
     nan_e0 = drivers.test_programme(material="dem", Cu=1.0, confinement=100, e0=np.nan)
     with pytest.raises(ModelError, match="e0"):
         drivers.simulate(dem, like=nan_e0)
@@ -110,11 +122,17 @@ def test_simulate_puts_each_batch_into_its_rows_and_records_every_kth(monkeypatc
         def counted(orig=orig, name=name):
             calls[name] += 1
             return orig()
+
         monkeypatch.setattr(m, "to_dict", counted)
-    prog = drivers.test_programme(material=["dem", "hostun", "dem", "hostun", "dem"], Cu=[1.0, 2.5, 3.6, 1.5, 1.0],
-                                  confinement=[500, 100, 200, 400, 500], e0=[0.687, 0.70, 0.60, 0.8, 0.687],
-                                  drainage=["drained", "undrained", "undrained", "drained", "drained"],
-                                  source=["programme"] * 4 + ["DEM"], eps_max=[0.2, 0.3, 0.25, 0.1, 0.3])
+    prog = drivers.test_programme(
+        material=["dem", "hostun", "dem", "hostun", "dem"],
+        Cu=[1.0, 2.5, 3.6, 1.5, 1.0],
+        confinement=[500, 100, 200, 400, 500],
+        e0=[0.687, 0.70, 0.60, 0.8, 0.687],
+        drainage=["drained", "undrained", "undrained", "drained", "drained"],
+        source=["programme"] * 4 + ["DEM"],
+        eps_max=[0.2, 0.3, 0.25, 0.1, 0.3],
+    )
     # the dense Cu = 3.6 DEM specimen liquefies (p' -> 0 undrained): flagged with a warning, not raised
     with pytest.warns(RuntimeWarning, match=r"1 liquefied.*Cu = 3.6.*static liquefaction"):
         ds = drivers.simulate(models, like=prog, n_increments=400)
@@ -127,9 +145,14 @@ def test_simulate_puts_each_batch_into_its_rows_and_records_every_kth(monkeypatc
     for i, emax in enumerate([0.3, 0.3, 0.25, 0.1]):
         m = models[str(ds["material"].values[i])]
         with pytest.warns(RuntimeWarning, match="liquefaction") if i == 2 else contextlib.nullcontext():
-            direct = m.integrate_batch(str(ds["drainage"].values[i]), Cu=float(ds["Cu"][i]),
-                                       confinement=float(ds["confinement"][i]), e0=float(ds["e0"][i]), eps_max=emax,
-                                       n_increments=400)
+            direct = m.integrate_batch(
+                str(ds["drainage"].values[i]),
+                Cu=float(ds["Cu"][i]),
+                confinement=float(ds["confinement"][i]),
+                e0=float(ds["e0"][i]),
+                eps_max=emax,
+                n_increments=400,
+            )
         for v in ("eps_a", "eps_v", "q", "p", "e", "u"):
             # a specimen's integration does not depend on its batch: equal to the last bit
             np.testing.assert_array_equal(ds[v].values[i], direct[v][0], err_msg=v)
@@ -153,24 +176,62 @@ def test_isotropic_and_constant_p_drivers():
 
 def test_cli_simulate_writes_archive(tmp_path, capsys):
     from triaxds.io import archive as io
+
     out = tmp_path / "out.nc"
-    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "1.1,2.5", "--confinement", "100",
-               "--e0", "0.75", "--drained", "--eps-max", "0.2", "--increments", "200", "-o", str(out)])
+    rc = main(
+        [
+            "simulate",
+            "--model",
+            "model-cu",
+            "--preset",
+            "hostun",
+            "--cu",
+            "1.1,2.5",
+            "--confinement",
+            "100",
+            "--e0",
+            "0.75",
+            "--drained",
+            "--eps-max",
+            "0.2",
+            "--increments",
+            "200",
+            "-o",
+            str(out),
+        ]
+    )
     assert rc == 0
     tree = io.open_archive(out)
     ds = tree["/simulations/model_cu"].to_dataset()
     assert ds.sizes["test"] == 2 and set(ds["source"].values) == {"Model-Cu"}
     assert float(np.nanmax(ds["eps_a"].values)) == pytest.approx(0.2)
     # --like: simulate the archive's own tests again (undrained this time through a new programme)
-    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--like", str(out),
-               "--like-group", "simulations/model_cu", "--increments", "200", "-o", str(out), "--group",
-               "simulations/again"])
+    rc = main(
+        [
+            "simulate",
+            "--model",
+            "model-cu",
+            "--preset",
+            "hostun",
+            "--like",
+            str(out),
+            "--like-group",
+            "simulations/model_cu",
+            "--increments",
+            "200",
+            "-o",
+            str(out),
+            "--group",
+            "simulations/again",
+        ]
+    )
     assert rc == 0
     again = io.open_archive(out)["/simulations/again"].to_dataset()
     np.testing.assert_allclose(again["q"].values, ds["q"].values, rtol=1e-10)
     # bad input: one line, exit 2
-    rc = main(["simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "1.1", "--confinement", "100",
-               "-o", str(out)])
+    rc = main(
+        ["simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "1.1", "--confinement", "100", "-o", str(out)]
+    )
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--e0" in err[0]

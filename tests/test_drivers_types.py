@@ -59,19 +59,22 @@ def test_isotropic_compression_of_model_cu_is_its_elastic_law():
         assert out["e"][0, -1] == pytest.approx(exact[1], abs=1e-12)
         errors.append(abs(out["p"][0, -1] - exact[0]) / exact[0])
     assert errors[2] < 2e-3
-    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.15) and errors[1] / errors[2] == pytest.approx(2.0, rel=0.15)
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.15) and errors[1] / errors[2] == pytest.approx(
+        2.0, rel=0.15
+    )
 
 
 def test_compression_to_stress_ends_at_the_stress_asked():
     m = ModelCu.from_preset("hostun")
-    out = drivers.compression_to_stress(m, "oedometric", Cu=2.5, confinement=[20.0, 50.0], e0=[0.8, 0.75],
-                                        stress_max=[1600.0, 800.0], n_increments=400)
+    out = drivers.compression_to_stress(
+        m, "oedometric", Cu=2.5, confinement=[20.0, 50.0], e0=[0.8, 0.75], stress_max=[1600.0, 800.0], n_increments=400
+    )
     assert list(out["status"]) == ["ok", "ok"]
     top = np.nanmax(out["sigma_a"], axis=1)
     assert np.allclose(top, [1600.0, 800.0], rtol=1e-12)
     for i in range(2):
         a = out["eps_a"][i][np.isfinite(out["eps_a"][i])]
-        assert np.all(np.diff(a) > 0) and np.isnan(out["sigma_a"][i, a.size:]).all()
+        assert np.all(np.diff(a) > 0) and np.isnan(out["sigma_a"][i, a.size :]).all()
         s = out["sigma_a"][i][: a.size]
         assert np.all(np.diff(s) > 0)
     # the strain range was grown until the stress was reached: twice as far for twice the stress ratio
@@ -90,8 +93,8 @@ def test_model_cu_one_dimensional_compression_settles_near_a_constant_stress_rat
     m = ModelCu.from_preset("hostun")
     out = drivers.oedometric_compression(m, Cu=2.5, confinement=50.0, e0=0.80, eps_max=0.10, n_increments=2000)
     k0 = out["sigma_r"][0] / out["sigma_a"][0]
-    assert k0[0] == pytest.approx(1.0) and k0[200] < 0.7              # most of the fall within 1 % strain
-    late = k0[1000:]                                                  # 5 to 10 % strain
+    assert k0[0] == pytest.approx(1.0) and k0[200] < 0.7  # most of the fall within 1 % strain
+    late = k0[1000:]  # 5 to 10 % strain
     assert late.max() - late.min() < 0.03
     jaky = 1 - math.sin(math.radians(m.params.phi_mu))
     assert abs(late[-1] - jaky) < 0.1
@@ -100,9 +103,20 @@ def test_model_cu_one_dimensional_compression_settles_near_a_constant_stress_rat
 def _iso_test(**kw):
     p = np.geomspace(20, 1000, 30)
     e = 0.95 - 0.02 * (p / 101.3) ** 0.7
-    base = dict(material="hostun", source="experiment", Cu=2.5, confinement=20.0, drainage="drained", e0=float(e[0]),
-                test_type="isotropic_compression", test_id="ISO", p=p, q=np.zeros(30), e=e,
-                eps_a=(e[0] - e) / (1 + e[0]) / 3)
+    base = dict(
+        material="hostun",
+        source="experiment",
+        Cu=2.5,
+        confinement=20.0,
+        drainage="drained",
+        e0=float(e[0]),
+        test_type="isotropic_compression",
+        test_id="ISO",
+        p=p,
+        q=np.zeros(30),
+        e=e,
+        eps_a=(e[0] - e) / (1 + e[0]) / 3,
+    )
     base.update(kw)
     return base
 
@@ -110,8 +124,19 @@ def _iso_test(**kw):
 def test_simulate_runs_compression_tests_to_their_stress_and_says_the_model_has_no_cap():
     sa = np.geomspace(10, 1600, 12)
     e = 0.9 - 0.05 * np.log(sa / 10)
-    oed = dict(material="hostun", source="experiment", Cu=2.5, confinement=10.0, drainage="drained", e0=0.9,
-               test_type="oedometer", test_id="OED", sigma_a=sa, e=e, eps_a=(0.9 - e) / 1.9)
+    oed = dict(
+        material="hostun",
+        source="experiment",
+        Cu=2.5,
+        confinement=10.0,
+        drainage="drained",
+        e0=0.9,
+        test_type="oedometer",
+        test_id="OED",
+        sigma_a=sa,
+        e=e,
+        eps_a=(0.9 - e) / 1.9,
+    )
     data = triaxds.build_tests([_iso_test(), oed])
     sim = triaxds.simulate(ModelCu.from_preset("hostun"), data, n_increments=500)
     assert list(sim.test_type.values) == ["isotropic_compression", "oedometer"]
@@ -129,15 +154,38 @@ def test_simulate_runs_compression_tests_to_their_stress_and_says_the_model_has_
 def test_simulate_refuses_extension_and_anisotropically_consolidated_shearing():
     eps = -np.linspace(0, 0.1, 11)
     q = -60 * (-eps) / (0.01 - eps)
-    ext = dict(material="hostun", source="experiment", Cu=2.5, confinement=100.0, drainage="drained", e0=0.8,
-               test_type="triaxial_extension", test_id="EXT", eps_a=eps, q=q, p=100 + q / 3)
+    ext = dict(
+        material="hostun",
+        source="experiment",
+        Cu=2.5,
+        confinement=100.0,
+        drainage="drained",
+        e0=0.8,
+        test_type="triaxial_extension",
+        test_id="EXT",
+        eps_a=eps,
+        q=q,
+        p=100 + q / 3,
+    )
     with pytest.raises(triaxds.ModelError, match=r"\['EXT'\]: triaxial extension is not simulated"):
         triaxds.simulate(ModelCu.from_preset("hostun"), triaxds.build_tests([ext]))
     eps = np.linspace(0, 0.1, 11)
-    k0 = dict(material="hostun", source="experiment", Cu=2.5, confinement=60.0, drainage="drained", e0=0.8,
-              test_id="K0S", eps_a=eps, q=75 + 200 * eps / (0.01 + eps), p=60 + (75 + 200 * eps / (0.01 + eps)) / 3)
+    k0 = dict(
+        material="hostun",
+        source="experiment",
+        Cu=2.5,
+        confinement=60.0,
+        drainage="drained",
+        e0=0.8,
+        test_id="K0S",
+        eps_a=eps,
+        q=75 + 200 * eps / (0.01 + eps),
+        p=60 + (75 + 200 * eps / (0.01 + eps)) / 3,
+    )
     with pytest.raises(triaxds.ModelError, match="K0S' starts shearing at q0 = 75 kPa .* consolidated anisotropically"):
         triaxds.simulate(ModelCu.from_preset("hostun"), triaxds.build_tests([k0]))
-    prog = triaxds.build_tests([{k: v for k, v in _iso_test().items() if k not in ("p", "q", "e")} | {"eps_a": np.empty(0)}])
+    prog = triaxds.build_tests(
+        [{k: v for k, v in _iso_test().items() if k not in ("p", "q", "e")} | {"eps_a": np.empty(0)}]
+    )
     with pytest.raises(triaxds.ModelError, match="no stress to load it to"):
         triaxds.simulate(ModelCu.from_preset("hostun"), prog)

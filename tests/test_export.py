@@ -33,19 +33,37 @@ KEYS = ("test_id", "material", "source", "Cu", "confinement", "drainage", "e0", 
 
 def _lab_tests() -> xr.Dataset:
     """Four test types of the fixtures, imported as a user would."""
-    tri = read_table(FIX / "gl_0.2_aligned_units_row.txt",
-                     columns={"Axial strain": "eps_a", "Deviator stress": "q", "Mean effective stress": "p",
-                              "Void ratio": "e"}, material="glass beads", Cu=1.2, drainage="drained",
-                     confinement=200)
-    ext = read_table(COMP / "extension_drained.csv",
-                     columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
-                     material="sand", Cu=2.0, drainage="drained", confinement=100, e0=0.8,
-                     test_type="triaxial_extension")
-    iso = read_table(COMP / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"}, material="dense sand",
-                     test_type="isotropic_compression")
-    oed = read_table(COMP / "oedometer_clay_increments.txt",
-                     columns={"Vertical stress": "sigma_a", "Void ratio": "e", "Increment": "ignore",
-                              "Settlement": "ignore"}, material="grey clay", e0=1.1345, test_type="oedometer")
+    tri = read_table(
+        FIX / "gl_0.2_aligned_units_row.txt",
+        columns={"Axial strain": "eps_a", "Deviator stress": "q", "Mean effective stress": "p", "Void ratio": "e"},
+        material="glass beads",
+        Cu=1.2,
+        drainage="drained",
+        confinement=200,
+    )
+    ext = read_table(
+        COMP / "extension_drained.csv",
+        columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
+        material="sand",
+        Cu=2.0,
+        drainage="drained",
+        confinement=100,
+        e0=0.8,
+        test_type="triaxial_extension",
+    )
+    iso = read_table(
+        COMP / "iso_dense_MPa.csv",
+        columns={"p'": "p", "Void ratio": "e"},
+        material="dense sand",
+        test_type="isotropic_compression",
+    )
+    oed = read_table(
+        COMP / "oedometer_clay_increments.txt",
+        columns={"Vertical stress": "sigma_a", "Void ratio": "e", "Increment": "ignore", "Settlement": "ignore"},
+        material="grey clay",
+        e0=1.1345,
+        test_type="oedometer",
+    )
     return schema.combine([tri, ext, iso, oed])
 
 
@@ -53,8 +71,9 @@ def _undrained() -> xr.Dataset:
     from triaxds import drivers
     from triaxds.models import ModelCu
 
-    prog = drivers.test_programme(material="hostun", Cu=2.5, confinement=[100.0, 300.0], e0=0.66,
-                                  drainage="undrained", eps_max=0.2)
+    prog = drivers.test_programme(
+        material="hostun", Cu=2.5, confinement=[100.0, 300.0], e0=0.66, drainage="undrained", eps_max=0.2
+    )
     ds = drivers.simulate(ModelCu.from_preset("hostun"), like=prog, n_increments=200)
     return ds.assign_coords(back_pressure=("test", [300.0, 250.0]))
 
@@ -204,9 +223,14 @@ def test_ags4_of_isotropic_tests_only_is_an_error(lab, tmp_path):
 # --------------------------------------------------------------------------------------------
 # errors and atomic writing
 # --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("units, msg", [({"q": "kPaa"}, "unknown unit 'kPaa' for q"),
-                                        ({"q": "%"}, "q is in 'kPa', which cannot be converted to '%'"),
-                                        ({"qq": "MPa"}, "'qq' is not a variable of the export")])
+@pytest.mark.parametrize(
+    "units, msg",
+    [
+        ({"q": "kPaa"}, "unknown unit 'kPaa' for q"),
+        ({"q": "%"}, "q is in 'kPa', which cannot be converted to '%'"),
+        ({"qq": "MPa"}, "'qq' is not a variable of the export"),
+    ],
+)
 def test_bad_units_name_the_variable(lab, tmp_path, units, msg):
     with pytest.raises(ReadError, match=msg.replace("(", r"\(").replace(")", r"\)")):
         export.to_xlsx(lab, tmp_path / "x.xlsx", units=units)
@@ -241,13 +265,41 @@ def _run(capsys, *argv):
 
 def test_cli_import_export_reimport(tmp_path, capsys):
     nc = tmp_path / "lab.nc"
-    rc, o, e = _run(capsys, "import", "table", COMP / "oedometer_clay_increments.txt", "--material", "grey clay",
-                    "--test-type", "oedometer", "--e0", "1.1345",
-                    "--columns", "Vertical stress=sigma_a,Void ratio=e,Increment=ignore,Settlement=ignore", "-o", nc)
+    rc, o, e = _run(
+        capsys,
+        "import",
+        "table",
+        COMP / "oedometer_clay_increments.txt",
+        "--material",
+        "grey clay",
+        "--test-type",
+        "oedometer",
+        "--e0",
+        "1.1345",
+        "--columns",
+        "Vertical stress=sigma_a,Void ratio=e,Increment=ignore,Settlement=ignore",
+        "-o",
+        nc,
+    )
     assert rc == 0, e
-    rc, o, e = _run(capsys, "import", "table", FIX / "gl_0.2_aligned_units_row.txt", "--material", "glass beads",
-                    "--columns", "Axial strain=eps_a,Deviator stress=q,Mean effective stress=p,Void ratio=e",
-                    "--cu", "1.2", "--drainage", "drained", "--confinement", "200", "-o", nc)
+    rc, o, e = _run(
+        capsys,
+        "import",
+        "table",
+        FIX / "gl_0.2_aligned_units_row.txt",
+        "--material",
+        "glass beads",
+        "--columns",
+        "Axial strain=eps_a,Deviator stress=q,Mean effective stress=p,Void ratio=e",
+        "--cu",
+        "1.2",
+        "--drainage",
+        "drained",
+        "--confinement",
+        "200",
+        "-o",
+        nc,
+    )
     assert rc == 0, e
     lab = open_archive(nc)["tests"].to_dataset()
     rc, o, e = _run(capsys, "export", nc, "--format", "csv", "--units", "q=MPa,eps_a=%", "-o", tmp_path / "csv")
@@ -266,11 +318,14 @@ def test_cli_import_export_reimport(tmp_path, capsys):
     _same_tests(lab, export.read_xlsx(tmp_path / "lab.xlsx")["tests"])
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["--format", "csv", "--units", "q=kPaa"], "unknown unit 'kPaa' for q"),
-    (["--format", "csv", "--group", "simulations"], "no tests group simulations"),
-    (["--format", "csv", "--layout", "long", "--units", "eps_a=MPa"], "cannot be converted to 'MPa'"),
-])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--format", "csv", "--units", "q=kPaa"], "unknown unit 'kPaa' for q"),
+        (["--format", "csv", "--group", "simulations"], "no tests group simulations"),
+        (["--format", "csv", "--layout", "long", "--units", "eps_a=MPa"], "cannot be converted to 'MPa'"),
+    ],
+)
 def test_cli_export_bad_input_one_line(tmp_path, capsys, lab, args, msg):
     nc = tmp_path / "lab.nc"
     to_archive(lab, nc)
@@ -311,8 +366,10 @@ def test_cli_import_ags4_export_import_again(test_data, tmp_path, capsys):
     rc, _, e = _run(capsys, "export", tmp_path / "site.nc", "--format", "ags4", "-o", tmp_path / "site.ags")
     assert rc == 0, e
     assert export.ags4_errors(tmp_path / "site.ags") == {}
-    _assert_same_summary(read_ags4(src)["triaxial_effective"].to_dataset(),
-                         read_ags4(tmp_path / "site.ags")["triaxial_effective"].to_dataset())
+    _assert_same_summary(
+        read_ags4(src)["triaxial_effective"].to_dataset(),
+        read_ags4(tmp_path / "site.ags")["triaxial_effective"].to_dataset(),
+    )
 
 
 def test_xlsx_refuses_more_samples_than_a_sheet_holds(lab, tmp_path, monkeypatch):

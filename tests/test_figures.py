@@ -62,8 +62,9 @@ def _curves(ax) -> int:
 
 
 def _legend_texts(fig) -> list[str]:
-    return [t.get_text() for ax in fig.axes for leg in [ax.get_legend()] if leg for t in leg.get_texts()] + \
-        [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    return [t.get_text() for ax in fig.axes for leg in [ax.get_legend()] if leg for t in leg.get_texts()] + [
+        t.get_text() for leg in fig.legends for t in leg.get_texts()
+    ]
 
 
 SINGLE = [  # function, tests it draws (drainage), x label unit, y label unit
@@ -122,8 +123,10 @@ def test_stress_path_csl_is_q_equals_M_p(programme):
 def test_void_ratio_csl_passes_through_the_critical_states(programme):
     # Model-Cu's CSL is Eq. 3 with the Eq. 4 parameters of Table 3: drained tests sheared to 50 % end on it
     pars = PRESETS["hostun"]["parameters"]
-    law = xr.Dataset({k: ("material", [pars[k]]) for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")},
-                     coords={"material": ["hostun"]})
+    law = xr.Dataset(
+        {k: ("material", [pars[k]]) for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")},
+        coords={"material": ["hostun"]},
+    )
     fig = ftests.plot_void_ratio(programme, law=law)
     ax = fig.axes[0]
     assert ax.get_xscale() == "log"
@@ -131,8 +134,11 @@ def test_void_ratio_csl_passes_through_the_critical_states(programme):
     for i in range(drained.sizes["test"]):
         last = np.flatnonzero(np.isfinite(drained.p.values[i]))[-1]
         cu, p, e = float(drained.Cu[i]), float(drained.p[i, last]), float(drained.e[i, last])
-        ec = critical_void_ratio(p, grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]),
-                                 grading_law(cu, pars["a_lambda"], pars["b_lambda"], pars["c_lambda"]))
+        ec = critical_void_ratio(
+            p,
+            grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]),
+            grading_law(cu, pars["a_lambda"], pars["b_lambda"], pars["c_lambda"]),
+        )
         assert abs(e - ec) < 0.02, (cu, p, e, ec)
     # one CSL per grading, in the grading's colour, only positive void ratios
     csl_lines = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
@@ -166,8 +172,13 @@ def test_ax_and_fig_arguments_draw_where_asked(programme):
 
 def test_many_tests_get_a_colour_bar_and_stay_fast_to_lay_out(programme):
     # 40 gradings: a colour bar labelled with the unit instead of 40 legend entries
-    many = xr.concat([programme.isel(test=[0]).assign_coords(Cu=("test", [c]), test_id=("test", [f"t{k}"]))
-                      for k, c in enumerate(np.geomspace(1.1, 20, 40))], dim="test")
+    many = xr.concat(
+        [
+            programme.isel(test=[0]).assign_coords(Cu=("test", [c]), test_id=("test", [f"t{k}"]))
+            for k, c in enumerate(np.geomspace(1.1, 20, 40))
+        ],
+        dim="test",
+    )
     fig = ftests.plot_deviator_stress(many)
     cbar = [ax for ax in fig.axes if ax.get_ylabel().startswith("coefficient of uniformity")]
     assert cbar and cbar[0].get_ylabel().endswith("[-]")
@@ -202,7 +213,7 @@ def test_lazy_dataset_is_read_block_by_block_with_the_same_drawing(programme, tm
 
 def test_thinning_keeps_the_ends_and_the_peak():
     x = np.linspace(0, 1, 5001)
-    y = np.exp(-((x - 0.3137) / 0.001) ** 2)  # a sharp peak between the evenly spaced samples
+    y = np.exp(-(((x - 0.3137) / 0.001) ** 2))  # a sharp peak between the evenly spaced samples
     tx, ty = base.thin(x, y, 50)
     assert tx.size <= 50 and tx[0] == 0 and tx[-1] == 1 and ty.max() == y.max()
 
@@ -218,8 +229,9 @@ def test_thinning_many_curves_at_once_is_thinning_each():
     got = base.thin_rows(x, y, 50)
     for i in range(6):
         want = base.thin(x[i], y[i], 50)
-        np.testing.assert_array_equal(np.unique(np.column_stack(got[i]), axis=0),
-                                      np.unique(np.column_stack(want), axis=0))
+        np.testing.assert_array_equal(
+            np.unique(np.column_stack(got[i]), axis=0), np.unique(np.column_stack(want), axis=0)
+        )
 
 
 @pytest.mark.parametrize("lo, hi", [(90.0, 150.0), (150.0, 1300.0), (330.0, 660.0), (20.0, 2000.0), (1.0, 1e5)])
@@ -278,8 +290,10 @@ def test_mohr_envelopes_at_peak_and_critical_state(programme):
 def test_comparison_shows_every_density(programme):
     # two e0 per (Cu, p'0) in the undrained tests: the old figure kept the first only
     und = programme.isel(test=np.flatnonzero(programme.drainage.values == "undrained"))
-    model = und.assign_coords(source=("test", ["Model-Ig"] * und.sizes["test"]),
-                              test_id=("test", [f"ig{k}" for k in range(und.sizes["test"])]))
+    model = und.assign_coords(
+        source=("test", ["Model-Ig"] * und.sizes["test"]),
+        test_id=("test", [f"ig{k}" for k in range(und.sizes["test"])]),
+    )
     fig = fcompare.plot_comparison(fcompare.combine_sources(und, model), drainage="undrained")
     q_axes = fig.axes[0::2]
     assert len(q_axes) == 4  # (Cu 3, 6) x (e0 0.70, 0.74)
@@ -305,9 +319,12 @@ def test_figures_display_inline_in_jupyter(programme, tmp_path):
 
     path = triaxds.to_archive(programme, tmp_path / "p.nc", mode="w")
     nb = nbformat.v4.new_notebook()
-    nb.cells = [nbformat.v4.new_code_cell(
-        "import triaxds\nfrom triaxds.figures import plot_stress_path\n"
-        f"ds = triaxds.open_archive({str(path)!r})['tests'].to_dataset()\nplot_stress_path(ds)")]
+    nb.cells = [
+        nbformat.v4.new_code_cell(
+            "import triaxds\nfrom triaxds.figures import plot_stress_path\n"
+            f"ds = triaxds.open_archive({str(path)!r})['tests'].to_dataset()\nplot_stress_path(ds)"
+        )
+    ]
     NotebookClient(nb, timeout=120, kernel_name="python3").execute()
     outs = nb.cells[0].outputs
     pngs = [o for o in outs if "image/png" in o.get("data", {})]

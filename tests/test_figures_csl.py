@@ -24,15 +24,26 @@ def hostun_fits():
     for cu in (1.1, 1.4, 2.5, 5.0, 10.0, 20.0):
         for s3 in (100.0, 200.0, 400.0):
             p = s3 / (1 - M / 3)
-            e = critical_void_ratio(p, grading_law(cu, HOSTUN["a_e"], HOSTUN["b_e"], HOSTUN["c_e"]),
-                                    grading_law(cu, HOSTUN["a_lambda"], HOSTUN["b_lambda"], HOSTUN["c_lambda"]))
+            e = critical_void_ratio(
+                p,
+                grading_law(cu, HOSTUN["a_e"], HOSTUN["b_e"], HOSTUN["c_e"]),
+                grading_law(cu, HOSTUN["a_lambda"], HOSTUN["b_lambda"], HOSTUN["c_lambda"]),
+            )
             rows.append((cu, s3, p, M * p * (1 + rng.normal(0, 0.01)), e + rng.normal(0, 0.002)))
     n = len(rows)
-    cs = xr.Dataset({"p_cs": ("test", [r[2] for r in rows]), "q_cs": ("test", [r[3] for r in rows]),
-                     "e_cs": ("test", [r[4] for r in rows]),
-                     "at_critical_state": ("test", np.arange(n) != 4)},   # one flagged test: open symbol
-                    coords={"material": ("test", ["hostun"] * n), "Cu": ("test", [r[0] for r in rows]),
-                            "confinement": ("test", [r[1] for r in rows])})
+    cs = xr.Dataset(
+        {
+            "p_cs": ("test", [r[2] for r in rows]),
+            "q_cs": ("test", [r[3] for r in rows]),
+            "e_cs": ("test", [r[4] for r in rows]),
+            "at_critical_state": ("test", np.arange(n) != 4),
+        },  # one flagged test: open symbol
+        coords={
+            "material": ("test", ["hostun"] * n),
+            "Cu": ("test", [r[0] for r in rows]),
+            "confinement": ("test", [r[1] for r in rows]),
+        },
+    )
     csl = fit_csl(cs, sigma_e=0.002)
     return cs, fit_M(cs), csl, fit_grading_law(csl), fit_csl_joint(cs, sigma_e=0.002)
 
@@ -44,7 +55,7 @@ def _saved(fig, path, min_width=500):
 
     img = mpimg.imread(path)
     assert img.shape[0] > 200 and img.shape[1] > min_width
-    assert np.std(img[..., :3]) > 0.05          # not a blank canvas
+    assert np.std(img[..., :3]) > 0.05  # not a blank canvas
 
 
 def test_csl_figure(hostun_fits, tmp_path):
@@ -52,7 +63,7 @@ def test_csl_figure(hostun_fits, tmp_path):
     fig = fig_csl.plot_csl(cs, m, csl)
     a, b = fig.axes[:2]
     assert b.get_xscale() == "log"
-    assert len(b.lines) == 6                               # Eq. 3 once per Cu
+    assert len(b.lines) == 6  # Eq. 3 once per Cu
     texts = [t.get_text() for t in b.get_legend().get_texts()]
     assert any(t.startswith("q = M p', M = 1.13") for t in texts)
     assert {"Cu = 1.1", "Cu = 20", "p'0 = 100 kPa", "p'0 = 400 kPa", "not at critical state (1)"} <= set(texts)
@@ -96,7 +107,7 @@ def test_grading_law_band_is_never_the_root_of_a_negative_variance(hostun_fits):
     corr = ds["correlation"].values
     a, b, c = (list(ds["param"].values).index(k) for k in ("a_e", "b_e", "c_e"))
     corr[0, a, b] = corr[0, b, a] = -1.0  # with J = (1, e^-cCu, -b Cu e^-cCu): var < 0 where the
-    corr[0, a, c] = corr[0, c, a] = 1.0   # three terms are of one size
+    corr[0, a, c] = corr[0, c, a] = 1.0  # three terms are of one size
     corr[0, b, c] = corr[0, c, b] = 1.0
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -30,14 +30,27 @@ def _write(tmp_path, *, drained=True, with_deviator=True, name="gds.csv"):
     vol = 1234.0 + eps_v * V0
     area = A0 * (1 - eps_v) / (1 - eps_a)
     force = q * area / 1e6  # kPa * mm² -> kN
-    cols = ["Stage Number", "Time since start of test (s)", "Radial Pressure (kPa)", "Back Pressure (kPa)",
-            "Pore Pressure (kPa)", "Axial Displacement (mm)", "Volume Change (mm³)", "Axial Force (kN)"]
+    cols = [
+        "Stage Number",
+        "Time since start of test (s)",
+        "Radial Pressure (kPa)",
+        "Back Pressure (kPa)",
+        "Pore Pressure (kPa)",
+        "Axial Displacement (mm)",
+        "Volume Change (mm³)",
+        "Axial Force (kN)",
+    ]
     rows = [np.r_[3.0, 100 + 10 * i, cell, back, pore[i], disp[i], vol[i], force[i]] for i in range(eps_a.size)]
     if with_deviator:
         cols.append("Deviator Stress (kPa)")
         rows = [np.r_[r, qq] for r, qq in zip(rows, q)]
-    head = ["GDSLAB export", "Test Name:,synthetic", f"Specimen Height (mm):,{H0}", f"Specimen Diameter (mm):,{D0}",
-            ",".join(f'"{c}"' for c in cols)]
+    head = [
+        "GDSLAB export",
+        "Test Name:,synthetic",
+        f"Specimen Height (mm):,{H0}",
+        f"Specimen Diameter (mm):,{D0}",
+        ",".join(f'"{c}"' for c in cols),
+    ]
     earlier = [",".join(["2", "50", "700", "300", "300", "0", "1000", "0"] + (["0"] if with_deviator else []))]
     f = tmp_path / name
     f.write_text("\n".join(head + earlier + [",".join(f"{x:.12g}" for x in r) for r in rows]) + "\n")
@@ -92,13 +105,16 @@ def test_displacement_noise_dropped_and_reversal_refused(tmp_path):
     prev = float(lines[k - 1].split(",")[5])
     noisy, back = list(lines), list(lines)
     noisy[k] = ",".join(fields[:5] + [f"{prev - 0.01:.12g}"] + fields[6:])  # 0.01 mm back: 7e-5 of strain
-    back[k] = ",".join(fields[:5] + [f"{prev - 2.0:.12g}"] + fields[6:])    # 2 mm back: unloading
+    back[k] = ",".join(fields[:5] + [f"{prev - 2.0:.12g}"] + fields[6:])  # 2 mm back: unloading
     (tmp_path / "noisy.csv").write_text("\n".join(noisy) + "\n")
     (tmp_path / "back.csv").write_text("\n".join(back) + "\n")
     ds = read_gdslab(tmp_path / "noisy.csv", drainage="drained", **KW)
     assert ds.sizes["step"] == 79 and f"line(s) {k + 1} dropped" in ds.dropped_samples.item()
-    with pytest.raises(triaxds.ReadError, match=r"field 'Axial Displacement': axial strain reverses at line "
-                                                rf"{k + 1}"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"field 'Axial Displacement': axial strain reverses at line "
+        rf"{k + 1}",
+    ):
         read_gdslab(tmp_path / "back.csv", drainage="drained", **KW)
     first = read_gdslab(tmp_path / "back.csv", drainage="drained", on_reversal="truncate", **KW)
     assert first.sizes["step"] == 40

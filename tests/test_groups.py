@@ -28,6 +28,7 @@ from triaxds.models import ModelCu
 
 COMPRESSION = Path(__file__).resolve().parent / "data" / "fixtures" / "compression"
 
+
 @pytest.fixture(scope="module")
 def groups():
     """Every kind of derived group, as the code writes them, on the shipped DEM campaign."""
@@ -46,15 +47,27 @@ def groups():
 
     with warnings.catch_warnings():  # the fixture needs the group, not a well-posed calibration
         warnings.simplefilter("ignore")
-        cal = calibrate(model, one, vary=["phi_mu"], n_increments=150, simulate_result=False, name="dem",
-                        errors="flag")
+        cal = calibrate(model, one, vary=["phi_mu"], n_increments=150, simulate_result=False, name="dem", errors="flag")
     sim = simulate(model, ds, n_increments=150)
     cmp = triaxds.compare(ds, sim)
-    iso = triaxds.read_table(COMPRESSION / "iso_dense_MPa.csv", columns={"p'": "p", "Void ratio": "e"},
-                             material="sand", test_type="isotropic_compression", test_id="ISO-D1")
-    out = {"tests": ds, "critical_state": cs, **fits.groups(), "calibration/dem": cal.dataset,
-           "simulations/model_cu": sim, "comparison": cmp, "compression": iso,
-           "fits/ncl": fit_ncl(iso).dataset, "fits/ncl_grading": fit_ncl(iso, "power", by="grading").dataset}
+    iso = triaxds.read_table(
+        COMPRESSION / "iso_dense_MPa.csv",
+        columns={"p'": "p", "Void ratio": "e"},
+        material="sand",
+        test_type="isotropic_compression",
+        test_id="ISO-D1",
+    )
+    out = {
+        "tests": ds,
+        "critical_state": cs,
+        **fits.groups(),
+        "calibration/dem": cal.dataset,
+        "simulations/model_cu": sim,
+        "comparison": cmp,
+        "compression": iso,
+        "fits/ncl": fit_ncl(iso).dataset,
+        "fits/ncl_grading": fit_ncl(iso, "power", by="grading").dataset,
+    }
     return out
 
 
@@ -63,14 +76,26 @@ def test_every_kind_is_made_and_registered(groups):
     assert kinds == set(schema.group_kinds())
 
 
-@pytest.mark.parametrize("path", ["critical_state", "fits/M", "fits/csl", "fits/grading_law", "fits/csl_joint",
-                                  "fits/csl_comparison", "calibration/dem", "comparison", "fits/ncl",
-                                  "fits/ncl_grading"])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "critical_state",
+        "fits/M",
+        "fits/csl",
+        "fits/grading_law",
+        "fits/csl_joint",
+        "fits/csl_comparison",
+        "calibration/dem",
+        "comparison",
+        "fits/ncl",
+        "fits/ncl_grading",
+    ],
+)
 def test_group_validates_on_write_and_after_a_round_trip(groups, path, tmp_path):
     g = groups[path]
     schema.validate_group(g)
-    archive = triaxds.to_archive({path: g}, tmp_path / "a.nc", mode="w")   # validated on write
-    tree = triaxds.open_archive(archive)                                     # and on read
+    archive = triaxds.to_archive({path: g}, tmp_path / "a.nc", mode="w")  # validated on write
+    tree = triaxds.open_archive(archive)  # and on read
     back = tree[path].to_dataset(inherit=False)
     xr.testing.assert_identical(back, g)
     schema.validate_group(back)
@@ -109,8 +134,15 @@ def test_a_group_out_of_the_registry_is_refused(groups, tmp_path):
 
 def test_one_correlation_layout(groups):
     """Every fit stores its correlations on (..., param, param_b) over the parameters as named in the group."""
-    for path in ("fits/M", "fits/csl", "fits/grading_law", "fits/csl_joint", "calibration/dem", "fits/ncl",
-                 "fits/ncl_grading"):
+    for path in (
+        "fits/M",
+        "fits/csl",
+        "fits/grading_law",
+        "fits/csl_joint",
+        "calibration/dem",
+        "fits/ncl",
+        "fits/ncl_grading",
+    ):
         g = groups[path]
         corr = g["correlation"]
         assert corr.dims[-2:] == ("param", "param_b"), path

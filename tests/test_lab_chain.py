@@ -29,10 +29,28 @@ def _run(capsys, *argv):
 def test_cli_chain_on_a_real_material_without_preset(grainlearning_data, tmp_path, capsys):
     arch = tmp_path / "study.nc"
     files = [grainlearning_data / f"TriaxExperimental_Test_{s}.data" for s in LEVELS]
-    rc, out, err = _run(capsys, "import", "table", *files, "--columns", "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
-                        "--units", "eps_a=%,eps_v=%", "--material", "toyoura", "--drainage", "drained",
-                        "--confinement", "0.2MPa,0.5MPa,1.0MPa", "--e0", "0.68",
-                        "--test-id", "GL-0.2MPa,GL-0.5MPa,GL-1.0MPa", "-o", arch)
+    rc, out, err = _run(
+        capsys,
+        "import",
+        "table",
+        *files,
+        "--columns",
+        "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
+        "--units",
+        "eps_a=%,eps_v=%",
+        "--material",
+        "toyoura",
+        "--drainage",
+        "drained",
+        "--confinement",
+        "0.2MPa,0.5MPa,1.0MPa",
+        "--e0",
+        "0.68",
+        "--test-id",
+        "GL-0.2MPa,GL-0.5MPa,GL-1.0MPa",
+        "-o",
+        arch,
+    )
     assert rc == 0, err
     assert "wrote 3 test(s)" in out
     rc, out, err = _run(capsys, "critical-state", arch)
@@ -52,15 +70,39 @@ def test_cli_chain_on_a_real_material_without_preset(grainlearning_data, tmp_pat
     # the recipe will not invent a CSL ...
     rc, out, err = _run(capsys, "calibrate", arch, "--recipe", "--preset", "hostun", "-o", tmp_path / "never.toml")
     assert rc == 2 and "none of its 3 test(s) reached critical state" in err and "--csl" in err
-    rc, out, err = _run(capsys, "calibrate", arch, "--recipe", "--preset", "hostun", "--csl-from", "fits/csl",
-                        "-o", tmp_path / "never.toml")
+    rc, out, err = _run(
+        capsys,
+        "calibrate",
+        arch,
+        "--recipe",
+        "--preset",
+        "hostun",
+        "--csl-from",
+        "fits/csl",
+        "-o",
+        tmp_path / "never.toml",
+    )
     assert rc == 2 and "not determined" in err and not (tmp_path / "never.toml").exists()
     # ... and takes the published one, naming it; the test choice is printed; G0 is not determined by
     # digitised curves that start at 0.3 % strain, and is printed as such
     params = tmp_path / "params.toml"
-    rc, out, err = _run(capsys, "calibrate", arch, "--recipe", "--preset", "hostun", "--csl",
-                        "e_ref=0.934,lambda=0.019,xi=0.7,p_at=101", "--csl-source", "Li & Wang (1998), Toyoura sand",
-                        "--increments", "400", "--flag-ill-posed", "-o", params)
+    rc, out, err = _run(
+        capsys,
+        "calibrate",
+        arch,
+        "--recipe",
+        "--preset",
+        "hostun",
+        "--csl",
+        "e_ref=0.934,lambda=0.019,xi=0.7,p_at=101",
+        "--csl-source",
+        "Li & Wang (1998), Toyoura sand",
+        "--increments",
+        "400",
+        "--flag-ill-posed",
+        "-o",
+        params,
+    )
     assert rc == 0, err
     assert "CSL: given by the caller (Li & Wang (1998), Toyoura sand)" in out
     assert "calibration test: drained test GL-0.5MPa at 500 kPa" in out and "nearest 400 kPa" in out
@@ -77,17 +119,39 @@ def test_cli_chain_on_a_real_material_without_preset(grainlearning_data, tmp_pat
     assert '"xi": 0.7' in sim.attrs["model"]
     # a plain calibration with bounds, fixed and tied parameters from the same file
     p2 = tmp_path / "p2.toml"
-    rc, out, err = _run(capsys, "calibrate", arch, "--params", params, "--tests", "GL-0.5MPa", "--vary", "G_p,D,G0",
-                        "--fixed", "phi_mu=35", "--bounds", "D=0.2:5,G0=5:2000", "--tied", "K0=G0/0.75",
-                        "--increments", "300", "--flag-ill-posed", "--name", "plain", "-o", p2)
+    rc, out, err = _run(
+        capsys,
+        "calibrate",
+        arch,
+        "--params",
+        params,
+        "--tests",
+        "GL-0.5MPa",
+        "--vary",
+        "G_p,D,G0",
+        "--fixed",
+        "phi_mu=35",
+        "--bounds",
+        "D=0.2:5,G0=5:2000",
+        "--tied",
+        "K0=G0/0.75",
+        "--increments",
+        "300",
+        "--flag-ill-posed",
+        "--name",
+        "plain",
+        "-o",
+        p2,
+    )
     assert rc == 0, err
     d2 = tomllib.loads(p2.read_text())
     assert d2["parameters"]["phi_mu"] == 35 and d2["calibration"]["tied"] == {"K0": "G0/0.75"}
     assert d2["parameters"]["K0"] == pytest.approx(d2["parameters"]["G0"] / 0.75)
     cal = triaxds.open_archive(arch)["/calibration/plain"].to_dataset()
     assert cal["D"].attrs["lower_bound"] == 0.2 and cal["D"].attrs["upper_bound"] == 5.0
-    rc, out, err = _run(capsys, "calibrate", arch, "--params", params, "--vary", "D", "--bounds", "D=5",
-                        "-o", tmp_path / "x.toml")
+    rc, out, err = _run(
+        capsys, "calibrate", arch, "--params", params, "--vary", "D", "--bounds", "D=5", "-o", tmp_path / "x.toml"
+    )
     assert rc == 2 and "lower:upper" in err
     # compare: the prediction of all three tests ranks first
     rc, out, err = _run(capsys, "compare", arch)
@@ -115,12 +179,46 @@ def test_bad_lab_files_fail_with_one_line(grainlearning_data, tmp_path, capsys):
     units_row = tmp_path / "units.txt"
     units_row.write_text("eps  q  ev\n[%]  [kPa]  [%]\n\n0\t0\t0\n1\t50\t0.1\n2\t80\t0.15\n")
     cases = [
-        ([reversed_, "--columns", "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio", "--units", "eps_a=%,eps_v=%",
-          "--e0", "0.68", "--confinement", "500"], "axial strain reverses at line"),
-        ([good, "--columns", "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio", "--units", "eps_a=%,eps_v=%",
-          "--confinement", "500"], "no void ratio: e0"),
-        ([units_row, "--columns", "eps=eps_a,q=q,ev=eps_v", "--units", "q=MPa", "--e0", "0.7", "--confinement", "100"],
-         "units conflict for column 'q': the file states 'kPa', units= gives 'MPa'"),
+        (
+            [
+                reversed_,
+                "--columns",
+                "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
+                "--units",
+                "eps_a=%,eps_v=%",
+                "--e0",
+                "0.68",
+                "--confinement",
+                "500",
+            ],
+            "axial strain reverses at line",
+        ),
+        (
+            [
+                good,
+                "--columns",
+                "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
+                "--units",
+                "eps_a=%,eps_v=%",
+                "--confinement",
+                "500",
+            ],
+            "no void ratio: e0",
+        ),
+        (
+            [
+                units_row,
+                "--columns",
+                "eps=eps_a,q=q,ev=eps_v",
+                "--units",
+                "q=MPa",
+                "--e0",
+                "0.7",
+                "--confinement",
+                "100",
+            ],
+            "units conflict for column 'q': the file states 'kPa', units= gives 'MPa'",
+        ),
     ]
     for args, msg in cases:
         out = tmp_path / "never.nc"
@@ -128,15 +226,49 @@ def test_bad_lab_files_fail_with_one_line(grainlearning_data, tmp_path, capsys):
         assert rc == 2 and msg in e, (msg, e)
         assert len(e.strip().splitlines()) == 1 and not out.exists()
     with pytest.raises(SystemExit) as exc:  # argparse: one line, exit 2
-        main(["import", "table", str(good), "--columns", "e_z=eps_a", "--material", "m", "--drainage", "drained",
-              "--strain-noise", "smooth", "-o", str(tmp_path / "never.nc")])
+        main(
+            [
+                "import",
+                "table",
+                str(good),
+                "--columns",
+                "e_z=eps_a",
+                "--material",
+                "m",
+                "--drainage",
+                "drained",
+                "--strain-noise",
+                "smooth",
+                "-o",
+                str(tmp_path / "never.nc"),
+            ]
+        )
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "invalid choice: 'smooth'" in err and len(err.strip().splitlines()) == 1
     # the reversal kept as its first loading branch, on request
     out = tmp_path / "first.nc"
-    rc, o, e = _run(capsys, "import", "table", reversed_, "--columns", "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
-                    "--units", "eps_a=%,eps_v=%", "--e0", "0.68", "--confinement", "500", "--on-reversal", "truncate",
-                    "--material", "m", "--drainage", "drained", "-o", out)
+    rc, o, e = _run(
+        capsys,
+        "import",
+        "table",
+        reversed_,
+        "--columns",
+        "e_z=eps_a,e_v=eps_v,s33_over_s11=stress_ratio",
+        "--units",
+        "eps_a=%,eps_v=%",
+        "--e0",
+        "0.68",
+        "--confinement",
+        "500",
+        "--on-reversal",
+        "truncate",
+        "--material",
+        "m",
+        "--drainage",
+        "drained",
+        "-o",
+        out,
+    )
     assert rc == 0, e
     assert "dropped: the axial strain reverses there" in o
 
@@ -150,8 +282,14 @@ def test_cli_one_grading_fit_csl_and_recipe_with_the_archive_csl(tmp_path, capsy
 
     true = ModelCu.from_preset("hostun", material="my_sand")
     p0 = np.array([50.0, 100.0, 200.0, 400.0])
-    prog = test_programme(material="my_sand", Cu=2.5, confinement=p0,
-                          e0=np.round(true.critical_void_ratio(p0, 2.5) + 0.02, 4), eps_max=0.3, source="experiment")
+    prog = test_programme(
+        material="my_sand",
+        Cu=2.5,
+        confinement=p0,
+        e0=np.round(true.critical_void_ratio(p0, 2.5) + 0.02, 4),
+        eps_max=0.3,
+        source="experiment",
+    )
     data = simulate(true, prog, n_increments=1200).isel(step=slice(0, None, 6))
     arch = triaxds.to_archive(data.assign_coords(source=("test", ["experiment"] * 4)), tmp_path / "one.nc")
     assert _run(capsys, "critical-state", arch)[0] == 0
@@ -163,8 +301,20 @@ def test_cli_one_grading_fit_csl_and_recipe_with_the_archive_csl(tmp_path, capsy
     e_ref_true, _lam_true = (float(x) for x in true.csl(2.5))
     assert float(csl["e_ref"].item()) == pytest.approx(e_ref_true, abs=0.01)
     params = tmp_path / "p.toml"
-    rc, out, err = _run(capsys, "calibrate", arch, "--recipe", "--preset", "hostun", "--csl-from", "fits/csl",
-                        "--increments", "400", "-o", params)
+    rc, out, err = _run(
+        capsys,
+        "calibrate",
+        arch,
+        "--recipe",
+        "--preset",
+        "hostun",
+        "--csl-from",
+        "fits/csl",
+        "--increments",
+        "400",
+        "-o",
+        params,
+    )
     assert rc == 0, err
     assert "CSL: given by the caller (Eq. 3 fit" in out and "nearest 400 kPa" in out
     rc, out, err = _run(capsys, "simulate", "--params", params, "--like", arch, "-o", arch)

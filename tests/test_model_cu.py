@@ -94,10 +94,11 @@ def test_kernel_closed_forms_match_equations():
         e, ec, phi = rng.uniform(0.3, 1.2), rng.uniform(0.3, 1.2), rng.uniform(10, 40)
         t = math.tan(math.radians(phi))
         assert K._m_from_tan(ec / e * t)[0] == pytest.approx(
-            eq.stress_ratio_from_friction(eq.peak_friction_angle(e, ec, phi)), rel=1e-13)
+            eq.stress_ratio_from_friction(eq.peak_friction_angle(e, ec, phi)), rel=1e-13
+        )
         assert K._m_from_tan(e / ec * t)[0] == pytest.approx(
-            eq.stress_ratio_from_friction(eq.phase_transformation_angle(e, ec, phi)), rel=1e-13)
-
+            eq.stress_ratio_from_friction(eq.phase_transformation_angle(e, ec, phi)), rel=1e-13
+        )
 
 
 def test_void_ratio_from_strain_conserves_the_solids_and_matches_the_kernel(dem):
@@ -110,6 +111,7 @@ def test_void_ratio_from_strain_conserves_the_solids_and_matches_the_kernel(dem)
     np.testing.assert_allclose(eq.volumetric_strain_from_void_ratio(e, e0), ev, atol=1e-15)
     r = dem.integrate_batch("drained", Cu=2.0, confinement=500, e0=e0, eps_max=0.2, n_increments=400)
     np.testing.assert_allclose(r["e"][0], eq.void_ratio_from_strain(e0, r["eps_v"][0]), atol=1e-12)
+
 
 # --------------------------------------------------------------------------- §6 behaviours
 def test_dem_dense_uniform_peaks_softens_dilates_wide_grading_contracts(dem):
@@ -197,11 +199,10 @@ def test_undrained_very_loose_liquefies_with_warning():
         r = h.integrate_batch("undrained", Cu=2.5, confinement=400, e0=0.9, eps_max=0.3, n_increments=600)
     p = r["p"][0]
     last = np.flatnonzero(np.isfinite(p))[-1]
-    assert last < p.size - 1 and np.isnan(p[last + 1:]).all() and p[last] < 1.0
+    assert last < p.size - 1 and np.isnan(p[last + 1 :]).all() and p[last] < 1.0
     assert r["status"].tolist() == ["liquefied"] and "liquefaction" in r["info"]["messages"][0]
     with pytest.raises(ModelError, match="liquefaction"):
-        h.integrate_batch("undrained", Cu=2.5, confinement=400, e0=0.9, eps_max=0.3, n_increments=600,
-                          errors="raise")
+        h.integrate_batch("undrained", Cu=2.5, confinement=400, e0=0.9, eps_max=0.3, n_increments=600, errors="raise")
 
 
 # --------------------------------------------------------------------------- limit cases
@@ -212,7 +213,7 @@ def _p_isotropic_exact(e, e0, p0, model):
 
     def phi(ev):
         u = 1.0 + ev
-        return 3.97 ** 2 * np.log(u) - 2 * 3.97 * u + u ** 2 / 2
+        return 3.97**2 * np.log(u) - 2 * 3.97 * u + u**2 / 2
 
     rhs = -pr.K0 * model.p_at ** (1 - n) / (1 + e0) * (phi(e) - phi(e0))
     return (p0 ** (1 - n) + (1 - n) * rhs) ** (1 / (1 - n))
@@ -237,8 +238,9 @@ def test_drained_stress_path_slope_three_and_undrained_constant_volume(dem):
     np.testing.assert_allclose(dq, 3 * dp, rtol=1e-9, atol=1e-9)
     assert np.all(r["u"] == 0)
     # (DEM's stiff elasticity liquefies all but very dense undrained specimens; Hostun sand here)
-    u = ModelCu.from_preset("hostun").integrate_batch("undrained", Cu=[1.2, 2.5], confinement=300, e0=0.66,
-                                                      eps_max=0.2, n_increments=800)
+    u = ModelCu.from_preset("hostun").integrate_batch(
+        "undrained", Cu=[1.2, 2.5], confinement=300, e0=0.66, eps_max=0.2, n_increments=800
+    )
     assert np.isfinite(u["q"]).all() and u["info"]["n_plastic_steps"].sum() == 1600
     assert np.all(u["eps_v"] == 0) and np.all(u["e"] == 0.66)
     c = dem.integrate_batch("constant_p", Cu=1.2, confinement=300, e0=0.7, eps_max=0.2, n_increments=800)
@@ -265,8 +267,12 @@ def test_unloading_is_elastic(dem):
 
 # --------------------------------------------------------------------------- numerics
 def test_consistency_on_every_plastic_step():
-    for name, hard, loading in (("dem", "kp_equals_Gp", "drained"), ("hostun", "printed", "drained"),
-                                ("hostun", "kp_equals_Gp", "undrained"), ("glass_beads", "kp_equals_Gp", "constant_p")):
+    for name, hard, loading in (
+        ("dem", "kp_equals_Gp", "drained"),
+        ("hostun", "printed", "drained"),
+        ("hostun", "kp_equals_Gp", "undrained"),
+        ("glass_beads", "kp_equals_Gp", "constant_p"),
+    ):
         m = ModelCu.from_preset(name, hardening=hard)
         cu = np.array([1.0, 2.5, 6.0])
         r = m.integrate_batch(loading, Cu=cu, confinement=200, e0=0.65, eps_max=0.3, n_increments=1000)
@@ -277,7 +283,11 @@ def test_consistency_on_every_plastic_step():
 
 
 def test_halving_the_increment_changes_q_and_e_little():
-    for name, loading, e0 in (("dem", "drained", 0.687), ("hostun", "undrained", 0.64), ("glass_beads", "drained", 0.6)):
+    for name, loading, e0 in (
+        ("dem", "drained", 0.687),
+        ("hostun", "undrained", 0.64),
+        ("glass_beads", "drained", 0.6),
+    ):
         m = ModelCu.from_preset(name)
         cu = np.array([1.0, 2.5, 10.0])
         # stated accuracy of the default (2,000 increments over 30 % axial strain)
@@ -292,17 +302,27 @@ def test_halving_the_increment_changes_q_and_e_little():
 
 def test_batch_kernel_agrees_with_scalar_reference():
     path = np.concatenate([np.linspace(0, 1, 301), np.linspace(1, 0.995, 31)[1:], np.linspace(0.995, 1.5, 71)[1:]])
-    for name, hard, loading in (("dem", "kp_equals_Gp", "drained"), ("hostun", "printed", "drained"),
-                                ("hostun", "kp_equals_Gp", "undrained"), ("glass_beads", "kp_equals_Gp", "constant_p"),
-                                ("hostun", "kp_equals_Gp", "isotropic")):
+    for name, hard, loading in (
+        ("dem", "kp_equals_Gp", "drained"),
+        ("hostun", "printed", "drained"),
+        ("hostun", "kp_equals_Gp", "undrained"),
+        ("glass_beads", "kp_equals_Gp", "constant_p"),
+        ("hostun", "kp_equals_Gp", "isotropic"),
+    ):
         m = ModelCu.from_preset(name, hardening=hard)
-        kw = dict(Cu=[1.0, 4.0], confinement=[150, 400], e0=[0.62, 0.66], path=path,
-                  eps_max=0.005 if loading == "isotropic" else 0.2)
+        kw = dict(
+            Cu=[1.0, 4.0],
+            confinement=[150, 400],
+            e0=[0.62, 0.66],
+            path=path,
+            eps_max=0.005 if loading == "isotropic" else 0.2,
+        )
         a = m.integrate_batch(loading, **kw)
         b = m.integrate_batch(loading, reference=True, **kw)
         for k in ("q", "p", "e", "eps_v", "eps_dp", "u"):
-            np.testing.assert_allclose(a[k], b[k], rtol=1e-6, atol=1e-9 * max(1.0, np.abs(b[k]).max()),
-                                       err_msg=f"{name} {loading} {k}")
+            np.testing.assert_allclose(
+                a[k], b[k], rtol=1e-6, atol=1e-9 * max(1.0, np.abs(b[k]).max()), err_msg=f"{name} {loading} {k}"
+            )
 
 
 def test_failures_raise_model_error(dem):
@@ -321,23 +341,49 @@ def test_failures_raise_model_error(dem):
         r = tight.integrate_batch("drained", Cu=[1.0, 1.0], confinement=100, e0=0.7, eps_max=0.1, n_increments=10)
     assert r["status"].tolist() == ["failed", "failed"] and np.isnan(r["q"][:, -1]).all()
     with pytest.raises(ModelError, match="did not converge"):
-        tight.integrate_batch("drained", Cu=1.0, confinement=100, e0=0.7, eps_max=0.1, n_increments=10,
-                              errors="raise")
+        tight.integrate_batch("drained", Cu=1.0, confinement=100, e0=0.7, eps_max=0.1, n_increments=10, errors="raise")
     # NaN inside the kernel is reported per specimen, never returned silently
     out = [np.empty((1, 3)) for _ in range(6)]
     st = np.zeros(1, dtype=np.int64)
     z = np.zeros(1)
-    K.integrate_kernel(0, np.linspace(0, 1, 3), np.array([0.1]), np.array([100.0]), np.array([0.7]),
-                       np.array([np.nan]), np.array([0.01]), 0.9, 101.3, 0.35, 263., 350., 0.5, 0.004, 1.0, 0,
-                       1e-10, 20, 4, np.array([0.1]), 1, *out, st, z.copy(), st.copy(), st.copy(), st.copy())
+    K.integrate_kernel(
+        0,
+        np.linspace(0, 1, 3),
+        np.array([0.1]),
+        np.array([100.0]),
+        np.array([0.7]),
+        np.array([np.nan]),
+        np.array([0.01]),
+        0.9,
+        101.3,
+        0.35,
+        263.0,
+        350.0,
+        0.5,
+        0.004,
+        1.0,
+        0,
+        1e-10,
+        20,
+        4,
+        np.array([0.1]),
+        1,
+        *out,
+        st,
+        z.copy(),
+        st.copy(),
+        st.copy(),
+        st.copy(),
+    )
     assert st[0] != K.OK
 
 
 def test_compile_cache_and_info_keys(dem):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        r = dem.integrate_batch("drained", Cu=1.3, confinement=100, e0=0.7, eps_max=0.1, n_increments=100,
-                                record_every=10)
+        r = dem.integrate_batch(
+            "drained", Cu=1.3, confinement=100, e0=0.7, eps_max=0.1, n_increments=100, record_every=10
+        )
     assert r["q"].shape == (1, 11) and r["eps_a"][0, -1] == pytest.approx(0.1)
     for k in ("max_abs_f", "n_plastic_steps", "hardening", "scheme"):
         assert k in r["info"]

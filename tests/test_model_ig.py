@@ -16,8 +16,18 @@ from triaxds.models.model_ig import (
     peak_stress_ratio,
 )
 
-PAPER = {"p_ref": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
-         "a": 0.0016, "M": 0.81, "A": 0.9, "k_R": 2.0, "k_D": 0.1}
+PAPER = {
+    "p_ref": 506.5,
+    "beta": 0.145,
+    "dv": 0.3,
+    "v0": 1.57,
+    "v_g": 0.57,
+    "a": 0.0016,
+    "M": 0.81,
+    "A": 0.9,
+    "k_R": 2.0,
+    "k_D": 0.1,
+}
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +54,7 @@ def test_preset_holds_the_paper_values(model):
 
 def test_grading_index_talbot_closed_form():
     # alpha = ln 6 / ln Cu; I_g = alpha_lim / alpha with alpha_lim = 0.4 (fractal dimension 2.6)
-    cu = np.array([1.0, 1.1, 5.0, 20.0, 6.0 ** 2.5])
+    cu = np.array([1.0, 1.1, 5.0, 20.0, 6.0**2.5])
     alpha = np.log(6.0) / np.log(cu[1:])
     ig = grading_index(cu)
     assert ig[0] == 0.0  # single size
@@ -56,16 +66,18 @@ def test_grading_index_talbot_closed_form():
 def test_ends_at_M_on_its_own_csl(model, loading, e0):
     # dense (psi0 < 0) and loose (psi0 > 0) specimens of two gradings; large strain (the hyperbolic
     # hardening approaches eta_p only as a/eps_q^p -> 0, so "large" means several 100 %)
-    out = model.integrate_batch(loading, Cu=[1.1, 1.1, 20.0], confinement=[400.0, 100.0, 400.0], e0=e0,
-                                eps_max=3.0, n_increments=6000)
+    out = model.integrate_batch(
+        loading, Cu=[1.1, 1.1, 20.0], confinement=[400.0, 100.0, 400.0], e0=e0, eps_max=3.0, n_increments=6000
+    )
     psi0 = out["info"]["psi0"]
     assert psi0.min() < -0.003 and psi0.max() > -0.01
     d_eta, d_v = _end_errors(model, out)
     assert np.all(np.abs(d_eta) < 3e-3), d_eta
     assert np.all(np.abs(d_v) < 2e-3), d_v
     # and it converges: the errors at 3.0 are smaller than at 1.0
-    short = model.integrate_batch(loading, Cu=[1.1, 1.1, 20.0], confinement=[400.0, 100.0, 400.0], e0=e0,
-                                  eps_max=1.0, n_increments=2000)
+    short = model.integrate_batch(
+        loading, Cu=[1.1, 1.1, 20.0], confinement=[400.0, 100.0, 400.0], e0=e0, eps_max=1.0, n_increments=2000
+    )
     _d_eta1, d_v1 = _end_errors(model, short)
     assert np.all(np.abs(d_v) < np.abs(d_v1))
     assert out["info"]["max_abs_f"] <= F_TOL
@@ -76,13 +88,13 @@ def test_ends_at_M_on_its_own_csl(model, loading, e0):
     else:
         np.testing.assert_array_equal(out["u"], 0.0)
         # drained: constant radial stress
-        np.testing.assert_allclose(out["p"] - out["q"] / 3, np.broadcast_to([[400.0], [100.0], [400.0]], out["p"].shape),
-                                   rtol=1e-10)
+        np.testing.assert_allclose(
+            out["p"] - out["q"] / 3, np.broadcast_to([[400.0], [100.0], [400.0]], out["p"].shape), rtol=1e-10
+        )
 
 
 def test_dense_dilates_and_peaks_loose_contracts(model):
-    out = model.integrate_batch("drained", Cu=1.1, confinement=400.0, e0=[0.60, 0.70], eps_max=0.3,
-                                n_increments=1500)
+    out = model.integrate_batch("drained", Cu=1.1, confinement=400.0, e0=[0.60, 0.70], eps_max=0.3, n_increments=1500)
     dense, loose = out["q"][0], out["q"][1]
     assert out["info"]["psi0"][0] < 0 < out["info"]["psi0"][1]
     assert dense.max() > dense[-1] * 1.01  # peak then softening
@@ -100,8 +112,9 @@ def test_grading_index_moves_the_csl_as_eq14(model):
     ig = np.array([0.1, 0.5])
     v_cs0 = model.csl_specific_volume(400.0, I_g=ig)
     e0 = v_cs0 - 1.0 - 0.03
-    out = model.integrate_batch("drained", Cu=[1.0, 1.0], I_g=ig, confinement=400.0, e0=e0, eps_max=3.0,
-                                n_increments=6000)
+    out = model.integrate_batch(
+        "drained", Cu=[1.0, 1.0], I_g=ig, confinement=400.0, e0=e0, eps_max=3.0, n_increments=6000
+    )
     _, d_v = _end_errors(model, out)
     assert np.all(np.abs(d_v) < 2e-3)
     v_end = 1.0 + out["e"][:, -1]
@@ -127,8 +140,9 @@ def test_state_terms_differ_only_through_psi(model):
     assert np.abs(a["q"] - b["q"]).max() > 5.0  # the readings differ when psi != 0
     # ... and coincide exactly when the psi terms are switched off
     a0 = ModelIg.from_preset("glass_beads_ig", k_R=0.0, k_D=0.0).integrate_batch("drained", **kw)
-    b0 = ModelIg.from_preset("glass_beads_ig", k_R=0.0, k_D=0.0, state_terms="multiplicative") \
-        .integrate_batch("drained", **kw)
+    b0 = ModelIg.from_preset("glass_beads_ig", k_R=0.0, k_D=0.0, state_terms="multiplicative").integrate_batch(
+        "drained", **kw
+    )
     np.testing.assert_array_equal(a0["q"], b0["q"])
     np.testing.assert_array_equal(a0["e"], b0["e"])
     # both end at the same critical state (psi = 0, eta = M)
@@ -191,8 +205,9 @@ def test_elastic_unloading_and_reloading(model):
     assert slope == pytest.approx(9 * g * k / (3 * k + g), rel=0.01)
     assert q[550] < q[500]
     # reloading is elastic until q is back on the yield surface, then continues near the monotonic curve
-    mono = model.integrate_batch("drained", Cu=1.1, confinement=400.0, e0=0.62, eps_max=0.06,
-                                 path=np.linspace(0, 1, 601))
+    mono = model.integrate_batch(
+        "drained", Cu=1.1, confinement=400.0, e0=0.62, eps_max=0.06, path=np.linspace(0, 1, 601)
+    )
     assert q[-1] == pytest.approx(mono["q"][0, -1], rel=0.02)
 
 
@@ -201,13 +216,32 @@ def test_simulate_through_drivers(model):
     from triaxds.schema import build_tests
 
     # a "like" dataset with samples (its strain range sets eps_max)
-    like = build_tests([
-        {"material": "glass_beads", "source": "experiment", "Cu": 1.1, "confinement": 400.0, "drainage": "drained",
-         "e0": 0.6, "eps_a": np.array([0.0, 0.2]), "q": np.array([0.0, 500.0]), "p": np.array([400.0, 566.0])},
-        {"material": "glass_beads", "source": "experiment", "Cu": 5.0, "confinement": 100.0,
-         "drainage": "undrained", "e0": 0.45, "eps_a": np.array([0.0, 0.1]), "q": np.array([0.0, 50.0]),
-         "p": np.array([100.0, 90.0])},
-    ])
+    like = build_tests(
+        [
+            {
+                "material": "glass_beads",
+                "source": "experiment",
+                "Cu": 1.1,
+                "confinement": 400.0,
+                "drainage": "drained",
+                "e0": 0.6,
+                "eps_a": np.array([0.0, 0.2]),
+                "q": np.array([0.0, 500.0]),
+                "p": np.array([400.0, 566.0]),
+            },
+            {
+                "material": "glass_beads",
+                "source": "experiment",
+                "Cu": 5.0,
+                "confinement": 100.0,
+                "drainage": "undrained",
+                "e0": 0.45,
+                "eps_a": np.array([0.0, 0.1]),
+                "q": np.array([0.0, 50.0]),
+                "p": np.array([100.0, 90.0]),
+            },
+        ]
+    )
     ds = simulate(model, like=like, n_increments=400)
     assert set(ds["source"].values) == {"Model-Ig"}
     assert ds.sizes["test"] == 2 and np.isfinite(ds["q"].values[0]).all()
@@ -251,13 +285,22 @@ def _synthetic_critical_states(noise=0.0, seed=0):
     ig = grading_index(cus)
     v_ref = reference_volume_ig(ig, 1.57, 0.57, 0.3)
     p = np.geomspace(50.0, 3000.0, 8)
-    rows = [(c, pp, specific_volume_csl_ig(pp, vr, 0.3, 506.5, 0.145) - 1.0 + noise * rng.standard_normal())
-            for c, vr in zip(cus, v_ref) for pp in p]
+    rows = [
+        (c, pp, specific_volume_csl_ig(pp, vr, 0.3, 506.5, 0.145) - 1.0 + noise * rng.standard_normal())
+        for c, vr in zip(cus, v_ref)
+        for pp in p
+    ]
     import xarray as xr
 
     c, pp, e = map(np.array, zip(*rows))
-    return xr.Dataset({"p": ("test", pp, {"units": "kPa"}), "e": ("test", e, {"units": "1"})},
-                      coords={"Cu": ("test", c, {"units": "1"})}), cus, v_ref
+    return (
+        xr.Dataset(
+            {"p": ("test", pp, {"units": "kPa"}), "e": ("test", e, {"units": "1"})},
+            coords={"Cu": ("test", c, {"units": "1"})},
+        ),
+        cus,
+        v_ref,
+    )
 
 
 def test_fit_csl_ig_recovers_known_parameters():

@@ -63,13 +63,27 @@ class LinearElasticPerfectlyPlastic:
         pre = get_preset(name)
         return cls(pre["parameters"], material=pre.get("material"), **kw)
 
-    def integrate_batch(self, loading, *, Cu, confinement, e0, eps_max, n_increments=2000, path=None,
-                        record_every=1, reference=False, errors="flag", **options):
+    def integrate_batch(
+        self,
+        loading,
+        *,
+        Cu,
+        confinement,
+        e0,
+        eps_max,
+        n_increments=2000,
+        path=None,
+        record_every=1,
+        reference=False,
+        errors="flag",
+        **options,
+    ):
         check_errors(errors)
         if options:
             raise ModelError(f"unknown LEPP option(s) {sorted(options)}")
-        _, p0, e0, em = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float)) for v in (Cu, confinement, e0,
-                                                                                              eps_max)))
+        _, p0, e0, em = np.broadcast_arrays(
+            *(np.atleast_1d(np.asarray(v, float)) for v in (Cu, confinement, e0, eps_max))
+        )
         frac = np.linspace(0.0, 1.0, int(n_increments) + 1) if path is None else np.asarray(path, float)
         r = record_slice(frac.size - 1, record_every, self.source)
         ea = em[:, None] * frac[None, ::r]
@@ -92,12 +106,24 @@ class LinearElasticPerfectlyPlastic:
         u = p0c + q / 3 - p if loading == "undrained" else np.zeros_like(q)
         e = e0[:, None] - (1 + e0[:, None]) * ev
         plastic = (q >= M * p * (1 - 1e-12)) & (q > 0)
-        return {"eps_a": ea, "eps_v": ev, "q": q, "p": p, "e": e, "u": u,
-                "status": np.full(p0.size, "ok"),
-                "info": {"source": self.source, "loading": loading, "tolerance": 1e-12,
-                         "max_abs_f": float(np.max(np.abs(q - M * p)[plastic] / p[plastic], initial=0.0)),
-                         "n_plastic_steps": plastic[:, 1:].sum(axis=1), "messages": [""] * p0.size,
-                         "scheme": "closed form"}}
+        return {
+            "eps_a": ea,
+            "eps_v": ev,
+            "q": q,
+            "p": p,
+            "e": e,
+            "u": u,
+            "status": np.full(p0.size, "ok"),
+            "info": {
+                "source": self.source,
+                "loading": loading,
+                "tolerance": 1e-12,
+                "max_abs_f": float(np.max(np.abs(q - M * p)[plastic] / p[plastic], initial=0.0)),
+                "n_plastic_steps": plastic[:, 1:].sum(axis=1),
+                "messages": [""] * p0.size,
+                "scheme": "closed form",
+            },
+        }
 
 
 TRUE = {"G": 20_000.0, "K": 30_000.0, "M": 1.2}
@@ -126,8 +152,12 @@ MODELS_UNDER_TEST = [
 def test_every_model_returns_the_one_result_layout(make, loading):
     model = make()
     assert isinstance(model, TriaxialModel)
-    kw = dict(Cu=[1.1, 2.5, 5.0], confinement=[100.0, 200.0, 400.0], e0=[0.62, 0.6, 0.58],
-              eps_max=0.004 if loading == "isotropic" else 0.05)
+    kw = dict(
+        Cu=[1.1, 2.5, 5.0],
+        confinement=[100.0, 200.0, 400.0],
+        e0=[0.62, 0.6, 0.58],
+        eps_max=0.004 if loading == "isotropic" else 0.05,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         out = model.integrate_batch(loading, n_increments=200, record_every=4, **kw)
@@ -139,11 +169,13 @@ def test_every_model_returns_the_one_result_layout(make, loading):
     # the shared definitions of the layout hold for every model: start of shearing, e from eps_v, u
     np.testing.assert_allclose(out["eps_a"][:, -1][ok], kw["eps_max"])
     np.testing.assert_allclose(out["p"][:, 0], kw["confinement"])
-    np.testing.assert_allclose(out["e"][ok], (np.array(kw["e0"])[:, None] - (1 + np.array(kw["e0"])[:, None])
-                                              * out["eps_v"])[ok], rtol=1e-12)
+    np.testing.assert_allclose(
+        out["e"][ok], (np.array(kw["e0"])[:, None] - (1 + np.array(kw["e0"])[:, None]) * out["eps_v"])[ok], rtol=1e-12
+    )
     if loading == "undrained":
-        np.testing.assert_allclose(out["u"][ok], (np.array(kw["confinement"])[:, None] + out["q"] / 3
-                                                  - out["p"])[ok], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            out["u"][ok], (np.array(kw["confinement"])[:, None] + out["q"] / 3 - out["p"])[ok], rtol=1e-9, atol=1e-9
+        )
         assert np.all(out["eps_v"][ok] == 0)
     else:
         assert np.all(out["u"][ok] == 0)
@@ -160,13 +192,17 @@ def test_one_spelling_for_flag_or_raise(make):
     with pytest.raises(ModelError, match="unknown .*option"):
         model.integrate_batch("drained", Cu=1.1, confinement=100, e0=0.6, eps_max=0.01, eps_path=[0, 0.01])
     with pytest.raises(ModelError, match="record_every"):
-        model.integrate_batch("drained", Cu=1.1, confinement=100, e0=0.6, eps_max=0.01, n_increments=10,
-                              record_every=3)
+        model.integrate_batch("drained", Cu=1.1, confinement=100, e0=0.6, eps_max=0.01, n_increments=10, record_every=3)
 
 
-@pytest.mark.parametrize("make,cu,dense,loose", [(lambda: ModelCu.from_preset("hostun"), 2.5, 0.55, 0.9),
-                                                 (lambda: ModelIg.from_preset("glass_beads_ig"), 20.0, 0.35, 0.55)],
-                         ids=["Model-Cu", "Model-Ig"])
+@pytest.mark.parametrize(
+    "make,cu,dense,loose",
+    [
+        (lambda: ModelCu.from_preset("hostun"), 2.5, 0.55, 0.9),
+        (lambda: ModelIg.from_preset("glass_beads_ig"), 20.0, 0.35, 0.55),
+    ],
+    ids=["Model-Cu", "Model-Ig"],
+)
 def test_liquefaction_is_flagged_the_same_way_by_both_models(make, cu, dense, loose):
     # a very loose undrained specimen next to a dense one: the loose one liquefies (p' -> 0)
     model = make()
@@ -176,7 +212,7 @@ def test_liquefaction_is_flagged_the_same_way_by_both_models(make, cu, dense, lo
     assert out["status"].tolist() == ["ok", "liquefied"]
     p = out["p"][1]
     end = np.flatnonzero(np.isfinite(p))[-1]
-    assert end < p.size - 1 and np.isnan(p[end + 1:]).all() and p[end] < 0.05 * 400
+    assert end < p.size - 1 and np.isnan(p[end + 1 :]).all() and p[end] < 0.05 * 400
     assert np.isfinite(out["q"][0]).all() and out["info"]["messages"][1] and not out["info"]["messages"][0]
     with pytest.raises(ModelError, match="specimen 1"):
         model.integrate_batch("undrained", errors="raise", **kw)
@@ -193,8 +229,10 @@ def test_reference_is_an_option_of_integrate_batch_for_both_models():
 
 
 def test_round_trip_through_to_dict_and_the_registry():
-    for model in (ModelCu.from_preset("hostun", hardening="printed"), ModelIg.from_preset("glass_beads_ig",
-                                                                                          state_terms="multiplicative")):
+    for model in (
+        ModelCu.from_preset("hostun", hardening="printed"),
+        ModelIg.from_preset("glass_beads_ig", state_terms="multiplicative"),
+    ):
         d = model.to_dict()
         back = get_model(d["model"]).from_dict(d)
         assert back.to_dict() == d and type(back) is type(model)
@@ -221,8 +259,14 @@ def test_the_double_has_the_closed_form_of_elastoplasticity(lepp):
 
 def test_a_third_model_runs_through_simulate_calibrate_and_compare(lepp):
     assert MODELS["LEPP"] is LinearElasticPerfectlyPlastic
-    programme = test_programme(material="toy_sand", Cu=1.0, confinement=[100.0, 200.0, 400.0, 200.0], e0=0.7,
-                               drainage=["drained", "drained", "drained", "undrained"], eps_max=0.03)
+    programme = test_programme(
+        material="toy_sand",
+        Cu=1.0,
+        confinement=[100.0, 200.0, 400.0, 200.0],
+        e0=0.7,
+        drainage=["drained", "drained", "drained", "undrained"],
+        eps_max=0.03,
+    )
     data = simulate(lepp, programme, n_increments=300)
     data = data.assign_coords(source=("test", ["experiment"] * data.sizes["test"]))
     assert data.attrs["model_source"] == "LEPP" and data.sizes["test"] == 4
@@ -250,8 +294,31 @@ def test_a_third_model_is_found_by_the_command_line(lepp, tmp_path, monkeypatch,
 
     monkeypatch.setitem(presets.PRESETS, "toy_sand", {"model": "LEPP", "material": "toy_sand", "parameters": TRUE})
     out = tmp_path / "toy.nc"
-    assert main(["simulate", "--model", "lepp", "--preset", "toy_sand", "--cu", "1", "--confinement", "100,300",
-                 "--e0", "0.7", "--drained", "--eps-max", "0.05", "--increments", "200", "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--model",
+                "lepp",
+                "--preset",
+                "toy_sand",
+                "--cu",
+                "1",
+                "--confinement",
+                "100,300",
+                "--e0",
+                "0.7",
+                "--drained",
+                "--eps-max",
+                "0.05",
+                "--increments",
+                "200",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     ds = open_tests(out, group="simulations/lepp")
     np.testing.assert_allclose(ds["q"].values[:, -1], [1.2 * 100 / 0.6, 1.2 * 300 / 0.6])
     assert "LEPP" in capsys.readouterr().out
@@ -277,20 +344,26 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
     import triaxds
 
     model = _RunawayLEPP(TRUE, material="toy_sand")
-    prog = test_programme(material="toy_sand", Cu=1.5, confinement=[100.0, 100.0, 200.0], e0=[0.7, 0.55, 0.7],
-                          drainage="undrained", eps_max=0.2)
+    prog = test_programme(
+        material="toy_sand",
+        Cu=1.5,
+        confinement=[100.0, 100.0, 200.0],
+        e0=[0.7, 0.55, 0.7],
+        drainage="undrained",
+        eps_max=0.2,
+    )
     with pytest.warns(RuntimeWarning, match=r"1 specimen\(s\) flagged \(1 failed\).*p = .* kPa .*is above 100000"):
         sim = simulate(model, prog, n_increments=200)
     plain = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
     p = sim["p"].values
     eps = sim["eps_a"].values[1]
-    cut = np.log(1e5 / (100.0 * 100.0)) / 60.0              # where the runaway passes 1e5 kPa
+    cut = np.log(1e5 / (100.0 * 100.0)) / 60.0  # where the runaway passes 1e5 kPa
     inside = np.isfinite(p[1])
     assert inside.any() and not inside.all()
     assert np.all(eps[inside] <= cut) and np.nanmax(eps) > cut - 0.2 / 200  # kept up to the last step in range
     assert np.all(p[1][inside] <= 1e5)
-    assert np.all(np.isnan(sim["q"].values[1][~inside]))    # every variable cut at the same step
-    for i in (0, 2):                                         # the others untouched
+    assert np.all(np.isnan(sim["q"].values[1][~inside]))  # every variable cut at the same step
+    for i in (0, 2):  # the others untouched
         np.testing.assert_array_equal(p[i], plain["p"].values[i])
     batch = json.loads(sim.attrs["integration"])["batches"][0]
     assert batch["status"] == ["ok", "failed", "ok"]
@@ -306,10 +379,12 @@ def _cu_csl_fit(e_ref: float, lam: float):
     """A real ``fit_csl`` dataset (Eq. 3 of DEM-preset simulations), its values replaced by a chosen CSL."""
     from triaxds.critical_state import extract_critical_state, fit_csl
 
-    prog = test_programme(material="dem", Cu=2.0, confinement=[100.0, 300.0, 600.0], e0=0.7, drainage="drained",
-                          eps_max=0.3)
-    fit = fit_csl(extract_critical_state(simulate(ModelCu.from_preset("dem"), prog, n_increments=300)),
-                  include_all=True).dataset
+    prog = test_programme(
+        material="dem", Cu=2.0, confinement=[100.0, 300.0, 600.0], e0=0.7, drainage="drained", eps_max=0.3
+    )
+    fit = fit_csl(
+        extract_critical_state(simulate(ModelCu.from_preset("dem"), prog, n_increments=300)), include_all=True
+    ).dataset
     return fit.assign(e_ref=fit["e_ref"] * 0 + e_ref, **{"lambda": fit["lambda"] * 0 + lam})
 
 
@@ -338,8 +413,24 @@ def test_simulate_csl_from_and_option_on_the_command_line(tmp_path, capsys):
     src = tmp_path / "fits.nc"
     to_archive({"fits/csl": fit}, src)
     out = tmp_path / "sim.nc"
-    base = ["simulate", "--model", "model-cu", "--preset", "dem", "--cu", "2", "--confinement", "100,400",
-            "--e0", "0.78,0.73", "--drained", "--eps-max", "1.0", "--increments", "1000"]
+    base = [
+        "simulate",
+        "--model",
+        "model-cu",
+        "--preset",
+        "dem",
+        "--cu",
+        "2",
+        "--confinement",
+        "100,400",
+        "--e0",
+        "0.78,0.73",
+        "--drained",
+        "--eps-max",
+        "1.0",
+        "--increments",
+        "1000",
+    ]
     assert main([*base, "--csl-from", f"{src}:fits/csl", "-o", str(out)]) == 0
     ds = open_tests(out, group="simulations/model_cu")
     p_end, e_end = ds["p"].values[:, -1], ds["e"].values[:, -1]
@@ -348,10 +439,11 @@ def test_simulate_csl_from_and_option_on_the_command_line(tmp_path, capsys):
     assert np.all(np.abs(e_end - ModelCu.from_preset("dem").critical_void_ratio(p_end, 2.0)) > 0.05)
 
     a, b = tmp_path / "a.nc", tmp_path / "b.nc"
-    assert main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--option", "hardening=printed", "-o",
-                 str(a)]) == 0
-    assert main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--hardening", "printed", "-o",
-                 str(b)]) == 0
+    assert (
+        main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--option", "hardening=printed", "-o", str(a)])
+        == 0
+    )
+    assert main([*base[:-4], "--eps-max", "0.1", "--increments", "100", "--hardening", "printed", "-o", str(b)]) == 0
     qa = open_tests(a, group="simulations/model_cu")["q"].values
     qb = open_tests(b, group="simulations/model_cu")["q"].values
     np.testing.assert_array_equal(qa, qb)

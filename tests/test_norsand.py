@@ -66,14 +66,15 @@ def test_parameter_forms_are_exclusive_and_errors_name_the_problem():
         NorSandParameters.from_dict(dict(base, Gamma=0.875, lam=0.02, G_ref=4e4, m_G=0.4))
     with pytest.raises(ModelError, match="'N' = 1 1 is out of range"):
         NorSandParameters.from_dict(dict(base, Gamma=0.875, lam=0.02, N=1.0))
-    with pytest.raises(ModelError, match="lambda chi_tc"):   # chi_i of Eq. 3 undefined
+    with pytest.raises(ModelError, match="lambda chi_tc"):  # chi_i of Eq. 3 undefined
         NorSandParameters.from_dict(dict(base, Gamma=0.875, lam=0.35))
 
 
 def test_every_preset_number_has_a_source_and_partial_presets_say_what_is_missing():
     names = presets_for("norsand")
-    assert {"nerlerk_270_1", "cheng_jefferies_2020", "erksak_330_0.7", "ticino_4", "toyoura",
-            "fraser_river"} <= set(names)
+    assert {"nerlerk_270_1", "cheng_jefferies_2020", "erksak_330_0.7", "ticino_4", "toyoura", "fraser_river"} <= set(
+        names
+    )
     for name in names:
         pre = PRESETS[name]
         assert set(pre["parameters"]) <= set(pre["sources"]), name
@@ -105,9 +106,10 @@ def test_norsand_follows_the_model_protocol_for_every_loading():
         else:
             assert np.all(out["u"] == 0.0)
         if loading == "constant_p":
-            np.testing.assert_allclose(out["p"], np.array(kw["confinement"])[:, None] * np.ones_like(out["p"]),
-                                       rtol=1e-12)
-        if loading == "isotropic":   # elastic (no isotropic hardening): the yield surface keeps R
+            np.testing.assert_allclose(
+                out["p"], np.array(kw["confinement"])[:, None] * np.ones_like(out["p"]), rtol=1e-12
+            )
+        if loading == "isotropic":  # elastic (no isotropic hardening): the yield surface keeps R
             np.testing.assert_allclose(out["p_i"] / out["p"], 1 / math.e, rtol=1e-12)
             assert np.all(out["info"]["n_plastic_steps"] == 0) and np.all(out["q"] == 0)
         again = model.integrate_batch(loading, path=np.linspace(0, 1, 201), record_every=4, **kw)
@@ -132,8 +134,10 @@ def test_bad_input_gets_a_clear_error():
         m.integrate_batch("drained", **dict(kw, e0=e0_for(m, 0.9, 200.0)))
     # only the grading-law CSL (Eq. 4) reads Cu: an unknown grading is accepted otherwise
     assert m.integrate_batch("drained", **dict(kw, Cu=np.nan))["status"].tolist() == ["ok"]
-    graded = NorSand({k: v for k, v in m.params.to_dict().items() if k not in ("Gamma", "lam")}
-                     | dict(a_e=0.59, b_e=0.18, c_e=0.12, a_lambda=0.005, b_lambda=0.006, c_lambda=0.14, xi=0.9))
+    graded = NorSand(
+        {k: v for k, v in m.params.to_dict().items() if k not in ("Gamma", "lam")}
+        | dict(a_e=0.59, b_e=0.18, c_e=0.12, a_lambda=0.005, b_lambda=0.006, c_lambda=0.14, xi=0.9)
+    )
     with pytest.raises(ModelError, match="'Cu' = nan"):
         graded.integrate_batch("drained", **dict(kw, Cu=np.nan))
     with pytest.raises(ModelError, match="strain 'lagrangian' unknown"):
@@ -164,9 +168,10 @@ def test_consistency_condition_holds_at_every_plastic_step(loading):
     psi0 = np.array([-0.15, -0.05, 0.03, 0.08])
     e0 = e0_for(m, psi0, p0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)   # the loosest undrained specimen may liquefy
-        out = m.integrate_batch(loading, Cu=1.0, confinement=p0, e0=e0, eps_max=0.25, n_increments=1000,
-                                ocr=[3.0, 1.5, 1.1, 1.0])
+        warnings.simplefilter("ignore", RuntimeWarning)  # the loosest undrained specimen may liquefy
+        out = m.integrate_batch(
+            loading, Cu=1.0, confinement=p0, e0=e0, eps_max=0.25, n_increments=1000, ocr=[3.0, 1.5, 1.1, 1.0]
+        )
     assert out["info"]["tolerance"] == 1e-10 and out["info"]["max_abs_f"] <= 1e-10
     chi_i = m.initial_state(1.0, p0, e0)["chi_i"][:, None]
     psii = out["e"] - m.critical_void_ratio(out["p_i"])
@@ -194,7 +199,7 @@ def test_convergence_under_step_refinement():
         d = [np.max(np.abs(q[n] - q[2 * n]) / np.max(np.abs(q[4000]))) for n in (500, 1000, 2000)]
         # first-order scheme: each halving of the increment halves the change (ratios ~2)
         assert d[0] > d[1] > d[2] and 1.5 < d[0] / d[1] < 2.6 and 1.5 < d[1] / d[2] < 2.6, (loading, d)
-        assert d[2] < 1e-3      # 2,000 increments over 30 % strain: q within 0.1 % of 4,000
+        assert d[2] < 1e-3  # 2,000 increments over 30 % strain: q within 0.1 % of 4,000
 
 
 # ------------------------------------------------------------------------------------------------
@@ -207,7 +212,7 @@ def _plastic_volumetric_strain(model, out, i=0):
     e0 = out["e"][i, 0]
     ev_nat = np.log((1 + e0) / (1 + out["e"][i]))
     p = out["p"][i]
-    ev_e = model.p_at ** m_g / (kg * g_ref) * (p ** (1 - m_g) - p[0] ** (1 - m_g)) / (1 - m_g)
+    ev_e = model.p_at**m_g / (kg * g_ref) * (p ** (1 - m_g) - p[0] ** (1 - m_g)) / (1 - m_g)
     return ev_nat - ev_e
 
 
@@ -224,8 +229,8 @@ def test_image_condition_and_peak_strength_in_drained_tests(psi0):
     out = m.integrate_batch("drained", Cu=1.0, confinement=p0, e0=e0, eps_max=0.3, n_increments=6000)
     evp = _plastic_volumetric_strain(m, out)
     eqp = out["eps_qp"][0]
-    dp = np.diff(evp) / np.diff(eqp)                       # D^p on each increment
-    mid = lambda a: 0.5 * (a[1:] + a[:-1])                 # noqa: E731
+    dp = np.diff(evp) / np.diff(eqp)  # D^p on each increment
+    mid = lambda a: 0.5 * (a[1:] + a[:-1])  # noqa: E731
     eta, e, p, pi = mid(out["q"][0] / out["p"][0]), mid(out["e"][0]), mid(out["p"][0]), mid(out["p_i"][0])
     chi_i = m.initial_state(1.0, p0, e0)["chi_i"][0]
     psi = e - m.critical_void_ratio(p)
@@ -269,11 +274,12 @@ def test_undrained_tests_are_at_constant_volume_and_end_on_the_csl():
     np.testing.assert_allclose(out["q"][:, -1] / out["p"][:, -1], 1.27, rtol=0.01)
     assert p_cs[0] > p0[0] > p_cs[1]
     with pytest.warns(RuntimeWarning, match="static liquefaction"):
-        loose = m.integrate_batch("undrained", Cu=1.0, confinement=400.0, e0=e0_for(m, 0.2, 400.0), eps_max=0.3,
-                                  n_increments=3000)
+        loose = m.integrate_batch(
+            "undrained", Cu=1.0, confinement=400.0, e0=e0_for(m, 0.2, 400.0), eps_max=0.3, n_increments=3000
+        )
     assert loose["status"].tolist() == ["liquefied"]
     qq = loose["q"][0][np.isfinite(loose["q"][0])]
-    assert qq.max() > 10 * qq[-1]               # peak, then collapse of strength
+    assert qq.max() > 10 * qq[-1]  # peak, then collapse of strength
 
 
 def test_cap_softening_only_acts_in_undrained_loading():
@@ -286,17 +292,17 @@ def test_cap_softening_only_acts_in_undrained_loading():
     u_off = off.integrate_batch("undrained", e0=e0, **kw)
     k = np.searchsorted(u_on["eps_a"][0], 0.03)
     assert u_on["q"][0, k] < 0.9 * u_off["q"][0, k]
-    np.testing.assert_array_equal(on.integrate_batch("drained", e0=e0, **kw)["q"],
-                                  off.integrate_batch("drained", e0=e0, **kw)["q"])
+    np.testing.assert_array_equal(
+        on.integrate_batch("drained", e0=e0, **kw)["q"], off.integrate_batch("drained", e0=e0, **kw)["q"]
+    )
 
 
 def test_over_consolidation_gives_an_elastic_start():
     """Inside the yield surface (R > 1) the response is elastic: q = E eps_a (natural strain), E = 9KG/(3K + G)
     at p' varying along dq = 3 dp'."""
-    m = NorSand.from_preset("cheng_jefferies_2020", ocr=1.5)   # m_G = 1: G = I_r p' with I_r = 300
+    m = NorSand.from_preset("cheng_jefferies_2020", ocr=1.5)  # m_G = 1: G = I_r p' with I_r = 300
     p0 = 100.0
-    out = m.integrate_batch("drained", Cu=1.0, confinement=p0, e0=e0_for(m, -0.1, p0), eps_max=0.002,
-                            n_increments=400)
+    out = m.integrate_batch("drained", Cu=1.0, confinement=p0, e0=e0_for(m, -0.1, p0), eps_max=0.002, n_increments=400)
     n_el = int(np.argmax(np.diff(out["eps_qp"][0]) > 0))
     assert n_el > 10
     q = out["q"][0, :n_el]
@@ -304,42 +310,83 @@ def test_over_consolidation_gives_an_elastic_start():
     ir, kg = 300.0, eq.bulk_to_shear_ratio(0.15)
     # elastic drained path with G = I_r p': dq = E d eps_a and dp' = dq / 3 give q = 3 p'0 (exp(E' eps_a) - 1)
     e_over_p = 9 * kg * ir / (3 * kg + 1)
-    np.testing.assert_allclose(q, 3 * p0 * (np.exp(e_over_p * ea / 3) - 1), rtol=1e-3)   # first-order steps
+    np.testing.assert_allclose(q, 3 * p0 * (np.exp(e_over_p * ea / 3) - 1), rtol=1e-3)  # first-order steps
 
 
 # ------------------------------------------------------------------------------------------------
 # worked examples: J&B's NorTxl2 program (see the module docstring)
 # ------------------------------------------------------------------------------------------------
 # (eps_a [%], q [kPa], p' [kPa], eps_v [%]) of NorTxl2's output
-NORTXL_LOOSE_DRAINED = [(0.49821, 160.37, 553.46, 0.4034), (0.99991, 280.04, 593.35, 0.76001),
-                        (1.99701, 450.59, 650.20, 1.3591), (5.00191, 735.68, 745.23, 2.6532),
-                        (10.00005, 967.69, 822.56, 4.0245), (20.0014, 1211.9, 903.98, 5.5567)]
-NORTXL_DENSE_DRAINED = [(0.50115, 369.56, 624.88, 0.31552), (0.99948, 607.82, 704.30, 0.51981),
-                        (2.00315, 919.36, 808.14, 0.69356), (4.99868, 1312.6, 939.22, 0.24764),
-                        (8.46943, 1398.9, 967.98, -0.87862), (15.00217, 1309.2, 938.10, -2.8629)]
-NORTXL_CIU_G108 = [(0.502, 232.39, 331.51, 0.01635), (0.99748, 208.84, 228.83, 0.02661),
-                   (2.00001, 137.21, 128.55, 0.03664), (4.99813, 53.146, 43.379, 0.04515),
-                   (10.00148, 39.102, 30.821, 0.04641), (19.70864, 38.731, 30.497, 0.04644)]
+NORTXL_LOOSE_DRAINED = [
+    (0.49821, 160.37, 553.46, 0.4034),
+    (0.99991, 280.04, 593.35, 0.76001),
+    (1.99701, 450.59, 650.20, 1.3591),
+    (5.00191, 735.68, 745.23, 2.6532),
+    (10.00005, 967.69, 822.56, 4.0245),
+    (20.0014, 1211.9, 903.98, 5.5567),
+]
+NORTXL_DENSE_DRAINED = [
+    (0.50115, 369.56, 624.88, 0.31552),
+    (0.99948, 607.82, 704.30, 0.51981),
+    (2.00315, 919.36, 808.14, 0.69356),
+    (4.99868, 1312.6, 939.22, 0.24764),
+    (8.46943, 1398.9, 967.98, -0.87862),
+    (15.00217, 1309.2, 938.10, -2.8629),
+]
+NORTXL_CIU_G108 = [
+    (0.502, 232.39, 331.51, 0.01635),
+    (0.99748, 208.84, 228.83, 0.02661),
+    (2.00001, 137.21, 128.55, 0.03664),
+    (4.99813, 53.146, 43.379, 0.04515),
+    (10.00148, 39.102, 30.821, 0.04641),
+    (19.70864, 38.731, 30.497, 0.04644),
+]
 
 
-@pytest.mark.parametrize("pl,gmax,p0,psi0,ocr,drainage,table", [
-    # NorTxl2 inputs: Mtc, N, chi_tc, H0, Hy; Gmax at p'0 [kPa]; p'0; psi0; OCR; drainage; table
-    pytest.param(dict(M_tc=1.45, N=0.43, chi_tc=3.4, H0=50.0, H_y=0.0), 71500.0, 500.0, 0.108, 1.0, "drained",
-                 NORTXL_LOOSE_DRAINED, id="loose-drained"),
-    pytest.param(dict(M_tc=1.27, N=0.4, chi_tc=3.5, H0=65.0, H_y=70.0), 80000.0, 501.0, -0.105, 1.05, "drained",
-                 NORTXL_DENSE_DRAINED, id="dense-drained"),
-    # J&B's own Nerlerk 270/1 parameter set for test CIU_G108 ('Summary & Properties', data set 10)
-    pytest.param(dict(M_tc=1.27, N=0.4, chi_tc=4.2, H0=70.0, H_y=180.0), 65000.0, 495.0, 0.059, 1.13, "undrained",
-                 NORTXL_CIU_G108, id="J&B-CIU_G108"),
-])
+@pytest.mark.parametrize(
+    "pl,gmax,p0,psi0,ocr,drainage,table",
+    [
+        # NorTxl2 inputs: Mtc, N, chi_tc, H0, Hy; Gmax at p'0 [kPa]; p'0; psi0; OCR; drainage; table
+        pytest.param(
+            dict(M_tc=1.45, N=0.43, chi_tc=3.4, H0=50.0, H_y=0.0),
+            71500.0,
+            500.0,
+            0.108,
+            1.0,
+            "drained",
+            NORTXL_LOOSE_DRAINED,
+            id="loose-drained",
+        ),
+        pytest.param(
+            dict(M_tc=1.27, N=0.4, chi_tc=3.5, H0=65.0, H_y=70.0),
+            80000.0,
+            501.0,
+            -0.105,
+            1.05,
+            "drained",
+            NORTXL_DENSE_DRAINED,
+            id="dense-drained",
+        ),
+        # J&B's own Nerlerk 270/1 parameter set for test CIU_G108 ('Summary & Properties', data set 10)
+        pytest.param(
+            dict(M_tc=1.27, N=0.4, chi_tc=4.2, H0=70.0, H_y=180.0),
+            65000.0,
+            495.0,
+            0.059,
+            1.13,
+            "undrained",
+            NORTXL_CIU_G108,
+            id="J&B-CIU_G108",
+        ),
+    ],
+)
 def test_agreement_with_nortxl2(pl, gmax, p0, psi0, ocr, drainage, table):
     """Tolerances: q within 1 % of the test's largest q, p' within 1 % of p'0, eps_v within 0.01 % strain
     (NorTxl2 steps in plastic shear strain, 3,700 steps to 22 %, we in axial strain; its undrained pore fluid
     has K_f = 1e6 kPa, given here as pore_fluid_modulus)."""
     m = nortxl_model(pl, gmax, p0, ocr, pore_fluid_modulus=1e6)
     t = np.array(table)
-    out = m.integrate_batch(drainage, Cu=1.0, confinement=p0, e0=e0_for(m, psi0, p0), eps_max=0.21,
-                            n_increments=4200)
+    out = m.integrate_batch(drainage, Cu=1.0, confinement=p0, e0=e0_for(m, psi0, p0), eps_max=0.21, n_increments=4200)
     ea = 100 * out["eps_a"][0]
     q = np.interp(t[:, 0], ea, out["q"][0])
     p = np.interp(t[:, 0], ea, out["p"][0])
@@ -348,10 +395,10 @@ def test_agreement_with_nortxl2(pl, gmax, p0, psi0, ocr, drainage, table):
     assert np.max(np.abs(q - t[:, 1])) < 0.01 * qmax
     assert np.max(np.abs(p - t[:, 2])) < 0.01 * p0
     assert np.max(np.abs(ev - t[:, 3])) < 0.01
-    if drainage == "drained" and psi0 < 0:   # the peak: 1398.9 kPa at eps_a = 8.47 % in NorTxl2
+    if drainage == "drained" and psi0 < 0:  # the peak: 1398.9 kPa at eps_a = 8.47 % in NorTxl2
         k = int(np.argmax(out["q"][0]))
         assert out["q"][0, k] == pytest.approx(1398.9, rel=0.005) and ea[k] == pytest.approx(8.469, rel=0.05)
-    if drainage == "undrained":              # J&B's 'key results': peak (instability) and steady state
+    if drainage == "undrained":  # J&B's 'key results': peak (instability) and steady state
         assert out["q"][0].max() == pytest.approx(233.17, rel=0.01)
         assert out["q"][0, -1] == pytest.approx(38.731, rel=0.01)
 
@@ -369,13 +416,21 @@ def test_the_csl_can_be_taken_from_a_triaxds_fit(tmp_path):
     truth = NorSand.from_preset("nerlerk_270_1").with_csl(_power_fit(e_ref=0.85, lam=0.05, xi=0.6, p_at=100.0))
     assert truth.params.csl_form == "power"
     assert truth.params.lam == pytest.approx(0.05 * (P_AT / 100.0) ** 0.6)
-    np.testing.assert_allclose(truth.critical_void_ratio([50.0, 500.0]), 0.85 - 0.05 * (np.array([50, 500]) / 100) ** 0.6)
-    prog = test_programme(material="nerlerk_270_1", Cu=1.0, confinement=[50.0, 150.0, 400.0, 800.0],
-                          e0=[0.80, 0.78, 0.75, 0.73], drainage="drained", eps_max=0.9)
+    np.testing.assert_allclose(
+        truth.critical_void_ratio([50.0, 500.0]), 0.85 - 0.05 * (np.array([50, 500]) / 100) ** 0.6
+    )
+    prog = test_programme(
+        material="nerlerk_270_1",
+        Cu=1.0,
+        confinement=[50.0, 150.0, 400.0, 800.0],
+        e0=[0.80, 0.78, 0.75, 0.73],
+        drainage="drained",
+        eps_max=0.9,
+    )
     sims = simulate(truth, prog, n_increments=3000)
     cs = extract_critical_state(sims)
     fit = fit_csl(cs, xi=0.6, include_all=True)
-    to_archive({"fits/csl": fit.dataset}, tmp_path / "csl.nc")        # the CSL as a user's archive holds it
+    to_archive({"fits/csl": fit.dataset}, tmp_path / "csl.nc")  # the CSL as a user's archive holds it
     model = nerlerk().with_csl(read_group(tmp_path / "csl.nc", "fits/csl"))
     assert model.params.e_ref == pytest.approx(0.85, abs=0.003)
     assert model.params.lam == pytest.approx(truth.params.lam, rel=0.05)
@@ -386,16 +441,24 @@ def test_the_csl_can_be_taken_from_a_triaxds_fit(tmp_path):
 def _power_fit(**v):
     import xarray as xr
 
-    return xr.Dataset({k: ("material", [v[k]]) for k in ("e_ref", "xi")} | {"lambda": ("material", [v["lam"]])},
-                      coords={"material": ["nerlerk_270_1"]}, attrs={"p_at": v["p_at"]})
+    return xr.Dataset(
+        {k: ("material", [v[k]]) for k in ("e_ref", "xi")} | {"lambda": ("material", [v["lam"]])},
+        coords={"material": ["nerlerk_270_1"]},
+        attrs={"p_at": v["p_at"]},
+    )
 
 
 def test_calibrate_recovers_norsand_parameters():
     truth = nerlerk()
     p0 = np.array([100.0, 300.0, 300.0])
-    prog = test_programme(material="nerlerk_270_1", Cu=1.0, confinement=p0,
-                          e0=e0_for(truth, np.array([-0.1, -0.05, 0.04]), p0),
-                          drainage=["drained", "drained", "undrained"], eps_max=0.2)
+    prog = test_programme(
+        material="nerlerk_270_1",
+        Cu=1.0,
+        confinement=p0,
+        e0=e0_for(truth, np.array([-0.1, -0.05, 0.04]), p0),
+        drainage=["drained", "drained", "undrained"],
+        eps_max=0.2,
+    )
     data = simulate(truth, prog, n_increments=400)
     data = data.assign_coords(source=("test", ["experiment"] * data.sizes["test"]))
     start = nerlerk(H0=150.0, chi_tc=3.0)
@@ -412,11 +475,23 @@ def test_compare_and_the_report_rank_norsand_beside_model_cu_and_model_ig(tmp_pa
 
     truth = nerlerk(material="glass_beads")
     p0 = np.array([100.0, 400.0])
-    prog = test_programme(material="glass_beads", Cu=1.1, confinement=p0,
-                          e0=e0_for(truth, np.array([-0.08, 0.0]), p0), drainage="drained", eps_max=0.15)
+    prog = test_programme(
+        material="glass_beads",
+        Cu=1.1,
+        confinement=p0,
+        e0=e0_for(truth, np.array([-0.08, 0.0]), p0),
+        drainage="drained",
+        eps_max=0.15,
+    )
     data = simulate(truth, prog, n_increments=500).assign_coords(source=("test", ["experiment"] * 2))
-    cands = [simulate(m, data, n_increments=500) for m in
-             (nerlerk(material="glass_beads"), ModelCu.from_preset("glass_beads"), ModelIg.from_preset("glass_beads_ig"))]
+    cands = [
+        simulate(m, data, n_increments=500)
+        for m in (
+            nerlerk(material="glass_beads"),
+            ModelCu.from_preset("glass_beads"),
+            ModelIg.from_preset("glass_beads_ig"),
+        )
+    ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         comp = compare(data, *cands)
@@ -491,7 +566,7 @@ def test_biobio_one_density_predicts_the_others(biobio_data):
     assert res.success
     q_data = np.nanmax(data["q"].values, axis=1)
     q_pred = np.nanmax(pred["q"].values, axis=1)
-    assert np.all(np.diff(q_data) > 0) and np.all(np.diff(q_pred) > 0)     # denser, stronger
+    assert np.all(np.diff(q_data) > 0) and np.all(np.diff(q_pred) > 0)  # denser, stronger
     np.testing.assert_allclose(q_pred, q_data, rtol=0.06)
     n_start, n_cal = start["nrmse_q"].values.ravel(), comp["nrmse_q"].values.ravel()
     assert np.all(n_cal < n_start) and np.max(n_cal) < 0.15

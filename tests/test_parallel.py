@@ -17,8 +17,12 @@ ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
 
 def _programme(n, seed, e_lo, e_hi, cu_hi):
     rng = np.random.default_rng(seed)
-    return dict(Cu=rng.uniform(1.0, cu_hi, n), confinement=rng.choice([50.0, 100.0, 400.0, 1000.0], n),
-                e0=rng.uniform(e_lo, e_hi, n), eps_max=rng.uniform(0.05, 0.3, n))
+    return dict(
+        Cu=rng.uniform(1.0, cu_hi, n),
+        confinement=rng.choice([50.0, 100.0, 400.0, 1000.0], n),
+        e0=rng.uniform(e_lo, e_hi, n),
+        eps_max=rng.uniform(0.05, 0.3, n),
+    )
 
 
 def _run(model, loading, kw, n_threads):

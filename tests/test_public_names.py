@@ -19,7 +19,7 @@ import triaxds
 INIT = Path(triaxds.__file__)
 
 #: imports every submodule (the YADE driver runs inside YADE only), then reports on the public names
-_CHECK = r'''
+_CHECK = r"""
 import importlib, json, pkgutil, sys, types
 import triaxds
 order = sys.argv[1]
@@ -46,7 +46,7 @@ import pydoc
 text = pydoc.plain(pydoc.render_doc(triaxds))
 print(json.dumps({"problems": problems, "top": top, "compare": triaxds.compare.__module__ + "." + triaxds.compare.__name__,
                   "help_has_compare": "compare(reference" in text, "dir": dir(triaxds)}))
-'''
+"""
 
 
 def _run(order: str) -> dict:
@@ -65,11 +65,13 @@ def test_public_names_survive_importing_every_submodule():
 
 def test_readme_example_after_import_of_calibration():
     # issue 12: ``import triaxds.calibration`` used to make triaxds.compare the module
-    code = ("import triaxds, triaxds.calibration, triaxds.reproduce, triaxds.cli\n"
-            "from triaxds.compare import ranked_table\n"
-            "assert callable(triaxds.compare) and triaxds.compare.__name__ == 'compare'\n"
-            "assert triaxds.ranked_table is ranked_table\n"
-            "assert sys.modules['triaxds.compare'].compare is triaxds.compare\n")
+    code = (
+        "import triaxds, triaxds.calibration, triaxds.reproduce, triaxds.cli\n"
+        "from triaxds.compare import ranked_table\n"
+        "assert callable(triaxds.compare) and triaxds.compare.__name__ == 'compare'\n"
+        "assert triaxds.ranked_table is ranked_table\n"
+        "assert sys.modules['triaxds.compare'].compare is triaxds.compare\n"
+    )
     res = subprocess.run([sys.executable, "-c", "import sys\n" + code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
 
@@ -88,14 +90,34 @@ def test_no_phantom_and_no_missing_names():
 
 def test_all_is_a_literal_list_that_static_tools_read():
     tree = ast.parse(INIT.read_text(encoding="utf-8"))
-    literal = [ast.literal_eval(node.value) for node in tree.body
-               if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in node.targets)]
+    literal = [
+        ast.literal_eval(node.value)
+        for node in tree.body
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__all__" for t in node.targets)
+    ]
     assert len(literal) == 1 and literal[0] == triaxds.__all__
-    eager = {"ArchiveError", "CalibrationError", "DEMError", "FitError", "ModelError", "ReadError", "SchemaError",
-             "TriaxdsError", "SCHEMA_VERSION", "build_tests", "combine", "validate"}
+    eager = {
+        "ArchiveError",
+        "CalibrationError",
+        "DEMError",
+        "FitError",
+        "ModelError",
+        "ReadError",
+        "SchemaError",
+        "TriaxdsError",
+        "SCHEMA_VERSION",
+        "build_tests",
+        "combine",
+        "validate",
+    }
     assert set(triaxds.__all__) == set(triaxds._EXPORTS) | eager
     assert len(set(triaxds.__all__)) == len(triaxds.__all__)
     # the TYPE_CHECKING imports spell out every lazy name for type checkers
-    typed = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.If)
-             and getattr(node.test, "id", "") == "TYPE_CHECKING" for stmt in node.body for a in stmt.names}
+    typed = {
+        a.asname or a.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.If) and getattr(node.test, "id", "") == "TYPE_CHECKING"
+        for stmt in node.body
+        for a in stmt.names
+    }
     assert typed == set(triaxds._EXPORTS)

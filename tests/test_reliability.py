@@ -24,9 +24,22 @@ from triaxds.io import archive, atomic
 
 def _tests(n=3, nstep=6, material="hostun"):
     eps = np.linspace(0, 0.25, nstep)
-    return triaxds.build_tests([dict(material=material, source="experiment", Cu=1.5 + i, confinement=100.0,
-                                     drainage="drained", e0=0.7, eps_a=eps, q=300 * eps / (0.02 + eps),
-                                     p=100 + 100 * eps / (0.02 + eps)) for i in range(n)])
+    return triaxds.build_tests(
+        [
+            dict(
+                material=material,
+                source="experiment",
+                Cu=1.5 + i,
+                confinement=100.0,
+                drainage="drained",
+                e0=0.7,
+                eps_a=eps,
+                q=300 * eps / (0.02 + eps),
+                p=100 + 100 * eps / (0.02 + eps),
+            )
+            for i in range(n)
+        ]
+    )
 
 
 def _small(name):
@@ -34,8 +47,13 @@ def _small(name):
 
 
 def _python(code, **env):
-    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, **env})
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **env},
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -66,8 +84,15 @@ def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
             triaxds.to_archive(ds, {str(path)!r}, group=f"analysis/{{tag}}{{k}}")
         print("done", tag)
     """
-    procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code), tag], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for tag in ("a", "b")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", textwrap.dedent(code), tag],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for tag in ("a", "b")
+    ]
     deadline = time.monotonic() + 120
     while not all((tmp_path / f"ready_{t}").exists() for t in "ab"):
         assert time.monotonic() < deadline and all(p.poll() is None for p in procs), [p.communicate() for p in procs]
@@ -136,12 +161,25 @@ def _poison(path, group, name, value, variable=None):
         obj.setncattr_string(name, value) if isinstance(value, str) else obj.setncattr(name, value)
 
 
-@pytest.mark.parametrize("variable,name,value,message", [
-    (None, "params", archive.JSON_MARKER + "{'M': 1", "attribute 'params': malformed JSON"),
-    ("q", "fit", archive.JSON_MARKER + "[" * 200_000 + "]" * 200_000, "variable 'q' attribute 'fit'.*nested deeper"),
-    (None, "seed", archive.JSON_MARKER + "9" * 5000, "attribute 'seed'.*5000 digits"),
-    (None, "big", archive.JSON_MARKER + '"' + "x" * (getattr(archive, "MAX_JSON_CHARS", 64 * 2**20) + 10) + '"', "attribute 'big'.*characters"),
-])
+@pytest.mark.parametrize(
+    "variable,name,value,message",
+    [
+        (None, "params", archive.JSON_MARKER + "{'M': 1", "attribute 'params': malformed JSON"),
+        (
+            "q",
+            "fit",
+            archive.JSON_MARKER + "[" * 200_000 + "]" * 200_000,
+            "variable 'q' attribute 'fit'.*nested deeper",
+        ),
+        (None, "seed", archive.JSON_MARKER + "9" * 5000, "attribute 'seed'.*5000 digits"),
+        (
+            None,
+            "big",
+            archive.JSON_MARKER + '"' + "x" * (getattr(archive, "MAX_JSON_CHARS", 64 * 2**20) + 10) + '"',
+            "attribute 'big'.*characters",
+        ),
+    ],
+)
 def test_hostile_json_attributes_raise_archive_error_naming_them(tmp_path, variable, name, value, message):
     path = tmp_path / "a.nc"
     triaxds.to_archive(_tests(), path)
@@ -156,15 +194,18 @@ def test_hostile_json_attributes_raise_archive_error_naming_them(tmp_path, varia
         triaxds.open_tests(path)
 
 
-@pytest.mark.parametrize("name,value", [
-    (archive.STRDIM_ATTR, archive.JSON_MARKER + '"material"'),
-    (archive.STRDIM_ATTR, archive.JSON_MARKER + '["nope"]'),
-    (archive.STRDIM_ATTR, archive.JSON_MARKER + '[["material"]]'),
-    (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + '{"test": ["nope", "Cu"]}'),
-    (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + '{"test": "Cu"}'),
-    (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + '[1, 2]'),
-    (archive.MULTIINDEX_ATTR, "material"),
-])
+@pytest.mark.parametrize(
+    "name,value",
+    [
+        (archive.STRDIM_ATTR, archive.JSON_MARKER + '"material"'),
+        (archive.STRDIM_ATTR, archive.JSON_MARKER + '["nope"]'),
+        (archive.STRDIM_ATTR, archive.JSON_MARKER + '[["material"]]'),
+        (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + '{"test": ["nope", "Cu"]}'),
+        (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + '{"test": "Cu"}'),
+        (archive.MULTIINDEX_ATTR, archive.JSON_MARKER + "[1, 2]"),
+        (archive.MULTIINDEX_ATTR, "material"),
+    ],
+)
 def test_bad_structure_attributes_raise_archive_error(tmp_path, name, value):
     path = tmp_path / "a.nc"
     grid = _tests().triax.to_grid(step=0.05)
@@ -304,7 +345,7 @@ def test_write_is_fsynced_before_and_after_the_rename(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------------------------
 # 6. non-finite and impossible values in AGS4 files
 # ---------------------------------------------------------------------------------------------
-_AGS_HEAD = '''"GROUP","PROJ"
+_AGS_HEAD = """"GROUP","PROJ"
 "HEADING","PROJ_ID","PROJ_NAME"
 "UNIT","",""
 "TYPE","ID","X"
@@ -314,18 +355,21 @@ _AGS_HEAD = '''"GROUP","PROJ"
 "HEADING","LOCA_ID","SAMP_TOP","SAMP_REF","SAMP_TYPE","SAMP_ID","SPEC_REF","SPEC_DPTH","TRET_TESN","TRET_CELL","TRET_PWPF","TRET_DEVF","TRET_STRN"
 "UNIT","","m","","","","","m","","kPa","kPa","kPa","%"
 "TYPE","ID","2DP","X","PA","ID","X","2DP","X","0DP","0DP","0DP","1DP"
-'''
+"""
 
 
 def _ags(tmp_path, rows, name="t.ags", grading=None):
     text = _AGS_HEAD + "".join(
         f'"DATA","BH1","{k + 1:.2f}","","","S{k}","1","{k + 1:.2f}","1","{cell}","{u}","{q}","{eps}"\n'
-        for k, (cell, u, q, eps) in enumerate(rows))
+        for k, (cell, u, q, eps) in enumerate(rows)
+    )
     if grading is not None:
-        text += ('\n"GROUP","GRAT"\n"HEADING","LOCA_ID","SAMP_TOP","SAMP_REF","SAMP_TYPE","SAMP_ID","SPEC_REF",'
-                 '"SPEC_DPTH","GRAT_SIZE","GRAT_PERP"\n"UNIT","","m","","","","","m","mm","%"\n'
-                 '"TYPE","ID","2DP","X","PA","ID","X","2DP","2SCI","0DP"\n'
-                 + "".join(f'"DATA","BH1","1.00","","","G1","1","1.00","{s}","{pp}"\n' for s, pp in grading))
+        text += (
+            '\n"GROUP","GRAT"\n"HEADING","LOCA_ID","SAMP_TOP","SAMP_REF","SAMP_TYPE","SAMP_ID","SPEC_REF",'
+            '"SPEC_DPTH","GRAT_SIZE","GRAT_PERP"\n"UNIT","","m","","","","","m","mm","%"\n'
+            '"TYPE","ID","2DP","X","PA","ID","X","2DP","2SCI","0DP"\n'
+            + "".join(f'"DATA","BH1","1.00","","","G1","1","1.00","{s}","{pp}"\n' for s, pp in grading)
+        )
     f = tmp_path / name
     f.write_text(text)
     return f
@@ -337,11 +381,16 @@ def test_ags4_non_finite_and_impossible_values_are_errors_naming_row_and_field(t
     good = [(500, 400, 219, 20.0), (425, 402, 37, 1.9)]
     eff = read_ags4(_ags(tmp_path, good))["triaxial_effective"].to_dataset()
     np.testing.assert_allclose(eff.p.values, [100 + 219 / 3, 23 + 37 / 3])  # p' = cell - u + q/3
-    for rows, field, msg in (([good[0], (500, 400, "inf", 20.0)], "TRET_DEVF", "data row 2: non-finite value 'inf'"),
-                             ([good[0], (500, "-inf", 219, 20.0)], "TRET_PWPF", "non-finite value '-inf'"),
-                             ([good[0], (500, 400, 219, "nan")], "TRET_STRN", "non-finite value 'nan'"),
-                             ([(-500, 400, 219, 20.0)], "TRET_CELL", "data row 1: cell_pressure = -500 kPa: a total cell "
-                                                                  "pressure cannot be negative")):
+    for rows, field, msg in (
+        ([good[0], (500, 400, "inf", 20.0)], "TRET_DEVF", "data row 2: non-finite value 'inf'"),
+        ([good[0], (500, "-inf", 219, 20.0)], "TRET_PWPF", "non-finite value '-inf'"),
+        ([good[0], (500, 400, 219, "nan")], "TRET_STRN", "non-finite value 'nan'"),
+        (
+            [(-500, 400, 219, 20.0)],
+            "TRET_CELL",
+            "data row 1: cell_pressure = -500 kPa: a total cell pressure cannot be negative",
+        ),
+    ):
         with pytest.raises(triaxds.ReadError, match=msg) as err:
             read_ags4(_ags(tmp_path, rows))
         assert err.value.field == field and "t.ags" in str(err.value)
@@ -377,9 +426,13 @@ def test_fit_M_arrays_raises_fit_error_on_bad_input():
     p = np.array([100.0, 200.0, 400.0])
     res = fit_M_arrays(p, 1.2 * p)
     assert res.params["M"].value == pytest.approx(1.2)  # q = M p' exactly
-    for pp, qq, msg in (([], [], "same number"), (p, 1.2 * p[:2], "same number"),
-                        ([100.0, np.nan], [120.0, 240.0], "NaN or inf"), ([100.0, 200.0], [120.0, np.inf], "NaN or inf"),
-                        ([-100.0, -200.0], [120.0, 240.0], "p' must be positive")):
+    for pp, qq, msg in (
+        ([], [], "same number"),
+        (p, 1.2 * p[:2], "same number"),
+        ([100.0, np.nan], [120.0, 240.0], "NaN or inf"),
+        ([100.0, 200.0], [120.0, np.inf], "NaN or inf"),
+        ([-100.0, -200.0], [120.0, 240.0], "p' must be positive"),
+    ):
         with pytest.raises(triaxds.FitError, match=msg):
             fit_M_arrays(pp, qq)
 

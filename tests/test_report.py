@@ -44,8 +44,19 @@ def _curve(material, source, cu, pc, drainage, e0, m=1.13, shift=0.0, n=120):
         p = pc + q / 3
     ec = _ec(p[-1], cu)
     e = ec + (e0 - ec) * np.exp(-eps / 0.05)
-    return dict(material=material, source=source, Cu=cu, confinement=pc, drainage=drainage, e0=e0,
-                eps_a=eps, q=q, p=p, e=e, eps_v=(e0 - e) / (1 + e0))
+    return dict(
+        material=material,
+        source=source,
+        Cu=cu,
+        confinement=pc,
+        drainage=drainage,
+        e0=e0,
+        eps_a=eps,
+        q=q,
+        p=p,
+        e=e,
+        eps_v=(e0 - e) / (1 + e0),
+    )
 
 
 def _tests(source="experiment", shift=0.0, materials=("hostun", EVIL)):
@@ -70,8 +81,10 @@ def _critical_states(ds):
     reason = cs["reason"].values.astype(object)
     ok[first] = False
     reason[first] = f"still dilating at the end of the test ({EVIL})"
-    return cs.assign(at_critical_state=(cs["at_critical_state"].dims, ok, cs["at_critical_state"].attrs),
-                     reason=(cs["reason"].dims, reason.astype(str), cs["reason"].attrs))
+    return cs.assign(
+        at_critical_state=(cs["at_critical_state"].dims, ok, cs["at_critical_state"].attrs),
+        reason=(cs["reason"].dims, reason.astype(str), cs["reason"].attrs),
+    )
 
 
 def _fits(materials):
@@ -102,8 +115,15 @@ def _calibration(data):
     one = triaxds.schema.sel_tests(data, material=EVIL, Cu=3.0, confinement=400.0, drainage="drained")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", triaxds.calibration.CalibrationWarning)  # Model-Cu on a synthetic curve
-        res = calibrate(ModelCu.from_preset("hostun", material=EVIL), one, vary=["phi_mu", "G_p"], n_increments=150,
-                        simulate_result=False, name="model_cu_hostun", errors="flag")
+        res = calibrate(
+            ModelCu.from_preset("hostun", material=EVIL),
+            one,
+            vary=["phi_mu", "G_p"],
+            n_increments=150,
+            simulate_result=False,
+            name="model_cu_hostun",
+            errors="flag",
+        )
     return res.dataset
 
 
@@ -120,8 +140,12 @@ def _archive_tree(groups=("tests", "simulations", "critical_state", "fits", "cal
         tree["/critical_state"] = _critical_states(data)
     if "fits" in groups:
         fit_m, fit_csl, fit_law, joint = _fits(mats)
-        tree["/fits/M"], tree["/fits/csl"], tree["/fits/grading_law"], tree["/fits/csl_joint"] = \
-            fit_m, fit_csl, fit_law, joint
+        tree["/fits/M"], tree["/fits/csl"], tree["/fits/grading_law"], tree["/fits/csl_joint"] = (
+            fit_m,
+            fit_csl,
+            fit_law,
+            joint,
+        )
     if "calibration" in groups:
         tree["/calibration/model_cu_hostun"] = _calibration(data)
     if "comparison" in groups:
@@ -133,8 +157,13 @@ def _archive_tree(groups=("tests", "simulations", "critical_state", "fits", "cal
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ComparisonWarning)
             tree["/comparison"] = compare(data, cu, ig)
-    root = xr.Dataset(attrs={"schema": triaxds.SCHEMA_VERSION, "title": f"Synthetic archive {EVIL}",
-                             "history": "2025-01-01 created by the test suite\n2025-01-02 fits added"})
+    root = xr.Dataset(
+        attrs={
+            "schema": triaxds.SCHEMA_VERSION,
+            "title": f"Synthetic archive {EVIL}",
+            "history": "2025-01-01 created by the test suite\n2025-01-02 fits added",
+        }
+    )
     for path, g in tree.items():  # every group as the registry has it (the checks of to_archive)
         kind = triaxds.schema.kind_of(path, g)
         triaxds.schema.validate_group(g, kind) if kind else triaxds.validate(g)
@@ -165,8 +194,9 @@ def html_report(archive, input_file, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def md_report(archive, tmp_path_factory):
-    return report.build_report(archive, tmp_path_factory.mktemp("md") / "lab notes.md", format="md",
-                               title="Lab [notes]")
+    return report.build_report(
+        archive, tmp_path_factory.mktemp("md") / "lab notes.md", format="md", title="Lab [notes]"
+    )
 
 
 def _section_ids(text):
@@ -189,9 +219,13 @@ def test_html_has_every_section_and_is_self_contained(html_report, archive):
 
     assert all(base64.b64decode(b)[:8] == b"\x89PNG\r\n\x1a\n" for b in imgs)
     drawn = re.findall(r'<figure data-figure="([^"]+)">', text)
-    assert sorted(set(drawn)) == ["triaxds.figures.compare.plot_comparison", "triaxds.figures.csl.plot_csl",
-                                  "triaxds.figures.csl.plot_grading_law", "triaxds.figures.mohr.plot_mohr_coulomb",
-                                  "triaxds.figures.tests.plot_tests"]
+    assert sorted(set(drawn)) == [
+        "triaxds.figures.compare.plot_comparison",
+        "triaxds.figures.csl.plot_csl",
+        "triaxds.figures.csl.plot_grading_law",
+        "triaxds.figures.mohr.plot_mohr_coulomb",
+        "triaxds.figures.tests.plot_tests",
+    ]
     assert drawn.count("triaxds.figures.tests.plot_tests") == 4 and "Figure not drawn" not in text
     # few conditions per material: the paper's Fig. 21 layout of triaxds.figures.compare, per drainage
     assert 'alt="data vs models, drained of hostun"' in text and 'alt="data vs models, undrained of hostun"' in text
@@ -208,7 +242,7 @@ def test_html_has_every_section_and_is_self_contained(html_report, archive):
     # critical-state flags: one flagged test per material, its reason shown
     assert text.count("still dilating at the end of the test") == 2
     # comparison: candidates ranked overall and per material (Model-Cu first), unmatched tests listed
-    ranked = text[text.index("Ranked candidates"):text.index("Per-test metrics")]
+    ranked = text[text.index("Ranked candidates") : text.index("Per-test metrics")]
     rows = re.findall(r"<tr><td>([^<]*)</td><td class=\"num\">(\d)</td><td>(Model-\w\w)</td>", ranked)
     assert len(rows) == 6 and all((r[1] == "1") == (r[2] == "Model-Cu") for r in rows), rows
     assert "Reference tests without a match: Model-Ig: &lt;script&gt;" in text
@@ -260,8 +294,16 @@ def test_sections_follow_the_groups(tmp_path):
     out = report.build_report(tree, tmp_path / "only_tests.html")
     text = out.read_text()
     assert _section_ids(text) == {"inventory", "provenance"}
-    for path in ("/critical_state", "/fits/M", "/fits/csl", "/fits/grading_law", "/fits/csl_joint",
-                 "/calibration/&lt;name&gt;", "/comparison", "/simulations/&lt;name&gt;"):
+    for path in (
+        "/critical_state",
+        "/fits/M",
+        "/fits/csl",
+        "/fits/grading_law",
+        "/fits/csl_joint",
+        "/calibration/&lt;name&gt;",
+        "/comparison",
+        "/simulations/&lt;name&gt;",
+    ):
         assert f"({path} absent)" in text
     assert text.count("data:image/png;base64,") == 4  # one tests figure per material and drainage
     # critical states and fits without simulations: no comparison section, but the fit figures
@@ -272,8 +314,9 @@ def test_sections_follow_the_groups(tmp_path):
 
 
 def test_kind_attribute_wins_over_path():
-    tree = xr.DataTree.from_dict({"/misc/cs": _critical_states(_tests(materials=("m",))),
-                                  "/other": _tests(materials=("m",))})
+    tree = xr.DataTree.from_dict(
+        {"/misc/cs": _critical_states(_tests(materials=("m",))), "/other": _tests(materials=("m",))}
+    )
     groups = report.discover_groups(tree)
     assert [p for p, _ in groups["critical_state"]] == ["/misc/cs"]
     assert [p for p, _ in groups["tests"]] == ["/other"]  # tests-shaped dataset found by content
@@ -281,7 +324,7 @@ def test_kind_attribute_wins_over_path():
 
 def test_provenance_has_checksums_version_and_history(html_report, archive, input_file):
     text = html_report.read_text()
-    prov = text[text.index('id="provenance"'):]
+    prov = text[text.index('id="provenance"') :]
     assert hashlib.sha256(input_file.read_bytes()).hexdigest() in prov
     assert hashlib.sha256(archive.read_bytes()).hexdigest() in prov
     assert "biobio_tests.csv" in prov and triaxds.__version__ in prov
@@ -356,9 +399,20 @@ def _chromium():
 
 
 def _chromium_run(exe, args, profile, timeout=90):
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           "--disable-dev-shm-usage", f"--user-data-dir={profile}", *args]
+    cmd = [
+        exe,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-dev-shm-usage",
+        f"--user-data-dir={profile}",
+        *args,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
@@ -376,8 +430,11 @@ def test_report_renders_in_headless_chromium(html_report, tmp_path):
     assert r["text"] > 2000 and r["height"] > 2000, r
     # the rendered page is not blank: a screenshot of its top has ink of several colours
     shot = tmp_path / "shot.png"
-    res = _chromium_run(exe, ["--window-size=1280,1600", "--hide-scrollbars", f"--screenshot={shot}",
-                              html_report.as_uri()], tmp_path / "profile2")
+    res = _chromium_run(
+        exe,
+        ["--window-size=1280,1600", "--hide-scrollbars", f"--screenshot={shot}", html_report.as_uri()],
+        tmp_path / "profile2",
+    )
     assert shot.is_file(), f"no screenshot (rc {res.returncode}): {res.stderr[-500:]}"
     import matplotlib.image as mpimg
 
@@ -420,19 +477,37 @@ def test_report_of_the_real_pipeline(tmp_path):
     joint = fit_csl_joint(cs)
     cmp = compare(data, *sims.values())
     path = tmp_path / "pipeline.nc"
-    triaxds.to_archive({"tests": data, **{f"simulations/{k}": v for k, v in sims.items()}, "critical_state": cs,
-                        "fits/M": m.dataset, "fits/csl": csl.dataset, "fits/grading_law": law.dataset,
-                        "fits/csl_joint": joint.dataset, "fits/csl_comparison": compare_csl_routes(law, joint),
-                        "comparison": cmp}, path, mode="w")
+    triaxds.to_archive(
+        {
+            "tests": data,
+            **{f"simulations/{k}": v for k, v in sims.items()},
+            "critical_state": cs,
+            "fits/M": m.dataset,
+            "fits/csl": csl.dataset,
+            "fits/grading_law": law.dataset,
+            "fits/csl_joint": joint.dataset,
+            "fits/csl_comparison": compare_csl_routes(law, joint),
+            "comparison": cmp,
+        },
+        path,
+        mode="w",
+    )
     out = report.build_report(path, tmp_path / "pipeline.html")
     if os.environ.get("TRIAXDS_KEEP_REPORT"):  # to look at the page by hand
         shutil.copy(out, os.environ["TRIAXDS_KEEP_REPORT"])
     text = out.read_text()
     # every figure drawn by triaxds.figures, none failed
     drawn = re.findall(r'<figure data-figure="([^"]+)">', text)
-    assert drawn == ["triaxds.figures.tests.plot_tests", "triaxds.figures.csl.plot_csl",
-                     "triaxds.figures.mohr.plot_mohr_coulomb", "triaxds.figures.csl.plot_grading_law"] \
-        + ["triaxds.figures.compare.plot_comparison_panels"] * 2  # nine conditions: small multiples of q and e
+    assert (
+        drawn
+        == [
+            "triaxds.figures.tests.plot_tests",
+            "triaxds.figures.csl.plot_csl",
+            "triaxds.figures.mohr.plot_mohr_coulomb",
+            "triaxds.figures.csl.plot_grading_law",
+        ]
+        + ["triaxds.figures.compare.plot_comparison_panels"] * 2
+    )  # nine conditions: small multiples of q and e
     assert _section_ids(text) == {"inventory", "critical-states", "fits", "comparison", "provenance"}
     # the numbers of the fits are the ones shown
     M, se = float(m.dataset.M.values[0]), float(m.dataset.M_stderr.values[0])
@@ -441,7 +516,7 @@ def test_report_of_the_real_pipeline(tmp_path):
     assert report.fmt(a_e) in text and "Two-stage vs joint fit of Eq. 4" in text
     assert "lmfit reports" in text and "[[Model]]" in text
     # ranked comparison: Model-Cu (5 % off) ranks before Model-Ig (8 % off)
-    ranked = text[text.index("Ranked candidates"):]
+    ranked = text[text.index("Ranked candidates") :]
     assert ranked.index("Model-Cu") < ranked.index("Model-Ig")
     # provenance carries the archive's history line written by to_archive
     assert "to_archive: wrote" in text
@@ -545,13 +620,16 @@ def test_critical_state_verb_reads_blocks_and_gives_the_same_states(tmp_path, mo
 def test_cli_names_a_failed_figure_in_one_line(tmp_path, monkeypatch, capsys):
     import triaxds.figures.csl as csl_figures
 
-    archive = triaxds.to_archive({"critical_state": _critical_states(_tests(materials=("m",)))}, tmp_path / "cs.nc",
-                                 mode="w")
+    archive = triaxds.to_archive(
+        {"critical_state": _critical_states(_tests(materials=("m",)))}, tmp_path / "cs.nc", mode="w"
+    )
     monkeypatch.setattr(csl_figures, "_scatter", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("no ink")))
     assert cli_main(["report", str(archive), "-o", str(tmp_path / "r.html")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["triaxds: warning: report: figure 'm: critical states in q–p′ and e–log p′; colour = Cu, marker "
-                   "= confinement' (triaxds.figures.csl.plot_csl) failed: RuntimeError: no ink"]
+    assert err == [
+        "triaxds: warning: report: figure 'm: critical states in q–p′ and e–log p′; colour = Cu, marker "
+        "= confinement' (triaxds.figures.csl.plot_csl) failed: RuntimeError: no ink"
+    ]
 
 
 def test_test_figure_caption_names_the_colour_the_figure_uses(tmp_path):

@@ -28,16 +28,23 @@ def _rows(demo):
 def test_every_stage_ran(demo):
     summary, _ = _rows(demo)
     stages = {r[0] for r in summary["rows"]}
-    for stage in ("DEM fits", "DEM calibration", "DEM prediction", "hostun fit-back",
-                  "glass_beads fit-back", "Model-Ig vs Model-Cu"):
+    for stage in (
+        "DEM fits",
+        "DEM calibration",
+        "DEM prediction",
+        "hostun fit-back",
+        "glass_beads fit-back",
+        "Model-Ig vs Model-Cu",
+    ):
         assert stage in stages, stage
     # the DEM CSL: per grading (Eq. 3, three pressures or more) or jointly with Eq. 4 (Eqs. 3-4)
     assert stages & {"DEM CSL (Eq. 3)", "DEM fits (Eqs. 3-4 joint)"}
     # what could not be done is named with its reason, never silently dropped: what the shipped DEM
     # gradings do not determine of Eqs. 3-4
     for name, reason in summary["missing"]:
-        assert name.startswith("DEM") and ("Eq. 3" in name + reason or "Eq. 4" in name + reason
-                                           or "Eqs. 3-4" in name + reason), (name, reason)
+        assert name.startswith("DEM") and (
+            "Eq. 3" in name + reason or "Eq. 4" in name + reason or "Eqs. 3-4" in name + reason
+        ), (name, reason)
     for f in ("archive.nc", "report.html", "summary.txt", "figures/dem_csl.png", "figures/fig21_model_ig_vs_cu.png"):
         assert (demo / f).stat().st_size > 0, f
 
@@ -45,8 +52,14 @@ def test_every_stage_ran(demo):
 def test_archive_holds_data_and_both_models(demo):
     tree = triaxds.open_archive(demo / "archive.nc")
     groups = set(tree.groups)
-    for g in ("/tests", "/critical_state", "/fits/M", "/simulations/model_cu_lab", "/simulations/model_ig_fig21",
-              "/comparison"):
+    for g in (
+        "/tests",
+        "/critical_state",
+        "/fits/M",
+        "/simulations/model_cu_lab",
+        "/simulations/model_ig_fig21",
+        "/comparison",
+    ):
         assert g in groups, g
     # the DEM CSL and its grading law: two-stage (Eq. 3 per grading, then Eq. 4) or joint
     assert {"/fits/csl", "/fits/grading_law"} <= groups or "/fits/csl_joint" in groups
@@ -117,7 +130,7 @@ def test_grainlearning_section_on_real_curves(demo):
     summary, rows = _rows(demo)
     stage = "GrainLearning (lab)"
     assert rows[(stage, "tests imported from raw files")] == "3"
-    assert rows[(stage, "tests at critical state")] == "0/3"        # all still dilating at the end
+    assert rows[(stage, "tests at critical state")] == "0/3"  # all still dilating at the end
     assert 1.4 < rows[(stage, "M upper bound")] < 1.6
     assert rows[(stage, "Eq. 3 lambda (final-window averages)")] == "not determined"
     assert rows[(stage, "CSL")] == "given" and rows[(stage, "calibration test")] == "GL-0.5MPa"
@@ -127,8 +140,13 @@ def test_grainlearning_section_on_real_curves(demo):
     assert "do not determine the CSL" in text and "Verdugo & Ishihara" in text
     assert (demo / "figures" / "grainlearning_data_vs_model_cu.png").stat().st_size > 20_000
     tree = triaxds.open_archive(demo / "archive.nc")
-    for g in ("/grainlearning/tests", "/grainlearning/critical_state", "/grainlearning/calibration",
-              "/grainlearning/simulations/model_cu", "/grainlearning/comparison"):
+    for g in (
+        "/grainlearning/tests",
+        "/grainlearning/critical_state",
+        "/grainlearning/calibration",
+        "/grainlearning/simulations/model_cu",
+        "/grainlearning/comparison",
+    ):
         assert g in set(tree.groups), g
     cal = tree["/grainlearning/calibration"].to_dataset()
     assert "Li & Wang" in cal.attrs["csl_source"] and "GL-0.5MPa" in cal.attrs["calibration_test"]

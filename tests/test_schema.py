@@ -9,8 +9,17 @@ from triaxds import schema
 
 
 def _test(**kw):
-    base = dict(material="m", source="experiment", Cu=1.5, confinement=100.0, drainage="drained", e0=0.7,
-                eps_a=np.linspace(0, 0.2, 5), q=np.linspace(0, 80, 5), p=100 + np.linspace(0, 80, 5) / 3)
+    base = dict(
+        material="m",
+        source="experiment",
+        Cu=1.5,
+        confinement=100.0,
+        drainage="drained",
+        e0=0.7,
+        eps_a=np.linspace(0, 0.2, 5),
+        q=np.linspace(0, 80, 5),
+        p=100 + np.linspace(0, 80, 5) / 3,
+    )
     base.update(kw)
     return base
 
@@ -68,8 +77,9 @@ def test_interior_nan_in_strain_is_a_violation():
 
 
 def test_sel_tests_and_grid():
-    ds = triaxds.build_tests([_test(), _test(Cu=2.5, eps_a=np.linspace(0, 0.3, 7), q=np.linspace(0, 60, 7),
-                                             p=np.full(7, 100.0))])
+    ds = triaxds.build_tests(
+        [_test(), _test(Cu=2.5, eps_a=np.linspace(0, 0.3, 7), q=np.linspace(0, 60, 7), p=np.full(7, 100.0))]
+    )
     one = ds.triax.sel_tests(Cu=2.5)
     assert one.sizes["test"] == 1 and float(one.Cu[0]) == 2.5
     assert ds.triax.sel_tests(Cu=[1.5, 2.5], material="m").sizes["test"] == 2
@@ -127,15 +137,22 @@ def test_validate_is_linear_in_the_number_of_tests():
     """The duplicate checks are O(n): 100,000 tests validate (the old pairwise count took minutes)."""
     n = 100_000
     eps = np.tile(np.linspace(0, 0.2, 3), (n, 1))
-    ds = xr.Dataset({"eps_a": (("test", "step"), eps, schema.cf_attrs("eps_a")),
-                     "q": (("test", "step"), eps * 100, schema.cf_attrs("q")),
-                     "p": (("test", "step"), 100 + eps, schema.cf_attrs("p"))},
-                    coords={"test_id": ("test", np.array([f"t{i}" for i in range(n)])),
-                            "material": ("test", np.full(n, "m")), "source": ("test", np.full(n, "DEM")),
-                            "Cu": ("test", np.full(n, 1.5), schema.cf_attrs("Cu")),
-                            "confinement": ("test", np.full(n, 100.0), schema.cf_attrs("confinement")),
-                            "drainage": ("test", np.full(n, "drained")),
-                            "e0": ("test", np.full(n, 0.7), schema.cf_attrs("e0"))})
+    ds = xr.Dataset(
+        {
+            "eps_a": (("test", "step"), eps, schema.cf_attrs("eps_a")),
+            "q": (("test", "step"), eps * 100, schema.cf_attrs("q")),
+            "p": (("test", "step"), 100 + eps, schema.cf_attrs("p")),
+        },
+        coords={
+            "test_id": ("test", np.array([f"t{i}" for i in range(n)])),
+            "material": ("test", np.full(n, "m")),
+            "source": ("test", np.full(n, "DEM")),
+            "Cu": ("test", np.full(n, 1.5), schema.cf_attrs("Cu")),
+            "confinement": ("test", np.full(n, 100.0), schema.cf_attrs("confinement")),
+            "drainage": ("test", np.full(n, "drained")),
+            "e0": ("test", np.full(n, 0.7), schema.cf_attrs("e0")),
+        },
+    )
     ds = schema.index_tests(ds)
     assert triaxds.validate(ds) is ds
     bad = ds.assign_coords(test_id=ds.test_id.where(ds.test_id != "t7", "t8"))

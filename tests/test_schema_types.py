@@ -12,23 +12,42 @@ from triaxds import schema
 def _shear(**kw):
     eps = np.linspace(0, 0.2, 21)
     q = 200 * eps / (0.01 + eps)
-    base = dict(material="m", source="experiment", Cu=1.5, confinement=100.0, drainage="drained", e0=0.7,
-                eps_a=eps, q=q, p=100 + q / 3)
+    base = dict(
+        material="m",
+        source="experiment",
+        Cu=1.5,
+        confinement=100.0,
+        drainage="drained",
+        e0=0.7,
+        eps_a=eps,
+        q=q,
+        p=100 + q / 3,
+    )
     base.update(kw)
     return base
 
 
 def _extension(**kw):
-    eps = -np.linspace(0, 0.15, 16)               # compression positive: extension shortens radially, eps_a < 0
-    q = -120 * (-eps) / (0.01 - eps)              # sigma_a' < sigma_r'
+    eps = -np.linspace(0, 0.15, 16)  # compression positive: extension shortens radially, eps_a < 0
+    q = -120 * (-eps) / (0.01 - eps)  # sigma_a' < sigma_r'
     return _shear(eps_a=eps, q=q, p=100 + q / 3, test_type="triaxial_extension", **kw)
 
 
 def _oedometer(**kw):
     sig = np.geomspace(10, 1600, 12)
     e = 0.80 - 0.05 * np.log(sig / 10)
-    base = dict(material="m", source="experiment", Cu=1.5, confinement=10.0, drainage="drained", e0=0.8,
-                test_type="oedometer", sigma_a=sig, e=e, eps_a=(0.8 - e) / 1.8)
+    base = dict(
+        material="m",
+        source="experiment",
+        Cu=1.5,
+        confinement=10.0,
+        drainage="drained",
+        e0=0.8,
+        test_type="oedometer",
+        sigma_a=sig,
+        e=e,
+        eps_a=(0.8 - e) / 1.8,
+    )
     base.update(kw)
     return base
 
@@ -41,7 +60,11 @@ def test_extension_holds_negative_q_and_decreasing_strain_compression_does_not()
     with pytest.raises(triaxds.SchemaError) as err:
         triaxds.build_tests([dict(_extension(test_id="E1"), test_type="triaxial_compression")])
     text = str(err.value)
-    assert "q' of test E1 falls to" in text and "triaxial extension" in text and "eps_a' of test E1 is not monotonic" in text
+    assert (
+        "q' of test E1 falls to" in text
+        and "triaxial extension" in text
+        and "eps_a' of test E1 is not monotonic" in text
+    )
     # an extension test whose strain increases is refused too
     bad = _extension(test_id="E2")
     bad["eps_a"] = -bad["eps_a"]
@@ -52,7 +75,7 @@ def test_extension_holds_negative_q_and_decreasing_strain_compression_does_not()
 def test_compression_q_may_dip_below_zero_by_load_cell_noise_only():
     """q >= -5 % of the confinement in compression: a zero offset of a few kPa passes, 10 % does not."""
     noisy = _shear(test_id="N")
-    noisy["q"] = noisy["q"] - 3.0                  # -3 kPa at the start (100 kPa cell): noise
+    noisy["q"] = noisy["q"] - 3.0  # -3 kPa at the start (100 kPa cell): noise
     triaxds.build_tests([noisy])
     noisy["q"][0] = -10.0
     with pytest.raises(triaxds.SchemaError, match="'q' of test N falls to -10"):
@@ -82,7 +105,7 @@ def test_oedometer_with_lateral_stress_obeys_q_and_p_of_the_principal_stresses()
     o["p"] = (o["sigma_a"] + 2 * o["sigma_r"]) / 3
     ds = triaxds.build_tests([o])
     assert np.allclose(ds.q / ds.p, 3 * (1 - k0) / (1 + 2 * k0))
-    o["p"] = o["p"] * 1.05                         # a p that is not (sigma_a + 2 sigma_r)/3
+    o["p"] = o["p"] * 1.05  # a p that is not (sigma_a + 2 sigma_r)/3
     with pytest.raises(triaxds.SchemaError, match=r"'p' of test K0 differs from \(sigma_a \+ 2 sigma_r\)/3"):
         triaxds.build_tests([o])
 
@@ -92,7 +115,7 @@ def test_compression_tests_are_drained_first_loading_and_of_known_type():
         triaxds.build_tests([_oedometer(drainage="undrained")])
     o = _oedometer(test_id="U")
     o["eps_a"] = o["eps_a"].copy()
-    o["eps_a"][6:] = o["eps_a"][6:] - 0.05        # the specimen swells: an unloading stage
+    o["eps_a"][6:] = o["eps_a"][6:] - 0.05  # the specimen swells: an unloading stage
     with pytest.raises(triaxds.SchemaError, match="'eps_a' of test U is not monotonic"):
         triaxds.build_tests([o])
     with pytest.raises(triaxds.SchemaError, match="'test_type' has value"):
@@ -103,9 +126,22 @@ def _stages(e_end=0.70, q_end=0.0, k0=None):
     """An isotropic (or K0) consolidation to 100 kPa and the drained shearing that follows it."""
     p = np.geomspace(20, 100, 9)
     e = e_end + 0.03 * np.log(100 / p)
-    cons = dict(material="m", source="experiment", Cu=1.5, confinement=20.0, drainage="drained", e0=float(e[0]),
-                test_type="isotropic_compression", specimen="S1", stage="consolidation", test_id="S1/consolidation",
-                eps_a=(e[0] - e) / (1 + e[0]) / 3, p=p, q=np.full(9, q_end), e=e)
+    cons = dict(
+        material="m",
+        source="experiment",
+        Cu=1.5,
+        confinement=20.0,
+        drainage="drained",
+        e0=float(e[0]),
+        test_type="isotropic_compression",
+        specimen="S1",
+        stage="consolidation",
+        test_id="S1/consolidation",
+        eps_a=(e[0] - e) / (1 + e[0]) / 3,
+        p=p,
+        q=np.full(9, q_end),
+        e=e,
+    )
     shear = _shear(test_id="S1", specimen="S1", stage="shearing", e0=0.70)
     return cons, shear
 
@@ -115,11 +151,11 @@ def test_a_consolidation_stage_joins_the_shearing_that_follows_it():
     ds = triaxds.build_tests([cons, shear])
     assert list(ds.stage.values) == ["consolidation", "shearing"] and set(ds.specimen.values) == {"S1"}
     assert float(ds.e.sel(test="S1/consolidation").dropna("step")[-1]) == pytest.approx(float(ds.e0.sel(test="S1")))
-    cons, shear = _stages(e_end=0.72)              # the shearing e0 is not where the consolidation ended
+    cons, shear = _stages(e_end=0.72)  # the shearing e0 is not where the consolidation ended
     with pytest.raises(triaxds.SchemaError, match="ends at e = 0.72, the shearing starts at e0 = 0.7"):
         triaxds.build_tests([cons, shear])
     cons, shear = _stages()
-    cons["p"] = cons["p"] * 1.1                   # ends at 110 kPa, shearing starts at 100 kPa
+    cons["p"] = cons["p"] * 1.1  # ends at 110 kPa, shearing starts at 100 kPa
     with pytest.raises(triaxds.SchemaError, match="ends at p = 110 kPa, the shearing starts at p = 100 kPa"):
         triaxds.build_tests([cons, shear])
     cons, shear = _stages()
@@ -139,16 +175,18 @@ def test_a_1_0_archive_is_read_and_validated_by_the_1_0_rules(tmp_path):
     assert tree.attrs["schema"] == "triaxds-1.0" and ds.attrs["schema"] == "triaxds-1.0"
     assert "test_type" not in ds and set(schema.test_types(ds)) == {"triaxial_compression"}
     old = ds.isel(test=[0]).copy(deep=True)
-    old["q"][0, 1:4] = -0.5 * float(old.confinement[0])   # q < 0 in a 1.0 compression test: valid in 1.0
+    old["q"][0, 1:4] = -0.5 * float(old.confinement[0])  # q < 0 in a 1.0 compression test: valid in 1.0
     triaxds.validate(old)
     path = tmp_path / "old.nc"
     triaxds.to_archive(old, path)
     back = triaxds.open_archive(path)["tests"].to_dataset()
-    assert back.attrs["schema"] == "triaxds-1.0"   # written back, it keeps its version and its rules
+    assert back.attrs["schema"] == "triaxds-1.0"  # written back, it keeps its version and its rules
     xr.testing.assert_identical(back, schema.index_tests(old))
     both = triaxds.combine([ds.isel(test=[1]), triaxds.build_tests([_extension(test_id="E1")])])
-    assert both.attrs["schema"] == "triaxds-1.1" and list(both.test_type.values) == ["triaxial_compression",
-                                                                                     "triaxial_extension"]
+    assert both.attrs["schema"] == "triaxds-1.1" and list(both.test_type.values) == [
+        "triaxial_compression",
+        "triaxial_extension",
+    ]
     with pytest.raises(triaxds.SchemaError, match="falls to"):
         triaxds.combine([old, triaxds.build_tests([_extension(test_id="E1")])])
 
@@ -169,7 +207,7 @@ def test_lazy_validation_checks_the_test_type_rules_when_computed(tmp_path):
     import netCDF4
 
     with netCDF4.Dataset(path, "a") as nc:
-        nc["tests"]["q"][1, 5] = -50.0             # T1 (compression) dips to -50 kPa
+        nc["tests"]["q"][1, 5] = -50.0  # T1 (compression) dips to -50 kPa
     lazy = triaxds.open_archive(path, chunks={})
     with dask.config.set(scheduler="synchronous"), pytest.raises(triaxds.SchemaError, match="q' of test T1 falls"):
         lazy["tests"]["q"].compute()

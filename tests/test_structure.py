@@ -142,8 +142,12 @@ def test_only_the_cli_parses_arguments_or_prints():
                 offences.append(f"{mod}:{node.lineno}: imports argparse")
             elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "print":
                 offences.append(f"{mod}:{node.lineno}: calls print")
-            elif (isinstance(node, ast.Attribute) and node.attr == "write" and isinstance(node.value, ast.Attribute)
-                  and node.value.attr in ("stdout", "stderr")):
+            elif (
+                isinstance(node, ast.Attribute)
+                and node.attr == "write"
+                and isinstance(node.value, ast.Attribute)
+                and node.value.attr in ("stdout", "stderr")
+            ):
                 offences.append(f"{mod}:{node.lineno}: writes to sys.{node.value.attr}")
     assert not offences, "\n".join(offences)
 

@@ -38,9 +38,18 @@ def _cuitino(path):
 def test_biobio_drained_tests_import_and_derive(biobio_data):
     meta = _cuitino(biobio_data / "TMD_tmd_biobio_cuitino.txt")
     assert [m[2] for m in meta] == [0.890, 0.738, 0.688, 0.644]
-    tests = [read_table(biobio_data / f"TMD_DR{i + 1}.dat", columns=DRAINED, units=DRAINED_UNITS,
-                        material="biobio", drainage="drained", confinement=p0, e0=e0)
-             for i, (_, p0, e0) in enumerate(meta)]
+    tests = [
+        read_table(
+            biobio_data / f"TMD_DR{i + 1}.dat",
+            columns=DRAINED,
+            units=DRAINED_UNITS,
+            material="biobio",
+            drainage="drained",
+            confinement=p0,
+            e0=e0,
+        )
+        for i, (_, p0, e0) in enumerate(meta)
+    ]
     ds = combine(tests)
     raw = np.loadtxt(biobio_data / "TMD_DR4.dat", skiprows=1)
     assert ds.sizes["test"] == 4 and ds.sizes["step"] == 707 and np.isnan(ds.Cu.values).all()
@@ -54,21 +63,42 @@ def test_biobio_drained_tests_import_and_derive(biobio_data):
     triaxds.validate(ds)
     # the files' own "p" column is (sigma_1 + sigma_3)/2 (p - 100 = q/2 exactly): refused, with the right advice
     with pytest.raises(triaxds.ReadError, match=r"TMD_DR1.dat: field 'p'.*MIT mean stress, effective.*to 's'"):
-        read_table(biobio_data / "TMD_DR1.dat", columns={**DRAINED, "p": "p"},
-                   units={**DRAINED_UNITS, "p": "kPa"}, material="biobio", drainage="drained",
-                   confinement=100, e0=0.89)
+        read_table(
+            biobio_data / "TMD_DR1.dat",
+            columns={**DRAINED, "p": "p"},
+            units={**DRAINED_UNITS, "p": "kPa"},
+            material="biobio",
+            drainage="drained",
+            confinement=100,
+            e0=0.89,
+        )
     # mapped as the MIT stress s, it gives the same p as the derivation
-    via_s = read_table(biobio_data / "TMD_DR1.dat", columns={**DRAINED, "p": "s"},
-                       units={**DRAINED_UNITS, "s": "kPa"}, material="biobio", drainage="drained",
-                       confinement=100, e0=0.89)
+    via_s = read_table(
+        biobio_data / "TMD_DR1.dat",
+        columns={**DRAINED, "p": "s"},
+        units={**DRAINED_UNITS, "s": "kPa"},
+        material="biobio",
+        drainage="drained",
+        confinement=100,
+        e0=0.89,
+    )
     np.testing.assert_allclose(via_s.p.values, tests[0].p.values, rtol=1e-8)
 
 
 def test_biobio_undrained_tests_derive_p_from_u(biobio_data):
     meta = _cuitino(biobio_data / "TMU_TMU_biobiosand.txt")
-    tests = [read_table(biobio_data / f"TMU_TMU{i + 1}.dat", columns={"eps1": "eps_a", "q": "q", "u": "u"},
-                        units={"eps_a": "%", "q": "kPa", "u": "kPa"}, material="biobio",
-                        drainage="undrained", confinement=p0, e0=e0) for i, (_, p0, e0) in enumerate(meta)]
+    tests = [
+        read_table(
+            biobio_data / f"TMU_TMU{i + 1}.dat",
+            columns={"eps1": "eps_a", "q": "q", "u": "u"},
+            units={"eps_a": "%", "q": "kPa", "u": "kPa"},
+            material="biobio",
+            drainage="undrained",
+            confinement=p0,
+            e0=e0,
+        )
+        for i, (_, p0, e0) in enumerate(meta)
+    ]
     ds = combine(tests)
     raw = np.loadtxt(biobio_data / "TMU_TMU1.dat", skiprows=1)
     np.testing.assert_allclose(ds.p.values[0], 100 + raw[:, 1] / 3 - raw[:, 3])  # p' = sigma_3' + q/3 - u
@@ -76,20 +106,37 @@ def test_biobio_undrained_tests_derive_p_from_u(biobio_data):
     assert list(ds.e0.values) == [0.598, 0.644, 0.74] and ds.derived.values[0] == "p,eps_v,e"
     # TMU1's own p column is sigma_1' = 100 + q - u exactly: the advice names sigma_a, not s
     with pytest.raises(triaxds.ReadError, match=r"TMU_TMU1.dat: field 'p'.*axial effective stress.*'sigma_a'"):
-        read_table(biobio_data / "TMU_TMU1.dat", columns={"eps1": "eps_a", "q": "q", "p": "p", "u": "u"},
-                   units={"eps_a": "%", "q": "kPa", "u": "kPa", "p": "kPa"}, material="biobio",
-                   drainage="undrained", confinement=100, e0=0.598)
+        read_table(
+            biobio_data / "TMU_TMU1.dat",
+            columns={"eps1": "eps_a", "q": "q", "p": "p", "u": "u"},
+            units={"eps_a": "%", "q": "kPa", "u": "kPa", "p": "kPa"},
+            material="biobio",
+            drainage="undrained",
+            confinement=100,
+            e0=0.598,
+        )
     # and mapped as sigma_a (with q), it gives p' = sigma_1' - 2q/3, the same as from u
-    via_sa = read_table(biobio_data / "TMU_TMU1.dat", columns={"eps1": "eps_a", "q": "q", "p": "sigma_a"},
-                        units={"eps_a": "%", "q": "kPa", "sigma_a": "kPa"}, material="biobio",
-                        drainage="undrained", confinement=100, e0=0.598)
+    via_sa = read_table(
+        biobio_data / "TMU_TMU1.dat",
+        columns={"eps1": "eps_a", "q": "q", "p": "sigma_a"},
+        units={"eps_a": "%", "q": "kPa", "sigma_a": "kPa"},
+        material="biobio",
+        drainage="undrained",
+        confinement=100,
+        e0=0.598,
+    )
     np.testing.assert_allclose(via_sa.p.values, tests[0].p.values, atol=1e-6)
     np.testing.assert_allclose(via_sa.u.values, tests[0].u.values, atol=1e-6)
     # without e0 an undrained file without void ratio is refused, asking for e0
     with pytest.raises(triaxds.ReadError, match=r"field 'e0': no void ratio.*pass e0="):
-        read_table(biobio_data / "TMU_TMU1.dat", columns={"eps1": "eps_a", "q": "q", "u": "u"},
-                   units={"eps_a": "%", "q": "kPa", "u": "kPa"}, material="biobio", drainage="undrained",
-                   confinement=100)
+        read_table(
+            biobio_data / "TMU_TMU1.dat",
+            columns={"eps1": "eps_a", "q": "q", "u": "u"},
+            units={"eps_a": "%", "q": "kPa", "u": "kPa"},
+            material="biobio",
+            drainage="undrained",
+            confinement=100,
+        )
 
 
 def test_biobio_relaid_in_lab_shapes(biobio_data, tmp_path):
@@ -98,14 +145,31 @@ def test_biobio_relaid_in_lab_shapes(biobio_data, tmp_path):
     meta = _cuitino(biobio_data / "TMD_tmd_biobio_cuitino.txt")
     rng = np.random.default_rng(6)
     for i, (_, p0, e0) in enumerate(meta):
-        direct = read_table(biobio_data / f"TMD_DR{i + 1}.dat", columns=DRAINED, units=DRAINED_UNITS,
-                            material="biobio", drainage="drained", confinement=p0, e0=e0)
+        direct = read_table(
+            biobio_data / f"TMD_DR{i + 1}.dat",
+            columns=DRAINED,
+            units=DRAINED_UNITS,
+            material="biobio",
+            drainage="drained",
+            confinement=p0,
+            e0=e0,
+        )
         t = {k: direct[k].values[0][np.isfinite(direct.eps_a.values[0])] for k in ("eps_a", "eps_v", "q", "p", "e")}
         aligned_units_row(tmp_path / "a.txt", t)
-        a = read_table(tmp_path / "a.txt", columns={"Axial strain": "eps_a", "Volumetric strain": "eps_v",
-                                                    "Deviator stress": "q", "Mean effective stress": "p",
-                                                    "eta = q/p": "ignore", "Void ratio": "e"},
-                       material="biobio", drainage="drained", confinement=p0)
+        a = read_table(
+            tmp_path / "a.txt",
+            columns={
+                "Axial strain": "eps_a",
+                "Volumetric strain": "eps_v",
+                "Deviator stress": "q",
+                "Mean effective stress": "p",
+                "eta = q/p": "ignore",
+                "Void ratio": "e",
+            },
+            material="biobio",
+            drainage="drained",
+            confinement=p0,
+        )
         for k in ("eps_a", "eps_v", "q", "p", "e"):
             np.testing.assert_allclose(a[k].values[0], t[k], rtol=1e-7, atol=1e-9, err_msg=k)
         assert a.e0.item() == pytest.approx(e0)
@@ -113,9 +177,13 @@ def test_biobio_relaid_in_lab_shapes(biobio_data, tmp_path):
         at = sorted(rng.choice(np.arange(50, t["eps_a"].size - 50), 2, replace=False))
         noisy = dict(t, eps_a=inject_strain_noise(t["eps_a"], (1e-6, 5e-4), at))
         csv_paren_units(tmp_path / "b.csv", noisy)
-        b = read_table(tmp_path / "b.csv", columns={"Axial strain": "eps_a", "Deviator stress": "q",
-                                                   "Volumetric strain": "eps_v", "Void ratio": "e"},
-                       material="biobio", drainage="drained", confinement=p0)
+        b = read_table(
+            tmp_path / "b.csv",
+            columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v", "Void ratio": "e"},
+            material="biobio",
+            drainage="drained",
+            confinement=p0,
+        )
         assert b.sizes["step"] == t["eps_a"].size - 2
         note = str(b.dropped_samples.values[0])
         assert note.startswith("2 sample(s) at line(s)") and "stepped back by 1e-06-0.0005" in note
@@ -129,16 +197,33 @@ def test_biobio_relaid_in_lab_shapes(biobio_data, tmp_path):
 def test_biobio_undrained_relaid_with_total_pore_pressure(biobio_data, tmp_path):
     meta = _cuitino(biobio_data / "TMU_TMU_biobiosand.txt")
     for i, (_, p0, e0) in enumerate(meta):
-        direct = read_table(biobio_data / f"TMU_TMU{i + 1}.dat", columns={"eps1": "eps_a", "q": "q", "u": "u"},
-                            units={"eps_a": "%", "q": "kPa", "u": "kPa"}, material="biobio",
-                            drainage="undrained", confinement=p0, e0=e0)
+        direct = read_table(
+            biobio_data / f"TMU_TMU{i + 1}.dat",
+            columns={"eps1": "eps_a", "q": "q", "u": "u"},
+            units={"eps_a": "%", "q": "kPa", "u": "kPa"},
+            material="biobio",
+            drainage="undrained",
+            confinement=p0,
+            e0=e0,
+        )
         t = {k: direct[k].values[0] for k in ("eps_a", "q", "u")}
         t["confinement"] = p0
         undrained_total_pore(tmp_path / "u.txt", t, back=250.0)
-        got = read_table(tmp_path / "u.txt", columns={"eps_a": "eps_a", "sigma3": "cell_pressure",
-                                                      "sigma3'": "sigma_r", "u": "pore_pressure",
-                                                      "sigma1'": "sigma_a", "p": "p", "q": "q"},
-                         material="biobio", drainage="undrained", e0=e0)
+        got = read_table(
+            tmp_path / "u.txt",
+            columns={
+                "eps_a": "eps_a",
+                "sigma3": "cell_pressure",
+                "sigma3'": "sigma_r",
+                "u": "pore_pressure",
+                "sigma1'": "sigma_a",
+                "p": "p",
+                "q": "q",
+            },
+            material="biobio",
+            drainage="undrained",
+            e0=e0,
+        )
         assert got.confinement.item() == pytest.approx(p0)
         for k in ("eps_a", "q", "u", "p"):  # 8 significant digits of 250 kPa + u in the file
             np.testing.assert_allclose(got[k].values[0], direct[k].values[0], rtol=1e-7, atol=1e-4, err_msg=k)
@@ -149,8 +234,17 @@ def test_biobio_undrained_relaid_with_total_pore_pressure(biobio_data, tmp_path)
 # ---------------------------------------------------------------------------------------------
 def test_grainlearning_dem_and_digitised_files(grainlearning_data, tmp_path):
     gl = grainlearning_data
-    dem = read_table(gl / "triax_data_DEM.dat", columns=GL_COLUMNS, units={"eps_a": "%", "eps_v": "%"},
-                     material="GL-DEM", Cu=1.0, drainage="drained", confinement="0.5 MPa", e0=0.68, source="DEM")
+    dem = read_table(
+        gl / "triax_data_DEM.dat",
+        columns=GL_COLUMNS,
+        units={"eps_a": "%", "eps_v": "%"},
+        material="GL-DEM",
+        Cu=1.0,
+        drainage="drained",
+        confinement="0.5 MPa",
+        e0=0.68,
+        source="DEM",
+    )
     raw = np.genfromtxt(gl / "triax_data_DEM.dat")
     r = raw[:, 7]
     np.testing.assert_allclose(dem.q.values[0], 500 * (r - 1))
@@ -164,8 +258,16 @@ def test_grainlearning_dem_and_digitised_files(grainlearning_data, tmp_path):
     flipped[:, 1:5] *= -1
     path = tmp_path / "dem_extension_positive.dat"
     np.savetxt(path, flipped, header="dt e_v e_x e_y e_z numIter realTime s33_over_s11", delimiter="\t")
-    kw = dict(columns=GL_COLUMNS, units={"eps_a": "%", "eps_v": "%"},
-              material="GL-DEM", Cu=1.0, drainage="drained", confinement=500, e0=0.68, source="DEM")
+    kw = dict(
+        columns=GL_COLUMNS,
+        units={"eps_a": "%", "eps_v": "%"},
+        material="GL-DEM",
+        Cu=1.0,
+        drainage="drained",
+        confinement=500,
+        e0=0.68,
+        source="DEM",
+    )
     with pytest.raises(triaxds.ReadError, match="extension-positive"):
         read_table(path, **kw)
     again = read_table(path, extension_positive=True, **kw)
@@ -173,19 +275,39 @@ def test_grainlearning_dem_and_digitised_files(grainlearning_data, tmp_path):
     # the digitised lab tests: a comment-prefixed tab header, trailing tabs on the first row
     files = [gl / f"TriaxExperimental_Test_{s}.data" for s in ("0.2", "0.5", "1.0")]
     with pytest.raises(triaxds.ReadError, match="no void ratio: e0"):
-        read_table(files[0], columns=GL_COLUMNS, units={"eps_a": "%", "eps_v": "%"}, material="GL",
-                   drainage="drained", confinement="0.2 MPa")
-    exp = [read_table(f, columns=GL_COLUMNS, units={"eps_a": "%", "eps_v": "%"}, material="GL-exp",
-                      drainage="drained", confinement=f"{s} MPa", e0=float("nan"))
-           for f, s in zip(files, ("0.2", "0.5", "1.0"))]
+        read_table(
+            files[0],
+            columns=GL_COLUMNS,
+            units={"eps_a": "%", "eps_v": "%"},
+            material="GL",
+            drainage="drained",
+            confinement="0.2 MPa",
+        )
+    exp = [
+        read_table(
+            f,
+            columns=GL_COLUMNS,
+            units={"eps_a": "%", "eps_v": "%"},
+            material="GL-exp",
+            drainage="drained",
+            confinement=f"{s} MPa",
+            e0=float("nan"),
+        )
+        for f, s in zip(files, ("0.2", "0.5", "1.0"))
+    ]
     ds = combine(exp)
     assert list(ds.confinement.values) == [200.0, 500.0, 1000.0] and ds.sizes["step"] == 40
     assert np.isnan(ds.e0.values).all() and "e" not in ds  # e0 explicitly unknown: no void ratio
     with pytest.warns(UserWarning, match="departs from"):
-        s = read_table(gl / "experimental_test_drained_s3=0.2.dat",
-                       columns={"epsilon_axial": "eps_a", "e": "e", "p": "p", "q": "q"},
-                       units={"eps_a": "1", "p": "MPa", "q": "MPa"}, material="GL-sim", Cu=1.0, drainage="drained",
-                       confinement=200)
+        s = read_table(
+            gl / "experimental_test_drained_s3=0.2.dat",
+            columns={"epsilon_axial": "eps_a", "e": "e", "p": "p", "q": "q"},
+            units={"eps_a": "1", "p": "MPa", "q": "MPa"},
+            material="GL-sim",
+            Cu=1.0,
+            drainage="drained",
+            confinement=200,
+        )
     raw = np.genfromtxt(gl / "experimental_test_drained_s3=0.2.dat")
     np.testing.assert_allclose(s.q.values[0], raw[:, 3] * 1000)  # MPa -> kPa
     assert s.e0.item() == raw[0, 1] and s.derived.item() == "e0,eps_v"
@@ -197,17 +319,34 @@ def test_shipped_fixtures_import_by_name_with_units_from_the_file():
     """Each shipped fixture (GrainLearning re-laid) imports by the names of its names row, with no units=
     and no cleaning, and gives back the raw file's test."""
     kw = dict(material="toyoura_gl", drainage="drained")
-    a = read_table(FIXTURES / "gl_0.2_aligned_units_row.txt",
-                   columns={"Axial strain": "eps_a", "Volumetric strain": "eps_v", "Deviator stress": "q",
-                            "Mean effective stress": "p", "eta = q/p": "ignore", "Void ratio": "e"}, **kw)
-    b = read_table(FIXTURES / "gl_0.5_single_space_names.txt",
-                   columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
-                   confinement=500, e0=0.68, **kw)
-    c = read_table(FIXTURES / "gl_1.0_csv_paren_units_noisy.csv",
-                   columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v",
-                            "Void ratio": "e"}, confinement="1 MPa", **kw)
-    d = read_table(FIXTURES / "gl_0.5_plain_units_MPa.dat", columns={"eps_a": "eps_a", "q": "q", "p'": "p", "e": "e"},
-                   **kw)
+    a = read_table(
+        FIXTURES / "gl_0.2_aligned_units_row.txt",
+        columns={
+            "Axial strain": "eps_a",
+            "Volumetric strain": "eps_v",
+            "Deviator stress": "q",
+            "Mean effective stress": "p",
+            "eta = q/p": "ignore",
+            "Void ratio": "e",
+        },
+        **kw,
+    )
+    b = read_table(
+        FIXTURES / "gl_0.5_single_space_names.txt",
+        columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
+        confinement=500,
+        e0=0.68,
+        **kw,
+    )
+    c = read_table(
+        FIXTURES / "gl_1.0_csv_paren_units_noisy.csv",
+        columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v", "Void ratio": "e"},
+        confinement="1 MPa",
+        **kw,
+    )
+    d = read_table(
+        FIXTURES / "gl_0.5_plain_units_MPa.dat", columns={"eps_a": "eps_a", "q": "q", "p'": "p", "e": "e"}, **kw
+    )
     for ds, level, drop in ((a, "0.2", ()), (b, "0.5", ()), (c, "1.0", GL_NOISE["at"]), (d, "0.5", ())):
         t = grainlearning_arrays(level)
         keep = np.ones(t["eps_a"].size, bool)
@@ -231,22 +370,27 @@ def test_shipped_fixtures_import_by_name_with_units_from_the_file():
 def test_units_from_the_file_and_from_the_caller(tmp_path):
     f = tmp_path / "u.txt"
     f.write_text("eps  q  ev\n[%]  [kN/m2]  [%]\n\n0\t0\t0\n1\t50\t0.1\n2\t80\t0.15\n3\t90\t0.1\n")
-    kw = dict(columns={"eps": "eps_a", "q": "q", "ev": "eps_v"}, material="m", drainage="drained",
-              confinement=100, e0=0.7)
+    kw = dict(
+        columns={"eps": "eps_a", "q": "q", "ev": "eps_v"}, material="m", drainage="drained", confinement=100, e0=0.7
+    )
     base = read_table(f, **kw)
     # the caller's unit wins where it agrees with the file's (kN/m2 is kPa)
     same = read_table(f, units={"q": "kPa", "eps_a": "percent"}, **kw)
     np.testing.assert_array_equal(base.q.values, same.q.values)
     assert base.eps_a.values[0, -1] == pytest.approx(0.03)
     # a conflict names both
-    with pytest.raises(triaxds.ReadError, match=r"field 'q': units conflict for column 'q': the file states "
-                                                r"'kN/m2', units= gives 'MPa'"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"field 'q': units conflict for column 'q': the file states "
+        r"'kN/m2', units= gives 'MPa'",
+    ):
         read_table(f, units={"q": "MPa"}, **kw)
     # a unit in the name, "q (kPa)", is the column's unit and the bare name selects it
     g = tmp_path / "v.csv"
     g.write_text("eps (%),q (MPa),ev (%)\n0,0,0\n1,0.05,0.1\n2,0.08,0.15\n")
-    v = read_table(g, columns={"eps": "eps_a", "q": "q", "ev": "eps_v"}, material="m", drainage="drained",
-                   confinement=100, e0=0.7)
+    v = read_table(
+        g, columns={"eps": "eps_a", "q": "q", "ev": "eps_v"}, material="m", drainage="drained", confinement=100, e0=0.7
+    )
     np.testing.assert_allclose(v.q.values[0], [0, 50, 80])
 
 
@@ -257,22 +401,34 @@ def test_strain_noise_and_reversals(tmp_path):
     q = 200 * eps / (1 + eps)
     f = tmp_path / "n.txt"
     f.write_text("eps q\n" + "\n".join(f"{a:.6f} {b:.6f}" for a, b in zip(noisy, q)) + "\n")
-    kw = dict(columns={"eps": "eps_a", "q": "q"}, units={"eps_a": "%", "q": "kPa"}, material="m",
-              drainage="drained", confinement=100, e0=0.7)
+    kw = dict(
+        columns={"eps": "eps_a", "q": "q"},
+        units={"eps_a": "%", "q": "kPa"},
+        material="m",
+        drainage="drained",
+        confinement=100,
+        e0=0.7,
+    )
     dropped = read_table(f, **kw)
     assert dropped.sizes["step"] == 100 and "line(s) 42 dropped" in dropped.dropped_samples.item()
     kept = read_table(f, strain_noise="keep", **kw)
     assert kept.sizes["step"] == 101 and kept.eps_a.values[0, 40] == kept.eps_a.values[0, 39]
     assert "held at the largest strain" in kept.dropped_samples.item()
-    with pytest.raises(triaxds.ReadError, match=r"axial strain reverses at line 42.*step back of 0.0003 > the noise "
-                                                r"tolerance 0.0001"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"axial strain reverses at line 42.*step back of 0.0003 > the noise "
+        r"tolerance 0.0001",
+    ):
         read_table(f, strain_tolerance=1e-4, **kw)
     # an unloading-reloading cycle is a reversal: an error, or the first loading branch on request
     cyc = np.r_[np.linspace(0, 5, 51), np.linspace(4.5, 3, 20), np.linspace(3.1, 10, 70)]
     g = tmp_path / "c.txt"
     g.write_text("eps q\n" + "\n".join(f"{a:.6f} {100 + a:.6f}" for a in cyc) + "\n")
-    with pytest.raises(triaxds.ReadError, match=r"field 'eps_a': axial strain reverses at line 53: 0.05 \(line 52\) "
-                                                r"-> 0.045.*on_reversal='truncate'"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"field 'eps_a': axial strain reverses at line 53: 0.05 \(line 52\) "
+        r"-> 0.045.*on_reversal='truncate'",
+    ):
         read_table(g, **kw)
     first = read_table(g, on_reversal="truncate", **kw)
     assert first.sizes["step"] == 51 and float(first.eps_a.max()) == pytest.approx(0.05)
@@ -293,8 +449,15 @@ def test_undrained_total_pore_pressure_and_back_pressure(tmp_path):
     t["confinement"] = 300.0
     f = tmp_path / "und.txt"
     undrained_total_pore(f, t, back=400.0)
-    full = {"eps_a": "eps_a", "sigma3": "cell_pressure", "sigma3'": "sigma_r", "u": "pore_pressure",
-            "sigma1'": "sigma_a", "p": "p", "q": "q"}
+    full = {
+        "eps_a": "eps_a",
+        "sigma3": "cell_pressure",
+        "sigma3'": "sigma_r",
+        "u": "pore_pressure",
+        "sigma1'": "sigma_a",
+        "p": "p",
+        "q": "q",
+    }
     kw = dict(material="hostun", Cu=2.5, drainage="undrained", e0=0.70)
     got = read_table(f, columns=full, **kw)
     assert got.confinement.item() == pytest.approx(300.0)
@@ -313,19 +476,26 @@ def test_undrained_total_pore_pressure_and_back_pressure(tmp_path):
     np.testing.assert_allclose(c.p.values[0], t["p"], rtol=1e-6)
     assert c.confinement.item() == pytest.approx(300.0)
     # the total pore pressure mapped as the excess one: refused with the right advice
-    with pytest.raises(triaxds.ReadError, match=r"field 'u': the excess pore pressure u starts at 400 kPa.*"
-                                                r"'pore_pressure'"):
+    with pytest.raises(
+        triaxds.ReadError,
+        match=r"field 'u': the excess pore pressure u starts at 400 kPa.*"
+        r"'pore_pressure'",
+    ):
         read_table(f, columns={"eps_a": "eps_a", "u": "u", "q": "q"}, confinement=300, **kw)
     # sigma_1' mapped as p: refused, advice sigma_a; the cell-included total mean stress likewise
     with pytest.raises(triaxds.ReadError, match=r"field 'p': the p column equals sigma_1' .*'sigma_a'"):
-        read_table(f, columns={"eps_a": "eps_a", "sigma1'": "p", "u": "pore_pressure", "q": "q"}, confinement=300,
-                   **kw)
+        read_table(f, columns={"eps_a": "eps_a", "sigma1'": "p", "u": "pore_pressure", "q": "q"}, confinement=300, **kw)
     # the total MIT stress s = sigma_3' + q/2 + u must not be mapped to 's' (effective): the advice says so
     t2 = dict(t)
     s_total = 300.0 + t["q"] / 2
     g = tmp_path / "s.txt"
-    g.write_text("eps_a q u s\n[%] [kPa] [kPa] [kPa]\n" + "\n".join(
-        f"{100 * a:.8g} {b:.8g} {c:.8g} {d:.8g}" for a, b, c, d in zip(t2["eps_a"], t2["q"], t2["u"], s_total)) + "\n")
+    g.write_text(
+        "eps_a q u s\n[%] [kPa] [kPa] [kPa]\n"
+        + "\n".join(
+            f"{100 * a:.8g} {b:.8g} {c:.8g} {d:.8g}" for a, b, c, d in zip(t2["eps_a"], t2["q"], t2["u"], s_total)
+        )
+        + "\n"
+    )
     with pytest.raises(triaxds.ReadError, match=r"MIT mean stress, total\).*not to 's', which is effective"):
         read_table(g, columns={"eps_a": "eps_a", "q": "q", "u": "u", "s": "p"}, confinement=300, **kw)
     # no void ratio and no e0
@@ -344,8 +514,9 @@ def table(tmp_path):
     eps = np.linspace(0, 20, 41)
     q = 300 * eps / (2 + eps)
     f = tmp_path / "t.csv"
-    f.write_text("Test 7, sand\n" + "eps (%),q (kPa),ev (%)\n" +
-                 "\n".join(f"{a},{b},{-0.1 * a}" for a, b in zip(eps, q)) + "\n")
+    f.write_text(
+        "Test 7, sand\n" + "eps (%),q (kPa),ev (%)\n" + "\n".join(f"{a},{b},{-0.1 * a}" for a, b in zip(eps, q)) + "\n"
+    )
     return f
 
 
@@ -373,10 +544,18 @@ def test_bad_input_names_file_and_field(tmp_path, table):
     cases = [
         (dict(path=_bad(tmp_path, "")), "empty file", None),
         (dict(path=_bad(tmp_path, "eps q\n")), "no numeric data", None),
-        (dict(path=table, columns={"eps(%)": "eps_a", "q (kPa)": "q"}), r"'eps\(%\)' not found; available columns: "
-                                                                        r"\['eps \(%\)', 'q \(kPa\)', 'ev \(%\)'\]", "eps_a"),
-        (dict(path=_bad(tmp_path, "a b c\n0 0\n1 50\n")), r"no names row \(header line 1 \('a b c'\) does not split "
-                                                          r"into 2 names\)", "eps_a"),
+        (
+            dict(path=table, columns={"eps(%)": "eps_a", "q (kPa)": "q"}),
+            r"'eps\(%\)' not found; available columns: "
+            r"\['eps \(%\)', 'q \(kPa\)', 'ev \(%\)'\]",
+            "eps_a",
+        ),
+        (
+            dict(path=_bad(tmp_path, "a b c\n0 0\n1 50\n")),
+            r"no names row \(header line 1 \('a b c'\) does not split "
+            r"into 2 names\)",
+            "eps_a",
+        ),
         (dict(path=_bad(tmp_path, ok + "3 abc\n4 90\n")), "line 5: text 'abc' in numeric column 'q'", "q"),
         (dict(path=_bad(tmp_path, ok), units={"eps_a": "%", "q": "kPascal"}), "unknown units 'kPascal'", "q"),
         (dict(path=_bad(tmp_path, ok), units={"eps_a": "%", "q": "mm"}), "cannot be converted", "q"),
@@ -399,8 +578,13 @@ def test_bad_input_names_file_and_field(tmp_path, table):
 
 def test_combine_pads_and_refuses_duplicates(table):
     a = read_table(table, columns=COLS, units=UNITS, **KW)
-    b = read_table(table, columns={"eps (%)": "eps_a", "q (kPa)": "q"}, units={"eps_a": "%", "q": "kPa"},
-                   **{**KW, "Cu": 3.0}, test_id="b")
+    b = read_table(
+        table,
+        columns={"eps (%)": "eps_a", "q (kPa)": "q"},
+        units={"eps_a": "%", "q": "kPa"},
+        **{**KW, "Cu": 3.0},
+        test_id="b",
+    )
     c = combine([a, b.isel(step=slice(0, 10))])
     assert c.sizes == {"test": 2, "step": 41} and np.isnan(c.q.values[1, 10:]).all()
     assert np.isnan(c.eps_v.values[1]).all() and list(c.derived.values) == ["p,e", "p"]

@@ -27,16 +27,35 @@ def _check_sel(ds, k=-1):
 
 def _tests():
     eps = np.linspace(0, 0.25, 11)
-    return triaxds.build_tests([
-        dict(test_id=f"TMD_DR{i}", material="hostun", source="experiment", Cu=1.5 + i, confinement=100.0 * (i + 1),
-             drainage="drained", e0=0.7, eps_a=eps, q=300 * eps / (0.02 + eps) * (1 + i / 10),
-             p=100 * (i + 1) + 100 * eps / (0.02 + eps)) for i in range(3)])
+    return triaxds.build_tests(
+        [
+            dict(
+                test_id=f"TMD_DR{i}",
+                material="hostun",
+                source="experiment",
+                Cu=1.5 + i,
+                confinement=100.0 * (i + 1),
+                drainage="drained",
+                e0=0.7,
+                eps_a=eps,
+                q=300 * eps / (0.02 + eps) * (1 + i / 10),
+                p=100 * (i + 1) + 100 * eps / (0.02 + eps),
+            )
+            for i in range(3)
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
 def programme():
-    return drivers.test_programme(material="hostun", Cu=[1.1, 2.5, 2.5], confinement=[100, 400, 400],
-                                  e0=[0.75, 0.66, 0.66], drainage=["drained", "drained", "undrained"], eps_max=0.3)
+    return drivers.test_programme(
+        material="hostun",
+        Cu=[1.1, 2.5, 2.5],
+        confinement=[100, 400, 400],
+        e0=[0.75, 0.66, 0.66],
+        drainage=["drained", "drained", "undrained"],
+        eps_max=0.3,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +113,17 @@ def test_importers(tmp_path):
     eps = np.linspace(0, 20, 21)
     q = 300 * eps / (2 + eps)
     f.write_text("eps,q,epsv\n" + "\n".join(f"{a},{b},{-0.1 * a}" for a, b in zip(eps, q)) + "\n")
-    ds = triaxds.read_table(f, columns={"eps": "eps_a", "q": "q", "epsv": "eps_v"},
-                            units={"eps_a": "%", "q": "kPa", "eps_v": "%"}, material="m", Cu=1.5,
-                            confinement=100, drainage="drained", e0=0.7, test_id="T1")
+    ds = triaxds.read_table(
+        f,
+        columns={"eps": "eps_a", "q": "q", "epsv": "eps_v"},
+        units={"eps_a": "%", "q": "kPa", "eps_v": "%"},
+        material="m",
+        Cu=1.5,
+        confinement=100,
+        drainage="drained",
+        e0=0.7,
+        test_id="T1",
+    )
     assert float(ds.sel(test="T1").q.max()) == pytest.approx(q.max())
     from test_gdslab import KW, _write
 

@@ -72,9 +72,28 @@ _EXPORTS = {
     "fit_ncl": "triaxds.compression",
 }
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
-_SUBMODULES = ("accessor", "calibration", "cli", "compression", "critical_state", "dem", "drivers", "equations",
-               "exceptions", "figures", "grading", "io", "models", "parallel", "presets", "report", "reproduce",
-               "results", "schema", "schema_doc")
+_SUBMODULES = (
+    "accessor",
+    "calibration",
+    "cli",
+    "compression",
+    "critical_state",
+    "dem",
+    "drivers",
+    "equations",
+    "exceptions",
+    "figures",
+    "grading",
+    "io",
+    "models",
+    "parallel",
+    "presets",
+    "report",
+    "reproduce",
+    "results",
+    "schema",
+    "schema_doc",
+)
 
 
 class _Package(types.ModuleType):

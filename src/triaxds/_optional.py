@@ -37,4 +37,5 @@ def require(module: str, purpose: str) -> ModuleType:
         dist, extra = EXTRAS[module]
         raise MissingDependencyError(
             f"{purpose} needs the optional package {dist!r}, which is not installed: "
-            f"pip install \"triaxds[{extra}]\" (or \"triaxds[all]\")") from exc
+            f'pip install "triaxds[{extra}]" (or "triaxds[all]")'
+        ) from exc

@@ -68,7 +68,7 @@ def _pairwise_sum(a, lo, n):
     if n <= _PW_BLOCKSIZE:
         return _block_sum(a, lo, n)
     t_lo = np.empty(192, np.int64)
-    t_n = np.empty(192, np.int64)                      # -1: add the two sums on top of the value stack
+    t_n = np.empty(192, np.int64)  # -1: add the two sums on top of the value stack
     vals = np.empty(96)
     nt, nv = 1, 0
     t_lo[0], t_n[0] = lo, n
@@ -84,9 +84,9 @@ def _pairwise_sum(a, lo, n):
         else:
             k2 = k // 2
             k2 -= k2 % 8
-            t_lo[nt], t_n[nt] = 0, -1                  # then add them
+            t_lo[nt], t_n[nt] = 0, -1  # then add them
             t_lo[nt + 1], t_n[nt + 1] = lo_k + k2, k - k2  # second: the right half
-            t_lo[nt + 2], t_n[nt + 2] = lo_k, k2           # first: the left half
+            t_lo[nt + 2], t_n[nt + 2] = lo_k, k2  # first: the left half
             nt += 3
     return vals[0]
 
@@ -164,7 +164,7 @@ def _median_inplace(a, n):
     if n % 2:
         return _kth(a, n, r2)
     lo = _kth(a, n, r2 - 1)
-    hi = a[r2]                                         # after the selection a[r2:] >= lo: their minimum
+    hi = a[r2]  # after the selection a[r2:] >= lo: their minimum
     for i in range(r2 + 1, n):
         if a[i] < hi:
             hi = a[i]
@@ -189,13 +189,13 @@ def _median_pairwise_slope(xs, ys, k, buf):
     npairs = k * (k - 1) // 2
     lo, hi = -np.inf, np.inf
     if npairs > 4 * _SAMPLE:
-        samp = buf[npairs:]                            # scratch beyond the kept slopes
+        samp = buf[npairs:]  # scratch beyond the kept slopes
         ns = 0
         t = 0
         for _ in range(4 * _SAMPLE):
             if ns == _SAMPLE:
                 break
-            t = (t * 1103515245 + 12345) & 2147483647      # LCG, indices by multiply-shift (no division)
+            t = (t * 1103515245 + 12345) & 2147483647  # LCG, indices by multiply-shift (no division)
             i = (t * k) >> 31
             t = (t * 1103515245 + 12345) & 2147483647
             j = (t * k) >> 31
@@ -207,7 +207,7 @@ def _median_pairwise_slope(xs, ys, k, buf):
                 samp[ns] = (ys[b] - ys[a]) / dx
                 ns += 1
         if ns >= 32:
-            half = 1.5 * np.sqrt(ns)                   # 3 standard deviations of the sample median's rank
+            half = 1.5 * np.sqrt(ns)  # 3 standard deviations of the sample median's rank
             lo = _kth(samp, ns, max(0, int(0.5 * ns - half)))
             hi = _kth(samp, ns, min(ns - 1, int(0.5 * ns + half) + 1))
     below = 0
@@ -225,10 +225,10 @@ def _median_pairwise_slope(xs, ys, k, buf):
                 nb += (sl >= lo) & (sl <= hi)
     if m == 0:
         return np.nan
-    r2 = m // 2                                        # np.median: the middle value, or the mean of the two
+    r2 = m // 2  # np.median: the middle value, or the mean of the two
     r1 = r2 if m % 2 else r2 - 1
     if not (below <= r1 and r2 - below < nb):
-        nb = 0                                         # the sample missed: all slopes
+        nb = 0  # the sample missed: all slopes
         for i in range(k):
             for j in range(i + 1, k):
                 dx = xs[j] - xs[i]
@@ -239,7 +239,7 @@ def _median_pairwise_slope(xs, ys, k, buf):
     a = _kth(buf, nb, r1 - below)
     if r2 == r1:
         return a
-    b = buf[r1 - below + 1]                            # after the selection: the minimum of the rest
+    b = buf[r1 - below + 1]  # after the selection: the minimum of the rest
     for i in range(r1 - below + 2, nb):
         if buf[i] < b:
             b = buf[i]
@@ -278,7 +278,7 @@ def _theil_sen(x, y, n, xs, ys, slopes, work):
     for i in range(k):
         work[i] = ys[i] - slope * xs[i]
     for i in range(k):
-        work[k + i] = work[i]                          # the median reorders its copy
+        work[k + i] = work[i]  # the median reorders its copy
     med = _median_inplace(work[k:], k)
     for i in range(k):
         work[i] = abs(work[i] - med)
@@ -293,8 +293,25 @@ def _theil_sen(x, y, n, xs, ys, slopes, work):
 
 
 @njit(cache=True, nogil=True)
-def _window_range(start, stop, eps, q, p, e, window, min_points, code, eps_end, eps_start, n_window, mean, std,
-                  slope, stderr, n_finite):
+def _window_range(
+    start,
+    stop,
+    eps,
+    q,
+    p,
+    e,
+    window,
+    min_points,
+    code,
+    eps_end,
+    eps_start,
+    n_window,
+    mean,
+    std,
+    slope,
+    stderr,
+    n_finite,
+):
     """Tests ``start <= i < stop``: window, means, spreads and raw Theil-Sen slopes (rows i only)."""
     m = eps.shape[1]
     xw = np.empty(m)
@@ -379,10 +396,34 @@ def window_stats(eps, q, p, e, window: float, min_points: int) -> dict:
     """
     eps, q, p, e = (np.ascontiguousarray(a, dtype=float) for a in (eps, q, p, e))
     n = eps.shape[0]
-    out = {"code": np.zeros(n, np.int64), "eps_end": np.empty(n), "eps_start": np.empty(n),
-           "n_window": np.zeros(n, np.int64), "mean": np.empty((n, 4)), "std": np.empty((n, 4)),
-           "slope": np.empty((n, 4)), "stderr": np.empty((n, 4)), "n_finite": np.zeros((n, 4), np.int64)}
-    run_chunks(_window_range, n, eps, q, p, e, float(window), int(min_points), out["code"], out["eps_end"],
-               out["eps_start"], out["n_window"], out["mean"], out["std"], out["slope"], out["stderr"],
-               out["n_finite"])
+    out = {
+        "code": np.zeros(n, np.int64),
+        "eps_end": np.empty(n),
+        "eps_start": np.empty(n),
+        "n_window": np.zeros(n, np.int64),
+        "mean": np.empty((n, 4)),
+        "std": np.empty((n, 4)),
+        "slope": np.empty((n, 4)),
+        "stderr": np.empty((n, 4)),
+        "n_finite": np.zeros((n, 4), np.int64),
+    }
+    run_chunks(
+        _window_range,
+        n,
+        eps,
+        q,
+        p,
+        e,
+        float(window),
+        int(min_points),
+        out["code"],
+        out["eps_end"],
+        out["eps_start"],
+        out["n_window"],
+        out["mean"],
+        out["std"],
+        out["slope"],
+        out["stderr"],
+        out["n_finite"],
+    )
     return out

@@ -124,8 +124,11 @@ def _errors_argument(errors: str, on_ill_posed: str | None) -> str:
     """``errors`` validated (``"raise"`` or ``"flag"``, as the models spell it); ``on_ill_posed`` is its
     deprecated spelling."""
     if on_ill_posed is not None:
-        warnings.warn("calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
-                      DeprecationWarning, stacklevel=3)
+        warnings.warn(
+            "calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
+            DeprecationWarning,
+            stacklevel=3,
+        )
         errors = on_ill_posed
     if errors not in ("raise", "flag"):
         raise CalibrationError(f"errors must be 'raise' or 'flag', got {errors!r}")
@@ -184,13 +187,15 @@ def _check_bounds(model, name, lo, hi, value):
     if not (lo < hi):
         raise CalibrationError(f"bounds of '{name}': lower {lo:g} must be below upper {hi:g}")
     vlo, vhi = spec["min"], spec["max"]
-    if (vlo is not None and (lo < vlo or (spec.get("min_open") and lo == vlo))) or \
-            (vhi is not None and (hi > vhi or (spec.get("max_open") and hi == vhi))):
-        raise CalibrationError(f"bounds of '{name}' [{lo:g}, {hi:g}] {units} leave its valid range "
-                               f"[{vlo}, {vhi}]")
+    if (vlo is not None and (lo < vlo or (spec.get("min_open") and lo == vlo))) or (
+        vhi is not None and (hi > vhi or (spec.get("max_open") and hi == vhi))
+    ):
+        raise CalibrationError(f"bounds of '{name}' [{lo:g}, {hi:g}] {units} leave its valid range [{vlo}, {vhi}]")
     if not (lo <= value <= hi):
-        raise CalibrationError(f"bounds of '{name}' [{lo:g}, {hi:g}] {units} exclude its starting value {value:g}: "
-                               "widen the bounds or start inside them")
+        raise CalibrationError(
+            f"bounds of '{name}' [{lo:g}, {hi:g}] {units} exclude its starting value {value:g}: "
+            "widen the bounds or start inside them"
+        )
 
 
 def with_params(model, values: dict):
@@ -252,17 +257,18 @@ def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
                 raise CalibrationError(f"test {t!r} not in the data (tests: {ids})")
         ds = ds.isel({TEST_DIM: idx})
     if ds.sizes[TEST_DIM] == 0:
-        raise CalibrationError("no tests selected for the calibration"
-                               + (f" (selectors {keys})" if keys else ""))
+        raise CalibrationError("no tests selected for the calibration" + (f" (selectors {keys})" if keys else ""))
     from .schema import test_types
 
     types = test_types(ds)
     other = np.flatnonzero(types != "triaxial_compression")
     if other.size:
         j = int(other[0])
-        raise CalibrationError(f"test {str(ds['test_id'].values[j])!r} is a {types[j]} test: calibration fits "
-                               "triaxial compression curves (select those tests, or give an isotropic test to the "
-                               "recipe's isotropic=)")
+        raise CalibrationError(
+            f"test {str(ds['test_id'].values[j])!r} is a {types[j]} test: calibration fits "
+            "triaxial compression curves (select those tests, or give an isotropic test to the "
+            "recipe's isotropic=)"
+        )
     return ds
 
 
@@ -301,8 +307,10 @@ def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
         eps_all = np.asarray(ds["eps_a"].values[i], dtype=float)
         for name in names:
             if name not in ALLOWED_CURVES[drn[i]]:
-                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} cannot be fitted on a {drn[i]} test "
-                                       f"(allowed: {list(ALLOWED_CURVES[drn[i]])})")
+                raise CalibrationError(
+                    f"test {ids[i]!r}: curve {name!r} cannot be fitted on a {drn[i]} test "
+                    f"(allowed: {list(ALLOWED_CURVES[drn[i]])})"
+                )
             y = _curve_values(ds, i, name)
             if y is None:
                 raise CalibrationError(f"test {ids[i]!r} has no curve {name!r} (variables: {sorted(ds.data_vars)})")
@@ -312,8 +320,10 @@ def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
             eps, yy = eps_all[ok], y[ok]
             rng = float(np.max(yy) - np.min(yy))
             if not rng > 0:
-                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} is constant; it cannot be normalised "
-                                       "by its range (choose other curves)")
+                raise CalibrationError(
+                    f"test {ids[i]!r}: curve {name!r} is constant; it cannot be normalised "
+                    "by its range (choose other curves)"
+                )
             out.append(_Curve(i, name, eps, yy, rng, w_curve.get(name, 1.0) * w_test.get(ids[i], 1.0)))
     return out
 
@@ -335,9 +345,13 @@ class _Problem:
         self.groups = {}
         for d in dict.fromkeys(drn):
             idx = np.array([i for i in range(len(drn)) if drn[i] == d])
-            self.groups[d] = (idx, np.asarray(ds["Cu"].values, float)[idx],
-                              np.asarray(ds["confinement"].values, float)[idx],
-                              np.asarray(ds["e0"].values, float)[idx], emax[idx])
+            self.groups[d] = (
+                idx,
+                np.asarray(ds["Cu"].values, float)[idx],
+                np.asarray(ds["confinement"].values, float)[idx],
+                np.asarray(ds["e0"].values, float)[idx],
+                emax[idx],
+            )
         self.offsets = np.cumsum([0] + [c.eps.size for c in self.curves])
         self.ndata = int(self.offsets[-1])
         self.n_model_evals = 0
@@ -353,8 +367,9 @@ class _Problem:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
-                    out = model.integrate_batch(d, Cu=cu, confinement=p0, e0=e0, eps_max=emax,
-                                                n_increments=self.n_increments, **self.options)
+                    out = model.integrate_batch(
+                        d, Cu=cu, confinement=p0, e0=e0, eps_max=emax, n_increments=self.n_increments, **self.options
+                    )
             except ModelError as exc:
                 failed.update(int(i) for i in idx)
                 self.last_error = str(exc)
@@ -386,7 +401,7 @@ class _Problem:
             if bad.any():
                 self.n_failed += 1
                 rr[bad] = FAIL_RESIDUAL * math.sqrt(c.weight) / math.sqrt(c.eps.size)
-            r[self.offsets[k]:self.offsets[k + 1]] = rr
+            r[self.offsets[k] : self.offsets[k + 1]] = rr
         return r
 
     def residual(self, model) -> np.ndarray:
@@ -394,8 +409,9 @@ class _Problem:
 
     def metrics(self, sims) -> dict:
         """rmse, nrmse per curve (NaN where the simulation failed)."""
-        rmse = np.array([math.sqrt(np.mean((v - c.y) ** 2)) if np.isfinite(v).all() else np.nan
-                         for c, v in zip(self.curves, sims)])
+        rmse = np.array(
+            [math.sqrt(np.mean((v - c.y) ** 2)) if np.isfinite(v).all() else np.nan for c, v in zip(self.curves, sims)]
+        )
         return {"rmse": rmse, "nrmse": rmse / np.array([c.range for c in self.curves])}
 
 
@@ -468,8 +484,10 @@ class CalibrationResult(Result):
         import html
 
         state = "well posed" if self.success else "ILL-POSED: " + self.message
-        return (f"<p>{html.escape(self.model.source)} on {len(self.tests)} test(s): {html.escape(state)}; cost "
-                f"{self.cost_initial:.4g} &rarr; {self.cost:.4g} in {self.nfev} evaluations</p>")
+        return (
+            f"<p>{html.escape(self.model.source)} on {len(self.tests)} test(s): {html.escape(state)}; cost "
+            f"{self.cost_initial:.4g} &rarr; {self.cost:.4g} in {self.nfev} evaluations</p>"
+        )
 
     # ------------------------------------------------------------------ values
     @property
@@ -505,33 +523,55 @@ class CalibrationResult(Result):
         """lmfit's fit report plus the per-test metrics."""
         import lmfit
 
-        lines = [f"calibration {self.name!r} of {self.model.source} on {len(self.tests)} test(s): "
-                 f"{'success' if self.success else 'ILL-POSED: ' + self.message}",
-                 f"cost (sum w NRMSE^2): {self.cost_initial:.5g} -> {self.cost:.5g}, {self.nfev} evaluations, "
-                 f"{self.elapsed_s:.2f} s", lmfit.fit_report(self.minimizer_result)]
+        lines = [
+            f"calibration {self.name!r} of {self.model.source} on {len(self.tests)} test(s): "
+            f"{'success' if self.success else 'ILL-POSED: ' + self.message}",
+            f"cost (sum w NRMSE^2): {self.cost_initial:.5g} -> {self.cost:.5g}, {self.nfev} evaluations, "
+            f"{self.elapsed_s:.2f} s",
+            lmfit.fit_report(self.minimizer_result),
+        ]
         m = self.metrics
         for k in range(m.sizes["fit"]):
-            lines.append(f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s}: NRMSE "
-                         f"{float(m['nrmse_initial'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}")
+            lines.append(
+                f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s}: NRMSE "
+                f"{float(m['nrmse_initial'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}"
+            )
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ serialisation
     def _doc(self) -> dict:
-        cal = {"name": self.name, "success": bool(self.success), "message": self.message,
-               "varied": list(self.varied), "tied": dict(self.tied),
-               "stderr": {k: v for k, v in self.stderr.items() if np.isfinite(v)},
-               "cost": float(self.cost), "cost_initial": float(self.cost_initial), "nfev": int(self.nfev),
-               "method": self.method, "tests": list(self.tests), "normalisation": self.normalisation,
-               "n_increments": int(self.n_increments), **{k: str(v) for k, v in self.notes.items()}}
+        cal = {
+            "name": self.name,
+            "success": bool(self.success),
+            "message": self.message,
+            "varied": list(self.varied),
+            "tied": dict(self.tied),
+            "stderr": {k: v for k, v in self.stderr.items() if np.isfinite(v)},
+            "cost": float(self.cost),
+            "cost_initial": float(self.cost_initial),
+            "nfev": int(self.nfev),
+            "method": self.method,
+            "tests": list(self.tests),
+            "normalisation": self.normalisation,
+            "n_increments": int(self.n_increments),
+            **{k: str(v) for k, v in self.notes.items()},
+        }
         bad = [k for k in self.varied if any(f"'{k}'" in m and "not determined" in m for m in self.ill_posed)]
         bad += [k for k, expr in self.tied.items() if any(b in expr for b in bad)]
         if bad:
             cal["not_determined"] = bad  # their values in [parameters] are the fit's, not results
-        choices = {k: v for k, v in self.model.to_dict().items()
-                   if k in ("hardening", "xi", "p_at", "state_terms", "material") and v not in (None, "")}
-        return {"model": self.params.model, "parameters": self.params.to_dict(),
-                "units": {k: s["units"] for k, s in type(self.params).spec().items() if k in self.params.to_dict()},
-                "model_options": choices, "calibration": cal}
+        choices = {
+            k: v
+            for k, v in self.model.to_dict().items()
+            if k in ("hardening", "xi", "p_at", "state_terms", "material") and v not in (None, "")
+        }
+        return {
+            "model": self.params.model,
+            "parameters": self.params.to_dict(),
+            "units": {k: s["units"] for k, s in type(self.params).spec().items() if k in self.params.to_dict()},
+            "model_options": choices,
+            "calibration": cal,
+        }
 
     def to_toml(self, path=None) -> str:
         """TOML of the calibrated parameters (``[parameters]``, ``[units]``, ``[model_options]``,
@@ -567,15 +607,24 @@ class CalibrationResult(Result):
             s = spec[k]
             lo, hi = self.bounds.get(k, (np.nan, np.nan))
             # units and long_name: the model's parameter registry, through the group registry (apply_group_cf)
-            attrs = {"varied": int(k in self.varied), "tied": self.tied.get(k, ""),
-                     "fixed_by_user": int(k in self.fixed), "lower_bound": float(lo), "upper_bound": float(hi)}
+            attrs = {
+                "varied": int(k in self.varied),
+                "tied": self.tied.get(k, ""),
+                "fixed_by_user": int(k in self.fixed),
+                "lower_bound": float(lo),
+                "upper_bound": float(hi),
+            }
             if s.get("equation"):
                 attrs["equation"] = s["equation"]
             if k in self.varied or k in self.tied:
                 why = [m for m in self.ill_posed if f"'{k}'" in m and ("not determined" in m or "undefined" in m)]
                 if k in self.tied:  # a tied parameter follows the parameters of its expression
-                    why = [m for m in self.ill_posed for u in self.varied
-                           if u in self.tied[k] and f"'{u}'" in m and "not determined" in m]
+                    why = [
+                        m
+                        for m in self.ill_posed
+                        for u in self.varied
+                        if u in self.tied[k] and f"'{u}'" in m and "not determined" in m
+                    ]
                 attrs["determined"] = int(not why)
                 if why:
                     attrs["not_determined"] = "; ".join(why)
@@ -587,24 +636,38 @@ class CalibrationResult(Result):
         m = self.metrics
         for k in ("nrmse", "nrmse_initial", "n_points", "weight"):
             data[k] = m[k]
-        stats = {"cost": self.cost, "cost_initial": self.cost_initial, "chisqr": float(res.chisqr),
-                 "redchi": float(res.redchi) if res.nfree > 0 else np.nan, "aic": float(res.aic),
-                 "bic": float(res.bic)}
+        stats = {
+            "cost": self.cost,
+            "cost_initial": self.cost_initial,
+            "chisqr": float(res.chisqr),
+            "redchi": float(res.redchi) if res.nfree > 0 else np.nan,
+            "aic": float(res.aic),
+            "bic": float(res.bic),
+        }
         for k, v in stats.items():
             data[k] = ((), float(v))
         data["nfev"] = ((), np.int64(self.nfev))
         data["n_data"] = ((), np.int64(res.ndata))
         data["success"] = ((), np.int8(self.success))
-        coords = {"param": ("param", np.asarray(names, dtype=str)), "param_b": ("param_b", np.asarray(names, dtype=str))}
+        coords = {
+            "param": ("param", np.asarray(names, dtype=str)),
+            "param_b": ("param_b", np.asarray(names, dtype=str)),
+        }
         coords.update({k: m[k].variable for k in ("test_id", "curve")})
         ds = xr.Dataset(data, coords=coords)
-        ds.attrs = {"title": f"calibration {self.name} of {self.model.source}",
-                    "model": json.dumps(self.model.to_dict(), default=str), "model_source": self.model.source,
-                    "method": self.method, "message": self.message, "tests": ",".join(self.tests),
-                    "normalisation": self.normalisation, "n_increments": int(self.n_increments),
-                    "elapsed_s": float(self.elapsed_s),
-                    "reference": PAPER + ", 'Calibration of Model Constants'",
-                    **{k: str(v) for k, v in self.notes.items()}}
+        ds.attrs = {
+            "title": f"calibration {self.name} of {self.model.source}",
+            "model": json.dumps(self.model.to_dict(), default=str),
+            "model_source": self.model.source,
+            "method": self.method,
+            "message": self.message,
+            "tests": ",".join(self.tests),
+            "normalisation": self.normalisation,
+            "n_increments": int(self.n_increments),
+            "elapsed_s": float(self.elapsed_s),
+            "reference": PAPER + ", 'Calibration of Model Constants'",
+            **{k: str(v) for k, v in self.notes.items()},
+        }
         return apply_group_cf(ds, "calibration")
 
     def to_archive(self, path, group: str | None = None):
@@ -619,8 +682,16 @@ class CalibrationResult(Result):
         return to_archive(out, path)
 
     # ------------------------------------------------------------------ posterior
-    def sample_posterior(self, *, steps: int = 300, nwalkers: int | None = None, burn: int = 100, thin: int = 2,
-                         progress: bool = True, seed=None):
+    def sample_posterior(
+        self,
+        *,
+        steps: int = 300,
+        nwalkers: int | None = None,
+        burn: int = 100,
+        thin: int = 2,
+        progress: bool = True,
+        seed=None,
+    ):
         """Posterior of the varied parameters with lmfit's ``Minimizer.emcee`` started at the optimum.
 
         The noise level is an extra parameter (``__lnsigma``, lmfit's ``is_weighted=False``) on the
@@ -650,8 +721,16 @@ class CalibrationResult(Result):
         mini = lmfit.Minimizer(resid, pars, nan_policy="raise")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            post = mini.emcee(params=pars, steps=int(steps), nwalkers=nw, burn=int(burn), thin=int(thin),
-                              is_weighted=False, progress=progress, seed=seed)
+            post = mini.emcee(
+                params=pars,
+                steps=int(steps),
+                nwalkers=nw,
+                burn=int(burn),
+                thin=int(thin),
+                is_weighted=False,
+                progress=progress,
+                seed=seed,
+            )
         self.posterior = post
         return post
 
@@ -678,6 +757,7 @@ def _jac_factory(problem, model, varied, tied, scales, params_holder):
             pars.update_constraints()
         params_holder["jac"] = J
         return J
+
     return jac
 
 
@@ -699,15 +779,16 @@ def _ill_posed_after(mres, J, scales, varied, bounds) -> list[str]:
             problems.append(f"standard error of '{k}' is undefined (singular or non-positive covariance)")
     for a_i, a in enumerate(varied):
         cor = mres.params[a].correl or {}
-        for b in varied[a_i + 1:]:
+        for b in varied[a_i + 1 :]:
             c = cor.get(b)
             if c is not None and (not np.isfinite(c) or abs(c) > CORRELATION_LIMIT):
                 problems.append(f"parameters '{a}' and '{b}' are not separately identifiable (correlation {c:.6f})")
     for k in varied:
         p = mres.params[k]
         if p.stderr is not None and np.isfinite(p.stderr) and p.stderr > abs(p.value):
-            problems.append(f"parameter '{k}' is not determined: standard error {p.stderr:.3g} exceeds its value "
-                            f"{p.value:.4g}")
+            problems.append(
+                f"parameter '{k}' is not determined: standard error {p.stderr:.3g} exceeds its value {p.value:.4g}"
+            )
     for k in varied:
         lo, hi = bounds[k]
         v = mres.params[k].value
@@ -734,12 +815,28 @@ def _fill_errors(mres, J, varied) -> None:
         mres.params[a].correl = {b: float(cov[i, j] / (d[i] * d[j])) for j, b in enumerate(varied) if j != i}
 
 
-def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights: dict | None = None,
-              method: str = "least_squares", bounds: dict | None = None, curves=None,
-              n_increments: int = DEFAULT_INCREMENTS, *, tests=None, tied: dict | None = None,
-              name: str = "calibration", errors: str = "raise", max_nfev: int | None = None,
-              simulate_result: bool = True, options: dict | None = None, progress: bool = False,
-              on_ill_posed: str | None = None, **selectors) -> CalibrationResult:
+def calibrate(
+    model,
+    data: xr.Dataset,
+    vary,
+    fixed: dict | None = None,
+    weights: dict | None = None,
+    method: str = "least_squares",
+    bounds: dict | None = None,
+    curves=None,
+    n_increments: int = DEFAULT_INCREMENTS,
+    *,
+    tests=None,
+    tied: dict | None = None,
+    name: str = "calibration",
+    errors: str = "raise",
+    max_nfev: int | None = None,
+    simulate_result: bool = True,
+    options: dict | None = None,
+    progress: bool = False,
+    on_ill_posed: str | None = None,
+    **selectors,
+) -> CalibrationResult:
     """Fit parameters of a model to tests by least squares (module docstring).
 
     Parameters
@@ -781,8 +878,9 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     t0 = time.perf_counter()
     errors = _errors_argument(errors, on_ill_posed)
     if not hasattr(model, "params") or not hasattr(model.params, "replace"):
-        raise CalibrationError(f"calibrate needs a model with a parameter object (a TriaxialModel), got "
-                               f"{type(model).__name__}")
+        raise CalibrationError(
+            f"calibrate needs a model with a parameter object (a TriaxialModel), got {type(model).__name__}"
+        )
     try:
         validate(data)
     except TriaxdsError as exc:
@@ -806,8 +904,9 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     current = model.params.to_dict()
     for k in varied + list(tied):
         if k not in current:
-            raise CalibrationError(f"parameter '{k}' is not set in this {model.source} parameter set "
-                                   f"(set: {list(current)})")
+            raise CalibrationError(
+                f"parameter '{k}' is not set in this {model.source} parameter set (set: {list(current)})"
+            )
     try:
         start_model = with_params(model, fixed) if fixed else model
     except ModelError as exc:
@@ -827,7 +926,9 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
             try:
                 lo, hi = (float(x) for x in user_bounds[k])
             except (TypeError, ValueError):
-                raise CalibrationError(f"bounds of '{k}' must be a pair (lower, upper), got {user_bounds[k]!r}") from None
+                raise CalibrationError(
+                    f"bounds of '{k}' must be a pair (lower, upper), got {user_bounds[k]!r}"
+                ) from None
         else:
             lo, hi = default_bounds(model, k, start[k])
         _check_bounds(model, k, lo, hi, start[k])
@@ -888,7 +989,8 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
             f"parameter(s) {dead} have no influence on the chosen curves ({', '.join(sorted({c.name for c in problem.curves}))}) "
             f"of test(s) {problem.ids} at the starting values (scaled sensitivity "
             f"{', '.join(f'{k}: {s:.2g}' for k, s in zip(varied, infl))}): they cannot be calibrated from these "
-            "tests; fix them or add tests that depend on them")
+            "tests; fix them or add tests that depend on them"
+        )
 
     def resid(p):
         try:
@@ -929,17 +1031,42 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
     m_start, m_end = problem.metrics(sims0), problem.metrics(simsf)
     fit = np.arange(len(problem.curves))
     metrics = xr.Dataset(
-        {"nrmse": (("fit",), m_end["nrmse"], {"units": "1", "long_name": "RMSE / data range of the curve, calibrated"}),
-         "nrmse_initial": (("fit",), m_start["nrmse"],
-                           {"units": "1", "long_name": "RMSE / data range of the curve, starting parameters"}),
-         "n_points": (("fit",), np.array([c.eps.size for c in problem.curves], np.int64),
-                      {"units": "1", "long_name": "data samples of the curve"}),
-         "weight": (("fit",), np.array([c.weight for c in problem.curves]), {"units": "1", "long_name": "weight w of the curve"})},
-        coords={"fit": ("fit", fit, {"long_name": "fitted curve (test, curve)"}),
-                "test_id": ("fit", np.array([problem.ids[c.test] for c in problem.curves], dtype=str),
-                            {"long_name": "test identifier"}),
-                "curve": ("fit", np.array([c.name for c in problem.curves], dtype=str),
-                          {"long_name": "fitted variable (against eps_a)"})})
+        {
+            "nrmse": (
+                ("fit",),
+                m_end["nrmse"],
+                {"units": "1", "long_name": "RMSE / data range of the curve, calibrated"},
+            ),
+            "nrmse_initial": (
+                ("fit",),
+                m_start["nrmse"],
+                {"units": "1", "long_name": "RMSE / data range of the curve, starting parameters"},
+            ),
+            "n_points": (
+                ("fit",),
+                np.array([c.eps.size for c in problem.curves], np.int64),
+                {"units": "1", "long_name": "data samples of the curve"},
+            ),
+            "weight": (
+                ("fit",),
+                np.array([c.weight for c in problem.curves]),
+                {"units": "1", "long_name": "weight w of the curve"},
+            ),
+        },
+        coords={
+            "fit": ("fit", fit, {"long_name": "fitted curve (test, curve)"}),
+            "test_id": (
+                "fit",
+                np.array([problem.ids[c.test] for c in problem.curves], dtype=str),
+                {"long_name": "test identifier"},
+            ),
+            "curve": (
+                "fit",
+                np.array([c.name for c in problem.curves], dtype=str),
+                {"long_name": "fitted variable (against eps_a)"},
+            ),
+        },
+    )
     simulated = None
     if simulate_result:
         from .drivers import simulate
@@ -949,15 +1076,33 @@ def calibrate(model, data: xr.Dataset, vary, fixed: dict | None = None, weights:
         except TriaxdsError as exc:
             problems.append(f"simulation of the calibrated tests failed: {exc}")
     result = CalibrationResult(
-        name=str(name), model=fmodel, params=fmodel.params, initial_params=start_model.params,
-        minimizer_result=mres, simulated=simulated, metrics=metrics, success=not problems,
+        name=str(name),
+        model=fmodel,
+        params=fmodel.params,
+        initial_params=start_model.params,
+        minimizer_result=mres,
+        simulated=simulated,
+        metrics=metrics,
+        success=not problems,
         message="; ".join(problems) if problems else "calibration well posed and converged",
-        varied=varied, fixed=fixed, tied=tied, bounds=bnds, cost=float(rf @ rf), cost_initial=cost0,
-        nfev=problem.n_model_evals, elapsed_s=time.perf_counter() - t0, method=method,
-        n_increments=int(n_increments), tests=list(problem.ids),
-        normalisation=("residual = sqrt(w) (sim - data) / (range of the data curve in that test * sqrt(samples)); "
-                       "cost = sum of w NRMSE^2 over tests and curves"),
-        ill_posed=problems, _problem=problem)
+        varied=varied,
+        fixed=fixed,
+        tied=tied,
+        bounds=bnds,
+        cost=float(rf @ rf),
+        cost_initial=cost0,
+        nfev=problem.n_model_evals,
+        elapsed_s=time.perf_counter() - t0,
+        method=method,
+        n_increments=int(n_increments),
+        tests=list(problem.ids),
+        normalisation=(
+            "residual = sqrt(w) (sim - data) / (range of the data curve in that test * sqrt(samples)); "
+            "cost = sum of w NRMSE^2 over tests and curves"
+        ),
+        ill_posed=problems,
+        _problem=problem,
+    )
     if problems:
         msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems)
         if errors == "raise":
@@ -989,21 +1134,27 @@ def _recipe_test_types(data: xr.Dataset, isotropic):
             raise CalibrationError(f"test {isotropic!r} is a {types[i]} test, not an isotropic compression test")
         t = data.isel({TEST_DIM: i})
         ev = t["eps_v"].values if "eps_v" in t else 3.0 * t["eps_a"].values
-        isotropic = {"p": np.asarray(t["p"].values, float), "eps_v": np.asarray(ev, float) - float(np.nanmin(ev)),
-                     "e0": float(t["e0"]), "Cu": float(t["Cu"]) if np.isfinite(float(t["Cu"])) else 1.0}
+        isotropic = {
+            "p": np.asarray(t["p"].values, float),
+            "eps_v": np.asarray(ev, float) - float(np.nanmin(ev)),
+            "e0": float(t["e0"]),
+            "Cu": float(t["Cu"]) if np.isfinite(float(t["Cu"])) else 1.0,
+        }
     other = types != "triaxial_compression"
     note = ""
     if other.any():
-        note = (f"{int(other.sum())} test(s) of other types left out of the one-test recipe: "
-                + ", ".join(np.asarray(ids)[other][:10]))
+        note = f"{int(other.sum())} test(s) of other types left out of the one-test recipe: " + ", ".join(
+            np.asarray(ids)[other][:10]
+        )
         data = select_test_types(data, "triaxial_compression")
         if data.sizes[TEST_DIM] == 0:
             raise CalibrationError("the recipe calibrates on triaxial compression tests: the data hold none")
     return isotropic, data, note
 
 
-def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n"),
-                  n_increments: int = DEFAULT_INCREMENTS):
+def fit_isotropic(
+    model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n"), n_increments: int = DEFAULT_INCREMENTS
+):
     """K0 and n from an isotropic compression test (Model-Cu's elastic compression, Eq. 7).
 
     The model's ``"isotropic"`` loading from p'0 = ``p[0]`` up to the largest ``eps_v`` is compared with
@@ -1036,25 +1187,51 @@ def fit_isotropic(model, p, eps_v, *, e0: float, Cu: float = 1.0, vary=("K0", "n
     def resid(pp):
         m = with_params(model, {k: pp[k].value for k in names})
         try:
-            out = m.integrate_batch("isotropic", Cu=Cu, confinement=float(p[0]), e0=e0, eps_max=float(ev.max()) / 3.0,
-                                    n_increments=n_increments, errors="raise")
+            out = m.integrate_batch(
+                "isotropic",
+                Cu=Cu,
+                confinement=float(p[0]),
+                e0=e0,
+                eps_max=float(ev.max()) / 3.0,
+                n_increments=n_increments,
+                errors="raise",
+            )
         except ModelError:
             return np.full(p.size, FAIL_RESIDUAL)
         return (np.interp(ev, out["eps_v"][0], out["p"][0]) - p) / rng
 
-    res = lmfit.minimize(resid, pars, method="least_squares", x_scale=np.array([abs(pars[k].value) or 1.0 for k in names]),
-                         diff_step=1e-4)
+    res = lmfit.minimize(
+        resid,
+        pars,
+        method="least_squares",
+        x_scale=np.array([abs(pars[k].value) or 1.0 for k in names]),
+        diff_step=1e-4,
+    )
     spec = type(model.params).spec()
     data: dict = {}
     for k in names:
         err = res.params[k].stderr
         data[k] = ((), float(res.params[k].value), {"units": spec[k]["units"], "long_name": spec[k]["long_name"]})
-        data[f"{k}_stderr"] = ((), float(err) if err is not None else np.nan,
-                               {"units": spec[k]["units"], "long_name": f"standard error of the {spec[k]['long_name']}"})
-    data["chisqr"] = ((), float(res.chisqr), {"units": "1", "long_name": "chi-square of the residuals (p_sim - p)/range(p)"})
+        data[f"{k}_stderr"] = (
+            (),
+            float(err) if err is not None else np.nan,
+            {"units": spec[k]["units"], "long_name": f"standard error of the {spec[k]['long_name']}"},
+        )
+    data["chisqr"] = (
+        (),
+        float(res.chisqr),
+        {"units": "1", "long_name": "chi-square of the residuals (p_sim - p)/range(p)"},
+    )
     data["nfev"] = ((), np.int64(res.nfev), {"units": "1", "long_name": "model evaluations"})
-    ds = xr.Dataset(data, attrs={"title": f"{model.source} elasticity from an isotropic compression test",
-                                 "model_source": model.source, "e0": float(e0), "Cu": float(Cu)})
+    ds = xr.Dataset(
+        data,
+        attrs={
+            "title": f"{model.source} elasticity from an isotropic compression test",
+            "model_source": model.source,
+            "e0": float(e0),
+            "Cu": float(Cu),
+        },
+    )
     return FitResult(ds, {("isotropic",): res})
 
 
@@ -1128,8 +1305,10 @@ class RecipeResult(Result):
         lines = ["paper recipe (Calibration of Model Constants):"] + [f"  {s}" for s in self.steps]
         m = self.metrics
         for k in range(m.sizes["fit"]):
-            lines.append(f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s} ({m['role'].values[k]}): "
-                         f"NRMSE start {float(m['nrmse_start'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}")
+            lines.append(
+                f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s} ({m['role'].values[k]}): "
+                f"NRMSE start {float(m['nrmse_start'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}"
+            )
         return "\n".join(lines)
 
 
@@ -1156,8 +1335,15 @@ def _simulate_like(model, data, n_increments):
     sid = [str(x).rsplit(":", 1)[0] for x in sim["test_id"].values]
     ids = [str(x) for x in data["test_id"].values]
     if sid != ids:
-        keys = lambda d, i: (f"{float(d['Cu'].values[i]):.9g}", f"{float(d['confinement'].values[i]):.9g}",  # noqa: E731
-                             str(d['drainage'].values[i]), f"{float(d['e0'].values[i]):.9g}")
+
+        def keys(d, i):
+            return (
+                f"{float(d['Cu'].values[i]):.9g}",
+                f"{float(d['confinement'].values[i]):.9g}",
+                str(d["drainage"].values[i]),
+                f"{float(d['e0'].values[i]):.9g}",
+            )
+
         table = {keys(sim, j): j for j in range(sim.sizes[TEST_DIM])}
         sim = sim.isel({TEST_DIM: [table[keys(data, i)] for i in range(len(ids))]})
     return sim
@@ -1179,8 +1365,10 @@ def choose_calibration_test(ds: xr.Dataset, pressure: float | None = None) -> tu
     drn = np.array([str(x) for x in ds["drainage"].values])
     idx = np.flatnonzero(drn == "drained")
     if idx.size == 0:
-        raise CalibrationError("the paper's recipe calibrates on a drained test: the data have none "
-                               "(name an undrained one with calibration_test=)")
+        raise CalibrationError(
+            "the paper's recipe calibrates on a drained test: the data have none "
+            "(name an undrained one with calibration_test=)"
+        )
     if pressure is None:
         mat = canonical_material(str(ds["material"].values[0]))
         src = str(ds["source"].values[idx[0]]) if "source" in ds.variables else "experiment"
@@ -1204,14 +1392,22 @@ def choose_calibration_test(ds: xr.Dataset, pressure: float | None = None) -> tu
     j = int(near[order[(near.size - 1) // 2]])  # the median density (the lower middle of an even count)
     tid = str(ds["test_id"].values[j])
     cu_txt = f"Cu = {float(ds['Cu'].values[j]):g}" if np.isfinite(float(ds["Cu"].values[j])) else "Cu unknown"
-    reason = (f"drained test {tid} at {float(ds['confinement'].values[j]):g} kPa ({cu_txt}, e0 = "
-              f"{float(ds['e0'].values[j]):.4g}): nearest {pressure:g} kPa ({why}), smallest Cu, then the median "
-              f"density of the {near.size} test(s) there")
+    reason = (
+        f"drained test {tid} at {float(ds['confinement'].values[j]):g} kPa ({cu_txt}, e0 = "
+        f"{float(ds['e0'].values[j]):.4g}): nearest {pressure:g} kPa ({why}), smallest Cu, then the median "
+        f"density of the {near.size} test(s) there"
+    )
     return tid, reason
 
 
-_CSL_KEYS = {"e_ref": "e_ref", "lam": "lam", "lambda": "lam", "xi": "xi", "p_at": "p_at",
-             **{k: k for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")}}
+_CSL_KEYS = {
+    "e_ref": "e_ref",
+    "lam": "lam",
+    "lambda": "lam",
+    "xi": "xi",
+    "p_at": "p_at",
+    **{k: k for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")},
+}
 
 
 def _with_csl(model, vals: dict, xi=None, p_at=None):
@@ -1248,8 +1444,10 @@ def _csl_from_fit_dataset(ds: xr.Dataset, data: xr.Dataset, material: str) -> tu
         want = np.unique(np.asarray(data["Cu"].values, float), equal_nan=True)
         fitted = np.isfinite(np.asarray(ds["e_ref"].values, float))
         if want.size != 1:
-            raise CalibrationError(f"CSL: a CSL per grading (Eq. 3) serves one grading; the data have Cu = "
-                                   f"{', '.join(f'{c:g}' for c in want)} (use a grading-law fit)")
+            raise CalibrationError(
+                f"CSL: a CSL per grading (Eq. 3) serves one grading; the data have Cu = "
+                f"{', '.join(f'{c:g}' for c in want)} (use a grading-law fit)"
+            )
         hit = np.flatnonzero(((cus == want[0]) | (np.isnan(cus) & np.isnan(want[0]))) & fitted)
         if hit.size == 0:
             raise CalibrationError(f"CSL: the fit has no CSL for the data's grading (Cu = {want[0]:g})")
@@ -1258,10 +1456,14 @@ def _csl_from_fit_dataset(ds: xr.Dataset, data: xr.Dataset, material: str) -> tu
         if why:
             raise CalibrationError(f"CSL: the Eq. 3 fit of material {material!r} is not determined ({why})")
         xi = float(row["xi"]) if "xi" in row else None
-        return ({"e_ref": float(row["e_ref"]), "lam": float(row["lambda"])}, {"xi": xi, "p_at": ds.attrs.get("p_at")},
-                "Eq. 3 fit")
-    raise CalibrationError("CSL: the dataset is neither an Eq. 3 fit (e_ref, lambda on Cu) nor a grading-law fit "
-                           "(a_e ... c_lambda)")
+        return (
+            {"e_ref": float(row["e_ref"]), "lam": float(row["lambda"])},
+            {"xi": xi, "p_at": ds.attrs.get("p_at")},
+            "Eq. 3 fit",
+        )
+    raise CalibrationError(
+        "CSL: the dataset is neither an Eq. 3 fit (e_ref, lambda on Cu) nor a grading-law fit (a_e ... c_lambda)"
+    )
 
 
 def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tuple[object, str, object, list]:
@@ -1286,8 +1488,9 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
             raise CalibrationError(f"csl must be a mapping, a fit dataset or 'start', got {type(csl).__name__}")
         for k, v in csl.items():
             if k not in _CSL_KEYS and k != "source":
-                raise CalibrationError(f"csl: unknown key {k!r} (known: e_ref, lambda, xi, p_at, a_e ... c_lambda, "
-                                       "source)")
+                raise CalibrationError(
+                    f"csl: unknown key {k!r} (known: e_ref, lambda, xi, p_at, a_e ... c_lambda, source)"
+                )
             if k != "source":
                 user[_CSL_KEYS[k]] = float(v)
     opts = {k: user.pop(k) for k in ("xi", "p_at") if k in user}
@@ -1305,14 +1508,17 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
     data_cu = np.unique(np.round(np.asarray(data["Cu"].values, float), 9), equal_nan=True)
     how = "final-window averages of every test (include_all)" if include_all else "tests at critical state"
     if cs_ok.sizes[TEST_DIM] == 0:
-        reasons = "; ".join(f"{cs['test_id'].values[i]}: {str(cs['reason'].values[i]).split('); ')[0]})".replace("))", ")")
-                            for i in range(min(3, cs.sizes[TEST_DIM])))
+        reasons = "; ".join(
+            f"{cs['test_id'].values[i]}: {str(cs['reason'].values[i]).split('); ')[0]})".replace("))", ")")
+            for i in range(min(3, cs.sizes[TEST_DIM]))
+        )
         raise CalibrationError(
             f"the CSL of material {material!r} cannot be fitted: none of its {cs.sizes[TEST_DIM]} test(s) reached "
             f"critical state ({reasons}{' ...' if cs.sizes[TEST_DIM] > 3 else ''}); pass csl= (--csl: e_ref and "
             "lambda, or the grading law, e.g. a published CSL; --csl-from: a fit group such as fits/csl), or "
             "include_all=True (--include-all) to take every test's final-window average (the paper's method for "
-            "noisy DEM curves)")
+            "noisy DEM curves)"
+        )
     xi0, pat0 = opts.get("xi", model.xi), opts.get("p_at", model.p_at)
     if n_cu >= 3 and not np.isnan(cu_ok).any():
         try:
@@ -1321,14 +1527,16 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
             raise CalibrationError(f"CSL joint fit (Eqs. 3-4) of material {material!r}: {exc}; pass csl=") from None
         bad = str(fit.dataset["not_determined"].values[0])
         if "physical range" in bad:
-            raise CalibrationError(f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law "
-                                   f"({bad}); pass csl=")
+            raise CalibrationError(
+                f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
+            )
         vals = {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}
         try:
             new = _with_csl(model, vals, **opts)
         except ModelError as exc:
-            raise CalibrationError(f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: "
-                                   f"{exc}") from None
+            raise CalibrationError(
+                f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
+            ) from None
         src = f"the joint Eq. 3+4 fit of {cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings ({how})"
         return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
     if n_cu == 1 and data_cu.size == 1:
@@ -1344,39 +1552,46 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
                     f"the critical states of material {material!r} do not lie on one CSL: with lambda = {lam:g} they "
                     f"give e_ref {listed} (spread {np.ptp(each):.3f} > {CSL_SPREAD_LIMIT:g}, four times the precision "
                     "of a measured e); a dense specimen that localised ends with a global void ratio that is not "
-                    "its critical one: pass the critical states to use (critical_states=) or the CSL (csl=)")
+                    "its critical one: pass the critical states to use (critical_states=) or the CSL (csl=)"
+                )
             vals = {"e_ref": float(np.mean(each)), "lam": lam}
             new = _with_csl(model, vals, **opts)
-            src = (f"e_ref from {p.size} critical state(s) ({how}) with lambda = {lam:g} given by the caller{told}")
+            src = f"e_ref from {p.size} critical state(s) ({how}) with lambda = {lam:g} given by the caller{told}"
             return new, src, None, [f"CSL: {src}: " + _csl_text(new)]
         wide = p.size >= 3 and p.max() / p.min() >= 2.0
         if not wide:
             raise CalibrationError(
                 f"the CSL of material {material!r} is not determined: its {p.size} critical state(s) ({how}) span p' "
                 f"{p.min():.4g}-{p.max():.4g} kPa, too narrow for Eq. 3 (e_ref and lambda need at least 3 over a "
-                "factor 2 in p'); pass csl={'lambda': ...} to fit e_ref alone with a stated lambda, or the whole CSL")
+                "factor 2 in p'); pass csl={'lambda': ...} to fit e_ref alone with a stated lambda, or the whole CSL"
+            )
         fit = fit_csl(cs_ok, xi=xi0, p_at=pat0, include_all=True)  # cs_ok is chosen
         bad = str(np.ravel(fit.dataset["not_determined"].values)[0])
         if "physical range" in bad:
-            raise CalibrationError(f"the Eq. 3 fit of material {material!r} gives no physical CSL ({bad}); "
-                                   "pass csl=")
-        vals = {"e_ref": float(fit.dataset["e_ref"].values.ravel()[0]),
-                "lam": float(fit.dataset["lambda"].values.ravel()[0])}
+            raise CalibrationError(f"the Eq. 3 fit of material {material!r} gives no physical CSL ({bad}); pass csl=")
+        vals = {
+            "e_ref": float(fit.dataset["e_ref"].values.ravel()[0]),
+            "lam": float(fit.dataset["lambda"].values.ravel()[0]),
+        }
         new = _with_csl(model, vals, **opts)
         src = f"the Eq. 3 fit of {p.size} critical states (one grading, {how})"
         return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
     raise CalibrationError(
         f"the CSL of material {material!r} is not determined: critical states of {n_cu} grading(s)"
         f"{' (a Cu unknown)' if np.isnan(cu_ok).any() else ''} cannot fix Eq. 4 (needs >= 3 known Cu) for data of "
-        f"{data_cu.size} grading(s); pass csl= (the grading law a_e ... c_lambda)")
+        f"{data_cu.size} grading(s); pass csl= (the grading law a_e ... c_lambda)"
+    )
 
 
 _GRADING_KEYS = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
 
 
 def _undetermined_text(bad: str) -> str:
-    return (f"; NOT DETERMINED by these critical states: {bad} (the CSL over the data is; that parameter alone "
-            "is not)") if bad else ""
+    return (
+        (f"; NOT DETERMINED by these critical states: {bad} (the CSL over the data is; that parameter alone is not)")
+        if bad
+        else ""
+    )
 
 
 def _csl_text(model) -> str:
@@ -1385,11 +1600,24 @@ def _csl_text(model) -> str:
     return ", ".join(f"{k} = {d[k]:.4g}" for k in keys) + f" (xi = {model.xi:g}, p_at = {model.p_at:g} kPa)"
 
 
-def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, critical_states=None, *,
-                           csl=None, calibration_pressure: float | None = None, isotropic: dict | None = None,
-                           vary=("G_p", "D", "phi_mu"), curves=None, n_increments: int = DEFAULT_INCREMENTS,
-                           errors: str = "raise", name: str = "paper_recipe", include_all: bool = False,
-                           on_ill_posed: str | None = None, **kwargs) -> RecipeResult:
+def calibrate_paper_recipe(
+    model,
+    data: xr.Dataset,
+    calibration_test=None,
+    critical_states=None,
+    *,
+    csl=None,
+    calibration_pressure: float | None = None,
+    isotropic: dict | None = None,
+    vary=("G_p", "D", "phi_mu"),
+    curves=None,
+    n_increments: int = DEFAULT_INCREMENTS,
+    errors: str = "raise",
+    name: str = "paper_recipe",
+    include_all: bool = False,
+    on_ill_posed: str | None = None,
+    **kwargs,
+) -> RecipeResult:
     """The paper's calibration procedure for Model-Cu (module docstring, steps 1-4).
 
     Parameters
@@ -1448,27 +1676,39 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     tied = {}
     # (2) elasticity
     if isotropic is not None:
-        iso_fit = fit_isotropic(current, isotropic["p"], isotropic["eps_v"], e0=float(isotropic["e0"]),
-                                Cu=float(isotropic.get("Cu", 1.0)), n_increments=n_increments)
+        iso_fit = fit_isotropic(
+            current,
+            isotropic["p"],
+            isotropic["eps_v"],
+            e0=float(isotropic["e0"]),
+            Cu=float(isotropic.get("Cu", 1.0)),
+            n_increments=n_increments,
+        )
         k0, n = float(iso_fit.dataset["K0"]), float(iso_fit.dataset["n"])
         current = with_params(current, {"K0": k0, "n": n, "G0": ratio * k0})
-        steps.append(f"elasticity: K0 = {k0:.4g}, n = {n:.3g} from the isotropic compression test; "
-                     f"G0 = {ratio:.2f} K0 = {ratio * k0:.4g} (Poisson's ratio {POISSON_RATIO})")
+        steps.append(
+            f"elasticity: K0 = {k0:.4g}, n = {n:.3g} from the isotropic compression test; "
+            f"G0 = {ratio:.2f} K0 = {ratio * k0:.4g} (Poisson's ratio {POISSON_RATIO})"
+        )
     else:
         fixed = {resolve_name(k, current): float(v) for k, v in (kwargs.get("fixed") or {}).items()}
         if "G0" in fixed or "K0" in fixed:
             g0 = fixed.get("G0", fixed.get("K0", 0.0) * ratio)
             kwargs["fixed"] = {k: v for k, v in fixed.items() if k not in ("G0", "K0")}
             current = with_params(current, {"G0": g0, "K0": g0 / ratio})
-            steps.append(f"elasticity: G0 = {g0:.4g} given by the caller, K0 = G0/{ratio:.2f} (Poisson's ratio "
-                         f"{POISSON_RATIO}), n = {current.params.n:g} kept")
+            steps.append(
+                f"elasticity: G0 = {g0:.4g} given by the caller, K0 = G0/{ratio:.2f} (Poisson's ratio "
+                f"{POISSON_RATIO}), n = {current.params.n:g} kept"
+            )
         else:
             if "G0" not in vary and "K0" not in vary:
                 vary = vary + ["G0"]
             tied = {"K0": f"G0 / {ratio!r}"}
             current = with_params(current, {"K0": current.params.G0 / ratio})
-            steps.append(f"elasticity: no isotropic test; G0 fitted on the calibration test with K0 = G0/{ratio:.2f} "
-                         f"(Poisson's ratio {POISSON_RATIO}), n = {current.params.n:g} kept")
+            steps.append(
+                f"elasticity: no isotropic test; G0 fitted on the calibration test with K0 = G0/{ratio:.2f} "
+                f"(Poisson's ratio {POISSON_RATIO}), n = {current.params.n:g} kept"
+            )
     # (3) one test
     if calibration_test is not None:
         ctest = str(calibration_test)
@@ -1480,8 +1720,18 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
         ctest, choice = choose_calibration_test(data, calibration_pressure)
     steps.append(f"calibration test: {choice}")
     start = current  # the starting set with the recipe's CSL and elasticity: what the one-test fit improves
-    cal = calibrate(current, data, vary=vary, tied=tied, tests=[ctest], curves=curves, n_increments=n_increments,
-                    errors=_errors_argument(errors, on_ill_posed), name=name, **kwargs)
+    cal = calibrate(
+        current,
+        data,
+        vary=vary,
+        tied=tied,
+        tests=[ctest],
+        curves=curves,
+        n_increments=n_increments,
+        errors=_errors_argument(errors, on_ill_posed),
+        name=name,
+        **kwargs,
+    )
     cal.notes.update(csl_source=csl_source, calibration_test=choice)
     if "NOT DETERMINED" in steps[0]:
         cal.notes["csl_not_determined"] = steps[0].split("NOT DETERMINED by these critical states: ", 1)[1]
@@ -1494,8 +1744,13 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
             vals.append(f"{k} not determined (tied to {cal.tied[k]})")
         else:
             vals.append(f"{k} = {v:.4g}")
-    steps.append(f"test {ctest}: " + ", ".join(vals) + f" (cost {cal.cost_initial:.4g} -> {cal.cost:.4g}"
-                 + ("" if cal.success else f"; ILL-POSED: {cal.message}") + ")")
+    steps.append(
+        f"test {ctest}: "
+        + ", ".join(vals)
+        + f" (cost {cal.cost_initial:.4g} -> {cal.cost:.4g}"
+        + ("" if cal.success else f"; ILL-POSED: {cal.message}")
+        + ")"
+    )
     # (4) prediction of every test with the single set
     pred = _simulate_like(cal.model, data, n_increments)
     start_pred = _simulate_like(start, data, n_increments)
@@ -1503,12 +1758,20 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     _, _, nr0 = _curve_metrics(data, start_pred, curves)
     role = np.array(["calibration" if t == ctest else "prediction" for t in tid])
     metrics = xr.Dataset(
-        {"nrmse": (("fit",), nr, {"units": "1", "long_name": "RMSE / data range, calibrated set"}),
-         "nrmse_start": (("fit",), nr0, {"units": "1", "long_name": "RMSE / data range, starting set (with the "
-                                                               "recipe's CSL)"})},
-        coords={"test_id": ("fit", np.array(tid, dtype=str), {"long_name": "test identifier"}),
-                "curve": ("fit", np.array(cname, dtype=str), {"long_name": "variable (against eps_a)"}),
-                "role": ("fit", role, {"long_name": "calibration test or prediction"})})
+        {
+            "nrmse": (("fit",), nr, {"units": "1", "long_name": "RMSE / data range, calibrated set"}),
+            "nrmse_start": (
+                ("fit",),
+                nr0,
+                {"units": "1", "long_name": "RMSE / data range, starting set (with the recipe's CSL)"},
+            ),
+        },
+        coords={
+            "test_id": ("fit", np.array(tid, dtype=str), {"long_name": "test identifier"}),
+            "curve": ("fit", np.array(cname, dtype=str), {"long_name": "variable (against eps_a)"}),
+            "role": ("fit", role, {"long_name": "calibration test or prediction"}),
+        },
+    )
     comparison = None
     try:
         from .compare import compare
@@ -1519,10 +1782,21 @@ def calibrate_paper_recipe(model, data: xr.Dataset, calibration_test=None, criti
     except ImportError:
         pass
     steps.append(f"prediction: {data.sizes[TEST_DIM]} test(s) simulated with the single calibrated set")
-    return RecipeResult(model=cal.model, params=cal.params, calibration=cal, steps=steps, csl_fit=csl_fit,
-                        isotropic_fit=iso_fit, prediction=pred, start_prediction=start_pred, metrics=metrics,
-                        comparison=comparison, calibration_test=ctest, csl_source=csl_source,
-                        calibration_choice=choice)
+    return RecipeResult(
+        model=cal.model,
+        params=cal.params,
+        calibration=cal,
+        steps=steps,
+        csl_fit=csl_fit,
+        isotropic_fit=iso_fit,
+        prediction=pred,
+        start_prediction=start_pred,
+        metrics=metrics,
+        comparison=comparison,
+        calibration_test=ctest,
+        csl_source=csl_source,
+        calibration_choice=choice,
+    )
 
 
 #: what the paper's recipe reads and sets: parameter fields, and model attributes of Eq. 3
@@ -1538,8 +1812,10 @@ def _check_recipe_model(model) -> None:
     if not hasattr(params, "csl"):
         missing.append("params.csl (Eqs. 3-4)")
     if missing:
-        raise CalibrationError(f"the paper's recipe is Model-Cu's; {getattr(model, 'source', type(model).__name__)} "
-                               f"has no {', '.join(missing)} (use calibrate)")
+        raise CalibrationError(
+            f"the paper's recipe is Model-Cu's; {getattr(model, 'source', type(model).__name__)} "
+            f"has no {', '.join(missing)} (use calibrate)"
+        )
 
 
 def load_model(path, *, material: str | None = None):
@@ -1560,12 +1836,15 @@ def load_model(path, *, material: str | None = None):
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:  # a binary file given as parameters
-        raise ModelError(f"{path}: not a UTF-8 text file ({'JSON' if path.suffix == '.json' else 'TOML'} expected)") from None
+        raise ModelError(
+            f"{path}: not a UTF-8 text file ({'JSON' if path.suffix == '.json' else 'TOML'} expected)"
+        ) from None
     try:
         doc = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ModelError(f"{path}: not a valid {'JSON' if path.suffix == '.json' else 'TOML'} parameter file "
-                         f"({exc})") from None
+        raise ModelError(
+            f"{path}: not a valid {'JSON' if path.suffix == '.json' else 'TOML'} parameter file ({exc})"
+        ) from None
     if not isinstance(doc, dict) or "parameters" not in doc or "model" not in doc:
         raise ModelError(f"{path}: a parameter file needs 'model' and a [parameters] table")
     cls = get_model(doc["model"])

@@ -84,7 +84,7 @@ def rmse(reference, candidate) -> float:
     r"""Root-mean-square error :math:`\sqrt{\overline{(c - r)^2}}` over points where both are finite."""
     d = np.asarray(candidate, float) - np.asarray(reference, float)
     d = d[np.isfinite(d)]
-    return float(np.sqrt(np.mean(d ** 2))) if d.size else np.nan
+    return float(np.sqrt(np.mean(d**2))) if d.size else np.nan
 
 
 def normalised_rmse(reference, candidate) -> float:
@@ -122,7 +122,9 @@ def _key_match(ref: xr.Dataset, i: int, cand: xr.Dataset, keys, e0_tol: float) -
     mask = np.ones(cand.sizes[TEST_DIM], dtype=bool)
     for k in keys:
         if k not in ref.variables or k not in cand.variables:
-            raise SchemaError(f"compare: key '{k}' is missing from the {'reference' if k not in ref.variables else 'candidate'}")
+            raise SchemaError(
+                f"compare: key '{k}' is missing from the {'reference' if k not in ref.variables else 'candidate'}"
+            )
         mask &= key_matches(cand[k].values, ref[k].values[i], k, e0_tol=e0_tol)
     return np.flatnonzero(mask)
 
@@ -155,15 +157,24 @@ def _triaxial_compression(ds: xr.Dataset, role: str) -> tuple[xr.Dataset, str]:
     if not other.any():
         return ds, ""
     if other.all():
-        raise SchemaError(f"compare: the {role} holds no triaxial compression test (test types: "
-                          f"{sorted(set(types.tolist()))}); compare scores triaxial compression curves")
+        raise SchemaError(
+            f"compare: the {role} holds no triaxial compression test (test types: "
+            f"{sorted(set(types.tolist()))}); compare scores triaxial compression curves"
+        )
     ids = np.asarray(ds["test_id"].values).astype(str)[other]
     note = f"{role}: {int(other.sum())} test(s) of other types left out ({', '.join(ids[:10])})"
     return ds.isel({TEST_DIM: np.flatnonzero(~other)}), note
 
 
-def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001, keys=DEFAULT_KEYS,
-            e0_tol: float = E0_TOL, cs_window: float = 0.05, variables=VARIABLES) -> xr.Dataset:
+def compare(
+    reference: xr.Dataset,
+    *candidates: xr.Dataset,
+    step: float = 0.001,
+    keys=DEFAULT_KEYS,
+    e0_tol: float = E0_TOL,
+    cs_window: float = 0.05,
+    variables=VARIABLES,
+) -> xr.Dataset:
     """Compare each candidate source with the reference tests, test by test.
 
     Parameters
@@ -209,8 +220,16 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
     nan = lambda: np.full((nt, nc), np.nan)  # noqa: E731
     res = {f"rmse_{v}": nan() for v in variables}
     res.update({f"nrmse_{v}": nan() for v in variables})
-    for k in ("peak_q_error", "peak_q_rel_error", "eps_peak_error", "cs_q_error", "cs_p_error", "cs_e_error",
-              "eps_overlap", "overlap_fraction"):
+    for k in (
+        "peak_q_error",
+        "peak_q_rel_error",
+        "eps_peak_error",
+        "cs_q_error",
+        "cs_p_error",
+        "cs_e_error",
+        "eps_overlap",
+        "overlap_fraction",
+    ):
         res[k] = nan()
     matched = np.zeros((nt, nc), np.int8)
     npts = np.zeros((nt, nc), np.int64)
@@ -229,8 +248,11 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
                 unmatched_ref[name].append(ref_ids[i])
                 continue
             if hits.size > 1:
-                d = np.abs(cand["e0"].values[hits].astype(float) - float(reference["e0"].values[i])) \
-                    if "e0" in keys else np.zeros(hits.size)
+                d = (
+                    np.abs(cand["e0"].values[hits].astype(float) - float(reference["e0"].values[i]))
+                    if "e0" in keys
+                    else np.zeros(hits.size)
+                )
                 order = np.argsort(d, kind="stable")
                 if d.size > 1 and d[order[0]] == d[order[1]]:
                     ambiguous.append(f"{ref_ids[i]} -> {name}: {[cids[h] for h in hits]}")
@@ -267,10 +289,13 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
                 res["eps_peak_error"][i, c] = epc - epr
             for v in ("q", "p", "e"):
                 if v in curves:
-                    res[f"cs_{v}_error"][i, c] = (final_mean(axis, curves[v][1], cs_window)
-                                                  - final_mean(axis, curves[v][0], cs_window))
-    unmatched_cand = {n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in used[n]]
-                      for n, cand in cands}
+                    res[f"cs_{v}_error"][i, c] = final_mean(axis, curves[v][1], cs_window) - final_mean(
+                        axis, curves[v][0], cs_window
+                    )
+    unmatched_cand = {
+        n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in used[n]]
+        for n, cand in cands
+    }
     ds = _assemble(reference, names, res, matched, npts, cand_id, variables)
     ds.attrs = {
         "triaxds_kind": "comparison",
@@ -283,8 +308,10 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
         "cs_window": float(cs_window),
         "normalisation": "nrmse = rmse / (max - min) of the reference curve over the common strain axis",
         "complete_overlap": float(COMPLETE_OVERLAP),
-        "scoring": ("metrics over the common strain range only; a candidate covering less than complete_overlap of "
-                    "the reference's strain range is incomplete (stopped early) and ranked as failed"),
+        "scoring": (
+            "metrics over the common strain range only; a candidate covering less than complete_overlap of "
+            "the reference's strain range is incomplete (stopped early) and ranked as failed"
+        ),
         "common_axis": "eps_a from max(start) to min(end) of the two tests, spacing strain_step, linear interpolation",
         "sign": "errors are candidate minus reference",
         "unmatched_reference_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_ref.items() if v),
@@ -296,13 +323,19 @@ def compare(reference: xr.Dataset, *candidates: xr.Dataset, step: float = 0.001,
     n_ur = sum(len(v) for v in unmatched_ref.values())
     n_uc = sum(len(v) for v in unmatched_cand.values())
     if n_ur or n_uc:
-        warnings.warn(f"compare: {n_ur} reference test/candidate pair(s) without a match "
-                      f"({ds.attrs['unmatched_reference_tests'] or 'none'}); {n_uc} candidate test(s) matching no "
-                      f"reference test ({ds.attrs['unmatched_candidate_tests'] or 'none'})",
-                      ComparisonWarning, stacklevel=2)
+        warnings.warn(
+            f"compare: {n_ur} reference test/candidate pair(s) without a match "
+            f"({ds.attrs['unmatched_reference_tests'] or 'none'}); {n_uc} candidate test(s) matching no "
+            f"reference test ({ds.attrs['unmatched_candidate_tests'] or 'none'})",
+            ComparisonWarning,
+            stacklevel=2,
+        )
     if ambiguous:
-        warnings.warn(f"compare: ambiguous matches, the first was used: {ds.attrs['ambiguous_matches']}",
-                      ComparisonWarning, stacklevel=2)
+        warnings.warn(
+            f"compare: ambiguous matches, the first was used: {ds.attrs['ambiguous_matches']}",
+            ComparisonWarning,
+            stacklevel=2,
+        )
     return ds
 
 
@@ -315,8 +348,11 @@ def _assemble(reference, names, res, matched, npts, cand_id, variables) -> xr.Da
         "n_points": (dims, npts),
         "eps_overlap": (dims, res["eps_overlap"]),
         "overlap_fraction": (dims, res["overlap_fraction"]),
-        "complete": (dims, (np.nan_to_num(res["overlap_fraction"]) >= COMPLETE_OVERLAP).astype(np.int8) * matched,
-                     {"threshold": float(COMPLETE_OVERLAP)}),
+        "complete": (
+            dims,
+            (np.nan_to_num(res["overlap_fraction"]) >= COMPLETE_OVERLAP).astype(np.int8) * matched,
+            {"threshold": float(COMPLETE_OVERLAP)},
+        ),
     }
     for v in variables:
         data[f"rmse_{v}"] = (dims, res[f"rmse_{v}"])
@@ -353,8 +389,11 @@ def ranked_table(comparison: xr.Dataset) -> pd.DataFrame:
     if "candidate" not in comparison.dims:
         raise SchemaError("ranked_table: not a comparison dataset (no 'candidate' dimension)")
     rows = []
-    undrained = (comparison["drainage"].values.astype(str) == "undrained") if "drainage" in comparison.coords \
+    undrained = (
+        (comparison["drainage"].values.astype(str) == "undrained")
+        if "drainage" in comparison.coords
         else np.zeros(comparison.sizes[TEST_DIM], bool)
+    )
     for c, name in enumerate(comparison["candidate"].values.astype(str)):
         matched = comparison["matched"].values[:, c] == 1
         complete = (comparison["complete"].values[:, c] == 1) if "complete" in comparison else matched
@@ -376,16 +415,23 @@ def ranked_table(comparison: xr.Dataset) -> pd.DataFrame:
         parts = [x for x in (nq, nv) if np.isfinite(x)]
         n_failed = int((matched & ~complete).sum())
         ov = np.asarray(col("overlap_fraction"), float)[matched]
-        rows.append({"candidate": name, "n_matched": int(matched.sum()), "n_unmatched": int((~matched).sum()),
-                     "n_failed": n_failed,
-                     "min_overlap": float(np.nanmin(ov)) if np.isfinite(ov).any() else np.nan,
-                     "nrmse_q": nq, "nrmse_vol": nv,
-                     "abs_peak_q_rel_error": mean(np.abs(col("peak_q_rel_error"))),
-                     "abs_eps_peak_error": mean(np.abs(col("eps_peak_error"))),
-                     "abs_cs_q_error": mean(np.abs(col("cs_q_error"))),
-                     "abs_cs_e_error": mean(np.abs(col("cs_e_error"))),
-                     "score": float(np.mean(parts)) if parts else np.nan,
-                     "status": "ok" if not n_failed else f"FAILED: {n_failed} test(s) stopped early"})
+        rows.append(
+            {
+                "candidate": name,
+                "n_matched": int(matched.sum()),
+                "n_unmatched": int((~matched).sum()),
+                "n_failed": n_failed,
+                "min_overlap": float(np.nanmin(ov)) if np.isfinite(ov).any() else np.nan,
+                "nrmse_q": nq,
+                "nrmse_vol": nv,
+                "abs_peak_q_rel_error": mean(np.abs(col("peak_q_rel_error"))),
+                "abs_eps_peak_error": mean(np.abs(col("eps_peak_error"))),
+                "abs_cs_q_error": mean(np.abs(col("cs_q_error"))),
+                "abs_cs_e_error": mean(np.abs(col("cs_e_error"))),
+                "score": float(np.mean(parts)) if parts else np.nan,
+                "status": "ok" if not n_failed else f"FAILED: {n_failed} test(s) stopped early",
+            }
+        )
     table = pd.DataFrame(rows)
     table["_missed"] = table["n_failed"] + table["n_unmatched"]
     table = table.sort_values(["_missed", "score"], na_position="last", kind="stable")

@@ -126,8 +126,10 @@ def _compression_tests(ds: xr.Dataset) -> xr.Dataset:
     sub = schema.select_test_types(ds, schema.COMPRESSION_TYPES)
     if sub.sizes[schema.TEST_DIM] == 0:
         have = sorted(set(schema.test_types(ds).tolist()))
-        raise FitError(f"fit_ncl: no isotropic or oedometer compression test among the {ds.sizes[schema.TEST_DIM]} "
-                       f"given (test types: {have})")
+        raise FitError(
+            f"fit_ncl: no isotropic or oedometer compression test among the {ds.sizes[schema.TEST_DIM]} "
+            f"given (test types: {have})"
+        )
     return sub
 
 
@@ -143,8 +145,9 @@ def _model_log(p_ref: float):
     return lmfit.Model(ncl, independent_vars=["s"])
 
 
-def fit_ncl_arrays(s, e, form: str = "log", *, xi=None, sigma_e=None, p_ref: float = P_REF, p_at: float = P_AT,
-                   label: str = "NCL"):
+def fit_ncl_arrays(
+    s, e, form: str = "log", *, xi=None, sigma_e=None, p_ref: float = P_REF, p_at: float = P_AT, label: str = "NCL"
+):
     """lmfit fit of a normal compression line to points (s [kPa], e [1]) of first loading.
 
     ``form="log"``: e = e_N - lambda ln(s/p_ref) (parameters ``e_N, lam``); ``"power"``: Eq. 3's form
@@ -168,10 +171,15 @@ def fit_ncl_arrays(s, e, form: str = "log", *, xi=None, sigma_e=None, p_ref: flo
         return fit_csl_arrays(s, e, xi, sigma_e=sigma_e, p_at=p_at, label=label)
     n = s.size
     need = 2 + (0 if sigma_e is not None else 1)
-    _require(n >= need, f"{label}: {n} point(s) for 2 parameters (e_N, lambda); at least {need} needed"
-                        + ("" if sigma_e is not None else " for an error estimate (or give sigma_e)"))
-    _require(np.unique(np.round(np.log(s), 9)).size >= 2, f"{label}: all points at s = {s[0]:.4g} kPa; an NCL "
-                                                          "needs a range of stresses")
+    _require(
+        n >= need,
+        f"{label}: {n} point(s) for 2 parameters (e_N, lambda); at least {need} needed"
+        + ("" if sigma_e is not None else " for an error estimate (or give sigma_e)"),
+    )
+    _require(
+        np.unique(np.round(np.log(s), 9)).size >= 2,
+        f"{label}: all points at s = {s[0]:.4g} kPa; an NCL needs a range of stresses",
+    )
     x = np.log(s / p_ref)
     slope, intercept = np.polyfit(x, e, 1)
     model = _model_log(p_ref)
@@ -229,8 +237,10 @@ class NCLFit(FitResult):
             _require(hit.size == 1, f"NCLFit.curve: no NCL of material {mat!r}, {_cu_label(float(cu))}")
             one = ds.isel(material=mats.index(mat), Cu=int(hit[0]))
         why = str(one["not_determined"].values)
-        _require(not why and np.isfinite(float(one["lambda"])), f"NCLFit.curve: the NCL of {key!r} is not "
-                                                                  f"determined ({why or 'not fitted'})")
+        _require(
+            not why and np.isfinite(float(one["lambda"])),
+            f"NCLFit.curve: the NCL of {key!r} is not determined ({why or 'not fitted'})",
+        )
         lam = float(one["lambda"])
         if form == "log":
             e_n, p_ref = float(one["e_N"]), float(ds.attrs["p_ref"])
@@ -250,16 +260,24 @@ class NCLFit(FitResult):
             if not np.isfinite(float(one["lambda"])):
                 continue
             why = str(one["not_determined"].values)
-            label = (str(one["test_id"].values) if ds.attrs["by"] == "test"
-                     else f"{one['material'].values}, {_cu_label(float(one['Cu']))}")
+            label = (
+                str(one["test_id"].values)
+                if ds.attrs["by"] == "test"
+                else f"{one['material'].values}, {_cu_label(float(one['Cu']))}"
+            )
             cells = []
             for n in names:
                 err = float(one[f"{n}_stderr"]) if f"{n}_stderr" in one else np.nan
-                reason = "; ".join(r for r in why.split("; ") if r.startswith(n.replace("Cc", "lambda") + ":")
-                                   or r.startswith(f"{n.replace('Cc', 'lambda')} ="))
+                reason = "; ".join(
+                    r
+                    for r in why.split("; ")
+                    if r.startswith(n.replace("Cc", "lambda") + ":") or r.startswith(f"{n.replace('Cc', 'lambda')} =")
+                )
                 cells.append(f"{n} = {format_value(float(one[n]), err, reason)}")
-            rows.append(f"{label}: " + ", ".join(cells) + f" ({int(one['n_points'])} points, "
-                        f"{float(one['s_min']):.4g}-{float(one['s_max']):.4g} kPa in {one['stress'].values})")
+            rows.append(
+                f"{label}: " + ", ".join(cells) + f" ({int(one['n_points'])} points, "
+                f"{float(one['s_min']):.4g}-{float(one['s_max']):.4g} kPa in {one['stress'].values})"
+            )
         return "\n".join(rows)
 
 
@@ -277,10 +295,15 @@ def _flag_degenerate(data: dict, dims, V: dict, names, *, xi_fitted: bool) -> No
             continue
         extra = []
         if xi_fitted and V["xi"][idx] <= _XI_FLOOR * 1.01:
-            extra += [f"{n}: xi ends on its lower bound {_XI_FLOOR:g} (the points follow the log form, use "
-                      "form='log')" for n in names]
-        extra += [f"{n}: zero standard error (the points lie exactly on the line: no error estimate)"
-                  for n in names if V[n + "_stderr"][idx] == 0.0]
+            extra += [
+                f"{n}: xi ends on its lower bound {_XI_FLOOR:g} (the points follow the log form, use form='log')"
+                for n in names
+            ]
+        extra += [
+            f"{n}: zero standard error (the points lie exactly on the line: no error estimate)"
+            for n in names
+            if V[n + "_stderr"][idx] == 0.0
+        ]
         for why in extra:
             name = why.split(":", 1)[0]
             data[f"{name}_determined"][1][idx] = 0
@@ -288,9 +311,19 @@ def _flag_degenerate(data: dict, dims, V: dict, names, *, xi_fitted: bool) -> No
     data["not_determined"] = (dims, reasons.astype(str))
 
 
-def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, stress: str = "auto",
-            stress_min: float | None = None, sigma_e=None, p_ref: float = P_REF, p_at: float = P_AT,
-            errors: str = "raise") -> NCLFit:
+def fit_ncl(
+    ds: xr.Dataset,
+    form: str = "log",
+    *,
+    by: str = "test",
+    xi=None,
+    stress: str = "auto",
+    stress_min: float | None = None,
+    sigma_e=None,
+    p_ref: float = P_REF,
+    p_at: float = P_AT,
+    errors: str = "raise",
+) -> NCLFit:
     r"""Fit the normal compression line of compression tests (isotropic, oedometer) with lmfit.
 
     Parameters
@@ -358,8 +391,10 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
                 if rows:
                     groups.append(((m, float(c)), rows, (a, b)))
     pnames, dnames = _names(form)
-    V = {k: np.full(shape, np.nan) for k in dnames + [n + "_stderr" for n in dnames] +
-         ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]}
+    V = {
+        k: np.full(shape, np.nan)
+        for k in dnames + [n + "_stderr" for n in dnames] + ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]
+    }
     N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
     corr = np.full(shape + (len(dnames), len(dnames)), np.nan)
     msg = np.full(shape, "", dtype=object)
@@ -368,7 +403,7 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
     for key, rows, idx in groups:
         used = sorted({str(snames[i]) for i in rows})
         stress_of[idx] = ",".join(used)
-        label = (f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}")
+        label = f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}"
         if len(used) > 1:
             msg[idx] = f"{label}: tests loaded by different stresses ({used}); pass stress='p' or 'sigma_a'"
             if errors == "raise":
@@ -399,8 +434,11 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
     data: dict = {}
     for name in dnames:
         data[name] = (dims, V[name])
-        data[name + "_stderr"] = (dims, V[name + "_stderr"],
-                                  {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None else {})
+        data[name + "_stderr"] = (
+            dims,
+            V[name + "_stderr"],
+            {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None else {},
+        )
     if form == "log":
         data["Cc"] = (dims, compression_index(V["lambda"]))
         data["Cc_stderr"] = (dims, compression_index(V["lambda_stderr"]))
@@ -412,30 +450,52 @@ def fit_ncl(ds: xr.Dataset, form: str = "log", *, by: str = "test", xi=None, str
     data["correlation"] = (dims + ("param", "param_b"), corr)
     data["fit_message"] = (dims, msg.astype(str))
     flagged = [n for n in dnames if not (n == "xi" and xi is not None)]
-    _determination(data, flagged, dims, {n: V[n] for n in flagged}, {n: V[n + "_stderr"] for n in flagged},
-                   unfitted=~np.isfinite(V["lambda"]))
+    _determination(
+        data,
+        flagged,
+        dims,
+        {n: V[n] for n in flagged},
+        {n: V[n + "_stderr"] for n in flagged},
+        unfitted=~np.isfinite(V["lambda"]),
+    )
     _flag_degenerate(data, dims, V, flagged, xi_fitted=form == "power" and xi is None)
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:
-        coords = {"material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
-                  "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu"))}
+        coords = {
+            "material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
+            "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu")),
+        }
     out = xr.Dataset(data, coords={**coords, **_corr_coords(dnames)})
-    equation = ("e = e_N - lambda ln(s/p_ref)" if form == "log" else "e = e_ref - lambda (s/p_at)^xi (Eq. 3's form)")
+    equation = "e = e_N - lambda ln(s/p_ref)" if form == "log" else "e = e_ref - lambda (s/p_at)^xi (Eq. 3's form)"
     out.attrs = {
         "title": "normal compression lines of compression tests (first loading)",
-        "form": form, "by": by, "model": equation,
-        "p_ref": float(p_ref), "p_at": float(p_at), "stress_units": "kPa",
+        "form": form,
+        "by": by,
+        "model": equation,
+        "p_ref": float(p_ref),
+        "p_at": float(p_at),
+        "stress_units": "kPa",
         "xi_mode": ("fitted" if xi is None else "fixed") if form == "power" else "none",
         "xi_fixed_value": float(xi) if xi is not None else float("nan"),
         "stress_min": float(lo),
         "errors": "absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter",
-        "references": ("Schofield & Wroth 1968 (log form); Li & Wang 1998 and Li, Liu, Dano & Hicher 2015, "
-                       "J. Eng. Mech., Eq. 3 (power form)"),
+        "references": (
+            "Schofield & Wroth 1968 (log form); Li & Wang 1998 and Li, Liu, Dano & Hicher 2015, "
+            "J. Eng. Mech., Eq. 3 (power form)"
+        ),
         **reports,
     }
     return NCLFit(schema.apply_group_cf(out, "fit_ncl" if by == "test" else "fit_ncl_grading"), results)
 
 
-__all__ = ["NCL_FORMS", "P_REF", "NCLFit", "compression_index", "fit_ncl", "fit_ncl_arrays", "loading_stress",
-           "ncl_void_ratio"]
+__all__ = [
+    "NCL_FORMS",
+    "P_REF",
+    "NCLFit",
+    "compression_index",
+    "fit_ncl",
+    "fit_ncl_arrays",
+    "loading_stress",
+    "ncl_void_ratio",
+]

@@ -212,8 +212,9 @@ _DELTA_SYMBOL = {"q": "q changes by", "p": "p' changes by", "eta": "q/p' changes
 _DELTA_UNIT = {"q": " p'_cs", "p": " p'_cs", "eta": "", "e": ""}
 
 
-def window_critical_state(eps, q, p, e, *, window=DEFAULT_WINDOW, limits=None,
-                          min_points=DEFAULT_MIN_POINTS, drained=True, p_floor=0.0) -> dict:
+def window_critical_state(
+    eps, q, p, e, *, window=DEFAULT_WINDOW, limits=None, min_points=DEFAULT_MIN_POINTS, drained=True, p_floor=0.0
+) -> dict:
     """Critical state of one test from its samples (pure numpy; see :func:`extract_critical_state`).
 
     ``limits``: largest ``|delta_*|`` (change over the window) per quantity, default
@@ -241,8 +242,10 @@ def window_critical_state(eps, q, p, e, *, window=DEFAULT_WINDOW, limits=None,
     eps_start = float(np.min(eps[fin]))
     out["eps_end"] = eps_end
     if eps_end - eps_start < window * (1 - 1e-9):
-        out["reason"] = (f"record shorter than the window: it spans {eps_end - eps_start:.4g} of axial strain "
-                         f"(to eps_a = {eps_end:.4g}), the window is {window:g}")
+        out["reason"] = (
+            f"record shorter than the window: it spans {eps_end - eps_start:.4g} of axial strain "
+            f"(to eps_a = {eps_end:.4g}), the window is {window:g}"
+        )
         return out
     inw = fin & (eps >= eps_end - window * (1 + 1e-9))
     stress_ok = inw & np.isfinite(q) & np.isfinite(p)
@@ -276,8 +279,7 @@ def window_critical_state(eps, q, p, e, *, window=DEFAULT_WINDOW, limits=None,
         out[f"delta_{v}"], out[f"delta_{v}_stderr"] = s, se
         if np.isfinite(s) and abs(s) > lim[v]:
             word = _DELTA_WORDS[v][0 if s > 0 else 1]
-            reasons.append(f"{word} ({_DELTA_SYMBOL[v]} {s:+.3g}{_DELTA_UNIT[v]} over the window, "
-                           f"limit {lim[v]:g})")
+            reasons.append(f"{word} ({_DELTA_SYMBOL[v]} {s:+.3g}{_DELTA_UNIT[v]} over the window, limit {lim[v]:g})")
     if drained and not np.isfinite(vals["e"]).any():
         reasons.append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
     out["reason"] = "; ".join(reasons)
@@ -314,8 +316,10 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
             reasons[i].append("no samples")
         elif c == ws.SHORT_RECORD:
             span = end - float(st["eps_start"][i])
-            reasons[i].append(f"record shorter than the window: it spans {span:.4g} of axial strain "
-                              f"(to eps_a = {end:.4g}), the window is {window:g}")
+            reasons[i].append(
+                f"record shorter than the window: it spans {span:.4g} of axial strain "
+                f"(to eps_a = {end:.4g}), the window is {window:g}"
+            )
         elif c == ws.NO_FINITE_STRESS:
             reasons[i].append(f"no finite q and p' in the window eps_a in [{end - window:.4g}, {end:.4g}]")
         else:
@@ -337,8 +341,9 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
         judged |= over
         for i in np.flatnonzero(over):
             word = _DELTA_WORDS[v][0 if s[i] > 0 else 1]
-            reasons[i].append(f"{word} ({_DELTA_SYMBOL[v]} {s[i]:+.3g}{_DELTA_UNIT[v]} over the window, "
-                              f"limit {limits[v]:g})")
+            reasons[i].append(
+                f"{word} ({_DELTA_SYMBOL[v]} {s[i]:+.3g}{_DELTA_UNIT[v]} over the window, limit {limits[v]:g})"
+            )
     no_e = ok & np.asarray(drained, bool) & (st["n_finite"][:, col["e"]] == 0)
     for i in np.flatnonzero(no_e):
         reasons[i].append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
@@ -347,10 +352,17 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
     return out
 
 
-def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, max_delta_e: float | None = None,
-                           max_delta_eta: float | None = None, max_delta_q: float | None = None,
-                           max_delta_p: float | None = None, min_points: int = DEFAULT_MIN_POINTS,
-                           errors: str = "flag") -> xr.Dataset:
+def extract_critical_state(
+    ds: xr.Dataset,
+    window: float = DEFAULT_WINDOW,
+    *,
+    max_delta_e: float | None = None,
+    max_delta_eta: float | None = None,
+    max_delta_q: float | None = None,
+    max_delta_p: float | None = None,
+    min_points: int = DEFAULT_MIN_POINTS,
+    errors: str = "flag",
+) -> xr.Dataset:
     """Critical state of every test: window averages, spreads and a stationarity test.
 
     Parameters
@@ -392,11 +404,15 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
     if other.any():
         ids_out = np.asarray(ds["test_id"].values).astype(str)[other] if "test_id" in ds.variables else []
         kinds = sorted(set(types[other].tolist()))
-        left_out = (f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
-                    f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else ""))
+        left_out = (
+            f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
+            f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else "")
+        )
         if other.all():
-            raise FitError(f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
-                           "critical states need sheared specimens")
+            raise FitError(
+                f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
+                "critical states need sheared specimens"
+            )
         ds = ds.isel({schema.TEST_DIM: np.flatnonzero(~other)})
     missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
     if missing:
@@ -421,8 +437,9 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
     conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.zeros(ntest)
     floor = np.where(np.isfinite(conf), _P_FLOOR_FRACTION * conf, 0.0)
     drained = np.array([d != "undrained" for d in drainage], dtype=bool)
-    r = _window_critical_states(eps, q, p, e, window=window, limits=lim, min_points=min_points,
-                                drained=drained, p_floor=floor)
+    r = _window_critical_states(
+        eps, q, p, e, window=window, limits=lim, min_points=min_points, drained=drained, p_floor=floor
+    )
     if errors == "raise" and r["degenerate"].any():
         i = int(np.flatnonzero(r["degenerate"])[0])
         tid = str(ds["test_id"].values[i]) if "test_id" in ds.variables else str(i)
@@ -448,8 +465,10 @@ def extract_critical_state(ds: xr.Dataset, window: float = DEFAULT_WINDOW, *, ma
             out[c].attrs = schema.cf_attrs(c)
     out.attrs = {
         "title": "critical states extracted from triaxial tests",
-        "method": ("mean over the final window of axial strain (Li et al. 2015, 'Grading Dependency of CSL': the "
-                   "final 5 %); stationarity: Theil-Sen change of e, q/p', q and p' over the window"),
+        "method": (
+            "mean over the final window of axial strain (Li et al. 2015, 'Grading Dependency of CSL': the "
+            "final 5 %); stationarity: Theil-Sen change of e, q/p', q and p' over the window"
+        ),
         "window": float(window),
         "window_units": "1 (axial strain)",
         "min_points": int(min_points),
@@ -526,10 +545,14 @@ def _select_cs(cs: xr.Dataset, include_all: bool, need: tuple[str, ...], what: s
     for v in need:
         mask &= np.isfinite(np.asarray(cs[v].values, float))
     if not mask.any():
-        nflag = int((~np.asarray(cs["at_critical_state"].values).astype(bool)).sum()) if "at_critical_state" in cs else 0
-        raise FitError(f"{what}: no usable critical state ({cs.sizes[schema.TEST_DIM]} test(s), {nflag} not at "
-                       f"critical state, others lacking finite {list(need)}); pass include_all=True (--include-all) to "
-                       "use the final-window averages of flagged tests")
+        nflag = (
+            int((~np.asarray(cs["at_critical_state"].values).astype(bool)).sum()) if "at_critical_state" in cs else 0
+        )
+        raise FitError(
+            f"{what}: no usable critical state ({cs.sizes[schema.TEST_DIM]} test(s), {nflag} not at "
+            f"critical state, others lacking finite {list(need)}); pass include_all=True (--include-all) to "
+            "use the final-window averages of flagged tests"
+        )
     return cs.isel({schema.TEST_DIM: np.flatnonzero(mask)})
 
 
@@ -542,8 +565,17 @@ def _corr_coords(names, dim_a="param", dim_b="param_b"):
 
 
 #: physical lower limits of fitted parameters, (limit, limit excluded): a value beyond one is not a result
-PHYSICAL_MIN = {"M": (0.0, True), "e_ref": (0.0, True), "e_N": (0.0, True), "lambda": (0.0, False), "xi": (0.0, True),
-                "a_e": (0.0, True), "c_e": (0.0, True), "a_lambda": (0.0, False), "c_lambda": (0.0, True)}
+PHYSICAL_MIN = {
+    "M": (0.0, True),
+    "e_ref": (0.0, True),
+    "e_N": (0.0, True),
+    "lambda": (0.0, False),
+    "xi": (0.0, True),
+    "a_e": (0.0, True),
+    "c_e": (0.0, True),
+    "a_lambda": (0.0, False),
+    "c_lambda": (0.0, True),
+}
 
 
 def not_determined(name: str, value: float, stderr: float, *, fixed: bool = False) -> str:
@@ -641,8 +673,11 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
         sub = cs.isel({schema.TEST_DIM: np.flatnonzero(cs["material"].values.astype(str) == m)})
         p = np.asarray(sub["p_cs"].values, float)
         q = np.asarray(sub["q_cs"].values, float)
-        _require(p.size >= 2, f"fit_M, material '{m}': a single critical state; M needs at least two "
-                              "(one is matched exactly and has no error estimate)")
+        _require(
+            p.size >= 2,
+            f"fit_M, material '{m}': a single critical state; M needs at least two "
+            "(one is matched exactly and has no error estimate)",
+        )
         _require(np.all(p > 0), f"fit_M, material '{m}': non-positive p' at critical state")
         res = fit_M_arrays(p, q)
         res_all[(m,)] = res
@@ -666,9 +701,13 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
         data[st] = (d, np.array([r[st] for r in rows], dtype=dtype))
     _determination(data, ["M"], d, {"M": [r["M"] for r in rows]}, {"M": [r["M_stderr"] for r in rows]})
     ds = xr.Dataset(data, coords={"material": ("material", mats), **_corr_coords(["M"])})
-    ds.attrs = {"title": "critical stress ratio M per material", "model": "q = M p' (through the origin)",
-                "method": "lmfit least squares on q, standard errors scaled by the residual scatter",
-                "include_all": int(include_all), **attrs}
+    ds.attrs = {
+        "title": "critical stress ratio M per material",
+        "model": "q = M p' (through the origin)",
+        "method": "lmfit least squares on q, standard errors scaled by the residual scatter",
+        "include_all": int(include_all),
+        **attrs,
+    }
     return FitResult(schema.apply_group_cf(ds, "fit_M"), res_all)
 
 
@@ -708,17 +747,25 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
     fit_xi = xi is None
     npar = 3 if fit_xi else 2
     n = p.size
-    _require(n >= 2, f"{label}: a single critical state; Eq. 3 needs at least {npar + (sigma_e is None)} "
-                     "at different pressures")
+    _require(
+        n >= 2,
+        f"{label}: a single critical state; Eq. 3 needs at least {npar + (sigma_e is None)} at different pressures",
+    )
     _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
     npress = np.unique(np.round(np.log(p), 6)).size
-    _require(npress >= 2, f"{label}: all {n} critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted "
-                          "without a range of pressures")
-    _require(npress >= npar, f"{label}: {npress} distinct pressures cannot determine {npar} parameters "
-                             "(e_ref, lambda, xi)")
+    _require(
+        npress >= 2,
+        f"{label}: all {n} critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted without a range of pressures",
+    )
+    _require(
+        npress >= npar, f"{label}: {npress} distinct pressures cannot determine {npar} parameters (e_ref, lambda, xi)"
+    )
     need = npar + (0 if sigma_e is not None else 1)
-    _require(n >= need, f"{label}: {n} critical states for {npar} parameters; at least {need} needed "
-                        + ("" if sigma_e is not None else "for an error estimate (or give sigma_e)"))
+    _require(
+        n >= need,
+        f"{label}: {n} critical states for {npar} parameters; at least {need} needed "
+        + ("" if sigma_e is not None else "for an error estimate (or give sigma_e)"),
+    )
     if fit_xi:
         grid = np.linspace(0.05, 2.0, 79)
         ssr = [_linear_csl(p, e, g, p_at)[2] for g in grid]
@@ -757,8 +804,9 @@ def _cu_label(cu) -> str:
     return f"Cu = {cu:g}" if np.isfinite(cu) else "Cu unknown"
 
 
-def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT,
-            errors: str = "raise") -> FitResult:
+def fit_csl(
+    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, errors: str = "raise"
+) -> FitResult:
     """Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, per material and grading (Cu), with lmfit.
 
     Parameters
@@ -792,8 +840,23 @@ def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: f
     cus = np.unique(np.round(np.asarray(cs["Cu"].values, float), 9), equal_nan=True)
     names = ["e_ref", "lam", "xi"]
     shape = (len(mats), len(cus))
-    V = {k: np.full(shape, np.nan) for k in ("e_ref", "lambda", "xi", "e_ref_stderr", "lambda_stderr",
-                                              "xi_stderr", "p_min", "p_max", "chisqr", "redchi", "aic", "bic")}
+    V = {
+        k: np.full(shape, np.nan)
+        for k in (
+            "e_ref",
+            "lambda",
+            "xi",
+            "e_ref_stderr",
+            "lambda_stderr",
+            "xi_stderr",
+            "p_min",
+            "p_max",
+            "chisqr",
+            "redchi",
+            "aic",
+            "bic",
+        )
+    }
     N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
     corr = np.full(shape + (3, 3), np.nan)
     msg = np.full(shape, "", dtype=object)
@@ -833,8 +896,11 @@ def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: f
     data: dict = {}
     for name in ("e_ref", "lambda", "xi"):
         data[name] = (d, V[name])
-        data[name + "_stderr"] = (d, V[name + "_stderr"], {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None
-                                  else {})
+        data[name + "_stderr"] = (
+            d,
+            V[name + "_stderr"],
+            {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None else {},
+        )
     data["p_min"] = (d, V["p_min"])
     data["p_max"] = (d, V["p_max"])
     for st in _STATS:
@@ -842,8 +908,14 @@ def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: f
     data["correlation"] = (d + ("param", "param_b"), corr)
     data["fit_message"] = (d, msg.astype(str))
     flagged = ["e_ref", "lambda"] + (["xi"] if xi is None else [])
-    _determination(data, flagged, d, {n: V[n] for n in flagged}, {n: V[n + "_stderr"] for n in flagged},
-                   unfitted=~np.isfinite(V["e_ref"]))
+    _determination(
+        data,
+        flagged,
+        d,
+        {n: V[n] for n in flagged},
+        {n: V[n + "_stderr"] for n in flagged},
+        unfitted=~np.isfinite(V["e_ref"]),
+    )
     # a CSL whose slope is unphysical is no CSL: its e_ref is not a result either
     reasons = data["not_determined"][1].astype(object)
     bad_slope = np.char.find(reasons.astype(str), "lambda = ") >= 0
@@ -851,12 +923,14 @@ def fit_csl(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: f
     for idx in zip(*np.nonzero(bad_slope)):
         reasons[idx] = "e_ref: no CSL (its lambda is unphysical); " + reasons[idx]
     data["not_determined"] = (d, reasons.astype(str))
-    ds = xr.Dataset(data, coords={"material": ("material", mats), "Cu": ("Cu", cus),
-                                  **_corr_coords(["e_ref", "lambda", "xi"])})
+    ds = xr.Dataset(
+        data, coords={"material": ("material", mats), "Cu": ("Cu", cus), **_corr_coords(["e_ref", "lambda", "xi"])}
+    )
     ds.attrs = {
         "title": "critical state lines per material and grading (Eq. 3)",
         "model": "e_c = e_ref - lambda (p'/p_at)^xi  (Li & Wang 1998; paper Eq. 3)",
-        "p_at": float(p_at), "p_at_units": "kPa",
+        "p_at": float(p_at),
+        "p_at_units": "kPa",
         "xi_mode": "fitted" if xi is None else "fixed",
         "xi_fixed_value": float("nan") if xi is None else float(xi),
         "errors": ("absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter"),
@@ -885,9 +959,9 @@ def _linear_ab(cu, y, c, w):
     Returns arrays a, b and the weighted sum of squared residuals, one entry per c.
     """
     c = np.atleast_1d(np.asarray(c, float))
-    X = np.exp(-c[:, None] * cu[None, :]) * w[None, :]          # (nc, n)
+    X = np.exp(-c[:, None] * cu[None, :]) * w[None, :]  # (nc, n)
     one = np.broadcast_to(w, X.shape)
-    A = np.stack([one, X], axis=-1)                               # (nc, n, 2)
+    A = np.stack([one, X], axis=-1)  # (nc, n, 2)
     yw = y * w
     ata = np.einsum("knp,knq->kpq", A, A)
     aty = np.einsum("knp,n->kp", A, yw)
@@ -907,21 +981,29 @@ def fit_grading_law_arrays(cu, y, sigma=None, *, absolute_sigma=True, label="Eq.
     cu = np.asarray(cu, float)
     y = np.asarray(y, float)
     ncu = np.unique(np.round(cu, 9)).size
-    _require(ncu >= 2, f"{label}: one grading only (Cu = {cu[0]:g}); Eq. 4 a + b exp(-c Cu) needs at "
-                       "least 3 distinct Cu")
-    _require(ncu >= 3, f"{label}: {ncu} distinct Cu ({', '.join(f'{x:g}' for x in np.unique(cu))}); "
-                       "Eq. 4 a + b exp(-c Cu) has 3 parameters and needs at least 3 distinct Cu")
+    _require(
+        ncu >= 2, f"{label}: one grading only (Cu = {cu[0]:g}); Eq. 4 a + b exp(-c Cu) needs at least 3 distinct Cu"
+    )
+    _require(
+        ncu >= 3,
+        f"{label}: {ncu} distinct Cu ({', '.join(f'{x:g}' for x in np.unique(cu))}); "
+        "Eq. 4 a + b exp(-c Cu) has 3 parameters and needs at least 3 distinct Cu",
+    )
     if sigma is not None:
         sigma = np.asarray(sigma, float)
-        _require(bool(np.all(np.isfinite(sigma) & (sigma > 0))),
-                 f"{label}: stage-one standard errors must be finite and positive to weight Eq. 4 "
-                 f"(got {sigma}); refit stage one with a spare point or sigma_e, or pass weighted=False")
+        _require(
+            bool(np.all(np.isfinite(sigma) & (sigma > 0))),
+            f"{label}: stage-one standard errors must be finite and positive to weight Eq. 4 "
+            f"(got {sigma}); refit stage one with a spare point or sigma_e, or pass weighted=False",
+        )
         w = 1.0 / sigma
     else:
         w = np.ones_like(y)
     if ncu == 3 and not (sigma is not None and absolute_sigma):
-        raise FitError(f"{label}: exactly 3 distinct Cu for 3 parameters (zero degrees of freedom) and no "
-                       "absolute errors: the standard errors cannot be estimated")
+        raise FitError(
+            f"{label}: exactly 3 distinct Cu for 3 parameters (zero degrees of freedom) and no "
+            "absolute errors: the standard errors cannot be estimated"
+        )
     grid = np.geomspace(1e-3, 20.0, 120)
     a0, b0, ssr = _linear_ab(cu, y, grid, w)
     k = int(np.nanargmin(ssr))
@@ -932,12 +1014,18 @@ def fit_grading_law_arrays(cu, y, sigma=None, *, absolute_sigma=True, label="Eq.
     try:
         _check_covar(res, label)
     except FitError as exc:
-        raise FitError(f"{exc}; Eq. 4 is not determined by these points (best c = {res.params['c'].value:.3g}, "
-                       f"b = {res.params['b'].value:.3g}: the curve tends to a step through single points)") from None
+        raise FitError(
+            f"{exc}; Eq. 4 is not determined by these points (best c = {res.params['c'].value:.3g}, "
+            f"b = {res.params['b'].value:.3g}: the curve tends to a step through single points)"
+        ) from None
     if res.nfree == 0:
-        warnings.warn(f"{label}: zero degrees of freedom (3 gradings, 3 parameters): the curve passes through "
-                      "every point; standard errors come from the stage-one errors only and the goodness of "
-                      "fit cannot be judged", UserWarning, stacklevel=3)
+        warnings.warn(
+            f"{label}: zero degrees of freedom (3 gradings, 3 parameters): the curve passes through "
+            "every point; standard errors come from the stage-one errors only and the goodness of "
+            "fit cannot be judged",
+            UserWarning,
+            stacklevel=3,
+        )
     return res
 
 
@@ -1021,27 +1109,33 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
         cu = np.asarray(sub["Cu"].values, float)
         fitted = np.isfinite(np.asarray(sub["e_ref"].values, float))
         if np.isnan(cu[fitted]).any():
-            raise FitError(f"fit_grading_law, material '{m}': Cu unknown (NaN) for a fitted grading; Eq. 4 relates "
-                           "the CSL to the grading and needs each test's Cu")
+            raise FitError(
+                f"fit_grading_law, material '{m}': Cu unknown (NaN) for a fitted grading; Eq. 4 relates "
+                "the CSL to the grading and needs each test's Cu"
+            )
         for k, law in enumerate(laws):
             y = np.asarray(sub[law].values, float)
             s = np.asarray(sub[law + "_stderr"].values, float)
             if do_pool:
                 s, sig_pool[i], dof_pool[i] = pooled_stage_one_errors(
-                    s, sub["redchi"].values, sub["chisqr"].values, sub["nfree"].values)
+                    s, sub["redchi"].values, sub["chisqr"].values, sub["nfree"].values
+                )
             ok = np.isfinite(y)
             label = f"fit_grading_law, material '{m}', {law}(Cu)"
             _require(ok.sum() >= 1, f"{label}: no fitted grading")
             if ok.sum() == 1:
-                raise FitError(f"{label}: one grading only (Cu = {cu[ok][0]:g}); Eq. 4 a + b exp(-c Cu) needs "
-                               "at least 3 distinct Cu")
-            res = fit_grading_law_arrays(cu[ok], y[ok], s[ok] if weighted else None,
-                                         absolute_sigma=absolute_sigma, label=label)
+                raise FitError(
+                    f"{label}: one grading only (Cu = {cu[ok][0]:g}); Eq. 4 a + b exp(-c Cu) needs "
+                    "at least 3 distinct Cu"
+                )
+            res = fit_grading_law_arrays(
+                cu[ok], y[ok], s[ok] if weighted else None, absolute_sigma=absolute_sigma, label=label
+            )
             res_all[(m, law)] = res
             val, err, c = _param_values(res, ["a", "b", "c"])
             for n, v, e in zip(_LAW_PARAMS[law], val, err):
                 P[n][i], PE[n][i] = v, e
-            corr[i, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = c
+            corr[i, 3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = c
             st = _stats(res)
             for key in S:
                 S[key][i, k] = st[key]
@@ -1069,23 +1163,31 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
         if v in ds.variables:
             fn = np.nanmin if v == "p_min" else np.nanmax
             data[v] = (d, np.array([fn(np.asarray(ds[v].sel(material=m).values, float)) for m in mats]))
-    ds_out = xr.Dataset(data, coords={"material": ("material", mats), "law": ("law", laws),
-                                      **_corr_coords(all_names)})
+    ds_out = xr.Dataset(data, coords={"material": ("material", mats), "law": ("law", laws), **_corr_coords(all_names)})
     ds_out.attrs = {
         "title": "grading laws of the CSL parameters (Eq. 4), two-stage route",
         "model": "e_ref = a_e + b_e exp(-c_e Cu) (4a); lambda = a_lambda + b_lambda exp(-c_lambda Cu) (4b)",
         "weights": ("1/stderr of the stage-one fits" if weighted else "none"),
-        "errors": ("absolute (stage-one errors propagated)" if (weighted and absolute_sigma)
-                   else "scaled by the residual scatter"),
-        "stage_one_errors": ("rescaled to the residual variance pooled over the gradings" if do_pool else
-                             ("absolute, from sigma_e" if not scatter_scaled else "each grading's own scatter")),
-        "p_at": float(ds.attrs.get("p_at", P_AT)), "p_at_units": "kPa",
+        "errors": (
+            "absolute (stage-one errors propagated)"
+            if (weighted and absolute_sigma)
+            else "scaled by the residual scatter"
+        ),
+        "stage_one_errors": (
+            "rescaled to the residual variance pooled over the gradings"
+            if do_pool
+            else ("absolute, from sigma_e" if not scatter_scaled else "each grading's own scatter")
+        ),
+        "p_at": float(ds.attrs.get("p_at", P_AT)),
+        "p_at_units": "kPa",
         "xi_mode": str(ds.attrs.get("xi_mode", "fixed")),
         **attrs,
     }
     if (NI["nfree"] == 0).any():
-        ds_out.attrs["warning"] = ("zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
-                                   "passes through the points; errors are the propagated stage-one errors")
+        ds_out.attrs["warning"] = (
+            "zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
+            "passes through the points; errors are the propagated stage-one errors"
+        )
     return FitResult(schema.apply_group_cf(ds_out, "fit_grading_law"), res_all)
 
 
@@ -1097,8 +1199,9 @@ def csl_joint_model(p, cu, a_e, b_e, c_e, a_lambda, b_lambda, c_lambda, xi=XI_PA
 
     .. math:: e_c = [a_e + b_e e^{-c_e C_u}] - [a_\lambda + b_\lambda e^{-c_\lambda C_u}] (p'/p_{at})^\xi
     """
-    return critical_void_ratio(p, grading_law(cu, a_e, b_e, c_e), grading_law(cu, a_lambda, b_lambda, c_lambda),
-                               xi, p_at)
+    return critical_void_ratio(
+        p, grading_law(cu, a_e, b_e, c_e), grading_law(cu, a_lambda, b_lambda, c_lambda), xi, p_at
+    )
 
 
 #: points per block of the starting-value search of the joint fit (its memory is O(block), not O(n))
@@ -1128,7 +1231,7 @@ def _joint_init(p, cu, e, xi, p_at):
         sl = slice(a, min(n, a + _JOINT_BLOCK))
         x = (p[sl] / p_at) ** xi
         eb, cb = e[sl], cu[sl]
-        E = np.exp(-grid[:, None] * cb[None, :])      # (ng, block)
+        E = np.exp(-grid[:, None] * cb[None, :])  # (ng, block)
         sx += x.sum()
         sxx += (x * x).sum()
         se_ += eb.sum()
@@ -1141,7 +1244,7 @@ def _joint_init(p, cu, e, xi, p_at):
         S["Ee"] += E @ eb
         S["xEe"] += E @ (x * eb)
         xEE += (E * x[None, :]) @ E.T
-    i, j = np.divmod(np.arange(ng * ng), ng)          # grid point k = (c_e = grid[i], c_lambda = grid[j])
+    i, j = np.divmod(np.arange(ng * ng), ng)  # grid point k = (c_e = grid[i], c_lambda = grid[j])
     ata = np.empty((ng * ng, 4, 4))
     ata[:, 0, 0] = s0
     ata[:, 0, 1] = ata[:, 1, 0] = S["E"][i]
@@ -1161,8 +1264,9 @@ def _joint_init(p, cu, e, xi, p_at):
         sl = slice(a, min(n, a + _JOINT_BLOCK // 8))
         x = (p[sl] / p_at) ** xi
         E = np.exp(-grid[:, None] * cu[sl][None, :])
-        r = e[sl][None, :] - (sol[:, 0:1] + sol[:, 1:2] * E[i] - sol[:, 2:3] * x[None, :]
-                              - sol[:, 3:4] * x[None, :] * E[j])
+        r = e[sl][None, :] - (
+            sol[:, 0:1] + sol[:, 1:2] * E[i] - sol[:, 2:3] * x[None, :] - sol[:, 3:4] * x[None, :] * E[j]
+        )
         rss += np.einsum("kn,kn->k", r, r)
     k = int(np.argmin(rss))
     s = sol[k]
@@ -1180,14 +1284,20 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     _require(p.size >= 2, f"{label}: a single critical state; the joint fit needs more than {npar}")
     _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
     _require(ncu >= 3, f"{label}: {ncu} distinct Cu; Eq. 4 needs at least 3 distinct Cu")
-    _require(np.unique(np.round(np.log(p), 6)).size >= 2,
-             f"{label}: all critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted")
+    _require(
+        np.unique(np.round(np.log(p), 6)).size >= 2,
+        f"{label}: all critical states at p' = {p[0]:.4g} kPa; Eq. 3 cannot be fitted",
+    )
     need = npar + (0 if sigma_e is not None else 1)
     _require(p.size >= need, f"{label}: {p.size} critical states for {npar} parameters; at least {need} needed")
     if fit_xi:
         xis = np.linspace(0.1, 1.6, 16)
-        xi0 = min(xis, key=lambda g: float(np.sum((e - csl_joint_model(p, cu, xi=g, p_at=p_at,
-                                                                         **_joint_init(p, cu, e, g, p_at))) ** 2)))
+        xi0 = min(
+            xis,
+            key=lambda g: float(
+                np.sum((e - csl_joint_model(p, cu, xi=g, p_at=p_at, **_joint_init(p, cu, e, g, p_at))) ** 2)
+            ),
+        )
     else:
         xi0 = float(xi)
     init = _joint_init(p, cu, e, xi0, p_at)
@@ -1227,10 +1337,11 @@ def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p
         e = np.asarray(cs["e_cs"].values, float)[sel]
         cu = np.asarray(cs["Cu"].values, float)[sel]
         if np.isnan(cu).any():
-            raise FitError(f"fit_csl_joint, material '{m}': Cu unknown (NaN) for {int(np.isnan(cu).sum())} critical "
-                           "state(s); Eq. 4 relates the CSL to the grading and needs each test's Cu")
-        res = fit_csl_joint_arrays(p, cu, e, xi, sigma_e=sigma_e, p_at=p_at,
-                                   label=f"fit_csl_joint, material '{m}'")
+            raise FitError(
+                f"fit_csl_joint, material '{m}': Cu unknown (NaN) for {int(np.isnan(cu).sum())} critical "
+                "state(s); Eq. 4 relates the CSL to the grading and needs each test's Cu"
+            )
+        res = fit_csl_joint_arrays(p, cu, e, xi, sigma_e=sigma_e, p_at=p_at, label=f"fit_csl_joint, material '{m}'")
         res_all[(m,)] = res
         val, err, c = _param_values(res, names)
         rows.append(dict(val=val, err=err, corr=c, rng=(p.min(), p.max(), cu.min(), cu.max()), **_stats(res)))
@@ -1252,7 +1363,8 @@ def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p
     ds.attrs = {
         "title": "critical state lines with their grading law, joint fit (Eqs. 3 and 4)",
         "model": "e_c = [a_e + b_e exp(-c_e Cu)] - [a_lambda + b_lambda exp(-c_lambda Cu)] (p'/p_at)^xi",
-        "p_at": float(p_at), "p_at_units": "kPa",
+        "p_at": float(p_at),
+        "p_at_units": "kPa",
         "xi_mode": "fitted" if xi is None else "fixed",
         "errors": ("absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter"),
         "include_all": int(include_all),
@@ -1301,7 +1413,7 @@ def compare_csl_routes(two_stage, joint, *, n_grid: int = 60) -> xr.Dataset:
             "joint": (d2, B),
             "joint_stderr": (d2, BE),
             "difference": (d2, B - A),
-            "difference_sigma": (d2, (B - A) / np.sqrt(AE ** 2 + BE ** 2)),
+            "difference_sigma": (d2, (B - A) / np.sqrt(AE**2 + BE**2)),
             "e_c_max_abs_difference": (("material",), dmax),
             "e_c_rms_difference": (("material",), drms),
         },
@@ -1431,10 +1543,12 @@ def critical_state_table(cs: xr.Dataset) -> str:
     lines = [head, "-" * len(head)]
     for i in range(cs.sizes[schema.TEST_DIM]):
         r = cs.isel({schema.TEST_DIM: i})
-        lines.append(f"{str(r['test_id'].values)[:34]:<34} {str(r['material'].values)[:12]:<12} {float(r['Cu']):6.3g} "
-                     f"{float(r['confinement']):7.4g} {float(r['q_cs']):9.4g} {float(r['p_cs']):9.4g} "
-                     f"{float(r['e_cs']):7.4f} {float(r['eta_cs']):6.3f}  {'yes' if bool(r['at_critical_state']) else 'no ':<3} "
-                     f"{r['reason'].values!s}")
+        lines.append(
+            f"{str(r['test_id'].values)[:34]:<34} {str(r['material'].values)[:12]:<12} {float(r['Cu']):6.3g} "
+            f"{float(r['confinement']):7.4g} {float(r['q_cs']):9.4g} {float(r['p_cs']):9.4g} "
+            f"{float(r['e_cs']):7.4f} {float(r['eta_cs']):6.3f}  {'yes' if bool(r['at_critical_state']) else 'no ':<3} "
+            f"{r['reason'].values!s}"
+        )
     return "\n".join(lines)
 
 
@@ -1459,21 +1573,34 @@ def parameter_table(m=None, csl=None, law=None, joint=None, notes: dict | None =
     out = []
     if m is not None:
         m = _as_dataset(m)
-        out.append("critical stress ratio (q = M p')" + (" -- from final-window averages, tests not at critical "
-                                                          "state included" if int(m.attrs.get("include_all", 0)) else ""))
+        out.append(
+            "critical stress ratio (q = M p')"
+            + (
+                " -- from final-window averages, tests not at critical state included"
+                if int(m.attrs.get("include_all", 0))
+                else ""
+            )
+        )
         for k, mat in enumerate(m["material"].values):
             s = m.isel(material=k)
             why = _why(m, "M", material=k)
             if why:
                 out.append(f"  {mat!s:<14} M {format_value(0, 0, why)}   (n = {int(s.n_points)})")
             else:
-                out.append(f"  {mat!s:<14} M = {float(s.M):.4f} +- {float(s.M_stderr):.4f}   phi_cs = "
-                           f"{float(s.phi_cs):.2f} +- {float(s.phi_cs_stderr):.2f} deg   (n = {int(s.n_points)})")
+                out.append(
+                    f"  {mat!s:<14} M = {float(s.M):.4f} +- {float(s.M_stderr):.4f}   phi_cs = "
+                    f"{float(s.phi_cs):.2f} +- {float(s.phi_cs_stderr):.2f} deg   (n = {int(s.n_points)})"
+                )
     if csl is not None:
         c = _as_dataset(csl)
-        out.append(f"CSL per grading, Eq. 3 (xi {c.attrs.get('xi_mode', '')})" + (
-            " -- from final-window averages, tests not at critical state included"
-            if int(c.attrs.get("include_all", 0)) else ""))
+        out.append(
+            f"CSL per grading, Eq. 3 (xi {c.attrs.get('xi_mode', '')})"
+            + (
+                " -- from final-window averages, tests not at critical state included"
+                if int(c.attrs.get("include_all", 0))
+                else ""
+            )
+        )
         for i, mat in enumerate(c["material"].values):
             for j, cu in enumerate(c["Cu"].values):
                 s = c.isel(material=i, Cu=j)
@@ -1486,14 +1613,19 @@ def parameter_table(m=None, csl=None, law=None, joint=None, notes: dict | None =
                     parts.append(f"{name} {txt}" if why else f"{name} = {txt}")
                 why = _why(c, "xi", material=i, Cu=j)
                 xerr = float(s.xi_stderr)
-                parts.append("xi " + format_value(float(s.xi), xerr, why, ".3f", ".3f") if why else
-                             "xi = " + format_value(float(s.xi), xerr, "", ".3f", ".3f"))
+                parts.append(
+                    "xi " + format_value(float(s.xi), xerr, why, ".3f", ".3f")
+                    if why
+                    else "xi = " + format_value(float(s.xi), xerr, "", ".3f", ".3f")
+                )
                 cu_txt = f"Cu = {float(cu):6.3g}" if np.isfinite(float(cu)) else "Cu unknown"
                 out.append(f"  {mat!s:<14} {cu_txt}  " + "  ".join(parts) + f"  (n = {int(s.n_points)})")
     if notes and "csl" in notes:
         out.append(f"CSL per grading, Eq. 3: {notes['csl']}")
-    for key, title, obj in (("grading_law", "grading law, two-stage (Eq. 4)", law),
-                            ("csl_joint", "grading law, joint fit (Eqs. 3+4)", joint)):
+    for key, title, obj in (
+        ("grading_law", "grading law, two-stage (Eq. 4)", law),
+        ("csl_joint", "grading law, joint fit (Eqs. 3+4)", joint),
+    ):
         if obj is None:
             if notes and key in notes:
                 out.append(f"{title}: {notes[key]}")
@@ -1505,8 +1637,11 @@ def parameter_table(m=None, csl=None, law=None, joint=None, notes: dict | None =
             parts = []
             for n in GRADING_PARAMS:
                 why = _why(g, n, material=k)
-                parts.append(f"{n} {format_value(0, 0, why)}" if why else
-                             f"{n} = {format_value(float(s[n]), float(s[n + '_stderr']))}")
+                parts.append(
+                    f"{n} {format_value(0, 0, why)}"
+                    if why
+                    else f"{n} = {format_value(float(s[n]), float(s[n + '_stderr']))}"
+                )
             out.append(f"  {mat!s:<14} " + ", ".join(parts))
     return "\n".join(out)
 

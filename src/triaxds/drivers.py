@@ -62,10 +62,12 @@ _EPS_START = 0.01
 #: a shearing stage that starts at |q0| above this fraction of p'0 was consolidated anisotropically
 _Q0_ISOTROPIC = 0.02
 #: what the models do in compression (recorded on every simulated compression test; module docstring)
-COMPRESSION_NOTE = ("no yield surface in compression (no cap; the paper gives none): isotropic compression is "
-                    "elastic (Eqs. 6-7) and gives no normal compression line; in one-dimensional compression "
-                    "(eps_r = 0) q grows and the shear mechanism (Eqs. 8-10) yields, its dilatancy added to the "
-                    "elastic compression")
+COMPRESSION_NOTE = (
+    "no yield surface in compression (no cap; the paper gives none): isotropic compression is "
+    "elastic (Eqs. 6-7) and gives no normal compression line; in one-dimensional compression "
+    "(eps_r = 0) q grows and the shear mechanism (Eqs. 8-10) yields, its dilatancy added to the "
+    "elastic compression"
+)
 #: strain increments per test used by :func:`simulate` unless told otherwise
 DEFAULT_INCREMENTS = 2000
 _OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
@@ -74,9 +76,19 @@ _OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
 # ---------------------------------------------------------------------------------------------
 # loading programmes as datasets
 # ---------------------------------------------------------------------------------------------
-def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max=None,
-                   source: str = "programme", test_id=None, test_type="triaxial_compression",
-                   stress_max=None) -> xr.Dataset:
+def test_programme(
+    *,
+    material,
+    Cu,
+    confinement,
+    e0,
+    drainage="drained",
+    eps_max=None,
+    source: str = "programme",
+    test_id=None,
+    test_type="triaxial_compression",
+    stress_max=None,
+) -> xr.Dataset:
     """A schema dataset of tests without samples: a loading programme to :func:`simulate`.
 
     Arguments broadcast like numpy: scalars repeat, arrays of equal length pair element-wise
@@ -107,8 +119,14 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
     SchemaError
         arrays of different lengths, unknown drainage, invalid values.
     """
-    cols = {"material": material, "Cu": Cu, "confinement": confinement, "e0": e0, "drainage": drainage,
-            "source": source}
+    cols = {
+        "material": material,
+        "Cu": Cu,
+        "confinement": confinement,
+        "e0": e0,
+        "drainage": drainage,
+        "source": source,
+    }
     if eps_max is not None:
         cols["eps_max"] = eps_max
     if test_id is not None:
@@ -118,16 +136,21 @@ def test_programme(*, material, Cu, confinement, e0, drainage="drained", eps_max
         cols["stress_max"] = stress_max
     arrays = {}
     for k, v in cols.items():
-        a = np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id", "test_type") else float) \
-            if not isinstance(v, str) else np.asarray(v, dtype=object)
+        a = (
+            np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id", "test_type") else float)
+            if not isinstance(v, str)
+            else np.asarray(v, dtype=object)
+        )
         if a.ndim > 1:
             raise SchemaError(f"test_programme: '{k}' must be a scalar or a 1-D sequence, got shape {a.shape}")
         arrays[k] = a
     lengths = {k: a.size for k, a in arrays.items() if a.ndim == 1}
     sizes = set(lengths.values()) - {1}
     if len(sizes) > 1:
-        raise SchemaError("test_programme: arrays of different lengths cannot be paired: "
-                          + ", ".join(f"{k} has {n}" for k, n in lengths.items() if n != 1))
+        raise SchemaError(
+            "test_programme: arrays of different lengths cannot be paired: "
+            + ", ".join(f"{k} has {n}" for k, n in lengths.items() if n != 1)
+        )
     n = sizes.pop() if sizes else 1
     for k, a in arrays.items():
         if a.size == 0:
@@ -173,8 +196,10 @@ def _model_for(model, material: str):
         return table[key]
     own = getattr(model, "material", None)
     if own is not None and canonical_material(own) != key:
-        raise ModelError(f"{getattr(model, 'source', type(model).__name__)} has parameters for material {own!r}, "
-                         f"not for {material!r}; pass a mapping {{material: model}} to simulate several materials")
+        raise ModelError(
+            f"{getattr(model, 'source', type(model).__name__)} has parameters for material {own!r}, "
+            f"not for {material!r}; pass a mapping {{material: model}} to simulate several materials"
+        )
     return model
 
 
@@ -220,8 +245,10 @@ def _stress_max_of_tests(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray) -> 
         if rec is not None and np.isfinite(rec).any():
             out[i] = float(np.nanmax(rec))
         else:
-            raise ModelError(f"test {str(ids[i])!r} ({t}): no stress to load it to (give the per-test coordinate "
-                             "stress_max [kPa], e.g. test_programme(..., stress_max=...))")
+            raise ModelError(
+                f"test {str(ids[i])!r} ({t}): no stress to load it to (give the per-test coordinate "
+                "stress_max [kPa], e.g. test_programme(..., stress_max=...))"
+            )
     return out
 
 
@@ -238,13 +265,23 @@ def _check_isotropic_start(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray, p
             continue
         ok = np.flatnonzero(np.isfinite(q[i]) & np.isfinite(eps[i]))
         if ok.size and abs(eps[i, ok[0]]) <= 1e-6 and abs(q[i, ok[0]]) > _Q0_ISOTROPIC * p0[i]:
-            raise ModelError(f"test {str(ids[i])!r} starts shearing at q0 = {q[i, ok[0]]:.4g} kPa (p'0 = {p0[i]:g} kPa): "
-                             "it was consolidated anisotropically (K0), and the drivers start shearing from an "
-                             "isotropic state (q = 0); it is not simulated as if it had been")
+            raise ModelError(
+                f"test {str(ids[i])!r} starts shearing at q0 = {q[i, ok[0]]:.4g} kPa (p'0 = {p0[i]:g} kPa): "
+                "it was consolidated anisotropically (K0), and the drivers start shearing from an "
+                "isotropic state (q = 0); it is not simulated as if it had been"
+            )
 
 
-def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS, eps_max=None,
-             record_every: int = 1, progress: bool = False, **opts) -> xr.Dataset:
+def simulate(
+    model,
+    like: xr.Dataset,
+    *,
+    n_increments: int = DEFAULT_INCREMENTS,
+    eps_max=None,
+    record_every: int = 1,
+    progress: bool = False,
+    **opts,
+) -> xr.Dataset:
     """Simulate every test of a dataset with a model; return the simulated tests in the schema.
 
     For each test of ``like`` the programme is its material, Cu, confinement (p'0), drainage, e0 and
@@ -312,17 +349,20 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
     types = schema.test_types(like)
     ext = np.flatnonzero(types == "triaxial_extension")
     if ext.size:
-        raise ModelError(f"test(s) {ids[ext][:5].tolist()}: triaxial extension is not simulated: the models' yield "
-                         "conditions and M = 6 sin(phi)/(3 - sin(phi)) are those of triaxial compression (Model-Cu, "
-                         "Eq. 8), so q < 0 never yields; select the other tests "
-                         "(triaxds.schema.select_test_types)")
+        raise ModelError(
+            f"test(s) {ids[ext][:5].tolist()}: triaxial extension is not simulated: the models' yield "
+            "conditions and M = 6 sin(phi)/(3 - sin(phi)) are those of triaxial compression (Model-Cu, "
+            "Eq. 8), so q < 0 never yields; select the other tests "
+            "(triaxds.schema.select_test_types)"
+        )
     load = np.array([LOADING_OF_TYPE.get(t, d) for t, d in zip(types.tolist(), drn.tolist())], dtype=object)
     smax = _stress_max_of_tests(like, types, ids)
     _check_isotropic_start(like, types, ids, p0)
     # tests that differ only by source (data and DEM of the same programme) are simulated once
     keys: dict = {}
-    for i, k in enumerate(zip(mat.tolist(), (f"{x:.9g}" for x in cu), (f"{x:.9g}" for x in p0), load.tolist(),
-                              (f"{x:.9g}" for x in e0))):
+    for i, k in enumerate(
+        zip(mat.tolist(), (f"{x:.9g}" for x in cu), (f"{x:.9g}" for x in p0), load.tolist(), (f"{x:.9g}" for x in e0))
+    ):
         j = keys.setdefault(k, i)
         if j != i:
             emax[j] = max(emax[j], emax[i])
@@ -350,44 +390,74 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         idx = keep[rows_a]
         try:
             if loading in LOADING_OF_TYPE.values():
-                out = compression_to_stress(m, loading, Cu=cu[idx], confinement=p0[idx], e0=e0[idx],
-                                            stress_max=smax[idx], n_increments=n_inc, record_every=rec, **opts)
+                out = compression_to_stress(
+                    m,
+                    loading,
+                    Cu=cu[idx],
+                    confinement=p0[idx],
+                    e0=e0[idx],
+                    stress_max=smax[idx],
+                    n_increments=n_inc,
+                    record_every=rec,
+                    **opts,
+                )
             else:
-                out = m.integrate_batch(loading, Cu=cu[idx], confinement=p0[idx], e0=e0[idx], eps_max=emax[idx],
-                                        n_increments=n_inc, record_every=rec, **opts)
+                out = m.integrate_batch(
+                    loading,
+                    Cu=cu[idx],
+                    confinement=p0[idx],
+                    e0=e0[idx],
+                    eps_max=emax[idx],
+                    n_increments=n_inc,
+                    record_every=rec,
+                    **opts,
+                )
         except TriaxdsError as exc:
             raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
         check_result(out, idx.size, m.source)
         # a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch
-        ran_away = flag_out_of_range(out, m.source, loading, cu[idx], p0[idx], e0[idx],
-                                     errors=str(opts.get("errors", "flag")))
+        ran_away = flag_out_of_range(
+            out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=str(opts.get("errors", "flag"))
+        )
         if ran_away:
-            warnings.warn(flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx],
-                                       e0[idx]), RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx], e0[idx]),
+                RuntimeWarning,
+                stacklevel=2,
+            )
         for name in _OUTPUTS + ("sigma_a", "sigma_r"):
             if name not in out:
                 continue
             a = np.asarray(out[name], dtype=float)
             if single and name in _OUTPUTS:
-                arrays[name] = a                       # the kernel's array is the dataset's variable
+                arrays[name] = a  # the kernel's array is the dataset's variable
                 continue
             if name not in arrays or arrays[name].shape[1] < a.shape[1]:
                 grown = np.full((keep.size, a.shape[1]), np.nan)
                 if name in arrays:
-                    grown[:, :arrays[name].shape[1]] = arrays[name]
+                    grown[:, : arrays[name].shape[1]] = arrays[name]
                 arrays[name] = grown
-            arrays[name][rows_a, :a.shape[1]] = a
+            arrays[name][rows_a, : a.shape[1]] = a
         info = dict(out["info"])
-        infos.append({"source": m.source, "loading": loading, "tests": ids[idx].tolist(),
-                      "status": [str(s) for s in out["status"]],
-                      **{k: v for k, v in info.items() if _jsonable(v)}})
+        infos.append(
+            {
+                "source": m.source,
+                "loading": loading,
+                "tests": ids[idx].tolist(),
+                "status": [str(s) for s in out["status"]],
+                **{k: v for k, v in info.items() if _jsonable(v)},
+            }
+        )
     sources = sorted({m_.source for m_ in models})
     source = sources[0] if len(sources) == 1 else "+".join(sources)
     src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
     model_dicts: dict = {}
-    for m_ in models:                                  # to_dict() once per model
-        mkey = (m_.source if len(sources) == 1 and not isinstance(model, dict)
-               else f"{getattr(m_, 'material', None)}:{m_.source}")
+    for m_ in models:  # to_dict() once per model
+        mkey = (
+            m_.source
+            if len(sources) == 1 and not isinstance(model, dict)
+            else f"{getattr(m_, 'material', None)}:{m_.source}"
+        )
         if mkey not in model_dicts:
             model_dicts[mkey] = m_.to_dict()
     attrs = {
@@ -395,9 +465,16 @@ def simulate(model, like: xr.Dataset, *, n_increments: int = DEFAULT_INCREMENTS,
         "source": source,
         "model_source": source,
         "model": json.dumps(model_dicts[next(iter(model_dicts))] if len(model_dicts) == 1 else model_dicts),
-        "integration": json.dumps({"n_increments": n_inc, "record_every": rec, "default_eps_max": default,
-                                   "options": {k: v for k, v in opts.items() if _jsonable(v)},
-                                   "batches": infos}, default=_plain),
+        "integration": json.dumps(
+            {
+                "n_increments": n_inc,
+                "record_every": rec,
+                "default_eps_max": default,
+                "options": {k: v for k, v in opts.items() if _jsonable(v)},
+                "batches": infos,
+            },
+            default=_plain,
+        ),
         "like_title": str(like.attrs.get("title", "")),
     }
     if any(ld in LOADING_OF_TYPE.values() for _, ld in groups):
@@ -432,8 +509,9 @@ def _jsonable(v) -> bool:
 # single programmes as arrays
 # ---------------------------------------------------------------------------------------------
 def _run(model, loading, Cu, confinement, e0, eps_max, n_increments, **opts) -> dict:
-    return model.integrate_batch(loading, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
-                                 n_increments=n_increments, **opts)
+    return model.integrate_batch(
+        loading, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max, n_increments=n_increments, **opts
+    )
 
 
 def loading_stress(loading: str, p, q):
@@ -446,8 +524,19 @@ def loading_stress(loading: str, p, q):
     raise ModelError(f"loading {loading!r} is not a compression programme (isotropic, oedometric)")
 
 
-def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_max, n_increments=DEFAULT_INCREMENTS,
-                          eps_start: float = _EPS_START, record_every: int = 1, **opts) -> dict:
+def compression_to_stress(
+    model,
+    loading: str,
+    *,
+    Cu,
+    confinement,
+    e0,
+    stress_max,
+    n_increments=DEFAULT_INCREMENTS,
+    eps_start: float = _EPS_START,
+    record_every: int = 1,
+    **opts,
+) -> dict:
     r"""Isotropic or one-dimensional compression from p' = confinement up to a stress, strain controlled.
 
     The model integrates ``n_increments`` equal axial-strain increments over a range that starts at
@@ -481,8 +570,10 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
     bad = ~np.isfinite(smax) | (smax <= p0)
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
-        raise ModelError(f"{source} {loading}: stress_max = {smax[j]:g} kPa must exceed the starting stress "
-                         f"p'0 = {p0[j]:g} kPa (specimen {j})")
+        raise ModelError(
+            f"{source} {loading}: stress_max = {smax[j]:g} kPa must exceed the starting stress "
+            f"p'0 = {p0[j]:g} kPa (specimen {j})"
+        )
     what = "p'" if loading == "isotropic" else "sigma_a'"
     em = np.full(n, float(eps_start))
     out: dict = {}  # the result layout, made at the first run (its number of records is the model's)
@@ -495,8 +586,17 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
     while todo.size:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # reported below, once, for the final runs
-            res = model.integrate_batch(loading, Cu=cu[todo], confinement=p0[todo], e0=e0_[todo], eps_max=em[todo],
-                                        n_increments=n_increments, record_every=record_every, errors="flag", **opts)
+            res = model.integrate_batch(
+                loading,
+                Cu=cu[todo],
+                confinement=p0[todo],
+                e0=e0_[todo],
+                eps_max=em[todo],
+                n_increments=n_increments,
+                record_every=record_every,
+                errors="flag",
+                **opts,
+            )
         if not out:
             out = {k: np.full((n, np.shape(res["q"])[1]), np.nan) for k in _OUTPUTS}
             info = {k: v for k, v in res["info"].items() if k not in ("messages", "n_plastic_steps", "max_abs_f")}
@@ -526,62 +626,92 @@ def compression_to_stress(model, loading: str, *, Cu, confinement, e0, stress_ma
             for name in _OUTPUTS:
                 out[name][i, cut] = out[name][i, cut - 1] + w * (out[name][i, cut] - out[name][i, cut - 1])
         for name in _OUTPUTS:
-            out[name][i, cut + 1:] = np.nan
+            out[name][i, cut + 1 :] = np.nan
     out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
     out["sigma_r"] = out["p"] - out["q"] / 3.0
     out["status"] = np.array([str(x) for x in status])
-    info.update(loading=loading, messages=messages, n_plastic_steps=n_pl, max_abs_f=max_f, eps_max=em,
-                stress_max=smax, compression=COMPRESSION_NOTE,
-                control=f"strain controlled, the record cut where {what} reaches stress_max")
+    info.update(
+        loading=loading,
+        messages=messages,
+        n_plastic_steps=n_pl,
+        max_abs_f=max_f,
+        eps_max=em,
+        stress_max=smax,
+        compression=COMPRESSION_NOTE,
+        control=f"strain controlled, the record cut where {what} reaches stress_max",
+    )
     out["info"] = info
     flagged = np.flatnonzero(out["status"] != "ok")
     if flagged.size:
         j = int(flagged[0])
-        msg = (f"{source} {loading}: {flagged.size} specimen(s) flagged, first specimen {j} (Cu = {cu[j]:g}, "
-               f"p'0 = {p0[j]:g} kPa, e0 = {e0_[j]:g}): {messages[j]}")
+        msg = (
+            f"{source} {loading}: {flagged.size} specimen(s) flagged, first specimen {j} (Cu = {cu[j]:g}, "
+            f"p'0 = {p0[j]:g} kPa, e0 = {e0_[j]:g}): {messages[j]}"
+        )
         if errors == "raise":
             raise ModelError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
     return out
 
 
-def drained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS,
-                        **opts) -> dict:
+def drained_compression(
+    model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS, **opts
+) -> dict:
     """Drained triaxial compression (constant cell pressure, strain controlled): arrays (n, n_increments+1)."""
     return _run(model, "drained", Cu, confinement, e0, eps_max, n_increments, **opts)
 
 
-def undrained_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX,
-                          n_increments=DEFAULT_INCREMENTS, **opts) -> dict:
+def undrained_compression(
+    model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS, **opts
+) -> dict:
     """Undrained triaxial compression (constant volume); ``u`` = total minus effective mean stress."""
     return _run(model, "undrained", Cu, confinement, e0, eps_max, n_increments, **opts)
 
 
-def isotropic_compression(model, *, Cu, confinement, e0, eps_max=0.01, n_increments=DEFAULT_INCREMENTS,
-                          stress_max=None, **opts) -> dict:
+def isotropic_compression(
+    model, *, Cu, confinement, e0, eps_max=0.01, n_increments=DEFAULT_INCREMENTS, stress_max=None, **opts
+) -> dict:
     """Isotropic compression from p' = confinement (eps_r = eps_a, so eps_v = 3 eps_a up to 3 eps_max), or up
     to p' = ``stress_max`` [kPa] when given (:func:`compression_to_stress`).  Elastic in every model of
     triaxds (module docstring)."""
     if stress_max is not None:
-        return compression_to_stress(model, "isotropic", Cu=Cu, confinement=confinement, e0=e0,
-                                     stress_max=stress_max, n_increments=n_increments, **opts)
+        return compression_to_stress(
+            model,
+            "isotropic",
+            Cu=Cu,
+            confinement=confinement,
+            e0=e0,
+            stress_max=stress_max,
+            n_increments=n_increments,
+            **opts,
+        )
     return _run(model, "isotropic", Cu, confinement, e0, eps_max, n_increments, **opts)
 
 
-def oedometric_compression(model, *, Cu, confinement, e0, eps_max=0.05, n_increments=DEFAULT_INCREMENTS,
-                           stress_max=None, **opts) -> dict:
+def oedometric_compression(
+    model, *, Cu, confinement, e0, eps_max=0.05, n_increments=DEFAULT_INCREMENTS, stress_max=None, **opts
+) -> dict:
     """One-dimensional compression (eps_r = 0, eps_v = eps_a) from an isotropic p' = confinement, to
     ``eps_max`` or to sigma_a' = ``stress_max`` [kPa] when given (:func:`compression_to_stress`)."""
     if stress_max is not None:
-        return compression_to_stress(model, "oedometric", Cu=Cu, confinement=confinement, e0=e0,
-                                     stress_max=stress_max, n_increments=n_increments, **opts)
+        return compression_to_stress(
+            model,
+            "oedometric",
+            Cu=Cu,
+            confinement=confinement,
+            e0=e0,
+            stress_max=stress_max,
+            n_increments=n_increments,
+            **opts,
+        )
     out = _run(model, "oedometric", Cu, confinement, e0, eps_max, n_increments, **opts)
     out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
     out["sigma_r"] = out["p"] - out["q"] / 3.0
     return out
 
 
-def constant_p_compression(model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX,
-                           n_increments=DEFAULT_INCREMENTS, **opts) -> dict:
+def constant_p_compression(
+    model, *, Cu, confinement, e0, eps_max=DEFAULT_EPS_MAX, n_increments=DEFAULT_INCREMENTS, **opts
+) -> dict:
     """Triaxial compression at constant mean effective stress p' = confinement."""
     return _run(model, "constant_p", Cu, confinement, e0, eps_max, n_increments, **opts)

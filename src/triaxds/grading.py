@@ -67,13 +67,13 @@ def talbot_size(fraction, d_max, alpha):
 def truncated_talbot_passing(d, d_max, d_min, alpha):
     """Truncated Talbot grading F(d) = (d^alpha - d_min^alpha)/(d_M^alpha - d_min^alpha) on [d_min, d_M]  [1]."""
     d = np.clip(np.asarray(d, dtype=float), d_min, d_max)
-    return (d ** alpha - d_min ** alpha) / (d_max ** alpha - d_min ** alpha)
+    return (d**alpha - d_min**alpha) / (d_max**alpha - d_min**alpha)
 
 
 def truncated_talbot_size(fraction, d_max, d_min, alpha):
     """Inverse of :func:`truncated_talbot_passing`: d = (d_min^a + f (d_M^a - d_min^a))^(1/a)."""
     f = np.asarray(fraction, dtype=float)
-    return (d_min ** alpha + f * (d_max ** alpha - d_min ** alpha)) ** (1.0 / alpha)
+    return (d_min**alpha + f * (d_max**alpha - d_min**alpha)) ** (1.0 / alpha)
 
 
 # --------------------------------------------------------------------------------------------
@@ -177,9 +177,15 @@ def fit_talbot(sizes, passing) -> dict:
     ln_dm_err = float(np.sqrt(max(g @ cov @ g, 0.0)))
     d_max = float(np.exp(ln_dm))
     fit = talbot_passing(s[m], d_max, alpha)
-    return {"alpha": float(alpha), "alpha_err": float(np.sqrt(max(cov[0, 0], 0.0))), "d_max": d_max,
-            "d_max_err": d_max * ln_dm_err, "cu": float(cu_from_alpha(alpha)),
-            "rmse": float(np.sqrt(np.mean((fit - f[m]) ** 2))), "n": int(m.sum())}
+    return {
+        "alpha": float(alpha),
+        "alpha_err": float(np.sqrt(max(cov[0, 0], 0.0))),
+        "d_max": d_max,
+        "d_max_err": d_max * ln_dm_err,
+        "cu": float(cu_from_alpha(alpha)),
+        "rmse": float(np.sqrt(np.mean((fit - f[m]) ** 2))),
+        "n": int(m.sum()),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,7 +195,7 @@ def _talbot_log_area(alpha, size_ratio):
     """∫ F d(ln d) of a Talbot grading over [r d_M, d_M] = (1 - r^alpha)/alpha (r = 0: 1/alpha)."""
     if np.isinf(alpha):
         return 0.0
-    return (1.0 - size_ratio ** alpha) / alpha
+    return (1.0 - size_ratio**alpha) / alpha
 
 
 def grading_index(cu=None, *, sizes=None, passing=None, alpha_lim: float = ALPHA_LIM, size_ratio: float | None = None):
@@ -285,7 +291,7 @@ def _talbot_number_quantile(u, alpha, d_max, d_min):
     k = alpha - 3.0
     if abs(k) < 1e-12:
         return d_min * (d_max / d_min) ** u
-    return (d_min ** k + u * (d_max ** k - d_min ** k)) ** (1.0 / k)
+    return (d_min**k + u * (d_max**k - d_min**k)) ** (1.0 / k)
 
 
 # --------------------------------------------------------------------------------------------
@@ -312,9 +318,9 @@ def sphere_size(diameters, fraction: float) -> float:
     set gives d_X = d.
     """
     d = np.sort(np.asarray(diameters, dtype=float))
-    m = np.cumsum(d ** 3)
+    m = np.cumsum(d**3)
     m = m / m[-1]
-    mc = m - 0.5 * d ** 3 / np.sum(d ** 3)
+    mc = m - 0.5 * d**3 / np.sum(d**3)
     return float(np.interp(fraction, mc, d))
 
 
@@ -334,7 +340,7 @@ def truncation_size(alpha: float, d_max: float, mass_cut: float, ratio_max: floa
 def mass_passing(diameters, sizes) -> np.ndarray:
     """Mass fraction passing ``sizes`` of a set of spheres (mass ∝ d^3)  [1]."""
     d = np.sort(np.asarray(diameters, dtype=float))
-    w = np.cumsum(d ** 3)
+    w = np.cumsum(d**3)
     w /= w[-1]
     idx = np.searchsorted(d, np.asarray(sizes, dtype=float), side="right")
     return np.where(idx > 0, w[np.maximum(idx - 1, 0)], 0.0)

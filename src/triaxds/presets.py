@@ -19,8 +19,10 @@ import re
 from typing import Any
 
 #: the source paper of Model-Cu and of Table 3
-PAPER = ("Li, G., Liu, Y.-J., Dano, C. & Hicher, P.-Y. (2015). Grading-Dependent Behavior of Granular Materials: "
-         "From Discrete to Continuous Modeling. J. Eng. Mech. 141(6), 04014172, doi:10.1061/(ASCE)EM.1943-7889.0000866")
+PAPER = (
+    "Li, G., Liu, Y.-J., Dano, C. & Hicher, P.-Y. (2015). Grading-Dependent Behavior of Granular Materials: "
+    "From Discrete to Continuous Modeling. J. Eng. Mech. 141(6), 04014172, doi:10.1061/(ASCE)EM.1943-7889.0000866"
+)
 
 # ---------------------------------------------------------------------------------------------
 # Model-Cu, Table 3
@@ -35,9 +37,18 @@ dem = {
     "M_measured": 0.737,  # paper, Fig. 7 (phi = 19.2 deg)
     "xi": 0.9,
     "parameters": {
-        "phi_mu": 19.2, "G0": 263.0, "K0": 350.0, "n": 0.5, "G_p": 0.004, "D": 1.0,
-        "a_e": 0.354, "b_e": 0.624, "c_e": 0.356,
-        "a_lambda": 5.61e-4, "b_lambda": 4.39e-3, "c_lambda": 1.85,
+        "phi_mu": 19.2,
+        "G0": 263.0,
+        "K0": 350.0,
+        "n": 0.5,
+        "G_p": 0.004,
+        "D": 1.0,
+        "a_e": 0.354,
+        "b_e": 0.624,
+        "c_e": 0.356,
+        "a_lambda": 5.61e-4,
+        "b_lambda": 4.39e-3,
+        "c_lambda": 1.85,
     },
 }
 
@@ -51,9 +62,18 @@ glass_beads = {
     "M_measured": 0.81,  # paper, Fig. 11 and the Model-Ig discussion
     "xi": 0.9,
     "parameters": {
-        "phi_mu": 21.0, "G0": 60.0, "K0": 80.0, "n": 0.5, "G_p": 0.004, "D": 1.0,
-        "a_e": 0.338, "b_e": 0.42, "c_e": 0.201,
-        "a_lambda": 4.82e-4, "b_lambda": 2.04e-3, "c_lambda": 0.265,
+        "phi_mu": 21.0,
+        "G0": 60.0,
+        "K0": 80.0,
+        "n": 0.5,
+        "G_p": 0.004,
+        "D": 1.0,
+        "a_e": 0.338,
+        "b_e": 0.42,
+        "c_e": 0.201,
+        "a_lambda": 4.82e-4,
+        "b_lambda": 2.04e-3,
+        "c_lambda": 0.265,
     },
 }
 
@@ -67,9 +87,18 @@ hostun = {
     "M_measured": 1.13,  # paper, Fig. 12
     "xi": 0.9,
     "parameters": {
-        "phi_mu": 28.4, "G0": 34.0, "K0": 45.0, "n": 0.5, "G_p": 0.004, "D": 0.8,
-        "a_e": 0.590, "b_e": 0.181, "c_e": 0.123,
-        "a_lambda": 4.62e-3, "b_lambda": 5.79e-3, "c_lambda": 0.139,
+        "phi_mu": 28.4,
+        "G0": 34.0,
+        "K0": 45.0,
+        "n": 0.5,
+        "G_p": 0.004,
+        "D": 0.8,
+        "a_e": 0.590,
+        "b_e": 0.181,
+        "c_e": 0.123,
+        "a_lambda": 4.62e-3,
+        "b_lambda": 5.79e-3,
+        "c_lambda": 0.139,
     },
 }
 
@@ -89,15 +118,25 @@ glass_beads_ig = {
     "material": "glass_beads",
     "description": "glass beads, Model-Ig of Muir Wood et al. (2010) with the grading index I_g",
     "reference": PAPER + ', "Discussion": Eq. 13 fit (Fig. 19a), Eq. 14 fit (Fig. 19b), '
-                 "a, M, A, k_R, k_D from Fig. 20; Muir Wood et al. (2010)",
+    "a, M, A, k_R, k_D from Fig. 20; Muir Wood et al. (2010)",
     "calibration": "CSL of Eqs. 13-14 fitted to the glass-bead critical states; a, M, A, k_R, k_D from one "
-                   "drained triaxial test, Cu = 1.1, 400 kPa",
+    "drained triaxial test, Cu = 1.1, 400 kPa",
     "elasticity": "not given for Model-Ig in the paper: G0 = 60, K0 = 80, n = 0.5 are Model-Cu's glass-bead "
-                  "values (Table 3, dimensionless)",
+    "values (Table 3, dimensionless)",
     "parameters": {
-        "p_ref": 506.5, "beta": 0.145, "dv": 0.3, "v0": 1.57, "v_g": 0.57,
-        "a": 0.0016, "M": 0.81, "A": 0.9, "k_R": 2.0, "k_D": 0.1,
-        "G0": 60.0, "K0": 80.0, "n": 0.5,
+        "p_ref": 506.5,
+        "beta": 0.145,
+        "dv": 0.3,
+        "v0": 1.57,
+        "v_g": 0.57,
+        "a": 0.0016,
+        "M": 0.81,
+        "A": 0.9,
+        "k_R": 2.0,
+        "k_D": 0.1,
+        "G0": 60.0,
+        "K0": 80.0,
+        "n": 0.5,
     },
 }
 PRESETS["glass_beads_ig"] = glass_beads_ig
@@ -118,21 +157,34 @@ nerlerk_270_1 = {
     "material": "nerlerk_270_1",
     "description": "Nerlerk 270/1 sand (Beaufort Sea hydraulic fill; D50 = 270 um, 1.9 % fines; Golder 1989 tests)",
     "reference": _JB + "; calibration file NorTxl2_r4_Nerlerk270 of NorTxl2 ('Summary & Properties' sheet: "
-                 "the parameter sets J&B fitted to ten drained and undrained Golder (1989) tests)",
+    "the parameter sets J&B fitted to ten drained and undrained Golder (1989) tests)",
     "calibration": "J&B's per-test NorSand fits of 5 drained (CID) and 5 undrained (CIU) tests at 50-700 kPa; "
-                   "M_tc, N, chi_tc, nu, m_G common to all ten; H0, H_y, G_ref the medians of the ten sets",
+    "M_tc, N, chi_tc, nu, m_G common to all ten; H0, H_y, G_ref the medians of the ten sets",
     "sources": {
         "Gamma": "NorTxl2 file: Gamma = 0.875 (p' in kPa)",
         "lam": "NorTxl2 file: lambda_10 = 0.048, entered as lambda = 0.048 / 2.3 = 0.02087",
-        "M_tc": "NorTxl2 file, all ten sets: 1.27", "N": "NorTxl2 file, all ten sets: 0.4",
+        "M_tc": "NorTxl2 file, all ten sets: 1.27",
+        "N": "NorTxl2 file, all ten sets: 0.4",
         "chi_tc": "NorTxl2 file, all ten sets: 4.2",
-        "H0": "median of the ten sets (65-125): 75", "H_y": "median of the ten sets (180-200): 200",
+        "H0": "median of the ten sets (65-125): 75",
+        "H_y": "median of the ten sets (180-200): 200",
         "G_ref": "median of the ten 'Gmax @ p0' values (40-90 MPa at p0 = 50-700 kPa) scaled to p_at = 101.3 kPa "
-                 "with G_exp = 0.4: 39.4 MPa",
-        "m_G": "NorTxl2 file, 'G_exp' of all ten sets: 0.4", "nu": "NorTxl2 file, all ten sets: 0.15",
+        "with G_exp = 0.4: 39.4 MPa",
+        "m_G": "NorTxl2 file, 'G_exp' of all ten sets: 0.4",
+        "nu": "NorTxl2 file, all ten sets: 0.15",
     },
-    "parameters": {"Gamma": 0.875, "lam": 0.048 / 2.3, "M_tc": 1.27, "N": 0.4, "chi_tc": 4.2, "H0": 75.0,
-                   "H_y": 200.0, "G_ref": 39400.0, "m_G": 0.4, "nu": 0.15},
+    "parameters": {
+        "Gamma": 0.875,
+        "lam": 0.048 / 2.3,
+        "M_tc": 1.27,
+        "N": 0.4,
+        "chi_tc": 4.2,
+        "H0": 75.0,
+        "H_y": 200.0,
+        "G_ref": 39400.0,
+        "m_G": 0.4,
+        "nu": 0.15,
+    },
 }
 
 cheng_jefferies_2020 = {
@@ -140,15 +192,33 @@ cheng_jefferies_2020 = {
     "material": "cj2020_sand",
     "description": "the verification soil of Cheng & Jefferies (2020) (FLAC3D against NorSand's VBA code)",
     "reference": "Cheng & Jefferies (2020), Implementation and verification of NorSand model in general 3D "
-                 "framework, Geo-Congress 2020, ASCE GSP 318, pp. 10-19, Table 1",
-    "sources": {"Gamma": "Table 1, C_a = 0.9 (semi-log CSL)", "lam": "Table 1, C_b = 0.02", "M_tc": "Table 1: 1.2",
-                "chi_tc": "Table 1: 3.5", "N": "Table 1: 0.3", "H0": "Table 1: 300",
-                "H_y": "0: Table 1 has none (the paper uses H_y != 0 only for its Table 2)",
-                "G_ref": "Table 1: 3e4 kPa at p_ref = 100 kPa", "m_G": "Table 1: m = 1 (constant rigidity 300)",
-                "nu": "Table 1: 0.15", "p_at": "Table 1: p_ref = 100 kPa"},
+    "framework, Geo-Congress 2020, ASCE GSP 318, pp. 10-19, Table 1",
+    "sources": {
+        "Gamma": "Table 1, C_a = 0.9 (semi-log CSL)",
+        "lam": "Table 1, C_b = 0.02",
+        "M_tc": "Table 1: 1.2",
+        "chi_tc": "Table 1: 3.5",
+        "N": "Table 1: 0.3",
+        "H0": "Table 1: 300",
+        "H_y": "0: Table 1 has none (the paper uses H_y != 0 only for its Table 2)",
+        "G_ref": "Table 1: 3e4 kPa at p_ref = 100 kPa",
+        "m_G": "Table 1: m = 1 (constant rigidity 300)",
+        "nu": "Table 1: 0.15",
+        "p_at": "Table 1: p_ref = 100 kPa",
+    },
     "p_at": 100.0,
-    "parameters": {"Gamma": 0.9, "lam": 0.02, "M_tc": 1.2, "N": 0.3, "chi_tc": 3.5, "H0": 300.0, "H_y": 0.0,
-                   "G_ref": 3.0e4, "m_G": 1.0, "nu": 0.15},
+    "parameters": {
+        "Gamma": 0.9,
+        "lam": 0.02,
+        "M_tc": 1.2,
+        "N": 0.3,
+        "chi_tc": 3.5,
+        "H0": 300.0,
+        "H_y": 0.0,
+        "G_ref": 3.0e4,
+        "m_G": 1.0,
+        "nu": 0.15,
+    },
 }
 
 
@@ -161,20 +231,37 @@ def _table_2_1(name, description, gamma, lambda_10, m_tc=None, chi_tc=None, sour
     if chi_tc is not None:
         par["chi_tc"] = chi_tc
         sources["chi_tc"] = f"J&B Table 2.1: {chi_tc}"
-    return {"model": "NorSand", "material": name, "description": description,
-            "reference": _JB + f", Table 2.1 (data source given there: {source})", "sources": sources,
-            "parameters": par}
+    return {
+        "model": "NorSand",
+        "material": name,
+        "description": description,
+        "reference": _JB + f", Table 2.1 (data source given there: {source})",
+        "sources": sources,
+        "parameters": par,
+    }
 
 
 erksak_330_07 = _table_2_1("erksak_330_0.7", "Erksak 330/0.7 sand (D50 = 330 um, 0.7 % fines)", 0.816, 0.031, 1.27, 3.5)
 ticino_4 = _table_2_1("ticino_4", "Ticino 4 sand (D50 = 530 um)", 0.986, 0.056, 1.24, 2.9)
 toyoura = _table_2_1("toyoura", "Toyoura sand (D50 = 210 um; J&B's first Toyoura row)", 1.0, 0.039, 1.24, 2.9)
-fraser_river = _table_2_1("fraser_river", "Fraser River sand (Massey; D50 = 200 um, 2.5 % fines)", 1.071, 0.038,
-                          source="Robertson et al. (2000)")
+fraser_river = _table_2_1(
+    "fraser_river",
+    "Fraser River sand (Massey; D50 = 200 um, 2.5 % fines)",
+    1.071,
+    0.038,
+    source="Robertson et al. (2000)",
+)
 
-PRESETS.update({"nerlerk_270_1": nerlerk_270_1, "cheng_jefferies_2020": cheng_jefferies_2020,
-                "erksak_330_0.7": erksak_330_07, "ticino_4": ticino_4, "toyoura": toyoura, "fraser_river": fraser_river})
-
+PRESETS.update(
+    {
+        "nerlerk_270_1": nerlerk_270_1,
+        "cheng_jefferies_2020": cheng_jefferies_2020,
+        "erksak_330_0.7": erksak_330_07,
+        "ticino_4": ticino_4,
+        "toyoura": toyoura,
+        "fraser_river": fraser_river,
+    }
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -182,9 +269,14 @@ PRESETS.update({"nerlerk_270_1": nerlerk_270_1, "cheng_jefferies_2020": cheng_je
 # ---------------------------------------------------------------------------------------------
 #: spellings found in data files -> canonical material name used by the presets
 MATERIAL_ALIASES = {
-    "dem": "dem", "dem_spheres": "dem", "spheres": "dem",
-    "glass_beads": "glass_beads", "glass_bead": "glass_beads", "glassbeads": "glass_beads",
-    "hostun": "hostun", "hostun_sand": "hostun",
+    "dem": "dem",
+    "dem_spheres": "dem",
+    "spheres": "dem",
+    "glass_beads": "glass_beads",
+    "glass_bead": "glass_beads",
+    "glassbeads": "glass_beads",
+    "hostun": "hostun",
+    "hostun_sand": "hostun",
 }
 
 

@@ -66,16 +66,25 @@ FIG21 = {"Cu": (5.0, 20.0), "confinement": (100.0, 400.0)}
 
 #: the GrainLearning digitised drained tests shipped in src/triaxds/data/grainlearning (BSD-3; README
 #: there): Toyoura sand, e0 = 0.68 as GrainLearning prepares the specimens that reproduce them, Cu unknown
-GRAINLEARNING = {"material": "toyoura_gl", "e0": 0.68, "confinement": {"0.2": 200.0, "0.5": 500.0, "1.0": 1000.0},
-                 "columns": {"e_z": "eps_a", "e_v": "eps_v", "s33_over_s11": "stress_ratio"},
-                 "units": {"eps_a": "%", "eps_v": "%"}}
+GRAINLEARNING = {
+    "material": "toyoura_gl",
+    "e0": 0.68,
+    "confinement": {"0.2": 200.0, "0.5": 500.0, "1.0": 1000.0},
+    "columns": {"e_z": "eps_a", "e_v": "eps_v", "s33_over_s11": "stress_ratio"},
+    "units": {"eps_a": "%", "eps_v": "%"},
+}
 
 
 #: Toyoura sand's CSL from the literature (none of the GrainLearning tests reaches critical state): Li & Wang
 #: (1998), Linear representation of steady-state line for sand, J. Geotech. Geoenviron. Eng. 124(12), fitting
 #: Eq. 3 to Verdugo & Ishihara's (1996) Toyoura sand (p_at = 101 kPa in that source)
-TOYOURA_CSL = {"e_ref": 0.934, "lambda": 0.019, "xi": 0.7, "p_at": 101.0,
-               "source": "Li & Wang (1998), Toyoura sand of Verdugo & Ishihara (1996)"}
+TOYOURA_CSL = {
+    "e_ref": 0.934,
+    "lambda": 0.019,
+    "xi": 0.7,
+    "p_at": 101.0,
+    "source": "Li & Wang (1998), Toyoura sand of Verdugo & Ishihara (1996)",
+}
 #: the one-test recipe on the GrainLearning tests starts from Hostun sand's Table 3 values (another
 #: quartz sand; the material has no preset), with Toyoura's published CSL
 GRAINLEARNING_START = "hostun"
@@ -102,13 +111,24 @@ def grainlearning_tests() -> xr.Dataset:
     from .schema import combine
 
     g = GRAINLEARNING
-    tests = [read_table(grainlearning_file(f"TriaxExperimental_Test_{level}.data"), columns=g["columns"],
-                        units=g["units"], material=g["material"], drainage="drained", confinement=p0, e0=g["e0"],
-                        test_id=f"GL-{level}MPa", e0_origin="GrainLearning specimen preparation (mcTriaxCL.py)")
-             for level, p0 in g["confinement"].items()]
+    tests = [
+        read_table(
+            grainlearning_file(f"TriaxExperimental_Test_{level}.data"),
+            columns=g["columns"],
+            units=g["units"],
+            material=g["material"],
+            drainage="drained",
+            confinement=p0,
+            e0=g["e0"],
+            test_id=f"GL-{level}MPa",
+            e0_origin="GrainLearning specimen preparation (mcTriaxCL.py)",
+        )
+        for level, p0 in g["confinement"].items()
+    ]
     return combine(tests).assign_attrs(
         title="GrainLearning digitised drained triaxial tests on Toyoura sand",
-        source_repository="https://github.com/GrainLearning/grainLearning (BSD-3-Clause)")
+        source_repository="https://github.com/GrainLearning/grainLearning (BSD-3-Clause)",
+    )
 
 
 @dataclass
@@ -159,7 +179,6 @@ def _param(fit_ds: xr.Dataset, name: str, **sel) -> float:
 # ------------------------------------------------------------------------------------------------
 def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | None):
     from . import dem
-
     from .dem.campaign import archive_groups, campaign_spec_path
 
     if run_dem:
@@ -186,15 +205,38 @@ def _dem_quasi_static_rows(ds, out, where: str) -> None:
         out.missing.append((f"DEM quasi-static evidence ({where})", "the archive has no quasi_static flags"))
         return
     qs = np.asarray(ds["quasi_static"].values, bool)
-    out.rows.append((f"DEM quasi-static", f"{where}: tests quasi-static", f"{int(qs.sum())}/{qs.size}", None,
-                     "final 5 %: walls = contacts within 2 %, unbalanced-force ratio limit"))
+    out.rows.append(
+        (
+            "DEM quasi-static",
+            f"{where}: tests quasi-static",
+            f"{int(qs.sum())}/{qs.size}",
+            None,
+            "final 5 %: walls = contacts within 2 %, unbalanced-force ratio limit",
+        )
+    )
     if "qs_stress_difference" in ds and where == "walls":
-        out.rows.append(("DEM quasi-static", f"{where}: max wall-contact difference",
-                         float(np.nanmax(ds["qs_stress_difference"].values)), 0.02, "axial, lateral, eta"))
+        out.rows.append(
+            (
+                "DEM quasi-static",
+                f"{where}: max wall-contact difference",
+                float(np.nanmax(ds["qs_stress_difference"].values)),
+                0.02,
+                "axial, lateral, eta",
+            )
+        )
     if "qs_unbalanced_force_ratio" in ds:
-        out.rows.append(("DEM quasi-static", f"{where}: max unbalanced-force ratio",
-                         float(np.nanmax(ds["qs_unbalanced_force_ratio"].values)), None, "window means"))
-    for tid, ok, why in zip(np.asarray(ds["test_id"].values, str), qs, np.asarray(ds["quasi_static_reason"].values, str)):
+        out.rows.append(
+            (
+                "DEM quasi-static",
+                f"{where}: max unbalanced-force ratio",
+                float(np.nanmax(ds["qs_unbalanced_force_ratio"].values)),
+                None,
+                "window means",
+            )
+        )
+    for tid, ok, why in zip(
+        np.asarray(ds["test_id"].values, str), qs, np.asarray(ds["quasi_static_reason"].values, str)
+    ):
         if not ok:
             out.missing.append((f"DEM quasi-static: {tid}", why))
 
@@ -223,25 +265,50 @@ def _stage_dem_fits(ctx, out):
     # e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa), and the critical void ratio of every
     # test (first seed at each Cu and confinement) against Table 3's laws at the same p' (Eqs. 3-4)
     first = _first_per_key(ds)
-    cs_first = cs.isel(test=[int(np.flatnonzero(np.asarray(cs["test_id"].values) == t)[0])
-                             for t in np.asarray(first["test_id"].values)])
+    cs_first = cs.isel(
+        test=[
+            int(np.flatnonzero(np.asarray(cs["test_id"].values) == t)[0]) for t in np.asarray(first["test_id"].values)
+        ]
+    )
     order = np.lexsort((np.asarray(first["confinement"].values, float), np.asarray(first["Cu"].values, float)))
     for i in order:
         cu, p = float(first["Cu"].values[i]), float(first["confinement"].values[i])
         if p == 500.0:
             meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
             if cu <= 1.8:
-                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687,
-                                 f"500 kPa{meas}"))
+                out.rows.append(
+                    ("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687, f"500 kPa{meas}")
+                )
             else:
-                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), None,
-                                 f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"))
+                out.rows.append(
+                    (
+                        "DEM specimens",
+                        f"e0 at Cu = {cu:g}",
+                        float(first["e0"].values[i]),
+                        None,
+                        f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}",
+                    )
+                )
         p_cs = float(cs_first["p_cs"].values[i])
-        out.rows.append(("DEM critical states", f"e_c at Cu = {cu:g}, {p:g} kPa", float(cs_first["e_cs"].values[i]),
-                         _paper_e_c(cu, p_cs), f"final 5 %, p' = {p_cs:.0f} kPa; paper: Table 3 via Eqs. 3-4"))
+        out.rows.append(
+            (
+                "DEM critical states",
+                f"e_c at Cu = {cu:g}, {p:g} kPa",
+                float(cs_first["e_cs"].values[i]),
+                _paper_e_c(cu, p_cs),
+                f"final 5 %, p' = {p_cs:.0f} kPa; paper: Table 3 via Eqs. 3-4",
+            )
+        )
     ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
-    out.rows.append(("DEM critical states", "pass the stationarity test", f"{ok}/{cs.sizes['test']}", None,
-                     "changes of e, q/p', q, p' over the final 5 % of strain"))
+    out.rows.append(
+        (
+            "DEM critical states",
+            "pass the stationarity test",
+            f"{ok}/{cs.sizes['test']}",
+            None,
+            "changes of e, q/p', q, p' over the final 5 % of strain",
+        )
+    )
     # the paper's method for its noisy DEM curves: the final-5 % average of every test is its critical
     # state (DEM_INCLUDE_ALL); the stationarity flags stay in /critical_state and in the report
     fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
@@ -251,8 +318,15 @@ def _stage_dem_fits(ctx, out):
     eta = np.asarray(cs["eta_cs"].values, float)
     for cu in np.unique(np.asarray(cs["Cu"].values, float)):
         sel = np.isclose(np.asarray(cs["Cu"].values, float), cu)
-        out.rows.append(("DEM critical states", f"mean eta_cs at Cu = {cu:.3g}", float(np.nanmean(eta[sel])),
-                         PAPER_DEM_M, f"{int(sel.sum())} tests"))
+        out.rows.append(
+            (
+                "DEM critical states",
+                f"mean eta_cs at Cu = {cu:.3g}",
+                float(np.nanmean(eta[sel])),
+                PAPER_DEM_M,
+                f"{int(sel.sum())} tests",
+            )
+        )
     # Eq. 3 per grading (two parameters, xi fixed) needs at least three pressures for a standard error:
     # gradings with fewer are named; Eq. 4 then comes from the joint Eq. 3+4 fit of all critical states
     cu_all = np.round(np.asarray(cs["Cu"].values, float), 9)
@@ -260,11 +334,15 @@ def _stage_dem_fits(ctx, out):
     n_conf = {c: np.unique(conf[cu_all == c]).size for c in np.unique(cu_all)}
     enough = [c for c, n in n_conf.items() if n >= 3]
     for c in sorted(set(n_conf) - set(enough)):
-        out.missing.append((f"DEM CSL (Eq. 3) at Cu = {c:.3g}", f"{n_conf[c]} pressure(s) "
-                            f"({', '.join(f'{x:g}' for x in np.unique(conf[cu_all == c]))} kPa): a per-grading fit "
-                            "needs 3; the grading enters the joint fit of Eqs. 3-4"))
+        out.missing.append(
+            (
+                f"DEM CSL (Eq. 3) at Cu = {c:.3g}",
+                f"{n_conf[c]} pressure(s) "
+                f"({', '.join(f'{x:g}' for x in np.unique(conf[cu_all == c]))} kPa): a per-grading fit "
+                "needs 3; the grading enters the joint fit of Eqs. 3-4",
+            )
+        )
     csl = law = None
-    flat = []
     if enough:
         csl = fit_csl(cs.isel(test=np.flatnonzero(np.isin(cu_all, enough))), include_all=DEM_INCLUDE_ALL)
         ctx["groups"]["fits/csl"] = csl.dataset
@@ -284,25 +362,34 @@ def _stage_dem_fits(ctx, out):
             v, se = _param(ds, k), _param(ds, f"{k}_stderr")
             if not (np.isfinite(v) and np.isfinite(se) and se < abs(v)) or abs(v) * span < LINEAR_LIMIT:
                 bad.append(k)
-                why = ("standard error not below the value" if not (np.isfinite(se) and se < abs(v))
-                       else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c")
-                out.missing.append((stage, f"{k} = {v:.3g} +/- {se:.2g} over {cu_range}: not determined by the "
-                                    f"shipped gradings ({why}); its line of Eq. 4 is kept in the archive, not "
-                                    "compared with Table 3"))
+                why = (
+                    "standard error not below the value"
+                    if not (np.isfinite(se) and se < abs(v))
+                    else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c"
+                )
+                out.missing.append(
+                    (
+                        stage,
+                        f"{k} = {v:.3g} +/- {se:.2g} over {cu_range}: not determined by the "
+                        f"shipped gradings ({why}); its line of Eq. 4 is kept in the archive, not "
+                        "compared with Table 3",
+                    )
+                )
         for k in GRADING_LAW_NAMES:
             if ("c_e" in bad and k.endswith("_e")) or ("c_lambda" in bad and k.endswith("_lambda")):
                 continue
             v, se = _param(ds, k), _param(ds, f"{k}_stderr")
             if not (np.isfinite(se) and se < abs(v)):
-                out.missing.append((stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below "
-                                    "the value)"))
+                out.missing.append(
+                    (stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below the value)")
+                )
                 continue
             out.rows.append((stage, k, v, pars[k], f"{how}, +/- {se:.2g}"))
         return bad
 
     if law is not None:
         ctx["groups"]["fits/grading_law"] = law.dataset
-        flat = law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage")
+        law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage")
     joint = None
     try:
         joint = fit_csl_joint(cs, include_all=DEM_INCLUDE_ALL)
@@ -315,7 +402,7 @@ def _stage_dem_fits(ctx, out):
     # e_ref by grading against Table 3's Eq. 4a: how far the YADE spheres sit from PFC3D's
     from .equations import grading_law
 
-    for cu in (enough if csl is not None else []):
+    for cu in enough if csl is not None else []:
         try:
             e_ref = _param(csl.dataset, "e_ref", Cu=cu)
         except KeyError:
@@ -344,19 +431,36 @@ def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
     ctx["groups"]["critical_state_periodic"] = cs
     fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
     ctx["groups"]["fits_periodic/M"] = fm.dataset
-    out.rows.append(("DEM periodic check", "M (periodic cell)", _param(fm.dataset, "M"), m_walls,
-                     f"+/- {_param(fm.dataset, 'M_stderr'):.2g}; 'paper' column: M of the wall box"))
+    out.rows.append(
+        (
+            "DEM periodic check",
+            "M (periodic cell)",
+            _param(fm.dataset, "M"),
+            m_walls,
+            f"+/- {_param(fm.dataset, 'M_stderr'):.2g}; 'paper' column: M of the wall box",
+        )
+    )
     walls = ctx["dem"]
     for i in range(per.sizes["test"]):
         cu, p = float(per["Cu"].values[i]), float(per["confinement"].values[i])
-        j = [k for k in range(walls.sizes["test"]) if float(walls["Cu"].values[k]) == cu
-             and float(walls["confinement"].values[k]) == p]
+        j = [
+            k
+            for k in range(walls.sizes["test"])
+            if float(walls["Cu"].values[k]) == cu and float(walls["confinement"].values[k]) == p
+        ]
         if not j:
             continue
         e_box = float(cs_walls["e_cs"].values[j[0]])
         e_int = _window_mean(walls, "e_interior", j[0]) if "e_interior" in walls else float("nan")
-        out.rows.append(("DEM periodic check", f"e_c at Cu = {cu:g}, {p:g} kPa", float(cs["e_cs"].values[i]), e_box,
-                         f"periodic vs wall box; wall-box interior {e_int:.4f}"))
+        out.rows.append(
+            (
+                "DEM periodic check",
+                f"e_c at Cu = {cu:g}, {p:g} kPa",
+                float(cs["e_cs"].values[i]),
+                e_box,
+                f"periodic vs wall box; wall-box interior {e_int:.4f}",
+            )
+        )
     try:
         csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL)
         ctx["groups"]["fits_periodic/csl"] = csl.dataset
@@ -376,8 +480,9 @@ def _stage_dem_calibration(ctx, out):
     ctest = str(sel["test_id"].values[0])
     data = _first_per_key(ds)  # one test per programme (the first seed) for the prediction
     cs = ctx["groups"].get("critical_state")
-    recipe = dict(calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL,
-                  bounds=DEM_BOUNDS)
+    recipe = dict(
+        calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fell_back = False
@@ -388,9 +493,13 @@ def _stage_dem_calibration(ctx, out):
             fell_back = True
             cu0 = float(sel["Cu"].values[0])
             others = sorted({float(c) for c in np.asarray(data["Cu"].values, float)} - {cu0})
-            out.missing.append((f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
-                                "not run: their CSL needs Eq. 4, which the shipped critical states do not determine "
-                                f"({str(exc).splitlines()[0]})"))
+            out.missing.append(
+                (
+                    f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
+                    "not run: their CSL needs Eq. 4, which the shipped critical states do not determine "
+                    f"({str(exc).splitlines()[0]})",
+                )
+            )
             one = sel_tests(data, Cu=cu0)
             cs_one = sel_tests(cs, Cu=cu0)
             try:
@@ -414,9 +523,15 @@ def _stage_dem_calibration(ctx, out):
     for c in np.unique(curve):
         pred = (role == "prediction") & (curve == c)
         if pred.any():
-            out.rows.append(("DEM prediction", f"median NRMSE {c}", float(np.nanmedian(met["nrmse"].values[pred])),
-                             None, f"start {float(np.nanmedian(met['nrmse_start'].values[pred])):.3g}, "
-                                   f"{int(pred.sum())} tests"))
+            out.rows.append(
+                (
+                    "DEM prediction",
+                    f"median NRMSE {c}",
+                    float(np.nanmedian(met["nrmse"].values[pred])),
+                    None,
+                    f"start {float(np.nanmedian(met['nrmse_start'].values[pred])):.3g}, {int(pred.sum())} tests",
+                )
+            )
     # per grading: which of the predicted gradings have their CSL determined by the shipped data (the
     # joint Eq. 3+4 fit, where its parameters have standard errors below their values)
     tid = np.asarray(met["test_id"].values, str)
@@ -428,12 +543,24 @@ def _stage_dem_calibration(ctx, out):
         for c in ("q", "eps_v"):
             s = sel & (curve == c)
             if s.any():
-                out.rows.append(("DEM prediction", f"NRMSE {c} at Cu = {cu:g}", float(np.nanmedian(met["nrmse"].values[s])),
-                                 None, f"{int(s.sum())} test(s)"))
+                out.rows.append(
+                    (
+                        "DEM prediction",
+                        f"NRMSE {c} at Cu = {cu:g}",
+                        float(np.nanmedian(met["nrmse"].values[s])),
+                        None,
+                        f"{int(s.sum())} test(s)",
+                    )
+                )
     if undetermined and not fell_back:
-        out.missing.append(("DEM prediction of other gradings: CSL", "the predicted gradings' CSL comes from the joint "
-                            f"fit of Eqs. 3-4, which the shipped data do not fully determine ({undetermined}): the "
-                            "predictions above use it as fitted"))
+        out.missing.append(
+            (
+                "DEM prediction of other gradings: CSL",
+                "the predicted gradings' CSL comes from the joint "
+                f"fit of Eqs. 3-4, which the shipped data do not fully determine ({undetermined}): the "
+                "predictions above use it as fitted",
+            )
+        )
     ctx["recipe"] = rec
     return rec.calibration.message or "calibrated"
 
@@ -452,33 +579,47 @@ def _csl_through_two(cs) -> dict | None:
     slope, e_ref = np.polyfit((p / P_AT) ** XI_PAPER, e, 1)
     if not slope < 0:
         return None
-    return {"e_ref": float(e_ref), "lambda": float(-slope),
-            "source": f"Eq. 3 through its {p.size} critical states at p' = {p.min():.0f} and {p.max():.0f} kPa "
-                      f"(e_ref = {e_ref:.4f}, lambda = {-slope:.4g}, xi = {XI_PAPER:g}): exact, no standard error"}
+    return {
+        "e_ref": float(e_ref),
+        "lambda": float(-slope),
+        "source": f"Eq. 3 through its {p.size} critical states at p' = {p.min():.0f} and {p.max():.0f} kPa "
+        f"(e_ref = {e_ref:.4f}, lambda = {-slope:.4g}, xi = {XI_PAPER:g}): exact, no standard error",
+    }
 
 
 def _calibration_rows(out, stage, cal, paper: dict | None, ctest: str) -> None:
     """Summary rows of a calibration: the cost, and each parameter -- or "not determined" with the reason
     (a standard error above the value, a bound), never the number."""
-    out.rows.append((stage, "cost (sum w NRMSE^2)", cal.cost, None,
-                     f"start {cal.cost_initial:.3g}; " + ("well posed" if cal.success else f"FLAGGED: {cal.message}")))
+    out.rows.append(
+        (
+            stage,
+            "cost (sum w NRMSE^2)",
+            cal.cost,
+            None,
+            f"start {cal.cost_initial:.3g}; " + ("well posed" if cal.success else f"FLAGGED: {cal.message}"),
+        )
+    )
     undetermined = {k: m for k in cal.varied for m in cal.ill_posed if f"'{k}'" in m and "not determined" in m}
     for k, v in cal.values.items():
-        why = undetermined.get(k) or next((f"tied to {cal.tied[k]}, not determined" for u in undetermined
-                                           if k in cal.tied and u in cal.tied[k]), "")
+        why = undetermined.get(k) or next(
+            (f"tied to {cal.tied[k]}, not determined" for u in undetermined if k in cal.tied and u in cal.tied[k]), ""
+        )
         if why:
             out.rows.append((stage, k, "not determined", (paper or {}).get(k), why.replace(f"parameter '{k}' ", "")))
         else:
             err = cal.stderr.get(k, np.nan)
-            out.rows.append((stage, k, v, (paper or {}).get(k),
-                             f"+/- {err:.2g} on {ctest}" if np.isfinite(err) else f"on {ctest}"))
+            out.rows.append(
+                (stage, k, v, (paper or {}).get(k), f"+/- {err:.2g} on {ctest}" if np.isfinite(err) else f"on {ctest}")
+            )
 
 
 def recipe_nrmse(rec) -> dict:
     """Per test and curve NRMSE of a recipe, ``{(test_id, curve): (role, nrmse)}``."""
     m = rec.metrics
-    return {(str(t), str(c)): (str(r), float(v)) for t, c, r, v in
-            zip(m["test_id"].values, m["curve"].values, m["role"].values, m["nrmse"].values)}
+    return {
+        (str(t), str(c)): (str(r), float(v))
+        for t, c, r, v in zip(m["test_id"].values, m["curve"].values, m["role"].values, m["nrmse"].values)
+    }
 
 
 def _stage_grainlearning(ctx, out):
@@ -489,27 +630,56 @@ def _stage_grainlearning(ctx, out):
     stage = "GrainLearning (lab)"
     data = grainlearning_tests()
     ctx["groups"]["grainlearning/tests"] = data
-    out.rows.append((stage, "tests imported from raw files", f"{data.sizes['test']}", None,
-                     "Toyoura sand, drained, 0.2/0.5/1.0 MPa, e0 = 0.68, Cu unknown (BSD-3)"))
+    out.rows.append(
+        (
+            stage,
+            "tests imported from raw files",
+            f"{data.sizes['test']}",
+            None,
+            "Toyoura sand, drained, 0.2/0.5/1.0 MPa, e0 = 0.68, Cu unknown (BSD-3)",
+        )
+    )
     cs = extract_critical_state(data)
     ctx["groups"]["grainlearning/critical_state"] = cs
     n_ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
     de = np.asarray(cs["delta_e"].values, float)
-    out.rows.append((stage, "tests at critical state", f"{n_ok}/{cs.sizes['test']}", None,
-                     f"e still rises by {de.min():.3f}-{de.max():.3f} over the final 5 % (limit 0.005)"))
+    out.rows.append(
+        (
+            stage,
+            "tests at critical state",
+            f"{n_ok}/{cs.sizes['test']}",
+            None,
+            f"e still rises by {de.min():.3f}-{de.max():.3f} over the final 5 % (limit 0.005)",
+        )
+    )
     eta = np.asarray(cs["eta_cs"].values, float)
-    out.rows.append((stage, "M upper bound", float(np.nanmin(eta)), None,
-                     "smallest final q/p' of tests still dilating (dilating: q/p' > M)"))
+    out.rows.append(
+        (
+            stage,
+            "M upper bound",
+            float(np.nanmin(eta)),
+            None,
+            "smallest final q/p' of tests still dilating (dilating: q/p' > M)",
+        )
+    )
     fits = fit_csl_all(cs, include_all=True)  # the paper's final-5 % averages, flagged as not at CS
     ctx["groups"]["grainlearning/fits/M"] = fits.M.dataset.assign_attrs(
-        note="final-window averages of tests that did not reach critical state (include_all)")
+        note="final-window averages of tests that did not reach critical state (include_all)"
+    )
     ctx["groups"]["grainlearning/fits/csl"] = fits.groups()["fits/csl"]
     for k in ("e_ref", "lambda"):
         c = fits.csl.dataset
         why = str(np.ravel(c["not_determined"].values)[0]) if "not_determined" in c else ""
         own = [w for w in why.split("; ") if w.startswith(k)]
-        out.rows.append((stage, f"Eq. 3 {k} (final-window averages)", "not determined" if own else
-                         float(np.ravel(c[k].values)[0]), None, own[0] if own else "include_all"))
+        out.rows.append(
+            (
+                stage,
+                f"Eq. 3 {k} (final-window averages)",
+                "not determined" if own else float(np.ravel(c[k].values)[0]),
+                None,
+                own[0] if own else "include_all",
+            )
+        )
     # errors="flag": the parameters these tests cannot determine are reported in the summary rows and the
     # report ("not determined"), so their CalibrationWarning is not repeated on the console
     with warnings.catch_warnings():
@@ -529,22 +699,42 @@ def _stage_grainlearning(ctx, out):
     for curve in ("q", "eps_v"):
         pred = [v for (t, c), (r, v) in by.items() if c == curve and r == "prediction"]
         if pred:
-            out.rows.append((stage, f"median / worst NRMSE {curve}", f"{np.median(pred):.3g} / {np.max(pred):.3g}",
-                             None, f"{len(pred)} predicted tests"))
+            out.rows.append(
+                (
+                    stage,
+                    f"median / worst NRMSE {curve}",
+                    f"{np.median(pred):.3g} / {np.max(pred):.3g}",
+                    None,
+                    f"{len(pred)} predicted tests",
+                )
+            )
     cal = rec.calibration
-    fixed = [k for k in ("G_p", "D", "phi_mu", "G0") if k in cal.varied
-             and not any(f"'{k}'" in m and "not determined" in m for m in cal.ill_posed)]
+    fixed = [
+        k
+        for k in ("G_p", "D", "phi_mu", "G0")
+        if k in cal.varied and not any(f"'{k}'" in m and "not determined" in m for m in cal.ill_posed)
+    ]
     loose = [k for k in cal.varied if k not in fixed]
-    out.statements.append((stage, (
-        f"three drained tests of one density (e0 = 0.68) at three pressures, none at critical state by the end of "
-        f"their records (8-14 % strain).  They do not determine the CSL (no critical state; their final-window "
-        f"averages give lambda < 0), nor M (only the bound M < {np.nanmin(eta):.2f}, against M = 1.25 published for "
-        f"Toyoura sand by Verdugo & Ishihara 1996), nor Eq. 4 (one grading, Cu unknown), nor how the response "
-        f"depends on density (one e0).  With the CSL taken from the literature, the test {rec.calibration_test} "
-        f"determines {', '.join(fixed)}"
-        + (f" but not {', '.join(loose)} (the digitised records hold no small-strain data: they start at 0.3 % "
-           "strain)" if loose else "")
-        + "; the other two tests check the pressure dependence.")))
+    out.statements.append(
+        (
+            stage,
+            (
+                f"three drained tests of one density (e0 = 0.68) at three pressures, none at critical state by the end of "
+                f"their records (8-14 % strain).  They do not determine the CSL (no critical state; their final-window "
+                f"averages give lambda < 0), nor M (only the bound M < {np.nanmin(eta):.2f}, against M = 1.25 published for "
+                f"Toyoura sand by Verdugo & Ishihara 1996), nor Eq. 4 (one grading, Cu unknown), nor how the response "
+                f"depends on density (one e0).  With the CSL taken from the literature, the test {rec.calibration_test} "
+                f"determines {', '.join(fixed)}"
+                + (
+                    f" but not {', '.join(loose)} (the digitised records hold no small-strain data: they start at 0.3 % "
+                    "strain)"
+                    if loose
+                    else ""
+                )
+                + "; the other two tests check the pressure dependence."
+            ),
+        )
+    )
     return f"{n_ok} at critical state; {rec.calibration.message}"
 
 
@@ -570,8 +760,7 @@ def lab_programme(material: str):
             p0.append(GLASS_BEADS_FIG16["confinement"])
             e0.append(GLASS_BEADS_FIG16["e0"])
             dr.append("drained")
-    return model, test_programme(material=material, Cu=cu, confinement=p0, e0=e0, drainage=dr,
-                                 eps_max=LAB_EPS_MAX)
+    return model, test_programme(material=material, Cu=cu, confinement=p0, e0=e0, drainage=dr, eps_max=LAB_EPS_MAX)
 
 
 def _stage_lab_simulations(ctx, out):
@@ -591,9 +780,15 @@ def _stage_lab_simulations(ctx, out):
     for material in LAB_PROGRAMMES:
         sub = lab.isel(test=np.flatnonzero(np.asarray(lab["material"].values, str) == material))
         dr = np.asarray(sub["drainage"].values, str)
-        out.rows.append((f"{material} programme", "tests simulated (drained/undr.)",
-                         f"{int((dr == 'drained').sum())}/{int((dr == 'undrained').sum())}", None,
-                         f"Model-Cu, Table 3, to eps_a = {LAB_EPS_MAX:g}"))
+        out.rows.append(
+            (
+                f"{material} programme",
+                "tests simulated (drained/undr.)",
+                f"{int((dr == 'drained').sum())}/{int((dr == 'undrained').sum())}",
+                None,
+                f"Model-Cu, Table 3, to eps_a = {LAB_EPS_MAX:g}",
+            )
+        )
     return f"{lab.sizes['test']} tests"
 
 
@@ -601,10 +796,12 @@ def _fig16_tests(ds: xr.Dataset) -> np.ndarray:
     """Mask of the Fig. 16 glass-bead tests (one e0 at 100 kPa for every grading: a behaviour figure, not
     part of the loose CSL programme of Figs. 11-13)."""
     f = GLASS_BEADS_FIG16
-    return ((np.asarray(ds["material"].values, str) == "glass_beads")
-            & (np.asarray(ds["drainage"].values, str) == "drained")
-            & np.isclose(np.asarray(ds["confinement"].values, float), f["confinement"])
-            & np.isclose(np.asarray(ds["e0"].values, float), f["e0"]))
+    return (
+        (np.asarray(ds["material"].values, str) == "glass_beads")
+        & (np.asarray(ds["drainage"].values, str) == "drained")
+        & np.isclose(np.asarray(ds["confinement"].values, float), f["confinement"])
+        & np.isclose(np.asarray(ds["e0"].values, float), f["e0"])
+    )
 
 
 def _stage_lab_fitback(ctx, out):
@@ -625,8 +822,15 @@ def _stage_lab_fitback(ctx, out):
     worst = 0.0
     for material in LAB_PROGRAMMES:
         pars = PRESETS[material]["parameters"]
-        out.rows.append((f"{material} fit-back", "M", _param(fm.dataset, "M", material=material),
-                         PRESETS[material]["M_measured"], "Model-Cu M from phi_mu"))
+        out.rows.append(
+            (
+                f"{material} fit-back",
+                "M",
+                _param(fm.dataset, "M", material=material),
+                PRESETS[material]["M_measured"],
+                "Model-Cu M from phi_mu",
+            )
+        )
         for k in GRADING_LAW_NAMES:
             ours = _param(law.dataset, k, material=material)
             out.rows.append((f"{material} fit-back", k, ours, pars[k], "Eq. 4 of simulated CS"))
@@ -653,8 +857,9 @@ def _stage_model_ig(ctx, out):
             cus.append(c)
             ps.append(p)
             e0.append(round(float(cu_model.critical_void_ratio(p, c)) + LAB_PSI0_DRAINED, 4))
-    prog = test_programme(material="glass_beads", Cu=cus, confinement=ps, e0=e0, drainage="drained",
-                          eps_max=LAB_EPS_MAX)
+    prog = test_programme(
+        material="glass_beads", Cu=cus, confinement=ps, e0=e0, drainage="drained", eps_max=LAB_EPS_MAX
+    )
     sim_cu = simulate(cu_model, like=prog, n_increments=2000)
     sim_ig = simulate(ModelIg.from_preset("glass_beads_ig"), like=prog, n_increments=2000)
     ctx["groups"]["simulations/model_cu_fig21"] = sim_cu
@@ -667,11 +872,25 @@ def _stage_model_ig(ctx, out):
     tab = ranked_table(cmp)
     for var in ("q", "e"):
         nr = np.asarray(cmp[f"nrmse_{var}"].values, float)
-        out.rows.append(("Model-Ig vs Model-Cu", f"median NRMSE {var} (glass beads)", float(np.nanmedian(nr)), None,
-                         f"Fig. 21 programme ({nr.size} tests), Model-Cu as reference"))
+        out.rows.append(
+            (
+                "Model-Ig vs Model-Cu",
+                f"median NRMSE {var} (glass beads)",
+                float(np.nanmedian(nr)),
+                None,
+                f"Fig. 21 programme ({nr.size} tests), Model-Cu as reference",
+            )
+        )
     peak = np.asarray(cmp["peak_q_rel_error"].values, float)
-    out.rows.append(("Model-Ig vs Model-Cu", "median peak-q rel. difference", float(np.nanmedian(peak)), None,
-                     "Model-Ig minus Model-Cu"))
+    out.rows.append(
+        (
+            "Model-Ig vs Model-Cu",
+            "median peak-q rel. difference",
+            float(np.nanmedian(peak)),
+            None,
+            "Model-Ig minus Model-Cu",
+        )
+    )
     return f"{len(tab)} candidate(s) ranked"
 
 
@@ -697,8 +916,14 @@ def _stage_figures(ctx, out):
         from .figures.csl import plot_csl_surface
 
         cs = groups["critical_state"]
-        save(plot_csl_surface(ctx["dem_joint"], material=str(cs["material"].values[0]),
-                              cus=tuple(float(c) for c in np.unique(cs["Cu"].values))), "dem_csl_joint.png")
+        save(
+            plot_csl_surface(
+                ctx["dem_joint"],
+                material=str(cs["material"].values[0]),
+                cus=tuple(float(c) for c in np.unique(cs["Cu"].values)),
+            ),
+            "dem_csl_joint.png",
+        )
     if "fits_lab/csl" in groups:
         cs, fit_m, fit_csl = groups["critical_state_lab"], groups["fits_lab/M"], groups["fits_lab/csl"]
         lab = ctx["lab"]
@@ -709,8 +934,10 @@ def _stage_figures(ctx, out):
             for drainage in ("drained", "undrained"):
                 part = tests.isel(test=np.flatnonzero(np.asarray(tests["drainage"].values, str) == drainage))
                 if part.sizes["test"]:
-                    save(plot_tests(part, fit_m=fit_m, csl=fit_csl, title=f"{material}: {drainage} tests (Model-Cu)"),
-                         f"{material}_{drainage}_tests.png")
+                    save(
+                        plot_tests(part, fit_m=fit_m, csl=fit_csl, title=f"{material}: {drainage} tests (Model-Cu)"),
+                        f"{material}_{drainage}_tests.png",
+                    )
             save(plot_mohr_coulomb(tests, cs, fit_m=fit_m, material=material), f"{material}_mohr_coulomb.png")
     if "fig21" in ctx:
         save(plot_comparison(list(ctx["fig21"]), material="glass_beads"), "fig21_model_ig_vs_cu.png")
@@ -721,10 +948,17 @@ def _stage_figures(ctx, out):
         by = recipe_nrmse(rec)
         labels = {t: f"NRMSE q {by[(t, 'q')][1]:.3f}, eps_v {by[(t, 'eps_v')][1]:.3f}" for t, _ in by}
         roles = {t: r for (t, _), (r, _) in by.items()}
-        save(plot_lab_curves(ctx["groups"]["grainlearning/tests"], rec.prediction, nrmse=labels, roles=roles,
-                             title="GrainLearning digitised drained tests (Toyoura sand) and Model-Cu calibrated on "
-                                   f"{rec.calibration_test} with Li & Wang's (1998) CSL"),
-             "grainlearning_data_vs_model_cu.png")
+        save(
+            plot_lab_curves(
+                ctx["groups"]["grainlearning/tests"],
+                rec.prediction,
+                nrmse=labels,
+                roles=roles,
+                title="GrainLearning digitised drained tests (Toyoura sand) and Model-Cu calibrated on "
+                f"{rec.calibration_test} with Li & Wang's (1998) CSL",
+            ),
+            "grainlearning_data_vs_model_cu.png",
+        )
     if "recipe" in ctx:
         rec = ctx["recipe"]
         dem_ds = ctx["dem"]
@@ -785,8 +1019,9 @@ def _stage_outputs(ctx, out):
 
 
 # ------------------------------------------------------------------------------------------------
-def reproduce(out_dir, *, run_dem: bool = False, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True) -> Outcome:
+def reproduce(
+    out_dir, *, run_dem: bool = False, workers: int | None = None, scheduler: str | None = None, progress: bool = True
+) -> Outcome:
     """Run the paper's workflow (module docstring) and write ``out_dir/archive.nc``, the report and figures.
 
     Parameters
@@ -831,10 +1066,18 @@ def reproduce(out_dir, *, run_dem: bool = False, workers: int | None = None, sch
             out.missing.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0]))
         out.timings[name] = time.perf_counter() - t0
     write_text(out.out_dir / "summary.txt", out.table() + "\n")
-    write_text(out.out_dir / "summary.json", json.dumps(
-        {"rows": [list(map(_jsonable, r)) for r in out.rows], "missing": out.missing,
-         "statements": out.statements, "timings": out.timings},
-        indent=1))
+    write_text(
+        out.out_dir / "summary.json",
+        json.dumps(
+            {
+                "rows": [list(map(_jsonable, r)) for r in out.rows],
+                "missing": out.missing,
+                "statements": out.statements,
+                "timings": out.timings,
+            },
+            indent=1,
+        ),
+    )
     return out
 
 

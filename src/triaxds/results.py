@@ -80,13 +80,24 @@ class Result:
         ds = self.dataset
         title = html.escape(str(ds.attrs.get("title", type(self).__name__)))
         rows = self._summary_rows()
-        body = "".join(f"<tr><td><code>{html.escape(n)}</code></td><td>{html.escape(v)}</td><td>{html.escape(e)}</td>"
-                       f"<td>{html.escape(u)}</td></tr>" for n, v, e, u in rows)
-        table = (f"<table><thead><tr><th>parameter</th><th>value</th><th>standard error</th><th>units</th></tr>"
-                 f"</thead><tbody>{body}</tbody></table>") if rows else ""
+        body = "".join(
+            f"<tr><td><code>{html.escape(n)}</code></td><td>{html.escape(v)}</td><td>{html.escape(e)}</td>"
+            f"<td>{html.escape(u)}</td></tr>"
+            for n, v, e, u in rows
+        )
+        table = (
+            (
+                f"<table><thead><tr><th>parameter</th><th>value</th><th>standard error</th><th>units</th></tr>"
+                f"</thead><tbody>{body}</tbody></table>"
+            )
+            if rows
+            else ""
+        )
         extra = self._html_extra()
-        return (f"<div class='triaxds-result'><strong>{html.escape(type(self).__name__)}</strong>: {title}"
-                f"{extra}{table}<details><summary>dataset</summary>{ds._repr_html_()}</details></div>")
+        return (
+            f"<div class='triaxds-result'><strong>{html.escape(type(self).__name__)}</strong>: {title}"
+            f"{extra}{table}<details><summary>dataset</summary>{ds._repr_html_()}</details></div>"
+        )
 
     def _html_extra(self) -> str:
         return ""
@@ -150,8 +161,9 @@ def as_dataset(obj: Any) -> xr.Dataset:
         return obj.dataset
     if isinstance(obj, xr.Dataset):
         return obj
-    raise FitError(f"expected a triaxds result (FitResult, CalibrationResult ...) or an xarray.Dataset, got "
-                   f"{type(obj).__name__}")
+    raise FitError(
+        f"expected a triaxds result (FitResult, CalibrationResult ...) or an xarray.Dataset, got {type(obj).__name__}"
+    )
 
 
 __all__ = ["FitResult", "Result", "as_dataset", "estimate_rows"]

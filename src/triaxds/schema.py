@@ -235,8 +235,12 @@ def index_tests(ds: xr.Dataset) -> xr.Dataset:
     if TEST_DIM not in ds.dims or "test_id" not in ds.coords or ds["test_id"].dims != (TEST_DIM,):
         return ds
     ids = np.asarray(ds["test_id"].values).astype(str)
-    if TEST_DIM in ds.coords and np.array_equal(np.asarray(ds[TEST_DIM].values).astype(str), ids) \
-            and ds[TEST_DIM].attrs == TEST_INDEX_ATTRS and ds[TEST_DIM].dtype.kind == "U":
+    if (
+        TEST_DIM in ds.coords
+        and np.array_equal(np.asarray(ds[TEST_DIM].values).astype(str), ids)
+        and ds[TEST_DIM].attrs == TEST_INDEX_ATTRS
+        and ds[TEST_DIM].dtype.kind == "U"
+    ):
         return ds
     return ds.assign_coords({TEST_DIM: (TEST_DIM, ids, dict(TEST_INDEX_ATTRS))})
 
@@ -263,8 +267,13 @@ def _listed(msgs: list[str], what: str) -> list[str]:
     return msgs[:MAX_LISTED] + [f"... and {len(msgs) - MAX_LISTED} more test(s) with {what}"]
 
 
-def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[str] | np.ndarray | None = None,
-                     rows: Mapping | None = None) -> list[str]:
+def value_violations(
+    name: str,
+    spec: Mapping,
+    vals: np.ndarray,
+    ids: Sequence[str] | np.ndarray | None = None,
+    rows: Mapping | None = None,
+) -> list[str]:
     """Violations of the value rules of a registered variable (pure function of its values).
 
     Rules: finite values only (``inf``/``-inf`` are never valid data; NaN is padding or unknown),
@@ -291,7 +300,9 @@ def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[s
     if inf.any():
         pos = vals[inf] > 0
         signs = [s for s, there in (("-inf", not pos.all()), ("inf", pos.any())) if there]
-        v.append(f"'{name}' has {int(inf.sum())} non-finite value(s) ({', '.join(signs)}); the schema needs finite values")
+        v.append(
+            f"'{name}' has {int(inf.sum())} non-finite value(s) ({', '.join(signs)}); the schema needs finite values"
+        )
     if spec["role"] == "test" and not spec.get("allow_nan") and nan.any():
         v.append(f"'{name}' is NaN for {int(nan.sum())} test(s)")
     finite = vals[~nan & ~inf]
@@ -300,24 +311,38 @@ def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[s
         bad = (finite <= lo) if spec.get("exclusive_min") else (finite < lo)
         if bad.any():
             word = "at or below" if spec.get("exclusive_min") else "below"
-            v.append(f"'{name}' has {int(bad.sum())} value(s) {word} {lo} {units}".rstrip() + f" (min {finite.min():g})")
+            v.append(
+                f"'{name}' has {int(bad.sum())} value(s) {word} {lo} {units}".rstrip() + f" (min {finite.min():g})"
+            )
     if hi is not None and finite.size and (finite > hi).any():
         v.append(f"'{name}' has {int((finite > hi).sum())} value(s) above {hi} (max {finite.max():g})")
     if vals.ndim == 2 and vals.size and rows.get("need") is not None:
         need = np.asarray(rows["need"], bool)
         empty = need & ~(~nan & ~inf).any(axis=1)
         types = rows.get("types")
-        v += _listed([f"'{name}' of test {tid(i)} has no value; a {types[i] if types is not None else ''} test "
-                      f"needs it".replace("a  test", "the test") for i in np.flatnonzero(empty)], f"no '{name}'")
+        v += _listed(
+            [
+                f"'{name}' of test {tid(i)} has no value; a {types[i] if types is not None else ''} test "
+                f"needs it".replace("a  test", "the test")
+                for i in np.flatnonzero(empty)
+            ],
+            f"no '{name}'",
+        )
     if vals.ndim == 2 and vals.size and rows.get("q_min") is not None:
         qmin = np.asarray(rows["q_min"], float)
         with np.errstate(invalid="ignore"):
             low = np.where(np.isfinite(vals), vals, np.inf).min(axis=1)
         bad = np.flatnonzero(low < qmin)
         types = rows.get("types")
-        v += _listed([f"'{name}' of test {tid(i)} falls to {low[i]:g} {units}: q < 0 beyond measurement noise is "
-                      f"triaxial extension (test_type 'triaxial_extension'), not "
-                      f"{types[i] if types is not None else DEFAULT_TEST_TYPE}" for i in bad], "q < 0")
+        v += _listed(
+            [
+                f"'{name}' of test {tid(i)} falls to {low[i]:g} {units}: q < 0 beyond measurement noise is "
+                f"triaxial extension (test_type 'triaxial_extension'), not "
+                f"{types[i] if types is not None else DEFAULT_TEST_TYPE}"
+                for i in bad
+            ],
+            "q < 0",
+        )
     if spec.get("monotonic") and vals.ndim == 2 and vals.size:
         n, m = vals.shape
         direction = np.asarray(rows.get("direction", np.ones(n)), float)
@@ -332,11 +357,22 @@ def value_violations(name: str, spec: Mapping, vals: np.ndarray, ids: Sequence[s
         down = dec.any(axis=1) & ~hole
         first = np.argmax(dec, axis=1) + 1
 
-        v += _listed([f"'{name}' of test {tid(i)} has NaN inside the record (only trailing padding is allowed)"
-                      for i in np.flatnonzero(hole)], "NaN inside the record")
-        v += _listed([f"'{name}' of test {tid(i)} is not monotonic: "
-                      f"{'decreases' if direction[i] > 0 else 'increases (triaxial extension: eps_a decreases)'} "
-                      f"at step {int(first[i])}" for i in np.flatnonzero(down)], "reversing values")
+        v += _listed(
+            [
+                f"'{name}' of test {tid(i)} has NaN inside the record (only trailing padding is allowed)"
+                for i in np.flatnonzero(hole)
+            ],
+            "NaN inside the record",
+        )
+        v += _listed(
+            [
+                f"'{name}' of test {tid(i)} is not monotonic: "
+                f"{'decreases' if direction[i] > 0 else 'increases (triaxial extension: eps_a decreases)'} "
+                f"at step {int(first[i])}"
+                for i in np.flatnonzero(down)
+            ],
+            "reversing values",
+        )
     return v
 
 
@@ -374,8 +410,11 @@ def _checked_lazily(arr, name: str, spec: Mapping, ids: np.ndarray, source: str 
             raise SchemaError(bad, source)
         return block
 
-    if (spec.get("monotonic") or rows.get("need") is not None or rows.get("q_min") is not None) \
-            and arr.ndim == 2 and len(arr.chunks[1]) > 1:
+    if (
+        (spec.get("monotonic") or rows.get("need") is not None or rows.get("q_min") is not None)
+        and arr.ndim == 2
+        and len(arr.chunks[1]) > 1
+    ):
         # the record rules need whole rows: check on row blocks, hand back the caller's chunks
         return arr.rechunk({1: -1}).map_blocks(check, dtype=arr.dtype, meta=arr._meta).rechunk(arr.chunks)
     return arr.map_blocks(check, dtype=arr.dtype, meta=arr._meta)
@@ -401,8 +440,10 @@ def _test_type_violations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
         if drn[i] not in t["drainage"]:
             msgs.append(f"test {names[i]}: a {types[i]} test is {' or '.join(t['drainage'])}, not {drn[i]}")
         if stage[i] not in t["stage"]:
-            msgs.append(f"test {names[i]}: a {types[i]} test cannot be a {str(stage[i])!r} stage "
-                        f"(allowed: {[s for s in t['stage'] if s]})")
+            msgs.append(
+                f"test {names[i]}: a {types[i]} test cannot be a {str(stage[i])!r} stage "
+                f"(allowed: {[s for s in t['stage'] if s]})"
+            )
         if stage[i] and not spec_id[i].strip():
             msgs.append(f"test {names[i]}: a {stage[i]} stage needs the 'specimen' it belongs to")
     v += _listed(msgs, "a test type that does not allow its drainage or stage")
@@ -455,7 +496,9 @@ def _sample_relations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
     tol = float(reg.get("stress_identity_tolerance", 1e-3))
     msgs = []
     if sa is not None and sr is not None:
-        scale = np.nanmax(np.abs(np.where(np.isfinite(sa), sa, np.nan)), axis=1, initial=0.0) if sa.size else np.zeros(n)
+        scale = (
+            np.nanmax(np.abs(np.where(np.isfinite(sa), sa, np.nan)), axis=1, initial=0.0) if sa.size else np.zeros(n)
+        )
         for name, want, got in (("q", lambda: sa - sr, q), ("p", lambda: (sa + 2.0 * sr) / 3.0, p)):
             if got is None:
                 continue
@@ -475,17 +518,21 @@ def _sample_relations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
         if e is not None and np.isfinite(e0[s]):
             ec = _last(e[c])
             if np.isfinite(ec) and abs(ec - e0[s]) > join["e"]:
-                msgs.append(f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at e = {ec:.4g}, "
-                            f"the shearing starts at e0 = {e0[s]:.4g} (more than {join['e']:g} apart)")
+                msgs.append(
+                    f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at e = {ec:.4g}, "
+                    f"the shearing starts at e0 = {e0[s]:.4g} (more than {join['e']:g} apart)"
+                )
         for name, a in (("p", p), ("q", q)):
             if a is None:
                 continue
             end, start = _last(a[c]), _first(a[s])
             ref = max(abs(_last(p[c])) if p is not None else 0.0, abs(_first(p[s])) if p is not None else 0.0, 1e-9)
             if np.isfinite(end) and np.isfinite(start) and abs(end - start) > join["stress"] * ref:
-                msgs.append(f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at {name} = "
-                            f"{end:.4g} kPa, the shearing starts at {name} = {start:.4g} kPa (more than "
-                            f"{100 * join['stress']:g} % of p' apart)")
+                msgs.append(
+                    f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at {name} = "
+                    f"{end:.4g} kPa, the shearing starts at {name} = {start:.4g} kPa (more than "
+                    f"{100 * join['stress']:g} % of p' apart)"
+                )
     v += _listed(msgs, "stages that do not join")
     return v
 
@@ -584,13 +631,17 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
         uniq, counts = np.unique(ids, return_counts=True)
         dup = uniq[counts > 1]
         if dup.size:
-            v.append(f"duplicate test_id {sorted(map(str, dup))[:MAX_LISTED]}"
-                     + (f" and {dup.size - MAX_LISTED} more" if dup.size > MAX_LISTED else ""))
+            v.append(
+                f"duplicate test_id {sorted(map(str, dup))[:MAX_LISTED]}"
+                + (f" and {dup.size - MAX_LISTED} more" if dup.size > MAX_LISTED else "")
+            )
         if TEST_DIM in ds.coords and ds[TEST_DIM].dims == (TEST_DIM,):
             index = np.asarray(ds[TEST_DIM].values).astype(str)
             if not np.array_equal(index, ids):
-                v.append(f"the '{TEST_DIM}' index differs from test_id for {int((index != ids).sum())} test(s) "
-                         "(call triaxds.schema.index_tests(ds) after changing test_id)")
+                v.append(
+                    f"the '{TEST_DIM}' index differs from test_id for {int((index != ids).sum())} test(s) "
+                    "(call triaxds.schema.index_tests(ds) after changing test_id)"
+                )
     if "test_types" in registry and not programme and not lazy and not v:
         v += _sample_relations(ds, registry, ids)
     if v:
@@ -599,9 +650,16 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
         return ds
     out = ds.copy()
     for lazy_name, lazy_spec in lazy.items():
-        out[lazy_name] = out[lazy_name].copy(data=_checked_lazily(ds[lazy_name].data, lazy_name, lazy_spec,
-                                                        ids if ids is not None else np.arange(ds.sizes[TEST_DIM]).astype(str),
-                                                        source, rules.get(lazy_name)))
+        out[lazy_name] = out[lazy_name].copy(
+            data=_checked_lazily(
+                ds[lazy_name].data,
+                lazy_name,
+                lazy_spec,
+                ids if ids is not None else np.arange(ds.sizes[TEST_DIM]).astype(str),
+                source,
+                rules.get(lazy_name),
+            )
+        )
     return out
 
 
@@ -650,15 +708,25 @@ def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
         for c, kind in coords.items():
             if c not in ds.coords:
                 blank = DEFAULT_TEST_TYPE if c == "test_type" else ""  # a 1.0 dataset's tests are compression
-                fill = np.full(ds.sizes[TEST_DIM], blank if kind in "USO" else np.nan,
-                               dtype=f"<U{max(len(blank), 1)}" if kind in "USO" else float)
+                fill = np.full(
+                    ds.sizes[TEST_DIM],
+                    blank if kind in "USO" else np.nan,
+                    dtype=f"<U{max(len(blank), 1)}" if kind in "USO" else float,
+                )
                 ds = ds.assign_coords({c: (TEST_DIM, fill)})
         for v, attrs in samples.items():
             if v not in ds.data_vars:
                 ds[v] = ((TEST_DIM, STEP_DIM), np.full((ds.sizes[TEST_DIM], nstep), np.nan), attrs)
         parts.append(ds)
-    out = xr.concat(parts, dim=TEST_DIM, data_vars="all", coords="different", compat="equals",
-                    join="outer", combine_attrs="drop_conflicts")
+    out = xr.concat(
+        parts,
+        dim=TEST_DIM,
+        data_vars="all",
+        coords="different",
+        compat="equals",
+        join="outer",
+        combine_attrs="drop_conflicts",
+    )
     for c, kind in coords.items():
         if kind in "USO":
             out[c] = out[c].astype(str)
@@ -716,8 +784,9 @@ def sel_tests(ds: xr.Dataset, **keys) -> xr.Dataset:
     return ds.isel({TEST_DIM: np.flatnonzero(mask)})
 
 
-def to_grid(ds: xr.Dataset, step: float = 0.001, eps_max: float | None = None,
-            variables_: Sequence[str] | None = None) -> xr.Dataset:
+def to_grid(
+    ds: xr.Dataset, step: float = 0.001, eps_max: float | None = None, variables_: Sequence[str] | None = None
+) -> xr.Dataset:
     """Resample every test onto a common axial-strain axis and index by the test keys.
 
     Each per-sample variable is interpolated linearly in ``eps_a`` onto ``0, step, 2 step, ...,
@@ -732,8 +801,11 @@ def to_grid(ds: xr.Dataset, step: float = 0.001, eps_max: float | None = None,
     top = float(np.nanmax(eps)) if eps_max is None else float(eps_max)
     # rounded so that labels such as 0.3 select exactly
     axis = np.round(np.arange(0.0, top + 0.5 * step, step), 12)
-    names: list[Hashable] = (list(variables_) if variables_ else
-                             [n for n in ds.data_vars if ds[n].dims == (TEST_DIM, STEP_DIM) and n != "eps_a"])
+    names: list[Hashable] = (
+        list(variables_)
+        if variables_
+        else [n for n in ds.data_vars if ds[n].dims == (TEST_DIM, STEP_DIM) and n != "eps_a"]
+    )
     out: dict[Hashable, tuple] = {}
     for n in names:
         vals = np.asarray(ds[n].values, dtype=float)
@@ -814,10 +886,13 @@ def group_variables(kind: str) -> dict[str, dict]:
             out[f"{n}_stderr"] = {"dims": dims, "dtype": "float", **quantity_attrs(n, stderr=True)}
         for n in list(par.get("determined", ())) + list(par.get("optional_determined", ())):
             out[f"{n}_determined"] = {
-                "dims": dims, "dtype": "int", "units": "1",
+                "dims": dims,
+                "dtype": "int",
+                "units": "1",
                 "long_name": f"{n} determined by the data (1) or not (0: outside the physical range, or standard "
-                             "error above its magnitude)",
-                "required": n in par.get("determined", ())}
+                "error above its magnitude)",
+                "required": n in par.get("determined", ()),
+            }
     out.update({k: dict(v) for k, v in g["variables"].items()})
     for v in out.values():
         v.setdefault("required", True)
@@ -834,8 +909,11 @@ def kind_of(path: str, ds: xr.Dataset) -> str | None:
         return str(kind)
     p = "/" + "/".join(x for x in str(path).split("/") if x)
     for k, g in load_group_registry()["groups"].items():
-        if g["path"] == p or (g["path"].endswith("/<name>") and p.startswith(g["path"][: -len("<name>")])
-                              and p.count("/") == g["path"].count("/")):
+        if g["path"] == p or (
+            g["path"].endswith("/<name>")
+            and p.startswith(g["path"][: -len("<name>")])
+            and p.count("/") == g["path"].count("/")
+        ):
             return k
     return None
 
@@ -847,7 +925,9 @@ def _model_parameter_spec(ds: xr.Dataset) -> dict[str, dict]:
     try:
         model = get_model(str(ds.attrs.get("model_source", ""))).from_dict(json.loads(str(ds.attrs["model"])))
     except (KeyError, ValueError, TypeError, AttributeError) as exc:
-        raise SchemaError(f"calibration group: its model cannot be rebuilt from the attribute 'model' ({exc})") from None
+        raise SchemaError(
+            f"calibration group: its model cannot be rebuilt from the attribute 'model' ({exc})"
+        ) from None
     return type(model.params).spec()
 
 
@@ -902,10 +982,19 @@ def validate_group(ds: xr.Dataset, kind: str | None = None, *, source: str | Non
     if g.get("model_parameters"):
         try:
             for k, s in _model_parameter_spec(ds).items():
-                for suffix, long in (("", s["long_name"]), ("_stderr", f"standard error of the {s['long_name']}"),
-                                     ("_initial", f"starting value of the {s['long_name']}")):
-                    extra[k + suffix] = {"dims": [], "dtype": "float", "units": s["units"], "long_name": long,
-                                         "required": False, "coordinate": False}
+                for suffix, long in (
+                    ("", s["long_name"]),
+                    ("_stderr", f"standard error of the {s['long_name']}"),
+                    ("_initial", f"starting value of the {s['long_name']}"),
+                ):
+                    extra[k + suffix] = {
+                        "dims": [],
+                        "dtype": "float",
+                        "units": s["units"],
+                        "long_name": long,
+                        "required": False,
+                        "coordinate": False,
+                    }
         except SchemaError as exc:
             v.append(str(exc))
     tests_reg = variables()
@@ -915,8 +1004,12 @@ def validate_group(ds: xr.Dataset, kind: str | None = None, *, source: str | Non
         if sv is None and g.get("test_coordinates") and ds[name].dims == (TEST_DIM,) and name in ds.coords:
             if key == TEST_DIM or key not in tests_reg:
                 continue  # the test index, or a further per-test coordinate of the tests (kept as it came)
-            sv = {"dims": [TEST_DIM], "dtype": tests_reg[key]["dtype"], "units": tests_reg[key].get("units"),
-                  "long_name": tests_reg[key]["long_name"]}
+            sv = {
+                "dims": [TEST_DIM],
+                "dtype": tests_reg[key]["dtype"],
+                "units": tests_reg[key].get("units"),
+                "long_name": tests_reg[key]["long_name"],
+            }
         if sv is None:
             v.append(f"'{key}' is not a variable of a {kind} group (data_schema/{SCHEMA_VERSION}-groups.json)")
             continue

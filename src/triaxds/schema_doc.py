@@ -26,35 +26,65 @@ def _range(spec: dict) -> str:
 
 def _tests_section() -> list[str]:
     reg = schema.load_registry()
-    out = [f"## Tests datasets (`{schema.SCHEMA_VERSION}`)", "", reg["description"], "",
-           "| dimension | meaning |", "|---|---|"]
+    out = [
+        f"## Tests datasets (`{schema.SCHEMA_VERSION}`)",
+        "",
+        reg["description"],
+        "",
+        "| dimension | meaning |",
+        "|---|---|",
+    ]
     out += [f"| `{k}` | {_cell(v)} |" for k, v in reg["dimensions"].items()]
-    out += ["", "| name | role | dims | dtype | units | long_name | valid range | rules |", "|---|---|---|---|---|---|---|---|"]
+    out += [
+        "",
+        "| name | role | dims | dtype | units | long_name | valid range | rules |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, s in reg["variables"].items():
         dims = "test" if s["role"] == "test" else "test, step"
-        rules = [r for r, on in (("required", s.get("required")), ("unique", s.get("unique")),
-                                 ("not empty", s.get("nonempty")), ("NaN allowed", s.get("allow_nan")),
-                                 (f"one of {', '.join(s.get('allowed', []))}", "allowed" in s),
-                                 ("increasing within a test", s.get("monotonic") == "increasing"),
-                                 ("monotonic within a test, in the direction of its test type",
-                                  s.get("monotonic") == "by_test_type")) if on]
-        out.append(f"| `{name}` | {'per-test coordinate' if s['role'] == 'test' else 'per sample'} | {dims} | "
-                   f"{s['dtype']} | {_cell(s.get('units'))} | {_cell(s['long_name'])} | {_range(s)} | {'; '.join(rules)} |")
+        rules = [
+            r
+            for r, on in (
+                ("required", s.get("required")),
+                ("unique", s.get("unique")),
+                ("not empty", s.get("nonempty")),
+                ("NaN allowed", s.get("allow_nan")),
+                (f"one of {', '.join(s.get('allowed', []))}", "allowed" in s),
+                ("increasing within a test", s.get("monotonic") == "increasing"),
+                ("monotonic within a test, in the direction of its test type", s.get("monotonic") == "by_test_type"),
+            )
+            if on
+        ]
+        out.append(
+            f"| `{name}` | {'per-test coordinate' if s['role'] == 'test' else 'per sample'} | {dims} | "
+            f"{s['dtype']} | {_cell(s.get('units'))} | {_cell(s['long_name'])} | {_range(s)} | {'; '.join(rules)} |"
+        )
     if reg.get("test_types"):
-        out += ["", f"Test types (`test_type`; a test without one is a `{reg.get('default_test_type', '')}` test):", "",
-                "| test_type | long_name | eps_a | needs | drainage | stage |", "|---|---|---|---|---|---|"]
+        out += [
+            "",
+            f"Test types (`test_type`; a test without one is a `{reg.get('default_test_type', '')}` test):",
+            "",
+            "| test_type | long_name | eps_a | needs | drainage | stage |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, t in reg["test_types"].items():
             stages = ", ".join(f"`{x}`" if x else "none" for x in t.get("stage", ()))
-            out.append(f"| `{name}` | {_cell(t.get('long_name'))} | {_cell(t.get('eps_a'))} | "
-                       f"{_cell(', '.join(t.get('needs', ())))} | {_cell(', '.join(t.get('drainage', ())))} | "
-                       f"{_cell(stages)} |")
+            out.append(
+                f"| `{name}` | {_cell(t.get('long_name'))} | {_cell(t.get('eps_a'))} | "
+                f"{_cell(', '.join(t.get('needs', ())))} | {_cell(', '.join(t.get('drainage', ())))} | "
+                f"{_cell(stages)} |"
+            )
     return out
 
 
 def _group_section(kind: str, g: dict) -> list[str]:
-    out = [f"### `{kind}` — {g['title']}", "",
-           f"Conventional path `{g['path']}`; written by `{g['written_by']}`; group attribute "
-           f"`{schema.KIND_ATTR} = \"{kind}\"`.", ""]
+    out = [
+        f"### `{kind}` — {g['title']}",
+        "",
+        f"Conventional path `{g['path']}`; written by `{g['written_by']}`; group attribute "
+        f'`{schema.KIND_ATTR} = "{kind}"`.',
+        "",
+    ]
     if g.get("description"):
         out += [g["description"], ""]
     out += ["| dimension | meaning |", "|---|---|"]
@@ -67,8 +97,10 @@ def _group_section(kind: str, g: dict) -> list[str]:
     out += ["", "| name | dims | dtype | units | long_name | required |", "|---|---|---|---|---|---|"]
     for name, s in schema.group_variables(kind).items():
         label = f"`{name}`" + (" (coordinate)" if s["coordinate"] else "")
-        out.append(f"| {label} | {', '.join(s['dims']) or 'scalar'} | {s['dtype']} | {_cell(s.get('units'))} | "
-                   f"{_cell(s['long_name'])} | {'yes' if s['required'] else 'no'} |")
+        out.append(
+            f"| {label} | {', '.join(s['dims']) or 'scalar'} | {s['dtype']} | {_cell(s.get('units'))} | "
+            f"{_cell(s['long_name'])} | {'yes' if s['required'] else 'no'} |"
+        )
     return out + [""]
 
 
@@ -77,12 +109,16 @@ def markdown() -> str:
     registered group with its dimensions and variables."""
     greg = schema.load_group_registry()
     v = schema.SCHEMA_VERSION
-    out = ["# The data schema", "",
-           f"Generated from the registry in `data_schema/` (`{v}.json`, `{v}-groups.json`), which also "
-           "drives the validation (`triaxds.validate`, `triaxds.schema.validate_group`, `triaxds validate FILE`) and "
-           "the CF attributes (`units`, `long_name`) triaxds writes. Internal units: kPa for stresses, strain as "
-           "a fraction (units `1`), compression positive. The archive layout, encoding and storage are "
-           "described in `data_schema/README.md`.", ""]
+    out = [
+        "# The data schema",
+        "",
+        f"Generated from the registry in `data_schema/` (`{v}.json`, `{v}-groups.json`), which also "
+        "drives the validation (`triaxds.validate`, `triaxds.schema.validate_group`, `triaxds validate FILE`) and "
+        "the CF attributes (`units`, `long_name`) triaxds writes. Internal units: kPa for stresses, strain as "
+        "a fraction (units `1`), compression positive. The archive layout, encoding and storage are "
+        "described in `data_schema/README.md`.",
+        "",
+    ]
     out += _tests_section()
     out += ["", "## Derived groups", "", greg["description"], "", "Conventions:", ""]
     out += [f"- `{k}`: {v}" for k, v in greg["conventions"].items()]

@@ -34,28 +34,28 @@ EXAMPLES = {
     "validate": "triaxds validate campaign.nc",
     "info": "triaxds info campaign.nc",
     "import": "triaxds import table TMD_DR1.dat --columns eps1=eps_a,q=q,epsv=eps_v "
-              "--units eps_a=%,q=kPa,eps_v=% --material biobio --drainage drained "
-              "--confinement 100 --e0 0.89 -o biobio.nc",
+    "--units eps_a=%,q=kPa,eps_v=% --material biobio --drainage drained "
+    "--confinement 100 --e0 0.89 -o biobio.nc",
     "import table": "triaxds import table TMD_DR1.dat TMD_DR2.dat --columns eps1=eps_a,q=q,epsv=eps_v "
-                    "--units eps_a=%,q=kPa,eps_v=% --material biobio --drainage drained "
-                    "--confinement 100 --e0 0.89,0.738 -o biobio.nc\n"
-                    "  triaxds import table und.txt --columns \"eps_a=eps_a,u=pore_pressure,q=q\" --material sand "
-                    "--drainage undrained --confinement 300 --back-pressure 400 --e0 0.70 -o und.nc",
+    "--units eps_a=%,q=kPa,eps_v=% --material biobio --drainage drained "
+    "--confinement 100 --e0 0.89,0.738 -o biobio.nc\n"
+    '  triaxds import table und.txt --columns "eps_a=eps_a,u=pore_pressure,q=q" --material sand '
+    "--drainage undrained --confinement 300 --back-pressure 400 --e0 0.70 -o und.nc",
     "import ags4": "triaxds import ags4 site.ags -o site.nc",
     "export": "triaxds export lab.nc --format csv -o lab_csv/\n"
-              "  triaxds export lab.nc --format xlsx --units q=MPa,eps_a=% -o lab.xlsx\n"
-              "  triaxds export lab.nc --format ags4 -o lab.ags",
+    "  triaxds export lab.nc --format xlsx --units q=MPa,eps_a=% -o lab.xlsx\n"
+    "  triaxds export lab.nc --format ags4 -o lab.ags",
     "import gdslab": "triaxds import gdslab test1.csv --height-mm 200 --diameter-mm 100 --material sand "
-                     "--cu 2.1 --drainage drained --e0 0.71 -o lab.nc",
+    "--cu 2.1 --drainage drained --e0 0.71 -o lab.nc",
     "critical-state": "triaxds critical-state campaign.nc --window 0.05 --max-delta-e 0.005",
     "fit-csl": "triaxds fit-csl campaign.nc --xi 0.9",
     "simulate": "triaxds simulate --model model-cu --preset hostun --cu 2.5 --confinement 100 --e0 0.9 "
-                "--drained -o out.nc\n  triaxds simulate --params params.toml --like study.nc -o study.nc",
+    "--drained -o out.nc\n  triaxds simulate --params params.toml --like study.nc -o study.nc",
     "compare": "triaxds compare study.nc --reference tests --candidates simulations/model_cu",
     "calibrate": "triaxds calibrate study.nc --model model-cu --preset hostun --tests T1 --vary G_p,D,phi_mu "
-                 "--bounds D=0.1:5 -o params.toml\n"
-                 "  triaxds calibrate study.nc --recipe --preset hostun --csl e_ref=0.934,lambda=0.019,xi=0.7 "
-                 "-o params.toml",
+    "--bounds D=0.1:5 -o params.toml\n"
+    "  triaxds calibrate study.nc --recipe --preset hostun --csl e_ref=0.934,lambda=0.019,xi=0.7 "
+    "-o params.toml",
     "report": "triaxds report study.nc -o report.html",
     "dem": "triaxds dem campaign src/triaxds/data/dem_campaign.toml -o campaign.nc --workers 2",
     "dem run": "triaxds dem run spec.toml -o one.nc",
@@ -123,4 +123,3 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("triaxds: interrupted", file=sys.stderr)
         return 130
-

@@ -17,8 +17,13 @@ def _cmd_critical_state(args) -> int:
     from ..figures.base import iter_test_blocks
     from ..io.archive import open_archive, read_group, to_archive
 
-    limits = dict(window=args.window, max_delta_e=args.max_delta_e, max_delta_eta=args.max_delta_eta,
-                  max_delta_q=args.max_delta_q, max_delta_p=args.max_delta_p)
+    limits = dict(
+        window=args.window,
+        max_delta_e=args.max_delta_e,
+        max_delta_eta=args.max_delta_eta,
+        max_delta_q=args.max_delta_q,
+        max_delta_p=args.max_delta_p,
+    )
     # the tests are read lazily and analysed block by block (each test's critical state is its own), so that
     # memory does not grow with the archive; open_archive validates each block as it is read
     tree = open_archive(args.archive, chunks={})
@@ -35,9 +40,11 @@ def _cmd_critical_state(args) -> int:
     to_archive(cs, args.archive, group="critical_state")
     print(critical_state_table(cs))
     n_ok = int(cs["at_critical_state"].sum())
-    print(f"\nlimits over the final {cs.attrs['window']:g} of axial strain: e changes by <= {cs.attrs['max_delta_e']:g}, "
-          f"q/p' by <= {cs.attrs['max_delta_eta']:g}, q and p' by <= {cs.attrs['max_delta_q']:g} and "
-          f"{cs.attrs['max_delta_p']:g} of p'")
+    print(
+        f"\nlimits over the final {cs.attrs['window']:g} of axial strain: e changes by <= {cs.attrs['max_delta_e']:g}, "
+        f"q/p' by <= {cs.attrs['max_delta_eta']:g}, q and p' by <= {cs.attrs['max_delta_q']:g} and "
+        f"{cs.attrs['max_delta_p']:g} of p'"
+    )
     print(f"{n_ok} of {cs.sizes[schema.TEST_DIM]} test(s) at critical state; written to {args.archive}:/critical_state")
     return 0
 
@@ -67,41 +74,71 @@ def _cmd_fit_csl(args) -> int:
     if fits.comparison is not None:
         cmp = fits.comparison
         for mat in cmp["material"].values:
-            print(f"  {mat!s:<14} max |e_c joint - e_c two-stage| over the data = "
-                  f"{float(cmp['e_c_max_abs_difference'].sel(material=mat)):.4f}")
+            print(
+                f"  {mat!s:<14} max |e_c joint - e_c two-stage| over the data = "
+                f"{float(cmp['e_c_max_abs_difference'].sel(material=mat)):.4f}"
+            )
     written = ", ".join("/" + g for g in groups)
-    recorded = [k for k in ("grading_law", "csl_joint") if k in fits.notes and k not in {g.split("/")[-1] for g in groups}]
-    print(f"\nwritten to {args.archive}: {written}"
-          + (f" (Eq. 4 not determined: recorded in /fits/csl attributes {', '.join(recorded)})" if recorded else ""))
+    recorded = [
+        k for k in ("grading_law", "csl_joint") if k in fits.notes and k not in {g.split("/")[-1] for g in groups}
+    ]
+    print(
+        f"\nwritten to {args.archive}: {written}"
+        + (f" (Eq. 4 not determined: recorded in /fits/csl attributes {', '.join(recorded)})" if recorded else "")
+    )
     return 0
 
 
 def register(subparsers) -> None:
     """Add ``critical-state ARCHIVE`` and ``fit-csl ARCHIVE``."""
-    p = subparsers.add_parser("critical-state", help="extract the critical state of every test into /critical_state",
-                              description="Average the final window of axial strain of every test, test its "
-                                          "stationarity, write the group /critical_state and print a table.")
+    p = subparsers.add_parser(
+        "critical-state",
+        help="extract the critical state of every test into /critical_state",
+        description="Average the final window of axial strain of every test, test its "
+        "stationarity, write the group /critical_state and print a table.",
+    )
     p.add_argument("archive", type=Path)
-    p.add_argument("--window", type=float, default=DEFAULT_WINDOW,
-                   help="final window of axial strain (default 0.05, the paper's 5 %%)")
+    p.add_argument(
+        "--window",
+        type=float,
+        default=DEFAULT_WINDOW,
+        help="final window of axial strain (default 0.05, the paper's 5 %%)",
+    )
     p.add_argument("--group", default="tests", help="tests group to analyse (default tests)")
-    p.add_argument("--max-delta-e", type=float, metavar="DE",
-                   help=f"largest change of the void ratio over the window (default {DEFAULT_MAX_CHANGE['e']:g})")
-    p.add_argument("--max-delta-eta", type=float, metavar="DETA",
-                   help=f"largest change of q/p' over the window (default {DEFAULT_MAX_CHANGE['eta']:g})")
-    p.add_argument("--max-delta-q", type=float, metavar="DQ",
-                   help=f"largest change of q over the window, as a fraction of p'_cs (default "
-                        f"{DEFAULT_MAX_CHANGE['q']:g})")
-    p.add_argument("--max-delta-p", type=float, metavar="DP",
-                   help=f"largest change of p' over the window, as a fraction of p'_cs (default "
-                        f"{DEFAULT_MAX_CHANGE['p']:g})")
+    p.add_argument(
+        "--max-delta-e",
+        type=float,
+        metavar="DE",
+        help=f"largest change of the void ratio over the window (default {DEFAULT_MAX_CHANGE['e']:g})",
+    )
+    p.add_argument(
+        "--max-delta-eta",
+        type=float,
+        metavar="DETA",
+        help=f"largest change of q/p' over the window (default {DEFAULT_MAX_CHANGE['eta']:g})",
+    )
+    p.add_argument(
+        "--max-delta-q",
+        type=float,
+        metavar="DQ",
+        help=f"largest change of q over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['q']:g})",
+    )
+    p.add_argument(
+        "--max-delta-p",
+        type=float,
+        metavar="DP",
+        help=f"largest change of p' over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['p']:g})",
+    )
     p.set_defaults(func=_cmd_critical_state)
-    p = subparsers.add_parser("fit-csl", help="fit M, Eq. 3 per grading, Eq. 4 and the joint fit to /critical_state",
-                              description="Fit q = M p', Eq. 3 per material and grading, and, where the gradings "
-                                          "determine it, Eq. 4 (two-stage) and the joint Eq. 3+4 fit; write /fits/M, "
-                                          "/fits/csl (with why Eq. 4 is not determined, for one grading), "
-                                          "/fits/grading_law, /fits/csl_joint and print the parameters; a parameter "
-                                          "the data do not determine is printed as such.")
+    p = subparsers.add_parser(
+        "fit-csl",
+        help="fit M, Eq. 3 per grading, Eq. 4 and the joint fit to /critical_state",
+        description="Fit q = M p', Eq. 3 per material and grading, and, where the gradings "
+        "determine it, Eq. 4 (two-stage) and the joint Eq. 3+4 fit; write /fits/M, "
+        "/fits/csl (with why Eq. 4 is not determined, for one grading), "
+        "/fits/grading_law, /fits/csl_joint and print the parameters; a parameter "
+        "the data do not determine is printed as such.",
+    )
     p.add_argument("archive", type=Path)
     p.add_argument("--xi", default=str(XI_PAPER), help="CSL exponent: a number (default 0.9) or 'fit'")
     p.add_argument("--include-all", action="store_true", help="use tests not flagged at critical state too")

@@ -11,13 +11,16 @@ from ..exceptions import TriaxdsError
 def register(subparsers) -> None:
     """Add ``compare ARCHIVE [--reference G] [--candidates G1,G2] [--step S] [--e0-tol T]``."""
     p = subparsers.add_parser(
-        "compare", help="compare simulated tests with the reference tests of an archive",
+        "compare",
+        help="compare simulated tests with the reference tests of an archive",
         description="Pair the tests of the reference group with those of each candidate group, print a "
-                    "ranked table and store the comparison in the archive group /comparison.")
+        "ranked table and store the comparison in the archive group /comparison.",
+    )
     p.add_argument("archive", help="netCDF archive (triaxds)")
     p.add_argument("--reference", default="tests", help="reference tests group (default: tests)")
-    p.add_argument("--candidates", default=None,
-                   help="comma-separated candidate groups (default: every group under simulations/)")
+    p.add_argument(
+        "--candidates", default=None, help="comma-separated candidate groups (default: every group under simulations/)"
+    )
     p.add_argument("--step", type=float, default=0.001, help="strain step of the common axis (default 0.001)")
     p.add_argument("--e0-tol", type=float, default=E0_TOL, help=f"e0 matching tolerance (default {E0_TOL})")
     p.add_argument("--group", default="comparison", help="group to store the result in (default: comparison)")
@@ -39,7 +42,9 @@ def _cmd_compare(args) -> int:
         try:
             sims = tree["/simulations"]
         except KeyError:
-            raise TriaxdsError(f"{args.archive}: no group 'simulations'; name the candidates with --candidates") from None
+            raise TriaxdsError(
+                f"{args.archive}: no group 'simulations'; name the candidates with --candidates"
+            ) from None
         groups = [f"simulations/{k}" for k in sims.children]
     if not groups:
         raise TriaxdsError(f"{args.archive}: no candidate groups")

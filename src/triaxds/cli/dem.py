@@ -33,8 +33,10 @@ def _cmd_run(args) -> int:
     ds = run(spec, cache_dir=args.cache, yade=args.yade, threads=_positive(args.threads, "threads"))
     _write(ds, args.output)
     qs = "quasi-static" if bool(ds["quasi_static"].item()) else "NOT quasi-static"
-    print(f"{spec.test_id()}: e0 = {ds.attrs['e0_achieved']:.4f}, mu_ini = {ds.attrs['mu_ini']:.4g}, {qs}, "
-          f"{ds.attrs['wall_time_s']:.0f} s -> {args.output}")
+    print(
+        f"{spec.test_id()}: e0 = {ds.attrs['e0_achieved']:.4f}, mu_ini = {ds.attrs['mu_ini']:.4g}, {qs}, "
+        f"{ds.attrs['wall_time_s']:.0f} s -> {args.output}"
+    )
     return 0
 
 
@@ -46,14 +48,26 @@ def _cmd_campaign(args) -> int:
     cache = args.cache or DEFAULT_CACHE
     cores = _positive(args.cores_per_worker, "cores-per-worker")
     if args.dry_run:
-        print(format_cost(estimate_cost(specs, workers=_positive(args.workers, "workers"), cores_per_worker=cores,
-                                        cache_dir=cache)))
+        print(
+            format_cost(
+                estimate_cost(
+                    specs, workers=_positive(args.workers, "workers"), cores_per_worker=cores, cache_dir=cache
+                )
+            )
+        )
         return 0
     if not args.output:
         raise DEMError("dem campaign: -o/--output is required (or --dry-run)")
     text = Path(args.spec).read_text()
-    ds = campaign(specs, workers=_positive(args.workers, "workers"), scheduler=args.scheduler, cache_dir=cache,
-                  attrs={"campaign_spec": text}, yade=args.yade, cores_per_worker=cores)
+    ds = campaign(
+        specs,
+        workers=_positive(args.workers, "workers"),
+        scheduler=args.scheduler,
+        cache_dir=cache,
+        attrs={"campaign_spec": text},
+        yade=args.yade,
+        cores_per_worker=cores,
+    )
     _write(ds, args.output)
     failed = failures(ds)
     flagged = int((~ds["quasi_static"].values.astype(bool)).sum()) if "quasi_static" in ds else 0
@@ -80,13 +94,21 @@ def register(subparsers) -> None:
     _add_output(c, "output archive (.nc); not needed with --dry-run", required=False)
     c.add_argument("--dry-run", action="store_true", help="print the cost estimate (core-hours, wall time) and stop")
     c.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
-    c.add_argument("--cores-per-worker", type=int, default=1,
-                   help="cores of each worker (dask resource 'cores'); specimens of 10,000 spheres or more run "
-                        "with that many YADE threads (default 1)")
-    c.add_argument("--scheduler", default=None, help="address of an existing dask scheduler (start its workers "
-                                                     "with --nthreads 1 --resources cores=N)")
-    c.add_argument("--cache", default=None, help=f"run cache folder, may be on a shared filesystem "
-                                                 f"(default {DEFAULT_CACHE})")
+    c.add_argument(
+        "--cores-per-worker",
+        type=int,
+        default=1,
+        help="cores of each worker (dask resource 'cores'); specimens of 10,000 spheres or more run "
+        "with that many YADE threads (default 1)",
+    )
+    c.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of an existing dask scheduler (start its workers with --nthreads 1 --resources cores=N)",
+    )
+    c.add_argument(
+        "--cache", default=None, help=f"run cache folder, may be on a shared filesystem (default {DEFAULT_CACHE})"
+    )
     c.add_argument("--yade", default=None, metavar="PROGRAM", help=yade_help)
     c.set_defaults(func=_cmd_campaign)
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])

@@ -29,8 +29,11 @@ def _cmd_validate(args) -> int:
             for v in violations:
                 print(f"  - {printable(v)}")
         else:
-            print(f"{name}:{printable(p)}: OK ({report.n_tests[p]} tests)" if p in report.n_tests
-                  else f"{name}:{printable(p)}: OK")
+            print(
+                f"{name}:{printable(p)}: OK ({report.n_tests[p]} tests)"
+                if p in report.n_tests
+                else f"{name}:{printable(p)}: OK"
+            )
     return 0 if report.ok else 2
 
 
@@ -62,8 +65,7 @@ def _cmd_table(args) -> int:
     ids = _per_file(args.test_id, n, "test-id", conv=str)
     tests = []
     for f, e0, conf, cu, tid in zip(args.files, e0s, confs, cus, ids):
-        meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source,
-                    test_type=args.test_type)
+        meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source, test_type=args.test_type)
         if e0 is not None:
             meta["e0"] = e0
         if conf is not None:
@@ -72,9 +74,20 @@ def _cmd_table(args) -> int:
             meta["test_id"] = tid
         if args.back_pressure is not None:
             meta["back_pressure"] = args.back_pressure
-        tests.append(read_table(f, columns=columns, units=units, delimiter=args.delimiter, skiprows=args.skiprows,
-                                extension_positive=args.extension_positive, strain_tolerance=args.strain_tolerance,
-                                strain_noise=args.strain_noise, on_reversal=args.on_reversal, **meta))
+        tests.append(
+            read_table(
+                f,
+                columns=columns,
+                units=units,
+                delimiter=args.delimiter,
+                skiprows=args.skiprows,
+                extension_positive=args.extension_positive,
+                strain_tolerance=args.strain_tolerance,
+                strain_noise=args.strain_noise,
+                on_reversal=args.on_reversal,
+                **meta,
+            )
+        )
     ds = schema.combine(tests) if len(tests) > 1 else tests[0]
     _write_tests(ds, args.output, args.group)
     print(f"{args.output}: wrote {ds.sizes['test']} test(s) to /{args.group.strip('/')}")
@@ -103,8 +116,12 @@ def _cmd_gdslab(args) -> int:
 
     n = len(args.files)
     tests = []
-    for f, e0, cu, conf in zip(args.files, _per_file(args.e0, n, "e0"), _per_file(args.cu, n, "cu"),
-                               _per_file(args.confinement, n, "confinement", conv=str)):
+    for f, e0, cu, conf in zip(
+        args.files,
+        _per_file(args.e0, n, "e0"),
+        _per_file(args.cu, n, "cu"),
+        _per_file(args.confinement, n, "confinement", conv=str),
+    ):
         meta = dict(material=args.material, Cu=cu, source=args.source)
         if args.drainage is not None:
             meta["drainage"] = args.drainage
@@ -130,8 +147,9 @@ def _cmd_export(args) -> int:
     units = _pairs(args.units, "units")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
-        files = export_archive(args.archive, args.output, args.format, groups=args.group,
-                               layout=args.layout.replace("-", "_"), units=units)
+        files = export_archive(
+            args.archive, args.output, args.format, groups=args.group, layout=args.layout.replace("-", "_"), units=units
+        )
     for w in caught:
         print(f"warning: {w.message}")
     where = files[0] if len(files) == 1 else f"{args.output} ({len(files)} files)"
@@ -141,19 +159,40 @@ def _cmd_export(args) -> int:
 
 def _metadata_args(p, files_help: str) -> None:
     p.add_argument("files", nargs="+", type=Path, metavar="FILE", help=files_help)
-    p.add_argument("--material", type=_nonempty,
-                   help="material name (required unless the file's header states it: '# material = ...')")
-    p.add_argument("--cu", action="append", metavar="CU",
-                   help="coefficient of uniformity (one value, or one per file: repeat or comma list; "
-                        "default: unknown, NaN)")
-    p.add_argument("--drainage", choices=list(schema.DRAINAGE_VALUES),
-                   help="drainage of the shearing (required for triaxial tests; compression tests are drained)")
-    p.add_argument("--test-type", choices=list(schema.TEST_TYPES), default=None,
-                   help="triaxial_compression (default), triaxial_extension, isotropic_compression or oedometer")
-    p.add_argument("--confinement", action="append", metavar="KPA",
-                   help="effective confinement in kPa or with units ('0.5MPa'); one or one per file")
-    p.add_argument("--e0", action="append", metavar="E0",
-                   help="void ratio at the start of shearing; per file ('nan' to import without one)")
+    p.add_argument(
+        "--material",
+        type=_nonempty,
+        help="material name (required unless the file's header states it: '# material = ...')",
+    )
+    p.add_argument(
+        "--cu",
+        action="append",
+        metavar="CU",
+        help="coefficient of uniformity (one value, or one per file: repeat or comma list; default: unknown, NaN)",
+    )
+    p.add_argument(
+        "--drainage",
+        choices=list(schema.DRAINAGE_VALUES),
+        help="drainage of the shearing (required for triaxial tests; compression tests are drained)",
+    )
+    p.add_argument(
+        "--test-type",
+        choices=list(schema.TEST_TYPES),
+        default=None,
+        help="triaxial_compression (default), triaxial_extension, isotropic_compression or oedometer",
+    )
+    p.add_argument(
+        "--confinement",
+        action="append",
+        metavar="KPA",
+        help="effective confinement in kPa or with units ('0.5MPa'); one or one per file",
+    )
+    p.add_argument(
+        "--e0",
+        action="append",
+        metavar="E0",
+        help="void ratio at the start of shearing; per file ('nan' to import without one)",
+    )
     p.add_argument("--source", default="experiment")
     p.add_argument("--group", default="tests", help="archive group (default tests)")
     _add_output(p, "archive to write (appended to if it exists)")
@@ -161,9 +200,12 @@ def _metadata_args(p, files_help: str) -> None:
 
 def register(subparsers) -> None:
     """Add ``validate FILE``, ``info FILE``, ``import`` (sub-verbs ``table``, ``ags4``, ``gdslab``) and ``export``."""
-    p = subparsers.add_parser("validate", help="validate every tests group of an archive or netCDF file",
-                              description="Validate every tests group of a triaxds archive (or plain netCDF "
-                                          "file); print OK or the violations; exit 2 on violations.")
+    p = subparsers.add_parser(
+        "validate",
+        help="validate every tests group of an archive or netCDF file",
+        description="Validate every tests group of a triaxds archive (or plain netCDF "
+        "file); print OK or the violations; exit 2 on violations.",
+    )
     p.add_argument("file", type=Path)
     p.set_defaults(func=_cmd_validate)
     p = subparsers.add_parser("info", help="summarise an archive (groups, tests, materials, Cu, confinements)")
@@ -175,30 +217,60 @@ def register(subparsers) -> None:
     imp.set_defaults(func=lambda args: (imp.print_help(), 2)[1])
     t = sub.add_parser("table", help="delimited/whitespace text tables (one test per file)")
     _metadata_args(t, "text files, one test each")
-    t.add_argument("--columns", help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v (default: the "
-                                     "columns named after schema variables, as triaxds export writes them)")
+    t.add_argument(
+        "--columns",
+        help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v (default: the "
+        "columns named after schema variables, as triaxds export writes them)",
+    )
     t.add_argument("--units", help="name=unit pairs, e.g. eps_a=%%,q=kPa,eps_v=%%")
     t.add_argument("--test-id", action="append", help="test identifiers (default: file stems)")
-    t.add_argument("--delimiter", default=None, type=_nonempty, help="field separator (default: comma, "
-                   "semicolon or whitespace, from the first data line)")
+    t.add_argument(
+        "--delimiter",
+        default=None,
+        type=_nonempty,
+        help="field separator (default: comma, semicolon or whitespace, from the first data line)",
+    )
     t.add_argument("--skiprows", type=int, default=None)
-    t.add_argument("--extension-positive", action="store_true",
-                   help="the files' strains are extension positive: flip them to compression positive")
-    t.add_argument("--strain-tolerance", type=float, default=DEFAULT_STRAIN_TOLERANCE, metavar="STRAIN",
-                   help="largest step back of the axial strain read as noise, absolute strain (default 0.001)")
-    t.add_argument("--strain-noise", choices=STRAIN_NOISE, default="drop",
-                   help="drop the noisy samples (default) or keep them with the strain held")
-    t.add_argument("--on-reversal", choices=ON_REVERSAL, default="error",
-                   help="a larger step back (unloading): error (default) or keep the first loading branch")
-    t.add_argument("--back-pressure", metavar="KPA",
-                   help="back pressure subtracted from a pore_pressure column (kPa or with units; default: the "
-                        "pore pressure at the start of shearing)")
+    t.add_argument(
+        "--extension-positive",
+        action="store_true",
+        help="the files' strains are extension positive: flip them to compression positive",
+    )
+    t.add_argument(
+        "--strain-tolerance",
+        type=float,
+        default=DEFAULT_STRAIN_TOLERANCE,
+        metavar="STRAIN",
+        help="largest step back of the axial strain read as noise, absolute strain (default 0.001)",
+    )
+    t.add_argument(
+        "--strain-noise",
+        choices=STRAIN_NOISE,
+        default="drop",
+        help="drop the noisy samples (default) or keep them with the strain held",
+    )
+    t.add_argument(
+        "--on-reversal",
+        choices=ON_REVERSAL,
+        default="error",
+        help="a larger step back (unloading): error (default) or keep the first loading branch",
+    )
+    t.add_argument(
+        "--back-pressure",
+        metavar="KPA",
+        help="back pressure subtracted from a pore_pressure column (kPa or with units; default: the "
+        "pore pressure at the start of shearing)",
+    )
     t.set_defaults(func=_cmd_table)
     a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")
     a.add_argument("file", type=Path)
     a.add_argument("--oedometer", action="store_true", help="also read the oedometer tests of CONG/CONS")
-    a.add_argument("--on-reversal", choices=ON_REVERSAL, default="error",
-                   help="an unloading increment of an oedometer test: error (default) or keep the first loading")
+    a.add_argument(
+        "--on-reversal",
+        choices=ON_REVERSAL,
+        default="error",
+        help="an unloading increment of an oedometer test: error (default) or keep the first loading",
+    )
     a.add_argument("--material", type=_nonempty, help="material of the oedometer tests (default: SPEC_DESC)")
     a.add_argument("--cu", type=float, help="coefficient of uniformity of the oedometer tests (default: unknown)")
     _add_output(a)
@@ -209,15 +281,22 @@ def register(subparsers) -> None:
     g.add_argument("--diameter-mm", type=float, required=True)
     g.set_defaults(func=_cmd_gdslab)
 
-    e = subparsers.add_parser("export", help="export the tests of an archive to CSV, Excel or AGS4",
-                              description="Export the tests groups of an archive: CSV (one file per test in a "
-                                          "folder, or a long table), xlsx (one sheet per group) or AGS4 (TREG/TRET "
-                                          "at failure, CONG/CONS, and the AGS4 summaries 'import ags4' stored); "
-                                          "names and units are written in the file.")
+    e = subparsers.add_parser(
+        "export",
+        help="export the tests of an archive to CSV, Excel or AGS4",
+        description="Export the tests groups of an archive: CSV (one file per test in a "
+        "folder, or a long table), xlsx (one sheet per group) or AGS4 (TREG/TRET "
+        "at failure, CONG/CONS, and the AGS4 summaries 'import ags4' stored); "
+        "names and units are written in the file.",
+    )
     e.add_argument("archive", type=Path, metavar="ARCHIVE")
     e.add_argument("--format", required=True, choices=["csv", "xlsx", "ags4"])
-    e.add_argument("--layout", choices=["per-test", "long"], default="per-test",
-                   help="csv: one file per test in the folder -o (default) or one long table -o")
+    e.add_argument(
+        "--layout",
+        choices=["per-test", "long"],
+        default="per-test",
+        help="csv: one file per test in the folder -o (default) or one long table -o",
+    )
     e.add_argument("--group", action="append", help="tests group to export (repeat; default: every tests group)")
     e.add_argument("--units", help="output units, name=unit pairs converted with pint, e.g. q=MPa,eps_a=%%")
     _add_output(e, "file to write (a folder for csv one file per test)")

@@ -106,16 +106,22 @@ def _with_csl_from(model, spec: str, archives: list, tests=None):
 
 
 def _add_model_options(p) -> None:
-    p.add_argument("--option", action="append", metavar="NAME=VALUE",
-                   help="a model option, repeatable (e.g. NorSand ocr=2, strain=engineering, cap_softening=false, "
-                        "pore_fluid_modulus=2e6; Model-Cu hardening=printed, xi=0.7; Model-Ig state_terms=...)")
+    p.add_argument(
+        "--option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a model option, repeatable (e.g. NorSand ocr=2, strain=engineering, cap_softening=false, "
+        "pore_fluid_modulus=2e6; Model-Cu hardening=printed, xi=0.7; Model-Ig state_terms=...)",
+    )
 
 
 def _value_text(res, k, v) -> str:
     """``k = v`` of a calibrated parameter, or ``k not determined`` (standard error above its value)."""
     bad = [m for m in res.ill_posed if f"'{k}'" in m and "not determined" in m]
-    if bad or (k in res.tied and any(f"'{u}'" in m and "not determined" in m and u in res.tied[k]
-                                     for m in res.ill_posed for u in res.varied)):
+    if bad or (
+        k in res.tied
+        and any(f"'{u}'" in m and "not determined" in m and u in res.tied[k] for m in res.ill_posed for u in res.varied)
+    ):
         return f"{k} not determined"
     return f"{k} = {v:.5g}"
 
@@ -126,19 +132,29 @@ def _value_text(res, k, v) -> str:
 def register_simulate(subparsers) -> None:
     """Add the ``simulate`` verb."""
     p = subparsers.add_parser(
-        "simulate", help="simulate triaxial tests with Model-Cu or Model-Ig",
+        "simulate",
+        help="simulate triaxial tests with Model-Cu or Model-Ig",
         description="Simulate drained or undrained triaxial compression tests with a constitutive model and "
-                    "write them to an archive group /simulations/<model>.")
+        "write them to an archive group /simulations/<model>.",
+    )
     p.add_argument("--model", choices=_model_names(), help="constitutive model (default: the --params file's)")
     p.add_argument("--preset", help="parameter preset (e.g. dem, glass_beads, hostun)")
-    p.add_argument("--params", help="TOML/JSON parameter file (e.g. written by triaxds calibrate): the model, its "
-                                    "parameters and options; a material without a preset needs only this")
-    p.add_argument("--hardening", help="Model-Cu hardening law: kp_equals_Gp (default) or printed "
-                                       "(the same as --option hardening=...)")
+    p.add_argument(
+        "--params",
+        help="TOML/JSON parameter file (e.g. written by triaxds calibrate): the model, its "
+        "parameters and options; a material without a preset needs only this",
+    )
+    p.add_argument(
+        "--hardening",
+        help="Model-Cu hardening law: kp_equals_Gp (default) or printed (the same as --option hardening=...)",
+    )
     _add_model_options(p)
-    p.add_argument("--csl-from", metavar="[ARCHIVE:]GROUP",
-                   help="set the model's CSL from a fit group, e.g. fits/csl or fits/grading_law (of ARCHIVE, else of "
-                        "the --like archive, else of the output archive)")
+    p.add_argument(
+        "--csl-from",
+        metavar="[ARCHIVE:]GROUP",
+        help="set the model's CSL from a fit group, e.g. fits/csl or fits/grading_law (of ARCHIVE, else of "
+        "the --like archive, else of the output archive)",
+    )
     p.add_argument("--like", metavar="ARCHIVE", help="simulate the tests of this archive's /tests group")
     p.add_argument("--like-group", default="tests", help="group of --like to read (default tests)")
     p.add_argument("--material", type=_nonempty, help="material name of the tests (default: the preset's)")
@@ -167,18 +183,29 @@ def _cmd_simulate(args) -> int:
     if args.like:
         like = read_group(args.like, args.like_group)
     else:
-        missing = [f"--{n}" for n, v in (("cu", args.cu), ("confinement", args.confinement), ("e0", args.e0))
-                   if v is None]
+        missing = [
+            f"--{n}" for n, v in (("cu", args.cu), ("confinement", args.confinement), ("e0", args.e0)) if v is None
+        ]
         if missing or args.drainage is None:
-            raise ModelError(f"simulate: give {', '.join(missing + ([] if args.drainage else ['--drained or --undrained']))}"
-                             " (or --like ARCHIVE)")
-        material = args.material or getattr(model, "material", None) or (
-            get_preset(args.preset).get("material", args.preset) if args.preset else None)
+            raise ModelError(
+                f"simulate: give {', '.join(missing + ([] if args.drainage else ['--drained or --undrained']))}"
+                " (or --like ARCHIVE)"
+            )
+        material = (
+            args.material
+            or getattr(model, "material", None)
+            or (get_preset(args.preset).get("material", args.preset) if args.preset else None)
+        )
         if not material:
             raise ModelError("simulate: give --material (the parameters name none)")
-        like = test_programme(material=material, Cu=_floats(args.cu, "cu"),
-                              confinement=_floats(args.confinement, "confinement"), e0=_floats(args.e0, "e0"),
-                              drainage=args.drainage, eps_max=_floats(args.eps_max, "eps-max"))
+        like = test_programme(
+            material=material,
+            Cu=_floats(args.cu, "cu"),
+            confinement=_floats(args.confinement, "confinement"),
+            e0=_floats(args.e0, "e0"),
+            drainage=args.drainage,
+            eps_max=_floats(args.eps_max, "eps-max"),
+        )
     if args.csl_from:
         model = _with_csl_from(model, args.csl_from, [args.like, args.output], like)
     em = _floats(args.eps_max, "eps-max")
@@ -196,24 +223,29 @@ def _cmd_simulate(args) -> int:
 def register_calibrate(subparsers) -> None:
     """Add the ``calibrate`` verb."""
     p = subparsers.add_parser(
-        "calibrate", help="calibrate Model-Cu or Model-Ig parameters on tests of an archive",
+        "calibrate",
+        help="calibrate Model-Cu or Model-Ig parameters on tests of an archive",
         description="Fit model parameters by least squares to tests of an archive's /tests group (curves "
-                    "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
-                    "by its data range); write the parameters as TOML (usable by 'triaxds simulate --params') "
-                    "and store the calibration in the archive.  --recipe runs the paper's procedure instead: the "
-                    "CSL from the archive's critical states (or --csl / --csl-from), one drained test at the "
-                    "paper's pressure (or --tests), every test predicted.")
+        "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
+        "by its data range); write the parameters as TOML (usable by 'triaxds simulate --params') "
+        "and store the calibration in the archive.  --recipe runs the paper's procedure instead: the "
+        "CSL from the archive's critical states (or --csl / --csl-from), one drained test at the "
+        "paper's pressure (or --tests), every test predicted.",
+    )
     p.add_argument("archive", metavar="ARCHIVE", help="archive with a /tests group")
     p.add_argument("--model", choices=_model_names(), help="constitutive model (default: the --params file's)")
-    p.add_argument("--preset", help="starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)")
+    p.add_argument(
+        "--preset", help="starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)"
+    )
     p.add_argument("--params", help="TOML/JSON file of starting parameters and options (instead of a preset)")
     p.add_argument("--material", help="material of the tests to calibrate on (default: the only one)")
     p.add_argument("--tests", help="test_id values, comma-separated (--recipe: the one calibration test)")
     p.add_argument("--cu", type=float, help="select tests of this Cu")
     p.add_argument("--confinement", type=float, help="select tests of this confinement [kPa]")
     p.add_argument("--drainage", choices=["drained", "undrained"], help="select tests of this drainage")
-    p.add_argument("--vary", help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu; --recipe default "
-                                  "G_p,D,phi_mu and G0)")
+    p.add_argument(
+        "--vary", help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu; --recipe default G_p,D,phi_mu and G0)"
+    )
     p.add_argument("--fixed", help="name=value pairs, comma-separated, set and kept")
     p.add_argument("--bounds", help="name=lower:upper pairs, comma-separated (e.g. G0=10:1000,D=0.1:5)")
     p.add_argument("--tied", help="name=expression pairs, separated by ';' (e.g. 'K0=G0/0.75')")
@@ -221,22 +253,39 @@ def register_calibrate(subparsers) -> None:
     p.add_argument("--increments", type=int, default=CALIBRATION_INCREMENTS, help="strain increments per evaluation")
     r = p.add_argument_group("the paper's recipe")
     r.add_argument("--recipe", action="store_true", help="the paper's procedure (Model-Cu): CSL, one test, prediction")
-    r.add_argument("--csl", help="the CSL to use: name=value pairs, e.g. e_ref=0.934,lambda=0.019,xi=0.7 (or "
-                                 "lambda= alone: e_ref from the critical states; or a_e..c_lambda)")
+    r.add_argument(
+        "--csl",
+        help="the CSL to use: name=value pairs, e.g. e_ref=0.934,lambda=0.019,xi=0.7 (or "
+        "lambda= alone: e_ref from the critical states; or a_e..c_lambda)",
+    )
     r.add_argument("--csl-source", help="where --csl comes from (a citation, recorded with the result)")
-    p.add_argument("--csl-from", metavar="GROUP", help="take the CSL from a fit group of the archive, e.g. fits/csl "
-                                                       "or fits/grading_law (with --recipe: the recipe's CSL step; "
-                                                       "without: the starting model's CSL, kept in the fit)")
+    p.add_argument(
+        "--csl-from",
+        metavar="GROUP",
+        help="take the CSL from a fit group of the archive, e.g. fits/csl "
+        "or fits/grading_law (with --recipe: the recipe's CSL step; "
+        "without: the starting model's CSL, kept in the fit)",
+    )
     _add_model_options(p)
-    r.add_argument("--calibration-pressure", type=float, metavar="KPA",
-                   help="pressure of the calibration test (default: the paper's, 500 kPa DEM, 400 kPa lab)")
-    r.add_argument("--include-all", action="store_true",
-                   help="every test's final-window average is its critical state (the paper's DEM method)")
+    r.add_argument(
+        "--calibration-pressure",
+        type=float,
+        metavar="KPA",
+        help="pressure of the calibration test (default: the paper's, 500 kPa DEM, 400 kPa lab)",
+    )
+    r.add_argument(
+        "--include-all",
+        action="store_true",
+        help="every test's final-window average is its critical state (the paper's DEM method)",
+    )
     _add_output(p, "TOML file of the calibrated parameters")
     p.add_argument("--group", help="archive group (default calibration/<name>)")
     p.add_argument("--name", default="cli", help="calibration name (default cli)")
-    p.add_argument("--flag-ill-posed", action="store_true",
-                   help="write an ill-posed calibration (success = false) instead of failing")
+    p.add_argument(
+        "--flag-ill-posed",
+        action="store_true",
+        help="write an ill-posed calibration (success = false) instead of failing",
+    )
     p.set_defaults(func=_cmd_calibrate)
 
 
@@ -279,11 +328,18 @@ def _cmd_calibrate(args) -> int:
         from ..schema import sel_tests
 
         data = sel_tests(data, material=args.material)
-    sel = {k: v for k, v in (("Cu", args.cu), ("confinement", args.confinement), ("drainage", args.drainage))
-           if v is not None}
+    sel = {
+        k: v
+        for k, v in (("Cu", args.cu), ("confinement", args.confinement), ("drainage", args.drainage))
+        if v is not None
+    }
     fixed = _pairs(args.fixed, "fixed", conv=float, error=CalibrationError)
-    common = dict(curves=_names(args.curves), n_increments=args.increments, name=args.name,
-                  errors="flag" if args.flag_ill_posed else "raise")
+    common = dict(
+        curves=_names(args.curves),
+        n_increments=args.increments,
+        name=args.name,
+        errors="flag" if args.flag_ill_posed else "raise",
+    )
     if args.bounds:
         common["bounds"] = _bounds(args.bounds)
     if fixed:
@@ -314,10 +370,17 @@ def _cmd_calibrate(args) -> int:
             raise CalibrationError("--tied is for plain calibrations; the recipe ties K0 = G0/0.75 itself")
         with warnings.catch_warnings():  # an ill-posed result is printed below, on its own lines
             warnings.simplefilter("ignore", CalibrationWarning)
-            rr = calibrate_paper_recipe(model, data, calibration_test=tests[0] if tests else None,
-                                        critical_states=cs, csl=csl, calibration_pressure=args.calibration_pressure,
-                                        vary=_names(args.vary) or ("G_p", "D", "phi_mu"),
-                                        include_all=args.include_all, **common)
+            rr = calibrate_paper_recipe(
+                model,
+                data,
+                calibration_test=tests[0] if tests else None,
+                critical_states=cs,
+                csl=csl,
+                calibration_pressure=args.calibration_pressure,
+                vary=_names(args.vary) or ("G_p", "D", "phi_mu"),
+                include_all=args.include_all,
+                **common,
+            )
         res = rr.calibration
         print("\n".join(rr.steps[:-1]) + ("" if cs is None else "\n(critical states: the archive's /critical_state)"))
     else:
@@ -326,24 +389,36 @@ def _cmd_calibrate(args) -> int:
         if args.csl_from:
             from ..schema import sel_tests
 
-            model = _with_csl_from(model, f"{args.archive}:{args.csl_from}", [args.archive],
-                                   sel_tests(data, **sel) if sel else data)
+            model = _with_csl_from(
+                model, f"{args.archive}:{args.csl_from}", [args.archive], sel_tests(data, **sel) if sel else data
+            )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
-            res = calibrate(model, data, vary=_names(args.vary) or [], tests=_names(args.tests),
-                            tied=_tied(args.tied), **common, **sel)
+            res = calibrate(
+                model,
+                data,
+                vary=_names(args.vary) or [],
+                tests=_names(args.tests),
+                tied=_tied(args.tied),
+                **common,
+                **sel,
+            )
     res.to_toml(args.output)
     group = (args.group or f"calibration/{args.name}").strip("/")
     res.to_archive(args.archive, group=group)
-    print(f"{model.source} calibrated on {len(res.tests)} test(s) ({'success' if res.success else 'ILL-POSED'}): "
-          + ", ".join(_value_text(res, k, v) for k, v in res.values.items())
-          + f"; cost {res.cost_initial:.4g} -> {res.cost:.4g}; {res.nfev} evaluations, {res.elapsed_s:.2f} s"
-          + f" -> {args.output}, {args.archive}:/{group}")
+    print(
+        f"{model.source} calibrated on {len(res.tests)} test(s) ({'success' if res.success else 'ILL-POSED'}): "
+        + ", ".join(_value_text(res, k, v) for k, v in res.values.items())
+        + f"; cost {res.cost_initial:.4g} -> {res.cost:.4g}; {res.nfev} evaluations, {res.elapsed_s:.2f} s"
+        + f" -> {args.output}, {args.archive}:/{group}"
+    )
     if not res.success:
         print(f"ill-posed: {res.message}")
     if args.recipe:
         m = rr.metrics
         for k in range(m.sizes["fit"]):
-            print(f"  {m['test_id'].values[k]} {m['curve'].values[k]} ({m['role'].values[k]}): NRMSE "
-                  f"{float(m['nrmse'].values[k]):.4f}")
+            print(
+                f"  {m['test_id'].values[k]} {m['curve'].values[k]} ({m['role'].values[k]}): NRMSE "
+                f"{float(m['nrmse'].values[k]):.4f}"
+            )
     return 0

@@ -33,15 +33,21 @@ def _cmd_report(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``report ARCHIVE -o report.html [--format html|md] [--title ...] [--input FILE ...]``."""
-    p = subparsers.add_parser("report", help="write an HTML (or Markdown) report of an archive",
-                              description="Write a report of a triaxds archive: test inventory, critical states, "
-                                          "fits (M, Eq. 3, Eq. 4), calibrated parameters, data vs models, provenance. "
-                                          "HTML is one self-contained file; Markdown puts its figures in <name>_files/.")
+    p = subparsers.add_parser(
+        "report",
+        help="write an HTML (or Markdown) report of an archive",
+        description="Write a report of a triaxds archive: test inventory, critical states, "
+        "fits (M, Eq. 3, Eq. 4), calibrated parameters, data vs models, provenance. "
+        "HTML is one self-contained file; Markdown puts its figures in <name>_files/.",
+    )
     p.add_argument("archive", help="triaxds archive (netCDF)")
     _add_output(p, "output file (default: ARCHIVE with .html/.md)", required=False)
-    p.add_argument("--format", choices=("html", "md"), default=None,
-                   help="html (default, or from the -o suffix) or md")
+    p.add_argument("--format", choices=("html", "md"), default=None, help="html (default, or from the -o suffix) or md")
     p.add_argument("--title", default=None, help="report title")
-    p.add_argument("--input", action="append", metavar="FILE",
-                   help="input file to list with its SHA-256 in the provenance (repeatable)")
+    p.add_argument(
+        "--input",
+        action="append",
+        metavar="FILE",
+        help="input file to list with its SHA-256 in the provenance (repeatable)",
+    )
     p.set_defaults(func=_cmd_report)

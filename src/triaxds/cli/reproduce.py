@@ -6,11 +6,13 @@ from __future__ import annotations
 def register(subparsers) -> None:
     """Add ``reproduce --out DIR``."""
     p = subparsers.add_parser(
-        "reproduce", help="the paper end to end on the shipped data (what `make demo` runs)",
+        "reproduce",
+        help="the paper end to end on the shipped data (what `make demo` runs)",
         description="Reproduce the paper's workflow on the data shipped with triaxds: DEM critical states "
-                    "and CSL fits, Model-Cu calibration and prediction, the glass-bead and Hostun programmes, "
-                    "Model-Ig vs Model-Cu; writes DIR/archive.nc, DIR/report.html, DIR/figures/.\n\n"
-                    "example: triaxds reproduce --out demo_output")
+        "and CSL fits, Model-Cu calibration and prediction, the glass-bead and Hostun programmes, "
+        "Model-Ig vs Model-Cu; writes DIR/archive.nc, DIR/report.html, DIR/figures/.\n\n"
+        "example: triaxds reproduce --out demo_output",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--run-dem", action="store_true", help="rerun the DEM campaign first (hours)")
     p.add_argument("--workers", type=int, default=None, help="dask workers of the DEM campaign")
@@ -22,8 +24,9 @@ def register(subparsers) -> None:
 def _cmd_reproduce(args) -> int:
     from ..reproduce import reproduce
 
-    out = reproduce(args.out, run_dem=args.run_dem, workers=args.workers, scheduler=args.scheduler,
-                    progress=not args.no_progress)
+    out = reproduce(
+        args.out, run_dem=args.run_dem, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
+    )
     print(out.table())
     print("\nwritten: " + ", ".join(str(f) for f in out.files))
     return 0

@@ -14,5 +14,16 @@ from .campaign import campaign, estimate_cost, failures, load_campaign
 from .runner import prepare, run
 from .spec import PAPER_MU_INI, TABLE1, TestSpec, campaign_specs, table1_specimen
 
-__all__ = ["TestSpec", "run", "prepare", "campaign", "campaign_specs", "estimate_cost", "failures", "load_campaign",
-           "table1_specimen", "TABLE1", "PAPER_MU_INI"]
+__all__ = [
+    "PAPER_MU_INI",
+    "TABLE1",
+    "TestSpec",
+    "campaign",
+    "campaign_specs",
+    "estimate_cost",
+    "failures",
+    "load_campaign",
+    "prepare",
+    "run",
+    "table1_specimen",
+]

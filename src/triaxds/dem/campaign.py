@@ -118,7 +118,7 @@ def estimate(spec: TestSpec) -> dict:
     """
     g = spec.grading_summary()
     d_light = max(g["d_min"], spec.mass_scaling_d)  # a mass-scaled fine weighs as a mass_scaling_d sphere
-    m_ratio = spec.density * d_light ** 3 / (2630.0 * 0.008 ** 3)
+    m_ratio = spec.density * d_light**3 / (2630.0 * 0.008**3)
     dt = DT_8MM * math.sqrt(m_ratio * 1.5e8 / spec.kn) * (spec.timestep_safety / 0.8)
     cap = spec.inertial_number_max * math.sqrt(spec.confinement * 1e3 / g["rho_eff"]) / g["d50"]
     rate = cap if spec.strain_rate is None else min(spec.strain_rate, cap)
@@ -127,9 +127,15 @@ def estimate(spec: TestSpec) -> dict:
     trials = 1 if spec.e0 is None else min(spec.max_calibration_trials, 4)
     prep_its = trials * PREP_TRIAL_ITERATIONS
     n = spec.n_particles
-    return {"dt": dt, "strain_rate": rate, "iterations_shear": shear, "iterations_test": test_its,
-            "iterations_preparation": prep_its, "core_s_test": test_its * n / THROUGHPUT,
-            "core_s_preparation": prep_its * n / THROUGHPUT}
+    return {
+        "dt": dt,
+        "strain_rate": rate,
+        "iterations_shear": shear,
+        "iterations_test": test_its,
+        "iterations_preparation": prep_its,
+        "core_s_test": test_its * n / THROUGHPUT,
+        "core_s_preparation": prep_its * n / THROUGHPUT,
+    }
 
 
 def estimate_cost(specs, *, workers: int = 2, cores_per_worker: int = 1, cache_dir=None) -> dict:
@@ -156,34 +162,61 @@ def estimate_cost(specs, *, workers: int = 2, cores_per_worker: int = 1, cache_d
             cost += est["core_s_preparation"]
         cached = bool(cache and (cache / "runs" / f"{s.cache_key()}.nc").exists())
         threads = threads_for(s, cores_per_worker)
-        rows.append({"test_id": s.test_id(), "n_particles": s.n_particles, "threads": threads,
-                     "iterations": est["iterations_test"], "core_s": cost, "cached": cached})
+        rows.append(
+            {
+                "test_id": s.test_id(),
+                "n_particles": s.n_particles,
+                "threads": threads,
+                "iterations": est["iterations_test"],
+                "core_s": cost,
+                "cached": cached,
+            }
+        )
         if cached:
             done += cost
         else:
             total += cost
             longest = max(longest, cost / threads)
     cores = max(1, workers * cores_per_worker)
-    return {"rows": rows, "core_hours": total / 3600.0, "core_hours_done": done / 3600.0,
-            "wall_hours": max(total / cores, longest) / 3600.0, "cores": cores}
+    return {
+        "rows": rows,
+        "core_hours": total / 3600.0,
+        "core_hours_done": done / 3600.0,
+        "wall_hours": max(total / cores, longest) / 3600.0,
+        "cores": cores,
+    }
 
 
 def format_cost(cost: dict) -> str:
     """The cost estimate as a text table (what ``triaxds dem campaign --dry-run`` prints)."""
     lines = [f"{'test':<28} {'spheres':>8} {'threads':>7} {'iterations':>11} {'core-h':>7}  cached"]
     for r in cost["rows"]:
-        lines.append(f"{r['test_id']:<28} {r['n_particles']:>8d} {r['threads']:>7d} {r['iterations']:>11.3g} "
-                     f"{r['core_s'] / 3600.0:>7.2f}  {'yes' if r['cached'] else ''}")
-    lines.append(f"total to run: {cost['core_hours']:.1f} core-hours (+{cost['core_hours_done']:.1f} in the cache); "
-                 f"about {cost['wall_hours']:.1f} h on {cost['cores']} cores (estimate +-30 %, "
-                 f"{THROUGHPUT:.2g} sphere-iterations per core-second)")
+        lines.append(
+            f"{r['test_id']:<28} {r['n_particles']:>8d} {r['threads']:>7d} {r['iterations']:>11.3g} "
+            f"{r['core_s'] / 3600.0:>7.2f}  {'yes' if r['cached'] else ''}"
+        )
+    lines.append(
+        f"total to run: {cost['core_hours']:.1f} core-hours (+{cost['core_hours_done']:.1f} in the cache); "
+        f"about {cost['wall_hours']:.1f} h on {cost['cores']} cores (estimate +-30 %, "
+        f"{THROUGHPUT:.2g} sphere-iterations per core-second)"
+    )
     return "\n".join(lines)
 
 
 # ------------------------------------------------------------------------------ campaign
-def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=None, *,
-             progress: bool = True, attrs=None, raise_on_failure: bool = False, order: str = "given",
-             yade: str | None = None, cores_per_worker: int = 1):
+def campaign(
+    specs,
+    workers: int = 2,
+    scheduler: str | None = None,
+    cache_dir=None,
+    *,
+    progress: bool = True,
+    attrs=None,
+    raise_on_failure: bool = False,
+    order: str = "given",
+    yade: str | None = None,
+    cores_per_worker: int = 1,
+):
     """Run many TestSpecs on dask.distributed; return one combined schema dataset.
 
     Parameters
@@ -224,8 +257,13 @@ def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=No
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               resources={"cores": max(1, int(cores_per_worker))})
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            resources={"cores": max(1, int(cores_per_worker))},
+        )
         client = Client(cluster)
     failed: dict[str, str] = {}
     paths: dict[str, str] = {}
@@ -250,10 +288,29 @@ def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=No
             th = threads_for(s, cores)
             res = {"resources": {"cores": th}} if use_resources else {}
             if pk not in preps:
-                preps[pk] = client.submit(_prep_task, s.to_dict(), str(cache), exe, th, key=f"prep-{pk}",
-                                          priority=2 * (len(todo) - k) + 1, pure=False, **res)
-            f = client.submit(_run_task, s.to_dict(), str(cache), exe, th, preps[pk], key=f"run-{s.cache_key()}",
-                              priority=2 * (len(todo) - k), pure=False, **res)
+                preps[pk] = client.submit(
+                    _prep_task,
+                    s.to_dict(),
+                    str(cache),
+                    exe,
+                    th,
+                    key=f"prep-{pk}",
+                    priority=2 * (len(todo) - k) + 1,
+                    pure=False,
+                    **res,
+                )
+            f = client.submit(
+                _run_task,
+                s.to_dict(),
+                str(cache),
+                exe,
+                th,
+                preps[pk],
+                key=f"run-{s.cache_key()}",
+                priority=2 * (len(todo) - k),
+                pure=False,
+                **res,
+            )
             futs[f.key] = (f, s)
         bar = tqdm(total=len(specs), initial=len(paths), desc="DEM campaign", unit="run", disable=not progress)
         for f in as_completed([f for f, _ in futs.values()]):
@@ -277,18 +334,40 @@ def campaign(specs, workers: int = 2, scheduler: str | None = None, cache_dir=No
         raise DEMError("campaign: every run failed: " + "; ".join(f"{k}: {v[:300]}" for k, v in failed.items()))
     dsets = [read_run(p) for p in done]
     info = dict(attrs or {})
-    info.update({
-        "title": "triaxds DEM campaign (YADE): drained triaxial tests on Talbot-graded spheres",
-        "source_detail": "triaxds.dem.campaign",
-        "engine_version": dsets[0].attrs.get("engine_version", "YADE"),
-        "n_runs": len(dsets), "n_failed": len(failed), "failures": json.dumps(failed),
-        "campaign_wall_time_s": time.time() - t0,
-        "runs": json.dumps([{k: d.attrs.get(k) for k in ("wall_time_s", "wall_time_test_s", "wall_time_preparation_s",
-                                                          "cpu_time_test_s", "cpu_time_preparation_s",
-                                                          "iterations_test", "iterations_preparation", "strain_rate",
-                                                          "inertial_number_max_recorded", "e0_achieved", "mu_ini")}
-                            | {"test_id": str(d["test_id"].values[0])} for d in dsets], default=float),
-    })
+    info.update(
+        {
+            "title": "triaxds DEM campaign (YADE): drained triaxial tests on Talbot-graded spheres",
+            "source_detail": "triaxds.dem.campaign",
+            "engine_version": dsets[0].attrs.get("engine_version", "YADE"),
+            "n_runs": len(dsets),
+            "n_failed": len(failed),
+            "failures": json.dumps(failed),
+            "campaign_wall_time_s": time.time() - t0,
+            "runs": json.dumps(
+                [
+                    {
+                        k: d.attrs.get(k)
+                        for k in (
+                            "wall_time_s",
+                            "wall_time_test_s",
+                            "wall_time_preparation_s",
+                            "cpu_time_test_s",
+                            "cpu_time_preparation_s",
+                            "iterations_test",
+                            "iterations_preparation",
+                            "strain_rate",
+                            "inertial_number_max_recorded",
+                            "e0_achieved",
+                            "mu_ini",
+                        )
+                    }
+                    | {"test_id": str(d["test_id"].values[0])}
+                    for d in dsets
+                ],
+                default=float,
+            ),
+        }
+    )
     return combine(dsets, attrs=info)
 
 
@@ -315,8 +394,10 @@ def archive_groups(ds: xr.Dataset) -> dict:
     b = np.asarray(ds["boundary"].values, str)
     if np.unique(b).size < 2:
         return {"tests": ds}
-    return {"tests": ds.isel(test=np.flatnonzero(b != "periodic")),
-            PERIODIC_GROUP: ds.isel(test=np.flatnonzero(b == "periodic"))}
+    return {
+        "tests": ds.isel(test=np.flatnonzero(b != "periodic")),
+        PERIODIC_GROUP: ds.isel(test=np.flatnonzero(b == "periodic")),
+    }
 
 
 def load_campaign(boundary: str = "walls") -> xr.Dataset:
@@ -327,16 +408,20 @@ def load_campaign(boundary: str = "walls") -> xr.Dataset:
     """
     p = Path(str(resources.files("triaxds") / "data" / "dem_campaign.nc"))
     if not p.exists():
-        raise DEMError(f"{p}: the shipped DEM campaign is missing (regenerate it with "
-                       f"`triaxds dem campaign {campaign_spec_path()} -o {p}`)")
+        raise DEMError(
+            f"{p}: the shipped DEM campaign is missing (regenerate it with "
+            f"`triaxds dem campaign {campaign_spec_path()} -o {p}`)"
+        )
     if boundary not in ("walls", "periodic"):
         raise DEMError(f"load_campaign: boundary is 'walls' or 'periodic', not {boundary!r}")
     from ..io.archive import _file_groups, open_tests
 
     group = "tests" if boundary == "walls" else PERIODIC_GROUP
     if group not in [g.strip("/") for g in _file_groups(p)]:
-        raise DEMError(f"{p}: the shipped DEM campaign has no {boundary} tests (group '{group}'; its spec "
-                       f"{campaign_spec_path().name} names none)")
+        raise DEMError(
+            f"{p}: the shipped DEM campaign has no {boundary} tests (group '{group}'; its spec "
+            f"{campaign_spec_path().name} names none)"
+        )
     return open_tests(p, group=group)
 
 
@@ -351,7 +436,20 @@ def paper_programme_path() -> Path:
     return Path(str(resources.files("triaxds") / "data" / "dem_paper_programme.toml"))
 
 
-__all__ = ["campaign", "combine", "failures", "load_campaign", "campaign_spec_path", "full_campaign_spec_path",
-           "paper_programme_path",
-           "archive_groups", "PERIODIC_GROUP",
-           "estimate", "estimate_cost", "format_cost", "run_cached", "read_run", "threads_for"]
+__all__ = [
+    "PERIODIC_GROUP",
+    "archive_groups",
+    "campaign",
+    "campaign_spec_path",
+    "combine",
+    "estimate",
+    "estimate_cost",
+    "failures",
+    "format_cost",
+    "full_campaign_spec_path",
+    "load_campaign",
+    "paper_programme_path",
+    "read_run",
+    "run_cached",
+    "threads_for",
+]

@@ -55,13 +55,28 @@ def stress_difference(sig_a_wall, sig_l_wall, sig_a_contact, sig_l_contact, mask
     def eta(a, lat):
         return (a - lat) / ((a + 2.0 * lat) / 3.0)
 
-    diffs = [abs(a_w - a_c) / abs(a_c), abs(l_w - l_c) / abs(l_c), abs(eta(a_w, l_w) - eta(a_c, l_c)) / abs(eta(a_c, l_c))]
+    diffs = [
+        abs(a_w - a_c) / abs(a_c),
+        abs(l_w - l_c) / abs(l_c),
+        abs(eta(a_w, l_w) - eta(a_c, l_c)) / abs(eta(a_c, l_c)),
+    ]
     return float(max(diffs))
 
 
-def assess(eps_a, sig_a_wall, sig_l_wall, sig_a_contact, sig_l_contact, unbalanced, kinetic=None, *,
-           boundary: str = "walls", window: float = WINDOW, stress_tol: float = STRESS_TOL,
-           unbalanced_max: float = UNBALANCED_MAX) -> dict:
+def assess(
+    eps_a,
+    sig_a_wall,
+    sig_l_wall,
+    sig_a_contact,
+    sig_l_contact,
+    unbalanced,
+    kinetic=None,
+    *,
+    boundary: str = "walls",
+    window: float = WINDOW,
+    stress_tol: float = STRESS_TOL,
+    unbalanced_max: float = UNBALANCED_MAX,
+) -> dict:
     """Quasi-static evidence of one test over the critical-state window.
 
     Parameters
@@ -90,18 +105,29 @@ def assess(eps_a, sig_a_wall, sig_l_wall, sig_a_contact, sig_l_contact, unbalanc
         if not np.isfinite(diff):
             reasons.append("no contact stress recorded")
         elif diff > stress_tol:
-            reasons.append(f"wall and contact stresses differ by {100 * diff:.1f} % (> {100 * stress_tol:g} %) "
-                           f"over the final {100 * window:g} % of strain")
+            reasons.append(
+                f"wall and contact stresses differ by {100 * diff:.1f} % (> {100 * stress_tol:g} %) "
+                f"over the final {100 * window:g} % of strain"
+            )
     if not np.isfinite(unb) or unb > unbalanced_max:
-        reasons.append(f"mean unbalanced-force ratio {unb:.3g} > {unbalanced_max:g} over the final "
-                       f"{100 * window:g} % of strain")
+        reasons.append(
+            f"mean unbalanced-force ratio {unb:.3g} > {unbalanced_max:g} over the final {100 * window:g} % of strain"
+        )
     ok = not reasons
     if ok:
-        what = (f"walls and contacts within {100 * diff:.2f} %" if boundary == "walls"
-                else "periodic cell (boundary stress = contact stress)")
+        what = (
+            f"walls and contacts within {100 * diff:.2f} %"
+            if boundary == "walls"
+            else "periodic cell (boundary stress = contact stress)"
+        )
         reasons.append(f"quasi-static: {what}, unbalanced-force ratio {unb:.3g}")
-    return {"quasi_static": ok, "reason": "; ".join(reasons), "stress_difference": diff,
-            "unbalanced_force_ratio": unb, "kinetic_energy_ratio": ke}
+    return {
+        "quasi_static": ok,
+        "reason": "; ".join(reasons),
+        "stress_difference": diff,
+        "unbalanced_force_ratio": unb,
+        "kinetic_energy_ratio": ke,
+    }
 
 
 def flag_tests(ds):
@@ -114,21 +140,31 @@ def flag_tests(ds):
     import xarray as xr
 
     rows = []
-    bounds = (np.asarray(ds["boundary"].values, str) if "boundary" in ds.coords
-              else np.full(ds.sizes["test"], "walls"))
+    bounds = np.asarray(ds["boundary"].values, str) if "boundary" in ds.coords else np.full(ds.sizes["test"], "walls")
     ke = ds["kinetic_energy_ratio"].values if "kinetic_energy_ratio" in ds else None
     for i in range(ds.sizes["test"]):
-        rows.append(assess(ds["eps_a"].values[i], ds["sigma_axial"].values[i], ds["sigma_lateral"].values[i],
-                           ds["sigma_contact_axial"].values[i], ds["sigma_contact_lateral"].values[i],
-                           ds["unbalanced_force_ratio"].values[i], None if ke is None else ke[i],
-                           boundary=str(bounds[i])))
-    out = ds.assign_coords(quasi_static=("test", np.array([r["quasi_static"] for r in rows], bool)),
-                           quasi_static_reason=("test", np.array([r["reason"] for r in rows], str)))
-    out["quasi_static"].attrs.update({"units": "1", "long_name": "test is quasi-static over the critical-state "
-                                      "window (see quasi_static_reason)"})
+        rows.append(
+            assess(
+                ds["eps_a"].values[i],
+                ds["sigma_axial"].values[i],
+                ds["sigma_lateral"].values[i],
+                ds["sigma_contact_axial"].values[i],
+                ds["sigma_contact_lateral"].values[i],
+                ds["unbalanced_force_ratio"].values[i],
+                None if ke is None else ke[i],
+                boundary=str(bounds[i]),
+            )
+        )
+    out = ds.assign_coords(
+        quasi_static=("test", np.array([r["quasi_static"] for r in rows], bool)),
+        quasi_static_reason=("test", np.array([r["reason"] for r in rows], str)),
+    )
+    out["quasi_static"].attrs.update(
+        {"units": "1", "long_name": "test is quasi-static over the critical-state window (see quasi_static_reason)"}
+    )
     for k in ("stress_difference", "unbalanced_force_ratio", "kinetic_energy_ratio"):
         out[f"qs_{k}"] = xr.DataArray(np.array([r[k] for r in rows], float), dims=("test",))
     return out
 
 
-__all__ = ["assess", "flag_tests", "stress_difference", "window_mask", "WINDOW", "STRESS_TOL", "UNBALANCED_MAX"]
+__all__ = ["STRESS_TOL", "UNBALANCED_MAX", "WINDOW", "assess", "flag_tests", "stress_difference", "window_mask"]

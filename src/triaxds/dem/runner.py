@@ -57,13 +57,17 @@ def engine(yade: str | None = None) -> str:
     if os.sep in name:
         path = name
         if not os.path.exists(path):
-            raise DEMError(f"DEM engine not found: {name!r} (install YADE, e.g. apt-get install yade, or set "
-                           f"${ENGINE_ENV} / --yade)")
+            raise DEMError(
+                f"DEM engine not found: {name!r} (install YADE, e.g. apt-get install yade, or set "
+                f"${ENGINE_ENV} / --yade)"
+            )
     else:
         path = shutil.which(name)
         if path is None:
-            raise DEMError(f"DEM engine not found: {name!r} is not on the PATH (install YADE, e.g. apt-get "
-                           f"install yade, or set ${ENGINE_ENV} / --yade)")
+            raise DEMError(
+                f"DEM engine not found: {name!r} is not on the PATH (install YADE, e.g. apt-get "
+                f"install yade, or set ${ENGINE_ENV} / --yade)"
+            )
     if os.path.isdir(path) or not os.access(path, os.X_OK):
         raise DEMError(f"DEM engine {path!r} is not executable")
     return os.path.abspath(path)
@@ -169,14 +173,28 @@ def engine_job(spec: TestSpec) -> dict:
     """The flat dict the YADE script reads: the spec plus the derived grading (diameters [m], d50)."""
     g = spec.grading_summary()
     job = spec.to_dict()
-    job.update({"_diameters": spec.diameters().tolist(), "_d50": g["d50"], "_rho_eff": g["rho_eff"],
-                "e_generation": spec.e_generation_used,
-                "mu_ini": spec.mu_ini_guess if spec.e0 is not None else spec.mu_ini})
+    job.update(
+        {
+            "_diameters": spec.diameters().tolist(),
+            "_d50": g["d50"],
+            "_rho_eff": g["rho_eff"],
+            "e_generation": spec.e_generation_used,
+            "mu_ini": spec.mu_ini_guess if spec.e0 is not None else spec.mu_ini,
+        }
+    )
     return job
 
 
-def call_yade(mode: str, spec: TestSpec, out_dir: Path, *, state: str | None = None,
-              timeout_s: float | None = None, yade: str | None = None, threads: int = 1) -> dict:
+def call_yade(
+    mode: str,
+    spec: TestSpec,
+    out_dir: Path,
+    *,
+    state: str | None = None,
+    timeout_s: float | None = None,
+    yade: str | None = None,
+    threads: int = 1,
+) -> dict:
     """Run the YADE script in ``mode`` ('prepare' or 'test'); return its JSON result.
 
     The engine runs in its own process group with a parent-death signal; it is killed (with its
@@ -186,8 +204,7 @@ def call_yade(mode: str, spec: TestSpec, out_dir: Path, *, state: str | None = N
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     limit = float(timeout_s if timeout_s is not None else spec.timeout_s)
-    job = {"mode": mode, "spec": engine_job(spec), "out_dir": str(out_dir), "state": state,
-           "parent_pid": os.getpid()}
+    job = {"mode": mode, "spec": engine_job(spec), "out_dir": str(out_dir), "state": state, "parent_pid": os.getpid()}
     job["spec"]["timeout_s"] = limit
     job_path = out_dir / f"{mode}_job.json"
     job_path.write_text(json.dumps(job))
@@ -203,8 +220,10 @@ def call_yade(mode: str, spec: TestSpec, out_dir: Path, *, state: str | None = N
             rc = proc.wait(timeout=limit + grace)
         except subprocess.TimeoutExpired:
             _kill_group(proc)
-            raise DEMError(f"YADE {mode} of {spec.test_id()} exceeded the wall-clock backstop of "
-                           f"{limit + grace:.0f} s; engine log tail:\n" + _tail(log_path)) from None
+            raise DEMError(
+                f"YADE {mode} of {spec.test_id()} exceeded the wall-clock backstop of "
+                f"{limit + grace:.0f} s; engine log tail:\n" + _tail(log_path)
+            ) from None
         except BaseException:
             _kill_group(proc)
             raise
@@ -214,15 +233,18 @@ def call_yade(mode: str, spec: TestSpec, out_dir: Path, *, state: str | None = N
     res_path = out_dir / f"{mode}.json"
     if rc != 0 or not res_path.exists():
         why = _CODES.get(rc, f"exit status {rc}")
-        raise DEMError(f"YADE {mode} of {spec.test_id()} failed ({why}) after {time.time() - t0:.0f} s; "
-                       f"engine log tail:\n" + _tail(log_path))
+        raise DEMError(
+            f"YADE {mode} of {spec.test_id()} failed ({why}) after {time.time() - t0:.0f} s; "
+            f"engine log tail:\n" + _tail(log_path)
+        )
     res = json.loads(res_path.read_text())
     res["log_tail"] = _tail(log_path, 12)
     return res
 
 
-def prepare(spec: TestSpec, cache_dir=None, *, timeout_s: float | None = None, yade: str | None = None,
-            threads: int = 1) -> dict:
+def prepare(
+    spec: TestSpec, cache_dir=None, *, timeout_s: float | None = None, yade: str | None = None, threads: int = 1
+) -> dict:
     """Prepare (or fetch from ``cache_dir``) the specimen of ``spec`` at p_initial, friction restored.
 
     Returns the preparation record (``state`` = path of the saved YADE specimen, ``mu_ini``, trials ...).
@@ -259,8 +281,9 @@ def prepare(spec: TestSpec, cache_dir=None, *, timeout_s: float | None = None, y
     return rec
 
 
-def run(spec: TestSpec, cache_dir=None, *, keep_files: bool = False, yade: str | None = None,
-        threads: int = 1) -> xr.Dataset:
+def run(
+    spec: TestSpec, cache_dir=None, *, keep_files: bool = False, yade: str | None = None, threads: int = 1
+) -> xr.Dataset:
     """Prepare the specimen of ``spec`` and run its drained triaxial test; return a schema dataset.
 
     Parameters
@@ -308,61 +331,98 @@ def _test_dict(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame) -> dict
     sa, sl = rec["sigma_y"].to_numpy(), _lateral(rec, "sigma")
     ca, cl = rec["sigma_contact_y"].to_numpy(), _lateral(rec, "sigma_contact")
     return {
-        "test_id": spec.test_id(), "material": MATERIAL, "source": SOURCE, "Cu": float(spec.Cu),
-        "confinement": float(spec.confinement), "drainage": spec.drainage, "e0": e0,
-        "eps_a": rec["eps_a"].to_numpy(), "eps_v": rec["eps_v"].to_numpy(), "q": rec["q"].to_numpy(),
-        "p": rec["p"].to_numpy(), "e": rec["e"].to_numpy(),
+        "test_id": spec.test_id(),
+        "material": MATERIAL,
+        "source": SOURCE,
+        "Cu": float(spec.Cu),
+        "confinement": float(spec.confinement),
+        "drainage": spec.drainage,
+        "e0": e0,
+        "eps_a": rec["eps_a"].to_numpy(),
+        "eps_v": rec["eps_v"].to_numpy(),
+        "q": rec["q"].to_numpy(),
+        "p": rec["p"].to_numpy(),
+        "e": rec["e"].to_numpy(),
         "coordination_number": rec["coordination_number"].to_numpy(),
         "unbalanced_force_ratio": rec["unbalanced_force_ratio"].to_numpy(),
         "inertial_number": rec["inertial_number"].to_numpy(),
-        "sigma_lateral": sl, "sigma_axial": sa,
+        "sigma_lateral": sl,
+        "sigma_axial": sa,
         "sigma_top_yade": rec["sigma_top_yade"].to_numpy(),
-        "sigma_contact_axial": ca, "sigma_contact_lateral": cl,
-        "q_contact": ca - cl, "p_contact": (ca + 2.0 * cl) / 3.0,
+        "sigma_contact_axial": ca,
+        "sigma_contact_lateral": cl,
+        "q_contact": ca - cl,
+        "p_contact": (ca + 2.0 * cl) / 3.0,
         "sigma_unbalanced_axial": rec["sigma_unbalanced_y"].to_numpy(),
         "sigma_unbalanced_lateral": _lateral(rec, "sigma_unbalanced"),
         "kinetic_energy_ratio": rec["kinetic_energy_ratio"].to_numpy(),
         "e_interior": rec["e_interior"].to_numpy(),
-        "width": rec["width"].to_numpy(), "height": rec["height"].to_numpy(), "depth": rec["depth"].to_numpy(),
+        "width": rec["width"].to_numpy(),
+        "height": rec["height"].to_numpy(),
+        "depth": rec["depth"].to_numpy(),
         # per-test extras
-        "Cu_measured": round(float(g["Cu_measured"]), 4), "Cu_nominal": float(spec.Cu), "boundary": spec.boundary,
-        "seed": int(spec.seed), "n_particles": int(res["n_particles"]),
+        "Cu_measured": round(float(g["Cu_measured"]), 4),
+        "Cu_nominal": float(spec.Cu),
+        "boundary": spec.boundary,
+        "seed": int(spec.seed),
+        "n_particles": int(res["n_particles"]),
         "mu_ini": float(prep["mu_ini"]),
         "e_calibration": float(prep["e_calibration"]) if prep.get("e_calibration") is not None else np.nan,
         "strain_rate": float(res["strain_rate"]),
         "inertial_number_max": float(spec.inertial_number_max),
-        "shear_damping": float(res["shear_damping"]), "damping_mode": str(res["damping_mode"]),
+        "shear_damping": float(res["shear_damping"]),
+        "damping_mode": str(res["damping_mode"]),
         "dem_spec": json.dumps(spec.to_dict(), sort_keys=True),
-        "dem_run": json.dumps({k: v for k, v in {**res, "preparation": prep}.items() if k != "log_tail"},
-                              sort_keys=True, default=str),
+        "dem_run": json.dumps(
+            {k: v for k, v in {**res, "preparation": prep}.items() if k != "log_tail"}, sort_keys=True, default=str
+        ),
     }
 
 
 _EXTRA_ATTRS = {
-    "sigma_lateral": {"units": "kPa", "long_name": "mean lateral boundary stress (sigma_x + sigma_z) / 2 "
-                                                   "(walls: wall forces over areas; periodic cell: contact stress)"},
-    "sigma_axial": {"units": "kPa", "long_name": "axial boundary stress (walls: top and bottom wall forces over "
-                                                 "the area; periodic cell: contact stress)"},
-    "sigma_top_yade": {"units": "kPa", "long_name": "axial stress on the top wall as reported by YADE's "
-                                                    "TriaxialStressController (independent check)"},
+    "sigma_lateral": {
+        "units": "kPa",
+        "long_name": "mean lateral boundary stress (sigma_x + sigma_z) / 2 "
+        "(walls: wall forces over areas; periodic cell: contact stress)",
+    },
+    "sigma_axial": {
+        "units": "kPa",
+        "long_name": "axial boundary stress (walls: top and bottom wall forces over "
+        "the area; periodic cell: contact stress)",
+    },
+    "sigma_top_yade": {
+        "units": "kPa",
+        "long_name": "axial stress on the top wall as reported by YADE's TriaxialStressController (independent check)",
+    },
     "sigma_contact_axial": {"units": "kPa", "long_name": "axial Love-Weber stress of the contacts"},
     "sigma_contact_lateral": {"units": "kPa", "long_name": "mean lateral Love-Weber stress of the contacts"},
     "q_contact": {"units": "kPa", "long_name": "deviator stress of the contacts (Love-Weber)"},
     "p_contact": {"units": "kPa", "long_name": "mean stress of the contacts (Love-Weber)"},
-    "sigma_unbalanced_axial": {"units": "kPa", "long_name": "axial stress of the particles' unbalanced forces "
-                                                            "(walls: boundary = contact + unbalanced)"},
-    "sigma_unbalanced_lateral": {"units": "kPa", "long_name": "mean lateral stress of the particles' unbalanced "
-                                                              "forces"},
-    "kinetic_energy_ratio": {"units": "1", "long_name": "kinetic energy of the fluctuation about the affine field "
-                                                        "over the elastic energy of the contacts"},
-    "e_interior": {"units": "1", "long_name": "void ratio of the interior (one d_max from every wall; voxels), "
-                                              "every interior_interval of strain"},
+    "sigma_unbalanced_axial": {
+        "units": "kPa",
+        "long_name": "axial stress of the particles' unbalanced forces (walls: boundary = contact + unbalanced)",
+    },
+    "sigma_unbalanced_lateral": {
+        "units": "kPa",
+        "long_name": "mean lateral stress of the particles' unbalanced forces",
+    },
+    "kinetic_energy_ratio": {
+        "units": "1",
+        "long_name": "kinetic energy of the fluctuation about the affine field over the elastic energy of the contacts",
+    },
+    "e_interior": {
+        "units": "1",
+        "long_name": "void ratio of the interior (one d_max from every wall; voxels), "
+        "every interior_interval of strain",
+    },
     "width": {"units": "m", "long_name": "specimen width between the inner wall faces (x)"},
     "height": {"units": "m", "long_name": "specimen height between the inner wall faces (y, axial)"},
     "depth": {"units": "m", "long_name": "specimen depth between the inner wall faces (z)"},
     "Cu_measured": {"units": "1", "long_name": "measured d60/d10 of the generated spheres"},
-    "Cu_nominal": {"units": "1", "long_name": "nominal uniformity coefficient of the Talbot law (Eq. 2); "
-                                              "the Cu coordinate"},
+    "Cu_nominal": {
+        "units": "1",
+        "long_name": "nominal uniformity coefficient of the Talbot law (Eq. 2); the Cu coordinate",
+    },
     "boundary": {"long_name": "boundary condition: walls or periodic cell"},
     "seed": {"units": "1", "long_name": "random seed of the specimen generation"},
     "n_particles": {"units": "1", "long_name": "number of spheres"},
@@ -371,13 +431,21 @@ _EXTRA_ATTRS = {
     "strain_rate": {"units": "s-1", "long_name": "axial strain rate of the shearing"},
     "inertial_number_max": {"units": "1", "long_name": "inertial-number cap of the strain rate"},
     "shear_damping": {"units": "1", "long_name": "local damping coefficient during shearing"},
-    "damping_mode": {"long_name": "velocity the local damping acts on during shearing: absolute, or the "
-                                  "fluctuation about the affine field"},
+    "damping_mode": {
+        "long_name": "velocity the local damping acts on during shearing: absolute, or the "
+        "fluctuation about the affine field"
+    },
     "quasi_static": {"long_name": "test is quasi-static over the critical-state window (see quasi_static_reason)"},
     "quasi_static_reason": {"long_name": "why the test is or is not quasi-static"},
-    "qs_stress_difference": {"units": "1", "long_name": "largest relative difference of wall and contact stress "
-                                                        "(axial, lateral, eta) over the final 5 % of strain"},
-    "qs_unbalanced_force_ratio": {"units": "1", "long_name": "mean unbalanced-force ratio over the final 5 % of strain"},
+    "qs_stress_difference": {
+        "units": "1",
+        "long_name": "largest relative difference of wall and contact stress "
+        "(axial, lateral, eta) over the final 5 % of strain",
+    },
+    "qs_unbalanced_force_ratio": {
+        "units": "1",
+        "long_name": "mean unbalanced-force ratio over the final 5 % of strain",
+    },
     "qs_kinetic_energy_ratio": {"units": "1", "long_name": "mean kinetic-energy ratio over the final 5 % of strain"},
     "dem_spec": {"units": "1", "long_name": "TestSpec of the run (JSON)"},
     "dem_run": {"units": "1", "long_name": "engine record of the run: iterations, timings, preparation (JSON)"},
@@ -415,15 +483,21 @@ def to_dataset(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame, wall_ti
         "strain_rate_cap": float(res["strain_rate_cap"]),
         "unbalanced_force_ratio_at_shear_start": float(res.get("unbalanced_start", float("nan"))),
         "inertial_number_max_recorded": float(np.nanmax(rec["inertial_number"].to_numpy()[1:]))
-        if len(rec) > 1 else float("nan"),
+        if len(rec) > 1
+        else float("nan"),
         "grading": json.dumps(g),
         "contact_stiffness_convention": "entity stiffnesses of Table 2; contact stiffness = series combination "
-                                        "(PFC3D linear model): sphere-sphere kn = kn/2, ks = ks/2",
-        "mass_scaling": (f"spheres finer than {spec.mass_scaling_d:g} m weigh as much as a sphere of that size"
-                         if spec.mass_scaling_d > 0 else "none"),
-        "quasi_static_criteria": (f"final {100 * quasistatic.WINDOW:g} % of axial strain: wall and contact stresses "
-                                  f"within {100 * quasistatic.STRESS_TOL:g} % (axial, lateral, eta), mean "
-                                  f"unbalanced-force ratio <= {quasistatic.UNBALANCED_MAX:g}"),
+        "(PFC3D linear model): sphere-sphere kn = kn/2, ks = ks/2",
+        "mass_scaling": (
+            f"spheres finer than {spec.mass_scaling_d:g} m weigh as much as a sphere of that size"
+            if spec.mass_scaling_d > 0
+            else "none"
+        ),
+        "quasi_static_criteria": (
+            f"final {100 * quasistatic.WINDOW:g} % of axial strain: wall and contact stresses "
+            f"within {100 * quasistatic.STRESS_TOL:g} % (axial, lateral, eta), mean "
+            f"unbalanced-force ratio <= {quasistatic.UNBALANCED_MAX:g}"
+        ),
     }
     ds = build_tests([_test_dict(spec, prep, res, rec)], attrs=attrs)
     return finish(quasistatic.flag_tests(ds))

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..exceptions import DEMError
 from .. import grading as _grading
+from ..exceptions import DEMError
 
 #: mu_ini of the paper for e0 = 0.687 at 500 kPa (section "Isotropic Compression Stage")
 PAPER_MU_INI = {1.0: 0.0265, 1.2: 0.0375, 1.4: 0.085, 1.6: 0.14, 1.8: 0.291}
@@ -29,9 +29,15 @@ PAPER_MU_INI = {1.0: 0.0265, 1.2: 0.0375, 1.4: 0.085, 1.6: 0.14, 1.8: 0.291}
 #: gives the specimen size in cm^3: boxes of 96 x 192 x 96 cm hold 3,588 spheres of 8 cm at e = 0.835
 #: (docs/dem.md gives the other evidence for centimetre spheres: the paper's relative overlaps and the
 #: slope of its CSL need contacts as soft, relative to p d, as Table 2's stiffness on 8 cm spheres)
-TABLE1 = {1.0: (0.835, (96, 192, 96), 3588), 1.2: (0.835, (96, 192, 96), 4633), 1.4: (0.835, (88, 176, 88), 5433),
-          1.6: (0.835, (80, 160, 80), 5274), 1.8: (0.835, (80, 160, 80), 8170),
-          3.6: (0.667, (48, 96, 48), 28676), 6.0: (0.667, (36, 72, 36), 28196)}
+TABLE1 = {
+    1.0: (0.835, (96, 192, 96), 3588),
+    1.2: (0.835, (96, 192, 96), 4633),
+    1.4: (0.835, (88, 176, 88), 5433),
+    1.6: (0.835, (80, 160, 80), 5274),
+    1.8: (0.835, (80, 160, 80), 8170),
+    3.6: (0.667, (48, 96, 48), 28676),
+    6.0: (0.667, (36, 72, 36), 28196),
+}
 #: maximum sphere size of the paper's specimens [m] (the Cu = 1.0 specimen: 3,588 spheres of 8 cm fill
 #: Table 1's box at e = 0.835)
 PAPER_D_MAX = 0.08
@@ -43,9 +49,20 @@ RECORDS_VERSION = 2
 #: fields that do not change the result (left out of the cache key)
 _NOT_HASHED = ("timeout_s", "label", "max_iterations")
 #: fields that only concern the test stage (left out of the preparation key)
-_TEST_ONLY = ("confinement", "drainage", "eps_max", "record_interval", "strain_rate", "inertial_number_max",
-              "check_period", "consolidation_extra_iter", "shear_damping", "damping_mode", "lateral_rate_factor",
-              "interior_interval")
+_TEST_ONLY = (
+    "confinement",
+    "drainage",
+    "eps_max",
+    "record_interval",
+    "strain_rate",
+    "inertial_number_max",
+    "check_period",
+    "consolidation_extra_iter",
+    "shear_damping",
+    "damping_mode",
+    "lateral_rate_factor",
+    "interior_interval",
+)
 BOUNDARIES = ("walls", "periodic")
 DAMPING_MODES = ("absolute", "fluctuation")
 #: fields that a specification must set: a spec names what it runs (no silent default specimen)
@@ -193,16 +210,26 @@ class TestSpec:
     def grading_summary(self) -> dict:
         d = self.diameters()
         d50 = _grading.sphere_size(d, 0.5)
-        m = d ** 3
-        rho = self.density * np.where((self.mass_scaling_d > 0) & (d < self.mass_scaling_d),
-                                      (self.mass_scaling_d / d) ** 3, 1.0)
+        m = d**3
+        rho = self.density * np.where(
+            (self.mass_scaling_d > 0) & (d < self.mass_scaling_d), (self.mass_scaling_d / d) ** 3, 1.0
+        )
         vs = float(np.sum(np.pi / 6 * m))
         lx = (vs * (1.0 + self.e_generation_used) / (1.0 if self.boundary == "periodic" else 2.0)) ** (1.0 / 3.0)
         box = [lx, lx, lx] if self.boundary == "periodic" else [lx, 2 * lx, lx]
-        return {"Cu_nominal": self.Cu, "alpha": self.alpha_used, "d_max": self.d_max, "d_min": self.d_min_used,
-                "Cu_measured": _grading.sphere_cu(d), "d10": _grading.sphere_size(d, 0.1),
-                "d50": d50, "d60": _grading.sphere_size(d, 0.6),
-                "rho_eff": float(np.sum(rho * m) / np.sum(m)), "solid_volume": vs, "box_generation": box}
+        return {
+            "Cu_nominal": self.Cu,
+            "alpha": self.alpha_used,
+            "d_max": self.d_max,
+            "d_min": self.d_min_used,
+            "Cu_measured": _grading.sphere_cu(d),
+            "d10": _grading.sphere_size(d, 0.1),
+            "d50": d50,
+            "d60": _grading.sphere_size(d, 0.6),
+            "rho_eff": float(np.sum(rho * m) / np.sum(m)),
+            "solid_volume": vs,
+            "box_generation": box,
+        }
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict:
@@ -212,8 +239,10 @@ class TestSpec:
     def from_dict(cls, d: dict, *, where: str = "TestSpec") -> TestSpec:
         """A TestSpec from a mapping of its fields (TOML: the string "none" stands for None)."""
         if "yade" in d:
-            raise DEMError(f"{where}: field 'yade' is not allowed in a specification: the DEM engine comes "
-                           f"from ${ENGINE_ENV} or the command line (--yade), never from a data file")
+            raise DEMError(
+                f"{where}: field 'yade' is not allowed in a specification: the DEM engine comes "
+                f"from ${ENGINE_ENV} or the command line (--yade), never from a data file"
+            )
         names = {f.name for f in dataclasses.fields(cls)}
         bad = sorted(set(d) - names)
         if bad:
@@ -231,8 +260,10 @@ class TestSpec:
         """The TestSpec of a TOML file's ``[test]`` table; ``Cu`` and ``n_particles`` must be given."""
         data = _read_toml(path)
         if not isinstance(data.get("test"), dict):
-            raise DEMError(f"{path}: a DEM specification needs a [test] table naming at least "
-                           f"{', '.join(REQUIRED)} (nothing is run from defaults alone)")
+            raise DEMError(
+                f"{path}: a DEM specification needs a [test] table naming at least "
+                f"{', '.join(REQUIRED)} (nothing is run from defaults alone)"
+            )
         table = data["test"]
         missing = [k for k in REQUIRED if k not in table]
         if missing:
@@ -251,8 +282,10 @@ class TestSpec:
         d = {k: v for k, v in self.to_dict().items() if k not in drop}
         d["_records_version"] = RECORDS_VERSION
         # floats through repr so 500 and 500.0 hash alike
-        canon = json.dumps({k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
-                            for k, v in d.items()}, sort_keys=True)
+        canon = json.dumps(
+            {k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v) for k, v in d.items()},
+            sort_keys=True,
+        )
         return hashlib.sha256(canon.encode()).hexdigest()[:16]
 
     def cache_key(self) -> str:
@@ -316,7 +349,7 @@ def table1_specimen(cu: float, scale: float = 1.0, d_max: float = PAPER_D_MAX) -
         raise DEMError(f"table1_specimen: Table 1 has Cu = {sorted(TABLE1)}, not {cu}")
     e_gen, box, n = TABLE1[cu]
     vs = float(np.prod(box)) * 1e-6 / (1.0 + e_gen)  # cm^3 -> m^3
-    out = {"Cu": float(cu), "n_particles": int(round(n * scale)), "d_max": float(d_max), "e_generation": e_gen}
+    out = {"Cu": float(cu), "n_particles": round(n * scale), "d_max": float(d_max), "e_generation": e_gen}
     alpha = _grading.alpha_from_cu(cu)
     if not np.isfinite(alpha):
         out["d_min"] = float(d_max)
@@ -324,7 +357,7 @@ def table1_specimen(cu: float, scale: float = 1.0, d_max: float = PAPER_D_MAX) -
 
     def excess(ratio):
         d = _grading.talbot_diameters(n, alpha, d_max, d_max / ratio)
-        return float(np.sum(np.pi / 6 * d ** 3)) - vs
+        return float(np.sum(np.pi / 6 * d**3)) - vs
 
     if excess(1.0 + 1e-9) < 0:
         raise DEMError(f"table1_specimen: {n} spheres of {d_max} m cannot fill Table 1's box for Cu = {cu}")

@@ -1,4 +1,3 @@
-# -*- coding: utf-8 -*-
 """YADE driver script for triaxds DEM tests.  Runs INSIDE YADE (``yade -n -x yade_script.py JOB.json``),
 with the system python: it must not import triaxds.  Input and output are plain JSON/CSV files.
 
@@ -35,6 +34,7 @@ Stages (Li et al. 2015, "Specimen Creation" and "Numerical Simulation Process"):
            constant rate, lateral stress servo-controlled at sigma_3; a record every record_interval of
            axial strain.
 """
+
 import json
 import math
 import os
@@ -43,11 +43,12 @@ import time
 
 import numpy as np
 from yade import utils
-from yade.wrapper import *  # noqa: F401,F403
+from yade.wrapper import *
 
 T_START = time.time()
 try:
     from yade import config as _cfg
+
     ENGINE_VERSION = "YADE " + str(_cfg.version)
 except Exception:  # noqa: BLE001
     ENGINE_VERSION = "YADE (unknown version)"
@@ -132,7 +133,7 @@ def place_cloud(r, dims, rng):
 def build_specimen(spec):
     d = np.asarray(spec["_diameters"], dtype=float)  # [m], from the parent (triaxds.grading)
     rng = np.random.RandomState(spec["seed"])
-    vs = float(np.sum(np.pi / 6 * d ** 3))
+    vs = float(np.sum(np.pi / 6 * d**3))
     vbox = vs * (1.0 + spec["e_generation"])
     if periodic_spec(spec):
         lx = vbox ** (1.0 / 3.0)
@@ -153,8 +154,9 @@ def build_specimen(spec):
         O.cell.setBox(*dims)
     else:
         rref = 0.5 * spec["_d50"]
-        wall_mat = O.materials.append(FrictMat(young=kw / (2 * rref), poisson=spec["ks_wall"] / kw,
-                                               frictionAngle=0.0, density=0.0, label="walls"))
+        wall_mat = O.materials.append(
+            FrictMat(young=kw / (2 * rref), poisson=spec["ks_wall"] / kw, frictionAngle=0.0, density=0.0, label="walls")
+        )
         O.bodies.append(utils.aabbWalls([Vector3(0, 0, 0), Vector3(*dims)], thickness=thick, material=wall_mat))
     ds_ref = spec["mass_scaling_d"]  # [m]; 0 = no mass scaling
     for i, ri in enumerate(r):
@@ -171,22 +173,40 @@ def engines(spec, thick):
     if periodic_spec(spec):
         # dynamic cell: the strain rate of each stress-controlled axis obeys d(rate)/dt = (goal - stress) / M
         # with Cundall damping (growDamping); M is set from the specimen (cell_mass) once it is built
-        ctrl = PeriTriaxController(label="ptc", dynCell=True, growDamping=0.6, stressMask=7, goal=(0, 0, 0),
-                                   maxStrainRate=(0, 0, 0), maxUnbalanced=-1.0, globUpdate=5, mass=1.0)
+        ctrl = PeriTriaxController(
+            label="ptc",
+            dynCell=True,
+            growDamping=0.6,
+            stressMask=7,
+            goal=(0, 0, 0),
+            maxStrainRate=(0, 0, 0),
+            maxUnbalanced=-1.0,
+            globUpdate=5,
+            mass=1.0,
+        )
         shapes = [Bo1_Sphere_Aabb()]
         geoms = [Ig2_Sphere_Sphere_ScGeom()]
     else:
-        ctrl = TriaxialStressController(thickness=thick, stressMask=7, internalCompaction=False, label="triax",
-                                        max_vel=spec["max_vel"], stressDamping=spec["stress_damping"],
-                                        goal1=0, goal2=0, goal3=0)
+        ctrl = TriaxialStressController(
+            thickness=thick,
+            stressMask=7,
+            internalCompaction=False,
+            label="triax",
+            max_vel=spec["max_vel"],
+            stressDamping=spec["stress_damping"],
+            goal1=0,
+            goal2=0,
+            goal3=0,
+        )
         shapes = [Bo1_Sphere_Aabb(), Bo1_Box_Aabb()]
         geoms = [Ig2_Sphere_Sphere_ScGeom(), Ig2_Box_Sphere_ScGeom()]
     O.engines = [
         ForceResetter(),
         InsertionSortCollider(shapes),
         InteractionLoop(geoms, [Ip2_FrictMat_FrictMat_FrictPhys()], [Law2_ScGeom_FrictPhys_CundallStrack()]),
-        GlobalStiffnessTimeStepper(active=1, timeStepUpdateInterval=100,
-                                   timestepSafetyCoefficient=spec["timestep_safety"]),
+        GlobalStiffnessTimeStepper(
+            active=1, timeStepUpdateInterval=100, timestepSafetyCoefficient=spec["timestep_safety"]
+        ),
         ctrl,
         NewtonIntegrator(damping=spec["local_damping"], gravity=(0, 0, 0), label="newton"),
     ]
@@ -319,8 +339,13 @@ def measures(spec, interior=False):
             lo, hi = cc - half, cc + half
             n = utils.voxelPorosity(150, Vector3(*lo), Vector3(*hi))
             e_int = n / (1.0 - n)
-    return {"contact": sc, "unbalanced": su, "kinetic_ratio": ek / e_el if e_el > 0 else float("nan"),
-            "e_interior": e_int, "volume": vol}
+    return {
+        "contact": sc,
+        "unbalanced": su,
+        "kinetic_ratio": ek / e_el if e_el > 0 else float("nan"),
+        "e_interior": e_int,
+        "volume": vol,
+    }
 
 
 def coordination(spec):
@@ -364,8 +389,11 @@ def equilibrate(spec, goal_pa, tol, what, max_iter=None):
         if n % 20000 == 0:
             log("%s: %d iterations, unbalanced %.2e, stress error %.3f" % (what, n, unb, err))
         if n >= max_iter:
-            raise Stop(3, "%s: no equilibrium after %d iterations (unbalanced force ratio %.3g, stress error %.3g, "
-                       "goal %.0f Pa, stresses %s)" % (what, n, unb, err, goal_pa, ["%.0f" % x for x in s]))
+            raise Stop(
+                3,
+                "%s: no equilibrium after %d iterations (unbalanced force ratio %.3g, stress error %.3g, "
+                "goal %.0f Pa, stresses %s)" % (what, n, unb, err, goal_pa, ["%.0f" % x for x in s]),
+            )
 
 
 def scale_stiffness(f):
@@ -395,7 +423,7 @@ def prepare(job):
     ctrl.dead = True  # box / cell fixed during the expansion
     # radius expansion in the fixed box (walls still), frictionless, in small increments
     steps = 10
-    for k in range(steps):
+    for _ in range(steps):
         fac = (1.0 / 0.8) ** (1.0 / steps)
         utils.growParticles(fac, updateMass=True, dynamicOnly=True)
         O.run(300, True)
@@ -405,16 +433,18 @@ def prepare(job):
     for j in sphere_ids(spec):
         b = O.bodies[j]
         R = b.shape.radius
-        b.state.mass = b.material.density * 4.0 / 3.0 * math.pi * R ** 3
-        b.state.inertia = Vector3(1, 1, 1) * 0.4 * b.state.mass * R ** 2
+        b.state.mass = b.material.density * 4.0 / 3.0 * math.pi * R**3
+        b.state.inertia = Vector3(1, 1, 1) * 0.4 * b.state.mass * R**2
     vs = solid_volume(spec)
     e_gen = void_ratio(spec, vs)
     if periodic_spec(spec):
         ctrl.mass = cell_mass(spec)
     O.run(500, True)
     watch(500)
-    log("generated %d spheres (%s), e_generation %.4f, dt %.3g" % (len(list(sphere_ids(spec))), spec["boundary"],
-                                                                   e_gen, O.dt))
+    log(
+        "generated %d spheres (%s), e_generation %.4f, dt %.3g"
+        % (len(list(sphere_ids(spec))), spec["boundary"], e_gen, O.dt)
+    )
     ctrl.dead = False
     # low-pressure stages with softened contacts (rigid limit either way: kn / (p d) >> 1e3), restored
     # before the friction switch; cuts the iterations of the slow 15 kPa collapse by 1/sqrt(soft)
@@ -438,7 +468,7 @@ def prepare(job):
         # 1e-3 equilibrium is required at the test pressure (consolidation), not at this 15 kPa stage.
         if soft < 1.0:
             # geometric ramp (12 % per 250 iterations) with the boundary servoing: no elastic shock
-            nramp = max(1, int(round(math.log(1.0 / soft) / math.log(1.122))))
+            nramp = max(1, round(math.log(1.0 / soft) / math.log(1.122)))
             f = (1.0 / soft) ** (1.0 / nramp)
             for _ in range(nramp):
                 scale_stiffness(f)
@@ -461,6 +491,7 @@ def prepare(job):
 
     def cand(mu):
         return os.path.join(out, "cand_%.8f.yade.gz" % mu)
+
     mu_max, mu_min = spec["mu_ini_max"], spec["mu_ini_min"]
     if target is None:
         mu = spec["friction"] if spec["mu_ini"] is None else spec["mu_ini"]
@@ -471,7 +502,7 @@ def prepare(job):
         mu = min(mu_max, max(mu_min, spec["mu_ini"] if spec["mu_ini"] is not None else 0.1))
         lo = hi = None  # (mu, e) with e < target / e > target ; e increases with mu_ini
         best = None
-        for it in range(spec["max_calibration_trials"]):
+        for _ in range(spec["max_calibration_trials"]):
             _, e = trial(mu, save=cand(mu))
             if best is None or abs(e - target) < abs(best[1] - target):
                 best = (mu, e)
@@ -504,10 +535,21 @@ def prepare(job):
             os.remove(cand(t["mu_ini"]))
     os.replace(state + ".tmp.yade.gz", state)
     os.remove(loose)
-    res = {"mu_ini": mu_best, "e_calibration": e_best, "trials": trials,
-           "n_particles": len(list(sphere_ids(spec))), "e_generation": e_gen, "solid_volume": vs,
-           "iterations": ITER["used"], "wall_time_s": time.time() - T_START, "cpu_time_s": time.process_time(),
-           "dt": O.dt, "engine_version": ENGINE_VERSION, "boundary": spec["boundary"], "threads": threads()}
+    res = {
+        "mu_ini": mu_best,
+        "e_calibration": e_best,
+        "trials": trials,
+        "n_particles": len(list(sphere_ids(spec))),
+        "e_generation": e_gen,
+        "solid_volume": vs,
+        "iterations": ITER["used"],
+        "wall_time_s": time.time() - T_START,
+        "cpu_time_s": time.process_time(),
+        "dt": O.dt,
+        "engine_version": ENGINE_VERSION,
+        "boundary": spec["boundary"],
+        "threads": threads(),
+    }
     atomic_write(os.path.join(out, "prepare.json"), json.dumps(res))
 
 
@@ -561,14 +603,16 @@ def test(job):
     if not per:
         ctrl.max_vel = spec["max_vel"]
         ctrl.stressDamping = spec["stress_damping"]
-    newton = [e for e in O.engines if isinstance(e, NewtonIntegrator)][0]
+    newton = next(e for e in O.engines if isinstance(e, NewtonIntegrator))
     newton.damping = spec["local_damping"]
     vs = solid_volume(spec)
     s3 = spec["confinement"] * 1e3
     # consolidation: first to the preparation tolerance, then on towards unbalanced_tol for at most
     # consolidation_extra_iter iterations (large polydisperse packings creep towards 1e-3 very slowly);
     # the ratio reached is recorded (first record's unbalanced_force_ratio and test.json)
-    n_cons = equilibrate(spec, s3, spec["calibration_unbalanced_tol"], "consolidation to %.0f kPa" % spec["confinement"])
+    n_cons = equilibrate(
+        spec, s3, spec["calibration_unbalanced_tol"], "consolidation to %.0f kPa" % spec["confinement"]
+    )
     extra = int(spec["consolidation_extra_iter"])
     n_extra = 0
     while utils.unbalancedForce() >= spec["unbalanced_tol"] and n_extra < extra:
@@ -577,8 +621,10 @@ def test(job):
         watch(200)
     n_cons += n_extra
     unb_start = utils.unbalancedForce()
-    log("consolidation: unbalanced force ratio %.2e after %d more iterations (target %.0e)"
-        % (unb_start, n_extra, spec["unbalanced_tol"]))
+    log(
+        "consolidation: unbalanced force ratio %.2e after %d more iterations (target %.0e)"
+        % (unb_start, n_extra, spec["unbalanced_tol"])
+    )
     w0, h0, d0 = box_dims(spec)
     v0 = w0 * h0 * d0
     e0 = (v0 - vs) / vs
@@ -610,7 +656,7 @@ def test(job):
     dstep = spec["record_interval"]
     emax = spec["eps_max"]
     stop = {"code": None}
-    every = max(1, int(round(spec["interior_interval"] / dstep))) if spec["interior_interval"] > 0 else 0
+    every = max(1, round(spec["interior_interval"] / dstep)) if spec["interior_interval"] > 0 else 0
 
     def record():
         if mode == "fluctuation" and not per:
@@ -644,14 +690,42 @@ def test(job):
         else:
             top, right = abs(ctrl.stress(ctrl.wall_top_id)[1]), abs(ctrl.stress(ctrl.wall_right_id)[0])
         sc, su = ms["contact"], ms["unbalanced"]
-        rows.append((O.iter - it0, O.time, eps_a, eps_v, sx / 1e3, sy / 1e3, sz / 1e3, p / 1e3, q / 1e3,
-                     (v - vs) / vs, coordination(spec), utils.unbalancedForce(), inum, w, h, d,
-                     top / 1e3, right / 1e3, sc[0] / 1e3, sc[1] / 1e3, sc[2] / 1e3,
-                     su[0] / 1e3, su[1] / 1e3, su[2] / 1e3, ms["kinetic_ratio"], ms["e_interior"]))
+        rows.append(
+            (
+                O.iter - it0,
+                O.time,
+                eps_a,
+                eps_v,
+                sx / 1e3,
+                sy / 1e3,
+                sz / 1e3,
+                p / 1e3,
+                q / 1e3,
+                (v - vs) / vs,
+                coordination(spec),
+                utils.unbalancedForce(),
+                inum,
+                w,
+                h,
+                d,
+                top / 1e3,
+                right / 1e3,
+                sc[0] / 1e3,
+                sc[1] / 1e3,
+                sc[2] / 1e3,
+                su[0] / 1e3,
+                su[1] / 1e3,
+                su[2] / 1e3,
+                ms["kinetic_ratio"],
+                ms["e_interior"],
+            )
+        )
         nxt[0] += dstep
         if len(rows) % 20 == 1:
-            log("shearing: eps_a %.4f, q %.1f kPa, p %.1f kPa, e %.4f, q contact %.1f kPa, iteration %d"
-                % (eps_a, q / 1e3, p / 1e3, rows[-1][9], (sc[1] - 0.5 * (sc[0] + sc[2])) / 1e3, O.iter))
+            log(
+                "shearing: eps_a %.4f, q %.1f kPa, p %.1f kPa, e %.4f, q contact %.1f kPa, iteration %d"
+                % (eps_a, q / 1e3, p / 1e3, rows[-1][9], (sc[1] - 0.5 * (sc[0] + sc[2])) / 1e3, O.iter)
+            )
         if eps_a >= emax:
             O.pause()
 
@@ -674,18 +748,35 @@ def test(job):
         raise Stop(*stop["code"])
     if rows[-1][2] < emax - 1e-9:
         raise Stop(3, "shearing stopped at eps_a = %.4f before eps_max" % rows[-1][2])
-    header = ("iter,time,eps_a,eps_v,sigma_x,sigma_y,sigma_z,p,q,e,coordination_number,unbalanced_force_ratio,"
-              "inertial_number,width,height,depth,sigma_top_yade,sigma_right_yade,sigma_contact_x,sigma_contact_y,"
-              "sigma_contact_z,sigma_unbalanced_x,sigma_unbalanced_y,sigma_unbalanced_z,kinetic_energy_ratio,"
-              "e_interior")
+    header = (
+        "iter,time,eps_a,eps_v,sigma_x,sigma_y,sigma_z,p,q,e,coordination_number,unbalanced_force_ratio,"
+        "inertial_number,width,height,depth,sigma_top_yade,sigma_right_yade,sigma_contact_x,sigma_contact_y,"
+        "sigma_contact_z,sigma_unbalanced_x,sigma_unbalanced_y,sigma_unbalanced_z,kinetic_energy_ratio,"
+        "e_interior"
+    )
     txt = header + "\n" + "\n".join(",".join("%.10g" % x for x in r) for r in rows) + "\n"
     atomic_write(os.path.join(out, "records.csv"), txt)
-    res = {"e0": e0, "iterations_consolidation": n_cons, "unbalanced_start": unb_start, "iterations_shear": O.iter - it0,
-           "iterations": ITER["used"], "strain_rate": rate, "wall_time_shear_s": t_shear, "strain_rate_cap": rate_cap,
-           "wall_time_s": time.time() - T_START, "cpu_time_s": time.process_time(), "dt": O.dt,
-           "n_particles": len(list(sphere_ids(spec))),
-           "dims0": [w0, h0, d0], "solid_volume": vs, "shear_damping": damping, "damping_mode": mode,
-           "boundary": spec["boundary"], "engine_version": ENGINE_VERSION, "threads": threads()}
+    res = {
+        "e0": e0,
+        "iterations_consolidation": n_cons,
+        "unbalanced_start": unb_start,
+        "iterations_shear": O.iter - it0,
+        "iterations": ITER["used"],
+        "strain_rate": rate,
+        "wall_time_shear_s": t_shear,
+        "strain_rate_cap": rate_cap,
+        "wall_time_s": time.time() - T_START,
+        "cpu_time_s": time.process_time(),
+        "dt": O.dt,
+        "n_particles": len(list(sphere_ids(spec))),
+        "dims0": [w0, h0, d0],
+        "solid_volume": vs,
+        "shear_damping": damping,
+        "damping_mode": mode,
+        "boundary": spec["boundary"],
+        "engine_version": ENGINE_VERSION,
+        "threads": threads(),
+    }
     atomic_write(os.path.join(out, "test.json"), json.dumps(res))
 
 

@@ -26,17 +26,33 @@ from .csl import grading_band, plot_csl, plot_csl_surface, plot_grading_law
 from .lab import plot_lab_curves
 from .mohr import peak_states, plot_mohr_coulomb
 from .tests import (
-                    plot_deviator_stress,
-                    plot_mean_stress,
-                    plot_pore_pressure,
-                    plot_stress_path,
-                    plot_stress_ratio,
-                    plot_tests,
-                    plot_void_ratio,
-                    plot_volumetric_strain,
+    plot_deviator_stress,
+    plot_mean_stress,
+    plot_pore_pressure,
+    plot_stress_path,
+    plot_stress_ratio,
+    plot_tests,
+    plot_void_ratio,
+    plot_volumetric_strain,
 )
 
-__all__ = ["combine_sources", "grading_band", "peak_states", "plot_comparison", "plot_comparison_panels", "plot_csl",
-           "plot_csl_surface", "plot_deviator_stress", "plot_grading_law", "plot_lab_curves", "plot_mean_stress",
-           "plot_mohr_coulomb", "plot_pore_pressure", "plot_stress_path", "plot_stress_ratio", "plot_tests",
-           "plot_void_ratio", "plot_volumetric_strain"]
+__all__ = [
+    "combine_sources",
+    "grading_band",
+    "peak_states",
+    "plot_comparison",
+    "plot_comparison_panels",
+    "plot_csl",
+    "plot_csl_surface",
+    "plot_deviator_stress",
+    "plot_grading_law",
+    "plot_lab_curves",
+    "plot_mean_stress",
+    "plot_mohr_coulomb",
+    "plot_pore_pressure",
+    "plot_stress_path",
+    "plot_stress_ratio",
+    "plot_tests",
+    "plot_void_ratio",
+    "plot_volumetric_strain",
+]

@@ -63,8 +63,9 @@ class TriaxFigure(Figure):
         return buf.getvalue()
 
 
-def new_figure(fig=None, *, nrows: int = 1, ncols: int = 1, figsize=(4.8, 3.6), layout: str = "constrained",
-               **subplot_kw):
+def new_figure(
+    fig=None, *, nrows: int = 1, ncols: int = 1, figsize=(4.8, 3.6), layout: str = "constrained", **subplot_kw
+):
     """``(figure, 2-D array of axes)``: new axes on ``fig`` (a Figure or SubFigure) or on a new figure
     (``layout``: ``"constrained"``, or ``"compressed"`` for axes of a fixed aspect)."""
     if fig is None:
@@ -73,8 +74,19 @@ def new_figure(fig=None, *, nrows: int = 1, ncols: int = 1, figsize=(4.8, 3.6), 
     return fig, axes
 
 
-def grid_figure(fig=None, *, nrows: int, ncols: int, panel=(2.9, 2.2), left: float = 0.8, right: float = 0.2,
-                bottom: float = 0.6, top: float = 0.5, wgap: float = 0.85, hgap: float = 0.8):
+def grid_figure(
+    fig=None,
+    *,
+    nrows: int,
+    ncols: int,
+    panel=(2.9, 2.2),
+    left: float = 0.8,
+    right: float = 0.2,
+    bottom: float = 0.6,
+    top: float = 0.5,
+    wgap: float = 0.85,
+    hgap: float = 0.8,
+):
     """``(figure, 2-D array of axes)``: a grid of panels with fixed margins and gaps [inches].
 
     Many-panel figures use this instead of constrained layout, which lays out every tick label of every
@@ -89,9 +101,19 @@ def grid_figure(fig=None, *, nrows: int, ncols: int, panel=(2.9, 2.2), left: flo
         w, h = figure_inches(fig)
     pw = (w - left - right - (ncols - 1) * wgap) / ncols
     ph = (h - bottom - top - (nrows - 1) * hgap) / nrows
-    axes = fig.subplots(nrows, ncols, squeeze=False, gridspec_kw=dict(
-        left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
-        wspace=wgap / max(pw, 1e-6), hspace=hgap / max(ph, 1e-6)))
+    axes = fig.subplots(
+        nrows,
+        ncols,
+        squeeze=False,
+        gridspec_kw=dict(
+            left=left / w,
+            right=1 - right / w,
+            bottom=bottom / h,
+            top=1 - top / h,
+            wspace=wgap / max(pw, 1e-6),
+            hspace=hgap / max(ph, 1e-6),
+        ),
+    )
     return fig, axes
 
 
@@ -137,8 +159,13 @@ def style_axes(ax) -> None:
 # logarithmic stress axes
 # ---------------------------------------------------------------------------------------------
 #: mantissas of the tick values of a logarithmic axis, coarse to fine
-_LOG_MANTISSAS = ((1.0,), (1.0, 2.0, 5.0), (1.0, 2.0, 3.0, 5.0), (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0),
-                  (1.0, 1.2, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0, 7.0, 8.0, 9.0))
+_LOG_MANTISSAS = (
+    (1.0,),
+    (1.0, 2.0, 5.0),
+    (1.0, 2.0, 3.0, 5.0),
+    (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0),
+    (1.0, 1.2, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0, 7.0, 8.0, 9.0),
+)
 
 
 def _label_width(v: float, font_px: float) -> float:
@@ -158,19 +185,21 @@ def log_ticks(lo: float, hi: float, length_px: float = 300.0, font_px: float = 1
         return (math.log10(v / lo)) / span * length_px
 
     def fits(ticks):
-        return all(pos(b) - pos(a) >= (_label_width(a, font_px) + _label_width(b, font_px)) / 2 + 0.8 * font_px
-                   for a, b in itertools.pairwise(ticks))
+        return all(
+            pos(b) - pos(a) >= (_label_width(a, font_px) + _label_width(b, font_px)) / 2 + 0.8 * font_px
+            for a, b in itertools.pairwise(ticks)
+        )
 
     best: list[float] = []
     for mant in _LOG_MANTISSAS:
-        ticks = [float(f"{m * 10.0 ** k:.6g}") for k in range(k0, k1 + 1) for m in mant if lo <= m * 10.0 ** k <= hi]
+        ticks = [float(f"{m * 10.0**k:.6g}") for k in range(k0, k1 + 1) for m in mant if lo <= m * 10.0**k <= hi]
         if not fits(ticks):
             break
         best = ticks
         if len(ticks) >= 4:
             break
     if not best:  # even one label per decade collides: every second, third ... power of ten
-        decades = [10.0 ** k for k in range(k0, k1 + 1) if lo <= 10.0 ** k <= hi]
+        decades = [10.0**k for k in range(k0, k1 + 1) if lo <= 10.0**k <= hi]
         for step in range(2, 12):
             best = decades[::step]
             if fits(best):
@@ -192,6 +221,7 @@ class ReadableLogLocator(Locator):
         size = self.axis.get_tick_params().get("labelsize")
         if size is None:
             from matplotlib import rcParams
+
             size = rcParams[f"{self.axis.axis_name}tick.labelsize"]
         from matplotlib.font_manager import FontProperties
 
@@ -266,8 +296,10 @@ class Encoding:
         vals = {k: _values(ds, k) for k in keys}
         distinct = {k: self._distinct(v) for k, v in vals.items()}
         if color_by == "auto":
-            color_by = next((k for k in ("Cu", "confinement", "e0") if k in keys and len(distinct[k]) > 1),
-                            "Cu" if "Cu" in keys else keys[0])
+            color_by = next(
+                (k for k in ("Cu", "confinement", "e0") if k in keys and len(distinct[k]) > 1),
+                "Cu" if "Cu" in keys else keys[0],
+            )
         if color_by not in vals:
             raise SchemaError(f"figure colour key '{color_by}' is not a test coordinate (have {keys})")
         if not distinct[color_by]:  # all unknown (e.g. Cu NaN): the next key that has values, else one colour
@@ -276,7 +308,11 @@ class Encoding:
             style_by = None
             if "drainage" in keys and len(distinct["drainage"]) > 1 and color_by != "drainage":
                 style_by = "drainage"
-            elif "confinement" in keys and color_by != "confinement" and 1 < len(distinct["confinement"]) <= len(LINE_STYLES):
+            elif (
+                "confinement" in keys
+                and color_by != "confinement"
+                and 1 < len(distinct["confinement"]) <= len(LINE_STYLES)
+            ):
                 style_by = "confinement"
         if style_by is not None and style_by not in vals:
             raise SchemaError(f"figure style key '{style_by}' is not a test coordinate (have {keys})")
@@ -320,13 +356,19 @@ class Encoding:
             return
         if self.continuous:
             positive = all(v > 0 for v in vals)
-            self.norm = LogNorm(vals[0], vals[-1]) if positive and self.color_by in ("Cu", "confinement") \
+            self.norm = (
+                LogNorm(vals[0], vals[-1])
+                if positive and self.color_by in ("Cu", "confinement")
                 else Normalize(vals[0], vals[-1])
+            )
         else:
             self.norm = None
             n = max(len(vals) - 1, 1)
-            self._discrete = {v: self.cmap(0.88 * i / n) for i, v in enumerate(vals)} if len(vals) > 1 \
+            self._discrete = (
+                {v: self.cmap(0.88 * i / n) for i, v in enumerate(vals)}
+                if len(vals) > 1
                 else {vals[0]: (0.12, 0.12, 0.12, 1.0)}
+            )
 
     @staticmethod
     def _key(v):
@@ -362,13 +404,19 @@ class Encoding:
         hs, ls = [], []
         if not self.continuous and len(self.color_values) > 1:
             for v in self.color_values:
-                kw = dict(color=self.colour_of_value(v), lw=2) if kind == "line" else \
-                    dict(color=self.colour_of_value(v), marker="o", ls="none", ms=5)
+                kw = (
+                    dict(color=self.colour_of_value(v), lw=2)
+                    if kind == "line"
+                    else dict(color=self.colour_of_value(v), marker="o", ls="none", ms=5)
+                )
                 hs.append(Line2D([], [], **kw))
                 ls.append(self._value_text(self.color_by, v))
         for i, v in enumerate(self.style_values):
-            kw = dict(color="0.25", lw=1.2, ls=LINE_STYLES[i % len(LINE_STYLES)]) if kind == "line" else \
-                dict(color="0.25", marker=MARKERS[i], ls="none", ms=5, mfc="none")
+            kw = (
+                dict(color="0.25", lw=1.2, ls=LINE_STYLES[i % len(LINE_STYLES)])
+                if kind == "line"
+                else dict(color="0.25", marker=MARKERS[i], ls="none", ms=5, mfc="none")
+            )
             hs.append(Line2D([], [], **kw))
             ls.append(self._value_text(self.style_by, v))
         return hs, ls
@@ -425,8 +473,7 @@ def per_test(ds: xr.Dataset) -> xr.Dataset:
     return ds[keep].load()
 
 
-def iter_test_blocks(ds: xr.Dataset, variables: Sequence[str], *, max_bytes: int | None = None) \
-        -> Iterator[xr.Dataset]:
+def iter_test_blocks(ds: xr.Dataset, variables: Sequence[str], *, max_bytes: int | None = None) -> Iterator[xr.Dataset]:
     """Blocks of consecutive tests of ``ds`` with ``variables`` loaded, each about ``max_bytes`` of samples
     (default :data:`BLOCK_BYTES`).
 
@@ -445,8 +492,9 @@ def block_bounds(ds: xr.Dataset, variables: Sequence[str], max_bytes: int) -> li
     n = ds.sizes[TEST_DIM]
     nstep = max(ds.sizes.get(STEP_DIM, 0), 1)
     size = max(1, int(max_bytes // (8 * nstep * max(len(variables), 1))))
-    chunks = next((dict(zip(ds[v].dims, ds[v].variable.chunks)).get(TEST_DIM) for v in variables
-                   if ds[v].variable.chunks), None)
+    chunks = next(
+        (dict(zip(ds[v].dims, ds[v].variable.chunks)).get(TEST_DIM) for v in variables if ds[v].variable.chunks), None
+    )
     if not chunks:
         return [(a, min(a + size, n)) for a in range(0, n, size)]
     bounds, start, stop = [], 0, 0
@@ -465,8 +513,11 @@ def thin(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> tuple[np.ndarra
     first, the last and the extremes of ``y`` (a peak is never cut off)."""
     ok = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
     if ok.size > n:
-        pick = np.unique(np.concatenate([ok[np.linspace(0, ok.size - 1, n - 2).astype(int)],
-                                         ok[[np.argmax(y[ok]), np.argmin(y[ok])]]]))
+        pick = np.unique(
+            np.concatenate(
+                [ok[np.linspace(0, ok.size - 1, n - 2).astype(int)], ok[[np.argmax(y[ok]), np.argmin(y[ok])]]]
+            )
+        )
         ok = pick
     return x[ok], y[ok]
 
@@ -512,8 +563,14 @@ def add_curves(ax, curves, colours, styles, *, lw: float = 1.0, alpha: float = 0
         if not idx:
             continue
         segs = [np.column_stack(curves[i]) for i in idx]
-        lc = LineCollection(segs, colors=[colours[i] for i in idx], linestyles=LINE_STYLES[s % len(LINE_STYLES)],
-                            linewidths=lw, alpha=alpha, zorder=zorder)
+        lc = LineCollection(
+            segs,
+            colors=[colours[i] for i in idx],
+            linestyles=LINE_STYLES[s % len(LINE_STYLES)],
+            linewidths=lw,
+            alpha=alpha,
+            zorder=zorder,
+        )
         lc.set_label(f"_tests_style{s}")
         ax.add_collection(lc, autolim=True)
         n += len(idx)

@@ -87,6 +87,7 @@ def conditions(ds: xr.Dataset) -> list[tuple[float, float, str, float]]:
     pc = np.asarray(c["confinement"].values, float)
     dr = np.asarray(c["drainage"].values).astype(str)
     e0 = np.asarray(c["e0"].values, float) if "e0" in c else np.full(cu.size, np.nan)
+
     def key(x):  # NaN (an unknown grading) is one value, not one per test
         return None if not np.isfinite(x) else round(float(x), 9)
 
@@ -110,7 +111,7 @@ def matching(ds: xr.Dataset, cond) -> np.ndarray:
     m &= key_matches(np.asarray(c["drainage"].values).astype(str), dr, "drainage")
     if e0 is not None and np.isfinite(e0) and "e0" in c:
         ev = np.asarray(c["e0"].values, float)
-        m &= ~np.isfinite(ev) | key_matches(ev, e0, "e0")   # a test of unknown e0 belongs to every e0
+        m &= ~np.isfinite(ev) | key_matches(ev, e0, "e0")  # a test of unknown e0 belongs to every e0
     return np.flatnonzero(m)
 
 
@@ -177,8 +178,17 @@ def _subset(ds: xr.Dataset, material, drainage) -> xr.Dataset:
     return ds.isel({TEST_DIM: np.flatnonzero(m)})
 
 
-def plot_comparison(combined, *, material: str | None = None, drainage: str = "drained", Cu=None, confinement=None,
-                    path=None, title: str | None = None, fig=None):
+def plot_comparison(
+    combined,
+    *,
+    material: str | None = None,
+    drainage: str = "drained",
+    Cu=None,
+    confinement=None,
+    path=None,
+    title: str | None = None,
+    fig=None,
+):
     """Fig. 21-style panels: q-eps_a and e-log p' per condition, one curve per test, styled by source.
 
     One row per condition (Cu, p'0, e0) of the chosen material and drainage that has a test; every test of a
@@ -217,8 +227,9 @@ def plot_comparison(combined, *, material: str | None = None, drainage: str = "d
     conds = _merge_e0(conds)
     if not conds:
         have = sorted({(c[0], c[1]) for s in sets for c in conditions(s)})
-        raise SchemaError(f"plot_comparison: none of the requested gradings and confinements has data "
-                          f"(have (Cu, p'0): {have})")
+        raise SchemaError(
+            f"plot_comparison: none of the requested gradings and confinements has data (have (Cu, p'0): {have})"
+        )
     order = _sources(sets)
     fig, axes = grid_figure(fig, nrows=len(conds), ncols=2, panel=(3.6, 2.1), top=0.75, right=0.3, hgap=0.85)
     used: dict = {}
@@ -232,8 +243,12 @@ def plot_comparison(combined, *, material: str | None = None, drainage: str = "d
             ec += _curves(s, idx, "e")
         _draw(axq, qc, order, used)
         _draw(axe, ec, order, used)
-        head = f"{material}, " + (f"Cu = {cu:g}, " if np.isfinite(cu) else "Cu unknown, ") + f"p'0 = {pc:g} kPa" \
+        head = (
+            f"{material}, "
+            + (f"Cu = {cu:g}, " if np.isfinite(cu) else "Cu unknown, ")
+            + f"p'0 = {pc:g} kPa"
             + (f", e0 = {e0:.3f}" if np.isfinite(e0) else "")
+        )
         axq.set_title(head, fontsize=8.5)
         axe.set_title(f"{head}: e-log p'", fontsize=8.5)
         axq.set_xlabel(label("eps_a"), fontsize=9)
@@ -243,8 +258,7 @@ def plot_comparison(combined, *, material: str | None = None, drainage: str = "d
         if ec:
             log_stress_axis(axe, *padded_log_range(np.concatenate([c[1] for c in ec]), 1.1))
         else:
-            axe.text(0.5, 0.5, "no void ratio recorded", transform=axe.transAxes, ha="center", fontsize=8,
-                     color="0.4")
+            axe.text(0.5, 0.5, "no void ratio recorded", transform=axe.transAxes, ha="center", fontsize=8, color="0.4")
         for ax in (axq, axe):
             style_axes(ax)
     root = root_figure(axes[0, 0])
@@ -258,15 +272,21 @@ def _merge_e0(conds):
     """Conditions of several sources whose e0 agree within E0_TOL become one (the first)."""
     out = []
     for c in conds:
-        if out and out[-1][:3] == c[:3] and np.isfinite(c[3]) and np.isfinite(out[-1][3]) \
-                and abs(out[-1][3] - c[3]) <= E0_TOL:
+        if (
+            out
+            and out[-1][:3] == c[:3]
+            and np.isfinite(c[3])
+            and np.isfinite(out[-1][3])
+            and abs(out[-1][3] - c[3]) <= E0_TOL
+        ):
             continue
         out.append(c)
     return out
 
 
-def plot_comparison_panels(datasets, *, what: str = "q", conds=None, max_panels: int = 12, fig=None,
-                           title: str | None = None):
+def plot_comparison_panels(
+    datasets, *, what: str = "q", conds=None, max_panels: int = 12, fig=None, title: str | None = None
+):
     """Small multiples for large programmes: one panel per condition, every test of it, styled by source.
 
     Parameters
@@ -293,8 +313,9 @@ def plot_comparison_panels(datasets, *, what: str = "q", conds=None, max_panels:
     n = len(conds)
     ncol = min(4, n)
     nrow = -(-n // ncol)
-    fig, axes = grid_figure(fig, nrows=nrow, ncols=ncol, panel=(2.2, 1.7), left=0.9, bottom=0.75, top=0.75,
-                            wgap=0.55, hgap=0.6)
+    fig, axes = grid_figure(
+        fig, nrows=nrow, ncols=ncol, panel=(2.2, 1.7), left=0.9, bottom=0.75, top=0.75, wgap=0.55, hgap=0.6
+    )
     order = _sources(sets)
     used: dict = {}
     for k, cond in enumerate(conds):
@@ -333,9 +354,25 @@ def _top_legend(fig, used: dict, title) -> None:
     if title:
         fig.suptitle(title, fontsize=10, y=1 - 0.08 / h, va="top")
     if used:
-        fig.legend(list(used.values()), list(used.keys()), loc="upper center", ncols=len(used), fontsize=8,
-                   frameon=False, bbox_to_anchor=(0.5, 1 - (0.3 if title else 0.05) / h))
+        fig.legend(
+            list(used.values()),
+            list(used.keys()),
+            loc="upper center",
+            ncols=len(used),
+            fontsize=8,
+            frameon=False,
+            bbox_to_anchor=(0.5, 1 - (0.3 if title else 0.05) / h),
+        )
 
 
-__all__ = ["OTHER_COLOURS", "STYLES", "combine_sources", "conditions", "matching", "plot_comparison",
-           "plot_comparison_panels", "source_style", "spread"]
+__all__ = [
+    "OTHER_COLOURS",
+    "STYLES",
+    "combine_sources",
+    "conditions",
+    "matching",
+    "plot_comparison",
+    "plot_comparison_panels",
+    "source_style",
+    "spread",
+]

@@ -38,13 +38,24 @@ _LAW_NAMES = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda",
 def _scatter(ax, x, y, colours, markers, filled):
     for mk in sorted(set(markers)):
         for fill in (True, False):
-            idx = [i for i in range(len(x)) if markers[i] == mk and filled[i] == fill and np.isfinite(x[i])
-                   and np.isfinite(y[i])]
+            idx = [
+                i
+                for i in range(len(x))
+                if markers[i] == mk and filled[i] == fill and np.isfinite(x[i]) and np.isfinite(y[i])
+            ]
             if not idx:
                 continue
             c = [colours[i] for i in idx]
-            ax.scatter(np.asarray(x)[idx], np.asarray(y)[idx], marker=MARKERS[mk % len(MARKERS)], s=22,
-                       edgecolors=c, facecolors=c if fill else "none", linewidths=0.9, zorder=3)
+            ax.scatter(
+                np.asarray(x)[idx],
+                np.asarray(y)[idx],
+                marker=MARKERS[mk % len(MARKERS)],
+                s=22,
+                edgecolors=c,
+                facecolors=c if fill else "none",
+                linewidths=0.9,
+                zorder=3,
+            )
 
 
 def _eq3_of(fit_csl, law, mat, cus):
@@ -73,8 +84,18 @@ def _eq3_of(fit_csl, law, mat, cus):
     return out
 
 
-def plot_csl(cs, fit_m=None, fit_csl=None, *, law=None, material: str | None = None, show_flagged: bool = True,
-             fig=None, color_by: str = "Cu", style_by: str | None = "auto"):
+def plot_csl(
+    cs,
+    fit_m=None,
+    fit_csl=None,
+    *,
+    law=None,
+    material: str | None = None,
+    show_flagged: bool = True,
+    fig=None,
+    color_by: str = "Cu",
+    style_by: str | None = "auto",
+):
     """Critical states of one material in the q-p' plane (a) and the e-log p' plane (b).
 
     Colour: Cu (a legend, or a colour bar for many gradings); marker: confinement (up to eight values);
@@ -104,16 +125,20 @@ def plot_csl(cs, fit_m=None, fit_csl=None, *, law=None, material: str | None = N
         raise SchemaError("plot_csl: expected critical states (p_cs, q_cs, e_cs on test)")
     mat = pick_material(cs, material, "plot_csl")
     sub = select(cs, material=mat)
-    ok = np.asarray(sub["at_critical_state"].values).astype(bool) if "at_critical_state" in sub else \
-        np.ones(sub.sizes[TEST_DIM], bool)
+    ok = (
+        np.asarray(sub["at_critical_state"].values).astype(bool)
+        if "at_critical_state" in sub
+        else np.ones(sub.sizes[TEST_DIM], bool)
+    )
     if not show_flagged:
         sub, ok = sub.isel({TEST_DIM: np.flatnonzero(ok)}), ok[ok]
     style_by = "confinement" if style_by == "auto" else style_by
     enc = Encoding(sub, color_by, style_by)
     fig, axes = new_figure(fig, nrows=1, ncols=2, figsize=(9.4, 3.5))
     ax1, ax2 = axes[0]
-    p, q, e = (np.asarray(sub[v].values, float) if v in sub else np.full(ok.shape, np.nan)
-               for v in ("p_cs", "q_cs", "e_cs"))
+    p, q, e = (
+        np.asarray(sub[v].values, float) if v in sub else np.full(ok.shape, np.nan) for v in ("p_cs", "q_cs", "e_cs")
+    )
     colours, markers = enc.colours(sub), enc.styles(sub)
     _scatter(ax1, p, q, colours, markers, ok)
     # a negative void ratio cannot be right: such a point is not drawn as a critical state
@@ -129,21 +154,38 @@ def plot_csl(cs, fit_m=None, fit_csl=None, *, law=None, material: str | None = N
             se = float(fm["M_stderr"]) if "M_stderr" in fm else np.nan
             pp = np.array([0.0, pmax])
             ax1.plot(pp, m * pp, "k-", lw=1.0)
-            extra.append((Line2D([], [], color="black", lw=1.0),
-                          f"q = M p', M = {m:.3f}" + (f" ± {se:.2g}" if np.isfinite(se) else "")))
+            extra.append(
+                (
+                    Line2D([], [], color="black", lw=1.0),
+                    f"q = M p', M = {m:.3f}" + (f" ± {se:.2g}" if np.isfinite(se) else ""),
+                )
+            )
     lo, hi = padded_log_range(pfin, 1.3)
     lines = _eq3_of(fit_csl, law, mat, enc.color_values if enc.color_by == "Cu" else sorted(set(sub["Cu"].values)))
     if lines:
         pp = np.geomspace(lo, hi, 100)
         for c, er, la, xi, p_at in lines:
             ec = critical_void_ratio(pp, er, la, xi, p_at)
-            ax2.plot(pp, np.where(ec > 0, ec, np.nan), "-", lw=1.0,
-                     color=enc.colour_of_value(c) if enc.color_by == "Cu" else "0.3")
-        extra.append((Line2D([], [], color="0.3", lw=1.0),
-                      "Eq. 3 per Cu" if fit_csl is not None else "Eq. 3 with Eq. 4 at each Cu"))
+            ax2.plot(
+                pp,
+                np.where(ec > 0, ec, np.nan),
+                "-",
+                lw=1.0,
+                color=enc.colour_of_value(c) if enc.color_by == "Cu" else "0.3",
+            )
+        extra.append(
+            (
+                Line2D([], [], color="0.3", lw=1.0),
+                "Eq. 3 per Cu" if fit_csl is not None else "Eq. 3 with Eq. 4 at each Cu",
+            )
+        )
     if (~ok).any():
-        extra.append((Line2D([], [], color="0.3", marker="o", mfc="none", ls="none", ms=5),
-                      f"not at critical state ({int((~ok).sum())})"))
+        extra.append(
+            (
+                Line2D([], [], color="0.3", marker="o", mfc="none", ls="none", ms=5),
+                f"not at critical state ({int((~ok).sum())})",
+            )
+        )
     if bad_e.any():
         extra.append((Line2D([], [], ls="none"), f"{int(bad_e.sum())} e_cs <= 0 not drawn"))
     ax1.set_xlim(0, pmax)
@@ -207,9 +249,19 @@ def grading_band(law, which: str, cu, *, material: str, method: str = "delta", n
     return mid, lo, hi
 
 
-def plot_grading_law(csl=None, law=None, *, material: str | None = None, joint=None, truth: dict | None = None,
-                     cu_max: float | None = None, band: str = "delta", n_samples: int = 400, seed: int = 0,
-                     fig=None):
+def plot_grading_law(
+    csl=None,
+    law=None,
+    *,
+    material: str | None = None,
+    joint=None,
+    truth: dict | None = None,
+    cu_max: float | None = None,
+    band: str = "delta",
+    n_samples: int = 400,
+    seed: int = 0,
+    fig=None,
+):
     """e_ref (a) and lambda (b) against Cu: stage-one values (Eq. 3 per grading) with 1-sigma error bars,
     the fitted Eq. 4 with its 1-sigma band, the joint fit (dashed) and reference parameters (dotted).
 
@@ -252,13 +304,27 @@ def plot_grading_law(csl=None, law=None, *, material: str | None = None, joint=N
             fin = np.isfinite(y)
             undetermined = fin & np.isfinite(ye) & (np.abs(ye) > np.abs(y))
             good = fin & ~undetermined
-            ax.errorbar(cu_pts[good], y[good], yerr=np.where(np.isfinite(ye[good]), ye[good], 0), fmt="o", ms=4,
-                        color="k", mfc="white", capsize=2, lw=0.8, zorder=4)
+            ax.errorbar(
+                cu_pts[good],
+                y[good],
+                yerr=np.where(np.isfinite(ye[good]), ye[good], 0),
+                fmt="o",
+                ms=4,
+                color="k",
+                mfc="white",
+                capsize=2,
+                lw=0.8,
+                zorder=4,
+            )
             handles.append((Line2D([], [], color="k", marker="o", mfc="white", ls="none"), "Eq. 3 per Cu (±1σ)"))
             if undetermined.any():
                 ax.plot(cu_pts[undetermined], y[undetermined], "o", ms=4, color="0.6", mfc="none", zorder=4)
-                handles.append((Line2D([], [], color="0.6", marker="o", mfc="none", ls="none"),
-                                f"not determined (σ > |value|): {int(undetermined.sum())}"))
+                handles.append(
+                    (
+                        Line2D([], [], color="0.6", marker="o", mfc="none", ls="none"),
+                        f"not determined (σ > |value|): {int(undetermined.sum())}",
+                    )
+                )
         # a law whose parameters are not determined (NaN, e.g. the report's determined_only) has no curve:
         # the legend says so instead of naming a line that is not there
         if law is not None:
@@ -290,8 +356,15 @@ def plot_grading_law(csl=None, law=None, *, material: str | None = None, joint=N
             if t not in [x[1] for x in legend_items]:
                 legend_items.append((h, t))
     axes[0, 1].ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
-    axes[0, 1].legend([h for h, _ in legend_items], [t for _, t in legend_items], fontsize=7, frameon=False,
-                      loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    axes[0, 1].legend(
+        [h for h, _ in legend_items],
+        [t for _, t in legend_items],
+        fontsize=7,
+        frameon=False,
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+    )
     return root_figure(axes[0, 0])
 
 

@@ -16,11 +16,17 @@ from ..exceptions import SchemaError
 from ..schema import TEST_DIM
 from .base import new_figure, root_figure
 
-_PANELS = {"drained": (("eps_a", "q"), ("eps_a", "eps_v"), ("p", "q")),
-           "undrained": (("eps_a", "q"), ("eps_a", "u"), ("p", "q"))}
-_LABEL = {"eps_a": "axial strain eps_a [%]", "eps_v": "volumetric strain eps_v [%] (compression +)",
-          "q": "deviator stress q [kPa]", "p": "mean effective stress p' [kPa]",
-          "u": "excess pore pressure u [kPa]"}
+_PANELS = {
+    "drained": (("eps_a", "q"), ("eps_a", "eps_v"), ("p", "q")),
+    "undrained": (("eps_a", "q"), ("eps_a", "u"), ("p", "q")),
+}
+_LABEL = {
+    "eps_a": "axial strain eps_a [%]",
+    "eps_v": "volumetric strain eps_v [%] (compression +)",
+    "q": "deviator stress q [kPa]",
+    "p": "mean effective stress p' [kPa]",
+    "u": "excess pore pressure u [kPa]",
+}
 _PERCENT = ("eps_a", "eps_v")
 
 
@@ -30,15 +36,25 @@ def _partner(data: xr.Dataset, i: int, pred: xr.Dataset) -> int | None:
     if tid in pids:
         return pids.index(tid)
     for j in range(pred.sizes[TEST_DIM]):
-        same = all(np.isclose(float(data[k].values[i]), float(pred[k].values[j]), equal_nan=True)
-                   for k in ("confinement", "e0")) and str(data["drainage"].values[i]) == str(pred["drainage"].values[j])
+        same = all(
+            np.isclose(float(data[k].values[i]), float(pred[k].values[j]), equal_nan=True)
+            for k in ("confinement", "e0")
+        ) and str(data["drainage"].values[i]) == str(pred["drainage"].values[j])
         if same:
             return j
     return None
 
 
-def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, nrmse: dict | None = None,
-                    title: str | None = None, path=None, roles: dict | None = None, fig=None):
+def plot_lab_curves(
+    data: xr.Dataset,
+    prediction: xr.Dataset | None = None,
+    *,
+    nrmse: dict | None = None,
+    title: str | None = None,
+    path=None,
+    roles: dict | None = None,
+    fig=None,
+):
     """Figure of measured tests and their predicted curves (module docstring).
 
     Parameters
@@ -78,8 +94,16 @@ def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, n
                     y = np.asarray(data[yv].values[i], float) * (100 if yv in _PERCENT else 1)
                     ok = np.isfinite(x) & np.isfinite(y)
                     step = max(1, int(ok.sum() // 60))  # at most ~60 markers per curve
-                    ax.plot(x[ok][::step], y[ok][::step], ls="none", marker="o", ms=3.5, mfc="none", color=col,
-                            label=label if c == 0 else None)
+                    ax.plot(
+                        x[ok][::step],
+                        y[ok][::step],
+                        ls="none",
+                        marker="o",
+                        ms=3.5,
+                        mfc="none",
+                        color=col,
+                        label=label if c == 0 else None,
+                    )
                 if j is not None and xv in prediction and yv in prediction:
                     x = np.asarray(prediction[xv].values[j], float) * (100 if xv in _PERCENT else 1)
                     y = np.asarray(prediction[yv].values[j], float) * (100 if yv in _PERCENT else 1)
@@ -95,8 +119,15 @@ def plot_lab_curves(data: xr.Dataset, prediction: xr.Dataset | None = None, *, n
                 ax.grid(alpha=0.3)
         axes[r, 0].set_title(f"{drn} tests: markers data, lines prediction", fontsize=10, loc="left")
         handles, labels = axes[r, 0].get_legend_handles_labels()
-        axes[r, 2].legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(1.03, 1.0),
-                          borderaxespad=0.0, labelspacing=1.0)
+        axes[r, 2].legend(
+            handles,
+            labels,
+            fontsize=8,
+            loc="upper left",
+            bbox_to_anchor=(1.03, 1.0),
+            borderaxespad=0.0,
+            labelspacing=1.0,
+        )
         if drn == "drained":
             axes[r, 1].invert_yaxis()  # dilation upwards, as labs plot it
             axes[r, 1].set_ylabel("volumetric strain eps_v [%] (dilation up)")

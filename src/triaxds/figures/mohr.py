@@ -66,12 +66,18 @@ def peak_states(ds: xr.Dataset) -> xr.Dataset:
         i = np.argmax(eta, axis=1)
         rows = np.arange(eta.shape[0])
         ok = np.isfinite(eta[rows, i])
-        for k, arr in (("p_peak", p), ("q_peak", q), ("eta_peak", np.where(np.isfinite(eta), eta, np.nan)),
-                       ("eps_a_peak", eps)):
+        for k, arr in (
+            ("p_peak", p),
+            ("q_peak", q),
+            ("eta_peak", np.where(np.isfinite(eta), eta, np.nan)),
+            ("eps_a_peak", eps),
+        ):
             out[k].append(np.where(ok, arr[rows, i], np.nan))
     coords = per_test(ds)
-    data = {k: (TEST_DIM, np.concatenate(v) if v else np.empty(0), {"units": u, "long_name": ln})
-            for (k, v), (u, ln) in zip(out.items(), PEAK_VARIABLES.values())}
+    data = {
+        k: (TEST_DIM, np.concatenate(v) if v else np.empty(0), {"units": u, "long_name": ln})
+        for (k, v), (u, ln) in zip(out.items(), PEAK_VARIABLES.values())
+    }
     return xr.Dataset(data, coords={c: coords[c] for c in coords.variables if c != TEST_DIM})
 
 
@@ -81,8 +87,9 @@ def _friction(p, q) -> tuple[float, float, float, float]:
     if p.size == 1:  # one circle: its own tangent, no error estimate
         m = float(q[0] / p[0])
         return m, np.nan, float(friction_from_stress_ratio(m)), np.nan
-    cs = xr.Dataset({"p_cs": (TEST_DIM, p), "q_cs": (TEST_DIM, q)},
-                    coords={"material": (TEST_DIM, np.full(p.size, "m"))})
+    cs = xr.Dataset(
+        {"p_cs": (TEST_DIM, p), "q_cs": (TEST_DIM, q)}, coords={"material": (TEST_DIM, np.full(p.size, "m"))}
+    )
     f = fit_M(cs, include_all=True).dataset.isel(material=0)
     return float(f["M"]), float(f["M_stderr"]), float(f["phi_cs"]), float(f["phi_cs_stderr"])
 
@@ -105,15 +112,25 @@ def _circles(ax, p, q, colours, styles, *, ls_override=None, lw=1.0, alpha=0.85)
         lss.append(ls_override or LINE_STYLES[s % len(LINE_STYLES)])
     for ls in dict.fromkeys(lss):
         idx = [k for k, x in enumerate(lss) if x == ls]
-        lc = LineCollection([segs[k] for k in idx], colors=[cols[k] for k in idx], linestyles=ls, linewidths=lw,
-                            alpha=alpha)
+        lc = LineCollection(
+            [segs[k] for k in idx], colors=[cols[k] for k in idx], linestyles=ls, linewidths=lw, alpha=alpha
+        )
         lc.set_label("_circles")
         ax.add_collection(lc, autolim=True)
     return len(segs)
 
 
-def plot_mohr_coulomb(data, cs=None, *, fit_m=None, material: str | None = None, ax=None, color_by="auto",
-                      style_by="auto", legend: bool = True):
+def plot_mohr_coulomb(
+    data,
+    cs=None,
+    *,
+    fit_m=None,
+    material: str | None = None,
+    ax=None,
+    color_by="auto",
+    style_by="auto",
+    legend: bool = True,
+):
     r"""Mohr circles at peak (solid) and at critical state (dashed) with both Mohr-Coulomb envelopes.
 
     Parameters
@@ -149,8 +166,11 @@ def plot_mohr_coulomb(data, cs=None, *, fit_m=None, material: str | None = None,
     p, q = np.asarray(peaks["p_peak"].values, float), np.asarray(peaks["q_peak"].values, float)
     smax, tmax = float(np.nanmax(p[ok] + 2 * q[ok] / 3)), float(np.nanmax(q[ok] / 2))
     if csm is not None:
-        at = np.asarray(csm["at_critical_state"].values).astype(bool) if "at_critical_state" in csm else \
-            np.ones(csm.sizes[TEST_DIM], bool)
+        at = (
+            np.asarray(csm["at_critical_state"].values).astype(bool)
+            if "at_critical_state" in csm
+            else np.ones(csm.sizes[TEST_DIM], bool)
+        )
         pc, qc = np.asarray(csm["p_cs"].values, float), np.asarray(csm["q_cs"].values, float)
         fin = np.isfinite(pc) & np.isfinite(qc) & (qc > 0) & (pc > 0)
         if fin.any():
@@ -168,11 +188,9 @@ def plot_mohr_coulomb(data, cs=None, *, fit_m=None, material: str | None = None,
     _, _, phi_p, phi_p_se = _friction(p[ok], q[ok])
     if csm is not None:
         cols = enc.colours(csm) if enc.color_by in csm.variables else ["0.3"] * pc.size
-        _circles(ax, pc[at], qc[at], [c for c, a in zip(cols, at) if a], [0] * int(at.sum()), ls_override="--",
-                 lw=0.9)
+        _circles(ax, pc[at], qc[at], [c for c, a in zip(cols, at) if a], [0] * int(at.sum()), ls_override="--", lw=0.9)
         if (~at).any():
-            _circles(ax, pc[~at], qc[~at], ["0.55"] * int((~at).sum()), [0] * int((~at).sum()), ls_override=":",
-                     lw=0.8)
+            _circles(ax, pc[~at], qc[~at], ["0.55"] * int((~at).sum()), [0] * int((~at).sum()), ls_override=":", lw=0.8)
     sig = np.array([0.0, 1.05 * smax])
     ax.plot(sig, sig * np.tan(np.radians(phi_p)), color="black", lw=1.2, zorder=5)
     extra.append((Line2D([], [], color="black", lw=1.2), f"peak: φ'p = {_angle_text(phi_p, phi_p_se)}"))
@@ -186,8 +204,9 @@ def plot_mohr_coulomb(data, cs=None, *, fit_m=None, material: str | None = None,
         _, _, phi_c, phi_c_se = _friction(pc[at & fin], qc[at & fin])
     if phi_c is not None:
         ax.plot(sig, sig * np.tan(np.radians(phi_c)), color="black", lw=1.2, ls="--", zorder=5)
-        extra.append((Line2D([], [], color="black", lw=1.2, ls="--"),
-                      f"critical state: φ'cs = {_angle_text(phi_c, phi_c_se)}"))
+        extra.append(
+            (Line2D([], [], color="black", lw=1.2, ls="--"), f"critical state: φ'cs = {_angle_text(phi_c, phi_c_se)}")
+        )
     if csm is not None:
         extra.append((Line2D([], [], color="0.3", lw=1.0), "circles at peak"))
         extra.append((Line2D([], [], color="0.3", lw=0.9, ls="--"), "circles at critical state"))
@@ -203,8 +222,16 @@ def plot_mohr_coulomb(data, cs=None, *, fit_m=None, material: str | None = None,
     if legend:
         if own:  # a figure-level legend under the axes, which the layout makes room for
             hs, ls = enc.handles()
-            fig.legend(hs + [h for h, _ in extra], ls + [t for _, t in extra], loc="outside lower center", ncols=3,
-                       fontsize=7, title=enc.title(), title_fontsize=7, frameon=False)
+            fig.legend(
+                hs + [h for h, _ in extra],
+                ls + [t for _, t in extra],
+                loc="outside lower center",
+                ncols=3,
+                fontsize=7,
+                title=enc.title(),
+                title_fontsize=7,
+                frameon=False,
+            )
         else:
             enc.legend(ax, extra=extra)
     return fig

@@ -90,8 +90,11 @@ def _values(block: xr.Dataset, name: str) -> np.ndarray:
 
 def _has(ds: xr.Dataset, panel: Panel) -> bool:
     if panel.y == "e":
-        return "e" in ds.variables or ("eps_v" in ds.variables and "e0" in ds.variables) or \
-            ("e0" in ds.variables and "drainage" in ds.variables)
+        return (
+            "e" in ds.variables
+            or ("eps_v" in ds.variables and "e0" in ds.variables)
+            or ("e0" in ds.variables and "drainage" in ds.variables)
+        )
     return all(v in ds.variables for v in panel.needs)
 
 
@@ -198,8 +201,12 @@ def _m_lines(ax, ms: dict) -> list:
     for k, (mat, (m, se)) in enumerate(ms.items()):
         ls = ("-", "--", ":")[k % 3]
         ax.axhline(m, color="black", lw=1.0, ls=ls, zorder=4)
-        extra.append((Line2D([], [], color="black", lw=1.0, ls=ls),
-                      f"critical state {_m_text(m, se)}" + (f" ({mat})" if len(ms) > 1 else "")))
+        extra.append(
+            (
+                Line2D([], [], color="black", lw=1.0, ls=ls),
+                f"critical state {_m_text(m, se)}" + (f" ({mat})" if len(ms) > 1 else ""),
+            )
+        )
     return extra
 
 
@@ -211,11 +218,23 @@ def _eq3_sets(fit, coords: xr.Dataset) -> list[tuple[str, float, float, float, f
     :func:`~triaxds.critical_state.fit_csl_joint`: Eq. 4 parameters per material), or a mapping of one
     ``e_ref``, ``lambda`` (and ``xi``) for every test.
     """
-    pairs = list(dict.fromkeys(zip(np.asarray(coords["material"].values).astype(str),
-                                   np.round(np.asarray(coords["Cu"].values, float), 9))))
+    pairs = list(
+        dict.fromkeys(
+            zip(np.asarray(coords["material"].values).astype(str), np.round(np.asarray(coords["Cu"].values, float), 9))
+        )
+    )
     if isinstance(fit, dict):
-        return [(m, c, float(fit["e_ref"]), float(fit["lambda"]), float(fit.get("xi", XI_PAPER)),
-                 float(fit.get("p_at", P_AT))) for m, c in pairs]
+        return [
+            (
+                m,
+                c,
+                float(fit["e_ref"]),
+                float(fit["lambda"]),
+                float(fit.get("xi", XI_PAPER)),
+                float(fit.get("p_at", P_AT)),
+            )
+            for m, c in pairs
+        ]
     ds = _as_dataset(fit)
     p_at = float(ds.attrs.get("p_at", P_AT))
     mats = [str(x) for x in np.atleast_1d(ds["material"].values)]
@@ -276,8 +295,9 @@ def _lines_e_p(ax, enc, coords, csl, law, ncl) -> list:
 # ---------------------------------------------------------------------------------------------
 # one plot each
 # ---------------------------------------------------------------------------------------------
-def _single(kind: str, ds, *, ax, color_by, style_by, legend, fit_m=None, M=None, csl=None, law=None, ncl=None,
-            what: str):
+def _single(
+    kind: str, ds, *, ax, color_by, style_by, legend, fit_m=None, M=None, csl=None, law=None, ncl=None, what: str
+):
     ds = _as_tests(ds, what)
     panel = PANELS[kind]
     if not _has(ds, panel):
@@ -342,8 +362,9 @@ def plot_deviator_stress(ds, *, ax=None, color_by="auto", style_by="auto", legen
 
     Parameters
     ----------"""
-    return _single("q-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend,
-                   what="plot_deviator_stress")
+    return _single(
+        "q-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_deviator_stress"
+    )
 
 
 @_doc
@@ -352,8 +373,9 @@ def plot_volumetric_strain(ds, *, ax=None, color_by="auto", style_by="auto", leg
 
     Parameters
     ----------"""
-    return _single("eps_v-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend,
-                   what="plot_volumetric_strain")
+    return _single(
+        "eps_v-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_volumetric_strain"
+    )
 
 
 @_doc
@@ -362,8 +384,7 @@ def plot_pore_pressure(ds, *, ax=None, color_by="auto", style_by="auto", legend=
 
     Parameters
     ----------"""
-    return _single("u-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend,
-                   what="plot_pore_pressure")
+    return _single("u-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_pore_pressure")
 
 
 @_doc
@@ -372,8 +393,7 @@ def plot_mean_stress(ds, *, ax=None, color_by="auto", style_by="auto", legend=Tr
 
     Parameters
     ----------"""
-    return _single("p-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend,
-                   what="plot_mean_stress")
+    return _single("p-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_mean_stress")
 
 
 @_doc
@@ -384,8 +404,17 @@ def plot_stress_ratio(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style
     ----------
     fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
     M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single("eta-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M,
-                   what="plot_stress_ratio")
+    return _single(
+        "eta-eps_a",
+        ds,
+        ax=ax,
+        color_by=color_by,
+        style_by=style_by,
+        legend=legend,
+        fit_m=fit_m,
+        M=M,
+        what="plot_stress_ratio",
+    )
 
 
 @_doc
@@ -398,8 +427,9 @@ def plot_stress_path(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_
     ----------
     fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
     M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single("q-p", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M,
-                   what="plot_stress_path")
+    return _single(
+        "q-p", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M, what="plot_stress_path"
+    )
 
 
 @_doc
@@ -416,8 +446,18 @@ def plot_void_ratio(ds, *, csl=None, law=None, ncl=None, ax=None, color_by="auto
         result (Eq. 4), used for the CSL when ``csl`` is not given
     ncl : normal compression line: a callable ``e(p')`` [kPa -> 1], a mapping ``{"e_ref", "lambda", "xi"}``
         of the power form of Eq. 3, or a fit dataset laid out like ``csl``; optional"""
-    return _single("e-p", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, csl=csl, law=law, ncl=ncl,
-                   what="plot_void_ratio")
+    return _single(
+        "e-p",
+        ds,
+        ax=ax,
+        color_by=color_by,
+        style_by=style_by,
+        legend=legend,
+        csl=csl,
+        law=law,
+        ncl=ncl,
+        what="plot_void_ratio",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -438,8 +478,20 @@ def overview_panels(ds: xr.Dataset) -> list[str]:
     return out
 
 
-def plot_tests(ds, *, fit_m=None, M=None, csl=None, law=None, ncl=None, fig=None, kinds=None, color_by="auto",
-               style_by="auto", title: str | None = None):
+def plot_tests(
+    ds,
+    *,
+    fit_m=None,
+    M=None,
+    csl=None,
+    law=None,
+    ncl=None,
+    fig=None,
+    kinds=None,
+    color_by="auto",
+    style_by="auto",
+    title: str | None = None,
+):
     """Overview of a set of tests: every plot of this module that the data allow, one legend.
 
     Drained tests: q-eps_a, eps_v-eps_a, q/p'-eps_a, q-p' (CSL), e-log p' (CSL, NCL); undrained tests:
@@ -481,7 +533,7 @@ def plot_tests(ds, *, fit_m=None, M=None, csl=None, law=None, ncl=None, fig=None
         for h, lab in _extras(ax, kind, enc, sub, fit_m, M, csl, law, ncl):
             if lab not in [e[1] for e in extra]:
                 extra.append((h, lab))
-    spare = flat[len(kinds):]
+    spare = flat[len(kinds) :]
     for ax in spare:
         ax.set_axis_off()
     leg_ax = spare[0]
@@ -491,8 +543,14 @@ def plot_tests(ds, *, fit_m=None, M=None, csl=None, law=None, ncl=None, fig=None
     if enc.continuous:
         from matplotlib.cm import ScalarMappable
 
-        fig.colorbar(ScalarMappable(norm=enc.norm, cmap=enc._trimmed_cmap()), ax=leg_ax, location="left",
-                     label=label(enc.color_by), fraction=0.12, pad=0.0)
+        fig.colorbar(
+            ScalarMappable(norm=enc.norm, cmap=enc._trimmed_cmap()),
+            ax=leg_ax,
+            location="left",
+            label=label(enc.color_by),
+            fraction=0.12,
+            pad=0.0,
+        )
     if hs or enc.title():
         leg_ax.legend(hs, ls, loc="upper left", fontsize=7.5, title=enc.title(), title_fontsize=7.5, frameon=False)
     n = coords.sizes[TEST_DIM]
@@ -500,5 +558,15 @@ def plot_tests(ds, *, fit_m=None, M=None, csl=None, law=None, ncl=None, fig=None
     return root_figure(flat[0])
 
 
-__all__ = ["PANELS", "overview_panels", "plot_deviator_stress", "plot_mean_stress", "plot_pore_pressure",
-           "plot_stress_path", "plot_stress_ratio", "plot_tests", "plot_void_ratio", "plot_volumetric_strain"]
+__all__ = [
+    "PANELS",
+    "overview_panels",
+    "plot_deviator_stress",
+    "plot_mean_stress",
+    "plot_pore_pressure",
+    "plot_stress_path",
+    "plot_stress_ratio",
+    "plot_tests",
+    "plot_void_ratio",
+    "plot_volumetric_strain",
+]

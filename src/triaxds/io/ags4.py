@@ -84,19 +84,31 @@ FIELDS = {
     "GRAG_UC": ("Cu_reported", "ratio", "uniformity coefficient d60/d10 reported in the file"),
 }
 #: variables that cannot be negative (a stress below 0 in a cell, a size or density of 0 or less)
-_IMPOSSIBLE = {"cell_pressure": (0.0, False, "a total cell pressure cannot be negative"),
-               "consolidation_stress": (0.0, False, "an effective consolidation stress cannot be negative"),
-               "diameter": (0.0, True, "a specimen diameter must be positive"),
-               "length": (0.0, True, "a specimen length must be positive"),
-               "bulk_density": (0.0, True, "a density must be positive"),
-               "dry_density": (0.0, True, "a density must be positive"),
-               "size": (0.0, True, "a sieve size must be positive")}
+_IMPOSSIBLE = {
+    "cell_pressure": (0.0, False, "a total cell pressure cannot be negative"),
+    "consolidation_stress": (0.0, False, "an effective consolidation stress cannot be negative"),
+    "diameter": (0.0, True, "a specimen diameter must be positive"),
+    "length": (0.0, True, "a specimen length must be positive"),
+    "bulk_density": (0.0, True, "a density must be positive"),
+    "dry_density": (0.0, True, "a density must be positive"),
+    "size": (0.0, True, "a sieve size must be positive"),
+}
 _TARGET = {"stress": "kPa", "strain": "1", "angle": "degree", "length": "mm"}
 _DIM = {"stress": "[pressure]", "length": "[length]", "density": "[mass] / [length] ** 3"}
-_TEXT = {"TRIG_TYPE": "test_type", "TRIG_COND": "condition", "TRIG_METH": "method", "TRIT_MODE": "failure_mode",
-         "TREG_TYPE": "test_type", "TREG_COND": "condition", "TREG_METH": "method", "TREG_FCR": "failure_criterion",
-         "TRET_MODE": "failure_mode", "TRET_CONS": "consolidation", "TRET_DRN": "drainage_condition",
-         "SPEC_DESC": "description"}
+_TEXT = {
+    "TRIG_TYPE": "test_type",
+    "TRIG_COND": "condition",
+    "TRIG_METH": "method",
+    "TRIT_MODE": "failure_mode",
+    "TREG_TYPE": "test_type",
+    "TREG_COND": "condition",
+    "TREG_METH": "method",
+    "TREG_FCR": "failure_criterion",
+    "TRET_MODE": "failure_mode",
+    "TRET_CONS": "consolidation",
+    "TRET_DRN": "drainage_condition",
+    "SPEC_DESC": "description",
+}
 
 
 def _load(path: Path):
@@ -224,22 +236,34 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
         keep |= np.isfinite(vals)
         data_vars[name] = ("specimen", vals, {"units": out_unit, "long_name": long_name, "ags_heading": h})
     if not data_vars:
-        raise ReadError(path, f"group {test_grp} holds none of the expected fields {sorted(k for k in FIELDS if k.startswith(test_grp))}",
-                        test_grp)
+        raise ReadError(
+            path,
+            f"group {test_grp} holds none of the expected fields {sorted(k for k in FIELDS if k.startswith(test_grp))}",
+            test_grp,
+        )
     idx = np.flatnonzero(keep)  # rows with no value at all are placeholders
     keys = _key_tuples(rows, n)
-    coords = {k.lower(): ("specimen", np.array([keys[i][j] for i in idx], dtype=str), {"long_name": f"AGS4 key {k}"})
-              for j, k in enumerate(KEYS)}
+    coords = {
+        k.lower(): ("specimen", np.array([keys[i][j] for i in idx], dtype=str), {"long_name": f"AGS4 key {k}"})
+        for j, k in enumerate(KEYS)
+    }
     for c in ("samp_top", "spec_dpth"):
         v = np.array([float(x) if x else np.nan for x in coords[c][1]])
         coords[c] = ("specimen", v, {"units": "m", "long_name": f"AGS4 key {c.upper()}"})
     tesn = rows.get(f"{test_grp}_TESN")
-    coords["stage"] = ("specimen", np.array([str(tesn[i]).strip() if tesn is not None else "" for i in idx], dtype=str),
-                       {"long_name": "test/stage reference"})
+    coords["stage"] = (
+        "specimen",
+        np.array([str(tesn[i]).strip() if tesn is not None else "" for i in idx], dtype=str),
+        {"long_name": "test/stage reference"},
+    )
     ds = xr.Dataset({k: (d, v[idx], a) for k, (d, v, a) in data_vars.items()}, coords=coords)
     for h, name in _TEXT.items():
         if h.startswith(test_grp) and h in rows:
-            ds[name] = ("specimen", np.array([rows[h][i].strip() for i in idx], dtype=str), {"long_name": name.replace("_", " ")})
+            ds[name] = (
+                "specimen",
+                np.array([rows[h][i].strip() for i in idx], dtype=str),
+                {"long_name": name.replace("_", " ")},
+            )
     gen = _group(path, tables, gen_grp)
     if gen is not None:
         grows, gunits, _ = gen
@@ -248,19 +272,28 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
         pos = [lookup.get(keys[i]) for i in idx]
         for h, name in _TEXT.items():
             if (h.startswith(gen_grp) or h == "SPEC_DESC") and h in grows:
-                ds[name] = ("specimen", np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
-                            {"long_name": name.replace("_", " ")})
+                ds[name] = (
+                    "specimen",
+                    np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
+                    {"long_name": name.replace("_", " ")},
+                )
         for h in ("TREG_COH", "TREG_PHI"):
             if h in grows:
                 name, kind, long_name = FIELDS[h]
                 vals, out_unit = _numeric(path, gen_grp, h, grows[h], str(gunits.get(h, "")).strip(), kind)
-                ds[name] = ("specimen", np.array([vals[p] if p is not None else np.nan for p in pos]),
-                            {"units": out_unit, "long_name": long_name, "ags_heading": h})
+                ds[name] = (
+                    "specimen",
+                    np.array([vals[p] if p is not None else np.nan for p in pos]),
+                    {"units": out_unit, "long_name": long_name, "ags_heading": h},
+                )
     if "cell_pressure" in ds and "pore_pressure" in ds and "q" in ds:
         s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
         p = s3 + ds["q"].values / 3.0
-        ds["sigma3_eff"] = ("specimen", s3, {"units": "kPa", "long_name": "effective radial stress at failure "
-                                                                        "(cell - pore pressure)"})
+        ds["sigma3_eff"] = (
+            "specimen",
+            s3,
+            {"units": "kPa", "long_name": "effective radial stress at failure (cell - pore pressure)"},
+        )
         ds["p"] = ("specimen", p, {"units": "kPa", "long_name": "mean effective stress at failure sigma3' + q/3"})
         ds["eta"] = ("specimen", ds["q"].values / p, {"units": "1", "long_name": "stress ratio q/p' at failure"})
     ds.attrs = {"ags_groups": f"{gen_grp}+{test_grp}", "comment": "values at failure, one entry per specimen/stage row"}
@@ -273,7 +306,9 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
         return None
     rows, units, _ = grat
     n = len(rows["GRAT_SIZE"])
-    size, su = _numeric(path, "GRAT", "GRAT_SIZE", rows["GRAT_SIZE"], str(units.get("GRAT_SIZE", "")).strip() or "mm", "length")
+    size, su = _numeric(
+        path, "GRAT", "GRAT_SIZE", rows["GRAT_SIZE"], str(units.get("GRAT_SIZE", "")).strip() or "mm", "length"
+    )
     _check_possible(path, "GRAT", "GRAT_SIZE", "size", size, su)
     perp_unit = str(units.get("GRAT_PERP", "")).strip() or "%"
     passing, _ = _numeric(path, "GRAT", "GRAT_PERP", rows["GRAT_PERP"], perp_unit, "strain")
@@ -299,41 +334,76 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
         s, pp = S[i, ok], np.maximum.accumulate(np.clip(P[i, ok], 0, 1))  # rounding may break monotony
         for name, frac in (("d10", 0.1), ("d30", 0.3), ("d50", 0.5), ("d60", 0.6)):
             stats[name][i] = grading.characteristic_size(s, pp, frac)
-    coords = {k.lower(): ("specimen", np.array([o[j] for o in order], dtype=str), {"long_name": f"AGS4 key {k}"})
-              for j, k in enumerate(KEYS)}
+    coords = {
+        k.lower(): ("specimen", np.array([o[j] for o in order], dtype=str), {"long_name": f"AGS4 key {k}"})
+        for j, k in enumerate(KEYS)
+    }
     for c in ("samp_top", "spec_dpth"):
-        coords[c] = ("specimen", np.array([float(x) if x else np.nan for x in coords[c][1]]),
-                     {"units": "m", "long_name": f"AGS4 key {c.upper()}"})
-    ds = xr.Dataset({"size": (("specimen", "sieve"), S, {"units": "mm", "long_name": "sieve or particle size",
-                                                         "ags_heading": "GRAT_SIZE"}),
-                     "passing": (("specimen", "sieve"), P, {"units": "1", "long_name": "mass fraction passing",
-                                                           "ags_heading": "GRAT_PERP"})}, coords=coords)
+        coords[c] = (
+            "specimen",
+            np.array([float(x) if x else np.nan for x in coords[c][1]]),
+            {"units": "m", "long_name": f"AGS4 key {c.upper()}"},
+        )
+    ds = xr.Dataset(
+        {
+            "size": (
+                ("specimen", "sieve"),
+                S,
+                {"units": "mm", "long_name": "sieve or particle size", "ags_heading": "GRAT_SIZE"},
+            ),
+            "passing": (
+                ("specimen", "sieve"),
+                P,
+                {"units": "1", "long_name": "mass fraction passing", "ags_heading": "GRAT_PERP"},
+            ),
+        },
+        coords=coords,
+    )
     for name, v in stats.items():
         ds[name] = ("specimen", v, {"units": "mm", "long_name": f"size with {name[1:]} % passing (log-linear)"})
-    ds["Cu"] = ("specimen", stats["d60"] / stats["d10"], {"units": "1", "long_name": "coefficient of uniformity d60/d10"})
-    ds["Cc"] = ("specimen", stats["d30"] ** 2 / (stats["d10"] * stats["d60"]),
-                {"units": "1", "long_name": "coefficient of curvature d30^2/(d10 d60)"})
+    ds["Cu"] = (
+        "specimen",
+        stats["d60"] / stats["d10"],
+        {"units": "1", "long_name": "coefficient of uniformity d60/d10"},
+    )
+    ds["Cc"] = (
+        "specimen",
+        stats["d30"] ** 2 / (stats["d10"] * stats["d60"]),
+        {"units": "1", "long_name": "coefficient of curvature d30^2/(d10 d60)"},
+    )
     grag = _group(path, tables, "GRAG")
     if grag is not None:
         grows, gunits, _ = grag
         m = len(next(iter(grows.values())))
         lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
         pos = [lookup.get(k) for k in order]
-        for h, name, long_name in (("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
-                                   ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
-                                   ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)")):
+        for h, name, long_name in (
+            ("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
+            ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
+            ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)"),
+        ):
             if h in grows:
                 kind = "ratio" if h == "GRAG_UC" else "length"
-                vals, out_unit = _numeric(path, "GRAG", h, grows[h], str(gunits.get(h, "")).strip() or
-                                          ("mm" if kind == "length" else ""), kind)
-                ds[name] = ("specimen", np.array([vals[p] if p is not None else np.nan for p in pos]),
-                            {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h})
+                vals, out_unit = _numeric(
+                    path,
+                    "GRAG",
+                    h,
+                    grows[h],
+                    str(gunits.get(h, "")).strip() or ("mm" if kind == "length" else ""),
+                    kind,
+                )
+                ds[name] = (
+                    "specimen",
+                    np.array([vals[p] if p is not None else np.nan for p in pos]),
+                    {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h},
+                )
     ds.attrs = {"ags_groups": "GRAG+GRAT"}
     return ds
 
 
-def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="error",
-                       stress_tolerance=None) -> xr.Dataset | None:
+def _oedometer_dataset(
+    path, tables, *, material=None, Cu=None, on_reversal="error", stress_tolerance=None
+) -> xr.Dataset | None:
     """Oedometer tests of CONG/CONS as schema tests (``test_type = "oedometer"``), first loading only.
 
     One test per CONG specimen (its CONS rows by increment number): samples at the end of each
@@ -355,11 +425,15 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
     for h in ("CONS_INCF", "CONS_INCE"):
         if h not in rows:
             raise ReadError(path, f"group CONS has no {h} (stress and void ratio at the end of each increment)", h)
-    stress, _ = _numeric(path, "CONS", "CONS_INCF", rows["CONS_INCF"],
-                         str(units.get("CONS_INCF", "")).strip() or "kPa", "stress")
+    stress, _ = _numeric(
+        path, "CONS", "CONS_INCF", rows["CONS_INCF"], str(units.get("CONS_INCF", "")).strip() or "kPa", "stress"
+    )
     e_end, _ = _numeric(path, "CONS", "CONS_INCE", rows["CONS_INCE"], "", "ratio")
-    e_start = (_numeric(path, "CONS", "CONS_IVR", rows["CONS_IVR"], "", "ratio")[0] if "CONS_IVR" in rows
-               else np.full(n, np.nan))
+    e_start = (
+        _numeric(path, "CONS", "CONS_IVR", rows["CONS_IVR"], "", "ratio")[0]
+        if "CONS_IVR" in rows
+        else np.full(n, np.nan)
+    )
     incn = np.array([str(x).strip() for x in rows.get("CONS_INCN", [str(i + 1) for i in range(n)])])
     keys = _key_tuples(rows, n)
     gen = _group(path, tables, "CONG")
@@ -368,10 +442,16 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
         grows, gunits, _ = gen
         m = len(next(iter(grows.values()))) if grows else 0
         g_lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-        g_ivr = (_numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0] if "CONG_IVR" in grows
-                 else np.full(m, np.nan))
-        g_num = {h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
-                 for h in ("CONG_SDIA", "CONG_HIGT") if h in grows}
+        g_ivr = (
+            _numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0]
+            if "CONG_IVR" in grows
+            else np.full(m, np.nan)
+        )
+        g_num = {
+            h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
+            for h in ("CONG_SDIA", "CONG_HIGT")
+            if h in grows
+        }
     tol = DEFAULT_STRESS_TOLERANCE if stress_tolerance is None else float(stress_tolerance)
     tests: list[dict] = []
     order = list(dict.fromkeys(keys))
@@ -386,6 +466,7 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
                 return float(incn[i])
             except ValueError:
                 return float(filed[i])
+
         idx.sort(key=incr)
         s, e = stress[idx], e_end[idx].copy()
         # the void ratio at the end of an increment is the one at the start of the next (the same state),
@@ -404,11 +485,16 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
         if not np.isfinite(e0):
             raise ReadError(path, f"oedometer test {label}: no initial void ratio (CONG_IVR or CONS_IVR)", "CONG_IVR")
         try:
-            keep, note = first_loading(s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path,
-                                       lines=lines, field="CONS_INCF")
+            keep, note = first_loading(
+                s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path, lines=lines, field="CONS_INCF"
+            )
         except ReadError as exc:
-            raise ReadError(path, f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): "
-                                  f"{exc.problem.replace('line', 'data row')}", "CONS_INCF") from None
+            raise ReadError(
+                path,
+                f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): "
+                f"{exc.problem.replace('line', 'data row')}",
+                "CONS_INCF",
+            ) from None
         note = note.replace("line", "data row")
         s, e = s[keep], e[keep]
         if s.size < 2:
@@ -419,11 +505,23 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
         used_ids.add(tid)
         desc = str(grows["SPEC_DESC"][gi]).strip() if gi is not None and "SPEC_DESC" in grows else ""
         eps = volumetric_strain_from_void_ratio(e, e0)
-        t = dict(test_id=tid, material=material or desc or k[0] or "unknown", source="experiment",
-                 Cu=float("nan") if Cu is None else float(Cu), confinement=float(s[0]), drainage="drained",
-                 e0=e0, test_type="oedometer", sigma_a=s, e=e, eps_a=eps, eps_v=eps,
-                 dropped_samples=note, description=desc,
-                 **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)})
+        t = dict(
+            test_id=tid,
+            material=material or desc or k[0] or "unknown",
+            source="experiment",
+            Cu=float("nan") if Cu is None else float(Cu),
+            confinement=float(s[0]),
+            drainage="drained",
+            e0=e0,
+            test_type="oedometer",
+            sigma_a=s,
+            e=e,
+            eps_a=eps,
+            eps_v=eps,
+            dropped_samples=note,
+            description=desc,
+            **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)},
+        )
         if gi is not None:
             for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height")):
                 if h in g_num:
@@ -443,8 +541,10 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
     ds["eps_a"].attrs["comment"] = "eps_a = eps_v = (e0 - e)/(1 + e0), e0 = CONG_IVR (eps_r = 0)"
     ds["sigma_a"].attrs["ags_heading"] = "CONS_INCF"
     ds["e"].attrs["ags_heading"] = "CONS_INCE"
-    ds["e"].attrs["comment"] = ("void ratio at the end of each increment: CONS_IVR of the next increment where given "
-                                "(the same state), else CONS_INCE")
+    ds["e"].attrs["comment"] = (
+        "void ratio at the end of each increment: CONS_IVR of the next increment where given "
+        "(the same state), else CONS_INCE"
+    )
     ds["e0"].attrs["comment"] = "initial void ratio CONG_IVR"
     for c in ("samp_top", "spec_dpth"):
         ds[c].attrs = {"units": "m", "long_name": f"AGS4 key {c.upper()}"}
@@ -458,8 +558,15 @@ def _oedometer_dataset(path, tables, *, material=None, Cu=None, on_reversal="err
     return ds
 
 
-def read_ags4(path, *, oedometer: bool = False, on_reversal: str = "error", material: str | None = None,
-              Cu: float | None = None, stress_tolerance: float | None = None) -> xr.DataTree:
+def read_ags4(
+    path,
+    *,
+    oedometer: bool = False,
+    on_reversal: str = "error",
+    material: str | None = None,
+    Cu: float | None = None,
+    stress_tolerance: float | None = None,
+) -> xr.DataTree:
     """Read the triaxial summary (TRIG/TRIT, TREG/TRET), grading (GRAG/GRAT) and, when asked, the
     oedometer (CONG/CONS) groups of an AGS4 file.
 
@@ -487,8 +594,9 @@ def read_ags4(path, *, oedometer: bool = False, on_reversal: str = "error", mate
     if "CONG" in tables and "CONS" not in tables:
         raise ReadError(path, "group CONG present without its results group CONS", "CONS")
     if oedometer:
-        o = _oedometer_dataset(path, tables, material=material, Cu=Cu, on_reversal=on_reversal,
-                               stress_tolerance=stress_tolerance)
+        o = _oedometer_dataset(
+            path, tables, material=material, Cu=Cu, on_reversal=on_reversal, stress_tolerance=stress_tolerance
+        )
         if o is not None:
             out["/oedometer"] = o
         elif "CONS" in tables:
@@ -496,8 +604,10 @@ def read_ags4(path, *, oedometer: bool = False, on_reversal: str = "error", mate
     elif "CONS" in tables:
         rows = _group(path, tables, "CONS")[0]
         nspec = len(set(_key_tuples(rows, len(next(iter(rows.values()))) if rows else 0)))
-        not_read = (f"CONG/CONS: {nspec} oedometer test(s) not read (read_ags4(..., oedometer=True), "
-                    "triaxds import ags4 --oedometer)")
+        not_read = (
+            f"CONG/CONS: {nspec} oedometer test(s) not read (read_ags4(..., oedometer=True), "
+            "triaxds import ags4 --oedometer)"
+        )
     for name, (tg, gg) in {"triaxial_total": ("TRIT", "TRIG"), "triaxial_effective": ("TRET", "TREG")}.items():
         if gg in tables and tg not in tables:
             raise ReadError(path, f"group {gg} present without its results group {tg}", tg)
@@ -518,10 +628,18 @@ def read_ags4(path, *, oedometer: bool = False, on_reversal: str = "error", mate
     if not out:
         if not_read:
             raise ReadError(path, f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found; {not_read}", "CONS")
-        raise ReadError(path, "none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT, CONG/CONS found "
-                              f"(groups: {sorted(tables)})" if not dropped else "; ".join(dropped), "TRIT")
-    attrs = {"source_file": path.name, "comment": "AGS4 summary values at failure, particle-size distributions"
-                                                  + (" and oedometer tests" if "/oedometer" in out else "")}
+        raise ReadError(
+            path,
+            f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT, CONG/CONS found (groups: {sorted(tables)})"
+            if not dropped
+            else "; ".join(dropped),
+            "TRIT",
+        )
+    attrs = {
+        "source_file": path.name,
+        "comment": "AGS4 summary values at failure, particle-size distributions"
+        + (" and oedometer tests" if "/oedometer" in out else ""),
+    }
     if dropped:
         attrs["dropped_groups"] = "; ".join(dropped)
     if not_read:

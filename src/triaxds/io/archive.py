@@ -90,7 +90,9 @@ CHUNK_BYTES = 2**20
 # attribute encoding
 # --------------------------------------------------------------------------------------------
 def _is_plain_number(x) -> bool:
-    return isinstance(x, (numbers.Number, np.number)) and not isinstance(x, (bool, np.bool_, complex, np.complexfloating))
+    return isinstance(x, (numbers.Number, np.number)) and not isinstance(
+        x, (bool, np.bool_, complex, np.complexfloating)
+    )
 
 
 def _netcdf_native(value) -> bool:
@@ -103,8 +105,11 @@ def _netcdf_native(value) -> bool:
         return value.ndim == 1 and value.size >= 2 and value.dtype.kind in "iuf"
     if isinstance(value, (list, tuple)):
         # a one-element list comes back as a scalar; mixed int/float would come back as floats
-        return (len(value) >= 2 and all(_is_plain_number(x) for x in value)
-                and len({isinstance(x, (numbers.Integral, np.integer)) for x in value}) == 1)
+        return (
+            len(value) >= 2
+            and all(_is_plain_number(x) for x in value)
+            and len({isinstance(x, (numbers.Integral, np.integer)) for x in value}) == 1
+        )
     return False
 
 
@@ -168,7 +173,7 @@ def decode_json(text: str, where: str = ""):
     attribute) for malformed JSON, more than :data:`MAX_JSON_CHARS` characters, nesting deeper than
     :data:`MAX_JSON_DEPTH` or an integer of more than :data:`MAX_INT_DIGITS` digits.
     """
-    body = text[len(JSON_MARKER):] if text.startswith(JSON_MARKER) else text
+    body = text[len(JSON_MARKER) :] if text.startswith(JSON_MARKER) else text
     if len(body) > MAX_JSON_CHARS:
         raise ArchiveError(f"{where}: JSON value of {len(body)} characters (at most {MAX_JSON_CHARS})")
     try:
@@ -210,9 +215,14 @@ def _encode_dataset(ds: xr.Dataset, where: str) -> tuple[xr.Dataset, dict]:
         ds.attrs[MULTIINDEX_ATTR] = multi
     # the test index is a copy of test_id (schema.index_tests): stored once, rebuilt on read
     T = schema.TEST_DIM
-    if (T in ds.coords and ds[T].dims == (T,) and "test_id" in ds.coords and ds["test_id"].dims == (T,)
-            and ds[T].attrs == schema.TEST_INDEX_ATTRS
-            and np.array_equal(np.asarray(ds[T].values).astype(str), np.asarray(ds["test_id"].values).astype(str))):
+    if (
+        T in ds.coords
+        and ds[T].dims == (T,)
+        and "test_id" in ds.coords
+        and ds["test_id"].dims == (T,)
+        and ds[T].attrs == schema.TEST_INDEX_ATTRS
+        and np.array_equal(np.asarray(ds[T].values).astype(str), np.asarray(ds["test_id"].values).astype(str))
+    ):
         if TEST_INDEX_ATTR in ds.attrs:
             raise ArchiveError(f"{where}: attribute '{TEST_INDEX_ATTR}' is reserved")
         ds = ds.drop_vars(T)
@@ -293,8 +303,9 @@ def _restore_string_dims(ds: xr.Dataset, str_dims, where: str) -> xr.Dataset:
 
 def _restore_multiindex(ds: xr.Dataset, multi, where: str) -> xr.Dataset:
     if not isinstance(multi, dict) or not all(
-            isinstance(dim, str) and isinstance(lv, list) and lv and all(isinstance(x, str) for x in lv)
-            for dim, lv in multi.items()):
+        isinstance(dim, str) and isinstance(lv, list) and lv and all(isinstance(x, str) for x in lv)
+        for dim, lv in multi.items()
+    ):
         raise _bad_structure(where, MULTIINDEX_ATTR, f"expected {{dimension: [level, ...]}}, got {multi!r:.80}")
     for dim, levels in multi.items():
         if dim not in ds.dims or dim in ds.variables:
@@ -501,8 +512,9 @@ def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     line = f"{stamp} triaxds {__version__} write_netcdf"
     out.attrs["history"] = f"{out.attrs['history']}\n{line}" if out.attrs.get("history") else line
-    out.attrs.update(schema=schema.SCHEMA_VERSION, Conventions=schema.CONVENTIONS,
-                     software_version=f"triaxds {__version__}")
+    out.attrs.update(
+        schema=schema.SCHEMA_VERSION, Conventions=schema.CONVENTIONS, software_version=f"triaxds {__version__}"
+    )
     enc_ds, enc = _encode_dataset(out, str(path))
     try:
         with locked(path), atomic_path(path) as tmp, _no_chunk_cache():
@@ -558,8 +570,10 @@ def _check_file(path: Path, require_schema: bool = True, group: str | None = Non
             raise ArchiveError(f"{path}: netCDF file without a 'schema' attribute: not a triaxds archive")
         return
     if ver not in schema.READABLE_VERSIONS:
-        raise ArchiveError(f"{path}: archive of schema {ver!r}; this triaxds reads "
-                           f"{', '.join(repr(v) for v in schema.READABLE_VERSIONS)}")
+        raise ArchiveError(
+            f"{path}: archive of schema {ver!r}; this triaxds reads "
+            f"{', '.join(repr(v) for v in schema.READABLE_VERSIONS)}"
+        )
 
 
 def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bool = True) -> xr.DataTree:
@@ -598,7 +612,9 @@ def open_archive(path, chunks=None, *, validate: bool = True, require_schema: bo
         ds = node.to_dataset(inherit=False)
         if chunks is not None:
             # per-test coordinates are small and needed at once (validation, selection): read them now
-            ds = ds.assign_coords({c: ds[c].load() for c in ds.coords if ds[c].ndim <= 1 and schema.is_lazy(ds[c].data)})
+            ds = ds.assign_coords(
+                {c: ds[c].load() for c in ds.coords if ds[c].ndim <= 1 and schema.is_lazy(ds[c].data)}
+            )
         decoded[p] = _decode_dataset(ds, f"{path}:{p}")
         if validate and p != "/" and is_tests_group(p, decoded[p]):
             # lazily opened data are checked block by block when computed (schema.validate)
@@ -811,31 +827,46 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
         if n < nstep:
             p = p.pad({schema.STEP_DIM: (0, nstep - n)})
         padded.append(p)
-    out = xr.concat(padded, dim=schema.TEST_DIM, data_vars="all", coords="different", compat="equals",
-                    join="outer", combine_attrs="drop_conflicts")
+    out = xr.concat(
+        padded,
+        dim=schema.TEST_DIM,
+        data_vars="all",
+        coords="different",
+        compat="equals",
+        join="outer",
+        combine_attrs="drop_conflicts",
+    )
     for c in schema.TEST_COORDS:
         if c in out.coords and out[c].dtype.kind == "O":
             out[c] = out[c].astype(str)
     if all(k in out.coords for k in schema.TEST_COORDS):
         # the same test (same keys and id) in two files is an error; replicates (other ids) are not
         keys = pd.DataFrame({k: out[k].values for k in schema.TEST_COORDS}).round(
-            {k: 9 for k in ("Cu", "confinement", "e0")})
+            {k: 9 for k in ("Cu", "confinement", "e0")}
+        )
         if keys.duplicated().any():
-            raise SchemaError("the same tests (same test_id and keys material, source, Cu, confinement, drainage, "
-                              "e0) appear in more than one archive", ", ".join(map(str, files)))
+            raise SchemaError(
+                "the same tests (same test_id and keys material, source, Cu, confinement, drainage, "
+                "e0) appear in more than one archive",
+                ", ".join(map(str, files)),
+            )
     if "test_id" in out.coords:
         ids = np.asarray(out["test_id"].values).astype(str)
         if pd.Index(ids).has_duplicates:
             # default ids (built from the keys and a running index) repeat across archives: make them
             # unique with the file name (and its position when two files share a name)
-            stems = [f.stem if [g.stem for g in files].count(f.stem) == 1 else f"{f.stem}[{k}]"
-                     for k, f in enumerate(files)]
+            stems = [
+                f.stem if [g.stem for g in files].count(f.stem) == 1 else f"{f.stem}[{k}]" for k, f in enumerate(files)
+            ]
             prefix = np.concatenate([[s] * p.sizes[schema.TEST_DIM] for s, p in zip(stems, padded)])
             new_ids = np.array([f"{s}:{i}" for s, i in zip(prefix, ids)], dtype=str)
             out = out.assign_coords(test_id=(schema.TEST_DIM, new_ids, out["test_id"].attrs))
         out = schema.index_tests(out)
     # structure now, sample values block by block when computed
-    out = schema.validate(out, source=", ".join(map(str, files)) if len(files) < 4 else f"{files[0]} and {len(files) - 1} more")
+    out = schema.validate(
+        out, source=", ".join(map(str, files)) if len(files) < 4 else f"{files[0]} and {len(files) - 1} more"
+    )
+
     def close_all() -> None:  # out.close() closes every file, as open_mfdataset
         for o in opened:
             o.close()
@@ -846,8 +877,11 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
 
 def tests_groups(tree: xr.DataTree) -> dict[str, xr.Dataset]:
     """``{group path: dataset}`` of every tests group of an archive tree."""
-    return {p: node.to_dataset(inherit=False) for p, node in _node_items(tree)
-            if is_tests_group(p, node.to_dataset(inherit=False)) and (p != "/" or node.to_dataset().variables)}
+    return {
+        p: node.to_dataset(inherit=False)
+        for p, node in _node_items(tree)
+        if is_tests_group(p, node.to_dataset(inherit=False)) and (p != "/" or node.to_dataset().variables)
+    }
 
 
 def printable(text) -> str:
@@ -880,15 +914,24 @@ def info_lines(tree: xr.DataTree, name: str = "") -> list[str]:
     Every name read from the file is passed through :func:`printable`.
     """
     root = tree.attrs
-    lines = [f"{printable(name)}: schema {printable(root.get('schema', '?'))}, "
-             f"{printable(root.get('software_version', ''))}".rstrip(", ")]
+    lines = [
+        f"{printable(name)}: schema {printable(root.get('schema', '?'))}, "
+        f"{printable(root.get('software_version', ''))}".rstrip(", ")
+    ]
     lines.append("groups: " + ", ".join(printable(p) for p, _ in _node_items(tree) if p != "/"))
     for p, ds in tests_groups(tree).items():
         n = ds.sizes.get(schema.TEST_DIM, 0)
         lines.append(f"{printable(p)}: {n} tests, {ds.sizes.get(schema.STEP_DIM, 0)} steps")
-        for key, label in (("material", "materials"), ("Cu", "Cu"), ("confinement", "confinements [kPa]"),
-                           ("drainage", "drainage"), ("source", "sources"), ("e0", "e0"),
-                           ("test_type", "test types"), ("stage", "stages")):
+        for key, label in (
+            ("material", "materials"),
+            ("Cu", "Cu"),
+            ("confinement", "confinements [kPa]"),
+            ("drainage", "drainage"),
+            ("source", "sources"),
+            ("e0", "e0"),
+            ("test_type", "test types"),
+            ("stage", "stages"),
+        ):
             if key in ds.variables:
                 lines.append(f"  {label}: {_fmt_values(ds[key].values)}")
     return lines

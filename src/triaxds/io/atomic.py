@@ -259,8 +259,10 @@ def locked(path, timeout: float | None = None):
                 break
             except BlockingIOError:
                 if time.monotonic() >= deadline:
-                    raise ArchiveError(f"{path}: another process is writing it (lock {lp.name} held for more than "
-                                       f"{timeout:g} s); try again when it has finished") from None
+                    raise ArchiveError(
+                        f"{path}: another process is writing it (lock {lp.name} held for more than "
+                        f"{timeout:g} s); try again when it has finished"
+                    ) from None
                 time.sleep(_POLL)
             except OSError as exc:
                 if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):

@@ -87,7 +87,11 @@ def _as_groups(obj) -> dict[str, xr.Dataset]:
     if not groups:
         raise ArchiveError("nothing to export: no tests group (no group holds eps_a on (test, step))")
     for g, ds in groups.items():
-        if not isinstance(ds, xr.Dataset) or "eps_a" not in ds or ds["eps_a"].dims != (schema.TEST_DIM, schema.STEP_DIM):
+        if (
+            not isinstance(ds, xr.Dataset)
+            or "eps_a" not in ds
+            or ds["eps_a"].dims != (schema.TEST_DIM, schema.STEP_DIM)
+        ):
             raise SchemaError(f"group '{g}': not a tests dataset (no eps_a on (test, step))")
     return groups
 
@@ -102,7 +106,9 @@ def _check_units(units: Mapping | None, names) -> dict[str, str]:
     out = {}
     for k, u in (units or {}).items():
         if k not in names:
-            raise ReadError(None, f"--units: {k!r} is not a variable of the export (variables: {sorted(names)})", "units")
+            raise ReadError(
+                None, f"--units: {k!r} is not a variable of the export (variables: {sorted(names)})", "units"
+            )
         try:
             convert(np.ones(1), u, u, field="units")  # pint's parser, as the readers use it
         except ReadError:
@@ -123,8 +129,11 @@ def _convert(values, src: str, dst: str, name: str) -> np.ndarray:
 
 def _sample_names(ds: xr.Dataset) -> list[str]:
     """Per-sample variables (on test, step) in the order eps_a first, then registry order, then the rest."""
-    names = [str(k) for k in ds.data_vars if ds[k].dims == (schema.TEST_DIM, schema.STEP_DIM)
-             and np.issubdtype(ds[k].dtype, np.number)]
+    names = [
+        str(k)
+        for k in ds.data_vars
+        if ds[k].dims == (schema.TEST_DIM, schema.STEP_DIM) and np.issubdtype(ds[k].dtype, np.number)
+    ]
     reg = list(schema.variables())
     return sorted(names, key=lambda k: (k != "eps_a", reg.index(k) if k in reg else len(reg), names.index(k)))
 
@@ -181,8 +190,10 @@ def _with_units_row(df: pd.DataFrame, unit_row: list[str], bracket: bool) -> pd.
 def _header_lines(origin: str, units: Mapping) -> list[str]:
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     lines = [f"# triaxds {__version__} export ({schema.SCHEMA_VERSION}) {now}" + (f" of {origin}" if origin else "")]
-    lines.append("# compression positive; units in the units row under the names"
-                 + ("; converted with pint: " + ", ".join(f"{k} to {u}" for k, u in units.items()) if units else ""))
+    lines.append(
+        "# compression positive; units in the units row under the names"
+        + ("; converted with pint: " + ", ".join(f"{k} to {u}" for k, u in units.items()) if units else "")
+    )
     return lines
 
 
@@ -240,9 +251,11 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
     written = []
     if layout == "long":
         if len(groups) > 1:
-            raise ArchiveError(f"{path}: a long CSV table holds one group; the data have {len(groups)} "
-                               f"({', '.join(groups)}): choose one (--group), or write one file per test")
-        (g, ds), = groups.items()
+            raise ArchiveError(
+                f"{path}: a long CSV table holds one group; the data have {len(groups)} "
+                f"({', '.join(groups)}): choose one (--group), or write one file per test"
+            )
+        ((g, ds),) = groups.items()
         u = _check_units(units, _sample_names(ds))
         df, unit_row = _long_frame(ds, u)
         text = "\n".join(_header_lines(origin or f"/{g}", u)) + "\n"
@@ -289,10 +302,13 @@ def _frame_to_tests(df: pd.DataFrame, unit_row: list[str], where: str) -> xr.Dat
     """A schema dataset from a long table (strings) and its units: the inverse of :func:`_long_frame`."""
     reg = schema.variables()
     if "test_id" not in df.columns or "eps_a" not in df.columns or "step" not in df.columns:
-        raise ReadError(where, f"not a triaxds long table: columns test_id, step and eps_a needed (columns: "
-                               f"{list(df.columns)})", "test_id")
+        raise ReadError(
+            where,
+            f"not a triaxds long table: columns test_id, step and eps_a needed (columns: {list(df.columns)})",
+            "test_id",
+        )
     units = dict(zip(df.columns, unit_row))
-    sample = [c for c in df.columns[list(df.columns).index("step") + 1:]]
+    sample = [c for c in df.columns[list(df.columns).index("step") + 1 :]]
     keys = [c for c in df.columns[: list(df.columns).index("step")]]
     tests = []
     for tid, rows in df.groupby("test_id", sort=False):
@@ -398,8 +414,10 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
         u = _check_units(units, _sample_names(ds))
         df, unit_row = _long_frame(ds, u)
         if len(df) + 2 > XLSX_MAX_ROWS:
-            raise ArchiveError(f"{path}: group /{g} has {len(df)} samples, more than the {XLSX_MAX_ROWS - 2} rows "
-                               "an Excel sheet holds; export it as CSV (one file per test)")
+            raise ArchiveError(
+                f"{path}: group /{g} has {len(df)} samples, more than the {XLSX_MAX_ROWS - 2} rows "
+                "an Excel sheet holds; export it as CSV (one file per test)"
+            )
         base = _SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests"
         name, i = base, 1
         while name.lower() in used:
@@ -407,8 +425,14 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
             name = f"{base[:26]}_{i}"
         used.add(name.lower())
         sheets[name] = _with_units_row(df, unit_row, bracket=False)
-        about.append({"sheet": name, "group": "/" + g, "tests": ds.sizes[schema.TEST_DIM],
-                      "units asked": ", ".join(f"{k}={v}" for k, v in u.items())})
+        about.append(
+            {
+                "sheet": name,
+                "group": "/" + g,
+                "tests": ds.sizes[schema.TEST_DIM],
+                "units asked": ", ".join(f"{k}={v}" for k, v in u.items()),
+            }
+        )
     info = pd.DataFrame(about)
     head = pd.DataFrame({"sheet": [line.lstrip("# ") for line in _header_lines(origin, {})]})
     import openpyxl
@@ -427,9 +451,22 @@ def _append(sheet, df: pd.DataFrame) -> None:
     """Names row, then the rows of ``df`` (numbers as numbers, NaN as an empty cell)."""
     sheet.append([str(c) for c in df.columns])
     for row in df.itertuples(index=False):
-        sheet.append([None if isinstance(v, float) and math.isnan(v) else
-                      (float(v) if isinstance(v, np.floating) else int(v) if isinstance(v, np.integer) else
-                       v if isinstance(v, (int, float)) else str(v)) for v in row])
+        sheet.append(
+            [
+                None
+                if isinstance(v, float) and math.isnan(v)
+                else (
+                    float(v)
+                    if isinstance(v, np.floating)
+                    else int(v)
+                    if isinstance(v, np.integer)
+                    else v
+                    if isinstance(v, (int, float))
+                    else str(v)
+                )
+                for v in row
+            ]
+        )
 
 
 def read_xlsx(path) -> dict[str, xr.Dataset]:
@@ -485,9 +522,14 @@ _TRET = {
     "TRET_IVR": ("e0", "1", "", 1e-4),
 }
 #: variables of the --units option that set the unit of AGS4 fields
-_AGS_UNIT_OF = {"q": ("TRET_DEVF", "TRIT_DEVF"), "eps_a": ("TRET_STRN", "TRIT_STRN"), "eps_v": ("TRET_STV",),
-                "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL", "TRIT_CELL"), "p": ("TRET_CONP",),
-                "sigma_a": ("CONS_INCF",)}
+_AGS_UNIT_OF = {
+    "q": ("TRET_DEVF", "TRIT_DEVF"),
+    "eps_a": ("TRET_STRN", "TRIT_STRN"),
+    "eps_v": ("TRET_STV",),
+    "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL", "TRIT_CELL"),
+    "p": ("TRET_CONP",),
+    "sigma_a": ("CONS_INCF",),
+}
 KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
 #: AGS4 summary groups of :func:`triaxds.io.ags4.read_ags4` (attribute ``ags_groups``) -> (general, test group)
 SUMMARY_GROUPS = {"TRIG+TRIT": ("TRIG", "TRIT"), "TREG+TRET": ("TREG", "TRET")}
@@ -577,8 +619,9 @@ class _AgsGroup:
                     v = "" if v is None or not np.isfinite(v) else f"{float(v):.{self.decimals[h]}f}"
                 row.append(str(v))
             data.append(row)
-        return pd.DataFrame([["UNIT"] + unit, ["TYPE"] + dtype] + [["DATA"] + r for r in data],
-                            columns=["HEADING"] + heads)
+        return pd.DataFrame(
+            [["UNIT"] + unit, ["TYPE"] + dtype] + [["DATA"] + r for r in data], columns=["HEADING"] + heads
+        )
 
 
 def _key_text(v, decimals: int) -> str:
@@ -610,8 +653,11 @@ def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int,
         except ReadError:  # a unit pint does not convert to the dictionary's: kept as read, and said so
             vals, unit = np.asarray(var.values, dtype=float), _ags_unit(src)
         numeric[h] = (vals, unit, _exact_decimals(vals))
-    text = {h: ds[name].values for h, name in _TEXT.items()
-            if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars}
+    text = {
+        h: ds[name].values
+        for h, name in _TEXT.items()
+        if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars
+    }
     general: dict[tuple, dict] = {}
     for i in range(ds.sizes["specimen"]):
         key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
@@ -625,7 +671,10 @@ def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int,
         for h, vals in text.items():
             row = trow if h.startswith(test + "_") else grow
             row[h] = str(vals[i]).strip()
-            if _dictionary(h.split("_")[0] if not h.startswith("SPEC_") else gen).get(h, ("", ""))[1] == "PA" and row[h]:
+            if (
+                _dictionary(h.split("_")[0] if not h.startswith("SPEC_") else gen).get(h, ("", ""))[1] == "PA"
+                and row[h]
+            ):
                 abbr.add((h, row[h], "as given in the source file"))
         groups.setdefault(test, _AgsGroup(test)).rows.append(trow)
         if key["SAMP_TYPE"]:
@@ -684,12 +733,20 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     if isinstance(data, xr.Dataset):
         data = {"tests": data}
     elif isinstance(data, xr.DataTree):
-        data = {p.strip("/"): n.to_dataset(inherit=False) for p, n in
-                ((n.path, n) for n in data.subtree) if p != "/" or n.to_dataset().variables}
-        data = {g: ds for g, ds in data.items() if _is_summary(ds) or ("eps_a" in ds and ds["eps_a"].dims ==
-                                                                        (schema.TEST_DIM, schema.STEP_DIM))}
+        data = {
+            p.strip("/"): n.to_dataset(inherit=False)
+            for p, n in ((n.path, n) for n in data.subtree)
+            if p != "/" or n.to_dataset().variables
+        }
+        data = {
+            g: ds
+            for g, ds in data.items()
+            if _is_summary(ds) or ("eps_a" in ds and ds["eps_a"].dims == (schema.TEST_DIM, schema.STEP_DIM))
+        }
     summaries = {g: ds for g, ds in dict(data).items() if isinstance(ds, xr.Dataset) and _is_summary(ds)}
-    tests = _as_groups({g: ds for g, ds in dict(data).items() if g not in summaries}) if len(summaries) < len(data) else {}
+    tests = (
+        _as_groups({g: ds for g, ds in dict(data).items() if g not in summaries}) if len(summaries) < len(data) else {}
+    )
     path = Path(path)
     known = set(_AGS_UNIT_OF)
     for k in units or {}:
@@ -712,9 +769,18 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     loca: dict[str, str] = {}
     abbr: set = set()
     left = []
-    key_dec = _exact_decimals(np.concatenate([np.asarray(ds[c].values, dtype=float) for ds in summaries.values()
-                                              for c in ("samp_top", "spec_dpth") if c in ds.coords] or [np.zeros(0)]),
-                              least=2)
+    key_dec = _exact_decimals(
+        np.concatenate(
+            [
+                np.asarray(ds[c].values, dtype=float)
+                for ds in summaries.values()
+                for c in ("samp_top", "spec_dpth")
+                if c in ds.coords
+            ]
+            or [np.zeros(0)]
+        ),
+        least=2,
+    )
     for g, ds in summaries.items():
         for loc in dict.fromkeys(str(x).strip() for x in ds["loca_id"].values):
             loca.setdefault(loc, f"from triaxds group /{g}")
@@ -742,11 +808,22 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                 back = back if np.isfinite(back) else 0.0
                 s3 = float(one["confinement"].values[()])
                 uf = 0.0 if drained or "u" not in one else float(one["u"].values[j])
-                at = {"confinement": s3, "cell_pressure": s3 + back, "back_pressure": back, "q": float(one["q"].values[j]),
-                      "eps_a": float(one["eps_a"].values[j]), "pore_pressure": back + uf,
-                      "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan, "e0": e0}
-                trow: dict[str, Any] = dict(key, TRET_TESN="1", TRET_DRN=str(one["drainage"].values[()]),
-                                            TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}")
+                at = {
+                    "confinement": s3,
+                    "cell_pressure": s3 + back,
+                    "back_pressure": back,
+                    "q": float(one["q"].values[j]),
+                    "eps_a": float(one["eps_a"].values[j]),
+                    "pore_pressure": back + uf,
+                    "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan,
+                    "e0": e0,
+                }
+                trow: dict[str, Any] = dict(
+                    key,
+                    TRET_TESN="1",
+                    TRET_DRN=str(one["drainage"].values[()]),
+                    TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}",
+                )
                 tret = groups.setdefault("TRET", _AgsGroup("TRET"))
                 for h, (name, internal, _, _) in _TRET.items():
                     v = at[name]
@@ -758,9 +835,15 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                 ttype = "CD" if drained else "CU"
                 abbr.add(("TREG_TYPE", ttype, "consolidated drained" if drained else "consolidated undrained"))
                 mode = "triaxial extension" if tt == "triaxial_extension" else "triaxial compression"
-                groups.setdefault("TREG", _AgsGroup("TREG")).rows.append(dict(
-                    key, SPEC_DESC=material, TREG_TYPE=ttype, TREG_FCR="maximum |deviator stress|",
-                    TREG_REM=f"{mode}; triaxds test {tid}, Cu = {cu:g}, source {one['source'].values[()]}"))
+                groups.setdefault("TREG", _AgsGroup("TREG")).rows.append(
+                    dict(
+                        key,
+                        SPEC_DESC=material,
+                        TREG_TYPE=ttype,
+                        TREG_FCR="maximum |deviator stress|",
+                        TREG_REM=f"{mode}; triaxds test {tid}, Cu = {cu:g}, source {one['source'].values[()]}",
+                    )
+                )
             elif tt == "oedometer":
                 ok = np.isfinite(one["sigma_a"].values) & np.isfinite(one["e"].values)
                 s, e = one["sigma_a"].values[ok], one["e"].values[ok]
@@ -772,49 +855,96 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
                 start = e0 if np.isfinite(e0) else float(e[0])
                 cong = groups.setdefault("CONG", _AgsGroup("CONG"))
                 cong.number("CONG_IVR", "", 4)
-                cong.rows.append(dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}"))
+                cong.rows.append(
+                    dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}")
+                )
                 cons = groups.setdefault("CONS", _AgsGroup("CONS"))
-                for h, unit, d in (("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]), ("CONS_IVR", "", 4),
-                                   ("CONS_INCE", "", 4)):
+                for h, unit, d in (
+                    ("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]),
+                    ("CONS_IVR", "", 4),
+                    ("CONS_INCE", "", 4),
+                ):
                     cons.number(h, unit, d)
                 e_start = np.concatenate([[start], e[:-1]])
                 for n in range(s.size):
-                    cons.rows.append(dict(key, CONS_INCN=str(n + 1), CONS_INCF=float(s[n]), CONS_IVR=float(e_start[n]),
-                                          CONS_INCE=float(e[n])))
+                    cons.rows.append(
+                        dict(
+                            key,
+                            CONS_INCN=str(n + 1),
+                            CONS_INCF=float(s[n]),
+                            CONS_IVR=float(e_start[n]),
+                            CONS_INCE=float(e[n]),
+                        )
+                    )
             else:
                 left.append(f"/{g} {tid} ({tt}: no AGS4 group)")
     if not any(groups.get(k) and groups[k].rows for k in ("TRIT", "TRET", "CONS")):
-        raise ArchiveError(f"{path}: nothing can be written to AGS4 (triaxial tests go to TREG/TRET, oedometer "
-                           f"tests to CONG/CONS, AGS4 summaries to their groups); left out: {'; '.join(left) or 'none'}")
+        raise ArchiveError(
+            f"{path}: nothing can be written to AGS4 (triaxial tests go to TREG/TRET, oedometer "
+            f"tests to CONG/CONS, AGS4 summaries to their groups); left out: {'; '.join(left) or 'none'}"
+        )
     if left:
         warnings.warn(f"{path.name}: left out of the AGS4 file: {'; '.join(left)}", UserWarning, stacklevel=2)
     today = _dt.date.today().isoformat()
-    remark = (f"triaxds {__version__} export{(' of ' + origin) if origin else ''}; values at failure = largest |q|"
-              + (f"; left out: {'; '.join(left)}" if left else ""))
+    remark = f"triaxds {__version__} export{(' of ' + origin) if origin else ''}; values at failure = largest |q|" + (
+        f"; left out: {'; '.join(left)}" if left else ""
+    )
     head = {
         "PROJ": [dict(PROJ_ID="TRIAXDS", PROJ_NAME=project or origin or "triaxds export")],
-        "TRAN": [dict(TRAN_ISNO="1", TRAN_DATE=today, TRAN_PROD=f"triaxds {__version__}", TRAN_STAT="export",
-                      TRAN_AGS="4.1.1", TRAN_RECV="not stated", TRAN_DLIM="|", TRAN_RCON="+", TRAN_REM=remark)],
+        "TRAN": [
+            dict(
+                TRAN_ISNO="1",
+                TRAN_DATE=today,
+                TRAN_PROD=f"triaxds {__version__}",
+                TRAN_STAT="export",
+                TRAN_AGS="4.1.1",
+                TRAN_RECV="not stated",
+                TRAN_DLIM="|",
+                TRAN_RCON="+",
+                TRAN_REM=remark,
+            )
+        ],
         "LOCA": [dict(LOCA_ID=k, LOCA_REM=v) for k, v in loca.items()],
-        "SAMP": [dict(zip(KEYS[:5], t)) for t in dict.fromkeys(
-            tuple(r[k] for k in KEYS[:5]) for name in ("TRIG", "TREG", "CONG") if name in groups
-            for r in groups[name].rows)],
+        "SAMP": [
+            dict(zip(KEYS[:5], t))
+            for t in dict.fromkeys(
+                tuple(r[k] for k in KEYS[:5])
+                for name in ("TRIG", "TREG", "CONG")
+                if name in groups
+                for r in groups[name].rows
+            )
+        ],
     }
     for name, rows in head.items():
         groups.setdefault(name, _AgsGroup(name)).rows.extend(rows)
-    frames: dict[str, pd.DataFrame] = {name: groups[name].frame(key_dec) for name in
-              ("PROJ", "TRAN", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS") if name in groups}
+    frames: dict[str, pd.DataFrame] = {
+        name: groups[name].frame(key_dec)
+        for name in ("PROJ", "TRAN", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS")
+        if name in groups
+    }
     used_units = sorted({x for df in frames.values() for x in df.iloc[0, 1:] if x})
     used_types = sorted({x for df in frames.values() for x in df.iloc[1, 1:] if x} | {"X"})
-    type_desc = {"ID": "Unique identifier", "X": "Text", "PA": "Text listed in ABBR group", "DT": "Date time",
-                 "PT": "Text listed in TYPE group", "PU": "Text listed in UNIT group"}
-    meta = {"ABBR": _group_frame(["ABBR_HDNG", "ABBR_CODE", "ABBR_DESC"], ["X", "X", "X"], sorted(abbr)),
-            "TYPE": _group_frame(["TYPE_TYPE", "TYPE_DESC"], ["X", "X"],
-                                 [(t, type_desc.get(t, f"Value with {t[:-2]} decimal places")) for t in used_types]),
-            "UNIT": _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["X", "X"], [(x, x) for x in used_units])}
+    type_desc = {
+        "ID": "Unique identifier",
+        "X": "Text",
+        "PA": "Text listed in ABBR group",
+        "DT": "Date time",
+        "PT": "Text listed in TYPE group",
+        "PU": "Text listed in UNIT group",
+    }
+    meta = {
+        "ABBR": _group_frame(["ABBR_HDNG", "ABBR_CODE", "ABBR_DESC"], ["X", "X", "X"], sorted(abbr)),
+        "TYPE": _group_frame(
+            ["TYPE_TYPE", "TYPE_DESC"],
+            ["X", "X"],
+            [(t, type_desc.get(t, f"Value with {t[:-2]} decimal places")) for t in used_types],
+        ),
+        "UNIT": _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["X", "X"], [(x, x) for x in used_units]),
+    }
     order = ["PROJ", "TRAN", "ABBR", "TYPE", "UNIT", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS"]
-    tables: dict[str, pd.DataFrame] = {k: (meta[k] if k in meta else frames[k]) for k in order
-                                       if k in meta or k in frames}
+    tables: dict[str, pd.DataFrame] = {
+        k: (meta[k] if k in meta else frames[k]) for k in order if k in meta or k in frames
+    }
     headings = {k: list(df.columns) for k, df in tables.items()}
     with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()):  # python-ags4 prints notes
         AGS4.dataframe_to_AGS4(tables, headings, str(tmp), warnings=False)
@@ -823,8 +953,9 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
 
 def _group_frame(heading: list[str], dtype: list[str], rows) -> pd.DataFrame:
     """A text-only AGS4 group (ABBR, TYPE, UNIT) as python-ags4 writes it."""
-    return pd.DataFrame([["UNIT"] + [""] * len(heading), ["TYPE"] + dtype] + [["DATA", *r] for r in rows],
-                        columns=["HEADING"] + heading)
+    return pd.DataFrame(
+        [["UNIT"] + [""] * len(heading), ["TYPE"] + dtype] + [["DATA", *r] for r in rows], columns=["HEADING"] + heading
+    )
 
 
 def ags4_errors(path) -> dict:
@@ -851,8 +982,9 @@ def ags4_errors(path) -> dict:
 # --------------------------------------------------------------------------------------------
 # one entry point for the command line
 # --------------------------------------------------------------------------------------------
-def export_archive(archive, output, fmt: str, *, groups=None, layout: str = "per_test",
-                   units: Mapping | None = None) -> list[Path]:
+def export_archive(
+    archive, output, fmt: str, *, groups=None, layout: str = "per_test", units: Mapping | None = None
+) -> list[Path]:
     """Export the tests groups of an archive (:func:`to_csv`, :func:`to_xlsx`, :func:`to_ags4`).
 
     Parameters
@@ -878,16 +1010,25 @@ def export_archive(archive, output, fmt: str, *, groups=None, layout: str = "per
     tree = open_archive(archive)
     found = {p.strip("/") or "tests": ds for p, ds in tests_groups(tree).items()}
     if fmt == "ags4":  # and the AGS4 summaries an 'import ags4' stored
-        found.update({n.path.strip("/"): n.to_dataset(inherit=False) for n in tree.subtree
-                      if _is_summary(n.to_dataset(inherit=False))})
+        found.update(
+            {
+                n.path.strip("/"): n.to_dataset(inherit=False)
+                for n in tree.subtree
+                if _is_summary(n.to_dataset(inherit=False))
+            }
+        )
     if not found:
-        raise ArchiveError(f"{archive}: no tests group (no group holds eps_a on (test, step))"
-                           + (" and no AGS4 summary group" if fmt == "ags4" else ""))
+        raise ArchiveError(
+            f"{archive}: no tests group (no group holds eps_a on (test, step))"
+            + (" and no AGS4 summary group" if fmt == "ags4" else "")
+        )
     if groups:
         missing = [g for g in groups if g.strip("/") not in found]
         if missing:
-            raise ArchiveError(f"{archive}: no tests group {', '.join(missing)} (groups to export: "
-                               f"{', '.join('/' + g for g in found)})")
+            raise ArchiveError(
+                f"{archive}: no tests group {', '.join(missing)} (groups to export: "
+                f"{', '.join('/' + g for g in found)})"
+            )
         found = {g.strip("/"): found[g.strip("/")] for g in groups}
     origin = Path(archive).name
     if fmt == "csv":

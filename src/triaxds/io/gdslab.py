@@ -60,8 +60,9 @@ def _get(path, cols, data, stems, target, required=True):
                 raise ReadError(path, f"column {stem!r} has no unit in parentheses", stem)
             return convert(data[:, j], unit, target, path=path, field=stem)
     if required:
-        raise ReadError(path, f"column {' or '.join(repr(s) for s in stems)} not found; available columns: "
-                              f"{sorted(cols)}", stems[0])
+        raise ReadError(
+            path, f"column {' or '.join(repr(s) for s in stems)} not found; available columns: {sorted(cols)}", stems[0]
+        )
     return None
 
 
@@ -69,8 +70,12 @@ def _check_specimen(path, height_mm, diameter_mm, e0):
     for field, value in (("height_mm", height_mm), ("diameter_mm", diameter_mm)):
         # inf would give eps_a = 0 everywhere; NaN or <= 0 no specimen at all
         if not (np.isfinite(float(value)) and float(value) > 0):
-            raise ReadError(path, f"specimen dimensions must be positive and finite: {field} = {value} "
-                                  "(an infinite height would give zero strain everywhere)", field)
+            raise ReadError(
+                path,
+                f"specimen dimensions must be positive and finite: {field} = {value} "
+                "(an infinite height would give zero strain everywhere)",
+                field,
+            )
     if e0 is not None and not np.isfinite(float(e0)):
         raise ReadError(path, f"e0 must be finite, got {e0}", "e0")
 
@@ -88,8 +93,11 @@ def _stage_rows(path, stage):
         want = float(np.nanmax(st)) if stage is None else float(stage)
         rows = st == want
         if not rows.any():
-            raise ReadError(path, f"no rows of stage {stage} (stages: {[int(s) if s == int(s) else s for s in stages]})",
-                            "Stage Number")
+            raise ReadError(
+                path,
+                f"no rows of stage {stage} (stages: {[int(s) if s == int(s) else s for s in stages]})",
+                "Stage Number",
+            )
         data, lines = data[rows], lines[rows]
     elif stage is not None and int(stage) != 1:
         raise ReadError(path, f"stage {stage} asked for, but the export has no 'Stage Number' column", "Stage Number")
@@ -98,10 +106,21 @@ def _stage_rows(path, stage):
     return cols, data, lines, stages
 
 
-def read_gdslab(path, *, height_mm: float, diameter_mm: float, e0: float | None = None, stage: int | None = None,
-                volume_sign: int = 1, strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE, strain_noise: str = "drop",
-                on_reversal: str = "error", test_type: str = "triaxial_compression",
-                stress_tolerance: float = DEFAULT_STRESS_TOLERANCE, **test_metadata) -> xr.Dataset:
+def read_gdslab(
+    path,
+    *,
+    height_mm: float,
+    diameter_mm: float,
+    e0: float | None = None,
+    stage: int | None = None,
+    volume_sign: int = 1,
+    strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
+    strain_noise: str = "drop",
+    on_reversal: str = "error",
+    test_type: str = "triaxial_compression",
+    stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    **test_metadata,
+) -> xr.Dataset:
     """Read one stage of a GDSLAB-style export into a validated one-test schema dataset.
 
     Parameters
@@ -155,14 +174,37 @@ def read_gdslab(path, *, height_mm: float, diameter_mm: float, e0: float | None 
             raise ReadError(path, f"{int(bad.sum())} missing value(s) at line(s) {lines[bad][:5].tolist()}", name)
     eps_a = (z - z[0]) / h0
     if compression:
-        return _compression_stage(path, cols, data, lines, z, cell, pore, vol, h0, a0, v0, e0, volume_sign,
-                                  test_type, test_metadata, strain_tolerance=strain_tolerance,
-                                  strain_noise=strain_noise, on_reversal=on_reversal,
-                                  stress_tolerance=stress_tolerance)
+        return _compression_stage(
+            path,
+            cols,
+            data,
+            lines,
+            z,
+            cell,
+            pore,
+            vol,
+            h0,
+            a0,
+            v0,
+            e0,
+            volume_sign,
+            test_type,
+            test_metadata,
+            strain_tolerance=strain_tolerance,
+            strain_noise=strain_noise,
+            on_reversal=on_reversal,
+            stress_tolerance=stress_tolerance,
+        )
     sign = -1.0 if test_type == "triaxial_extension" else 1.0
-    keep, eps_s, dropped, _ = monotonic_strain(sign * eps_a, tolerance=float(strain_tolerance), noise=strain_noise,
-                                               on_reversal=on_reversal, path=path, lines=lines,
-                                               field="Axial Displacement")
+    keep, eps_s, dropped, _ = monotonic_strain(
+        sign * eps_a,
+        tolerance=float(strain_tolerance),
+        noise=strain_noise,
+        on_reversal=on_reversal,
+        path=path,
+        lines=lines,
+        field="Axial Displacement",
+    )
     eps_a = sign * eps_s
     z, cell, pore, data, lines = z[keep], cell[keep], pore[keep], data[keep], lines[keep]
     vol = vol[keep] if vol is not None else None
@@ -174,11 +216,19 @@ def read_gdslab(path, *, height_mm: float, diameter_mm: float, e0: float | None 
     sigma3 = cell - pore
     u = pore - pore[0]
     p = sigma3 + q / 3.0
-    test = dict(material=test_metadata.pop("material"), Cu=float(test_metadata.pop("Cu")),
-                drainage=test_metadata.pop("drainage"), source=test_metadata.pop("source", "experiment"),
-                test_id=test_metadata.pop("test_id", path.stem), test_type=test_type,
-                confinement=as_kpa(test_metadata.pop("confinement", float(sigma3[0])), path=path),
-                e0=float("nan") if e0 is None else float(e0), eps_a=eps_a, q=q, p=p)
+    test = dict(
+        material=test_metadata.pop("material"),
+        Cu=float(test_metadata.pop("Cu")),
+        drainage=test_metadata.pop("drainage"),
+        source=test_metadata.pop("source", "experiment"),
+        test_id=test_metadata.pop("test_id", path.stem),
+        test_type=test_type,
+        confinement=as_kpa(test_metadata.pop("confinement", float(sigma3[0])), path=path),
+        e0=float("nan") if e0 is None else float(e0),
+        eps_a=eps_a,
+        q=q,
+        p=p,
+    )
     if not drained:
         test["u"] = u
     if eps_v is not None:
@@ -195,12 +245,14 @@ def read_gdslab(path, *, height_mm: float, diameter_mm: float, e0: float | None 
     ds["q"].attrs["comment"] = q_comment
     ds["eps_a"].attrs["comment"] = f"eps_a = (z - z0)/H0, H0 = {h0:g} mm"
     if "eps_v" in ds:
-        ds["eps_v"].attrs["comment"] = (f"eps_v = {volume_sign:+d} (V - V0')/V0, V0 = {v0:.6g} mm3" if vol is not None
-                                        else "eps_v = 0 (undrained)")
+        ds["eps_v"].attrs["comment"] = (
+            f"eps_v = {volume_sign:+d} (V - V0')/V0, V0 = {v0:.6g} mm3" if vol is not None else "eps_v = 0 (undrained)"
+        )
     ds["p"].attrs["comment"] = "p = (cell - pore) + q/3"
     ds["source_file"].attrs = {"long_name": "file the test was imported from"}
-    ds["dropped_samples"].attrs = {"long_name": "samples the axial-strain check dropped or held, and why "
-                                                "('' when none)"}
+    ds["dropped_samples"].attrs = {
+        "long_name": "samples the axial-strain check dropped or held, and why ('' when none)"
+    }
     ds.attrs["specimen_height_mm"] = h0
     ds.attrs["specimen_diameter_mm"] = d0
     return ds
@@ -213,22 +265,28 @@ def _deviator(path, cols, data, eps_a, eps_v, a0):
         return q, "Deviator Stress column as exported"
     force = _get(path, cols, data, ["Axial Force", "Load Cell"], "kN", required=False)
     if force is None:
-        raise ReadError(path, f"neither 'Deviator Stress' nor 'Axial Force'/'Load Cell' found; available columns: "
-                              f"{sorted(cols)}", "Deviator Stress")
+        raise ReadError(
+            path,
+            f"neither 'Deviator Stress' nor 'Axial Force'/'Load Cell' found; available columns: {sorted(cols)}",
+            "Deviator Stress",
+        )
     ev = eps_v if eps_v is not None else np.zeros_like(eps_a)
     area = a0 * (1.0 - ev) / (1.0 - eps_a)  # mm², right-cylinder correction
     return force * 1e3 / area * 1e3, "q = F / A, A = A0 (1 - eps_v)/(1 - eps_a)"  # kN -> N; N/mm² = MPa -> kPa
 
 
-def _compression_stage(path, cols, data, lines, z, cell, pore, vol, h0, a0, v0, e0, volume_sign, test_type, meta,
-                       **checks):
+def _compression_stage(
+    path, cols, data, lines, z, cell, pore, vol, h0, a0, v0, e0, volume_sign, test_type, meta, **checks
+):
     """A consolidation (compression) stage: isotropic, or K0 (eps_r = 0, an ``oedometer`` test in the cell)."""
     from .tables import _compression_test
 
     if e0 is None:
         raise ReadError(path, f"a {test_type} stage needs e0, the void ratio at its start", "e0")
     if vol is None:
-        raise ReadError(path, "a consolidation stage needs the 'Volume Change' (or 'Back Volume') column", "Volume Change")
+        raise ReadError(
+            path, "a consolidation stage needs the 'Volume Change' (or 'Back Volume') column", "Volume Change"
+        )
     eps_a = (z - z[0]) / h0
     eps_v = volume_sign * (vol - vol[0]) / v0
     q, q_comment = _deviator(path, cols, data, eps_a, eps_v, a0)
@@ -250,11 +308,23 @@ def _compression_stage(path, cols, data, lines, z, cell, pore, vol, h0, a0, v0, 
     return ds
 
 
-def read_gdslab_stages(path, *, height_mm: float, diameter_mm: float, e0: float, consolidation_stage: int = 1,
-                       shearing_stage: int | None = None, consolidation: str = "isotropic", volume_sign: int = 1,
-                       strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE, strain_noise: str = "drop",
-                       on_reversal: str = "error", stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
-                       test_type: str = "triaxial_compression", **test_metadata) -> xr.Dataset:
+def read_gdslab_stages(
+    path,
+    *,
+    height_mm: float,
+    diameter_mm: float,
+    e0: float,
+    consolidation_stage: int = 1,
+    shearing_stage: int | None = None,
+    consolidation: str = "isotropic",
+    volume_sign: int = 1,
+    strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
+    strain_noise: str = "drop",
+    on_reversal: str = "error",
+    stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    test_type: str = "triaxial_compression",
+    **test_metadata,
+) -> xr.Dataset:
     """Read a consolidation stage and the shearing that follows it as two stages of one specimen.
 
     The consolidation (``consolidation="isotropic"``, or ``"k0"``: eps_r = 0, an ``oedometer`` test) is
@@ -282,21 +352,36 @@ def read_gdslab_stages(path, *, height_mm: float, diameter_mm: float, e0: float,
     if consolidation not in ("isotropic", "k0"):
         raise ReadError(path, f"consolidation must be 'isotropic' or 'k0', got {consolidation!r}", "consolidation")
     if test_type not in schema.SHEAR_TYPES:
-        raise ReadError(path, f"the shearing stage is a triaxial test ({list(schema.SHEAR_TYPES)}), not {test_type!r}",
-                        "test_type")
+        raise ReadError(
+            path, f"the shearing stage is a triaxial test ({list(schema.SHEAR_TYPES)}), not {test_type!r}", "test_type"
+        )
     _check_specimen(path, height_mm, diameter_mm, e0)
     spec = str(test_metadata.pop("test_id", path.stem))
     common = {k: test_metadata[k] for k in ("material", "Cu", "source") if k in test_metadata}
-    checks: dict[str, Any] = dict(strain_tolerance=strain_tolerance, strain_noise=strain_noise,
-                                  on_reversal=on_reversal, stress_tolerance=stress_tolerance, volume_sign=volume_sign)
-    cons = read_gdslab(path, height_mm=height_mm, diameter_mm=diameter_mm, e0=e0, stage=consolidation_stage,
-                       test_type="isotropic_compression" if consolidation == "isotropic" else "oedometer",
-                       test_id=f"{spec}/consolidation", **common, **checks)
+    checks: dict[str, Any] = dict(
+        strain_tolerance=strain_tolerance,
+        strain_noise=strain_noise,
+        on_reversal=on_reversal,
+        stress_tolerance=stress_tolerance,
+        volume_sign=volume_sign,
+    )
+    cons = read_gdslab(
+        path,
+        height_mm=height_mm,
+        diameter_mm=diameter_mm,
+        e0=e0,
+        stage=consolidation_stage,
+        test_type="isotropic_compression" if consolidation == "isotropic" else "oedometer",
+        test_id=f"{spec}/consolidation",
+        **common,
+        **checks,
+    )
     cons = _as_stage(cons, spec, "consolidation")
     _, _, _, stages = _stage_rows(path, shearing_stage)
     if shearing_stage is None and stages and float(stages[-1]) == float(consolidation_stage):
-        raise ReadError(path, f"the last stage is the consolidation stage {consolidation_stage}: no shearing stage",
-                        "Stage Number")
+        raise ReadError(
+            path, f"the last stage is the consolidation stage {consolidation_stage}: no shearing stage", "Stage Number"
+        )
     c = cons.isel(test=0)
     ea, ev = float(c["eps_a"].dropna("step")[-1]), float(c["eps_v"].dropna("step")[-1])
     e1 = float(c["e"].dropna("step")[-1])
@@ -308,8 +393,10 @@ def read_gdslab_stages(path, *, height_mm: float, diameter_mm: float, e0: float,
     out = schema.combine([cons, shear])
     out.attrs["specimen_height_mm"] = float(height_mm)
     out.attrs["specimen_diameter_mm"] = float(diameter_mm)
-    out.attrs["comment"] = (f"{spec}: consolidation (stage {consolidation_stage}) and shearing read from one export; the "
-                            f"shearing starts at H = {h1:.4g} mm, D = {d1:.4g} mm, e0 = {e1:.4g} (end of consolidation)")
+    out.attrs["comment"] = (
+        f"{spec}: consolidation (stage {consolidation_stage}) and shearing read from one export; the "
+        f"shearing starts at H = {h1:.4g} mm, D = {d1:.4g} mm, e0 = {e1:.4g} (end of consolidation)"
+    )
     return out
 
 
@@ -319,8 +406,10 @@ def _as_stage(ds: xr.Dataset, specimen: str, stage: str) -> xr.Dataset:
 
 
 def _read_shearing(path, h1, d1, e1, stage, test_type, spec, meta, checks):
-    ds = read_gdslab(path, height_mm=h1, diameter_mm=d1, e0=e1, stage=stage, test_type=test_type, test_id=spec,
-                     **meta, **checks)
+    ds = read_gdslab(
+        path, height_mm=h1, diameter_mm=d1, e0=e1, stage=stage, test_type=test_type, test_id=spec, **meta, **checks
+    )
     return _as_stage(ds, spec, "shearing")
+
 
 __all__ = ["read_gdslab", "read_gdslab_stages"]

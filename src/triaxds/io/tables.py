@@ -163,8 +163,14 @@ def _is_num(tok: str) -> bool:
 
 
 #: pint dimensionalities a units-row field may have: stress, strain (1), length, volume, force, time
-_UNIT_DIMS = ("[mass] / [length] / [time] ** 2", "dimensionless", "[length]", "[length] ** 3",
-              "[mass] * [length] / [time] ** 2", "[time]")
+_UNIT_DIMS = (
+    "[mass] / [length] / [time] ** 2",
+    "dimensionless",
+    "[length]",
+    "[length] ** 3",
+    "[mass] * [length] / [time] ** 2",
+    "[time]",
+)
 
 
 def unit_token(tok: str) -> tuple[str, bool] | None:
@@ -346,21 +352,26 @@ def _runs(lines: np.ndarray) -> str:
 def find_column(path, names: list | None, src, ncols: int, target: str, header_problem: str = "") -> int:
     """Index of the file column ``src`` (a position, a name, or a name without its trailing unit)."""
     available = list(names) if names else list(range(ncols))
-    if isinstance(src, (int, np.integer)) or (isinstance(src, str) and src.isdigit() and
-                                              (names is None or src not in names)):
+    if isinstance(src, (int, np.integer)) or (
+        isinstance(src, str) and src.isdigit() and (names is None or src not in names)
+    ):
         j = int(src)
         if not 0 <= j < ncols:
             raise ReadError(path, f"column position {j} out of range (file has {ncols} columns: {available})", target)
         return j
     if names is None:
         why = f" ({header_problem})" if header_problem else ""
-        raise ReadError(path, f"column {src!r} not found: the file has no names row{why}; use positions "
-                              f"0..{ncols - 1}", target)
+        raise ReadError(
+            path, f"column {src!r} not found: the file has no names row{why}; use positions 0..{ncols - 1}", target
+        )
     if src in names:
         return names.index(src)
     stems = [(m.group(1).strip() if (m := _TRAILING_UNIT.match(n)) and m.group(1).strip() else n) for n in names]
-    for pool, key in ((stems, str(src)), ([n.lower() for n in names], str(src).lower()),
-                      ([s.lower() for s in stems], str(src).lower())):
+    for pool, key in (
+        (stems, str(src)),
+        ([n.lower() for n in names], str(src).lower()),
+        ([s.lower() for s in stems], str(src).lower()),
+    ):
         hits = [i for i, n in enumerate(pool) if n == key]
         if len(hits) == 1:
             return hits[0]
@@ -388,8 +399,16 @@ def excess_pore_pressure(pore, back_pressure=None):
     return pore - ub
 
 
-def monotonic_strain(eps_a, *, tolerance: float = DEFAULT_STRAIN_TOLERANCE, noise: str = "drop",
-                     on_reversal: str = "error", path=None, lines=None, field: str = "eps_a"):
+def monotonic_strain(
+    eps_a,
+    *,
+    tolerance: float = DEFAULT_STRAIN_TOLERANCE,
+    noise: str = "drop",
+    on_reversal: str = "error",
+    path=None,
+    lines=None,
+    field: str = "eps_a",
+):
     """Samples to keep and the axial strain to store for a record with strain noise (module docstring).
 
     A sample whose strain is below the running maximum by at most ``tolerance`` [1] is noise: dropped
@@ -423,27 +442,35 @@ def monotonic_strain(eps_a, *, tolerance: float = DEFAULT_STRAIN_TOLERANCE, nois
             backs.append(back)
             continue
         if on_reversal == "error":
-            raise ReadError(path, f"axial strain reverses at line {lines[i]}: {top:.6g} (line {lines[itop]}) -> "
-                                  f"{x:.6g}, a step back of {back:.3g} > the noise tolerance {tolerance:g} "
-                                  "(unloading or a cyclic stage?); triaxds stores monotonic loading: pass "
-                                  "on_reversal='truncate' to keep the first loading branch, or a larger "
-                                  "strain_tolerance if this is noise", field)
+            raise ReadError(
+                path,
+                f"axial strain reverses at line {lines[i]}: {top:.6g} (line {lines[itop]}) -> "
+                f"{x:.6g}, a step back of {back:.3g} > the noise tolerance {tolerance:g} "
+                "(unloading or a cyclic stage?); triaxds stores monotonic loading: pass "
+                "on_reversal='truncate' to keep the first loading branch, or a larger "
+                "strain_tolerance if this is noise",
+                field,
+            )
         cut = itop + 1
         break
     notes = []
     if noisy:
         idx = np.array(noisy)
         what = "dropped" if noise == "drop" else "kept with eps_a held at the largest strain before them"
-        notes.append(f"{idx.size} sample(s) at line(s) {_runs(lines[idx])} {what}: axial strain stepped back by "
-                     f"{min(backs):.2g}-{max(backs):.2g} (measurement noise, <= tolerance {tolerance:g})")
+        notes.append(
+            f"{idx.size} sample(s) at line(s) {_runs(lines[idx])} {what}: axial strain stepped back by "
+            f"{min(backs):.2g}-{max(backs):.2g} (measurement noise, <= tolerance {tolerance:g})"
+        )
         if noise == "drop":
             keep[idx] = False
         else:
             eps = np.maximum.accumulate(eps)
     if cut is not None:
         keep[cut:] = False
-        notes.append(f"{eps.size - cut} sample(s) from line {lines[cut]} on dropped: the axial strain reverses "
-                     f"there (first loading branch kept, on_reversal='truncate')")
+        notes.append(
+            f"{eps.size - cut} sample(s) from line {lines[cut]} on dropped: the axial strain reverses "
+            f"there (first loading branch kept, on_reversal='truncate')"
+        )
     n = int((~keep).sum()) + (len(noisy) if noise == "keep" else 0)
     return keep, eps[keep], "; ".join(notes), n
 
@@ -457,8 +484,16 @@ def monotonic_strain(eps_a, *, tolerance: float = DEFAULT_STRAIN_TOLERANCE, nois
 DEFAULT_STRESS_TOLERANCE = 0.02
 
 
-def first_loading(stress, *, tolerance: float = DEFAULT_STRESS_TOLERANCE, noise: str = "drop",
-                  on_reversal: str = "error", path=None, lines=None, field: str = "sigma_a"):
+def first_loading(
+    stress,
+    *,
+    tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    noise: str = "drop",
+    on_reversal: str = "error",
+    path=None,
+    lines=None,
+    field: str = "sigma_a",
+):
     """Samples of the first loading branch of a compression test (isotropic, oedometer).
 
     A sample whose loading stress lies below the largest reached so far by at most ``tolerance`` [1] of
@@ -477,8 +512,12 @@ def first_loading(stress, *, tolerance: float = DEFAULT_STRESS_TOLERANCE, noise:
     if (s <= 0).any():
         lines_ = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
         j = int(np.flatnonzero(s <= 0)[0])
-        raise ReadError(path, f"the loading stress {field} is {s[j]:g} kPa at line {lines_[j]}: a compression "
-                              "test is loaded by a positive effective stress", field)
+        raise ReadError(
+            path,
+            f"the loading stress {field} is {s[j]:g} kPa at line {lines_[j]}: a compression "
+            "test is loaded by a positive effective stress",
+            field,
+        )
     if on_reversal not in ON_REVERSAL:
         raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
     lines = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
@@ -492,18 +531,26 @@ def first_loading(stress, *, tolerance: float = DEFAULT_STRESS_TOLERANCE, noise:
         k = int(big[0])
         j = int(itop[k])
         if on_reversal == "error":
-            raise ReadError(path, f"an unloading stage at line {lines[k]}: {field} falls from {s[j]:g} kPa (line "
-                                  f"{lines[j]}) to {s[k]:g} kPa; cyclic loading (unloading-reloading) is out of the "
-                                  "scope of triaxds, which stores first loading: pass on_reversal='truncate' "
-                                  "(--on-reversal truncate) to keep the first loading branch", field)
-        keep[j + 1:] = False
-        notes.append(f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
-                     f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')")
+            raise ReadError(
+                path,
+                f"an unloading stage at line {lines[k]}: {field} falls from {s[j]:g} kPa (line "
+                f"{lines[j]}) to {s[k]:g} kPa; cyclic loading (unloading-reloading) is out of the "
+                "scope of triaxds, which stores first loading: pass on_reversal='truncate' "
+                "(--on-reversal truncate) to keep the first loading branch",
+                field,
+            )
+        keep[j + 1 :] = False
+        notes.append(
+            f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
+            f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')"
+        )
     noisy = np.flatnonzero(keep & (back > 0))
     if noisy.size:
-        notes.append(f"{noisy.size} sample(s) at line(s) {_runs(lines[noisy])} "
-                     f"{'dropped' if noise == 'drop' else 'kept'}: {field} stepped back by at most "
-                     f"{100 * back[noisy].max():.2g} % (noise, <= tolerance {100 * tolerance:g} %)")
+        notes.append(
+            f"{noisy.size} sample(s) at line(s) {_runs(lines[noisy])} "
+            f"{'dropped' if noise == 'drop' else 'kept'}: {field} stepped back by at most "
+            f"{100 * back[noisy].max():.2g} % (noise, <= tolerance {100 * tolerance:g} %)"
+        )
         if noise == "drop":
             keep[noisy] = False
     return keep, "; ".join(notes)
@@ -512,8 +559,7 @@ def first_loading(stress, *, tolerance: float = DEFAULT_STRESS_TOLERANCE, noise:
 # --------------------------------------------------------------------------------------------
 # read_table
 # --------------------------------------------------------------------------------------------
-_TEST_KEYS = ("material", "source", "Cu", "confinement", "drainage", "e0", "test_id", "test_type", "specimen",
-              "stage")
+_TEST_KEYS = ("material", "source", "Cu", "confinement", "drainage", "e0", "test_id", "test_type", "specimen", "stage")
 #: header lines ``# name = value`` a file may carry its test keys in (the CSV files of triaxds.io.export)
 _META_LINE = re.compile(r"^\s*#\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
 
@@ -579,8 +625,9 @@ def _default_columns(path, tab) -> dict:
     """``columns`` when none are given: every column named after a schema or input name maps to it."""
     known = set(schema.sample_variables()) | set(INPUT_ONLY) - {"ignore"}
     if tab.names is None:
-        raise ReadError(path, "columns= not given and the file has no names row to take the schema names from",
-                        "columns")
+        raise ReadError(
+            path, "columns= not given and the file has no names row to take the schema names from", "columns"
+        )
     out: dict[str, str] = {}
     for n in tab.names:
         m = _TRAILING_UNIT.match(n)
@@ -588,8 +635,12 @@ def _default_columns(path, tab) -> dict:
         if stem in known and stem not in out.values():
             out[n] = stem
     if not out:
-        raise ReadError(path, f"columns= not given and no column is named after a schema variable (columns: "
-                              f"{tab.names}); pass columns={{file name: schema name}}", "columns")
+        raise ReadError(
+            path,
+            f"columns= not given and no column is named after a schema variable (columns: "
+            f"{tab.names}); pass columns={{file name: schema name}}",
+            "columns",
+        )
     return out
 
 
@@ -600,11 +651,23 @@ def _same_units(a: str, b: str) -> bool:
         return False
 
 
-def read_table(path, *, columns: Mapping | None = None, units: Mapping | None = None, delimiter: str | None = None,
-               skiprows: int | None = None, comment: str = "#", extension_positive: bool | Sequence[str] = False,
-               check_strain_units: bool = True, strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
-               strain_noise: str = "drop", on_reversal: str = "error", back_pressure=None,
-               stress_tolerance: float = DEFAULT_STRESS_TOLERANCE, **test_metadata) -> xr.Dataset:
+def read_table(
+    path,
+    *,
+    columns: Mapping | None = None,
+    units: Mapping | None = None,
+    delimiter: str | None = None,
+    skiprows: int | None = None,
+    comment: str = "#",
+    extension_positive: bool | Sequence[str] = False,
+    check_strain_units: bool = True,
+    strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
+    strain_noise: str = "drop",
+    on_reversal: str = "error",
+    back_pressure=None,
+    stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    **test_metadata,
+) -> xr.Dataset:
     """Read one test from a delimited or whitespace text file (file shapes: module docstring).
 
     Parameters
@@ -667,17 +730,37 @@ def read_table(path, *, columns: Mapping | None = None, units: Mapping | None = 
     meta = _merge_metadata(path, test_metadata, header_metadata(path, comment=comment))
     if columns is None:
         columns = _default_columns(path, tab)
-    return table_to_test(path, tab, columns=columns, units=units, extension_positive=extension_positive,
-                         check_strain_units=check_strain_units, strain_tolerance=strain_tolerance,
-                         strain_noise=strain_noise, on_reversal=on_reversal, back_pressure=back_pressure,
-                         stress_tolerance=stress_tolerance, **meta)
+    return table_to_test(
+        path,
+        tab,
+        columns=columns,
+        units=units,
+        extension_positive=extension_positive,
+        check_strain_units=check_strain_units,
+        strain_tolerance=strain_tolerance,
+        strain_noise=strain_noise,
+        on_reversal=on_reversal,
+        back_pressure=back_pressure,
+        stress_tolerance=stress_tolerance,
+        **meta,
+    )
 
 
-def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None = None,
-                  extension_positive: bool | Sequence[str] = False, check_strain_units: bool = True,
-                  strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE, strain_noise: str = "drop",
-                  on_reversal: str = "error", back_pressure=None, stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
-                  **test_metadata) -> xr.Dataset:
+def table_to_test(
+    path,
+    tab: Table,
+    *,
+    columns: Mapping,
+    units: Mapping | None = None,
+    extension_positive: bool | Sequence[str] = False,
+    check_strain_units: bool = True,
+    strain_tolerance: float = DEFAULT_STRAIN_TOLERANCE,
+    strain_noise: str = "drop",
+    on_reversal: str = "error",
+    back_pressure=None,
+    stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    **test_metadata,
+) -> xr.Dataset:
     """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters)."""
     path = Path(path)
     units = dict(units or {})
@@ -696,13 +779,13 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
     if meta.get("Cu") is None:
         meta["Cu"] = float("nan")
     if meta["drainage"] not in schema.DRAINAGE_VALUES:
-        raise ReadError(path, f"drainage must be one of {list(schema.DRAINAGE_VALUES)}, got {meta['drainage']!r}",
-                        "drainage")
+        raise ReadError(
+            path, f"drainage must be one of {list(schema.DRAINAGE_VALUES)}, got {meta['drainage']!r}", "drainage"
+        )
     known = set(schema.sample_variables()) | set(INPUT_ONLY)
     for src, name in columns.items():
         if name not in known:
-            raise ReadError(path, f"unknown target name {name!r} for column {src!r} (known: {sorted(known)})",
-                            str(src))
+            raise ReadError(path, f"unknown target name {name!r} for column {src!r} (known: {sorted(known)})", str(src))
     targets = [n for n in columns.values() if n != "ignore"]
     dup = sorted({n for n in targets if targets.count(n) > 1})
     if dup:
@@ -744,13 +827,20 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         given, stated = units.get(name), file_units.get(name)
         if given is not None and stated is not None and not _same_units(given, stated):
             convert(1.0, given, _internal_unit(name), path=path, field=name)  # an unknown unit is named first
-            raise ReadError(path, f"units conflict for column {src_of[name]!r}: the file states {stated!r}, "
-                                  f"units= gives {given!r}", name)
+            raise ReadError(
+                path,
+                f"units conflict for column {src_of[name]!r}: the file states {stated!r}, units= gives {given!r}",
+                name,
+            )
         unit = given if given is not None else stated
         if unit is None:
             if name in STRAINS or name in STRESSES:
-                raise ReadError(path, f"no units given for {name!r} and none stated in the file (e.g. units={{'{name}': "
-                                      f"'{'%' if name in STRAINS else 'kPa'}'}})", name)
+                raise ReadError(
+                    path,
+                    f"no units given for {name!r} and none stated in the file (e.g. units={{'{name}': "
+                    f"'{'%' if name in STRAINS else 'kPa'}'}})",
+                    name,
+                )
             unit = _internal_unit(name)
         units[name] = unit
         vals[name] = convert(v, unit, _internal_unit(name), path=path, field=name)
@@ -759,10 +849,20 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         if name in vals:
             vals[name] = -vals[name]
     if compression:
-        return _compression_test(path, vals, units, linenos, meta, test_type, targets,
-                                 strain_tolerance=strain_tolerance, strain_noise=strain_noise,
-                                 on_reversal=on_reversal, back_pressure=back_pressure,
-                                 stress_tolerance=stress_tolerance)
+        return _compression_test(
+            path,
+            vals,
+            units,
+            linenos,
+            meta,
+            test_type,
+            targets,
+            strain_tolerance=strain_tolerance,
+            strain_noise=strain_noise,
+            on_reversal=on_reversal,
+            back_pressure=back_pressure,
+            stress_tolerance=stress_tolerance,
+        )
 
     if "eps_a" not in vals:
         raise ReadError(path, f"no column maps to the axial strain 'eps_a' (mapped: {targets})", "eps_a")
@@ -770,18 +870,37 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
     if len(eps_a) < 2:
         raise ReadError(path, "fewer than two samples", "eps_a")
     extension = test_type == "triaxial_extension"
-    if not extension and (np.diff(eps_a) < 0).any() and eps_a[-1] < 0 and eps_a[-1] < eps_a[0] \
-            and not extension_positive:
-        raise ReadError(path, "axial strain is negative and decreasing: a triaxial extension test (pass "
-                              "test_type='triaxial_extension') or an extension-positive record (pass "
-                              "extension_positive=True to flip the strain signs)?", "eps_a")
+    if (
+        not extension
+        and (np.diff(eps_a) < 0).any()
+        and eps_a[-1] < 0
+        and eps_a[-1] < eps_a[0]
+        and not extension_positive
+    ):
+        raise ReadError(
+            path,
+            "axial strain is negative and decreasing: a triaxial extension test (pass "
+            "test_type='triaxial_extension') or an extension-positive record (pass "
+            "extension_positive=True to flip the strain signs)?",
+            "eps_a",
+        )
     if extension and eps_a[-1] > eps_a[0]:
-        raise ReadError(path, "a triaxial extension test whose axial strain increases: compression positive, the "
-                              "axial strain of extension decreases (an extension-positive record? pass "
-                              "extension_positive=True)", "eps_a")
+        raise ReadError(
+            path,
+            "a triaxial extension test whose axial strain increases: compression positive, the "
+            "axial strain of extension decreases (an extension-positive record? pass "
+            "extension_positive=True)",
+            "eps_a",
+        )
     sign = -1.0 if extension else 1.0  # the noise check runs on the strain in the direction of loading
-    kept, eps_a, dropped, _ = monotonic_strain(sign * eps_a, tolerance=float(strain_tolerance), noise=strain_noise,
-                                               on_reversal=on_reversal, path=path, lines=linenos)
+    kept, eps_a, dropped, _ = monotonic_strain(
+        sign * eps_a,
+        tolerance=float(strain_tolerance),
+        noise=strain_noise,
+        on_reversal=on_reversal,
+        path=path,
+        lines=linenos,
+    )
     eps_a = sign * eps_a
     vals = {k: v[kept] for k, v in vals.items()}
     vals["eps_a"] = eps_a
@@ -792,11 +911,19 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         top = float(np.max(np.abs(eps_a)))
         as_fraction = float(convert(1.0, units.get("eps_a", "1"), "1"))
         if as_fraction == 0.01 and top < MIN_PERCENT_STRAIN / 100:
-            raise ReadError(path, f"axial strain given in % reaches only {top * 100:.3g} %: the values look like "
-                                  f"fractions (use units 'eps_a': '1', or check_strain_units=False)", "eps_a")
+            raise ReadError(
+                path,
+                f"axial strain given in % reaches only {top * 100:.3g} %: the values look like "
+                f"fractions (use units 'eps_a': '1', or check_strain_units=False)",
+                "eps_a",
+            )
         if top > 1.0:
-            raise ReadError(path, f"axial strain reaches {top:.3g} (> 100 %) in units {units.get('eps_a')!r}: "
-                                  f"the values look like percent (use units 'eps_a': '%')", "eps_a")
+            raise ReadError(
+                path,
+                f"axial strain reaches {top:.3g} (> 100 %) in units {units.get('eps_a')!r}: "
+                f"the values look like percent (use units 'eps_a': '%')",
+                "eps_a",
+            )
 
     drained = meta["drainage"] == "drained"
     derived: list[str] = []
@@ -813,14 +940,21 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         tol = _P_TOL * max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), 1e-9)
         k = int(np.argmax(np.abs(a - b)))
         if abs(a[k] - b[k]) > tol:
-            raise ReadError(path, f"{what} disagree by {abs(a[k] - b[k]):.4g} kPa at line {linenos[k]} "
-                                  f"(> {100 * _P_TOL:g} % of the largest): check the column mapping", field)
+            raise ReadError(
+                path,
+                f"{what} disagree by {abs(a[k] - b[k]):.4g} kPa at line {linenos[k]} "
+                f"(> {100 * _P_TOL:g} % of the largest): check the column mapping",
+                field,
+            )
 
     # pore pressure: the schema's u is the excess pore pressure, zero at the start of shearing
     pore = vals.pop("pore_pressure", None)
     if pore is not None:
-        how = (f"u = pore_pressure - back_pressure ({ub:g} kPa)" if np.isfinite(ub)
-               else f"u = pore_pressure - its value at the start of shearing ({pore[0]:g} kPa)")
+        how = (
+            f"u = pore_pressure - back_pressure ({ub:g} kPa)"
+            if np.isfinite(ub)
+            else f"u = pore_pressure - its value at the start of shearing ({pore[0]:g} kPa)"
+        )
         _derive("u", excess_pore_pressure(pore, ub), how)
     cell = vals.pop("cell_pressure", None)
     if cell is not None:
@@ -849,8 +983,11 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
             else:
                 _derive("q", sa - sr, "q = sigma_a' - sigma_r'")
         elif "q" not in vals:
-            raise ReadError(path, f"give both sigma_a and sigma_r, or q with {'sigma_a' if sa is not None else 'sigma_r'}",
-                            "sigma_r" if sr is None else "sigma_a")
+            raise ReadError(
+                path,
+                f"give both sigma_a and sigma_r, or q with {'sigma_a' if sa is not None else 'sigma_r'}",
+                "sigma_r" if sr is None else "sigma_a",
+            )
         elif sr is None:
             sr = sa - vals["q"]
         s3_series = sr
@@ -872,9 +1009,13 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         top = max(float(np.max(np.abs(vals["u"]))), 1e-9)
         ref = sigma3 if np.isfinite(sigma3) and sigma3 > 0 else top
         if abs(vals["u"][0]) > _U0_TOL * ref and abs(vals["u"][0]) > 1.0:
-            raise ReadError(path, f"the excess pore pressure u starts at {vals['u'][0]:g} kPa, not 0: if the column is "
-                                  "the total pore pressure, map it to 'pore_pressure' (u = pore_pressure minus its "
-                                  "start, or pass back_pressure=)", "u")
+            raise ReadError(
+                path,
+                f"the excess pore pressure u starts at {vals['u'][0]:g} kPa, not 0: if the column is "
+                "the total pore pressure, map it to 'pore_pressure' (u = pore_pressure minus its "
+                "start, or pass back_pressure=)",
+                "u",
+            )
     if not np.isfinite(sigma3):
         if "p" not in vals:
             raise ReadError(path, "confinement not given and no p column to derive it from", "confinement")
@@ -892,15 +1033,21 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
             _derive("p", mean_stress(sigma3, q), "p = sigma_3' + q/3 (drained, constant sigma_3)")
     else:
         if "p" not in vals and "u" not in vals:
-            raise ReadError(path, "undrained test: give p, u, pore_pressure or the effective radial stress "
-                                  "(with q and the confinement)", "u")
+            raise ReadError(
+                path,
+                "undrained test: give p, u, pore_pressure or the effective radial stress (with q and the confinement)",
+                "u",
+            )
         if "p" not in vals:
             _derive("p", mean_stress(sigma3, q, vals["u"]), "p = sigma_3' + q/3 - u (undrained)")
         elif "u" not in vals:
             _derive("u", pore_pressure(sigma3, q, vals["p"]), "u = sigma_3' + q/3 - p (undrained)")
     if check_strain_units and "q" not in derived and np.max(np.abs(q)) < 0.01 * sigma3 and len(q) > 5:
-        raise ReadError(path, f"q never exceeds {np.max(np.abs(q)):.3g} kPa at a confinement of {sigma3:g} kPa: "
-                              f"wrong units for q?", "q")
+        raise ReadError(
+            path,
+            f"q never exceeds {np.max(np.abs(q)):.3g} kPa at a confinement of {sigma3:g} kPa: wrong units for q?",
+            "q",
+        )
 
     # strains and void ratio
     e0_given = meta.get("e0") is not None
@@ -912,9 +1059,12 @@ def table_to_test(path, tab: Table, *, columns: Mapping, units: Mapping | None =
         e0 = float(vals["e"][0])
         derived.append("e0")
     if not e0_given and "e" not in vals:
-        raise ReadError(path, "no void ratio: e0 (the void ratio at the start of shearing) is not given and no "
-                              "column gives e; pass e0=<value> (or e0=nan to import the test without a void ratio)",
-                        "e0")
+        raise ReadError(
+            path,
+            "no void ratio: e0 (the void ratio at the start of shearing) is not given and no "
+            "column gives e; pass e0=<value> (or e0=nan to import the test without a void ratio)",
+            "e0",
+        )
     if "eps_v" not in vals:
         if "e" in vals:
             _derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
@@ -949,8 +1099,12 @@ def _effective_radial(path, cell, pore, ub: float, name: str):
         return cell - pore, f"{name} = cell_pressure - pore_pressure"
     if np.isfinite(ub):
         return cell - ub, f"{name} = cell_pressure - back_pressure ({ub:g} kPa)"
-    raise ReadError(path, "a cell_pressure (total radial stress) needs the pore_pressure column or "
-                          "back_pressure= to give the effective radial stress", "cell_pressure")
+    raise ReadError(
+        path,
+        "a cell_pressure (total radial stress) needs the pore_pressure column or "
+        "back_pressure= to give the effective radial stress",
+        "cell_pressure",
+    )
 
 
 def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
@@ -964,16 +1118,32 @@ def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
             ds[name].attrs["comment"] = text
     ds["derived"].attrs = {"long_name": "quantities derived on import (comma-separated)"}
     ds["source_file"].attrs = {"long_name": "file the test was imported from"}
-    ds["dropped_samples"].attrs = {"long_name": "samples the axial-strain and first-loading checks dropped or "
-                                                "held, and why ('' when none)"}
+    ds["dropped_samples"].attrs = {
+        "long_name": "samples the axial-strain and first-loading checks dropped or held, and why ('' when none)"
+    }
     if "p_check" in ds.variables:
-        ds["p_check"].attrs = {"units": "1", "long_name": "largest relative departure of the imported p from "
-                                                          "sigma_3' + q/3 (- u)"}
+        ds["p_check"].attrs = {
+            "units": "1",
+            "long_name": "largest relative departure of the imported p from sigma_3' + q/3 (- u)",
+        }
     return ds
 
 
-def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_type: str, targets, *,
-                      strain_tolerance, strain_noise, on_reversal, back_pressure, stress_tolerance) -> xr.Dataset:
+def _compression_test(
+    path,
+    vals: dict,
+    units: dict,
+    linenos,
+    meta: dict,
+    test_type: str,
+    targets,
+    *,
+    strain_tolerance,
+    strain_noise,
+    on_reversal,
+    back_pressure,
+    stress_tolerance,
+) -> xr.Dataset:
     """The compression branch of :func:`table_to_test`: isotropic or one-dimensional (oedometer) first loading.
 
     Stresses: isotropic compression is loaded by p' (a ``p`` column, or sigma_a'/sigma_r', or the cell
@@ -998,8 +1168,9 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
     ub = as_kpa(back_pressure, path=path, field="back_pressure")
     for name in ("u", "stress_ratio", "s"):
         if name in vals:
-            raise ReadError(path, f"a {test_type} test has no {name!r} (drained first loading): map the column to "
-                                  "'ignore'", name)
+            raise ReadError(
+                path, f"a {test_type} test has no {name!r} (drained first loading): map the column to 'ignore'", name
+            )
     pore = vals.pop("pore_pressure", None)
     cell = vals.pop("cell_pressure", None)
     if cell is not None:
@@ -1010,8 +1181,9 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
         derived.append("sigma_r")
         comments["sigma_r"] = f"derived: {how}"
     elif pore is not None:
-        raise ReadError(path, "a pore_pressure column needs the cell_pressure to give the effective stress",
-                        "pore_pressure")
+        raise ReadError(
+            path, "a pore_pressure column needs the cell_pressure to give the effective stress", "pore_pressure"
+        )
     sa, sr = vals.get("sigma_a"), vals.get("sigma_r")
     if test_type == "isotropic_compression":
         if "p" not in vals:
@@ -1020,8 +1192,12 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
             elif sr is not None or sa is not None:
                 _derive("p", sr if sr is not None else sa, "p = sigma' (isotropic: sigma_a' = sigma_r')")
             else:
-                raise ReadError(path, "an isotropic compression test needs p': map a column to 'p', to 'sigma_r' or "
-                                      "'sigma_a', or give cell_pressure with pore_pressure or back_pressure=", "p")
+                raise ReadError(
+                    path,
+                    "an isotropic compression test needs p': map a column to 'p', to 'sigma_r' or "
+                    "'sigma_a', or give cell_pressure with pore_pressure or back_pressure=",
+                    "p",
+                )
         if "q" not in vals:
             if sa is not None and sr is not None:
                 _derive("q", sa - sr, "q = sigma_a' - sigma_r'")
@@ -1033,28 +1209,48 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
         stress_name = "p"
     else:
         if sa is None:
-            raise ReadError(path, f"an oedometer test needs the vertical effective stress: map a column to 'sigma_a' "
-                                  f"(mapped: {targets})", "sigma_a")
+            raise ReadError(
+                path,
+                f"an oedometer test needs the vertical effective stress: map a column to 'sigma_a' (mapped: {targets})",
+                "sigma_a",
+            )
         if sr is not None:
-            for name, value, how in (("q", sa - sr, "q = sigma_a' - sigma_r'"),
-                                     ("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3")):
+            for name, value, how in (
+                ("q", sa - sr, "q = sigma_a' - sigma_r'"),
+                ("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3"),
+            ):
                 if name in vals:
                     tol = _P_TOL * max(float(np.max(np.abs(sa))), 1e-9)
                     k = int(np.argmax(np.abs(vals[name] - value)))
                     if abs(vals[name][k] - value[k]) > tol:
-                        raise ReadError(path, f"{name} disagrees with {how.split(' = ')[1]} by "
-                                              f"{abs(vals[name][k] - value[k]):.4g} kPa at line {linenos[k]}", name)
+                        raise ReadError(
+                            path,
+                            f"{name} disagrees with {how.split(' = ')[1]} by "
+                            f"{abs(vals[name][k] - value[k]):.4g} kPa at line {linenos[k]}",
+                            name,
+                        )
                     vals[name] = value  # consistent to the schema's tolerance by construction
                 else:
                     _derive(name, value, how)
         else:
             for name in ("q", "p"):
                 if name in vals:
-                    raise ReadError(path, f"an oedometer test with {name!r} but no lateral stress: map the lateral "
-                                          "stress to 'sigma_r' (q and p' follow from sigma_a' and sigma_r')", name)
+                    raise ReadError(
+                        path,
+                        f"an oedometer test with {name!r} but no lateral stress: map the lateral "
+                        "stress to 'sigma_r' (q and p' follow from sigma_a' and sigma_r')",
+                        name,
+                    )
         stress_name = "sigma_a"
-    keep, dropped = first_loading(vals[stress_name], tolerance=float(stress_tolerance), noise=strain_noise,
-                                  on_reversal=on_reversal, path=path, lines=linenos, field=stress_name)
+    keep, dropped = first_loading(
+        vals[stress_name],
+        tolerance=float(stress_tolerance),
+        noise=strain_noise,
+        on_reversal=on_reversal,
+        path=path,
+        lines=linenos,
+        field=stress_name,
+    )
     vals = {k: v[keep] for k, v in vals.items()}
     linenos = linenos[keep]
     n = int(keep.sum())
@@ -1067,30 +1263,53 @@ def _compression_test(path, vals: dict, units: dict, linenos, meta: dict, test_t
         e0 = float(vals["e"][0])
         derived.append("e0")
     if not np.isfinite(e0):
-        raise ReadError(path, f"a {test_type} test needs the void ratio: map a column to 'e' or give e0 (the void "
-                              "ratio at the start of loading)", "e0")
+        raise ReadError(
+            path,
+            f"a {test_type} test needs the void ratio: map a column to 'e' or give e0 (the void "
+            "ratio at the start of loading)",
+            "e0",
+        )
     oedo = test_type == "oedometer"
     if "eps_v" not in vals:
         if "e" in vals:
             _derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
         elif "eps_a" in vals:
-            _derive("eps_v", vals["eps_a"] * (1.0 if oedo else 3.0),
-                    "eps_v = eps_a (oedometer: eps_r = 0)" if oedo else "eps_v = 3 eps_a (isotropic strain)")
+            _derive(
+                "eps_v",
+                vals["eps_a"] * (1.0 if oedo else 3.0),
+                "eps_v = eps_a (oedometer: eps_r = 0)" if oedo else "eps_v = 3 eps_a (isotropic strain)",
+            )
         else:
-            raise ReadError(path, f"a {test_type} test needs a strain or the void ratio: map a column to 'e', 'eps_v' "
-                                  "or 'eps_a'", "e")
+            raise ReadError(
+                path,
+                f"a {test_type} test needs a strain or the void ratio: map a column to 'e', 'eps_v' or 'eps_a'",
+                "e",
+            )
     if "eps_a" not in vals:
-        _derive("eps_a", vals["eps_v"] * (1.0 if oedo else 1.0 / 3.0),
-                "eps_a = eps_v (oedometer: eps_r = 0)" if oedo else "eps_a = eps_v / 3 (isotropic strain)")
+        _derive(
+            "eps_a",
+            vals["eps_v"] * (1.0 if oedo else 1.0 / 3.0),
+            "eps_a = eps_v (oedometer: eps_r = 0)" if oedo else "eps_a = eps_v / 3 (isotropic strain)",
+        )
     elif oedo and "eps_v" in vals and "eps_v" not in derived:
         dev = float(np.max(np.abs(vals["eps_v"] - vals["eps_a"])))
         if dev > max(1e-4, 0.05 * float(np.max(np.abs(vals["eps_a"])))):
-            raise ReadError(path, f"eps_v and eps_a of an oedometer test differ by up to {dev:.3g}: eps_r = 0 makes "
-                                  "them equal (a triaxial test? check the column mapping)", "eps_v")
+            raise ReadError(
+                path,
+                f"eps_v and eps_a of an oedometer test differ by up to {dev:.3g}: eps_r = 0 makes "
+                "them equal (a triaxial test? check the column mapping)",
+                "eps_v",
+            )
     if "e" not in vals:
         _derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
-    kept, eps_a, note, _ = monotonic_strain(vals["eps_a"], tolerance=float(strain_tolerance), noise=strain_noise,
-                                            on_reversal=on_reversal, path=path, lines=linenos)
+    kept, eps_a, note, _ = monotonic_strain(
+        vals["eps_a"],
+        tolerance=float(strain_tolerance),
+        noise=strain_noise,
+        on_reversal=on_reversal,
+        path=path,
+        lines=linenos,
+    )
     vals = {k: v[kept] for k, v in vals.items()}
     vals["eps_a"] = eps_a
     dropped = "; ".join(x for x in (dropped, note) if x)
@@ -1126,36 +1345,77 @@ def _check_p(path, vals, expected, drained, u, cell=None):
         return
     s3 = expected - q / 3.0
     # recognisably another stress: refuse rather than store a wrong p, with the mapping that is right
-    others = [("sigma_1' = sigma_3' + q (axial effective stress)", s3 + q,
-               "map it to 'sigma_a' (sigma_1') or to 'ignore' and let triaxds derive p'"),
-              ("s' = sigma_3' + q/2 (MIT mean stress, effective)", s3 + q / 2,
-               "map it to 's' or to 'ignore' and let triaxds derive p'")]
+    others = [
+        (
+            "sigma_1' = sigma_3' + q (axial effective stress)",
+            s3 + q,
+            "map it to 'sigma_a' (sigma_1') or to 'ignore' and let triaxds derive p'",
+        ),
+        (
+            "s' = sigma_3' + q/2 (MIT mean stress, effective)",
+            s3 + q / 2,
+            "map it to 's' or to 'ignore' and let triaxds derive p'",
+        ),
+    ]
     if not drained:  # total stresses exceed the effective ones by the excess pore pressure
-        others += [("sigma_1 = sigma_3' + q + u (axial total stress)", s3 + q + u,
-                    "map it to 'ignore': triaxds derives p' = sigma_3' + q/3 - u"),
-                   ("s = sigma_3' + q/2 + u (MIT mean stress, total)", s3 + q / 2 + u,
-                    "map it to 'ignore' (not to 's', which is effective and would leave u out of p')"),
-                   ("p = sigma_3' + q/3 + u (total mean stress)", s3 + q / 3 + u,
-                    "map it to 'ignore': triaxds derives p' = p - u")]
+        others += [
+            (
+                "sigma_1 = sigma_3' + q + u (axial total stress)",
+                s3 + q + u,
+                "map it to 'ignore': triaxds derives p' = sigma_3' + q/3 - u",
+            ),
+            (
+                "s = sigma_3' + q/2 + u (MIT mean stress, total)",
+                s3 + q / 2 + u,
+                "map it to 'ignore' (not to 's', which is effective and would leave u out of p')",
+            ),
+            (
+                "p = sigma_3' + q/3 + u (total mean stress)",
+                s3 + q / 3 + u,
+                "map it to 'ignore': triaxds derives p' = p - u",
+            ),
+        ]
     if cell is not None:  # absolute total stresses (back pressure included)
-        others += [("p = sigma_3 + q/3 (total mean stress, cell pressure included)", cell + q / 3,
-                    "map it to 'ignore': triaxds derives p' from the cell and pore pressures"),
-                   ("sigma_1 = sigma_3 + q (axial total stress, cell pressure included)", cell + q,
-                    "map it to 'ignore': triaxds derives p' from the cell and pore pressures"),
-                   ("s = sigma_3 + q/2 (MIT mean stress, total, cell pressure included)", cell + q / 2,
-                    "map it to 'ignore' (not to 's', which is effective)")]
+        others += [
+            (
+                "p = sigma_3 + q/3 (total mean stress, cell pressure included)",
+                cell + q / 3,
+                "map it to 'ignore': triaxds derives p' from the cell and pore pressures",
+            ),
+            (
+                "sigma_1 = sigma_3 + q (axial total stress, cell pressure included)",
+                cell + q,
+                "map it to 'ignore': triaxds derives p' from the cell and pore pressures",
+            ),
+            (
+                "s = sigma_3 + q/2 (MIT mean stress, total, cell pressure included)",
+                cell + q / 2,
+                "map it to 'ignore' (not to 's', which is effective)",
+            ),
+        ]
     for label, cand, advice in others:
         if np.max(np.abs(p - cand)) <= 1e-3 * scale:
-            raise ReadError(path, f"the p column equals {label}, not the mean effective stress "
-                                  f"p' = (sigma_1' + 2 sigma_3')/3: {advice}", "p")
+            raise ReadError(
+                path,
+                f"the p column equals {label}, not the mean effective stress p' = (sigma_1' + 2 sigma_3')/3: {advice}",
+                "p",
+            )
     j = int(np.argmax(dev))
     if dev.max() > _P_REFUSE:
-        raise ReadError(path, f"the p column departs from sigma_3' + q/3{' - u' if not drained else ''} by "
-                              f"{100 * dev.max():.0f} % of max p (sample {j}): not the mean effective stress of a "
-                              f"constant-sigma_3 test; map it to 'ignore' and let triaxds derive p", "p")
+        raise ReadError(
+            path,
+            f"the p column departs from sigma_3' + q/3{' - u' if not drained else ''} by "
+            f"{100 * dev.max():.0f} % of max p (sample {j}): not the mean effective stress of a "
+            f"constant-sigma_3 test; map it to 'ignore' and let triaxds derive p",
+            "p",
+        )
     vals["p_check"] = float(dev.max())
-    warnings.warn(f"{path}: field 'p': departs from sigma_3' + q/3{' - u' if not drained else ''} by up to "
-                  f"{100 * dev.max():.1f} % of max p (sample {j}); kept as given", UserWarning, stacklevel=3)
+    warnings.warn(
+        f"{path}: field 'p': departs from sigma_3' + q/3{' - u' if not drained else ''} by up to "
+        f"{100 * dev.max():.1f} % of max p (sample {j}); kept as given",
+        UserWarning,
+        stacklevel=3,
+    )
 
 
 __all__ = [

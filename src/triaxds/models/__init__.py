@@ -18,16 +18,16 @@ from .protocol import TriaxialModel
 from .registry import MODELS, from_preset, get_model, register
 
 __all__ = [
-           "MODELS",
-           "CuParameters",
-           "IgParameters",
-           "ModelCu",
-           "ModelIg",
-           "NorSand",
-           "NorSandParameters",
-           "Parameters",
-           "TriaxialModel",
-           "from_preset",
-           "get_model",
-           "register",
+    "MODELS",
+    "CuParameters",
+    "IgParameters",
+    "ModelCu",
+    "ModelIg",
+    "NorSand",
+    "NorSandParameters",
+    "Parameters",
+    "TriaxialModel",
+    "from_preset",
+    "get_model",
+    "register",
 ]

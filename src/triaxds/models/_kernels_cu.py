@@ -23,14 +23,24 @@ from ..equations import critical_void_ratio, elastic_modulus
 from ..parallel import run_chunks
 
 DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
-LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P,
-                 "oedometric": OEDOMETRIC}
+LOADING_CODES = {
+    "drained": DRAINED,
+    "undrained": UNDRAINED,
+    "isotropic": ISOTROPIC,
+    "constant_p": CONSTANT_P,
+    "oedometric": OEDOMETRIC,
+}
 KP_EQUALS_GP, KP_PRINTED = 0, 1
 
 # status codes per specimen
 OK, NAN, NO_CONVERGENCE, LIQUEFIED, BAD_STATE = 0, 1, 2, 3, 4
-STATUS_TEXT = {OK: "ok", NAN: "NaN in the integration", NO_CONVERGENCE: "return mapping did not converge",
-               LIQUEFIED: "p' fell below p_min (liquefaction)", BAD_STATE: "void ratio left (0, 2.97)"}
+STATUS_TEXT = {
+    OK: "ok",
+    NAN: "NaN in the integration",
+    NO_CONVERGENCE: "return mapping did not converge",
+    LIQUEFIED: "p' fell below p_min (liquefaction)",
+    BAD_STATE: "void ratio left (0, 2.97)",
+}
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -62,53 +72,76 @@ def _residual(lmb, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, 
     e1 = e - (1.0 + e0) * (alpha + beta * lmb)
     x1 = x + lmb
     pr_xi = (p1 / p_at) ** xi
-    ec = e_ref - lam * pr_xi                       # Eq. 3
+    ec = e_ref - lam * pr_xi  # Eq. 3
     r = ec / e1
-    mp, dmdt = _m_from_tan(r * tan_mu)             # Eq. 11
+    mp, dmdt = _m_from_tan(r * tan_mu)  # Eq. 11
     dr = -r / e1 * dedl - lam * xi * pr_xi / p1 / e1 * pb
     dmp = dmdt * tan_mu * dr
-    if hard == KP_PRINTED:                         # Eq. 9 as printed: k_p = M_p p'/(G_p K)
+    if hard == KP_PRINTED:  # Eq. 9 as printed: k_p = M_p p'/(G_p K)
         kmod = k0 * _elastic_factor(e1, p1, n, p_at)
         kp = mp * p1 / (gp * kmod)
         dkp = kp * (dmp / mp + (1.0 - n) * pb / p1 + (1.0 / (1.0 + e1) + 2.0 / (2.97 - e1)) * dedl)
-    else:                                          # k_p = G_p
+    else:  # k_p = G_p
         kp = gp
         dkp = 0.0
     den = kp + x1
-    h = mp * x1 / den                              # Eq. 9
-    f = q1 / p1 - h                                # Eq. 8
+    h = mp * x1 / den  # Eq. 9
+    f = q1 / p1 - h  # Eq. 8
     dh = mp * kp / (den * den) + x1 / den * dmp - mp * x1 / (den * den) * dkp
     df = (qb * p1 - q1 * pb) / (p1 * p1) - dh
     return f, df, p1, q1, e1, x1, ec
 
 
 @njit(cache=True, error_model="numpy")
-def _increment(deps, loading, p, q, e, x, ec, e0, e_ref, lam, xi, p_at, tan_mu, g0, k0, n, gp, dil, hard,
-               f_tol, max_iter, lguess, p_min):
+def _increment(
+    deps,
+    loading,
+    p,
+    q,
+    e,
+    x,
+    ec,
+    e0,
+    e_ref,
+    lam,
+    xi,
+    p_at,
+    tan_mu,
+    g0,
+    k0,
+    n,
+    gp,
+    dil,
+    hard,
+    f_tol,
+    max_iter,
+    lguess,
+    p_min,
+):
     """One strain increment of one specimen (backward-Euler consistency, explicit moduli and flow).
 
     ``lguess``: starting value of the plastic multiplier (0: none).
     Returns (code, p, q, e, x, ec, dev, |f|, residual evaluations, multiplier (0 if elastic))."""
-    fac = _elastic_factor(e, p, n, p_at)           # Eqs. 6-7 at the start of the increment
+    fac = _elastic_factor(e, p, n, p_at)  # Eqs. 6-7 at the start of the increment
     gmod = g0 * fac
     kmod = k0 * fac
     eta = q / p
-    mpt, _ = _m_from_tan(e / ec * tan_mu)          # Eq. 12
-    d = dil * (mpt - eta)                          # Eq. 10
-    if loading == DRAINED:                         # d sigma_r = 0  <=>  dq = 3 dp
+    mpt, _ = _m_from_tan(e / ec * tan_mu)  # Eq. 12
+    d = dil * (mpt - eta)  # Eq. 10
+    if loading == DRAINED:  # d sigma_r = 0  <=>  dq = 3 dp
         c = kmod + gmod / 3.0
         alpha = gmod * deps / c
         beta = (kmod * d - gmod) / c
-    elif loading == UNDRAINED:                     # d eps_v = 0
+    elif loading == UNDRAINED:  # d eps_v = 0
         alpha = 0.0
         beta = 0.0
-    elif loading == ISOTROPIC:                     # eps_r = eps_a: d eps_d = 0
+    elif loading == ISOTROPIC:  # eps_r = eps_a: d eps_d = 0
         alpha = 3.0 * deps
         beta = 0.0
-    elif loading == OEDOMETRIC:                    # eps_r = 0: d eps_v = d eps_a
+    elif loading == OEDOMETRIC:  # eps_r = 0: d eps_v = d eps_a
         alpha = deps
         beta = 0.0
-    else:                                          # constant p': d eps_v = d eps_v^p
+    else:  # constant p': d eps_v = d eps_v^p
         alpha = 0.0
         beta = d
     pa = kmod * alpha
@@ -119,21 +152,23 @@ def _increment(deps, loading, p, q, e, x, ec, e0, e_ref, lam, xi, p_at, tan_mu, 
     lo = 0.0
     hi = 1e300
     if pb < 0.0:
-        hi = (p_min - p - pa) / pb                 # p' = p_min there
+        hi = (p_min - p - pa) / pb  # p' = p_min there
         if hi <= 0.0:
             return LIQUEFIED, p, q, e, x, ec, 0.0, 0.0, 0, 0.0
     plastic = False
     lmb = 0.0
     if lguess > 0.0 and lguess < hi:
         # monotonic loading: start at the previous increment's multiplier; f(guess) >= 0 proves f(0) > 0
-        f, df, p1, q1, e1, x1, ec1 = _residual(lguess, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam,
-                                               xi, p_at, tan_mu, gp, k0, n, hard)
+        f, df, p1, q1, e1, x1, ec1 = _residual(
+            lguess, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard
+        )
         lmb = lguess
         plastic = f >= 0.0
     if not plastic:
         # elastic trial
-        ft, dft, pt, qt, et, xt, ect = _residual(0.0, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam,
-                                                 xi, p_at, tan_mu, gp, k0, n, hard)
+        ft, dft, pt, qt, et, xt, ect = _residual(
+            0.0, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard
+        )
         if not (pt > 0.0):
             return NO_CONVERGENCE, p, q, e, x, ec, 0.0, 0.0, 0, 0.0
         if ft <= f_tol:
@@ -160,8 +195,9 @@ def _increment(deps, loading, p, q, e, x, ec, e0, e_ref, lam, xi, p_at, tan_mu, 
         if not (new > lo and new < hi):
             new = 0.5 * (lo + hi) if hi < 1e299 else 2.0 * lo + 1e-8
         lmb = new
-        f, df, p1, q1, e1, x1, ec1 = _residual(lmb, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam,
-                                               xi, p_at, tan_mu, gp, k0, n, hard)
+        f, df, p1, q1, e1, x1, ec1 = _residual(
+            lmb, p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard
+        )
     return NO_CONVERGENCE, p, q, e, x, ec, 0.0, 0.0, max_iter, -1.0
 
 
@@ -172,9 +208,42 @@ def integrate_kernel(loading, path, eps_max, p0, e0, *args):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def integrate_range(start, stop, loading, path, eps_max, p0, e0, e_ref, lam, xi, p_at, tan_mu, g0, k0, n, gp,
-                    dil, hard, f_tol, max_iter, max_split, p_min, record_every,
-                    o_eps_a, o_eps_v, o_q, o_p, o_e, o_x, status, max_f, n_plastic, n_iter, n_split):
+def integrate_range(
+    start,
+    stop,
+    loading,
+    path,
+    eps_max,
+    p0,
+    e0,
+    e_ref,
+    lam,
+    xi,
+    p_at,
+    tan_mu,
+    g0,
+    k0,
+    n,
+    gp,
+    dil,
+    hard,
+    f_tol,
+    max_iter,
+    max_split,
+    p_min,
+    record_every,
+    o_eps_a,
+    o_eps_v,
+    o_q,
+    o_p,
+    o_e,
+    o_x,
+    status,
+    max_f,
+    n_plastic,
+    n_iter,
+    n_split,
+):
     """Integrate specimens ``start <= i < stop`` along the normalised axial-strain path ``path``.
 
     Outputs are written every ``record_every`` increments into rows ``i`` of the preallocated ``o_*``
@@ -200,7 +269,7 @@ def integrate_range(start, stop, loading, path, eps_max, p0, e0, e_ref, lam, xi,
         o_e[i, 0] = e
         o_x[i, 0] = 0.0
         rec = 1
-        rate = 0.0                                 # d(multiplier)/d(eps_a) of the last increment
+        rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
         for k in range(ninc):
             deps = eps_max[i] * (path[k + 1] - path[k])
             # sub-increments: 1, then 2, 4, ... if the return mapping fails
@@ -212,8 +281,30 @@ def integrate_range(start, stop, loading, path, eps_max, p0, e0, e_ref, lam, xi,
                 code = OK
                 for _s in range(nsub):
                     code, pp, qq, ee, xx, cc, dv, fa, its, lm = _increment(
-                        h, loading, pp, qq, ee, xx, cc, e0[i], e_ref[i], lam[i], xi, p_at, tan_mu, g0, k0, n,
-                        gp, dil, hard, f_tol, max_iter, rate * h, p_min[i])
+                        h,
+                        loading,
+                        pp,
+                        qq,
+                        ee,
+                        xx,
+                        cc,
+                        e0[i],
+                        e_ref[i],
+                        lam[i],
+                        xi,
+                        p_at,
+                        tan_mu,
+                        g0,
+                        k0,
+                        n,
+                        gp,
+                        dil,
+                        hard,
+                        f_tol,
+                        max_iter,
+                        rate * h,
+                        p_min[i],
+                    )
                     nit += its
                     if code != OK or pp < p_min[i] or not (ee > 0.0 and ee < 2.97):
                         good = False

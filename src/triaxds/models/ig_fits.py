@@ -50,8 +50,10 @@ def _pick(ds, names, given, what):
 def _as_points(cs, grading, p_name, e_name, include_all=False):
     if isinstance(cs, xr.Dataset):
         if "material" in cs.variables and np.unique(cs["material"].values.astype(str)).size > 1:
-            raise FitError(f"critical states of several materials {sorted(set(cs['material'].values.astype(str)))}: "
-                           "fit one material at a time")
+            raise FitError(
+                f"critical states of several materials {sorted(set(cs['material'].values.astype(str)))}: "
+                "fit one material at a time"
+            )
         if not include_all and "at_critical_state" in cs.variables:
             flag = np.asarray(cs["at_critical_state"].values).astype(bool)
             if not flag.any():
@@ -84,9 +86,17 @@ def csl_ig_residual(v, p, v_ref, dv, p_cs, beta):
     return v - specific_volume_csl_ig(p, v_ref, dv, p_cs, beta)
 
 
-def fit_csl_ig(cs, *, grading: str = "Cu", p_ref: float | None = None, beta: float | None = None,
-               dv: float | None = None, p_name: str | None = None, e_name: str | None = None,
-               include_all: bool = False) -> FitResult:
+def fit_csl_ig(
+    cs,
+    *,
+    grading: str = "Cu",
+    p_ref: float | None = None,
+    beta: float | None = None,
+    dv: float | None = None,
+    p_name: str | None = None,
+    e_name: str | None = None,
+    include_all: bool = False,
+) -> FitResult:
     r"""Fit Eq. 13 to critical states of one material, several gradings (Fig. 19a).
 
     .. math:: v_{cs} = (v_{ref,g} - \Delta v) + \Delta v \exp[-(p'/p_{ref})^{\beta}]
@@ -124,8 +134,10 @@ def fit_csl_ig(cs, *, grading: str = "Cu", p_ref: float | None = None, beta: flo
     held = {k: val for k, val in (("p_ref", p_ref), ("beta", beta), ("dv", dv)) if val is not None}
     n_free = keys.size + 3 - len(held)
     if p.size <= n_free:
-        raise FitError(f"Eq. 13 fit: {p.size} critical-state points for {n_free} free parameters "
-                       f"({keys.size} gradings); need more points")
+        raise FitError(
+            f"Eq. 13 fit: {p.size} critical-state points for {n_free} free parameters "
+            f"({keys.size} gradings); need more points"
+        )
     for k in range(keys.size):
         if np.unique(np.round(p[idx == k], 6)).size < 1:
             raise FitError(f"Eq. 13 fit: grading {grading} = {keys[k]:g} has no point")
@@ -165,25 +177,42 @@ def fit_csl_ig(cs, *, grading: str = "Cu", p_ref: float | None = None, beta: flo
         par = best.params[name]
         err = par.stderr if (par.vary and par.stderr is not None) else np.nan
         out[name] = ((), float(par.value), dict(_ATTRS[name]))
-        out[f"{name}_stderr"] = ((), float(err), {"units": _ATTRS[name]["units"],
-                                                  "long_name": f"standard error of {name}"})
+        out[f"{name}_stderr"] = (
+            (),
+            float(err),
+            {"units": _ATTRS[name]["units"], "long_name": f"standard error of {name}"},
+        )
     vr = [best.params[f"v_ref_{k}"] for k in range(keys.size)]
     out["v_ref"] = ((grading,), np.array([x.value for x in vr], float), dict(_ATTRS["v_ref"]))
-    out["v_ref_stderr"] = ((grading,), np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
-                           {"units": "1", "long_name": "standard error of v_ref"})
-    out["n_points"] = ((grading,), np.bincount(idx, minlength=keys.size).astype(np.int64),
-                       {"units": "1", "long_name": "critical states per grading"})
+    out["v_ref_stderr"] = (
+        (grading,),
+        np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
+        {"units": "1", "long_name": "standard error of v_ref"},
+    )
+    out["n_points"] = (
+        (grading,),
+        np.bincount(idx, minlength=keys.size).astype(np.int64),
+        {"units": "1", "long_name": "critical states per grading"},
+    )
     resid = residual(best.params)
-    ds = xr.Dataset(out, coords={grading: (grading, keys, {"units": "1", "long_name": "coefficient of uniformity"
-                                                            if grading == "Cu" else grading})})
+    ds = xr.Dataset(
+        out,
+        coords={
+            grading: (
+                grading,
+                keys,
+                {"units": "1", "long_name": "coefficient of uniformity" if grading == "Cu" else grading},
+            )
+        },
+    )
     ds.attrs = {
         "title": "Model-Ig critical state line (Eq. 13) fit",
         "equation": "v_cs = (v_ref - dv) + dv exp[-(p/p_ref)^beta]  (paper Eq. 13, where p_ref is written p_cs; "
-                    "Muir Wood et al. 2010)",
+        "Muir Wood et al. 2010)",
         "method": "lmfit leastsq on specific volume v = 1 + e, best of 9 starts",
         "chisqr": float(best.chisqr),
         "redchi": float(best.redchi) if np.isfinite(best.redchi) else np.nan,
-        "rmse": float(np.sqrt(np.mean(resid ** 2))),
+        "rmse": float(np.sqrt(np.mean(resid**2))),
         "nfev": int(best.nfev),
         "success": int(bool(best.success)),
         "n_points": int(p.size),
@@ -192,8 +221,9 @@ def fit_csl_ig(cs, *, grading: str = "Cu", p_ref: float | None = None, beta: flo
     return FitResult(ds, {("Eq. 13",): best})
 
 
-def fit_vref_ig(fit=None, *, v_ref=None, I_g=None, Cu=None, dv: float | None = None,
-                v_ref_stderr=None, weighted: bool = False) -> FitResult:
+def fit_vref_ig(
+    fit=None, *, v_ref=None, I_g=None, Cu=None, dv: float | None = None, v_ref_stderr=None, weighted: bool = False
+) -> FitResult:
     r"""Fit the linear grading relation of Eq. 14 to v_ref against I_g (Fig. 19b).
 
     .. math:: v_{ref} = v_0 - v_g I_g + \Delta v
@@ -264,14 +294,19 @@ def fit_vref_ig(fit=None, *, v_ref=None, I_g=None, Cu=None, dv: float | None = N
     for name in ("v0", "v_g"):
         par = res.params[name]
         out[name] = ((), float(par.value), dict(_ATTRS[name]))
-        out[f"{name}_stderr"] = ((), float(par.stderr) if par.stderr is not None else np.nan,
-                                 {"units": "1", "long_name": f"standard error of {name}"})
+        out[f"{name}_stderr"] = (
+            (),
+            float(par.stderr) if par.stderr is not None else np.nan,
+            {"units": "1", "long_name": f"standard error of {name}"},
+        )
     out["dv"] = ((), float(dv), dict(_ATTRS["dv"]))
     out["I_g"] = ((grading_dim,), ig, {"units": "1", "long_name": "grading index"})
     out["v_ref"] = ((grading_dim,), vr, dict(_ATTRS["v_ref"]))
     out["v_ref_line"] = ((grading_dim,), line, {"units": "1", "long_name": "v_ref on the fitted Eq. 14 line"})
     out["residual"] = ((grading_dim,), vr - line, {"units": "1", "long_name": "v_ref - fitted line"})
-    ds = xr.Dataset(out, coords={grading_dim: (grading_dim, cu, {"units": "1", "long_name": "coefficient of uniformity"})})
+    ds = xr.Dataset(
+        out, coords={grading_dim: (grading_dim, cu, {"units": "1", "long_name": "coefficient of uniformity"})}
+    )
     ds.attrs = {
         "title": "Model-Ig grading relation (Eq. 14) fit",
         "equation": "v_ref = v0 - v_g I_g + dv  (paper Eq. 14)",

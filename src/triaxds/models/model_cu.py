@@ -96,14 +96,28 @@ class ModelCu:
 
     source = "Model-Cu"
 
-    def __init__(self, params, *, hardening: str = "kp_equals_Gp", xi: float = XI_PAPER, p_at: float = P_AT,
-                 material: str | None = None, f_tol: float = 1e-10, max_iter: int = 60, max_split: int = 64,
-                 p_min_ratio: float = 1e-3):
+    def __init__(
+        self,
+        params,
+        *,
+        hardening: str = "kp_equals_Gp",
+        xi: float = XI_PAPER,
+        p_at: float = P_AT,
+        material: str | None = None,
+        f_tol: float = 1e-10,
+        max_iter: int = 60,
+        max_split: int = 64,
+        p_min_ratio: float = 1e-3,
+    ):
         self.params = CuParameters.from_dict(params) if not isinstance(params, CuParameters) else params
         if hardening not in HARDENING:
             raise ModelError(f"Model-Cu: hardening {hardening!r} unknown (choose from {list(HARDENING)})")
-        for name, v, lo, hi in (("xi", xi, 0.0, 5.0), ("p_at", p_at, 0.0, 1e6), ("f_tol", f_tol, 0.0, 1e-6),
-                                ("p_min_ratio", p_min_ratio, 0.0, 0.5)):
+        for name, v, lo, hi in (
+            ("xi", xi, 0.0, 5.0),
+            ("p_at", p_at, 0.0, 1e6),
+            ("f_tol", f_tol, 0.0, 1e-6),
+            ("p_min_ratio", p_min_ratio, 0.0, 0.5),
+        ):
             if not (isinstance(v, (int, float)) and lo < float(v) <= hi):
                 raise ModelError(f"Model-Cu: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
         if int(max_iter) < 2 or int(max_split) < 1:
@@ -132,12 +146,19 @@ class ModelCu:
 
     def to_dict(self) -> dict:
         """Parameters and choices, JSON-able (the inverse is :meth:`from_dict`)."""
-        return {"model": self.source, "material": self.material, "hardening": self.hardening,
-                "hardening_law": ("k_p = G_p" if self.hardening == "kp_equals_Gp" else "k_p = M_p p'/(G_p K)"),
-                "xi": self.xi, "p_at": self.p_at, "f_tol": self.f_tol, "parameters": self.params.to_dict(),
-                "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
-                "elastic_constants": "G0, K0 dimensionless (docs/science.md, Model-Cu)",
-                "strain_measure": "small strain, e = e0 - (1 + e0) eps_v"}
+        return {
+            "model": self.source,
+            "material": self.material,
+            "hardening": self.hardening,
+            "hardening_law": ("k_p = G_p" if self.hardening == "kp_equals_Gp" else "k_p = M_p p'/(G_p K)"),
+            "xi": self.xi,
+            "p_at": self.p_at,
+            "f_tol": self.f_tol,
+            "parameters": self.params.to_dict(),
+            "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
+            "elastic_constants": "G0, K0 dimensionless (docs/science.md, Model-Cu)",
+            "strain_measure": "small strain, e = e0 - (1 + e0) eps_v",
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelCu:
@@ -160,8 +181,11 @@ class ModelCu:
 
         c = csl_from_fit(fit, material=material, Cu=Cu)
         keep = {k: v for k, v in self.params.to_dict().items() if k not in (*_GRADING_NAMES, "e_ref", "lam")}
-        vals = dict(c["values"]) if c["form"] == "grading" else {"e_ref": c["values"]["e_ref"],
-                                                                  "lam": c["values"]["lambda"]}
+        vals = (
+            dict(c["values"])
+            if c["form"] == "grading"
+            else {"e_ref": c["values"]["e_ref"], "lam": c["values"]["lambda"]}
+        )
         new = copy.copy(self)
         new.params = CuParameters.from_dict({**keep, **vals})
         new.xi, new.p_at = float(c["xi"]), float(c["p_at"])
@@ -204,8 +228,10 @@ class ModelCu:
         cu, p0, e0_, em = batch_arrays("Model-Cu", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
         if np.isnan(cu).any():  # an unknown grading: fine when the CSL is given directly (Cu unused)
             if self.params.uses_grading_law:
-                raise ModelError("Model-Cu: 'Cu' unknown (NaN) but the parameters give the CSL by the grading law "
-                                 "(Eq. 4), which needs the specimen's Cu")
+                raise ModelError(
+                    "Model-Cu: 'Cu' unknown (NaN) but the parameters give the CSL by the grading law "
+                    "(Eq. 4), which needs the specimen's Cu"
+                )
             cu = np.where(np.isnan(cu), 1.0, cu)
         check_range("Model-Cu", "Cu", cu, 1.0, 1e3, lo_allowed=True)
         check_range("Model-Cu", "confinement", p0, 0.0, 1e5)
@@ -217,13 +243,37 @@ class ModelCu:
         ec0 = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
         if (ec0 <= 0).any():
             j = int(np.flatnonzero(ec0 <= 0)[0])
-            raise ModelError(f"Model-Cu: critical void ratio e_c = {ec0[j]:.3g} <= 0 for specimen {j} "
-                             f"(Cu = {cu[j]:g}, p' = {p0[j]:g} kPa): parameters outside their domain")
-        return _k.LOADING_CODES[loading], cu, p0, e0_, em, path, r, np.ascontiguousarray(e_ref), \
-            np.ascontiguousarray(lam)
+            raise ModelError(
+                f"Model-Cu: critical void ratio e_c = {ec0[j]:.3g} <= 0 for specimen {j} "
+                f"(Cu = {cu[j]:g}, p' = {p0[j]:g} kPa): parameters outside their domain"
+            )
+        return (
+            _k.LOADING_CODES[loading],
+            cu,
+            p0,
+            e0_,
+            em,
+            path,
+            r,
+            np.ascontiguousarray(e_ref),
+            np.ascontiguousarray(lam),
+        )
 
-    def integrate_batch(self, loading, *, Cu, confinement, e0, eps_max, n_increments: int = 2000, path=None,
-                        record_every: int = 1, reference: bool = False, errors: str = "flag", **options) -> dict:
+    def integrate_batch(
+        self,
+        loading,
+        *,
+        Cu,
+        confinement,
+        e0,
+        eps_max,
+        n_increments: int = 2000,
+        path=None,
+        record_every: int = 1,
+        reference: bool = False,
+        errors: str = "flag",
+        **options,
+    ) -> dict:
         """Integrate many specimens of one loading programme (numba kernel, or the scalar reference).
 
         Parameters
@@ -250,8 +300,9 @@ class ModelCu:
         check_errors(errors)
         if options:
             raise ModelError(f"unknown Model-Cu integration option(s) {sorted(options)}")
-        code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(loading, Cu, confinement, e0, eps_max,
-                                                                  n_increments, path, record_every)
+        code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(
+            loading, Cu, confinement, e0, eps_max, n_increments, path, record_every
+        )
         if reference:
             return self._integrate_reference(loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors)
         ns = cu.size
@@ -263,21 +314,57 @@ class ModelCu:
         n_it = np.zeros(ns, dtype=np.int64)
         n_sp = np.zeros(ns, dtype=np.int64)
         pr = self.params
-        _k.integrate_kernel(code, path, em, p0, e0_, e_ref, lam, self.xi, self.p_at,
-                            math.tan(math.radians(pr.phi_mu)), pr.G0, pr.K0, pr.n, pr.G_p, pr.D,
-                            _k.KP_PRINTED if self.hardening == "printed" else _k.KP_EQUALS_GP,
-                            self.f_tol, self.max_iter, self.max_split, self.p_min_ratio * p0, r,
-                            out["eps_a"], out["eps_v"], out["q"], out["p"], out["e"], out["eps_dp"],
-                            status, max_f, n_pl, n_it, n_sp)
+        _k.integrate_kernel(
+            code,
+            path,
+            em,
+            p0,
+            e0_,
+            e_ref,
+            lam,
+            self.xi,
+            self.p_at,
+            math.tan(math.radians(pr.phi_mu)),
+            pr.G0,
+            pr.K0,
+            pr.n,
+            pr.G_p,
+            pr.D,
+            _k.KP_PRINTED if self.hardening == "printed" else _k.KP_EQUALS_GP,
+            self.f_tol,
+            self.max_iter,
+            self.max_split,
+            self.p_min_ratio * p0,
+            r,
+            out["eps_a"],
+            out["eps_v"],
+            out["q"],
+            out["p"],
+            out["e"],
+            out["eps_dp"],
+            status,
+            max_f,
+            n_pl,
+            n_it,
+            n_sp,
+        )
         return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_)
 
     def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu, e0):
         flagged = status != _k.OK
-        messages = ["" if s == _k.OK else
-                    (f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
-                     if s == _k.LIQUEFIED else _k.STATUS_TEXT[int(s)]) for s in status]
-        flags = np.array(["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status],
-                         dtype=object).astype(str)
+        messages = [
+            ""
+            if s == _k.OK
+            else (
+                f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
+                if s == _k.LIQUEFIED
+                else _k.STATUS_TEXT[int(s)]
+            )
+            for s in status
+        ]
+        flags = np.array(
+            ["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status], dtype=object
+        ).astype(str)
         if flagged.any():
             msg = flag_message(self.source, loading, flags, messages, cu, p0, e0)
             if errors == "raise":
@@ -289,11 +376,16 @@ class ModelCu:
         out["u"] = excess_pore_pressure(loading, p0, out["q"], out["p"])
         out["status"] = flags
         out["info"] = {
-            "source": self.source, "loading": loading, "tolerance": self.f_tol,
+            "source": self.source,
+            "loading": loading,
+            "tolerance": self.f_tol,
             "max_abs_f": float(max_f.max()) if max_f.size else 0.0,
-            "n_plastic_steps": n_pl.copy(), "messages": messages,
+            "n_plastic_steps": n_pl.copy(),
+            "messages": messages,
             "scheme": "backward-Euler consistency (safeguarded Newton), explicit moduli and dilatancy",
-            "hardening": self.hardening, "newton_iterations": int(n_it.sum()), "split_increments": int(n_sp.sum()),
+            "hardening": self.hardening,
+            "newton_iterations": int(n_it.sum()),
+            "split_increments": int(n_sp.sum()),
         }
         return out
 
@@ -307,7 +399,8 @@ class ModelCu:
         n_sp = np.zeros(ns, dtype=np.int64)
         for i in range(ns):
             rows, st, mf, npl, nit, nsp = integrate_reference(
-                self, code, path * float(em[i]), float(p0[i]), float(e0_[i]), float(e_ref[i]), float(lam[i]))
+                self, code, path * float(em[i]), float(p0[i]), float(e0_[i]), float(e_ref[i]), float(lam[i])
+            )
             for j, row in enumerate(rows):
                 for k, v in zip(("eps_a", "eps_v", "q", "p", "e", "eps_dp"), row):
                     out[k][i, j] = v
@@ -322,15 +415,15 @@ class ModelCu:
 def _ref_end_state(model, lmb, st, e0, loading, deps, K, G, d):
     """State at the end of an increment for plastic multiplier ``lmb`` (loading constraint solved)."""
     p, q, e, x = st
-    if loading == _k.DRAINED:        # dq = 3 dp with dq = 3G(deps - dev/3 - lmb), dp = K(dev - d lmb)
+    if loading == _k.DRAINED:  # dq = 3 dp with dq = 3G(deps - dev/3 - lmb), dp = K(dev - d lmb)
         dev = (3.0 * G * deps - 3.0 * G * lmb + 3.0 * K * d * lmb) / (G + 3.0 * K)
     elif loading == _k.UNDRAINED:
         dev = 0.0
     elif loading == _k.ISOTROPIC:
         dev = 3.0 * deps
-    elif loading == _k.OEDOMETRIC:   # eps_r = 0
+    elif loading == _k.OEDOMETRIC:  # eps_r = 0
         dev = deps
-    else:                            # constant p
+    else:  # constant p
         dev = d * lmb
     p1 = p + K * (dev - d * lmb)
     q1 = q + 3.0 * G * (deps - dev / 3.0 - lmb)
@@ -372,7 +465,7 @@ def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
     # p' is linear in the multiplier: bracket the root below p' = 0
     pb = _ref_end_state(model, 1.0, st, e0, loading, deps, K, G, d)[0] - s1[0]
     if pb < 0.0:
-        hi = (s1[0] - p_min) / (-pb)   # p' = p_min there
+        hi = (s1[0] - p_min) / (-pb)  # p' = p_min there
         if hi <= 0.0:
             return _k.LIQUEFIED, st, 0.0, 0.0, 0, False
     lmb = 0.0

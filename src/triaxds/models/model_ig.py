@@ -83,7 +83,7 @@ _STATUS = {
     3: "peak stress ratio eta_p = M - k_R psi is not positive (state far too loose for the model)",
     4: "no plastic strain increment satisfies the yield condition (root not bracketed)",
     5: "static liquefaction: p' fell below 1e-3 of its initial value (the specimen is looser than the CSL "
-       "can accommodate at low stress)",
+    "can accommodate at low stress)",
 }
 #: a test whose p' falls below this fraction of its initial value has liquefied (status 5)
 P_LIQUEFIED = 1e-3
@@ -107,8 +107,7 @@ class IgParameters(Parameters):
     p_ref: float = param("kPa", "reference stress of the CSL", 0.0, 1e6, lo_open=True, eq="Eq. 13")
     beta: float = param("1", "shape exponent of the CSL", 0.0, 10.0, lo_open=True, eq="Eq. 13")
     dv: float = param("1", "specific-volume range Delta v of the CSL", 0.0, 5.0, lo_open=True, eq="Eq. 13")
-    v0: float = param("1", "v_ref - Delta v of the single-size material (I_g = 0)", 1.0, 6.0, lo_open=True,
-                      eq="Eq. 14")
+    v0: float = param("1", "v_ref - Delta v of the single-size material (I_g = 0)", 1.0, 6.0, lo_open=True, eq="Eq. 14")
     v_g: float = param("1", "decrease of v_ref per unit grading index", 0.0, 5.0, eq="Eq. 14")
     a: float = param("1", "hyperbolic hardening constant", 0.0, 1.0, lo_open=True)
     M: float = param("1", "critical stress ratio", 0.0, 3.0, lo_open=True)
@@ -144,8 +143,10 @@ def grading_index(cu):
     """
     cu = np.asarray(cu, dtype=float)
     if np.any(~np.isfinite(cu)) or np.any(cu < 1.0):
-        raise ModelError(f"Model-Ig needs a known grading: Cu must be finite and >= 1 to compute the grading index "
-                         f"I_g, got Cu = {cu} (give the grading's Cu, or I_g directly)")
+        raise ModelError(
+            f"Model-Ig needs a known grading: Cu must be finite and >= 1 to compute the grading index "
+            f"I_g, got Cu = {cu} (give the grading's Cu, or I_g directly)"
+        )
     return np.vectorize(lambda c: float(_talbot_grading_index(cu=float(c), alpha_lim=ALPHA_LIM)), otypes=[float])(cu)
 
 
@@ -209,7 +210,7 @@ def _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
         return 0.0, 0.0, False, p1, q1, v1, dev, 0.0
     t = (p1 / par[0]) ** par[1]
     ex = math.exp(-t)
-    psi = v1 - ((v_ref - par[2]) + par[2] * ex)      # Eq. 13, as specific_volume_csl_ig
+    psi = v1 - ((v_ref - par[2]) + par[2] * ex)  # Eq. 13, as specific_volume_csl_ig
     dp1 = k * (ddev - d)
     dq1 = -g * ddev - 3.0 * g
     dpsi = -v_init * ddev + par[2] * ex * par[1] * t / p1 * dp1
@@ -217,7 +218,7 @@ def _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
     detap = -(par[6] * par[8] if mult else par[8]) * dpsi
     xx = x + dx
     den = par[5] + xx
-    h = xx / den                                       # hyperbolic hardening eta/eta_p = x/(a + x)
+    h = xx / den  # hyperbolic hardening eta/eta_p = x/(a + x)
     f = q1 / p1 - etap * h
     df = (dq1 * p1 - q1 * dp1) / (p1 * p1) - detap * h - etap * par[5] / (den * den)
     return f, df, True, p1, q1, v1, dev, psi
@@ -241,31 +242,32 @@ def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
     lo, flo = 0.0, 0.0
     hi, fhi, okhi = math.inf, 0.0, False
     dx = 0.0
-    known = False                                      # f, df, ok and the state hold the values at dx
+    known = False  # f, df, ok and the state hold the values at dx
     f, df, ok, p1, q1, v1, dev, psi = 0.0, 0.0, False, p, q, v, 0.0, 0.0
     if guess > 0.0:
-        f, df, ok, p1, q1, v1, dev, psi = _residual(guess, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref,
-                                                    mult)
+        f, df, ok, p1, q1, v1, dev, psi = _residual(
+            guess, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
+        )
         if ok and f >= 0.0:
             lo, flo, dx, known = guess, f, guess, True
         else:
             hi, fhi, okhi = guess, f, ok
     if not known:
         g_df, g_p1, g_q1, g_v1, g_dev, g_psi = df, p1, q1, v1, dev, psi
-        f, df, ok, p1, q1, v1, dev, psi = _residual(0.0, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref,
-                                                    mult)
+        f, df, ok, p1, q1, v1, dev, psi = _residual(0.0, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult)
         if not ok or f <= 0.0:
             return 0, 0.0, ok, p1, q1, v1, dev, psi, f
         flo = f
-        if okhi:                                       # Newton from the guess, close to the root
+        if okhi:  # Newton from the guess, close to the root
             dx, f, ok = hi, fhi, okhi
             df, p1, q1, v1, dev, psi = g_df, g_p1, g_q1, g_v1, g_dev, g_psi
         known = True
     closed = False
     for it in range(400):
         if it > 0 or not known:
-            f, df, ok, p1, q1, v1, dev, psi = _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref,
-                                                        mult)
+            f, df, ok, p1, q1, v1, dev, psi = _residual(
+                dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
+            )
         if ok and abs(f) < F_SOLVE and dx > 0.0:
             return 0, dx, True, p1, q1, v1, dev, psi, f
         if dx > 0.0:
@@ -288,16 +290,74 @@ def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
     return 0, dx, ok, p1, q1, v1, dev, psi, f
 
 
-def _kernel(mode, mult, par, p0, e0, v_ref, eps_max, path, record_every, out_ea, out_ev, out_q, out_p, out_e,
-            max_f, n_plastic, status, fail_step):
+def _kernel(
+    mode,
+    mult,
+    par,
+    p0,
+    e0,
+    v_ref,
+    eps_max,
+    path,
+    record_every,
+    out_ea,
+    out_ev,
+    out_q,
+    out_p,
+    out_e,
+    max_f,
+    n_plastic,
+    status,
+    fail_step,
+):
     """Integrate every specimen, in parallel over chunks of specimens (:func:`triaxds.parallel.run_chunks`)."""
-    run_chunks(_kernel_range, p0.shape[0], mode, mult, par, p0, e0, v_ref, eps_max, path, record_every, out_ea,
-               out_ev, out_q, out_p, out_e, max_f, n_plastic, status, fail_step)
+    run_chunks(
+        _kernel_range,
+        p0.shape[0],
+        mode,
+        mult,
+        par,
+        p0,
+        e0,
+        v_ref,
+        eps_max,
+        path,
+        record_every,
+        out_ea,
+        out_ev,
+        out_q,
+        out_p,
+        out_e,
+        max_f,
+        n_plastic,
+        status,
+        fail_step,
+    )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _kernel_range(start, stop, mode, mult, par, p0, e0, v_ref, eps_max, path, record_every, out_ea, out_ev, out_q,
-                  out_p, out_e, max_f, n_plastic, status, fail_step):
+def _kernel_range(
+    start,
+    stop,
+    mode,
+    mult,
+    par,
+    p0,
+    e0,
+    v_ref,
+    eps_max,
+    path,
+    record_every,
+    out_ea,
+    out_ev,
+    out_q,
+    out_p,
+    out_e,
+    max_f,
+    n_plastic,
+    status,
+    fail_step,
+):
     """Specimens ``start <= i < stop`` along eps_a = eps_max[i] path (rows i of the outputs only; samples
     recorded every ``record_every`` increments, the rest of a failed specimen's row left as it was)."""
     m = path.shape[0]
@@ -319,15 +379,16 @@ def _kernel_range(start, stop, mode, mult, par, p0, e0, v_ref, eps_max, path, re
         a1, a2, a3, dx_last, err1, err2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         for j in range(1, m):
             dea = em * path[j] - em * path[j - 1]
-            fac = _elastic_factor(v - 1.0, p, nn, P_AT)   # Eqs. 6-7 with unit constant
+            fac = _elastic_factor(v - 1.0, p, nn, P_AT)  # Eqs. 6-7 with unit constant
             kn = k0c * fac
             gn = g0c * fac
             dn = dilatancy_ig(q / p, psi, par[6], par[7], par[9], mult)
             # pass 1: start-of-increment moduli and dilatancy
             g1 = (3.0 * a1 - 3.0 * a2 + a3) if a3 > 0.0 else ((2.0 * a1 - a2) if a2 > 0.0 else a1)
             guess = max(g1 - 2.0 * err1, 0.5 * g1)
-            st, dx1, ok1, p1, q1, v1, _dev1, psi1, _f1 = _solve_dx(mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr,
-                                                                 mult, guess)
+            st, dx1, ok1, p1, q1, v1, _dev1, psi1, _f1 = _solve_dx(
+                mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr, mult, guess
+            )
             if st != 0 or not (p1 > 0.0) or not ok1:
                 status[i] = 4 if st != 0 else (2 if not (p1 > 0.0) else 1)
                 fail_step[i] = j
@@ -342,8 +403,9 @@ def _kernel_range(start, stop, mode, mult, par, p0, e0, v_ref, eps_max, path, re
             err1 = abs(dx1 - g1) if (g1 > 0.0 and dx1 > 0.0) else 0.0
             g2 = dx1 + (dx_last - a1) if (dx1 > 0.0 and a1 > 0.0) else dx1
             guess = max(g2 - 2.0 * err2, 0.5 * g2)
-            st, dx, ok2, p2, q2, v2, dev, psi2, f2 = _solve_dx(mode, dea, dm, km, gm, p, q, v, v_init, x, par, vr,
-                                                               mult, guess)
+            st, dx, ok2, p2, q2, v2, dev, psi2, f2 = _solve_dx(
+                mode, dea, dm, km, gm, p, q, v, v_init, x, par, vr, mult, guess
+            )
             if st != 0:
                 status[i] = 4
                 fail_step[i] = j
@@ -369,7 +431,7 @@ def _kernel_range(start, stop, mode, mult, par, p0, e0, v_ref, eps_max, path, re
                     fail_step[i] = j
                     break
                 n_plastic[i] += 1
-                fv = abs(f2)                               # |f| at the accepted state
+                fv = abs(f2)  # |f| at the accepted state
                 if fv > max_f[i]:
                     max_f[i] = fv
             if j % record_every == 0:
@@ -404,8 +466,9 @@ def _ref_increment(mode, dea, dx, d, k, g):
     return np.linalg.solve(mat, rhs)
 
 
-def integrate_reference(params: IgParameters, loading: str, *, p0: float, e0: float, i_g: float,
-                        eps_path, state_terms: str = "additive") -> dict:
+def integrate_reference(
+    params: IgParameters, loading: str, *, p0: float, e0: float, i_g: float, eps_path, state_terms: str = "additive"
+) -> dict:
     """Plain-Python Model-Ig integration of one test (reference for the numba kernel)."""
     from scipy.optimize import brentq
 
@@ -469,8 +532,15 @@ def integrate_reference(params: IgParameters, loading: str, *, p0: float, e0: fl
             max_f = max(max_f, abs(q / p - eta_p(v - vcs(p)) * x / (par.a + x)))
         rows.append((eps_path[j], ev, q, p, v - 1))
     arr = np.array(rows)
-    return {"eps_a": arr[:, 0], "eps_v": arr[:, 1], "q": arr[:, 2], "p": arr[:, 3], "e": arr[:, 4],
-            "max_abs_f": max_f, "n_plastic_steps": n_plastic}
+    return {
+        "eps_a": arr[:, 0],
+        "eps_v": arr[:, 1],
+        "q": arr[:, 2],
+        "p": arr[:, 3],
+        "e": arr[:, 4],
+        "max_abs_f": max_f,
+        "n_plastic_steps": n_plastic,
+    }
 
 
 # ------------------------------------------------------------------------------------------------
@@ -543,9 +613,11 @@ class ModelIg:
             raise ModelError(f"with_csl: expected a FitResult or an xarray.Dataset, got {type(fit).__name__}")
         names = [k for k in ("p_ref", "beta", "dv", "v0", "v_g") if k in ds and ds[k].ndim == 0]
         if not names:
-            raise ModelError("with_csl: Model-Ig's CSL is Eq. 13 (p_ref, beta, dv) with Eq. 14 (v0, v_g): give a "
-                             "fit_csl_ig or fit_vref_ig result; an Eq. 3 / Eq. 4 fit (e_ref, lambda, a_e ...) does "
-                             f"not determine it (variables: {sorted(map(str, ds.data_vars))})")
+            raise ModelError(
+                "with_csl: Model-Ig's CSL is Eq. 13 (p_ref, beta, dv) with Eq. 14 (v0, v_g): give a "
+                "fit_csl_ig or fit_vref_ig result; an Eq. 3 / Eq. 4 fit (e_ref, lambda, a_e ...) does "
+                f"not determine it (variables: {sorted(map(str, ds.data_vars))})"
+            )
         vals = {k: float(ds[k].values) for k in names}
         if not all(math.isfinite(v) for v in vals.values()):
             raise ModelError(f"with_csl: the fit's Eq. 13/14 values are not finite ({vals})")
@@ -610,9 +682,22 @@ class ModelIg:
         return grading_index(Cu)
 
     # --- integration ---------------------------------------------------------------------------
-    def integrate_batch(self, loading, *, Cu, confinement, e0, eps_max, n_increments: int = 2000, path=None,
-                        record_every: int = 1, reference: bool = False, errors: str = "flag", I_g=None,
-                        **options) -> dict:
+    def integrate_batch(
+        self,
+        loading,
+        *,
+        Cu,
+        confinement,
+        e0,
+        eps_max,
+        n_increments: int = 2000,
+        path=None,
+        record_every: int = 1,
+        reference: bool = False,
+        errors: str = "flag",
+        I_g=None,
+        **options,
+    ) -> dict:
         """Integrate a batch of element tests.
 
         Parameters
@@ -660,8 +745,18 @@ class ModelIg:
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
         mult = self.state_terms == "multiplicative"
         if reference:
-            res = [integrate_reference(self.params, loading, p0=p0[i], e0=e0a[i], i_g=i_g[i],
-                                       eps_path=emax[i] * frac, state_terms=self.state_terms) for i in range(n)]
+            res = [
+                integrate_reference(
+                    self.params,
+                    loading,
+                    p0=p0[i],
+                    e0=e0a[i],
+                    i_g=i_g[i],
+                    eps_path=emax[i] * frac,
+                    state_terms=self.state_terms,
+                )
+                for i in range(n)
+            ]
             out = {k: np.vstack([r_[k] for r_ in res])[:, ::r] for k in ("eps_a", "eps_v", "q", "p", "e")}
             status = np.zeros(n, np.int64)
             fail = np.zeros(n, np.int64)
@@ -674,15 +769,34 @@ class ModelIg:
             n_plastic = np.zeros(n, np.int64)
             status = np.zeros(n, np.int64)
             fail = np.zeros(n, np.int64)
-            _kernel(mode, mult, self.params.as_array(), np.ascontiguousarray(p0), np.ascontiguousarray(e0a),
-                    np.ascontiguousarray(v_ref), np.ascontiguousarray(emax), frac, r, out["eps_a"], out["eps_v"],
-                    out["q"], out["p"], out["e"], max_f, n_plastic, status, fail)
+            _kernel(
+                mode,
+                mult,
+                self.params.as_array(),
+                np.ascontiguousarray(p0),
+                np.ascontiguousarray(e0a),
+                np.ascontiguousarray(v_ref),
+                np.ascontiguousarray(emax),
+                frac,
+                r,
+                out["eps_a"],
+                out["eps_v"],
+                out["q"],
+                out["p"],
+                out["e"],
+                max_f,
+                n_plastic,
+                status,
+                fail,
+            )
         # the yield condition must hold on every plastic step: a test that breaks it has failed
         off = (status == 0) & (max_f > F_TOL)
         messages = [""] * n
         for i in np.flatnonzero(status != 0):
-            messages[i] = (f"failed at increment {int(fail[i])} (eps_a={emax[i] * frac[fail[i]]:.4g}): "
-                           f"{_STATUS.get(int(status[i]), 'unknown failure')}")
+            messages[i] = (
+                f"failed at increment {int(fail[i])} (eps_a={emax[i] * frac[fail[i]]:.4g}): "
+                f"{_STATUS.get(int(status[i]), 'unknown failure')}"
+            )
         for i in np.flatnonzero(off):
             messages[i] = f"yield condition violated, max |f| = {max_f[i]:.3g} > {F_TOL:g}"
             for k in out:
@@ -707,12 +821,11 @@ class ModelIg:
             "n_plastic_steps": n_plastic,
             "messages": messages,
             "scheme": "two-pass (Heun) increments, yield condition solved at the end of each pass "
-                      "(safeguarded Newton)" + ("; plain-Python reference (brentq)" if reference else ""),
+            "(safeguarded Newton)" + ("; plain-Python reference (brentq)" if reference else ""),
             "state_terms": self.state_terms,
             "I_g": i_g,
             "v_ref": v_ref,
             "max_abs_f_per_test": max_f,
-            "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_ref,
-                                                       self.params.beta),
+            "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_ref, self.params.beta),
         }
         return out

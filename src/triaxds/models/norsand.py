@@ -110,25 +110,35 @@ class NorSandParameters(Parameters):
 
     model: ClassVar[str] = SOURCE
 
-    M_tc: float = param("1", "critical stress ratio in triaxial compression", 0.0, 3.0, lo_open=True,
-                        hi_open=True, eq="J&B Ch. 3")
+    M_tc: float = param(
+        "1", "critical stress ratio in triaxial compression", 0.0, 3.0, lo_open=True, hi_open=True, eq="J&B Ch. 3"
+    )
     N: float = param("1", "volumetric coupling coefficient (Nova)", 0.0, 1.0, hi_open=True, eq="J&B App. C")
     chi_tc: float = param("1", "state-dilatancy coefficient, D_min = chi_tc psi", 0.0, 20.0, eq="J&B Ch. 2-3")
     H0: float = param("1", "plastic hardening modulus at psi = 0", 0.0, 1e5, lo_open=True, eq="J&B Ch. 3")
     H_y: float = param("1", "change of the hardening modulus with psi, H = H0 - H_y psi", -1e5, 1e5, eq="J&B Ch. 3")
     nu: float = param("1", "Poisson's ratio", 0.0, 0.5, hi_open=True, eq="J&B Ch. 3")
-    Ir: float | None = param("1", "shear rigidity G/p' (constant)", 0.0, 1e5, lo_open=True, default=None,
-                             eq="Jefferies 1993")
-    G_ref: float | None = param("kPa", "shear modulus at p' = p_at", 0.0, 1e8, lo_open=True, default=None,
-                                eq="C&J Eq. 1")
-    m_G: float | None = param("1", "pressure exponent of the shear modulus", 0.0, 1.0, default=None,
-                              eq="C&J Eq. 1")
-    Gamma: float | None = param("1", "CSL void ratio at p' = 1 kPa (semi-log CSL)", 0.0, 5.0, lo_open=True,
-                                default=None, eq="J&B Ch. 2")
-    lam: float | None = param("1", "CSL slope: natural-log slope (semi-log) or lambda of Eq. 3", 0.0, 2.0,
-                              default=None, eq="J&B Ch. 2; paper Eq. 3")
-    e_ref: float | None = param("1", "CSL void ratio at p' = 0 (power-law CSL, Eq. 3)", 0.0, 5.0, lo_open=True,
-                                default=None, eq="paper Eq. 3")
+    Ir: float | None = param(
+        "1", "shear rigidity G/p' (constant)", 0.0, 1e5, lo_open=True, default=None, eq="Jefferies 1993"
+    )
+    G_ref: float | None = param(
+        "kPa", "shear modulus at p' = p_at", 0.0, 1e8, lo_open=True, default=None, eq="C&J Eq. 1"
+    )
+    m_G: float | None = param("1", "pressure exponent of the shear modulus", 0.0, 1.0, default=None, eq="C&J Eq. 1")
+    Gamma: float | None = param(
+        "1", "CSL void ratio at p' = 1 kPa (semi-log CSL)", 0.0, 5.0, lo_open=True, default=None, eq="J&B Ch. 2"
+    )
+    lam: float | None = param(
+        "1",
+        "CSL slope: natural-log slope (semi-log) or lambda of Eq. 3",
+        0.0,
+        2.0,
+        default=None,
+        eq="J&B Ch. 2; paper Eq. 3",
+    )
+    e_ref: float | None = param(
+        "1", "CSL void ratio at p' = 0 (power-law CSL, Eq. 3)", 0.0, 5.0, lo_open=True, default=None, eq="paper Eq. 3"
+    )
     xi: float | None = param("1", "CSL exponent (Eq. 3)", 0.0, 5.0, lo_open=True, default=None, eq="paper Eq. 3")
     a_e: float | None = param("1", "e_ref grading law a_e,ref", 0.0, 5.0, lo_open=True, default=None, eq="paper Eq. 4a")
     b_e: float | None = param("1", "e_ref grading law b_e,ref", -5.0, 5.0, default=None, eq="paper Eq. 4a")
@@ -139,13 +149,18 @@ class NorSandParameters(Parameters):
 
     def _check(self):
         grading = [getattr(self, k) is not None for k in _GRADING]
-        forms = {"semi-log (Gamma, lam)": self.Gamma is not None,
-                 "power law (e_ref, lam, xi)": self.e_ref is not None,
-                 "grading law (a_e ... c_lambda, xi)": any(grading)}
+        forms = {
+            "semi-log (Gamma, lam)": self.Gamma is not None,
+            "power law (e_ref, lam, xi)": self.e_ref is not None,
+            "grading law (a_e ... c_lambda, xi)": any(grading),
+        }
         given = [k for k, v in forms.items() if v]
         if len(given) != 1:
-            raise ModelError("NorSand parameters: give exactly one CSL, " + " or ".join(forms)
-                             + (f"; got {' and '.join(given)}" if given else "; got none"))
+            raise ModelError(
+                "NorSand parameters: give exactly one CSL, "
+                + " or ".join(forms)
+                + (f"; got {' and '.join(given)}" if given else "; got none")
+            )
         form = given[0]
         if form.startswith("semi"):
             need, extra = ["lam"], ["xi"]
@@ -160,13 +175,17 @@ class NorSandParameters(Parameters):
         if surplus:
             raise ModelError(f"NorSand parameters: {surplus} do not belong to the {form} CSL")
         if (self.Ir is None) == (self.G_ref is None):
-            raise ModelError("NorSand parameters: give the elasticity as Ir (G = Ir p') or as G_ref and m_G "
-                             "(G = G_ref (p'/p_at)^m_G), not both or neither")
+            raise ModelError(
+                "NorSand parameters: give the elasticity as Ir (G = Ir p') or as G_ref and m_G "
+                "(G = G_ref (p'/p_at)^m_G), not both or neither"
+            )
         if (self.G_ref is None) != (self.m_G is None):
             raise ModelError("NorSand parameters: G_ref and m_G go together")
         if self.Gamma is not None and not self.lam * self.chi_tc < self.M_tc:
-            raise ModelError(f"NorSand parameters: lambda chi_tc = {self.lam * self.chi_tc:.3g} must be below M_tc "
-                             f"= {self.M_tc:g} (Eq. 3, chi_i = chi_tc / (1 - lambda chi_tc / M_tc))")
+            raise ModelError(
+                f"NorSand parameters: lambda chi_tc = {self.lam * self.chi_tc:.3g} must be below M_tc "
+                f"= {self.M_tc:g} (Eq. 3, chi_i = chi_tc / (1 - lambda chi_tc / M_tc))"
+            )
 
     @property
     def csl_form(self) -> str:
@@ -182,8 +201,12 @@ class NorSandParameters(Parameters):
             return eq.SEMILOG, np.full(cu.shape, self.Gamma), np.full(cu.shape, self.lam), 1.0
         if self.csl_form == "power":
             return eq.POWER, np.full(cu.shape, self.e_ref), np.full(cu.shape, self.lam), self.xi
-        return (eq.POWER, grading_law(cu, self.a_e, self.b_e, self.c_e) * np.ones(cu.shape),
-                grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda) * np.ones(cu.shape), self.xi)
+        return (
+            eq.POWER,
+            grading_law(cu, self.a_e, self.b_e, self.c_e) * np.ones(cu.shape),
+            grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda) * np.ones(cu.shape),
+            self.xi,
+        )
 
     def elasticity(self, p_at: float) -> tuple[float, float]:
         """(G_ref [kPa], m) of G = G_ref (p'/p_at)^m (I_r given: G_ref = I_r p_at, m = 1)."""
@@ -217,9 +240,21 @@ class NorSand:
 
     source = SOURCE
 
-    def __init__(self, params, *, ocr: float = 1.0, strain: str = "natural", cap_softening: bool = True,
-                 pore_fluid_modulus: float = math.inf, p_at: float = P_AT, material: str | None = None,
-                 f_tol: float = 1e-10, max_iter: int = 60, max_split: int = 64, p_min_ratio: float = 1e-3):
+    def __init__(
+        self,
+        params,
+        *,
+        ocr: float = 1.0,
+        strain: str = "natural",
+        cap_softening: bool = True,
+        pore_fluid_modulus: float = math.inf,
+        p_at: float = P_AT,
+        material: str | None = None,
+        f_tol: float = 1e-10,
+        max_iter: int = 60,
+        max_split: int = 64,
+        p_min_ratio: float = 1e-3,
+    ):
         if isinstance(params, NorSandParameters):
             self.params = params
         elif isinstance(params, dict):
@@ -228,14 +263,20 @@ class NorSand:
             raise ModelError(f"NorSand parameters must be a mapping or NorSandParameters, got {type(params).__name__}")
         if strain not in STRAINS:
             raise ModelError(f"NorSand: strain {strain!r} unknown (choose from {list(STRAINS)})")
-        for name, v, lo, hi in (("p_at", p_at, 0.0, 1e6), ("f_tol", f_tol, 0.0, 1e-6),
-                                ("p_min_ratio", p_min_ratio, 0.0, 0.5)):
+        for name, v, lo, hi in (
+            ("p_at", p_at, 0.0, 1e6),
+            ("f_tol", f_tol, 0.0, 1e-6),
+            ("p_min_ratio", p_min_ratio, 0.0, 0.5),
+        ):
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and lo < float(v) <= hi):
                 raise ModelError(f"NorSand: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
-        if isinstance(pore_fluid_modulus, bool) or not (isinstance(pore_fluid_modulus, (int, float))
-                                                        and float(pore_fluid_modulus) > 0):
-            raise ModelError(f"NorSand: 'pore_fluid_modulus' = {pore_fluid_modulus!r} must be a positive number "
-                             "[kPa] (inf: constant volume)")
+        if isinstance(pore_fluid_modulus, bool) or not (
+            isinstance(pore_fluid_modulus, (int, float)) and float(pore_fluid_modulus) > 0
+        ):
+            raise ModelError(
+                f"NorSand: 'pore_fluid_modulus' = {pore_fluid_modulus!r} must be a positive number "
+                "[kPa] (inf: constant volume)"
+            )
         if int(max_iter) < 2 or int(max_split) < 1:
             raise ModelError("NorSand: max_iter must be >= 2 and max_split >= 1")
         self.ocr = _check_ocr(ocr)
@@ -276,25 +317,36 @@ class NorSand:
         if par.get("Ir") is None and par.get("G_ref") is None:
             missing.append("Ir (or G_ref and m_G)")
         if missing:
-            raise ModelError(f"preset {name!r} gives {sorted(par)} ({pre.get('reference', '')}); NorSand also needs "
-                             f"{missing}: give them as keyword arguments, e.g. NorSand.from_preset({name!r}, "
-                             + ", ".join(f"{m.split()[0]}=..." for m in missing) + "), or on the command line "
-                             "--params FILE holding every parameter (NorSandParameters.to_toml writes one)")
+            raise ModelError(
+                f"preset {name!r} gives {sorted(par)} ({pre.get('reference', '')}); NorSand also needs "
+                f"{missing}: give them as keyword arguments, e.g. NorSand.from_preset({name!r}, "
+                + ", ".join(f"{m.split()[0]}=..." for m in missing)
+                + "), or on the command line "
+                "--params FILE holding every parameter (NorSandParameters.to_toml writes one)"
+            )
         model = cls(par, **kw)
         model.preset = str(pre.get("name", name))
         return model
 
     def to_dict(self) -> dict:
         """Parameters and modelling choices, JSON-able (the inverse is :meth:`from_dict`)."""
-        return {"model": SOURCE, "material": self.material, "preset": self.preset,
-                "reference": "Jefferies (1993); Jefferies & Been (2016), triaxial compression",
-                "parameters": self.params.to_dict(),
-                "units": {k: s["units"] for k, s in NorSandParameters.spec().items() if k in self.params.to_dict()},
-                "csl": self.params.csl_form, "ocr": self.ocr, "strain": self.strain,
-                "cap_softening": self.cap_softening,
-                "pore_fluid_modulus": None if math.isinf(self.pore_fluid_modulus) else self.pore_fluid_modulus,
-                "p_at": self.p_at, "f_tol": self.f_tol, "h_floor": H_FLOOR,
-                "strain_measure": "reported eps_v = (e0 - e)/(1 + e0); increments " + self.strain}
+        return {
+            "model": SOURCE,
+            "material": self.material,
+            "preset": self.preset,
+            "reference": "Jefferies (1993); Jefferies & Been (2016), triaxial compression",
+            "parameters": self.params.to_dict(),
+            "units": {k: s["units"] for k, s in NorSandParameters.spec().items() if k in self.params.to_dict()},
+            "csl": self.params.csl_form,
+            "ocr": self.ocr,
+            "strain": self.strain,
+            "cap_softening": self.cap_softening,
+            "pore_fluid_modulus": None if math.isinf(self.pore_fluid_modulus) else self.pore_fluid_modulus,
+            "p_at": self.p_at,
+            "f_tol": self.f_tol,
+            "h_floor": H_FLOOR,
+            "strain_measure": "reported eps_v = (e0 - e)/(1 + e0); increments " + self.strain,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> NorSand:
@@ -314,8 +366,10 @@ class NorSand:
         return repr_html(self)
 
     def __repr__(self):
-        return (f"NorSand(material={self.material!r}, csl={self.params.csl_form!r}, ocr={self.ocr}, "
-                f"strain={self.strain!r}, {self.params})")
+        return (
+            f"NorSand(material={self.material!r}, csl={self.params.csl_form!r}, ocr={self.ocr}, "
+            f"strain={self.strain!r}, {self.params})"
+        )
 
     def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> NorSand:
         """A copy whose CSL is a triaxds fit: ``/fits/csl`` (:func:`~triaxds.critical_state.fit_csl`, Eq. 3 per
@@ -341,8 +395,7 @@ class NorSand:
             vals["b_lambda"] *= scale
         else:
             vals = {"e_ref": c["values"]["e_ref"], "xi": c["xi"], "lam": c["values"]["lambda"] * scale}
-        base = {k: v for k, v in self.params.to_dict().items()
-                if k not in ("Gamma", "lam", "e_ref", "xi", *_GRADING)}
+        base = {k: v for k, v in self.params.to_dict().items() if k not in ("Gamma", "lam", "e_ref", "xi", *_GRADING)}
         new = copy.copy(self)
         new.params = NorSandParameters.from_dict({**base, **vals})
         if material is not None and self.material is None:
@@ -371,10 +424,11 @@ class NorSand:
     def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"NorSand: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        cu, p0, e0_, em, rr = batch_arrays("NorSand", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max,
-                                           ocr=self.ocr if ocr is None else ocr)
+        cu, p0, e0_, em, rr = batch_arrays(
+            "NorSand", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max, ocr=self.ocr if ocr is None else ocr
+        )
         em_hi = 1.0 if self.strain == "engineering" else 0.999
-        if self.params.csl_form == "grading":   # only the grading law (Eq. 4) reads Cu; else it may be unknown
+        if self.params.csl_form == "grading":  # only the grading law (Eq. 4) reads Cu; else it may be unknown
             check_range("NorSand", "Cu", cu, 1.0, 1e3, lo_allowed=True)
         check_range("NorSand", "confinement", p0, 0.0, 1e5)
         check_range("NorSand", "e0", e0_, 0.0, 5.0, hi_allowed=False)
@@ -400,39 +454,70 @@ class NorSand:
         ec0 = eq.critical_void_ratio_ns(p0, form, c1, c2, xi, self.p_at)
         if np.any(~(ec0 > 0)):
             j = int(np.flatnonzero(~(ec0 > 0))[0])
-            raise ModelError(f"NorSand: critical void ratio e_c = {ec0[j]:.3g} <= 0 for specimen {j} (Cu = {cu[j]:g}, "
-                             f"p' = {p0[j]:g} kPa): CSL parameters outside their domain")
+            raise ModelError(
+                f"NorSand: critical void ratio e_c = {ec0[j]:.3g} <= 0 for specimen {j} (Cu = {cu[j]:g}, "
+                f"p' = {p0[j]:g} kPa): CSL parameters outside their domain"
+            )
         lam0 = eq.csl_slope(p0, form, c2, xi, self.p_at) * np.ones(p0.shape)
         den = 1.0 - lam0 * pr.chi_tc / pr.M_tc
         if np.any(den <= 0):
             j = int(np.flatnonzero(den <= 0)[0])
-            raise ModelError(f"NorSand: lambda chi_tc / M_tc = {1 - den[j]:.3g} >= 1 at p' = {p0[j]:g} kPa (specimen "
-                             f"{j}): chi_i = chi_tc / (1 - lambda chi_tc / M_tc) is undefined (Eq. 3)")
+            raise ModelError(
+                f"NorSand: lambda chi_tc / M_tc = {1 - den[j]:.3g} >= 1 at p' = {p0[j]:g} kPa (specimen "
+                f"{j}): chi_i = chi_tc / (1 - lambda chi_tc / M_tc) is undefined (Eq. 3)"
+            )
         chi_i = eq.image_dilatancy_coefficient(pr.chi_tc, lam0, pr.M_tc)
         cf = 1.0 / (1.0 + chi_i * lam0 / pr.M_tc)
-        pi0 = eq.initial_image_stress(p0, 0.0, 1.0, rr)   # isotropic start: p_i0 = R p'0 / e
+        pi0 = eq.initial_image_stress(p0, 0.0, 1.0, rr)  # isotropic start: p_i0 = R p'0 / e
         psi_i0 = e0_ - eq.critical_void_ratio_ns(pi0, form, c1, c2, xi, self.p_at)
         mi0 = eq.image_stress_ratio(psi_i0, pr.M_tc, pr.N, chi_i)
         if np.any(~(mi0 > 0)):
             j = int(np.flatnonzero(~(mi0 > 0))[0])
-            raise ModelError(f"NorSand: M_i = {mi0[j]:.3g} <= 0 at the start of specimen {j} (e0 = {e0_[j]:g}, "
-                             f"psi_i = {psi_i0[j]:.3g}): the state is outside the model (Eq. 4)")
+            raise ModelError(
+                f"NorSand: M_i = {mi0[j]:.3g} <= 0 at the start of specimen {j} (e0 = {e0_[j]:g}, "
+                f"psi_i = {psi_i0[j]:.3g}): the state is outside the model (Eq. 4)"
+            )
         pimax0 = eq.maximum_image_stress(p0, psi_i0, mi0, chi_i)
         over = (rr > 1.0) & (pi0 > pimax0 * (1 + 1e-12))
         if over.any():
             j = int(np.flatnonzero(over)[0])
             rmax = float(pimax0[j] / (pi0[j] / rr[j]))
-            raise ModelError(f"NorSand: ocr = {rr[j]:g} (specimen {j}) puts the yield surface beyond the hardening "
-                             f"limit p_i,max of the initial state (Eq. 7); the largest ocr this state allows is "
-                             f"{rmax:.4g}")
-        return {"form": int(form), "c1": np.ascontiguousarray(c1, float), "c2": np.ascontiguousarray(c2, float),
-                "xi": float(xi), "psi0": e0_ - ec0, "chi_i": np.ascontiguousarray(chi_i, float),
-                "cf": np.ascontiguousarray(cf, float), "p_i0": np.ascontiguousarray(pi0, float), "psi_i0": psi_i0,
-                "M_i0": mi0, "p_imax0": pimax0, "ocr": np.array(rr, float)}
+            raise ModelError(
+                f"NorSand: ocr = {rr[j]:g} (specimen {j}) puts the yield surface beyond the hardening "
+                f"limit p_i,max of the initial state (Eq. 7); the largest ocr this state allows is "
+                f"{rmax:.4g}"
+            )
+        return {
+            "form": int(form),
+            "c1": np.ascontiguousarray(c1, float),
+            "c2": np.ascontiguousarray(c2, float),
+            "xi": float(xi),
+            "psi0": e0_ - ec0,
+            "chi_i": np.ascontiguousarray(chi_i, float),
+            "cf": np.ascontiguousarray(cf, float),
+            "p_i0": np.ascontiguousarray(pi0, float),
+            "psi_i0": psi_i0,
+            "M_i0": mi0,
+            "p_imax0": pimax0,
+            "ocr": np.array(rr, float),
+        }
 
-    def integrate_batch(self, loading, *, Cu, confinement, e0, eps_max, n_increments: int = 2000, path=None,
-                        record_every: int = 1, reference: bool = False, errors: str = "flag", ocr=None,
-                        **options) -> dict:
+    def integrate_batch(
+        self,
+        loading,
+        *,
+        Cu,
+        confinement,
+        e0,
+        eps_max,
+        n_increments: int = 2000,
+        path=None,
+        record_every: int = 1,
+        reference: bool = False,
+        errors: str = "flag",
+        ocr=None,
+        **options,
+    ) -> dict:
         """Integrate many specimens of one loading programme (numba kernel, or the plain reference).
 
         Parameters
@@ -459,8 +544,9 @@ class NorSand:
         check_errors(errors)
         if options:
             raise ModelError(f"unknown NorSand integration option(s) {sorted(options)}")
-        cu, p0, e0_, em, _rr, path, r, st = self._inputs(loading, Cu, confinement, e0, eps_max, n_increments, path,
-                                                        record_every, ocr)
+        cu, p0, e0_, em, _rr, path, r, st = self._inputs(
+            loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr
+        )
         code = _k.LOADING_CODES[loading]
         ns = cu.size
         keys = ("eps_a", "eps_v", "q", "p", "e", "p_i", "eps_qp")
@@ -473,9 +559,19 @@ class NorSand:
             out = {k: np.full((ns, path.size), np.nan) for k in keys}
             for i in range(ns):
                 rows, status[i], max_f[i], n_pl[i], n_it[i], n_sp[i] = integrate_reference(
-                    self, loading, path * float(em[i]), p0=float(p0[i]), e0=float(e0_[i]), p_i0=float(st["p_i0"][i]),
-                    c1=float(st["c1"][i]), c2=float(st["c2"][i]), form=st["form"], xi=st["xi"],
-                    chi_i=float(st["chi_i"][i]), cf=float(st["cf"][i]))
+                    self,
+                    loading,
+                    path * float(em[i]),
+                    p0=float(p0[i]),
+                    e0=float(e0_[i]),
+                    p_i0=float(st["p_i0"][i]),
+                    c1=float(st["c1"][i]),
+                    c2=float(st["c2"][i]),
+                    form=st["form"],
+                    xi=st["xi"],
+                    chi_i=float(st["chi_i"][i]),
+                    cf=float(st["cf"][i]),
+                )
                 for j, row in enumerate(rows):
                     for k, v in zip(keys, row):
                         out[k][i, j] = v
@@ -485,22 +581,66 @@ class NorSand:
             out = {k: np.empty((ns, nrec)) for k in keys}
             pr = self.params
             g_a, m_g = pr.elasticity(self.p_at)
-            _k.integrate_kernel(code, path, em, p0, e0_, st["p_i0"], st["c1"], st["c2"], st["chi_i"], st["cf"],
-                                st["form"], st["xi"], self.p_at, pr.M_tc, pr.N, pr.H0, pr.H_y, H_FLOOR, g_a, m_g,
-                                float(eq.bulk_to_shear_ratio(pr.nu)), min(self.pore_fluid_modulus, 1e301),
-                                _k.NATURAL if self.strain == "natural" else _k.ENGINEERING, self.cap_softening,
-                                self.f_tol, self.max_iter, self.max_split, self.p_min_ratio * p0, r,
-                                out["eps_a"], out["eps_v"], out["q"], out["p"], out["e"], out["p_i"], out["eps_qp"],
-                                status, max_f, n_pl, n_it, n_sp)
+            _k.integrate_kernel(
+                code,
+                path,
+                em,
+                p0,
+                e0_,
+                st["p_i0"],
+                st["c1"],
+                st["c2"],
+                st["chi_i"],
+                st["cf"],
+                st["form"],
+                st["xi"],
+                self.p_at,
+                pr.M_tc,
+                pr.N,
+                pr.H0,
+                pr.H_y,
+                H_FLOOR,
+                g_a,
+                m_g,
+                float(eq.bulk_to_shear_ratio(pr.nu)),
+                min(self.pore_fluid_modulus, 1e301),
+                _k.NATURAL if self.strain == "natural" else _k.ENGINEERING,
+                self.cap_softening,
+                self.f_tol,
+                self.max_iter,
+                self.max_split,
+                self.p_min_ratio * p0,
+                r,
+                out["eps_a"],
+                out["eps_v"],
+                out["q"],
+                out["p"],
+                out["e"],
+                out["p_i"],
+                out["eps_qp"],
+                status,
+                max_f,
+                n_pl,
+                n_it,
+                n_sp,
+            )
         return self._finish(loading, out, cu, p0, e0_, st, status, max_f, n_pl, n_it, n_sp, errors, reference)
 
     def _finish(self, loading, out, cu, p0, e0, st, status, max_f, n_pl, n_it, n_sp, errors, reference):
         flagged = status != _k.OK
-        messages = ["" if s == _k.OK else
-                    (f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
-                     if s == _k.LIQUEFIED else _k.STATUS_TEXT[int(s)]) for s in status]
-        flags = np.array(["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status],
-                         dtype=object).astype(str)
+        messages = [
+            ""
+            if s == _k.OK
+            else (
+                f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
+                if s == _k.LIQUEFIED
+                else _k.STATUS_TEXT[int(s)]
+            )
+            for s in status
+        ]
+        flags = np.array(
+            ["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status], dtype=object
+        ).astype(str)
         if flagged.any():
             msg = flag_message(SOURCE, loading, flags, messages, cu, p0, e0)
             if errors == "raise":
@@ -511,19 +651,28 @@ class NorSand:
             if not np.isfinite(out[k][ok_rows]).all():  # never silently
                 raise ModelError(f"NorSand {loading}: non-finite '{k}' left the integrator")
         if loading == "undrained":
-            out["u"] = (p0[:, None] + out["q"] / 3.0) - out["p"]   # constant cell pressure
+            out["u"] = (p0[:, None] + out["q"] / 3.0) - out["p"]  # constant cell pressure
         else:
             out["u"] = np.where(np.isfinite(out["p"]), 0.0, np.nan)
         out["status"] = flags
         out["info"] = {
-            "source": SOURCE, "loading": loading, "tolerance": self.f_tol,
+            "source": SOURCE,
+            "loading": loading,
+            "tolerance": self.f_tol,
             "max_abs_f": float(max_f[ok_rows].max()) if ok_rows.any() else 0.0,
-            "n_plastic_steps": n_pl.copy(), "messages": messages,
-            "scheme": ("backward-Euler consistency (safeguarded Newton), explicit moduli, flow and hardening rate; "
-                       f"{self.strain} strain increments")
-                      + ("; plain-Python reference (brentq)" if reference else ""),
-            "psi0": st["psi0"], "chi_i": st["chi_i"], "ocr": st["ocr"], "max_abs_f_per_test": max_f.copy(),
-            "newton_iterations": int(n_it.sum()), "split_increments": int(n_sp.sum()),
+            "n_plastic_steps": n_pl.copy(),
+            "messages": messages,
+            "scheme": (
+                "backward-Euler consistency (safeguarded Newton), explicit moduli, flow and hardening rate; "
+                f"{self.strain} strain increments"
+            )
+            + ("; plain-Python reference (brentq)" if reference else ""),
+            "psi0": st["psi0"],
+            "chi_i": st["chi_i"],
+            "ocr": st["ocr"],
+            "max_abs_f_per_test": max_f.copy(),
+            "newton_iterations": int(n_it.sum()),
+            "split_increments": int(n_sp.sum()),
         }
         return out
 
@@ -545,12 +694,12 @@ def _ref_strains(loading, deps, dlam, dil, K, G, k_fluid):
     b = np.array([-K * dil * dlam, 3.0 * G * (deps - dlam), 0.0])
     if loading == "drained":
         a[2] = [0.0, -3.0, 1.0]
-    elif loading == "undrained":       # dp' = -K_f d eps_v (pore fluid), d eps_v = 0 when K_f is infinite
+    elif loading == "undrained":  # dp' = -K_f d eps_v (pore fluid), d eps_v = 0 when K_f is infinite
         a[2] = [1.0, 0.0, 0.0] if math.isinf(k_fluid) else [k_fluid, 1.0, 0.0]
     elif loading == "isotropic":
         a[2] = [1.0, 0.0, 0.0]
         b[2] = 3.0 * deps
-    elif loading == "oedometric":      # eps_r = 0
+    elif loading == "oedometric":  # eps_r = 0
         a[2] = [1.0, 0.0, 0.0]
         b[2] = deps
     else:
@@ -579,8 +728,11 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     if loading == "isotropic":
         dev, dp, _dq = _ref_strains(loading, deps, 0.0, dil, K, G, model.pore_fluid_modulus)
         return _k.OK, (p + dp, q, e - v * dev, pi * (p + dp) / p, x), 0.0, False
-    h = float(eq.hardening_rate(p, pi, eq.maximum_image_stress(p, psii, mi, chi_i),
-                                eq.hardening_modulus(psi, pr.H0, pr.H_y, H_FLOOR)))
+    h = float(
+        eq.hardening_rate(
+            p, pi, eq.maximum_image_stress(p, psii, mi, chi_i), eq.hardening_modulus(psi, pr.H0, pr.H_y, H_FLOOR)
+        )
+    )
     if model.cap_softening and loading == "undrained":
         dpdl = float(_ref_strains(loading, 0.0, 1.0, dil, K, G, model.pore_fluid_modulus)[1])
         h += pi * float(eq.cap_softening_rate(eta, eq.limiting_stress_ratio(mi, psii, chi_i), cf, dpdl, p))
@@ -621,13 +773,13 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
         top = hi * (1.0 - 1e-12)
         scan = np.geomspace(min(top, max(abs(deps), 1e-12)) * 1e-6, top, 120)
     else:
-        scan = max(abs(deps), 1e-12) * np.geomspace(1e-6, 2.0 ** 100, 240)
+        scan = max(abs(deps), 1e-12) * np.geomspace(1e-6, 2.0**100, 240)
     lo = 0.0
     for hi in scan:
         if f(hi) < 0:
             break
         lo = hi
-    else:   # f > 0 up to the bound: liquefaction, or a yield surface outrunning the stress
+    else:  # f > 0 up to the bound: liquefaction, or a yield surface outrunning the stress
         return (_k.LIQUEFIED if bound == "p" else _k.COLLAPSE), st, 0.0, False
     dlam = brentq(f, lo, hi, xtol=1e-16, rtol=4.5e-15, maxiter=500)
     p1, q1, e1, pi1 = end(dlam)
@@ -667,8 +819,11 @@ def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form,
                 npl += sub_pl
                 mf = max(mf, sub_mf)
                 break
-            if code in (_k.BAD_STATE, _k.NAN, _k.EXTENSION) or nsub >= model.max_split or \
-                    (code == _k.LIQUEFIED and s[0] < p_min):
+            if (
+                code in (_k.BAD_STATE, _k.NAN, _k.EXTENSION)
+                or nsub >= model.max_split
+                or (code == _k.LIQUEFIED and s[0] < p_min)
+            ):
                 status = code
                 break
             nsub *= 2

@@ -29,19 +29,28 @@ from .norsand_eqs import (
 )
 
 DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
-LOADING_CODES = {"drained": DRAINED, "undrained": UNDRAINED, "isotropic": ISOTROPIC, "constant_p": CONSTANT_P,
-                 "oedometric": OEDOMETRIC}
+LOADING_CODES = {
+    "drained": DRAINED,
+    "undrained": UNDRAINED,
+    "isotropic": ISOTROPIC,
+    "constant_p": CONSTANT_P,
+    "oedometric": OEDOMETRIC,
+}
 NATURAL, ENGINEERING = 0, 1
 
 # status codes per specimen
 OK, NAN, NO_CONVERGENCE, LIQUEFIED, BAD_STATE, EXTENSION, COLLAPSE = 0, 1, 2, 3, 4, 5, 6
-STATUS_TEXT = {OK: "ok", NAN: "NaN in the integration", NO_CONVERGENCE: "return mapping did not converge",
-               LIQUEFIED: "p' fell below p_min (liquefaction)",
-               BAD_STATE: "void ratio left (0, 5) or the image stress ratio M_i fell to 0 (state far outside the model)",
-               EXTENSION: "yield in triaxial extension (q < 0), outside the triaxial-compression form",
-               COLLAPSE: "no plastic state satisfies the consistency condition (the yield surface moves faster than "
-                         "the stress can follow, also in split increments; e.g. the cap-softening term of undrained "
-                         "loading as eta_L = M_i - chi_i psi_i -> 0)"}
+STATUS_TEXT = {
+    OK: "ok",
+    NAN: "NaN in the integration",
+    NO_CONVERGENCE: "return mapping did not converge",
+    LIQUEFIED: "p' fell below p_min (liquefaction)",
+    BAD_STATE: "void ratio left (0, 5) or the image stress ratio M_i fell to 0 (state far outside the model)",
+    EXTENSION: "yield in triaxial extension (q < 0), outside the triaxial-compression form",
+    COLLAPSE: "no plastic state satisfies the consistency condition (the yield surface moves faster than "
+    "the stress can follow, also in split increments; e.g. the cap-softening term of undrained "
+    "loading as eta_L = M_i - chi_i psi_i -> 0)",
+}
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -65,8 +74,38 @@ def _residual(lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2,
 
 
 @njit(cache=True, error_model="numpy")
-def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, nn, chi_i, cf, h0, hy, h_floor,
-               g_a, m_g, kg, k_fluid, vmode, cap, f_tol, max_iter, lguess, p_min):
+def _increment(
+    deps,
+    loading,
+    p,
+    q,
+    e,
+    pi,
+    x,
+    e0,
+    form,
+    c1,
+    c2,
+    xi,
+    p_at,
+    mtc,
+    nn,
+    chi_i,
+    cf,
+    h0,
+    hy,
+    h_floor,
+    g_a,
+    m_g,
+    kg,
+    k_fluid,
+    vmode,
+    cap,
+    f_tol,
+    max_iter,
+    lguess,
+    p_min,
+):
     """One axial-strain increment of one specimen (backward-Euler consistency, explicit moduli, flow
     direction and hardening rate).
 
@@ -80,22 +119,22 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
     mi = image_stress_ratio(psii, mtc, nn, chi_i)
     if not (mi > 0.0):
         return BAD_STATE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-    dil = mi - eta                                 # flow rule D^p = M_i - eta
+    dil = mi - eta  # flow rule D^p = M_i - eta
     v = 1.0 + e if vmode == NATURAL else 1.0 + e0
-    if loading == DRAINED:                         # d sigma_r = 0  <=>  dq = 3 dp'
+    if loading == DRAINED:  # d sigma_r = 0  <=>  dq = 3 dp'
         c = kmod + gmod / 3.0
         alpha = gmod * deps / c
         beta = (kmod * dil - gmod) / c
-    elif loading == UNDRAINED:                     # no drainage: d eps_v = d eps_v^p K/(K_f + K)
+    elif loading == UNDRAINED:  # no drainage: d eps_v = d eps_v^p K/(K_f + K)
         alpha = 0.0
         beta = dil * kmod / (k_fluid + kmod) if k_fluid < 1e300 else 0.0
-    elif loading == ISOTROPIC:                     # eps_r = eps_a
+    elif loading == ISOTROPIC:  # eps_r = eps_a
         alpha = 3.0 * deps
         beta = 0.0
-    elif loading == OEDOMETRIC:                    # eps_r = 0: d eps_v = d eps_a
+    elif loading == OEDOMETRIC:  # eps_r = 0: d eps_v = d eps_a
         alpha = deps
         beta = 0.0
-    else:                                          # constant p': d eps_v = d eps_v^p
+    else:  # constant p': d eps_v = d eps_v^p
         alpha = 0.0
         beta = dil
     pa = kmod * alpha
@@ -111,7 +150,7 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
         return OK, p1, q, e1, pi * p1 / p, x, alpha, 0.0, 0, 0.0
     hmod = hardening_modulus(psi, h0, hy, h_floor)
     pimax = maximum_image_stress(p, psii, mi, chi_i)
-    h = hardening_rate(p, pi, pimax, hmod)         # dp_i / d eps_q^p
+    h = hardening_rate(p, pi, pimax, hmod)  # dp_i / d eps_q^p
     if cap and loading == UNDRAINED:
         h += pi * cap_softening_rate(eta, limiting_stress_ratio(mi, psii, chi_i), cf, pb, p)
     # bracket [lo, hi] of the multiplier: p' > p_min and p_i > 0 at the end of the increment
@@ -121,7 +160,7 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
         hi = (p_min - p - pa) / pb
         if hi <= 0.0:
             return LIQUEFIED, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-    pi_bound = False                               # hi set by p_i > 0 (softening), not by p' > p_min
+    pi_bound = False  # hi set by p_i > 0 (softening), not by p' > p_min
     if h < 0.0:
         hp = -pi * (1.0 - 1e-12) / h
         if hp < hi:
@@ -134,13 +173,15 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
     p1, q1, e1, pi1, mi1 = p, q, e, pi, mi
     if lguess > 0.0 and lguess < hi:
         # monotonic loading: start from the previous increment's multiplier; f(guess) >= 0 proves f(0) > 0
-        f, df, p1, q1, e1, pi1, mi1 = _residual(lguess, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1,
-                                                c2, xi, p_at, mtc, nn, chi_i)
+        f, df, p1, q1, e1, pi1, mi1 = _residual(
+            lguess, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
+        )
         lmb = lguess
         plastic = f >= 0.0
     if not plastic:
-        ft, dft, pt, qt, et, pit, mit = _residual(0.0, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1,
-                                                  c2, xi, p_at, mtc, nn, chi_i)
+        ft, dft, pt, qt, et, pit, mit = _residual(
+            0.0, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
+        )
         if not (pt > 0.0):
             return NO_CONVERGENCE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
         if ft <= f_tol:
@@ -170,8 +211,9 @@ def _increment(deps, loading, p, q, e, pi, x, e0, form, c1, c2, xi, p_at, mtc, n
         if not (new > lo and new < hi):
             new = 0.5 * (lo + hi) if hi < 1e299 else 2.0 * lo + 1e-8
         lmb = new
-        f, df, p1, q1, e1, pi1, mi1 = _residual(lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2,
-                                                xi, p_at, mtc, nn, chi_i)
+        f, df, p1, q1, e1, pi1, mi1 = _residual(
+            lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
+        )
     # no sign change of f found: f > 0 for every multiplier tried (no consistent state), or a slow Newton
     return (COLLAPSE if hi > 1e299 else NO_CONVERGENCE), p, q, e, pi, x, 0.0, 0.0, max_iter, -1.0
 
@@ -185,9 +227,49 @@ def _axial_increment(ea0, ea1, vmode):
 
 
 @njit(cache=True, error_model="numpy")
-def integrate_kernel(loading, path, eps_max, p0, e0, pi0, c1, c2, chi_i, cf, form, xi, p_at, mtc, nn, h0, hy,
-                     h_floor, g_a, m_g, kg, k_fluid, vmode, cap, f_tol, max_iter, max_split, p_min, record_every,
-                     o_eps_a, o_eps_v, o_q, o_p, o_e, o_pi, o_x, status, max_f, n_plastic, n_iter, n_split):
+def integrate_kernel(
+    loading,
+    path,
+    eps_max,
+    p0,
+    e0,
+    pi0,
+    c1,
+    c2,
+    chi_i,
+    cf,
+    form,
+    xi,
+    p_at,
+    mtc,
+    nn,
+    h0,
+    hy,
+    h_floor,
+    g_a,
+    m_g,
+    kg,
+    k_fluid,
+    vmode,
+    cap,
+    f_tol,
+    max_iter,
+    max_split,
+    p_min,
+    record_every,
+    o_eps_a,
+    o_eps_v,
+    o_q,
+    o_p,
+    o_e,
+    o_pi,
+    o_x,
+    status,
+    max_f,
+    n_plastic,
+    n_iter,
+    n_split,
+):
     """Integrate specimens along the normalised axial-strain path ``path`` (eps_a / eps_max, engineering).
 
     Outputs are written every ``record_every`` increments into the preallocated ``o_*`` arrays; the
@@ -213,7 +295,7 @@ def integrate_kernel(loading, path, eps_max, p0, e0, pi0, c1, c2, chi_i, cf, for
         o_pi[i, 0] = pi
         o_x[i, 0] = 0.0
         rec = 1
-        rate = 0.0                                 # d(multiplier)/d(eps_a) of the last increment
+        rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
         for k in range(ninc):
             deps = _axial_increment(eps_max[i] * path[k], eps_max[i] * path[k + 1], vmode)
             nsub = 1
@@ -224,9 +306,37 @@ def integrate_kernel(loading, path, eps_max, p0, e0, pi0, c1, c2, chi_i, cf, for
                 code = OK
                 for _s in range(nsub):
                     code, pp, qq, ee, ppi, xx, _dv, fa, its, lm = _increment(
-                        hstep, loading, pp, qq, ee, ppi, xx, e0[i], form, c1[i], c2[i], xi, p_at, mtc, nn, chi_i[i],
-                        cf[i], h0, hy, h_floor, g_a, m_g, kg, k_fluid, vmode, cap, f_tol, max_iter, rate * hstep,
-                        p_min[i])
+                        hstep,
+                        loading,
+                        pp,
+                        qq,
+                        ee,
+                        ppi,
+                        xx,
+                        e0[i],
+                        form,
+                        c1[i],
+                        c2[i],
+                        xi,
+                        p_at,
+                        mtc,
+                        nn,
+                        chi_i[i],
+                        cf[i],
+                        h0,
+                        hy,
+                        h_floor,
+                        g_a,
+                        m_g,
+                        kg,
+                        k_fluid,
+                        vmode,
+                        cap,
+                        f_tol,
+                        max_iter,
+                        rate * hstep,
+                        p_min[i],
+                    )
                     nit += its
                     if code != OK or pp < p_min[i] or not (ee > 0.0 and ee < 5.0):
                         good = False
@@ -242,8 +352,13 @@ def integrate_kernel(loading, path, eps_max, p0, e0, pi0, c1, c2, chi_i, cf, for
                         rate = 0.0
                 if good:
                     break
-                if code == BAD_STATE or code == NAN or code == EXTENSION or nsub >= max_split or \
-                        (code == LIQUEFIED and pp < p_min[i]):
+                if (
+                    code == BAD_STATE
+                    or code == NAN
+                    or code == EXTENSION
+                    or nsub >= max_split
+                    or (code == LIQUEFIED and pp < p_min[i])
+                ):
                     st = code
                     break
                 nsub *= 2

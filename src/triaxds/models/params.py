@@ -21,11 +21,27 @@ from ..exceptions import ModelError
 from ..io.atomic import write_text
 
 
-def param(units: str, long_name: str, lo: float | None = None, hi: float | None = None, *,
-          lo_open: bool = False, hi_open: bool = False, default=dataclasses.MISSING, eq: str = ""):
+def param(
+    units: str,
+    long_name: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    default=dataclasses.MISSING,
+    eq: str = "",
+):
     """A dataclass field with units, description and valid range ``[lo, hi]`` (``lo_open``: ``lo`` excluded)."""
-    meta = {"units": units, "long_name": long_name, "min": lo, "max": hi,
-            "min_open": lo_open, "max_open": hi_open, "equation": eq}
+    meta = {
+        "units": units,
+        "long_name": long_name,
+        "min": lo,
+        "max": hi,
+        "min_open": lo_open,
+        "max_open": hi_open,
+        "equation": eq,
+    }
     if default is dataclasses.MISSING:
         return dataclasses.field(metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -53,11 +69,15 @@ class Parameters:
                 raise ModelError(f"{self.model} parameter '{f.name}' is not finite ({v})")
             lo, hi = m.get("min"), m.get("max")
             if lo is not None and (v < lo or (m.get("min_open") and v == lo)):
-                raise ModelError(f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
-                                 f"must be {'>' if m.get('min_open') else '>='} {lo:g}")
+                raise ModelError(
+                    f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
+                    f"must be {'>' if m.get('min_open') else '>='} {lo:g}"
+                )
             if hi is not None and (v > hi or (m.get("max_open") and v == hi)):
-                raise ModelError(f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
-                                 f"must be {'<' if m.get('max_open') else '<='} {hi:g}")
+                raise ModelError(
+                    f"{self.model} parameter '{f.name}' = {v:g} {m['units']} is out of range: "
+                    f"must be {'<' if m.get('max_open') else '<='} {hi:g}"
+                )
         self._check()
 
     def _check(self):
@@ -86,8 +106,7 @@ class Parameters:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ModelError(f"unknown {cls.model} parameter(s) {unknown} (known: {sorted(known)})")
-        missing = [f.name for f in dataclasses.fields(cls)
-                   if f.name not in d and f.default is dataclasses.MISSING]
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d and f.default is dataclasses.MISSING]
         if missing:
             raise ModelError(f"missing {cls.model} parameter(s) {missing}")
         return cls(**{k: v for k, v in d.items()})
@@ -119,8 +138,11 @@ class Parameters:
     # ---------------------------------------------------------------- files
     def _document(self) -> dict:
         values = self.to_dict()
-        return {"model": self.model, "parameters": values,
-                "units": {k: s["units"] for k, s in self.spec().items() if k in values}}
+        return {
+            "model": self.model,
+            "parameters": values,
+            "units": {k: s["units"] for k, s in self.spec().items() if k in values},
+        }
 
     def _emit(self, text: str, path) -> str:
         if path is not None:
@@ -168,8 +190,9 @@ class Parameters:
 
 
 def _read_text(path_or_text, suffix):
-    if isinstance(path_or_text, Path) or (isinstance(path_or_text, str) and "\n" not in path_or_text
-                                          and str(path_or_text).endswith(suffix)):
+    if isinstance(path_or_text, Path) or (
+        isinstance(path_or_text, str) and "\n" not in path_or_text and str(path_or_text).endswith(suffix)
+    ):
         p = Path(path_or_text)
         if not p.is_file():
             raise ModelError(f"{p}: parameter file not found")
@@ -193,13 +216,15 @@ class CuParameters(Parameters):
 
     model: ClassVar[str] = "Model-Cu"
 
-    phi_mu: float = param("degree", "intergranular (critical-state) friction angle", 0.0, 60.0,
-                          lo_open=True, eq="Eqs. 11-12")
+    phi_mu: float = param(
+        "degree", "intergranular (critical-state) friction angle", 0.0, 60.0, lo_open=True, eq="Eqs. 11-12"
+    )
     G0: float = param("1", "shear modulus constant", 0.0, 1e5, lo_open=True, eq="Eq. 6")
     K0: float = param("1", "bulk modulus constant", 0.0, 1e5, lo_open=True, eq="Eq. 7")
     n: float = param("1", "elastic pressure exponent", 0.0, 1.0, eq="Eqs. 6-7")
-    G_p: float = param("1", "plastic hardening constant (initial slope of eta - eps_d^p)", 0.0, 10.0,
-                       lo_open=True, eq="Eq. 9")
+    G_p: float = param(
+        "1", "plastic hardening constant (initial slope of eta - eps_d^p)", 0.0, 10.0, lo_open=True, eq="Eq. 9"
+    )
     D: float = param("1", "dilatancy constant", 0.0, 10.0, eq="Eq. 10")
     a_e: float | None = param("1", "e_ref grading law a_e,ref", 0.0, 5.0, lo_open=True, default=None, eq="Eq. 4a")
     b_e: float | None = param("1", "e_ref grading law b_e,ref", -5.0, 5.0, default=None, eq="Eq. 4a")
@@ -207,19 +232,24 @@ class CuParameters(Parameters):
     a_lambda: float | None = param("1", "lambda grading law a_lambda", -1.0, 2.0, default=None, eq="Eq. 4b")
     b_lambda: float | None = param("1", "lambda grading law b_lambda", -2.0, 2.0, default=None, eq="Eq. 4b")
     c_lambda: float | None = param("1", "lambda grading law c_lambda", 0.0, 100.0, default=None, eq="Eq. 4b")
-    e_ref: float | None = param("1", "CSL reference void ratio (single grading)", 0.0, 5.0, lo_open=True,
-                                default=None, eq="Eq. 3")
+    e_ref: float | None = param(
+        "1", "CSL reference void ratio (single grading)", 0.0, 5.0, lo_open=True, default=None, eq="Eq. 3"
+    )
     lam: float | None = param("1", "CSL slope lambda (single grading)", 0.0, 2.0, default=None, eq="Eq. 3")
 
     def _check(self):
         g = [getattr(self, k) is not None for k in _GRADING]
         direct = [self.e_ref is not None, self.lam is not None]
         if any(direct) and any(g):
-            raise ModelError("Model-Cu parameters: give either the grading law (a_e, b_e, c_e, a_lambda, b_lambda, "
-                             "c_lambda) or e_ref and lam, not both")
+            raise ModelError(
+                "Model-Cu parameters: give either the grading law (a_e, b_e, c_e, a_lambda, b_lambda, "
+                "c_lambda) or e_ref and lam, not both"
+            )
         if any(direct) and not all(direct):
-            raise ModelError(f"Model-Cu parameters: '{'lam' if self.e_ref is not None else 'e_ref'}' is missing "
-                             "(e_ref and lam go together)")
+            raise ModelError(
+                f"Model-Cu parameters: '{'lam' if self.e_ref is not None else 'e_ref'}' is missing "
+                "(e_ref and lam go together)"
+            )
         if not any(direct) and not all(g):
             missing = [k for k, ok in zip(_GRADING, g) if not ok]
             raise ModelError(f"missing Model-Cu parameter(s) {missing} (or give e_ref and lam)")
@@ -234,5 +264,7 @@ class CuParameters(Parameters):
 
         if not self.uses_grading_law:
             return self.e_ref, self.lam
-        return (grading_law(cu, self.a_e, self.b_e, self.c_e),
-                grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda))
+        return (
+            grading_law(cu, self.a_e, self.b_e, self.c_e),
+            grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda),
+        )

@@ -95,9 +95,21 @@ class TriaxialModel(Protocol):
     @classmethod
     def from_dict(cls, d: dict) -> TriaxialModel: ...
 
-    def integrate_batch(self, loading: str, *, Cu, confinement, e0, eps_max, n_increments: int = 2000,
-                        path=None, record_every: int = 1, reference: bool = False, errors: str = "flag",
-                        **options) -> dict: ...
+    def integrate_batch(
+        self,
+        loading: str,
+        *,
+        Cu,
+        confinement,
+        e0,
+        eps_max,
+        n_increments: int = 2000,
+        path=None,
+        record_every: int = 1,
+        reference: bool = False,
+        errors: str = "flag",
+        **options,
+    ) -> dict: ...
 
 
 #: the coefficients of the paper's grading law (Eq. 4)
@@ -141,14 +153,19 @@ def csl_from_fit(fit, *, material: str | None = None, Cu: float | None = None, w
             ok = np.isfinite(np.asarray(sub["e_ref"].values, float))
             if Cu is None and ok.sum() != 1:
                 raise ModelError(f"{who}: the fit holds gradings Cu = {cus[ok].tolist()}; choose one with Cu=")
-            j = int(np.flatnonzero(ok)[0]) if Cu is None else int(np.argmin(np.abs(np.nan_to_num(cus, nan=np.inf)
-                                                                                  - float(Cu))))
+            j = (
+                int(np.flatnonzero(ok)[0])
+                if Cu is None
+                else int(np.argmin(np.abs(np.nan_to_num(cus, nan=np.inf) - float(Cu))))
+            )
             if Cu is not None and not np.isclose(cus[j], float(Cu), rtol=1e-6):
                 raise ModelError(f"{who}: no grading Cu = {Cu:g} in the fit (Cu = {cus.tolist()})")
             sub = sub.isel(Cu=j)
     else:
-        raise ModelError(f"{who}: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, xi "
-                         f"(fit_grading_law, fit_csl_joint); variables: {sorted(map(str, ds.data_vars))}")
+        raise ModelError(
+            f"{who}: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, xi "
+            f"(fit_grading_law, fit_csl_joint); variables: {sorted(map(str, ds.data_vars))}"
+        )
     bad = [n for n in names if f"{n}_determined" in sub and not int(sub[f"{n}_determined"].values)]
     if bad:
         why = str(sub["not_determined"].values) if "not_determined" in sub else ""
@@ -195,14 +212,20 @@ def repr_html(model) -> str:
     rows = "".join(
         f"<tr><td><code>{html.escape(k)}</code></td><td>{v:.6g}</td><td>{html.escape(str(spec[k]['units']))}</td>"
         f"<td>{html.escape(str(spec[k]['long_name']))}</td><td>{html.escape(str(spec[k].get('equation') or ''))}</td></tr>"
-        for k, v in model.params.to_dict().items())
-    choices = ", ".join(f"{html.escape(str(k))} = {html.escape(str(v))}" for k, v in d.items()
-                        if k not in ("model", "parameters", "material", "units") and v not in (None, "", {}))
+        for k, v in model.params.to_dict().items()
+    )
+    choices = ", ".join(
+        f"{html.escape(str(k))} = {html.escape(str(v))}"
+        for k, v in d.items()
+        if k not in ("model", "parameters", "material", "units") and v not in (None, "", {})
+    )
     material = html.escape(str(getattr(model, "material", None) or "any material"))
-    return (f"<div class='triaxds-model'><strong>{html.escape(model.source)}</strong> ({material})"
-            + (f"<p>{choices}</p>" if choices else "")
-            + "<table><thead><tr><th>parameter</th><th>value</th><th>units</th><th>meaning</th><th>equation</th></tr>"
-            f"</thead><tbody>{rows}</tbody></table></div>")
+    return (
+        f"<div class='triaxds-model'><strong>{html.escape(model.source)}</strong> ({material})"
+        + (f"<p>{choices}</p>" if choices else "")
+        + "<table><thead><tr><th>parameter</th><th>value</th><th>units</th><th>meaning</th><th>equation</th></tr>"
+        f"</thead><tbody>{rows}</tbody></table></div>"
+    )
 
 
 def check_errors(errors: str) -> str:
@@ -274,23 +297,32 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
             j = int(np.argmax(bad[i]))
             if j < first[i]:
                 first[i] = j
-                lim = f"above {hi:g}" if hi is not None and a[i, j] > hi else f"below {lo:g}" if lo is not None \
-                    and a[i, j] < lo else "not finite"
-                why[i] = (f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
-                          f"is {lim}, outside the schema's range (the integration ran away): samples from there on "
-                          "are NaN").replace("  ", " ")
+                lim = (
+                    f"above {hi:g}"
+                    if hi is not None and a[i, j] > hi
+                    else f"below {lo:g}"
+                    if lo is not None and a[i, j] < lo
+                    else "not finite"
+                )
+                why[i] = (
+                    f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
+                    f"is {lim}, outside the schema's range (the integration ran away): samples from there on "
+                    "are NaN"
+                ).replace("  ", " ")
     flagged = [int(i) for i in np.flatnonzero(first < m)]
     if not flagged:
         return []
     if errors == "raise":
         r = flagged[0]
-        raise ModelError(f"{source} {loading}: specimen {r} (Cu = {float(np.ravel(cu)[r]):g}, p'0 = "
-                         f"{float(np.ravel(p0)[r]):g} kPa, e0 = {float(np.ravel(e0)[r]):g}): {why[r]}")
+        raise ModelError(
+            f"{source} {loading}: specimen {r} (Cu = {float(np.ravel(cu)[r]):g}, p'0 = "
+            f"{float(np.ravel(p0)[r]):g} kPa, e0 = {float(np.ravel(e0)[r]):g}): {why[r]}"
+        )
     status = np.asarray(out["status"]).astype(object)
     messages = list(out["info"].get("messages", [""] * n))
     for r in flagged:
         for k in keys:
-            arrays[k][r, first[r]:] = np.nan
+            arrays[k][r, first[r] :] = np.nan
         status[r] = "failed"
         messages[r] = f"{messages[r]}; {why[r]}" if messages[r] else why[r]
     for k in keys:
@@ -310,8 +342,17 @@ def batch_arrays(source: str, **values) -> tuple[np.ndarray, ...]:
     return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
 
 
-def check_range(source: str, name: str, a: np.ndarray, lo: float, hi: float, *, lo_allowed: bool = False,
-                hi_allowed: bool = True, note: str = "") -> None:
+def check_range(
+    source: str,
+    name: str,
+    a: np.ndarray,
+    lo: float,
+    hi: float,
+    *,
+    lo_allowed: bool = False,
+    hi_allowed: bool = True,
+    note: str = "",
+) -> None:
     """Refuse a specimen input outside its range: non-finite, below ``lo`` (equal to it unless ``lo_allowed``)
     or above ``hi`` (equal to it if not ``hi_allowed``); the :class:`ModelError` names the input, the value
     and the specimen."""
@@ -320,8 +361,9 @@ def check_range(source: str, name: str, a: np.ndarray, lo: float, hi: float, *, 
         bad = ~np.isfinite(a) | ((a < lo) if lo_allowed else (a <= lo)) | ((a > hi) if hi_allowed else (a >= hi))
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
-        raise ModelError(f"{source}: '{name}' = {a.ravel()[j]:g} (specimen {j}) outside the valid range "
-                         f"({lo:g}, {hi:g}){note}")
+        raise ModelError(
+            f"{source}: '{name}' = {a.ravel()[j]:g} (specimen {j}) outside the valid range ({lo:g}, {hi:g}){note}"
+        )
 
 
 def strain_path(source: str, n_increments: int, path=None) -> np.ndarray:
@@ -363,8 +405,10 @@ def flag_message(source: str, loading: str, status, messages, cu, p0, e0) -> str
     bad = np.flatnonzero(status != "ok")
     j = int(bad[0])
     kinds = ", ".join(f"{int((status == s).sum())} {s}" for s in STATUSES[1:] if (status == s).any())
-    return (f"{source} {loading}: {bad.size} specimen(s) flagged ({kinds}), first specimen {j} "
-            f"(Cu = {float(cu[j]):g}, p'0 = {float(p0[j]):g} kPa, e0 = {float(e0[j]):g}): {messages[j]}")
+    return (
+        f"{source} {loading}: {bad.size} specimen(s) flagged ({kinds}), first specimen {j} "
+        f"(Cu = {float(cu[j]):g}, p'0 = {float(p0[j]):g} kPa, e0 = {float(e0[j]):g}): {messages[j]}"
+    )
 
 
 __all__ = [

@@ -43,8 +43,14 @@ class FigureWarning(UserWarning):
     """A figure of a report could not be drawn; the report names it and its error in its place."""
 
 
-def build_report(archive_or_tree, path, *, format: str = "html", title: str | None = None,
-                 inputs: Sequence[str | os.PathLike] | None = None) -> Path:
+def build_report(
+    archive_or_tree,
+    path,
+    *,
+    format: str = "html",
+    title: str | None = None,
+    inputs: Sequence[str | os.PathLike] | None = None,
+) -> Path:
     """Write a report of an archive (HTML, self-contained; or Markdown with PNG figures beside it).
 
     Parameters
@@ -105,38 +111,65 @@ def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
     groups = discover_groups(tree)
     if not is_archive(tree, groups):
         where = f"{archive_path}: " if archive_path else ""
-        raise ArchiveError(f"{where}not a triaxds archive (no /tests, /simulations, /critical_state, /fits, "
-                           "/calibration or /comparison group and no triaxds schema attribute)")
+        raise ArchiveError(
+            f"{where}not a triaxds archive (no /tests, /simulations, /critical_state, /fits, "
+            "/calibration or /comparison group and no triaxds schema attribute)"
+        )
     if title is None:
-        title = str(tree.attrs.get("title") or (f"triaxds report: {archive_path.name}" if archive_path
-                                                else "triaxds report"))
+        title = str(
+            tree.attrs.get("title") or (f"triaxds report: {archive_path.name}" if archive_path else "triaxds report")
+        )
     name = archive_path.name if archive_path else "(in-memory tree)"
     summaries = {p: summarise_tests(ds) for p, ds in groups["tests"] + groups["simulation"] if "test" in ds.dims}
-    absent = [f"No {KIND_TITLES[k]} ({KIND_PATHS[k]} absent): that part of the report is left out."
-              for k in GROUP_KINDS if not groups[k]]
+    absent = [
+        f"No {KIND_TITLES[k]} ({KIND_PATHS[k]} absent): that part of the report is left out."
+        for k in GROUP_KINDS
+        if not groups[k]
+    ]
     figures = Figures()
     sections = [inventory_section(groups, summaries, figures, absent)]
-    for s in (critical_state_section(groups, summaries, figures), fits_section(groups, figures),
-              calibration_section(groups), comparison_section(groups, summaries, figures)):
+    for s in (
+        critical_state_section(groups, summaries, figures),
+        fits_section(groups, figures),
+        calibration_section(groups),
+        comparison_section(groups, summaries, figures),
+    ):
         if s is not None:
             sections.append(s)
-    settings = {"format": format, "title": title, "figure dpi": FIG_DPI, "rows shown open": OPEN_ROWS,
-                "panels per figure": MAX_PANELS}
+    settings = {
+        "format": format,
+        "title": title,
+        "figure dpi": FIG_DPI,
+        "rows shown open": OPEN_ROWS,
+        "panels per figure": MAX_PANELS,
+    }
     sections.append(provenance_section(tree, archive_path, in_paths, settings))
     mats = list(dict.fromkeys(m for s in summaries.values() for m in materials(s.coords) if m))
     n_tests = sum(summaries[p].coords.sizes["test"] for p, _ in groups["tests"] if p in summaries)
     n_sim = sum(summaries[p].coords.sizes["test"] for p, _ in groups["simulation"] if p in summaries)
-    summary = [("materials", len(mats)), ("tests", n_tests), ("simulated tests", n_sim),
-               ("critical states", sum(ds.sizes.get("test", 0) for _, ds in groups["critical_state"])),
-               ("fits", sum(len(groups[k]) for k in ("fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint"))),
-               ("parameter sets", len(groups["calibration"])), ("figures", len(figures.items))]
+    summary = [
+        ("materials", len(mats)),
+        ("tests", n_tests),
+        ("simulated tests", n_sim),
+        ("critical states", sum(ds.sizes.get("test", 0) for _, ds in groups["critical_state"])),
+        ("fits", sum(len(groups[k]) for k in ("fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint"))),
+        ("parameter sets", len(groups["calibration"])),
+        ("figures", len(figures.items)),
+    ]
     if figures.failures:
         summary.append(("figures failed", len(figures.failures)))
     for f in figures.failures:
-        warnings.warn(f"report: figure '{f['caption']}' ({f['function']}) failed: {f['error']}", FigureWarning,
-                      stacklevel=3)
-    ctx = dict(title=title, sections=sections, summary=summary, version=__version__, archive_name=name,
-               created=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"))
+        warnings.warn(
+            f"report: figure '{f['caption']}' ({f['function']}) failed: {f['error']}", FigureWarning, stacklevel=3
+        )
+    ctx = dict(
+        title=title,
+        sections=sections,
+        summary=summary,
+        version=__version__,
+        archive_name=name,
+        created=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+    )
     if format == "html":
         return write_html(out, ctx)
     return write_markdown(out, ctx, figures.items)

@@ -152,14 +152,27 @@ def value_cell(v, se=None, *, fixed: bool = False, positive: bool = False) -> Ce
     return Cell(f"{fmt(v)} ± {fmt(se, 2)}", "num" + (" warn" if abs(se) > 0.5 * abs(v) else ""))
 
 
-def table(columns: Sequence[str], rows: Iterable[Sequence], caption: str = "", *, collapsed: bool | None = None,
-          note: str = "") -> dict:
+def table(
+    columns: Sequence[str],
+    rows: Iterable[Sequence],
+    caption: str = "",
+    *,
+    collapsed: bool | None = None,
+    note: str = "",
+) -> dict:
     """A table block; folded into <details> when it has more than OPEN_ROWS rows (or when asked)."""
     rows = [[cell(c) for c in r] for r in rows]
     if collapsed is None:
         collapsed = len(rows) > OPEN_ROWS
-    return dict(type="table", columns=[str(c) for c in columns], rows=rows, caption=caption, collapsed=collapsed,
-                note=note, nrows=len(rows))
+    return dict(
+        type="table",
+        columns=[str(c) for c in columns],
+        rows=rows,
+        caption=caption,
+        collapsed=collapsed,
+        note=note,
+        nrows=len(rows),
+    )
 
 
 def para(text: str, cls: str = "") -> dict:
@@ -200,13 +213,25 @@ class Figures:
             buf = io.BytesIO()
             fig.savefig(buf, format="png", dpi=self.dpi, facecolor="white")
         except Exception as exc:  # noqa: BLE001 - any failure of a figure is reported in the report, by name
-            block = dict(type="figure_error", caption=caption, function=name,
-                         error=f"{type(exc).__name__}: {exc}".splitlines()[0])
+            block = dict(
+                type="figure_error",
+                caption=caption,
+                function=name,
+                error=f"{type(exc).__name__}: {exc}".splitlines()[0],
+            )
             self.failures.append(block)
             return block
         data = buf.getvalue()
         fname = f"fig{len(self.items) + 1:02d}-{slug(kind)}-{slug(material)}.png"
-        block = dict(type="figure", caption=caption, alt=f"{kind} of {material}".strip(), function=name, png=data,
-                     b64=base64.b64encode(data).decode("ascii"), filename=fname, src=fname)
+        block = dict(
+            type="figure",
+            caption=caption,
+            alt=f"{kind} of {material}".strip(),
+            function=name,
+            png=data,
+            b64=base64.b64encode(data).decode("ascii"),
+            filename=fname,
+            src=fname,
+        )
         self.items.append(block)
         return block

@@ -21,8 +21,18 @@ from ..figures.base import iter_test_blocks, per_test
 from ..figures.mohr import peak_states
 
 #: kinds of archive groups the report knows, in the order of the report
-GROUP_KINDS = ("tests", "simulation", "critical_state", "fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint",
-               "fit_csl_comparison", "calibration", "comparison")
+GROUP_KINDS = (
+    "tests",
+    "simulation",
+    "critical_state",
+    "fit_M",
+    "fit_csl",
+    "fit_grading_law",
+    "fit_csl_joint",
+    "fit_csl_comparison",
+    "calibration",
+    "comparison",
+)
 #: human-readable names of the kinds (for the inventory)
 KIND_TITLES = {
     "tests": "measured / DEM tests",
@@ -38,10 +48,16 @@ KIND_TITLES = {
 }
 #: the group each kind is expected at (used in the 'absent' lines of the inventory)
 KIND_PATHS = {
-    "tests": "/tests", "simulation": "/simulations/<name>", "critical_state": "/critical_state",
-    "fit_M": "/fits/M", "fit_csl": "/fits/csl", "fit_grading_law": "/fits/grading_law",
-    "fit_csl_joint": "/fits/csl_joint", "fit_csl_comparison": "/fits/csl_comparison",
-    "calibration": "/calibration/<name>", "comparison": "/comparison",
+    "tests": "/tests",
+    "simulation": "/simulations/<name>",
+    "critical_state": "/critical_state",
+    "fit_M": "/fits/M",
+    "fit_csl": "/fits/csl",
+    "fit_grading_law": "/fits/grading_law",
+    "fit_csl_joint": "/fits/csl_joint",
+    "fit_csl_comparison": "/fits/csl_comparison",
+    "calibration": "/calibration/<name>",
+    "comparison": "/comparison",
 }
 #: kinds whose groups hold samples (test x step): kept lazy, read block by block
 SAMPLE_KINDS = ("tests", "simulation")
@@ -54,8 +70,9 @@ def open_source(archive_or_tree):
     if isinstance(archive_or_tree, xr.Dataset):
         return xr.DataTree.from_dict({"/tests": archive_or_tree}), None
     if not isinstance(archive_or_tree, (str, os.PathLike)):
-        raise ArchiveError(f"expected an archive path, an xarray.DataTree or a Dataset, got "
-                           f"{type(archive_or_tree).__name__}")
+        raise ArchiveError(
+            f"expected an archive path, an xarray.DataTree or a Dataset, got {type(archive_or_tree).__name__}"
+        )
     path = Path(archive_or_tree)
     if not path.exists():
         raise ArchiveError(f"{path}: archive not found")
@@ -89,8 +106,12 @@ def _kind_from_attr(value: str) -> str | None:
             return "fit_csl"
     if v in ("test", "tests_dataset", "dataset", "measured", "dem"):
         return "tests"
-    for prefix, kind in (("simulat", "simulation"), ("critical", "critical_state"), ("calibrat", "calibration"),
-                         ("compar", "comparison")):
+    for prefix, kind in (
+        ("simulat", "simulation"),
+        ("critical", "critical_state"),
+        ("calibrat", "calibration"),
+        ("compar", "comparison"),
+    ):
         if v.startswith(prefix):
             return kind
     return None
@@ -108,8 +129,13 @@ def _kind_from_path(path: str) -> str | None:
     if top == "critical_state" and len(parts) == 1:
         return "critical_state"
     if top == "fits" and len(parts) == 2:
-        return {"m": "fit_M", "csl": "fit_csl", "grading_law": "fit_grading_law", "csl_joint": "fit_csl_joint",
-                "csl_comparison": "fit_csl_comparison"}.get(parts[1].lower())
+        return {
+            "m": "fit_M",
+            "csl": "fit_csl",
+            "grading_law": "fit_grading_law",
+            "csl_joint": "fit_csl_joint",
+            "csl_comparison": "fit_csl_comparison",
+        }.get(parts[1].lower())
     if top == "calibration" and len(parts) == 2:
         return "calibration"
     if top == "comparison" and len(parts) == 1:

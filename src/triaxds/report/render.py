@@ -45,17 +45,30 @@ def environment(fmt_: str):
 
     loader = jinja2.FunctionLoader(_template_source)
     if fmt_ == "html":
-        return jinja2.Environment(loader=loader, autoescape=jinja2.select_autoescape(
-            enabled_extensions=("html", "htm", "xml", "j2"), default_for_string=True, default=True),
-            trim_blocks=True, lstrip_blocks=True, undefined=jinja2.StrictUndefined)
+        return jinja2.Environment(
+            loader=loader,
+            autoescape=jinja2.select_autoescape(
+                enabled_extensions=("html", "htm", "xml", "j2"), default_for_string=True, default=True
+            ),
+            trim_blocks=True,
+            lstrip_blocks=True,
+            undefined=jinja2.StrictUndefined,
+        )
 
     def finalize(value):  # every {{ }} of the Markdown template is escaped unless marked safe
         if isinstance(value, Markup):
             return str(value)
         return md_escape("" if value is None else value)
 
-    env = jinja2.Environment(loader=loader, autoescape=False, finalize=finalize, trim_blocks=True,
-                             lstrip_blocks=True, undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    env = jinja2.Environment(
+        loader=loader,
+        autoescape=False,
+        finalize=finalize,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+    )
     env.filters["h"] = lambda v: Markup(html.escape(str(v), quote=True))
     env.filters["url"] = lambda v: Markup(urllib.parse.quote(str(v), safe="/#"))
     return env

@@ -67,10 +67,41 @@ from .discover import GROUP_KINDS, KIND_TITLES, TestSummary
 _KEY_NAMES = {"Cu": "Cu", "confinement": "confinement p′0", "e0": "e0"}
 
 #: names of fit statistics (shown in the statistics table, not as parameters)
-FIT_STATISTICS = ("ndata", "n_data", "n_points", "npoints", "n_tests", "nvarys", "n_varys", "nfree", "nfev",
-                  "chisqr", "chi_square", "redchi", "reduced_chi_square", "aic", "bic", "rsquared", "r_squared",
-                  "r2", "rmse", "residual_std", "success", "method", "message", "converged", "status",
-                  "n_materials", "n_gradings", "ier", "p_min", "p_max", "cu_min", "cu_max", "fit_message")
+FIT_STATISTICS = (
+    "ndata",
+    "n_data",
+    "n_points",
+    "npoints",
+    "n_tests",
+    "nvarys",
+    "n_varys",
+    "nfree",
+    "nfev",
+    "chisqr",
+    "chi_square",
+    "redchi",
+    "reduced_chi_square",
+    "aic",
+    "bic",
+    "rsquared",
+    "r_squared",
+    "r2",
+    "rmse",
+    "residual_std",
+    "success",
+    "method",
+    "message",
+    "converged",
+    "status",
+    "n_materials",
+    "n_gradings",
+    "ier",
+    "p_min",
+    "p_max",
+    "cu_min",
+    "cu_max",
+    "fit_message",
+)
 #: quantities that cannot be zero or negative: such a value is shown as impossible, not as a result
 POSITIVE = {"e_ref", "e_cs", "e_c", "e0", "a_e", "M", "lambda", "p_cs", "G0", "K0", "G_p", "phi_mu", "phi_cs", "D"}
 #: largest number of panels in one small-multiples figure
@@ -175,12 +206,31 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
             srcs = _str(c, "source")
             for src in dict.fromkeys(srcs):
                 t = c.isel({TEST_DIM: np.flatnonzero(srcs == src)})
-                summary.append([mat, src, path, fmt_list(_num(t, "Cu")), fmt_list(_num(t, "confinement")),
-                                fmt_list(_str(t, "drainage")), fmt_range(_num(t, "e0")), int(t.sizes[TEST_DIM])])
-    blocks.append(table(["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
-                        summary, "Tests per material and source", collapsed=len(summary) > 3 * OPEN_ROWS))
-    fit_m, fit_csl, law = _first(groups, "fit_M"), determined_only(_first(groups, "fit_csl")), \
-        determined_only(_first(groups, "fit_grading_law"))
+                summary.append(
+                    [
+                        mat,
+                        src,
+                        path,
+                        fmt_list(_num(t, "Cu")),
+                        fmt_list(_num(t, "confinement")),
+                        fmt_list(_str(t, "drainage")),
+                        fmt_range(_num(t, "e0")),
+                        int(t.sizes[TEST_DIM]),
+                    ]
+                )
+    blocks.append(
+        table(
+            ["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
+            summary,
+            "Tests per material and source",
+            collapsed=len(summary) > 3 * OPEN_ROWS,
+        )
+    )
+    fit_m, fit_csl, law = (
+        _first(groups, "fit_M"),
+        determined_only(_first(groups, "fit_csl")),
+        determined_only(_first(groups, "fit_grading_law")),
+    )
     tests_paths = [p for p, _ in groups["tests"]]
     for mat in mats:
         blocks.append(heading(f"Material {mat}" if mat else "Tests", anchor=f"inv-{slug(mat)}"))
@@ -192,12 +242,25 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
                 continue
             found.append((path, ds.isel({TEST_DIM: pos}), s.coords.isel({TEST_DIM: pos})))
             c = s.coords.isel({TEST_DIM: pos})
-            cols = [_str(c, "test_id"), _str(c, "source"), _num(c, "Cu").tolist(), _num(c, "confinement").tolist(),
-                    _str(c, "drainage"), _num(c, "e0").tolist(), (100 * s.max_eps_a[pos]).tolist(),
-                    s.n_samples[pos].tolist()]
+            cols = [
+                _str(c, "test_id"),
+                _str(c, "source"),
+                _num(c, "Cu").tolist(),
+                _num(c, "confinement").tolist(),
+                _str(c, "drainage"),
+                _num(c, "e0").tolist(),
+                (100 * s.max_eps_a[pos]).tolist(),
+                s.n_samples[pos].tolist(),
+            ]
             detail.extend(zip(*cols))
-        blocks.append(table(["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
-                            detail, f"All tests of {mat}" if mat else "All tests", collapsed=True))
+        blocks.append(
+            table(
+                ["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
+                detail,
+                f"All tests of {mat}" if mat else "All tests",
+                collapsed=True,
+            )
+        )
         # the figures show the measured tests of the material, else its first simulated set
         ref = next((f for f in found if f[0] in tests_paths), found[0] if found else None)
         if ref is None or ref[1].sizes.get("step", 0) == 0:
@@ -211,14 +274,28 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
             n = part.sizes[TEST_DIM]
             # the caption names the colour the figure picks (Cu, else confinement, else e0)
             colour = _KEY_NAMES.get(k := Encoding(sub_coords.isel({TEST_DIM: rows})).color_by, k)
-            lines = [x for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
-                     if f is not None and _fit_rows(f, mat) is not None]
-            blocks.append(figures.draw(
-                f"tests-{dr}", mat, f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
-                + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ") + "q/p′–ε_a, stress paths q–p′ and e–log p′"
-                + (f" with {' and '.join(lines)} from the fits" if lines else "") + f"; colour = {colour}",
-                plot_tests, part, fit_m=fit_m, csl=fit_csl, law=law if fit_csl is None else None,
-                title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}"))
+            lines = [
+                x
+                for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
+                if f is not None and _fit_rows(f, mat) is not None
+            ]
+            blocks.append(
+                figures.draw(
+                    f"tests-{dr}",
+                    mat,
+                    f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
+                    + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ")
+                    + "q/p′–ε_a, stress paths q–p′ and e–log p′"
+                    + (f" with {' and '.join(lines)} from the fits" if lines else "")
+                    + f"; colour = {colour}",
+                    plot_tests,
+                    part,
+                    fit_m=fit_m,
+                    csl=fit_csl,
+                    law=law if fit_csl is None else None,
+                    title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}",
+                )
+            )
     return dict(id="inventory", title="Test inventory", blocks=blocks)
 
 
@@ -243,23 +320,45 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
     fit_m = _first(groups, "fit_M")
     fit_csl, law = determined_only(_first(groups, "fit_csl")), determined_only(_first(groups, "fit_grading_law"))
     n = cs.sizes.get(TEST_DIM, 0)
-    ok_all = np.array([as_bool(x) for x in cs["at_critical_state"].values]) if "at_critical_state" in cs else \
-        np.ones(n, bool)
-    blocks = [para(f"{n} test(s) in {path}; {int(ok_all.sum())} at critical state, {int((~ok_all).sum())} flagged. "
-                   "Flagged tests ended while still dilating, contracting or changing stress; the reason is given "
-                   "per test.")]
+    ok_all = (
+        np.array([as_bool(x) for x in cs["at_critical_state"].values])
+        if "at_critical_state" in cs
+        else np.ones(n, bool)
+    )
+    blocks = [
+        para(
+            f"{n} test(s) in {path}; {int(ok_all.sum())} at critical state, {int((~ok_all).sum())} flagged. "
+            "Flagged tests ended while still dilating, contracting or changing stress; the reason is given "
+            "per test."
+        )
+    ]
     summ = []
     for mat in materials(cs):
         sub = sel_material(cs, mat)
-        okm = np.array([as_bool(x) for x in sub["at_critical_state"].values]) if "at_critical_state" in sub else \
-            np.ones(sub.sizes.get(TEST_DIM, 0), bool)
+        okm = (
+            np.array([as_bool(x) for x in sub["at_critical_state"].values])
+            if "at_critical_state" in sub
+            else np.ones(sub.sizes.get(TEST_DIM, 0), bool)
+        )
         eta = _num(sub, "eta_cs")[okm] if okm.any() else np.array([np.nan])
-        summ.append([mat, int(okm.size), Cell(int(okm.sum()), "num ok"),
-                     Cell(int((~okm).sum()), "num bad" if (~okm).any() else "num"),
-                     float(np.nanmean(eta)) if np.isfinite(eta).any() else float("nan"),
-                     float(np.nanstd(eta)) if np.isfinite(eta).sum() > 1 else float("nan")])
-    blocks.append(table(["material", "tests", "at critical state", "flagged", "mean η_cs (flag-free)", "std η_cs"],
-                        summ, "Critical states per material", collapsed=False))
+        summ.append(
+            [
+                mat,
+                int(okm.size),
+                Cell(int(okm.sum()), "num ok"),
+                Cell(int((~okm).sum()), "num bad" if (~okm).any() else "num"),
+                float(np.nanmean(eta)) if np.isfinite(eta).any() else float("nan"),
+                float(np.nanstd(eta)) if np.isfinite(eta).sum() > 1 else float("nan"),
+            ]
+        )
+    blocks.append(
+        table(
+            ["material", "tests", "at critical state", "flagged", "mean η_cs (flag-free)", "std η_cs"],
+            summ,
+            "Critical states per material",
+            collapsed=False,
+        )
+    )
     cols = [c for c in ("q_cs", "p_cs", "e_cs", "eta_cs") if c in cs]
     spread_of = {c: next((s for s in (f"{c}_std", f"{c}_spread", f"{c}_sd") if s in cs), None) for c in cols}
     names = {"q_cs": "q_cs [kPa]", "p_cs": "p′_cs [kPa]", "e_cs": "e_cs", "eta_cs": "η_cs"}
@@ -273,8 +372,15 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
         values = {c: _num(sub, c) for c in cols}
         spreads = {c: _num(sub, spread_of[c]) if spread_of[c] else None for c in cols}
         rows = []
-        for i, (tid, cu, pc, dr, e0) in enumerate(zip(_str(sub, "test_id", m), _num(sub, "Cu"), _num(sub, "confinement"),
-                                                      _str(sub, "drainage", m), _num(sub, "e0"))):
+        for i, (tid, cu, pc, dr, e0) in enumerate(
+            zip(
+                _str(sub, "test_id", m),
+                _num(sub, "Cu"),
+                _num(sub, "confinement"),
+                _str(sub, "drainage", m),
+                _num(sub, "e0"),
+            )
+        ):
             row = [tid, cu, pc, dr, e0]
             for c in cols:
                 se = spreads[c][i] if spreads[c] is not None else None
@@ -282,24 +388,57 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
             row.append(flags[i])
             row.append(reasons[i] if not flags[i] and "reason" in sub.variables else "")
             rows.append(row)
-        blocks.append(table(["test", "Cu", "confinement [kPa]", "drainage", "e0"] + [names[c] for c in cols]
-                            + ["at critical state", "reason"], rows, f"Critical states of {mat}".strip()))
+        blocks.append(
+            table(
+                ["test", "Cu", "confinement [kPa]", "drainage", "e0"]
+                + [names[c] for c in cols]
+                + ["at critical state", "reason"],
+                rows,
+                f"Critical states of {mat}".strip(),
+            )
+        )
         if "p_cs" in sub and m > 0:
             lines = "the fitted M line" if _fit_rows(fit_m, mat) is not None else ""
             if _fit_rows(fit_csl, mat) is not None or _fit_rows(law, mat) is not None:
                 lines += (" and " if lines else "") + "the CSLs (Eq. 3)"
-            blocks.append(figures.draw("critical states", mat, f"{mat}: critical states in q–p′ and e–log p′"
-                                       + (f" with {lines}" if lines else "") + "; colour = Cu, marker = confinement",
-                                       plot_csl, cs, fit_m, fit_csl, law=law if fit_csl is None else None, material=mat))
+            blocks.append(
+                figures.draw(
+                    "critical states",
+                    mat,
+                    f"{mat}: critical states in q–p′ and e–log p′"
+                    + (f" with {lines}" if lines else "")
+                    + "; colour = Cu, marker = confinement",
+                    plot_csl,
+                    cs,
+                    fit_m,
+                    fit_csl,
+                    law=law if fit_csl is None else None,
+                    material=mat,
+                )
+            )
             pm = sel_material(peaks, mat) if peaks is not None else None
             if pm is not None and pm.sizes[TEST_DIM]:
-                blocks.append(figures.draw(
-                    "Mohr-Coulomb", mat, f"{mat}: Mohr circles at the peak stress ratio ({peaks_path}) and at critical "
-                    "state, Mohr-Coulomb envelopes (c′ = 0) with the friction angles at peak and at critical state",
-                    plot_mohr_coulomb, pm, cs, fit_m=_fit_rows(fit_m, mat), material=mat))
+                blocks.append(
+                    figures.draw(
+                        "Mohr-Coulomb",
+                        mat,
+                        f"{mat}: Mohr circles at the peak stress ratio ({peaks_path}) and at critical "
+                        "state, Mohr-Coulomb envelopes (c′ = 0) with the friction angles at peak and at critical state",
+                        plot_mohr_coulomb,
+                        pm,
+                        cs,
+                        fit_m=_fit_rows(fit_m, mat),
+                        material=mat,
+                    )
+                )
             else:
-                blocks.append(para(f"No Mohr-Coulomb figure for {mat}: the peak states need the tests' samples "
-                                   "(no tests group of this material).", cls="absent"))
+                blocks.append(
+                    para(
+                        f"No Mohr-Coulomb figure for {mat}: the peak states need the tests' samples "
+                        "(no tests group of this material).",
+                        cls="absent",
+                    )
+                )
     return dict(id="critical-states", title="Critical states", blocks=blocks)
 
 
@@ -391,11 +530,15 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
                 se = float(sda.values) if sda.ndim == 0 else None
             fixed = False
             if f"{p}_vary" in ds:
-                fixed = not as_bool(ds[f"{p}_vary"].isel({d: i for d, i in sel.items()
-                                                           if d in ds[f"{p}_vary"].dims}).values)
+                fixed = not as_bool(
+                    ds[f"{p}_vary"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_vary"].dims}).values
+                )
             anyval |= not is_missing(v)
-            flag = ds[f"{p}_determined"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_determined"].dims}) \
-                if f"{p}_determined" in ds else None
+            flag = (
+                ds[f"{p}_determined"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_determined"].dims})
+                if f"{p}_determined" in ds
+                else None
+            )
             if (flag is not None and flag.ndim == 0 and int(flag.values) == 0) or ds[p].attrs.get("determined") == 0:
                 row.append(Cell("not determined", "num bad"))  # never the value of a parameter the data do not fix
                 undetermined += 1
@@ -407,10 +550,18 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
             rows.append(row)
     units = {p: ds[p].attrs.get("units") for p in params}
     cols = list(dims) + [f"{p} [{units[p]}]" if units[p] not in (None, "", "1") else p for p in params]
-    blocks.append(table(cols, rows, f"Parameters ({path}): value ± standard error",
-                        note="" if not undetermined else f"{undetermined} value(s) not determined by the data "
-                        "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
-                        "shown in red, not as results."))
+    blocks.append(
+        table(
+            cols,
+            rows,
+            f"Parameters ({path}): value ± standard error",
+            note=""
+            if not undetermined
+            else f"{undetermined} value(s) not determined by the data "
+            "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
+            "shown in red, not as results.",
+        )
+    )
     if stats:
         sdims = _index_dims(ds, stats)
         srows = []
@@ -443,11 +594,15 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
                     r.append(Cell(fmt(v, 3), "num" + (" strong" if np.isfinite(v) and i != j and abs(v) > 0.9 else "")))
                 crow.append(r)
         if crow:
-            blocks.append(table(lead + [""] + pn2, crow, f"Correlations of the parameters ({name}; |r| > 0.9 "
-                                                           "highlighted)"))
-    settings = [[k, attr_text(v)] for k, v in ds.attrs.items()
-                if k not in ("title", "description", "long_name", "triaxds_kind", "warning", *skip_attrs)
-                and not _is_report_attr(k, v)]
+            blocks.append(
+                table(lead + [""] + pn2, crow, f"Correlations of the parameters ({name}; |r| > 0.9 highlighted)")
+            )
+    settings = [
+        [k, attr_text(v)]
+        for k, v in ds.attrs.items()
+        if k not in ("title", "description", "long_name", "triaxds_kind", "warning", *skip_attrs)
+        and not _is_report_attr(k, v)
+    ]
     if settings:
         blocks.append(table(["setting", "value"], settings, "Fit settings", collapsed=len(settings) > 6))
     reports = [(k, v) for k, v in ds.attrs.items() if _is_report_attr(k, v)]
@@ -467,26 +622,45 @@ def _routes_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
             for k, par in enumerate(str(x) for x in sub["param"].values):
                 g = sub.isel(param=k)
                 d, ds_ = _scalar(g, "difference"), _scalar(g, "difference_sigma")
-                rows.append([mat, par, value_cell(_scalar(g, "two_stage"), _scalar(g, "two_stage_stderr")),
-                             value_cell(_scalar(g, "joint"), _scalar(g, "joint_stderr")),
-                             d if d is not None else float("nan"), ds_ if ds_ is not None else float("nan")])
-        blocks.append(table(["material", "parameter", "two-stage", "joint", "joint − two-stage", "difference / σ"],
-                            rows, f"Eq. 4 parameters by both routes ({path})"))
+                rows.append(
+                    [
+                        mat,
+                        par,
+                        value_cell(_scalar(g, "two_stage"), _scalar(g, "two_stage_stderr")),
+                        value_cell(_scalar(g, "joint"), _scalar(g, "joint_stderr")),
+                        d if d is not None else float("nan"),
+                        ds_ if ds_ is not None else float("nan"),
+                    ]
+                )
+        blocks.append(
+            table(
+                ["material", "parameter", "two-stage", "joint", "joint − two-stage", "difference / σ"],
+                rows,
+                f"Eq. 4 parameters by both routes ({path})",
+            )
+        )
     diffs = [v for v in ("e_c_max_abs_difference", "e_c_rms_difference") if v in cmp]
     if diffs:
         rows = [[mat] + [_scalar(sel_material(cmp, mat), v) for v in diffs] for mat in materials(cmp)]
-        blocks.append(table(["material"] + ["max |Δe_c|" if "max" in v else "rms Δe_c" for v in diffs], rows,
-                            "Difference of the critical void ratio over the data range (joint − two-stage)",
-                            collapsed=False))
+        blocks.append(
+            table(
+                ["material"] + ["max |Δe_c|" if "max" in v else "rms Δe_c" for v in diffs],
+                rows,
+                "Difference of the critical void ratio over the data range (joint − two-stage)",
+                collapsed=False,
+            )
+        )
     return blocks
 
 
 def fits_section(groups, figures: Figures) -> dict | None:
     """Fits of M, Eq. 3 and Eq. 4 (tables), both routes of Eq. 4 side by side, the grading-law figures."""
-    kinds = [("fit_M", "Critical stress ratio M (q = M p′)"),
-             ("fit_csl", "Critical-state lines, Eq. 3: e_c = e_ref − λ (p′/p_at)^ξ"),
-             ("fit_grading_law", "Grading law, Eq. 4 (two-stage): e_ref, λ = a + b exp(−c Cu)"),
-             ("fit_csl_joint", "Grading law, Eq. 4 (joint fit of all critical states)")]
+    kinds = [
+        ("fit_M", "Critical stress ratio M (q = M p′)"),
+        ("fit_csl", "Critical-state lines, Eq. 3: e_c = e_ref − λ (p′/p_at)^ξ"),
+        ("fit_grading_law", "Grading law, Eq. 4 (two-stage): e_ref, λ = a + b exp(−c Cu)"),
+        ("fit_csl_joint", "Grading law, Eq. 4 (joint fit of all critical states)"),
+    ]
     if not any(groups[k] for k, _ in kinds) and not groups["fit_csl_comparison"]:
         return None
     blocks = []
@@ -506,27 +680,50 @@ def fits_section(groups, figures: Figures) -> dict | None:
                 continue
             for n in names:
                 va, vb = _scalar(a, n), _scalar(b, n)
-                rows.append([mat, n, value_cell(va, _scalar(a, f"{n}_stderr")),
-                             value_cell(vb, _scalar(b, f"{n}_stderr")),
-                             (vb - va) if va is not None and vb is not None else float("nan")])
+                rows.append(
+                    [
+                        mat,
+                        n,
+                        value_cell(va, _scalar(a, f"{n}_stderr")),
+                        value_cell(vb, _scalar(b, f"{n}_stderr")),
+                        (vb - va) if va is not None and vb is not None else float("nan"),
+                    ]
+                )
         if rows:
             blocks.append(heading("Two-stage vs joint fit of Eq. 4", anchor="fit-compare"))
-            blocks.append(table(["material", "parameter", "two-stage", "joint", "joint − two-stage"], rows,
-                                "Eq. 4 parameters by both routes"))
+            blocks.append(
+                table(
+                    ["material", "parameter", "two-stage", "joint", "joint − two-stage"],
+                    rows,
+                    "Eq. 4 parameters by both routes",
+                )
+            )
     if fit_csl is not None or law is not None or joint is not None:
         mats = list(dict.fromkeys(m for d in (fit_csl, law, joint) if d is not None for m in materials(d)))
         for mat in mats:
             one = _fit_rows(fit_csl, mat)
-            has_cu = one is not None and "Cu" in one.dims and one.sizes.get("Cu", 0) > 0 \
+            has_cu = (
+                one is not None
+                and "Cu" in one.dims
+                and one.sizes.get("Cu", 0) > 0
                 and np.isfinite(np.asarray(one["Cu"].values, float)).any()
+            )
             if not has_cu and _fit_rows(law, mat) is None and _fit_rows(joint, mat) is None:
                 continue
             blocks.append(heading(f"Material {mat}" if mat else "Grading law", anchor=f"fitfig-{slug(mat)}"))
-            blocks.append(figures.draw("grading law", mat, f"{mat}: e_ref and λ against Cu, Eq. 3 per grading "
-                                       "(error bars: 1 standard error) and the Eq. 4 curves".strip(),
-                                       plot_grading_law, shown["csl"] if has_cu else None,
-                                       shown["law"] if _fit_rows(law, mat) is not None else None, material=mat,
-                                       joint=shown["joint"] if _fit_rows(joint, mat) is not None else None))
+            blocks.append(
+                figures.draw(
+                    "grading law",
+                    mat,
+                    f"{mat}: e_ref and λ against Cu, Eq. 3 per grading "
+                    "(error bars: 1 standard error) and the Eq. 4 curves".strip(),
+                    plot_grading_law,
+                    shown["csl"] if has_cu else None,
+                    shown["law"] if _fit_rows(law, mat) is not None else None,
+                    material=mat,
+                    joint=shown["joint"] if _fit_rows(joint, mat) is not None else None,
+                )
+            )
     return dict(id="fits", title="Fits: M, Eq. 3 and Eq. 4", blocks=blocks)
 
 
@@ -541,26 +738,51 @@ def calibration_section(groups) -> dict | None:
     for path, ds in groups["calibration"]:
         name = path.rstrip("/").split("/")[-1]
         blocks.append(heading(f"Parameter set {name}", anchor=f"cal-{slug(path)}"))
-        info = [(k, ds.attrs[k]) for k in ("model", "source", "material", "method", "tests", "vary", "fixed",
-                                           "success", "message", "created") if k in ds.attrs]
+        info = [
+            (k, ds.attrs[k])
+            for k in (
+                "model",
+                "source",
+                "material",
+                "method",
+                "tests",
+                "vary",
+                "fixed",
+                "success",
+                "message",
+                "created",
+            )
+            if k in ds.attrs
+        ]
         if info:
             blocks.append(table(["", ""], [[k, attr_text(v)] for k, v in info], "Calibration", collapsed=False))
         params, stats, _ = param_names(ds)
         if params or stats:
-            blocks.extend(fit_blocks("Parameters", path, ds, anchor=f"calp-{slug(path)}",
-                                     skip_attrs=[k for k, _ in info])[1:])
+            blocks.extend(
+                fit_blocks("Parameters", path, ds, anchor=f"calp-{slug(path)}", skip_attrs=[k for k, _ in info])[1:]
+            )
         else:  # parameters only as attributes (e.g. a model's to_dict)
             skip = {"triaxds_kind", "history", "schema", "Conventions"} | {k for k, _ in info}
-            rows = [[k, attr_text(v)] for k, v in ds.attrs.items()
-                    if k not in skip and (not isinstance(v, str) or len(v) < 200)]
+            rows = [
+                [k, attr_text(v)]
+                for k, v in ds.attrs.items()
+                if k not in skip and (not isinstance(v, str) or len(v) < 200)
+            ]
             blocks.append(table(["parameter", "value"], rows, "Parameters"))
         for key, val in ds.attrs.items():
             if isinstance(val, str) and len(val) >= 200 and key != "history":
                 blocks.append(pre(val, caption=key))
-        summary.append([path, attr_text(ds.attrs.get("model", ds.attrs.get("source", "—"))),
-                        attr_text(ds.attrs.get("material", "—")), len(params)])
-    blocks.insert(0, table(["group", "model", "material", "parameters"], summary, "Calibrated parameter sets",
-                           collapsed=False))
+        summary.append(
+            [
+                path,
+                attr_text(ds.attrs.get("model", ds.attrs.get("source", "—"))),
+                attr_text(ds.attrs.get("material", "—")),
+                len(params),
+            ]
+        )
+    blocks.insert(
+        0, table(["group", "model", "material", "parameters"], summary, "Calibrated parameter sets", collapsed=False)
+    )
     return dict(id="calibration", title="Calibrated parameter sets", blocks=blocks)
 
 
@@ -587,7 +809,7 @@ def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
     if "candidate" in cmp.dims and "test" in cmp.dims:
         mats = materials(cmp)
         frames = []
-        for mat in ([""] if len(mats) == 1 else [""] + mats):
+        for mat in [""] if len(mats) == 1 else [""] + mats:
             r = _ranked(cmp if mat == "" else sel_material(cmp, mat))
             if r is None:
                 frames = []
@@ -597,11 +819,18 @@ def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
         if frames:
             df = pd.concat(frames, ignore_index=True)
             df = df[[c for c in df.columns if not df[c].isna().all()]]
-            blocks.append(para("Score = mean of the normalised RMSE of q and of the volumetric variable (e, else "
-                               "ε_v; u for undrained tests); rank 1 is the best. Errors are candidate minus "
-                               "reference."))
-            blocks.append(table(list(df.columns), df.itertuples(index=False), "Ranked candidates",
-                                collapsed=len(df) > 3 * OPEN_ROWS))
+            blocks.append(
+                para(
+                    "Score = mean of the normalised RMSE of q and of the volumetric variable (e, else "
+                    "ε_v; u for undrained tests); rank 1 is the best. Errors are candidate minus "
+                    "reference."
+                )
+            )
+            blocks.append(
+                table(
+                    list(df.columns), df.itertuples(index=False), "Ranked candidates", collapsed=len(df) > 3 * OPEN_ROWS
+                )
+            )
         keys = [c for c in ("test_id", "material", "Cu", "confinement", "drainage", "e0") if c in cmp.variables]
         metrics = [v for v in num if set(cmp[v].dims) == {"test", "candidate"}]
         metrics = [v for v in metrics if np.isfinite(np.asarray(cmp[v].values, float)).any()]
@@ -619,22 +848,40 @@ def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
         group_cols = [c for c in ("material", "candidate", "source", "model", "variable") if c in df.columns]
         if group_cols:
             g = df.groupby(group_cols, dropna=False)[num].mean(numeric_only=True).reset_index()
-            blocks.append(table(group_cols + [f"mean {n}" for n in num], g[group_cols + num].itertuples(index=False),
-                                "Mean metrics", collapsed=False))
+            blocks.append(
+                table(
+                    group_cols + [f"mean {n}" for n in num],
+                    g[group_cols + num].itertuples(index=False),
+                    "Mean metrics",
+                    collapsed=False,
+                )
+            )
         order = [c for c in df.columns if c not in num] + num
         blocks.append(table(order, df[order].itertuples(index=False), f"Per-test metrics ({path})", collapsed=True))
     else:
         blocks.append(para(f"{path} holds no numeric metrics.", cls="absent"))
-    for key, label in (("unmatched_reference_tests", "Reference tests without a match"),
-                       ("unmatched_candidate_tests", "Simulated tests matching no reference test"),
-                       ("ambiguous_matches", "Ambiguous matches (the closest e0 was used)"),
-                       ("unmatched", "Unmatched tests")):
+    for key, label in (
+        ("unmatched_reference_tests", "Reference tests without a match"),
+        ("unmatched_candidate_tests", "Simulated tests matching no reference test"),
+        ("ambiguous_matches", "Ambiguous matches (the closest e0 was used)"),
+        ("unmatched", "Unmatched tests"),
+    ):
         val = cmp.attrs.get(key)
         if val is not None and str(attr_text(val)).strip():
             blocks.append(para(f"{label}: {attr_text(val)}", cls="absent"))
-    settings = [[k, attr_text(v)] for k, v in cmp.attrs.items()
-                if k not in ("title", "triaxds_kind", "unmatched_reference_tests", "unmatched_candidate_tests",
-                             "ambiguous_matches", "unmatched")]
+    settings = [
+        [k, attr_text(v)]
+        for k, v in cmp.attrs.items()
+        if k
+        not in (
+            "title",
+            "triaxds_kind",
+            "unmatched_reference_tests",
+            "unmatched_candidate_tests",
+            "ambiguous_matches",
+            "unmatched",
+        )
+    ]
     if settings:
         blocks.append(table(["setting", "value"], settings, "Comparison settings", collapsed=True))
     return blocks
@@ -656,25 +903,43 @@ def comparison_section(groups, summaries, figures: Figures) -> dict | None:
             if not sim_m:
                 continue
             base = ref_m or sim_m
-            conds = sorted(set(c for d in base for c in conditions(d)), key=lambda c: (c[0], c[1], c[2], np.nan_to_num(c[3], nan=-1.0)))
+            conds = sorted(
+                set(c for d in base for c in conditions(d)),
+                key=lambda c: (c[0], c[1], c[2], np.nan_to_num(c[3], nan=-1.0)),
+            )
             srcs = fmt_list(str(s) for d in ref_m + sim_m for s in _str(d, "source"))
             blocks.append(heading(f"Material {mat}" if mat else "Data vs models", anchor=f"cmp-{slug(mat)}"))
             drains = list(dict.fromkeys(c[2] for c in conds))
             if all(sum(c[2] == dr for c in conds) <= FIG21_MAX_ROWS for dr in drains):
                 for dr in drains:  # few conditions: the paper's Fig. 21 layout, every test of each condition
-                    blocks.append(figures.draw(f"data vs models, {dr}", mat,
-                                               f"{mat}, {dr}: q–ε_a and e–log p′ per grading, confinement and e0; "
-                                               f"every test of {srcs}", plot_comparison, ref_m + sim_m, material=mat,
-                                               drainage=dr))
+                    blocks.append(
+                        figures.draw(
+                            f"data vs models, {dr}",
+                            mat,
+                            f"{mat}, {dr}: q–ε_a and e–log p′ per grading, confinement and e0; every test of {srcs}",
+                            plot_comparison,
+                            ref_m + sim_m,
+                            material=mat,
+                            drainage=dr,
+                        )
+                    )
                 continue
             shown = spread(conds, MAX_PANELS)
             note = "" if len(shown) == len(conds) else f" (showing {len(shown)} of {len(conds)} conditions)"
             for what, label in (("q", "q–ε_a"), ("e", "e–log p′")):
                 if what == "e" and not any(v in d.variables for d in ref_m + sim_m for v in ("e", "eps_v")):
                     continue
-                blocks.append(figures.draw(f"data vs models, {label}", mat, f"{mat}: {label}, every test of each "
-                                           f"condition shown, {srcs}{note}", plot_comparison_panels,
-                                           ref_m + sim_m, what=what, conds=shown))
+                blocks.append(
+                    figures.draw(
+                        f"data vs models, {label}",
+                        mat,
+                        f"{mat}: {label}, every test of each condition shown, {srcs}{note}",
+                        plot_comparison_panels,
+                        ref_m + sim_m,
+                        what=what,
+                        conds=shown,
+                    )
+                )
     for path, cmp in groups["comparison"]:
         blocks.append(heading("Comparison metrics", anchor=f"cmpt-{slug(path)}"))
         blocks.extend(comparison_table_blocks(path, cmp))
@@ -701,9 +966,11 @@ def provenance_section(tree, archive_path, inputs, settings) -> dict:
     from .. import __version__
 
     blocks = []
-    rows = [["triaxds version", __version__],
-            ["report created (UTC)", _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()],
-            ["Python", platform.python_version()]]
+    rows = [
+        ["triaxds version", __version__],
+        ["report created (UTC)", _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()],
+        ["Python", platform.python_version()],
+    ]
     for mod in ("numpy", "xarray", "lmfit", "matplotlib", "jinja2"):
         m = sys.modules.get(mod)
         if m is None:
@@ -729,14 +996,23 @@ def provenance_section(tree, archive_path, inputs, settings) -> dict:
         if arows:
             blocks.append(table(["attribute", "value"], arows, "Archive attributes"))
         if hist:
-            blocks.append(pre(attr_text(hist) if not isinstance(hist, str) else hist, caption="Archive history",
-                              collapsed=False))
+            blocks.append(
+                pre(attr_text(hist) if not isinstance(hist, str) else hist, caption="Archive history", collapsed=False)
+            )
     grows = []
     for node in tree.subtree:
         if node.path == "/":
             continue
-        for k in ("history", "created", "date_created", "triaxds_version", "settings", "source_file", "input_files",
-                  "sha256"):
+        for k in (
+            "history",
+            "created",
+            "date_created",
+            "triaxds_version",
+            "settings",
+            "source_file",
+            "input_files",
+            "sha256",
+        ):
             if k in node.attrs:
                 grows.append([node.path, k, attr_text(node.attrs[k])])
     if grows:
@@ -744,6 +1020,20 @@ def provenance_section(tree, archive_path, inputs, settings) -> dict:
     return dict(id="provenance", title="Provenance", blocks=blocks)
 
 
-__all__ = ["FIT_STATISTICS", "POSITIVE", "calibration_section", "comparison_section", "comparison_table_blocks",
-           "critical_state_section", "determined_only", "fit_blocks", "fits_section", "inventory_section", "materials", "param_names",
-           "provenance_section", "sel_material", "sha256"]
+__all__ = [
+    "FIT_STATISTICS",
+    "POSITIVE",
+    "calibration_section",
+    "comparison_section",
+    "comparison_table_blocks",
+    "critical_state_section",
+    "determined_only",
+    "fit_blocks",
+    "fits_section",
+    "inventory_section",
+    "materials",
+    "param_names",
+    "provenance_section",
+    "sel_material",
+    "sha256",
+]
