@@ -197,3 +197,22 @@ def test_validate_cleans_up_after_a_killed_writer(tmp_path, capsys, archive):
     rc, out, _err = _run(capsys, "validate", archive)
     assert rc == 0 and "removed .a.nc." in out and "(left by a killed writer)" in out and "OK (1 tests)" in out
     assert not list(tmp_path.glob(".a.nc.*.tmp"))
+
+
+def test_closed_pipe_is_not_an_error():
+    """``triaxds info X | head -1``: the reader closes the pipe; triaxds stops quietly, no error line."""
+    import subprocess
+    import sys
+    from importlib import resources
+
+    archive = resources.files("triaxds") / "data" / "dem_campaign.nc"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "triaxds.cli", "info", str(archive)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before triaxds writes
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 0
+    assert "Broken pipe" not in err and "Traceback" not in err

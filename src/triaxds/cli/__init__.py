@@ -10,6 +10,7 @@ arguments, returning an exit status); they share the argument helpers of :mod:`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .. import __version__
@@ -110,7 +111,13 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers, not at interpreter exit
+        return status
+    except BrokenPipeError:  # the reader went away (``triaxds info X | head``): nothing more to say
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the final flush at exit does not raise again
+        return 0
     except TriaxdsError as exc:
         print(f"triaxds: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
