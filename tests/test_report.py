@@ -638,3 +638,36 @@ def test_test_figure_caption_names_the_colour_the_figure_uses(tmp_path):
     ds = triaxds.build_tests([_curve("toyoura", "experiment", 1.5, pc, "drained", 0.80) for pc in (100.0, 400.0)])
     text = report.build_report(xr.DataTree.from_dict({"tests": ds}), tmp_path / "one_grading.html").read_text()
     assert "colour = confinement p′0" in text and "colour = Cu" not in text
+
+
+def test_compression_tests_get_their_own_e_log_p_figure(tmp_path):
+    """A material with an isotropic compression test beside triaxial tests: the report draws the isotropic
+    test in e-log p' alone (it has no q to put in the shearing panels, which would be empty) and the
+    shearing figure counts the triaxial tests only; no figure fails (a FigureWarning is an error here)."""
+    from pathlib import Path
+
+    from triaxds.reproduce import grainlearning_file
+
+    fix = Path(__file__).resolve().parent / "data" / "fixtures" / "compression"
+    iso = triaxds.read_table(
+        fix / "iso_dense_MPa.csv",
+        columns={"p'": "p", "Void ratio": "e"},
+        material="toyoura",
+        test_type="isotropic_compression",
+        test_id="ISO-D1",
+    )
+    tri = triaxds.read_table(
+        grainlearning_file("TriaxExperimental_Test_0.5.data"),
+        columns={"e_z": "eps_a", "e_v": "eps_v", "s33_over_s11": "stress_ratio"},
+        units={"eps_a": "%", "eps_v": "%"},
+        material="toyoura",
+        drainage="drained",
+        confinement=500.0,
+        e0=0.68,
+        test_id="GL-0.5MPa",
+    )
+    archive = triaxds.to_archive(triaxds.combine([iso, tri]), tmp_path / "mixed.nc", mode="w")
+    text = report.build_report(archive, tmp_path / "mixed.html").read_text()
+    assert "all 1 isotropic compression test(s) — e–log p′" in text
+    assert "all 1 drained test(s)" in text  # the triaxial test alone, not 2
+    assert "all 2 drained test(s)" not in text

@@ -44,7 +44,7 @@ from ..figures.compare import conditions, plot_comparison, plot_comparison_panel
 from ..figures.csl import plot_csl, plot_grading_law
 from ..figures.mohr import plot_mohr_coulomb
 from ..figures.tests import plot_tests
-from ..schema import TEST_DIM
+from ..schema import SHEAR_TYPES, TEST_DIM, test_types
 from .blocks import (
     OPEN_ROWS,
     Cell,
@@ -268,8 +268,29 @@ def inventory_section(groups, summaries: dict[str, TestSummary], figures: Figure
         path, sub, sub_coords = ref
         src = fmt_list(_str(sub_coords, "source"))
         drains = list(dict.fromkeys(_str(sub, "drainage")))
+        # shearing panels for triaxial tests; compression tests (isotropic, oedometer) have no q to draw
+        types = test_types(sub)
+        shear = np.isin(types, SHEAR_TYPES)
+        for tt in dict.fromkeys(types[~shear].tolist()):
+            part = sub.isel({TEST_DIM: np.flatnonzero(types == tt)})
+            n, what = part.sizes[TEST_DIM], tt.replace("_", " ")
+            if "p" not in part.variables or not bool(np.isfinite(part["p"]).any()):
+                continue  # an oedometer record without p' has no e-log p' curve
+            blocks.append(
+                figures.draw(
+                    f"tests-{tt}",
+                    mat,
+                    f"{mat} ({src}, {path}): all {n} {what} test(s) — e–log p′",
+                    plot_tests,
+                    part,
+                    kinds=["e-p"],
+                    title=f"{mat}: {n} {what} test{'s' if n != 1 else ''}",
+                )
+            )
         for dr in drains:
-            rows = np.flatnonzero(_str(sub, "drainage") == dr)
+            rows = np.flatnonzero((_str(sub, "drainage") == dr) & shear)
+            if rows.size == 0:
+                continue
             part = sub.isel({TEST_DIM: rows})
             n = part.sizes[TEST_DIM]
             # the caption names the colour the figure picks (Cu, else confinement, else e0)
