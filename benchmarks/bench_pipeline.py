@@ -13,7 +13,7 @@ Rows (sizes 1, 100, 1,000, 10,000; ``--big`` adds 100,000 where it fits in a few
   :func:`~triaxds.critical_state.window_critical_state` called test by test, as ``extract_critical_state``
   did before issue 16), with a check that both give the same flags.  Goal: < 2 s at 10,000 tests.
 * ``fit_csl_joint``: peak memory of the joint Eq. 3+4 fit against the previous starting-value search
-  (a (784, n, 4) design array, kept below as ``_previous_joint_init``).  Goal: O(1) beyond the data.
+  (a (784, n, 4) design array, kept as ``critical_state._joint_init_reference``).  Goal: O(1) beyond the data.
 * ``threads``: wall time of the kernels and of ``extract_critical_state`` on 2 threads against 1
   (:func:`triaxds.parallel.threads`).  Goal: >= 1.8x on two cores, results bit-identical.
 
@@ -261,29 +261,6 @@ def _joint_points(n, seed=3):
     return p, cu, e
 
 
-def _previous_joint_init(p, cu, e, xi, p_at):
-    """The starting-value search before issue 16: a (784, n, 4) design array."""
-    x = (p / p_at) ** xi
-    grid = np.geomspace(1e-2, 10.0, 28)
-    E = np.exp(-grid[:, None] * cu[None, :])
-    ng, n = E.shape
-    A = np.empty((ng, ng, n, 4))
-    A[..., 0] = 1.0
-    A[..., 1] = E[:, None, :]
-    A[..., 2] = -x
-    A[..., 3] = -x * E[None, :, :]
-    A = A.reshape(ng * ng, n, 4)
-    ata = np.einsum("knp,knq->kpq", A, A)
-    aty = np.einsum("knp,n->kp", A, e)
-    ridge = 1e-12 * np.trace(ata, axis1=1, axis2=2)[:, None, None] * np.eye(4)
-    sol = np.linalg.solve(ata + ridge, aty[..., None])[..., 0]
-    r = e[None, :] - np.einsum("knp,kp->kn", A, sol)
-    k = int(np.argmin(np.einsum("kn,kn->k", r, r)))
-    i, j = divmod(k, ng)
-    s = sol[k]
-    return dict(a_e=s[0], b_e=s[1], c_e=grid[i], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j])
-
-
 def row_joint(sizes):
     from triaxds import critical_state as cs
     from triaxds.equations import P_AT
@@ -299,7 +276,7 @@ def row_joint(sizes):
         p, cu, e = _joint_points(n)
         data_mb = 3 * p.nbytes / 1e6
         big = n > 10000
-        mp = peak_mb(lambda: _previous_joint_init(p, cu, e, 0.9, P_AT)) if not big else np.nan
+        mp = peak_mb(lambda: cs._joint_init_reference(p, cu, e, 0.9, P_AT)) if not big else np.nan
         mn = peak_mb(lambda: cs._joint_init(p, cu, e, 0.9, P_AT))
         mf = peak_mb(lambda: cs.fit_csl_joint_arrays(p, cu, e))
         if big:
@@ -307,9 +284,9 @@ def row_joint(sizes):
             same = "-"
         else:
             tp, tn = paired(
-                lambda: _previous_joint_init(p, cu, e, 0.9, P_AT), lambda: cs._joint_init(p, cu, e, 0.9, P_AT)
+                lambda: cs._joint_init_reference(p, cu, e, 0.9, P_AT), lambda: cs._joint_init(p, cu, e, 0.9, P_AT)
             )
-            a, b = _previous_joint_init(p, cu, e, 0.9, P_AT), cs._joint_init(p, cu, e, 0.9, P_AT)
+            a, b = cs._joint_init_reference(p, cu, e, 0.9, P_AT), cs._joint_init(p, cu, e, 0.9, P_AT)
             same = str(a["c_e"] == b["c_e"] and a["c_lambda"] == b["c_lambda"])
         tf = best(lambda: cs.fit_csl_joint_arrays(p, cu, e), repeat=1)[0]
         print(f"{n:7d} {data_mb:7.2f} {mp:12.1f} {mn:11.2f} {mf:7.2f} {tp:11.3f} {tn:10.3f} {tf:7.2f} {same:>10}")

@@ -156,29 +156,6 @@ def test_median_of_pairwise_slopes_is_numpys_median():
         assert (got == want) or (np.isnan(got) and np.isnan(want)), (trial, k, got, want)
 
 
-def _previous_joint_init(p, cu, e, xi, p_at):
-    """The starting-value search before issue 16, on a (784, n, 4) design array (reference)."""
-    x = (p / p_at) ** xi
-    grid = np.geomspace(1e-2, 10.0, 28)
-    E = np.exp(-grid[:, None] * cu[None, :])
-    ng, n = E.shape
-    A = np.empty((ng, ng, n, 4))
-    A[..., 0] = 1.0
-    A[..., 1] = E[:, None, :]
-    A[..., 2] = -x
-    A[..., 3] = -x * E[None, :, :]
-    A = A.reshape(ng * ng, n, 4)
-    ata = np.einsum("knp,knq->kpq", A, A)
-    aty = np.einsum("knp,n->kp", A, e)
-    ridge = 1e-12 * np.trace(ata, axis1=1, axis2=2)[:, None, None] * np.eye(4)
-    sol = np.linalg.solve(ata + ridge, aty[..., None])[..., 0]
-    r = e[None, :] - np.einsum("knp,kp->kn", A, sol)
-    k = int(np.argmin(np.einsum("kn,kn->k", r, r)))
-    i, j = divmod(k, ng)
-    s = sol[k]
-    return dict(a_e=s[0], b_e=s[1], c_e=grid[i], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j])
-
-
 def _csl_points(n, seed):
     rng = np.random.default_rng(seed)
     cu = rng.choice([1.2, 1.8, 2.5, 3.5, 5.0, 6.0], n)
@@ -191,7 +168,7 @@ def _csl_points(n, seed):
 def test_joint_start_equals_the_previous_search(n, seed):
     p, cu, e = _csl_points(n, seed)
     for xi in (0.9, 0.4):
-        old = _previous_joint_init(p, cu, e, xi, csm.P_AT)
+        old = csm._joint_init_reference(p, cu, e, xi, csm.P_AT)
         new = csm._joint_init(p, cu, e, xi, csm.P_AT)
         assert (new["c_e"], new["c_lambda"]) == (old["c_e"], old["c_lambda"])  # the same grid point
         for k in ("a_e", "b_e", "a_lambda", "b_lambda"):

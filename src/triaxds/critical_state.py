@@ -1273,6 +1273,31 @@ def _joint_init(p, cu, e, xi, p_at):
     return dict(a_e=s[0], b_e=s[1], c_e=grid[i[k]], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j[k]])
 
 
+def _joint_init_reference(p, cu, e, xi, p_at):
+    """Plain reference of :func:`_joint_init` (tests and benchmarks): the same grid search on the full
+    (784, n, 4) design array, O(grid x points) in memory (the implementation before the block sums)."""
+    p, cu, e = (np.asarray(a, float).ravel() for a in (p, cu, e))
+    x = (p / p_at) ** xi
+    grid = np.geomspace(1e-2, 10.0, 28)
+    E = np.exp(-grid[:, None] * cu[None, :])
+    ng, n = E.shape
+    A = np.empty((ng, ng, n, 4))
+    A[..., 0] = 1.0
+    A[..., 1] = E[:, None, :]
+    A[..., 2] = -x
+    A[..., 3] = -x * E[None, :, :]
+    A = A.reshape(ng * ng, n, 4)
+    ata = np.einsum("knp,knq->kpq", A, A)
+    aty = np.einsum("knp,n->kp", A, e)
+    ridge = 1e-12 * np.trace(ata, axis1=1, axis2=2)[:, None, None] * np.eye(4)
+    sol = np.linalg.solve(ata + ridge, aty[..., None])[..., 0]
+    r = e[None, :] - np.einsum("knp,kp->kn", A, sol)
+    k = int(np.argmin(np.einsum("kn,kn->k", r, r)))
+    i, j = divmod(k, ng)
+    s = sol[k]
+    return dict(a_e=s[0], b_e=s[1], c_e=grid[i], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j])
+
+
 def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="joint CSL"):
     """lmfit fit of :func:`csl_joint_model` (six parameters, seven with ``xi=None``) to (p', Cu, e)."""
     import lmfit
