@@ -392,6 +392,9 @@ def test_units_from_the_file_and_from_the_caller(tmp_path):
         g, columns={"eps": "eps_a", "q": "q", "ev": "eps_v"}, material="m", drainage="drained", confinement=100, e0=0.7
     )
     np.testing.assert_allclose(v.q.values[0], [0, 50, 80])
+    # an empty delimiter is refused by name (str.split would raise a bare ValueError)
+    with pytest.raises(triaxds.ReadError, match=r"v.csv.*delimiter must be a non-empty string"):
+        read_table(g, delimiter="", columns={"eps": "eps_a"}, material="m", drainage="drained", confinement=100, e0=0.7)
 
 
 def test_strain_noise_and_reversals(tmp_path):

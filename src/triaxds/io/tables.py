@@ -255,6 +255,9 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
     described in the module docstring.  Empty fields are missing values (NaN).
     """
     path = Path(path)
+    if delimiter is not None and (not isinstance(delimiter, str) or delimiter == ""):
+        # str.split("") would raise a bare ValueError deep inside the parser
+        raise ReadError(path, f"delimiter must be a non-empty string or None (guess), got {delimiter!r}")
     try:
         text = path.read_text(encoding="utf-8-sig", errors="replace")
     except OSError as exc:
