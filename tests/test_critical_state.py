@@ -298,6 +298,18 @@ def test_grainlearning_dense_tests_rejected():
 
     cs = csm.extract_critical_state(grainlearning_tests())
     assert not cs.at_critical_state.values.any()
+    # their final-window averages (include_all) fit a ratio above M, since they all still dilate
+    # (stress-dilatancy): M is flagged with its bound, and phi_cs with it, never reported as a result
+    fm = csm.fit_M(cs, include_all=True).dataset
+    assert fm.M_determined.item() == 0 and fm.phi_cs_determined.item() == 0
+    bound = float(cs.eta_cs.min())
+    assert f"M < {bound:.3g}" in str(fm.not_determined.item()) and "still dilate" in str(fm.not_determined.item())
+    assert fm.M.item() >= bound  # the fitted ratio of dilating tests is no smaller than their smallest q/p'
+    assert "M" in csm.fit_csl_all(cs, include_all=True).notes
+    # a test at critical state among them makes M a fit again
+    cs2 = cs.copy()
+    cs2["at_critical_state"] = cs2.at_critical_state.copy(data=[True, False, False])
+    assert csm.fit_M(cs2, include_all=True).dataset.M_determined.item() == 1
     assert all(str(r).startswith("still dilating") for r in cs.reason.values)
     assert np.all(cs.delta_e.values > 0.03)  # e rises by 0.03-0.05 over the final 5 % of strain
 

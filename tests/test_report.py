@@ -671,3 +671,20 @@ def test_compression_tests_get_their_own_e_log_p_figure(tmp_path):
     assert "all 1 isotropic compression test(s) — e–log p′" in text
     assert "all 1 drained test(s)" in text  # the triaxial test alone, not 2
     assert "all 2 drained test(s)" not in text
+
+
+def test_a_bound_on_M_is_shown_as_not_determined_with_its_reason(tmp_path):
+    # GrainLearning's Toyoura tests all still dilate at the end of their records: the ratio their
+    # final-window averages fit is above M (stress-dilatancy); the report says so and shows no M
+    from triaxds.critical_state import extract_critical_state, fit_M
+    from triaxds.reproduce import grainlearning_tests
+
+    cs = extract_critical_state(grainlearning_tests())
+    fm = fit_M(cs, include_all=True).dataset
+    tree = xr.DataTree.from_dict({"/critical_state": cs, "/fits/M": fm})
+    text = report.build_report(tree, tmp_path / "bound.html").read_text()
+    table = text[text.index("Parameters (/fits/M)") :]
+    table = table[: table.index("</table>")]
+    assert table.count("not determined") == 2  # M and phi_cs
+    assert report.fmt(float(fm.M.item())) not in table
+    assert f"M &lt; {float(cs.eta_cs.min()):.3g}" in text and "still dilate" in text

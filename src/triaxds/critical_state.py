@@ -658,12 +658,44 @@ def fit_M_arrays(p, q):
     return model.fit(q, params, p=p)
 
 
+def _M_bound_only(cs: xr.Dataset) -> str:
+    """Why the final-window averages of ``cs`` (one material) bound M instead of giving it, '' otherwise.
+
+    By stress-dilatancy (Rowe 1962; Schofield & Wroth 1968), a drained test that still dilates carries
+    q/p' above M and one that still contracts below it.  When no test of the fit is at critical state
+    and every one still changes its void ratio the same way by more than the extraction's limit
+    (``max_delta_e``), the fitted ratio is a bound on M, not M.
+    """
+    if "at_critical_state" not in cs or "delta_e" not in cs or "eta_cs" not in cs:
+        return ""
+    if np.asarray(cs["at_critical_state"].values, bool).any():
+        return ""
+    de = np.asarray(cs["delta_e"].values, float)
+    eta = np.asarray(cs["eta_cs"].values, float)
+    tol = float(cs.attrs.get("max_delta_e", DEFAULT_MAX_CHANGE["e"]))
+    n = de.size
+    if np.all(de > tol):
+        return (
+            f"M: none of the {n} tests is at critical state and all still dilate (e rises by "
+            f"{de.min():.3g}-{de.max():.3g} over the final window): their q/p' exceeds M, so M < {np.nanmin(eta):.3g}"
+        )
+    if np.all(de < -tol):
+        return (
+            f"M: none of the {n} tests is at critical state and all still contract (e falls by "
+            f"{-de.max():.3g}-{-de.min():.3g} over the final window): their q/p' is below M, so M > {np.nanmax(eta):.3g}"
+        )
+    return ""
+
+
 def fit_M(cs, *, include_all: bool = False) -> FitResult:
     """Critical stress ratio M per material: q_cs = M p_cs through the origin (lmfit, least squares in q).
 
     ``phi_cs`` follows from M by :func:`triaxds.equations.friction_from_stress_ratio` (triaxial
     compression), its standard error by the delta method.  Needs at least two critical states per
     material (one would be matched exactly, without error estimate): :class:`FitError` otherwise.
+    With ``include_all``, M of a material none of whose tests is at critical state, and all of whose
+    tests still dilate (or all still contract), is flagged not determined: their final q/p' is a bound
+    on M (the bound is in ``not_determined``).
     """
     cs = _select_cs(cs, include_all, ("q_cs", "p_cs"), "fit_M")
     mats = _materials(cs)
@@ -700,6 +732,16 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
         dtype = np.int64 if st in ("n_points", "nfree") else float
         data[st] = (d, np.array([r[st] for r in rows], dtype=dtype))
     _determination(data, ["M"], d, {"M": [r["M"] for r in rows]}, {"M": [r["M_stderr"] for r in rows]})
+    data["not_determined"] = (d, data["not_determined"][1].astype(object))
+    for i, m in enumerate(mats):
+        why = _M_bound_only(cs.isel({schema.TEST_DIM: np.flatnonzero(cs["material"].values.astype(str) == m)}))
+        if why:
+            data["M_determined"][1][i] = 0
+            old = data["not_determined"][1][i]
+            data["not_determined"][1][i] = f"{why}; {old}" if old else why
+    data["not_determined"] = (d, data["not_determined"][1].astype(str))
+    # phi_cs is M by another name: determined where M is
+    data["phi_cs_determined"] = (d, data["M_determined"][1].copy())
     ds = xr.Dataset(data, coords={"material": ("material", mats), **_corr_coords(["M"])})
     ds.attrs = {
         "title": "critical stress ratio M per material",
@@ -1530,6 +1572,9 @@ def fit_csl_all(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_a
     csl = fit_csl(cs, xi=xi, include_all=include_all, sigma_e=sigma_e, p_at=p_at, errors="flag")
     c = csl.dataset
     out = CSLFits(M=m, csl=csl)
+    bad = [str(x) for x in np.ravel(m.dataset["not_determined"].values) if str(x)]
+    if bad:
+        out.notes["M"] = "fitted, but not determined by these tests: " + "; ".join(bad)
     if not np.isfinite(c["e_ref"].values).any():
         msgs = sorted({str(x) for x in np.ravel(c["fit_message"].values) if str(x) not in ("", "no critical state")})
         out.notes["csl"] = "not determined: " + "; ".join(msgs)

@@ -519,6 +519,18 @@ def _is_report_attr(key: str, value) -> bool:
     return isinstance(value, str) and ("report" in key.lower() or "correl" in key.lower()) and bool(value.strip())
 
 
+def _reasons_text(ds: xr.Dataset) -> str:
+    """`` Why: ...`` from a fit's ``not_determined`` reasons (each distinct reason once), '' without."""
+    if "not_determined" not in ds:
+        return ""
+    seen: list[str] = []
+    for r in np.ravel(ds["not_determined"].values):
+        for part in str(r).split("; "):
+            if part and part not in seen:
+                seen.append(part)
+    return f" Why: {'; '.join(seen)}." if seen else ""
+
+
 def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs=()) -> list[dict]:
     """Parameters (value ± standard error), statistics, correlations, settings and lmfit reports of a fit."""
     blocks = [heading(title, anchor=anchor)]
@@ -580,7 +592,7 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
             if not undetermined
             else f"{undetermined} value(s) not determined by the data "
             "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
-            "shown in red, not as results.",
+            "shown in red, not as results." + _reasons_text(ds),
         )
     )
     if stats:
