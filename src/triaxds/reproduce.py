@@ -469,7 +469,7 @@ def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
 
 
 def _stage_dem_calibration(ctx, out):
-    from .calibration import calibrate_paper_recipe
+    from .calibration import CalibrationWarning, calibrate_paper_recipe
     from .exceptions import CalibrationError
     from .schema import sel_tests
 
@@ -483,8 +483,10 @@ def _stage_dem_calibration(ctx, out):
     recipe = dict(
         calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS
     )
+    # errors="flag": what the calibration cannot determine is in the summary rows and the report, so its
+    # CalibrationWarning is not repeated on the console (any other warning is shown)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", CalibrationWarning)
         fell_back = False
         try:
             rec = calibrate_paper_recipe("dem", data, critical_states=cs, **recipe)
