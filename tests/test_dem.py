@@ -293,6 +293,18 @@ def test_cost_estimate_matches_shipped_iterations():
     assert 0.6 < np.median(ratios) < 1.4 and np.min(ratios) > 0.4 and np.max(ratios) < 2.0, ratios
     cost = estimate_cost([TestSpec.from_dict(json.loads(str(js))) for js in ds["dem_spec"].values])
     assert cost["core_hours"] > 0 and len(cost["rows"]) == ds.sizes["test"]
+    # ... and against the engine CPU times the shipped runs recorded (data, not this machine's speed):
+    # every test and every preparation within a factor of three, median within 40 %, narrow and wide
+    # gradings alike (one throughput per sphere-iteration for both is 3-7 times low for Table 1's specimens)
+    runs = {r["test_id"]: r for r in json.loads(ds.attrs["runs"])}
+    test_ratio, prep_ratio = [], []
+    for js in ds["dem_spec"].values:
+        spec = TestSpec.from_dict(json.loads(str(js)))
+        est, rec = estimate(spec), runs[spec.test_id()]
+        test_ratio.append(est["core_s_test"] / rec["cpu_time_test_s"])
+        prep_ratio.append(est["core_s_preparation"] / rec["cpu_time_preparation_s"])
+    for r in (test_ratio, prep_ratio):
+        assert 0.7 < np.median(r) < 1.4 and np.min(r) > 1 / 3 and np.max(r) < 3.0, (test_ratio, prep_ratio)
 
 
 # ------------------------------------------------------------------------------ quasi-static evidence

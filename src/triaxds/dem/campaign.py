@@ -40,13 +40,23 @@ DEFAULT_CACHE = Path(os.environ.get("TRIAXDS_DEM_CACHE", str(Path.home() / ".cac
 #: specimens from this many spheres on run with several YADE threads (below it one thread per run is
 #: the better use of a core: the collider and the Python recorder do not scale)
 PARALLEL_MIN_SPHERES = 10_000
-#: engine throughput used by the cost estimate [sphere-iterations per core-second]: YADE 2023.02a on the
-#: 2-core development machine, median of the shipped campaigns' runs (1.1-3.9e6 measured)
-THROUGHPUT = 2.2e6
-#: iterations of one mu_ini trial of the preparation and of a consolidation (shipped campaigns: 25-60 k
-#: and 20-50 k iterations)
-PREP_TRIAL_ITERATIONS = 45_000
-CONSOLIDATION_ITERATIONS = 30_000
+#: engine throughput of the cost estimate [sphere-iterations per CPU-second of one engine thread]:
+#: YADE 2023.02a on the 2-core build machine, medians of the engine CPU times of the quasi-static
+#: campaign's runs and preparations (docs/dem.md, section 6).  The cost of an iteration follows the
+#: contacts, not the spheres: Table 1's specimens (d_max/d_min up to 3.7) carry about two contacts per
+#: sphere, the d_max/6 truncated wide gradings a majority of contact-free fines, so a sphere-iteration of
+#: a narrow grading costs about four times one of a wide grading
+THROUGHPUT = {"narrow": {"test": 3.3e5, "preparation": 5.7e5}, "wide": {"test": 1.3e6, "preparation": 2.1e6}}
+#: d_max/d_min above which a grading counts as wide for :data:`THROUGHPUT` (between the measured 2.5 of
+#: Cu 1.6 and 6 of the truncated Cu 3.6 and 6.0)
+WIDE_RATIO = 4.0
+#: iterations of one mu_ini trial of the preparation (15-27 k in the quasi-static campaign, median 18 k),
+#: of the generation before the trials (about 4 k), the trials a calibrated e0 takes (1-4, median 3), and
+#: of a consolidation to the confinement (0.6-15 k, mean 3 k)
+PREP_TRIAL_ITERATIONS = 18_000
+GENERATION_ITERATIONS = 4_000
+CALIBRATION_TRIALS = 3
+CONSOLIDATION_ITERATIONS = 3_000
 #: time step of an 8 mm sphere of density 2,630 kg/m^3 with the Table 2 contact stiffness and a safety
 #: coefficient of 0.8 (GlobalStiffnessTimeStepper, shipped campaigns); dt scales as sqrt(lightest mass)
 DT_8MM = 1.1e-6
@@ -102,13 +112,25 @@ def threads_for(spec: TestSpec, cores: int) -> int:
 
 
 # ------------------------------------------------------------------------------ cost
+def throughput(spec: TestSpec, phase: str = "test") -> float:
+    """Engine throughput [sphere-iterations per CPU-second] of ``spec``'s ``phase`` ("test" or
+    "preparation"): :data:`THROUGHPUT` of its grading's width class (:data:`WIDE_RATIO`)."""
+    g = spec.grading_summary()
+    width = "wide" if g["d_max"] / g["d_min"] > WIDE_RATIO else "narrow"
+    return THROUGHPUT[width][phase]
+
+
 def estimate(spec: TestSpec) -> dict:
     """Estimated engine iterations and cost of one test (its preparation counted separately).
 
     Shearing: eps_max / (rate dt), with rate = min(strain_rate, I_max sqrt(p / rho) / d50) and
     dt = DT_8MM sqrt(m_light / m_8mm) (m_light: the lightest, possibly mass-scaled, sphere; Table 2
-    stiffness); consolidation and each mu_ini trial from the shipped campaigns.  Cost = iterations x
-    spheres / :data:`THROUGHPUT`.  Good to about +-30 % on the machine that measured THROUGHPUT.
+    stiffness); consolidation, generation and each mu_ini trial from the quasi-static campaign.  Cost =
+    iterations x spheres / :func:`throughput`.  On the machine that measured THROUGHPUT it is within a
+    factor of three of every shipped run's and preparation's engine CPU time, and within 40 % in the
+    median (a test): within a class the throughput still varies (wide gradings at 2,500 kPa run at half
+    the speed of their 500 and 1,000 kPa runs), and so does the number of mu_ini trials (1-4).  On
+    another machine scale it by the ratio of the two machines' single-core speeds.
 
     Returns
     -------
@@ -124,8 +146,8 @@ def estimate(spec: TestSpec) -> dict:
     rate = cap if spec.strain_rate is None else min(spec.strain_rate, cap)
     shear = spec.eps_max / (rate * dt)
     test_its = shear + CONSOLIDATION_ITERATIONS
-    trials = 1 if spec.e0 is None else min(spec.max_calibration_trials, 4)
-    prep_its = trials * PREP_TRIAL_ITERATIONS
+    trials = 1 if spec.e0 is None else min(spec.max_calibration_trials, CALIBRATION_TRIALS)
+    prep_its = GENERATION_ITERATIONS + trials * PREP_TRIAL_ITERATIONS
     n = spec.n_particles
     return {
         "dt": dt,
@@ -133,8 +155,8 @@ def estimate(spec: TestSpec) -> dict:
         "iterations_shear": shear,
         "iterations_test": test_its,
         "iterations_preparation": prep_its,
-        "core_s_test": test_its * n / THROUGHPUT,
-        "core_s_preparation": prep_its * n / THROUGHPUT,
+        "core_s_test": test_its * n / throughput(spec, "test"),
+        "core_s_preparation": prep_its * n / throughput(spec, "preparation"),
     }
 
 
@@ -197,8 +219,9 @@ def format_cost(cost: dict) -> str:
         )
     lines.append(
         f"total to run: {cost['core_hours']:.1f} core-hours (+{cost['core_hours_done']:.1f} in the cache); "
-        f"about {cost['wall_hours']:.1f} h on {cost['cores']} cores (estimate +-30 %, "
-        f"{THROUGHPUT:.2g} sphere-iterations per core-second)"
+        f"about {cost['wall_hours']:.1f} h on {cost['cores']} idle cores (engine throughput of the "
+        f"build machine: {THROUGHPUT['narrow']['test']:.2g} sphere-iterations per core-second for narrow "
+        f"gradings, {THROUGHPUT['wide']['test']:.2g} for wide ones; within a factor of 3 per run)"
     )
     return "\n".join(lines)
 
@@ -452,4 +475,5 @@ __all__ = [
     "read_run",
     "run_cached",
     "threads_for",
+    "throughput",
 ]
