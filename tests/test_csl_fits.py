@@ -564,3 +564,35 @@ def test_fit_csl_errors_flag_and_the_old_skip():
     xr.testing.assert_identical(old, flagged)
     with pytest.raises(triaxds.FitError, match="errors must be 'raise' or 'flag'"):
         triaxds.fit_csl(cs, errors="ignore")
+
+
+def test_joint_fit_with_lambda_independent_of_cu():
+    """The nested law lambda = a_lambda (b_lambda = 0), for gradings that fix e_ref(Cu) but not how the CSL's
+    slope varies with Cu.  On critical states made with a constant lambda it recovers Eq. 4a and lambda
+    within their errors, holds b_lambda and c_lambda, and its two fewer parameters fit as well as Eq. 4b;
+    on Table 3's DEM law (lambda from 5.6e-4 at Cu = 6 to 2.7e-3 at Cu = 1) it is rejected by its misfit."""
+    rng = np.random.default_rng(41)
+    t = TABLE3["dem"]
+    cus, p = programme("dem")
+    lam = 1.5e-3
+    rows = [(c, pj, critical_void_ratio(pj, grading_law(c, t["a_e"], t["b_e"], t["c_e"]), lam)) for c in cus for pj in p]
+    cu_, p_, e_ = (np.array(x) for x in zip(*rows))
+    e_ = e_ + rng.normal(0.0, 5e-4, e_.size)
+    cs = synthetic_cs(["dem"], rng).isel(test=slice(0, e_.size))
+    cs = cs.assign(e_cs=("test", e_, cs.e_cs.attrs), p_cs=("test", p_, cs.p_cs.attrs)).assign_coords(Cu=("test", cu_))
+    fit = csm.fit_csl_joint(cs, lambda_law="constant").dataset.sel(material="dem")
+    assert "constant" in fit.attrs["lambda_law"]
+    assert float(fit.b_lambda) == 0.0 and np.isnan(float(fit.b_lambda_stderr))
+    assert int(fit.b_lambda_determined) == 1 and int(fit.c_lambda_determined) == 1 and fit.not_determined.item() == ""
+    assert abs(float(fit.a_lambda) - lam) < 3 * float(fit.a_lambda_stderr)
+    for k in ("a_e", "b_e", "c_e"):
+        assert abs(float(fit[k]) - t[k]) < 3 * float(fit[k + "_stderr"]), k
+    assert int(fit.nfree) == e_.size - 4
+    # Table 3's own law, whose lambda varies fivefold with Cu: the constant law leaves a misfit far above
+    # the noise, where Eq. 4b does not
+    varying = synthetic_cs(["dem"], np.random.default_rng(42), sd=5e-4)
+    chi_const = float(csm.fit_csl_joint(varying, lambda_law="constant").dataset.redchi.sel(material="dem"))
+    chi_eq4 = float(csm.fit_csl_joint(varying).dataset.redchi.sel(material="dem"))
+    assert chi_eq4 < 2 * 5e-4**2 < 10 * chi_eq4 < chi_const
+    with pytest.raises(FitError, match="lambda_law must be one of"):
+        csm.fit_csl_joint(cs, lambda_law="linear")

@@ -1521,23 +1521,40 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
         )
     xi0, pat0 = opts.get("xi", model.xi), opts.get("p_at", model.p_at)
     if n_cu >= 3 and not np.isnan(cu_ok).any():
-        try:
-            fit = fit_csl_joint(cs_ok, xi=xi0, p_at=pat0, include_all=True)  # cs_ok is chosen
-        except FitError as exc:
-            raise CalibrationError(f"CSL joint fit (Eqs. 3-4) of material {material!r}: {exc}; pass csl=") from None
-        bad = str(fit.dataset["not_determined"].values[0])
-        if "physical range" in bad:
-            raise CalibrationError(
-                f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
-            )
-        vals = {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}
-        try:
-            new = _with_csl(model, vals, **opts)
-        except ModelError as exc:
-            raise CalibrationError(
-                f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
-            ) from None
+
+        def joint(lambda_law):
+            """(model, fit, not-determined reasons) of the joint fit, or the refusal as a message."""
+            try:
+                fit = fit_csl_joint(cs_ok, xi=xi0, p_at=pat0, include_all=True, lambda_law=lambda_law)
+            except FitError as exc:
+                return f"CSL joint fit (Eqs. 3-4) of material {material!r}: {exc}; pass csl="
+            bad = str(fit.dataset["not_determined"].values[0])
+            if "physical range" in bad:
+                return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
+            try:
+                new = _with_csl(model, {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}, **opts)
+            except ModelError as exc:
+                return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
+            return new, fit, bad
+
         src = f"the joint Eq. 3+4 fit of {cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings ({how})"
+        got = joint("eq4")
+        if isinstance(got, str):
+            # gradings that fix e_ref(Cu) but not how the CSL's slope varies with Cu (the slopes of the DEM
+            # CSLs are a few thousandths): the nested law with lambda independent of Cu, if its Eq. 4a is
+            # determined; otherwise the first refusal stands
+            const = joint("constant")
+            if isinstance(const, str) or any(
+                f"{k}:" in const[2] or f"{k} =" in const[2] for k in ("a_e", "b_e", "c_e")
+            ):
+                raise CalibrationError(got)
+            new, fit, bad = const
+            src += (
+                f", lambda independent of Cu (b_lambda = 0): Eq. 4b with its own lambda law was refused "
+                f"({got.split(': ', 1)[-1]})"
+            )
+            return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
+        new, fit, bad = got
         return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
     if n_cu == 1 and data_cu.size == 1:
         p = np.asarray(cs_ok["p_cs"].values, float)

@@ -1340,13 +1340,21 @@ def _joint_init_reference(p, cu, e, xi, p_at):
     return dict(a_e=s[0], b_e=s[1], c_e=grid[i], a_lambda=s[2], b_lambda=s[3], c_lambda=grid[j])
 
 
-def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="joint CSL"):
-    """lmfit fit of :func:`csl_joint_model` (six parameters, seven with ``xi=None``) to (p', Cu, e)."""
+#: the lambda law of the joint fit: Eq. 4b, or lambda independent of Cu (b_lambda = 0; c_lambda, which then
+#: has no effect, held at 1)
+LAMBDA_LAWS = ("eq4", "constant")
+
+
+def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="joint CSL", lambda_law: str = "eq4"):
+    """lmfit fit of :func:`csl_joint_model` (six parameters, seven with ``xi=None``; two fewer with
+    ``lambda_law="constant"``) to (p', Cu, e)."""
     import lmfit
 
+    if lambda_law not in LAMBDA_LAWS:
+        raise FitError(f"{label}: lambda_law must be one of {LAMBDA_LAWS}, got {lambda_law!r}")
     p, cu, e = (np.asarray(a, float) for a in (p, cu, e))
     fit_xi = xi is None
-    npar = 7 if fit_xi else 6
+    npar = (7 if fit_xi else 6) - (2 if lambda_law == "constant" else 0)
     ncu = np.unique(np.round(cu, 9)).size
     _require(p.size >= 2, f"{label}: a single critical state; the joint fit needs more than {npar}")
     _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
@@ -1377,6 +1385,9 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     params["xi"].vary = fit_xi
     if fit_xi:
         params["xi"].min = 1e-3
+    if lambda_law == "constant":
+        params["b_lambda"].set(value=0.0, vary=False)
+        params["c_lambda"].set(value=1.0, vary=False)
     kw = {}
     if sigma_e is not None:
         kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
@@ -1385,9 +1396,16 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     return res
 
 
-def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT) -> FitResult:
+def fit_csl_joint(
+    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, lambda_law: str = "eq4"
+) -> FitResult:
     """Eqs. 3 and 4 fitted at once to all critical states of each material (six parameters
     ``a_e, b_e, c_e, a_lambda, b_lambda, c_lambda``; ``xi`` fixed, or fitted with ``xi=None``).
+
+    ``lambda_law="constant"``: lambda independent of Cu (Eq. 4b with b_lambda = 0, so
+    lambda = a_lambda; c_lambda held at 1, where it has no effect), the nested model for gradings
+    that fix e_ref(Cu) but not the Cu dependence of the CSL's slope.  b_lambda and c_lambda are then
+    held, with NaN standard errors (attribute ``lambda_law``).
 
     Needs at least 3 distinct Cu, a range of pressures and more points than parameters (or
     ``sigma_e``).  Returns a :class:`FitResult` whose dataset is on ``material`` (parameters and
@@ -1408,7 +1426,9 @@ def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p
                 f"fit_csl_joint, material '{m}': Cu unknown (NaN) for {int(np.isnan(cu).sum())} critical "
                 "state(s); Eq. 4 relates the CSL to the grading and needs each test's Cu"
             )
-        res = fit_csl_joint_arrays(p, cu, e, xi, sigma_e=sigma_e, p_at=p_at, label=f"fit_csl_joint, material '{m}'")
+        res = fit_csl_joint_arrays(
+            p, cu, e, xi, sigma_e=sigma_e, p_at=p_at, label=f"fit_csl_joint, material '{m}'", lambda_law=lambda_law
+        )
         res_all[(m,)] = res
         val, err, c = _param_values(res, names)
         rows.append(dict(val=val, err=err, corr=c, rng=(p.min(), p.max(), cu.min(), cu.max()), **_stats(res)))
@@ -1425,10 +1445,15 @@ def fit_csl_joint(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p
         data[st] = (d, np.array([r[st] for r in rows], dtype=dtype))
     data["correlation"] = (d + ("param", "param_b"), np.array([r["corr"] for r in rows]))
     flagged = list(GRADING_PARAMS) + (["xi"] if xi is None else [])
-    _determination(data, flagged, d, {n: data[n][1] for n in flagged}, {n: data[n + "_stderr"][1] for n in flagged})
+    held = ("b_lambda", "c_lambda") if lambda_law == "constant" else ()
+    _determination(
+        data, flagged, d, {n: data[n][1] for n in flagged}, {n: data[n + "_stderr"][1] for n in flagged}, fixed=held
+    )
     ds = xr.Dataset(data, coords={"material": ("material", mats), **_corr_coords(names)})
     ds.attrs = {
-        "title": "critical state lines with their grading law, joint fit (Eqs. 3 and 4)",
+        "title": "critical state lines with their grading law, joint fit (Eqs. 3 and 4)"
+        + (", lambda independent of Cu" if lambda_law == "constant" else ""),
+        "lambda_law": "Eq. 4b" if lambda_law == "eq4" else "constant: b_lambda = 0 (c_lambda held at 1, no effect)",
         "model": "e_c = [a_e + b_e exp(-c_e Cu)] - [a_lambda + b_lambda exp(-c_lambda Cu)] (p'/p_at)^xi",
         "p_at": float(p_at),
         "p_at_units": "kPa",

@@ -518,6 +518,7 @@ def _stage_dem_calibration(ctx, out):
         ctx["groups"]["comparison_dem"] = rec.comparison
     from .presets import dem as dem_preset
 
+    out.rows.append(("DEM calibration", "CSL", "fitted", None, rec.csl_source))
     _calibration_rows(out, "DEM calibration", rec.calibration, dem_preset["parameters"], ctest)
     met = rec.metrics
     role = np.asarray(met["role"].values, str)
@@ -538,8 +539,11 @@ def _stage_dem_calibration(ctx, out):
     # joint Eq. 3+4 fit, where its parameters have standard errors below their values)
     tid = np.asarray(met["test_id"].values, str)
     cu_of = dict(zip(np.asarray(data["test_id"].values, str), np.asarray(data["Cu"].values, float)))
-    joint = ctx.get("dem_joint")
-    undetermined = str(joint.dataset["not_determined"].values[0]) if joint is not None else ""
+    # the CSL fit the recipe used (the joint fit, or its nested law with lambda independent of Cu)
+    used = getattr(rec.csl_fit, "dataset", None)
+    undetermined = (
+        str(np.ravel(used["not_determined"].values)[0]) if used is not None and "not_determined" in used else ""
+    )
     for cu in sorted({cu_of[t] for t in tid[role == "prediction"] if t in cu_of}):
         sel = (role == "prediction") & np.isin(tid, [t for t, c in cu_of.items() if c == cu])
         for c in ("q", "eps_v"):
@@ -558,9 +562,8 @@ def _stage_dem_calibration(ctx, out):
         out.missing.append(
             (
                 "DEM prediction of other gradings: CSL",
-                "the predicted gradings' CSL comes from the joint "
-                f"fit of Eqs. 3-4, which the shipped data do not fully determine ({undetermined}): the "
-                "predictions above use it as fitted",
+                f"the predicted gradings' CSL comes from {rec.csl_source}, which the shipped data do not fully "
+                f"determine ({undetermined}): the predictions above use it as fitted",
             )
         )
     ctx["recipe"] = rec
