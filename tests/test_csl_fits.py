@@ -575,7 +575,9 @@ def test_joint_fit_with_lambda_independent_of_cu():
     t = TABLE3["dem"]
     cus, p = programme("dem")
     lam = 1.5e-3
-    rows = [(c, pj, critical_void_ratio(pj, grading_law(c, t["a_e"], t["b_e"], t["c_e"]), lam)) for c in cus for pj in p]
+    rows = [
+        (c, pj, critical_void_ratio(pj, grading_law(c, t["a_e"], t["b_e"], t["c_e"]), lam)) for c in cus for pj in p
+    ]
     cu_, p_, e_ = (np.array(x) for x in zip(*rows))
     e_ = e_ + rng.normal(0.0, 5e-4, e_.size)
     cs = synthetic_cs(["dem"], rng).isel(test=slice(0, e_.size))
