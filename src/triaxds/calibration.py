@@ -54,7 +54,9 @@ Ill-posed calibrations (documented policy; tests/test_calibration.py)
 
 :func:`calibrate_paper_recipe` -- the paper's procedure for Model-Cu
     (1) grading-law parameters a_e ... c_lambda from the Eq. 3+4 joint fit of the critical states
-    (:func:`triaxds.critical_state.fit_csl_joint`) when they cover >= 3 gradings; for a single grading
+    (:func:`triaxds.critical_state.fit_csl_joint`) when they cover >= 3 gradings -- with lambda
+    independent of Cu (``lambda_law="constant"``) when Eq. 4b's own lambda law is unphysical or outside
+    Model-Cu's range while Eq. 4a is determined (the step says so); for a single grading
     e_ref and lambda from Eq. 3 (:func:`~triaxds.critical_state.fit_csl`), or e_ref alone (lambda kept)
     when the critical states span less than a factor 2 in p'; the starting CSL is kept when no test
     reached critical state (the step says so);
