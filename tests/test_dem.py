@@ -776,6 +776,8 @@ def test_shipped_campaign_matches_its_spec():
     # the paper's e0 = 0.687 (within 0.005) for the gradings it calibrates mu_ini for (Cu 1.0-1.8)
     narrow = ds["Cu"].values <= 1.8
     assert np.all(np.abs(ds["e0"].values[narrow & at500] - 0.687) <= 0.005)
+    # ... and every narrow specimen, also those sheared at other confinements only, was prepared to it
+    assert np.all(np.abs(ds["e_calibration"].values[narrow] - 0.687) <= 0.005)
 
 
 def test_shipped_campaign_is_quasi_static():

@@ -120,9 +120,23 @@ def test_dem_csl_moves_down_as_cu_grows(demo):
 
 
 def test_dem_calibration_improves_and_predicts(demo):
-    _, rows = _rows(demo)
+    summary, rows = _rows(demo)
     assert rows[("DEM calibration", "cost (sum w NRMSE^2)")] < 0.2 * 0.3
     assert rows[("DEM prediction", "median NRMSE q")] < 0.3
+    # one parameter set, calibrated on Cu = 1.0 at 500 kPa, predicts every shipped grading: the CSL of
+    # each from the grading law (Eq. 4a) fitted to all critical states
+    from triaxds.dem import campaign_specs
+    from triaxds.dem.campaign import campaign_spec_path
+
+    shipped = sorted({s.Cu for s in campaign_specs(campaign_spec_path()) if s.boundary == "walls"})
+    for cu in shipped:
+        assert rows[("DEM prediction", f"NRMSE q at Cu = {cu:g}")] < 0.2, cu
+    # Eq. 4a's c_e is determined by the shipped gradings (standard error below its value)
+    notes = {(r[0], r[1]): r[4] for r in summary["rows"]}
+    for stage, how in (("DEM fits (Eq. 4)", "two-stage"), ("DEM fits (Eqs. 3-4 joint)", "joint")):
+        c_e = rows[(stage, "c_e")]
+        err = float(notes[(stage, "c_e")].split("+/- ")[1])
+        assert 0 < err < c_e, (how, c_e, err)
 
 
 def test_grainlearning_section_on_real_curves(demo):

@@ -465,7 +465,7 @@ def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
         csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL)
         ctx["groups"]["fits_periodic/csl"] = csl.dataset
     except TriaxdsError as exc:
-        out.missing.append(("DEM periodic CSL fit", str(exc)))
+        out.missing.append(("DEM periodic CSL fit (Eq. 3)", str(exc)))
 
 
 def _stage_dem_calibration(ctx, out):
@@ -513,6 +513,11 @@ def _stage_dem_calibration(ctx, out):
                 out.missing.append((f"DEM CSL of the calibration grading (Cu = {cu0:g})", two["source"]))
                 rec = calibrate_paper_recipe("dem", one, csl=two, **recipe)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
+    used = getattr(rec.csl_fit, "dataset", None)
+    if used is not None and "constant" in str(used.attrs.get("lambda_law", "")):
+        # the nested grading law the recipe fell back on: in the archive and the report beside Eq. 4b's
+        ctx["groups"]["fits/csl_joint_lambda_constant"] = used
+        ctx["dem_csl_used"] = rec.csl_fit
     ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
     if rec.comparison is not None:
         ctx["groups"]["comparison_dem"] = rec.comparison
@@ -916,14 +921,20 @@ def _stage_figures(ctx, out):
         f = ctx["fits"]
         save(plot_csl(groups["critical_state"], f["M"], f["csl"]), "dem_csl.png")
         if f["law"] is not None:
-            save(plot_grading_law(f["csl"], f["law"]), "dem_grading_law.png")
+            from .report.sections import determined_only
+
+            # a parameter of Eq. 4 the gradings do not determine draws no line
+            law = determined_only(f["law"].dataset)
+            save(plot_grading_law(f["csl"], law), "dem_grading_law.png")
     if "dem_joint" in ctx:
         from .figures.csl import plot_csl_surface
 
         cs = groups["critical_state"]
+        # the CSLs of the grading law the recipe used: Eq. 4b's where the gradings determine it, else the
+        # law with lambda independent of Cu (not a lambda law the data do not fix)
         save(
             plot_csl_surface(
-                ctx["dem_joint"],
+                ctx.get("dem_csl_used", ctx["dem_joint"]),
                 material=str(cs["material"].values[0]),
                 cus=tuple(float(c) for c in np.unique(cs["Cu"].values)),
             ),
