@@ -166,11 +166,12 @@ def test_a_consolidation_stage_joins_the_shearing_that_follows_it():
 
 
 def test_a_1_0_archive_is_read_and_validated_by_the_1_0_rules(tmp_path):
-    """The shipped DEM campaign is a 1.0 archive: it opens, its tests are triaxial compression tests, and
-    a 1.0 dataset keeps the 1.0 rules (q < 0 is no error there) until it is combined with 1.1 data."""
-    from importlib import resources
+    """A 1.0 archive (the DEM campaign as shipped before 1.1, tests/data) opens, its tests are triaxial
+    compression tests, and a 1.0 dataset keeps the 1.0 rules (q < 0 is no error there) until it is
+    combined with 1.1 data."""
+    from pathlib import Path
 
-    tree = triaxds.open_archive(resources.files("triaxds") / "data" / "dem_campaign.nc")
+    tree = triaxds.open_archive(Path(__file__).parent / "data" / "dem_campaign_schema_1_0.nc")
     ds = tree["tests"].to_dataset()
     assert tree.attrs["schema"] == "triaxds-1.0" and ds.attrs["schema"] == "triaxds-1.0"
     assert "test_type" not in ds and set(schema.test_types(ds)) == {"triaxial_compression"}
