@@ -701,6 +701,7 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
     mats = _materials(cs)
     res_all, rows = {}, []
     attrs = {}
+    bounds: dict[str, str] = {}  # per material: why M is only bounded ('' when it is fitted)
     for m in mats:
         sub = cs.isel({schema.TEST_DIM: np.flatnonzero(cs["material"].values.astype(str) == m)})
         p = np.asarray(sub["p_cs"].values, float)
@@ -712,6 +713,7 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
         )
         _require(np.all(p > 0), f"fit_M, material '{m}': non-positive p' at critical state")
         res = fit_M_arrays(p, q)
+        bounds[m] = _M_bound_only(sub)
         res_all[(m,)] = res
         val, err, corr = _param_values(res, ["M"])
         Mv, Me = val[0], err[0]
@@ -734,7 +736,7 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
     _determination(data, ["M"], d, {"M": [r["M"] for r in rows]}, {"M": [r["M_stderr"] for r in rows]})
     data["not_determined"] = (d, data["not_determined"][1].astype(object))
     for i, m in enumerate(mats):
-        why = _M_bound_only(cs.isel({schema.TEST_DIM: np.flatnonzero(cs["material"].values.astype(str) == m)}))
+        why = bounds[m]
         if why:
             data["M_determined"][1][i] = 0
             old = data["not_determined"][1][i]

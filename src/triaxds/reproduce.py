@@ -513,6 +513,7 @@ def _stage_dem_calibration(ctx, out):
                 out.missing.append((f"DEM CSL of the calibration grading (Cu = {cu0:g})", two["source"]))
                 rec = calibrate_paper_recipe("dem", one, csl=two, **recipe)
     ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
+    # the CSL fit the recipe used (the joint fit, or its nested law with lambda independent of Cu)
     used = getattr(rec.csl_fit, "dataset", None)
     if used is not None and "constant" in str(used.attrs.get("lambda_law", "")):
         # the nested grading law the recipe fell back on: in the archive and the report beside Eq. 4b's
@@ -544,8 +545,6 @@ def _stage_dem_calibration(ctx, out):
     # joint Eq. 3+4 fit, where its parameters have standard errors below their values)
     tid = np.asarray(met["test_id"].values, str)
     cu_of = dict(zip(np.asarray(data["test_id"].values, str), np.asarray(data["Cu"].values, float)))
-    # the CSL fit the recipe used (the joint fit, or its nested law with lambda independent of Cu)
-    used = getattr(rec.csl_fit, "dataset", None)
     undetermined = (
         str(np.ravel(used["not_determined"].values)[0]) if used is not None and "not_determined" in used else ""
     )
