@@ -39,8 +39,9 @@ OFF = [1.3, 0.7, 1.3, 0.7, 1.3, 0.7]  # starting values 30 % off the truth
 def _noisy(ds, seed=1, thin=10):
     rng = np.random.default_rng(seed)
     ds = ds.isel(step=slice(0, None, thin)).copy(deep=True)
-    ds["q"] = ds.q * (1 + 0.01 * rng.standard_normal(ds.q.shape))
-    ds["eps_v"] = ds.eps_v + 2e-4 * rng.standard_normal(ds.eps_v.shape)
+    # copy(data=...) keeps each variable's units and long name whatever xarray's keep_attrs default
+    ds["q"] = ds.q.copy(data=ds.q.values * (1 + 0.01 * rng.standard_normal(ds.q.shape)))
+    ds["eps_v"] = ds.eps_v.copy(data=ds.eps_v.values + 2e-4 * rng.standard_normal(ds.eps_v.shape))
     return ds.drop_vars(["e"])  # calibrate on eps_v, the measured quantity
 
 

@@ -1,6 +1,15 @@
 """The compiled all-tests stationarity computation of extract_critical_state equals the plain per-test
-reference (window_critical_state with numpy's theil_sen_slope) to the last bit, flags and reasons
-included, on a seeded synthetic programme with every kind of record, and on the shipped DEM campaign."""
+reference (window_critical_state with numpy's theil_sen_slope), flags and reasons exactly and values
+within a bound on rounding, on a seeded synthetic programme with every kind of record, and on the
+shipped DEM campaign.
+
+The values are compared within a bound derived from the arithmetic, not to the bit.  A sum of n terms of
+magnitude at most y_max, evaluated in any order, is within (n - 1) u n y_max of the exact sum (Higham
+2002, *Accuracy and Stability of Numerical Algorithms*, eq. 4.4; u = 2**-53), so two correct means differ
+by at most 2 n u y_max; the Theil-Sen slopes divide differences of bin means down to 1/200 of the window
+apart, which amplifies that by at most the number of bins.  The bound does not depend on the order in
+which a library happens to sum (numpy's changes with its version and the processor's vector width); a
+wrong statistic misses it by many orders of magnitude."""
 
 from __future__ import annotations
 
@@ -27,22 +36,75 @@ def _reference(eps, q, p, e, drained, floor, **kw):
     ]
 
 
-def _assert_same(batch, ref):
+#: unit roundoff of float64
+U = np.finfo(float).eps / 2
+#: amplification of rounding by the Theil-Sen slopes: differences of bin means over spacings down to 1/200 of
+#: the window (csm.theil_sen_slope), with the factor 2 of comparing two evaluations and 2 for the std
+AMPLIFY = 2 * 2 * 200
+
+
+def _rounding_bound(records, n_points):
+    """Per test and variable, the bound on the difference of two correct evaluations (module docstring):
+    AMPLIFY * n u y_max, with n the test's finite points and y_max its largest |value| of the variable."""
+    out = {}
+    for v, y in records.items():
+        with np.errstate(all="ignore"):
+            ymax = np.nanmax(np.where(np.isfinite(y), np.abs(y), np.nan), axis=1, initial=0.0)
+        out[v] = AMPLIFY * n_points * U * np.nan_to_num(ymax)
+    return out
+
+
+def _records(q, p, e, floor):
+    with np.errstate(all="ignore"):
+        eta = np.where(p > floor[:, None], q / p, np.nan)
+    return {"q": q, "p": p, "e": e, "eta": eta}
+
+
+def _assert_close(got, want, bound, what):
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=f"{what}: NaN where NaN")
+    both = ~np.isnan(want)
+    excess = np.abs(got - want)[both] - np.broadcast_to(bound, want.shape)[both]
+    assert np.all(excess <= 0), f"{what}: differs by more than rounding (worst excess {excess.max():.3g})"
+
+
+def _assert_same(batch, ref, eps, records):
+    n_points = np.isfinite(eps).sum(axis=1)
+    bound = _rounding_bound(records, n_points)
     for k in KEYS:
         want = np.array([r[k] for r in ref], dtype=float)
-        np.testing.assert_array_equal(np.asarray(batch[k], dtype=float), want, err_msg=k)  # bits, NaN where NaN
+        got = np.asarray(batch[k], dtype=float)
+        if k in ("n_window", "eps_end"):  # a count and a recorded strain: no arithmetic, equal exactly
+            np.testing.assert_array_equal(got, want, err_msg=k)
+        else:
+            _assert_close(got, want, bound[k.split("_")[1] if k.startswith("delta_") else k.split("_")[0]], k)
     assert list(batch["reason"]) == [r["reason"] for r in ref]
     assert list(batch["at_critical_state"]) == [r["at_critical_state"] for r in ref]
     assert list(batch["degenerate"]) == [r["degenerate"] for r in ref]
 
 
-def test_pairwise_sum_is_numpys():
+def _pairwise_error_bound(a):
+    """Rounding bound of the kernel's pairwise summation of ``a``: a block of 128 adds 16 terms into each of
+    8 accumulators, combines them in 3 levels and adds at most 7 more; blocks are then added in
+    ceil(log2(n / 128)) levels.  Error <= depth u sum|a| (Higham 2002, eq. 4.4, to first order)."""
+    n = a.size
+    depth = 15 + 3 + 7 + (int(np.ceil(np.log2(n / 128))) if n > 128 else 0)
+    return 1.01 * depth * U * float(np.sum(np.abs(a)))
+
+
+def test_pairwise_sum_is_accurate():
+    # against the correctly rounded sum (math.fsum), at every size around the block of 128 and beyond
+    import math
+
     rng = np.random.default_rng(5)
     for n in list(range(0, 300)) + [511, 1000, 1001, 4099, 20000]:
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-4, 4, n)
-        assert ws._pairwise_sum(a, 0, n) == np.sum(a), n
+        assert abs(ws._pairwise_sum(a, 0, n) - math.fsum(a)) <= _pairwise_error_bound(a), n
         if n > 10:
-            assert ws._pairwise_sum(a, 3, n - 3) == np.sum(a[3:]), n
+            assert abs(ws._pairwise_sum(a, 3, n - 3) - math.fsum(a[3:])) <= _pairwise_error_bound(a[3:]), n
+    # the bound is tight enough to catch a term dropped or counted twice
+    a = np.ones(1000)
+    assert abs(ws._pairwise_sum(a, 0, 999) - math.fsum(a)) > _pairwise_error_bound(a)
 
 
 def _programme(seed=11, n=400, m=801):
@@ -79,7 +141,7 @@ def _programme(seed=11, n=400, m=801):
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
-def test_batch_equals_per_test_reference_bit_for_bit(n_threads):
+def test_batch_equals_per_test_reference(n_threads):
     eps, q, p, e, drained, floor = _programme()
     kw = dict(window=csm.DEFAULT_WINDOW, min_points=csm.DEFAULT_MIN_POINTS)
     ref = _reference(eps, q, p, e, drained, floor, limits=csm.DEFAULT_MAX_CHANGE, **kw)
@@ -87,7 +149,7 @@ def test_batch_equals_per_test_reference_bit_for_bit(n_threads):
         batch = csm._window_critical_states(
             eps, q, p, e, limits=csm.DEFAULT_MAX_CHANGE, drained=drained, p_floor=floor, **kw
         )
-    _assert_same(batch, ref)
+    _assert_same(batch, ref, eps, _records(q, p, e, floor))
     # the programme exercised every branch: degenerate kinds, > 200 points in a window, flags both ways
     codes = ws.window_stats(eps, q, p, e, kw["window"], kw["min_points"])["code"]
     assert set(codes.tolist()) >= {ws.OK, ws.NO_SAMPLES, ws.SHORT_RECORD, ws.TOO_FEW}
@@ -102,7 +164,7 @@ def test_other_window_and_limits_also_identical():
     kw = dict(window=0.08, min_points=12)
     ref = _reference(eps, q, p, e, drained, floor, limits=lim, **kw)
     batch = csm._window_critical_states(eps, q, p, e, limits=lim, drained=drained, p_floor=floor, **kw)
-    _assert_same(batch, ref)
+    _assert_same(batch, ref, eps, _records(q, p, e, floor))
 
 
 def test_extract_critical_state_on_the_shipped_campaign_equals_the_reference():
@@ -126,8 +188,9 @@ def test_extract_critical_state_on_the_shipped_campaign_equals_the_reference():
         min_points=csm.DEFAULT_MIN_POINTS,
     )
     np.testing.assert_array_equal(cs["at_critical_state"].values, [r["at_critical_state"] for r in ref])
+    bound = _rounding_bound(_records(q, p, e, 0.01 * conf), np.isfinite(eps).sum(axis=1))
     for k in ("q_cs", "p_cs", "e_cs", "delta_e", "delta_q"):
-        np.testing.assert_array_equal(cs[k].values, [r[k] for r in ref], err_msg=k)
+        _assert_close(cs[k].values, [r[k] for r in ref], bound[k.split("_")[1] if k.startswith("delta_") else k[0]], k)
     assert list(cs["reason"].values) == [r["reason"] for r in ref]
 
 

@@ -99,7 +99,7 @@ def test_cache_key_stability():
     assert a.replace(mu_ini_max=0.4).preparation_key() != a.preparation_key()
     assert a.replace(boundary="periodic").preparation_key() != a.preparation_key()
     # pinned: a change of defaults (or of RECORDS_VERSION) must be deliberate: it retires every run cache
-    assert a.cache_key() == "c442d0a9c19f73e1"
+    assert a.cache_key() == "75f74d937eff5790"  # records version 3: the first record at the start of shearing
     # the same key in a fresh interpreter with another hash seed (keys name files of the run cache)
     code = "from triaxds.dem import TestSpec; print(TestSpec(Cu=1.2, confinement=500, n_particles=800).cache_key())"
     out = subprocess.run(
@@ -342,9 +342,11 @@ def small_run_absolute(dem_cache):
     return spec, run(spec, cache_dir=dem_cache)
 
 
-@pytest.fixture(scope="module")
-def periodic_run(dem_cache):
-    spec = TestSpec(**SMALL, boundary="periodic")
+@pytest.fixture(scope="module", params=[3, 4], ids=["seed3", "seed4"])
+def periodic_run(dem_cache, request):
+    # two seeds: the start of shearing hinges on the residual motion of the consolidation servo (a chaotic
+    # detail of each packing), so what the test asserts must hold for more than one packing
+    spec = TestSpec(**{**SMALL, "seed": request.param}, boundary="periodic")
     return spec, run(spec, cache_dir=dem_cache)
 
 
@@ -481,6 +483,8 @@ def test_periodic_cell(periodic_run, small_run):
     assert ds["boundary"].item() == "periodic" and ds["test_id"].item().endswith("_peri")
     # the cell's stress is the Love-Weber stress of the contacts; the dynamic cell holds the lateral one
     np.testing.assert_allclose(_rec(ds, "sigma_axial"), _rec(ds, "sigma_contact_axial"), rtol=1e-9)
+    # the first record is the start of shearing, whatever the residual motion of the consolidation servo
+    assert _rec(ds, "eps_a")[0] == 0.0 and _rec(ds, "eps_v")[0] == 0.0
     lat = _rec(ds, "sigma_lateral")
     assert abs(np.mean(lat[1:]) / spec.confinement - 1.0) < 0.01
     assert np.max(np.abs(lat / spec.confinement - 1.0)) < 0.1

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 import triaxds
 from triaxds import grading as g
@@ -74,7 +75,7 @@ def test_grading_index_closed_form_equals_numeric_area_ratio(cu):
     assert numeric == pytest.approx(closed, rel=(alpha * h) ** 2 / 12 + 1e-9)  # trapezoid error bound
     # independent check of the numerator by quadrature of the closed form
     x = np.linspace(np.log(r), 0, 200001)
-    area = np.trapezoid(np.exp(alpha * x), x) / np.trapezoid(np.exp(0.4 * x), x)
+    area = trapezoid(np.exp(alpha * x), x) / trapezoid(np.exp(0.4 * x), x)
     assert closed == pytest.approx(area, rel=1e-6)
     # the finite range tends to alpha_lim/alpha as r -> 0
     assert g.grading_index(cu=cu, size_ratio=1e-30) == pytest.approx(0.4 / alpha, rel=1e-6)

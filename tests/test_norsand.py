@@ -199,7 +199,17 @@ def test_convergence_under_step_refinement():
         d = [np.max(np.abs(q[n] - q[2 * n]) / np.max(np.abs(q[4000]))) for n in (500, 1000, 2000)]
         # first-order scheme: each halving of the increment halves the change (ratios ~2)
         assert d[0] > d[1] > d[2] and 1.5 < d[0] / d[1] < 2.6 and 1.5 < d[1] / d[2] < 2.6, (loading, d)
-        assert d[2] < 1e-3  # 2,000 increments over 30 % strain: q within 0.1 % of 4,000
+        assert d[2] < 1e-3  # 2,000 increments over 30 % strain: q within 0.1 % of the batch's largest q
+        # ... and each specimen against its own scale (the batch's largest q hides a small specimen's error):
+        # first order for every specimen whose change is above rounding, and the stated accuracy of the
+        # default 2,000 increments holds specimen by specimen (0.35 % for the loose undrained one here)
+        own = np.array(
+            [np.max(np.abs(q[n] - q[2 * n]), axis=1) / np.max(np.abs(q[4000]), axis=1) for n in (500, 1000, 2000)]
+        )
+        for i in range(own.shape[1]):
+            di = own[:, i]
+            assert di[0] > di[1] > di[2] and 1.5 < di[0] / di[1] < 3.0 and 1.5 < di[1] / di[2] < 3.0, (loading, i, di)
+        assert np.all(own[2] < 5e-3), (loading, own[2])
 
 
 # ------------------------------------------------------------------------------------------------

@@ -5,10 +5,11 @@
 window of axial strain, its means and standard deviations (``np.nanmean``, ``np.nanstd(ddof=1)``), and the
 Theil-Sen slopes with their robust standard errors (:func:`triaxds.critical_state.theil_sen_slope`:
 median of the pairwise slopes, windows of more than 200 points averaged into 200 consecutive bins).
-The arithmetic is numpy's, operation for operation -- its pairwise summation (8 accumulators, blocks
-of 128), the bin sums in index order, the median of an even count as (a + b) / 2 -- so the values are
-bit-identical to the per-test reference (tests/test_critical_state_batch.py), not merely close: the
-flags cannot differ at a threshold.
+The arithmetic follows numpy's, operation for operation -- its pairwise summation (8 accumulators,
+blocks of 128), the bin sums in index order, the median of an even count as (a + b) / 2 -- so the values
+agree with the per-test reference to rounding (tests/test_critical_state_batch.py checks them within a
+bound derived from the arithmetic, since numpy's own summation order depends on its version and the
+processor) and the flags agree exactly unless a statistic lies within rounding of its threshold.
 
 The kernel works on a range of tests (``nogil``) and :func:`triaxds.parallel.run_chunks` runs it over
 chunks of tests on all cores.

@@ -44,6 +44,8 @@ from . import schema
 from .critical_state import (
     _STATS,
     _attr_key,
+    _bound_reasons,
+    _check_covar,
     _corr_coords,
     _cu_label,
     _determination,
@@ -189,8 +191,7 @@ def fit_ncl_arrays(
         _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
         kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), s.shape), scale_covar=False)
     res = model.fit(e, params, s=s, **kw)
-    if not res.success or res.covar is None or any(res.params[k].stderr is None for k in res.var_names):
-        raise FitError(f"{label}: no covariance (the parameters are not determined by these points)")
+    _check_covar(res, label)
     return res
 
 
@@ -281,24 +282,19 @@ class NCLFit(FitResult):
         return "\n".join(rows)
 
 
-#: lower bound of a fitted xi (:func:`triaxds.critical_state.fit_csl_arrays`); a fit that ends there is degenerate
-_XI_FLOOR = 1e-3
-
-
-def _flag_degenerate(data: dict, dims, V: dict, names, *, xi_fitted: bool) -> None:
+def _flag_degenerate(data: dict, dims, V: dict, names, bounded: dict) -> None:
     """Mark as not determined what the generic rules let through: a zero standard error (points exactly on
     the line, e.g. rounded data: no error estimate) and, in the power form, a fitted xi on its lower bound
-    (the data follow the log form; the power form then trades e_ref against lambda without limit)."""
+    (``bounded``, from :func:`triaxds.critical_state.parameters_on_bounds`: the data follow the log form;
+    the power form then trades e_ref against lambda without limit, so none of its parameters is a result)."""
     reasons = data["not_determined"][1].astype(object)
     for idx in np.ndindex(V["lambda"].shape):
         if not np.isfinite(V["lambda"][idx]):
             continue
         extra = []
-        if xi_fitted and V["xi"][idx] <= _XI_FLOOR * 1.01:
-            extra += [
-                f"{n}: xi ends on its lower bound {_XI_FLOOR:g} (the points follow the log form, use form='log')"
-                for n in names
-            ]
+        xi_bound = str(bounded["xi"][idx]) if "xi" in bounded else ""
+        if xi_bound:
+            extra += [f"{n}: {xi_bound} (the points follow the log form, use form='log')" for n in names]
         extra += [
             f"{n}: zero standard error (the points lie exactly on the line: no error estimate)"
             for n in names
@@ -400,6 +396,7 @@ def fit_ncl(
     msg = np.full(shape, "", dtype=object)
     stress_of = np.full(shape, "", dtype=object)
     results, reports = {}, {}
+    bounded = {n: np.full(shape, "", dtype=object) for n in dnames}
     for key, rows, idx in groups:
         used = sorted({str(snames[i]) for i in rows})
         stress_of[idx] = ",".join(used)
@@ -420,6 +417,8 @@ def fit_ncl(
             N["n_points"][idx] = s.size
             continue
         results[key if by == "grading" else key[0]] = res
+        for name, why in _bound_reasons(res, pnames, dnames).items():
+            bounded[name][idx] = why
         val, err, c = _param_values(res, pnames)
         for k, name in enumerate(dnames):
             V[name][idx], V[name + "_stderr"][idx] = val[k], err[k]
@@ -458,7 +457,7 @@ def fit_ncl(
         {n: V[n + "_stderr"] for n in flagged},
         unfitted=~np.isfinite(V["lambda"]),
     )
-    _flag_degenerate(data, dims, V, flagged, xi_fitted=form == "power" and xi is None)
+    _flag_degenerate(data, dims, V, flagged, bounded)
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:

@@ -603,18 +603,21 @@ def not_determined(name: str, value: float, stderr: float, *, fixed: bool = Fals
     return ""
 
 
-def _determination(data: dict, names, dims, values: dict, errors: dict, fixed=(), unfitted=None) -> None:
+def _determination(data: dict, names, dims, values: dict, errors: dict, fixed=(), unfitted=None, bounded=None) -> None:
     """Add ``<name>_determined`` (1/0) and ``not_determined`` (the reasons, '' when all determined) to
-    the ``data`` of a fit dataset; ``unfitted``: boolean array of entries not fitted at all."""
+    the ``data`` of a fit dataset; ``unfitted``: boolean array of entries not fitted at all; ``bounded``:
+    ``{name: array of reasons}`` of parameters that ended on a bound (:func:`_bound_reasons`), which
+    are not determined for that reason."""
     shape = np.shape(values[names[0]])
     reasons = np.full(shape, "", dtype=object)
+    bounded = bounded or {}
     for n in names:
         v, e = np.asarray(values[n], float), np.asarray(errors[n], float)
         flag = np.zeros(shape, np.int8)
         for idx in np.ndindex(shape):
             if unfitted is not None and unfitted[idx]:
                 continue
-            why = not_determined(n, v[idx], e[idx], fixed=n in fixed)
+            why = (str(bounded[n][idx]) if n in bounded else "") or not_determined(n, v[idx], e[idx], fixed=n in fixed)
             flag[idx] = int(not why)
             if why:
                 reasons[idx] = f"{reasons[idx]}; {why}" if reasons[idx] else why
@@ -831,11 +834,45 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
     return res
 
 
+#: a varied parameter within this fraction of a bound's magnitude (or 1e-12 of a bound at 0) ended on it
+BOUND_RTOL = 1e-2
+
+
+def parameters_on_bounds(params, rtol: float = BOUND_RTOL) -> dict[str, str]:
+    """Varied lmfit parameters that ended on a bound: ``{name: "lower bound 0.001"}``.
+
+    lmfit maps a bounded parameter through a transform whose slope is zero on the bound, so a fit that
+    ends there has no covariance; what the data say is then that the bound excludes the best fit, not
+    that the fit failed.
+    """
+    out = {}
+    for name, par in params.items():
+        if not par.vary:
+            continue
+        for bound, side in ((par.min, "lower"), (par.max, "upper")):
+            if bound is not None and np.isfinite(bound) and abs(par.value - bound) <= rtol * max(abs(bound), 1e-10):
+                out[name] = f"{side} bound {bound:g}"
+    return out
+
+
 def _check_covar(res, label):
+    """Raise :class:`FitError` for a fit that did not converge, or that has no covariance although no
+    parameter ended on a bound (bounded parameters are judged first: see :func:`parameters_on_bounds`;
+    the callers flag them not determined through :func:`_bound_reasons`)."""
     if not res.success:
         raise FitError(f"{label}: the fit did not converge ({res.message})")
+    if parameters_on_bounds(res.params):
+        return
     if res.covar is None or any(res.params[n].stderr is None for n in res.var_names):
         raise FitError(f"{label}: no covariance (the parameters are not determined by these points)")
+
+
+def _bound_reasons(res, names, out_names=None) -> dict[str, str]:
+    """``{dataset name: "xi ends on its lower bound 0.001"}`` for the lmfit ``names`` of ``res`` that ended
+    on a bound (``out_names``: their names in the dataset, e.g. ``lam`` -> ``lambda``)."""
+    on = parameters_on_bounds(res.params)
+    out_names = list(out_names or names)
+    return {d: f"{d} ends on its {on[n]}" for n, d in zip(names, out_names) if n in on}
 
 
 def _same_cu(arr, cu) -> np.ndarray:
@@ -905,6 +942,7 @@ def fit_csl(
     corr = np.full(shape + (3, 3), np.nan)
     msg = np.full(shape, "", dtype=object)
     res_all, attrs = {}, {}
+    bounded = {n: np.full(shape, "", dtype=object) for n in ("e_ref", "lambda", "xi")}
     mat_arr = cs["material"].values.astype(str)
     cu_arr = np.round(np.asarray(cs["Cu"].values, float), 9)
     for i, m in enumerate(mats):
@@ -925,6 +963,8 @@ def fit_csl(
                 N["n_points"][i, j] = p.size
                 continue
             res_all[(m, float(cu))] = res
+            for name, why in _bound_reasons(res, names, ("e_ref", "lambda", "xi")).items():
+                bounded[name][i, j] = why
             val, err, c = _param_values(res, names)
             for k, name in enumerate(("e_ref", "lambda", "xi")):
                 V[name][i, j] = val[k]
@@ -959,6 +999,7 @@ def fit_csl(
         {n: V[n] for n in flagged},
         {n: V[n + "_stderr"] for n in flagged},
         unfitted=~np.isfinite(V["e_ref"]),
+        bounded=bounded,
     )
     # a CSL whose slope is unphysical is no CSL: its e_ref is not a result either
     reasons = data["not_determined"][1].astype(object)
@@ -1433,7 +1474,16 @@ def fit_csl_joint(
         )
         res_all[(m,)] = res
         val, err, c = _param_values(res, names)
-        rows.append(dict(val=val, err=err, corr=c, rng=(p.min(), p.max(), cu.min(), cu.max()), **_stats(res)))
+        rows.append(
+            dict(
+                val=val,
+                err=err,
+                corr=c,
+                rng=(p.min(), p.max(), cu.min(), cu.max()),
+                bounded=_bound_reasons(res, names),
+                **_stats(res),
+            )
+        )
         attrs[_attr_key(m)] = res.fit_report()
     d = ("material",)
     data: dict = {}
@@ -1448,8 +1498,15 @@ def fit_csl_joint(
     data["correlation"] = (d + ("param", "param_b"), np.array([r["corr"] for r in rows]))
     flagged = list(GRADING_PARAMS) + (["xi"] if xi is None else [])
     held = ("b_lambda", "c_lambda") if lambda_law == "constant" else ()
+    bounded = {n: np.array([r["bounded"].get(n, "") for r in rows], dtype=object) for n in flagged}
     _determination(
-        data, flagged, d, {n: data[n][1] for n in flagged}, {n: data[n + "_stderr"][1] for n in flagged}, fixed=held
+        data,
+        flagged,
+        d,
+        {n: data[n][1] for n in flagged},
+        {n: data[n + "_stderr"][1] for n in flagged},
+        fixed=held,
+        bounded=bounded,
     )
     ds = xr.Dataset(data, coords={"material": ("material", mats), **_corr_coords(names)})
     ds.attrs = {

@@ -45,7 +45,7 @@ PAPER_D_MAX = 0.08
 #: the engine never comes from a specification file (issue 13): $TRIAXDS_YADE or ``--yade`` instead
 ENGINE_ENV = "TRIAXDS_YADE"
 #: version of the engine records (part of every cache key: runs of another version are not reused)
-RECORDS_VERSION = 2
+RECORDS_VERSION = 3
 #: fields that do not change the result (left out of the cache key)
 _NOT_HASHED = ("timeout_s", "label", "max_iterations")
 #: fields that only concern the test stage (left out of the preparation key)
@@ -61,6 +61,7 @@ _TEST_ONLY = (
     "shear_damping",
     "damping_mode",
     "lateral_rate_factor",
+    "rate_ramp_iter",
     "interior_interval",
 )
 BOUNDARIES = ("walls", "periodic")
@@ -140,6 +141,11 @@ class TestSpec:
     stress_damping: float = 0.25
     consolidation_strain_rate: float = 2.0  # [1/s] periodic cell: cap of the isotropic servo
     lateral_rate_factor: float = 10.0  # periodic cell: cap of the lateral servo rate / axial rate
+    #: periodic cell: iterations over which the axial strain rate rises linearly from 0 to its value at the
+    #: start of shearing (0: at once), so that the lateral servo meets no step.  Measured on 250-sphere
+    #: cells (seeds 3 and 4, 200 kPa): the lateral stress stays within 2.3-3.0 % of the confinement at every
+    #: record with or without the ramp; the 12 % once reported was a first record taken 50 iterations late
+    rate_ramp_iter: int = 500
     check_period: int = 50
     interior_interval: float = 0.025  # axial strain between two interior void-ratio measurements (0: none)
     max_iter_equilibrium: int = 3_000_000
@@ -176,6 +182,8 @@ class TestSpec:
             raise DEMError("TestSpec.mu_ini_min / mu_ini_max: need 0 <= mu_ini_min <= mu_ini_max")
         if self.max_iterations < 1:
             raise DEMError("TestSpec.max_iterations: must be >= 1")
+        if self.rate_ramp_iter < 0:
+            raise DEMError(f"TestSpec.rate_ramp_iter: must be >= 0 iterations, got {self.rate_ramp_iter}")
 
     # ------------------------------------------------------------------ derived grading
     @property

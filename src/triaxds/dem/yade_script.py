@@ -625,9 +625,6 @@ def test(job):
         "consolidation: unbalanced force ratio %.2e after %d more iterations (target %.0e)"
         % (unb_start, n_extra, spec["unbalanced_tol"])
     )
-    w0, h0, d0 = box_dims(spec)
-    v0 = w0 * h0 * d0
-    e0 = (v0 - vs) / vs
     # strain rate: the spec's rate, capped so that I = rate d50 sqrt(rho/p) <= I_max (GDR MiDi 2004)
     rho_eff = spec["_rho_eff"]
     d50 = spec["_d50"]
@@ -640,7 +637,25 @@ def test(job):
         ctrl.stressMask = 5  # x and z stress-controlled, y (axial) strain-controlled
         ctrl.goal = (-s3, -1.0, -s3)  # natural strain goal beyond reach: the rate cap sets the axial rate
         lat = spec["lateral_rate_factor"] * rate
-        ctrl.maxStrainRate = (lat, rate, lat)
+        ramp = int(spec["rate_ramp_iter"])
+        ctrl.maxStrainRate = (lat, rate / ramp if ramp > 0 else rate, lat)
+        if ramp > 0:
+            # the axial rate rises linearly over `ramp` iterations: a step from the consolidation servo to
+            # the full rate sends a transient through the lateral stress servo
+            start = O.iter
+            ramper = PyRunner(iterPeriod=1, command="ramp_rate()")
+
+            def ramp_rate():
+                k = min(1.0, (O.iter - start + 1.0) / ramp)
+                ctrl.maxStrainRate = (lat, k * rate, lat)
+                if k >= 1.0:
+                    ramper.dead = True
+
+            globals()["ramp_rate"] = ramp_rate
+            eng = list(O.engines)
+            at = next(k for k, e in enumerate(eng) if isinstance(e, NewtonIntegrator))
+            eng.insert(at, ramper)  # NewtonIntegrator stays last (the recorder goes before it)
+            O.engines = eng
     else:
         if mode == "fluctuation":
             fluctuation_damping_cell(spec)
@@ -657,11 +672,19 @@ def test(job):
     emax = spec["eps_max"]
     stop = {"code": None}
     every = max(1, round(spec["interior_interval"] / dstep)) if spec["interior_interval"] > 0 else 0
+    ref = []  # (w0, h0, d0) of the first record: the start of shearing, eps_a = eps_v = 0 there
 
     def record():
         if mode == "fluctuation" and not per:
             update_affine_field()
         w, h, d = box_dims(spec)
+        if not ref:
+            # the first record is the start of shearing, whatever the sign of the residual motion of
+            # the consolidation servo (a periodic cell still expanding axially has eps_a = -1.7e-8 after
+            # one iteration): its dimensions are the reference of every strain
+            ref.extend((w, h, d))
+        w0, h0, d0 = ref
+        v0 = w0 * h0 * d0
         eps_a = (h0 - h) / h0
         try:
             watch(0)
@@ -671,7 +694,7 @@ def test(job):
             stop["code"] = (exc.code, str(exc))
             O.pause()
             return
-        if eps_a + 1e-12 < nxt[0] and eps_a < emax:
+        if rows and eps_a + 1e-12 < nxt[0] and eps_a < emax:
             return
         ms = measures(spec, interior=bool(every) and len(rows) % every == 0)
         # periodic cell: the boundary stress is the contact stress of this very configuration (the
@@ -746,6 +769,8 @@ def test(job):
     ITER["used"] = used0 + (O.iter - it0)
     if stop["code"] is not None:
         raise Stop(*stop["code"])
+    w0, h0, d0 = ref
+    e0 = (w0 * h0 * d0 - vs) / vs
     if rows[-1][2] < emax - 1e-9:
         raise Stop(3, "shearing stopped at eps_a = %.4f before eps_max" % rows[-1][2])
     header = (

@@ -66,8 +66,10 @@ Integration scheme (per axial-strain increment; one unknown, the plastic multipl
   model (M_i <= 0, e outside (0, 5)) end that specimen: it is flagged in ``status`` and its later samples
   are NaN (:class:`~triaxds.models.protocol.TriaxialModel`).
 
-Accuracy: first order in the increment; 2,000 increments over 30 % axial strain change q by < 0.1 % when
-halved (tests/test_norsand.py).
+Accuracy: first order in the increment.  Halving 2,000 increments over 30 % axial strain changes q by
+< 0.1 % of the largest q of the test batch of tests/test_norsand.py, but by up to 0.35 % of a loose
+undrained specimen's own q there; looser specimens, nearer liquefaction, need more increments (the test
+checks each specimen against its own scale).
 """
 
 from __future__ import annotations
