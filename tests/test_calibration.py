@@ -200,7 +200,7 @@ def test_bad_selections_and_names(hostun_data):
     with pytest.raises(CalibrationError, match="curve 'u' cannot be fitted on a drained test"):
         calibrate(true, data, vary=["D"], curves=["q", "u"])
     with pytest.raises(CalibrationError, match="curve 'eps_v' is constant"):
-        calibrate(true, data.assign(eps_v=data.eps_v * 0), vary=["D"])
+        calibrate(true, data.assign(eps_v=data.eps_v.copy(data=np.zeros(data.eps_v.shape))), vary=["D"])
     with pytest.raises(CalibrationError, match="not set in this Model-Cu parameter set"):
         calibrate(true, data, vary=["e_ref"])
     with pytest.raises(CalibrationError, match="more than one role"):

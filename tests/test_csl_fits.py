@@ -598,3 +598,47 @@ def test_joint_fit_with_lambda_independent_of_cu():
     assert chi_eq4 < 2 * 5e-4**2 < 10 * chi_eq4 < chi_const
     with pytest.raises(FitError, match="lambda_law must be one of"):
         csm.fit_csl_joint(cs, lambda_law="linear")
+
+
+def _semi_log_cs(cus=(1.0,)):
+    """Critical states exactly on semi-log lines e = 0.9 - lambda_Cu ln(p'/100): the power form of Eq. 3
+    fitted with xi free drives xi to its floor (0.001), where lmfit's bound transform gives no covariance."""
+    p = np.geomspace(50.0, 3000.0, 6)
+    rows = [(cu, pp, 0.9 - 0.05 * (1 + 0.1 * cu) * np.log(pp / 100.0)) for cu in cus for pp in p]
+    n = len(rows)
+    return xr.Dataset(
+        {
+            "p_cs": ("test", [r[1] for r in rows], {"units": "kPa"}),
+            "q_cs": ("test", [0.8 * r[1] for r in rows], {"units": "kPa"}),
+            "e_cs": ("test", [r[2] for r in rows], {"units": "1"}),
+            "at_critical_state": ("test", np.ones(n, bool)),
+        },
+        coords={
+            "test_id": ("test", [f"t{i}" for i in range(n)]),
+            "material": ("test", ["m"] * n),
+            "Cu": ("test", [r[0] for r in rows]),
+            "confinement": ("test", [r[1] for r in rows]),
+            "drainage": ("test", ["drained"] * n),
+            "source": ("test", ["synthetic"] * n),
+            "e0": ("test", np.full(n, np.nan)),
+        },
+    )
+
+
+def test_xi_on_its_floor_is_flagged_not_determined_instead_of_failing():
+    # whether the optimiser stops on the bound (no covariance) or just inside it must not decide between a
+    # FitError and a flag: the bound is judged first, and xi takes e_ref and lambda with it
+    cs = _semi_log_cs()
+    res = csm.fit_csl_arrays(cs.p_cs.values, cs.e_cs.values, None)
+    assert csm.parameters_on_bounds(res.params) == {"xi": "lower bound 0.001"}
+    ds = triaxds.fit_csl(cs, xi=None).dataset
+    why = str(ds.not_determined.values.ravel()[0])
+    assert "xi: ends on its lower bound 0.001" in why
+    for n in ("e_ref", "lambda", "xi"):
+        assert int(ds[f"{n}_determined"].values.ravel()[0]) == 0, n
+    joint = triaxds.fit_csl_joint(_semi_log_cs((1.0, 2.0, 4.0)), xi=None).dataset
+    assert "xi: ends on its lower bound" in str(joint.not_determined.values[0])
+    assert all(int(joint[f"{n}_determined"].values[0]) == 0 for n in ("a_e", "c_e", "a_lambda", "xi"))
+    # the same points with the paper's fixed xi = 0.9 are an ordinary, determined fit
+    fixed = triaxds.fit_csl(cs).dataset
+    assert int(fixed["lambda_determined"].values.ravel()[0]) == 1

@@ -385,7 +385,11 @@ def _cu_csl_fit(e_ref: float, lam: float):
     fit = fit_csl(
         extract_critical_state(simulate(ModelCu.from_preset("dem"), prog, n_increments=300)), include_all=True
     ).dataset
-    return fit.assign(e_ref=fit["e_ref"] * 0 + e_ref, **{"lambda": fit["lambda"] * 0 + lam})
+    # copy(data=...) keeps the registry's attributes whatever xarray's keep_attrs default
+    return fit.assign(
+        e_ref=fit["e_ref"].copy(data=np.full(fit["e_ref"].shape, e_ref)),
+        **{"lambda": fit["lambda"].copy(data=np.full(fit["lambda"].shape, lam))},
+    )
 
 
 def test_with_csl_gives_model_cu_the_fitted_csl_and_model_ig_refuses_eq3():

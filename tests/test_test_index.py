@@ -98,7 +98,7 @@ def test_archives_round_trip_the_index(tmp_path):
         assert nc["tests"].getncattr(archive.TEST_INDEX_ATTR) == "test_id"
     # many archives: ids repeated across files are prefixed, and the index follows
     b = tmp_path / "b.nc"
-    triaxds.to_archive(ds.assign_coords(Cu=ds.Cu + 10), b)
+    triaxds.to_archive(ds.assign_coords(Cu=ds.Cu.copy(data=ds.Cu.values + 10)), b)
     many = triaxds.open_tests([path, b])
     assert many.indexes["test"][3] == "b:TMD_DR0"
     _check_sel(many.compute())

@@ -53,6 +53,7 @@ from .critical_state import (
     _require,
     _same_cu,
     _stats,
+    _xi_takes_the_line,
     fit_csl_arrays,
     format_value,
 )
@@ -282,20 +283,14 @@ class NCLFit(FitResult):
         return "\n".join(rows)
 
 
-def _flag_degenerate(data: dict, dims, V: dict, names, bounded: dict) -> None:
+def _flag_degenerate(data: dict, dims, V: dict, names) -> None:
     """Mark as not determined what the generic rules let through: a zero standard error (points exactly on
-    the line, e.g. rounded data: no error estimate) and, in the power form, a fitted xi on its lower bound
-    (``bounded``, from :func:`triaxds.critical_state.parameters_on_bounds`: the data follow the log form;
-    the power form then trades e_ref against lambda without limit, so none of its parameters is a result)."""
+    the line, e.g. rounded data: no error estimate)."""
     reasons = data["not_determined"][1].astype(object)
     for idx in np.ndindex(V["lambda"].shape):
         if not np.isfinite(V["lambda"][idx]):
             continue
-        extra = []
-        xi_bound = str(bounded["xi"][idx]) if "xi" in bounded else ""
-        if xi_bound:
-            extra += [f"{n}: {xi_bound} (the points follow the log form, use form='log')" for n in names]
-        extra += [
+        extra = [
             f"{n}: zero standard error (the points lie exactly on the line: no error estimate)"
             for n in names
             if V[n + "_stderr"][idx] == 0.0
@@ -449,6 +444,8 @@ def fit_ncl(
     data["correlation"] = (dims + ("param", "param_b"), corr)
     data["fit_message"] = (dims, msg.astype(str))
     flagged = [n for n in dnames if not (n == "xi" and xi is not None)]
+    # a fitted xi on its floor: the points follow the log form, along which e_ref and lambda trade off
+    _xi_takes_the_line(bounded, flagged, " (the points follow the log form, use form='log')")
     _determination(
         data,
         flagged,
@@ -456,8 +453,9 @@ def fit_ncl(
         {n: V[n] for n in flagged},
         {n: V[n + "_stderr"] for n in flagged},
         unfitted=~np.isfinite(V["lambda"]),
+        bounded=bounded,
     )
-    _flag_degenerate(data, dims, V, flagged, bounded)
+    _flag_degenerate(data, dims, V, flagged)
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:

@@ -868,11 +868,27 @@ def _check_covar(res, label):
 
 
 def _bound_reasons(res, names, out_names=None) -> dict[str, str]:
-    """``{dataset name: "xi ends on its lower bound 0.001"}`` for the lmfit ``names`` of ``res`` that ended
+    """``{dataset name: "xi: ends on its lower bound 0.001"}`` for the lmfit ``names`` of ``res`` that ended
     on a bound (``out_names``: their names in the dataset, e.g. ``lam`` -> ``lambda``)."""
     on = parameters_on_bounds(res.params)
     out_names = list(out_names or names)
-    return {d: f"{d} ends on its {on[n]}" for n, d in zip(names, out_names) if n in on}
+    return {d: f"{d}: ends on its {on[n]}" for n, d in zip(names, out_names) if n in on}
+
+
+def _xi_takes_the_line(bounded: dict, names, hint: str = "") -> None:
+    """A fitted xi on its lower bound means the points follow a semi-log line, along which Eq. 3's e_ref and
+    lambda (and every law of them over Cu) trade off without limit: mark each of ``names`` not determined
+    for that reason in ``bounded`` (``{name: array of reasons}``, changed in place)."""
+    xi = bounded.get("xi")
+    if xi is None:
+        return
+    for idx in np.ndindex(np.shape(xi)):
+        if not xi[idx]:
+            continue
+        why = "xi " + str(xi[idx]).split(": ", 1)[-1] + hint
+        for n in names:
+            if n != "xi" and not bounded[n][idx]:
+                bounded[n][idx] = f"{n}: {why}"
 
 
 def _same_cu(arr, cu) -> np.ndarray:
@@ -992,6 +1008,7 @@ def fit_csl(
     data["correlation"] = (d + ("param", "param_b"), corr)
     data["fit_message"] = (d, msg.astype(str))
     flagged = ["e_ref", "lambda"] + (["xi"] if xi is None else [])
+    _xi_takes_the_line(bounded, ("e_ref", "lambda"), " (e_ref and lambda trade off along a semi-log line)")
     _determination(
         data,
         flagged,
@@ -1499,6 +1516,11 @@ def fit_csl_joint(
     flagged = list(GRADING_PARAMS) + (["xi"] if xi is None else [])
     held = ("b_lambda", "c_lambda") if lambda_law == "constant" else ()
     bounded = {n: np.array([r["bounded"].get(n, "") for r in rows], dtype=object) for n in flagged}
+    _xi_takes_the_line(
+        bounded,
+        [n for n in GRADING_PARAMS if n not in held],
+        " (the e_ref and lambda laws trade off along semi-log lines)",
+    )
     _determination(
         data,
         flagged,

@@ -339,7 +339,8 @@ def batch_arrays(source: str, **values) -> tuple[np.ndarray, ...]:
         arrays = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=float)) for v in values.values()))
     except (ValueError, TypeError):
         raise ModelError(f"{source}: {', '.join(values)} must be scalars or arrays of one length") from None
-    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+    # copies: a view of broadcast_arrays is flagged "warn on write" (numpy < 2 warns when numba reads the flag)
+    return tuple(np.array(a, dtype=float, order="C") for a in arrays)
 
 
 def check_range(
