@@ -764,15 +764,79 @@ def table_to_test(
     stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
     **test_metadata,
 ) -> xr.Dataset:
-    """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters)."""
+    """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters).
+
+    The import is a chain of named steps, each a function of its own: check the test keys
+    (:func:`_import_test_type`) and the column mapping (:func:`_check_mapping`) -> read the mapped columns
+    (:func:`_mapped_columns`) -> convert their units (:func:`_to_internal_units`) -> orient the strains
+    (:func:`_orient_strains`) -> then, for a compression test, :func:`_compression_test`; for a triaxial
+    test, clean the axial strain (:func:`_clean_axial_strain`, :func:`_check_strain_magnitude`) ->
+    derive the stresses (:func:`_derive_stresses`) -> derive the volume (:func:`_derive_volume`) ->
+    assemble the validated dataset (:func:`_assemble_test`).
+    """
     path = Path(path)
-    units = dict(units or {})
     meta = dict(test_metadata)
+    test_type = _import_test_type(path, meta)
+    targets = _check_mapping(path, columns, units or {})
+    cols = _mapped_columns(path, tab, columns)
+    vals, units_used = _to_internal_units(path, cols, units or {})
+    _orient_strains(vals, extension_positive)
+    if test_type in schema.COMPRESSION_TYPES:
+        return _compression_test(
+            path,
+            vals,
+            units_used,
+            cols.lines,
+            meta,
+            test_type,
+            targets,
+            strain_tolerance=strain_tolerance,
+            strain_noise=strain_noise,
+            on_reversal=on_reversal,
+            back_pressure=back_pressure,
+            stress_tolerance=stress_tolerance,
+        )
+    vals, lines, dropped = _clean_axial_strain(
+        path,
+        vals,
+        cols.lines,
+        targets,
+        extension=test_type == "triaxial_extension",
+        extension_positive=bool(extension_positive),
+        tolerance=strain_tolerance,
+        noise=strain_noise,
+        on_reversal=on_reversal,
+    )
+    if check_strain_units:
+        _check_strain_magnitude(path, vals["eps_a"], units_used.get("eps_a", "1"))
+    d = _Derivation(path, vals, lines)
+    drained = meta["drainage"] == "drained"
+    sigma3 = _derive_stresses(d, meta.get("confinement"), back_pressure, targets, drained, check_strain_units)
+    e0 = _derive_volume(d, meta.get("e0"), drained)
+    return _assemble_test(path, d, meta, test_type, sigma3, e0, dropped)
+
+
+# --------------------------------------------------------------------------------------------
+# the importer's steps (table_to_test)
+# --------------------------------------------------------------------------------------------
+class MappedColumns(NamedTuple):
+    """The mapped columns of a table as read (:func:`_mapped_columns`): ``raw`` values by target name,
+    the unit the file states for each (``file_units``, None where none), the file's name of each column
+    (``src_of``) and the file line of each row (``lines``)."""
+
+    raw: dict[str, np.ndarray]
+    file_units: dict[str, str | None]
+    src_of: dict[str, str]
+    lines: np.ndarray
+
+
+def _import_test_type(path, meta: dict) -> str:
+    """Check and complete, in place, the test keys that decide the import (``test_type``, ``drainage``,
+    ``material``, ``Cu``); returns the test type (``test_type`` is taken out of ``meta``)."""
     test_type = str(meta.pop("test_type", None) or schema.DEFAULT_TEST_TYPE)
     if test_type not in schema.TEST_TYPES:
         raise ReadError(path, f"test_type must be one of {list(schema.TEST_TYPES)}, got {test_type!r}", "test_type")
-    compression = test_type in schema.COMPRESSION_TYPES
-    if compression:
+    if test_type in schema.COMPRESSION_TYPES:
         if meta.get("drainage") not in (None, "drained"):
             raise ReadError(path, f"a {test_type} test is drained, not {meta['drainage']!r}", "drainage")
         meta["drainage"] = "drained"
@@ -785,6 +849,12 @@ def table_to_test(
         raise ReadError(
             path, f"drainage must be one of {list(schema.DRAINAGE_VALUES)}, got {meta['drainage']!r}", "drainage"
         )
+    return test_type
+
+
+def _check_mapping(path, columns: Mapping, units: Mapping) -> list[str]:
+    """The target names of ``columns`` (``ignore`` left out), after checking that each is known, none is
+    mapped twice, every unit given belongs to a mapped column, and u and pore_pressure are not both mapped."""
     known = set(schema.sample_variables()) | set(INPUT_ONLY)
     for src, name in columns.items():
         if name not in known:
@@ -798,41 +868,48 @@ def table_to_test(
             raise ReadError(path, f"units given for {name!r}, which no column maps to (mapped: {targets})", name)
     if "u" in targets and "pore_pressure" in targets:
         raise ReadError(path, "map either 'u' (excess pore pressure) or 'pore_pressure' (total), not both", "u")
+    return targets
 
-    data, linenos = tab.data, tab.lines
+
+def _mapped_columns(path, tab: Table, columns: Mapping) -> MappedColumns:
+    """The mapped columns of ``tab``, trailing rows without any mapped value left out (padding); a missing
+    value inside the record is a ReadError naming its lines."""
     raw: dict[str, np.ndarray] = {}
     file_units: dict[str, str | None] = {}
     src_of: dict[str, str] = {}
     for src, name in columns.items():
         if name == "ignore":
             continue
-        j = find_column(path, tab.names, src, data.shape[1], name, tab.header)
-        raw[name] = data[:, j]
+        j = find_column(path, tab.names, src, tab.data.shape[1], name, tab.header)
+        raw[name] = tab.data[:, j]
         file_units[name] = tab.units[j] if tab.units else None
         src_of[name] = tab.names[j] if tab.names else str(j)
-
-    # trailing rows without any mapped value are padding
     block = np.column_stack(list(raw.values())) if raw else np.empty((0, 0))
     keep = np.isfinite(block).any(axis=1)
     if not keep.any():
         raise ReadError(path, "empty file: no values in the mapped columns")
     last = int(np.flatnonzero(keep)[-1]) + 1
     raw = {k: v[:last] for k, v in raw.items()}
-    linenos = linenos[:last]
+    lines = tab.lines[:last]
     for name, v in raw.items():
         bad = ~np.isfinite(v)
         if bad.any():
-            raise ReadError(path, f"{int(bad.sum())} missing value(s) at line(s) {_runs(linenos[bad])}", name)
+            raise ReadError(path, f"{int(bad.sum())} missing value(s) at line(s) {_runs(lines[bad])}", name)
+    return MappedColumns(raw, file_units, src_of, lines)
 
-    # units -> internal units: the caller's, else the file's; both must agree
+
+def _to_internal_units(path, cols: MappedColumns, units: Mapping) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Values in internal units (kPa, strain as a fraction) and the unit each column was read in: the
+    caller's, else the file's (both given: they must agree); a strain or stress needs one of them."""
     vals: dict[str, np.ndarray] = {}
-    for name, v in raw.items():
-        given, stated = units.get(name), file_units.get(name)
+    used: dict[str, str] = {}
+    for name, v in cols.raw.items():
+        given, stated = units.get(name), cols.file_units.get(name)
         if given is not None and stated is not None and not _same_units(given, stated):
             convert(1.0, given, _internal_unit(name), path=path, field=name)  # an unknown unit is named first
             raise ReadError(
                 path,
-                f"units conflict for column {src_of[name]!r}: the file states {stated!r}, units= gives {given!r}",
+                f"units conflict for column {cols.src_of[name]!r}: the file states {stated!r}, units= gives {given!r}",
                 name,
             )
         unit = given if given is not None else stated
@@ -845,34 +922,31 @@ def table_to_test(
                     name,
                 )
             unit = _internal_unit(name)
-        units[name] = unit
+        used[name] = unit
         vals[name] = convert(v, unit, _internal_unit(name), path=path, field=name)
+    return vals, used
+
+
+def _orient_strains(vals: dict, extension_positive: bool | Sequence[str]) -> None:
+    """Compression positive: flip, in place, the strains of an extension-positive record (True: every
+    strain column; or the names to flip)."""
     flip = STRAINS if extension_positive is True else tuple(extension_positive or ())
     for name in flip:
         if name in vals:
             vals[name] = -vals[name]
-    if compression:
-        return _compression_test(
-            path,
-            vals,
-            units,
-            linenos,
-            meta,
-            test_type,
-            targets,
-            strain_tolerance=strain_tolerance,
-            strain_noise=strain_noise,
-            on_reversal=on_reversal,
-            back_pressure=back_pressure,
-            stress_tolerance=stress_tolerance,
-        )
 
+
+def _clean_axial_strain(
+    path, vals: dict, lines, targets, *, extension: bool, extension_positive: bool, tolerance, noise, on_reversal
+) -> tuple[dict, np.ndarray, str]:
+    """The samples of a triaxial record whose axial strain advances in the direction of loading
+    (:func:`monotonic_strain`: noise dropped or held, a reversal refused or truncated); returns the kept
+    values, their file lines and what was dropped ('' when nothing)."""
     if "eps_a" not in vals:
         raise ReadError(path, f"no column maps to the axial strain 'eps_a' (mapped: {targets})", "eps_a")
     eps_a = vals["eps_a"]
     if len(eps_a) < 2:
         raise ReadError(path, "fewer than two samples", "eps_a")
-    extension = test_type == "triaxial_extension"
     if (
         not extension
         and (np.diff(eps_a) < 0).any()
@@ -897,60 +971,92 @@ def table_to_test(
         )
     sign = -1.0 if extension else 1.0  # the noise check runs on the strain in the direction of loading
     kept, eps_a, dropped, _ = monotonic_strain(
-        sign * eps_a,
-        tolerance=float(strain_tolerance),
-        noise=strain_noise,
-        on_reversal=on_reversal,
-        path=path,
-        lines=linenos,
+        sign * eps_a, tolerance=float(tolerance), noise=noise, on_reversal=on_reversal, path=path, lines=lines
     )
-    eps_a = sign * eps_a
     vals = {k: v[kept] for k, v in vals.items()}
-    vals["eps_a"] = eps_a
-    linenos = linenos[kept]
+    vals["eps_a"] = sign * eps_a
     if len(eps_a) < 2:
         raise ReadError(path, "fewer than two samples after the axial-strain check", "eps_a")
-    if check_strain_units:
-        top = float(np.max(np.abs(eps_a)))
-        as_fraction = float(convert(1.0, units.get("eps_a", "1"), "1"))
-        if as_fraction == 0.01 and top < MIN_PERCENT_STRAIN / 100:
-            raise ReadError(
-                path,
-                f"axial strain given in % reaches only {top * 100:.3g} %: the values look like "
-                f"fractions (use units 'eps_a': '1', or check_strain_units=False)",
-                "eps_a",
-            )
-        if top > 1.0:
-            raise ReadError(
-                path,
-                f"axial strain reaches {top:.3g} (> 100 %) in units {units.get('eps_a')!r}: "
-                f"the values look like percent (use units 'eps_a': '%')",
-                "eps_a",
-            )
+    return vals, lines[kept], dropped
 
-    drained = meta["drainage"] == "drained"
-    derived: list[str] = []
-    comments: dict[str, str] = {}
-    sigma3 = as_kpa(meta.get("confinement"), path=path)
-    ub = as_kpa(back_pressure, path=path, field="back_pressure")
 
-    def _derive(name, value, how):
-        vals[name] = np.asarray(value, dtype=float) * np.ones_like(eps_a)
-        derived.append(name)
-        comments[name] = f"derived: {how}"
+def _check_strain_magnitude(path, eps_a, unit: str) -> None:
+    """Refuse an axial strain that looks like fractions labelled % or percent labelled as a fraction."""
+    top = float(np.max(np.abs(eps_a)))
+    as_fraction = float(convert(1.0, unit, "1"))
+    if as_fraction == 0.01 and top < MIN_PERCENT_STRAIN / 100:
+        raise ReadError(
+            path,
+            f"axial strain given in % reaches only {top * 100:.3g} %: the values look like "
+            f"fractions (use units 'eps_a': '1', or check_strain_units=False)",
+            "eps_a",
+        )
+    if top > 1.0:
+        raise ReadError(
+            path,
+            f"axial strain reaches {top:.3g} (> 100 %) in units {unit!r}: "
+            f"the values look like percent (use units 'eps_a': '%')",
+            "eps_a",
+        )
 
-    def _agree(a, b, what, field):
+
+class _Derivation:
+    """The values of one test (internal units) while quantities are derived from each other; every
+    derivation is recorded (``derived``: the names, ``comments``: how, for the variables' attributes)."""
+
+    def __init__(self, path, vals: dict, lines):
+        self.path, self.vals, self.lines = path, vals, lines
+        self.derived: list[str] = []
+        self.comments: dict[str, str] = {}
+
+    def derive(self, name: str, value, how: str) -> None:
+        n = len(next(iter(self.vals.values()))) if self.vals else 1
+        self.vals[name] = np.asarray(value, dtype=float) * np.ones(n)
+        self.derived.append(name)
+        self.comments[name] = f"derived: {how}"
+
+    def agree(self, a, b, what: str, field: str) -> None:
+        """Two series of one stress must agree within 2 % of the larger's largest value."""
         tol = _P_TOL * max(float(np.max(np.abs(a))), float(np.max(np.abs(b))), 1e-9)
         k = int(np.argmax(np.abs(a - b)))
         if abs(a[k] - b[k]) > tol:
             raise ReadError(
-                path,
-                f"{what} disagree by {abs(a[k] - b[k]):.4g} kPa at line {linenos[k]} "
+                self.path,
+                f"{what} disagree by {abs(a[k] - b[k]):.4g} kPa at line {self.lines[k]} "
                 f"(> {100 * _P_TOL:g} % of the largest): check the column mapping",
                 field,
             )
 
-    # pore pressure: the schema's u is the excess pore pressure, zero at the start of shearing
+
+def _derive_stresses(d: _Derivation, confinement, back_pressure, targets, drained: bool, check_units: bool) -> float:
+    """q, p' and u of a triaxial test from the stresses the file gives (module docstring, Derivations), in
+    place in ``d``; returns the confinement sigma_3' [kPa] (given, or derived at the first sample)."""
+    path, vals = d.path, d.vals
+    sigma3 = as_kpa(confinement, path=path)
+    ub = as_kpa(back_pressure, path=path, field="back_pressure")
+    cell = _pore_and_cell_pressure(d, ub)
+    _from_stress_ratio(d, sigma3, drained)
+    s3_series, sigma3 = _from_principal_stresses(d, sigma3)
+    _from_mit_mean_stress(d)
+    if "q" not in vals:
+        raise ReadError(path, f"no column gives the deviator stress 'q' (mapped: {targets})", "q")
+    _check_excess_pore_pressure(d, sigma3, drained)
+    sigma3 = _confinement(d, sigma3, drained)
+    _mean_stress_and_pore_pressure(d, sigma3, s3_series, cell, drained)
+    q = vals["q"]
+    if check_units and "q" not in d.derived and np.max(np.abs(q)) < 0.01 * sigma3 and len(q) > 5:
+        raise ReadError(
+            path,
+            f"q never exceeds {np.max(np.abs(q)):.3g} kPa at a confinement of {sigma3:g} kPa: wrong units for q?",
+            "q",
+        )
+    return sigma3
+
+
+def _pore_and_cell_pressure(d: _Derivation, ub: float):
+    """u (the schema's excess pore pressure) from a total pore pressure; sigma_r' from a cell pressure.
+    Returns the cell pressure series (None when not given)."""
+    vals = d.vals
     pore = vals.pop("pore_pressure", None)
     if pore is not None:
         how = (
@@ -958,142 +1064,180 @@ def table_to_test(
             if np.isfinite(ub)
             else f"u = pore_pressure - its value at the start of shearing ({pore[0]:g} kPa)"
         )
-        _derive("u", excess_pore_pressure(pore, ub), how)
+        d.derive("u", excess_pore_pressure(pore, ub), how)
     cell = vals.pop("cell_pressure", None)
     if cell is not None:
-        s3_series, how = _effective_radial(path, cell, pore, ub, "sigma_3'")
+        s3_series, how = _effective_radial(d.path, cell, pore, ub, "sigma_3'")
         if "sigma_r" in vals:
-            _agree(vals["sigma_r"], s3_series, "sigma_r (sigma_3') and cell_pressure - pore pressure", "sigma_r")
+            d.agree(vals["sigma_r"], s3_series, "sigma_r (sigma_3') and cell_pressure - pore pressure", "sigma_r")
         else:
             vals["sigma_r"] = s3_series
-            comments["sigma_r"] = how
-    if "stress_ratio" in vals:
-        if not drained:
-            raise ReadError(path, "a stress ratio gives q and p on a drained path only", "stress_ratio")
-        if not np.isfinite(sigma3):
-            raise ReadError(path, "a stress ratio needs the confinement (sigma_3')", "confinement")
-        r = vals.pop("stress_ratio")
-        if "q" not in vals:
-            _derive("q", (r - 1.0) * sigma3, "q = (R - 1) sigma_3' from the stress ratio R = sigma_a'/sigma_r'")
-        if "p" not in vals:
-            _derive("p", sigma3 * (r + 2.0) / 3.0, "p = sigma_3' (R + 2) / 3 from the stress ratio R")
-    s3_series = None  # effective radial stress sample by sample, where the file gives it
-    if "sigma_a" in vals or "sigma_r" in vals:
-        sa, sr = vals.pop("sigma_a", None), vals.pop("sigma_r", None)
-        if sa is not None and sr is not None:
-            if "q" in vals:
-                _agree(sa - sr, vals["q"], "sigma_a - sigma_r and q", "q")
-            else:
-                _derive("q", sa - sr, "q = sigma_a' - sigma_r'")
-        elif "q" not in vals:
-            raise ReadError(
-                path,
-                f"give both sigma_a and sigma_r, or q with {'sigma_a' if sa is not None else 'sigma_r'}",
-                "sigma_r" if sr is None else "sigma_a",
-            )
-        elif sr is None:
-            sr = sa - vals["q"]
-        s3_series = sr
-        if "p" not in vals:
-            _derive("p", sr + vals["q"] / 3.0, "p = sigma_r' + q/3 = (sigma_a' + 2 sigma_r') / 3")
-        if not np.isfinite(sigma3):
-            sigma3 = float(sr[0])
-            derived.append("confinement")
-    if "s" in vals:
-        s_mit = vals.pop("s")
-        if "q" not in vals:
-            raise ReadError(path, "the MIT mean stress s needs q to give p", "q")
-        if "p" not in vals:
-            _derive("p", s_mit - vals["q"] / 6.0, "p = s - q/6 from s = (sigma_a' + sigma_r')/2")
-    if "q" not in vals:
-        raise ReadError(path, f"no column gives the deviator stress 'q' (mapped: {targets})", "q")
-    q = vals["q"]
-    if "u" in vals and "u" not in derived and not drained:
-        top = max(float(np.max(np.abs(vals["u"]))), 1e-9)
-        ref = sigma3 if np.isfinite(sigma3) and sigma3 > 0 else top
-        if abs(vals["u"][0]) > _U0_TOL * ref and abs(vals["u"][0]) > 1.0:
-            raise ReadError(
-                path,
-                f"the excess pore pressure u starts at {vals['u'][0]:g} kPa, not 0: if the column is "
-                "the total pore pressure, map it to 'pore_pressure' (u = pore_pressure minus its "
-                "start, or pass back_pressure=)",
-                "u",
-            )
+            d.comments["sigma_r"] = how
+    return cell
+
+
+def _from_stress_ratio(d: _Derivation, sigma3: float, drained: bool) -> None:
+    """q = (R - 1) sigma_3' and p' = sigma_3' (R + 2)/3 from a stress ratio R (drained only)."""
+    if "stress_ratio" not in d.vals:
+        return
+    if not drained:
+        raise ReadError(d.path, "a stress ratio gives q and p on a drained path only", "stress_ratio")
     if not np.isfinite(sigma3):
-        if "p" not in vals:
-            raise ReadError(path, "confinement not given and no p column to derive it from", "confinement")
-        u0 = vals["u"][0] if ("u" in vals and not drained) else 0.0
-        sigma3 = float(vals["p"][0] - q[0] / 3.0 + u0)
-        derived.append("confinement")
-    if not sigma3 > 0:
-        raise ReadError(path, f"confinement must be positive, got {sigma3:g} kPa", "confinement")
-    u_now = vals.get("u", np.zeros_like(q)) if not drained else np.zeros_like(q)
-    if "p" in vals and "p" not in derived:
-        expected = s3_series + q / 3.0 if s3_series is not None else mean_stress(sigma3, q, u_now)
-        _check_p(path, vals, expected, drained, u_now, cell)
-    if drained:
-        if "p" not in vals:
-            _derive("p", mean_stress(sigma3, q), "p = sigma_3' + q/3 (drained, constant sigma_3)")
-    else:
-        if "p" not in vals and "u" not in vals:
-            raise ReadError(
-                path,
-                "undrained test: give p, u, pore_pressure or the effective radial stress (with q and the confinement)",
-                "u",
-            )
-        if "p" not in vals:
-            _derive("p", mean_stress(sigma3, q, vals["u"]), "p = sigma_3' + q/3 - u (undrained)")
-        elif "u" not in vals:
-            _derive("u", pore_pressure(sigma3, q, vals["p"]), "u = sigma_3' + q/3 - p (undrained)")
-    if check_strain_units and "q" not in derived and np.max(np.abs(q)) < 0.01 * sigma3 and len(q) > 5:
+        raise ReadError(d.path, "a stress ratio needs the confinement (sigma_3')", "confinement")
+    r = d.vals.pop("stress_ratio")
+    if "q" not in d.vals:
+        d.derive("q", (r - 1.0) * sigma3, "q = (R - 1) sigma_3' from the stress ratio R = sigma_a'/sigma_r'")
+    if "p" not in d.vals:
+        d.derive("p", sigma3 * (r + 2.0) / 3.0, "p = sigma_3' (R + 2) / 3 from the stress ratio R")
+
+
+def _from_principal_stresses(d: _Derivation, sigma3: float):
+    """q and p' from the effective principal stresses (one of them and q give the other); returns the
+    effective radial stress series (None when the file gives none) and the confinement (its first
+    value when not given)."""
+    vals = d.vals
+    if "sigma_a" not in vals and "sigma_r" not in vals:
+        return None, sigma3
+    sa, sr = vals.pop("sigma_a", None), vals.pop("sigma_r", None)
+    if sa is not None and sr is not None:
+        if "q" in vals:
+            d.agree(sa - sr, vals["q"], "sigma_a - sigma_r and q", "q")
+        else:
+            d.derive("q", sa - sr, "q = sigma_a' - sigma_r'")
+    elif "q" not in vals:
         raise ReadError(
-            path,
-            f"q never exceeds {np.max(np.abs(q)):.3g} kPa at a confinement of {sigma3:g} kPa: wrong units for q?",
-            "q",
+            d.path,
+            f"give both sigma_a and sigma_r, or q with {'sigma_a' if sa is not None else 'sigma_r'}",
+            "sigma_r" if sr is None else "sigma_a",
+        )
+    elif sr is None:
+        sr = sa - vals["q"]
+    if "p" not in vals:
+        d.derive("p", sr + vals["q"] / 3.0, "p = sigma_r' + q/3 = (sigma_a' + 2 sigma_r') / 3")
+    if not np.isfinite(sigma3):
+        sigma3 = float(sr[0])
+        d.derived.append("confinement")
+    return sr, sigma3
+
+
+def _from_mit_mean_stress(d: _Derivation) -> None:
+    """p' = s - q/6 from the MIT mean stress s = (sigma_a' + sigma_r')/2."""
+    if "s" not in d.vals:
+        return
+    s_mit = d.vals.pop("s")
+    if "q" not in d.vals:
+        raise ReadError(d.path, "the MIT mean stress s needs q to give p", "q")
+    if "p" not in d.vals:
+        d.derive("p", s_mit - d.vals["q"] / 6.0, "p = s - q/6 from s = (sigma_a' + sigma_r')/2")
+
+
+def _check_excess_pore_pressure(d: _Derivation, sigma3: float, drained: bool) -> None:
+    """An undrained test's mapped u is the excess pore pressure: it starts at zero."""
+    vals = d.vals
+    if "u" not in vals or "u" in d.derived or drained:
+        return
+    top = max(float(np.max(np.abs(vals["u"]))), 1e-9)
+    ref = sigma3 if np.isfinite(sigma3) and sigma3 > 0 else top
+    if abs(vals["u"][0]) > _U0_TOL * ref and abs(vals["u"][0]) > 1.0:
+        raise ReadError(
+            d.path,
+            f"the excess pore pressure u starts at {vals['u'][0]:g} kPa, not 0: if the column is "
+            "the total pore pressure, map it to 'pore_pressure' (u = pore_pressure minus its "
+            "start, or pass back_pressure=)",
+            "u",
         )
 
-    # strains and void ratio
-    e0_given = meta.get("e0") is not None
-    e0 = float(meta["e0"]) if e0_given else float("nan")
+
+def _confinement(d: _Derivation, sigma3: float, drained: bool) -> float:
+    """The confinement sigma_3' [kPa]: given, or p' - q/3 (+ u) at the first sample; it must be positive."""
+    vals = d.vals
+    if not np.isfinite(sigma3):
+        if "p" not in vals:
+            raise ReadError(d.path, "confinement not given and no p column to derive it from", "confinement")
+        u0 = vals["u"][0] if ("u" in vals and not drained) else 0.0
+        sigma3 = float(vals["p"][0] - vals["q"][0] / 3.0 + u0)
+        d.derived.append("confinement")
+    if not sigma3 > 0:
+        raise ReadError(d.path, f"confinement must be positive, got {sigma3:g} kPa", "confinement")
+    return sigma3
+
+
+def _mean_stress_and_pore_pressure(d: _Derivation, sigma3: float, s3_series, cell, drained: bool) -> None:
+    """Check a given p' against sigma_3' + q/3 (- u); derive p' (drained) or whichever of p' and u is
+    missing (undrained, constant cell pressure)."""
+    vals = d.vals
+    q = vals["q"]
+    u_now = vals.get("u", np.zeros_like(q)) if not drained else np.zeros_like(q)
+    if "p" in vals and "p" not in d.derived:
+        expected = s3_series + q / 3.0 if s3_series is not None else mean_stress(sigma3, q, u_now)
+        _check_p(d.path, vals, expected, drained, u_now, cell)
+    if drained:
+        if "p" not in vals:
+            d.derive("p", mean_stress(sigma3, q), "p = sigma_3' + q/3 (drained, constant sigma_3)")
+        return
+    if "p" not in vals and "u" not in vals:
+        raise ReadError(
+            d.path,
+            "undrained test: give p, u, pore_pressure or the effective radial stress (with q and the confinement)",
+            "u",
+        )
+    if "p" not in vals:
+        d.derive("p", mean_stress(sigma3, q, vals["u"]), "p = sigma_3' + q/3 - u (undrained)")
+    elif "u" not in vals:
+        d.derive("u", pore_pressure(sigma3, q, vals["p"]), "u = sigma_3' + q/3 - p (undrained)")
+
+
+def _derive_volume(d: _Derivation, e0_given, drained: bool) -> float:
+    """eps_v and e of a triaxial test from what the file gives (module docstring), in place in ``d``;
+    returns e0 (given, or the first e; NaN with ``e0=nan``)."""
+    vals = d.vals
+    e0 = float(e0_given) if e0_given is not None else float("nan")
     if "eps_v" not in vals and "eps_r" in vals:
-        _derive("eps_v", eps_a + 2.0 * vals["eps_r"], "eps_v = eps_a + 2 eps_r")
+        d.derive("eps_v", vals["eps_a"] + 2.0 * vals["eps_r"], "eps_v = eps_a + 2 eps_r")
     vals.pop("eps_r", None)
     if "e" in vals and not np.isfinite(e0):
         e0 = float(vals["e"][0])
-        derived.append("e0")
-    if not e0_given and "e" not in vals:
+        d.derived.append("e0")
+    if e0_given is None and "e" not in vals:
         raise ReadError(
-            path,
+            d.path,
             "no void ratio: e0 (the void ratio at the start of shearing) is not given and no "
             "column gives e; pass e0=<value> (or e0=nan to import the test without a void ratio)",
             "e0",
         )
     if "eps_v" not in vals:
         if "e" in vals:
-            _derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
+            d.derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
         elif not drained:
-            _derive("eps_v", 0.0, "eps_v = 0 (undrained: constant volume)")
+            d.derive("eps_v", 0.0, "eps_v = 0 (undrained: constant volume)")
     if "e" not in vals and "eps_v" in vals and np.isfinite(e0):
-        _derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
+        d.derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
+    return e0
 
+
+def _assemble_test(path, d: _Derivation, meta: dict, test_type: str, confinement: float, e0: float, dropped: str):
+    """The validated one-test dataset: the test keys of ``meta`` (further scalar keys as per-test
+    coordinates), the bookkeeping coordinates (derived, source_file, dropped_samples) and the values."""
+    path = Path(path)
+    meta = dict(meta)
     test = {k: meta.pop(k) for k in list(meta) if k in _TEST_KEYS}
     test["test_type"] = test_type
     test.setdefault("source", "experiment")
     test.setdefault("test_id", path.stem)
-    test["confinement"] = sigma3
+    test["confinement"] = confinement
     test["Cu"] = float(test["Cu"])
     test["e0"] = e0
     for k, v in meta.items():  # further per-test keys
         if np.ndim(v) != 0:
             raise ReadError(path, f"test metadata {k!r} must be a scalar", k)
         test[k] = v
-    test["derived"] = ",".join(derived)
+    test["derived"] = ",".join(d.derived)
     test["source_file"] = path.name
     test["dropped_samples"] = dropped
-    if "p_check" in vals:
-        test["p_check"] = float(vals.pop("p_check"))
-    test.update(vals)
-    return _build_one(path, test, comments)
+    if "p_check" in d.vals:
+        test["p_check"] = float(d.vals.pop("p_check"))
+    test.update(d.vals)
+    return _build_one(path, test, d.comments)
 
 
 def _effective_radial(path, cell, pore, ub: float, name: str):
@@ -1156,118 +1300,153 @@ def _compression_test(
     p' = (sigma_a' + 2 sigma_r')/3.  Strains: eps_v = (e0 - e)/(1 + e0) from the void ratio; an oedometer
     has eps_r = 0, so eps_a = eps_v; isotropic compression of an isotropic material has eps_a = eps_v/3
     where the axial strain is not measured.  The void ratio e = e0 - (1 + e0) eps_v where not given.
+
+    Steps: effective radial stress (:func:`_compression_radial_stress`) -> the loading stress
+    (:func:`_isotropic_stresses` or :func:`_oedometer_stresses`) -> first loading (:func:`first_loading`)
+    -> strains and void ratio (:func:`_compression_strains`) -> axial-strain noise -> assemble.
     """
-    derived: list[str] = []
-    comments: dict[str, str] = {}
-    n = len(next(iter(vals.values())))
-    if n < 2:
+    if len(next(iter(vals.values()))) < 2:
         raise ReadError(path, "fewer than two samples", targets[0] if targets else None)
-
-    def _derive(name, value, how):
-        vals[name] = np.asarray(value, dtype=float) * np.ones(n)
-        derived.append(name)
-        comments[name] = f"derived: {how}"
-
-    ub = as_kpa(back_pressure, path=path, field="back_pressure")
-    for name in ("u", "stress_ratio", "s"):
-        if name in vals:
-            raise ReadError(
-                path, f"a {test_type} test has no {name!r} (drained first loading): map the column to 'ignore'", name
-            )
-    pore = vals.pop("pore_pressure", None)
-    cell = vals.pop("cell_pressure", None)
-    if cell is not None:
-        s3, how = _effective_radial(path, cell, pore, ub, "sigma_r'")
-        if "sigma_r" in vals:
-            raise ReadError(path, "map either sigma_r or cell_pressure, not both", "sigma_r")
-        vals["sigma_r"] = s3
-        derived.append("sigma_r")
-        comments["sigma_r"] = f"derived: {how}"
-    elif pore is not None:
-        raise ReadError(
-            path, "a pore_pressure column needs the cell_pressure to give the effective stress", "pore_pressure"
-        )
-    sa, sr = vals.get("sigma_a"), vals.get("sigma_r")
+    d = _Derivation(path, vals, linenos)
+    _compression_radial_stress(d, test_type, as_kpa(back_pressure, path=path, field="back_pressure"))
     if test_type == "isotropic_compression":
-        if "p" not in vals:
-            if sa is not None and sr is not None:
-                _derive("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3")
-            elif sr is not None or sa is not None:
-                _derive("p", sr if sr is not None else sa, "p = sigma' (isotropic: sigma_a' = sigma_r')")
-            else:
-                raise ReadError(
-                    path,
-                    "an isotropic compression test needs p': map a column to 'p', to 'sigma_r' or "
-                    "'sigma_a', or give cell_pressure with pore_pressure or back_pressure=",
-                    "p",
-                )
-        if "q" not in vals:
-            if sa is not None and sr is not None:
-                _derive("q", sa - sr, "q = sigma_a' - sigma_r'")
-            else:
-                _derive("q", 0.0, "q = 0 (isotropic compression)")
-        if sa is None or sr is None:  # one principal stress alone is p' itself: not stored twice
-            vals.pop("sigma_a", None)
-            vals.pop("sigma_r", None)
-        stress_name = "p"
+        stress_name = _isotropic_stresses(d)
     else:
-        if sa is None:
-            raise ReadError(
-                path,
-                f"an oedometer test needs the vertical effective stress: map a column to 'sigma_a' (mapped: {targets})",
-                "sigma_a",
-            )
-        if sr is not None:
-            for name, value, how in (
-                ("q", sa - sr, "q = sigma_a' - sigma_r'"),
-                ("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3"),
-            ):
-                if name in vals:
-                    tol = _P_TOL * max(float(np.max(np.abs(sa))), 1e-9)
-                    k = int(np.argmax(np.abs(vals[name] - value)))
-                    if abs(vals[name][k] - value[k]) > tol:
-                        raise ReadError(
-                            path,
-                            f"{name} disagrees with {how.split(' = ')[1]} by "
-                            f"{abs(vals[name][k] - value[k]):.4g} kPa at line {linenos[k]}",
-                            name,
-                        )
-                    vals[name] = value  # consistent to the schema's tolerance by construction
-                else:
-                    _derive(name, value, how)
-        else:
-            for name in ("q", "p"):
-                if name in vals:
-                    raise ReadError(
-                        path,
-                        f"an oedometer test with {name!r} but no lateral stress: map the lateral "
-                        "stress to 'sigma_r' (q and p' follow from sigma_a' and sigma_r')",
-                        name,
-                    )
-        stress_name = "sigma_a"
+        stress_name = _oedometer_stresses(d, targets)
     keep, dropped = first_loading(
-        vals[stress_name],
+        d.vals[stress_name],
         tolerance=float(stress_tolerance),
         noise=strain_noise,
         on_reversal=on_reversal,
         path=path,
-        lines=linenos,
+        lines=d.lines,
         field=stress_name,
     )
-    vals = {k: v[keep] for k, v in vals.items()}
-    linenos = linenos[keep]
-    n = int(keep.sum())
-    if n < 2:
+    d.vals = {k: v[keep] for k, v in d.vals.items()}
+    d.lines = d.lines[keep]
+    if int(keep.sum()) < 2:
         raise ReadError(path, "fewer than two samples of first loading", stress_name)
+    e0 = _compression_strains(d, meta.get("e0"), test_type)
+    kept, eps_a, note, _ = monotonic_strain(
+        d.vals["eps_a"],
+        tolerance=float(strain_tolerance),
+        noise=strain_noise,
+        on_reversal=on_reversal,
+        path=path,
+        lines=d.lines,
+    )
+    d.vals = {k: v[kept] for k, v in d.vals.items()}
+    d.vals["eps_a"] = eps_a
+    dropped = "; ".join(x for x in (dropped, note) if x)
+    conf = as_kpa(meta.get("confinement"), path=path)
+    if not np.isfinite(conf):
+        conf = float(d.vals[stress_name][0])
+        d.derived.append("confinement")
+    return _assemble_test(path, d, meta, test_type, conf, e0, dropped)
 
-    e0_given = meta.get("e0") is not None
-    e0 = float(meta["e0"]) if e0_given else float("nan")
+
+def _compression_radial_stress(d: _Derivation, test_type: str, ub: float) -> None:
+    """A compression test is drained first loading (no u, stress ratio or MIT s); sigma_r' from the cell
+    pressure less the pore or back pressure."""
+    vals = d.vals
+    for name in ("u", "stress_ratio", "s"):
+        if name in vals:
+            raise ReadError(
+                d.path, f"a {test_type} test has no {name!r} (drained first loading): map the column to 'ignore'", name
+            )
+    pore = vals.pop("pore_pressure", None)
+    cell = vals.pop("cell_pressure", None)
+    if cell is not None:
+        s3, how = _effective_radial(d.path, cell, pore, ub, "sigma_r'")
+        if "sigma_r" in vals:
+            raise ReadError(d.path, "map either sigma_r or cell_pressure, not both", "sigma_r")
+        vals["sigma_r"] = s3
+        d.derived.append("sigma_r")
+        d.comments["sigma_r"] = f"derived: {how}"
+    elif pore is not None:
+        raise ReadError(
+            d.path, "a pore_pressure column needs the cell_pressure to give the effective stress", "pore_pressure"
+        )
+
+
+def _isotropic_stresses(d: _Derivation) -> str:
+    """p' (and q, 0 unless measured) of isotropic compression; returns the loading stress's name, 'p'."""
+    vals = d.vals
+    sa, sr = vals.get("sigma_a"), vals.get("sigma_r")
+    if "p" not in vals:
+        if sa is not None and sr is not None:
+            d.derive("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3")
+        elif sr is not None or sa is not None:
+            d.derive("p", sr if sr is not None else sa, "p = sigma' (isotropic: sigma_a' = sigma_r')")
+        else:
+            raise ReadError(
+                d.path,
+                "an isotropic compression test needs p': map a column to 'p', to 'sigma_r' or "
+                "'sigma_a', or give cell_pressure with pore_pressure or back_pressure=",
+                "p",
+            )
+    if "q" not in vals:
+        if sa is not None and sr is not None:
+            d.derive("q", sa - sr, "q = sigma_a' - sigma_r'")
+        else:
+            d.derive("q", 0.0, "q = 0 (isotropic compression)")
+    if sa is None or sr is None:  # one principal stress alone is p' itself: not stored twice
+        vals.pop("sigma_a", None)
+        vals.pop("sigma_r", None)
+    return "p"
+
+
+def _oedometer_stresses(d: _Derivation, targets) -> str:
+    """sigma_a' of an oedometer, with q and p' where the lateral stress is measured; returns 'sigma_a'."""
+    vals = d.vals
+    sa, sr = vals.get("sigma_a"), vals.get("sigma_r")
+    if sa is None:
+        raise ReadError(
+            d.path,
+            f"an oedometer test needs the vertical effective stress: map a column to 'sigma_a' (mapped: {targets})",
+            "sigma_a",
+        )
+    if sr is None:
+        for name in ("q", "p"):
+            if name in vals:
+                raise ReadError(
+                    d.path,
+                    f"an oedometer test with {name!r} but no lateral stress: map the lateral "
+                    "stress to 'sigma_r' (q and p' follow from sigma_a' and sigma_r')",
+                    name,
+                )
+        return "sigma_a"
+    for name, value, how in (
+        ("q", sa - sr, "q = sigma_a' - sigma_r'"),
+        ("p", (sa + 2.0 * sr) / 3.0, "p = (sigma_a' + 2 sigma_r')/3"),
+    ):
+        if name not in vals:
+            d.derive(name, value, how)
+            continue
+        tol = _P_TOL * max(float(np.max(np.abs(sa))), 1e-9)
+        k = int(np.argmax(np.abs(vals[name] - value)))
+        if abs(vals[name][k] - value[k]) > tol:
+            raise ReadError(
+                d.path,
+                f"{name} disagrees with {how.split(' = ')[1]} by "
+                f"{abs(vals[name][k] - value[k]):.4g} kPa at line {d.lines[k]}",
+                name,
+            )
+        vals[name] = value  # consistent to the schema's tolerance by construction
+    return "sigma_a"
+
+
+def _compression_strains(d: _Derivation, e0_given, test_type: str) -> float:
+    """e0, eps_v, eps_a and e of a compression test (eps_r = 0 in an oedometer, isotropic strain in
+    isotropic compression), in place in ``d``; returns e0."""
+    vals = d.vals
+    e0 = float(e0_given) if e0_given is not None else float("nan")
     if "e" in vals and not np.isfinite(e0):
         e0 = float(vals["e"][0])
-        derived.append("e0")
+        d.derived.append("e0")
     if not np.isfinite(e0):
         raise ReadError(
-            path,
+            d.path,
             f"a {test_type} test needs the void ratio: map a column to 'e' or give e0 (the void "
             "ratio at the start of loading)",
             "e0",
@@ -1275,67 +1454,37 @@ def _compression_test(
     oedo = test_type == "oedometer"
     if "eps_v" not in vals:
         if "e" in vals:
-            _derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
+            d.derive("eps_v", volumetric_strain_from_void_ratio(vals["e"], e0), "eps_v = (e0 - e) / (1 + e0)")
         elif "eps_a" in vals:
-            _derive(
+            d.derive(
                 "eps_v",
                 vals["eps_a"] * (1.0 if oedo else 3.0),
                 "eps_v = eps_a (oedometer: eps_r = 0)" if oedo else "eps_v = 3 eps_a (isotropic strain)",
             )
         else:
             raise ReadError(
-                path,
+                d.path,
                 f"a {test_type} test needs a strain or the void ratio: map a column to 'e', 'eps_v' or 'eps_a'",
                 "e",
             )
     if "eps_a" not in vals:
-        _derive(
+        d.derive(
             "eps_a",
             vals["eps_v"] * (1.0 if oedo else 1.0 / 3.0),
             "eps_a = eps_v (oedometer: eps_r = 0)" if oedo else "eps_a = eps_v / 3 (isotropic strain)",
         )
-    elif oedo and "eps_v" in vals and "eps_v" not in derived:
+    elif oedo and "eps_v" in vals and "eps_v" not in d.derived:
         dev = float(np.max(np.abs(vals["eps_v"] - vals["eps_a"])))
         if dev > max(1e-4, 0.05 * float(np.max(np.abs(vals["eps_a"])))):
             raise ReadError(
-                path,
+                d.path,
                 f"eps_v and eps_a of an oedometer test differ by up to {dev:.3g}: eps_r = 0 makes "
                 "them equal (a triaxial test? check the column mapping)",
                 "eps_v",
             )
     if "e" not in vals:
-        _derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
-    kept, eps_a, note, _ = monotonic_strain(
-        vals["eps_a"],
-        tolerance=float(strain_tolerance),
-        noise=strain_noise,
-        on_reversal=on_reversal,
-        path=path,
-        lines=linenos,
-    )
-    vals = {k: v[kept] for k, v in vals.items()}
-    vals["eps_a"] = eps_a
-    dropped = "; ".join(x for x in (dropped, note) if x)
-    conf = as_kpa(meta.pop("confinement", None), path=path)
-    if not np.isfinite(conf):
-        conf = float(vals[stress_name][0])
-        derived.append("confinement")
-    test = {k: meta.pop(k) for k in list(meta) if k in _TEST_KEYS}
-    test["test_type"] = test_type
-    test.setdefault("source", "experiment")
-    test.setdefault("test_id", Path(path).stem)
-    test["confinement"] = conf
-    test["Cu"] = float(test["Cu"])
-    test["e0"] = e0
-    for k, v in meta.items():
-        if np.ndim(v) != 0:
-            raise ReadError(path, f"test metadata {k!r} must be a scalar", k)
-        test[k] = v
-    test["derived"] = ",".join(derived)
-    test["source_file"] = Path(path).name
-    test["dropped_samples"] = dropped
-    test.update(vals)
-    return _build_one(path, test, comments)
+        d.derive("e", void_ratio_from_strain(e0, vals["eps_v"]), "e = e0 - (1 + e0) eps_v")
+    return e0
 
 
 def _check_p(path, vals, expected, drained, u, cell=None):
