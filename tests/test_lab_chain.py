@@ -176,8 +176,10 @@ def test_bad_lab_files_fail_with_one_line(grainlearning_data, tmp_path, capsys):
     back = rows[12].split("\t")
     back[3] = "0.5"  # e_z back to 0.5 % from ~1.7 %
     reversed_.write_text("\n".join([text[0]] + rows[:12] + ["\t".join(back)] + rows[12:]) + "\n")
-    units_row = tmp_path / "units.txt"
-    units_row.write_text("eps  q  ev\n[%]  [kPa]  [%]\n\n0\t0\t0\n1\t50\t0.1\n2\t80\t0.15\n")
+    e_percent = tmp_path / "e_percent.txt"
+    e_percent.write_text(
+        "eps  q  ev  e\n[%]  [kPa]  [%]  [%]\n\n0 0 0 0.70\n1 50 0.1 0.69\n2 80 0.15 0.68\n3 90 0.1 0.69\n"
+    )
     cases = [
         (
             [
@@ -206,18 +208,10 @@ def test_bad_lab_files_fail_with_one_line(grainlearning_data, tmp_path, capsys):
             "no void ratio: e0",
         ),
         (
-            [
-                units_row,
-                "--columns",
-                "eps=eps_a,q=q,ev=eps_v",
-                "--units",
-                "q=MPa",
-                "--e0",
-                "0.7",
-                "--confinement",
-                "100",
-            ],
-            "units conflict for column 'q': the file states 'kPa', units= gives 'MPa'",
+            # a void ratio labelled [%] whose values are ratios: the remedy in the command line's spelling
+            [e_percent, "--columns", "eps=eps_a,q=q,ev=eps_v,e=e", "--confinement", "100"],
+            "column 'e' (void ratio e): the file states '%', which makes e 0.0068-0.007, not a void ratio "
+            "(0.05-20); its values as written (0.68-0.7) are ratios: override the unit with --units e=1",
         ),
     ]
     for args, msg in cases:

@@ -378,13 +378,12 @@ def test_units_from_the_file_and_from_the_caller(tmp_path):
     same = read_table(f, units={"q": "kPa", "eps_a": "percent"}, **kw)
     np.testing.assert_array_equal(base.q.values, same.q.values)
     assert base.eps_a.values[0, -1] == pytest.approx(0.03)
-    # a conflict names both
-    with pytest.raises(
-        triaxds.ReadError,
-        match=r"field 'q': units conflict for column 'q': the file states "
-        r"'kN/m2', units= gives 'MPa'",
-    ):
-        read_table(f, units={"q": "MPa"}, **kw)
+    # a caller's unit that differs from the file's overrides it (a units row wrong for one column), and the
+    # override is recorded on the test with both units
+    over = read_table(f, units={"q": "MPa"}, **kw)
+    np.testing.assert_allclose(over.q.values[0], 1000.0 * base.q.values[0])
+    assert str(over.units_overridden.values[0]) == "q (column 'q'): the file states 'kN/m2', units= gives 'MPa'"
+    assert "units_overridden" not in base.variables
     # a unit in the name, "q (kPa)", is the column's unit and the bare name selects it
     g = tmp_path / "v.csv"
     g.write_text("eps (%),q (MPa),ev (%)\n0,0,0\n1,0.05,0.1\n2,0.08,0.15\n")

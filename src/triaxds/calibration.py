@@ -1516,9 +1516,9 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
         )
         raise CalibrationError(
             f"the CSL of material {material!r} cannot be fitted: none of its {cs.sizes[TEST_DIM]} test(s) reached "
-            f"critical state ({reasons}{' ...' if cs.sizes[TEST_DIM] > 3 else ''}); pass csl= (--csl: e_ref and "
-            "lambda, or the grading law, e.g. a published CSL; --csl-from: a fit group such as fits/csl), or "
-            "include_all=True (--include-all) to take every test's final-window average (the paper's method for "
+            f"critical state ({reasons}{' ...' if cs.sizes[TEST_DIM] > 3 else ''}); pass csl= (e_ref and "
+            "lambda, or the grading law, e.g. a published CSL, or a fit dataset such as fits/csl), or "
+            "include_all=True to take every test's final-window average (the paper's method for "
             "noisy DEM curves)"
         )
     xi0, pat0 = opts.get("xi", model.xi), opts.get("p_at", model.p_at)

@@ -550,7 +550,7 @@ def _select_cs(cs: xr.Dataset, include_all: bool, need: tuple[str, ...], what: s
         )
         raise FitError(
             f"{what}: no usable critical state ({cs.sizes[schema.TEST_DIM]} test(s), {nflag} not at "
-            f"critical state, others lacking finite {list(need)}); pass include_all=True (--include-all) to "
+            f"critical state, others lacking finite {list(need)}); pass include_all=True to "
             "use the final-window averages of flagged tests"
         )
     return cs.isel({schema.TEST_DIM: np.flatnonzero(mask)})

@@ -7,9 +7,46 @@ the field and the problem wherever those are known.
 
 from __future__ import annotations
 
+import re
+
+#: the remedies messages name, as a Python caller spells them, and as the command line does (regular
+#: expression -> replacement); :meth:`TriaxdsError.for_interface` applies them for the command line
+CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
+    (r"units=\{'([^']+)': '([^']*)'\}", r"--units \1=\2"),
+    (r"columns=\{file name: schema name\}", "--columns NAME=schema_name,..."),
+    (r"columns=\{'([^']+)': '([^']*)'\}", r"--columns '\1=\2'"),
+    (r"include_all=True", "--include-all"),
+    (r"on_reversal='truncate'", "--on-reversal truncate"),
+    (r"extension_positive=True", "--extension-positive"),
+    (r"test_type='(\w+)'", r"--test-type \1"),
+    (r"check_strain_units=False", "--no-check-strain-units"),
+    (r"e0=<value>", "--e0 VALUE"),
+    (r"e0=nan", "--e0 nan"),
+    (r"back_pressure=(?![\w'\"])", "--back-pressure"),
+    (r"back_pressure=", "--back-pressure "),
+    (
+        r"csl= \(e_ref and lambda, or the grading law, e\.g\. a published CSL, or a fit dataset such as fits/csl\)",
+        "--csl e_ref=...,lambda=... (e.g. a published CSL) or --csl-from GROUP (a fit group such as fits/csl)",
+    ),
+    (r"\bcsl=", "--csl "),
+)
+
 
 class TriaxdsError(Exception):
-    """Base class of every error triaxds raises on purpose."""
+    """Base class of every error triaxds raises on purpose.
+
+    Messages name their remedies as a Python caller spells them (``units={'e': '1'}``);
+    :meth:`for_interface` gives the message of the command line (``--units e=1``).
+    """
+
+    def for_interface(self, interface: str = "python") -> str:
+        """The message for ``interface``: ``"python"`` (as raised) or ``"cli"`` (the remedies spelled as
+        options, :data:`CLI_SPELLINGS`)."""
+        msg = str(self)
+        if interface == "cli":
+            for pattern, repl in CLI_SPELLINGS:
+                msg = re.sub(pattern, repl, msg)
+        return msg
 
 
 class SchemaError(TriaxdsError, ValueError):

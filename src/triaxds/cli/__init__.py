@@ -119,7 +119,7 @@ def main(argv=None) -> int:
         os.dup2(devnull, sys.stdout.fileno())  # so that the final flush at exit does not raise again
         return 0
     except TriaxdsError as exc:
-        print(f"triaxds: error: {exc}".splitlines()[0], file=sys.stderr)
+        print(f"triaxds: error: {exc.for_interface('cli')}".splitlines()[0], file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (read-only folder, full disk ...): one line, no traceback
         from ..io.atomic import os_problem

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .. import schema
 from ..exceptions import ReadError
-from ..io.tables import DEFAULT_STRAIN_TOLERANCE, ON_REVERSAL, STRAIN_NOISE
+from ..io.tables import DEFAULT_STRAIN_TOLERANCE, INPUT_NAMES, ON_REVERSAL, STRAIN_NOISE
 from ._args import _add_output, _nonempty, _pairs, _per_file, _write_tests
 
 
@@ -63,8 +63,9 @@ def _cmd_table(args) -> int:
     confs = _per_file(args.confinement, n, "confinement", conv=str)
     cus = _per_file(args.cu, n, "cu")
     ids = _per_file(args.test_id, n, "test-id", conv=str)
+    bps = _per_file(args.back_pressure, n, "back-pressure", conv=str)
     tests = []
-    for f, e0, conf, cu, tid in zip(args.files, e0s, confs, cus, ids):
+    for f, e0, conf, cu, tid, bp in zip(args.files, e0s, confs, cus, ids, bps):
         meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source, test_type=args.test_type)
         if e0 is not None:
             meta["e0"] = e0
@@ -72,8 +73,8 @@ def _cmd_table(args) -> int:
             meta["confinement"] = conf
         if tid is not None:
             meta["test_id"] = tid
-        if args.back_pressure is not None:
-            meta["back_pressure"] = args.back_pressure
+        if bp is not None:
+            meta["back_pressure"] = bp
         tests.append(
             read_table(
                 f,
@@ -82,6 +83,7 @@ def _cmd_table(args) -> int:
                 delimiter=args.delimiter,
                 skiprows=args.skiprows,
                 extension_positive=args.extension_positive,
+                check_strain_units=args.check_strain_units,
                 strain_tolerance=args.strain_tolerance,
                 strain_noise=args.strain_noise,
                 on_reversal=args.on_reversal,
@@ -92,9 +94,10 @@ def _cmd_table(args) -> int:
     _write_tests(ds, args.output, args.group)
     print(f"{args.output}: wrote {ds.sizes['test']} test(s) to /{args.group.strip('/')}")
     for i in range(ds.sizes[schema.TEST_DIM]):
-        note = str(ds["dropped_samples"].values[i]) if "dropped_samples" in ds else ""
-        if note:
-            print(f"  {ds['test_id'].values[i]}: {note}")
+        for var, what in (("units_overridden", "units given over the file's: "), ("dropped_samples", "")):
+            note = str(ds[var].values[i]) if var in ds else ""
+            if note:
+                print(f"  {ds['test_id'].values[i]}: {what}{note}")
     return 0
 
 
@@ -220,7 +223,8 @@ def register(subparsers) -> None:
     t.add_argument(
         "--columns",
         help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v (default: the "
-        "columns named after schema variables, as triaxds export writes them)",
+        "columns named after schema variables, as triaxds export writes them); names: "
+        + "; ".join(f"{k}: {v}" for k, v in INPUT_NAMES.items()).replace("%", "%%"),
     )
     t.add_argument("--units", help="name=unit pairs, e.g. eps_a=%%,q=kPa,eps_v=%%")
     t.add_argument("--test-id", action="append", help="test identifiers (default: file stems)")
@@ -235,6 +239,12 @@ def register(subparsers) -> None:
         "--extension-positive",
         action="store_true",
         help="the files' strains are extension positive: flip them to compression positive",
+    )
+    t.add_argument(
+        "--no-check-strain-units",
+        dest="check_strain_units",
+        action="store_false",
+        help="accept axial strains that look like fractions labelled %% or percent labelled as fractions",
     )
     t.add_argument(
         "--strain-tolerance",
@@ -257,9 +267,10 @@ def register(subparsers) -> None:
     )
     t.add_argument(
         "--back-pressure",
+        action="append",
         metavar="KPA",
-        help="back pressure subtracted from a pore_pressure column (kPa or with units; default: the "
-        "pore pressure at the start of shearing)",
+        help="back pressure subtracted from a pore_pressure column (kPa or with units); one, or one per "
+        "file (repeat or comma list: 800,500); default: the pore pressure at the start of shearing",
     )
     t.set_defaults(func=_cmd_table)
     a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")

@@ -17,8 +17,12 @@ File shapes (:func:`parse_table`), as laboratories publish them
 
 Units
     The unit of each mapped column is the one given in ``units`` (by target name) or else the one the
-    file states (units row, or a unit in the name).  Where both are given they must agree (``kN/m2``
-    and ``kPa`` agree): a conflict is a :class:`~triaxds.exceptions.ReadError` naming both.
+    file states (units row, or a unit in the name).  Where both are given and differ (``kN/m2`` and
+    ``kPa`` do not differ), the caller's unit wins: labs publish units rows that are wrong for one
+    column (a void ratio labelled ``[%]`` whose values are ratios).  The override is recorded in the
+    per-test coordinate ``units_overridden`` with both units.  A void ratio that a unit makes
+    implausible (outside 0.05-20 after the conversion, while its values as written are inside) is a
+    :class:`~triaxds.exceptions.ReadError` naming the column, the unit and the remedy.
 
 Input names accepted in ``columns`` (besides the schema's per-sample variables ``eps_a, eps_v, q,
 p, e, u`` and the DEM diagnostics):
@@ -32,6 +36,9 @@ p, e, u`` and the DEM diagnostics):
 ``s``                     (sigma_a' + sigma_r') / 2 (the "MIT" mean effective stress)
 ``ignore``                a column that is read but not used
 ========================  ============================================================
+
+``sigma1'`` and ``sigma_1'`` are other spellings of ``sigma_a``, ``sigma3'`` and ``sigma_3'`` of
+``sigma_r``.
 
 ``u`` is the *excess* pore pressure, zero at the start of shearing; a ``u`` column that starts far
 from zero is refused with the advice to map it to ``pore_pressure``.  The excess pore pressure of
@@ -100,6 +107,27 @@ from .units import as_kpa, convert, norm_unit, ureg
 
 #: names ``columns`` may map to that are not stored but converted (see the module docstring)
 INPUT_ONLY = ("eps_r", "sigma_a", "sigma_r", "cell_pressure", "pore_pressure", "stress_ratio", "s", "ignore")
+#: the names a column may map to, with their meaning (the command line's help lists them)
+INPUT_NAMES = {
+    "eps_a": "axial strain",
+    "eps_v": "volumetric strain",
+    "eps_r": "radial strain (eps_v = eps_a + 2 eps_r)",
+    "q": "deviator stress sigma_1 - sigma_3",
+    "p": "mean effective stress p'",
+    "e": "void ratio",
+    "u": "excess pore pressure (zero at the start of shearing)",
+    "pore_pressure": "total pore pressure, back pressure included",
+    "cell_pressure": "total radial (cell) stress sigma_3",
+    "sigma_a": "axial effective stress sigma_1' (also sigma1', sigma_1')",
+    "sigma_r": "radial effective stress sigma_3' (also sigma3', sigma_3')",
+    "stress_ratio": "sigma_1'/sigma_3' (drained)",
+    "s": "MIT mean effective stress (sigma_1' + sigma_3')/2",
+    "ignore": "a column read but not used",
+}
+#: other spellings of input names (``columns={"s1": "sigma1'"}``)
+NAME_ALIASES = {"sigma1'": "sigma_a", "sigma_1'": "sigma_a", "sigma3'": "sigma_r", "sigma_3'": "sigma_r"}
+#: a void ratio outside this range is no void ratio of a soil (a conversion by a wrong unit, e.g. '%')
+PLAUSIBLE_VOID_RATIO = (0.05, 20.0)
 STRAINS = ("eps_a", "eps_v", "eps_r")
 STRESSES = ("q", "p", "u", "sigma_a", "sigma_r", "cell_pressure", "pore_pressure", "s")
 #: a record claimed in % whose largest |axial strain| is below this many % is taken as fractions
@@ -352,8 +380,20 @@ def _runs(lines: np.ndarray) -> str:
     return ", ".join(out[:5]) + (" ..." if len(out) > 5 else "")
 
 
+#: characters that decorate a column name without belonging to it (``** eps1``, ``"q"``, ``# time``)
+_DECORATION = ' \t*#"`~|:;,.'
+
+
+def undecorated(name: str) -> str:
+    """A column name without the decoration labs put around it: ``"** eps1"`` -> ``"eps1"``,
+    ``'"q [kPa]"'`` -> ``"q [kPa]"`` (primes, brackets and inner characters are kept)."""
+    return str(name).strip(_DECORATION)
+
+
 def find_column(path, names: list | None, src, ncols: int, target: str, header_problem: str = "") -> int:
-    """Index of the file column ``src`` (a position, a name, or a name without its trailing unit)."""
+    """Index of the file column ``src`` (a position, a name, a name without its trailing unit, in any case,
+    or without the decoration around it: :func:`undecorated`).  A name not found is an error listing the
+    file's names as they are written."""
     available = list(names) if names else list(range(ncols))
     if isinstance(src, (int, np.integer)) or (
         isinstance(src, str) and src.isdigit() and (names is None or src not in names)
@@ -370,10 +410,13 @@ def find_column(path, names: list | None, src, ncols: int, target: str, header_p
     if src in names:
         return names.index(src)
     stems = [(m.group(1).strip() if (m := _TRAILING_UNIT.match(n)) and m.group(1).strip() else n) for n in names]
+    low = str(src).lower()
     for pool, key in (
         (stems, str(src)),
-        ([n.lower() for n in names], str(src).lower()),
-        ([s.lower() for s in stems], str(src).lower()),
+        ([n.lower() for n in names], low),
+        ([s.lower() for s in stems], low),
+        ([undecorated(n).lower() for n in names], undecorated(low)),
+        ([undecorated(s).lower() for s in stems], undecorated(low)),
     ):
         hits = [i for i, n in enumerate(pool) if n == key]
         if len(hits) == 1:
@@ -563,6 +606,8 @@ def first_loading(
 # read_table
 # --------------------------------------------------------------------------------------------
 _TEST_KEYS = ("material", "source", "Cu", "confinement", "drainage", "e0", "test_id", "test_type", "specimen", "stage")
+#: keys a file's header may state besides the test keys (a reading option of that file)
+_HEADER_ONLY_KEYS = ("back_pressure",)
 #: header lines ``# name = value`` a file may carry its test keys in (the CSV files of triaxds.io.export)
 _META_LINE = re.compile(r"^\s*#\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*(.*?)\s*$")
 
@@ -571,8 +616,9 @@ def header_metadata(path, *, comment: str = "#") -> dict:
     """Test keys stated in a file's header as ``# name = value`` lines (``# material = hostun``).
 
     Only the per-test keys of the schema are read (``test_id, material, source, Cu, confinement,
-    drainage, e0, test_type, specimen, stage``), and only above the first data line; numbers are
-    returned as floats, ``confinement`` as written (a number in kPa or with units, ``"0.5 MPa"``).
+    drainage, e0, test_type, specimen, stage``) and ``back_pressure`` (the file's back pressure, e.g.
+    ``# back_pressure = 800 kPa``), and only above the first data line; numbers are returned as floats,
+    ``confinement`` and ``back_pressure`` as written (a number in kPa or with units, ``"0.5 MPa"``).
     """
     out: dict = {}
     try:
@@ -589,7 +635,7 @@ def header_metadata(path, *, comment: str = "#") -> dict:
                 break  # the data begin
             continue
         m = _META_LINE.match(s.replace(comment, "#", 1) if comment else s)
-        if not m or m.group(1) not in _TEST_KEYS:
+        if not m or m.group(1) not in _TEST_KEYS + _HEADER_ONLY_KEYS:
             continue
         key, value = m.group(1), m.group(2).strip().strip('"')
         if key in ("Cu", "e0"):
@@ -634,7 +680,7 @@ def _default_columns(path, tab) -> dict:
     out: dict[str, str] = {}
     for n in tab.names:
         m = _TRAILING_UNIT.match(n)
-        stem = m.group(1).strip() if m and m.group(1).strip() else n
+        stem = undecorated(m.group(1).strip() if m and m.group(1).strip() else n)
         if stem in known and stem not in out.values():
             out[n] = stem
     if not out:
@@ -684,7 +730,9 @@ def read_table(
     units : mapping, optional
         Schema/input name -> units of the file (``"%"``, ``"1"``, ``"kPa"``, ``"MPa"`` ...).  Needed for
         every strain and stress column whose unit the file does not state (units row or a unit in the
-        name); must agree with the file where it does.  Dimensionless columns default to 1.
+        name).  A unit given here that differs from the file's overrides it (a units row wrong for one
+        column) and is recorded in the per-test coordinate ``units_overridden``.  Dimensionless columns
+        default to 1.
     delimiter : str, optional
         Field separator; default: ``,`` or ``;`` if the first data line has one, else whitespace.
     skiprows : int, optional
@@ -706,7 +754,8 @@ def read_table(
         the first loading branch only (recorded).
     back_pressure : float or str, optional
         Back pressure [kPa, or a string with units] subtracted from a ``pore_pressure`` (total) column;
-        default: the pore pressure at the first sample.
+        default: the file's header line ``# back_pressure = ...``, else the pore pressure at the first
+        sample.
     stress_tolerance : float
         Compression tests: largest step back of the loading stress read as noise, as a fraction of the
         largest stress so far (default 0.02; :func:`first_loading`).
@@ -730,7 +779,10 @@ def read_table(
     """
     path = Path(path)
     tab = parse_table(path, delimiter=delimiter, skiprows=skiprows, comment=comment)
-    meta = _merge_metadata(path, test_metadata, header_metadata(path, comment=comment))
+    meta = _merge_metadata(
+        path, {**test_metadata, "back_pressure": back_pressure}, header_metadata(path, comment=comment)
+    )
+    back_pressure = meta.pop("back_pressure", None)
     if columns is None:
         columns = _default_columns(path, tab)
     return table_to_test(
@@ -777,9 +829,13 @@ def table_to_test(
     path = Path(path)
     meta = dict(test_metadata)
     test_type = _import_test_type(path, meta)
-    targets = _check_mapping(path, columns, units or {})
+    columns = {src: NAME_ALIASES.get(name, name) for src, name in columns.items()}
+    units = {NAME_ALIASES.get(name, name): unit for name, unit in (units or {}).items()}
+    targets = _check_mapping(path, columns, units)
     cols = _mapped_columns(path, tab, columns)
-    vals, units_used = _to_internal_units(path, cols, units or {})
+    vals, units_used, overrides = _to_internal_units(path, cols, units)
+    if overrides:
+        meta["units_overridden"] = "; ".join(overrides)
     _orient_strains(vals, extension_positive)
     if test_type in schema.COMPRESSION_TYPES:
         return _compression_test(
@@ -858,7 +914,11 @@ def _check_mapping(path, columns: Mapping, units: Mapping) -> list[str]:
     known = set(schema.sample_variables()) | set(INPUT_ONLY)
     for src, name in columns.items():
         if name not in known:
-            raise ReadError(path, f"unknown target name {name!r} for column {src!r} (known: {sorted(known)})", str(src))
+            raise ReadError(
+                path,
+                f"unknown target name {name!r} for column {src!r} (known: {sorted(known | set(NAME_ALIASES))})",
+                str(src),
+            )
     targets = [n for n in columns.values() if n != "ignore"]
     dup = sorted({n for n in targets if targets.count(n) > 1})
     if dup:
@@ -898,19 +958,23 @@ def _mapped_columns(path, tab: Table, columns: Mapping) -> MappedColumns:
     return MappedColumns(raw, file_units, src_of, lines)
 
 
-def _to_internal_units(path, cols: MappedColumns, units: Mapping) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """Values in internal units (kPa, strain as a fraction) and the unit each column was read in: the
-    caller's, else the file's (both given: they must agree); a strain or stress needs one of them."""
+def _to_internal_units(
+    path, cols: MappedColumns, units: Mapping
+) -> tuple[dict[str, np.ndarray], dict[str, str], list[str]]:
+    """Values in internal units (kPa, strain as a fraction), the unit each column was read in and the
+    overrides.  The unit is the caller's, else the file's: a caller's unit that differs from the file's
+    overrides it (a units row wrong for one column) and is recorded (``"e: the file states '%', units=
+    gives '1'"``); a strain or stress needs one of them.  A void ratio that a unit makes implausible is
+    an error naming the column, the unit and the remedy (:func:`_check_plausible`)."""
     vals: dict[str, np.ndarray] = {}
     used: dict[str, str] = {}
+    overrides: list[str] = []
     for name, v in cols.raw.items():
         given, stated = units.get(name), cols.file_units.get(name)
         if given is not None and stated is not None and not _same_units(given, stated):
             convert(1.0, given, _internal_unit(name), path=path, field=name)  # an unknown unit is named first
-            raise ReadError(
-                path,
-                f"units conflict for column {cols.src_of[name]!r}: the file states {stated!r}, units= gives {given!r}",
-                name,
+            overrides.append(
+                f"{name} (column {cols.src_of[name]!r}): the file states {stated!r}, units= gives {given!r}"
             )
         unit = given if given is not None else stated
         if unit is None:
@@ -924,7 +988,29 @@ def _to_internal_units(path, cols: MappedColumns, units: Mapping) -> tuple[dict[
             unit = _internal_unit(name)
         used[name] = unit
         vals[name] = convert(v, unit, _internal_unit(name), path=path, field=name)
-    return vals, used
+        _check_plausible(path, name, cols.src_of[name], v, vals[name], unit, given is not None)
+    return vals, used, overrides
+
+
+def _check_plausible(path, name: str, src: str, raw, converted, unit: str, given: bool) -> None:
+    """A void ratio outside :data:`PLAUSIBLE_VOID_RATIO` after a unit conversion that changed it, whose
+    values as written are plausible, is a unit wrong for that column: name the column, the unit and the
+    remedy."""
+    if name != "e" or converted.size == 0:
+        return
+    lo, hi = PLAUSIBLE_VOID_RATIO
+    if lo <= float(np.min(converted)) and float(np.max(converted)) <= hi:
+        return
+    if np.allclose(raw, converted) or not (lo <= float(np.min(raw)) and float(np.max(raw)) <= hi):
+        return  # not the unit's doing: the schema's range check says what is wrong
+    whose = "units= gives" if given else "the file states"
+    raise ReadError(
+        path,
+        f"column {src!r} (void ratio e): {whose} {unit!r}, which makes e {float(np.min(converted)):.3g}-"
+        f"{float(np.max(converted)):.3g}, not a void ratio ({lo:g}-{hi:g}); its values as written "
+        f"({float(np.min(raw)):.3g}-{float(np.max(raw)):.3g}) are ratios: " + "override the unit with units={'e': '1'}",
+        "e",
+    )
 
 
 def _orient_strains(vals: dict, extension_positive: bool | Sequence[str]) -> None:
@@ -988,14 +1074,14 @@ def _check_strain_magnitude(path, eps_a, unit: str) -> None:
         raise ReadError(
             path,
             f"axial strain given in % reaches only {top * 100:.3g} %: the values look like "
-            f"fractions (use units 'eps_a': '1', or check_strain_units=False)",
+            f"fractions (use units={{'eps_a': '1'}}, or check_strain_units=False)",
             "eps_a",
         )
     if top > 1.0:
         raise ReadError(
             path,
             f"axial strain reaches {top:.3g} (> 100 %) in units {unit!r}: "
-            f"the values look like percent (use units 'eps_a': '%')",
+            f"the values look like percent (use units={{'eps_a': '%'}})",
             "eps_a",
         )
 
@@ -1268,6 +1354,10 @@ def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
     ds["dropped_samples"].attrs = {
         "long_name": "samples the axial-strain and first-loading checks dropped or held, and why ('' when none)"
     }
+    if "units_overridden" in ds.variables:
+        ds["units_overridden"].attrs = {
+            "long_name": "columns whose unit the caller gave over the file's, and both units"
+        }
     if "p_check" in ds.variables:
         ds["p_check"].attrs = {
             "units": "1",

@@ -1,0 +1,139 @@
+"""Shapes of real lab files that used to stop the chain (issue 24): a units row wrong for one column,
+decorated names, back pressures per file, other spellings of input names, and errors spelled for the
+interface in use.  Each fixture is built here, in the shape labs publish."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import triaxds
+from triaxds.cli import main
+from triaxds.io.tables import INPUT_NAMES, undecorated
+
+E_PERCENT = "eps  q  ev  e\n[%]  [kPa]  [%]  [%]\n\n0 0 0 0.70\n1 50 0.1 0.69\n2 80 0.15 0.68\n3 90 0.1 0.69\n"
+COLS = {"eps": "eps_a", "q": "q", "ev": "eps_v", "e": "e"}
+KW = dict(material="m", drainage="drained", confinement=100.0)
+
+
+def _cli(capsys, *args):
+    rc = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_a_void_ratio_labelled_percent_is_named_with_its_remedy_and_the_callers_unit_wins(tmp_path):
+    f = tmp_path / "e_percent.txt"
+    f.write_text(E_PERCENT)
+    with pytest.raises(triaxds.ReadError) as exc:
+        triaxds.read_table(f, columns=COLS, **KW)
+    msg = str(exc.value)
+    # the column, the unit the file states, the values as written and the remedy in Python's spelling
+    assert "field 'e'" in msg and "column 'e'" in msg and "the file states '%'" in msg
+    assert "(0.68-0.7) are ratios" in msg and "units={'e': '1'}" in msg and "--units" not in msg
+    ds = triaxds.read_table(f, columns=COLS, units={"e": "1"}, **KW)
+    np.testing.assert_allclose(ds.e.values[0], [0.70, 0.69, 0.68, 0.69])
+    assert ds.e0.item() == pytest.approx(0.70)
+    assert str(ds.units_overridden.values[0]) == "e (column 'e'): the file states '%', units= gives '1'"
+    assert ds.units_overridden.attrs["long_name"]
+
+
+def test_the_command_line_spells_remedies_as_options(tmp_path, capsys):
+    f = tmp_path / "e_percent.txt"
+    f.write_text(E_PERCENT)
+    out = tmp_path / "a.nc"
+    base = ["import", "table", f, "--columns", "eps=eps_a,q=q,ev=eps_v,e=e", "--material", "m"]
+    base += ["--drainage", "drained", "--confinement", "100", "-o", out]
+    rc, _, err = _cli(capsys, *base)
+    assert rc == 2 and "--units e=1" in err and "units={" not in err and not out.exists()
+    assert len(err.strip().splitlines()) == 1
+    rc, stdout, err = _cli(capsys, *base, "--units", "e=1")
+    assert rc == 0, err
+    assert "units given over the file's: e (column 'e'): the file states '%', units= gives '1'" in stdout
+    # the accepted names are listed by --help
+    with pytest.raises(SystemExit):
+        main(["import", "table", "--help"])
+    helptext = capsys.readouterr().out
+    for name in INPUT_NAMES:
+        assert name in helptext, name
+    assert "sigma1'" in helptext
+
+
+def test_python_remedies_become_options_on_the_command_line():
+    e = triaxds.FitError("none at critical state; pass include_all=True to use the final-window averages")
+    assert e.for_interface("cli") == "none at critical state; pass --include-all to use the final-window averages"
+    assert e.for_interface() == str(e)
+    r = triaxds.ReadError("f.txt", "pass e0=<value> (or e0=nan), back_pressure= or columns={file name: schema name}")
+    cli = r.for_interface("cli")
+    assert "--e0 VALUE" in cli and "--e0 nan" in cli and "--back-pressure" in cli and "--columns NAME=" in cli
+    assert "=<" not in cli and "{" not in cli
+
+
+def test_decorated_and_translated_names_match_and_a_miss_lists_the_real_names(tmp_path):
+    assert undecorated("** eps1") == "eps1" and undecorated('"q [kPa]"') == "q [kPa]"
+    assert undecorated("sigma1'") == "sigma1'"  # a prime is part of the name
+    f = tmp_path / "decorated.txt"
+    f.write_text("** eps1 [%]\t** q [kPa]\tPorenzahl [-]\n\n0\t0\t0.70\n1\t50\t0.69\n2\t80\t0.68\n3\t90\t0.69\n")
+    ds = triaxds.read_table(f, columns={"eps1": "eps_a", "q": "q", "Porenzahl": "e"}, **KW)
+    np.testing.assert_allclose(ds.eps_a.values[0], [0, 0.01, 0.02, 0.03])
+    np.testing.assert_allclose(ds.q.values[0], [0, 50, 80, 90])
+    assert ds.e0.item() == pytest.approx(0.70)
+    with pytest.raises(triaxds.ReadError, match=r"column 'Void ratio' not found; available columns: \['\*\* eps1"):
+        triaxds.read_table(f, columns={"eps1": "eps_a", "q": "q", "Void ratio": "e"}, **KW)
+
+
+def test_other_spellings_of_the_principal_stresses(tmp_path):
+    f = tmp_path / "principal.csv"
+    f.write_text("eps,s1,s3\n%,kPa,kPa\n0,100,100\n1,180,100\n2,240,100\n3,260,100\n")
+    ds = triaxds.read_table(
+        f, columns={"eps": "eps_a", "s1": "sigma1'", "s3": "sigma_3'"}, material="m", drainage="drained", e0=0.7
+    )
+    np.testing.assert_allclose(ds.q.values[0], [0, 80, 140, 160])
+    np.testing.assert_allclose(ds.p.values[0], 100 + np.array([0, 80, 140, 160]) / 3)
+
+
+def _undrained(path, pore0, header=""):
+    q = np.array([0.0, 40.0, 70.0, 85.0, 90.0])
+    pore = pore0 + np.array([0.0, 20.0, 35.0, 42.0, 45.0])
+    rows = "\n".join(f"{0.5 * i},{qq},{uu}" for i, (qq, uu) in enumerate(zip(q, pore)))
+    path.write_text(f"{header}eps,q,pore\n%,kPa,kPa\n{rows}\n")
+    return q, pore
+
+
+def test_back_pressure_per_file_and_from_the_header(tmp_path, capsys):
+    # two undrained tests whose pore pressures include back pressures of 800 and 500 kPa, the first
+    # sample already 5 kPa above them (a pore pressure read a moment after the start of shearing)
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    _, pa = _undrained(a, 805.0)
+    _, pb = _undrained(b, 505.0)
+    out = tmp_path / "u.nc"
+    rc, _, err = _cli(
+        capsys, "import", "table", a, b, "--columns", "eps=eps_a,q=q,pore=pore_pressure", "--material", "m",
+        "--drainage", "undrained", "--confinement", "200", "--e0", "0.7", "--back-pressure", "800,500", "-o", out,
+    )  # fmt: skip
+    assert rc == 0, err
+    ds = triaxds.open_tests(out).load()
+    np.testing.assert_allclose(ds.u.values[0], pa - 800.0)
+    np.testing.assert_allclose(ds.u.values[1], pb - 500.0)
+    # the header of a file may state its back pressure, with units
+    c = tmp_path / "c.csv"
+    _, pc = _undrained(c, 305.0, header="# back_pressure = 0.3 MPa\n")
+    one = triaxds.read_table(
+        c,
+        columns={"eps": "eps_a", "q": "q", "pore": "pore_pressure"},
+        material="m",
+        drainage="undrained",
+        confinement=200.0,
+        e0=0.7,
+    )
+    np.testing.assert_allclose(one.u.values[0], pc - 300.0)
+    with pytest.raises(triaxds.ReadError, match="back_pressure conflict"):
+        triaxds.read_table(
+            c,
+            columns={"eps": "eps_a", "q": "q", "pore": "pore_pressure"},
+            material="m",
+            drainage="undrained",
+            confinement=200.0,
+            e0=0.7,
+            back_pressure=250.0,
+        )
