@@ -137,3 +137,48 @@ def test_back_pressure_per_file_and_from_the_header(tmp_path, capsys):
             e0=0.7,
             back_pressure=250.0,
         )
+
+
+def _oedometer_with_seating_and_a_loop(path):
+    """An oedometer record as labs publish it: a 0 kPa seating reading, first loading on the NCL
+    e = 1.0 - 0.1 ln(s/10), an unload-reload loop from 200 kPa on the swelling line (kappa 0.02), then
+    loading on.  Returns the stresses and void ratios of the virgin loading."""
+    ncl = lambda s: 1.0 - 0.1 * np.log(s / 10.0)  # noqa: E731
+    swell = lambda s: ncl(200.0) - 0.02 * np.log(s / 200.0)  # noqa: E731
+    rows = [(0.0, 1.30)]
+    rows += [(s, ncl(s)) for s in (12.5, 25.0, 50.0, 100.0, 200.0)]
+    rows += [(s, swell(s)) for s in (100.0, 50.0, 100.0, 200.0)]
+    rows += [(s, ncl(s)) for s in (400.0, 800.0, 1600.0)]
+    path.write_text("Vertical stress [kPa],Void ratio [-]\n" + "\n".join(f"{s:g},{e:.6f}" for s, e in rows) + "\n")
+    virgin = np.array([12.5, 25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0])
+    return virgin, ncl(virgin)
+
+
+def test_oedometer_seating_reading_is_dropped_and_loops_are_refused_with_their_remedies(tmp_path, capsys):
+    f = tmp_path / "oedo.csv"
+    virgin, e_virgin = _oedometer_with_seating_and_a_loop(f)
+    kw = dict(columns={"Vertical stress": "sigma_a", "Void ratio": "e"}, material="clay", test_type="oedometer")
+    with pytest.raises(triaxds.ReadError) as exc:
+        triaxds.read_table(f, **kw)
+    msg = str(exc.value)
+    assert "an unloading stage at line 8" in msg and "on_reversal='envelope'" in msg and "--on-reversal" not in msg
+    # the virgin loading: the seating reading and the loop left out, both recorded
+    ds = triaxds.read_table(f, on_reversal="envelope", **kw)
+    n = int(np.isfinite(ds.sigma_a.values[0]).sum())
+    np.testing.assert_allclose(ds.sigma_a.values[0, :n], virgin)
+    np.testing.assert_allclose(ds.e.values[0, :n], e_virgin, atol=1e-6)
+    note = str(ds.dropped_samples.values[0])
+    assert "1 seating sample(s) at line(s) 2 dropped" in note and "4 sample(s) of unload-reload loops" in note
+    # ... on which the NCL is the generating line (lambda = 0.1 of e = e_N - lambda ln s)
+    fit = triaxds.compression.fit_ncl(ds).dataset
+    assert float(fit["lambda"].values[0]) == pytest.approx(0.1, rel=1e-6)
+    # the first loading branch alone stops at the loop
+    first = triaxds.read_table(f, on_reversal="truncate", **kw)
+    assert float(np.nanmax(first.sigma_a.values)) == 200.0
+    # the command line spells the remedy as its option, and takes it
+    base = ["import", "table", f, "--test-type", "oedometer", "--columns", "Vertical stress=sigma_a,Void ratio=e"]
+    base += ["--material", "clay", "-o", tmp_path / "o.nc"]
+    rc, _, err = _cli(capsys, *base)
+    assert rc == 2 and "--on-reversal envelope" in err and "on_reversal=" not in err
+    rc, out, err = _cli(capsys, *base, "--on-reversal", "envelope")
+    assert rc == 0 and "seating" in out, err

@@ -16,7 +16,7 @@ CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
     (r"columns=\{file name: schema name\}", "--columns NAME=schema_name,..."),
     (r"columns=\{'([^']+)': '([^']*)'\}", r"--columns '\1=\2'"),
     (r"include_all=True", "--include-all"),
-    (r"on_reversal='truncate'", "--on-reversal truncate"),
+    (r"on_reversal='(\w+)'", r"--on-reversal \1"),
     (r"extension_positive=True", "--extension-positive"),
     (r"test_type='(\w+)'", r"--test-type \1"),
     (r"check_strain_units=False", "--no-check-strain-units"),

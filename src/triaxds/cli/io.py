@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .. import schema
 from ..exceptions import ReadError
-from ..io.tables import DEFAULT_STRAIN_TOLERANCE, INPUT_NAMES, ON_REVERSAL, STRAIN_NOISE
+from ..io.tables import DEFAULT_SEATING_STRESS, DEFAULT_STRAIN_TOLERANCE, INPUT_NAMES, ON_REVERSAL, STRAIN_NOISE
 from ._args import _add_output, _nonempty, _pairs, _per_file, _write_tests
 
 
@@ -84,6 +84,7 @@ def _cmd_table(args) -> int:
                 skiprows=args.skiprows,
                 extension_positive=args.extension_positive,
                 check_strain_units=args.check_strain_units,
+                seating_stress=args.seating_stress,
                 strain_tolerance=args.strain_tolerance,
                 strain_noise=args.strain_noise,
                 on_reversal=args.on_reversal,
@@ -239,6 +240,14 @@ def register(subparsers) -> None:
         "--extension-positive",
         action="store_true",
         help="the files' strains are extension positive: flip them to compression positive",
+    )
+    t.add_argument(
+        "--seating-stress",
+        type=float,
+        default=DEFAULT_SEATING_STRESS,
+        metavar="KPA",
+        help="compression tests: leading samples loaded below this stress are seating readings, dropped "
+        f"and recorded (default {DEFAULT_SEATING_STRESS:g} kPa)",
     )
     t.add_argument(
         "--no-check-strain-units",

@@ -69,7 +69,9 @@ Axial-strain noise
     the strain held at that largest value (``"keep"``); the per-test coordinate ``dropped_samples``
     records which file lines and why.  A step back by more than the tolerance is a reversal of the
     loading (unloading, a cyclic stage): a ReadError, unless ``on_reversal="truncate"`` keeps the
-    first loading branch (recorded the same way).
+    first loading branch, or ``on_reversal="envelope"`` leaves the unload-reload loops out and keeps the
+    loading after them (recorded the same way).  A compression test's leading samples loaded below
+    ``seating_stress`` (1 kPa: the seating reading before the first increment) are dropped and recorded.
 
 Checks (each a :class:`~triaxds.exceptions.ReadError` naming file and field): empty file, missing
 or misspelt column (the message lists the available columns), text in a numeric column (with the
@@ -135,7 +137,7 @@ MIN_PERCENT_STRAIN = 0.5
 #: largest step back of the axial strain [1] read as measurement noise (module docstring)
 DEFAULT_STRAIN_TOLERANCE = 1e-3
 STRAIN_NOISE = ("drop", "keep")
-ON_REVERSAL = ("error", "truncate")
+ON_REVERSAL = ("error", "truncate", "envelope")
 #: an excess pore pressure whose first sample exceeds this fraction of the confinement is not excess
 _U0_TOL = 0.02
 _P_TOL = 0.02
@@ -459,8 +461,9 @@ def monotonic_strain(
 
     A sample whose strain is below the running maximum by at most ``tolerance`` [1] is noise: dropped
     (``noise="drop"``) or kept with the strain held at the running maximum (``"keep"``).  A larger step
-    back is a reversal: :class:`ReadError` (``on_reversal="error"``) or the record is cut before it
-    (``"truncate"``: the first loading branch).
+    back is a reversal: :class:`ReadError` (``on_reversal="error"``), the record is cut before it
+    (``"truncate"``: the first loading branch), or the samples back by more than the tolerance are
+    left out and the loading after them kept (``"envelope"``: the unload-reload loops left out).
 
     Returns
     -------
@@ -477,7 +480,7 @@ def monotonic_strain(
     lines = np.arange(1, eps.size + 1) if lines is None else np.asarray(lines)
     keep = np.ones(eps.size, bool)
     top, itop = -np.inf, 0
-    noisy, backs, cut = [], [], None
+    noisy, backs, looped, cut = [], [], [], None
     for i, x in enumerate(eps):
         if x >= top:
             top, itop = x, i
@@ -493,10 +496,13 @@ def monotonic_strain(
                 f"axial strain reverses at line {lines[i]}: {top:.6g} (line {lines[itop]}) -> "
                 f"{x:.6g}, a step back of {back:.3g} > the noise tolerance {tolerance:g} "
                 "(unloading or a cyclic stage?); triaxds stores monotonic loading: pass "
-                "on_reversal='truncate' to keep the first loading branch, or a larger "
-                "strain_tolerance if this is noise",
+                "on_reversal='truncate' to keep the first loading branch, on_reversal='envelope' to "
+                "leave the unload-reload loops out, or a larger strain_tolerance if this is noise",
                 field,
             )
+        if on_reversal == "envelope":
+            looped.append(i)
+            continue
         cut = itop + 1
         break
     notes = []
@@ -517,6 +523,13 @@ def monotonic_strain(
             f"{eps.size - cut} sample(s) from line {lines[cut]} on dropped: the axial strain reverses "
             f"there (first loading branch kept, on_reversal='truncate')"
         )
+    if looped:
+        idx = np.array(looped)
+        keep[idx] = False
+        notes.append(
+            f"{idx.size} sample(s) of unload-reload loops at line(s) {_runs(lines[idx])} dropped: the axial "
+            f"strain is back by more than the tolerance there (virgin loading kept, on_reversal='envelope')"
+        )
     n = int((~keep).sum()) + (len(noisy) if noise == "keep" else 0)
     return keep, eps[keep], "; ".join(notes), n
 
@@ -530,6 +543,11 @@ def monotonic_strain(
 DEFAULT_STRESS_TOLERANCE = 0.02
 
 
+#: a compression record's leading samples loaded below this effective stress [kPa] are seating readings
+#: (the 0 kPa reading of an oedometer before its first load increment): dropped and recorded
+DEFAULT_SEATING_STRESS = 1.0
+
+
 def first_loading(
     stress,
     *,
@@ -539,14 +557,18 @@ def first_loading(
     path=None,
     lines=None,
     field: str = "sigma_a",
+    seating_stress: float = DEFAULT_SEATING_STRESS,
 ):
     """Samples of the first loading branch of a compression test (isotropic, oedometer).
 
-    A sample whose loading stress lies below the largest reached so far by at most ``tolerance`` [1] of
-    it is noise (dropped, or kept with ``noise="keep"``); a larger step back is an unloading stage.
-    Cyclic loading (unloading-reloading) is out of the scope of triaxds: an unloading stage is a
-    :class:`ReadError` that says so, unless ``on_reversal="truncate"``, which keeps the first loading
-    branch and records what was dropped (never silently).
+    Leading samples loaded below ``seating_stress`` [kPa] are seating readings (the 0 kPa reading before
+    the first load increment): dropped and recorded.  A sample whose loading stress lies below the
+    largest reached so far by at most ``tolerance`` [1] of it is noise (dropped, or kept with
+    ``noise="keep"``); a larger step back is an unloading stage.  Cyclic loading (unloading-reloading)
+    is out of the scope of triaxds: an unloading stage is a :class:`ReadError` that says so, unless
+    ``on_reversal="truncate"``, which keeps the first loading branch, or ``"envelope"``, which keeps the
+    virgin loading (every sample loaded beyond all earlier ones: the unload-reload loops left out, the
+    loading after them kept); what was dropped is recorded (never silently).
 
     Returns
     -------
@@ -555,20 +577,47 @@ def first_loading(
     s = np.asarray(stress, float)
     if not (np.isfinite(tolerance) and 0 <= tolerance < 1):
         raise ReadError(path, f"stress_tolerance must be a fraction in [0, 1), got {tolerance!r}", field)
-    if (s <= 0).any():
-        lines_ = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
-        j = int(np.flatnonzero(s <= 0)[0])
-        raise ReadError(
-            path,
-            f"the loading stress {field} is {s[j]:g} kPa at line {lines_[j]}: a compression "
-            "test is loaded by a positive effective stress",
-            field,
-        )
+    if not (np.isfinite(seating_stress) and seating_stress >= 0):
+        raise ReadError(path, f"seating_stress must be a stress >= 0 kPa, got {seating_stress!r}", field)
     if on_reversal not in ON_REVERSAL:
         raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
     lines = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
+    n_seat = _seating_rows(s, seating_stress)
+    keep = np.ones(s.size, bool)
+    keep[:n_seat] = False
+    notes = []
+    if n_seat:
+        notes.append(
+            f"{n_seat} seating sample(s) at line(s) {_runs(lines[:n_seat])} dropped: {field} below "
+            f"{seating_stress:g} kPa before loading"
+        )
+    rest, note = _first_loading_branch(s[n_seat:], tolerance, noise, on_reversal, path, lines[n_seat:], field)
+    keep[n_seat:] = rest
+    return keep, "; ".join(notes + ([note] if note else []))
+
+
+def _seating_rows(s: np.ndarray, seating_stress: float) -> int:
+    """The number of leading samples loaded below ``seating_stress`` (all of them: none is loaded)."""
+    below = s < seating_stress
+    return int(np.argmin(below)) if not below.all() else s.size
+
+
+def _first_loading_branch(s, tolerance, noise, on_reversal, path, lines, field):
+    """(keep, note) of :func:`first_loading` after the seating samples."""
+    if s.size == 0 or (s <= 0).any():
+        j = int(np.flatnonzero(s <= 0)[0]) if s.size else 0
+        raise ReadError(
+            path,
+            (
+                f"the loading stress {field} is {s[j]:g} kPa at line {lines[j]}: a compression "
+                "test is loaded by a positive effective stress"
+            )
+            if s.size
+            else f"no sample of {field} above the seating stress: the record is never loaded",
+            field,
+        )
     top = np.maximum.accumulate(s)
-    itop = np.array([int(np.flatnonzero(s[: k + 1] == top[k])[-1]) for k in range(s.size)]) if s.size else s
+    itop = np.array([int(np.flatnonzero(s[: k + 1] == top[k])[-1]) for k in range(s.size)])
     back = 1.0 - s / top
     big = np.flatnonzero(back > tolerance * (1 + 1e-9))
     notes = []
@@ -581,15 +630,24 @@ def first_loading(
                 path,
                 f"an unloading stage at line {lines[k]}: {field} falls from {s[j]:g} kPa (line "
                 f"{lines[j]}) to {s[k]:g} kPa; cyclic loading (unloading-reloading) is out of the "
-                "scope of triaxds, which stores first loading: pass on_reversal='truncate' "
-                "(--on-reversal truncate) to keep the first loading branch",
+                "scope of triaxds, which stores first loading: pass on_reversal='truncate' to keep "
+                "the first loading branch, or on_reversal='envelope' to keep the virgin loading "
+                "(the unload-reload loops left out)",
                 field,
             )
-        keep[j + 1 :] = False
-        notes.append(
-            f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
-            f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')"
-        )
+        if on_reversal == "truncate":
+            keep[j + 1 :] = False
+            notes.append(
+                f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
+                f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')"
+            )
+        else:
+            loop = ~_virgin(s, tolerance)
+            keep &= ~loop
+            notes.append(
+                f"{int(loop.sum())} sample(s) of unload-reload loops at line(s) {_runs(lines[loop])} dropped "
+                f"(virgin loading kept, on_reversal='envelope')"
+            )
     noisy = np.flatnonzero(keep & (back > 0))
     if noisy.size:
         notes.append(
@@ -600,6 +658,22 @@ def first_loading(
         if noise == "drop":
             keep[noisy] = False
     return keep, "; ".join(notes)
+
+
+def _virgin(s: np.ndarray, tolerance: float) -> np.ndarray:
+    """Samples on the virgin loading curve: not below the largest earlier stress by more than
+    ``tolerance`` of it, and not on a reload below the largest stress reached before the last unloading."""
+    out = np.ones(s.size, bool)
+    top = -np.inf
+    unloaded = False
+    for i, x in enumerate(s):
+        if x > top or (x == top and not unloaded):  # a reload back to the largest stress is still the loop
+            top = x
+            unloaded = False
+        elif 1.0 - x / top > tolerance * (1 + 1e-9):
+            unloaded = True
+        out[i] = not unloaded
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -715,6 +789,7 @@ def read_table(
     on_reversal: str = "error",
     back_pressure=None,
     stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    seating_stress: float = DEFAULT_SEATING_STRESS,
     **test_metadata,
 ) -> xr.Dataset:
     """Read one test from a delimited or whitespace text file (file shapes: module docstring).
@@ -759,6 +834,9 @@ def read_table(
     stress_tolerance : float
         Compression tests: largest step back of the loading stress read as noise, as a fraction of the
         largest stress so far (default 0.02; :func:`first_loading`).
+    seating_stress : float
+        Compression tests: leading samples loaded below this effective stress [kPa] are seating
+        readings, dropped and recorded (default :data:`DEFAULT_SEATING_STRESS` = 1 kPa).
     **test_metadata
         ``material`` (required), ``test_type`` (default ``"triaxial_compression"``; also
         ``"triaxial_extension"``, ``"isotropic_compression"``, ``"oedometer"``), ``drainage`` (required
@@ -797,6 +875,7 @@ def read_table(
         on_reversal=on_reversal,
         back_pressure=back_pressure,
         stress_tolerance=stress_tolerance,
+        seating_stress=seating_stress,
         **meta,
     )
 
@@ -814,6 +893,7 @@ def table_to_test(
     on_reversal: str = "error",
     back_pressure=None,
     stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
+    seating_stress: float = DEFAULT_SEATING_STRESS,
     **test_metadata,
 ) -> xr.Dataset:
     """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters).
@@ -851,6 +931,7 @@ def table_to_test(
             on_reversal=on_reversal,
             back_pressure=back_pressure,
             stress_tolerance=stress_tolerance,
+            seating_stress=seating_stress,
         )
     vals, lines, dropped = _clean_axial_strain(
         path,
@@ -1380,6 +1461,7 @@ def _compression_test(
     on_reversal,
     back_pressure,
     stress_tolerance,
+    seating_stress=DEFAULT_SEATING_STRESS,
 ) -> xr.Dataset:
     """The compression branch of :func:`table_to_test`: isotropic or one-dimensional (oedometer) first loading.
 
@@ -1411,6 +1493,7 @@ def _compression_test(
         path=path,
         lines=d.lines,
         field=stress_name,
+        seating_stress=float(seating_stress),
     )
     d.vals = {k: v[keep] for k, v in d.vals.items()}
     d.lines = d.lines[keep]
