@@ -642,3 +642,15 @@ def test_xi_on_its_floor_is_flagged_not_determined_instead_of_failing():
     # the same points with the paper's fixed xi = 0.9 are an ordinary, determined fit
     fixed = triaxds.fit_csl(cs).dataset
     assert int(fixed["lambda_determined"].values.ravel()[0]) == 1
+
+
+def test_xi_fit_is_spelled_as_documented_and_absurd_exponents_are_refused():
+    cs = synthetic_cs(["dem"], np.random.default_rng(3), sd=0.0005)
+    by_word = triaxds.fit_csl_all(cs, xi="fit")
+    by_none = triaxds.fit_csl_all(cs, xi=None)
+    assert by_word.csl.dataset.attrs["xi_mode"] == "fitted"
+    np.testing.assert_array_equal(by_word.csl.dataset["xi"].values, by_none.csl.dataset["xi"].values)
+    assert triaxds.fit_csl(cs, xi="FIT").dataset.attrs["xi_mode"] == "fitted"
+    for bad in (float("inf"), 1e9, 0.0, -0.5, "abc"):
+        with pytest.raises(FitError, match="xi must be"):
+            triaxds.fit_csl(cs, xi=bad)

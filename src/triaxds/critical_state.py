@@ -780,6 +780,20 @@ def _linear_csl(p, e, xi, p_at, w=None):
     return float(sol[0]), float(sol[1]), float(r @ r)
 
 
+def xi_argument(xi, label: str = "xi"):
+    """The exponent xi of Eq. 3 as the fits take it: a positive finite number (held), or ``None`` for
+    fitted, which ``"fit"`` also spells (as ``--xi fit`` on the command line)."""
+    if xi is None or (isinstance(xi, str) and xi.strip().lower() == "fit"):
+        return None
+    try:
+        value = float(xi)
+    except (TypeError, ValueError):
+        raise FitError(f"{label}: xi must be a number or 'fit', got {xi!r}") from None
+    if not (np.isfinite(value) and 0 < value <= 5):
+        raise FitError(f"{label}: xi must be in (0, 5] (the paper's 0.9), got {xi!r}")
+    return value
+
+
 def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
     """lmfit fit of Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, to critical states (p', e).
 
@@ -791,6 +805,7 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
 
     p = np.asarray(p, float)
     e = np.asarray(e, float)
+    xi = xi_argument(xi, label)
     fit_xi = xi is None
     npar = 3 if fit_xi else 2
     n = p.size
@@ -909,8 +924,8 @@ def fit_csl(
     Parameters
     ----------
     cs : critical states (:func:`extract_critical_state`)
-    xi : float or None
-        Fixed exponent (0.9 as in the paper) or ``None``: fitted per grading.
+    xi : float, None or "fit"
+        Fixed exponent (0.9 as in the paper) or ``None`` (also spelled ``"fit"``): fitted per grading.
     include_all : bool
         Use tests not flagged ``at_critical_state`` too.
     sigma_e : float, optional
@@ -927,6 +942,7 @@ def fit_csl(
         Dataset on ``(material, Cu)`` (NaN where a material lacks that Cu): ``e_ref, lambda, xi`` and
         ``_stderr`` (xi_stderr NaN when fixed), ``p_min, p_max``, statistics, ``correlation``.
     """
+    xi = xi_argument(xi, "fit_csl")
     if errors == "skip":
         warnings.warn("fit_csl(errors='skip') is deprecated: use errors='flag'", DeprecationWarning, stacklevel=2)
         errors = "flag"
@@ -1413,6 +1429,7 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     if lambda_law not in LAMBDA_LAWS:
         raise FitError(f"{label}: lambda_law must be one of {LAMBDA_LAWS}, got {lambda_law!r}")
     p, cu, e = (np.asarray(a, float) for a in (p, cu, e))
+    xi = xi_argument(xi, label)
     fit_xi = xi is None
     npar = (7 if fit_xi else 6) - (2 if lambda_law == "constant" else 0)
     ncu = np.unique(np.round(cu, 9)).size
@@ -1472,6 +1489,7 @@ def fit_csl_joint(
     ``_stderr``, ``xi``, statistics, ``correlation`` on (material, param, param_b), the data range
     ``p_min, p_max, Cu_min, Cu_max``).
     """
+    xi = xi_argument(xi, "fit_csl_joint")
     cs = _select_cs(cs, include_all, ("p_cs", "e_cs"), "fit_csl_joint")
     mats = _materials(cs)
     names = list(GRADING_PARAMS) + ["xi"]
@@ -1672,8 +1690,10 @@ def fit_csl_all(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_a
     left out with their message in ``fit_message`` (:func:`fit_csl` with ``errors="flag"``); when none can
     be (e.g. every critical state at one pressure), ``notes["csl"]`` says so.  A fit whose parameters the
     data do not determine (:func:`not_determined`) is kept, flagged, and named in ``notes``.  M that
-    cannot be fitted (fewer than two critical states) raises :class:`FitError`.
+    cannot be fitted (fewer than two critical states) raises :class:`FitError`.  ``xi``: the exponent of
+    Eq. 3, a number (held; the paper's 0.9) or ``None`` / ``"fit"`` (fitted).
     """
+    xi = xi_argument(xi, "fit_csl_all")
     m = fit_M(cs, include_all=include_all)
     csl = fit_csl(cs, xi=xi, include_all=include_all, sigma_e=sigma_e, p_at=p_at, errors="flag")
     c = csl.dataset
@@ -1844,10 +1864,12 @@ __all__ = [
     "format_value",
     "not_determined",
     "parameter_table",
+    "parameters_on_bounds",
     "pooled_stage_one_errors",
     "state_parameter",
     "stress_ratio",
     "theil_sen_slope",
     "void_ratio",
     "window_critical_state",
+    "xi_argument",
 ]

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import schema
-from ..critical_state import DEFAULT_MAX_CHANGE, DEFAULT_WINDOW
+from ..critical_state import DEFAULT_MAX_CHANGE, DEFAULT_WINDOW, xi_argument
 from ..equations import XI_PAPER
-from ..exceptions import FitError
 
 
 def _cmd_critical_state(args) -> int:
@@ -49,24 +48,12 @@ def _cmd_critical_state(args) -> int:
     return 0
 
 
-def _parse_xi(text: str):
-    if text.strip().lower() == "fit":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise FitError(f"--xi must be a number or 'fit', got {text!r}") from None
-    if not v > 0:
-        raise FitError(f"--xi must be positive, got {v}")
-    return v
-
-
 def _cmd_fit_csl(args) -> int:
     from ..critical_state import fit_csl_all
     from ..io.archive import read_group, to_archive
 
     cs = read_group(args.archive, "critical_state", hint=" (run 'triaxds critical-state' first)")
-    xi = _parse_xi(args.xi)
+    xi = xi_argument(args.xi, "--xi")
     fits = fit_csl_all(cs, xi=xi, include_all=args.include_all)
     groups = fits.groups()
     to_archive(groups, args.archive)
