@@ -780,17 +780,19 @@ def _linear_csl(p, e, xi, p_at, w=None):
     return float(sol[0]), float(sol[1]), float(r @ r)
 
 
-def xi_argument(xi, label: str = "xi"):
+def xi_argument(xi, where: str = "", name: str = "xi"):
     """The exponent xi of Eq. 3 as the fits take it: a positive finite number (held), or ``None`` for
-    fitted, which ``"fit"`` also spells (as ``--xi fit`` on the command line)."""
+    fitted, which ``"fit"`` also spells (as ``--xi fit`` on the command line).  ``where`` and ``name``
+    word the error (``"fit_csl"``, ``"xi"``; the command line: ``""``, ``"--xi"``)."""
     if xi is None or (isinstance(xi, str) and xi.strip().lower() == "fit"):
         return None
+    at = f"{where}: " if where else ""
     try:
         value = float(xi)
     except (TypeError, ValueError):
-        raise FitError(f"{label}: xi must be a number or 'fit', got {xi!r}") from None
+        raise FitError(f"{at}{name} must be a number or 'fit', got {xi!r}") from None
     if not (np.isfinite(value) and 0 < value <= 5):
-        raise FitError(f"{label}: xi must be in (0, 5] (the paper's 0.9), got {xi!r}")
+        raise FitError(f"{at}{name} must be in (0, 5] (the paper's 0.9), got {xi!r}")
     return value
 
 

@@ -53,7 +53,7 @@ def _cmd_fit_csl(args) -> int:
     from ..io.archive import read_group, to_archive
 
     cs = read_group(args.archive, "critical_state", hint=" (run 'triaxds critical-state' first)")
-    xi = xi_argument(args.xi, "--xi")
+    xi = xi_argument(args.xi, name="--xi")
     fits = fit_csl_all(cs, xi=xi, include_all=args.include_all)
     groups = fits.groups()
     to_archive(groups, args.archive)
