@@ -116,6 +116,8 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec):
         em,
         p0,
         e0_,
+        np.zeros(ns),  # q0: isotropic start
+        np.zeros(ns),  # x0
         e_ref,
         lam,
         model.xi,

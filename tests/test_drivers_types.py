@@ -151,7 +151,7 @@ def test_simulate_runs_compression_tests_to_their_stress_and_says_the_model_has_
     assert float(model_line.xi) < 0.7 < float(line.xi) + 0.01
 
 
-def test_simulate_refuses_extension_and_anisotropically_consolidated_shearing():
+def test_simulate_refuses_extension_and_starts_anisotropically_consolidated_shearing_where_it_starts():
     eps = -np.linspace(0, 0.1, 11)
     q = -60 * (-eps) / (0.01 - eps)
     ext = dict(
@@ -182,8 +182,24 @@ def test_simulate_refuses_extension_and_anisotropically_consolidated_shearing():
         q=75 + 200 * eps / (0.01 + eps),
         p=60 + (75 + 200 * eps / (0.01 + eps)) / 3,
     )
-    with pytest.raises(triaxds.ModelError, match="K0S' starts shearing at q0 = 75 kPa .* consolidated anisotropically"):
-        triaxds.simulate(ModelCu.from_preset("hostun"), triaxds.build_tests([k0]))
+    # a K0-consolidated test starts shearing at q0 = 75 kPa, sigma_3' = 60 kPa: every model starts there,
+    # at p'0 = 60 + 75/3 = 85 kPa, and shears on from it (drained: sigma_3' stays 60 kPa).  Model-Ig's
+    # glass-bead parameters hold eta0 = 0.88 only in a dense state (its peak ratio M - k_R psi falls
+    # below eta0 for psi > -0.04): it gets a denser specimen, and a loose one is refused by name
+    models = (
+        (ModelCu.from_preset("hostun"), 0.8),
+        (ModelIg.from_preset(material="hostun"), 0.45),
+        (NorSand.from_preset("nerlerk_270_1", material="hostun"), 0.8),
+    )
+    with pytest.raises(triaxds.ModelError, match="starts at eta0 = q0/p'0 = 0.8824, at or above its peak"):
+        triaxds.simulate(models[1][0], triaxds.build_tests([k0]))
+    for model, e0 in models:
+        sim = triaxds.simulate(model, triaxds.build_tests([{**k0, "e0": e0}]), n_increments=400)
+        q, p = sim.q.values[0], sim.p.values[0]
+        assert q[0] == pytest.approx(75.0) and p[0] == pytest.approx(85.0), model.source
+        assert sim.confinement.item() == pytest.approx(60.0)
+        np.testing.assert_allclose(p - q / 3.0, 60.0, rtol=1e-9, err_msg=model.source)
+        assert q[5] > q[0], model.source
     prog = triaxds.build_tests(
         [{k: v for k, v in _iso_test().items() if k not in ("p", "q", "e")} | {"eps_a": np.empty(0)}]
     )

@@ -352,6 +352,8 @@ def test_failures_raise_model_error(dem):
         np.array([0.1]),
         np.array([100.0]),
         np.array([0.7]),
+        np.array([0.0]),
+        np.array([0.0]),
         np.array([np.nan]),
         np.array([0.01]),
         0.9,

@@ -11,6 +11,11 @@ Loading programmes (strain controlled, compression positive, kPa):
   state p' = confinement;
 * ``"constant_p"`` -- triaxial compression at constant mean effective stress.
 
+Shearing starts from the measured state: a test whose first sample (at eps_a = 0) has a deviator
+q0 > 0 -- K0 or anisotropic consolidation, a seating load -- starts at p'0 = sigma_3' + q0/3 with that
+q0 (:func:`start_deviator`; a per-test coordinate ``q0`` of a programme does the same), and each model
+starts with its yield surface through eta0 = q0/p'0 (the ``q0`` option of ``integrate_batch``).
+
 The test types of the schema map to them (:data:`LOADING_OF_TYPE`): triaxial compression by its
 drainage, ``isotropic_compression`` to ``"isotropic"`` and ``oedometer`` to ``"oedometric"``, both run
 to a stress (:func:`compression_to_stress`: the data's largest loading stress, or ``stress_max``).
@@ -59,8 +64,6 @@ DEFAULT_EPS_MAX = 0.3
 LOADING_OF_TYPE = {"isotropic_compression": "isotropic", "oedometer": "oedometric"}
 #: first axial-strain range tried by :func:`compression_to_stress` [1] (doubled until the stress is reached)
 _EPS_START = 0.01
-#: a shearing stage that starts at |q0| above this fraction of p'0 was consolidated anisotropically
-_Q0_ISOTROPIC = 0.02
 #: what the models do in compression (recorded on every simulated compression test; module docstring)
 COMPRESSION_NOTE = (
     "no yield surface in compression (no cap; the paper gives none): isotropic compression is "
@@ -252,24 +255,25 @@ def _stress_max_of_tests(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray) -> 
     return out
 
 
-def _check_isotropic_start(ds: xr.Dataset, types: np.ndarray, ids: np.ndarray, p0: np.ndarray) -> None:
-    """The drivers start shearing from an isotropic state (q = 0): a record whose shearing starts (eps_a = 0)
-    at q0 != 0 (K0 or anisotropic consolidation) cannot be simulated as if it did.  A record whose first
-    sample lies further on (digitised curves often begin at the first marker) says nothing of q0."""
-    if ds.sizes.get(STEP_DIM, 0) == 0 or "q" not in ds.data_vars:
-        return
-    q = np.asarray(ds["q"].transpose(TEST_DIM, STEP_DIM).values, float)
-    eps = np.asarray(ds["eps_a"].transpose(TEST_DIM, STEP_DIM).values, float)
-    for i, t in enumerate(types.tolist()):
-        if t not in ("triaxial_compression", "triaxial_extension"):
-            continue
-        ok = np.flatnonzero(np.isfinite(q[i]) & np.isfinite(eps[i]))
-        if ok.size and abs(eps[i, ok[0]]) <= 1e-6 and abs(q[i, ok[0]]) > _Q0_ISOTROPIC * p0[i]:
-            raise ModelError(
-                f"test {str(ids[i])!r} starts shearing at q0 = {q[i, ok[0]]:.4g} kPa (p'0 = {p0[i]:g} kPa): "
-                "it was consolidated anisotropically (K0), and the drivers start shearing from an "
-                "isotropic state (q = 0); it is not simulated as if it had been"
-            )
+def start_deviator(ds: xr.Dataset, types: np.ndarray) -> np.ndarray:
+    """q0 [kPa] of each test: the deviator stress at the start of shearing, from which the models start
+    (with their yield surface through eta0 = q0/p'0).  Taken from a per-test coordinate ``q0`` where the
+    dataset has one, else from the first sample when it lies at eps_a = 0 (a record whose first sample
+    lies further on, as digitised curves often do, says nothing of q0: 0).  A negative start (a load
+    cell's zero error) is taken as 0; compression tests start at 0."""
+    n = ds.sizes[TEST_DIM]
+    q0 = np.zeros(n)
+    if "q0" in ds.coords or "q0" in ds.data_vars:
+        q0 = np.nan_to_num(np.asarray(ds["q0"].values, dtype=float).reshape(n))
+    elif ds.sizes.get(STEP_DIM, 0) and "q" in ds.data_vars and "eps_a" in ds.data_vars:
+        q = np.asarray(ds["q"].transpose(TEST_DIM, STEP_DIM).values, float)
+        eps = np.asarray(ds["eps_a"].transpose(TEST_DIM, STEP_DIM).values, float)
+        for i in range(n):
+            ok = np.flatnonzero(np.isfinite(q[i]) & np.isfinite(eps[i]))
+            if ok.size and abs(eps[i, ok[0]]) <= 1e-6:
+                q0[i] = q[i, ok[0]]
+    triaxial = np.isin(types, ("triaxial_compression", "triaxial_extension"))
+    return np.where(triaxial, np.maximum(q0, 0.0), 0.0)
 
 
 def simulate(
@@ -357,11 +361,20 @@ def simulate(
         )
     load = np.array([LOADING_OF_TYPE.get(t, d) for t, d in zip(types.tolist(), drn.tolist())], dtype=object)
     smax = _stress_max_of_tests(like, types, ids)
-    _check_isotropic_start(like, types, ids, p0)
+    # the measured start of shearing: q0 (K0 or anisotropic consolidation, a seating load) and p'0 = sigma_3' + q0/3
+    q0 = start_deviator(like, types)
+    pm0 = p0 + q0 / 3.0
     # tests that differ only by source (data and DEM of the same programme) are simulated once
     keys: dict = {}
     for i, k in enumerate(
-        zip(mat.tolist(), (f"{x:.9g}" for x in cu), (f"{x:.9g}" for x in p0), load.tolist(), (f"{x:.9g}" for x in e0))
+        zip(
+            mat.tolist(),
+            (f"{x:.9g}" for x in cu),
+            (f"{x:.9g}" for x in p0),
+            load.tolist(),
+            (f"{x:.9g}" for x in e0),
+            (f"{x:.9g}" for x in q0),
+        )
     ):
         j = keys.setdefault(k, i)
         if j != i:
@@ -402,14 +415,16 @@ def simulate(
                     **opts,
                 )
             else:
+                start = {"q0": q0[idx]} if q0[idx].any() else {}  # isotropic starts: any model of the protocol
                 out = m.integrate_batch(
                     loading,
                     Cu=cu[idx],
-                    confinement=p0[idx],
+                    confinement=pm0[idx],
                     e0=e0[idx],
                     eps_max=emax[idx],
                     n_increments=n_inc,
                     record_every=rec,
+                    **start,
                     **opts,
                 )
         except TriaxdsError as exc:

@@ -201,10 +201,10 @@ def _increment(
     return NO_CONVERGENCE, p, q, e, x, ec, 0.0, 0.0, max_iter, -1.0
 
 
-def integrate_kernel(loading, path, eps_max, p0, e0, *args):
+def integrate_kernel(loading, path, eps_max, p0, e0, q0, x0, *args):
     """Integrate every specimen along the normalised axial-strain path ``path`` (eps_a / eps_max), in
     parallel over chunks of specimens (arguments of :func:`integrate_range` without ``start, stop``)."""
-    run_chunks(integrate_range, p0.shape[0], loading, path, eps_max, p0, e0, *args)
+    run_chunks(integrate_range, p0.shape[0], loading, path, eps_max, p0, e0, q0, x0, *args)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -216,6 +216,8 @@ def integrate_range(
     eps_max,
     p0,
     e0,
+    q0,
+    x0,
     e_ref,
     lam,
     xi,
@@ -246,14 +248,16 @@ def integrate_range(
 ):
     """Integrate specimens ``start <= i < stop`` along the normalised axial-strain path ``path``.
 
-    Outputs are written every ``record_every`` increments into rows ``i`` of the preallocated ``o_*``
-    arrays (and of the per-specimen ``status ... n_split``); no other row is touched."""
+    Every specimen starts at (p0, q0, e0) with the plastic deviatoric strain x0 that puts its yield
+    surface through q0/p0 (0 for an isotropic start).  Outputs are written every ``record_every``
+    increments into rows ``i`` of the preallocated ``o_*`` arrays (and of the per-specimen
+    ``status ... n_split``); no other row is touched."""
     ninc = path.shape[0] - 1
     for i in range(start, stop):
         p = p0[i]
-        q = 0.0
+        q = q0[i]
         e = e0[i]
-        x = 0.0
+        x = x0[i]
         eps_a = eps_max[i] * path[0]
         eps_v = 0.0
         ec = critical_void_ratio(p, e_ref[i], lam[i], xi, p_at)
@@ -264,10 +268,10 @@ def integrate_range(
         nsp = 0
         o_eps_a[i, 0] = eps_a
         o_eps_v[i, 0] = 0.0
-        o_q[i, 0] = 0.0
+        o_q[i, 0] = q
         o_p[i, 0] = p
         o_e[i, 0] = e
-        o_x[i, 0] = 0.0
+        o_x[i, 0] = x
         rec = 1
         rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
         for k in range(ninc):

@@ -272,6 +272,7 @@ class ModelCu:
         record_every: int = 1,
         reference: bool = False,
         errors: str = "flag",
+        q0=0.0,
         **options,
     ) -> dict:
         """Integrate many specimens of one loading programme (numba kernel, or the scalar reference).
@@ -289,6 +290,10 @@ class ModelCu:
             kernel's closed forms and analytic derivative)
         errors : ``"flag"`` (a liquefied or failed specimen is flagged in ``status``, NaN after its end, with a
             ``RuntimeWarning``) or ``"raise"`` (ModelError)
+        q0 : deviator stress at the start [kPa], scalar or (n,) (default 0: isotropic); ``confinement`` is
+            then p'0 of that state.  The yield surface starts through eta0 = q0/p'0: the plastic deviatoric
+            strain x0 with H(x0) = eta0 (Eq. 9 at the initial state, :meth:`initial_hardening`), so that the
+            run is the continuation of one loaded to eta0 first (K0 or anisotropic consolidation)
 
         Returns
         -------
@@ -303,8 +308,9 @@ class ModelCu:
         code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(
             loading, Cu, confinement, e0, eps_max, n_increments, path, record_every
         )
+        q0_, x0 = self.initial_hardening(p0, e0_, q0, e_ref, lam)
         if reference:
-            return self._integrate_reference(loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors)
+            return self._integrate_reference(loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0_, x0)
         ns = cu.size
         nrec = (path.size - 1) // r + 1
         out = {k: np.empty((ns, nrec)) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
@@ -320,6 +326,8 @@ class ModelCu:
             em,
             p0,
             e0_,
+            q0_,
+            x0,
             e_ref,
             lam,
             self.xi,
@@ -348,9 +356,36 @@ class ModelCu:
             n_it,
             n_sp,
         )
-        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_)
+        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_, q0=q0_)
 
-    def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu, e0):
+    def initial_hardening(self, p0, e0, q0, e_ref, lam) -> tuple[np.ndarray, np.ndarray]:
+        """(q0, x0) [kPa, 1]: the start deviator stress broadcast to the specimens, and the plastic deviatoric
+        strain whose hardening H = M_p x/(k_p + x) (Eq. 9, at the initial p'0, e0) equals eta0 = q0/p'0:
+        x0 = k_p eta0/(M_p - eta0).  A start at or above the peak stress ratio M_p (Eq. 11), or in extension
+        (q0 < 0), is a :class:`ModelError`."""
+        q0, _ = batch_arrays("Model-Cu", q0=q0, confinement=p0)
+        if not np.any(q0):
+            return q0, np.zeros_like(q0)
+        if (q0 < 0).any() or not np.isfinite(q0).all():
+            raise ModelError("Model-Cu: q0 must be finite and >= 0 (a start in extension is not modelled)")
+        eta0 = q0 / p0
+        ec = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
+        tan_p = ec / e0 * math.tan(math.radians(self.params.phi_mu))  # Eq. 11
+        sin_p = tan_p / np.sqrt(1.0 + tan_p**2)
+        mp = 6.0 * sin_p / (3.0 - sin_p)
+        if (eta0 >= mp).any():
+            j = int(np.flatnonzero(eta0 >= mp)[0])
+            raise ModelError(
+                f"Model-Cu: specimen {j} starts at eta0 = q0/p'0 = {eta0[j]:.4g}, at or above its peak stress "
+                f"ratio M_p = {mp[j]:.4g} (Eq. 11): no hardening state reaches it"
+            )
+        if self.hardening == "printed":  # Eq. 9 as printed: k_p = M_p p'/(G_p K)
+            kp = mp * p0 / (self.params.G_p * elastic_modulus(self.params.K0, e0, p0, self.params.n, self.p_at))
+        else:
+            kp = np.full_like(p0, self.params.G_p)
+        return q0, kp * eta0 / (mp - eta0)
+
+    def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu, e0, q0=0.0):
         flagged = status != _k.OK
         messages = [
             ""
@@ -373,7 +408,8 @@ class ModelCu:
         for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp"):
             if (~np.isfinite(out[k]).all(axis=1) & ~flagged).any():  # never silently
                 raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
-        out["u"] = excess_pore_pressure(loading, p0, out["q"], out["p"])
+        # the total radial stress stays that of the start: sigma_3' = p'0 - q0/3 there
+        out["u"] = excess_pore_pressure(loading, p0 - np.asarray(q0, float) / 3.0, out["q"], out["p"])
         out["status"] = flags
         out["info"] = {
             "source": self.source,
@@ -389,7 +425,7 @@ class ModelCu:
         }
         return out
 
-    def _integrate_reference(self, loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors) -> dict:
+    def _integrate_reference(self, loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0, x0) -> dict:
         ns, nrec = cu.size, path.size
         out = {k: np.full((ns, nrec), np.nan) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
         status = np.zeros(ns, dtype=np.int64)
@@ -399,14 +435,22 @@ class ModelCu:
         n_sp = np.zeros(ns, dtype=np.int64)
         for i in range(ns):
             rows, st, mf, npl, nit, nsp = integrate_reference(
-                self, code, path * float(em[i]), float(p0[i]), float(e0_[i]), float(e_ref[i]), float(lam[i])
+                self,
+                code,
+                path * float(em[i]),
+                float(p0[i]),
+                float(e0_[i]),
+                float(e_ref[i]),
+                float(lam[i]),
+                q0=float(q0[i]),
+                x0=float(x0[i]),
             )
             for j, row in enumerate(rows):
                 for k, v in zip(("eps_a", "eps_v", "q", "p", "e", "eps_dp"), row):
                     out[k][i, j] = v
             status[i], max_f[i], n_pl[i], n_it[i], n_sp[i] = st, mf, npl, nit, nsp
         out = {k: v[:, ::r] for k, v in out.items()}
-        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_)
+        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_, q0=q0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -492,14 +536,15 @@ def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
     return _k.NO_CONVERGENCE, st, 0.0, 0.0, model.max_iter, True
 
 
-def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam):
-    """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values).
+def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0=0.0, x0=0.0):
+    """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values), from
+    (p0, q0, e0) with plastic deviatoric strain x0.
 
     Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max ``|f|``, plastic steps, iterations, splits).
     """
-    st = (p0, 0.0, e0, 0.0)
+    st = (p0, q0, e0, x0)
     eps_v = 0.0
-    rows = [(float(eps_path[0]), 0.0, 0.0, p0, e0, 0.0)]
+    rows = [(float(eps_path[0]), 0.0, q0, p0, e0, x0)]
     mf, npl, nit, nsp = 0.0, 0, 0, 0
     status = _k.OK
     p_min = model.p_min_ratio * p0

@@ -296,6 +296,8 @@ def _kernel(
     par,
     p0,
     e0,
+    q0,
+    x0,
     v_ref,
     eps_max,
     path,
@@ -319,6 +321,8 @@ def _kernel(
         par,
         p0,
         e0,
+        q0,
+        x0,
         v_ref,
         eps_max,
         path,
@@ -344,6 +348,8 @@ def _kernel_range(
     par,
     p0,
     e0,
+    q0,
+    x0,
     v_ref,
     eps_max,
     path,
@@ -364,12 +370,12 @@ def _kernel_range(
     g0c, k0c, nn = par[10], par[11], par[12]
     for i in range(start, stop):
         v_init = 1.0 + e0[i]
-        p, q, v, x, ev = p0[i], 0.0, v_init, 0.0, 0.0
+        p, q, v, x, ev = p0[i], q0[i], v_init, x0[i], 0.0
         vr = v_ref[i]
         em = eps_max[i]
         out_ea[i, 0] = em * path[0]
         out_ev[i, 0] = 0.0
-        out_q[i, 0] = 0.0
+        out_q[i, 0] = q
         out_p[i, 0] = p
         out_e[i, 0] = v - 1.0
         psi = v - specific_volume_csl_ig(p, vr, par[2], par[0], par[1])
@@ -467,7 +473,16 @@ def _ref_increment(mode, dea, dx, d, k, g):
 
 
 def integrate_reference(
-    params: IgParameters, loading: str, *, p0: float, e0: float, i_g: float, eps_path, state_terms: str = "additive"
+    params: IgParameters,
+    loading: str,
+    *,
+    p0: float,
+    e0: float,
+    i_g: float,
+    eps_path,
+    state_terms: str = "additive",
+    q0: float = 0.0,
+    x0: float = 0.0,
 ) -> dict:
     """Plain-Python Model-Ig integration of one test (reference for the numba kernel)."""
     from scipy.optimize import brentq
@@ -491,8 +506,8 @@ def integrate_reference(
 
     v_init = 1.0 + e0
     eps_path = np.asarray(eps_path, dtype=float)
-    p, q, v, x, ev = p0, 0.0, v_init, 0.0, 0.0
-    rows = [(eps_path[0], 0.0, 0.0, p, v - 1)]
+    p, q, v, x, ev = p0, q0, v_init, x0, 0.0
+    rows = [(eps_path[0], 0.0, q0, p, v - 1)]
     max_f = 0.0
     n_plastic = 0
 
@@ -578,9 +593,12 @@ class ModelIg:
         self.preset = ""
 
     @classmethod
-    def from_preset(cls, name: str = "glass_beads_ig", *, state_terms: str = "additive", **overrides) -> ModelIg:
+    def from_preset(
+        cls, name: str = "glass_beads_ig", *, state_terms: str = "additive", material: str | None = None, **overrides
+    ) -> ModelIg:
         """Model-Ig with a named preset of :mod:`triaxds.presets` (``"glass_beads_ig"``), optionally
-        overriding parameter values."""
+        overriding parameter values; ``material`` names the material the parameters are used for (default:
+        the preset's), as for the other models."""
         from ..presets import get_preset
 
         preset = get_preset(name)
@@ -588,7 +606,7 @@ class ModelIg:
             raise ModelError(f"preset {name!r} is for {preset.get('model')!r}, not {SOURCE!r}")
         par = dict(preset["parameters"])
         par.update(overrides)
-        model = cls(par, state_terms=state_terms, material=preset.get("material"))
+        model = cls(par, state_terms=state_terms, material=material or preset.get("material"))
         model.preset = name
         return model
 
@@ -682,6 +700,27 @@ class ModelIg:
         return grading_index(Cu)
 
     # --- integration ---------------------------------------------------------------------------
+    def initial_hardening(self, p0, e0, q0, v_ref) -> tuple[np.ndarray, np.ndarray]:
+        """(q0, x0): the start deviator stress broadcast to the specimens and the plastic deviatoric strain
+        that puts the yield surface through eta0 = q0/p'0, x0 = a eta0/(eta_p - eta0) with the peak ratio
+        eta_p of the initial state psi0.  A start at or above eta_p, or in extension, is a ModelError."""
+        q0, _ = batch_arrays(SOURCE, q0=q0, confinement=p0)
+        if not np.any(q0):
+            return q0, np.zeros_like(q0)
+        if (q0 < 0).any() or not np.isfinite(q0).all():
+            raise ModelError(f"{SOURCE}: q0 must be finite and >= 0 (a start in extension is not modelled)")
+        pr = self.params
+        psi0 = 1.0 + e0 - specific_volume_csl_ig(p0, v_ref, pr.dv, pr.p_ref, pr.beta)
+        etap = peak_stress_ratio(psi0, pr.M, pr.k_R, self.state_terms == "multiplicative")
+        eta0 = q0 / p0
+        if (eta0 >= etap).any():
+            j = int(np.flatnonzero(eta0 >= etap)[0])
+            raise ModelError(
+                f"{SOURCE}: specimen {j} starts at eta0 = q0/p'0 = {eta0[j]:.4g}, at or above its peak stress "
+                f"ratio eta_p = {etap[j]:.4g}: no hardening state reaches it"
+            )
+        return q0, pr.a * eta0 / (etap - eta0)
+
     def integrate_batch(
         self,
         loading,
@@ -696,6 +735,7 @@ class ModelIg:
         reference: bool = False,
         errors: str = "flag",
         I_g=None,
+        q0=0.0,
         **options,
     ) -> dict:
         """Integrate a batch of element tests.
@@ -713,6 +753,9 @@ class ModelIg:
         errors : ``"flag"`` (a liquefied or failed test is flagged in ``status``, NaN after the failing
             increment, with a ``RuntimeWarning``) or ``"raise"`` (ModelError naming the test and step).
         I_g : grading index [1] overriding the one computed from Cu (a Model-Ig option).
+        q0 : deviator stress at the start [kPa], scalar or (n,) (default 0: isotropic; ``confinement`` is
+            p'0 of that state).  The yield surface starts through eta0 = q0/p'0: x0 = a eta0/(eta_p - eta0)
+            with eta_p of the initial state (:meth:`initial_hardening`).
 
         Returns
         -------
@@ -744,6 +787,7 @@ class ModelIg:
         r = record_slice(frac.size - 1, record_every, SOURCE)
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
         mult = self.state_terms == "multiplicative"
+        q0a, x0 = self.initial_hardening(p0, e0a, q0, v_ref)
         if reference:
             res = [
                 integrate_reference(
@@ -754,6 +798,8 @@ class ModelIg:
                     i_g=i_g[i],
                     eps_path=emax[i] * frac,
                     state_terms=self.state_terms,
+                    q0=float(q0a[i]),
+                    x0=float(x0[i]),
                 )
                 for i in range(n)
             ]
@@ -775,6 +821,8 @@ class ModelIg:
                 self.params.as_array(),
                 np.ascontiguousarray(p0),
                 np.ascontiguousarray(e0a),
+                q0a,
+                x0,
                 np.ascontiguousarray(v_ref),
                 np.ascontiguousarray(emax),
                 frac,
@@ -811,7 +859,7 @@ class ModelIg:
         for k in ("eps_v", "q", "p", "e"):
             if (~np.isfinite(out[k]).all(axis=1) & ok).any():
                 raise ModelError(f"Model-Ig {loading}: non-finite '{k}' in the result")
-        out["u"] = excess_pore_pressure(loading, p0, out["q"], out["p"])
+        out["u"] = excess_pore_pressure(loading, p0 - q0a / 3.0, out["q"], out["p"])  # sigma_3' of the start
         out["status"] = flags
         out["info"] = {
             "source": SOURCE,

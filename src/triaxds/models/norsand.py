@@ -423,11 +423,17 @@ class NorSand:
         return np.asarray(e, dtype=float) - self.critical_void_ratio(p, Cu)
 
     # ------------------------------------------------------------------ integration
-    def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr):
+    def _inputs(self, loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr, q0=0.0):
         if loading not in _k.LOADING_CODES:
             raise ModelError(f"NorSand: loading {loading!r} unknown (choose from {list(LOADINGS)})")
-        cu, p0, e0_, em, rr = batch_arrays(
-            "NorSand", Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max, ocr=self.ocr if ocr is None else ocr
+        cu, p0, e0_, em, rr, q0_ = batch_arrays(
+            "NorSand",
+            Cu=Cu,
+            confinement=confinement,
+            e0=e0,
+            eps_max=eps_max,
+            ocr=self.ocr if ocr is None else ocr,
+            q0=q0,
         )
         em_hi = 1.0 if self.strain == "engineering" else 0.999
         if self.params.csl_form == "grading":  # only the grading law (Eq. 4) reads Cu; else it may be unknown
@@ -441,15 +447,21 @@ class NorSand:
         if path.max() * em.max() > em_hi:
             raise ModelError(f"NorSand: the path reaches eps_a = {path.max() * em.max():g}, beyond {em_hi:g}")
         r = record_slice(path.size - 1, record_every, SOURCE)
-        st = self.initial_state(cu, p0, e0_, rr)
+        st = self.initial_state(cu, p0, e0_, rr, q0=q0_)
         return cu, p0, e0_, em, rr, path, r, st
 
-    def initial_state(self, Cu, confinement, e0, ocr=None) -> dict:
+    def initial_state(self, Cu, confinement, e0, ocr=None, q0=0.0) -> dict:
         """The start of shearing (Eqs. 1-4, 12) for arrays of specimens: CSL constants ``form, c1, c2, xi``,
         ``psi0``, ``chi_i``, ``cf`` (consistency factor 1/(1 + chi_i lambda/M_tc)), image stress ``p_i0``,
-        ``psi_i0``, ``M_i0`` and ``p_imax0``.  Raises ModelError for a state outside the model."""
-        cu, p0, e0_ = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (Cu, confinement, e0))
-        cu, p0, e0_ = np.broadcast_arrays(cu, p0, e0_)
+        ``psi_i0``, ``M_i0``, ``p_imax0`` and ``q0``.  ``q0`` [kPa] (default 0) starts the specimen at
+        eta0 = q0/p'0 with its yield surface through that state (Eq. 12 with eta0: p_i0 = R p'0
+        exp(eta0/M_i - 1), M_i that of p_i0 itself, found by fixed-point iteration).  Raises ModelError
+        for a state outside the model."""
+        cu, p0, e0_, q0_ = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (Cu, confinement, e0, q0))
+        cu, p0, e0_, q0_ = np.broadcast_arrays(cu, p0, e0_, q0_)
+        eta0 = q0_ / p0
+        if not np.isfinite(eta0).all() or (eta0 < 0).any():
+            raise ModelError("NorSand: q0 must be finite and >= 0 (a start in extension is not modelled)")
         rr = np.broadcast_to(np.atleast_1d(np.asarray(self.ocr if ocr is None else ocr, float)), p0.shape)
         pr = self.params
         form, c1, c2, xi = pr.csl(cu)
@@ -473,6 +485,14 @@ class NorSand:
         pi0 = eq.initial_image_stress(p0, 0.0, 1.0, rr)  # isotropic start: p_i0 = R p'0 / e
         psi_i0 = e0_ - eq.critical_void_ratio_ns(pi0, form, c1, c2, xi, self.p_at)
         mi0 = eq.image_stress_ratio(psi_i0, pr.M_tc, pr.N, chi_i)
+        for _ in range(100 if eta0.any() else 0):  # the surface through eta0: M_i of the image stress itself
+            pi_new = eq.initial_image_stress(p0, eta0, np.where(mi0 > 0, mi0, np.nan), rr)
+            psi_i0 = e0_ - eq.critical_void_ratio_ns(pi_new, form, c1, c2, xi, self.p_at)
+            mi0 = eq.image_stress_ratio(psi_i0, pr.M_tc, pr.N, chi_i)
+            done = np.allclose(pi_new, pi0, rtol=1e-14, atol=0.0, equal_nan=True)
+            pi0 = pi_new
+            if done:
+                break
         if np.any(~(mi0 > 0)):
             j = int(np.flatnonzero(~(mi0 > 0))[0])
             raise ModelError(
@@ -502,6 +522,7 @@ class NorSand:
             "M_i0": mi0,
             "p_imax0": pimax0,
             "ocr": np.array(rr, float),
+            "q0": np.ascontiguousarray(q0_, float),
         }
 
     def integrate_batch(
@@ -518,6 +539,7 @@ class NorSand:
         reference: bool = False,
         errors: str = "flag",
         ocr=None,
+        q0=0.0,
         **options,
     ) -> dict:
         """Integrate many specimens of one loading programme (numba kernel, or the plain reference).
@@ -547,7 +569,7 @@ class NorSand:
         if options:
             raise ModelError(f"unknown NorSand integration option(s) {sorted(options)}")
         cu, p0, e0_, em, _rr, path, r, st = self._inputs(
-            loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr
+            loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr, q0
         )
         code = _k.LOADING_CODES[loading]
         ns = cu.size
@@ -566,6 +588,7 @@ class NorSand:
                     path * float(em[i]),
                     p0=float(p0[i]),
                     e0=float(e0_[i]),
+                    q0=float(st["q0"][i]),
                     p_i0=float(st["p_i0"][i]),
                     c1=float(st["c1"][i]),
                     c2=float(st["c2"][i]),
@@ -589,6 +612,7 @@ class NorSand:
                 em,
                 p0,
                 e0_,
+                st["q0"],
                 st["p_i0"],
                 st["c1"],
                 st["c2"],
@@ -653,7 +677,8 @@ class NorSand:
             if not np.isfinite(out[k][ok_rows]).all():  # never silently
                 raise ModelError(f"NorSand {loading}: non-finite '{k}' left the integrator")
         if loading == "undrained":
-            out["u"] = (p0[:, None] + out["q"] / 3.0) - out["p"]  # constant cell pressure
+            # constant cell pressure: sigma_3' = p'0 - q0/3 at the start
+            out["u"] = (p0[:, None] + (out["q"] - st["q0"][:, None]) / 3.0) - out["p"]
         else:
             out["u"] = np.where(np.isfinite(out["p"]), 0.0, np.nan)
         out["status"] = flags
@@ -791,13 +816,14 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     return _k.OK, (p1, q1, e1, pi1, x + dlam), abs(float(eq.yield_function(p1, q1, pi1, mi1))), True
 
 
-def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf):
-    """Plain-Python NorSand integration of one specimen along ``eps_path`` (absolute engineering eps_a values).
+def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf, q0=0.0):
+    """Plain-Python NorSand integration of one specimen along ``eps_path`` (absolute engineering eps_a values),
+    from (p0, q0, e0) with image stress p_i0.
 
     Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max ``|f|``, plastic steps, 0, splits).
     """
-    st = (p0, 0.0, e0, p_i0, 0.0)
-    rows = [(float(eps_path[0]), 0.0, 0.0, p0, e0, p_i0, 0.0)]
+    st = (p0, q0, e0, p_i0, 0.0)
+    rows = [(float(eps_path[0]), 0.0, q0, p0, e0, p_i0, 0.0)]
     mf, npl, nsp = 0.0, 0, 0
     status = _k.OK
     p_min = model.p_min_ratio * p0

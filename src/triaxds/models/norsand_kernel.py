@@ -233,6 +233,7 @@ def integrate_kernel(
     eps_max,
     p0,
     e0,
+    q0,
     pi0,
     c1,
     c2,
@@ -278,7 +279,7 @@ def integrate_kernel(
     ninc = path.shape[0] - 1
     for i in range(nspec):
         p = p0[i]
-        q = 0.0
+        q = q0[i]
         e = e0[i]
         pi = pi0[i]
         x = 0.0
@@ -289,7 +290,7 @@ def integrate_kernel(
         nsp = 0
         o_eps_a[i, 0] = eps_max[i] * path[0]
         o_eps_v[i, 0] = 0.0
-        o_q[i, 0] = 0.0
+        o_q[i, 0] = q
         o_p[i, 0] = p
         o_e[i, 0] = e
         o_pi[i, 0] = pi

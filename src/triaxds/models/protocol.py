@@ -65,6 +65,10 @@ class TriaxialModel(Protocol):
             fails is flagged in ``status``, its samples after that point are NaN, a ``RuntimeWarning``
             names it and the other specimens go on; ``"raise"`` -- :class:`~triaxds.exceptions.ModelError`
             naming the specimen.  Invalid inputs (unknown loading, e0 out of range, ...) always raise.
+        ``q0`` : deviator stress at the start [kPa] (scalar or (n,); default 0, an isotropic start), the
+            option of triaxds's three models: the specimen starts at (p'0, q0) with its yield surface
+            through eta0 = q0/p'0 (:func:`triaxds.drivers.simulate` passes it only for tests that start at
+            q0 > 0, so a model without it serves isotropic starts).
         ``**options`` : model-specific keyword options; an unknown one is a ModelError.
 
     Notes
@@ -75,7 +79,7 @@ class TriaxialModel(Protocol):
         float arrays (n, m), m = increments / record_every + 1 (increments: ``n_increments``, or
         ``len(path) - 1``): axial and volumetric strain [1], deviator stress q and mean effective stress p'
         [kPa], void ratio e = e0 - (1 + e0) eps_v [1], excess pore pressure u [kPa] (undrained, constant
-        cell pressure: u = p'0 + q/3 - p'; 0 otherwise).  Samples after a flagged specimen's end are NaN.
+        cell pressure: u = p'0 + (q - q0)/3 - p'; 0 otherwise).  Samples after a flagged specimen's end are NaN.
     ``status``
         str array (n,), one of :data:`STATUSES`.
     ``info``
