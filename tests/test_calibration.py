@@ -463,3 +463,22 @@ def test_one_spelling_for_flag_or_raise():
         assert _errors_argument("raise", "flag") == "flag"
     with pytest.raises(CalibrationError, match="errors must be 'raise' or 'flag'"):
         _errors_argument("skip", None)
+
+
+def test_the_recipe_honours_vary_exactly():
+    """vary given: exactly those parameters are fitted (G0 is held and the step says so); vary not given:
+    the paper's G_p, D, phi_mu, joined by G0 (K0 tied to it) without an isotropic test."""
+    true = ModelCu.from_preset("hostun")
+    prog = test_programme(
+        material="hostun", Cu=2.5, confinement=[100.0, 400.0], e0=0.78, eps_max=0.2, source="experiment"
+    )
+    data = simulate(true, prog, n_increments=300)
+    law = {k: getattr(true.params, k) for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")}
+    start = with_params(true, {"G_p": 0.006, "D": 0.6, "G0": 200.0})
+    kw = dict(csl=law, n_increments=300, errors="flag")
+    exact = calibrate_paper_recipe(start, data, vary=["G_p", "D"], **kw)
+    assert sorted(exact.calibration.varied) == ["D", "G_p"]
+    assert exact.calibration.params.G0 == pytest.approx(200.0) and exact.calibration.tied == {}
+    assert any("G0 = 200 held (not in vary)" in s for s in exact.steps)
+    paper = calibrate_paper_recipe(start, data, **kw)
+    assert sorted(paper.calibration.varied) == ["D", "G0", "G_p", "phi_mu"]

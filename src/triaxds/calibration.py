@@ -1628,7 +1628,7 @@ def calibrate_paper_recipe(
     csl=None,
     calibration_pressure: float | None = None,
     isotropic: dict | None = None,
-    vary=("G_p", "D", "phi_mu"),
+    vary=None,
     curves=None,
     n_increments: int = DEFAULT_INCREMENTS,
     errors: str = "raise",
@@ -1660,7 +1660,8 @@ def calibrate_paper_recipe(
         :func:`choose_calibration_test`)
     isotropic : optional isotropic compression test ``{"p": [...], "eps_v": [...], "e0": float, "Cu": float}``,
         or the test_id of an ``isotropic_compression`` test of ``data`` (a consolidation stage)
-    vary : parameters of the one-test fit (G0 joins them when no isotropic test is given)
+    vary : parameters of the one-test fit, honoured exactly when given; default (None) the paper's
+        ``G_p, D, phi_mu``, joined by G0 (K0 tied to it) when no isotropic test is given
     include_all : use every test's final-window average as its critical state (the paper's method for
         its noisy DEM curves), not only the tests that pass the stationarity test
     **kwargs : passed to :func:`calibrate` (weights, bounds, method, ...)
@@ -1691,7 +1692,8 @@ def calibrate_paper_recipe(
         steps.insert(0, type_note)
     ratio = shear_to_bulk_ratio(POISSON_RATIO)
     iso_fit = None
-    vary = [resolve_name(v, current) for v in vary]
+    given_vary = vary is not None
+    vary = [resolve_name(v, current) for v in (vary if given_vary else ("G_p", "D", "phi_mu"))]
     tied = {}
     # (2) elasticity
     if isotropic is not None:
@@ -1718,6 +1720,13 @@ def calibrate_paper_recipe(
             steps.append(
                 f"elasticity: G0 = {g0:.4g} given by the caller, K0 = G0/{ratio:.2f} (Poisson's ratio "
                 f"{POISSON_RATIO}), n = {current.params.n:g} kept"
+            )
+        elif given_vary and "G0" not in vary and "K0" not in vary:
+            # the caller's vary is honoured exactly: G0 is held, and the step says so
+            current = with_params(current, {"K0": current.params.G0 / ratio})
+            steps.append(
+                f"elasticity: no isotropic test; G0 = {current.params.G0:.4g} held (not in vary), K0 = "
+                f"G0/{ratio:.2f} (Poisson's ratio {POISSON_RATIO}), n = {current.params.n:g} kept"
             )
         else:
             if "G0" not in vary and "K0" not in vary:

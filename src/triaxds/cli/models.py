@@ -244,7 +244,9 @@ def register_calibrate(subparsers) -> None:
     p.add_argument("--confinement", type=float, help="select tests of this confinement [kPa]")
     p.add_argument("--drainage", choices=["drained", "undrained"], help="select tests of this drainage")
     p.add_argument(
-        "--vary", help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu; --recipe default G_p,D,phi_mu and G0)"
+        "--vary",
+        help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu), honoured exactly; --recipe default "
+        "G_p,D,phi_mu and, without an isotropic test, G0",
     )
     p.add_argument("--fixed", help="name=value pairs, comma-separated, set and kept")
     p.add_argument("--bounds", help="name=lower:upper pairs, comma-separated (e.g. G0=10:1000,D=0.1:5)")
@@ -377,7 +379,7 @@ def _cmd_calibrate(args) -> int:
                 critical_states=cs,
                 csl=csl,
                 calibration_pressure=args.calibration_pressure,
-                vary=_names(args.vary) or ("G_p", "D", "phi_mu"),
+                vary=_names(args.vary) or None,  # given: honoured exactly; default: the paper's (and G0)
                 include_all=args.include_all,
                 **common,
             )
