@@ -482,3 +482,13 @@ def test_the_recipe_honours_vary_exactly():
     assert any("G0 = 200 held (not in vary)" in s for s in exact.steps)
     paper = calibrate_paper_recipe(start, data, **kw)
     assert sorted(paper.calibration.varied) == ["D", "G0", "G_p", "phi_mu"]
+
+
+def test_an_ill_posed_calibration_names_the_remedy_in_the_interfaces_spelling(hostun_data):
+    true, data = hostun_data
+    with pytest.raises(CalibrationError) as exc:
+        start = with_params(true, {"D": 0.15})
+        calibrate(start, data, vary=["D"], bounds={"D": (0.1, 0.2)}, errors="raise", n_increments=300)
+    msg = str(exc.value)
+    assert "parameter 'D' ended on its upper bound 0.2" in msg and "fixed={'D': 0.2}" in msg
+    assert "--fixed D=0.2" in exc.value.for_interface("cli") and "fixed={" not in exc.value.for_interface("cli")

@@ -79,6 +79,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -1106,13 +1107,28 @@ def calibrate(
         _problem=problem,
     )
     if problems:
-        msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems)
+        msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems) + _remedy(problems, result)
         if errors == "raise":
             exc = CalibrationError(msg)
             exc.result = result
             raise exc
         warnings.warn(msg, CalibrationWarning, stacklevel=2)
     return result
+
+
+def _remedy(problems: list[str], result) -> str:
+    """The remedy of an ill-posed calibration: hold the parameters the problems name at a value (their
+    calibrated one; for a pair that is not separately identifiable, the second), spelled for Python
+    (``fixed={'G0': 263}``; the command line reads ``--fixed G0=263``)."""
+    named: list[str] = []
+    for text in problems:
+        found = re.findall(r"'([A-Za-z_][A-Za-z0-9_]*)'", text)
+        pick = found[-1:] if "identifiable" in text else found[:1]
+        named += [k for k in pick if k in result.varied and k not in named]
+    if not named:
+        return ""
+    holds = " or ".join(f"fixed={{'{k}': {getattr(result.params, k):.4g}}}" for k in named)
+    return f" (hold what the data do not determine at a value you trust, e.g. {holds}, and calibrate the rest)"
 
 
 # =============================================================================================

@@ -15,6 +15,7 @@ CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
     (r"units=\{'([^']+)': '([^']*)'\}", r"--units \1=\2"),
     (r"columns=\{file name: schema name\}", "--columns NAME=schema_name,..."),
     (r"columns=\{'([^']+)': '([^']*)'\}", r"--columns '\1=\2'"),
+    (r"fixed=\{'([^']+)': ([^}]+)\}", r"--fixed \1=\2"),
     (r"include_all=True", "--include-all"),
     (r"on_reversal='(\w+)'", r"--on-reversal \1"),
     (r"extension_positive=True", "--extension-positive"),
