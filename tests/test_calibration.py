@@ -256,7 +256,9 @@ def test_paper_recipe_recovers_the_dem_set_and_predicts_every_grading():
     m = rr.metrics
     pred = m.where(m.role == "prediction", drop=True)
     assert pred.sizes["fit"] == 18
-    assert float(pred["nrmse"].max()) < 0.03 < float(pred["nrmse_start"].min())
+    # the start already takes phi_mu from the measured M (30 % off before); the fit improves on it
+    assert float(pred["nrmse"].max()) < 0.03 and float(pred["nrmse"].max()) < float(pred["nrmse_start"].max())
+    assert any("phi_mu: started at" in s for s in rr.steps)
     assert int(rr.comparison["matched"].sum()) == 10
 
 
@@ -492,3 +494,39 @@ def test_an_ill_posed_calibration_names_the_remedy_in_the_interfaces_spelling(ho
     msg = str(exc.value)
     assert "parameter 'D' ended on its upper bound 0.2" in msg and "fixed={'D': 0.2}" in msg
     assert "--fixed D=0.2" in exc.value.for_interface("cli") and "fixed={" not in exc.value.for_interface("cli")
+
+
+def test_the_recipes_phi_mu_agrees_with_the_measured_critical_state():
+    """Curves that ask for more friction (phi_mu = 37 deg, M = 1.51) than the critical states measured
+    (M = 1.35): the recipe keeps phi_mu within the measured M (3 % and 2 standard errors) and says the
+    bound holds it, instead of reporting M = 1.5 beside a measured 1.35; bounds= given frees it."""
+    from triaxds.calibration import CalibrationWarning
+    from triaxds.equations import friction_from_stress_ratio, stress_ratio_from_friction
+
+    curves = with_params(ModelCu.from_preset("hostun"), {"phi_mu": 37.0})
+    prog = test_programme(material="hostun", Cu=2.5, confinement=[100.0, 400.0], e0=0.75, eps_max=0.2)
+    data = simulate(curves, prog, n_increments=300)
+    rng = np.random.default_rng(1)
+    pc = np.array([100.0, 200.0, 400.0, 800.0])
+    cs = xr.Dataset(
+        {
+            "p_cs": ("test", pc),
+            "q_cs": ("test", 1.35 * pc * (1 + 0.002 * rng.standard_normal(4))),
+            "e_cs": ("test", curves.critical_void_ratio(pc, 2.5)),
+            "at_critical_state": ("test", np.ones(4, bool)),
+        },
+        coords={
+            "Cu": ("test", np.full(4, 2.5)),
+            "material": ("test", ["hostun"] * 4),
+            "test_id": ("test", list("abcd")),
+        },
+    )
+    kw = dict(critical_states=cs, n_increments=300, errors="flag")
+    with pytest.warns(CalibrationWarning, match="'phi_mu' ended on its upper bound"):
+        rr = calibrate_paper_recipe(ModelCu.from_preset("hostun"), data, **kw)
+    m = stress_ratio_from_friction(rr.params.phi_mu)
+    assert abs(m / 1.35 - 1.0) < 0.035
+    assert any("phi_mu: started at" in s and "M = 1.348" in s for s in rr.steps)
+    free = calibrate_paper_recipe(ModelCu.from_preset("hostun"), data, bounds={"phi_mu": (20.0, 45.0)}, **kw)
+    assert free.params.phi_mu == pytest.approx(37.0, abs=0.5)
+    assert float(friction_from_stress_ratio(1.35)) < 34.0

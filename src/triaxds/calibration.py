@@ -1484,6 +1484,41 @@ def _csl_from_fit_dataset(ds: xr.Dataset, data: xr.Dataset, material: str) -> tu
     )
 
 
+#: relative shortfall of a finished record's stress ratio from M that the recipe allows phi_mu for: Model-Cu's
+#: hyperbolic hardening leaves eta 1.3 % below M at 30 % strain, and a lab record ends about as short of it
+M_APPROACH = 0.03
+
+
+def _phi_mu_from_measured_M(model, data, critical_states, include_all):
+    """(model, bounds of phi_mu, step): phi_mu of Model-Cu agrees with the data's critical stress ratio M,
+    sin phi_mu = 3M/(6 + M) (at critical state e = e_c, so phi_p = phi_pt = phi_mu, Eqs. 11-12).  The fit
+    starts at that phi_mu and keeps it within M (1 -+ :data:`M_APPROACH`) -+ 2 standard errors; where the
+    critical states do not determine M, phi_mu is fitted freely and the step says why."""
+    from .critical_state import extract_critical_state, fit_M
+    from .equations import friction_from_stress_ratio
+
+    if not hasattr(model.params, "phi_mu"):
+        return model, None, "phi_mu: not a parameter of this model"
+    try:
+        cs = extract_critical_state(data) if critical_states is None else critical_states
+        m_fit = fit_M(cs, include_all=include_all).dataset.isel(material=0)
+    except TriaxdsError as exc:
+        return model, None, f"phi_mu: fitted freely (M not measured: {exc})"
+    why = str(m_fit["not_determined"].values)
+    if why:
+        return model, None, f"phi_mu: fitted freely (M not determined by these tests: {why})"
+    m, err = float(m_fit["M"]), float(m_fit["M_stderr"])
+    lo = float(friction_from_stress_ratio(m * (1.0 - M_APPROACH) - 2.0 * err))
+    hi = float(friction_from_stress_ratio(m * (1.0 + M_APPROACH) + 2.0 * err))
+    phi = float(friction_from_stress_ratio(m))
+    step = (
+        f"phi_mu: started at {phi:.4g} deg from the measured critical stress ratio M = {m:.4g} +- {err:.2g} "
+        f"(sin phi_mu = 3M/(6 + M)) and fitted within {lo:.4g}-{hi:.4g} deg (M within {100 * M_APPROACH:g} % "
+        "and 2 standard errors; give bounds={'phi_mu': (lo, hi)} to free it)"
+    )
+    return with_params(model, {"phi_mu": phi}), (lo, hi), step
+
+
 def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tuple[object, str, object, list]:
     """The CSL step of the recipe: (model with its CSL, where it came from, the fit used, steps)."""
     from .critical_state import FitResult, extract_critical_state, fit_csl, fit_csl_joint
@@ -1710,6 +1745,12 @@ def calibrate_paper_recipe(
     iso_fit = None
     given_vary = vary is not None
     vary = [resolve_name(v, current) for v in (vary if given_vary else ("G_p", "D", "phi_mu"))]
+    if "phi_mu" in vary and "phi_mu" not in (kwargs.get("bounds") or {}):
+        # (1b) phi_mu within the measured critical stress ratio's range, unless the caller bounds it
+        current, phi_bounds, step = _phi_mu_from_measured_M(current, data, critical_states, include_all)
+        if phi_bounds is not None:
+            kwargs["bounds"] = {**(kwargs.get("bounds") or {}), "phi_mu": phi_bounds}
+        steps.append(step)
     tied = {}
     # (2) elasticity
     if isotropic is not None:
