@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from triaxds.equations import reference_volume_ig, specific_volume_csl_ig
 from triaxds.exceptions import FitError, ModelError
@@ -390,3 +391,65 @@ def test_an_unknown_cu_is_refused_by_name_and_i_g_can_be_given_directly(model):
     by_ig = simulate(model, unknown, n_increments=100, I_g=ig)
     np.testing.assert_allclose(by_ig["q"].values, by_cu["q"].values, rtol=1e-12)
     np.testing.assert_allclose(by_ig["e"].values, by_cu["e"].values, rtol=1e-12)
+
+
+def _ig_critical_states(params, cus, noise=0.001, seed=0, line=None):
+    from triaxds.equations import reference_volume_ig, specific_volume_csl_ig
+    from triaxds.models.model_ig import grading_index
+
+    rng = np.random.default_rng(seed)
+    p = np.tile(np.geomspace(50.0, 3000.0, 8), len(cus))
+    cu = np.repeat(np.asarray(cus, float), 8)
+    if line is None:
+        vr = reference_volume_ig(grading_index(cu), params.v0, params.v_g, params.dv)
+        v = specific_volume_csl_ig(p, vr, params.dv, params.p_ref, params.beta)
+    else:  # a straight semi-log CSL, which Eq. 13's curve cannot pin down
+        v = line[0] - line[1] * np.log(p / 100.0)
+    e = v - 1.0 + noise * rng.standard_normal(p.size)
+    return xr.Dataset(
+        {"p_cs": ("test", p), "e_cs": ("test", e), "at_critical_state": ("test", np.ones(p.size, bool))},
+        coords={"Cu": ("test", cu)},
+    )
+
+
+def test_with_csl_gives_model_ig_the_whole_fitted_csl():
+    """with_csl(fit_csl_ig(...)) puts the fitted v_ref in the model (v0 of Eq. 14, and v_g from several
+    gradings): e_c of the model is the fitted CSL's, not the preset's (which sits 0.2 lower here)."""
+    from triaxds.equations import reference_volume_ig, specific_volume_csl_ig
+    from triaxds.models.ig_fits import fit_csl_ig
+    from triaxds.models.model_ig import grading_index
+
+    preset = ModelIg.from_preset()
+    true = preset.params.replace(v0=preset.params.v0 + 0.2)
+    for cus in ([2.0], [1.5, 3.0, 6.0]):
+        fit = fit_csl_ig(_ig_critical_states(true, cus))
+        assert str(fit.dataset.not_determined.values) == ""
+        m = preset.with_csl(fit)
+        ig = grading_index(np.asarray(cus, float))
+        ec = (
+            specific_volume_csl_ig(
+                100.0,
+                reference_volume_ig(ig, m.params.v0, m.params.v_g, m.params.dv),
+                m.params.dv,
+                m.params.p_ref,
+                m.params.beta,
+            )
+            - 1.0
+        )
+        want = (
+            specific_volume_csl_ig(
+                100.0, reference_volume_ig(ig, true.v0, true.v_g, true.dv), true.dv, true.p_ref, true.beta
+            )
+            - 1.0
+        )
+        np.testing.assert_allclose(ec, want, atol=0.003)
+
+
+def test_an_eq13_fit_whose_shape_the_data_do_not_fix_is_not_determined_and_not_used():
+    from triaxds.models.ig_fits import fit_csl_ig
+
+    fit = fit_csl_ig(_ig_critical_states(None, [2.0], line=(1.75, 0.02)))
+    why = str(fit.dataset.not_determined.values)
+    assert why and int(fit.dataset.p_ref_determined) == 0 and int(fit.dataset.dv_determined) == 0
+    with pytest.raises(ModelError, match="not determined"):
+        ModelIg.from_preset().with_csl(fit)

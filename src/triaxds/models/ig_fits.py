@@ -86,6 +86,46 @@ def csl_ig_residual(v, p, v_ref, dv, p_cs, beta):
     return v - specific_volume_csl_ig(p, v_ref, dv, p_cs, beta)
 
 
+#: a fitted p_ref further than this factor outside the critical states' pressures is not determined by them
+P_REF_REACH = 100.0
+
+
+def _flag_not_determined(out: dict, res, grading: str, p) -> None:
+    """``<name>_determined`` (1/0) and ``not_determined`` (the reasons) of an Eq. 13 fit, in place in ``out``:
+    the rules of :func:`triaxds.critical_state.not_determined` (no standard error, one larger than the
+    value), a parameter on its bound, and p_ref far outside the pressures of the critical states (below
+    them by more than :data:`P_REF_REACH`, or above them by more: the CSL is then the start of Eq. 13's
+    curve, along which dv and p_ref trade off, dv (p'/p_ref)^beta held)."""
+    from ..critical_state import not_determined, parameters_on_bounds
+
+    on = parameters_on_bounds(res.params)
+    reasons = []
+    for name in ("p_ref", "beta", "dv"):
+        par = res.params[name]
+        why = (
+            f"{name}: ends on its {on[name]}"
+            if name in on
+            else not_determined(name, par.value, out[f"{name}_stderr"][1], fixed=not par.vary)
+        )
+        if name == "p_ref" and not why and par.vary:
+            lo, hi = float(np.min(p)), float(np.max(p))
+            if par.value > P_REF_REACH * hi or par.value < lo / P_REF_REACH:
+                why = (
+                    f"p_ref = {par.value:.3g} kPa is far outside the critical states' {lo:.3g}-{hi:.3g} kPa: "
+                    "dv and p_ref trade off there (the data follow the start of Eq. 13's curve)"
+                )
+        out[f"{name}_determined"] = ((), np.int8(not why), {"units": "1", "long_name": f"1 if {name} is determined"})
+        reasons += [why] if why else []
+    if reasons:  # the three set the CSL's shape together: one not determined leaves the others free
+        for name in ("p_ref", "beta", "dv"):
+            out[f"{name}_determined"] = ((), np.int8(0), out[f"{name}_determined"][2])
+    out["not_determined"] = (
+        (),
+        "; ".join(reasons),
+        {"long_name": "why parameters are not determined ('' when all are)"},
+    )
+
+
 def fit_csl_ig(
     cs,
     *,
@@ -117,6 +157,8 @@ def fit_csl_ig(
     -------
     FitResult
         ``.dataset``: ``p_ref, beta, dv`` (scalars), ``v_ref`` (dimension ``grading``), each with ``<name>_stderr``;
+        ``p_ref_determined, beta_determined, dv_determined`` and ``not_determined`` (why not: no standard
+        error, one above the value, a bound, or p_ref far outside the data's pressures);
         ``n_points`` per grading; attrs ``equation``, ``method``, ``chisqr``, ``redchi``, ``rmse``,
         ``nfev``, ``success``, ``held``; ``.lmfit``: ``{("Eq. 13",): MinimizerResult}``.
 
@@ -194,6 +236,7 @@ def fit_csl_ig(
         np.bincount(idx, minlength=keys.size).astype(np.int64),
         {"units": "1", "long_name": "critical states per grading"},
     )
+    _flag_not_determined(out, best, grading, p)
     resid = residual(best.params)
     ds = xr.Dataset(
         out,

@@ -636,14 +636,43 @@ class ModelIg:
                 "fit_csl_ig or fit_vref_ig result; an Eq. 3 / Eq. 4 fit (e_ref, lambda, a_e ...) does "
                 f"not determine it (variables: {sorted(map(str, ds.data_vars))})"
             )
+        why = str(ds["not_determined"].values) if "not_determined" in ds and ds["not_determined"].ndim == 0 else ""
+        if why:
+            raise ModelError(f"with_csl: the fit's CSL is not determined ({why}); its numbers are no result")
         vals = {k: float(ds[k].values) for k in names}
         if not all(math.isfinite(v) for v in vals.values()):
             raise ModelError(f"with_csl: the fit's Eq. 13/14 values are not finite ({vals})")
+        if "v_ref" in ds and "v0" not in vals:
+            vals.update(self._reference_volume_law(ds, {**self.params.to_dict(), **vals}, Cu))
         new = copy.copy(self)
         new.params = self.params.replace(**vals)
         if material is not None:
             new.material = material
         return new
+
+    def _reference_volume_law(self, ds, par: dict, Cu) -> dict:
+        """v0 (and v_g) of Eq. 14 from the per-grading v_ref of a :func:`~triaxds.models.ig_fits.fit_csl_ig`
+        fit, so that the whole fitted CSL is the model's: several gradings (on ``Cu``) fit Eq. 14 (v0, v_g;
+        :func:`~triaxds.models.ig_fits.fit_vref_ig`); one grading (or ``Cu``) gives v0 with v_g kept,
+        v_ref = v0 - v_g I_g + dv at that grading's I_g."""
+        from .ig_fits import fit_vref_ig
+
+        vr = ds["v_ref"]
+        gdim = vr.dims[0]
+        keys = np.asarray(ds[gdim].values, float)
+        if Cu is not None:
+            hit = np.flatnonzero(np.isclose(keys, float(Cu)))
+            if hit.size != 1:
+                raise ModelError(f"with_csl: the fit has no grading {gdim} = {Cu:g} (gradings: {keys.tolist()})")
+            keys, values = keys[hit], np.asarray(vr.values, float)[hit]
+        else:
+            values = np.asarray(vr.values, float)
+        if gdim != "Cu":
+            raise ModelError(f"with_csl: v_ref is given per {gdim!r}; Eq. 14 needs the gradings' Cu")
+        if keys.size >= 2:
+            law = fit_vref_ig(v_ref=values, Cu=keys, dv=par["dv"]).dataset
+            return {"v0": float(law["v0"]), "v_g": float(law["v_g"])}
+        return {"v0": float(values[0] + par["v_g"] * grading_index(keys[0]) - par["dv"])}
 
     def _repr_html_(self) -> str:
         from .protocol import repr_html
