@@ -182,3 +182,30 @@ def test_oedometer_seating_reading_is_dropped_and_loops_are_refused_with_their_r
     assert rc == 2 and "--on-reversal envelope" in err and "on_reversal=" not in err
     rc, out, err = _cli(capsys, *base, "--on-reversal", "envelope")
     assert rc == 0 and "seating" in out, err
+
+
+def test_an_unloading_to_zero_is_an_unloading_and_names_with_equals_signs_map(tmp_path, capsys):
+    # an oedometer unloaded to 0 kPa and reloaded (the loop of a lab's record): the unloading is judged as
+    # such, with its remedies, before the zero reading is taken for an unloaded specimen
+    f = tmp_path / "oedo_zero.txt"
+    rows = [(10.0, 0.90), (20.0, 0.88), (40.0, 0.86), (20.0, 0.862), (0.0, 0.866), (20.0, 0.864), (80.0, 0.84)]
+    f.write_text(
+        "sigma1   eps1   Void ratio\n[kPa]    [%]    [-]\n\n" + "\n".join(f"{s} 0 {e}" for s, e in rows) + "\n"
+    )
+    kw = dict(columns={"sigma1": "sigma_a", "Void ratio": "e"}, material="m", test_type="oedometer")
+    with pytest.raises(triaxds.ReadError, match="an unloading stage at line 7"):
+        triaxds.read_table(f, **kw)
+    ds = triaxds.read_table(f, on_reversal="envelope", **kw)
+    n = int(np.isfinite(ds.sigma_a.values[0]).sum())
+    np.testing.assert_allclose(ds.sigma_a.values[0, :n], [10.0, 20.0, 40.0, 80.0])
+    # a column named "eta = q/p" maps on the command line (each pair splits at its last '=')
+    g = tmp_path / "eta.txt"
+    g.write_text(
+        "eps1  q  p  eta = q/p\n[%]  [kPa]  [kPa]  [-]\n\n0 0 100 0\n1 60 120 0.5\n2 90 130 0.69\n3 100 133.3 0.75\n"
+    )
+    out = tmp_path / "eta.nc"
+    rc, _, err = _cli(
+        capsys, "import", "table", g, "--columns", "eps1=eps_a,q=q,p=p,eta = q/p=ignore", "--material", "m",
+        "--drainage", "drained", "--e0", "nan", "-o", out,
+    )  # fmt: skip
+    assert rc == 0, err

@@ -13,11 +13,12 @@ import xarray as xr
 from ..exceptions import ModelError, ReadError
 
 
-def _pairs(text: str | None, what: str, *, conv=str, error=None) -> dict:
+def _pairs(text: str | None, what: str, *, conv=str, error=None, last: bool = False) -> dict:
     """``NAME=VALUE,NAME=VALUE`` -> ``{NAME: conv(VALUE)}`` (empty items are ignored).
 
     ``error(message)`` builds the exception raised on a malformed item (default: a ReadError naming the
-    option as its field).
+    option as its field).  ``last``: split each item at its last ``=`` (``--columns``: a file's column
+    may be named ``eta = q/p``; the names it maps to never hold one).
     """
     error = error or (lambda msg: ReadError(None, msg, what))
     out = {}
@@ -26,7 +27,7 @@ def _pairs(text: str | None, what: str, *, conv=str, error=None) -> dict:
             continue
         if "=" not in item:
             raise error(f"--{what}: expected NAME=VALUE pairs separated by commas, got {item!r}")
-        k, v = item.split("=", 1)
+        k, v = item.rsplit("=", 1) if last else item.split("=", 1)
         k, v = k.strip(), v.strip()
         try:
             out[k] = conv(v)

@@ -54,7 +54,7 @@ def _cmd_table(args) -> int:
 
     columns = None  # default: the columns named after schema names (the CSV files of triaxds export)
     if args.columns is not None:
-        columns = {int(k) if k.isdigit() else k: v for k, v in _pairs(args.columns, "columns").items()}
+        columns = {int(k) if k.isdigit() else k: v for k, v in _pairs(args.columns, "columns", last=True).items()}
         if not columns:
             raise ReadError(None, "--columns: no FILECOLUMN=name pair given (e.g. eps1=eps_a,q=q)", "columns")
     units = _pairs(args.units, "units")

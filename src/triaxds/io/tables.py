@@ -603,17 +603,15 @@ def _seating_rows(s: np.ndarray, seating_stress: float) -> int:
 
 
 def _first_loading_branch(s, tolerance, noise, on_reversal, path, lines, field):
-    """(keep, note) of :func:`first_loading` after the seating samples."""
-    if s.size == 0 or (s <= 0).any():
-        j = int(np.flatnonzero(s <= 0)[0]) if s.size else 0
+    """(keep, note) of :func:`first_loading` after the seating samples.  An unloading (down to 0 kPa, say) is
+    judged as such first; what is kept must then be loaded by a positive stress."""
+    if s.size == 0:
+        raise ReadError(path, f"no sample of {field} above the seating stress: the record is never loaded", field)
+    if not s[0] > 0:
         raise ReadError(
             path,
-            (
-                f"the loading stress {field} is {s[j]:g} kPa at line {lines[j]}: a compression "
-                "test is loaded by a positive effective stress"
-            )
-            if s.size
-            else f"no sample of {field} above the seating stress: the record is never loaded",
+            f"the loading stress {field} is {s[0]:g} kPa at line {lines[0]}: a compression test is loaded by a "
+            "positive effective stress (leading samples below seating_stress are dropped as seating)",
             field,
         )
     top = np.maximum.accumulate(s)
@@ -657,6 +655,15 @@ def _first_loading_branch(s, tolerance, noise, on_reversal, path, lines, field):
         )
         if noise == "drop":
             keep[noisy] = False
+    bad = np.flatnonzero(keep & ~(s > 0))
+    if bad.size:
+        j = int(bad[0])
+        raise ReadError(
+            path,
+            f"the loading stress {field} is {s[j]:g} kPa at line {lines[j]}: a compression test is loaded by a "
+            "positive effective stress",
+            field,
+        )
     return keep, "; ".join(notes)
 
 
