@@ -505,3 +505,49 @@ def test_read_only_folder_and_folder_as_output_are_one_line_errors(tmp_path, mon
     for writer in (lambda p: triaxds.to_archive(_tests(), p), lambda p: atomic.write_text(p, "x")):
         with pytest.raises(triaxds.ArchiveError, match="is a folder; give the name of a file"):
             writer(out)
+
+
+def test_concurrent_imports_into_one_tests_group_keep_every_test(tmp_path):
+    """Four processes import tests into the one /tests group of an archive at the same time, through the
+    command line's ``import table`` (``cli.main``, which appends with append_tests): every test survives.
+    The old importer read and merged the group before taking the lock, so most of the writes were lost
+    (60 of 80 in a rerun)."""
+    path = tmp_path / "a.nc"
+    go = tmp_path / "go"
+    rounds = 3
+    src = tmp_path / "t.txt"
+    src.write_text("eps  q  ev\n[%]  [kPa]  [%]\n\n0 0 0\n1 50 0.1\n2 80 0.15\n3 90 0.1\n")
+    code = f"""
+        import pathlib, sys, time
+        from triaxds.cli import main
+        tag = sys.argv[1]
+        go = pathlib.Path({str(go)!r})
+        pathlib.Path({str(tmp_path)!r}, "ready_" + tag).touch()
+        while not go.exists():
+            time.sleep(0.002)
+        for k in range({rounds}):
+            rc = main(["import", "table", {str(src)!r}, "--columns", "eps=eps_a,q=q,ev=eps_v", "--material", "m",
+                       "--drainage", "drained", "--confinement", "100", "--e0", "0.7", "--test-id", f"{{tag}}{{k}}",
+                       "-o", {str(path)!r}])
+            assert rc == 0
+        print("done", tag)
+    """
+    tags = ("a", "b", "c", "d")
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", textwrap.dedent(code), tag],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for tag in tags
+    ]
+    deadline = time.monotonic() + 120
+    while not all((tmp_path / f"ready_{t}").exists() for t in tags):
+        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), [p.communicate() for p in procs]
+        time.sleep(0.01)
+    go.touch()
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0] * len(tags), outs
+    ids = sorted(str(x) for x in triaxds.open_tests(path)["test_id"].values)
+    assert ids == sorted(f"{t}{k}" for t in tags for k in range(rounds))

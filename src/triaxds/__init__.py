@@ -25,6 +25,7 @@ __version__ = "0.1.0"
 # public name -> module that defines it (imported on first use)
 _EXPORTS = {
     "to_archive": "triaxds.io",
+    "append_tests": "triaxds.io",
     "open_archive": "triaxds.io",
     "open_tests": "triaxds.io",
     "read_table": "triaxds.io",
@@ -146,6 +147,7 @@ if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers an
     from .figures.csl import plot_csl, plot_grading_law
     from .io import (
         ags4_to_archive,
+        append_tests,
         open_archive,
         open_tests,
         read_ags4,
@@ -185,6 +187,7 @@ __all__ = [
     "TriaxdsError",
     "TriaxialModel",
     "ags4_to_archive",
+    "append_tests",
     "build_report",
     "build_tests",
     "calibrate",

@@ -105,12 +105,8 @@ def _add_output(p: argparse.ArgumentParser, help: str | None = None, *, required
 
 
 def _write_tests(ds: xr.Dataset, out: Path, group: str) -> None:
-    """Write ``ds`` to ``out:/group``, combined with the tests already there when the archive exists."""
-    from ..io.archive import open_archive, to_archive
-    from ..schema import combine
+    """Write ``ds`` to ``out:/group``, combined with the tests already there, under the archive's lock
+    (:func:`triaxds.io.archive.append_tests`: concurrent imports keep each other's tests)."""
+    from ..io.archive import append_tests
 
-    if out.exists():
-        tree = open_archive(out)
-        if f"/{group.strip('/')}" in tree.groups:
-            ds = combine([tree[group].to_dataset(), ds])
-    to_archive(ds, out, group=group)
+    append_tests(ds, out, group=group)

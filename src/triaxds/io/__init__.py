@@ -10,6 +10,7 @@ import importlib
 # public name -> submodule of triaxds.io that defines it
 _EXPORTS = {
     "to_archive": "archive",
+    "append_tests": "archive",
     "open_archive": "archive",
     "open_tests": "archive",
     "read_table": "tables",

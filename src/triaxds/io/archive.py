@@ -398,6 +398,26 @@ def _as_groups(obj, group: str | None) -> dict[str, xr.Dataset]:
     raise ArchiveError(f"cannot archive an object of type {type(obj).__name__}")
 
 
+def append_tests(ds: xr.Dataset, path, group: str = TESTS_GROUP) -> xr.Dataset:
+    """Add the tests of ``ds`` to the tests group ``group`` of the archive ``path`` (created when absent),
+    keeping the tests already there (:func:`triaxds.schema.combine`: a test_id already present is an error);
+    returns the group as written.
+
+    The read of the existing group, the merge and the write happen under the archive's write lock
+    (:func:`triaxds.io.atomic.locked`), so concurrent appends to one group each keep the others' tests:
+    the command line's importers and a Python caller both append through this function.
+    """
+    path = Path(path)
+    gpath = "/" + str(group).strip("/")
+    with locked(path):
+        if path.exists():
+            tree = open_archive(path, validate=False)
+            if gpath in tree.groups:
+                ds = schema.combine([tree[gpath].to_dataset(), ds])
+        to_archive(ds, path, group=gpath)
+    return ds
+
+
 def to_archive(obj, path, group: str | None = None, mode: str = "a", *, note: str | None = None) -> Path:
     """Write ``obj`` into the netCDF4 archive ``path`` (atomically).
 
@@ -941,6 +961,7 @@ __all__ = [
     "JSON_MARKER",
     "TESTS_GROUP",
     "ValidationReport",
+    "append_tests",
     "decode_attrs",
     "decode_json",
     "encode_attrs",

@@ -20,6 +20,7 @@ import xarray as xr
 
 from ..equations import specific_volume_csl_ig
 from ..exceptions import FitError
+from ..grading import grading_index
 from ..results import FitResult, as_dataset
 
 # critical states of triaxds.critical_state.extract_critical_state are p_cs, e_cs (+ at_critical_state)
@@ -264,6 +265,15 @@ def fit_csl_ig(
     return FitResult(ds, {("Eq. 13",): best})
 
 
+def _grading_index(cu) -> np.ndarray:
+    """I_g of Talbot gradings, element-wise (:func:`triaxds.grading.grading_index`); a Cu that is not a
+    grading's (NaN, below 1) is a :class:`FitError`."""
+    cu = np.atleast_1d(np.asarray(cu, float))
+    if not (np.isfinite(cu).all() and (cu >= 1.0).all()):
+        raise FitError(f"Eq. 14 needs each grading's Cu (finite, >= 1), got {cu.tolist()}")
+    return np.array([grading_index(cu=float(c)) for c in cu])
+
+
 def fit_vref_ig(
     fit=None, *, v_ref=None, I_g=None, Cu=None, dv: float | None = None, v_ref_stderr=None, weighted: bool = False
 ) -> FitResult:
@@ -292,8 +302,6 @@ def fit_vref_ig(
     """
     import lmfit
 
-    from .model_ig import grading_index
-
     grading_dim = "grading"
     if fit is not None:
         fit = as_dataset(fit)
@@ -303,13 +311,13 @@ def fit_vref_ig(
         vr = np.asarray(fit["v_ref"].values, float)
         err = np.asarray(fit["v_ref_stderr"].values, float) if "v_ref_stderr" in fit else np.full(vr.size, np.nan)
         cu = np.asarray(fit[grading_dim].values, float)
-        ig = grading_index(cu) if I_g is None else np.asarray(I_g, float)
+        ig = _grading_index(cu) if I_g is None else np.asarray(I_g, float)
         dv = float(fit["dv"]) if dv is None else float(dv)
     else:
         if v_ref is None or (I_g is None and Cu is None):
             raise FitError("fit_vref_ig: give a fit_csl_ig result, or v_ref with I_g (or Cu)")
         vr = np.atleast_1d(np.asarray(v_ref, float))
-        ig = np.atleast_1d(np.asarray(I_g, float)) if I_g is not None else grading_index(np.atleast_1d(Cu))
+        ig = np.atleast_1d(np.asarray(I_g, float)) if I_g is not None else _grading_index(Cu)
         cu = np.atleast_1d(np.asarray(Cu, float)) if Cu is not None else np.full(vr.size, np.nan)
         err = np.full(vr.size, np.nan) if v_ref_stderr is None else np.atleast_1d(np.asarray(v_ref_stderr, float))
         if dv is None:

@@ -60,6 +60,7 @@ from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
 from ._kernels_cu import _elastic_factor
+from .ig_fits import fit_vref_ig
 from .params import Parameters, param
 from .protocol import (
     batch_arrays,
@@ -655,8 +656,6 @@ class ModelIg:
         fit, so that the whole fitted CSL is the model's: several gradings (on ``Cu``) fit Eq. 14 (v0, v_g;
         :func:`~triaxds.models.ig_fits.fit_vref_ig`); one grading (or ``Cu``) gives v0 with v_g kept,
         v_ref = v0 - v_g I_g + dv at that grading's I_g."""
-        from .ig_fits import fit_vref_ig
-
         vr = ds["v_ref"]
         gdim = vr.dims[0]
         keys = np.asarray(ds[gdim].values, float)
