@@ -59,29 +59,18 @@ def _python(code, **env):
 # ---------------------------------------------------------------------------------------------
 # 1. lost update
 # ---------------------------------------------------------------------------------------------
-def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
-    """Two processes append 12 groups each to one archive at the same time: all 24 survive.
-
-    Without the lock each append reads the archive, adds its group and renames its copy over the
-    file, so the other process's group written in between is lost (on the old code most rounds lose
-    one).  With it, each append waits for the other (``.a.nc.lock``).
-    """
-    path = tmp_path / "a.nc"
-    triaxds.to_archive(_tests(), path)
+def _start_together(tmp_path, body: str, tags) -> list:
+    """Run ``body`` (Python lines indented by 8 spaces; ``tag`` is the process's tag) in one process per
+    tag, all released at once when all are ready; asserts they exit 0 and returns their (stdout, stderr)."""
     go = tmp_path / "go"
-    rounds = 12
     code = f"""
         import pathlib, sys, time
-        import xarray as xr
-        import triaxds
         tag = sys.argv[1]
         go = pathlib.Path({str(go)!r})
         pathlib.Path({str(tmp_path)!r}, "ready_" + tag).touch()
         while not go.exists():
             time.sleep(0.002)
-        for k in range({rounds}):
-            ds = xr.Dataset({{"x": ("n", [float(k), 1.0], {{"units": "1", "long_name": tag}})}})
-            triaxds.to_archive(ds, {str(path)!r}, group=f"analysis/{{tag}}{{k}}")
+{body}
         print("done", tag)
     """
     procs = [
@@ -91,15 +80,35 @@ def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        for tag in ("a", "b")
+        for tag in tags
     ]
     deadline = time.monotonic() + 120
-    while not all((tmp_path / f"ready_{t}").exists() for t in "ab"):
+    while not all((tmp_path / f"ready_{t}").exists() for t in tags):
         assert time.monotonic() < deadline and all(p.poll() is None for p in procs), [p.communicate() for p in procs]
         time.sleep(0.01)
     go.touch()
     outs = [p.communicate(timeout=300) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs
+    assert [p.returncode for p in procs] == [0] * len(tags), outs
+    return outs
+
+
+def test_concurrent_appends_from_two_processes_keep_every_group(tmp_path):
+    """Two processes append 12 groups each to one archive at the same time: all 24 survive.
+
+    Without the lock each append reads the archive, adds its group and renames its copy over the
+    file, so the other process's group written in between is lost (on the old code most rounds lose
+    one).  With it, each append waits for the other (``.a.nc.lock``).
+    """
+    path = tmp_path / "a.nc"
+    triaxds.to_archive(_tests(), path)
+    rounds = 12
+    body = f"""
+        import xarray as xr
+        import triaxds
+        for k in range({rounds}):
+            ds = xr.Dataset({{"x": ("n", [float(k), 1.0], {{"units": "1", "long_name": tag}})}})
+            triaxds.to_archive(ds, {str(path)!r}, group=f"analysis/{{tag}}{{k}}")"""
+    _start_together(tmp_path, body, ("a", "b"))
     tree = triaxds.open_archive(path)
     want = {f"/analysis/{t}{k}" for t in "ab" for k in range(rounds)}
     assert want <= set(tree.groups), sorted(want - set(tree.groups))
@@ -513,41 +522,17 @@ def test_concurrent_imports_into_one_tests_group_keep_every_test(tmp_path):
     The old importer read and merged the group before taking the lock, so most of the writes were lost
     (60 of 80 in a rerun)."""
     path = tmp_path / "a.nc"
-    go = tmp_path / "go"
     rounds = 3
     src = tmp_path / "t.txt"
     src.write_text("eps  q  ev\n[%]  [kPa]  [%]\n\n0 0 0\n1 50 0.1\n2 80 0.15\n3 90 0.1\n")
-    code = f"""
-        import pathlib, sys, time
+    body = f"""
         from triaxds.cli import main
-        tag = sys.argv[1]
-        go = pathlib.Path({str(go)!r})
-        pathlib.Path({str(tmp_path)!r}, "ready_" + tag).touch()
-        while not go.exists():
-            time.sleep(0.002)
         for k in range({rounds}):
             rc = main(["import", "table", {str(src)!r}, "--columns", "eps=eps_a,q=q,ev=eps_v", "--material", "m",
                        "--drainage", "drained", "--confinement", "100", "--e0", "0.7", "--test-id", f"{{tag}}{{k}}",
                        "-o", {str(path)!r}])
-            assert rc == 0
-        print("done", tag)
-    """
+            assert rc == 0"""
     tags = ("a", "b", "c", "d")
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", textwrap.dedent(code), tag],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for tag in tags
-    ]
-    deadline = time.monotonic() + 120
-    while not all((tmp_path / f"ready_{t}").exists() for t in tags):
-        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), [p.communicate() for p in procs]
-        time.sleep(0.01)
-    go.touch()
-    outs = [p.communicate(timeout=300) for p in procs]
-    assert [p.returncode for p in procs] == [0] * len(tags), outs
+    _start_together(tmp_path, body, tags)
     ids = sorted(str(x) for x in triaxds.open_tests(path)["test_id"].values)
     assert ids == sorted(f"{t}{k}" for t in tags for k in range(rounds))
