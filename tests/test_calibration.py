@@ -530,3 +530,21 @@ def test_the_recipes_phi_mu_agrees_with_the_measured_critical_state():
     free = calibrate_paper_recipe(ModelCu.from_preset("hostun"), data, bounds={"phi_mu": (20.0, 45.0)}, **kw)
     assert free.params.phi_mu == pytest.approx(37.0, abs=0.5)
     assert float(friction_from_stress_ratio(1.35)) < 34.0
+
+
+def test_cli_calibrate_refuses_to_write_its_parameters_over_the_archive(hostun_data, tmp_path, capsys):
+    """``calibrate A.nc ... -o A.nc`` used to write the TOML over the archive, then fail (issue 29 item 3);
+    it is refused before anything is written, in one line, and the archive is the same bytes."""
+    import hashlib
+
+    from triaxds.cli import main
+    from triaxds.io import to_archive
+
+    _true, data = hostun_data
+    arch = to_archive(data.assign_coords(source=("test", ["experiment"] * 3)), tmp_path / "t.nc")
+    before = hashlib.sha256(arch.read_bytes()).hexdigest()
+    args = ["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--vary", "D", "-o", str(arch)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "-o names the input archive" in err and len(err.strip().splitlines()) == 1
+    assert hashlib.sha256(arch.read_bytes()).hexdigest() == before

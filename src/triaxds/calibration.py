@@ -90,6 +90,7 @@ import xarray as xr
 
 from .equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
+from .io.atomic import write_text
 from .presets import PAPER
 from .results import FitResult, Result
 from .schema import TEST_DIM, apply_group_cf, validate
@@ -583,14 +584,14 @@ class CalibrationResult(Result):
 
         text = tomli_w.dumps(self._doc())
         if path is not None:
-            Path(path).write_text(text, encoding="utf-8")
+            write_text(path, text)  # atomic: a full disk never truncates the previous file
         return text
 
     def to_json(self, path=None) -> str:
         """JSON with the same content as :meth:`to_toml`."""
         text = json.dumps(self._doc(), indent=2)
         if path is not None:
-            Path(path).write_text(text, encoding="utf-8")
+            write_text(path, text)
         return text
 
     def to_dataset(self) -> xr.Dataset:

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 from typing import Any
 
 from ..calibration import DEFAULT_INCREMENTS as CALIBRATION_INCREMENTS
 from ..calibration import CalibrationWarning
 from ..drivers import DEFAULT_INCREMENTS
-from ..exceptions import CalibrationError, ModelError
+from ..exceptions import ArchiveError, CalibrationError, ModelError
 from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs
 
 
@@ -323,6 +324,8 @@ def _cmd_calibrate(args) -> int:
     from ..calibration import calibrate, calibrate_paper_recipe
     from ..io.archive import open_archive, read_group
 
+    if Path(args.output).resolve() == Path(args.archive).resolve():
+        raise ArchiveError(f"{args.output}: -o names the input archive; give the parameter file (TOML) its own name")
     model = _with_options(_start_model(args), args)
     tree = open_archive(args.archive)
     data = read_group(tree, "tests", name=args.archive)
@@ -405,9 +408,9 @@ def _cmd_calibrate(args) -> int:
                 **common,
                 **sel,
             )
-    res.to_toml(args.output)
     group = (args.group or f"calibration/{args.name}").strip("/")
-    res.to_archive(args.archive, group=group)
+    res.to_archive(args.archive, group=group)  # the archive first: the parameter file never runs ahead of it
+    res.to_toml(args.output)
     print(
         f"{model.source} calibrated on {len(res.tests)} test(s) ({'success' if res.success else 'ILL-POSED'}): "
         + ", ".join(_value_text(res, k, v) for k, v in res.values.items())
