@@ -688,3 +688,22 @@ def test_a_bound_on_M_is_shown_as_not_determined_with_its_reason(tmp_path):
     assert table.count("not determined") == 2  # M and phi_cs
     assert report.fmt(float(fm.M.item())) not in table
     assert f"M &lt; {float(cs.eta_cs.min()):.3g}" in text and "still dilate" in text
+
+
+def test_a_markdown_report_never_removes_a_folder_of_the_users(tmp_path):
+    """``report A.nc -o X.md`` used to delete an existing ``X_files/`` with whatever the user kept there
+    (issue 29 item 2): a folder holding anything triaxds did not write is refused and left as it was; the
+    folder of an earlier report (its manifest lists every file) is replaced."""
+    mine = tmp_path / "notes_files"
+    mine.mkdir()
+    (mine / "my_photo.jpg").write_bytes(b"not triaxds's")
+    with pytest.raises(triaxds.TriaxdsError, match="holds files triaxds did not write \\(my_photo.jpg\\)"):
+        report.build_report(_archive_tree(("tests",)), tmp_path / "notes.md", format="md")
+    assert (mine / "my_photo.jpg").read_bytes() == b"not triaxds's" and not (tmp_path / "notes.md").exists()
+    out = tmp_path / "ok.md"
+    report.build_report(_archive_tree(("tests",)), out, format="md")
+    report.build_report(_archive_tree(("tests",)), out, format="md")  # its own folder: replaced
+    (tmp_path / "ok_files" / "added.txt").write_text("a user's note")
+    with pytest.raises(triaxds.TriaxdsError, match="added.txt"):
+        report.build_report(_archive_tree(("tests",)), out, format="md")
+    assert (tmp_path / "ok_files" / "added.txt").read_text() == "a user's note"

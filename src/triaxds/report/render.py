@@ -17,6 +17,7 @@ import urllib.parse
 from importlib import resources
 from pathlib import Path
 
+from ..exceptions import ArchiveError
 from ..io.atomic import atomic_path, make_temp_dir
 
 _MD_SPECIAL = re.compile(r"([\\`*_\[\]{}|#~$!])")
@@ -87,15 +88,40 @@ def write_html(out: Path, ctx: dict) -> Path:
     return out
 
 
+#: the list of the files triaxds wrote into a Markdown report's ``<stem>_files/`` folder
+MANIFEST = ".triaxds-report"
+
+
+def _check_own_folder(files_dir: Path) -> None:
+    """An existing ``<stem>_files/`` is replaced only when it holds nothing but what triaxds wrote there
+    (its :data:`MANIFEST` lists it); anything else is the user's, and the report is refused, naming it."""
+    if not files_dir.exists():
+        return
+    if not files_dir.is_dir():
+        raise ArchiveError(f"{files_dir}: exists and is not a folder; the report's figures go there: choose another -o")
+    manifest = files_dir / MANIFEST
+    own = set(manifest.read_text(encoding="utf-8").split("\n")) | {MANIFEST} if manifest.is_file() else set()
+    foreign = sorted(p.name for p in files_dir.iterdir() if p.name not in own or not p.is_file())
+    if foreign:
+        raise ArchiveError(
+            f"{files_dir}: holds files triaxds did not write ({', '.join(foreign[:5])}"
+            f"{' ...' if len(foreign) > 5 else ''}); move them, or write the report under another name"
+        )
+
+
 def write_markdown(out: Path, ctx: dict, figures: list[dict]) -> Path:
-    """Render the Markdown report to ``out`` and its figures to ``<stem>_files/`` beside it."""
+    """Render the Markdown report to ``out`` and its figures to ``<stem>_files/`` beside it (a folder of the
+    user's is never removed: :func:`_check_own_folder`)."""
     files_dir = out.with_name(f"{out.stem}_files")
+    _check_own_folder(files_dir)
     for block in figures:
         block["src"] = f"{files_dir.name}/{block['filename']}"
     tmp_dir = make_temp_dir(files_dir)  # the umask applies (mkdtemp gives 0700)
     try:
         for block in figures:
             (tmp_dir / block["filename"]).write_bytes(block["png"])
+        if figures:
+            (tmp_dir / MANIFEST).write_text("\n".join(block["filename"] for block in figures), encoding="utf-8")
         if files_dir.exists():
             shutil.rmtree(files_dir)
         if figures:
