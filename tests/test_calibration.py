@@ -546,5 +546,5 @@ def test_cli_calibrate_refuses_to_write_its_parameters_over_the_archive(hostun_d
     args = ["calibrate", str(arch), "--model", "model-cu", "--preset", "hostun", "--vary", "D", "-o", str(arch)]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "-o names the input archive" in err and len(err.strip().splitlines()) == 1
+    assert "the parameter file (-o) is the input" in err and len(err.strip().splitlines()) == 1
     assert hashlib.sha256(arch.read_bytes()).hexdigest() == before

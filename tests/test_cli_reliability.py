@@ -216,3 +216,27 @@ def test_closed_pipe_is_not_an_error():
     proc.stderr.close()
     assert proc.wait(timeout=120) == 0
     assert "Broken pipe" not in err and "Traceback" not in err
+
+
+def test_a_report_or_export_over_its_own_archive_is_refused(tmp_path, capsys):
+    """``report a.nc -o a.nc`` and ``export a.nc --format xlsx -o a.nc`` replaced the archive and exited 0
+    (issue 29 item 3): refused in one line, the archive the same bytes, through a link too."""
+    import hashlib
+
+    import triaxds
+    from triaxds.cli import main
+
+    arch = tmp_path / "a.nc"
+    triaxds.to_archive(triaxds.test_programme(material="m", Cu=1.5, confinement=100.0, e0=0.7, eps_max=0.1), arch)
+    link = tmp_path / "link.nc"
+    link.symlink_to(arch)
+    before = hashlib.sha256(arch.read_bytes()).hexdigest()
+    for args in (
+        ["report", arch, "-o", arch],
+        ["export", arch, "--format", "xlsx", "-o", arch],
+        ["export", arch, "--format", "csv", "--layout", "long", "-o", link],
+    ):
+        assert main([str(a) for a in args]) == 2, args
+        err = capsys.readouterr().err
+        assert "is the input" in err and len(err.strip().splitlines()) == 1, err
+    assert hashlib.sha256(arch.read_bytes()).hexdigest() == before and link.is_symlink()

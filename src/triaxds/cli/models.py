@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 from typing import Any
 
 from ..calibration import DEFAULT_INCREMENTS as CALIBRATION_INCREMENTS
 from ..calibration import CalibrationWarning
 from ..drivers import DEFAULT_INCREMENTS
-from ..exceptions import ArchiveError, CalibrationError, ModelError
+from ..exceptions import CalibrationError, ModelError
+from ..io.atomic import refuse_input_as_output
 from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs
 
 
@@ -324,8 +324,7 @@ def _cmd_calibrate(args) -> int:
     from ..calibration import calibrate, calibrate_paper_recipe
     from ..io.archive import open_archive, read_group
 
-    if Path(args.output).resolve() == Path(args.archive).resolve():
-        raise ArchiveError(f"{args.output}: -o names the input archive; give the parameter file (TOML) its own name")
+    refuse_input_as_output(args.output, args.archive, what="parameter file (-o)")
     model = _with_options(_start_model(args), args)
     tree = open_archive(args.archive)
     data = read_group(tree, "tests", name=args.archive)

@@ -280,6 +280,20 @@ def locked(path, timeout: float | None = None):
         os.close(fd)
 
 
+def refuse_input_as_output(output, *inputs, what: str = "output") -> None:
+    """An :class:`~triaxds.exceptions.ArchiveError` when ``output`` is one of ``inputs`` (the same file,
+    through any path or link): one wrong option must never write a report, an export or a parameter file
+    over the archive it was made from."""
+    out = Path(output)
+    for inp in inputs:
+        if inp is None or not isinstance(inp, (str, os.PathLike)):
+            continue
+        src = Path(inp)
+        same = out.exists() and src.exists() and os.path.samefile(out, src)
+        if same or out.resolve() == src.resolve():
+            raise ArchiveError(f"{out}: the {what} is the input {src}; give the {what} a name of its own")
+
+
 def write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     with atomic_path(path) as tmp:
@@ -296,5 +310,6 @@ __all__ = [
     "locked",
     "make_temp_dir",
     "os_problem",
+    "refuse_input_as_output",
     "write_text",
 ]

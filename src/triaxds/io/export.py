@@ -56,7 +56,7 @@ import xarray as xr
 
 from .. import __version__, schema
 from ..exceptions import ArchiveError, ReadError, SchemaError
-from .atomic import atomic_path
+from .atomic import atomic_path, refuse_input_as_output
 from .units import convert, norm_unit
 
 FORMATS = ("csv", "xlsx", "ags4")
@@ -1007,6 +1007,7 @@ def export_archive(
 
     if fmt not in FORMATS:
         raise ReadError(None, f"--format must be one of {list(FORMATS)}, got {fmt!r}", "format")
+    refuse_input_as_output(output, archive, what="export")
     tree = open_archive(archive)
     found = {p.strip("/") or "tests": ds for p, ds in tests_groups(tree).items()}
     if fmt == "ags4":  # and the AGS4 summaries an 'import ags4' stored

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..exceptions import ArchiveError, ReadError, TriaxdsError
+from ..io.atomic import refuse_input_as_output
 from .blocks import FIG_DPI, OPEN_ROWS, Figures, fmt
 from .discover import GROUP_KINDS, KIND_PATHS, KIND_TITLES, discover_groups, is_archive, open_source, summarise_tests
 from .render import md_escape, write_html, write_markdown
@@ -97,6 +98,7 @@ def build_report(
     out = Path(path)
     if not out.parent.exists():
         raise TriaxdsError(f"{out.parent}: output folder does not exist")
+    refuse_input_as_output(out, archive_or_tree, *in_paths, what="report")
     tree, archive_path = open_source(archive_or_tree)
     try:
         return _build(tree, archive_path, out, format, title, in_paths)
