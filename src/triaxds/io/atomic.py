@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import math
 import os
 import re
 import secrets
@@ -31,7 +32,27 @@ from pathlib import Path
 from ..exceptions import ArchiveError
 
 #: seconds a writer waits for the lock of a file before giving up (:class:`ArchiveError`)
-LOCK_TIMEOUT = float(os.environ.get("TRIAXDS_LOCK_TIMEOUT", "120"))
+LOCK_TIMEOUT = 120.0
+#: the environment variable that sets the lock timeout [s] of this process (read at each write)
+LOCK_TIMEOUT_ENV = "TRIAXDS_LOCK_TIMEOUT"
+
+
+def lock_timeout() -> float:
+    """The lock timeout [s]: ``$TRIAXDS_LOCK_TIMEOUT`` when set, else :data:`LOCK_TIMEOUT`.  A value that is
+    no finite number >= 0 (``abc``, ``nan``, empty) is an :class:`~triaxds.exceptions.ArchiveError` naming
+    the variable, at the write that needs it, never a traceback at import."""
+    raw = os.environ.get(LOCK_TIMEOUT_ENV)
+    if raw is None:
+        return LOCK_TIMEOUT
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value >= 0):
+        raise ArchiveError(f"${LOCK_TIMEOUT_ENV} = {raw!r}: the lock timeout must be a number of seconds >= 0")
+    return value
+
+
 _POLL = 0.05
 _held = threading.local()
 
@@ -242,7 +263,7 @@ def locked(path, timeout: float | None = None):
         finally:
             held[key] -= 1
         return
-    timeout = LOCK_TIMEOUT if timeout is None else float(timeout)
+    timeout = lock_timeout() if timeout is None else float(timeout)
     if path.is_dir():
         raise ArchiveError(f"{path}: is a folder; give the name of a file to write")
     try:
@@ -303,10 +324,12 @@ def write_text(path, text: str) -> Path:
 
 __all__ = [
     "LOCK_TIMEOUT",
+    "LOCK_TIMEOUT_ENV",
     "atomic_path",
     "clean_stale",
     "disk_full",
     "lock_path",
+    "lock_timeout",
     "locked",
     "make_temp_dir",
     "os_problem",
