@@ -377,3 +377,35 @@ def test_xlsx_refuses_more_samples_than_a_sheet_holds(lab, tmp_path, monkeypatch
     with pytest.raises(ArchiveError, match="more than the 48 rows an Excel sheet holds"):
         export.to_xlsx(lab, tmp_path / "big.xlsx")
     assert not (tmp_path / "big.xlsx").exists()
+
+
+def test_names_that_look_like_formulas_are_text_in_every_spreadsheet_export(tmp_path):
+    """A material named ``=HYPERLINK(...)`` became a live formula in the xlsx export, ``=2+3`` stood unescaped
+    at the start of a long-CSV cell, and a control character in a name made the xlsx export fail (issue 29
+    item 6): text cells that a spreadsheet would run are escaped with a quote (OWASP), control characters
+    are spelled, and both formats read back to the names as they were."""
+    import openpyxl
+
+    import triaxds
+
+    evil = '=HYPERLINK("http://example.invalid","x")'
+    prog = triaxds.test_programme(
+        material=evil, Cu=[1.5, 2.0], confinement=100.0, e0=0.7, eps_max=0.05, test_id=["=2+3", "@SUM(1)"]
+    )
+    ds = triaxds.simulate(triaxds.ModelCu.from_preset("hostun", material=evil), prog, n_increments=20)
+    book = tmp_path / "t.xlsx"
+    export.to_xlsx(ds, book)
+    cells = [c for row in openpyxl.load_workbook(book).worksheets[0].iter_rows() for c in row]
+    assert not [c.value for c in cells if isinstance(c.value, str) and c.value.startswith(("=", "@"))]
+    assert any(c.value == "'" + evil for c in cells) and all(c.data_type != "f" for c in cells)
+    back = export.read_xlsx(book)["tests"]
+    assert set(back["material"].values.astype(str)) == {evil}
+    assert sorted(back["test_id"].values.astype(str)) == sorted(ds["test_id"].values.astype(str))
+    long = export.to_csv(ds, tmp_path / "t.csv", layout="long")[0]
+    cells = [cell for line in long.read_text().splitlines()[2:] for cell in line.split(",")]
+    assert not [c for c in cells if c.startswith(("=", "@", '"='))] and any(c.startswith("'=2+3") for c in cells)
+    assert set(export.read_csv_long(long)["material"].values.astype(str)) == {evil}
+    # a control character: the workbook is written, the name spelled
+    odd = ds.assign_coords(material=("test", ["bad\x1bname"] * ds.sizes["test"]))
+    export.to_xlsx(odd, tmp_path / "odd.xlsx")
+    assert set(export.read_xlsx(tmp_path / "odd.xlsx")["tests"]["material"].values.astype(str)) == {"bad\\x1bname"}

@@ -217,6 +217,37 @@ def _safe_name(text: str, used: set[str]) -> str:
 # --------------------------------------------------------------------------------------------
 # CSV
 # --------------------------------------------------------------------------------------------
+#: leading characters that make a spreadsheet read a text cell as a formula (OWASP, "CSV Injection")
+FORMULA_LEADS = ("=", "+", "-", "@", "\t", "\r")
+#: characters a workbook's XML cannot hold (the C0 controls but tab, newline and carriage return)
+_XML_ILLEGAL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f]")
+
+
+def neutral_text(text: str) -> str:
+    """A text cell that no spreadsheet runs: a leading ``= + - @`` (or tab, carriage return) is escaped with
+    a single quote, as OWASP advises for CSV and Excel files, and control characters a workbook cannot
+    hold are written as ``\\xNN``.  :func:`restored_text` is its inverse on reading back."""
+    text = _XML_ILLEGAL.sub(lambda m: f"\\x{ord(m.group()):02x}", str(text))
+    return "'" + text if text.startswith(FORMULA_LEADS) or text.startswith("'") else text
+
+
+def restored_text(text: str) -> str:
+    """The text :func:`neutral_text` escaped: its leading quote removed (control characters stay spelled)."""
+    text = str(text)
+    return (
+        text[1:] if text.startswith("'") and (text[1:].startswith(FORMULA_LEADS) or text[1:].startswith("'")) else text
+    )
+
+
+def _neutral_frame(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with every text cell passed through :func:`neutral_text` (numbers as they are)."""
+    out = df.copy()
+    for c in out.columns:
+        if out[c].dtype == object:
+            out[c] = [neutral_text(v) if isinstance(v, str) else v for v in out[c]]
+    return out
+
+
 def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None, origin: str = "") -> list[Path]:
     """Write tests as CSV: one file per test, or one long table.
 
@@ -259,7 +290,7 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
         u = _check_units(units, _sample_names(ds))
         df, unit_row = _long_frame(ds, u)
         text = "\n".join(_header_lines(origin or f"/{g}", u)) + "\n"
-        text += _with_units_row(df, unit_row, bracket=True).to_csv(index=False, lineterminator="\n")
+        text += _neutral_frame(_with_units_row(df, unit_row, bracket=True)).to_csv(index=False, lineterminator="\n")
         with atomic_path(path) as tmp:
             Path(tmp).write_text(text, encoding="utf-8")
         return [path]
@@ -324,7 +355,7 @@ def _frame_to_tests(df: pd.DataFrame, unit_row: list[str], where: str) -> xr.Dat
                 if k in reg and reg[k].get("units") and units[k] != TEXT_UNIT:
                     v = float(_convert(v, units[k], reg[k]["units"], k))
             else:
-                v = "" if (v is None or (isinstance(v, float) and math.isnan(v))) else str(v)
+                v = "" if (v is None or (isinstance(v, float) and math.isnan(v))) else restored_text(v)
             t[k] = v
         order = np.argsort(rows["step"].astype(int).to_numpy(), kind="stable")
         for k in sample:
@@ -380,7 +411,7 @@ def read_csv_long(path) -> xr.Dataset:
         raise ReadError(path, f"not a readable CSV table: {exc}") from None
     if len(df) < 1:
         raise ReadError(path, "no units row and no data under the names row")
-    unit_row = [str(x).strip().strip("[]") for x in df.iloc[0]]
+    unit_row = [restored_text(str(x).strip()).strip("[]") for x in df.iloc[0]]
     return _frame_to_tests(df.iloc[1:].reset_index(drop=True), unit_row, str(path))
 
 
@@ -448,8 +479,10 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
 
 
 def _append(sheet, df: pd.DataFrame) -> None:
-    """Names row, then the rows of ``df`` (numbers as numbers, NaN as an empty cell)."""
-    sheet.append([str(c) for c in df.columns])
+    """Names row, then the rows of ``df`` (numbers as numbers, NaN as an empty cell, text through
+    :func:`neutral_text`: never a formula)."""
+    df = _neutral_frame(df)
+    sheet.append([neutral_text(str(c)) for c in df.columns])
     for row in df.itertuples(index=False):
         sheet.append(
             [
@@ -499,7 +532,7 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
     for name, df in book.items():
         if len(df) < 1:
             raise ReadError(path, f"sheet {name!r}: no units row", name)
-        unit_row = [str(x).strip() for x in df.iloc[0]]
+        unit_row = [restored_text(str(x).strip()) for x in df.iloc[0]]
         body = df.iloc[1:].reset_index(drop=True)
         body = body.where(body.notna(), "").astype(str)  # an empty cell: '' text, NaN number
         out[group_of.get(name, "/" + name).strip("/")] = _frame_to_tests(body, unit_row, f"{path}:{name}")
