@@ -4,6 +4,7 @@ Each call below raised a traceback or exited 0 on the code before the fix.
 """
 
 import errno
+import itertools
 import os
 import signal
 import subprocess
@@ -240,3 +241,42 @@ def test_a_report_or_export_over_its_own_archive_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "is the input" in err and len(err.strip().splitlines()) == 1, err
     assert hashlib.sha256(arch.read_bytes()).hexdigest() == before and link.is_symlink()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["compare", "x.nc", "--step", "inf"],
+        ["compare", "x.nc", "--step", "1e-12"],
+        ["compare", "x.nc", "--e0-tol", "nan"],
+        ["compare", "x.nc", "--e0-tol", "-1"],
+        ["critical-state", "x.nc", "--window", "1e308"],
+        ["critical-state", "x.nc", "--max-delta-e", "1e308"],
+        ["fit-csl", "x.nc", "--xi", "inf"],
+        ["fit-csl", "x.nc", "--xi", "1e9"],
+        ["import", "gdslab", "f.txt", "--height-mm", "1e308", "--diameter-mm", "50", "--material", "m", "-o", "a.nc"],
+        ["import", "gdslab", "f.txt", "--height-mm", "100", "--diameter-mm", "1e308", "--material", "m", "-o", "a.nc"],
+        ["reproduce", "--out", "d", "--run-dem", "--workers", "0"],
+        ["simulate", "--model", "model-cu", "--cu", "2", "--confinement", "100", "--e0", "0.8", "--drained",
+         "--increments", "1e11", "-o", "s.nc"],
+    ],
+)  # fmt: skip
+def test_absurd_or_non_finite_options_are_refused_in_one_line(args, tmp_path, monkeypatch, capsys):
+    """Options that wrote an all-NaN comparison with status ok, waited, ran out of memory or silently became
+    another value (issue 29): each is one line and exit 2, and nothing is written."""
+    from triaxds.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    try:
+        rc = main(args)
+    except SystemExit as exc:  # argparse's error exit
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    bad = next(
+        a
+        for a, v in itertools.pairwise(args)
+        if a.startswith("--") and v in ("inf", "nan", "-1", "0", "1e308", "1e9", "1e11", "1e-12")
+    )
+    assert bad in err or bad.lstrip("-").replace("-", "_") in err, (bad, err)  # the option, not the missing file
+    assert not list(tmp_path.iterdir())

@@ -6,6 +6,7 @@ Errors are triaxds exceptions (the CLI prints them as one line and exits 2).
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import xarray as xr
@@ -34,6 +35,28 @@ def _pairs(text: str | None, what: str, *, conv=str, error=None, last: bool = Fa
         except ValueError:
             raise error(f"--{what}: value of {k!r} is not a number ({v!r})") from None
     return out
+
+
+def number(lo: float, hi: float, *, lo_open: bool = False, integer: bool = False):
+    """An argparse ``type`` for a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``; an integer
+    with ``integer``): ``inf``, ``nan`` and absurd values (1e308 mm, -1, 0 workers) are one-line errors."""
+
+    def parse(text: str):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if integer:
+            if not (math.isfinite(value) and value == int(value)):
+                raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+            value = int(value)
+        low_ok = value > lo if lo_open else value >= lo
+        if not (math.isfinite(value) and low_ok and value <= hi):
+            raise argparse.ArgumentTypeError(f"{text!r} is not in {'(' if lo_open else '['}{lo:g}, {hi:g}]")
+        return value
+
+    parse.__name__ = "integer" if integer else "number"  # argparse names the type in its message
+    return parse
 
 
 def _per_file(values, n: int, name: str, conv=float) -> list:

@@ -7,6 +7,7 @@ from pathlib import Path
 from .. import schema
 from ..critical_state import DEFAULT_MAX_CHANGE, DEFAULT_WINDOW, xi_argument
 from ..equations import XI_PAPER
+from ._args import number
 
 
 def _cmd_critical_state(args) -> int:
@@ -52,8 +53,8 @@ def _cmd_fit_csl(args) -> int:
     from ..critical_state import fit_csl_all
     from ..io.archive import read_group, to_archive
 
+    xi = xi_argument(args.xi, name="--xi")  # checked before any file is read
     cs = read_group(args.archive, "critical_state", hint=" (run 'triaxds critical-state' first)")
-    xi = xi_argument(args.xi, name="--xi")
     fits = fit_csl_all(cs, xi=xi, include_all=args.include_all)
     groups = fits.groups()
     to_archive(groups, args.archive)
@@ -87,32 +88,32 @@ def register(subparsers) -> None:
     p.add_argument("archive", type=Path)
     p.add_argument(
         "--window",
-        type=float,
+        type=number(0.0, 1.0, lo_open=True),
         default=DEFAULT_WINDOW,
         help="final window of axial strain (default 0.05, the paper's 5 %%)",
     )
     p.add_argument("--group", default="tests", help="tests group to analyse (default tests)")
     p.add_argument(
         "--max-delta-e",
-        type=float,
+        type=number(0.0, 10.0),
         metavar="DE",
         help=f"largest change of the void ratio over the window (default {DEFAULT_MAX_CHANGE['e']:g})",
     )
     p.add_argument(
         "--max-delta-eta",
-        type=float,
+        type=number(0.0, 10.0),
         metavar="DETA",
         help=f"largest change of q/p' over the window (default {DEFAULT_MAX_CHANGE['eta']:g})",
     )
     p.add_argument(
         "--max-delta-q",
-        type=float,
+        type=number(0.0, 10.0),
         metavar="DQ",
         help=f"largest change of q over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['q']:g})",
     )
     p.add_argument(
         "--max-delta-p",
-        type=float,
+        type=number(0.0, 10.0),
         metavar="DP",
         help=f"largest change of p' over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['p']:g})",
     )

@@ -6,6 +6,7 @@ import warnings
 
 from ..compare import E0_TOL
 from ..exceptions import TriaxdsError
+from ._args import number
 
 
 def register(subparsers) -> None:
@@ -21,8 +22,13 @@ def register(subparsers) -> None:
     p.add_argument(
         "--candidates", default=None, help="comma-separated candidate groups (default: every group under simulations/)"
     )
-    p.add_argument("--step", type=float, default=0.001, help="strain step of the common axis (default 0.001)")
-    p.add_argument("--e0-tol", type=float, default=E0_TOL, help=f"e0 matching tolerance (default {E0_TOL})")
+    p.add_argument(
+        "--step",
+        type=number(1e-6, 0.1, lo_open=True),
+        default=0.001,
+        help="strain step of the common axis (default 0.001)",
+    )
+    p.add_argument("--e0-tol", type=number(0.0, 1.0), default=E0_TOL, help=f"e0 matching tolerance (default {E0_TOL})")
     p.add_argument("--group", default="comparison", help="group to store the result in (default: comparison)")
     p.add_argument("--no-store", action="store_true", help="print only; do not write the archive")
     p.set_defaults(func=_cmd_compare)

@@ -10,7 +10,7 @@ from pathlib import Path
 from ..dem.campaign import DEFAULT_CACHE
 from ..dem.spec import ENGINE_ENV
 from ..exceptions import DEMError
-from ._args import _add_output
+from ._args import _add_output, number
 
 
 def _write(ds, path) -> None:
@@ -93,7 +93,7 @@ def register(subparsers) -> None:
     c.add_argument("spec", help="campaign TOML ([defaults], [[grading]], [[extra]])")
     _add_output(c, "output archive (.nc); not needed with --dry-run", required=False)
     c.add_argument("--dry-run", action="store_true", help="print the cost estimate (core-hours, wall time) and stop")
-    c.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
+    c.add_argument("--workers", type=number(1, 4096, integer=True), default=2, help="LocalCluster workers (default 2)")
     c.add_argument(
         "--cores-per-worker",
         type=int,

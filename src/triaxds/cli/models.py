@@ -10,7 +10,7 @@ from ..calibration import CalibrationWarning
 from ..drivers import DEFAULT_INCREMENTS
 from ..exceptions import CalibrationError, ModelError
 from ..io.atomic import refuse_input_as_output
-from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs
+from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs, number
 
 
 def _start_model(args, *, hardening: str | None = None):
@@ -166,7 +166,9 @@ def register_simulate(subparsers) -> None:
     g.add_argument("--drained", dest="drainage", action="store_const", const="drained")
     g.add_argument("--undrained", dest="drainage", action="store_const", const="undrained")
     p.add_argument("--eps-max", default="0.3", help="axial strain at the end [1] (default 0.3)")
-    p.add_argument("--increments", type=int, default=DEFAULT_INCREMENTS, help="strain increments per test")
+    p.add_argument(
+        "--increments", type=number(1, 1e6, integer=True), default=DEFAULT_INCREMENTS, help="strain increments per test"
+    )
     _add_output(p, "archive to write (group /simulations/<model>)")
     p.add_argument("--group", help="archive group (default simulations/<model with _>)")
     p.set_defaults(func=_cmd_simulate)
@@ -253,7 +255,12 @@ def register_calibrate(subparsers) -> None:
     p.add_argument("--bounds", help="name=lower:upper pairs, comma-separated (e.g. G0=10:1000,D=0.1:5)")
     p.add_argument("--tied", help="name=expression pairs, separated by ';' (e.g. 'K0=G0/0.75')")
     p.add_argument("--curves", help="curves to fit, comma-separated (default q,eps_v drained; q,u undrained)")
-    p.add_argument("--increments", type=int, default=CALIBRATION_INCREMENTS, help="strain increments per evaluation")
+    p.add_argument(
+        "--increments",
+        type=number(1, 1e6, integer=True),
+        default=CALIBRATION_INCREMENTS,
+        help="strain increments per evaluation",
+    )
     r = p.add_argument_group("the paper's recipe")
     r.add_argument("--recipe", action="store_true", help="the paper's procedure (Model-Cu): CSL, one test, prediction")
     r.add_argument(
@@ -272,7 +279,7 @@ def register_calibrate(subparsers) -> None:
     _add_model_options(p)
     r.add_argument(
         "--calibration-pressure",
-        type=float,
+        type=number(0.0, 1e5, lo_open=True),
         metavar="KPA",
         help="pressure of the calibration test (default: the paper's, 500 kPa DEM, 400 kPa lab)",
     )

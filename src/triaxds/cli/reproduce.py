@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ._args import number
+
 
 def register(subparsers) -> None:
     """Add ``reproduce --out DIR``."""
@@ -15,7 +17,9 @@ def register(subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--run-dem", action="store_true", help="rerun the DEM campaign first (hours)")
-    p.add_argument("--workers", type=int, default=None, help="dask workers of the DEM campaign")
+    p.add_argument(
+        "--workers", type=number(1, 4096, integer=True), default=None, help="dask workers of the DEM campaign"
+    )
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="dask scheduler of the DEM campaign")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_reproduce)

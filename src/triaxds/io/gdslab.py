@@ -42,6 +42,10 @@ from .units import as_kpa, convert
 _UNIT = re.compile(r"^(.*?)\s*\(([^)]*)\)\s*$")
 
 
+#: the largest specimen dimension [mm] read as a laboratory specimen's (a 1 m triaxial cell is the largest built)
+MAX_SPECIMEN_MM = 2000.0
+
+
 def _columns(names):
     """{lower-case stem: (index, unit)} from names like 'Radial Pressure (kPa)'."""
     out = {}
@@ -74,6 +78,13 @@ def _check_specimen(path, height_mm, diameter_mm, e0):
                 path,
                 f"specimen dimensions must be positive and finite: {field} = {value} "
                 "(an infinite height would give zero strain everywhere)",
+                field,
+            )
+        if float(value) > MAX_SPECIMEN_MM:
+            raise ReadError(
+                path,
+                f"specimen dimensions above {MAX_SPECIMEN_MM:g} mm are no laboratory specimen's: {field} = {value} mm "
+                "(the strains would be near zero; give the dimensions in mm)",
                 field,
             )
     if e0 is not None and not np.isfinite(float(e0)):
