@@ -1666,9 +1666,12 @@ def _undetermined_text(bad: str) -> str:
 
 
 def _csl_text(model) -> str:
+    """The model's CSL in words, with the paper's names (``lambda``, not the parameter field ``lam``)."""
     d = model.params.to_dict()
     keys = ["e_ref", "lam"] if "e_ref" in d else list(_GRADING_KEYS)
-    return ", ".join(f"{k} = {d[k]:.4g}" for k in keys) + f" (xi = {model.xi:g}, p_at = {model.p_at:g} kPa)"
+    return ", ".join(f"{'lambda' if k == 'lam' else k} = {d[k]:.4g}" for k in keys) + (
+        f" (xi = {model.xi:g}, p_at = {model.p_at:g} kPa)"
+    )
 
 
 def calibrate_paper_recipe(
