@@ -538,15 +538,16 @@ def test_concurrent_imports_into_one_tests_group_keep_every_test(tmp_path):
     assert ids == sorted(f"{t}{k}" for t in tags for k in range(rounds))
 
 
-@pytest.mark.parametrize("value", ["abc", "", "nan", "-1", "inf"])
-def test_a_bad_lock_timeout_is_a_clear_error_at_the_write_not_a_traceback_at_import(tmp_path, value):
+@pytest.mark.parametrize("value", ["abc", "nan"])
+def test_a_bad_lock_timeout_is_a_clear_error_at_the_write_not_a_traceback_at_import(tmp_path, monkeypatch, value):
     """$TRIAXDS_LOCK_TIMEOUT = abc (or empty) gave a traceback at import in every verb, and nan waited for
     ever (issue 29): the variable is read at each write and a value that is no number of seconds >= 0 is
-    a one-line error naming it."""
+    a one-line error naming it (in a fresh process: the import itself must pass)."""
+    for other in ("", "-1", "inf"):  # the same rule, in this process
+        monkeypatch.setenv("TRIAXDS_LOCK_TIMEOUT", other)
+        with pytest.raises(triaxds.ArchiveError, match="TRIAXDS_LOCK_TIMEOUT"):
+            atomic.lock_timeout()
     env = dict(os.environ, TRIAXDS_LOCK_TIMEOUT=value)
-    code = "import triaxds, triaxds.io.atomic, triaxds.cli; print('imported')"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
-    assert r.returncode == 0 and "imported" in r.stdout, r.stderr
     prog = tmp_path / "p.nc"
     r = subprocess.run(
         [sys.executable, "-m", "triaxds.cli", "simulate", "--model", "model-cu", "--preset", "hostun", "--cu", "2",

@@ -1742,6 +1742,10 @@ def calibrate_paper_recipe(
     start_model = copy.copy(model)
     start_model.material = mats[0]  # the calibrated set belongs to the data's material
     # (1) CSL: fitted to the data's critical states, or the caller's; never the starting set's unasked
+    if critical_states is None and (csl is None or isinstance(csl, dict)):
+        from .critical_state import extract_critical_state
+
+        critical_states = extract_critical_state(data)  # once, for the CSL step and for phi_mu's M
     current, csl_source, csl_fit, steps = _resolve_csl(start_model, data, csl, critical_states, include_all, mats[0])
     if type_note:
         steps.insert(0, type_note)
