@@ -370,9 +370,7 @@ class ModelCu:
             raise ModelError("Model-Cu: q0 must be finite and >= 0 (a start in extension is not modelled)")
         eta0 = q0 / p0
         ec = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
-        tan_p = ec / e0 * math.tan(math.radians(self.params.phi_mu))  # Eq. 11
-        sin_p = tan_p / np.sqrt(1.0 + tan_p**2)
-        mp = 6.0 * sin_p / (3.0 - sin_p)
+        mp = stress_ratio_from_friction(peak_friction_angle(e0, ec, self.params.phi_mu))  # Eq. 11, M(phi_p)
         if (eta0 >= mp).any():
             j = int(np.flatnonzero(eta0 >= mp)[0])
             raise ModelError(
