@@ -70,6 +70,7 @@ from .protocol import (
     excess_pore_pressure,
     flag_message,
     record_slice,
+    start_deviator,
     strain_path,
 )
 from .registry import register
@@ -363,11 +364,9 @@ class ModelCu:
         strain whose hardening H = M_p x/(k_p + x) (Eq. 9, at the initial p'0, e0) equals eta0 = q0/p'0:
         x0 = k_p eta0/(M_p - eta0).  A start at or above the peak stress ratio M_p (Eq. 11), or in extension
         (q0 < 0), is a :class:`ModelError`."""
-        q0, _ = batch_arrays("Model-Cu", q0=q0, confinement=p0)
+        q0 = start_deviator("Model-Cu", q0, p0)
         if not np.any(q0):
             return q0, np.zeros_like(q0)
-        if (q0 < 0).any() or not np.isfinite(q0).all():
-            raise ModelError("Model-Cu: q0 must be finite and >= 0 (a start in extension is not modelled)")
         eta0 = q0 / p0
         ec = critical_void_ratio(p0, e_ref, lam, self.xi, self.p_at)
         mp = stress_ratio_from_friction(peak_friction_angle(e0, ec, self.params.phi_mu))  # Eq. 11, M(phi_p)

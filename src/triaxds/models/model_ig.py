@@ -69,6 +69,7 @@ from .protocol import (
     excess_pore_pressure,
     flag_message,
     record_slice,
+    start_deviator,
     strain_path,
 )
 from .registry import register
@@ -732,11 +733,9 @@ class ModelIg:
         """(q0, x0): the start deviator stress broadcast to the specimens and the plastic deviatoric strain
         that puts the yield surface through eta0 = q0/p'0, x0 = a eta0/(eta_p - eta0) with the peak ratio
         eta_p of the initial state psi0.  A start at or above eta_p, or in extension, is a ModelError."""
-        q0, _ = batch_arrays(SOURCE, q0=q0, confinement=p0)
+        q0 = start_deviator(SOURCE, q0, p0)
         if not np.any(q0):
             return q0, np.zeros_like(q0)
-        if (q0 < 0).any() or not np.isfinite(q0).all():
-            raise ModelError(f"{SOURCE}: q0 must be finite and >= 0 (a start in extension is not modelled)")
         pr = self.params
         psi0 = 1.0 + e0 - specific_volume_csl_ig(p0, v_ref, pr.dv, pr.p_ref, pr.beta)
         etap = peak_stress_ratio(psi0, pr.M, pr.k_R, self.state_terms == "multiplicative")

@@ -87,7 +87,15 @@ from ..exceptions import ModelError
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
 from .params import Parameters, param
-from .protocol import batch_arrays, check_errors, check_range, flag_message, record_slice, strain_path
+from .protocol import (
+    batch_arrays,
+    check_errors,
+    check_range,
+    flag_message,
+    record_slice,
+    start_deviator,
+    strain_path,
+)
 from .registry import register
 
 SOURCE = "NorSand"
@@ -459,9 +467,8 @@ class NorSand:
         for a state outside the model."""
         cu, p0, e0_, q0_ = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (Cu, confinement, e0, q0))
         cu, p0, e0_, q0_ = np.broadcast_arrays(cu, p0, e0_, q0_)
+        q0_ = start_deviator("NorSand", q0_, p0)
         eta0 = q0_ / p0
-        if not np.isfinite(eta0).all() or (eta0 < 0).any():
-            raise ModelError("NorSand: q0 must be finite and >= 0 (a start in extension is not modelled)")
         rr = np.broadcast_to(np.atleast_1d(np.asarray(self.ocr if ocr is None else ocr, float)), p0.shape)
         pr = self.params
         form, c1, c2, xi = pr.csl(cu)

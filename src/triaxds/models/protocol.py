@@ -347,6 +347,15 @@ def batch_arrays(source: str, **values) -> tuple[np.ndarray, ...]:
     return tuple(np.array(a, dtype=float, order="C") for a in arrays)
 
 
+def start_deviator(source: str, q0, p0) -> np.ndarray:
+    """The deviator stress at the start [kPa] of each specimen (the ``q0`` option of ``integrate_batch``),
+    broadcast to ``p0``; it must be finite and >= 0 (a start in extension is not modelled): ModelError."""
+    q0, _ = batch_arrays(source, q0=q0, confinement=p0)
+    if (q0 < 0).any() or not np.isfinite(q0).all():
+        raise ModelError(f"{source}: q0 must be finite and >= 0 (a start in extension is not modelled)")
+    return q0
+
+
 def check_range(
     source: str,
     name: str,
@@ -435,6 +444,7 @@ __all__ = [
     "model_options",
     "record_slice",
     "repr_html",
+    "start_deviator",
     "strain_path",
     "with_options",
 ]
