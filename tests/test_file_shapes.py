@@ -4,6 +4,8 @@ interface in use.  Each fixture is built here, in the shape labs publish."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -67,6 +69,45 @@ def test_python_remedies_become_options_on_the_command_line():
     cli = r.for_interface("cli")
     assert "--e0 VALUE" in cli and "--e0 nan" in cli and "--back-pressure" in cli and "--columns NAME=" in cli
     assert "=<" not in cli and "{" not in cli
+
+
+def _message_literals():
+    """The string literals of triaxds's source that name a Python keyword with a dict or a call (``name={``),
+    docstrings and comments left out: the remedies that error messages spell."""
+    import ast
+    from pathlib import Path
+
+    found = []
+    for path in Path(triaxds.__file__).parent.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        docs = {
+            id(node.body[0].value)
+            for node in ast.walk(tree)
+            if isinstance(node, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+            and node.body
+            and isinstance(node.body[0], ast.Expr)
+            and isinstance(node.body[0].value, ast.Constant)
+        }
+        texts = []
+        for node in ast.walk(tree):
+            if isinstance(node, ast.JoinedStr):  # an f-string: its fields read as a number
+                parts = [v.value if isinstance(v, ast.Constant) else "1" for v in node.values]
+                docs.update(id(v) for v in node.values)
+                texts.append("".join(str(part) for part in parts))
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+                texts.append(node.value)
+        found += [(path.name, t) for t in texts if re.search(r"\b[a-z_]+=\{'", t)]
+    return found
+
+
+def test_every_python_remedy_in_a_message_has_its_command_line_spelling():
+    """A message that tells a Python caller ``csl={'lambda': ...}`` tells the command line ``--csl lambda=...``:
+    no remedy written as a Python dict reaches the command line (the recipe's CSL remedy did)."""
+    literals = _message_literals()
+    assert len(literals) >= 3  # the scan finds the remedies (units=, csl=, bounds=)
+    for where, text in literals:
+        cli = triaxds.TriaxdsError(text).for_interface("cli")
+        assert not re.search(r"\b[a-z_]+=\{", cli), (where, cli)
 
 
 def test_decorated_and_translated_names_match_and_a_miss_lists_the_real_names(tmp_path):

@@ -318,3 +318,57 @@ def test_cli_one_grading_fit_csl_and_recipe_with_the_archive_csl(tmp_path, capsy
     rc, out, err = _run(capsys, "simulate", "--params", params, "--like", arch, "-o", arch)
     assert rc == 0, err
     assert "4 test(s) simulated with Model-Cu" in out
+
+
+def test_biobio_recipe_with_chosen_critical_states_and_undrained_e0_per_file(tmp_path, capsys, biobio_data):
+    """Bio-Bio sand (kokerozas/AdvanceHypoplasticModel2026; Cuitino's thesis), from the command line: the
+    drained files' p column is the MIT s, the undrained files' is sigma_1', except TMU2's, which is the total
+    axial stress (net of the back pressure) and is refused as such. The dense drained tests end off the loose
+    test's CSL (localisation): the recipe refuses, naming --csl-tests, and with it takes e_ref from that test."""
+    arch = tmp_path / "bb.nc"
+    drained = [biobio_data / f"TMD_DR{i}.dat" for i in (1, 2, 3, 4)]
+    common = ["--material", "biobio", "-o", arch]
+    rc, out, err = _run(
+        capsys, "import", "table", *drained, "--columns", "eps1=eps_a,q=q,p=s,epsv=eps_v",
+        "--units", "eps_a=%,eps_v=%,q=kPa,s=kPa", "--drainage", "drained", "--e0", "0.890,0.738,0.688,0.644", *common,
+    )  # fmt: skip
+    assert rc == 0, err
+    und = ["--units", "eps_a=%,q=kPa,sigma_a=kPa,u=kPa", "--drainage", "undrained"]
+    rc, out, err = _run(
+        capsys, "import", "table", biobio_data / "TMU_TMU2.dat", "--columns", "eps1=eps_a,q=q,p=sigma_a,u=u",
+        *und, "--e0", "0.644", *common,
+    )  # fmt: skip
+    assert rc == 2 and "field 'sigma_a'" in err and "total stresses" in err and len(err.strip().splitlines()) == 1
+    rc, out, err = _run(
+        capsys, "import", "table", *(biobio_data / f"TMU_TMU{i}.dat" for i in (1, 3)),
+        "--columns", "eps1=eps_a,q=q,p=sigma_a,u=u", *und, "--e0", "0.598,0.74", *common,
+    )  # fmt: skip
+    assert rc == 0, err
+    rc, out, err = _run(capsys, "critical-state", arch)
+    assert rc == 0, err
+    cs = triaxds.open_archive(arch)["/critical_state"].to_dataset()
+    base = [
+        arch,
+        "--recipe",
+        "--model",
+        "model-cu",
+        "--preset",
+        "hostun",
+        "--csl",
+        "lambda=0.03",
+        "--increments",
+        "300",
+    ]
+    rc, out, err = _run(capsys, "calibrate", *base, "-o", tmp_path / "never.toml")
+    assert rc == 2 and "do not lie on one CSL" in err and "--csl-tests TEST_ID" in err and "critical_states=" not in err
+    rc, out, err = _run(capsys, "calibrate", *base, "--csl-tests", "TMD_DR1,nosuch", "-o", tmp_path / "never.toml")
+    assert rc == 2 and "'nosuch'" in err and not (tmp_path / "never.toml").exists()
+    params = tmp_path / "bb.toml"
+    rc, out, err = _run(capsys, "calibrate", *base, "--csl-tests", "TMD_DR1", "--flag-ill-posed", "-o", params)
+    assert rc == 0, err
+    one = cs.isel(test=[str(t) for t in cs["test_id"].values].index("TMD_DR1"))
+    doc = tomllib.loads(params.read_text())
+    xi, p_at = doc["model_options"]["xi"], doc["model_options"].get("p_at", 101.325)
+    e_ref = float(one["e_cs"]) + 0.03 * (float(one["p_cs"]) / p_at) ** xi  # Eq. 3 through that one state
+    assert doc["parameters"]["e_ref"] == pytest.approx(e_ref, rel=1e-4)
+    assert "TMU_TMU1 u (prediction)" in out and "TMD_DR4 eps_v (prediction)" in out

@@ -594,3 +594,46 @@ def test_combine_pads_and_refuses_duplicates(table):
         combine([a, a])
     # the same keys under another id are a replicate (issue 12), not an error
     assert combine([a, a.assign_coords(test_id=("test", ["other"]))]).sizes["test"] == 2
+
+
+def test_undrained_principal_stress_checked_against_u(tmp_path):
+    """Undrained at a constant cell pressure, sigma_3' = sigma_3'0 - u. A file whose 'sigma_1' column is the
+    total axial stress net of the back pressure (sigma_3'0 + q, as the Bio-Bio TMU2 record of
+    kokerozas/AdvanceHypoplasticModel2026 has it) was read as effective, and p' silently ignored u."""
+    from triaxds.models import ModelCu
+
+    m = ModelCu.from_preset("hostun")
+    out = m.integrate_batch("undrained", Cu=2.5, confinement=100.0, e0=0.62, eps_max=0.2, n_increments=400)
+    eps, q, u, p = (out[k][0][::8] for k in ("eps_a", "q", "u", "p"))
+    assert np.ptp(u) > 20.0  # the pore pressure changes: the check can tell the columns apart
+    kw = dict(material="hostun", Cu=2.5, drainage="undrained", e0=0.62)
+
+    def write(name, s1):
+        f = tmp_path / name
+        rows = "\n".join(f"{100 * a:.8g} {b:.8g} {c:.8g} {d:.8g}" for a, b, c, d in zip(eps, q, s1, u))
+        f.write_text("eps1 q s1 u\n" + rows + "\n")
+        return f
+
+    cols = {"eps1": "eps_a", "q": "q", "s1": "sigma_a", "u": "u"}
+    units = {"eps_a": "%", "q": "kPa", "sigma_a": "kPa", "u": "kPa"}
+    # effective sigma_1' = sigma_3'0 - u + q agrees with u: p' is Model-Cu's
+    good = read_table(write("good.txt", 100.0 - u + q), columns=cols, units=units, **kw)
+    np.testing.assert_allclose(good.p.values[0], p, rtol=1e-6)
+    # total sigma_1 (net of the back pressure), a few samples stray as in a digitised record: named
+    s1 = 100.0 + q
+    s1[3] -= 4.0
+    with pytest.raises(triaxds.ReadError, match=r"field 'sigma_a'.*total stresses.*map the stress column to 'ignore'"):
+        read_table(write("total.txt", s1), columns=cols, units=units, **kw)
+    # ... and as 'p' it is recognised as the total axial stress despite the stray sample
+    with pytest.raises(triaxds.ReadError, match=r"field 'p': the p column equals sigma_1 = sigma_3' \+ q \+ u"):
+        no_sa = {"eps_a": "%", "q": "kPa", "p": "kPa", "u": "kPa"}
+        read_table(write("total_p.txt", s1), columns={**cols, "s1": "p"}, units=no_sa, **kw)
+    # a pore pressure that belongs to another test: the columns disagree, neither is picked silently
+    with pytest.raises(triaxds.ReadError, match=r"field 'u': the principal stresses and u disagree"):
+        read_table(write("other.txt", 100.0 - 0.5 * u + q), columns=cols, units=units, **kw)
+    # the remedy works: the stress column ignored, p' comes from u
+    no_s1 = {k: v for k, v in units.items() if k != "sigma_a"}
+    fixed = read_table(
+        write("total2.txt", 100.0 + q), columns={**cols, "s1": "ignore"}, units=no_s1, confinement=100, **kw
+    )
+    np.testing.assert_allclose(fixed.p.values[0], p, rtol=1e-6)

@@ -1695,7 +1695,7 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
                     f"the critical states of material {material!r} do not lie on one CSL: with lambda = {lam:g} they "
                     f"give e_ref {listed} (spread {np.ptp(each):.3f} > {CSL_SPREAD_LIMIT:g}, four times the precision "
                     "of a measured e); a dense specimen that localised ends with a global void ratio that is not "
-                    "its critical one: pass the critical states to use (critical_states=) or the CSL (csl=)"
+                    "its critical one: pass the critical states to use (critical_states=<dataset>) or the CSL (csl=<values>)"
                 )
             vals = {"e_ref": float(np.mean(each)), "lam": lam}
             new = _with_csl(model, vals, **opts)

@@ -29,6 +29,10 @@ CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
         r"csl= \(e_ref and lambda, or the grading law, e\.g\. a published CSL, or a fit dataset such as fits/csl\)",
         "--csl e_ref=...,lambda=... (e.g. a published CSL) or --csl-from GROUP (a fit group such as fits/csl)",
     ),
+    (r"critical_states=<dataset>", "--csl-tests TEST_ID,..."),
+    (r"\bcsl=<values>", "--csl e_ref=...,lambda=..."),
+    (r"\bcsl=\{'(\w+)': ([^}]+)\}", r"--csl \1=\2"),
+    (r"bounds=\{'(\w+)': \((\w+), (\w+)\)\}", r"--bounds \1=\2:\3"),
     (r"\bcsl=", "--csl "),
 )
 

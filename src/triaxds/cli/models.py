@@ -277,6 +277,12 @@ def register_calibrate(subparsers) -> None:
         "lambda= alone: e_ref from the critical states; or a_e..c_lambda)",
     )
     r.add_argument("--csl-source", help="where --csl comes from (a citation, recorded with the result)")
+    r.add_argument(
+        "--csl-tests",
+        metavar="TESTS",
+        help="test_id values, comma-separated, whose critical states define the CSL and M (default: every test "
+        "of the archive's /critical_state at critical state)",
+    )
     p.add_argument(
         "--csl-from",
         metavar="GROUP",
@@ -383,6 +389,19 @@ def _tied(text):
     return out
 
 
+def _chosen_critical_states(cs, ids: list[str], archive):
+    """The critical states of the tests ``ids`` (--csl-tests; all when empty), each one known."""
+    if not ids:
+        return cs
+    have = [str(t) for t in cs["test_id"].values]
+    unknown = [t for t in ids if t not in have]
+    if unknown:
+        raise CalibrationError(
+            f"--csl-tests: no critical state of {unknown} in {archive}:/critical_state (it has {have})"
+        )
+    return cs.isel(test=[have.index(t) for t in ids])
+
+
 def _cmd_calibrate(args) -> int:
     from ..calibration import calibrate, calibrate_paper_recipe, check_calibration_name
     from ..io.archive import open_archive, read_group
@@ -444,6 +463,11 @@ def _cmd_calibrate(args) -> int:
             cs = read_group(tree, "critical_state", name=args.archive)
             ids = set(str(x) for x in data["test_id"].values)
             cs = cs.isel(test=[i for i, t in enumerate(cs["test_id"].values) if str(t) in ids])
+            cs = _chosen_critical_states(cs, _names(args.csl_tests) or [], args.archive)
+        elif args.csl_tests:
+            raise CalibrationError(
+                f"--csl-tests: {args.archive} has no /critical_state (run 'triaxds critical-state' first)"
+            )
         if args.tied:
             raise CalibrationError("--tied is for plain calibrations; the recipe ties K0 = G0/0.75 itself")
         with warnings.catch_warnings(), _fit_kept(args):  # an ill-posed result is printed below

@@ -1221,6 +1221,7 @@ class _Derivation:
         self.path, self.vals, self.lines = path, vals, lines
         self.derived: list[str] = []
         self.comments: dict[str, str] = {}
+        self.principal: tuple[str, ...] = ()  # the effective principal stresses the file gives
 
     def derive(self, name: str, value, how: str) -> None:
         n = len(next(iter(self.vals.values()))) if self.vals else 1
@@ -1311,6 +1312,7 @@ def _from_principal_stresses(d: _Derivation, sigma3: float):
     vals = d.vals
     if "sigma_a" not in vals and "sigma_r" not in vals:
         return None, sigma3
+    d.principal = tuple(n for n in ("sigma_a", "sigma_r") if n in vals)
     sa, sr = vals.pop("sigma_a", None), vals.pop("sigma_r", None)
     if sa is not None and sr is not None:
         if "q" in vals:
@@ -1384,6 +1386,8 @@ def _mean_stress_and_pore_pressure(d: _Derivation, sigma3: float, s3_series, cel
     if "p" in vals and "p" not in d.derived:
         expected = s3_series + q / 3.0 if s3_series is not None else mean_stress(sigma3, q, u_now)
         _check_p(d.path, vals, expected, drained, u_now, cell)
+    if not drained and cell is None and s3_series is not None and "u" in vals:
+        _check_radial_against_u(d, sigma3, s3_series)
     if drained:
         if "p" not in vals:
             d.derive("p", mean_stress(sigma3, q), "p = sigma_3' + q/3 (drained, constant sigma_3)")
@@ -1398,6 +1402,39 @@ def _mean_stress_and_pore_pressure(d: _Derivation, sigma3: float, s3_series, cel
         d.derive("p", mean_stress(sigma3, q, vals["u"]), "p = sigma_3' + q/3 - u (undrained)")
     elif "u" not in vals:
         d.derive("u", pore_pressure(sigma3, q, vals["p"]), "u = sigma_3' + q/3 - p (undrained)")
+
+
+def _mostly_equal(a, b, scale: float) -> bool:
+    """a equals b (within 0.1 % of ``scale``) at 80 % of the samples or more: a column that is recognisably
+    another quantity, though a few digitised or rounded samples stray from it."""
+    return float(np.mean(np.abs(np.asarray(a) - b) <= 1e-3 * scale)) >= 0.8
+
+
+def _check_radial_against_u(d: _Derivation, sigma3: float, s3_series) -> None:
+    """Undrained at a constant cell pressure, the effective radial stress that the principal stresses
+    give is sigma_3' = sigma_3'0 - u: a file whose stress column and pore pressure disagree is refused,
+    since either could be the wrong one (a total stress mapped as effective is named as such)."""
+    u = d.vals["u"]
+    expected = sigma3 - u
+    scale = max(float(np.max(np.abs(s3_series))), float(np.max(np.abs(expected))), 1e-9)
+    k = int(np.argmax(np.abs(s3_series - expected)))
+    if abs(s3_series[k] - expected[k]) <= _P_TOL * scale:
+        return
+    if _mostly_equal(s3_series, sigma3, scale):
+        raise ReadError(
+            d.path,
+            f"the principal stress columns give sigma_3' = {sigma3:g} kPa at almost every sample, but u reaches "
+            f"{float(u[np.argmax(np.abs(u))]):.4g} kPa: they are total stresses (net of the back pressure), "
+            "not effective ones; map the stress column to 'ignore' and let triaxds derive p' = sigma_3' + q/3 - u",
+            d.principal[0],
+        )
+    raise ReadError(
+        d.path,
+        f"the principal stresses and u disagree: sigma_3' from them is {s3_series[k]:.4g} kPa at line "
+        f"{d.lines[k]}, sigma_3'0 - u is {expected[k]:.4g} kPa (> {100 * _P_TOL:g} % of the largest); "
+        "map the wrong column to 'ignore'",
+        "u",
+    )
 
 
 def _derive_volume(d: _Derivation, e0_given, drained: bool) -> float:
@@ -1765,7 +1802,7 @@ def _check_p(path, vals, expected, drained, u, cell=None):
             ),
         ]
     for label, cand, advice in others:
-        if np.max(np.abs(p - cand)) <= 1e-3 * scale:
+        if _mostly_equal(p, cand, scale):
             raise ReadError(
                 path,
                 f"the p column equals {label}, not the mean effective stress p' = (sigma_1' + 2 sigma_3')/3: {advice}",
