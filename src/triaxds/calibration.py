@@ -95,7 +95,7 @@ from .models.protocol import with_params
 from .presets import PAPER
 from .recipes import M_APPROACH, Recipe
 from .results import FitResult, Result
-from .schema import TEST_DIM, apply_group_cf, validate
+from .schema import TEST_DIM, apply_group_cf, combine, validate
 
 #: equal strain increments per test used in the residual evaluations
 DEFAULT_INCREMENTS = 500
@@ -2014,11 +2014,13 @@ def _recipe_prediction(model, start, data, curves, n_increments, ctest):
     """(prediction, start prediction, metrics, comparison) of the recipe's last step.  A prediction that
     fails for a test (the model ended it, or it ran out of the schema's range) is flagged in the metrics'
     ``status`` and its NRMSE is NaN, left out of every summary; the calibrated set is kept."""
-    pred = _simulate_like(model, data, n_increments)
-    start_pred = _simulate_like(start, data, n_increments)
-    tid, cname, nr = _curve_metrics(data, pred, curves)
-    _, _, nr0 = _curve_metrics(data, start_pred, curves)
-    status_of = prediction_status(pred)
+    pred, failed = _simulate_each(model, data, n_increments)
+    start_pred, failed_start = _simulate_each(start, data, n_increments)
+    tid, cname, nr = _metrics_with_failures(data, pred, failed, curves)
+    t0, c0, v0 = _metrics_with_failures(data, start_pred, failed_start, curves)
+    by_curve = dict(zip(zip(t0, c0), v0))  # the two sets may fail for different tests
+    nr0 = np.array([by_curve.get(k, np.nan) for k in zip(tid, cname)])
+    status_of = {**prediction_status(pred), **{t: f"failed: {why}" for t, why in failed.items()}}
     role = np.array(["calibration" if t == ctest else "prediction" for t in tid])
     status = np.array([status_of.get(t, "ok") for t in tid], dtype=str)
     nr = np.where(status == "ok", nr, np.nan)
@@ -2048,6 +2050,39 @@ def _recipe_prediction(model, start, data, curves, n_increments, ctest):
     except ImportError:
         pass
     return pred, start_pred, metrics, comparison
+
+
+def _simulate_each(model, data, n_increments) -> tuple[xr.Dataset, dict[str, str]]:
+    """``(simulation, failed)``: the tests of ``data`` simulated in one batch, or, when the model refuses
+    the batch (a state it cannot start from, for one specimen), test by test, the refused ones left out
+    and named with the model's message (``{test_id: message}``).  All refused is the model's error."""
+    try:
+        return _simulate_like(model, data, n_increments), {}
+    except TriaxdsError:
+        pass
+    sims, failed = [], {}
+    for i, t in enumerate(str(x) for x in data["test_id"].values):
+        try:
+            sims.append(_simulate_like(model, data.isel({TEST_DIM: [i]}), n_increments))
+        except TriaxdsError as exc:
+            failed[t] = str(exc)
+    if not sims:
+        return _simulate_like(model, data, n_increments), {}  # raises the batch's error
+    return combine(sims), failed
+
+
+def _metrics_with_failures(data, sim, failed: dict[str, str], curves):
+    """:func:`_curve_metrics` of the tests that were simulated, then NaN for each curve of the refused ones."""
+    ids = [str(x) for x in data["test_id"].values]
+    ok = [i for i, t in enumerate(ids) if t not in failed]
+    tid, cname, nr = _curve_metrics(data.isel({TEST_DIM: ok}), sim, curves)
+    bad = [i for i, t in enumerate(ids) if t in failed]
+    if bad:
+        cv = _build_curves(data.isel({TEST_DIM: bad}), curves, None)
+        tid = tid + [ids[bad[c.test]] for c in cv]
+        cname = cname + [c.name for c in cv]
+        nr = np.concatenate([nr, np.full(len(cv), np.nan)])
+    return tid, cname, nr
 
 
 def prediction_status(sim: xr.Dataset) -> dict[str, str]:

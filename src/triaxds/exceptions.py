@@ -17,6 +17,10 @@ CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
     (r"columns=\{'([^']+)': '([^']*)'\}", r"--columns '\1=\2'"),
     (r"fixed=\{'([^']+)': ([^}]+)\}", r"--fixed \1=\2"),
     (r"include_all=True", "--include-all"),
+    (r"header=\{'([^']+)': '([^']*)'\}", r"--header '\1=\2'"),
+    (r"sheet=<name>", "--sheet NAME"),
+    (r"drained_u_tolerance = ([\d.eE+-]+)", r"--drained-u-tolerance \1"),
+    (r"stage_number=([\d.eE+-]+)", r"--stage-number \1"),
     (r"on_reversal='(\w+)'", r"--on-reversal \1"),
     (r"extension_positive=True", "--extension-positive"),
     (r"test_type='(\w+)'", r"--test-type \1"),
@@ -37,6 +41,15 @@ CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
 )
 
 
+def spelled_for(message: str, interface: str = "python") -> str:
+    """``message`` with its remedies spelled for ``interface``: ``"python"`` (as written) or ``"cli"`` (as
+    options, :data:`CLI_SPELLINGS`); for errors and for the lines the command line prints (a recipe's steps)."""
+    if interface == "cli":
+        for pattern, repl in CLI_SPELLINGS:
+            message = re.sub(pattern, repl, message)
+    return message
+
+
 class TriaxdsError(Exception):
     """Base class of every error triaxds raises on purpose.
 
@@ -47,11 +60,7 @@ class TriaxdsError(Exception):
     def for_interface(self, interface: str = "python") -> str:
         """The message for ``interface``: ``"python"`` (as raised) or ``"cli"`` (the remedies spelled as
         options, :data:`CLI_SPELLINGS`)."""
-        msg = str(self)
-        if interface == "cli":
-            for pattern, repl in CLI_SPELLINGS:
-                msg = re.sub(pattern, repl, msg)
-        return msg
+        return spelled_for(str(self), interface)
 
 
 class SchemaError(TriaxdsError, ValueError):

@@ -59,11 +59,12 @@ def number(lo: float, hi: float, *, lo_open: bool = False, integer: bool = False
     return parse
 
 
-def _per_file(values, n: int, name: str, conv=float) -> list:
-    """Values of a per-file option: repeated and/or comma lists; one value applies to every file."""
+def _per_file(values, n: int, name: str, conv=float, split: bool = True) -> list:
+    """Values of a per-file option: repeated and/or comma lists (``split=False``: repeated only, a value may
+    hold commas); one value applies to every file."""
     if not values:
         return [None] * n
-    flat = [x.strip() for v in values for x in str(v).split(",") if x.strip()]
+    flat = [x.strip() for v in values for x in (str(v).split(",") if split else [str(v)]) if x.strip()]
     if len(flat) == 1:
         flat = flat * n
     if len(flat) != n:

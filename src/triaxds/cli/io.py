@@ -6,7 +6,14 @@ from pathlib import Path
 
 from .. import schema
 from ..exceptions import ReadError
-from ..io.tables import DEFAULT_SEATING_STRESS, DEFAULT_STRAIN_TOLERANCE, INPUT_NAMES, ON_REVERSAL, STRAIN_NOISE
+from ..io.tables import (
+    DEFAULT_DRAINED_U_TOLERANCE,
+    DEFAULT_SEATING_STRESS,
+    DEFAULT_STRAIN_TOLERANCE,
+    INPUT_NAMES,
+    ON_REVERSAL,
+    STRAIN_NOISE,
+)
 from ._args import _add_output, _nonempty, _pairs, _per_file, _write_tests, open_readable
 
 
@@ -82,8 +89,10 @@ def _cmd_table(args) -> int:
     cus = _per_file(args.cu, n, "cu")
     ids = _per_file(args.test_id, n, "test-id", conv=str)
     bps = _per_file(args.back_pressure, n, "back-pressure", conv=str)
+    sheets = _per_file(args.sheet, n, "sheet", conv=str, split=False)
+    header = _pairs(args.header, "header", last=True) or None
     tests = []
-    for f, e0, conf, cu, tid, bp in zip(args.files, e0s, confs, cus, ids, bps):
+    for f, e0, conf, cu, tid, bp, sheet in zip(args.files, e0s, confs, cus, ids, bps, sheets):
         meta = dict(material=args.material, Cu=cu, drainage=args.drainage, source=args.source, test_type=args.test_type)
         if e0 is not None:
             meta["e0"] = e0
@@ -106,6 +115,10 @@ def _cmd_table(args) -> int:
                 strain_tolerance=args.strain_tolerance,
                 strain_noise=args.strain_noise,
                 on_reversal=args.on_reversal,
+                drained_u_tolerance=args.drained_u_tolerance,
+                stage_number=args.stage_number,
+                sheet=sheet,
+                header=header,
                 **meta,
             )
         )
@@ -144,7 +157,7 @@ def _cmd_gdslab(args) -> int:
         _per_file(args.cu, n, "cu"),
         _per_file(args.confinement, n, "confinement", conv=str),
     ):
-        meta = dict(material=args.material, Cu=cu, source=args.source)
+        meta = dict(material=args.material, Cu=cu, source=args.source or "experiment")
         if args.drainage is not None:
             meta["drainage"] = args.drainage
         if args.test_type is not None:
@@ -216,7 +229,7 @@ def _metadata_args(p, files_help: str, *, cu_required: bool = False) -> None:
         metavar="E0",
         help="void ratio at the start of shearing; per file ('nan' to import without one)",
     )
-    p.add_argument("--source", default="experiment")
+    p.add_argument("--source", default=None, help="origin of the tests (default experiment)")
     p.add_argument("--group", default="tests", help="archive group (default tests)")
     _add_output(p, "archive to write (appended to if it exists)")
 
@@ -310,6 +323,31 @@ def register(subparsers) -> None:
         metavar="KPA",
         help="back pressure subtracted from a pore_pressure column (kPa or with units); one, or one per "
         "file (repeat or comma list: 800,500); default: the pore pressure at the start of shearing",
+    )
+    w = t.add_argument_group("workbooks (.xlsx, .xlsm, .xls, .ods)")
+    w.add_argument(
+        "--sheet",
+        action="append",
+        help="sheet to read, by name or 0-based index; one, or one per file (repeat; the same file may be "
+        "given once per sheet); default: the sheet whose names row holds the mapped names",
+    )
+    w.add_argument(
+        "--header",
+        help="KEY=name pairs: header-block keys and the test keys they give (e0, initial_height, "
+        "initial_diameter, Gs, water_content, back_pressure, Cu), e.g. 'void ratio=e0'; default: the keys "
+        "recognised by name (e0, Ho, Do, Gs, w0, ...)",
+    )
+    t.add_argument(
+        "--stage-number",
+        type=float,
+        help="with a column mapped to stage_number: the stage to read (default: the last)",
+    )
+    t.add_argument(
+        "--drained-u-tolerance",
+        type=float,
+        default=DEFAULT_DRAINED_U_TOLERANCE,
+        help="drained tests with a pore pressure column: the largest change of the pore pressure, as a "
+        "fraction of the confinement (default %(default)g)",
     )
     t.set_defaults(func=_cmd_table)
     a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")

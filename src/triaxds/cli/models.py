@@ -9,7 +9,7 @@ from typing import Any
 from ..calibration import DEFAULT_INCREMENTS as CALIBRATION_INCREMENTS
 from ..calibration import CalibrationWarning
 from ..drivers import DEFAULT_INCREMENTS
-from ..exceptions import CalibrationError, ModelError
+from ..exceptions import CalibrationError, ModelError, spelled_for
 from ..io.atomic import refuse_input_as_output
 from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs, number
 
@@ -484,7 +484,8 @@ def _cmd_calibrate(args) -> int:
                 **common,
             )
         res = rr.calibration
-        print("\n".join(rr.steps[:-1]) + ("" if cs is None else "\n(critical states: the archive's /critical_state)"))
+        steps = "\n".join(rr.steps[:-1]) + ("" if cs is None else "\n(critical states: the archive's /critical_state)")
+        print(spelled_for(steps, "cli"))
     else:
         if not args.vary:
             raise CalibrationError("--vary is required (or --recipe)")
@@ -513,7 +514,7 @@ def _cmd_calibrate(args) -> int:
         + f" -> {args.output}, {args.archive}:/{group}"
     )
     if not res.success:
-        print(f"ill-posed: {res.message}")
+        print(spelled_for(f"ill-posed: {res.message}", "cli"))
     if args.recipe:
         _print_recipe_metrics(rr.metrics)
         if args.figure:
@@ -532,7 +533,11 @@ def _print_recipe_metrics(m) -> None:
 
     for k in range(m.sizes["fit"]):
         status = str(m["status"].values[k])
-        value = f"NRMSE {float(m['nrmse'].values[k]):.4f}" if status == "ok" else f"FAILED ({status})"
+        value = (
+            f"NRMSE {float(m['nrmse'].values[k]):.4f}"
+            if status == "ok"
+            else f"FAILED ({status.removeprefix('failed: ')})"
+        )
         print(f"  {m['test_id'].values[k]} {m['curve'].values[k]} ({m['role'].values[k]}): {value}")
     pred = np.asarray(m["role"].values) == "prediction"
     for curve in dict.fromkeys(str(c) for c in m["curve"].values[pred]):

@@ -106,10 +106,23 @@ from .. import schema
 from ..equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from ..exceptions import ReadError, SchemaError
 from ..schema import combine  # noqa: F401  (kept importable from here)
-from .units import as_kpa, convert, norm_unit, ureg
+from .columns import _TRAILING_UNIT, Table, find_column, inline_units, undecorated, unit_token
+from .units import as_kpa, convert
+from .workbooks import is_workbook, read_workbook, workbook_metadata
 
 #: names ``columns`` may map to that are not stored but converted (see the module docstring)
-INPUT_ONLY = ("eps_r", "sigma_a", "sigma_r", "cell_pressure", "pore_pressure", "stress_ratio", "s", "ignore")
+INPUT_ONLY = (
+    "eps_r",
+    "sigma_a",
+    "sigma_r",
+    "axial_stress",
+    "cell_pressure",
+    "pore_pressure",
+    "stress_ratio",
+    "s",
+    "stage_number",
+    "ignore",
+)
 #: the names a column may map to, with their meaning (the command line's help lists them)
 INPUT_NAMES = {
     "eps_a": "axial strain",
@@ -120,19 +133,31 @@ INPUT_NAMES = {
     "e": "void ratio",
     "u": "excess pore pressure (zero at the start of shearing)",
     "pore_pressure": "total pore pressure, back pressure included",
-    "cell_pressure": "total radial (cell) stress sigma_3",
+    "cell_pressure": "total radial (cell) stress sigma_3 (also sigma3, sigma_3)",
+    "axial_stress": "total axial stress sigma_1 (also sigma1, sigma_1): q = sigma_1 - cell_pressure",
+    "time": "time (a date-time column of a workbook: the elapsed time since its first record)",
     "sigma_a": "axial effective stress sigma_1' (also sigma1', sigma_1')",
     "sigma_r": "radial effective stress sigma_3' (also sigma3', sigma_3')",
     "stress_ratio": "sigma_1'/sigma_3' (drained)",
     "s": "MIT mean effective stress (sigma_1' + sigma_3')/2",
+    "stage_number": "the stage each record belongs to (GDS 'Stage Number'): one stage is read, by default the last",
     "ignore": "a column read but not used",
 }
 #: other spellings of input names (``columns={"s1": "sigma1'"}``)
-NAME_ALIASES = {"sigma1'": "sigma_a", "sigma_1'": "sigma_a", "sigma3'": "sigma_r", "sigma_3'": "sigma_r"}
+NAME_ALIASES = {
+    "sigma1'": "sigma_a",
+    "sigma_1'": "sigma_a",
+    "sigma3'": "sigma_r",
+    "sigma_3'": "sigma_r",
+    "sigma1": "axial_stress",
+    "sigma_1": "axial_stress",
+    "sigma3": "cell_pressure",
+    "sigma_3": "cell_pressure",
+}
 #: a void ratio outside this range is no void ratio of a soil (a conversion by a wrong unit, e.g. '%')
 PLAUSIBLE_VOID_RATIO = (0.05, 20.0)
 STRAINS = ("eps_a", "eps_v", "eps_r")
-STRESSES = ("q", "p", "u", "sigma_a", "sigma_r", "cell_pressure", "pore_pressure", "s")
+STRESSES = ("q", "p", "u", "sigma_a", "sigma_r", "axial_stress", "cell_pressure", "pore_pressure", "s")
 #: a record claimed in % whose largest |axial strain| is below this many % is taken as fractions
 MIN_PERCENT_STRAIN = 0.5
 #: largest step back of the axial strain [1] read as measurement noise (module docstring)
@@ -144,8 +169,6 @@ _U0_TOL = 0.02
 _P_TOL = 0.02
 _P_REFUSE = 0.10
 _NUM = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eEdD][+-]?\d+)?$|^[+-]?(nan|NaN|NAN|inf|Inf)$")
-_BRACKETED = re.compile(r"^\s*[\[(](.*)[\])]\s*$")
-_TRAILING_UNIT = re.compile(r"^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$")
 
 
 def _internal_unit(name: str) -> str:
@@ -160,22 +183,6 @@ def _internal_unit(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 # parsing
 # --------------------------------------------------------------------------------------------
-class Table(NamedTuple):
-    """A parsed text table (:func:`parse_table`).
-
-    ``names``: column names (None without a names row); ``units``: per-column units stated by the
-    file (units row, else a trailing unit in the name; None where the file states none; the list is
-    None when no column has one); ``data``: float array (rows x columns, NaN for empty fields);
-    ``lines``: the file line number of each row; ``header``: why no names row was found ('' when one was).
-    """
-
-    names: list | None
-    units: list | None
-    data: np.ndarray
-    lines: np.ndarray
-    header: str = ""
-
-
 def _split(line: str, delimiter: str | None) -> list[str]:
     if delimiter is None:
         return line.split()
@@ -191,39 +198,6 @@ def _guess_delimiter(line: str) -> str | None:
 
 def _is_num(tok: str) -> bool:
     return tok == "" or bool(_NUM.match(tok))
-
-
-#: pint dimensionalities a units-row field may have: stress, strain (1), length, volume, force, time
-_UNIT_DIMS = (
-    "[mass] / [length] / [time] ** 2",
-    "dimensionless",
-    "[length]",
-    "[length] ** 3",
-    "[mass] * [length] / [time] ** 2",
-    "[time]",
-)
-
-
-def unit_token(tok: str) -> tuple[str, bool] | None:
-    """``(unit, strong)`` if ``tok`` reads as a unit of a units row (``[kPa]``, ``(%)``, ``kPa``, ``-``), else None.
-
-    ``strong``: bracketed, a stress, ``%`` or ``-``, i.e. unlikely to be a column name.
-    """
-    t = tok.strip().strip('"')
-    m = _BRACKETED.match(t)
-    inner = (m.group(1) if m else t).strip()
-    if inner in ("", "-", "--", "1"):
-        return "1", bool(m) or inner in ("-", "--")
-    if inner == "%":
-        return "%", True
-    try:
-        q = ureg().Quantity(1.0, norm_unit(inner))
-    except Exception:  # noqa: BLE001 - pint's parser raises many types on text that is no unit (a header cell)
-        return None
-    dim = str(q.dimensionality)
-    if dim not in _UNIT_DIMS:
-        return None
-    return inner, bool(m) or dim == _UNIT_DIMS[0]
 
 
 def _units_row(toks: list[str]) -> list[str | None] | None:
@@ -309,6 +283,8 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
     described in the module docstring.  Empty fields are missing values (NaN).
     """
     path = Path(path)
+    if is_workbook(path):  # a spreadsheet: its records sheet (triaxds.io.workbooks)
+        return read_workbook(path).table
     if delimiter is not None and (not isinstance(delimiter, str) or delimiter == ""):
         # str.split("") would raise a bare ValueError deep inside the parser
         raise ReadError(path, f"delimiter must be a non-empty string or None (guess), got {delimiter!r}")
@@ -357,14 +333,8 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
         if not numeric:
             names, problem = head, ""
         break
-    if names is not None:
-        inline: list[str | None] = []
-        for n in names:
-            m = _TRAILING_UNIT.match(n)
-            tok = unit_token(m.group(2)) if m and m.group(1).strip() else None
-            inline.append(tok[0] if tok else None)
-        if units is None and any(u is not None for u in inline):
-            units = inline
+    if names is not None and units is None:
+        units = inline_units(names)
     if units is not None and names is None and not problem:
         problem = "a units row but no names row above it"
     rows, linenos = [], []
@@ -401,50 +371,6 @@ def _runs(lines: np.ndarray) -> str:
             out.append(f"{s}" if s == ln else f"{s}-{ln}")
             s = None
     return ", ".join(out[:5]) + (" ..." if len(out) > 5 else "")
-
-
-#: characters that decorate a column name without belonging to it (``** eps1``, ``"q"``, ``# time``)
-_DECORATION = ' \t*#"`~|:;,.'
-
-
-def undecorated(name: str) -> str:
-    """A column name without the decoration labs put around it: ``"** eps1"`` -> ``"eps1"``,
-    ``'"q [kPa]"'`` -> ``"q [kPa]"`` (primes, brackets and inner characters are kept)."""
-    return str(name).strip(_DECORATION)
-
-
-def find_column(path, names: list | None, src, ncols: int, target: str, header_problem: str = "") -> int:
-    """Index of the file column ``src`` (a position, a name, a name without its trailing unit, in any case,
-    or without the decoration around it: :func:`undecorated`).  A name not found is an error listing the
-    file's names as they are written."""
-    available = list(names) if names else list(range(ncols))
-    if isinstance(src, (int, np.integer)) or (
-        isinstance(src, str) and src.isdigit() and (names is None or src not in names)
-    ):
-        j = int(src)
-        if not 0 <= j < ncols:
-            raise ReadError(path, f"column position {j} out of range (file has {ncols} columns: {available})", target)
-        return j
-    if names is None:
-        why = f" ({header_problem})" if header_problem else ""
-        raise ReadError(
-            path, f"column {src!r} not found: the file has no names row{why}; use positions 0..{ncols - 1}", target
-        )
-    if src in names:
-        return names.index(src)
-    stems = [(m.group(1).strip() if (m := _TRAILING_UNIT.match(n)) and m.group(1).strip() else n) for n in names]
-    low = str(src).lower()
-    for pool, key in (
-        (stems, str(src)),
-        ([n.lower() for n in names], low),
-        ([s.lower() for s in stems], low),
-        ([undecorated(n).lower() for n in names], undecorated(low)),
-        ([undecorated(s).lower() for s in stems], undecorated(low)),
-    ):
-        hits = [i for i, n in enumerate(pool) if n == key]
-        if len(hits) == 1:
-            return hits[0]
-    raise ReadError(path, f"column {src!r} not found; available columns: {available}", target)
 
 
 # --------------------------------------------------------------------------------------------
@@ -567,6 +493,8 @@ DEFAULT_STRESS_TOLERANCE = 0.02
 #: a compression record's leading samples loaded below this effective stress [kPa] are seating readings
 #: (the 0 kPa reading of an oedometer before its first load increment): dropped and recorded
 DEFAULT_SEATING_STRESS = 1.0
+#: drained triaxial tests: the largest change of the pore pressure during shearing, fraction of sigma_3'
+DEFAULT_DRAINED_U_TOLERANCE = 0.05
 
 
 def first_loading(
@@ -818,9 +746,15 @@ def read_table(
     back_pressure=None,
     stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
     seating_stress: float = DEFAULT_SEATING_STRESS,
+    drained_u_tolerance: float = DEFAULT_DRAINED_U_TOLERANCE,
+    stage_number: float | None = None,
+    sheet: str | int | None = None,
+    header: Mapping | None = None,
     **test_metadata,
 ) -> xr.Dataset:
-    """Read one test from a delimited or whitespace text file (file shapes: module docstring).
+    """Read one test from a delimited or whitespace text file, or from a sheet of a workbook (file shapes:
+    module docstring; workbooks: :mod:`triaxds.io.workbooks`).  A workbook that ``triaxds export --format
+    xlsx`` wrote is read back whole, every test of it (:func:`triaxds.io.export.read_xlsx`).
 
     Parameters
     ----------
@@ -865,6 +799,22 @@ def read_table(
     seating_stress : float
         Compression tests: leading samples loaded below this effective stress [kPa] are seating
         readings, dropped and recorded (default :data:`DEFAULT_SEATING_STRESS` = 1 kPa).
+    drained_u_tolerance : float
+        Drained triaxial tests with a pore pressure column: the largest change of the pore pressure during
+        shearing, as a fraction of the confinement (default 0.05); the change is recorded in the per-test
+        coordinate ``u_drift`` [kPa], and a larger one is a ReadError (the test was not drained).
+    stage_number : float, optional
+        With a column mapped to ``stage_number`` (records of several stages: saturation, consolidation,
+        shearing): the stage to read (default: the last).  Strains are referred to the stage's start
+        (eps' = (eps - eps0) / (1 - eps0)), and an initial e0 from a workbook's header is carried to it,
+        e = (1 + e0)(1 - eps_v0) - 1 (:func:`_select_stage`).
+    sheet : str or int, optional
+        Workbooks: the sheet to read, by name or 0-based index (default: the sheet whose names row holds the
+        mapped names; :func:`triaxds.io.workbooks.choose_sheet`).
+    header : mapping, optional
+        Workbooks: header-block key (as written, ``"Ho [mm]"`` or ``"Ho"``) -> test key it gives (``e0``,
+        ``initial_height``, ``initial_diameter``, ``Gs``, ``water_content``, ``back_pressure``, ``Cu``), over
+        the keys recognised by name (:data:`triaxds.io.workbooks.HEADER_NAMES`).
     **test_metadata
         ``material`` (required), ``test_type`` (default ``"triaxial_compression"``; also
         ``"triaxial_extension"``, ``"isotropic_compression"``, ``"oedometer"``), ``drainage`` (required
@@ -884,15 +834,27 @@ def read_table(
         (what the axial-strain and first-loading checks dropped or held, and why; '' when nothing).
     """
     path = Path(path)
-    tab = parse_table(path, delimiter=delimiter, skiprows=skiprows, comment=comment)
-    meta = _merge_metadata(
-        path, {**test_metadata, "back_pressure": back_pressure}, header_metadata(path, comment=comment)
-    )
+    if is_workbook(path) and _is_triaxds_export(path):
+        return _read_export_workbook(path, columns, units, sheet, test_metadata)
+    if is_workbook(path):
+        if delimiter is not None or skiprows is not None:
+            raise ReadError(path, "delimiter= and skiprows= are for text tables; a workbook is read by its cells")
+        book = read_workbook(path, sheet=sheet, wanted=list(columns or ()))
+        tab, where = book.table, Path(book.where)  # messages name the sheet: file.xls[Data]
+        stated = workbook_metadata(where, book, header, e0_given=test_metadata.get("e0") is not None)
+        if sheet is not None:  # one specimen a sheet: the sheet names the test
+            stated["test_id"] = f"{path.stem}-{book.sheet}"
+    else:
+        if sheet is not None or header is not None:
+            raise ReadError(path, "sheet= and header= are for workbooks (.xlsx, .xlsm, .xls, .ods)")
+        tab, where = parse_table(path, delimiter=delimiter, skiprows=skiprows, comment=comment), path
+        stated = header_metadata(path, comment=comment)
+    meta = _merge_metadata(where, {**test_metadata, "back_pressure": back_pressure}, stated)
     back_pressure = meta.pop("back_pressure", None)
     if columns is None:
-        columns = _default_columns(path, tab)
+        columns = _default_columns(where, tab)
     return table_to_test(
-        path,
+        where,
         tab,
         columns=columns,
         units=units,
@@ -904,8 +866,43 @@ def read_table(
         back_pressure=back_pressure,
         stress_tolerance=stress_tolerance,
         seating_stress=seating_stress,
+        drained_u_tolerance=drained_u_tolerance,
+        stage_number=stage_number,
         **meta,
     )
+
+
+def _is_triaxds_export(path: Path) -> bool:
+    from .export import is_export_workbook
+    from .workbooks import read_sheets
+
+    return is_export_workbook(read_sheets(path))
+
+
+def _read_export_workbook(path: Path, columns, units, sheet, test_metadata: Mapping) -> xr.Dataset:
+    """The tests of a workbook that ``triaxds export --format xlsx`` wrote, read back whole
+    (:func:`triaxds.io.export.read_xlsx`): its names, units and test keys are its own, so a mapping, units or
+    test keys given with it are refused; ``sheet`` picks a group (default ``tests``, else the only one)."""
+    from .export import read_xlsx
+
+    given = [k for k, v in test_metadata.items() if v is not None]
+    if columns or units or given:
+        raise ReadError(
+            path,
+            "a workbook written by triaxds export states its columns, units and test keys; read it without "
+            f"columns=, units= or test keys (given: {sorted(given + ['columns'] * bool(columns) + ['units'] * bool(units))})",
+        )
+    groups = read_xlsx(path)
+    if sheet is not None:
+        key = str(sheet).strip("/")
+        if key not in groups:
+            raise ReadError(path, f"no group {key!r} in the workbook (groups: {sorted(groups)})", "sheet")
+        return groups[key]
+    if "tests" in groups:
+        return groups["tests"]
+    if len(groups) != 1:
+        raise ReadError(path, f"the workbook holds the groups {sorted(groups)}: pick one with sheet=<name>", "sheet")
+    return next(iter(groups.values()))
 
 
 def table_to_test(
@@ -922,6 +919,8 @@ def table_to_test(
     back_pressure=None,
     stress_tolerance: float = DEFAULT_STRESS_TOLERANCE,
     seating_stress: float = DEFAULT_SEATING_STRESS,
+    drained_u_tolerance: float = DEFAULT_DRAINED_U_TOLERANCE,
+    stage_number: float | None = None,
     **test_metadata,
 ) -> xr.Dataset:
     """One test from a parsed :class:`Table` (the work of :func:`read_table` after parsing; its parameters).
@@ -945,6 +944,9 @@ def table_to_test(
     if overrides:
         meta["units_overridden"] = "; ".join(overrides)
     _orient_strains(vals, extension_positive)
+    vals, lines_kept = _select_stage(path, vals, cols.lines, stage_number, meta)
+    meta.pop("_e0_is_initial", None)
+    cols = cols._replace(lines=lines_kept)
     if test_type in schema.COMPRESSION_TYPES:
         return _compression_test(
             path,
@@ -977,6 +979,8 @@ def table_to_test(
     d = _Derivation(path, vals, lines)
     drained = meta["drainage"] == "drained"
     sigma3 = _derive_stresses(d, meta.get("confinement"), back_pressure, targets, drained, check_strain_units)
+    if drained:
+        _check_drained_pore_pressure(d, sigma3, drained_u_tolerance, meta)
     e0 = _derive_volume(d, meta.get("e0"), drained)
     return _assemble_test(path, d, meta, test_type, sigma3, e0, dropped)
 
@@ -1149,6 +1153,41 @@ def _orient_strains(vals: dict, extension_positive: bool | Sequence[str]) -> Non
             vals[name] = -vals[name]
 
 
+def _select_stage(path, vals: dict, lines, want: float | None, meta: dict) -> tuple[dict, np.ndarray]:
+    """The records of one stage (a ``stage_number`` column; ``want``, default the last), with the strains
+    referred to the stage's start and an initial e0 of the header carried to it (``meta`` updated: the
+    stage read, and how e0 was carried); the records unchanged without a stage column."""
+    st = vals.pop("stage_number", None)
+    if st is None:
+        if want is not None:
+            raise ReadError(
+                path, f"stage_number={want:g} asked for, but no column is mapped to 'stage_number'", "stage_number"
+            )
+        return vals, lines
+    stages = sorted(set(st[np.isfinite(st)].tolist()))
+    pick = float(max(stages)) if want is None else float(want)
+    rows = st == pick
+    if not rows.any():
+        raise ReadError(path, f"no records of stage {pick:g} (stages: {[f'{x:g}' for x in stages]})", "stage_number")
+    first = int(np.flatnonzero(rows)[0])
+    out = {k: v[rows] for k, v in vals.items()}
+    meta["stage_number"] = pick
+    if first == 0:
+        return out, lines[rows]
+    for name in ("eps_a", "eps_v", "eps_r"):
+        if name in out:
+            x0 = float(vals[name][first])
+            out[name] = (out[name] - x0) / (1.0 - x0)  # referred to the dimensions at the stage's start
+    if meta.pop("_e0_is_initial", False) and "eps_v" in vals and np.isfinite(meta.get("e0", np.nan)):
+        e_initial, ev0 = float(meta["e0"]), float(vals["eps_v"][first])
+        meta["e0"] = (1.0 + e_initial) * (1.0 - ev0) - 1.0
+        meta["header_used"] = (
+            f"{meta.get('header_used', '')}; e0 = {meta['e0']:.6g} at the start of stage {pick:g} = "
+            f"(1 + e0)(1 - eps_v0) - 1 from the initial e0 = {e_initial:.6g} and eps_v0 = {ev0:.6g} of the earlier stages"
+        )
+    return out, lines[rows]
+
+
 def _clean_axial_strain(
     path, vals: dict, lines, targets, *, extension: bool, extension_positive: bool, tolerance, noise, on_reversal
 ) -> tuple[dict, np.ndarray, str]:
@@ -1287,7 +1326,23 @@ def _pore_and_cell_pressure(d: _Derivation, ub: float):
         else:
             vals["sigma_r"] = s3_series
             d.comments["sigma_r"] = how
+    _from_total_axial_stress(d, cell)
     return cell
+
+
+def _from_total_axial_stress(d: _Derivation, cell) -> None:
+    """q = sigma_1 - sigma_3 from the total axial stress and the cell pressure (the back pressure cancels)."""
+    total = d.vals.pop("axial_stress", None)
+    if total is None:
+        return
+    if cell is None:
+        raise ReadError(
+            d.path, "a total axial stress gives q with the cell pressure: map it to 'cell_pressure'", "axial_stress"
+        )
+    if "q" in d.vals:
+        d.agree(total - cell, d.vals["q"], "axial_stress - cell_pressure and q", "q")
+    else:
+        d.derive("q", total - cell, "q = axial_stress - cell_pressure (total stresses)")
 
 
 def _from_stress_ratio(d: _Derivation, sigma3: float, drained: bool) -> None:
@@ -1359,6 +1414,26 @@ def _check_excess_pore_pressure(d: _Derivation, sigma3: float, drained: bool) ->
             f"the excess pore pressure u starts at {vals['u'][0]:g} kPa, not 0: if the column is "
             "the total pore pressure, map it to 'pore_pressure' (u = pore_pressure minus its "
             "start, or pass back_pressure=)",
+            "u",
+        )
+
+
+def _check_drained_pore_pressure(d: _Derivation, sigma3: float, tolerance: float, meta: dict) -> None:
+    """A drained test's pore pressure stays at the back pressure: its largest change during shearing is
+    recorded in ``meta["u_drift"]`` [kPa]; above ``tolerance`` x sigma_3' the test was not drained."""
+    if "u" not in d.vals:
+        return
+    u = d.vals["u"]
+    k = int(np.argmax(np.abs(u - u[0])))
+    drift = float(u[k] - u[0])
+    meta["u_drift"] = drift
+    if abs(drift) > tolerance * sigma3:
+        raise ReadError(
+            d.path,
+            f"a drained test whose pore pressure changes by {drift:+.4g} kPa at line {d.lines[k]} "
+            f"({100 * abs(drift) / sigma3:.1f} % of the confinement {sigma3:g} kPa, more than "
+            f"drained_u_tolerance = {tolerance:g}): the drainage was not free; import it as undrained or "
+            "raise the tolerance",
             "u",
         )
 
@@ -1504,6 +1579,23 @@ def _effective_radial(path, cell, pore, ub: float, name: str):
     )
 
 
+def _bookkeeping_attrs() -> dict[str, dict[str, str]]:
+    """CF attributes of the per-test coordinates an import may add (a workbook's header keys, the stage read,
+    the drift of a drained test's pore pressure)."""
+    from .workbooks import HEADER_NAMES
+
+    out = {
+        name: {"units": unit, "long_name": long}
+        for name, (_, unit, long) in HEADER_NAMES.items()
+        if name not in _TEST_KEYS
+    }
+    out["u_drift"] = {"units": "kPa", "long_name": "largest change of the pore pressure during drained shearing"}
+    out["stage_number"] = {"long_name": "stage of the file's records that was read"}
+    out["sheet"] = {"long_name": "sheet of the workbook the test was read from"}
+    out["header_used"] = {"long_name": "header-block entries read (key, unit, value, cell) and how e0 was derived"}
+    return out
+
+
 def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
     """The validated one-test dataset of an importer, with the attributes of its bookkeeping coordinates."""
     try:
@@ -1522,6 +1614,9 @@ def _build_one(path, test: dict, comments: Mapping) -> xr.Dataset:
         ds["units_overridden"].attrs = {
             "long_name": "columns whose unit the caller gave over the file's, and both units"
         }
+    for name, attrs in _bookkeeping_attrs().items():
+        if name in ds.variables:
+            ds[name].attrs = attrs
     if "p_check" in ds.variables:
         ds["p_check"].attrs = {
             "units": "1",
