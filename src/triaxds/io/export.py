@@ -505,7 +505,7 @@ def _append(sheet, df: pd.DataFrame) -> None:
 def is_export_workbook(sheets: Mapping[str, list]) -> bool:
     """True for the sheets of a workbook that :func:`to_xlsx` wrote: a sheet ``about`` whose names row starts
     ``sheet, group`` (:func:`triaxds.io.workbooks.read_sheets` gives the sheets)."""
-    about = sheets.get("about")
+    about = sheets.get("about") or []
     return bool(about) and [str(v).strip() for v in about[0][:2]] == ["sheet", "group"]
 
 
