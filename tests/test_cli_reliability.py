@@ -174,6 +174,28 @@ def test_report_to_a_folder_a_read_only_folder_and_a_full_disk(tmp_path, capsys,
     assert not (tmp_path / "r.html").exists()
 
 
+@pytest.mark.skipif(not hasattr(signal, "SIGXFSZ"), reason="POSIX file-size limit")
+@pytest.mark.parametrize("fmt", ["xlsx", "csv"])
+def test_export_on_a_full_disk_says_one_line_and_keeps_the_old_file(tmp_path, archive, fmt):
+    # a file-size limit is a full disk for the process: writes past it fail with EFBIG, as with ENOSPC;
+    # openpyxl saved straight to the file left its zip open, and "Exception ignored ... Traceback" followed
+    target = tmp_path / f"keep.{fmt}"
+    target.write_bytes(b"the user's previous export")
+    script = textwrap.dedent(f"""
+        import resource, signal, sys
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2000, 2000))
+        from triaxds.cli import main
+        sys.exit(main(["export", {str(archive)!r}, "--format", "{fmt}", "--layout", "long", "-o", {str(target)!r}]))
+    """)
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr
+    assert target.read_bytes() == b"the user's previous export"
+    assert not [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")]
+
+
 def test_validate_cleans_up_after_a_killed_writer(tmp_path, capsys, archive):
     p = subprocess.Popen(
         [

@@ -171,6 +171,17 @@ def test_undrained_back_pressure_and_a_drained_test_that_was_not(tmp_path, drain
         triaxds.ReadError, match=r"drained test whose pore pressure changes by .*drained_u_tolerance = 0.05"
     ):
         read_table(f, columns={**LAB_COLUMNS, "e vol": "ignore"}, material="hostun", Cu=2.5, drainage="drained")
+    # a tolerance that is no fraction is refused, not read as "no check" (NaN compares False)
+    for bad in (float("nan"), -1.0):
+        with pytest.raises(triaxds.ReadError, match="drained_u_tolerance must be a fraction"):
+            read_table(
+                f,
+                columns={**LAB_COLUMNS, "e vol": "ignore"},
+                material="hostun",
+                Cu=2.5,
+                drainage="drained",
+                drained_u_tolerance=bad,
+            )
 
 
 def test_export_xlsx_reads_back_through_import_table(tmp_path, drained, capsys):

@@ -928,11 +928,78 @@ def calibrate(
     CalibrationError
         ill-posed calibrations (module docstring), a model that fails at the starting or final values.
     """
-    import lmfit
-
     t0 = time.perf_counter()
     errors = _errors_argument(errors, on_ill_posed)
     check_calibration_name(name)
+    ds, mat = _calibration_tests(model, data, tests, selectors)
+    varied, fixed, tied = _parameter_roles(model, vary, fixed, tied)
+    start_model = _starting_model(model, fixed, mat)
+    start = start_model.params.to_dict()
+    bnds, scales = _varied_bounds(model, varied, bounds, start)
+    problem = _Problem(start_model, ds, curves, weights, n_increments, options)
+    bar = _progress_bar(problem, name) if progress else None
+    pars = _lmfit_parameters(varied, start, tied, bnds)
+    active = varied + list(tied)
+
+    def model_of(p):
+        return with_params(start_model, {k: p[k].value for k in active})
+
+    sims0, cost0 = _starting_evaluation(problem, model_of, pars, model.source)
+    jac = _jac_factory(problem, start_model, varied, tied, scales, {})
+    _screen_influence(problem, jac(pars), scales, varied)
+    mres = _minimize(problem, model_of, pars, method, jac, scales, varied, max_nfev)
+    try:
+        fmodel = model_of(mres.params)
+    except ModelError as exc:
+        raise CalibrationError(f"calibrated parameters are invalid: {exc}") from None
+    simsf = problem.run(fmodel)
+    rf = problem.residual_from_sims(simsf)
+    J = jac(mres.params)
+    if bar is not None:
+        bar.close()
+        problem.bar = None
+    _fill_errors(mres, J, varied)
+    problems = _diagnose(mres, J, scales, varied, bnds, simsf)
+    metrics = _calibration_metrics(problem, sims0, simsf)
+    simulated = None
+    if simulate_result:
+        simulated, failure = _simulate_calibrated(fmodel, ds, n_increments, options)
+        problems += failure
+    result = CalibrationResult(
+        name=str(name),
+        model=fmodel,
+        params=fmodel.params,
+        initial_params=start_model.params,
+        minimizer_result=mres,
+        simulated=simulated,
+        metrics=metrics,
+        success=not problems,
+        message="; ".join(problems) if problems else "calibration well posed and converged",
+        varied=varied,
+        fixed=fixed,
+        tied=tied,
+        bounds=bnds,
+        cost=float(rf @ rf),
+        cost_initial=cost0,
+        nfev=problem.n_model_evals,
+        elapsed_s=time.perf_counter() - t0,
+        method=method,
+        n_increments=int(n_increments),
+        tests=list(problem.ids),
+        normalisation=(
+            "residual = sqrt(w) (sim - data) / (range of the data curve in that test * sqrt(samples)); "
+            "cost = sum of w NRMSE^2 over tests and curves"
+        ),
+        ill_posed=problems,
+        _problem=problem,
+    )
+    _report_ill_posed(result, model.source, errors)
+    return result
+
+
+def _calibration_tests(model, data: xr.Dataset, tests, selectors: dict) -> tuple[xr.Dataset, str]:
+    """Step 1: the model is a parameterised TriaxialModel, the data are valid, and the selected tests
+    are of one material; returns (selected tests, their material)."""
     if not hasattr(model, "params") or not hasattr(model.params, "replace"):
         raise CalibrationError(
             f"calibrate needs a model with a parameter object (a TriaxialModel), got {type(model).__name__}"
@@ -945,6 +1012,12 @@ def calibrate(
     mats = sorted({str(m) for m in ds["material"].values})
     if len(mats) > 1:
         raise CalibrationError(f"one parameter set per material: the selected tests are of {mats}; select one")
+    return ds, mats[0]
+
+
+def _parameter_roles(model, vary, fixed, tied) -> tuple[list[str], dict[str, float], dict[str, str]]:
+    """Step 2: (varied, fixed, tied) under the model's own names, each parameter in one role, set in
+    the model's parameter set, and every tied expression arithmetic on its names."""
     vary = [vary] if isinstance(vary, str) else list(vary or [])
     if not vary:
         raise CalibrationError("no parameter to vary")
@@ -965,15 +1038,24 @@ def calibrate(
             raise CalibrationError(
                 f"parameter '{k}' is not set in this {model.source} parameter set (set: {list(current)})"
             )
+    return varied, fixed, tied
+
+
+def _starting_model(model, fixed: dict, material: str):
+    """Step 3: the model with the fixed values set, belonging to the data's material."""
     try:
         start_model = with_params(model, fixed) if fixed else model
     except ModelError as exc:
         raise CalibrationError(f"fixed values: {exc}") from None
-    mat = mats[0]
-    if getattr(start_model, "material", None) not in (None, "", mat):
+    if getattr(start_model, "material", None) not in (None, "", material):
         start_model = copy.copy(start_model)
-        start_model.material = mat  # the calibrated set belongs to the data's material
-    start = start_model.params.to_dict()
+        start_model.material = material  # the calibrated set belongs to the data's material
+    return start_model
+
+
+def _varied_bounds(model, varied: list[str], bounds, start: dict) -> tuple[dict, dict]:
+    """Step 4: ({name: (lower, upper)}, {name: scale}) of the varied parameters: the user's bounds,
+    else :func:`default_bounds`; the scale is the starting magnitude (half the range at 0)."""
     user_bounds = {resolve_name(k, model): v for k, v in (bounds or {}).items()}
     unused = sorted(set(user_bounds) - set(varied))
     if unused:
@@ -992,14 +1074,21 @@ def calibrate(
         _check_bounds(model, k, lo, hi, start[k])
         bnds[k] = (lo, hi)
         scales[k] = abs(start[k]) if start[k] != 0 else ((hi - lo) / 2 if np.isfinite(hi - lo) else 1.0)
+    return bnds, scales
 
-    problem = _Problem(start_model, ds, curves, weights, n_increments, options)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(desc=f"calibrate {name}", unit="eval")
-        problem.bar = bar
+def _progress_bar(problem, name: str):
+    """A tqdm counter of the model evaluations, attached to the problem."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(desc=f"calibrate {name}", unit="eval")
+    problem.bar = bar
+    return bar
+
+
+def _lmfit_parameters(varied: list[str], start: dict, tied: dict, bnds: dict):
+    """Step 5: the lmfit Parameters: varied (bounded), held, and tied by expression."""
+    import lmfit
 
     pars = lmfit.Parameters()
     # varied first, in the caller's order: lmfit's var_names (the Jacobian's columns) follow it
@@ -1017,14 +1106,12 @@ def calibrate(
         pars.update_constraints()
     except Exception as exc:  # noqa: BLE001 - as above: evaluating the tied expressions can raise anything
         raise CalibrationError(f"tied parameters: {exc}") from None
-    active = varied + list(tied)
+    return pars
 
-    def values_of(p):
-        return {k: p[k].value for k in active}
 
-    def model_of(p):
-        return with_params(start_model, values_of(p))
-
+def _starting_evaluation(problem, model_of, pars, source: str) -> tuple[list, float]:
+    """Step 6: the simulated curves and the cost at the starting values; a model that fails there
+    cannot be calibrated from them."""
     try:
         m0 = model_of(pars)
     except ModelError as exc:
@@ -1033,12 +1120,13 @@ def calibrate(
     if any(not np.isfinite(v).all() for v in sims0):
         bad = sorted({problem.ids[c.test] for c, v in zip(problem.curves, sims0) if not np.isfinite(v).all()})
         why = f": {problem.last_error}" if problem.last_error else ""
-        raise CalibrationError(f"{model.source} fails (or liquefies) at the starting parameters for test(s) {bad}{why}")
+        raise CalibrationError(f"{source} fails (or liquefies) at the starting parameters for test(s) {bad}{why}")
     r0 = problem.residual_from_sims(sims0)
-    cost0 = float(r0 @ r0)
-    holder: dict = {}
-    jac = _jac_factory(problem, start_model, varied, tied, scales, holder)
-    J0 = jac(pars)
+    return sims0, float(r0 @ r0)
+
+
+def _screen_influence(problem, J0, scales: dict, varied: list[str]) -> None:
+    """Step 7: refuse parameters without influence on the chosen curves at the starting values."""
     infl = _influence(J0, scales, varied)
     top = float(infl.max())
     dead = [k for k, s in zip(varied, infl) if not s > INFLUENCE_RTOL * top or top == 0.0]
@@ -1050,6 +1138,12 @@ def calibrate(
             "tests; fix them or add tests that depend on them"
         )
 
+
+def _minimize(problem, model_of, pars, method: str, jac, scales: dict, varied: list[str], max_nfev):
+    """Step 8: lmfit's minimisation of the residual (the analytic-by-difference Jacobian where the
+    method takes one); an invalid parameter combination is a failed evaluation, not an error."""
+    import lmfit
+
     def resid(p):
         try:
             return problem.residual(model_of(p))
@@ -1058,7 +1152,7 @@ def calibrate(
             return np.full(problem.ndata, FAIL_RESIDUAL / math.sqrt(problem.ndata))
 
     mini = lmfit.Minimizer(resid, pars, nan_policy="raise")
-    kws = {}
+    kws: dict = {}
     if method == "least_squares":
         kws = {"jac": jac, "x_scale": np.array([scales[k] for k in varied]), "max_nfev": max_nfev}
     elif method == "leastsq":
@@ -1066,29 +1160,27 @@ def calibrate(
     elif max_nfev is not None:
         kws = {"max_nfev": max_nfev}
     try:
-        mres = mini.minimize(method=method, **kws)
+        return mini.minimize(method=method, **kws)
     except (ValueError, TypeError) as exc:
         raise CalibrationError(f"lmfit method {method!r} failed: {exc}") from None
-    final_vals = values_of(mres.params)
-    try:
-        fmodel = with_params(start_model, final_vals)
-    except ModelError as exc:
-        raise CalibrationError(f"calibrated parameters are invalid: {exc}") from None
-    simsf = problem.run(fmodel)
-    rf = problem.residual_from_sims(simsf)
-    J = jac(mres.params)
-    if bar is not None:
-        bar.close()
-        problem.bar = None
-    _fill_errors(mres, J, varied)
+
+
+def _diagnose(mres, J, scales: dict, varied: list[str], bnds: dict, simsf) -> list[str]:
+    """Step 9: what makes the calibration ill-posed (parameters on bounds, not identifiable, a model
+    that fails at the calibrated values, a solver that did not converge)."""
     problems = _ill_posed_after(mres, J, scales, varied, bnds)
     if any(not np.isfinite(v).all() for v in simsf):
         problems.append("the calibrated model fails (or liquefies) on some test")
     if not mres.success:
         problems.append(f"the solver did not converge ({mres.message})")
+    return problems
+
+
+def _calibration_metrics(problem, sims0, simsf) -> xr.Dataset:
+    """Step 10: the NRMSE of every fitted curve, calibrated and at the starting values."""
     m_start, m_end = problem.metrics(sims0), problem.metrics(simsf)
     fit = np.arange(len(problem.curves))
-    metrics = xr.Dataset(
+    return xr.Dataset(
         {
             "nrmse": (
                 ("fit",),
@@ -1125,50 +1217,29 @@ def calibrate(
             ),
         },
     )
-    simulated = None
-    if simulate_result:
-        from .drivers import simulate
 
-        try:
-            simulated = simulate(fmodel, ds, n_increments=n_increments, **(options or {}))
-        except TriaxdsError as exc:
-            problems.append(f"simulation of the calibrated tests failed: {exc}")
-    result = CalibrationResult(
-        name=str(name),
-        model=fmodel,
-        params=fmodel.params,
-        initial_params=start_model.params,
-        minimizer_result=mres,
-        simulated=simulated,
-        metrics=metrics,
-        success=not problems,
-        message="; ".join(problems) if problems else "calibration well posed and converged",
-        varied=varied,
-        fixed=fixed,
-        tied=tied,
-        bounds=bnds,
-        cost=float(rf @ rf),
-        cost_initial=cost0,
-        nfev=problem.n_model_evals,
-        elapsed_s=time.perf_counter() - t0,
-        method=method,
-        n_increments=int(n_increments),
-        tests=list(problem.ids),
-        normalisation=(
-            "residual = sqrt(w) (sim - data) / (range of the data curve in that test * sqrt(samples)); "
-            "cost = sum of w NRMSE^2 over tests and curves"
-        ),
-        ill_posed=problems,
-        _problem=problem,
-    )
-    if problems:
-        msg = f"calibration {name!r} of {model.source} is ill-posed: " + "; ".join(problems) + _remedy(problems, result)
-        if errors == "raise":
-            exc = CalibrationError(msg)
-            exc.result = result
-            raise exc
-        warnings.warn(msg, CalibrationWarning, stacklevel=2)
-    return result
+
+def _simulate_calibrated(fmodel, ds: xr.Dataset, n_increments: int, options) -> tuple[xr.Dataset | None, list[str]]:
+    """Step 11: the calibrated tests simulated by :func:`triaxds.drivers.simulate`, or why not."""
+    from .drivers import simulate
+
+    try:
+        return simulate(fmodel, ds, n_increments=n_increments, **(options or {})), []
+    except TriaxdsError as exc:
+        return None, [f"simulation of the calibrated tests failed: {exc}"]
+
+
+def _report_ill_posed(result, source: str, errors: str) -> None:
+    """Step 12: an ill-posed result raises (the result attached as ``exc.result``) or warns."""
+    problems = result.ill_posed
+    if not problems:
+        return
+    msg = f"calibration {result.name!r} of {source} is ill-posed: " + "; ".join(problems) + _remedy(problems, result)
+    if errors == "raise":
+        exc = CalibrationError(msg)
+        exc.result = result
+        raise exc
+    warnings.warn(msg, CalibrationWarning, stacklevel=3)
 
 
 def _remedy(problems: list[str], result) -> str:

@@ -262,8 +262,10 @@ def register(subparsers) -> None:
     imp = subparsers.add_parser("import", help="import lab, DEM, AGS4 or GDSLAB files into an archive")
     sub = imp.add_subparsers(dest="import_kind", metavar="KIND", parser_class=type(imp))
     imp.set_defaults(func=lambda args: (imp.print_help(), 2)[1])
-    t = sub.add_parser("table", help="delimited/whitespace text tables (one test per file)")
-    _metadata_args(t, "text files, one test each")
+    t = sub.add_parser(
+        "table", help="text tables (delimited or whitespace) and workbooks (.xls, .xlsx, .ods), one test per file"
+    )
+    _metadata_args(t, "text tables or workbooks (.xls, .xlsx, .ods), one test each")
     t.add_argument(
         "--columns",
         help="FILECOLUMN=name pairs, e.g. eps1=eps_a,q=q,epsv=eps_v (default: the "

@@ -135,7 +135,7 @@ def register_simulate(subparsers) -> None:
     """Add the ``simulate`` verb."""
     p = subparsers.add_parser(
         "simulate",
-        help="simulate triaxial tests with Model-Cu or Model-Ig",
+        help="simulate triaxial tests with Model-Cu, Model-Ig or NorSand",
         description="Simulate drained or undrained triaxial compression tests with a constitutive model and "
         "write them to an archive group /simulations/<model>.",
     )
@@ -229,7 +229,7 @@ def register_calibrate(subparsers) -> None:
     """Add the ``calibrate`` verb."""
     p = subparsers.add_parser(
         "calibrate",
-        help="calibrate Model-Cu or Model-Ig parameters on tests of an archive",
+        help="calibrate Model-Cu, Model-Ig or NorSand parameters on tests of an archive",
         description="Fit model parameters by least squares to tests of an archive's /tests group (curves "
         "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
         "by its data range); write the parameters as TOML (usable by 'triaxds simulate --params') "

@@ -442,7 +442,7 @@ def _oedometer_dataset(
     which keeps the first loading branch and records what was dropped in ``dropped_samples``.
     """
     from .. import schema
-    from .tables import DEFAULT_STRESS_TOLERANCE, first_loading
+    from .records import DEFAULT_STRESS_TOLERANCE, first_loading
 
     cons = _group(path, tables, "CONS")
     if cons is None:

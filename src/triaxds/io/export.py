@@ -41,9 +41,12 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import functools
+import gc
 import io
 import math
 import re
+import sys
+import tempfile
 import warnings
 import zipfile
 from collections.abc import Mapping
@@ -473,9 +476,46 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
     for name, df in sheets.items():
         _append(book.create_sheet(name), df)
     _append(book.create_sheet("about"), pd.concat([info, pd.DataFrame({"sheet": [""]}), head], ignore_index=True))
-    with atomic_path(path) as tmp:
-        book.save(tmp)
+    # saved to memory first: openpyxl's zip file, left open by a full disk, would complain at exit
+    buffer = io.BytesIO()
+    failure = _save_book(book, buffer)
+    with atomic_path(path) as tmp:  # a failure raised in here is named as the file system's own errors are
+        if isinstance(failure, OSError):
+            raise failure
+        if failure is not None:
+            raise ArchiveError(
+                f"{path}: the workbook could not be written ({failure}); openpyxl "
+                f"stages its sheets in the temporary folder {tempfile.gettempdir()}: is that disk full?"
+            )
+        Path(tmp).write_bytes(buffer.getvalue())
     return path
+
+
+def _save_book(book, buffer) -> Exception | None:
+    """Save an openpyxl workbook to ``buffer``; return None or the exception that stopped it.
+
+    openpyxl stages each sheet in a temporary file through a generator; when a write fails (a full
+    temporary disk), the abandoned generator reports "Exception ignored ... Traceback" when it is
+    collected.  It is collected here, with that report silenced, so that the caller's one-line error
+    is all the user sees.
+    """
+    try:
+        book.save(buffer)
+        return None
+    except Exception as exc:  # noqa: BLE001 - lxml's SerialisationError (IO_ENOSPC, ...) is not an OSError
+        # a copy without the traceback, whose frames hold openpyxl's open zip file and sheet generators
+        failure: Exception = (
+            OSError(exc.errno, exc.strerror, exc.filename)
+            if isinstance(exc, OSError)
+            else RuntimeError(f"{type(exc).__name__}: {exc}")
+        )
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    return failure
 
 
 def _append(sheet, df: pd.DataFrame) -> None:

@@ -36,7 +36,8 @@ import xarray as xr
 from .. import schema
 from ..equations import void_ratio_from_strain
 from ..exceptions import ReadError, SchemaError
-from .tables import DEFAULT_STRAIN_TOLERANCE, DEFAULT_STRESS_TOLERANCE, monotonic_strain, parse_table
+from .records import DEFAULT_STRAIN_TOLERANCE, DEFAULT_STRESS_TOLERANCE, monotonic_strain
+from .tables import parse_table
 from .units import as_kpa, convert
 
 _UNIT = re.compile(r"^(.*?)\s*\(([^)]*)\)\s*$")

@@ -107,6 +107,16 @@ from ..equations import void_ratio_from_strain, volumetric_strain_from_void_rati
 from ..exceptions import ReadError, SchemaError
 from ..schema import combine  # noqa: F401  (kept importable from here)
 from .columns import _TRAILING_UNIT, Table, find_column, inline_units, undecorated, unit_token
+from .records import (  # noqa: F401  (the cleaning step; kept importable from here)
+    DEFAULT_SEATING_STRESS,
+    DEFAULT_STRAIN_TOLERANCE,
+    DEFAULT_STRESS_TOLERANCE,
+    ON_REVERSAL,
+    STRAIN_NOISE,
+    _runs,
+    first_loading,
+    monotonic_strain,
+)
 from .units import as_kpa, convert
 from .workbooks import is_workbook, read_workbook, workbook_metadata
 
@@ -160,10 +170,6 @@ STRAINS = ("eps_a", "eps_v", "eps_r")
 STRESSES = ("q", "p", "u", "sigma_a", "sigma_r", "axial_stress", "cell_pressure", "pore_pressure", "s")
 #: a record claimed in % whose largest |axial strain| is below this many % is taken as fractions
 MIN_PERCENT_STRAIN = 0.5
-#: largest step back of the axial strain [1] read as measurement noise (module docstring)
-DEFAULT_STRAIN_TOLERANCE = 1e-3
-STRAIN_NOISE = ("drop", "keep")
-ON_REVERSAL = ("error", "truncate", "envelope")
 #: an excess pore pressure whose first sample exceeds this fraction of the confinement is not excess
 _U0_TOL = 0.02
 _P_TOL = 0.02
@@ -280,7 +286,8 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
 
     Header lines are the lines before the first line whose fields are all numbers (blank lines are
     skipped everywhere); the names row, an optional units row and the splitting of header lines are
-    described in the module docstring.  Empty fields are missing values (NaN).
+    described in the module docstring.  Empty fields are missing values (NaN).  The steps:
+    :func:`_body_lines` -> :func:`_first_data_line` -> :func:`_header_rows` -> :func:`_data_rows`.
     """
     path = Path(path)
     if is_workbook(path):  # a spreadsheet: its records sheet (triaxds.io.workbooks)
@@ -288,13 +295,26 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
     if delimiter is not None and (not isinstance(delimiter, str) or delimiter == ""):
         # str.split("") would raise a bare ValueError deep inside the parser
         raise ReadError(path, f"delimiter must be a non-empty string or None (guess), got {delimiter!r}")
-    text = read_input_text(path)
-    lines = text.splitlines()
+    body = _body_lines(path, skiprows)
+    first, delim = _first_data_line(path, body, delimiter, comment)
+    ncol = len(_split(body[first][1].strip(), delim))
+    names, units, problem = _header_rows(path, body[:first], delim, ncol, comment)
+    rows, linenos = _data_rows(path, body[first:], delim, ncol, comment, names)
+    return Table(names, units, np.array(rows, dtype=float), np.array(linenos), problem)
+
+
+def _body_lines(path: Path, skiprows) -> list[tuple[int, str]]:
+    """The non-blank lines after ``skiprows``, with their 1-based line numbers."""
+    lines = read_input_text(path).splitlines()
     start = int(skiprows or 0)
     body = [(i + 1, ln) for i, ln in enumerate(lines) if i >= start and ln.strip()]
     if not body:
         raise ReadError(path, "empty file (no data lines)")
-    first = None
+    return body
+
+
+def _first_data_line(path: Path, body, delimiter, comment) -> tuple[int, str | None]:
+    """Index in ``body`` of the first line whose fields are all numbers, and its delimiter."""
     for k, (_, ln) in enumerate(body):
         s = ln.strip()
         if comment and s.startswith(comment):
@@ -302,17 +322,21 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
         d = delimiter if delimiter is not None else _guess_delimiter(s)
         toks = _split(s, d)
         if toks and all(_is_num(t) for t in toks) and any(t for t in toks):
-            first, delim = k, d
-            break
-    if first is None:
-        raise ReadError(path, "no numeric data lines found (only header or text)")
-    data_line = body[first][1]
-    ncol = len(_split(data_line.strip(), delim))
+            return k, d
+    raise ReadError(path, "no numeric data lines found (only header or text)")
+
+
+def _header_rows(path: Path, header, delim, ncol: int, comment):
+    """(names, units, problem) from the header lines, read upwards from the data.
+
+    The first line above the data that splits into ``ncol`` fields of units is the units row; the
+    next one of text is the names row.  ``problem`` says why no names row was found ('' when found).
+    """
     names: list[str] | None = None
     units: list[str | None] | None = None
     problem = ""
     ref = None  # a units row, once found, shows the column positions of names with single blanks
-    for lineno, ln in reversed(body[:first]):
+    for lineno, ln in reversed(header):
         s = _strip_comment(ln, comment)
         if not s:
             continue
@@ -337,8 +361,13 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
         units = inline_units(names)
     if units is not None and names is None and not problem:
         problem = "a units row but no names row above it"
+    return names, units, problem
+
+
+def _data_rows(path: Path, data, delim, ncol: int, comment, names) -> tuple[list[list[float]], list[int]]:
+    """The numbers of the data lines (an empty field is NaN) and their line numbers."""
     rows, linenos = [], []
-    for lineno, ln in body[first:]:
+    for lineno, ln in data:
         s = ln.strip()
         if comment and s.startswith(comment):
             continue
@@ -347,30 +376,19 @@ def parse_table(path, *, delimiter=None, skiprows=None, comment="#") -> Table:
             toks = toks[:ncol]
         if len(toks) != ncol:
             raise ReadError(path, f"line {lineno}: {len(toks)} fields, expected {ncol}")
-        vals = []
-        for j, t in enumerate(toks):
-            if t == "":
-                vals.append(np.nan)
-                continue
-            if not _NUM.match(t):
-                col = names[j] if names else j
-                raise ReadError(path, f"line {lineno}: text {t!r} in numeric column {col!r}", str(col))
-            vals.append(float(t.replace("d", "e").replace("D", "e")))
-        rows.append(vals)
+        rows.append([_number(path, lineno, j, t, names) for j, t in enumerate(toks)])
         linenos.append(lineno)
-    return Table(names, units, np.array(rows, dtype=float), np.array(linenos), problem)
+    return rows, linenos
 
 
-def _runs(lines: np.ndarray) -> str:
-    """'12-15, 20' from sorted line numbers."""
-    out, s = [], None
-    for i, ln in enumerate(lines):
-        if s is None:
-            s = ln
-        if i + 1 == len(lines) or lines[i + 1] != ln + 1:
-            out.append(f"{s}" if s == ln else f"{s}-{ln}")
-            s = None
-    return ", ".join(out[:5]) + (" ..." if len(out) > 5 else "")
+def _number(path: Path, lineno: int, j: int, token: str, names) -> float:
+    """One field of a data line as a float ('' is NaN; Fortran's 1.0d3 is read)."""
+    if token == "":
+        return np.nan
+    if not _NUM.match(token):
+        col = names[j] if names else j
+        raise ReadError(path, f"line {lineno}: text {token!r} in numeric column {col!r}", str(col))
+    return float(token.replace("d", "e").replace("D", "e"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -394,242 +412,8 @@ def excess_pore_pressure(pore, back_pressure=None):
     return pore - ub
 
 
-def monotonic_strain(
-    eps_a,
-    *,
-    tolerance: float = DEFAULT_STRAIN_TOLERANCE,
-    noise: str = "drop",
-    on_reversal: str = "error",
-    path=None,
-    lines=None,
-    field: str = "eps_a",
-):
-    """Samples to keep and the axial strain to store for a record with strain noise (module docstring).
-
-    A sample whose strain is below the running maximum by at most ``tolerance`` [1] is noise: dropped
-    (``noise="drop"``) or kept with the strain held at the running maximum (``"keep"``).  A larger step
-    back is a reversal: :class:`ReadError` (``on_reversal="error"``), the record is cut before it
-    (``"truncate"``: the first loading branch), or the samples back by more than the tolerance are
-    left out and the loading after them kept (``"envelope"``: the unload-reload loops left out).
-
-    Returns
-    -------
-    keep : bool array (samples kept), eps : the stored strains of the kept samples, note : text
-        recording what was done ('' when nothing), n : number of samples dropped or held.
-    """
-    if noise not in STRAIN_NOISE:
-        raise ReadError(path, f"strain_noise must be one of {list(STRAIN_NOISE)}, got {noise!r}", field)
-    if on_reversal not in ON_REVERSAL:
-        raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
-    if not (np.isfinite(tolerance) and tolerance >= 0):
-        raise ReadError(path, f"strain_tolerance must be a non-negative strain, got {tolerance!r}", field)
-    eps = np.asarray(eps_a, float).copy()
-    lines = np.arange(1, eps.size + 1) if lines is None else np.asarray(lines)
-    keep = np.ones(eps.size, bool)
-    top, itop = -np.inf, 0
-    noisy, backs, looped, cut = [], [], [], None
-    for i, x in enumerate(eps):
-        if x >= top:
-            top, itop = x, i
-            continue
-        back = top - x
-        if back <= tolerance * (1 + 1e-9):
-            noisy.append(i)
-            backs.append(back)
-            continue
-        if on_reversal == "error":
-            raise ReadError(
-                path,
-                f"axial strain reverses at line {lines[i]}: {top:.6g} (line {lines[itop]}) -> "
-                f"{x:.6g}, a step back of {back:.3g} > the noise tolerance {tolerance:g} "
-                "(unloading or a cyclic stage?); triaxds stores monotonic loading: pass "
-                "on_reversal='truncate' to keep the first loading branch, on_reversal='envelope' to "
-                "leave the unload-reload loops out, or a larger strain_tolerance if this is noise",
-                field,
-            )
-        if on_reversal == "envelope":
-            looped.append(i)
-            continue
-        cut = itop + 1
-        break
-    notes = []
-    if noisy:
-        idx = np.array(noisy)
-        what = "dropped" if noise == "drop" else "kept with eps_a held at the largest strain before them"
-        notes.append(
-            f"{idx.size} sample(s) at line(s) {_runs(lines[idx])} {what}: axial strain stepped back by "
-            f"{min(backs):.2g}-{max(backs):.2g} (measurement noise, <= tolerance {tolerance:g})"
-        )
-        if noise == "drop":
-            keep[idx] = False
-        else:
-            eps = np.maximum.accumulate(eps)
-    if cut is not None:
-        keep[cut:] = False
-        notes.append(
-            f"{eps.size - cut} sample(s) from line {lines[cut]} on dropped: the axial strain reverses "
-            f"there (first loading branch kept, on_reversal='truncate')"
-        )
-    if looped:
-        idx = np.array(looped)
-        keep[idx] = False
-        notes.append(
-            f"{idx.size} sample(s) of unload-reload loops at line(s) {_runs(lines[idx])} dropped: the axial "
-            f"strain is back by more than the tolerance there (virgin loading kept, on_reversal='envelope')"
-        )
-    n = int((~keep).sum()) + (len(noisy) if noise == "keep" else 0)
-    return keep, eps[keep], "; ".join(notes), n
-
-
-# --------------------------------------------------------------------------------------------
-# first loading of a compression test
-# --------------------------------------------------------------------------------------------
-#: largest step back of the loading stress of a compression test read as noise, relative to the largest
-#: stress reached so far [1]: a load-cell or pressure-transducer reading wanders by well under 1 %; an
-#: unloading stage steps back by a factor (oedometer decrements halve or quarter the load)
-DEFAULT_STRESS_TOLERANCE = 0.02
-
-
-#: a compression record's leading samples loaded below this effective stress [kPa] are seating readings
-#: (the 0 kPa reading of an oedometer before its first load increment): dropped and recorded
-DEFAULT_SEATING_STRESS = 1.0
 #: drained triaxial tests: the largest change of the pore pressure during shearing, fraction of sigma_3'
 DEFAULT_DRAINED_U_TOLERANCE = 0.05
-
-
-def first_loading(
-    stress,
-    *,
-    tolerance: float = DEFAULT_STRESS_TOLERANCE,
-    noise: str = "drop",
-    on_reversal: str = "error",
-    path=None,
-    lines=None,
-    field: str = "sigma_a",
-    seating_stress: float = DEFAULT_SEATING_STRESS,
-):
-    """Samples of the first loading branch of a compression test (isotropic, oedometer).
-
-    Leading samples loaded below ``seating_stress`` [kPa] are seating readings (the 0 kPa reading before
-    the first load increment): dropped and recorded.  A sample whose loading stress lies below the
-    largest reached so far by at most ``tolerance`` [1] of it is noise (dropped, or kept with
-    ``noise="keep"``); a larger step back is an unloading stage.  Cyclic loading (unloading-reloading)
-    is out of the scope of triaxds: an unloading stage is a :class:`ReadError` that says so, unless
-    ``on_reversal="truncate"``, which keeps the first loading branch, or ``"envelope"``, which keeps the
-    virgin loading (every sample loaded beyond all earlier ones: the unload-reload loops left out, the
-    loading after them kept); what was dropped is recorded (never silently).
-
-    Returns
-    -------
-    keep : bool array of the samples kept, note : text recording what was done ('' when nothing)
-    """
-    s = np.asarray(stress, float)
-    if not (np.isfinite(tolerance) and 0 <= tolerance < 1):
-        raise ReadError(path, f"stress_tolerance must be a fraction in [0, 1), got {tolerance!r}", field)
-    if not (np.isfinite(seating_stress) and seating_stress >= 0):
-        raise ReadError(path, f"seating_stress must be a stress >= 0 kPa, got {seating_stress!r}", field)
-    if on_reversal not in ON_REVERSAL:
-        raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
-    lines = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
-    n_seat = _seating_rows(s, seating_stress)
-    keep = np.ones(s.size, bool)
-    keep[:n_seat] = False
-    notes = []
-    if n_seat:
-        notes.append(
-            f"{n_seat} seating sample(s) at line(s) {_runs(lines[:n_seat])} dropped: {field} below "
-            f"{seating_stress:g} kPa before loading"
-        )
-    rest, note = _first_loading_branch(s[n_seat:], tolerance, noise, on_reversal, path, lines[n_seat:], field)
-    keep[n_seat:] = rest
-    return keep, "; ".join(notes + ([note] if note else []))
-
-
-def _seating_rows(s: np.ndarray, seating_stress: float) -> int:
-    """The number of leading samples loaded below ``seating_stress`` (all of them: none is loaded)."""
-    below = s < seating_stress
-    return int(np.argmin(below)) if not below.all() else s.size
-
-
-def _first_loading_branch(s, tolerance, noise, on_reversal, path, lines, field):
-    """(keep, note) of :func:`first_loading` after the seating samples.  An unloading (down to 0 kPa, say) is
-    judged as such first; what is kept must then be loaded by a positive stress."""
-    if s.size == 0:
-        raise ReadError(path, f"no sample of {field} above the seating stress: the record is never loaded", field)
-    if not s[0] > 0:
-        raise ReadError(
-            path,
-            f"the loading stress {field} is {s[0]:g} kPa at line {lines[0]}: a compression test is loaded by a "
-            "positive effective stress (leading samples below seating_stress are dropped as seating)",
-            field,
-        )
-    top = np.maximum.accumulate(s)
-    itop = np.array([int(np.flatnonzero(s[: k + 1] == top[k])[-1]) for k in range(s.size)])
-    back = 1.0 - s / top
-    big = np.flatnonzero(back > tolerance * (1 + 1e-9))
-    notes = []
-    keep = np.ones(s.size, bool)
-    if big.size:
-        k = int(big[0])
-        j = int(itop[k])
-        if on_reversal == "error":
-            raise ReadError(
-                path,
-                f"an unloading stage at line {lines[k]}: {field} falls from {s[j]:g} kPa (line "
-                f"{lines[j]}) to {s[k]:g} kPa; cyclic loading (unloading-reloading) is out of the "
-                "scope of triaxds, which stores first loading: pass on_reversal='truncate' to keep "
-                "the first loading branch, or on_reversal='envelope' to keep the virgin loading "
-                "(the unload-reload loops left out)",
-                field,
-            )
-        if on_reversal == "truncate":
-            keep[j + 1 :] = False
-            notes.append(
-                f"{s.size - j - 1} sample(s) from line {lines[j + 1]} on dropped: {field} falls from {s[j]:g} "
-                f"to {s[k]:g} kPa there (an unloading stage; first loading kept, on_reversal='truncate')"
-            )
-        else:
-            loop = ~_virgin(s, tolerance)
-            keep &= ~loop
-            notes.append(
-                f"{int(loop.sum())} sample(s) of unload-reload loops at line(s) {_runs(lines[loop])} dropped "
-                f"(virgin loading kept, on_reversal='envelope')"
-            )
-    noisy = np.flatnonzero(keep & (back > 0))
-    if noisy.size:
-        notes.append(
-            f"{noisy.size} sample(s) at line(s) {_runs(lines[noisy])} "
-            f"{'dropped' if noise == 'drop' else 'kept'}: {field} stepped back by at most "
-            f"{100 * back[noisy].max():.2g} % (noise, <= tolerance {100 * tolerance:g} %)"
-        )
-        if noise == "drop":
-            keep[noisy] = False
-    bad = np.flatnonzero(keep & ~(s > 0))
-    if bad.size:
-        j = int(bad[0])
-        raise ReadError(
-            path,
-            f"the loading stress {field} is {s[j]:g} kPa at line {lines[j]}: a compression test is loaded by a "
-            "positive effective stress",
-            field,
-        )
-    return keep, "; ".join(notes)
-
-
-def _virgin(s: np.ndarray, tolerance: float) -> np.ndarray:
-    """Samples on the virgin loading curve: not below the largest earlier stress by more than
-    ``tolerance`` of it, and not on a reload below the largest stress reached before the last unloading."""
-    out = np.ones(s.size, bool)
-    top = -np.inf
-    unloaded = False
-    for i, x in enumerate(s):
-        if x > top or (x == top and not unloaded):  # a reload back to the largest stress is still the loop
-            top = x
-            unloaded = False
-        elif 1.0 - x / top > tolerance * (1 + 1e-9):
-            unloaded = True
-        out[i] = not unloaded
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -1421,6 +1205,10 @@ def _check_excess_pore_pressure(d: _Derivation, sigma3: float, drained: bool) ->
 def _check_drained_pore_pressure(d: _Derivation, sigma3: float, tolerance: float, meta: dict) -> None:
     """A drained test's pore pressure stays at the back pressure: its largest change during shearing is
     recorded in ``meta["u_drift"]`` [kPa]; above ``tolerance`` x sigma_3' the test was not drained."""
+    if not (np.isfinite(tolerance) and tolerance >= 0):  # NaN would switch the check off without a word
+        raise ReadError(
+            d.path, f"drained_u_tolerance must be a fraction of the confinement >= 0, got {tolerance!r}", "u"
+        )
     if "u" not in d.vals:
         return
     u = d.vals["u"]
