@@ -1664,21 +1664,51 @@ def _phi_mu_from_measured_M(model, data, critical_states, include_all):
 
 
 def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tuple[object, str, object, list]:
-    """The CSL step of the recipe: (model with its CSL, where it came from, the fit used, steps)."""
-    from .critical_state import FitResult, extract_critical_state, fit_csl, fit_csl_joint
+    """The CSL step of the recipe: (model with its CSL, where it came from, the fit used, steps).
+
+    The caller's CSL (:func:`_caller_csl`) wins; otherwise the critical states of the data
+    (:func:`_states_for_csl`) give the joint Eq. 3+4 fit over three or more gradings
+    (:func:`_csl_of_gradings`) or the Eq. 3 fit of one grading (:func:`_csl_of_one_grading`).
+    """
+    from .critical_state import extract_critical_state
+
+    user, opts, told, given = _caller_csl(model, data, csl, material)
+    if given is not None:
+        return given
+    cs = extract_critical_state(data) if critical_states is None else critical_states
+    cs_ok, how = _states_for_csl(cs, include_all, material)
+    cu_ok = np.asarray(cs_ok["Cu"].values, float)
+    n_cu = len(np.unique(np.round(cu_ok, 9), equal_nan=True))
+    data_cu = np.unique(np.round(np.asarray(data["Cu"].values, float), 9), equal_nan=True)
+    xi0, pat0 = opts.get("xi", csl_exponent(model)), opts.get("p_at", model.p_at)
+    if n_cu >= 3 and not np.isnan(cu_ok).any():
+        return _csl_of_gradings(model, cs_ok, n_cu, how, xi0, pat0, opts, material)
+    if n_cu == 1 and data_cu.size == 1:
+        return _csl_of_one_grading(model, cs_ok, how, xi0, pat0, user, opts, told, material)
+    raise CalibrationError(
+        f"the CSL of material {material!r} is not determined: critical states of {n_cu} grading(s)"
+        f"{' (a Cu unknown)' if np.isnan(cu_ok).any() else ''} cannot fix Eq. 4 (needs >= 3 known Cu) for data of "
+        f"{data_cu.size} grading(s); pass csl= (the grading law a_e ... c_lambda)"
+    )
+
+
+def _caller_csl(model, data, csl, material):
+    """The CSL the caller gives: (values given, options xi/p_at, source note, the whole step result or
+    None when the critical states must supply the rest)."""
+    from .critical_state import FitResult
 
     if isinstance(csl, str):
         if csl != "start":
             raise CalibrationError(f"csl must be a mapping, a fit dataset or 'start', got {csl!r}")
         src = "the starting parameters (kept on request, csl='start')"
-        return model, src, None, [f"CSL: {src}: " + _csl_text(model)]
+        return {}, {}, "", (model, src, None, [f"CSL: {src}: " + _csl_text(model)])
     if isinstance(csl, FitResult):
         csl = csl.dataset
     if isinstance(csl, xr.Dataset):
-        vals, opts, kind = _csl_from_fit_dataset(csl, data, material)
-        new = _with_csl(model, vals, **{k: v for k, v in opts.items() if v is not None})
+        vals, fit_opts, kind = _csl_from_fit_dataset(csl, data, material)
+        new = _with_csl(model, vals, **{k: v for k, v in fit_opts.items() if v is not None})
         src = f"given by the caller ({kind} {csl.attrs.get('title', '')!r})".replace(" ''", "")
-        return new, src, None, [f"CSL: {src}: " + _csl_text(new)]
+        return {}, {}, "", (new, src, None, [f"CSL: {src}: " + _csl_text(new)])
     user = {}
     if csl is not None:
         if not isinstance(csl, dict):
@@ -1695,14 +1725,15 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
     if user and (set(user) >= {"e_ref", "lam"} or set(user) >= set(_GRADING_KEYS)):
         new = _with_csl(model, user, **opts)
         src = f"given by the caller{told}"
-        return new, src, None, [f"CSL: {src}: " + _csl_text(new)]
-    # from the critical states of the data
-    cs = extract_critical_state(data) if critical_states is None else critical_states
+        return user, opts, told, (new, src, None, [f"CSL: {src}: " + _csl_text(new)])
+    return user, opts, told, None
+
+
+def _states_for_csl(cs: xr.Dataset, include_all: bool, material: str) -> tuple[xr.Dataset, str]:
+    """The critical states the CSL is fitted to (those at critical state, or every final-window
+    average with ``include_all``) and how they were chosen; none is an error naming the remedies."""
     at = np.asarray(cs["at_critical_state"].values, bool) | bool(include_all)
     cs_ok = cs.isel({TEST_DIM: np.flatnonzero(at)})
-    cu_ok = np.asarray(cs_ok["Cu"].values, float)
-    n_cu = len(np.unique(np.round(cu_ok, 9), equal_nan=True))
-    data_cu = np.unique(np.round(np.asarray(data["Cu"].values, float), 9), equal_nan=True)
     how = "final-window averages of every test (include_all)" if include_all else "tests at critical state"
     if cs_ok.sizes[TEST_DIM] == 0:
         reasons = "; ".join(
@@ -1716,85 +1747,87 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
             "include_all=True to take every test's final-window average (the paper's method for "
             "noisy DEM curves)"
         )
-    xi0, pat0 = opts.get("xi", csl_exponent(model)), opts.get("p_at", model.p_at)
-    if n_cu >= 3 and not np.isnan(cu_ok).any():
+    return cs_ok, how
 
-        def joint(lambda_law):
-            """(model, fit, not-determined reasons) of the joint fit, or the refusal as a message."""
-            try:
-                fit = fit_csl_joint(cs_ok, xi=xi0, p_at=pat0, include_all=True, lambda_law=lambda_law)
-            except FitError as exc:
-                return f"CSL joint fit (Eqs. 3-4) of material {material!r}: {exc}; pass csl="
-            bad = str(fit.dataset["not_determined"].values[0])
-            if "physical range" in bad:
-                return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
-            try:
-                new = _with_csl(model, {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}, **opts)
-            except ModelError as exc:
-                return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
-            return new, fit, bad
 
-        src = f"the joint Eq. 3+4 fit of {cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings ({how})"
-        got = joint("eq4")
-        if isinstance(got, str):
-            # gradings that fix e_ref(Cu) but not how the CSL's slope varies with Cu (the slopes of the DEM
-            # CSLs are a few thousandths): the nested law with lambda independent of Cu, if its Eq. 4a is
-            # determined; otherwise the first refusal stands
-            const = joint("constant")
-            if isinstance(const, str) or any(
-                f"{k}:" in const[2] or f"{k} =" in const[2] for k in ("a_e", "b_e", "c_e")
-            ):
-                raise CalibrationError(got)
-            new, fit, bad = const
-            src += (
-                f", lambda independent of Cu (b_lambda = 0): Eq. 4b with its own lambda law was refused "
-                f"({got.split(': ', 1)[-1]})"
-            )
-            return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
-        new, fit, bad = got
-        return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
-    if n_cu == 1 and data_cu.size == 1:
-        p = np.asarray(cs_ok["p_cs"].values, float)
-        e = np.asarray(cs_ok["e_cs"].values, float)
-        if "lam" in user:  # e_ref from the critical states with the caller's lambda
-            lam = user["lam"]
-            each = e + lam * (p / pat0) ** xi0
-            if np.ptp(each) > CSL_SPREAD_LIMIT:
-                ids = [str(x) for x in cs_ok["test_id"].values]
-                listed = ", ".join(f"{t}: {v:.4f}" for t, v in zip(ids, each))
-                raise CalibrationError(
-                    f"the critical states of material {material!r} do not lie on one CSL: with lambda = {lam:g} they "
-                    f"give e_ref {listed} (spread {np.ptp(each):.3f} > {CSL_SPREAD_LIMIT:g}, four times the precision "
-                    "of a measured e); a dense specimen that localised ends with a global void ratio that is not "
-                    "its critical one: pass the critical states to use (critical_states=<dataset>) or the CSL (csl=<values>)"
-                )
-            vals = {"e_ref": float(np.mean(each)), "lam": lam}
-            new = _with_csl(model, vals, **opts)
-            src = f"e_ref from {p.size} critical state(s) ({how}) with lambda = {lam:g} given by the caller{told}"
-            return new, src, None, [f"CSL: {src}: " + _csl_text(new)]
-        wide = p.size >= 3 and p.max() / p.min() >= 2.0
-        if not wide:
-            raise CalibrationError(
-                f"the CSL of material {material!r} is not determined: its {p.size} critical state(s) ({how}) span p' "
-                f"{p.min():.4g}-{p.max():.4g} kPa, too narrow for Eq. 3 (e_ref and lambda need at least 3 over a "
-                "factor 2 in p'); pass csl={'lambda': ...} to fit e_ref alone with a stated lambda, or the whole CSL"
-            )
-        fit = fit_csl(cs_ok, xi=xi0, p_at=pat0, include_all=True)  # cs_ok is chosen
-        bad = str(np.ravel(fit.dataset["not_determined"].values)[0])
+def _csl_of_gradings(model, cs_ok, n_cu: int, how: str, xi0, pat0, opts: dict, material: str):
+    """The joint Eq. 3+4 fit over three or more gradings; where Eq. 4b's lambda law is refused, the
+    nested law with lambda independent of Cu, if its Eq. 4a is determined."""
+    from .critical_state import fit_csl_joint
+
+    def joint(lambda_law):
+        """(model, fit, not-determined reasons) of the joint fit, or the refusal as a message."""
+        try:
+            fit = fit_csl_joint(cs_ok, xi=xi0, p_at=pat0, include_all=True, lambda_law=lambda_law)
+        except FitError as exc:
+            return f"CSL joint fit (Eqs. 3-4) of material {material!r}: {exc}; pass csl="
+        bad = str(fit.dataset["not_determined"].values[0])
         if "physical range" in bad:
-            raise CalibrationError(f"the Eq. 3 fit of material {material!r} gives no physical CSL ({bad}); pass csl=")
-        vals = {
-            "e_ref": float(fit.dataset["e_ref"].values.ravel()[0]),
-            "lam": float(fit.dataset["lambda"].values.ravel()[0]),
-        }
-        new = _with_csl(model, vals, **opts)
-        src = f"the Eq. 3 fit of {p.size} critical states (one grading, {how})"
+            return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
+        try:
+            new = _with_csl(model, {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}, **opts)
+        except ModelError as exc:
+            return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
+        return new, fit, bad
+
+    src = f"the joint Eq. 3+4 fit of {cs_ok.sizes[TEST_DIM]} critical states over {n_cu} gradings ({how})"
+    got = joint("eq4")
+    if isinstance(got, str):
+        # gradings that fix e_ref(Cu) but not how the CSL's slope varies with Cu (the slopes of the DEM
+        # CSLs are a few thousandths): the nested law with lambda independent of Cu, if its Eq. 4a is
+        # determined; otherwise the first refusal stands
+        const = joint("constant")
+        if isinstance(const, str) or any(f"{k}:" in const[2] or f"{k} =" in const[2] for k in ("a_e", "b_e", "c_e")):
+            raise CalibrationError(got)
+        new, fit, bad = const
+        src += (
+            f", lambda independent of Cu (b_lambda = 0): Eq. 4b with its own lambda law was refused "
+            f"({got.split(': ', 1)[-1]})"
+        )
         return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
-    raise CalibrationError(
-        f"the CSL of material {material!r} is not determined: critical states of {n_cu} grading(s)"
-        f"{' (a Cu unknown)' if np.isnan(cu_ok).any() else ''} cannot fix Eq. 4 (needs >= 3 known Cu) for data of "
-        f"{data_cu.size} grading(s); pass csl= (the grading law a_e ... c_lambda)"
-    )
+    new, fit, bad = got
+    return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
+
+
+def _csl_of_one_grading(model, cs_ok, how: str, xi0, pat0, user: dict, opts: dict, told: str, material: str):
+    """Eq. 3 of one grading: e_ref through the critical states with the caller's lambda (they must lie on
+    one line), or e_ref and lambda fitted to three or more states over a factor 2 in p'."""
+    from .critical_state import fit_csl
+
+    p = np.asarray(cs_ok["p_cs"].values, float)
+    e = np.asarray(cs_ok["e_cs"].values, float)
+    if "lam" in user:  # e_ref from the critical states with the caller's lambda
+        lam = user["lam"]
+        each = e + lam * (p / pat0) ** xi0
+        if np.ptp(each) > CSL_SPREAD_LIMIT:
+            ids = [str(x) for x in cs_ok["test_id"].values]
+            listed = ", ".join(f"{t}: {v:.4f}" for t, v in zip(ids, each))
+            raise CalibrationError(
+                f"the critical states of material {material!r} do not lie on one CSL: with lambda = {lam:g} they "
+                f"give e_ref {listed} (spread {np.ptp(each):.3f} > {CSL_SPREAD_LIMIT:g}, four times the precision "
+                "of a measured e); a dense specimen that localised ends with a global void ratio that is not "
+                "its critical one: pass the critical states to use (critical_states=<dataset>) or the CSL (csl=<values>)"
+            )
+        new = _with_csl(model, {"e_ref": float(np.mean(each)), "lam": lam}, **opts)
+        src = f"e_ref from {p.size} critical state(s) ({how}) with lambda = {lam:g} given by the caller{told}"
+        return new, src, None, [f"CSL: {src}: " + _csl_text(new)]
+    if not (p.size >= 3 and p.max() / p.min() >= 2.0):
+        raise CalibrationError(
+            f"the CSL of material {material!r} is not determined: its {p.size} critical state(s) ({how}) span p' "
+            f"{p.min():.4g}-{p.max():.4g} kPa, too narrow for Eq. 3 (e_ref and lambda need at least 3 over a "
+            "factor 2 in p'); pass csl={'lambda': ...} to fit e_ref alone with a stated lambda, or the whole CSL"
+        )
+    fit = fit_csl(cs_ok, xi=xi0, p_at=pat0, include_all=True)  # cs_ok is chosen
+    bad = str(np.ravel(fit.dataset["not_determined"].values)[0])
+    if "physical range" in bad:
+        raise CalibrationError(f"the Eq. 3 fit of material {material!r} gives no physical CSL ({bad}); pass csl=")
+    vals = {
+        "e_ref": float(fit.dataset["e_ref"].values.ravel()[0]),
+        "lam": float(fit.dataset["lambda"].values.ravel()[0]),
+    }
+    new = _with_csl(model, vals, **opts)
+    src = f"the Eq. 3 fit of {p.size} critical states (one grading, {how})"
+    return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
 
 
 _GRADING_KEYS = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")

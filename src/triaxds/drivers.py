@@ -333,20 +333,66 @@ def simulate(
         test, a K0-consolidated shearing, a compression test with no stress to load it to.
     """
     validate(like)
+    n_inc, rec = _increments(n_increments, record_every)
+    default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
+    prog = _programme(like, default)
+    keep = _unique_specimens(prog)
+    models, model_of, groups = _batches(model, prog["material"][keep], prog["loading"][keep])
+    it: Iterable = groups.items()
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(list(it), desc="simulate", unit="batch")
+    arrays: dict[str, np.ndarray] = {}
+    infos = []
+    for (mj, loading), rows in it:
+        m = models[mj]
+        rows_a = np.asarray(rows, dtype=np.int64)
+        idx = keep[rows_a]
+        out = _run_batch(m, loading, prog, idx, n_inc, rec, opts)
+        _place_outputs(arrays, out, rows_a, keep.size, single=len(groups) == 1)
+        infos.append(
+            {
+                "source": m.source,
+                "loading": loading,
+                "tests": prog["ids"][idx].tolist(),
+                "status": [str(s) for s in out["status"]],
+                **{k: v for k, v in dict(out["info"]).items() if _jsonable(v)},
+            }
+        )
+    src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
+    attrs = _simulation_attrs(model, models, like, groups, infos, n_inc, rec, default, opts)
+    ids = prog["ids"]
+    coords = {
+        "test_id": (TEST_DIM, np.char.add(np.char.add(ids[keep], ":"), src_of)),
+        "material": (TEST_DIM, prog["material"][keep]),
+        "source": (TEST_DIM, src_of),
+        "Cu": (TEST_DIM, prog["Cu"][keep]),
+        "confinement": (TEST_DIM, prog["p0"][keep]),
+        "drainage": (TEST_DIM, prog["drainage"][keep]),
+        "e0": (TEST_DIM, prog["e0"][keep]),
+        "test_type": (TEST_DIM, prog["types"][keep]),
+    }
+    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
+    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
+
+
+def _increments(n_increments, record_every) -> tuple[int, int]:
+    """(increments, record interval): at least one increment, and an interval that divides them."""
     n_inc = int(n_increments)
     if n_inc < 1:
         raise ModelError(f"n_increments must be >= 1, got {n_increments}")
     rec = int(record_every)
     if rec < 1 or n_inc % rec:
         raise ModelError(f"record_every={record_every} must divide the {n_inc} increments")
-    default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
-    mat = np.asarray(like["material"].values).astype(str)
-    drn = np.asarray(like["drainage"].values).astype(str)
-    cu = np.asarray(like["Cu"].values, dtype=float)
-    p0 = np.asarray(like["confinement"].values, dtype=float)
-    e0 = np.asarray(like["e0"].values, dtype=float)
+    return n_inc, rec
+
+
+def _programme(like: xr.Dataset, default_eps_max: float) -> dict[str, np.ndarray]:
+    """The per-test programme of ``like`` as arrays: keys, loading, strain and stress ranges and the
+    measured start of shearing (q0, p'0 = sigma_3' + q0/3); tests no model can run are refused."""
     ids = np.asarray(like["test_id"].values).astype(str)
-    emax = _eps_max_of_tests(like, default)
+    e0 = np.asarray(like["e0"].values, dtype=float)
     bad = np.flatnonzero(~np.isfinite(e0))
     if bad.size:
         raise ModelError(f"test {ids[bad[0]]!r}: e0 is NaN; a model needs the void ratio at the start of shearing")
@@ -359,113 +405,132 @@ def simulate(
             "Eq. 8), so q < 0 never yields; select the other tests "
             "(triaxds.schema.select_test_types)"
         )
-    load = np.array([LOADING_OF_TYPE.get(t, d) for t, d in zip(types.tolist(), drn.tolist())], dtype=object)
-    smax = _stress_max_of_tests(like, types, ids)
+    drn = np.asarray(like["drainage"].values).astype(str)
+    p0 = np.asarray(like["confinement"].values, dtype=float)
     # the measured start of shearing: q0 (K0 or anisotropic consolidation, a seating load) and p'0 = sigma_3' + q0/3
     q0 = start_deviator(like, types)
-    pm0 = p0 + q0 / 3.0
-    # tests that differ only by source (data and DEM of the same programme) are simulated once
+    return {
+        "ids": ids,
+        "material": np.asarray(like["material"].values).astype(str),
+        "drainage": drn,
+        "Cu": np.asarray(like["Cu"].values, dtype=float),
+        "p0": p0,
+        "e0": e0,
+        "types": types,
+        "loading": np.array([LOADING_OF_TYPE.get(t, d) for t, d in zip(types.tolist(), drn.tolist())], dtype=object),
+        "eps_max": _eps_max_of_tests(like, default_eps_max),
+        "stress_max": _stress_max_of_tests(like, types, ids),
+        "q0": q0,
+        "pm0": p0 + q0 / 3.0,
+    }
+
+
+def _unique_specimens(prog: dict) -> np.ndarray:
+    """Positions of the tests to simulate: tests that differ only by source (data and DEM of the same
+    programme) are simulated once, over the largest strain and stress range among them."""
     keys: dict = {}
+    emax, smax = prog["eps_max"], prog["stress_max"]
     for i, k in enumerate(
         zip(
-            mat.tolist(),
-            (f"{x:.9g}" for x in cu),
-            (f"{x:.9g}" for x in p0),
-            load.tolist(),
-            (f"{x:.9g}" for x in e0),
-            (f"{x:.9g}" for x in q0),
+            prog["material"].tolist(),
+            (f"{x:.9g}" for x in prog["Cu"]),
+            (f"{x:.9g}" for x in prog["p0"]),
+            prog["loading"].tolist(),
+            (f"{x:.9g}" for x in prog["e0"]),
+            (f"{x:.9g}" for x in prog["q0"]),
         )
     ):
         j = keys.setdefault(k, i)
         if j != i:
             emax[j] = max(emax[j], emax[i])
             smax[j] = np.fmax(smax[j], smax[i])
-    keep = np.array(sorted(keys.values()), dtype=np.int64)
-    # the model of each material, resolved once per material
-    by_material = {m_: _model_for(model, m_) for m_ in dict.fromkeys(mat[keep].tolist())}
+    return np.array(sorted(keys.values()), dtype=np.int64)
+
+
+def _batches(model, materials: np.ndarray, loadings: np.ndarray) -> tuple[list, np.ndarray, dict]:
+    """(distinct models, model position of each test, {(model, loading): rows}): the model of each
+    material resolved once, and one batch per model and loading."""
+    by_material = {m_: _model_for(model, m_) for m_ in dict.fromkeys(materials.tolist())}
     models = list({id(m_): m_ for m_ in by_material.values()}.values())
     index = {id(m_): j for j, m_ in enumerate(models)}
-    model_of = np.array([index[id(by_material[m_])] for m_ in mat[keep].tolist()], dtype=np.int64)
+    model_of = np.array([index[id(by_material[m_])] for m_ in materials.tolist()], dtype=np.int64)
     groups: dict = {}
-    for r, key in enumerate(zip(model_of.tolist(), load[keep].tolist())):
+    for r, key in enumerate(zip(model_of.tolist(), loadings.tolist())):
         groups.setdefault(key, []).append(r)
-    it: Iterable = groups.items()
-    if progress:
-        from tqdm.auto import tqdm
+    return models, model_of, groups
 
-        it = tqdm(list(it), desc="simulate", unit="batch")
-    arrays: dict[str, np.ndarray] = {}
-    infos = []
-    single = len(groups) == 1
-    for (mj, loading), rows in it:
-        m = models[mj]
-        rows_a = np.asarray(rows, dtype=np.int64)
-        idx = keep[rows_a]
-        try:
-            if loading in LOADING_OF_TYPE.values():
-                out = compression_to_stress(
-                    m,
-                    loading,
-                    Cu=cu[idx],
-                    confinement=p0[idx],
-                    e0=e0[idx],
-                    stress_max=smax[idx],
-                    n_increments=n_inc,
-                    record_every=rec,
-                    **opts,
-                )
-            else:
-                start = {"q0": q0[idx]} if q0[idx].any() else {}  # isotropic starts: any model of the protocol
-                out = m.integrate_batch(
-                    loading,
-                    Cu=cu[idx],
-                    confinement=pm0[idx],
-                    e0=e0[idx],
-                    eps_max=emax[idx],
-                    n_increments=n_inc,
-                    record_every=rec,
-                    **start,
-                    **opts,
-                )
-        except TriaxdsError as exc:
-            raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
-        check_result(out, idx.size, m.source)
-        # a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch
-        ran_away = flag_out_of_range(
-            out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=str(opts.get("errors", "flag"))
-        )
-        if ran_away:
-            warnings.warn(
-                flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx], e0[idx]),
-                RuntimeWarning,
-                stacklevel=2,
+
+def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: int, opts: dict) -> dict:
+    """One batch in one kernel call (compression to a stress, or shearing from the measured start);
+    a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch."""
+    ids, cu, e0 = prog["ids"], prog["Cu"], prog["e0"]
+    try:
+        if loading in LOADING_OF_TYPE.values():
+            out = compression_to_stress(
+                m,
+                loading,
+                Cu=cu[idx],
+                confinement=prog["p0"][idx],
+                e0=e0[idx],
+                stress_max=prog["stress_max"][idx],
+                n_increments=n_inc,
+                record_every=rec,
+                **opts,
             )
-        for name in _OUTPUTS + ("sigma_a", "sigma_r"):
-            if name not in out:
-                continue
-            a = np.asarray(out[name], dtype=float)
-            if single and name in _OUTPUTS:
-                arrays[name] = a  # the kernel's array is the dataset's variable
-                continue
-            if name not in arrays or arrays[name].shape[1] < a.shape[1]:
-                grown = np.full((keep.size, a.shape[1]), np.nan)
-                if name in arrays:
-                    grown[:, : arrays[name].shape[1]] = arrays[name]
-                arrays[name] = grown
-            arrays[name][rows_a, : a.shape[1]] = a
-        info = dict(out["info"])
-        infos.append(
-            {
-                "source": m.source,
-                "loading": loading,
-                "tests": ids[idx].tolist(),
-                "status": [str(s) for s in out["status"]],
-                **{k: v for k, v in info.items() if _jsonable(v)},
-            }
+        else:
+            q0 = prog["q0"][idx]
+            start = {"q0": q0} if q0.any() else {}  # isotropic starts: any model of the protocol
+            out = m.integrate_batch(
+                loading,
+                Cu=cu[idx],
+                confinement=prog["pm0"][idx],
+                e0=e0[idx],
+                eps_max=prog["eps_max"][idx],
+                n_increments=n_inc,
+                record_every=rec,
+                **start,
+                **opts,
+            )
+    except TriaxdsError as exc:
+        raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
+    check_result(out, idx.size, m.source)
+    p0 = prog["p0"]
+    ran_away = flag_out_of_range(
+        out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=str(opts.get("errors", "flag"))
+    )
+    if ran_away:
+        warnings.warn(
+            flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx], e0[idx]),
+            RuntimeWarning,
+            stacklevel=3,
         )
+    return out
+
+
+def _place_outputs(arrays: dict, out: dict, rows: np.ndarray, n_tests: int, *, single: bool) -> None:
+    """Copy a batch's (test, step) arrays into the dataset's rows (one batch: its arrays as they are)."""
+    for name in _OUTPUTS + ("sigma_a", "sigma_r"):
+        if name not in out:
+            continue
+        a = np.asarray(out[name], dtype=float)
+        if single and name in _OUTPUTS:
+            arrays[name] = a  # the kernel's array is the dataset's variable
+            continue
+        if name not in arrays or arrays[name].shape[1] < a.shape[1]:
+            grown = np.full((n_tests, a.shape[1]), np.nan)
+            if name in arrays:
+                grown[:, : arrays[name].shape[1]] = arrays[name]
+            arrays[name] = grown
+        arrays[name][rows, : a.shape[1]] = a
+
+
+def _simulation_attrs(
+    model, models: list, like, groups: dict, infos: list, n_inc: int, rec: int, default, opts
+) -> dict:
+    """The simulated dataset's attributes: source, the models (``to_dict()`` once per model) and the
+    integration settings with every batch's status."""
     sources = sorted({m_.source for m_ in models})
     source = sources[0] if len(sources) == 1 else "+".join(sources)
-    src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
     model_dicts: dict = {}
     for m_ in models:  # to_dict() once per model
         mkey = (
@@ -494,18 +559,7 @@ def simulate(
     }
     if any(ld in LOADING_OF_TYPE.values() for _, ld in groups):
         attrs["compression"] = COMPRESSION_NOTE
-    coords = {
-        "test_id": (TEST_DIM, np.char.add(np.char.add(ids[keep], ":"), src_of)),
-        "material": (TEST_DIM, mat[keep]),
-        "source": (TEST_DIM, src_of),
-        "Cu": (TEST_DIM, cu[keep]),
-        "confinement": (TEST_DIM, p0[keep]),
-        "drainage": (TEST_DIM, drn[keep]),
-        "e0": (TEST_DIM, e0[keep]),
-        "test_type": (TEST_DIM, types[keep]),
-    }
-    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
-    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
+    return attrs
 
 
 def _plain(o):

@@ -582,72 +582,97 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     rules = {} if programme else _row_rules(ds, version)
     lazy: dict[str, Mapping] = {}
     for name, spec in reg.items():
-        present = name in ds.variables
-        if spec.get("required") and not present and not (programme and spec["role"] == "sample"):
-            v.append(f"missing {'coordinate' if spec['role'] == 'test' else 'variable'} '{name}'")
+        if name not in ds.variables:
+            v += _absent_violations(name, spec, programme, rules)
             continue
-        if not present:
-            need = rules.get(name, {}).get("need")
-            if need is not None and need.any():
-                kinds = sorted(set(rules[name]["types"][need].tolist()))
-                v.append(f"missing variable '{name}' (needed by {', '.join(kinds)} tests)")
-            continue
-        da = ds[name]
-        want_dims = (TEST_DIM,) if spec["role"] == "test" else (TEST_DIM, STEP_DIM)
-        if da.dims != want_dims:
-            v.append(f"'{name}' has dimensions {da.dims}, expected {want_dims}")
-            continue
-        if spec["dtype"] == "str":
-            if da.dtype.kind not in "USO" or (da.dtype.kind == "O" and not _is_str_array(np.asarray(da.values))):
-                v.append(f"'{name}' must hold strings, found dtype {da.dtype}")
-                continue
-            if spec.get("nonempty"):
-                blank = int((np.char.strip(np.asarray(da.values).astype(str)) == "").sum())
-                if blank:
-                    v.append(f"'{name}' is empty for {blank} test(s)")
-        else:
-            if da.dtype.kind not in "fiu":
-                v.append(f"'{name}' must be numeric, found dtype {da.dtype}")
-                continue
-            units = da.attrs.get("units")
-            if spec.get("units") is not None and units is None:
-                v.append(f"'{name}' has no units attribute (expected '{spec['units']}')")
-            elif spec.get("units") is not None and str(units) != spec["units"]:
-                v.append(f"'{name}' has units '{units}', expected '{spec['units']}'")
-            if spec["role"] == "sample" and da.dims == (TEST_DIM, STEP_DIM) and is_lazy(da.data):
-                lazy[name] = spec
-            elif spec["role"] == "test" or not programme:
-                v += value_violations(name, spec, da.transpose(*want_dims).values, ids, rules.get(name))
-        if "allowed" in spec:
-            vals = np.asarray(da.values).astype(str)
-            if name == "test_type":
-                vals = vals[vals != ""]  # '' (filled by combine) is the default type
-            bad = sorted(set(np.unique(vals)) - set(spec["allowed"]))
-            if bad:
-                v.append(f"'{name}' has value(s) {bad}, allowed {list(spec['allowed'])}")
+        found, is_lazy_sample = _variable_violations(name, spec, ds[name], programme, ids, rules)
+        v += found
+        if is_lazy_sample:
+            lazy[name] = spec
     if "test_types" in registry:
         v += _test_type_violations(ds, registry, ids)
     if ids is not None:
-        uniq, counts = np.unique(ids, return_counts=True)
-        dup = uniq[counts > 1]
-        if dup.size:
-            v.append(
-                f"duplicate test_id {sorted(map(str, dup))[:MAX_LISTED]}"
-                + (f" and {dup.size - MAX_LISTED} more" if dup.size > MAX_LISTED else "")
-            )
-        if TEST_DIM in ds.coords and ds[TEST_DIM].dims == (TEST_DIM,):
-            index = np.asarray(ds[TEST_DIM].values).astype(str)
-            if not np.array_equal(index, ids):
-                v.append(
-                    f"the '{TEST_DIM}' index differs from test_id for {int((index != ids).sum())} test(s) "
-                    "(call triaxds.schema.index_tests(ds) after changing test_id)"
-                )
+        v += _id_violations(ds, ids)
     if "test_types" in registry and not programme and not lazy and not v:
         v += _sample_relations(ds, registry, ids)
     if v:
         raise SchemaError(v, source)
     if not lazy:
         return ds
+    return _with_lazy_checks(ds, lazy, ids, source, rules)
+
+
+def _absent_violations(name: str, spec: Mapping, programme: bool, rules: Mapping) -> list[str]:
+    """A variable the dataset lacks: an error when the schema requires it (a loading programme needs
+    no sample variable) or when one of its test types needs it."""
+    if spec.get("required") and not (programme and spec["role"] == "sample"):
+        return [f"missing {'coordinate' if spec['role'] == 'test' else 'variable'} '{name}'"]
+    need = rules.get(name, {}).get("need")
+    if need is not None and need.any():
+        kinds = sorted(set(rules[name]["types"][need].tolist()))
+        return [f"missing variable '{name}' (needed by {', '.join(kinds)} tests)"]
+    return []
+
+
+def _variable_violations(name: str, spec: Mapping, da: xr.DataArray, programme: bool, ids, rules: Mapping):
+    """(violations, whether the values are lazy and left to be checked block by block) of one variable
+    present in the dataset: dimensions, dtype, units, values and allowed values."""
+    v: list[str] = []
+    want_dims = (TEST_DIM,) if spec["role"] == "test" else (TEST_DIM, STEP_DIM)
+    if da.dims != want_dims:
+        return [f"'{name}' has dimensions {da.dims}, expected {want_dims}"], False
+    deferred = False
+    if spec["dtype"] == "str":
+        if da.dtype.kind not in "USO" or (da.dtype.kind == "O" and not _is_str_array(np.asarray(da.values))):
+            return [f"'{name}' must hold strings, found dtype {da.dtype}"], False
+        if spec.get("nonempty"):
+            blank = int((np.char.strip(np.asarray(da.values).astype(str)) == "").sum())
+            if blank:
+                v.append(f"'{name}' is empty for {blank} test(s)")
+    else:
+        if da.dtype.kind not in "fiu":
+            return [f"'{name}' must be numeric, found dtype {da.dtype}"], False
+        units = da.attrs.get("units")
+        if spec.get("units") is not None and units is None:
+            v.append(f"'{name}' has no units attribute (expected '{spec['units']}')")
+        elif spec.get("units") is not None and str(units) != spec["units"]:
+            v.append(f"'{name}' has units '{units}', expected '{spec['units']}'")
+        if spec["role"] == "sample" and da.dims == (TEST_DIM, STEP_DIM) and is_lazy(da.data):
+            deferred = True
+        elif spec["role"] == "test" or not programme:
+            v += value_violations(name, spec, da.transpose(*want_dims).values, ids, rules.get(name))
+    if "allowed" in spec:
+        vals = np.asarray(da.values).astype(str)
+        if name == "test_type":
+            vals = vals[vals != ""]  # '' (filled by combine) is the default type
+        bad = sorted(set(np.unique(vals)) - set(spec["allowed"]))
+        if bad:
+            v.append(f"'{name}' has value(s) {bad}, allowed {list(spec['allowed'])}")
+    return v, deferred
+
+
+def _id_violations(ds: xr.Dataset, ids: np.ndarray) -> list[str]:
+    """Unique test ids, and a ``test`` index equal to them."""
+    v: list[str] = []
+    uniq, counts = np.unique(ids, return_counts=True)
+    dup = uniq[counts > 1]
+    if dup.size:
+        v.append(
+            f"duplicate test_id {sorted(map(str, dup))[:MAX_LISTED]}"
+            + (f" and {dup.size - MAX_LISTED} more" if dup.size > MAX_LISTED else "")
+        )
+    if TEST_DIM in ds.coords and ds[TEST_DIM].dims == (TEST_DIM,):
+        index = np.asarray(ds[TEST_DIM].values).astype(str)
+        if not np.array_equal(index, ids):
+            v.append(
+                f"the '{TEST_DIM}' index differs from test_id for {int((index != ids).sum())} test(s) "
+                "(call triaxds.schema.index_tests(ds) after changing test_id)"
+            )
+    return v
+
+
+def _with_lazy_checks(ds: xr.Dataset, lazy: Mapping, ids, source, rules: Mapping) -> xr.Dataset:
+    """``ds`` with its lazy sample variables wrapped in checks that run block by block when computed."""
     out = ds.copy()
     for lazy_name, lazy_spec in lazy.items():
         out[lazy_name] = out[lazy_name].copy(

@@ -403,110 +403,26 @@ def _chosen_critical_states(cs, ids: list[str], archive):
 
 
 def _cmd_calibrate(args) -> int:
-    from ..calibration import calibrate, calibrate_paper_recipe, check_calibration_name
     from ..io.archive import open_archive, read_group
 
-    refuse_input_as_output(args.output, args.archive, what="parameter file (-o)")
-    check_calibration_name(args.name)  # before any work: it names the archive groups written at the end
-    if args.figure:
-        if not args.recipe:
-            raise CalibrationError("--figure draws the recipe's steps: give --recipe")
-        refuse_input_as_output(args.figure, args.archive, args.output, what="figure (--figure)")
+    _check_calibrate_outputs(args)
     model = _with_options(_start_model(args), args)
     tree = open_archive(args.archive)
-    data = read_group(tree, "tests", name=args.archive)
-    if args.material:
-        from ..schema import sel_tests
-
-        have = sorted({str(m) for m in data["material"].values})
-        if args.material not in have:
-            raise CalibrationError(
-                f"--material {args.material!r}: no tests of it in {args.archive} (materials: {have})"
-            )
-        data = sel_tests(data, material=args.material)
+    data = _material_tests(read_group(tree, "tests", name=args.archive), args)
     sel = {
         k: v
         for k, v in (("Cu", args.cu), ("confinement", args.confinement), ("drainage", args.drainage))
         if v is not None
     }
     model = _for_material_of(model, data)
-    fixed = _pairs(args.fixed, "fixed", conv=float, error=CalibrationError)
-    common = dict(
-        curves=_names(args.curves),
-        n_increments=args.increments,
-        name=args.name,
-        errors="flag" if args.flag_ill_posed else "raise",
-    )
-    if args.bounds:
-        common["bounds"] = _bounds(args.bounds)
-    if fixed:
-        common["fixed"] = fixed
+    common = _calibrate_keywords(args)
+    rr = None
     if args.recipe:
-        if sel:
-            from ..schema import sel_tests
-
-            data = sel_tests(data, **sel)
-        tests = _names(args.tests)
-        if tests and len(tests) != 1:
-            raise CalibrationError("--recipe calibrates on one test: give one test_id with --tests")
-        csl: Any = None  # a dict of values (--csl) or a fit dataset (--csl-from)
-        if args.csl:
-            csl = _pairs(args.csl, "csl", conv=float, error=CalibrationError)
-            if args.csl_source:
-                csl["source"] = args.csl_source
-        if args.csl_from:
-            if csl:
-                raise CalibrationError("give --csl or --csl-from, not both")
-            csl = read_group(tree, args.csl_from, name=args.archive)
-        cs = None
-        if "/critical_state" in set(tree.groups):
-            cs = read_group(tree, "critical_state", name=args.archive)
-            ids = set(str(x) for x in data["test_id"].values)
-            cs = cs.isel(test=[i for i, t in enumerate(cs["test_id"].values) if str(t) in ids])
-            cs = _chosen_critical_states(cs, _names(args.csl_tests) or [], args.archive)
-        elif args.csl_tests:
-            raise CalibrationError(
-                f"--csl-tests: {args.archive} has no /critical_state (run 'triaxds critical-state' first)"
-            )
-        if args.tied:
-            raise CalibrationError("--tied is for plain calibrations; the recipe ties K0 = G0/0.75 itself")
-        with warnings.catch_warnings(), _fit_kept(args):  # an ill-posed result is printed below
-            warnings.simplefilter("ignore", CalibrationWarning)
-            rr = calibrate_paper_recipe(
-                model,
-                data,
-                calibration_test=tests[0] if tests else None,
-                critical_states=cs,
-                csl=csl,
-                calibration_pressure=args.calibration_pressure,
-                vary=_names(args.vary) or None,  # given: honoured exactly; default: the paper's (and G0)
-                include_all=args.include_all,
-                **common,
-            )
+        rr = _run_recipe(args, model, tree, data, sel, common)
         res = rr.calibration
-        steps = "\n".join(rr.steps[:-1]) + ("" if cs is None else "\n(critical states: the archive's /critical_state)")
-        print(spelled_for(steps, "cli"))
     else:
-        if not args.vary:
-            raise CalibrationError("--vary is required (or --recipe)")
-        if args.csl_from:
-            from ..schema import sel_tests
-
-            model = _with_csl_from(
-                model, f"{args.archive}:{args.csl_from}", [args.archive], sel_tests(data, **sel) if sel else data
-            )
-        with warnings.catch_warnings(), _fit_kept(args):
-            warnings.simplefilter("ignore", CalibrationWarning)
-            res = calibrate(
-                model,
-                data,
-                vary=_names(args.vary) or [],
-                tests=_names(args.tests),
-                tied=_tied(args.tied),
-                **common,
-                **sel,
-            )
-    group = _write_calibration(res, args, rr if args.recipe else None)
+        res = _run_plain_calibration(args, model, data, sel, common)
+    group = _write_calibration(res, args, rr)
     print(
         f"{model.source} calibrated on {len(res.tests)} test(s) ({'success' if res.success else 'ILL-POSED'}): "
         + ", ".join(_value_text(res, k, v) for k, v in res.values.items())
@@ -515,16 +431,152 @@ def _cmd_calibrate(args) -> int:
     )
     if not res.success:
         print(spelled_for(f"ill-posed: {res.message}", "cli"))
-    if args.recipe:
+    if rr is not None:
         _print_recipe_metrics(rr.metrics)
         if args.figure:
-            from ..io.atomic import atomic_path
-
-            fig = rr.plot()
-            with atomic_path(args.figure) as tmp:
-                fig.savefig(tmp, format="png", dpi=120, facecolor="white")
-            print(f"figure of the recipe's steps -> {args.figure}")
+            _save_recipe_figure(rr, args.figure)
     return 0
+
+
+def _check_calibrate_outputs(args) -> None:
+    """Before any work: no output is an input, the calibration's name is valid (it names the archive
+    groups written at the end), and --figure comes with --recipe."""
+    from ..calibration import check_calibration_name
+
+    refuse_input_as_output(args.output, args.archive, what="parameter file (-o)")
+    check_calibration_name(args.name)
+    if args.figure:
+        if not args.recipe:
+            raise CalibrationError("--figure draws the recipe's steps: give --recipe")
+        refuse_input_as_output(args.figure, args.archive, args.output, what="figure (--figure)")
+
+
+def _material_tests(data, args):
+    """The tests of --material (all when not given; a material without tests is an error)."""
+    if not args.material:
+        return data
+    from ..schema import sel_tests
+
+    have = sorted({str(m) for m in data["material"].values})
+    if args.material not in have:
+        raise CalibrationError(f"--material {args.material!r}: no tests of it in {args.archive} (materials: {have})")
+    return sel_tests(data, material=args.material)
+
+
+def _calibrate_keywords(args) -> dict:
+    """The keywords a plain calibration and the recipe share (curves, increments, name, errors, bounds, fixed)."""
+    common: dict[str, Any] = dict(
+        curves=_names(args.curves),
+        n_increments=args.increments,
+        name=args.name,
+        errors="flag" if args.flag_ill_posed else "raise",
+    )
+    if args.bounds:
+        common["bounds"] = _bounds(args.bounds)
+    fixed = _pairs(args.fixed, "fixed", conv=float, error=CalibrationError)
+    if fixed:
+        common["fixed"] = fixed
+    return common
+
+
+def _recipe_csl(args, tree) -> Any:
+    """The recipe's CSL from the command line: a dict of values (--csl) or a fit dataset (--csl-from)."""
+    from ..io.archive import read_group
+
+    csl: Any = None
+    if args.csl:
+        csl = _pairs(args.csl, "csl", conv=float, error=CalibrationError)
+        if args.csl_source:
+            csl["source"] = args.csl_source
+    if args.csl_from:
+        if csl:
+            raise CalibrationError("give --csl or --csl-from, not both")
+        csl = read_group(tree, args.csl_from, name=args.archive)
+    return csl
+
+
+def _recipe_critical_states(args, tree, data):
+    """The archive's /critical_state of the selected tests, restricted to --csl-tests; None without one."""
+    from ..io.archive import read_group
+
+    if "/critical_state" not in set(tree.groups):
+        if args.csl_tests:
+            raise CalibrationError(
+                f"--csl-tests: {args.archive} has no /critical_state (run 'triaxds critical-state' first)"
+            )
+        return None
+    cs = read_group(tree, "critical_state", name=args.archive)
+    ids = set(str(x) for x in data["test_id"].values)
+    cs = cs.isel(test=[i for i, t in enumerate(cs["test_id"].values) if str(t) in ids])
+    return _chosen_critical_states(cs, _names(args.csl_tests) or [], args.archive)
+
+
+def _run_recipe(args, model, tree, data, sel: dict, common: dict):
+    """calibrate --recipe: the model's recipe on one test; its steps are printed."""
+    from ..calibration import calibrate_paper_recipe
+
+    if sel:
+        from ..schema import sel_tests
+
+        data = sel_tests(data, **sel)
+    tests = _names(args.tests)
+    if tests and len(tests) != 1:
+        raise CalibrationError("--recipe calibrates on one test: give one test_id with --tests")
+    csl = _recipe_csl(args, tree)
+    cs = _recipe_critical_states(args, tree, data)
+    if args.tied:
+        raise CalibrationError("--tied is for plain calibrations; the recipe ties K0 = G0/0.75 itself")
+    with warnings.catch_warnings(), _fit_kept(args):  # an ill-posed result is printed by the caller
+        warnings.simplefilter("ignore", CalibrationWarning)
+        rr = calibrate_paper_recipe(
+            model,
+            data,
+            calibration_test=tests[0] if tests else None,
+            critical_states=cs,
+            csl=csl,
+            calibration_pressure=args.calibration_pressure,
+            vary=_names(args.vary) or None,  # given: honoured exactly; default: the paper's (and G0)
+            include_all=args.include_all,
+            **common,
+        )
+    steps = "\n".join(rr.steps[:-1]) + ("" if cs is None else "\n(critical states: the archive's /critical_state)")
+    print(spelled_for(steps, "cli"))
+    return rr
+
+
+def _run_plain_calibration(args, model, data, sel: dict, common: dict):
+    """calibrate --vary ...: least squares on the selected tests."""
+    from ..calibration import calibrate
+
+    if not args.vary:
+        raise CalibrationError("--vary is required (or --recipe)")
+    if args.csl_from:
+        from ..schema import sel_tests
+
+        model = _with_csl_from(
+            model, f"{args.archive}:{args.csl_from}", [args.archive], sel_tests(data, **sel) if sel else data
+        )
+    with warnings.catch_warnings(), _fit_kept(args):
+        warnings.simplefilter("ignore", CalibrationWarning)
+        return calibrate(
+            model,
+            data,
+            vary=_names(args.vary) or [],
+            tests=_names(args.tests),
+            tied=_tied(args.tied),
+            **common,
+            **sel,
+        )
+
+
+def _save_recipe_figure(rr, path) -> None:
+    """The recipe's steps as a PNG, written atomically."""
+    from ..io.atomic import atomic_path
+
+    fig = rr.plot()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120, facecolor="white")
+    print(f"figure of the recipe's steps -> {path}")
 
 
 def _print_recipe_metrics(m) -> None:
