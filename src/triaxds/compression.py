@@ -340,6 +340,60 @@ def fit_ncl(
         statistics, ``correlation``, ``<name>_determined`` and ``not_determined``.  Attributes: form,
         equation, p_ref or p_at, how the errors were scaled, stress_min.
     """
+    _check_ncl_options(form, by, errors, xi, stress_min)
+    sub = _compression_tests(ds)
+    if "e" not in sub.variables:
+        raise FitError("fit_ncl: the compression tests have no void ratio 'e'")
+    svals, snames = loading_stress(sub, stress)
+    evals = np.asarray(sub["e"].transpose(schema.TEST_DIM, schema.STEP_DIM).values, float)
+    ids = np.asarray(sub["test_id"].values).astype(str)
+    mats = np.asarray(sub["material"].values).astype(str)
+    cu = np.round(np.asarray(sub["Cu"].values, float), 9)
+    lo = float(stress_min) if stress_min is not None else 0.0
+    groups, shape, dims = _ncl_lines(ids, mats, cu, by)
+    pnames, dnames = _names(form)
+    table = _NCLTable(shape, dnames)
+    results, reports = {}, {}
+    for key, rows, idx in groups:
+        used = sorted({str(snames[i]) for i in rows})
+        table.stress_of[idx] = ",".join(used)
+        label = f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}"
+        if len(used) > 1:
+            table.msg[idx] = f"{label}: tests loaded by different stresses ({used}); pass stress='p' or 'sigma_a'"
+            if errors == "raise":
+                raise FitError(table.msg[idx])
+            continue
+        s = np.concatenate([svals[i] for i in rows])
+        e = np.concatenate([evals[i] for i in rows])
+        ok = np.isfinite(s) & np.isfinite(e) & (s > 0) & (s >= lo)
+        s, e = s[ok], e[ok]
+        try:
+            _require(s.size > 0, f"{label}: no point with a finite {used[0]} >= {lo:g} kPa and a void ratio")
+            res = fit_ncl_arrays(s, e, form, xi=xi, sigma_e=sigma_e, p_ref=p_ref, p_at=p_at, label=label)
+        except FitError as exc:
+            if errors == "raise":
+                raise
+            table.msg[idx] = str(exc)
+            table.N["n_points"][idx] = s.size
+            continue
+        results[key if by == "grading" else key[0]] = res
+        table.record(idx, res, s, pnames, dnames)
+        reports[_attr_key(*key)] = res.fit_report()
+    data = _ncl_variables(table, form, dnames, dims, xi)
+    if by == "test":
+        coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
+    else:
+        coords = {
+            "material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
+            "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu")),
+        }
+    out = xr.Dataset(data, coords={**coords, **_corr_coords(dnames)})
+    out.attrs = {**_ncl_attrs(form, by, p_ref, p_at, xi, lo, sigma_e), **reports}
+    return NCLFit(schema.apply_group_cf(out, "fit_ncl" if by == "test" else "fit_ncl_grading"), results)
+
+
+def _check_ncl_options(form: str, by: str, errors: str, xi, stress_min) -> None:
+    """The options of :func:`fit_ncl`, before any work."""
     if form not in NCL_FORMS:
         raise FitError(f"fit_ncl: form must be one of {list(NCL_FORMS)}, got {form!r}")
     if by not in GROUPINGS:
@@ -350,81 +404,57 @@ def fit_ncl(
         raise FitError("fit_ncl: xi is a parameter of the power form only (form='power')")
     if stress_min is not None and not (np.isfinite(stress_min) and stress_min > 0):
         raise FitError(f"fit_ncl: stress_min must be a positive stress in kPa, got {stress_min!r}")
-    sub = _compression_tests(ds)
-    if "e" not in sub.variables:
-        raise FitError("fit_ncl: the compression tests have no void ratio 'e'")
-    svals, snames = loading_stress(sub, stress)
-    evals = np.asarray(sub["e"].transpose(schema.TEST_DIM, schema.STEP_DIM).values, float)
-    ids = np.asarray(sub["test_id"].values).astype(str)
-    mats = np.asarray(sub["material"].values).astype(str)
-    cu = np.round(np.asarray(sub["Cu"].values, float), 9)
-    lo = float(stress_min) if stress_min is not None else 0.0
 
-    def points(rows):
-        s = np.concatenate([svals[i] for i in rows])
-        e = np.concatenate([evals[i] for i in rows])
-        ok = np.isfinite(s) & np.isfinite(e) & (s > 0) & (s >= lo)
-        return s[ok], e[ok]
 
-    # (key, rows of the tests pooled, index of the line in the output); an unknown grading (Cu NaN) is one
-    # grading of its own, so the index travels with the key (NaN never equals itself as a dict key)
+def _ncl_lines(ids: np.ndarray, mats: np.ndarray, cu: np.ndarray, by: str):
+    """([(key, rows of the tests pooled, index of the line in the output)], shape, dims).
+
+    An unknown grading (Cu NaN) is one grading of its own, so the index travels with the key (NaN
+    never equals itself as a dict key)."""
     if by == "test":
-        groups = [((str(ids[i]),), [i], (i,)) for i in range(ids.size)]
-        shape, dims = (ids.size,), (schema.TEST_DIM,)
-    else:
-        umats = sorted(set(mats.tolist()))
-        ucus = np.unique(cu, equal_nan=True)
-        shape, dims = (len(umats), ucus.size), ("material", "Cu")
-        groups = []
-        for a, m in enumerate(umats):
-            for b, c in enumerate(ucus):
-                rows = [i for i in range(ids.size) if mats[i] == m and _same_cu(np.array([cu[i]]), c)[0]]
-                if rows:
-                    groups.append(((m, float(c)), rows, (a, b)))
-    pnames, dnames = _names(form)
-    V = {
-        k: np.full(shape, np.nan)
-        for k in dnames + [n + "_stderr" for n in dnames] + ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]
-    }
-    N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
-    corr = np.full(shape + (len(dnames), len(dnames)), np.nan)
-    msg = np.full(shape, "", dtype=object)
-    stress_of = np.full(shape, "", dtype=object)
-    results, reports = {}, {}
-    bounded = {n: np.full(shape, "", dtype=object) for n in dnames}
-    for key, rows, idx in groups:
-        used = sorted({str(snames[i]) for i in rows})
-        stress_of[idx] = ",".join(used)
-        label = f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}"
-        if len(used) > 1:
-            msg[idx] = f"{label}: tests loaded by different stresses ({used}); pass stress='p' or 'sigma_a'"
-            if errors == "raise":
-                raise FitError(msg[idx])
-            continue
-        s, e = points(rows)
-        try:
-            _require(s.size > 0, f"{label}: no point with a finite {used[0]} >= {lo:g} kPa and a void ratio")
-            res = fit_ncl_arrays(s, e, form, xi=xi, sigma_e=sigma_e, p_ref=p_ref, p_at=p_at, label=label)
-        except FitError as exc:
-            if errors == "raise":
-                raise
-            msg[idx] = str(exc)
-            N["n_points"][idx] = s.size
-            continue
-        results[key if by == "grading" else key[0]] = res
+        return [((str(ids[i]),), [i], (i,)) for i in range(ids.size)], (ids.size,), (schema.TEST_DIM,)
+    umats = sorted(set(mats.tolist()))
+    ucus = np.unique(cu, equal_nan=True)
+    groups = []
+    for a, m in enumerate(umats):
+        for b, c in enumerate(ucus):
+            rows = [i for i in range(ids.size) if mats[i] == m and _same_cu(np.array([cu[i]]), c)[0]]
+            if rows:
+                groups.append(((m, float(c)), rows, (a, b)))
+    return groups, (len(umats), ucus.size), ("material", "Cu")
+
+
+class _NCLTable:
+    """The arrays of :func:`fit_ncl`'s output, filled line by line."""
+
+    def __init__(self, shape: tuple, dnames: list[str]):
+        names = dnames + [n + "_stderr" for n in dnames] + ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]
+        self.V = {k: np.full(shape, np.nan) for k in names}
+        self.N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
+        self.corr = np.full(shape + (len(dnames), len(dnames)), np.nan)
+        self.msg = np.full(shape, "", dtype=object)
+        self.stress_of = np.full(shape, "", dtype=object)
+        self.bounded = {n: np.full(shape, "", dtype=object) for n in dnames}
+
+    def record(self, idx, res, s: np.ndarray, pnames: list[str], dnames: list[str]) -> None:
+        """One fitted line: its values, errors, correlation, stress range and statistics."""
         for name, why in _bound_reasons(res, pnames, dnames).items():
-            bounded[name][idx] = why
+            self.bounded[name][idx] = why
         val, err, c = _param_values(res, pnames)
         for k, name in enumerate(dnames):
-            V[name][idx], V[name + "_stderr"][idx] = val[k], err[k]
-        corr[idx] = c
-        V["s_min"][idx], V["s_max"][idx] = s.min(), s.max()
+            self.V[name][idx], self.V[name + "_stderr"][idx] = val[k], err[k]
+        self.corr[idx] = c
+        self.V["s_min"][idx], self.V["s_max"][idx] = s.min(), s.max()
         st = _stats(res)
         for k in ("chisqr", "redchi", "aic", "bic"):
-            V[k][idx] = st[k]
-        N["n_points"][idx], N["nfree"][idx] = st["n_points"], st["nfree"]
-        reports[_attr_key(*key)] = res.fit_report()
-    # units and long names come from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)
+            self.V[k][idx] = st[k]
+        self.N["n_points"][idx], self.N["nfree"][idx] = st["n_points"], st["nfree"]
+
+
+def _ncl_variables(table: _NCLTable, form: str, dnames: list[str], dims: tuple, xi) -> dict:
+    """The output's variables, with the determined / not-determined flags.  Units and long names come
+    from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)."""
+    V, N = table.V, table.N
     data: dict = {}
     for name in dnames:
         data[name] = (dims, V[name])
@@ -438,14 +468,14 @@ def fit_ncl(
         data["Cc_stderr"] = (dims, compression_index(V["lambda_stderr"]))
     data["s_min"] = (dims, V["s_min"])
     data["s_max"] = (dims, V["s_max"])
-    data["stress"] = (dims, stress_of.astype(str))
+    data["stress"] = (dims, table.stress_of.astype(str))
     for st in _STATS:
         data[st] = (dims, N[st] if st in N else V[st])
-    data["correlation"] = (dims + ("param", "param_b"), corr)
-    data["fit_message"] = (dims, msg.astype(str))
+    data["correlation"] = (dims + ("param", "param_b"), table.corr)
+    data["fit_message"] = (dims, table.msg.astype(str))
     flagged = [n for n in dnames if not (n == "xi" and xi is not None)]
     # a fitted xi on its floor: the points follow the log form, along which e_ref and lambda trade off
-    _xi_takes_the_line(bounded, flagged, " (the points follow the log form, use form='log')")
+    _xi_takes_the_line(table.bounded, flagged, " (the points follow the log form, use form='log')")
     _determination(
         data,
         flagged,
@@ -453,19 +483,17 @@ def fit_ncl(
         {n: V[n] for n in flagged},
         {n: V[n + "_stderr"] for n in flagged},
         unfitted=~np.isfinite(V["lambda"]),
-        bounded=bounded,
+        bounded=table.bounded,
     )
     _flag_degenerate(data, dims, V, flagged)
-    if by == "test":
-        coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
-    else:
-        coords = {
-            "material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
-            "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu")),
-        }
-    out = xr.Dataset(data, coords={**coords, **_corr_coords(dnames)})
+    return data
+
+
+def _ncl_attrs(form: str, by: str, p_ref, p_at, xi, lo: float, sigma_e) -> dict:
+    """The attributes of :func:`fit_ncl`'s output: the form and its equation, the reference stresses
+    and how the errors were scaled."""
     equation = "e = e_N - lambda ln(s/p_ref)" if form == "log" else "e = e_ref - lambda (s/p_at)^xi (Eq. 3's form)"
-    out.attrs = {
+    return {
         "title": "normal compression lines of compression tests (first loading)",
         "form": form,
         "by": by,
@@ -481,9 +509,7 @@ def fit_ncl(
             "Schofield & Wroth 1968 (log form); Li & Wang 1998 and Li, Liu, Dano & Hicher 2015, "
             "J. Eng. Mech., Eq. 3 (power form)"
         ),
-        **reports,
     }
-    return NCLFit(schema.apply_group_cf(out, "fit_ncl" if by == "test" else "fit_ncl_grading"), results)
 
 
 __all__ = [

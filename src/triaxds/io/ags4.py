@@ -442,8 +442,35 @@ def _oedometer_dataset(
     which keeps the first loading branch and records what was dropped in ``dropped_samples``.
     """
     from .. import schema
-    from .records import DEFAULT_STRESS_TOLERANCE, first_loading
+    from .records import DEFAULT_STRESS_TOLERANCE
 
+    cons = _cons_columns(path, tables)
+    if cons is None:
+        return None
+    cong = _cong_columns(path, tables)
+    tol = DEFAULT_STRESS_TOLERANCE if stress_tolerance is None else float(stress_tolerance)
+    tests: list[dict] = []
+    used_ids: set[str] = set()
+    for k in dict.fromkeys(cons["keys"]):
+        t = _oedometer_test(path, k, cons, cong, material, Cu, on_reversal, tol, len(tests))
+        if t is None:
+            continue
+        while t["test_id"] in used_ids:
+            t["test_id"] += "_"
+        used_ids.add(t["test_id"])
+        tests.append(t)
+    if not tests:
+        return None
+    try:
+        ds = schema.build_tests(tests)
+    except SchemaError as exc:
+        raise ReadError(path, f"oedometer tests (CONG/CONS): {'; '.join(exc.violations)}") from None
+    return _oedometer_attrs(ds)
+
+
+def _cons_columns(path, tables) -> dict | None:
+    """The CONS group's columns: stress and void ratios at the end of each increment, the void ratio at
+    its start, increment numbers and specimen keys (None without a CONS group)."""
     cons = _group(path, tables, "CONS")
     if cons is None:
         return None
@@ -455,116 +482,126 @@ def _oedometer_dataset(
     stress, _ = _numeric(
         path, "CONS", "CONS_INCF", rows["CONS_INCF"], str(units.get("CONS_INCF", "")).strip() or "kPa", "stress"
     )
-    e_end, _ = _numeric(path, "CONS", "CONS_INCE", rows["CONS_INCE"], "", "ratio")
     e_start = (
         _numeric(path, "CONS", "CONS_IVR", rows["CONS_IVR"], "", "ratio")[0]
         if "CONS_IVR" in rows
         else np.full(n, np.nan)
     )
-    incn = np.array([str(x).strip() for x in rows.get("CONS_INCN", [str(i + 1) for i in range(n)])])
-    keys = _key_tuples(rows, n)
+    return {
+        "n": n,
+        "stress": stress,
+        "e_end": _numeric(path, "CONS", "CONS_INCE", rows["CONS_INCE"], "", "ratio")[0],
+        "e_start": e_start,
+        "incn": np.array([str(x).strip() for x in rows.get("CONS_INCN", [str(i + 1) for i in range(n)])]),
+        "keys": _key_tuples(rows, n),
+    }
+
+
+def _cong_columns(path, tables) -> dict:
+    """The CONG group's rows by specimen key: initial void ratio, diameter and height (empty without one)."""
     gen = _group(path, tables, "CONG")
-    g_lookup, grows, gunits = {}, {}, {}
-    if gen is not None:
-        grows, gunits, _ = gen
-        m = len(next(iter(grows.values()))) if grows else 0
-        g_lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-        g_ivr = (
-            _numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0]
-            if "CONG_IVR" in grows
-            else np.full(m, np.nan)
-        )
-        g_num = {
-            h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
-            for h in ("CONG_SDIA", "CONG_HIGT")
-            if h in grows
-        }
-    tol = DEFAULT_STRESS_TOLERANCE if stress_tolerance is None else float(stress_tolerance)
-    tests: list[dict] = []
-    order = list(dict.fromkeys(keys))
-    used_ids: set[str] = set()
-    for k in order:
-        idx = [i for i in range(n) if keys[i] == k]
-        # increments by CONS_INCN, in file order where it is not a number (list.sort empties idx meanwhile)
-        filed = {i: r for r, i in enumerate(idx)}
+    if gen is None:
+        return {"lookup": {}, "rows": {}, "ivr": np.zeros(0), "num": {}}
+    grows, gunits, _ = gen
+    m = len(next(iter(grows.values()))) if grows else 0
+    ivr = (
+        _numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0]
+        if "CONG_IVR" in grows
+        else np.full(m, np.nan)
+    )
+    num = {
+        h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
+        for h in ("CONG_SDIA", "CONG_HIGT")
+        if h in grows
+    }
+    return {"lookup": {k: i for i, k in enumerate(_key_tuples(grows, m))}, "rows": grows, "ivr": ivr, "num": num}
 
-        def incr(i, filed=filed):
-            try:
-                return float(incn[i])
-            except ValueError:
-                return float(filed[i])
 
-        idx.sort(key=incr)
-        s, e = stress[idx], e_end[idx].copy()
-        # the void ratio at the end of an increment is the one at the start of the next (the same state),
-        # which files often give to more decimals (Portadown: CONS_IVR 3DP, CONS_INCE 2DP)
-        nxt = np.array([e_start[j] for j in idx[1:]] + [np.nan])
-        e = np.where(np.isfinite(nxt), nxt, e)
-        ok = np.isfinite(s) & np.isfinite(e)
-        if not ok.any():
-            continue
-        idx = [i for i, good in zip(idx, ok) if good]
-        s, e = s[ok], e[ok]
-        label = " ".join(x for x in k if x)
-        lines = np.array([i + 1 for i in idx])
-        gi = g_lookup.get(k)
-        e0 = float(g_ivr[gi]) if gi is not None and np.isfinite(g_ivr[gi]) else float(e_start[idx[0]])
-        if not np.isfinite(e0):
-            raise ReadError(path, f"oedometer test {label}: no initial void ratio (CONG_IVR or CONS_IVR)", "CONG_IVR")
+def _increments_of(k, cons: dict) -> list[int]:
+    """The CONS rows of specimen ``k`` by CONS_INCN, in file order where it is not a number."""
+    idx = [i for i in range(cons["n"]) if cons["keys"][i] == k]
+    filed = {i: r for r, i in enumerate(idx)}  # list.sort empties idx meanwhile
+    incn = cons["incn"]
+
+    def incr(i):
         try:
-            keep, note = first_loading(
-                s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path, lines=lines, field="CONS_INCF"
-            )
-        except ReadError as exc:
-            raise ReadError(
-                path,
-                f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): "
-                f"{exc.problem.replace('line', 'data row')}",
-                "CONS_INCF",
-            ) from None
-        note = note.replace("line", "data row")
-        s, e = s[keep], e[keep]
-        if s.size < 2:
-            raise ReadError(path, f"oedometer test {label}: fewer than two increments of first loading", "CONS_INCF")
-        tid = "_".join(x for x in k if x) or f"CONS_{len(tests) + 1}"
-        while tid in used_ids:
-            tid += "_"
-        used_ids.add(tid)
-        desc = str(grows["SPEC_DESC"][gi]).strip() if gi is not None and "SPEC_DESC" in grows else ""
-        eps = volumetric_strain_from_void_ratio(e, e0)
-        t = dict(
-            test_id=tid,
-            material=material or desc or k[0] or "unknown",
-            source="experiment",
-            Cu=float("nan") if Cu is None else float(Cu),
-            confinement=float(s[0]),
-            drainage="drained",
-            e0=e0,
-            test_type="oedometer",
-            sigma_a=s,
-            e=e,
-            eps_a=eps,
-            eps_v=eps,
-            dropped_samples=note,
-            description=desc,
-            **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)},
-        )
-        if gi is not None:
-            for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height")):
-                if h in g_num:
-                    t[name] = float(g_num[h][gi])
-            if "CONG_TYPE" in grows:
-                t["ags_test_type"] = str(grows["CONG_TYPE"][gi]).strip()
-        for c in ("samp_top", "spec_dpth"):
-            if isinstance(t[c], str):
-                t[c] = float("nan")
-        tests.append(t)
-    if not tests:
+            return float(incn[i])
+        except ValueError:
+            return float(filed[i])
+
+    idx.sort(key=incr)
+    return idx
+
+
+def _oedometer_test(path, k, cons: dict, cong: dict, material, Cu, on_reversal, tol: float, n_before: int):
+    """One specimen's first loading as a test dict of :func:`triaxds.schema.build_tests` (None when it
+    has no finite increment)."""
+    from .records import first_loading
+
+    idx = _increments_of(k, cons)
+    s, e = cons["stress"][idx], cons["e_end"][idx].copy()
+    # the void ratio at the end of an increment is the one at the start of the next (the same state),
+    # which files often give to more decimals (Portadown: CONS_IVR 3DP, CONS_INCE 2DP)
+    nxt = np.array([cons["e_start"][j] for j in idx[1:]] + [np.nan])
+    e = np.where(np.isfinite(nxt), nxt, e)
+    ok = np.isfinite(s) & np.isfinite(e)
+    if not ok.any():
         return None
+    idx = [i for i, good in zip(idx, ok) if good]
+    s, e = s[ok], e[ok]
+    label = " ".join(x for x in k if x)
+    lines = np.array([i + 1 for i in idx])
+    gi = cong["lookup"].get(k)
+    e0 = float(cong["ivr"][gi]) if gi is not None and np.isfinite(cong["ivr"][gi]) else float(cons["e_start"][idx[0]])
+    if not np.isfinite(e0):
+        raise ReadError(path, f"oedometer test {label}: no initial void ratio (CONG_IVR or CONS_IVR)", "CONG_IVR")
     try:
-        ds = schema.build_tests(tests)
-    except SchemaError as exc:
-        raise ReadError(path, f"oedometer tests (CONG/CONS): {'; '.join(exc.violations)}") from None
+        keep, note = first_loading(
+            s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path, lines=lines, field="CONS_INCF"
+        )
+    except ReadError as exc:
+        raise ReadError(
+            path,
+            f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): {exc.problem.replace('line', 'data row')}",
+            "CONS_INCF",
+        ) from None
+    s, e = s[keep], e[keep]
+    if s.size < 2:
+        raise ReadError(path, f"oedometer test {label}: fewer than two increments of first loading", "CONS_INCF")
+    grows = cong["rows"]
+    desc = str(grows["SPEC_DESC"][gi]).strip() if gi is not None and "SPEC_DESC" in grows else ""
+    eps = volumetric_strain_from_void_ratio(e, e0)
+    t = dict(
+        test_id="_".join(x for x in k if x) or f"CONS_{n_before + 1}",
+        material=material or desc or k[0] or "unknown",
+        source="experiment",
+        Cu=float("nan") if Cu is None else float(Cu),
+        confinement=float(s[0]),
+        drainage="drained",
+        e0=e0,
+        test_type="oedometer",
+        sigma_a=s,
+        e=e,
+        eps_a=eps,
+        eps_v=eps,
+        dropped_samples=note.replace("line", "data row"),
+        description=desc,
+        **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)},
+    )
+    if gi is not None:
+        for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height")):
+            if h in cong["num"]:
+                t[name] = float(cong["num"][h][gi])
+        if "CONG_TYPE" in grows:
+            t["ags_test_type"] = str(grows["CONG_TYPE"][gi]).strip()
+    for c in ("samp_top", "spec_dpth"):
+        if isinstance(t[c], str):
+            t[c] = float("nan")
+    return t
+
+
+def _oedometer_attrs(ds: xr.Dataset) -> xr.Dataset:
+    """The oedometer dataset's comments, AGS4 headings and key attributes."""
     ds["eps_a"].attrs["comment"] = "eps_a = eps_v = (e0 - e)/(1 + e0), e0 = CONG_IVR (eps_r = 0)"
     ds["sigma_a"].attrs["ags_heading"] = "CONS_INCF"
     ds["e"].attrs["ags_heading"] = "CONS_INCE"

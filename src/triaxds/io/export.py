@@ -810,45 +810,13 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     """
     from python_ags4 import AGS4
 
-    if isinstance(data, xr.Dataset):
-        data = {"tests": data}
-    elif isinstance(data, xr.DataTree):
-        data = {
-            p.strip("/"): n.to_dataset(inherit=False)
-            for p, n in ((n.path, n) for n in data.subtree)
-            if p != "/" or n.to_dataset().variables
-        }
-        data = {
-            g: ds
-            for g, ds in data.items()
-            if _is_summary(ds) or ("eps_a" in ds and ds["eps_a"].dims == (schema.TEST_DIM, schema.STEP_DIM))
-        }
-    summaries = {g: ds for g, ds in dict(data).items() if isinstance(ds, xr.Dataset) and _is_summary(ds)}
-    tests = (
-        _as_groups({g: ds for g, ds in dict(data).items() if g not in summaries}) if len(summaries) < len(data) else {}
-    )
+    summaries, tests = _ags4_inputs(data)
     path = Path(path)
-    known = set(_AGS_UNIT_OF)
-    for k in units or {}:
-        if k not in known:
-            raise ReadError(None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(known)})", "units")
-    u = _check_units(units, known)
-    unit_of = {h: _ags_unit(d) if d else "" for h, (_, _, d, _) in _TRET.items()}
-    unit_of["CONS_INCF"] = "kPa"
-    asked = {}
-    for k, heads in _AGS_UNIT_OF.items():
-        if k in u:
-            for h in heads:  # a dimensionless unit is '-': an empty UNIT means the dictionary's (%)
-                asked[h] = unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
-    for k, unit in u.items():  # dimension checks (MPa for a strain is an error here, not in the file)
-        _convert(1.0, "1" if k.startswith("eps") else "kPa", unit, k)
-    dec = {h: _decimals(r, i, unit_of[h]) for h, (_, i, _, r) in _TRET.items()}
-    dec["CONS_INCF"] = _decimals(0.01, "kPa", unit_of["CONS_INCF"])
-
+    unit_of, asked, dec = _ags4_units(units)
     groups: dict[str, _AgsGroup] = {}
     loca: dict[str, str] = {}
     abbr: set = set()
-    left = []
+    left: list[str] = []
     key_dec = _exact_decimals(
         np.concatenate(
             [
@@ -866,98 +834,8 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
             loca.setdefault(loc, f"from triaxds group /{g}")
         _summary_rows(g, ds, groups, abbr, key_dec, asked)
     for g, ds in tests.items():
-        ds = ds.load()
-        loc = g[:80]
-        loca.setdefault(loc, f"triaxds group /{g}")
-        types = schema.test_types(ds)
-        for i in range(ds.sizes[schema.TEST_DIM]):
-            one = ds.isel({schema.TEST_DIM: i})
-            tid = str(one["test_id"].values[()])
-            tt = str(types[i])
-            key = dict(zip(KEYS, [loc, "", "", "", tid, "1", ""]))
-            material = str(one["material"].values[()])
-            e0 = float(one["e0"].values[()])
-            cu = float(one["Cu"].values[()])
-            if tt in schema.SHEAR_TYPES:
-                j = _failure(one)
-                if j is None:
-                    left.append(f"/{g} {tid} (no deviator stress)")
-                    continue
-                drained = str(one["drainage"].values[()]) == "drained"
-                back = float(one["back_pressure"].values[()]) if "back_pressure" in one.coords else 0.0
-                back = back if np.isfinite(back) else 0.0
-                s3 = float(one["confinement"].values[()])
-                uf = 0.0 if drained or "u" not in one else float(one["u"].values[j])
-                at = {
-                    "confinement": s3,
-                    "cell_pressure": s3 + back,
-                    "back_pressure": back,
-                    "q": float(one["q"].values[j]),
-                    "eps_a": float(one["eps_a"].values[j]),
-                    "pore_pressure": back + uf,
-                    "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan,
-                    "e0": e0,
-                }
-                trow: dict[str, Any] = dict(
-                    key,
-                    TRET_TESN="1",
-                    TRET_DRN=str(one["drainage"].values[()]),
-                    TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}",
-                )
-                tret = groups.setdefault("TRET", _AgsGroup("TRET"))
-                for h, (name, internal, _, _) in _TRET.items():
-                    v = at[name]
-                    if np.isfinite(v) and unit_of[h] and norm_unit(unit_of[h]) != norm_unit(internal):
-                        v = float(_convert(v, internal, unit_of[h], h))
-                    tret.number(h, unit_of[h], dec[h])
-                    trow[h] = v
-                tret.rows.append(trow)
-                ttype = "CD" if drained else "CU"
-                abbr.add(("TREG_TYPE", ttype, "consolidated drained" if drained else "consolidated undrained"))
-                mode = "triaxial extension" if tt == "triaxial_extension" else "triaxial compression"
-                groups.setdefault("TREG", _AgsGroup("TREG")).rows.append(
-                    dict(
-                        key,
-                        SPEC_DESC=material,
-                        TREG_TYPE=ttype,
-                        TREG_FCR="maximum |deviator stress|",
-                        TREG_REM=f"{mode}; triaxds test {tid}, Cu = {cu:g}, source {one['source'].values[()]}",
-                    )
-                )
-            elif tt == "oedometer":
-                ok = np.isfinite(one["sigma_a"].values) & np.isfinite(one["e"].values)
-                s, e = one["sigma_a"].values[ok], one["e"].values[ok]
-                if s.size < 2:
-                    left.append(f"/{g} {tid} (fewer than two increments)")
-                    continue
-                if unit_of["CONS_INCF"] != "kPa":
-                    s = _convert(s, "kPa", unit_of["CONS_INCF"], "CONS_INCF")
-                start = e0 if np.isfinite(e0) else float(e[0])
-                cong = groups.setdefault("CONG", _AgsGroup("CONG"))
-                cong.number("CONG_IVR", "", 4)
-                cong.rows.append(
-                    dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}")
-                )
-                cons = groups.setdefault("CONS", _AgsGroup("CONS"))
-                for h, unit, d in (
-                    ("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]),
-                    ("CONS_IVR", "", 4),
-                    ("CONS_INCE", "", 4),
-                ):
-                    cons.number(h, unit, d)
-                e_start = np.concatenate([[start], e[:-1]])
-                for n in range(s.size):
-                    cons.rows.append(
-                        dict(
-                            key,
-                            CONS_INCN=str(n + 1),
-                            CONS_INCF=float(s[n]),
-                            CONS_IVR=float(e_start[n]),
-                            CONS_INCE=float(e[n]),
-                        )
-                    )
-            else:
-                left.append(f"/{g} {tid} ({tt}: no AGS4 group)")
+        loca.setdefault(g[:80], f"triaxds group /{g}")
+        _test_rows(g, ds.load(), groups, abbr, left, unit_of, dec)
     if not any(groups.get(k) and groups[k].rows for k in ("TRIT", "TRET", "CONS")):
         raise ArchiveError(
             f"{path}: nothing can be written to AGS4 (triaxial tests go to TREG/TRET, oedometer "
@@ -965,11 +843,162 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
         )
     if left:
         warnings.warn(f"{path.name}: left out of the AGS4 file: {'; '.join(left)}", UserWarning, stacklevel=2)
+    for name, rows in _ags4_head(groups, loca, left, project, origin).items():
+        groups.setdefault(name, _AgsGroup(name)).rows.extend(rows)
+    tables = _ags4_tables(groups, abbr, key_dec)
+    headings = {k: list(df.columns) for k, df in tables.items()}
+    with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()):  # python-ags4 prints notes
+        AGS4.dataframe_to_AGS4(tables, headings, str(tmp), warnings=False)
+    return path
+
+
+def _ags4_inputs(data) -> tuple[dict[str, xr.Dataset], dict[str, xr.Dataset]]:
+    """({group: AGS4 summary dataset}, {group: tests dataset}) of what :func:`to_ags4` was given."""
+    if isinstance(data, xr.Dataset):
+        data = {"tests": data}
+    elif isinstance(data, xr.DataTree):
+        data = {
+            p.strip("/"): n.to_dataset(inherit=False)
+            for p, n in ((n.path, n) for n in data.subtree)
+            if p != "/" or n.to_dataset().variables
+        }
+        data = {
+            g: ds
+            for g, ds in data.items()
+            if _is_summary(ds) or ("eps_a" in ds and ds["eps_a"].dims == (schema.TEST_DIM, schema.STEP_DIM))
+        }
+    summaries = {g: ds for g, ds in dict(data).items() if isinstance(ds, xr.Dataset) and _is_summary(ds)}
+    tests = (
+        _as_groups({g: ds for g, ds in dict(data).items() if g not in summaries}) if len(summaries) < len(data) else {}
+    )
+    return summaries, tests
+
+
+def _ags4_units(units) -> tuple[dict[str, str], dict[str, str], dict[str, int]]:
+    """(unit of each AGS4 heading, the headings whose unit the caller asked, decimals of each heading)."""
+    known = set(_AGS_UNIT_OF)
+    for k in units or {}:
+        if k not in known:
+            raise ReadError(None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(known)})", "units")
+    u = _check_units(units, known)
+    unit_of = {h: _ags_unit(d) if d else "" for h, (_, _, d, _) in _TRET.items()}
+    unit_of["CONS_INCF"] = "kPa"
+    asked = {}
+    for k, heads in _AGS_UNIT_OF.items():
+        if k in u:
+            for h in heads:  # a dimensionless unit is '-': an empty UNIT means the dictionary's (%)
+                asked[h] = unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
+    for k, unit in u.items():  # dimension checks (MPa for a strain is an error here, not in the file)
+        _convert(1.0, "1" if k.startswith("eps") else "kPa", unit, k)
+    dec = {h: _decimals(r, i, unit_of[h]) for h, (_, i, _, r) in _TRET.items()}
+    dec["CONS_INCF"] = _decimals(0.01, "kPa", unit_of["CONS_INCF"])
+    return unit_of, asked, dec
+
+
+def _test_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, left: list, unit_of: dict, dec: dict) -> None:
+    """The AGS4 rows of one tests group: triaxial tests to TREG/TRET, oedometers to CONG/CONS; what
+    has no AGS4 group is added to ``left``."""
+    types = schema.test_types(ds)
+    for i in range(ds.sizes[schema.TEST_DIM]):
+        one = ds.isel({schema.TEST_DIM: i})
+        tid = str(one["test_id"].values[()])
+        tt = str(types[i])
+        key = dict(zip(KEYS, [g[:80], "", "", "", tid, "1", ""]))
+        if tt in schema.SHEAR_TYPES:
+            _triaxial_rows(g, one, tid, tt, key, groups, abbr, left, unit_of, dec)
+        elif tt == "oedometer":
+            _oedometer_rows(g, one, tid, key, groups, left, unit_of, dec)
+        else:
+            left.append(f"/{g} {tid} ({tt}: no AGS4 group)")
+
+
+def _triaxial_rows(g, one, tid: str, tt: str, key: dict, groups, abbr, left, unit_of, dec) -> None:
+    """TREG and TRET rows of a triaxial test: its state at failure (the largest |q|)."""
+    j = _failure(one)
+    if j is None:
+        left.append(f"/{g} {tid} (no deviator stress)")
+        return
+    drained = str(one["drainage"].values[()]) == "drained"
+    back = float(one["back_pressure"].values[()]) if "back_pressure" in one.coords else 0.0
+    back = back if np.isfinite(back) else 0.0
+    s3 = float(one["confinement"].values[()])
+    uf = 0.0 if drained or "u" not in one else float(one["u"].values[j])
+    at = {
+        "confinement": s3,
+        "cell_pressure": s3 + back,
+        "back_pressure": back,
+        "q": float(one["q"].values[j]),
+        "eps_a": float(one["eps_a"].values[j]),
+        "pore_pressure": back + uf,
+        "eps_v": float(one["eps_v"].values[j]) if drained and "eps_v" in one else np.nan,
+        "e0": float(one["e0"].values[()]),
+    }
+    trow: dict[str, Any] = dict(
+        key,
+        TRET_TESN="1",
+        TRET_DRN=str(one["drainage"].values[()]),
+        TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}",
+    )
+    tret = groups.setdefault("TRET", _AgsGroup("TRET"))
+    for h, (name, internal, _, _) in _TRET.items():
+        v = at[name]
+        if np.isfinite(v) and unit_of[h] and norm_unit(unit_of[h]) != norm_unit(internal):
+            v = float(_convert(v, internal, unit_of[h], h))
+        tret.number(h, unit_of[h], dec[h])
+        trow[h] = v
+    tret.rows.append(trow)
+    ttype = "CD" if drained else "CU"
+    abbr.add(("TREG_TYPE", ttype, "consolidated drained" if drained else "consolidated undrained"))
+    mode = "triaxial extension" if tt == "triaxial_extension" else "triaxial compression"
+    cu = float(one["Cu"].values[()])
+    groups.setdefault("TREG", _AgsGroup("TREG")).rows.append(
+        dict(
+            key,
+            SPEC_DESC=str(one["material"].values[()]),
+            TREG_TYPE=ttype,
+            TREG_FCR="maximum |deviator stress|",
+            TREG_REM=f"{mode}; triaxds test {tid}, Cu = {cu:g}, source {one['source'].values[()]}",
+        )
+    )
+
+
+def _oedometer_rows(g, one, tid: str, key: dict, groups, left, unit_of, dec) -> None:
+    """CONG and CONS rows of an oedometer test: one CONS row per load increment."""
+    ok = np.isfinite(one["sigma_a"].values) & np.isfinite(one["e"].values)
+    s, e = one["sigma_a"].values[ok], one["e"].values[ok]
+    if s.size < 2:
+        left.append(f"/{g} {tid} (fewer than two increments)")
+        return
+    if unit_of["CONS_INCF"] != "kPa":
+        s = _convert(s, "kPa", unit_of["CONS_INCF"], "CONS_INCF")
+    e0 = float(one["e0"].values[()])
+    start = e0 if np.isfinite(e0) else float(e[0])
+    cong = groups.setdefault("CONG", _AgsGroup("CONG"))
+    cong.number("CONG_IVR", "", 4)
+    cu = float(one["Cu"].values[()])
+    material = str(one["material"].values[()])
+    cong.rows.append(dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}"))
+    cons = groups.setdefault("CONS", _AgsGroup("CONS"))
+    for h, unit, d in (
+        ("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]),
+        ("CONS_IVR", "", 4),
+        ("CONS_INCE", "", 4),
+    ):
+        cons.number(h, unit, d)
+    e_start = np.concatenate([[start], e[:-1]])
+    for n in range(s.size):
+        cons.rows.append(
+            dict(key, CONS_INCN=str(n + 1), CONS_INCF=float(s[n]), CONS_IVR=float(e_start[n]), CONS_INCE=float(e[n]))
+        )
+
+
+def _ags4_head(groups: dict, loca: dict, left: list, project, origin: str) -> dict[str, list[dict]]:
+    """The PROJ, TRAN, LOCA and SAMP rows of the file."""
     today = _dt.date.today().isoformat()
     remark = f"triaxds {__version__} export{(' of ' + origin) if origin else ''}; values at failure = largest |q|" + (
         f"; left out: {'; '.join(left)}" if left else ""
     )
-    head = {
+    return {
         "PROJ": [dict(PROJ_ID="TRIAXDS", PROJ_NAME=project or origin or "triaxds export")],
         "TRAN": [
             dict(
@@ -995,8 +1024,11 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
             )
         ],
     }
-    for name, rows in head.items():
-        groups.setdefault(name, _AgsGroup(name)).rows.extend(rows)
+
+
+def _ags4_tables(groups: dict, abbr: set, key_dec: int) -> dict[str, pd.DataFrame]:
+    """Every group of the file as a DataFrame, in the file's order, with the ABBR, TYPE and UNIT groups
+    of what the others use."""
     frames: dict[str, pd.DataFrame] = {
         name: groups[name].frame(key_dec)
         for name in ("PROJ", "TRAN", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS")
@@ -1022,13 +1054,7 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
         "UNIT": _group_frame(["UNIT_UNIT", "UNIT_DESC"], ["X", "X"], [(x, x) for x in used_units]),
     }
     order = ["PROJ", "TRAN", "ABBR", "TYPE", "UNIT", "LOCA", "SAMP", "TRIG", "TRIT", "TREG", "TRET", "CONG", "CONS"]
-    tables: dict[str, pd.DataFrame] = {
-        k: _one_line_cells(meta[k] if k in meta else frames[k]) for k in order if k in meta or k in frames
-    }
-    headings = {k: list(df.columns) for k, df in tables.items()}
-    with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()):  # python-ags4 prints notes
-        AGS4.dataframe_to_AGS4(tables, headings, str(tmp), warnings=False)
-    return path
+    return {k: _one_line_cells(meta[k] if k in meta else frames[k]) for k in order if k in meta or k in frames}
 
 
 def _one_line_cells(df: pd.DataFrame) -> pd.DataFrame:

@@ -553,93 +553,13 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
     if not params and not stats:
         blocks.append(para(f"{path} holds no parameters.", cls="absent"))
         return blocks
-    dims = _index_dims(ds, params) if params else _index_dims(ds, stats)
-    rows, undetermined = [], 0
-    for labels, sel in _iter_index(ds, dims):
-        row = [fmt(v) for v in labels.values()]
-        anyval = False
-        for p in params:
-            da = ds[p].isel({d: i for d, i in sel.items() if d in ds[p].dims})
-            if da.ndim:
-                row.append("…")
-                continue
-            if da.dtype.kind not in "fiub":
-                row.append(da.values.item())
-                continue
-            v = float(da.values)
-            se = None
-            if f"{p}_stderr" in ds:
-                sda = ds[f"{p}_stderr"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_stderr"].dims})
-                se = float(sda.values) if sda.ndim == 0 else None
-            fixed = False
-            if f"{p}_vary" in ds:
-                fixed = not as_bool(
-                    ds[f"{p}_vary"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_vary"].dims}).values
-                )
-            anyval |= not is_missing(v)
-            flag = (
-                ds[f"{p}_determined"].isel({d: i for d, i in sel.items() if d in ds[f"{p}_determined"].dims})
-                if f"{p}_determined" in ds
-                else None
-            )
-            if (flag is not None and flag.ndim == 0 and int(flag.values) == 0) or ds[p].attrs.get("determined") == 0:
-                row.append(Cell("not determined", "num bad"))  # never the value of a parameter the data do not fix
-                undetermined += 1
-                continue
-            c = value_cell(v, se, fixed=fixed, positive=p in POSITIVE)
-            undetermined += "bad" in c.cls
-            row.append(c)
-        if anyval:
-            rows.append(row)
-    units = {p: ds[p].attrs.get("units") for p in params}
-    cols = list(dims) + [f"{p} [{units[p]}]" if units[p] not in (None, "", "1") else p for p in params]
-    blocks.append(
-        table(
-            cols,
-            rows,
-            f"Parameters ({path}): value ± standard error",
-            note=""
-            if not undetermined
-            else f"{undetermined} value(s) not determined by the data "
-            "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
-            "shown in red, not as results." + _reasons_text(ds),
-        )
-    )
+    blocks.append(_parameter_table(path, ds, params, stats))
     if stats:
-        sdims = _index_dims(ds, stats)
-        srows = []
-        for labels, sel in _iter_index(ds, sdims):
-            row = [fmt(v) for v in labels.values()]
-            for s in stats:
-                da = ds[s].isel({d: i for d, i in sel.items() if d in ds[s].dims})
-                row.append(da.values.item() if da.ndim == 0 else "…")
-            srows.append(row)
-        blocks.append(table(list(sdims) + stats, srows, "Fit statistics"))
+        blocks.append(_statistics_table(ds, stats))
     for name in other:  # correlation matrices: rows = (fit index..., parameter), columns = parameters
-        da = ds[name]
-        d1, d2 = da.dims[-2:]
-        if da.sizes[d1] < 2:  # a one-parameter fit has no correlations worth a table
-            continue
-        lead = list(da.dims[:-2])
-        pn1 = [str(x) for x in (da[d1].values if d1 in da.coords else range(da.sizes[d1]))]
-        pn2 = [str(x) for x in (da[d2].values if d2 in da.coords else range(da.sizes[d2]))]
-        crow = []
-        for labels, sel in _iter_index(ds[[name]], lead):
-            vals = np.asarray(da.isel(sel).values, float)
-            if not np.isfinite(vals).any():
-                continue
-            for i, pname in enumerate(pn1):
-                if not np.isfinite(vals[i]).any():
-                    continue  # a fixed parameter has no correlations
-                r = [fmt(v) for v in labels.values()] + [pname]
-                for j in range(len(pn2)):
-                    v = vals[i, j]
-                    r.append(Cell(fmt(v, 3), "num" + (" strong" if np.isfinite(v) and i != j and abs(v) > 0.9 else "")))
-                crow.append(r)
-        if crow:
-            blocks.append(
-                table(lead + [""] + pn2, crow, f"Correlations of the parameters ({name}; |r| > 0.9 highlighted)")
-            )
+        block = _correlation_table(ds, name)
+        if block is not None:
+            blocks.append(block)
     settings = [
         [k, attr_text(v)]
         for k, v in ds.attrs.items()
@@ -653,6 +573,100 @@ def fit_blocks(title: str, path: str, ds: xr.Dataset, anchor: str, *, skip_attrs
         text = "\n\n".join(f"[{k.removeprefix('fit_report_') or k}]\n{v.strip()}" for k, v in reports)
         blocks.append(pre(text, caption=f"lmfit report{'s' if len(reports) > 1 else ''} ({len(reports)})"))
     return blocks
+
+
+def _at(ds: xr.Dataset, name: str, sel: dict) -> xr.DataArray:
+    """``ds[name]`` at the fit index ``sel`` (over the dimensions it has)."""
+    return ds[name].isel({d: i for d, i in sel.items() if d in ds[name].dims})
+
+
+def _parameter_cell(ds: xr.Dataset, p: str, sel: dict):
+    """(cell, value is given, not determined) of one parameter of one fit: never the value of a
+    parameter the data do not fix."""
+    da = _at(ds, p, sel)
+    if da.ndim:
+        return "…", False, False
+    if da.dtype.kind not in "fiub":
+        return da.values.item(), False, False
+    v = float(da.values)
+    se = None
+    if f"{p}_stderr" in ds:
+        sda = _at(ds, f"{p}_stderr", sel)
+        se = float(sda.values) if sda.ndim == 0 else None
+    fixed = f"{p}_vary" in ds and not as_bool(_at(ds, f"{p}_vary", sel).values)
+    flag = _at(ds, f"{p}_determined", sel) if f"{p}_determined" in ds else None
+    if (flag is not None and flag.ndim == 0 and int(flag.values) == 0) or ds[p].attrs.get("determined") == 0:
+        return Cell("not determined", "num bad"), not is_missing(v), True
+    c = value_cell(v, se, fixed=fixed, positive=p in POSITIVE)
+    return c, not is_missing(v), "bad" in c.cls
+
+
+def _parameter_table(path: str, ds: xr.Dataset, params: list, stats: list) -> dict:
+    """The parameters of every fit, value ± standard error; the undetermined ones in red, not as results."""
+    dims = _index_dims(ds, params) if params else _index_dims(ds, stats)
+    rows, undetermined = [], 0
+    for labels, sel in _iter_index(ds, dims):
+        row = [fmt(v) for v in labels.values()]
+        anyval = False
+        for p in params:
+            cell, given, bad = _parameter_cell(ds, p, sel)
+            row.append(cell)
+            anyval |= given
+            undetermined += bad
+        if anyval:
+            rows.append(row)
+    units = {p: ds[p].attrs.get("units") for p in params}
+    cols = list(dims) + [f"{p} [{units[p]}]" if units[p] not in (None, "", "1") else p for p in params]
+    return table(
+        cols,
+        rows,
+        f"Parameters ({path}): value ± standard error",
+        note=""
+        if not undetermined
+        else f"{undetermined} value(s) not determined by the data "
+        "(standard error larger than the value) or impossible (≤ 0 where it must be positive): "
+        "shown in red, not as results." + _reasons_text(ds),
+    )
+
+
+def _statistics_table(ds: xr.Dataset, stats: list) -> dict:
+    """The fit statistics of every fit."""
+    sdims = _index_dims(ds, stats)
+    srows = []
+    for labels, sel in _iter_index(ds, sdims):
+        row = [fmt(v) for v in labels.values()]
+        for s in stats:
+            da = _at(ds, s, sel)
+            row.append(da.values.item() if da.ndim == 0 else "…")
+        srows.append(row)
+    return table(list(sdims) + stats, srows, "Fit statistics")
+
+
+def _correlation_table(ds: xr.Dataset, name: str) -> dict | None:
+    """A correlation matrix as a table (|r| > 0.9 highlighted); None for a one-parameter fit or no values."""
+    da = ds[name]
+    d1, d2 = da.dims[-2:]
+    if da.sizes[d1] < 2:  # a one-parameter fit has no correlations worth a table
+        return None
+    lead = list(da.dims[:-2])
+    pn1 = [str(x) for x in (da[d1].values if d1 in da.coords else range(da.sizes[d1]))]
+    pn2 = [str(x) for x in (da[d2].values if d2 in da.coords else range(da.sizes[d2]))]
+    crow = []
+    for labels, sel in _iter_index(ds[[name]], lead):
+        vals = np.asarray(da.isel(sel).values, float)
+        if not np.isfinite(vals).any():
+            continue
+        for i, pname in enumerate(pn1):
+            if not np.isfinite(vals[i]).any():
+                continue  # a fixed parameter has no correlations
+            r = [fmt(v) for v in labels.values()] + [pname]
+            for j in range(len(pn2)):
+                v = vals[i, j]
+                r.append(Cell(fmt(v, 3), "num" + (" strong" if np.isfinite(v) and i != j and abs(v) > 0.9 else "")))
+            crow.append(r)
+    if not crow:
+        return None
+    return table(lead + [""] + pn2, crow, f"Correlations of the parameters ({name}; |r| > 0.9 highlighted)")
 
 
 def _routes_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
