@@ -492,6 +492,19 @@ def test_full_disk_is_named_and_the_old_archive_kept(tmp_path, monkeypatch):
         atomic.write_text(tmp_path / "r.html", "<html/>")
     monkeypatch.setattr(os, "fsync", real_fsync)
     assert not (tmp_path / "r.html").exists()
+    # netCDF-C cannot create its file on a full disk and says "Permission denied" (EACCES): in a
+    # writable folder with no space left, that is the full disk (measured on a full tmpfs)
+
+    def refused(self, filepath, **kw):
+        raise PermissionError(errno.EACCES, "Permission denied", str(filepath))
+
+    monkeypatch.setattr(xr.DataTree, "to_netcdf", refused)
+    with pytest.raises(triaxds.ArchiveError, match=r"a\.nc: writing failed: no space left on the device"):
+        triaxds.to_archive(_small("c"), path, group="analysis")
+    assert path.read_bytes() == before
+    monkeypatch.setattr(atomic, "disk_full", lambda folder, need=2**20: False)  # space left: it is permissions
+    with pytest.raises(triaxds.ArchiveError, match=r"a\.nc: writing failed: permission denied"):
+        triaxds.to_archive(_small("c"), path, group="analysis")
 
 
 def test_read_only_folder_and_folder_as_output_are_one_line_errors(tmp_path, monkeypatch):

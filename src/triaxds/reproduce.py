@@ -253,8 +253,7 @@ def _paper_e_c(cu: float, p: float) -> float:
 
 
 def _stage_dem_fits(ctx, out):
-    from .critical_state import extract_critical_state, fit_csl, fit_csl_joint, fit_grading_law, fit_M
-    from .presets import dem as dem_preset
+    from .critical_state import extract_critical_state
 
     ds = ctx["dem"]
     _dem_quasi_static_rows(ds, out, "walls")
@@ -262,8 +261,31 @@ def _stage_dem_fits(ctx, out):
         _dem_quasi_static_rows(ctx["dem_periodic"], out, "periodic")
     cs = extract_critical_state(ds)
     ctx["groups"]["critical_state"] = cs
-    # e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa), and the critical void ratio of every
-    # test (first seed at each Cu and confinement) against Table 3's laws at the same p' (Eqs. 3-4)
+    _dem_state_rows(ds, cs, out)
+    fm, m = _dem_M_rows(cs, ctx, out)
+    csl, law, enough = _dem_csl_fits(cs, ctx, out)
+    # e_ref by grading against Table 3's Eq. 4a: how far the YADE spheres sit from PFC3D's
+    from .equations import grading_law
+    from .presets import dem as dem_preset
+
+    pars = dem_preset["parameters"]
+    for cu in enough if csl is not None else []:
+        try:
+            e_ref = _param(csl.dataset, "e_ref", Cu=cu)
+        except KeyError:
+            continue
+        paper = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
+        out.rows.append(("DEM CSL (Eq. 3)", f"e_ref at Cu = {cu:g}", e_ref, paper, "Table 3 via Eq. 4a"))
+    ctx["fits"] = {"M": fm, "csl": csl, "law": law}
+    if "dem_periodic" in ctx:
+        _dem_periodic_check(ctx, out, cs, m)
+    return f"M = {m:.3f}"
+
+
+def _dem_state_rows(ds, cs, out) -> None:
+    """e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa), the critical void ratio of every
+    test (first seed at each Cu and confinement) against Table 3's laws at the same p' (Eqs. 3-4), and
+    how many pass the stationarity test."""
     first = _first_per_key(ds)
     cs_first = cs.isel(
         test=[
@@ -275,20 +297,12 @@ def _stage_dem_fits(ctx, out):
         cu, p = float(first["Cu"].values[i]), float(first["confinement"].values[i])
         if p == 500.0:
             meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
+            e0 = float(first["e0"].values[i])
             if cu <= 1.8:
-                out.rows.append(
-                    ("DEM specimens", f"e0 at Cu = {cu:g}", float(first["e0"].values[i]), 0.687, f"500 kPa{meas}")
-                )
+                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", e0, 0.687, f"500 kPa{meas}"))
             else:
-                out.rows.append(
-                    (
-                        "DEM specimens",
-                        f"e0 at Cu = {cu:g}",
-                        float(first["e0"].values[i]),
-                        None,
-                        f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}",
-                    )
-                )
+                note = f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"
+                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", e0, None, note))
         p_cs = float(cs_first["p_cs"].values[i])
         out.rows.append(
             (
@@ -309,8 +323,15 @@ def _stage_dem_fits(ctx, out):
             "changes of e, q/p', q, p' over the final 5 % of strain",
         )
     )
-    # the paper's method for its noisy DEM curves: the final-5 % average of every test is its critical
-    # state (DEM_INCLUDE_ALL); the stationarity flags stay in /critical_state and in the report
+
+
+def _dem_M_rows(cs, ctx, out):
+    """M of the DEM critical states and the mean eta_cs of each grading; returns (fit, M).
+
+    The paper's method for its noisy DEM curves: the final-5 % average of every test is its critical
+    state (DEM_INCLUDE_ALL); the stationarity flags stay in /critical_state and in the report."""
+    from .critical_state import fit_M
+
     fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
     ctx["groups"]["fits/M"] = fm.dataset
     m = _param(fm.dataset, "M")
@@ -327,8 +348,17 @@ def _stage_dem_fits(ctx, out):
                 f"{int(sel.sum())} tests",
             )
         )
-    # Eq. 3 per grading (two parameters, xi fixed) needs at least three pressures for a standard error:
-    # gradings with fewer are named; Eq. 4 then comes from the joint Eq. 3+4 fit of all critical states
+    return fm, m
+
+
+def _dem_csl_fits(cs, ctx, out):
+    """Eq. 3 per grading, Eq. 4 two-stage and the joint Eq. 3+4 fit; returns (csl fit, law fit, the
+    gradings with three pressures).
+
+    Eq. 3 per grading (two parameters, xi fixed) needs at least three pressures for a standard error:
+    gradings with fewer are named; Eq. 4 then comes from the joint Eq. 3+4 fit of all critical states."""
+    from .critical_state import fit_csl, fit_csl_joint, fit_grading_law
+
     cu_all = np.round(np.asarray(cs["Cu"].values, float), 9)
     conf = np.asarray(cs["confinement"].values, float)
     n_conf = {c: np.unique(conf[cu_all == c]).size for c in np.unique(cu_all)}
@@ -352,67 +382,59 @@ def _stage_dem_fits(ctx, out):
             out.missing.append(("DEM Eq. 4 fit (two-stage)", str(exc)))
     else:
         out.missing.append(("DEM Eq. 4 fit (two-stage)", "no grading has 3 pressures for its own Eq. 3 fit"))
+    if law is not None:
+        ctx["groups"]["fits/grading_law"] = law.dataset
+        _dem_law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage", cu_all, out)
+    try:
+        joint = fit_csl_joint(cs, include_all=DEM_INCLUDE_ALL)
+    except TriaxdsError as exc:
+        out.missing.append(("DEM joint CSL fit (Eqs. 3-4)", str(exc)))
+    else:
+        ctx["groups"]["fits/csl_joint"] = joint.dataset
+        _dem_law_rows(
+            joint.dataset, "DEM fits (Eqs. 3-4 joint)", f"joint fit of {cs.sizes['test']} critical states", cu_all, out
+        )
+        ctx["dem_joint"] = joint
+    return csl, law, enough
+
+
+def _dem_law_rows(ds, stage: str, how: str, cu_all: np.ndarray, out) -> list[str]:
+    """The grading law's parameters against Table 3; a curvature c the gradings do not fix (standard
+    error not below the value, or c * Cu range below LINEAR_LIMIT) is named, with its line of Eq. 4."""
+    from .presets import dem as dem_preset
+
     pars = dem_preset["parameters"]
     cu_range = f"nominal Cu {np.min(cu_all):g}-{np.max(cu_all):g}"
     span = float(np.ptp(cu_all))
-
-    def law_rows(ds, stage, how):
-        bad = []
-        for k in ("c_e", "c_lambda"):
-            v, se = _param(ds, k), _param(ds, f"{k}_stderr")
-            if not (np.isfinite(v) and np.isfinite(se) and se < abs(v)) or abs(v) * span < LINEAR_LIMIT:
-                bad.append(k)
-                why = (
-                    "standard error not below the value"
-                    if not (np.isfinite(se) and se < abs(v))
-                    else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c"
+    bad = []
+    for k in ("c_e", "c_lambda"):
+        v, se = _param(ds, k), _param(ds, f"{k}_stderr")
+        if not (np.isfinite(v) and np.isfinite(se) and se < abs(v)) or abs(v) * span < LINEAR_LIMIT:
+            bad.append(k)
+            why = (
+                "standard error not below the value"
+                if not (np.isfinite(se) and se < abs(v))
+                else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c"
+            )
+            out.missing.append(
+                (
+                    stage,
+                    f"{k} = {v:.3g} +/- {se:.2g} over {cu_range}: not determined by the "
+                    f"shipped gradings ({why}); its line of Eq. 4 is kept in the archive, not "
+                    "compared with Table 3",
                 )
-                out.missing.append(
-                    (
-                        stage,
-                        f"{k} = {v:.3g} +/- {se:.2g} over {cu_range}: not determined by the "
-                        f"shipped gradings ({why}); its line of Eq. 4 is kept in the archive, not "
-                        "compared with Table 3",
-                    )
-                )
-        for k in GRADING_LAW_NAMES:
-            if ("c_e" in bad and k.endswith("_e")) or ("c_lambda" in bad and k.endswith("_lambda")):
-                continue
-            v, se = _param(ds, k), _param(ds, f"{k}_stderr")
-            if not (np.isfinite(se) and se < abs(v)):
-                out.missing.append(
-                    (stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below the value)")
-                )
-                continue
-            out.rows.append((stage, k, v, pars[k], f"{how}, +/- {se:.2g}"))
-        return bad
-
-    if law is not None:
-        ctx["groups"]["fits/grading_law"] = law.dataset
-        law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage")
-    joint = None
-    try:
-        joint = fit_csl_joint(cs, include_all=DEM_INCLUDE_ALL)
-        ctx["groups"]["fits/csl_joint"] = joint.dataset
-    except TriaxdsError as exc:
-        out.missing.append(("DEM joint CSL fit (Eqs. 3-4)", str(exc)))
-    if joint is not None:
-        law_rows(joint.dataset, "DEM fits (Eqs. 3-4 joint)", f"joint fit of {cs.sizes['test']} critical states")
-        ctx["dem_joint"] = joint
-    # e_ref by grading against Table 3's Eq. 4a: how far the YADE spheres sit from PFC3D's
-    from .equations import grading_law
-
-    for cu in enough if csl is not None else []:
-        try:
-            e_ref = _param(csl.dataset, "e_ref", Cu=cu)
-        except KeyError:
+            )
+    for k in GRADING_LAW_NAMES:
+        if ("c_e" in bad and k.endswith("_e")) or ("c_lambda" in bad and k.endswith("_lambda")):
             continue
-        paper = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
-        out.rows.append(("DEM CSL (Eq. 3)", f"e_ref at Cu = {cu:g}", e_ref, paper, "Table 3 via Eq. 4a"))
-    ctx["fits"] = {"M": fm, "csl": csl, "law": law}
-    if "dem_periodic" in ctx:
-        _dem_periodic_check(ctx, out, cs, m)
-    return f"M = {m:.3f}"
+        v, se = _param(ds, k), _param(ds, f"{k}_stderr")
+        if not (np.isfinite(se) and se < abs(v)):
+            out.missing.append(
+                (stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below the value)")
+            )
+            continue
+        out.rows.append((stage, k, v, pars[k], f"{how}, +/- {se:.2g}"))
+    return bad
 
 
 def _window_mean(ds, name: str, i: int, window: float = 0.05) -> float:

@@ -492,43 +492,12 @@ def prepare(job):
     def cand(mu):
         return os.path.join(out, "cand_%.8f.yade.gz" % mu)
 
-    mu_max, mu_min = spec["mu_ini_max"], spec["mu_ini_min"]
     if target is None:
         mu = spec["friction"] if spec["mu_ini"] is None else spec["mu_ini"]
         trial(mu, save=state + ".tmp.yade.gz")
         mu_best, e_best = mu, None
     else:
-        etol = spec["e0_tol"]
-        mu = min(mu_max, max(mu_min, spec["mu_ini"] if spec["mu_ini"] is not None else 0.1))
-        lo = hi = None  # (mu, e) with e < target / e > target ; e increases with mu_ini
-        best = None
-        for _ in range(spec["max_calibration_trials"]):
-            _, e = trial(mu, save=cand(mu))
-            if best is None or abs(e - target) < abs(best[1] - target):
-                best = (mu, e)
-            if abs(e - target) <= etol:
-                break
-            if e < target:
-                lo = (mu, e) if lo is None or mu > lo[0] else lo
-            else:
-                hi = (mu, e) if hi is None or mu < hi[0] else hi
-            if lo and hi:
-                # regula falsi in the bracket, guarded towards bisection
-                if abs(hi[0] - lo[0]) < 1e-3 * max(hi[0], lo[0]):
-                    break  # bracket collapsed: the packings scatter more than the tolerance
-                m = lo[0] + (target - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1])
-                a, b = sorted((lo[0], hi[0]))
-                mu = min(max(m, a + 0.1 * (b - a)), b - 0.1 * (b - a))
-            elif lo:
-                if lo[0] >= mu_max:
-                    break  # target looser than reachable with mu_ini_max
-                mu = min(mu_max, lo[0] * 2.0)
-            else:
-                if hi[0] <= mu_min:
-                    break  # denser than reachable (wall layers of a small box): keep the densest
-                # the densest state is reached by mu_ini -> 0: try the floor early
-                mu = max(mu_min, hi[0] / 4.0 if len(trials) < 2 else mu_min)
-        mu_best, e_best = best
+        mu_best, e_best = search_mu_ini(spec, trial, cand, trials)
         os.replace(cand(mu_best), state + ".tmp.yade.gz")
     for t in trials:
         if os.path.exists(cand(t["mu_ini"])):
@@ -551,6 +520,44 @@ def prepare(job):
         "threads": threads(),
     }
     atomic_write(os.path.join(out, "prepare.json"), json.dumps(res))
+
+
+def search_mu_ini(spec, trial, cand, trials):
+    """The mu_ini whose packing reaches the target e0 at the calibration pressure: (mu_ini, e) of the
+    closest trial.  e increases with mu_ini; regula falsi in a bracket, guarded towards bisection, after
+    doubling (too dense) or quartering (too loose) to find one; it stops at the tolerance, a collapsed
+    bracket (the packings scatter more than the tolerance) or a bound of mu_ini."""
+    target, etol = spec["e0"], spec["e0_tol"]
+    mu_max, mu_min = spec["mu_ini_max"], spec["mu_ini_min"]
+    mu = min(mu_max, max(mu_min, spec["mu_ini"] if spec["mu_ini"] is not None else 0.1))
+    lo = hi = None  # (mu, e) with e < target / e > target
+    best = None
+    for _ in range(spec["max_calibration_trials"]):
+        _, e = trial(mu, save=cand(mu))
+        if best is None or abs(e - target) < abs(best[1] - target):
+            best = (mu, e)
+        if abs(e - target) <= etol:
+            break
+        if e < target:
+            lo = (mu, e) if lo is None or mu > lo[0] else lo
+        else:
+            hi = (mu, e) if hi is None or mu < hi[0] else hi
+        if lo and hi:
+            if abs(hi[0] - lo[0]) < 1e-3 * max(hi[0], lo[0]):
+                break  # bracket collapsed: the packings scatter more than the tolerance
+            m = lo[0] + (target - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1])
+            a, b = sorted((lo[0], hi[0]))
+            mu = min(max(m, a + 0.1 * (b - a)), b - 0.1 * (b - a))
+        elif lo:
+            if lo[0] >= mu_max:
+                break  # target looser than reachable with mu_ini_max
+            mu = min(mu_max, lo[0] * 2.0)
+        else:
+            if hi[0] <= mu_min:
+                break  # denser than reachable (wall layers of a small box): keep the densest
+            # the densest state is reached by mu_ini -> 0: try the floor early
+            mu = max(mu_min, hi[0] / 4.0 if len(trials) < 2 else mu_min)
+    return best
 
 
 def fluctuation_damping_cell(spec):

@@ -229,6 +229,9 @@ def atomic_path(path):
                 if not disk_full(path.parent):
                     raise
                 raise ArchiveError(f"{path}: writing failed: no space left on the device ({exc})") from None
+            if exc.errno in (errno.EACCES, errno.EPERM) and os.access(path.parent, os.W_OK) and disk_full(path.parent):
+                # netCDF-C reports an HDF5 file it could not create on a full disk as EACCES
+                raise ArchiveError(f"{path}: writing failed: no space left on the device ({exc})") from None
             raise ArchiveError(f"{path}: writing failed: {os_problem(exc)}") from None
     finally:
         if os.path.lexists(tmp):
