@@ -266,88 +266,11 @@ def bad_inputs(base):
             ]
         )
         run(["export", str(out), "--format", "xlsx", "-o", str(WORK / "n.xlsx")])
-    # options of the new workbook reader
-    run(
-        [
-            "import",
-            "table",
-            str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx"),
-            "--sheet",
-            "nosuch",
-            "--material",
-            "x",
-            "--drainage",
-            "drained",
-            "-o",
-            str(WORK / "wb.nc"),
-        ],
-        expect=False,
-    )
-    run(
-        [
-            "import",
-            "table",
-            str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx"),
-            "--sheet",
-            "99",
-            "--material",
-            "x",
-            "--drainage",
-            "drained",
-            "-o",
-            str(WORK / "wb.nc"),
-        ],
-        expect=False,
-    )
-    run(
-        [
-            "import",
-            "table",
-            str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx"),
-            "--header",
-            "garbage",
-            "--material",
-            "x",
-            "--drainage",
-            "drained",
-            "-o",
-            str(WORK / "wb.nc"),
-        ],
-        expect=False,
-    )
-    run(
-        [
-            "import",
-            "table",
-            str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx"),
-            "--drained-u-tolerance",
-            "nan",
-            "--material",
-            "x",
-            "--drainage",
-            "drained",
-            "-o",
-            str(WORK / "wb.nc"),
-        ],
-        expect=False,
-    )
-    run(
-        [
-            "import",
-            "table",
-            str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx"),
-            "--stage-number",
-            "-3",
-            "--material",
-            "x",
-            "--drainage",
-            "drained",
-            "-o",
-            str(WORK / "wb.nc"),
-        ],
-        expect=False,
-    )
+    # options of the workbook reader, without and then with a column mapping
     wb = str(REPO / "tests/data/workbooks/TRIAX10m.xls.xlsx")
+    plain = ["--material", "x", "--drainage", "drained"]
+    for opt in (["--sheet", "nosuch"], ["--sheet", "99"], ["--header", "garbage"], ["--drained-u-tolerance", "nan"]):
+        run(["import", "table", wb, *opt, *plain, "-o", str(WORK / "wb.nc")], expect=False)
     cols = [
         "--columns",
         "Stage Number=stage_number,Time since start of test=time,Axial Strain=eps_a,Deviator Stress=q,"
