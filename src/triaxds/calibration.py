@@ -88,7 +88,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
+from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF, void_ratio_from_strain, volumetric_strain_from_void_ratio
 from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
 from .io.atomic import write_text
 from .models.protocol import with_params
@@ -1562,7 +1562,7 @@ _CSL_KEYS = {
     "lambda": "lam",
     "xi": "xi",
     "p_at": "p_at",
-    **{k: k for k in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")},
+    **{k: k for k in GRADING_LAW_NAMES},
 }
 
 
@@ -1722,7 +1722,7 @@ def _caller_csl(model, data, csl, material):
                 user[_CSL_KEYS[k]] = float(v)
     opts = {k: user.pop(k) for k in ("xi", "p_at") if k in user}
     told = f" ({csl['source']})" if csl and "source" in csl else ""
-    if user and (set(user) >= {"e_ref", "lam"} or set(user) >= set(_GRADING_KEYS)):
+    if user and (set(user) >= {"e_ref", "lam"} or set(user) >= set(GRADING_LAW_NAMES)):
         new = _with_csl(model, user, **opts)
         src = f"given by the caller{told}"
         return user, opts, told, (new, src, None, [f"CSL: {src}: " + _csl_text(new)])
@@ -1765,7 +1765,7 @@ def _csl_of_gradings(model, cs_ok, n_cu: int, how: str, xi0, pat0, opts: dict, m
         if "physical range" in bad:
             return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives no physical grading law ({bad}); pass csl="
         try:
-            new = _with_csl(model, {k: float(fit.dataset[k].values[0]) for k in _GRADING_KEYS}, **opts)
+            new = _with_csl(model, {k: float(fit.dataset[k].values[0]) for k in GRADING_LAW_NAMES}, **opts)
         except ModelError as exc:
             return f"CSL joint fit (Eqs. 3-4) of {n_cu} gradings gives an invalid Model-Cu CSL: {exc}"
         return new, fit, bad
@@ -1777,7 +1777,7 @@ def _csl_of_gradings(model, cs_ok, n_cu: int, how: str, xi0, pat0, opts: dict, m
         # CSLs are a few thousandths): the nested law with lambda independent of Cu, if its Eq. 4a is
         # determined; otherwise the first refusal stands
         const = joint("constant")
-        if isinstance(const, str) or any(f"{k}:" in const[2] or f"{k} =" in const[2] for k in ("a_e", "b_e", "c_e")):
+        if isinstance(const, str) or any(f"{k}:" in const[2] or f"{k} =" in const[2] for k in GRADING_LAW_OF["e_ref"]):
             raise CalibrationError(got)
         new, fit, bad = const
         src += (
@@ -1830,9 +1830,6 @@ def _csl_of_one_grading(model, cs_ok, how: str, xi0, pat0, user: dict, opts: dic
     return new, src, fit, [f"CSL: {src}: " + _csl_text(new) + _undetermined_text(bad)]
 
 
-_GRADING_KEYS = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
-
-
 def _undetermined_text(bad: str) -> str:
     return (
         (f"; NOT DETERMINED by these critical states: {bad} (the CSL over the data is; that parameter alone is not)")
@@ -1846,7 +1843,7 @@ def _csl_text(model) -> str:
     d = {k: v for k, v in model.params.to_dict().items() if v is not None}
     if d.get("Gamma") is not None:  # NorSand's semi-log CSL, e_c = Gamma - lambda ln p'
         return f"Gamma = {d['Gamma']:.4g}, lambda = {d['lam']:.4g} (semi-log, p' in kPa)"
-    keys = ["e_ref", "lam"] if "e_ref" in d else list(_GRADING_KEYS)
+    keys = ["e_ref", "lam"] if "e_ref" in d else list(GRADING_LAW_NAMES)
     return _values_text({k: d[k] for k in keys}) + f" (xi = {csl_exponent(model):g}, p_at = {model.p_at:g} kPa)"
 
 
@@ -2258,7 +2255,7 @@ def _replace_csl(model, vals: dict):
     """The model with its CSL given by ``vals`` (grading law or e_ref/lam; the other forms removed, NorSand's
     semi-log Gamma included)."""
     d = model.params.to_dict()
-    for k in [*_GRADING_KEYS, "e_ref", "lam", "Gamma", "xi"]:
+    for k in [*GRADING_LAW_NAMES, "e_ref", "lam", "Gamma", "xi"]:
         if k not in vals:
             d.pop(k, None)
     d.update(vals)

@@ -78,6 +78,8 @@ import xarray as xr
 
 from . import schema
 from .equations import (
+    GRADING_LAW_NAMES,
+    GRADING_LAW_OF,
     P_AT,
     XI_PAPER,
     critical_void_ratio,
@@ -101,7 +103,7 @@ _THEIL_SEN_MAX_POINTS = 200
 #: is not judged on noise divided by zero
 _P_FLOOR_FRACTION = 0.01
 
-GRADING_PARAMS = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+GRADING_PARAMS = GRADING_LAW_NAMES  # the names of Eq. 4 (triaxds.equations.GRADING_LAW_NAMES)
 
 
 # =============================================================================================
@@ -1149,9 +1151,6 @@ def fit_grading_law_arrays(cu, y, sigma=None, *, absolute_sigma=True, label="Eq.
     return res
 
 
-_LAW_PARAMS = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
-
-
 def pooled_stage_one_errors(stderr, redchi, chisqr, nfree):
     r"""Stage-one (Eq. 3) standard errors rescaled to the residual variance pooled over the gradings.
 
@@ -1209,7 +1208,7 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
             raise FitError(f"fit_grading_law: input lacks '{v}' (expected the result of fit_csl)")
     mats = [str(m) for m in ds["material"].values]
     laws = ["e_ref", "lambda"]
-    P = {n: np.full(len(mats), np.nan) for ps in _LAW_PARAMS.values() for n in ps}
+    P = {n: np.full(len(mats), np.nan) for ps in GRADING_LAW_OF.values() for n in ps}
     PE = {n: np.full(len(mats), np.nan) for n in P}
     S = {k: np.full((len(mats), 2), np.nan) for k in ("chisqr", "redchi", "aic", "bic")}
     NI = {k: np.zeros((len(mats), 2), np.int64) for k in ("n_points", "nfree")}
@@ -1253,7 +1252,7 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
             )
             res_all[(m, law)] = res
             val, err, c = _param_values(res, ["a", "b", "c"])
-            for n, v, e in zip(_LAW_PARAMS[law], val, err):
+            for n, v, e in zip(GRADING_LAW_OF[law], val, err):
                 P[n][i], PE[n][i] = v, e
             corr[i, 3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = c
             st = _stats(res)
@@ -1269,7 +1268,7 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
         data[n] = (d, P[n])
         data[n + "_stderr"] = (d, PE[n])
     data["xi"] = (d, xi_m)
-    all_names = [n for ps in _LAW_PARAMS.values() for n in ps]
+    all_names = [n for ps in GRADING_LAW_OF.values() for n in ps]
     _determination(data, all_names, d, P, PE)
     if do_pool:
         data["sigma_e_pooled"] = (d, sig_pool)

@@ -16,6 +16,11 @@ from numba.extending import register_jitable
 P_AT = 101.3
 #: CSL exponent xi of Eq. 3 used throughout the paper [1]
 XI_PAPER = 0.9
+#: the parameters of the grading law (Eq. 4, :func:`grading_law`) of each CSL parameter: e_ref (Eq. 4a)
+#: and lambda (Eq. 4b); the one place these names are defined
+GRADING_LAW_OF = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
+#: the six parameters of the grading law, Eq. 4a then Eq. 4b
+GRADING_LAW_NAMES = GRADING_LAW_OF["e_ref"] + GRADING_LAW_OF["lambda"]
 
 
 @register_jitable

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF
 from .exceptions import TriaxdsError
 from .io.atomic import write_text
 
@@ -44,7 +45,6 @@ DEM_INCLUDE_ALL = True
 LINEAR_LIMIT = 1e-3
 #: calibration bounds for the YADE spheres, whose contacts are much stiffer than the paper's PFC3D set
 DEM_BOUNDS = {"G0": (10.0, 1.0e5), "G_p": (1.0e-6, 0.1), "D": (0.05, 10.0), "phi_mu": (5.0, 45.0)}
-GRADING_LAW_NAMES = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
 
 #: the laboratory programmes of the paper (Figs. 11-18, 21).  The paper does not print the initial
 #: void ratios.  Drained CSL programmes (Figs. 11-13, 17): moist-tamped loose specimens, each test
@@ -868,7 +868,7 @@ def _stage_lab_fitback(ctx, out):
         from .equations import grading_law
 
         cus = np.linspace(1.0, 20.0, 96)
-        fitted = grading_law(cus, *(_param(law.dataset, k, material=material) for k in ("a_e", "b_e", "c_e")))
+        fitted = grading_law(cus, *(_param(law.dataset, k, material=material) for k in GRADING_LAW_OF["e_ref"]))
         truth = grading_law(cus, pars["a_e"], pars["b_e"], pars["c_e"])
         err = float(np.max(np.abs(fitted - truth)))
         worst = max(worst, err)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..critical_state import _as_dataset, csl_joint_model
-from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
+from ..equations import GRADING_LAW_NAMES, GRADING_LAW_OF, P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
 from .base import (
@@ -32,7 +32,6 @@ from .base import (
 )
 
 _LABEL = {"dem": "DEM spheres", "glass_beads": "glass beads", "hostun": "Hostun sand"}
-_LAW_NAMES = {"e_ref": ("a_e", "b_e", "c_e"), "lambda": ("a_lambda", "b_lambda", "c_lambda")}
 
 
 def _scatter(ax, x, y, colours, markers, filled):
@@ -78,8 +77,8 @@ def _eq3_of(fit_csl, law, mat, cus):
             p_at = float(_as_dataset(law).attrs.get("p_at", P_AT))
             xi = float(one["xi"]) if "xi" in one and np.isfinite(float(one["xi"])) else XI_PAPER
             for c in cus:
-                er = float(grading_law(c, *(float(one[n]) for n in _LAW_NAMES["e_ref"])))
-                la = float(grading_law(c, *(float(one[n]) for n in _LAW_NAMES["lambda"])))
+                er = float(grading_law(c, *(float(one[n]) for n in GRADING_LAW_OF["e_ref"])))
+                la = float(grading_law(c, *(float(one[n]) for n in GRADING_LAW_OF["lambda"])))
                 out.append((float(c), er, la, xi, p_at))
     return out
 
@@ -223,7 +222,7 @@ def grading_band(law, which: str, cu, *, material: str, method: str = "delta", n
     ds = fit_row(law, material)
     if ds is None:
         raise SchemaError(f"grading_band: material {material!r} not in the grading-law fit")
-    names = _LAW_NAMES[which]
+    names = GRADING_LAW_OF[which]
     mu = np.array([float(ds[n]) for n in names])
     se = np.array([float(ds[n + "_stderr"]) for n in names])
     # the one correlation layout of the fit groups: (param, param_b) over the parameters as named
@@ -338,14 +337,14 @@ def plot_grading_law(
         if joint is not None:
             j = fit_row(joint, mat)
             if j is not None:
-                yj = grading_law(cug, *(float(j[n]) for n in _LAW_NAMES[which]))
+                yj = grading_law(cug, *(float(j[n]) for n in GRADING_LAW_OF[which]))
                 if np.isfinite(yj).any():
                     ax.plot(cug, yj, "--", color="tab:red", lw=1.1)
                     handles.append((Line2D([], [], color="tab:red", lw=1.1, ls="--"), "Eqs. 3+4, joint"))
                 else:
                     handles.append((Line2D([], [], ls="none"), f"Eqs. 3+4 joint for {sym}: not determined, not drawn"))
         if truth is not None:
-            ax.plot(cug, grading_law(cug, *(truth[n] for n in _LAW_NAMES[which])), ":", color="0.3", lw=1.1)
+            ax.plot(cug, grading_law(cug, *(truth[n] for n in GRADING_LAW_OF[which])), ":", color="0.3", lw=1.1)
             handles.append((Line2D([], [], color="0.3", lw=1.1, ls=":"), "reference"))
         ax.set_xlabel(label("Cu"))
         ax.set_ylabel(f"{'reference void ratio' if which == 'e_ref' else 'CSL slope'} {sym} [-]")
@@ -392,7 +391,7 @@ def plot_csl_surface(joint, *, material: str, p=None, cus=(1.0, 2.0, 5.0, 10.0, 
         raise SchemaError(f"plot_csl_surface: material {material!r} not in the joint fit")
     p = np.geomspace(float(j["p_min"]), float(j["p_max"]), 100) if p is None else np.asarray(p, float)
     fig, ax = axes_for(ax, figsize=(4.6, 3.2))
-    params = [float(j[n]) for n in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")]
+    params = [float(j[n]) for n in GRADING_LAW_NAMES]
     cmap = colormaps["viridis"]
     for k, c in enumerate(cus):
         ec = csl_joint_model(p, c, *params, xi=float(j["xi"]), p_at=p_at)

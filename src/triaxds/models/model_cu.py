@@ -50,6 +50,7 @@ import warnings
 
 import numpy as np
 
+from ..equations import GRADING_LAW_NAMES as _GRADING_NAMES
 from ..equations import (
     P_AT,
     XI_PAPER,
@@ -62,7 +63,6 @@ from ..equations import (
 from ..exceptions import ModelError
 from . import _kernels_cu as _k
 from .params import CuParameters
-from .protocol import GRADING_LAW as _GRADING_NAMES
 from .protocol import (
     batch_arrays,
     check_errors,

@@ -82,7 +82,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..equations import P_AT, grading_law
+from ..equations import GRADING_LAW_NAMES, P_AT, grading_law
 from ..exceptions import ModelError
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
@@ -103,7 +103,6 @@ LOADINGS = tuple(_k.LOADING_CODES)
 STRAINS = ("natural", "engineering")
 #: lower cut-off of the hardening modulus H (NorTxl2, function H_psi) [1]
 H_FLOOR = 10.0
-_GRADING = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -158,7 +157,7 @@ class NorSandParameters(Parameters):
     c_lambda: float | None = param("1", "lambda grading law c_lambda", 0.0, 100.0, default=None, eq="paper Eq. 4b")
 
     def _check(self):
-        grading = [getattr(self, k) is not None for k in _GRADING]
+        grading = [getattr(self, k) is not None for k in GRADING_LAW_NAMES]
         forms = {
             "semi-log (Gamma, lam)": self.Gamma is not None,
             "power law (e_ref, lam, xi)": self.e_ref is not None,
@@ -177,7 +176,7 @@ class NorSandParameters(Parameters):
         elif form.startswith("power"):
             need, extra = ["lam", "xi"], []
         else:
-            need, extra = [*_GRADING, "xi"], ["lam"]
+            need, extra = [*GRADING_LAW_NAMES, "xi"], ["lam"]
         missing = [k for k in need if getattr(self, k) is None]
         if missing:
             raise ModelError(f"NorSand parameters: the {form} CSL needs {missing}")
@@ -405,7 +404,11 @@ class NorSand:
             vals["b_lambda"] *= scale
         else:
             vals = {"e_ref": c["values"]["e_ref"], "xi": c["xi"], "lam": c["values"]["lambda"] * scale}
-        base = {k: v for k, v in self.params.to_dict().items() if k not in ("Gamma", "lam", "e_ref", "xi", *_GRADING)}
+        base = {
+            k: v
+            for k, v in self.params.to_dict().items()
+            if k not in ("Gamma", "lam", "e_ref", "xi", *GRADING_LAW_NAMES)
+        }
         new = copy.copy(self)
         new.params = NorSandParameters.from_dict({**base, **vals})
         if material is not None and self.material is None:

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 
 import tomli_w
 
+from ..equations import GRADING_LAW_NAMES
 from ..exceptions import ModelError
 from ..io.atomic import write_text
 
@@ -216,9 +217,6 @@ def _read_text(path_or_text, suffix):
     return str(path_or_text), "<text>"
 
 
-_GRADING = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
-
-
 @dataclasses.dataclass(frozen=True)
 class CuParameters(Parameters):
     """Model-Cu parameters (Table 3 of the paper).
@@ -251,7 +249,7 @@ class CuParameters(Parameters):
     lam: float | None = param("1", "CSL slope lambda (single grading)", 0.0, 2.0, default=None, eq="Eq. 3")
 
     def _check(self):
-        g = [getattr(self, k) is not None for k in _GRADING]
+        g = [getattr(self, k) is not None for k in GRADING_LAW_NAMES]
         direct = [self.e_ref is not None, self.lam is not None]
         if any(direct) and any(g):
             raise ModelError(
@@ -264,7 +262,7 @@ class CuParameters(Parameters):
                 "(e_ref and lam go together)"
             )
         if not any(direct) and not all(g):
-            missing = [k for k, ok in zip(_GRADING, g) if not ok]
+            missing = [k for k, ok in zip(GRADING_LAW_NAMES, g) if not ok]
             raise ModelError(f"missing Model-Cu parameter(s) {missing} (or give e_ref and lam)")
 
     @property

@@ -11,6 +11,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..equations import GRADING_LAW_NAMES
 from ..exceptions import ModelError
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
@@ -117,7 +118,7 @@ class TriaxialModel(Protocol):
 
 
 #: the coefficients of the paper's grading law (Eq. 4)
-GRADING_LAW = ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda")
+GRADING_LAW = GRADING_LAW_NAMES  # the names of Eq. 4 (triaxds.equations.GRADING_LAW_NAMES)
 
 
 def csl_from_fit(fit, *, material: str | None = None, Cu: float | None = None, who: str = "with_csl") -> dict:

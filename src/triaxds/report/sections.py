@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ..equations import GRADING_LAW_NAMES
 from ..figures.base import Encoding
 from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
 from ..figures.csl import plot_csl, plot_grading_law
@@ -729,7 +730,7 @@ def fits_section(groups, figures: Figures) -> dict | None:
     law, joint, fit_csl = _first(groups, "fit_grading_law"), _first(groups, "fit_csl_joint"), _first(groups, "fit_csl")
     shown = {"csl": determined_only(fit_csl), "law": determined_only(law), "joint": determined_only(joint)}
     if law is not None and joint is not None and not groups["fit_csl_comparison"]:
-        names = [n for n in ("a_e", "b_e", "c_e", "a_lambda", "b_lambda", "c_lambda") if n in law and n in joint]
+        names = [n for n in GRADING_LAW_NAMES if n in law and n in joint]
         rows = []
         for mat in dict.fromkeys(materials(law) + materials(joint)):
             a, b = _fit_rows(law, mat), _fit_rows(joint, mat)
