@@ -258,10 +258,39 @@ def register(subparsers) -> None:
     p.add_argument("file", type=Path)
     p.add_argument("groups", nargs="+", metavar="GROUP", help="group paths, e.g. critical_state fits/csl")
     p.set_defaults(func=_cmd_remove_group)
+    _register_import(subparsers)
+    _register_export(subparsers)
 
+
+def _register_import(subparsers) -> None:
+    """``import table``, ``import ags4`` and ``import gdslab``."""
     imp = subparsers.add_parser("import", help="import lab, DEM, AGS4 or GDSLAB files into an archive")
     sub = imp.add_subparsers(dest="import_kind", metavar="KIND", parser_class=type(imp))
     imp.set_defaults(func=lambda args: (imp.print_help(), 2)[1])
+    _register_import_table(sub)
+    a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")
+    a.add_argument("file", type=Path)
+    a.add_argument("--oedometer", action="store_true", help="also read the oedometer tests of CONG/CONS")
+    a.add_argument(
+        "--on-reversal",
+        choices=ON_REVERSAL,
+        default="error",
+        help="an unloading increment of an oedometer test: error (default) or keep the first loading",
+    )
+    a.add_argument("--material", type=_nonempty, help="material of the oedometer tests (default: SPEC_DESC)")
+    a.add_argument("--cu", type=float, help="coefficient of uniformity of the oedometer tests (default: unknown)")
+    _add_output(a)
+    a.set_defaults(func=_cmd_ags4)
+    g = sub.add_parser("gdslab", help="GDSLAB-style test exports")
+    _metadata_args(g, "GDSLAB export files", cu_required=True)
+    g.add_argument("--height-mm", type=float, required=True)
+    g.add_argument("--diameter-mm", type=float, required=True)
+    g.set_defaults(func=_cmd_gdslab)
+
+
+def _register_import_table(sub) -> None:
+    """``import table``: the mapping, units and reading options of text tables, then the cleaning and
+    workbook options."""
     t = sub.add_parser(
         "table", help="text tables (delimited or whitespace) and workbooks (.xls, .xlsx, .ods), one test per file"
     )
@@ -286,6 +315,20 @@ def register(subparsers) -> None:
         action="store_true",
         help="the files' strains are extension positive: flip them to compression positive",
     )
+    t.add_argument(
+        "--back-pressure",
+        action="append",
+        metavar="KPA",
+        help="back pressure subtracted from a pore_pressure column (kPa or with units); one, or one per "
+        "file (repeat or comma list: 800,500); default: the pore pressure at the start of shearing",
+    )
+    _cleaning_args(t)
+    _workbook_args(t)
+    t.set_defaults(func=_cmd_table)
+
+
+def _cleaning_args(t) -> None:
+    """The options of the cleaning step: seating rows, strain units, strain noise and reversals."""
     t.add_argument(
         "--seating-stress",
         type=float,
@@ -319,13 +362,10 @@ def register(subparsers) -> None:
         default="error",
         help="a larger step back (unloading): error (default) or keep the first loading branch",
     )
-    t.add_argument(
-        "--back-pressure",
-        action="append",
-        metavar="KPA",
-        help="back pressure subtracted from a pore_pressure column (kPa or with units); one, or one per "
-        "file (repeat or comma list: 800,500); default: the pore pressure at the start of shearing",
-    )
+
+
+def _workbook_args(t) -> None:
+    """The options of workbooks (sheet, header block) and of staged records and drained pore pressures."""
     w = t.add_argument_group("workbooks (.xlsx, .xlsm, .xls, .ods)")
     w.add_argument(
         "--sheet",
@@ -351,26 +391,10 @@ def register(subparsers) -> None:
         help="drained tests with a pore pressure column: the largest change of the pore pressure, as a "
         "fraction of the confinement (default %(default)g)",
     )
-    t.set_defaults(func=_cmd_table)
-    a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")
-    a.add_argument("file", type=Path)
-    a.add_argument("--oedometer", action="store_true", help="also read the oedometer tests of CONG/CONS")
-    a.add_argument(
-        "--on-reversal",
-        choices=ON_REVERSAL,
-        default="error",
-        help="an unloading increment of an oedometer test: error (default) or keep the first loading",
-    )
-    a.add_argument("--material", type=_nonempty, help="material of the oedometer tests (default: SPEC_DESC)")
-    a.add_argument("--cu", type=float, help="coefficient of uniformity of the oedometer tests (default: unknown)")
-    _add_output(a)
-    a.set_defaults(func=_cmd_ags4)
-    g = sub.add_parser("gdslab", help="GDSLAB-style test exports")
-    _metadata_args(g, "GDSLAB export files", cu_required=True)
-    g.add_argument("--height-mm", type=float, required=True)
-    g.add_argument("--diameter-mm", type=float, required=True)
-    g.set_defaults(func=_cmd_gdslab)
 
+
+def _register_export(subparsers) -> None:
+    """``export``: CSV, xlsx or AGS4."""
     e = subparsers.add_parser(
         "export",
         help="export the tests of an archive to CSV, Excel or AGS4",
