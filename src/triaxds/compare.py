@@ -211,16 +211,34 @@ def compare(
     # the metrics are those of triaxial compression curves: other test types are left out, said so
     reference, left_out = _triaxial_compression(reference, "reference")
     kept = [_triaxial_compression(c, "candidate") for c in candidates]
-    candidates = tuple(c for c, _ in kept)
     left_out = "; ".join(x for x in [left_out] + [w for _, w in kept] if x)
-    cands = _split_sources(candidates)
+    cands = _split_sources(tuple(c for c, _ in kept))
     names = [n for n, _ in cands]
-    nt, nc = reference.sizes[TEST_DIM], len(cands)
     variables = [v for v in variables if v in reference.data_vars]
-    nan = lambda: np.full((nt, nc), np.nan)  # noqa: E731
-    res = {f"rmse_{v}": nan() for v in variables}
-    res.update({f"nrmse_{v}": nan() for v in variables})
-    for k in (
+    table = _PairTable(reference.sizes[TEST_DIM], names, variables)
+    ref_ids = [str(x) for x in reference["test_id"].values]
+    for c, (name, cand) in enumerate(cands):
+        for i in range(len(ref_ids)):
+            j = _pair(reference, i, cand, name, keys, e0_tol, table)
+            if j is not None:
+                table.cand_id[i, c] = str(cand["test_id"].values[j])
+                _compare_pair(reference, i, cand, j, c, name, variables, step, cs_window, table)
+    unmatched_cand = {
+        n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in table.used[n]]
+        for n, cand in cands
+    }
+    ds = _assemble(reference, names, table.res, table.matched, table.npts, table.cand_id, variables)
+    ds.attrs = _comparison_attrs(reference, names, keys, e0_tol, step, cs_window, table, unmatched_cand)
+    if left_out:
+        ds.attrs["left_out"] = left_out
+    _warn_unmatched(ds, table, unmatched_cand)
+    return ds
+
+
+class _PairTable:
+    """The (reference test, candidate) arrays of :func:`compare`, filled pair by pair, and what did not pair."""
+
+    ERRORS = (
         "peak_q_error",
         "peak_q_rel_error",
         "eps_peak_error",
@@ -229,75 +247,87 @@ def compare(
         "cs_e_error",
         "eps_overlap",
         "overlap_fraction",
-    ):
-        res[k] = nan()
-    matched = np.zeros((nt, nc), np.int8)
-    npts = np.zeros((nt, nc), np.int64)
-    cand_id = np.full((nt, nc), "", dtype=object)
-    ref_ids = [str(x) for x in reference["test_id"].values]
-    unmatched_ref: dict[str, list[str]] = {n: [] for n in names}
-    used: dict[str, set] = {n: set() for n in names}
-    ambiguous = []
-    eps_r_all = np.asarray(reference["eps_a"].values, float)
-    for c, (name, cand) in enumerate(cands):
-        eps_c_all = np.asarray(cand["eps_a"].values, float)
-        cids = [str(x) for x in cand["test_id"].values]
-        for i in range(nt):
-            hits = _key_match(reference, i, cand, keys, e0_tol)
-            if hits.size == 0:
-                unmatched_ref[name].append(ref_ids[i])
-                continue
-            if hits.size > 1:
-                d = (
-                    np.abs(cand["e0"].values[hits].astype(float) - float(reference["e0"].values[i]))
-                    if "e0" in keys
-                    else np.zeros(hits.size)
-                )
-                order = np.argsort(d, kind="stable")
-                if d.size > 1 and d[order[0]] == d[order[1]]:
-                    ambiguous.append(f"{ref_ids[i]} -> {name}: {[cids[h] for h in hits]}")
-                hits = hits[order]
-            j = int(hits[0])
-            used[name].add(j)
-            cand_id[i, c] = cids[j]
-            eps_r, eps_c = eps_r_all[i], eps_c_all[j]
-            if not (np.isfinite(eps_r).sum() >= 2 and np.isfinite(eps_c).sum() >= 2):
-                unmatched_ref[name].append(ref_ids[i] + " (no samples)")
-                continue
-            axis = common_axis(eps_r, eps_c, step)
-            if axis.size < 2:
-                unmatched_ref[name].append(ref_ids[i] + " (no strain overlap)")
-                continue
-            matched[i, c] = 1
-            npts[i, c] = axis.size
-            res["eps_overlap"][i, c] = axis[-1] - axis[0]
-            span = float(np.nanmax(eps_r) - np.nanmin(eps_r))
-            res["overlap_fraction"][i, c] = min((axis[-1] - axis[0]) / span, 1.0) if span > 0 else np.nan
-            curves = {}
-            for v in variables:
-                if v not in cand.data_vars:
-                    continue
-                r = resample(eps_r, reference[v].values[i], axis)
-                cv = resample(eps_c, cand[v].values[j], axis)
-                curves[v] = (r, cv)
-                res[f"rmse_{v}"][i, c] = rmse(r, cv)
-                res[f"nrmse_{v}"][i, c] = normalised_rmse(r, cv)
-            if "q" in curves:
-                (qr, epr), (qc, epc) = peak(axis, curves["q"][0]), peak(axis, curves["q"][1])
-                res["peak_q_error"][i, c] = qc - qr
-                res["peak_q_rel_error"][i, c] = (qc - qr) / qr if qr else np.nan
-                res["eps_peak_error"][i, c] = epc - epr
-            for v in ("q", "p", "e"):
-                if v in curves:
-                    res[f"cs_{v}_error"][i, c] = final_mean(axis, curves[v][1], cs_window) - final_mean(
-                        axis, curves[v][0], cs_window
-                    )
-    unmatched_cand = {
-        n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in used[n]]
-        for n, cand in cands
-    }
-    ds = _assemble(reference, names, res, matched, npts, cand_id, variables)
-    ds.attrs = {
+    )
+
+    def __init__(self, nt: int, names: list[str], variables: list[str]):
+        nc = len(names)
+        shape = (nt, nc)
+        self.res = {f"{m}_{v}": np.full(shape, np.nan) for m in ("rmse", "nrmse") for v in variables}
+        self.res.update({k: np.full(shape, np.nan) for k in self.ERRORS})
+        self.matched = np.zeros(shape, np.int8)
+        self.npts = np.zeros(shape, np.int64)
+        self.cand_id = np.full(shape, "", dtype=object)
+        self.unmatched_ref: dict[str, list[str]] = {n: [] for n in names}
+        self.used: dict[str, set] = {n: set() for n in names}
+        self.ambiguous: list[str] = []
+
+
+def _pair(reference, i: int, cand, name: str, keys, e0_tol: float, table: _PairTable) -> int | None:
+    """The candidate test paired with reference test ``i`` (the nearest e0 among those with its keys;
+    a tie is recorded as ambiguous), or None."""
+    ref_id = str(reference["test_id"].values[i])
+    hits = _key_match(reference, i, cand, keys, e0_tol)
+    if hits.size == 0:
+        table.unmatched_ref[name].append(ref_id)
+        return None
+    if hits.size > 1:
+        d = (
+            np.abs(cand["e0"].values[hits].astype(float) - float(reference["e0"].values[i]))
+            if "e0" in keys
+            else np.zeros(hits.size)
+        )
+        order = np.argsort(d, kind="stable")
+        if d.size > 1 and d[order[0]] == d[order[1]]:
+            table.ambiguous.append(f"{ref_id} -> {name}: {[str(cand['test_id'].values[h]) for h in hits]}")
+        hits = hits[order]
+    j = int(hits[0])
+    table.used[name].add(j)
+    return j
+
+
+def _compare_pair(reference, i: int, cand, j: int, c: int, name: str, variables, step, cs_window, table) -> None:
+    """The metrics of one pair on their common strain axis: RMSE and NRMSE of each variable, the peak
+    of q and the critical-state means over the final ``cs_window`` of strain."""
+    ref_id = str(reference["test_id"].values[i])
+    eps_r = np.asarray(reference["eps_a"].values[i], float)
+    eps_c = np.asarray(cand["eps_a"].values[j], float)
+    if not (np.isfinite(eps_r).sum() >= 2 and np.isfinite(eps_c).sum() >= 2):
+        table.unmatched_ref[name].append(ref_id + " (no samples)")
+        return
+    axis = common_axis(eps_r, eps_c, step)
+    if axis.size < 2:
+        table.unmatched_ref[name].append(ref_id + " (no strain overlap)")
+        return
+    res = table.res
+    table.matched[i, c] = 1
+    table.npts[i, c] = axis.size
+    res["eps_overlap"][i, c] = axis[-1] - axis[0]
+    span = float(np.nanmax(eps_r) - np.nanmin(eps_r))
+    res["overlap_fraction"][i, c] = min((axis[-1] - axis[0]) / span, 1.0) if span > 0 else np.nan
+    curves = {}
+    for v in variables:
+        if v not in cand.data_vars:
+            continue
+        r = resample(eps_r, reference[v].values[i], axis)
+        cv = resample(eps_c, cand[v].values[j], axis)
+        curves[v] = (r, cv)
+        res[f"rmse_{v}"][i, c] = rmse(r, cv)
+        res[f"nrmse_{v}"][i, c] = normalised_rmse(r, cv)
+    if "q" in curves:
+        (qr, epr), (qc, epc) = peak(axis, curves["q"][0]), peak(axis, curves["q"][1])
+        res["peak_q_error"][i, c] = qc - qr
+        res["peak_q_rel_error"][i, c] = (qc - qr) / qr if qr else np.nan
+        res["eps_peak_error"][i, c] = epc - epr
+    for v in ("q", "p", "e"):
+        if v in curves:
+            res[f"cs_{v}_error"][i, c] = final_mean(axis, curves[v][1], cs_window) - final_mean(
+                axis, curves[v][0], cs_window
+            )
+
+
+def _comparison_attrs(reference, names, keys, e0_tol, step, cs_window, table: _PairTable, unmatched_cand) -> dict:
+    """The comparison's attributes: what was compared, how, and what did not pair."""
+    return {
         "triaxds_kind": "comparison",
         "title": "comparison of tests with candidate sources",
         "reference_sources": ",".join(dict.fromkeys(str(s) for s in reference["source"].values)),
@@ -314,13 +344,15 @@ def compare(
         ),
         "common_axis": "eps_a from max(start) to min(end) of the two tests, spacing strain_step, linear interpolation",
         "sign": "errors are candidate minus reference",
-        "unmatched_reference_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_ref.items() if v),
+        "unmatched_reference_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in table.unmatched_ref.items() if v),
         "unmatched_candidate_tests": "; ".join(f"{n}: {', '.join(v)}" for n, v in unmatched_cand.items() if v),
-        "ambiguous_matches": "; ".join(ambiguous),
+        "ambiguous_matches": "; ".join(table.ambiguous),
     }
-    if left_out:
-        ds.attrs["left_out"] = left_out
-    n_ur = sum(len(v) for v in unmatched_ref.values())
+
+
+def _warn_unmatched(ds: xr.Dataset, table: _PairTable, unmatched_cand) -> None:
+    """A ComparisonWarning for tests without a partner and for ambiguous pairs."""
+    n_ur = sum(len(v) for v in table.unmatched_ref.values())
     n_uc = sum(len(v) for v in unmatched_cand.values())
     if n_ur or n_uc:
         warnings.warn(
@@ -328,15 +360,14 @@ def compare(
             f"({ds.attrs['unmatched_reference_tests'] or 'none'}); {n_uc} candidate test(s) matching no "
             f"reference test ({ds.attrs['unmatched_candidate_tests'] or 'none'})",
             ComparisonWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    if ambiguous:
+    if table.ambiguous:
         warnings.warn(
             f"compare: ambiguous matches, the first was used: {ds.attrs['ambiguous_matches']}",
             ComparisonWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    return ds
 
 
 def _assemble(reference, names, res, matched, npts, cand_id, variables) -> xr.Dataset:
