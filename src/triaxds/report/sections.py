@@ -190,7 +190,32 @@ def inventory_section(
     """Archive groups (and those whose source changed since they were derived, ``stale``:
     :func:`triaxds.provenance.stale_groups`), tests per material and source, every test listed, and the
     test figures per material."""
-    stale = stale or {}
+    blocks = _groups_blocks(groups, stale or {}, absent_lines)
+    test_sets = [(p, ds) for p, ds in groups["tests"] + groups["simulation"] if TEST_DIM in ds.dims]
+    if not test_sets:
+        blocks.append(para("The archive holds no tests (no /tests or /simulations group).", cls="absent"))
+        return dict(id="inventory", title="Test inventory", blocks=blocks)
+    mats = list(dict.fromkeys(m for p, _ in test_sets for m in materials(summaries[p].coords)))
+    blocks.append(_tests_per_source_table(mats, test_sets, summaries))
+    fits = (
+        _first(groups, "fit_M"),
+        determined_only(_first(groups, "fit_csl")),
+        determined_only(_first(groups, "fit_grading_law")),
+    )
+    tests_paths = [p for p, _ in groups["tests"]]
+    for mat in mats:
+        blocks.append(heading(f"Material {mat}" if mat else "Tests", anchor=f"inv-{slug(mat)}"))
+        detail, found = _material_tests_table(mat, test_sets, summaries)
+        blocks.append(detail)
+        # the figures show the measured tests of the material, else its first simulated set
+        ref = next((f for f in found if f[0] in tests_paths), found[0] if found else None)
+        if ref is not None and ref[1].sizes.get("step", 0) > 0:
+            blocks += _material_test_figures(mat, ref, figures, fits)
+    return dict(id="inventory", title="Test inventory", blocks=blocks)
+
+
+def _groups_blocks(groups, stale: dict, absent_lines: list[str]) -> list[dict]:
+    """The table of the archive's groups, the stale ones and the parts of the report left out."""
     blocks: list[dict] = []
     rows = []
     for kind in GROUP_KINDS:
@@ -203,11 +228,11 @@ def inventory_section(
         blocks.append(para(f"STALE: {path} ({why}); what the report shows of it is out of date.", cls="absent"))
     for line in absent_lines:
         blocks.append(para(line, cls="absent"))
-    test_sets = [(p, ds) for p, ds in groups["tests"] + groups["simulation"] if TEST_DIM in ds.dims]
-    if not test_sets:
-        blocks.append(para("The archive holds no tests (no /tests or /simulations group).", cls="absent"))
-        return dict(id="inventory", title="Test inventory", blocks=blocks)
-    mats = list(dict.fromkeys(m for p, _ in test_sets for m in materials(summaries[p].coords)))
+    return blocks
+
+
+def _tests_per_source_table(mats: list, test_sets, summaries) -> dict:
+    """One row per material, source and group: its gradings, confinements, drainage, e0 and count."""
     summary = []
     for mat in mats:
         for path, _ in test_sets:
@@ -229,106 +254,101 @@ def inventory_section(
                         int(t.sizes[TEST_DIM]),
                     ]
                 )
-    blocks.append(
-        table(
-            ["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
-            summary,
-            "Tests per material and source",
-            collapsed=len(summary) > 3 * OPEN_ROWS,
-        )
+    return table(
+        ["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
+        summary,
+        "Tests per material and source",
+        collapsed=len(summary) > 3 * OPEN_ROWS,
     )
-    fit_m, fit_csl, law = (
-        _first(groups, "fit_M"),
-        determined_only(_first(groups, "fit_csl")),
-        determined_only(_first(groups, "fit_grading_law")),
-    )
-    tests_paths = [p for p, _ in groups["tests"]]
-    for mat in mats:
-        blocks.append(heading(f"Material {mat}" if mat else "Tests", anchor=f"inv-{slug(mat)}"))
-        detail, found = [], []
-        for path, ds in test_sets:
-            s = summaries[path]
-            pos = np.flatnonzero(_str(s.coords, "material") == mat) if mat else np.arange(s.coords.sizes[TEST_DIM])
-            if pos.size == 0:
-                continue
-            found.append((path, ds.isel({TEST_DIM: pos}), s.coords.isel({TEST_DIM: pos})))
-            c = s.coords.isel({TEST_DIM: pos})
-            cols = [
-                _str(c, "test_id"),
-                _str(c, "source"),
-                _num(c, "Cu").tolist(),
-                _num(c, "confinement").tolist(),
-                _str(c, "drainage"),
-                _num(c, "e0").tolist(),
-                (100 * s.max_eps_a[pos]).tolist(),
-                s.n_samples[pos].tolist(),
-            ]
-            detail.extend(zip(*cols))
-        blocks.append(
-            table(
-                ["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
-                detail,
-                f"All tests of {mat}" if mat else "All tests",
-                collapsed=True,
-            )
-        )
-        # the figures show the measured tests of the material, else its first simulated set
-        ref = next((f for f in found if f[0] in tests_paths), found[0] if found else None)
-        if ref is None or ref[1].sizes.get("step", 0) == 0:
+
+
+def _material_tests_table(mat, test_sets, summaries) -> tuple[dict, list]:
+    """(the table of every test of ``mat``, [(group, its tests of mat, their coordinates)])."""
+    detail, found = [], []
+    for path, ds in test_sets:
+        s = summaries[path]
+        pos = np.flatnonzero(_str(s.coords, "material") == mat) if mat else np.arange(s.coords.sizes[TEST_DIM])
+        if pos.size == 0:
             continue
-        path, sub, sub_coords = ref
-        src = fmt_list(_str(sub_coords, "source"))
-        drains = list(dict.fromkeys(_str(sub, "drainage")))
-        # shearing panels for triaxial tests; compression tests (isotropic, oedometer) have no q to draw
-        types = test_types(sub)
-        shear = np.isin(types, SHEAR_TYPES)
-        for tt in dict.fromkeys(types[~shear].tolist()):
-            part = sub.isel({TEST_DIM: np.flatnonzero(types == tt)})
-            n, what = part.sizes[TEST_DIM], tt.replace("_", " ")
-            if "p" not in part.variables or not bool(np.isfinite(part["p"]).any()):
-                continue  # an oedometer record without p' has no e-log p' curve
-            blocks.append(
-                figures.draw(
-                    f"tests-{tt}",
-                    mat,
-                    f"{mat} ({src}, {path}): all {n} {what} test(s) — e–log p′",
-                    plot_tests,
-                    part,
-                    kinds=["e-p"],
-                    title=f"{mat}: {n} {what} test{'s' if n != 1 else ''}",
-                )
+        found.append((path, ds.isel({TEST_DIM: pos}), s.coords.isel({TEST_DIM: pos})))
+        c = s.coords.isel({TEST_DIM: pos})
+        cols = [
+            _str(c, "test_id"),
+            _str(c, "source"),
+            _num(c, "Cu").tolist(),
+            _num(c, "confinement").tolist(),
+            _str(c, "drainage"),
+            _num(c, "e0").tolist(),
+            (100 * s.max_eps_a[pos]).tolist(),
+            s.n_samples[pos].tolist(),
+        ]
+        detail.extend(zip(*cols))
+    block = table(
+        ["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
+        detail,
+        f"All tests of {mat}" if mat else "All tests",
+        collapsed=True,
+    )
+    return block, found
+
+
+def _material_test_figures(mat, ref, figures: Figures, fits) -> list[dict]:
+    """The test figures of one material: e-log p' of each compression test type, then the shearing
+    panels of each drainage with the fitted q = M p' and CSL."""
+    fit_m, fit_csl, law = fits
+    path, sub, sub_coords = ref
+    src = fmt_list(_str(sub_coords, "source"))
+    blocks = []
+    # shearing panels for triaxial tests; compression tests (isotropic, oedometer) have no q to draw
+    types = test_types(sub)
+    shear = np.isin(types, SHEAR_TYPES)
+    for tt in dict.fromkeys(types[~shear].tolist()):
+        part = sub.isel({TEST_DIM: np.flatnonzero(types == tt)})
+        n, what = part.sizes[TEST_DIM], tt.replace("_", " ")
+        if "p" not in part.variables or not bool(np.isfinite(part["p"]).any()):
+            continue  # an oedometer record without p' has no e-log p' curve
+        blocks.append(
+            figures.draw(
+                f"tests-{tt}",
+                mat,
+                f"{mat} ({src}, {path}): all {n} {what} test(s) — e–log p′",
+                plot_tests,
+                part,
+                kinds=["e-p"],
+                title=f"{mat}: {n} {what} test{'s' if n != 1 else ''}",
             )
-        for dr in drains:
-            rows = np.flatnonzero((_str(sub, "drainage") == dr) & shear)
-            if rows.size == 0:
-                continue
-            part = sub.isel({TEST_DIM: rows})
-            n = part.sizes[TEST_DIM]
-            # the caption names the colour the figure picks (Cu, else confinement, else e0)
-            colour = _KEY_NAMES.get(k := Encoding(sub_coords.isel({TEST_DIM: rows})).color_by, k)
-            lines = [
-                x
-                for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
-                if f is not None and _fit_rows(f, mat) is not None
-            ]
-            blocks.append(
-                figures.draw(
-                    f"tests-{dr}",
-                    mat,
-                    f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
-                    + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ")
-                    + "q/p′–ε_a, stress paths q–p′ and e–log p′"
-                    + (f" with {' and '.join(lines)} from the fits" if lines else "")
-                    + f"; colour = {colour}",
-                    plot_tests,
-                    part,
-                    fit_m=fit_m,
-                    csl=fit_csl,
-                    law=law if fit_csl is None else None,
-                    title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}",
-                )
+        )
+    for dr in dict.fromkeys(_str(sub, "drainage")):
+        rows = np.flatnonzero((_str(sub, "drainage") == dr) & shear)
+        if rows.size == 0:
+            continue
+        part = sub.isel({TEST_DIM: rows})
+        n = part.sizes[TEST_DIM]
+        # the caption names the colour the figure picks (Cu, else confinement, else e0)
+        colour = _KEY_NAMES.get(k := Encoding(sub_coords.isel({TEST_DIM: rows})).color_by, k)
+        lines = [
+            x
+            for x, f in (("q = M p′", fit_m), ("CSL (Eq. 3)", fit_csl if fit_csl is not None else law))
+            if f is not None and _fit_rows(f, mat) is not None
+        ]
+        blocks.append(
+            figures.draw(
+                f"tests-{dr}",
+                mat,
+                f"{mat} ({src}, {path}): all {n} {dr} test(s) — q–ε_a, "
+                + ("ε_v–ε_a, " if dr == "drained" else "u–ε_a, p′–ε_a, ")
+                + "q/p′–ε_a, stress paths q–p′ and e–log p′"
+                + (f" with {' and '.join(lines)} from the fits" if lines else "")
+                + f"; colour = {colour}",
+                plot_tests,
+                part,
+                fit_m=fit_m,
+                csl=fit_csl,
+                law=law if fit_csl is None else None,
+                title=f"{mat}: {n} {dr} test{'s' if n != 1 else ''}",
             )
-    return dict(id="inventory", title="Test inventory", blocks=blocks)
+        )
+    return blocks
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,29 +369,44 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
     if not groups["critical_state"]:
         return None
     path, cs = groups["critical_state"][0]
-    fit_m = _first(groups, "fit_M")
-    fit_csl, law = determined_only(_first(groups, "fit_csl")), determined_only(_first(groups, "fit_grading_law"))
-    n = cs.sizes.get(TEST_DIM, 0)
-    ok_all = (
-        np.array([as_bool(x) for x in cs["at_critical_state"].values])
-        if "at_critical_state" in cs
-        else np.ones(n, bool)
+    fits = (
+        _first(groups, "fit_M"),
+        determined_only(_first(groups, "fit_csl")),
+        determined_only(_first(groups, "fit_grading_law")),
     )
+    n = cs.sizes.get(TEST_DIM, 0)
+    ok_all = _at_critical_state(cs)
     blocks = [
         para(
             f"{n} test(s) in {path}; {int(ok_all.sum())} at critical state, {int((~ok_all).sum())} flagged. "
             "Flagged tests ended while still dilating, contracting or changing stress; the reason is given "
             "per test."
-        )
+        ),
+        _critical_states_summary(cs),
     ]
-    summ = []
+    peaks = _peaks_for(cs, summaries, groups)
     for mat in materials(cs):
         sub = sel_material(cs, mat)
-        okm = (
-            np.array([as_bool(x) for x in sub["at_critical_state"].values])
-            if "at_critical_state" in sub
-            else np.ones(sub.sizes.get(TEST_DIM, 0), bool)
-        )
+        blocks.append(heading(f"Material {mat}" if mat else "Critical states", anchor=f"cs-{slug(mat)}"))
+        blocks.append(_critical_states_table(cs, sub, mat))
+        if "p_cs" in sub and sub.sizes[TEST_DIM] > 0:
+            blocks += _critical_state_figures(cs, mat, figures, fits, peaks)
+    return dict(id="critical-states", title="Critical states", blocks=blocks)
+
+
+def _at_critical_state(cs: xr.Dataset) -> np.ndarray:
+    """The at_critical_state flags as booleans (all True when the group has none)."""
+    if "at_critical_state" in cs:
+        return np.array([as_bool(x) for x in cs["at_critical_state"].values], dtype=bool)
+    return np.ones(cs.sizes.get(TEST_DIM, 0), bool)
+
+
+def _critical_states_summary(cs: xr.Dataset) -> dict:
+    """One row per material: tests, at critical state, flagged, mean and spread of eta_cs of the flag-free."""
+    summ = []
+    for mat in materials(cs):
+        okm = _at_critical_state(sel_material(cs, mat))
+        sub = sel_material(cs, mat)
         eta = _num(sub, "eta_cs")[okm] if okm.any() else np.array([np.nan])
         summ.append(
             [
@@ -383,95 +418,91 @@ def critical_state_section(groups, summaries, figures: Figures) -> dict | None:
                 float(np.nanstd(eta)) if np.isfinite(eta).sum() > 1 else float("nan"),
             ]
         )
-    blocks.append(
-        table(
-            ["material", "tests", "at critical state", "flagged", "mean η_cs (flag-free)", "std η_cs"],
-            summ,
-            "Critical states per material",
-            collapsed=False,
-        )
+    return table(
+        ["material", "tests", "at critical state", "flagged", "mean η_cs (flag-free)", "std η_cs"],
+        summ,
+        "Critical states per material",
+        collapsed=False,
     )
+
+
+def _critical_states_table(cs: xr.Dataset, sub: xr.Dataset, mat) -> dict:
+    """Every critical state of one material with its spread over the window, flag and reason."""
     cols = [c for c in ("q_cs", "p_cs", "e_cs", "eta_cs") if c in cs]
     spread_of = {c: next((s for s in (f"{c}_std", f"{c}_spread", f"{c}_sd") if s in cs), None) for c in cols}
     names = {"q_cs": "q_cs [kPa]", "p_cs": "p′_cs [kPa]", "e_cs": "e_cs", "eta_cs": "η_cs"}
-    peaks_path, peaks = _peaks_for(cs, summaries, groups)
-    for mat in materials(cs):
-        sub = sel_material(cs, mat)
-        m = sub.sizes[TEST_DIM]
-        blocks.append(heading(f"Material {mat}" if mat else "Critical states", anchor=f"cs-{slug(mat)}"))
-        flags = [as_bool(x) for x in sub["at_critical_state"].values] if "at_critical_state" in sub else [True] * m
-        reasons = _str(sub, "reason", m)
-        values = {c: _num(sub, c) for c in cols}
-        spreads = {c: _num(sub, spread_of[c]) if spread_of[c] else None for c in cols}
-        rows = []
-        for i, (tid, cu, pc, dr, e0) in enumerate(
-            zip(
-                _str(sub, "test_id", m),
-                _num(sub, "Cu"),
-                _num(sub, "confinement"),
-                _str(sub, "drainage", m),
-                _num(sub, "e0"),
-            )
-        ):
-            row = [tid, cu, pc, dr, e0]
-            for c in cols:
-                se = spreads[c][i] if spreads[c] is not None else None
-                row.append(_spread_cell(values[c][i], se, positive=c in POSITIVE))
-            row.append(flags[i])
-            row.append(reasons[i] if not flags[i] and "reason" in sub.variables else "")
-            rows.append(row)
+    m = sub.sizes[TEST_DIM]
+    flags = _at_critical_state(sub).tolist()
+    reasons = _str(sub, "reason", m)
+    values = {c: _num(sub, c) for c in cols}
+    spreads = {c: _num(sub, spread_of[c]) if spread_of[c] else None for c in cols}
+    rows = []
+    keys = zip(
+        _str(sub, "test_id", m), _num(sub, "Cu"), _num(sub, "confinement"), _str(sub, "drainage", m), _num(sub, "e0")
+    )
+    for i, (tid, cu, pc, dr, e0) in enumerate(keys):
+        row = [tid, cu, pc, dr, e0]
+        for c in cols:
+            se = spreads[c][i] if spreads[c] is not None else None
+            row.append(_spread_cell(values[c][i], se, positive=c in POSITIVE))
+        row.append(flags[i])
+        row.append(reasons[i] if not flags[i] and "reason" in sub.variables else "")
+        rows.append(row)
+    return table(
+        ["test", "Cu", "confinement [kPa]", "drainage", "e0"]
+        + [names[c] for c in cols]
+        + ["at critical state", "reason"],
+        rows,
+        f"Critical states of {mat}".strip(),
+    )
+
+
+def _critical_state_figures(cs, mat, figures: Figures, fits, peaks) -> list[dict]:
+    """The CSL figure of one material and its Mohr-Coulomb envelopes (or why there are none)."""
+    fit_m, fit_csl, law = fits
+    peaks_path, peak_states = peaks
+    lines = "the fitted M line" if _fit_rows(fit_m, mat) is not None else ""
+    if _fit_rows(fit_csl, mat) is not None or _fit_rows(law, mat) is not None:
+        lines += (" and " if lines else "") + "the CSLs (Eq. 3)"
+    blocks = [
+        figures.draw(
+            "critical states",
+            mat,
+            f"{mat}: critical states in q–p′ and e–log p′"
+            + (f" with {lines}" if lines else "")
+            + "; colour = Cu, marker = confinement",
+            plot_csl,
+            cs,
+            fit_m,
+            fit_csl,
+            law=law if fit_csl is None else None,
+            material=mat,
+        )
+    ]
+    pm = sel_material(peak_states, mat) if peak_states is not None else None
+    if pm is not None and pm.sizes[TEST_DIM]:
         blocks.append(
-            table(
-                ["test", "Cu", "confinement [kPa]", "drainage", "e0"]
-                + [names[c] for c in cols]
-                + ["at critical state", "reason"],
-                rows,
-                f"Critical states of {mat}".strip(),
+            figures.draw(
+                "Mohr-Coulomb",
+                mat,
+                f"{mat}: Mohr circles at the peak stress ratio ({peaks_path}) and at critical "
+                "state, Mohr-Coulomb envelopes (c′ = 0) with the friction angles at peak and at critical state",
+                plot_mohr_coulomb,
+                pm,
+                cs,
+                fit_m=_fit_rows(fit_m, mat),
+                material=mat,
             )
         )
-        if "p_cs" in sub and m > 0:
-            lines = "the fitted M line" if _fit_rows(fit_m, mat) is not None else ""
-            if _fit_rows(fit_csl, mat) is not None or _fit_rows(law, mat) is not None:
-                lines += (" and " if lines else "") + "the CSLs (Eq. 3)"
-            blocks.append(
-                figures.draw(
-                    "critical states",
-                    mat,
-                    f"{mat}: critical states in q–p′ and e–log p′"
-                    + (f" with {lines}" if lines else "")
-                    + "; colour = Cu, marker = confinement",
-                    plot_csl,
-                    cs,
-                    fit_m,
-                    fit_csl,
-                    law=law if fit_csl is None else None,
-                    material=mat,
-                )
+    else:
+        blocks.append(
+            para(
+                f"No Mohr-Coulomb figure for {mat}: the peak states need the tests' samples "
+                "(no tests group of this material).",
+                cls="absent",
             )
-            pm = sel_material(peaks, mat) if peaks is not None else None
-            if pm is not None and pm.sizes[TEST_DIM]:
-                blocks.append(
-                    figures.draw(
-                        "Mohr-Coulomb",
-                        mat,
-                        f"{mat}: Mohr circles at the peak stress ratio ({peaks_path}) and at critical "
-                        "state, Mohr-Coulomb envelopes (c′ = 0) with the friction angles at peak and at critical state",
-                        plot_mohr_coulomb,
-                        pm,
-                        cs,
-                        fit_m=_fit_rows(fit_m, mat),
-                        material=mat,
-                    )
-                )
-            else:
-                blocks.append(
-                    para(
-                        f"No Mohr-Coulomb figure for {mat}: the peak states need the tests' samples "
-                        "(no tests group of this material).",
-                        cls="absent",
-                    )
-                )
-    return dict(id="critical-states", title="Critical states", blocks=blocks)
+        )
+    return blocks
 
 
 def _spread_cell(v, se, *, positive: bool) -> Cell:
