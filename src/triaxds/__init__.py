@@ -85,6 +85,7 @@ _SUBMODULES = (
     "equations",
     "exceptions",
     "figures",
+    "fitting",
     "grading",
     "io",
     "models",

@@ -41,24 +41,19 @@ import numpy as np
 import xarray as xr
 
 from . import schema
-from .critical_state import (
-    _STATS,
-    _attr_key,
-    _bound_reasons,
-    _check_covar,
-    _corr_coords,
-    _cu_label,
-    _determination,
-    _param_values,
-    _require,
-    _same_cu,
-    _stats,
-    _xi_takes_the_line,
-    fit_csl_arrays,
-    format_value,
-)
+from .critical_state import _cu_label, _same_cu, fit_csl_arrays
 from .equations import P_AT, critical_void_ratio
 from .exceptions import FitError, SchemaError
+from .fitting import (
+    FitTable,
+    add_determination,
+    check_covariance,
+    correlation_coords,
+    format_value,
+    report_key,
+    require,
+    xi_takes_the_line,
+)
 from .results import FitResult
 
 #: forms of the normal compression line (module docstring)
@@ -167,19 +162,19 @@ def fit_ncl_arrays(
         raise FitError(f"{label}: form must be one of {list(NCL_FORMS)}, got {form!r}")
     s = np.asarray(s, float).ravel()
     e = np.asarray(e, float).ravel()
-    _require(s.size == e.size, f"{label}: {s.size} stresses and {e.size} void ratios")
-    _require(bool(np.isfinite(s).all() and np.isfinite(e).all()), f"{label}: NaN or inf among the points")
-    _require(bool((s > 0).all()), f"{label}: the stresses must be positive (min {s.min():g} kPa)")
+    require(s.size == e.size, f"{label}: {s.size} stresses and {e.size} void ratios")
+    require(bool(np.isfinite(s).all() and np.isfinite(e).all()), f"{label}: NaN or inf among the points")
+    require(bool((s > 0).all()), f"{label}: the stresses must be positive (min {s.min():g} kPa)")
     if form == "power":
         return fit_csl_arrays(s, e, xi, sigma_e=sigma_e, p_at=p_at, label=label)
     n = s.size
     need = 2 + (0 if sigma_e is not None else 1)
-    _require(
+    require(
         n >= need,
         f"{label}: {n} point(s) for 2 parameters (e_N, lambda); at least {need} needed"
         + ("" if sigma_e is not None else " for an error estimate (or give sigma_e)"),
     )
-    _require(
+    require(
         np.unique(np.round(np.log(s), 9)).size >= 2,
         f"{label}: all points at s = {s[0]:.4g} kPa; an NCL needs a range of stresses",
     )
@@ -189,10 +184,10 @@ def fit_ncl_arrays(
     params = model.make_params(e_N=float(intercept), lam=float(-slope))
     kw = {}
     if sigma_e is not None:
-        _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
+        require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
         kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), s.shape), scale_covar=False)
     res = model.fit(e, params, s=s, **kw)
-    _check_covar(res, label)
+    check_covariance(res, label)
     return res
 
 
@@ -223,23 +218,23 @@ class NCLFit(FitResult):
         if ds.attrs["by"] == "test":
             ids = [str(x) for x in ds["test_id"].values]
             if key is None:
-                _require(len(ids) == 1, f"NCLFit.curve: {len(ids)} lines; name a test ({ids[:5]}...)")
+                require(len(ids) == 1, f"NCLFit.curve: {len(ids)} lines; name a test ({ids[:5]}...)")
                 key = ids[0]
-            _require(str(key) in ids, f"NCLFit.curve: no NCL of test {key!r} (tests: {ids[:10]})")
+            require(str(key) in ids, f"NCLFit.curve: no NCL of test {key!r} (tests: {ids[:10]})")
             one = ds.isel({schema.TEST_DIM: ids.index(str(key))})
         else:
             mats = [str(x) for x in ds["material"].values]
             cus = np.asarray(ds["Cu"].values, float)
             if key is None:
-                _require(len(mats) == 1 and cus.size == 1, "NCLFit.curve: several lines; give (material, Cu)")
+                require(len(mats) == 1 and cus.size == 1, "NCLFit.curve: several lines; give (material, Cu)")
                 key = (mats[0], float(cus[0]))
             mat, cu = key
-            _require(mat in mats, f"NCLFit.curve: no NCL of material {mat!r}")
+            require(mat in mats, f"NCLFit.curve: no NCL of material {mat!r}")
             hit = np.flatnonzero(_same_cu(np.round(cus, 9), round(float(cu), 9)) if np.isfinite(cu) else np.isnan(cus))
-            _require(hit.size == 1, f"NCLFit.curve: no NCL of material {mat!r}, {_cu_label(float(cu))}")
+            require(hit.size == 1, f"NCLFit.curve: no NCL of material {mat!r}, {_cu_label(float(cu))}")
             one = ds.isel(material=mats.index(mat), Cu=int(hit[0]))
         why = str(one["not_determined"].values)
-        _require(
+        require(
             not why and np.isfinite(float(one["lambda"])),
             f"NCLFit.curve: the NCL of {key!r} is not determined ({why or 'not fitted'})",
         )
@@ -352,11 +347,12 @@ def fit_ncl(
     lo = float(stress_min) if stress_min is not None else 0.0
     groups, shape, dims = _ncl_lines(ids, mats, cu, by)
     pnames, dnames = _names(form)
-    table = _NCLTable(shape, dnames)
+    table = FitTable(shape, dnames, ("s_min", "s_max"))
+    stress_of = np.full(shape, "", dtype=object)  # the stress each line was fitted against
     results, reports = {}, {}
     for key, rows, idx in groups:
         used = sorted({str(snames[i]) for i in rows})
-        table.stress_of[idx] = ",".join(used)
+        stress_of[idx] = ",".join(used)
         label = f"fit_ncl, test {key[0]!r}" if by == "test" else f"fit_ncl, material {key[0]!r}, {_cu_label(key[1])}"
         if len(used) > 1:
             table.msg[idx] = f"{label}: tests loaded by different stresses ({used}); pass stress='p' or 'sigma_a'"
@@ -368,7 +364,7 @@ def fit_ncl(
         ok = np.isfinite(s) & np.isfinite(e) & (s > 0) & (s >= lo)
         s, e = s[ok], e[ok]
         try:
-            _require(s.size > 0, f"{label}: no point with a finite {used[0]} >= {lo:g} kPa and a void ratio")
+            require(s.size > 0, f"{label}: no point with a finite {used[0]} >= {lo:g} kPa and a void ratio")
             res = fit_ncl_arrays(s, e, form, xi=xi, sigma_e=sigma_e, p_ref=p_ref, p_at=p_at, label=label)
         except FitError as exc:
             if errors == "raise":
@@ -377,9 +373,9 @@ def fit_ncl(
             table.N["n_points"][idx] = s.size
             continue
         results[key if by == "grading" else key[0]] = res
-        table.record(idx, res, s, pnames, dnames)
-        reports[_attr_key(*key)] = res.fit_report()
-    data = _ncl_variables(table, form, dnames, dims, xi)
+        table.record(idx, res, s, pnames)
+        reports[report_key(*key)] = res.fit_report()
+    data = _ncl_variables(table, stress_of, form, dnames, dims, xi)
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:
@@ -387,7 +383,7 @@ def fit_ncl(
             "material": ("material", sorted(set(mats.tolist())), {"long_name": "material name"}),
             "Cu": ("Cu", np.unique(cu, equal_nan=True), schema.cf_attrs("Cu")),
         }
-    out = xr.Dataset(data, coords={**coords, **_corr_coords(dnames)})
+    out = xr.Dataset(data, coords={**coords, **correlation_coords(dnames)})
     out.attrs = {**_ncl_attrs(form, by, p_ref, p_at, xi, lo, sigma_e), **reports}
     return NCLFit(schema.apply_group_cf(out, "fit_ncl" if by == "test" else "fit_ncl_grading"), results)
 
@@ -424,59 +420,22 @@ def _ncl_lines(ids: np.ndarray, mats: np.ndarray, cu: np.ndarray, by: str):
     return groups, (len(umats), ucus.size), ("material", "Cu")
 
 
-class _NCLTable:
-    """The arrays of :func:`fit_ncl`'s output, filled line by line."""
-
-    def __init__(self, shape: tuple, dnames: list[str]):
-        names = dnames + [n + "_stderr" for n in dnames] + ["s_min", "s_max", "chisqr", "redchi", "aic", "bic"]
-        self.V = {k: np.full(shape, np.nan) for k in names}
-        self.N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
-        self.corr = np.full(shape + (len(dnames), len(dnames)), np.nan)
-        self.msg = np.full(shape, "", dtype=object)
-        self.stress_of = np.full(shape, "", dtype=object)
-        self.bounded = {n: np.full(shape, "", dtype=object) for n in dnames}
-
-    def record(self, idx, res, s: np.ndarray, pnames: list[str], dnames: list[str]) -> None:
-        """One fitted line: its values, errors, correlation, stress range and statistics."""
-        for name, why in _bound_reasons(res, pnames, dnames).items():
-            self.bounded[name][idx] = why
-        val, err, c = _param_values(res, pnames)
-        for k, name in enumerate(dnames):
-            self.V[name][idx], self.V[name + "_stderr"][idx] = val[k], err[k]
-        self.corr[idx] = c
-        self.V["s_min"][idx], self.V["s_max"][idx] = s.min(), s.max()
-        st = _stats(res)
-        for k in ("chisqr", "redchi", "aic", "bic"):
-            self.V[k][idx] = st[k]
-        self.N["n_points"][idx], self.N["nfree"][idx] = st["n_points"], st["nfree"]
-
-
-def _ncl_variables(table: _NCLTable, form: str, dnames: list[str], dims: tuple, xi) -> dict:
+def _ncl_variables(table: FitTable, stress_of: np.ndarray, form: str, dnames: list[str], dims: tuple, xi) -> dict:
     """The output's variables, with the determined / not-determined flags.  Units and long names come
     from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)."""
-    V, N = table.V, table.N
-    data: dict = {}
-    for name in dnames:
-        data[name] = (dims, V[name])
-        data[name + "_stderr"] = (
-            dims,
-            V[name + "_stderr"],
-            {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None else {},
-        )
+    V = table.V
+    data = table.parameters(dims, xi_fixed=xi is not None)
     if form == "log":
         data["Cc"] = (dims, compression_index(V["lambda"]))
         data["Cc_stderr"] = (dims, compression_index(V["lambda_stderr"]))
-    data["s_min"] = (dims, V["s_min"])
-    data["s_max"] = (dims, V["s_max"])
-    data["stress"] = (dims, table.stress_of.astype(str))
-    for st in _STATS:
-        data[st] = (dims, N[st] if st in N else V[st])
-    data["correlation"] = (dims + ("param", "param_b"), table.corr)
-    data["fit_message"] = (dims, table.msg.astype(str))
+    stats = table.statistics(dims)
+    data["s_min"], data["s_max"] = stats.pop("s_min"), stats.pop("s_max")
+    data["stress"] = (dims, stress_of.astype(str))
+    data.update(stats)
     flagged = [n for n in dnames if not (n == "xi" and xi is not None)]
     # a fitted xi on its floor: the points follow the log form, along which e_ref and lambda trade off
-    _xi_takes_the_line(table.bounded, flagged, " (the points follow the log form, use form='log')")
-    _determination(
+    xi_takes_the_line(table.bounded, flagged, " (the points follow the log form, use form='log')")
+    add_determination(
         data,
         flagged,
         dims,

@@ -69,7 +69,6 @@ Results a user can trust
 
 from __future__ import annotations
 
-import re
 import warnings
 from dataclasses import dataclass, field
 
@@ -88,6 +87,23 @@ from .equations import (
     void_ratio_from_strain,
 )
 from .exceptions import FitError, SchemaError
+from .fitting import FIT_STATISTICS as _STATS
+from .fitting import (
+    PHYSICAL_MIN,
+    FitTable,
+    format_value,
+    not_determined,
+    parameters_on_bounds,
+)
+from .fitting import add_determination as _determination
+from .fitting import bound_reasons as _bound_reasons
+from .fitting import check_covariance as _check_covar
+from .fitting import correlation_coords as _corr_coords
+from .fitting import fit_statistics as _stats
+from .fitting import parameter_values as _param_values
+from .fitting import report_key as _attr_key  # the fitting toolkit, under the names this module used
+from .fitting import require as _require
+from .fitting import xi_takes_the_line as _xi_takes_the_line
 from .results import FitResult, Result, as_dataset
 
 #: stationarity limits: largest change over the final window of e [1], q/p' [1], q/p'_cs and p'/p'_cs
@@ -490,51 +506,6 @@ def _as_dataset(obj) -> xr.Dataset:
     return as_dataset(obj)
 
 
-def _attr_key(*parts) -> str:
-    s = "_".join(f"{p:g}" if isinstance(p, float) else str(p) for p in parts)
-    return "fit_report_" + re.sub(r"[^A-Za-z0-9_]", "_", s.replace(".", "p"))
-
-
-def _stats(res) -> dict:
-    """Fit statistics of an lmfit result (NaN where undefined, e.g. zero degrees of freedom)."""
-    nfree = int(res.nfree)
-    out = {"chisqr": float(res.chisqr), "n_points": int(res.ndata), "nfree": nfree}
-    out["redchi"] = float(res.chisqr / nfree) if nfree > 0 else np.nan
-    aic, bic = float(getattr(res, "aic", np.nan)), float(getattr(res, "bic", np.nan))
-    out["aic"] = aic if np.isfinite(aic) else np.nan
-    out["bic"] = bic if np.isfinite(bic) else np.nan
-    return out
-
-
-#: fit statistics of every fit dataset (units and long names: the registry)
-_STATS = ("chisqr", "redchi", "aic", "bic", "n_points", "nfree")
-
-
-def _param_values(res, names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Values, standard errors and the correlation matrix of ``names`` (fixed ones: stderr and corr NaN)."""
-    k = len(names)
-    val = np.array([res.params[n].value for n in names], float)
-    err = np.array([res.params[n].stderr if res.params[n].stderr is not None else np.nan for n in names], float)
-    for i, n in enumerate(names):
-        if not res.params[n].vary:
-            err[i] = np.nan
-    corr = np.full((k, k), np.nan)
-    for i, a in enumerate(names):
-        if not res.params[a].vary:
-            continue
-        corr[i, i] = 1.0
-        for j, b in enumerate(names):
-            c = (res.params[a].correl or {}).get(b)
-            if c is not None:
-                corr[i, j] = c
-    return val, err, corr
-
-
-def _require(cond: bool, msg: str):
-    if not cond:
-        raise FitError(msg)
-
-
 def _select_cs(cs: xr.Dataset, include_all: bool, need: tuple[str, ...], what: str) -> xr.Dataset:
     """Tests of ``cs`` usable for a fit: at critical state (unless include_all), finite ``need``."""
     cs = _as_dataset(cs)
@@ -560,80 +531,6 @@ def _select_cs(cs: xr.Dataset, include_all: bool, need: tuple[str, ...], what: s
 
 def _materials(cs: xr.Dataset) -> list[str]:
     return sorted({str(m) for m in cs["material"].values})
-
-
-def _corr_coords(names, dim_a="param", dim_b="param_b"):
-    return {dim_a: (dim_a, list(names)), dim_b: (dim_b, list(names))}
-
-
-#: physical lower limits of fitted parameters, (limit, limit excluded): a value beyond one is not a result
-PHYSICAL_MIN = {
-    "M": (0.0, True),
-    "e_ref": (0.0, True),
-    "e_N": (0.0, True),
-    "lambda": (0.0, False),
-    "xi": (0.0, True),
-    "a_e": (0.0, True),
-    "c_e": (0.0, True),
-    "a_lambda": (0.0, False),
-    "c_lambda": (0.0, True),
-}
-
-
-def not_determined(name: str, value: float, stderr: float, *, fixed: bool = False) -> str:
-    """Why a fitted parameter is *not determined* by the data, '' when it is.
-
-    A parameter is not determined when it has no finite value, when its value is outside the physical
-    range (:data:`PHYSICAL_MIN`: e_ref <= 0, lambda < 0, xi <= 0, c_e <= 0, M <= 0 ...), when a varied
-    parameter has no finite standard error, or when its standard error exceeds its magnitude (the data
-    do not even fix its sign).  Such a value is never reported as a result.  ``fixed``: a parameter
-    held at a given value (no standard error expected).
-    """
-    value = float(value)
-    if not np.isfinite(value):
-        return f"{name}: no value"
-    lim = PHYSICAL_MIN.get(name)
-    if lim is not None and (value < lim[0] or (lim[1] and value == lim[0])):
-        return f"{name} = {value:.4g} is outside the physical range ({name} {'>' if lim[1] else '>='} {lim[0]:g})"
-    if fixed:
-        return ""
-    stderr = float(stderr) if stderr is not None else np.nan
-    if not np.isfinite(stderr):
-        return f"{name}: no standard error"
-    if stderr > abs(value):
-        return f"{name}: standard error {stderr:.2g} exceeds its magnitude {abs(value):.2g}"
-    return ""
-
-
-def _determination(data: dict, names, dims, values: dict, errors: dict, fixed=(), unfitted=None, bounded=None) -> None:
-    """Add ``<name>_determined`` (1/0) and ``not_determined`` (the reasons, '' when all determined) to
-    the ``data`` of a fit dataset; ``unfitted``: boolean array of entries not fitted at all; ``bounded``:
-    ``{name: array of reasons}`` of parameters that ended on a bound (:func:`_bound_reasons`), which
-    are not determined for that reason."""
-    shape = np.shape(values[names[0]])
-    reasons = np.full(shape, "", dtype=object)
-    bounded = bounded or {}
-    for n in names:
-        v, e = np.asarray(values[n], float), np.asarray(errors[n], float)
-        flag = np.zeros(shape, np.int8)
-        for idx in np.ndindex(shape):
-            if unfitted is not None and unfitted[idx]:
-                continue
-            why = (str(bounded[n][idx]) if n in bounded else "") or not_determined(n, v[idx], e[idx], fixed=n in fixed)
-            flag[idx] = int(not why)
-            if why:
-                reasons[idx] = f"{reasons[idx]}; {why}" if reasons[idx] else why
-        data[f"{n}_determined"] = (dims, flag)
-    data["not_determined"] = (dims, reasons.astype(str))
-
-
-def format_value(value, stderr, why: str = "", fmt: str = ".4g", efmt: str = ".2g") -> str:
-    """``value +- stderr`` for a determined parameter, ``not determined (...)`` otherwise."""
-    if why:
-        return f"not determined ({why.split(': ', 1)[-1] if ': ' in why else why})"
-    if not np.isfinite(stderr):
-        return f"{value:{fmt}}"
-    return f"{value:{fmt}} +- {stderr:{efmt}}"
 
 
 # =============================================================================================
@@ -853,63 +750,6 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
     return res
 
 
-#: a varied parameter within this fraction of a bound's magnitude (or 1e-12 of a bound at 0) ended on it
-BOUND_RTOL = 1e-2
-
-
-def parameters_on_bounds(params, rtol: float = BOUND_RTOL) -> dict[str, str]:
-    """Varied lmfit parameters that ended on a bound: ``{name: "lower bound 0.001"}``.
-
-    lmfit maps a bounded parameter through a transform whose slope is zero on the bound, so a fit that
-    ends there has no covariance; what the data say is then that the bound excludes the best fit, not
-    that the fit failed.
-    """
-    out = {}
-    for name, par in params.items():
-        if not par.vary:
-            continue
-        for bound, side in ((par.min, "lower"), (par.max, "upper")):
-            if bound is not None and np.isfinite(bound) and abs(par.value - bound) <= rtol * max(abs(bound), 1e-10):
-                out[name] = f"{side} bound {bound:g}"
-    return out
-
-
-def _check_covar(res, label):
-    """Raise :class:`FitError` for a fit that did not converge, or that has no covariance although no
-    parameter ended on a bound (bounded parameters are judged first: see :func:`parameters_on_bounds`;
-    the callers flag them not determined through :func:`_bound_reasons`)."""
-    if not res.success:
-        raise FitError(f"{label}: the fit did not converge ({res.message})")
-    if parameters_on_bounds(res.params):
-        return
-    if res.covar is None or any(res.params[n].stderr is None for n in res.var_names):
-        raise FitError(f"{label}: no covariance (the parameters are not determined by these points)")
-
-
-def _bound_reasons(res, names, out_names=None) -> dict[str, str]:
-    """``{dataset name: "xi: ends on its lower bound 0.001"}`` for the lmfit ``names`` of ``res`` that ended
-    on a bound (``out_names``: their names in the dataset, e.g. ``lam`` -> ``lambda``)."""
-    on = parameters_on_bounds(res.params)
-    out_names = list(out_names or names)
-    return {d: f"{d}: ends on its {on[n]}" for n, d in zip(names, out_names) if n in on}
-
-
-def _xi_takes_the_line(bounded: dict, names, hint: str = "") -> None:
-    """A fitted xi on its lower bound means the points follow a semi-log line, along which Eq. 3's e_ref and
-    lambda (and every law of them over Cu) trade off without limit: mark each of ``names`` not determined
-    for that reason in ``bounded`` (``{name: array of reasons}``, changed in place)."""
-    xi = bounded.get("xi")
-    if xi is None:
-        return
-    for idx in np.ndindex(np.shape(xi)):
-        if not xi[idx]:
-            continue
-        why = "xi " + str(xi[idx]).split(": ", 1)[-1] + hint
-        for n in names:
-            if n != "xi" and not bounded[n][idx]:
-                bounded[n][idx] = f"{n}: {why}"
-
-
 def _same_cu(arr, cu) -> np.ndarray:
     """Tests of grading ``cu`` (an unknown grading, NaN, is one grading of its own)."""
     arr = np.asarray(arr, float)
@@ -955,37 +795,15 @@ def fit_csl(
     cs = _select_cs(cs, include_all, ("p_cs", "e_cs"), "fit_csl")
     mats = _materials(cs)
     cus = np.unique(np.round(np.asarray(cs["Cu"].values, float), 9), equal_nan=True)
-    names = ["e_ref", "lam", "xi"]
-    shape = (len(mats), len(cus))
-    V = {
-        k: np.full(shape, np.nan)
-        for k in (
-            "e_ref",
-            "lambda",
-            "xi",
-            "e_ref_stderr",
-            "lambda_stderr",
-            "xi_stderr",
-            "p_min",
-            "p_max",
-            "chisqr",
-            "redchi",
-            "aic",
-            "bic",
-        )
-    }
-    N = {k: np.zeros(shape, np.int64) for k in ("n_points", "nfree")}
-    corr = np.full(shape + (3, 3), np.nan)
-    msg = np.full(shape, "", dtype=object)
+    table = FitTable((len(mats), len(cus)), ("e_ref", "lambda", "xi"), ("p_min", "p_max"))
     res_all, attrs = {}, {}
-    bounded = {n: np.full(shape, "", dtype=object) for n in ("e_ref", "lambda", "xi")}
     mat_arr = cs["material"].values.astype(str)
     cu_arr = np.round(np.asarray(cs["Cu"].values, float), 9)
     for i, m in enumerate(mats):
         for j, cu in enumerate(cus):
             sel = (mat_arr == m) & _same_cu(cu_arr, cu)
             if not sel.any():
-                msg[i, j] = "no critical state"
+                table.msg[i, j] = "no critical state"
                 continue
             p = np.asarray(cs["p_cs"].values, float)[sel]
             e = np.asarray(cs["e_cs"].values, float)[sel]
@@ -995,38 +813,15 @@ def fit_csl(
             except FitError as exc:
                 if errors == "raise":
                     raise
-                msg[i, j] = str(exc)
-                N["n_points"][i, j] = p.size
+                table.msg[i, j] = str(exc)
+                table.N["n_points"][i, j] = p.size
                 continue
             res_all[(m, float(cu))] = res
-            for name, why in _bound_reasons(res, names, ("e_ref", "lambda", "xi")).items():
-                bounded[name][i, j] = why
-            val, err, c = _param_values(res, names)
-            for k, name in enumerate(("e_ref", "lambda", "xi")):
-                V[name][i, j] = val[k]
-                V[name + "_stderr"][i, j] = err[k]
-            corr[i, j] = c
-            V["p_min"][i, j], V["p_max"][i, j] = p.min(), p.max()
-            st = _stats(res)
-            for k in ("chisqr", "redchi", "aic", "bic"):
-                V[k][i, j] = st[k]
-            N["n_points"][i, j], N["nfree"][i, j] = st["n_points"], st["nfree"]
+            table.record((i, j), res, p, ["e_ref", "lam", "xi"])
             attrs[_attr_key(m, "Cu", float(cu))] = res.fit_report()
     d = ("material", "Cu")
-    data: dict = {}
-    for name in ("e_ref", "lambda", "xi"):
-        data[name] = (d, V[name])
-        data[name + "_stderr"] = (
-            d,
-            V[name + "_stderr"],
-            {"comment": "NaN: xi fixed"} if name == "xi" and xi is not None else {},
-        )
-    data["p_min"] = (d, V["p_min"])
-    data["p_max"] = (d, V["p_max"])
-    for st in _STATS:
-        data[st] = (d, N[st] if st in N else V[st])
-    data["correlation"] = (d + ("param", "param_b"), corr)
-    data["fit_message"] = (d, msg.astype(str))
+    V, bounded = table.V, table.bounded
+    data = {**table.parameters(d, xi_fixed=xi is not None), **table.statistics(d)}
     flagged = ["e_ref", "lambda"] + (["xi"] if xi is None else [])
     _xi_takes_the_line(bounded, ("e_ref", "lambda"), " (e_ref and lambda trade off along a semi-log line)")
     _determination(

@@ -607,7 +607,7 @@ def select(ds, **keys):
 
 def fit_row(fit, material: str):
     """The parameters of ``material`` in a fit result (a FitResult or a dataset on ``material``), or None."""
-    from ..critical_state import _as_dataset
+    from ..results import as_dataset as _as_dataset
 
     ds = _as_dataset(fit)
     if "material" not in ds.variables:

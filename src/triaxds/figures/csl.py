@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..critical_state import _as_dataset, csl_joint_model
+from ..critical_state import csl_joint_model
 from ..equations import GRADING_LAW_NAMES, GRADING_LAW_OF, P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
+from ..results import as_dataset as _as_dataset
 from ..schema import TEST_DIM
 from .base import (
     MARKERS,

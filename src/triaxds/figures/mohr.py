@@ -17,9 +17,10 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from ..critical_state import _as_dataset, fit_M
+from ..critical_state import fit_M
 from ..equations import friction_from_stress_ratio
 from ..exceptions import SchemaError
+from ..results import as_dataset as _as_dataset
 from ..schema import TEST_DIM
 from .base import (
     LINE_STYLES,

@@ -32,9 +32,10 @@ import numpy as np
 import xarray as xr
 
 from ..compare import KEY_RTOL
-from ..critical_state import _as_dataset, stress_ratio, void_ratio
+from ..critical_state import stress_ratio, void_ratio
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
+from ..results import as_dataset as _as_dataset
 from ..schema import TEST_DIM
 from .base import (
     Encoding,
