@@ -1003,21 +1003,10 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
             raise FitError(f"fit_grading_law: input lacks '{v}' (expected the result of fit_csl)")
     mats = [str(m) for m in ds["material"].values]
     laws = ["e_ref", "lambda"]
-    P = {n: np.full(len(mats), np.nan) for ps in GRADING_LAW_OF.values() for n in ps}
-    PE = {n: np.full(len(mats), np.nan) for n in P}
-    S = {k: np.full((len(mats), 2), np.nan) for k in ("chisqr", "redchi", "aic", "bic")}
-    NI = {k: np.zeros((len(mats), 2), np.int64) for k in ("n_points", "nfree")}
-    # one correlation layout for every fit: (material, param, param_b) over the parameters as named in the
-    # dataset; the two laws are fitted separately, so their cross terms are NaN
-    corr = np.full((len(mats), 6, 6), np.nan)
-    xi_m = np.full(len(mats), np.nan)
-    cu_min = np.full(len(mats), np.nan)
-    cu_max = np.full(len(mats), np.nan)
+    table = _LawTable(len(mats))
     res_all, attrs = {}, {}
     scatter_scaled = str(ds.attrs.get("errors", "")).startswith("scaled")
     do_pool = weighted and absolute_sigma and pool and scatter_scaled and "chisqr" in ds and "nfree" in ds
-    sig_pool = np.full(len(mats), np.nan)
-    dof_pool = np.zeros(len(mats), np.int64)
     for i, m in enumerate(mats):
         sub = ds.sel(material=m)
         cu = np.asarray(sub["Cu"].values, float)
@@ -1031,7 +1020,7 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
             y = np.asarray(sub[law].values, float)
             s = np.asarray(sub[law + "_stderr"].values, float)
             if do_pool:
-                s, sig_pool[i], dof_pool[i] = pooled_stage_one_errors(
+                s, table.sig_pool[i], table.dof_pool[i] = pooled_stage_one_errors(
                     s, sub["redchi"].values, sub["chisqr"].values, sub["nfree"].values
                 )
             ok = np.isfinite(y)
@@ -1046,37 +1035,11 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
                 cu[ok], y[ok], s[ok] if weighted else None, absolute_sigma=absolute_sigma, label=label
             )
             res_all[(m, law)] = res
-            val, err, c = _param_values(res, ["a", "b", "c"])
-            for n, v, e in zip(GRADING_LAW_OF[law], val, err):
-                P[n][i], PE[n][i] = v, e
-            corr[i, 3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = c
-            st = _stats(res)
-            for key in S:
-                S[key][i, k] = st[key]
-            NI["n_points"][i, k], NI["nfree"][i, k] = st["n_points"], st["nfree"]
+            table.record(i, k, law, res, cu[ok])
             attrs[_attr_key(m, law)] = res.fit_report()
-            cu_min[i], cu_max[i] = np.nanmin(cu[ok]), np.nanmax(cu[ok])
-        xi_m[i] = float(np.nanmean(np.asarray(sub["xi"].values, float)))
-    d = ("material",)
-    data: dict = {}
-    for n in P:
-        data[n] = (d, P[n])
-        data[n + "_stderr"] = (d, PE[n])
-    data["xi"] = (d, xi_m)
+        table.xi[i] = float(np.nanmean(np.asarray(sub["xi"].values, float)))
+    data = table.variables(ds, mats, do_pool)
     all_names = [n for ps in GRADING_LAW_OF.values() for n in ps]
-    _determination(data, all_names, d, P, PE)
-    if do_pool:
-        data["sigma_e_pooled"] = (d, sig_pool)
-        data["pooled_nfree"] = (d, dof_pool)
-    data["Cu_min"] = (d, cu_min)
-    data["Cu_max"] = (d, cu_max)
-    for st in _STATS:
-        data[st] = (d + ("law",), NI[st] if st in NI else S[st])
-    data["correlation"] = (d + ("param", "param_b"), corr)
-    for v in ("p_min", "p_max"):
-        if v in ds.variables:
-            fn = np.nanmin if v == "p_min" else np.nanmax
-            data[v] = (d, np.array([fn(np.asarray(ds[v].sel(material=m).values, float)) for m in mats]))
     ds_out = xr.Dataset(data, coords={"material": ("material", mats), "law": ("law", laws), **_corr_coords(all_names)})
     ds_out.attrs = {
         "title": "grading laws of the CSL parameters (Eq. 4), two-stage route",
@@ -1097,12 +1060,65 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
         "xi_mode": str(ds.attrs.get("xi_mode", "fixed")),
         **attrs,
     }
-    if (NI["nfree"] == 0).any():
+    if (table.NI["nfree"] == 0).any():
         ds_out.attrs["warning"] = (
             "zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
             "passes through the points; errors are the propagated stage-one errors"
         )
     return FitResult(schema.apply_group_cf(ds_out, "fit_grading_law"), res_all)
+
+
+class _LawTable:
+    """The arrays of :func:`fit_grading_law`'s output (one row per material), filled law by law."""
+
+    def __init__(self, n: int):
+        self.P = {name: np.full(n, np.nan) for ps in GRADING_LAW_OF.values() for name in ps}
+        self.PE = {name: np.full(n, np.nan) for name in self.P}
+        self.S = {k: np.full((n, 2), np.nan) for k in ("chisqr", "redchi", "aic", "bic")}
+        self.NI = {k: np.zeros((n, 2), np.int64) for k in ("n_points", "nfree")}
+        # one correlation layout for every fit: (material, param, param_b) over the parameters as named in
+        # the dataset; the two laws are fitted separately, so their cross terms are NaN
+        self.corr = np.full((n, 6, 6), np.nan)
+        self.xi = np.full(n, np.nan)
+        self.cu_min = np.full(n, np.nan)
+        self.cu_max = np.full(n, np.nan)
+        self.sig_pool = np.full(n, np.nan)
+        self.dof_pool = np.zeros(n, np.int64)
+
+    def record(self, i: int, k: int, law: str, res, cu: np.ndarray) -> None:
+        """The law ``law`` (the k-th) of material i: its a, b, c, errors, correlations and statistics."""
+        val, err, c = _param_values(res, ["a", "b", "c"])
+        for n, v, e in zip(GRADING_LAW_OF[law], val, err):
+            self.P[n][i], self.PE[n][i] = v, e
+        self.corr[i, 3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = c
+        st = _stats(res)
+        for key in self.S:
+            self.S[key][i, k] = st[key]
+        self.NI["n_points"][i, k], self.NI["nfree"][i, k] = st["n_points"], st["nfree"]
+        self.cu_min[i], self.cu_max[i] = np.nanmin(cu), np.nanmax(cu)
+
+    def variables(self, ds: xr.Dataset, mats: list[str], do_pool: bool) -> dict:
+        """The output's variables, with the determined / not-determined flags."""
+        d = ("material",)
+        data: dict = {}
+        for n in self.P:
+            data[n] = (d, self.P[n])
+            data[n + "_stderr"] = (d, self.PE[n])
+        data["xi"] = (d, self.xi)
+        _determination(data, [n for ps in GRADING_LAW_OF.values() for n in ps], d, self.P, self.PE)
+        if do_pool:
+            data["sigma_e_pooled"] = (d, self.sig_pool)
+            data["pooled_nfree"] = (d, self.dof_pool)
+        data["Cu_min"] = (d, self.cu_min)
+        data["Cu_max"] = (d, self.cu_max)
+        for st in _STATS:
+            data[st] = (d + ("law",), self.NI[st] if st in self.NI else self.S[st])
+        data["correlation"] = (d + ("param", "param_b"), self.corr)
+        for v in ("p_min", "p_max"):
+            if v in ds.variables:
+                fn = np.nanmin if v == "p_min" else np.nanmax
+                data[v] = (d, np.array([fn(np.asarray(ds[v].sel(material=m).values, float)) for m in mats]))
+        return data
 
 
 # =============================================================================================
