@@ -415,35 +415,13 @@ def extract_critical_state(
         raise ValueError(f"errors must be 'flag' or 'raise', got {errors!r}")
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
-    # critical states (and M, Eq. 3) are of triaxial compression: other test types are left out, said so
-    types = schema.test_types(ds) if schema.TEST_DIM in ds.dims else np.array([])
-    other = types != "triaxial_compression"
-    left_out = ""
-    if other.any():
-        ids_out = np.asarray(ds["test_id"].values).astype(str)[other] if "test_id" in ds.variables else []
-        kinds = sorted(set(types[other].tolist()))
-        left_out = (
-            f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
-            f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else "")
-        )
-        if other.all():
-            raise FitError(
-                f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
-                "critical states need sheared specimens"
-            )
-        ds = ds.isel({schema.TEST_DIM: np.flatnonzero(~other)})
+    ds, left_out = _sheared_tests(ds)
     missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
     if missing:
         raise SchemaError(f"tests dataset lacks variable(s) {missing} needed for the critical state")
     if not (np.isfinite(window) and window > 0):
         raise FitError(f"window must be a positive axial strain, got {window!r}")
-    lim = dict(DEFAULT_MAX_CHANGE)
-    for k, v in (("e", max_delta_e), ("eta", max_delta_eta), ("q", max_delta_q), ("p", max_delta_p)):
-        if v is None:
-            continue
-        if not (np.isfinite(v) and v > 0):
-            raise FitError(f"max_delta_{k} must be a positive change over the window, got {v!r}")
-        lim[k] = float(v)
+    lim = _stationarity_limits(max_delta_e, max_delta_eta, max_delta_q, max_delta_p)
     ds = ds.transpose(schema.TEST_DIM, ...) if schema.STEP_DIM in ds.dims else ds
     eps = np.asarray(ds["eps_a"].values, float)
     q = np.asarray(ds["q"].values, float)
@@ -463,19 +441,7 @@ def extract_critical_state(
         tid = str(ds["test_id"].values[i]) if "test_id" in ds.variables else str(i)
         raise FitError(f"test {tid}: {r['reason'][i]}")
     dim = schema.TEST_DIM
-    # units and long names come from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)
-    data: dict = {}
-    for v in _WINDOW_VARS:
-        data[f"{v}_cs"] = ((dim,), r[f"{v}_cs"])
-        data[f"{v}_cs_std"] = ((dim,), r[f"{v}_cs_std"])
-    for v in ("q", "p", "e", "eta"):
-        data[f"delta_{v}"] = ((dim,), r[f"delta_{v}"], {"limit": float(lim[v])})
-        data[f"delta_{v}_stderr"] = ((dim,), r[f"delta_{v}_stderr"])
-    data["n_window"] = ((dim,), np.asarray(r["n_window"], dtype=np.int64))
-    data["eps_a_end"] = ((dim,), r["eps_end"])
-    data["at_critical_state"] = ((dim,), np.asarray(r["at_critical_state"], dtype=bool))
-    data["reason"] = ((dim,), np.array(r["reason"], dtype=str))
-    data["e_source"] = ((dim,), np.array(e_src, dtype=str))
+    data = _critical_state_variables(r, lim, e_src)
     coords = {c: ds[c] for c in ds.coords if ds[c].dims == (dim,)}
     out = xr.Dataset(data, coords=coords)
     for c in coords:
@@ -497,6 +463,59 @@ def extract_critical_state(
     if left_out:
         out.attrs["left_out"] = left_out
     return schema.apply_group_cf(out, "critical_state")
+
+
+def _sheared_tests(ds: xr.Dataset) -> tuple[xr.Dataset, str]:
+    """The triaxial compression tests of ``ds`` and a note of the others left out ('' when none).
+
+    Critical states (and M, Eq. 3) are of triaxial compression: other test types are left out, said so."""
+    types = schema.test_types(ds) if schema.TEST_DIM in ds.dims else np.array([])
+    other = types != "triaxial_compression"
+    if not other.any():
+        return ds, ""
+    ids_out = np.asarray(ds["test_id"].values).astype(str)[other] if "test_id" in ds.variables else []
+    kinds = sorted(set(types[other].tolist()))
+    left_out = (
+        f"{int(other.sum())} test(s) of type {', '.join(kinds)} left out (critical states here are of "
+        f"triaxial compression): {', '.join(list(ids_out)[:10])}" + (" ..." if other.sum() > 10 else "")
+    )
+    if other.all():
+        raise FitError(
+            f"no triaxial compression test among the {types.size} given ({', '.join(kinds)}): "
+            "critical states need sheared specimens"
+        )
+    return ds.isel({schema.TEST_DIM: np.flatnonzero(~other)}), left_out
+
+
+def _stationarity_limits(max_delta_e, max_delta_eta, max_delta_q, max_delta_p) -> dict[str, float]:
+    """The limits of the stationarity test: :data:`DEFAULT_MAX_CHANGE` with the caller's (positive) ones."""
+    lim = dict(DEFAULT_MAX_CHANGE)
+    for k, v in (("e", max_delta_e), ("eta", max_delta_eta), ("q", max_delta_q), ("p", max_delta_p)):
+        if v is None:
+            continue
+        if not (np.isfinite(v) and v > 0):
+            raise FitError(f"max_delta_{k} must be a positive change over the window, got {v!r}")
+        lim[k] = float(v)
+    return lim
+
+
+def _critical_state_variables(r: dict, lim: dict, e_src) -> dict:
+    """The per-test variables of /critical_state from the window statistics ``r``.  Units and long names
+    come from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)."""
+    dim = schema.TEST_DIM
+    data: dict = {}
+    for v in _WINDOW_VARS:
+        data[f"{v}_cs"] = ((dim,), r[f"{v}_cs"])
+        data[f"{v}_cs_std"] = ((dim,), r[f"{v}_cs_std"])
+    for v in ("q", "p", "e", "eta"):
+        data[f"delta_{v}"] = ((dim,), r[f"delta_{v}"], {"limit": float(lim[v])})
+        data[f"delta_{v}_stderr"] = ((dim,), r[f"delta_{v}_stderr"])
+    data["n_window"] = ((dim,), np.asarray(r["n_window"], dtype=np.int64))
+    data["eps_a_end"] = ((dim,), r["eps_end"])
+    data["at_critical_state"] = ((dim,), np.asarray(r["at_critical_state"], dtype=bool))
+    data["reason"] = ((dim,), np.array(r["reason"], dtype=str))
+    data["e_source"] = ((dim,), np.array(e_src, dtype=str))
+    return data
 
 
 # =============================================================================================
