@@ -174,17 +174,7 @@ def read_gdslab(
     h0, d0 = float(height_mm), float(diameter_mm)
     a0 = np.pi * d0**2 / 4.0  # mm²
     v0 = a0 * h0  # mm³
-    z = _get(path, cols, data, ["Axial Displacement"], "mm")
-    cell = _get(path, cols, data, ["Radial Pressure", "Cell Pressure"], "kPa")
-    pore = _get(path, cols, data, ["Pore Pressure"], "kPa", required=False)
-    if pore is None:
-        pore = _get(path, cols, data, ["Back Pressure"], "kPa")
-    vol = _get(path, cols, data, ["Volume Change", "Back Volume"], "mm**3", required=False)
-    for name, arr in (("Axial Displacement", z), ("Radial Pressure", cell), ("Pore Pressure", pore)):
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            raise ReadError(path, f"{int(bad.sum())} missing value(s) at line(s) {lines[bad][:5].tolist()}", name)
-    eps_a = (z - z[0]) / h0
+    z, cell, pore, vol = _gdslab_channels(path, cols, data, lines)
     if compression:
         return _compression_stage(
             path,
@@ -209,7 +199,7 @@ def read_gdslab(
         )
     sign = -1.0 if test_type == "triaxial_extension" else 1.0
     keep, eps_s, dropped, _ = monotonic_strain(
-        sign * eps_a,
+        sign * (z - z[0]) / h0,
         tolerance=float(strain_tolerance),
         noise=strain_noise,
         on_reversal=on_reversal,
@@ -218,37 +208,14 @@ def read_gdslab(
         field="Axial Displacement",
     )
     eps_a = sign * eps_s
-    z, cell, pore, data, lines = z[keep], cell[keep], pore[keep], data[keep], lines[keep]
+    cell, pore, data = cell[keep], pore[keep], data[keep]
     vol = vol[keep] if vol is not None else None
     eps_v = volume_sign * (vol - vol[0]) / v0 if vol is not None else None
     drained = test_metadata["drainage"] == "drained"
     if eps_v is None and not drained:
         eps_v = np.zeros_like(eps_a)
     q, q_comment = _deviator(path, cols, data, eps_a, eps_v, a0)
-    sigma3 = cell - pore
-    u = pore - pore[0]
-    p = sigma3 + q / 3.0
-    test = dict(
-        material=test_metadata.pop("material"),
-        Cu=float(test_metadata.pop("Cu")),
-        drainage=test_metadata.pop("drainage"),
-        source=test_metadata.pop("source", "experiment"),
-        test_id=test_metadata.pop("test_id", path.stem),
-        test_type=test_type,
-        confinement=as_kpa(test_metadata.pop("confinement", float(sigma3[0])), path=path),
-        e0=float("nan") if e0 is None else float(e0),
-        eps_a=eps_a,
-        q=q,
-        p=p,
-    )
-    if not drained:
-        test["u"] = u
-    if eps_v is not None:
-        test["eps_v"] = eps_v
-        if e0 is not None:
-            test["e"] = void_ratio_from_strain(float(e0), eps_v)
-    test.update({k: v for k, v in test_metadata.items()})
-    test["source_file"] = path.name
+    test = _shearing_test(path, test_type, test_metadata, eps_a, eps_v, q, cell - pore, pore - pore[0], e0)
     test["dropped_samples"] = dropped
     try:
         ds = schema.build_tests([test])
@@ -268,6 +235,50 @@ def read_gdslab(
     ds.attrs["specimen_height_mm"] = h0
     ds.attrs["specimen_diameter_mm"] = d0
     return ds
+
+
+def _gdslab_channels(path: Path, cols, data, lines):
+    """(axial displacement [mm], cell pressure [kPa], pore pressure [kPa], volume change [mm3] or None):
+    the channels of a GDSLAB stage; a missing reading is an error naming its lines."""
+    z = _get(path, cols, data, ["Axial Displacement"], "mm")
+    cell = _get(path, cols, data, ["Radial Pressure", "Cell Pressure"], "kPa")
+    pore = _get(path, cols, data, ["Pore Pressure"], "kPa", required=False)
+    if pore is None:
+        pore = _get(path, cols, data, ["Back Pressure"], "kPa")
+    vol = _get(path, cols, data, ["Volume Change", "Back Volume"], "mm**3", required=False)
+    for name, arr in (("Axial Displacement", z), ("Radial Pressure", cell), ("Pore Pressure", pore)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise ReadError(path, f"{int(bad.sum())} missing value(s) at line(s) {lines[bad][:5].tolist()}", name)
+    return z, cell, pore, vol
+
+
+def _shearing_test(path: Path, test_type: str, test_metadata: dict, eps_a, eps_v, q, sigma3, u, e0) -> dict:
+    """The test dict of :func:`triaxds.schema.build_tests` of a shearing stage: p = sigma_3' + q/3, the
+    excess pore pressure of an undrained test, e from e0 and eps_v, and the caller's test keys."""
+    drained = test_metadata["drainage"] == "drained"
+    test = dict(
+        material=test_metadata.pop("material"),
+        Cu=float(test_metadata.pop("Cu")),
+        drainage=test_metadata.pop("drainage"),
+        source=test_metadata.pop("source", "experiment"),
+        test_id=test_metadata.pop("test_id", path.stem),
+        test_type=test_type,
+        confinement=as_kpa(test_metadata.pop("confinement", float(sigma3[0])), path=path),
+        e0=float("nan") if e0 is None else float(e0),
+        eps_a=eps_a,
+        q=q,
+        p=sigma3 + q / 3.0,
+    )
+    if not drained:
+        test["u"] = u
+    if eps_v is not None:
+        test["eps_v"] = eps_v
+        if e0 is not None:
+            test["e"] = void_ratio_from_strain(float(e0), eps_v)
+    test.update({k: v for k, v in test_metadata.items()})
+    test["source_file"] = path.name
+    return test
 
 
 def _deviator(path, cols, data, eps_a, eps_v, a0):
