@@ -228,11 +228,36 @@ def _key_tuples(rows: dict, n: int):
 
 
 def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
+    """The values at failure of a TRIT/TRET group (one entry per specimen or stage row), with the text and
+    strength fields of its general group (TRIG/TREG) and sigma_3', p' and q/p' where they follow."""
     test = _group(path, tables, test_grp)
     if test is None:
         return None
     rows, units, _types = test
     n = len(next(iter(rows.values()))) if rows else 0
+    data_vars, keep = _failure_fields(path, test_grp, rows, units, n)
+    idx = np.flatnonzero(keep)  # rows with no value at all are placeholders
+    keys = _key_tuples(rows, n)
+    coords = _specimen_keys(rows, keys, idx, test_grp)
+    ds = xr.Dataset({k: (d, v[idx], a) for k, (d, v, a) in data_vars.items()}, coords=coords)
+    for h, name in _TEXT.items():
+        if h.startswith(test_grp) and h in rows:
+            ds[name] = (
+                "specimen",
+                np.array([rows[h][i].strip() for i in idx], dtype=str),
+                {"long_name": name.replace("_", " ")},
+            )
+    gen = _group(path, tables, gen_grp)
+    if gen is not None:
+        _add_general_fields(path, ds, gen, gen_grp, [keys[i] for i in idx])
+    if "cell_pressure" in ds and "pore_pressure" in ds and "q" in ds:
+        _add_effective_stresses(path, ds, test_grp)
+    ds.attrs = {"ags_groups": f"{gen_grp}+{test_grp}", "comment": "values at failure, one entry per specimen/stage row"}
+    return ds
+
+
+def _failure_fields(path, test_grp: str, rows: dict, units: dict, n: int) -> tuple[dict, np.ndarray]:
+    """({name: (dim, values, attrs)} of the group's known fields in triaxds units, rows holding a value)."""
     dict_units = None
     data_vars, keep = {}, np.zeros(n, dtype=bool)
     for h, raw in rows.items():
@@ -257,8 +282,11 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
             f"group {test_grp} holds none of the expected fields {sorted(k for k in FIELDS if k.startswith(test_grp))}",
             test_grp,
         )
-    idx = np.flatnonzero(keep)  # rows with no value at all are placeholders
-    keys = _key_tuples(rows, n)
+    return data_vars, keep
+
+
+def _specimen_keys(rows: dict, keys: list, idx: np.ndarray, test_grp: str) -> dict:
+    """The AGS4 keys of the kept rows as coordinates (depths in m), and the test/stage reference."""
     coords = {
         k.lower(): ("specimen", np.array([keys[i][j] for i in idx], dtype=str), {"long_name": f"AGS4 key {k}"})
         for j, k in enumerate(KEYS)
@@ -272,59 +300,56 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
         np.array([str(tesn[i]).strip() if tesn is not None else "" for i in idx], dtype=str),
         {"long_name": "test/stage reference"},
     )
-    ds = xr.Dataset({k: (d, v[idx], a) for k, (d, v, a) in data_vars.items()}, coords=coords)
+    return coords
+
+
+def _add_general_fields(path, ds: xr.Dataset, gen, gen_grp: str, keys: list) -> None:
+    """The text fields and the reported strength (TREG_COH, TREG_PHI) of the general group, by key."""
+    grows, gunits, _ = gen
+    m = len(next(iter(grows.values()))) if grows else 0
+    lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
+    pos = [lookup.get(k) for k in keys]
     for h, name in _TEXT.items():
-        if h.startswith(test_grp) and h in rows:
+        if (h.startswith(gen_grp) or h == "SPEC_DESC") and h in grows:
             ds[name] = (
                 "specimen",
-                np.array([rows[h][i].strip() for i in idx], dtype=str),
+                np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
                 {"long_name": name.replace("_", " ")},
             )
-    gen = _group(path, tables, gen_grp)
-    if gen is not None:
-        grows, gunits, _ = gen
-        m = len(next(iter(grows.values()))) if grows else 0
-        lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-        pos = [lookup.get(keys[i]) for i in idx]
-        for h, name in _TEXT.items():
-            if (h.startswith(gen_grp) or h == "SPEC_DESC") and h in grows:
-                ds[name] = (
-                    "specimen",
-                    np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
-                    {"long_name": name.replace("_", " ")},
-                )
-        for h in ("TREG_COH", "TREG_PHI"):
-            if h in grows:
-                name, kind, long_name = FIELDS[h]
-                vals, out_unit = _numeric(path, gen_grp, h, grows[h], str(gunits.get(h, "")).strip(), kind)
-                ds[name] = (
-                    "specimen",
-                    np.array([vals[p] if p is not None else np.nan for p in pos]),
-                    {"units": out_unit, "long_name": long_name, "ags_heading": h},
-                )
-    if "cell_pressure" in ds and "pore_pressure" in ds and "q" in ds:
-        s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
-        with np.errstate(invalid="ignore"):
-            above = np.flatnonzero(s3 < 0)
-        if above.size:
-            i = int(above[0])
-            raise ReadError(
-                path,
-                f"group {test_grp}, specimen {i + 1} ({' '.join(str(ds[c].values[i]) for c in ('loca_id', 'spec_ref'))}): "
-                f"pore pressure {float(ds['pore_pressure'].values[i]):g} kPa above the cell pressure "
-                f"{float(ds['cell_pressure'].values[i]):g} kPa (an effective radial stress of {s3[i]:g} kPa)",
-                f"{test_grp}_PWPF",
+    for h in ("TREG_COH", "TREG_PHI"):
+        if h in grows:
+            name, kind, long_name = FIELDS[h]
+            vals, out_unit = _numeric(path, gen_grp, h, grows[h], str(gunits.get(h, "")).strip(), kind)
+            ds[name] = (
+                "specimen",
+                np.array([vals[p] if p is not None else np.nan for p in pos]),
+                {"units": out_unit, "long_name": long_name, "ags_heading": h},
             )
-        p = s3 + ds["q"].values / 3.0
-        ds["sigma3_eff"] = (
-            "specimen",
-            s3,
-            {"units": "kPa", "long_name": "effective radial stress at failure (cell - pore pressure)"},
+
+
+def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
+    """sigma_3' = cell - pore pressure, p' = sigma_3' + q/3 and q/p' at failure; a pore pressure above the
+    cell pressure is an error naming the specimen."""
+    s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
+    with np.errstate(invalid="ignore"):
+        above = np.flatnonzero(s3 < 0)
+    if above.size:
+        i = int(above[0])
+        raise ReadError(
+            path,
+            f"group {test_grp}, specimen {i + 1} ({' '.join(str(ds[c].values[i]) for c in ('loca_id', 'spec_ref'))}): "
+            f"pore pressure {float(ds['pore_pressure'].values[i]):g} kPa above the cell pressure "
+            f"{float(ds['cell_pressure'].values[i]):g} kPa (an effective radial stress of {s3[i]:g} kPa)",
+            f"{test_grp}_PWPF",
         )
-        ds["p"] = ("specimen", p, {"units": "kPa", "long_name": "mean effective stress at failure sigma3' + q/3"})
-        ds["eta"] = ("specimen", ds["q"].values / p, {"units": "1", "long_name": "stress ratio q/p' at failure"})
-    ds.attrs = {"ags_groups": f"{gen_grp}+{test_grp}", "comment": "values at failure, one entry per specimen/stage row"}
-    return ds
+    p = s3 + ds["q"].values / 3.0
+    ds["sigma3_eff"] = (
+        "specimen",
+        s3,
+        {"units": "kPa", "long_name": "effective radial stress at failure (cell - pore pressure)"},
+    )
+    ds["p"] = ("specimen", p, {"units": "kPa", "long_name": "mean effective stress at failure sigma3' + q/3"})
+    ds["eta"] = ("specimen", ds["q"].values / p, {"units": "1", "long_name": "stress ratio q/p' at failure"})
 
 
 def _grading_dataset(path, tables) -> xr.Dataset | None:
