@@ -353,6 +353,8 @@ def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
 
 
 def _grading_dataset(path, tables) -> xr.Dataset | None:
+    """The particle-size distributions of GRAT (sieve sizes and fractions passing, per specimen), their
+    characteristic sizes, Cu and Cc, and the values GRAG reports beside them."""
     grat = _group(path, tables, "GRAT")
     if grat is None:
         return None
@@ -366,26 +368,7 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
     passing, _ = _numeric(path, "GRAT", "GRAT_PERP", rows["GRAT_PERP"], perp_unit, "strain")
     keys = _key_tuples(rows, n)
     order = list(dict.fromkeys(keys))
-    nmax = max(keys.count(k) for k in order)
-    S = np.full((len(order), nmax), np.nan)
-    P = np.full((len(order), nmax), np.nan)
-    members: dict = {}
-    for j, k in enumerate(keys):
-        if np.isfinite(size[j]) and np.isfinite(passing[j]):
-            members.setdefault(k, []).append(j)
-    for i, k in enumerate(order):
-        sel = members.get(k, [])
-        sel.sort(key=lambda j: size[j])
-        S[i, : len(sel)] = size[sel]
-        P[i, : len(sel)] = passing[sel]
-    stats = {name: np.full(len(order), np.nan) for name in ("d10", "d30", "d50", "d60")}
-    for i in range(len(order)):
-        ok = np.isfinite(S[i])
-        if ok.sum() < 2:
-            continue
-        s, pp = S[i, ok], np.maximum.accumulate(np.clip(P[i, ok], 0, 1))  # rounding may break monotony
-        for name, frac in (("d10", 0.1), ("d30", 0.3), ("d50", 0.5), ("d60", 0.6)):
-            stats[name][i] = grading.characteristic_size(s, pp, frac)
+    S, P = _sieve_curves(keys, order, size, passing)
     coords = {
         k.lower(): ("specimen", np.array([o[j] for o in order], dtype=str), {"long_name": f"AGS4 key {k}"})
         for j, k in enumerate(KEYS)
@@ -411,6 +394,41 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
         },
         coords=coords,
     )
+    _add_grading_indices(ds, S, P)
+    grag = _group(path, tables, "GRAG")
+    if grag is not None:
+        _add_reported_grading(path, ds, grag, order)
+    ds.attrs = {"ags_groups": "GRAG+GRAT"}
+    return ds
+
+
+def _sieve_curves(keys: list, order: list, size: np.ndarray, passing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sizes, fractions passing) on (specimen, sieve), each specimen's finite points by size."""
+    nmax = max(keys.count(k) for k in order)
+    S = np.full((len(order), nmax), np.nan)
+    P = np.full((len(order), nmax), np.nan)
+    members: dict = {}
+    for j, k in enumerate(keys):
+        if np.isfinite(size[j]) and np.isfinite(passing[j]):
+            members.setdefault(k, []).append(j)
+    for i, k in enumerate(order):
+        sel = members.get(k, [])
+        sel.sort(key=lambda j: size[j])
+        S[i, : len(sel)] = size[sel]
+        P[i, : len(sel)] = passing[sel]
+    return S, P
+
+
+def _add_grading_indices(ds: xr.Dataset, S: np.ndarray, P: np.ndarray) -> None:
+    """d10, d30, d50, d60 (log-linear between sieves), Cu = d60/d10 and Cc = d30^2/(d10 d60)."""
+    stats = {name: np.full(S.shape[0], np.nan) for name in ("d10", "d30", "d50", "d60")}
+    for i in range(S.shape[0]):
+        ok = np.isfinite(S[i])
+        if ok.sum() < 2:
+            continue
+        s, pp = S[i, ok], np.maximum.accumulate(np.clip(P[i, ok], 0, 1))  # rounding may break monotony
+        for name, frac in (("d10", 0.1), ("d30", 0.3), ("d50", 0.5), ("d60", 0.6)):
+            stats[name][i] = grading.characteristic_size(s, pp, frac)
     for name, v in stats.items():
         ds[name] = ("specimen", v, {"units": "mm", "long_name": f"size with {name[1:]} % passing (log-linear)"})
     ds["Cu"] = (
@@ -423,34 +441,29 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
         stats["d30"] ** 2 / (stats["d10"] * stats["d60"]),
         {"units": "1", "long_name": "coefficient of curvature d30^2/(d10 d60)"},
     )
-    grag = _group(path, tables, "GRAG")
-    if grag is not None:
-        grows, gunits, _ = grag
-        m = len(next(iter(grows.values())))
-        lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-        pos = [lookup.get(k) for k in order]
-        for h, name, long_name in (
-            ("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
-            ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
-            ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)"),
-        ):
-            if h in grows:
-                kind = "ratio" if h == "GRAG_UC" else "length"
-                vals, out_unit = _numeric(
-                    path,
-                    "GRAG",
-                    h,
-                    grows[h],
-                    str(gunits.get(h, "")).strip() or ("mm" if kind == "length" else ""),
-                    kind,
-                )
-                ds[name] = (
-                    "specimen",
-                    np.array([vals[p] if p is not None else np.nan for p in pos]),
-                    {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h},
-                )
-    ds.attrs = {"ags_groups": "GRAG+GRAT"}
-    return ds
+
+
+def _add_reported_grading(path, ds: xr.Dataset, grag, order: list) -> None:
+    """The uniformity coefficient, d60 and d30 that GRAG reports, by specimen key."""
+    grows, gunits, _ = grag
+    m = len(next(iter(grows.values())))
+    lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
+    pos = [lookup.get(k) for k in order]
+    for h, name, long_name in (
+        ("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
+        ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
+        ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)"),
+    ):
+        if h not in grows:
+            continue
+        kind = "ratio" if h == "GRAG_UC" else "length"
+        unit = str(gunits.get(h, "")).strip() or ("mm" if kind == "length" else "")
+        vals, out_unit = _numeric(path, "GRAG", h, grows[h], unit, kind)
+        ds[name] = (
+            "specimen",
+            np.array([vals[p] if p is not None else np.nan for p in pos]),
+            {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h},
+        )
 
 
 def _oedometer_dataset(
