@@ -163,3 +163,56 @@ def test_science_modules_do_not_import_the_cli():
     g = import_graph()
     bad = sorted(m for m, deps in g.items() if not _is_cli(m) and any(_is_cli(d) for d in deps))
     assert not bad, f"modules outside triaxds.cli import it: {bad}"
+
+
+#: body lines above which a function is split into named steps (issue 25), and the functions still longer,
+#: with their length today: a listed function may shrink (then lower or remove its entry) but not grow.  The
+#: kernels stay whole where one compiled loop is the point; the YADE script runs inside YADE.
+MAX_BODY_LINES = 80
+LONGER_TODAY = {
+    "dem.yade_script.test": 208,
+    "dem.campaign.campaign": 136,
+    "models.norsand_kernel.integrate_kernel": 115,
+    "reproduce._stage_grainlearning": 112,
+    "models.model_ig.ModelIg.integrate_batch": 107,
+    "models._kernels_cu.integrate_range": 105,
+    "dem.yade_script.prepare": 105,
+    "reproduce._stage_dem_calibration": 103,
+    "models.norsand.NorSand.integrate_batch": 86,
+    "cli.models.register_calibrate": 85,
+    "figures.mohr.plot_mohr_coulomb": 83,
+    "figures.csl.plot_csl": 83,
+    "figures.csl.plot_grading_law": 82,
+    "reproduce._stage_figures": 81,
+    "models.norsand_kernel._increment": 81,
+    "models.model_ig._kernel_range": 81,
+}
+
+
+def _body_lines() -> dict[str, int]:
+    """Lines of every function's body (its docstring left out), by dotted name under ``triaxds``."""
+    out = {}
+
+    def walk(node, prefix):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                body = child.body
+                if len(body) > 1 and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                    body = body[1:]
+                out[prefix + child.name] = child.end_lineno - body[0].lineno + 1
+                walk(child, prefix + child.name + ".")
+            elif isinstance(child, ast.ClassDef):
+                walk(child, prefix + child.name + ".")
+
+    for mod, (path, _) in MODULES.items():
+        walk(ast.parse(path.read_text(encoding="utf-8")), mod.removeprefix("triaxds.") + ".")
+    return out
+
+
+def test_functions_stay_short_or_shrink():
+    lines = _body_lines()
+    assert lines["schema.validate"] < MAX_BODY_LINES  # the walk finds module functions by their names
+    grown = {f: n for f, n in lines.items() if n > LONGER_TODAY.get(f, MAX_BODY_LINES)}
+    assert not grown, f"functions above {MAX_BODY_LINES} body lines (or longer than listed): {grown}"
+    stale = {f: n for f, n in LONGER_TODAY.items() if lines.get(f, 0) < n}
+    assert not stale, f"shorter than LONGER_TODAY says: lower or remove their entries {stale}"

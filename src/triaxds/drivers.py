@@ -52,6 +52,7 @@ from .exceptions import ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate runs)
     LOADINGS,
     batch_arrays,
+    check_errors,
     check_result,
     flag_message,
     flag_out_of_range,
@@ -630,9 +631,7 @@ def compression_to_stress(
     """
     if loading not in LOADING_OF_TYPE.values():
         raise ModelError(f"compression_to_stress: loading {loading!r} is not isotropic or oedometric")
-    errors = opts.pop("errors", "flag")
-    if errors not in ("flag", "raise"):
-        raise ModelError(f"errors must be 'flag' or 'raise', got {errors!r}")
+    errors = check_errors(opts.pop("errors", "flag"))
     source = getattr(model, "source", type(model).__name__)
     cu, p0, e0_, smax = batch_arrays(source, Cu=Cu, confinement=confinement, e0=e0, stress_max=stress_max)
     n = cu.size
@@ -686,16 +685,7 @@ def compression_to_stress(
                 messages[i] = f"{why}, before {what} reached {smax[i]:g} kPa (it reached {top[r]:.4g} kPa)"
         todo = np.asarray(again, dtype=np.int64)
         em[todo] = np.minimum(2.0 * em[todo], 1.0)
-    # cut every record at its stress: the first sample at or above stress_max is moved onto it
-    s_all = loading_stress(loading, out["p"], out["q"])
-    for i in np.flatnonzero(status == "ok"):
-        cut = int(np.argmax(s_all[i] >= smax[i]))
-        if cut > 0:
-            w = (smax[i] - s_all[i, cut - 1]) / (s_all[i, cut] - s_all[i, cut - 1])
-            for name in _OUTPUTS:
-                out[name][i, cut] = out[name][i, cut - 1] + w * (out[name][i, cut] - out[name][i, cut - 1])
-        for name in _OUTPUTS:
-            out[name][i, cut + 1 :] = np.nan
+    _cut_at_stress(out, loading_stress(loading, out["p"], out["q"]), smax, status == "ok")
     out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
     out["sigma_r"] = out["p"] - out["q"] / 3.0
     out["status"] = np.array([str(x) for x in status])
@@ -710,17 +700,25 @@ def compression_to_stress(
         control=f"strain controlled, the record cut where {what} reaches stress_max",
     )
     out["info"] = info
-    flagged = np.flatnonzero(out["status"] != "ok")
-    if flagged.size:
-        j = int(flagged[0])
-        msg = (
-            f"{source} {loading}: {flagged.size} specimen(s) flagged, first specimen {j} (Cu = {cu[j]:g}, "
-            f"p'0 = {p0[j]:g} kPa, e0 = {e0_[j]:g}): {messages[j]}"
-        )
+    if (out["status"] != "ok").any():
+        msg = flag_message(source, loading, out["status"], messages, cu, p0, e0_)
         if errors == "raise":
             raise ModelError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
     return out
+
+
+def _cut_at_stress(out: dict, stress: np.ndarray, stress_max: np.ndarray, rows: np.ndarray) -> None:
+    """Cut the records of ``rows`` where ``stress`` (n, m) reaches ``stress_max`` (n,), in place: the first
+    sample at or above it is moved onto it (linear in every output), the samples after are NaN."""
+    for i in np.flatnonzero(rows):
+        cut = int(np.argmax(stress[i] >= stress_max[i]))
+        if cut > 0:
+            w = (stress_max[i] - stress[i, cut - 1]) / (stress[i, cut] - stress[i, cut - 1])
+            for name in _OUTPUTS:
+                out[name][i, cut] = out[name][i, cut - 1] + w * (out[name][i, cut] - out[name][i, cut - 1])
+        for name in _OUTPUTS:
+            out[name][i, cut + 1 :] = np.nan
 
 
 def drained_compression(

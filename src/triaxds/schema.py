@@ -287,16 +287,19 @@ def value_violations(
     q < 0 only by measurement noise), ``need`` (rows whose test type needs finite values of the
     variable) and ``types`` (the test types, for the messages).  Vectorised: O(n) in the number of values.
     """
-    v: list[str] = []
     vals = np.asarray(vals, dtype=float)
-    units = spec.get("units") or ""
-    nan = np.isnan(vals)
-    inf = np.isinf(vals)
     rows = rows or {}
+    v = _range_violations(name, spec, vals)
+    if vals.ndim == 2 and vals.size:
+        v += _record_violations(name, spec, vals, ids, rows)
+    return v
 
-    def tid(i):
-        return str(ids[i]) if ids is not None else str(i)
 
+def _range_violations(name: str, spec: Mapping, vals: np.ndarray) -> list[str]:
+    """Finite values, NaN in a per-test coordinate, and the range valid_min..valid_max."""
+    v: list[str] = []
+    units = spec.get("units") or ""
+    nan, inf = np.isnan(vals), np.isinf(vals)
     if inf.any():
         pos = vals[inf] > 0
         signs = [s for s, there in (("-inf", not pos.all()), ("inf", pos.any())) if there]
@@ -316,10 +319,21 @@ def value_violations(
             )
     if hi is not None and finite.size and (finite > hi).any():
         v.append(f"'{name}' has {int((finite > hi).sum())} value(s) above {hi} (max {finite.max():g})")
-    if vals.ndim == 2 and vals.size and rows.get("need") is not None:
-        need = np.asarray(rows["need"], bool)
-        empty = need & ~(~nan & ~inf).any(axis=1)
-        types = rows.get("types")
+    return v
+
+
+def _record_violations(name: str, spec: Mapping, vals: np.ndarray, ids, rows: Mapping) -> list[str]:
+    """The rules of whole records (rows): values a test type needs, q < 0 beyond noise, monotonic records."""
+    v: list[str] = []
+    units = spec.get("units") or ""
+    nan, inf = np.isnan(vals), np.isinf(vals)
+    types = rows.get("types")
+
+    def tid(i):
+        return str(ids[i]) if ids is not None else str(i)
+
+    if rows.get("need") is not None:
+        empty = np.asarray(rows["need"], bool) & ~(~nan & ~inf).any(axis=1)
         v += _listed(
             [
                 f"'{name}' of test {tid(i)} has no value; a {types[i] if types is not None else ''} test "
@@ -328,52 +342,54 @@ def value_violations(
             ],
             f"no '{name}'",
         )
-    if vals.ndim == 2 and vals.size and rows.get("q_min") is not None:
+    if rows.get("q_min") is not None:
         qmin = np.asarray(rows["q_min"], float)
         with np.errstate(invalid="ignore"):
             low = np.where(np.isfinite(vals), vals, np.inf).min(axis=1)
-        bad = np.flatnonzero(low < qmin)
-        types = rows.get("types")
         v += _listed(
             [
                 f"'{name}' of test {tid(i)} falls to {low[i]:g} {units}: q < 0 beyond measurement noise is "
                 f"triaxial extension (test_type 'triaxial_extension'), not "
                 f"{types[i] if types is not None else DEFAULT_TEST_TYPE}"
-                for i in bad
+                for i in np.flatnonzero(low < qmin)
             ],
             "q < 0",
         )
-    if spec.get("monotonic") and vals.ndim == 2 and vals.size:
-        n, m = vals.shape
-        direction = np.asarray(rows.get("direction", np.ones(n)), float)
-        signed = vals * direction[:, None]
-        have = ~nan
-        any_ = have.any(axis=1)
-        last = m - 1 - np.argmax(have[:, ::-1], axis=1)
-        inside = np.arange(m)[None, :] <= last[:, None]
-        hole = (inside & nan).any(axis=1) & any_
-        with np.errstate(invalid="ignore"):
-            dec = (np.diff(signed, axis=1) < 0) & have[:, 1:] & have[:, :-1]
-        down = dec.any(axis=1) & ~hole
-        first = np.argmax(dec, axis=1) + 1
-
-        v += _listed(
-            [
-                f"'{name}' of test {tid(i)} has NaN inside the record (only trailing padding is allowed)"
-                for i in np.flatnonzero(hole)
-            ],
-            "NaN inside the record",
-        )
-        v += _listed(
-            [
-                f"'{name}' of test {tid(i)} is not monotonic: "
-                f"{'decreases' if direction[i] > 0 else 'increases (triaxial extension: eps_a decreases)'} "
-                f"at step {int(first[i])}"
-                for i in np.flatnonzero(down)
-            ],
-            "reversing values",
-        )
+    if spec.get("monotonic"):
+        v += _monotonic_violations(name, vals, tid, np.asarray(rows.get("direction", np.ones(vals.shape[0])), float))
     return v
+
+
+def _monotonic_violations(name: str, vals: np.ndarray, tid, direction: np.ndarray) -> list[str]:
+    """A record that reverses (non-decreasing, or non-increasing where ``direction`` is -1), or has NaN
+    inside it (only trailing padding is allowed).  Vectorised over the records."""
+    m = vals.shape[1]
+    nan = np.isnan(vals)
+    signed = vals * direction[:, None]
+    have = ~nan
+    any_ = have.any(axis=1)
+    last = m - 1 - np.argmax(have[:, ::-1], axis=1)
+    inside = np.arange(m)[None, :] <= last[:, None]
+    hole = (inside & nan).any(axis=1) & any_
+    with np.errstate(invalid="ignore"):
+        dec = (np.diff(signed, axis=1) < 0) & have[:, 1:] & have[:, :-1]
+    down = dec.any(axis=1) & ~hole
+    first = np.argmax(dec, axis=1) + 1
+    return _listed(
+        [
+            f"'{name}' of test {tid(i)} has NaN inside the record (only trailing padding is allowed)"
+            for i in np.flatnonzero(hole)
+        ],
+        "NaN inside the record",
+    ) + _listed(
+        [
+            f"'{name}' of test {tid(i)} is not monotonic: "
+            f"{'decreases' if direction[i] > 0 else 'increases (triaxial extension: eps_a decreases)'} "
+            f"at step {int(first[i])}"
+            for i in np.flatnonzero(down)
+        ],
+        "reversing values",
+    )
 
 
 def _row_rules(ds: xr.Dataset, version: str) -> dict[str, dict]:

@@ -168,87 +168,24 @@ def fit_csl_ig(
     FitError
         missing variables, fewer points than free parameters, or a failed fit.
     """
-    import lmfit
-
     p, e, g = _as_points(cs, grading, p_name, e_name, include_all)
     v = 1.0 + e
     keys = np.unique(np.round(g, 9))
     idx = np.searchsorted(keys, np.round(g, 9))
     held = {k: val for k, val in (("p_ref", p_ref), ("beta", beta), ("dv", dv)) if val is not None}
-    n_free = keys.size + 3 - len(held)
-    if p.size <= n_free:
-        raise FitError(
-            f"Eq. 13 fit: {p.size} critical-state points for {n_free} free parameters "
-            f"({keys.size} gradings); need more points"
-        )
-    for k in range(keys.size):
-        if np.unique(np.round(p[idx == k], 6)).size < 1:
-            raise FitError(f"Eq. 13 fit: grading {grading} = {keys[k]:g} has no point")
-    if len(held) < 3 and np.unique(np.round(p, 6)).size < 3:
-        raise FitError("Eq. 13 fit: critical states at fewer than three pressures cannot fix the CSL's shape")
+    _check_eq13_points(p, keys.size, held)
 
     def residual(pars):
         vals = pars.valuesdict()
         vr = np.array([vals[f"v_ref_{k}"] for k in range(keys.size)])[idx]
         return csl_ig_residual(v, p, vr, vals["dv"], vals["p_ref"], vals["beta"])
 
-    gm = float(np.exp(np.mean(np.log(p))))
-    best = None
-    starts = [(b0, f * gm) for b0 in (0.15, 0.4, 1.0) for f in (0.3, 1.0, 3.0)]
-    for b0, pc0 in starts:
-        pars = lmfit.Parameters()
-        pars.add("p_ref", value=held.get("p_ref", pc0), min=1e-6, vary="p_ref" not in held)
-        pars.add("beta", value=held.get("beta", b0), min=1e-4, max=10.0, vary="beta" not in held)
-        dv0 = held.get("dv", 0.3)
-        pars.add("dv", value=dv0, min=1e-6, max=10.0, vary="dv" not in held)
-        for k in range(keys.size):
-            vk = v[idx == k]
-            pk = p[idx == k]
-            # start on the CSL through the grading's lowest-stress point
-            guess = vk[np.argmin(pk)] + dv0 * (1 - np.exp(-((pk.min() / pars["p_ref"].value) ** pars["beta"].value)))
-            pars.add(f"v_ref_{k}", value=float(guess))
-        try:
-            res = lmfit.minimize(residual, pars, method="leastsq")
-        except (ValueError, FloatingPointError):
-            continue
-        if np.isfinite(res.chisqr) and (best is None or res.chisqr < best.chisqr):
-            best = res
-    if best is None or not np.isfinite(best.chisqr):
-        raise FitError("Eq. 13 fit did not converge from any starting point")
-    out = {}
-    for name in ("p_ref", "beta", "dv"):
-        par = best.params[name]
-        err = par.stderr if (par.vary and par.stderr is not None) else np.nan
-        out[name] = ((), float(par.value), dict(_ATTRS[name]))
-        out[f"{name}_stderr"] = (
-            (),
-            float(err),
-            {"units": _ATTRS[name]["units"], "long_name": f"standard error of {name}"},
-        )
-    vr = [best.params[f"v_ref_{k}"] for k in range(keys.size)]
-    out["v_ref"] = ((grading,), np.array([x.value for x in vr], float), dict(_ATTRS["v_ref"]))
-    out["v_ref_stderr"] = (
-        (grading,),
-        np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
-        {"units": "1", "long_name": "standard error of v_ref"},
-    )
-    out["n_points"] = (
-        (grading,),
-        np.bincount(idx, minlength=keys.size).astype(np.int64),
-        {"units": "1", "long_name": "critical states per grading"},
-    )
+    best = _best_of_starts(residual, v, p, idx, keys.size, held)
+    out = _eq13_variables(best, keys.size, idx, grading)
     _flag_not_determined(out, best, grading, p)
     resid = residual(best.params)
-    ds = xr.Dataset(
-        out,
-        coords={
-            grading: (
-                grading,
-                keys,
-                {"units": "1", "long_name": "coefficient of uniformity" if grading == "Cu" else grading},
-            )
-        },
-    )
+    long_name = "coefficient of uniformity" if grading == "Cu" else grading
+    ds = xr.Dataset(out, coords={grading: (grading, keys, {"units": "1", "long_name": long_name})})
     ds.attrs = {
         "title": "Model-Ig critical state line (Eq. 13) fit",
         "equation": "v_cs = (v_ref - dv) + dv exp[-(p/p_ref)^beta]  (paper Eq. 13, where p_ref is written p_cs; "
@@ -263,6 +200,76 @@ def fit_csl_ig(
         "held": ",".join(sorted(held)),
     }
     return FitResult(ds, {("Eq. 13",): best})
+
+
+def _check_eq13_points(p: np.ndarray, n_gradings: int, held: dict) -> None:
+    """More points than free parameters (one v_ref per grading and the shape's free ones), at three
+    pressures or more unless the shape is held."""
+    n_free = n_gradings + 3 - len(held)
+    if p.size <= n_free:
+        raise FitError(
+            f"Eq. 13 fit: {p.size} critical-state points for {n_free} free parameters "
+            f"({n_gradings} gradings); need more points"
+        )
+    if len(held) < 3 and np.unique(np.round(p, 6)).size < 3:
+        raise FitError("Eq. 13 fit: critical states at fewer than three pressures cannot fix the CSL's shape")
+
+
+def _best_of_starts(residual, v, p, idx, n_gradings: int, held: dict):
+    """The lmfit result of least chi-square from 9 starts (beta 0.15, 0.4, 1; p_ref 0.3, 1, 3 times the
+    geometric mean pressure); each v_ref starts on the CSL through its grading's lowest-stress point."""
+    import lmfit
+
+    gm = float(np.exp(np.mean(np.log(p))))
+    best = None
+    for b0, pc0 in [(b0, f * gm) for b0 in (0.15, 0.4, 1.0) for f in (0.3, 1.0, 3.0)]:
+        pars = lmfit.Parameters()
+        pars.add("p_ref", value=held.get("p_ref", pc0), min=1e-6, vary="p_ref" not in held)
+        pars.add("beta", value=held.get("beta", b0), min=1e-4, max=10.0, vary="beta" not in held)
+        dv0 = held.get("dv", 0.3)
+        pars.add("dv", value=dv0, min=1e-6, max=10.0, vary="dv" not in held)
+        for k in range(n_gradings):
+            vk = v[idx == k]
+            pk = p[idx == k]
+            guess = vk[np.argmin(pk)] + dv0 * (1 - np.exp(-((pk.min() / pars["p_ref"].value) ** pars["beta"].value)))
+            pars.add(f"v_ref_{k}", value=float(guess))
+        try:
+            res = lmfit.minimize(residual, pars, method="leastsq")
+        except (ValueError, FloatingPointError):
+            continue
+        if np.isfinite(res.chisqr) and (best is None or res.chisqr < best.chisqr):
+            best = res
+    if best is None or not np.isfinite(best.chisqr):
+        raise FitError("Eq. 13 fit did not converge from any starting point")
+    return best
+
+
+def _eq13_variables(best, n_gradings: int, idx: np.ndarray, grading: str) -> dict:
+    """The fit dataset's variables: p_ref, beta, dv and v_ref (per grading) with standard errors, and
+    the number of points per grading."""
+    out = {}
+    for name in ("p_ref", "beta", "dv"):
+        par = best.params[name]
+        err = par.stderr if (par.vary and par.stderr is not None) else np.nan
+        out[name] = ((), float(par.value), dict(_ATTRS[name]))
+        out[f"{name}_stderr"] = (
+            (),
+            float(err),
+            {"units": _ATTRS[name]["units"], "long_name": f"standard error of {name}"},
+        )
+    vr = [best.params[f"v_ref_{k}"] for k in range(n_gradings)]
+    out["v_ref"] = ((grading,), np.array([x.value for x in vr], float), dict(_ATTRS["v_ref"]))
+    out["v_ref_stderr"] = (
+        (grading,),
+        np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
+        {"units": "1", "long_name": "standard error of v_ref"},
+    )
+    out["n_points"] = (
+        (grading,),
+        np.bincount(idx, minlength=n_gradings).astype(np.int64),
+        {"units": "1", "long_name": "critical states per grading"},
+    )
+    return out
 
 
 def _grading_index(cu) -> np.ndarray:

@@ -74,6 +74,39 @@ def _residual(lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2,
 
 
 @njit(cache=True, error_model="numpy")
+def _volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid):
+    """Volumetric strain of the increment as ``alpha + beta * multiplier``, from the loading path's
+    condition on the radial stress or strain, with the flow rule D^p = M_i - eta (``dil``)."""
+    if loading == DRAINED:  # d sigma_r = 0  <=>  dq = 3 dp'
+        c = kmod + gmod / 3.0
+        return gmod * deps / c, (kmod * dil - gmod) / c
+    if loading == UNDRAINED:  # no drainage: d eps_v = d eps_v^p K/(K_f + K)
+        return 0.0, (dil * kmod / (k_fluid + kmod) if k_fluid < 1e300 else 0.0)
+    if loading == ISOTROPIC:  # eps_r = eps_a
+        return 3.0 * deps, 0.0
+    if loading == OEDOMETRIC:  # eps_r = 0: d eps_v = d eps_a
+        return deps, 0.0
+    return 0.0, dil  # constant p': d eps_v = d eps_v^p
+
+
+@njit(cache=True, error_model="numpy")
+def _multiplier_bracket(p, pi, pa, pb, h, p_min):
+    """Upper bound of the plastic multiplier: p' > p_min and p_i > 0 at the end of the increment
+    (1e300: none).  Returns (bound, set by p_i > 0 (softening) rather than by p' > p_min); a bound
+    <= 0 means p' cannot stay above p_min (liquefied)."""
+    hi = 1e300
+    if pb < 0.0:
+        hi = (p_min - p - pa) / pb
+        if hi <= 0.0:
+            return hi, False
+    if h < 0.0:
+        hp = -pi * (1.0 - 1e-12) / h
+        if hp < hi:
+            return hp, True
+    return hi, False
+
+
+@njit(cache=True, error_model="numpy")
 def _increment(
     deps,
     loading,
@@ -121,22 +154,7 @@ def _increment(
         return BAD_STATE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
     dil = mi - eta  # flow rule D^p = M_i - eta
     v = 1.0 + e if vmode == NATURAL else 1.0 + e0
-    if loading == DRAINED:  # d sigma_r = 0  <=>  dq = 3 dp'
-        c = kmod + gmod / 3.0
-        alpha = gmod * deps / c
-        beta = (kmod * dil - gmod) / c
-    elif loading == UNDRAINED:  # no drainage: d eps_v = d eps_v^p K/(K_f + K)
-        alpha = 0.0
-        beta = dil * kmod / (k_fluid + kmod) if k_fluid < 1e300 else 0.0
-    elif loading == ISOTROPIC:  # eps_r = eps_a
-        alpha = 3.0 * deps
-        beta = 0.0
-    elif loading == OEDOMETRIC:  # eps_r = 0: d eps_v = d eps_a
-        alpha = deps
-        beta = 0.0
-    else:  # constant p': d eps_v = d eps_v^p
-        alpha = 0.0
-        beta = dil
+    alpha, beta = _volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid)
     pa = kmod * alpha
     pb = kmod * (beta - dil)
     qa = 3.0 * gmod * (deps - alpha / 3.0)
@@ -153,19 +171,10 @@ def _increment(
     h = hardening_rate(p, pi, pimax, hmod)  # dp_i / d eps_q^p
     if cap and loading == UNDRAINED:
         h += pi * cap_softening_rate(eta, limiting_stress_ratio(mi, psii, chi_i), cf, pb, p)
-    # bracket [lo, hi] of the multiplier: p' > p_min and p_i > 0 at the end of the increment
     lo = 0.0
-    hi = 1e300
-    if pb < 0.0:
-        hi = (p_min - p - pa) / pb
-        if hi <= 0.0:
-            return LIQUEFIED, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-    pi_bound = False  # hi set by p_i > 0 (softening), not by p' > p_min
-    if h < 0.0:
-        hp = -pi * (1.0 - 1e-12) / h
-        if hp < hi:
-            hi = hp
-            pi_bound = True
+    hi, pi_bound = _multiplier_bracket(p, pi, pa, pb, h, p_min)
+    if hi <= 0.0 and not pi_bound:
+        return LIQUEFIED, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
     plastic = False
     lmb = 0.0
     f = 0.0

@@ -942,88 +942,99 @@ def _ranked(cmp: xr.Dataset):
         return None
 
 
+#: attributes of a comparison that name tests it could not pair, with their labels in the report
+_UNMATCHED_LABELS = {
+    "unmatched_reference_tests": "Reference tests without a match",
+    "unmatched_candidate_tests": "Simulated tests matching no reference test",
+    "ambiguous_matches": "Ambiguous matches (the closest e0 was used)",
+    "unmatched": "Unmatched tests",
+}
+
+
 def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
     """Comparison metrics: candidates ranked (overall and per material) and the per-test table (folded)."""
-    import pandas as pd
-
-    blocks = []
     num = [v for v in cmp.data_vars if cmp[v].dtype.kind in "fiu" and cmp[v].ndim >= 1]
     if "candidate" in cmp.dims and "test" in cmp.dims:
-        mats = materials(cmp)
-        frames = []
-        for mat in [""] if len(mats) == 1 else [""] + mats:
-            r = _ranked(cmp if mat == "" else sel_material(cmp, mat))
-            if r is None:
-                frames = []
-                break
-            r.insert(0, "material", mat or ("all" if len(mats) > 1 else mats[0]))
-            frames.append(r)
-        if frames:
-            df = pd.concat(frames, ignore_index=True)
-            df = df[[c for c in df.columns if not df[c].isna().all()]]
-            blocks.append(
-                para(
-                    "Score = mean over every reference test of the mean of the normalised RMSE of q and "
-                    "of the volumetric variable (e, else ε_v; u for undrained tests), a test the candidate "
-                    "failed or did not predict scoring 1; rank 1 is the best score. score_complete: the same "
-                    "over the completed tests only. Errors are candidate minus reference."
-                )
-            )
-            blocks.append(
-                table(
-                    list(df.columns), df.itertuples(index=False), "Ranked candidates", collapsed=len(df) > 3 * OPEN_ROWS
-                )
-            )
-        keys = [c for c in ("test_id", "material", "Cu", "confinement", "drainage", "e0") if c in cmp.variables]
-        metrics = [v for v in num if set(cmp[v].dims) == {"test", "candidate"}]
-        metrics = [v for v in metrics if np.isfinite(np.asarray(cmp[v].values, float)).any()]
-        cands = [str(c) for c in cmp["candidate"].values]
-        kv = [np.asarray(cmp[k].values) for k in keys]
-        mv = [np.asarray(cmp[v].transpose("test", "candidate").values) for v in metrics]
-        rows = []
-        for i in range(cmp.sizes["test"]):
-            for c, cand in enumerate(cands):
-                row = [k[i] for k in kv] + [cand] + [m[i, c] for m in mv]
-                rows.append([x.item() if isinstance(x, np.generic) else x for x in row])
-        blocks.append(table(keys + ["candidate"] + metrics, rows, f"Per-test metrics ({path})", collapsed=True))
+        blocks = _ranking_blocks(cmp) + [_per_test_candidate_table(path, cmp, num)]
     elif num:
-        df = cmp[num].to_dataframe().reset_index().dropna(subset=num, how="all")
-        group_cols = [c for c in ("material", "candidate", "source", "model", "variable") if c in df.columns]
-        if group_cols:
-            g = df.groupby(group_cols, dropna=False)[num].mean(numeric_only=True).reset_index()
-            blocks.append(
-                table(
-                    group_cols + [f"mean {n}" for n in num],
-                    g[group_cols + num].itertuples(index=False),
-                    "Mean metrics",
-                    collapsed=False,
-                )
-            )
-        order = [c for c in df.columns if c not in num] + num
-        blocks.append(table(order, df[order].itertuples(index=False), f"Per-test metrics ({path})", collapsed=True))
+        blocks = _flat_metric_blocks(path, cmp, num)
     else:
-        blocks.append(para(f"{path} holds no numeric metrics.", cls="absent"))
-    for key, label in (
-        ("unmatched_reference_tests", "Reference tests without a match"),
-        ("unmatched_candidate_tests", "Simulated tests matching no reference test"),
-        ("ambiguous_matches", "Ambiguous matches (the closest e0 was used)"),
-        ("unmatched", "Unmatched tests"),
-    ):
+        blocks = [para(f"{path} holds no numeric metrics.", cls="absent")]
+    return blocks + _comparison_notes(cmp)
+
+
+def _ranking_blocks(cmp: xr.Dataset) -> list[dict]:
+    """The ranked candidates, overall and per material (none where a material cannot be ranked)."""
+    import pandas as pd
+
+    mats = materials(cmp)
+    frames = []
+    for mat in [""] if len(mats) == 1 else [""] + mats:
+        r = _ranked(cmp if mat == "" else sel_material(cmp, mat))
+        if r is None:
+            return []
+        r.insert(0, "material", mat or ("all" if len(mats) > 1 else mats[0]))
+        frames.append(r)
+    if not frames:
+        return []
+    df = pd.concat(frames, ignore_index=True)
+    df = df[[c for c in df.columns if not df[c].isna().all()]]
+    return [
+        para(
+            "Score = mean over every reference test of the mean of the normalised RMSE of q and "
+            "of the volumetric variable (e, else ε_v; u for undrained tests), a test the candidate "
+            "failed or did not predict scoring 1; rank 1 is the best score. score_complete: the same "
+            "over the completed tests only. Errors are candidate minus reference."
+        ),
+        table(list(df.columns), df.itertuples(index=False), "Ranked candidates", collapsed=len(df) > 3 * OPEN_ROWS),
+    ]
+
+
+def _per_test_candidate_table(path: str, cmp: xr.Dataset, num: list) -> dict:
+    """One row per reference test and candidate: the test's keys and every metric with a finite value."""
+    keys = [c for c in ("test_id", "material", "Cu", "confinement", "drainage", "e0") if c in cmp.variables]
+    metrics = [v for v in num if set(cmp[v].dims) == {"test", "candidate"}]
+    metrics = [v for v in metrics if np.isfinite(np.asarray(cmp[v].values, float)).any()]
+    cands = [str(c) for c in cmp["candidate"].values]
+    kv = [np.asarray(cmp[k].values) for k in keys]
+    mv = [np.asarray(cmp[v].transpose("test", "candidate").values) for v in metrics]
+    rows = []
+    for i in range(cmp.sizes["test"]):
+        for c, cand in enumerate(cands):
+            row = [k[i] for k in kv] + [cand] + [m[i, c] for m in mv]
+            rows.append([x.item() if isinstance(x, np.generic) else x for x in row])
+    return table(keys + ["candidate"] + metrics, rows, f"Per-test metrics ({path})", collapsed=True)
+
+
+def _flat_metric_blocks(path: str, cmp: xr.Dataset, num: list) -> list[dict]:
+    """A comparison without candidates: mean metrics per group (material, candidate, ...) and the rows."""
+    blocks = []
+    df = cmp[num].to_dataframe().reset_index().dropna(subset=num, how="all")
+    group_cols = [c for c in ("material", "candidate", "source", "model", "variable") if c in df.columns]
+    if group_cols:
+        g = df.groupby(group_cols, dropna=False)[num].mean(numeric_only=True).reset_index()
+        blocks.append(
+            table(
+                group_cols + [f"mean {n}" for n in num],
+                g[group_cols + num].itertuples(index=False),
+                "Mean metrics",
+                collapsed=False,
+            )
+        )
+    order = [c for c in df.columns if c not in num] + num
+    blocks.append(table(order, df[order].itertuples(index=False), f"Per-test metrics ({path})", collapsed=True))
+    return blocks
+
+
+def _comparison_notes(cmp: xr.Dataset) -> list[dict]:
+    """The tests a comparison could not pair, and its other settings (folded)."""
+    blocks = []
+    for key, label in _UNMATCHED_LABELS.items():
         val = cmp.attrs.get(key)
         if val is not None and str(attr_text(val)).strip():
             blocks.append(para(f"{label}: {attr_text(val)}", cls="absent"))
     settings = [
-        [k, attr_text(v)]
-        for k, v in cmp.attrs.items()
-        if k
-        not in (
-            "title",
-            "triaxds_kind",
-            "unmatched_reference_tests",
-            "unmatched_candidate_tests",
-            "ambiguous_matches",
-            "unmatched",
-        )
+        [k, attr_text(v)] for k, v in cmp.attrs.items() if k not in ("title", "triaxds_kind", *_UNMATCHED_LABELS)
     ]
     if settings:
         blocks.append(table(["setting", "value"], settings, "Comparison settings", collapsed=True))
