@@ -463,7 +463,7 @@ def test_one_spelling_for_flag_or_raise():
     assert _errors_argument("flag", None) == "flag"
     with pytest.warns(DeprecationWarning, match="errors='raise' or errors='flag'"):
         assert _errors_argument("raise", "flag") == "flag"
-    with pytest.raises(CalibrationError, match="errors must be 'raise' or 'flag'"):
+    with pytest.raises(CalibrationError, match="errors must be 'flag' or 'raise'"):
         _errors_argument("skip", None)
 
 

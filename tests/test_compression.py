@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import xarray as xr
 
 import triaxds
 from triaxds import schema
@@ -299,7 +300,9 @@ def test_ncl_fit_refuses_what_it_cannot_determine():
                 columns={"Axial strain": "eps_a", "Deviator stress": "q", "Volumetric strain": "eps_v"},
             )
         )
-    skipped = fit_ncl(ds, stress_min=1600.0, errors="skip").dataset
+    skipped = fit_ncl(ds, stress_min=1600.0, errors="flag").dataset
+    with pytest.warns(DeprecationWarning, match="errors='flag'"):  # the old spelling of errors="flag"
+        xr.testing.assert_identical(fit_ncl(ds, stress_min=1600.0, errors="skip").dataset, skipped)
     assert np.isnan(float(skipped["lambda"][0])) and "2 point" in str(skipped.fit_message.values[0])
     # the power form on a log-linear line: xi runs to its bound and nothing is reported as a result
     lin = triaxds.read_table(

@@ -562,7 +562,7 @@ def test_fit_csl_errors_flag_and_the_old_skip():
     with pytest.warns(DeprecationWarning, match="errors='flag'"):
         old = triaxds.fit_csl(cs, errors="skip").dataset
     xr.testing.assert_identical(old, flagged)
-    with pytest.raises(triaxds.FitError, match="errors must be 'raise' or 'flag'"):
+    with pytest.raises(triaxds.FitError, match="errors must be 'flag' or 'raise'"):
         triaxds.fit_csl(cs, errors="ignore")
 
 

@@ -89,7 +89,7 @@ import numpy as np
 import xarray as xr
 
 from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF, void_ratio_from_strain, volumetric_strain_from_void_ratio
-from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
+from .exceptions import CalibrationError, Errors, FitError, ModelError, TriaxdsError, check_errors
 from .io.atomic import write_text
 from .models.protocol import with_params
 from .presets import PAPER
@@ -196,9 +196,7 @@ def _errors_argument(errors: str, on_ill_posed: str | None) -> str:
             stacklevel=3,
         )
         errors = on_ill_posed
-    if errors not in ("raise", "flag"):
-        raise CalibrationError(f"errors must be 'raise' or 'flag', got {errors!r}")
-    return errors
+    return check_errors(errors, "calibrate", CalibrationError)
 
 
 def shear_to_bulk_ratio(nu: float = POISSON_RATIO) -> float:
@@ -884,7 +882,7 @@ def calibrate(
     tests=None,
     tied: dict | None = None,
     name: str = "calibration",
-    errors: str = "raise",
+    errors: Errors = "raise",
     max_nfev: int | None = None,
     simulate_result: bool = True,
     options: dict | None = None,
@@ -1859,7 +1857,7 @@ def calibrate_paper_recipe(
     vary=None,
     curves=None,
     n_increments: int = DEFAULT_INCREMENTS,
-    errors: str = "raise",
+    errors: Errors = "raise",
     name: str = "paper_recipe",
     include_all: bool = False,
     on_ill_posed: str | None = None,

@@ -43,7 +43,7 @@ import xarray as xr
 from . import schema
 from .critical_state import _cu_label, _same_cu, fit_csl_arrays
 from .equations import P_AT, critical_void_ratio
-from .exceptions import FitError, SchemaError
+from .exceptions import Errors, FitError, SchemaError, check_errors
 from .fitting import (
     FitTable,
     add_determination,
@@ -308,7 +308,7 @@ def fit_ncl(
     sigma_e=None,
     p_ref: float = P_REF,
     p_at: float = P_AT,
-    errors: str = "raise",
+    errors: Errors = "raise",
 ) -> NCLFit:
     r"""Fit the normal compression line of compression tests (isotropic, oedometer) with lmfit.
 
@@ -324,8 +324,8 @@ def fit_ncl(
     stress_min : fit only the points at s >= stress_min [kPa] (the normally consolidated part); default all
     sigma_e : known standard deviation of e [1]: absolute errors (otherwise scaled by the scatter)
     p_ref : reference stress of the log form [kPa] (1);  p_at : reference stress of the power form [kPa] (101.3)
-    errors : ``"raise"`` (a line that cannot be fitted raises :class:`FitError`) or ``"skip"`` (left NaN,
-        its reason in ``fit_message``)
+    errors : ``"raise"`` (a line that cannot be fitted raises :class:`FitError`) or ``"flag"`` (left NaN,
+        its reason in ``fit_message``; ``"skip"`` is its deprecated spelling)
 
     Returns
     -------
@@ -335,7 +335,8 @@ def fit_ncl(
         statistics, ``correlation``, ``<name>_determined`` and ``not_determined``.  Attributes: form,
         equation, p_ref or p_at, how the errors were scaled, stress_min.
     """
-    _check_ncl_options(form, by, errors, xi, stress_min)
+    errors = check_errors(errors, "fit_ncl", FitError, old_skip=True)
+    _check_ncl_options(form, by, xi, stress_min)
     sub = _compression_tests(ds)
     if "e" not in sub.variables:
         raise FitError("fit_ncl: the compression tests have no void ratio 'e'")
@@ -388,14 +389,12 @@ def fit_ncl(
     return NCLFit(schema.apply_group_cf(out, "fit_ncl" if by == "test" else "fit_ncl_grading"), results)
 
 
-def _check_ncl_options(form: str, by: str, errors: str, xi, stress_min) -> None:
+def _check_ncl_options(form: str, by: str, xi, stress_min) -> None:
     """The options of :func:`fit_ncl`, before any work."""
     if form not in NCL_FORMS:
         raise FitError(f"fit_ncl: form must be one of {list(NCL_FORMS)}, got {form!r}")
     if by not in GROUPINGS:
         raise FitError(f"fit_ncl: by must be one of {list(GROUPINGS)}, got {by!r}")
-    if errors not in ("raise", "skip"):
-        raise FitError(f"fit_ncl: errors must be 'raise' or 'skip', got {errors!r}")
     if form == "log" and xi is not None:
         raise FitError("fit_ncl: xi is a parameter of the power form only (form='power')")
     if stress_min is not None and not (np.isfinite(stress_min) and stress_min > 0):

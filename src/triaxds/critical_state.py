@@ -86,7 +86,7 @@ from .equations import (
     grading_law,
     void_ratio_from_strain,
 )
-from .exceptions import FitError, SchemaError
+from .exceptions import Errors, FitError, SchemaError, check_errors
 from .fitting import FIT_STATISTICS as _STATS
 from .fitting import (
     PHYSICAL_MIN,
@@ -200,14 +200,11 @@ def theil_sen_slope(x, y) -> tuple[float, float]:
         x = np.bincount(g, x) / cnt
         y = np.bincount(g, y) / cnt
         n = x.size
-    if n < 2:
+    if n < 2 or np.all(x == x[0]):
         return np.nan, np.nan
-    i, j = np.triu_indices(n, 1)
-    dx = x[j] - x[i]
-    good = dx != 0
-    if not good.any():
-        return np.nan, np.nan
-    slope = float(np.median((y[j] - y[i])[good] / dx[good]))
+    from scipy.stats import theilslopes  # the median of the slopes of every pair with distinct x
+
+    slope = float(theilslopes(y, x).slope)
     resid = y - slope * x
     resid = resid - np.median(resid)
     sig = 1.4826 * np.median(np.abs(resid))
@@ -379,7 +376,7 @@ def extract_critical_state(
     max_delta_q: float | None = None,
     max_delta_p: float | None = None,
     min_points: int = DEFAULT_MIN_POINTS,
-    errors: str = "flag",
+    errors: Errors = "flag",
 ) -> xr.Dataset:
     """Critical state of every test: window averages, spreads and a stationarity test.
 
@@ -411,8 +408,7 @@ def extract_critical_state(
         (bool), ``reason`` (str, '' when at critical state) and ``e_source`` (str).  The window and the
         limits are in the attributes (``window``, ``max_delta_e`` ...).
     """
-    if errors not in ("flag", "raise"):
-        raise ValueError(f"errors must be 'flag' or 'raise', got {errors!r}")
+    check_errors(errors, "extract_critical_state", FitError)
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
     ds, left_out = _sheared_tests(ds)
@@ -780,7 +776,7 @@ def _cu_label(cu) -> str:
 
 
 def fit_csl(
-    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, errors: str = "raise"
+    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, errors: Errors = "raise"
 ) -> FitResult:
     """Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, per material and grading (Cu), with lmfit.
 
@@ -806,11 +802,7 @@ def fit_csl(
         ``_stderr`` (xi_stderr NaN when fixed), ``p_min, p_max``, statistics, ``correlation``.
     """
     xi = xi_argument(xi, "fit_csl")
-    if errors == "skip":
-        warnings.warn("fit_csl(errors='skip') is deprecated: use errors='flag'", DeprecationWarning, stacklevel=2)
-        errors = "flag"
-    if errors not in ("raise", "flag"):
-        raise FitError(f"errors must be 'raise' or 'flag', got {errors!r}")
+    errors = check_errors(errors, "fit_csl", FitError, old_skip=True)
     cs = _select_cs(cs, include_all, ("p_cs", "e_cs"), "fit_csl")
     mats = _materials(cs)
     cus = np.unique(np.round(np.asarray(cs["Cu"].values, float), 9), equal_nan=True)

@@ -497,7 +497,7 @@ def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: in
     check_result(out, idx.size, m.source)
     p0 = prog["p0"]
     ran_away = flag_out_of_range(
-        out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=str(opts.get("errors", "flag"))
+        out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=check_errors(opts.get("errors", "flag"), "simulate")
     )
     if ran_away:
         warnings.warn(

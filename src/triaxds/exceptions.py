@@ -8,6 +8,8 @@ the field and the problem wherever those are known.
 from __future__ import annotations
 
 import re
+import warnings
+from typing import Literal
 
 #: the remedies messages name, as a Python caller spells them, and as the command line does (regular
 #: expression -> replacement); :meth:`TriaxdsError.for_interface` applies them for the command line
@@ -116,3 +118,23 @@ class DEMError(TriaxdsError, RuntimeError):
 class MissingDependencyError(TriaxdsError, ImportError):
     """An optional dependency is not installed; the message names the extra that brings it
     (``pip install "triaxds[ags4]"``)."""
+
+
+#: what a function that can fail item by item (a specimen, a test, a line of a fit) does with a failure:
+#: ``"flag"`` it (NaN, its status and reason recorded) and go on, or ``"raise"`` the error
+Errors = Literal["flag", "raise"]
+ERRORS: tuple[str, ...] = ("flag", "raise")
+
+
+def check_errors(errors, owner: str, exc: type[TriaxdsError] = TriaxdsError, *, old_skip: bool = False) -> Errors:
+    """``errors`` of ``owner`` (a function's name, for the message) validated, raising ``exc`` otherwise.
+
+    ``old_skip``: the function once spelled ``"flag"`` as ``"skip"``, which is accepted with a
+    ``DeprecationWarning``.
+    """
+    if old_skip and errors == "skip":
+        warnings.warn(f"{owner}(errors='skip') is deprecated: use errors='flag'", DeprecationWarning, stacklevel=3)
+        return "flag"
+    if errors not in ERRORS:
+        raise exc(f"{owner}: errors must be 'flag' or 'raise', got {errors!r}")
+    return errors

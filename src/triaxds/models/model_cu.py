@@ -60,7 +60,7 @@ from ..equations import (
     phase_transformation_angle,
     stress_ratio_from_friction,
 )
-from ..exceptions import ModelError
+from ..exceptions import Errors, ModelError
 from . import _kernels_cu as _k
 from .params import CuParameters
 from .protocol import (
@@ -272,7 +272,7 @@ class ModelCu:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: str = "flag",
+        errors: Errors = "flag",
         q0=0.0,
         **options,
     ) -> dict:

@@ -55,7 +55,7 @@ from numba import njit
 from numba.extending import register_jitable
 
 from ..equations import P_AT, reference_volume_ig, specific_volume_csl_ig
-from ..exceptions import ModelError
+from ..exceptions import Errors, ModelError
 from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
@@ -760,7 +760,7 @@ class ModelIg:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: str = "flag",
+        errors: Errors = "flag",
         I_g=None,
         q0=0.0,
         **options,

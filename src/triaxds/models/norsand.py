@@ -83,7 +83,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..equations import GRADING_LAW_NAMES, P_AT, grading_law
-from ..exceptions import ModelError
+from ..exceptions import Errors, ModelError
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
 from .params import Parameters, param
@@ -547,7 +547,7 @@ class NorSand:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: str = "flag",
+        errors: Errors = "flag",
         ocr=None,
         q0=0.0,
         **options,

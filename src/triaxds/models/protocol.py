@@ -11,8 +11,9 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from .. import exceptions
 from ..equations import GRADING_LAW_NAMES
-from ..exceptions import ModelError
+from ..exceptions import ERRORS, Errors, ModelError
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
@@ -22,8 +23,6 @@ ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
 STATUSES = ("ok", "liquefied", "failed")
 #: keys every model puts in ``info`` (a model may add its own beyond these)
 INFO_KEYS = ("source", "loading", "tolerance", "max_abs_f", "n_plastic_steps", "messages", "scheme")
-#: values of ``errors``: flag a failed specimen and go on, or raise
-ERRORS = ("flag", "raise")
 
 
 @runtime_checkable
@@ -112,7 +111,7 @@ class TriaxialModel(Protocol):
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: str = "flag",
+        errors: Errors = "flag",
         **options,
     ) -> dict: ...
 
@@ -233,11 +232,9 @@ def repr_html(model) -> str:
     )
 
 
-def check_errors(errors: str) -> str:
-    """``errors`` validated (one of :data:`ERRORS`)."""
-    if errors not in ERRORS:
-        raise ModelError(f"errors must be 'flag' or 'raise', got {errors!r}")
-    return errors
+def check_errors(errors: str, owner: str = "integrate_batch") -> Errors:
+    """``errors`` of a model's ``owner`` validated (one of :data:`ERRORS`), a ModelError otherwise."""
+    return exceptions.check_errors(errors, owner, ModelError)
 
 
 def record_slice(n_increments: int, record_every, source: str) -> int:
@@ -268,7 +265,7 @@ def check_result(out: dict, n: int, source: str) -> dict:
     return out
 
 
-def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: str = "flag") -> list[int]:
+def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = "flag") -> list[int]:
     """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range.
 
     A model that runs away (p' growing without bound in a dense undrained test, a void ratio below zero)
