@@ -9,6 +9,7 @@ which never run, are left out).
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import triaxds
@@ -52,8 +53,32 @@ def _imports(module: str, is_pkg: bool, node) -> set[str]:
         target = node.module or ""
     if target.split(".")[0] != "triaxds":
         return set()
-    # ``from pkg import sub`` loads the submodule; ``from mod import name`` loads mod
-    return {f"{target}.{a.name}" if f"{target}.{a.name}" in MODULES else _known(target) for a in node.names} - {None}
+    # ``from pkg import sub`` loads the submodule; ``from mod import name`` loads mod, and a public name of
+    # the package's face the module its ``__getattr__`` imports
+    loaded = {f"{target}.{a.name}" if f"{target}.{a.name}" in MODULES else _known(target) for a in node.names}
+    lazy = _lazy_exports(target)
+    loaded |= {lazy[a.name] for a in node.names if a.name in lazy}
+    return _with_parents(module, loaded - {None})
+
+
+def _lazy_exports(package: str) -> dict[str, str]:
+    """The public names a package's ``__getattr__`` imports on first use (its ``_EXPORTS``), with the
+    module each comes from."""
+    if package not in MODULES or not MODULES[package][1]:
+        return {}
+    exports = getattr(importlib.import_module(package), "_EXPORTS", {})
+    return {k: v if v.startswith("triaxds.") else f"{package}.{v}" for k, v in exports.items()}
+
+
+def _with_parents(module: str, loaded: set[str]) -> set[str]:
+    """``loaded`` and the packages above each (``triaxds.models.registry`` runs ``triaxds/models/__init__``
+    first), except the root, which is loaded before anything, and the packages that hold ``module``."""
+    own = {module.rsplit(".", k)[0] for k in range(module.count(".") + 1)}
+    out = set(loaded)
+    for name in loaded:
+        parts = name.split(".")
+        out |= {".".join(parts[:k]) for k in range(2, len(parts))} - own
+    return out
 
 
 def _runtime_nodes(tree):
@@ -119,10 +144,27 @@ def test_the_graph_sees_the_imports_it_must():
     assert "triaxds.exceptions" in g["triaxds"]  # the package itself
     assert "triaxds.calibration" not in g["triaxds"]  # only under TYPE_CHECKING there
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    # a submodule's import runs its package first: schema's import of models.registry runs models/__init__
+    assert "triaxds.models" in g["triaxds.schema"]
+    assert "triaxds.models" not in g["triaxds.models.protocol"]  # a module's own package is no edge
+    assert "triaxds.io.archive" in g["triaxds.results"]  # from .io import to_archive: io's __getattr__
+
+
+#: imports that close a circle today, each with why it stays for now: an entry may go (then remove it),
+#: no new one may come
+KNOWN_CIRCLE_EDGES = {
+    # the units of a calibration's parameters come from its model's parameter class (registry.get_model),
+    # so schema, below the models, reaches up to them when it validates a calibration group
+    ("triaxds.schema", "triaxds.models.registry"): "schema._model_parameter_spec",
+}
 
 
 def test_no_import_circle():
-    cycles = _cycles(import_graph())
+    g = import_graph()
+    for (module, target), where in KNOWN_CIRCLE_EDGES.items():
+        assert target in g[module], f"{where} no longer imports {target}: remove its KNOWN_CIRCLE_EDGES entry"
+        g[module] -= _with_parents("", {target})
+    cycles = _cycles(g)
     assert not cycles, "import circles between triaxds modules: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 

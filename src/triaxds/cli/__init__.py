@@ -14,7 +14,7 @@ import os
 import sys
 import warnings
 
-from .. import __version__
+from .._version import __version__
 from ..exceptions import TriaxdsError
 from . import analysis, compare, dem, io, models, report, reproduce
 

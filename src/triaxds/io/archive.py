@@ -61,7 +61,8 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from .. import __version__, schema
+from .. import schema
+from .._version import __version__
 from ..exceptions import ArchiveError, SchemaError
 from .atomic import atomic_path, clean_stale, disk_full, locked, stale_temporaries
 

@@ -57,7 +57,8 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from .. import __version__, schema
+from .. import schema
+from .._version import __version__
 from ..exceptions import ArchiveError, ReadError, SchemaError
 from .atomic import atomic_path, refuse_input_as_output
 from .units import convert, norm_unit

@@ -108,7 +108,7 @@ def build_report(
 
 
 def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
-    from .. import __version__
+    from .._version import __version__
 
     groups = discover_groups(tree)
     if not is_archive(tree, groups):

@@ -1116,7 +1116,7 @@ def sha256(path: Path) -> str:
 
 def provenance_section(tree, archive_path, inputs, settings) -> dict:
     """Versions, settings, input files with checksums, the archive's attributes and history."""
-    from .. import __version__
+    from .._version import __version__
 
     blocks = []
     rows = [
