@@ -71,6 +71,7 @@ _EXPORTS = {
     "fit_isotropic": "triaxds.calibration",
     "build_report": "triaxds.report",
     "fit_ncl": "triaxds.compression",
+    "CriticalStateLine": "triaxds.csl",
 }
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
 _SUBMODULES = (
@@ -79,6 +80,7 @@ _SUBMODULES = (
     "cli",
     "compression",
     "critical_state",
+    "csl",
     "dem",
     "dilatancy",
     "drivers",
@@ -146,6 +148,7 @@ if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers an
         state_parameter,
         stress_ratio,
     )
+    from .csl import CriticalStateLine
     from .drivers import simulate, test_programme
     from .figures.compare import combine_sources, plot_comparison
     from .figures.csl import plot_csl, plot_grading_law
@@ -174,6 +177,7 @@ __all__ = [
     "CSLFits",
     "CalibrationError",
     "CalibrationResult",
+    "CriticalStateLine",
     "CuParameters",
     "DEMError",
     "FitError",

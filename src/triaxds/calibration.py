@@ -1596,46 +1596,48 @@ def _values_text(vals: dict) -> str:
 
 
 def _csl_from_fit_dataset(ds: xr.Dataset, data: xr.Dataset, material: str) -> tuple[dict, dict, str]:
-    """CSL values from a fit dataset (fit_csl, fit_grading_law, fit_csl_joint; e.g. /fits/csl of an archive)."""
-    from .critical_state import GRADING_PARAMS
+    """CSL values from a fit dataset (fit_csl, fit_grading_law, fit_csl_joint; e.g. /fits/csl of an archive):
+    the grading law of ``material``, or its Eq. 3 fit of the data's one grading, read by
+    :meth:`~triaxds.csl.CriticalStateLine.from_fit`; a fit with any value not determined is refused."""
+    from .csl import CriticalStateLine
 
     if "material" in ds.dims:
         mats = [str(m) for m in ds["material"].values]
         if material not in mats:
             raise CalibrationError(f"CSL: the fit has no material {material!r} (it has {mats})")
         ds = ds.isel(material=mats.index(material))
-    bad = str(ds["not_determined"].values) if "not_determined" in ds and ds["not_determined"].ndim == 0 else ""
-    if all(k in ds for k in GRADING_PARAMS):
-        if bad:
-            raise CalibrationError(f"CSL: the grading law of material {material!r} is not determined ({bad})")
-        vals = {k: float(ds[k]) for k in GRADING_PARAMS}
-        xi = float(ds["xi"]) if "xi" in ds and np.isfinite(float(ds["xi"])) else None
-        return vals, {"xi": xi, "p_at": ds.attrs.get("p_at")}, "grading law (Eq. 4)"
-    if "e_ref" in ds and "Cu" in ds["e_ref"].dims:
-        cus = np.asarray(ds["Cu"].values, float)
-        want = np.unique(np.asarray(data["Cu"].values, float), equal_nan=True)
-        fitted = np.isfinite(np.asarray(ds["e_ref"].values, float))
-        if want.size != 1:
-            raise CalibrationError(
-                f"CSL: a CSL per grading (Eq. 3) serves one grading; the data have Cu = "
-                f"{', '.join(f'{c:g}' for c in want)} (use a grading-law fit)"
-            )
-        hit = np.flatnonzero(((cus == want[0]) | (np.isnan(cus) & np.isnan(want[0]))) & fitted)
-        if hit.size == 0:
-            raise CalibrationError(f"CSL: the fit has no CSL for the data's grading (Cu = {want[0]:g})")
-        row = ds.isel(Cu=int(hit[0]))
-        why = str(row["not_determined"].values) if "not_determined" in row else ""
-        if why:
-            raise CalibrationError(f"CSL: the Eq. 3 fit of material {material!r} is not determined ({why})")
-        xi = float(row["xi"]) if "xi" in row else None
-        return (
-            {"e_ref": float(row["e_ref"]), "lam": float(row["lambda"])},
-            {"xi": xi, "p_at": ds.attrs.get("p_at")},
-            "Eq. 3 fit",
+    if all(k in ds for k in GRADING_LAW_NAMES):
+        row, kind, what = ds, "grading law (Eq. 4)", "grading law"
+    elif "e_ref" in ds and "Cu" in ds["e_ref"].dims:
+        row, kind, what = ds.isel(Cu=_data_grading_index(ds, data)), "Eq. 3 fit", "Eq. 3 fit"
+    else:
+        raise CalibrationError(
+            "CSL: the dataset is neither an Eq. 3 fit (e_ref, lambda on Cu) nor a grading-law fit (a_e ... c_lambda)"
         )
-    raise CalibrationError(
-        "CSL: the dataset is neither an Eq. 3 fit (e_ref, lambda on Cu) nor a grading-law fit (a_e ... c_lambda)"
-    )
+    why = str(row["not_determined"].values) if "not_determined" in row and row["not_determined"].ndim == 0 else ""
+    if why:
+        raise CalibrationError(f"CSL: the {what} of material {material!r} is not determined ({why})")
+    line = CriticalStateLine.from_fit(row, who="CSL", error=CalibrationError)
+    vals = dict(line.values)
+    if "lambda" in vals:
+        vals["lam"] = vals.pop("lambda")
+    return vals, {"xi": line.xi, "p_at": ds.attrs.get("p_at")}, kind
+
+
+def _data_grading_index(fit: xr.Dataset, data: xr.Dataset) -> int:
+    """Index along ``Cu`` of the fitted Eq. 3 line of the data's grading (the data must have one)."""
+    cus = np.asarray(fit["Cu"].values, float)
+    want = np.unique(np.asarray(data["Cu"].values, float), equal_nan=True)
+    if want.size != 1:
+        raise CalibrationError(
+            f"CSL: a CSL per grading (Eq. 3) serves one grading; the data have Cu = "
+            f"{', '.join(f'{c:g}' for c in want)} (use a grading-law fit)"
+        )
+    fitted = np.isfinite(np.asarray(fit["e_ref"].values, float))
+    hit = np.flatnonzero(((cus == want[0]) | (np.isnan(cus) & np.isnan(want[0]))) & fitted)
+    if hit.size == 0:
+        raise CalibrationError(f"CSL: the fit has no CSL for the data's grading (Cu = {want[0]:g})")
+    return int(hit[0])
 
 
 def _phi_mu_from_measured_M(model, data, critical_states, include_all):

@@ -178,20 +178,20 @@ class ModelCu:
         archive (:func:`triaxds.models.protocol.csl_from_fit`).  The fit's exponent xi and reference
         pressure p_at become the model's, so the CSL is the fitted one exactly.
         """
-        from .protocol import csl_from_fit
+        from ..csl import CriticalStateLine
 
-        c = csl_from_fit(fit, material=material, Cu=Cu)
+        line = CriticalStateLine.from_fit(fit, material=material, Cu=Cu)
         keep = {k: v for k, v in self.params.to_dict().items() if k not in (*_GRADING_NAMES, "e_ref", "lam")}
         vals = (
-            dict(c["values"])
-            if c["form"] == "grading"
-            else {"e_ref": c["values"]["e_ref"], "lam": c["values"]["lambda"]}
+            dict(line.values)
+            if line.form == "grading"
+            else {"e_ref": line.values["e_ref"], "lam": line.values["lambda"]}
         )
         new = copy.copy(self)
         new.params = CuParameters.from_dict({**keep, **vals})
-        new.xi, new.p_at = float(c["xi"]), float(c["p_at"])
-        if c["material"] is not None and self.material is None:
-            new.material = c["material"]
+        new.xi, new.p_at = line.xi, line.p_at
+        if line.material is not None and self.material is None:
+            new.material = line.material
         return new
 
     def _repr_html_(self) -> str:

@@ -393,17 +393,17 @@ class NorSand:
         A fit made with another reference pressure p_at is converted exactly,
         lambda' = lambda (p_at,model / p_at,fit)^xi.
         """
-        from .protocol import csl_from_fit
+        from ..csl import CriticalStateLine
 
-        c = csl_from_fit(fit, material=material, Cu=Cu)
-        material = c["material"]
-        scale = (self.p_at / c["p_at"]) ** c["xi"]
-        if c["form"] == "grading":
-            vals = {**c["values"], "xi": c["xi"]}
+        line = CriticalStateLine.from_fit(fit, material=material, Cu=Cu)
+        material = line.material
+        scale = (self.p_at / line.p_at) ** line.xi
+        if line.form == "grading":
+            vals = {**line.values, "xi": line.xi}
             vals["a_lambda"] *= scale
             vals["b_lambda"] *= scale
         else:
-            vals = {"e_ref": c["values"]["e_ref"], "xi": c["xi"], "lam": c["values"]["lambda"] * scale}
+            vals = {"e_ref": line.values["e_ref"], "xi": line.xi, "lam": line.values["lambda"] * scale}
         base = {
             k: v
             for k, v in self.params.to_dict().items()

@@ -130,55 +130,12 @@ def csl_from_fit(fit, *, material: str | None = None, Cu: float | None = None, w
 
     Returns ``{"form": "power" | "grading", "values": {...}, "xi", "p_at", "material"}`` with ``values``
     ``{"e_ref", "lambda"}`` or the six grading-law coefficients.  A parameter the data did not determine
-    (``<name>_determined = 0``) or a non-finite one is a :class:`ModelError` naming it.
+    (``<name>_determined = 0``) or a non-finite one is a :class:`ModelError` naming it.  The layout of
+    :meth:`triaxds.csl.CriticalStateLine.as_dict` (the type that reads every fit dataset).
     """
-    from ..equations import P_AT
+    from ..csl import CriticalStateLine
 
-    ds = getattr(fit, "dataset", fit)
-    if not hasattr(ds, "data_vars"):
-        raise ModelError(f"{who}: expected a FitResult or an xarray.Dataset of a CSL fit, got {type(fit).__name__}")
-    p_fit = float(ds.attrs.get("p_at", P_AT))
-    sub = ds
-    if "material" in sub.dims:
-        mats = [str(m) for m in sub["material"].values]
-        if material is None and len(mats) != 1:
-            raise ModelError(f"{who}: the fit holds materials {mats}; choose one with material=")
-        key = mats[0] if material is None else str(material)
-        if key not in mats:
-            raise ModelError(f"{who}: material {key!r} is not in the fit (materials {mats})")
-        sub = sub.sel(material=key)
-        material = key
-    if all(k in sub for k in GRADING_LAW):
-        names, form = list(GRADING_LAW), "grading"
-    elif all(k in sub for k in ("e_ref", "lambda", "xi")):
-        names, form = ["e_ref", "lambda"], "power"
-        if "Cu" in sub.dims:
-            cus = np.asarray(sub["Cu"].values, float)
-            ok = np.isfinite(np.asarray(sub["e_ref"].values, float))
-            if Cu is None and ok.sum() != 1:
-                raise ModelError(f"{who}: the fit holds gradings Cu = {cus[ok].tolist()}; choose one with Cu=")
-            j = (
-                int(np.flatnonzero(ok)[0])
-                if Cu is None
-                else int(np.argmin(np.abs(np.nan_to_num(cus, nan=np.inf) - float(Cu))))
-            )
-            if Cu is not None and not np.isclose(cus[j], float(Cu), rtol=1e-6):
-                raise ModelError(f"{who}: no grading Cu = {Cu:g} in the fit (Cu = {cus.tolist()})")
-            sub = sub.isel(Cu=j)
-    else:
-        raise ModelError(
-            f"{who}: the dataset holds neither e_ref, lambda, xi (fit_csl) nor a_e ... c_lambda, xi "
-            f"(fit_grading_law, fit_csl_joint); variables: {sorted(map(str, ds.data_vars))}"
-        )
-    bad = [n for n in names if f"{n}_determined" in sub and not int(sub[f"{n}_determined"].values)]
-    if bad:
-        why = str(sub["not_determined"].values) if "not_determined" in sub else ""
-        raise ModelError(f"{who}: the fit does not determine {bad}" + (f" ({why})" if why else ""))
-    vals = {n: float(sub[n].values) for n in names}
-    xi = float(sub["xi"].values)
-    if not all(np.isfinite(v) for v in [*vals.values(), xi]):
-        raise ModelError(f"{who}: the fit's {form} CSL is not finite ({vals}, xi = {xi}); was it fitted?")
-    return {"form": form, "values": vals, "xi": xi, "p_at": p_fit, "material": material}
+    return CriticalStateLine.from_fit(fit, material=material, Cu=Cu, who=who).as_dict()
 
 
 def model_options(model) -> list[str]:
