@@ -189,19 +189,24 @@ def test_many_tests_get_a_colour_bar_and_stay_fast_to_lay_out(programme):
 def test_lazy_dataset_is_read_block_by_block_with_the_same_drawing(programme, tmp_path, monkeypatch):
     path = triaxds.to_archive(programme, tmp_path / "p.nc", mode="w")
     eager = ftests.plot_tests(programme)
-    monkeypatch.setattr(base, "BLOCK_BYTES", 8 * programme.sizes["step"] * 6 * 2)  # two tests a block
+    monkeypatch.setattr(triaxds.blocks, "BLOCK_BYTES", 8 * programme.sizes["step"] * 6 * 2)  # two tests a block
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # chunks of 2 cross the file's storage chunks
         lazy_ds = triaxds.open_archive(path, chunks={"test": 2})["tests"].to_dataset()
     assert lazy_ds["q"].chunks[0] == (2,) * 6 + (1,)  # dask chunks of whole tests, one block each
-    blocks = list(base.iter_test_blocks(lazy_ds, ("eps_a", "q", "p", "e", "eps_v", "u")))
+    blocks = list(triaxds.blocks.iter_test_blocks(lazy_ds, ("eps_a", "q", "p", "e", "eps_v", "u")))
     assert [b.sizes["test"] for b in blocks] == [2] * 6 + [1] and all(b["q"].chunks is None for b in blocks)
     # a block never splits a dask chunk (it would be read twice)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # chunks of 3 cross the file's storage chunks
         other = triaxds.open_archive(path, chunks={"test": 3})["tests"].to_dataset()
     # chunks 3, 3, 3, 3, 1 into blocks of at most four tests: whole chunks, the last one joins its neighbour
-    assert base.block_bounds(other, ["q"], 8 * programme.sizes["step"] * 4) == [(0, 3), (3, 6), (6, 9), (9, 13)]
+    assert triaxds.blocks.block_bounds(other, ["q"], 8 * programme.sizes["step"] * 4) == [
+        (0, 3),
+        (3, 6),
+        (6, 9),
+        (9, 13),
+    ]
     lazy = ftests.plot_tests(lazy_ds)
     for a, b in zip(eager.axes, lazy.axes):
         sa = [s for c in a.collections for s in getattr(c, "get_segments", lambda: [])()]
@@ -257,7 +262,7 @@ def test_log_tick_labels_never_overlap(lo, hi):
 
 def test_mohr_circles_are_tangent_to_their_envelope(programme):
     one = programme.isel(test=[0])
-    peaks = mohr.peak_states(one)
+    peaks = triaxds.blocks.peak_states(one)
     eta = float(peaks.eta_peak[0])
     assert eta == pytest.approx(float(np.nanmax(one.q.values / one.p.values)))
     fig = mohr.plot_mohr_coulomb(one)

@@ -565,17 +565,17 @@ def test_values_that_cannot_be_right_are_not_shown_as_results(tmp_path):
 
 def _count_blocks(monkeypatch, per_block: int, module) -> list[int]:
     """Blocks of ``per_block`` tests (of 120 samples, six variables), counted where ``module`` reads them."""
-    from triaxds.figures import base
+    from triaxds import blocks
 
     seen = []
-    orig = base.iter_test_blocks
+    orig = blocks.iter_test_blocks
 
     def counting(ds, variables, **kw):
         for b in orig(ds, variables, **kw):
             seen.append(b.sizes["test"])
             yield b
 
-    monkeypatch.setattr(base, "BLOCK_BYTES", 8 * 120 * 6 * per_block)
+    monkeypatch.setattr(blocks, "BLOCK_BYTES", 8 * 120 * 6 * per_block)
     monkeypatch.setattr(module, "iter_test_blocks", counting)
     return seen
 
@@ -601,13 +601,13 @@ def test_tests_read_block_by_block_give_the_same_report(tmp_path, monkeypatch):
 
 def test_critical_state_verb_reads_blocks_and_gives_the_same_states(tmp_path, monkeypatch):
     import triaxds.io.archive as archive
+    from triaxds import blocks
     from triaxds.critical_state import extract_critical_state
-    from triaxds.figures import base
 
     data = _tests()
     monkeypatch.setattr(archive, "CHUNK_BYTES", 8 * 120 * 4)  # storage chunks of four tests' records
     path = triaxds.to_archive(data, tmp_path / "cs.nc", mode="w")
-    sizes = _count_blocks(monkeypatch, 4, base)
+    sizes = _count_blocks(monkeypatch, 4, blocks)
     assert cli_main(["critical-state", str(path)]) == 0
     assert sizes == [4, 4, 4, 2]
     got = triaxds.open_archive(path)["critical_state"].to_dataset()

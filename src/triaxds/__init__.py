@@ -76,6 +76,7 @@ _EXPORTS = {
 #: submodules reachable as attributes (``triaxds.schema``, ...); ``compare`` is the function, not listed here
 _SUBMODULES = (
     "accessor",
+    "blocks",
     "calibration",
     "cli",
     "compression",

@@ -13,8 +13,8 @@ from ._args import number, open_readable
 def _cmd_critical_state(args) -> int:
     import xarray as xr
 
+    from ..blocks import iter_test_blocks
     from ..critical_state import critical_state_table, extract_critical_state
-    from ..figures.base import iter_test_blocks
     from ..io.archive import printable, read_group, to_archive
     from ..provenance import derived_from
 

@@ -12,15 +12,14 @@ from __future__ import annotations
 import io
 import itertools
 import math
-from collections.abc import Iterator, Sequence
 
 import numpy as np
-import xarray as xr
 from matplotlib.figure import Figure
 from matplotlib.ticker import Locator
 
+from ..blocks import BLOCK_BYTES, block_bounds, iter_test_blocks, per_test  # noqa: F401  (their home: triaxds.blocks)
 from ..exceptions import SchemaError
-from ..schema import STEP_DIM, TEST_DIM
+from ..schema import TEST_DIM
 
 #: resolution of the inline (Jupyter) rendering [dots per inch]
 INLINE_DPI = 100
@@ -50,8 +49,6 @@ LINE_STYLES = ("-", "--", ":", "-.")
 MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 #: largest number of vertices drawn per curve (more add nothing at figure resolution)
 MAX_VERTICES = 240
-#: bytes of per-sample data read at once when a figure walks through a large (lazy) dataset
-BLOCK_BYTES = 32 * 2**20
 
 
 class TriaxFigure(Figure):
@@ -465,49 +462,6 @@ class Encoding:
 # ---------------------------------------------------------------------------------------------
 # data access
 # ---------------------------------------------------------------------------------------------
-def per_test(ds: xr.Dataset) -> xr.Dataset:
-    """The per-test coordinates of a tests dataset, loaded (small), without the per-sample data."""
-    keep = [v for v in ds.variables if ds[v].dims == (TEST_DIM,)]
-    if not keep:
-        return xr.Dataset(coords={TEST_DIM: np.arange(ds.sizes[TEST_DIM])})
-    return ds[keep].load()
-
-
-def iter_test_blocks(ds: xr.Dataset, variables: Sequence[str], *, max_bytes: int | None = None) -> Iterator[xr.Dataset]:
-    """Blocks of consecutive tests of ``ds`` with ``variables`` loaded, each about ``max_bytes`` of samples
-    (default :data:`BLOCK_BYTES`).
-
-    On a lazy (dask-backed) dataset, e.g. from ``open_archive(path, chunks={})``, only one block is in
-    memory at a time, so that a figure of an archive larger than memory can be drawn; a block is made of
-    whole dask chunks (the archive's storage chunks of whole records), each read once.
-    """
-    have = [v for v in variables if v in ds.variables]
-    for start, stop in block_bounds(ds, have, max_bytes or BLOCK_BYTES):
-        yield ds[have].isel({TEST_DIM: slice(start, stop)}).compute()
-
-
-def block_bounds(ds: xr.Dataset, variables: Sequence[str], max_bytes: int) -> list[tuple[int, int]]:
-    """(start, stop) of the blocks of tests: about ``max_bytes`` of samples each, and, on a dask-backed
-    dataset, made of whole chunks along ``test`` (a chunk split between two blocks would be read twice)."""
-    n = ds.sizes[TEST_DIM]
-    nstep = max(ds.sizes.get(STEP_DIM, 0), 1)
-    size = max(1, int(max_bytes // (8 * nstep * max(len(variables), 1))))
-    chunks = next(
-        (dict(zip(ds[v].dims, ds[v].variable.chunks)).get(TEST_DIM) for v in variables if ds[v].variable.chunks), None
-    )
-    if not chunks:
-        return [(a, min(a + size, n)) for a in range(0, n, size)]
-    bounds, start, stop = [], 0, 0
-    for c in chunks:
-        if stop > start and stop - start + c > size:
-            bounds.append((start, stop))
-            start = stop
-        stop += c
-    if stop > start:
-        bounds.append((start, stop))
-    return bounds
-
-
 def thin(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> tuple[np.ndarray, np.ndarray]:
     """The finite points of one curve, at most ``n`` of them, evenly spaced in sample index, keeping the
     first, the last and the extremes of ``y`` (a peak is never cut off)."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from ..blocks import PEAK_VARIABLES, peak_states
 from ..critical_state import fit_M
 from ..equations import friction_from_stress_ratio
 from ..exceptions import SchemaError
@@ -27,59 +28,11 @@ from .base import (
     Encoding,
     axes_for,
     fit_row,
-    iter_test_blocks,
     label,
-    per_test,
     pick_material,
     select,
     style_axes,
 )
-
-PEAK_VARIABLES = {
-    "p_peak": ("kPa", "mean effective stress at the peak stress ratio"),
-    "q_peak": ("kPa", "deviator stress at the peak stress ratio"),
-    "eta_peak": ("1", "peak stress ratio q/p'"),
-    "eps_a_peak": ("1", "axial strain at the peak stress ratio"),
-}
-
-
-def peak_states(ds: xr.Dataset) -> xr.Dataset:
-    """The state of every test at its largest stress ratio q/p' (samples with p' > 0), read block by block.
-
-    Parameters
-    ----------
-    ds : tests dataset (``eps_a``, ``q``, ``p``)
-
-    Returns
-    -------
-    xarray.Dataset on ``test`` with the test coordinates and ``p_peak`` [kPa], ``q_peak`` [kPa],
-    ``eta_peak`` [1], ``eps_a_peak`` [1] (NaN for a test without a positive p').
-    """
-    if TEST_DIM not in ds.dims or not all(v in ds.variables for v in ("eps_a", "q", "p")):
-        raise SchemaError("peak_states: expected a tests dataset with eps_a, q and p")
-    out = {k: [] for k in PEAK_VARIABLES}
-    for block in iter_test_blocks(ds, ("eps_a", "q", "p")):
-        q = np.asarray(block["q"].values, float)
-        p = np.asarray(block["p"].values, float)
-        eps = np.asarray(block["eps_a"].values, float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            eta = np.where((p > 0) & np.isfinite(q), q / p, -np.inf)
-        i = np.argmax(eta, axis=1)
-        rows = np.arange(eta.shape[0])
-        ok = np.isfinite(eta[rows, i])
-        for k, arr in (
-            ("p_peak", p),
-            ("q_peak", q),
-            ("eta_peak", np.where(np.isfinite(eta), eta, np.nan)),
-            ("eps_a_peak", eps),
-        ):
-            out[k].append(np.where(ok, arr[rows, i], np.nan))
-    coords = per_test(ds)
-    data = {
-        k: (TEST_DIM, np.concatenate(v) if v else np.empty(0), {"units": u, "long_name": ln})
-        for (k, v), (u, ln) in zip(out.items(), PEAK_VARIABLES.values())
-    }
-    return xr.Dataset(data, coords={c: coords[c] for c in coords.variables if c != TEST_DIM})
 
 
 def _friction(p, q) -> tuple[float, float, float, float]:

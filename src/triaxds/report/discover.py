@@ -16,9 +16,8 @@ import numpy as np
 import xarray as xr
 
 from .. import schema
+from ..blocks import iter_test_blocks, peak_states, per_test
 from ..exceptions import ArchiveError
-from ..figures.base import iter_test_blocks, per_test
-from ..figures.mohr import peak_states
 
 #: kinds of archive groups the report knows, in the order of the report
 GROUP_KINDS = (
@@ -187,7 +186,7 @@ class TestSummary:
     coords : the per-test coordinates (loaded)
     max_eps_a : largest axial strain of each test [1]
     n_samples : finite samples of each test
-    peaks : :func:`triaxds.figures.mohr.peak_states` of the tests (None without q and p)
+    peaks : :func:`triaxds.blocks.peak_states` of the tests (None without q and p)
     """
 
     coords: xr.Dataset
