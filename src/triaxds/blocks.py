@@ -45,7 +45,8 @@ def block_bounds(ds: xr.Dataset, variables: Sequence[str], max_bytes: int) -> li
     nstep = max(ds.sizes.get(STEP_DIM, 0), 1)
     size = max(1, int(max_bytes // (8 * nstep * max(len(variables), 1))))
     chunks = next(
-        (dict(zip(ds[v].dims, ds[v].variable.chunks)).get(TEST_DIM) for v in variables if ds[v].variable.chunks), None
+        (dict(zip(ds[v].dims, ds[v].variable.chunks or ())).get(TEST_DIM) for v in variables if ds[v].variable.chunks),
+        None,
     )
     if not chunks:
         return [(a, min(a + size, n)) for a in range(0, n, size)]
@@ -83,7 +84,7 @@ def peak_states(ds: xr.Dataset) -> xr.Dataset:
     """
     if TEST_DIM not in ds.dims or not all(v in ds.variables for v in ("eps_a", "q", "p")):
         raise SchemaError("peak_states: expected a tests dataset with eps_a, q and p")
-    out = {k: [] for k in PEAK_VARIABLES}
+    out: dict[str, list[np.ndarray]] = {k: [] for k in PEAK_VARIABLES}
     for block in iter_test_blocks(ds, ("eps_a", "q", "p")):
         q = np.asarray(block["q"].values, float)
         p = np.asarray(block["p"].values, float)
