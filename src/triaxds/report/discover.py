@@ -45,18 +45,12 @@ KIND_TITLES = {
     "calibration": "calibrated parameter sets",
     "comparison": "comparison metrics",
 }
-#: the group each kind is expected at (used in the 'absent' lines of the inventory)
+#: the group each kind is expected at (used in the 'absent' lines of the inventory): the tests, the
+#: simulations, and the derived groups where the group registry puts them
 KIND_PATHS = {
     "tests": "/tests",
     "simulation": "/simulations/<name>",
-    "critical_state": "/critical_state",
-    "fit_M": "/fits/M",
-    "fit_csl": "/fits/csl",
-    "fit_grading_law": "/fits/grading_law",
-    "fit_csl_joint": "/fits/csl_joint",
-    "fit_csl_comparison": "/fits/csl_comparison",
-    "calibration": "/calibration/<name>",
-    "comparison": "/comparison",
+    **{k: g["path"] for k, g in schema.load_group_registry()["groups"].items() if k in KIND_TITLES},
 }
 #: kinds whose groups hold samples (test x step): kept lazy, read block by block
 SAMPLE_KINDS = ("tests", "simulation")
