@@ -206,3 +206,23 @@ def test_a_failed_prediction_is_flagged_and_left_out_of_the_metrics():
     assert failed.tolist() == [False, False, True, True]  # the second test, q and u
     assert np.isnan(metrics["nrmse"].values[failed]).all() and np.isfinite(metrics["nrmse"].values[~failed]).all()
     assert all("not positive" in s for s in metrics["status"].values[failed])
+
+
+def test_a_test_the_starting_set_cannot_run_is_no_warning_and_no_start_metric():
+    from triaxds.calibration import _recipe_prediction
+
+    # the data are Model-Cu's own records, so the calibrated set (Model-Cu) predicts both; the starting set
+    # (Model-Ig, as above) cannot run the looser test: that is the "before" of the figure, not a failed
+    # prediction, so no warning reaches the user (warnings are errors in this suite) and its NRMSE is NaN
+    prog = test_programme(
+        material="glass_beads", Cu=1.5, confinement=[100.0, 400.0], e0=[0.6, 1.1], drainage="undrained"
+    )
+    cu = from_preset("glass_beads")
+    data = _quiet(simulate, cu, prog, n_increments=500)
+    ctest = str(data["test_id"].values[0])
+    _, start_pred, metrics, _ = _recipe_prediction(cu, from_preset("glass_beads_ig"), data, None, 500, ctest)
+    assert [s.split(":")[0] for s in prediction_status(start_pred).values()] == ["ok", "failed"]
+    second = np.asarray(metrics["test_id"].values) == str(data["test_id"].values[1])
+    assert np.isnan(metrics["nrmse_start"].values[second]).all()
+    assert np.isfinite(metrics["nrmse_start"].values[~second]).all() and np.isfinite(metrics["nrmse"].values).all()
+    assert (np.asarray(metrics["status"].values) == "ok").all()

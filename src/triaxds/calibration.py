@@ -2116,11 +2116,16 @@ def _recipe_prediction(model, start, data, curves, n_increments, ctest):
     fails for a test (the model ended it, or it ran out of the schema's range) is flagged in the metrics'
     ``status`` and its NRMSE is NaN, left out of every summary; the calibrated set is kept."""
     pred, failed = _simulate_each(model, data, n_increments)
-    start_pred, failed_start = _simulate_each(start, data, n_increments)
+    with warnings.catch_warnings():
+        # the starting set is the "before" of the recipe's figure and table, not a result: a test it ends
+        # early is left out of its NRMSE (NaN) rather than warned about as if a prediction had failed
+        warnings.simplefilter("ignore", RuntimeWarning)
+        start_pred, failed_start = _simulate_each(start, data, n_increments)
+    ended_start = {t for t, st in prediction_status(start_pred).items() if st != "ok"} | set(failed_start)
     tid, cname, nr = _metrics_with_failures(data, pred, failed, curves)
     t0, c0, v0 = _metrics_with_failures(data, start_pred, failed_start, curves)
     by_curve = dict(zip(zip(t0, c0), v0))  # the two sets may fail for different tests
-    nr0 = np.array([by_curve.get(k, np.nan) for k in zip(tid, cname)])
+    nr0 = np.array([np.nan if k[0] in ended_start else by_curve.get(k, np.nan) for k in zip(tid, cname)])
     status_of = {**prediction_status(pred), **{t: f"failed: {why}" for t, why in failed.items()}}
     role = np.array(["calibration" if t == ctest else "prediction" for t in tid])
     status = np.array([status_of.get(t, "ok") for t in tid], dtype=str)
