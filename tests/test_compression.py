@@ -162,6 +162,34 @@ def test_an_unloading_stage_is_an_error_that_says_so_or_an_explicit_first_loadin
     )
 
 
+def test_an_unloading_after_a_plateau_falls_from_the_plateaus_last_sample():
+    """The stress an unloading falls from is the last sample at the running maximum (a load held for
+    several readings, then released); checked against a plain loop over the record, up to 3,000 samples."""
+    from triaxds.io.records import first_loading
+
+    s = np.array([10.0, 20.0, 40.0, 40.0, 40.0, 39.9, 20.0, 10.0, 30.0, 80.0])
+    keep, note = first_loading(s, on_reversal="truncate", noise="keep")
+    # 20 kPa is the unloading; the first branch ends at the plateau's last reading (line 5), not its first
+    assert keep.tolist() == [True] * 5 + [False] * 5
+    assert "5 sample(s) from line 6 on dropped: sigma_a falls from 40 to 20 kPa" in note
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        r = np.round(np.cumsum(rng.uniform(-1.0, 3.0, 3000)) + 5.0, 0).clip(1.0)
+        keep, note = first_loading(r, on_reversal="truncate", tolerance=0.05)
+        top, j_ref, k = -np.inf, 0, None  # the plain reference: walk the record
+        for i, x in enumerate(r):
+            if x >= top:
+                top, j_ref = x, i
+            elif 1.0 - x / top > 0.05 * (1 + 1e-9):
+                k = i
+                break
+        if k is None:
+            assert keep[-1] and "first loading kept" not in note
+        else:
+            assert not keep[j_ref + 1 :].any()
+            assert f"from line {j_ref + 2} on dropped: sigma_a falls from {r[j_ref]:g} to {r[k]:g} kPa" in note
+
+
 def test_stress_noise_is_not_an_unloading_stage():
     """Transducer noise of 0.3 kPa on the pore pressure makes p' step back by less than 2 %: kept as first
     loading (the fixture's 240 readings all come in), while a real decrement is refused."""

@@ -196,7 +196,8 @@ def _first_loading_branch(s, tolerance, noise, on_reversal, path, lines, field):
             field,
         )
     top = np.maximum.accumulate(s)
-    itop = np.array([int(np.flatnonzero(s[: k + 1] == top[k])[-1]) for k in range(s.size)])
+    # the last sample at the running maximum up to each sample (the stress an unloading falls from)
+    itop = np.maximum.accumulate(np.where(s == top, np.arange(s.size), 0))
     back = 1.0 - s / top
     big = np.flatnonzero(back > tolerance * (1 + 1e-9))
     notes = []
