@@ -66,6 +66,20 @@ def test_lab_workbook_reads_its_data_sheet_under_the_header_block_with_total_str
     assert ds.u_drift.item() == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_workbook_import_parses_the_file_once(tmp_path, drained, monkeypatch):
+    """Parsing a workbook is the slow part of its import (0.8 s for the 1 MB GDSLAB workbook): the check for
+    a triaxds export and the import share one parse."""
+    import triaxds.io.workbooks as workbooks
+
+    f = lab_workbook(tmp_path / "T1.xlsx", drained)
+    calls = []
+    parse = workbooks.read_sheets
+    monkeypatch.setattr(workbooks, "read_sheets", lambda path: calls.append(path) or parse(path))
+    monkeypatch.setattr("triaxds.io.tables.read_sheets", workbooks.read_sheets, raising=False)
+    ds = read_table(f, columns=LAB_COLUMNS, material="hostun", Cu=2.5, drainage="drained")
+    assert ds.sheet.item() == "Data" and len(calls) == 1
+
+
 def test_the_steps_of_a_sheet(tmp_path, drained):
     f = lab_workbook(tmp_path / "T1.xlsx", drained)
     sheets = read_sheets(f)

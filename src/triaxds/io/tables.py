@@ -118,7 +118,7 @@ from .records import (  # noqa: F401  (the cleaning step; kept importable from h
     monotonic_strain,
 )
 from .units import as_kpa, convert
-from .workbooks import is_workbook, read_workbook, workbook_metadata
+from .workbooks import is_workbook, read_sheets, read_workbook, workbook_metadata
 
 #: names ``columns`` may map to that are not stored but converted (see the module docstring)
 INPUT_ONLY = (
@@ -617,13 +617,16 @@ def read_table(
         names of the derived quantities), ``source_file`` (the file name) and ``dropped_samples``
         (what the axial-strain and first-loading checks dropped or held, and why; '' when nothing).
     """
+    from .export import is_export_workbook  # here: export imports this module (through ags4)
+
     path = Path(path)
-    if is_workbook(path) and _is_triaxds_export(path):
+    sheets = read_sheets(path) if is_workbook(path) else None  # parsed once: the export check and the import
+    if sheets is not None and is_export_workbook(sheets):
         return _read_export_workbook(path, columns, units, sheet, test_metadata)
-    if is_workbook(path):
+    if sheets is not None:
         if delimiter is not None or skiprows is not None:
             raise ReadError(path, "delimiter= and skiprows= are for text tables; a workbook is read by its cells")
-        book = read_workbook(path, sheet=sheet, wanted=list(columns or ()))
+        book = read_workbook(path, sheet=sheet, wanted=list(columns or ()), sheets=sheets)
         tab, where = book.table, Path(book.where)  # messages name the sheet: file.xls[Data]
         stated = workbook_metadata(where, book, header, e0_given=test_metadata.get("e0") is not None)
         if sheet is not None:  # one specimen a sheet: the sheet names the test
@@ -654,13 +657,6 @@ def read_table(
         stage_number=stage_number,
         **meta,
     )
-
-
-def _is_triaxds_export(path: Path) -> bool:
-    from .export import is_export_workbook
-    from .workbooks import read_sheets
-
-    return is_export_workbook(read_sheets(path))
 
 
 def _read_export_workbook(path: Path, columns, units, sheet, test_metadata: Mapping) -> xr.Dataset:

@@ -532,7 +532,9 @@ def workbook_metadata(where, book: SheetTable, header: Mapping | None = None, *,
     return out
 
 
-def read_workbook(path, *, sheet=None, wanted: Sequence[str] = ()) -> SheetTable:
+def read_workbook(
+    path, *, sheet=None, wanted: Sequence[str] = (), sheets: Mapping[str, list[list]] | None = None
+) -> SheetTable:
     """One sheet of a workbook, read for import (the steps of the module docstring).
 
     Parameters
@@ -542,9 +544,13 @@ def read_workbook(path, *, sheet=None, wanted: Sequence[str] = ()) -> SheetTable
         The sheet's name or 0-based index; default: :func:`choose_sheet`.
     wanted : sequence of str
         The file's names of the columns to map (they choose the sheet).
+    sheets : mapping, optional
+        The workbook's sheets as :func:`read_sheets` gives them, when the caller has read them already
+        (a workbook is parsed once); default: read from ``path``.
     """
     path = Path(path)
-    sheets = read_sheets(path)
+    if sheets is None:
+        sheets = read_sheets(path)
     name, why = choose_sheet(path, sheets, sheet, wanted)
     rows = sheets[name]
     where = f"{path}[{name}]"
