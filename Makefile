@@ -57,11 +57,13 @@ lock: $(STAMP)
 	$(BIN)/uv pip compile -q pyproject.toml --extra dev --universal --python-version 3.11 --generate-hashes --upgrade -o $(LOCK)
 	$(BIN)/uv pip compile -q pyproject.toml --extra test --resolution lowest-direct --python-version 3.11 --generate-hashes --upgrade -c requirements/minimum-constraints.txt -o $(MIN_LOCK)
 
-# ruff (lint and `ruff format --check`) and mypy on the public modules
+# ruff (lint and `ruff format --check`), mypy on the whole package, and the structure limits: no
+# function above cyclomatic complexity 20 (radon) or 80 body lines, no import circle
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests/test_structure.py
 
 # API reference and the science, schema and DEM pages; warnings are errors
 docs: $(STAMP)

@@ -12,6 +12,8 @@ import ast
 import importlib
 from pathlib import Path
 
+from radon.complexity import cc_visit
+
 import triaxds
 
 PACKAGE = Path(triaxds.__file__).parent
@@ -258,3 +260,55 @@ def test_functions_stay_short_or_shrink():
     assert not grown, f"functions above {MAX_BODY_LINES} body lines (or longer than listed): {grown}"
     stale = {f: n for f, n in LONGER_TODAY.items() if lines.get(f, 0) < n}
     assert not stale, f"shorter than LONGER_TODAY says: lower or remove their entries {stale}"
+
+
+#: cyclomatic complexity above which a function is split into named steps (issue 25), measured with radon
+#: (which counts every boolean operator and comprehension as a branch, unlike ruff's mccabe), and the
+#: functions still above it with their complexity today: a listed one may fall (then lower or remove its
+#: entry) but not rise.
+MAX_COMPLEXITY = 20
+COMPLEX_TODAY: dict[str, int] = {}
+
+
+def _complexities() -> dict[str, int]:
+    """Radon's cyclomatic complexity of every function and method, by dotted name under ``triaxds``."""
+    out = {}
+
+    def walk(blocks, prefix):
+        for b in blocks:
+            if hasattr(b, "methods"):  # a class: its methods under its name
+                walk(b.methods, f"{prefix}{b.name}.")
+                continue
+            out[prefix + b.name] = b.complexity
+            walk(b.closures, f"{prefix}{b.name}.")
+
+    for mod, (path, _) in MODULES.items():
+        walk(cc_visit(path.read_text(encoding="utf-8")), mod.removeprefix("triaxds.") + ".")
+    return out
+
+
+def test_no_function_above_the_complexity_limit_or_rising():
+    cc = _complexities()
+    assert cc["schema.validate"] > 1  # the walk finds module functions by their names
+    high = {f: c for f, c in cc.items() if c > COMPLEX_TODAY.get(f, MAX_COMPLEXITY)}
+    assert not high, f"functions above cyclomatic complexity {MAX_COMPLEXITY} (or above their entry): {high}"
+    stale = {f: c for f, c in COMPLEX_TODAY.items() if cc.get(f, 0) < c}
+    assert not stale, f"simpler than COMPLEX_TODAY says: lower or remove their entries {stale}"
+
+
+def test_every_public_module_declares_its_public_names():
+    """Each module whose name has no leading underscore lists its public names in ``__all__``, and every
+    listed name exists (a stale entry would break ``from triaxds.x import *`` and the API pages)."""
+    missing, stale = [], {}
+    for mod in MODULES:
+        if mod in OUTSIDE_PYTHON or any(part.startswith("_") for part in mod.split(".")[1:] if part != "__init__"):
+            continue
+        m = importlib.import_module(mod)
+        if not hasattr(m, "__all__"):
+            missing.append(mod)
+            continue
+        gone = [n for n in m.__all__ if not hasattr(m, n)]
+        if gone:
+            stale[mod] = gone
+    assert not missing, f"public modules without __all__: {missing}"
+    assert not stale, f"names in __all__ that the module does not define: {stale}"

@@ -11,6 +11,23 @@ import re
 import warnings
 from typing import Literal
 
+__all__ = [
+    "CLI_SPELLINGS",
+    "ERRORS",
+    "ArchiveError",
+    "CalibrationError",
+    "DEMError",
+    "Errors",
+    "FitError",
+    "MissingDependencyError",
+    "ModelError",
+    "ReadError",
+    "SchemaError",
+    "TriaxdsError",
+    "check_errors",
+    "spelled_for",
+]
+
 #: the remedies messages name, as a Python caller spells them, and as the command line does (regular
 #: expression -> replacement); :meth:`TriaxdsError.for_interface` applies them for the command line
 CLI_SPELLINGS: tuple[tuple[str, str], ...] = (
