@@ -6,7 +6,7 @@ Shared by the text tables (:mod:`triaxds.io.tables`) and the workbooks (:mod:`tr
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -88,14 +88,66 @@ def undecorated(name: str) -> str:
     return str(name).strip(_DECORATION)
 
 
+def name_stem(name: str) -> str:
+    """A column name without its trailing unit: ``"q (kPa)"`` -> ``"q"`` (a name that is only a unit, ``"[kPa]"``,
+    is kept whole)."""
+    m = _TRAILING_UNIT.match(name)
+    return m.group(1).strip() if m and m.group(1).strip() else name
+
+
+def is_position(src, names=None) -> bool:
+    """``src`` selects by position: an integer, or a string of digits that is not itself one of ``names``
+    (a column or sheet named ``"2"`` is selected by its name)."""
+    return isinstance(src, (int, np.integer)) or (isinstance(src, str) and src.isdigit() and src not in (names or ()))
+
+
+#: the spellings a name is matched in after the exact one, in turn: (the file's name -> its form, the caller's
+#: name -> its form); the first spelling in which exactly one column matches selects it (a name that matches
+#: several columns in one spelling is left to a stricter or looser one)
+_NAME_SPELLINGS: tuple[tuple[Callable[[str], str], Callable[[str], str]], ...] = (
+    (name_stem, str),  # without the trailing unit
+    (str.lower, str.lower),  # in any case
+    (lambda n: name_stem(n).lower(), str.lower),
+    (lambda n: undecorated(n).lower(), lambda s: undecorated(s).lower()),  # without the decoration
+    (lambda n: undecorated(name_stem(n)).lower(), lambda s: undecorated(s).lower()),
+)
+
+
+def match_name(names: Sequence[str], src) -> int | None:
+    """Index of the one name of ``names`` that ``src`` spells (exactly, else in the first of
+    :data:`_NAME_SPELLINGS` that gives a single match), or None."""
+    if src in names:
+        return list(names).index(src)
+    for of_name, of_src in _NAME_SPELLINGS:
+        key = of_src(str(src))
+        hits = [i for i, n in enumerate(names) if of_name(n) == key]
+        if len(hits) == 1:
+            return hits[0]
+    return None
+
+
 def find_column(path, names: list | None, src, ncols: int, target: str, header_problem: str = "") -> int:
     """Index of the file column ``src`` (a position, a name, a name without its trailing unit, in any case,
     or without the decoration around it: :func:`undecorated`).  A name not found is an error listing the
-    file's names as they are written."""
+    file's names as they are written.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file, named by an error.
+    names : list of str or None
+        The file's column names (None without a names row).
+    src : str or int
+        The column asked for: a name (:func:`match_name`) or a 0-based position (:func:`is_position`).
+    ncols : int
+        The number of columns of the file.
+    target : str
+        The field the column is read for, named by an error.
+    header_problem : str
+        Why the file has no names row, said by the error of a name asked for without one.
+    """
     available = list(names) if names else list(range(ncols))
-    if isinstance(src, (int, np.integer)) or (
-        isinstance(src, str) and src.isdigit() and (names is None or src not in names)
-    ):
+    if is_position(src, names):
         j = int(src)
         if not 0 <= j < ncols:
             raise ReadError(path, f"column position {j} out of range (file has {ncols} columns: {available})", target)
@@ -105,21 +157,19 @@ def find_column(path, names: list | None, src, ncols: int, target: str, header_p
         raise ReadError(
             path, f"column {src!r} not found: the file has no names row{why}; use positions 0..{ncols - 1}", target
         )
-    if src in names:
-        return names.index(src)
-    stems = [(m.group(1).strip() if (m := _TRAILING_UNIT.match(n)) and m.group(1).strip() else n) for n in names]
-    low = str(src).lower()
-    for pool, key in (
-        (stems, str(src)),
-        ([n.lower() for n in names], low),
-        ([s.lower() for s in stems], low),
-        ([undecorated(n).lower() for n in names], undecorated(low)),
-        ([undecorated(s).lower() for s in stems], undecorated(low)),
-    ):
-        hits = [i for i, n in enumerate(pool) if n == key]
-        if len(hits) == 1:
-            return hits[0]
-    raise ReadError(path, f"column {src!r} not found; available columns: {available}", target)
+    found = match_name(names, src)
+    if found is None:
+        raise ReadError(path, f"column {src!r} not found; available columns: {available}", target)
+    return found
 
 
-__all__ = ["Table", "find_column", "inline_units", "undecorated", "unit_token"]
+__all__ = [
+    "Table",
+    "find_column",
+    "inline_units",
+    "is_position",
+    "match_name",
+    "name_stem",
+    "undecorated",
+    "unit_token",
+]

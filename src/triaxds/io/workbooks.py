@@ -34,9 +34,11 @@ from pathlib import Path
 from typing import Any, NamedTuple, cast
 
 import numpy as np
+import pandas as pd
 
 from ..exceptions import ReadError
-from .columns import Table, find_column, inline_units, unit_token
+from .columns import Table, inline_units, is_position, match_name, unit_token
+from .units import convert
 
 #: file suffix -> pandas engine (and the package that provides it)
 WORKBOOK_ENGINES = {".xlsx": "openpyxl", ".xlsm": "openpyxl", ".xls": "xlrd", ".ods": "odf"}
@@ -149,8 +151,6 @@ def read_sheets(path) -> dict[str, list[list]]:
     The engine follows the suffix (:data:`WORKBOOK_ENGINES`); a missing engine, a file that is not a
     workbook and a workbook without sheets are :class:`~triaxds.exceptions.ReadError`.
     """
-    import pandas as pd
-
     path = Path(path)
     engine = WORKBOOK_ENGINES.get(path.suffix.lower())
     if engine is None:
@@ -264,29 +264,48 @@ def _is_key_cell(v) -> bool:
 
 
 def _header_pair(row: Sequence, r: int, c: int) -> tuple[HeaderValue | None, int]:
-    """The header pair that starts at cell ``c`` of row ``r`` (or None) and the next cell to look at."""
+    """The header pair that starts at cell ``c`` of row ``r`` (or None) and the next cell to look at:
+    ``key [unit]: value`` in that one cell, else a key there and its value in the next filled cell
+    (:func:`_pair_over_two_cells`)."""
     v = row[c]
     if not isinstance(v, str):
         return None, c + 1
     m = _KEY_UNIT_VALUE.match(v)
     if m and m.group("value"):
-        key, unit, value, ref, after = m.group("key"), m.group("unit"), m.group("value"), cell_ref(r, c), c + 1
-    else:
-        k = _KEY_UNIT.match(v)
-        if k is None:
-            return None, c + 1
-        nxt = next((j for j in range(c + 1, len(row)) if not _is_blank(row[j])), None)
-        value = row[nxt] if nxt is not None else None
-        if value is not None and (_is_key_cell(value) or (_number(value) is None and not _is_key_cell(v))):
-            value = None  # the next cell is another key, or text after a name that is no key
-        if value is None and not _is_key_cell(v):
-            return None, c + 1
-        key, unit = k.group("key"), k.group("unit")
-        ref = cell_ref(r, nxt) if value is not None and nxt is not None else cell_ref(r, c)
-        after = nxt + 1 if value is not None and nxt is not None else c + 1
-    num = _number(value) if value is not None else None
-    shown = value if num is None else num
-    return HeaderValue(" ".join(key.split()), unit.strip() if unit else None, shown, ref), after
+        return _header_entry(m.group("key"), m.group("unit"), m.group("value"), cell_ref(r, c)), c + 1
+    return _pair_over_two_cells(row, r, c)
+
+
+def _pair_over_two_cells(row: Sequence, r: int, c: int) -> tuple[HeaderValue | None, int]:
+    """The pair of a key cell ``c`` (``Ho [mm]:``, ``Initial Height (mm)``) and the value in the next filled
+    cell of its row (:func:`_value_after_key`); a key ending with ``:`` without a value is a blank entry.
+    Returns the pair (or None) and the next cell to look at (after the value where one was taken)."""
+    key_cell = row[c]
+    k = _KEY_UNIT.match(key_cell)
+    if k is None:
+        return None, c + 1
+    nxt = next((j for j in range(c + 1, len(row)) if not _is_blank(row[j])), None)
+    value = _value_after_key(key_cell, row[nxt]) if nxt is not None else None
+    if value is not None and nxt is not None:
+        return _header_entry(k.group("key"), k.group("unit"), value, cell_ref(r, nxt)), nxt + 1
+    if not _is_key_cell(key_cell):  # a name that is no key, with no number after it: no pair
+        return None, c + 1
+    return _header_entry(k.group("key"), k.group("unit"), None, cell_ref(r, c)), c + 1
+
+
+def _value_after_key(key_cell: str, value):
+    """The value a key cell takes from the next filled cell, or None: that cell is another key, or text
+    after a name that does not end with ``:`` (a title or a label, not a key)."""
+    if _is_key_cell(value) or (_number(value) is None and not _is_key_cell(key_cell)):
+        return None
+    return value
+
+
+def _header_entry(key: str, unit: str | None, value, ref: str) -> HeaderValue:
+    """A header entry: the key with its blanks collapsed, the unit stripped (None where none is written), the
+    value as a float where it reads as a number (else as written; None blank) and its cell ``ref``."""
+    num = _number(value)
+    return HeaderValue(" ".join(key.split()), unit.strip() if unit else None, value if num is None else num, ref)
 
 
 def header_key(key: str) -> str:
@@ -297,37 +316,75 @@ def header_key(key: str) -> str:
 def stage_table(rows: Sequence[Sequence], stop: int) -> dict[tuple[str, str], tuple[float, str | None]]:
     """Stage values of the rows above ``stop``: ``{(group, stage): (value, unit)}``.
 
-    The table is a row of stage labels (two or more cells starting ``Initial`` or ``end``), the row of group
-    names above it (a group spans the columns up to the next name: merged cells), an optional units row and
-    a row of values below; group and stage labels are normalised (:func:`header_key`): ``("v", "endcons.")``.
+    The table is a row of stage labels (two or more cells starting ``Initial`` or ``end``:
+    :func:`_stage_label_columns`), the row of group names above it (a group spans the columns up to the next
+    name: merged cells, :func:`_spanned_names`), an optional units row and a row of values below
+    (:func:`_units_and_values_below`); group and stage labels are normalised (:func:`header_key`):
+    ``("v", "endcons.")``.  The first of a repeated (group, stage) is kept.
     """
     out: dict[tuple[str, str], tuple[float, str | None]] = {}
     for r in range(1, min(stop, len(rows))):
         labels = rows[r]
-        marks = [c for c, v in enumerate(labels) if isinstance(v, str) and re.match(r"\s*(initial|end\b)", v, re.I)]
+        marks = _stage_label_columns(labels)
         if len(marks) < 2:
             continue
-        groups, name = {}, None
-        for c in range(len(labels)):
-            g = rows[r - 1][c] if c < len(rows[r - 1]) else None
-            name = _text(g) or name
-            groups[c] = name
-        below = [i for i in range(r + 1, min(r + 4, len(rows))) if not all(_is_blank(v) for v in rows[i])]
-        units = next((rows[i] for i in below if _is_units_row(rows[i])), None)
-        values = next((rows[i] for i in below if not _is_units_row(rows[i])), None)
+        units, values = _units_and_values_below(rows, r)
         if values is None:
             continue
+        groups = _spanned_names(rows[r - 1], len(labels))
         for c in marks:
-            x = _number(values[c]) if c < len(values) else None
-            if x is None or groups.get(c) is None:
+            x = _number(_cell(values, c))
+            if x is None or groups[c] is None:
                 continue
-            unit = _unit_cell(units[c]) if units is not None and c < len(units) else None
-            out.setdefault((header_key(str(groups[c])), header_key(str(labels[c]))), (x, unit))
+            key = (header_key(str(groups[c])), header_key(str(labels[c])))
+            out.setdefault(key, (x, _unit_cell(_cell(units, c))))
     return out
 
 
+_STAGE_LABEL = re.compile(r"\s*(initial|end\b)", re.IGNORECASE)
+
+
+def _stage_label_columns(labels: Sequence) -> list[int]:
+    """The columns of a row whose cell is a stage label (``Initial``, ``end sat.``, ``end cons.``)."""
+    return [c for c, v in enumerate(labels) if isinstance(v, str) and _STAGE_LABEL.match(v)]
+
+
+def _spanned_names(row: Sequence, width: int) -> list[str | None]:
+    """The name over each of the first ``width`` columns of a row of group names: a name spans the columns up
+    to the next one (a merged cell holds its text in its first column only); None before the first name."""
+    out: list[str | None] = []
+    name = None
+    for c in range(width):
+        name = _text(_cell(row, c)) or name
+        out.append(name)
+    return out
+
+
+def _units_and_values_below(rows: Sequence[Sequence], r: int) -> tuple[Sequence | None, Sequence | None]:
+    """The units row (None where none) and the row of values among the three filled rows below a row of
+    stage labels ``r`` (None where none is there)."""
+    below = [rows[i] for i in range(r + 1, min(r + 4, len(rows))) if not _is_blank_row(rows[i])]
+    units = next((row for row in below if _is_units_row(row)), None)
+    values = next((row for row in below if not _is_units_row(row)), None)
+    return units, values
+
+
+def _cell(row: Sequence | None, c: int):
+    """Cell ``c`` of a row, None past its end (rows are as long as their last filled cell) or without a row."""
+    return row[c] if row is not None and c < len(row) else None
+
+
+def _is_blank_row(row: Sequence) -> bool:
+    return all(_is_blank(v) for v in row)
+
+
+def _column_letter(c: int) -> str:
+    """The spreadsheet letters of 0-based column ``c``: ``0`` -> ``"A"``, ``27`` -> ``"AB"``."""
+    return cell_ref(0, c)[:-1]
+
+
 def _row_names(row: Sequence, cols: range) -> list[str]:
-    return [_text(row[c]) if c < len(row) else "" for c in cols]
+    return [_text(_cell(row, c)) for c in cols]
 
 
 def _holds(rows: Sequence[Sequence], wanted: Sequence[str]) -> bool:
@@ -340,94 +397,125 @@ def _holds(rows: Sequence[Sequence], wanted: Sequence[str]) -> bool:
     if names_row is None:
         return False
     names = _row_names(rows[names_row], range(len(rows[names_row])))
-    for w in wanted:
-        try:
-            find_column(None, names, w, len(names), str(w))
-        except ReadError:
-            return False
-    return True
+    return all(match_name(names, w) is not None for w in wanted)
 
 
 def choose_sheet(path, sheets: Mapping[str, list[list]], sheet=None, wanted: Sequence[str] = ()) -> tuple[str, str]:
-    """``(name, why)`` of the sheet to read: ``sheet`` (a name, or a 0-based index), else the sheet whose names
-    row holds the names of ``wanted`` (the file's names of the mapped columns), else the only sheet with
-    records.  Where several hold them, a sheet named after an earlier stage (:data:`_EARLIER_STAGE_SHEET`)
-    gives way; still several is an error naming them and ``sheet=``."""
-    names = list(sheets)
+    """``(name, why)`` of the sheet to read: ``sheet`` (a name, or a 0-based index: :func:`_sheet_asked`), else
+    the sheet whose names row holds the names of ``wanted`` (the file's names of the mapped columns), else the
+    only sheet with records.  Where several hold them, a sheet named after an earlier stage
+    (:data:`_EARLIER_STAGE_SHEET`) gives way; still several is an error naming them and ``sheet=``
+    (:func:`_one_sheet_of`)."""
     if sheet is not None:
-        if isinstance(sheet, (int, np.integer)) or (isinstance(sheet, str) and sheet.isdigit() and sheet not in sheets):
-            k = int(sheet)
-            if not 0 <= k < len(names):
-                raise ReadError(path, f"sheet index {k} out of range (sheets: {names})", "sheet")
-            return names[k], f"sheet {names[k]!r} (index {k}, as asked)"
-        if sheet not in sheets:
-            raise ReadError(path, f"no sheet {sheet!r} (sheets: {names})", "sheet")
-        return str(sheet), f"sheet {sheet!r} (as asked)"
-    positions = [str(w) for w in wanted if not (isinstance(w, (int, np.integer)) or str(w).isdigit())]
+        return _sheet_asked(path, sheets, sheet)
+    names = list(sheets)
+    positions = [str(w) for w in wanted if not is_position(w)]
     with_records = [n for n in names if records_block(sheets[n]) is not None]
     holding = [n for n in with_records if _holds(sheets[n], positions)] if positions else with_records
     if not holding:
         what = f"holds the names {positions}" if positions else "holds records (rows of numbers)"
         raise ReadError(path, f"no sheet {what} (sheets: {names}); pick one with sheet=<name>", "sheet")
-    if len(holding) > 1:
-        later = [n for n in holding if not _EARLIER_STAGE_SHEET.search(n)]
-        if len(later) == 1:
-            earlier = [n for n in holding if n != later[0]]
-            return later[0], f"sheet {later[0]!r} (also in {earlier}, named after an earlier stage)"
-        raise ReadError(path, f"several sheets hold the mapped names ({holding}); pick one with sheet=<name>", "sheet")
-    return holding[0], f"sheet {holding[0]!r} (it holds the mapped names)"
+    return _one_sheet_of(path, holding)
+
+
+def _sheet_asked(path, sheets: Mapping[str, list[list]], sheet) -> tuple[str, str]:
+    """``(name, why)`` of the sheet the caller asked for, by name or by 0-based index (a string of digits that
+    names no sheet is an index); an unknown name or an index out of range is an error listing the sheets."""
+    names = list(sheets)
+    if is_position(sheet, sheets):
+        k = int(sheet)
+        if not 0 <= k < len(names):
+            raise ReadError(path, f"sheet index {k} out of range (sheets: {names})", "sheet")
+        return names[k], f"sheet {names[k]!r} (index {k}, as asked)"
+    if sheet not in sheets:
+        raise ReadError(path, f"no sheet {sheet!r} (sheets: {names})", "sheet")
+    return str(sheet), f"sheet {sheet!r} (as asked)"
+
+
+def _one_sheet_of(path, holding: Sequence[str]) -> tuple[str, str]:
+    """``(name, why)`` of the one sheet of those that hold the mapped names: the only one, else the only one
+    not named after an earlier stage; else an error naming them and ``sheet=``."""
+    if len(holding) == 1:
+        return holding[0], f"sheet {holding[0]!r} (it holds the mapped names)"
+    later = [n for n in holding if not _EARLIER_STAGE_SHEET.search(n)]
+    if len(later) == 1:
+        earlier = [n for n in holding if n != later[0]]
+        return later[0], f"sheet {later[0]!r} (also in {earlier}, named after an earlier stage)"
+    raise ReadError(path, f"several sheets hold the mapped names ({holding}); pick one with sheet=<name>", "sheet")
 
 
 def sheet_to_table(path, rows: Sequence[Sequence], where: str):
     """The records of a sheet as a :class:`~triaxds.io.tables.Table` and the row of its names (0-based; None
     without one).  Columns span the names and the records; a date-time column is the elapsed time in
-    seconds since its first record (unit ``s``); a text cell inside the records is a ReadError naming it."""
+    seconds since its first record (unit ``s``); a text cell inside the records is a ReadError naming it.
+
+    Steps: the records block (:func:`records_block`) and the names and units rows above it
+    (:func:`names_and_units`) -> the columns in use (:func:`_used_columns`) -> their names and units
+    (:func:`_column_names`, :func:`_column_units`) -> the values of each column (:func:`_column_values`).
+    """
     block = records_block(rows)
     if block is None:
         raise ReadError(where, "no records (no run of three or more rows of numbers)")
     first, stop = block
     names_row, units_row = names_and_units(rows, first)
-    width = max(len(rows[i]) for i in range(first, stop))
-    if names_row is not None:
-        width = max(width, len(rows[names_row]))
-    used = [
-        c
-        for c in range(width)
-        if any(c < len(rows[i]) and not _is_blank(rows[i][c]) for i in range(first, stop))
-        or (names_row is not None and c < len(rows[names_row]) and not _is_blank(rows[names_row][c]))
-    ]
-    cols = range(min(used), max(used) + 1)
-    names = _row_names(rows[names_row], cols) if names_row is not None else None
-    if names is not None:
-        names = [n or f"column {cell_ref(0, c)[:-1]}" for n, c in zip(names, cols)]
-    units: list[str | None] | None = None
-    if units_row is not None:
-        units = [_unit_cell(rows[units_row][c]) if c < len(rows[units_row]) else None for c in cols]
-    elif names is not None:
-        units = inline_units(names)
-    record_rows = [i for i in range(first, stop) if not all(_is_blank(v) for v in rows[i])]
+    cols = _used_columns(rows, block, names_row)
+    names = _column_names(rows, names_row, cols)
+    stated = _column_units(rows, units_row, cols, names) or [None] * len(cols)
+    record_rows = [i for i in range(first, stop) if not _is_blank_row(rows[i])]
     data = np.full((len(record_rows), len(cols)), np.nan)
+    units: list[str | None] = []
     for j, c in enumerate(cols):
-        cells = [rows[i][c] if c < len(rows[i]) else None for i in record_rows]
-        if any(_is_datetime(v) for v in cells) or (units is not None and units[j] == "datetime"):
-            firsts = [v for v in cells if not _is_blank(v)]
-            data[:, j] = _seconds_since(cells, firsts[0]) if firsts else np.nan
-            if units is None:
-                units = [None] * len(cols)
-            units[j] = "s"
-            continue
-        for k, v in enumerate(cells):
-            x = _number(v)
-            if x is None and not _is_blank(v):
-                col = names[j] if names else cell_ref(0, c)[:-1]
-                raise ReadError(
-                    where, f"cell {cell_ref(record_rows[k], c)}: text {_text(v)!r} in numeric column {col!r}", str(col)
-                )
-            data[k, j] = np.nan if x is None else x
-    if units is not None and all(u is None for u in units):
-        units = None
+        label = names[j] if names else _column_letter(c)
+        data[:, j], unit = _column_values(where, rows, record_rows, c, label, stated[j])
+        units.append(unit)
     problem = "" if names_row is not None else "no names row above the records"
-    return Table(names, units, data, np.array([i + 1 for i in record_rows]), problem), names_row
+    table = Table(names, units if any(u is not None for u in units) else None, data, np.array(record_rows) + 1, problem)
+    return table, names_row
+
+
+def _used_columns(rows: Sequence[Sequence], block: tuple[int, int], names_row: int | None) -> range:
+    """The columns from the first to the last that holds a cell of the records or of the names row."""
+    spanned = [rows[i] for i in range(*block)] + ([rows[names_row]] if names_row is not None else [])
+    used = [c for row in spanned for c, v in enumerate(row) if not _is_blank(v)]
+    return range(min(used), max(used) + 1)
+
+
+def _column_names(rows: Sequence[Sequence], names_row: int | None, cols: range) -> list[str] | None:
+    """The names of the columns ``cols`` (a column without one is named by its letter: ``column C``), None
+    without a names row."""
+    if names_row is None:
+        return None
+    names = _row_names(rows[names_row], cols)
+    return [n or f"column {_column_letter(c)}" for n, c in zip(names, cols)]
+
+
+def _column_units(rows: Sequence[Sequence], units_row: int | None, cols: range, names) -> list[str | None] | None:
+    """The unit each column states: the units row's (:func:`_unit_cell`), else a unit at the end of its name
+    (:func:`~triaxds.io.columns.inline_units`); None where there is neither."""
+    if units_row is not None:
+        return [_unit_cell(_cell(rows[units_row], c)) for c in cols]
+    return inline_units(names) if names is not None else None
+
+
+def _column_values(
+    where: str, rows: Sequence[Sequence], record_rows: Sequence[int], c: int, label: str, unit: str | None
+) -> tuple[np.ndarray, str | None]:
+    """The values of column ``c`` in the record rows and their unit.  A column of date-times (or whose unit is a
+    date-time format) is the elapsed time since its first record, in seconds (unit ``s``); any other column
+    is numbers (a blank cell is NaN), and text in it is a ReadError naming the cell and the column ``label``."""
+    cells = [_cell(rows[i], c) for i in record_rows]
+    if unit == "datetime" or any(_is_datetime(v) for v in cells):
+        filled = [v for v in cells if not _is_blank(v)]
+        return (_seconds_since(cells, filled[0]) if filled else np.full(len(cells), np.nan)), "s"
+    out = np.full(len(cells), np.nan)
+    for k, v in enumerate(cells):
+        x = _number(v)
+        if x is None and not _is_blank(v):
+            raise ReadError(
+                where, f"cell {cell_ref(record_rows[k], c)}: text {_text(v)!r} in numeric column {label!r}", str(label)
+            )
+        out[k] = np.nan if x is None else x
+    return out, unit
 
 
 #: test keys a header block gives, with the keys (normalised: :func:`header_key`) that name them, their
@@ -470,8 +558,6 @@ def _header_targets(where, book: SheetTable, header: Mapping | None) -> dict[str
 
 def _header_value(where, target: str, hv: HeaderValue) -> float:
     """The value of a header entry in the internal unit of ``target`` (its unit as written, else the internal)."""
-    from .units import convert
-
     if not isinstance(hv.value, float):
         raise ReadError(where, f"header cell {hv.cell} ({hv.key!r}): {hv.value!r} is not a number", target)
     unit = hv.unit if hv.unit not in (None, "", "-", "--") else "1" if HEADER_NAMES[target][1] == "1" else None
