@@ -30,3 +30,22 @@ def __getattr__(name):
     if name in _EXPORTS:
         return getattr(importlib.import_module(f"triaxds.io.{_EXPORTS[name]}"), name)
     raise AttributeError(f"module 'triaxds.io' has no attribute {name!r}")
+
+
+#: the public names, each loaded from its submodule on first use (:data:`_EXPORTS`)
+__all__ = [
+    "ags4_to_archive",
+    "append_tests",
+    "open_archive",
+    "open_tests",
+    "read_ags4",
+    "read_csv_long",
+    "read_gdslab",
+    "read_table",
+    "read_xlsx",
+    "to_ags4",
+    "to_archive",
+    "to_csv",
+    "to_xlsx",
+    "write_netcdf",
+]

@@ -37,7 +37,7 @@ from .. import schema
 from ..equations import void_ratio_from_strain
 from ..exceptions import ReadError, SchemaError
 from .records import DEFAULT_STRAIN_TOLERANCE, DEFAULT_STRESS_TOLERANCE, monotonic_strain
-from .tables import parse_table
+from .tables import _compression_test, parse_table
 from .units import as_kpa, convert
 
 _UNIT = re.compile(r"^(.*?)\s*\(([^)]*)\)\s*$")
@@ -302,8 +302,6 @@ def _compression_stage(
     path, cols, data, lines, z, cell, pore, vol, h0, a0, v0, e0, volume_sign, test_type, meta, **checks
 ):
     """A consolidation (compression) stage: isotropic, or K0 (eps_r = 0, an ``oedometer`` test in the cell)."""
-    from .tables import _compression_test
-
     if e0 is None:
         raise ReadError(path, f"a {test_type} stage needs e0, the void ratio at its start", "e0")
     if vol is None:

@@ -106,7 +106,8 @@ from .. import schema
 from ..equations import void_ratio_from_strain, volumetric_strain_from_void_ratio
 from ..exceptions import ReadError, SchemaError
 from ..schema import combine  # noqa: F401  (kept importable from here)
-from .columns import _TRAILING_UNIT, Table, find_column, inline_units, undecorated, unit_token
+from .columns import Table, find_column, inline_units, name_stem, undecorated, unit_token
+from .export import is_export_workbook, read_xlsx
 from .records import (  # noqa: F401  (the cleaning step; kept importable from here)
     DEFAULT_SEATING_STRESS,
     DEFAULT_STRAIN_TOLERANCE,
@@ -118,7 +119,7 @@ from .records import (  # noqa: F401  (the cleaning step; kept importable from h
     monotonic_strain,
 )
 from .units import as_kpa, convert
-from .workbooks import is_workbook, read_sheets, read_workbook, workbook_metadata
+from .workbooks import HEADER_NAMES, is_workbook, read_sheets, read_workbook, workbook_metadata
 
 #: names ``columns`` may map to that are not stored but converted (see the module docstring)
 INPUT_ONLY = (
@@ -330,7 +331,8 @@ def _header_rows(path: Path, header, delim, ncol: int, comment):
     """(names, units, problem) from the header lines, read upwards from the data.
 
     The first line above the data that splits into ``ncol`` fields of units is the units row; the
-    next one of text is the names row.  ``problem`` says why no names row was found ('' when found).
+    next one of text is the names row (:func:`_names_row`).  ``problem`` says why no names row was found
+    ('' when found).
     """
     names: list[str] | None = None
     units: list[str | None] | None = None
@@ -342,26 +344,31 @@ def _header_rows(path: Path, header, delim, ncol: int, comment):
             continue
         head = _split_header(s, delim, ncol, ref)
         if head is None:
-            if not problem:
-                problem = f"header line {lineno} ({s[:60]!r}) does not split into {ncol} names"
+            problem = problem or f"header line {lineno} ({s[:60]!r}) does not split into {ncol} names"
             continue
-        if units is None and names is None:
-            row = _units_row(head)
-            if row is not None:
-                units, ref = row, s
-                continue
-        numeric = [t for t in head if t and _is_num(t)]
-        if numeric and len(numeric) < ncol:
-            j = head.index(next(t for t in head if not _is_num(t)))
-            raise ReadError(path, f"line {lineno}: text {head[j]!r} in numeric column {j}", f"column {j}")
-        if not numeric:
-            names, problem = head, ""
+        row = _units_row(head) if units is None else None
+        if row is not None:
+            units, ref = row, s
+            continue
+        names = _names_row(path, lineno, head, ncol)
+        problem = "" if names is not None else problem
         break
     if names is not None and units is None:
         units = inline_units(names)
     if units is not None and names is None and not problem:
         problem = "a units row but no names row above it"
     return names, units, problem
+
+
+def _names_row(path: Path, lineno: int, head: list[str], ncol: int) -> list[str] | None:
+    """The fields of the header line next above the data (and its units row) as names, or None when they are
+    all numbers (a data line the comment character hid); a line of names and numbers mixed is a ReadError
+    naming the line and the first text field."""
+    numeric = [t for t in head if t and _is_num(t)]
+    if numeric and len(numeric) < ncol:
+        j = head.index(next(t for t in head if not _is_num(t)))
+        raise ReadError(path, f"line {lineno}: text {head[j]!r} in numeric column {j}", f"column {j}")
+    return None if numeric else head
 
 
 def _data_rows(path: Path, data, delim, ncol: int, comment, names) -> tuple[list[list[float]], list[int]]:
@@ -493,8 +500,7 @@ def _default_columns(path, tab) -> dict:
         )
     out: dict[str, str] = {}
     for n in tab.names:
-        m = _TRAILING_UNIT.match(n)
-        stem = undecorated(m.group(1).strip() if m and m.group(1).strip() else n)
+        stem = undecorated(name_stem(n))
         if stem in known and stem not in out.values():
             out[n] = stem
     if not out:
@@ -617,8 +623,6 @@ def read_table(
         names of the derived quantities), ``source_file`` (the file name) and ``dropped_samples``
         (what the axial-strain and first-loading checks dropped or held, and why; '' when nothing).
     """
-    from .export import is_export_workbook  # here: export imports this module (through ags4)
-
     path = Path(path)
     sheets = read_sheets(path) if is_workbook(path) else None  # parsed once: the export check and the import
     if sheets is not None and is_export_workbook(sheets):
@@ -663,8 +667,6 @@ def _read_export_workbook(path: Path, columns, units, sheet, test_metadata: Mapp
     """The tests of a workbook that ``triaxds export --format xlsx`` wrote, read back whole
     (:func:`triaxds.io.export.read_xlsx`): its names, units and test keys are its own, so a mapping, units or
     test keys given with it are refused; ``sheet`` picks a group (default ``tests``, else the only one)."""
-    from .export import read_xlsx
-
     given = [k for k, v in test_metadata.items() if v is not None]
     if columns or units or given:
         raise ReadError(
@@ -1366,8 +1368,6 @@ def _effective_radial(path, cell, pore, ub: float, name: str):
 def _bookkeeping_attrs() -> dict[str, dict[str, str]]:
     """CF attributes of the per-test coordinates an import may add (a workbook's header keys, the stage read,
     the drift of a drained test's pore pressure)."""
-    from .workbooks import HEADER_NAMES
-
     out = {
         name: {"units": unit, "long_name": long}
         for name, (_, unit, long) in HEADER_NAMES.items()
