@@ -31,6 +31,17 @@ def _runs(lines: np.ndarray) -> str:
     return ", ".join(out[:5]) + (" ..." if len(out) > 5 else "")
 
 
+def _check_choice(path, field: str, option: str, value, choices: tuple[str, ...]) -> None:
+    """A ReadError naming the file, the field and the option when ``value`` is none of ``choices``."""
+    if value not in choices:
+        raise ReadError(path, f"{option} must be one of {list(choices)}, got {value!r}", field)
+
+
+def _line_numbers(lines, n: int) -> np.ndarray:
+    """The file line of each of ``n`` samples: ``lines`` as given, else 1..n."""
+    return np.arange(1, n + 1) if lines is None else np.asarray(lines)
+
+
 def monotonic_strain(
     eps_a,
     *,
@@ -54,14 +65,12 @@ def monotonic_strain(
     keep : bool array (samples kept), eps : the stored strains of the kept samples, note : text
         recording what was done ('' when nothing), n : number of samples dropped or held.
     """
-    if noise not in STRAIN_NOISE:
-        raise ReadError(path, f"strain_noise must be one of {list(STRAIN_NOISE)}, got {noise!r}", field)
-    if on_reversal not in ON_REVERSAL:
-        raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
+    _check_choice(path, field, "strain_noise", noise, STRAIN_NOISE)
+    _check_choice(path, field, "on_reversal", on_reversal, ON_REVERSAL)
     if not (np.isfinite(tolerance) and tolerance >= 0):
         raise ReadError(path, f"strain_tolerance must be a non-negative strain, got {tolerance!r}", field)
     eps = np.asarray(eps_a, float).copy()
-    lines = np.arange(1, eps.size + 1) if lines is None else np.asarray(lines)
+    lines = _line_numbers(lines, eps.size)
     keep = np.ones(eps.size, bool)
     top, itop = -np.inf, 0
     noisy, backs, looped, cut = [], [], [], None
@@ -160,9 +169,8 @@ def first_loading(
         raise ReadError(path, f"stress_tolerance must be a fraction in [0, 1), got {tolerance!r}", field)
     if not (np.isfinite(seating_stress) and seating_stress >= 0):
         raise ReadError(path, f"seating_stress must be a stress >= 0 kPa, got {seating_stress!r}", field)
-    if on_reversal not in ON_REVERSAL:
-        raise ReadError(path, f"on_reversal must be one of {list(ON_REVERSAL)}, got {on_reversal!r}", field)
-    lines = np.arange(1, s.size + 1) if lines is None else np.asarray(lines)
+    _check_choice(path, field, "on_reversal", on_reversal, ON_REVERSAL)
+    lines = _line_numbers(lines, s.size)
     n_seat = _seating_rows(s, seating_stress)
     keep = np.ones(s.size, bool)
     keep[:n_seat] = False
