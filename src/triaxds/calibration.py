@@ -76,26 +76,58 @@ from the optimum with a tqdm progress bar (``progress=True``) and small defaults
 
 from __future__ import annotations
 
+import ast
 import copy
+import html
 import json
 import math
 import re
 import time
+import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import lmfit
 import numpy as np
+import tomli_w
 import xarray as xr
+from tqdm.auto import tqdm
 
-from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF, void_ratio_from_strain, volumetric_strain_from_void_ratio
+from . import recipes
+from ._optional import require
+from .compare import compare, resample
+from .critical_state import extract_critical_state, fit_csl, fit_csl_joint
+from .csl import CriticalStateLine
+from .drivers import simulate
+from .equations import (
+    GRADING_LAW_NAMES,
+    GRADING_LAW_OF,
+    XI_PAPER,
+    friction_from_stress_ratio,
+    void_ratio_from_strain,
+    volumetric_strain_from_void_ratio,
+)
 from .exceptions import CalibrationError, Errors, FitError, ModelError, TriaxdsError, check_errors
+from .io.archive import check_group_name, to_archive
 from .io.atomic import write_text
 from .models.protocol import with_params
-from .presets import PAPER
-from .recipes import M_APPROACH, Recipe
+from .models.registry import from_preset, get_model
+from .presets import CALIBRATION_PRESSURE, PAPER, PRESETS, canonical_material
+from .recipes import M_APPROACH, M_band, Recipe, measured_M
 from .results import FitResult, Result
-from .schema import TEST_DIM, apply_group_cf, combine, validate
+from .schema import (
+    TEST_DIM,
+    apply_group_cf,
+    combine,
+    group_variables,
+    load_group_registry,
+    sel_tests,
+    select_test_types,
+    test_types,
+    validate,
+)
 
 #: equal strain increments per test used in the residual evaluations
 DEFAULT_INCREMENTS = 500
@@ -138,8 +170,6 @@ def check_tied_expression(name: str, expr: str, parameters) -> None:
     """A :class:`CalibrationError` unless ``expr`` is arithmetic on parameter names and numbers
     (``+ - * / ** %``, parentheses, :data:`TIED_FUNCTIONS`): lmfit evaluates it with asteval, which can
     also reach names such as ``open``; nothing but arithmetic is let through."""
-    import ast
-
     where = f"tied parameter '{name}': expression {expr[:60]!r}"
     if len(expr) > TIED_MAX_LENGTH:
         raise CalibrationError(f"{where} is longer than {TIED_MAX_LENGTH} characters")
@@ -176,8 +206,6 @@ def check_tied_expression(name: str, expr: str, parameters) -> None:
 
 def check_calibration_name(name) -> None:
     """A calibration's name names its archive groups (``calibration/<name>``): one plain name."""
-    from .io.archive import check_group_name
-
     if not isinstance(name, str) or "/" in name or not name.strip():
         raise CalibrationError(f"calibration name {name!r}: give one plain name (no '/'), e.g. 'cli'")
     try:
@@ -186,17 +214,17 @@ def check_calibration_name(name) -> None:
         raise CalibrationError(str(exc)) from None
 
 
-def _errors_argument(errors: str, on_ill_posed: str | None) -> str:
-    """``errors`` validated (``"raise"`` or ``"flag"``, as the models spell it); ``on_ill_posed`` is its
-    deprecated spelling."""
-    if on_ill_posed is not None:
-        warnings.warn(
-            "calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-        errors = on_ill_posed
-    return check_errors(errors, "calibrate", CalibrationError)
+def _from_on_ill_posed(errors: Errors, on_ill_posed: Errors | None) -> Errors:
+    """``errors``, or ``on_ill_posed`` (its deprecated spelling, with a DeprecationWarning) when given;
+    checked by :func:`triaxds.exceptions.check_errors` in :func:`calibrate`."""
+    if on_ill_posed is None:
+        return errors
+    warnings.warn(
+        "calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    return on_ill_posed
 
 
 def shear_to_bulk_ratio(nu: float = POISSON_RATIO) -> float:
@@ -292,8 +320,6 @@ def _curve_values(ds: xr.Dataset, i: int, name: str) -> np.ndarray | None:
 def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
     """The tests of ``data`` to calibrate on: ``tests`` (test_id values or integer positions) and/or
     coordinate selectors (``Cu=...``, ``confinement=...``, ``drainage=...``)."""
-    from .schema import sel_tests
-
     if not isinstance(data, xr.Dataset) or TEST_DIM not in data.dims:
         raise CalibrationError("calibration data must be a tests dataset (schema triaxds-1.1)")
     ds = data
@@ -315,8 +341,6 @@ def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
         ds = ds.isel({TEST_DIM: idx})
     if ds.sizes[TEST_DIM] == 0:
         raise CalibrationError("no tests selected for the calibration" + (f" (selectors {keys})" if keys else ""))
-    from .schema import test_types
-
     types = test_types(ds)
     other = np.flatnonzero(types != "triaxial_compression")
     if other.size:
@@ -329,20 +353,38 @@ def select_tests(data: xr.Dataset, tests=None, **keys) -> xr.Dataset:
     return ds
 
 
-def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
-    ids = [str(x) for x in ds["test_id"].values]
-    drn = [str(x) for x in ds["drainage"].values]
+def _curves_per_drainage(curves) -> dict[str, tuple[str, ...]]:
+    """The curve names fitted on each drainage: :data:`DEFAULT_CURVES`, one list for every test, or a
+    ``{drainage: names}`` mapping over the defaults.
+
+    Parameters
+    ----------
+    curves : None, a curve name, a list of names, or ``{"drained": [...], "undrained": [...]}``
+
+    Returns
+    -------
+    dict
+        ``{drainage: (curve, ...)}`` for ``drained`` and ``undrained``
+    """
+
+    def names(v) -> tuple[str, ...]:
+        return (v,) if isinstance(v, str) else tuple(v)
+
     if curves is None:
-        per = dict(DEFAULT_CURVES)
-    elif isinstance(curves, dict):
-        unknown = sorted(set(curves) - set(ALLOWED_CURVES))
-        if unknown:
-            raise CalibrationError(f"curves: unknown drainage {unknown} (use {sorted(ALLOWED_CURVES)})")
-        per = {**DEFAULT_CURVES, **{k: tuple([v] if isinstance(v, str) else v) for k, v in curves.items()}}
-    else:
-        c = tuple([curves] if isinstance(curves, str) else curves)
-        per = {"drained": c, "undrained": c}
-    w_curve, w_test = {}, {}
+        return dict(DEFAULT_CURVES)
+    if not isinstance(curves, dict):
+        return {"drained": names(curves), "undrained": names(curves)}
+    unknown = sorted(set(curves) - set(ALLOWED_CURVES))
+    if unknown:
+        raise CalibrationError(f"curves: unknown drainage {unknown} (use {sorted(ALLOWED_CURVES)})")
+    return {**DEFAULT_CURVES, **{k: names(v) for k, v in curves.items()}}
+
+
+def _curve_and_test_weights(weights, ids: list[str]) -> tuple[dict[str, float], dict[str, float]]:
+    """``weights`` split into ``({curve: w}, {test_id: w})``; each key a curve or a selected test, each
+    weight positive and finite."""
+    w_curve: dict[str, float] = {}
+    w_test: dict[str, float] = {}
     for k, v in (weights or {}).items():
         if k in _UNITS:
             w_curve[k] = float(v)
@@ -352,43 +394,109 @@ def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
             raise CalibrationError(f"weights: {k!r} is neither a curve ({sorted(_UNITS)}) nor a selected test ({ids})")
         if not (math.isfinite(float(v)) and float(v) > 0):
             raise CalibrationError(f"weights: weight of {k!r} must be positive, got {v!r}")
+    return w_curve, w_test
+
+
+def _check_test_can_be_fitted(tid: str, drainage: str, e0: float, names: tuple[str, ...]) -> None:
+    """A test is calibrated on when its drainage has allowed curves, its e0 is known (the model starts from
+    it) and at least one curve is chosen for its drainage."""
+    if drainage not in ALLOWED_CURVES:
+        raise CalibrationError(f"test {tid!r}: drainage {drainage!r} cannot be calibrated on")
+    if not np.isfinite(e0):
+        raise CalibrationError(f"test {tid!r}: e0 is NaN; the model needs the void ratio at the start")
+    if not names:
+        raise CalibrationError(f"test {tid!r}: no curve chosen for {drainage} tests")
+
+
+def _data_curve(ds: xr.Dataset, i: int, name: str, drainage: str, weight: float) -> _Curve:
+    """The data curve ``name`` of test ``i`` against eps_a: its finite samples (at least 3) and its range
+    (max - min, positive: the residuals are normalised by it)."""
+    tid = str(ds["test_id"].values[i])
+    if name not in ALLOWED_CURVES[drainage]:
+        raise CalibrationError(
+            f"test {tid!r}: curve {name!r} cannot be fitted on a {drainage} test "
+            f"(allowed: {list(ALLOWED_CURVES[drainage])})"
+        )
+    y = _curve_values(ds, i, name)
+    if y is None:
+        raise CalibrationError(f"test {tid!r} has no curve {name!r} (variables: {sorted(map(str, ds.data_vars))})")
+    eps_all = np.asarray(ds["eps_a"].values[i], dtype=float)
+    ok = np.isfinite(y) & np.isfinite(eps_all)
+    if ok.sum() < 3:
+        raise CalibrationError(f"test {tid!r}: curve {name!r} has {int(ok.sum())} finite samples (need 3)")
+    eps, yy = eps_all[ok], y[ok]
+    rng = float(np.max(yy) - np.min(yy))
+    if not rng > 0:
+        raise CalibrationError(
+            f"test {tid!r}: curve {name!r} is constant; it cannot be normalised by its range (choose other curves)"
+        )
+    return _Curve(i, name, eps, yy, rng, weight)
+
+
+def _build_curves(ds: xr.Dataset, curves, weights) -> list[_Curve]:
+    """The data curves of a calibration, test by test in the order of ``ds``, each with its weight
+    w_iv = w(curve) w(test) (module docstring).
+
+    Parameters
+    ----------
+    ds : the selected tests
+    curves : the curves to fit (:func:`_curves_per_drainage`)
+    weights : ``{curve: w}`` and/or ``{test_id: w}`` (default 1)
+
+    Returns
+    -------
+    list of _Curve
+    """
+    ids = [str(x) for x in ds["test_id"].values]
+    drn = [str(x) for x in ds["drainage"].values]
+    per = _curves_per_drainage(curves)
+    w_curve, w_test = _curve_and_test_weights(weights, ids)
     out = []
-    for i in range(ds.sizes[TEST_DIM]):
-        if drn[i] not in ALLOWED_CURVES:
-            raise CalibrationError(f"test {ids[i]!r}: drainage {drn[i]!r} cannot be calibrated on")
-        if not np.isfinite(float(ds["e0"].values[i])):
-            raise CalibrationError(f"test {ids[i]!r}: e0 is NaN; the model needs the void ratio at the start")
-        names = per[drn[i]]
-        if not names:
-            raise CalibrationError(f"test {ids[i]!r}: no curve chosen for {drn[i]} tests")
-        eps_all = np.asarray(ds["eps_a"].values[i], dtype=float)
-        for name in names:
-            if name not in ALLOWED_CURVES[drn[i]]:
-                raise CalibrationError(
-                    f"test {ids[i]!r}: curve {name!r} cannot be fitted on a {drn[i]} test "
-                    f"(allowed: {list(ALLOWED_CURVES[drn[i]])})"
-                )
-            y = _curve_values(ds, i, name)
-            if y is None:
-                raise CalibrationError(f"test {ids[i]!r} has no curve {name!r} (variables: {sorted(ds.data_vars)})")
-            ok = np.isfinite(y) & np.isfinite(eps_all)
-            if ok.sum() < 3:
-                raise CalibrationError(f"test {ids[i]!r}: curve {name!r} has {int(ok.sum())} finite samples (need 3)")
-            eps, yy = eps_all[ok], y[ok]
-            rng = float(np.max(yy) - np.min(yy))
-            if not rng > 0:
-                raise CalibrationError(
-                    f"test {ids[i]!r}: curve {name!r} is constant; it cannot be normalised "
-                    "by its range (choose other curves)"
-                )
-            out.append(_Curve(i, name, eps, yy, rng, w_curve.get(name, 1.0) * w_test.get(ids[i], 1.0)))
+    for i, (tid, drainage) in enumerate(zip(ids, drn)):
+        _check_test_can_be_fitted(tid, drainage, float(ds["e0"].values[i]), per.get(drainage, ()))
+        for name in per[drainage]:
+            out.append(_data_curve(ds, i, name, drainage, w_curve.get(name, 1.0) * w_test.get(tid, 1.0)))
     return out
+
+
+#: a simulation that ends within this strain of a data sample reaches it (the rounding of its last increment)
+_END_STRAIN_ATOL = 1e-12
+
+
+def _on_data_strains(eps_sim, values, eps_data) -> np.ndarray:
+    """A simulated curve at the data's axial strains, by :func:`triaxds.compare.resample`.
+
+    Below the simulation's first strain the curve holds its first value (a record that starts at a
+    slightly negative strain); a data strain within :data:`_END_STRAIN_ATOL` of its last one takes its last
+    value (the last increment's rounding); beyond that the model ended the test (it liquefied): NaN.
+
+    Parameters
+    ----------
+    eps_sim : simulated axial strains [1], increasing (NaN samples ignored)
+    values : the simulated curve at ``eps_sim`` (NaN samples ignored)
+    eps_data : the data's axial strains [1]
+
+    Returns
+    -------
+    numpy.ndarray
+        the curve at ``eps_data``; all NaN when fewer than two simulated samples are finite
+    """
+    x = np.asarray(eps_sim, dtype=float)
+    y = np.asarray(values, dtype=float)
+    eps = np.asarray(eps_data, dtype=float)
+    good = np.isfinite(x) & np.isfinite(y)
+    if good.sum() < 2:
+        return np.full(eps.shape, np.nan)
+    first, last = x[good][0], x[good][-1]
+    # only the strains beyond the simulation's end (with the tolerance) stay outside resample's range
+    reached = eps <= last + _END_STRAIN_ATOL
+    return resample(x, y, np.where(reached, np.clip(eps, first, last), eps))
 
 
 class _Problem:
     """Residuals of one calibration: the selected tests, their curves and the batch integration."""
 
-    def __init__(self, model, ds: xr.Dataset, curves, weights, n_increments: int, options: dict):
+    def __init__(self, model, ds: xr.Dataset, curves, weights, n_increments: int, options: dict | None):
         self.model = model
         self.ds = ds
         self.ids = [str(x) for x in ds["test_id"].values]
@@ -436,19 +544,12 @@ class _Problem:
         self.n_model_evals += 1
         if self.bar is not None:
             self.bar.update(1)
-        res = []
-        for c in self.curves:
-            if c.test in failed:
-                res.append(np.full(c.eps.size, np.nan))
-                continue
-            s = sims[c.test]
-            x, y = s["eps_a"], s[c.name]
-            good = np.isfinite(x) & np.isfinite(y)
-            v = np.interp(c.eps, x[good], y[good]) if good.sum() >= 2 else np.full(c.eps.size, np.nan)
-            if good.sum() >= 2:
-                v[c.eps > x[good][-1] + 1e-12] = np.nan  # liquefied before this strain
-            res.append(v)
-        return res
+        return [
+            np.full(c.eps.size, np.nan)
+            if c.test in failed
+            else _on_data_strains(sims[c.test]["eps_a"], sims[c.test][c.name], c.eps)
+            for c in self.curves
+        ]
 
     def residual_from_sims(self, sims) -> np.ndarray:
         r = np.empty(self.ndata)
@@ -496,10 +597,10 @@ class CalibrationResult(Result):
     """
 
     name: str
-    model: object
-    params: object
-    initial_params: object
-    minimizer_result: object
+    model: Any
+    params: Any
+    initial_params: Any
+    minimizer_result: Any
     simulated: xr.Dataset | None
     metrics: xr.Dataset
     success: bool
@@ -517,10 +618,10 @@ class CalibrationResult(Result):
     tests: list
     normalisation: str
     ill_posed: list = field(default_factory=list)
-    posterior: object = None
+    posterior: Any = None
     #: what the caller recorded about the calibration (the recipe: ``csl_source``, ``calibration_test``)
     notes: dict = field(default_factory=dict)
-    _problem: object = field(default=None, repr=False)
+    _problem: Any = field(default=None, repr=False)
 
     # ------------------------------------------------------------------ the Result interface
     @property
@@ -534,12 +635,10 @@ class CalibrationResult(Result):
         return {("calibration", self.name): self.minimizer_result}
 
     @property
-    def group(self) -> str:  # type: ignore[override]
+    def group(self) -> str:
         return f"calibration/{self.name}"
 
     def _html_extra(self) -> str:
-        import html
-
         state = "well posed" if self.success else "ILL-POSED: " + self.message
         return (
             f"<p>{html.escape(self.model.source)} on {len(self.tests)} test(s): {html.escape(state)}; cost "
@@ -578,8 +677,6 @@ class CalibrationResult(Result):
 
     def report(self) -> str:
         """lmfit's fit report plus the per-test metrics."""
-        import lmfit
-
         lines = [
             f"calibration {self.name!r} of {self.model.source} on {len(self.tests)} test(s): "
             f"{'success' if self.success else 'ILL-POSED: ' + self.message}",
@@ -587,13 +684,7 @@ class CalibrationResult(Result):
             f"{self.elapsed_s:.2f} s",
             lmfit.fit_report(self.minimizer_result),
         ]
-        m = self.metrics
-        for k in range(m.sizes["fit"]):
-            lines.append(
-                f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s}: NRMSE "
-                f"{float(m['nrmse_initial'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}"
-            )
-        return "\n".join(lines)
+        return "\n".join(lines + _nrmse_lines(self.metrics, "nrmse_initial", ""))
 
     # ------------------------------------------------------------------ serialisation
     def _doc(self) -> dict:
@@ -613,8 +704,7 @@ class CalibrationResult(Result):
             "n_increments": int(self.n_increments),
             **{k: str(v) for k, v in self.notes.items()},
         }
-        bad = [k for k in self.varied if any(f"'{k}'" in m and "not determined" in m for m in self.ill_posed)]
-        bad += [k for k, expr in self.tied.items() if any(b in expr for b in bad)]
+        bad = self.undetermined
         if bad:
             cal["not_determined"] = bad  # their values in [parameters] are the fit's, not results
         choices = {
@@ -627,8 +717,6 @@ class CalibrationResult(Result):
     def to_toml(self, path=None) -> str:
         """TOML of the calibrated parameters (``[parameters]``, ``[units]``, ``[model_options]``,
         ``[calibration]``); readable by ``CuParameters.from_toml`` / ``IgParameters.from_toml``."""
-        import tomli_w
-
         text = tomli_w.dumps(self._doc())
         if path is not None:
             write_text(path, text)  # atomic: a full disk never truncates the previous file
@@ -650,36 +738,11 @@ class CalibrationResult(Result):
         ``n_points``, ``weight``; fit statistics ``cost``, ``cost_initial``, ``chisqr``, ``redchi``,
         ``aic``, ``bic``, ``nfev``, ``success``.
         """
-        spec = type(self.params).spec()
-        res = self.minimizer_result
-        data = {}
+        data: dict[str, Any] = {}
         err = self.stderr
         for k, v in self.params.to_dict().items():
-            s = spec[k]
-            lo, hi = self.bounds.get(k, (np.nan, np.nan))
             # units and long_name: the model's parameter registry, through the group registry (apply_group_cf)
-            attrs = {
-                "varied": int(k in self.varied),
-                "tied": self.tied.get(k, ""),
-                "fixed_by_user": int(k in self.fixed),
-                "lower_bound": float(lo),
-                "upper_bound": float(hi),
-            }
-            if s.get("equation"):
-                attrs["equation"] = s["equation"]
-            if k in self.varied or k in self.tied:
-                why = [m for m in self.ill_posed if f"'{k}'" in m and ("not determined" in m or "undefined" in m)]
-                if k in self.tied:  # a tied parameter follows the parameters of its expression
-                    why = [
-                        m
-                        for m in self.ill_posed
-                        for u in self.varied
-                        if u in self.tied[k] and f"'{u}'" in m and "not determined" in m
-                    ]
-                attrs["determined"] = int(not why)
-                if why:
-                    attrs["not_determined"] = "; ".join(why)
-            data[k] = ((), float(v), attrs)
+            data[k] = ((), float(v), self._parameter_attrs(k))
             data[f"{k}_stderr"] = ((), float(err.get(k, np.nan)))
             data[f"{k}_initial"] = ((), float(getattr(self.initial_params, k)))
         names = list(self.varied)
@@ -687,6 +750,60 @@ class CalibrationResult(Result):
         m = self.metrics
         for k in ("nrmse", "nrmse_initial", "n_points", "weight"):
             data[k] = m[k]
+        data.update({k: ((), v) for k, v in self._fit_statistics().items()})
+        coords: dict[str, Any] = {
+            "param": ("param", np.asarray(names, dtype=str)),
+            "param_b": ("param_b", np.asarray(names, dtype=str)),
+        }
+        coords.update({k: m[k].variable for k in ("test_id", "curve")})
+        ds = xr.Dataset(data, coords=coords)
+        ds.attrs = self._dataset_attrs()
+        return apply_group_cf(ds, "calibration")
+
+    def _parameter_attrs(self, k: str) -> dict:
+        """The attributes of parameter ``k`` in :meth:`to_dataset` (its role, bounds, equation and, for a
+        varied or tied one, whether the data determine it); units and long_name come from the registry."""
+        lo, hi = self.bounds.get(k, (np.nan, np.nan))
+        attrs: dict[str, Any] = {
+            "varied": int(k in self.varied),
+            "tied": self.tied.get(k, ""),
+            "fixed_by_user": int(k in self.fixed),
+            "lower_bound": float(lo),
+            "upper_bound": float(hi),
+        }
+        equation = type(self.params).spec()[k].get("equation")
+        if equation:
+            attrs["equation"] = equation
+        if k in self.varied or k in self.tied:
+            why = self._undetermined_reasons(k)
+            attrs["determined"] = int(not why)
+            if why:
+                attrs["not_determined"] = "; ".join(why)
+        return attrs
+
+    def _undetermined_reasons(self, k: str) -> list[str]:
+        """Why the fitted or tied parameter ``k`` is not determined: the problems naming it (not determined, or
+        its standard error undefined); for a tied one, the problems of the varied parameters its expression uses."""
+        if k in self.tied:  # a tied parameter follows the parameters of its expression
+            return [
+                m
+                for m in self.ill_posed
+                for u in self.varied
+                if u in self.tied[k] and f"'{u}'" in m and "not determined" in m
+            ]
+        return [m for m in self.ill_posed if f"'{k}'" in m and ("not determined" in m or "undefined" in m)]
+
+    @property
+    def undetermined(self) -> list[str]:
+        """The varied parameters the data do not determine (standard error above the value), then the tied
+        ones whose expression uses one of them: their values are the fit's, not results."""
+        bad = [k for k in self.varied if any(f"'{k}'" in m and "not determined" in m for m in self.ill_posed)]
+        return bad + [k for k, expr in self.tied.items() if any(b in expr for b in bad)]
+
+    def _fit_statistics(self) -> dict[str, Any]:
+        """The scalar statistics of :meth:`to_dataset`: cost, lmfit's chi-square, reduced chi-square (NaN
+        without degrees of freedom), AIC, BIC, the evaluations, the residuals and the success flag."""
+        res = self.minimizer_result
         stats = {
             "cost": self.cost,
             "cost_initial": self.cost_initial,
@@ -695,18 +812,16 @@ class CalibrationResult(Result):
             "aic": float(res.aic),
             "bic": float(res.bic),
         }
-        for k, v in stats.items():
-            data[k] = ((), float(v))
-        data["nfev"] = ((), np.int64(self.nfev))
-        data["n_data"] = ((), np.int64(res.ndata))
-        data["success"] = ((), np.int8(self.success))
-        coords = {
-            "param": ("param", np.asarray(names, dtype=str)),
-            "param_b": ("param_b", np.asarray(names, dtype=str)),
+        return {
+            **{k: float(v) for k, v in stats.items()},
+            "nfev": np.int64(self.nfev),
+            "n_data": np.int64(res.ndata),
+            "success": np.int8(self.success),
         }
-        coords.update({k: m[k].variable for k in ("test_id", "curve")})
-        ds = xr.Dataset(data, coords=coords)
-        ds.attrs = {
+
+    def _dataset_attrs(self) -> dict[str, Any]:
+        """The group attributes of :meth:`to_dataset`: the model (rebuildable), how it was fitted, the notes."""
+        return {
             "title": f"calibration {self.name} of {self.model.source}",
             "model": json.dumps(self.model.to_dict(), default=str),
             "model_source": self.model.source,
@@ -719,14 +834,11 @@ class CalibrationResult(Result):
             "reference": PAPER + ", 'Calibration of Model Constants'",
             **{k: str(v) for k, v in self.notes.items()},
         }
-        return apply_group_cf(ds, "calibration")
 
     def to_archive(self, path, group: str | None = None, *, force: bool = False):
         """Write :meth:`to_dataset` to ``/calibration/<name>`` (and the simulated tests to
         ``/simulations/calibration_<name>``) of the archive ``path`` (``force``: replace a group of another
         kind, :func:`triaxds.io.to_archive`)."""
-        from .io import to_archive
-
         group = (group or f"calibration/{self.name}").strip("/")
         out = {group: self.to_dataset()}
         if self.simulated is not None:
@@ -752,10 +864,6 @@ class CalibrationResult(Result):
         (``flatchain``: a pandas DataFrame of samples in the parameters' units) and stores it as
         ``posterior``.  Small defaults (300 steps, 4 walkers per parameter, burn 100): a few seconds.
         """
-        import lmfit
-
-        from ._optional import require
-
         require("emcee", "sampling the posterior of a calibration")
         prob = self._problem
         if prob is None:
@@ -767,7 +875,7 @@ class CalibrationResult(Result):
             return prob.residual(with_params(self.model, {k: p[k].value for k in varied + list(self.tied)}))
 
         # noise of the normalised residuals: start at their scatter at the optimum
-        r = np.asarray(self.minimizer_result.residual, float)
+        r = np.asarray(self.minimizer_result.residual, dtype=np.float64)
         sig = float(np.std(r)) if r.size and np.std(r) > 0 else 1e-3
         pars.add("__lnsigma", value=math.log(sig), min=math.log(sig) - 5.0, max=math.log(sig) + 5.0)
         nw = int(nwalkers or max(4 * (len(varied) + 1), 8))
@@ -819,37 +927,80 @@ def _influence(J, scales, varied) -> np.ndarray:
     return np.array([np.linalg.norm(J[:, j]) * scales[k] for j, k in enumerate(varied)])
 
 
-def _ill_posed_after(mres, J, scales, varied, bounds) -> list[str]:
-    problems = []
-    infl = _influence(J, scales, varied)
+def _without_influence(infl: np.ndarray) -> np.ndarray:
+    """Which scaled sensitivities are below :data:`INFLUENCE_RTOL` of the largest (all, when the largest is 0)."""
     top = float(np.max(infl)) if infl.size else 0.0
-    for j, k in enumerate(varied):
-        if not infl[j] > INFLUENCE_RTOL * top or top == 0.0:
-            problems.append(f"parameter '{k}' has no influence on the fitted curves at the optimum")
-    for k in varied:
-        p = mres.params[k]
-        if p.stderr is None or not np.isfinite(p.stderr) or p.stderr <= 0:
-            problems.append(f"standard error of '{k}' is undefined (singular or non-positive covariance)")
+    return np.array([not s > INFLUENCE_RTOL * top or top == 0.0 for s in infl], dtype=bool)
+
+
+def _stderr_defined(p) -> bool:
+    """An lmfit parameter's standard error is defined: finite and positive."""
+    return p.stderr is not None and bool(np.isfinite(p.stderr)) and p.stderr > 0
+
+
+def _no_influence_problems(J, scales: dict, varied: list[str]) -> list[str]:
+    """Parameters without influence on the fitted curves at the optimum."""
+    dead = _without_influence(_influence(J, scales, varied))
+    return [f"parameter '{k}' has no influence on the fitted curves at the optimum" for k, d in zip(varied, dead) if d]
+
+
+def _stderr_problems(mres, varied: list[str]) -> list[str]:
+    """Parameters whose standard error is undefined (a singular or non-positive covariance)."""
+    return [
+        f"standard error of '{k}' is undefined (singular or non-positive covariance)"
+        for k in varied
+        if not _stderr_defined(mres.params[k])
+    ]
+
+
+def _correlation_problems(mres, varied: list[str]) -> list[str]:
+    """Pairs of parameters whose correlation is non-finite or above :data:`CORRELATION_LIMIT`."""
+    problems = []
     for a_i, a in enumerate(varied):
         cor = mres.params[a].correl or {}
         for b in varied[a_i + 1 :]:
             c = cor.get(b)
             if c is not None and (not np.isfinite(c) or abs(c) > CORRELATION_LIMIT):
                 problems.append(f"parameters '{a}' and '{b}' are not separately identifiable (correlation {c:.6f})")
+    return problems
+
+
+def _determination_problems(mres, varied: list[str]) -> list[str]:
+    """Parameters not determined: a standard error larger than the value (the data do not fix its sign)."""
+    out = []
     for k in varied:
         p = mres.params[k]
         if p.stderr is not None and np.isfinite(p.stderr) and p.stderr > abs(p.value):
-            problems.append(
+            out.append(
                 f"parameter '{k}' is not determined: standard error {p.stderr:.3g} exceeds its value {p.value:.4g}"
             )
+    return out
+
+
+def _bound_problems(mres, varied: list[str], bounds: dict) -> list[str]:
+    """Parameters that ended within :data:`BOUND_RTOL` of the bound range on a bound."""
+    out = []
     for k in varied:
         lo, hi = bounds[k]
         v = mres.params[k].value
         span = (hi - lo) if np.isfinite(hi - lo) else max(abs(v), 1.0)
         for b, side in ((lo, "lower"), (hi, "upper")):
             if np.isfinite(b) and abs(v - b) <= BOUND_RTOL * span:
-                problems.append(f"parameter '{k}' ended on its {side} bound {b:g}: the bounds exclude the best fit")
-    return problems
+                out.append(f"parameter '{k}' ended on its {side} bound {b:g}: the bounds exclude the best fit")
+    return out
+
+
+def _ill_posed_after(mres, J, scales, varied, bounds) -> list[str]:
+    """What makes a finished fit ill-posed (module docstring), in this order: no influence at the optimum,
+    an undefined standard error, a pair not separately identifiable, a parameter not determined, a
+    parameter on a bound."""
+    return [
+        *_no_influence_problems(J, scales, varied),
+        *_stderr_problems(mres, varied),
+        *_correlation_problems(mres, varied),
+        *_determination_problems(mres, varied),
+        *_bound_problems(mres, varied, bounds),
+    ]
 
 
 def _fill_errors(mres, J, varied) -> None:
@@ -887,7 +1038,7 @@ def calibrate(
     simulate_result: bool = True,
     options: dict | None = None,
     progress: bool = False,
-    on_ill_posed: str | None = None,
+    on_ill_posed: Errors | None = None,
     **selectors,
 ) -> CalibrationResult:
     """Fit parameters of a model to tests by least squares (module docstring).
@@ -927,7 +1078,7 @@ def calibrate(
         ill-posed calibrations (module docstring), a model that fails at the starting or final values.
     """
     t0 = time.perf_counter()
-    errors = _errors_argument(errors, on_ill_posed)
+    policy = check_errors(_from_on_ill_posed(errors, on_ill_posed), "calibrate", CalibrationError)
     check_calibration_name(name)
     ds, mat = _calibration_tests(model, data, tests, selectors)
     varied, fixed, tied = _parameter_roles(model, vary, fixed, tied)
@@ -991,7 +1142,7 @@ def calibrate(
         ill_posed=problems,
         _problem=problem,
     )
-    _report_ill_posed(result, model.source, errors)
+    _report_ill_posed(result, model.source, policy)
     return result
 
 
@@ -1077,8 +1228,6 @@ def _varied_bounds(model, varied: list[str], bounds, start: dict) -> tuple[dict,
 
 def _progress_bar(problem, name: str):
     """A tqdm counter of the model evaluations, attached to the problem."""
-    from tqdm.auto import tqdm
-
     bar = tqdm(desc=f"calibrate {name}", unit="eval")
     problem.bar = bar
     return bar
@@ -1086,8 +1235,6 @@ def _progress_bar(problem, name: str):
 
 def _lmfit_parameters(varied: list[str], start: dict, tied: dict, bnds: dict):
     """Step 5: the lmfit Parameters: varied (bounded), held, and tied by expression."""
-    import lmfit
-
     pars = lmfit.Parameters()
     # varied first, in the caller's order: lmfit's var_names (the Jacobian's columns) follow it
     for k in varied:
@@ -1126,8 +1273,7 @@ def _starting_evaluation(problem, model_of, pars, source: str) -> tuple[list, fl
 def _screen_influence(problem, J0, scales: dict, varied: list[str]) -> None:
     """Step 7: refuse parameters without influence on the chosen curves at the starting values."""
     infl = _influence(J0, scales, varied)
-    top = float(infl.max())
-    dead = [k for k, s in zip(varied, infl) if not s > INFLUENCE_RTOL * top or top == 0.0]
+    dead = [k for k, d in zip(varied, _without_influence(infl)) if d]
     if dead:
         raise CalibrationError(
             f"parameter(s) {dead} have no influence on the chosen curves ({', '.join(sorted({c.name for c in problem.curves}))}) "
@@ -1140,7 +1286,6 @@ def _screen_influence(problem, J0, scales: dict, varied: list[str]) -> None:
 def _minimize(problem, model_of, pars, method: str, jac, scales: dict, varied: list[str], max_nfev):
     """Step 8: lmfit's minimisation of the residual (the analytic-by-difference Jacobian where the
     method takes one); an invalid parameter combination is a failed evaluation, not an error."""
-    import lmfit
 
     def resid(p):
         try:
@@ -1174,53 +1319,40 @@ def _diagnose(mres, J, scales: dict, varied: list[str], bnds: dict, simsf) -> li
     return problems
 
 
+def _registry_cf(name: str, part: str | None = None) -> dict[str, str]:
+    """``units`` (where it has any) and ``long_name`` of a variable calibration writes, from the group
+    registry (``data_schema/triaxds-1.1-groups.json``): the calibration group's own variables, or those of a
+    dataset described under it (``part``: ``"recipe_metrics"``, ``"isotropic_fit"``)."""
+    if part is None:
+        spec = group_variables("calibration")[name]
+    else:
+        spec = load_group_registry()["groups"]["calibration"][part]["variables"][name]
+    return {k: spec[k] for k in ("units", "long_name") if spec.get(k) is not None}
+
+
 def _calibration_metrics(problem, sims0, simsf) -> xr.Dataset:
     """Step 10: the NRMSE of every fitted curve, calibrated and at the starting values."""
     m_start, m_end = problem.metrics(sims0), problem.metrics(simsf)
-    fit = np.arange(len(problem.curves))
+    curves = problem.curves
+    values = {
+        "nrmse": m_end["nrmse"],
+        "nrmse_initial": m_start["nrmse"],
+        "n_points": np.array([c.eps.size for c in curves], np.int64),
+        "weight": np.array([c.weight for c in curves]),
+    }
+    coords = {
+        "fit": np.arange(len(curves)),
+        "test_id": np.array([problem.ids[c.test] for c in curves], dtype=str),
+        "curve": np.array([c.name for c in curves], dtype=str),
+    }
     return xr.Dataset(
-        {
-            "nrmse": (
-                ("fit",),
-                m_end["nrmse"],
-                {"units": "1", "long_name": "RMSE / data range of the curve, calibrated"},
-            ),
-            "nrmse_initial": (
-                ("fit",),
-                m_start["nrmse"],
-                {"units": "1", "long_name": "RMSE / data range of the curve, starting parameters"},
-            ),
-            "n_points": (
-                ("fit",),
-                np.array([c.eps.size for c in problem.curves], np.int64),
-                {"units": "1", "long_name": "data samples of the curve"},
-            ),
-            "weight": (
-                ("fit",),
-                np.array([c.weight for c in problem.curves]),
-                {"units": "1", "long_name": "weight w of the curve"},
-            ),
-        },
-        coords={
-            "fit": ("fit", fit, {"long_name": "fitted curve (test, curve)"}),
-            "test_id": (
-                "fit",
-                np.array([problem.ids[c.test] for c in problem.curves], dtype=str),
-                {"long_name": "test identifier"},
-            ),
-            "curve": (
-                "fit",
-                np.array([c.name for c in problem.curves], dtype=str),
-                {"long_name": "fitted variable (against eps_a)"},
-            ),
-        },
+        {k: (("fit",), v, _registry_cf(k)) for k, v in values.items()},
+        coords={k: ("fit", v, _registry_cf(k)) for k, v in coords.items()},
     )
 
 
 def _simulate_calibrated(fmodel, ds: xr.Dataset, n_increments: int, options) -> tuple[xr.Dataset | None, list[str]]:
     """Step 11: the calibrated tests simulated by :func:`triaxds.drivers.simulate`, or why not."""
-    from .drivers import simulate
-
     try:
         return simulate(fmodel, ds, n_increments=n_increments, **(options or {})), []
     except TriaxdsError as exc:
@@ -1235,7 +1367,7 @@ def _report_ill_posed(result, source: str, errors: str) -> None:
     msg = f"calibration {result.name!r} of {source} is ill-posed: " + "; ".join(problems) + _remedy(problems, result)
     if errors == "raise":
         exc = CalibrationError(msg)
-        exc.result = result
+        exc.result = result  # type: ignore[attr-defined]  # the finished result travels with the error (documented)
         raise exc
     warnings.warn(msg, CalibrationWarning, stacklevel=3)
 
@@ -1264,8 +1396,6 @@ def _recipe_test_types(data: xr.Dataset, isotropic):
     ``isotropic`` may name an ``isotropic_compression`` test of ``data`` (e.g. the consolidation stage of
     the calibration specimen, ``"T1/consolidation"``); the recipe's other steps use the triaxial
     compression tests only (the others are named in the note)."""
-    from .schema import select_test_types, test_types
-
     types = test_types(data)
     ids = [str(x) for x in data["test_id"].values]
     if isinstance(isotropic, str):
@@ -1308,16 +1438,7 @@ def fit_isotropic(
         ``.dataset``: the fitted parameters (``K0``, ``n`` ...) and their ``_stderr`` with the model's
         units and long names, ``chisqr``, ``nfev``; ``.lmfit``: ``{("isotropic",): MinimizerResult}``.
     """
-    import lmfit
-
-    p = np.asarray(p, float)
-    ev = np.asarray(eps_v, float)
-    ok = np.isfinite(p) & np.isfinite(ev)
-    p, ev = p[ok], ev[ok]
-    if p.size < 3 or not (np.ptp(p) > 0) or not (ev.max() > 0):
-        raise CalibrationError("isotropic test: need >= 3 samples with increasing p' and eps_v > 0")
-    order = np.argsort(ev)
-    p, ev = p[order], ev[order]
+    p, ev = _isotropic_record(p, eps_v)
     names = [resolve_name(v, model) for v in vary]
     pars = lmfit.Parameters()
     for k in names:
@@ -1328,19 +1449,8 @@ def fit_isotropic(
 
     def resid(pp):
         m = with_params(model, {k: pp[k].value for k in names})
-        try:
-            out = m.integrate_batch(
-                "isotropic",
-                Cu=Cu,
-                confinement=float(p[0]),
-                e0=e0,
-                eps_max=float(ev.max()) / 3.0,
-                n_increments=n_increments,
-                errors="raise",
-            )
-        except ModelError:
-            return np.full(p.size, FAIL_RESIDUAL)
-        return (np.interp(ev, out["eps_v"][0], out["p"][0]) - p) / rng
+        sim = _isotropic_pressure(m, p, ev, e0=e0, Cu=Cu, n_increments=n_increments)
+        return np.full(p.size, FAIL_RESIDUAL) if sim is None else (sim - p) / rng
 
     res = lmfit.minimize(
         resid,
@@ -1349,8 +1459,61 @@ def fit_isotropic(
         x_scale=np.array([abs(pars[k].value) or 1.0 for k in names]),
         diff_step=1e-4,
     )
+    return FitResult(_isotropic_dataset(model, res, names, e0=e0, Cu=Cu), {("isotropic",): res})
+
+
+def _isotropic_record(p, eps_v) -> tuple[np.ndarray, np.ndarray]:
+    """The finite samples of an isotropic compression record, sorted by eps_v.
+
+    Parameters
+    ----------
+    p : mean effective stress p' [kPa]
+    eps_v : volumetric strain [1], from the start of the record
+
+    Returns
+    -------
+    (p, eps_v)
+        at least 3 samples, p' not constant and eps_v reaching above 0
+    """
+    p = np.asarray(p, float)
+    ev = np.asarray(eps_v, float)
+    ok = np.isfinite(p) & np.isfinite(ev)
+    p, ev = p[ok], ev[ok]
+    if p.size < 3 or not (np.ptp(p) > 0) or not (ev.max() > 0):
+        raise CalibrationError("isotropic test: need >= 3 samples with increasing p' and eps_v > 0")
+    order = np.argsort(ev)
+    return p[order], ev[order]
+
+
+def _isotropic_pressure(
+    model, p: np.ndarray, ev: np.ndarray, *, e0: float, Cu: float, n_increments: int
+) -> np.ndarray | None:
+    """p' [kPa] of the model's ``"isotropic"`` loading from p'0 = ``p[0]`` at the strains ``ev`` of the record;
+    None where the model fails (a failed evaluation).
+
+    The simulated curve is interpolated by ``np.interp``, which holds its end values: the residual must stay
+    finite (lmfit's ``nan_policy``), where :func:`triaxds.compare.resample` would give NaN outside it.
+    """
+    try:
+        out = model.integrate_batch(
+            "isotropic",
+            Cu=Cu,
+            confinement=float(p[0]),
+            e0=e0,
+            eps_max=float(ev.max()) / 3.0,
+            n_increments=n_increments,
+            errors="raise",
+        )
+    except ModelError:
+        return None
+    return np.interp(ev, out["eps_v"][0], out["p"][0])
+
+
+def _isotropic_dataset(model, res, names: list[str], *, e0: float, Cu: float) -> xr.Dataset:
+    """The dataset of :func:`fit_isotropic`: each fitted parameter and its standard error (units and long
+    name from the model's parameter registry), the chi-square and the evaluations (the group registry)."""
     spec = type(model.params).spec()
-    data: dict = {}
+    data: dict[str, Any] = {}
     for k in names:
         err = res.params[k].stderr
         data[k] = ((), float(res.params[k].value), {"units": spec[k]["units"], "long_name": spec[k]["long_name"]})
@@ -1359,22 +1522,15 @@ def fit_isotropic(
             float(err) if err is not None else np.nan,
             {"units": spec[k]["units"], "long_name": f"standard error of the {spec[k]['long_name']}"},
         )
-    data["chisqr"] = (
-        (),
-        float(res.chisqr),
-        {"units": "1", "long_name": "chi-square of the residuals (p_sim - p)/range(p)"},
-    )
-    data["nfev"] = ((), np.int64(res.nfev), {"units": "1", "long_name": "model evaluations"})
-    ds = xr.Dataset(
-        data,
-        attrs={
-            "title": f"{model.source} elasticity from an isotropic compression test",
-            "model_source": model.source,
-            "e0": float(e0),
-            "Cu": float(Cu),
-        },
-    )
-    return FitResult(ds, {("isotropic",): res})
+    data["chisqr"] = ((), float(res.chisqr), _registry_cf("chisqr", "isotropic_fit"))
+    data["nfev"] = ((), np.int64(res.nfev), _registry_cf("nfev", "isotropic_fit"))
+    attrs = {
+        "title": f"{model.source} elasticity from an isotropic compression test",
+        "model_source": model.source,
+        "e0": float(e0),
+        "Cu": float(Cu),
+    }
+    return xr.Dataset(data, attrs=attrs)
 
 
 @dataclass
@@ -1396,12 +1552,12 @@ class RecipeResult(Result):
     ``critical_states``: theirs (None when the CSL was given).
     """
 
-    model: object
-    params: object
+    model: Any
+    params: Any
     calibration: CalibrationResult
     steps: list
-    csl_fit: object
-    isotropic_fit: object
+    csl_fit: Any
+    isotropic_fit: Any
     prediction: xr.Dataset
     start_prediction: xr.Dataset
     metrics: xr.Dataset
@@ -1415,7 +1571,7 @@ class RecipeResult(Result):
 
     def plot(self, **kwargs):
         """The recipe step by step, one panel a step (:func:`triaxds.figures.plot_recipe`)."""
-        from .figures import plot_recipe
+        from .figures import plot_recipe  # matplotlib: loaded only to draw
 
         return plot_recipe(self, **kwargs)
 
@@ -1436,14 +1592,12 @@ class RecipeResult(Result):
         return out
 
     @property
-    def group(self) -> str:  # type: ignore[override]
+    def group(self) -> str:
         return self.calibration.group
 
     def to_archive(self, path, group: str | None = None, *, force: bool = False):
         """Write the calibration (``/calibration/<name>``), the prediction of every test
         (``/simulations/<name>_prediction``) and its comparison with the data (``/comparison_<name>``)."""
-        from .io import to_archive
-
         name = self.calibration.name
         out = {(group or self.group).strip("/"): self.dataset, f"simulations/{name}_prediction": self.prediction}
         if self.comparison is not None:
@@ -1451,19 +1605,24 @@ class RecipeResult(Result):
         return to_archive(out, path, force=force)
 
     def _html_extra(self) -> str:
-        import html
-
         return "<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in self.steps) + "</ul>"
 
     def report(self) -> str:
         lines = ["paper recipe (Calibration of Model Constants):"] + [f"  {s}" for s in self.steps]
-        m = self.metrics
-        for k in range(m.sizes["fit"]):
-            lines.append(
-                f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s} ({m['role'].values[k]}): "
-                f"NRMSE start {float(m['nrmse_start'].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}"
-            )
-        return "\n".join(lines)
+        return "\n".join(lines + _nrmse_lines(self.metrics, "nrmse_start", "start "))
+
+
+def _nrmse_lines(m: xr.Dataset, start: str, label: str) -> list[str]:
+    """One report line per fitted curve of a metrics dataset: test, curve (and its role in a recipe), the
+    NRMSE of the starting set (variable ``start``, shown after ``label``) and of the calibrated one."""
+    lines = []
+    for k in range(m.sizes["fit"]):
+        role = f" ({m['role'].values[k]})" if "role" in m.variables else ""
+        lines.append(
+            f"  {m['test_id'].values[k]:>20s} {m['curve'].values[k]:>6s}{role}: NRMSE {label}"
+            f"{float(m[start].values[k]):.4f} -> {float(m['nrmse'].values[k]):.4f}"
+        )
+    return lines
 
 
 def _curve_metrics(data: xr.Dataset, sim: xr.Dataset, curves=None) -> tuple[list, list, np.ndarray]:
@@ -1471,11 +1630,7 @@ def _curve_metrics(data: xr.Dataset, sim: xr.Dataset, curves=None) -> tuple[list
     cv = _build_curves(data, curves, None)
     out = []
     for c in cv:
-        x = np.asarray(sim["eps_a"].values[c.test], float)
-        y = _curve_values(sim, c.test, c.name)
-        good = np.isfinite(x) & np.isfinite(y)
-        v = np.interp(c.eps, x[good], y[good])
-        v[c.eps > x[good][-1] + 1e-12] = np.nan
+        v = _on_data_strains(sim["eps_a"].values[c.test], _curve_values(sim, c.test, c.name), c.eps)
         out.append(math.sqrt(np.mean((v - c.y) ** 2)) / c.range if np.isfinite(v).all() else np.nan)
     ids = [str(x) for x in data["test_id"].values]
     return [ids[c.test] for c in cv], [c.name for c in cv], np.array(out)
@@ -1483,8 +1638,6 @@ def _curve_metrics(data: xr.Dataset, sim: xr.Dataset, curves=None) -> tuple[list
 
 def _simulate_like(model, data, n_increments):
     """Simulated tests in the order of ``data`` (drivers.simulate merges duplicates; order restored)."""
-    from .drivers import simulate
-
     sim = simulate(model, data, n_increments=n_increments)
     sid = [str(x).rsplit(":", 1)[0] for x in sim["test_id"].values]
     ids = [str(x) for x in data["test_id"].values]
@@ -1514,8 +1667,6 @@ def choose_calibration_test(ds: xr.Dataset, pressure: float | None = None) -> tu
     lower middle of an even count), so that the other densities are predicted by interpolation rather
     than extrapolation (the paper, whose specimens were all loose, states no rule for density).
     """
-    from .presets import CALIBRATION_PRESSURE, PRESETS, canonical_material
-
     drn = np.array([str(x) for x in ds["drainage"].values])
     idx = np.flatnonzero(drn == "drained")
     if idx.size == 0:
@@ -1567,8 +1718,6 @@ _CSL_KEYS = {
 def csl_exponent(model) -> float:
     """The exponent xi of the model's Eq. 3 CSL: Model-Cu's attribute ``xi``; NorSand's parameter ``xi``
     (the paper's :data:`~triaxds.equations.XI_PAPER` for a semi-log NorSand CSL, which has none)."""
-    from .equations import XI_PAPER
-
     if hasattr(model, "xi"):
         return float(model.xi)
     xi = getattr(model.params, "xi", None)
@@ -1599,8 +1748,6 @@ def _csl_from_fit_dataset(ds: xr.Dataset, data: xr.Dataset, material: str) -> tu
     """CSL values from a fit dataset (fit_csl, fit_grading_law, fit_csl_joint; e.g. /fits/csl of an archive):
     the grading law of ``material``, or its Eq. 3 fit of the data's one grading, read by
     :meth:`~triaxds.csl.CriticalStateLine.from_fit`; a fit with any value not determined is refused."""
-    from .csl import CriticalStateLine
-
     if "material" in ds.dims:
         mats = [str(m) for m in ds["material"].values]
         if material not in mats:
@@ -1645,9 +1792,6 @@ def _phi_mu_from_measured_M(model, data, critical_states, include_all):
     sin phi_mu = 3M/(6 + M) (at critical state e = e_c, so phi_p = phi_pt = phi_mu, Eqs. 11-12).  The fit
     starts at that phi_mu and keeps it within M (1 -+ :data:`M_APPROACH`) -+ 2 standard errors; where the
     critical states do not determine M, phi_mu is fitted freely and the step says why."""
-    from .equations import friction_from_stress_ratio
-    from .recipes import M_band, measured_M
-
     if not hasattr(model.params, "phi_mu"):
         return model, None, "phi_mu: not a parameter of this model"
     m, err, why = measured_M(data, critical_states, include_all)
@@ -1670,8 +1814,6 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
     (:func:`_states_for_csl`) give the joint Eq. 3+4 fit over three or more gradings
     (:func:`_csl_of_gradings`) or the Eq. 3 fit of one grading (:func:`_csl_of_one_grading`).
     """
-    from .critical_state import extract_critical_state
-
     user, opts, told, given = _caller_csl(model, data, csl, material)
     if given is not None:
         return given
@@ -1695,8 +1837,6 @@ def _resolve_csl(model, data, csl, critical_states, include_all, material) -> tu
 def _caller_csl(model, data, csl, material):
     """The CSL the caller gives: (values given, options xi/p_at, source note, the whole step result or
     None when the critical states must supply the rest)."""
-    from .critical_state import FitResult
-
     if isinstance(csl, str):
         if csl != "start":
             raise CalibrationError(f"csl must be a mapping, a fit dataset or 'start', got {csl!r}")
@@ -1753,7 +1893,6 @@ def _states_for_csl(cs: xr.Dataset, include_all: bool, material: str) -> tuple[x
 def _csl_of_gradings(model, cs_ok, n_cu: int, how: str, xi0, pat0, opts: dict, material: str):
     """The joint Eq. 3+4 fit over three or more gradings; where Eq. 4b's lambda law is refused, the
     nested law with lambda independent of Cu, if its Eq. 4a is determined."""
-    from .critical_state import fit_csl_joint
 
     def joint(lambda_law):
         """(model, fit, not-determined reasons) of the joint fit, or the refusal as a message."""
@@ -1792,8 +1931,6 @@ def _csl_of_gradings(model, cs_ok, n_cu: int, how: str, xi0, pat0, opts: dict, m
 def _csl_of_one_grading(model, cs_ok, how: str, xi0, pat0, user: dict, opts: dict, told: str, material: str):
     """Eq. 3 of one grading: e_ref through the critical states with the caller's lambda (they must lie on
     one line), or e_ref and lambda fitted to three or more states over a factor 2 in p'."""
-    from .critical_state import fit_csl
-
     p = np.asarray(cs_ok["p_cs"].values, float)
     e = np.asarray(cs_ok["e_cs"].values, float)
     if "lam" in user:  # e_ref from the critical states with the caller's lambda
@@ -1862,7 +1999,7 @@ def calibrate_paper_recipe(
     errors: Errors = "raise",
     name: str = "paper_recipe",
     include_all: bool = False,
-    on_ill_posed: str | None = None,
+    on_ill_posed: Errors | None = None,
     **kwargs,
 ) -> RecipeResult:
     """The paper's calibration procedure for Model-Cu (module docstring, steps 1-4).
@@ -1911,8 +2048,6 @@ def calibrate_paper_recipe(
     start_model.material = mats[0]  # the calibrated set belongs to the data's material
     # (1) CSL: fitted to the data's critical states, or the caller's; never the starting set's unasked
     if critical_states is None and (csl is None or isinstance(csl, dict)):
-        from .critical_state import extract_critical_state
-
         critical_states = extract_critical_state(data)  # once, for the CSL step and for the measured M
     current, csl_source, csl_fit, steps = recipe.csl(start_model, data, csl, critical_states, include_all, mats[0])
     if type_note:
@@ -1939,7 +2074,7 @@ def calibrate_paper_recipe(
         tests=[ctest],
         curves=curves,
         n_increments=n_increments,
-        errors=_errors_argument(errors, on_ill_posed),
+        errors=_from_on_ill_posed(errors, on_ill_posed),  # calibrate checks it
         name=name,
         **kwargs,
     )
@@ -1984,12 +2119,12 @@ def _strength_phi_mu(model, data, critical_states, include_all, vary, kwargs):
 def recipe_for(model) -> Recipe:
     """The one-test recipe of ``model`` (by its ``source``; :mod:`triaxds.recipes`); a
     :class:`CalibrationError` names the models that have one."""
-    from . import recipes as r
-
     known = {
         "Model-Cu": Recipe(("G_p", "D", "phi_mu"), _resolve_csl, _strength_phi_mu, _elasticity_g0, "G0"),
-        "Model-Ig": Recipe(("a", "A", "k_R", "M"), r.csl_model_ig, r.strength_from_M("M"), _elasticity_g0, "G0"),
-        "NorSand": Recipe(("H0",), _resolve_csl, r.strength_norsand, r.elasticity_norsand, "Ir"),
+        "Model-Ig": Recipe(
+            ("a", "A", "k_R", "M"), recipes.csl_model_ig, recipes.strength_from_M("M"), _elasticity_g0, "G0"
+        ),
+        "NorSand": Recipe(("H0",), _resolve_csl, recipes.strength_norsand, recipes.elasticity_norsand, "Ir"),
     }
     source = getattr(model, "source", type(model).__name__)
     if source not in known:
@@ -1999,8 +2134,6 @@ def recipe_for(model) -> Recipe:
 
 def _recipe_start_model(model):
     """The starting model of the recipe: an instance, or a preset name (:func:`triaxds.models.registry.from_preset`)."""
-    from .models.registry import from_preset
-
     if isinstance(model, str):
         return from_preset(model)
     if isinstance(model, type):
@@ -2094,14 +2227,12 @@ def _recipe_calibration_test(data, calibration_test, calibration_pressure) -> tu
 def _calibration_step_text(cal, ctest) -> str:
     """The recipe's line for the one-test fit: each value, or why it is not determined."""
     vals = []
-    undetermined = [k for k in cal.varied if any(f"'{k}'" in m and "not determined" in m for m in cal.ill_posed)]
+    undetermined = cal.undetermined
     for k, v in cal.values.items():
-        if k in undetermined:
-            vals.append(f"{k} not determined")
-        elif k in cal.tied and any(u in cal.tied[k] for u in undetermined):
-            vals.append(f"{k} not determined (tied to {cal.tied[k]})")
-        else:
+        if k not in undetermined:
             vals.append(f"{k} = {v:.4g}")
+        else:
+            vals.append(f"{k} not determined" + (f" (tied to {cal.tied[k]})" if k in cal.tied else ""))
     return (
         f"test {ctest}: "
         + ", ".join(vals)
@@ -2130,31 +2261,14 @@ def _recipe_prediction(model, start, data, curves, n_increments, ctest):
     role = np.array(["calibration" if t == ctest else "prediction" for t in tid])
     status = np.array([status_of.get(t, "ok") for t in tid], dtype=str)
     nr = np.where(status == "ok", nr, np.nan)
+    coords = {"test_id": np.array(tid, dtype=str), "curve": np.array(cname, dtype=str), "role": role, "status": status}
     metrics = xr.Dataset(
-        {
-            "nrmse": (("fit",), nr, {"units": "1", "long_name": "RMSE / data range, calibrated set"}),
-            "nrmse_start": (
-                ("fit",),
-                nr0,
-                {"units": "1", "long_name": "RMSE / data range, starting set (with the recipe's CSL)"},
-            ),
-        },
-        coords={
-            "test_id": ("fit", np.array(tid, dtype=str), {"long_name": "test identifier"}),
-            "curve": ("fit", np.array(cname, dtype=str), {"long_name": "variable (against eps_a)"}),
-            "role": ("fit", role, {"long_name": "calibration test or prediction"}),
-            "status": ("fit", status, {"long_name": "prediction status: ok, or why the model ended the test"}),
-        },
+        {k: (("fit",), v, _registry_cf(k, "recipe_metrics")) for k, v in (("nrmse", nr), ("nrmse_start", nr0))},
+        coords={k: ("fit", v, _registry_cf(k, "recipe_metrics")) for k, v in coords.items()},
     )
-    comparison = None
-    try:
-        from .compare import compare
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            comparison = compare(data, pred)
-    except ImportError:
-        pass
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        comparison = compare(data, pred)
     return pred, start_pred, metrics, comparison
 
 
@@ -2220,10 +2334,6 @@ def load_model(path, *, material: str | None = None):
     ``material`` overrides the file's material.  A material that has no preset is simulated and
     calibrated from such a file alone (``triaxds simulate --params``).
     """
-    import tomllib
-
-    from .models.registry import get_model
-
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"{path}: parameter file not found")
@@ -2267,3 +2377,39 @@ def _replace_csl(model, vals: dict):
     new = copy.copy(model)
     new.params = type(model.params).from_dict(d)
     return new
+
+
+__all__ = [
+    "ALIASES",
+    "ALLOWED_CURVES",
+    "BOUND_RTOL",
+    "CALIBRATION_FIT",
+    "CORRELATION_LIMIT",
+    "CSL_SPREAD_LIMIT",
+    "DEFAULT_CURVES",
+    "DEFAULT_INCREMENTS",
+    "FAIL_RESIDUAL",
+    "INFLUENCE_RTOL",
+    "JAC_STEP",
+    "POISSON_RATIO",
+    "TIED_FUNCTIONS",
+    "TIED_MAX_LENGTH",
+    "CalibrationResult",
+    "CalibrationWarning",
+    "RecipeResult",
+    "calibrate",
+    "calibrate_paper_recipe",
+    "check_calibration_name",
+    "check_tied_expression",
+    "choose_calibration_test",
+    "csl_exponent",
+    "default_bounds",
+    "fit_isotropic",
+    "load_model",
+    "parameter_names",
+    "prediction_status",
+    "recipe_for",
+    "resolve_name",
+    "select_tests",
+    "shear_to_bulk_ratio",
+]

@@ -330,3 +330,20 @@ def critical_stress_ratio(model) -> float:
     """The model's M [1]: Model-Cu's and NorSand's ``M`` property, Model-Ig's parameter ``M``."""
     m = getattr(model, "M", None)
     return float(m if m is not None and not callable(m) else model.params.M)
+
+
+__all__ = [
+    "M_APPROACH",
+    "M_band",
+    "Recipe",
+    "critical_stress_ratio",
+    "critical_void_ratio",
+    "csl_model_ig",
+    "elasticity_norsand",
+    "measured_M",
+    "norsand_dilatancy",
+    "norsand_moduli",
+    "strength_from_M",
+    "strength_norsand",
+    "stress_dilatancy_step",
+]
