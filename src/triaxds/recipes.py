@@ -23,12 +23,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import xarray as xr
 
+from .critical_state import extract_critical_state, fit_M
+from .dilatancy import fit_state_dilatancy, fit_stress_dilatancy, peak_dilatancy
+from .equations import reference_volume_ig, specific_volume_csl_ig
 from .exceptions import CalibrationError, FitError, ModelError, TriaxdsError
+from .grading import grading_index
+from .models.ig_fits import fit_csl_ig
+from .models.norsand_eqs import bulk_to_shear_ratio, shear_modulus
 from .models.protocol import with_params
+from .results import FitResult
 
 #: relative shortfall of a finished record's stress ratio from M that the recipe allows a model's M for
 #: (2 standard errors are added): Model-Cu's hyperbolic hardening leaves eta 1.3 % below M at 30 % strain,
@@ -57,8 +65,6 @@ class Recipe:
 # ------------------------------------------------------------------------------------------------
 def measured_M(data, critical_states, include_all) -> tuple[float, float, str]:
     """(M, its standard error, '') of the data's critical states, or (nan, nan, why not)."""
-    from .critical_state import extract_critical_state, fit_M
-
     try:
         cs = extract_critical_state(data) if critical_states is None else critical_states
         m_fit = fit_M(cs, include_all=include_all).dataset.isel(material=0)
@@ -102,8 +108,6 @@ def strength_from_M(name: str):
 # ------------------------------------------------------------------------------------------------
 def norsand_moduli(model):
     """``p -> (G, K)`` [kPa] of NorSand's elasticity (Eq. 11 of :mod:`triaxds.models.norsand`)."""
-    from .models.norsand_eqs import bulk_to_shear_ratio, shear_modulus
-
     g_ref, m = model.params.elasticity(model.p_at)
     ratio = bulk_to_shear_ratio(float(model.params.nu))
 
@@ -117,8 +121,6 @@ def norsand_moduli(model):
 def norsand_dilatancy(model, data) -> xr.Dataset:
     """The peak states of the drained tests (:func:`triaxds.dilatancy.peak_dilatancy`, elastic strains
     removed with the model's moduli) with psi at D_min on the model's CSL."""
-    from .dilatancy import peak_dilatancy
-
     peaks = peak_dilatancy(data, moduli=norsand_moduli(model))
     cu = np.nan_to_num(np.asarray(peaks["Cu"].values, float), nan=1.0)
     e_c = np.array([float(model.critical_void_ratio(p, c)) for p, c in zip(peaks["p_Dmin"].values, cu)])
@@ -131,12 +133,12 @@ def strength_norsand(model, data, critical_states, include_all, vary, kwargs):
     eta_max = M_tc - (1 - N) D_min (:func:`stress_dilatancy_step`), chi_tc from the state-dilatancy plot
     D_min = chi_tc psi over the dilating tests.  A value the tests do not determine is kept from the
     starting set, and the step says why.  Returns (model, kwargs, step texts, the peak states)."""
-    from .dilatancy import fit_state_dilatancy
-
     m, err, why_m = measured_M(data, critical_states, include_all)
+    peaks: xr.Dataset | None
     try:
         peaks = norsand_dilatancy(model, data)
     except FitError as exc:
+        # no peak states: M_tc is the measured M where there is one, N and chi_tc stay the starting set's
         new = {} if why_m else {"M_tc": m}
         steps = [
             f"M_tc = {m:.4g} +- {err:.2g}: the measured critical stress ratio" if not why_m else f"M_tc kept ({why_m})"
@@ -145,18 +147,9 @@ def strength_norsand(model, data, critical_states, include_all, vary, kwargs):
         peaks = None
     else:
         new, steps = stress_dilatancy_step(model, peaks, m, err, why_m)
-        chi = fit_state_dilatancy(peaks["D_min"].values, peaks["psi_Dmin"].values)
-        if chi["not_determined"]:
-            steps.append(
-                f"chi_tc = {model.params.chi_tc:g} kept: D_min = chi_tc psi not determined ({chi['not_determined']})"
-            )
-        else:
-            new["chi_tc"] = chi["chi_tc"]
-            steps.append(
-                f"chi_tc = {chi['chi_tc']:.3g} +- {chi['chi_tc_stderr']:.2g} from D_min = chi_tc psi "
-                f"({chi['n_tests']} dilating test(s), psi on the recipe's CSL)"
-            )
-        peaks.attrs.update({f"chi_tc_{k}": v for k, v in chi.items()})
+        chi_new, chi_steps = _state_dilatancy_step(model, peaks)
+        new.update(chi_new)
+        steps += chi_steps
     try:
         model = with_params(model, new) if new else model
     except (ModelError, CalibrationError) as exc:
@@ -167,12 +160,26 @@ def strength_norsand(model, data, critical_states, include_all, vary, kwargs):
     return model, kwargs, steps, peaks
 
 
+def _state_dilatancy_step(model, peaks: xr.Dataset) -> tuple[dict[str, float], list[str]]:
+    """NorSand's chi_tc from the state-dilatancy plot D_min = chi_tc psi over the dilating tests (J&B Ch. 3),
+    or kept from the starting set where the plot does not determine it; the fit's statistics go into the
+    attributes of ``peaks``.  Returns (values, texts)."""
+    chi = fit_state_dilatancy(peaks["D_min"].values, peaks["psi_Dmin"].values)
+    peaks.attrs.update({f"chi_tc_{k}": v for k, v in chi.items()})
+    if chi["not_determined"]:
+        return {}, [
+            f"chi_tc = {model.params.chi_tc:g} kept: D_min = chi_tc psi not determined ({chi['not_determined']})"
+        ]
+    return {"chi_tc": chi["chi_tc"]}, [
+        f"chi_tc = {chi['chi_tc']:.3g} +- {chi['chi_tc_stderr']:.2g} from D_min = chi_tc psi "
+        f"({chi['n_tests']} dilating test(s), psi on the recipe's CSL)"
+    ]
+
+
 def stress_dilatancy_step(model, peaks, m, err, why_m) -> tuple[dict, list[str]]:
     """M_tc and N of NorSand from the peak states: J&B's free line eta_max = M_tc - (1 - N) D_min when it
     is determined and its M_tc agrees with the measured critical stress ratio (within :func:`M_band`);
     otherwise M_tc is the measured M and N the slope of the line through it.  Returns (values, texts)."""
-    from .dilatancy import fit_stress_dilatancy
-
     eta, dmin = peaks["eta_max"].values, peaks["D_min"].values
     free = fit_stress_dilatancy(eta, dmin)
     line = f"eta_max = M_tc - (1 - N) D_min over {free['n_tests']} drained test(s)"
@@ -213,10 +220,6 @@ def csl_model_ig(model, data, csl, critical_states, include_all, material):
     determine are held at the starting set's values, beta first, then dv, then p_ref, and the step says
     which.  ``csl``: a fit dataset or FitResult of fit_csl_ig / fit_vref_ig, ``"start"``, or a mapping of
     Eq. 13-14 values."""
-    from .critical_state import extract_critical_state
-    from .models.ig_fits import fit_csl_ig
-    from .results import FitResult
-
     if isinstance(csl, str):
         if csl != "start":
             raise CalibrationError(f"csl must be a mapping, a fit dataset or 'start', got {csl!r}")
@@ -251,7 +254,8 @@ def csl_model_ig(model, data, csl, critical_states, include_all, material):
     last = ""
     for held in _IG_HOLD_ORDER:
         try:
-            fit = fit_csl_ig(cs, include_all=include_all, **{k: float(getattr(start, k)) for k in held})
+            held_values: dict[str, Any] = {k: float(getattr(start, k)) for k in held}
+            fit = fit_csl_ig(cs, include_all=include_all, **held_values)
         except FitError as exc:
             last = str(exc)
             continue
@@ -318,9 +322,6 @@ def critical_void_ratio(model, p, cu) -> np.ndarray:
     p = np.asarray(p, float)
     if hasattr(model, "critical_void_ratio"):
         return np.asarray(model.critical_void_ratio(p, cu), float) * np.ones_like(p)
-    from .equations import reference_volume_ig, specific_volume_csl_ig
-    from .grading import grading_index
-
     par = model.params
     v_ref = reference_volume_ig(grading_index(float(cu)), par.v0, par.v_g, par.dv)
     return specific_volume_csl_ig(p, v_ref, par.dv, par.p_ref, par.beta) - 1.0
