@@ -89,7 +89,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import lmfit
 import numpy as np
 import tomli_w
 import xarray as xr
@@ -214,17 +213,23 @@ def check_calibration_name(name) -> None:
         raise CalibrationError(str(exc)) from None
 
 
-def _from_on_ill_posed(errors: Errors, on_ill_posed: Errors | None) -> Errors:
-    """``errors``, or ``on_ill_posed`` (its deprecated spelling, with a DeprecationWarning) when given;
-    checked by :func:`triaxds.exceptions.check_errors` in :func:`calibrate`."""
+def _from_on_ill_posed(errors: Errors, on_ill_posed: Errors | None, stacklevel: int = 3) -> Errors:
+    """``errors``, or ``on_ill_posed`` (its deprecated spelling, with a DeprecationWarning at the caller of
+    the public function, ``stacklevel`` frames up) when given; not checked here."""
     if on_ill_posed is None:
         return errors
     warnings.warn(
         "calibrate(on_ill_posed=...) is deprecated: use errors='raise' or errors='flag'",
         DeprecationWarning,
-        stacklevel=3,
+        stacklevel=stacklevel,
     )
     return on_ill_posed
+
+
+def _errors_argument(errors: Errors, on_ill_posed: Errors | None) -> Errors:
+    """``errors`` of :func:`calibrate` (``"raise"`` or ``"flag"``, as the models spell it; ``on_ill_posed``
+    its deprecated spelling), checked by :func:`triaxds.exceptions.check_errors`."""
+    return check_errors(_from_on_ill_posed(errors, on_ill_posed, stacklevel=4), "calibrate", CalibrationError)
 
 
 def shear_to_bulk_ratio(nu: float = POISSON_RATIO) -> float:
@@ -677,6 +682,8 @@ class CalibrationResult(Result):
 
     def report(self) -> str:
         """lmfit's fit report plus the per-test metrics."""
+        import lmfit  # on first use: about 1 s to import, and the command line loads this module for every verb
+
         lines = [
             f"calibration {self.name!r} of {self.model.source} on {len(self.tests)} test(s): "
             f"{'success' if self.success else 'ILL-POSED: ' + self.message}",
@@ -865,6 +872,8 @@ class CalibrationResult(Result):
         ``posterior``.  Small defaults (300 steps, 4 walkers per parameter, burn 100): a few seconds.
         """
         require("emcee", "sampling the posterior of a calibration")
+        import lmfit  # on first use: about 1 s to import, and the command line loads this module for every verb
+
         prob = self._problem
         if prob is None:
             raise CalibrationError("this result holds no residual problem to sample (re-run calibrate)")
@@ -1078,7 +1087,7 @@ def calibrate(
         ill-posed calibrations (module docstring), a model that fails at the starting or final values.
     """
     t0 = time.perf_counter()
-    policy = check_errors(_from_on_ill_posed(errors, on_ill_posed), "calibrate", CalibrationError)
+    policy = _errors_argument(errors, on_ill_posed)
     check_calibration_name(name)
     ds, mat = _calibration_tests(model, data, tests, selectors)
     varied, fixed, tied = _parameter_roles(model, vary, fixed, tied)
@@ -1235,6 +1244,8 @@ def _progress_bar(problem, name: str):
 
 def _lmfit_parameters(varied: list[str], start: dict, tied: dict, bnds: dict):
     """Step 5: the lmfit Parameters: varied (bounded), held, and tied by expression."""
+    import lmfit  # on first use: about 1 s to import, and the command line loads this module for every verb
+
     pars = lmfit.Parameters()
     # varied first, in the caller's order: lmfit's var_names (the Jacobian's columns) follow it
     for k in varied:
@@ -1286,6 +1297,7 @@ def _screen_influence(problem, J0, scales: dict, varied: list[str]) -> None:
 def _minimize(problem, model_of, pars, method: str, jac, scales: dict, varied: list[str], max_nfev):
     """Step 8: lmfit's minimisation of the residual (the analytic-by-difference Jacobian where the
     method takes one); an invalid parameter combination is a failed evaluation, not an error."""
+    import lmfit  # on first use: about 1 s to import, and the command line loads this module for every verb
 
     def resid(p):
         try:
@@ -1438,6 +1450,8 @@ def fit_isotropic(
         ``.dataset``: the fitted parameters (``K0``, ``n`` ...) and their ``_stderr`` with the model's
         units and long names, ``chisqr``, ``nfev``; ``.lmfit``: ``{("isotropic",): MinimizerResult}``.
     """
+    import lmfit  # on first use: about 1 s to import, and the command line loads this module for every verb
+
     p, ev = _isotropic_record(p, eps_v)
     names = [resolve_name(v, model) for v in vary]
     pars = lmfit.Parameters()

@@ -6,12 +6,61 @@ Errors are triaxds exceptions (the CLI prints them as one line and exits 2).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import xarray as xr
 
 from ..exceptions import ModelError, ReadError
+from ..io.archive import append_tests, open_archive, printable, unreadable_groups
+from ..models.registry import cli_names, get_model, presets_for
+
+#: what a verb runs: the parsed arguments -> the exit status
+Command = Callable[[argparse.Namespace], int]
+
+
+def add_verb(
+    subparsers, name: str, func: Command | None, help: str, description: str | None = None
+) -> argparse.ArgumentParser:
+    """The sub-parser of the verb ``name``, which runs ``func(args)`` and exits with what it returns.
+
+    Parameters
+    ----------
+    subparsers : what ``add_subparsers`` returned (the verbs, or the sub-verbs of a family)
+    name : the verb as typed (``compare``, ``import``, ``table``)
+    func : the command; None for a family of sub-verbs (``import``, ``dem``): typed alone, it prints its
+        help and exits 2
+    help, description : the line of ``triaxds --help`` and the paragraph of ``triaxds NAME --help``
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        the verb's parser, to add its arguments to
+    """
+    p = subparsers.add_parser(name, help=help, description=description)
+    p.set_defaults(func=func or (lambda args: (p.print_help(), 2)[1]))
+    return p
+
+
+@contextlib.contextmanager
+def warnings_printed(category: type[Warning] = UserWarning) -> Iterator[None]:
+    """Every warning of ``category`` raised inside, printed after it as one ``warning: <message>`` line on
+    stdout (each, even when repeated)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", category)
+        yield
+    for w in caught:
+        print(f"warning: {w.message}")
+
+
+def add_group_args(p: argparse.ArgumentParser, default: str) -> None:
+    """``--group`` (the archive group to write, ``default`` said in its help) and ``--force`` (replace a
+    group of another kind there), shared by the verbs that store a result."""
+    p.add_argument("--group", help=f"archive group (default {default})")
+    p.add_argument("--force", action="store_true", help="replace a group of another kind at --group")
 
 
 def _pairs(text: str | None, what: str, *, conv=str, error=None, last: bool = False) -> dict:
@@ -100,22 +149,16 @@ def _names(text: str | None) -> list[str] | None:
 
 def _model_names() -> list[str]:
     """The ``--model`` choices: every model of the registry (:data:`triaxds.models.MODELS`)."""
-    from ..models.registry import cli_names
-
     return cli_names()
 
 
 def _model_class(name: str):
     """The model class of a command-line model name (``model-cu``, ``model-ig``), from the registry."""
-    from ..models.registry import get_model
-
     return get_model(name)
 
 
 def _default_preset(name: str) -> str:
     """The first preset of the model ``name`` (the starting parameters when ``--preset`` is not given)."""
-    from ..models.registry import presets_for
-
     names = presets_for(name)
     if not names:
         raise ModelError(f"{name}: no parameter preset; give --preset or --params")
@@ -131,16 +174,12 @@ def _add_output(p: argparse.ArgumentParser, help: str | None = None, *, required
 def _write_tests(ds: xr.Dataset, out: Path, group: str) -> None:
     """Write ``ds`` to ``out:/group``, combined with the tests already there, under the archive's lock
     (:func:`triaxds.io.archive.append_tests`: concurrent imports keep each other's tests)."""
-    from ..io.archive import append_tests
-
     append_tests(ds, out, group=group)
 
 
 def open_readable(path, **kwargs):
     """:func:`triaxds.io.archive.open_archive` that reads what it can: a group that cannot be decoded is
     left out, with a warning line naming it and the repair (``triaxds remove-group``)."""
-    from ..io.archive import open_archive, printable, unreadable_groups
-
     tree = open_archive(path, unreadable="leave_out", **kwargs)
     for group, why in unreadable_groups(tree).items():
         print(

@@ -4,27 +4,36 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import xarray as xr
+
 from .. import schema
-from ..critical_state import DEFAULT_MAX_CHANGE, DEFAULT_WINDOW, xi_argument
+from ..blocks import iter_test_blocks
+from ..critical_state import (
+    CSL_FIT_GROUPS,
+    DEFAULT_MAX_CHANGE,
+    DEFAULT_WINDOW,
+    critical_state_table,
+    extract_critical_state,
+    fit_csl_all,
+    xi_argument,
+)
 from ..equations import XI_PAPER
-from ._args import number, open_readable
+from ..io.archive import printable, read_group, to_archive
+from ..provenance import derived_from
+from ._args import add_verb, number, open_readable
+
+#: the stationarity limits of ``critical-state``: (key of DEFAULT_MAX_CHANGE, metavar, what changes by it)
+MAX_DELTA_OPTIONS = (
+    ("e", "DE", "largest change of the void ratio over the window"),
+    ("eta", "DETA", "largest change of q/p' over the window"),
+    ("q", "DQ", "largest change of q over the window, as a fraction of p'_cs"),
+    ("p", "DP", "largest change of p' over the window, as a fraction of p'_cs"),
+)
 
 
 def _cmd_critical_state(args) -> int:
-    import xarray as xr
-
-    from ..blocks import iter_test_blocks
-    from ..critical_state import critical_state_table, extract_critical_state
-    from ..io.archive import printable, read_group, to_archive
-    from ..provenance import derived_from
-
-    limits = dict(
-        window=args.window,
-        max_delta_e=args.max_delta_e,
-        max_delta_eta=args.max_delta_eta,
-        max_delta_q=args.max_delta_q,
-        max_delta_p=args.max_delta_p,
-    )
+    limits = {"window": args.window}
+    limits.update({f"max_delta_{k}": getattr(args, f"max_delta_{k}") for k, _, _ in MAX_DELTA_OPTIONS})
     # the tests are read lazily and analysed block by block (each test's critical state is its own), so that
     # memory does not grow with the archive; open_archive validates each block as it is read
     tree = open_readable(args.archive, chunks={})
@@ -53,10 +62,6 @@ def _cmd_critical_state(args) -> int:
 
 
 def _cmd_fit_csl(args) -> int:
-    from ..critical_state import CSL_FIT_GROUPS, fit_csl_all
-    from ..io.archive import read_group, to_archive
-    from ..provenance import derived_from
-
     xi = xi_argument(args.xi, name="--xi")  # checked before any file is read
     cs = read_group(args.archive, "critical_state", hint=" (run 'triaxds critical-state' first)")
     fits = fit_csl_all(cs, xi=xi, include_all=args.include_all)
@@ -84,10 +89,12 @@ def _cmd_fit_csl(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``critical-state ARCHIVE`` and ``fit-csl ARCHIVE``."""
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "critical-state",
-        help="extract the critical state of every test into /critical_state",
-        description="Average the final window of axial strain of every test, test its "
+        _cmd_critical_state,
+        "extract the critical state of every test into /critical_state",
+        "Average the final window of axial strain of every test, test its "
         "stationarity, write the group /critical_state and print a table.",
     )
     p.add_argument("archive", type=Path)
@@ -98,35 +105,19 @@ def register(subparsers) -> None:
         help="final window of axial strain (default 0.05, the paper's 5 %%)",
     )
     p.add_argument("--group", default="tests", help="tests group to analyse (default tests)")
-    p.add_argument(
-        "--max-delta-e",
-        type=number(0.0, 10.0),
-        metavar="DE",
-        help=f"largest change of the void ratio over the window (default {DEFAULT_MAX_CHANGE['e']:g})",
-    )
-    p.add_argument(
-        "--max-delta-eta",
-        type=number(0.0, 10.0),
-        metavar="DETA",
-        help=f"largest change of q/p' over the window (default {DEFAULT_MAX_CHANGE['eta']:g})",
-    )
-    p.add_argument(
-        "--max-delta-q",
-        type=number(0.0, 10.0),
-        metavar="DQ",
-        help=f"largest change of q over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['q']:g})",
-    )
-    p.add_argument(
-        "--max-delta-p",
-        type=number(0.0, 10.0),
-        metavar="DP",
-        help=f"largest change of p' over the window, as a fraction of p'_cs (default {DEFAULT_MAX_CHANGE['p']:g})",
-    )
-    p.set_defaults(func=_cmd_critical_state)
-    p = subparsers.add_parser(
+    for key, metavar, what in MAX_DELTA_OPTIONS:
+        p.add_argument(
+            f"--max-delta-{key}",
+            type=number(0.0, 10.0),
+            metavar=metavar,
+            help=f"{what} (default {DEFAULT_MAX_CHANGE[key]:g})",
+        )
+    p = add_verb(
+        subparsers,
         "fit-csl",
-        help="fit M, Eq. 3 per grading, Eq. 4 and the joint fit to /critical_state",
-        description="Fit q = M p', Eq. 3 per material and grading, and, where the gradings "
+        _cmd_fit_csl,
+        "fit M, Eq. 3 per grading, Eq. 4 and the joint fit to /critical_state",
+        "Fit q = M p', Eq. 3 per material and grading, and, where the gradings "
         "determine it, Eq. 4 (two-stage) and the joint Eq. 3+4 fit; write /fits/M, "
         "/fits/csl (with why Eq. 4 is not determined, for one grading), "
         "/fits/grading_law, /fits/csl_joint and print the parameters; a parameter "
@@ -135,4 +126,6 @@ def register(subparsers) -> None:
     p.add_argument("archive", type=Path)
     p.add_argument("--xi", default=str(XI_PAPER), help="CSL exponent: a number (default 0.9) or 'fit'")
     p.add_argument("--include-all", action="store_true", help="use tests not flagged at critical state too")
-    p.set_defaults(func=_cmd_fit_csl)
+
+
+__all__ = ["MAX_DELTA_OPTIONS", "register"]

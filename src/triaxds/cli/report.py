@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+import warnings
 from pathlib import Path
 
-from ._args import _add_output
+from ._args import _add_output, add_verb
 
 
 def _cmd_report(args) -> int:
-    import sys
-    import warnings
-
+    # the report draws its figures: matplotlib is loaded only for this verb, not at every command's start
     from ..report import FigureWarning, build_report
 
     fmt_ = args.format
@@ -33,10 +33,12 @@ def _cmd_report(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``report ARCHIVE -o report.html [--format html|md] [--title ...] [--input FILE ...]``."""
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "report",
-        help="write an HTML (or Markdown) report of an archive",
-        description="Write a report of a triaxds archive: test inventory, critical states, "
+        _cmd_report,
+        "write an HTML (or Markdown) report of an archive",
+        "Write a report of a triaxds archive: test inventory, critical states, "
         "fits (M, Eq. 3, Eq. 4), calibrated parameters, data vs models, provenance. "
         "HTML is one self-contained file; Markdown puts its figures in <name>_files/.",
     )
@@ -50,4 +52,6 @@ def register(subparsers) -> None:
         metavar="FILE",
         help="input file to list with its SHA-256 in the provenance (repeatable)",
     )
-    p.set_defaults(func=_cmd_report)
+
+
+__all__ = ["register"]

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from ._args import number
+from ..reproduce import reproduce
+from ._args import add_verb, number
 
 
 def register(subparsers) -> None:
     """Add ``reproduce --out DIR``."""
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "reproduce",
-        help="the paper end to end on the shipped data (what `make demo` runs)",
-        description="Reproduce the paper's workflow on the data shipped with triaxds: DEM critical states "
+        _cmd_reproduce,
+        "the paper end to end on the shipped data (what `make demo` runs)",
+        "Reproduce the paper's workflow on the data shipped with triaxds: DEM critical states "
         "and CSL fits, Model-Cu calibration and prediction, the glass-bead and Hostun programmes, "
         "Model-Ig vs Model-Cu; writes DIR/archive.nc, DIR/report.html, DIR/figures/.\n\n"
         "example: triaxds reproduce --out demo_output",
@@ -22,15 +25,15 @@ def register(subparsers) -> None:
     )
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="dask scheduler of the DEM campaign")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_reproduce)
 
 
 def _cmd_reproduce(args) -> int:
-    from ..reproduce import reproduce
-
     out = reproduce(
         args.out, run_dem=args.run_dem, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
     )
     print(out.table())
     print("\nwritten: " + ", ".join(str(f) for f in out.files))
     return 0
+
+
+__all__ = ["register"]
