@@ -16,6 +16,7 @@ import warnings
 
 from .._version import __version__
 from ..exceptions import TriaxdsError
+from ..io.atomic import os_problem
 from . import analysis, compare, dem, io, models, report, reproduce
 
 #: functions that add verbs, in the order of ``triaxds --help``
@@ -132,8 +133,6 @@ def main(argv=None) -> int:
         print(f"triaxds: error: {exc.for_interface('cli')}".splitlines()[0], file=sys.stderr)
         return 2
     except OSError as exc:  # the file system said no (read-only folder, full disk ...): one line, no traceback
-        from ..io.atomic import os_problem
-
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"triaxds: error: {where}{os_problem(exc)}".splitlines()[0], file=sys.stderr)
         return 2
@@ -142,3 +141,6 @@ def main(argv=None) -> int:
         return 130
     finally:
         warnings.formatwarning = shown
+
+
+__all__ = ["EXAMPLES", "REGISTER", "OneLineParser", "build_parser", "main"]

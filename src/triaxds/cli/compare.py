@@ -70,7 +70,8 @@ def _candidate_groups(tree, candidates: str | None, archive) -> list[str]:
             sims = tree["/simulations"]
         except KeyError:
             raise TriaxdsError(f"{archive}: no group 'simulations'; name the candidates with --candidates") from None
-        groups, fits = [], []
+        fits: list[str] = []
+        groups = []
         for k, node in sims.children.items():
             is_fit = node.attrs.get("triaxds_role") == CALIBRATION_FIT or k.startswith("calibration_")
             (fits if is_fit else groups).append(f"simulations/{k}")

@@ -7,16 +7,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..dem.campaign import DEFAULT_CACHE
+from ..dem import TestSpec, campaign, campaign_specs, failures, run
+from ..dem.campaign import DEFAULT_CACHE, archive_groups, estimate_cost, format_cost
 from ..dem.spec import ENGINE_ENV
 from ..exceptions import DEMError
-from ._args import _add_output, number
+from ..io.archive import to_archive
+from ._args import _add_output, add_verb, number
 
 
 def _write(ds, path) -> None:
-    from ..dem.campaign import archive_groups
-    from ..io.archive import to_archive
-
     to_archive(archive_groups(ds), path, mode="w")
 
 
@@ -27,8 +26,6 @@ def _positive(value: int, name: str) -> int:
 
 
 def _cmd_run(args) -> int:
-    from ..dem import TestSpec, run
-
     spec = TestSpec.from_toml(args.spec)
     ds = run(spec, cache_dir=args.cache, yade=args.yade, threads=_positive(args.threads, "threads"))
     _write(ds, args.output)
@@ -41,9 +38,6 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_campaign(args) -> int:
-    from ..dem import campaign, campaign_specs, failures
-    from ..dem.campaign import estimate_cost, format_cost
-
     specs = campaign_specs(args.spec)
     cache = args.cache or DEFAULT_CACHE
     cores = _positive(args.cores_per_worker, "cores-per-worker")
@@ -79,17 +73,16 @@ def _cmd_campaign(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``dem run SPEC`` and ``dem campaign SPEC``."""
-    p = subparsers.add_parser("dem", help="DEM triaxial tests in YADE (single runs and campaigns)")
+    p = add_verb(subparsers, "dem", None, "DEM triaxial tests in YADE (single runs and campaigns)")
     sub = p.add_subparsers(dest="dem_command", metavar="VERB")
     yade_help = f"DEM engine to run (default ${ENGINE_ENV}, else yade on the PATH; never taken from the TOML)"
-    r = sub.add_parser("run", help="run one DEM test from a TestSpec TOML")
+    r = add_verb(sub, "run", _cmd_run, "run one DEM test from a TestSpec TOML")
     r.add_argument("spec", help="TOML file with a [test] table of TestSpec fields (at least Cu, n_particles)")
     _add_output(r, "output archive (.nc)")
     r.add_argument("--cache", default=None, help="folder keeping the prepared specimen")
     r.add_argument("--yade", default=None, metavar="PROGRAM", help=yade_help)
     r.add_argument("--threads", type=int, default=1, help="YADE threads (yade -jN, default 1)")
-    r.set_defaults(func=_cmd_run)
-    c = sub.add_parser("campaign", help="run a campaign TOML on dask.distributed (resumable)")
+    c = add_verb(sub, "campaign", _cmd_campaign, "run a campaign TOML on dask.distributed (resumable)")
     c.add_argument("spec", help="campaign TOML ([defaults], [[grading]], [[extra]])")
     _add_output(c, "output archive (.nc); not needed with --dry-run", required=False)
     c.add_argument("--dry-run", action="store_true", help="print the cost estimate (core-hours, wall time) and stop")
@@ -110,5 +103,6 @@ def register(subparsers) -> None:
         "--cache", default=None, help=f"run cache folder, may be on a shared filesystem (default {DEFAULT_CACHE})"
     )
     c.add_argument("--yade", default=None, metavar="PROGRAM", help=yade_help)
-    c.set_defaults(func=_cmd_campaign)
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+__all__ = ["register"]

@@ -5,7 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import schema
-from ..exceptions import ReadError
+from ..exceptions import ReadError, TriaxdsError
+from ..io.ags4 import ags4_to_archive
+from ..io.archive import check_group_name, file_groups, info_lines, printable, to_archive, validate_archive
+from ..io.export import export_archive
+from ..io.gdslab import read_gdslab
 from ..io.tables import (
     DEFAULT_DRAINED_U_TOLERANCE,
     DEFAULT_SEATING_STRESS,
@@ -13,16 +17,15 @@ from ..io.tables import (
     INPUT_NAMES,
     ON_REVERSAL,
     STRAIN_NOISE,
+    read_table,
 )
-from ._args import _add_output, _nonempty, _pairs, _per_file, _write_tests, open_readable
+from ._args import _add_output, _nonempty, _pairs, _per_file, _write_tests, add_verb, open_readable, warnings_printed
 
 
 # --------------------------------------------------------------------------------------------
 # validate, info
 # --------------------------------------------------------------------------------------------
 def _cmd_validate(args) -> int:
-    from ..io.archive import printable, validate_archive
-
     report = validate_archive(args.file)  # also removes temporaries of killed writers of the file
     name = printable(args.file)
     for f in report.removed:
@@ -47,9 +50,6 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_remove_group(args) -> int:
-    from ..exceptions import TriaxdsError
-    from ..io.archive import check_group_name, file_groups, printable, to_archive
-
     groups = [check_group_name(g, what="group") for g in args.groups]
     present = set(file_groups(args.file))  # read without decoding: a group that cannot be read is named too
     missing = [g for g in groups if g not in present]
@@ -63,8 +63,6 @@ def _cmd_remove_group(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from ..io.archive import info_lines
-
     # a netCDF file that is not a triaxds archive is an error (exit 2), not an empty summary
     tree = open_readable(args.file, validate=False)
     print("\n".join(info_lines(tree, str(args.file))))
@@ -75,8 +73,6 @@ def _cmd_info(args) -> int:
 # import {table, ags4, gdslab}
 # --------------------------------------------------------------------------------------------
 def _cmd_table(args) -> int:
-    from ..io.tables import read_table
-
     columns = None  # default: the columns named after schema names (the CSV files of triaxds export)
     if args.columns is not None:
         columns = {int(k) if k.isdigit() else k: v for k, v in _pairs(args.columns, "columns", last=True).items()}
@@ -134,8 +130,6 @@ def _cmd_table(args) -> int:
 
 
 def _cmd_ags4(args) -> int:
-    from ..io.ags4 import ags4_to_archive
-
     options = {"oedometer": True, "on_reversal": args.on_reversal} if args.oedometer else {}
     if args.material is not None:
         options["material"] = args.material
@@ -147,8 +141,6 @@ def _cmd_ags4(args) -> int:
 
 
 def _cmd_gdslab(args) -> int:
-    from ..io.gdslab import read_gdslab
-
     n = len(args.files)
     tests = []
     for f, e0, cu, conf in zip(
@@ -175,18 +167,11 @@ def _cmd_gdslab(args) -> int:
 # export
 # --------------------------------------------------------------------------------------------
 def _cmd_export(args) -> int:
-    import warnings
-
-    from ..io.export import export_archive
-
     units = _pairs(args.units, "units")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UserWarning)
+    with warnings_printed(UserWarning):
         files = export_archive(
             args.archive, args.output, args.format, groups=args.group, layout=args.layout.replace("-", "_"), units=units
         )
-    for w in caught:
-        print(f"warning: {w.message}")
     where = files[0] if len(files) == 1 else f"{args.output} ({len(files)} files)"
     print(f"{where}: wrote {args.format}" + (f" (units {args.units})" if args.units else ""))
     return 0
@@ -237,38 +222,40 @@ def _metadata_args(p, files_help: str, *, cu_required: bool = False) -> None:
 def register(subparsers) -> None:
     """Add ``validate FILE``, ``info FILE``, ``remove-group FILE GROUP...``, ``import`` (sub-verbs ``table``,
     ``ags4``, ``gdslab``) and ``export``."""
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "validate",
-        help="validate every tests group of an archive or netCDF file",
-        description="Validate every tests group of a triaxds archive (or plain netCDF "
+        _cmd_validate,
+        "validate every tests group of an archive or netCDF file",
+        "Validate every tests group of a triaxds archive (or plain netCDF "
         "file); print OK or the violations; exit 2 on violations.",
     )
     p.add_argument("file", type=Path)
-    p.set_defaults(func=_cmd_validate)
-    p = subparsers.add_parser("info", help="summarise an archive (groups, tests, materials, Cu, confinements)")
+    p = add_verb(subparsers, "info", _cmd_info, "summarise an archive (groups, tests, materials, Cu, confinements)")
     p.add_argument("file", type=Path)
-    p.set_defaults(func=_cmd_info)
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "remove-group",
-        help="remove groups from an archive (e.g. one that cannot be read)",
-        description="Remove the named groups (with the groups under them) from an archive, in one atomic "
+        _cmd_remove_group,
+        "remove groups from an archive (e.g. one that cannot be read)",
+        "Remove the named groups (with the groups under them) from an archive, in one atomic "
         "write; the other groups are kept as they are.  A group that cannot be read is removed without "
         "being read.",
     )
     p.add_argument("file", type=Path)
     p.add_argument("groups", nargs="+", metavar="GROUP", help="group paths, e.g. critical_state fits/csl")
-    p.set_defaults(func=_cmd_remove_group)
     _register_import(subparsers)
     _register_export(subparsers)
 
 
 def _register_import(subparsers) -> None:
     """``import table``, ``import ags4`` and ``import gdslab``."""
-    imp = subparsers.add_parser("import", help="import lab, DEM, AGS4 or GDSLAB files into an archive")
+    imp = add_verb(subparsers, "import", None, "import lab, DEM, AGS4 or GDSLAB files into an archive")
     sub = imp.add_subparsers(dest="import_kind", metavar="KIND", parser_class=type(imp))
-    imp.set_defaults(func=lambda args: (imp.print_help(), 2)[1])
     _register_import_table(sub)
-    a = sub.add_parser("ags4", help="AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)")
+    a = add_verb(
+        sub, "ags4", _cmd_ags4, "AGS4 file: triaxial summaries (TRIG/TRIT, TREG/TRET) and gradings (GRAG/GRAT)"
+    )
     a.add_argument("file", type=Path)
     a.add_argument("--oedometer", action="store_true", help="also read the oedometer tests of CONG/CONS")
     a.add_argument(
@@ -280,19 +267,20 @@ def _register_import(subparsers) -> None:
     a.add_argument("--material", type=_nonempty, help="material of the oedometer tests (default: SPEC_DESC)")
     a.add_argument("--cu", type=float, help="coefficient of uniformity of the oedometer tests (default: unknown)")
     _add_output(a)
-    a.set_defaults(func=_cmd_ags4)
-    g = sub.add_parser("gdslab", help="GDSLAB-style test exports")
+    g = add_verb(sub, "gdslab", _cmd_gdslab, "GDSLAB-style test exports")
     _metadata_args(g, "GDSLAB export files", cu_required=True)
     g.add_argument("--height-mm", type=float, required=True)
     g.add_argument("--diameter-mm", type=float, required=True)
-    g.set_defaults(func=_cmd_gdslab)
 
 
 def _register_import_table(sub) -> None:
     """``import table``: the mapping, units and reading options of text tables, then the cleaning and
     workbook options."""
-    t = sub.add_parser(
-        "table", help="text tables (delimited or whitespace) and workbooks (.xls, .xlsx, .ods), one test per file"
+    t = add_verb(
+        sub,
+        "table",
+        _cmd_table,
+        "text tables (delimited or whitespace) and workbooks (.xls, .xlsx, .ods), one test per file",
     )
     _metadata_args(t, "text tables or workbooks (.xls, .xlsx, .ods), one test each")
     t.add_argument(
@@ -324,7 +312,6 @@ def _register_import_table(sub) -> None:
     )
     _cleaning_args(t)
     _workbook_args(t)
-    t.set_defaults(func=_cmd_table)
 
 
 def _cleaning_args(t) -> None:
@@ -395,10 +382,12 @@ def _workbook_args(t) -> None:
 
 def _register_export(subparsers) -> None:
     """``export``: CSV, xlsx or AGS4."""
-    e = subparsers.add_parser(
+    e = add_verb(
+        subparsers,
         "export",
-        help="export the tests of an archive to CSV, Excel or AGS4",
-        description="Export the tests groups of an archive: CSV (one file per test in a "
+        _cmd_export,
+        "export the tests of an archive to CSV, Excel or AGS4",
+        "Export the tests groups of an archive: CSV (one file per test in a "
         "folder, or a long table), xlsx (one sheet per group) or AGS4 (TREG/TRET "
         "at failure, CONG/CONS, and the AGS4 summaries 'import ags4' stored); "
         "names and units are written in the file.",
@@ -414,4 +403,6 @@ def _register_export(subparsers) -> None:
     e.add_argument("--group", action="append", help="tests group to export (repeat; default: every tests group)")
     e.add_argument("--units", help="output units, name=unit pairs converted with pint, e.g. q=MPa,eps_a=%%")
     _add_output(e, "file to write (a folder for csv one file per test)")
-    e.set_defaults(func=_cmd_export)
+
+
+__all__ = ["register"]

@@ -3,31 +3,54 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import warnings
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..calibration import DEFAULT_INCREMENTS as CALIBRATION_INCREMENTS
-from ..calibration import CalibrationWarning
-from ..drivers import DEFAULT_INCREMENTS
+from ..calibration import (
+    CalibrationWarning,
+    calibrate,
+    calibrate_paper_recipe,
+    check_calibration_name,
+    load_model,
+)
+from ..drivers import DEFAULT_INCREMENTS, simulate, test_programme
 from ..exceptions import CalibrationError, ModelError, spelled_for
-from ..io.atomic import refuse_input_as_output
-from ._args import _add_output, _default_preset, _floats, _model_class, _model_names, _names, _nonempty, _pairs, number
+from ..io.archive import check_group_name, open_archive, read_group, to_archive
+from ..io.atomic import atomic_path, refuse_input_as_output
+from ..models.protocol import with_options
+from ..models.registry import from_preset
+from ..presets import get_preset
+from ..schema import TEST_DIM, sel_tests
+from ._args import (
+    _add_output,
+    _default_preset,
+    _floats,
+    _model_class,
+    _model_names,
+    _names,
+    _nonempty,
+    _pairs,
+    add_group_args,
+    add_verb,
+    number,
+)
 
 
 def _start_model(args, *, hardening: str | None = None):
     """The starting model of ``simulate``/``calibrate``: a parameter file (``--params``: its model,
     parameters and options, e.g. what ``triaxds calibrate`` wrote, for a material with no preset), else a
     preset (``--preset``, default the model's first).  ``--model`` must agree with the file."""
-    from ..calibration import load_model
-
     kw = {"hardening": hardening} if hardening else {}
     if args.params:
         model = load_model(args.params)
         if args.model and _model_class(args.model) is not type(model):
             raise ModelError(f"{args.params}: parameters of {model.source}, but --model {args.model}")
         if args.preset and not getattr(model, "material", None):
-            from ..presets import get_preset
-
             model.material = get_preset(args.preset).get("material", args.preset)
         if kw:
             model = type(model).from_dict({**model.to_dict(), **kw})
@@ -35,8 +58,6 @@ def _start_model(args, *, hardening: str | None = None):
     if not args.model:
         if not args.preset:
             raise ModelError("give --model (and --preset), or --params with a parameter file")
-        from ..models.registry import from_preset
-
         return from_preset(args.preset, **kw)  # the preset names its model
     return _model_class(args.model).from_preset(args.preset or _default_preset(args.model), **kw)
 
@@ -60,8 +81,6 @@ def _option_value(text: str):
 
 def _with_options(model, args):
     """The model with the ``--option name=value`` settings (validated by the model's constructor)."""
-    from ..models.protocol import with_options
-
     opts = {}
     for item in args.option or []:
         name, sep, value = item.partition("=")
@@ -74,8 +93,6 @@ def _with_options(model, args):
 def _csl_group(spec: str, archives: list) -> tuple:
     """(archive, group) of ``--csl-from [ARCHIVE:]GROUP``: the named archive, else the first existing one of
     ``archives`` (the --like archive, then the output)."""
-    from pathlib import Path
-
     head, sep, tail = spec.rpartition(":")
     if sep and head and Path(head).is_file():
         return head, tail
@@ -87,10 +104,6 @@ def _csl_group(spec: str, archives: list) -> tuple:
 
 def _with_csl_from(model, spec: str, archives: list, tests=None):
     """The model with its CSL from a fit group (``--csl-from``), for the material and grading of ``tests``."""
-    import numpy as np
-
-    from ..io.archive import read_group
-
     if not hasattr(model, "with_csl"):
         raise ModelError(f"--csl-from: {model.source} has no CSL to set from a fit")
     path, group = _csl_group(spec, archives)
@@ -128,22 +141,30 @@ def _value_text(res, k, v) -> str:
     return f"{k} = {v:.5g}"
 
 
+def _add_start_model_args(p, preset_help: str, params_help: str) -> None:
+    """The starting model's options of ``simulate`` and ``calibrate``: ``--model``, ``--preset``, ``--params``."""
+    p.add_argument("--model", choices=_model_names(), help="constitutive model (default: the --params file's)")
+    p.add_argument("--preset", help=preset_help)
+    p.add_argument("--params", help=params_help)
+
+
 # --------------------------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------------------------
 def register_simulate(subparsers) -> None:
     """Add the ``simulate`` verb."""
-    p = subparsers.add_parser(
+    p = add_verb(
+        subparsers,
         "simulate",
-        help="simulate triaxial tests with Model-Cu, Model-Ig or NorSand",
-        description="Simulate drained or undrained triaxial compression tests with a constitutive model and "
+        _cmd_simulate,
+        "simulate triaxial tests with Model-Cu, Model-Ig or NorSand",
+        "Simulate drained or undrained triaxial compression tests with a constitutive model and "
         "write them to an archive group /simulations/<model>.",
     )
-    p.add_argument("--model", choices=_model_names(), help="constitutive model (default: the --params file's)")
-    p.add_argument("--preset", help="parameter preset (e.g. dem, glass_beads, hostun)")
-    p.add_argument(
-        "--params",
-        help="TOML/JSON parameter file (e.g. written by triaxds calibrate): the model, its "
+    _add_start_model_args(
+        p,
+        "parameter preset (e.g. dem, glass_beads, hostun)",
+        "TOML/JSON parameter file (e.g. written by triaxds calibrate): the model, its "
         "parameters and options; a material without a preset needs only this",
     )
     p.add_argument(
@@ -157,6 +178,16 @@ def register_simulate(subparsers) -> None:
         help="set the model's CSL from a fit group, e.g. fits/csl or fits/grading_law (of ARCHIVE, else of "
         "the --like archive, else of the output archive)",
     )
+    _add_programme_args(p)
+    p.add_argument(
+        "--increments", type=number(1, 1e6, integer=True), default=DEFAULT_INCREMENTS, help="strain increments per test"
+    )
+    _add_output(p, "archive to write (group /simulations/<model>)")
+    add_group_args(p, "simulations/<model with _>")
+
+
+def _add_programme_args(p) -> None:
+    """The tests ``simulate`` runs: those of an archive (``--like``) or a programme of Cu, p'0, e0, drainage."""
     p.add_argument("--like", metavar="ARCHIVE", help="simulate the tests of this archive's /tests group")
     p.add_argument("--like-group", default="tests", help="group of --like to read (default tests)")
     p.add_argument("--material", type=_nonempty, help="material name of the tests (default: the preset's)")
@@ -167,21 +198,9 @@ def register_simulate(subparsers) -> None:
     g.add_argument("--drained", dest="drainage", action="store_const", const="drained")
     g.add_argument("--undrained", dest="drainage", action="store_const", const="undrained")
     p.add_argument("--eps-max", default="0.3", help="axial strain at the end [1] (default 0.3)")
-    p.add_argument(
-        "--increments", type=number(1, 1e6, integer=True), default=DEFAULT_INCREMENTS, help="strain increments per test"
-    )
-    _add_output(p, "archive to write (group /simulations/<model>)")
-    p.add_argument("--group", help="archive group (default simulations/<model with _>)")
-    p.add_argument("--force", action="store_true", help="replace a group of another kind at --group")
-    p.set_defaults(func=_cmd_simulate)
 
 
 def _cmd_simulate(args) -> int:
-    from ..drivers import simulate, test_programme
-    from ..io.archive import read_group, to_archive
-    from ..presets import get_preset
-    from ..schema import TEST_DIM
-
     if not args.params and not args.preset:
         raise ModelError("simulate: give --preset or --params")
     model = _with_options(_start_model(args, hardening=args.hardening), args)
@@ -226,11 +245,14 @@ def _cmd_simulate(args) -> int:
 # calibrate
 # --------------------------------------------------------------------------------------------
 def register_calibrate(subparsers) -> None:
-    """Add the ``calibrate`` verb."""
-    p = subparsers.add_parser(
+    """Add the ``calibrate`` verb: its archive, then the option groups (starting model, tests, fit, the
+    paper's recipe, output)."""
+    p = add_verb(
+        subparsers,
         "calibrate",
-        help="calibrate Model-Cu, Model-Ig or NorSand parameters on tests of an archive",
-        description="Fit model parameters by least squares to tests of an archive's /tests group (curves "
+        _cmd_calibrate,
+        "calibrate Model-Cu, Model-Ig or NorSand parameters on tests of an archive",
+        "Fit model parameters by least squares to tests of an archive's /tests group (curves "
         "q and eps_v against eps_a for drained tests, q and u for undrained ones, each normalised "
         "by its data range); write the parameters as TOML (usable by 'triaxds simulate --params') "
         "and store the calibration in the archive.  --recipe runs the paper's procedure instead: the "
@@ -238,16 +260,28 @@ def register_calibrate(subparsers) -> None:
         "paper's pressure (or --tests), every test predicted.",
     )
     p.add_argument("archive", metavar="ARCHIVE", help="archive with a /tests group")
-    p.add_argument("--model", choices=_model_names(), help="constitutive model (default: the --params file's)")
-    p.add_argument(
-        "--preset", help="starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)"
+    _add_start_model_args(
+        p,
+        "starting parameter preset (default: dem for model-cu, glass_beads_ig for model-ig)",
+        "TOML/JSON file of starting parameters and options (instead of a preset)",
     )
-    p.add_argument("--params", help="TOML/JSON file of starting parameters and options (instead of a preset)")
+    _add_test_selection_args(p)
+    _add_fit_args(p)
+    _add_recipe_args(p)
+    _add_calibration_output_args(p)
+
+
+def _add_test_selection_args(p) -> None:
+    """Which tests of the archive are calibrated on: a material, test_ids, a Cu, a confinement, a drainage."""
     p.add_argument("--material", help="material of the tests to calibrate on (default: the only one)")
     p.add_argument("--tests", help="test_id values, comma-separated (--recipe: the one calibration test)")
     p.add_argument("--cu", type=float, help="select tests of this Cu")
     p.add_argument("--confinement", type=float, help="select tests of this confinement [kPa]")
     p.add_argument("--drainage", choices=["drained", "undrained"], help="select tests of this drainage")
+
+
+def _add_fit_args(p) -> None:
+    """What is fitted and how: the parameters varied, fixed, bounded and tied, the curves, the increments."""
     p.add_argument(
         "--vary",
         help="parameters to fit, comma-separated (e.g. G_p,D,phi_mu), honoured exactly; --recipe default "
@@ -263,6 +297,11 @@ def register_calibrate(subparsers) -> None:
         default=CALIBRATION_INCREMENTS,
         help="strain increments per evaluation",
     )
+
+
+def _add_recipe_args(p) -> None:
+    """The paper's recipe (its own help group) and the CSL options shared with a plain calibration
+    (``--csl-from``, the model options)."""
     r = p.add_argument_group("the paper's recipe")
     r.add_argument(
         "--recipe",
@@ -302,22 +341,23 @@ def register_calibrate(subparsers) -> None:
         action="store_true",
         help="every test's final-window average is its critical state (the paper's DEM method)",
     )
+
+
+def _add_calibration_output_args(p) -> None:
+    """Where the calibration goes: the parameter file, the archive group, its name, and what an ill-posed
+    fit does."""
     _add_output(p, "TOML file of the calibrated parameters")
-    p.add_argument("--group", help="archive group (default calibration/<name>)")
-    p.add_argument("--force", action="store_true", help="replace a group of another kind at --group")
+    add_group_args(p, "calibration/<name>")
     p.add_argument("--name", default="cli", help="calibration name (default cli)")
     p.add_argument(
         "--flag-ill-posed",
         action="store_true",
         help="write an ill-posed calibration (success = false) instead of failing",
     )
-    p.set_defaults(func=_cmd_calibrate)
 
 
 def _group_option(given, default: str) -> str:
     """The archive group of ``--group`` (checked: a path of plain names, not the root), else ``default``."""
-    from ..io.archive import check_group_name
-
     return check_group_name(default if given is None else given, what="--group").strip("/")
 
 
@@ -351,8 +391,6 @@ def _fit_kept(args):
 def _for_material_of(model, data):
     """The starting set, for the material of ``data`` when the data hold one: a preset is where the fit
     starts, and the calibrated set belongs to the data's material (as in the recipe)."""
-    import copy
-
     mats = sorted({str(m) for m in data["material"].values})
     if len(mats) != 1 or getattr(model, "material", None) in (None, mats[0]):
         return model
@@ -403,8 +441,6 @@ def _chosen_critical_states(cs, ids: list[str], archive):
 
 
 def _cmd_calibrate(args) -> int:
-    from ..io.archive import open_archive, read_group
-
     _check_calibrate_outputs(args)
     model = _with_options(_start_model(args), args)
     tree = open_archive(args.archive)
@@ -441,8 +477,6 @@ def _cmd_calibrate(args) -> int:
 def _check_calibrate_outputs(args) -> None:
     """Before any work: no output is an input, the calibration's name is valid (it names the archive
     groups written at the end), and --figure comes with --recipe."""
-    from ..calibration import check_calibration_name
-
     refuse_input_as_output(args.output, args.archive, what="parameter file (-o)")
     check_calibration_name(args.name)
     if args.figure:
@@ -455,8 +489,6 @@ def _material_tests(data, args):
     """The tests of --material (all when not given; a material without tests is an error)."""
     if not args.material:
         return data
-    from ..schema import sel_tests
-
     have = sorted({str(m) for m in data["material"].values})
     if args.material not in have:
         raise CalibrationError(f"--material {args.material!r}: no tests of it in {args.archive} (materials: {have})")
@@ -481,8 +513,6 @@ def _calibrate_keywords(args) -> dict:
 
 def _recipe_csl(args, tree) -> Any:
     """The recipe's CSL from the command line: a dict of values (--csl) or a fit dataset (--csl-from)."""
-    from ..io.archive import read_group
-
     csl: Any = None
     if args.csl:
         csl = _pairs(args.csl, "csl", conv=float, error=CalibrationError)
@@ -497,8 +527,6 @@ def _recipe_csl(args, tree) -> Any:
 
 def _recipe_critical_states(args, tree, data):
     """The archive's /critical_state of the selected tests, restricted to --csl-tests; None without one."""
-    from ..io.archive import read_group
-
     if "/critical_state" not in set(tree.groups):
         if args.csl_tests:
             raise CalibrationError(
@@ -513,11 +541,7 @@ def _recipe_critical_states(args, tree, data):
 
 def _run_recipe(args, model, tree, data, sel: dict, common: dict):
     """calibrate --recipe: the model's recipe on one test; its steps are printed."""
-    from ..calibration import calibrate_paper_recipe
-
     if sel:
-        from ..schema import sel_tests
-
         data = sel_tests(data, **sel)
     tests = _names(args.tests)
     if tests and len(tests) != 1:
@@ -546,13 +570,9 @@ def _run_recipe(args, model, tree, data, sel: dict, common: dict):
 
 def _run_plain_calibration(args, model, data, sel: dict, common: dict):
     """calibrate --vary ...: least squares on the selected tests."""
-    from ..calibration import calibrate
-
     if not args.vary:
         raise CalibrationError("--vary is required (or --recipe)")
     if args.csl_from:
-        from ..schema import sel_tests
-
         model = _with_csl_from(
             model, f"{args.archive}:{args.csl_from}", [args.archive], sel_tests(data, **sel) if sel else data
         )
@@ -571,8 +591,6 @@ def _run_plain_calibration(args, model, data, sel: dict, common: dict):
 
 def _save_recipe_figure(rr, path) -> None:
     """The recipe's steps as a PNG, written atomically."""
-    from ..io.atomic import atomic_path
-
     fig = rr.plot()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=120, facecolor="white")
@@ -581,8 +599,6 @@ def _save_recipe_figure(rr, path) -> None:
 
 def _print_recipe_metrics(m) -> None:
     """Per test and curve NRMSE (or why the prediction failed), then median and worst of the predictions."""
-    import numpy as np
-
     for k in range(m.sizes["fit"]):
         status = str(m["status"].values[k])
         value = (
@@ -601,3 +617,6 @@ def _print_recipe_metrics(m) -> None:
                 f"prediction of {int(ok.sum())} test(s), {curve}: median NRMSE {np.median(v[ok]):.4f}, worst "
                 f"{np.max(v[ok]):.4f}" + (f"; {int((~ok).sum())} failed, left out" if (~ok).any() else "")
             )
+
+
+__all__ = ["register_calibrate", "register_simulate"]
