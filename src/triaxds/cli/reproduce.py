@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..reproduce import reproduce
+from .. import reproduce as workflow
 from ._args import add_verb, number
 
 
@@ -28,7 +28,7 @@ def register(subparsers) -> None:
 
 
 def _cmd_reproduce(args) -> int:
-    out = reproduce(
+    out = workflow.reproduce(
         args.out, run_dem=args.run_dem, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
     )
     print(out.table())
