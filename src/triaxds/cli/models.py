@@ -132,13 +132,7 @@ def _add_model_options(p) -> None:
 
 def _value_text(res, k, v) -> str:
     """``k = v`` of a calibrated parameter, or ``k not determined`` (standard error above its value)."""
-    bad = [m for m in res.ill_posed if f"'{k}'" in m and "not determined" in m]
-    if bad or (
-        k in res.tied
-        and any(f"'{u}'" in m and "not determined" in m and u in res.tied[k] for m in res.ill_posed for u in res.varied)
-    ):
-        return f"{k} not determined"
-    return f"{k} = {v:.5g}"
+    return f"{k} not determined" if k in res.undetermined else f"{k} = {v:.5g}"
 
 
 def _add_start_model_args(p, preset_help: str, params_help: str) -> None:
