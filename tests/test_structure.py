@@ -223,7 +223,6 @@ LONGER_TODAY = {
     "dem.yade_script.prepare": 105,
     "reproduce._stage_dem_calibration": 103,
     "models.norsand.NorSand.integrate_batch": 86,
-    "cli.models.register_calibrate": 85,
     "figures.mohr.plot_mohr_coulomb": 83,
     "figures.csl.plot_csl": 83,
     "figures.csl.plot_grading_law": 82,
