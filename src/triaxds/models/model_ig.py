@@ -231,6 +231,54 @@ F_SOLVE = 1e-12
 
 
 @register_jitable
+def _trial_bracket(mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult, guess):
+    """The bracket of the root search and its first iterate, from ``guess`` and (where f(guess) >= 0 does not
+    prove the step plastic) the elastic trial f(0).
+
+    f decreases with the plastic increment: f(guess) >= 0 puts the root above the guess, at or beyond
+    which the search starts; otherwise the guess is the bracket's upper end (or an inadmissible state)
+    and f(0) <= 0 makes the step elastic.
+
+    Returns
+    -------
+    (plastic, lo, f(lo), hi, f(hi), hi admissible, first iterate dx, and at dx: f, df/d(dx), admissible,
+    p' [kPa], q [kPa], v, d eps_v, psi); plastic False: an elastic step, with the state of dx = 0.
+    """
+    hi, fhi, okhi = math.inf, 0.0, False
+    f, df, ok, p1, q1, v1, dev, psi = 0.0, 0.0, False, p, q, v, 0.0, 0.0
+    if guess > 0.0:
+        f, df, ok, p1, q1, v1, dev, psi = _residual(
+            guess, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
+        )
+        if ok and f >= 0.0:
+            return True, guess, f, hi, fhi, okhi, guess, f, df, ok, p1, q1, v1, dev, psi
+        hi, fhi, okhi = guess, f, ok
+    g_df, g_p1, g_q1, g_v1, g_dev, g_psi = df, p1, q1, v1, dev, psi
+    f, df, ok, p1, q1, v1, dev, psi = _residual(0.0, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult)
+    if not ok or f <= 0.0:
+        return False, 0.0, 0.0, hi, fhi, okhi, 0.0, f, df, ok, p1, q1, v1, dev, psi
+    if okhi:  # Newton from the guess, close to the root
+        return True, 0.0, f, hi, fhi, okhi, hi, fhi, g_df, okhi, g_p1, g_q1, g_v1, g_dev, g_psi
+    return True, 0.0, f, hi, fhi, okhi, 0.0, f, df, ok, p1, q1, v1, dev, psi
+
+
+@register_jitable
+def _bracket_closed(lo, hi):
+    """Whether the bracket [lo, hi] of the plastic increment has shrunk to round-off (hi finite)."""
+    return hi < math.inf and hi - lo <= 1e-16 * (1.0 + hi)
+
+
+@register_jitable
+def _next_iterate(dx, f, df, ok, lo, hi, dea):
+    """The next plastic increment of the search: the Newton step from ``dx`` where it stays inside (lo, hi),
+    else the bisection of a finite bracket, else (no upper end yet) twice ``dx`` (or |d eps_a| from 0)."""
+    new = dx - f / df if (ok and df < 0.0) else -1.0
+    if not (new > lo and new < hi):
+        new = 0.5 * (lo + hi) if hi < math.inf else (2.0 * dx if dx > 0.0 else max(abs(dea), 1e-12))
+    return new
+
+
+@register_jitable
 def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
     """Plastic deviatoric strain increment with f = 0 at the end state (0 for an elastic step).
 
@@ -241,32 +289,13 @@ def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
     dx, admissible, p', q, v, d eps_v, psi, f) at the root: status 0 ok, 4 not bracketed.
     """
     ddev = _ddev(mode, d, k, g)
-    lo, flo = 0.0, 0.0
-    hi, fhi, okhi = math.inf, 0.0, False
-    dx = 0.0
-    known = False  # f, df, ok and the state hold the values at dx
-    f, df, ok, p1, q1, v1, dev, psi = 0.0, 0.0, False, p, q, v, 0.0, 0.0
-    if guess > 0.0:
-        f, df, ok, p1, q1, v1, dev, psi = _residual(
-            guess, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
-        )
-        if ok and f >= 0.0:
-            lo, flo, dx, known = guess, f, guess, True
-        else:
-            hi, fhi, okhi = guess, f, ok
-    if not known:
-        g_df, g_p1, g_q1, g_v1, g_dev, g_psi = df, p1, q1, v1, dev, psi
-        f, df, ok, p1, q1, v1, dev, psi = _residual(0.0, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult)
-        if not ok or f <= 0.0:
-            return 0, 0.0, ok, p1, q1, v1, dev, psi, f
-        flo = f
-        if okhi:  # Newton from the guess, close to the root
-            dx, f, ok = hi, fhi, okhi
-            df, p1, q1, v1, dev, psi = g_df, g_p1, g_q1, g_v1, g_dev, g_psi
-        known = True
-    closed = False
+    plastic, lo, flo, hi, fhi, okhi, dx, f, df, ok, p1, q1, v1, dev, psi = _trial_bracket(
+        mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult, guess
+    )
+    if not plastic:
+        return 0, 0.0, ok, p1, q1, v1, dev, psi, f
     for it in range(400):
-        if it > 0 or not known:
+        if it > 0:
             f, df, ok, p1, q1, v1, dev, psi = _residual(
                 dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
             )
@@ -277,178 +306,163 @@ def _solve_dx(mode, dea, d, k, g, p, q, v, v_init, x, par, v_ref, mult, guess):
                 lo, flo = dx, f
             else:
                 hi, fhi, okhi = dx, f, ok
-        if hi < math.inf and hi - lo <= 1e-16 * (1.0 + hi):
-            closed = True
-            break
-        new = dx - f / df if (ok and df < 0.0) else -1.0
-        if not (new > lo and new < hi):
-            new = 0.5 * (lo + hi) if hi < math.inf else (2.0 * dx if dx > 0.0 else max(abs(dea), 1e-12))
-        dx = new
-    if not closed:
-        return 4, 0.0, False, p, q, v, 0.0, 0.0, 0.0
-    # the bracket closed before |f| < F_SOLVE (f steps across 0 at round-off level): its better end
-    dx = hi if (okhi and abs(fhi) < abs(flo)) else lo
-    f, df, ok, p1, q1, v1, dev, psi = _residual(dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult)
-    return 0, dx, ok, p1, q1, v1, dev, psi, f
+        if _bracket_closed(lo, hi):
+            # f steps across 0 at round-off level before |f| < F_SOLVE: the bracket's better end
+            dx = hi if (okhi and abs(fhi) < abs(flo)) else lo
+            f, df, ok, p1, q1, v1, dev, psi = _residual(
+                dx, mode, dea, d, k, g, ddev, p, q, v, v_init, x, par, v_ref, mult
+            )
+            return 0, dx, ok, p1, q1, v1, dev, psi, f
+        dx = _next_iterate(dx, f, df, ok, lo, hi, dea)
+    return 4, 0.0, False, p, q, v, 0.0, 0.0, 0.0
 
 
-def _kernel(
-    mode,
-    mult,
-    par,
-    p0,
-    e0,
-    q0,
-    x0,
-    v_ref,
-    eps_max,
-    path,
-    record_every,
-    out_ea,
-    out_ev,
-    out_q,
-    out_p,
-    out_e,
-    max_f,
-    n_plastic,
-    status,
-    fail_step,
-):
-    """Integrate every specimen, in parallel over chunks of specimens (:func:`triaxds.parallel.run_chunks`)."""
-    run_chunks(
-        _kernel_range,
-        p0.shape[0],
-        mode,
-        mult,
-        par,
-        p0,
-        e0,
-        q0,
-        x0,
-        v_ref,
-        eps_max,
-        path,
-        record_every,
-        out_ea,
-        out_ev,
-        out_q,
-        out_p,
-        out_e,
-        max_f,
-        n_plastic,
-        status,
-        fail_step,
+@register_jitable
+def _moduli(par, e, p):
+    """Bulk and shear moduli K, G [kPa] of Eqs. 6-7 at void ratio ``e`` and p' [kPa] (constants K0, G0 of ``par``)."""
+    fac = _elastic_factor(e, p, par[12], P_AT)  # Eqs. 6-7 with unit constant
+    return par[11] * fac, par[10] * fac
+
+
+@register_jitable
+def _pass1_start(a1, a2, a3, err1):
+    """(extrapolated root, starting value) of pass 1: the pass-1 roots ``a1, a2, a3`` of the last three
+    increments extrapolated (quadratic, linear, constant as far as they exist), the start moved to the
+    plastic side (f > 0) by twice the last error ``err1``, so that f(start) >= 0 spares the elastic trial."""
+    g1 = (3.0 * a1 - 3.0 * a2 + a3) if a3 > 0.0 else ((2.0 * a1 - a2) if a2 > 0.0 else a1)
+    return g1, max(g1 - 2.0 * err1, 0.5 * g1)
+
+
+@register_jitable
+def _pass2_start(dx1, dx_last, a1, err2):
+    """(predicted root, starting value) of pass 2: pass 1's root ``dx1`` plus the last increment's pass-2
+    correction ``dx_last - a1``, moved to the plastic side by twice the last error ``err2``."""
+    g2 = dx1 + (dx_last - a1) if (dx1 > 0.0 and a1 > 0.0) else dx1
+    return g2, max(g2 - 2.0 * err2, 0.5 * g2)
+
+
+@register_jitable
+def _start_error(root, predicted):
+    """|root - predicted| of a plastic pass (0 where either is not plastic): how far the next start moves."""
+    return abs(root - predicted) if (predicted > 0.0 and root > 0.0) else 0.0
+
+
+@register_jitable
+def _pass1_status(st, ok, p1):
+    """Failure code of pass 1 (0: none): 4 no root, 2 p' <= 0, 1 an inadmissible end state."""
+    if st != 0:
+        return 4
+    if not (p1 > 0.0):
+        return 2
+    return 0 if ok else 1
+
+
+@register_jitable
+def _pass2_status(st, ok, p2, q2, v2, p_liquefied):
+    """Failure code of pass 2, the accepted end state (0: none): 4 no root, 2 p' <= 0, 5 p' below
+    ``p_liquefied`` [kPa] (static liquefaction), 1 an inadmissible or non-finite state."""
+    if st != 0:
+        return 4
+    if not (p2 > 0.0):
+        return 2
+    if p2 < p_liquefied:
+        return 5
+    if not ok or not (math.isfinite(p2) and math.isfinite(q2) and math.isfinite(v2)):
+        return 1
+    return 0
+
+
+@register_jitable
+def _heun_increment(mode, mult, par, dea, p, q, v, v_init, x, psi, vr, p_liquefied, a1, a2, a3, dx_last, err1, err2):
+    """One strain increment ``dea`` of the two-pass (Heun) scheme from the state (p', q [kPa], v, x, psi).
+
+    Pass 1 solves the yield condition with the moduli and dilatancy at the start of the increment, pass 2
+    with their mean over it; each pass starts from the roots of the last increments (``a1, a2, a3``: pass 1's,
+    ``dx_last``: pass 2's; ``err1, err2``: the last errors of those starts).
+
+    Returns
+    -------
+    (failure code (0: none, else :data:`_STATUS`), pass-1 root, plastic increment dx, end p' [kPa], q [kPa],
+    v, d eps_v, psi, f there, err1, err2 of this increment)
+    """
+    kn, gn = _moduli(par, v - 1.0, p)
+    dn = dilatancy_ig(q / p, psi, par[6], par[7], par[9], mult)
+    g1, guess = _pass1_start(a1, a2, a3, err1)
+    st, dx1, ok1, p1, q1, v1, _dev1, psi1, _f1 = _solve_dx(
+        mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr, mult, guess
     )
+    code = _pass1_status(st, ok1, p1)
+    if code != 0:
+        return code, dx1, 0.0, p1, q1, v1, 0.0, psi1, 0.0, err1, err2
+    k1, g1_ = _moduli(par, v1 - 1.0, p1)
+    km = 0.5 * (kn + k1)
+    gm = 0.5 * (gn + g1_)
+    dm = dn
+    if dx1 > 0.0:
+        dm = 0.5 * (dn + dilatancy_ig(q1 / p1, psi1, par[6], par[7], par[9], mult))
+    err1 = _start_error(dx1, g1)
+    g2, guess = _pass2_start(dx1, dx_last, a1, err2)
+    st, dx, ok2, p2, q2, v2, dev, psi2, f2 = _solve_dx(mode, dea, dm, km, gm, p, q, v, v_init, x, par, vr, mult, guess)
+    code = _pass2_status(st, ok2, p2, q2, v2, p_liquefied)
+    return code, dx1, dx, p2, q2, v2, dev, psi2, f2, err1, _start_error(dx, g2)
+
+
+@register_jitable
+def _record_sample(outs, i, r, ea, ev, q, p, e):
+    """Sample ``r`` of specimen ``i``: eps_a, eps_v, q [kPa], p' [kPa], e into the output rows ``outs``."""
+    out_ea, out_ev, out_q, out_p, out_e = outs
+    out_ea[i, r] = ea
+    out_ev[i, r] = ev
+    out_q[i, r] = q
+    out_p[i, r] = p
+    out_e[i, r] = e
+
+
+@register_jitable
+def _integrate_specimen(i, mode, mult, par, specimens, path, record_every, outs, max_f, counts):
+    """Specimen ``i`` along eps_a = eps_max[i] path: its samples every ``record_every`` increments into
+    ``outs``, the largest |f| of its plastic steps into ``max_f[i]`` and (plastic steps, failure code, failing
+    increment) into ``counts``; a failed specimen's row is left as it was after the failing increment."""
+    p0, e0, q0, x0, v_ref, eps_max = specimens
+    n_plastic, status, fail_step = counts
+    v_init = 1.0 + e0[i]
+    p, q, v, x, ev = p0[i], q0[i], v_init, x0[i], 0.0
+    vr = v_ref[i]
+    em = eps_max[i]
+    _record_sample(outs, i, 0, em * path[0], 0.0, q, p, v - 1.0)
+    psi = v - specific_volume_csl_ig(p, vr, par[2], par[0], par[1])
+    a1, a2, a3, dx_last, err1, err2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for j in range(1, path.shape[0]):
+        dea = em * path[j] - em * path[j - 1]
+        code, dx1, dx, p2, q2, v2, dev, psi2, f2, err1, err2 = _heun_increment(
+            mode, mult, par, dea, p, q, v, v_init, x, psi, vr, P_LIQUEFIED * p0[i], a1, a2, a3, dx_last, err1, err2
+        )
+        if code != 0:
+            status[i] = code
+            fail_step[i] = j
+            return
+        p, q, v, x, ev, psi = p2, q2, v2, x + dx, ev + dev, psi2
+        a1, a2, a3, dx_last = dx1, a1, a2, dx
+        if dx > 0.0:
+            if peak_stress_ratio(psi, par[6], par[8], mult) <= 0.0:
+                status[i] = 3
+                fail_step[i] = j
+                return
+            n_plastic[i] += 1
+            fv = abs(f2)  # |f| at the accepted state
+            if fv > max_f[i]:
+                max_f[i] = fv
+        if j % record_every == 0:
+            _record_sample(outs, i, j // record_every, em * path[j], ev, q, p, v - 1.0)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _kernel_range(
-    start,
-    stop,
-    mode,
-    mult,
-    par,
-    p0,
-    e0,
-    q0,
-    x0,
-    v_ref,
-    eps_max,
-    path,
-    record_every,
-    out_ea,
-    out_ev,
-    out_q,
-    out_p,
-    out_e,
-    max_f,
-    n_plastic,
-    status,
-    fail_step,
-):
-    """Specimens ``start <= i < stop`` along eps_a = eps_max[i] path (rows i of the outputs only; samples
-    recorded every ``record_every`` increments, the rest of a failed specimen's row left as it was)."""
-    m = path.shape[0]
-    g0c, k0c, nn = par[10], par[11], par[12]
+def _kernel_range(start, stop, mode, mult, par, specimens, path, record_every, outs, max_f, counts):
+    """Specimens ``start <= i < stop`` (rows i of the outputs only), each by :func:`_integrate_specimen`:
+    ``specimens`` = (p'0 [kPa], e0, q0 [kPa], x0, v_ref, eps_max) arrays (n,), ``outs`` = (eps_a, eps_v, q,
+    p', e) arrays (n, records), ``counts`` = (plastic steps, failure code, failing increment) arrays (n,)."""
     for i in range(start, stop):
-        v_init = 1.0 + e0[i]
-        p, q, v, x, ev = p0[i], q0[i], v_init, x0[i], 0.0
-        vr = v_ref[i]
-        em = eps_max[i]
-        out_ea[i, 0] = em * path[0]
-        out_ev[i, 0] = 0.0
-        out_q[i, 0] = q
-        out_p[i, 0] = p
-        out_e[i, 0] = v - 1.0
-        psi = v - specific_volume_csl_ig(p, vr, par[2], par[0], par[1])
-        # starting values: pass 1 from the pass-1 roots of the last three increments (quadratic
-        # extrapolation), pass 2 from pass 1 plus the last pass-2 correction; each moved to the plastic
-        # side (f > 0) by twice the last error, so that f(guess) >= 0 spares the elastic trial
-        a1, a2, a3, dx_last, err1, err2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        for j in range(1, m):
-            dea = em * path[j] - em * path[j - 1]
-            fac = _elastic_factor(v - 1.0, p, nn, P_AT)  # Eqs. 6-7 with unit constant
-            kn = k0c * fac
-            gn = g0c * fac
-            dn = dilatancy_ig(q / p, psi, par[6], par[7], par[9], mult)
-            # pass 1: start-of-increment moduli and dilatancy
-            g1 = (3.0 * a1 - 3.0 * a2 + a3) if a3 > 0.0 else ((2.0 * a1 - a2) if a2 > 0.0 else a1)
-            guess = max(g1 - 2.0 * err1, 0.5 * g1)
-            st, dx1, ok1, p1, q1, v1, _dev1, psi1, _f1 = _solve_dx(
-                mode, dea, dn, kn, gn, p, q, v, v_init, x, par, vr, mult, guess
-            )
-            if st != 0 or not (p1 > 0.0) or not ok1:
-                status[i] = 4 if st != 0 else (2 if not (p1 > 0.0) else 1)
-                fail_step[i] = j
-                break
-            # pass 2: mean moduli and dilatancy over the increment
-            fac1 = _elastic_factor(v1 - 1.0, p1, nn, P_AT)
-            km = 0.5 * (kn + k0c * fac1)
-            gm = 0.5 * (gn + g0c * fac1)
-            dm = dn
-            if dx1 > 0.0:
-                dm = 0.5 * (dn + dilatancy_ig(q1 / p1, psi1, par[6], par[7], par[9], mult))
-            err1 = abs(dx1 - g1) if (g1 > 0.0 and dx1 > 0.0) else 0.0
-            g2 = dx1 + (dx_last - a1) if (dx1 > 0.0 and a1 > 0.0) else dx1
-            guess = max(g2 - 2.0 * err2, 0.5 * g2)
-            st, dx, ok2, p2, q2, v2, dev, psi2, f2 = _solve_dx(
-                mode, dea, dm, km, gm, p, q, v, v_init, x, par, vr, mult, guess
-            )
-            if st != 0:
-                status[i] = 4
-                fail_step[i] = j
-                break
-            if not (p2 > 0.0):
-                status[i] = 2
-                fail_step[i] = j
-                break
-            if p2 < P_LIQUEFIED * p0[i]:
-                status[i] = 5
-                fail_step[i] = j
-                break
-            if not ok2 or not (math.isfinite(p2) and math.isfinite(q2) and math.isfinite(v2)):
-                status[i] = 1
-                fail_step[i] = j
-                break
-            p, q, v, x, ev, psi = p2, q2, v2, x + dx, ev + dev, psi2
-            err2 = abs(dx - g2) if (g2 > 0.0 and dx > 0.0) else 0.0
-            a1, a2, a3, dx_last = dx1, a1, a2, dx
-            if dx > 0.0:
-                if peak_stress_ratio(psi, par[6], par[8], mult) <= 0.0:
-                    status[i] = 3
-                    fail_step[i] = j
-                    break
-                n_plastic[i] += 1
-                fv = abs(f2)  # |f| at the accepted state
-                if fv > max_f[i]:
-                    max_f[i] = fv
-            if j % record_every == 0:
-                r = j // record_every
-                out_ea[i, r] = em * path[j]
-                out_ev[i, r] = ev
-                out_q[i, r] = q
-                out_p[i, r] = p
-                out_e[i, r] = v - 1.0
+        _integrate_specimen(i, mode, mult, par, specimens, path, record_every, outs, max_f, counts)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -558,6 +572,77 @@ def integrate_reference(
         "max_abs_f": max_f,
         "n_plastic_steps": n_plastic,
     }
+
+
+#: the kernel's outputs, in the order of its ``outs`` (eps_a, eps_v [1], q, p' [kPa], e [1])
+_OUTPUTS = ("eps_a", "eps_v", "q", "p", "e")
+
+
+def _integrate_kernel_batch(mode: int, mult: bool, par: np.ndarray, specimens: tuple, frac: np.ndarray, r: int):
+    """The numba kernel over every specimen, in parallel over chunks of specimens
+    (:func:`triaxds.parallel.run_chunks`).
+
+    Parameters
+    ----------
+    mode : the loading's index in :data:`LOADINGS`
+    mult : multiplicative state terms
+    par : :meth:`IgParameters.as_array`
+    specimens : (p'0 [kPa], e0, q0 [kPa], x0, v_ref, eps_max), arrays (n,)
+    frac : eps_a / eps_max at every increment
+    r : record every ``r``-th increment
+
+    Returns
+    -------
+    (outputs, diagnostics): ``eps_a, eps_v, q, p, e`` arrays (n, records), NaN after a failure; ``status``
+    (:data:`_STATUS` code, 0 ok), ``fail_step``, ``max_f`` (largest |f| of the plastic steps), ``n_plastic``, (n,)
+    """
+    n = specimens[0].shape[0]
+    nrec = (frac.size - 1) // r + 1
+    out = {k: np.full((n, nrec), np.nan) for k in _OUTPUTS}
+    runs = {"max_f": np.zeros(n), **{k: np.zeros(n, np.int64) for k in ("n_plastic", "status", "fail_step")}}
+    run_chunks(
+        _kernel_range,
+        n,
+        mode,
+        mult,
+        par,
+        tuple(np.ascontiguousarray(a, dtype=float) for a in specimens),
+        frac,
+        r,
+        tuple(out[k] for k in _OUTPUTS),
+        runs["max_f"],
+        (runs["n_plastic"], runs["status"], runs["fail_step"]),
+    )
+    return out, runs
+
+
+def _flag_failures(out: dict, runs: dict, emax: np.ndarray, frac: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """(flag of each test: ``ok``, ``liquefied`` or ``failed``; its message): the kernel's failures, and the
+    tests that break the yield condition on a plastic step beyond :data:`F_TOL` (failed too: their samples
+    after the start are set to NaN in ``out``, in place)."""
+    status, fail, max_f = runs["status"], runs["fail_step"], runs["max_f"]
+    off = (status == 0) & (max_f > F_TOL)
+    messages = [""] * status.size
+    for i in np.flatnonzero(status != 0):
+        messages[i] = (
+            f"failed at increment {int(fail[i])} (eps_a={emax[i] * frac[fail[i]]:.4g}): "
+            f"{_STATUS.get(int(status[i]), 'unknown failure')}"
+        )
+    for i in np.flatnonzero(off):
+        messages[i] = f"yield condition violated, max |f| = {max_f[i]:.3g} > {F_TOL:g}"
+        for k in out:
+            out[k][i, 1:] = np.nan
+    flags = np.where(status == 5, "liquefied", np.where((status != 0) | off, "failed", "ok")).astype(str)
+    return flags, messages
+
+
+def _report_failures(loading: str, flags: np.ndarray, messages: list[str], errors: Errors, cu, p0, e0) -> None:
+    """The flagged tests in one message: a ModelError with ``errors="raise"``, else a RuntimeWarning."""
+    if (flags != "ok").any():
+        msg = flag_message(SOURCE, loading, flags, messages, cu, p0, e0)
+        if errors == "raise":
+            raise ModelError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -797,92 +882,27 @@ class ModelIg:
         ModelError
             Unknown loading or bad inputs; with ``errors="raise"`` a failed integration (test and step named).
         """
-        check_errors(errors)
-        if options:
-            raise ModelError(f"unknown Model-Ig integration option(s) {sorted(options)}")
-        if loading not in LOADINGS:
-            raise ModelError(f"unknown loading {loading!r} (known: {LOADINGS})")
-        mode = LOADINGS.index(loading)
-        cu_arr, p0, e0a, emax = batch_arrays(SOURCE, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
-        n = cu_arr.size
-        check_range(SOURCE, "confinement", p0, 0.0, math.inf)
-        check_range(SOURCE, "e0", e0a, 0.0, math.inf)
-        i_g = self._ig(cu_arr if I_g is None else None, I_g)
-        i_g = np.broadcast_to(np.atleast_1d(i_g), (n,)).astype(float)
-        check_range(SOURCE, "eps_max", emax, 0.0, math.inf)
+        mode, cu_arr, p0, e0a, emax, i_g = self._batch_inputs(
+            loading, Cu, confinement, e0, eps_max, I_g, errors, options
+        )
         frac = strain_path(SOURCE, n_increments, path)
         r = record_slice(frac.size - 1, record_every, SOURCE)
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
-        mult = self.state_terms == "multiplicative"
         q0a, x0 = self.initial_hardening(p0, e0a, q0, v_ref)
         if reference:
-            res = [
-                integrate_reference(
-                    self.params,
-                    loading,
-                    p0=p0[i],
-                    e0=e0a[i],
-                    i_g=i_g[i],
-                    eps_path=emax[i] * frac,
-                    state_terms=self.state_terms,
-                    q0=float(q0a[i]),
-                    x0=float(x0[i]),
-                )
-                for i in range(n)
-            ]
-            out = {k: np.vstack([r_[k] for r_ in res])[:, ::r] for k in ("eps_a", "eps_v", "q", "p", "e")}
-            status = np.zeros(n, np.int64)
-            fail = np.zeros(n, np.int64)
-            max_f = np.array([r_["max_abs_f"] for r_ in res])
-            n_plastic = np.array([r_["n_plastic_steps"] for r_ in res], np.int64)
+            out, runs = self._integrate_reference_batch(loading, p0, e0a, i_g, emax[:, None] * frac, q0a, x0, r)
         else:
-            nrec = (frac.size - 1) // r + 1
-            out = {k: np.full((n, nrec), np.nan) for k in ("eps_a", "eps_v", "q", "p", "e")}
-            max_f = np.zeros(n)
-            n_plastic = np.zeros(n, np.int64)
-            status = np.zeros(n, np.int64)
-            fail = np.zeros(n, np.int64)
-            _kernel(
+            out, runs = _integrate_kernel_batch(
                 mode,
-                mult,
+                self.state_terms == "multiplicative",
                 self.params.as_array(),
-                np.ascontiguousarray(p0),
-                np.ascontiguousarray(e0a),
-                q0a,
-                x0,
-                np.ascontiguousarray(v_ref),
-                np.ascontiguousarray(emax),
+                (p0, e0a, q0a, x0, v_ref, emax),
                 frac,
                 r,
-                out["eps_a"],
-                out["eps_v"],
-                out["q"],
-                out["p"],
-                out["e"],
-                max_f,
-                n_plastic,
-                status,
-                fail,
             )
-        # the yield condition must hold on every plastic step: a test that breaks it has failed
-        off = (status == 0) & (max_f > F_TOL)
-        messages = [""] * n
-        for i in np.flatnonzero(status != 0):
-            messages[i] = (
-                f"failed at increment {int(fail[i])} (eps_a={emax[i] * frac[fail[i]]:.4g}): "
-                f"{_STATUS.get(int(status[i]), 'unknown failure')}"
-            )
-        for i in np.flatnonzero(off):
-            messages[i] = f"yield condition violated, max |f| = {max_f[i]:.3g} > {F_TOL:g}"
-            for k in out:
-                out[k][i, 1:] = np.nan
-        flags = np.where(status == 5, "liquefied", np.where((status != 0) | off, "failed", "ok")).astype(str)
-        if (flags != "ok").any():
-            msg = flag_message(SOURCE, loading, flags, messages, cu_arr, p0, e0a)
-            if errors == "raise":
-                raise ModelError(msg)
-            warnings.warn(msg, RuntimeWarning, stacklevel=2)
+        flags, messages = _flag_failures(out, runs, emax, frac)
         ok = flags == "ok"
+        _report_failures(loading, flags, messages, errors, cu_arr, p0, e0a)
         for k in ("eps_v", "q", "p", "e"):
             if (~np.isfinite(out[k]).all(axis=1) & ok).any():
                 raise ModelError(f"Model-Ig {loading}: non-finite '{k}' in the result")
@@ -892,15 +912,58 @@ class ModelIg:
             "source": SOURCE,
             "loading": loading,
             "tolerance": F_TOL,
-            "max_abs_f": float(np.max(max_f[ok])) if ok.any() else 0.0,
-            "n_plastic_steps": n_plastic,
+            "max_abs_f": float(np.max(runs["max_f"][ok])) if ok.any() else 0.0,
+            "n_plastic_steps": runs["n_plastic"],
             "messages": messages,
             "scheme": "two-pass (Heun) increments, yield condition solved at the end of each pass "
             "(safeguarded Newton)" + ("; plain-Python reference (brentq)" if reference else ""),
             "state_terms": self.state_terms,
             "I_g": i_g,
             "v_ref": v_ref,
-            "max_abs_f_per_test": max_f,
+            "max_abs_f_per_test": runs["max_f"],
             "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_ref, self.params.beta),
         }
         return out
+
+    def _batch_inputs(self, loading, Cu, confinement, e0, eps_max, I_g, errors, options) -> tuple:
+        """The checked inputs of :meth:`integrate_batch` as arrays (n,): (loading's index in :data:`LOADINGS`,
+        Cu, p'0 [kPa], e0, eps_max, I_g); unknown options, loadings or values out of range are a ModelError."""
+        # the same checks as the other models' integrate_batch (one function of protocol.py to come)
+        check_errors(errors)
+        if options:
+            raise ModelError(f"unknown Model-Ig integration option(s) {sorted(options)}")
+        if loading not in LOADINGS:
+            raise ModelError(f"unknown loading {loading!r} (known: {LOADINGS})")
+        cu_arr, p0, e0a, emax = batch_arrays(SOURCE, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
+        check_range(SOURCE, "confinement", p0, 0.0, math.inf)
+        check_range(SOURCE, "e0", e0a, 0.0, math.inf)
+        i_g = self._ig(cu_arr if I_g is None else None, I_g)
+        i_g = np.broadcast_to(np.atleast_1d(i_g), (cu_arr.size,)).astype(float)
+        check_range(SOURCE, "eps_max", emax, 0.0, math.inf)
+        return LOADINGS.index(loading), cu_arr, p0, e0a, emax, i_g
+
+    def _integrate_reference_batch(self, loading, p0, e0, i_g, eps_paths, q0, x0, r: int) -> tuple[dict, dict]:
+        """:func:`integrate_reference` test by test (``eps_paths`` (n, m): the axial strain of each), every
+        ``r``-th sample kept: (outputs, diagnostics) as :func:`_integrate_kernel_batch` (no test fails)."""
+        res = [
+            integrate_reference(
+                self.params,
+                loading,
+                p0=p0[i],
+                e0=e0[i],
+                i_g=i_g[i],
+                eps_path=eps_paths[i],
+                state_terms=self.state_terms,
+                q0=float(q0[i]),
+                x0=float(x0[i]),
+            )
+            for i in range(p0.size)
+        ]
+        out = {k: np.vstack([r_[k] for r_ in res])[:, ::r] for k in _OUTPUTS}
+        runs = {
+            "status": np.zeros(p0.size, np.int64),
+            "fail_step": np.zeros(p0.size, np.int64),
+            "max_f": np.array([r_["max_abs_f"] for r_ in res]),
+            "n_plastic": np.array([r_["n_plastic_steps"] for r_ in res], np.int64),
+        }
+        return out, runs

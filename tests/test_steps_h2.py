@@ -1,0 +1,118 @@
+"""Named steps of Model-Ig's kernel and batch integration, the drivers' programmes, the model registry and the
+Model-Ig fits' metadata (issue 25, helper h2)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from triaxds.models import model_ig
+from triaxds.models.model_ig import ModelIg
+
+#: sha256 of a batch of Model-Ig runs (:func:`_batch_digest`) made by the kernel before it was cut into named
+#: steps (issue 25): the steps must give the same bits (same operations in the same order).  Made on
+#: x86-64 Linux; a platform whose libm differs in the last bit would need its own value.
+KERNEL_DIGEST = "39d9717ec1ae58698dc151dfea1bfcc6c3c256f8da51a6a9e75112d7d541516b"
+
+
+def _batch_digest() -> str:
+    """Every loading, both state terms, monotonic and unloading paths, a start at q0 > 0, liquefied and
+    failed tests among them: the outputs, |f| per test, plastic steps, flags and messages, hashed."""
+    rng = np.random.default_rng(7)
+    n = 12
+    cu, p0, e0 = rng.uniform(1.05, 8.0, n), rng.uniform(30, 800, n), rng.uniform(0.5, 0.75, n)
+    path = np.concatenate([np.linspace(0, 1, 121), np.linspace(1, 0.4, 41)[1:], np.linspace(0.4, 1.5, 81)[1:]])
+    h = hashlib.sha256()
+    for st in ("additive", "multiplicative"):
+        m = ModelIg.from_preset("glass_beads_ig", state_terms=st)
+        for ld in ("drained", "undrained", "isotropic", "constant_p", "oedometric"):
+            emax = {"isotropic": 0.002, "oedometric": 0.05}.get(ld, 0.3)
+            q0 = 0.05 * p0 if ld in ("drained", "undrained") else 0.0
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                res = [
+                    m.integrate_batch(ld, Cu=cu, confinement=p0, e0=e0, eps_max=emax, n_increments=400),
+                    m.integrate_batch(ld, Cu=cu, confinement=p0, e0=e0, eps_max=emax, path=path, record_every=2, q0=q0),
+                ]
+            for r in res:
+                for a in (r["eps_a"], r["eps_v"], r["q"], r["p"], r["e"], r["u"], r["info"]["max_abs_f_per_test"]):
+                    a = np.ascontiguousarray(a, dtype=float)
+                    h.update(np.where(np.isnan(a), np.nan, a).tobytes())
+                h.update(np.asarray(r["info"]["n_plastic_steps"], np.int64).tobytes())
+                h.update("|".join(r["status"].tolist() + list(r["info"]["messages"])).encode())
+    return h.hexdigest()
+
+
+def test_kernel_steps_give_the_bits_of_the_kernel_before_the_split():
+    assert _batch_digest() == KERNEL_DIGEST
+
+
+def test_pass1_start_extrapolates_the_last_roots():
+    # a quadratic sequence of roots 1, 4, 9 (oldest first) continues with 16; no error: no shift
+    g1, start = model_ig._pass1_start(9.0, 4.0, 1.0, 0.0)
+    assert g1 == 16.0 and start == 16.0
+    assert model_ig._pass1_start(3.0, 2.0, 0.0, 0.0)[0] == 4.0  # two roots: linear
+    assert model_ig._pass1_start(3.0, 0.0, 0.0, 0.0)[0] == 3.0  # one: constant
+    # the start moves to the plastic side by twice the last error, never below half the prediction
+    assert model_ig._pass1_start(3.0, 0.0, 0.0, 0.5)[1] == 2.0
+    assert model_ig._pass1_start(3.0, 0.0, 0.0, 5.0)[1] == 1.5
+
+
+def test_pass2_start_adds_the_last_correction():
+    assert model_ig._pass2_start(2.0, 1.5, 1.0, 0.0) == (2.5, 2.5)
+    assert model_ig._pass2_start(2.0, 1.5, 0.0, 0.0) == (2.0, 2.0)  # no last pass-1 root
+    assert model_ig._start_error(2.0, 2.5) == 0.5 and model_ig._start_error(0.0, 2.5) == 0.0
+
+
+def test_next_iterate_newton_bisection_and_doubling():
+    assert model_ig._next_iterate(1.0, 1.0, -2.0, True, 0.0, 10.0, 0.1) == 1.5  # Newton inside the bracket
+    assert model_ig._next_iterate(1.0, 100.0, -2.0, True, 0.0, 10.0, 0.1) == 5.0  # outside: bisection
+    assert model_ig._next_iterate(1.0, 1.0, -2.0, False, 0.0, 10.0, 0.1) == 5.0  # inadmissible: bisection
+    assert model_ig._next_iterate(1.0, 1.0, 2.0, True, 0.0, math.inf, 0.1) == 2.0  # no upper end: double
+    assert model_ig._next_iterate(0.0, 1.0, -1.0, False, 0.0, math.inf, 0.1) == 0.1  # from 0: |d eps_a|
+    assert model_ig._bracket_closed(1.0, 1.0) and not model_ig._bracket_closed(0.0, math.inf)
+
+
+def _increment_args(model, dea, guess):
+    par = model.params.as_array()
+    p, q, v, x = 200.0, 100.0, 1.65, 0.01
+    k, g = model_ig._moduli(par, v - 1.0, p)
+    v_ref = float(model.reference_volume(0.3))
+    psi = v - float(model.csl_specific_volume(p, I_g=0.3))
+    d = model_ig.dilatancy_ig(q / p, psi, par[6], par[7], par[9], False)
+    return (0, dea, d, k, g, p, q, v, v, x, par, v_ref, False, guess)
+
+
+@pytest.mark.parametrize("guess", [0.0, 1e-5, 1e-3, 1.0])
+def test_solve_dx_finds_the_root_of_the_yield_condition_from_any_start(guess):
+    model = ModelIg.from_preset("glass_beads_ig")
+    args = _increment_args(model, 1e-3, guess)
+    st, dx, ok, *_state, f = model_ig._solve_dx(*args)
+    assert st == 0 and ok and dx > 0.0 and abs(f) < model_ig.F_SOLVE
+    ddev = model_ig._ddev(args[0], args[2], args[3], args[4])
+    assert model_ig._residual(dx, *args[:5], ddev, *args[5:13])[0] == pytest.approx(f, abs=1e-15)
+
+
+def test_solve_dx_unloading_is_elastic():
+    model = ModelIg.from_preset("glass_beads_ig")
+    st, dx, _ok, *_state, f = model_ig._solve_dx(*_increment_args(model, -1e-3, 0.0))
+    assert st == 0 and dx == 0.0 and f <= 0.0
+
+
+def test_flag_failures_names_the_increment_and_cuts_a_yield_violation():
+    out = {"q": np.ones((3, 4))}
+    runs = {
+        "status": np.array([0, 5, 0]),
+        "fail_step": np.array([0, 2, 0]),
+        "max_f": np.array([0.0, 0.0, 1e-6]),
+        "n_plastic": np.zeros(3, np.int64),
+    }
+    flags, messages = model_ig._flag_failures(out, runs, np.full(3, 0.1), np.linspace(0, 1, 4))
+    assert flags.tolist() == ["ok", "liquefied", "failed"]
+    assert messages[0] == "" and "increment 2 (eps_a=0.06667)" in messages[1] and "liquefaction" in messages[1]
+    assert "yield condition violated" in messages[2]
+    assert np.isnan(out["q"][2, 1:]).all() and out["q"][2, 0] == 1.0 and np.isfinite(out["q"][:2]).all()
