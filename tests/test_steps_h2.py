@@ -116,3 +116,53 @@ def test_flag_failures_names_the_increment_and_cuts_a_yield_violation():
     assert messages[0] == "" and "increment 2 (eps_a=0.06667)" in messages[1] and "liquefaction" in messages[1]
     assert "yield condition violated" in messages[2]
     assert np.isnan(out["q"][2, 1:]).all() and out["q"][2, 0] == 1.0 and np.isfinite(out["q"][:2]).all()
+
+
+# --- drivers ----------------------------------------------------------------------------------------
+def test_programme_columns_broadcast_and_pair():
+    from triaxds import drivers
+
+    arrays, n = drivers._broadcast_columns(
+        {"Cu": drivers._column_array("Cu", [1, 2, 5]), "material": drivers._column_array("material", "sand")}
+    )
+    assert n == 3 and arrays["Cu"].tolist() == [1.0, 2.0, 5.0] and arrays["material"].tolist() == ["sand"] * 3
+    assert drivers._column_array("test_id", [1, 2]).dtype == object  # text columns stay text
+    with pytest.raises(drivers.SchemaError, match="Cu has 3, e0 has 2"):
+        drivers._broadcast_columns({"Cu": np.ones(3), "e0": np.ones(2)})
+    with pytest.raises(drivers.SchemaError, match="'Cu' is empty"):
+        drivers._broadcast_columns({"Cu": np.ones(0)})
+    with pytest.raises(drivers.SchemaError, match="1-D"):
+        drivers._column_array("Cu", np.ones((2, 2)))
+
+
+def test_programme_rules_name_what_is_wrong():
+    from triaxds import drivers
+
+    ok = {"drainage": np.array(["drained"], object), "test_type": np.array(["oedometer"], object)}
+    with pytest.raises(drivers.SchemaError, match="stress_max"):
+        drivers._check_programme(ok)
+    drivers._check_programme({**ok, "stress_max": np.array([400.0])})
+    with pytest.raises(drivers.SchemaError, match="drained"):
+        drivers._check_programme({**ok, "stress_max": np.array([400.0]), "drainage": np.array(["undrained"], object)})
+    with pytest.raises(drivers.SchemaError, match="eps_max"):
+        drivers._check_programme(
+            {**ok, "test_type": np.array(["triaxial_compression"], object), "eps_max": np.array([2.0])}
+        )
+
+
+def test_keep_run_fails_a_specimen_below_its_stress():
+    from triaxds import drivers
+
+    out = {k: np.full((2, 3), np.nan) for k in drivers._OUTPUTS}
+    runs = {
+        "status": np.full(2, "ok", object),
+        "messages": ["", ""],
+        "n_plastic_steps": np.zeros(2, np.int64),
+        "max_abs_f": 0.0,
+    }
+    res = {k: np.ones((1, 3)) for k in drivers._OUTPUTS}
+    res["info"] = {"n_plastic_steps": np.array([7]), "max_abs_f": 1e-10, "messages": [""]}
+    drivers._keep_run(out, runs, res, 0, 1, 150.0, np.array([0.0, 200.0]), "p'")
+    assert runs["status"].tolist() == ["ok", "failed"] and runs["n_plastic_steps"].tolist() == [0, 7]
+    assert runs["messages"][1] == "the axial strain reached 100 %, before p' reached 200 kPa (it reached 150 kPa)"
+    assert (out["q"][1] == 1.0).all() and np.isnan(out["q"][0]).all() and runs["max_abs_f"] == 1e-10

@@ -46,10 +46,11 @@ from collections.abc import Iterable
 
 import numpy as np
 import xarray as xr
+from tqdm.auto import tqdm
 
 from . import schema
 from .exceptions import ModelError, SchemaError, TriaxdsError
-from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate runs)
+from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __all__)
     LOADINGS,
     batch_arrays,
     check_errors,
@@ -57,6 +58,7 @@ from .models.protocol import (  # noqa: F401  (LOADINGS: the programmes simulate
     flag_message,
     flag_out_of_range,
 )
+from .presets import canonical_material
 from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
 
 #: axial strain range simulated when a test gives none [1]
@@ -123,56 +125,20 @@ def test_programme(
     SchemaError
         arrays of different lengths, unknown drainage, invalid values.
     """
-    cols = {
-        "material": material,
-        "Cu": Cu,
-        "confinement": confinement,
-        "e0": e0,
-        "drainage": drainage,
-        "source": source,
-    }
-    if eps_max is not None:
-        cols["eps_max"] = eps_max
-    if test_id is not None:
-        cols["test_id"] = test_id
-    cols["test_type"] = test_type
-    if stress_max is not None:
-        cols["stress_max"] = stress_max
-    arrays = {}
-    for k, v in cols.items():
-        a = (
-            np.asarray(v, dtype=object if k in ("material", "drainage", "source", "test_id", "test_type") else float)
-            if not isinstance(v, str)
-            else np.asarray(v, dtype=object)
-        )
-        if a.ndim > 1:
-            raise SchemaError(f"test_programme: '{k}' must be a scalar or a 1-D sequence, got shape {a.shape}")
-        arrays[k] = a
-    lengths = {k: a.size for k, a in arrays.items() if a.ndim == 1}
-    sizes = set(lengths.values()) - {1}
-    if len(sizes) > 1:
-        raise SchemaError(
-            "test_programme: arrays of different lengths cannot be paired: "
-            + ", ".join(f"{k} has {n}" for k, n in lengths.items() if n != 1)
-        )
-    n = sizes.pop() if sizes else 1
-    for k, a in arrays.items():
-        if a.size == 0:
-            raise SchemaError(f"test_programme: '{k}' is empty")
-        arrays[k] = np.broadcast_to(a.reshape(-1) if a.ndim else a, (n,))
-    bad = sorted({str(d) for d in arrays["drainage"]} - {"drained", "undrained"})
-    if bad:
-        raise SchemaError(f"test_programme: drainage {bad} not allowed (use 'drained' or 'undrained')")
-    if "eps_max" in arrays and not (np.all(arrays["eps_max"] > 0) and np.all(arrays["eps_max"] <= 1.0)):
-        raise SchemaError("test_programme: 'eps_max' must be in (0, 1]")
-    bad = sorted({str(t) for t in arrays["test_type"]} - set(schema.TEST_TYPES))
-    if bad:
-        raise SchemaError(f"test_programme: test_type {bad} unknown (known: {list(schema.TEST_TYPES)})")
-    comp = np.isin(arrays["test_type"].astype(str), list(LOADING_OF_TYPE))
-    if comp.any() and ("stress_max" not in arrays or not np.all(np.isfinite(arrays["stress_max"][comp]))):
-        raise SchemaError("test_programme: compression tests need stress_max, the stress to load them to [kPa]")
-    if comp.any() and np.any(np.asarray(arrays["drainage"])[comp] != "drained"):
-        raise SchemaError("test_programme: compression tests are drained")
+    cols = _programme_columns(
+        material=material,
+        Cu=Cu,
+        confinement=confinement,
+        e0=e0,
+        drainage=drainage,
+        source=source,
+        eps_max=eps_max,
+        test_id=test_id,
+        test_type=test_type,
+        stress_max=stress_max,
+    )
+    arrays, n = _broadcast_columns({k: _column_array(k, v) for k, v in cols.items()})
+    _check_programme(arrays)
     tests = []
     for i in range(n):
         t: dict = {k: (str(a[i]) if a.dtype == object else float(a[i])) for k, a in arrays.items()}
@@ -184,14 +150,76 @@ def test_programme(
 # not a pytest test, although its name starts with "test" (tests import it by name)
 test_programme.__test__ = False  # type: ignore[attr-defined]
 
+#: the columns of a programme that hold text (the others are numbers)
+_TEXT_COLUMNS = ("material", "drainage", "source", "test_id", "test_type")
+#: optional columns of a programme, in the order they follow the keys (absent where not given)
+_OPTIONAL_COLUMNS = ("eps_max", "test_id")
+
+
+def _programme_columns(**given) -> dict:
+    """The columns of :func:`test_programme` in the order of the tests' variables: the keys, then
+    ``eps_max`` and ``test_id`` where given, ``test_type``, then ``stress_max`` where given."""
+    cols = {k: given[k] for k in ("material", "Cu", "confinement", "e0", "drainage", "source")}
+    cols.update({k: given[k] for k in _OPTIONAL_COLUMNS if given[k] is not None})
+    cols["test_type"] = given["test_type"]
+    if given["stress_max"] is not None:
+        cols["stress_max"] = given["stress_max"]
+    return cols
+
+
+def _column_array(name: str, value) -> np.ndarray:
+    """One column of a programme as a 0-D or 1-D array (text columns of objects, the others of floats)."""
+    text = isinstance(value, str) or name in _TEXT_COLUMNS
+    a = np.asarray(value, dtype=object if text else float)
+    if a.ndim > 1:
+        raise SchemaError(f"test_programme: '{name}' must be a scalar or a 1-D sequence, got shape {a.shape}")
+    return a
+
+
+def _broadcast_columns(arrays: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """(columns broadcast to the number of tests, that number): scalars and one-element sequences repeat,
+    sequences of equal length pair; sequences of different lengths, or an empty one, are a SchemaError."""
+    lengths = {k: a.size for k, a in arrays.items() if a.ndim == 1}
+    sizes = set(lengths.values()) - {1}
+    if len(sizes) > 1:
+        raise SchemaError(
+            "test_programme: arrays of different lengths cannot be paired: "
+            + ", ".join(f"{k} has {n}" for k, n in lengths.items() if n != 1)
+        )
+    n = sizes.pop() if sizes else 1
+    out = {}
+    for k, a in arrays.items():
+        if a.size == 0:
+            raise SchemaError(f"test_programme: '{k}' is empty")
+        out[k] = np.broadcast_to(a.reshape(-1) if a.ndim else a, (n,))
+    return out, n
+
+
+def _check_programme(arrays: dict[str, np.ndarray]) -> None:
+    """The rules of a programme (a SchemaError naming the first broken): drained or undrained, eps_max in
+    (0, 1], known test types, and compression tests drained with the stress to load them to."""
+    bad = sorted({str(d) for d in arrays["drainage"]} - {"drained", "undrained"})
+    if bad:
+        raise SchemaError(f"test_programme: drainage {bad} not allowed (use 'drained' or 'undrained')")
+    if "eps_max" in arrays and not (np.all(arrays["eps_max"] > 0) and np.all(arrays["eps_max"] <= 1.0)):
+        raise SchemaError("test_programme: 'eps_max' must be in (0, 1]")
+    bad = sorted({str(t) for t in arrays["test_type"]} - set(schema.TEST_TYPES))
+    if bad:
+        raise SchemaError(f"test_programme: test_type {bad} unknown (known: {list(schema.TEST_TYPES)})")
+    comp = np.isin(arrays["test_type"].astype(str), list(LOADING_OF_TYPE))
+    if not comp.any():
+        return
+    if "stress_max" not in arrays or not np.all(np.isfinite(arrays["stress_max"][comp])):
+        raise SchemaError("test_programme: compression tests need stress_max, the stress to load them to [kPa]")
+    if np.any(np.asarray(arrays["drainage"])[comp] != "drained"):
+        raise SchemaError("test_programme: compression tests are drained")
+
 
 # ---------------------------------------------------------------------------------------------
 # simulation
 # ---------------------------------------------------------------------------------------------
 def _model_for(model, material: str):
     """The model that covers ``material`` (a single model or a mapping material -> model)."""
-    from .presets import canonical_material
-
     key = canonical_material(material)
     if isinstance(model, dict):
         table = {canonical_material(k): m for k, m in model.items()}
@@ -341,8 +369,6 @@ def simulate(
     models, model_of, groups = _batches(model, prog["material"][keep], prog["loading"][keep])
     it: Iterable = groups.items()
     if progress:
-        from tqdm.auto import tqdm
-
         it = tqdm(list(it), desc="simulate", unit="batch")
     arrays: dict[str, np.ndarray] = {}
     infos = []
@@ -465,32 +491,17 @@ def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: in
     """One batch in one kernel call (compression to a stress, or shearing from the measured start);
     a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch."""
     ids, cu, e0 = prog["ids"], prog["Cu"], prog["e0"]
+    common = {"Cu": cu[idx], "e0": e0[idx], "n_increments": n_inc, "record_every": rec}
     try:
         if loading in LOADING_OF_TYPE.values():
             out = compression_to_stress(
-                m,
-                loading,
-                Cu=cu[idx],
-                confinement=prog["p0"][idx],
-                e0=e0[idx],
-                stress_max=prog["stress_max"][idx],
-                n_increments=n_inc,
-                record_every=rec,
-                **opts,
+                m, loading, confinement=prog["p0"][idx], stress_max=prog["stress_max"][idx], **common, **opts
             )
         else:
             q0 = prog["q0"][idx]
             start = {"q0": q0} if q0.any() else {}  # isotropic starts: any model of the protocol
             out = m.integrate_batch(
-                loading,
-                Cu=cu[idx],
-                confinement=prog["pm0"][idx],
-                e0=e0[idx],
-                eps_max=prog["eps_max"][idx],
-                n_increments=n_inc,
-                record_every=rec,
-                **start,
-                **opts,
+                loading, confinement=prog["pm0"][idx], eps_max=prog["eps_max"][idx], **start, **common, **opts
             )
     except TriaxdsError as exc:
         raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
@@ -634,7 +645,6 @@ def compression_to_stress(
     errors = check_errors(opts.pop("errors", "flag"))
     source = getattr(model, "source", type(model).__name__)
     cu, p0, e0_, smax = batch_arrays(source, Cu=Cu, confinement=confinement, e0=e0, stress_max=stress_max)
-    n = cu.size
     bad = ~np.isfinite(smax) | (smax <= p0)
     if bad.any():
         j = int(np.flatnonzero(bad)[0])
@@ -642,23 +652,70 @@ def compression_to_stress(
             f"{source} {loading}: stress_max = {smax[j]:g} kPa must exceed the starting stress "
             f"p'0 = {p0[j]:g} kPa (specimen {j})"
         )
-    what = "p'" if loading == "isotropic" else "sigma_a'"
-    em = np.full(n, float(eps_start))
+    em = np.full(cu.size, float(eps_start))
+    out, runs, info = _load_to_stress(model, loading, (cu, p0, e0_), smax, em, n_increments, record_every, opts)
+    what = _STRESS_NAME[loading]
+    _cut_at_stress(out, loading_stress(loading, out["p"], out["q"]), smax, runs["status"] == "ok")
+    out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
+    out["sigma_r"] = out["p"] - out["q"] / 3.0
+    out["status"] = np.array([str(x) for x in runs["status"]])
+    info.update(
+        loading=loading,
+        messages=runs["messages"],
+        n_plastic_steps=runs["n_plastic_steps"],
+        max_abs_f=runs["max_abs_f"],
+        eps_max=em,
+        stress_max=smax,
+        compression=COMPRESSION_NOTE,
+        control=f"strain controlled, the record cut where {what} reaches stress_max",
+    )
+    out["info"] = info
+    if (out["status"] != "ok").any():
+        msg = flag_message(source, loading, out["status"], runs["messages"], cu, p0, e0_)
+        if errors == "raise":
+            raise ModelError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return out
+
+
+#: the stress a compression programme is loaded by (:func:`loading_stress`), as messages name it
+_STRESS_NAME = {"isotropic": "p'", "oedometric": "sigma_a'"}
+
+
+def _load_to_stress(
+    model, loading: str, specimens: tuple, smax: np.ndarray, em: np.ndarray, n_increments, record_every, opts: dict
+) -> tuple[dict, dict, dict]:
+    """Compression runs over strain ranges doubled, specimen by specimen, until each reaches ``smax`` [kPa].
+
+    Parameters
+    ----------
+    specimens : (Cu [1], p'0 [kPa], e0 [1]) arrays (n,)
+    em : the first strain range of each specimen [1]; on return, the last (in place)
+
+    Returns
+    -------
+    (outputs (n, m) of the last run of each specimen, {``status`` ("ok"/"failed"), ``messages``,
+    ``n_plastic_steps``, ``max_abs_f``}, the ``info`` of the first run less its per-test entries)
+    """
+    cu, p0, e0 = specimens
+    n = cu.size
     out: dict = {}  # the result layout, made at the first run (its number of records is the model's)
-    status = np.full(n, "ok", dtype=object)
-    messages = [""] * n
-    n_pl = np.zeros(n, dtype=np.int64)
-    max_f = 0.0
     info: dict = {}
+    runs = {
+        "status": np.full(n, "ok", dtype=object),
+        "messages": [""] * n,
+        "n_plastic_steps": np.zeros(n, dtype=np.int64),
+        "max_abs_f": 0.0,
+    }
     todo = np.arange(n)
     while todo.size:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # reported below, once, for the final runs
+            warnings.simplefilter("ignore", RuntimeWarning)  # reported once, for the final runs
             res = model.integrate_batch(
                 loading,
                 Cu=cu[todo],
                 confinement=p0[todo],
-                e0=e0_[todo],
+                e0=e0[todo],
                 eps_max=em[todo],
                 n_increments=n_increments,
                 record_every=record_every,
@@ -669,43 +726,25 @@ def compression_to_stress(
             out = {k: np.full((n, np.shape(res["q"])[1]), np.nan) for k in _OUTPUTS}
             info = {k: v for k, v in res["info"].items() if k not in ("messages", "n_plastic_steps", "max_abs_f")}
         top = np.nanmax(np.where(np.isnan(res["p"]), -np.inf, loading_stress(loading, res["p"], res["q"])), axis=1)
-        again = []
-        for r, i in enumerate(todo):
-            reached = top[r] >= smax[i]
-            if not reached and res["status"][r] == "ok" and em[i] < 1.0:
-                again.append(i)
-                continue
-            for k in _OUTPUTS:
-                out[k][i] = res[k][r]
-            n_pl[i] = int(np.asarray(res["info"]["n_plastic_steps"])[r])
-            max_f = max(max_f, float(res["info"]["max_abs_f"]))
-            if not reached:
-                status[i] = "failed"
-                why = res["info"]["messages"][r] or "the axial strain reached 100 %"
-                messages[i] = f"{why}, before {what} reached {smax[i]:g} kPa (it reached {top[r]:.4g} kPa)"
-        todo = np.asarray(again, dtype=np.int64)
+        short = ~(top >= smax[todo]) & (np.asarray(res["status"]) == "ok") & (em[todo] < 1.0)
+        for r in np.flatnonzero(~short):
+            _keep_run(out, runs, res, int(r), int(todo[r]), top[r], smax, _STRESS_NAME[loading])
+        todo = todo[short]
         em[todo] = np.minimum(2.0 * em[todo], 1.0)
-    _cut_at_stress(out, loading_stress(loading, out["p"], out["q"]), smax, status == "ok")
-    out["sigma_a"] = out["p"] + 2.0 * out["q"] / 3.0
-    out["sigma_r"] = out["p"] - out["q"] / 3.0
-    out["status"] = np.array([str(x) for x in status])
-    info.update(
-        loading=loading,
-        messages=messages,
-        n_plastic_steps=n_pl,
-        max_abs_f=max_f,
-        eps_max=em,
-        stress_max=smax,
-        compression=COMPRESSION_NOTE,
-        control=f"strain controlled, the record cut where {what} reaches stress_max",
-    )
-    out["info"] = info
-    if (out["status"] != "ok").any():
-        msg = flag_message(source, loading, out["status"], messages, cu, p0, e0_)
-        if errors == "raise":
-            raise ModelError(msg)
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
-    return out
+    return out, runs, info
+
+
+def _keep_run(out: dict, runs: dict, res: dict, r: int, i: int, top: float, smax: np.ndarray, what: str) -> None:
+    """Row ``r`` of the run ``res`` as specimen ``i``'s result (in place in ``out`` and ``runs``); a specimen
+    whose loading stress ``top`` [kPa] stays below ``smax[i]`` is failed, with the reason."""
+    for k in _OUTPUTS:
+        out[k][i] = res[k][r]
+    runs["n_plastic_steps"][i] = int(np.asarray(res["info"]["n_plastic_steps"])[r])
+    runs["max_abs_f"] = max(runs["max_abs_f"], float(res["info"]["max_abs_f"]))
+    if not top >= smax[i]:
+        runs["status"][i] = "failed"
+        why = res["info"]["messages"][r] or "the axial strain reached 100 %"
+        runs["messages"][i] = f"{why}, before {what} reached {smax[i]:g} kPa (it reached {top:.4g} kPa)"
 
 
 def _cut_at_stress(out: dict, stress: np.ndarray, stress_max: np.ndarray, rows: np.ndarray) -> None:
@@ -782,3 +821,22 @@ def constant_p_compression(
 ) -> dict:
     """Triaxial compression at constant mean effective stress p' = confinement."""
     return _run(model, "constant_p", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+__all__ = [
+    "COMPRESSION_NOTE",
+    "DEFAULT_EPS_MAX",
+    "DEFAULT_INCREMENTS",
+    "LOADINGS",
+    "LOADING_OF_TYPE",
+    "compression_to_stress",
+    "constant_p_compression",
+    "drained_compression",
+    "isotropic_compression",
+    "loading_stress",
+    "oedometric_compression",
+    "simulate",
+    "start_deviator",
+    "test_programme",
+    "undrained_compression",
+]
