@@ -166,3 +166,35 @@ def test_keep_run_fails_a_specimen_below_its_stress():
     assert runs["status"].tolist() == ["ok", "failed"] and runs["n_plastic_steps"].tolist() == [0, 7]
     assert runs["messages"][1] == "the axial strain reached 100 %, before p' reached 200 kPa (it reached 150 kPa)"
     assert (out["q"][1] == 1.0).all() and np.isnan(out["q"][0]).all() and runs["max_abs_f"] == 1e-10
+
+
+# --- the model registry -------------------------------------------------------------------------------
+def test_the_registry_imports_no_model_until_one_is_asked_for():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from triaxds.models.registry import MODELS, cli_names, get_model\n"
+        "loaded = lambda: sorted(m for m in sys.modules if m.split('.')[-1] in ('model_cu', 'model_ig', 'norsand'))\n"
+        "assert loaded() == [], loaded()\n"
+        "assert cli_names() == ['model-cu', 'model-ig', 'norsand'] and loaded() == []\n"
+        "cls = get_model('model_ig')\n"
+        "assert cls.__name__ == 'ModelIg' and loaded() == ['triaxds.models.model_ig'], loaded()\n"
+        "assert MODELS['Model-Ig'] is cls and MODELS.entry('Model-Cu') == 'triaxds.models.model_cu:ModelCu'\n"
+        "from triaxds.models import ModelCu\n"
+        "assert MODELS.entry('Model-Cu') is ModelCu and dict(MODELS)['NorSand'].__name__ == 'NorSand'\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def test_register_refuses_another_class_under_a_builtin_name():
+    from triaxds.exceptions import ModelError
+    from triaxds.models.registry import register
+
+    class Impostor:
+        source = "model_cu"
+
+    with pytest.raises(ModelError, match="registered already"):
+        register(Impostor)
