@@ -40,7 +40,9 @@ def groups():
     cus, ps = np.meshgrid([1.1, 1.4, 2.5, 5.0, 10.0, 20.0], [100.0, 200.0, 400.0])
     e0 = [float(hostun.critical_void_ratio(p, c)) + 0.02 for c, p in zip(cus.ravel(), ps.ravel())]
     prog = triaxds.test_programme(material="hostun", Cu=cus.ravel(), confinement=ps.ravel(), e0=e0, eps_max=0.3)
-    fits = fit_csl_all(triaxds.simulate(hostun, like=prog).triax.critical_state(), include_all=True)
+    hostun_cs = triaxds.simulate(hostun, like=prog).triax.critical_state()
+    fits = fit_csl_all(hostun_cs, include_all=True)
+    csl_ig = triaxds.fit_csl_ig(hostun_cs, include_all=True)  # Model-Ig's Eqs. 13 and 14 on the same states
     model = ModelCu.from_preset("dem")
     one = ds.isel(test=[int(np.argmax(ds["confinement"].values))])
     import warnings
@@ -67,6 +69,8 @@ def groups():
         "compression": iso,
         "fits/ncl": fit_ncl(iso).dataset,
         "fits/ncl_grading": fit_ncl(iso, "power", by="grading").dataset,
+        "fits/csl_ig": csl_ig.dataset,
+        "fits/vref_ig": triaxds.fit_vref_ig(csl_ig).dataset,
     }
     return out
 
@@ -89,6 +93,8 @@ def test_every_kind_is_made_and_registered(groups):
         "comparison",
         "fits/ncl",
         "fits/ncl_grading",
+        "fits/csl_ig",
+        "fits/vref_ig",
     ],
 )
 def test_group_validates_on_write_and_after_a_round_trip(groups, path, tmp_path):

@@ -198,3 +198,45 @@ def test_register_refuses_another_class_under_a_builtin_name():
 
     with pytest.raises(ModelError, match="registered already"):
         register(Impostor)
+
+
+# --- the Model-Ig fits' metadata ----------------------------------------------------------------------
+def _ig_points():
+    from triaxds.equations import specific_volume_csl_ig
+    from triaxds.grading import grading_index
+
+    rng = np.random.default_rng(3)
+    cus = np.repeat([1.2, 2.5, 6.0], 5)
+    ps = np.tile([30, 100, 300, 800, 2000.0], 3)
+    vref = 2.3 - 0.3 * np.array([grading_index(cu=c) for c in cus])
+    e = specific_volume_csl_ig(ps, vref, 0.3, 500.0, 0.6) - 1 + rng.normal(0, 0.002, ps.size)
+    return {"p": ps, "e": e, "Cu": cus}
+
+
+def test_ig_fits_take_units_and_long_names_from_the_registry():
+    from triaxds import schema
+    from triaxds.models.ig_fits import fit_csl_ig, fit_vref_ig
+
+    csl = fit_csl_ig(_ig_points())
+    for fit, kind in ((csl, "fit_csl_ig"), (fit_vref_ig(csl), "fit_vref_ig")):
+        ds = fit.dataset
+        assert ds.attrs[schema.KIND_ATTR] == kind
+        schema.validate_group(ds)  # every variable registered, with the registry's units and long_name
+        spec = schema.group_variables(kind)
+        assert set(map(str, ds.variables)) == set(spec)
+        for name in ds.variables:
+            assert ds[name].attrs["long_name"] == spec[str(name)]["long_name"], name
+            assert ds[name].attrs.get("units") == spec[str(name)]["units"], name
+
+
+def test_ig_fits_on_another_grading_keep_the_attributes_but_not_the_kind():
+    from triaxds import schema
+    from triaxds.models.ig_fits import fit_csl_ig, fit_vref_ig
+
+    pts = _ig_points()
+    ds = fit_csl_ig({"p": pts["p"], "e": pts["e"], "D": pts["Cu"]}, grading="D").dataset
+    assert schema.KIND_ATTR not in ds.attrs and ds["D"].attrs == {"units": "1", "long_name": "D"}
+    assert ds["v_ref"].attrs == {"units": "1", "long_name": "specific volume of the Model-Ig CSL at p' = 0 (Eq. 13)"}
+    law = fit_vref_ig(v_ref=[2.1, 2.0, 1.9], Cu=[1.2, 2.5, 6.0], dv=0.3).dataset
+    assert schema.KIND_ATTR not in law.attrs and law["grading"].attrs["long_name"] == "coefficient of uniformity"
+    assert law["v0_stderr"].attrs == {"units": "1", "long_name": "standard error of v0"}

@@ -8,16 +8,20 @@
   ``v_ref`` against the grading index (Fig. 19b).
 
 Both return a :class:`triaxds.results.FitResult`: ``.dataset`` holds each estimate as a variable with
-``units`` and ``long_name``, its standard error as ``<name>_stderr`` (NaN for a held value or where the fit
+``units`` and ``long_name`` (from the registry's groups ``fit_csl_ig`` and ``fit_vref_ig``,
+``data_schema/triaxds-1.1-groups.json``), its standard error as ``<name>_stderr`` (NaN for a held value or where the fit
 has no degrees of freedom), and the goodness of fit in the attributes; ``.lmfit`` the lmfit result.
 Least squares in specific volume v = 1 + e, by lmfit.
 """
 
 from __future__ import annotations
 
+import lmfit
 import numpy as np
 import xarray as xr
 
+from .. import schema
+from ..critical_state import not_determined, parameters_on_bounds
 from ..equations import specific_volume_csl_ig
 from ..exceptions import FitError
 from ..grading import grading_index
@@ -27,14 +31,23 @@ from ..results import FitResult, as_dataset
 _P_NAMES = ("p_cs", "p", "p_crit", "p_c")
 _E_NAMES = ("e_cs", "e", "e_crit", "e_c")
 
-_ATTRS = {
-    "p_ref": {"units": "kPa", "long_name": "reference stress of the Model-Ig CSL (Eq. 13)"},
-    "beta": {"units": "1", "long_name": "shape exponent of the Model-Ig CSL (Eq. 13)"},
-    "dv": {"units": "1", "long_name": "specific-volume range Delta v of the Model-Ig CSL (Eq. 13)"},
-    "v_ref": {"units": "1", "long_name": "specific volume of the Model-Ig CSL at p' = 0 (Eq. 13)"},
-    "v0": {"units": "1", "long_name": "v_ref - Delta v of the single-size grading, I_g = 0 (Eq. 14)"},
-    "v_g": {"units": "1", "long_name": "decrease of v_ref per unit grading index (Eq. 14)"},
-}
+#: the registry's kinds of the two fits' datasets (their variables' units and long_name come from there)
+CSL_KIND = "fit_csl_ig"
+VREF_KIND = "fit_vref_ig"
+#: the grading coordinate of the registered layout
+_GRADING = "Cu"
+
+
+def _registry_cf(ds: xr.Dataset, kind: str, grading: str, grading_attrs: dict | None = None) -> xr.Dataset:
+    """``ds`` with the ``units`` and ``long_name`` of its variables from the registry group ``kind``
+    (:func:`triaxds.schema.apply_group_cf`).  The registry holds the layout on the grading coordinate ``Cu``;
+    on another grading coordinate the dataset keeps the variables and their attributes but not the kind
+    (it is not that group), its coordinate getting ``grading_attrs``."""
+    ds = schema.apply_group_cf(ds, kind)
+    if grading != _GRADING:
+        del ds.attrs[schema.KIND_ATTR]
+        ds[grading].attrs = dict(grading_attrs or {})
+    return ds
 
 
 def _pick(ds, names, given, what):
@@ -97,8 +110,6 @@ def _flag_not_determined(out: dict, res, grading: str, p) -> None:
     value), a parameter on its bound, and p_ref far outside the pressures of the critical states (below
     them by more than :data:`P_REF_REACH`, or above them by more: the CSL is then the start of Eq. 13's
     curve, along which dv and p_ref trade off, dv (p'/p_ref)^beta held)."""
-    from ..critical_state import not_determined, parameters_on_bounds
-
     on = parameters_on_bounds(res.params)
     reasons = []
     for name in ("p_ref", "beta", "dv"):
@@ -115,16 +126,12 @@ def _flag_not_determined(out: dict, res, grading: str, p) -> None:
                     f"p_ref = {par.value:.3g} kPa is far outside the critical states' {lo:.3g}-{hi:.3g} kPa: "
                     "dv and p_ref trade off there (the data follow the start of Eq. 13's curve)"
                 )
-        out[f"{name}_determined"] = ((), np.int8(not why), {"units": "1", "long_name": f"1 if {name} is determined"})
+        out[f"{name}_determined"] = ((), np.int8(not why))
         reasons += [why] if why else []
     if reasons:  # the three set the CSL's shape together: one not determined leaves the others free
         for name in ("p_ref", "beta", "dv"):
-            out[f"{name}_determined"] = ((), np.int8(0), out[f"{name}_determined"][2])
-    out["not_determined"] = (
-        (),
-        "; ".join(reasons),
-        {"long_name": "why parameters are not determined ('' when all are)"},
-    )
+            out[f"{name}_determined"] = ((), np.int8(0))
+    out["not_determined"] = ((), "; ".join(reasons))
 
 
 def fit_csl_ig(
@@ -184,9 +191,7 @@ def fit_csl_ig(
     out = _eq13_variables(best, keys.size, idx, grading)
     _flag_not_determined(out, best, grading, p)
     resid = residual(best.params)
-    long_name = "coefficient of uniformity" if grading == "Cu" else grading
-    ds = xr.Dataset(out, coords={grading: (grading, keys, {"units": "1", "long_name": long_name})})
-    ds.attrs = {
+    attrs = {
         "title": "Model-Ig critical state line (Eq. 13) fit",
         "equation": "v_cs = (v_ref - dv) + dv exp[-(p/p_ref)^beta]  (paper Eq. 13, where p_ref is written p_cs; "
         "Muir Wood et al. 2010)",
@@ -199,7 +204,8 @@ def fit_csl_ig(
         "n_points": int(p.size),
         "held": ",".join(sorted(held)),
     }
-    return FitResult(ds, {("Eq. 13",): best})
+    ds = xr.Dataset(out, coords={grading: (grading, keys)}, attrs=attrs)
+    return FitResult(_registry_cf(ds, CSL_KIND, grading, {"units": "1", "long_name": grading}), {("Eq. 13",): best})
 
 
 def _check_eq13_points(p: np.ndarray, n_gradings: int, held: dict) -> None:
@@ -218,8 +224,6 @@ def _check_eq13_points(p: np.ndarray, n_gradings: int, held: dict) -> None:
 def _best_of_starts(residual, v, p, idx, n_gradings: int, held: dict):
     """The lmfit result of least chi-square from 9 starts (beta 0.15, 0.4, 1; p_ref 0.3, 1, 3 times the
     geometric mean pressure); each v_ref starts on the CSL through its grading's lowest-stress point."""
-    import lmfit
-
     gm = float(np.exp(np.mean(np.log(p))))
     best = None
     for b0, pc0 in [(b0, f * gm) for b0 in (0.15, 0.4, 1.0) for f in (0.3, 1.0, 3.0)]:
@@ -246,30 +250,22 @@ def _best_of_starts(residual, v, p, idx, n_gradings: int, held: dict):
 
 def _eq13_variables(best, n_gradings: int, idx: np.ndarray, grading: str) -> dict:
     """The fit dataset's variables: p_ref, beta, dv and v_ref (per grading) with standard errors, and
-    the number of points per grading."""
-    out = {}
+    the number of points per grading, as (dims, values) (their attributes: the registry's)."""
+    out: dict[str, tuple] = {}
     for name in ("p_ref", "beta", "dv"):
         par = best.params[name]
-        err = par.stderr if (par.vary and par.stderr is not None) else np.nan
-        out[name] = ((), float(par.value), dict(_ATTRS[name]))
-        out[f"{name}_stderr"] = (
-            (),
-            float(err),
-            {"units": _ATTRS[name]["units"], "long_name": f"standard error of {name}"},
-        )
+        out[name] = ((), float(par.value))
+        out[f"{name}_stderr"] = ((), _stderr(par, held=not par.vary))
     vr = [best.params[f"v_ref_{k}"] for k in range(n_gradings)]
-    out["v_ref"] = ((grading,), np.array([x.value for x in vr], float), dict(_ATTRS["v_ref"]))
-    out["v_ref_stderr"] = (
-        (grading,),
-        np.array([x.stderr if x.stderr is not None else np.nan for x in vr], float),
-        {"units": "1", "long_name": "standard error of v_ref"},
-    )
-    out["n_points"] = (
-        (grading,),
-        np.bincount(idx, minlength=n_gradings).astype(np.int64),
-        {"units": "1", "long_name": "critical states per grading"},
-    )
+    out["v_ref"] = ((grading,), np.array([x.value for x in vr], float))
+    out["v_ref_stderr"] = ((grading,), np.array([_stderr(x) for x in vr], float))
+    out["n_points"] = ((grading,), np.bincount(idx, minlength=n_gradings).astype(np.int64))
     return out
+
+
+def _stderr(par, *, held: bool = False) -> float:
+    """The standard error of an lmfit parameter, NaN for a held one or where lmfit gives none."""
+    return np.nan if held or par.stderr is None else float(par.stderr)
 
 
 def _grading_index(cu) -> np.ndarray:
@@ -307,28 +303,7 @@ def fit_vref_ig(
     FitError
         fewer than two gradings, or no dv.
     """
-    import lmfit
-
-    grading_dim = "grading"
-    if fit is not None:
-        fit = as_dataset(fit)
-        if "v_ref" not in fit:
-            raise FitError("fit_vref_ig: the fit has no 'v_ref' (pass the result of fit_csl_ig)")
-        grading_dim = fit["v_ref"].dims[0]
-        vr = np.asarray(fit["v_ref"].values, float)
-        err = np.asarray(fit["v_ref_stderr"].values, float) if "v_ref_stderr" in fit else np.full(vr.size, np.nan)
-        cu = np.asarray(fit[grading_dim].values, float)
-        ig = _grading_index(cu) if I_g is None else np.asarray(I_g, float)
-        dv = float(fit["dv"]) if dv is None else float(dv)
-    else:
-        if v_ref is None or (I_g is None and Cu is None):
-            raise FitError("fit_vref_ig: give a fit_csl_ig result, or v_ref with I_g (or Cu)")
-        vr = np.atleast_1d(np.asarray(v_ref, float))
-        ig = np.atleast_1d(np.asarray(I_g, float)) if I_g is not None else _grading_index(Cu)
-        cu = np.atleast_1d(np.asarray(Cu, float)) if Cu is not None else np.full(vr.size, np.nan)
-        err = np.full(vr.size, np.nan) if v_ref_stderr is None else np.atleast_1d(np.asarray(v_ref_stderr, float))
-        if dv is None:
-            raise FitError("fit_vref_ig: dv (Delta v of Eq. 13) is needed")
+    grading_dim, vr, err, cu, ig, dv = _vref_points(fit, v_ref, I_g, Cu, dv, v_ref_stderr)
     if vr.shape != ig.shape:
         raise FitError(f"fit_vref_ig: {vr.size} v_ref values for {ig.size} grading indices")
     if np.unique(np.round(ig, 12)).size < 2:
@@ -348,24 +323,16 @@ def fit_vref_ig(
     pars.add("v_g", value=float(-slope))
     res = lmfit.minimize(residual, pars, method="leastsq")
     line = res.params["v0"].value - res.params["v_g"].value * ig + dv
-    out = {}
+    out: dict[str, tuple] = {}
     for name in ("v0", "v_g"):
-        par = res.params[name]
-        out[name] = ((), float(par.value), dict(_ATTRS[name]))
-        out[f"{name}_stderr"] = (
-            (),
-            float(par.stderr) if par.stderr is not None else np.nan,
-            {"units": "1", "long_name": f"standard error of {name}"},
-        )
-    out["dv"] = ((), float(dv), dict(_ATTRS["dv"]))
-    out["I_g"] = ((grading_dim,), ig, {"units": "1", "long_name": "grading index"})
-    out["v_ref"] = ((grading_dim,), vr, dict(_ATTRS["v_ref"]))
-    out["v_ref_line"] = ((grading_dim,), line, {"units": "1", "long_name": "v_ref on the fitted Eq. 14 line"})
-    out["residual"] = ((grading_dim,), vr - line, {"units": "1", "long_name": "v_ref - fitted line"})
-    ds = xr.Dataset(
-        out, coords={grading_dim: (grading_dim, cu, {"units": "1", "long_name": "coefficient of uniformity"})}
-    )
-    ds.attrs = {
+        out[name] = ((), float(res.params[name].value))
+        out[f"{name}_stderr"] = ((), _stderr(res.params[name]))
+    out["dv"] = ((), float(dv))
+    out["I_g"] = ((grading_dim,), ig)
+    out["v_ref"] = ((grading_dim,), vr)
+    out["v_ref_line"] = ((grading_dim,), line)
+    out["residual"] = ((grading_dim,), vr - line)
+    attrs = {
         "title": "Model-Ig grading relation (Eq. 14) fit",
         "equation": "v_ref = v0 - v_g I_g + dv  (paper Eq. 14)",
         "method": "lmfit leastsq" + (", weights 1/stderr(v_ref)" if weighted else ", unweighted"),
@@ -375,4 +342,34 @@ def fit_vref_ig(
         "success": int(bool(res.success)),
         "n_points": int(vr.size),
     }
-    return FitResult(ds, {("Eq. 14",): res})
+    ds = xr.Dataset(out, coords={grading_dim: (grading_dim, cu)}, attrs=attrs)
+    # the coordinate holds each grading's Cu, whatever its name
+    cu_attrs = {k: schema.group_variables(VREF_KIND)[_GRADING][k] for k in ("units", "long_name")}
+    return FitResult(_registry_cf(ds, VREF_KIND, grading_dim, cu_attrs), {("Eq. 14",): res})
+
+
+def _vref_points(
+    fit, v_ref, I_g, Cu, dv, v_ref_stderr
+) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """The points of an Eq. 14 fit: (grading dimension, v_ref, its standard errors, Cu, I_g [all 1], dv [1]), from
+    a :func:`fit_csl_ig` result (on its grading dimension; ``I_g``, ``dv`` given override its own) or from
+    the arrays given (on ``grading``); a FitError when the points or dv are missing."""
+    if fit is not None:
+        fit = as_dataset(fit)
+        if "v_ref" not in fit:
+            raise FitError("fit_vref_ig: the fit has no 'v_ref' (pass the result of fit_csl_ig)")
+        grading_dim = str(fit["v_ref"].dims[0])
+        vr = np.asarray(fit["v_ref"].values, float)
+        err = np.asarray(fit["v_ref_stderr"].values, float) if "v_ref_stderr" in fit else np.full(vr.size, np.nan)
+        cu = np.asarray(fit[grading_dim].values, float)
+        ig = _grading_index(cu) if I_g is None else np.asarray(I_g, float)
+        return grading_dim, vr, err, cu, ig, float(fit["dv"]) if dv is None else float(dv)
+    if v_ref is None or (I_g is None and Cu is None):
+        raise FitError("fit_vref_ig: give a fit_csl_ig result, or v_ref with I_g (or Cu)")
+    vr = np.atleast_1d(np.asarray(v_ref, float))
+    ig = np.atleast_1d(np.asarray(I_g, float)) if I_g is not None else _grading_index(Cu)
+    cu = np.atleast_1d(np.asarray(Cu, float)) if Cu is not None else np.full(vr.size, np.nan)
+    err = np.full(vr.size, np.nan) if v_ref_stderr is None else np.atleast_1d(np.asarray(v_ref_stderr, float))
+    if dv is None:
+        raise FitError("fit_vref_ig: dv (Delta v of Eq. 13) is needed")
+    return "grading", vr, err, cu, ig, float(dv)
