@@ -373,3 +373,6 @@ def _vref_points(
     if dv is None:
         raise FitError("fit_vref_ig: dv (Delta v of Eq. 13) is needed")
     return "grading", vr, err, cu, ig, float(dv)
+
+
+__all__ = ["CSL_KIND", "P_REF_REACH", "VREF_KIND", "csl_ig_residual", "fit_csl_ig", "fit_vref_ig"]

@@ -53,12 +53,14 @@ from typing import ClassVar
 import numpy as np
 from numba import njit
 from numba.extending import register_jitable
+from scipy.optimize import brentq
 
 from ..equations import P_AT, reference_volume_ig, specific_volume_csl_ig
 from ..exceptions import Errors, ModelError
 from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
+from ..presets import get_preset
 from ._kernels_cu import _elastic_factor
 from .ig_fits import fit_vref_ig
 from .params import Parameters, param
@@ -69,6 +71,7 @@ from .protocol import (
     excess_pore_pressure,
     flag_message,
     record_slice,
+    repr_html,
     start_deviator,
     strain_path,
 )
@@ -501,8 +504,6 @@ def integrate_reference(
     x0: float = 0.0,
 ) -> dict:
     """Plain-Python Model-Ig integration of one test (reference for the numba kernel)."""
-    from scipy.optimize import brentq
-
     mult = state_terms == "multiplicative"
     par = params
     mode = LOADINGS.index(loading)
@@ -686,8 +687,6 @@ class ModelIg:
         """Model-Ig with a named preset of :mod:`triaxds.presets` (``"glass_beads_ig"``), optionally
         overriding parameter values; ``material`` names the material the parameters are used for (default:
         the preset's), as for the other models."""
-        from ..presets import get_preset
-
         preset = get_preset(name)
         if preset.get("model") != SOURCE:
             raise ModelError(f"preset {name!r} is for {preset.get('model')!r}, not {SOURCE!r}")
@@ -760,8 +759,6 @@ class ModelIg:
         return {"v0": float(values[0] + par["v_g"] * grading_index(keys[0]) - par["dv"])}
 
     def _repr_html_(self) -> str:
-        from .protocol import repr_html
-
         return repr_html(self)
 
     def __repr__(self):
@@ -967,3 +964,19 @@ class ModelIg:
             "n_plastic": np.array([r_["n_plastic_steps"] for r_ in res], np.int64),
         }
         return out, runs
+
+
+__all__ = [
+    "F_SOLVE",
+    "F_TOL",
+    "LOADINGS",
+    "P_LIQUEFIED",
+    "SOURCE",
+    "STATE_TERMS",
+    "IgParameters",
+    "ModelIg",
+    "dilatancy_ig",
+    "grading_index",
+    "integrate_reference",
+    "peak_stress_ratio",
+]

@@ -12,12 +12,13 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
 import tomli_w
 
-from ..equations import GRADING_LAW_NAMES
+from ..equations import GRADING_LAW_NAMES, grading_law
 from ..exceptions import ModelError
 from ..io.atomic import write_text
 
@@ -170,12 +171,7 @@ class Parameters:
     @classmethod
     def from_toml(cls, path_or_text):
         """Read parameters written by :meth:`to_toml` (a path or TOML text)."""
-        text, where = _read_text(path_or_text, ".toml")
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelError(f"{where}: not valid TOML ({exc})") from None
-        return cls._from_doc(doc, where)
+        return cls._from_file(path_or_text, ".toml")
 
     def to_json(self, path=None) -> str:
         """JSON text of the same document as :meth:`to_toml`; written to ``path`` (atomically) when given."""
@@ -183,11 +179,18 @@ class Parameters:
 
     @classmethod
     def from_json(cls, path_or_text):
-        text, where = _read_text(path_or_text, ".json")
+        """Read parameters written by :meth:`to_json` (a path or JSON text)."""
+        return cls._from_file(path_or_text, ".json")
+
+    @classmethod
+    def _from_file(cls, path_or_text, suffix: str):
+        """Parameters from a parameter file or its text in the format of ``suffix`` (:data:`_FORMATS`)."""
+        loads, error, what = _FORMATS[suffix]
+        text, where = _read_text(path_or_text, suffix)
         try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ModelError(f"{where}: not valid JSON ({exc})") from None
+            doc = loads(text)
+        except error as exc:
+            raise ModelError(f"{where}: not valid {what} ({exc})") from None
         return cls._from_doc(doc, where)
 
     @classmethod
@@ -203,6 +206,13 @@ class Parameters:
             raise ModelError(f"{where}: {exc}") from None
 
 
+#: parameter file formats: suffix -> (parser of the text, its error, the format's name)
+_FORMATS: dict[str, tuple[Callable[[str], Any], type[Exception], str]] = {
+    ".toml": (tomllib.loads, tomllib.TOMLDecodeError, "TOML"),
+    ".json": (json.loads, json.JSONDecodeError, "JSON"),
+}
+
+
 def _read_text(path_or_text, suffix):
     if isinstance(path_or_text, Path) or (
         isinstance(path_or_text, str) and "\n" not in path_or_text and str(path_or_text).endswith(suffix)
@@ -215,6 +225,25 @@ def _read_text(path_or_text, suffix):
         except UnicodeDecodeError:  # a binary file given as parameters
             raise ModelError(f"{p}: not a UTF-8 text file ({suffix.lstrip('.').upper()} expected)") from None
     return str(path_or_text), "<text>"
+
+
+#: the coefficients of the grading law (Eq. 4): name -> (long_name, min, max, min excluded, equation)
+GRADING_LAW_PARAMS: dict[str, tuple[str, float, float, bool, str]] = {
+    "a_e": ("e_ref grading law a_e,ref", 0.0, 5.0, True, "Eq. 4a"),
+    "b_e": ("e_ref grading law b_e,ref", -5.0, 5.0, False, "Eq. 4a"),
+    "c_e": ("e_ref grading law c_e,ref", 0.0, 100.0, False, "Eq. 4a"),
+    "a_lambda": ("lambda grading law a_lambda", -1.0, 2.0, False, "Eq. 4b"),
+    "b_lambda": ("lambda grading law b_lambda", -2.0, 2.0, False, "Eq. 4b"),
+    "c_lambda": ("lambda grading law c_lambda", 0.0, 100.0, False, "Eq. 4b"),
+}
+
+
+def grading_law_param(name: str, *, source: str = ""):
+    """The optional field (default None) of the grading-law coefficient ``name`` of Eq. 4 [1], with its long
+    name and range from :data:`GRADING_LAW_PARAMS`; ``source`` prefixes its equation (``"paper "``: a model
+    that is not the paper's cites "paper Eq. 4a")."""
+    long_name, lo, hi, lo_open, eq = GRADING_LAW_PARAMS[name]
+    return param("1", long_name, lo, hi, lo_open=lo_open, default=None, eq=source + eq)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,12 +266,12 @@ class CuParameters(Parameters):
         "1", "plastic hardening constant (initial slope of eta - eps_d^p)", 0.0, 10.0, lo_open=True, eq="Eq. 9"
     )
     D: float = param("1", "dilatancy constant", 0.0, 10.0, eq="Eq. 10")
-    a_e: float | None = param("1", "e_ref grading law a_e,ref", 0.0, 5.0, lo_open=True, default=None, eq="Eq. 4a")
-    b_e: float | None = param("1", "e_ref grading law b_e,ref", -5.0, 5.0, default=None, eq="Eq. 4a")
-    c_e: float | None = param("1", "e_ref grading law c_e,ref", 0.0, 100.0, default=None, eq="Eq. 4a")
-    a_lambda: float | None = param("1", "lambda grading law a_lambda", -1.0, 2.0, default=None, eq="Eq. 4b")
-    b_lambda: float | None = param("1", "lambda grading law b_lambda", -2.0, 2.0, default=None, eq="Eq. 4b")
-    c_lambda: float | None = param("1", "lambda grading law c_lambda", 0.0, 100.0, default=None, eq="Eq. 4b")
+    a_e: float | None = grading_law_param("a_e")
+    b_e: float | None = grading_law_param("b_e")
+    c_e: float | None = grading_law_param("c_e")
+    a_lambda: float | None = grading_law_param("a_lambda")
+    b_lambda: float | None = grading_law_param("b_lambda")
+    c_lambda: float | None = grading_law_param("c_lambda")
     e_ref: float | None = param(
         "1", "CSL reference void ratio (single grading)", 0.0, 5.0, lo_open=True, default=None, eq="Eq. 3"
     )
@@ -271,11 +300,12 @@ class CuParameters(Parameters):
 
     def csl(self, cu):
         """``(e_ref, lambda)`` for a coefficient of uniformity (Eq. 4, or the direct values)."""
-        from ..equations import grading_law
-
         if not self.uses_grading_law:
             return self.e_ref, self.lam
         return (
             grading_law(cu, self.a_e, self.b_e, self.c_e),
             grading_law(cu, self.a_lambda, self.b_lambda, self.c_lambda),
         )
+
+
+__all__ = ["GRADING_LAW_PARAMS", "CuParameters", "Parameters", "grading_law_param", "param"]
