@@ -154,11 +154,7 @@ def test_the_graph_sees_the_imports_it_must():
 
 #: imports that close a circle today, each with why it stays for now: an entry may go (then remove it),
 #: no new one may come
-KNOWN_CIRCLE_EDGES = {
-    # the units of a calibration's parameters come from its model's parameter class (registry.get_model),
-    # so schema, below the models, reaches up to them when it validates a calibration group
-    ("triaxds.schema", "triaxds.models.registry"): "schema._model_parameter_spec",
-}
+KNOWN_CIRCLE_EDGES: dict[tuple[str, str], str] = {}
 
 
 def test_no_import_circle():
@@ -218,7 +214,6 @@ LONGER_TODAY = {
     "dem.campaign.campaign": 136,
     "models.norsand_kernel.integrate_kernel": 115,
     "reproduce._stage_grainlearning": 112,
-    "models.model_ig.ModelIg.integrate_batch": 107,
     "models._kernels_cu.integrate_range": 105,
     "dem.yade_script.prepare": 105,
     "reproduce._stage_dem_calibration": 103,
@@ -228,7 +223,6 @@ LONGER_TODAY = {
     "figures.csl.plot_grading_law": 82,
     "reproduce._stage_figures": 81,
     "models.norsand_kernel._increment": 81,
-    "models.model_ig._kernel_range": 81,
 }
 
 
