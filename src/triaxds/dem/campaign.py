@@ -23,13 +23,17 @@ import math
 import os
 import sys
 import time
+import warnings
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from tqdm.auto import tqdm
 
-from ..exceptions import DEMError
+from .._optional import require
+from ..exceptions import DEMError, Errors, check_errors
+from ..io.archive import file_groups, open_tests
 from ..io.atomic import atomic_path
 from ..schema import combine as schema_combine
 from . import quasistatic
@@ -229,6 +233,23 @@ def format_cost(cost: dict) -> str:
 
 
 # ------------------------------------------------------------------------------ campaign
+#: attributes of every run kept in the campaign's ``runs`` attribute (timings, iterations, what the
+#: preparation reached)
+RUN_ATTRS = (
+    "wall_time_s",
+    "wall_time_test_s",
+    "wall_time_preparation_s",
+    "cpu_time_test_s",
+    "cpu_time_preparation_s",
+    "iterations_test",
+    "iterations_preparation",
+    "strain_rate",
+    "inertial_number_max_recorded",
+    "e0_achieved",
+    "mu_ini",
+)
+
+
 def campaign(
     specs,
     workers: int = 2,
@@ -237,10 +258,11 @@ def campaign(
     *,
     progress: bool = True,
     attrs=None,
-    raise_on_failure: bool = False,
+    raise_on_failure: bool | None = None,
     order: str = "given",
     yade: str | None = None,
     cores_per_worker: int = 1,
+    errors: Errors = "flag",
 ):
     """Run many TestSpecs on dask.distributed; return one combined schema dataset.
 
@@ -257,17 +279,16 @@ def campaign(
         specimens use them as YADE threads (:func:`threads_for`)
     order : "given" runs the specs in the given priority order (as :func:`campaign_specs` returns
         them); "cost" runs the longest first
+    errors : "flag" (default): failed runs are reported (stderr, and ``ds.attrs["failures"]``: JSON
+        test_id -> error message, see :func:`failures`) without losing the others; "raise": a failed run
+        raises DEMError (after every run has finished, so the cache keeps the others)
+    raise_on_failure : deprecated spelling of ``errors`` (True: "raise", False: "flag"), with a
+        DeprecationWarning
 
-    Failed runs are reported (stderr, and ``ds.attrs["failures"]``: JSON test_id -> error message, see
-    :func:`failures`) without losing the others; ``raise_on_failure=True`` raises DEMError instead.
+    A campaign in which every run failed raises DEMError whatever ``errors`` says: there is no dataset.
     """
-    from tqdm.auto import tqdm
-
-    from .._optional import require
-
+    errors = _errors_of(errors, raise_on_failure)
     dd = require("dask.distributed", "a DEM campaign")
-    Client, LocalCluster, as_completed = dd.Client, dd.LocalCluster, dd.as_completed
-
     specs = list(specs)
     if not specs:
         raise DEMError("campaign: no test specifications")
@@ -278,89 +299,140 @@ def campaign(
     if len(set(ids)) != len(ids):
         raise DEMError("campaign: two specifications give the same test_id (Cu, confinement, seed)")
     t0 = time.time()
-    cluster = None
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-        except (ValueError, OSError, TimeoutError) as exc:  # a malformed address, or no scheduler there
-            raise DEMError(f"--scheduler {scheduler!r}: no dask scheduler reached ({exc})") from None
-    else:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            resources={"cores": max(1, int(cores_per_worker))},
-        )
-        client = Client(cluster)
-    failed: dict[str, str] = {}
-    paths: dict[str, str] = {}
+    ordered = specs if order == "given" else sorted(specs, key=_spec_order, reverse=True)
+    paths, todo = _cached_runs(ordered, cache)
+    client, cluster = _connect(dd, scheduler, workers, cores_per_worker)
     try:
-        # resource restrictions only where every worker declares its cores (a task asking for a
-        # resource no worker has would wait for ever)
-        have = [w.get("resources", {}).get("cores", 0) for w in client.scheduler_info().get("workers", {}).values()]
-        use_resources = bool(have) and all(h > 0 for h in have)
-        cores = int(min(have)) if use_resources else 1
-        todo = []
-        ordered = specs if order == "given" else sorted(specs, key=_spec_order, reverse=True)
-        for s in ordered:
-            p = cache / "runs" / f"{s.cache_key()}.nc"
-            if p.exists():
-                paths[s.test_id()] = str(p)
-            else:
-                todo.append(s)
-        preps = {}
-        futs = {}
-        for k, s in enumerate(todo):
-            pk = s.preparation_key()
-            th = threads_for(s, cores)
-            res = {"resources": {"cores": th}} if use_resources else {}
-            if pk not in preps:
-                preps[pk] = client.submit(
-                    _prep_task,
-                    s.to_dict(),
-                    str(cache),
-                    exe,
-                    th,
-                    key=f"prep-{pk}",
-                    priority=2 * (len(todo) - k) + 1,
-                    pure=False,
-                    **res,
-                )
-            f = client.submit(
-                _run_task,
-                s.to_dict(),
-                str(cache),
-                exe,
-                th,
-                preps[pk],
-                key=f"run-{s.cache_key()}",
-                priority=2 * (len(todo) - k),
-                pure=False,
-                **res,
-            )
-            futs[f.key] = (f, s)
-        bar = tqdm(total=len(specs), initial=len(paths), desc="DEM campaign", unit="run", disable=not progress)
-        for f in as_completed([f for f, _ in futs.values()]):
-            s = futs[f.key][1]
-            if f.status == "finished":
-                paths[s.test_id()] = f.result()
-            else:
-                exc = f.exception()
-                failed[s.test_id()] = f"{type(exc).__name__}: {exc}"
-                tqdm.write(f"DEM run {s.test_id()} failed: {str(exc).splitlines()[0]}", file=sys.stderr)
-            bar.update(1)
-        bar.close()
+        futs = _submit_runs(client, todo, cache, exe)
+        failed = _gather_runs(dd.as_completed, futs, paths, total=len(specs), progress=progress)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    if raise_on_failure and failed:
+    if errors == "raise" and failed:
         raise DEMError("campaign: failed runs: " + "; ".join(f"{k}: {v}" for k, v in failed.items()))
     done = [paths[s.test_id()] for s in specs if s.test_id() in paths]
     if not done:
         raise DEMError("campaign: every run failed: " + "; ".join(f"{k}: {v[:300]}" for k, v in failed.items()))
     dsets = [read_run(p) for p in done]
+    return combine(dsets, attrs=_campaign_attrs(dsets, failed, attrs, time.time() - t0))
+
+
+def _errors_of(errors, raise_on_failure: bool | None) -> Errors:
+    """``errors`` of :func:`campaign` validated; the deprecated ``raise_on_failure`` (when given) sets it."""
+    if raise_on_failure is not None:
+        warnings.warn(
+            "campaign(raise_on_failure=...) is deprecated: use errors='raise' or errors='flag'",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        return "raise" if raise_on_failure else "flag"
+    return check_errors(errors, "campaign", DEMError)
+
+
+def _connect(dd, scheduler: str | None, workers: int, cores_per_worker: int):
+    """``(client, cluster)``: a client of the scheduler at ``scheduler``, or of a new LocalCluster of
+    ``workers`` one-thread processes each declaring ``cores_per_worker`` units of the resource ``cores``
+    (cluster None when the scheduler was given)."""
+    if scheduler:
+        try:
+            return dd.Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), None
+        except (ValueError, OSError, TimeoutError) as exc:  # a malformed address, or no scheduler there
+            raise DEMError(f"--scheduler {scheduler!r}: no dask scheduler reached ({exc})") from None
+    cluster = dd.LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        resources={"cores": max(1, int(cores_per_worker))},
+    )
+    return dd.Client(cluster), cluster
+
+
+def _worker_cores(client) -> tuple[bool, int]:
+    """``(use_resources, cores)``: whether every worker declares the resource ``cores`` and the fewest it
+    declares (1 when not all do)."""
+    # resource restrictions only where every worker declares its cores (a task asking for a resource no
+    # worker has would wait for ever)
+    have = [w.get("resources", {}).get("cores", 0) for w in client.scheduler_info().get("workers", {}).values()]
+    use_resources = bool(have) and all(h > 0 for h in have)
+    return use_resources, int(min(have)) if use_resources else 1
+
+
+def _cached_runs(specs: list[TestSpec], cache: Path) -> tuple[dict[str, str], list[TestSpec]]:
+    """``(paths, todo)``: the run files already in the cache by test_id, and the specs still to run (in
+    their order)."""
+    paths: dict[str, str] = {}
+    todo = []
+    for s in specs:
+        p = cache / "runs" / f"{s.cache_key()}.nc"
+        if p.exists():
+            paths[s.test_id()] = str(p)
+        else:
+            todo.append(s)
+    return paths, todo
+
+
+def _submit_runs(client, todo: list[TestSpec], cache: Path, exe: str) -> dict:
+    """Submit one preparation per preparation key and every run after its preparation; returns
+    ``{future key: (future, spec)}`` of the runs.  Earlier specs get the higher priority, a preparation
+    just above its first run."""
+    use_resources, cores = _worker_cores(client)
+    preps: dict = {}
+    futs = {}
+    for k, s in enumerate(todo):
+        pk = s.preparation_key()
+        th = threads_for(s, cores)
+        res = {"resources": {"cores": th}} if use_resources else {}
+        if pk not in preps:
+            preps[pk] = client.submit(
+                _prep_task,
+                s.to_dict(),
+                str(cache),
+                exe,
+                th,
+                key=f"prep-{pk}",
+                priority=2 * (len(todo) - k) + 1,
+                pure=False,
+                **res,
+            )
+        f = client.submit(
+            _run_task,
+            s.to_dict(),
+            str(cache),
+            exe,
+            th,
+            preps[pk],
+            key=f"run-{s.cache_key()}",
+            priority=2 * (len(todo) - k),
+            pure=False,
+            **res,
+        )
+        futs[f.key] = (f, s)
+    return futs
+
+
+def _gather_runs(as_completed, futs: dict, paths: dict[str, str], *, total: int, progress: bool) -> dict[str, str]:
+    """Wait for the runs as they complete, adding each finished run file to ``paths`` (by test_id) and
+    returning the failed ones (test_id -> ``"Error: message"``, each also written to stderr)."""
+    failed: dict[str, str] = {}
+    bar = tqdm(total=total, initial=len(paths), desc="DEM campaign", unit="run", disable=not progress)
+    for f in as_completed([f for f, _ in futs.values()]):
+        s = futs[f.key][1]
+        if f.status == "finished":
+            paths[s.test_id()] = f.result()
+        else:
+            exc = f.exception()
+            failed[s.test_id()] = f"{type(exc).__name__}: {exc}"
+            tqdm.write(f"DEM run {s.test_id()} failed: {str(exc).splitlines()[0]}", file=sys.stderr)
+        bar.update(1)
+    bar.close()
+    return failed
+
+
+def _campaign_attrs(dsets: list[xr.Dataset], failed: dict[str, str], attrs, wall_time_s: float) -> dict:
+    """The attributes of a campaign dataset: the caller's ``attrs``, then the engine, counts, failures and
+    each run's :data:`RUN_ATTRS` (JSON), and the campaign's wall time [s]."""
     info = dict(attrs or {})
     info.update(
         {
@@ -370,33 +442,14 @@ def campaign(
             "n_runs": len(dsets),
             "n_failed": len(failed),
             "failures": json.dumps(failed),
-            "campaign_wall_time_s": time.time() - t0,
+            "campaign_wall_time_s": wall_time_s,
             "runs": json.dumps(
-                [
-                    {
-                        k: d.attrs.get(k)
-                        for k in (
-                            "wall_time_s",
-                            "wall_time_test_s",
-                            "wall_time_preparation_s",
-                            "cpu_time_test_s",
-                            "cpu_time_preparation_s",
-                            "iterations_test",
-                            "iterations_preparation",
-                            "strain_rate",
-                            "inertial_number_max_recorded",
-                            "e0_achieved",
-                            "mu_ini",
-                        )
-                    }
-                    | {"test_id": str(d["test_id"].values[0])}
-                    for d in dsets
-                ],
+                [{k: d.attrs.get(k) for k in RUN_ATTRS} | {"test_id": str(d["test_id"].values[0])} for d in dsets],
                 default=float,
             ),
         }
     )
-    return combine(dsets, attrs=info)
+    return info
 
 
 def failures(ds: xr.Dataset) -> dict:
@@ -442,8 +495,6 @@ def load_campaign(boundary: str = "walls") -> xr.Dataset:
         )
     if boundary not in ("walls", "periodic"):
         raise DEMError(f"load_campaign: boundary is 'walls' or 'periodic', not {boundary!r}")
-    from ..io.archive import file_groups, open_tests
-
     group = "tests" if boundary == "walls" else PERIODIC_GROUP
     if group not in [g.strip("/") for g in file_groups(p)]:
         raise DEMError(

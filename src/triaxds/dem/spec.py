@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import brentq
 
 from .. import grading as _grading
 from ..exceptions import DEMError
@@ -161,40 +162,11 @@ class TestSpec:
 
     def __post_init__(self):
         _check_types(self)
-        if self.drainage != "drained":
-            raise DEMError(f"TestSpec.drainage: only 'drained' is implemented, got {self.drainage!r}")
-        if self.boundary not in BOUNDARIES:
-            raise DEMError(f"TestSpec.boundary: one of {BOUNDARIES}, got {self.boundary!r}")
-        if self.damping_mode not in DAMPING_MODES:
-            raise DEMError(f"TestSpec.damping_mode: one of {DAMPING_MODES}, got {self.damping_mode!r}")
-        if not self.Cu >= 1.0 or not math.isfinite(self.Cu):
-            raise DEMError(f"TestSpec.Cu: must be a finite number >= 1, got {self.Cu}")
-        if not MIN_PARTICLES <= self.n_particles <= MAX_PARTICLES:
-            raise DEMError(
-                f"TestSpec.n_particles: need {MIN_PARTICLES} to {MAX_PARTICLES:,} spheres, got {self.n_particles:,}"
-            )
-        for name in ("d_max", "d_min"):
-            v = getattr(self, name, None)
-            if v is not None and not 0.0 < float(v) < math.inf:
-                raise DEMError(f"TestSpec.{name}: a sphere diameter must be finite and > 0 m, got {v}")
-        if not 0.0 <= self.mass_scaling_d < math.inf:
-            raise DEMError(f"TestSpec.mass_scaling_d: must be finite and >= 0 m (0: off), got {self.mass_scaling_d}")
-        if not 0 < self.eps_max < 0.6:
-            raise DEMError(f"TestSpec.eps_max: must be in (0, 0.6), got {self.eps_max}")
-        if not (0 < self.confinement < math.inf and 0 < self.p_initial < math.inf):
-            raise DEMError("TestSpec.confinement / p_initial: must be finite and > 0 kPa")
-        if not 0 < self.record_interval <= self.eps_max:
-            raise DEMError("TestSpec.record_interval: must be > 0 and at most eps_max")
-        for name in ("local_damping", "shear_damping"):
-            v = getattr(self, name)
-            if v is not None and not 0.0 <= v < 1.0:
-                raise DEMError(f"TestSpec.{name}: local damping must be in [0, 1), got {v}")
-        if not 0.0 <= self.mu_ini_min <= self.mu_ini_max:
-            raise DEMError("TestSpec.mu_ini_min / mu_ini_max: need 0 <= mu_ini_min <= mu_ini_max")
-        if self.max_iterations < 1:
-            raise DEMError("TestSpec.max_iterations: must be >= 1")
-        if self.rate_ramp_iter < 0:
-            raise DEMError(f"TestSpec.rate_ramp_iter: must be >= 0 iterations, got {self.rate_ramp_iter}")
+        # the checks in the order a reader meets the fields: choices, grading, loading, numerics
+        _check_choices(self)
+        _check_specimen(self)
+        _check_loading(self)
+        _check_numerics(self)
 
     # ------------------------------------------------------------------ derived grading
     @property
@@ -331,6 +303,56 @@ def _field_types() -> dict:
     return out
 
 
+def _check_choices(spec: TestSpec) -> None:
+    """Refuse a drainage, boundary or damping mode the engine script does not implement."""
+    if spec.drainage != "drained":
+        raise DEMError(f"TestSpec.drainage: only 'drained' is implemented, got {spec.drainage!r}")
+    if spec.boundary not in BOUNDARIES:
+        raise DEMError(f"TestSpec.boundary: one of {BOUNDARIES}, got {spec.boundary!r}")
+    if spec.damping_mode not in DAMPING_MODES:
+        raise DEMError(f"TestSpec.damping_mode: one of {DAMPING_MODES}, got {spec.damping_mode!r}")
+
+
+def _check_specimen(spec: TestSpec) -> None:
+    """Refuse a grading (Cu, sphere sizes [m], mass scaling [m]) or a sphere count no specimen can have."""
+    if not spec.Cu >= 1.0 or not math.isfinite(spec.Cu):
+        raise DEMError(f"TestSpec.Cu: must be a finite number >= 1, got {spec.Cu}")
+    if not MIN_PARTICLES <= spec.n_particles <= MAX_PARTICLES:
+        raise DEMError(
+            f"TestSpec.n_particles: need {MIN_PARTICLES} to {MAX_PARTICLES:,} spheres, got {spec.n_particles:,}"
+        )
+    for name in ("d_max", "d_min"):
+        v = getattr(spec, name, None)
+        if v is not None and not 0.0 < float(v) < math.inf:
+            raise DEMError(f"TestSpec.{name}: a sphere diameter must be finite and > 0 m, got {v}")
+    if not 0.0 <= spec.mass_scaling_d < math.inf:
+        raise DEMError(f"TestSpec.mass_scaling_d: must be finite and >= 0 m (0: off), got {spec.mass_scaling_d}")
+
+
+def _check_loading(spec: TestSpec) -> None:
+    """Refuse a strain range (fraction), pressures [kPa] or a record interval that make no test."""
+    if not 0 < spec.eps_max < 0.6:
+        raise DEMError(f"TestSpec.eps_max: must be in (0, 0.6), got {spec.eps_max}")
+    if not (0 < spec.confinement < math.inf and 0 < spec.p_initial < math.inf):
+        raise DEMError("TestSpec.confinement / p_initial: must be finite and > 0 kPa")
+    if not 0 < spec.record_interval <= spec.eps_max:
+        raise DEMError("TestSpec.record_interval: must be > 0 and at most eps_max")
+
+
+def _check_numerics(spec: TestSpec) -> None:
+    """Refuse damping, mu_ini bounds and iteration limits outside their ranges."""
+    for name in ("local_damping", "shear_damping"):
+        v = getattr(spec, name)
+        if v is not None and not 0.0 <= v < 1.0:
+            raise DEMError(f"TestSpec.{name}: local damping must be in [0, 1), got {v}")
+    if not 0.0 <= spec.mu_ini_min <= spec.mu_ini_max:
+        raise DEMError("TestSpec.mu_ini_min / mu_ini_max: need 0 <= mu_ini_min <= mu_ini_max")
+    if spec.max_iterations < 1:
+        raise DEMError("TestSpec.max_iterations: must be >= 1")
+    if spec.rate_ramp_iter < 0:
+        raise DEMError(f"TestSpec.rate_ramp_iter: must be >= 0 iterations, got {spec.rate_ramp_iter}")
+
+
 def _check_types(spec) -> None:
     for name, (types, opt, base) in _FIELD_TYPES.items():
         v = getattr(spec, name)
@@ -362,8 +384,6 @@ def table1_specimen(cu: float, scale: float = 1.0, d_max: float = PAPER_D_MAX) -
     dict
         ``Cu, n_particles, d_max, d_min, e_generation`` [m, 1].
     """
-    from scipy.optimize import brentq
-
     if cu not in TABLE1:
         raise DEMError(f"table1_specimen: Table 1 has Cu = {sorted(TABLE1)}, not {cu}")
     e_gen, box, n = TABLE1[cu]
@@ -407,15 +427,8 @@ def _numbers(path, where, name, value) -> list:
     return vals
 
 
-def campaign_specs(path) -> list[TestSpec]:
-    """Expand a campaign TOML into TestSpecs.
-
-    ``[defaults]`` holds shared TestSpec fields; each ``[[grading]]`` table gives ``Cu`` (and any
-    per-grading field, e.g. ``n_particles``, ``d_min``), ``confinements`` [kPa] and ``seeds``; an optional
-    ``[[extra]]`` table lists single tests (e.g. a second seed at one confinement).  Every test must get
-    ``Cu`` and ``n_particles`` from its table or the defaults.  The returned order is the run priority:
-    the first listed confinement of every grading, then the second, ..., extras last.
-    """
+def _campaign_tables(path) -> tuple[dict, list[dict], list[dict]]:
+    """The ``[defaults]``, ``[[grading]]`` and ``[[extra]]`` tables of a campaign TOML, checked for shape."""
     data = _read_toml(path)
     defaults = data.get("defaults", {})
     if not isinstance(defaults, dict):
@@ -428,36 +441,70 @@ def campaign_specs(path) -> list[TestSpec]:
     extras = data.get("extra", [])
     if not isinstance(extras, list) or not all(isinstance(x, dict) for x in extras):
         raise DEMError(f"{path}: [[extra]] must be tables of TestSpec fields")
+    return defaults, gradings, extras
 
-    def make(fields, where):
-        missing = [k for k in REQUIRED if k not in fields]
-        if missing:
-            raise DEMError(f"{path}: {where}: {', '.join(missing)} not set (in the table or [defaults])")
-        try:
-            return TestSpec.from_dict(fields, where=f"{path}: {where}")
-        except TypeError as exc:  # pragma: no cover - from_dict checks names and types first
-            raise DEMError(f"{path}: {where}: {exc}") from None
 
-    rows = []
-    out: list[TestSpec] = []
-    for i, g in enumerate(gradings):
-        g = dict(g)
-        where = f"[[grading]] #{i + 1}"
-        confs = _numbers(path, where, "confinements", g.pop("confinements", defaults.get("confinement", 500.0)))
-        seeds = _numbers(path, where, "seeds", g.pop("seeds", defaults.get("seed", 1)))
-        if any(not math.isfinite(s) or int(s) != s for s in seeds):
-            raise DEMError(f"{path}: {where}: 'seeds' must be integers, got {seeds!r}")
-        for si, s in enumerate(seeds):
-            for ci, c in enumerate(confs):
-                spec = make({**defaults, **g, "confinement": float(c), "seed": int(s)}, where)
-                rows.append(((si, ci, i), spec))
+def _campaign_spec(path, fields: dict, where: str) -> TestSpec:
+    """One TestSpec of a campaign table; a missing required field is named with the table it lacks in."""
+    missing = [k for k in REQUIRED if k not in fields]
+    if missing:
+        raise DEMError(f"{path}: {where}: {', '.join(missing)} not set (in the table or [defaults])")
+    try:
+        return TestSpec.from_dict(fields, where=f"{path}: {where}")
+    except TypeError as exc:  # pragma: no cover - from_dict checks names and types first
+        raise DEMError(f"{path}: {where}: {exc}") from None
+
+
+def _grading_specs(path, defaults: dict, grading: dict, i: int) -> list[tuple[tuple[int, int, int], TestSpec]]:
+    """The tests of the ``i``-th ``[[grading]]`` table (every seed at every confinement [kPa]), each with its
+    priority key (seed index, confinement index, grading index)."""
+    g = dict(grading)
+    where = f"[[grading]] #{i + 1}"
+    confs = _numbers(path, where, "confinements", g.pop("confinements", defaults.get("confinement", 500.0)))
+    seeds = _numbers(path, where, "seeds", g.pop("seeds", defaults.get("seed", 1)))
+    if any(not math.isfinite(s) or int(s) != s for s in seeds):
+        raise DEMError(f"{path}: {where}: 'seeds' must be integers, got {seeds!r}")
+    return [
+        ((si, ci, i), _campaign_spec(path, {**defaults, **g, "confinement": float(c), "seed": int(s)}, where))
+        for si, s in enumerate(seeds)
+        for ci, c in enumerate(confs)
+    ]
+
+
+def campaign_specs(path) -> list[TestSpec]:
+    """Expand a campaign TOML into TestSpecs.
+
+    ``[defaults]`` holds shared TestSpec fields; each ``[[grading]]`` table gives ``Cu`` (and any
+    per-grading field, e.g. ``n_particles``, ``d_min``), ``confinements`` [kPa] and ``seeds``; an optional
+    ``[[extra]]`` table lists single tests (e.g. a second seed at one confinement).  Every test must get
+    ``Cu`` and ``n_particles`` from its table or the defaults.  The returned order is the run priority:
+    the first listed confinement of every grading, then the second, ..., extras last.
+    """
+    defaults, gradings, extras = _campaign_tables(path)
+    rows = [row for i, g in enumerate(gradings) for row in _grading_specs(path, defaults, g, i)]
     # order = priority: first seed before others, then each grading's confinements in the listed order
     # (the first confinement of every grading before the second ...), gradings in the listed order
-    out.extend(spec for _, spec in sorted(rows, key=lambda r: r[0]))
-    for i, x in enumerate(extras):
-        out.append(make({**defaults, **x}, f"[[extra]] #{i + 1}"))
+    out = [spec for _, spec in sorted(rows, key=lambda r: r[0])]
+    out.extend(_campaign_spec(path, {**defaults, **x}, f"[[extra]] #{i + 1}") for i, x in enumerate(extras))
     ids = [s.test_id() for s in out]
     dup = sorted({t for t in ids if ids.count(t) > 1})
     if dup:
         raise DEMError(f"{path}: two tests share a test_id (Cu, confinement, seed, boundary): {dup}")
     return out
+
+
+__all__ = [
+    "BOUNDARIES",
+    "DAMPING_MODES",
+    "ENGINE_ENV",
+    "MAX_PARTICLES",
+    "MIN_PARTICLES",
+    "PAPER_D_MAX",
+    "PAPER_MU_INI",
+    "RECORDS_VERSION",
+    "REQUIRED",
+    "TABLE1",
+    "TestSpec",
+    "campaign_specs",
+    "table1_specimen",
+]

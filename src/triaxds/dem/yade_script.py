@@ -278,25 +278,14 @@ def boundary_stresses(spec):
     return sx, sy, sz
 
 
-def measures(spec, interior=False):
-    """Stress measures of the specimen (diagonal components [Pa], compression positive).
-
-    contact: Love-Weber stress of the contacts, sigma = (1/V) sum_c f_c (x) l_c, with f the force on
-    the second particle and l the branch vector between the centres (sphere-sphere contacts) or from the
-    sphere centre to the contact point (sphere-wall contacts, walls not being part of the specimen).
-    unbalanced: the stress of the particles' unbalanced forces, -(1/V) sum_p (x_p - c) (x) F_p.  For the
-    walls these add up exactly to the boundary stress -(1/V) sum_wall-contacts x_c (x) f (internal
-    contact forces cancel pairwise): wall = contact + unbalanced.  Also: kinetic energy of the
-    fluctuation about the affine field over the elastic energy stored in the contacts, and the void
-    ratio of the interior (``interior``: walls only, one d_max from every wall face, by voxels).
-    """
+def contact_stress(spec, vol):
+    """Love-Weber stress of the contacts (diagonal [Pa], compression positive) and the elastic energy
+    stored in them [J]: (sc, e_el).  Sphere-wall contacts take the arm from the sphere centre to the
+    contact point (the walls are not part of the specimen); periodic contacts cross the cell by cellDist."""
     per = periodic_spec(spec)
-    w, h, d = box_dims(spec)
-    vol = w * h * d
-    c = np.zeros(3) if per else box_centre()
+    hs = O.cell.hSize if per else None
     sc = np.zeros(3)
     e_el = 0.0
-    hs = O.cell.hSize if per else None
     for i in O.interactions:
         if not i.isReal:
             continue
@@ -316,7 +305,13 @@ def measures(spec, interior=False):
             br = br + hs * Vector3(i.cellDist[0], i.cellDist[1], i.cellDist[2])
         for k in range(3):
             sc[k] += f[k] * br[k]
-    sc /= vol
+    return sc / vol, e_el
+
+
+def particle_sums(spec, vol, c):
+    """Stress of the particles' unbalanced forces, -(1/V) sum_p (x_p - c) (x) F_p (diagonal [Pa]; NaN in
+    a periodic cell), and the kinetic energy of the fluctuation about the affine field [J]: (su, ek)."""
+    per = periodic_spec(spec)
     su = np.zeros(3)
     ek = 0.0
     rates = box_rates(spec)
@@ -329,16 +324,41 @@ def measures(spec, interior=False):
                 su[k] -= x[k] * fp[k]
         vf = np.array([st.vel[0], st.vel[1], st.vel[2]]) - rates * x
         ek += 0.5 * st.mass * float(vf.dot(vf)) + 0.5 * float(st.inertia[0]) * st.angVel.squaredNorm()
-    su = su / vol if not per else np.full(3, np.nan)
-    e_int = float("nan")
-    if interior and not per:
-        dmax = 2 * max(O.bodies[j].shape.radius for j in sphere_ids(spec))
-        cc = box_centre()
-        half = np.array([w, h, d]) / 2.0 - dmax
-        if np.all(half > 0):
-            lo, hi = cc - half, cc + half
-            n = utils.voxelPorosity(150, Vector3(*lo), Vector3(*hi))
-            e_int = n / (1.0 - n)
+    return (su / vol if not per else np.full(3, np.nan)), ek
+
+
+def interior_void_ratio(spec, dims):
+    """Void ratio of the wall box's interior, one d_max from every wall face, by voxels (NaN when the box
+    is too small to have one)."""
+    dmax = 2 * max(O.bodies[j].shape.radius for j in sphere_ids(spec))
+    cc = box_centre()
+    half = np.array(dims) / 2.0 - dmax
+    if not np.all(half > 0):
+        return float("nan")
+    lo, hi = cc - half, cc + half
+    n = utils.voxelPorosity(150, Vector3(*lo), Vector3(*hi))
+    return n / (1.0 - n)
+
+
+def measures(spec, interior=False):
+    """Stress measures of the specimen (diagonal components [Pa], compression positive).
+
+    contact: Love-Weber stress of the contacts, sigma = (1/V) sum_c f_c (x) l_c, with f the force on
+    the second particle and l the branch vector between the centres (sphere-sphere contacts) or from the
+    sphere centre to the contact point (sphere-wall contacts, walls not being part of the specimen).
+    unbalanced: the stress of the particles' unbalanced forces, -(1/V) sum_p (x_p - c) (x) F_p.  For the
+    walls these add up exactly to the boundary stress -(1/V) sum_wall-contacts x_c (x) f (internal
+    contact forces cancel pairwise): wall = contact + unbalanced.  Also: kinetic energy of the
+    fluctuation about the affine field over the elastic energy stored in the contacts, and the void
+    ratio of the interior (``interior``: walls only, one d_max from every wall face, by voxels).
+    """
+    per = periodic_spec(spec)
+    w, h, d = box_dims(spec)
+    vol = w * h * d
+    c = np.zeros(3) if per else box_centre()
+    sc, e_el = contact_stress(spec, vol)
+    su, ek = particle_sums(spec, vol, c)
+    e_int = interior_void_ratio(spec, (w, h, d)) if interior and not per else float("nan")
     return {
         "contact": sc,
         "unbalanced": su,
@@ -414,14 +434,9 @@ def void_ratio(spec, vs):
 
 
 # ----------------------------------------------------------------------------------------------
-def prepare(job):
-    spec = job["spec"]
-    out = job["out_dir"]
-    thick = build_specimen(spec)
-    engines(spec, thick)
-    ctrl = controller()
-    ctrl.dead = True  # box / cell fixed during the expansion
-    # radius expansion in the fixed box (walls still), frictionless, in small increments
+def expand_radii(spec):
+    """Grow the placement radii to the final sizes in the fixed box / cell (frictionless, in small
+    increments), then rebuild every contact and set the masses and inertias at the final radii."""
     steps = 10
     for _ in range(steps):
         fac = (1.0 / 0.8) ** (1.0 / steps)
@@ -435,6 +450,16 @@ def prepare(job):
         R = b.shape.radius
         b.state.mass = b.material.density * 4.0 / 3.0 * math.pi * R**3
         b.state.inertia = Vector3(1, 1, 1) * 0.4 * b.state.mass * R**2
+
+
+def generate(spec):
+    """Build the specimen and its engines, expand it in the fixed boundary; returns the solid volume
+    [m^3] and the void ratio at generation: (vs, e_gen)."""
+    thick = build_specimen(spec)
+    engines(spec, thick)
+    ctrl = controller()
+    ctrl.dead = True  # box / cell fixed during the expansion
+    expand_radii(spec)
     vs = solid_volume(spec)
     e_gen = void_ratio(spec, vs)
     if periodic_spec(spec):
@@ -446,17 +471,36 @@ def prepare(job):
         % (len(list(sphere_ids(spec))), spec["boundary"], e_gen, O.dt)
     )
     ctrl.dead = False
-    # low-pressure stages with softened contacts (rigid limit either way: kn / (p d) >> 1e3), restored
-    # before the friction switch; cuts the iterations of the slow 15 kPa collapse by 1/sqrt(soft)
+    return vs, e_gen
+
+
+def restore_stiffness(spec, p15, tol_cal, soft):
+    """Ramp the softened contacts back to Table 2's stiffness at 15 kPa with the boundary servoing, then
+    equilibrate; returns the iterations."""
+    # restore the stiffness with the frictional (locked) packing: only the overlaps change.  The
+    # 1e-3 equilibrium is required at the test pressure (consolidation), not at this 15 kPa stage.
+    if not soft < 1.0:
+        return 0
+    # geometric ramp (12 % per 250 iterations) with the boundary servoing: no elastic shock
+    nramp = max(1, round(math.log(1.0 / soft) / math.log(1.122)))
+    f = (1.0 / soft) ** (1.0 / nramp)
+    n = 0
+    for _ in range(nramp):
+        scale_stiffness(f)
+        O.run(250, True)
+        watch(250)
+        n += 250
+    return n + equilibrate(spec, p15, tol_cal, "15 kPa, mu=0.5, stiffness x1")
+
+
+def mu_ini_trial(spec, loose, vs, trials):
+    """The trial of one mu_ini: ``trial(mu, save=None) -> (e at 15 kPa, e at the calibration pressure or
+    None)`` from the loose specimen ``loose``, saving the 15 kPa specimen (mu = 0.5) to ``save`` and
+    appending each calibration to ``trials``."""
     soft = spec["prep_stiffness_factor"]
-    scale_stiffness(soft)
-    loose = os.path.join(out, "loose.yade.gz")
-    O.save(loose)
     p15 = spec["p_initial"] * 1e3
     pcal = spec["calibration_pressure"] * 1e3
     tol_cal = spec["calibration_unbalanced_tol"]
-    target = spec["e0"]
-    trials = []
 
     def trial(mu, save=None):
         O.load(loose)
@@ -464,22 +508,11 @@ def prepare(job):
         n1 = equilibrate(spec, p15, tol_cal, "15 kPa, mu_ini=%.3g, stiffness x%g" % (mu, soft))
         set_friction(spec["friction"])
         n2 = equilibrate(spec, p15, tol_cal, "15 kPa, mu=0.5, stiffness x%g" % soft)
-        # restore the stiffness with the frictional (locked) packing: only the overlaps change.  The
-        # 1e-3 equilibrium is required at the test pressure (consolidation), not at this 15 kPa stage.
-        if soft < 1.0:
-            # geometric ramp (12 % per 250 iterations) with the boundary servoing: no elastic shock
-            nramp = max(1, round(math.log(1.0 / soft) / math.log(1.122)))
-            f = (1.0 / soft) ** (1.0 / nramp)
-            for _ in range(nramp):
-                scale_stiffness(f)
-                O.run(250, True)
-                watch(250)
-                n2 += 250
-            n2 += equilibrate(spec, p15, tol_cal, "15 kPa, mu=0.5, stiffness x1")
+        n2 += restore_stiffness(spec, p15, tol_cal, soft)
         if save:
             O.save(save)
         e15 = void_ratio(spec, vs)
-        if target is None:
+        if spec["e0"] is None:
             return e15, None
         n3 = equilibrate(spec, pcal, tol_cal, "%.0f kPa (calibration)" % (pcal / 1e3))
         e = void_ratio(spec, vs)
@@ -487,12 +520,28 @@ def prepare(job):
         log("trial mu_ini=%.4g -> e(%.0f kPa)=%.4f" % (mu, pcal / 1e3, e))
         return e15, e
 
+    return trial
+
+
+def prepare(job):
+    """Prepare a specimen (module docstring, stage "prepare"): ``prepared.yade.gz`` and ``prepare.json``
+    in ``job["out_dir"]``."""
+    spec = job["spec"]
+    out = job["out_dir"]
+    vs, e_gen = generate(spec)
+    # low-pressure stages with softened contacts (rigid limit either way: kn / (p d) >> 1e3), restored
+    # before the friction switch; cuts the iterations of the slow 15 kPa collapse by 1/sqrt(soft)
+    scale_stiffness(spec["prep_stiffness_factor"])
+    loose = os.path.join(out, "loose.yade.gz")
+    O.save(loose)
+    trials = []
+    trial = mu_ini_trial(spec, loose, vs, trials)
     state = os.path.join(out, "prepared.yade.gz")
 
     def cand(mu):
         return os.path.join(out, "cand_%.8f.yade.gz" % mu)
 
-    if target is None:
+    if spec["e0"] is None:
         mu = spec["friction"] if spec["mu_ini"] is None else spec["mu_ini"]
         trial(mu, save=state + ".tmp.yade.gz")
         mu_best, e_best = mu, None
@@ -601,7 +650,227 @@ def box_rates_walls():
     return ((v[1][0] - v[0][0]) / w, (v[3][1] - v[2][1]) / h, (v[5][2] - v[4][2]) / d)
 
 
+#: columns of records.csv, one row per record of the shearing (stresses in kPa, lengths in m)
+RECORD_COLUMNS = (
+    "iter,time,eps_a,eps_v,sigma_x,sigma_y,sigma_z,p,q,e,coordination_number,unbalanced_force_ratio,"
+    "inertial_number,width,height,depth,sigma_top_yade,sigma_right_yade,sigma_contact_x,sigma_contact_y,"
+    "sigma_contact_z,sigma_unbalanced_x,sigma_unbalanced_y,sigma_unbalanced_z,kinetic_energy_ratio,"
+    "e_interior"
+)
+
+
+def consolidate(spec, s3):
+    """Isotropic consolidation to sigma_3 = ``s3`` [Pa]: first to the preparation tolerance, then on
+    towards unbalanced_tol for at most consolidation_extra_iter iterations; returns (iterations, the
+    unbalanced force ratio reached)."""
+    # large polydisperse packings creep towards 1e-3 very slowly: the ratio reached is recorded (first
+    # record's unbalanced_force_ratio and test.json)
+    n_cons = equilibrate(
+        spec, s3, spec["calibration_unbalanced_tol"], "consolidation to %.0f kPa" % spec["confinement"]
+    )
+    extra = int(spec["consolidation_extra_iter"])
+    n_extra = 0
+    while utils.unbalancedForce() >= spec["unbalanced_tol"] and n_extra < extra:
+        O.run(200, True)
+        n_extra += 200
+        watch(200)
+    unb_start = utils.unbalancedForce()
+    log(
+        "consolidation: unbalanced force ratio %.2e after %d more iterations (target %.0e)"
+        % (unb_start, n_extra, spec["unbalanced_tol"])
+    )
+    return n_cons + n_extra, unb_start
+
+
+def shear_rate(spec, s3):
+    """Axial strain rate of the shearing [1/s] and its cap: the spec's rate, capped so that
+    I = rate d50 sqrt(rho/p) <= I_max (GDR MiDi 2004) at p = ``s3`` [Pa]; (rate, rate_cap)."""
+    rate_cap = spec["inertial_number_max"] * math.sqrt(s3 / spec["_rho_eff"]) / spec["_d50"]
+    rate = rate_cap if spec["strain_rate"] is None else min(spec["strain_rate"], rate_cap)
+    return rate, rate_cap
+
+
+def install_rate_ramp(ctrl, lat, rate, ramp):
+    """Periodic cell: raise the axial strain rate linearly to ``rate`` over ``ramp`` iterations (a PyRunner
+    before NewtonIntegrator), the lateral caps staying at ``lat``."""
+    # a step from the consolidation servo to the full rate sends a transient through the lateral servo
+    start = O.iter
+    ramper = PyRunner(iterPeriod=1, command="ramp_rate()")
+
+    def ramp_rate():
+        k = min(1.0, (O.iter - start + 1.0) / ramp)
+        ctrl.maxStrainRate = (lat, k * rate, lat)
+        if k >= 1.0:
+            ramper.dead = True
+
+    globals()["ramp_rate"] = ramp_rate
+    eng = list(O.engines)
+    at = next(k for k, e in enumerate(eng) if isinstance(e, NewtonIntegrator))
+    eng.insert(at, ramper)  # NewtonIntegrator stays last (the recorder goes before it)
+    O.engines = eng
+
+
+def start_shearing(spec, ctrl, s3, rate, mode):
+    """Set the boundary to drained shearing: axial strain at ``rate`` [1/s], lateral stresses held at
+    ``s3`` [Pa]; a wall box damped on the fluctuation goes into its damping cell."""
+    if periodic_spec(spec):
+        ctrl.stressMask = 5  # x and z stress-controlled, y (axial) strain-controlled
+        ctrl.goal = (-s3, -1.0, -s3)  # natural strain goal beyond reach: the rate cap sets the axial rate
+        lat = spec["lateral_rate_factor"] * rate
+        ramp = int(spec["rate_ramp_iter"])
+        ctrl.maxStrainRate = (lat, rate / ramp if ramp > 0 else rate, lat)
+        if ramp > 0:
+            install_rate_ramp(ctrl, lat, rate, ramp)
+        return
+    if mode == "fluctuation":
+        fluctuation_damping_cell(spec)
+    ctrl.stressMask = 5
+    ctrl.goal1 = ctrl.goal3 = -s3
+    ctrl.goal2 = -rate
+    ctrl.strainDamping = 0.0  # apply the rate at once (no ramp), so eps_a(t) is the prescribed rate
+
+
+class Recorder:
+    """The shearing's recorder (``record()`` of a PyRunner): a row of :data:`RECORD_COLUMNS` every
+    record_interval of axial strain, pausing the engine at eps_max or at the iteration limit (``stop``)."""
+
+    def __init__(self, spec, ctrl, vs, rate, mode):
+        self.spec, self.ctrl, self.vs, self.rate, self.mode = spec, ctrl, vs, rate, mode
+        self.per = periodic_spec(spec)
+        self.it0 = O.iter
+        self.used0 = ITER["used"]
+        self.rows = []
+        self.next = 0.0
+        self.last = (0.0, O.time)
+        self.stop = None
+        dstep = spec["record_interval"]
+        self.every = max(1, round(spec["interior_interval"] / dstep)) if spec["interior_interval"] > 0 else 0
+        self.ref = None  # (w0, h0, d0) of the first record: the start of shearing, eps_a = eps_v = 0 there
+
+    def over_budget(self):
+        """Whether the iteration limit (or the parent's death) stops the run: ``stop`` set, engine paused."""
+        try:
+            watch(0)
+            if ITER["max"] is not None and self.used0 + (O.iter - self.it0) > ITER["max"]:
+                raise Stop(4, "iteration limit of %d engine iterations reached" % ITER["max"])
+        except Stop as exc:
+            self.stop = (exc.code, str(exc))
+            O.pause()
+            return True
+        return False
+
+    def __call__(self):
+        if self.mode == "fluctuation" and not self.per:
+            update_affine_field()
+        dims = box_dims(self.spec)
+        if self.ref is None:
+            # the first record is the start of shearing, whatever the sign of the residual motion of
+            # the consolidation servo (a periodic cell still expanding axially has eps_a = -1.7e-8 after
+            # one iteration): its dimensions are the reference of every strain
+            self.ref = dims
+        eps_a = (self.ref[1] - dims[1]) / self.ref[1]
+        if self.over_budget():
+            return
+        emax = self.spec["eps_max"]
+        if self.rows and eps_a + 1e-12 < self.next and eps_a < emax:
+            return
+        self.rows.append(self.row(eps_a, dims))
+        self.next += self.spec["record_interval"]
+        if len(self.rows) % 20 == 1:
+            r = self.rows[-1]
+            log(
+                "shearing: eps_a %.4f, q %.1f kPa, p %.1f kPa, e %.4f, q contact %.1f kPa, iteration %d"
+                % (eps_a, r[8], r[7], r[9], r[19] - 0.5 * (r[18] + r[20]), O.iter)
+            )
+        if eps_a >= emax:
+            O.pause()
+
+    def row(self, eps_a, dims):
+        """One row of :data:`RECORD_COLUMNS` at axial strain ``eps_a`` and box dimensions ``dims`` [m]."""
+        spec = self.spec
+        ms = measures(spec, interior=bool(self.every) and len(self.rows) % self.every == 0)
+        # periodic cell: the boundary stress is the contact stress of this very configuration (the
+        # controller's own value is refreshed every globUpdate iterations only)
+        sx, sy, sz = ms["contact"] if self.per else boundary_stresses(spec)
+        w, h, d = dims
+        v0 = self.ref[0] * self.ref[1] * self.ref[2]
+        v = w * h * d
+        p = (sx + sy + sz) / 3.0
+        q = sy - 0.5 * (sx + sz)
+        dt_ = O.time - self.last[1]
+        rate_now = (eps_a - self.last[0]) / dt_ if dt_ > 0 else self.rate
+        self.last = (eps_a, O.time)
+        inum = abs(rate_now) * spec["_d50"] * math.sqrt(spec["_rho_eff"] / max(p, 1.0))
+        if self.per:
+            top, right = sy, sx
+        else:
+            ctrl = self.ctrl
+            top, right = abs(ctrl.stress(ctrl.wall_top_id)[1]), abs(ctrl.stress(ctrl.wall_right_id)[0])
+        sc, su = ms["contact"], ms["unbalanced"]
+        return (
+            O.iter - self.it0,
+            O.time,
+            eps_a,
+            (v0 - v) / v0,
+            sx / 1e3,
+            sy / 1e3,
+            sz / 1e3,
+            p / 1e3,
+            q / 1e3,
+            (v - self.vs) / self.vs,
+            coordination(spec),
+            utils.unbalancedForce(),
+            inum,
+            w,
+            h,
+            d,
+            top / 1e3,
+            right / 1e3,
+            sc[0] / 1e3,
+            sc[1] / 1e3,
+            sc[2] / 1e3,
+            su[0] / 1e3,
+            su[1] / 1e3,
+            su[2] / 1e3,
+            ms["kinetic_ratio"],
+            ms["e_interior"],
+        )
+
+
+def shear(spec, recorder):
+    """Run the shearing with ``recorder`` before NewtonIntegrator until it pauses the engine; returns the
+    wall time of the shearing [s]."""
+    # the recorder runs before NewtonIntegrator: forces, contact points, positions and wall forces of one
+    # and the same configuration (the stress identity holds at the recorded instant)
+    globals()["record"] = recorder
+    eng = list(O.engines)
+    eng.insert(len(eng) - 1, PyRunner(iterPeriod=spec["check_period"], command="record()", label="rec"))
+    O.engines = eng
+    O.run(1, True)  # first record: the state at the start of shearing (the runner fires at iteration 0 mod period)
+    if not recorder.rows:
+        recorder.next = 0.0
+        recorder()
+    t_shear = time.time()
+    O.run()
+    O.wait()
+    t_shear = time.time() - t_shear
+    ITER["used"] = recorder.used0 + (O.iter - recorder.it0)
+    if recorder.stop is not None:
+        raise Stop(*recorder.stop)
+    if recorder.rows[-1][2] < spec["eps_max"] - 1e-9:
+        raise Stop(3, "shearing stopped at eps_a = %.4f before eps_max" % recorder.rows[-1][2])
+    return t_shear
+
+
+def write_records(path, rows):
+    """The records as CSV (:data:`RECORD_COLUMNS`), written atomically."""
+    txt = RECORD_COLUMNS + "\n" + "\n".join(",".join("%.10g" % x for x in r) for r in rows) + "\n"
+    atomic_write(path, txt)
+
+
 def test(job):
+    """Consolidate the prepared specimen and shear it (module docstring, stage "test"): ``records.csv``
+    and ``test.json`` in ``job["out_dir"]``."""
     spec = job["spec"]
     out = job["out_dir"]
     per = periodic_spec(spec)
@@ -614,185 +883,21 @@ def test(job):
     newton.damping = spec["local_damping"]
     vs = solid_volume(spec)
     s3 = spec["confinement"] * 1e3
-    # consolidation: first to the preparation tolerance, then on towards unbalanced_tol for at most
-    # consolidation_extra_iter iterations (large polydisperse packings creep towards 1e-3 very slowly);
-    # the ratio reached is recorded (first record's unbalanced_force_ratio and test.json)
-    n_cons = equilibrate(
-        spec, s3, spec["calibration_unbalanced_tol"], "consolidation to %.0f kPa" % spec["confinement"]
-    )
-    extra = int(spec["consolidation_extra_iter"])
-    n_extra = 0
-    while utils.unbalancedForce() >= spec["unbalanced_tol"] and n_extra < extra:
-        O.run(200, True)
-        n_extra += 200
-        watch(200)
-    n_cons += n_extra
-    unb_start = utils.unbalancedForce()
-    log(
-        "consolidation: unbalanced force ratio %.2e after %d more iterations (target %.0e)"
-        % (unb_start, n_extra, spec["unbalanced_tol"])
-    )
-    # strain rate: the spec's rate, capped so that I = rate d50 sqrt(rho/p) <= I_max (GDR MiDi 2004)
-    rho_eff = spec["_rho_eff"]
-    d50 = spec["_d50"]
-    rate_cap = spec["inertial_number_max"] * math.sqrt(s3 / rho_eff) / d50
-    rate = rate_cap if spec["strain_rate"] is None else min(spec["strain_rate"], rate_cap)
+    n_cons, unb_start = consolidate(spec, s3)
+    rate, rate_cap = shear_rate(spec, s3)
     damping = spec["local_damping"] if spec["shear_damping"] is None else spec["shear_damping"]
     newton.damping = damping
     mode = "fluctuation" if per else spec["damping_mode"]
-    if per:
-        ctrl.stressMask = 5  # x and z stress-controlled, y (axial) strain-controlled
-        ctrl.goal = (-s3, -1.0, -s3)  # natural strain goal beyond reach: the rate cap sets the axial rate
-        lat = spec["lateral_rate_factor"] * rate
-        ramp = int(spec["rate_ramp_iter"])
-        ctrl.maxStrainRate = (lat, rate / ramp if ramp > 0 else rate, lat)
-        if ramp > 0:
-            # the axial rate rises linearly over `ramp` iterations: a step from the consolidation servo to
-            # the full rate sends a transient through the lateral stress servo
-            start = O.iter
-            ramper = PyRunner(iterPeriod=1, command="ramp_rate()")
-
-            def ramp_rate():
-                k = min(1.0, (O.iter - start + 1.0) / ramp)
-                ctrl.maxStrainRate = (lat, k * rate, lat)
-                if k >= 1.0:
-                    ramper.dead = True
-
-            globals()["ramp_rate"] = ramp_rate
-            eng = list(O.engines)
-            at = next(k for k, e in enumerate(eng) if isinstance(e, NewtonIntegrator))
-            eng.insert(at, ramper)  # NewtonIntegrator stays last (the recorder goes before it)
-            O.engines = eng
-    else:
-        if mode == "fluctuation":
-            fluctuation_damping_cell(spec)
-        ctrl.stressMask = 5
-        ctrl.goal1 = ctrl.goal3 = -s3
-        ctrl.goal2 = -rate
-        ctrl.strainDamping = 0.0  # apply the rate at once (no ramp), so eps_a(t) is the prescribed rate
-    it0 = O.iter
-    used0 = ITER["used"]
-    rows = []
-    nxt = [0.0]
-    last = [0.0, O.time]
-    dstep = spec["record_interval"]
-    emax = spec["eps_max"]
-    stop = {"code": None}
-    every = max(1, round(spec["interior_interval"] / dstep)) if spec["interior_interval"] > 0 else 0
-    ref = []  # (w0, h0, d0) of the first record: the start of shearing, eps_a = eps_v = 0 there
-
-    def record():
-        if mode == "fluctuation" and not per:
-            update_affine_field()
-        w, h, d = box_dims(spec)
-        if not ref:
-            # the first record is the start of shearing, whatever the sign of the residual motion of
-            # the consolidation servo (a periodic cell still expanding axially has eps_a = -1.7e-8 after
-            # one iteration): its dimensions are the reference of every strain
-            ref.extend((w, h, d))
-        w0, h0, d0 = ref
-        v0 = w0 * h0 * d0
-        eps_a = (h0 - h) / h0
-        try:
-            watch(0)
-            if ITER["max"] is not None and used0 + (O.iter - it0) > ITER["max"]:
-                raise Stop(4, "iteration limit of %d engine iterations reached" % ITER["max"])
-        except Stop as exc:
-            stop["code"] = (exc.code, str(exc))
-            O.pause()
-            return
-        if rows and eps_a + 1e-12 < nxt[0] and eps_a < emax:
-            return
-        ms = measures(spec, interior=bool(every) and len(rows) % every == 0)
-        # periodic cell: the boundary stress is the contact stress of this very configuration (the
-        # controller's own value is refreshed every globUpdate iterations only)
-        sx, sy, sz = ms["contact"] if per else boundary_stresses(spec)
-        v = w * h * d
-        eps_v = (v0 - v) / v0
-        p = (sx + sy + sz) / 3.0
-        q = sy - 0.5 * (sx + sz)
-        dt_ = O.time - last[1]
-        rate_now = (eps_a - last[0]) / dt_ if dt_ > 0 else rate
-        last[0], last[1] = eps_a, O.time
-        inum = abs(rate_now) * d50 * math.sqrt(rho_eff / max(p, 1.0))
-        if per:
-            top, right = sy, sx
-        else:
-            top, right = abs(ctrl.stress(ctrl.wall_top_id)[1]), abs(ctrl.stress(ctrl.wall_right_id)[0])
-        sc, su = ms["contact"], ms["unbalanced"]
-        rows.append(
-            (
-                O.iter - it0,
-                O.time,
-                eps_a,
-                eps_v,
-                sx / 1e3,
-                sy / 1e3,
-                sz / 1e3,
-                p / 1e3,
-                q / 1e3,
-                (v - vs) / vs,
-                coordination(spec),
-                utils.unbalancedForce(),
-                inum,
-                w,
-                h,
-                d,
-                top / 1e3,
-                right / 1e3,
-                sc[0] / 1e3,
-                sc[1] / 1e3,
-                sc[2] / 1e3,
-                su[0] / 1e3,
-                su[1] / 1e3,
-                su[2] / 1e3,
-                ms["kinetic_ratio"],
-                ms["e_interior"],
-            )
-        )
-        nxt[0] += dstep
-        if len(rows) % 20 == 1:
-            log(
-                "shearing: eps_a %.4f, q %.1f kPa, p %.1f kPa, e %.4f, q contact %.1f kPa, iteration %d"
-                % (eps_a, q / 1e3, p / 1e3, rows[-1][9], (sc[1] - 0.5 * (sc[0] + sc[2])) / 1e3, O.iter)
-            )
-        if eps_a >= emax:
-            O.pause()
-
-    # the recorder runs before NewtonIntegrator: forces, contact points, positions and wall forces of one
-    # and the same configuration (the stress identity holds at the recorded instant)
-    globals()["record"] = record
-    eng = list(O.engines)
-    eng.insert(len(eng) - 1, PyRunner(iterPeriod=spec["check_period"], command="record()", label="rec"))
-    O.engines = eng
-    O.run(1, True)  # first record: the state at the start of shearing (the runner fires at iteration 0 mod period)
-    if not rows:
-        nxt[0] = 0.0
-        record()
-    t_shear = time.time()
-    O.run()
-    O.wait()
-    t_shear = time.time() - t_shear
-    ITER["used"] = used0 + (O.iter - it0)
-    if stop["code"] is not None:
-        raise Stop(*stop["code"])
-    w0, h0, d0 = ref
-    e0 = (w0 * h0 * d0 - vs) / vs
-    if rows[-1][2] < emax - 1e-9:
-        raise Stop(3, "shearing stopped at eps_a = %.4f before eps_max" % rows[-1][2])
-    header = (
-        "iter,time,eps_a,eps_v,sigma_x,sigma_y,sigma_z,p,q,e,coordination_number,unbalanced_force_ratio,"
-        "inertial_number,width,height,depth,sigma_top_yade,sigma_right_yade,sigma_contact_x,sigma_contact_y,"
-        "sigma_contact_z,sigma_unbalanced_x,sigma_unbalanced_y,sigma_unbalanced_z,kinetic_energy_ratio,"
-        "e_interior"
-    )
-    txt = header + "\n" + "\n".join(",".join("%.10g" % x for x in r) for r in rows) + "\n"
-    atomic_write(os.path.join(out, "records.csv"), txt)
+    start_shearing(spec, ctrl, s3, rate, mode)
+    recorder = Recorder(spec, ctrl, vs, rate, mode)
+    t_shear = shear(spec, recorder)
+    w0, h0, d0 = recorder.ref
+    write_records(os.path.join(out, "records.csv"), recorder.rows)
     res = {
-        "e0": e0,
+        "e0": (w0 * h0 * d0 - vs) / vs,
         "iterations_consolidation": n_cons,
         "unbalanced_start": unb_start,
-        "iterations_shear": O.iter - it0,
+        "iterations_shear": O.iter - recorder.it0,
         "iterations": ITER["used"],
         "strain_rate": rate,
         "wall_time_shear_s": t_shear,
