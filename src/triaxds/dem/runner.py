@@ -15,6 +15,7 @@ never by a specification file.
 from __future__ import annotations
 
 import ctypes
+import functools
 import json
 import os
 import re
@@ -28,13 +29,14 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import xarray as xr
 
 from ..exceptions import DEMError
-from ..schema import build_tests
+from ..schema import build_tests, load_registry
 from . import quasistatic
 from .spec import ENGINE_ENV, TestSpec
 
@@ -62,12 +64,13 @@ def engine(yade: str | None = None) -> str:
                 f"${ENGINE_ENV} / --yade)"
             )
     else:
-        path = shutil.which(name)
-        if path is None:
+        found = shutil.which(name)
+        if found is None:
             raise DEMError(
                 f"DEM engine not found: {name!r} is not on the PATH (install YADE, e.g. apt-get "
                 f"install yade, or set ${ENGINE_ENV} / --yade)"
             )
+        path = found
     if os.path.isdir(path) or not os.access(path, os.X_OK):
         raise DEMError(f"DEM engine {path!r} is not executable")
     return os.path.abspath(path)
@@ -86,7 +89,8 @@ _SETPRIV = shutil.which("setpriv") if sys.platform.startswith("linux") else None
 
 
 def _pdeathsig():  # pragma: no cover - runs in the child between fork and exec
-    _PRCTL(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if _PRCTL is not None:  # only installed as preexec_fn where prctl exists (_popen)
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
 def _popen(cmd, **kw) -> subprocess.Popen:
@@ -149,7 +153,7 @@ def clean_stale(folder) -> list[Path]:
     Folders are named ``{prep,test,triaxds_dem}-HOST-PID-*``; only those of this host whose PID is no
     longer alive are removed (other hosts may share the folder).  Returns the removed paths.
     """
-    removed = []
+    removed: list[Path] = []
     folder = Path(folder)
     if not folder.is_dir():
         return removed
@@ -204,7 +208,13 @@ def call_yade(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     limit = float(timeout_s if timeout_s is not None else spec.timeout_s)
-    job = {"mode": mode, "spec": engine_job(spec), "out_dir": str(out_dir), "state": state, "parent_pid": os.getpid()}
+    job: dict[str, Any] = {
+        "mode": mode,
+        "spec": engine_job(spec),
+        "out_dir": str(out_dir),
+        "state": state,
+        "parent_pid": os.getpid(),
+    }
     job["spec"]["timeout_s"] = limit
     job_path = out_dir / f"{mode}_job.json"
     job_path.write_text(json.dumps(job))
@@ -367,7 +377,7 @@ def _test_dict(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame) -> dict
         "seed": int(spec.seed),
         "n_particles": int(res["n_particles"]),
         "mu_ini": float(prep["mu_ini"]),
-        "e_calibration": float(prep["e_calibration"]) if prep.get("e_calibration") is not None else np.nan,
+        "e_calibration": _e_calibration(prep),
         "strain_rate": float(res["strain_rate"]),
         "inertial_number_max": float(spec.inertial_number_max),
         "shear_damping": float(res["shear_damping"]),
@@ -379,82 +389,23 @@ def _test_dict(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame) -> dict
     }
 
 
-_EXTRA_ATTRS = {
-    "sigma_lateral": {
-        "units": "kPa",
-        "long_name": "mean lateral boundary stress (sigma_x + sigma_z) / 2 "
-        "(walls: wall forces over areas; periodic cell: contact stress)",
-    },
-    "sigma_axial": {
-        "units": "kPa",
-        "long_name": "axial boundary stress (walls: top and bottom wall forces over "
-        "the area; periodic cell: contact stress)",
-    },
-    "sigma_top_yade": {
-        "units": "kPa",
-        "long_name": "axial stress on the top wall as reported by YADE's TriaxialStressController (independent check)",
-    },
-    "sigma_contact_axial": {"units": "kPa", "long_name": "axial Love-Weber stress of the contacts"},
-    "sigma_contact_lateral": {"units": "kPa", "long_name": "mean lateral Love-Weber stress of the contacts"},
-    "q_contact": {"units": "kPa", "long_name": "deviator stress of the contacts (Love-Weber)"},
-    "p_contact": {"units": "kPa", "long_name": "mean stress of the contacts (Love-Weber)"},
-    "sigma_unbalanced_axial": {
-        "units": "kPa",
-        "long_name": "axial stress of the particles' unbalanced forces (walls: boundary = contact + unbalanced)",
-    },
-    "sigma_unbalanced_lateral": {
-        "units": "kPa",
-        "long_name": "mean lateral stress of the particles' unbalanced forces",
-    },
-    "kinetic_energy_ratio": {
-        "units": "1",
-        "long_name": "kinetic energy of the fluctuation about the affine field over the elastic energy of the contacts",
-    },
-    "e_interior": {
-        "units": "1",
-        "long_name": "void ratio of the interior (one d_max from every wall; voxels), "
-        "every interior_interval of strain",
-    },
-    "width": {"units": "m", "long_name": "specimen width between the inner wall faces (x)"},
-    "height": {"units": "m", "long_name": "specimen height between the inner wall faces (y, axial)"},
-    "depth": {"units": "m", "long_name": "specimen depth between the inner wall faces (z)"},
-    "Cu_measured": {"units": "1", "long_name": "measured d60/d10 of the generated spheres"},
-    "Cu_nominal": {
-        "units": "1",
-        "long_name": "nominal uniformity coefficient of the Talbot law (Eq. 2); the Cu coordinate",
-    },
-    "boundary": {"long_name": "boundary condition: walls or periodic cell"},
-    "seed": {"units": "1", "long_name": "random seed of the specimen generation"},
-    "n_particles": {"units": "1", "long_name": "number of spheres"},
-    "mu_ini": {"units": "1", "long_name": "interparticle friction during the 15 kPa preparation"},
-    "e_calibration": {"units": "1", "long_name": "void ratio at the calibration pressure after preparation"},
-    "strain_rate": {"units": "s-1", "long_name": "axial strain rate of the shearing"},
-    "inertial_number_max": {"units": "1", "long_name": "inertial-number cap of the strain rate"},
-    "shear_damping": {"units": "1", "long_name": "local damping coefficient during shearing"},
-    "damping_mode": {
-        "long_name": "velocity the local damping acts on during shearing: absolute, or the "
-        "fluctuation about the affine field"
-    },
-    "quasi_static": {"long_name": "test is quasi-static over the critical-state window (see quasi_static_reason)"},
-    "quasi_static_reason": {"long_name": "why the test is or is not quasi-static"},
-    "qs_stress_difference": {
-        "units": "1",
-        "long_name": "largest relative difference of wall and contact stress "
-        "(axial, lateral, eta) over the final 5 % of strain",
-    },
-    "qs_unbalanced_force_ratio": {
-        "units": "1",
-        "long_name": "mean unbalanced-force ratio over the final 5 % of strain",
-    },
-    "qs_kinetic_energy_ratio": {"units": "1", "long_name": "mean kinetic-energy ratio over the final 5 % of strain"},
-    "dem_spec": {"units": "1", "long_name": "TestSpec of the run (JSON)"},
-    "dem_run": {"units": "1", "long_name": "engine record of the run: iterations, timings, preparation (JSON)"},
-}
+@functools.cache
+def dem_variable_attrs() -> dict[str, dict[str, str]]:
+    """``units`` and ``long_name`` of the variables a DEM run adds to its tests group, from the registry
+    (``dem_variables`` of ``data_schema/triaxds-1.1.json``; a variable without units gets none)."""
+    spec = load_registry()["dem_variables"]["variables"]
+    return {k: {a: v[a] for a in ("units", "long_name") if a in v} for k, v in spec.items()}
+
+
+def _e_calibration(prep: dict) -> float:
+    """Void ratio the preparation reached at the calibration pressure (NaN: no e0 target, no calibration)."""
+    e = prep.get("e_calibration")
+    return float(e) if e is not None else float("nan")
 
 
 def finish(ds: xr.Dataset) -> xr.Dataset:
     """Attributes (units, long_name) of the DEM-specific variables of ``ds``."""
-    for k, a in _EXTRA_ATTRS.items():
+    for k, a in dem_variable_attrs().items():
         if k in ds.variables:
             ds[k].attrs.update(a)
     return ds
@@ -469,7 +420,7 @@ def to_dataset(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame, wall_ti
         "engine_version": res.get("engine_version", "YADE"),
         "e0_achieved": float(res["e0"]),
         "mu_ini": float(prep["mu_ini"]),
-        "e_calibration": float(prep["e_calibration"]) if prep.get("e_calibration") is not None else float("nan"),
+        "e_calibration": _e_calibration(prep),
         "calibration_trials": json.dumps(prep.get("trials", [])),
         "wall_time_s": float(wall_time_s),
         "wall_time_test_s": float(res["wall_time_s"]),
@@ -501,3 +452,19 @@ def to_dataset(spec: TestSpec, prep: dict, res: dict, rec: pd.DataFrame, wall_ti
     }
     ds = build_tests([_test_dict(spec, prep, res, rec)], attrs=attrs)
     return finish(quasistatic.flag_tests(ds))
+
+
+__all__ = [
+    "MATERIAL",
+    "SCRIPT",
+    "SOURCE",
+    "call_yade",
+    "clean_stale",
+    "dem_variable_attrs",
+    "engine",
+    "engine_job",
+    "finish",
+    "prepare",
+    "run",
+    "to_dataset",
+]

@@ -1,3 +1,6 @@
+# mypy: disable-error-code="name-defined"
+# (the YADE names, O, Vector3, the engines ..., come from `from yade.wrapper import *`, which exists only
+# inside YADE: mypy cannot see them; the script is checked by running it, tests/test_dem.py)
 """YADE driver script for triaxds DEM tests.  Runs INSIDE YADE (``yade -n -x yade_script.py JOB.json``),
 with the system python: it must not import triaxds.  Input and output are plain JSON/CSV files.
 
@@ -55,8 +58,8 @@ except Exception:  # noqa: BLE001
 #: collider Verlet distance (negative: in smallest radii) while the wall box sits in the damping cell
 FLUCTUATION_VERLET_DIST = -1.5
 WALLS = 6  # wall ids 0..5: left, right, bottom, top, back, front (TriaxialStressController); y is axial
-PARENT = {"pid": None}
-ITER = {"used": 0, "max": None}
+PARENT: dict = {"pid": None}
+ITER: dict = {"used": 0, "max": None}
 
 
 class Stop(Exception):
@@ -107,7 +110,7 @@ def place_cloud(r, dims, rng):
     """Random non-overlapping centres for radii ``r`` (largest first) inside a box [0, dims]."""
     pos = np.zeros((len(r), 3))
     cell = 2 * r[0]
-    grid = {}
+    grid: dict = {}
     for i, ri in enumerate(r):
         for _ in range(20000):
             x = ri + rng.rand(3) * (dims - 2 * ri)
@@ -119,8 +122,8 @@ def place_cloud(r, dims, rng):
                         cand.extend(grid.get((key[0] + dx, key[1] + dy, key[2] + dz), ()))
             ok = True
             if cand:
-                cand = np.asarray(cand)
-                ok = bool(np.all(np.linalg.norm(pos[cand] - x, axis=1) >= r[cand] + ri))
+                near = np.asarray(cand)
+                ok = bool(np.all(np.linalg.norm(pos[near] - x, axis=1) >= r[near] + ri))
             if ok:
                 pos[i] = x
                 grid.setdefault(key, []).append(i)
@@ -534,7 +537,7 @@ def prepare(job):
     scale_stiffness(spec["prep_stiffness_factor"])
     loose = os.path.join(out, "loose.yade.gz")
     O.save(loose)
-    trials = []
+    trials: list = []
     trial = mu_ini_trial(spec, loose, vs, trials)
     state = os.path.join(out, "prepared.yade.gz")
 
@@ -602,6 +605,7 @@ def search_mu_ini(spec, trial, cand, trials):
                 break  # target looser than reachable with mu_ini_max
             mu = min(mu_max, lo[0] * 2.0)
         else:
+            assert hi is not None  # neither lo nor both: the trials were all too loose
             if hi[0] <= mu_min:
                 break  # denser than reachable (wall layers of a small box): keep the densest
             # the densest state is reached by mu_ini -> 0: try the floor early
@@ -745,7 +749,7 @@ class Recorder:
         self.stop = None
         dstep = spec["record_interval"]
         self.every = max(1, round(spec["interior_interval"] / dstep)) if spec["interior_interval"] > 0 else 0
-        self.ref = None  # (w0, h0, d0) of the first record: the start of shearing, eps_a = eps_v = 0 there
+        self.ref: tuple = ()  # (w0, h0, d0) of the first record: the start of shearing, eps_a = eps_v = 0 there
 
     def over_budget(self):
         """Whether the iteration limit (or the parent's death) stops the run: ``stop`` set, engine paused."""
@@ -763,7 +767,7 @@ class Recorder:
         if self.mode == "fluctuation" and not self.per:
             update_affine_field()
         dims = box_dims(self.spec)
-        if self.ref is None:
+        if not self.ref:
             # the first record is the start of shearing, whatever the sign of the residual motion of
             # the consolidation servo (a periodic cell still expanding axially has eps_a = -1.7e-8 after
             # one iteration): its dimensions are the reference of every strain
