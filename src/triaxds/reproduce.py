@@ -23,20 +23,61 @@ output; nothing is faked.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
+import tomllib
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import xarray as xr
+from tqdm.auto import tqdm
 
-from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF
-from .exceptions import TriaxdsError
+from . import dem, schema
+from .calibration import CalibrationWarning, calibrate_paper_recipe
+from .compare import compare, ranked_table
+from .critical_state import extract_critical_state, fit_csl, fit_csl_all, fit_csl_joint, fit_grading_law, fit_M
+from .dem import quasistatic
+from .dem.campaign import archive_groups, campaign_spec_path
+from .drivers import simulate, test_programme
+from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF, P_AT, XI_PAPER, critical_void_ratio, grading_law
+from .exceptions import CalibrationError, TriaxdsError
+from .figures import plot_comparison, plot_csl, plot_grading_law, plot_mohr_coulomb, plot_tests
+from .figures.csl import plot_csl_surface
+from .figures.lab import plot_lab_curves
+from .io.archive import to_archive
 from .io.atomic import write_text
+from .io.tables import read_table
+from .models import ModelCu, ModelIg
+from .presets import PRESETS
+from .report import build_report
+from .report.sections import determined_only
+from .schema import combine, sel_tests
 
-PAPER_DEM_M = 0.737
+
+@functools.cache
+def paper_targets() -> dict[str, Any]:
+    """The paper's numbers the reproduction compares against and the programmes of its figures
+    (``triaxds/data/paper_targets.toml``, read once; each number's table or figure is in that file).
+
+    Keys: ``dem`` (M, e0 at 500 kPa, the calibration test), ``lab`` (the programmes of Figs. 11-18 by
+    material, ``eps_max``), ``fig16``, ``fig21``, and ``literature`` (Toyoura sand's CSL and M, not the
+    paper's: the GrainLearning tests).
+    """
+    with (resources.files("triaxds") / "data" / "paper_targets.toml").open("rb") as fh:
+        return tomllib.load(fh)
+
+
+_TARGETS = paper_targets()
+#: Table 3's DEM column (triaxds.presets)
+_DEM_TABLE3: dict[str, float] = PRESETS["dem"]["parameters"]
+#: the critical stress ratio of the paper's DEM tests (Fig. 7; Table 3, DEM column)
+PAPER_DEM_M = float(_TARGETS["dem"]["M"])
 #: DEM critical states as the paper took them: the final-5 % average of every test, whether or not
 #: it passes triaxds' stationarity test (the DEM curves are noisy; the flags are kept and reported)
 DEM_INCLUDE_ALL = True
@@ -46,27 +87,32 @@ LINEAR_LIMIT = 1e-3
 #: calibration bounds for the YADE spheres, whose contacts are much stiffer than the paper's PFC3D set
 DEM_BOUNDS = {"G0": (10.0, 1.0e5), "G_p": (1.0e-6, 0.1), "D": (0.05, 10.0), "phi_mu": (5.0, 45.0)}
 
-#: the laboratory programmes of the paper (Figs. 11-18, 21).  The paper does not print the initial
-#: void ratios.  Drained CSL programmes (Figs. 11-13, 17): moist-tamped loose specimens, each test
-#: starting LAB_PSI0_DRAINED above its CSL (psi0 = e0 - e_c(p0) > 0, contractive).  Fig. 16: glass
+#: the laboratory programmes of the paper (Figs. 11-18, 21; paper_targets.toml).  The paper does not print
+#: the initial void ratios.  Drained CSL programmes (Figs. 11-13, 17): moist-tamped loose specimens, each
+#: test starting LAB_PSI0_DRAINED above its CSL (psi0 = e0 - e_c(p0) > 0, contractive).  Fig. 16: glass
 #: beads at 100 kPa with one e0 for every grading (small Cu slightly dilative, large Cu contractive,
 #: as the paper reports).  Undrained tests at 400 kPa (Fig. 18): LAB_PSI0_UNDRAINED, slightly dense
 #: of critical (looser Model-Cu specimens liquefy statically, which the paper does not report).
 LAB_PROGRAMMES = {
-    "hostun": {"Cu": (1.1, 1.4, 2.5, 5.0, 10.0, 20.0), "drained": (100.0, 200.0, 400.0), "undrained": (400.0,)},
-    "glass_beads": {"Cu": (1.1, 1.4, 2.5, 5.0, 10.0, 20.0), "drained": (100.0, 200.0, 400.0), "undrained": (400.0,)},
+    material: {k: tuple(float(x) for x in prog[k]) for k in ("Cu", "drained", "undrained")}
+    for material, prog in _TARGETS["lab"].items()
+    if isinstance(prog, dict)
 }
 LAB_PSI0_DRAINED = 0.02
 LAB_PSI0_UNDRAINED = -0.01
-GLASS_BEADS_FIG16 = {"confinement": 100.0, "e0": 0.62, "Cu": (1.1, 1.4, 2.5, 5.0, 10.0, 20.0)}
-LAB_EPS_MAX = 0.3
+GLASS_BEADS_FIG16: dict[str, Any] = {
+    "confinement": float(_TARGETS["fig16"]["confinement"]),
+    "e0": float(_TARGETS["fig16"]["e0"]),
+    "Cu": tuple(float(c) for c in _TARGETS["fig16"]["Cu"]),
+}
+LAB_EPS_MAX = float(_TARGETS["lab"]["eps_max"])
 #: Fig. 21: Model-Ig against Model-Cu on glass beads
-FIG21 = {"Cu": (5.0, 20.0), "confinement": (100.0, 400.0)}
+FIG21 = {k: tuple(float(x) for x in _TARGETS["fig21"][k]) for k in ("Cu", "confinement")}
 
 
 #: the GrainLearning digitised drained tests shipped in src/triaxds/data/grainlearning (BSD-3; README
 #: there): Toyoura sand, e0 = 0.68 as GrainLearning prepares the specimens that reproduce them, Cu unknown
-GRAINLEARNING = {
+GRAINLEARNING: dict[str, Any] = {
     "material": "toyoura_gl",
     "e0": 0.68,
     "confinement": {"0.2": 200.0, "0.5": 500.0, "1.0": 1000.0},
@@ -77,14 +123,8 @@ GRAINLEARNING = {
 
 #: Toyoura sand's CSL from the literature (none of the GrainLearning tests reaches critical state): Li & Wang
 #: (1998), Linear representation of steady-state line for sand, J. Geotech. Geoenviron. Eng. 124(12), fitting
-#: Eq. 3 to Verdugo & Ishihara's (1996) Toyoura sand (p_at = 101 kPa in that source)
-TOYOURA_CSL = {
-    "e_ref": 0.934,
-    "lambda": 0.019,
-    "xi": 0.7,
-    "p_at": 101.0,
-    "source": "Li & Wang (1998), Toyoura sand of Verdugo & Ishihara (1996)",
-}
+#: Eq. 3 to Verdugo & Ishihara's (1996) Toyoura sand (p_at = 101 kPa in that source); paper_targets.toml
+TOYOURA_CSL = dict(_TARGETS["literature"]["toyoura_csl"])
 #: the one-test recipe on the GrainLearning tests starts from Hostun sand's Table 3 values (another
 #: quartz sand; the material has no preset), with Toyoura's published CSL
 GRAINLEARNING_START = "hostun"
@@ -92,8 +132,6 @@ GRAINLEARNING_START = "hostun"
 
 def grainlearning_file(name: str) -> Path:
     """Path of a shipped GrainLearning file (``src/triaxds/data/grainlearning``; BSD-3, see its README)."""
-    from importlib import resources
-
     path = Path(str(resources.files("triaxds") / "data" / "grainlearning" / name))
     if not path.is_file():
         raise FileNotFoundError(f"{path}: not shipped with this installation of triaxds")
@@ -107,9 +145,6 @@ def grainlearning_tests() -> xr.Dataset:
     ``s33_over_s11`` (R = sigma_1'/sigma_3', giving q = (R - 1) sigma_3' and p' = sigma_3' (R + 2)/3 on the
     drained path); e0 = 0.68 and Cu unknown (NaN) as stated in :data:`GRAINLEARNING`.
     """
-    from .io.tables import read_table
-    from .schema import combine
-
     g = GRAINLEARNING
     tests = [
         read_table(
@@ -131,16 +166,22 @@ def grainlearning_tests() -> xr.Dataset:
     )
 
 
+#: a summary row: (stage, quantity, triaxds' value, the paper's value or None, note)
+Row = tuple[str, str, Any, Any, str]
+
+
 @dataclass
 class Outcome:
     """What :func:`reproduce` did: the summary rows, the stages left out, the files written."""
 
     out_dir: Path
-    rows: list = field(default_factory=list)  # (stage, quantity, ours, paper, note)
-    missing: list = field(default_factory=list)  # (stage, reason)
-    statements: list = field(default_factory=list)  # (stage, plain sentence): what a data set can and cannot say
-    timings: dict = field(default_factory=dict)
-    files: list = field(default_factory=list)
+    rows: list[Row] = field(default_factory=list)  # (stage, quantity, ours, paper, note)
+    missing: list[tuple[str, str]] = field(default_factory=list)  # (stage, reason)
+    statements: list[tuple[str, str]] = field(
+        default_factory=list
+    )  # (stage, plain sentence): what a data set can and cannot say
+    timings: dict[str, float] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
 
     def table(self) -> str:
         """The summary table as text."""
@@ -175,12 +216,123 @@ def _param(fit_ds: xr.Dataset, name: str, **sel) -> float:
 
 
 # ------------------------------------------------------------------------------------------------
-# stages
+# archive groups and the stages' results
 # ------------------------------------------------------------------------------------------------
-def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | None):
-    from . import dem
-    from .dem.campaign import archive_groups, campaign_spec_path
+def group_path(kind: str, *, variant: str = "", within: str = "", name: str = "") -> str:
+    """Archive path of a group of registry kind ``kind`` (its ``path`` in the group registry), made
+    distinct: ``variant`` joins the first part (``fits/M`` -> ``fits_lab/M``), ``within`` comes before it
+    (``grainlearning/fits/M``), ``name`` fills a ``<name>`` (without one that part is left out)."""
+    parts = schema.load_group_registry()["groups"][kind]["path"].strip("/").split("/")
+    parts = [name if p == "<name>" else p for p in parts]
+    if variant:
+        parts[0] = f"{parts[0]}_{variant}"
+    return "/".join(x for x in [within, *parts] if x)
 
+
+@dataclass
+class Groups:
+    """The archive groups the stages write, by path, each with its kind (None: a group the report finds
+    by its path, or none)."""
+
+    datasets: dict[str, xr.Dataset] = field(default_factory=dict)
+    kinds: dict[str, str | None] = field(default_factory=dict)
+
+    def add(self, path: str, ds: xr.Dataset, kind: str | None = None) -> str:
+        """Keep ``ds`` at ``path`` as a group of ``kind``; returns the path."""
+        self.datasets[path] = ds
+        self.kinds[path] = kind
+        return path
+
+    def add_kind(self, kind: str, ds: xr.Dataset, **where: str) -> str:
+        """Keep ``ds`` at :func:`group_path` (kind, ``**where``); returns the path."""
+        return self.add(group_path(kind, **where), ds, kind)
+
+    def tagged(self) -> dict[str, xr.Dataset]:
+        """The groups to write: a group away from its kind's conventional path carries the attribute
+        ``triaxds_kind`` (the report finds the others by their path)."""
+        out = {}
+        for path, ds in self.datasets.items():
+            kind = self.kinds[path]
+            out[path] = ds.assign_attrs({schema.KIND_ATTR: kind}) if kind and schema.path_kind(path) != kind else ds
+        return out
+
+
+@dataclass
+class DemData:
+    """Stage "DEM data": the DEM tests of the wall box, and of the periodic cell where there are any."""
+
+    tests: xr.Dataset
+    periodic: xr.Dataset | None = None
+
+
+@dataclass
+class DemFits:
+    """Stage "DEM critical states + fits": the critical states and the fits of M, Eq. 3 and Eq. 4."""
+
+    critical_state: xr.Dataset
+    M: Any  # FitResult of fit_M
+    csl: Any = None  # FitResult of fit_csl, None without a grading at three pressures
+    law: Any = None  # FitResult of fit_grading_law (two-stage), None where it failed
+    joint: Any = None  # FitResult of fit_csl_joint, None where it failed
+
+
+@dataclass
+class DemCalibration:
+    """Stage "DEM calibration": the paper's recipe on one DEM test, and the CSL fit it used where that is
+    the nested law with lambda independent of Cu (else None: the joint fit's Eq. 4b)."""
+
+    recipe: Any  # RecipeResult of calibrate_paper_recipe
+    csl_used: Any = None
+
+
+@dataclass
+class LabFitback:
+    """Stage "lab fit-back": critical states of the simulated lab programmes and their fits."""
+
+    critical_state: xr.Dataset
+    M: xr.Dataset
+    csl: xr.Dataset
+    law: xr.Dataset
+
+
+@dataclass
+class ModelIgComparison:
+    """Stage "Model-Ig vs Model-Cu": the two models' simulations of the Fig. 21 programme."""
+
+    model_cu: xr.Dataset
+    model_ig: xr.Dataset
+    comparison: xr.Dataset
+
+
+@dataclass
+class GrainLearningResult:
+    """Stage "GrainLearning lab curves": the imported tests and the recipe calibrated on one of them."""
+
+    tests: xr.Dataset
+    recipe: Any  # RecipeResult of calibrate_paper_recipe
+
+
+@dataclass
+class Stages:
+    """What the stages of :func:`reproduce` have produced so far: the archive groups and each stage's
+    typed result (None: the stage has not run, or failed)."""
+
+    groups: Groups = field(default_factory=Groups)
+    dem: DemData | None = None
+    dem_fits: DemFits | None = None
+    dem_calibration: DemCalibration | None = None
+    lab: xr.Dataset | None = None
+    lab_fitback: LabFitback | None = None
+    model_ig: ModelIgComparison | None = None
+    grainlearning: GrainLearningResult | None = None
+
+
+# ------------------------------------------------------------------------------------------------
+# stages: DEM
+# ------------------------------------------------------------------------------------------------
+def _stage_dem_data(st: Stages, run_dem: bool, workers: int | None, scheduler: str | None) -> str:
+    """The DEM tests: the shipped campaign, or a fresh one (``run_dem``) on ``workers`` / ``scheduler``."""
+    periodic: xr.Dataset | None
     if run_dem:
         ds = dem.campaign(dem.campaign_specs(campaign_spec_path()), workers=workers or 2, scheduler=scheduler)
         groups = archive_groups(ds)
@@ -191,15 +343,14 @@ def _stage_dem_data(ctx, run_dem: bool, workers: int | None, scheduler: str | No
             periodic = dem.load_campaign("periodic").load()
         except TriaxdsError:
             periodic = None
-    ctx["groups"]["tests"] = ds
-    ctx["dem"] = ds
+    st.groups.add("tests", ds)
     if periodic is not None:
-        ctx["groups"]["tests_periodic"] = periodic
-        ctx["dem_periodic"] = periodic
+        st.groups.add("tests_periodic", periodic)
+    st.dem = DemData(ds, periodic)
     return f"{ds.sizes['test']} DEM tests"
 
 
-def _dem_quasi_static_rows(ds, out, where: str) -> None:
+def _dem_quasi_static_rows(ds: xr.Dataset, out: Outcome, where: str) -> None:
     """Rows: how many tests are quasi-static, and the worst evidence (issue 14)."""
     if "quasi_static" not in ds.coords and "quasi_static" not in ds:
         out.missing.append((f"DEM quasi-static evidence ({where})", "the archive has no quasi_static flags"))
@@ -220,7 +371,7 @@ def _dem_quasi_static_rows(ds, out, where: str) -> None:
                 "DEM quasi-static",
                 f"{where}: max wall-contact difference",
                 float(np.nanmax(ds["qs_stress_difference"].values)),
-                0.02,
+                quasistatic.STRESS_TOL,
                 "axial, lateral, eta",
             )
         )
@@ -241,48 +392,46 @@ def _dem_quasi_static_rows(ds, out, where: str) -> None:
             out.missing.append((f"DEM quasi-static: {tid}", why))
 
 
+def _paper_e_ref(cu: float) -> float:
+    """e_ref of Table 3's DEM grading law (Eq. 4a) at nominal ``cu``."""
+    pars = _DEM_TABLE3
+    return float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
+
+
 def _paper_e_c(cu: float, p: float) -> float:
     """Critical void ratio of Table 3's DEM laws (Eqs. 3-4) at nominal ``cu`` and ``p`` [kPa]."""
-    from .equations import critical_void_ratio, grading_law
-    from .presets import dem as dem_preset
-
-    pars = dem_preset["parameters"]
-    e_ref = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
+    pars = _DEM_TABLE3
     lam = float(grading_law(cu, pars["a_lambda"], pars["b_lambda"], pars["c_lambda"]))
-    return float(critical_void_ratio(p, e_ref, lam))
+    return float(critical_void_ratio(p, _paper_e_ref(cu), lam))
 
 
-def _stage_dem_fits(ctx, out):
-    from .critical_state import extract_critical_state
-
-    ds = ctx["dem"]
+def _stage_dem_fits(st: Stages, out: Outcome) -> str:
+    """Critical states of the DEM tests, M, Eq. 3 per grading, Eq. 4 (two-stage and joint) against Table 3,
+    and the periodic cell as a check."""
+    assert st.dem is not None  # the stage needs "dem"
+    ds = st.dem.tests
     _dem_quasi_static_rows(ds, out, "walls")
-    if "dem_periodic" in ctx:
-        _dem_quasi_static_rows(ctx["dem_periodic"], out, "periodic")
+    if st.dem.periodic is not None:
+        _dem_quasi_static_rows(st.dem.periodic, out, "periodic")
     cs = extract_critical_state(ds)
-    ctx["groups"]["critical_state"] = cs
+    st.groups.add_kind("critical_state", cs)
     _dem_state_rows(ds, cs, out)
-    fm, m = _dem_M_rows(cs, ctx, out)
-    csl, law, enough = _dem_csl_fits(cs, ctx, out)
+    fm, m = _dem_M_rows(cs, st, out)
+    csl, law, joint, enough = _dem_csl_fits(cs, st, out)
     # e_ref by grading against Table 3's Eq. 4a: how far the YADE spheres sit from PFC3D's
-    from .equations import grading_law
-    from .presets import dem as dem_preset
-
-    pars = dem_preset["parameters"]
     for cu in enough if csl is not None else []:
         try:
             e_ref = _param(csl.dataset, "e_ref", Cu=cu)
         except KeyError:
             continue
-        paper = float(grading_law(cu, pars["a_e"], pars["b_e"], pars["c_e"]))
-        out.rows.append(("DEM CSL (Eq. 3)", f"e_ref at Cu = {cu:g}", e_ref, paper, "Table 3 via Eq. 4a"))
-    ctx["fits"] = {"M": fm, "csl": csl, "law": law}
-    if "dem_periodic" in ctx:
-        _dem_periodic_check(ctx, out, cs, m)
+        out.rows.append(("DEM CSL (Eq. 3)", f"e_ref at Cu = {cu:g}", e_ref, _paper_e_ref(cu), "Table 3 via Eq. 4a"))
+    st.dem_fits = DemFits(cs, fm, csl, law, joint)
+    if st.dem.periodic is not None:
+        _dem_periodic_check(st, out, cs, m)
     return f"M = {m:.3f}"
 
 
-def _dem_state_rows(ds, cs, out) -> None:
+def _dem_state_rows(ds: xr.Dataset, cs: xr.Dataset, out: Outcome) -> None:
     """e0 of the paper's mu_ini-calibrated gradings (0.687 at 500 kPa), the critical void ratio of every
     test (first seed at each Cu and confinement) against Table 3's laws at the same p' (Eqs. 3-4), and
     how many pass the stationarity test."""
@@ -295,14 +444,8 @@ def _dem_state_rows(ds, cs, out) -> None:
     order = np.lexsort((np.asarray(first["confinement"].values, float), np.asarray(first["Cu"].values, float)))
     for i in order:
         cu, p = float(first["Cu"].values[i]), float(first["confinement"].values[i])
-        if p == 500.0:
-            meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
-            e0 = float(first["e0"].values[i])
-            if cu <= 1.8:
-                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", e0, 0.687, f"500 kPa{meas}"))
-            else:
-                note = f"generated at e = 0.667, mu_ini = 0.5 (paper){meas}"
-                out.rows.append(("DEM specimens", f"e0 at Cu = {cu:g}", e0, None, note))
+        if p == _TARGETS["dem"]["e0_confinement"]:
+            out.rows.append(_dem_e0_row(first, i, cu))
         p_cs = float(cs_first["p_cs"].values[i])
         out.rows.append(
             (
@@ -325,15 +468,25 @@ def _dem_state_rows(ds, cs, out) -> None:
     )
 
 
-def _dem_M_rows(cs, ctx, out):
+def _dem_e0_row(first: xr.Dataset, i: int, cu: float) -> Row:
+    """Row: e0 of test ``i`` at 500 kPa, against the paper's 0.687 for the gradings it calibrated to it
+    (Cu <= 1.8); the wider gradings the paper generated at e = 0.667 with mu_ini = 0.5 (Table 1)."""
+    t = _TARGETS["dem"]
+    meas = f", measured Cu {float(first['Cu_measured'].values[i]):.3g}" if "Cu_measured" in first else ""
+    e0 = float(first["e0"].values[i])
+    if cu <= t["e0_cu_max"]:
+        return ("DEM specimens", f"e0 at Cu = {cu:g}", e0, t["e0"], f"{t['e0_confinement']:g} kPa{meas}")
+    note = f"generated at e = {t['e_generation_wide']:g}, mu_ini = {t['mu_ini_wide']:g} (paper){meas}"
+    return ("DEM specimens", f"e0 at Cu = {cu:g}", e0, None, note)
+
+
+def _dem_M_rows(cs: xr.Dataset, st: Stages, out: Outcome):
     """M of the DEM critical states and the mean eta_cs of each grading; returns (fit, M).
 
     The paper's method for its noisy DEM curves: the final-5 % average of every test is its critical
     state (DEM_INCLUDE_ALL); the stationarity flags stay in /critical_state and in the report."""
-    from .critical_state import fit_M
-
     fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
-    ctx["groups"]["fits/M"] = fm.dataset
+    st.groups.add_kind("fit_M", fm.dataset)
     m = _param(fm.dataset, "M")
     out.rows.append(("DEM fits", "M", m, PAPER_DEM_M, f"+/- {_param(fm.dataset, 'M_stderr'):.2g}"))
     eta = np.asarray(cs["eta_cs"].values, float)
@@ -351,14 +504,12 @@ def _dem_M_rows(cs, ctx, out):
     return fm, m
 
 
-def _dem_csl_fits(cs, ctx, out):
-    """Eq. 3 per grading, Eq. 4 two-stage and the joint Eq. 3+4 fit; returns (csl fit, law fit, the
-    gradings with three pressures).
+def _dem_csl_fits(cs: xr.Dataset, st: Stages, out: Outcome):
+    """Eq. 3 per grading, Eq. 4 two-stage and the joint Eq. 3+4 fit; returns (csl fit, law fit, joint fit,
+    the gradings with three pressures).
 
     Eq. 3 per grading (two parameters, xi fixed) needs at least three pressures for a standard error:
     gradings with fewer are named; Eq. 4 then comes from the joint Eq. 3+4 fit of all critical states."""
-    from .critical_state import fit_csl, fit_csl_joint, fit_grading_law
-
     cu_all = np.round(np.asarray(cs["Cu"].values, float), 9)
     conf = np.asarray(cs["confinement"].values, float)
     n_conf = {c: np.unique(conf[cu_all == c]).size for c in np.unique(cu_all)}
@@ -372,10 +523,10 @@ def _dem_csl_fits(cs, ctx, out):
                 "needs 3; the grading enters the joint fit of Eqs. 3-4",
             )
         )
-    csl = law = None
+    csl = law = joint = None
     if enough:
         csl = fit_csl(cs.isel(test=np.flatnonzero(np.isin(cu_all, enough))), include_all=DEM_INCLUDE_ALL)
-        ctx["groups"]["fits/csl"] = csl.dataset
+        st.groups.add_kind("fit_csl", csl.dataset)
         try:
             law = fit_grading_law(csl)
         except TriaxdsError as exc:
@@ -383,37 +534,38 @@ def _dem_csl_fits(cs, ctx, out):
     else:
         out.missing.append(("DEM Eq. 4 fit (two-stage)", "no grading has 3 pressures for its own Eq. 3 fit"))
     if law is not None:
-        ctx["groups"]["fits/grading_law"] = law.dataset
+        st.groups.add_kind("fit_grading_law", law.dataset)
         _dem_law_rows(law.dataset, "DEM fits (Eq. 4)", "two-stage", cu_all, out)
     try:
         joint = fit_csl_joint(cs, include_all=DEM_INCLUDE_ALL)
     except TriaxdsError as exc:
         out.missing.append(("DEM joint CSL fit (Eqs. 3-4)", str(exc)))
     else:
-        ctx["groups"]["fits/csl_joint"] = joint.dataset
+        st.groups.add_kind("fit_csl_joint", joint.dataset)
         _dem_law_rows(
             joint.dataset, "DEM fits (Eqs. 3-4 joint)", f"joint fit of {cs.sizes['test']} critical states", cu_all, out
         )
-        ctx["dem_joint"] = joint
-    return csl, law, enough
+    return csl, law, joint, enough
 
 
-def _dem_law_rows(ds, stage: str, how: str, cu_all: np.ndarray, out) -> list[str]:
-    """The grading law's parameters against Table 3; a curvature c the gradings do not fix (standard
-    error not below the value, or c * Cu range below LINEAR_LIMIT) is named, with its line of Eq. 4."""
-    from .presets import dem as dem_preset
+def _determined(v: float, se: float) -> bool:
+    """A fitted value is determined where its standard error is finite and below its magnitude."""
+    return bool(np.isfinite(se) and se < abs(v))
 
-    pars = dem_preset["parameters"]
+
+def _undetermined_curvature(ds: xr.Dataset, stage: str, cu_all: np.ndarray, out: Outcome) -> list[str]:
+    """The curvatures c of Eq. 4 the gradings do not fix (standard error not below the value, or c * Cu
+    range below LINEAR_LIMIT), each named in ``out.missing`` with the reason."""
     cu_range = f"nominal Cu {np.min(cu_all):g}-{np.max(cu_all):g}"
     span = float(np.ptp(cu_all))
     bad = []
     for k in ("c_e", "c_lambda"):
         v, se = _param(ds, k), _param(ds, f"{k}_stderr")
-        if not (np.isfinite(v) and np.isfinite(se) and se < abs(v)) or abs(v) * span < LINEAR_LIMIT:
+        if not (np.isfinite(v) and _determined(v, se)) or abs(v) * span < LINEAR_LIMIT:
             bad.append(k)
             why = (
                 "standard error not below the value"
-                if not (np.isfinite(se) and se < abs(v))
+                if not _determined(v, se)
                 else f"c * Cu range < {LINEAR_LIMIT:g}: no curvature to fix c"
             )
             out.missing.append(
@@ -424,11 +576,21 @@ def _dem_law_rows(ds, stage: str, how: str, cu_all: np.ndarray, out) -> list[str
                     "compared with Table 3",
                 )
             )
+    return bad
+
+
+def _dem_law_rows(ds: xr.Dataset, stage: str, how: str, cu_all: np.ndarray, out: Outcome) -> list[str]:
+    """The grading law's parameters against Table 3; a curvature c the gradings do not fix (standard
+    error not below the value, or c * Cu range below LINEAR_LIMIT) is named, with its line of Eq. 4."""
+    pars = _DEM_TABLE3
+    bad = _undetermined_curvature(ds, stage, cu_all, out)
+    # a line of Eq. 4 whose curvature is not determined is not compared, parameter by parameter
+    skipped = {"_e": "c_e" in bad, "_lambda": "c_lambda" in bad}
     for k in GRADING_LAW_NAMES:
-        if ("c_e" in bad and k.endswith("_e")) or ("c_lambda" in bad and k.endswith("_lambda")):
+        if any(k.endswith(suffix) and skip for suffix, skip in skipped.items()):
             continue
         v, se = _param(ds, k), _param(ds, f"{k}_stderr")
-        if not (np.isfinite(se) and se < abs(v)):
+        if not _determined(v, se):
             out.missing.append(
                 (stage, f"{k} = {v:.3g} +/- {se:.2g}: not determined (standard error not below the value)")
             )
@@ -437,22 +599,21 @@ def _dem_law_rows(ds, stage: str, how: str, cu_all: np.ndarray, out) -> list[str
     return bad
 
 
-def _window_mean(ds, name: str, i: int, window: float = 0.05) -> float:
+def _window_mean(ds: xr.Dataset, name: str, i: int, window: float = 0.05) -> float:
     eps = np.asarray(ds["eps_a"].values[i], float)
     v = np.asarray(ds[name].values[i], float)
     sel = np.isfinite(eps) & (eps >= np.nanmax(eps) - window - 1e-12) & np.isfinite(v)
     return float(np.mean(v[sel])) if sel.any() else float("nan")
 
 
-def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
+def _dem_periodic_check(st: Stages, out: Outcome, cs_walls: xr.Dataset, m_walls: float) -> None:
     """The periodic cell as an independent check: M, and e_c against the wall box and its interior."""
-    from .critical_state import extract_critical_state, fit_csl, fit_M
-
-    per = ctx["dem_periodic"]
+    assert st.dem is not None and st.dem.periodic is not None
+    per = st.dem.periodic
     cs = extract_critical_state(per)
-    ctx["groups"]["critical_state_periodic"] = cs
+    st.groups.add_kind("critical_state", cs, variant="periodic")
     fm = fit_M(cs, include_all=DEM_INCLUDE_ALL)
-    ctx["groups"]["fits_periodic/M"] = fm.dataset
+    st.groups.add_kind("fit_M", fm.dataset, variant="periodic")
     out.rows.append(
         (
             "DEM periodic check",
@@ -462,7 +623,7 @@ def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
             f"+/- {_param(fm.dataset, 'M_stderr'):.2g}; 'paper' column: M of the wall box",
         )
     )
-    walls = ctx["dem"]
+    walls = st.dem.tests
     for i in range(per.sizes["test"]):
         cu, p = float(per["Cu"].values[i]), float(per["confinement"].values[i])
         j = [
@@ -485,105 +646,119 @@ def _dem_periodic_check(ctx, out, cs_walls, m_walls: float) -> None:
         )
     try:
         csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL)
-        ctx["groups"]["fits_periodic/csl"] = csl.dataset
+        st.groups.add_kind("fit_csl", csl.dataset, variant="periodic")
     except TriaxdsError as exc:
         out.missing.append(("DEM periodic CSL fit (Eq. 3)", str(exc)))
 
 
-def _stage_dem_calibration(ctx, out):
-    from .calibration import CalibrationWarning, calibrate_paper_recipe
-    from .exceptions import CalibrationError
-    from .schema import sel_tests
+def _dem_recipe_settings(ctest: str) -> dict[str, Any]:
+    """Settings of the paper's recipe on the DEM tests: calibrated on ``ctest``, problems flagged."""
+    return dict(calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS)
 
-    ds = ctx["dem"]
-    sel = sel_tests(ds, Cu=1.0, confinement=500.0)
-    if sel.sizes["test"] == 0:
-        raise TriaxdsError("no DEM test at Cu = 1.0, 500 kPa to calibrate on")
-    ctest = str(sel["test_id"].values[0])
-    data = _first_per_key(ds)  # one test per programme (the first seed) for the prediction
-    cs = ctx["groups"].get("critical_state")
-    recipe = dict(
-        calibration_test=ctest, n_increments=600, errors="flag", include_all=DEM_INCLUDE_ALL, bounds=DEM_BOUNDS
+
+def _calibrate_dem_one_grading(data: xr.Dataset, cs, cu0: float, recipe: dict, exc: Exception, out: Outcome):
+    """The recipe within the calibration grading ``cu0`` alone, where the gradings determine no grading law
+    (``exc``: why the full recipe failed): its fitted CSL, else Eq. 3 through its two pressures."""
+    others = sorted({float(c) for c in np.asarray(data["Cu"].values, float)} - {cu0})
+    out.missing.append(
+        (
+            f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
+            "not run: their CSL needs Eq. 4, which the shipped critical states do not determine "
+            f"({str(exc).splitlines()[0]})",
+        )
     )
+    one = sel_tests(data, Cu=cu0)
+    cs_one = sel_tests(cs, Cu=cu0)
+    try:
+        return calibrate_paper_recipe("dem", one, critical_states=cs_one, **recipe)
+    except CalibrationError:
+        two = _csl_through_two(cs_one)
+        if two is None:
+            raise
+        out.missing.append((f"DEM CSL of the calibration grading (Cu = {cu0:g})", two["source"]))
+        return calibrate_paper_recipe("dem", one, csl=two, **recipe)
+
+
+def _calibrate_dem(data: xr.Dataset, cs, cu0: float, recipe: dict, out: Outcome):
+    """The paper's recipe on the DEM tests ``data`` (one per programme), predicting the other gradings;
+    falls back on the calibration grading alone.  Returns (recipe result, whether it fell back)."""
     # errors="flag": what the calibration cannot determine is in the summary rows and the report, so its
     # CalibrationWarning is not repeated on the console (any other warning is shown)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)
-        fell_back = False
         try:
-            rec = calibrate_paper_recipe("dem", data, critical_states=cs, **recipe)
+            return calibrate_paper_recipe("dem", data, critical_states=cs, **recipe), False
         except CalibrationError as exc:
             # no grading law from these gradings: calibrate and predict within the calibration grading
-            fell_back = True
-            cu0 = float(sel["Cu"].values[0])
-            others = sorted({float(c) for c in np.asarray(data["Cu"].values, float)} - {cu0})
-            out.missing.append(
-                (
-                    f"DEM prediction of the other gradings (Cu = {', '.join(f'{c:g}' for c in others)})",
-                    "not run: their CSL needs Eq. 4, which the shipped critical states do not determine "
-                    f"({str(exc).splitlines()[0]})",
-                )
-            )
-            one = sel_tests(data, Cu=cu0)
-            cs_one = sel_tests(cs, Cu=cu0)
-            try:
-                rec = calibrate_paper_recipe("dem", one, critical_states=cs_one, **recipe)
-            except CalibrationError:
-                two = _csl_through_two(cs_one)
-                if two is None:
-                    raise
-                out.missing.append((f"DEM CSL of the calibration grading (Cu = {cu0:g})", two["source"]))
-                rec = calibrate_paper_recipe("dem", one, csl=two, **recipe)
-    ctx["groups"]["calibration/dem_paper_recipe"] = rec.calibration.to_dataset()
-    # the CSL fit the recipe used (the joint fit, or its nested law with lambda independent of Cu)
-    used = getattr(rec.csl_fit, "dataset", None)
-    if used is not None and "constant" in str(used.attrs.get("lambda_law", "")):
-        # the nested grading law the recipe fell back on: in the archive and the report beside Eq. 4b's
-        ctx["groups"]["fits/csl_joint_lambda_constant"] = used
-        ctx["dem_csl_used"] = rec.csl_fit
-    ctx["groups"]["simulations/model_cu_dem"] = rec.prediction
-    if rec.comparison is not None:
-        ctx["groups"]["comparison_dem"] = rec.comparison
-    from .presets import dem as dem_preset
+            return _calibrate_dem_one_grading(data, cs, cu0, recipe, exc, out), True
 
-    out.rows.append(("DEM calibration", "CSL", "fitted", None, rec.csl_source))
-    _calibration_rows(out, "DEM calibration", rec.calibration, dem_preset["parameters"], ctest)
+
+def _median_nrmse_row(stage: str, quantity: str, nrmse: np.ndarray, note: str) -> Row:
+    """Row: the median NRMSE of a set of tests' curves."""
+    return (stage, quantity, float(np.nanmedian(nrmse)), None, note)
+
+
+def _dem_prediction_rows(rec, data: xr.Dataset, out: Outcome) -> None:
+    """Rows: the median NRMSE of the predicted tests per curve (with the starting set's), then per
+    predicted grading."""
     met = rec.metrics
     role = np.asarray(met["role"].values, str)
     curve = np.asarray(met["curve"].values, str)
+    nrmse = met["nrmse"].values
     for c in np.unique(curve):
         pred = (role == "prediction") & (curve == c)
         if pred.any():
-            out.rows.append(
-                (
-                    "DEM prediction",
-                    f"median NRMSE {c}",
-                    float(np.nanmedian(met["nrmse"].values[pred])),
-                    None,
-                    f"start {float(np.nanmedian(met['nrmse_start'].values[pred])):.3g}, {int(pred.sum())} tests",
-                )
-            )
-    # per grading: which of the predicted gradings have their CSL determined by the shipped data (the
-    # joint Eq. 3+4 fit, where its parameters have standard errors below their values)
+            start = float(np.nanmedian(met["nrmse_start"].values[pred]))
+            note = f"start {start:.3g}, {int(pred.sum())} tests"
+            out.rows.append(_median_nrmse_row("DEM prediction", f"median NRMSE {c}", nrmse[pred], note))
     tid = np.asarray(met["test_id"].values, str)
     cu_of = dict(zip(np.asarray(data["test_id"].values, str), np.asarray(data["Cu"].values, float)))
-    undetermined = (
-        str(np.ravel(used["not_determined"].values)[0]) if used is not None and "not_determined" in used else ""
-    )
     for cu in sorted({cu_of[t] for t in tid[role == "prediction"] if t in cu_of}):
         sel = (role == "prediction") & np.isin(tid, [t for t, c in cu_of.items() if c == cu])
         for c in ("q", "eps_v"):
             s = sel & (curve == c)
             if s.any():
                 out.rows.append(
-                    (
-                        "DEM prediction",
-                        f"NRMSE {c} at Cu = {cu:g}",
-                        float(np.nanmedian(met["nrmse"].values[s])),
-                        None,
-                        f"{int(s.sum())} test(s)",
+                    _median_nrmse_row(
+                        "DEM prediction", f"NRMSE {c} at Cu = {cu:g}", nrmse[s], f"{int(s.sum())} test(s)"
                     )
                 )
+
+
+def _stage_dem_calibration(st: Stages, out: Outcome) -> str:
+    """Model-Cu calibrated by the paper's recipe on the DEM test at Cu = 1.0, 500 kPa, predicting the other
+    gradings (one seed each), against Table 3's DEM column."""
+    assert st.dem is not None  # the stage needs "dem"
+    ds = st.dem.tests
+    t = _TARGETS["dem"]
+    sel = sel_tests(ds, Cu=t["calibration_cu"], confinement=t["calibration_confinement"])
+    if sel.sizes["test"] == 0:
+        raise TriaxdsError(
+            f"no DEM test at Cu = {t['calibration_cu']:.1f}, {t['calibration_confinement']:g} kPa to calibrate on"
+        )
+    ctest = str(sel["test_id"].values[0])
+    data = _first_per_key(ds)  # one test per programme (the first seed) for the prediction
+    cs = st.groups.datasets.get("critical_state")  # written first by the fits stage, even if it failed later
+    rec, fell_back = _calibrate_dem(data, cs, float(sel["Cu"].values[0]), _dem_recipe_settings(ctest), out)
+    st.groups.add_kind("calibration", rec.calibration.to_dataset(), name="dem_paper_recipe")
+    # the CSL fit the recipe used (the joint fit, or its nested law with lambda independent of Cu)
+    used = getattr(rec.csl_fit, "dataset", None)
+    csl_used = None
+    if used is not None and "constant" in str(used.attrs.get("lambda_law", "")):
+        # the nested grading law the recipe fell back on: in the archive and the report beside Eq. 4b's
+        st.groups.add("fits/csl_joint_lambda_constant", used)
+        csl_used = rec.csl_fit
+    st.groups.add("simulations/model_cu_dem", rec.prediction)
+    if rec.comparison is not None:
+        st.groups.add_kind("comparison", rec.comparison, variant="dem")
+    out.rows.append(("DEM calibration", "CSL", "fitted", None, rec.csl_source))
+    _calibration_rows(out, "DEM calibration", rec.calibration, _DEM_TABLE3, ctest)
+    _dem_prediction_rows(rec, data, out)
+    # which of the predicted gradings have their CSL determined by the shipped data (the joint Eq. 3+4
+    # fit, where its parameters have standard errors below their values)
+    undetermined = (
+        str(np.ravel(used["not_determined"].values)[0]) if used is not None and "not_determined" in used else ""
+    )
     if undetermined and not fell_back:
         out.missing.append(
             (
@@ -592,15 +767,13 @@ def _stage_dem_calibration(ctx, out):
                 f"determine ({undetermined}): the predictions above use it as fitted",
             )
         )
-    ctx["recipe"] = rec
+    st.dem_calibration = DemCalibration(rec, csl_used)
     return rec.calibration.message or "calibrated"
 
 
 def _csl_through_two(cs) -> dict | None:
     """Eq. 3 (xi = 0.9) through the critical states of one grading at two pressures: exact, so with no
     standard error; None unless there are exactly two pressures a factor 2 apart and lambda > 0."""
-    from .equations import P_AT, XI_PAPER
-
     p = np.asarray(cs["p_cs"].values, float)
     e = np.asarray(cs["e_cs"].values, float)
     ok = np.isfinite(p) & np.isfinite(e) & (p > 0)
@@ -618,7 +791,7 @@ def _csl_through_two(cs) -> dict | None:
     }
 
 
-def _calibration_rows(out, stage, cal, paper: dict | None, ctest: str) -> None:
+def _calibration_rows(out: Outcome, stage: str, cal, paper: dict | None, ctest: str) -> None:
     """Summary rows of a calibration: the cost, and each parameter -- or "not determined" with the reason
     (a standard error above the value, a bound), never the number."""
     out.rows.append(
@@ -653,30 +826,29 @@ def recipe_nrmse(rec) -> dict:
     }
 
 
-def _stage_grainlearning(ctx, out):
-    """Real experimental curves: the GrainLearning digitised drained tests on Toyoura sand."""
-    from .calibration import CalibrationWarning, calibrate_paper_recipe
-    from .critical_state import extract_critical_state, fit_csl_all
+# ------------------------------------------------------------------------------------------------
+# stage: the GrainLearning laboratory curves
+# ------------------------------------------------------------------------------------------------
+GL_STAGE = "GrainLearning (lab)"
 
-    stage = "GrainLearning (lab)"
-    data = grainlearning_tests()
-    ctx["groups"]["grainlearning/tests"] = data
+
+def _gl_state_rows(data: xr.Dataset, cs: xr.Dataset, out: Outcome) -> tuple[int, np.ndarray]:
+    """Rows: the tests imported, how many reach critical state, and the bound on M of those still
+    dilating; returns (tests at critical state, final q/p' of every test)."""
     out.rows.append(
         (
-            stage,
+            GL_STAGE,
             "tests imported from raw files",
             f"{data.sizes['test']}",
             None,
             "Toyoura sand, drained, 0.2/0.5/1.0 MPa, e0 = 0.68, Cu unknown (BSD-3)",
         )
     )
-    cs = extract_critical_state(data)
-    ctx["groups"]["grainlearning/critical_state"] = cs
     n_ok = int(np.asarray(cs["at_critical_state"].values, bool).sum())
     de = np.asarray(cs["delta_e"].values, float)
     out.rows.append(
         (
-            stage,
+            GL_STAGE,
             "tests at critical state",
             f"{n_ok}/{cs.sizes['test']}",
             None,
@@ -686,59 +858,53 @@ def _stage_grainlearning(ctx, out):
     eta = np.asarray(cs["eta_cs"].values, float)
     out.rows.append(
         (
-            stage,
+            GL_STAGE,
             "M upper bound",
             float(np.nanmin(eta)),
             None,
             "smallest final q/p' of tests still dilating (dilating: q/p' > M)",
         )
     )
-    fits = fit_csl_all(cs, include_all=True)  # the paper's final-5 % averages, flagged as not at CS
-    ctx["groups"]["grainlearning/fits/M"] = fits.M.dataset.assign_attrs(
-        note="final-window averages of tests that did not reach critical state (include_all)"
-    )
-    ctx["groups"]["grainlearning/fits/csl"] = fits.groups()["fits/csl"]
+    return n_ok, eta
+
+
+def _gl_csl_rows(c: xr.Dataset, out: Outcome) -> None:
+    """Rows: Eq. 3's e_ref and lambda of the final-window averages, or why they are not determined."""
+    why = str(np.ravel(c["not_determined"].values)[0]) if "not_determined" in c else ""
     for k in ("e_ref", "lambda"):
-        c = fits.csl.dataset
-        why = str(np.ravel(c["not_determined"].values)[0]) if "not_determined" in c else ""
         own = [w for w in why.split("; ") if w.startswith(k)]
         out.rows.append(
             (
-                stage,
+                GL_STAGE,
                 f"Eq. 3 {k} (final-window averages)",
                 "not determined" if own else float(np.ravel(c[k].values)[0]),
                 None,
                 own[0] if own else "include_all",
             )
         )
-    # errors="flag": the parameters these tests cannot determine are reported in the summary rows and the
-    # report ("not determined"), so their CalibrationWarning is not repeated on the console
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CalibrationWarning)
-        rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, errors="flag")
-    ctx["grainlearning_recipe"] = rec
-    ctx["groups"]["grainlearning/calibration"] = rec.calibration.to_dataset()
-    ctx["groups"]["grainlearning/simulations/model_cu"] = rec.prediction
-    if rec.comparison is not None:
-        ctx["groups"]["grainlearning/comparison"] = rec.comparison
-    out.rows.append((stage, "CSL", "given", None, rec.csl_source))
-    out.rows.append((stage, "calibration test", rec.calibration_test, None, rec.calibration_choice))
-    _calibration_rows(out, stage, rec.calibration, None, rec.calibration_test)
+
+
+def _gl_nrmse_rows(rec, out: Outcome) -> None:
+    """Rows: the NRMSE of every test and curve, then the median and worst of the predicted tests."""
     by = recipe_nrmse(rec)
     for (tid, curve), (role, v) in by.items():
-        out.rows.append((stage, f"NRMSE {curve} {tid}", v, None, role))
+        out.rows.append((GL_STAGE, f"NRMSE {curve} {tid}", v, None, role))
     for curve in ("q", "eps_v"):
         pred = [v for (t, c), (r, v) in by.items() if c == curve and r == "prediction"]
         if pred:
             out.rows.append(
                 (
-                    stage,
+                    GL_STAGE,
                     f"median / worst NRMSE {curve}",
                     f"{np.median(pred):.3g} / {np.max(pred):.3g}",
                     None,
                     f"{len(pred)} predicted tests",
                 )
             )
+
+
+def _gl_statement(rec, eta: np.ndarray) -> str:
+    """What the three GrainLearning tests can and cannot determine, in one paragraph."""
     cal = rec.calibration
     fixed = [
         k
@@ -746,34 +912,63 @@ def _stage_grainlearning(ctx, out):
         if k in cal.varied and not any(f"'{k}'" in m and "not determined" in m for m in cal.ill_posed)
     ]
     loose = [k for k in cal.varied if k not in fixed]
-    out.statements.append(
-        (
-            stage,
-            (
-                f"three drained tests of one density (e0 = 0.68) at three pressures, none at critical state by the end of "
-                f"their records (8-14 % strain).  They do not determine the CSL (no critical state; their final-window "
-                f"averages give lambda < 0), nor M (only the bound M < {np.nanmin(eta):.2f}, against M = 1.25 published for "
-                f"Toyoura sand by Verdugo & Ishihara 1996), nor Eq. 4 (one grading, Cu unknown), nor how the response "
-                f"depends on density (one e0).  With the CSL taken from the literature, the test {rec.calibration_test} "
-                f"determines {', '.join(fixed)}"
-                + (
-                    f" but not {', '.join(loose)} (the digitised records hold no small-strain data: they start at 0.3 % "
-                    "strain)"
-                    if loose
-                    else ""
-                )
-                + "; the other two tests check the pressure dependence."
-            ),
+    lit = _TARGETS["literature"]["toyoura"]
+    return (
+        f"three drained tests of one density (e0 = 0.68) at three pressures, none at critical state by the end of "
+        f"their records (8-14 % strain).  They do not determine the CSL (no critical state; their final-window "
+        f"averages give lambda < 0), nor M (only the bound M < {np.nanmin(eta):.2f}, against M = {lit['M']:g} "
+        f"published for Toyoura sand by {lit['M_source']}), nor Eq. 4 (one grading, Cu unknown), nor how the "
+        f"response depends on density (one e0).  With the CSL taken from the literature, the test "
+        f"{rec.calibration_test} determines {', '.join(fixed)}"
+        + (
+            f" but not {', '.join(loose)} (the digitised records hold no small-strain data: they start at 0.3 % strain)"
+            if loose
+            else ""
         )
+        + "; the other two tests check the pressure dependence."
     )
+
+
+def _stage_grainlearning(st: Stages, out: Outcome) -> str:
+    """Real experimental curves: the GrainLearning digitised drained tests on Toyoura sand."""
+    data = grainlearning_tests()
+    st.groups.add("grainlearning/tests", data, "tests")
+    cs = extract_critical_state(data)
+    st.groups.add_kind("critical_state", cs, within="grainlearning")
+    n_ok, eta = _gl_state_rows(data, cs, out)
+    fits = fit_csl_all(cs, include_all=True)  # the paper's final-5 % averages, flagged as not at CS
+    st.groups.add_kind(
+        "fit_M",
+        fits.M.dataset.assign_attrs(
+            note="final-window averages of tests that did not reach critical state (include_all)"
+        ),
+        within="grainlearning",
+    )
+    st.groups.add_kind("fit_csl", fits.groups()["fits/csl"], within="grainlearning")
+    _gl_csl_rows(fits.csl.dataset, out)
+    # errors="flag": the parameters these tests cannot determine are reported in the summary rows and the
+    # report ("not determined"), so their CalibrationWarning is not repeated on the console
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        rec = calibrate_paper_recipe(GRAINLEARNING_START, data, csl=TOYOURA_CSL, n_increments=600, errors="flag")
+    st.grainlearning = GrainLearningResult(data, rec)
+    st.groups.add_kind("calibration", rec.calibration.to_dataset(), within="grainlearning")
+    st.groups.add("grainlearning/simulations/model_cu", rec.prediction, "simulation")
+    if rec.comparison is not None:
+        st.groups.add_kind("comparison", rec.comparison, within="grainlearning")
+    out.rows.append((GL_STAGE, "CSL", "given", None, rec.csl_source))
+    out.rows.append((GL_STAGE, "calibration test", rec.calibration_test, None, rec.calibration_choice))
+    _calibration_rows(out, GL_STAGE, rec.calibration, None, rec.calibration_test)
+    _gl_nrmse_rows(rec, out)
+    out.statements.append((GL_STAGE, _gl_statement(rec, eta)))
     return f"{n_ok} at critical state; {rec.calibration.message}"
 
 
+# ------------------------------------------------------------------------------------------------
+# stages: the laboratory programmes and Model-Ig
+# ------------------------------------------------------------------------------------------------
 def lab_programme(material: str):
     """The paper's laboratory programme of one material as ``(model, test programme)`` (module constants)."""
-    from .drivers import test_programme
-    from .models import ModelCu
-
     model = ModelCu.from_preset(material)
     prog = LAB_PROGRAMMES[material]
     psi0 = {"drained": LAB_PSI0_DRAINED, "undrained": LAB_PSI0_UNDRAINED}
@@ -785,7 +980,7 @@ def lab_programme(material: str):
                 p0.append(p)
                 e0.append(round(float(model.critical_void_ratio(p, c)) + psi0[drainage], 4))
                 dr.append(drainage)
-    if material == "glass_beads":
+    if material == _TARGETS["fig16"]["material"]:
         for c in GLASS_BEADS_FIG16["Cu"]:
             cu.append(c)
             p0.append(GLASS_BEADS_FIG16["confinement"])
@@ -794,23 +989,24 @@ def lab_programme(material: str):
     return model, test_programme(material=material, Cu=cu, confinement=p0, e0=e0, drainage=dr, eps_max=LAB_EPS_MAX)
 
 
-def _stage_lab_simulations(ctx, out):
-    from .drivers import simulate
+def _tests_of(ds: xr.Dataset, name: str, value: str) -> xr.Dataset:
+    """The tests of ``ds`` whose string coordinate ``name`` is ``value``."""
+    return ds.isel(test=np.flatnonzero(np.asarray(ds[name].values, str) == value))
 
+
+def _stage_lab_simulations(st: Stages, out: Outcome) -> str:
+    """Model-Cu (Table 3) simulations of the glass-bead and Hostun programmes of Figs. 11-18."""
     sims = []
     for material in LAB_PROGRAMMES:
         model, prog = lab_programme(material)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             sims.append(simulate(model, like=prog, n_increments=2000))
-    from .schema import combine
-
     lab = combine(sims)
-    ctx["lab"] = lab
-    ctx["groups"]["simulations/model_cu_lab"] = lab
+    st.lab = lab
+    st.groups.add("simulations/model_cu_lab", lab)
     for material in LAB_PROGRAMMES:
-        sub = lab.isel(test=np.flatnonzero(np.asarray(lab["material"].values, str) == material))
-        dr = np.asarray(sub["drainage"].values, str)
+        dr = np.asarray(_tests_of(lab, "material", material)["drainage"].values, str)
         out.rows.append(
             (
                 f"{material} programme",
@@ -828,87 +1024,86 @@ def _fig16_tests(ds: xr.Dataset) -> np.ndarray:
     part of the loose CSL programme of Figs. 11-13)."""
     f = GLASS_BEADS_FIG16
     return (
-        (np.asarray(ds["material"].values, str) == "glass_beads")
+        (np.asarray(ds["material"].values, str) == _TARGETS["fig16"]["material"])
         & (np.asarray(ds["drainage"].values, str) == "drained")
         & np.isclose(np.asarray(ds["confinement"].values, float), f["confinement"])
         & np.isclose(np.asarray(ds["e0"].values, float), f["e0"])
     )
 
 
-def _stage_lab_fitback(ctx, out):
-    from .critical_state import extract_critical_state, fit_csl, fit_grading_law, fit_M
-    from .presets import PRESETS
+def _fitback_rows(material: str, fb: LabFitback, out: Outcome) -> float:
+    """Rows of one material's fit-back against Table 3 (M, Eq. 4's parameters, the largest e_ref error over
+    Cu 1-20); returns that error."""
+    pars = PRESETS[material]["parameters"]
+    stage = f"{material} fit-back"
+    out.rows.append(
+        (stage, "M", _param(fb.M, "M", material=material), PRESETS[material]["M_measured"], "Model-Cu M from phi_mu")
+    )
+    for k in GRADING_LAW_NAMES:
+        out.rows.append((stage, k, _param(fb.law, k, material=material), pars[k], "Eq. 4 of simulated CS"))
+    cus = np.linspace(1.0, 20.0, 96)
+    fitted = grading_law(cus, *(_param(fb.law, k, material=material) for k in GRADING_LAW_OF["e_ref"]))
+    truth = grading_law(cus, pars["a_e"], pars["b_e"], pars["c_e"])
+    err = float(np.max(np.abs(fitted - truth)))
+    out.rows.append((stage, "max |e_ref error| Cu 1-20", err, None, "fitted vs Table 3"))
+    return err
 
+
+def _stage_lab_fitback(st: Stages, out: Outcome) -> str:
+    """Critical states of the simulated lab programmes fitted back (M, Eq. 3, Eq. 4) against Table 3."""
+    assert st.lab is not None  # the stage needs "lab"
     # the paper fits its CSLs to the loose specimens of Figs. 11-13: the Fig. 16 specimens (dense of
     # critical at small Cu, still dilating at 30 % strain) are left out of the fit-back
-    lab = ctx["lab"]
+    lab = st.lab
     cs = extract_critical_state(lab.isel(test=np.flatnonzero(~_fig16_tests(lab))))
-    ctx["groups"]["critical_state_lab"] = cs
+    st.groups.add_kind("critical_state", cs, variant="lab")
     fm = fit_M(cs)
     csl = fit_csl(cs)  # tests flagged at critical state only
     law = fit_grading_law(csl)
-    ctx["groups"]["fits_lab/M"] = fm.dataset
-    ctx["groups"]["fits_lab/csl"] = csl.dataset
-    ctx["groups"]["fits_lab/grading_law"] = law.dataset
-    worst = 0.0
-    for material in LAB_PROGRAMMES:
-        pars = PRESETS[material]["parameters"]
-        out.rows.append(
-            (
-                f"{material} fit-back",
-                "M",
-                _param(fm.dataset, "M", material=material),
-                PRESETS[material]["M_measured"],
-                "Model-Cu M from phi_mu",
-            )
-        )
-        for k in GRADING_LAW_NAMES:
-            ours = _param(law.dataset, k, material=material)
-            out.rows.append((f"{material} fit-back", k, ours, pars[k], "Eq. 4 of simulated CS"))
-        from .equations import grading_law
-
-        cus = np.linspace(1.0, 20.0, 96)
-        fitted = grading_law(cus, *(_param(law.dataset, k, material=material) for k in GRADING_LAW_OF["e_ref"]))
-        truth = grading_law(cus, pars["a_e"], pars["b_e"], pars["c_e"])
-        err = float(np.max(np.abs(fitted - truth)))
-        worst = max(worst, err)
-        out.rows.append((f"{material} fit-back", "max |e_ref error| Cu 1-20", err, None, "fitted vs Table 3"))
+    st.groups.add_kind("fit_M", fm.dataset, variant="lab")
+    st.groups.add_kind("fit_csl", csl.dataset, variant="lab")
+    st.groups.add_kind("fit_grading_law", law.dataset, variant="lab")
+    fb = LabFitback(cs, fm.dataset, csl.dataset, law.dataset)
+    st.lab_fitback = fb
+    worst = max([0.0, *(_fitback_rows(material, fb, out) for material in LAB_PROGRAMMES)])
     return f"max e_ref error {worst:.4f}"
 
 
-def _stage_model_ig(ctx, out):
-    from .compare import compare, ranked_table
-    from .drivers import simulate, test_programme
-    from .models import ModelCu, ModelIg
-
-    cu_model = ModelCu.from_preset("glass_beads")
+def _fig21_programme(cu_model) -> xr.Dataset:
+    """The drained Fig. 21 programme on glass beads, each test LAB_PSI0_DRAINED above Model-Cu's CSL."""
     cus, ps, e0 = [], [], []
     for c in FIG21["Cu"]:
         for p in FIG21["confinement"]:
             cus.append(c)
             ps.append(p)
             e0.append(round(float(cu_model.critical_void_ratio(p, c)) + LAB_PSI0_DRAINED, 4))
-    prog = test_programme(
-        material="glass_beads", Cu=cus, confinement=ps, e0=e0, drainage="drained", eps_max=LAB_EPS_MAX
+    return test_programme(
+        material=_TARGETS["fig21"]["material"], Cu=cus, confinement=ps, e0=e0, drainage="drained", eps_max=LAB_EPS_MAX
     )
+
+
+def _stage_model_ig(st: Stages, out: Outcome) -> str:
+    """Model-Ig against Model-Cu on the glass beads of Fig. 21 (Model-Cu as the reference)."""
+    material = _TARGETS["fig21"]["material"]
+    cu_model = ModelCu.from_preset(material)
+    prog = _fig21_programme(cu_model)
     sim_cu = simulate(cu_model, like=prog, n_increments=2000)
     sim_ig = simulate(ModelIg.from_preset("glass_beads_ig"), like=prog, n_increments=2000)
-    ctx["groups"]["simulations/model_cu_fig21"] = sim_cu
-    ctx["groups"]["simulations/model_ig_fig21"] = sim_ig
+    st.groups.add("simulations/model_cu_fig21", sim_cu)
+    st.groups.add("simulations/model_ig_fig21", sim_ig)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cmp = compare(sim_cu, sim_ig)
-    ctx["groups"]["comparison"] = cmp
-    ctx["fig21"] = (sim_cu, sim_ig)
+    st.groups.add_kind("comparison", cmp)
+    st.model_ig = ModelIgComparison(sim_cu, sim_ig, cmp)
     tab = ranked_table(cmp)
     for var in ("q", "e"):
         nr = np.asarray(cmp[f"nrmse_{var}"].values, float)
         out.rows.append(
-            (
+            _median_nrmse_row(
                 "Model-Ig vs Model-Cu",
                 f"median NRMSE {var} (glass beads)",
-                float(np.nanmedian(nr)),
-                None,
+                nr,
                 f"Fig. 21 programme ({nr.size} tests), Model-Cu as reference",
             )
         )
@@ -925,86 +1120,112 @@ def _stage_model_ig(ctx, out):
     return f"{len(tab)} candidate(s) ranked"
 
 
-def _stage_figures(ctx, out):
-    from .figures import plot_comparison, plot_csl, plot_grading_law, plot_mohr_coulomb, plot_tests
+# ------------------------------------------------------------------------------------------------
+# stages: figures, archive and report
+# ------------------------------------------------------------------------------------------------
+#: saves a figure under a file name in the figures folder
+Save = Callable[[Any, str], None]
 
+
+def _dem_figures(st: Stages, save: Save) -> None:
+    """The DEM CSL with M, the two-stage grading law, and the CSL surface of the law the recipe used."""
+    f = st.dem_fits
+    if f is None:
+        return
+    save(plot_csl(f.critical_state, f.M, f.csl), "dem_csl.png")
+    if f.law is not None:
+        # a parameter of Eq. 4 the gradings do not determine draws no line
+        save(plot_grading_law(f.csl, determined_only(f.law.dataset)), "dem_grading_law.png")
+    if f.joint is None:
+        return
+    cs = f.critical_state
+    used = st.dem_calibration.csl_used if st.dem_calibration is not None else None
+    # the CSLs of the grading law the recipe used: Eq. 4b's where the gradings determine it, else the
+    # law with lambda independent of Cu (not a lambda law the data do not fix)
+    save(
+        plot_csl_surface(
+            used if used is not None else f.joint,
+            material=str(cs["material"].values[0]),
+            cus=tuple(float(c) for c in np.unique(cs["Cu"].values)),
+        ),
+        "dem_csl_joint.png",
+    )
+
+
+def _lab_figures(st: Stages, save: Save) -> None:
+    """Per material of the lab programmes: its CSL, every test by drainage with the fitted CSL, and
+    Mohr-Coulomb."""
+    fb, lab = st.lab_fitback, st.lab
+    if fb is None or lab is None:
+        return
+    for material in LAB_PROGRAMMES:
+        save(plot_csl(fb.critical_state, fb.M, fb.csl, material=material), f"{material}_csl.png")
+        tests = _tests_of(lab, "material", material)
+        # the plots lab users draw, every test of the programme, with the fitted CSL
+        for drainage in ("drained", "undrained"):
+            part = _tests_of(tests, "drainage", drainage)
+            if part.sizes["test"]:
+                save(
+                    plot_tests(part, fit_m=fb.M, csl=fb.csl, title=f"{material}: {drainage} tests (Model-Cu)"),
+                    f"{material}_{drainage}_tests.png",
+                )
+        save(plot_mohr_coulomb(tests, fb.critical_state, fit_m=fb.M, material=material), f"{material}_mohr_coulomb.png")
+
+
+def _grainlearning_figure(st: Stages, save: Save) -> None:
+    """The GrainLearning tests against the recipe's Model-Cu, each labelled with its NRMSE and role."""
+    gl = st.grainlearning
+    if gl is None:
+        return
+    rec = gl.recipe
+    by = recipe_nrmse(rec)
+    labels = {t: f"NRMSE q {by[(t, 'q')][1]:.3f}, eps_v {by[(t, 'eps_v')][1]:.3f}" for t, _ in by}
+    roles = {t: r for (t, _), (r, _) in by.items()}
+    save(
+        plot_lab_curves(
+            gl.tests,
+            rec.prediction,
+            nrmse=labels,
+            roles=roles,
+            title="GrainLearning digitised drained tests (Toyoura sand) and Model-Cu calibrated on "
+            f"{rec.calibration_test} with Li & Wang's (1998) CSL",
+        ),
+        "grainlearning_data_vs_model_cu.png",
+    )
+
+
+def _dem_prediction_figure(st: Stages, save: Save, out: Outcome) -> None:
+    """Every DEM test (all seeds) at the predicted gradings, 500 kPa, against the recipe's prediction."""
+    if st.dem_calibration is None or st.dem is None:
+        return
+    rec = st.dem_calibration.recipe
+    p = _TARGETS["dem"]["calibration_confinement"]
+    ref = st.dem.tests.isel(test=np.flatnonzero(np.isclose(st.dem.tests["confinement"].values, p)))
+    sim = rec.prediction.isel(test=np.flatnonzero(np.isclose(rec.prediction["confinement"].values, p)))
+    try:
+        save(plot_comparison([ref, sim], Cu=np.unique(sim["Cu"].values)), "dem_vs_model_cu_500kPa.png")
+    except TriaxdsError as exc:
+        out.missing.append(("figure DEM vs Model-Cu", str(exc)))
+
+
+def _stage_figures(st: Stages, out: Outcome) -> str:
+    """The figures of the stages that ran, in ``out_dir/figures``."""
     figdir = out.out_dir / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
-    written = []
+    written: list[Path] = []
 
-    def save(fig, name):  # triaxds figures are plain matplotlib Figures: nothing to close
+    def save(fig, name: str) -> None:  # triaxds figures are plain matplotlib Figures: nothing to close
         path = figdir / name
         fig.savefig(path, dpi=130)
         written.append(path)
 
-    groups = ctx["groups"]
-    if "fits" in ctx:
-        f = ctx["fits"]
-        save(plot_csl(groups["critical_state"], f["M"], f["csl"]), "dem_csl.png")
-        if f["law"] is not None:
-            from .report.sections import determined_only
-
-            # a parameter of Eq. 4 the gradings do not determine draws no line
-            law = determined_only(f["law"].dataset)
-            save(plot_grading_law(f["csl"], law), "dem_grading_law.png")
-    if "dem_joint" in ctx:
-        from .figures.csl import plot_csl_surface
-
-        cs = groups["critical_state"]
-        # the CSLs of the grading law the recipe used: Eq. 4b's where the gradings determine it, else the
-        # law with lambda independent of Cu (not a lambda law the data do not fix)
-        save(
-            plot_csl_surface(
-                ctx.get("dem_csl_used", ctx["dem_joint"]),
-                material=str(cs["material"].values[0]),
-                cus=tuple(float(c) for c in np.unique(cs["Cu"].values)),
-            ),
-            "dem_csl_joint.png",
-        )
-    if "fits_lab/csl" in groups:
-        cs, fit_m, fit_csl = groups["critical_state_lab"], groups["fits_lab/M"], groups["fits_lab/csl"]
-        lab = ctx["lab"]
-        for material in LAB_PROGRAMMES:
-            save(plot_csl(cs, fit_m, fit_csl, material=material), f"{material}_csl.png")
-            tests = lab.isel(test=np.flatnonzero(np.asarray(lab["material"].values, str) == material))
-            # the plots lab users draw, every test of the programme, with the fitted CSL
-            for drainage in ("drained", "undrained"):
-                part = tests.isel(test=np.flatnonzero(np.asarray(tests["drainage"].values, str) == drainage))
-                if part.sizes["test"]:
-                    save(
-                        plot_tests(part, fit_m=fit_m, csl=fit_csl, title=f"{material}: {drainage} tests (Model-Cu)"),
-                        f"{material}_{drainage}_tests.png",
-                    )
-            save(plot_mohr_coulomb(tests, cs, fit_m=fit_m, material=material), f"{material}_mohr_coulomb.png")
-    if "fig21" in ctx:
-        save(plot_comparison(list(ctx["fig21"]), material="glass_beads"), "fig21_model_ig_vs_cu.png")
-    if "grainlearning_recipe" in ctx:
-        from .figures.lab import plot_lab_curves
-
-        rec = ctx["grainlearning_recipe"]
-        by = recipe_nrmse(rec)
-        labels = {t: f"NRMSE q {by[(t, 'q')][1]:.3f}, eps_v {by[(t, 'eps_v')][1]:.3f}" for t, _ in by}
-        roles = {t: r for (t, _), (r, _) in by.items()}
-        save(
-            plot_lab_curves(
-                ctx["groups"]["grainlearning/tests"],
-                rec.prediction,
-                nrmse=labels,
-                roles=roles,
-                title="GrainLearning digitised drained tests (Toyoura sand) and Model-Cu calibrated on "
-                f"{rec.calibration_test} with Li & Wang's (1998) CSL",
-            ),
-            "grainlearning_data_vs_model_cu.png",
-        )
-    if "recipe" in ctx:
-        rec = ctx["recipe"]
-        dem_ds = ctx["dem"]
-        ref = dem_ds.isel(test=np.flatnonzero(np.isclose(dem_ds["confinement"].values, 500.0)))
-        sim = rec.prediction.isel(test=np.flatnonzero(np.isclose(rec.prediction["confinement"].values, 500.0)))
-        try:  # every DEM test (all seeds) at the gradings predicted, 500 kPa, against the prediction
-            save(plot_comparison([ref, sim], Cu=np.unique(sim["Cu"].values)), "dem_vs_model_cu_500kPa.png")
-        except TriaxdsError as exc:
-            out.missing.append(("figure DEM vs Model-Cu", str(exc)))
+    _dem_figures(st, save)
+    _lab_figures(st, save)
+    if st.model_ig is not None:
+        ig = st.model_ig
+        save(plot_comparison([ig.model_cu, ig.model_ig], material="glass_beads"), "fig21_model_ig_vs_cu.png")
+    _grainlearning_figure(st, save)
+    _dem_prediction_figure(st, save, out)
     out.files.extend(written)
     return f"{len(written)} figures"
 
@@ -1020,35 +1241,10 @@ def _first_per_key(ds: xr.Dataset) -> xr.Dataset:
     return ds.isel(test=keep)
 
 
-#: report kinds of the groups that are not at their conventional path (the lab analyses, the DEM comparison)
-_GROUP_KINDS = {
-    "critical_state_periodic": "critical_state",
-    "fits_periodic/M": "fit_M",
-    "fits_periodic/csl": "fit_csl",
-    "critical_state_lab": "critical_state",
-    "fits_lab/M": "fit_M",
-    "fits_lab/csl": "fit_csl",
-    "fits_lab/grading_law": "fit_grading_law",
-    "comparison_dem": "comparison",
-    "grainlearning/tests": "tests",
-    "grainlearning/critical_state": "critical_state",
-    "grainlearning/fits/M": "fit_M",
-    "grainlearning/fits/csl": "fit_csl",
-    "grainlearning/calibration": "calibration",
-    "grainlearning/simulations/model_cu": "simulation",
-    "grainlearning/comparison": "comparison",
-}
-
-
-def _stage_outputs(ctx, out):
-    from .io.archive import to_archive
-    from .report import build_report
-
+def _stage_outputs(st: Stages, out: Outcome) -> str:
+    """The archive (every group, with its kind where its path does not tell it) and the HTML report."""
     archive = out.out_dir / "archive.nc"
-    groups = {}
-    for path, ds in ctx["groups"].items():
-        kind = _GROUP_KINDS.get(path)
-        groups[path] = ds.assign_attrs(triaxds_kind=kind) if kind else ds
+    groups = st.groups.tagged()
     to_archive(groups, archive, mode="w")  # atomic: an earlier archive survives a failed write
     report = build_report(archive, out.out_dir / "report.html", title="triaxds: the paper reproduced")
     out.files.extend([archive, Path(report)])
@@ -1056,6 +1252,57 @@ def _stage_outputs(ctx, out):
 
 
 # ------------------------------------------------------------------------------------------------
+#: a stage: (name, the function that runs it, the results of earlier stages it needs)
+Stage = tuple[str, Callable[[], object], tuple[str, ...]]
+
+
+def _stages(st: Stages, out: Outcome, run_dem: bool, workers: int | None, scheduler: str | None) -> list[Stage]:
+    """The stages of :func:`reproduce` in order (module docstring)."""
+    return [
+        ("DEM data", lambda: _stage_dem_data(st, run_dem, workers, scheduler), ()),
+        ("DEM critical states + fits", lambda: _stage_dem_fits(st, out), ("dem",)),
+        ("DEM calibration", lambda: _stage_dem_calibration(st, out), ("dem",)),
+        ("lab programmes", lambda: _stage_lab_simulations(st, out), ()),
+        ("lab fit-back", lambda: _stage_lab_fitback(st, out), ("lab",)),
+        ("Model-Ig vs Model-Cu", lambda: _stage_model_ig(st, out), ()),
+        ("GrainLearning lab curves", lambda: _stage_grainlearning(st, out), ()),
+        ("figures", lambda: _stage_figures(st, out), ()),
+        ("archive + report", lambda: _stage_outputs(st, out), ()),
+    ]
+
+
+def _run_stage(st: Stages, out: Outcome, name: str, fn: Callable[[], object], needs: tuple[str, ...]) -> None:
+    """Run one stage, timed; a stage whose inputs are missing, or that fails with a triaxds error, is named
+    in ``out.missing`` with the reason."""
+    absent = [n for n in needs if getattr(st, n) is None]
+    if absent:
+        out.missing.append((name, f"needs the output of an earlier stage ({', '.join(absent)})"))
+        return
+    t0 = time.perf_counter()
+    try:
+        fn()
+    except (TriaxdsError, NotImplementedError, FileNotFoundError) as exc:
+        out.missing.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+    out.timings[name] = time.perf_counter() - t0
+
+
+def _write_summary(out: Outcome) -> None:
+    """``summary.txt`` (the table) and ``summary.json`` (rows, stages left out, statements, timings)."""
+    write_text(out.out_dir / "summary.txt", out.table() + "\n")
+    write_text(
+        out.out_dir / "summary.json",
+        json.dumps(
+            {
+                "rows": [list(map(_jsonable, r)) for r in out.rows],
+                "missing": out.missing,
+                "statements": out.statements,
+                "timings": out.timings,
+            },
+            indent=1,
+        ),
+    )
+
+
 def reproduce(
     out_dir, *, run_dem: bool = False, workers: int | None = None, scheduler: str | None = None, progress: bool = True
 ) -> Outcome:
@@ -1073,48 +1320,14 @@ def reproduce(
     Outcome
         summary rows (ours against the paper), stages left out with the reason, timings, files.
     """
-    from tqdm.auto import tqdm
-
     out = Outcome(Path(out_dir))
     out.out_dir.mkdir(parents=True, exist_ok=True)
-    ctx = {"groups": {}, "notes": []}
-    stages = [
-        ("DEM data", lambda: _stage_dem_data(ctx, run_dem, workers, scheduler), ()),
-        ("DEM critical states + fits", lambda: _stage_dem_fits(ctx, out), ("dem",)),
-        ("DEM calibration", lambda: _stage_dem_calibration(ctx, out), ("dem",)),
-        ("lab programmes", lambda: _stage_lab_simulations(ctx, out), ()),
-        ("lab fit-back", lambda: _stage_lab_fitback(ctx, out), ("lab",)),
-        ("Model-Ig vs Model-Cu", lambda: _stage_model_ig(ctx, out), ()),
-        ("GrainLearning lab curves", lambda: _stage_grainlearning(ctx, out), ()),
-        ("figures", lambda: _stage_figures(ctx, out), ()),
-        ("archive + report", lambda: _stage_outputs(ctx, out), ()),
-    ]
-    bar = tqdm(stages, desc="reproduce", unit="stage", disable=not progress)
+    st = Stages()
+    bar = tqdm(_stages(st, out, run_dem, workers, scheduler), desc="reproduce", unit="stage", disable=not progress)
     for name, fn, needs in bar:
         bar.set_postfix_str(name)
-        absent = [n for n in needs if n not in ctx]
-        if absent:
-            out.missing.append((name, f"needs the output of an earlier stage ({', '.join(absent)})"))
-            continue
-        t0 = time.perf_counter()
-        try:
-            fn()
-        except (TriaxdsError, NotImplementedError, FileNotFoundError) as exc:
-            out.missing.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0]))
-        out.timings[name] = time.perf_counter() - t0
-    write_text(out.out_dir / "summary.txt", out.table() + "\n")
-    write_text(
-        out.out_dir / "summary.json",
-        json.dumps(
-            {
-                "rows": [list(map(_jsonable, r)) for r in out.rows],
-                "missing": out.missing,
-                "statements": out.statements,
-                "timings": out.timings,
-            },
-            indent=1,
-        ),
-    )
+        _run_stage(st, out, name, fn, needs)
+    _write_summary(out)
     return out
 
 
@@ -1122,3 +1335,36 @@ def _jsonable(x):
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     return x
+
+
+__all__ = [
+    "DEM_BOUNDS",
+    "DEM_INCLUDE_ALL",
+    "FIG21",
+    "GLASS_BEADS_FIG16",
+    "GRAINLEARNING",
+    "GRAINLEARNING_START",
+    "LAB_EPS_MAX",
+    "LAB_PROGRAMMES",
+    "LAB_PSI0_DRAINED",
+    "LAB_PSI0_UNDRAINED",
+    "LINEAR_LIMIT",
+    "PAPER_DEM_M",
+    "TOYOURA_CSL",
+    "DemCalibration",
+    "DemData",
+    "DemFits",
+    "GrainLearningResult",
+    "Groups",
+    "LabFitback",
+    "ModelIgComparison",
+    "Outcome",
+    "Stages",
+    "grainlearning_file",
+    "grainlearning_tests",
+    "group_path",
+    "lab_programme",
+    "paper_targets",
+    "recipe_nrmse",
+    "reproduce",
+]
