@@ -210,18 +210,12 @@ def test_science_modules_do_not_import_the_cli():
 #: kernels stay whole where one compiled loop is the point; the YADE script runs inside YADE.
 MAX_BODY_LINES = 80
 LONGER_TODAY = {
-    "dem.yade_script.test": 208,
-    "dem.campaign.campaign": 136,
     "models.norsand_kernel.integrate_kernel": 115,
-    "reproduce._stage_grainlearning": 112,
     "models._kernels_cu.integrate_range": 105,
-    "dem.yade_script.prepare": 105,
-    "reproduce._stage_dem_calibration": 103,
     "models.norsand.NorSand.integrate_batch": 86,
     "figures.mohr.plot_mohr_coulomb": 83,
     "figures.csl.plot_csl": 83,
     "figures.csl.plot_grading_law": 82,
-    "reproduce._stage_figures": 81,
     "models.norsand_kernel._increment": 81,
 }
 
