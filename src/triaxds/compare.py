@@ -37,7 +37,17 @@ import pandas as pd
 import xarray as xr
 
 from .exceptions import SchemaError
-from .schema import MATCH_E0_ATOL, MATCH_RTOL, TEST_DIM, apply_group_cf, cf_attrs, index_tests, key_matches, test_types
+from .schema import (
+    MATCH_E0_ATOL,
+    MATCH_RTOL,
+    TEST_DIM,
+    apply_group_cf,
+    cf_attrs,
+    index_tests,
+    key_matches,
+    resample,  # the one resampling of a curve onto a strain axis (defined below compare, in schema)
+    test_types,
+)
 
 #: variables compared when both datasets hold them
 VARIABLES = ("q", "p", "e", "eps_v", "u")
@@ -68,16 +78,6 @@ def common_axis(eps_ref, eps_cand, step: float) -> np.ndarray:
     if hi - axis[-1] > 1e-9 * step:
         axis = np.append(axis, hi)
     return axis
-
-
-def resample(eps, values, axis) -> np.ndarray:
-    """Linear interpolation of one curve onto ``axis`` (NaN samples ignored; NaN if < 2 remain)."""
-    eps = np.asarray(eps, float)
-    values = np.asarray(values, float)
-    ok = np.isfinite(eps) & np.isfinite(values)
-    if ok.sum() < 2:
-        return np.full(axis.shape, np.nan)
-    return np.interp(axis, eps[ok], values[ok], left=np.nan, right=np.nan)
 
 
 def rmse(reference, candidate) -> float:

@@ -146,55 +146,82 @@ def build_tests(tests: Sequence[Mapping], *, attrs: Mapping | None = None, valid
     """
     if len(tests) == 0:
         raise SchemaError("no tests given")
+    tests = [{"test_type": DEFAULT_TEST_TYPE, **t} for t in tests]
+    sample_names, extra_coords = _test_key_kinds(tests)
+    data = {k: ((TEST_DIM, STEP_DIM), arr) for k, arr in _padded_samples(tests, sample_names).items()}
     reg = variables()
+    coords = {
+        k: (TEST_DIM, _coord_array(_per_test_values(tests, k), reg.get(k))) for k in TEST_COORDS + tuple(extra_coords)
+    }
+    ds = xr.Dataset(data, coords=coords, attrs=dict(attrs or {}))
+    ds = apply_cf(ds)
+    if validate_result:
+        validate(ds)
+    return ds
+
+
+#: the value of an optional per-test key a test does not give (any other absent extra key: NaN)
+_PER_TEST_DEFAULTS = {"test_type": DEFAULT_TEST_TYPE, "specimen": "", "stage": ""}
+
+
+def _test_key_kinds(tests: Sequence[Mapping]) -> tuple[list[str], list[str]]:
+    """(per-sample names, extra per-test names) of the keys of ``tests``, in order of first appearance.
+
+    A 1-D value is a record of samples; any other key beyond :data:`TEST_COORDS` is a further per-test
+    coordinate (e.g. ``eps_max``)."""
     sample_names: list[str] = []
     extra_coords: list[str] = []
-    defaults = {"test_type": DEFAULT_TEST_TYPE, "specimen": "", "stage": ""}
-    tests = [{"test_type": DEFAULT_TEST_TYPE, **t} for t in tests]
     for t in tests:
         for k, v in t.items():
             if k in TEST_COORDS:
                 continue
-            if np.ndim(v) == 1:
-                if k not in sample_names:
-                    sample_names.append(k)
-            elif k not in extra_coords:
-                extra_coords.append(k)
+            names = sample_names if np.ndim(v) == 1 else extra_coords
+            if k not in names:
+                names.append(k)
+    return sample_names, extra_coords
+
+
+def _padded_samples(tests: Sequence[Mapping], sample_names: Sequence[str]) -> dict[str, np.ndarray]:
+    """The (test, step) array of every per-sample variable, NaN-padded to the longest record."""
     nstep = max((len(np.asarray(t[k])) for t in tests for k in sample_names if k in t), default=0)
-    data = {}
+    data: dict[str, np.ndarray] = {}
     for k in sample_names:
         arr = np.full((len(tests), nstep), np.nan)
         for i, t in enumerate(tests):
             if k in t:
                 v = np.asarray(t[k], dtype=float)
                 arr[i, : len(v)] = v
-        data[k] = ((TEST_DIM, STEP_DIM), arr)
-    coords: dict = {}
-    for k in TEST_COORDS + tuple(extra_coords):
-        vals: list = []
-        for i, t in enumerate(tests):
-            if k == "test_id" and "test_id" not in t:
-                vals.append(default_test_id(t, i))
-            elif k == "e0":
-                vals.append(float(t.get("e0", np.nan)))
-            elif k in t:
-                vals.append(t[k])
-            elif k in TEST_COORDS:
-                raise SchemaError(f"test {i}: missing per-test key '{k}'")
-            elif k in defaults:
-                vals.append(defaults[k])
-            else:
-                vals.append(np.nan)
-        spec = reg.get(k)
-        if (spec is not None and spec["dtype"] == "str") or (spec is None and any(isinstance(v, str) for v in vals)):
-            coords[k] = (TEST_DIM, np.array([str(v) for v in vals], dtype=str))
-        else:
-            coords[k] = (TEST_DIM, np.array(vals, dtype=float))
-    ds = xr.Dataset(data, coords=coords, attrs=dict(attrs or {}))
-    ds = apply_cf(ds)
-    if validate_result:
-        validate(ds)
-    return ds
+        data[k] = arr
+    return data
+
+
+def _per_test_value(t: Mapping, k: str, i: int):
+    """The value of per-test key ``k`` of test ``i``: given, generated (``test_id``), defaulted, or NaN.
+
+    Raises :class:`SchemaError` for a missing key of :data:`TEST_COORDS` (other than ``test_id``, ``e0``)."""
+    if k == "test_id" and "test_id" not in t:
+        return default_test_id(t, i)
+    if k == "e0":
+        return float(t.get("e0", np.nan))
+    if k in t:
+        return t[k]
+    if k in TEST_COORDS:
+        raise SchemaError(f"test {i}: missing per-test key '{k}'")
+    return _PER_TEST_DEFAULTS.get(k, np.nan)
+
+
+def _per_test_values(tests: Sequence[Mapping], k: str) -> list:
+    """The values of per-test key ``k`` over the tests (:func:`_per_test_value`)."""
+    return [_per_test_value(t, k, i) for i, t in enumerate(tests)]
+
+
+def _coord_array(vals: list, spec: Mapping | None) -> np.ndarray:
+    """A per-test coordinate's array: strings where the registry says so (an unregistered key: where
+    any value is a string), floats otherwise."""
+    is_str = spec["dtype"] == "str" if spec is not None else any(isinstance(v, str) for v in vals)
+    if is_str:
+        return np.array([str(v) for v in vals], dtype=str)
+    return np.array(vals, dtype=float)
 
 
 def default_test_id(t: Mapping, i: int) -> str:
@@ -501,56 +528,79 @@ def _sample_relations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
     """Rules that relate several variables (in-memory data only): q = sigma_a - sigma_r and
     p = (sigma_a + 2 sigma_r)/3 where all four are given, and the join of a consolidation stage to the
     shearing that follows it (final e, p', q of the consolidation = e0 and the first p', q of the shearing)."""
-    v: list[str] = []
-    n = ds.sizes[TEST_DIM]
-    names = ids if ids is not None else np.arange(n).astype(str)
-
-    def arr(name):
-        return np.asarray(ds[name].transpose(TEST_DIM, STEP_DIM).values, float) if name in ds.variables else None
-
-    sa, sr, q, p = arr("sigma_a"), arr("sigma_r"), arr("q"), arr("p")
-    tol = float(reg.get("stress_identity_tolerance", 1e-3))
-    msgs = []
-    if sa is not None and sr is not None:
-        scale = (
-            np.nanmax(np.abs(np.where(np.isfinite(sa), sa, np.nan)), axis=1, initial=0.0) if sa.size else np.zeros(n)
-        )
-        for name, want, got in (("q", lambda: sa - sr, q), ("p", lambda: (sa + 2.0 * sr) / 3.0, p)):
-            if got is None:
-                continue
-            with np.errstate(invalid="ignore"):
-                dev = np.abs(got - want())
-            dev = np.where(np.isfinite(dev), dev, 0.0)
-            worst = dev.max(axis=1) if dev.size else np.zeros(n)
-            for i in np.flatnonzero(worst > tol * scale + 1e-6):
-                formula = "sigma_a - sigma_r" if name == "q" else "(sigma_a + 2 sigma_r)/3"
-                msgs.append(f"'{name}' of test {names[i]} differs from {formula} by up to {worst[i]:.4g} kPa")
-    v += _listed(msgs, "stresses that contradict each other")
+    names = ids if ids is not None else np.arange(ds.sizes[TEST_DIM]).astype(str)
+    records = {k: _records(ds, k) for k in ("sigma_a", "sigma_r", "q", "p", "e")}
+    v = _listed(
+        _stress_identity_violations(records, float(reg.get("stress_identity_tolerance", 1e-3)), names),
+        "stresses that contradict each other",
+    )
     join = reg.get("stage_join_tolerance", {"e": 0.005, "stress": 0.02})
-    e = arr("e")
-    e0 = np.asarray(ds["e0"].values, float) if "e0" in ds.variables else np.full(n, np.nan)
+    e0 = np.asarray(ds["e0"].values, float) if "e0" in ds.variables else np.full(ds.sizes[TEST_DIM], np.nan)
+    return v + _listed(_stage_join_violations(ds, records, e0, join, names), "stages that do not join")
+
+
+def _records(ds: xr.Dataset, name: str) -> np.ndarray | None:
+    """The (test, step) float array of a per-sample variable, None when the dataset lacks it."""
+    return np.asarray(ds[name].transpose(TEST_DIM, STEP_DIM).values, float) if name in ds.variables else None
+
+
+#: the identities of triaxial stresses: (variable, its formula, its value from (sigma_a, sigma_r)) [kPa]
+_STRESS_IDENTITIES = (
+    ("q", "sigma_a - sigma_r", lambda sa, sr: sa - sr),
+    ("p", "(sigma_a + 2 sigma_r)/3", lambda sa, sr: (sa + 2.0 * sr) / 3.0),
+)
+
+
+def _stress_identity_violations(records: Mapping, tol: float, names) -> list[str]:
+    """Tests whose q or p' differ from their value from sigma_a and sigma_r by more than ``tol`` times the
+    test's largest |sigma_a| (+ 1e-6 kPa); none unless sigma_a and sigma_r are both given."""
+    sa, sr = records["sigma_a"], records["sigma_r"]
+    if sa is None or sr is None:
+        return []
+    n = sa.shape[0]
+    scale = np.nanmax(np.abs(np.where(np.isfinite(sa), sa, np.nan)), axis=1, initial=0.0) if sa.size else np.zeros(n)
+    msgs = []
+    for name, formula, want in _STRESS_IDENTITIES:
+        got = records[name]
+        if got is None:
+            continue
+        with np.errstate(invalid="ignore"):
+            dev = np.abs(got - want(sa, sr))
+        dev = np.where(np.isfinite(dev), dev, 0.0)
+        worst = dev.max(axis=1) if dev.size else np.zeros(n)
+        msgs += [
+            f"'{name}' of test {names[i]} differs from {formula} by up to {worst[i]:.4g} kPa"
+            for i in np.flatnonzero(worst > tol * scale + 1e-6)
+        ]
+    return msgs
+
+
+def _stage_join_violations(ds: xr.Dataset, records: Mapping, e0: np.ndarray, join: Mapping, names) -> list[str]:
+    """Specimens whose consolidation stage does not end where its shearing starts: final e against e0
+    (within ``join["e"]``), final p' and q against the first of the shearing (within ``join["stress"]``
+    times the larger p' of the two ends)."""
+    e, p = records["e"], records["p"]
     msgs = []
     for c, s in _pairs_of_stages(ds):
-        if e is not None and np.isfinite(e0[s]):
-            ec = _last(e[c])
-            if np.isfinite(ec) and abs(ec - e0[s]) > join["e"]:
-                msgs.append(
-                    f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at e = {ec:.4g}, "
-                    f"the shearing starts at e0 = {e0[s]:.4g} (more than {join['e']:g} apart)"
-                )
-        for name, a in (("p", p), ("q", q)):
+        ec = _last(e[c]) if e is not None and np.isfinite(e0[s]) else np.nan
+        if np.isfinite(ec) and abs(ec - e0[s]) > join["e"]:
+            msgs.append(
+                f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at e = {ec:.4g}, "
+                f"the shearing starts at e0 = {e0[s]:.4g} (more than {join['e']:g} apart)"
+            )
+        ref = max(abs(_last(p[c])) if p is not None else 0.0, abs(_first(p[s])) if p is not None else 0.0, 1e-9)
+        for name in ("p", "q"):
+            a = records[name]
             if a is None:
                 continue
             end, start = _last(a[c]), _first(a[s])
-            ref = max(abs(_last(p[c])) if p is not None else 0.0, abs(_first(p[s])) if p is not None else 0.0, 1e-9)
             if np.isfinite(end) and np.isfinite(start) and abs(end - start) > join["stress"] * ref:
                 msgs.append(
                     f"specimen of test {names[s]}: the consolidation stage {names[c]} ends at {name} = "
                     f"{end:.4g} kPa, the shearing starts at {name} = {start:.4g} kPa (more than "
                     f"{100 * join['stress']:g} % of p' apart)"
                 )
-    v += _listed(msgs, "stages that do not join")
-    return v
+    return msgs
 
 
 def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
@@ -633,38 +683,60 @@ def _absent_violations(name: str, spec: Mapping, programme: bool, rules: Mapping
 def _variable_violations(name: str, spec: Mapping, da: xr.DataArray, programme: bool, ids, rules: Mapping):
     """(violations, whether the values are lazy and left to be checked block by block) of one variable
     present in the dataset: dimensions, dtype, units, values and allowed values."""
-    v: list[str] = []
     want_dims = (TEST_DIM,) if spec["role"] == "test" else (TEST_DIM, STEP_DIM)
     if da.dims != want_dims:
         return [f"'{name}' has dimensions {da.dims}, expected {want_dims}"], False
     deferred = False
     if spec["dtype"] == "str":
-        if da.dtype.kind not in "USO" or (da.dtype.kind == "O" and not _is_str_array(np.asarray(da.values))):
+        if not _holds_strings(da):
             return [f"'{name}' must hold strings, found dtype {da.dtype}"], False
-        if spec.get("nonempty"):
-            blank = int((np.char.strip(np.asarray(da.values).astype(str)) == "").sum())
-            if blank:
-                v.append(f"'{name}' is empty for {blank} test(s)")
+        v = _blank_violations(name, spec, da)
+    elif da.dtype.kind not in "fiu":
+        return [f"'{name}' must be numeric, found dtype {da.dtype}"], False
     else:
-        if da.dtype.kind not in "fiu":
-            return [f"'{name}' must be numeric, found dtype {da.dtype}"], False
-        units = da.attrs.get("units")
-        if spec.get("units") is not None and units is None:
-            v.append(f"'{name}' has no units attribute (expected '{spec['units']}')")
-        elif spec.get("units") is not None and str(units) != spec["units"]:
-            v.append(f"'{name}' has units '{units}', expected '{spec['units']}'")
-        if spec["role"] == "sample" and da.dims == (TEST_DIM, STEP_DIM) and is_lazy(da.data):
-            deferred = True
-        elif spec["role"] == "test" or not programme:
+        v = _units_violations(name, spec, da)
+        deferred = spec["role"] == "sample" and is_lazy(da.data)
+        if not deferred and (spec["role"] == "test" or not programme):
             v += value_violations(name, spec, da.transpose(*want_dims).values, ids, rules.get(name))
-    if "allowed" in spec:
-        vals = np.asarray(da.values).astype(str)
-        if name == "test_type":
-            vals = vals[vals != ""]  # '' (filled by combine) is the default type
-        bad = sorted(set(np.unique(vals)) - set(spec["allowed"]))
-        if bad:
-            v.append(f"'{name}' has value(s) {bad}, allowed {list(spec['allowed'])}")
-    return v, deferred
+    return v + _allowed_violations(name, spec, da), deferred
+
+
+def _holds_strings(da: xr.DataArray) -> bool:
+    """Whether a variable holds strings (a str dtype, or objects that are all strings)."""
+    return da.dtype.kind in "US" or (da.dtype.kind == "O" and _is_str_array(np.asarray(da.values)))
+
+
+def _blank_violations(name: str, spec: Mapping, da: xr.DataArray) -> list[str]:
+    """Blank values of a string variable the registry marks ``nonempty``."""
+    if not spec.get("nonempty"):
+        return []
+    blank = int((np.char.strip(np.asarray(da.values).astype(str)) == "").sum())
+    return [f"'{name}' is empty for {blank} test(s)"] if blank else []
+
+
+def _units_violations(name: str, spec: Mapping, da: xr.DataArray) -> list[str]:
+    """A numeric variable without the registry's canonical ``units`` attribute, or with other units."""
+    want = spec.get("units")
+    units = da.attrs.get("units")
+    if want is None:
+        return []
+    if units is None:
+        return [f"'{name}' has no units attribute (expected '{want}')"]
+    if str(units) != want:
+        return [f"'{name}' has units '{units}', expected '{want}'"]
+    return []
+
+
+def _allowed_violations(name: str, spec: Mapping, da: xr.DataArray) -> list[str]:
+    """Values outside the registry's ``allowed`` list (a blank ``test_type``, filled by combine, is the
+    default type)."""
+    if "allowed" not in spec:
+        return []
+    vals = np.asarray(da.values).astype(str)
+    if name == "test_type":
+        vals = vals[vals != ""]
+    bad = sorted(set(np.unique(vals)) - set(spec["allowed"]))
+    return [f"'{name}' has value(s) {bad}, allowed {list(spec['allowed'])}"] if bad else []
 
 
 def _id_violations(ds: xr.Dataset, ids: np.ndarray) -> list[str]:
@@ -731,34 +803,8 @@ def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
         if not isinstance(ds, xr.Dataset) or TEST_DIM not in ds.dims:
             raise SchemaError(f"item {i} is not a tests dataset")
     nstep = max(ds.sizes.get(STEP_DIM, 0) for ds in datasets)
-    coords: dict[Hashable, str] = {}
-    samples: dict[Hashable, dict] = {}
-    for ds in datasets:
-        for c in ds.coords:
-            if ds[c].dims == (TEST_DIM,):
-                coords.setdefault(c, ds[c].dtype.kind)
-        for v in ds.data_vars:
-            if ds[v].dims == (TEST_DIM, STEP_DIM):
-                samples.setdefault(v, dict(ds[v].attrs))
-    parts = []
-    for ds in datasets:
-        ds = index_tests(ds.drop_encoding())
-        n = ds.sizes.get(STEP_DIM, 0)
-        if n < nstep:
-            ds = ds.pad({STEP_DIM: (0, nstep - n)})
-        for c, kind in coords.items():
-            if c not in ds.coords:
-                blank = DEFAULT_TEST_TYPE if c == "test_type" else ""  # a 1.0 dataset's tests are compression
-                fill = np.full(
-                    ds.sizes[TEST_DIM],
-                    blank if kind in "USO" else np.nan,
-                    dtype=f"<U{max(len(blank), 1)}" if kind in "USO" else float,
-                )
-                ds = ds.assign_coords({c: (TEST_DIM, fill)})
-        for v, attrs in samples.items():
-            if v not in ds.data_vars:
-                ds[v] = ((TEST_DIM, STEP_DIM), np.full((ds.sizes[TEST_DIM], nstep), np.nan), attrs)
-        parts.append(ds)
+    coords, samples = _combined_layout(datasets)
+    parts = [_conformed(ds, nstep, coords, samples) for ds in datasets]
     out = xr.concat(
         parts,
         dim=TEST_DIM,
@@ -773,6 +819,46 @@ def combine(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
             out[c] = out[c].astype(str)
     out = apply_cf(out)
     return validate(out)
+
+
+def _combined_layout(datasets: Sequence[xr.Dataset]) -> tuple[dict[Hashable, str], dict[Hashable, dict]]:
+    """(per-test coordinate -> dtype kind, per-sample variable -> attributes) over all ``datasets``,
+    the first dataset that has a name giving its kind or attributes."""
+    coords: dict[Hashable, str] = {}
+    samples: dict[Hashable, dict] = {}
+    for ds in datasets:
+        for c in ds.coords:
+            if ds[c].dims == (TEST_DIM,):
+                coords.setdefault(c, ds[c].dtype.kind)
+        for v in ds.data_vars:
+            if ds[v].dims == (TEST_DIM, STEP_DIM):
+                samples.setdefault(v, dict(ds[v].attrs))
+    return coords, samples
+
+
+def _blank_coordinate(name: Hashable, kind: str, n: int) -> np.ndarray:
+    """The values of a per-test coordinate a dataset lacks: ``""`` for strings (the default test type
+    for ``test_type``: a 1.0 dataset's tests are compression), NaN for numbers."""
+    if kind not in "USO":
+        return np.full(n, np.nan)
+    blank = DEFAULT_TEST_TYPE if name == "test_type" else ""
+    return np.full(n, blank, dtype=f"<U{max(len(blank), 1)}")
+
+
+def _conformed(ds: xr.Dataset, nstep: int, coords: Mapping[Hashable, str], samples: Mapping[Hashable, dict]):
+    """``ds`` indexed by test_id, padded to ``nstep`` steps, with every coordinate of ``coords`` and
+    every sample variable of ``samples`` (NaN where it lacks them): ready to be concatenated."""
+    ds = index_tests(ds.drop_encoding())
+    n = ds.sizes.get(STEP_DIM, 0)
+    if n < nstep:
+        ds = ds.pad({STEP_DIM: (0, nstep - n)})
+    for c, kind in coords.items():
+        if c not in ds.coords:
+            ds = ds.assign_coords({c: (TEST_DIM, _blank_coordinate(c, kind, ds.sizes[TEST_DIM]))})
+    for v, attrs in samples.items():
+        if v not in ds.data_vars:
+            ds[v] = ((TEST_DIM, STEP_DIM), np.full((ds.sizes[TEST_DIM], nstep), np.nan), attrs)
+    return ds
 
 
 # --------------------------------------------------------------------------------------------
@@ -825,6 +911,22 @@ def sel_tests(ds: xr.Dataset, **keys) -> xr.Dataset:
     return ds.isel({TEST_DIM: np.flatnonzero(mask)})
 
 
+def resample(eps, values, axis) -> np.ndarray:
+    """Linear interpolation of one curve onto ``axis`` (NaN samples ignored; NaN if < 2 remain).
+
+    The one resampling of a record onto a strain axis (:func:`to_grid`, :func:`triaxds.compare.resample`):
+    ``values`` [any units] given at the strains ``eps`` [1] (increasing where finite), interpolated
+    linearly at the strains ``axis`` [1]; NaN outside the range of the finite samples.
+    """
+    eps = np.asarray(eps, float)
+    values = np.asarray(values, float)
+    axis = np.asarray(axis, float)
+    ok = np.isfinite(eps) & np.isfinite(values)
+    if ok.sum() < 2:
+        return np.full(axis.shape, np.nan)
+    return np.interp(axis, eps[ok], values[ok], left=np.nan, right=np.nan)
+
+
 def to_grid(
     ds: xr.Dataset, step: float = 0.001, eps_max: float | None = None, variables_: Sequence[str] | None = None
 ) -> xr.Dataset:
@@ -852,9 +954,7 @@ def to_grid(
         vals = np.asarray(ds[n].values, dtype=float)
         res = np.full((eps.shape[0], axis.size), np.nan)
         for i in range(eps.shape[0]):
-            ok = np.isfinite(eps[i]) & np.isfinite(vals[i])
-            if ok.sum() >= 2:
-                res[i] = np.interp(axis, eps[i][ok], vals[i][ok], left=np.nan, right=np.nan)
+            res[i] = resample(eps[i], vals[i], axis)
         out[n] = ((TEST_DIM, "eps_a"), res, dict(ds[n].attrs))
     keys = list(GRID_KEYS)
     for extra in ("e0", "test_id"):  # replicates (same keys, other ids) are told apart by their ids
@@ -978,6 +1078,28 @@ def _model_parameter_spec(ds: xr.Dataset) -> dict[str, dict]:
     return type(model.params).spec()
 
 
+def _model_parameter_variables(ds: xr.Dataset) -> dict[str, dict]:
+    """The variables a calibration group holds for each parameter of its model: ``<k>``, ``<k>_stderr`` and
+    ``<k>_initial``, name -> spec (scalar float, units and long_name from the model's parameter registry,
+    not required).  Raises :class:`SchemaError` when the model cannot be rebuilt."""
+    out: dict[str, dict] = {}
+    for k, s in _model_parameter_spec(ds).items():
+        for suffix, long in (
+            ("", s["long_name"]),
+            ("_stderr", f"standard error of the {s['long_name']}"),
+            ("_initial", f"starting value of the {s['long_name']}"),
+        ):
+            out[k + suffix] = {
+                "dims": [],
+                "dtype": "float",
+                "units": s["units"],
+                "long_name": long,
+                "required": False,
+                "coordinate": False,
+            }
+    return out
+
+
 def apply_group_cf(ds: xr.Dataset, kind: str) -> xr.Dataset:
     """``ds`` with the attribute ``triaxds_kind = kind`` and the ``units`` and ``long_name`` of every
     registered variable from the registry (other attributes are kept; a variable without units in the
@@ -986,12 +1108,7 @@ def apply_group_cf(ds: xr.Dataset, kind: str) -> xr.Dataset:
     spec = group_variables(kind)
     ds = ds.copy()
     ds.attrs[KIND_ATTR] = kind
-    extra: dict[str, dict] = {}
-    if load_group_registry()["groups"][kind].get("model_parameters"):
-        for k, s in _model_parameter_spec(ds).items():
-            extra[k] = {"units": s["units"], "long_name": s["long_name"]}
-            extra[f"{k}_stderr"] = {"units": s["units"], "long_name": f"standard error of the {s['long_name']}"}
-            extra[f"{k}_initial"] = {"units": s["units"], "long_name": f"starting value of the {s['long_name']}"}
+    extra = _model_parameter_variables(ds) if load_group_registry()["groups"][kind].get("model_parameters") else {}
     for name in ds.variables:
         key = str(name)
         sv = spec.get(key) or extra.get(key)
@@ -1028,51 +1145,47 @@ def validate_group(ds: xr.Dataset, kind: str | None = None, *, source: str | Non
     extra: dict[str, dict] = {}
     if g.get("model_parameters"):
         try:
-            for k, s in _model_parameter_spec(ds).items():
-                for suffix, long in (
-                    ("", s["long_name"]),
-                    ("_stderr", f"standard error of the {s['long_name']}"),
-                    ("_initial", f"starting value of the {s['long_name']}"),
-                ):
-                    extra[k + suffix] = {
-                        "dims": [],
-                        "dtype": "float",
-                        "units": s["units"],
-                        "long_name": long,
-                        "required": False,
-                        "coordinate": False,
-                    }
+            extra = _model_parameter_variables(ds)
         except SchemaError as exc:
             v.append(str(exc))
-    tests_reg = variables()
     for name in ds.variables:
         key = str(name)
         sv = spec.get(key) or extra.get(key)
         if sv is None and g.get("test_coordinates") and ds[name].dims == (TEST_DIM,) and name in ds.coords:
-            if key == TEST_DIM or key not in tests_reg:
+            if key == TEST_DIM or key not in variables():
                 continue  # the test index, or a further per-test coordinate of the tests (kept as it came)
-            sv = {
-                "dims": [TEST_DIM],
-                "dtype": tests_reg[key]["dtype"],
-                "units": tests_reg[key].get("units"),
-                "long_name": tests_reg[key]["long_name"],
-            }
+            sv = _test_coordinate_spec(key)
         if sv is None:
             v.append(f"'{key}' is not a variable of a {kind} group (data_schema/{SCHEMA_VERSION}-groups.json)")
             continue
-        da = ds[name]
-        if list(da.dims) != list(sv["dims"]):
-            v.append(f"'{key}' has dimensions {da.dims}, expected {tuple(sv['dims'])}")
-        if da.dtype.kind not in _DTYPE_KINDS[sv["dtype"]] and not (sv["dtype"] == "float" and da.dtype.kind in "iu"):
-            v.append(f"'{key}' must be {sv['dtype']}, found dtype {da.dtype}")
-        units = da.attrs.get("units")
-        if sv.get("units") is not None and str(units) != sv["units"]:
-            v.append(f"'{key}' has units {units!r}, expected {sv['units']!r}")
-        if key != TEST_DIM and da.attrs.get("long_name") != sv["long_name"]:
-            v.append(f"'{key}' has long_name {da.attrs.get('long_name')!r}, expected {sv['long_name']!r}")
-    for key, sv in spec.items():
-        if sv["required"] and key not in ds.variables:
-            v.append(f"missing {'coordinate' if sv['coordinate'] else 'variable'} '{key}' of a {kind} group")
+        v += _group_variable_violations(key, ds[name], sv)
+    v += [
+        f"missing {'coordinate' if sv['coordinate'] else 'variable'} '{key}' of a {kind} group"
+        for key, sv in spec.items()
+        if sv["required"] and key not in ds.variables
+    ]
     if v:
         raise SchemaError(v, source)
     return ds
+
+
+def _test_coordinate_spec(name: str) -> dict:
+    """The spec a per-test coordinate of the tests registry has in a group of per-test results."""
+    t = variables()[name]
+    return {"dims": [TEST_DIM], "dtype": t["dtype"], "units": t.get("units"), "long_name": t["long_name"]}
+
+
+def _group_variable_violations(key: str, da: xr.DataArray, sv: Mapping) -> list[str]:
+    """Dimensions, dtype (an integer passes as float), units and long_name of one variable of a derived
+    group against its registry spec ``sv`` (the ``test`` index has no long_name to check)."""
+    v: list[str] = []
+    if list(da.dims) != list(sv["dims"]):
+        v.append(f"'{key}' has dimensions {da.dims}, expected {tuple(sv['dims'])}")
+    if da.dtype.kind not in _DTYPE_KINDS[sv["dtype"]] and not (sv["dtype"] == "float" and da.dtype.kind in "iu"):
+        v.append(f"'{key}' must be {sv['dtype']}, found dtype {da.dtype}")
+    units = da.attrs.get("units")
+    if sv.get("units") is not None and str(units) != sv["units"]:
+        v.append(f"'{key}' has units {units!r}, expected {sv['units']!r}")
+    if key != TEST_DIM and da.attrs.get("long_name") != sv["long_name"]:
+        v.append(f"'{key}' has long_name {da.attrs.get('long_name')!r}, expected {sv['long_name']!r}")
+    return v
