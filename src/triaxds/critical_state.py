@@ -75,6 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
+from . import _window_stats as ws
 from . import schema
 from .equations import (
     GRADING_LAW_NAMES,
@@ -244,44 +245,94 @@ def window_critical_state(
     q = np.asarray(q, float)
     p = np.asarray(p, float)
     e = np.asarray(e, float) if e is not None else np.full_like(eps, np.nan)
-    out = {f"{v}_cs": np.nan for v in _WINDOW_VARS}
-    out.update({f"{v}_cs_std": np.nan for v in _WINDOW_VARS})
-    out.update({f"delta_{v}": np.nan for v in _WINDOW_VARS})
-    out.update({f"delta_{v}_stderr": np.nan for v in _WINDOW_VARS})
-    out.update(n_window=0, eps_end=np.nan, degenerate=True, at_critical_state=False, reason="")
-    fin = np.isfinite(eps)
-    if not fin.any():
-        out["reason"] = "no samples"
-        return out
-    eps_end = float(np.max(eps[fin]))
-    eps_start = float(np.min(eps[fin]))
-    out["eps_end"] = eps_end
-    if eps_end - eps_start < window * (1 - 1e-9):
-        out["reason"] = (
-            f"record shorter than the window: it spans {eps_end - eps_start:.4g} of axial strain "
-            f"(to eps_a = {eps_end:.4g}), the window is {window:g}"
-        )
-        return out
-    inw = fin & (eps >= eps_end - window * (1 + 1e-9))
-    stress_ok = inw & np.isfinite(q) & np.isfinite(p)
-    n = int(stress_ok.sum())
-    out["n_window"] = n
-    if n == 0:
-        out["reason"] = f"no finite q and p' in the window eps_a in [{eps_end - window:.4g}, {eps_end:.4g}]"
-        return out
-    if n < min_points:
-        out["reason"] = f"only {n} sample(s) with finite q and p' in the window; at least {min_points} needed"
+    out = _unjudged_window()
+    sel, out["eps_end"], out["n_window"], out["reason"] = _final_window(eps, q, p, window, min_points)
+    if sel is None:
         return out
     out["degenerate"] = False
-    x = eps[stress_ok]
-    vals = {"q": q[stress_ok], "p": p[stress_ok], "e": e[stress_ok]}
+    x = eps[sel]
+    vals = {"q": q[sel], "p": p[sel], "e": e[sel]}
     vals["eta"] = np.where(vals["p"] > 0, vals["q"] / np.where(vals["p"] > 0, vals["p"], 1.0), np.nan)
+    out.update(_window_means(vals))
+    norm = max(out["p_cs"], p_floor) if np.isfinite(out["p_cs"]) else np.nan
+    changes, reasons = _window_changes(x, vals, window, norm, lim, min_points)
+    out.update(changes)
+    if drained and not np.isfinite(vals["e"]).any():
+        reasons.append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
+    out["reason"] = "; ".join(reasons)
+    out["at_critical_state"] = not reasons
+    return out
+
+
+def _unjudged_window() -> dict:
+    """The result of :func:`window_critical_state` before any judgement: NaN statistics, a degenerate window."""
+    out: dict = {}
+    for fmt in ("{}_cs", "{}_cs_std", "delta_{}", "delta_{}_stderr"):
+        out.update({fmt.format(v): np.nan for v in _WINDOW_VARS})
+    out.update(n_window=0, eps_end=np.nan, degenerate=True, at_critical_state=False, reason="")
+    return out
+
+
+#: why a window is degenerate, by the outcome codes of :mod:`triaxds._window_stats` (format fields: ``span``,
+#: ``end`` [1], ``n``, ``window`` [1], ``min_points``)
+_DEGENERATE_REASONS = {
+    ws.NO_SAMPLES: "no samples",
+    ws.SHORT_RECORD: (
+        "record shorter than the window: it spans {span:.4g} of axial strain (to eps_a = {end:.4g}), "
+        "the window is {window:g}"
+    ),
+    ws.NO_FINITE_STRESS: "no finite q and p' in the window eps_a in [{start:.4g}, {end:.4g}]",
+    ws.TOO_FEW: "only {n} sample(s) with finite q and p' in the window; at least {min_points} needed",
+}
+
+
+def _degenerate_reason(code: int, eps_start: float, eps_end: float, n: int, window: float, min_points: int) -> str:
+    """The reason of a degenerate window of outcome ``code`` (strains [1], ``n`` samples in the window)."""
+    return _DEGENERATE_REASONS[code].format(
+        span=eps_end - eps_start, end=eps_end, start=eps_end - window, n=n, window=window, min_points=min_points
+    )
+
+
+def _final_window(eps, q, p, window: float, min_points: int) -> tuple[np.ndarray | None, float, int, str]:
+    """The samples of the final ``window`` of axial strain [1] with finite q and p' [kPa].
+
+    Returns (mask of those samples, or None for a degenerate window; the largest eps_a [1]; the number of
+    samples in the window; why the window is degenerate, '' when it is not): no finite strain, a record
+    shorter than the window, no finite stresses in it, or fewer than ``min_points`` samples.
+    """
+    fin = np.isfinite(eps)
+    if not fin.any():
+        return None, np.nan, 0, _degenerate_reason(ws.NO_SAMPLES, np.nan, np.nan, 0, window, min_points)
+    eps_end = float(np.max(eps[fin]))
+    eps_start = float(np.min(eps[fin]))
+    if eps_end - eps_start < window * (1 - 1e-9):
+        return None, eps_end, 0, _degenerate_reason(ws.SHORT_RECORD, eps_start, eps_end, 0, window, min_points)
+    stress_ok = fin & (eps >= eps_end - window * (1 + 1e-9)) & np.isfinite(q) & np.isfinite(p)
+    n = int(stress_ok.sum())
+    if n == 0 or n < min_points:
+        code = ws.NO_FINITE_STRESS if n == 0 else ws.TOO_FEW
+        return None, eps_end, n, _degenerate_reason(code, eps_start, eps_end, n, window, min_points)
+    return stress_ok, eps_end, n, ""
+
+
+def _window_means(vals: dict) -> dict:
+    """``<v>_cs`` (mean) and ``<v>_cs_std`` (standard deviation, ddof 1; NaN for one value) of the finite
+    window values of q, p' [kPa], e and q/p' [1]; NaN for a quantity with no finite value."""
+    out = {}
     for v in _WINDOW_VARS:
         y = vals[v]
-        if np.isfinite(y).sum() >= 1:
+        nfin = int(np.isfinite(y).sum())
+        if nfin >= 1:
             out[f"{v}_cs"] = float(np.nanmean(y))
-            out[f"{v}_cs_std"] = float(np.nanstd(y, ddof=1)) if np.isfinite(y).sum() > 1 else np.nan
-    norm = max(out["p_cs"], p_floor) if np.isfinite(out["p_cs"]) else np.nan
+            out[f"{v}_cs_std"] = float(np.nanstd(y, ddof=1)) if nfin > 1 else np.nan
+    return out
+
+
+def _window_changes(x, vals: dict, window: float, norm: float, lim: dict, min_points: int) -> tuple[dict, list[str]]:
+    """The stationarity test: ``delta_<v>`` and ``delta_<v>_stderr``, the Theil-Sen change over the window
+    (q and p' divided by ``norm``, p'_cs or its floor [kPa]), of every quantity with ``min_points`` finite
+    values, and the reasons of those that change by more than their limit ``lim[v]``."""
+    out = {}
     reasons = []
     for v in ("e", "q", "p", "eta"):
         y = vals[v]
@@ -293,13 +344,14 @@ def window_critical_state(
             s, se = s / norm, se / norm
         out[f"delta_{v}"], out[f"delta_{v}_stderr"] = s, se
         if np.isfinite(s) and abs(s) > lim[v]:
-            word = _DELTA_WORDS[v][0 if s > 0 else 1]
-            reasons.append(f"{word} ({_DELTA_SYMBOL[v]} {s:+.3g}{_DELTA_UNIT[v]} over the window, limit {lim[v]:g})")
-    if drained and not np.isfinite(vals["e"]).any():
-        reasons.append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
-    out["reason"] = "; ".join(reasons)
-    out["at_critical_state"] = not reasons
-    return out
+            reasons.append(_change_reason(v, s, lim[v]))
+    return out, reasons
+
+
+def _change_reason(v: str, change: float, limit: float) -> str:
+    """The reason a test is not at critical state: quantity ``v`` changes by ``change`` over the window."""
+    word = _DELTA_WORDS[v][0 if change > 0 else 1]
+    return f"{word} ({_DELTA_SYMBOL[v]} {change:+.3g}{_DELTA_UNIT[v]} over the window, limit {limit:g})"
 
 
 def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained, p_floor) -> dict:
@@ -311,8 +363,6 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
     follows :func:`window_critical_state` line by line (vectorised, reasons formatted only for the
     tests that have one).  ``drained`` and ``p_floor`` are arrays (n,).
     """
-    from . import _window_stats as ws
-
     st = ws.window_stats(eps, q, p, e, window, min_points)
     n = st["code"].size
     col = {v: k for k, v in enumerate(ws.VARIABLES)}
@@ -324,21 +374,18 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
     out["eps_end"] = st["eps_end"]
     ok = st["code"] == ws.OK
     out["degenerate"] = ~ok
-    reasons = [[] for _ in range(n)]
+    reasons: list[list[str]] = [[] for _ in range(n)]
     for i in np.flatnonzero(~ok):
-        c, end, n_i = int(st["code"][i]), float(st["eps_end"][i]), int(st["n_window"][i])
-        if c == ws.NO_SAMPLES:
-            reasons[i].append("no samples")
-        elif c == ws.SHORT_RECORD:
-            span = end - float(st["eps_start"][i])
-            reasons[i].append(
-                f"record shorter than the window: it spans {span:.4g} of axial strain "
-                f"(to eps_a = {end:.4g}), the window is {window:g}"
+        reasons[i].append(
+            _degenerate_reason(
+                int(st["code"][i]),
+                float(st["eps_start"][i]),
+                float(st["eps_end"][i]),
+                int(st["n_window"][i]),
+                window,
+                min_points,
             )
-        elif c == ws.NO_FINITE_STRESS:
-            reasons[i].append(f"no finite q and p' in the window eps_a in [{end - window:.4g}, {end:.4g}]")
-        else:
-            reasons[i].append(f"only {n_i} sample(s) with finite q and p' in the window; at least {min_points} needed")
+        )
     pcs = out["p_cs"]
     with np.errstate(invalid="ignore"):
         norm = np.where(np.isfinite(pcs), np.where(p_floor > pcs, p_floor, pcs), np.nan)
@@ -355,10 +402,7 @@ def _window_critical_states(eps, q, p, e, *, window, limits, min_points, drained
             over = np.isfinite(s) & (np.abs(s) > limits[v])
         judged |= over
         for i in np.flatnonzero(over):
-            word = _DELTA_WORDS[v][0 if s[i] > 0 else 1]
-            reasons[i].append(
-                f"{word} ({_DELTA_SYMBOL[v]} {s[i]:+.3g}{_DELTA_UNIT[v]} over the window, limit {limits[v]:g})"
-            )
+            reasons[i].append(_change_reason(v, s[i], limits[v]))
     no_e = ok & np.asarray(drained, bool) & (st["n_finite"][:, col["e"]] == 0)
     for i in np.flatnonzero(no_e):
         reasons[i].append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
@@ -419,31 +463,58 @@ def extract_critical_state(
         raise FitError(f"window must be a positive axial strain, got {window!r}")
     lim = _stationarity_limits(max_delta_e, max_delta_eta, max_delta_q, max_delta_p)
     ds = ds.transpose(schema.TEST_DIM, ...) if schema.STEP_DIM in ds.dims else ds
-    eps = np.asarray(ds["eps_a"].values, float)
-    q = np.asarray(ds["q"].values, float)
-    p = np.asarray(ds["p"].values, float)
-    e_da, e_src = void_ratio(ds)
-    e = np.asarray(e_da.values, float)
-    ntest = ds.sizes[schema.TEST_DIM]
-    drainage = [str(x) for x in ds["drainage"].values] if "drainage" in ds.variables else ["drained"] * ntest
-    conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.zeros(ntest)
-    floor = np.where(np.isfinite(conf), _P_FLOOR_FRACTION * conf, 0.0)
-    drained = np.array([d != "undrained" for d in drainage], dtype=bool)
+    rec, e_src = _extraction_records(ds)
     r = _window_critical_states(
-        eps, q, p, e, window=window, limits=lim, min_points=min_points, drained=drained, p_floor=floor
+        rec["eps"],
+        rec["q"],
+        rec["p"],
+        rec["e"],
+        window=window,
+        limits=lim,
+        min_points=min_points,
+        drained=rec["drained"],
+        p_floor=rec["p_floor"],
     )
     if errors == "raise" and r["degenerate"].any():
         i = int(np.flatnonzero(r["degenerate"])[0])
         tid = str(ds["test_id"].values[i]) if "test_id" in ds.variables else str(i)
         raise FitError(f"test {tid}: {r['reason'][i]}")
     dim = schema.TEST_DIM
-    data = _critical_state_variables(r, lim, e_src)
     coords = {c: ds[c] for c in ds.coords if ds[c].dims == (dim,)}
-    out = xr.Dataset(data, coords=coords)
+    out = xr.Dataset(_critical_state_variables(r, lim, e_src), coords=coords)
     for c in coords:
         if c in schema.variables():
             out[c].attrs = schema.cf_attrs(c)
-    out.attrs = {
+    out.attrs = _critical_state_attrs(ds, window, min_points, lim)
+    if left_out:
+        out.attrs["left_out"] = left_out
+    return schema.apply_group_cf(out, "critical_state")
+
+
+def _extraction_records(ds: xr.Dataset) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The (test, step) arrays the window statistics read, and where each test's void ratio came from.
+
+    Returns ({``eps`` [1], ``q``, ``p`` [kPa], ``e`` [1] (:func:`void_ratio`); per test ``drained`` (bool:
+    every test not marked undrained) and ``p_floor`` [kPa] (:data:`_P_FLOOR_FRACTION` of the confinement,
+    0 where unknown)}, the void ratio's source per test)."""
+    e_da, e_src = void_ratio(ds)
+    ntest = ds.sizes[schema.TEST_DIM]
+    drainage = [str(x) for x in ds["drainage"].values] if "drainage" in ds.variables else ["drained"] * ntest
+    conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.zeros(ntest)
+    rec = {
+        "eps": np.asarray(ds["eps_a"].values, float),
+        "q": np.asarray(ds["q"].values, float),
+        "p": np.asarray(ds["p"].values, float),
+        "e": np.asarray(e_da.values, float),
+        "drained": np.array([d != "undrained" for d in drainage], dtype=bool),
+        "p_floor": np.where(np.isfinite(conf), _P_FLOOR_FRACTION * conf, 0.0),
+    }
+    return rec, e_src
+
+
+def _critical_state_attrs(ds: xr.Dataset, window: float, min_points: int, lim: dict) -> dict:
+    """The global attributes of /critical_state: the method, the window [1] and the stationarity limits."""
+    return {
         "title": "critical states extracted from triaxial tests",
         "method": (
             "mean over the final window of axial strain (Li et al. 2015, 'Grading Dependency of CSL': the "
@@ -456,9 +527,6 @@ def extract_critical_state(
         "schema": ds.attrs.get("schema", schema.SCHEMA_VERSION),
         "Conventions": schema.CONVENTIONS,
     }
-    if left_out:
-        out.attrs["left_out"] = left_out
-    return schema.apply_group_cf(out, "critical_state")
 
 
 def _sheared_tests(ds: xr.Dataset) -> tuple[xr.Dataset, str]:
@@ -1020,28 +1088,10 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
     do_pool = weighted and absolute_sigma and pool and scatter_scaled and "chisqr" in ds and "nfree" in ds
     for i, m in enumerate(mats):
         sub = ds.sel(material=m)
-        cu = np.asarray(sub["Cu"].values, float)
-        fitted = np.isfinite(np.asarray(sub["e_ref"].values, float))
-        if np.isnan(cu[fitted]).any():
-            raise FitError(
-                f"fit_grading_law, material '{m}': Cu unknown (NaN) for a fitted grading; Eq. 4 relates "
-                "the CSL to the grading and needs each test's Cu"
-            )
+        cu = _grading_cu(sub, m)
         for k, law in enumerate(laws):
-            y = np.asarray(sub[law].values, float)
-            s = np.asarray(sub[law + "_stderr"].values, float)
-            if do_pool:
-                s, table.sig_pool[i], table.dof_pool[i] = pooled_stage_one_errors(
-                    s, sub["redchi"].values, sub["chisqr"].values, sub["nfree"].values
-                )
-            ok = np.isfinite(y)
             label = f"fit_grading_law, material '{m}', {law}(Cu)"
-            _require(ok.sum() >= 1, f"{label}: no fitted grading")
-            if ok.sum() == 1:
-                raise FitError(
-                    f"{label}: one grading only (Cu = {cu[ok][0]:g}); Eq. 4 a + b exp(-c Cu) needs "
-                    "at least 3 distinct Cu"
-                )
+            y, s, ok = _stage_one_values(sub, law, label, table if do_pool else None, i)
             res = fit_grading_law_arrays(
                 cu[ok], y[ok], s[ok] if weighted else None, absolute_sigma=absolute_sigma, label=label
             )
@@ -1052,7 +1102,56 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
     data = table.variables(ds, mats, do_pool)
     all_names = [n for ps in GRADING_LAW_OF.values() for n in ps]
     ds_out = xr.Dataset(data, coords={"material": ("material", mats), "law": ("law", laws), **_corr_coords(all_names)})
-    ds_out.attrs = {
+    ds_out.attrs = {**_grading_law_attrs(ds, weighted, absolute_sigma, do_pool, scatter_scaled), **attrs}
+    if (table.NI["nfree"] == 0).any():
+        ds_out.attrs["warning"] = (
+            "zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
+            "passes through the points; errors are the propagated stage-one errors"
+        )
+    return FitResult(schema.apply_group_cf(ds_out, "fit_grading_law"), res_all)
+
+
+def _grading_cu(sub: xr.Dataset, m: str) -> np.ndarray:
+    """The Cu [1] of the gradings of material ``m`` in a :func:`fit_csl` dataset; raises :class:`FitError`
+    when a fitted grading's Cu is unknown (Eq. 4 relates the CSL to the grading)."""
+    cu = np.asarray(sub["Cu"].values, float)
+    fitted = np.isfinite(np.asarray(sub["e_ref"].values, float))
+    if np.isnan(cu[fitted]).any():
+        raise FitError(
+            f"fit_grading_law, material '{m}': Cu unknown (NaN) for a fitted grading; Eq. 4 relates "
+            "the CSL to the grading and needs each test's Cu"
+        )
+    return cu
+
+
+def _stage_one_values(sub: xr.Dataset, law: str, label: str, pooled, i: int):
+    """(values, standard errors, fitted mask) of the stage-one parameter ``law`` over the gradings of one
+    material.  With ``pooled`` (the :class:`_LawTable`) the errors are rescaled to the pooled residual
+    variance (:func:`pooled_stage_one_errors`; its sigma and degrees of freedom go to row ``i``).  Raises
+    :class:`FitError` for fewer than 2 fitted gradings."""
+    y = np.asarray(sub[law].values, float)
+    s = np.asarray(sub[law + "_stderr"].values, float)
+    if pooled is not None:
+        s, pooled.sig_pool[i], pooled.dof_pool[i] = pooled_stage_one_errors(
+            s, sub["redchi"].values, sub["chisqr"].values, sub["nfree"].values
+        )
+    ok = np.isfinite(y)
+    _require(ok.sum() >= 1, f"{label}: no fitted grading")
+    if ok.sum() == 1:
+        cu = np.asarray(sub["Cu"].values, float)
+        raise FitError(
+            f"{label}: one grading only (Cu = {cu[ok][0]:g}); Eq. 4 a + b exp(-c Cu) needs at least 3 distinct Cu"
+        )
+    return y, s, ok
+
+
+def _grading_law_attrs(ds: xr.Dataset, weighted: bool, absolute_sigma: bool, do_pool: bool, scatter_scaled: bool):
+    """The global attributes of a :func:`fit_grading_law` dataset: model, weights, errors, p_at [kPa]."""
+    if do_pool:
+        stage_one = "rescaled to the residual variance pooled over the gradings"
+    else:
+        stage_one = "absolute, from sigma_e" if not scatter_scaled else "each grading's own scatter"
+    return {
         "title": "grading laws of the CSL parameters (Eq. 4), two-stage route",
         "model": "e_ref = a_e + b_e exp(-c_e Cu) (4a); lambda = a_lambda + b_lambda exp(-c_lambda Cu) (4b)",
         "weights": ("1/stderr of the stage-one fits" if weighted else "none"),
@@ -1061,22 +1160,11 @@ def fit_grading_law(csl, *, weighted: bool = True, absolute_sigma: bool = True, 
             if (weighted and absolute_sigma)
             else "scaled by the residual scatter"
         ),
-        "stage_one_errors": (
-            "rescaled to the residual variance pooled over the gradings"
-            if do_pool
-            else ("absolute, from sigma_e" if not scatter_scaled else "each grading's own scatter")
-        ),
+        "stage_one_errors": stage_one,
         "p_at": float(ds.attrs.get("p_at", P_AT)),
         "p_at_units": "kPa",
         "xi_mode": str(ds.attrs.get("xi_mode", "fixed")),
-        **attrs,
     }
-    if (table.NI["nfree"] == 0).any():
-        ds_out.attrs["warning"] = (
-            "zero degrees of freedom for some grading law (exactly 3 gradings): the curve "
-            "passes through the points; errors are the propagated stage-one errors"
-        )
-    return FitResult(schema.apply_group_cf(ds_out, "fit_grading_law"), res_all)
 
 
 class _LawTable:
@@ -1318,42 +1406,15 @@ def fit_csl_joint(
     names = list(GRADING_PARAMS) + ["xi"]
     rows, res_all, attrs = [], {}, {}
     for m in mats:
-        sel = cs["material"].values.astype(str) == m
-        p = np.asarray(cs["p_cs"].values, float)[sel]
-        e = np.asarray(cs["e_cs"].values, float)[sel]
-        cu = np.asarray(cs["Cu"].values, float)[sel]
-        if np.isnan(cu).any():
-            raise FitError(
-                f"fit_csl_joint, material '{m}': Cu unknown (NaN) for {int(np.isnan(cu).sum())} critical "
-                "state(s); Eq. 4 relates the CSL to the grading and needs each test's Cu"
-            )
+        p, e, cu = _joint_points(cs, m)
         res = fit_csl_joint_arrays(
             p, cu, e, xi, sigma_e=sigma_e, p_at=p_at, label=f"fit_csl_joint, material '{m}'", lambda_law=lambda_law
         )
         res_all[(m,)] = res
-        val, err, c = _param_values(res, names)
-        rows.append(
-            dict(
-                val=val,
-                err=err,
-                corr=c,
-                rng=(p.min(), p.max(), cu.min(), cu.max()),
-                bounded=_bound_reasons(res, names),
-                **_stats(res),
-            )
-        )
+        rows.append(_joint_row(res, names, p, cu))
         attrs[_attr_key(m)] = res.fit_report()
     d = ("material",)
-    data: dict = {}
-    for k, n in enumerate(names):
-        data[n] = (d, np.array([r["val"][k] for r in rows]))
-        data[n + "_stderr"] = (d, np.array([r["err"][k] for r in rows]))
-    for k, v in enumerate(("p_min", "p_max", "Cu_min", "Cu_max")):
-        data[v] = (d, np.array([r["rng"][k] for r in rows]))
-    for st in _STATS:
-        dtype = np.int64 if st in ("n_points", "nfree") else float
-        data[st] = (d, np.array([r[st] for r in rows], dtype=dtype))
-    data["correlation"] = (d + ("param", "param_b"), np.array([r["corr"] for r in rows]))
+    data = _joint_variables(rows, names, d)
     flagged = list(GRADING_PARAMS) + (["xi"] if xi is None else [])
     held = ("b_lambda", "c_lambda") if lambda_law == "constant" else ()
     bounded = {n: np.array([r["bounded"].get(n, "") for r in rows], dtype=object) for n in flagged}
@@ -1372,9 +1433,60 @@ def fit_csl_joint(
         bounded=bounded,
     )
     ds = xr.Dataset(data, coords={"material": ("material", mats), **_corr_coords(names)})
-    ds.attrs = {
+    ds.attrs = {**_joint_attrs(xi, sigma_e, p_at, include_all, lambda_law), **attrs}
+    return FitResult(schema.apply_group_cf(ds, "fit_csl_joint"), res_all)
+
+
+def _joint_points(cs: xr.Dataset, m: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(p'_cs [kPa], e_cs [1], Cu [1]) of the critical states of material ``m``; raises :class:`FitError`
+    when a Cu is unknown (Eq. 4 needs each test's grading)."""
+    sel = cs["material"].values.astype(str) == m
+    p = np.asarray(cs["p_cs"].values, float)[sel]
+    e = np.asarray(cs["e_cs"].values, float)[sel]
+    cu = np.asarray(cs["Cu"].values, float)[sel]
+    if np.isnan(cu).any():
+        raise FitError(
+            f"fit_csl_joint, material '{m}': Cu unknown (NaN) for {int(np.isnan(cu).sum())} critical "
+            "state(s); Eq. 4 relates the CSL to the grading and needs each test's Cu"
+        )
+    return p, e, cu
+
+
+def _joint_row(res, names: list[str], p: np.ndarray, cu: np.ndarray) -> dict:
+    """One material's row of the joint fit: values, errors, correlations, the data range (p' [kPa], Cu),
+    the parameters on their bounds and the fit statistics."""
+    val, err, c = _param_values(res, names)
+    return dict(
+        val=val,
+        err=err,
+        corr=c,
+        rng=(p.min(), p.max(), cu.min(), cu.max()),
+        bounded=_bound_reasons(res, names),
+        **_stats(res),
+    )
+
+
+def _joint_variables(rows: list[dict], names: list[str], d: tuple[str, ...]) -> dict:
+    """The variables of the joint fit's dataset on ``material`` from its rows (:func:`_joint_row`)."""
+    data: dict = {}
+    for k, n in enumerate(names):
+        data[n] = (d, np.array([r["val"][k] for r in rows]))
+        data[n + "_stderr"] = (d, np.array([r["err"][k] for r in rows]))
+    for k, v in enumerate(("p_min", "p_max", "Cu_min", "Cu_max")):
+        data[v] = (d, np.array([r["rng"][k] for r in rows]))
+    for st in _STATS:
+        dtype = np.int64 if st in ("n_points", "nfree") else float
+        data[st] = (d, np.array([r[st] for r in rows], dtype=dtype))
+    data["correlation"] = (d + ("param", "param_b"), np.array([r["corr"] for r in rows]))
+    return data
+
+
+def _joint_attrs(xi, sigma_e, p_at: float, include_all: bool, lambda_law: str) -> dict:
+    """The global attributes of a :func:`fit_csl_joint` dataset: model, lambda law, p_at [kPa], errors."""
+    constant = lambda_law == "constant"
+    return {
         "title": "critical state lines with their grading law, joint fit (Eqs. 3 and 4)"
-        + (", lambda independent of Cu" if lambda_law == "constant" else ""),
+        + (", lambda independent of Cu" if constant else ""),
         "lambda_law": "Eq. 4b" if lambda_law == "eq4" else "constant: b_lambda = 0 (c_lambda held at 1, no effect)",
         "model": "e_c = [a_e + b_e exp(-c_e Cu)] - [a_lambda + b_lambda exp(-c_lambda Cu)] (p'/p_at)^xi",
         "p_at": float(p_at),
@@ -1382,9 +1494,7 @@ def fit_csl_joint(
         "xi_mode": "fitted" if xi is None else "fixed",
         "errors": ("absolute, from sigma_e" if sigma_e is not None else "scaled by the residual scatter"),
         "include_all": int(include_all),
-        **attrs,
     }
-    return FitResult(schema.apply_group_cf(ds, "fit_csl_joint"), res_all)
 
 
 def compare_csl_routes(two_stage, joint, *, n_grid: int = 60) -> xr.Dataset:
@@ -1597,78 +1707,78 @@ def parameter_table(m=None, csl=None, law=None, joint=None, notes: dict | None =
     """
     out = []
     if m is not None:
-        m = _as_dataset(m)
-        out.append(
-            "critical stress ratio (q = M p')"
-            + (
-                " -- from final-window averages, tests not at critical state included"
-                if int(m.attrs.get("include_all", 0))
-                else ""
-            )
-        )
-        for k, mat in enumerate(m["material"].values):
-            s = m.isel(material=k)
-            why = _why(m, "M", material=k)
-            if why:
-                out.append(f"  {mat!s:<14} M {format_value(0, 0, why)}   (n = {int(s.n_points)})")
-            else:
-                out.append(
-                    f"  {mat!s:<14} M = {float(s.M):.4f} +- {float(s.M_stderr):.4f}   phi_cs = "
-                    f"{float(s.phi_cs):.2f} +- {float(s.phi_cs_stderr):.2f} deg   (n = {int(s.n_points)})"
-                )
+        out += _M_lines(_as_dataset(m))
     if csl is not None:
-        c = _as_dataset(csl)
-        out.append(
-            f"CSL per grading, Eq. 3 (xi {c.attrs.get('xi_mode', '')})"
-            + (
-                " -- from final-window averages, tests not at critical state included"
-                if int(c.attrs.get("include_all", 0))
-                else ""
-            )
-        )
-        for i, mat in enumerate(c["material"].values):
-            for j, cu in enumerate(c["Cu"].values):
-                s = c.isel(material=i, Cu=j)
-                if not np.isfinite(float(s.e_ref)):
-                    continue
-                parts = []
-                for name, fmt, efmt in (("e_ref", ".4f", ".4f"), ("lambda", ".5f", ".5f")):
-                    why = _why(c, name, material=i, Cu=j)
-                    txt = format_value(float(s[name]), float(s[name + "_stderr"]), why, fmt, efmt)
-                    parts.append(f"{name} {txt}" if why else f"{name} = {txt}")
-                why = _why(c, "xi", material=i, Cu=j)
-                xerr = float(s.xi_stderr)
-                parts.append(
-                    "xi " + format_value(float(s.xi), xerr, why, ".3f", ".3f")
-                    if why
-                    else "xi = " + format_value(float(s.xi), xerr, "", ".3f", ".3f")
-                )
-                cu_txt = f"Cu = {float(cu):6.3g}" if np.isfinite(float(cu)) else "Cu unknown"
-                out.append(f"  {mat!s:<14} {cu_txt}  " + "  ".join(parts) + f"  (n = {int(s.n_points)})")
+        out += _csl_lines(_as_dataset(csl))
     if notes and "csl" in notes:
         out.append(f"CSL per grading, Eq. 3: {notes['csl']}")
     for key, title, obj in (
         ("grading_law", "grading law, two-stage (Eq. 4)", law),
         ("csl_joint", "grading law, joint fit (Eqs. 3+4)", joint),
     ):
-        if obj is None:
-            if notes and key in notes:
-                out.append(f"{title}: {notes[key]}")
-            continue
-        g = _as_dataset(obj)
-        out.append(title)
-        for k, mat in enumerate(g["material"].values):
-            s = g.isel(material=k)
-            parts = []
-            for n in GRADING_PARAMS:
-                why = _why(g, n, material=k)
-                parts.append(
-                    f"{n} {format_value(0, 0, why)}"
-                    if why
-                    else f"{n} = {format_value(float(s[n]), float(s[n + '_stderr']))}"
-                )
-            out.append(f"  {mat!s:<14} " + ", ".join(parts))
+        if obj is not None:
+            out += _grading_law_lines(_as_dataset(obj), title)
+        elif notes and key in notes:
+            out.append(f"{title}: {notes[key]}")
     return "\n".join(out)
+
+
+def _include_all_note(fit: xr.Dataset) -> str:
+    """The note of a table's title for a fit that used the tests not at critical state too ('' otherwise)."""
+    if int(fit.attrs.get("include_all", 0)):
+        return " -- from final-window averages, tests not at critical state included"
+    return ""
+
+
+def _M_lines(m: xr.Dataset) -> list[str]:
+    """The lines of :func:`parameter_table` for M (and phi_cs [deg]) per material."""
+    out = ["critical stress ratio (q = M p')" + _include_all_note(m)]
+    for k, mat in enumerate(m["material"].values):
+        s = m.isel(material=k)
+        why = _why(m, "M", material=k)
+        if why:
+            out.append(f"  {mat!s:<14} M {format_value(0, 0, why)}   (n = {int(s.n_points)})")
+        else:
+            out.append(
+                f"  {mat!s:<14} M = {float(s.M):.4f} +- {float(s.M_stderr):.4f}   phi_cs = "
+                f"{float(s.phi_cs):.2f} +- {float(s.phi_cs_stderr):.2f} deg   (n = {int(s.n_points)})"
+            )
+    return out
+
+
+def _csl_lines(c: xr.Dataset) -> list[str]:
+    """The lines of :func:`parameter_table` for the CSL (Eq. 3) of each material and grading that was fitted."""
+    out = [f"CSL per grading, Eq. 3 (xi {c.attrs.get('xi_mode', '')})" + _include_all_note(c)]
+    for i, mat in enumerate(c["material"].values):
+        for j, cu in enumerate(c["Cu"].values):
+            s = c.isel(material=i, Cu=j)
+            if not np.isfinite(float(s.e_ref)):
+                continue
+            parts = []
+            for name, fmt in (("e_ref", ".4f"), ("lambda", ".5f"), ("xi", ".3f")):
+                why = _why(c, name, material=i, Cu=j)
+                txt = format_value(float(s[name]), float(s[name + "_stderr"]), why, fmt, fmt)
+                parts.append(f"{name} {txt}" if why else f"{name} = {txt}")
+            cu_txt = f"Cu = {float(cu):6.3g}" if np.isfinite(float(cu)) else "Cu unknown"
+            out.append(f"  {mat!s:<14} {cu_txt}  " + "  ".join(parts) + f"  (n = {int(s.n_points)})")
+    return out
+
+
+def _grading_law_lines(g: xr.Dataset, title: str) -> list[str]:
+    """The lines of :func:`parameter_table` for a grading law (Eq. 4, two-stage or joint) per material."""
+    out = [title]
+    for k, mat in enumerate(g["material"].values):
+        s = g.isel(material=k)
+        parts = []
+        for n in GRADING_PARAMS:
+            why = _why(g, n, material=k)
+            parts.append(
+                f"{n} {format_value(0, 0, why)}"
+                if why
+                else f"{n} = {format_value(float(s[n]), float(s[n + '_stderr']))}"
+            )
+        out.append(f"  {mat!s:<14} " + ", ".join(parts))
+    return out
 
 
 __all__ = [
