@@ -177,40 +177,44 @@ _SAMPLE = 255
 
 
 @njit(cache=True, nogil=True)
-def _median_pairwise_slope(xs, ys, k, buf):
-    """Median of the slopes (ys[j] - ys[i]) / (xs[j] - xs[i]), i < j, xs[j] != xs[i] (NaN if none): the
-    value of ``np.median`` of all of them, found without selecting among all of them.
+def _lcg_index(t, k):
+    """The next state of the linear congruential generator and the index in [0, k) it draws (by
+    multiply-shift, no division)."""
+    t = (t * 1103515245 + 12345) & 2147483647
+    return t, (t * k) >> 31
 
-    A deterministic sample of pairs brackets the median ([lo, hi]: its order statistics 3 standard
-    deviations either side of the middle); one pass over all pairs counts the slopes below lo and keeps
-    those in [lo, hi]; the median's ranks then fall inside the kept ones (else, rarely: a selection
-    among all slopes), and an exact selection among the kept ones gives the same order statistics as
-    among all.  ``buf`` holds k (k - 1) / 2 + 255 values (the sample after the slopes); no allocation.
-    """
-    npairs = k * (k - 1) // 2
-    lo, hi = -np.inf, np.inf
-    if npairs > 4 * _SAMPLE:
-        samp = buf[npairs:]  # scratch beyond the kept slopes
-        ns = 0
-        t = 0
-        for _ in range(4 * _SAMPLE):
-            if ns == _SAMPLE:
-                break
-            t = (t * 1103515245 + 12345) & 2147483647  # LCG, indices by multiply-shift (no division)
-            i = (t * k) >> 31
-            t = (t * 1103515245 + 12345) & 2147483647
-            j = (t * k) >> 31
-            if i == j:
-                continue
-            a, b = (i, j) if i < j else (j, i)
-            dx = xs[b] - xs[a]
-            if dx != 0.0:
-                samp[ns] = (ys[b] - ys[a]) / dx
-                ns += 1
-        if ns >= 32:
-            half = 1.5 * np.sqrt(ns)  # 3 standard deviations of the sample median's rank
-            lo = _kth(samp, ns, max(0, int(0.5 * ns - half)))
-            hi = _kth(samp, ns, min(ns - 1, int(0.5 * ns + half) + 1))
+
+@njit(cache=True, nogil=True)
+def _sample_bracket(xs, ys, k, samp):
+    """[lo, hi] bracketing the median of the pairwise slopes of xs[:k], ys[:k]: the order statistics 3
+    standard deviations either side of the middle of a deterministic sample of up to 255 slopes (written
+    to ``samp``); (-inf, inf) when fewer than 32 sampled pairs have distinct x."""
+    ns = 0
+    t = 0
+    for _ in range(4 * _SAMPLE):
+        if ns == _SAMPLE:
+            break
+        t, i = _lcg_index(t, k)
+        t, j = _lcg_index(t, k)
+        if i == j:
+            continue
+        a, b = (i, j) if i < j else (j, i)
+        dx = xs[b] - xs[a]
+        if dx != 0.0:
+            samp[ns] = (ys[b] - ys[a]) / dx
+            ns += 1
+    if ns < 32:
+        return -np.inf, np.inf
+    half = 1.5 * np.sqrt(ns)  # 3 standard deviations of the sample median's rank
+    lo = _kth(samp, ns, max(0, int(0.5 * ns - half)))
+    hi = _kth(samp, ns, min(ns - 1, int(0.5 * ns + half) + 1))
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _slopes_in_bracket(xs, ys, k, lo, hi, buf):
+    """One pass over every pair i < j with distinct x: (number of slopes, number below ``lo``, number kept);
+    the slopes in [lo, hi] are kept in buf[:kept], in pair order."""
     below = 0
     m = 0
     nb = 0
@@ -224,27 +228,60 @@ def _median_pairwise_slope(xs, ys, k, buf):
                 below += sl < lo
                 buf[nb] = sl
                 nb += (sl >= lo) & (sl <= hi)
+    return m, below, nb
+
+
+@njit(cache=True, nogil=True)
+def _all_slopes(xs, ys, k, buf):
+    """Every slope of a pair i < j with distinct x, in pair order, into buf; returns their number."""
+    nb = 0
+    for i in range(k):
+        for j in range(i + 1, k):
+            dx = xs[j] - xs[i]
+            if dx != 0.0:
+                buf[nb] = (ys[j] - ys[i]) / dx
+                nb += 1
+    return nb
+
+
+@njit(cache=True, nogil=True)
+def _middle_of_kept(buf, nb, r1, r2):
+    """``np.median`` from its ranks r1 <= r2 (equal for an odd count) within buf[:nb] (reordered in
+    place): the r1-th smallest, or the mean of it and the r2-th (the minimum of the values after it)."""
+    a = _kth(buf, nb, r1)
+    if r2 == r1:
+        return a
+    b = buf[r1 + 1]  # after the selection: the minimum of the rest
+    for i in range(r1 + 2, nb):
+        if buf[i] < b:
+            b = buf[i]
+    return (a + b) / 2
+
+
+@njit(cache=True, nogil=True)
+def _median_pairwise_slope(xs, ys, k, buf):
+    """Median of the slopes (ys[j] - ys[i]) / (xs[j] - xs[i]), i < j, xs[j] != xs[i] (NaN if none): the
+    value of ``np.median`` of all of them, found without selecting among all of them.
+
+    A deterministic sample of pairs brackets the median ([lo, hi]: its order statistics 3 standard
+    deviations either side of the middle); one pass over all pairs counts the slopes below lo and keeps
+    those in [lo, hi]; the median's ranks then fall inside the kept ones (else, rarely: a selection
+    among all slopes), and an exact selection among the kept ones gives the same order statistics as
+    among all.  ``buf`` holds k (k - 1) / 2 + 255 values (the sample after the slopes); no allocation.
+    """
+    npairs = k * (k - 1) // 2
+    lo, hi = -np.inf, np.inf
+    if npairs > 4 * _SAMPLE:
+        lo, hi = _sample_bracket(xs, ys, k, buf[npairs:])  # scratch beyond the kept slopes
+    m, below, nb = _slopes_in_bracket(xs, ys, k, lo, hi, buf)
     if m == 0:
         return np.nan
     r2 = m // 2  # np.median: the middle value, or the mean of the two
     r1 = r2 if m % 2 else r2 - 1
     if not (below <= r1 and r2 - below < nb):
-        nb = 0  # the sample missed: all slopes
-        for i in range(k):
-            for j in range(i + 1, k):
-                dx = xs[j] - xs[i]
-                if dx != 0.0:
-                    buf[nb] = (ys[j] - ys[i]) / dx
-                    nb += 1
+        nb = _all_slopes(xs, ys, k, buf)  # the sample missed: all slopes
         below = 0
-    a = _kth(buf, nb, r1 - below)
-    if r2 == r1:
-        return a
-    b = buf[r1 - below + 1]  # after the selection: the minimum of the rest
-    for i in range(r1 - below + 2, nb):
-        if buf[i] < b:
-            b = buf[i]
-    return (a + b) / 2
+    return _middle_of_kept(buf, nb, r1 - below, r2 - below)
 
 
 @njit(cache=True, nogil=True)
@@ -294,6 +331,83 @@ def _theil_sen(x, y, n, xs, ys, slopes, work):
 
 
 @njit(cache=True, nogil=True)
+def _reset_row(i, eps_end, eps_start, n_window, mean, std, slope, stderr, n_finite):
+    """Row i of the outputs before its window is known: NaN statistics, no samples counted."""
+    for v in range(4):
+        mean[i, v] = np.nan
+        std[i, v] = np.nan
+        slope[i, v] = np.nan
+        stderr[i, v] = np.nan
+        n_finite[i, v] = 0
+    n_window[i] = 0
+    eps_end[i] = np.nan
+    eps_start[i] = np.nan
+
+
+@njit(cache=True, nogil=True)
+def _strain_range(eps, i):
+    """(any finite strain, smallest, largest) of the finite axial strains of row i."""
+    hi = -np.inf
+    lo = np.inf
+    any_fin = False
+    for j in range(eps.shape[1]):
+        a = eps[i, j]
+        if abs(a) < np.inf:
+            any_fin = True
+            if a > hi:
+                hi = a
+            if a < lo:
+                lo = a
+    return any_fin, lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _gather_window(eps, q, p, e, i, edge, xw, yw):
+    """The samples of row i at axial strain >= ``edge`` with finite q and p' into xw and yw (rows q, p',
+    e, q/p' (NaN where p' <= 0)); returns their number."""
+    n = 0
+    for j in range(eps.shape[1]):
+        a = eps[i, j]
+        qq = q[i, j]
+        pp = p[i, j]
+        if abs(a) < np.inf and a >= edge and abs(qq) < np.inf and abs(pp) < np.inf:
+            xw[n] = a
+            yw[0, n] = qq
+            yw[1, n] = pp
+            yw[2, n] = e[i, j]
+            yw[3, n] = qq / pp if pp > 0 else np.nan
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _count_finite(y, n):
+    """Number of finite values in y[:n]."""
+    nf = 0
+    for j in range(n):
+        if abs(y[j]) < np.inf:
+            nf += 1
+    return nf
+
+
+@njit(cache=True, nogil=True)
+def _window_variable_stats(i, v, xw, y, n, min_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work):
+    """Variable v of row i's window (y[:n] at strains xw[:n]): finite count, mean, spread and, with
+    ``min_points`` finite values, the Theil-Sen slope and its standard error."""
+    nf = _count_finite(y, n)
+    n_finite[i, v] = nf
+    if nf == 0:
+        return
+    mu, sd = _nan_mean_std(y, n, work, nf > 1)
+    mean[i, v] = mu
+    std[i, v] = sd
+    if nf >= min_points:
+        s, se = _theil_sen(xw, y, n, xs, ys, slopes, work)
+        slope[i, v] = s
+        stderr[i, v] = se
+
+
+@njit(cache=True, nogil=True)
 def _window_range(
     start,
     stop,
@@ -322,26 +436,8 @@ def _window_range(
     work = np.empty(max(2 * m, 3 * MAX_POINTS))
     slopes = np.empty(min(m, MAX_POINTS) * (min(m, MAX_POINTS) - 1) // 2 + _SAMPLE)
     for i in range(start, stop):
-        for v in range(4):
-            mean[i, v] = np.nan
-            std[i, v] = np.nan
-            slope[i, v] = np.nan
-            stderr[i, v] = np.nan
-            n_finite[i, v] = 0
-        n_window[i] = 0
-        eps_end[i] = np.nan
-        eps_start[i] = np.nan
-        hi = -np.inf
-        lo = np.inf
-        any_fin = False
-        for j in range(m):
-            a = eps[i, j]
-            if abs(a) < np.inf:
-                any_fin = True
-                if a > hi:
-                    hi = a
-                if a < lo:
-                    lo = a
+        _reset_row(i, eps_end, eps_start, n_window, mean, std, slope, stderr, n_finite)
+        any_fin, lo, hi = _strain_range(eps, i)
         if not any_fin:
             code[i] = NO_SAMPLES
             continue
@@ -350,19 +446,7 @@ def _window_range(
         if hi - lo < window * (1 - 1e-9):
             code[i] = SHORT_RECORD
             continue
-        edge = hi - window * (1 + 1e-9)
-        n = 0
-        for j in range(m):
-            a = eps[i, j]
-            qq = q[i, j]
-            pp = p[i, j]
-            if abs(a) < np.inf and a >= edge and abs(qq) < np.inf and abs(pp) < np.inf:
-                xw[n] = a
-                yw[0, n] = qq
-                yw[1, n] = pp
-                yw[2, n] = e[i, j]
-                yw[3, n] = qq / pp if pp > 0 else np.nan
-                n += 1
+        n = _gather_window(eps, q, p, e, i, hi - window * (1 + 1e-9), xw, yw)
         n_window[i] = n
         if n == 0:
             code[i] = NO_FINITE_STRESS
@@ -372,20 +456,9 @@ def _window_range(
             continue
         code[i] = OK
         for v in range(4):
-            nf = 0
-            for j in range(n):
-                if abs(yw[v, j]) < np.inf:
-                    nf += 1
-            n_finite[i, v] = nf
-            if nf == 0:
-                continue
-            mu, sd = _nan_mean_std(yw[v], n, work, nf > 1)
-            mean[i, v] = mu
-            std[i, v] = sd
-            if nf >= min_points:
-                s, se = _theil_sen(xw, yw[v], n, xs, ys, slopes, work)
-                slope[i, v] = s
-                stderr[i, v] = se
+            _window_variable_stats(
+                i, v, xw, yw[v], n, min_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work
+            )
 
 
 def window_stats(eps, q, p, e, window: float, min_points: int) -> dict:
