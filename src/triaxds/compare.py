@@ -202,17 +202,8 @@ def compare(
     SchemaError
         no candidates, a missing key, a non-positive step.
     """
-    if not candidates:
-        raise SchemaError("compare: give at least one candidate dataset")
-    if not step > 0:
-        raise SchemaError(f"compare: step must be positive, got {step}")
-    if not isinstance(reference, xr.Dataset) or TEST_DIM not in reference.dims:
-        raise SchemaError("compare: the reference must be a tests dataset with a 'test' dimension")
-    # the metrics are those of triaxial compression curves: other test types are left out, said so
-    reference, left_out = _triaxial_compression(reference, "reference")
-    kept = [_triaxial_compression(c, "candidate") for c in candidates]
-    left_out = "; ".join(x for x in [left_out] + [w for _, w in kept] if x)
-    cands = _split_sources(tuple(c for c, _ in kept))
+    _check_compare_inputs(reference, candidates, step)
+    reference, cands, left_out = _compared_tests(reference, candidates)
     names = [n for n, _ in cands]
     variables = [v for v in variables if v in reference.data_vars]
     table = _PairTable(reference.sizes[TEST_DIM], names, variables)
@@ -223,10 +214,7 @@ def compare(
             if j is not None:
                 table.cand_id[i, c] = str(cand["test_id"].values[j])
                 _compare_pair(reference, i, cand, j, c, name, variables, step, cs_window, table)
-    unmatched_cand = {
-        n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in table.used[n]]
-        for n, cand in cands
-    }
+    unmatched_cand = _unmatched_candidates(cands, table)
     ds = _assemble(reference, names, table.res, table.matched, table.npts, table.cand_id, variables)
     ds.attrs = _comparison_attrs(reference, names, keys, e0_tol, step, cs_window, table, unmatched_cand)
     if left_out:
@@ -260,6 +248,34 @@ class _PairTable:
         self.unmatched_ref: dict[str, list[str]] = {n: [] for n in names}
         self.used: dict[str, set] = {n: set() for n in names}
         self.ambiguous: list[str] = []
+
+
+def _check_compare_inputs(reference, candidates, step: float) -> None:
+    """Raise :class:`SchemaError` for no candidates, a non-positive strain ``step`` [1] or a reference that is
+    not a tests dataset."""
+    if not candidates:
+        raise SchemaError("compare: give at least one candidate dataset")
+    if not step > 0:
+        raise SchemaError(f"compare: step must be positive, got {step}")
+    if not isinstance(reference, xr.Dataset) or TEST_DIM not in reference.dims:
+        raise SchemaError("compare: the reference must be a tests dataset with a 'test' dimension")
+
+
+def _compared_tests(reference: xr.Dataset, candidates) -> tuple[xr.Dataset, list[tuple[str, xr.Dataset]], str]:
+    """(the reference's triaxial compression tests, the candidates' by source, the note of the tests of
+    other types left out, '' when none): the metrics are those of triaxial compression curves."""
+    reference, left_out = _triaxial_compression(reference, "reference")
+    kept = [_triaxial_compression(c, "candidate") for c in candidates]
+    note = "; ".join(x for x in [left_out] + [w for _, w in kept] if x)
+    return reference, _split_sources(tuple(c for c, _ in kept)), note
+
+
+def _unmatched_candidates(cands: list[tuple[str, xr.Dataset]], table: _PairTable) -> dict[str, list[str]]:
+    """The test ids of each candidate source that no reference test paired with."""
+    return {
+        n: [str(cand["test_id"].values[j]) for j in range(cand.sizes[TEST_DIM]) if j not in table.used[n]]
+        for n, cand in cands
+    }
 
 
 def _pair(reference, i: int, cand, name: str, keys, e0_tol: float, table: _PairTable) -> int | None:
