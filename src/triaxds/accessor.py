@@ -1,6 +1,10 @@
 """The ``ds.triax`` accessor: a thin layer over triaxds' plain functions (cf-xarray style).
 
 Each method calls a function of the module that owns the computation, so the two never drift apart.
+
+``import triaxds`` imports this module to register ``ds.triax``; it imports only :mod:`triaxds.schema` at
+the top.  The analyses (:mod:`triaxds.critical_state`, :mod:`triaxds.compression`) are imported in the methods
+that use them: they bring numba, scipy and lmfit (about a second), which registering the accessor does not need.
 """
 
 from __future__ import annotations
@@ -8,6 +12,8 @@ from __future__ import annotations
 import xarray as xr
 
 from . import schema
+
+__all__ = ["TriaxAccessor"]
 
 
 @xr.register_dataset_accessor("triax")
@@ -31,13 +37,13 @@ class TriaxAccessor:
 
     def critical_state(self, window: float = 0.05, **kwargs) -> xr.Dataset:
         """Critical states of every test (:func:`triaxds.critical_state.extract_critical_state`)."""
-        from .critical_state import extract_critical_state
+        from .critical_state import extract_critical_state  # on first use: see the module docstring
 
         return extract_critical_state(self._ds, window=window, **kwargs)
 
     def ncl(self, form: str = "log", **kwargs):
         """Normal compression lines of the compression tests (:func:`triaxds.compression.fit_ncl`)."""
-        from .compression import fit_ncl
+        from .compression import fit_ncl  # on first use: see the module docstring
 
         return fit_ncl(self._ds, form, **kwargs)
 
@@ -48,6 +54,6 @@ class TriaxAccessor:
     @property
     def eta(self) -> xr.DataArray:
         """Stress ratio eta = q / p' [1] (:func:`triaxds.critical_state.stress_ratio`)."""
-        from .critical_state import stress_ratio
+        from .critical_state import stress_ratio  # on first use: see the module docstring
 
         return stress_ratio(self._ds)

@@ -494,3 +494,22 @@ def ranked_table(comparison: xr.Dataset) -> pd.DataFrame:
     table = table.sort_values("score", na_position="last", kind="stable").reset_index(drop=True)
     table.insert(0, "rank", np.arange(1, len(table) + 1))
     return table
+
+
+__all__ = [
+    "COMPLETE_OVERLAP",
+    "DEFAULT_KEYS",
+    "E0_TOL",
+    "FAILED_SCORE",
+    "KEY_RTOL",
+    "VARIABLES",
+    "ComparisonWarning",
+    "common_axis",
+    "compare",
+    "final_mean",
+    "normalised_rmse",
+    "peak",
+    "ranked_table",
+    "resample",
+    "rmse",
+]

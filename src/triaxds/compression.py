@@ -35,8 +35,11 @@ value, e_N or e_ref <= 0, lambda < 0).  The result is a :class:`NCLFit`: a
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass
+from typing import Any
 
+import lmfit
 import numpy as np
 import xarray as xr
 
@@ -135,8 +138,6 @@ def _compression_tests(ds: xr.Dataset) -> xr.Dataset:
 # fits
 # ---------------------------------------------------------------------------------------------
 def _model_log(p_ref: float):
-    import lmfit
-
     def ncl(s, e_N, lam):
         return ncl_void_ratio(s, e_N, lam, p_ref)
 
@@ -377,6 +378,7 @@ def fit_ncl(
         table.record(idx, res, s, pnames)
         reports[report_key(*key)] = res.fit_report()
     data = _ncl_variables(table, stress_of, form, dnames, dims, xi)
+    coords: dict[Hashable, Any]
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:
@@ -471,6 +473,7 @@ def _ncl_attrs(form: str, by: str, p_ref, p_at, xi, lo: float, sigma_e) -> dict:
 
 
 __all__ = [
+    "GROUPINGS",
     "NCL_FORMS",
     "P_REF",
     "NCLFit",

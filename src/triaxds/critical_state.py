@@ -72,8 +72,10 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 
+import lmfit
 import numpy as np
 import xarray as xr
+from scipy.stats import theilslopes  # the median of the slopes of every pair with distinct x
 
 from . import _window_stats as ws
 from . import schema
@@ -105,7 +107,8 @@ from .fitting import parameter_values as _param_values
 from .fitting import report_key as _attr_key  # the fitting toolkit, under the names this module used
 from .fitting import require as _require
 from .fitting import xi_takes_the_line as _xi_takes_the_line
-from .results import FitResult, Result, as_dataset
+from .io import to_archive
+from .results import FitResult, Result, as_dataset, estimate_rows
 
 #: stationarity limits: largest change over the final window of e [1], q/p' [1], q/p'_cs and p'/p'_cs
 #: [1] (Theil-Sen slope x window) of a test at critical state -- see the module docstring for why
@@ -203,8 +206,6 @@ def theil_sen_slope(x, y) -> tuple[float, float]:
         n = x.size
     if n < 2 or np.all(x == x[0]):
         return np.nan, np.nan
-    from scipy.stats import theilslopes  # the median of the slopes of every pair with distinct x
-
     slope = float(theilslopes(y, x).slope)
     resid = y - slope * x
     resid = resid - np.median(resid)
@@ -620,8 +621,6 @@ def _materials(cs: xr.Dataset) -> list[str]:
 # M: q = M p' through the origin
 # =============================================================================================
 def _model_M():
-    import lmfit
-
     def line(p, M):
         return M * p
 
@@ -696,7 +695,7 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
             f"fit_M, material '{m}': a single critical state; M needs at least two "
             "(one is matched exactly and has no error estimate)",
         )
-        _require(np.all(p > 0), f"fit_M, material '{m}': non-positive p' at critical state")
+        _require(bool(np.all(p > 0)), f"fit_M, material '{m}': non-positive p' at critical state")
         res = fit_M_arrays(p, q)
         bounds[m] = _M_bound_only(sub)
         res_all[(m,)] = res
@@ -744,8 +743,6 @@ def fit_M(cs, *, include_all: bool = False) -> FitResult:
 # Eq. 3 per material and grading
 # =============================================================================================
 def _model_csl(p_at: float):
-    import lmfit
-
     def csl(p, e_ref, lam, xi):
         return critical_void_ratio(p, e_ref, lam, xi, p_at)
 
@@ -797,7 +794,7 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
         n >= 2,
         f"{label}: a single critical state; Eq. 3 needs at least {npar + (sigma_e is None)} at different pressures",
     )
-    _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
+    _require(bool(np.all(p > 0)), f"{label}: non-positive p' at critical state")
     npress = np.unique(np.round(np.log(p), 6)).size
     _require(
         npress >= 2,
@@ -826,7 +823,7 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
         params["xi"].min = 1e-3
     kw = {}
     if sigma_e is not None:
-        _require(np.all(np.asarray(sigma_e) > 0), f"{label}: sigma_e must be positive")
+        _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
         kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
     res = model.fit(e, params, p=p, **kw)
     _check_covar(res, label)
@@ -941,8 +938,6 @@ def fit_csl(
 # Eq. 4 over gradings
 # =============================================================================================
 def _model_grading():
-    import lmfit
-
     def law(cu, a, b, c):
         return grading_law(cu, a, b, c)
 
@@ -978,10 +973,11 @@ def fit_grading_law_arrays(cu, y, sigma=None, *, absolute_sigma=True, label="Eq.
     y = np.asarray(y, float)
     ncu = np.unique(np.round(cu, 9)).size
     _require(
-        ncu >= 2, f"{label}: one grading only (Cu = {cu[0]:g}); Eq. 4 a + b exp(-c Cu) needs at least 3 distinct Cu"
+        bool(ncu >= 2),
+        f"{label}: one grading only (Cu = {cu[0]:g}); Eq. 4 a + b exp(-c Cu) needs at least 3 distinct Cu",
     )
     _require(
-        ncu >= 3,
+        bool(ncu >= 3),
         f"{label}: {ncu} distinct Cu ({', '.join(f'{x:g}' for x in np.unique(cu))}); "
         "Eq. 4 a + b exp(-c Cu) has 3 parameters and needs at least 3 distinct Cu",
     )
@@ -1335,8 +1331,6 @@ LAMBDA_LAWS = ("eq4", "constant")
 def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="joint CSL", lambda_law: str = "eq4"):
     """lmfit fit of :func:`csl_joint_model` (six parameters, seven with ``xi=None``; two fewer with
     ``lambda_law="constant"``) to (p', Cu, e)."""
-    import lmfit
-
     if lambda_law not in LAMBDA_LAWS:
         raise FitError(f"{label}: lambda_law must be one of {LAMBDA_LAWS}, got {lambda_law!r}")
     p, cu, e = (np.asarray(a, float) for a in (p, cu, e))
@@ -1345,7 +1339,7 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     npar = (7 if fit_xi else 6) - (2 if lambda_law == "constant" else 0)
     ncu = np.unique(np.round(cu, 9)).size
     _require(p.size >= 2, f"{label}: a single critical state; the joint fit needs more than {npar}")
-    _require(np.all(p > 0), f"{label}: non-positive p' at critical state")
+    _require(bool(np.all(p > 0)), f"{label}: non-positive p' at critical state")
     _require(ncu >= 3, f"{label}: {ncu} distinct Cu; Eq. 4 needs at least 3 distinct Cu")
     _require(
         np.unique(np.round(np.log(p), 6)).size >= 2,
@@ -1497,6 +1491,13 @@ def _joint_attrs(xi, sigma_e, p_at: float, include_all: bool, lambda_law: str) -
     }
 
 
+def _joint_void_ratio(p, cu, law: np.ndarray, xi: float, p_at: float):
+    """:func:`csl_joint_model` at p' [kPa] and Cu [1] with the six parameters of the grading law ``law``
+    (in the order of :data:`GRADING_PARAMS`)."""
+    a_e, b_e, c_e, a_lambda, b_lambda, c_lambda = (float(v) for v in law)
+    return csl_joint_model(p, cu, a_e, b_e, c_e, a_lambda, b_lambda, c_lambda, xi=xi, p_at=p_at)
+
+
 def compare_csl_routes(two_stage, joint, *, n_grid: int = 60) -> xr.Dataset:
     """Side-by-side parameters of the two-stage route (:func:`fit_grading_law`) and the joint fit
     (:func:`fit_csl_joint`), per material, and the difference in e_c over the data range.
@@ -1525,8 +1526,8 @@ def compare_csl_routes(two_stage, joint, *, n_grid: int = 60) -> xr.Dataset:
         cc = np.linspace(float(sb["Cu_min"]), float(sb["Cu_max"]), n_grid)
         P, C = np.meshgrid(pp, cc)
         xi_a = float(sa["xi"]) if "xi" in sa else XI_PAPER
-        ea = csl_joint_model(P, C, *A[i], xi=xi_a, p_at=p_at_a)
-        eb = csl_joint_model(P, C, *B[i], xi=float(sb["xi"]), p_at=p_at_b)
+        ea = _joint_void_ratio(P, C, A[i], xi_a, p_at_a)
+        eb = _joint_void_ratio(P, C, B[i], float(sb["xi"]), p_at_b)
         dmax[i] = float(np.max(np.abs(eb - ea)))
         drms[i] = float(np.sqrt(np.mean((eb - ea) ** 2)))
     d2 = ("material", "param")
@@ -1600,16 +1601,13 @@ class CSLFits(Result):
                 out.update({(key, *k): v for k, v in fit.lmfit.items()})
         return out
 
-    def to_archive(self, path, group: str | None = None):
-        """Write every group of :meth:`groups` (under ``group``, default the archive root)."""
-        from .io import to_archive
-
+    def to_archive(self, path, group: str | None = None, *, force: bool = False):
+        """Write every group of :meth:`groups` (under ``group``, default the archive root; ``force``: replace
+        groups of another kind, as :meth:`Result.to_archive`)."""
         base = (group or "").strip("/")
-        return to_archive({(f"{base}/{k}" if base else k): v for k, v in self.groups().items()}, path)
+        return to_archive({(f"{base}/{k}" if base else k): v for k, v in self.groups().items()}, path, force=force)
 
     def _summary_rows(self):
-        from .results import estimate_rows
-
         rows = []
         for fit in (self.M, self.csl, self.law, self.joint):
             if fit is not None:
@@ -1782,8 +1780,12 @@ def _grading_law_lines(g: xr.Dataset, title: str) -> list[str]:
 
 
 __all__ = [
+    "CSL_FIT_GROUPS",
     "DEFAULT_MAX_CHANGE",
+    "DEFAULT_MIN_POINTS",
     "DEFAULT_WINDOW",
+    "GRADING_PARAMS",
+    "LAMBDA_LAWS",
     "PHYSICAL_MIN",
     "CSLFits",
     "FitResult",

@@ -22,8 +22,11 @@ from collections.abc import Callable
 
 import numpy as np
 import xarray as xr
+from scipy.signal import savgol_filter
 
+from .critical_state import void_ratio
 from .exceptions import FitError
+from .schema import resample, test_types
 
 #: strain step [1] of the uniform eps_q grid the dilatancy is differentiated on
 GRID_STEP = 5e-4
@@ -46,8 +49,6 @@ def plastic_dilatancy(eps_q, eps_v, p, q, *, moduli: Callable | None = None, win
     (eps_q grid, D, eta, p, q) on the grid (arrays); empty arrays when the test has fewer than 3 window
     lengths of increasing eps_q.
     """
-    from scipy.signal import savgol_filter
-
     eps_q, eps_v, p, q = (np.asarray(a, float) for a in (eps_q, eps_v, p, q))
     ok = np.isfinite(eps_q) & np.isfinite(eps_v) & np.isfinite(p) & np.isfinite(q) & (p > 0)
     eps_q, eps_v, p, q = eps_q[ok], eps_v[ok], p[ok], q[ok]
@@ -57,7 +58,7 @@ def plastic_dilatancy(eps_q, eps_v, p, q, *, moduli: Callable | None = None, win
     if eps_q.size < 5 or eps_q[-1] - eps_q[0] < 3 * window:
         return empty
     grid = np.arange(eps_q[0], eps_q[-1], GRID_STEP)
-    ev, pg, qg = (np.interp(grid, eps_q, a) for a in (eps_v, p, q))
+    ev, pg, qg = (resample(eps_q, a, grid) for a in (eps_v, p, q))
     n = round(window / GRID_STEP) | 1  # odd window length
     dev = savgol_filter(ev, n, 2, deriv=1, delta=GRID_STEP)
     deq = np.ones_like(grid)
@@ -112,9 +113,6 @@ def peak_dilatancy(data: xr.Dataset, *, moduli=None, window: float = WINDOW) -> 
     FitError
         when ``data`` holds no drained test with volumetric strain.
     """
-    from .critical_state import void_ratio
-    from .schema import test_types
-
     if "eps_v" not in data:
         raise FitError("stress-dilatancy: the tests have no volumetric strain eps_v")
     types = test_types(data)
@@ -228,3 +226,15 @@ def fit_state_dilatancy(D_min, psi) -> dict:
     if not (np.isfinite(se) and se <= abs(chi)):
         why.append(f"chi_tc: standard error {se:.2g} not below its value")
     return {"chi_tc": float(chi), "chi_tc_stderr": float(se), "n_tests": int(x.size), "not_determined": "; ".join(why)}
+
+
+__all__ = [
+    "EPS_Q_MIN",
+    "GRID_STEP",
+    "WINDOW",
+    "fit_state_dilatancy",
+    "fit_stress_dilatancy",
+    "peak_dilatancy",
+    "peak_state",
+    "plastic_dilatancy",
+]

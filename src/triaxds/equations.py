@@ -230,3 +230,22 @@ def volumetric_strain_from_void_ratio(e, e0):
     eps_v [1], compression positive
     """
     return (e0 - e) / (1.0 + e0)
+
+
+__all__ = [
+    "GRADING_LAW_NAMES",
+    "GRADING_LAW_OF",
+    "P_AT",
+    "XI_PAPER",
+    "critical_void_ratio",
+    "elastic_modulus",
+    "friction_from_stress_ratio",
+    "grading_law",
+    "peak_friction_angle",
+    "phase_transformation_angle",
+    "reference_volume_ig",
+    "specific_volume_csl_ig",
+    "stress_ratio_from_friction",
+    "void_ratio_from_strain",
+    "volumetric_strain_from_void_ratio",
+]

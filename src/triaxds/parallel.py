@@ -25,6 +25,8 @@ import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+from .exceptions import TriaxdsError
+
 #: chunks per thread: several, so that a chunk of slow rows (plastic, split increments) does not leave
 #: the other threads idle at the end
 CHUNKS_PER_THREAD = 4
@@ -61,8 +63,6 @@ def set_threads(n: int | None) -> None:
     if n is not None:
         n = int(n)
         if n < 1:
-            from .exceptions import TriaxdsError
-
             raise TriaxdsError(f"the number of threads must be >= 1, got {n}")
     _setting = n
 
@@ -122,4 +122,4 @@ def run_chunks(kernel, n_rows: int, *args) -> None:
         f.result()
 
 
-__all__ = ["chunks", "default_threads", "get_threads", "run_chunks", "set_threads", "threads"]
+__all__ = ["CHUNKS_PER_THREAD", "chunks", "default_threads", "get_threads", "run_chunks", "set_threads", "threads"]

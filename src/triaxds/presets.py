@@ -18,6 +18,8 @@ from __future__ import annotations
 import re
 from typing import Any
 
+from .exceptions import ModelError
+
 #: the source paper of Model-Cu and of Table 3
 PAPER = (
     "Li, G., Liu, Y.-J., Dano, C. & Hicher, P.-Y. (2015). Grading-Dependent Behavior of Granular Materials: "
@@ -288,11 +290,29 @@ def canonical_material(name) -> str:
 
 def get_preset(name: str) -> dict:
     """Return the preset called ``name`` (aliases accepted); :class:`~triaxds.exceptions.ModelError` if unknown."""
-    from .exceptions import ModelError
-
     if name in PRESETS:
         return PRESETS[name]
     key = canonical_material(name)
     if key in PRESETS:
         return PRESETS[key]
     raise ModelError(f"unknown preset {name!r} (known: {sorted(PRESETS)})")
+
+
+__all__ = [
+    "CALIBRATION_PRESSURE",
+    "MATERIAL_ALIASES",
+    "PAPER",
+    "PRESETS",
+    "canonical_material",
+    "cheng_jefferies_2020",
+    "dem",
+    "erksak_330_07",
+    "fraser_river",
+    "get_preset",
+    "glass_beads",
+    "glass_beads_ig",
+    "hostun",
+    "nerlerk_270_1",
+    "ticino_4",
+    "toyoura",
+]

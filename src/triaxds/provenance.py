@@ -12,6 +12,7 @@ no longer support does not stay beside the new ones.
 from __future__ import annotations
 
 import hashlib
+from typing import cast
 
 import numpy as np
 import xarray as xr
@@ -59,7 +60,8 @@ def stale_groups(tree: xr.DataTree) -> dict[str, str]:
         src = str(src)
         if src not in digests:
             try:
-                digests[src] = digest(tree[src].to_dataset(inherit=False))  # type: ignore[union-attr]
+                # a source names a group (a variable path would fail here, as it always did)
+                digests[src] = digest(cast(xr.DataTree, tree[src]).to_dataset(inherit=False))
             except KeyError:
                 digests[src] = None
         now, then = digests[src], str(node.attrs.get(DIGEST_ATTR, ""))
@@ -68,3 +70,13 @@ def stale_groups(tree: xr.DataTree) -> dict[str, str]:
         elif now != then:
             out[node.path] = f"{src} has changed since it was derived from it: derive it again"
     return out
+
+
+__all__ = [
+    "DIGEST_ATTR",
+    "SOURCE_ATTR",
+    "WHOLE_BYTES",
+    "derived_from",
+    "digest",
+    "stale_groups",
+]

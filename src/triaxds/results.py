@@ -25,10 +25,13 @@ import html
 from dataclasses import dataclass, field
 from typing import Any
 
+import lmfit
 import numpy as np
 import xarray as xr
 
+from . import schema
 from .exceptions import FitError
+from .io import to_archive
 
 
 class Result:
@@ -46,8 +49,6 @@ class Result:
     def group(self) -> str:
         """Default archive group of :meth:`to_archive`: the registry's path of the dataset's kind
         (``fits/csl`` for :func:`~triaxds.fit_csl` ...), else ``fits``."""
-        from . import schema
-
         kind = self.dataset.attrs.get(schema.KIND_ATTR)
         groups = schema.load_group_registry()["groups"]
         if kind in groups and "<" not in groups[kind]["path"]:
@@ -56,8 +57,6 @@ class Result:
 
     def report(self) -> str:
         """All lmfit fit reports, one block per fitted group."""
-        import lmfit
-
         blocks = []
         for k, r in self.lmfit.items():
             text = r.fit_report() if hasattr(r, "fit_report") else lmfit.fit_report(r)
@@ -68,8 +67,6 @@ class Result:
     def to_archive(self, path, group: str | None = None, *, force: bool = False):
         """Write :attr:`dataset` to the group ``group`` (default :attr:`group`) of the archive ``path``
         (``force``: replace a group of another kind, :func:`triaxds.io.to_archive`)."""
-        from .io import to_archive
-
         return to_archive(self.dataset, path, group=(group or self.group).strip("/"), force=force)
 
     # ------------------------------------------------------------------ Jupyter

@@ -1067,7 +1067,7 @@ def path_kind(path: str) -> str | None:
 
 def _model_parameter_spec(ds: xr.Dataset) -> dict[str, dict]:
     """Units and long names of the parameters of the model a calibration group names (attribute ``model``)."""
-    from .models.registry import get_model
+    from .models.registry import get_model  # lazy: the models import schema (a known circle, test_structure)
 
     try:
         model = get_model(str(ds.attrs.get("model_source", ""))).from_dict(json.loads(str(ds.attrs["model"])))
@@ -1189,3 +1189,53 @@ def _group_variable_violations(key: str, da: xr.DataArray, sv: Mapping) -> list[
     if key != TEST_DIM and da.attrs.get("long_name") != sv["long_name"]:
         v.append(f"'{key}' has long_name {da.attrs.get('long_name')!r}, expected {sv['long_name']!r}")
     return v
+
+
+__all__ = [
+    "COMPRESSION_TYPES",
+    "CONVENTIONS",
+    "DEFAULT_TEST_TYPE",
+    "DRAINAGE_VALUES",
+    "GRID_KEYS",
+    "KIND_ATTR",
+    "MATCH_E0_ATOL",
+    "MATCH_RTOL",
+    "MAX_LISTED",
+    "READABLE_VERSIONS",
+    "SCHEMA_VERSION",
+    "SHEAR_TYPES",
+    "STAGES",
+    "STEP_DIM",
+    "TEST_COORDS",
+    "TEST_DIM",
+    "TEST_INDEX_ATTRS",
+    "TEST_TYPES",
+    "apply_cf",
+    "apply_group_cf",
+    "build_tests",
+    "cf_attrs",
+    "combine",
+    "default_test_id",
+    "group_kinds",
+    "group_variables",
+    "index_tests",
+    "is_lazy",
+    "key_matches",
+    "kind_of",
+    "load_group_registry",
+    "load_registry",
+    "path_kind",
+    "quantity_attrs",
+    "resample",
+    "sample_variables",
+    "sel_tests",
+    "select_test_types",
+    "test_key_table",
+    "test_type_spec",
+    "test_types",
+    "to_grid",
+    "validate",
+    "validate_group",
+    "value_violations",
+    "variables",
+]
