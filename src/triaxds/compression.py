@@ -44,7 +44,7 @@ import numpy as np
 import xarray as xr
 
 from . import schema
-from .critical_state import _cu_label, _same_cu, fit_csl_arrays
+from .critical_state import _cu_label, _same_cu, fit_csl_arrays, known_error_options
 from .equations import P_AT, critical_void_ratio
 from .exceptions import Errors, FitError, SchemaError, check_errors
 from .fitting import (
@@ -183,11 +183,7 @@ def fit_ncl_arrays(
     slope, intercept = np.polyfit(x, e, 1)
     model = _model_log(p_ref)
     params = model.make_params(e_N=float(intercept), lam=float(-slope))
-    kw = {}
-    if sigma_e is not None:
-        require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
-        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), s.shape), scale_covar=False)
-    res = model.fit(e, params, s=s, **kw)
+    res = model.fit(e, params, s=s, **known_error_options(sigma_e, s.shape, label))
     check_covariance(res, label)
     return res
 

@@ -821,13 +821,21 @@ def fit_csl_arrays(p, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, label="CSL"):
     params["xi"].vary = fit_xi
     if fit_xi:
         params["xi"].min = 1e-3
-    kw = {}
-    if sigma_e is not None:
-        _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
-        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
-    res = model.fit(e, params, p=p, **kw)
+    res = model.fit(e, params, p=p, **known_error_options(sigma_e, p.shape, label))
     _check_covar(res, label)
     return res
+
+
+def known_error_options(sigma_e, shape: tuple[int, ...], label: str, *, check: bool = True) -> dict:
+    """lmfit ``Model.fit`` options of a fit of void ratios with a known standard deviation ``sigma_e`` [1]
+    (a scalar or one per point): weights 1/sigma_e and absolute errors (``scale_covar=False``); none (errors
+    scaled by the residual scatter) when ``sigma_e`` is None.  ``check``: raise :class:`FitError` unless every
+    sigma_e is positive."""
+    if sigma_e is None:
+        return {}
+    if check:
+        _require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
+    return dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), shape), scale_covar=False)
 
 
 def _same_cu(arr, cu) -> np.ndarray:
@@ -1370,10 +1378,7 @@ def fit_csl_joint_arrays(p, cu, e, xi=XI_PAPER, *, sigma_e=None, p_at=P_AT, labe
     if lambda_law == "constant":
         params["b_lambda"].set(value=0.0, vary=False)
         params["c_lambda"].set(value=1.0, vary=False)
-    kw = {}
-    if sigma_e is not None:
-        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), p.shape), scale_covar=False)
-    res = model.fit(e, params, p=p, cu=cu, **kw)
+    res = model.fit(e, params, p=p, cu=cu, **known_error_options(sigma_e, p.shape, label, check=False))
     _check_covar(res, label)
     return res
 
@@ -1803,6 +1808,7 @@ __all__ = [
     "fit_grading_law",
     "fit_grading_law_arrays",
     "format_value",
+    "known_error_options",
     "not_determined",
     "parameter_table",
     "parameters_on_bounds",
