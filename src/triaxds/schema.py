@@ -1141,13 +1141,7 @@ def validate_group(ds: xr.Dataset, kind: str | None = None, *, source: str | Non
         raise SchemaError(f"unknown kind of group {kind!r} (known: {list(groups)})", source)
     g = groups[kind]
     spec = group_variables(str(kind))
-    v: list[str] = []
-    extra: dict[str, dict] = {}
-    if g.get("model_parameters"):
-        try:
-            extra = _model_parameter_variables(ds)
-        except SchemaError as exc:
-            v.append(str(exc))
+    extra, v = _known_extra_variables(ds, g)
     for name in ds.variables:
         key = str(name)
         sv = spec.get(key) or extra.get(key)
@@ -1167,6 +1161,17 @@ def validate_group(ds: xr.Dataset, kind: str | None = None, *, source: str | Non
     if v:
         raise SchemaError(v, source)
     return ds
+
+
+def _known_extra_variables(ds: xr.Dataset, g: Mapping) -> tuple[dict[str, dict], list[str]]:
+    """(the variables a group holds beyond its registry entry, violations): a calibration's model parameters
+    (:func:`_model_parameter_variables`), or the message of a model that cannot be rebuilt."""
+    if not g.get("model_parameters"):
+        return {}, []
+    try:
+        return _model_parameter_variables(ds), []
+    except SchemaError as exc:
+        return {}, [str(exc)]
 
 
 def _test_coordinate_spec(name: str) -> dict:
