@@ -161,3 +161,10 @@ def test_resample_is_one_function():
     out = schema.resample([0.0, np.nan, 1.0], [0.0, 5.0, 2.0], axis)
     assert out[:3].tolist() == [0.0, 1.0, 2.0] and np.isnan(out[3])
     assert np.isnan(schema.resample([0.0], [1.0], axis)).all()
+    # the calibration's rule: the first value before the record, its end within a tolerance
+    x, y = np.array([0.1, 0.2, 0.3]), np.array([1.0, 2.0, 3.0])
+    at = np.array([0.0, 0.25, 0.3 + 5e-13, 0.31])
+    want = np.interp(at, x, y)
+    want[at > x[-1] + 1e-12] = np.nan
+    assert np.array_equal(schema.resample(x, y, at, left=None, end_tol=1e-12), want, equal_nan=True)
+    assert np.array_equal(schema.resample(x, y, at), np.interp(at, x, y, left=np.nan, right=np.nan), equal_nan=True)

@@ -911,12 +911,14 @@ def sel_tests(ds: xr.Dataset, **keys) -> xr.Dataset:
     return ds.isel({TEST_DIM: np.flatnonzero(mask)})
 
 
-def resample(eps, values, axis) -> np.ndarray:
+def resample(eps, values, axis, *, left: float | None = np.nan, end_tol: float = 0.0) -> np.ndarray:
     """Linear interpolation of one curve onto ``axis`` (NaN samples ignored; NaN if < 2 remain).
 
-    The one resampling of a record onto a strain axis (:func:`to_grid`, :func:`triaxds.compare.resample`):
-    ``values`` [any units] given at the strains ``eps`` [1] (increasing where finite), interpolated
-    linearly at the strains ``axis`` [1]; NaN outside the range of the finite samples.
+    The one resampling of a record onto a strain axis (:func:`to_grid`, :func:`triaxds.compare.resample`,
+    the stress-dilatancy grid): ``values`` [any units] given at the strains ``eps`` [1] (increasing where
+    finite), interpolated linearly at the strains ``axis`` [1].  Beyond the last finite sample by more than
+    ``end_tol`` [1] the value is NaN (the record stopped there, e.g. a simulation that liquefied); before
+    the first it is ``left`` (NaN; ``None``: the first value, as :func:`numpy.interp`).
     """
     eps = np.asarray(eps, float)
     values = np.asarray(values, float)
@@ -924,7 +926,10 @@ def resample(eps, values, axis) -> np.ndarray:
     ok = np.isfinite(eps) & np.isfinite(values)
     if ok.sum() < 2:
         return np.full(axis.shape, np.nan)
-    return np.interp(axis, eps[ok], values[ok], left=np.nan, right=np.nan)
+    xp = eps[ok]
+    out = np.interp(axis, xp, values[ok], left=left)
+    out[axis > xp[-1] + end_tol] = np.nan
+    return out
 
 
 def to_grid(
