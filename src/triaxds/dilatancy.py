@@ -58,7 +58,8 @@ def plastic_dilatancy(eps_q, eps_v, p, q, *, moduli: Callable | None = None, win
     if eps_q.size < 5 or eps_q[-1] - eps_q[0] < 3 * window:
         return empty
     grid = np.arange(eps_q[0], eps_q[-1], GRID_STEP)
-    ev, pg, qg = (resample(eps_q, a, grid) for a in (eps_v, p, q))
+    # the grid lies within the record; held at its ends (as numpy.interp) should rounding put a point outside
+    ev, pg, qg = (resample(eps_q, a, grid, left=None, end_tol=np.inf) for a in (eps_v, p, q))
     n = round(window / GRID_STEP) | 1  # odd window length
     dev = savgol_filter(ev, n, 2, deriv=1, delta=GRID_STEP)
     deq = np.ones_like(grid)
