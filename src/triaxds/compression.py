@@ -35,13 +35,16 @@ value, e_N or e_ref <= 0, lambda < 0).  The result is a :class:`NCLFit`: a
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass
+from typing import Any
 
+import lmfit
 import numpy as np
 import xarray as xr
 
 from . import schema
-from .critical_state import _cu_label, _same_cu, fit_csl_arrays
+from .critical_state import _cu_label, _same_cu, fit_csl_arrays, known_error_options
 from .equations import P_AT, critical_void_ratio
 from .exceptions import Errors, FitError, SchemaError, check_errors
 from .fitting import (
@@ -135,8 +138,6 @@ def _compression_tests(ds: xr.Dataset) -> xr.Dataset:
 # fits
 # ---------------------------------------------------------------------------------------------
 def _model_log(p_ref: float):
-    import lmfit
-
     def ncl(s, e_N, lam):
         return ncl_void_ratio(s, e_N, lam, p_ref)
 
@@ -182,11 +183,7 @@ def fit_ncl_arrays(
     slope, intercept = np.polyfit(x, e, 1)
     model = _model_log(p_ref)
     params = model.make_params(e_N=float(intercept), lam=float(-slope))
-    kw = {}
-    if sigma_e is not None:
-        require(bool(np.all(np.asarray(sigma_e) > 0)), f"{label}: sigma_e must be positive")
-        kw = dict(weights=np.broadcast_to(1.0 / np.asarray(sigma_e, float), s.shape), scale_covar=False)
-    res = model.fit(e, params, s=s, **kw)
+    res = model.fit(e, params, s=s, **known_error_options(sigma_e, s.shape, label))
     check_covariance(res, label)
     return res
 
@@ -377,6 +374,7 @@ def fit_ncl(
         table.record(idx, res, s, pnames)
         reports[report_key(*key)] = res.fit_report()
     data = _ncl_variables(table, stress_of, form, dnames, dims, xi)
+    coords: dict[Hashable, Any]
     if by == "test":
         coords = {c: sub[c] for c in sub.coords if sub[c].dims == (schema.TEST_DIM,)}
     else:
@@ -471,6 +469,7 @@ def _ncl_attrs(form: str, by: str, p_ref, p_at, xi, lo: float, sigma_e) -> dict:
 
 
 __all__ = [
+    "GROUPINGS",
     "NCL_FORMS",
     "P_REF",
     "NCLFit",
