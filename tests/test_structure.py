@@ -261,10 +261,12 @@ def _complexities() -> dict[str, int]:
     """Radon's cyclomatic complexity of every function and method, by dotted name under ``triaxds``."""
     out = {}
 
-    def walk(blocks, prefix):
+    def walk(blocks, prefix, in_class=False):
         for b in blocks:
             if hasattr(b, "methods"):  # a class: its methods under its name
-                walk(b.methods, f"{prefix}{b.name}.")
+                walk(b.methods, f"{prefix}{b.name}.", in_class=True)
+                continue
+            if b.is_method and not in_class:  # radon lists methods beside their class too
                 continue
             out[prefix + b.name] = b.complexity
             walk(b.closures, f"{prefix}{b.name}.")

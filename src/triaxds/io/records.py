@@ -13,6 +13,16 @@ import numpy as np
 
 from ..exceptions import ReadError
 
+__all__ = [
+    "DEFAULT_SEATING_STRESS",
+    "DEFAULT_STRAIN_TOLERANCE",
+    "DEFAULT_STRESS_TOLERANCE",
+    "ON_REVERSAL",
+    "STRAIN_NOISE",
+    "first_loading",
+    "monotonic_strain",
+]
+
 #: largest step back of the axial strain [1] read as measurement noise (module docstring)
 DEFAULT_STRAIN_TOLERANCE = 1e-3
 STRAIN_NOISE = ("drop", "keep")
