@@ -25,11 +25,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
+import lmfit
 import numpy as np
 import xarray as xr
 
+from . import schema
 from .equations import GRADING_LAW_NAMES, GRADING_LAW_OF, P_AT, critical_void_ratio, grading_law
-from .exceptions import ModelError, TriaxdsError
+from .exceptions import ModelError, SchemaError, TriaxdsError
+from .fitting import fit_entry, stored_covariance, uncertainty_band
+from .results import as_dataset
 
 #: the forms of a CSL: Eq. 3 of one grading, or Eq. 3 with the grading law (Eq. 4)
 FORMS = ("power", "grading")
@@ -129,8 +133,6 @@ class CriticalStateLine:
     def to_dataset(self) -> xr.Dataset:
         """The CSL as a dataset of scalars with their CF attributes (those of the fit groups), which
         :meth:`from_fit` reads back."""
-        from . import schema
-
         spec = schema.group_variables("fit_csl" if self.form == "power" else "fit_grading_law")
         data = {
             n: ((), v, {k: spec[n][k] for k in ("units", "long_name") if spec.get(n, {}).get(k) is not None})
@@ -180,4 +182,63 @@ def _grading_entry(sub: xr.Dataset, Cu, who: str, error) -> xr.Dataset:
     return sub.isel(Cu=j)
 
 
-__all__ = ["FORMS", "VALUE_NAMES", "CriticalStateLine"]
+#: Eq. 4 as an lmfit model of the coefficient of uniformity ``cu`` (parameters ``a, b, c``)
+GRADING_LAW_MODEL = lmfit.Model(grading_law, independent_vars=["cu"])
+#: the ways :func:`grading_band` propagates the covariance
+BAND_METHODS = ("delta", "sample")
+
+
+def grading_band(law, which: str, cu, *, material: str, method: str = "delta", n_samples: int = 400, seed: int = 0):
+    """Fitted curve and 1-sigma band of Eq. 4 for ``which`` in ``{"e_ref", "lambda"}``, from the
+    covariance of (a, b, c) that the fit dataset stores (standard errors and correlation).
+
+    ``method="delta"`` (default): y +- sqrt(J C J^T), the linear propagation consistent with the reported
+    standard errors, by lmfit (:func:`triaxds.fitting.uncertainty_band`).  ``method="sample"``: the 15.9
+    and 84.1 percentiles of curves from ``n_samples`` parameter draws N(p, C); it shows the nonlinearity,
+    and is strongly skewed when c is poorly determined (draws with c < 0 grow without bound).
+
+    Where the stored covariance is not positive semi-definite (rounded correlations, a parameter at a
+    bound) the propagated variance can come out negative: the band is NaN there (not drawn), never the
+    square root of a negative number.
+
+    Parameters
+    ----------
+    law : :func:`~triaxds.critical_state.fit_grading_law` or :func:`~triaxds.critical_state.fit_csl_joint`
+        result (or its dataset)
+    which : ``"e_ref"`` or ``"lambda"``
+    cu : coefficients of uniformity [1]
+    material : which material of the fit
+    method : ``"delta"`` or ``"sample"``
+    n_samples, seed : for ``method="sample"``
+
+    Returns
+    -------
+    (curve, lower, upper) : arrays like ``cu`` [1]
+    """
+    ds = fit_entry(as_dataset(law), material)
+    if ds is None:
+        raise SchemaError(f"grading_band: material {material!r} not in the grading-law fit")
+    if method not in BAND_METHODS:
+        raise ValueError(f"method must be 'delta' or 'sample', got {method!r}")
+    names = GRADING_LAW_OF[which]
+    mu = np.array([float(ds[n]) for n in names])
+    cov = stored_covariance(ds, names)
+    cu = np.asarray(cu, float)
+    mid = grading_law(cu, *mu)
+    if method == "delta":
+        sd = uncertainty_band(GRADING_LAW_MODEL, dict(zip(("a", "b", "c"), mu)), cov, cu=cu)
+        return mid, mid - sd, mid + sd
+    lo, hi = _sampled_band(mu, cov, cu, n_samples, seed)
+    return mid, lo, hi
+
+
+def _sampled_band(mu: np.ndarray, cov: np.ndarray, cu: np.ndarray, n_samples: int, seed: int):
+    """The 15.9 and 84.1 percentiles of Eq. 4 at ``cu`` over ``n_samples`` draws of (a, b, c) from N(mu, cov)."""
+    rng = np.random.default_rng(seed)
+    draws = rng.multivariate_normal(mu, cov, size=n_samples, check_valid="ignore")
+    curves = grading_law(cu[None, :], draws[:, [0]], draws[:, [1]], draws[:, [2]])
+    lo, hi = np.percentile(curves, [15.87, 84.13], axis=0)
+    return lo, hi
+
+
+__all__ = ["BAND_METHODS", "FORMS", "GRADING_LAW_MODEL", "VALUE_NAMES", "CriticalStateLine", "grading_band"]

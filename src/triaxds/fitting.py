@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import re
 
+import lmfit
 import numpy as np
+import xarray as xr
+from scipy import stats
 
 from .exceptions import FitError
 
@@ -197,6 +200,95 @@ def xi_takes_the_line(bounded: dict, names, hint: str = "") -> None:
                 bounded[n][idx] = f"{n}: {why}"
 
 
+def fit_entry(ds: xr.Dataset, material: str) -> xr.Dataset | None:
+    """The entry of ``material`` in a fit dataset (on ``material``, or of one material), or None.
+
+    Parameters
+    ----------
+    ds : a fit dataset
+    material : the material's name
+
+    Returns
+    -------
+    xarray.Dataset or None
+        the dataset itself when it names no material, its row of ``material``, or None when the fit does
+        not hold that material
+    """
+    if "material" not in ds.variables:
+        return ds
+    mats = [str(x) for x in np.atleast_1d(ds["material"].values)]
+    if str(material) not in mats:
+        return None
+    return ds.isel(material=mats.index(str(material))) if "material" in ds.dims else ds
+
+
+def stored_covariance(ds: xr.Dataset, names) -> np.ndarray:
+    """Covariance matrix of the fitted parameters ``names`` as a fit dataset stores it.
+
+    A fit dataset keeps each parameter's standard error (``<name>_stderr``) and the correlation matrix on
+    ``(param, param_b)``; the covariance is ``corr * outer(stderr, stderr)``.  A NaN correlation (a fixed
+    parameter, or a pair lmfit did not report) counts as uncorrelated, and the diagonal is 1.
+
+    Parameters
+    ----------
+    ds : one entry of a fit dataset (no ``material`` dimension left)
+    names : the parameters, in the order of the rows of the result
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(len(names), len(names))`` covariance, in the squared units of the parameters
+    """
+    se = np.array([float(ds[n + "_stderr"]) for n in names])
+    stored = list(map(str, ds["param"].values))
+    idx = [stored.index(n) for n in names]
+    corr = np.asarray(ds["correlation"].values, float)[np.ix_(idx, idx)]
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return corr * np.outer(se, se)
+
+
+def uncertainty_band(
+    model: lmfit.Model, values: dict, covar: np.ndarray, *, n_sigma: float = 1.0, dscale: float = 1e-4, **independent
+) -> np.ndarray:
+    """Half-width of the ``n_sigma`` band of an lmfit model from stored parameter values and covariance.
+
+    The parameters and their covariance are put into an :class:`lmfit.model.ModelResult` (as a fit
+    read back from an archive has no live result) and :meth:`~lmfit.model.ModelResult.eval_uncertainty`
+    propagates them: ``sqrt(J C J^T)`` with the Jacobian ``J`` by lmfit's central differences.  The stored
+    standard errors already carry the fit's scaling (absolute errors, or rescaled by the reduced
+    chi-square), so the band is ``n_sigma`` standard errors, not a Student-t interval.  Where the stored
+    covariance is not positive semi-definite the propagated variance can be negative: the band is NaN there.
+
+    Parameters
+    ----------
+    model : the lmfit model whose parameters are ``values``' keys, in the order of ``covar``
+    values : ``{parameter: best value}``
+    covar : their covariance (:func:`stored_covariance`)
+    n_sigma : how many standard errors wide
+    dscale : step of the central differences, as a fraction of each standard error (lmfit's default
+        0.01 leaves a relative error of ~1e-4 where the model bends over a standard error)
+    **independent : the model's independent variables (e.g. ``cu=``)
+
+    Returns
+    -------
+    numpy.ndarray
+        half-width of the band at each point, in the model's units (NaN where it is not defined)
+    """
+    names = list(values)
+    params = model.make_params(**{n: float(v) for n, v in values.items()})
+    for k, n in enumerate(names):
+        params[n].stderr = float(np.sqrt(covar[k, k])) if covar[k, k] >= 0 else np.nan
+    result = lmfit.model.ModelResult(model, params)
+    # the state a fit leaves and eval_uncertainty reads; one degree of freedom and the probability whose
+    # Student-t quantile is n_sigma make its scale exactly n_sigma
+    result.covar, result.var_names, result.nvarys = np.asarray(covar, float), names, len(names)
+    result.ndata, result.redchi, result.userkws = len(names) + 1, np.nan, {}
+    prob = 2.0 * float(stats.t.cdf(n_sigma, 1)) - 1.0
+    with np.errstate(invalid="ignore"):  # a negative variance: NaN, by design
+        return np.asarray(result.eval_uncertainty(sigma=prob, dscale=dscale, **independent), float)
+
+
 class FitTable:
     """The arrays of a fit dataset on a grid of lines (``shape``), filled line by line.
 
@@ -263,6 +355,7 @@ __all__ = [
     "bound_reasons",
     "check_covariance",
     "correlation_coords",
+    "fit_entry",
     "fit_statistics",
     "format_value",
     "not_determined",
@@ -270,5 +363,7 @@ __all__ = [
     "parameters_on_bounds",
     "report_key",
     "require",
+    "stored_covariance",
+    "uncertainty_band",
     "xi_takes_the_line",
 ]

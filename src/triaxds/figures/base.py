@@ -19,6 +19,8 @@ from matplotlib.ticker import Locator
 
 from ..blocks import BLOCK_BYTES, block_bounds, iter_test_blocks, per_test  # noqa: F401  (their home: triaxds.blocks)
 from ..exceptions import SchemaError
+from ..fitting import fit_entry
+from ..results import as_dataset
 from ..schema import TEST_DIM
 
 #: resolution of the inline (Jupyter) rendering [dots per inch]
@@ -561,12 +563,4 @@ def select(ds, **keys):
 
 def fit_row(fit, material: str):
     """The parameters of ``material`` in a fit result (a FitResult or a dataset on ``material``), or None."""
-    from ..results import as_dataset as _as_dataset
-
-    ds = _as_dataset(fit)
-    if "material" not in ds.variables:
-        return ds
-    mats = [str(x) for x in np.atleast_1d(ds["material"].values)]
-    if str(material) not in mats:
-        return None
-    return ds.isel(material=mats.index(str(material))) if "material" in ds.dims else ds
+    return fit_entry(as_dataset(fit), material)

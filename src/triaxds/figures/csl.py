@@ -13,9 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..critical_state import csl_joint_model
+from ..csl import grading_band
 from ..equations import GRADING_LAW_NAMES, GRADING_LAW_OF, P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
-from ..results import as_dataset as _as_dataset
+from ..results import as_dataset
 from ..schema import TEST_DIM
 from .base import (
     MARKERS,
@@ -64,7 +65,7 @@ def _eq3_of(fit_csl, law, mat, cus):
     if fit_csl is not None:
         one = fit_row(fit_csl, mat)
         if one is not None and "Cu" in one.dims:
-            p_at = float(_as_dataset(fit_csl).attrs.get("p_at", P_AT))
+            p_at = float(as_dataset(fit_csl).attrs.get("p_at", P_AT))
             for c in np.asarray(one["Cu"].values, float):
                 s = one.sel(Cu=c)
                 er, la = float(s["e_ref"]), float(s["lambda"])
@@ -75,7 +76,7 @@ def _eq3_of(fit_csl, law, mat, cus):
     if law is not None:
         one = fit_row(law, mat)
         if one is not None:
-            p_at = float(_as_dataset(law).attrs.get("p_at", P_AT))
+            p_at = float(as_dataset(law).attrs.get("p_at", P_AT))
             xi = float(one["xi"]) if "xi" in one and np.isfinite(float(one["xi"])) else XI_PAPER
             for c in cus:
                 er = float(grading_law(c, *(float(one[n]) for n in GRADING_LAW_OF["e_ref"])))
@@ -120,7 +121,7 @@ def plot_csl(
     """
     from matplotlib.lines import Line2D
 
-    cs = _as_dataset(cs)
+    cs = as_dataset(cs)
     if TEST_DIM not in cs.dims or "p_cs" not in cs.variables:
         raise SchemaError("plot_csl: expected critical states (p_cs, q_cs, e_cs on test)")
     mat = pick_material(cs, material, "plot_csl")
@@ -203,52 +204,6 @@ def plot_csl(
     return root_figure(ax1)
 
 
-def grading_band(law, which: str, cu, *, material: str, method: str = "delta", n_samples: int = 400, seed: int = 0):
-    """Fitted curve and 1-sigma band of Eq. 4 for ``which`` in ``{"e_ref", "lambda"}``, from the
-    covariance of (a, b, c) (standard errors and correlation stored in the fit dataset).
-
-    ``method="delta"`` (default): y +- sqrt(J C J^T), J = (1, exp(-c Cu), -b Cu exp(-c Cu)), the linear
-    propagation consistent with the reported standard errors.  ``method="sample"``: the 15.9 and
-    84.1 percentiles of curves from ``n_samples`` parameter draws N(p, C); it shows the nonlinearity,
-    and is strongly skewed when c is poorly determined (draws with c < 0 grow without bound).
-
-    Where the stored covariance is not positive semi-definite (rounded correlations, a parameter at a
-    bound) the propagated variance can come out negative: the band is NaN there (not drawn), never the
-    square root of a negative number.
-
-    Returns
-    -------
-    (curve, lower, upper) : arrays like ``cu`` [1]
-    """
-    ds = fit_row(law, material)
-    if ds is None:
-        raise SchemaError(f"grading_band: material {material!r} not in the grading-law fit")
-    names = GRADING_LAW_OF[which]
-    mu = np.array([float(ds[n]) for n in names])
-    se = np.array([float(ds[n + "_stderr"]) for n in names])
-    # the one correlation layout of the fit groups: (param, param_b) over the parameters as named
-    idx = [list(map(str, ds["param"].values)).index(n) for n in names]
-    corr = np.asarray(ds["correlation"].values, float)[np.ix_(idx, idx)]
-    corr = np.where(np.isfinite(corr), corr, 0.0)
-    np.fill_diagonal(corr, 1.0)
-    cov = corr * np.outer(se, se)
-    cu = np.asarray(cu, float)
-    mid = grading_law(cu, *mu)
-    if method == "delta":
-        ex = np.exp(-mu[2] * cu)
-        J = np.stack([np.ones_like(cu), ex, -mu[1] * cu * ex], axis=-1)
-        var = np.einsum("ni,ij,nj->n", J, cov, J)
-        sd = np.sqrt(np.where(var >= 0, var, np.nan))
-        return mid, mid - sd, mid + sd
-    if method != "sample":
-        raise ValueError(f"method must be 'delta' or 'sample', got {method!r}")
-    rng = np.random.default_rng(seed)
-    draws = rng.multivariate_normal(mu, cov, size=n_samples, check_valid="ignore")
-    curves = grading_law(cu[None, :], draws[:, [0]], draws[:, [1]], draws[:, [2]])
-    lo, hi = np.percentile(curves, [15.87, 84.13], axis=0)
-    return mid, lo, hi
-
-
 def plot_grading_law(
     csl=None,
     law=None,
@@ -289,7 +244,7 @@ def plot_grading_law(
     given = [d for d in (csl, law, joint) if d is not None]
     if not given and truth is None:
         raise SchemaError("plot_grading_law: nothing to draw (give csl, law, joint or truth)")
-    mat = pick_material(_as_dataset(given[0]), material, "plot_grading_law") if given else (material or "")
+    mat = pick_material(as_dataset(given[0]), material, "plot_grading_law") if given else (material or "")
     cm = fit_row(csl, mat) if csl is not None else None
     cu_pts = np.asarray(cm["Cu"].values, float) if cm is not None and "Cu" in cm.dims else np.array([])
     top = cu_max or max(20.0, float(np.nanmax(cu_pts)) * 1.05 if cu_pts.size else 20.0)
@@ -385,7 +340,7 @@ def plot_csl_surface(joint, *, material: str, p=None, cus=(1.0, 2.0, 5.0, 10.0, 
     """
     from matplotlib import colormaps
 
-    jd = _as_dataset(joint)
+    jd = as_dataset(joint)
     p_at = float(jd.attrs.get("p_at", P_AT))
     j = fit_row(jd, material)
     if j is None:

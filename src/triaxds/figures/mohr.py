@@ -21,7 +21,7 @@ from ..blocks import PEAK_VARIABLES, peak_states
 from ..critical_state import fit_M
 from ..equations import friction_from_stress_ratio
 from ..exceptions import SchemaError
-from ..results import as_dataset as _as_dataset
+from ..results import as_dataset
 from ..schema import TEST_DIM
 from .base import (
     LINE_STYLES,
@@ -114,7 +114,7 @@ def plot_mohr_coulomb(
     ok = np.isfinite(peaks["p_peak"].values) & np.isfinite(peaks["q_peak"].values) & (peaks["q_peak"].values > 0)
     if not ok.any():
         raise SchemaError(f"plot_mohr_coulomb: no test of {mat!r} has a positive peak deviator stress")
-    csm = select(_as_dataset(cs), material=mat) if cs is not None else None
+    csm = select(as_dataset(cs), material=mat) if cs is not None else None
     if csm is not None and csm.sizes[TEST_DIM] == 0:
         csm = None
     p, q = np.asarray(peaks["p_peak"].values, float), np.asarray(peaks["q_peak"].values, float)

@@ -35,7 +35,7 @@ from ..compare import KEY_RTOL
 from ..critical_state import stress_ratio, void_ratio
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
-from ..results import as_dataset as _as_dataset
+from ..results import as_dataset
 from ..schema import TEST_DIM
 from .base import (
     Encoding,
@@ -236,7 +236,7 @@ def _eq3_sets(fit, coords: xr.Dataset) -> list[tuple[str, float, float, float, f
             )
             for m, c in pairs
         ]
-    ds = _as_dataset(fit)
+    ds = as_dataset(fit)
     p_at = float(ds.attrs.get("p_at", P_AT))
     mats = [str(x) for x in np.atleast_1d(ds["material"].values)]
     out = []
