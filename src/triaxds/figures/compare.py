@@ -178,6 +178,69 @@ def _subset(ds: xr.Dataset, material, drainage) -> xr.Dataset:
     return ds.isel({TEST_DIM: np.flatnonzero(m)})
 
 
+def _one_material(sets: list[xr.Dataset], material: str | None, who: str) -> str:
+    """``material``, or the only material of the tests."""
+    if material is not None:
+        return material
+    mats = sorted({str(m) for d in sets for m in np.asarray(d["material"].values).astype(str)})
+    if len(mats) != 1:
+        raise SchemaError(f"{who}: several materials {mats}; choose one with material=")
+    return mats[0]
+
+
+def _near_any(values, x: float) -> bool:
+    """Whether ``x`` equals one of ``values`` to :data:`KEY_RTOL`."""
+    return bool(np.isclose(np.atleast_1d(values).astype(float), x, rtol=KEY_RTOL).any())
+
+
+def _conditions_to_draw(sets: list[xr.Dataset], Cu, confinement) -> list:
+    """The conditions of the tests, sorted by (Cu, p'0, e0), kept to the requested gradings and confinements
+    (None: all), those whose e0 agree within :data:`E0_TOL` merged."""
+    conds = sorted({c for s in sets for c in conditions(s)}, key=lambda c: (c[0], c[1], np.nan_to_num(c[3], nan=-1.0)))
+    if Cu is not None:
+        conds = [c for c in conds if _near_any(Cu, c[0])]
+    if confinement is not None:
+        conds = [c for c in conds if _near_any(confinement, c[1])]
+    conds = _merge_e0(conds)
+    if not conds:
+        have = sorted({(c[0], c[1]) for s in sets for c in conditions(s)})
+        raise SchemaError(
+            f"plot_comparison: none of the requested gradings and confinements has data (have (Cu, p'0): {have})"
+        )
+    return conds
+
+
+def _condition_title(material: str, cond) -> str:
+    """``"hostun, Cu = 3, p'0 = 100 kPa, e0 = 0.800"``; an unknown grading or density is said, never NaN."""
+    cu, pc, _, e0 = cond
+    grading = f"Cu = {cu:g}, " if np.isfinite(cu) else "Cu unknown, "
+    density = f", e0 = {e0:.3f}" if np.isfinite(e0) else ""
+    return f"{material}, {grading}p'0 = {pc:g} kPa{density}"
+
+
+def _draw_condition(axq, axe, sets: list[xr.Dataset], cond, order: list[str], used: dict, head: str) -> None:
+    """One row: q-eps_a and e-log p' of every test of ``cond`` in every source, titled ``head``."""
+    qc, ec = [], []
+    for s in sets:
+        idx = matching(s, cond)
+        qc += _curves(s, idx, "q")
+        ec += _curves(s, idx, "e")
+    _draw(axq, qc, order, used)
+    _draw(axe, ec, order, used)
+    axq.set_title(head, fontsize=8.5)
+    axe.set_title(f"{head}: e-log p'", fontsize=8.5)
+    axq.set_xlabel(label("eps_a"), fontsize=9)
+    axq.set_ylabel(label("q"), fontsize=9)
+    axe.set_xlabel(label("p"), fontsize=9)
+    axe.set_ylabel(label("e"), fontsize=9)
+    if ec:
+        log_stress_axis(axe, *padded_log_range(np.concatenate([c[1] for c in ec]), 1.1))
+    else:
+        axe.text(0.5, 0.5, "no void ratio recorded", transform=axe.transAxes, ha="center", fontsize=8, color="0.4")
+    for ax in (axq, axe):
+        style_axes(ax)
+
+
 def plot_comparison(
     combined,
     *,
@@ -210,57 +273,16 @@ def plot_comparison(
     matplotlib.figure.Figure
     """
     sets = _as_list(combined)
-    mats = sorted({str(m) for d in sets for m in np.asarray(d["material"].values).astype(str)})
-    if material is None:
-        if len(mats) != 1:
-            raise SchemaError(f"plot_comparison: several materials {mats}; choose one with material=")
-        material = mats[0]
+    material = _one_material(sets, material, "plot_comparison")
     sets = [s for s in (_subset(d, material, drainage) for d in sets) if s.sizes[TEST_DIM]]
     if not sets:
         raise SchemaError(f"plot_comparison: no {drainage} tests of material {material!r}")
-    conds = list(dict.fromkeys(c for s in sets for c in conditions(s)))
-    conds = sorted(set(conds), key=lambda c: (c[0], c[1], np.nan_to_num(c[3], nan=-1.0)))
-    if Cu is not None:
-        conds = [c for c in conds if np.isclose(np.atleast_1d(Cu).astype(float), c[0], rtol=KEY_RTOL).any()]
-    if confinement is not None:
-        conds = [c for c in conds if np.isclose(np.atleast_1d(confinement).astype(float), c[1], rtol=KEY_RTOL).any()]
-    conds = _merge_e0(conds)
-    if not conds:
-        have = sorted({(c[0], c[1]) for s in sets for c in conditions(s)})
-        raise SchemaError(
-            f"plot_comparison: none of the requested gradings and confinements has data (have (Cu, p'0): {have})"
-        )
+    conds = _conditions_to_draw(sets, Cu, confinement)
     order = _sources(sets)
     fig, axes = grid_figure(fig, nrows=len(conds), ncols=2, panel=(3.6, 2.1), top=0.75, right=0.3, hgap=0.85)
     used: dict = {}
     for r, cond in enumerate(conds):
-        axq, axe = axes[r]
-        cu, pc, _, e0 = cond
-        qc, ec = [], []
-        for s in sets:
-            idx = matching(s, cond)
-            qc += _curves(s, idx, "q")
-            ec += _curves(s, idx, "e")
-        _draw(axq, qc, order, used)
-        _draw(axe, ec, order, used)
-        head = (
-            f"{material}, "
-            + (f"Cu = {cu:g}, " if np.isfinite(cu) else "Cu unknown, ")
-            + f"p'0 = {pc:g} kPa"
-            + (f", e0 = {e0:.3f}" if np.isfinite(e0) else "")
-        )
-        axq.set_title(head, fontsize=8.5)
-        axe.set_title(f"{head}: e-log p'", fontsize=8.5)
-        axq.set_xlabel(label("eps_a"), fontsize=9)
-        axq.set_ylabel(label("q"), fontsize=9)
-        axe.set_xlabel(label("p"), fontsize=9)
-        axe.set_ylabel(label("e"), fontsize=9)
-        if ec:
-            log_stress_axis(axe, *padded_log_range(np.concatenate([c[1] for c in ec]), 1.1))
-        else:
-            axe.text(0.5, 0.5, "no void ratio recorded", transform=axe.transAxes, ha="center", fontsize=8, color="0.4")
-        for ax in (axq, axe):
-            style_axes(ax)
+        _draw_condition(*axes[r], sets, cond, order, used, _condition_title(material, cond))
     root = root_figure(axes[0, 0])
     _top_legend(fig, used, title)
     if path is not None:

@@ -14,8 +14,12 @@ radial stress also the largest q; for an undrained test the point where the path
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import xarray as xr
+from matplotlib.collections import LineCollection
+from matplotlib.lines import Line2D
 
 from ..blocks import PEAK_VARIABLES, peak_states
 from ..critical_state import fit_M
@@ -53,8 +57,6 @@ def _angle_text(phi, se) -> str:
 
 
 def _circles(ax, p, q, colours, styles, *, ls_override=None, lw=1.0, alpha=0.85):
-    from matplotlib.collections import LineCollection
-
     theta = np.linspace(0.0, np.pi, 61)
     segs, cols, lss = [], [], []
     for pi, qi, c, s in zip(p, q, colours, styles):
@@ -72,6 +74,143 @@ def _circles(ax, p, q, colours, styles, *, ls_override=None, lw=1.0, alpha=0.85)
         lc.set_label("_circles")
         ax.add_collection(lc, autolim=True)
     return len(segs)
+
+
+@dataclass(frozen=True)
+class _CriticalCircles:
+    """The critical states of one material as circles: p_cs, q_cs [kPa], at critical state, finite and
+    positive."""
+
+    states: xr.Dataset
+    p: np.ndarray
+    q: np.ndarray
+    at: np.ndarray
+    fin: np.ndarray
+
+
+def _peaks_of(data, material: str | None):
+    """``(material, its peak states, p_peak, q_peak [kPa], mask of the positive finite peaks)``."""
+    peaks = data if "p_peak" in getattr(data, "variables", {}) else peak_states(data)
+    mat = pick_material(peaks, material, "plot_mohr_coulomb")
+    peaks = select(peaks, material=mat)
+    p, q = np.asarray(peaks["p_peak"].values, float), np.asarray(peaks["q_peak"].values, float)
+    ok = np.isfinite(p) & np.isfinite(q) & (q > 0)
+    if not ok.any():
+        raise SchemaError(f"plot_mohr_coulomb: no test of {mat!r} has a positive peak deviator stress")
+    return mat, peaks, p, q, ok
+
+
+def _critical_circles(cs, mat: str) -> _CriticalCircles | None:
+    """The critical states of ``mat`` in ``cs`` (None without any)."""
+    if cs is None:
+        return None
+    csm = select(as_dataset(cs), material=mat)
+    if csm.sizes[TEST_DIM] == 0:
+        return None
+    at = (
+        np.asarray(csm["at_critical_state"].values).astype(bool)
+        if "at_critical_state" in csm
+        else np.ones(csm.sizes[TEST_DIM], bool)
+    )
+    pc, qc = np.asarray(csm["p_cs"].values, float), np.asarray(csm["q_cs"].values, float)
+    fin = np.isfinite(pc) & np.isfinite(qc) & (qc > 0) & (pc > 0)
+    return _CriticalCircles(csm, pc, qc, at, fin)
+
+
+def _stress_extent(p, q, ok, crit: _CriticalCircles | None) -> tuple[float, float]:
+    """(largest sigma'_1, largest radius q/2) [kPa] of the circles drawn."""
+    smax, tmax = float(np.nanmax(p[ok] + 2 * q[ok] / 3)), float(np.nanmax(q[ok] / 2))
+    if crit is not None and crit.fin.any():
+        pc, qc = crit.p[crit.fin], crit.q[crit.fin]
+        smax = max(smax, float(np.max(pc + 2 * qc / 3)))
+        tmax = max(tmax, float(np.max(qc / 2)))
+    return smax, tmax
+
+
+def _figure_height(smax: float, tmax: float, enc: Encoding) -> float:
+    """Height [inches] of a new figure 6.6 wide: equal scales (circles stay circles) make it follow the
+    data's aspect, plus the rows of the legend below."""
+    aspect = 1.2 * tmax / (1.05 * smax)
+    rows = -(-(len(enc.handles()[0]) + 5) // 3) + (enc.title() or "").count("\n") + 1
+    return min(9.0, 5.6 * aspect + 1.0 + 0.17 * rows)
+
+
+def _draw_critical_circles(ax, crit: _CriticalCircles, enc: Encoding) -> None:
+    """Dashed circles at critical state in the tests' colours; dotted grey ones of tests not at it."""
+    at = crit.at
+    cols = enc.colours(crit.states) if enc.color_by in crit.states.variables else ["0.3"] * crit.p.size
+    _circles(
+        ax, crit.p[at], crit.q[at], [c for c, a in zip(cols, at) if a], [0] * int(at.sum()), ls_override="--", lw=0.9
+    )
+    if (~at).any():
+        n = int((~at).sum())
+        _circles(ax, crit.p[~at], crit.q[~at], ["0.55"] * n, [0] * n, ls_override=":", lw=0.8)
+
+
+def _critical_friction(fit_m, mat: str, crit: _CriticalCircles | None) -> tuple[float, float] | None:
+    """(phi'_cs, its standard error) [deg]: from ``fit_m``, else fitted to the circles at critical state;
+    None when neither gives one."""
+    if fit_m is not None:
+        one = fit_row(fit_m, mat)
+        if one is None:
+            return None
+        phi = float(one["phi_cs"]) if "phi_cs" in one else float(friction_from_stress_ratio(float(one["M"])))
+        return phi, float(one["phi_cs_stderr"]) if "phi_cs_stderr" in one else np.nan
+    if crit is not None and (crit.at & crit.fin).any():
+        use = crit.at & crit.fin
+        _, _, phi, se = _friction(crit.p[use], crit.q[use])
+        return phi, se
+    return None
+
+
+def _draw_envelope(ax, smax: float, phi: float, ls: str, text: str) -> tuple[Line2D, str]:
+    """tau = sigma' tan(phi') [phi' in deg] up to 1.05 ``smax``; its legend entry."""
+    sig = np.array([0.0, 1.05 * smax])
+    ax.plot(sig, sig * np.tan(np.radians(phi)), color="black", lw=1.2, ls=ls, zorder=5)
+    return Line2D([], [], color="black", lw=1.2, ls=ls), text
+
+
+def _circle_notes(crit: _CriticalCircles | None) -> list:
+    """Legend entries telling the circles at peak from those at critical state."""
+    if crit is None:
+        return []
+    out = [
+        (Line2D([], [], color="0.3", lw=1.0), "circles at peak"),
+        (Line2D([], [], color="0.3", lw=0.9, ls="--"), "circles at critical state"),
+    ]
+    if (~crit.at).any():
+        out.append((Line2D([], [], color="0.55", lw=0.8, ls=":"), f"not at critical state ({int((~crit.at).sum())})"))
+    return out
+
+
+def _label_mohr_axes(ax, smax: float, tmax: float, mat: str) -> None:
+    """Equal scales from the origin to the circles drawn, labels with units and the title."""
+    ax.set_xlim(0, 1.05 * smax)
+    ax.set_ylim(0, 1.2 * tmax)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(label("sigma"))
+    ax.set_ylabel(label("tau"))
+    ax.set_title(f"{mat}: Mohr-Coulomb envelopes (c' = 0)", fontsize=9)
+    style_axes(ax)
+
+
+def _mohr_legend(fig, ax, enc: Encoding, extra: list, below: bool) -> None:
+    """The legend: under the axes (a figure-level legend the layout makes room for, on a figure of its
+    own) or beside them."""
+    if not below:
+        enc.legend(ax, extra=extra)
+        return
+    hs, ls = enc.handles()
+    fig.legend(
+        hs + [h for h, _ in extra],
+        ls + [t for _, t in extra],
+        loc="outside lower center",
+        ncols=3,
+        fontsize=7,
+        title=enc.title(),
+        title_fontsize=7,
+        frameon=False,
+    )
 
 
 def plot_mohr_coulomb(
@@ -106,88 +245,25 @@ def plot_mohr_coulomb(
     matplotlib.figure.Figure
         Axes: normal effective stress sigma' [kPa], shear stress tau [kPa], equal scales.
     """
-    from matplotlib.lines import Line2D
-
-    peaks = data if "p_peak" in getattr(data, "variables", {}) else peak_states(data)
-    mat = pick_material(peaks, material, "plot_mohr_coulomb")
-    peaks = select(peaks, material=mat)
-    ok = np.isfinite(peaks["p_peak"].values) & np.isfinite(peaks["q_peak"].values) & (peaks["q_peak"].values > 0)
-    if not ok.any():
-        raise SchemaError(f"plot_mohr_coulomb: no test of {mat!r} has a positive peak deviator stress")
-    csm = select(as_dataset(cs), material=mat) if cs is not None else None
-    if csm is not None and csm.sizes[TEST_DIM] == 0:
-        csm = None
-    p, q = np.asarray(peaks["p_peak"].values, float), np.asarray(peaks["q_peak"].values, float)
-    smax, tmax = float(np.nanmax(p[ok] + 2 * q[ok] / 3)), float(np.nanmax(q[ok] / 2))
-    if csm is not None:
-        at = (
-            np.asarray(csm["at_critical_state"].values).astype(bool)
-            if "at_critical_state" in csm
-            else np.ones(csm.sizes[TEST_DIM], bool)
-        )
-        pc, qc = np.asarray(csm["p_cs"].values, float), np.asarray(csm["q_cs"].values, float)
-        fin = np.isfinite(pc) & np.isfinite(qc) & (qc > 0) & (pc > 0)
-        if fin.any():
-            smax = max(smax, float(np.max(pc[fin] + 2 * qc[fin] / 3)))
-            tmax = max(tmax, float(np.max(qc[fin] / 2)))
-    # equal scales on both axes (circles stay circles): the figure's height follows the data's aspect
-    aspect = 1.2 * tmax / (1.05 * smax)
-    enc = Encoding(peaks, color_by, None if csm is not None else style_by)
-    # equal scales (circles stay circles): the figure's height follows the data's aspect, plus the legend below
+    mat, peaks, p, q, ok = _peaks_of(data, material)
+    crit = _critical_circles(cs, mat)
+    smax, tmax = _stress_extent(p, q, ok, crit)
+    # the line style tells peak from critical state when both are drawn
+    enc = Encoding(peaks, color_by, None if crit is not None else style_by)
     own = ax is None
-    rows = -(-(len(enc.handles()[0]) + 5) // 3) + (enc.title() or "").count("\n") + 1
-    fig, ax = axes_for(ax, figsize=(6.6, min(9.0, 5.6 * aspect + 1.0 + 0.17 * rows)), layout="compressed")
-    _circles(ax, p, q, enc.colours(peaks), enc.styles(peaks), ls_override="-" if csm is not None else None)
-    extra = []
+    fig, ax = axes_for(ax, figsize=(6.6, _figure_height(smax, tmax, enc)), layout="compressed")
+    _circles(ax, p, q, enc.colours(peaks), enc.styles(peaks), ls_override="-" if crit is not None else None)
+    if crit is not None:
+        _draw_critical_circles(ax, crit, enc)
     _, _, phi_p, phi_p_se = _friction(p[ok], q[ok])
-    if csm is not None:
-        cols = enc.colours(csm) if enc.color_by in csm.variables else ["0.3"] * pc.size
-        _circles(ax, pc[at], qc[at], [c for c, a in zip(cols, at) if a], [0] * int(at.sum()), ls_override="--", lw=0.9)
-        if (~at).any():
-            _circles(ax, pc[~at], qc[~at], ["0.55"] * int((~at).sum()), [0] * int((~at).sum()), ls_override=":", lw=0.8)
-    sig = np.array([0.0, 1.05 * smax])
-    ax.plot(sig, sig * np.tan(np.radians(phi_p)), color="black", lw=1.2, zorder=5)
-    extra.append((Line2D([], [], color="black", lw=1.2), f"peak: φ'p = {_angle_text(phi_p, phi_p_se)}"))
-    phi_c = phi_c_se = None
-    if fit_m is not None:
-        one = fit_row(fit_m, mat)
-        if one is not None:
-            phi_c = float(one["phi_cs"]) if "phi_cs" in one else float(friction_from_stress_ratio(float(one["M"])))
-            phi_c_se = float(one["phi_cs_stderr"]) if "phi_cs_stderr" in one else np.nan
-    elif csm is not None and (at & fin).any():
-        _, _, phi_c, phi_c_se = _friction(pc[at & fin], qc[at & fin])
+    extra = [_draw_envelope(ax, smax, phi_p, "-", f"peak: φ'p = {_angle_text(phi_p, phi_p_se)}")]
+    phi_c = _critical_friction(fit_m, mat, crit)
     if phi_c is not None:
-        ax.plot(sig, sig * np.tan(np.radians(phi_c)), color="black", lw=1.2, ls="--", zorder=5)
-        extra.append(
-            (Line2D([], [], color="black", lw=1.2, ls="--"), f"critical state: φ'cs = {_angle_text(phi_c, phi_c_se)}")
-        )
-    if csm is not None:
-        extra.append((Line2D([], [], color="0.3", lw=1.0), "circles at peak"))
-        extra.append((Line2D([], [], color="0.3", lw=0.9, ls="--"), "circles at critical state"))
-        if (~at).any():
-            extra.append((Line2D([], [], color="0.55", lw=0.8, ls=":"), f"not at critical state ({int((~at).sum())})"))
-    ax.set_xlim(0, 1.05 * smax)
-    ax.set_ylim(0, 1.2 * tmax)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel(label("sigma"))
-    ax.set_ylabel(label("tau"))
-    ax.set_title(f"{mat}: Mohr-Coulomb envelopes (c' = 0)", fontsize=9)
-    style_axes(ax)
+        extra.append(_draw_envelope(ax, smax, phi_c[0], "--", f"critical state: φ'cs = {_angle_text(*phi_c)}"))
+    extra += _circle_notes(crit)
+    _label_mohr_axes(ax, smax, tmax, mat)
     if legend:
-        if own:  # a figure-level legend under the axes, which the layout makes room for
-            hs, ls = enc.handles()
-            fig.legend(
-                hs + [h for h, _ in extra],
-                ls + [t for _, t in extra],
-                loc="outside lower center",
-                ncols=3,
-                fontsize=7,
-                title=enc.title(),
-                title_fontsize=7,
-                frameon=False,
-            )
-        else:
-            enc.legend(ax, extra=extra)
+        _mohr_legend(fig, ax, enc, extra, below=own)
     return fig
 
 
