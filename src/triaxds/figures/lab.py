@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import xarray as xr
+from matplotlib import rcParams
 
 from ..exceptions import SchemaError
 from ..schema import TEST_DIM
@@ -45,6 +46,68 @@ def _partner(data: xr.Dataset, i: int, pred: xr.Dataset) -> int | None:
     return None
 
 
+def _curve(ds: xr.Dataset, i: int, xv: str, yv: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The finite points of test ``i``'s ``yv`` against ``xv`` (strains in %), and the mask of those samples."""
+    x = np.asarray(ds[xv].values[i], float) * (100 if xv in _PERCENT else 1)
+    y = np.asarray(ds[yv].values[i], float) * (100 if yv in _PERCENT else 1)
+    ok = np.isfinite(x) & np.isfinite(y)
+    return x[ok], y[ok], ok
+
+
+def _test_label(data: xr.Dataset, i: int, nrmse: dict | None, roles: dict | None) -> str:
+    """Legend text of test ``i``: its id (and role), p'0 and e0, and its NRMSE text when given."""
+    tid = str(data["test_id"].values[i])
+    text = f"{tid}" + (f" ({roles[tid]})" if roles and tid in roles else "")
+    text += f"\np'0 = {float(data['confinement'].values[i]):g} kPa, e0 = {float(data['e0'].values[i]):.3g}"
+    if nrmse and tid in nrmse:
+        text += f"\n{nrmse[tid]}"
+    return text
+
+
+def _draw_measured(ax, data: xr.Dataset, i: int, panel: tuple[str, str], col, text: str | None) -> None:
+    """Test ``i`` as open markers, at most ~60 per curve."""
+    x, y, _ = _curve(data, i, *panel)
+    step = max(1, int(x.size // 60))
+    ax.plot(x[::step], y[::step], ls="none", marker="o", ms=3.5, mfc="none", color=col, label=text)
+
+
+def _draw_predicted(ax, prediction: xr.Dataset, j: int, panel: tuple[str, str], col, reach: float) -> None:
+    """Prediction ``j`` as a line; a cross where it stopped short of the measured axial strain ``reach``."""
+    x, y, ok = _curve(prediction, j, *panel)
+    if not x.size:
+        return
+    ax.plot(x, y, "-", color=col, lw=1.5)
+    end = float(np.max(prediction["eps_a"].values[j][ok]))
+    if end < 0.99 * reach:  # stopped early: mark where
+        ax.plot(x[-1], y[-1], "x", color=col, ms=9, mew=2)
+
+
+def _draw_test(row, data: xr.Dataset, i: int, prediction: xr.Dataset | None, drn: str, col, text: str) -> None:
+    """Test ``i`` (and its prediction, when paired) on each panel of its drainage's row."""
+    j = _partner(data, i, prediction) if prediction is not None else None
+    for c, panel in enumerate(_PANELS[drn]):
+        ax = row[c]
+        if panel[0] in data and panel[1] in data:
+            _draw_measured(ax, data, i, panel, col, text if c == 0 else None)
+        if j is not None and panel[0] in prediction and panel[1] in prediction:
+            _draw_predicted(ax, prediction, j, panel, col, float(np.nanmax(data["eps_a"].values[i])))
+        ax.set_xlabel(_LABEL[panel[0]])
+        ax.set_ylabel(_LABEL[panel[1]])
+        ax.grid(alpha=0.3)
+
+
+def _finish_row(row, drn: str) -> None:
+    """Title and legend of a drainage's row; dilation upwards on the drained eps_v panel, as labs plot it."""
+    row[0].set_title(f"{drn} tests: markers data, lines prediction", fontsize=10, loc="left")
+    handles, labels = row[0].get_legend_handles_labels()
+    row[2].legend(
+        handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(1.03, 1.0), borderaxespad=0.0, labelspacing=1.0
+    )
+    if drn == "drained":
+        row[1].invert_yaxis()
+        row[1].set_ylabel("volumetric strain eps_v [%] (dilation up)")
+
+
 def plot_lab_curves(
     data: xr.Dataset,
     prediction: xr.Dataset | None = None,
@@ -70,8 +133,6 @@ def plot_lab_curves(
     -------
     matplotlib.figure.Figure (one row per drainage present, three panels each)
     """
-    from matplotlib import rcParams
-
     if TEST_DIM not in data.dims or data.sizes[TEST_DIM] == 0:
         raise SchemaError("plot_lab_curves: no tests to plot")
     drainages = [d for d in ("drained", "undrained") if d in set(str(x) for x in data["drainage"].values)]
@@ -80,57 +141,9 @@ def plot_lab_curves(
     for r, drn in enumerate(drainages):
         idx = [i for i in range(data.sizes[TEST_DIM]) if str(data["drainage"].values[i]) == drn]
         for n, i in enumerate(idx):
-            col = colours[n % len(colours)]
-            tid = str(data["test_id"].values[i])
-            label = f"{tid}" + (f" ({roles[tid]})" if roles and tid in roles else "")
-            label += f"\np'0 = {float(data['confinement'].values[i]):g} kPa, e0 = {float(data['e0'].values[i]):.3g}"
-            if nrmse and tid in nrmse:
-                label += f"\n{nrmse[tid]}"
-            j = _partner(data, i, prediction) if prediction is not None else None
-            for c, (xv, yv) in enumerate(_PANELS[drn]):
-                ax = axes[r, c]
-                if xv in data and yv in data:
-                    x = np.asarray(data[xv].values[i], float) * (100 if xv in _PERCENT else 1)
-                    y = np.asarray(data[yv].values[i], float) * (100 if yv in _PERCENT else 1)
-                    ok = np.isfinite(x) & np.isfinite(y)
-                    step = max(1, int(ok.sum() // 60))  # at most ~60 markers per curve
-                    ax.plot(
-                        x[ok][::step],
-                        y[ok][::step],
-                        ls="none",
-                        marker="o",
-                        ms=3.5,
-                        mfc="none",
-                        color=col,
-                        label=label if c == 0 else None,
-                    )
-                if j is not None and xv in prediction and yv in prediction:
-                    x = np.asarray(prediction[xv].values[j], float) * (100 if xv in _PERCENT else 1)
-                    y = np.asarray(prediction[yv].values[j], float) * (100 if yv in _PERCENT else 1)
-                    ok = np.isfinite(x) & np.isfinite(y)
-                    if ok.any():
-                        ax.plot(x[ok], y[ok], "-", color=col, lw=1.5)
-                        end = float(np.max(prediction["eps_a"].values[j][ok]))
-                        reach = float(np.nanmax(data["eps_a"].values[i]))
-                        if end < 0.99 * reach:  # stopped early: mark where
-                            ax.plot(x[ok][-1], y[ok][-1], "x", color=col, ms=9, mew=2)
-                ax.set_xlabel(_LABEL[xv])
-                ax.set_ylabel(_LABEL[yv])
-                ax.grid(alpha=0.3)
-        axes[r, 0].set_title(f"{drn} tests: markers data, lines prediction", fontsize=10, loc="left")
-        handles, labels = axes[r, 0].get_legend_handles_labels()
-        axes[r, 2].legend(
-            handles,
-            labels,
-            fontsize=8,
-            loc="upper left",
-            bbox_to_anchor=(1.03, 1.0),
-            borderaxespad=0.0,
-            labelspacing=1.0,
-        )
-        if drn == "drained":
-            axes[r, 1].invert_yaxis()  # dilation upwards, as labs plot it
-            axes[r, 1].set_ylabel("volumetric strain eps_v [%] (dilation up)")
+            text = _test_label(data, i, nrmse, roles)
+            _draw_test(axes[r], data, i, prediction, drn, colours[n % len(colours)], text)
+        _finish_row(axes[r], drn)
     if title:
         fig.suptitle(title, fontsize=11)
     root = root_figure(axes[0, 0])
