@@ -275,6 +275,44 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v)
 
 
+#: the keys a colour is chosen from, in order of preference
+_COLOUR_KEYS = ("Cu", "confinement", "e0")
+
+
+def _colour_key(color_by: str, keys: list[str], distinct: dict[str, list]) -> str:
+    """The colour key: ``color_by`` (checked), or for ``"auto"`` the first of :data:`_COLOUR_KEYS` that varies;
+    a key whose values are all unknown (e.g. Cu NaN) gives way to the next one that has values."""
+    if color_by == "auto":
+        varying = (k for k in _COLOUR_KEYS if k in keys and len(distinct[k]) > 1)
+        color_by = next(varying, "Cu" if "Cu" in keys else keys[0])
+    if color_by not in distinct:
+        raise SchemaError(f"figure colour key '{color_by}' is not a test coordinate (have {keys})")
+    if not distinct[color_by]:  # else one colour
+        color_by = next((k for k in _COLOUR_KEYS if k in keys and distinct[k]), color_by)
+    return color_by
+
+
+def _auto_style_key(color_by: str, keys: list[str], distinct: dict[str, list]) -> str | None:
+    """Drainage when it is mixed, else confinement when it is not the colour and has 2 to 4 values, else None."""
+    if "drainage" in keys and len(distinct["drainage"]) > 1 and color_by != "drainage":
+        return "drainage"
+    if "confinement" in keys and color_by != "confinement" and 1 < len(distinct["confinement"]) <= len(LINE_STYLES):
+        return "confinement"
+    return None
+
+
+def _style_key(style_by: str | None, color_by: str, keys: list[str], distinct: dict[str, list]) -> str | None:
+    """The line-style (marker) key: ``style_by`` (checked), :func:`_auto_style_key` for ``"auto"``; None when
+    it has more values than markers (it is then named in the legend title instead)."""
+    if style_by == "auto":
+        style_by = _auto_style_key(color_by, keys, distinct)
+    if style_by is None:
+        return None
+    if style_by not in distinct:
+        raise SchemaError(f"figure style key '{style_by}' is not a test coordinate (have {keys})")
+    return None if len(distinct[style_by]) > len(MARKERS) else style_by
+
+
 class Encoding:
     """How the tests of a figure are told apart: colour by one key (legend or colour bar) and line style
     or marker by a second (legend); any other key that varies is named in the legend title.
@@ -294,29 +332,8 @@ class Encoding:
         keys = [k for k in ("Cu", "confinement", "drainage", "e0") if k in ds.variables]
         vals = {k: _values(ds, k) for k in keys}
         distinct = {k: self._distinct(v) for k, v in vals.items()}
-        if color_by == "auto":
-            color_by = next(
-                (k for k in ("Cu", "confinement", "e0") if k in keys and len(distinct[k]) > 1),
-                "Cu" if "Cu" in keys else keys[0],
-            )
-        if color_by not in vals:
-            raise SchemaError(f"figure colour key '{color_by}' is not a test coordinate (have {keys})")
-        if not distinct[color_by]:  # all unknown (e.g. Cu NaN): the next key that has values, else one colour
-            color_by = next((k for k in ("Cu", "confinement", "e0") if k in keys and distinct[k]), color_by)
-        if style_by == "auto":
-            style_by = None
-            if "drainage" in keys and len(distinct["drainage"]) > 1 and color_by != "drainage":
-                style_by = "drainage"
-            elif (
-                "confinement" in keys
-                and color_by != "confinement"
-                and 1 < len(distinct["confinement"]) <= len(LINE_STYLES)
-            ):
-                style_by = "confinement"
-        if style_by is not None and style_by not in vals:
-            raise SchemaError(f"figure style key '{style_by}' is not a test coordinate (have {keys})")
-        if style_by is not None and len(distinct[style_by]) > len(MARKERS):
-            style_by = None  # too many to tell apart by line style: named in the legend title instead
+        color_by = _colour_key(color_by, keys, distinct)
+        style_by = _style_key(style_by, color_by, keys, distinct)
         self.n = ds.sizes[TEST_DIM]
         self.color_by, self.style_by = color_by, style_by
         self.color_values = distinct[color_by]
