@@ -111,29 +111,22 @@ def _kind_from_attr(value: str) -> str | None:
     return None
 
 
+def _path_parts(path: str) -> list[str]:
+    """The lower-case names of a group path (``"/Fits/CSL"`` -> ``["fits", "csl"]``)."""
+    return [p.lower() for p in str(path).split("/") if p]
+
+
+#: the path patterns of :data:`KIND_PATHS` as lower-case parts (``<name>``: any one name)
+_KIND_PATTERNS = {k: _path_parts(p) for k, p in KIND_PATHS.items()}
+
+
 def _kind_from_path(path: str) -> str | None:
-    parts = [p for p in path.strip("/").split("/") if p]
-    if not parts:
-        return None
-    top = parts[0].lower()
-    if top == "tests" and len(parts) == 1:
-        return "tests"
-    if top == "simulations" and len(parts) == 2:
-        return "simulation"
-    if top == "critical_state" and len(parts) == 1:
-        return "critical_state"
-    if top == "fits" and len(parts) == 2:
-        return {
-            "m": "fit_M",
-            "csl": "fit_csl",
-            "grading_law": "fit_grading_law",
-            "csl_joint": "fit_csl_joint",
-            "csl_comparison": "fit_csl_comparison",
-        }.get(parts[1].lower())
-    if top == "calibration" and len(parts) == 2:
-        return "calibration"
-    if top == "comparison" and len(parts) == 1:
-        return "comparison"
+    """The kind whose expected path (:data:`KIND_PATHS`, from the group registry) ``path`` is, in any case;
+    None for any other path."""
+    parts = _path_parts(path)
+    for kind, pattern in _KIND_PATTERNS.items():
+        if len(pattern) == len(parts) and all(a in (b, "<name>") for a, b in zip(pattern, parts)):
+            return kind
     return None
 
 
