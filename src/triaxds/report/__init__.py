@@ -21,8 +21,11 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from .._version import __version__
 from ..exceptions import ArchiveError, ReadError, TriaxdsError
+from ..io.archive import unreadable_groups
 from ..io.atomic import refuse_input_as_output
+from ..provenance import stale_groups
 from .blocks import FIG_DPI, OPEN_ROWS, Figures, fmt
 from .discover import GROUP_KINDS, KIND_PATHS, KIND_TITLES, discover_groups, is_archive, open_source, summarise_tests
 from .render import md_escape, write_html, write_markdown
@@ -107,41 +110,77 @@ def build_report(
             tree.close()
 
 
-def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
-    from .._version import __version__
-
-    groups = discover_groups(tree)
+def _require_archive(tree, groups: dict, archive_path: Path | None) -> None:
+    """Refuse a tree that holds no group the report knows and no triaxds schema attribute."""
     if not is_archive(tree, groups):
         where = f"{archive_path}: " if archive_path else ""
         raise ArchiveError(
             f"{where}not a triaxds archive (no /tests, /simulations, /critical_state, /fits, "
             "/calibration or /comparison group and no triaxds schema attribute)"
         )
-    if title is None:
-        title = str(
-            tree.attrs.get("title") or (f"triaxds report: {archive_path.name}" if archive_path else "triaxds report")
-        )
-    name = archive_path.name if archive_path else "(in-memory tree)"
-    summaries = {p: summarise_tests(ds) for p, ds in groups["tests"] + groups["simulation"] if "test" in ds.dims}
+
+
+def _report_title(tree, archive_path: Path | None) -> str:
+    """The default title: the archive's ``title`` attribute, else one naming the file."""
+    return str(
+        tree.attrs.get("title") or (f"triaxds report: {archive_path.name}" if archive_path else "triaxds report")
+    )
+
+
+def _absent_lines(tree, groups: dict) -> list[str]:
+    """The inventory's lines on what is not in the report: each kind without a group (at the path it is
+    expected at), and each group that cannot be read."""
     absent = [
         f"No {KIND_TITLES[k]} ({KIND_PATHS[k]} absent): that part of the report is left out."
         for k in GROUP_KINDS
         if not groups[k]
     ]
-    figures = Figures()
-    from ..io.archive import unreadable_groups
-    from ..provenance import stale_groups
+    return absent + [f"Left out: {g} cannot be read ({why})." for g, why in unreadable_groups(tree).items()]
 
-    absent += [f"Left out: {g} cannot be read ({why})." for g, why in unreadable_groups(tree).items()]
-    sections = [inventory_section(groups, summaries, figures, absent, stale_groups(tree))]
-    for s in (
+
+def _content_sections(groups: dict, summaries: dict, figures: Figures) -> list:
+    """The sections of the groups present, in the report's order (a kind without groups: no section)."""
+    made = (
         critical_state_section(groups, summaries, figures),
         fits_section(groups, figures),
         calibration_section(groups),
         comparison_section(groups, summaries, figures),
-    ):
-        if s is not None:
-            sections.append(s)
+    )
+    return [s for s in made if s is not None]
+
+
+def _n_tests(groups: dict, summaries: dict, kind: str) -> int:
+    """How many tests the groups of ``kind`` (tests or simulation) hold."""
+    return sum(summaries[p].coords.sizes["test"] for p, _ in groups[kind] if p in summaries)
+
+
+def _summary_rows(groups: dict, summaries: dict, figures: Figures) -> list[tuple[str, int]]:
+    """The report's headline counts: materials, tests, critical states, fits, parameter sets, figures."""
+    mats = list(dict.fromkeys(m for s in summaries.values() for m in materials(s.coords) if m))
+    summary = [
+        ("materials", len(mats)),
+        ("tests", _n_tests(groups, summaries, "tests")),
+        ("simulated tests", _n_tests(groups, summaries, "simulation")),
+        ("critical states", sum(ds.sizes.get("test", 0) for _, ds in groups["critical_state"])),
+        ("fits", sum(len(groups[k]) for k in ("fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint"))),
+        ("parameter sets", len(groups["calibration"])),
+        ("figures", len(figures.items)),
+    ]
+    if figures.failures:
+        summary.append(("figures failed", len(figures.failures)))
+    return summary
+
+
+def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
+    """Discover the groups, make the sections and the summary, warn of failed figures, and write."""
+    groups = discover_groups(tree)
+    _require_archive(tree, groups, archive_path)
+    if title is None:
+        title = _report_title(tree, archive_path)
+    summaries = {p: summarise_tests(ds) for p, ds in groups["tests"] + groups["simulation"] if "test" in ds.dims}
+    figures = Figures()
+    sections = [inventory_section(groups, summaries, figures, _absent_lines(tree, groups), stale_groups(tree))]
+    sections += _content_sections(groups, summaries, figures)
     settings = {
         "format": format,
         "title": title,
@@ -150,20 +189,7 @@ def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
         "panels per figure": MAX_PANELS,
     }
     sections.append(provenance_section(tree, archive_path, in_paths, settings))
-    mats = list(dict.fromkeys(m for s in summaries.values() for m in materials(s.coords) if m))
-    n_tests = sum(summaries[p].coords.sizes["test"] for p, _ in groups["tests"] if p in summaries)
-    n_sim = sum(summaries[p].coords.sizes["test"] for p, _ in groups["simulation"] if p in summaries)
-    summary = [
-        ("materials", len(mats)),
-        ("tests", n_tests),
-        ("simulated tests", n_sim),
-        ("critical states", sum(ds.sizes.get("test", 0) for _, ds in groups["critical_state"])),
-        ("fits", sum(len(groups[k]) for k in ("fit_M", "fit_csl", "fit_grading_law", "fit_csl_joint"))),
-        ("parameter sets", len(groups["calibration"])),
-        ("figures", len(figures.items)),
-    ]
-    if figures.failures:
-        summary.append(("figures failed", len(figures.failures)))
+    summary = _summary_rows(groups, summaries, figures)
     for f in figures.failures:
         warnings.warn(
             f"report: figure '{f['caption']}' ({f['function']}) failed: {f['error']}", FigureWarning, stacklevel=3
@@ -173,7 +199,7 @@ def _build(tree, archive_path, out: Path, format: str, title, in_paths) -> Path:
         sections=sections,
         summary=summary,
         version=__version__,
-        archive_name=name,
+        archive_name=archive_path.name if archive_path else "(in-memory tree)",
         created=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
     )
     if format == "html":

@@ -18,6 +18,7 @@ import xarray as xr
 from .. import schema
 from ..blocks import iter_test_blocks, peak_states, per_test
 from ..exceptions import ArchiveError
+from ..io.archive import open_archive
 
 #: kinds of archive groups the report knows, in the order of the report
 GROUP_KINDS = (
@@ -71,8 +72,6 @@ def open_source(archive_or_tree):
         raise ArchiveError(f"{path}: archive not found")
     if not path.is_file():
         raise ArchiveError(f"{path}: not a file")
-    from ..io.archive import open_archive
-
     # lazy: the samples stay on disk in storage chunks of whole records and are read block by block; each
     # block of a tests group is validated against the schema as it is read
     # a group that cannot be decoded is left out and named in the report (unreadable_groups)
