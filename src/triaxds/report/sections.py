@@ -38,9 +38,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import xarray as xr
 
+from .._version import __version__
+from ..compare import ranked_table
 from ..equations import GRADING_LAW_NAMES
+from ..exceptions import TriaxdsError
 from ..figures.base import Encoding
 from ..figures.compare import conditions, plot_comparison, plot_comparison_panels, spread
 from ..figures.csl import plot_csl, plot_grading_law
@@ -742,77 +746,116 @@ def _routes_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
     return blocks
 
 
+#: the fit groups of the fits section, in order, with the title of their tables
+FIT_KINDS = (
+    ("fit_M", "Critical stress ratio M (q = M p′)"),
+    ("fit_csl", "Critical-state lines, Eq. 3: e_c = e_ref − λ (p′/p_at)^ξ"),
+    ("fit_grading_law", "Grading law, Eq. 4 (two-stage): e_ref, λ = a + b exp(−c Cu)"),
+    ("fit_csl_joint", "Grading law, Eq. 4 (joint fit of all critical states)"),
+)
+
+
+def _difference(va: float | None, vb: float | None) -> float:
+    """``vb - va``, NaN when either is missing."""
+    return (vb - va) if va is not None and vb is not None else float("nan")
+
+
+def _routes_rows(law: xr.Dataset, joint: xr.Dataset) -> list[list]:
+    """Rows (material, parameter, two-stage, joint, difference) of the Eq. 4 parameters both fits hold."""
+    names = [n for n in GRADING_LAW_NAMES if n in law and n in joint]
+    rows = []
+    for mat in dict.fromkeys(materials(law) + materials(joint)):
+        a, b = _fit_rows(law, mat), _fit_rows(joint, mat)
+        if a is None or b is None:
+            continue
+        for n in names:
+            va, vb = _scalar(a, n), _scalar(b, n)
+            rows.append(
+                [
+                    mat,
+                    n,
+                    value_cell(va, _scalar(a, f"{n}_stderr")),
+                    value_cell(vb, _scalar(b, f"{n}_stderr")),
+                    _difference(va, vb),
+                ]
+            )
+    return rows
+
+
+def _routes_side_by_side(law: xr.Dataset, joint: xr.Dataset) -> list[dict]:
+    """Both routes of Eq. 4 in one table (when no stored comparison says it)."""
+    rows = _routes_rows(law, joint)
+    if not rows:
+        return []
+    return [
+        heading("Two-stage vs joint fit of Eq. 4", anchor="fit-compare"),
+        table(
+            ["material", "parameter", "two-stage", "joint", "joint − two-stage"],
+            rows,
+            "Eq. 4 parameters by both routes",
+        ),
+    ]
+
+
+def _has_gradings(fit_csl: xr.Dataset | None, mat: str) -> bool:
+    """Whether the Eq. 3 fit of ``mat`` has a finite grading to put on a Cu axis."""
+    one = _fit_rows(fit_csl, mat)
+    return (
+        one is not None
+        and "Cu" in one.dims
+        and one.sizes.get("Cu", 0) > 0
+        and np.isfinite(np.asarray(one["Cu"].values, float)).any()
+    )
+
+
+def _grading_law_figure(figures: Figures, mat: str, fits: dict, shown: dict) -> list[dict]:
+    """The grading-law figure of ``mat`` (its heading and figure), from the determined values ``shown`` of
+    the fits that hold ``mat``; nothing when no fit does."""
+    has_cu = _has_gradings(fits["csl"], mat)
+    law = shown["law"] if _fit_rows(fits["law"], mat) is not None else None
+    joint = shown["joint"] if _fit_rows(fits["joint"], mat) is not None else None
+    if not has_cu and law is None and joint is None:
+        return []
+    caption = (
+        f"{mat}: e_ref and λ against Cu, Eq. 3 per grading (error bars: 1 standard error) and the Eq. 4 curves".strip()
+    )
+    return [
+        heading(f"Material {mat}" if mat else "Grading law", anchor=f"fitfig-{slug(mat)}"),
+        figures.draw(
+            "grading law",
+            mat,
+            caption,
+            plot_grading_law,
+            shown["csl"] if has_cu else None,
+            law,
+            material=mat,
+            joint=joint,
+        ),
+    ]
+
+
 def fits_section(groups, figures: Figures) -> dict | None:
     """Fits of M, Eq. 3 and Eq. 4 (tables), both routes of Eq. 4 side by side, the grading-law figures."""
-    kinds = [
-        ("fit_M", "Critical stress ratio M (q = M p′)"),
-        ("fit_csl", "Critical-state lines, Eq. 3: e_c = e_ref − λ (p′/p_at)^ξ"),
-        ("fit_grading_law", "Grading law, Eq. 4 (two-stage): e_ref, λ = a + b exp(−c Cu)"),
-        ("fit_csl_joint", "Grading law, Eq. 4 (joint fit of all critical states)"),
-    ]
-    if not any(groups[k] for k, _ in kinds) and not groups["fit_csl_comparison"]:
+    if not any(groups[k] for k, _ in FIT_KINDS) and not groups["fit_csl_comparison"]:
         return None
     blocks = []
-    for kind, title in kinds:
+    for kind, title in FIT_KINDS:
         for path, ds in groups[kind]:
             blocks.extend(fit_blocks(title, path, ds, anchor=f"fit-{slug(path)}"))
     for path, ds in groups["fit_csl_comparison"]:
         blocks.extend(_routes_blocks(path, ds))
-    law, joint, fit_csl = _first(groups, "fit_grading_law"), _first(groups, "fit_csl_joint"), _first(groups, "fit_csl")
-    shown = {"csl": determined_only(fit_csl), "law": determined_only(law), "joint": determined_only(joint)}
-    if law is not None and joint is not None and not groups["fit_csl_comparison"]:
-        names = [n for n in GRADING_LAW_NAMES if n in law and n in joint]
-        rows = []
-        for mat in dict.fromkeys(materials(law) + materials(joint)):
-            a, b = _fit_rows(law, mat), _fit_rows(joint, mat)
-            if a is None or b is None:
-                continue
-            for n in names:
-                va, vb = _scalar(a, n), _scalar(b, n)
-                rows.append(
-                    [
-                        mat,
-                        n,
-                        value_cell(va, _scalar(a, f"{n}_stderr")),
-                        value_cell(vb, _scalar(b, f"{n}_stderr")),
-                        (vb - va) if va is not None and vb is not None else float("nan"),
-                    ]
-                )
-        if rows:
-            blocks.append(heading("Two-stage vs joint fit of Eq. 4", anchor="fit-compare"))
-            blocks.append(
-                table(
-                    ["material", "parameter", "two-stage", "joint", "joint − two-stage"],
-                    rows,
-                    "Eq. 4 parameters by both routes",
-                )
-            )
-    if fit_csl is not None or law is not None or joint is not None:
-        mats = list(dict.fromkeys(m for d in (fit_csl, law, joint) if d is not None for m in materials(d)))
-        for mat in mats:
-            one = _fit_rows(fit_csl, mat)
-            has_cu = (
-                one is not None
-                and "Cu" in one.dims
-                and one.sizes.get("Cu", 0) > 0
-                and np.isfinite(np.asarray(one["Cu"].values, float)).any()
-            )
-            if not has_cu and _fit_rows(law, mat) is None and _fit_rows(joint, mat) is None:
-                continue
-            blocks.append(heading(f"Material {mat}" if mat else "Grading law", anchor=f"fitfig-{slug(mat)}"))
-            blocks.append(
-                figures.draw(
-                    "grading law",
-                    mat,
-                    f"{mat}: e_ref and λ against Cu, Eq. 3 per grading "
-                    "(error bars: 1 standard error) and the Eq. 4 curves".strip(),
-                    plot_grading_law,
-                    shown["csl"] if has_cu else None,
-                    shown["law"] if _fit_rows(law, mat) is not None else None,
-                    material=mat,
-                    joint=shown["joint"] if _fit_rows(joint, mat) is not None else None,
-                )
-            )
+    fits = {
+        "csl": _first(groups, "fit_csl"),
+        "law": _first(groups, "fit_grading_law"),
+        "joint": _first(groups, "fit_csl_joint"),
+    }
+    if fits["law"] is not None and fits["joint"] is not None and not groups["fit_csl_comparison"]:
+        blocks.extend(_routes_side_by_side(fits["law"], fits["joint"]))
+    # the figures draw only what the data determine
+    shown = {k: determined_only(d) for k, d in fits.items()}
+    present = [d for d in fits.values() if d is not None]
+    for mat in dict.fromkeys(m for d in present for m in materials(d)):
+        blocks.extend(_grading_law_figure(figures, mat, fits, shown))
     return dict(id="fits", title="Fits: M, Eq. 3 and Eq. 4", blocks=blocks)
 
 
@@ -933,9 +976,6 @@ def condition_pages(conds: list) -> list[tuple[list, str]]:
 
 def _ranked(cmp: xr.Dataset):
     """Ranked candidates (:func:`triaxds.compare.ranked_table`) as a DataFrame, or None for a foreign layout."""
-    from ..compare import ranked_table
-    from ..exceptions import TriaxdsError
-
     try:
         return ranked_table(cmp)
     except (TriaxdsError, KeyError, ValueError):  # a foreign comparison layout: the generic tables still show it
@@ -965,8 +1005,6 @@ def comparison_table_blocks(path: str, cmp: xr.Dataset) -> list[dict]:
 
 def _ranking_blocks(cmp: xr.Dataset) -> list[dict]:
     """The ranked candidates, overall and per material (none where a material cannot be ranked)."""
-    import pandas as pd
-
     mats = materials(cmp)
     frames = []
     for mat in [""] if len(mats) == 1 else [""] + mats:
@@ -1041,58 +1079,85 @@ def _comparison_notes(cmp: xr.Dataset) -> list[dict]:
     return blocks
 
 
+def _with_samples(sets) -> list[tuple[str, xr.Dataset]]:
+    """The (path, dataset) of the tests groups that hold samples (test x step)."""
+    return [(p, ds) for p, ds in sets if TEST_DIM in ds.dims and ds.sizes.get("step", 0)]
+
+
+def _tests_of(sets, mat: str) -> list[xr.Dataset]:
+    """The tests of ``mat`` in each of the groups ``sets`` that has any."""
+    return [d for d in (sel_material(ds, mat) for _, ds in sets) if d.sizes[TEST_DIM]]
+
+
+def _sorted_conditions(sets: list[xr.Dataset]) -> list:
+    """The conditions (Cu, p'0, drainage, e0) of the tests, sorted (an unknown e0 first)."""
+    return sorted(
+        {c for d in sets for c in conditions(d)}, key=lambda c: (c[0], c[1], c[2], np.nan_to_num(c[3], nan=-1.0))
+    )
+
+
+def _fig21_figures(figures: Figures, mat: str, tests: list[xr.Dataset], drains: list[str], srcs: str) -> list[dict]:
+    """The paper's Fig. 21 layout per drainage: every test of each condition."""
+    return [
+        figures.draw(
+            f"data vs models, {dr}",
+            mat,
+            f"{mat}, {dr}: q–ε_a and e–log p′ per grading, confinement and e0; every test of {srcs}",
+            plot_comparison,
+            tests,
+            material=mat,
+            drainage=dr,
+        )
+        for dr in drains
+    ]
+
+
+def _small_multiples(figures: Figures, mat: str, tests: list[xr.Dataset], conds: list, srcs: str) -> list[dict]:
+    """Pages of one panel per condition, of q–ε_a and (when a void ratio or ε_v is recorded) e–log p′."""
+    has_volume = any(v in d.variables for d in tests for v in ("e", "eps_v"))
+    whats = [("q", "q–ε_a")] + ([("e", "e–log p′")] if has_volume else [])
+    return [
+        figures.draw(
+            f"data vs models, {label}",
+            mat,
+            f"{mat}: {label}, every test of each condition shown, {srcs}{note}",
+            plot_comparison_panels,
+            tests,
+            what=what,
+            conds=shown,
+        )
+        for what, label in whats
+        for shown, note in condition_pages(conds)
+    ]
+
+
+def _material_comparison(figures: Figures, mat: str, refs, sim_sets) -> list[dict]:
+    """The data-vs-models figures of one material (none without a simulation of it): the Fig. 21 layout
+    when every drainage has few conditions, else small multiples."""
+    ref_m, sim_m = _tests_of(refs, mat), _tests_of(sim_sets, mat)
+    if not sim_m:
+        return []
+    # the conditions of the data, or of the simulations when there are no data
+    conds = _sorted_conditions(ref_m or sim_m)
+    tests = ref_m + sim_m
+    srcs = fmt_list(str(s) for d in tests for s in _str(d, "source"))
+    blocks = [heading(f"Material {mat}" if mat else "Data vs models", anchor=f"cmp-{slug(mat)}")]
+    drains = list(dict.fromkeys(c[2] for c in conds))
+    if all(sum(c[2] == dr for c in conds) <= FIG21_MAX_ROWS for dr in drains):
+        return blocks + _fig21_figures(figures, mat, tests, drains, srcs)
+    return blocks + _small_multiples(figures, mat, tests, conds, srcs)
+
+
 def comparison_section(groups, summaries, figures: Figures) -> dict | None:
     """Data vs models per material: the Fig. 21 layout for small programmes, small multiples for large ones."""
-    sims = groups["simulation"]
-    if not groups["comparison"] and not sims:
+    if not groups["comparison"] and not groups["simulation"]:
         return None
     blocks = []
-    refs = [(p, ds) for p, ds in groups["tests"] if TEST_DIM in ds.dims and ds.sizes.get("step", 0)]
-    sim_sets = [(p, ds) for p, ds in sims if TEST_DIM in ds.dims and ds.sizes.get("step", 0)]
+    refs, sim_sets = _with_samples(groups["tests"]), _with_samples(groups["simulation"])
     if sim_sets:
-        mats = list(dict.fromkeys(m for p, _ in refs + sim_sets for m in materials(summaries[p].coords)))
+        mats = dict.fromkeys(m for p, _ in refs + sim_sets for m in materials(summaries[p].coords))
         for mat in mats:
-            ref_m = [d for d in (sel_material(ds, mat) for _, ds in refs) if d.sizes[TEST_DIM]]
-            sim_m = [d for d in (sel_material(ds, mat) for _, ds in sim_sets) if d.sizes[TEST_DIM]]
-            if not sim_m:
-                continue
-            base = ref_m or sim_m
-            conds = sorted(
-                set(c for d in base for c in conditions(d)),
-                key=lambda c: (c[0], c[1], c[2], np.nan_to_num(c[3], nan=-1.0)),
-            )
-            srcs = fmt_list(str(s) for d in ref_m + sim_m for s in _str(d, "source"))
-            blocks.append(heading(f"Material {mat}" if mat else "Data vs models", anchor=f"cmp-{slug(mat)}"))
-            drains = list(dict.fromkeys(c[2] for c in conds))
-            if all(sum(c[2] == dr for c in conds) <= FIG21_MAX_ROWS for dr in drains):
-                for dr in drains:  # few conditions: the paper's Fig. 21 layout, every test of each condition
-                    blocks.append(
-                        figures.draw(
-                            f"data vs models, {dr}",
-                            mat,
-                            f"{mat}, {dr}: q–ε_a and e–log p′ per grading, confinement and e0; every test of {srcs}",
-                            plot_comparison,
-                            ref_m + sim_m,
-                            material=mat,
-                            drainage=dr,
-                        )
-                    )
-                continue
-            for what, label in (("q", "q–ε_a"), ("e", "e–log p′")):
-                if what == "e" and not any(v in d.variables for d in ref_m + sim_m for v in ("e", "eps_v")):
-                    continue
-                for shown, note in condition_pages(conds):
-                    blocks.append(
-                        figures.draw(
-                            f"data vs models, {label}",
-                            mat,
-                            f"{mat}: {label}, every test of each condition shown, {srcs}{note}",
-                            plot_comparison_panels,
-                            ref_m + sim_m,
-                            what=what,
-                            conds=shown,
-                        )
-                    )
+            blocks.extend(_material_comparison(figures, mat, refs, sim_sets))
     for path, cmp in groups["comparison"]:
         blocks.append(heading("Comparison metrics", anchor=f"cmpt-{slug(path)}"))
         blocks.extend(comparison_table_blocks(path, cmp))
@@ -1116,8 +1181,6 @@ def sha256(path: Path) -> str:
 
 def provenance_section(tree, archive_path, inputs, settings) -> dict:
     """Versions, settings, input files with checksums, the archive's attributes and history."""
-    from .._version import __version__
-
     blocks = []
     rows = [
         ["triaxds version", __version__],
