@@ -357,80 +357,65 @@ def _doc(fn):
     return fn
 
 
-@_doc
-def plot_deviator_stress(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Deviator stress q [kPa] against axial strain eps_a [%] of every test.
-
-    Parameters
-    ----------"""
-    return _single(
-        "q-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_deviator_stress"
-    )
-
-
-@_doc
-def plot_volumetric_strain(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Volumetric strain eps_v [%] (compression positive) against axial strain eps_a [%] of the drained tests.
-
-    Parameters
-    ----------"""
-    return _single(
-        "eps_v-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_volumetric_strain"
-    )
-
-
-@_doc
-def plot_pore_pressure(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Excess pore pressure u [kPa] against axial strain eps_a [%] of the undrained tests.
-
-    Parameters
-    ----------"""
-    return _single("u-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_pore_pressure")
-
-
-@_doc
-def plot_mean_stress(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Mean effective stress p' [kPa] against axial strain eps_a [%] of the undrained tests.
-
-    Parameters
-    ----------"""
-    return _single("p-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_mean_stress")
-
-
-@_doc
-def plot_stress_ratio(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Stress ratio eta = q/p' [-] against axial strain eps_a [%], with the critical stress ratio M.
-
-    Parameters
-    ----------
+_M_PARAMETERS = """
     fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
     M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single(
-        "eta-eps_a",
-        ds,
-        ax=ax,
-        color_by=color_by,
-        style_by=style_by,
-        legend=legend,
-        fit_m=fit_m,
-        M=M,
-        what="plot_stress_ratio",
-    )
 
 
-@_doc
-def plot_stress_path(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Effective stress paths q [kPa] against p' [kPa], with the critical-state line q = M p'.
+def _curve_plot(kind: str, name: str, doc: str):
+    """The single-plot function ``name`` of the curves of panel ``kind`` (:data:`PANELS`), documented ``doc``."""
 
-    Drained paths with constant radial stress rise with slope 3; undrained paths bend towards the CSL.
+    def plot(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
+        return _single(kind, ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what=name)
 
-    Parameters
-    ----------
-    fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
-    M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single(
-        "q-p", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M, what="plot_stress_path"
-    )
+    plot.__name__ = plot.__qualname__ = name
+    plot.__doc__ = doc + "\n\n    Parameters\n    ----------"
+    return _doc(plot)
+
+
+def _m_plot(kind: str, name: str, doc: str):
+    """The single-plot function ``name`` of panel ``kind`` with the critical stress ratio M (from ``fit_m`` or
+    ``M``), documented ``doc``."""
+
+    def plot(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
+        return _single(
+            kind, ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M, what=name
+        )
+
+    plot.__name__ = plot.__qualname__ = name
+    plot.__doc__ = doc + "\n\n    Parameters\n    ----------" + _M_PARAMETERS
+    return _doc(plot)
+
+
+plot_deviator_stress = _curve_plot(
+    "q-eps_a", "plot_deviator_stress", "Deviator stress q [kPa] against axial strain eps_a [%] of every test."
+)
+plot_volumetric_strain = _curve_plot(
+    "eps_v-eps_a",
+    "plot_volumetric_strain",
+    "Volumetric strain eps_v [%] (compression positive) against axial strain eps_a [%] of the drained tests.",
+)
+plot_pore_pressure = _curve_plot(
+    "u-eps_a",
+    "plot_pore_pressure",
+    "Excess pore pressure u [kPa] against axial strain eps_a [%] of the undrained tests.",
+)
+plot_mean_stress = _curve_plot(
+    "p-eps_a",
+    "plot_mean_stress",
+    "Mean effective stress p' [kPa] against axial strain eps_a [%] of the undrained tests.",
+)
+plot_stress_ratio = _m_plot(
+    "eta-eps_a",
+    "plot_stress_ratio",
+    "Stress ratio eta = q/p' [-] against axial strain eps_a [%], with the critical stress ratio M.",
+)
+plot_stress_path = _m_plot(
+    "q-p",
+    "plot_stress_path",
+    "Effective stress paths q [kPa] against p' [kPa], with the critical-state line q = M p'.\n\n"
+    "    Drained paths with constant radial stress rise with slope 3; undrained paths bend towards the CSL.",
+)
 
 
 @_doc
