@@ -12,12 +12,19 @@ from __future__ import annotations
 import io
 import itertools
 import math
+from typing import Any, Literal
 
 import numpy as np
+from matplotlib import colormaps, rcParams
+from matplotlib.cm import ScalarMappable
+from matplotlib.collections import LineCollection
+from matplotlib.colors import ListedColormap, LogNorm, Normalize
 from matplotlib.figure import Figure
-from matplotlib.ticker import Locator
+from matplotlib.font_manager import FontProperties
+from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter, Locator, LogLocator, NullFormatter
 
-from ..blocks import BLOCK_BYTES, block_bounds, iter_test_blocks, per_test  # noqa: F401  (their home: triaxds.blocks)
+from ..blocks import BLOCK_BYTES, block_bounds, iter_test_blocks, per_test  # their home: triaxds.blocks
 from ..exceptions import SchemaError
 from ..fitting import fit_entry
 from ..results import as_dataset
@@ -63,7 +70,13 @@ class TriaxFigure(Figure):
 
 
 def new_figure(
-    fig=None, *, nrows: int = 1, ncols: int = 1, figsize=(4.8, 3.6), layout: str = "constrained", **subplot_kw
+    fig=None,
+    *,
+    nrows: int = 1,
+    ncols: int = 1,
+    figsize=(4.8, 3.6),
+    layout: Literal["constrained", "compressed"] = "constrained",
+    **subplot_kw,
 ):
     """``(figure, 2-D array of axes)``: new axes on ``fig`` (a Figure or SubFigure) or on a new figure
     (``layout``: ``"constrained"``, or ``"compressed"`` for axes of a fixed aspect)."""
@@ -116,7 +129,7 @@ def grid_figure(
     return fig, axes
 
 
-def axes_for(ax=None, *, figsize=(4.8, 3.6), layout: str = "constrained"):
+def axes_for(ax=None, *, figsize=(4.8, 3.6), layout: Literal["constrained", "compressed"] = "constrained"):
     """``(figure, axes)``: the given axes and its figure, or a new figure with one axes."""
     if ax is not None:
         return root_figure(ax), ax
@@ -209,21 +222,23 @@ def log_ticks(lo: float, hi: float, length_px: float = 300.0, font_px: float = 1
 class ReadableLogLocator(Locator):
     """Major ticks of a logarithmic stress axis chosen at draw time for the axis' length (:func:`log_ticks`)."""
 
+    def _drawn_axis(self) -> Any:
+        """The axis ticked: matplotlib types ``Locator.axis`` as a union with its dummy axis and None, but a
+        locator set on an axes' x or y axis is called with that XAxis or YAxis."""
+        return self.axis
+
     def __call__(self):
-        lo, hi = sorted(self.axis.get_view_interval())
+        lo, hi = sorted(self._drawn_axis().get_view_interval())
         return self.tick_values(lo, hi)
 
     def tick_values(self, vmin, vmax):
         lo, hi = sorted((vmin, vmax))
-        axes = self.axis.axes
-        length = axes.bbox.width if self.axis.axis_name == "x" else axes.bbox.height
-        size = self.axis.get_tick_params().get("labelsize")
+        axis = self._drawn_axis()
+        axes = axis.axes
+        length = axes.bbox.width if axis.axis_name == "x" else axes.bbox.height
+        size = axis.get_tick_params().get("labelsize")
         if size is None:
-            from matplotlib import rcParams
-
-            size = rcParams[f"{self.axis.axis_name}tick.labelsize"]
-        from matplotlib.font_manager import FontProperties
-
+            size = rcParams["xtick.labelsize" if axis.axis_name == "x" else "ytick.labelsize"]
         size_pt = FontProperties(size=size).get_size_in_points()
         font_px = size_pt * root_figure(axes).dpi / 72.0
         return log_ticks(lo, hi, max(float(length), 1.0), font_px)
@@ -237,8 +252,6 @@ def log_stress_axis(ax, lo: float, hi: float, axis: str = "x") -> None:
     than a decade (200, 300, 400 ... collide), or falls back to linear ticks when fewer than two 1-2-5
     values are in view.
     """
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
-
     if not (np.isfinite(lo) and np.isfinite(hi) and lo > 0 and hi > lo):
         return
     a = ax.xaxis if axis == "x" else ax.yaxis
@@ -362,9 +375,6 @@ class Encoding:
         return f"{k}: {', '.join(values)}"
 
     def _setup_colours(self):
-        from matplotlib import colormaps
-        from matplotlib.colors import LogNorm, Normalize
-
         self.cmap = colormaps["viridis"]
         vals = self.color_values
         if not vals:
@@ -392,7 +402,7 @@ class Encoding:
 
     def colour_of_value(self, v):
         """Colour of a value of the colour key."""
-        if self.continuous:
+        if self.continuous and self.norm is not None:  # a continuous key always has its norm
             return self.cmap(0.88 * float(self.norm(v)))
         return self._discrete.get(self._key(v), (0.12, 0.12, 0.12, 1.0) if not self._discrete else (0.5, 0.5, 0.5, 1.0))
 
@@ -415,8 +425,6 @@ class Encoding:
 
     def handles(self, kind: str = "line"):
         """Legend handles and labels: the colour entries (when discrete) then the style entries."""
-        from matplotlib.lines import Line2D
-
         hs, ls = [], []
         if not self.continuous and len(self.color_values) > 1:
             for v in self.color_values:
@@ -456,8 +464,6 @@ class Encoding:
             ls.append(lab)
         fig = ax.get_figure()
         if self.continuous:
-            from matplotlib.cm import ScalarMappable
-
             sm = ScalarMappable(norm=self.norm, cmap=self._trimmed_cmap())
             fig.colorbar(sm, ax=ax, label=label(self.color_by), pad=0.02, fraction=0.05)
         if not hs and not self.title():
@@ -473,8 +479,6 @@ class Encoding:
         return leg
 
     def _trimmed_cmap(self):
-        from matplotlib.colors import ListedColormap
-
         return ListedColormap(self.cmap(np.linspace(0.0, 0.88, 256)))
 
 
@@ -528,8 +532,6 @@ def thin_rows(x: np.ndarray, y: np.ndarray, n: int = MAX_VERTICES) -> list[tuple
 
 def add_curves(ax, curves, colours, styles, *, lw: float = 1.0, alpha: float = 0.9, zorder: float = 2.0) -> int:
     """Add curves ``[(x, y), ...]`` as one LineCollection per line style; returns how many were drawn."""
-    from matplotlib.collections import LineCollection
-
     n = 0
     for s in sorted(set(styles)):
         idx = [i for i, st in enumerate(styles) if st == s and len(curves[i][0]) >= 1]
@@ -581,3 +583,40 @@ def select(ds, **keys):
 def fit_row(fit, material: str):
     """The parameters of ``material`` in a fit result (a FitResult or a dataset on ``material``), or None."""
     return fit_entry(as_dataset(fit), material)
+
+
+__all__ = [
+    "BLOCK_BYTES",
+    "INLINE_DPI",
+    "LINE_STYLES",
+    "MARKERS",
+    "MAX_LEGEND_COLOURS",
+    "MAX_VERTICES",
+    "PLAIN",
+    "QUANTITIES",
+    "Encoding",
+    "ReadableLogLocator",
+    "TriaxFigure",
+    "add_curves",
+    "axes_for",
+    "block_bounds",
+    "figure_inches",
+    "fit_row",
+    "grid_figure",
+    "iter_test_blocks",
+    "label",
+    "line_width",
+    "log_stress_axis",
+    "log_ticks",
+    "new_figure",
+    "padded_log_range",
+    "per_test",
+    "pick_material",
+    "root_figure",
+    "scale",
+    "select",
+    "style_axes",
+    "thin",
+    "thin_rows",
+    "vertices_per_curve",
+]

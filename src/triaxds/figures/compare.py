@@ -91,8 +91,8 @@ def conditions(ds: xr.Dataset) -> list[tuple[float, float, str, float]]:
     def key(x):  # NaN (an unknown grading) is one value, not one per test
         return None if not np.isfinite(x) else round(float(x), 9)
 
-    out = []
-    keys = {}
+    out: list[tuple[float, float, str, float]] = []
+    keys: dict = {}
     for i in range(cu.size):
         keys.setdefault((key(cu[i]), key(pc[i]), str(dr[i])), []).append(i)
     order = sorted(keys, key=lambda k: (-np.inf if k[0] is None else k[0], -np.inf if k[1] is None else k[1], k[2]))
@@ -282,7 +282,8 @@ def plot_comparison(
     fig, axes = grid_figure(fig, nrows=len(conds), ncols=2, panel=(3.6, 2.1), top=0.75, right=0.3, hgap=0.85)
     used: dict = {}
     for r, cond in enumerate(conds):
-        _draw_condition(*axes[r], sets, cond, order, used, _condition_title(material, cond))
+        axq, axe = axes[r]
+        _draw_condition(axq, axe, sets, cond, order, used, _condition_title(material, cond))
     root = root_figure(axes[0, 0])
     _top_legend(fig, used, title)
     if path is not None:
@@ -292,7 +293,7 @@ def plot_comparison(
 
 def _merge_e0(conds):
     """Conditions of several sources whose e0 agree within E0_TOL become one (the first)."""
-    out = []
+    out: list = []
     for c in conds:
         if (
             out

@@ -408,10 +408,10 @@ def plot_csl_surface(joint, *, material: str, p=None, cus=(1.0, 2.0, 5.0, 10.0, 
         raise SchemaError(f"plot_csl_surface: material {material!r} not in the joint fit")
     p = np.geomspace(float(j["p_min"]), float(j["p_max"]), 100) if p is None else np.asarray(p, float)
     fig, ax = axes_for(ax, figsize=(4.6, 3.2))
-    params = [float(j[n]) for n in GRADING_LAW_NAMES]
+    a_e, b_e, c_e, a_l, b_l, c_l = (float(j[n]) for n in GRADING_LAW_NAMES)
     cmap = colormaps["viridis"]
     for k, c in enumerate(cus):
-        ec = csl_joint_model(p, c, *params, xi=float(j["xi"]), p_at=p_at)
+        ec = csl_joint_model(p, c, a_e, b_e, c_e, a_l, b_l, c_l, xi=float(j["xi"]), p_at=p_at)
         ax.plot(p, np.where(ec > 0, ec, np.nan), color=cmap(0.88 * k / max(len(cus) - 1, 1)), label=f"Cu = {c:g}")
     log_stress_axis(ax, float(p.min()), float(p.max()))
     ax.set_xlabel(label("p"))

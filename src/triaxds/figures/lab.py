@@ -85,12 +85,13 @@ def _draw_predicted(ax, prediction: xr.Dataset, j: int, panel: tuple[str, str], 
 def _draw_test(row, data: xr.Dataset, i: int, prediction: xr.Dataset | None, drn: str, col, text: str) -> None:
     """Test ``i`` (and its prediction, when paired) on each panel of its drainage's row."""
     j = _partner(data, i, prediction) if prediction is not None else None
+    pred = prediction if j is not None else None
     for c, panel in enumerate(_PANELS[drn]):
         ax = row[c]
         if panel[0] in data and panel[1] in data:
             _draw_measured(ax, data, i, panel, col, text if c == 0 else None)
-        if j is not None and panel[0] in prediction and panel[1] in prediction:
-            _draw_predicted(ax, prediction, j, panel, col, float(np.nanmax(data["eps_a"].values[i])))
+        if pred is not None and j is not None and panel[0] in pred and panel[1] in pred:
+            _draw_predicted(ax, pred, j, panel, col, float(np.nanmax(data["eps_a"].values[i])))
         ax.set_xlabel(_LABEL[panel[0]])
         ax.set_ylabel(_LABEL[panel[1]])
         ax.grid(alpha=0.3)

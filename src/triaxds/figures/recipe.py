@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
+from ..recipes import critical_stress_ratio, critical_void_ratio
 from ..schema import TEST_DIM
 from .base import grid_figure, label, log_stress_axis, padded_log_range, scale, style_axes
 
@@ -54,8 +55,6 @@ def _critical_points(result):
 
 
 def _csl_panel(ax, result):
-    from ..recipes import critical_void_ratio
-
     pts = _critical_points(result)
     data = result.data
     cus = np.unique(np.asarray(data["Cu"].values, float)) if data is not None else np.array([1.0])
@@ -86,8 +85,6 @@ def _points_and_line(ax, points, line, point_label: str, line_label: str, xlabel
 
 
 def _m_panel(ax, result):
-    from ..recipes import critical_stress_ratio
-
     pts = _critical_points(result)
     m = critical_stress_ratio(result.model)
     top = float(np.nanmax(pts["p_cs"])) * 1.1 if pts is not None and pts["p_cs"].size else 1.0
@@ -167,3 +164,8 @@ def _calibration_vol_panel(ax, result):
     drained = str(result.data["drainage"].values[i]) == "drained"
     _draw_calibration(ax, result, "eps_v" if drained else "u")
     return "one-test fit: " + ("volumetric strain" if drained else "pore pressure")
+
+
+__all__ = [
+    "plot_recipe",
+]

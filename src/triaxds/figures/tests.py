@@ -512,7 +512,7 @@ def plot_tests(
     flat = list(axes.ravel())
     panels = dict(zip(kinds, flat))
     drawn = _draw(ds, panels, enc, line_width(coords.sizes[TEST_DIM]))
-    extra = []
+    extra: list = []
     for kind, ax in panels.items():
         _finish(ax, kind, drawn[kind], title=True)
         sub = coords.isel({TEST_DIM: np.flatnonzero(_mask(coords, PANELS[kind]))})

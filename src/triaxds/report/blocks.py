@@ -213,7 +213,7 @@ class Figures:
             buf = io.BytesIO()
             fig.savefig(buf, format="png", dpi=self.dpi, facecolor="white")
         except Exception as exc:  # noqa: BLE001 - any failure of a figure is reported in the report, by name
-            block = dict(
+            block: dict = dict(
                 type="figure_error",
                 caption=caption,
                 function=name,
@@ -235,3 +235,24 @@ class Figures:
         )
         self.items.append(block)
         return block
+
+
+__all__ = [
+    "FIG_DPI",
+    "OPEN_ROWS",
+    "Cell",
+    "Figures",
+    "as_bool",
+    "attr_text",
+    "cell",
+    "fmt",
+    "fmt_list",
+    "fmt_range",
+    "heading",
+    "is_missing",
+    "para",
+    "pre",
+    "slug",
+    "table",
+    "value_cell",
+]

@@ -189,7 +189,7 @@ def summarise_tests(ds: xr.Dataset) -> TestSummary:
     if ds.sizes.get(schema.STEP_DIM, 0) == 0:
         n = coords.sizes[schema.TEST_DIM]
         return TestSummary(coords, np.full(n, np.nan), np.zeros(n, int), None)
-    samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+    samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
     max_eps, n_samples, peaks = [], [], []
     has_qp = "q" in ds.variables and "p" in ds.variables
     for block in iter_test_blocks(ds, samples):
@@ -201,3 +201,16 @@ def summarise_tests(ds: xr.Dataset) -> TestSummary:
             peaks.append(peak_states(block))
     peak_ds = xr.concat(peaks, dim=schema.TEST_DIM) if peaks else None
     return TestSummary(coords, np.concatenate(max_eps), np.concatenate(n_samples), peak_ds)
+
+
+__all__ = [
+    "GROUP_KINDS",
+    "KIND_PATHS",
+    "KIND_TITLES",
+    "SAMPLE_KINDS",
+    "TestSummary",
+    "discover_groups",
+    "is_archive",
+    "open_source",
+    "summarise_tests",
+]

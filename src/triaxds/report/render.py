@@ -17,6 +17,9 @@ import urllib.parse
 from importlib import resources
 from pathlib import Path
 
+import jinja2
+from markupsafe import Markup
+
 from ..exceptions import ArchiveError
 from ..io.atomic import atomic_path, make_temp_dir
 
@@ -41,9 +44,6 @@ def _template_source(name: str) -> str:
 
 def environment(fmt_: str):
     """The jinja2 environment of a format (``"html"``: autoescape; ``"md"``: escaping finalize)."""
-    import jinja2
-    from markupsafe import Markup
-
     loader = jinja2.FunctionLoader(_template_source)
     if fmt_ == "html":
         return jinja2.Environment(
@@ -133,3 +133,12 @@ def write_markdown(out: Path, ctx: dict, figures: list[dict]) -> Path:
         if tmp_dir.exists():
             shutil.rmtree(tmp_dir, ignore_errors=True)
     return out
+
+
+__all__ = [
+    "MANIFEST",
+    "environment",
+    "md_escape",
+    "write_html",
+    "write_markdown",
+]

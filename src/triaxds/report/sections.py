@@ -268,7 +268,8 @@ def _tests_per_source_table(mats: list, test_sets, summaries) -> dict:
 
 def _material_tests_table(mat, test_sets, summaries) -> tuple[dict, list]:
     """(the table of every test of ``mat``, [(group, its tests of mat, their coordinates)])."""
-    detail, found = [], []
+    detail: list = []
+    found: list = []
     for path, ds in test_sets:
         s = summaries[path]
         pos = np.flatnonzero(_str(s.coords, "material") == mat) if mat else np.arange(s.coords.sizes[TEST_DIM])
@@ -439,7 +440,7 @@ def _critical_states_table(cs: xr.Dataset, sub: xr.Dataset, mat) -> dict:
     flags = _at_critical_state(sub).tolist()
     reasons = _str(sub, "reason", m)
     values = {c: _num(sub, c) for c in cols}
-    spreads = {c: _num(sub, spread_of[c]) if spread_of[c] else None for c in cols}
+    spreads: dict[str, np.ndarray | None] = {c: _num(sub, s) if (s := spread_of[c]) else None for c in cols}
     rows = []
     keys = zip(
         _str(sub, "test_id", m), _num(sub, "Cu"), _num(sub, "confinement"), _str(sub, "drainage", m), _num(sub, "e0")
@@ -447,7 +448,8 @@ def _critical_states_table(cs: xr.Dataset, sub: xr.Dataset, mat) -> dict:
     for i, (tid, cu, pc, dr, e0) in enumerate(keys):
         row = [tid, cu, pc, dr, e0]
         for c in cols:
-            se = spreads[c][i] if spreads[c] is not None else None
+            spread = spreads[c]
+            se = spread[i] if spread is not None else None
             row.append(_spread_cell(values[c][i], se, positive=c in POSITIVE))
         row.append(flags[i])
         row.append(reasons[i] if not flags[i] and "reason" in sub.variables else "")
@@ -527,15 +529,17 @@ def _index_dims(ds: xr.Dataset, names: Sequence[str]) -> tuple[str, ...]:
     dims: list[str] = []
     for n in names:
         for d in ds[n].dims:
-            if d not in dims:
-                dims.append(d)
+            if str(d) not in dims:
+                dims.append(str(d))
     return tuple(dims)
 
 
 def param_names(ds: xr.Dataset) -> tuple[list[str], list[str], list[str]]:
     """(parameters, statistics, other) data variables of a fit dataset."""
-    params, stats, other = [], [], []
-    for name in ds.data_vars:
+    params: list[str] = []
+    stats: list[str] = []
+    other: list[str] = []
+    for name in map(str, ds.data_vars):
         if name.endswith("_stderr") or name.endswith("_init") or name.endswith("_vary"):
             continue
         if name.endswith("_determined"):  # the flags show as "not determined" in the parameter cells
@@ -684,10 +688,10 @@ def _correlation_table(ds: xr.Dataset, name: str) -> dict | None:
     d1, d2 = da.dims[-2:]
     if da.sizes[d1] < 2:  # a one-parameter fit has no correlations worth a table
         return None
-    lead = list(da.dims[:-2])
+    lead = [str(d) for d in da.dims[:-2]]
     pn1 = [str(x) for x in (da[d1].values if d1 in da.coords else range(da.sizes[d1]))]
     pn2 = [str(x) for x in (da[d2].values if d2 in da.coords else range(da.sizes[d2]))]
-    crow = []
+    crow: list[list] = []
     for labels, sel in _iter_index(ds[[name]], lead):
         vals = np.asarray(da.isel(sel).values, float)
         if not np.isfinite(vals).any():
@@ -695,7 +699,7 @@ def _correlation_table(ds: xr.Dataset, name: str) -> dict | None:
         for i, pname in enumerate(pn1):
             if not np.isfinite(vals[i]).any():
                 continue  # a fixed parameter has no correlations
-            r = [fmt(v) for v in labels.values()] + [pname]
+            r: list = [fmt(v) for v in labels.values()] + [pname]
             for j in range(len(pn2)):
                 v = vals[i, j]
                 r.append(Cell(fmt(v, 3), "num" + (" strong" if np.isfinite(v) and i != j and abs(v) > 0.9 else "")))
