@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
+from matplotlib.cm import ScalarMappable
+from matplotlib.lines import Line2D
 
 from ..compare import KEY_RTOL
 from ..critical_state import stress_ratio, void_ratio
@@ -178,8 +180,6 @@ def _m_text(m, se) -> str:
 
 
 def _csl_q_p(ax, ms: dict) -> list:
-    from matplotlib.lines import Line2D
-
     extra = []
     x0, x1 = ax.get_xlim()
     y1 = ax.get_ylim()[1]
@@ -196,8 +196,6 @@ def _csl_q_p(ax, ms: dict) -> list:
 
 
 def _m_lines(ax, ms: dict) -> list:
-    from matplotlib.lines import Line2D
-
     extra = []
     for k, (mat, (m, se)) in enumerate(ms.items()):
         ls = ("-", "--", ":")[k % 3]
@@ -262,8 +260,6 @@ def _eq3_sets(fit, coords: xr.Dataset) -> list[tuple[str, float, float, float, f
 
 def _eq3_curves(ax, sets, enc: Encoding, coords, *, ls: str, name: str, callable_=None) -> list:
     """Draw Eq. 3 curves (positive void ratios only) over the p' range of the axes."""
-    from matplotlib.lines import Line2D
-
     lo, hi = ax.get_xlim()
     pp = np.geomspace(max(lo, 1e-6), hi, 120)
     if callable_ is not None:
@@ -527,8 +523,6 @@ def plot_tests(
     hs += [e[0] for e in extra]
     ls += [e[1] for e in extra]
     if enc.continuous:
-        from matplotlib.cm import ScalarMappable
-
         fig.colorbar(
             ScalarMappable(norm=enc.norm, cmap=enc._trimmed_cmap()),
             ax=leg_ax,
