@@ -74,3 +74,73 @@ def test_grading_band_refuses_an_unknown_method_and_material():
         grading_band(law, "e_ref", [1.0], material="m", method="bootstrap")
     with pytest.raises(ValueError, match="not in the grading-law fit"):
         grading_band(law, "e_ref", [1.0], material="x")
+
+
+def test_group_kind_from_path_follows_the_group_registry():
+    from triaxds import schema
+    from triaxds.report.discover import GROUP_KINDS, KIND_PATHS, _kind_from_path
+
+    registry = schema.load_group_registry()["groups"]
+    for kind in GROUP_KINDS:
+        path = KIND_PATHS[kind].replace("<name>", "run_1")
+        assert _kind_from_path(path) == kind
+        assert _kind_from_path(path.upper()) == kind  # archives written by hand: any case
+        if kind in registry:
+            assert KIND_PATHS[kind] == registry[kind]["path"]
+    for other in ("/", "/tests/extra", "/calibration", "/fits/unknown", "/simulations"):
+        assert _kind_from_path(other) is None
+
+
+def test_encoding_keys_follow_their_rules():
+    from triaxds.figures.base import LINE_STYLES, MARKERS, _auto_style_key, _colour_key, _style_key
+
+    keys = ["Cu", "confinement", "drainage", "e0"]
+    distinct = {"Cu": [2.0], "confinement": [100.0, 200.0], "drainage": ["drained"], "e0": [0.7, 0.8]}
+    assert _colour_key("auto", keys, distinct) == "confinement"  # Cu does not vary
+    assert _colour_key("auto", keys, distinct | {"Cu": [1.0, 3.0]}) == "Cu"
+    assert _colour_key("Cu", keys, distinct | {"Cu": []}) == "confinement"  # all unknown: the next with values
+    with pytest.raises(ValueError, match="colour key"):
+        _colour_key("source", keys, distinct)
+    assert _auto_style_key("Cu", keys, distinct | {"drainage": ["drained", "undrained"]}) == "drainage"
+    assert _auto_style_key("Cu", keys, distinct) == "confinement"
+    many = distinct | {"confinement": [float(k) for k in range(len(LINE_STYLES) + 1)]}
+    assert _auto_style_key("Cu", keys, many) is None
+    assert _style_key("e0", "Cu", keys, distinct) == "e0"
+    too_many = distinct | {"e0": [float(k) for k in range(len(MARKERS) + 1)]}
+    assert _style_key("e0", "Cu", keys, too_many) is None  # named in the legend title instead
+    with pytest.raises(ValueError, match="style key"):
+        _style_key("source", "Cu", keys, distinct)
+
+
+def test_comparison_title_never_says_nan():
+    from triaxds.figures.compare import _condition_title
+
+    assert _condition_title("hostun", (3.0, 100.0, "drained", 0.8)) == "hostun, Cu = 3, p'0 = 100 kPa, e0 = 0.800"
+    assert _condition_title("x", (np.nan, 50.0, "drained", np.nan)) == "x, Cu unknown, p'0 = 50 kPa"
+
+
+def test_grading_law_legend_names_each_entry_once_in_the_order_drawn():
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from triaxds.figures.csl import _legend_beside
+
+    ax = Figure().subplots()
+    red, green, blue = (Line2D([], [], color=c) for c in ("red", "green", "blue"))
+    _legend_beside(ax, [(red, "a"), (green, "b"), (blue, "a")])
+    leg = ax.get_legend()
+    assert [t.get_text() for t in leg.get_texts()] == ["a", "b"]
+    assert [h.get_color() for h in leg.legend_handles] == ["red", "green"]  # the first handle of a text
+
+
+def test_routes_rows_are_the_joint_minus_the_two_stage_values():
+    from triaxds.report.sections import _routes_rows
+
+    def fit(values):
+        data = {n: ("material", [v]) for n, v in values.items()}
+        data |= {f"{n}_stderr": ("material", [0.01]) for n in values}
+        return xr.Dataset(data, coords={"material": ["m"]})
+
+    rows = _routes_rows(fit({"a_e": 0.6, "b_e": 0.2}), fit({"a_e": 0.65, "b_e": 0.1}))
+    assert [(r[0], r[1]) for r in rows] == [("m", "a_e"), ("m", "b_e")]
+    np.testing.assert_allclose([r[4] for r in rows], [0.05, -0.1])
