@@ -30,12 +30,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
+from matplotlib.cm import ScalarMappable
+from matplotlib.lines import Line2D
 
 from ..compare import KEY_RTOL
 from ..critical_state import stress_ratio, void_ratio
 from ..equations import P_AT, XI_PAPER, critical_void_ratio, grading_law
 from ..exceptions import SchemaError
-from ..results import as_dataset as _as_dataset
+from ..results import as_dataset
 from ..schema import TEST_DIM
 from .base import (
     Encoding,
@@ -178,8 +180,6 @@ def _m_text(m, se) -> str:
 
 
 def _csl_q_p(ax, ms: dict) -> list:
-    from matplotlib.lines import Line2D
-
     extra = []
     x0, x1 = ax.get_xlim()
     y1 = ax.get_ylim()[1]
@@ -196,8 +196,6 @@ def _csl_q_p(ax, ms: dict) -> list:
 
 
 def _m_lines(ax, ms: dict) -> list:
-    from matplotlib.lines import Line2D
-
     extra = []
     for k, (mat, (m, se)) in enumerate(ms.items()):
         ls = ("-", "--", ":")[k % 3]
@@ -236,7 +234,7 @@ def _eq3_sets(fit, coords: xr.Dataset) -> list[tuple[str, float, float, float, f
             )
             for m, c in pairs
         ]
-    ds = _as_dataset(fit)
+    ds = as_dataset(fit)
     p_at = float(ds.attrs.get("p_at", P_AT))
     mats = [str(x) for x in np.atleast_1d(ds["material"].values)]
     out = []
@@ -262,8 +260,6 @@ def _eq3_sets(fit, coords: xr.Dataset) -> list[tuple[str, float, float, float, f
 
 def _eq3_curves(ax, sets, enc: Encoding, coords, *, ls: str, name: str, callable_=None) -> list:
     """Draw Eq. 3 curves (positive void ratios only) over the p' range of the axes."""
-    from matplotlib.lines import Line2D
-
     lo, hi = ax.get_xlim()
     pp = np.geomspace(max(lo, 1e-6), hi, 120)
     if callable_ is not None:
@@ -357,80 +353,65 @@ def _doc(fn):
     return fn
 
 
-@_doc
-def plot_deviator_stress(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Deviator stress q [kPa] against axial strain eps_a [%] of every test.
-
-    Parameters
-    ----------"""
-    return _single(
-        "q-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_deviator_stress"
-    )
-
-
-@_doc
-def plot_volumetric_strain(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Volumetric strain eps_v [%] (compression positive) against axial strain eps_a [%] of the drained tests.
-
-    Parameters
-    ----------"""
-    return _single(
-        "eps_v-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_volumetric_strain"
-    )
-
-
-@_doc
-def plot_pore_pressure(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Excess pore pressure u [kPa] against axial strain eps_a [%] of the undrained tests.
-
-    Parameters
-    ----------"""
-    return _single("u-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_pore_pressure")
-
-
-@_doc
-def plot_mean_stress(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Mean effective stress p' [kPa] against axial strain eps_a [%] of the undrained tests.
-
-    Parameters
-    ----------"""
-    return _single("p-eps_a", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what="plot_mean_stress")
-
-
-@_doc
-def plot_stress_ratio(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Stress ratio eta = q/p' [-] against axial strain eps_a [%], with the critical stress ratio M.
-
-    Parameters
-    ----------
+_M_PARAMETERS = """
     fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
     M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single(
-        "eta-eps_a",
-        ds,
-        ax=ax,
-        color_by=color_by,
-        style_by=style_by,
-        legend=legend,
-        fit_m=fit_m,
-        M=M,
-        what="plot_stress_ratio",
-    )
 
 
-@_doc
-def plot_stress_path(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
-    """Effective stress paths q [kPa] against p' [kPa], with the critical-state line q = M p'.
+def _curve_plot(kind: str, name: str, doc: str):
+    """The single-plot function ``name`` of the curves of panel ``kind`` (:data:`PANELS`), documented ``doc``."""
 
-    Drained paths with constant radial stress rise with slope 3; undrained paths bend towards the CSL.
+    def plot(ds, *, ax=None, color_by="auto", style_by="auto", legend=True):
+        return _single(kind, ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, what=name)
 
-    Parameters
-    ----------
-    fit_m : :func:`~triaxds.critical_state.fit_M` result (M per material), optional
-    M : critical stress ratio [-] (a number or {material: M}), instead of ``fit_m``"""
-    return _single(
-        "q-p", ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M, what="plot_stress_path"
-    )
+    plot.__name__ = plot.__qualname__ = name
+    plot.__doc__ = doc + "\n\n    Parameters\n    ----------"
+    return _doc(plot)
+
+
+def _m_plot(kind: str, name: str, doc: str):
+    """The single-plot function ``name`` of panel ``kind`` with the critical stress ratio M (from ``fit_m`` or
+    ``M``), documented ``doc``."""
+
+    def plot(ds, *, fit_m=None, M=None, ax=None, color_by="auto", style_by="auto", legend=True):
+        return _single(
+            kind, ds, ax=ax, color_by=color_by, style_by=style_by, legend=legend, fit_m=fit_m, M=M, what=name
+        )
+
+    plot.__name__ = plot.__qualname__ = name
+    plot.__doc__ = doc + "\n\n    Parameters\n    ----------" + _M_PARAMETERS
+    return _doc(plot)
+
+
+plot_deviator_stress = _curve_plot(
+    "q-eps_a", "plot_deviator_stress", "Deviator stress q [kPa] against axial strain eps_a [%] of every test."
+)
+plot_volumetric_strain = _curve_plot(
+    "eps_v-eps_a",
+    "plot_volumetric_strain",
+    "Volumetric strain eps_v [%] (compression positive) against axial strain eps_a [%] of the drained tests.",
+)
+plot_pore_pressure = _curve_plot(
+    "u-eps_a",
+    "plot_pore_pressure",
+    "Excess pore pressure u [kPa] against axial strain eps_a [%] of the undrained tests.",
+)
+plot_mean_stress = _curve_plot(
+    "p-eps_a",
+    "plot_mean_stress",
+    "Mean effective stress p' [kPa] against axial strain eps_a [%] of the undrained tests.",
+)
+plot_stress_ratio = _m_plot(
+    "eta-eps_a",
+    "plot_stress_ratio",
+    "Stress ratio eta = q/p' [-] against axial strain eps_a [%], with the critical stress ratio M.",
+)
+plot_stress_path = _m_plot(
+    "q-p",
+    "plot_stress_path",
+    "Effective stress paths q [kPa] against p' [kPa], with the critical-state line q = M p'.\n\n"
+    "    Drained paths with constant radial stress rise with slope 3; undrained paths bend towards the CSL.",
+)
 
 
 @_doc
@@ -527,7 +508,7 @@ def plot_tests(
     flat = list(axes.ravel())
     panels = dict(zip(kinds, flat))
     drawn = _draw(ds, panels, enc, line_width(coords.sizes[TEST_DIM]))
-    extra = []
+    extra: list = []
     for kind, ax in panels.items():
         _finish(ax, kind, drawn[kind], title=True)
         sub = coords.isel({TEST_DIM: np.flatnonzero(_mask(coords, PANELS[kind]))})
@@ -542,8 +523,6 @@ def plot_tests(
     hs += [e[0] for e in extra]
     ls += [e[1] for e in extra]
     if enc.continuous:
-        from matplotlib.cm import ScalarMappable
-
         fig.colorbar(
             ScalarMappable(norm=enc.norm, cmap=enc._trimmed_cmap()),
             ax=leg_ax,

@@ -18,6 +18,7 @@ import xarray as xr
 from .. import schema
 from ..blocks import iter_test_blocks, peak_states, per_test
 from ..exceptions import ArchiveError
+from ..io.archive import open_archive
 
 #: kinds of archive groups the report knows, in the order of the report
 GROUP_KINDS = (
@@ -71,8 +72,6 @@ def open_source(archive_or_tree):
         raise ArchiveError(f"{path}: archive not found")
     if not path.is_file():
         raise ArchiveError(f"{path}: not a file")
-    from ..io.archive import open_archive
-
     # lazy: the samples stay on disk in storage chunks of whole records and are read block by block; each
     # block of a tests group is validated against the schema as it is read
     # a group that cannot be decoded is left out and named in the report (unreadable_groups)
@@ -111,29 +110,22 @@ def _kind_from_attr(value: str) -> str | None:
     return None
 
 
+def _path_parts(path: str) -> list[str]:
+    """The lower-case names of a group path (``"/Fits/CSL"`` -> ``["fits", "csl"]``)."""
+    return [p.lower() for p in str(path).split("/") if p]
+
+
+#: the path patterns of :data:`KIND_PATHS` as lower-case parts (``<name>``: any one name)
+_KIND_PATTERNS = {k: _path_parts(p) for k, p in KIND_PATHS.items()}
+
+
 def _kind_from_path(path: str) -> str | None:
-    parts = [p for p in path.strip("/").split("/") if p]
-    if not parts:
-        return None
-    top = parts[0].lower()
-    if top == "tests" and len(parts) == 1:
-        return "tests"
-    if top == "simulations" and len(parts) == 2:
-        return "simulation"
-    if top == "critical_state" and len(parts) == 1:
-        return "critical_state"
-    if top == "fits" and len(parts) == 2:
-        return {
-            "m": "fit_M",
-            "csl": "fit_csl",
-            "grading_law": "fit_grading_law",
-            "csl_joint": "fit_csl_joint",
-            "csl_comparison": "fit_csl_comparison",
-        }.get(parts[1].lower())
-    if top == "calibration" and len(parts) == 2:
-        return "calibration"
-    if top == "comparison" and len(parts) == 1:
-        return "comparison"
+    """The kind whose expected path (:data:`KIND_PATHS`, from the group registry) ``path`` is, in any case;
+    None for any other path."""
+    parts = _path_parts(path)
+    for kind, pattern in _KIND_PATTERNS.items():
+        if len(pattern) == len(parts) and all(a in (b, "<name>") for a, b in zip(pattern, parts)):
+            return kind
     return None
 
 
@@ -197,7 +189,7 @@ def summarise_tests(ds: xr.Dataset) -> TestSummary:
     if ds.sizes.get(schema.STEP_DIM, 0) == 0:
         n = coords.sizes[schema.TEST_DIM]
         return TestSummary(coords, np.full(n, np.nan), np.zeros(n, int), None)
-    samples = [v for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+    samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
     max_eps, n_samples, peaks = [], [], []
     has_qp = "q" in ds.variables and "p" in ds.variables
     for block in iter_test_blocks(ds, samples):
@@ -209,3 +201,16 @@ def summarise_tests(ds: xr.Dataset) -> TestSummary:
             peaks.append(peak_states(block))
     peak_ds = xr.concat(peaks, dim=schema.TEST_DIM) if peaks else None
     return TestSummary(coords, np.concatenate(max_eps), np.concatenate(n_samples), peak_ds)
+
+
+__all__ = [
+    "GROUP_KINDS",
+    "KIND_PATHS",
+    "KIND_TITLES",
+    "SAMPLE_KINDS",
+    "TestSummary",
+    "discover_groups",
+    "is_archive",
+    "open_source",
+    "summarise_tests",
+]
