@@ -213,9 +213,6 @@ LONGER_TODAY = {
     "models.norsand_kernel.integrate_kernel": 115,
     "models._kernels_cu.integrate_range": 105,
     "models.norsand.NorSand.integrate_batch": 86,
-    "figures.mohr.plot_mohr_coulomb": 83,
-    "figures.csl.plot_csl": 83,
-    "figures.csl.plot_grading_law": 82,
     "models.norsand_kernel._increment": 81,
 }
 
