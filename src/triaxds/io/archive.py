@@ -57,6 +57,7 @@ from collections.abc import Hashable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import netCDF4
 import numpy as np
 import pandas as pd
 import xarray as xr
@@ -64,6 +65,7 @@ import xarray as xr
 from .. import schema
 from .._version import __version__
 from ..exceptions import ArchiveError, SchemaError
+from ..provenance import stale_groups
 from .atomic import atomic_path, clean_stale, disk_full, locked, stale_temporaries
 
 #: prefix of attribute strings that hold JSON-encoded values
@@ -225,63 +227,114 @@ def decode_attrs(attrs: Mapping, where: str = "") -> dict:
 # dataset encoding
 # --------------------------------------------------------------------------------------------
 def _encode_dataset(ds: xr.Dataset, where: str) -> tuple[xr.Dataset, dict]:
-    """Dataset ready for netCDF (attrs encoded, MultiIndex reset) and its per-variable encoding."""
+    """Dataset ready for netCDF (attrs encoded, MultiIndex reset) and its per-variable encoding.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A group as the caller gave it.
+    where : str
+        File and group, named in the errors.
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The dataset as it is stored, and ``{variable: netCDF encoding}`` of its numeric variables.
+    """
     ds = ds.drop_encoding()
+    ds = _reset_multiindex(ds, where)
+    ds = _drop_test_index(ds, where)
+    ds = _label_string_dims(ds, where)
+    _check_storable(ds, where)
+    ds.attrs = encode_attrs(ds.attrs, where)
+    for name in ds.variables:
+        ds[name].attrs = encode_attrs(ds[name].attrs, f"{where} variable '{name}'")
+    return ds, _compression_encoding(ds)
+
+
+def _reserve(ds: xr.Dataset, attr: str, where: str) -> None:
+    """An :class:`ArchiveError` when the caller's dataset already uses an attribute the archive records in."""
+    if attr in ds.attrs:
+        raise ArchiveError(f"{where}: attribute '{attr}' is reserved")
+
+
+def _reset_multiindex(ds: xr.Dataset, where: str) -> xr.Dataset:
+    """``ds`` with every :class:`pandas.MultiIndex` reset to its levels, recorded in :data:`MULTIINDEX_ATTR`."""
     multi = {}
     for dim, idx in ds.xindexes.items():
         if isinstance(idx.to_pandas_index(), pd.MultiIndex) and dim in ds.dims:
             multi[dim] = list(idx.to_pandas_index().names)
-    if multi:
-        if MULTIINDEX_ATTR in ds.attrs:
-            raise ArchiveError(f"{where}: attribute '{MULTIINDEX_ATTR}' is reserved")
-        ds = ds.reset_index(list(multi))
-        ds.attrs[MULTIINDEX_ATTR] = multi
-    # the test index is a copy of test_id (schema.index_tests): stored once, rebuilt on read
+    if not multi:
+        return ds
+    _reserve(ds, MULTIINDEX_ATTR, where)
+    ds = ds.reset_index(list(multi))
+    ds.attrs[MULTIINDEX_ATTR] = multi
+    return ds
+
+
+def _is_test_id_index(ds: xr.Dataset) -> bool:
+    """True when the ``test`` index is the copy of ``test_id`` that :func:`triaxds.schema.index_tests` makes."""
     T = schema.TEST_DIM
-    if (
-        T in ds.coords
-        and ds[T].dims == (T,)
-        and "test_id" in ds.coords
-        and ds["test_id"].dims == (T,)
-        and ds[T].attrs == schema.TEST_INDEX_ATTRS
-        and np.array_equal(np.asarray(ds[T].values).astype(str), np.asarray(ds["test_id"].values).astype(str))
-    ):
-        if TEST_INDEX_ATTR in ds.attrs:
-            raise ArchiveError(f"{where}: attribute '{TEST_INDEX_ATTR}' is reserved")
-        ds = ds.drop_vars(T)
-        ds.attrs[TEST_INDEX_ATTR] = "test_id"
-    # CF: a coordinate variable (same name as its dimension) must be numeric; string labels are
-    # auxiliary coordinates.  Such a dimension is written as "<dim>_label" and swapped back on read.
+    if T not in ds.coords or "test_id" not in ds.coords:
+        return False
+    if ds[T].dims != (T,) or ds["test_id"].dims != (T,) or ds[T].attrs != schema.TEST_INDEX_ATTRS:
+        return False
+    return bool(np.array_equal(np.asarray(ds[T].values).astype(str), np.asarray(ds["test_id"].values).astype(str)))
+
+
+def _drop_test_index(ds: xr.Dataset, where: str) -> xr.Dataset:
+    """``ds`` without its ``test`` index when it copies ``test_id``: stored once, rebuilt on read."""
+    if not _is_test_id_index(ds):
+        return ds
+    _reserve(ds, TEST_INDEX_ATTR, where)
+    ds = ds.drop_vars(schema.TEST_DIM)
+    ds.attrs[TEST_INDEX_ATTR] = "test_id"
+    return ds
+
+
+def _label_string_dims(ds: xr.Dataset, where: str) -> xr.Dataset:
+    """``ds`` with each string-valued dimension coordinate moved onto a dimension ``<dim>_label``.
+
+    CF: a coordinate variable (same name as its dimension) must be numeric; string labels are auxiliary
+    coordinates.  :func:`_restore_string_dims` swaps them back on read.
+    """
     str_dims = [d for d in ds.dims if d in ds.variables and ds[d].dtype.kind in "USO"]
-    if str_dims:
-        if STRDIM_ATTR in ds.attrs:
-            raise ArchiveError(f"{where}: attribute '{STRDIM_ATTR}' is reserved")
-        clash = [f"{d}{_LABEL_SUFFIX}" for d in str_dims if f"{d}{_LABEL_SUFFIX}" in ds.dims]
-        if clash:
-            raise ArchiveError(f"{where}: dimension name(s) {clash} are reserved")
-        ds = ds.drop_indexes(str_dims).rename_dims({d: f"{d}{_LABEL_SUFFIX}" for d in str_dims})
-        ds.attrs[STRDIM_ATTR] = str_dims
+    if not str_dims:
+        return ds
+    _reserve(ds, STRDIM_ATTR, where)
+    clash = [f"{d}{_LABEL_SUFFIX}" for d in str_dims if f"{d}{_LABEL_SUFFIX}" in ds.dims]
+    if clash:
+        raise ArchiveError(f"{where}: dimension name(s) {clash} are reserved")
+    ds = ds.drop_indexes(str_dims).rename_dims({d: f"{d}{_LABEL_SUFFIX}" for d in str_dims})
+    ds.attrs[STRDIM_ATTR] = str_dims
+    return ds
+
+
+def _check_storable(ds: xr.Dataset, where: str) -> None:
+    """An :class:`ArchiveError` naming a variable netCDF cannot hold (Python objects other than strings,
+    complex numbers)."""
     for name, var in ds.variables.items():
-        if var.dtype.kind == "O":
-            vals = var.values.ravel()
-            if not all(isinstance(x, str) for x in vals):
-                raise ArchiveError(f"{where}: variable '{name}' holds Python objects that are not strings")
+        if var.dtype.kind == "O" and not all(isinstance(x, str) for x in var.values.ravel()):
+            raise ArchiveError(f"{where}: variable '{name}' holds Python objects that are not strings")
         if var.dtype.kind == "c":
             raise ArchiveError(f"{where}: variable '{name}' is complex; netCDF cannot hold it")
-    ds.attrs = encode_attrs(ds.attrs, where)
-    for name in ds.variables:
-        ds[name].attrs = encode_attrs(ds[name].attrs, f"{where} variable '{name}'")
+
+
+def _compression_encoding(ds: xr.Dataset) -> dict[Hashable, dict[str, Any]]:
+    """``{variable: encoding}``: zlib compression and storage chunks (:func:`storage_chunks`) of every
+    numeric array."""
     encoding: dict[Hashable, dict[str, Any]] = {}
     for name, var in ds.variables.items():
-        if var.dtype.kind in "iufb" and var.ndim > 0:
-            encoding[name] = dict(_COMPRESSION)
-            chunks = storage_chunks(var.dims, var.shape, var.dtype.itemsize)
-            if chunks is not None:
-                encoding[name]["chunksizes"] = chunks
-            if var.dims == (name,):
-                # CF 2.5.1: a coordinate variable must not carry _FillValue
-                encoding[name]["_FillValue"] = None
-    return ds, encoding
+        if var.dtype.kind not in "iufb" or var.ndim == 0:
+            continue
+        encoding[name] = dict(_COMPRESSION)
+        chunks = storage_chunks(var.dims, var.shape, var.dtype.itemsize)
+        if chunks is not None:
+            encoding[name]["chunksizes"] = chunks
+        if var.dims == (name,):
+            # CF 2.5.1: a coordinate variable must not carry _FillValue
+            encoding[name]["_FillValue"] = None
+    return encoding
 
 
 def storage_chunks(dims, shape, itemsize: int = 8) -> tuple[int, ...] | None:
@@ -675,8 +728,6 @@ def _check_file(path: Path, require_schema: bool = True, group: str | None = Non
         head = fh.read(8)
     if not (head.startswith(_HDF5_MAGIC) or head.startswith(_CDF_MAGIC)):
         raise ArchiveError(f"{path}: not a netCDF file (foreign format)")
-    import netCDF4
-
     try:
         with netCDF4.Dataset(path, "r") as nc:
             ver = nc.getncattr("schema") if "schema" in nc.ncattrs() else None
@@ -760,6 +811,26 @@ def open_archive(
     """
     path = check_file_name(path)
     _check_file(path, require_schema)
+    if unreadable not in ("raise", "leave_out"):
+        raise ArchiveError(f"unreadable must be 'raise' or 'leave_out', got {unreadable!r}")
+    tree = _read_tree(path, chunks)
+    decoded, bad = _decode_groups(
+        tree, path, lazy=chunks is not None, validate=validate, leave_out=leave_out, unreadable=unreadable
+    )
+    try:
+        out = xr.DataTree.from_dict(decoded)
+    except ValueError as exc:  # a group whose coordinates conflict with its parent's (AlignmentError)
+        raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
+    if bad:
+        out.attrs[UNREADABLE_ATTR] = bad
+    if chunks is not None:
+        out.set_close(tree.close)
+    return out
+
+
+def _read_tree(path: Path, chunks) -> xr.DataTree:
+    """The file's tree as netCDF gives it (read into memory and closed when ``chunks`` is None), its
+    attributes not decoded yet but their size checked (:func:`_check_attribute_budget`)."""
     try:
         with _no_chunk_cache() if chunks is not None else contextlib.nullcontext():
             tree = xr.open_datatree(path, engine="netcdf4", chunks=chunks)
@@ -773,20 +844,27 @@ def open_archive(
     except ArchiveError:
         tree.close()
         raise
-    if unreadable not in ("raise", "leave_out"):
-        raise ArchiveError(f"unreadable must be 'raise' or 'leave_out', got {unreadable!r}")
+    return tree
+
+
+def _decode_groups(
+    tree: xr.DataTree, path: Path, *, lazy: bool, validate: bool, leave_out: Sequence[str], unreadable: str
+) -> tuple[dict[str, xr.Dataset], dict[str, str]]:
+    """``({group path: decoded (and, when ``validate``, validated) dataset}, {group path: why it cannot be
+    read})`` of a tree.
+
+    A group in ``leave_out``, or below a group that cannot be decoded, is not read; a group that cannot
+    be decoded raises unless ``unreadable="leave_out"`` (the root always raises).
+    """
     skipped = [_norm_group(g) for g in leave_out]
     bad: dict[str, str] = {}
-    decoded = {}
+    decoded: dict[str, xr.Dataset] = {}
     for p, node in _node_items(tree):
         if any(p == s or p.startswith(s.rstrip("/") + "/") for s in [*skipped, *bad]):
             continue
         ds = node.to_dataset(inherit=False)
-        if chunks is not None:
-            # per-test coordinates are small and needed at once (validation, selection): read them now
-            ds = ds.assign_coords(
-                {c: ds[c].load() for c in ds.coords if ds[c].ndim <= 1 and schema.is_lazy(ds[c].data)}
-            )
+        if lazy:
+            ds = _load_test_coordinates(ds)
         try:
             decoded[p] = _decode_dataset(ds, f"{path}:{p}")
         except ArchiveError as exc:
@@ -794,20 +872,26 @@ def open_archive(
                 raise
             bad[p] = str(exc)
             continue
-        if validate and p != "/" and is_tests_group(p, decoded[p]):
-            # lazily opened data are checked block by block when computed (schema.validate)
-            decoded[p] = schema.validate(decoded[p], source=f"{path}:{p}")
-        elif validate and p != "/":
-            _validate_derived(p, decoded[p], f"{path}:{p}")
-    try:
-        out = xr.DataTree.from_dict(decoded)
-    except ValueError as exc:  # a group whose coordinates conflict with its parent's (AlignmentError)
-        raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
-    if bad:
-        out.attrs[UNREADABLE_ATTR] = bad
-    if chunks is not None:
-        out.set_close(tree.close)
-    return out
+        if validate:
+            decoded[p] = _validated(p, decoded[p], f"{path}:{p}")
+    return decoded, bad
+
+
+def _load_test_coordinates(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` with its lazy coordinates of at most one dimension read: per-test coordinates are small and
+    needed at once (validation, selection)."""
+    return ds.assign_coords({c: ds[c].load() for c in ds.coords if ds[c].ndim <= 1 and schema.is_lazy(ds[c].data)})
+
+
+def _validated(gpath: str, ds: xr.Dataset, source: str) -> xr.Dataset:
+    """A group read back, validated: a tests group with :func:`triaxds.schema.validate` (lazily opened data
+    block by block when computed), a derived group against the group registry; the root as it is."""
+    if gpath == "/":
+        return ds
+    if is_tests_group(gpath, ds):
+        return schema.validate(ds, source=source)
+    _validate_derived(gpath, ds, source)
+    return ds
 
 
 @contextlib.contextmanager
@@ -821,8 +905,6 @@ def _no_chunk_cache():
     there either.  The setting is the library's default at the time a file is opened; it is restored
     at once.
     """
-    import netCDF4
-
     old = netCDF4.get_chunk_cache()
     netCDF4.set_chunk_cache(0, old[1], old[2])
     try:
@@ -852,8 +934,6 @@ def read_group(archive, group: str, *, name=None, hint: str = "") -> xr.Dataset:
 
 def file_groups(path) -> list[str]:
     """Paths of every group of a netCDF file, read without decoding anything."""
-    import netCDF4
-
     out = []
     with netCDF4.Dataset(check_file_name(path), "r") as nc:
         stack = [nc]
@@ -879,12 +959,7 @@ def _read_one_group(path: Path, key: str, hint: str = "") -> xr.Dataset:
             ds = raw.load()
     except Exception as exc:  # noqa: BLE001 - a damaged file: any type from netCDF4/HDF5 (see open_archive)
         raise ArchiveError(f"{path}: group '{key}' cannot be read (truncated or corrupt?): {exc}") from None
-    ds = _decode_dataset(ds, f"{path}:{key}")
-    if key != "/" and is_tests_group(key, ds):
-        ds = schema.validate(ds, source=f"{path}:{key}")
-    elif key != "/":
-        _validate_derived(key, ds, f"{path}:{key}")
-    return ds
+    return _validated(key, _decode_dataset(ds, f"{path}:{key}"), f"{path}:{key}")
 
 
 @dataclasses.dataclass
@@ -953,8 +1028,6 @@ def validate_archive(path) -> ValidationReport:
             groups[p] = misplaced + list(exc.violations)
         else:
             groups[p] = misplaced
-    from ..provenance import stale_groups
-
     return ValidationReport(path, groups, removed, sizes, stale_groups(tree))
 
 
@@ -994,35 +1067,68 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
         dask chunks for :func:`xarray.open_dataset` (default ``{}``).
     """
     files = _expand(paths)
-    chunks = {} if chunks is None else chunks
+    parts, opened = _open_parts(files, group, {} if chunks is None else chunks)
+
+    def close_all() -> None:  # out.close() closes every file, as open_mfdataset
+        for o in opened:
+            o.close()
+
+    try:
+        padded = _padded_to_longest(parts)
+        out = _concat_tests(padded)
+        _refuse_repeated_tests(out, files)
+        if "test_id" in out.coords:
+            out = schema.index_tests(_unique_test_ids(out, files, [p.sizes[schema.TEST_DIM] for p in padded]))
+        # structure now, sample values block by block when computed
+        out = schema.validate(
+            out, source=", ".join(map(str, files)) if len(files) < 4 else f"{files[0]} and {len(files) - 1} more"
+        )
+    except (ArchiveError, SchemaError):
+        # closed now, not when the collector finds them: HDF5 may crash on a file closed while it opens it
+        close_all()
+        raise
+    out.set_close(close_all)
+    return out
+
+
+def _open_parts(files: list[Path], group: str, chunks) -> tuple[list[xr.Dataset], list[xr.Dataset]]:
+    """(decoded ``group`` of each file, opened lazily with its coordinates read; the opened datasets to
+    close).  A file that cannot be read closes the ones opened before it and raises :class:`ArchiveError`."""
     parts: list[xr.Dataset] = []
     opened: list[xr.Dataset] = []
-    for f in files:
-        # checked with netCDF4 first: asking xarray's cached opener for a missing group can crash HDF5
-        _check_file(f, group=group)
-        try:
-            with _no_chunk_cache():
-                ds = xr.open_dataset(f, group=group, engine="netcdf4", chunks=chunks)
-        except Exception as exc:  # noqa: BLE001 - a damaged file: any type from netCDF4/HDF5 (see open_archive)
-            for o in opened:
-                o.close()
-            raise ArchiveError(f"{f}: group '{group}' cannot be read: {exc}") from None
-        opened.append(ds)
-        for c in ds.coords:
-            ds[c] = ds[c].load()
-        try:
+    try:
+        for f in files:
+            # checked with netCDF4 first: asking xarray's cached opener for a missing group can crash HDF5
+            _check_file(f, group=group)
+            try:
+                with _no_chunk_cache():
+                    ds = xr.open_dataset(f, group=group, engine="netcdf4", chunks=chunks)
+            except Exception as exc:  # noqa: BLE001 - a damaged file: any type from netCDF4/HDF5 (see open_archive)
+                raise ArchiveError(f"{f}: group '{group}' cannot be read: {exc}") from None
+            opened.append(ds)
+            for c in ds.coords:
+                ds[c] = ds[c].load()
             parts.append(_decode_dataset(ds, f"{f}:/{group.strip('/')}"))
-        except ArchiveError:
-            for o in opened:
-                o.close()
-            raise
+    except ArchiveError:
+        for o in opened:
+            o.close()
+        raise
+    return parts, opened
+
+
+def _padded_to_longest(parts: list[xr.Dataset]) -> list[xr.Dataset]:
+    """Each dataset padded with NaN along ``step`` to the longest of them."""
     nstep = max(p.sizes.get(schema.STEP_DIM, 0) for p in parts)
-    padded = []
-    for p in parts:
-        n = p.sizes.get(schema.STEP_DIM, 0)
-        if n < nstep:
-            p = p.pad({schema.STEP_DIM: (0, nstep - n)})
-        padded.append(p)
+    return [
+        p.pad({schema.STEP_DIM: (0, nstep - p.sizes.get(schema.STEP_DIM, 0))})
+        if p.sizes.get(schema.STEP_DIM, 0) < nstep
+        else p
+        for p in parts
+    ]
+
+
+def _concat_tests(padded: list[xr.Dataset]) -> xr.Dataset:
+    """The datasets one after the other along ``test`` (attributes that differ dropped), test keys as str."""
     out = xr.concat(
         padded,
         dim=schema.TEST_DIM,
@@ -1035,40 +1141,36 @@ def open_tests(paths, group: str = TESTS_GROUP, chunks=None) -> xr.Dataset:
     for c in schema.TEST_COORDS:
         if c in out.coords and out[c].dtype.kind == "O":
             out[c] = out[c].astype(str)
-    if all(k in out.coords for k in schema.TEST_COORDS):
-        # the same test (same keys and id) in two files is an error; replicates (other ids) are not
-        keys = pd.DataFrame({k: out[k].values for k in schema.TEST_COORDS}).round(
-            {k: 9 for k in ("Cu", "confinement", "e0")}
-        )
-        if keys.duplicated().any():
-            raise SchemaError(
-                "the same tests (same test_id and keys material, source, Cu, confinement, drainage, "
-                "e0) appear in more than one archive",
-                ", ".join(map(str, files)),
-            )
-    if "test_id" in out.coords:
-        ids = np.asarray(out["test_id"].values).astype(str)
-        if pd.Index(ids).has_duplicates:
-            # default ids (built from the keys and a running index) repeat across archives: make them
-            # unique with the file name (and its position when two files share a name)
-            stems = [
-                f.stem if [g.stem for g in files].count(f.stem) == 1 else f"{f.stem}[{k}]" for k, f in enumerate(files)
-            ]
-            prefix = np.concatenate([[s] * p.sizes[schema.TEST_DIM] for s, p in zip(stems, padded)])
-            new_ids = np.array([f"{s}:{i}" for s, i in zip(prefix, ids)], dtype=str)
-            out = out.assign_coords(test_id=(schema.TEST_DIM, new_ids, out["test_id"].attrs))
-        out = schema.index_tests(out)
-    # structure now, sample values block by block when computed
-    out = schema.validate(
-        out, source=", ".join(map(str, files)) if len(files) < 4 else f"{files[0]} and {len(files) - 1} more"
-    )
-
-    def close_all() -> None:  # out.close() closes every file, as open_mfdataset
-        for o in opened:
-            o.close()
-
-    out.set_close(close_all)
     return out
+
+
+def _refuse_repeated_tests(out: xr.Dataset, files: list[Path]) -> None:
+    """A :class:`SchemaError` when the same test (same id and keys) is in more than one file; replicates
+    (other ids) are not."""
+    if not all(k in out.coords for k in schema.TEST_COORDS):
+        return
+    keys = pd.DataFrame({k: out[k].values for k in schema.TEST_COORDS}).round(
+        {k: 9 for k in ("Cu", "confinement", "e0")}
+    )
+    if keys.duplicated().any():
+        raise SchemaError(
+            "the same tests (same test_id and keys material, source, Cu, confinement, drainage, "
+            "e0) appear in more than one archive",
+            ", ".join(map(str, files)),
+        )
+
+
+def _unique_test_ids(out: xr.Dataset, files: list[Path], n_tests: list[int]) -> xr.Dataset:
+    """``out`` with its test ids prefixed by the file's stem (``"<stem>:<test_id>"``) when an id repeats
+    across files (default ids, built from the keys and a running index, do); ``n_tests`` per file."""
+    ids = np.asarray(out["test_id"].values).astype(str)
+    if not pd.Index(ids).has_duplicates:
+        return out
+    # the file's position is added when two files share a name
+    stems = [f.stem if [g.stem for g in files].count(f.stem) == 1 else f"{f.stem}[{k}]" for k, f in enumerate(files)]
+    prefix = np.concatenate([[s] * n for s, n in zip(stems, n_tests)])
+    new_ids = np.array([f"{s}:{i}" for s, i in zip(prefix, ids)], dtype=str)
+    return out.assign_coords(test_id=(schema.TEST_DIM, new_ids, out["test_id"].attrs))
 
 
 def tests_groups(tree: xr.DataTree) -> dict[str, xr.Dataset]:
