@@ -29,59 +29,32 @@ with a warning naming it, recorded in the root attribute ``dropped_groups`` (and
 
 from __future__ import annotations
 
-import functools
 import re
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import pint
 import xarray as xr
 
-from .. import grading
+from .. import grading, schema
 from .._optional import require
 from ..equations import volumetric_strain_from_void_ratio
 from ..exceptions import ReadError, SchemaError
+from ._ags4_headings import DEPTH_KEYS, KEYS, KINDS, NODE_OF_GROUP, NUMERIC, TEXT, ags4_attrs, dictionary, key_attrs
+from .archive import to_archive
+from .records import DEFAULT_STRESS_TOLERANCE, first_loading
 from .units import norm_unit, ureg
 
-KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
 _NUMERIC_TYPE = re.compile(r"^\d+(DP|SF|SCI)$")
-#: heading -> (variable name, expected kind, long name)
+_SUMMARY_NODES = ("triaxial_total", "triaxial_effective", "grading")
+#: heading -> (variable name, expected kind, long name) of the numeric fields of the triaxial and grading
+#: groups (the table of :mod:`triaxds.io._ags4_headings`, long names from the registry)
 FIELDS = {
-    "TRIT_SDIA": ("diameter", "length", "specimen diameter"),
-    "TRIT_SLEN": ("length", "length", "specimen length"),
-    "TRIT_IMC": ("initial_water_content", "fraction%", "initial water content"),
-    "TRIT_FMC": ("final_water_content", "fraction%", "final water content"),
-    "TRIT_CELL": ("cell_pressure", "stress", "total cell pressure"),
-    "TRIT_DEVF": ("q", "stress", "corrected deviator stress at failure"),
-    "TRIT_BDEN": ("bulk_density", "density", "initial bulk density"),
-    "TRIT_DDEN": ("dry_density", "density", "initial dry density"),
-    "TRIT_STRN": ("eps_a", "strain", "axial strain at failure"),
-    "TRIT_CU": ("cu", "stress", "undrained shear strength at failure"),
-    "TRET_SDIA": ("diameter", "length", "specimen diameter"),
-    "TRET_LEN": ("length", "length", "specimen length"),
-    "TRET_IMC": ("initial_water_content", "fraction%", "initial water content"),
-    "TRET_FMC": ("final_water_content", "fraction%", "final water content"),
-    "TRET_BDEN": ("bulk_density", "density", "initial bulk density"),
-    "TRET_DDEN": ("dry_density", "density", "initial dry density"),
-    "TRET_CONP": ("consolidation_stress", "stress", "effective stress at end of consolidation / start of shear"),
-    "TRET_CELL": ("cell_pressure", "stress", "total cell pressure during shearing"),
-    "TRET_PWPI": ("pore_pressure_initial", "stress", "pore water pressure at start of shear"),
-    "TRET_STRR": ("strain_rate", "rate", "rate of axial strain during shear"),
-    "TRET_STRN": ("eps_a", "strain", "axial strain at failure"),
-    "TRET_DEVF": ("q", "stress", "deviator stress at failure"),
-    "TRET_PWPF": ("pore_pressure", "stress", "pore water pressure at failure"),
-    "TRET_STV": ("eps_v", "strain", "volumetric strain at failure (drained only)"),
-    "TRET_BACK": ("back_pressure", "stress", "final back pressure applied prior to shearing"),
-    "TRET_VERT": ("consolidation_axial_strain", "strain", "vertical strain at end of consolidation"),
-    "TRET_VOLM": ("consolidation_volumetric_strain", "strain", "volumetric strain at end of consolidation"),
-    "TRET_IVR": ("initial_void_ratio", "ratio", "initial voids ratio"),
-    "TRET_CVP": ("consolidation_vertical_stress", "stress", "effective vertical pressure at end of consolidation"),
-    "TRET_CRP": ("consolidation_radial_stress", "stress", "effective radial pressure at end of consolidation"),
-    "TREG_COH": ("cohesion", "stress", "cohesion intercept"),
-    "TREG_PHI": ("phi", "angle", "effective angle of friction"),
-    "GRAT_SIZE": ("size", "length", "sieve or particle size"),
-    "GRAT_PERP": ("passing", "strain", "mass fraction passing"),
-    "GRAG_UC": ("Cu_reported", "ratio", "uniformity coefficient d60/d10 reported in the file"),
+    h: (e.variable, e.kind, ags4_attrs(NODE_OF_GROUP[e.group], e.variable)["long_name"])
+    for h, e in NUMERIC.items()
+    if NODE_OF_GROUP.get(e.group) in _SUMMARY_NODES
 }
 #: variables that cannot be negative (a stress below 0 in a cell, a size or density of 0 or less)
 _IMPOSSIBLE = {
@@ -93,25 +66,21 @@ _IMPOSSIBLE = {
     "dry_density": (0.0, True, "a density must be positive"),
     "size": (0.0, True, "a sieve size must be positive"),
 }
-_TARGET = {"stress": "kPa", "strain": "1", "angle": "degree", "length": "mm"}
-_DIM = {"stress": "[pressure]", "length": "[length]", "density": "[mass] / [length] ** 3"}
-_TEXT = {
-    "TRIG_TYPE": "test_type",
-    "TRIG_COND": "condition",
-    "TRIG_METH": "method",
-    "TRIT_MODE": "failure_mode",
-    "TREG_TYPE": "test_type",
-    "TREG_COND": "condition",
-    "TREG_METH": "method",
-    "TREG_FCR": "failure_criterion",
-    "TRET_MODE": "failure_mode",
-    "TRET_CONS": "consolidation",
-    "TRET_DRN": "drainage_condition",
-    "SPEC_DESC": "description",
-}
+#: variables with an upper limit: an axial strain at failure above 100 % is a unit or entry error
+_ABOVE = {"eps_a": (1.0, "an axial strain at failure cannot exceed 100 %")}
+#: general group -> results group: a general group without its results is a malformed file
+_RESULTS_OF = {"CONG": "CONS", "TRIG": "TRIT", "TREG": "TRET", "GRAG": "GRAT"}
+
+Rows = dict[str, np.ndarray]
+Group = tuple[Rows, dict, dict]
 
 
-def _load(path: Path):
+# --------------------------------------------------------------------------------------------
+# groups and fields of the file
+# --------------------------------------------------------------------------------------------
+def _load(path: Path) -> dict:
+    """The file's groups as python-ags4 reads them (``{group: DataFrame}``); ReadError for a missing, empty
+    or unreadable file."""
     AGS4 = require("python_ags4.AGS4", "reading AGS4 files")
 
     if not path.exists():
@@ -127,7 +96,7 @@ def _load(path: Path):
     return tables
 
 
-def _group(path, tables, name, required=False):
+def _group(path, tables, name, required=False) -> Group | None:
     """(data rows as dict of str arrays, units, types) of an AGS4 group, or None when absent."""
     if name not in tables:
         if required:
@@ -148,20 +117,28 @@ def _group(path, tables, name, required=False):
     return {c: data[c].to_numpy() for c in data.columns}, units, types
 
 
-@functools.cache
 def _dictionary_units(group: str) -> dict:
     """Units of the AGS4 standard dictionary (v4.1.1) for a group, by heading."""
-    AGS4 = require("python_ags4.AGS4", "reading AGS4 files")
-
-    f = Path(str(AGS4.__file__)).with_name("Standard_dictionary_v4_1_1.ags")
-    tables, _ = AGS4.AGS4_to_dataframe(str(f))
-    d = tables["DICT"]
-    d = d[(d["DICT_GRP"] == group) & (d["DICT_TYPE"] == "HEADING")]
-    return dict(zip(d["DICT_HDNG"], d["DICT_UNIT"]))
+    return {h: u for h, (u, _) in dictionary(group).items()}
 
 
-def _numeric(path, group, heading, raw, unit, kind):
-    vals = np.full(raw.size, np.nan)
+def _n_rows(rows: Rows) -> int:
+    """Number of DATA rows of a group."""
+    return len(next(iter(rows.values()))) if rows else 0
+
+
+def _unit_of(units: dict, heading: str, default: str = "") -> str:
+    """The UNIT of a heading as the file gives it, else ``default``."""
+    return str(units.get(heading, "")).strip() or default
+
+
+def _parse_numbers(path, group: str, heading: str, raw) -> np.ndarray:
+    """The values of a numeric field (NaN where empty; a leading ``< > # ~`` qualifier dropped).
+
+    Text, and a non-finite value (``inf``, ``nan``, ``1e999``), are a ReadError naming the data row: an
+    empty field is how AGS4 says "no value".
+    """
+    vals = np.full(len(raw), np.nan)
     for i, s in enumerate(raw):
         s = s.strip()
         if s == "":
@@ -170,63 +147,95 @@ def _numeric(path, group, heading, raw, unit, kind):
             vals[i] = float(s.lstrip("<>#~"))
         except ValueError:
             raise ReadError(path, f"group {group}, data row {i + 1}: text {s!r} in a numeric field", heading) from None
-        if not np.isfinite(vals[i]):  # 'inf', 'nan', '1e999': an empty field is how AGS4 says "no value"
+        if not np.isfinite(vals[i]):
             raise ReadError(path, f"group {group}, data row {i + 1}: non-finite value {s!r}", heading)
-    u = norm_unit(unit or "1").replace("deg", "degree") if unit else "1"
-    if u in ("degreeree",):
-        u = "degree"
+    return vals
+
+
+def _quantity(path, group: str, heading: str, vals: np.ndarray, unit: str) -> pint.Quantity:
+    """``vals`` in the unit the file states, parsed by pint (``deg``, ``degree`` and ``°`` alike; an empty
+    unit is dimensionless); an unknown unit is a ReadError."""
     try:
-        q = ureg().Quantity(vals, u)
+        return ureg().Quantity(vals, norm_unit(unit) if unit else "1")
     except Exception:  # noqa: BLE001 - pint's parser raises many types on malformed unit text (tokenize errors, AttributeError ...)
         raise ReadError(path, f"group {group}: unknown unit {unit!r}", heading) from None
-    target = _TARGET.get(kind)
-    if kind == "fraction%":
-        target = "percent"
-    if kind in _DIM and not q.check(_DIM[kind]):
+
+
+def _numeric(path, group: str, heading: str, raw, unit: str, kind: str) -> tuple[np.ndarray, str]:
+    """The values of a numeric field in the unit of its kind (:data:`~triaxds.io._ags4_headings.KINDS`:
+    stresses in kPa, strains as fractions, lengths in mm, angles in degrees, water contents in %), and
+    that unit; a kind without a target keeps the file's unit.  A unit of the wrong dimension is a ReadError.
+    """
+    vals = _parse_numbers(path, group, heading, raw)
+    q = _quantity(path, group, heading, vals, unit)
+    k = KINDS[kind]
+    if k.dimension is not None and not q.check(k.dimension):
         raise ReadError(path, f"group {group}: unit {unit!r} is not a {kind} unit", heading)
-    if target is not None:
-        import pint
-
-        try:
-            q = q.to(target)
-        except (pint.DimensionalityError, pint.OffsetUnitCalculusError):
-            raise ReadError(path, f"group {group}: unit {unit!r} cannot be converted to {target!r}", heading) from None
-        out_unit = {"percent": "%", "degree": "degree"}.get(target, target)
-    else:
-        out_unit = unit or "1"
-    return np.asarray(q.magnitude, dtype=float), out_unit
+    if k.target is None:
+        return np.asarray(q.magnitude, dtype=float), unit or "1"
+    try:
+        q = q.to(k.target)
+    except (pint.DimensionalityError, pint.OffsetUnitCalculusError):
+        raise ReadError(path, f"group {group}: unit {unit!r} cannot be converted to {k.target!r}", heading) from None
+    return np.asarray(q.magnitude, dtype=float), str(k.written)
 
 
-#: variables with an upper limit: an axial strain at failure above 100 % is a unit or entry error
-_ABOVE = {"eps_a": (1.0, "an axial strain at failure cannot exceed 100 %")}
+def _first_outside(vals: np.ndarray, outside: np.ndarray) -> tuple[int, int]:
+    """(first row where ``outside`` holds, number of such rows); (-1, 0) when none."""
+    bad = np.flatnonzero(outside)
+    return (int(bad[0]), int(bad.size)) if bad.size else (-1, 0)
 
 
-def _check_possible(path, group, heading, name, vals, unit):
+def _check_possible(path, group, heading, name, vals, unit) -> None:
     """ReadError naming the row and field of a physically impossible value (issue 13 #6)."""
-    if name in _ABOVE:
-        hi, why = _ABOVE[name]
-        with np.errstate(invalid="ignore"):
-            over = np.flatnonzero(np.abs(vals) > hi)
-        if over.size:
-            i = int(over[0])
-            raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}", heading)
-    if name not in _IMPOSSIBLE:
-        return
-    lo, strict, why = _IMPOSSIBLE[name]
     with np.errstate(invalid="ignore"):
-        bad = np.flatnonzero((vals <= lo) if strict else (vals < lo))
-    if bad.size:
-        i = int(bad[0])
-        more = f" (and {bad.size - 1} more row(s))" if bad.size > 1 else ""
+        if name in _ABOVE:
+            hi, why = _ABOVE[name]
+            i, _ = _first_outside(vals, np.abs(vals) > hi)
+            if i >= 0:
+                raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}", heading)
+        if name not in _IMPOSSIBLE:
+            return
+        lo, strict, why = _IMPOSSIBLE[name]
+        i, n = _first_outside(vals, (vals <= lo) if strict else (vals < lo))
+    if i >= 0:
+        more = f" (and {n - 1} more row(s))" if n > 1 else ""
         raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}{more}", heading)
 
 
-def _key_tuples(rows: dict, n: int):
+def _key_tuples(rows: Rows, n: int) -> list[tuple]:
+    """The AGS4 keys (:data:`KEYS`) of each data row, as stripped strings ('' where a key is absent)."""
     empty = [""] * n
     cols = [[str(x).strip() for x in rows[k]] if k in rows else empty for k in KEYS]
     return list(zip(*cols)) if n else []
 
 
+def _positions(rows: Rows, keys: Sequence[tuple]) -> list[int | None]:
+    """The data row of a group holding each specimen key of ``keys`` (None where it has none)."""
+    lookup = {k: i for i, k in enumerate(_key_tuples(rows, _n_rows(rows)))}
+    return [lookup.get(k) for k in keys]
+
+
+def _at(vals: np.ndarray, pos: Sequence[int | None]) -> np.ndarray:
+    """``vals`` at the rows ``pos`` (NaN where None)."""
+    return np.array([vals[p] if p is not None else np.nan for p in pos])
+
+
+def _key_coords(keys: Sequence[tuple]) -> dict:
+    """The AGS4 keys of the specimens ``keys`` as coordinates on ``specimen`` (depths in m)."""
+    coords = {}
+    for j, k in enumerate(KEYS):
+        col = np.array([key[j] for key in keys], dtype=str)
+        if k in DEPTH_KEYS:
+            coords[k.lower()] = ("specimen", np.array([float(x) if x else np.nan for x in col]), key_attrs(k))
+        else:
+            coords[k.lower()] = ("specimen", col, key_attrs(k))
+    return coords
+
+
+# --------------------------------------------------------------------------------------------
+# triaxial summaries at failure (TRIG/TRIT, TREG/TRET)
+# --------------------------------------------------------------------------------------------
 def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
     """The values at failure of a TRIT/TRET group (one entry per specimen or stage row), with the text and
     strength fields of its general group (TRIG/TREG) and sigma_3', p' and q/p' where they follow."""
@@ -234,19 +243,15 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
     if test is None:
         return None
     rows, units, _types = test
-    n = len(next(iter(rows.values()))) if rows else 0
+    n = _n_rows(rows)
     data_vars, keep = _failure_fields(path, test_grp, rows, units, n)
     idx = np.flatnonzero(keep)  # rows with no value at all are placeholders
     keys = _key_tuples(rows, n)
     coords = _specimen_keys(rows, keys, idx, test_grp)
     ds = xr.Dataset({k: (d, v[idx], a) for k, (d, v, a) in data_vars.items()}, coords=coords)
-    for h, name in _TEXT.items():
-        if h.startswith(test_grp) and h in rows:
-            ds[name] = (
-                "specimen",
-                np.array([rows[h][i].strip() for i in idx], dtype=str),
-                {"long_name": name.replace("_", " ")},
-            )
+    node = NODE_OF_GROUP[test_grp]
+    pos = [int(i) for i in idx]
+    _add_text_fields(ds, rows, pos, node, lambda h: h.startswith(test_grp))
     gen = _group(path, tables, gen_grp)
     if gen is not None:
         _add_general_fields(path, ds, gen, gen_grp, [keys[i] for i in idx])
@@ -256,26 +261,33 @@ def _specimen_dataset(path, test_grp, gen_grp, tables) -> xr.Dataset | None:
     return ds
 
 
-def _failure_fields(path, test_grp: str, rows: dict, units: dict, n: int) -> tuple[dict, np.ndarray]:
-    """({name: (dim, values, attrs)} of the group's known fields in triaxds units, rows holding a value)."""
-    dict_units = None
+def _field_values(path, test_grp: str, heading: str, raw, unit: str, kind: str) -> tuple[np.ndarray, str]:
+    """A field of a results group in triaxds units; a rate keeps the file's unit (pint's spelling of %/hr)."""
+    if kind == "rate" and unit:
+        vals = np.array([float(x) if x.strip() else np.nan for x in raw])
+        return vals, unit.replace("%/hr", "percent/hour")
+    return _numeric(path, test_grp, heading, raw, unit, kind)
+
+
+def _failure_fields(path, test_grp: str, rows: Rows, units: dict, n: int) -> tuple[dict, np.ndarray]:
+    """({name: (dim, values, attrs)} of the group's known fields in triaxds units, rows holding a value).
+
+    A field whose UNIT is empty takes the unit of the AGS4 standard dictionary (a ratio has none).
+    """
+    node = NODE_OF_GROUP[test_grp]
     data_vars, keep = {}, np.zeros(n, dtype=bool)
     for h, raw in rows.items():
         if h not in FIELDS:
             continue
-        name, kind, long_name = FIELDS[h]
-        unit = str(units.get(h, "")).strip()
-        if not unit and kind not in ("ratio",):
-            dict_units = dict_units or _dictionary_units(test_grp)
-            unit = str(dict_units.get(h, "")).strip()
-        if kind == "rate" and unit:
-            vals = np.array([float(x) if x.strip() else np.nan for x in raw])
-            out_unit = unit.replace("%/hr", "percent/hour")
-        else:
-            vals, out_unit = _numeric(path, test_grp, h, raw, unit, kind)
+        name, kind, _ = FIELDS[h]
+        unit = _unit_of(units, h)
+        if not unit and kind != "ratio":
+            unit = str(_dictionary_units(test_grp).get(h, "")).strip()
+        vals, out_unit = _field_values(path, test_grp, h, raw, unit, kind)
         _check_possible(path, test_grp, h, name, vals, out_unit)
         keep |= np.isfinite(vals)
-        data_vars[name] = ("specimen", vals, {"units": out_unit, "long_name": long_name, "ags_heading": h})
+        attrs = {"units": out_unit, "long_name": ags4_attrs(node, name)["long_name"], "ags_heading": h}
+        data_vars[name] = ("specimen", vals, attrs)
     if not data_vars:
         raise ReadError(
             path,
@@ -285,46 +297,40 @@ def _failure_fields(path, test_grp: str, rows: dict, units: dict, n: int) -> tup
     return data_vars, keep
 
 
-def _specimen_keys(rows: dict, keys: list, idx: np.ndarray, test_grp: str) -> dict:
+def _specimen_keys(rows: Rows, keys: list, idx: np.ndarray, test_grp: str) -> dict:
     """The AGS4 keys of the kept rows as coordinates (depths in m), and the test/stage reference."""
-    coords = {
-        k.lower(): ("specimen", np.array([keys[i][j] for i in idx], dtype=str), {"long_name": f"AGS4 key {k}"})
-        for j, k in enumerate(KEYS)
-    }
-    for c in ("samp_top", "spec_dpth"):
-        v = np.array([float(x) if x else np.nan for x in coords[c][1]])
-        coords[c] = ("specimen", v, {"units": "m", "long_name": f"AGS4 key {c.upper()}"})
+    coords = _key_coords([keys[i] for i in idx])
     tesn = rows.get(f"{test_grp}_TESN")
     coords["stage"] = (
         "specimen",
         np.array([str(tesn[i]).strip() if tesn is not None else "" for i in idx], dtype=str),
-        {"long_name": "test/stage reference"},
+        ags4_attrs(NODE_OF_GROUP[test_grp], "stage"),
     )
     return coords
 
 
-def _add_general_fields(path, ds: xr.Dataset, gen, gen_grp: str, keys: list) -> None:
+def _add_text_fields(ds: xr.Dataset, rows: Rows, pos: Sequence[int | None], node: str, wanted) -> None:
+    """The text fields of ``rows`` whose heading is ``wanted``, at the rows ``pos`` ('' where None)."""
+    for h, name in TEXT.items():
+        if wanted(h) and h in rows:
+            ds[name] = (
+                "specimen",
+                np.array([rows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
+                ags4_attrs(node, name),
+            )
+
+
+def _add_general_fields(path, ds: xr.Dataset, gen: Group, gen_grp: str, keys: list) -> None:
     """The text fields and the reported strength (TREG_COH, TREG_PHI) of the general group, by key."""
     grows, gunits, _ = gen
-    m = len(next(iter(grows.values()))) if grows else 0
-    lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-    pos = [lookup.get(k) for k in keys]
-    for h, name in _TEXT.items():
-        if (h.startswith(gen_grp) or h == "SPEC_DESC") and h in grows:
-            ds[name] = (
-                "specimen",
-                np.array([grows[h][p].strip() if p is not None else "" for p in pos], dtype=str),
-                {"long_name": name.replace("_", " ")},
-            )
-    for h in ("TREG_COH", "TREG_PHI"):
-        if h in grows:
-            name, kind, long_name = FIELDS[h]
-            vals, out_unit = _numeric(path, gen_grp, h, grows[h], str(gunits.get(h, "")).strip(), kind)
-            ds[name] = (
-                "specimen",
-                np.array([vals[p] if p is not None else np.nan for p in pos]),
-                {"units": out_unit, "long_name": long_name, "ags_heading": h},
-            )
+    pos = _positions(grows, keys)
+    node = NODE_OF_GROUP[gen_grp]
+    _add_text_fields(ds, grows, pos, node, lambda h: h.startswith(gen_grp) or h == "SPEC_DESC")
+    for h, entry in NUMERIC.items():
+        if entry.group == gen_grp and h in grows:
+            vals, out_unit = _numeric(path, gen_grp, h, grows[h], _unit_of(gunits, h), entry.kind)
+            attrs = {"units": out_unit, "long_name": ags4_attrs(node, entry.variable)["long_name"], "ags_heading": h}
+            ds[entry.variable] = ("specimen", _at(vals, pos), attrs)
 
 
 def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
@@ -343,15 +349,14 @@ def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
             f"{test_grp}_PWPF",
         )
     p = s3 + ds["q"].values / 3.0
-    ds["sigma3_eff"] = (
-        "specimen",
-        s3,
-        {"units": "kPa", "long_name": "effective radial stress at failure (cell - pore pressure)"},
-    )
-    ds["p"] = ("specimen", p, {"units": "kPa", "long_name": "mean effective stress at failure sigma3' + q/3"})
-    ds["eta"] = ("specimen", ds["q"].values / p, {"units": "1", "long_name": "stress ratio q/p' at failure"})
+    node = NODE_OF_GROUP[test_grp]
+    for name, vals in (("sigma3_eff", s3), ("p", p), ("eta", ds["q"].values / p)):
+        ds[name] = ("specimen", vals, ags4_attrs(node, name))
 
 
+# --------------------------------------------------------------------------------------------
+# particle-size distributions (GRAG/GRAT)
+# --------------------------------------------------------------------------------------------
 def _grading_dataset(path, tables) -> xr.Dataset | None:
     """The particle-size distributions of GRAT (sieve sizes and fractions passing, per specimen), their
     characteristic sizes, Cu and Cc, and the values GRAG reports beside them."""
@@ -360,40 +365,17 @@ def _grading_dataset(path, tables) -> xr.Dataset | None:
         return None
     rows, units, _ = grat
     n = len(rows["GRAT_SIZE"])
-    size, su = _numeric(
-        path, "GRAT", "GRAT_SIZE", rows["GRAT_SIZE"], str(units.get("GRAT_SIZE", "")).strip() or "mm", "length"
-    )
+    size, su = _numeric(path, "GRAT", "GRAT_SIZE", rows["GRAT_SIZE"], _unit_of(units, "GRAT_SIZE", "mm"), "length")
     _check_possible(path, "GRAT", "GRAT_SIZE", "size", size, su)
-    perp_unit = str(units.get("GRAT_PERP", "")).strip() or "%"
-    passing, _ = _numeric(path, "GRAT", "GRAT_PERP", rows["GRAT_PERP"], perp_unit, "strain")
+    passing, _ = _numeric(path, "GRAT", "GRAT_PERP", rows["GRAT_PERP"], _unit_of(units, "GRAT_PERP", "%"), "strain")
     keys = _key_tuples(rows, n)
     order = list(dict.fromkeys(keys))
     S, P = _sieve_curves(keys, order, size, passing)
-    coords = {
-        k.lower(): ("specimen", np.array([o[j] for o in order], dtype=str), {"long_name": f"AGS4 key {k}"})
-        for j, k in enumerate(KEYS)
+    curves = {
+        name: (("specimen", "sieve"), v, {**ags4_attrs("grading", name), "ags_heading": h})
+        for name, v, h in (("size", S, "GRAT_SIZE"), ("passing", P, "GRAT_PERP"))
     }
-    for c in ("samp_top", "spec_dpth"):
-        coords[c] = (
-            "specimen",
-            np.array([float(x) if x else np.nan for x in coords[c][1]]),
-            {"units": "m", "long_name": f"AGS4 key {c.upper()}"},
-        )
-    ds = xr.Dataset(
-        {
-            "size": (
-                ("specimen", "sieve"),
-                S,
-                {"units": "mm", "long_name": "sieve or particle size", "ags_heading": "GRAT_SIZE"},
-            ),
-            "passing": (
-                ("specimen", "sieve"),
-                P,
-                {"units": "1", "long_name": "mass fraction passing", "ags_heading": "GRAT_PERP"},
-            ),
-        },
-        coords=coords,
-    )
+    ds = xr.Dataset(curves, coords=_key_coords(order))
     _add_grading_indices(ds, S, P)
     grag = _group(path, tables, "GRAG")
     if grag is not None:
@@ -429,43 +411,28 @@ def _add_grading_indices(ds: xr.Dataset, S: np.ndarray, P: np.ndarray) -> None:
         s, pp = S[i, ok], np.maximum.accumulate(np.clip(P[i, ok], 0, 1))  # rounding may break monotony
         for name, frac in (("d10", 0.1), ("d30", 0.3), ("d50", 0.5), ("d60", 0.6)):
             stats[name][i] = grading.characteristic_size(s, pp, frac)
+    stats["Cu"] = stats["d60"] / stats["d10"]
+    stats["Cc"] = stats["d30"] ** 2 / (stats["d10"] * stats["d60"])
     for name, v in stats.items():
-        ds[name] = ("specimen", v, {"units": "mm", "long_name": f"size with {name[1:]} % passing (log-linear)"})
-    ds["Cu"] = (
-        "specimen",
-        stats["d60"] / stats["d10"],
-        {"units": "1", "long_name": "coefficient of uniformity d60/d10"},
-    )
-    ds["Cc"] = (
-        "specimen",
-        stats["d30"] ** 2 / (stats["d10"] * stats["d60"]),
-        {"units": "1", "long_name": "coefficient of curvature d30^2/(d10 d60)"},
-    )
+        ds[name] = ("specimen", v, ags4_attrs("grading", name))
 
 
-def _add_reported_grading(path, ds: xr.Dataset, grag, order: list) -> None:
+def _add_reported_grading(path, ds: xr.Dataset, grag: Group, order: list) -> None:
     """The uniformity coefficient, d60 and d30 that GRAG reports, by specimen key."""
     grows, gunits, _ = grag
-    m = len(next(iter(grows.values())))
-    lookup = {k: i for i, k in enumerate(_key_tuples(grows, m))}
-    pos = [lookup.get(k) for k in order]
-    for h, name, long_name in (
-        ("GRAG_UC", "Cu_reported", "uniformity coefficient reported (GRAG_UC)"),
-        ("GRAG_D60", "d60_reported", "d60 reported (GRAG_D60)"),
-        ("GRAG_D30", "d30_reported", "d30 reported (GRAG_D30)"),
-    ):
-        if h not in grows:
+    pos = _positions(grows, order)
+    for h, entry in NUMERIC.items():
+        if entry.group != "GRAG" or h not in grows:
             continue
-        kind = "ratio" if h == "GRAG_UC" else "length"
-        unit = str(gunits.get(h, "")).strip() or ("mm" if kind == "length" else "")
-        vals, out_unit = _numeric(path, "GRAG", h, grows[h], unit, kind)
-        ds[name] = (
-            "specimen",
-            np.array([vals[p] if p is not None else np.nan for p in pos]),
-            {"units": out_unit if kind == "length" else "1", "long_name": long_name, "ags_heading": h},
-        )
+        unit = _unit_of(gunits, h, "mm" if entry.kind == "length" else "")
+        vals, _ = _numeric(path, "GRAG", h, grows[h], unit, entry.kind)
+        # a reported Cu is dimensionless whatever UNIT the file gives it
+        ds[entry.variable] = ("specimen", _at(vals, pos), {**ags4_attrs("grading", entry.variable), "ags_heading": h})
 
 
+# --------------------------------------------------------------------------------------------
+# oedometer tests (CONG/CONS)
+# --------------------------------------------------------------------------------------------
 def _oedometer_dataset(
     path, tables, *, material=None, Cu=None, on_reversal="error", stress_tolerance=None
 ) -> xr.Dataset | None:
@@ -479,9 +446,6 @@ def _oedometer_dataset(
     ReadError naming the specimen (cyclic loading is out of scope) unless ``on_reversal="truncate"``,
     which keeps the first loading branch and records what was dropped in ``dropped_samples``.
     """
-    from .. import schema
-    from .records import DEFAULT_STRESS_TOLERANCE
-
     cons = _cons_columns(path, tables)
     if cons is None:
         return None
@@ -506,6 +470,13 @@ def _oedometer_dataset(
     return _oedometer_attrs(ds)
 
 
+def _ratio_column(path, group: str, rows: Rows, heading: str, n: int) -> np.ndarray:
+    """A void ratio column of a group (NaN where the group lacks it)."""
+    if heading not in rows:
+        return np.full(n, np.nan)
+    return _numeric(path, group, heading, rows[heading], "", "ratio")[0]
+
+
 def _cons_columns(path, tables) -> dict | None:
     """The CONS group's columns: stress and void ratios at the end of each increment, the void ratio at
     its start, increment numbers and specimen keys (None without a CONS group)."""
@@ -513,23 +484,16 @@ def _cons_columns(path, tables) -> dict | None:
     if cons is None:
         return None
     rows, units, _ = cons
-    n = len(next(iter(rows.values()))) if rows else 0
+    n = _n_rows(rows)
     for h in ("CONS_INCF", "CONS_INCE"):
         if h not in rows:
             raise ReadError(path, f"group CONS has no {h} (stress and void ratio at the end of each increment)", h)
-    stress, _ = _numeric(
-        path, "CONS", "CONS_INCF", rows["CONS_INCF"], str(units.get("CONS_INCF", "")).strip() or "kPa", "stress"
-    )
-    e_start = (
-        _numeric(path, "CONS", "CONS_IVR", rows["CONS_IVR"], "", "ratio")[0]
-        if "CONS_IVR" in rows
-        else np.full(n, np.nan)
-    )
+    stress, _ = _numeric(path, "CONS", "CONS_INCF", rows["CONS_INCF"], _unit_of(units, "CONS_INCF", "kPa"), "stress")
     return {
         "n": n,
         "stress": stress,
-        "e_end": _numeric(path, "CONS", "CONS_INCE", rows["CONS_INCE"], "", "ratio")[0],
-        "e_start": e_start,
+        "e_end": _ratio_column(path, "CONS", rows, "CONS_INCE", n),
+        "e_start": _ratio_column(path, "CONS", rows, "CONS_IVR", n),
         "incn": np.array([str(x).strip() for x in rows.get("CONS_INCN", [str(i + 1) for i in range(n)])]),
         "keys": _key_tuples(rows, n),
     }
@@ -541,18 +505,18 @@ def _cong_columns(path, tables) -> dict:
     if gen is None:
         return {"lookup": {}, "rows": {}, "ivr": np.zeros(0), "num": {}}
     grows, gunits, _ = gen
-    m = len(next(iter(grows.values()))) if grows else 0
-    ivr = (
-        _numeric(path, "CONG", "CONG_IVR", grows["CONG_IVR"], "", "ratio")[0]
-        if "CONG_IVR" in grows
-        else np.full(m, np.nan)
-    )
+    m = _n_rows(grows)
     num = {
-        h: _numeric(path, "CONG", h, grows[h], str(gunits.get(h, "")).strip() or "mm", "length")[0]
+        h: _numeric(path, "CONG", h, grows[h], _unit_of(gunits, h, "mm"), "length")[0]
         for h in ("CONG_SDIA", "CONG_HIGT")
         if h in grows
     }
-    return {"lookup": {k: i for i, k in enumerate(_key_tuples(grows, m))}, "rows": grows, "ivr": ivr, "num": num}
+    return {
+        "lookup": {k: i for i, k in enumerate(_key_tuples(grows, m))},
+        "rows": grows,
+        "ivr": _ratio_column(path, "CONG", grows, "CONG_IVR", m),
+        "num": num,
+    }
 
 
 def _increments_of(k, cons: dict) -> list[int]:
@@ -571,28 +535,33 @@ def _increments_of(k, cons: dict) -> list[int]:
     return idx
 
 
-def _oedometer_test(path, k, cons: dict, cong: dict, material, Cu, on_reversal, tol: float, n_before: int):
-    """One specimen's first loading as a test dict of :func:`triaxds.schema.build_tests` (None when it
-    has no finite increment)."""
-    from .records import first_loading
+def _increment_states(k, cons: dict) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """(CONS rows, stress [kPa], void ratio) at the end of each increment of specimen ``k`` that holds both.
 
+    The void ratio at the end of an increment is the one at the start of the next (the same state),
+    which files often give to more decimals (Portadown: CONS_IVR 3DP, CONS_INCE 2DP): that one is taken
+    where given.
+    """
     idx = _increments_of(k, cons)
     s, e = cons["stress"][idx], cons["e_end"][idx].copy()
-    # the void ratio at the end of an increment is the one at the start of the next (the same state),
-    # which files often give to more decimals (Portadown: CONS_IVR 3DP, CONS_INCE 2DP)
     nxt = np.array([cons["e_start"][j] for j in idx[1:]] + [np.nan])
     e = np.where(np.isfinite(nxt), nxt, e)
     ok = np.isfinite(s) & np.isfinite(e)
-    if not ok.any():
-        return None
-    idx = [i for i, good in zip(idx, ok) if good]
-    s, e = s[ok], e[ok]
-    label = " ".join(x for x in k if x)
-    lines = np.array([i + 1 for i in idx])
-    gi = cong["lookup"].get(k)
-    e0 = float(cong["ivr"][gi]) if gi is not None and np.isfinite(cong["ivr"][gi]) else float(cons["e_start"][idx[0]])
+    return [i for i, good in zip(idx, ok) if good], s[ok], e[ok]
+
+
+def _initial_void_ratio(path, label: str, cong: dict, gi: int | None, e_first_start: float) -> float:
+    """e0: CONG_IVR of the specimen, else CONS_IVR of its first increment; a ReadError without either."""
+    e0 = float(cong["ivr"][gi]) if gi is not None and np.isfinite(cong["ivr"][gi]) else float(e_first_start)
     if not np.isfinite(e0):
         raise ReadError(path, f"oedometer test {label}: no initial void ratio (CONG_IVR or CONS_IVR)", "CONG_IVR")
+    return e0
+
+
+def _first_loading_of(path, label: str, s: np.ndarray, lines: np.ndarray, tol: float, on_reversal: str):
+    """(samples kept, note of what was dropped) of the first loading branch of the stresses ``s``
+    (:func:`triaxds.io.records.first_loading`), its errors naming the test and CONS data rows; fewer
+    than two increments kept is a ReadError."""
     try:
         keep, note = first_loading(
             s, tolerance=tol, noise="keep", on_reversal=on_reversal, path=path, lines=lines, field="CONS_INCF"
@@ -603,13 +572,46 @@ def _oedometer_test(path, k, cons: dict, cong: dict, material, Cu, on_reversal, 
             f"oedometer test {label} (CONS data rows {lines[0]}-{lines[-1]}): {exc.problem.replace('line', 'data row')}",
             "CONS_INCF",
         ) from None
-    s, e = s[keep], e[keep]
-    if s.size < 2:
+    if s[keep].size < 2:
         raise ReadError(path, f"oedometer test {label}: fewer than two increments of first loading", "CONS_INCF")
+    return keep, note.replace("line", "data row")
+
+
+def _key_fields(k: tuple) -> dict:
+    """The AGS4 keys of a specimen as per-test fields (depths [m] as numbers, NaN where empty)."""
+    return {c.lower(): (float(v) if v else float("nan")) if c in DEPTH_KEYS else v for c, v in zip(KEYS, k)}
+
+
+def _cong_fields(cong: dict, gi: int | None) -> dict:
+    """Diameter and height [mm] and the AGS4 test type that CONG gives a specimen (empty without a row)."""
+    if gi is None:
+        return {}
+    out: dict = {
+        name: float(cong["num"][h][gi])
+        for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height"))
+        if h in cong["num"]
+    }
+    if "CONG_TYPE" in cong["rows"]:
+        out["ags_test_type"] = str(cong["rows"]["CONG_TYPE"][gi]).strip()
+    return out
+
+
+def _oedometer_test(path, k, cons: dict, cong: dict, material, Cu, on_reversal, tol: float, n_before: int):
+    """One specimen's first loading as a test dict of :func:`triaxds.schema.build_tests` (None when it
+    has no finite increment)."""
+    idx, s, e = _increment_states(k, cons)
+    if not idx:
+        return None
+    label = " ".join(x for x in k if x)
+    lines = np.array([i + 1 for i in idx])
+    gi = cong["lookup"].get(k)
+    e0 = _initial_void_ratio(path, label, cong, gi, cons["e_start"][idx[0]])
+    keep, dropped = _first_loading_of(path, label, s, lines, tol, on_reversal)
+    s, e = s[keep], e[keep]
     grows = cong["rows"]
     desc = str(grows["SPEC_DESC"][gi]).strip() if gi is not None and "SPEC_DESC" in grows else ""
     eps = volumetric_strain_from_void_ratio(e, e0)
-    t = dict(
+    return dict(
         test_id="_".join(x for x in k if x) or f"CONS_{n_before + 1}",
         material=material or desc or k[0] or "unknown",
         source="experiment",
@@ -622,24 +624,15 @@ def _oedometer_test(path, k, cons: dict, cong: dict, material, Cu, on_reversal, 
         e=e,
         eps_a=eps,
         eps_v=eps,
-        dropped_samples=note.replace("line", "data row"),
+        dropped_samples=dropped,
         description=desc,
-        **{c.lower(): (float(v) if c in ("SAMP_TOP", "SPEC_DPTH") and v else v) for c, v in zip(KEYS, k)},
+        **_key_fields(k),
+        **_cong_fields(cong, gi),
     )
-    if gi is not None:
-        for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height")):
-            if h in cong["num"]:
-                t[name] = float(cong["num"][h][gi])
-        if "CONG_TYPE" in grows:
-            t["ags_test_type"] = str(grows["CONG_TYPE"][gi]).strip()
-    for c in ("samp_top", "spec_dpth"):
-        if isinstance(t[c], str):
-            t[c] = float("nan")
-    return t
 
 
 def _oedometer_attrs(ds: xr.Dataset) -> xr.Dataset:
-    """The oedometer dataset's comments, AGS4 headings and key attributes."""
+    """The oedometer dataset's comments, AGS4 headings and the registry's attributes of its AGS4 variables."""
     ds["eps_a"].attrs["comment"] = "eps_a = eps_v = (e0 - e)/(1 + e0), e0 = CONG_IVR (eps_r = 0)"
     ds["sigma_a"].attrs["ags_heading"] = "CONS_INCF"
     ds["e"].attrs["ags_heading"] = "CONS_INCE"
@@ -648,16 +641,97 @@ def _oedometer_attrs(ds: xr.Dataset) -> xr.Dataset:
         "(the same state), else CONS_INCE"
     )
     ds["e0"].attrs["comment"] = "initial void ratio CONG_IVR"
-    for c in ("samp_top", "spec_dpth"):
-        ds[c].attrs = {"units": "m", "long_name": f"AGS4 key {c.upper()}"}
-    for c in ("loca_id", "samp_ref", "samp_type", "samp_id", "spec_ref"):
-        ds[c].attrs = {"long_name": f"AGS4 key {c.upper()}"}
-    for c, unit in (("diameter", "mm"), ("height", "mm")):
+    for c in KEYS:
+        ds[c.lower()].attrs = key_attrs(c)
+    for c in ("diameter", "height", "ags_test_type", "description", "dropped_samples"):
         if c in ds.variables:
-            ds[c].attrs = {"units": unit, "long_name": f"specimen {c} (CONG_{'SDIA' if c == 'diameter' else 'HIGT'})"}
-    ds["dropped_samples"].attrs = {"long_name": "increments of an unloading stage dropped, and why ('' when none)"}
+            ds[c].attrs = ags4_attrs("oedometer", c)
     ds.attrs.update(ags_groups="CONG+CONS", comment="oedometer tests, first loading (end of each increment)")
     return ds
+
+
+# --------------------------------------------------------------------------------------------
+# the file
+# --------------------------------------------------------------------------------------------
+def _refuse_orphan(path, tables, general: str) -> None:
+    """A ReadError for a general group (CONG, TRIG, TREG, GRAG) without its results group."""
+    results = _RESULTS_OF[general]
+    if general in tables and results not in tables:
+        raise ReadError(path, f"group {general} present without its results group {results}", results)
+
+
+def _read_oedometer(path, tables, oedometer: bool, options: dict) -> tuple[xr.Dataset | None, list[str], str]:
+    """(the oedometer node or None, what was left out, the note that CONG/CONS were not read)."""
+    _refuse_orphan(path, tables, "CONG")
+    if "CONS" not in tables:
+        return None, [], ""
+    if not oedometer:
+        rows = _group(path, tables, "CONS")[0]  # type: ignore[index]  # present: checked above
+        nspec = len(set(_key_tuples(rows, _n_rows(rows))))
+        return (
+            None,
+            [],
+            f"CONG/CONS: {nspec} oedometer test(s) not read (read_ags4(..., oedometer=True), "
+            "triaxds import ags4 --oedometer)",
+        )
+    o = _oedometer_dataset(path, tables, **options)
+    if o is None:
+        return None, ["AGS4 group CONS left out: none of its rows holds a stress and a void ratio"], ""
+    return o, [], ""
+
+
+def _read_triaxial(path, tables) -> tuple[dict[str, xr.Dataset], list[str]]:
+    """(the triaxial nodes that hold a specimen, what was left out)."""
+    out, dropped = {}, []
+    for name, (tg, gg) in {"triaxial_total": ("TRIT", "TRIG"), "triaxial_effective": ("TRET", "TREG")}.items():
+        _refuse_orphan(path, tables, gg)
+        ds = _specimen_dataset(path, tg, gg, tables)
+        if ds is not None and ds.sizes.get("specimen", 0):
+            out[f"/{name}"] = ds
+        elif ds is not None:
+            dropped.append(f"AGS4 group {tg} left out: none of its rows holds a value")
+    return out, dropped
+
+
+def _read_grading(path, tables) -> tuple[xr.Dataset | None, list[str]]:
+    """(the grading node or None, what was left out)."""
+    _refuse_orphan(path, tables, "GRAG")
+    g = _grading_dataset(path, tables)
+    if g is None:
+        return None, []
+    if np.isfinite(g["passing"].values).any():
+        return g, []
+    return None, ["AGS4 group GRAT left out: none of its rows holds a size and a passing fraction"]
+
+
+def _nothing_read(path, tables, dropped: list[str], not_read: str) -> ReadError:
+    """The error of a file none of whose groups could be read."""
+    if not_read:
+        return ReadError(path, f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found; {not_read}", "CONS")
+    return ReadError(
+        path,
+        f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT, CONG/CONS found (groups: {sorted(tables)})"
+        if not dropped
+        else "; ".join(dropped),
+        "TRIT",
+    )
+
+
+def _root_attrs(path: Path, tables, has_oedometer: bool, dropped: list[str], not_read: str) -> dict:
+    """The root attributes: the file, what was read, left out and not read, the project name."""
+    attrs = {
+        "source_file": path.name,
+        "comment": "AGS4 summary values at failure, particle-size distributions"
+        + (" and oedometer tests" if has_oedometer else ""),
+    }
+    if dropped:
+        attrs["dropped_groups"] = "; ".join(dropped)
+    if not_read:
+        attrs["groups_not_read"] = not_read
+    proj = _group(path, tables, "PROJ")
+    if proj is not None and "PROJ_NAME" in proj[0] and len(proj[0]["PROJ_NAME"]):
+        attrs["project"] = str(proj[0]["PROJ_NAME"][0]).strip()
+    return attrs
 
 
 def read_ags4(
@@ -690,66 +764,21 @@ def read_ags4(
     """
     path = Path(path)
     tables = _load(path)
-    out = {}
-    dropped = []
-    not_read = ""
-    if "CONG" in tables and "CONS" not in tables:
-        raise ReadError(path, "group CONG present without its results group CONS", "CONS")
-    if oedometer:
-        o = _oedometer_dataset(
-            path, tables, material=material, Cu=Cu, on_reversal=on_reversal, stress_tolerance=stress_tolerance
-        )
-        if o is not None:
-            out["/oedometer"] = o
-        elif "CONS" in tables:
-            dropped.append("AGS4 group CONS left out: none of its rows holds a stress and a void ratio")
-    elif "CONS" in tables:
-        rows = _group(path, tables, "CONS")[0]
-        nspec = len(set(_key_tuples(rows, len(next(iter(rows.values()))) if rows else 0)))
-        not_read = (
-            f"CONG/CONS: {nspec} oedometer test(s) not read (read_ags4(..., oedometer=True), "
-            "triaxds import ags4 --oedometer)"
-        )
-    for name, (tg, gg) in {"triaxial_total": ("TRIT", "TRIG"), "triaxial_effective": ("TRET", "TREG")}.items():
-        if gg in tables and tg not in tables:
-            raise ReadError(path, f"group {gg} present without its results group {tg}", tg)
-        ds = _specimen_dataset(path, tg, gg, tables)
-        if ds is not None and ds.sizes.get("specimen", 0):
-            out[f"/{name}"] = ds
-        elif ds is not None:
-            dropped.append(f"AGS4 group {tg} left out: none of its rows holds a value")
-    if "GRAG" in tables and "GRAT" not in tables:
-        raise ReadError(path, "group GRAG present without its results group GRAT", "GRAT")
-    g = _grading_dataset(path, tables)
-    if g is not None and np.isfinite(g["passing"].values).any():
+    options = dict(material=material, Cu=Cu, on_reversal=on_reversal, stress_tolerance=stress_tolerance)
+    oed, dropped, not_read = _read_oedometer(path, tables, oedometer, options)
+    out = {"/oedometer": oed} if oed is not None else {}
+    triaxial, left = _read_triaxial(path, tables)
+    out.update(triaxial)
+    dropped += left
+    g, left = _read_grading(path, tables)
+    if g is not None:
         out["/grading"] = g
-    elif g is not None:
-        dropped.append("AGS4 group GRAT left out: none of its rows holds a size and a passing fraction")
+    dropped += left
     for msg in dropped:
         warnings.warn(f"{path.name}: {msg}", UserWarning, stacklevel=2)
     if not out:
-        if not_read:
-            raise ReadError(path, f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT found; {not_read}", "CONS")
-        raise ReadError(
-            path,
-            f"none of the groups TRIG/TRIT, TREG/TRET, GRAG/GRAT, CONG/CONS found (groups: {sorted(tables)})"
-            if not dropped
-            else "; ".join(dropped),
-            "TRIT",
-        )
-    attrs = {
-        "source_file": path.name,
-        "comment": "AGS4 summary values at failure, particle-size distributions"
-        + (" and oedometer tests" if "/oedometer" in out else ""),
-    }
-    if dropped:
-        attrs["dropped_groups"] = "; ".join(dropped)
-    if not_read:
-        attrs["groups_not_read"] = not_read
-    proj = _group(path, tables, "PROJ")
-    if proj is not None and "PROJ_NAME" in proj[0] and len(proj[0]["PROJ_NAME"]):
-        attrs["project"] = str(proj[0]["PROJ_NAME"][0]).strip()
-    out["/"] = xr.Dataset(attrs=attrs)
+        raise _nothing_read(path, tables, dropped, not_read)
+    out["/"] = xr.Dataset(attrs=_root_attrs(path, tables, "/oedometer" in out, dropped, not_read))
     return xr.DataTree.from_dict(out)
 
 
@@ -758,8 +787,6 @@ def ags4_to_archive(path, archive, group: str = "ags4", **options) -> list[str]:
 
     ``options`` go to :func:`read_ags4` (``oedometer=True``, ``on_reversal``, ``material``, ``Cu``).
     """
-    from .archive import to_archive
-
     tree = read_ags4(path, **options)
     groups = {f"{group}/{Path(path).stem}/{node.name}": node.to_dataset() for node in tree.children.values()}
     note = tree.attrs.get("dropped_groups")

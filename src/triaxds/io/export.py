@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import functools
 import gc
 import io
 import math
@@ -60,6 +59,7 @@ import xarray as xr
 from .. import schema
 from .._version import __version__
 from ..exceptions import ArchiveError, ReadError, SchemaError
+from ._ags4_headings import FAILURE, KEYS, KINDS, NUMERIC, TEXT, ags_unit, dictionary, unit_options
 from .atomic import atomic_path, refuse_input_as_output
 from .units import convert, norm_unit
 
@@ -590,44 +590,16 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
 # --------------------------------------------------------------------------------------------
 # AGS4
 # --------------------------------------------------------------------------------------------
-#: AGS4 heading -> (variable of a test at failure, internal unit, default unit, resolution in internal units)
-_TRET = {
-    "TRET_CONP": ("confinement", "kPa", "kPa", 0.01),
-    "TRET_CELL": ("cell_pressure", "kPa", "kPa", 0.01),
-    "TRET_PWPI": ("back_pressure", "kPa", "kPa", 0.01),
-    "TRET_BACK": ("back_pressure", "kPa", "kPa", 0.01),
-    "TRET_STRN": ("eps_a", "1", "%", 1e-6),
-    "TRET_DEVF": ("q", "kPa", "kPa", 0.01),
-    "TRET_PWPF": ("pore_pressure", "kPa", "kPa", 0.01),
-    "TRET_STV": ("eps_v", "1", "%", 1e-6),
-    "TRET_IVR": ("e0", "1", "", 1e-4),
-}
-#: variables of the --units option that set the unit of AGS4 fields
-_AGS_UNIT_OF = {
-    "q": ("TRET_DEVF", "TRIT_DEVF"),
-    "eps_a": ("TRET_STRN", "TRIT_STRN"),
-    "eps_v": ("TRET_STV",),
-    "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL", "TRIT_CELL"),
-    "p": ("TRET_CONP",),
-    "sigma_a": ("CONS_INCF",),
-}
-KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
 #: AGS4 summary groups of :func:`triaxds.io.ags4.read_ags4` (attribute ``ags_groups``) -> (general, test group)
 SUMMARY_GROUPS = {"TRIG+TRIT": ("TRIG", "TRIT"), "TREG+TRET": ("TREG", "TRET")}
 _MAX_DECIMALS = 8
+#: headings whose unit and decimals :func:`to_ags4` sets (a triaxial test at failure, an oedometer's stress)
+_SET_UNITS = (*FAILURE, "CONS_INCF")
 
 
-@functools.cache
-def _dictionary(group: str) -> dict[str, tuple[str, str]]:
-    """``{heading: (unit, type)}`` of a group in the AGS4 standard dictionary v4.1.1, in its order."""
-    from python_ags4 import AGS4
-
-    f = Path(AGS4.__file__).with_name("Standard_dictionary_v4_1_1.ags")
-    with contextlib.redirect_stdout(io.StringIO()):
-        tables, _ = AGS4.AGS4_to_dataframe(str(f))
-    d = tables["DICT"]
-    d = d[(d["DICT_GRP"] == group) & (d["DICT_TYPE"] == "HEADING")]
-    return {h: (str(u), str(t)) for h, u, t in zip(d["DICT_HDNG"], d["DICT_UNIT"], d["DICT_DTYP"])}
+def _internal(heading: str) -> str:
+    """The unit triaxds holds a heading's quantity in (``1`` for a ratio)."""
+    return KINDS[NUMERIC[heading].kind].target or "1"
 
 
 def _decimals(resolution: float, internal: str, unit: str) -> int:
@@ -646,11 +618,6 @@ def _exact_decimals(values, least: int = 0) -> int:
         if np.allclose(np.round(v, d), v, rtol=1e-9, atol=0):
             return d
     return _MAX_DECIMALS
-
-
-def _ags_unit(unit: str) -> str:
-    """A unit as AGS4 spells it (``%``, ``kPa``, ``deg``, ``%/hr``; ``-`` for a dimensionless one)."""
-    return {"percent": "%", "1": "-", "degree": "deg", "percent/hour": "%/hr"}.get(unit, unit)
 
 
 def _failure(one: xr.Dataset) -> int | None:
@@ -678,11 +645,11 @@ class _AgsGroup:
 
     def frame(self, key_decimals: int) -> pd.DataFrame:
         seen = list(dict.fromkeys(h for r in self.rows for h in r))
-        order = list(_dictionary(self.name))  # AGS4 rule 7: the dictionary's order
+        order = list(dictionary(self.name))  # AGS4 rule 7: the dictionary's order
         heads = sorted(seen, key=lambda h: (order.index(h) if h in order else len(order), seen.index(h)))
         unit, dtype = [], []
         for h in heads:
-            dict_unit, dict_type = _dictionary(self.name).get(h, ("", "X"))
+            dict_unit, dict_type = dictionary(self.name).get(h, ("", "X"))
             if h in ("SAMP_TOP", "SPEC_DPTH"):
                 u, t = "m", f"{key_decimals}DP"
             elif h in self.units:
@@ -716,51 +683,81 @@ def _is_summary(ds: xr.Dataset) -> bool:
 
 
 def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int, unit_of: Mapping) -> None:
-    """TRIG/TRIT or TREG/TRET rows of an AGS4 summary dataset of :func:`~triaxds.io.ags4.read_ags4`."""
-    from .ags4 import _TEXT
+    """TRIG/TRIT or TREG/TRET rows of an AGS4 summary dataset of :func:`~triaxds.io.ags4.read_ags4`.
 
+    Parameters
+    ----------
+    g : str
+        The dataset's group (not written: the rows keep their own AGS4 keys).
+    ds : xarray.Dataset
+        The summary, on ``specimen``.
+    groups : dict
+        ``{AGS4 group: _AgsGroup}``, filled.
+    abbr : set
+        ``(heading, code, description)`` of the ABBR group, filled.
+    key_dec : int
+        Decimals of the depth keys.
+    unit_of : mapping
+        ``{heading: unit}`` the caller asked (else the dictionary's).
+    """
     gen, test = SUMMARY_GROUPS[ds.attrs["ags_groups"]]
+    if not ds.sizes["specimen"]:
+        groups.setdefault(gen, _AgsGroup(gen))
+        return
     keys = [[_key_text(v, key_dec) for v in ds[k.lower()].values] for k in KEYS]
+    numeric = _summary_numbers(ds, gen, test, unit_of)
+    text = {
+        h: ds[name].values
+        for h, name in TEXT.items()
+        if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars
+    }
+    for h, (_, unit, d) in numeric.items():
+        grp = gen if h.startswith(gen + "_") else test
+        groups.setdefault(grp, _AgsGroup(grp)).number(h, unit, d)
+    general: dict[tuple, dict] = {}
+    tests = groups.setdefault(test, _AgsGroup(test))
+    for i in range(ds.sizes["specimen"]):
+        key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
+        grow = general.setdefault(tuple(key.values()), dict(key))
+        trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
+        for h, (vals, _, _) in numeric.items():
+            (grow if h.startswith(gen + "_") else trow)[h] = float(vals[i])
+        for h, vals in text.items():
+            row = trow if h.startswith(test + "_") else grow
+            row[h] = str(vals[i]).strip()
+            if row[h] and _is_abbreviation(h, gen):
+                abbr.add((h, row[h], "as given in the source file"))
+        tests.rows.append(trow)
+        if key["SAMP_TYPE"]:
+            abbr.add(("SAMP_TYPE", key["SAMP_TYPE"], "as given in the source file"))
+    groups.setdefault(gen, _AgsGroup(gen)).rows.extend(general.values())
+
+
+def _summary_numbers(ds: xr.Dataset, gen: str, test: str, unit_of: Mapping) -> dict[str, tuple[np.ndarray, str, int]]:
+    """``{heading: (values, unit, decimals)}`` of every field of a summary read from an AGS4 heading, in the
+    unit asked, else the dictionary's (a unit pint cannot convert to it: kept as read), with the fewest
+    decimals that write each value unchanged.  Fields derived at reading (sigma3_eff, p, eta) have none."""
     numeric = {}
     for name, var in ds.data_vars.items():
         h = var.attrs.get("ags_heading", "")
         if not h.startswith((gen + "_", test + "_")):
-            continue  # derived at reading (sigma3_eff, p, eta)
+            continue
         src = str(var.attrs.get("units") or "1")
-        want = unit_of.get(h) or _dictionary(h.split("_")[0]).get(h, ("", ""))[0]
+        want = unit_of.get(h) or dictionary(h.split("_")[0]).get(h, ("", ""))[0]
         try:
             vals = _convert(var.values, src, want, str(name)) if want else np.asarray(var.values, dtype=float)
-            unit = want if want else ("" if norm_unit(src) == "1" else _ags_unit(src))
+            unit = want if want else ("" if norm_unit(src) == "1" else ags_unit(src))
         except ReadError:  # a unit pint does not convert to the dictionary's: kept as read, and said so
-            vals, unit = np.asarray(var.values, dtype=float), _ags_unit(src)
+            vals, unit = np.asarray(var.values, dtype=float), ags_unit(src)
         numeric[h] = (vals, unit, _exact_decimals(vals))
-    text = {
-        h: ds[name].values
-        for h, name in _TEXT.items()
-        if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars
-    }
-    general: dict[tuple, dict] = {}
-    for i in range(ds.sizes["specimen"]):
-        key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
-        t = tuple(key.values())
-        grow = general.setdefault(t, dict(key))
-        trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
-        for h, (vals, unit, d) in numeric.items():
-            row, grp = (grow, gen) if h.startswith(gen + "_") else (trow, test)
-            groups.setdefault(grp, _AgsGroup(grp)).number(h, unit, d)
-            row[h] = float(vals[i])
-        for h, vals in text.items():
-            row = trow if h.startswith(test + "_") else grow
-            row[h] = str(vals[i]).strip()
-            if (
-                _dictionary(h.split("_")[0] if not h.startswith("SPEC_") else gen).get(h, ("", ""))[1] == "PA"
-                and row[h]
-            ):
-                abbr.add((h, row[h], "as given in the source file"))
-        groups.setdefault(test, _AgsGroup(test)).rows.append(trow)
-        if key["SAMP_TYPE"]:
-            abbr.add(("SAMP_TYPE", key["SAMP_TYPE"], "as given in the source file"))
-    groups.setdefault(gen, _AgsGroup(gen)).rows.extend(general.values())
+    return numeric
+
+
+def _is_abbreviation(heading: str, gen: str) -> bool:
+    """True for a heading whose values the dictionary lists in ABBR (type ``PA``; SPEC_ fields as the
+    general group's)."""
+    group = gen if heading.startswith("SPEC_") else heading.split("_")[0]
+    return dictionary(group).get(heading, ("", ""))[1] == "PA"
 
 
 def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = None, origin: str = "") -> Path:
@@ -877,22 +874,22 @@ def _ags4_inputs(data) -> tuple[dict[str, xr.Dataset], dict[str, xr.Dataset]]:
 
 def _ags4_units(units) -> tuple[dict[str, str], dict[str, str], dict[str, int]]:
     """(unit of each AGS4 heading, the headings whose unit the caller asked, decimals of each heading)."""
-    known = set(_AGS_UNIT_OF)
+    options = unit_options()
     for k in units or {}:
-        if k not in known:
-            raise ReadError(None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(known)})", "units")
-    u = _check_units(units, known)
-    unit_of = {h: _ags_unit(d) if d else "" for h, (_, _, d, _) in _TRET.items()}
-    unit_of["CONS_INCF"] = "kPa"
+        if k not in options:
+            raise ReadError(
+                None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(options)})", "units"
+            )
+    u = _check_units(units, set(options))
+    unit_of = {h: ags_unit(KINDS[NUMERIC[h].kind].ags_unit) for h in _SET_UNITS}
     asked = {}
-    for k, heads in _AGS_UNIT_OF.items():
+    for k, heads in options.items():
         if k in u:
             for h in heads:  # a dimensionless unit is '-': an empty UNIT means the dictionary's (%)
                 asked[h] = unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
     for k, unit in u.items():  # dimension checks (MPa for a strain is an error here, not in the file)
         _convert(1.0, "1" if k.startswith("eps") else "kPa", unit, k)
-    dec = {h: _decimals(r, i, unit_of[h]) for h, (_, i, _, r) in _TRET.items()}
-    dec["CONS_INCF"] = _decimals(0.01, "kPa", unit_of["CONS_INCF"])
+    dec = {h: _decimals(float(KINDS[NUMERIC[h].kind].resolution or 1.0), _internal(h), unit_of[h]) for h in _SET_UNITS}
     return unit_of, asked, dec
 
 
@@ -941,8 +938,8 @@ def _triaxial_rows(g, one, tid: str, tt: str, key: dict, groups, abbr, left, uni
         TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}",
     )
     tret = groups.setdefault("TRET", _AgsGroup("TRET"))
-    for h, (name, internal, _, _) in _TRET.items():
-        v = at[name]
+    for h, entry in FAILURE.items():
+        v, internal = at[str(entry.failure)], _internal(h)
         if np.isfinite(v) and unit_of[h] and norm_unit(unit_of[h]) != norm_unit(internal):
             v = float(_convert(v, internal, unit_of[h], h))
         tret.number(h, unit_of[h], dec[h])
