@@ -53,13 +53,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import openpyxl
 import pandas as pd
 import xarray as xr
+from openpyxl.utils.exceptions import InvalidFileException
 
 from .. import schema
+from .._optional import require
 from .._version import __version__
 from ..exceptions import ArchiveError, ReadError, SchemaError
 from ._ags4_headings import FAILURE, KEYS, KINDS, NUMERIC, TEXT, ags_unit, dictionary, unit_options
+from .archive import open_archive, printable, tests_groups, unreadable_groups
 from .atomic import atomic_path, refuse_input_as_output
 from .units import convert, norm_unit
 
@@ -81,8 +85,6 @@ def _as_groups(obj) -> dict[str, xr.Dataset]:
     if isinstance(obj, xr.Dataset):
         return {"tests": obj}
     if isinstance(obj, xr.DataTree):
-        from .archive import tests_groups
-
         groups = {p.strip("/") or "tests": ds for p, ds in tests_groups(obj).items()}
     elif isinstance(obj, Mapping):
         groups = {str(k).strip("/"): v for k, v in obj.items()}
@@ -334,51 +336,75 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
 
 
 def _frame_to_tests(df: pd.DataFrame, unit_row: list[str], where: str) -> xr.Dataset:
-    """A schema dataset from a long table (strings) and its units: the inverse of :func:`_long_frame`."""
-    reg = schema.variables()
-    if "test_id" not in df.columns or "eps_a" not in df.columns or "step" not in df.columns:
+    """A schema dataset from a long table (strings) and its units: the inverse of :func:`_long_frame`.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The table under its units row: test keys, ``step``, then the samples (text cells).
+    unit_row : list of str
+        The unit of each column (:data:`TEXT_UNIT` for a text column).
+    where : str
+        The file (and sheet), named in the errors.
+
+    Returns
+    -------
+    xarray.Dataset
+        The validated tests dataset, in the internal units (kPa, fractions).
+    """
+    cols = list(df.columns)
+    if "test_id" not in cols or "eps_a" not in cols or "step" not in cols:
         raise ReadError(
-            where,
-            f"not a triaxds long table: columns test_id, step and eps_a needed (columns: {list(df.columns)})",
-            "test_id",
+            where, f"not a triaxds long table: columns test_id, step and eps_a needed (columns: {cols})", "test_id"
         )
-    units = dict(zip(df.columns, unit_row))
-    sample = [c for c in df.columns[list(df.columns).index("step") + 1 :]]
-    keys = [c for c in df.columns[: list(df.columns).index("step")]]
+    units = dict(zip(cols, unit_row))
+    keys, sample = cols[: cols.index("step")], cols[cols.index("step") + 1 :]
     tests = []
     for tid, rows in df.groupby("test_id", sort=False):
-        t: dict = {}
-        for k in keys:
-            v = rows[k].iloc[0]
-            numeric = reg.get(k, {}).get("dtype") == "float" or (k not in reg and units[k] != TEXT_UNIT)
-            if numeric:
-                try:
-                    v = np.nan if v is None or str(v).strip() in ("", "nan") else float(v)
-                except (TypeError, ValueError):
-                    raise ReadError(where, f"test {tid}: {k} = {v!r} is not a number", k) from None
-                if k in reg and reg[k].get("units") and units[k] != TEXT_UNIT:
-                    v = float(_convert(v, units[k], reg[k]["units"], k))
-            else:
-                v = "" if (v is None or (isinstance(v, float) and math.isnan(v))) else restored_text(v)
-            t[k] = v
+        t = {k: _key_value(tid, k, rows[k].iloc[0], units[k], where) for k in keys}
         order = np.argsort(rows["step"].astype(int).to_numpy(), kind="stable")
         for k in sample:
-            raw = rows[k].to_numpy()[order]
-            try:  # an empty cell is a value the test does not have (u of a drained test)
-                vals = np.array([np.nan if (x is None or str(x).strip() in ("", "nan")) else float(x) for x in raw])
-            except (TypeError, ValueError):
-                bad = next(x for x in raw if not _is_float(x))
-                raise ReadError(where, f"test {tid}: text {bad!r} in the numeric column", k) from None
-            target = reg.get(k, {}).get("units") or units[k]
-            try:
-                t[k] = _convert(vals, units[k], target, k)
-            except ReadError as exc:
-                raise ReadError(where, exc.problem, k) from None
+            t[k] = _sample_values(tid, k, rows[k].to_numpy()[order], units[k], where)
         tests.append(t)
     try:
         return schema.build_tests(tests)
     except SchemaError as exc:
         raise ReadError(where, f"the table is not a valid tests dataset: {exc}") from None
+
+
+def _is_empty(x) -> bool:
+    """True for a cell that holds no number (empty, ``nan``): a value the test does not have."""
+    return x is None or str(x).strip() in ("", "nan")
+
+
+def _key_value(tid, k: str, v, unit: str, where: str):
+    """A test key of a long table: a number in the registry's unit (a registered float, or an unregistered
+    column with a unit), else the text as written (its spreadsheet escape removed)."""
+    spec = schema.variables().get(k)
+    numeric = spec.get("dtype") == "float" if spec is not None else unit != TEXT_UNIT
+    if not numeric:
+        return "" if (v is None or (isinstance(v, float) and math.isnan(v))) else restored_text(v)
+    try:
+        v = np.nan if _is_empty(v) else float(v)
+    except (TypeError, ValueError):
+        raise ReadError(where, f"test {tid}: {k} = {v!r} is not a number", k) from None
+    if spec is not None and spec.get("units") and unit != TEXT_UNIT:
+        v = float(_convert(v, unit, spec["units"], k))
+    return v
+
+
+def _sample_values(tid, k: str, raw: np.ndarray, unit: str, where: str) -> np.ndarray:
+    """A sample column of one test, in the registry's unit (NaN for an empty cell)."""
+    try:  # an empty cell is a value the test does not have (u of a drained test)
+        vals = np.array([np.nan if _is_empty(x) else float(x) for x in raw])
+    except (TypeError, ValueError):
+        bad = next(x for x in raw if not _is_float(x))
+        raise ReadError(where, f"test {tid}: text {bad!r} in the numeric column", k) from None
+    target = schema.variables().get(k, {}).get("units") or unit
+    try:
+        return _convert(vals, unit, target, k)
+    except ReadError as exc:
+        raise ReadError(where, exc.problem, k) from None
 
 
 def _is_float(x) -> bool:
@@ -470,8 +496,6 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
         )
     info = pd.DataFrame(about)
     head = pd.DataFrame({"sheet": [line.lstrip("# ") for line in _header_lines(origin, {})]})
-    import openpyxl
-
     book = openpyxl.Workbook()
     book.remove(book.active)
     for name, df in sheets.items():
@@ -566,8 +590,6 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
     path = Path(path)
     if not path.exists():
         raise ReadError(path, "no such file")
-    from openpyxl.utils.exceptions import InvalidFileException
-
     try:
         book = pd.read_excel(path, sheet_name=None, dtype=object, engine="openpyxl")
     except (zipfile.BadZipFile, InvalidFileException, ValueError, KeyError, OSError) as exc:
@@ -806,8 +828,7 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     Path
         ``path``.  Raises :class:`~triaxds.exceptions.ArchiveError` when nothing can be written.
     """
-    from python_ags4 import AGS4
-
+    AGS4 = require("python_ags4.AGS4", "writing AGS4 files")
     summaries, tests = _ags4_inputs(data)
     path = Path(path)
     unit_of, asked, dec = _ags4_units(units)
@@ -1058,8 +1079,6 @@ def _ags4_tables(groups: dict, abbr: set, key_dec: int) -> dict[str, pd.DataFram
 def _one_line_cells(df: pd.DataFrame) -> pd.DataFrame:
     """``df`` with every control character of its text cells (a newline in a material name) written as
     ``\\xNN``: an AGS4 record is one line, and a raw newline would make a file no reader can parse."""
-    from .archive import printable
-
     out = df.copy()
     for c in out.columns:
         if out[c].dtype == object:
@@ -1088,8 +1107,7 @@ def ags4_errors(path) -> dict:
         ``{rule: [messages]}``, empty when the file breaks no rule.  The checker's summary entries
         (``Metadata``, ``Summary of data``, informative ``FYI`` lines) are left out.
     """
-    from python_ags4 import AGS4
-
+    AGS4 = require("python_ags4.AGS4", "checking AGS4 files")
     with contextlib.redirect_stdout(io.StringIO()):
         errors = AGS4.check_file(str(path))
     return {k: v for k, v in errors.items() if k not in ("Metadata", "Summary of data") and not k.startswith("FYI")}
@@ -1119,8 +1137,6 @@ def export_archive(
     list of Path
         The files written.
     """
-    from .archive import open_archive, tests_groups, unreadable_groups
-
     if fmt not in FORMATS:
         raise ReadError(None, f"--format must be one of {list(FORMATS)}, got {fmt!r}", "format")
     refuse_input_as_output(output, archive, what="export")
