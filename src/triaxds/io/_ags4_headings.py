@@ -106,36 +106,46 @@ class Heading:
 
 
 _H = Heading
+
+
+def _test_description(general: str) -> tuple[Heading, ...]:
+    """The type, condition and method of a triaxial test, which TRIG and TREG both give."""
+    return (
+        _H(f"{general}_TYPE", "test_type", "text"),
+        _H(f"{general}_COND", "condition", "text"),
+        _H(f"{general}_METH", "method", "text"),
+    )
+
+
+def _specimen(results: str, length: str) -> tuple[Heading, ...]:
+    """The specimen's size, water contents and densities, which TRIT and TRET both give (its length as
+    ``TRIT_SLEN``, ``TRET_LEN``)."""
+    return (
+        _H(f"{results}_SDIA", "diameter", "length"),
+        _H(f"{results}_{length}", "length", "length"),
+        _H(f"{results}_IMC", "initial_water_content", "fraction%"),
+        _H(f"{results}_FMC", "final_water_content", "fraction%"),
+        _H(f"{results}_BDEN", "bulk_density", "density"),
+        _H(f"{results}_DDEN", "dry_density", "density"),
+    )
+
+
 #: every heading triaxds reads or writes
 HEADINGS: tuple[Heading, ...] = (
     # total-stress triaxial tests (UU): TRIG, TRIT
-    _H("TRIG_TYPE", "test_type", "text"),
-    _H("TRIG_COND", "condition", "text"),
-    _H("TRIG_METH", "method", "text"),
-    _H("TRIT_SDIA", "diameter", "length"),
-    _H("TRIT_SLEN", "length", "length"),
-    _H("TRIT_IMC", "initial_water_content", "fraction%"),
-    _H("TRIT_FMC", "final_water_content", "fraction%"),
+    *_test_description("TRIG"),
+    *_specimen("TRIT", "SLEN"),
     _H("TRIT_CELL", "cell_pressure", "stress", option="u"),
     _H("TRIT_DEVF", "q", "stress", option="q"),
-    _H("TRIT_BDEN", "bulk_density", "density"),
-    _H("TRIT_DDEN", "dry_density", "density"),
     _H("TRIT_STRN", "eps_a", "strain", option="eps_a"),
     _H("TRIT_CU", "cu", "stress"),
     _H("TRIT_MODE", "failure_mode", "text"),
     # effective-stress triaxial tests (CU, CD): TREG, TRET
-    _H("TREG_TYPE", "test_type", "text"),
-    _H("TREG_COND", "condition", "text"),
-    _H("TREG_METH", "method", "text"),
+    *_test_description("TREG"),
     _H("TREG_FCR", "failure_criterion", "text"),
     _H("TREG_COH", "cohesion", "stress"),
     _H("TREG_PHI", "phi", "angle"),
-    _H("TRET_SDIA", "diameter", "length"),
-    _H("TRET_LEN", "length", "length"),
-    _H("TRET_IMC", "initial_water_content", "fraction%"),
-    _H("TRET_FMC", "final_water_content", "fraction%"),
-    _H("TRET_BDEN", "bulk_density", "density"),
-    _H("TRET_DDEN", "dry_density", "density"),
+    *_specimen("TRET", "LEN"),
     _H("TRET_CONP", "consolidation_stress", "stress", option="p", failure="confinement"),
     _H("TRET_CELL", "cell_pressure", "stress", option="u", failure="cell_pressure"),
     _H("TRET_PWPI", "pore_pressure_initial", "stress", option="u", failure="back_pressure"),
