@@ -625,37 +625,15 @@ def to_archive(
             except ArchiveError:
                 old.close()  # a file left open here would be reopened stale by the next read
                 raise
-        root_attrs = dict(groups.get("/", xr.Dataset()).attrs)
         root_new = new.pop("/", None)
-        if root_new is not None:
-            if root_new.variables:
-                raise ArchiveError(f"{path}: the archive root holds attributes only; put data in a group")
-            root_attrs.update(root_new.attrs)
-        groups.update(new)
-        written = ", ".join(sorted(new)) or "/"
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-        line = f"{stamp} triaxds {__version__} to_archive: wrote {written}"
-        if note:
-            line += "; " + " ".join(str(note).split())  # one line per write
-        history = root_attrs.get("history")
-        root_attrs.setdefault("title", "triaxds archive of triaxial tests of granular materials")
-        root_attrs.update(
-            schema=schema.SCHEMA_VERSION,
-            Conventions=schema.CONVENTIONS,
-            history=f"{history}\n{line}" if history else line,
-            software_version=f"triaxds {__version__}",
+        if root_new is not None and root_new.variables:
+            raise ArchiveError(f"{path}: the archive root holds attributes only; put data in a group")
+        root_attrs = _written_root_attrs(
+            groups.get("/", xr.Dataset()).attrs, root_new.attrs if root_new is not None else {}, sorted(new), note
         )
+        groups.update(new)
         groups["/"] = xr.Dataset(attrs=root_attrs)
-        encoded, encoding = {}, {}
-        for gpath, ds in groups.items():
-            enc_ds, enc = _encode_dataset(ds, f"{path}:{gpath}")
-            encoded[gpath] = enc_ds
-            if enc:
-                encoding[gpath] = enc
-        try:
-            tree = xr.DataTree.from_dict(encoded)
-        except ValueError as exc:  # alignment of parent/child coordinates (xarray's AlignmentError is one)
-            raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
+        tree, encoding = _encoded_tree(groups, path)
         try:
             # no chunk cache on the new file either: HDF5 would keep up to 64 MiB of written chunks per
             # variable until the file is closed (+400 MB for an append beside 20,000 tests)
@@ -669,6 +647,40 @@ def to_archive(
             if old is not None:
                 old.close()
     return path
+
+
+def _written_root_attrs(old: Mapping, given: Mapping, written: list[str], note: str | None) -> dict:
+    """The archive root's attributes after a write: the old ones updated with those given, a default
+    ``title``, the schema, Conventions and software, and one ``history`` line naming the groups written
+    (and ``note``)."""
+    attrs = {**old, **given}
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    line = f"{stamp} triaxds {__version__} to_archive: wrote {', '.join(written) or '/'}"
+    if note:
+        line += "; " + " ".join(str(note).split())  # one line per write
+    history = attrs.get("history")
+    attrs.setdefault("title", "triaxds archive of triaxial tests of granular materials")
+    attrs.update(
+        schema=schema.SCHEMA_VERSION,
+        Conventions=schema.CONVENTIONS,
+        history=f"{history}\n{line}" if history else line,
+        software_version=f"triaxds {__version__}",
+    )
+    return attrs
+
+
+def _encoded_tree(groups: Mapping[str, xr.Dataset], path: Path) -> tuple[xr.DataTree, dict]:
+    """The tree netCDF is given (every group encoded by :func:`_encode_dataset`) and its encoding by group."""
+    encoded, encoding = {}, {}
+    for gpath, ds in groups.items():
+        enc_ds, enc = _encode_dataset(ds, f"{path}:{gpath}")
+        encoded[gpath] = enc_ds
+        if enc:
+            encoding[gpath] = enc
+    try:
+        return xr.DataTree.from_dict(encoded), encoding
+    except ValueError as exc:  # alignment of parent/child coordinates (xarray's AlignmentError is one)
+        raise ArchiveError(f"{path}: groups cannot form one tree: {exc}") from None
 
 
 def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
