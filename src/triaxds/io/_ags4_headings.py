@@ -226,6 +226,11 @@ def ags4_attrs(node: str, name: str) -> dict[str, str]:
     return _cf(schema.load_group_registry()["ags4"]["nodes"][node]["variables"][name])
 
 
+def node_variables(node: str) -> list[str]:
+    """The variables the registry lists for a node of the AGS4 reader (beyond the AGS4 keys)."""
+    return list(schema.load_group_registry()["ags4"]["nodes"][node]["variables"])
+
+
 def key_attrs(key: str) -> dict[str, str]:
     """``long_name`` (and ``units`` [m] of a depth) of the coordinate of an AGS4 key (``LOCA_ID`` ...)."""
     return _cf(schema.load_group_registry()["ags4"]["keys"][key.lower()])

@@ -11,9 +11,12 @@ One ``specimen`` entry per data row of TRIT/TRET (a stage of a multistage test i
 coordinate ``stage``).  Coordinates: the AGS key fields ``loca_id, samp_top, samp_ref, samp_type,
 samp_id, spec_ref, spec_dpth``; TRIG/TREG fields (test type, condition, method, and for TREG the
 cohesion and friction angle) are joined to each row by those keys.  Numeric fields keep their AGS
-heading in the attribute ``ags_heading`` and are converted from the file's UNIT row: stresses to
-kPa, strains to fractions (1), angles to degrees, everything else kept in its (CF-readable) unit;
-a field whose UNIT is empty takes the unit of the AGS4 standard dictionary.  Derived at failure
+heading in the attribute ``ags_heading`` and are converted from the file's UNIT row (parsed by pint:
+``deg``, ``degree`` and ``°`` alike): stresses to kPa, strains to fractions (1), angles to degrees,
+everything else kept in its (CF-readable) unit; a field whose UNIT is empty takes the unit of the AGS4
+standard dictionary.  Which heading goes to which variable, and the kind of quantity it holds, is the
+table of :mod:`triaxds.io._ags4_headings` (shared with :func:`triaxds.io.export.to_ags4`); every
+variable's ``long_name`` is the registry's (``data_schema/triaxds-1.1-groups.json``, section ``ags4``).  Derived at failure
 (effective groups): ``sigma3_eff = cell_pressure - pore_pressure``, ``p = sigma3_eff + q/3``,
 ``eta = q/p``.  Grading: ``size`` [mm], ``passing`` [1] (sorted by size, NaN-padded), and per specimen
 ``d10, d30, d50, d60, Cu, Cc`` (log-linear interpolation, :mod:`triaxds.grading`; NaN where the data
@@ -42,7 +45,18 @@ from .. import grading, schema
 from .._optional import require
 from ..equations import volumetric_strain_from_void_ratio
 from ..exceptions import ReadError, SchemaError
-from ._ags4_headings import DEPTH_KEYS, KEYS, KINDS, NODE_OF_GROUP, NUMERIC, TEXT, ags4_attrs, dictionary, key_attrs
+from ._ags4_headings import (
+    DEPTH_KEYS,
+    KEYS,
+    KINDS,
+    NODE_OF_GROUP,
+    NUMERIC,
+    TEXT,
+    ags4_attrs,
+    dictionary,
+    key_attrs,
+    node_variables,
+)
 from .archive import to_archive
 from .records import DEFAULT_STRESS_TOLERANCE, first_loading
 from .units import norm_unit, ureg
@@ -508,8 +522,8 @@ def _cong_columns(path, tables) -> dict:
     m = _n_rows(grows)
     num = {
         h: _numeric(path, "CONG", h, grows[h], _unit_of(gunits, h, "mm"), "length")[0]
-        for h in ("CONG_SDIA", "CONG_HIGT")
-        if h in grows
+        for h, entry in NUMERIC.items()
+        if entry.group == "CONG" and entry.kind == "length" and h in grows  # the specimen's size
     }
     return {
         "lookup": {k: i for i, k in enumerate(_key_tuples(grows, m))},
@@ -586,13 +600,9 @@ def _cong_fields(cong: dict, gi: int | None) -> dict:
     """Diameter and height [mm] and the AGS4 test type that CONG gives a specimen (empty without a row)."""
     if gi is None:
         return {}
-    out: dict = {
-        name: float(cong["num"][h][gi])
-        for h, name in (("CONG_SDIA", "diameter"), ("CONG_HIGT", "height"))
-        if h in cong["num"]
-    }
+    out: dict = {NUMERIC[h].variable: float(v[gi]) for h, v in cong["num"].items()}
     if "CONG_TYPE" in cong["rows"]:
-        out["ags_test_type"] = str(cong["rows"]["CONG_TYPE"][gi]).strip()
+        out[TEXT["CONG_TYPE"]] = str(cong["rows"]["CONG_TYPE"][gi]).strip()
     return out
 
 
@@ -643,7 +653,7 @@ def _oedometer_attrs(ds: xr.Dataset) -> xr.Dataset:
     ds["e0"].attrs["comment"] = "initial void ratio CONG_IVR"
     for c in KEYS:
         ds[c.lower()].attrs = key_attrs(c)
-    for c in ("diameter", "height", "ags_test_type", "description", "dropped_samples"):
+    for c in node_variables("oedometer"):
         if c in ds.variables:
             ds[c].attrs = ags4_attrs("oedometer", c)
     ds.attrs.update(ags_groups="CONG+CONS", comment="oedometer tests, first loading (end of each increment)")

@@ -993,15 +993,16 @@ def _oedometer_rows(g, one, tid: str, key: dict, groups, left, unit_of, dec) -> 
     e0 = float(one["e0"].values[()])
     start = e0 if np.isfinite(e0) else float(e[0])
     cong = groups.setdefault("CONG", _AgsGroup("CONG"))
-    cong.number("CONG_IVR", "", 4)
+    ratio_dec = _decimals(float(KINDS["ratio"].resolution or 1.0), "1", "")  # void ratios: 4 decimals
+    cong.number("CONG_IVR", "", ratio_dec)
     cu = float(one["Cu"].values[()])
     material = str(one["material"].values[()])
     cong.rows.append(dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}"))
     cons = groups.setdefault("CONS", _AgsGroup("CONS"))
     for h, unit, d in (
         ("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]),
-        ("CONS_IVR", "", 4),
-        ("CONS_INCE", "", 4),
+        ("CONS_IVR", "", ratio_dec),
+        ("CONS_INCE", "", ratio_dec),
     ):
         cons.number(h, unit, d)
     e_start = np.concatenate([[start], e[:-1]])
