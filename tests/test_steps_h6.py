@@ -134,3 +134,12 @@ def test_open_tests_steps(tmp_path):
     short = xr.Dataset({"q": (("test", "step"), np.ones((1, 2)))})
     long = xr.Dataset({"q": (("test", "step"), np.ones((1, 4)))})
     assert [p.sizes["step"] for p in archive._padded_to_longest([short, long])] == [4, 4]
+
+
+def test_unused_names_ignore_case_and_keep_room_for_the_suffix():
+    used: set[str] = set()
+    assert [export._safe_name(t, used) for t in ("T 1", "t_1", "../x")] == ["T_1", "t_1_2", "x"]
+    sheets = {"about"}
+    long = "g" * 28
+    assert [export._unused(long, sheets, keep=26) for _ in range(2)] == [long, "g" * 26 + "_2"]
+    assert export._unused("About", sheets) == "About_2"

@@ -211,11 +211,17 @@ def _fmt(v) -> str:
 
 
 def _safe_name(text: str, used: set[str]) -> str:
-    stem = _FILE_BAD.sub("_", str(text)).strip("._") or "test"
+    """A file name of ``text`` (characters a file system may refuse replaced), not yet in ``used``."""
+    return _unused(_FILE_BAD.sub("_", str(text)).strip("._") or "test", used)
+
+
+def _unused(stem: str, used: set[str], keep: int | None = None) -> str:
+    """``stem``, else ``<stem>_2``, ``<stem>_3`` ... (the stem cut to ``keep`` characters), the first whose
+    lower case is not in ``used`` (and added to it): file systems and Excel ignore case."""
     name, i = stem, 1
     while name.lower() in used:
         i += 1
-        name = f"{stem}_{i}"
+        name = f"{stem[:keep]}_{i}"
     used.add(name.lower())
     return name
 
@@ -479,12 +485,7 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
                 f"{path}: group /{g} has {len(df)} samples, more than the {XLSX_MAX_ROWS - 2} rows "
                 "an Excel sheet holds; export it as CSV (one file per test)"
             )
-        base = _SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests"
-        name, i = base, 1
-        while name.lower() in used:
-            i += 1
-            name = f"{base[:26]}_{i}"
-        used.add(name.lower())
+        name = _unused(_SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests", used, keep=26)  # 31 at most
         sheets[name] = _with_units_row(df, unit_row, bracket=False)
         about.append(
             {
