@@ -352,9 +352,8 @@ def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
     cell pressure is an error naming the specimen."""
     s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
     with np.errstate(invalid="ignore"):
-        above = np.flatnonzero(s3 < 0)
-    if above.size:
-        i = int(above[0])
+        i, _ = _first_outside(s3, s3 < 0)
+    if i >= 0:
         raise ReadError(
             path,
             f"group {test_grp}, specimen {i + 1} ({' '.join(str(ds[c].values[i]) for c in ('loca_id', 'spec_ref'))}): "
