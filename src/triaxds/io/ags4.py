@@ -85,8 +85,8 @@ _ABOVE = {"eps_a": (1.0, "an axial strain at failure cannot exceed 100 %")}
 #: general group -> results group: a general group without its results is a malformed file
 _RESULTS_OF = {"CONG": "CONS", "TRIG": "TRIT", "TREG": "TRET", "GRAG": "GRAT"}
 
-Rows = dict[str, np.ndarray]
-Group = tuple[Rows, dict, dict]
+_Rows = dict[str, np.ndarray]
+_Group = tuple[_Rows, dict, dict]
 
 
 # --------------------------------------------------------------------------------------------
@@ -110,7 +110,7 @@ def _load(path: Path) -> dict:
     return tables
 
 
-def _group(path, tables, name, required=False) -> Group | None:
+def _group(path, tables, name, required=False) -> _Group | None:
     """(data rows as dict of str arrays, units, types) of an AGS4 group, or None when absent."""
     if name not in tables:
         if required:
@@ -136,7 +136,7 @@ def _dictionary_units(group: str) -> dict:
     return {h: u for h, (u, _) in dictionary(group).items()}
 
 
-def _n_rows(rows: Rows) -> int:
+def _n_rows(rows: _Rows) -> int:
     """Number of DATA rows of a group."""
     return len(next(iter(rows.values()))) if rows else 0
 
@@ -217,14 +217,14 @@ def _check_possible(path, group, heading, name, vals, unit) -> None:
         raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}{more}", heading)
 
 
-def _key_tuples(rows: Rows, n: int) -> list[tuple]:
+def _key_tuples(rows: _Rows, n: int) -> list[tuple]:
     """The AGS4 keys (:data:`KEYS`) of each data row, as stripped strings ('' where a key is absent)."""
     empty = [""] * n
     cols = [[str(x).strip() for x in rows[k]] if k in rows else empty for k in KEYS]
     return list(zip(*cols)) if n else []
 
 
-def _positions(rows: Rows, keys: Sequence[tuple]) -> list[int | None]:
+def _positions(rows: _Rows, keys: Sequence[tuple]) -> list[int | None]:
     """The data row of a group holding each specimen key of ``keys`` (None where it has none)."""
     lookup = {k: i for i, k in enumerate(_key_tuples(rows, _n_rows(rows)))}
     return [lookup.get(k) for k in keys]
@@ -283,7 +283,7 @@ def _field_values(path, test_grp: str, heading: str, raw, unit: str, kind: str) 
     return _numeric(path, test_grp, heading, raw, unit, kind)
 
 
-def _failure_fields(path, test_grp: str, rows: Rows, units: dict, n: int) -> tuple[dict, np.ndarray]:
+def _failure_fields(path, test_grp: str, rows: _Rows, units: dict, n: int) -> tuple[dict, np.ndarray]:
     """({name: (dim, values, attrs)} of the group's known fields in triaxds units, rows holding a value).
 
     A field whose UNIT is empty takes the unit of the AGS4 standard dictionary (a ratio has none).
@@ -311,7 +311,7 @@ def _failure_fields(path, test_grp: str, rows: Rows, units: dict, n: int) -> tup
     return data_vars, keep
 
 
-def _specimen_keys(rows: Rows, keys: list, idx: np.ndarray, test_grp: str) -> dict:
+def _specimen_keys(rows: _Rows, keys: list, idx: np.ndarray, test_grp: str) -> dict:
     """The AGS4 keys of the kept rows as coordinates (depths in m), and the test/stage reference."""
     coords = _key_coords([keys[i] for i in idx])
     tesn = rows.get(f"{test_grp}_TESN")
@@ -323,7 +323,7 @@ def _specimen_keys(rows: Rows, keys: list, idx: np.ndarray, test_grp: str) -> di
     return coords
 
 
-def _add_text_fields(ds: xr.Dataset, rows: Rows, pos: Sequence[int | None], node: str, wanted) -> None:
+def _add_text_fields(ds: xr.Dataset, rows: _Rows, pos: Sequence[int | None], node: str, wanted) -> None:
     """The text fields of ``rows`` whose heading is ``wanted``, at the rows ``pos`` ('' where None)."""
     for h, name in TEXT.items():
         if wanted(h) and h in rows:
@@ -334,7 +334,7 @@ def _add_text_fields(ds: xr.Dataset, rows: Rows, pos: Sequence[int | None], node
             )
 
 
-def _add_general_fields(path, ds: xr.Dataset, gen: Group, gen_grp: str, keys: list) -> None:
+def _add_general_fields(path, ds: xr.Dataset, gen: _Group, gen_grp: str, keys: list) -> None:
     """The text fields and the reported strength (TREG_COH, TREG_PHI) of the general group, by key."""
     grows, gunits, _ = gen
     pos = _positions(grows, keys)
@@ -430,7 +430,7 @@ def _add_grading_indices(ds: xr.Dataset, S: np.ndarray, P: np.ndarray) -> None:
         ds[name] = ("specimen", v, ags4_attrs("grading", name))
 
 
-def _add_reported_grading(path, ds: xr.Dataset, grag: Group, order: list) -> None:
+def _add_reported_grading(path, ds: xr.Dataset, grag: _Group, order: list) -> None:
     """The uniformity coefficient, d60 and d30 that GRAG reports, by specimen key."""
     grows, gunits, _ = grag
     pos = _positions(grows, order)
@@ -483,7 +483,7 @@ def _oedometer_dataset(
     return _oedometer_attrs(ds)
 
 
-def _ratio_column(path, group: str, rows: Rows, heading: str, n: int) -> np.ndarray:
+def _ratio_column(path, group: str, rows: _Rows, heading: str, n: int) -> np.ndarray:
     """A void ratio column of a group (NaN where the group lacks it)."""
     if heading not in rows:
         return np.full(n, np.nan)
