@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import functools
 import gc
 import io
 import math
@@ -54,12 +53,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import openpyxl
 import pandas as pd
 import xarray as xr
+from openpyxl.utils.exceptions import InvalidFileException
 
 from .. import schema
+from .._optional import require
 from .._version import __version__
 from ..exceptions import ArchiveError, ReadError, SchemaError
+from ._ags4_headings import FAILURE, KEYS, KINDS, NUMERIC, TEXT, ags_unit, dictionary, unit_options
+from .archive import open_archive, printable, tests_groups, unreadable_groups
 from .atomic import atomic_path, refuse_input_as_output
 from .units import convert, norm_unit
 
@@ -81,8 +85,6 @@ def _as_groups(obj) -> dict[str, xr.Dataset]:
     if isinstance(obj, xr.Dataset):
         return {"tests": obj}
     if isinstance(obj, xr.DataTree):
-        from .archive import tests_groups
-
         groups = {p.strip("/") or "tests": ds for p, ds in tests_groups(obj).items()}
     elif isinstance(obj, Mapping):
         groups = {str(k).strip("/"): v for k, v in obj.items()}
@@ -209,11 +211,17 @@ def _fmt(v) -> str:
 
 
 def _safe_name(text: str, used: set[str]) -> str:
-    stem = _FILE_BAD.sub("_", str(text)).strip("._") or "test"
+    """A file name of ``text`` (characters a file system may refuse replaced), not yet in ``used``."""
+    return _unused(_FILE_BAD.sub("_", str(text)).strip("._") or "test", used)
+
+
+def _unused(stem: str, used: set[str], keep: int | None = None) -> str:
+    """``stem``, else ``<stem>_2``, ``<stem>_3`` ... (the stem cut to ``keep`` characters), the first whose
+    lower case is not in ``used`` (and added to it): file systems and Excel ignore case."""
     name, i = stem, 1
     while name.lower() in used:
         i += 1
-        name = f"{stem}_{i}"
+        name = f"{stem[:keep]}_{i}"
     used.add(name.lower())
     return name
 
@@ -334,51 +342,75 @@ def to_csv(data, path, *, layout: str = "per_test", units: Mapping | None = None
 
 
 def _frame_to_tests(df: pd.DataFrame, unit_row: list[str], where: str) -> xr.Dataset:
-    """A schema dataset from a long table (strings) and its units: the inverse of :func:`_long_frame`."""
-    reg = schema.variables()
-    if "test_id" not in df.columns or "eps_a" not in df.columns or "step" not in df.columns:
+    """A schema dataset from a long table (strings) and its units: the inverse of :func:`_long_frame`.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The table under its units row: test keys, ``step``, then the samples (text cells).
+    unit_row : list of str
+        The unit of each column (:data:`TEXT_UNIT` for a text column).
+    where : str
+        The file (and sheet), named in the errors.
+
+    Returns
+    -------
+    xarray.Dataset
+        The validated tests dataset, in the internal units (kPa, fractions).
+    """
+    cols = list(df.columns)
+    if "test_id" not in cols or "eps_a" not in cols or "step" not in cols:
         raise ReadError(
-            where,
-            f"not a triaxds long table: columns test_id, step and eps_a needed (columns: {list(df.columns)})",
-            "test_id",
+            where, f"not a triaxds long table: columns test_id, step and eps_a needed (columns: {cols})", "test_id"
         )
-    units = dict(zip(df.columns, unit_row))
-    sample = [c for c in df.columns[list(df.columns).index("step") + 1 :]]
-    keys = [c for c in df.columns[: list(df.columns).index("step")]]
+    units = dict(zip(cols, unit_row))
+    keys, sample = cols[: cols.index("step")], cols[cols.index("step") + 1 :]
     tests = []
     for tid, rows in df.groupby("test_id", sort=False):
-        t: dict = {}
-        for k in keys:
-            v = rows[k].iloc[0]
-            numeric = reg.get(k, {}).get("dtype") == "float" or (k not in reg and units[k] != TEXT_UNIT)
-            if numeric:
-                try:
-                    v = np.nan if v is None or str(v).strip() in ("", "nan") else float(v)
-                except (TypeError, ValueError):
-                    raise ReadError(where, f"test {tid}: {k} = {v!r} is not a number", k) from None
-                if k in reg and reg[k].get("units") and units[k] != TEXT_UNIT:
-                    v = float(_convert(v, units[k], reg[k]["units"], k))
-            else:
-                v = "" if (v is None or (isinstance(v, float) and math.isnan(v))) else restored_text(v)
-            t[k] = v
+        t = {k: _key_value(tid, k, rows[k].iloc[0], units[k], where) for k in keys}
         order = np.argsort(rows["step"].astype(int).to_numpy(), kind="stable")
         for k in sample:
-            raw = rows[k].to_numpy()[order]
-            try:  # an empty cell is a value the test does not have (u of a drained test)
-                vals = np.array([np.nan if (x is None or str(x).strip() in ("", "nan")) else float(x) for x in raw])
-            except (TypeError, ValueError):
-                bad = next(x for x in raw if not _is_float(x))
-                raise ReadError(where, f"test {tid}: text {bad!r} in the numeric column", k) from None
-            target = reg.get(k, {}).get("units") or units[k]
-            try:
-                t[k] = _convert(vals, units[k], target, k)
-            except ReadError as exc:
-                raise ReadError(where, exc.problem, k) from None
+            t[k] = _sample_values(tid, k, rows[k].to_numpy()[order], units[k], where)
         tests.append(t)
     try:
         return schema.build_tests(tests)
     except SchemaError as exc:
         raise ReadError(where, f"the table is not a valid tests dataset: {exc}") from None
+
+
+def _is_empty(x) -> bool:
+    """True for a cell that holds no number (empty, ``nan``): a value the test does not have."""
+    return x is None or str(x).strip() in ("", "nan")
+
+
+def _key_value(tid, k: str, v, unit: str, where: str):
+    """A test key of a long table: a number in the registry's unit (a registered float, or an unregistered
+    column with a unit), else the text as written (its spreadsheet escape removed)."""
+    spec = schema.variables().get(k)
+    numeric = spec.get("dtype") == "float" if spec is not None else unit != TEXT_UNIT
+    if not numeric:
+        return "" if (v is None or (isinstance(v, float) and math.isnan(v))) else restored_text(v)
+    try:
+        v = np.nan if _is_empty(v) else float(v)
+    except (TypeError, ValueError):
+        raise ReadError(where, f"test {tid}: {k} = {v!r} is not a number", k) from None
+    if spec is not None and spec.get("units") and unit != TEXT_UNIT:
+        v = float(_convert(v, unit, spec["units"], k))
+    return v
+
+
+def _sample_values(tid, k: str, raw: np.ndarray, unit: str, where: str) -> np.ndarray:
+    """A sample column of one test, in the registry's unit (NaN for an empty cell)."""
+    try:  # an empty cell is a value the test does not have (u of a drained test)
+        vals = np.array([np.nan if _is_empty(x) else float(x) for x in raw])
+    except (TypeError, ValueError):
+        bad = next(x for x in raw if not _is_float(x))
+        raise ReadError(where, f"test {tid}: text {bad!r} in the numeric column", k) from None
+    target = schema.variables().get(k, {}).get("units") or unit
+    try:
+        return _convert(vals, unit, target, k)
+    except ReadError as exc:
+        raise ReadError(where, exc.problem, k) from None
 
 
 def _is_float(x) -> bool:
@@ -453,12 +485,7 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
                 f"{path}: group /{g} has {len(df)} samples, more than the {XLSX_MAX_ROWS - 2} rows "
                 "an Excel sheet holds; export it as CSV (one file per test)"
             )
-        base = _SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests"
-        name, i = base, 1
-        while name.lower() in used:
-            i += 1
-            name = f"{base[:26]}_{i}"
-        used.add(name.lower())
+        name = _unused(_SHEET_BAD.sub("_", g.replace("/", "."))[:28] or "tests", used, keep=26)  # 31 at most
         sheets[name] = _with_units_row(df, unit_row, bracket=False)
         about.append(
             {
@@ -470,8 +497,6 @@ def to_xlsx(data, path, *, units: Mapping | None = None, origin: str = "") -> Pa
         )
     info = pd.DataFrame(about)
     head = pd.DataFrame({"sheet": [line.lstrip("# ") for line in _header_lines(origin, {})]})
-    import openpyxl
-
     book = openpyxl.Workbook()
     book.remove(book.active)
     for name, df in sheets.items():
@@ -566,8 +591,6 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
     path = Path(path)
     if not path.exists():
         raise ReadError(path, "no such file")
-    from openpyxl.utils.exceptions import InvalidFileException
-
     try:
         book = pd.read_excel(path, sheet_name=None, dtype=object, engine="openpyxl")
     except (zipfile.BadZipFile, InvalidFileException, ValueError, KeyError, OSError) as exc:
@@ -590,44 +613,16 @@ def read_xlsx(path) -> dict[str, xr.Dataset]:
 # --------------------------------------------------------------------------------------------
 # AGS4
 # --------------------------------------------------------------------------------------------
-#: AGS4 heading -> (variable of a test at failure, internal unit, default unit, resolution in internal units)
-_TRET = {
-    "TRET_CONP": ("confinement", "kPa", "kPa", 0.01),
-    "TRET_CELL": ("cell_pressure", "kPa", "kPa", 0.01),
-    "TRET_PWPI": ("back_pressure", "kPa", "kPa", 0.01),
-    "TRET_BACK": ("back_pressure", "kPa", "kPa", 0.01),
-    "TRET_STRN": ("eps_a", "1", "%", 1e-6),
-    "TRET_DEVF": ("q", "kPa", "kPa", 0.01),
-    "TRET_PWPF": ("pore_pressure", "kPa", "kPa", 0.01),
-    "TRET_STV": ("eps_v", "1", "%", 1e-6),
-    "TRET_IVR": ("e0", "1", "", 1e-4),
-}
-#: variables of the --units option that set the unit of AGS4 fields
-_AGS_UNIT_OF = {
-    "q": ("TRET_DEVF", "TRIT_DEVF"),
-    "eps_a": ("TRET_STRN", "TRIT_STRN"),
-    "eps_v": ("TRET_STV",),
-    "u": ("TRET_PWPF", "TRET_PWPI", "TRET_BACK", "TRET_CELL", "TRIT_CELL"),
-    "p": ("TRET_CONP",),
-    "sigma_a": ("CONS_INCF",),
-}
-KEYS = ("LOCA_ID", "SAMP_TOP", "SAMP_REF", "SAMP_TYPE", "SAMP_ID", "SPEC_REF", "SPEC_DPTH")
 #: AGS4 summary groups of :func:`triaxds.io.ags4.read_ags4` (attribute ``ags_groups``) -> (general, test group)
 SUMMARY_GROUPS = {"TRIG+TRIT": ("TRIG", "TRIT"), "TREG+TRET": ("TREG", "TRET")}
 _MAX_DECIMALS = 8
+#: headings whose unit and decimals :func:`to_ags4` sets (a triaxial test at failure, an oedometer's stress)
+_SET_UNITS = (*FAILURE, "CONS_INCF")
 
 
-@functools.cache
-def _dictionary(group: str) -> dict[str, tuple[str, str]]:
-    """``{heading: (unit, type)}`` of a group in the AGS4 standard dictionary v4.1.1, in its order."""
-    from python_ags4 import AGS4
-
-    f = Path(AGS4.__file__).with_name("Standard_dictionary_v4_1_1.ags")
-    with contextlib.redirect_stdout(io.StringIO()):
-        tables, _ = AGS4.AGS4_to_dataframe(str(f))
-    d = tables["DICT"]
-    d = d[(d["DICT_GRP"] == group) & (d["DICT_TYPE"] == "HEADING")]
-    return {h: (str(u), str(t)) for h, u, t in zip(d["DICT_HDNG"], d["DICT_UNIT"], d["DICT_DTYP"])}
+def _internal(heading: str) -> str:
+    """The unit triaxds holds a heading's quantity in (``1`` for a ratio)."""
+    return KINDS[NUMERIC[heading].kind].target or "1"
 
 
 def _decimals(resolution: float, internal: str, unit: str) -> int:
@@ -646,11 +641,6 @@ def _exact_decimals(values, least: int = 0) -> int:
         if np.allclose(np.round(v, d), v, rtol=1e-9, atol=0):
             return d
     return _MAX_DECIMALS
-
-
-def _ags_unit(unit: str) -> str:
-    """A unit as AGS4 spells it (``%``, ``kPa``, ``deg``, ``%/hr``; ``-`` for a dimensionless one)."""
-    return {"percent": "%", "1": "-", "degree": "deg", "percent/hour": "%/hr"}.get(unit, unit)
 
 
 def _failure(one: xr.Dataset) -> int | None:
@@ -678,11 +668,11 @@ class _AgsGroup:
 
     def frame(self, key_decimals: int) -> pd.DataFrame:
         seen = list(dict.fromkeys(h for r in self.rows for h in r))
-        order = list(_dictionary(self.name))  # AGS4 rule 7: the dictionary's order
+        order = list(dictionary(self.name))  # AGS4 rule 7: the dictionary's order
         heads = sorted(seen, key=lambda h: (order.index(h) if h in order else len(order), seen.index(h)))
         unit, dtype = [], []
         for h in heads:
-            dict_unit, dict_type = _dictionary(self.name).get(h, ("", "X"))
+            dict_unit, dict_type = dictionary(self.name).get(h, ("", "X"))
             if h in ("SAMP_TOP", "SPEC_DPTH"):
                 u, t = "m", f"{key_decimals}DP"
             elif h in self.units:
@@ -716,51 +706,81 @@ def _is_summary(ds: xr.Dataset) -> bool:
 
 
 def _summary_rows(g: str, ds: xr.Dataset, groups: dict, abbr: set, key_dec: int, unit_of: Mapping) -> None:
-    """TRIG/TRIT or TREG/TRET rows of an AGS4 summary dataset of :func:`~triaxds.io.ags4.read_ags4`."""
-    from .ags4 import _TEXT
+    """TRIG/TRIT or TREG/TRET rows of an AGS4 summary dataset of :func:`~triaxds.io.ags4.read_ags4`.
 
+    Parameters
+    ----------
+    g : str
+        The dataset's group (not written: the rows keep their own AGS4 keys).
+    ds : xarray.Dataset
+        The summary, on ``specimen``.
+    groups : dict
+        ``{AGS4 group: _AgsGroup}``, filled.
+    abbr : set
+        ``(heading, code, description)`` of the ABBR group, filled.
+    key_dec : int
+        Decimals of the depth keys.
+    unit_of : mapping
+        ``{heading: unit}`` the caller asked (else the dictionary's).
+    """
     gen, test = SUMMARY_GROUPS[ds.attrs["ags_groups"]]
+    if not ds.sizes["specimen"]:
+        groups.setdefault(gen, _AgsGroup(gen))
+        return
     keys = [[_key_text(v, key_dec) for v in ds[k.lower()].values] for k in KEYS]
+    numeric = _summary_numbers(ds, gen, test, unit_of)
+    text = {
+        h: ds[name].values
+        for h, name in TEXT.items()
+        if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars
+    }
+    for h, (_, unit, d) in numeric.items():
+        grp = gen if h.startswith(gen + "_") else test
+        groups.setdefault(grp, _AgsGroup(grp)).number(h, unit, d)
+    general: dict[tuple, dict] = {}
+    tests = groups.setdefault(test, _AgsGroup(test))
+    for i in range(ds.sizes["specimen"]):
+        key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
+        grow = general.setdefault(tuple(key.values()), dict(key))
+        trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
+        for h, (vals, _, _) in numeric.items():
+            (grow if h.startswith(gen + "_") else trow)[h] = float(vals[i])
+        for h, vals in text.items():
+            row = trow if h.startswith(test + "_") else grow
+            row[h] = str(vals[i]).strip()
+            if row[h] and _is_abbreviation(h, gen):
+                abbr.add((h, row[h], "as given in the source file"))
+        tests.rows.append(trow)
+        if key["SAMP_TYPE"]:
+            abbr.add(("SAMP_TYPE", key["SAMP_TYPE"], "as given in the source file"))
+    groups.setdefault(gen, _AgsGroup(gen)).rows.extend(general.values())
+
+
+def _summary_numbers(ds: xr.Dataset, gen: str, test: str, unit_of: Mapping) -> dict[str, tuple[np.ndarray, str, int]]:
+    """``{heading: (values, unit, decimals)}`` of every field of a summary read from an AGS4 heading, in the
+    unit asked, else the dictionary's (a unit pint cannot convert to it: kept as read), with the fewest
+    decimals that write each value unchanged.  Fields derived at reading (sigma3_eff, p, eta) have none."""
     numeric = {}
     for name, var in ds.data_vars.items():
         h = var.attrs.get("ags_heading", "")
         if not h.startswith((gen + "_", test + "_")):
-            continue  # derived at reading (sigma3_eff, p, eta)
+            continue
         src = str(var.attrs.get("units") or "1")
-        want = unit_of.get(h) or _dictionary(h.split("_")[0]).get(h, ("", ""))[0]
+        want = unit_of.get(h) or dictionary(h.split("_")[0]).get(h, ("", ""))[0]
         try:
             vals = _convert(var.values, src, want, str(name)) if want else np.asarray(var.values, dtype=float)
-            unit = want if want else ("" if norm_unit(src) == "1" else _ags_unit(src))
+            unit = want if want else ("" if norm_unit(src) == "1" else ags_unit(src))
         except ReadError:  # a unit pint does not convert to the dictionary's: kept as read, and said so
-            vals, unit = np.asarray(var.values, dtype=float), _ags_unit(src)
+            vals, unit = np.asarray(var.values, dtype=float), ags_unit(src)
         numeric[h] = (vals, unit, _exact_decimals(vals))
-    text = {
-        h: ds[name].values
-        for h, name in _TEXT.items()
-        if h.startswith((gen + "_", test + "_", "SPEC_")) and name in ds.data_vars
-    }
-    general: dict[tuple, dict] = {}
-    for i in range(ds.sizes["specimen"]):
-        key: dict[str, Any] = {k: keys[j][i] for j, k in enumerate(KEYS)}
-        t = tuple(key.values())
-        grow = general.setdefault(t, dict(key))
-        trow = dict(key, **{f"{test}_TESN": str(ds["stage"].values[i]) if "stage" in ds.coords else ""})
-        for h, (vals, unit, d) in numeric.items():
-            row, grp = (grow, gen) if h.startswith(gen + "_") else (trow, test)
-            groups.setdefault(grp, _AgsGroup(grp)).number(h, unit, d)
-            row[h] = float(vals[i])
-        for h, vals in text.items():
-            row = trow if h.startswith(test + "_") else grow
-            row[h] = str(vals[i]).strip()
-            if (
-                _dictionary(h.split("_")[0] if not h.startswith("SPEC_") else gen).get(h, ("", ""))[1] == "PA"
-                and row[h]
-            ):
-                abbr.add((h, row[h], "as given in the source file"))
-        groups.setdefault(test, _AgsGroup(test)).rows.append(trow)
-        if key["SAMP_TYPE"]:
-            abbr.add(("SAMP_TYPE", key["SAMP_TYPE"], "as given in the source file"))
-    groups.setdefault(gen, _AgsGroup(gen)).rows.extend(general.values())
+    return numeric
+
+
+def _is_abbreviation(heading: str, gen: str) -> bool:
+    """True for a heading whose values the dictionary lists in ABBR (type ``PA``; SPEC_ fields as the
+    general group's)."""
+    group = gen if heading.startswith("SPEC_") else heading.split("_")[0]
+    return dictionary(group).get(heading, ("", ""))[1] == "PA"
 
 
 def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = None, origin: str = "") -> Path:
@@ -809,8 +829,7 @@ def to_ags4(data, path, *, units: Mapping | None = None, project: str | None = N
     Path
         ``path``.  Raises :class:`~triaxds.exceptions.ArchiveError` when nothing can be written.
     """
-    from python_ags4 import AGS4
-
+    AGS4 = require("python_ags4.AGS4", "writing AGS4 files")
     summaries, tests = _ags4_inputs(data)
     path = Path(path)
     unit_of, asked, dec = _ags4_units(units)
@@ -877,22 +896,22 @@ def _ags4_inputs(data) -> tuple[dict[str, xr.Dataset], dict[str, xr.Dataset]]:
 
 def _ags4_units(units) -> tuple[dict[str, str], dict[str, str], dict[str, int]]:
     """(unit of each AGS4 heading, the headings whose unit the caller asked, decimals of each heading)."""
-    known = set(_AGS_UNIT_OF)
+    options = unit_options()
     for k in units or {}:
-        if k not in known:
-            raise ReadError(None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(known)})", "units")
-    u = _check_units(units, known)
-    unit_of = {h: _ags_unit(d) if d else "" for h, (_, _, d, _) in _TRET.items()}
-    unit_of["CONS_INCF"] = "kPa"
+        if k not in options:
+            raise ReadError(
+                None, f"--units: {k!r} has no AGS4 field (AGS4 units are set for {sorted(options)})", "units"
+            )
+    u = _check_units(units, set(options))
+    unit_of = {h: ags_unit(KINDS[NUMERIC[h].kind].ags_unit) for h in _SET_UNITS}
     asked = {}
-    for k, heads in _AGS_UNIT_OF.items():
+    for k, heads in options.items():
         if k in u:
             for h in heads:  # a dimensionless unit is '-': an empty UNIT means the dictionary's (%)
                 asked[h] = unit_of[h] = "-" if norm_unit(u[k]) == "1" else u[k]
     for k, unit in u.items():  # dimension checks (MPa for a strain is an error here, not in the file)
         _convert(1.0, "1" if k.startswith("eps") else "kPa", unit, k)
-    dec = {h: _decimals(r, i, unit_of[h]) for h, (_, i, _, r) in _TRET.items()}
-    dec["CONS_INCF"] = _decimals(0.01, "kPa", unit_of["CONS_INCF"])
+    dec = {h: _decimals(float(KINDS[NUMERIC[h].kind].resolution or 1.0), _internal(h), unit_of[h]) for h in _SET_UNITS}
     return unit_of, asked, dec
 
 
@@ -941,8 +960,8 @@ def _triaxial_rows(g, one, tid: str, tt: str, key: dict, groups, abbr, left, uni
         TRET_REM=f"failure at sample {j} of {int(np.isfinite(one['eps_a'].values).sum())}",
     )
     tret = groups.setdefault("TRET", _AgsGroup("TRET"))
-    for h, (name, internal, _, _) in _TRET.items():
-        v = at[name]
+    for h, entry in FAILURE.items():
+        v, internal = at[str(entry.failure)], _internal(h)
         if np.isfinite(v) and unit_of[h] and norm_unit(unit_of[h]) != norm_unit(internal):
             v = float(_convert(v, internal, unit_of[h], h))
         tret.number(h, unit_of[h], dec[h])
@@ -975,15 +994,16 @@ def _oedometer_rows(g, one, tid: str, key: dict, groups, left, unit_of, dec) -> 
     e0 = float(one["e0"].values[()])
     start = e0 if np.isfinite(e0) else float(e[0])
     cong = groups.setdefault("CONG", _AgsGroup("CONG"))
-    cong.number("CONG_IVR", "", 4)
+    ratio_dec = _decimals(float(KINDS["ratio"].resolution or 1.0), "1", "")  # void ratios: 4 decimals
+    cong.number("CONG_IVR", "", ratio_dec)
     cu = float(one["Cu"].values[()])
     material = str(one["material"].values[()])
     cong.rows.append(dict(key, SPEC_DESC=material, CONG_IVR=start, CONG_REM=f"triaxds test {tid}, Cu = {cu:g}"))
     cons = groups.setdefault("CONS", _AgsGroup("CONS"))
     for h, unit, d in (
         ("CONS_INCF", unit_of["CONS_INCF"], dec["CONS_INCF"]),
-        ("CONS_IVR", "", 4),
-        ("CONS_INCE", "", 4),
+        ("CONS_IVR", "", ratio_dec),
+        ("CONS_INCE", "", ratio_dec),
     ):
         cons.number(h, unit, d)
     e_start = np.concatenate([[start], e[:-1]])
@@ -1061,8 +1081,6 @@ def _ags4_tables(groups: dict, abbr: set, key_dec: int) -> dict[str, pd.DataFram
 def _one_line_cells(df: pd.DataFrame) -> pd.DataFrame:
     """``df`` with every control character of its text cells (a newline in a material name) written as
     ``\\xNN``: an AGS4 record is one line, and a raw newline would make a file no reader can parse."""
-    from .archive import printable
-
     out = df.copy()
     for c in out.columns:
         if out[c].dtype == object:
@@ -1091,8 +1109,7 @@ def ags4_errors(path) -> dict:
         ``{rule: [messages]}``, empty when the file breaks no rule.  The checker's summary entries
         (``Metadata``, ``Summary of data``, informative ``FYI`` lines) are left out.
     """
-    from python_ags4 import AGS4
-
+    AGS4 = require("python_ags4.AGS4", "checking AGS4 files")
     with contextlib.redirect_stdout(io.StringIO()):
         errors = AGS4.check_file(str(path))
     return {k: v for k, v in errors.items() if k not in ("Metadata", "Summary of data") and not k.startswith("FYI")}
@@ -1122,8 +1139,6 @@ def export_archive(
     list of Path
         The files written.
     """
-    from .archive import open_archive, tests_groups, unreadable_groups
-
     if fmt not in FORMATS:
         raise ReadError(None, f"--format must be one of {list(FORMATS)}, got {fmt!r}", "format")
     refuse_input_as_output(output, archive, what="export")
