@@ -46,10 +46,10 @@ from __future__ import annotations
 
 import copy
 import math
-import warnings
 
 import numpy as np
 
+from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES as _GRADING_NAMES
 from ..equations import (
     P_AT,
@@ -61,19 +61,24 @@ from ..equations import (
     stress_ratio_from_friction,
 )
 from ..exceptions import Errors, ModelError
+from ..presets import get_preset
 from . import _kernels_cu as _k
+from ._kernel_shared import E_MAX_MODEL_CU, split_reference_increment, status_words
 from .params import CuParameters
 from .protocol import (
     batch_arrays,
-    check_errors,
+    check_batch_call,
     check_range,
     excess_pore_pressure,
-    flag_message,
     record_slice,
+    report_flagged,
+    repr_html,
     start_deviator,
     strain_path,
 )
 from .registry import register
+
+__all__ = ["HARDENING", "LOADINGS", "ModelCu", "integrate_reference"]
 
 HARDENING = ("kp_equals_Gp", "printed")
 LOADINGS = tuple(_k.LOADING_CODES)
@@ -136,8 +141,6 @@ class ModelCu:
     @classmethod
     def from_preset(cls, name: str, **kwargs) -> ModelCu:
         """Model-Cu with a preset of :mod:`triaxds.presets` (``"dem"``, ``"glass_beads"``, ``"hostun"``)."""
-        from ..presets import get_preset
-
         pre = get_preset(name)
         if pre.get("model", "Model-Cu") != cls.source:
             raise ModelError(f"preset {name!r} is for {pre.get('model')}, not {cls.source}")
@@ -178,8 +181,6 @@ class ModelCu:
         archive (:func:`triaxds.models.protocol.csl_from_fit`).  The fit's exponent xi and reference
         pressure p_at become the model's, so the CSL is the fitted one exactly.
         """
-        from ..csl import CriticalStateLine
-
         line = CriticalStateLine.from_fit(fit, material=material, Cu=Cu)
         keep = {k: v for k, v in self.params.to_dict().items() if k not in (*_GRADING_NAMES, "e_ref", "lam")}
         vals = (
@@ -195,8 +196,6 @@ class ModelCu:
         return new
 
     def _repr_html_(self) -> str:
-        from .protocol import repr_html
-
         return repr_html(self)
 
     def __repr__(self):
@@ -236,7 +235,7 @@ class ModelCu:
             cu = np.where(np.isnan(cu), 1.0, cu)
         check_range("Model-Cu", "Cu", cu, 1.0, 1e3, lo_allowed=True)
         check_range("Model-Cu", "confinement", p0, 0.0, 1e5)
-        check_range("Model-Cu", "e0", e0_, 0.0, 2.97, hi_allowed=False)
+        check_range("Model-Cu", "e0", e0_, 0.0, E_MAX_MODEL_CU, hi_allowed=False)
         check_range("Model-Cu", "eps_max", em, 0.0, 1.0)
         path = strain_path("Model-Cu", n_increments, path)
         r = record_slice(path.size - 1, record_every, "Model-Cu")
@@ -303,9 +302,7 @@ class ModelCu:
             ``eps_a, eps_v, q, p, e, u`` (and ``eps_dp``, the plastic deviatoric strain), ``status`` (n,) and
             ``info`` (its common keys, plus ``hardening``, ``newton_iterations``, ``split_increments``).
         """
-        check_errors(errors)
-        if options:
-            raise ModelError(f"unknown Model-Cu integration option(s) {sorted(options)}")
+        check_batch_call(self.source, errors, options)
         code, cu, p0, e0_, em, path, r, e_ref, lam = self._inputs(
             loading, Cu, confinement, e0, eps_max, n_increments, path, record_every
         )
@@ -384,24 +381,8 @@ class ModelCu:
 
     def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu, e0, q0=0.0):
         flagged = status != _k.OK
-        messages = [
-            ""
-            if s == _k.OK
-            else (
-                f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
-                if s == _k.LIQUEFIED
-                else _k.STATUS_TEXT[int(s)]
-            )
-            for s in status
-        ]
-        flags = np.array(
-            ["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status], dtype=object
-        ).astype(str)
-        if flagged.any():
-            msg = flag_message(self.source, loading, flags, messages, cu, p0, e0)
-            if errors == "raise":
-                raise ModelError(msg)
-            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        flags, messages = status_words(status, _k.STATUS_TEXT, self.p_min_ratio)
+        report_flagged(self.source, loading, flags, messages, cu, p0, e0, errors)
         for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp"):
             if (~np.isfinite(out[k]).all(axis=1) & ~flagged).any():  # never silently
                 raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
@@ -545,33 +526,19 @@ def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0
     mf, npl, nit, nsp = 0.0, 0, 0, 0
     status = _k.OK
     p_min = model.p_min_ratio * p0
+
+    def step(s, h):
+        return _ref_increment(model, s, e0, loading_code, h, e_ref, lam, p_min)
+
     for k in range(len(eps_path) - 1):
         deps = float(eps_path[k + 1] - eps_path[k])
-        nsub = 1
-        while True:
-            s, ev, good, code = st, 0.0, True, _k.OK
-            sub_pl, sub_mf = 0, 0.0
-            for _ in range(nsub):
-                code, s, dv, fa, its, pl = _ref_increment(model, s, e0, loading_code, deps / nsub, e_ref, lam, p_min)
-                nit += its
-                if code != _k.OK or s[0] < p_min or not (0.0 < s[2] < 2.97):
-                    if code == _k.OK:
-                        code = _k.LIQUEFIED if s[0] < p_min else _k.BAD_STATE
-                    good = False
-                    break
-                sub_pl += int(pl)
-                sub_mf = max(sub_mf, fa)
-                ev += dv
-            if good:
-                npl += sub_pl
-                mf = max(mf, sub_mf)
-                break
-            if code in (_k.BAD_STATE, _k.NAN) or nsub >= model.max_split or (code == _k.LIQUEFIED and s[0] < p_min):
-                status = code
-                break
-            nsub *= 2
-            nsp += 1
-        if status != _k.OK:
+        code, s, ev, pl, fm, its, sp = split_reference_increment(step, st, deps, model.max_split, p_min, E_MAX_MODEL_CU)
+        nit += its
+        nsp += sp
+        npl += pl
+        mf = max(mf, fm)
+        if code != _k.OK:
+            status = code
             break
         st = s
         eps_v += ev

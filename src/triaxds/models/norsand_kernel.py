@@ -1,8 +1,11 @@
 """Numba batch kernel of NorSand (see :mod:`triaxds.models.norsand` for the model and the scheme).
 
-One call integrates many specimens of one loading programme, one specimen after the other
-(``parallel=False``: the figure of merit is per core).  The plain-Python reference of the same scheme is
-:func:`triaxds.models.norsand.integrate_reference`; the two are compared in the tests.
+One call integrates many specimens of one loading programme.  :func:`integrate_kernel` runs the range kernel
+(:func:`integrate_range`, compiled ``nogil``) over chunks of specimens on :func:`triaxds.parallel.get_threads`
+threads, as Model-Cu's kernel does; every specimen is integrated by the same code whatever the chunking, so
+the results are bit-identical to one thread.  The loading constraint, the Newton iteration and the
+sub-stepping driver are those of :mod:`triaxds.models._kernel_shared`.  The plain-Python reference of the
+same scheme is :func:`triaxds.models.norsand.integrate_reference`; the two are compared in the tests.
 
 Every constitutive function used here is one of :mod:`triaxds.models.norsand` (``register_jitable``), so
 that the kernel and the documented equations are the same code; only the Newton derivative of the
@@ -13,9 +16,37 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
+from ..parallel import run_chunks
+from ._kernel_shared import (
+    BAD_STATE,
+    BRACKET_CLOSED,
+    COLLAPSE,
+    CONSTANT_P,
+    CONVERGED,
+    DRAINED,
+    E_MAX_NORSAND,
+    EXTENSION,
+    FINITE_BOUND,
+    ISOTROPIC,
+    LIQUEFIED,
+    LOADING_CODES,
+    NAN,
+    NO_CONVERGENCE,
+    NOT_FINITE,
+    OEDOMETRIC,
+    OK,
+    UNDRAINED,
+    fill_unreached,
+    linear_increment,
+    multiplier_bound,
+    record_sample,
+    solve_multiplier,
+    split_increment,
+    start_from_guess,
+    start_from_trial,
+)
 from .norsand_eqs import (
     cap_softening_rate,
     critical_void_ratio_ns,
@@ -28,24 +59,38 @@ from .norsand_eqs import (
     shear_modulus,
 )
 
-DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
-LOADING_CODES = {
-    "drained": DRAINED,
-    "undrained": UNDRAINED,
-    "isotropic": ISOTROPIC,
-    "constant_p": CONSTANT_P,
-    "oedometric": OEDOMETRIC,
-}
+__all__ = [
+    "BAD_STATE",
+    "COLLAPSE",
+    "CONSTANT_P",
+    "DRAINED",
+    "ENGINEERING",
+    "EXTENSION",
+    "E_MAX_NORSAND",
+    "ISOTROPIC",
+    "LIQUEFIED",
+    "LOADING_CODES",
+    "NAN",
+    "NATURAL",
+    "NO_CONVERGENCE",
+    "OEDOMETRIC",
+    "OK",
+    "STATUS_TEXT",
+    "UNDRAINED",
+    "integrate_kernel",
+    "integrate_range",
+]
+
+#: strain measure of the increments: natural (Hencky) or engineering
 NATURAL, ENGINEERING = 0, 1
 
-# status codes per specimen
-OK, NAN, NO_CONVERGENCE, LIQUEFIED, BAD_STATE, EXTENSION, COLLAPSE = 0, 1, 2, 3, 4, 5, 6
 STATUS_TEXT = {
     OK: "ok",
     NAN: "NaN in the integration",
     NO_CONVERGENCE: "return mapping did not converge",
     LIQUEFIED: "p' fell below p_min (liquefaction)",
-    BAD_STATE: "void ratio left (0, 5) or the image stress ratio M_i fell to 0 (state far outside the model)",
+    BAD_STATE: f"void ratio left (0, {E_MAX_NORSAND:g}) or the image stress ratio M_i fell to 0 (state far outside "
+    "the model)",
     EXTENSION: "yield in triaxial extension (q < 0), outside the triaxial-compression form",
     COLLAPSE: "no plastic state satisfies the consistency condition (the yield surface moves faster than "
     "the stress can follow, also in split increments; e.g. the cap-softening term of undrained "
@@ -54,9 +99,12 @@ STATUS_TEXT = {
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _residual(lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i):
+def _residual(lmb, ctx):
     """Yield function f = q/p' - M_i (1 + ln(p_i/p')) at the end of the increment for plastic multiplier
-    ``lmb``, its derivative and the end state."""
+    ``lmb``, its derivative and the end state (p', q, e, p_i, M_i), for ``ctx`` = (p, q, e, p_i, alpha, beta,
+    pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, M_tc, N, chi_i) (the increment's start, its linear form,
+    the dp_i/d multiplier h, the specific volume v of de = -v d eps_v and NorSand constants)."""
+    p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i = ctx
     p1 = p + pa + pb * lmb
     q1 = q + qa + qb * lmb
     e1 = e - v * (alpha + beta * lmb)
@@ -70,23 +118,7 @@ def _residual(lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2,
     lg = math.log(pi1 / p1)
     f = q1 / p1 - mi * (1.0 + lg)
     df = (qb * p1 - q1 * pb) / (p1 * p1) - dmi * (1.0 + lg) - mi * (h / pi1 - pb / p1)
-    return f, df, p1, q1, e1, pi1, mi
-
-
-@njit(cache=True, error_model="numpy")
-def _volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid):
-    """Volumetric strain of the increment as ``alpha + beta * multiplier``, from the loading path's
-    condition on the radial stress or strain, with the flow rule D^p = M_i - eta (``dil``)."""
-    if loading == DRAINED:  # d sigma_r = 0  <=>  dq = 3 dp'
-        c = kmod + gmod / 3.0
-        return gmod * deps / c, (kmod * dil - gmod) / c
-    if loading == UNDRAINED:  # no drainage: d eps_v = d eps_v^p K/(K_f + K)
-        return 0.0, (dil * kmod / (k_fluid + kmod) if k_fluid < 1e300 else 0.0)
-    if loading == ISOTROPIC:  # eps_r = eps_a
-        return 3.0 * deps, 0.0
-    if loading == OEDOMETRIC:  # eps_r = 0: d eps_v = d eps_a
-        return deps, 0.0
-    return 0.0, dil  # constant p': d eps_v = d eps_v^p
+    return f, df, (p1, q1, e1, pi1, mi)
 
 
 @njit(cache=True, error_model="numpy")
@@ -94,11 +126,9 @@ def _multiplier_bracket(p, pi, pa, pb, h, p_min):
     """Upper bound of the plastic multiplier: p' > p_min and p_i > 0 at the end of the increment
     (1e300: none).  Returns (bound, set by p_i > 0 (softening) rather than by p' > p_min); a bound
     <= 0 means p' cannot stay above p_min (liquefied)."""
-    hi = 1e300
-    if pb < 0.0:
-        hi = (p_min - p - pa) / pb
-        if hi <= 0.0:
-            return hi, False
+    hi = multiplier_bound(p, pa, pb, p_min)
+    if hi <= 0.0:
+        return hi, False
     if h < 0.0:
         hp = -pi * (1.0 - 1e-12) / h
         if hp < hi:
@@ -107,124 +137,113 @@ def _multiplier_bracket(p, pi, pa, pb, h, p_min):
 
 
 @njit(cache=True, error_model="numpy")
-def _increment(
-    deps,
-    loading,
-    p,
-    q,
-    e,
-    pi,
-    x,
-    e0,
-    form,
-    c1,
-    c2,
-    xi,
-    p_at,
-    mtc,
-    nn,
-    chi_i,
-    cf,
-    h0,
-    hy,
-    h_floor,
-    g_a,
-    m_g,
-    kg,
-    k_fluid,
-    vmode,
-    cap,
-    f_tol,
-    max_iter,
-    lguess,
-    p_min,
-):
+def _image_state(p, e, pi, form, c1, c2, xi, p_at, mtc, nn, chi_i):
+    """State parameter psi = e - e_c(p') (Eq. 2), image state parameter psi_i = e - e_c(p_i) and image stress
+    ratio M_i (Eq. 4) [1] of a state (p', p_i [kPa], e)."""
+    psi = e - critical_void_ratio_ns(p, form, c1, c2, xi, p_at)
+    psii = e - critical_void_ratio_ns(pi, form, c1, c2, xi, p_at)
+    return psi, psii, image_stress_ratio(psii, mtc, nn, chi_i)
+
+
+@njit(cache=True, error_model="numpy")
+def _image_stress_rate(loading, p, pi, eta, psi, psii, mi, pb, chi_i, cf, h0, hy, h_floor, cap):
+    """dp_i / d eps_q^p [kPa] at the start of an increment: hardening towards p_i,max (Eqs. 7-9), plus the
+    cap-softening term of undrained loading (Eq. 10, with dp'/d multiplier ``pb``) when ``cap``."""
+    hmod = hardening_modulus(psi, h0, hy, h_floor)
+    pimax = maximum_image_stress(p, psii, mi, chi_i)
+    h = hardening_rate(p, pi, pimax, hmod)
+    if cap and loading == UNDRAINED:
+        h += pi * cap_softening_rate(eta, limiting_stress_ratio(mi, psii, chi_i), cf, pb, p)
+    return h
+
+
+@njit(cache=True, error_model="numpy")
+def _isotropic_increment(state, alpha, pa, v):
+    """An isotropic increment: elastic, with the yield surface carried with p' (the triaxial-compression form
+    has no isotropic hardening).  Returns the step result of :func:`_increment`."""
+    p, q, e, pi, x = state
+    p1 = p + pa
+    e1 = e - v * alpha
+    if not (p1 > 0.0):
+        return NO_CONVERGENCE, state, 0.0, 0.0, 0, 0.0
+    return OK, (p1, q, e1, pi * p1 / p, x), alpha, 0.0, 0, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _yields_in_extension(endt, f_tol):
+    """Whether an elastic trial end state (p', q, e, p_i, M_i) with q < 0 lies outside the yield surface
+    mirrored to extension (yield in extension, which the triaxial-compression form does not model)."""
+    pt, qt, _et, pit, mit = endt
+    return qt < 0.0 and -qt / pt - mit * (1.0 + math.log(pit / pt)) > f_tol
+
+
+@njit(cache=True, error_model="numpy")
+def _newton_status(outcome, mi1, pb, hi, pi_bound):
+    """The specimen status of a Newton outcome (OK for a converged one with M_i > 0 at the end).
+
+    A bracket closed at the p_i > 0 bound, or no sign change of f up to an unbounded multiplier, means that
+    no plastic state satisfies the consistency condition (COLLAPSE); one closed at p' = p_min, liquefaction."""
+    if outcome == CONVERGED:
+        return OK if mi1 > 0.0 else BAD_STATE
+    if outcome == NOT_FINITE:
+        return NAN
+    if outcome == BRACKET_CLOSED:
+        return COLLAPSE if pi_bound else (LIQUEFIED if pb < 0.0 else NO_CONVERGENCE)
+    return COLLAPSE if hi > FINITE_BOUND else NO_CONVERGENCE
+
+
+@njit(cache=True, error_model="numpy")
+def _increment(deps, state, ctx, lguess):
     """One axial-strain increment of one specimen (backward-Euler consistency, explicit moduli, flow
     direction and hardening rate).
 
-    ``lguess``: starting value of the plastic multiplier (0: none).
-    Returns (code, p, q, e, p_i, x, dev, |f|, residual evaluations, multiplier (0 if elastic))."""
+    Parameters
+    ----------
+    deps : axial strain increment [1] (natural or engineering, ``vmode``)
+    state : (p' [kPa], q [kPa], e [1], p_i [kPa], eps_q^p [1]) at the start
+    ctx : (loading, e0, form, c1, c2, xi, p_at, M_tc, N, chi_i, cf, H0, H_y, H_floor, G_ref, m_G, K/G, K_f,
+        vmode, cap, f_tol, max_iter, p_min)
+    lguess : starting value of the plastic multiplier (0: none)
+
+    Returns
+    -------
+    (code, state at the end, d eps_v, ``|f|``, residual evaluations, multiplier (0 if elastic))
+    """
+    (
+        loading, e0, form, c1, c2, xi, p_at, mtc, nn, chi_i, cf, h0, hy, h_floor, g_a, m_g, kg,
+        k_fluid, vmode, cap, f_tol, max_iter, p_min,
+    ) = ctx  # fmt: skip
+    p, q, e, pi, x = state
     gmod = shear_modulus(p, g_a, m_g, p_at)
-    kmod = kg * gmod
     eta = q / p
-    psi = e - critical_void_ratio_ns(p, form, c1, c2, xi, p_at)
-    psii = e - critical_void_ratio_ns(pi, form, c1, c2, xi, p_at)
-    mi = image_stress_ratio(psii, mtc, nn, chi_i)
+    psi, psii, mi = _image_state(p, e, pi, form, c1, c2, xi, p_at, mtc, nn, chi_i)
     if not (mi > 0.0):
-        return BAD_STATE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-    dil = mi - eta  # flow rule D^p = M_i - eta
-    v = 1.0 + e if vmode == NATURAL else 1.0 + e0
-    alpha, beta = _volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid)
-    pa = kmod * alpha
-    pb = kmod * (beta - dil)
-    qa = 3.0 * gmod * (deps - alpha / 3.0)
-    qb = -gmod * (beta + 3.0)
+        return BAD_STATE, state, 0.0, 0.0, 0, 0.0
+    v = 1.0 + e if vmode == NATURAL else 1.0 + e0  # de = -v d eps_v
+    # flow rule D^p = M_i - eta
+    alpha, beta, pa, pb, qa, qb = linear_increment(loading, deps, mi - eta, gmod, kg * gmod, k_fluid)
     if loading == ISOTROPIC:
-        # elastic; the yield surface is carried with p' (no isotropic hardening in the TC form)
-        p1 = p + pa
-        e1 = e - v * alpha
-        if not (p1 > 0.0):
-            return NO_CONVERGENCE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-        return OK, p1, q, e1, pi * p1 / p, x, alpha, 0.0, 0, 0.0
-    hmod = hardening_modulus(psi, h0, hy, h_floor)
-    pimax = maximum_image_stress(p, psii, mi, chi_i)
-    h = hardening_rate(p, pi, pimax, hmod)  # dp_i / d eps_q^p
-    if cap and loading == UNDRAINED:
-        h += pi * cap_softening_rate(eta, limiting_stress_ratio(mi, psii, chi_i), cf, pb, p)
-    lo = 0.0
+        return _isotropic_increment(state, alpha, pa, v)
+    h = _image_stress_rate(loading, p, pi, eta, psi, psii, mi, pb, chi_i, cf, h0, hy, h_floor, cap)
     hi, pi_bound = _multiplier_bracket(p, pi, pa, pb, h, p_min)
     if hi <= 0.0 and not pi_bound:
-        return LIQUEFIED, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-    plastic = False
-    lmb = 0.0
-    f = 0.0
-    df = 0.0
-    p1, q1, e1, pi1, mi1 = p, q, e, pi, mi
-    if lguess > 0.0 and lguess < hi:
-        # monotonic loading: start from the previous increment's multiplier; f(guess) >= 0 proves f(0) > 0
-        f, df, p1, q1, e1, pi1, mi1 = _residual(
-            lguess, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
-        )
-        lmb = lguess
-        plastic = f >= 0.0
+        return LIQUEFIED, state, 0.0, 0.0, 0, 0.0
+    rctx = (p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i)
+    plastic, lmb, f, df, end = start_from_guess(_residual, rctx, lguess, hi, 0.0, 0.0, (p, q, e, pi, mi))
     if not plastic:
-        ft, dft, pt, qt, et, pit, mit = _residual(
-            0.0, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
-        )
-        if not (pt > 0.0):
-            return NO_CONVERGENCE, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
+        ft, dft, endt = _residual(0.0, rctx)  # elastic trial
+        if not (endt[0] > 0.0):
+            return NO_CONVERGENCE, state, 0.0, 0.0, 0, 0.0
         if ft <= f_tol:
-            if qt < 0.0 and -qt / pt - mit * (1.0 + math.log(pit / pt)) > f_tol:
-                return EXTENSION, p, q, e, pi, x, 0.0, 0.0, 0, 0.0
-            return OK, pt, qt, et, pit, x, alpha, 0.0, 0, 0.0
-        if not (lmb > 0.0 and f == f):
-            lmb = 0.0
-            f, df, p1, q1, e1, pi1, mi1 = ft, dft, pt, qt, et, pit, mit
-    # plastic: safeguarded Newton on the multiplier
-    for it in range(max_iter):
-        if not (abs(f) <= 1e300):
-            return NAN, p, q, e, pi, x, 0.0, 0.0, it, -1.0
-        if abs(f) <= f_tol and lmb > 0.0:
-            if not (mi1 > 0.0):
-                return BAD_STATE, p, q, e, pi, x, 0.0, 0.0, it + 1, -1.0
-            return OK, p1, q1, e1, pi1, x + lmb, alpha + beta * lmb, abs(f), it + 1, lmb
-        if f > 0.0:
-            lo = lmb
-        else:
-            hi = lmb
-        if hi - lo <= 1e-14 * hi:
-            # f > 0 down to the bound: no consistent state above p_min in this increment
-            code = COLLAPSE if pi_bound else (LIQUEFIED if pb < 0.0 else NO_CONVERGENCE)
-            return code, p, q, e, pi, x, 0.0, 0.0, it + 1, -1.0
-        new = lmb - f / df if df < 0.0 else -1.0
-        if not (new > lo and new < hi):
-            new = 0.5 * (lo + hi) if hi < 1e299 else 2.0 * lo + 1e-8
-        lmb = new
-        f, df, p1, q1, e1, pi1, mi1 = _residual(
-            lmb, p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i
-        )
-    # no sign change of f found: f > 0 for every multiplier tried (no consistent state), or a slow Newton
-    return (COLLAPSE if hi > 1e299 else NO_CONVERGENCE), p, q, e, pi, x, 0.0, 0.0, max_iter, -1.0
+            if _yields_in_extension(endt, f_tol):
+                return EXTENSION, state, 0.0, 0.0, 0, 0.0
+            return OK, (endt[0], endt[1], endt[2], endt[3], x), alpha, 0.0, 0, 0.0
+        lmb, f, df, end = start_from_trial(lmb, f, df, end, ft, dft, endt)
+    outcome, lmb, f, end, its, hi = solve_multiplier(_residual, rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-14)
+    code = _newton_status(outcome, end[4], pb, hi, pi_bound)
+    if code == OK:
+        return OK, (end[0], end[1], end[2], end[3], x + lmb), alpha + beta * lmb, abs(f), its, lmb
+    return code, state, 0.0, 0.0, its, -1.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -235,8 +254,55 @@ def _axial_increment(ea0, ea1, vmode):
     return ea1 - ea0
 
 
-@njit(cache=True, error_model="numpy")
-def integrate_kernel(
+@njit(cache=True, nogil=True, error_model="numpy")
+def _integrate_specimen(i, state, ctx, path, eps_max, e0, vmode, max_split, p_min, record_every, outs):
+    """Integrate specimen ``i`` from ``state`` (p', q, e, p_i, eps_q^p) along ``path`` (eps_a / ``eps_max``).
+
+    Samples (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) go every ``record_every`` increments
+    into row ``i`` of ``outs``; those not reached are NaN.  Returns (status, largest ``|f|``, plastic steps,
+    residual evaluations, splits)."""
+    st = OK
+    f_max = 0.0
+    n_pl = 0
+    n_it = 0
+    n_sp = 0
+    record_sample(outs, i, 0, (eps_max * path[0], 0.0, state[1], state[0], state[2], state[3], state[4]))
+    rec = 1
+    rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
+    for k in range(path.shape[0] - 1):
+        deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
+        code, new, _ev, rate, its, pl, fm, sp = split_increment(
+            _increment, deps, state, ctx, rate, max_split, p_min, E_MAX_NORSAND
+        )
+        n_it += its
+        n_pl += pl
+        n_sp += sp
+        if fm > f_max:
+            f_max = fm
+        if code != OK:
+            st = code
+            break
+        state = new
+        if (k + 1) % record_every == 0:
+            eps_v = (e0 - state[2]) / (1.0 + e0)
+            record_sample(
+                outs, i, rec, (eps_max * path[k + 1], eps_v, state[1], state[0], state[2], state[3], state[4])
+            )
+            rec += 1
+    fill_unreached(outs, i, rec)
+    return st, f_max, n_pl, n_it, n_sp
+
+
+def integrate_kernel(loading, path, eps_max, p0, e0, q0, pi0, *args):
+    """Integrate every specimen along the normalised axial-strain path ``path`` (eps_a / eps_max), in
+    parallel over chunks of specimens (arguments of :func:`integrate_range` without ``start, stop``)."""
+    run_chunks(integrate_range, p0.shape[0], loading, path, eps_max, p0, e0, q0, pi0, *args)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def integrate_range(
+    start,
+    stop,
     loading,
     path,
     eps_max,
@@ -280,122 +346,19 @@ def integrate_kernel(
     n_iter,
     n_split,
 ):
-    """Integrate specimens along the normalised axial-strain path ``path`` (eps_a / eps_max, engineering).
+    """Integrate specimens ``start <= i < stop`` along the normalised axial-strain path ``path`` (eps_a /
+    eps_max, engineering).
 
-    Outputs are written every ``record_every`` increments into the preallocated ``o_*`` arrays; the
-    reported eps_v is (e0 - e)/(1 + e0)."""
-    nspec = p0.shape[0]
-    ninc = path.shape[0] - 1
-    for i in range(nspec):
-        p = p0[i]
-        q = q0[i]
-        e = e0[i]
-        pi = pi0[i]
-        x = 0.0
-        st = OK
-        mf = 0.0
-        npl = 0
-        nit = 0
-        nsp = 0
-        o_eps_a[i, 0] = eps_max[i] * path[0]
-        o_eps_v[i, 0] = 0.0
-        o_q[i, 0] = q
-        o_p[i, 0] = p
-        o_e[i, 0] = e
-        o_pi[i, 0] = pi
-        o_x[i, 0] = 0.0
-        rec = 1
-        rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
-        for k in range(ninc):
-            deps = _axial_increment(eps_max[i] * path[k], eps_max[i] * path[k + 1], vmode)
-            nsub = 1
-            while True:
-                hstep = deps / nsub
-                pp, qq, ee, ppi, xx = p, q, e, pi, x
-                good = True
-                code = OK
-                for _s in range(nsub):
-                    code, pp, qq, ee, ppi, xx, _dv, fa, its, lm = _increment(
-                        hstep,
-                        loading,
-                        pp,
-                        qq,
-                        ee,
-                        ppi,
-                        xx,
-                        e0[i],
-                        form,
-                        c1[i],
-                        c2[i],
-                        xi,
-                        p_at,
-                        mtc,
-                        nn,
-                        chi_i[i],
-                        cf[i],
-                        h0,
-                        hy,
-                        h_floor,
-                        g_a,
-                        m_g,
-                        kg,
-                        k_fluid,
-                        vmode,
-                        cap,
-                        f_tol,
-                        max_iter,
-                        rate * hstep,
-                        p_min[i],
-                    )
-                    nit += its
-                    if code != OK or pp < p_min[i] or not (ee > 0.0 and ee < 5.0):
-                        good = False
-                        if code == OK:
-                            code = LIQUEFIED if pp < p_min[i] else BAD_STATE
-                        break
-                    if lm > 0.0:
-                        npl += 1
-                        if fa > mf:
-                            mf = fa
-                        rate = lm / hstep
-                    else:
-                        rate = 0.0
-                if good:
-                    break
-                if (
-                    code == BAD_STATE
-                    or code == NAN
-                    or code == EXTENSION
-                    or nsub >= max_split
-                    or (code == LIQUEFIED and pp < p_min[i])
-                ):
-                    st = code
-                    break
-                nsub *= 2
-                nsp += 1
-            if st != OK:
-                break
-            p, q, e, pi, x = pp, qq, ee, ppi, xx
-            if (k + 1) % record_every == 0:
-                o_eps_a[i, rec] = eps_max[i] * path[k + 1]
-                o_eps_v[i, rec] = (e0[i] - e) / (1.0 + e0[i])
-                o_q[i, rec] = q
-                o_p[i, rec] = p
-                o_e[i, rec] = e
-                o_pi[i, rec] = pi
-                o_x[i, rec] = x
-                rec += 1
-        status[i] = st
-        max_f[i] = mf
-        n_plastic[i] = npl
-        n_iter[i] = nit
-        n_split[i] = nsp
-        while rec < o_q.shape[1]:
-            o_eps_a[i, rec] = np.nan
-            o_eps_v[i, rec] = np.nan
-            o_q[i, rec] = np.nan
-            o_p[i, rec] = np.nan
-            o_e[i, rec] = np.nan
-            o_pi[i, rec] = np.nan
-            o_x[i, rec] = np.nan
-            rec += 1
+    Outputs are written every ``record_every`` increments into rows ``i`` of the preallocated ``o_*`` arrays
+    (and of the per-specimen ``status ... n_split``); no other row is touched.  The reported eps_v is
+    (e0 - e)/(1 + e0)."""
+    outs = (o_eps_a, o_eps_v, o_q, o_p, o_e, o_pi, o_x)
+    for i in range(start, stop):
+        ctx = (
+            loading, e0[i], form, c1[i], c2[i], xi, p_at, mtc, nn, chi_i[i], cf[i], h0, hy, h_floor, g_a, m_g, kg,
+            k_fluid, vmode, cap, f_tol, max_iter, p_min[i],
+        )  # fmt: skip
+        state = (p0[i], q0[i], e0[i], pi0[i], 0.0)
+        status[i], max_f[i], n_plastic[i], n_iter[i], n_split[i] = _integrate_specimen(
+            i, state, ctx, path, eps_max[i], e0[i], vmode, max_split, p_min[i], record_every, outs
+        )

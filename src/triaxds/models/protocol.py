@@ -7,13 +7,19 @@ else.  Models are found by name in the registry of :mod:`triaxds.models.registry
 
 from __future__ import annotations
 
+import copy
+import html
+import inspect
+import warnings
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
 from .. import exceptions
+from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES
 from ..exceptions import ERRORS, Errors, ModelError
+from ..schema import variables
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
@@ -133,8 +139,6 @@ def csl_from_fit(fit, *, material: str | None = None, Cu: float | None = None, w
     (``<name>_determined = 0``) or a non-finite one is a :class:`ModelError` naming it.  The layout of
     :meth:`triaxds.csl.CriticalStateLine.as_dict` (the type that reads every fit dataset).
     """
-    from ..csl import CriticalStateLine
-
     return CriticalStateLine.from_fit(fit, material=material, Cu=Cu, who=who).as_dict()
 
 
@@ -142,8 +146,6 @@ def model_options(model) -> list[str]:
     """Names of a model's options: the keyword-only arguments of its constructor (``material`` aside),
     each kept as the attribute of the same name (Model-Cu ``hardening, xi, p_at ...``, NorSand ``ocr, strain,
     cap_softening, pore_fluid_modulus ...``, Model-Ig ``state_terms``)."""
-    import inspect
-
     sig = inspect.signature(type(model).__init__)
     return [k for k, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY and k != "material"]
 
@@ -166,8 +168,6 @@ def with_options(model, options: dict):
 def repr_html(model) -> str:
     """HTML summary of a model for Jupyter (``_repr_html_``): its name, material and modelling choices, and a
     table of its parameters with units and meaning (from the model's parameter registry)."""
-    import html
-
     d = model.to_dict()
     spec = type(model.params).spec()
     rows = "".join(
@@ -192,6 +192,16 @@ def repr_html(model) -> str:
 def check_errors(errors: str, owner: str = "integrate_batch") -> Errors:
     """``errors`` of a model's ``owner`` validated (one of :data:`ERRORS`), a ModelError otherwise."""
     return exceptions.check_errors(errors, owner, ModelError)
+
+
+def check_batch_call(source: str, errors: str, options: dict) -> Errors:
+    """The checks every model's ``integrate_batch`` starts with: ``errors`` is one of :data:`ERRORS` and no
+    keyword option is left unknown (``options``: the ``**options`` the model did not take); a
+    :class:`ModelError` otherwise.  Returns ``errors``."""
+    checked = check_errors(errors)
+    if options:
+        raise ModelError(f"unknown {source} integration option(s) {sorted(options)}")
+    return checked
 
 
 def record_slice(n_increments: int, record_every, source: str) -> int:
@@ -222,6 +232,58 @@ def check_result(out: dict, n: int, source: str) -> dict:
     return out
 
 
+def _limit_words(value: float, lo: float | None, hi: float | None) -> str:
+    """How a value breaks the schema's range: ``"above <valid_max>"``, ``"below <valid_min>"`` or ``"not finite"``."""
+    if hi is not None and value > hi:
+        return f"above {hi:g}"
+    if lo is not None and value < lo:
+        return f"below {lo:g}"
+    return "not finite"
+
+
+def _outside_range(a: np.ndarray, lo: float | None, hi: float | None) -> np.ndarray:
+    """Boolean mask of the samples of ``a`` that are infinite or outside ``[lo, hi]`` (None: no bound)."""
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(a)
+        if lo is not None:
+            bad |= a < lo
+        if hi is not None:
+            bad |= a > hi
+    return bad
+
+
+def _first_out_of_range(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, list[str]]:
+    """Per specimen, the first sample at which any array leaves the schema's range (``m``: none) and why.
+
+    Parameters
+    ----------
+    arrays : name -> float array (n, m) of the result layout (names of the schema registry)
+
+    Returns
+    -------
+    first : int array (n,);  why : list (n,) of the message for a specimen cut there (empty if none)
+    """
+    reg = variables()
+    n, m = arrays["q"].shape
+    first = np.full(n, m, dtype=np.int64)
+    why = [""] * n
+    for k, a in arrays.items():
+        spec = reg.get(k, {})
+        lo, hi = spec.get("valid_min"), spec.get("valid_max")
+        bad = _outside_range(a, lo, hi)
+        for i in np.flatnonzero(bad.any(axis=1)):
+            j = int(np.argmax(bad[i]))
+            if j >= first[i]:
+                continue
+            first[i] = j
+            why[i] = (
+                f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
+                f"is {_limit_words(a[i, j], lo, hi)}, outside the schema's range (the integration ran away): "
+                "samples from there on are NaN"
+            ).replace("  ", " ")
+    return first, why
+
+
 def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = "flag") -> list[int]:
     """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range.
 
@@ -233,42 +295,11 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
     and why; the other specimens are kept.  With ``errors="raise"`` a :class:`ModelError` names the first.
     ``out`` is changed in place; returns the rows flagged here.
     """
-    from ..schema import variables
-
-    reg = variables()
     # the principal stresses of a compression test (when the kernel gave them) are cut with the rest
     keys = ARRAYS + tuple(k for k in ("sigma_a", "sigma_r") if k in out)
     arrays = {k: np.asarray(out[k], dtype=float) for k in keys}
-    n, m = arrays["q"].shape
-    first = np.full(n, m, dtype=np.int64)
-    why = [""] * n
-    for k, a in arrays.items():
-        spec = reg.get(k, {})
-        lo, hi = spec.get("valid_min"), spec.get("valid_max")
-        with np.errstate(invalid="ignore"):
-            bad = np.isinf(a)
-            if lo is not None:
-                bad |= a < lo
-            if hi is not None:
-                bad |= a > hi
-        rows = np.flatnonzero(bad.any(axis=1))
-        for i in rows:
-            j = int(np.argmax(bad[i]))
-            if j < first[i]:
-                first[i] = j
-                lim = (
-                    f"above {hi:g}"
-                    if hi is not None and a[i, j] > hi
-                    else f"below {lo:g}"
-                    if lo is not None and a[i, j] < lo
-                    else "not finite"
-                )
-                why[i] = (
-                    f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
-                    f"is {lim}, outside the schema's range (the integration ran away): samples from there on "
-                    "are NaN"
-                ).replace("  ", " ")
-    flagged = [int(i) for i in np.flatnonzero(first < m)]
+    first, why = _first_out_of_range(arrays)
+    flagged = [int(i) for i in np.flatnonzero(first < arrays["q"].shape[1])]
     if not flagged:
         return []
     if errors == "raise":
@@ -278,7 +309,7 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
             f"{float(np.ravel(p0)[r]):g} kPa, e0 = {float(np.ravel(e0)[r]):g}): {why[r]}"
         )
     status = np.asarray(out["status"]).astype(object)
-    messages = list(out["info"].get("messages", [""] * n))
+    messages = list(out["info"].get("messages", [""] * len(why)))
     for r in flagged:
         for k in keys:
             arrays[k][r, first[r] :] = np.nan
@@ -380,6 +411,28 @@ def flag_message(source: str, loading: str, status, messages, cu, p0, e0) -> str
     )
 
 
+def report_flagged(
+    source: str, loading: str, flags, messages, cu, p0, e0, errors: Errors = "flag", *, stacklevel: int = 4
+) -> None:
+    """Tell about the flagged specimens of a batch (``flags`` not ``"ok"``): a ``RuntimeWarning`` naming them
+    (``errors="flag"``) or a :class:`ModelError` (``"raise"``), with :func:`flag_message`'s line; nothing when
+    every specimen is ok.  ``stacklevel`` 4: the warning points at the caller of ``integrate_batch`` when
+    its result is finished by a method of the model (``integrate_batch`` -> ``_finish`` -> here)."""
+    if (np.asarray(flags) == "ok").all():
+        return
+    msg = flag_message(source, loading, flags, messages, cu, p0, e0)
+    if errors == "raise":
+        raise ModelError(msg)
+    warnings.warn(msg, RuntimeWarning, stacklevel=stacklevel)
+
+
+def with_params(model, values: dict):
+    """A copy of ``model`` whose parameter object has ``values`` changed (validated by the parameter class)."""
+    new = copy.copy(model)
+    new.params = model.params.replace(**values)
+    return new
+
+
 __all__ = [
     "ARRAYS",
     "ERRORS",
@@ -389,6 +442,7 @@ __all__ = [
     "STATUSES",
     "TriaxialModel",
     "batch_arrays",
+    "check_batch_call",
     "check_errors",
     "check_range",
     "check_result",
@@ -398,17 +452,10 @@ __all__ = [
     "flag_out_of_range",
     "model_options",
     "record_slice",
+    "report_flagged",
     "repr_html",
     "start_deviator",
     "strain_path",
     "with_options",
+    "with_params",
 ]
-
-
-def with_params(model, values: dict):
-    """A copy of ``model`` whose parameter object has ``values`` changed (validated by the parameter class)."""
-    import copy
-
-    new = copy.copy(model)
-    new.params = model.params.replace(**values)
-    return new
