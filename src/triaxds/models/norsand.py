@@ -77,22 +77,26 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import warnings
 from typing import ClassVar
 
 import numpy as np
+from scipy.optimize import brentq
 
+from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES, P_AT, grading_law
 from ..exceptions import Errors, ModelError
+from ..presets import get_preset
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
+from ._kernel_shared import E_MAX_NORSAND, split_reference_increment, status_words
 from .params import Parameters, param
 from .protocol import (
     batch_arrays,
-    check_errors,
+    check_batch_call,
     check_range,
-    flag_message,
     record_slice,
+    report_flagged,
+    repr_html,
     start_deviator,
     strain_path,
 )
@@ -100,6 +104,11 @@ from .registry import register
 
 SOURCE = "NorSand"
 LOADINGS = tuple(_k.LOADING_CODES)
+#: the result arrays of the kernel and of the reference, in the kernel's order
+_ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "p_i", "eps_qp")
+#: per-specimen counters of an integration, in the kernel's order (status, max |f|, plastic steps,
+#: residual evaluations, split increments)
+_COUNTERS = ("status", "max_f", "n_plastic", "n_iter", "n_split")
 STRAINS = ("natural", "engineering")
 #: lower cut-off of the hardening modulus H (NorTxl2, function H_psi) [1]
 H_FLOOR = 10.0
@@ -190,9 +199,10 @@ class NorSandParameters(Parameters):
             )
         if (self.G_ref is None) != (self.m_G is None):
             raise ModelError("NorSand parameters: G_ref and m_G go together")
-        if self.Gamma is not None and not self.lam * self.chi_tc < self.M_tc:
+        lam = self.lam if self.lam is not None else 0.0  # given with Gamma (checked above)
+        if self.Gamma is not None and not lam * self.chi_tc < self.M_tc:
             raise ModelError(
-                f"NorSand parameters: lambda chi_tc = {self.lam * self.chi_tc:.3g} must be below M_tc "
+                f"NorSand parameters: lambda chi_tc = {lam * self.chi_tc:.3g} must be below M_tc "
                 f"= {self.M_tc:g} (Eq. 3, chi_i = chi_tc / (1 - lambda chi_tc / M_tc))"
             )
 
@@ -221,6 +231,8 @@ class NorSandParameters(Parameters):
         """(G_ref [kPa], m) of G = G_ref (p'/p_at)^m (I_r given: G_ref = I_r p_at, m = 1)."""
         if self.Ir is not None:
             return self.Ir * p_at, 1.0
+        if self.G_ref is None or self.m_G is None:  # _check gives both when Ir is not given
+            raise ModelError("NorSand parameters: give the elasticity as Ir or as G_ref and m_G")
         return self.G_ref, self.m_G
 
 
@@ -308,8 +320,6 @@ class NorSand:
         ``overrides`` may hold parameter values (completing a preset that gives only the CSL, M_tc and
         chi_tc of J&B's Table 2.1, or replacing values) and keyword arguments of :class:`NorSand`.
         """
-        from ..presets import get_preset
-
         pre = get_preset(name)
         if pre.get("model") != SOURCE:
             raise ModelError(f"preset {name!r} is for {pre.get('model')!r}, not {SOURCE}")
@@ -370,8 +380,6 @@ class NorSand:
         return model
 
     def _repr_html_(self) -> str:
-        from .protocol import repr_html
-
         return repr_html(self)
 
     def __repr__(self):
@@ -393,8 +401,6 @@ class NorSand:
         A fit made with another reference pressure p_at is converted exactly,
         lambda' = lambda (p_at,model / p_at,fit)^xi.
         """
-        from ..csl import CriticalStateLine
-
         line = CriticalStateLine.from_fit(fit, material=material, Cu=Cu)
         material = line.material
         scale = (self.p_at / line.p_at) ** line.xi
@@ -450,7 +456,7 @@ class NorSand:
         if self.params.csl_form == "grading":  # only the grading law (Eq. 4) reads Cu; else it may be unknown
             check_range("NorSand", "Cu", cu, 1.0, 1e3, lo_allowed=True)
         check_range("NorSand", "confinement", p0, 0.0, 1e5)
-        check_range("NorSand", "e0", e0_, 0.0, 5.0, hi_allowed=False)
+        check_range("NorSand", "e0", e0_, 0.0, E_MAX_NORSAND, hi_allowed=False)
         check_range("NorSand", "eps_max", em, 0.0, em_hi, note=" for natural strain" if em_hi < 1.0 else "")
         for j, r_ in enumerate(rr):
             _check_ocr(float(r_), j)
@@ -575,114 +581,91 @@ class NorSand:
             strain [1]); ``info`` adds ``psi0``, ``chi_i``, ``ocr``, ``newton_iterations``,
             ``split_increments`` and ``max_abs_f_per_test``.
         """
-        check_errors(errors)
-        if options:
-            raise ModelError(f"unknown NorSand integration option(s) {sorted(options)}")
+        check_batch_call(SOURCE, errors, options)
         cu, p0, e0_, em, _rr, path, r, st = self._inputs(
             loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr, q0
         )
-        code = _k.LOADING_CODES[loading]
         ns = cu.size
-        keys = ("eps_a", "eps_v", "q", "p", "e", "p_i", "eps_qp")
-        status = np.zeros(ns, dtype=np.int64)
-        max_f = np.zeros(ns)
-        n_pl = np.zeros(ns, dtype=np.int64)
-        n_it = np.zeros(ns, dtype=np.int64)
-        n_sp = np.zeros(ns, dtype=np.int64)
-        if reference:
-            out = {k: np.full((ns, path.size), np.nan) for k in keys}
-            for i in range(ns):
-                rows, status[i], max_f[i], n_pl[i], n_it[i], n_sp[i] = integrate_reference(
-                    self,
-                    loading,
-                    path * float(em[i]),
-                    p0=float(p0[i]),
-                    e0=float(e0_[i]),
-                    q0=float(st["q0"][i]),
-                    p_i0=float(st["p_i0"][i]),
-                    c1=float(st["c1"][i]),
-                    c2=float(st["c2"][i]),
-                    form=st["form"],
-                    xi=st["xi"],
-                    chi_i=float(st["chi_i"][i]),
-                    cf=float(st["cf"][i]),
-                )
-                for j, row in enumerate(rows):
-                    for k, v in zip(keys, row):
-                        out[k][i, j] = v
-            out = {k: v[:, ::r] for k, v in out.items()}
-        else:
-            nrec = (path.size - 1) // r + 1
-            out = {k: np.empty((ns, nrec)) for k in keys}
-            pr = self.params
-            g_a, m_g = pr.elasticity(self.p_at)
-            _k.integrate_kernel(
-                code,
-                path,
-                em,
-                p0,
-                e0_,
-                st["q0"],
-                st["p_i0"],
-                st["c1"],
-                st["c2"],
-                st["chi_i"],
-                st["cf"],
-                st["form"],
-                st["xi"],
-                self.p_at,
-                pr.M_tc,
-                pr.N,
-                pr.H0,
-                pr.H_y,
-                H_FLOOR,
-                g_a,
-                m_g,
-                float(eq.bulk_to_shear_ratio(pr.nu)),
-                min(self.pore_fluid_modulus, 1e301),
-                _k.NATURAL if self.strain == "natural" else _k.ENGINEERING,
-                self.cap_softening,
-                self.f_tol,
-                self.max_iter,
-                self.max_split,
-                self.p_min_ratio * p0,
-                r,
-                out["eps_a"],
-                out["eps_v"],
-                out["q"],
-                out["p"],
-                out["e"],
-                out["p_i"],
-                out["eps_qp"],
-                status,
-                max_f,
-                n_pl,
-                n_it,
-                n_sp,
-            )
+        counters = {k: np.zeros(ns, dtype=float if k == "max_f" else np.int64) for k in _COUNTERS}
+        integrate = self._integrate_reference if reference else self._integrate_kernel
+        out = integrate(_k.LOADING_CODES[loading], loading, path, r, em, p0, e0_, st, counters)
+        status, max_f, n_pl, n_it, n_sp = (counters[k] for k in _COUNTERS)
         return self._finish(loading, out, cu, p0, e0_, st, status, max_f, n_pl, n_it, n_sp, errors, reference)
 
-    def _finish(self, loading, out, cu, p0, e0, st, status, max_f, n_pl, n_it, n_sp, errors, reference):
-        flagged = status != _k.OK
-        messages = [
-            ""
-            if s == _k.OK
-            else (
-                f"p' fell below {self.p_min_ratio:g} p'0 (static liquefaction); the test ends early"
-                if s == _k.LIQUEFIED
-                else _k.STATUS_TEXT[int(s)]
+    def _integrate_reference(self, code, loading, path, r, em, p0, e0, st, counters) -> dict:
+        """The result arrays (:data:`_ARRAYS`, every ``r``-th sample) of :func:`integrate_reference`, one
+        specimen after the other, with the per-specimen counters written into ``counters``."""
+        out = {k: np.full((p0.size, path.size), np.nan) for k in _ARRAYS}
+        for i in range(p0.size):
+            rows, *per_test = integrate_reference(
+                self,
+                loading,
+                path * float(em[i]),
+                p0=float(p0[i]),
+                e0=float(e0[i]),
+                q0=float(st["q0"][i]),
+                p_i0=float(st["p_i0"][i]),
+                c1=float(st["c1"][i]),
+                c2=float(st["c2"][i]),
+                form=st["form"],
+                xi=st["xi"],
+                chi_i=float(st["chi_i"][i]),
+                cf=float(st["cf"][i]),
             )
-            for s in status
-        ]
-        flags = np.array(
-            ["ok" if s == _k.OK else "liquefied" if s == _k.LIQUEFIED else "failed" for s in status], dtype=object
-        ).astype(str)
-        if flagged.any():
-            msg = flag_message(SOURCE, loading, flags, messages, cu, p0, e0)
-            if errors == "raise":
-                raise ModelError(msg)
-            warnings.warn(msg, RuntimeWarning, stacklevel=3)
-        ok_rows = ~flagged
+            for k, v in zip(_COUNTERS, per_test):
+                counters[k][i] = v
+            for j, row in enumerate(rows):
+                for k, v in zip(_ARRAYS, row):
+                    out[k][i, j] = v
+        return {k: v[:, ::r] for k, v in out.items()}
+
+    def _integrate_kernel(self, code, loading, path, r, em, p0, e0, st, counters) -> dict:
+        """The result arrays (:data:`_ARRAYS`, every ``r``-th sample) of the numba kernel
+        (:func:`triaxds.models.norsand_kernel.integrate_kernel`, on threads), the counters into ``counters``."""
+        nrec = (path.size - 1) // r + 1
+        out = {k: np.empty((p0.size, nrec)) for k in _ARRAYS}
+        pr = self.params
+        g_a, m_g = pr.elasticity(self.p_at)
+        _k.integrate_kernel(
+            code,
+            path,
+            em,
+            p0,
+            e0,
+            st["q0"],
+            st["p_i0"],
+            st["c1"],
+            st["c2"],
+            st["chi_i"],
+            st["cf"],
+            st["form"],
+            st["xi"],
+            self.p_at,
+            pr.M_tc,
+            pr.N,
+            pr.H0,
+            pr.H_y,
+            H_FLOOR,
+            g_a,
+            m_g,
+            float(eq.bulk_to_shear_ratio(pr.nu)),
+            min(self.pore_fluid_modulus, 1e301),
+            _k.NATURAL if self.strain == "natural" else _k.ENGINEERING,
+            self.cap_softening,
+            self.f_tol,
+            self.max_iter,
+            self.max_split,
+            self.p_min_ratio * p0,
+            r,
+            *(out[k] for k in _ARRAYS),
+            *(counters[k] for k in _COUNTERS),
+        )
+        return out
+
+    def _finish(self, loading, out, cu, p0, e0, st, status, max_f, n_pl, n_it, n_sp, errors, reference):
+        flags, messages = status_words(status, _k.STATUS_TEXT, self.p_min_ratio)
+        report_flagged(SOURCE, loading, flags, messages, cu, p0, e0, errors)
+        ok_rows = status == _k.OK
         for k in out:
             if not np.isfinite(out[k][ok_rows]).all():  # never silently
                 raise ModelError(f"NorSand {loading}: non-finite '{k}' left the integrator")
@@ -744,10 +727,62 @@ def _ref_strains(loading, deps, dlam, dil, K, G, k_fluid):
     return np.linalg.solve(a, b)
 
 
+def _ref_image_stress_rate(model, loading, p, pi, eta, psi, psii, mi, dil, K, G, chi_i, cf):
+    """dp_i / d eps_q^p [kPa] of the reference: hardening (Eqs. 7-9) and, undrained with ``cap_softening``,
+    the cap-softening term (Eq. 10) with dp'/d multiplier from the loading constraint."""
+    pr = model.params
+    h = float(
+        eq.hardening_rate(
+            p, pi, eq.maximum_image_stress(p, psii, mi, chi_i), eq.hardening_modulus(psi, pr.H0, pr.H_y, H_FLOOR)
+        )
+    )
+    if model.cap_softening and loading == "undrained":
+        dpdl = float(_ref_strains(loading, 0.0, 1.0, dil, K, G, model.pore_fluid_modulus)[1])
+        h += pi * float(eq.cap_softening_rate(eta, eq.limiting_stress_ratio(mi, psii, chi_i), cf, dpdl, p))
+    return h
+
+
+def _ref_elastic_step(model, st, trial, image_ratio):
+    """The reference's elastic increment to the trial end state (p', q, e, p_i): (code, state, 0, False),
+    EXTENSION where q < 0 lies outside the yield surface mirrored to extension."""
+    p1, q1, e1, pi1 = trial
+    if q1 < 0 and -q1 / p1 - image_ratio(e1, pi1) * (1 + math.log(pi1 / p1)) > model.f_tol:
+        return _k.EXTENSION, st, 0.0, False
+    return _k.OK, (p1, q1, e1, pi1, st[4]), 0.0, False
+
+
+def _ref_multiplier_bound(end, p_min, pi, h):
+    """Upper bound of the multiplier: p' > p_min (p' is linear in the multiplier) and p_i > 0 (so is p_i).
+
+    Returns (bound (inf: none), ``"p"`` or ``"pi"``: which condition sets it, None for none)."""
+    p_at0 = end(0.0)[0]
+    dpdl = end(1.0)[0] - p_at0
+    hi, bound = math.inf, None
+    if dpdl < 0:
+        hi, bound = (p_min - p_at0) / dpdl, "p"
+    if h < 0 and -pi / h < hi:
+        hi, bound = -pi / h, "pi"
+    return hi, bound
+
+
+def _ref_first_sign_change(f, deps, hi):
+    """(lo, hi) around the smallest root of f: the first sign change on a geometric scan of the multiplier up
+    to the bound ``hi`` (inf: none), or None when f > 0 up to it."""
+    if math.isfinite(hi):
+        top = hi * (1.0 - 1e-12)
+        scan = np.geomspace(min(top, max(abs(deps), 1e-12)) * 1e-6, top, 120)
+    else:
+        scan = max(abs(deps), 1e-12) * np.geomspace(1e-6, 2.0**100, 240)
+    lo = 0.0
+    for x in scan:
+        if f(x) < 0:
+            return lo, x
+        lo = x
+    return None
+
+
 def _ref_increment(model, loading, st, e0, deps, c, p_min):
     """One increment: (code, new state, ``|f|``, plastic) with the brentq root of f at the end state."""
-    from scipy.optimize import brentq
-
     p, q, e, pi, x = st
     pr = model.params
     form, c1, c2, xi, chi_i, cf = c
@@ -755,7 +790,13 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     G = float(eq.shear_modulus(p, g_a, m_g, model.p_at))
     K = float(eq.bulk_to_shear_ratio(pr.nu)) * G
     v = 1.0 + (e if model.strain == "natural" else e0)
-    ecf = lambda pp: float(eq.critical_void_ratio_ns(pp, form, c1, c2, xi, model.p_at))  # noqa: E731
+
+    def ecf(pp):  # e_c(p') (Eq. 1)
+        return float(eq.critical_void_ratio_ns(pp, form, c1, c2, xi, model.p_at))
+
+    def image_ratio(ee, pp):  # M_i of a state (Eqs. 2, 4)
+        return float(eq.image_stress_ratio(ee - ecf(pp), pr.M_tc, pr.N, chi_i))
+
     psi, psii = e - ecf(p), e - ecf(pi)
     mi = float(eq.image_stress_ratio(psii, pr.M_tc, pr.N, chi_i))
     if not mi > 0:
@@ -765,14 +806,7 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     if loading == "isotropic":
         dev, dp, _dq = _ref_strains(loading, deps, 0.0, dil, K, G, model.pore_fluid_modulus)
         return _k.OK, (p + dp, q, e - v * dev, pi * (p + dp) / p, x), 0.0, False
-    h = float(
-        eq.hardening_rate(
-            p, pi, eq.maximum_image_stress(p, psii, mi, chi_i), eq.hardening_modulus(psi, pr.H0, pr.H_y, H_FLOOR)
-        )
-    )
-    if model.cap_softening and loading == "undrained":
-        dpdl = float(_ref_strains(loading, 0.0, 1.0, dil, K, G, model.pore_fluid_modulus)[1])
-        h += pi * float(eq.cap_softening_rate(eta, eq.limiting_stress_ratio(mi, psii, chi_i), cf, dpdl, p))
+    h = _ref_image_stress_rate(model, loading, p, pi, eta, psi, psii, mi, dil, K, G, chi_i, cf)
 
     def end(dlam):
         dev, dp, dq = _ref_strains(loading, deps, dlam, dil, K, G, model.pore_fluid_modulus)
@@ -782,45 +816,21 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
         p1, q1, e1, pi1 = end(dlam)
         if p1 <= p_min or pi1 <= 0:
             return math.inf
-        mi1 = float(eq.image_stress_ratio(e1 - ecf(pi1), pr.M_tc, pr.N, chi_i))
-        return float(eq.yield_function(p1, q1, pi1, mi1))
+        return float(eq.yield_function(p1, q1, pi1, image_ratio(e1, pi1)))
 
     f0 = f(0.0)
     if not math.isfinite(f0):
         return _k.NO_CONVERGENCE, st, 0.0, False
     if f0 <= model.f_tol:
-        p1, q1, e1, pi1 = end(0.0)
-        if q1 < 0:
-            mi1 = float(eq.image_stress_ratio(e1 - ecf(pi1), pr.M_tc, pr.N, chi_i))
-            if -q1 / p1 - mi1 * (1 + math.log(pi1 / p1)) > model.f_tol:
-                return _k.EXTENSION, st, 0.0, False
-        return _k.OK, (p1, q1, e1, pi1, x), 0.0, False
-    # bracket: p' > p_min (p' is linear in the multiplier) and p_i > 0 (p_i is linear in it too)
-    p_at0 = end(0.0)[0]
-    dpdl = end(1.0)[0] - p_at0
-    hi, bound = math.inf, None
-    if dpdl < 0:
-        hi, bound = (p_min - p_at0) / dpdl, "p"
-    if h < 0 and -pi / h < hi:
-        hi, bound = -pi / h, "pi"
-    # the smallest root: the first sign change of f on a geometric scan of the multiplier
-    if math.isfinite(hi):
-        if hi <= 0:
-            return (_k.LIQUEFIED if bound == "p" else _k.COLLAPSE), st, 0.0, False
-        top = hi * (1.0 - 1e-12)
-        scan = np.geomspace(min(top, max(abs(deps), 1e-12)) * 1e-6, top, 120)
-    else:
-        scan = max(abs(deps), 1e-12) * np.geomspace(1e-6, 2.0**100, 240)
-    lo = 0.0
-    for hi in scan:
-        if f(hi) < 0:
-            break
-        lo = hi
-    else:  # f > 0 up to the bound: liquefaction, or a yield surface outrunning the stress
+        return _ref_elastic_step(model, st, end(0.0), image_ratio)
+    hi, bound = _ref_multiplier_bound(end, p_min, pi, h)
+    found = None if math.isfinite(hi) and hi <= 0 else _ref_first_sign_change(f, deps, hi)
+    if found is None:  # f > 0 up to the bound: liquefaction, or a yield surface outrunning the stress
         return (_k.LIQUEFIED if bound == "p" else _k.COLLAPSE), st, 0.0, False
+    lo, hi = found
     dlam = brentq(f, lo, hi, xtol=1e-16, rtol=4.5e-15, maxiter=500)
     p1, q1, e1, pi1 = end(dlam)
-    mi1 = float(eq.image_stress_ratio(e1 - ecf(pi1), pr.M_tc, pr.N, chi_i))
+    mi1 = image_ratio(e1, pi1)
     if not mi1 > 0:
         return _k.BAD_STATE, st, 0.0, False
     return _k.OK, (p1, q1, e1, pi1, x + dlam), abs(float(eq.yield_function(p1, q1, pi1, mi1))), True
@@ -838,35 +848,22 @@ def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form,
     status = _k.OK
     p_min = model.p_min_ratio * p0
     c = (form, c1, c2, xi, chi_i, cf)
+
+    def step(s, h):
+        code, s1, fa, plastic = _ref_increment(model, loading, s, e0, h, c, p_min)
+        return code, s1, 0.0, fa, 0, plastic
+
     for k in range(len(eps_path) - 1):
         a0, a1 = float(eps_path[k]), float(eps_path[k + 1])
         deps = math.log((1.0 - a0) / (1.0 - a1)) if model.strain == "natural" else a1 - a0
-        nsub = 1
-        while True:
-            s, good, code, sub_pl, sub_mf = st, True, _k.OK, 0, 0.0
-            for _ in range(nsub):
-                code, s, fa, pl = _ref_increment(model, loading, s, e0, deps / nsub, c, p_min)
-                if code != _k.OK or s[0] < p_min or not (0.0 < s[2] < 5.0):
-                    if code == _k.OK:
-                        code = _k.LIQUEFIED if s[0] < p_min else _k.BAD_STATE
-                    good = False
-                    break
-                sub_pl += int(pl)
-                sub_mf = max(sub_mf, fa)
-            if good:
-                npl += sub_pl
-                mf = max(mf, sub_mf)
-                break
-            if (
-                code in (_k.BAD_STATE, _k.NAN, _k.EXTENSION)
-                or nsub >= model.max_split
-                or (code == _k.LIQUEFIED and s[0] < p_min)
-            ):
-                status = code
-                break
-            nsub *= 2
-            nsp += 1
-        if status != _k.OK:
+        code, s, _ev, pl, fm, _its, sp = split_reference_increment(
+            step, st, deps, model.max_split, p_min, E_MAX_NORSAND
+        )
+        nsp += sp
+        npl += pl
+        mf = max(mf, fm)
+        if code != _k.OK:
+            status = code
             break
         st = s
         rows.append((a1, (e0 - st[2]) / (1.0 + e0), st[1], st[0], st[2], st[3], st[4]))
