@@ -6,16 +6,23 @@ constraint makes every end-of-increment quantity linear in the multiplier (:func
 consistency condition f = 0 at the end of the increment is solved by a bracketed Newton iteration
 (:func:`solve_multiplier`).  A failed return mapping is retried on split increments (:func:`split_increment`).
 What differs between the models -- the yield function and its derivative, the hardening, the status a
-failure gets -- is passed in as a compiled function (``residual``, ``step``) with its constants in a tuple
-(``ctx``); numba compiles one specialisation per model, so the shared code costs no indirection.
+failure gets -- is the model's compiled ``residual`` and ``step``, bound to the namedtuple class of their
+constants (``ctx``) by :func:`bind_residual` and :func:`bind_step`.  The shared code calls
+:func:`residual_of` and :func:`step_of`, which numba resolves at compile time from the type of ``ctx`` (an
+``overload``): one specialisation per model, a direct call, and the kernels stay cacheable (a compiled
+function passed as an argument is not).
 
-The helpers are ``register_jitable``: callable from the kernels (compiled into them) and from Python (tests).
+The helpers are ``register_jitable``: callable from the kernels (compiled into them) and from Python (tests),
+where :func:`residual_of` and :func:`step_of` look the function up by ``type(ctx)``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
-from numba.extending import register_jitable
+from numba.extending import overload, register_jitable
 
 __all__: list[str] = []  # private module: the kernels' shared steps
 
@@ -50,6 +57,63 @@ FINITE_BOUND = 1e299
 
 # outcomes of the Newton iteration, mapped to a status by each model
 CONVERGED, NOT_FINITE, BRACKET_CLOSED, TOO_MANY_ITERATIONS = 0, 1, 2, 3
+
+#: namedtuple class of a model's constants -> its residual, its step
+_RESIDUALS: dict[type, Callable[..., Any]] = {}
+_STEPS: dict[type, Callable[..., Any]] = {}
+
+
+def bind_residual(ctx_class: type, residual: Callable[..., Any]) -> None:
+    """Make ``residual(multiplier, ctx) -> (f, df/dmultiplier, end state tuple)`` the one
+    :func:`residual_of` calls for a ``ctx`` of the namedtuple class ``ctx_class``."""
+    _RESIDUALS[ctx_class] = residual
+
+
+def bind_step(ctx_class: type, step: Callable[..., Any]) -> None:
+    """Make ``step(h, state, ctx, guess) -> (code, state, d eps_v, |f|, evaluations, multiplier)`` the one
+    :func:`step_of` calls for a ``ctx`` of the namedtuple class ``ctx_class``."""
+    _STEPS[ctx_class] = step
+
+
+def residual_of(lmb, ctx):
+    """The yield function at the end of the increment for multiplier ``lmb``, by the model of ``ctx``:
+    (f, df/dmultiplier, end state tuple)."""
+    return _RESIDUALS[type(ctx)](lmb, ctx)
+
+
+def step_of(h, state, ctx, guess):
+    """One (sub-)increment ``h`` from ``state`` by the model of ``ctx`` with Newton start ``guess``:
+    (code, state, d eps_v, ``|f|``, evaluations, multiplier (0: elastic))."""
+    return _STEPS[type(ctx)](h, state, ctx, guess)
+
+
+def _bound_function(table: dict[type, Callable[..., Any]], ctx):
+    """The function bound to the numba type of ``ctx`` (a namedtuple type), None for another type."""
+    return table.get(getattr(ctx, "instance_class", None))
+
+
+@overload(residual_of, jit_options={"error_model": "numpy"})
+def _residual_of_overload(lmb, ctx):
+    fn = _bound_function(_RESIDUALS, ctx)
+    if fn is None:
+        return None
+
+    def impl(lmb, ctx):
+        return fn(lmb, ctx)
+
+    return impl
+
+
+@overload(step_of, jit_options={"error_model": "numpy"})
+def _step_of_overload(h, state, ctx, guess):
+    fn = _bound_function(_STEPS, ctx)
+    if fn is None:
+        return None
+
+    def impl(h, state, ctx, guess):
+        return fn(h, state, ctx, guess)
+
+    return impl
 
 
 @register_jitable(error_model="numpy")
@@ -116,7 +180,7 @@ def multiplier_bound(p, pa, pb, p_min):
 
 
 @register_jitable(error_model="numpy")
-def start_from_guess(residual, ctx, lguess, hi, f, df, end):
+def start_from_guess(ctx, lguess, hi, f, df, end):
     """The previous increment's multiplier as the start of the Newton iteration (monotonic loading).
 
     ``f, df, end`` are returned unchanged when the guess is not usable (0 or beyond the bound ``hi``).
@@ -127,7 +191,7 @@ def start_from_guess(residual, ctx, lguess, hi, f, df, end):
     lmb, f, df, end : the start (lmb = 0: none)
     """
     if lguess > 0.0 and lguess < hi:
-        f, df, end = residual(lguess, ctx)
+        f, df, end = residual_of(lguess, ctx)
         return f >= 0.0, lguess, f, df, end
     return False, 0.0, f, df, end
 
@@ -151,13 +215,12 @@ def next_multiplier(lmb, f, df, lo, hi):
 
 
 @register_jitable(error_model="numpy")
-def solve_multiplier(residual, ctx, lmb, f, df, end, hi, f_tol, max_iter, gap):
+def solve_multiplier(ctx, lmb, f, df, end, hi, f_tol, max_iter, gap):
     """Safeguarded Newton iteration for the plastic multiplier with f(multiplier) = 0 (f falls with it).
 
     Parameters
     ----------
-    residual : compiled ``residual(multiplier, ctx) -> (f, df/dmultiplier, end state tuple)``
-    ctx : the residual's constants
+    ctx : the constants of the model's residual (:func:`residual_of`)
     lmb, f, df, end : the start
     hi : upper bound of the multiplier (:data:`NO_BOUND`: none); the lower one is 0
     f_tol : tolerance on ``|f|``;  max_iter : residual evaluations at most
@@ -183,7 +246,7 @@ def solve_multiplier(residual, ctx, lmb, f, df, end, hi, f_tol, max_iter, gap):
         if hi - lo <= gap * hi:
             return BRACKET_CLOSED, lmb, f, end, it + 1, hi
         lmb = next_multiplier(lmb, f, df, lo, hi)
-        f, df, end = residual(lmb, ctx)
+        f, df, end = residual_of(lmb, ctx)
     return TOO_MANY_ITERATIONS, lmb, f, end, max_iter, hi
 
 
@@ -210,14 +273,14 @@ def ends_the_specimen(code, nsub, max_split, p, p_min):
 
 
 @register_jitable(error_model="numpy")
-def split_increment(step, deps, state, ctx, rate, max_split, p_min, e_max):
+def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
     """One strain increment of one specimen, split into 2, 4, ... sub-increments while the return mapping fails.
 
     Parameters
     ----------
-    step : compiled ``step(h, state, ctx, guess) -> (code, state, d eps_v, |f|, evaluations, multiplier)``
-        (multiplier 0: elastic); ``state`` is a tuple whose items 0 and 2 are p' [kPa] and e [1]
-    deps : the strain increment [1];  state : the state at its start;  ctx : the step's constants
+    deps : the strain increment [1]
+    state : the state at its start, a tuple whose items 0 and 2 are p' [kPa] and e [1]
+    ctx : the constants of the model's step (:func:`step_of`)
     rate : d(multiplier)/d(strain) of the last plastic sub-increment (0: none), the Newton start guess
     max_split : largest number of sub-increments;  p_min : p' ending the specimen [kPa]
     e_max : upper bound of the void ratio [1] (:data:`E_MAX_MODEL_CU`, :data:`E_MAX_NORSAND`)
@@ -239,7 +302,7 @@ def split_increment(step, deps, state, ctx, rate, max_split, p_min, e_max):
         ev = 0.0
         code = OK
         for _s in range(nsub):
-            code, s, dv, fa, its, lm = step(h, s, ctx, rate * h)
+            code, s, dv, fa, its, lm = step_of(h, s, ctx, rate * h)
             n_eval += its
             code = substep_status(code, s[0], s[2], p_min, e_max)
             if code != OK:

@@ -15,6 +15,7 @@ trigonometric call.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 from numba import njit
 
@@ -36,6 +37,8 @@ from ._kernel_shared import (
     OEDOMETRIC,
     OK,
     UNDRAINED,
+    bind_residual,
+    bind_step,
     fill_unreached,
     linear_increment,
     multiplier_bound,
@@ -68,6 +71,13 @@ __all__ = [
 KP_EQUALS_GP, KP_PRINTED = 0, 1
 #: Model-Cu has no pore fluid: an undrained test is at constant volume
 RIGID_FLUID = math.inf
+
+#: constants of one increment's residual: its start state, its linear form, Model-Cu's constants
+ResidualContext = namedtuple(
+    "ResidualContext", "p q e x e0 alpha beta pa pb qa qb e_ref lam xi p_at tan_mu gp k0 n hard"
+)
+#: constants of one specimen's increments (loading code, its e0, CSL, Table 3 constants, solver settings)
+StepContext = namedtuple("StepContext", "loading e0 e_ref lam xi p_at tan_mu g0 k0 n gp dil hard f_tol max_iter p_min")
 
 STATUS_TEXT = {
     OK: "ok",
@@ -184,8 +194,8 @@ def _increment(deps, state, ctx, lguess):
     hi = multiplier_bound(p, pa, pb, p_min)
     if hi <= 0.0:
         return LIQUEFIED, state, 0.0, 0.0, 0, 0.0
-    rctx = (p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard)
-    plastic, lmb, f, df, end = start_from_guess(_residual, rctx, lguess, hi, 0.0, 0.0, state)
+    rctx = ResidualContext(p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard)
+    plastic, lmb, f, df, end = start_from_guess(rctx, lguess, hi, 0.0, 0.0, state)
     if not plastic:
         ft, dft, endt = _residual(0.0, rctx)  # elastic trial
         if not (endt[0] > 0.0):
@@ -193,10 +203,14 @@ def _increment(deps, state, ctx, lguess):
         if ft <= f_tol:
             return OK, endt, alpha, 0.0, 0, 0.0
         lmb, f, df, end = start_from_trial(lmb, f, df, end, ft, dft, endt)
-    outcome, lmb, f, end, its, hi = solve_multiplier(_residual, rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-13)
+    outcome, lmb, f, end, its, hi = solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-13)
     if outcome == CONVERGED:
         return OK, end, alpha + beta * lmb, abs(f), its, lmb
     return _newton_status(outcome), state, 0.0, 0.0, its, -1.0
+
+
+bind_residual(ResidualContext, _residual)
+bind_step(StepContext, _increment)
 
 
 def integrate_kernel(loading, path, eps_max, p0, e0, q0, x0, *args):
@@ -224,9 +238,7 @@ def _integrate_specimen(i, state, ctx, path, eps_max, max_split, p_min, record_e
     rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
     for k in range(path.shape[0] - 1):
         deps = eps_max * (path[k + 1] - path[k])
-        code, new, ev, rate, its, pl, fm, sp = split_increment(
-            _increment, deps, state, ctx, rate, max_split, p_min, E_MAX_MODEL_CU
-        )
+        code, new, ev, rate, its, pl, fm, sp = split_increment(deps, state, ctx, rate, max_split, p_min, E_MAX_MODEL_CU)
         n_it += its
         n_pl += pl
         n_sp += sp
@@ -292,7 +304,9 @@ def integrate_range(
     ``status ... n_split``); no other row is touched."""
     outs = (o_eps_a, o_eps_v, o_q, o_p, o_e, o_x)
     for i in range(start, stop):
-        ctx = (loading, e0[i], e_ref[i], lam[i], xi, p_at, tan_mu, g0, k0, n, gp, dil, hard, f_tol, max_iter, p_min[i])
+        ctx = StepContext(
+            loading, e0[i], e_ref[i], lam[i], xi, p_at, tan_mu, g0, k0, n, gp, dil, hard, f_tol, max_iter, p_min[i]
+        )
         ec = critical_void_ratio(p0[i], e_ref[i], lam[i], xi, p_at)
         state = (p0[i], q0[i], e0[i], x0[i], ec)
         status[i], max_f[i], n_plastic[i], n_iter[i], n_split[i] = _integrate_specimen(

@@ -15,6 +15,7 @@ yield function is written out here.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 from numba import njit
 
@@ -38,6 +39,8 @@ from ._kernel_shared import (
     OEDOMETRIC,
     OK,
     UNDRAINED,
+    bind_residual,
+    bind_step,
     fill_unreached,
     linear_increment,
     multiplier_bound,
@@ -83,6 +86,15 @@ __all__ = [
 
 #: strain measure of the increments: natural (Hencky) or engineering
 NATURAL, ENGINEERING = 0, 1
+
+#: constants of one increment's residual: its start state, its linear form, dp_i/d multiplier h, the specific
+#: volume v of de = -v d eps_v, NorSand's constants
+ResidualContext = namedtuple("ResidualContext", "p q e pi alpha beta pa pb qa qb h v form c1 c2 xi p_at mtc nn chi_i")
+#: constants of one specimen's increments (loading code, its e0 and CSL, NorSand's constants, solver settings)
+StepContext = namedtuple(
+    "StepContext",
+    "loading e0 form c1 c2 xi p_at mtc nn chi_i cf h0 hy h_floor g_a m_g kg k_fluid vmode cap f_tol max_iter p_min",
+)
 
 STATUS_TEXT = {
     OK: "ok",
@@ -228,8 +240,8 @@ def _increment(deps, state, ctx, lguess):
     hi, pi_bound = _multiplier_bracket(p, pi, pa, pb, h, p_min)
     if hi <= 0.0 and not pi_bound:
         return LIQUEFIED, state, 0.0, 0.0, 0, 0.0
-    rctx = (p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i)
-    plastic, lmb, f, df, end = start_from_guess(_residual, rctx, lguess, hi, 0.0, 0.0, (p, q, e, pi, mi))
+    rctx = ResidualContext(p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i)
+    plastic, lmb, f, df, end = start_from_guess(rctx, lguess, hi, 0.0, 0.0, (p, q, e, pi, mi))
     if not plastic:
         ft, dft, endt = _residual(0.0, rctx)  # elastic trial
         if not (endt[0] > 0.0):
@@ -239,11 +251,15 @@ def _increment(deps, state, ctx, lguess):
                 return EXTENSION, state, 0.0, 0.0, 0, 0.0
             return OK, (endt[0], endt[1], endt[2], endt[3], x), alpha, 0.0, 0, 0.0
         lmb, f, df, end = start_from_trial(lmb, f, df, end, ft, dft, endt)
-    outcome, lmb, f, end, its, hi = solve_multiplier(_residual, rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-14)
+    outcome, lmb, f, end, its, hi = solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-14)
     code = _newton_status(outcome, end[4], pb, hi, pi_bound)
     if code == OK:
         return OK, (end[0], end[1], end[2], end[3], x + lmb), alpha + beta * lmb, abs(f), its, lmb
     return code, state, 0.0, 0.0, its, -1.0
+
+
+bind_residual(ResidualContext, _residual)
+bind_step(StepContext, _increment)
 
 
 @njit(cache=True, error_model="numpy")
@@ -271,9 +287,7 @@ def _integrate_specimen(i, state, ctx, path, eps_max, e0, vmode, max_split, p_mi
     rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
     for k in range(path.shape[0] - 1):
         deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
-        code, new, _ev, rate, its, pl, fm, sp = split_increment(
-            _increment, deps, state, ctx, rate, max_split, p_min, E_MAX_NORSAND
-        )
+        code, new, _ev, rate, its, pl, fm, sp = split_increment(deps, state, ctx, rate, max_split, p_min, E_MAX_NORSAND)
         n_it += its
         n_pl += pl
         n_sp += sp
@@ -354,7 +368,7 @@ def integrate_range(
     (e0 - e)/(1 + e0)."""
     outs = (o_eps_a, o_eps_v, o_q, o_p, o_e, o_pi, o_x)
     for i in range(start, stop):
-        ctx = (
+        ctx = StepContext(
             loading, e0[i], form, c1[i], c2[i], xi, p_at, mtc, nn, chi_i[i], cf[i], h0, hy, h_floor, g_a, m_g, kg,
             k_fluid, vmode, cap, f_tol, max_iter, p_min[i],
         )  # fmt: skip
