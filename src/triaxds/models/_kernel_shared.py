@@ -92,7 +92,7 @@ def _bound_function(table: dict[type, Callable[..., Any]], ctx):
     return table.get(getattr(ctx, "instance_class", None))
 
 
-@overload(residual_of, jit_options={"error_model": "numpy"})
+@overload(residual_of, inline="always", jit_options={"error_model": "numpy"})
 def _residual_of_overload(lmb, ctx):
     fn = _bound_function(_RESIDUALS, ctx)
     if fn is None:
@@ -104,7 +104,7 @@ def _residual_of_overload(lmb, ctx):
     return impl
 
 
-@overload(step_of, jit_options={"error_model": "numpy"})
+@overload(step_of, inline="always", jit_options={"error_model": "numpy"})
 def _step_of_overload(h, state, ctx, guess):
     fn = _bound_function(_STEPS, ctx)
     if fn is None:
@@ -116,7 +116,7 @@ def _step_of_overload(h, state, ctx, guess):
     return impl
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid):
     """Volumetric strain of an increment as ``alpha + beta * multiplier`` from the loading constraint.
 
@@ -144,7 +144,7 @@ def volumetric_coefficients(loading, deps, dil, gmod, kmod, k_fluid):
     return 0.0, dil  # constant p': d eps_v = d eps_v^p
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def linear_increment(loading, deps, dil, gmod, kmod, k_fluid):
     """Volumetric strain, p' and q of an increment, each linear in the plastic multiplier.
 
@@ -165,7 +165,7 @@ def linear_increment(loading, deps, dil, gmod, kmod, k_fluid):
     return alpha, beta, pa, pb, qa, qb
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def multiplier_bound(p, pa, pb, p_min):
     """Largest plastic multiplier that keeps p' >= p_min at the end of the increment (p' = p + pa + pb dl).
 
@@ -179,7 +179,7 @@ def multiplier_bound(p, pa, pb, p_min):
     return NO_BOUND
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def start_from_guess(ctx, lguess, hi, f, df, end):
     """The previous increment's multiplier as the start of the Newton iteration (monotonic loading).
 
@@ -196,7 +196,7 @@ def start_from_guess(ctx, lguess, hi, f, df, end):
     return False, 0.0, f, df, end
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def start_from_trial(lmb, f, df, end, ft, dft, endt):
     """Start of the Newton iteration once the elastic trial (``ft, dft, endt``) is plastic: the guess when
     f(guess) < 0 < f(0) (it lies close to the root), else the trial state (multiplier 0)."""
@@ -205,7 +205,7 @@ def start_from_trial(lmb, f, df, end, ft, dft, endt):
     return 0.0, ft, dft, endt
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def next_multiplier(lmb, f, df, lo, hi):
     """Newton step from ``lmb``, or bisection (doubling without an upper bound) when it leaves ``(lo, hi)``."""
     new = lmb - f / df if df < 0.0 else -1.0
@@ -214,7 +214,7 @@ def next_multiplier(lmb, f, df, lo, hi):
     return new
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def solve_multiplier(ctx, lmb, f, df, end, hi, f_tol, max_iter, gap):
     """Safeguarded Newton iteration for the plastic multiplier with f(multiplier) = 0 (f falls with it).
 
@@ -250,7 +250,7 @@ def solve_multiplier(ctx, lmb, f, df, end, hi, f_tol, max_iter, gap):
     return TOO_MANY_ITERATIONS, lmb, f, end, max_iter, hi
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def substep_status(code, p, e, p_min, e_max):
     """Status of a (sub-)increment's end state: the step's ``code``, else LIQUEFIED below ``p_min`` [kPa] or
     BAD_STATE with the void ratio outside (0, ``e_max``), else OK."""
@@ -263,7 +263,7 @@ def substep_status(code, p, e, p_min, e_max):
     return OK
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def ends_the_specimen(code, nsub, max_split, p, p_min):
     """Whether a failed increment ends the specimen (no further split): a state outside the model, a NaN,
     yield in extension, p' already below ``p_min``, or the largest split ``max_split`` reached."""
@@ -272,7 +272,7 @@ def ends_the_specimen(code, nsub, max_split, p, p_min):
     return nsub >= max_split or (code == LIQUEFIED and p < p_min)
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
     """One strain increment of one specimen, split into 2, 4, ... sub-increments while the return mapping fails.
 
@@ -321,14 +321,14 @@ def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
         n_split += 1
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def record_sample(outs, i, rec, values):
     """Write ``values[j]`` into ``outs[j][i, rec]`` (a tuple of 2-D float arrays, a tuple of floats)."""
     for j in range(len(outs)):
         outs[j][i, rec] = values[j]
 
 
-@register_jitable(error_model="numpy")
+@register_jitable(inline="always", error_model="numpy")
 def fill_unreached(outs, i, rec):
     """NaN in the samples ``rec, rec + 1, ...`` of row ``i`` of every array of ``outs``: the samples a
     specimen ended early (liquefaction, failure) did not reach."""
