@@ -156,15 +156,18 @@ S.bind_step(Fussy, _fussy_step)
 
 def test_split_increment_splits_until_the_step_succeeds():
     state = (100.0, 0.0, 0.7)
-    code, s, ev, rate, n_eval, n_pl, f_max, n_split = S.split_increment(
-        0.4, state, Fussy(0.1), 0.0, 64, 1.0, S.E_MAX_NORSAND
+    code, s, ev, rate, (f_max, n_pl, n_eval, n_split) = S.split_increment(
+        0.4, state, Fussy(0.1), 0.0, S.NO_COUNTS, 64, 1.0, S.E_MAX_NORSAND
     )
     assert code == S.OK and n_split == 2  # 1 and 2 sub-increments fail, 4 succeed
     assert s == pytest.approx((100.4, 0.0, 0.3)) and ev == pytest.approx(-0.4)
     assert n_eval == 3 + 3 + 4 * 2 and n_pl == 4 and f_max == pytest.approx(0.1) and rate == pytest.approx(10.0)
-    code, s, *_ = S.split_increment(0.4, state, Fussy(0.1), 0.0, 2, 1.0, S.E_MAX_NORSAND)
+    # the counters go on from the specimen's counts so far
+    _, _, _, _, counts = S.split_increment(0.4, state, Fussy(0.1), 0.0, (0.5, 1, 2, 3), 64, 1.0, S.E_MAX_NORSAND)
+    assert counts == (0.5, 5, 16, 5)
+    code, s, *_ = S.split_increment(0.4, state, Fussy(0.1), 0.0, S.NO_COUNTS, 2, 1.0, S.E_MAX_NORSAND)
     assert code == S.NO_CONVERGENCE and s == state  # the largest split reached
-    code, *_ = S.split_increment(0.8, state, Fussy(1.0), 0.0, 64, 1.0, S.E_MAX_NORSAND)
+    code, *_ = S.split_increment(0.8, state, Fussy(1.0), 0.0, S.NO_COUNTS, 64, 1.0, S.E_MAX_NORSAND)
     assert code == S.BAD_STATE  # e = -0.1: outside the model, no split helps
 
 

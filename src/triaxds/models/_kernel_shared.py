@@ -59,6 +59,8 @@ FINITE_BOUND = 1e299
 CONVERGED, NOT_FINITE, BRACKET_CLOSED, TOO_MANY_ITERATIONS = 0, 1, 2, 3
 
 #: namedtuple class of a model's constants -> its residual, its step
+#: no counts yet: (largest |f|, plastic steps, residual evaluations, split increments) of a specimen
+NO_COUNTS = (0.0, 0, 0, 0)
 _RESIDUALS: dict[type, Callable[..., Any]] = {}
 _STEPS: dict[type, Callable[..., Any]] = {}
 
@@ -273,7 +275,7 @@ def ends_the_specimen(code, nsub, max_split, p, p_min):
 
 
 @register_jitable(inline="always", error_model="numpy")
-def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
+def split_increment(deps, state, ctx, rate, counts, max_split, p_min, e_max):
     """One strain increment of one specimen, split into 2, 4, ... sub-increments while the return mapping fails.
 
     Parameters
@@ -282,6 +284,8 @@ def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
     state : the state at its start, a tuple whose items 0 and 2 are p' [kPa] and e [1]
     ctx : the constants of the model's step (:func:`step_of`)
     rate : d(multiplier)/d(strain) of the last plastic sub-increment (0: none), the Newton start guess
+    counts : the specimen's counters so far: (largest ``|f|`` of a plastic step, plastic steps, residual
+        evaluations, split increments)
     max_split : largest number of sub-increments;  p_min : p' ending the specimen [kPa]
     e_max : upper bound of the void ratio [1] (:data:`E_MAX_MODEL_CU`, :data:`E_MAX_NORSAND`)
 
@@ -289,13 +293,10 @@ def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
     -------
     code : OK or the status that ends the specimen
     state, d eps_v : the end state (the failing one if not OK) and the volumetric strain of the increment
-    rate, evaluations, plastic sub-increments, largest ``|f|``, splits : counters of the increment
+    rate, counts : updated
     """
+    f_max, n_plastic, n_eval, n_split = counts
     nsub = 1
-    n_eval = 0
-    n_plastic = 0
-    f_max = 0.0
-    n_split = 0
     while True:
         h = deps / nsub
         s = state
@@ -316,7 +317,7 @@ def split_increment(deps, state, ctx, rate, max_split, p_min, e_max):
                 rate = 0.0
             ev += dv
         if code == OK or ends_the_specimen(code, nsub, max_split, s[0], p_min):
-            return code, s, ev, rate, n_eval, n_plastic, f_max, n_split
+            return code, s, ev, rate, (f_max, n_plastic, n_eval, n_split)
         nsub *= 2
         n_split += 1
 
@@ -328,12 +329,14 @@ def record_sample(outs, i, rec, values):
         outs[j][i, rec] = values[j]
 
 
-@register_jitable(inline="always", error_model="numpy")
+@register_jitable(error_model="numpy")  # not inlined: numba's IR inlining loses a loop over the tuple here
 def fill_unreached(outs, i, rec):
     """NaN in the samples ``rec, rec + 1, ...`` of row ``i`` of every array of ``outs``: the samples a
     specimen ended early (liquefaction, failure) did not reach."""
-    for o in outs:
-        o[i, rec:] = np.nan
+    for j in range(len(outs)):
+        o = outs[j]
+        for c in range(rec, o.shape[1]):
+            o[i, c] = np.nan
 
 
 def status_words(status, texts: dict[int, str], p_min_ratio: float) -> tuple[np.ndarray, list[str]]:

@@ -21,6 +21,7 @@ from numba import njit
 
 from ..equations import critical_void_ratio, elastic_modulus
 from ..parallel import run_chunks
+from . import _kernel_shared as ks
 from ._kernel_shared import (
     BAD_STATE,
     BRACKET_CLOSED,
@@ -37,16 +38,6 @@ from ._kernel_shared import (
     OEDOMETRIC,
     OK,
     UNDRAINED,
-    bind_residual,
-    bind_step,
-    fill_unreached,
-    linear_increment,
-    multiplier_bound,
-    record_sample,
-    solve_multiplier,
-    split_increment,
-    start_from_guess,
-    start_from_trial,
 )
 
 __all__ = [
@@ -159,7 +150,7 @@ def _start_of_increment(deps, loading, p, q, e, ec, p_at, tan_mu, g0, k0, n, dil
     kmod = k0 * fac
     mpt, _ = _m_from_tan(e / ec * tan_mu)  # Eq. 12
     d = dil * (mpt - q / p)  # Eq. 10
-    return linear_increment(loading, deps, d, gmod, kmod, RIGID_FLUID)
+    return ks.linear_increment(loading, deps, d, gmod, kmod, RIGID_FLUID)
 
 
 @njit(cache=True, error_model="numpy")
@@ -191,26 +182,26 @@ def _increment(deps, state, ctx, lguess):
     loading, e0, e_ref, lam, xi, p_at, tan_mu, g0, k0, n, gp, dil, hard, f_tol, max_iter, p_min = ctx
     p, q, e, x, ec = state
     alpha, beta, pa, pb, qa, qb = _start_of_increment(deps, loading, p, q, e, ec, p_at, tan_mu, g0, k0, n, dil)
-    hi = multiplier_bound(p, pa, pb, p_min)
+    hi = ks.multiplier_bound(p, pa, pb, p_min)
     if hi <= 0.0:
         return LIQUEFIED, state, 0.0, 0.0, 0, 0.0
     rctx = ResidualContext(p, q, e, x, e0, alpha, beta, pa, pb, qa, qb, e_ref, lam, xi, p_at, tan_mu, gp, k0, n, hard)
-    plastic, lmb, f, df, end = start_from_guess(rctx, lguess, hi, 0.0, 0.0, state)
+    plastic, lmb, f, df, end = ks.start_from_guess(rctx, lguess, hi, 0.0, 0.0, state)
     if not plastic:
         ft, dft, endt = _residual(0.0, rctx)  # elastic trial
         if not (endt[0] > 0.0):
             return NO_CONVERGENCE, state, 0.0, 0.0, 0, 0.0
         if ft <= f_tol:
             return OK, endt, alpha, 0.0, 0, 0.0
-        lmb, f, df, end = start_from_trial(lmb, f, df, end, ft, dft, endt)
-    outcome, lmb, f, end, its, hi = solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-13)
+        lmb, f, df, end = ks.start_from_trial(lmb, f, df, end, ft, dft, endt)
+    outcome, lmb, f, end, its, hi = ks.solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-13)
     if outcome == CONVERGED:
         return OK, end, alpha + beta * lmb, abs(f), its, lmb
     return _newton_status(outcome), state, 0.0, 0.0, its, -1.0
 
 
-bind_residual(ResidualContext, _residual)
-bind_step(StepContext, _increment)
+ks.bind_residual(ResidualContext, _residual)
+ks.bind_step(StepContext, _increment)
 
 
 def integrate_kernel(loading, path, eps_max, p0, e0, q0, x0, *args):
@@ -224,26 +215,20 @@ def _integrate_specimen(i, state, ctx, path, eps_max, max_split, p_min, record_e
     """Integrate specimen ``i`` from ``state`` (p', q, e, x, e_c) along ``path`` (eps_a / ``eps_max``).
 
     Samples (eps_a, eps_v, q, p', e, x) go every ``record_every`` increments into row ``i`` of ``outs``;
-    those not reached are NaN.  Returns (status, largest ``|f|``, plastic steps, residual evaluations,
-    splits)."""
+    those not reached are NaN.  Returns (status, (largest ``|f|``, plastic steps, residual evaluations,
+    splits))."""
     st = OK
-    f_max = 0.0
-    n_pl = 0
-    n_it = 0
-    n_sp = 0
+    counts = ks.NO_COUNTS  # largest |f|, plastic steps, residual evaluations, splits
     eps_a = eps_max * path[0]
     eps_v = 0.0
-    record_sample(outs, i, 0, (eps_a, 0.0, state[1], state[0], state[2], state[3]))
+    ks.record_sample(outs, i, 0, (eps_a, 0.0, state[1], state[0], state[2], state[3]))
     rec = 1
     rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
     for k in range(path.shape[0] - 1):
         deps = eps_max * (path[k + 1] - path[k])
-        code, new, ev, rate, its, pl, fm, sp = split_increment(deps, state, ctx, rate, max_split, p_min, E_MAX_MODEL_CU)
-        n_it += its
-        n_pl += pl
-        n_sp += sp
-        if fm > f_max:
-            f_max = fm
+        code, new, ev, rate, counts = ks.split_increment(
+            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
+        )
         if code != OK:
             st = code
             break
@@ -251,10 +236,10 @@ def _integrate_specimen(i, state, ctx, path, eps_max, max_split, p_min, record_e
         eps_a = eps_max * path[k + 1]
         eps_v += ev
         if (k + 1) % record_every == 0:
-            record_sample(outs, i, rec, (eps_a, eps_v, state[1], state[0], state[2], state[3]))
+            ks.record_sample(outs, i, rec, (eps_a, eps_v, state[1], state[0], state[2], state[3]))
             rec += 1
-    fill_unreached(outs, i, rec)
-    return st, f_max, n_pl, n_it, n_sp
+    ks.fill_unreached(outs, i, rec)
+    return st, counts
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -309,6 +294,7 @@ def integrate_range(
         )
         ec = critical_void_ratio(p0[i], e_ref[i], lam[i], xi, p_at)
         state = (p0[i], q0[i], e0[i], x0[i], ec)
-        status[i], max_f[i], n_plastic[i], n_iter[i], n_split[i] = _integrate_specimen(
+        status[i], counts = _integrate_specimen(
             i, state, ctx, path, eps_max[i], max_split, p_min[i], record_every, outs
         )
+        max_f[i], n_plastic[i], n_iter[i], n_split[i] = counts

@@ -20,6 +20,7 @@ from collections import namedtuple
 from numba import njit
 
 from ..parallel import run_chunks
+from . import _kernel_shared as ks
 from ._kernel_shared import (
     BAD_STATE,
     BRACKET_CLOSED,
@@ -39,16 +40,6 @@ from ._kernel_shared import (
     OEDOMETRIC,
     OK,
     UNDRAINED,
-    bind_residual,
-    bind_step,
-    fill_unreached,
-    linear_increment,
-    multiplier_bound,
-    record_sample,
-    solve_multiplier,
-    split_increment,
-    start_from_guess,
-    start_from_trial,
 )
 from .norsand_eqs import (
     cap_softening_rate,
@@ -138,7 +129,7 @@ def _multiplier_bracket(p, pi, pa, pb, h, p_min):
     """Upper bound of the plastic multiplier: p' > p_min and p_i > 0 at the end of the increment
     (1e300: none).  Returns (bound, set by p_i > 0 (softening) rather than by p' > p_min); a bound
     <= 0 means p' cannot stay above p_min (liquefied)."""
-    hi = multiplier_bound(p, pa, pb, p_min)
+    hi = ks.multiplier_bound(p, pa, pb, p_min)
     if hi <= 0.0:
         return hi, False
     if h < 0.0:
@@ -233,7 +224,7 @@ def _increment(deps, state, ctx, lguess):
         return BAD_STATE, state, 0.0, 0.0, 0, 0.0
     v = 1.0 + e if vmode == NATURAL else 1.0 + e0  # de = -v d eps_v
     # flow rule D^p = M_i - eta
-    alpha, beta, pa, pb, qa, qb = linear_increment(loading, deps, mi - eta, gmod, kg * gmod, k_fluid)
+    alpha, beta, pa, pb, qa, qb = ks.linear_increment(loading, deps, mi - eta, gmod, kg * gmod, k_fluid)
     if loading == ISOTROPIC:
         return _isotropic_increment(state, alpha, pa, v)
     h = _image_stress_rate(loading, p, pi, eta, psi, psii, mi, pb, chi_i, cf, h0, hy, h_floor, cap)
@@ -241,7 +232,7 @@ def _increment(deps, state, ctx, lguess):
     if hi <= 0.0 and not pi_bound:
         return LIQUEFIED, state, 0.0, 0.0, 0, 0.0
     rctx = ResidualContext(p, q, e, pi, alpha, beta, pa, pb, qa, qb, h, v, form, c1, c2, xi, p_at, mtc, nn, chi_i)
-    plastic, lmb, f, df, end = start_from_guess(rctx, lguess, hi, 0.0, 0.0, (p, q, e, pi, mi))
+    plastic, lmb, f, df, end = ks.start_from_guess(rctx, lguess, hi, 0.0, 0.0, (p, q, e, pi, mi))
     if not plastic:
         ft, dft, endt = _residual(0.0, rctx)  # elastic trial
         if not (endt[0] > 0.0):
@@ -250,16 +241,16 @@ def _increment(deps, state, ctx, lguess):
             if _yields_in_extension(endt, f_tol):
                 return EXTENSION, state, 0.0, 0.0, 0, 0.0
             return OK, (endt[0], endt[1], endt[2], endt[3], x), alpha, 0.0, 0, 0.0
-        lmb, f, df, end = start_from_trial(lmb, f, df, end, ft, dft, endt)
-    outcome, lmb, f, end, its, hi = solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-14)
+        lmb, f, df, end = ks.start_from_trial(lmb, f, df, end, ft, dft, endt)
+    outcome, lmb, f, end, its, hi = ks.solve_multiplier(rctx, lmb, f, df, end, hi, f_tol, max_iter, 1e-14)
     code = _newton_status(outcome, end[4], pb, hi, pi_bound)
     if code == OK:
         return OK, (end[0], end[1], end[2], end[3], x + lmb), alpha + beta * lmb, abs(f), its, lmb
     return code, state, 0.0, 0.0, its, -1.0
 
 
-bind_residual(ResidualContext, _residual)
-bind_step(StepContext, _increment)
+ks.bind_residual(ResidualContext, _residual)
+ks.bind_step(StepContext, _increment)
 
 
 @njit(cache=True, error_model="numpy")
@@ -275,36 +266,30 @@ def _integrate_specimen(i, state, ctx, path, eps_max, e0, vmode, max_split, p_mi
     """Integrate specimen ``i`` from ``state`` (p', q, e, p_i, eps_q^p) along ``path`` (eps_a / ``eps_max``).
 
     Samples (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) go every ``record_every`` increments
-    into row ``i`` of ``outs``; those not reached are NaN.  Returns (status, largest ``|f|``, plastic steps,
-    residual evaluations, splits)."""
+    into row ``i`` of ``outs``; those not reached are NaN.  Returns (status, (largest ``|f|``, plastic steps,
+    residual evaluations, splits))."""
     st = OK
-    f_max = 0.0
-    n_pl = 0
-    n_it = 0
-    n_sp = 0
-    record_sample(outs, i, 0, (eps_max * path[0], 0.0, state[1], state[0], state[2], state[3], state[4]))
+    counts = ks.NO_COUNTS  # largest |f|, plastic steps, residual evaluations, splits
+    ks.record_sample(outs, i, 0, (eps_max * path[0], 0.0, state[1], state[0], state[2], state[3], state[4]))
     rec = 1
     rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
     for k in range(path.shape[0] - 1):
         deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
-        code, new, _ev, rate, its, pl, fm, sp = split_increment(deps, state, ctx, rate, max_split, p_min, E_MAX_NORSAND)
-        n_it += its
-        n_pl += pl
-        n_sp += sp
-        if fm > f_max:
-            f_max = fm
+        code, new, _ev, rate, counts = ks.split_increment(
+            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
+        )
         if code != OK:
             st = code
             break
         state = new
         if (k + 1) % record_every == 0:
             eps_v = (e0 - state[2]) / (1.0 + e0)
-            record_sample(
+            ks.record_sample(
                 outs, i, rec, (eps_max * path[k + 1], eps_v, state[1], state[0], state[2], state[3], state[4])
             )
             rec += 1
-    fill_unreached(outs, i, rec)
-    return st, f_max, n_pl, n_it, n_sp
+    ks.fill_unreached(outs, i, rec)
+    return st, counts
 
 
 def integrate_kernel(loading, path, eps_max, p0, e0, q0, pi0, *args):
@@ -373,6 +358,7 @@ def integrate_range(
             k_fluid, vmode, cap, f_tol, max_iter, p_min[i],
         )  # fmt: skip
         state = (p0[i], q0[i], e0[i], pi0[i], 0.0)
-        status[i], max_f[i], n_plastic[i], n_iter[i], n_split[i] = _integrate_specimen(
+        status[i], counts = _integrate_specimen(
             i, state, ctx, path, eps_max[i], e0[i], vmode, max_split, p_min[i], record_every, outs
         )
+        max_f[i], n_plastic[i], n_iter[i], n_split[i] = counts
