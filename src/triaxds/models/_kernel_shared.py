@@ -89,9 +89,10 @@ def step_of(h, state, ctx, guess):
     return _STEPS[type(ctx)](h, state, ctx, guess)
 
 
-def _bound_function(table: dict[type, Callable[..., Any]], ctx):
+def _bound_function(table: dict[type, Callable[..., Any]], ctx) -> Callable[..., Any] | None:
     """The function bound to the numba type of ``ctx`` (a namedtuple type), None for another type."""
-    return table.get(getattr(ctx, "instance_class", None))
+    cls = getattr(ctx, "instance_class", None)
+    return table.get(cls) if isinstance(cls, type) else None
 
 
 @overload(residual_of, inline="always", jit_options={"error_model": "numpy"})
