@@ -4,8 +4,14 @@ One call integrates a range of specimens of one loading programme; the state of 
 registers, one specimen after the other.  :func:`integrate_kernel` runs the range kernel
 (:func:`integrate_range`, compiled ``nogil``) over chunks of specimens on :func:`triaxds.parallel.get_threads`
 threads; every specimen is integrated by the same code whatever the chunking, so the results are
-bit-identical to one thread.  The plain-Python reference of the same scheme is
-:func:`triaxds.models.model_cu.integrate_reference`; the two are compared in the tests.
+bit-identical to one thread.  The loading constraint, the Newton iteration and the sub-stepping driver are
+those of :mod:`triaxds.models._kernel_shared` (shared with NorSand's kernel); this module gives Model-Cu's
+residual (:func:`_residual`) and increment (:func:`_increment`).  The plain-Python reference of the same
+scheme is :func:`triaxds.models.model_cu.integrate_reference`; the two are compared in the tests.
+
+Numba's on-disk cache tracks the source file of each cached kernel only: after an edit of
+:mod:`triaxds.models._kernel_shared` (or :mod:`triaxds.equations`), clear the cache (``__pycache__/*.nbi``,
+``*.nbc`` or ``NUMBA_CACHE_DIR``) or the kernels keep the old compiled code.
 
 Closed forms used here for speed (identities, checked against :mod:`triaxds.equations` in the tests):
 M(phi) with tan(phi) = t: sin(phi) = t / sqrt(1 + t^2), so Eq. 11/12 + M = 6 sin/(3 - sin) need no
