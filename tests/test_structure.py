@@ -206,15 +206,10 @@ def test_science_modules_do_not_import_the_cli():
 
 
 #: body lines above which a function is split into named steps (issue 25), and the functions still longer,
-#: with their length today: a listed function may shrink (then lower or remove its entry) but not grow.  The
-#: kernels stay whole where one compiled loop is the point; the YADE script runs inside YADE.
+#: with their length today: a listed function may shrink (then lower or remove its entry) but not grow.  None
+#: is listed today: the kernels too are named steps (numba inlines them).
 MAX_BODY_LINES = 80
-LONGER_TODAY = {
-    "models.norsand_kernel.integrate_kernel": 115,
-    "models._kernels_cu.integrate_range": 105,
-    "models.norsand.NorSand.integrate_batch": 86,
-    "models.norsand_kernel._increment": 81,
-}
+LONGER_TODAY: dict[str, int] = {}
 
 
 def _body_lines() -> dict[str, int]:
