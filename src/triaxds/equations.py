@@ -98,6 +98,12 @@ def friction_from_stress_ratio(m):
     return np.degrees(np.arcsin(3.0 * m / (6.0 + m)))
 
 
+#: the constant of the void-ratio function (E_RICHART - e)^2 / (1 + e) of the elastic moduli (Eqs. 6-7;
+#: Richart et al. 1970): the function has its minimum there, so it also bounds the void ratios a model that
+#: uses it accepts
+E_RICHART = 2.97
+
+
 @register_jitable
 def elastic_modulus(k0, e, p, n, p_at=P_AT):
     r"""Hypoelastic modulus of Eqs. 6-7 (Richart et al. 1970).
@@ -118,7 +124,7 @@ def elastic_modulus(k0, e, p, n, p_at=P_AT):
     -------
     modulus [kPa]
     """
-    return k0 * p_at * (2.97 - e) ** 2 / (1.0 + e) * (p / p_at) ** n
+    return k0 * p_at * (E_RICHART - e) ** 2 / (1.0 + e) * (p / p_at) ** n
 
 
 @register_jitable

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from numba.extending import overload, register_jitable
 
+from ..equations import E_RICHART
+
 __all__: list[str] = []  # private module: the kernels' shared steps
 
 DRAINED, UNDRAINED, ISOTROPIC, CONSTANT_P, OEDOMETRIC = 0, 1, 2, 3, 4
@@ -44,7 +46,7 @@ OK, NAN, NO_CONVERGENCE, LIQUEFIED, BAD_STATE, EXTENSION, COLLAPSE = 0, 1, 2, 3,
 #: Model-Cu: the void-ratio function (2.97 - e)^2/(1 + e) of its elastic moduli (Eqs. 6-7) has its minimum
 #: at e = 2.97 and grows beyond it (a looser specimen would get stiffer), so 2.97 bounds the model's domain;
 #: the same number is the constant of Eqs. 6-7 and the bound of the e0 accepted by ``ModelCu``
-E_MAX_MODEL_CU = 2.97
+E_MAX_MODEL_CU = E_RICHART
 #: NorSand: none of its equations bounds e (its elasticity depends on p' only); 5 is the largest e0 it
 #: accepts, the range of its CSL constants (Gamma, e_ref of ``NorSandParameters``), and a state beyond it is
 #: a run-away integration rather than a soil

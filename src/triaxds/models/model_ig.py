@@ -46,7 +46,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import warnings
 from collections.abc import Mapping
 from typing import ClassVar
 
@@ -55,7 +54,7 @@ from numba import njit
 from numba.extending import register_jitable
 from scipy.optimize import brentq
 
-from ..equations import P_AT, reference_volume_ig, specific_volume_csl_ig
+from ..equations import P_AT, elastic_modulus, reference_volume_ig, specific_volume_csl_ig
 from ..exceptions import Errors, ModelError
 from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
@@ -66,11 +65,11 @@ from .ig_fits import fit_vref_ig
 from .params import Parameters, param
 from .protocol import (
     batch_arrays,
-    check_errors,
+    check_batch_call,
     check_range,
     excess_pore_pressure,
-    flag_message,
     record_slice,
+    report_flagged,
     repr_html,
     start_deviator,
     strain_path,
@@ -519,7 +518,7 @@ def integrate_reference(
         return par.A * (par.M * (1 + par.k_D * psi) - eta) if mult else par.A * (par.M + par.k_D * psi - eta)
 
     def modulus(c, e, pp):
-        return c * 101.3 * (2.97 - e) ** 2 / (1 + e) * (pp / 101.3) ** par.n
+        return elastic_modulus(c, e, pp, par.n, 101.3)
 
     v_init = 1.0 + e0
     eps_path = np.asarray(eps_path, dtype=float)
@@ -635,15 +634,6 @@ def _flag_failures(out: dict, runs: dict, emax: np.ndarray, frac: np.ndarray) ->
             out[k][i, 1:] = np.nan
     flags = np.where(status == 5, "liquefied", np.where((status != 0) | off, "failed", "ok")).astype(str)
     return flags, messages
-
-
-def _report_failures(loading: str, flags: np.ndarray, messages: list[str], errors: Errors, cu, p0, e0) -> None:
-    """The flagged tests in one message: a ModelError with ``errors="raise"``, else a RuntimeWarning."""
-    if (flags != "ok").any():
-        msg = flag_message(SOURCE, loading, flags, messages, cu, p0, e0)
-        if errors == "raise":
-            raise ModelError(msg)
-        warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -899,7 +889,7 @@ class ModelIg:
             )
         flags, messages = _flag_failures(out, runs, emax, frac)
         ok = flags == "ok"
-        _report_failures(loading, flags, messages, errors, cu_arr, p0, e0a)
+        report_flagged(SOURCE, loading, flags, messages, cu_arr, p0, e0a, errors, stacklevel=3)
         for k in ("eps_v", "q", "p", "e"):
             if (~np.isfinite(out[k]).all(axis=1) & ok).any():
                 raise ModelError(f"Model-Ig {loading}: non-finite '{k}' in the result")
@@ -925,10 +915,7 @@ class ModelIg:
     def _batch_inputs(self, loading, Cu, confinement, e0, eps_max, I_g, errors, options) -> tuple:
         """The checked inputs of :meth:`integrate_batch` as arrays (n,): (loading's index in :data:`LOADINGS`,
         Cu, p'0 [kPa], e0, eps_max, I_g); unknown options, loadings or values out of range are a ModelError."""
-        # the same checks as the other models' integrate_batch (one function of protocol.py to come)
-        check_errors(errors)
-        if options:
-            raise ModelError(f"unknown Model-Ig integration option(s) {sorted(options)}")
+        check_batch_call(SOURCE, errors, options)
         if loading not in LOADINGS:
             raise ModelError(f"unknown loading {loading!r} (known: {LOADINGS})")
         cu_arr, p0, e0a, emax = batch_arrays(SOURCE, Cu=Cu, confinement=confinement, e0=e0, eps_max=eps_max)
