@@ -6,8 +6,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from .. import schema
-from ..blocks import iter_test_blocks
+from .. import blocks, schema
 from ..critical_state import (
     CSL_FIT_GROUPS,
     DEFAULT_MAX_CHANGE,
@@ -40,7 +39,7 @@ def _cmd_critical_state(args) -> int:
     try:
         ds = read_group(tree, args.group, name=args.archive)
         samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
-        parts = [extract_critical_state(block, **limits) for block in iter_test_blocks(ds, samples)]
+        parts = [extract_critical_state(block, **limits) for block in blocks.iter_test_blocks(ds, samples)]
         if not parts:  # no tests: the analysis says what is missing
             parts.append(extract_critical_state(ds.load(), **limits))
         cs = parts[0] if len(parts) == 1 else xr.concat(parts, dim=schema.TEST_DIM, combine_attrs="override")
