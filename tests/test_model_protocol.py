@@ -24,7 +24,17 @@ from triaxds.drivers import simulate, test_programme
 from triaxds.exceptions import ModelError
 from triaxds.models import ModelCu, ModelIg, NorSand
 from triaxds.models.params import Parameters, param
-from triaxds.models.protocol import INFO_KEYS, STATUSES, TriaxialModel, check_errors, check_result, record_slice
+from triaxds.models.protocol import (
+    ARRAYS,
+    INFO_KEYS,
+    STATUSES,
+    BatchInfo,
+    BatchResult,
+    TriaxialModel,
+    check_errors,
+    check_result,
+    record_slice,
+)
 from triaxds.models.registry import MODELS, get_model, register, unregister
 
 
@@ -182,6 +192,23 @@ def test_every_model_returns_the_one_result_layout(make, loading):
     # a path of eps_a / eps_max gives the same curve as the equal increments it spells out
     again = model.integrate_batch(loading, path=np.linspace(0, 1, 201), record_every=4, **kw) if ok.all() else out
     np.testing.assert_array_equal(again["q"], out["q"])
+
+
+def test_the_typed_batch_result_is_the_layout_the_protocol_documents():
+    """BatchResult's required keys are the arrays, status and info every model returns (ARRAYS), and every
+    key of the built-in models' results and infos is declared, so mypy checks their readers."""
+    assert BatchResult.__required_keys__ == {*ARRAYS, "status", "info"}
+    assert set(INFO_KEYS) <= set(BatchInfo.__annotations__)
+    for make in (lambda: ModelCu.from_preset("hostun"), lambda: NorSand.from_preset("nerlerk_270_1")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = make().integrate_batch("undrained", Cu=2.0, confinement=200.0, e0=0.6, eps_max=0.05, n_increments=50)
+        assert set(out) <= set(BatchResult.__annotations__), set(out) - set(BatchResult.__annotations__)
+        assert set(out["info"]) <= set(BatchInfo.__annotations__), set(out["info"]) - set(BatchInfo.__annotations__)
+    out = ModelIg.from_preset("glass_beads_ig").integrate_batch(
+        "drained", Cu=2.0, confinement=200.0, e0=0.6, eps_max=0.05, n_increments=50
+    )
+    assert set(out) <= set(BatchResult.__annotations__) and set(out["info"]) <= set(BatchInfo.__annotations__)
 
 
 @pytest.mark.parametrize("make", MODELS_UNDER_TEST)

@@ -66,7 +66,10 @@ from . import _kernels_cu as _k
 from ._kernel_shared import E_MAX_MODEL_CU, split_reference_increment, status_words
 from .params import CuParameters
 from .protocol import (
+    BatchInfo,
+    BatchResult,
     batch_arrays,
+    batch_result,
     check_batch_call,
     check_range,
     excess_pore_pressure,
@@ -274,7 +277,7 @@ class ModelCu:
         errors: Errors = "flag",
         q0=0.0,
         **options,
-    ) -> dict:
+    ) -> BatchResult:
         """Integrate many specimens of one loading programme (numba kernel, or the scalar reference).
 
         Parameters
@@ -387,9 +390,8 @@ class ModelCu:
             if (~np.isfinite(out[k]).all(axis=1) & ~flagged).any():  # never silently
                 raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
         # the total radial stress stays that of the start: sigma_3' = p'0 - q0/3 there
-        out["u"] = excess_pore_pressure(loading, p0 - np.asarray(q0, float) / 3.0, out["q"], out["p"])
-        out["status"] = flags
-        out["info"] = {
+        u = excess_pore_pressure(loading, p0 - np.asarray(q0, float) / 3.0, out["q"], out["p"])
+        info: BatchInfo = {
             "source": self.source,
             "loading": loading,
             "tolerance": self.f_tol,
@@ -401,9 +403,9 @@ class ModelCu:
             "newton_iterations": int(n_it.sum()),
             "split_increments": int(n_sp.sum()),
         }
-        return out
+        return batch_result(out, u, flags, info)
 
-    def _integrate_reference(self, loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0, x0) -> dict:
+    def _integrate_reference(self, loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0, x0) -> BatchResult:
         ns, nrec = cu.size, path.size
         out = {k: np.full((ns, nrec), np.nan) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
         status = np.zeros(ns, dtype=np.int64)

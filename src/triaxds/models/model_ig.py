@@ -64,7 +64,10 @@ from ._kernels_cu import _elastic_factor
 from .ig_fits import fit_vref_ig
 from .params import Parameters, param
 from .protocol import (
+    BatchInfo,
+    BatchResult,
     batch_arrays,
+    batch_result,
     check_batch_call,
     check_range,
     excess_pore_pressure,
@@ -836,7 +839,7 @@ class ModelIg:
         I_g=None,
         q0=0.0,
         **options,
-    ) -> dict:
+    ) -> BatchResult:
         """Integrate a batch of element tests.
 
         Parameters
@@ -893,9 +896,8 @@ class ModelIg:
         for k in ("eps_v", "q", "p", "e"):
             if (~np.isfinite(out[k]).all(axis=1) & ok).any():
                 raise ModelError(f"Model-Ig {loading}: non-finite '{k}' in the result")
-        out["u"] = excess_pore_pressure(loading, p0 - q0a / 3.0, out["q"], out["p"])  # sigma_3' of the start
-        out["status"] = flags
-        out["info"] = {
+        u = excess_pore_pressure(loading, p0 - q0a / 3.0, out["q"], out["p"])  # sigma_3' of the start
+        info: BatchInfo = {
             "source": SOURCE,
             "loading": loading,
             "tolerance": F_TOL,
@@ -910,7 +912,7 @@ class ModelIg:
             "max_abs_f_per_test": runs["max_f"],
             "psi0": 1.0 + e0a - specific_volume_csl_ig(p0, v_ref, self.params.dv, self.params.p_ref, self.params.beta),
         }
-        return out
+        return batch_result(out, u, flags, info)
 
     def _batch_inputs(self, loading, Cu, confinement, e0, eps_max, I_g, errors, options) -> tuple:
         """The checked inputs of :meth:`integrate_batch` as arrays (n,): (loading's index in :data:`LOADINGS`,

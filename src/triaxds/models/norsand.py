@@ -91,7 +91,10 @@ from . import norsand_kernel as _k
 from ._kernel_shared import E_MAX_NORSAND, split_reference_increment, status_words
 from .params import Parameters, param
 from .protocol import (
+    BatchInfo,
+    BatchResult,
     batch_arrays,
+    batch_result,
     check_batch_call,
     check_range,
     record_slice,
@@ -557,7 +560,7 @@ class NorSand:
         ocr=None,
         q0=0.0,
         **options,
-    ) -> dict:
+    ) -> BatchResult:
         """Integrate many specimens of one loading programme (numba kernel, or the plain reference).
 
         Parameters
@@ -671,11 +674,10 @@ class NorSand:
                 raise ModelError(f"NorSand {loading}: non-finite '{k}' left the integrator")
         if loading == "undrained":
             # constant cell pressure: sigma_3' = p'0 - q0/3 at the start
-            out["u"] = (p0[:, None] + (out["q"] - st["q0"][:, None]) / 3.0) - out["p"]
+            u = (p0[:, None] + (out["q"] - st["q0"][:, None]) / 3.0) - out["p"]
         else:
-            out["u"] = np.where(np.isfinite(out["p"]), 0.0, np.nan)
-        out["status"] = flags
-        out["info"] = {
+            u = np.where(np.isfinite(out["p"]), 0.0, np.nan)
+        info: BatchInfo = {
             "source": SOURCE,
             "loading": loading,
             "tolerance": self.f_tol,
@@ -694,7 +696,7 @@ class NorSand:
             "newton_iterations": int(n_it.sum()),
             "split_increments": int(n_sp.sum()),
         }
-        return out
+        return batch_result(out, u, flags, info)
 
 
 def _check_ocr(r, j=None) -> float:

@@ -11,7 +11,8 @@ import copy
 import html
 import inspect
 import warnings
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Any, ClassVar, Protocol, TypedDict, cast, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +30,65 @@ ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
 STATUSES = ("ok", "liquefied", "failed")
 #: keys every model puts in ``info`` (a model may add its own beyond these)
 INFO_KEYS = ("source", "loading", "tolerance", "max_abs_f", "n_plastic_steps", "messages", "scheme")
+
+
+class BatchInfo(TypedDict, total=False):
+    """The ``info`` of a batch result: the keys of :data:`INFO_KEYS`, which every model gives, and the
+    diagnostics some give (Model-Cu, NorSand, Model-Ig)."""
+
+    source: str
+    loading: str
+    tolerance: float  # yield-surface tolerance |f| of a plastic step [1]
+    max_abs_f: float  # largest |f| after a plastic step over the batch [1]
+    n_plastic_steps: np.ndarray  # (n,) plastic increments per specimen
+    messages: list[str]  # (n,) why a specimen was flagged ("" when ok)
+    scheme: str  # the integration scheme in words
+    hardening: str
+    newton_iterations: int
+    split_increments: int
+    max_abs_f_per_test: np.ndarray
+    psi0: np.ndarray
+    chi_i: np.ndarray
+    ocr: np.ndarray
+    state_terms: str
+    I_g: np.ndarray
+    v_ref: np.ndarray
+
+
+class _BatchLayout(TypedDict):
+    """The keys every model's batch result has (the Notes of :class:`TriaxialModel`)."""
+
+    eps_a: np.ndarray
+    eps_v: np.ndarray
+    q: np.ndarray
+    p: np.ndarray
+    e: np.ndarray
+    u: np.ndarray
+    status: np.ndarray
+    info: BatchInfo
+
+
+# total=False on a subclass, not NotRequired: the module's postponed annotations would hide NotRequired
+class BatchResult(_BatchLayout, total=False):
+    """What :meth:`TriaxialModel.integrate_batch` returns (its Notes): float arrays (n, m) of the recorded
+    samples, the status (n,) of each specimen and the batch's ``info``; the arrays a model adds of its own
+    are not required (Model-Cu's plastic volumetric strain, NorSand's image stress and plastic shear
+    strain)."""
+
+    eps_dp: np.ndarray
+    p_i: np.ndarray
+    eps_qp: np.ndarray
+
+
+def batch_result(arrays: dict[str, np.ndarray], u: np.ndarray, status: np.ndarray, info: BatchInfo) -> BatchResult:
+    """The batch result of a model: its recorded ``arrays`` (at least :data:`ARRAYS` but ``u``, in the model's
+    order), completed in place with the excess pore pressure ``u`` [kPa], the ``status`` words (n,) and
+    ``info``; :func:`check_result` checks the layout where a result comes from outside triaxds."""
+    arrays["u"] = u
+    out = cast(BatchResult, arrays)  # the keys of BatchResult, set just above and by the model's kernel
+    out["status"] = status
+    out["info"] = info
+    return out
 
 
 @runtime_checkable
@@ -54,7 +114,7 @@ class TriaxialModel(Protocol):
         :meth:`from_dict` is its inverse.
     from_dict(d) -> model
         Classmethod: the model of a :meth:`to_dict` document.
-    integrate_batch(loading, ...) -> dict
+    integrate_batch(loading, ...) -> BatchResult
         ``integrate_batch(loading, *, Cu, confinement, e0, eps_max, n_increments=2000, path=None,
         record_every=1, reference=False, errors="flag", **options)``: integrate n specimens of one loading
         programme, strain controlled, compression positive.
@@ -119,7 +179,7 @@ class TriaxialModel(Protocol):
         reference: bool = False,
         errors: Errors = "flag",
         **options,
-    ) -> dict: ...
+    ) -> BatchResult: ...
 
 
 #: the coefficients of the paper's grading law (Eq. 4)
@@ -212,10 +272,11 @@ def record_slice(n_increments: int, record_every, source: str) -> int:
     return r
 
 
-def check_result(out: dict, n: int, source: str) -> dict:
+def check_result(out: Mapping[str, Any], n: int, source: str) -> BatchResult:
     """Check that ``out`` follows the result layout of :class:`TriaxialModel` for ``n`` specimens.
 
-    Raises :class:`~triaxds.exceptions.ModelError` naming the model and what is wrong; returns ``out``.
+    Raises :class:`~triaxds.exceptions.ModelError` naming the model and what is wrong; returns ``out``, now
+    known to be a :class:`BatchResult`.
     """
     missing = [k for k in (*ARRAYS, "status", "info") if k not in out]
     if missing:
@@ -229,7 +290,7 @@ def check_result(out: dict, n: int, source: str) -> dict:
     absent = [k for k in INFO_KEYS if k not in out["info"]]
     if absent:
         raise ModelError(f"{source}.integrate_batch: 'info' lacks {absent}")
-    return out
+    return cast(BatchResult, out)  # its layout checked above
 
 
 def _limit_words(value: float, lo: float | None, hi: float | None) -> str:
@@ -440,8 +501,11 @@ __all__ = [
     "INFO_KEYS",
     "LOADINGS",
     "STATUSES",
+    "BatchInfo",
+    "BatchResult",
     "TriaxialModel",
     "batch_arrays",
+    "batch_result",
     "check_batch_call",
     "check_errors",
     "check_range",
