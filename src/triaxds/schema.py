@@ -29,6 +29,7 @@ import numpy as np
 import xarray as xr
 
 from .exceptions import SchemaError
+from .models.registry import get_model
 
 SCHEMA_VERSION = "triaxds-1.1"
 #: schema versions this triaxds reads (each dataset is validated by the rules of its own version)
@@ -1072,8 +1073,6 @@ def path_kind(path: str) -> str | None:
 
 def _model_parameter_spec(ds: xr.Dataset) -> dict[str, dict]:
     """Units and long names of the parameters of the model a calibration group names (attribute ``model``)."""
-    from .models.registry import get_model  # lazy: the models import schema (a known circle, test_structure)
-
     try:
         model = get_model(str(ds.attrs.get("model_source", ""))).from_dict(json.loads(str(ds.attrs["model"])))
     except (KeyError, ValueError, TypeError, AttributeError) as exc:

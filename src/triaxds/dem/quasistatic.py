@@ -20,6 +20,7 @@ the contacts) is reported beside them.
 from __future__ import annotations
 
 import numpy as np
+import xarray as xr
 
 #: the critical-state window: the final 5 % of axial strain (the paper's averaging window)
 WINDOW = 0.05
@@ -137,8 +138,6 @@ def flag_tests(ds):
     variables ``qs_stress_difference``, ``qs_unbalanced_force_ratio`` and ``qs_kinetic_energy_ratio``;
     needs the records of a triaxds DEM run (``sigma_axial``, ``sigma_contact_axial`` ...).
     """
-    import xarray as xr
-
     rows = []
     bounds = np.asarray(ds["boundary"].values, str) if "boundary" in ds.coords else np.full(ds.sizes["test"], "walls")
     ke = ds["kinetic_energy_ratio"].values if "kinetic_energy_ratio" in ds else None

@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 from scipy.optimize import brentq
 
 from .. import grading as _grading
@@ -262,8 +263,6 @@ class TestSpec:
         return cls.from_dict(table, where=f"{path}: [test]")
 
     def to_toml(self) -> str:
-        import tomli_w
-
         return tomli_w.dumps({"test": {k: ("none" if v is None else v) for k, v in self.to_dict().items()}})
 
     def replace(self, **kw) -> TestSpec:

@@ -12,6 +12,7 @@ import functools
 import re
 
 import numpy as np
+import pint
 
 from ..exceptions import ReadError
 
@@ -19,8 +20,6 @@ from ..exceptions import ReadError
 @functools.cache
 def ureg():
     """The shared pint unit registry."""
-    import pint
-
     return pint.UnitRegistry()
 
 
@@ -33,8 +32,6 @@ def norm_unit(u: str) -> str:
 
 def convert(values, unit: str, target: str, *, path=None, field=None) -> np.ndarray:
     """Convert ``values`` from ``unit`` to ``target`` with pint (ReadError on unknown/wrong units)."""
-    import pint
-
     reg = ureg()
     try:
         q = reg.Quantity(np.asarray(values, dtype=float), norm_unit(unit))
