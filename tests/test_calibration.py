@@ -169,7 +169,7 @@ def test_non_identifiable_pair_is_reported(hostun_data):
     one = data.isel(test=[0])
     start = with_params(true, {"a_e": 0.59 * 1.05})
     with pytest.raises(CalibrationError, match="'a_e' and 'b_e' are not separately identifiable") as exc:
-        calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False)
+        calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False, errors="raise")
     assert exc.value.result.success is False
     with pytest.warns(CalibrationWarning, match="a_e"):
         res = calibrate(start, one, vary=["a_e", "b_e"], simulate_result=False, errors="flag")
@@ -180,13 +180,13 @@ def test_non_identifiable_pair_is_reported(hostun_data):
 def test_bounds_that_exclude_the_start_or_the_best_fit(hostun_data):
     true, data = hostun_data
     with pytest.raises(CalibrationError, match=r"'phi_mu' \[30, 35\] degree exclude its starting value 28.4"):
-        calibrate(true, data, vary=["phi_mu"], bounds={"phi_mu": (30, 35)})
+        calibrate(true, data, vary=["phi_mu"], bounds={"phi_mu": (30, 35)}, errors="raise")
     # the data need phi_mu = 28.4: bounds [20, 25] hold the start 22 but exclude the best fit
     start = with_params(true, {"phi_mu": 22.0})
     with pytest.raises(CalibrationError, match="'phi_mu' ended on its upper bound 25"):
-        calibrate(start, data, vary=["phi_mu", "D"], bounds={"phi_mu": (20, 25)}, simulate_result=False)
+        calibrate(start, data, vary=["phi_mu", "D"], bounds={"phi_mu": (20, 25)}, simulate_result=False, errors="raise")
     with pytest.raises(CalibrationError, match="'G_p'.*valid range"):
-        calibrate(true, data, vary=["G_p"], bounds={"G_p": (-1, 1)})
+        calibrate(true, data, vary=["G_p"], bounds={"G_p": (-1, 1)}, errors="raise")
 
 
 def test_bad_selections_and_names(hostun_data):

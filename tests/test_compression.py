@@ -315,7 +315,7 @@ def test_ncl_of_real_oedometer_tests_is_honest_about_three_points():
 def test_ncl_fit_refuses_what_it_cannot_determine():
     ds = oedometer_clay()
     with pytest.raises(triaxds.FitError, match="2 point"):
-        fit_ncl(ds, stress_min=1600.0)
+        fit_ncl(ds, stress_min=1600.0, errors="raise")
     with pytest.raises(triaxds.FitError, match="no isotropic or oedometer compression test"):
         fit_ncl(
             triaxds.read_table(

@@ -257,7 +257,7 @@ def test_single_critical_state_is_an_error():
     with pytest.raises(FitError, match="single critical state"):
         triaxds.fit_M(cs)
     with pytest.raises(FitError, match="single critical state"):
-        triaxds.fit_csl(cs)
+        triaxds.fit_csl(cs, errors="raise")
 
 
 def test_all_points_at_one_pressure_is_an_error():
@@ -266,9 +266,9 @@ def test_all_points_at_one_pressure_is_an_error():
     # three repeat tests per grading, all at 500 kPa (p' = 500 / (1 - 0.737/3) = 662.8 kPa)
     rep = xr.concat([one_p.assign(e_cs=one_p.e_cs + 0.001 * i) for i in range(3)], dim="test")
     with pytest.raises(FitError, match=r"all 3 critical states at p' = 662.8 kPa; Eq. 3 cannot be fitted"):
-        triaxds.fit_csl(rep)
+        triaxds.fit_csl(rep, errors="raise")
     with pytest.raises(FitError, match="single critical state"):
-        triaxds.fit_csl(one_p)
+        triaxds.fit_csl(one_p, errors="raise")
     # same pressure repeated within one grading
     p = np.full(5, 300.0)
     with pytest.raises(FitError, match="Eq. 3 cannot be fitted"):
@@ -324,7 +324,7 @@ def test_errors_skip_records_the_message():
     keep = ~((cs.Cu == 6.0) & (cs.confinement != 500.0))
     cs = cs.isel(test=np.flatnonzero(keep.values))
     with pytest.raises(FitError, match="Cu = 6"):
-        triaxds.fit_csl(cs)
+        triaxds.fit_csl(cs, errors="raise")
     ds = triaxds.fit_csl(cs, errors="flag").dataset
     assert "single critical state" in str(ds["fit_message"].sel(material="dem", Cu=6.0).values)
     assert np.isnan(float(ds["e_ref"].sel(material="dem", Cu=6.0)))

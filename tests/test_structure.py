@@ -293,3 +293,35 @@ def test_every_public_module_declares_its_public_names():
             stale[mod] = gone
     assert not missing, f"public modules without __all__: {missing}"
     assert not stale, f"names in __all__ that the module does not define: {stale}"
+
+
+def _functions_with_errors_argument():
+    """(dotted name, default) of every function and method of triaxds with an ``errors`` parameter."""
+    import inspect
+
+    found = {}
+    for mod in MODULES:
+        if mod in OUTSIDE_PYTHON:
+            continue
+        m = importlib.import_module(mod)
+        for name, obj in vars(m).items():
+            members = [(name, obj)]
+            if inspect.isclass(obj):
+                members = [(f"{name}.{k}", v) for k, v in vars(obj).items() if callable(v)]
+            for qual, f in members:
+                f = inspect.unwrap(f) if callable(f) else f
+                if inspect.isfunction(f) and getattr(f, "__module__", None) == mod:
+                    p = inspect.signature(f).parameters.get("errors")
+                    if p is not None and p.default is not inspect.Parameter.empty:
+                        found[f"{mod}.{qual}"] = p.default
+    return found
+
+
+def test_one_default_for_errors():
+    """Every ``errors=`` of triaxds defaults to ``DEFAULT_ERRORS`` ("flag"): one vocabulary, one default."""
+    from triaxds.exceptions import DEFAULT_ERRORS
+
+    found = _functions_with_errors_argument()
+    assert "triaxds.calibration.calibrate" in found and "triaxds.models.model_cu.ModelCu.integrate_batch" in found
+    other = {f: d for f, d in found.items() if d != DEFAULT_ERRORS}
+    assert not other, f"errors= defaults other than {DEFAULT_ERRORS!r}: {other}"

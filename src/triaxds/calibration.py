@@ -47,10 +47,10 @@ Ill-posed calibrations (documented policy; tests/test_calibration.py)
     undefined or non-finite standard error, a parameter *not determined* (standard error larger than
     its value: the data do not even fix its sign), a correlation with ``|r|`` > :data:`CORRELATION_LIMIT`
     (parameters not separately identifiable) and a parameter ending on a bound (the bounds exclude
-    the best fit).  With ``errors="raise"`` (default) that raises CalibrationError naming the
-    parameter(s), with the finished :class:`CalibrationResult` as ``exc.result``; with
-    ``errors="flag"`` (the spelling of the models and the critical states) the result is returned with ``success = False``, the reasons in
-    ``message`` and a :class:`CalibrationWarning`.  A successful result never hides one of these.
+    the best fit).  With ``errors="flag"`` (the default of every triaxds function,
+    :data:`~triaxds.exceptions.DEFAULT_ERRORS`) the result is returned with ``success = False``, the reasons
+    in ``message`` and a :class:`CalibrationWarning`; with ``errors="raise"`` a CalibrationError names the
+    parameter(s), with the finished :class:`CalibrationResult` as ``exc.result``.  A successful result never hides one of these.
 
 :func:`calibrate_paper_recipe` -- the paper's procedure for Model-Cu
     (1) grading-law parameters a_e ... c_lambda from the Eq. 3+4 joint fit of the critical states
@@ -108,7 +108,7 @@ from .equations import (
     void_ratio_from_strain,
     volumetric_strain_from_void_ratio,
 )
-from .exceptions import CalibrationError, Errors, FitError, ModelError, TriaxdsError, check_errors
+from .exceptions import DEFAULT_ERRORS, CalibrationError, Errors, FitError, ModelError, TriaxdsError, check_errors
 from .io.archive import check_group_name, to_archive
 from .io.atomic import write_text
 from .models.protocol import with_params
@@ -1042,7 +1042,7 @@ def calibrate(
     tests=None,
     tied: dict | None = None,
     name: str = "calibration",
-    errors: Errors = "raise",
+    errors: Errors = DEFAULT_ERRORS,
     max_nfev: int | None = None,
     simulate_result: bool = True,
     options: dict | None = None,
@@ -1068,8 +1068,8 @@ def calibrate(
     tests : test_id values or positions to use (default all, after ``selectors``)
     tied : ``{name: "lmfit expression of other parameters"}``, e.g. ``{"K0": "G0 / 0.75"}``
     name : label of the result (archive group ``/calibration/<name>``)
-    errors : ``"raise"`` (CalibrationError, result attached as ``exc.result``) or ``"flag"`` (the result with
-        ``success = False`` and a :class:`CalibrationWarning`)
+    errors : ``"flag"`` (default: the result with ``success = False`` and a :class:`CalibrationWarning`) or
+        ``"raise"`` (CalibrationError, result attached as ``exc.result``)
     on_ill_posed : deprecated spelling of ``errors``
     max_nfev : largest number of residual evaluations of the solver
     simulate_result : also simulate the calibrated tests with :func:`triaxds.drivers.simulate`
@@ -1968,7 +1968,7 @@ def _csl_of_one_grading(model, cs_ok, how: str, xi0, pat0, user: dict, opts: dic
             f"{p.min():.4g}-{p.max():.4g} kPa, too narrow for Eq. 3 (e_ref and lambda need at least 3 over a "
             "factor 2 in p'); pass csl={'lambda': ...} to fit e_ref alone with a stated lambda, or the whole CSL"
         )
-    fit = fit_csl(cs_ok, xi=xi0, p_at=pat0, include_all=True)  # cs_ok is chosen
+    fit = fit_csl(cs_ok, xi=xi0, p_at=pat0, include_all=True, errors="raise")  # cs_ok is chosen
     bad = str(np.ravel(fit.dataset["not_determined"].values)[0])
     if "physical range" in bad:
         raise CalibrationError(f"the Eq. 3 fit of material {material!r} gives no physical CSL ({bad}); pass csl=")
@@ -2010,7 +2010,7 @@ def calibrate_paper_recipe(
     vary=None,
     curves=None,
     n_increments: int = DEFAULT_INCREMENTS,
-    errors: Errors = "raise",
+    errors: Errors = DEFAULT_ERRORS,
     name: str = "paper_recipe",
     include_all: bool = False,
     on_ill_posed: Errors | None = None,

@@ -46,7 +46,7 @@ import xarray as xr
 from . import schema
 from .critical_state import _cu_label, _same_cu, fit_csl_arrays, known_error_options
 from .equations import P_AT, critical_void_ratio
-from .exceptions import Errors, FitError, SchemaError, check_errors
+from .exceptions import DEFAULT_ERRORS, Errors, FitError, SchemaError, check_errors
 from .fitting import (
     FitTable,
     add_determination,
@@ -305,7 +305,7 @@ def fit_ncl(
     sigma_e=None,
     p_ref: float = P_REF,
     p_at: float = P_AT,
-    errors: Errors = "raise",
+    errors: Errors = DEFAULT_ERRORS,
 ) -> NCLFit:
     r"""Fit the normal compression line of compression tests (isotropic, oedometer) with lmfit.
 
@@ -321,8 +321,8 @@ def fit_ncl(
     stress_min : fit only the points at s >= stress_min [kPa] (the normally consolidated part); default all
     sigma_e : known standard deviation of e [1]: absolute errors (otherwise scaled by the scatter)
     p_ref : reference stress of the log form [kPa] (1);  p_at : reference stress of the power form [kPa] (101.3)
-    errors : ``"raise"`` (a line that cannot be fitted raises :class:`FitError`) or ``"flag"`` (left NaN,
-        its reason in ``fit_message``; ``"skip"`` is its deprecated spelling)
+    errors : ``"flag"`` (default: a line that cannot be fitted is left NaN, its reason in ``fit_message``;
+        ``"skip"`` is its deprecated spelling) or ``"raise"`` (it raises :class:`FitError`)
 
     Returns
     -------

@@ -89,7 +89,7 @@ from .equations import (
     grading_law,
     void_ratio_from_strain,
 )
-from .exceptions import Errors, FitError, SchemaError, check_errors
+from .exceptions import DEFAULT_ERRORS, Errors, FitError, SchemaError, check_errors
 from .fitting import FIT_STATISTICS as _STATS
 from .fitting import (
     PHYSICAL_MIN,
@@ -421,7 +421,7 @@ def extract_critical_state(
     max_delta_q: float | None = None,
     max_delta_p: float | None = None,
     min_points: int = DEFAULT_MIN_POINTS,
-    errors: Errors = "flag",
+    errors: Errors = DEFAULT_ERRORS,
 ) -> xr.Dataset:
     """Critical state of every test: window averages, spreads and a stationarity test.
 
@@ -849,7 +849,7 @@ def _cu_label(cu) -> str:
 
 
 def fit_csl(
-    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, errors: Errors = "raise"
+    cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_at: float = P_AT, errors: Errors = DEFAULT_ERRORS
 ) -> FitResult:
     """Eq. 3, e_c = e_ref - lambda (p'/p_at)^xi, per material and grading (Cu), with lmfit.
 
@@ -865,8 +865,9 @@ def fit_csl(
     p_at : float
         Reference pressure [kPa] (101.3).
     errors : {"raise", "flag"}
-        A grading that cannot be fitted raises :class:`FitError` (default) or is flagged: left NaN with
-        its message in the ``fit_message`` variable (``"skip"``: the deprecated spelling of ``"flag"``).
+        A grading that cannot be fitted is flagged (default): left NaN with its message in the
+        ``fit_message`` variable (``"skip"``: the deprecated spelling of ``"flag"``); or it raises
+        :class:`FitError`.
 
     Returns
     -------

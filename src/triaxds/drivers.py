@@ -49,7 +49,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from . import schema
-from .exceptions import ModelError, SchemaError, TriaxdsError
+from .exceptions import DEFAULT_ERRORS, ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __all__)
     LOADINGS,
     batch_arrays,
@@ -508,7 +508,13 @@ def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: in
     check_result(out, idx.size, m.source)
     p0 = prog["p0"]
     ran_away = flag_out_of_range(
-        out, m.source, loading, cu[idx], p0[idx], e0[idx], errors=check_errors(opts.get("errors", "flag"), "simulate")
+        out,
+        m.source,
+        loading,
+        cu[idx],
+        p0[idx],
+        e0[idx],
+        errors=check_errors(opts.get("errors", DEFAULT_ERRORS), "simulate"),
     )
     if ran_away:
         warnings.warn(
@@ -642,7 +648,7 @@ def compression_to_stress(
     """
     if loading not in LOADING_OF_TYPE.values():
         raise ModelError(f"compression_to_stress: loading {loading!r} is not isotropic or oedometric")
-    errors = check_errors(opts.pop("errors", "flag"))
+    errors = check_errors(opts.pop("errors", DEFAULT_ERRORS))
     source = getattr(model, "source", type(model).__name__)
     cu, p0, e0_, smax = batch_arrays(source, Cu=Cu, confinement=confinement, e0=e0, stress_max=stress_max)
     bad = ~np.isfinite(smax) | (smax <= p0)

@@ -13,6 +13,7 @@ from typing import Literal
 
 __all__ = [
     "CLI_SPELLINGS",
+    "DEFAULT_ERRORS",
     "ERRORS",
     "ArchiveError",
     "CalibrationError",
@@ -141,6 +142,10 @@ class MissingDependencyError(TriaxdsError, ImportError):
 #: ``"flag"`` it (NaN, its status and reason recorded) and go on, or ``"raise"`` the error
 Errors = Literal["flag", "raise"]
 ERRORS: tuple[str, ...] = ("flag", "raise")
+#: the one default of every such function: flag, so that a batch keeps its good items; a flagged item is
+#: never silent: its status and reason are in the result (a model's ``status``, a fit's ``fit_message`` and
+#: ``not_determined``), and the models and the calibration also warn
+DEFAULT_ERRORS: Errors = "flag"
 
 
 def check_errors(errors, owner: str, exc: type[TriaxdsError] = TriaxdsError, *, old_skip: bool = False) -> Errors:

@@ -525,7 +525,9 @@ def _dem_csl_fits(cs: xr.Dataset, st: Stages, out: Outcome):
         )
     csl = law = joint = None
     if enough:
-        csl = fit_csl(cs.isel(test=np.flatnonzero(np.isin(cu_all, enough))), include_all=DEM_INCLUDE_ALL)
+        csl = fit_csl(
+            cs.isel(test=np.flatnonzero(np.isin(cu_all, enough))), include_all=DEM_INCLUDE_ALL, errors="raise"
+        )
         st.groups.add_kind("fit_csl", csl.dataset)
         try:
             law = fit_grading_law(csl)
@@ -645,7 +647,7 @@ def _dem_periodic_check(st: Stages, out: Outcome, cs_walls: xr.Dataset, m_walls:
             )
         )
     try:
-        csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL)
+        csl = fit_csl(cs, include_all=DEM_INCLUDE_ALL, errors="raise")
         st.groups.add_kind("fit_csl", csl.dataset, variant="periodic")
     except TriaxdsError as exc:
         out.missing.append(("DEM periodic CSL fit (Eq. 3)", str(exc)))
@@ -1058,7 +1060,7 @@ def _stage_lab_fitback(st: Stages, out: Outcome) -> str:
     cs = extract_critical_state(lab.isel(test=np.flatnonzero(~_fig16_tests(lab))))
     st.groups.add_kind("critical_state", cs, variant="lab")
     fm = fit_M(cs)
-    csl = fit_csl(cs)  # tests flagged at critical state only
+    csl = fit_csl(cs, errors="raise")  # tests flagged at critical state only
     law = fit_grading_law(csl)
     st.groups.add_kind("fit_M", fm.dataset, variant="lab")
     st.groups.add_kind("fit_csl", csl.dataset, variant="lab")

@@ -32,7 +32,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from .._optional import require
-from ..exceptions import DEMError, Errors, check_errors
+from ..exceptions import DEFAULT_ERRORS, DEMError, Errors, check_errors
 from ..io.archive import file_groups, open_tests
 from ..io.atomic import atomic_path
 from ..schema import combine as schema_combine
@@ -262,7 +262,7 @@ def campaign(
     order: str = "given",
     yade: str | None = None,
     cores_per_worker: int = 1,
-    errors: Errors = "flag",
+    errors: Errors = DEFAULT_ERRORS,
 ):
     """Run many TestSpecs on dask.distributed; return one combined schema dataset.
 

@@ -26,6 +26,9 @@ __all__ = [
 #: largest step back of the axial strain [1] read as measurement noise (module docstring)
 DEFAULT_STRAIN_TOLERANCE = 1e-3
 STRAIN_NOISE = ("drop", "keep")
+#: what a reader does with an unloading: raise (``"error"``), keep the loading before it (``"truncate"``) or
+#: the loading envelope (``"envelope"``).  Not an ``errors=`` choice (triaxds.exceptions.Errors): besides
+#: raising, it chooses which samples are the test, and nothing is flagged
 ON_REVERSAL = ("error", "truncate", "envelope")
 
 

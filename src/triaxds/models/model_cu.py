@@ -60,7 +60,7 @@ from ..equations import (
     phase_transformation_angle,
     stress_ratio_from_friction,
 )
-from ..exceptions import Errors, ModelError
+from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..presets import get_preset
 from . import _kernels_cu as _k
 from ._kernel_shared import E_MAX_MODEL_CU, split_reference_increment, status_words
@@ -274,7 +274,7 @@ class ModelCu:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: Errors = "flag",
+        errors: Errors = DEFAULT_ERRORS,
         q0=0.0,
         **options,
     ) -> BatchResult:

@@ -55,7 +55,7 @@ from numba.extending import register_jitable
 from scipy.optimize import brentq
 
 from ..equations import P_AT, elastic_modulus, reference_volume_ig, specific_volume_csl_ig
-from ..exceptions import Errors, ModelError
+from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
@@ -835,7 +835,7 @@ class ModelIg:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: Errors = "flag",
+        errors: Errors = DEFAULT_ERRORS,
         I_g=None,
         q0=0.0,
         **options,

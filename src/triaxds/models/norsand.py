@@ -84,7 +84,7 @@ from scipy.optimize import brentq
 
 from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES, P_AT, grading_law
-from ..exceptions import Errors, ModelError
+from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..presets import get_preset
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
@@ -556,7 +556,7 @@ class NorSand:
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: Errors = "flag",
+        errors: Errors = DEFAULT_ERRORS,
         ocr=None,
         q0=0.0,
         **options,

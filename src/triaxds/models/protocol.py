@@ -19,7 +19,7 @@ import numpy as np
 from .. import exceptions
 from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES
-from ..exceptions import ERRORS, Errors, ModelError
+from ..exceptions import DEFAULT_ERRORS, ERRORS, Errors, ModelError
 from ..schema import variables
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
@@ -177,7 +177,7 @@ class TriaxialModel(Protocol):
         path=None,
         record_every: int = 1,
         reference: bool = False,
-        errors: Errors = "flag",
+        errors: Errors = DEFAULT_ERRORS,
         **options,
     ) -> BatchResult: ...
 
@@ -345,7 +345,7 @@ def _first_out_of_range(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, list
     return first, why
 
 
-def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = "flag") -> list[int]:
+def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = DEFAULT_ERRORS) -> list[int]:
     """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range.
 
     A model that runs away (p' growing without bound in a dense undrained test, a void ratio below zero)
@@ -473,7 +473,7 @@ def flag_message(source: str, loading: str, status, messages, cu, p0, e0) -> str
 
 
 def report_flagged(
-    source: str, loading: str, flags, messages, cu, p0, e0, errors: Errors = "flag", *, stacklevel: int = 4
+    source: str, loading: str, flags, messages, cu, p0, e0, errors: Errors = DEFAULT_ERRORS, *, stacklevel: int = 4
 ) -> None:
     """Tell about the flagged specimens of a batch (``flags`` not ``"ok"``): a ``RuntimeWarning`` naming them
     (``errors="flag"``) or a :class:`ModelError` (``"raise"``), with :func:`flag_message`'s line; nothing when
