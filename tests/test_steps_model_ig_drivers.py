@@ -1,5 +1,5 @@
 """Named steps of Model-Ig's kernel and batch integration, the drivers' programmes, the model registry and the
-Model-Ig fits' metadata (issue 25, helper h2)."""
+Model-Ig fits' metadata (issue 25)."""
 
 from __future__ import annotations
 

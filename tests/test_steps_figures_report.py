@@ -1,4 +1,4 @@
-"""Steps of the figures, the report and the CSL band (issue 25, helper h4): each one alone."""
+"""Steps of the figures, the report and the CSL band (issue 25): each one alone."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The named steps of schema, critical_state and _window_stats (issue 25, helper h7), each tested alone."""
+"""The named steps of schema, critical_state and _window_stats (issue 25), each tested alone."""
 
 from __future__ import annotations
 
