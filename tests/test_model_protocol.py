@@ -495,3 +495,21 @@ def test_with_options_builds_norsand_with_its_options():
     assert new.ocr == 2.0 and new.cap_softening is False and new.params == ns.params
     with pytest.raises(ModelError, match=r"unknown option\(s\) \['oc'\].*ocr"):
         with_options(ns, {"oc": 2.0})
+
+
+@pytest.mark.parametrize(
+    "make", [lambda **o: ModelCu.from_preset("hostun", **o), lambda **o: NorSand.from_preset("nerlerk_270_1", **o)]
+)
+@pytest.mark.parametrize(
+    ("option", "value", "needle"),
+    [
+        ("f_tol", 1e-3, r"'f_tol' = 0.001 out of range \(0, 1e-06\]"),
+        ("p_at", True, r"'p_at' = True out of range"),  # a bool is no pressure, though Python counts it an int
+        ("p_min_ratio", 0.0, r"'p_min_ratio' = 0.0 out of range \(0, 0.5\]"),
+        ("max_iter", 1, "max_iter must be >= 2 and max_split >= 1"),
+        ("max_split", 0, "max_iter must be >= 2 and max_split >= 1"),
+    ],
+)
+def test_models_refuse_the_same_solver_options_alike(make, option, value, needle):
+    with pytest.raises(ModelError, match=needle):
+        make(**{option: value})

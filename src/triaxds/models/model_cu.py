@@ -71,6 +71,7 @@ from .protocol import (
     batch_arrays,
     batch_result,
     check_batch_call,
+    check_options,
     check_range,
     excess_pore_pressure,
     record_slice,
@@ -121,16 +122,8 @@ class ModelCu:
         self.params = CuParameters.from_dict(params) if not isinstance(params, CuParameters) else params
         if hardening not in HARDENING:
             raise ModelError(f"Model-Cu: hardening {hardening!r} unknown (choose from {list(HARDENING)})")
-        for name, v, lo, hi in (
-            ("xi", xi, 0.0, 5.0),
-            ("p_at", p_at, 0.0, 1e6),
-            ("f_tol", f_tol, 0.0, 1e-6),
-            ("p_min_ratio", p_min_ratio, 0.0, 0.5),
-        ):
-            if not (isinstance(v, (int, float)) and lo < float(v) <= hi):
-                raise ModelError(f"Model-Cu: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
-        if int(max_iter) < 2 or int(max_split) < 1:
-            raise ModelError("Model-Cu: max_iter must be >= 2 and max_split >= 1")
+        ranges = {"xi": (xi, 0.0, 5.0), "p_at": (p_at, 0.0, 1e6), "f_tol": (f_tol, 0.0, 1e-6)}
+        check_options(self.source, {**ranges, "p_min_ratio": (p_min_ratio, 0.0, 0.5)}, max_iter, max_split)
         self.hardening = hardening
         self.xi = float(xi)
         self.p_at = float(p_at)

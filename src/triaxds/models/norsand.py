@@ -96,6 +96,7 @@ from .protocol import (
     batch_arrays,
     batch_result,
     check_batch_call,
+    check_options,
     check_range,
     record_slice,
     report_flagged,
@@ -287,13 +288,8 @@ class NorSand:
             raise ModelError(f"NorSand parameters must be a mapping or NorSandParameters, got {type(params).__name__}")
         if strain not in STRAINS:
             raise ModelError(f"NorSand: strain {strain!r} unknown (choose from {list(STRAINS)})")
-        for name, v, lo, hi in (
-            ("p_at", p_at, 0.0, 1e6),
-            ("f_tol", f_tol, 0.0, 1e-6),
-            ("p_min_ratio", p_min_ratio, 0.0, 0.5),
-        ):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and lo < float(v) <= hi):
-                raise ModelError(f"NorSand: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
+        ranges = {"p_at": (p_at, 0.0, 1e6), "f_tol": (f_tol, 0.0, 1e-6), "p_min_ratio": (p_min_ratio, 0.0, 0.5)}
+        check_options(SOURCE, ranges, max_iter, max_split)
         if isinstance(pore_fluid_modulus, bool) or not (
             isinstance(pore_fluid_modulus, (int, float)) and float(pore_fluid_modulus) > 0
         ):
@@ -301,8 +297,6 @@ class NorSand:
                 f"NorSand: 'pore_fluid_modulus' = {pore_fluid_modulus!r} must be a positive number "
                 "[kPa] (inf: constant volume)"
             )
-        if int(max_iter) < 2 or int(max_split) < 1:
-            raise ModelError("NorSand: max_iter must be >= 2 and max_split >= 1")
         self.ocr = _check_ocr(ocr)
         self.strain = strain
         self.cap_softening = bool(cap_softening)

@@ -403,6 +403,17 @@ def start_deviator(source: str, q0, p0) -> np.ndarray:
     return q0
 
 
+def check_options(source: str, ranges: Mapping[str, tuple[object, float, float]], max_iter, max_split) -> None:
+    """Refuse a model's construction options out of range: each of ``ranges`` (``name: (value, lo, hi)``) a
+    number (not a bool) in ``(lo, hi]``, and the solver's ``max_iter`` >= 2 and ``max_split`` >= 1; the
+    :class:`ModelError` names the model (``source``), the option and its value."""
+    for name, (v, lo, hi) in ranges.items():
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and lo < float(v) <= hi):
+            raise ModelError(f"{source}: '{name}' = {v!r} out of range ({lo:g}, {hi:g}]")
+    if int(max_iter) < 2 or int(max_split) < 1:
+        raise ModelError(f"{source}: max_iter must be >= 2 and max_split >= 1")
+
+
 def check_range(
     source: str,
     name: str,
@@ -508,6 +519,7 @@ __all__ = [
     "batch_result",
     "check_batch_call",
     "check_errors",
+    "check_options",
     "check_range",
     "check_result",
     "csl_from_fit",
