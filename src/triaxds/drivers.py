@@ -49,7 +49,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from . import schema
-from .exceptions import DEFAULT_ERRORS, ModelError, SchemaError, TriaxdsError
+from .exceptions import DEFAULT_ERRORS, Errors, ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __all__)
     LOADINGS,
     batch_arrays,
@@ -57,6 +57,7 @@ from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __a
     check_result,
     flag_message,
     flag_out_of_range,
+    report_flagged,
 )
 from .presets import canonical_material
 from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
@@ -362,6 +363,7 @@ def simulate(
         test, a K0-consolidated shearing, a compression test with no stress to load it to.
     """
     validate(like)
+    errors = check_errors(opts.get("errors", DEFAULT_ERRORS), "simulate")  # once, before any batch runs
     n_inc, rec = _increments(n_increments, record_every)
     default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
     prog = _programme(like, default)
@@ -376,7 +378,7 @@ def simulate(
         m = models[mj]
         rows_a = np.asarray(rows, dtype=np.int64)
         idx = keep[rows_a]
-        out = _run_batch(m, loading, prog, idx, n_inc, rec, opts)
+        out = _run_batch(m, loading, prog, idx, n_inc, rec, opts, errors)
         _place_outputs(arrays, out, rows_a, keep.size, single=len(groups) == 1)
         infos.append(
             {
@@ -487,7 +489,7 @@ def _batches(model, materials: np.ndarray, loadings: np.ndarray) -> tuple[list, 
     return models, model_of, groups
 
 
-def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: int, opts: dict) -> dict:
+def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: int, opts: dict, errors: Errors) -> dict:
     """One batch in one kernel call (compression to a stress, or shearing from the measured start);
     a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch."""
     ids, cu, e0 = prog["ids"], prog["Cu"], prog["e0"]
@@ -514,7 +516,7 @@ def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: in
         cu[idx],
         p0[idx],
         e0[idx],
-        errors=check_errors(opts.get("errors", DEFAULT_ERRORS), "simulate"),
+        errors=errors,
     )
     if ran_away:
         warnings.warn(
@@ -648,7 +650,7 @@ def compression_to_stress(
     """
     if loading not in LOADING_OF_TYPE.values():
         raise ModelError(f"compression_to_stress: loading {loading!r} is not isotropic or oedometric")
-    errors = check_errors(opts.pop("errors", DEFAULT_ERRORS))
+    errors = check_errors(opts.pop("errors", DEFAULT_ERRORS), "compression_to_stress")
     source = getattr(model, "source", type(model).__name__)
     cu, p0, e0_, smax = batch_arrays(source, Cu=Cu, confinement=confinement, e0=e0, stress_max=stress_max)
     bad = ~np.isfinite(smax) | (smax <= p0)
@@ -676,11 +678,7 @@ def compression_to_stress(
         control=f"strain controlled, the record cut where {what} reaches stress_max",
     )
     out["info"] = info
-    if (out["status"] != "ok").any():
-        msg = flag_message(source, loading, out["status"], runs["messages"], cu, p0, e0_)
-        if errors == "raise":
-            raise ModelError(msg)
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    report_flagged(source, loading, out["status"], runs["messages"], cu, p0, e0_, errors, stacklevel=3)
     return out
 
 
