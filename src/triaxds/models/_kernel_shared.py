@@ -60,9 +60,9 @@ FINITE_BOUND = 1e299
 # outcomes of the Newton iteration, mapped to a status by each model
 CONVERGED, NOT_FINITE, BRACKET_CLOSED, TOO_MANY_ITERATIONS = 0, 1, 2, 3
 
-#: namedtuple class of a model's constants -> its residual, its step
 #: no counts yet: (largest |f|, plastic steps, residual evaluations, split increments) of a specimen
 NO_COUNTS = (0.0, 0, 0, 0)
+#: namedtuple class of a model's constants -> its residual, its step
 _RESIDUALS: dict[type, Callable[..., Any]] = {}
 _STEPS: dict[type, Callable[..., Any]] = {}
 

@@ -25,7 +25,7 @@ from collections import namedtuple
 
 from numba import njit
 
-from ..equations import critical_void_ratio, elastic_modulus
+from ..equations import E_RICHART, critical_void_ratio, elastic_modulus
 from ..parallel import run_chunks
 from . import _kernel_shared as ks
 from ._kernel_shared import (
@@ -100,7 +100,7 @@ def _elastic_factor(e, p, n, p_at):
     """Eqs. 6-7 with unit constant, :func:`triaxds.equations.elastic_modulus` (``k0 = 1``); n = 0.5 (all of
     Table 3) through sqrt, which is several times cheaper than pow."""
     if n == 0.5:
-        return p_at * (E_MAX_MODEL_CU - e) ** 2 / (1.0 + e) * math.sqrt(p / p_at)
+        return p_at * (E_RICHART - e) ** 2 / (1.0 + e) * math.sqrt(p / p_at)
     return elastic_modulus(1.0, e, p, n, p_at)
 
 
@@ -124,7 +124,7 @@ def _residual(lmb, ctx):
     if hard == KP_PRINTED:  # Eq. 9 as printed: k_p = M_p p'/(G_p K)
         kmod = k0 * _elastic_factor(e1, p1, n, p_at)
         kp = mp * p1 / (gp * kmod)
-        dkp = kp * (dmp / mp + (1.0 - n) * pb / p1 + (1.0 / (1.0 + e1) + 2.0 / (E_MAX_MODEL_CU - e1)) * dedl)
+        dkp = kp * (dmp / mp + (1.0 - n) * pb / p1 + (1.0 / (1.0 + e1) + 2.0 / (E_RICHART - e1)) * dedl)
     else:  # k_p = G_p
         kp = gp
         dkp = 0.0
