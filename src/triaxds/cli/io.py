@@ -8,7 +8,6 @@ from .. import schema
 from ..exceptions import ReadError, TriaxdsError
 from ..io.ags4 import ags4_to_archive
 from ..io.archive import check_group_name, file_groups, info_lines, printable, to_archive, validate_archive
-from ..io.export import export_archive
 from ..io.gdslab import read_gdslab
 from ..io.tables import (
     DEFAULT_DRAINED_U_TOLERANCE,
@@ -167,6 +166,8 @@ def _cmd_gdslab(args) -> int:
 # export
 # --------------------------------------------------------------------------------------------
 def _cmd_export(args) -> int:
+    from ..io.export import export_archive  # dask and openpyxl: loaded for this verb only
+
     units = _pairs(args.units, "units")
     with warnings_printed(UserWarning):
         files = export_archive(

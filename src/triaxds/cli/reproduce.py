@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from .. import reproduce as workflow
 from ._args import add_verb, number
 
 
@@ -28,6 +27,8 @@ def register(subparsers) -> None:
 
 
 def _cmd_reproduce(args) -> int:
+    from .. import reproduce as workflow  # the figures and the report (matplotlib): loaded for this verb only
+
     out = workflow.reproduce(
         args.out, run_dem=args.run_dem, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress
     )
