@@ -131,11 +131,6 @@ def _group(path, tables, name, required=False) -> _Group | None:
     return {c: data[c].to_numpy() for c in data.columns}, units, types
 
 
-def _dictionary_units(group: str) -> dict:
-    """Units of the AGS4 standard dictionary (v4.1.1) for a group, by heading."""
-    return {h: u for h, (u, _) in dictionary(group).items()}
-
-
 def _n_rows(rows: _Rows) -> int:
     """Number of DATA rows of a group."""
     return len(next(iter(rows.values()))) if rows else 0
@@ -194,7 +189,7 @@ def _numeric(path, group: str, heading: str, raw, unit: str, kind: str) -> tuple
     return np.asarray(q.magnitude, dtype=float), str(k.written)
 
 
-def _first_outside(vals: np.ndarray, outside: np.ndarray) -> tuple[int, int]:
+def _first_outside(outside: np.ndarray) -> tuple[int, int]:
     """(first row where ``outside`` holds, number of such rows); (-1, 0) when none."""
     bad = np.flatnonzero(outside)
     return (int(bad[0]), int(bad.size)) if bad.size else (-1, 0)
@@ -205,13 +200,13 @@ def _check_possible(path, group, heading, name, vals, unit) -> None:
     with np.errstate(invalid="ignore"):
         if name in _ABOVE:
             hi, why = _ABOVE[name]
-            i, _ = _first_outside(vals, np.abs(vals) > hi)
+            i, _ = _first_outside(np.abs(vals) > hi)
             if i >= 0:
                 raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}", heading)
         if name not in _IMPOSSIBLE:
             return
         lo, strict, why = _IMPOSSIBLE[name]
-        i, n = _first_outside(vals, (vals <= lo) if strict else (vals < lo))
+        i, n = _first_outside((vals <= lo) if strict else (vals < lo))
     if i >= 0:
         more = f" (and {n - 1} more row(s))" if n > 1 else ""
         raise ReadError(path, f"group {group}, data row {i + 1}: {name} = {vals[i]:g} {unit}: {why}{more}", heading)
@@ -296,7 +291,7 @@ def _failure_fields(path, test_grp: str, rows: _Rows, units: dict, n: int) -> tu
         name, kind, _ = FIELDS[h]
         unit = _unit_of(units, h)
         if not unit and kind != "ratio":
-            unit = str(_dictionary_units(test_grp).get(h, "")).strip()
+            unit = str(dictionary(test_grp).get(h, ("", ""))[0]).strip()  # the standard dictionary (v4.1.1)
         vals, out_unit = _field_values(path, test_grp, h, raw, unit, kind)
         _check_possible(path, test_grp, h, name, vals, out_unit)
         keep |= np.isfinite(vals)
@@ -352,7 +347,7 @@ def _add_effective_stresses(path, ds: xr.Dataset, test_grp: str) -> None:
     cell pressure is an error naming the specimen."""
     s3 = (ds["cell_pressure"] - ds["pore_pressure"]).values
     with np.errstate(invalid="ignore"):
-        i, _ = _first_outside(s3, s3 < 0)
+        i, _ = _first_outside(s3 < 0)
     if i >= 0:
         raise ReadError(
             path,
