@@ -1090,7 +1090,7 @@ def _stage_model_ig(st: Stages, out: Outcome) -> str:
     cu_model = ModelCu.from_preset(material)
     prog = _fig21_programme(cu_model)
     sim_cu = simulate(cu_model, like=prog, n_increments=2000)
-    sim_ig = simulate(ModelIg.from_preset("glass_beads_ig"), like=prog, n_increments=2000)
+    sim_ig = simulate(ModelIg.from_preset(f"{material}_ig"), like=prog, n_increments=2000)  # its Model-Ig preset
     st.groups.add("simulations/model_cu_fig21", sim_cu)
     st.groups.add("simulations/model_ig_fig21", sim_ig)
     with warnings.catch_warnings():
@@ -1225,7 +1225,8 @@ def _stage_figures(st: Stages, out: Outcome) -> str:
     _lab_figures(st, save)
     if st.model_ig is not None:
         ig = st.model_ig
-        save(plot_comparison([ig.model_cu, ig.model_ig], material="glass_beads"), "fig21_model_ig_vs_cu.png")
+        fig = plot_comparison([ig.model_cu, ig.model_ig], material=_TARGETS["fig21"]["material"])
+        save(fig, "fig21_model_ig_vs_cu.png")
     _grainlearning_figure(st, save)
     _dem_prediction_figure(st, save, out)
     out.files.extend(written)

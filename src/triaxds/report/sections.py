@@ -1017,8 +1017,6 @@ def _ranking_blocks(cmp: xr.Dataset) -> list[dict]:
             return []
         r.insert(0, "material", mat or ("all" if len(mats) > 1 else mats[0]))
         frames.append(r)
-    if not frames:
-        return []
     df = pd.concat(frames, ignore_index=True)
     df = df[[c for c in df.columns if not df[c].isna().all()]]
     return [
