@@ -12,6 +12,7 @@ from triaxds import equations as eq
 from triaxds.exceptions import ModelError
 from triaxds.models import CuParameters, ModelCu
 from triaxds.models import _kernels_cu as K
+from triaxds.models.protocol import DEFAULT_RTOL
 from triaxds.presets import PRESETS
 
 
@@ -220,7 +221,7 @@ def _p_isotropic_exact(e, e0, p0, model):
 
 
 def test_isotropic_compression_matches_closed_form_hypoelasticity():
-    m = ModelCu.from_preset("hostun")
+    m = ModelCu.from_preset("hostun", rtol=None)  # fixed increments: first order
     errs = []
     for n_inc in (500, 1000):
         r = m.integrate_batch("isotropic", Cu=2.5, confinement=50, e0=0.85, eps_max=0.01, n_increments=n_inc)
@@ -247,7 +248,8 @@ def test_drained_stress_path_slope_three_and_undrained_constant_volume(dem):
     np.testing.assert_allclose(c["p"], 300, rtol=1e-10)
 
 
-def test_unloading_is_elastic(dem):
+def test_unloading_is_elastic():
+    dem = ModelCu.from_preset("dem", rtol=None)  # fixed increments: the moduli of each increment's start
     path = np.concatenate([np.linspace(0, 1, 401), np.linspace(1, 0.99, 41)[1:], np.linspace(0.99, 1.2, 121)[1:]])
     r = dem.integrate_batch("drained", Cu=1.6, confinement=500, e0=0.7, eps_max=0.05, path=path)
     x, q, p, e = r["eps_dp"][0], r["q"][0], r["p"][0], r["e"][0]
@@ -266,20 +268,23 @@ def test_unloading_is_elastic(dem):
 
 
 # --------------------------------------------------------------------------- numerics
-def test_consistency_on_every_plastic_step():
+@pytest.mark.parametrize("rtol,f_max", [(None, 1e-8), (DEFAULT_RTOL, 1e-6)])
+def test_consistency_on_every_plastic_step(rtol, f_max):
+    # fixed increments end on the yield surface; error-controlled steps record the extrapolation of two states
+    # on it, off it by about the local error squared (the next step's return mapping pulls it back)
     for name, hard, loading in (
         ("dem", "kp_equals_Gp", "drained"),
         ("hostun", "printed", "drained"),
         ("hostun", "kp_equals_Gp", "undrained"),
         ("glass_beads", "kp_equals_Gp", "constant_p"),
     ):
-        m = ModelCu.from_preset(name, hardening=hard)
+        m = ModelCu.from_preset(name, hardening=hard, rtol=rtol)
         cu = np.array([1.0, 2.5, 6.0])
         r = m.integrate_batch(loading, Cu=cu, confinement=200, e0=0.65, eps_max=0.3, n_increments=1000)
         assert r["info"]["max_abs_f"] < 1e-8 and r["info"]["n_plastic_steps"].sum() > 2900
         for i in range(3):
             plastic = np.flatnonzero(np.diff(r["eps_dp"][i]) > 0) + 1
-            assert np.abs(yield_function(m, r, i, cu[i])[plastic]).max() < 1e-8, (name, i)
+            assert np.abs(yield_function(m, r, i, cu[i])[plastic]).max() < f_max, (name, i)
 
 
 def test_halving_the_increment_changes_q_and_e_little():
@@ -288,7 +293,7 @@ def test_halving_the_increment_changes_q_and_e_little():
         ("hostun", "undrained", 0.64),
         ("glass_beads", "drained", 0.6),
     ):
-        m = ModelCu.from_preset(name)
+        m = ModelCu.from_preset(name, rtol=None)  # fixed increments (error control: tests/test_accuracy.py)
         cu = np.array([1.0, 2.5, 10.0])
         # stated accuracy of the default (2,000 increments over 30 % axial strain)
         a = m.integrate_batch(loading, Cu=cu, confinement=400, e0=e0, eps_max=0.3, n_increments=2000)
@@ -309,7 +314,9 @@ def test_batch_kernel_agrees_with_scalar_reference():
         ("glass_beads", "kp_equals_Gp", "constant_p"),
         ("hostun", "kp_equals_Gp", "isotropic"),
     ):
-        m = ModelCu.from_preset(name, hardening=hard)
+        # fixed increments: the same steps in both (error control decides on |error| ~ rtol, so a rounding
+        # difference between the two may choose other steps; its driver's twin: tests/test_steps_kernels.py)
+        m = ModelCu.from_preset(name, hardening=hard, rtol=None)
         kw = dict(
             Cu=[1.0, 4.0],
             confinement=[150, 400],
@@ -369,13 +376,16 @@ def test_failures_raise_model_error(dem):
         20,
         4,
         np.array([0.1]),
-        1,
+        np.ones(3, dtype=bool),
+        (0.0, np.array([10.0]), 1e-10, 1000, 1),
         *out,
         st,
         z.copy(),
         st.copy(),
         st.copy(),
         st.copy(),
+        st.copy(),
+        z.copy(),
     )
     assert st[0] != K.OK
 

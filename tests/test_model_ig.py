@@ -154,7 +154,8 @@ def test_state_terms_differ_only_through_psi(model):
 
 
 @pytest.mark.parametrize("loading", ["drained", "undrained", "constant_p"])
-def test_step_halving(model, loading):
+def test_step_halving(loading):
+    model = ModelIg.from_preset("glass_beads_ig", rtol=None)  # fixed increments: second order
     kw = dict(Cu=[1.1, 5.0, 20.0], confinement=[400.0, 100.0, 400.0], e0=[0.60, 0.45, 0.30], eps_max=0.3)
     coarse = model.integrate_batch(loading, n_increments=500, **kw)
     fine = model.integrate_batch(loading, n_increments=1000, **kw)
@@ -169,7 +170,8 @@ def test_step_halving(model, loading):
 
 
 @pytest.mark.parametrize("loading", ["drained", "undrained", "isotropic"])
-def test_batch_kernel_matches_reference(model, loading):
+def test_batch_kernel_matches_reference(loading):
+    model = ModelIg.from_preset("glass_beads_ig", rtol=None)  # the reference integrates fixed increments
     kw = dict(Cu=[1.1, 20.0], confinement=[400.0, 100.0], e0=[0.60, 0.32], eps_max=0.1, n_increments=300)
     fast = model.integrate_batch(loading, **kw)
     ref = model.integrate_batch(loading, reference=True, **kw)

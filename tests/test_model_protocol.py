@@ -247,7 +247,12 @@ def test_liquefaction_is_flagged_the_same_way_by_both_models(make, cu, dense, lo
 
 def test_reference_is_an_option_of_integrate_batch_for_both_models():
     kw = dict(Cu=[1.1, 4.0], confinement=[150.0, 400.0], e0=[0.62, 0.6], eps_max=0.1, n_increments=100)
-    for model in (ModelCu.from_preset("glass_beads"), ModelIg.from_preset("glass_beads_ig")):
+    # Model-Ig's reference integrates fixed increments only; Model-Cu's follows the error control too
+    for model in (
+        ModelCu.from_preset("glass_beads"),
+        ModelCu.from_preset("glass_beads", rtol=None),
+        ModelIg.from_preset("glass_beads_ig", rtol=None),
+    ):
         fast = model.integrate_batch("drained", **kw)
         ref = model.integrate_batch("drained", reference=True, **kw)
         np.testing.assert_allclose(fast["q"], ref["q"], rtol=1e-6)

@@ -27,7 +27,7 @@ from triaxds.drivers import simulate, test_programme
 from triaxds.exceptions import ModelError
 from triaxds.models import ModelCu, ModelIg, NorSand, NorSandParameters, TriaxialModel
 from triaxds.models import norsand_eqs as eq
-from triaxds.models.protocol import INFO_KEYS, check_result
+from triaxds.models.protocol import DEFAULT_RTOL, INFO_KEYS, check_result
 from triaxds.models.registry import get_model, presets_for
 from triaxds.presets import PRESETS
 
@@ -149,7 +149,7 @@ def test_bad_input_gets_a_clear_error():
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("strain", ["natural", "engineering"])
 def test_kernel_agrees_with_the_plain_reference(strain):
-    m = nerlerk(strain=strain)
+    m = nerlerk(strain=strain, rtol=None)  # fixed increments: the same steps in both
     e0 = [e0_for(m, psi, p) for psi, p in ((-0.12, 100.0), (0.0, 300.0), (0.07, 500.0))]
     kw = dict(Cu=1.0, confinement=[100.0, 300.0, 500.0], e0=e0, eps_max=0.2, n_increments=150)
     for loading in ("drained", "undrained", "constant_p"):
@@ -160,10 +160,14 @@ def test_kernel_agrees_with_the_plain_reference(strain):
         np.testing.assert_array_equal(fast["info"]["n_plastic_steps"], ref["info"]["n_plastic_steps"])
 
 
+@pytest.mark.parametrize("rtol,f_max", [(None, 1e-9), (DEFAULT_RTOL, 1e-6)])
 @pytest.mark.parametrize("loading", ["drained", "undrained", "constant_p"])
-def test_consistency_condition_holds_at_every_plastic_step(loading):
-    """Eq. 5 recomputed from the recorded states (e, p', q, p_i) with the documented equations."""
-    m = nerlerk()
+def test_consistency_condition_holds_at_every_plastic_step(loading, rtol, f_max):
+    """Eq. 5 recomputed from the recorded states (e, p', q, p_i) with the documented equations.  Fixed
+    increments end on the yield surface (|f| <= f_tol); an error-controlled step records the extrapolation of
+    two states on it, which lies off it by about the local error squared and is pulled back by the next
+    step's return mapping (the drift does not accumulate)."""
+    m = nerlerk(rtol=rtol)
     p0 = np.array([100.0, 200.0, 400.0, 400.0])
     psi0 = np.array([-0.15, -0.05, 0.03, 0.08])
     e0 = e0_for(m, psi0, p0)
@@ -178,14 +182,14 @@ def test_consistency_condition_holds_at_every_plastic_step(loading):
     f = eq.yield_function(out["p"], out["q"], out["p_i"], eq.image_stress_ratio(psii, 1.27, 0.4, chi_i))
     plastic = np.diff(out["eps_qp"], axis=1) > 0
     ok = np.isfinite(f[:, 1:]) & plastic
-    assert ok.sum() > 1000 and np.max(np.abs(f[:, 1:][ok])) < 1e-9
+    assert ok.sum() > 1000 and np.max(np.abs(f[:, 1:][ok])) < f_max
     # inside the yield surface (elastic start of the over-consolidated specimens) f < 0
     elastic = ~plastic & np.isfinite(f[:, 1:])
     assert elastic.any() and np.all(f[:, 1:][elastic] <= 1e-10)
 
 
 def test_convergence_under_step_refinement():
-    m = nerlerk()
+    m = nerlerk(rtol=None)  # fixed increments (the error-controlled default: tests/test_accuracy.py)
     p0 = np.array([100.0, 400.0, 400.0])
     kw = dict(Cu=1.0, confinement=p0, e0=e0_for(m, np.array([-0.15, -0.02, 0.05]), p0), eps_max=0.3)
     at = np.linspace(0.01, 0.3, 30)
@@ -245,10 +249,12 @@ def test_image_condition_and_peak_strength_in_drained_tests(psi0):
     chi_i = m.initial_state(1.0, p0, e0)["chi_i"][0]
     psi = e - m.critical_void_ratio(p)
     psii = e - m.critical_void_ratio(pi)
-    # (i) image condition where D^p changes sign (contraction -> dilation)
+    # (i) image condition where D^p changes sign (contraction -> dilation), located between the samples by
+    # linear interpolation: the error-controlled integration meets it to ~1e-5 (fixed increments: 2.4e-3)
     k = int(np.flatnonzero((dp[:-1] > 0) & (dp[1:] <= 0))[0])
-    mi = 1.27 * (1 - chi_i * 0.4 * abs(psii[k]) / 1.27)
-    assert eta[k] == pytest.approx(mi, rel=2e-3) and mi < 1.27
+    w = dp[k] / (dp[k] - dp[k + 1])
+    mi = 1.27 * (1 - chi_i * 0.4 * abs(psii[k] + w * (psii[k + 1] - psii[k])) / 1.27)
+    assert eta[k] + w * (eta[k + 1] - eta[k]) == pytest.approx(mi, rel=1e-4) and mi < 1.27
     # (ii) maximum dilatancy
     j = int(np.argmin(dp))
     assert dp[j] / psi[j] == pytest.approx(4.2, rel=0.05)

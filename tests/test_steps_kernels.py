@@ -156,15 +156,17 @@ S.bind_step(Fussy, _fussy_step)
 
 def test_split_increment_splits_until_the_step_succeeds():
     state = (100.0, 0.0, 0.7)
-    code, s, ev, rate, (f_max, n_pl, n_eval, n_split) = S.split_increment(
+    code, s, ev, rate, (f_max, n_pl, n_eval, n_split, n_steps, err) = S.split_increment(
         0.4, state, Fussy(0.1), 0.0, S.NO_COUNTS, 64, 1.0, S.E_MAX_NORSAND
     )
-    assert code == S.OK and n_split == 2  # 1 and 2 sub-increments fail, 4 succeed
+    assert code == S.OK and n_split == 2 and n_steps == 4 and err == 0.0  # 1 and 2 sub-increments fail, 4 succeed
     assert s == pytest.approx((100.4, 0.0, 0.3)) and ev == pytest.approx(-0.4)
     assert n_eval == 3 + 3 + 4 * 2 and n_pl == 4 and f_max == pytest.approx(0.1) and rate == pytest.approx(10.0)
     # the counters go on from the specimen's counts so far
-    _, _, _, _, counts = S.split_increment(0.4, state, Fussy(0.1), 0.0, (0.5, 1, 2, 3), 64, 1.0, S.E_MAX_NORSAND)
-    assert counts == (0.5, 5, 16, 5)
+    _, _, _, _, counts = S.split_increment(
+        0.4, state, Fussy(0.1), 0.0, (0.5, 1, 2, 3, 7, 0.25), 64, 1.0, S.E_MAX_NORSAND
+    )
+    assert counts == (0.5, 5, 16, 5, 11, 0.25)
     code, s, *_ = S.split_increment(0.4, state, Fussy(0.1), 0.0, S.NO_COUNTS, 2, 1.0, S.E_MAX_NORSAND)
     assert code == S.NO_CONVERGENCE and s == state  # the largest split reached
     code, *_ = S.split_increment(0.8, state, Fussy(1.0), 0.0, S.NO_COUNTS, 64, 1.0, S.E_MAX_NORSAND)
@@ -181,6 +183,80 @@ def test_split_reference_increment_is_the_plain_twin():
     )
     assert (code, n_split, n_pl, n_eval) == (S.OK, 2, 4, 14)
     assert s == pytest.approx((100.4, 0.0, 0.3)) and ev == pytest.approx(-0.4) and f_max == pytest.approx(0.1)
+
+
+Growth = namedtuple("Growth", "k h_max")
+
+
+def _growth_step(h, state, ctx, guess):
+    """Forward Euler for dp/d eps = k p, dq/d eps = k q (exact: p0 exp(k eps)), first order; fails above
+    ``ctx.h_max``.  Plastic (multiplier h), |f| = 0, one evaluation."""
+    p, q, e, x, y = state
+    if abs(h) > ctx.h_max:
+        return S.NO_CONVERGENCE, state, 0.0, 0.0, 1, -1.0
+    g = 1.0 + ctx.k * h
+    return S.OK, (p * g, q * g, e, x + h, y), 0.0, 0.0, 1, abs(h)
+
+
+S.bind_step(Growth, _growth_step)
+START = (100.0, 50.0, 0.7, 0.0, 0.0)
+
+
+def _growth_settings(rtol):
+    return (rtol, 10.0, 1e-12, 100_000, 1)
+
+
+def test_adaptive_interval_reaches_the_exact_answer_and_converges_with_rtol():
+    # exact p = 100 exp(5 * 0.3) = 448.17; fixed Euler steps of 1e-3 are 0.26 % off (first order)
+    exact = 100.0 * math.exp(1.5)
+    errors, steps = [], []
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
+        code, s, ev, hm, rate, counts = S.adaptive_interval(
+            0.3, START, Growth(5.0, 1.0), 0.3, 0.0, S.NO_COUNTS, _growth_settings(rtol), 1.0, 5.0
+        )
+        assert code == S.OK and s[3] == pytest.approx(0.3, abs=1e-12)  # the whole interval, no more
+        assert s[1] / s[0] == pytest.approx(0.5, rel=1e-12)
+        errors.append(abs(s[0] / exact - 1))
+        steps.append(counts[4])
+        assert counts[5] > 0 and counts[1] == counts[4]  # an error estimate per accepted (plastic) step
+    # the extrapolated scheme is second order: a tenfold smaller rtol (local error ~ h^2) cuts the global
+    # error about tenfold, with ~10^(1/2) times more steps
+    assert errors[-1] < 1e-5 and all(a > 5 * b for a, b in zip(errors, errors[1:]))
+    assert all(2.0 < b / a < 4.5 for a, b in zip(steps, steps[1:])), steps
+
+
+def test_adaptive_interval_shrinks_on_failure_and_ends_at_the_smallest_step():
+    settings = _growth_settings(1e-4)
+    code, s, _, hm, _, counts = S.adaptive_interval(
+        0.3, START, Growth(5.0, 1e-3), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
+    )
+    # failed tries are rejected steps; no growth right after one, so they stay fewer than the accepted ones
+    assert code == S.OK and 0 < counts[3] < counts[4]
+    assert s[0] == pytest.approx(100.0 * math.exp(1.5), rel=1e-3)
+    code, s, *_ = S.adaptive_interval(0.3, START, Growth(5.0, 1e-13), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0)
+    assert code == S.NO_CONVERGENCE and s == START  # nothing succeeds above h_min = 1e-12
+    # the step carried on: a later interval starts from the last accepted step's successor
+    code, _, _, hm2, _, counts2 = S.adaptive_interval(
+        0.01, START, Growth(5.0, 1.0), 1e-4, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
+    )
+    assert code == S.OK and counts2[4] < 0.01 / 1e-4
+
+
+def test_adaptive_reference_interval_is_the_plain_twin():
+    def step(s, h):
+        code, s1, dv, fa, its, lm = _growth_step(h, s, Growth(5.0, 1e-3), 0.0)
+        return code, s1, dv, fa, its, lm > 0
+
+    settings = _growth_settings(1e-5)
+    code, s, ev, hm, rate, counts = S.adaptive_interval(
+        -0.2, START, Growth(5.0, 1e-3), 0.05, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
+    )  # unloading: a negative interval
+    code2, s2, ev2, hm2, (n_pl, f_max, n_eval, n_rej, n_acc, err) = S.adaptive_reference_interval(
+        step, START, -0.2, 0.05, settings, 1.0, 5.0
+    )
+    assert code == code2 == S.OK and s2 == pytest.approx(s, rel=1e-14) and hm2 == pytest.approx(hm, rel=1e-14)
+    assert (n_pl, n_eval, n_rej, n_acc) == (counts[1], counts[2], counts[3], counts[4])
+    assert err == pytest.approx(counts[5], rel=1e-12) and s[0] == pytest.approx(100.0 * math.exp(-1.0), rel=1e-4)
 
 
 def test_record_sample_and_fill_unreached():

@@ -4,7 +4,22 @@ Both kernels integrate a triaxial element test strain increment by strain increm
 plastic multiplier: the moduli and the flow direction are taken at the start of the increment, so the loading
 constraint makes every end-of-increment quantity linear in the multiplier (:func:`linear_increment`), and the
 consistency condition f = 0 at the end of the increment is solved by a bracketed Newton iteration
-(:func:`solve_multiplier`).  A failed return mapping is retried on split increments (:func:`split_increment`).
+(:func:`solve_multiplier`).  Two drivers march a specimen from one recorded strain to the next with that step:
+
+* fixed steps (:func:`split_increment`): one step per increment of the strain path, a failed return mapping
+  retried on split increments (first order in the increment);
+* error-controlled steps (:func:`adaptive_interval`, the default): step doubling with local extrapolation.
+  Each step h is taken once whole and once as two halves; their difference estimates the local error of
+  the halves (the step is first order, so the error is about C h^2 and the difference about half of it), the
+  step is accepted when that estimate is below the relative tolerance ``rtol``, and the accepted state is
+  the Richardson extrapolation 2 y(h/2, h/2) - y(h), second order (for a second-order step, Model-Ig's
+  Heun step: (4 y(h/2, h/2) - y(h))/3, third order).  The next step is
+  h * min(GROW_MAX, max(SHRINK_MIN, SAFETY (rtol/err)^(1/(order + 1)))) (Hairer, Norsett and Wanner 1993, Solving
+  Ordinary Differential Equations I, 2nd ed., Springer, Sect. II.4; Press et al. 2007, Numerical Recipes,
+  3rd ed., Sect. 17.2).  The estimate is the error control of Sloan's modified Euler (Sloan 1987,
+  Int. J. Numer. Methods Eng. 24, 893-911, doi:10.1002/nme.1620240505) with the model's own (first-order)
+  return mapping as the lower-order step, so every model that binds a step gets it without a second,
+  higher-order form of its equations.
 What differs between the models -- the yield function and its derivative, the hardening, the status a
 failure gets -- is the model's compiled ``residual`` and ``step``, bound to the namedtuple class of their
 constants (``ctx``) by :func:`bind_residual` and :func:`bind_step`.  The shared code calls
@@ -60,8 +75,13 @@ FINITE_BOUND = 1e299
 # outcomes of the Newton iteration, mapped to a status by each model
 CONVERGED, NOT_FINITE, BRACKET_CLOSED, TOO_MANY_ITERATIONS = 0, 1, 2, 3
 
-#: no counts yet: (largest |f|, plastic steps, residual evaluations, split increments) of a specimen
-NO_COUNTS = (0.0, 0, 0, 0)
+#: no counts yet: (largest |f|, plastic steps, residual evaluations, split increments or rejected steps,
+#: accepted steps, accumulated local error estimate) of a specimen
+NO_COUNTS = (0.0, 0, 0, 0, 0, 0.0)
+
+# step-size control of :func:`adaptive_interval`: the safety factor, the largest shrink and growth of a step
+# from one to the next, and the shrink after a failed return mapping
+SAFETY, SHRINK_MIN, GROW_MAX, SHRINK_FAILED = 0.9, 0.2, 4.0, 0.25
 #: namedtuple class of a model's constants -> its residual, its step
 _RESIDUALS: dict[type, Callable[..., Any]] = {}
 _STEPS: dict[type, Callable[..., Any]] = {}
@@ -298,7 +318,7 @@ def split_increment(deps, state, ctx, rate, counts, max_split, p_min, e_max):
     state, d eps_v : the end state (the failing one if not OK) and the volumetric strain of the increment
     rate, counts : updated
     """
-    f_max, n_plastic, n_eval, n_split = counts
+    f_max, n_plastic, n_eval, n_split, n_steps, err_sum = counts
     nsub = 1
     while True:
         h = deps / nsub
@@ -320,9 +340,147 @@ def split_increment(deps, state, ctx, rate, counts, max_split, p_min, e_max):
                 rate = 0.0
             ev += dv
         if code == OK or ends_the_specimen(code, nsub, max_split, s[0], p_min):
-            return code, s, ev, rate, (f_max, n_plastic, n_eval, n_split)
+            return code, s, ev, rate, (f_max, n_plastic, n_eval, n_split, n_steps + nsub, err_sum)
         nsub *= 2
         n_split += 1
+
+
+@register_jitable(inline="always", error_model="numpy")
+def extrapolated_state(whole, halves, w):
+    """Richardson extrapolation y(h/2, h/2) + w (y(h/2, h/2) - y(h)) of a step's end state (tuples of 5
+    floats), w = 1/(2^order - 1) for a step of that order (1: 2 y(h/2, h/2) - y(h))."""
+    return (
+        halves[0] + w * (halves[0] - whole[0]),
+        halves[1] + w * (halves[1] - whole[1]),
+        halves[2] + w * (halves[2] - whole[2]),
+        halves[3] + w * (halves[3] - whole[3]),
+        halves[4] + w * (halves[4] - whole[4]),
+    )
+
+
+@register_jitable(inline="always", error_model="numpy")
+def local_error(whole, halves, s_floor):
+    """Relative local error estimate of a doubled step: the largest of |dp'| and |dq| over the stress scale
+    max(p', |q|, ``s_floor``) [kPa] and |de| over 1 + e (a volumetric strain), between the end states of the
+    whole step and of the two halves (items 0, 1, 2: p', q, e)."""
+    s = max(abs(halves[0]), abs(halves[1]), s_floor)
+    err = max(abs(halves[0] - whole[0]), abs(halves[1] - whole[1])) / s
+    return max(err, abs(halves[2] - whole[2]) / (1.0 + halves[2]))
+
+
+@register_jitable(inline="always", error_model="numpy")
+def doubled_step(h, state, ctx, rate, s_floor, order, p_min, e_max):
+    """One step ``h`` taken whole and as two halves (:func:`step_of`), with the extrapolated end state.
+
+    Parameters
+    ----------
+    h : the strain step [1];  state : the state at its start;  ctx : the model's step constants
+    rate : d(multiplier)/d(strain) of the last plastic step (0: none), the Newton start guess
+    s_floor : the stress floor of :func:`local_error` [kPa];  order : the order of the model's step
+    p_min [kPa], e_max [1] : as :func:`substep_status`
+
+    Returns
+    -------
+    code : OK, or the status of the first failing part
+    state, d eps_v : the extrapolated end state and volumetric strain of the step (those of the halves, with
+        ``err`` = :data:`NO_BOUND`, when the extrapolated state is not admissible)
+    f_max : largest ``|f|`` of its plastic parts;  evaluations : residual evaluations of the three parts
+    rate : of the second half (0 when elastic);  plastic : whether the second half was plastic
+    err : the local error estimate (:func:`local_error`)
+    """
+    code, sw, dvw, fw, itw, _lw = step_of(h, state, ctx, rate * h)
+    code = substep_status(code, sw[0], sw[2], p_min, e_max)
+    if code != OK:
+        return code, sw, 0.0, 0.0, itw, rate, False, 0.0
+    half = 0.5 * h
+    code, sa, dva, fa, ita, la = step_of(half, state, ctx, rate * half)
+    code = substep_status(code, sa[0], sa[2], p_min, e_max)
+    if code != OK:
+        return code, sa, 0.0, 0.0, itw + ita, rate, False, 0.0
+    guess = la if la > 0.0 else rate * half
+    code, sb, dvb, fb, itb, lb = step_of(half, sa, ctx, guess)
+    its = itw + ita + itb
+    code = substep_status(code, sb[0], sb[2], p_min, e_max)
+    if code != OK:
+        return code, sb, 0.0, 0.0, its, rate, False, 0.0
+    w = 1.0 / (2.0**order - 1.0)
+    end = extrapolated_state(sw, sb, w)
+    dv = dva + dvb + w * (dva + dvb - dvw)
+    err = local_error(sw, sb, s_floor)
+    if substep_status(OK, end[0], end[2], p_min, e_max) != OK:
+        # the halves are admissible but their extrapolation is not: the step is far too large (rejected
+        # unless it is the smallest, where the halves' own end state is taken)
+        end, dv, err = sb, dva + dvb, NO_BOUND
+    new_rate = lb / half if lb > 0.0 else 0.0
+    return OK, end, dv, max(fw, max(fa, fb)), its, new_rate, lb > 0.0, err
+
+
+@register_jitable(inline="always", error_model="numpy")
+def next_step_size(hm, err, rtol, order):
+    """The next step size from an accepted or rejected one ``hm`` with local error estimate ``err``: the
+    local error of a step of that ``order`` grows as h^(order + 1), so h (rtol/err)^(1/(order + 1)), with
+    the safety factor and bounds."""
+    if err <= 0.0:
+        return hm * GROW_MAX
+    return hm * min(GROW_MAX, max(SHRINK_MIN, SAFETY * (rtol / err) ** (1.0 / (order + 1.0))))
+
+
+@register_jitable(inline="always", error_model="numpy")
+def adaptive_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max):
+    """One interval ``deps`` of the strain path of one specimen, in error-controlled steps (step doubling).
+
+    Parameters
+    ----------
+    deps : the strain interval [1] (negative: unloading)
+    state : the state at its start, a tuple of 5 floats whose items 0, 1, 2 are p', q [kPa] and e [1]
+    ctx : the constants of the model's step (:func:`step_of`)
+    hm : the size of the first step to try [1] (the last accepted step's successor, carried on)
+    rate : d(multiplier)/d(strain) of the last plastic step (0: none), the Newton start guess
+    counts : the specimen's counters (:data:`NO_COUNTS`)
+    settings : (rtol, s_floor [kPa], h_min [1], max_steps, order): the relative tolerance of the local
+        error, the stress floor of its scale, the smallest step (a step this small is accepted whatever its
+        error, and a failure at it ends the specimen), the largest number of tried steps of the specimen and
+        the order of the model's step (1: Model-Cu and NorSand, 2: Model-Ig's Heun step)
+    p_min : p' ending the specimen [kPa];  e_max : upper bound of the void ratio [1]
+
+    Returns
+    -------
+    code : OK or the status that ends the specimen (NO_CONVERGENCE past ``max_steps``)
+    state, d eps_v : the end state (the failing one if not OK) and the volumetric strain of the interval
+    hm, rate, counts : updated
+    """
+    rtol, s_floor, h_min, max_steps, order = settings
+    f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum = counts
+    sgn = 1.0 if deps >= 0.0 else -1.0
+    remaining = abs(deps)
+    ev = 0.0
+    grow_max = GROW_MAX
+    while remaining > 0.0:
+        if n_steps + n_rejected >= max_steps:
+            return NO_CONVERGENCE, state, ev, hm, rate, (f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum)
+        last = hm >= remaining * (1.0 - 1e-12)
+        h = remaining if last else hm
+        code, s, dv, fa, its, new_rate, plastic, err = doubled_step(
+            sgn * h, state, ctx, rate, s_floor, order, p_min, e_max
+        )
+        n_eval += its
+        if code == OK and (err <= rtol or h <= h_min):
+            state, ev, rate = s, ev + dv, new_rate
+            remaining = 0.0 if last else remaining - h
+            n_steps += 1
+            err_sum += err
+            n_plastic += 1 if plastic else 0
+            f_max = max(f_max, fa)
+            grown = min(next_step_size(h, err, rtol, order), grow_max * h)
+            hm = max(hm, grown) if last else grown  # a step cut to the interval's end says nothing of h
+            grow_max = GROW_MAX
+            continue
+        n_rejected += 1
+        grow_max = 1.0  # no growth right after a rejection (Hairer et al. 1993, II.4)
+        if code != OK and (h <= h_min or ends_the_specimen(code, 1, 2, s[0], p_min)):
+            return code, s, ev, hm, rate, (f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum)
+        hm = max(h_min, h * SHRINK_FAILED if code != OK else next_step_size(h, err, rtol, order))
+    return OK, state, ev, hm, rate, (f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum)
 
 
 @register_jitable(inline="always", error_model="numpy")
@@ -340,6 +498,15 @@ def fill_unreached(outs, i, rec):
         o = outs[j]
         for c in range(rec, o.shape[1]):
             o[i, c] = np.nan
+
+
+def new_counters(n: int) -> tuple[np.ndarray, ...]:
+    """The per-specimen outputs of a kernel besides its samples, zeroed for ``n`` specimens: status, largest
+    ``|f|``, plastic steps, residual evaluations, split increments (fixed steps) or rejected steps
+    (error-controlled), accepted steps, accumulated local error estimate (the order of :data:`NO_COUNTS`
+    after the status)."""
+    ints = [np.zeros(n, dtype=np.int64) for _ in range(5)]
+    return ints[0], np.zeros(n), ints[1], ints[2], ints[3], ints[4], np.zeros(n)
 
 
 def status_words(status, texts: dict[int, str], p_min_ratio: float) -> tuple[np.ndarray, list[str]]:
@@ -399,3 +566,68 @@ def split_reference_increment(step, state, deps: float, max_split: int, p_min: f
             return code, s, ev, 0, 0.0, n_eval, n_split
         nsub *= 2
         n_split += 1
+
+
+def adaptive_reference_interval(step, state, deps: float, hm: float, settings, p_min: float, e_max: float):
+    """Plain-Python twin of :func:`adaptive_interval` for the models' scalar reference implementations.
+
+    Parameters
+    ----------
+    step : ``step(state, h) -> (code, state, d eps_v, |f|, evaluations, plastic)`` for one step
+    state : the state at the start (items 0, 1, 2: p', q [kPa], e [1]);  deps : the strain interval [1]
+    hm : the first step to try [1];  settings, p_min [kPa], e_max [1] : as :func:`adaptive_interval`
+
+    Returns
+    -------
+    code, state, d eps_v : as :func:`adaptive_interval`
+    hm : the next step to try;  (plastic steps, largest ``|f|``, evaluations, rejected steps, accepted steps,
+    accumulated local error estimate) of the interval
+    """
+    rtol, s_floor, h_min, max_steps, order = settings
+    sgn = 1.0 if deps >= 0.0 else -1.0
+    remaining, ev = abs(deps), 0.0
+    n_pl, f_max, n_eval, n_rej, n_acc, err_sum = 0, 0.0, 0, 0, 0, 0.0
+    grow_max = GROW_MAX
+    while remaining > 0.0:
+        if n_acc + n_rej >= max_steps:
+            return NO_CONVERGENCE, state, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
+        last = hm >= remaining * (1.0 - 1e-12)
+        h = remaining if last else hm
+        code, s, dv, fa, its, plastic, err = _reference_doubled_step(step, state, sgn * h, s_floor, order, p_min, e_max)
+        n_eval += its
+        if code == OK and (err <= rtol or h <= h_min):
+            state, ev = s, ev + dv
+            remaining = 0.0 if last else remaining - h
+            n_acc, err_sum, n_pl, f_max = n_acc + 1, err_sum + err, n_pl + int(plastic), max(f_max, fa)
+            grown = min(next_step_size(h, err, rtol, order), grow_max * h)
+            hm = max(hm, grown) if last else grown
+            grow_max = GROW_MAX
+            continue
+        n_rej += 1
+        grow_max = 1.0
+        if code != OK and (h <= h_min or ends_the_specimen(code, 1, 2, s[0], p_min)):
+            return code, s, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
+        hm = max(h_min, h * SHRINK_FAILED if code != OK else next_step_size(h, err, rtol, order))
+    return OK, state, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
+
+
+def _reference_doubled_step(step, state, h: float, s_floor: float, order: int, p_min: float, e_max: float):
+    """Plain-Python twin of :func:`doubled_step`: (code, extrapolated state, d eps_v, largest ``|f|``,
+    evaluations, plastic, local error estimate)."""
+    n_eval = 0
+    parts = []
+    for start, size in ((state, h), (state, 0.5 * h), (None, 0.5 * h)):
+        code, s, dv, fa, its, plastic = step(parts[-1][1] if start is None else start, size)
+        n_eval += its
+        code = substep_status(code, s[0], s[2], p_min, e_max)
+        if code != OK:
+            return code, s, 0.0, 0.0, n_eval, False, 0.0
+        parts.append((dv, s, fa, plastic))
+    (dvw, sw, fw, _), (dva, _, fa, _), (dvb, sb, fb, plastic) = parts
+    w = 1.0 / (2.0**order - 1.0)
+    end = tuple(b + w * (b - a) for a, b in zip(sw, sb, strict=True))
+    dv = dva + dvb + w * (dva + dvb - dvw)
+    err = local_error(sw, sb, s_floor)
+    if substep_status(OK, end[0], end[2], p_min, e_max) != OK:
+        end, dv, err = sb, dva + dvb, NO_BOUND
+    return OK, end, dv, max(fw, fa, fb), n_eval, plastic, err

@@ -217,31 +217,39 @@ def integrate_kernel(loading, path, eps_max, p0, e0, q0, x0, *args):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _integrate_specimen(i, state, ctx, path, eps_max, max_split, p_min, record_every, outs):
+def _integrate_specimen(i, state, ctx, path, record, eps_max, max_split, p_min, settings, outs):
     """Integrate specimen ``i`` from ``state`` (p', q, e, x, e_c) along ``path`` (eps_a / ``eps_max``).
 
-    Samples (eps_a, eps_v, q, p', e, x) go every ``record_every`` increments into row ``i`` of ``outs``;
-    those not reached are NaN.  Returns (status, (largest ``|f|``, plastic steps, residual evaluations,
-    splits))."""
+    Each interval of the path is one fixed increment (split when its return mapping fails) or, when
+    ``settings[0]`` (rtol) > 0, error-controlled steps (:func:`triaxds.models._kernel_shared.adaptive_interval`,
+    ``settings`` its settings).  Samples (eps_a, eps_v, q, p', e, x) go into row ``i`` of ``outs`` at the path
+    points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
+    :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
     st = OK
-    counts = ks.NO_COUNTS  # largest |f|, plastic steps, residual evaluations, splits
+    counts = ks.NO_COUNTS
     eps_a = eps_max * path[0]
     eps_v = 0.0
     ks.record_sample(outs, i, 0, (eps_a, 0.0, state[1], state[0], state[2], state[3]))
     rec = 1
-    rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
+    rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
+    hm = abs(eps_max * (path[1] - path[0])) if path.shape[0] > 1 else 0.0
     for k in range(path.shape[0] - 1):
         deps = eps_max * (path[k + 1] - path[k])
-        code, new, ev, rate, counts = ks.split_increment(
-            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
-        )
+        if settings[0] > 0.0:
+            code, new, ev, hm, rate, counts = ks.adaptive_interval(
+                deps, state, ctx, hm, rate, counts, settings, p_min, E_MAX_MODEL_CU
+            )
+        else:
+            code, new, ev, rate, counts = ks.split_increment(
+                deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
+            )
         if code != OK:
             st = code
             break
         state = new
         eps_a = eps_max * path[k + 1]
         eps_v += ev
-        if (k + 1) % record_every == 0:
+        if record[k + 1]:
             ks.record_sample(outs, i, rec, (eps_a, eps_v, state[1], state[0], state[2], state[3]))
             rec += 1
     ks.fill_unreached(outs, i, rec)
@@ -274,7 +282,8 @@ def integrate_range(
     max_iter,
     max_split,
     p_min,
-    record_every,
+    record,
+    settings,
     o_eps_a,
     o_eps_v,
     o_q,
@@ -286,13 +295,17 @@ def integrate_range(
     n_plastic,
     n_iter,
     n_split,
+    n_steps,
+    err_est,
 ):
     """Integrate specimens ``start <= i < stop`` along the normalised axial-strain path ``path``.
 
     Every specimen starts at (p0, q0, e0) with the plastic deviatoric strain x0 that puts its yield
-    surface through q0/p0 (0 for an isotropic start).  Outputs are written every ``record_every``
-    increments into rows ``i`` of the preallocated ``o_*`` arrays (and of the per-specimen
-    ``status ... n_split``); no other row is touched."""
+    surface through q0/p0 (0 for an isotropic start).  Outputs are written at the path points where
+    ``record`` is true into rows ``i`` of the preallocated ``o_*`` arrays (and of the per-specimen
+    ``status ... err_est``); no other row is touched.  ``settings`` = (rtol, stress floor [kPa] per
+    specimen (array), h_min, max_steps, order): rtol > 0 integrates with error-controlled steps, 0 with one
+    fixed increment per interval of the path (:func:`_integrate_specimen`)."""
     outs = (o_eps_a, o_eps_v, o_q, o_p, o_e, o_x)
     for i in range(start, stop):
         ctx = StepContext(
@@ -300,7 +313,17 @@ def integrate_range(
         )
         ec = critical_void_ratio(p0[i], e_ref[i], lam[i], xi, p_at)
         state = (p0[i], q0[i], e0[i], x0[i], ec)
+        rtol, s_floor, h_min, max_steps, order = settings
         status[i], counts = _integrate_specimen(
-            i, state, ctx, path, eps_max[i], max_split, p_min[i], record_every, outs
+            i,
+            state,
+            ctx,
+            path,
+            record,
+            eps_max[i],
+            max_split,
+            p_min[i],
+            (rtol, s_floor[i], h_min, max_steps, order),
+            outs,
         )
-        max_f[i], n_plastic[i], n_iter[i], n_split[i] = counts
+        max_f[i], n_plastic[i], n_iter[i], n_split[i], n_steps[i], err_est[i] = counts

@@ -62,10 +62,12 @@ from ..equations import (
 )
 from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..presets import get_preset
+from . import _kernel_shared as ks
 from . import _kernels_cu as _k
-from ._kernel_shared import E_MAX_MODEL_CU, split_reference_increment, status_words
+from ._kernel_shared import E_MAX_MODEL_CU, status_words
 from .params import CuParameters
 from .protocol import (
+    DEFAULT_RTOL,
     BatchInfo,
     BatchResult,
     batch_arrays,
@@ -73,10 +75,14 @@ from .protocol import (
     check_batch_call,
     check_options,
     check_range,
+    check_rtol,
     excess_pore_pressure,
+    integration_knots,
+    integration_settings,
     record_slice,
     report_flagged,
     repr_html,
+    scheme_text,
     start_deviator,
     strain_path,
 )
@@ -86,6 +92,8 @@ __all__ = ["HARDENING", "LOADINGS", "ModelCu", "integrate_reference"]
 
 HARDENING = ("kp_equals_Gp", "printed")
 LOADINGS = tuple(_k.LOADING_CODES)
+#: the step of Model-Cu's integration in words (``info["scheme"]``)
+SCHEME = "backward-Euler consistency (safeguarded Newton), explicit moduli and dilatancy"
 
 
 @register
@@ -100,8 +108,11 @@ class ModelCu:
     p_at : reference pressure [kPa] (101.3)
     material : material the parameters belong to (``simulate`` refuses other materials); None: any
     f_tol : yield-surface tolerance ``|f_S|`` of the return mapping [1]
-    max_iter, max_split : Newton iterations per increment, largest split of an increment
+    max_iter, max_split : Newton iterations per increment, largest split of a fixed increment
     p_min_ratio : p'/p'0 below which a test is ended (liquefaction)
+    rtol : relative tolerance of the local error of error-controlled steps (default
+        :data:`~triaxds.models.protocol.DEFAULT_RTOL`); None: one fixed increment per interval of the
+        strain path (``n_increments``), first order in the increment
     """
 
     source = "Model-Cu"
@@ -118,6 +129,7 @@ class ModelCu:
         max_iter: int = 60,
         max_split: int = 64,
         p_min_ratio: float = 1e-3,
+        rtol: float | None = DEFAULT_RTOL,
     ):
         self.params = CuParameters.from_dict(params) if not isinstance(params, CuParameters) else params
         if hardening not in HARDENING:
@@ -132,6 +144,7 @@ class ModelCu:
         self.max_iter = int(max_iter)
         self.max_split = int(max_split)
         self.p_min_ratio = float(p_min_ratio)
+        self.rtol = check_rtol(self.source, rtol)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -154,6 +167,7 @@ class ModelCu:
             "xi": self.xi,
             "p_at": self.p_at,
             "f_tol": self.f_tol,
+            "rtol": self.rtol,
             "parameters": self.params.to_dict(),
             "units": {k: s["units"] for k, s in CuParameters.spec().items() if k in self.params.to_dict()},
             "elastic_constants": "G0, K0 dimensionless (docs/science.md, Model-Cu)",
@@ -165,7 +179,7 @@ class ModelCu:
         """Model-Cu from :meth:`to_dict` output."""
         if d.get("model", cls.source) != cls.source:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {cls.source}")
-        kw = {k: d[k] for k in ("hardening", "xi", "p_at", "material", "f_tol") if k in d}
+        kw = {k: d[k] for k in ("hardening", "xi", "p_at", "material", "f_tol", "rtol") if k in d}
         return cls(d["parameters"], **kw)
 
     def with_csl(self, fit, *, material: str | None = None, Cu: float | None = None) -> ModelCu:
@@ -303,20 +317,19 @@ class ModelCu:
             loading, Cu, confinement, e0, eps_max, n_increments, path, record_every
         )
         q0_, x0 = self.initial_hardening(p0, e0_, q0, e_ref, lam)
+        knots, record = integration_knots(path, r, self.rtol is not None)
+        settings = integration_settings(self.rtol, p0)
         if reference:
-            return self._integrate_reference(loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0_, x0)
+            return self._integrate_reference(
+                loading, code, cu, p0, e0_, em, (knots, record, settings), e_ref, lam, errors, q0_, x0
+            )
         ns = cu.size
-        nrec = (path.size - 1) // r + 1
-        out = {k: np.empty((ns, nrec)) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
-        status = np.zeros(ns, dtype=np.int64)
-        max_f = np.zeros(ns)
-        n_pl = np.zeros(ns, dtype=np.int64)
-        n_it = np.zeros(ns, dtype=np.int64)
-        n_sp = np.zeros(ns, dtype=np.int64)
+        out = {k: np.empty((ns, int(record.sum()))) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
+        counters = ks.new_counters(ns)
         pr = self.params
         _k.integrate_kernel(
             code,
-            path,
+            knots,
             em,
             p0,
             e0_,
@@ -337,20 +350,17 @@ class ModelCu:
             self.max_iter,
             self.max_split,
             self.p_min_ratio * p0,
-            r,
+            record,
+            settings,
             out["eps_a"],
             out["eps_v"],
             out["q"],
             out["p"],
             out["e"],
             out["eps_dp"],
-            status,
-            max_f,
-            n_pl,
-            n_it,
-            n_sp,
+            *counters,
         )
-        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_, q0=q0_)
+        return self._finish(loading, out, p0, counters, errors, cu=cu, e0=e0_, q0=q0_)
 
     def initial_hardening(self, p0, e0, q0, e_ref, lam) -> tuple[np.ndarray, np.ndarray]:
         """(q0, x0) [kPa, 1]: the start deviator stress broadcast to the specimens, and the plastic deviatoric
@@ -375,7 +385,8 @@ class ModelCu:
             kp = np.full_like(p0, self.params.G_p)
         return q0, kp * eta0 / (mp - eta0)
 
-    def _finish(self, loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu, e0, q0=0.0):
+    def _finish(self, loading, out, p0, counters, errors, cu, e0, q0=0.0):
+        status, max_f, n_pl, n_it, n_sp, n_steps, err_est = counters
         flagged = status != _k.OK
         flags, messages = status_words(status, _k.STATUS_TEXT, self.p_min_ratio)
         report_flagged(self.source, loading, flags, messages, cu, p0, e0, errors)
@@ -391,23 +402,25 @@ class ModelCu:
             "max_abs_f": float(max_f.max()) if max_f.size else 0.0,
             "n_plastic_steps": n_pl.copy(),
             "messages": messages,
-            "scheme": "backward-Euler consistency (safeguarded Newton), explicit moduli and dilatancy",
+            "scheme": scheme_text(self.rtol, SCHEME),
             "hardening": self.hardening,
             "newton_iterations": int(n_it.sum()),
             "split_increments": int(n_sp.sum()),
+            "rtol": self.rtol,
+            "error_estimate": err_est,
+            "n_steps": n_steps,
         }
         return batch_result(out, u, flags, info)
 
-    def _integrate_reference(self, loading, code, cu, p0, e0_, em, path, r, e_ref, lam, errors, q0, x0) -> BatchResult:
-        ns, nrec = cu.size, path.size
-        out = {k: np.full((ns, nrec), np.nan) for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp")}
-        status = np.zeros(ns, dtype=np.int64)
-        max_f = np.zeros(ns)
-        n_pl = np.zeros(ns, dtype=np.int64)
-        n_it = np.zeros(ns, dtype=np.int64)
-        n_sp = np.zeros(ns, dtype=np.int64)
-        for i in range(ns):
-            rows, st, mf, npl, nit, nsp = integrate_reference(
+    def _integrate_reference(self, loading, code, cu, p0, e0_, em, knots, e_ref, lam, errors, q0, x0) -> BatchResult:
+        """The batch by :func:`integrate_reference`, specimen by specimen; ``knots`` = (points of the path,
+        which are recorded, settings of :func:`~triaxds.models.protocol.integration_settings`)."""
+        path, record, (rtol, floor, h_min, max_steps, order) = knots
+        names = ("eps_a", "eps_v", "q", "p", "e", "eps_dp")
+        out = {k: np.full((cu.size, path.size), np.nan) for k in names}
+        counters = ks.new_counters(cu.size)
+        for i in range(cu.size):
+            rows, *counts = integrate_reference(
                 self,
                 code,
                 path * float(em[i]),
@@ -417,13 +430,15 @@ class ModelCu:
                 float(lam[i]),
                 q0=float(q0[i]),
                 x0=float(x0[i]),
+                settings=(rtol, float(floor[i]), h_min, max_steps, order),
             )
             for j, row in enumerate(rows):
-                for k, v in zip(("eps_a", "eps_v", "q", "p", "e", "eps_dp"), row):
+                for k, v in zip(names, row, strict=True):
                     out[k][i, j] = v
-            status[i], max_f[i], n_pl[i], n_it[i], n_sp[i] = st, mf, npl, nit, nsp
-        out = {k: v[:, ::r] for k, v in out.items()}
-        return self._finish(loading, out, p0, status, max_f, n_pl, n_it, n_sp, errors, cu=cu, e0=e0_, q0=q0)
+            for array, value in zip(counters, counts, strict=True):
+                array[i] = value
+        out = {k: v[:, record] for k, v in out.items()}
+        return self._finish(loading, out, p0, counters, errors, cu=cu, e0=e0_, q0=q0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -509,33 +524,43 @@ def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
     return _k.NO_CONVERGENCE, st, 0.0, 0.0, model.max_iter, True
 
 
-def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0=0.0, x0=0.0):
+def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0=0.0, x0=0.0, settings=None):
     """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values), from
-    (p0, q0, e0) with plastic deviatoric strain x0.
+    (p0, q0, e0) with plastic deviatoric strain x0: one fixed increment per interval of the path, or, with
+    ``settings`` (:func:`~triaxds.models.protocol.integration_settings` for one specimen) whose rtol > 0,
+    error-controlled steps (:func:`~triaxds.models._kernel_shared.adaptive_reference_interval`).
 
-    Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max ``|f|``, plastic steps, iterations, splits).
+    Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max ``|f|``, plastic steps, iterations, splits
+    or rejected steps, accepted steps, accumulated local error estimate).
     """
     st = (p0, q0, e0, x0)
     eps_v = 0.0
     rows = [(float(eps_path[0]), 0.0, q0, p0, e0, x0)]
-    mf, npl, nit, nsp = 0.0, 0, 0, 0
+    mf, npl, nit, nsp, nacc, err = 0.0, 0, 0, 0, 0, 0.0
     status = _k.OK
     p_min = model.p_min_ratio * p0
+    adaptive = settings is not None and settings[0] > 0.0
+    hm = abs(float(eps_path[1] - eps_path[0])) if len(eps_path) > 1 else 0.0
 
     def step(s, h):
         return _ref_increment(model, s, e0, loading_code, h, e_ref, lam, p_min)
 
     for k in range(len(eps_path) - 1):
         deps = float(eps_path[k + 1] - eps_path[k])
-        code, s, ev, pl, fm, its, sp = split_reference_increment(step, st, deps, model.max_split, p_min, E_MAX_MODEL_CU)
-        nit += its
-        nsp += sp
-        npl += pl
-        mf = max(mf, fm)
+        if adaptive:
+            code, s, ev, hm, (pl, fm, its, sp, acc, er) = ks.adaptive_reference_interval(
+                step, st, deps, hm, settings, p_min, E_MAX_MODEL_CU
+            )
+        else:
+            code, s, ev, pl, fm, its, sp = ks.split_reference_increment(
+                step, st, deps, model.max_split, p_min, E_MAX_MODEL_CU
+            )
+            acc, er = (1 if code == _k.OK else 0), 0.0
+        nit, nsp, npl, mf, nacc, err = nit + its, nsp + sp, npl + pl, max(mf, fm), nacc + acc, err + er
         if code != _k.OK:
             status = code
             break
         st = s
         eps_v += ev
         rows.append((float(eps_path[k + 1]), eps_v, st[1], st[0], st[2], st[3]))
-    return rows, status, mf, npl, nit, nsp
+    return rows, status, mf, npl, nit, nsp, nacc, err

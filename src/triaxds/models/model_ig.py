@@ -46,6 +46,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections import namedtuple
 from collections.abc import Mapping
 from typing import ClassVar
 
@@ -60,20 +61,26 @@ from ..grading import ALPHA_LIM
 from ..grading import grading_index as _talbot_grading_index
 from ..parallel import run_chunks
 from ..presets import get_preset
+from . import _kernel_shared as ks
 from ._kernels_cu import _elastic_factor
 from .ig_fits import fit_vref_ig
 from .params import Parameters, param
 from .protocol import (
+    DEFAULT_RTOL,
     BatchInfo,
     BatchResult,
     batch_arrays,
     batch_result,
     check_batch_call,
     check_range,
+    check_rtol,
     excess_pore_pressure,
+    integration_knots,
+    integration_settings,
     record_slice,
     report_flagged,
     repr_html,
+    scheme_text,
     start_deviator,
     strain_path,
 )
@@ -470,6 +477,94 @@ def _kernel_range(start, stop, mode, mult, par, specimens, path, record_every, o
         _integrate_specimen(i, mode, mult, par, specimens, path, record_every, outs, max_f, counts)
 
 
+#: constants of one specimen's steps for the shared error-controlled driver (:mod:`._kernel_shared`): loading
+#: index, multiplicative state terms, :meth:`IgParameters.as_array`, v at the start, v_ref, p' of liquefaction
+StepContext = namedtuple("StepContext", "mode mult par v_init v_ref p_liquefied")
+
+
+@register_jitable
+def _shared_code(code):
+    """The shared driver's status of a failed Heun step (:func:`_heun_increment` code): liquefaction (5) and a
+    state too loose for the model (3) end the specimen; the others (no root, p' <= 0, an inadmissible
+    state) are retried on a smaller step."""
+    if code == 5:
+        return ks.LIQUEFIED
+    if code == 3:
+        return ks.BAD_STATE
+    return ks.NO_CONVERGENCE
+
+
+@register_jitable
+def _ig_code(code):
+    """Model-Ig's failure code (:data:`_STATUS`) of a status of the shared driver."""
+    if code == ks.LIQUEFIED:
+        return 5
+    if code == ks.BAD_STATE:
+        return 3
+    if code == ks.NAN:
+        return 1
+    return 4
+
+
+@register_jitable
+def _step(h, state, ctx, guess):
+    """One Heun step ``h`` from ``state`` = (p' [kPa], q [kPa], e, x, psi) for the shared driver, the Newton
+    of both passes started at ``guess``: (code, end state, d eps_v, ``|f|``, 0, plastic increment dx)."""
+    p, q, e, x, psi = state
+    code, _dx1, dx, p2, q2, v2, dev, psi2, f2, _e1, _e2 = _heun_increment(
+        ctx.mode, ctx.mult, ctx.par, h, p, q, 1.0 + e, ctx.v_init, x, psi, ctx.v_ref, ctx.p_liquefied,
+        guess, 0.0, 0.0, guess, 0.0, 0.0,
+    )  # fmt: skip
+    if code == 5:  # below p' of liquefaction: the end state says so (the driver ends the specimen)
+        return ks.LIQUEFIED, (p2, q2, v2 - 1.0, x + dx, psi2), 0.0, 0.0, 0, 0.0
+    if code != 0:
+        return _shared_code(code), state, 0.0, 0.0, 0, 0.0
+    if dx > 0.0 and peak_stress_ratio(psi2, ctx.par[6], ctx.par[8], ctx.mult) <= 0.0:
+        return ks.BAD_STATE, state, 0.0, 0.0, 0, 0.0
+    return ks.OK, (p2, q2, v2 - 1.0, x + dx, psi2), dev, (abs(f2) if dx > 0.0 else 0.0), 0, dx
+
+
+ks.bind_step(StepContext, _step)
+
+
+@register_jitable
+def _integrate_adaptive(i, mode, mult, par, specimens, path, record, settings, outs, max_f, counts):
+    """Specimen ``i`` along eps_a = eps_max[i] path in error-controlled Heun steps
+    (:func:`triaxds.models._kernel_shared.adaptive_interval`), samples at the points where ``record`` is true;
+    ``counts`` = (plastic steps, failure code, failing interval, accepted steps, rejected steps) arrays (n,),
+    the accumulated local error estimate into ``max_f[1][i]`` (``max_f`` = (largest |f|, error) arrays)."""
+    p0, e0, q0, x0, v_ref, eps_max = specimens
+    rtol, s_floor, h_min, max_steps, order = settings
+    ctx = StepContext(mode, mult, par, 1.0 + e0[i], v_ref[i], P_LIQUEFIED * p0[i])
+    state = (p0[i], q0[i], e0[i], x0[i], 1.0 + e0[i] - specific_volume_csl_ig(p0[i], v_ref[i], par[2], par[0], par[1]))
+    em = eps_max[i]
+    _record_sample(outs, i, 0, em * path[0], 0.0, q0[i], p0[i], e0[i])
+    rec, ev, rate, c = 1, 0.0, 0.0, ks.NO_COUNTS
+    hm = abs(em * (path[1] - path[0])) if path.shape[0] > 1 else 0.0
+    for j in range(1, path.shape[0]):
+        code, state, dv, hm, rate, c = ks.adaptive_interval(
+            em * (path[j] - path[j - 1]), state, ctx, hm, rate, c,
+            (rtol, s_floor[i], h_min, max_steps, order), P_LIQUEFIED * p0[i], math.inf,
+        )  # fmt: skip
+        if code != ks.OK:
+            counts[1][i] = _ig_code(code)
+            counts[2][i] = j
+            break
+        ev += dv
+        if record[j]:
+            _record_sample(outs, i, rec, em * path[j], ev, state[1], state[0], state[2])
+            rec += 1
+    max_f[0][i], counts[0][i], counts[4][i], counts[3][i], max_f[1][i] = c[0], c[1], c[3], c[4], c[5]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _adaptive_range(start, stop, mode, mult, par, specimens, path, record, settings, outs, max_f, counts):
+    """Specimens ``start <= i < stop`` by :func:`_integrate_adaptive` (the error-controlled twin of
+    :func:`_kernel_range`)."""
+    for i in range(start, stop):
+        _integrate_adaptive(i, mode, mult, par, specimens, path, record, settings, outs, max_f, counts)
+
+
 # ------------------------------------------------------------------------------------------------
 # plain reference implementation (tests only; same scheme, independent code path)
 # ------------------------------------------------------------------------------------------------
@@ -619,6 +714,39 @@ def _integrate_kernel_batch(mode: int, mult: bool, par: np.ndarray, specimens: t
     return out, runs
 
 
+def _integrate_adaptive_batch(mode: int, mult: bool, par: np.ndarray, specimens: tuple, knots: tuple):
+    """The error-controlled numba kernel (:func:`_adaptive_range`) over every specimen, on threads.
+
+    ``knots`` = (eps_a / eps_max of the points integrated between, which are recorded, the settings of
+    :func:`~triaxds.models.protocol.integration_settings`); the other arguments and the result as
+    :func:`_integrate_kernel_batch`, whose ``runs`` gain ``n_steps`` (accepted steps), ``n_rejected`` and
+    ``err_est`` (accumulated local error estimate) per specimen.
+    """
+    path, record, settings = knots
+    n = specimens[0].shape[0]
+    out = {k: np.full((n, int(record.sum())), np.nan) for k in _OUTPUTS}
+    runs = {
+        "max_f": np.zeros(n),
+        "err_est": np.zeros(n),
+        **{k: np.zeros(n, np.int64) for k in ("n_plastic", "status", "fail_step", "n_steps", "n_rejected")},
+    }
+    run_chunks(
+        _adaptive_range,
+        n,
+        mode,
+        mult,
+        par,
+        tuple(np.ascontiguousarray(a, dtype=float) for a in specimens),
+        path,
+        record,
+        settings,
+        tuple(out[k] for k in _OUTPUTS),
+        (runs["max_f"], runs["err_est"]),
+        (runs["n_plastic"], runs["status"], runs["fail_step"], runs["n_steps"], runs["n_rejected"]),
+    )
+    return out, runs
+
+
 def _flag_failures(out: dict, runs: dict, emax: np.ndarray, frac: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """(flag of each test: ``ok``, ``liquefied`` or ``failed``; its message): the kernel's failures, and the
     tests that break the yield condition on a plastic step beyond :data:`F_TOL` (failed too: their samples
@@ -655,11 +783,21 @@ class ModelIg:
     state_terms : "additive" (default: eta_p = M - k_R psi, D = A(M + k_D psi - eta)) or
         "multiplicative" (eta_p = M(1 - k_R psi), D = A(M(1 + k_D psi) - eta)).  See the module
         docstring for why additive is the default.
+    rtol : relative tolerance of the local error of error-controlled Heun steps (default
+        :data:`~triaxds.models.protocol.DEFAULT_RTOL`); None: one fixed Heun increment per interval of the
+        strain path (``n_increments``), second order in the increment
     """
 
     source = SOURCE
 
-    def __init__(self, params, *, state_terms: str = "additive", material: str | None = None):
+    def __init__(
+        self,
+        params,
+        *,
+        state_terms: str = "additive",
+        material: str | None = None,
+        rtol: float | None = DEFAULT_RTOL,
+    ):
         if isinstance(params, IgParameters):
             self.params = params
         elif isinstance(params, Mapping):
@@ -671,11 +809,18 @@ class ModelIg:
         self.state_terms = state_terms
         #: material the parameters are for (drivers.simulate refuses other materials); None: any
         self.material = material
+        self.rtol = check_rtol(SOURCE, rtol)
         self.preset = ""
 
     @classmethod
     def from_preset(
-        cls, name: str = "glass_beads_ig", *, state_terms: str = "additive", material: str | None = None, **overrides
+        cls,
+        name: str = "glass_beads_ig",
+        *,
+        state_terms: str = "additive",
+        material: str | None = None,
+        rtol: float | None = DEFAULT_RTOL,
+        **overrides,
     ) -> ModelIg:
         """Model-Ig with a named preset of :mod:`triaxds.presets` (``"glass_beads_ig"``), optionally
         overriding parameter values; ``material`` names the material the parameters are used for (default:
@@ -685,7 +830,7 @@ class ModelIg:
             raise ModelError(f"preset {name!r} is for {preset.get('model')!r}, not {SOURCE!r}")
         par = dict(preset["parameters"])
         par.update(overrides)
-        model = cls(par, state_terms=state_terms, material=material or preset.get("material"))
+        model = cls(par, state_terms=state_terms, material=material or preset.get("material"), rtol=rtol)
         model.preset = name
         return model
 
@@ -694,7 +839,12 @@ class ModelIg:
         """Model-Ig from :meth:`to_dict` output."""
         if d.get("model", SOURCE) != SOURCE:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {SOURCE}")
-        model = cls(d["parameters"], state_terms=d.get("state_terms", "additive"), material=d.get("material") or None)
+        model = cls(
+            d["parameters"],
+            state_terms=d.get("state_terms", "additive"),
+            material=d.get("material") or None,
+            rtol=d.get("rtol", DEFAULT_RTOL),
+        )
         model.preset = str(d.get("preset", ""))
         return model
 
@@ -769,6 +919,7 @@ class ModelIg:
             "grading_index": gi_source,
             "void_ratio": "e = e0 - (1 + e0) eps_v",
             "yield_tolerance": F_TOL,
+            "rtol": self.rtol,
             "preset": self.preset,
             "material": self.material or "",
         }
@@ -879,16 +1030,18 @@ class ModelIg:
         r = record_slice(frac.size - 1, record_every, SOURCE)
         v_ref = reference_volume_ig(i_g, self.params.v0, self.params.v_g, self.params.dv)
         q0a, x0 = self.initial_hardening(p0, e0a, q0, v_ref)
+        specimens = (p0, e0a, q0a, x0, v_ref, emax)
         if reference:
             out, runs = self._integrate_reference_batch(loading, p0, e0a, i_g, emax[:, None] * frac, q0a, x0, r)
-        else:
+        elif self.rtol is None:
             out, runs = _integrate_kernel_batch(
-                mode,
-                self.state_terms == "multiplicative",
-                self.params.as_array(),
-                (p0, e0a, q0a, x0, v_ref, emax),
-                frac,
-                r,
+                mode, self.state_terms == "multiplicative", self.params.as_array(), specimens, frac, r
+            )
+        else:
+            frac, record = integration_knots(frac, r, adaptive=True)
+            settings = integration_settings(self.rtol, p0, order=2)
+            out, runs = _integrate_adaptive_batch(
+                mode, self.state_terms == "multiplicative", self.params.as_array(), specimens, (frac, record, settings)
             )
         flags, messages = _flag_failures(out, runs, emax, frac)
         ok = flags == "ok"
@@ -904,8 +1057,14 @@ class ModelIg:
             "max_abs_f": float(np.max(runs["max_f"][ok])) if ok.any() else 0.0,
             "n_plastic_steps": runs["n_plastic"],
             "messages": messages,
-            "scheme": "two-pass (Heun) increments, yield condition solved at the end of each pass "
-            "(safeguarded Newton)" + ("; plain-Python reference (brentq)" if reference else ""),
+            "scheme": scheme_text(
+                None if reference else self.rtol,
+                "two-pass (Heun) increments, yield condition solved at the end of each pass (safeguarded Newton)"
+                + ("; plain-Python reference (brentq), fixed increments" if reference else ""),
+            ),
+            "rtol": None if reference else self.rtol,
+            "error_estimate": runs.get("err_est", np.zeros(p0.size)),
+            "n_steps": runs.get("n_steps", np.full(p0.size, frac.size - 1)),
             "state_terms": self.state_terms,
             "I_g": i_g,
             "v_ref": v_ref,

@@ -86,11 +86,13 @@ from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES, P_AT, grading_law
 from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..presets import get_preset
+from . import _kernel_shared as ks
 from . import norsand_eqs as eq
 from . import norsand_kernel as _k
-from ._kernel_shared import E_MAX_NORSAND, split_reference_increment, status_words
+from ._kernel_shared import E_MAX_NORSAND, status_words
 from .params import Parameters, param
 from .protocol import (
+    DEFAULT_RTOL,
     BatchInfo,
     BatchResult,
     batch_arrays,
@@ -98,9 +100,13 @@ from .protocol import (
     check_batch_call,
     check_options,
     check_range,
+    check_rtol,
+    integration_knots,
+    integration_settings,
     record_slice,
     report_flagged,
     repr_html,
+    scheme_text,
     start_deviator,
     strain_path,
 )
@@ -111,8 +117,8 @@ LOADINGS = tuple(_k.LOADING_CODES)
 #: the result arrays of the kernel and of the reference, in the kernel's order
 _ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "p_i", "eps_qp")
 #: per-specimen counters of an integration, in the kernel's order (status, max |f|, plastic steps,
-#: residual evaluations, split increments)
-_COUNTERS = ("status", "max_f", "n_plastic", "n_iter", "n_split")
+#: residual evaluations, split increments or rejected steps, accepted steps, accumulated local error estimate)
+_COUNTERS = ("status", "max_f", "n_plastic", "n_iter", "n_split", "n_steps", "err_est")
 STRAINS = ("natural", "engineering")
 #: lower cut-off of the hardening modulus H (NorTxl2, function H_psi) [1]
 H_FLOOR = 10.0
@@ -259,8 +265,11 @@ class NorSand:
     p_at : reference pressure of the power-law CSL and of G_ref [kPa] (101.3)
     material : material the parameters belong to (``simulate`` refuses other materials); None: any
     f_tol : yield-surface tolerance ``|f|`` of the return mapping [1]
-    max_iter, max_split : Newton iterations per increment, largest split of an increment
+    max_iter, max_split : Newton iterations per increment, largest split of a fixed increment
     p_min_ratio : p'/p'0 below which a test is ended (static liquefaction)
+    rtol : relative tolerance of the local error of error-controlled steps (default
+        :data:`~triaxds.models.protocol.DEFAULT_RTOL`); None: one fixed increment per interval of the
+        strain path (``n_increments``), first order in the increment
     """
 
     source = SOURCE
@@ -279,6 +288,7 @@ class NorSand:
         max_iter: int = 60,
         max_split: int = 64,
         p_min_ratio: float = 1e-3,
+        rtol: float | None = DEFAULT_RTOL,
     ):
         if isinstance(params, NorSandParameters):
             self.params = params
@@ -307,6 +317,7 @@ class NorSand:
         self.max_iter = int(max_iter)
         self.max_split = int(max_split)
         self.p_min_ratio = float(p_min_ratio)
+        self.rtol = check_rtol(SOURCE, rtol)
         self.preset = ""
 
     # ------------------------------------------------------------------ construction
@@ -360,6 +371,7 @@ class NorSand:
             "pore_fluid_modulus": None if math.isinf(self.pore_fluid_modulus) else self.pore_fluid_modulus,
             "p_at": self.p_at,
             "f_tol": self.f_tol,
+            "rtol": self.rtol,
             "h_floor": H_FLOOR,
             "strain_measure": "reported eps_v = (e0 - e)/(1 + e0); increments " + self.strain,
         }
@@ -369,7 +381,7 @@ class NorSand:
         """NorSand from :meth:`to_dict` output."""
         if d.get("model", SOURCE) != SOURCE:
             raise ModelError(f"parameters are for {d.get('model')!r}, not {SOURCE}")
-        kw = {k: d[k] for k in ("ocr", "strain", "cap_softening", "p_at", "material", "f_tol") if k in d}
+        kw = {k: d[k] for k in ("ocr", "strain", "cap_softening", "p_at", "material", "f_tol", "rtol") if k in d}
         if d.get("pore_fluid_modulus") is not None:
             kw["pore_fluid_modulus"] = d["pore_fluid_modulus"]
         model = cls(d["parameters"], **kw)
@@ -583,15 +595,17 @@ class NorSand:
             loading, Cu, confinement, e0, eps_max, n_increments, path, record_every, ocr, q0
         )
         ns = cu.size
-        counters = {k: np.zeros(ns, dtype=float if k == "max_f" else np.int64) for k in _COUNTERS}
+        counters = dict(zip(_COUNTERS, ks.new_counters(ns), strict=True))
         integrate = self._integrate_reference if reference else self._integrate_kernel
-        out = integrate(_k.LOADING_CODES[loading], loading, path, r, em, p0, e0_, st, counters)
-        status, max_f, n_pl, n_it, n_sp = (counters[k] for k in _COUNTERS)
-        return self._finish(loading, out, cu, p0, e0_, st, status, max_f, n_pl, n_it, n_sp, errors, reference)
+        knots = (*integration_knots(path, r, self.rtol is not None), integration_settings(self.rtol, p0))
+        out = integrate(_k.LOADING_CODES[loading], loading, knots, em, p0, e0_, st, counters)
+        return self._finish(loading, out, cu, p0, e0_, st, counters, errors, reference)
 
-    def _integrate_reference(self, code, loading, path, r, em, p0, e0, st, counters) -> dict:
-        """The result arrays (:data:`_ARRAYS`, every ``r``-th sample) of :func:`integrate_reference`, one
-        specimen after the other, with the per-specimen counters written into ``counters``."""
+    def _integrate_reference(self, code, loading, knots, em, p0, e0, st, counters) -> dict:
+        """The result arrays (:data:`_ARRAYS`, the recorded samples) of :func:`integrate_reference`, one
+        specimen after the other, with the per-specimen counters written into ``counters``; ``knots`` =
+        (points of the path, which are recorded, :func:`~triaxds.models.protocol.integration_settings`)."""
+        path, record, (rtol, floor, h_min, max_steps, order) = knots
         out = {k: np.full((p0.size, path.size), np.nan) for k in _ARRAYS}
         for i in range(p0.size):
             rows, *per_test = integrate_reference(
@@ -608,19 +622,20 @@ class NorSand:
                 xi=st["xi"],
                 chi_i=float(st["chi_i"][i]),
                 cf=float(st["cf"][i]),
+                settings=(rtol, float(floor[i]), h_min, max_steps, order),
             )
-            for k, v in zip(_COUNTERS, per_test):
+            for k, v in zip(_COUNTERS, per_test, strict=True):
                 counters[k][i] = v
             for j, row in enumerate(rows):
                 for k, v in zip(_ARRAYS, row):
                     out[k][i, j] = v
-        return {k: v[:, ::r] for k, v in out.items()}
+        return {k: v[:, record] for k, v in out.items()}
 
-    def _integrate_kernel(self, code, loading, path, r, em, p0, e0, st, counters) -> dict:
-        """The result arrays (:data:`_ARRAYS`, every ``r``-th sample) of the numba kernel
+    def _integrate_kernel(self, code, loading, knots, em, p0, e0, st, counters) -> dict:
+        """The result arrays (:data:`_ARRAYS`, the recorded samples) of the numba kernel
         (:func:`triaxds.models.norsand_kernel.integrate_kernel`, on threads), the counters into ``counters``."""
-        nrec = (path.size - 1) // r + 1
-        out = {k: np.empty((p0.size, nrec)) for k in _ARRAYS}
+        path, record, settings = knots
+        out = {k: np.empty((p0.size, int(record.sum()))) for k in _ARRAYS}
         pr = self.params
         g_a, m_g = pr.elasticity(self.p_at)
         _k.integrate_kernel(
@@ -653,13 +668,15 @@ class NorSand:
             self.max_iter,
             self.max_split,
             self.p_min_ratio * p0,
-            r,
+            record,
+            settings,
             *(out[k] for k in _ARRAYS),
             *(counters[k] for k in _COUNTERS),
         )
         return out
 
-    def _finish(self, loading, out, cu, p0, e0, st, status, max_f, n_pl, n_it, n_sp, errors, reference):
+    def _finish(self, loading, out, cu, p0, e0, st, counters, errors, reference):
+        status, max_f, n_pl, n_it, n_sp, n_steps, err_est = (counters[k] for k in _COUNTERS)
         flags, messages = status_words(status, _k.STATUS_TEXT, self.p_min_ratio)
         report_flagged(SOURCE, loading, flags, messages, cu, p0, e0, errors)
         ok_rows = status == _k.OK
@@ -678,17 +695,20 @@ class NorSand:
             "max_abs_f": float(max_f[ok_rows].max()) if ok_rows.any() else 0.0,
             "n_plastic_steps": n_pl.copy(),
             "messages": messages,
-            "scheme": (
+            "scheme": scheme_text(
+                self.rtol,
                 "backward-Euler consistency (safeguarded Newton), explicit moduli, flow and hardening rate; "
-                f"{self.strain} strain increments"
-            )
-            + ("; plain-Python reference (brentq)" if reference else ""),
+                f"{self.strain} strain increments" + ("; plain-Python reference (brentq)" if reference else ""),
+            ),
             "psi0": st["psi0"],
             "chi_i": st["chi_i"],
             "ocr": st["ocr"],
             "max_abs_f_per_test": max_f.copy(),
             "newton_iterations": int(n_it.sum()),
             "split_increments": int(n_sp.sum()),
+            "rtol": self.rtol,
+            "error_estimate": err_est,
+            "n_steps": n_steps,
         }
         return batch_result(out, u, flags, info)
 
@@ -832,38 +852,49 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
     return _k.OK, (p1, q1, e1, pi1, x + dlam), abs(float(eq.yield_function(p1, q1, pi1, mi1))), True
 
 
-def integrate_reference(model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf, q0=0.0):
+def integrate_reference(
+    model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf, q0=0.0, settings=None
+):  # fmt: skip
     """Plain-Python NorSand integration of one specimen along ``eps_path`` (absolute engineering eps_a values),
-    from (p0, q0, e0) with image stress p_i0.
+    from (p0, q0, e0) with image stress p_i0: one fixed increment per interval of the path, or, with
+    ``settings`` (:func:`~triaxds.models.protocol.integration_settings` for one specimen) whose rtol > 0,
+    error-controlled steps (:func:`~triaxds.models._kernel_shared.adaptive_reference_interval`).
 
-    Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max ``|f|``, plastic steps, 0, splits).
+    Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max ``|f|``, plastic steps, 0, splits or
+    rejected steps, accepted steps, accumulated local error estimate).
     """
     st = (p0, q0, e0, p_i0, 0.0)
     rows = [(float(eps_path[0]), 0.0, q0, p0, e0, p_i0, 0.0)]
-    mf, npl, nsp = 0.0, 0, 0
+    mf, npl, nsp, nacc, err = 0.0, 0, 0, 0, 0.0
     status = _k.OK
     p_min = model.p_min_ratio * p0
     c = (form, c1, c2, xi, chi_i, cf)
+    adaptive = settings is not None and settings[0] > 0.0
 
     def step(s, h):
         code, s1, fa, plastic = _ref_increment(model, loading, s, e0, h, c, p_min)
         return code, s1, 0.0, fa, 0, plastic
 
+    hm = None
     for k in range(len(eps_path) - 1):
         a0, a1 = float(eps_path[k]), float(eps_path[k + 1])
         deps = math.log((1.0 - a0) / (1.0 - a1)) if model.strain == "natural" else a1 - a0
-        code, s, _ev, pl, fm, _its, sp = split_reference_increment(
-            step, st, deps, model.max_split, p_min, E_MAX_NORSAND
-        )
-        nsp += sp
-        npl += pl
-        mf = max(mf, fm)
+        if adaptive:
+            code, s, _ev, hm, (pl, fm, _its, sp, acc, er) = ks.adaptive_reference_interval(
+                step, st, deps, abs(deps) if hm is None else hm, settings, p_min, E_MAX_NORSAND
+            )
+        else:
+            code, s, _ev, pl, fm, _its, sp = ks.split_reference_increment(
+                step, st, deps, model.max_split, p_min, E_MAX_NORSAND
+            )
+            acc, er = (1 if code == _k.OK else 0), 0.0
+        nsp, npl, mf, nacc, err = nsp + sp, npl + pl, max(mf, fm), nacc + acc, err + er
         if code != _k.OK:
             status = code
             break
         st = s
         rows.append((a1, (e0 - st[2]) / (1.0 + e0), st[1], st[0], st[2], st[3], st[4]))
-    return rows, status, mf, npl, 0, nsp
+    return rows, status, mf, npl, 0, nsp, nacc, err
 
 
 __all__ = ["H_FLOOR", "NorSand", "NorSandParameters", "integrate_reference"]

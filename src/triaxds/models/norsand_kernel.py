@@ -262,27 +262,35 @@ def _axial_increment(ea0, ea1, vmode):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _integrate_specimen(i, state, ctx, path, eps_max, e0, vmode, max_split, p_min, record_every, outs):
+def _integrate_specimen(i, state, ctx, path, record, eps_max, e0, vmode, max_split, p_min, settings, outs):
     """Integrate specimen ``i`` from ``state`` (p', q, e, p_i, eps_q^p) along ``path`` (eps_a / ``eps_max``).
 
-    Samples (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) go every ``record_every`` increments
-    into row ``i`` of ``outs``; those not reached are NaN.  Returns (status, (largest ``|f|``, plastic steps,
-    residual evaluations, splits))."""
+    Each interval of the path is one fixed increment (split when its return mapping fails) or, when
+    ``settings[0]`` (rtol) > 0, error-controlled steps (:func:`triaxds.models._kernel_shared.adaptive_interval`).
+    Samples (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) go into row ``i`` of ``outs`` at the
+    path points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
+    :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
     st = OK
-    counts = ks.NO_COUNTS  # largest |f|, plastic steps, residual evaluations, splits
+    counts = ks.NO_COUNTS
     ks.record_sample(outs, i, 0, (eps_max * path[0], 0.0, state[1], state[0], state[2], state[3], state[4]))
     rec = 1
-    rate = 0.0  # d(multiplier)/d(eps_a) of the last increment
+    rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
+    hm = abs(_axial_increment(eps_max * path[0], eps_max * path[1], vmode)) if path.shape[0] > 1 else 0.0
     for k in range(path.shape[0] - 1):
         deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
-        code, new, _ev, rate, counts = ks.split_increment(
-            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
-        )
+        if settings[0] > 0.0:
+            code, new, _ev, hm, rate, counts = ks.adaptive_interval(
+                deps, state, ctx, hm, rate, counts, settings, p_min, E_MAX_NORSAND
+            )
+        else:
+            code, new, _ev, rate, counts = ks.split_increment(
+                deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
+            )
         if code != OK:
             st = code
             break
         state = new
-        if (k + 1) % record_every == 0:
+        if record[k + 1]:
             eps_v = (e0 - state[2]) / (1.0 + e0)
             ks.record_sample(
                 outs, i, rec, (eps_max * path[k + 1], eps_v, state[1], state[0], state[2], state[3], state[4])
@@ -331,7 +339,8 @@ def integrate_range(
     max_iter,
     max_split,
     p_min,
-    record_every,
+    record,
+    settings,
     o_eps_a,
     o_eps_v,
     o_q,
@@ -344,12 +353,16 @@ def integrate_range(
     n_plastic,
     n_iter,
     n_split,
+    n_steps,
+    err_est,
 ):
     """Integrate specimens ``start <= i < stop`` along the normalised axial-strain path ``path`` (eps_a /
     eps_max, engineering).
 
-    Outputs are written every ``record_every`` increments into rows ``i`` of the preallocated ``o_*`` arrays
-    (and of the per-specimen ``status ... n_split``); no other row is touched.  The reported eps_v is
+    Outputs are written at the path points where ``record`` is true into rows ``i`` of the preallocated
+    ``o_*`` arrays (and of the per-specimen ``status ... err_est``); no other row is touched.  ``settings`` =
+    (rtol, stress floor [kPa] per specimen (array), h_min, max_steps, order): rtol > 0 integrates with
+    error-controlled steps, 0 with one fixed increment per interval of the path.  The reported eps_v is
     (e0 - e)/(1 + e0)."""
     outs = (o_eps_a, o_eps_v, o_q, o_p, o_e, o_pi, o_x)
     for i in range(start, stop):
@@ -358,7 +371,9 @@ def integrate_range(
             k_fluid, vmode, cap, f_tol, max_iter, p_min[i],
         )  # fmt: skip
         state = (p0[i], q0[i], e0[i], pi0[i], 0.0)
+        rtol, s_floor, h_min, max_steps, order = settings
         status[i], counts = _integrate_specimen(
-            i, state, ctx, path, eps_max[i], e0[i], vmode, max_split, p_min[i], record_every, outs
-        )
-        max_f[i], n_plastic[i], n_iter[i], n_split[i] = counts
+            i, state, ctx, path, record, eps_max[i], e0[i], vmode, max_split, p_min[i],
+            (rtol, s_floor[i], h_min, max_steps, order), outs,
+        )  # fmt: skip
+        max_f[i], n_plastic[i], n_iter[i], n_split[i], n_steps[i], err_est[i] = counts

@@ -53,6 +53,9 @@ class BatchInfo(TypedDict, total=False):
     state_terms: str
     I_g: np.ndarray
     v_ref: np.ndarray
+    rtol: float | None  # relative local error tolerance of error-controlled steps (None: fixed steps)
+    error_estimate: np.ndarray  # (n,) accumulated local error estimate per specimen [1] (0 with fixed steps)
+    n_steps: np.ndarray  # (n,) accepted steps (sub-increments) per specimen
 
 
 class _BatchLayout(TypedDict):
@@ -454,6 +457,68 @@ def strain_path(source: str, n_increments: int, path=None) -> np.ndarray:
     return path
 
 
+#: default relative tolerance of the local error of error-controlled integration (every built-in model):
+#: q and e within 0.1 % of the converged answer on the convergence programmes of tests/test_accuracy.py
+DEFAULT_RTOL = 1e-4
+#: the stress floor of the local error's scale, as a fraction of p'0: below it the error is absolute
+STRESS_FLOOR_RATIO = 0.1
+#: the smallest error-controlled step [1] (accepted whatever its error; a failure at it ends the specimen)
+H_MIN = 1e-10
+#: the largest number of tried error-controlled steps of one specimen (a run-away integration)
+MAX_STEPS = 1_000_000
+
+
+def check_rtol(source: str, rtol) -> float | None:
+    """The integration tolerance option of a model: None (fixed steps, one increment per interval of the
+    strain path) or a relative local error tolerance in (0, 0.1]; a :class:`ModelError` otherwise."""
+    if rtol is None:
+        return None
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not 0.0 < float(rtol) <= 0.1:
+        raise ModelError(f"{source}: 'rtol' = {rtol!r} out of range (0, 0.1] (None: fixed increments)")
+    return float(rtol)
+
+
+def integration_knots(path: np.ndarray, record_every: int, adaptive: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The points a kernel integrates between, and which of them are recorded.
+
+    With fixed steps every point of ``path`` (eps_a / eps_max) is a knot, one increment apart, and every
+    ``record_every``-th is recorded.  With error-controlled steps the steps choose their own size, so the
+    knots are only the recorded points and the reversals of the path (where the loading direction changes,
+    which a step must not cross).
+
+    Returns
+    -------
+    knots : float array of eps_a / eps_max values, a subset of ``path``
+    record : bool array of the same size
+    """
+    index = np.arange(path.size)
+    recorded = index % record_every == 0
+    if not adaptive:
+        return path, recorded
+    d = np.sign(np.diff(path))
+    reversal = np.zeros(path.size, dtype=bool)
+    reversal[1:-1] = d[1:] * d[:-1] < 0
+    keep = recorded | reversal
+    return np.ascontiguousarray(path[keep]), np.ascontiguousarray(recorded[keep])
+
+
+def integration_settings(
+    rtol: float | None, p0: np.ndarray, order: int = 1
+) -> tuple[float, np.ndarray, float, int, int]:
+    """The ``settings`` of :func:`triaxds.models._kernel_shared.adaptive_interval` for specimens starting at
+    p'0 = ``p0`` [kPa] with a step of that ``order``: (rtol (0: fixed steps), stress floor per specimen
+    [kPa], :data:`H_MIN`, :data:`MAX_STEPS`, order)."""
+    floor = np.ascontiguousarray(STRESS_FLOOR_RATIO * np.asarray(p0, dtype=float))
+    return (0.0 if rtol is None else float(rtol)), floor, H_MIN, MAX_STEPS, int(order)
+
+
+def scheme_text(rtol: float | None, step: str) -> str:
+    """The ``scheme`` of a batch's info: the model's ``step`` in words, and how steps are sized."""
+    if rtol is None:
+        return f"{step}; fixed increments (one per interval of the strain path)"
+    return f"{step}; error-controlled steps (step doubling, local extrapolation, rtol = {rtol:g})"
+
+
 def excess_pore_pressure(loading: str, p0, q, p) -> np.ndarray:
     r"""Excess pore pressure u [kPa] of the result layout, (n, m), NaN where p' is NaN.
 
@@ -507,11 +572,15 @@ def with_params(model, values: dict):
 
 __all__ = [
     "ARRAYS",
+    "DEFAULT_RTOL",
     "ERRORS",
     "GRADING_LAW",
+    "H_MIN",
     "INFO_KEYS",
     "LOADINGS",
+    "MAX_STEPS",
     "STATUSES",
+    "STRESS_FLOOR_RATIO",
     "BatchInfo",
     "BatchResult",
     "TriaxialModel",
@@ -522,14 +591,18 @@ __all__ = [
     "check_options",
     "check_range",
     "check_result",
+    "check_rtol",
     "csl_from_fit",
     "excess_pore_pressure",
     "flag_message",
     "flag_out_of_range",
+    "integration_knots",
+    "integration_settings",
     "model_options",
     "record_slice",
     "report_flagged",
     "repr_html",
+    "scheme_text",
     "start_deviator",
     "strain_path",
     "with_options",
