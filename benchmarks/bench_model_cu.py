@@ -54,7 +54,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1,000 instead of 10,000 specimens")
     ap.add_argument("--hardening", default="kp_equals_Gp")
     args = ap.parse_args(argv)
-    model = ModelCu.from_preset("dem", hardening=args.hardening)
+    model = ModelCu.from_preset("dem", hardening=args.hardening, rtol=None)  # fixed increments: per-increment rate
     t = time.perf_counter()
     model.integrate_batch("drained", Cu=1.0, confinement=500.0, e0=0.687, eps_max=0.3, n_increments=10)
     print(f"first call (numba compile or cache load): {time.perf_counter() - t:.2f} s")

@@ -29,8 +29,8 @@ from triaxds.models import ModelCu, NorSand
 
 
 def batches(n_spec):
-    cu_model = ModelCu.from_preset("dem")
-    ns_model = NorSand.from_preset("nerlerk_270_1")
+    cu_model = ModelCu.from_preset("dem", rtol=None)  # fixed increments: per-increment rates
+    ns_model = NorSand.from_preset("nerlerk_270_1", rtol=None)
     psi0 = np.linspace(-0.15, 0.06, n_spec)
     e0_ns = psi0 + ns_model.critical_void_ratio(500.0)
     return {
