@@ -38,8 +38,10 @@ Integration scheme (per strain increment d eps_a, one unknown per loading constr
   :class:`~triaxds.exceptions.ModelError` instead), as :class:`~triaxds.models.protocol.TriaxialModel`
   specifies.
 
-Accuracy: first order in the increment; with 2,000 increments over 30 % axial strain halving the
-increment changes q by < 0.5 % and e by < 0.002 (tests/test_model_cu.py).
+Accuracy: the step is first order.  By default the steps are error-controlled (``rtol``, step doubling with
+local extrapolation, :func:`triaxds.models._kernel_shared.adaptive_interval`): q and e within 0.1 % of the
+converged answer for every specimen of tests/test_accuracy.py.  ``rtol=None``: one fixed increment per
+interval of the strain path (2,000 of them over 30 % strain are up to 4 % off for loose undrained specimens).
 """
 
 from __future__ import annotations

@@ -38,7 +38,12 @@ increment; eta_p moves with psi through v_cs(p')), started from the previous roo
 for pass 1, pass 1's for pass 2), so that most passes take two or three evaluations of f; the state at
 the root is carried to the next increment (no re-evaluation of the CSL).
 :func:`integrate_reference` is a plain-Python implementation of the same scheme (general linear solve,
-scipy's brentq) kept to check it.
+scipy's brentq) kept to check it, on fixed increments.
+
+Step size.  By default the Heun steps are error-controlled (``rtol``; step doubling with local extrapolation
+to third order, the driver shared with Model-Cu and NorSand, :func:`triaxds.models._kernel_shared.adaptive_interval`,
+bound to :func:`_step`): q and e within 0.1 % of the converged answer for every specimen of
+tests/test_accuracy.py.  ``rtol=None``: one fixed Heun increment per interval of the strain path.
 """
 
 from __future__ import annotations

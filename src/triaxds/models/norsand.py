@@ -66,10 +66,11 @@ Integration scheme (per axial-strain increment; one unknown, the plastic multipl
   model (M_i <= 0, e outside (0, 5)) end that specimen: it is flagged in ``status`` and its later samples
   are NaN (:class:`~triaxds.models.protocol.TriaxialModel`).
 
-Accuracy: first order in the increment.  Halving 2,000 increments over 30 % axial strain changes q by
-< 0.1 % of the largest q of the test batch of tests/test_norsand.py, but by up to 0.35 % of a loose
-undrained specimen's own q there; looser specimens, nearer liquefaction, need more increments (the test
-checks each specimen against its own scale).
+Accuracy: the step is first order.  By default the steps are error-controlled (``rtol``, step doubling with
+local extrapolation, :func:`triaxds.models._kernel_shared.adaptive_interval`): q and e within 0.1 % of the
+converged answer for every specimen of tests/test_accuracy.py (the worst at 1.7e-4).  ``rtol=None``: one
+fixed increment per interval of the strain path, first order; 2,000 of them over 30 % strain are off by up
+to 3 % for a loose undrained specimen, and about 20,000 are needed for 0.1 %.
 """
 
 from __future__ import annotations
