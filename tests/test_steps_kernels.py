@@ -4,6 +4,7 @@ count, liquefied and failed specimens included."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections import namedtuple
@@ -211,7 +212,7 @@ def test_adaptive_interval_reaches_the_exact_answer_and_converges_with_rtol():
     exact = 100.0 * math.exp(1.5)
     errors, steps = [], []
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
-        code, s, ev, hm, rate, counts = S.adaptive_interval(
+        code, s, _ev, _hm, _rate, counts = S.adaptive_interval(
             0.3, START, Growth(5.0, 1.0), 0.3, 0.0, S.NO_COUNTS, _growth_settings(rtol), 1.0, 5.0
         )
         assert code == S.OK and s[3] == pytest.approx(0.3, abs=1e-12)  # the whole interval, no more
@@ -221,13 +222,13 @@ def test_adaptive_interval_reaches_the_exact_answer_and_converges_with_rtol():
         assert counts[5] > 0 and counts[1] == counts[4]  # an error estimate per accepted (plastic) step
     # the extrapolated scheme is second order: a tenfold smaller rtol (local error ~ h^2) cuts the global
     # error about tenfold, with ~10^(1/2) times more steps
-    assert errors[-1] < 1e-5 and all(a > 5 * b for a, b in zip(errors, errors[1:]))
-    assert all(2.0 < b / a < 4.5 for a, b in zip(steps, steps[1:])), steps
+    assert errors[-1] < 1e-5 and all(a > 5 * b for a, b in itertools.pairwise(errors))
+    assert all(2.0 < b / a < 4.5 for a, b in itertools.pairwise(steps)), steps
 
 
 def test_adaptive_interval_shrinks_on_failure_and_ends_at_the_smallest_step():
     settings = _growth_settings(1e-4)
-    code, s, _, hm, _, counts = S.adaptive_interval(
+    code, s, _, _hm, _, counts = S.adaptive_interval(
         0.3, START, Growth(5.0, 1e-3), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
     )
     # failed tries are rejected steps; no growth right after one, so they stay fewer than the accepted ones
@@ -236,7 +237,7 @@ def test_adaptive_interval_shrinks_on_failure_and_ends_at_the_smallest_step():
     code, s, *_ = S.adaptive_interval(0.3, START, Growth(5.0, 1e-13), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0)
     assert code == S.NO_CONVERGENCE and s == START  # nothing succeeds above h_min = 1e-12
     # the step carried on: a later interval starts from the last accepted step's successor
-    code, _, _, hm2, _, counts2 = S.adaptive_interval(
+    code, _, _, _hm2, _, counts2 = S.adaptive_interval(
         0.01, START, Growth(5.0, 1.0), 1e-4, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
     )
     assert code == S.OK and counts2[4] < 0.01 / 1e-4
@@ -248,10 +249,10 @@ def test_adaptive_reference_interval_is_the_plain_twin():
         return code, s1, dv, fa, its, lm > 0
 
     settings = _growth_settings(1e-5)
-    code, s, ev, hm, rate, counts = S.adaptive_interval(
+    code, s, _ev, hm, _rate, counts = S.adaptive_interval(
         -0.2, START, Growth(5.0, 1e-3), 0.05, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
     )  # unloading: a negative interval
-    code2, s2, ev2, hm2, (n_pl, f_max, n_eval, n_rej, n_acc, err) = S.adaptive_reference_interval(
+    code2, s2, _ev2, hm2, (n_pl, _f_max, n_eval, n_rej, n_acc, err) = S.adaptive_reference_interval(
         step, START, -0.2, 0.05, settings, 1.0, 5.0
     )
     assert code == code2 == S.OK and s2 == pytest.approx(s, rel=1e-14) and hm2 == pytest.approx(hm, rel=1e-14)
