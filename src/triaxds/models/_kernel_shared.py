@@ -615,7 +615,7 @@ def _reference_doubled_step(step, state, h: float, s_floor: float, order: int, p
     """Plain-Python twin of :func:`doubled_step`: (code, extrapolated state, d eps_v, largest ``|f|``,
     evaluations, plastic, local error estimate)."""
     n_eval = 0
-    parts = []
+    parts: list[tuple] = []
     for start, size in ((state, h), (state, 0.5 * h), (None, 0.5 * h)):
         code, s, dv, fa, its, plastic = step(parts[-1][1] if start is None else start, size)
         n_eval += its
