@@ -207,12 +207,12 @@ def _growth_settings(rtol):
     return (rtol, 10.0, 1e-12, 100_000, 1)
 
 
-def test_adaptive_interval_reaches_the_exact_answer_and_converges_with_rtol():
+def test_controlled_interval_reaches_the_exact_answer_and_converges_with_rtol():
     # exact p = 100 exp(5 * 0.3) = 448.17; fixed Euler steps of 1e-3 are 0.26 % off (first order)
     exact = 100.0 * math.exp(1.5)
     errors, steps = [], []
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6):
-        code, s, _ev, _hm, _rate, counts = S.adaptive_interval(
+        code, s, _ev, _hm, _rate, counts = S.controlled_interval(
             0.3, START, Growth(5.0, 1.0), 0.3, 0.0, S.NO_COUNTS, _growth_settings(rtol), 1.0, 5.0
         )
         assert code == S.OK and s[3] == pytest.approx(0.3, abs=1e-12)  # the whole interval, no more
@@ -226,38 +226,62 @@ def test_adaptive_interval_reaches_the_exact_answer_and_converges_with_rtol():
     assert all(2.0 < b / a < 4.5 for a, b in itertools.pairwise(steps)), steps
 
 
-def test_adaptive_interval_shrinks_on_failure_and_ends_at_the_smallest_step():
+def test_controlled_interval_shrinks_on_failure_and_ends_at_the_smallest_step():
     settings = _growth_settings(1e-4)
-    code, s, _, _hm, _, counts = S.adaptive_interval(
+    code, s, _, _hm, _, counts = S.controlled_interval(
         0.3, START, Growth(5.0, 1e-3), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
     )
     # failed tries are rejected steps; no growth right after one, so they stay fewer than the accepted ones
     assert code == S.OK and 0 < counts[3] < counts[4]
     assert s[0] == pytest.approx(100.0 * math.exp(1.5), rel=1e-3)
-    code, s, *_ = S.adaptive_interval(0.3, START, Growth(5.0, 1e-13), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0)
+    code, s, *_ = S.controlled_interval(0.3, START, Growth(5.0, 1e-13), 0.3, 0.0, S.NO_COUNTS, settings, 1.0, 5.0)
     assert code == S.NO_CONVERGENCE and s == START  # nothing succeeds above h_min = 1e-12
-    # the step carried on: a later interval starts from the last accepted step's successor
-    code, _, _, _hm2, _, counts2 = S.adaptive_interval(
-        0.01, START, Growth(5.0, 1.0), 1e-4, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
+
+
+Sampled = namedtuple("Sampled", "k h_max")
+S.bind_step(Sampled, _growth_step)
+S.bind_sample(Sampled, lambda ea, ev, s, ctx: (ea, s[0], s[3]))
+
+
+def test_integrate_controlled_lands_on_every_recorded_knot_and_turns_at_reversals():
+    coords = np.array([0.0, 0.05, 0.1, 0.2, 0.15, 0.3])  # a reversal at 0.2
+    record = np.array([True, True, False, True, True, True])
+    outs = (np.zeros((1, 5)), np.zeros((1, 5)), np.zeros((1, 5)))
+    S.record_sample(outs, 0, 0, (0.0, START[0], 0.0))
+    code, _counts, rec = S.integrate_controlled(
+        0, START, Sampled(5.0, 1.0), coords, coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
     )
-    assert code == S.OK and counts2[4] < 0.01 / 1e-4
+    assert code == S.OK and rec == 5
+    np.testing.assert_array_equal(outs[0][0], coords[record])
+    # x carries the signed strain walked: each recorded sample is the state exactly at its knot
+    np.testing.assert_allclose(outs[2][0], [0.0, 0.05, 0.2, 0.15, 0.3], atol=1e-12)
+    np.testing.assert_allclose(outs[1][0], 100.0 * np.exp(5.0 * np.array([0.0, 0.05, 0.2, 0.15, 0.3])), rtol=1e-5)
+    # a failure ends the specimen and says how many samples it wrote
+    code, _counts, rec = S.integrate_controlled(
+        0, START, Sampled(5.0, 1e-13), coords, coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
+    )
+    assert code == S.NO_CONVERGENCE and rec == 1
 
 
-def test_adaptive_reference_interval_is_the_plain_twin():
+def test_integrate_controlled_reference_is_the_same_driver_on_a_plain_step():
     def step(s, h):
         code, s1, dv, fa, its, lm = _growth_step(h, s, Growth(5.0, 1e-3), 0.0)
         return code, s1, dv, fa, its, lm > 0
 
-    settings = _growth_settings(1e-5)
-    code, s, _ev, hm, _rate, counts = S.adaptive_interval(
-        -0.2, START, Growth(5.0, 1e-3), 0.05, 0.0, S.NO_COUNTS, settings, 1.0, 5.0
-    )  # unloading: a negative interval
-    code2, s2, _ev2, hm2, (n_pl, _f_max, n_eval, n_rej, n_acc, err) = S.adaptive_reference_interval(
-        step, START, -0.2, 0.05, settings, 1.0, 5.0
+    coords = np.linspace(0.0, 0.3, 7)
+    record = np.ones(7, bool)
+    code, rows, counts = S.integrate_controlled_reference(
+        step, lambda ea, ev, s: (ea, s[0]), START, coords, coords, record, _growth_settings(1e-5), 1.0, 5.0
     )
-    assert code == code2 == S.OK and s2 == pytest.approx(s, rel=1e-14) and hm2 == pytest.approx(hm, rel=1e-14)
-    assert (n_pl, n_eval, n_rej, n_acc) == (counts[1], counts[2], counts[3], counts[4])
-    assert err == pytest.approx(counts[5], rel=1e-12) and s[0] == pytest.approx(100.0 * math.exp(-1.0), rel=1e-4)
+    outs = (np.zeros((1, 7)), np.zeros((1, 7)))
+    S.record_sample(outs, 0, 0, (0.0, START[0]))
+    code2, counts2, rec = S.integrate_controlled(
+        0, START, Sampled(5.0, 1e-3), coords, coords, record, outs, _growth_settings(1e-5), 1.0, 5.0
+    )
+    assert code == code2 == S.OK and rec == len(rows) == 7
+    np.testing.assert_allclose([r[1] for r in rows], outs[1][0], rtol=1e-14)
+    assert counts[1:5] == counts2[1:5] and counts[5] == pytest.approx(counts2[5], rel=1e-12)
+    assert rows[-1][1] == pytest.approx(100.0 * math.exp(1.5), rel=1e-4)
 
 
 def test_record_sample_and_fill_unreached():

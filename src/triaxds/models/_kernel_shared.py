@@ -8,7 +8,7 @@ consistency condition f = 0 at the end of the increment is solved by a bracketed
 
 * fixed steps (:func:`split_increment`): one step per increment of the strain path, a failed return mapping
   retried on split increments (first order in the increment);
-* error-controlled steps (:func:`adaptive_interval`, the default): step doubling with local extrapolation.
+* error-controlled steps (:func:`integrate_controlled`, the default): step doubling with local extrapolation.
   Each step h is taken once whole and once as two halves; their difference estimates the local error of
   the halves (the step is first order, so the error is about C h^2 and the difference about half of it), the
   step is accepted when that estimate is below the relative tolerance ``rtol``, and the accepted state is
@@ -33,6 +33,7 @@ where :func:`residual_of` and :func:`step_of` look the function up by ``type(ctx
 
 from __future__ import annotations
 
+from collections import namedtuple
 from collections.abc import Callable
 from typing import Any
 
@@ -79,12 +80,13 @@ CONVERGED, NOT_FINITE, BRACKET_CLOSED, TOO_MANY_ITERATIONS = 0, 1, 2, 3
 #: accepted steps, accumulated local error estimate) of a specimen
 NO_COUNTS = (0.0, 0, 0, 0, 0, 0.0)
 
-# step-size control of :func:`adaptive_interval`: the safety factor, the largest shrink and growth of a step
+# step-size control of :func:`controlled_interval`: the safety factor, the largest shrink and growth of a step
 # from one to the next, and the shrink after a failed return mapping
 SAFETY, SHRINK_MIN, GROW_MAX, SHRINK_FAILED = 0.9, 0.2, 4.0, 0.25
 #: namedtuple class of a model's constants -> its residual, its step
 _RESIDUALS: dict[type, Callable[..., Any]] = {}
 _STEPS: dict[type, Callable[..., Any]] = {}
+_SAMPLES: dict[type, Callable[..., Any]] = {}
 
 
 def bind_residual(ctx_class: type, residual: Callable[..., Any]) -> None:
@@ -97,6 +99,18 @@ def bind_step(ctx_class: type, step: Callable[..., Any]) -> None:
     """Make ``step(h, state, ctx, guess) -> (code, state, d eps_v, |f|, evaluations, multiplier)`` the one
     :func:`step_of` calls for a ``ctx`` of the namedtuple class ``ctx_class``."""
     _STEPS[ctx_class] = step
+
+
+def bind_sample(ctx_class: type, sample: Callable[..., Any]) -> None:
+    """Make ``sample(eps_a, eps_v, state, ctx) -> tuple of the recorded values`` the one :func:`sample_of`
+    calls for a ``ctx`` of the namedtuple class ``ctx_class`` (the order of the model's output arrays)."""
+    _SAMPLES[ctx_class] = sample
+
+
+def sample_of(eps_a, eps_v, state, ctx):
+    """The recorded values of a state at axial strain ``eps_a`` and volumetric strain ``eps_v`` (the sum of
+    the steps' d eps_v), by the model of ``ctx``."""
+    return _SAMPLES[type(ctx)](eps_a, eps_v, state, ctx)
 
 
 def residual_of(lmb, ctx):
@@ -125,6 +139,18 @@ def _residual_of_overload(lmb, ctx):
 
     def impl(lmb, ctx):
         return fn(lmb, ctx)
+
+    return impl
+
+
+@overload(sample_of, inline="always", jit_options={"error_model": "numpy"})
+def _sample_of_overload(eps_a, eps_v, state, ctx):
+    fn = _bound_function(_SAMPLES, ctx)
+    if fn is None:
+        return None
+
+    def impl(eps_a, eps_v, state, ctx):
+        return fn(eps_a, eps_v, state, ctx)
 
     return impl
 
@@ -426,17 +452,24 @@ def next_step_size(hm, err, rtol, order):
 
 
 @register_jitable(inline="always", error_model="numpy")
-def adaptive_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max):
-    """One interval ``deps`` of the strain path of one specimen, in error-controlled steps (step doubling).
+def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p_min, e_max):
+    """One specimen along its strain path in error-controlled steps (step doubling, local extrapolation).
+
+    The steps choose their own size between two knots of the path and end exactly on each knot, so that
+    every recorded sample is an accepted (extrapolated) state: the samples are as smooth as the solution
+    (no interpolation noise in finite differences such as the dilatancy) and near the yield surface.  A
+    knot closer than the step the error allows costs one doubled step (three of the model's steps): record
+    fewer samples (``record_every``) for speed.
 
     Parameters
     ----------
-    deps : the strain interval [1] (negative: unloading)
-    state : the state at its start, a tuple of 5 floats whose items 0, 1, 2 are p', q [kPa] and e [1]
-    ctx : the constants of the model's step (:func:`step_of`)
-    hm : the size of the first step to try [1] (the last accepted step's successor, carried on)
-    rate : d(multiplier)/d(strain) of the last plastic step (0: none), the Newton start guess
-    counts : the specimen's counters (:data:`NO_COUNTS`)
+    i : the specimen's row of ``outs``
+    state : the state at the first knot, a tuple of 5 floats whose items 0, 1, 2 are p', q [kPa] and e [1]
+    ctx : the constants of the model's step (:func:`step_of`) and sample (:func:`sample_of`)
+    coords : float array, the strain of the model's steps at every knot [1] (axial, natural for NorSand)
+    eps_a : float array, the axial strain at every knot [1] (recorded)
+    record : bool array, which knots are recorded (the first is recorded by the caller)
+    outs : the tuple of output arrays (n, records) that :func:`sample_of` values go into
     settings : (rtol, s_floor [kPa], h_min [1], max_steps, order): the relative tolerance of the local
         error, the stress floor of its scale, the smallest step (a step this small is accepted whatever its
         error, and a failure at it ends the specimen), the largest number of tried steps of the specimen and
@@ -446,15 +479,43 @@ def adaptive_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max
     Returns
     -------
     code : OK or the status that ends the specimen (NO_CONVERGENCE past ``max_steps``)
-    state, d eps_v : the end state (the failing one if not OK) and the volumetric strain of the interval
-    hm, rate, counts : updated
+    counts : (largest ``|f|``, plastic steps, residual evaluations, rejected steps, accepted steps,
+        accumulated local error estimate), the layout of :data:`NO_COUNTS`
+    rec : the number of samples written (the caller fills the rest with NaN)
+    """
+    counts = NO_COUNTS
+    hm = abs(coords[1] - coords[0]) if coords.shape[0] > 1 else 0.0
+    rate, ev, rec = 0.0, 0.0, 1
+    for k in range(1, coords.shape[0]):
+        code, state, dv, hm, rate, counts = controlled_interval(
+            coords[k] - coords[k - 1], state, ctx, hm, rate, counts, settings, p_min, e_max
+        )
+        if code != OK:
+            return code, counts, rec
+        ev += dv
+        if record[k]:
+            record_sample(outs, i, rec, sample_of(eps_a[k], ev, state, ctx))
+            rec += 1
+    return OK, counts, rec
+
+
+@register_jitable(inline="always", error_model="numpy")
+def controlled_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max):
+    """One interval ``deps`` of the strain path in error-controlled steps, the last ending on its end.
+
+    Parameters: as :func:`integrate_controlled`, and ``hm`` the first step to try [1] (carried from interval to
+    interval), ``rate`` d(multiplier)/d(strain) of the last plastic step (0: none; the Newton start guess),
+    ``counts`` the specimen's counters so far (:data:`NO_COUNTS`).
+
+    Returns
+    -------
+    code : OK or the status that ends the specimen;  state, d eps_v : at the end of the interval (the
+    failing state if not OK);  hm, rate, counts : updated
     """
     rtol, s_floor, h_min, max_steps, order = settings
     f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum = counts
     sgn = 1.0 if deps >= 0.0 else -1.0
-    remaining = abs(deps)
-    ev = 0.0
-    grow_max = GROW_MAX
+    remaining, ev, grow_max = abs(deps), 0.0, GROW_MAX
     while remaining > 0.0:
         if n_steps + n_rejected >= max_steps:
             return NO_CONVERGENCE, state, ev, hm, rate, (f_max, n_plastic, n_eval, n_rejected, n_steps, err_sum)
@@ -467,10 +528,8 @@ def adaptive_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max
         if code == OK and (err <= rtol or h <= h_min):
             state, ev, rate = s, ev + dv, new_rate
             remaining = 0.0 if last else remaining - h
-            n_steps += 1
-            err_sum += err
+            n_steps, err_sum, f_max = n_steps + 1, err_sum + err, max(f_max, fa)
             n_plastic += 1 if plastic else 0
-            f_max = max(f_max, fa)
             grown = min(next_step_size(h, err, rtol, order), grow_max * h)
             hm = max(hm, grown) if last else grown  # a step cut to the interval's end says nothing of h
             grow_max = GROW_MAX
@@ -568,66 +627,36 @@ def split_reference_increment(step, state, deps: float, max_split: int, p_min: f
         n_split += 1
 
 
-def adaptive_reference_interval(step, state, deps: float, hm: float, settings, p_min: float, e_max: float):
-    """Plain-Python twin of :func:`adaptive_interval` for the models' scalar reference implementations.
-
-    Parameters
-    ----------
-    step : ``step(state, h) -> (code, state, d eps_v, |f|, evaluations, plastic)`` for one step
-    state : the state at the start (items 0, 1, 2: p', q [kPa], e [1]);  deps : the strain interval [1]
-    hm : the first step to try [1];  settings, p_min [kPa], e_max [1] : as :func:`adaptive_interval`
-
-    Returns
-    -------
-    code, state, d eps_v : as :func:`adaptive_interval`
-    hm : the next step to try;  (plastic steps, largest ``|f|``, evaluations, rejected steps, accepted steps,
-    accumulated local error estimate) of the interval
-    """
-    rtol, s_floor, h_min, max_steps, order = settings
-    sgn = 1.0 if deps >= 0.0 else -1.0
-    remaining, ev = abs(deps), 0.0
-    n_pl, f_max, n_eval, n_rej, n_acc, err_sum = 0, 0.0, 0, 0, 0, 0.0
-    grow_max = GROW_MAX
-    while remaining > 0.0:
-        if n_acc + n_rej >= max_steps:
-            return NO_CONVERGENCE, state, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
-        last = hm >= remaining * (1.0 - 1e-12)
-        h = remaining if last else hm
-        code, s, dv, fa, its, plastic, err = _reference_doubled_step(step, state, sgn * h, s_floor, order, p_min, e_max)
-        n_eval += its
-        if code == OK and (err <= rtol or h <= h_min):
-            state, ev = s, ev + dv
-            remaining = 0.0 if last else remaining - h
-            n_acc, err_sum, n_pl, f_max = n_acc + 1, err_sum + err, n_pl + int(plastic), max(f_max, fa)
-            grown = min(next_step_size(h, err, rtol, order), grow_max * h)
-            hm = max(hm, grown) if last else grown
-            grow_max = GROW_MAX
-            continue
-        n_rej += 1
-        grow_max = 1.0
-        if code != OK and (h <= h_min or ends_the_specimen(code, 1, 2, s[0], p_min)):
-            return code, s, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
-        hm = max(h_min, h * SHRINK_FAILED if code != OK else next_step_size(h, err, rtol, order))
-    return OK, state, ev, hm, (n_pl, f_max, n_eval, n_rej, n_acc, err_sum)
+#: the constants of a model's plain-Python reference for :func:`integrate_controlled` run as plain Python:
+#: ``step(state, h) -> (code, state, d eps_v, |f|, evaluations, plastic)`` and
+#: ``sample(eps_a, eps_v, state) -> the recorded values``
+ReferenceContext = namedtuple("ReferenceContext", "step sample")
 
 
-def _reference_doubled_step(step, state, h: float, s_floor: float, order: int, p_min: float, e_max: float):
-    """Plain-Python twin of :func:`doubled_step`: (code, extrapolated state, d eps_v, largest ``|f|``,
-    evaluations, plastic, local error estimate)."""
-    n_eval = 0
-    parts: list[tuple] = []
-    for start, size in ((state, h), (state, 0.5 * h), (None, 0.5 * h)):
-        code, s, dv, fa, its, plastic = step(parts[-1][1] if start is None else start, size)
-        n_eval += its
-        code = substep_status(code, s[0], s[2], p_min, e_max)
-        if code != OK:
-            return code, s, 0.0, 0.0, n_eval, False, 0.0
-        parts.append((dv, s, fa, plastic))
-    (dvw, sw, fw, _), (dva, _, fa, _), (dvb, sb, fb, plastic) = parts
-    w = 1.0 / (2.0**order - 1.0)
-    end = tuple(b + w * (b - a) for a, b in zip(sw, sb, strict=True))
-    dv = dva + dvb + w * (dva + dvb - dvw)
-    err = local_error(sw, sb, s_floor)
-    if substep_status(OK, end[0], end[2], p_min, e_max) != OK:
-        end, dv, err = sb, dva + dvb, NO_BOUND
-    return OK, end, dv, max(fw, fa, fb), n_eval, plastic, err
+def _reference_step(h, state, ctx, guess):
+    """:func:`step_of` for a :data:`ReferenceContext`: the reference step (it takes no Newton guess)."""
+    code, s, dv, fa, its, plastic = ctx.step(state, h)
+    return code, s, dv, fa, its, (abs(h) if plastic else 0.0)
+
+
+def _reference_sample(eps_a, eps_v, state, ctx):
+    """:func:`sample_of` for a :data:`ReferenceContext`."""
+    return ctx.sample(eps_a, eps_v, state)
+
+
+bind_step(ReferenceContext, _reference_step)
+bind_sample(ReferenceContext, _reference_sample)
+
+
+def integrate_controlled_reference(step, sample, state, coords, eps_a, record, settings, p_min: float, e_max: float):
+    """:func:`integrate_controlled` run as plain Python for a model's reference implementation (``step`` and
+    ``sample`` as :data:`ReferenceContext`): (code, recorded rows (list of tuples, the first at the start),
+    counts).  The same driver as the kernels' (no second copy of it); only the step differs."""
+    first = sample(float(eps_a[0]), 0.0, state)
+    outs = tuple(np.full((1, int(np.sum(record))), np.nan) for _ in first)
+    record_sample(outs, 0, 0, first)
+    code, counts, rec = integrate_controlled(
+        0, state, ReferenceContext(step, sample), coords, eps_a, record, outs, settings, p_min, e_max
+    )
+    rows = [tuple(float(o[0, j]) for o in outs) for j in range(rec)]
+    return code, rows, counts

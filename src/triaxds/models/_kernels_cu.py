@@ -216,41 +216,49 @@ def integrate_kernel(loading, path, eps_max, p0, e0, q0, x0, *args):
     run_chunks(integrate_range, p0.shape[0], loading, path, eps_max, p0, e0, q0, x0, *args)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _sample(eps_a, eps_v, state, ctx):
+    """The recorded values (eps_a, eps_v, q, p', e, x) of a state (p', q, e, x, e_c)."""
+    return (eps_a, eps_v, state[1], state[0], state[2], state[3])
+
+
+ks.bind_sample(StepContext, _sample)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _integrate_specimen(i, state, ctx, path, record, eps_max, max_split, p_min, settings, outs):
     """Integrate specimen ``i`` from ``state`` (p', q, e, x, e_c) along ``path`` (eps_a / ``eps_max``).
 
-    Each interval of the path is one fixed increment (split when its return mapping fails) or, when
-    ``settings[0]`` (rtol) > 0, error-controlled steps (:func:`triaxds.models._kernel_shared.adaptive_interval`,
-    ``settings`` its settings).  Samples (eps_a, eps_v, q, p', e, x) go into row ``i`` of ``outs`` at the path
-    points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
-    :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
+    With ``settings[0]`` (rtol) > 0 in error-controlled steps
+    (:func:`triaxds.models._kernel_shared.integrate_controlled`, ``settings`` its settings), else one fixed
+    increment per interval of the path (split when its return mapping fails).  Samples (eps_a, eps_v, q, p',
+    e, x) go into row ``i`` of ``outs`` at the path points where ``record`` is true; those not reached are
+    NaN.  Returns (status, counters of :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
+    ks.record_sample(outs, i, 0, _sample(eps_max * path[0], 0.0, state, ctx))
+    if settings[0] > 0.0:
+        coords = eps_max * path
+        code, counts, rec = ks.integrate_controlled(
+            i, state, ctx, coords, coords, record, outs, settings, p_min, E_MAX_MODEL_CU
+        )
+        ks.fill_unreached(outs, i, rec)
+        return code, counts
     st = OK
     counts = ks.NO_COUNTS
-    eps_a = eps_max * path[0]
     eps_v = 0.0
-    ks.record_sample(outs, i, 0, (eps_a, 0.0, state[1], state[0], state[2], state[3]))
     rec = 1
     rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
-    hm = abs(eps_max * (path[1] - path[0])) if path.shape[0] > 1 else 0.0
     for k in range(path.shape[0] - 1):
         deps = eps_max * (path[k + 1] - path[k])
-        if settings[0] > 0.0:
-            code, new, ev, hm, rate, counts = ks.adaptive_interval(
-                deps, state, ctx, hm, rate, counts, settings, p_min, E_MAX_MODEL_CU
-            )
-        else:
-            code, new, ev, rate, counts = ks.split_increment(
-                deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
-            )
+        code, new, ev, rate, counts = ks.split_increment(
+            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
+        )
         if code != OK:
             st = code
             break
         state = new
-        eps_a = eps_max * path[k + 1]
         eps_v += ev
         if record[k + 1]:
-            ks.record_sample(outs, i, rec, (eps_a, eps_v, state[1], state[0], state[2], state[3]))
+            ks.record_sample(outs, i, rec, _sample(eps_max * path[k + 1], eps_v, state, ctx))
             rec += 1
     ks.fill_unreached(outs, i, rec)
     return st, counts

@@ -39,7 +39,7 @@ Integration scheme (per strain increment d eps_a, one unknown per loading constr
   specifies.
 
 Accuracy: the step is first order.  By default the steps are error-controlled (``rtol``, step doubling with
-local extrapolation, :func:`triaxds.models._kernel_shared.adaptive_interval`): q and e within 0.1 % of the
+local extrapolation, :func:`triaxds.models._kernel_shared.integrate_controlled`): q and e within 0.1 % of the
 converged answer for every specimen of tests/test_accuracy.py.  ``rtol=None``: one fixed increment per
 interval of the strain path (2,000 of them over 30 % strain are up to 4 % off for loose undrained specimens).
 """
@@ -433,8 +433,10 @@ class ModelCu:
                 q0=float(q0[i]),
                 x0=float(x0[i]),
                 settings=(rtol, float(floor[i]), h_min, max_steps, order),
+                record=record,
             )
-            for j, row in enumerate(rows):
+            cols = np.arange(len(rows)) if rtol == 0.0 else np.flatnonzero(record)[: len(rows)]
+            for j, row in zip(cols, rows, strict=True):
                 for k, v in zip(names, row, strict=True):
                     out[k][i, j] = v
             for array, value in zip(counters, counts, strict=True):
@@ -526,43 +528,57 @@ def _ref_increment(model, st, e0, loading, deps, e_ref, lam, p_min):
     return _k.NO_CONVERGENCE, st, 0.0, 0.0, model.max_iter, True
 
 
-def integrate_reference(model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0=0.0, x0=0.0, settings=None):
+def integrate_reference(
+    model, loading_code, eps_path, p0, e0, e_ref, lam, *, q0=0.0, x0=0.0, settings=None, record=None
+):
     """Scalar reference integration of one specimen along ``eps_path`` (absolute eps_a values), from
     (p0, q0, e0) with plastic deviatoric strain x0: one fixed increment per interval of the path, or, with
     ``settings`` (:func:`~triaxds.models.protocol.integration_settings` for one specimen) whose rtol > 0,
-    error-controlled steps (:func:`~triaxds.models._kernel_shared.adaptive_reference_interval`).
+    error-controlled steps (:func:`~triaxds.models._kernel_shared.integrate_controlled_reference`, the kernels'
+    driver run as plain Python), recording the points where ``record`` is true.
 
     Returns (rows of (eps_a, eps_v, q, p, e, eps_dp), status, max ``|f|``, plastic steps, iterations, splits
-    or rejected steps, accepted steps, accumulated local error estimate).
+    or rejected steps, accepted steps, accumulated local error estimate); the rows hold every point of the
+    path with fixed increments, the recorded ones with error control.
     """
-    st = (p0, q0, e0, x0)
-    eps_v = 0.0
-    rows = [(float(eps_path[0]), 0.0, q0, p0, e0, x0)]
-    mf, npl, nit, nsp, nacc, err = 0.0, 0, 0, 0, 0, 0.0
-    status = _k.OK
     p_min = model.p_min_ratio * p0
-    adaptive = settings is not None and settings[0] > 0.0
-    hm = abs(float(eps_path[1] - eps_path[0])) if len(eps_path) > 1 else 0.0
 
     def step(s, h):
-        return _ref_increment(model, s, e0, loading_code, h, e_ref, lam, p_min)
+        code, s1, dv, fa, its, plastic = _ref_increment(model, s[:4], e0, loading_code, h, e_ref, lam, p_min)
+        return code, (*s1, 0.0), dv, fa, its, plastic
 
+    if settings is not None and settings[0] > 0.0:
+        path = np.asarray(eps_path, dtype=float)
+        code, rows, (mf, npl, nit, nsp, nacc, err) = ks.integrate_controlled_reference(
+            step,
+            lambda ea, ev, s: (ea, ev, s[1], s[0], s[2], s[3]),
+            (p0, q0, e0, x0, 0.0),
+            path,
+            path,
+            np.ones(path.size, bool) if record is None else record,
+            settings,
+            p_min,
+            E_MAX_MODEL_CU,
+        )
+        return rows, code, mf, npl, nit, nsp, nacc, err
+    return _integrate_fixed_reference(step, eps_path, (p0, q0, e0, x0, 0.0), model.max_split, p_min)
+
+
+def _integrate_fixed_reference(step, eps_path, st, max_split: int, p_min: float):
+    """:func:`integrate_reference` on fixed increments (:func:`~triaxds.models._kernel_shared.split_reference_increment`)."""
+    eps_v = 0.0
+    rows = [(float(eps_path[0]), 0.0, st[1], st[0], st[2], st[3])]
+    mf, npl, nit, nsp, nacc = 0.0, 0, 0, 0, 0
+    status = _k.OK
     for k in range(len(eps_path) - 1):
         deps = float(eps_path[k + 1] - eps_path[k])
-        if adaptive:
-            code, s, ev, hm, (pl, fm, its, sp, acc, er) = ks.adaptive_reference_interval(
-                step, st, deps, hm, settings, p_min, E_MAX_MODEL_CU
-            )
-        else:
-            code, s, ev, pl, fm, its, sp = ks.split_reference_increment(
-                step, st, deps, model.max_split, p_min, E_MAX_MODEL_CU
-            )
-            acc, er = (1 if code == _k.OK else 0), 0.0
-        nit, nsp, npl, mf, nacc, err = nit + its, nsp + sp, npl + pl, max(mf, fm), nacc + acc, err + er
+        code, s, ev, pl, fm, its, sp = ks.split_reference_increment(step, st, deps, max_split, p_min, E_MAX_MODEL_CU)
+        nit, nsp, npl, mf = nit + its, nsp + sp, npl + pl, max(mf, fm)
         if code != _k.OK:
             status = code
             break
+        nacc += 1
         st = s
         eps_v += ev
         rows.append((float(eps_path[k + 1]), eps_v, st[1], st[0], st[2], st[3]))
-    return rows, status, mf, npl, nit, nsp, nacc, err
+    return rows, status, mf, npl, nit, nsp, nacc, 0.0

@@ -41,7 +41,7 @@ the root is carried to the next increment (no re-evaluation of the CSL).
 scipy's brentq) kept to check it, on fixed increments.
 
 Step size.  By default the Heun steps are error-controlled (``rtol``; step doubling with local extrapolation
-to third order, the driver shared with Model-Cu and NorSand, :func:`triaxds.models._kernel_shared.adaptive_interval`,
+to third order, the driver shared with Model-Cu and NorSand, :func:`triaxds.models._kernel_shared.integrate_controlled`,
 bound to :func:`_step`): q and e within 0.1 % of the converged answer for every specimen of
 tests/test_accuracy.py.  ``rtol=None``: one fixed Heun increment per interval of the strain path.
 """
@@ -533,32 +533,41 @@ ks.bind_step(StepContext, _step)
 
 
 @register_jitable
+def _sample(eps_a, eps_v, state, ctx):
+    """The recorded values (eps_a, eps_v, q, p', e) of a state (p', q, e, x, psi)."""
+    return (eps_a, eps_v, state[1], state[0], state[2])
+
+
+ks.bind_sample(StepContext, _sample)
+
+
+@register_jitable
 def _integrate_adaptive(i, mode, mult, par, specimens, path, record, settings, outs, max_f, counts):
     """Specimen ``i`` along eps_a = eps_max[i] path in error-controlled Heun steps
-    (:func:`triaxds.models._kernel_shared.adaptive_interval`), samples at the points where ``record`` is true;
-    ``counts`` = (plastic steps, failure code, failing interval, accepted steps, rejected steps) arrays (n,),
+    (:func:`triaxds.models._kernel_shared.integrate_controlled`), samples at the points where ``record`` is true;
+    ``counts`` = (plastic steps, failure code, failing sample, accepted steps, rejected steps) arrays (n,),
     the accumulated local error estimate into ``max_f[1][i]`` (``max_f`` = (largest |f|, error) arrays)."""
     p0, e0, q0, x0, v_ref, eps_max = specimens
     rtol, s_floor, h_min, max_steps, order = settings
     ctx = StepContext(mode, mult, par, 1.0 + e0[i], v_ref[i], P_LIQUEFIED * p0[i])
     state = (p0[i], q0[i], e0[i], x0[i], 1.0 + e0[i] - specific_volume_csl_ig(p0[i], v_ref[i], par[2], par[0], par[1]))
-    em = eps_max[i]
-    _record_sample(outs, i, 0, em * path[0], 0.0, q0[i], p0[i], e0[i])
-    rec, ev, rate, c = 1, 0.0, 0.0, ks.NO_COUNTS
-    hm = abs(em * (path[1] - path[0])) if path.shape[0] > 1 else 0.0
-    for j in range(1, path.shape[0]):
-        code, state, dv, hm, rate, c = ks.adaptive_interval(
-            em * (path[j] - path[j - 1]), state, ctx, hm, rate, c,
-            (rtol, s_floor[i], h_min, max_steps, order), P_LIQUEFIED * p0[i], math.inf,
-        )  # fmt: skip
-        if code != ks.OK:
-            counts[1][i] = _ig_code(code)
-            counts[2][i] = j
-            break
-        ev += dv
-        if record[j]:
-            _record_sample(outs, i, rec, em * path[j], ev, state[1], state[0], state[2])
-            rec += 1
+    coords = eps_max[i] * path
+    ks.record_sample(outs, i, 0, _sample(coords[0], 0.0, state, ctx))
+    code, c, rec = ks.integrate_controlled(
+        i,
+        state,
+        ctx,
+        coords,
+        coords,
+        record,
+        outs,
+        (rtol, s_floor[i], h_min, max_steps, order),
+        ctx.p_liquefied,
+        math.inf,
+    )
+    if code != ks.OK:
+        counts[1][i] = _ig_code(code)
+        counts[2][i] = rec
     max_f[0][i], counts[0][i], counts[4][i], counts[3][i], max_f[1][i] = c[0], c[1], c[3], c[4], c[5]
 
 
@@ -1048,6 +1057,7 @@ class ModelIg:
             out, runs = _integrate_adaptive_batch(
                 mode, self.state_terms == "multiplicative", self.params.as_array(), specimens, (frac, record, settings)
             )
+            frac = frac[record]  # a failure is reported at the first recorded sample not reached
         flags, messages = _flag_failures(out, runs, emax, frac)
         ok = flags == "ok"
         report_flagged(SOURCE, loading, flags, messages, cu_arr, p0, e0a, errors, stacklevel=3)

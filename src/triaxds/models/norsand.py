@@ -67,7 +67,7 @@ Integration scheme (per axial-strain increment; one unknown, the plastic multipl
   are NaN (:class:`~triaxds.models.protocol.TriaxialModel`).
 
 Accuracy: the step is first order.  By default the steps are error-controlled (``rtol``, step doubling with
-local extrapolation, :func:`triaxds.models._kernel_shared.adaptive_interval`): q and e within 0.1 % of the
+local extrapolation, :func:`triaxds.models._kernel_shared.integrate_controlled`): q and e within 0.1 % of the
 converged answer for every specimen of tests/test_accuracy.py (the worst at 1.7e-4).  ``rtol=None``: one
 fixed increment per interval of the strain path, first order; 2,000 of them over 30 % strain are off by up
 to 3 % for a loose undrained specimen, and about 20,000 are needed for 0.1 %.
@@ -624,11 +624,13 @@ class NorSand:
                 chi_i=float(st["chi_i"][i]),
                 cf=float(st["cf"][i]),
                 settings=(rtol, float(floor[i]), h_min, max_steps, order),
+                record=record,
             )
             for k, v in zip(_COUNTERS, per_test, strict=True):
                 counters[k][i] = v
-            for j, row in enumerate(rows):
-                for k, v in zip(_ARRAYS, row):
+            cols = np.arange(len(rows)) if rtol == 0.0 else np.flatnonzero(record)[: len(rows)]
+            for j, row in zip(cols, rows, strict=True):
+                for k, v in zip(_ARRAYS, row, strict=True):
                     out[k][i, j] = v
         return {k: v[:, record] for k, v in out.items()}
 
@@ -854,48 +856,52 @@ def _ref_increment(model, loading, st, e0, deps, c, p_min):
 
 
 def integrate_reference(
-    model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf, q0=0.0, settings=None
+    model, loading, eps_path, *, p0, e0, p_i0, c1, c2, form, xi, chi_i, cf, q0=0.0, settings=None, record=None
 ):  # fmt: skip
     """Plain-Python NorSand integration of one specimen along ``eps_path`` (absolute engineering eps_a values),
     from (p0, q0, e0) with image stress p_i0: one fixed increment per interval of the path, or, with
     ``settings`` (:func:`~triaxds.models.protocol.integration_settings` for one specimen) whose rtol > 0,
-    error-controlled steps (:func:`~triaxds.models._kernel_shared.adaptive_reference_interval`).
+    error-controlled steps (:func:`~triaxds.models._kernel_shared.integrate_controlled_reference`, the kernels'
+    driver run as plain Python), recording the points where ``record`` is true.
 
     Returns (rows of (eps_a, eps_v, q, p, e, p_i, eps_qp), status, max ``|f|``, plastic steps, 0, splits or
-    rejected steps, accepted steps, accumulated local error estimate).
+    rejected steps, accepted steps, accumulated local error estimate); the rows hold every point of the path
+    with fixed increments, the recorded ones with error control.
     """
     st = (p0, q0, e0, p_i0, 0.0)
-    rows = [(float(eps_path[0]), 0.0, q0, p0, e0, p_i0, 0.0)]
-    mf, npl, nsp, nacc, err = 0.0, 0, 0, 0, 0.0
-    status = _k.OK
     p_min = model.p_min_ratio * p0
     c = (form, c1, c2, xi, chi_i, cf)
-    adaptive = settings is not None and settings[0] > 0.0
 
     def step(s, h):
         code, s1, fa, plastic = _ref_increment(model, loading, s, e0, h, c, p_min)
         return code, s1, 0.0, fa, 0, plastic
 
-    hm = None
-    for k in range(len(eps_path) - 1):
-        a0, a1 = float(eps_path[k]), float(eps_path[k + 1])
-        deps = math.log((1.0 - a0) / (1.0 - a1)) if model.strain == "natural" else a1 - a0
-        if adaptive:
-            code, s, _ev, hm, (pl, fm, _its, sp, acc, er) = ks.adaptive_reference_interval(
-                step, st, deps, abs(deps) if hm is None else hm, settings, p_min, E_MAX_NORSAND
-            )
-        else:
-            code, s, _ev, pl, fm, _its, sp = ks.split_reference_increment(
-                step, st, deps, model.max_split, p_min, E_MAX_NORSAND
-            )
-            acc, er = (1 if code == _k.OK else 0), 0.0
-        nsp, npl, mf, nacc, err = nsp + sp, npl + pl, max(mf, fm), nacc + acc, err + er
+    def sample(ea, _ev, s):
+        return (float(ea), (e0 - s[2]) / (1.0 + e0), s[1], s[0], s[2], s[3], s[4])
+
+    path = np.asarray(eps_path, dtype=float)
+    coords = -np.log1p(-path) if model.strain == "natural" else path
+    if settings is not None and settings[0] > 0.0:
+        keep = np.ones(path.size, bool) if record is None else record
+        code, rows, (mf, npl, _its, nsp, nacc, err) = ks.integrate_controlled_reference(
+            step, sample, st, coords, path, keep, settings, p_min, E_MAX_NORSAND
+        )
+        return rows, code, mf, npl, 0, nsp, nacc, err
+    rows = [sample(path[0], 0.0, st)]
+    mf, npl, nsp, nacc = 0.0, 0, 0, 0
+    status = _k.OK
+    for k in range(len(path) - 1):
+        code, s, _ev, pl, fm, _its, sp = ks.split_reference_increment(
+            step, st, float(coords[k + 1] - coords[k]), model.max_split, p_min, E_MAX_NORSAND
+        )
+        nsp, npl, mf = nsp + sp, npl + pl, max(mf, fm)
         if code != _k.OK:
             status = code
             break
+        nacc += 1
         st = s
-        rows.append((a1, (e0 - st[2]) / (1.0 + e0), st[1], st[0], st[2], st[3], st[4]))
-    return rows, status, mf, npl, 0, nsp, nacc, err
+        rows.append(sample(path[k + 1], 0.0, st))
+    return rows, status, mf, npl, 0, nsp, nacc, 0.0
 
 
 __all__ = ["H_FLOOR", "NorSand", "NorSandParameters", "integrate_reference"]

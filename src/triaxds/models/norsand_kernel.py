@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
+import numpy as np
 from numba import njit
 
 from ..parallel import run_chunks
@@ -261,40 +262,57 @@ def _axial_increment(ea0, ea1, vmode):
     return ea1 - ea0
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _sample(eps_a, eps_v, state, ctx):
+    """The recorded values (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) of a state (p', q, e,
+    p_i, eps_q^p); ``eps_v`` (the sum of the steps' volumetric strains, natural) is not used."""
+    return (eps_a, (ctx.e0 - state[2]) / (1.0 + ctx.e0), state[1], state[0], state[2], state[3], state[4])
+
+
+ks.bind_sample(StepContext, _sample)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_coordinates(path, eps_max, vmode):
+    """The strain of NorSand's steps at every point of the path: natural -ln(1 - eps_a) or engineering eps_a."""
+    out = np.empty(path.shape[0])
+    for k in range(path.shape[0]):
+        out[k] = _axial_increment(0.0, eps_max * path[k], vmode)
+    return out
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _integrate_specimen(i, state, ctx, path, record, eps_max, e0, vmode, max_split, p_min, settings, outs):
+def _integrate_specimen(i, state, ctx, path, record, eps_max, vmode, max_split, p_min, settings, outs):
     """Integrate specimen ``i`` from ``state`` (p', q, e, p_i, eps_q^p) along ``path`` (eps_a / ``eps_max``).
 
-    Each interval of the path is one fixed increment (split when its return mapping fails) or, when
-    ``settings[0]`` (rtol) > 0, error-controlled steps (:func:`triaxds.models._kernel_shared.adaptive_interval`).
-    Samples (eps_a, eps_v = (e0 - e)/(1 + e0), q, p', e, p_i, eps_q^p) go into row ``i`` of ``outs`` at the
-    path points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
+    With ``settings[0]`` (rtol) > 0 in error-controlled steps
+    (:func:`triaxds.models._kernel_shared.integrate_controlled`), else one fixed increment per interval of the path
+    (split when its return mapping fails).  Samples (:func:`_sample`) go into row ``i`` of ``outs`` at the path
+    points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
     :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
+    ks.record_sample(outs, i, 0, _sample(eps_max * path[0], 0.0, state, ctx))
+    if settings[0] > 0.0:
+        coords = _step_coordinates(path, eps_max, vmode)
+        code, counts, rec = ks.integrate_controlled(
+            i, state, ctx, coords, eps_max * path, record, outs, settings, p_min, E_MAX_NORSAND
+        )
+        ks.fill_unreached(outs, i, rec)
+        return code, counts
     st = OK
     counts = ks.NO_COUNTS
-    ks.record_sample(outs, i, 0, (eps_max * path[0], 0.0, state[1], state[0], state[2], state[3], state[4]))
     rec = 1
     rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
-    hm = abs(_axial_increment(eps_max * path[0], eps_max * path[1], vmode)) if path.shape[0] > 1 else 0.0
     for k in range(path.shape[0] - 1):
         deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
-        if settings[0] > 0.0:
-            code, new, _ev, hm, rate, counts = ks.adaptive_interval(
-                deps, state, ctx, hm, rate, counts, settings, p_min, E_MAX_NORSAND
-            )
-        else:
-            code, new, _ev, rate, counts = ks.split_increment(
-                deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
-            )
+        code, new, _ev, rate, counts = ks.split_increment(
+            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
+        )
         if code != OK:
             st = code
             break
         state = new
         if record[k + 1]:
-            eps_v = (e0 - state[2]) / (1.0 + e0)
-            ks.record_sample(
-                outs, i, rec, (eps_max * path[k + 1], eps_v, state[1], state[0], state[2], state[3], state[4])
-            )
+            ks.record_sample(outs, i, rec, _sample(eps_max * path[k + 1], 0.0, state, ctx))
             rec += 1
     ks.fill_unreached(outs, i, rec)
     return st, counts
@@ -373,7 +391,7 @@ def integrate_range(
         state = (p0[i], q0[i], e0[i], pi0[i], 0.0)
         rtol, s_floor, h_min, max_steps, order = settings
         status[i], counts = _integrate_specimen(
-            i, state, ctx, path, record, eps_max[i], e0[i], vmode, max_split, p_min[i],
+            i, state, ctx, path, record, eps_max[i], vmode, max_split, p_min[i],
             (rtol, s_floor[i], h_min, max_steps, order), outs,
         )  # fmt: skip
         max_f[i], n_plastic[i], n_iter[i], n_split[i], n_steps[i], err_est[i] = counts

@@ -505,7 +505,7 @@ def integration_knots(path: np.ndarray, record_every: int, adaptive: bool) -> tu
 def integration_settings(
     rtol: float | None, p0: np.ndarray, order: int = 1
 ) -> tuple[float, np.ndarray, float, int, int]:
-    """The ``settings`` of :func:`triaxds.models._kernel_shared.adaptive_interval` for specimens starting at
+    """The ``settings`` of :func:`triaxds.models._kernel_shared.integrate_controlled` for specimens starting at
     p'0 = ``p0`` [kPa] with a step of that ``order``: (rtol (0: fixed steps), stress floor per specimen
     [kPa], :data:`H_MIN`, :data:`MAX_STEPS`, order)."""
     floor = np.ascontiguousarray(STRESS_FLOOR_RATIO * np.asarray(p0, dtype=float))
