@@ -338,3 +338,40 @@ def test_model_cu_loose_accepted_dense_rejected():
     np.testing.assert_allclose(loose.e_cs.values, m.critical_void_ratio(loose.p_cs.values, 2.5), atol=0.005)
     M_hostun = 6 * np.sin(np.radians(28.4)) / (3 - np.sin(np.radians(28.4)))  # Table 3: phi_mu = 28.4 deg
     np.testing.assert_allclose(loose.eta_cs.values, M_hostun, atol=0.03)
+
+
+def _table_row_by_row(cs) -> str:
+    """The table as it was built before issue 26: one selection (isel) per test, the reference."""
+    head = f"{'test_id':<34} {'material':<12} {'Cu':>6} {'conf':>7} {'q_cs':>9} {'p_cs':>9} {'e_cs':>7} {'eta_cs':>6}  CS  reason"
+    lines = [head, "-" * len(head)]
+    for i in range(cs.sizes["test"]):
+        r = cs.isel(test=i)
+        lines.append(
+            f"{str(r['test_id'].values)[:34]:<34} {str(r['material'].values)[:12]:<12} {float(r['Cu']):6.3g} "
+            f"{float(r['confinement']):7.4g} {float(r['q_cs']):9.4g} {float(r['p_cs']):9.4g} "
+            f"{float(r['e_cs']):7.4f} {float(r['eta_cs']):6.3f}  {'yes' if bool(r['at_critical_state']) else 'no ':<3} "
+            f"{r['reason'].values!s}"
+        )
+    return "\n".join(lines)
+
+
+def test_critical_state_table_has_each_tests_values_in_its_row():
+    # issue 26: the table is built from whole columns; each row still holds its own test's values
+    ds = make_ds([drained_curve("cs"), drained_curve("dilating"), drained_curve("contracting")], e0=0.8)
+    cs = csm.extract_critical_state(ds)
+    text = csm.critical_state_table(cs)
+    assert text == _table_row_by_row(cs)
+    rows = text.splitlines()[2:]
+    assert len(rows) == 3
+    for row, i in zip(rows, range(3)):
+        f = row.split()
+        assert f[0] == str(cs.test_id.values[i]) and f[1] == "dem"
+        np.testing.assert_allclose(
+            [float(x) for x in f[2:8]],
+            [float(cs[v][i]) for v in ("Cu", "confinement", "q_cs", "p_cs", "e_cs", "eta_cs")],
+            rtol=2e-3,
+            atol=6e-4,
+        )
+        assert f[8] == ("yes" if bool(cs.at_critical_state[i]) else "no")
+        assert row.endswith(str(cs.reason.values[i]))
+    assert [r.split()[8] for r in rows] == ["yes", "no", "no"]  # only the stationary test

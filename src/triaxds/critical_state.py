@@ -1676,18 +1676,33 @@ def fit_csl_all(cs, xi=XI_PAPER, *, include_all: bool = False, sigma_e=None, p_a
 # tables and command line
 # =============================================================================================
 def critical_state_table(cs: xr.Dataset) -> str:
-    """Plain-text table of a critical-state dataset (one line per test)."""
+    """Plain-text table of a critical-state dataset (one line per test).
+
+    Columns: ``test_id``, material, Cu [-], confinement [kPa], ``q_cs`` and ``p_cs`` [kPa], ``e_cs`` [-],
+    ``eta_cs = q_cs / p_cs`` [-], at critical state (yes/no) and the reason.  Each column is read once as
+    an array (a selection per row cost 6-7 s at 10,000 tests, the text from the arrays 0.07 s).
+    """
     cs = _as_dataset(cs)
     head = f"{'test_id':<34} {'material':<12} {'Cu':>6} {'conf':>7} {'q_cs':>9} {'p_cs':>9} {'e_cs':>7} {'eta_cs':>6}  CS  reason"
+    names = (
+        "test_id",
+        "material",
+        "Cu",
+        "confinement",
+        "q_cs",
+        "p_cs",
+        "e_cs",
+        "eta_cs",
+        "at_critical_state",
+        "reason",
+    )
+    columns = [np.asarray(cs[name].values).ravel().tolist() for name in names]
     lines = [head, "-" * len(head)]
-    for i in range(cs.sizes[schema.TEST_DIM]):
-        r = cs.isel({schema.TEST_DIM: i})
-        lines.append(
-            f"{str(r['test_id'].values)[:34]:<34} {str(r['material'].values)[:12]:<12} {float(r['Cu']):6.3g} "
-            f"{float(r['confinement']):7.4g} {float(r['q_cs']):9.4g} {float(r['p_cs']):9.4g} "
-            f"{float(r['e_cs']):7.4f} {float(r['eta_cs']):6.3f}  {'yes' if bool(r['at_critical_state']) else 'no ':<3} "
-            f"{r['reason'].values!s}"
-        )
+    lines += [
+        f"{str(tid)[:34]:<34} {str(mat)[:12]:<12} {float(cu):6.3g} {float(conf):7.4g} {float(q):9.4g} "
+        f"{float(p):9.4g} {float(e):7.4f} {float(eta):6.3f}  {'yes' if bool(ok) else 'no ':<3} {reason!s}"
+        for tid, mat, cu, conf, q, p, e, eta, ok, reason in zip(*columns)
+    ]
     return "\n".join(lines)
 
 
