@@ -445,10 +445,14 @@ def test_one_unreadable_group_does_not_block_the_rest(archive, tmp_path, capsys)
     assert rc == 0 and "/critical_state left out" in out
     rc, out, _ = _run(capsys, "report", archive, "-o", tmp_path / "r.html")
     assert rc == 0 and "Left out: /critical_state cannot be read" in (tmp_path / "r.html").read_text()
-    # a write elsewhere would lose the bad group: refused, naming the repair; nothing changes
+    # a write elsewhere that would rewrite the archive would lose the bad group: refused, naming the repair;
+    # nothing changes.  A new group is added beside it (issue 26: appends copy the bytes): the bad one is kept
     before = archive.read_bytes()
-    _one_line(*_run(capsys, *SIM, "--e0", "0.6", "-o", archive, "--group", "simulations/two")[::2], "remove-group")
+    _one_line(*_run(capsys, *SIM, "--e0", "0.6", "-o", archive, "--group", "simulations/model_cu")[::2], "remove-group")
     assert archive.read_bytes() == before
+    assert _run(capsys, *SIM, "--e0", "0.6", "-o", archive, "--group", "simulations/two")[0] == 0
+    rc, out, _ = _run(capsys, "info", archive)
+    assert rc == 0 and "/critical_state left out" in out and "/simulations/two: 1 tests" in out
     rc, out, _ = _run(capsys, "remove-group", archive, "critical_state")
     assert rc == 0 and "removed /critical_state" in out
     rc, out, _ = _run(capsys, "validate", archive)

@@ -5,6 +5,7 @@ attribute crashed the reader with a raw exception, files were written 0600, and 
 its temporary file behind for ever.
 """
 
+import inspect
 import os
 import signal
 import stat
@@ -350,6 +351,125 @@ def test_write_is_fsynced_before_and_after_the_rename(tmp_path, monkeypatch):
     triaxds.to_archive(_tests(), path)
     tmp_synced = [c for c in calls if ".a.nc." in c and c.endswith(".tmp")]
     assert tmp_synced and calls.index(tmp_synced[-1]) < calls.index(str(tmp_path))
+
+
+# ---------------------------------------------------------------------------------------------
+# 5b. appends add their groups to a copy of the archive's bytes (issue 26)
+# ---------------------------------------------------------------------------------------------
+def _appended(k):
+    """The k-th group the appenders below write (each value depends on k: a mix-up shows)."""
+    import numpy as np
+    import xarray as xr
+
+    x = np.sin(np.arange(20_000.0) * (k + 1) / 7).reshape(100, 200) + k
+    return xr.Dataset({"x": (("row", "col"), x, {"units": "kPa", "long_name": f"appended group {k}"})})
+
+
+def _appender(path, first, count, **env):
+    """A process that appends groups ``analysis/g<first> ...`` one after the other, printing each k written."""
+    return _python(
+        inspect.getsource(_appended)
+        + f"""
+import triaxds
+print("ready", flush=True)
+for k in range({first}, {first + count}):
+    triaxds.to_archive(_appended(k), {str(path)!r}, group=f"analysis/g{{k}}")
+    print(k, flush=True)
+""",
+        **env,
+    )
+
+
+def _appended_groups(tree) -> dict[int, xr.Dataset]:
+    return {int(g.rsplit("/g", 1)[1]): tree[g].to_dataset() for g in tree.groups if g.startswith("/analysis/g")}
+
+
+def test_an_append_writes_the_new_group_without_decoding_the_archive(tmp_path, monkeypatch):
+    # issue 26: an append decoded and re-encoded every group of the archive (6-7 s beside 10,000 tests); now
+    # the archive's bytes are copied and the group is added to the copy with netCDF4.  The result is the
+    # archive one write of both would give
+    whole, appended = tmp_path / "whole.nc", tmp_path / "appended.nc"
+    triaxds.to_archive({"tests": _tests(), "fits/x": _appended(1)}, whole)
+    triaxds.to_archive(_tests(), appended)
+
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("the archive was decoded to append a group")
+
+    monkeypatch.setattr(archive, "open_archive", no_decoding)
+    triaxds.to_archive(_appended(1), appended, group="fits/x")
+    monkeypatch.undo()
+    a, b = triaxds.open_archive(whole), triaxds.open_archive(appended)
+    assert len(b.attrs.pop("history").splitlines()) == 2 and len(a.attrs.pop("history").splitlines()) == 1
+    xr.testing.assert_identical(a, b)
+    assert not list(tmp_path.glob(".*.tmp"))
+    # replacing a group rewrites the archive (netCDF cannot delete a group): the old one is gone
+    triaxds.to_archive(_appended(2), appended, group="fits/x")
+    xr.testing.assert_identical(triaxds.open_archive(appended)["fits/x"].to_dataset(), _appended(2))
+
+
+def test_sigkill_at_random_moments_of_appends_leaves_an_archive_with_whole_groups(tmp_path):
+    # issue 26: a process appending groups one after the other is killed at a random moment (while it copies
+    # the archive, writes the group, fsyncs or renames): the archive opens, every group reported written
+    # is there and whole, the one in flight is there whole or not at all, and the tests are untouched
+    path = tmp_path / "a.nc"
+    triaxds.to_archive(_tests(), path)
+    rng = np.random.default_rng(26)
+    written: set[int] = set()
+    for trial in range(5):
+        first = 100 * trial
+        p = _appender(path, first, 100)
+        assert p.stdout.readline().strip() == "ready", p.stderr.read()
+        time.sleep(rng.uniform(0.05, 1.5))
+        p.send_signal(signal.SIGKILL)
+        out, _ = p.communicate(timeout=30)
+        assert p.returncode == -signal.SIGKILL, "the appender finished before it could be killed"
+        done = {int(k) for k in out.split()}
+        tree = triaxds.open_archive(path)
+        have = _appended_groups(tree)
+        now = set(have) - written
+        assert written <= set(have), sorted(written - set(have))  # earlier trials' groups are kept
+        assert done <= now <= done | {first + len(done)}, (sorted(done), sorted(now))
+        for k, ds in have.items():
+            xr.testing.assert_identical(ds, _appended(k))
+        xr.testing.assert_identical(tree["tests"].to_dataset(), _tests())
+        written |= now
+    assert len(written) >= 5  # the kills fell among the appends, not before the first
+    triaxds.to_archive(_small("c"), path, group="analysis/last")  # cleans the killed writers' temporaries
+    assert not list(tmp_path.glob(".a.nc.*.tmp"))
+    assert archive.validate_archive(path).ok
+
+
+def test_concurrent_appenders_both_keep_their_groups_or_one_is_told_the_archive_is_busy(tmp_path):
+    # issue 26: two processes append in place at the same time; one waits for the lock up to 60 s (both
+    # groups kept), the other not at all: each of its appends either lands or is refused in one line
+    path = tmp_path / "a.nc"
+    triaxds.to_archive(_tests(), path)
+    patient = _appender(path, 0, 15)
+    impatient = _python(
+        inspect.getsource(_appended)
+        + f"""
+import triaxds
+for k in range(100, 115):
+    try:
+        triaxds.to_archive(_appended(k), {str(path)!r}, group=f"analysis/g{{k}}")
+        print("wrote", k, flush=True)
+    except triaxds.ArchiveError as exc:
+        print("busy", k, len(str(exc).splitlines()), "another process is writing it" in str(exc), flush=True)
+""",
+        TRIAXDS_LOCK_TIMEOUT="0",
+    )
+    out_p, err_p = patient.communicate(timeout=300)
+    out_i, err_i = impatient.communicate(timeout=300)
+    assert patient.returncode == 0 and impatient.returncode == 0, (err_p, err_i)
+    assert out_p.split() == ["ready", *map(str, range(15))]  # the patient one waited whenever it had to
+    rows = [line.split() for line in out_i.splitlines()]
+    wrote = {int(r[1]) for r in rows if r[0] == "wrote"}
+    assert all(r[2:] == ["1", "True"] for r in rows if r[0] == "busy")
+    assert len(rows) == 15
+    have = _appended_groups(triaxds.open_archive(path))
+    assert set(have) == set(range(15)) | wrote
+    for k, ds in have.items():
+        xr.testing.assert_identical(ds, _appended(k))
 
 
 # ---------------------------------------------------------------------------------------------

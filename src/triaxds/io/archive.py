@@ -66,7 +66,7 @@ from .. import schema
 from .._version import __version__
 from ..exceptions import ArchiveError, SchemaError
 from ..provenance import stale_groups
-from .atomic import atomic_path, clean_stale, disk_full, locked, stale_temporaries
+from .atomic import atomic_path, clean_stale, copy_bytes, disk_full, locked, stale_temporaries
 
 #: prefix of attribute strings that hold JSON-encoded values
 JSON_MARKER = "triaxds-json:"
@@ -614,17 +614,11 @@ def to_archive(
     # held from the read of the old archive to the rename of the new one: a concurrent append
     # waits instead of writing a union that misses this one's group (a lost update)
     with locked(path):
-        groups: dict[str, xr.Dataset] = {}
-        old = None
-        if mode == "a" and path.exists():
-            # opened lazily: the kept groups stream from the old file into the new one chunk by chunk,
-            # so that an append (a critical-state group beside 100,000 tests) does not hold the archive
-            old = open_archive(path, chunks={}, validate=False, leave_out=drop, unreadable="leave_out")
-            try:
-                groups = _kept_groups(old, path, new, force)
-            except ArchiveError:
-                old.close()  # a file left open here would be reopened stale by the next read
-                raise
+        root_old = _appendable_root(path, new, drop) if mode == "a" and path.exists() else None
+        if root_old is not None:  # the new groups are added to a copy of the archive's bytes
+            groups, old = {"/": xr.Dataset(attrs=root_old)}, None
+        else:
+            groups, old = _rewritten_groups(path, new, mode, drop, force)
         root_new = new.pop("/", None)
         if root_new is not None and root_new.variables:
             raise ArchiveError(f"{path}: the archive root holds attributes only; put data in a group")
@@ -638,7 +632,11 @@ def to_archive(
             # no chunk cache on the new file either: HDF5 would keep up to 64 MiB of written chunks per
             # variable until the file is closed (+400 MB for an append beside 20,000 tests)
             with atomic_path(path) as tmp, _no_chunk_cache():
-                tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
+                if root_old is not None:
+                    copy_bytes(path, tmp)
+                tree.to_netcdf(
+                    tmp, mode="w" if root_old is None else "a", engine="netcdf4", format="NETCDF4", encoding=encoding
+                )
         except (ArchiveError, SchemaError):
             raise
         except Exception as exc:  # any failure of the netCDF writer is one ArchiveError; the old file is kept
@@ -647,6 +645,58 @@ def to_archive(
             if old is not None:
                 old.close()
     return path
+
+
+def _rewritten_groups(
+    path: Path, new: dict, mode: str, drop: Sequence[str], force: bool
+) -> tuple[dict[str, xr.Dataset], xr.DataTree | None]:
+    """``(the groups of the existing archive a rewrite keeps, the lazily opened archive to close after the
+    write)``; ``({}, None)`` for ``mode="w"`` or a new file.
+
+    Opened lazily: the kept groups stream from the old file into the new one chunk by chunk, so that a
+    rewrite beside 100,000 tests does not hold the archive in memory.
+    """
+    if mode != "a" or not path.exists():
+        return {}, None
+    old = open_archive(path, chunks={}, validate=False, leave_out=drop, unreadable="leave_out")
+    try:
+        return _kept_groups(old, path, new, force), old
+    except ArchiveError:
+        old.close()  # a file left open here would be reopened stale by the next read
+        raise
+
+
+def _appendable_root(path: Path, new: Mapping[str, xr.Dataset], drop: Sequence[str]) -> dict | None:
+    """The decoded root attributes of the archive ``path`` when a write of ``new`` can add its groups to a
+    copy of the file's bytes, else None (the write rewrites the archive).
+
+    It can when the file is a netCDF4 archive of this schema (:data:`triaxds.schema.SCHEMA_VERSION`) whose
+    root holds no variables or dimensions, none of the groups of ``new`` and ``drop`` is in it (replacing
+    or removing a group rewrites), and no group of the file above a new group holds variables or
+    dimensions (so that the new group aligns with the tree as it does in a rewrite).  Nothing is
+    decoded but the root's attributes.
+    """
+    _check_file(path)
+    try:
+        with netCDF4.Dataset(path, "r") as nc:
+            if nc.data_model != "NETCDF4" or nc.variables or nc.dimensions:
+                return None
+            if nc.getncattr("schema") != schema.SCHEMA_VERSION:
+                return None
+            for gpath in [*(g for g in new if g != "/"), *(check_group_name(g) for g in drop)]:
+                node = nc
+                for part in gpath.strip("/").split("/"):
+                    if part not in node.groups:
+                        break
+                    node = node.groups[part]
+                    if node.variables or node.dimensions:
+                        return None
+                else:  # the group is in the file: it is replaced or dropped
+                    return None
+            attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
+    except OSError as exc:
+        raise ArchiveError(f"{path}: cannot be opened as netCDF (truncated or corrupt): {exc}") from None
+    return decode_attrs(attrs, f"{path}:/")
 
 
 def _written_root_attrs(old: Mapping, given: Mapping, written: list[str], note: str | None) -> dict:
@@ -1200,8 +1250,11 @@ def printable(text) -> str:
     Names read from a file are echoed to a terminal: an escape sequence in a material name must be
     shown, not obeyed.  Other characters (accents, Greek letters) are kept.
     """
+    text = str(text)
+    if text.isprintable():  # no control, format or separator character (C speed; the loop below is 1 us a character)
+        return text
     out = []
-    for ch in str(text):
+    for ch in text:
         if unicodedata.category(ch)[0] == "C":
             code = ord(ch)
             out.append(f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}")

@@ -238,6 +238,30 @@ def atomic_path(path):
             os.unlink(tmp)
 
 
+#: ``ioctl`` request of Linux's ``FICLONE``: make a file share another's extents (a reflink copy)
+_FICLONE = 0x40049409
+
+
+def copy_bytes(src, dst) -> str:
+    """Copy the bytes of the file ``src`` onto the file ``dst`` (created or emptied); return how.
+
+    ``"reflink"``: the file system shares the extents (btrfs, XFS, OCFS2 ...: ``ioctl FICLONE``, what
+    ``cp --reflink=auto`` does), O(1) whatever the size, the blocks copied only when one file is written;
+    ``"copy"``: elsewhere (ext4, tmpfs) the kernel copies them (:func:`shutil.copyfile`: ``sendfile``, no
+    round trip through Python), at the speed of the page cache.  Either way nothing is decoded.
+    """
+    import fcntl  # POSIX only, as in locked()
+
+    with open(src, "rb") as fsrc, open(dst, "wb") as fdst:
+        try:
+            fcntl.ioctl(fdst.fileno(), _FICLONE, fsrc.fileno())
+            return "reflink"
+        except OSError:  # EOPNOTSUPP (ext4), EXDEV (another file system), EINVAL ...: copy the blocks
+            pass
+    shutil.copyfile(src, dst)
+    return "copy"
+
+
 def make_temp_dir(path) -> Path:
     """Create an empty folder ``.NAME.<pid>.<token>.tmp`` beside ``path`` with the umask's mode (0755).
 
@@ -353,6 +377,7 @@ __all__ = [
     "LOCK_TIMEOUT_ENV",
     "atomic_path",
     "clean_stale",
+    "copy_bytes",
     "disk_full",
     "lock_path",
     "lock_timeout",
