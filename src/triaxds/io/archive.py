@@ -31,12 +31,25 @@ coordinates and the dataset attribute :data:`MULTIINDEX_ATTR` records the levels
 :func:`open_archive` sets back as the index.  The ``test`` index of a tests dataset (a copy of
 ``test_id``, :func:`triaxds.schema.index_tests`) is not stored: :data:`TEST_INDEX_ATTR` says to rebuild it.
 
-Writes are atomic and durable (:mod:`triaxds.io.atomic`): the whole tree is written to a temporary
-file in the target's folder, fsynced, then moved over the target with :func:`os.replace`.  Adding
-groups to an existing archive (``mode="a"``) opens the archive lazily and writes the union, streaming
-the kept groups chunk by chunk (memory does not grow with the archive) (new groups replace groups of the same path; every other group is kept); the
-advisory lock ``.NAME.lock`` is held from that read to the rename, so concurrent writers of one
-archive (two shells, dask workers) take turns and no group is lost.
+Writes are atomic and durable (:mod:`triaxds.io.atomic`): the new archive is made in a temporary file in
+the target's folder, fsynced, then moved over the target with :func:`os.replace`; the advisory lock
+``.NAME.lock`` is held from the read of the existing archive to the rename, so concurrent writers of one
+archive (two shells, dask workers) take turns and no group is lost.  A write with ``mode="a"`` is made
+one of two ways:
+
+- *append* (every group written is new): the archive's bytes are copied into the temporary file
+  (:func:`triaxds.io.atomic.copy_bytes`: a reflink, O(1), where the file system shares extents -- btrfs,
+  XFS; a copy in the kernel elsewhere -- ext4, tmpfs), the new groups and the root's ``history`` line are
+  written into that copy with netCDF4, and the copy is fsynced and renamed.  Nothing of the archive is
+  decoded or re-encoded: adding ``/critical_state`` beside 10,000 tests costs the group and a byte copy,
+  not a rewrite of the tests.  The archive itself is never opened for writing, so a crash or a kill at
+  any moment (a half-written HDF5 file can be corrupt) leaves it as it was; the killed writer's
+  temporary is removed by the next write.  HDF5 cannot be made to journal its metadata, which is why the
+  group is not written into the archive itself;
+- *rewrite* (a group of the archive is replaced or dropped, the archive is of an older schema or a flat
+  file, or a new group would sit below a group holding data, whose coordinates it must align with): the
+  archive is opened lazily and the union is written, the kept groups streamed chunk by chunk (memory does
+  not grow with the archive); new groups replace groups of the same path, every other group is kept.
 
 Reading is defensive: JSON attributes are decoded with bounded size, depth and integer length, and a
 malformed attribute raises :class:`~triaxds.exceptions.ArchiveError` naming the file, group,

@@ -10,6 +10,9 @@ A reader never sees half a file, and an existing file survives a failed or kille
   power cut leaves either the old or the new file.
 - Temporaries of writers that died (killed, out of memory) are recognised by the name pattern and a
   dead ``<pid>``, and removed by the next write of the same target (:func:`clean_stale`).
+- :func:`copy_bytes` starts a temporary from the target's bytes (a reflink where the file system can), for
+  writes that add to a file with a library that writes in place (HDF5): the target itself is never opened
+  for writing.
 - :func:`locked` serialises the writers of one file with an advisory ``fcntl.flock`` on
   ``.NAME.lock`` beside it (read-modify-write appends hold it from the read to the rename).  The lock
   file stays in place: removing it would let two writers lock two different files.
