@@ -5,6 +5,7 @@ attribute crashed the reader with a raw exception, files were written 0600, and 
 its temporary file behind for ever.
 """
 
+import hashlib
 import inspect
 import os
 import signal
@@ -366,15 +367,17 @@ def _appended(k):
 
 
 def _appender(path, first, count, **env):
-    """A process that appends groups ``analysis/g<first> ...`` one after the other, printing each k written."""
+    """A process that appends groups ``analysis/g<first> ...`` one after the other, printing each k written
+    and the SHA-256 of the archive it left."""
     return _python(
         inspect.getsource(_appended)
         + f"""
+import hashlib, pathlib
 import triaxds
 print("ready", flush=True)
 for k in range({first}, {first + count}):
     triaxds.to_archive(_appended(k), {str(path)!r}, group=f"analysis/g{{k}}")
-    print(k, flush=True)
+    print(k, hashlib.sha256(pathlib.Path({str(path)!r}).read_bytes()).hexdigest(), flush=True)
 """,
         **env,
     )
@@ -407,33 +410,39 @@ def test_an_append_writes_the_new_group_without_decoding_the_archive(tmp_path, m
     xr.testing.assert_identical(triaxds.open_archive(appended)["fits/x"].to_dataset(), _appended(2))
 
 
-def test_sigkill_at_random_moments_of_appends_leaves_an_archive_with_whole_groups(tmp_path):
+def test_sigkill_at_random_moments_of_appends_leaves_the_old_or_the_new_archive(tmp_path):
     # issue 26: a process appending groups one after the other is killed at a random moment (while it copies
-    # the archive, writes the group, fsyncs or renames): the archive opens, every group reported written
-    # is there and whole, the one in flight is there whole or not at all, and the tests are untouched
+    # the archive, writes the group, fsyncs or renames).  The archive is then byte for byte the one the last
+    # finished append left, or the one the append in flight would have left (it renamed before it could
+    # say so): whole, readable, every earlier group kept.  Writing the group into the archive itself fails
+    # here: a killed HDF5 write leaves the file changed, with or without the group
     path = tmp_path / "a.nc"
     triaxds.to_archive(_tests(), path)
     rng = np.random.default_rng(26)
     written: set[int] = set()
     for trial in range(5):
+        before = hashlib.sha256(path.read_bytes()).hexdigest()
         first = 100 * trial
         p = _appender(path, first, 100)
         assert p.stdout.readline().strip() == "ready", p.stderr.read()
-        time.sleep(rng.uniform(0.05, 1.5))
+        line = p.stdout.readline()  # one append done: the first calls' costs are behind, appends follow
+        time.sleep(rng.uniform(0.0, 0.5))
         p.send_signal(signal.SIGKILL)
         out, _ = p.communicate(timeout=30)
         assert p.returncode == -signal.SIGKILL, "the appender finished before it could be killed"
-        done = {int(k) for k in out.split()}
+        done = [row.split() for row in (line + out).splitlines()]
         tree = triaxds.open_archive(path)
         have = _appended_groups(tree)
         now = set(have) - written
         assert written <= set(have), sorted(written - set(have))  # earlier trials' groups are kept
-        assert done <= now <= done | {first + len(done)}, (sorted(done), sorted(now))
+        finished = {int(k) for k, _ in done}
+        assert finished <= now <= finished | {first + len(done)}, (sorted(finished), sorted(now))
+        if now == finished:  # the append in flight left nothing: the archive is the last one written
+            assert hashlib.sha256(path.read_bytes()).hexdigest() == (done[-1][1] if done else before)
         for k, ds in have.items():
             xr.testing.assert_identical(ds, _appended(k))
         xr.testing.assert_identical(tree["tests"].to_dataset(), _tests())
         written |= now
-    assert len(written) >= 5  # the kills fell among the appends, not before the first
     triaxds.to_archive(_small("c"), path, group="analysis/last")  # cleans the killed writers' temporaries
     assert not list(tmp_path.glob(".a.nc.*.tmp"))
     assert archive.validate_archive(path).ok
@@ -461,7 +470,7 @@ for k in range(100, 115):
     out_p, err_p = patient.communicate(timeout=300)
     out_i, err_i = impatient.communicate(timeout=300)
     assert patient.returncode == 0 and impatient.returncode == 0, (err_p, err_i)
-    assert out_p.split() == ["ready", *map(str, range(15))]  # the patient one waited whenever it had to
+    assert [line.split()[0] for line in out_p.splitlines()] == ["ready", *map(str, range(15))]  # it waited
     rows = [line.split() for line in out_i.splitlines()]
     wrote = {int(r[1]) for r in rows if r[0] == "wrote"}
     assert all(r[2:] == ["1", "True"] for r in rows if r[0] == "busy")
