@@ -44,8 +44,11 @@ one of two ways:
   decoded or re-encoded: adding ``/critical_state`` beside 10,000 tests costs the group and a byte copy,
   not a rewrite of the tests.  The archive itself is never opened for writing, so a crash or a kill at
   any moment (a half-written HDF5 file can be corrupt) leaves it as it was; the killed writer's
-  temporary is removed by the next write.  HDF5 cannot be made to journal its metadata, which is why the
-  group is not written into the archive itself;
+  temporary is removed by the next write.  Why not into the archive itself: HDF5 (1.14) keeps no journal
+  of the metadata it rewrites in place (superblock, root group, attributes): a killed write leaves the
+  file neither the old nor the new one (the kill test of ``tests/test_reliability.py`` sees that when the
+  group is written into the archive itself), possibly unreadable; and readers take no lock, so they would
+  see a half-written file;
 - *rewrite* (a group of the archive is replaced or dropped, the archive is of an older schema or a flat
   file, or a new group would sit below a group holding data, whose coordinates it must align with): the
   archive is opened lazily and the union is written, the kept groups streamed chunk by chunk (memory does
