@@ -11,7 +11,8 @@ work, exported with ``git archive``), and prints the ratio old/new beside each g
 - ``triaxds critical-state ARCHIVE`` at 10,000 tests: CPU seconds of the whole process (imports included,
   ``os.wait4``).  Goal: under 7 s;
 - ``critical_state_table`` of the 10,000 critical states the verb wrote: CPU seconds (old: one ``isel`` per
-  row).
+  row); then the new verb's steps one by one in one process (imports, lazy open, analysis, the source's
+  digest, the append, the table), to show where the rest of its time goes.
 
 The archives are simulated once and cached (``--cache``, shared with ``bench_report.py``).  CPU time is
 what a shared machine distorts least; wall time includes waiting for the disk (fsync).
@@ -65,6 +66,41 @@ _TABLE = """
     c = time.process_time()
     text = critical_state_table(cs)
     print("RESULT " + json.dumps(dict(cpu=time.process_time() - c, lines=len(text.splitlines()))))
+"""
+
+
+_PIECES = """
+    import json, sys, time
+    clock = [time.process_time()]
+
+    def lap():
+        clock.append(time.process_time())
+        return clock[-1] - clock[-2]
+
+    import xarray as xr
+    import triaxds.cli  # noqa: F401  (what the verb imports)
+    from triaxds import blocks, schema
+    from triaxds.critical_state import critical_state_table, extract_critical_state
+    from triaxds.io.archive import open_archive, read_group, to_archive
+    from triaxds.provenance import derived_from
+
+    out = {"import": lap()}
+    tree = open_archive(sys.argv[1], chunks={})
+    ds = read_group(tree, "tests")
+    out["open"] = lap()
+    samples = [str(v) for v in ds.data_vars if ds[v].dims == (schema.TEST_DIM, schema.STEP_DIM)]
+    cs = xr.concat([extract_critical_state(b) for b in blocks.iter_test_blocks(ds, samples)], dim="test",
+                   combine_attrs="override")
+    out["analysis"] = lap()
+    cs = derived_from(cs, "tests", ds)
+    out["source digest"] = lap()
+    tree.close()
+    cs.attrs["source_group"] = "/tests"
+    to_archive(cs, sys.argv[1], group="critical_state")
+    out["append"] = lap()
+    critical_state_table(cs)
+    out["table"] = lap()
+    print("RESULT " + json.dumps(out))
 """
 
 
@@ -123,6 +159,10 @@ def measure_verb(src: Path, work: Path, impls: dict) -> dict:
         table = _python(_TABLE, [arch], pythonpath) if code == 0 else {"error": f"exit {code}"}
         out[label] = dict(cpu=cpu, wall=wall, table=table.get("cpu"), error=table.get("error"))
         arch.unlink()
+    arch = work / "pieces.nc"
+    shutil.copy(src, arch)
+    out["pieces"] = _python(_PIECES, [arch], impls["new"])
+    arch.unlink()
     return out
 
 
@@ -164,6 +204,9 @@ def main(argv=None) -> int:
         print(_row("critical-state verb, 10000 tests: CPU", res, "cpu", "goal: new < 7 s"))
         print(_row("  wall s", res, "wall"))
         print(_row("  critical_state_table alone: CPU", res, "table"))
+        pieces = res.pop("pieces")
+        steps = ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k}: {v}" for k, v in pieces.items())
+        print("  the new verb's steps, CPU s: " + steps)
         for label, r in res.items():
             if r.get("error"):
                 print(f"  {label}: {r['error']}")
