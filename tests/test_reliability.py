@@ -410,6 +410,14 @@ def test_an_append_writes_the_new_group_without_decoding_the_archive(tmp_path, m
     xr.testing.assert_identical(triaxds.open_archive(appended)["fits/x"].to_dataset(), _appended(2))
 
 
+def test_copy_bytes_gives_the_same_bytes_into_an_emptied_file(tmp_path):
+    src, dst = tmp_path / "src.bin", tmp_path / "dst.bin"
+    src.write_bytes(np.random.default_rng(26).bytes(3 * 2**20 + 17))  # not a whole number of blocks
+    dst.write_bytes(b"x" * (5 * 2**20))  # longer than the source: nothing of it may stay
+    assert atomic.copy_bytes(src, dst) in ("reflink", "copy")
+    assert dst.read_bytes() == src.read_bytes()
+
+
 def test_sigkill_at_random_moments_of_appends_leaves_the_old_or_the_new_archive(tmp_path):
     # issue 26: a process appending groups one after the other is killed at a random moment (while it copies
     # the archive, writes the group, fsyncs or renames).  The archive is then byte for byte the one the last
