@@ -48,7 +48,7 @@ def test_compiled_theil_sen_agrees_with_scipy(n_window):
             want = theilslopes(yy, x).slope
             assert st["slope"][i, k] == pytest.approx(want, rel=1e-12, abs=0)
             assert st["stderr"][i, k] == pytest.approx(_documented_stderr(x, yy, want), rel=1e-9)
-            ref = critical_state.theil_sen_slope(eps[i][sel], y[sel])
+            ref = critical_state.theil_sen_slope(eps[i][sel], y[sel], ws.MAX_POINTS)
             assert st["slope"][i, k] == pytest.approx(ref[0], rel=1e-12, abs=0)
             assert st["stderr"][i, k] == pytest.approx(ref[1], rel=1e-9)
 

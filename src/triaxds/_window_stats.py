@@ -4,12 +4,35 @@
 :func:`triaxds.critical_state.window_critical_state` computes with numpy for one test: the final
 window of axial strain, its means and standard deviations (``np.nanmean``, ``np.nanstd(ddof=1)``), and the
 Theil-Sen slopes with their robust standard errors (:func:`triaxds.critical_state.theil_sen_slope`:
-median of the pairwise slopes, windows of more than 200 points averaged into 200 consecutive bins).
+median of the pairwise slopes, windows of more than :data:`MAX_POINTS` points averaged into that many
+consecutive bins).
 The arithmetic follows numpy's, operation for operation -- its pairwise summation (8 accumulators,
 blocks of 128), the bin sums in index order, the median of an even count as (a + b) / 2 -- so the values
 agree with the per-test reference to rounding (tests/test_critical_state_batch.py checks them within a
 bound derived from the arithmetic, since numpy's own summation order depends on its version and the
 processor) and the flags agree exactly unless a statistic lies within rounding of its threshold.
+
+The estimator (issue 26).  Theil-Sen over k points takes the median of k (k - 1) / 2 pair slopes
+(Theil 1950, *Indag. Math.* 12, 85-91; Sen 1968, *J. Am. Stat. Assoc.* 63, 1379-1389, whose form drops
+the pairs of equal x); it was 88 % of the extraction with windows of up to 200 points.  The window is
+now averaged into at most :data:`MAX_POINTS` = 64 consecutive bins before the pairs are formed, so a
+window costs at most 2,016 pairs.  What that keeps and what it gives up:
+
+* Efficiency: for a straight line with independent noise, the bin means of b points have variance
+  sigma^2 / b at b times the spacing, so the slope's variance is unchanged to first order (the
+  Theil-Sen slope of bin means is as precise as that of the points); only the curvature within a
+  bin of 0.05 / 64 of axial strain is averaged away.
+* Robustness: the breakdown point of Theil-Sen is 1 - 1/sqrt(2) = 29.3 % of its points (Rousseeuw &
+  Leroy 1987, *Robust Regression and Outlier Detection*, Wiley, ch. 2), here of the bins.  A bin mean
+  is not robust, so isolated wild points spoil one bin each: of a window of k > 64 samples at least
+  29.3 % x 64 / k of the samples (21 % at k = 90, 9 % at k = 200) must be outliers to carry the slope
+  away, against 29.3 % before for k <= 200.  Windows of up to 64 samples (the DEM campaign's 21, the
+  GrainLearning and Bio-Bio undrained records) are unchanged.
+* Flags: the previous estimator (all pairs of up to 200 points, kept as the reference
+  ``theil_sen_slope(x, y)``) gives the same flags on every critical-state dataset of the test-suite
+  (tests/test_critical_state_estimator.py).  Cheaper estimators that are not Theil-Sen do not: the
+  median of the slopes at the fixed lag k / 2 (Theil's abbreviated method, O(k)) changes 3 of the 18 flags
+  of the shipped DEM campaign, whose stationarity margins are down to 0.02 standard errors.
 
 The kernel works on a range of tests (``nogil``) and :func:`triaxds.parallel.run_chunks` runs it over
 chunks of tests on all cores.
@@ -26,8 +49,8 @@ from .parallel import run_chunks
 OK, NO_SAMPLES, SHORT_RECORD, NO_FINITE_STRESS, TOO_FEW = 0, 1, 2, 3, 4
 #: the variables, in the order of the output columns
 VARIABLES = ("q", "p", "e", "eta")
-#: Theil-Sen works on at most this many (bin-averaged) points per window (O(n^2) pairs)
-MAX_POINTS = 200
+#: Theil-Sen works on at most this many bin means per window (O(n^2) pairs; module docstring for why 64)
+MAX_POINTS = 64
 
 _PW_BLOCKSIZE = 128
 
@@ -285,29 +308,31 @@ def _median_pairwise_slope(xs, ys, k, buf):
 
 
 @njit(cache=True, nogil=True)
-def _theil_sen(x, y, n, xs, ys, slopes, work):
-    """:func:`triaxds.critical_state.theil_sen_slope` of y[:n](x[:n]) (x finite): (slope, stderr)."""
+def _theil_sen(x, y, n, xs, ys, slopes, work, max_points):
+    """:func:`triaxds.critical_state.theil_sen_slope` of y[:n](x[:n]) (x finite) on at most ``max_points``
+    bin means: (slope, stderr)."""
     k = 0
     for i in range(n):
         if y[i] == y[i] and abs(y[i]) < np.inf and abs(x[i]) < np.inf:
             xs[k] = x[i]
             ys[k] = y[i]
             k += 1
-    if k > MAX_POINTS:
-        # consecutive bins of np.arange(k) * MAX_POINTS // k, averaged (np.bincount sums in index order)
-        for b in range(MAX_POINTS):
+    mp = max_points
+    if k > mp:
+        # consecutive bins of np.arange(k) * mp // k, averaged (np.bincount sums in index order)
+        for b in range(mp):
             work[b] = 0.0
-            work[MAX_POINTS + b] = 0.0
-            work[2 * MAX_POINTS + b] = 0.0
+            work[mp + b] = 0.0
+            work[2 * mp + b] = 0.0
         for i in range(k):
-            b = i * MAX_POINTS // k
+            b = i * mp // k
             work[b] += 1.0
-            work[MAX_POINTS + b] += xs[i]
-            work[2 * MAX_POINTS + b] += ys[i]
-        for b in range(MAX_POINTS):
-            xs[b] = work[MAX_POINTS + b] / work[b]
-            ys[b] = work[2 * MAX_POINTS + b] / work[b]
-        k = MAX_POINTS
+            work[mp + b] += xs[i]
+            work[2 * mp + b] += ys[i]
+        for b in range(mp):
+            xs[b] = work[mp + b] / work[b]
+            ys[b] = work[2 * mp + b] / work[b]
+        k = mp
     if k < 2:
         return np.nan, np.nan
     slope = _median_pairwise_slope(xs, ys, k, slopes)
@@ -391,7 +416,9 @@ def _count_finite(y, n):
 
 
 @njit(cache=True, nogil=True)
-def _window_variable_stats(i, v, xw, y, n, min_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work):
+def _window_variable_stats(
+    i, v, xw, y, n, min_points, max_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work
+):
     """Variable v of row i's window (y[:n] at strains xw[:n]): finite count, mean, spread and, with
     ``min_points`` finite values, the Theil-Sen slope and its standard error."""
     nf = _count_finite(y, n)
@@ -402,7 +429,7 @@ def _window_variable_stats(i, v, xw, y, n, min_points, mean, std, slope, stderr,
     mean[i, v] = mu
     std[i, v] = sd
     if nf >= min_points:
-        s, se = _theil_sen(xw, y, n, xs, ys, slopes, work)
+        s, se = _theil_sen(xw, y, n, xs, ys, slopes, work, max_points)
         slope[i, v] = s
         stderr[i, v] = se
 
@@ -417,6 +444,7 @@ def _window_range(
     e,
     window,
     min_points,
+    max_points,
     code,
     eps_end,
     eps_start,
@@ -433,8 +461,9 @@ def _window_range(
     yw = np.empty((4, m))
     xs = np.empty(m)
     ys = np.empty(m)
-    work = np.empty(max(2 * m, 3 * MAX_POINTS))
-    slopes = np.empty(min(m, MAX_POINTS) * (min(m, MAX_POINTS) - 1) // 2 + _SAMPLE)
+    work = np.empty(max(2 * m, 3 * max_points))
+    kmax = min(m, max_points)
+    slopes = np.empty(kmax * (kmax - 1) // 2 + _SAMPLE)
     for i in range(start, stop):
         _reset_row(i, eps_end, eps_start, n_window, mean, std, slope, stderr, n_finite)
         any_fin, lo, hi = _strain_range(eps, i)
@@ -457,12 +486,15 @@ def _window_range(
         code[i] = OK
         for v in range(4):
             _window_variable_stats(
-                i, v, xw, yw[v], n, min_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work
+                i, v, xw, yw[v], n, min_points, max_points, mean, std, slope, stderr, n_finite, xs, ys, slopes, work
             )
 
 
-def window_stats(eps, q, p, e, window: float, min_points: int) -> dict:
+def window_stats(eps, q, p, e, window: float, min_points: int, max_points: int | None = None) -> dict:
     """Window statistics of every test (rows of the (test, step) arrays ``eps``, ``q``, ``p``, ``e``).
+
+    ``max_points``: the Theil-Sen slopes work on at most this many bin means of a window (default
+    :data:`MAX_POINTS`, read at the call; 200 gives the estimator before issue 26).
 
     Returns a dict of arrays: ``code`` (n,) (:data:`OK` or the degenerate case), ``eps_end``,
     ``eps_start``, ``n_window`` (n,); ``mean``, ``std``, ``slope`` (raw Theil-Sen slope per unit axial
@@ -490,6 +522,7 @@ def window_stats(eps, q, p, e, window: float, min_points: int) -> dict:
         e,
         float(window),
         int(min_points),
+        int(MAX_POINTS if max_points is None else max_points),
         out["code"],
         out["eps_end"],
         out["eps_start"],

@@ -10,7 +10,8 @@ Extraction (:func:`extract_critical_state`)
     in strain units: ``eps_a`` in ``[eps_end - window, eps_end]`` with ``window = 0.05``.  On top of the
     averages a *stationarity test* judges whether the test really ended at critical state.  Its limits
     are changes over the window, in the units a laboratory engineer judges a record by: the robust
-    (Theil-Sen) slope of each quantity against eps_a times the window width,
+    (Theil-Sen) slope of each quantity against eps_a times the window width (on at most 64 bin means of
+    the window: :mod:`triaxds._window_stats` for its precision, breakdown point and references),
 
     * ``delta_e`` = change of the void ratio e (the test of drained volume change),
     * ``delta_eta`` = change of the stress ratio q/p' (the test of the undrained stress path),
@@ -117,7 +118,8 @@ DEFAULT_MAX_CHANGE = {"e": 0.005, "eta": 0.025, "q": 0.025, "p": 0.025}
 DEFAULT_WINDOW = 0.05
 #: fewest finite samples in the window for a stationarity test
 DEFAULT_MIN_POINTS = 5
-#: Theil-Sen works on at most this many (bin-averaged) points per window, O(n^2) pairs
+#: :func:`theil_sen_slope` works on at most this many (bin-averaged) points, O(n^2) pairs: the estimator of
+#: the extraction before issue 26, kept as the reference; the extraction bins to ``_window_stats.MAX_POINTS``
 _THEIL_SEN_MAX_POINTS = 200
 #: stresses are normalised by max(p_cs, this fraction of the confinement): a liquefied test (p' -> 0)
 #: is not judged on noise divided by zero
@@ -186,20 +188,22 @@ def state_parameter(ds: xr.Dataset, e_ref, lam, xi=XI_PAPER, p_at=P_AT) -> xr.Da
 # =============================================================================================
 # robust slope (pure)
 # =============================================================================================
-def theil_sen_slope(x, y) -> tuple[float, float]:
-    """Theil-Sen slope (median of pairwise slopes) of y(x) and a robust standard error.
+def theil_sen_slope(x, y, max_points: int = _THEIL_SEN_MAX_POINTS) -> tuple[float, float]:
+    """Theil-Sen slope (median of pairwise slopes; Theil 1950, Sen 1968) of y(x) and a robust standard error.
 
-    Finite pairs only; windows with more than 200 points are first averaged into 200 consecutive
-    bins (the pairwise median is O(n^2)).  The standard error is 1.4826 MAD of the residuals about the
-    Theil-Sen line over sqrt(sum (x - mean x)^2).  Returns (nan, nan) for fewer than 2 points.
+    Finite pairs only; more than ``max_points`` points (default 200) are first averaged into that many
+    consecutive bins (the pairwise median is O(n^2)).  The standard error is 1.4826 MAD of the residuals
+    about the Theil-Sen line over sqrt(sum (x - mean x)^2).  Returns (nan, nan) for fewer than 2 points.
+    The extraction passes ``max_points=64`` (:data:`triaxds._window_stats.MAX_POINTS`, issue 26); the
+    default is the estimator it used before, the reference its flags are checked against.
     """
     x = np.asarray(x, float)
     y = np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y)
     x, y = x[ok], y[ok]
     n = x.size
-    if n > _THEIL_SEN_MAX_POINTS:
-        g = np.arange(n) * _THEIL_SEN_MAX_POINTS // n
+    if n > max_points:
+        g = np.arange(n) * max_points // n
         cnt = np.bincount(g)
         x = np.bincount(g, x) / cnt
         y = np.bincount(g, y) / cnt
@@ -230,12 +234,24 @@ _DELTA_UNIT = {"q": " p'_cs", "p": " p'_cs", "eta": "", "e": ""}
 
 
 def window_critical_state(
-    eps, q, p, e, *, window=DEFAULT_WINDOW, limits=None, min_points=DEFAULT_MIN_POINTS, drained=True, p_floor=0.0
+    eps,
+    q,
+    p,
+    e,
+    *,
+    window=DEFAULT_WINDOW,
+    limits=None,
+    min_points=DEFAULT_MIN_POINTS,
+    drained=True,
+    p_floor=0.0,
+    theil_sen_points=None,
 ) -> dict:
     """Critical state of one test from its samples (pure numpy; see :func:`extract_critical_state`).
 
     ``limits``: largest ``|delta_*|`` (change over the window) per quantity, default
-    :data:`DEFAULT_MAX_CHANGE`.  Returns a dict with ``q_cs, p_cs, e_cs, eta_cs`` (window means),
+    :data:`DEFAULT_MAX_CHANGE`.  ``theil_sen_points``: the slopes work on at most this many bin means of
+    the window (default ``_window_stats.MAX_POINTS``, the extraction's; 200: the estimator before
+    issue 26, :func:`theil_sen_slope`'s default).  Returns a dict with ``q_cs, p_cs, e_cs, eta_cs`` (window means),
     ``*_std`` (window standard deviations), ``delta_*`` and ``delta_*_stderr`` (Theil-Sen slope x window,
     q and p divided by p'_cs), ``n_window``, ``eps_end``, ``degenerate`` (bool), ``at_critical_state``
     and ``reason``.
@@ -256,7 +272,7 @@ def window_critical_state(
     vals["eta"] = np.where(vals["p"] > 0, vals["q"] / np.where(vals["p"] > 0, vals["p"], 1.0), np.nan)
     out.update(_window_means(vals))
     norm = max(out["p_cs"], p_floor) if np.isfinite(out["p_cs"]) else np.nan
-    changes, reasons = _window_changes(x, vals, window, norm, lim, min_points)
+    changes, reasons = _window_changes(x, vals, window, norm, lim, min_points, theil_sen_points)
     out.update(changes)
     if drained and not np.isfinite(vals["e"]).any():
         reasons.append("volume change unknown (no e, no eps_v with e0): the change of e cannot be checked")
@@ -329,17 +345,21 @@ def _window_means(vals: dict) -> dict:
     return out
 
 
-def _window_changes(x, vals: dict, window: float, norm: float, lim: dict, min_points: int) -> tuple[dict, list[str]]:
+def _window_changes(
+    x, vals: dict, window: float, norm: float, lim: dict, min_points: int, points: int | None = None
+) -> tuple[dict, list[str]]:
     """The stationarity test: ``delta_<v>`` and ``delta_<v>_stderr``, the Theil-Sen change over the window
-    (q and p' divided by ``norm``, p'_cs or its floor [kPa]), of every quantity with ``min_points`` finite
-    values, and the reasons of those that change by more than their limit ``lim[v]``."""
+    (on at most ``points`` bin means, default ``_window_stats.MAX_POINTS``; q and p' divided by ``norm``,
+    p'_cs or its floor [kPa]), of every quantity with ``min_points`` finite values, and the reasons of
+    those that change by more than their limit ``lim[v]``."""
+    points = ws.MAX_POINTS if points is None else int(points)
     out = {}
     reasons = []
     for v in ("e", "q", "p", "eta"):
         y = vals[v]
         if np.isfinite(y).sum() < min_points:
             continue
-        s, se = theil_sen_slope(x, y)
+        s, se = theil_sen_slope(x, y, points)
         s, se = s * window, se * window
         if v in ("q", "p"):
             s, se = s / norm, se / norm
@@ -519,7 +539,8 @@ def _critical_state_attrs(ds: xr.Dataset, window: float, min_points: int, lim: d
         "title": "critical states extracted from triaxial tests",
         "method": (
             "mean over the final window of axial strain (Li et al. 2015, 'Grading Dependency of CSL': the "
-            "final 5 %); stationarity: Theil-Sen change of e, q/p', q and p' over the window"
+            "final 5 %); stationarity: Theil-Sen change of e, q/p', q and p' over the window (on at most "
+            f"{ws.MAX_POINTS} bin means of it)"
         ),
         "window": float(window),
         "window_units": "1 (axial strain)",
