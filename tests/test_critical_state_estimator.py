@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 
 from triaxds import _window_stats as ws
+from triaxds import combine, read_table, schema
 from triaxds import critical_state as csm
-from triaxds import schema
+from triaxds.dem import load_campaign
 from triaxds.drivers import simulate, test_programme
 from triaxds.models import ModelCu, ModelIg, NorSand
+from triaxds.reproduce import grainlearning_tests
 
 #: the estimator before issue 26: all pairs of up to 200 (bin-averaged) points
 OLD_POINTS = 200
@@ -118,9 +120,6 @@ def _simulated():
 
 @pytest.fixture(scope="module")
 def corpus():
-    from triaxds.dem import load_campaign
-    from triaxds.reproduce import grainlearning_tests
-
     c = {
         "DEM walls": load_campaign(),
         "DEM periodic": load_campaign("periodic"),
@@ -155,8 +154,6 @@ def test_same_flags_as_the_old_estimator_on_the_corpus(corpus):
 def test_same_flags_on_the_bio_bio_files(biobio_data):
     """Bio-Bio sand (kokerozas/AdvanceHypoplasticModel2026, Cuitino's thesis): 4 drained lab records of up to
     708 rows (binned windows) and 2 undrained of 34 rows, read as tests/test_lab_chain.py reads them."""
-    from triaxds import combine, read_table
-
     meta = [
         tuple(float(x) for x in ln.split(";"))
         for ln in (biobio_data / "TMD_tmd_biobio_cuitino.txt").read_text().split()

@@ -14,7 +14,7 @@ processor) and the flags agree exactly unless a statistic lies within rounding o
 
 The estimator (issue 26).  Theil-Sen over k points takes the median of k (k - 1) / 2 pair slopes
 (Theil 1950, *Indag. Math.* 12, 85-91; Sen 1968, *J. Am. Stat. Assoc.* 63, 1379-1389, whose form drops
-the pairs of equal x); it was 88 % of the extraction with windows of up to 200 points.  The window is
+the pairs of equal x); over windows of up to 200 points it was about 90 % of the extraction.  The window is
 now averaged into at most :data:`MAX_POINTS` = 64 consecutive bins before the pairs are formed, so a
 window costs at most 2,016 pairs.  What that keeps and what it gives up:
 
@@ -317,22 +317,21 @@ def _theil_sen(x, y, n, xs, ys, slopes, work, max_points):
             xs[k] = x[i]
             ys[k] = y[i]
             k += 1
-    mp = max_points
-    if k > mp:
-        # consecutive bins of np.arange(k) * mp // k, averaged (np.bincount sums in index order)
-        for b in range(mp):
+    if k > max_points:
+        # consecutive bins of np.arange(k) * max_points // k, averaged (np.bincount sums in index order)
+        for b in range(max_points):
             work[b] = 0.0
-            work[mp + b] = 0.0
-            work[2 * mp + b] = 0.0
+            work[max_points + b] = 0.0
+            work[2 * max_points + b] = 0.0
         for i in range(k):
-            b = i * mp // k
+            b = i * max_points // k
             work[b] += 1.0
-            work[mp + b] += xs[i]
-            work[2 * mp + b] += ys[i]
-        for b in range(mp):
-            xs[b] = work[mp + b] / work[b]
-            ys[b] = work[2 * mp + b] / work[b]
-        k = mp
+            work[max_points + b] += xs[i]
+            work[2 * max_points + b] += ys[i]
+        for b in range(max_points):
+            xs[b] = work[max_points + b] / work[b]
+            ys[b] = work[2 * max_points + b] / work[b]
+        k = max_points
     if k < 2:
         return np.nan, np.nan
     slope = _median_pairwise_slope(xs, ys, k, slopes)
@@ -462,8 +461,8 @@ def _window_range(
     xs = np.empty(m)
     ys = np.empty(m)
     work = np.empty(max(2 * m, 3 * max_points))
-    kmax = min(m, max_points)
-    slopes = np.empty(kmax * (kmax - 1) // 2 + _SAMPLE)
+    k_max = min(m, max_points)  # points of a window after binning
+    slopes = np.empty(k_max * (k_max - 1) // 2 + _SAMPLE)
     for i in range(start, stop):
         _reset_row(i, eps_end, eps_start, n_window, mean, std, slope, stderr, n_finite)
         any_fin, lo, hi = _strain_range(eps, i)
