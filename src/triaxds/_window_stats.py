@@ -29,10 +29,14 @@ window costs at most 2,016 pairs.  What that keeps and what it gives up:
   away, against 29.3 % before for k <= 200.  Windows of up to 64 samples (the DEM campaign's 21, the
   GrainLearning and Bio-Bio undrained records) are unchanged.
 * Flags: the previous estimator (all pairs of up to 200 points, kept as the reference
-  ``theil_sen_slope(x, y)``) gives the same flags on every critical-state dataset of the test-suite
-  (tests/test_critical_state_estimator.py).  Cheaper estimators that are not Theil-Sen do not: the
-  median of the slopes at the fixed lag k / 2 (Theil's abbreviated method, O(k)) changes 3 of the 18 flags
-  of the shipped DEM campaign, whose stationarity margins are down to 0.02 standard errors.
+  ``theil_sen_slope(x, y)``) gives the same flags (the verdict and each criterion) on the datasets the
+  test-suite extracts critical states from: the DEM campaign, GrainLearning, Bio-Bio and simulated
+  Model-Cu, Model-Ig and NorSand programmes (tests/test_critical_state_estimator.py).  Where a change
+  lies within a fraction of a standard error of its limit the two can disagree: 2 of the 400 verdicts
+  of tests/test_critical_state_batch.py's synthetic records (noise up to 5 % of q), 382 of the 10,000
+  of benchmarks/bench_theil_sen.py, each within 1 standard error.  Cheaper estimators that are not
+  Theil-Sen do worse: the median of the slopes at the fixed lag k / 2 (Theil's abbreviated method, O(k))
+  changes 3 of the 18 verdicts of the shipped DEM campaign, whose margins are down to 0.02 standard errors.
 
 The kernel works on a range of tests (``nogil``) and :func:`triaxds.parallel.run_chunks` runs it over
 chunks of tests on all cores.
