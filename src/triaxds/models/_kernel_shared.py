@@ -28,7 +28,11 @@ constants (``ctx``) by :func:`bind_residual` and :func:`bind_step`.  The shared 
 function passed as an argument is not).
 
 The helpers are ``register_jitable``: callable from the kernels (compiled into them) and from Python (tests),
-where :func:`residual_of` and :func:`step_of` look the function up by ``type(ctx)``.
+where :func:`residual_of` and :func:`step_of` look the function up by ``type(ctx)``.  The small ones are
+inlined at numba's IR level; the drivers (:func:`split_increment`, :func:`doubled_step`,
+:func:`controlled_interval`, :func:`integrate_controlled`) are not: IR inlining of them made the first
+compilation of the three kernels 3-4 times longer (42 + 38 + 24 s of CPU against 14 + 11 + 6 s, measured)
+for the same speed (Model-Cu 4.8-4.9 M specimen-increments/s either way, benchmarks/bench_model_cu.py).
 """
 
 from __future__ import annotations
@@ -323,7 +327,7 @@ def ends_the_specimen(code, nsub, max_split, p, p_min):
     return nsub >= max_split or (code == LIQUEFIED and p < p_min)
 
 
-@register_jitable(inline="always", error_model="numpy")
+@register_jitable(error_model="numpy")
 def split_increment(deps, state, ctx, rate, counts, max_split, p_min, e_max):
     """One strain increment of one specimen, split into 2, 4, ... sub-increments while the return mapping fails.
 
@@ -394,7 +398,7 @@ def local_error(whole, halves, s_floor):
     return max(err, abs(halves[2] - whole[2]) / (1.0 + halves[2]))
 
 
-@register_jitable(inline="always", error_model="numpy")
+@register_jitable(error_model="numpy")
 def doubled_step(h, state, ctx, rate, s_floor, order, p_min, e_max):
     """One step ``h`` taken whole and as two halves (:func:`step_of`), with the extrapolated end state.
 
@@ -451,7 +455,7 @@ def next_step_size(hm, err, rtol, order):
     return hm * min(GROW_MAX, max(SHRINK_MIN, SAFETY * (rtol / err) ** (1.0 / (order + 1.0))))
 
 
-@register_jitable(inline="always", error_model="numpy")
+@register_jitable(error_model="numpy")
 def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p_min, e_max):
     """One specimen along its strain path in error-controlled steps (step doubling, local extrapolation).
 
@@ -499,7 +503,7 @@ def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p
     return OK, counts, rec
 
 
-@register_jitable(inline="always", error_model="numpy")
+@register_jitable(error_model="numpy")
 def controlled_interval(deps, state, ctx, hm, rate, counts, settings, p_min, e_max):
     """One interval ``deps`` of the strain path in error-controlled steps, the last ending on its end.
 
