@@ -235,3 +235,66 @@ def test_cli_simulate_writes_archive(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--e0" in err[0]
+
+
+# ------------------------------------------------------------------------------------------------
+# issue 26: a status per test, and errors="raise" naming the flagged tests only
+# ------------------------------------------------------------------------------------------------
+def _undrained_batch(n_ok: int = 4):
+    """Undrained DEM-preset tests: ``n_ok`` medium-dense ones at 500 kPa that run to the end, then two loose
+    ones that liquefy (p' -> 0: Model-Cu ends them early)."""
+    return drivers.test_programme(
+        material="dem",
+        Cu=np.linspace(1.0, 1.15, n_ok).tolist() + [3.6, 2.0],
+        confinement=[500.0] * n_ok + [200.0, 300.0],
+        e0=[0.687] * n_ok + [0.6, 0.687],
+        drainage="undrained",
+        eps_max=0.25,
+    )
+
+
+def test_simulate_gives_each_test_a_status_that_the_archive_keeps(tmp_path):
+    """Every simulated test carries its status (and why it ended early), registered with a long_name; the
+    status says what its record shows (a liquefied test stops early at p' ~ 0, an ok one reaches eps_max);
+    an archive round-trips it, and combined with unsimulated tests their status is ''."""
+    import triaxds
+    from triaxds.schema import cf_attrs, combine
+
+    prog = _undrained_batch()
+    with pytest.warns(RuntimeWarning, match=r"Model-Cu: 2 of 6 test\(s\) flagged \(2 liquefied\)"):
+        ds = drivers.simulate(ModelCu.from_preset("dem"), like=prog, n_increments=400)
+    status = ds["status"].values.astype(str)
+    assert status.tolist() == ["ok"] * 4 + ["liquefied"] * 2
+    assert ds["status"].attrs["long_name"] == cf_attrs("status")["long_name"]
+    messages = ds["status_message"].values.astype(str)
+    assert all(("liquefaction" in msg) == (st != "ok") for st, msg in zip(status, messages))
+    assert all(m == "" for m in messages[status == "ok"])
+    eps, p = ds["eps_a"].values, ds["p"].values
+    for i in range(ds.sizes["test"]):
+        last = np.flatnonzero(np.isfinite(p[i]))[-1]
+        if status[i] == "ok":
+            assert np.nanmax(eps[i]) == pytest.approx(0.25)
+        else:
+            assert np.nanmax(eps[i]) < 0.25 and p[i, last] < 0.01 * float(ds["confinement"][i])
+    path = tmp_path / "a.nc"
+    triaxds.to_archive(ds, path, group="simulations/cu")
+    back = triaxds.open_tests(path, group="simulations/cu").compute()
+    assert back["status"].values.astype(str).tolist() == status.tolist()
+    assert back["status_message"].values.astype(str).tolist() == messages.tolist()
+    eps = np.linspace(0.0, 0.1, 6)
+    lab = {"test_id": "lab-1", "material": "dem", "source": "lab", "Cu": 1.5, "confinement": 100.0}
+    lab.update(drainage="drained", e0=0.7, eps_a=eps, q=2000.0 * eps, p=100.0 + 2000.0 * eps / 3.0)
+    both = combine([ds, triaxds.build_tests([lab])])
+    assert both["status"].values.astype(str).tolist() == status.tolist() + [""]
+
+
+def test_simulate_errors_raise_names_the_flagged_tests_only():
+    """errors="raise": the ModelError names the tests that liquefied, with their reason, and none of the
+    tests that ran to their end (it once listed every test of the batch)."""
+    prog = _undrained_batch(n_ok=30)
+    ids = [str(t) for t in prog["test_id"].values]
+    with pytest.raises(ModelError, match=r"2 of 32 test\(s\) flagged \(2 liquefied\).*static liquefaction") as exc:
+        drivers.simulate(ModelCu.from_preset("dem"), like=prog, n_increments=200, errors="raise")
+    text = str(exc.value)
+    assert ids[-2] in text and ids[-1] in text
+    assert not [t for t in ids[:-2] if f"'{t}'" in text]

@@ -364,8 +364,9 @@ class _RunawayLEPP(LinearElasticPerfectlyPlastic):
 
 
 def test_a_runaway_specimen_is_flagged_and_the_others_kept():
-    """simulate flags a specimen that leaves the schema's range (p' > 1e5 kPa) -- status 'failed', the reason,
-    NaN from the first step out of range -- and keeps the others exactly; errors='raise' names it."""
+    """simulate flags a specimen that leaves the schema's range (p' > 1e5 kPa) -- status 'runaway', the
+    reason, NaN from the first step out of range -- and keeps the others exactly; errors='raise' names it,
+    and it alone."""
     import json
 
     import triaxds
@@ -379,7 +380,8 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
         drainage="undrained",
         eps_max=0.2,
     )
-    with pytest.warns(RuntimeWarning, match=r"1 specimen\(s\) flagged \(1 failed\).*p = .* kPa .*is above 100000"):
+    runaway = str(prog["test_id"].values[1])
+    with pytest.warns(RuntimeWarning, match=r"1 of 3 test\(s\) flagged \(1 runaway\).*p = .* kPa .*is above 100000"):
         sim = simulate(model, prog, n_increments=200)
     plain = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
     p = sim["p"].values
@@ -392,11 +394,89 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
     assert np.all(np.isnan(sim["q"].values[1][~inside]))  # every variable cut at the same step
     for i in (0, 2):  # the others untouched
         np.testing.assert_array_equal(p[i], plain["p"].values[i])
-    batch = json.loads(sim.attrs["integration"])["batches"][0]
-    assert batch["status"] == ["ok", "failed", "ok"]
+    assert sim["status"].values.tolist() == ["ok", "runaway", "ok"]
+    assert "is above 100000" in str(sim["status_message"].values[1]) and sim["status_message"].values[0] == ""
+    assert json.loads(sim.attrs["integration"])["batches"][0]["statuses"] == {"ok": 2, "runaway": 1}
     triaxds.validate(sim)
-    with pytest.raises(ModelError, match=r"specimen 1 .*e0 = 0.55\): p = .* is above 100000"):
+    with pytest.raises(
+        ModelError, match=r"1 of 3 test\(s\) flagged.*e0 = 0.55\) runaway: p = .* is above 100000"
+    ) as exc:
         simulate(model, prog, n_increments=200, errors="raise")
+    others = [str(t) for t in prog["test_id"].values if str(t) != runaway]
+    assert runaway in str(exc.value) and not any(t in str(exc.value) for t in others)
+
+
+class _BrokenRecordLEPP(LinearElasticPerfectlyPlastic):
+    """The double whose records break one of the schema's record rules in specimen 1 (``broken``): eps_a that
+    reverses, a NaN inside eps_a, or q far below zero in triaxial compression -- values in range, that no
+    cut at a value out of range removes."""
+
+    broken = "reverses"
+
+    def integrate_batch(self, loading, **kw):
+        out = super().integrate_batch(loading, **kw)
+        if self.broken == "reverses":
+            out["eps_a"][1, 5] = out["eps_a"][1, 3]  # decreases from step 4 to 5
+        elif self.broken == "hole":
+            out["eps_a"][1, 5] = np.nan
+        else:
+            out["q"][1, 5] = -50.0  # 50 % of the 100 kPa confinement: not load-cell noise
+        return out
+
+
+@pytest.mark.parametrize(
+    "broken, message",
+    [
+        ("reverses", "'eps_a' of test .*-1:LEPP is not monotonic: decreases at step 5"),
+        ("hole", "'eps_a' of test .*-1:LEPP has NaN inside the record"),
+        ("negative_q", "'q' of test .*-1:LEPP falls to -50 kPa"),
+    ],
+)
+def test_simulate_validates_its_records_from_the_one_scan(broken, message):
+    """simulate checks its records once (check_records' scan) and validates the dataset from that scan: a
+    record rule the model breaks is still refused, with validate's own message naming the test."""
+    from triaxds.exceptions import SchemaError
+
+    model = _BrokenRecordLEPP(TRUE, material="toy_sand")
+    model.broken = broken
+    prog = test_programme(material="toy_sand", Cu=1.5, confinement=100.0, e0=[0.7, 0.65, 0.6], eps_max=0.2)
+    with pytest.raises(SchemaError, match=message):
+        simulate(model, prog, n_increments=20)
+    assert simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=20).sizes["test"] == 3
+
+
+def test_the_compiled_scan_agrees_with_the_numpy_reference():
+    """check_records' one pass (numba) gives the cut, the monotonic flag, the values present and the lowest q
+    of the numpy reference, on records that hit every case, on one thread and on two."""
+    from triaxds.models._record_scan import scan_records, scan_reference
+    from triaxds.parallel import threads
+
+    rng = np.random.default_rng(26)
+    n, m = 64, 50
+    arrays = {
+        "eps_a": np.cumsum(rng.uniform(0.0, 0.004, (n, m)), axis=1),
+        "eps_v": rng.uniform(-0.05, 0.05, (n, m)),
+        "q": rng.uniform(-20.0, 900.0, (n, m)),
+        "p": rng.uniform(1.0, 900.0, (n, m)),
+        "e": rng.uniform(0.5, 0.9, (n, m)),
+        "u": rng.uniform(-100.0, 100.0, (n, m)),
+    }
+    for i in range(0, n, 8):  # trailing padding, then each way of leaving the range or breaking a rule
+        arrays["eps_a"][i + 1, 30:] = np.nan
+        arrays["eps_a"][i + 2, 10] = np.nan
+        arrays["eps_a"][i + 3, 12] = 0.0
+        arrays["p"][i + 4, 7 + i // 8] = 2e5
+        arrays["e"][i + 5, 3] = 0.0  # the void ratio's bound is excluded
+        arrays["q"][i + 6, 20] = -np.inf
+        for k in arrays:
+            arrays[k][i + 7, :] = np.nan
+    ref = scan_reference(arrays)
+    assert (ref["cut"] < m).sum() == 3 * n // 8 and (~ref["eps_ok"]).sum() == 2 * n // 8  # every case present
+    for k in (1, 2):
+        with threads(k):
+            got = scan_records(arrays)
+        for key in ("cut", "eps_ok", "has_value", "q_low"):
+            np.testing.assert_array_equal(got[key], ref[key], err_msg=f"{key}, {k} thread(s)")
 
 
 # ------------------------------------------------------------------------------------------------

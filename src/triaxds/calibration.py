@@ -2321,8 +2321,23 @@ def _metrics_with_failures(data, sim, failed: dict[str, str], curves):
 
 def prediction_status(sim: xr.Dataset) -> dict[str, str]:
     """Per test_id of the tests a simulation was made like (its test_id without ``":<model>"``), ``"ok"``
-    or why the model ended it early (from its ``integration`` attribute: the status and message of every
-    specimen), e.g. a prediction that liquefied or ran away out of the schema's range (p' above 1e5 kPa)."""
+    or why the model ended it early, ``"<status>: <message>"``, from the per-test variables ``status`` and
+    ``status_message`` of :func:`~triaxds.drivers.simulate` (an archive written before them: from its
+    ``integration`` attribute), e.g. a prediction that liquefied or ran away out of the schema's range
+    (p' above 1e5 kPa)."""
+    if "status" not in sim.variables:
+        return _prediction_status_of_attribute(sim)
+    ids = [str(t).rsplit(":", 1)[0] for t in sim["test_id"].values]
+    msgs = sim["status_message"].values if "status_message" in sim.variables else np.full(len(ids), "")
+    out: dict[str, str] = {}
+    for t, st, msg in zip(ids, sim["status"].values.astype(str), np.asarray(msgs).astype(str)):
+        out[t] = "ok" if st in ("ok", "") else (f"{st}: {msg}" if msg else st)
+    return out
+
+
+def _prediction_status_of_attribute(sim: xr.Dataset) -> dict[str, str]:
+    """:func:`prediction_status` of a simulation without a ``status`` variable (written before issue 26):
+    the status and message of every specimen in its ``integration`` attribute."""
     info = sim.attrs.get("integration")
     try:
         batches = json.loads(info)["batches"] if isinstance(info, str) else []

@@ -52,15 +52,15 @@ from . import schema
 from .exceptions import DEFAULT_ERRORS, Errors, ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __all__)
     LOADINGS,
+    STATUSES,
     batch_arrays,
     check_errors,
+    check_records,
     check_result,
-    flag_message,
-    flag_out_of_range,
     report_flagged,
 )
 from .presets import canonical_material
-from .schema import STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
+from .schema import MAX_LISTED, STEP_DIM, TEST_DIM, apply_cf, build_tests, validate
 
 #: axial strain range simulated when a test gives none [1]
 DEFAULT_EPS_MAX = 0.3
@@ -78,6 +78,10 @@ COMPRESSION_NOTE = (
 #: strain increments per test used by :func:`simulate` unless told otherwise
 DEFAULT_INCREMENTS = 2000
 _OUTPUTS = ("eps_a", "eps_v", "q", "p", "e", "u")
+#: the sample variables simulate writes (the principal stresses: compression tests)
+_SAMPLES = _OUTPUTS + ("sigma_a", "sigma_r")
+#: the warning a model gives for its flagged specimens (simulate reports them itself, by test)
+_FLAGGED_WARNING = r".*specimen\(s\) flagged"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -339,21 +343,25 @@ def simulate(
         ``n_increments / record_every + 1`` samples a test, for large programmes; the integration uses every
         increment
     progress : show a tqdm bar over the batches
-    **opts : passed to ``integrate_batch`` (e.g. ``errors="raise"``: a liquefied or failed test raises
-        instead of being flagged)
+    **opts : passed to ``integrate_batch``, but ``errors``: ``"flag"`` (default) -- the tests a model
+        flagged are named in one ``RuntimeWarning``; ``"raise"`` -- a ModelError naming the flagged tests
+        of the first batch that has any (and only those)
 
     Returns
     -------
     xarray.Dataset
         Schema dataset, ``source = model.source``, one test per test of ``like`` (tests that differ
         only by their source are simulated once), ``test_type`` as in ``like``, samples ``eps_a, eps_v, q,
-        p, e, u`` (and ``sigma_a, sigma_r`` of compression tests); a test the model flagged (liquefied,
-        failed, or run away out of the schema's range, e.g. p' above 1e5 kPa:
-        :func:`triaxds.models.protocol.flag_out_of_range`) has NaN samples after its end, and the other
-        tests are kept.  Attributes ``model`` (JSON of ``model.to_dict()``, called once per model),
-        ``integration`` (JSON of the settings and, per batch, the ``status`` and ``messages`` of every
-        test), ``model_source``, ``like_title`` and, when compression tests were simulated,
-        ``compression`` (what the model does in compression: no cap, elastic).
+        p, e, u`` (and ``sigma_a, sigma_r`` of compression tests), and per test ``status`` (``ok``,
+        ``liquefied``, ``failed``, or ``runaway``: a value out of the schema's range, e.g. p' above 1e5 kPa,
+        :func:`triaxds.models.protocol.check_records`) with ``status_message``, why the test ended early; a
+        flagged test has NaN samples after its end, and the other tests are kept.  The records are checked
+        once, in the pass that flags the run-away ones, and the dataset is validated from that scan
+        (:func:`triaxds.schema.validate`'s ``summary``).  Attributes ``model`` (JSON of
+        ``model.to_dict()``, called once per model), ``integration`` (JSON of the settings and, per batch,
+        its number of tests of each status and its scalar diagnostics), ``model_source``, ``like_title``
+        and, when compression tests were simulated, ``compression`` (what the model does in compression:
+        no cap, elastic).
 
     Raises
     ------
@@ -373,23 +381,21 @@ def simulate(
     if progress:
         it = tqdm(list(it), desc="simulate", unit="batch")
     arrays: dict[str, np.ndarray] = {}
+    outcome = _Outcome(keep.size)
     infos = []
+    run_opts = {**opts, "errors": "flag"}  # the flagged tests are reported below, by test id
     for (mj, loading), rows in it:
         m = models[mj]
         rows_a = np.asarray(rows, dtype=np.int64)
         idx = keep[rows_a]
-        out = _run_batch(m, loading, prog, idx, n_inc, rec, opts, errors)
+        out, scan = _run_batch(m, loading, prog, idx, n_inc, rec, run_opts)
         _place_outputs(arrays, out, rows_a, keep.size, single=len(groups) == 1)
-        infos.append(
-            {
-                "source": m.source,
-                "loading": loading,
-                "tests": prog["ids"][idx].tolist(),
-                "status": [str(s) for s in out["status"]],
-                **{k: v for k, v in dict(out["info"]).items() if _jsonable(v)},
-            }
-        )
+        outcome.place(rows_a, out, scan)
+        if errors == "raise":
+            _report_tests(m.source, prog, idx, outcome.status[rows_a], outcome.messages[rows_a], errors)
+        infos.append(_batch_info(m.source, loading, out))
     src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
+    _report_tests("+".join(sorted(set(src_of.tolist()))), prog, keep, outcome.status, outcome.messages, errors)
     attrs = _simulation_attrs(model, models, like, groups, infos, n_inc, rec, default, opts)
     ids = prog["ids"]
     coords = {
@@ -401,9 +407,74 @@ def simulate(
         "drainage": (TEST_DIM, prog["drainage"][keep]),
         "e0": (TEST_DIM, prog["e0"][keep]),
         "test_type": (TEST_DIM, prog["types"][keep]),
+        "status": (TEST_DIM, outcome.status.astype(str)),
+        "status_message": (TEST_DIM, outcome.messages.astype(str)),
     }
-    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
-    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
+    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _SAMPLES if k in arrays}
+    # the records were scanned once, as they were cut (check_records): validate judges them by that scan
+    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)), summary=outcome.summary)
+
+
+class _Outcome:
+    """Per simulated test (the dataset's rows): its status word and message, and the scan of its record
+    (:func:`~triaxds.models.protocol.check_records`), gathered batch by batch: the ``summary`` of
+    :func:`~triaxds.schema.validate`."""
+
+    def __init__(self, n: int):
+        self.status = np.full(n, "ok", dtype=object)
+        self.messages = np.full(n, "", dtype=object)
+        self.summary = {
+            "names": list(_SAMPLES),
+            "eps_ok": np.ones(n, dtype=bool),
+            "has_value": np.zeros((n, len(_SAMPLES)), dtype=bool),
+            "q_low": np.full(n, np.inf),
+        }
+
+    def place(self, rows: np.ndarray, out: dict, scan: dict) -> None:
+        """The status, messages and scan of a batch into its ``rows``."""
+        self.status[rows] = np.asarray(out["status"], dtype=object)
+        self.messages[rows] = np.asarray(list(out["info"]["messages"]), dtype=object)
+        s = self.summary
+        s["eps_ok"][rows] = scan["eps_ok"]
+        s["q_low"][rows] = scan["q_low"]
+        for k, name in enumerate(scan["names"]):
+            s["has_value"][rows, s["names"].index(name)] = scan["has_value"][:, k]
+
+
+def _report_tests(source: str, prog: dict, idx: np.ndarray, status: np.ndarray, messages, errors: Errors) -> None:
+    """The tests ``idx`` of the programme whose ``status`` is not ``"ok"``, named with their keys and why
+    (the first :data:`~triaxds.schema.MAX_LISTED`, then a count): a ModelError (``errors="raise"``) or one
+    ``RuntimeWarning``; nothing when every test is ok."""
+    bad = np.flatnonzero(status != "ok")
+    if not bad.size:
+        return
+    counts = ", ".join(f"{int((status == s).sum())} {s}" for s in STATUSES[1:] if (status == s).any())
+    listed = "; ".join(
+        f"{str(prog['ids'][idx[r]])!r} ({prog['loading'][idx[r]]}, Cu = {prog['Cu'][idx[r]]:g}, "
+        f"p'0 = {prog['pm0'][idx[r]]:g} kPa, e0 = {prog['e0'][idx[r]]:g}) {status[r]}: {messages[r]}"
+        for r in bad[:MAX_LISTED]
+    )
+    more = f"; and {bad.size - MAX_LISTED} more" if bad.size > MAX_LISTED else ""
+    msg = (
+        f"{source}: {bad.size} of {status.size} test(s) flagged ({counts}): {listed}{more} "
+        "(every test's status: the variables status and status_message)"
+    )
+    if errors == "raise":
+        raise ModelError(msg)
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+
+def _batch_info(source: str, loading: str, out: dict) -> dict:
+    """What the ``integration`` attribute keeps of a batch: its model, loading, number of tests and of each
+    status, and the scalar diagnostics of its ``info`` (per-test values live in the dataset's variables)."""
+    status = np.asarray(out["status"]).astype(str)
+    return {
+        "source": source,
+        "loading": loading,
+        "n_tests": int(status.size),
+        "statuses": {s: int((status == s).sum()) for s in STATUSES if (status == s).any()},
+        **{k: v for k, v in dict(out["info"]).items() if np.ndim(v) == 0 and _jsonable(v)},
+    }
 
 
 def _increments(n_increments, record_every) -> tuple[int, int]:
@@ -489,47 +560,41 @@ def _batches(model, materials: np.ndarray, loadings: np.ndarray) -> tuple[list, 
     return models, model_of, groups
 
 
-def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: int, opts: dict, errors: Errors) -> dict:
-    """One batch in one kernel call (compression to a stress, or shearing from the measured start);
-    a specimen that ran away (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch."""
+def _run_batch(m, loading: str, prog: dict, idx: np.ndarray, n_inc: int, rec: int, opts: dict) -> tuple[dict, dict]:
+    """One batch in one kernel call (compression to a stress, or shearing from the measured start), and its
+    records checked in one pass (:func:`~triaxds.models.protocol.check_records`): a specimen that ran away
+    (p' = 1e9 kPa) is flagged and cut, not allowed to fail the batch.  Returns (result, scan)."""
     ids, cu, e0 = prog["ids"], prog["Cu"], prog["e0"]
     common = {"Cu": cu[idx], "e0": e0[idx], "n_increments": n_inc, "record_every": rec}
-    try:
-        if loading in LOADING_OF_TYPE.values():
-            out = compression_to_stress(
-                m, loading, confinement=prog["p0"][idx], stress_max=prog["stress_max"][idx], **common, **opts
-            )
-        else:
-            q0 = prog["q0"][idx]
-            start = {"q0": q0} if q0.any() else {}  # isotropic starts: any model of the protocol
-            out = m.integrate_batch(
-                loading, confinement=prog["pm0"][idx], eps_max=prog["eps_max"][idx], **start, **common, **opts
-            )
-    except TriaxdsError as exc:
-        raise type(exc)(f"{m.source}, {loading} tests {ids[idx].tolist()}: {exc}") from None
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", _FLAGGED_WARNING, RuntimeWarning)  # simulate names them, by test
+        try:
+            if loading in LOADING_OF_TYPE.values():
+                out = compression_to_stress(
+                    m, loading, confinement=prog["p0"][idx], stress_max=prog["stress_max"][idx], **common, **opts
+                )
+            else:
+                q0 = prog["q0"][idx]
+                start = {"q0": q0} if q0.any() else {}  # isotropic starts: any model of the protocol
+                out = m.integrate_batch(
+                    loading, confinement=prog["pm0"][idx], eps_max=prog["eps_max"][idx], **start, **common, **opts
+                )
+        except TriaxdsError as exc:
+            raise type(exc)(f"{m.source}, {loading} tests {_named(ids[idx])}: {exc}") from None
     check_result(out, idx.size, m.source)
-    p0 = prog["p0"]
-    ran_away = flag_out_of_range(
-        out,
-        m.source,
-        loading,
-        cu[idx],
-        p0[idx],
-        e0[idx],
-        errors=errors,
-    )
-    if ran_away:
-        warnings.warn(
-            flag_message(m.source, loading, out["status"], out["info"]["messages"], cu[idx], p0[idx], e0[idx]),
-            RuntimeWarning,
-            stacklevel=3,
-        )
-    return out
+    _, scan = check_records(out, m.source, loading, cu[idx], prog["p0"][idx], e0[idx], errors="flag")
+    return out, scan
+
+
+def _named(ids: np.ndarray) -> str:
+    """Test ids for a message: all of them up to :data:`~triaxds.schema.MAX_LISTED`, else the first and a count."""
+    shown = [str(t) for t in ids[:MAX_LISTED]]
+    return str(shown) if ids.size <= MAX_LISTED else f"{shown[:-1]} ... ({ids.size} tests)"
 
 
 def _place_outputs(arrays: dict, out: dict, rows: np.ndarray, n_tests: int, *, single: bool) -> None:
     """Copy a batch's (test, step) arrays into the dataset's rows (one batch: its arrays as they are)."""
-    for name in _OUTPUTS + ("sigma_a", "sigma_r"):
+    for name in _SAMPLES:
         if name not in out:
             continue
         a = np.asarray(out[name], dtype=float)

@@ -421,25 +421,51 @@ def _monotonic_violations(name: str, vals: np.ndarray, tid, direction: np.ndarra
 
 
 def _row_rules(ds: xr.Dataset, version: str) -> dict[str, dict]:
-    """Per-row rules of the sample variables from the test types (``value_violations(rows=...)``)."""
+    """Per-row rules of the sample variables from the test types (``value_violations(rows=...)``), looked up
+    once per distinct test type."""
     reg = load_registry(version)
     if "test_types" not in reg or TEST_DIM not in ds.dims:
         return {}
     types = test_types(ds)
     specs = reg["test_types"]
-    known = np.isin(types, list(specs))
-    direction = np.array([-1.0 if specs.get(t, {}).get("eps_a") == "decreasing" else 1.0 for t in types])
+    kinds, row_kind = np.unique(types, return_inverse=True)
+    row_kind = row_kind.reshape(-1)
+
+    def per_row(rule, dtype) -> np.ndarray:
+        return np.array([rule(specs.get(t, {})) for t in kinds.tolist()], dtype=dtype)[row_kind]
+
+    known = per_row(lambda t: bool(t), bool)
+    direction = per_row(lambda t: -1.0 if t.get("eps_a") == "decreasing" else 1.0, float)
     out: dict[str, dict] = {"eps_a": {"direction": direction, "types": types}}
     conf = np.asarray(ds["confinement"].values, float) if "confinement" in ds.variables else np.full(types.size, np.nan)
-    nonneg = np.array([bool(specs.get(t, {}).get("q_nonnegative")) for t in types])
+    nonneg = per_row(lambda t: bool(t.get("q_nonnegative")), bool)
     # compression of every kind holds q >= 0, up to the noise of a load cell near zero load
     noise = float(reg.get("q_noise_fraction", 0.05)) * np.where(np.isfinite(conf), conf, 0.0)
     out["q"] = {"q_min": np.where(nonneg, -noise, -np.inf), "types": types}
     for name in reg["variables"]:
-        need = np.array([name in specs.get(t, {}).get("needs", ()) for t in types]) & known
+        need = per_row(lambda t, name=name: name in t.get("needs", ()), bool) & known
         if need.any():
             out.setdefault(name, {"types": types})["need"] = need
     return out
+
+
+def _summary_holds(summary: Mapping, rules: Mapping) -> bool:
+    """Whether the record rules hold by a scan of the records (``validate(summary=...)``): eps_a never
+    decreasing (no triaxial extension among the rows) with NaN only as trailing padding, q not below the
+    rows' ``q_min``, and a value in every variable a row's test type needs."""
+    n = rules.get("eps_a", {}).get("direction", np.ones(0)).size
+    if np.shape(summary["eps_ok"]) != (n,) or np.shape(summary["has_value"])[0] != n:
+        return False  # not a summary of these tests
+    if not summary["eps_ok"].all() or (rules["eps_a"]["direction"] < 0).any():
+        return False
+    if "q" in rules and (summary["q_low"] < rules["q"]["q_min"]).any():
+        return False
+    names = list(summary["names"])
+    for name, rule in rules.items():
+        if rule.get("need") is not None and name in names:
+            if (rule["need"] & ~summary["has_value"][:, names.index(name)]).any():
+                return False
+    return True
 
 
 def _checked_lazily(arr, name: str, spec: Mapping, ids: np.ndarray, source: str | None, rows: Mapping | None = None):
@@ -604,7 +630,7 @@ def _stage_join_violations(ds: xr.Dataset, records: Mapping, e0: np.ndarray, joi
     return msgs
 
 
-def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
+def validate(ds: xr.Dataset, *, source: str | None = None, summary: Mapping | None = None) -> xr.Dataset:
     """Check a tests dataset against the schema; raise :class:`SchemaError` listing every violation.
 
     The rules are those of the version the dataset declares (global attribute ``schema``; none: the
@@ -620,6 +646,12 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     all four are given and a consolidation stage that ends where its shearing starts (e, p', q).  Two
     tests with the same keys (material, Cu, confinement, drainage, e0) and different ids are
     replicates, not an error.  O(n) in the size of the dataset.
+
+    ``summary``: the scan of the records of ``ds`` that made them (``check_records`` of
+    :mod:`triaxds.models.protocol`, as :func:`triaxds.drivers.simulate` does in one compiled pass:
+    ``names`` scanned, and per test ``eps_ok``, ``has_value``, ``q_low``), the records cut where a value
+    left the range.  The value rules of the variables it names are then judged from it instead of from
+    the samples; a rule it shows broken runs the check on the samples, whose violations are raised.
 
     Lazy (dask) per-sample variables are not read: the structure, units and per-test coordinates are
     checked now, and the values block by block when they are computed (:class:`SchemaError` then);
@@ -647,15 +679,11 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     programme = ds.sizes.get(STEP_DIM, 0) == 0
     ids = np.asarray(ds["test_id"].values).astype(str) if "test_id" in ds.variables else None
     rules = {} if programme else _row_rules(ds, version)
-    lazy: dict[str, Mapping] = {}
-    for name, spec in reg.items():
-        if name not in ds.variables:
-            v += _absent_violations(name, spec, programme, rules)
-            continue
-        found, is_lazy_sample = _variable_violations(name, spec, ds[name], programme, ids, rules)
-        v += found
-        if is_lazy_sample:
-            lazy[name] = spec
+    scanned = set(summary["names"]) if summary is not None and not programme else set()
+    if scanned and not _summary_holds(summary, rules):
+        return validate(ds, source=source)  # the samples themselves say what is wrong
+    found, lazy = _registered_violations(ds, reg, programme, scanned, ids, rules)
+    v += found
     if "test_types" in registry:
         v += _test_type_violations(ds, registry, ids)
     if ids is not None:
@@ -667,6 +695,25 @@ def validate(ds: xr.Dataset, *, source: str | None = None) -> xr.Dataset:
     if not lazy:
         return ds
     return _with_lazy_checks(ds, lazy, ids, source, rules)
+
+
+def _registered_violations(
+    ds: xr.Dataset, reg: Mapping, programme: bool, scanned: set, ids, rules: Mapping
+) -> tuple[list[str], dict[str, Mapping]]:
+    """(violations, lazy sample variables left to check block by block) of every variable of the registry
+    ``reg``: absent ones the dataset needs, and those present (their values not for a loading programme,
+    nor for the ``scanned`` ones, judged by their summary)."""
+    v: list[str] = []
+    lazy: dict[str, Mapping] = {}
+    for name, spec in reg.items():
+        if name not in ds.variables:
+            v += _absent_violations(name, spec, programme, rules)
+            continue
+        found, is_lazy_sample = _variable_violations(name, spec, ds[name], programme or name in scanned, ids, rules)
+        v += found
+        if is_lazy_sample:
+            lazy[name] = spec
+    return v, lazy
 
 
 def _absent_violations(name: str, spec: Mapping, programme: bool, rules: Mapping) -> list[str]:
@@ -681,9 +728,11 @@ def _absent_violations(name: str, spec: Mapping, programme: bool, rules: Mapping
     return []
 
 
-def _variable_violations(name: str, spec: Mapping, da: xr.DataArray, programme: bool, ids, rules: Mapping):
+def _variable_violations(name: str, spec: Mapping, da: xr.DataArray, no_sample_values: bool, ids, rules: Mapping):
     """(violations, whether the values are lazy and left to be checked block by block) of one variable
-    present in the dataset: dimensions, dtype, units, values and allowed values."""
+    present in the dataset: dimensions, dtype, units, values and allowed values (the values of a sample
+    variable not when ``no_sample_values``: a loading programme has none, a scanned one is judged by its
+    summary)."""
     want_dims = (TEST_DIM,) if spec["role"] == "test" else (TEST_DIM, STEP_DIM)
     if da.dims != want_dims:
         return [f"'{name}' has dimensions {da.dims}, expected {want_dims}"], False
@@ -697,7 +746,7 @@ def _variable_violations(name: str, spec: Mapping, da: xr.DataArray, programme: 
     else:
         v = _units_violations(name, spec, da)
         deferred = spec["role"] == "sample" and is_lazy(da.data)
-        if not deferred and (spec["role"] == "test" or not programme):
+        if not deferred and (spec["role"] == "test" or not no_sample_values):
             v += value_violations(name, spec, da.transpose(*want_dims).values, ids, rules.get(name))
     return v + _allowed_violations(name, spec, da), deferred
 

@@ -21,13 +21,16 @@ from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES
 from ..exceptions import DEFAULT_ERRORS, ERRORS, Errors, ModelError
 from ..schema import variables
+from ._record_scan import scan_records
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
 #: the per-sample arrays of a result, each of shape (n specimens, m samples)
 ARRAYS = ("eps_a", "eps_v", "q", "p", "e", "u")
-#: values of the per-specimen ``status`` array
-STATUSES = ("ok", "liquefied", "failed")
+#: values of the per-specimen ``status`` array: ran to its end, liquefied (p' fell to ~0), failed (the
+#: integration did not converge, or a compression test did not reach its stress), ran away (a value left
+#: the schema's range: :func:`check_records`)
+STATUSES = ("ok", "liquefied", "failed", "runaway")
 #: keys every model puts in ``info`` (a model may add its own beyond these)
 INFO_KEYS = ("source", "loading", "tolerance", "max_abs_f", "n_plastic_steps", "messages", "scheme")
 
@@ -302,67 +305,52 @@ def _limit_words(value: float, lo: float | None, hi: float | None) -> str:
     return "not finite"
 
 
-def _outside_range(a: np.ndarray, lo: float | None, hi: float | None) -> np.ndarray:
-    """Boolean mask of the samples of ``a`` that are infinite or outside ``[lo, hi]`` (None: no bound)."""
-    with np.errstate(invalid="ignore"):
-        bad = np.isinf(a)
-        if lo is not None:
-            bad |= a < lo
-        if hi is not None:
-            bad |= a > hi
-    return bad
-
-
-def _first_out_of_range(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, list[str]]:
-    """Per specimen, the first sample at which any array leaves the schema's range (``m``: none) and why.
-
-    Parameters
-    ----------
-    arrays : name -> float array (n, m) of the result layout (names of the schema registry)
-
-    Returns
-    -------
-    first : int array (n,);  why : list (n,) of the message for a specimen cut there (empty if none)
-    """
+def _why_out_of_range(arrays: dict[str, np.ndarray], i: int, j: int) -> str:
+    """The message of specimen ``i`` cut at sample ``j``: the first of ``arrays`` (registry names) out of the
+    schema's range there, its value and the limit it breaks."""
     reg = variables()
-    n, m = arrays["q"].shape
-    first = np.full(n, m, dtype=np.int64)
-    why = [""] * n
     for k, a in arrays.items():
         spec = reg.get(k, {})
-        lo, hi = spec.get("valid_min"), spec.get("valid_max")
-        bad = _outside_range(a, lo, hi)
-        for i in np.flatnonzero(bad.any(axis=1)):
-            j = int(np.argmax(bad[i]))
-            if j >= first[i]:
-                continue
-            first[i] = j
-            why[i] = (
-                f"{k} = {a[i, j]:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
-                f"is {_limit_words(a[i, j], lo, hi)}, outside the schema's range (the integration ran away): "
+        lo, hi, v = spec.get("valid_min"), spec.get("valid_max"), float(a[i, j])
+        low = lo is not None and (v <= lo if spec.get("exclusive_min") else v < lo)
+        if np.isinf(v) or low or (hi is not None and v > hi):
+            return (
+                f"{k} = {v:.4g} {spec.get('units') or ''} at eps_a = {arrays['eps_a'][i, j]:.4g} "
+                f"is {_limit_words(v, lo, hi)}, outside the schema's range (the integration ran away): "
                 "samples from there on are NaN"
             ).replace("  ", " ")
-    return first, why
+    return ""  # pragma: no cover - the scan cut the row at a sample out of range
 
 
-def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = DEFAULT_ERRORS) -> list[int]:
-    """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range.
+def check_records(
+    out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = DEFAULT_ERRORS
+) -> tuple[list[int], dict]:
+    """Flag the specimens of a result (:func:`check_result`'s layout) that left the schema's range, and
+    summarise its records for :func:`triaxds.schema.validate`, in one compiled pass over the samples
+    (:func:`triaxds.models._record_scan.scan_records`).
 
     A model that runs away (p' growing without bound in a dense undrained test, a void ratio below zero)
     produces values no test can hold: above ``valid_max`` or below ``valid_min`` of the schema registry
-    (``data_schema/triaxds-1.1.json``: p' <= 1e5 kPa, 0 <= e <= 20 ...) or non-finite.  Each such specimen
+    (``data_schema/triaxds-1.1.json``: p' <= 1e5 kPa, 0 < e <= 20 ...) or non-finite.  Each such specimen
     is *flagged*, as the protocol promises for a failed specimen: its samples from the first offending
-    step on are NaN in every array, its ``status`` becomes ``"failed"`` and ``info["messages"]`` says where
+    step on are NaN in every array, its ``status`` becomes ``"runaway"`` and ``info["messages"]`` says where
     and why; the other specimens are kept.  With ``errors="raise"`` a :class:`ModelError` names the first.
-    ``out`` is changed in place; returns the rows flagged here.
+    ``out`` is changed in place.
+
+    Returns
+    -------
+    (the rows flagged here, the scan of the records as cut: ``cut``, ``eps_ok``, ``has_value``, ``q_low``
+    per row, the ``summary`` that :func:`triaxds.schema.validate` takes in place of the samples)
     """
     # the principal stresses of a compression test (when the kernel gave them) are cut with the rest
     keys = ARRAYS + tuple(k for k in ("sigma_a", "sigma_r") if k in out)
     arrays = {k: np.asarray(out[k], dtype=float) for k in keys}
-    first, why = _first_out_of_range(arrays)
-    flagged = [int(i) for i in np.flatnonzero(first < arrays["q"].shape[1])]
+    scan = scan_records(arrays)
+    m = arrays["q"].shape[1]
+    flagged = [int(i) for i in np.flatnonzero(scan["cut"] < m)]
     if not flagged:
-        return []
+        return [], scan
+    why = {r: _why_out_of_range(arrays, r, int(scan["cut"][r])) for r in flagged}
     if errors == "raise":
         r = flagged[0]
         raise ModelError(
@@ -370,17 +358,22 @@ def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: 
             f"{float(np.ravel(p0)[r]):g} kPa, e0 = {float(np.ravel(e0)[r]):g}): {why[r]}"
         )
     status = np.asarray(out["status"]).astype(object)
-    messages = list(out["info"].get("messages", [""] * len(why)))
+    messages = list(out["info"].get("messages", [""] * status.size))
     for r in flagged:
         for k in keys:
-            arrays[k][r, first[r] :] = np.nan
-        status[r] = "failed"
+            arrays[k][r, scan["cut"][r] :] = np.nan
+        status[r] = "runaway"
         messages[r] = f"{messages[r]}; {why[r]}" if messages[r] else why[r]
     for k in keys:
         out[k] = arrays[k]
     out["status"] = status.astype(str)
     out["info"]["messages"] = messages
-    return flagged
+    return flagged, scan
+
+
+def flag_out_of_range(out: dict, source: str, loading: str, cu, p0, e0, errors: Errors = DEFAULT_ERRORS) -> list[int]:
+    """:func:`check_records` without the scan: the rows flagged ``"runaway"`` (``out`` changed in place)."""
+    return check_records(out, source, loading, cu, p0, e0, errors)[0]
 
 
 def batch_arrays(source: str, **values) -> tuple[np.ndarray, ...]:
@@ -521,6 +514,7 @@ __all__ = [
     "check_errors",
     "check_options",
     "check_range",
+    "check_records",
     "check_result",
     "csl_from_fit",
     "excess_pore_pressure",
