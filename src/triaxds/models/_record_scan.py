@@ -20,8 +20,6 @@ and, over the samples before ``cut`` (the record once it is cut there):
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -33,55 +31,63 @@ __all__: list[str] = []  # private module: used by triaxds.models.protocol
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _outside(v, lo, hi, lo_open) -> bool:
-    """Whether a sample is infinite or out of ``[lo, hi]`` (``lo`` itself out when ``lo_open``); NaN is not."""
-    if v != v:
-        return False
-    return math.isinf(v) or v > hi or v < lo or (lo_open and v <= lo)
+    """Whether a sample is out of ``[lo, hi]`` (``lo`` itself out when ``lo_open``); the bounds are finite
+    (:func:`_ranges`), so an infinite sample is out, and NaN (every comparison False) is not."""
+    return (v < lo) | (v > hi) | (lo_open & (v == lo))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _scan_rows(start, stop, records, lo, hi, lo_open, eps_k, q_k, cut, eps_ok, has_value, q_low):
-    """Rows ``[start, stop)`` of :func:`scan_records` (outputs written in place)."""
+    """Rows ``[start, stop)`` of :func:`scan_records` (outputs written in place).  Array by array along the
+    row (each row of each array is contiguous), then eps_a and q over the part before the cut."""
     nk = len(records)
     m = records[0].shape[1]
     for i in range(start, stop):
         c = m
+        for k in range(nk):
+            row = records[k][i]
+            l_, h_, o_ = lo[k], hi[k], lo_open[k]
+            bad = False
+            for j in range(c):  # no branch: a loop the compiler vectorises; rows are rarely bad
+                bad |= _outside(row[j], l_, h_, o_)
+            if bad:  # only up to the cut of the arrays before: the first bad sample wins
+                for j in range(c):
+                    if _outside(row[j], l_, h_, o_):
+                        c = j
+                        break
+        for k in range(nk):
+            row = records[k][i]
+            for j in range(c):
+                if row[j] == row[j]:
+                    has_value[i, k] = 1
+                    break
+        eps = records[eps_k][i]
         ok = True
         gap = False  # a NaN eps_a seen: a finite one after it is a hole
-        prev = np.nan
-        low = np.inf
-        for j in range(m):
-            bad = False
-            for k in range(nk):
-                if _outside(records[k][i, j], lo[k], hi[k], lo_open[k]):
-                    bad = True
-                    break
-            if bad:
-                c = j
-                break
-            for k in range(nk):
-                if records[k][i, j] == records[k][i, j]:
-                    has_value[i, k] = 1
-            e = records[eps_k][i, j]
+        for j in range(c):
+            e = eps[j]
             if e != e:
                 gap = True
-            elif gap or e < prev:  # prev is NaN (never smaller) after a NaN or at the start
+            elif gap or (j > 0 and e < eps[j - 1]):  # False where eps[j - 1] is NaN (caught as a gap)
                 ok = False
-            prev = e
-            if q_k >= 0:
-                q = records[q_k][i, j]
-                if q < low:  # False for NaN
-                    low = q
+                break
+        low = np.inf
+        if q_k >= 0:
+            q = records[q_k][i]
+            for j in range(c):
+                if q[j] < low:  # False for NaN
+                    low = q[j]
         cut[i] = c
         eps_ok[i] = ok
         q_low[i] = low
 
 
 def _ranges(names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lower bounds, upper bounds, lower bound excluded) of the registry's range of each name (+-inf: none)."""
+    """(lower bounds, upper bounds, lower bound excluded) of the registry's range of each name, finite."""
     reg = variables()
-    lo = np.array([reg.get(k, {}).get("valid_min", -np.inf) for k in names], dtype=float)
-    hi = np.array([reg.get(k, {}).get("valid_max", np.inf) for k in names], dtype=float)
+    big = np.finfo(float).max  # no bound: the largest float, so that +-inf stays out of range
+    lo = np.array([reg.get(k, {}).get("valid_min", -big) for k in names], dtype=float)
+    hi = np.array([reg.get(k, {}).get("valid_max", big) for k in names], dtype=float)
     lo_open = np.array([bool(reg.get(k, {}).get("exclusive_min")) for k in names])
     return lo, hi, lo_open
 

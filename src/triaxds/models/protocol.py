@@ -456,7 +456,8 @@ def excess_pore_pressure(loading: str, p0, q, p) -> np.ndarray:
     Parameters: loading, p0 (n,) [kPa], q and p (n, m) [kPa].
     """
     if loading == "undrained":
-        u = np.asarray(p0, dtype=float)[:, None] + q / 3.0
+        u = np.divide(q, 3.0)  # the one new (n, m) array, filled in place: its pages are touched once
+        u += np.asarray(p0, dtype=float)[:, None]
         u -= p
         return u
     u = np.zeros(np.shape(p))
