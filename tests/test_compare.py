@@ -143,7 +143,7 @@ def test_self_comparison_is_zero_other_model_positive(simulated):
     assert list(table["rank"]) == [1, 2] and list(table["n_matched"]) == [4, 4]
     for name in c.variables:
         assert c[name].dtype.kind != "O", name
-        if name in c.data_vars and name != "candidate_test_id":
+        if name in c.data_vars and name not in ("candidate_test_id", "candidate_status"):  # strings: no units
             assert "units" in c[name].attrs and "long_name" in c[name].attrs, name
 
 
@@ -298,3 +298,26 @@ def test_rank_one_is_the_best_score():
     assert row.loc["B", "score"] == pytest.approx((9 * 0.02 + FAILED_SCORE) / 10)
     assert row.loc["C", "score"] == pytest.approx((5 * 0.01 + 5 * FAILED_SCORE) / 10)  # fewer tests: no bonus
     assert row.loc["B", "score_complete"] == pytest.approx(0.02) and row.loc["B", "n_failed"] == 1
+
+
+def test_a_candidate_flagged_by_its_simulation_fails_whatever_range_it_covers():
+    """compare reads the candidates' status (issue 26): a liquefied simulation is a failed prediction even
+    where the reference record stops where it stops (a full overlap); ranked_table counts it by status."""
+    from triaxds.drivers import simulate, test_programme
+    from triaxds.models import ModelCu
+
+    prog = test_programme(
+        material="dem", Cu=[1.0, 3.6], confinement=[500.0, 200.0], e0=[0.687, 0.6], drainage="undrained", eps_max=0.2
+    )
+    with pytest.warns(RuntimeWarning, match="liquefied"):
+        sim = simulate(ModelCu.from_preset("dem"), prog, n_increments=200)
+    assert sim["status"].values.tolist() == ["ok", "liquefied"]
+    # the reference: the same records as lab tests (so the liquefied one covers all of its reference)
+    lab = sim.drop_vars(["status", "status_message"]).assign_coords(source=("test", ["lab", "lab"]))
+    c = compare(lab, sim)
+    assert c["overlap_fraction"].values[:, 0].tolist() == [1.0, 1.0]
+    assert c["candidate_status"].values[:, 0].tolist() == ["ok", "liquefied"]
+    assert c["complete"].values[:, 0].tolist() == [1, 0]
+    row = ranked_table(c).iloc[0]
+    assert row["n_failed"] == 1 and row["status"] == "FAILED: 1 test(s) stopped early (1 liquefied)"
+    assert row["score"] == pytest.approx((0.0 + FAILED_SCORE) / 2)

@@ -19,7 +19,10 @@ Every metric is computed over the *common* strain range only.  A candidate that 
 reference ends (a simulation that liquefied, a DEM run cut short) is scored on what it covers, and
 ``overlap_fraction`` says how much of the reference record that is; a test covered by less than
 :data:`COMPLETE_OVERLAP` of its strain range is *incomplete* (``complete = 0``) and counts as a failed
-prediction in :func:`ranked_table`, whatever its NRMSE over the part it covers.
+prediction in :func:`ranked_table`, whatever its NRMSE over the part it covers.  So is a candidate test
+whose simulation flagged it: its ``status`` (:func:`triaxds.drivers.simulate`: liquefied, failed,
+runaway) is copied into ``candidate_status`` and any status but ``ok`` makes it incomplete, whatever range
+it covers; candidates without a status (measured, DEM) are judged by their range alone.
 
 Signed errors are candidate minus reference.  Reference tests without a match for a candidate have
 ``matched = 0`` and NaN metrics; they, and candidate tests matching no reference test, are listed in
@@ -191,8 +194,8 @@ def compare(
     Returns
     -------
     xarray.Dataset on dimensions ``test`` (the reference tests, with their keys as coordinates) and
-    ``candidate`` (source names): ``matched``, ``candidate_test_id``, ``n_points``, ``eps_overlap``,
-    ``overlap_fraction``, ``complete``,
+    ``candidate`` (source names): ``matched``, ``candidate_test_id``, ``candidate_status``, ``n_points``,
+    ``eps_overlap``, ``overlap_fraction``, ``complete``,
     ``rmse_<v>``, ``nrmse_<v>`` for each compared variable, ``peak_q_error``, ``peak_q_rel_error``,
     ``eps_peak_error``, ``cs_q_error``, ``cs_p_error``, ``cs_e_error``; every variable with units and
     long_name.  Attributes list unmatched tests and state the normalisation.
@@ -213,9 +216,10 @@ def compare(
             j = _pair(reference, i, cand, name, keys, e0_tol, table)
             if j is not None:
                 table.cand_id[i, c] = str(cand["test_id"].values[j])
+                table.cand_status[i, c] = str(cand["status"].values[j]) if "status" in cand.variables else ""
                 _compare_pair(reference, i, cand, j, c, name, variables, step, cs_window, table)
     unmatched_cand = _unmatched_candidates(cands, table)
-    ds = _assemble(reference, names, table.res, table.matched, table.npts, table.cand_id, variables)
+    ds = _assemble(reference, names, table, variables)
     ds.attrs = _comparison_attrs(reference, names, keys, e0_tol, step, cs_window, table, unmatched_cand)
     if left_out:
         ds.attrs["left_out"] = left_out
@@ -245,6 +249,7 @@ class _PairTable:
         self.matched = np.zeros(shape, np.int8)
         self.npts = np.zeros(shape, np.int64)
         self.cand_id = np.full(shape, "", dtype=object)
+        self.cand_status = np.full(shape, "", dtype=object)
         self.unmatched_ref: dict[str, list[str]] = {n: [] for n in names}
         self.used: dict[str, set] = {n: set() for n in names}
         self.ambiguous: list[str] = []
@@ -356,7 +361,8 @@ def _comparison_attrs(reference, names, keys, e0_tol, step, cs_window, table: _P
         "complete_overlap": float(COMPLETE_OVERLAP),
         "scoring": (
             "metrics over the common strain range only; a candidate covering less than complete_overlap of "
-            "the reference's strain range is incomplete (stopped early) and ranked as failed"
+            "the reference's strain range, or whose simulation status is not ok, is incomplete (stopped early) "
+            "and ranked as failed"
         ),
         "common_axis": "eps_a from max(start) to min(end) of the two tests, spacing strain_step, linear interpolation",
         "sign": "errors are candidate minus reference",
@@ -386,18 +392,23 @@ def _warn_unmatched(ds: xr.Dataset, table: _PairTable, unmatched_cand) -> None:
         )
 
 
-def _assemble(reference, names, res, matched, npts, cand_id, variables) -> xr.Dataset:
+def _assemble(reference, names, table: _PairTable, variables) -> xr.Dataset:
     # units and long names come from the registry (data_schema/triaxds-1.1-groups.json, apply_group_cf)
     dims = (TEST_DIM, "candidate")
+    res, matched = table.res, table.matched
+    status = np.asarray(table.cand_status, dtype=str)
+    # a candidate test its simulation flagged (liquefied, failed, runaway) failed, whatever range it covers
+    covered = np.nan_to_num(res["overlap_fraction"]) >= COMPLETE_OVERLAP
     data = {
         "matched": (dims, matched),
-        "candidate_test_id": (dims, np.asarray(cand_id, dtype=str)),
-        "n_points": (dims, npts),
+        "candidate_test_id": (dims, np.asarray(table.cand_id, dtype=str)),
+        "candidate_status": (dims, status),
+        "n_points": (dims, table.npts),
         "eps_overlap": (dims, res["eps_overlap"]),
         "overlap_fraction": (dims, res["overlap_fraction"]),
         "complete": (
             dims,
-            (np.nan_to_num(res["overlap_fraction"]) >= COMPLETE_OVERLAP).astype(np.int8) * matched,
+            (covered & np.isin(status, ("ok", ""))).astype(np.int8) * matched,
             {"threshold": float(COMPLETE_OVERLAP)},
         ),
     }
@@ -487,13 +498,24 @@ def ranked_table(comparison: xr.Dataset) -> pd.DataFrame:
                 "abs_cs_e_error": mean(np.abs(col("cs_e_error"))),
                 "score_complete": float(np.mean(parts)) if parts else np.nan,
                 "score": float(np.mean(per_test)) if per_test.size else np.nan,
-                "status": "ok" if not n_failed else f"FAILED: {n_failed} test(s) stopped early",
+                "status": _ranked_status(n_failed, comparison, c, matched & ~complete),
             }
         )
     table = pd.DataFrame(rows)
     table = table.sort_values("score", na_position="last", kind="stable").reset_index(drop=True)
     table.insert(0, "rank", np.arange(1, len(table) + 1))
     return table
+
+
+def _ranked_status(n_failed: int, comparison: xr.Dataset, c: int, failed: np.ndarray) -> str:
+    """The ``status`` of a candidate in :func:`ranked_table`: ``"ok"``, or how many tests it failed, with the
+    count of each simulation status among them (``candidate_status``) where it has one."""
+    if not n_failed:
+        return "ok"
+    words = comparison["candidate_status"].values[:, c][failed].astype(str) if "candidate_status" in comparison else []
+    counts = {w: int((np.asarray(words) == w).sum()) for w in dict.fromkeys(words) if w not in ("", "ok")}
+    kinds = f" ({', '.join(f'{k} {w}' for w, k in counts.items())})" if counts else ""
+    return f"FAILED: {n_failed} test(s) stopped early{kinds}"
 
 
 __all__ = [
