@@ -739,3 +739,26 @@ def test_the_report_says_which_csl_a_calibrated_set_uses():
         "p_at": "101.3 kPa",
     }
     assert csl_rows(ds.drop_vars(["e_ref", "lam"])) == []  # a set without a CSL has no such table
+
+
+def test_the_inventory_counts_the_simulated_tests_per_status(tmp_path):
+    """Issue 26: the report counts a simulation's tests per status (from its status variable), and names
+    each test's status; measured tests, which have none, show a dash."""
+    from triaxds.drivers import simulate, test_programme
+    from triaxds.models import ModelCu
+
+    prog = test_programme(
+        material="dem", Cu=[1.0, 1.1, 3.6], confinement=[500.0, 500.0, 200.0], e0=[0.687, 0.687, 0.6],
+        drainage="undrained", eps_max=0.2,
+    )  # fmt: skip
+    with pytest.warns(RuntimeWarning, match="liquefied"):
+        sim = simulate(ModelCu.from_preset("dem"), prog, n_increments=200)
+    lab = sim.drop_vars(["status", "status_message"]).assign_coords(source=("test", ["lab"] * 3))
+    lab = lab.assign_coords(test_id=("test", ["L1", "L2", "L3"])).pipe(triaxds.schema.index_tests)
+    path = triaxds.to_archive(lab, tmp_path / "a.nc", mode="w")
+    triaxds.to_archive(sim, path, group="simulations/model_cu")
+    text = report.build_report(path, tmp_path / "r.md", format="md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| dem |")]
+    assert any("| Model-Cu |" in r and r.rstrip().endswith("| ok 2, liquefied 1 |") for r in rows), rows
+    assert any("| lab |" in r and r.rstrip().endswith("| — |") for r in rows), rows
+    assert re.search(r"\| dem-programme-Cu3\.6\S* \| Model-Cu \|.*\| liquefied \|", text)
