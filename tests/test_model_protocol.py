@@ -406,6 +406,29 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
     assert runaway in str(exc.value) and not any(t in str(exc.value) for t in others)
 
 
+def test_a_runaway_specimen_is_a_failed_one_in_the_calibration_objective():
+    """calibrate's objective takes each specimen's status (issue 26): a run-away record is cut where it
+    leaves the schema's range, as simulate cuts it, so its samples from there on cost FAIL_RESIDUAL -- its q,
+    which the runaway leaves as the data's, no longer scores a perfect fit -- and the run names it."""
+    from triaxds.calibration import FAIL_RESIDUAL, _Problem
+
+    prog = test_programme(
+        material="toy_sand", Cu=1.5, confinement=100.0, e0=[0.7, 0.55], drainage="undrained", eps_max=0.2
+    )
+    data = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
+    problem = _Problem(_RunawayLEPP(TRUE, material="toy_sand"), data, {"undrained": ("q",)}, None, 200, None)
+    r = problem.residual(problem.model)
+    assert [problem.status[i][0] for i in (0, 1)] == ["ok", "runaway"]
+    assert "is above 100000" in problem.status[1][1] and problem.flagged() == [f"{problem.ids[1]} (runaway)"]
+    first, second = r[: problem.offsets[1]], r[problem.offsets[1] :]
+    np.testing.assert_allclose(first, 0.0, atol=1e-12)  # the model is the data's
+    cut = np.log(1e5 / (100.0 * 100.0)) / 60.0  # where the runaway passes 1e5 kPa (the double's docstring)
+    beyond = problem.curves[1].eps > cut + 1e-9
+    assert beyond.any() and (~beyond).any()
+    np.testing.assert_allclose(second[~beyond], 0.0, atol=1e-12)
+    np.testing.assert_allclose(second[beyond], FAIL_RESIDUAL / np.sqrt(problem.curves[1].eps.size))
+
+
 class _BrokenRecordLEPP(LinearElasticPerfectlyPlastic):
     """The double whose records break one of the schema's record rules in specimen 1 (``broken``): eps_a that
     reverses, a NaN inside eps_a, or q far below zero in triaxial compression -- values in range, that no

@@ -111,7 +111,7 @@ from .equations import (
 from .exceptions import DEFAULT_ERRORS, CalibrationError, Errors, FitError, ModelError, TriaxdsError, check_errors
 from .io.archive import check_group_name, to_archive
 from .io.atomic import write_text
-from .models.protocol import with_params
+from .models.protocol import check_records, with_params
 from .models.registry import from_preset, get_model
 from .presets import CALIBRATION_PRESSURE, PAPER, PRESETS, canonical_material
 from .recipes import M_APPROACH, M_band, Recipe, measured_M
@@ -527,10 +527,16 @@ class _Problem:
         self.n_model_evals = 0
         self.n_failed = 0
         self.last_error = ""
+        self.status: dict[int, tuple[str, str]] = {}
         self.bar = None
 
     def run(self, model):
-        """Simulated curves on the data's strains: list aligned with self.curves (NaN where failed)."""
+        """Simulated curves on the data's strains: list aligned with self.curves (NaN where failed).
+
+        The status of each test's run (``"ok"``, ``"liquefied"``, ``"failed"``, ``"runaway"``: the model's
+        flags and :func:`~triaxds.models.protocol.check_records`, which cuts a run-away record where it
+        leaves the schema's range, so that its samples from there on count as failed) and why are kept in
+        ``self.status`` ``{test: (status, message)}``."""
         sims: dict[int, dict] = {}
         failed: set[int] = set()
         for d, (idx, cu, p0, e0, emax) in self.groups.items():
@@ -538,14 +544,23 @@ class _Problem:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     out = model.integrate_batch(
-                        d, Cu=cu, confinement=p0, e0=e0, eps_max=emax, n_increments=self.n_increments, **self.options
+                        d,
+                        Cu=cu,
+                        confinement=p0,
+                        e0=e0,
+                        eps_max=emax,
+                        n_increments=self.n_increments,
+                        **{"errors": "flag", **self.options},
                     )
+                check_records(out, model.source, d, cu, p0, e0, errors="flag")
             except ModelError as exc:
                 failed.update(int(i) for i in idx)
                 self.last_error = str(exc)
+                self.status.update({int(i): ("failed", str(exc)) for i in idx})
                 continue
             for r, i in enumerate(idx):
                 sims[int(i)] = {k: out[k][r] for k in ("eps_a", "eps_v", "q", "p", "e", "u") if k in out}
+                self.status[int(i)] = (str(out["status"][r]), str(out["info"]["messages"][r]))
         self.n_model_evals += 1
         if self.bar is not None:
             self.bar.update(1)
@@ -555,6 +570,10 @@ class _Problem:
             else _on_data_strains(sims[c.test]["eps_a"], sims[c.test][c.name], c.eps)
             for c in self.curves
         ]
+
+    def flagged(self) -> list[str]:
+        """The tests the last :meth:`run` did not end ``"ok"``, each as ``"<test_id> (<status>)"``."""
+        return [f"{self.ids[i]} ({st})" for i, (st, _) in sorted(self.status.items()) if st != "ok"]
 
     def residual_from_sims(self, sims) -> np.ndarray:
         r = np.empty(self.ndata)
@@ -1111,13 +1130,14 @@ def calibrate(
     except ModelError as exc:
         raise CalibrationError(f"calibrated parameters are invalid: {exc}") from None
     simsf = problem.run(fmodel)
+    flagged = problem.flagged()  # of the calibrated set's run (the Jacobian's runs come next)
     rf = problem.residual_from_sims(simsf)
     J = jac(mres.params)
     if bar is not None:
         bar.close()
         problem.bar = None
     _fill_errors(mres, J, varied)
-    problems = _diagnose(mres, J, scales, varied, bnds, simsf)
+    problems = _diagnose(mres, J, scales, varied, bnds, simsf, flagged)
     metrics = _calibration_metrics(problem, sims0, simsf)
     simulated = None
     if simulate_result:
@@ -1274,9 +1294,13 @@ def _starting_evaluation(problem, model_of, pars, source: str) -> tuple[list, fl
         raise CalibrationError(f"starting parameters: {exc}") from None
     sims0 = problem.run(m0)
     if any(not np.isfinite(v).all() for v in sims0):
-        bad = sorted({problem.ids[c.test] for c, v in zip(problem.curves, sims0) if not np.isfinite(v).all()})
-        why = f": {problem.last_error}" if problem.last_error else ""
-        raise CalibrationError(f"{source} fails (or liquefies) at the starting parameters for test(s) {bad}{why}")
+        bad = sorted({c.test for c, v in zip(problem.curves, sims0) if not np.isfinite(v).all()})
+        named = [f"{problem.ids[i]} ({problem.status.get(i, ('failed', ''))[0]})" for i in bad]
+        why = "; ".join(
+            dict.fromkeys(problem.status[i][1] for i in bad if i in problem.status and problem.status[i][1])
+        )
+        why = f": {why or problem.last_error}" if why or problem.last_error else ""
+        raise CalibrationError(f"{source} fails (or liquefies) at the starting parameters for test(s) {named}{why}")
     r0 = problem.residual_from_sims(sims0)
     return sims0, float(r0 @ r0)
 
@@ -1320,11 +1344,13 @@ def _minimize(problem, model_of, pars, method: str, jac, scales: dict, varied: l
         raise CalibrationError(f"lmfit method {method!r} failed: {exc}") from None
 
 
-def _diagnose(mres, J, scales: dict, varied: list[str], bnds: dict, simsf) -> list[str]:
+def _diagnose(mres, J, scales: dict, varied: list[str], bnds: dict, simsf, flagged: list[str]) -> list[str]:
     """Step 9: what makes the calibration ill-posed (parameters on bounds, not identifiable, a model
     that fails at the calibrated values, a solver that did not converge)."""
     problems = _ill_posed_after(mres, J, scales, varied, bnds)
-    if any(not np.isfinite(v).all() for v in simsf):
+    if flagged:
+        problems.append(f"the calibrated model ends test(s) {', '.join(flagged)} early")
+    elif any(not np.isfinite(v).all() for v in simsf):
         problems.append("the calibrated model fails (or liquefies) on some test")
     if not mres.success:
         problems.append(f"the solver did not converge ({mres.message})")
