@@ -93,8 +93,9 @@ def peak_mb(fn) -> float:
     return (peak - base) / 1e6
 
 
-def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec):
-    """The bare numba kernel of Model-Cu on preallocated outputs (what simulate is compared with)."""
+def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec, threaded=False):
+    """The bare numba kernel of Model-Cu on preallocated outputs (what simulate is compared with); on the
+    threads of :func:`triaxds.parallel.threads` when ``threaded`` (else the one-thread row range)."""
     from triaxds.models import _kernels_cu as _k
 
     code, cu, p0, e0_, em, path, r, e_ref, lam = model._inputs(loading, cu, p0, e0, emax, n_inc, None, rec)
@@ -137,7 +138,7 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec):
         *outs,
         *ints,
     )
-    if hasattr(_k, "integrate_range"):
+    if hasattr(_k, "integrate_range") and not threaded:
         _k.integrate_range(0, ns, *args)
     else:
         _k.integrate_kernel(*args)

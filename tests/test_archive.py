@@ -339,3 +339,34 @@ def test_digest_follows_the_values_not_the_attributes_nor_the_reading(tmp_path):
         assert digest(lazy) == digest(ds)
     big = xr.Dataset({"q": ("x", np.ones(WHOLE_BYTES // 8 + 1))})
     assert digest(big) != digest(big.assign(q=big["q"] * 2))  # above WHOLE_BYTES: by its sum, min, max
+
+
+_FRESH_WRITE = """
+import sys
+import numpy as np
+import triaxds
+eps = np.linspace(0.0, 0.1, 5)
+ds = triaxds.build_tests([{"material": "m", "source": "lab", "Cu": 1.5, "confinement": 100.0, "drainage": "drained",
+                           "e0": 0.7, "eps_a": eps, "q": 2000.0 * eps, "p": 100.0 + 2000.0 * eps / 3.0}])
+triaxds.to_archive(ds, sys.argv[1])
+print("distributed" in sys.modules)
+import distributed  # the guard is gone after the write: the package imports as usual
+print(type(distributed).__name__)
+"""
+
+
+def test_a_fresh_process_writes_an_archive_without_importing_distributed(tmp_path):
+    """Issue 26: to_archive in a process that has not imported dask.distributed does not import it (xarray
+    asks dask for the scheduler on every write, and dask imported distributed to ask); afterwards the
+    package imports as usual."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "a.nc"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    run = subprocess.run(
+        [sys.executable, "-c", _FRESH_WRITE, str(path)], capture_output=True, text=True, timeout=300, env=env
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["False", "module"]
+    assert triaxds.open_archive(path)["tests"].sizes["test"] == 1

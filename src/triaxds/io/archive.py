@@ -52,6 +52,8 @@ import glob
 import json
 import numbers
 import os
+import sys
+import threading
 import unicodedata
 from collections.abc import Hashable, Mapping, Sequence
 from pathlib import Path
@@ -637,7 +639,7 @@ def to_archive(
         try:
             # no chunk cache on the new file either: HDF5 would keep up to 64 MiB of written chunks per
             # variable until the file is closed (+400 MB for an append beside 20,000 tests)
-            with atomic_path(path) as tmp, _no_chunk_cache():
+            with atomic_path(path) as tmp, _no_chunk_cache(), _without_distributed():
                 tree.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=encoding)
         except (ArchiveError, SchemaError):
             raise
@@ -705,7 +707,7 @@ def write_netcdf(ds: xr.Dataset, path, attrs: Mapping | None = None) -> Path:
     )
     enc_ds, enc = _encode_dataset(out, str(path))
     try:
-        with locked(path), atomic_path(path) as tmp, _no_chunk_cache():
+        with locked(path), atomic_path(path) as tmp, _no_chunk_cache(), _without_distributed():
             enc_ds.to_netcdf(tmp, mode="w", engine="netcdf4", format="NETCDF4", encoding=enc)
     except ArchiveError:
         raise
@@ -923,6 +925,41 @@ def _no_chunk_cache():
         yield
     finally:
         netCDF4.set_chunk_cache(*old)
+
+
+#: writes under way that keep dask.distributed from being imported (:func:`_without_distributed`)
+_DISTRIBUTED_GUARDS = [0]
+_DISTRIBUTED_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _without_distributed():
+    """Write without importing dask.distributed, in a process that has not imported it (issue 26: 0.2-1 s of
+    a fresh process's ``to_archive``).
+
+    Every netCDF write of xarray asks dask which scheduler runs (for its write lock and ``autoclose``), and
+    dask imports ``distributed`` to look for a running Client.  A process that has never imported
+    ``distributed`` runs no Client, so the answer is known without it: during the write the import fails at
+    once (``None`` in :data:`sys.modules` stops an import, by the import system's rules) and xarray and dask
+    take their answer for no Client, the threaded scheduler.  Nothing changes in a process that imported it
+    (a DEM campaign) or where a dask scheduler is configured (dask would remember the failed import there).
+    While a write runs, another thread of this process cannot import ``distributed`` for the first time.
+    """
+    dask = sys.modules.get("dask")
+    configured = dask is not None and dask.config.get("scheduler", None) is not None
+    if configured or sys.modules.get("distributed", None) is not None:
+        yield
+        return
+    with _DISTRIBUTED_LOCK:
+        _DISTRIBUTED_GUARDS[0] += 1
+        sys.modules["distributed"] = None  # type: ignore[assignment]  # stops the import (see above)
+    try:
+        yield
+    finally:
+        with _DISTRIBUTED_LOCK:
+            _DISTRIBUTED_GUARDS[0] -= 1
+            if not _DISTRIBUTED_GUARDS[0] and "distributed" in sys.modules and sys.modules["distributed"] is None:
+                del sys.modules["distributed"]
 
 
 def read_group(archive, group: str, *, name=None, hint: str = "") -> xr.Dataset:
