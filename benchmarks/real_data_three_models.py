@@ -240,13 +240,8 @@ def _metric(comp, var):
 
 
 def _status(sim):
-    import json
-
-    st = {}
-    for b in json.loads(sim.attrs["integration"])["batches"]:
-        for t, s in zip(b["tests"], b["status"]):
-            st[t] = s
-    return [st.get(str(t).split(":")[0], "ok") for t in sim["test_id"].values.astype(str)]
+    """Each simulated test's status (simulate's ``status`` variable)."""
+    return sim["status"].values.astype(str).tolist()
 
 
 def main(argv=None):

@@ -504,8 +504,13 @@ def _test_type_violations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
     drn = np.asarray(ds["drainage"].values).astype(str) if "drainage" in ds.variables else np.full(n, "drained")
     stage = np.asarray(ds["stage"].values).astype(str) if "stage" in ds.variables else np.full(n, "")
     spec_id = np.asarray(ds["specimen"].values).astype(str) if "specimen" in ds.variables else np.full(n, "")
+    blank = np.char.str_len(np.char.strip(spec_id)) == 0
+    suspect = (stage != "") & blank  # the rows to look at one by one: the others break no rule here
+    for kind in np.unique(types).tolist():
+        rows = types == kind
+        suspect |= rows & ~(np.isin(drn, specs[kind]["drainage"]) & np.isin(stage, specs[kind]["stage"]))
     msgs = []
-    for i in range(n):
+    for i in np.flatnonzero(suspect).tolist():
         t = specs[types[i]]
         if drn[i] not in t["drainage"]:
             msgs.append(f"test {names[i]}: a {types[i]} test is {' or '.join(t['drainage'])}, not {drn[i]}")
@@ -517,7 +522,7 @@ def _test_type_violations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
         if stage[i] and not spec_id[i].strip():
             msgs.append(f"test {names[i]}: a {stage[i]} stage needs the 'specimen' it belongs to")
     v += _listed(msgs, "a test type that does not allow its drainage or stage")
-    staged = [i for i in range(n) if spec_id[i].strip()]
+    staged = np.flatnonzero(~blank).tolist()
     by_spec: dict[str, list[int]] = {}
     for i in staged:
         by_spec.setdefault(spec_id[i], []).append(i)
@@ -555,6 +560,8 @@ def _sample_relations(ds: xr.Dataset, reg: Mapping, ids) -> list[str]:
     """Rules that relate several variables (in-memory data only): q = sigma_a - sigma_r and
     p = (sigma_a + 2 sigma_r)/3 where all four are given, and the join of a consolidation stage to the
     shearing that follows it (final e, p', q of the consolidation = e0 and the first p', q of the shearing)."""
+    if not ({"sigma_a", "sigma_r"} <= set(ds.variables)) and not _pairs_of_stages(ds):
+        return []  # nothing to relate: no principal stresses, no stages
     names = ids if ids is not None else np.arange(ds.sizes[TEST_DIM]).astype(str)
     records = {k: _records(ds, k) for k in ("sigma_a", "sigma_r", "q", "p", "e")}
     v = _listed(
