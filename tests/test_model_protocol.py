@@ -616,3 +616,26 @@ def test_with_options_builds_norsand_with_its_options():
 def test_models_refuse_the_same_solver_options_alike(make, option, value, needle):
     with pytest.raises(ModelError, match=needle):
         make(**{option: value})
+
+
+def test_excess_pore_pressure_in_one_pass_is_the_formula_to_the_last_bit():
+    """The compiled excess pore pressure equals u = p'0 + q/3 - p' (undrained) and 0 / NaN with p' (the other
+    programmes) exactly, on records with NaN tails and on strided (recorded every k-th) arrays, on one thread
+    and on two."""
+    from triaxds.models.protocol import excess_pore_pressure
+    from triaxds.parallel import threads
+
+    rng = np.random.default_rng(7)
+    p0 = rng.uniform(50.0, 800.0, 30)
+    q = rng.uniform(0.0, 1500.0, (30, 41))
+    p = rng.uniform(1.0, 900.0, (30, 41))
+    p[::4, 25:] = np.nan
+    q[::4, 25:] = np.nan
+    for k in (1, 2):
+        with threads(k):
+            for qq, pp in ((q, p), (q[:, ::2], p[:, ::2])):
+                np.testing.assert_array_equal(
+                    excess_pore_pressure("undrained", p0, qq, pp), p0[:, None] + qq / 3.0 - pp
+                )
+                drained = excess_pore_pressure("drained", p0, qq, pp)
+                np.testing.assert_array_equal(drained, np.where(np.isnan(pp), np.nan, 0.0))

@@ -1,5 +1,6 @@
 """One compiled pass over a batch's records: where each leaves the schema's range, and what the value rules
-of :func:`triaxds.schema.validate` need to know of the part before that.
+of :func:`triaxds.schema.validate` need to know of the part before that (and the excess pore pressure of
+the result layout, :func:`pore_pressure`, in one pass too).
 
 :func:`scan_records` reads every sample of every (n, m) array of a result once, row by row (numba,
 ``nogil``, rows on :func:`triaxds.parallel.run_chunks`'s threads), and returns per row
@@ -80,6 +81,29 @@ def _scan_rows(start, stop, records, lo, hi, lo_open, eps_k, q_k, cut, eps_ok, h
         cut[i] = c
         eps_ok[i] = ok
         q_low[i] = low
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pore_pressure_rows(start, stop, undrained, p0, q, p, u):
+    """Rows ``[start, stop)`` of :func:`pore_pressure` (written into ``u``)."""
+    for i in range(start, stop):
+        for j in range(u.shape[1]):
+            if undrained:
+                u[i, j] = p0[i] + q[i, j] / 3.0 - p[i, j]
+            else:
+                u[i, j] = 0.0 if p[i, j] == p[i, j] else np.nan
+
+
+def pore_pressure(undrained: bool, p0, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The excess pore pressure u (n, m) [kPa] of :func:`triaxds.models.protocol.excess_pore_pressure` in one
+    compiled pass (rows on the threads of :func:`triaxds.parallel.run_chunks`): ``p0 + q/3 - p`` undrained
+    (p0 (n,) [kPa]), else 0 where p' is a number and NaN where it is NaN."""
+    q = np.asarray(q, dtype=float)
+    p = np.asarray(p, dtype=float)
+    u = np.empty(p.shape)
+    start = np.ascontiguousarray(np.broadcast_to(np.asarray(p0, dtype=float), p.shape[:1]))
+    run_chunks(_pore_pressure_rows, p.shape[0], bool(undrained), start, q, p, u)
+    return u
 
 
 def _ranges(names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ from ..csl import CriticalStateLine
 from ..equations import GRADING_LAW_NAMES
 from ..exceptions import DEFAULT_ERRORS, ERRORS, Errors, ModelError
 from ..schema import variables
-from ._record_scan import scan_records
+from ._record_scan import pore_pressure, scan_records
 
 #: loading programmes every model integrates (see :mod:`triaxds.drivers`)
 LOADINGS = ("drained", "undrained", "isotropic", "constant_p", "oedometric")
@@ -455,14 +455,8 @@ def excess_pore_pressure(loading: str, p0, q, p) -> np.ndarray:
 
     Parameters: loading, p0 (n,) [kPa], q and p (n, m) [kPa].
     """
-    if loading == "undrained":
-        u = np.divide(q, 3.0)  # the one new (n, m) array, filled in place: its pages are touched once
-        u += np.asarray(p0, dtype=float)[:, None]
-        u -= p
-        return u
-    u = np.zeros(np.shape(p))
-    u[np.isnan(p)] = np.nan
-    return u
+    # one compiled pass writing the one new (n, m) array (numpy took three, and a temporary of that size)
+    return pore_pressure(loading == "undrained", p0, q, p)
 
 
 def flag_message(source: str, loading: str, status, messages, cu, p0, e0) -> str:
