@@ -205,6 +205,7 @@ def test_cli_simulate_writes_archive(tmp_path, capsys):
     ds = tree["/simulations/model_cu"].to_dataset()
     assert ds.sizes["test"] == 2 and set(ds["source"].values) == {"Model-Cu"}
     assert float(np.nanmax(ds["eps_a"].values)) == pytest.approx(0.2)
+    assert "2 test(s) simulated with Model-Cu (ok 2) ->" in capsys.readouterr().out  # counted by status
     # --like: simulate the archive's own tests again (undrained this time through a new programme)
     rc = main(
         [

@@ -833,6 +833,18 @@ def _with_lazy_checks(ds: xr.Dataset, lazy: Mapping, ids, source, rules: Mapping
     return out
 
 
+def status_counts(ds: xr.Dataset) -> str:
+    """The number of tests of each simulation ``status`` (:func:`triaxds.drivers.simulate`), in the order the
+    registry allows them, e.g. ``"ok 645, liquefied 355"``; ``"—"`` for tests without one (measured, DEM)."""
+    if "status" not in ds.variables:
+        return "—"
+    words = np.asarray(ds["status"].values).astype(str)
+    words = words[words != ""]
+    allowed = [w for w in variables()["status"]["allowed"] if w]
+    order = allowed + sorted(set(words.tolist()) - set(allowed))
+    return ", ".join(f"{w} {int((words == w).sum())}" for w in order if (words == w).any()) or "—"
+
+
 def test_key_table(ds: xr.Dataset, keys: Iterable[str] = TEST_COORDS[1:]) -> list[tuple]:
     """Per-test tuples of the given test coordinates (floats rounded to 9 significant digits)."""
     cols: list[list] = []
@@ -1295,6 +1307,7 @@ __all__ = [
     "sample_variables",
     "sel_tests",
     "select_test_types",
+    "status_counts",
     "test_key_table",
     "test_type_spec",
     "test_types",

@@ -25,7 +25,7 @@ from ..io.atomic import atomic_path, refuse_input_as_output
 from ..models.protocol import with_options
 from ..models.registry import from_preset
 from ..presets import get_preset
-from ..schema import TEST_DIM, sel_tests
+from ..schema import TEST_DIM, sel_tests, status_counts
 from ._args import (
     _add_output,
     _default_preset,
@@ -231,7 +231,10 @@ def _cmd_simulate(args) -> int:
     ds = simulate(model, like=like, n_increments=args.increments, eps_max=None if isinstance(em, list) else em)
     group = _group_option(args.group, f"simulations/{model.source.lower().replace('-', '_')}")
     path = to_archive(ds, args.output, group=group, force=args.force)
-    print(f"{ds.sizes[TEST_DIM]} test(s) simulated with {model.source} -> {path}:/{group.strip('/')}")
+    print(
+        f"{ds.sizes[TEST_DIM]} test(s) simulated with {model.source} ({status_counts(ds)}) -> "
+        f"{path}:/{group.strip('/')}"
+    )
     return 0
 
 

@@ -50,7 +50,7 @@ from ..figures.compare import conditions, plot_comparison, plot_comparison_panel
 from ..figures.csl import plot_csl, plot_grading_law
 from ..figures.mohr import plot_mohr_coulomb
 from ..figures.tests import plot_tests
-from ..schema import SHEAR_TYPES, TEST_DIM, test_types, variables
+from ..schema import SHEAR_TYPES, TEST_DIM, status_counts, test_types
 from .blocks import (
     OPEN_ROWS,
     Cell,
@@ -265,19 +265,6 @@ def _tests_per_source_table(mats: list, test_sets, summaries) -> dict:
         "Tests per material and source",
         collapsed=len(summary) > 3 * OPEN_ROWS,
     )
-
-
-def status_counts(coords: xr.Dataset) -> str:
-    """The number of tests of each simulation ``status`` (:func:`triaxds.drivers.simulate`), in the order the
-    schema registry allows them, e.g. ``"ok 645, liquefied 355"``; ``"—"`` for tests without one (measured,
-    DEM)."""
-    words = _str(coords, "status")
-    words = words[(words != "") & (words != "—")]
-    if not words.size:
-        return "—"
-    allowed = [w for w in variables()["status"]["allowed"] if w]
-    order = allowed + sorted(set(words.tolist()) - set(allowed))
-    return ", ".join(f"{w} {int((words == w).sum())}" for w in order if (words == w).any())
 
 
 def _material_tests_table(mat, test_sets, summaries) -> tuple[dict, list]:
@@ -1269,5 +1256,4 @@ __all__ = [
     "provenance_section",
     "sel_material",
     "sha256",
-    "status_counts",
 ]
