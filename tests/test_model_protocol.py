@@ -639,3 +639,21 @@ def test_excess_pore_pressure_in_one_pass_is_the_formula_to_the_last_bit():
                 )
                 drained = excess_pore_pressure("drained", p0, qq, pp)
                 np.testing.assert_array_equal(drained, np.where(np.isnan(pp), np.nan, 0.0))
+
+
+def test_not_finite_rows_finds_every_nan_and_infinity():
+    """The one compiled pass Model-Cu's finish uses finds the rows with a NaN or an infinity in any array,
+    as numpy does array by array."""
+    from triaxds.models._record_scan import not_finite_rows
+
+    rng = np.random.default_rng(3)
+    arrays = [rng.uniform(-1.0, 1.0, (20, 33)) for _ in range(3)]
+    arrays[0][2, 5] = np.nan
+    arrays[1][7, 0] = np.inf
+    arrays[2][11, 32] = -np.inf
+    arrays[2][19, 16] = np.nan
+    want = np.zeros(20, dtype=bool)
+    for a in arrays:
+        want |= ~np.isfinite(a).all(axis=1)
+    assert want.sum() == 4
+    np.testing.assert_array_equal(not_finite_rows(arrays), want)

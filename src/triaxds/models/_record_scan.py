@@ -21,6 +21,8 @@ and, over the samples before ``cut`` (the record once it is cut there):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -104,6 +106,27 @@ def pore_pressure(undrained: bool, p0, q: np.ndarray, p: np.ndarray) -> np.ndarr
     start = np.ascontiguousarray(np.broadcast_to(np.asarray(p0, dtype=float), p.shape[:1]))
     run_chunks(_pore_pressure_rows, p.shape[0], bool(undrained), start, q, p, u)
     return u
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _not_finite_rows(start, stop, records, out):
+    """Rows ``[start, stop)`` of :func:`not_finite_rows` (written into ``out``)."""
+    for i in range(start, stop):
+        bad = False
+        for k in range(len(records)):
+            row = records[k][i]
+            for j in range(row.size):
+                bad |= not math.isfinite(row[j])  # no branch: a loop the compiler vectorises
+        out[i] = bad
+
+
+def not_finite_rows(arrays) -> np.ndarray:
+    """Per row, whether any of the (n, m) ``arrays`` holds a NaN or an infinity there: bool (n,), in one
+    compiled pass (numpy took a pass and an (n, m) temporary per array)."""
+    records = tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+    out = np.empty(records[0].shape[0], dtype=np.bool_)
+    run_chunks(_not_finite_rows, out.size, records, out)
+    return out
 
 
 def _ranges(names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

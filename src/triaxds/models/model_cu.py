@@ -64,6 +64,7 @@ from ..exceptions import DEFAULT_ERRORS, Errors, ModelError
 from ..presets import get_preset
 from . import _kernels_cu as _k
 from ._kernel_shared import E_MAX_MODEL_CU, split_reference_increment, status_words
+from ._record_scan import not_finite_rows
 from .params import CuParameters
 from .protocol import (
     BatchInfo,
@@ -379,9 +380,10 @@ class ModelCu:
         flagged = status != _k.OK
         flags, messages = status_words(status, _k.STATUS_TEXT, self.p_min_ratio)
         report_flagged(self.source, loading, flags, messages, cu, p0, e0, errors)
-        for k in ("eps_a", "eps_v", "q", "p", "e", "eps_dp"):
-            if (~np.isfinite(out[k]).all(axis=1) & ~flagged).any():  # never silently
-                raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
+        names = ("eps_a", "eps_v", "q", "p", "e", "eps_dp")
+        if (not_finite_rows([out[k] for k in names]) & ~flagged).any():  # never silently
+            k = next(k for k in names if (~np.isfinite(out[k]).all(axis=1) & ~flagged).any())
+            raise ModelError(f"Model-Cu {loading}: non-finite '{k}' left the integrator")
         # the total radial stress stays that of the start: sigma_3' = p'0 - q0/3 there
         u = excess_pore_pressure(loading, p0 - np.asarray(q0, float) / 3.0, out["q"], out["p"])
         info: BatchInfo = {
