@@ -657,3 +657,21 @@ def test_not_finite_rows_finds_every_nan_and_infinity():
         want |= ~np.isfinite(a).all(axis=1)
     assert want.sum() == 4
     np.testing.assert_array_equal(not_finite_rows(arrays), want)
+
+
+def test_model_cu_still_refuses_a_non_finite_record_it_did_not_flag(monkeypatch):
+    """Model-Cu's finish still never passes on a NaN silently: a kernel that left one in a specimen it
+    called ok is a ModelError naming the array (the check now runs in one compiled pass)."""
+    from triaxds.models import model_cu
+
+    real = model_cu._k.integrate_kernel
+
+    def leaky(*args):
+        real(*args)
+        args[25][0, 3] = np.nan  # q of specimen 0 (the kernel's 26th argument), status left ok
+
+    monkeypatch.setattr(model_cu._k, "integrate_kernel", leaky)
+    with pytest.raises(ModelError, match="non-finite 'q' left the integrator"):
+        ModelCu.from_preset("dem").integrate_batch(
+            "drained", Cu=[1.0, 2.0], confinement=500.0, e0=0.687, eps_max=0.1, n_increments=20
+        )
