@@ -369,8 +369,9 @@ class _RunawayLEPP(LinearElasticPerfectlyPlastic):
 
 
 def test_a_runaway_specimen_is_flagged_and_the_others_kept():
-    """simulate flags a specimen that leaves the schema's range (p' > 1e5 kPa) -- status 'failed', the reason,
-    NaN from the first step out of range -- and keeps the others exactly; errors='raise' names it."""
+    """simulate flags a specimen that leaves the schema's range (p' > 1e5 kPa) -- status 'runaway', the
+    reason, NaN from the first step out of range -- and keeps the others exactly; errors='raise' names it,
+    and it alone."""
     import json
 
     import triaxds
@@ -384,7 +385,8 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
         drainage="undrained",
         eps_max=0.2,
     )
-    with pytest.warns(RuntimeWarning, match=r"1 specimen\(s\) flagged \(1 failed\).*p = .* kPa .*is above 100000"):
+    runaway = str(prog["test_id"].values[1])
+    with pytest.warns(RuntimeWarning, match=r"1 of 3 test\(s\) flagged \(1 runaway\).*p = .* kPa .*is above 100000"):
         sim = simulate(model, prog, n_increments=200)
     plain = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
     p = sim["p"].values
@@ -397,11 +399,112 @@ def test_a_runaway_specimen_is_flagged_and_the_others_kept():
     assert np.all(np.isnan(sim["q"].values[1][~inside]))  # every variable cut at the same step
     for i in (0, 2):  # the others untouched
         np.testing.assert_array_equal(p[i], plain["p"].values[i])
-    batch = json.loads(sim.attrs["integration"])["batches"][0]
-    assert batch["status"] == ["ok", "failed", "ok"]
+    assert sim["status"].values.tolist() == ["ok", "runaway", "ok"]
+    assert "is above 100000" in str(sim["status_message"].values[1]) and sim["status_message"].values[0] == ""
+    assert json.loads(sim.attrs["integration"])["batches"][0]["statuses"] == {"ok": 2, "runaway": 1}
     triaxds.validate(sim)
-    with pytest.raises(ModelError, match=r"specimen 1 .*e0 = 0.55\): p = .* is above 100000"):
+    with pytest.raises(
+        ModelError, match=r"1 of 3 test\(s\) flagged.*e0 = 0.55\) runaway: p = .* is above 100000"
+    ) as exc:
         simulate(model, prog, n_increments=200, errors="raise")
+    others = [str(t) for t in prog["test_id"].values if str(t) != runaway]
+    assert runaway in str(exc.value) and not any(t in str(exc.value) for t in others)
+
+
+def test_a_runaway_specimen_is_a_failed_one_in_the_calibration_objective():
+    """calibrate's objective takes each specimen's status (issue 26): a run-away record is cut where it
+    leaves the schema's range, as simulate cuts it, so its samples from there on cost FAIL_RESIDUAL -- its q,
+    which the runaway leaves as the data's, no longer scores a perfect fit -- and the run names it."""
+    from triaxds.calibration import FAIL_RESIDUAL, _Problem
+
+    prog = test_programme(
+        material="toy_sand", Cu=1.5, confinement=100.0, e0=[0.7, 0.55], drainage="undrained", eps_max=0.2
+    )
+    data = simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=200)
+    problem = _Problem(_RunawayLEPP(TRUE, material="toy_sand"), data, {"undrained": ("q",)}, None, 200, None)
+    r = problem.residual(problem.model)
+    assert [problem.status[i][0] for i in (0, 1)] == ["ok", "runaway"]
+    assert "is above 100000" in problem.status[1][1] and problem.flagged() == [f"{problem.ids[1]} (runaway)"]
+    first, second = r[: problem.offsets[1]], r[problem.offsets[1] :]
+    np.testing.assert_allclose(first, 0.0, atol=1e-12)  # the model is the data's
+    cut = np.log(1e5 / (100.0 * 100.0)) / 60.0  # where the runaway passes 1e5 kPa (the double's docstring)
+    beyond = problem.curves[1].eps > cut + 1e-9
+    assert beyond.any() and (~beyond).any()
+    np.testing.assert_allclose(second[~beyond], 0.0, atol=1e-12)
+    np.testing.assert_allclose(second[beyond], FAIL_RESIDUAL / np.sqrt(problem.curves[1].eps.size))
+
+
+class _BrokenRecordLEPP(LinearElasticPerfectlyPlastic):
+    """The double whose records break one of the schema's record rules in specimen 1 (``broken``): eps_a that
+    reverses, a NaN inside eps_a, or q far below zero in triaxial compression -- values in range, that no
+    cut at a value out of range removes."""
+
+    broken = "reverses"
+
+    def integrate_batch(self, loading, **kw):
+        out = super().integrate_batch(loading, **kw)
+        if self.broken == "reverses":
+            out["eps_a"][1, 5] = out["eps_a"][1, 3]  # decreases from step 4 to 5
+        elif self.broken == "hole":
+            out["eps_a"][1, 5] = np.nan
+        else:
+            out["q"][1, 5] = -50.0  # 50 % of the 100 kPa confinement: not load-cell noise
+        return out
+
+
+@pytest.mark.parametrize(
+    "broken, message",
+    [
+        ("reverses", "'eps_a' of test .*-1:LEPP is not monotonic: decreases at step 5"),
+        ("hole", "'eps_a' of test .*-1:LEPP has NaN inside the record"),
+        ("negative_q", "'q' of test .*-1:LEPP falls to -50 kPa"),
+    ],
+)
+def test_simulate_validates_its_records_from_the_one_scan(broken, message):
+    """simulate checks its records once (check_records' scan) and validates the dataset from that scan: a
+    record rule the model breaks is still refused, with validate's own message naming the test."""
+    from triaxds.exceptions import SchemaError
+
+    model = _BrokenRecordLEPP(TRUE, material="toy_sand")
+    model.broken = broken
+    prog = test_programme(material="toy_sand", Cu=1.5, confinement=100.0, e0=[0.7, 0.65, 0.6], eps_max=0.2)
+    with pytest.raises(SchemaError, match=message):
+        simulate(model, prog, n_increments=20)
+    assert simulate(LinearElasticPerfectlyPlastic(TRUE, material="toy_sand"), prog, n_increments=20).sizes["test"] == 3
+
+
+def test_the_compiled_scan_agrees_with_the_numpy_reference():
+    """check_records' one pass (numba) gives the cut, the monotonic flag, the values present and the lowest q
+    of the numpy reference, on records that hit every case, on one thread and on two."""
+    from triaxds.models._record_scan import scan_records, scan_reference
+    from triaxds.parallel import threads
+
+    rng = np.random.default_rng(26)
+    n, m = 64, 50
+    arrays = {
+        "eps_a": np.cumsum(rng.uniform(0.0, 0.004, (n, m)), axis=1),
+        "eps_v": rng.uniform(-0.05, 0.05, (n, m)),
+        "q": rng.uniform(-20.0, 900.0, (n, m)),
+        "p": rng.uniform(1.0, 900.0, (n, m)),
+        "e": rng.uniform(0.5, 0.9, (n, m)),
+        "u": rng.uniform(-100.0, 100.0, (n, m)),
+    }
+    for i in range(0, n, 8):  # trailing padding, then each way of leaving the range or breaking a rule
+        arrays["eps_a"][i + 1, 30:] = np.nan
+        arrays["eps_a"][i + 2, 10] = np.nan
+        arrays["eps_a"][i + 3, 12] = 0.0
+        arrays["p"][i + 4, 7 + i // 8] = 2e5
+        arrays["e"][i + 5, 3] = 0.0  # the void ratio's bound is excluded
+        arrays["q"][i + 6, 20] = -np.inf
+        for k in arrays:
+            arrays[k][i + 7, :] = np.nan
+    ref = scan_reference(arrays)
+    assert (ref["cut"] < m).sum() == 3 * n // 8 and (~ref["eps_ok"]).sum() == 2 * n // 8  # every case present
+    for k in (1, 2):
+        with threads(k):
+            got = scan_records(arrays)
+        for key in ("cut", "eps_ok", "has_value", "q_low"):
+            np.testing.assert_array_equal(got[key], ref[key], err_msg=f"{key}, {k} thread(s)")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -518,3 +621,62 @@ def test_with_options_builds_norsand_with_its_options():
 def test_models_refuse_the_same_solver_options_alike(make, option, value, needle):
     with pytest.raises(ModelError, match=needle):
         make(**{option: value})
+
+
+def test_excess_pore_pressure_in_one_pass_is_the_formula_to_the_last_bit():
+    """The compiled excess pore pressure equals u = p'0 + q/3 - p' (undrained) and 0 / NaN with p' (the other
+    programmes) exactly, on records with NaN tails and on strided (recorded every k-th) arrays, on one thread
+    and on two."""
+    from triaxds.models.protocol import excess_pore_pressure
+    from triaxds.parallel import threads
+
+    rng = np.random.default_rng(7)
+    p0 = rng.uniform(50.0, 800.0, 30)
+    q = rng.uniform(0.0, 1500.0, (30, 41))
+    p = rng.uniform(1.0, 900.0, (30, 41))
+    p[::4, 25:] = np.nan
+    q[::4, 25:] = np.nan
+    for k in (1, 2):
+        with threads(k):
+            for qq, pp in ((q, p), (q[:, ::2], p[:, ::2])):
+                np.testing.assert_array_equal(
+                    excess_pore_pressure("undrained", p0, qq, pp), p0[:, None] + qq / 3.0 - pp
+                )
+                drained = excess_pore_pressure("drained", p0, qq, pp)
+                np.testing.assert_array_equal(drained, np.where(np.isnan(pp), np.nan, 0.0))
+
+
+def test_not_finite_rows_finds_every_nan_and_infinity():
+    """The one compiled pass Model-Cu's finish uses finds the rows with a NaN or an infinity in any array,
+    as numpy does array by array."""
+    from triaxds.models._record_scan import not_finite_rows
+
+    rng = np.random.default_rng(3)
+    arrays = [rng.uniform(-1.0, 1.0, (20, 33)) for _ in range(3)]
+    arrays[0][2, 5] = np.nan
+    arrays[1][7, 0] = np.inf
+    arrays[2][11, 32] = -np.inf
+    arrays[2][19, 16] = np.nan
+    want = np.zeros(20, dtype=bool)
+    for a in arrays:
+        want |= ~np.isfinite(a).all(axis=1)
+    assert want.sum() == 4
+    np.testing.assert_array_equal(not_finite_rows(arrays), want)
+
+
+def test_model_cu_still_refuses_a_non_finite_record_it_did_not_flag(monkeypatch):
+    """Model-Cu's finish still never passes on a NaN silently: a kernel that left one in a specimen it
+    called ok is a ModelError naming the array (the check now runs in one compiled pass)."""
+    from triaxds.models import model_cu
+
+    real = model_cu._k.integrate_kernel
+
+    def leaky(*args):
+        real(*args)
+        args[25][0, 3] = np.nan  # q of specimen 0 (the kernel's 26th argument), status left ok
+
+    monkeypatch.setattr(model_cu._k, "integrate_kernel", leaky)
+    with pytest.raises(ModelError, match="non-finite 'q' left the integrator"):
+        ModelCu.from_preset("dem").integrate_batch(
+            "drained", Cu=[1.0, 2.0], confinement=500.0, e0=0.687, eps_max=0.1, n_increments=20
+        )

@@ -50,7 +50,7 @@ from ..figures.compare import conditions, plot_comparison, plot_comparison_panel
 from ..figures.csl import plot_csl, plot_grading_law
 from ..figures.mohr import plot_mohr_coulomb
 from ..figures.tests import plot_tests
-from ..schema import SHEAR_TYPES, TEST_DIM, test_types
+from ..schema import SHEAR_TYPES, TEST_DIM, status_counts, test_types
 from .blocks import (
     OPEN_ROWS,
     Cell,
@@ -256,10 +256,11 @@ def _tests_per_source_table(mats: list, test_sets, summaries) -> dict:
                         fmt_list(_str(t, "drainage")),
                         fmt_range(_num(t, "e0")),
                         int(t.sizes[TEST_DIM]),
+                        status_counts(t),
                     ]
                 )
     return table(
-        ["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests"],
+        ["material", "source", "group", "Cu", "confinement [kPa]", "drainage", "e0", "tests", "status"],
         summary,
         "Tests per material and source",
         collapsed=len(summary) > 3 * OPEN_ROWS,
@@ -286,10 +287,11 @@ def _material_tests_table(mat, test_sets, summaries) -> tuple[dict, list]:
             _num(c, "e0").tolist(),
             (100 * s.max_eps_a[pos]).tolist(),
             s.n_samples[pos].tolist(),
+            _str(c, "status"),
         ]
         detail.extend(zip(*cols))
     block = table(
-        ["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples"],
+        ["test", "source", "Cu", "confinement [kPa]", "drainage", "e0", "max ε_a [%]", "samples", "status"],
         detail,
         f"All tests of {mat}" if mat else "All tests",
         collapsed=True,
