@@ -115,3 +115,26 @@ def test_fixed_increments_stay_an_option():
     d1 = np.abs(out["q"] - best["q"]).max()
     d2 = np.abs(finer["q"] - best["q"]).max()
     assert 2.5 < d1 / d2 < 3.5  # first order: e(h) - e(h/4) = 3 (e(h/2) - e(h/4))
+
+
+def test_simulate_records_each_tests_integration_error(tmp_path):
+    """The per-test estimate goes into the schema dataset (and through an archive), 0 with fixed increments."""
+    import triaxds
+    from triaxds.drivers import simulate, test_programme
+
+    prog = test_programme(
+        material="glass_beads", Cu=1.0, confinement=[100.0, 500.0], e0=[0.6, 0.7], drainage=["drained", "undrained"]
+    )
+    sims = {}
+    for rtol in (DEFAULT_RTOL, None):
+        model = ModelCu.from_preset("glass_beads", rtol=rtol)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            sims[rtol] = simulate(model, prog, n_increments=300)
+    err = sims[DEFAULT_RTOL]["integration_error"]
+    assert err.attrs["units"] == "1" and "integration error" in err.attrs["long_name"]
+    assert np.all((err.values > 0) & (err.values < 0.1))
+    np.testing.assert_array_equal(sims[None]["integration_error"].values, 0.0)
+    path = triaxds.to_archive(sims[DEFAULT_RTOL], tmp_path / "sim.nc")
+    back = triaxds.open_archive(path)["tests"].to_dataset()
+    np.testing.assert_array_equal(back["integration_error"].values, err.values)

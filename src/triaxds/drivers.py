@@ -409,6 +409,7 @@ def simulate(
         "test_type": (TEST_DIM, prog["types"][keep]),
         "status": (TEST_DIM, outcome.status.astype(str)),
         "status_message": (TEST_DIM, outcome.messages.astype(str)),
+        "integration_error": (TEST_DIM, outcome.error),
     }
     data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _SAMPLES if k in arrays}
     # the records were scanned once, as they were cut (check_records): validate judges them by that scan
@@ -423,6 +424,7 @@ class _Outcome:
     def __init__(self, n: int):
         self.status = np.full(n, "ok", dtype=object)
         self.messages = np.full(n, "", dtype=object)
+        self.error = np.full(n, np.nan)
         self.summary = {
             "names": list(_SAMPLES),
             "eps_ok": np.ones(n, dtype=bool),
@@ -434,6 +436,8 @@ class _Outcome:
         """The status, messages and scan of a batch into its ``rows``."""
         self.status[rows] = np.asarray(out["status"], dtype=object)
         self.messages[rows] = np.asarray(list(out["info"]["messages"]), dtype=object)
+        # the model's own estimate of its integration error (NaN for a model that gives none)
+        self.error[rows] = np.asarray(out["info"].get("error_estimate", np.nan), dtype=float)
         s = self.summary
         s["eps_ok"][rows] = scan["eps_ok"]
         s["q_low"][rows] = scan["q_low"]
