@@ -114,7 +114,9 @@ def test_simulate_material_checks():
 def test_simulate_puts_each_batch_into_its_rows_and_records_every_kth(monkeypatch):
     # two materials (two models), drained and undrained, a DEM twin of one programme (same keys, other
     # source: simulated once): four batches scattered back into the rows of the kept tests
-    models = {"dem": ModelCu.from_preset("dem"), "hostun": ModelCu.from_preset("hostun")}
+    # fixed increments: every k-th sample of the same integration (error-controlled steps would land on the
+    # recorded samples only, other steps)
+    models = {"dem": ModelCu.from_preset("dem", rtol=None), "hostun": ModelCu.from_preset("hostun", rtol=None)}
     calls = {"dem": 0, "hostun": 0}
     for name, m in models.items():
         orig = m.to_dict

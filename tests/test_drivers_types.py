@@ -15,7 +15,8 @@ from triaxds.models import ModelCu, ModelIg, NorSand
 
 MODELS = {
     "Model-Cu": (lambda: ModelCu.from_preset("hostun"), dict(Cu=2.5, e0=0.80)),
-    "Model-Ig": (lambda: ModelIg.from_preset("glass_beads_ig"), dict(Cu=1.1, e0=0.65)),
+    # Model-Ig's reference integrates fixed increments: so does its kernel here
+    "Model-Ig": (lambda: ModelIg.from_preset("glass_beads_ig", rtol=None), dict(Cu=1.1, e0=0.65)),
     "NorSand": (lambda: NorSand.from_preset("nerlerk_270_1"), dict(Cu=1.5, e0=0.75)),
 }
 
@@ -42,7 +43,7 @@ def test_isotropic_compression_of_model_cu_is_its_elastic_law():
     the kernel converges to the ODE's solution (scipy, tight tolerances) at first order in the increment."""
     from scipy.integrate import solve_ivp
 
-    m = ModelCu.from_preset("hostun")
+    m = ModelCu.from_preset("hostun", rtol=None)  # fixed increments: first order in the increment
     pr = m.params
     e0, p0, ev_end = 0.80, 20.0, 0.03
 

@@ -673,7 +673,7 @@ def test_model_cu_still_refuses_a_non_finite_record_it_did_not_flag(monkeypatch)
 
     def leaky(*args):
         real(*args)
-        args[25][0, 3] = np.nan  # q of specimen 0 (the kernel's 26th argument), status left ok
+        args[26][0, 3] = np.nan  # q of specimen 0 (the kernel's 27th argument), status left ok
 
     monkeypatch.setattr(model_cu._k, "integrate_kernel", leaky)
     with pytest.raises(ModelError, match="non-finite 'q' left the integrator"):

@@ -28,7 +28,7 @@ def _batch_digest() -> str:
     path = np.concatenate([np.linspace(0, 1, 121), np.linspace(1, 0.4, 41)[1:], np.linspace(0.4, 1.5, 81)[1:]])
     h = hashlib.sha256()
     for st in ("additive", "multiplicative"):
-        m = ModelIg.from_preset("glass_beads_ig", state_terms=st)
+        m = ModelIg.from_preset("glass_beads_ig", state_terms=st, rtol=None)
         for ld in ("drained", "undrained", "isotropic", "constant_p", "oedometric"):
             emax = {"isotropic": 0.002, "oedometric": 0.05}.get(ld, 0.3)
             q0 = 0.05 * p0 if ld in ("drained", "undrained") else 0.0
