@@ -97,17 +97,14 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec, threaded=False):
     """The bare numba kernel of Model-Cu on preallocated outputs (what simulate is compared with); on the
     threads of :func:`triaxds.parallel.threads` when ``threaded`` (else the one-thread row range)."""
     from triaxds.models import _kernels_cu as _k
+    from triaxds.models._kernel_shared import new_counters
+    from triaxds.models.protocol import integration_knots, integration_settings
 
     code, cu, p0, e0_, em, path, r, e_ref, lam = model._inputs(loading, cu, p0, e0, emax, n_inc, None, rec)
-    ns, nrec = cu.size, (path.size - 1) // r + 1
-    outs = [np.empty((ns, nrec)) for _ in range(6)]
-    ints = [
-        np.zeros(ns, dtype=np.int64),
-        np.zeros(ns),
-        np.zeros(ns, dtype=np.int64),
-        np.zeros(ns, dtype=np.int64),
-        np.zeros(ns, dtype=np.int64),
-    ]
+    path, record = integration_knots(path, r, model.rtol is not None)  # the model's own steps
+    ns = cu.size
+    outs = [np.empty((ns, int(record.sum()))) for _ in range(6)]
+    ints = new_counters(ns)
     pr = model.params
     import math
 
@@ -134,7 +131,8 @@ def _kernel_call(model, loading, cu, p0, e0, emax, n_inc, rec, threaded=False):
         model.max_iter,
         model.max_split,
         model.p_min_ratio * p0,
-        r,
+        record,
+        integration_settings(model.rtol, p0),
         *outs,
         *ints,
     )
