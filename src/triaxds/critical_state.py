@@ -78,7 +78,7 @@ import xarray as xr
 from scipy.stats import theilslopes  # the median of the slopes of every pair with distinct x
 
 from . import _window_stats as ws
-from . import schema
+from . import blockwise, schema
 from .equations import (
     GRADING_LAW_NAMES,
     GRADING_LAW_OF,
@@ -463,6 +463,8 @@ def extract_critical_state(
     if not (np.isfinite(window) and window > 0):
         raise FitError(f"window must be a positive axial strain, got {window!r}")
     lim = _stationarity_limits(max_delta_e, max_delta_eta, max_delta_q, max_delta_p)
+    if blockwise.is_dask(ds):  # a lazy dataset: chunk by chunk, the result lazy too
+        return _extract_blockwise(ds, left_out, window=window, lim=lim, min_points=min_points, errors=errors)
     ds = ds.transpose(schema.TEST_DIM, ...) if schema.STEP_DIM in ds.dims else ds
     rec, e_src = _extraction_records(ds)
     r = _window_critical_states(
@@ -490,6 +492,18 @@ def extract_critical_state(
     if left_out:
         out.attrs["left_out"] = left_out
     return schema.apply_group_cf(out, "critical_state")
+
+
+def _extract_blockwise(ds: xr.Dataset, left_out: str, *, window, lim: dict, min_points, errors) -> xr.Dataset:
+    """:func:`extract_critical_state` of a dask-chunked ``ds`` (its compression tests), each chunk of tests
+    by the in-memory path (:func:`triaxds.blockwise.map_tests`); the result is lazy.  With
+    ``errors="raise"`` a degenerate test raises its FitError when its chunk is computed."""
+    kwargs = {"window": window, "min_points": min_points, "errors": errors}
+    kwargs |= {f"max_delta_{k}": v for k, v in lim.items()}
+    out = blockwise.map_tests(extract_critical_state, ds, kwargs=kwargs)
+    if left_out:
+        out.attrs["left_out"] = left_out
+    return out
 
 
 def _extraction_records(ds: xr.Dataset) -> tuple[dict[str, np.ndarray], list[str]]:
