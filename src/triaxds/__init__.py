@@ -77,6 +77,7 @@ _EXPORTS = {
 _SUBMODULES = (
     "accessor",
     "blocks",
+    "blockwise",
     "calibration",
     "cli",
     "compression",
