@@ -47,15 +47,32 @@ def whole_tests(ds: xr.Dataset, chunks: tuple[int, ...] | None = None) -> xr.Dat
     chunks = chunks or chunks_along_test(ds)
     small = per_test(ds)
     ds = ds.assign_coords({c: small[c] for c in small.variables if c in ds.coords and c not in ds.indexes})
-    big = [v for v in ds.data_vars if TEST_DIM in ds[v].dims]
-    spec = {TEST_DIM: chunks} | ({STEP_DIM: -1} if STEP_DIM in ds.dims else {})
-    return ds.assign({v: ds[v].chunk({d: spec[d] for d in ds[v].dims if d in spec}) for v in big})
+    return ds.chunk({TEST_DIM: chunks} | ({STEP_DIM: -1} if STEP_DIM in ds.dims else {}))
 
 
-def _text_as_objects(block: xr.Dataset, func: Callable[..., xr.Dataset], **kwargs) -> xr.Dataset:
-    """``func(block, **kwargs)`` with its text variables as Python strings: dask joins chunks into an array
-    of its first chunk's dtype, and a fixed-width text dtype would cut the longer texts of later chunks."""
+def _conform(out: xr.Dataset, layout: dict) -> xr.Dataset:
+    """``out`` with the variables and samples of the whole result (``layout``: name -> (dims, sizes of the
+    dimensions other than ``test``, dtype)): a variable it lacks (no compression test in this chunk: no
+    ``sigma_a``) is NaN, a shorter ``step`` is padded with NaN, as the in-memory path pads its rows."""
+    missing = {}
+    for name, (dims, sizes, dtype) in layout.items():
+        if name not in out.variables and dtype.kind == "f":
+            shape = tuple(out.sizes[TEST_DIM] if d == TEST_DIM else sizes[d] for d in dims)
+            missing[name] = (dims, np.full(shape, np.nan, dtype))
+    out = out.assign(missing)
+    steps = {d: n for _, sizes, _ in layout.values() for d, n in sizes.items() if d == STEP_DIM}
+    if steps and out.sizes.get(STEP_DIM, 0) < steps[STEP_DIM]:
+        out = out.pad({STEP_DIM: (0, steps[STEP_DIM] - out.sizes[STEP_DIM])}, constant_values=np.nan)
+    return out
+
+
+def _block_result(block: xr.Dataset, func: Callable[..., xr.Dataset], layout: dict | None, **kwargs) -> xr.Dataset:
+    """``func(block, **kwargs)`` conformed to ``layout`` (:func:`_conform`; None: as it is), with its text
+    variables as Python strings: dask joins chunks into an array of its first chunk's dtype, and a
+    fixed-width text dtype would cut the longer texts of later chunks."""
     out = func(block, **kwargs)
+    if layout is not None:
+        out = _conform(out, layout)
     text = [n for n, v in out.variables.items() if v.dtype.kind in "US" and n not in out.indexes]
     return out.assign({n: out[n].astype(object) for n in text if n in out.data_vars}).assign_coords(
         {n: out[n].astype(object) for n in text if n in out.coords}
@@ -92,6 +109,9 @@ def map_tests(
     kwargs: dict | None = None,
     keep_coords: bool = True,
     template_rows=None,
+    pad: bool = False,
+    chunks: tuple[int, ...] | None = None,
+    index=None,
 ) -> xr.Dataset:
     """``func(block, **kwargs)`` on every chunk of whole tests of the dask-chunked ``ds``; the result lazy.
 
@@ -104,18 +124,30 @@ def map_tests(
     keep_coords : the result's per-test coordinates are the input's (their values loaded, not recomputed
         by every block)
     template_rows : positions of the tests whose result sets the layout (default the first test)
+    pad : conform every chunk's result to that layout (:func:`_conform`: missing float variables and
+        samples NaN), for analyses whose variables depend on the tests (``simulate``)
+    chunks : the chunks along ``test`` (default those of ``ds``: :func:`chunks_along_test`)
+    index : the values of the result's ``test`` index when they are not the input's (``keep_coords=False``:
+        e.g. the ``test_id`` of simulated tests)
 
     Returns
     -------
     xarray.Dataset whose per-test variables are dask arrays with the input's chunks along ``test``.
     """
     kwargs = dict(kwargs or {})
-    ds = whole_tests(ds)
+    ds = whole_tests(ds, chunks)
     rows = [0] if template_rows is None else list(template_rows)
     first = func(ds.isel({TEST_DIM: rows}).compute(), **kwargs)
-    index = ds[TEST_DIM].values if TEST_DIM in first.indexes and TEST_DIM in ds.indexes else None
+    if keep_coords:
+        index = ds[TEST_DIM].values if TEST_DIM in first.indexes and TEST_DIM in ds.indexes else None
+    else:  # the blocks index their results anew: the input's index is not theirs
+        ds = ds.drop_indexes(TEST_DIM, errors="ignore")
     template = _template(first, tuple(ds.chunks[TEST_DIM]), index)
-    out = xr.map_blocks(_text_as_objects, ds, args=(func,), kwargs=kwargs, template=template)
+    layout = {
+        n: (v.dims, {d: first.sizes[d] for d in v.dims if d != TEST_DIM}, v.dtype) for n, v in first.variables.items()
+    }
+    args = (func, layout if pad else None)
+    out = xr.map_blocks(_block_result, ds, args=args, kwargs=kwargs, template=template)
     if keep_coords:  # the same values as the input's: taken from it, not from the blocks
         same = [c for c in first.coords if c in ds.coords and c != TEST_DIM and ds[c].dims == (TEST_DIM,)]
         out = out.assign_coords({c: (TEST_DIM, np.asarray(ds[c].values), first[c].attrs) for c in same})

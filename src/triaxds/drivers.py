@@ -48,7 +48,7 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from . import schema
+from . import blockwise, schema
 from .exceptions import DEFAULT_ERRORS, Errors, ModelError, SchemaError, TriaxdsError
 from .models.protocol import (  # LOADINGS: the programmes simulate runs (in __all__)
     LOADINGS,
@@ -366,6 +366,8 @@ def simulate(
     errors = check_errors(opts.get("errors", DEFAULT_ERRORS), "simulate")  # once, before any batch runs
     n_inc, rec = _increments(n_increments, record_every)
     default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
+    if blockwise.is_dask(like):  # a lazy dataset: chunk by chunk, the result lazy too
+        return _simulate_blockwise(model, like, n_inc=n_inc, rec=rec, default=default, opts=opts)
     prog = _programme(like, default)
     keep = _unique_specimens(prog)
     models, model_of, groups = _batches(model, prog["material"][keep], prog["loading"][keep])
@@ -825,6 +827,75 @@ def constant_p_compression(
 ) -> dict:
     """Triaxial compression at constant mean effective stress p' = confinement."""
     return _run(model, "constant_p", Cu, confinement, e0, eps_max, n_increments, **opts)
+
+
+# ---------------------------------------------------------------------------------------------
+# dask-chunked programmes: chunk by chunk
+# ---------------------------------------------------------------------------------------------
+def _ranges_of_tests(block: xr.Dataset, default: float) -> xr.Dataset:
+    """Per test of ``block``: what :func:`simulate` reads from the samples (``eps_max`` [1], ``stress_max``
+    [kPa], ``q0`` [kPa]), as per-test variables."""
+    types = schema.test_types(block)
+    ids = np.asarray(block["test_id"].values).astype(str)
+    return xr.Dataset(
+        {
+            "eps_max": (TEST_DIM, _eps_max_of_tests(block, default)),
+            "stress_max": (TEST_DIM, _stress_max_of_tests(block, types, ids)),
+            "q0": (TEST_DIM, start_deviator(block, types)),
+        }
+    )
+
+
+def _programme_of(like: xr.Dataset, default: float) -> xr.Dataset:
+    """The per-test programme of a dask-chunked ``like`` without its samples: its per-test coordinates
+    (loaded) and, read from the samples chunk by chunk, the ``eps_max``, ``stress_max`` and ``q0`` that
+    :func:`simulate` would read from them; simulating it gives the same tests as simulating ``like``."""
+    small = blockwise.per_test(like)
+    if like.sizes.get(STEP_DIM, 0) and "eps_a" in like.data_vars:
+        template = xr.Dataset({k: (TEST_DIM, np.empty(like.sizes[TEST_DIM])) for k in ("eps_max", "stress_max", "q0")})
+        template = template.chunk({TEST_DIM: blockwise.chunks_along_test(like)})
+        like = blockwise.whole_tests(like)
+        ranges = xr.map_blocks(
+            _ranges_of_tests, like.drop_indexes(TEST_DIM, errors="ignore"), args=(default,), template=template
+        )
+        small = small.assign_coords({k: (TEST_DIM, v.values) for k, v in ranges.compute().items()})
+    return small.assign_attrs(like.attrs)
+
+
+def _simulate_block(block: xr.Dataset, model, *, n_inc: int, rec: int, opts: dict) -> xr.Dataset:
+    return simulate(model, block, n_increments=n_inc, record_every=rec, **opts)
+
+
+def _simulate_blockwise(model, like: xr.Dataset, *, n_inc: int, rec: int, default: float, opts: dict) -> xr.Dataset:
+    """:func:`simulate` of a dask-chunked ``like``, lazy: the programme is read in the client (per-test, small:
+    :func:`_programme_of`), checked and rid of its repeated specimens there as :func:`simulate` does, then
+    integrated chunk by chunk (:func:`triaxds.blockwise.map_tests`, chunks of ``like``'s size) by
+    :func:`simulate` itself.  The samples are those of the in-memory path; the attribute ``integration``
+    keeps the settings and each batch's model and loading, not the status of every test (a chunk's, read
+    when it runs; each flagged test has NaN samples after its end as in memory)."""
+    small = _programme_of(like, default)
+    prog = _programme(small, default)
+    keep = _unique_specimens(prog)  # repeated specimens merged over every chunk, not within each
+    models, model_of, groups = _batches(model, prog["material"][keep], prog["loading"][keep])
+    small = small.isel({TEST_DIM: keep}).assign_coords(
+        eps_max=(TEST_DIM, prog["eps_max"][keep]), stress_max=(TEST_DIM, prog["stress_max"][keep])
+    )
+    src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
+    size = blockwise.chunks_along_test(like)[0]
+    chunks = tuple(min(size, keep.size - a) for a in range(0, keep.size, size))
+    out = blockwise.map_tests(
+        _simulate_block,
+        small,
+        kwargs={"model": model, "n_inc": n_inc, "rec": rec, "opts": opts},
+        keep_coords=False,
+        template_rows=[rows[0] for rows in groups.values()],
+        pad=True,
+        chunks=chunks,
+        index=np.char.add(np.char.add(prog["ids"][keep], ":"), src_of),
+    )
+    infos = [{"source": models[mj].source, "loading": ld, "n_tests": len(rows)} for (mj, ld), rows in groups.items()]
+    info = json.loads(out.attrs["integration"]) | {"batches": infos, "chunks": len(chunks)}
+    return out.assign_attrs(integration=json.dumps(info, default=_plain))
 
 
 __all__ = [
