@@ -42,12 +42,13 @@ def chunks_along_test(ds: xr.Dataset) -> tuple[int, ...]:
 
 
 def whole_tests(ds: xr.Dataset, chunks: tuple[int, ...] | None = None) -> xr.Dataset:
-    """``ds`` with its per-test coordinates loaded and every per-sample variable chunked alike along
-    ``test`` (``chunks``, default :func:`chunks_along_test`) and whole along ``step`` (a test is one row)."""
+    """``ds`` with its per-test coordinates loaded and every variable chunked alike along ``test``
+    (``chunks``, default :func:`chunks_along_test`) and whole along ``step`` and any other dimension (a
+    test is one row)."""
     chunks = chunks or chunks_along_test(ds)
     small = per_test(ds)
     ds = ds.assign_coords({c: small[c] for c in small.variables if c in ds.coords and c not in ds.indexes})
-    return ds.chunk({TEST_DIM: chunks} | ({STEP_DIM: -1} if STEP_DIM in ds.dims else {}))
+    return ds.chunk({TEST_DIM: chunks} | {d: -1 for d in ds.dims if d != TEST_DIM})
 
 
 def _conform(out: xr.Dataset, layout: dict) -> xr.Dataset:
@@ -138,9 +139,9 @@ def map_tests(
     ds = whole_tests(ds, chunks)
     rows = [0] if template_rows is None else list(template_rows)
     first = func(ds.isel({TEST_DIM: rows}).compute(), **kwargs)
-    if keep_coords:
-        index = ds[TEST_DIM].values if TEST_DIM in first.indexes and TEST_DIM in ds.indexes else None
-    else:  # the blocks index their results anew: the input's index is not theirs
+    if index is None and keep_coords and TEST_DIM in first.indexes and TEST_DIM in ds.indexes:
+        index = ds[TEST_DIM].values
+    elif not keep_coords:  # the blocks index their results anew: the input's index is not theirs
         ds = ds.drop_indexes(TEST_DIM, errors="ignore")
     template = _template(first, tuple(ds.chunks[TEST_DIM]), index)
     layout = {

@@ -36,10 +36,12 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from . import blockwise
 from .exceptions import SchemaError
 from .schema import (
     MATCH_E0_ATOL,
     MATCH_RTOL,
+    STEP_DIM,
     TEST_DIM,
     apply_group_cf,
     cf_attrs,
@@ -206,6 +208,8 @@ def compare(
     reference, cands, left_out = _compared_tests(reference, candidates)
     names = [n for n, _ in cands]
     variables = [v for v in variables if v in reference.data_vars]
+    if blockwise.is_dask(reference) or any(blockwise.is_dask(c) for _, c in cands):  # chunk by chunk, lazy
+        return _compare_blockwise(reference, cands, left_out, variables, keys, e0_tol, step, cs_window)
     table = _PairTable(reference.sizes[TEST_DIM], names, variables)
     ref_ids = [str(x) for x in reference["test_id"].values]
     for c, (name, cand) in enumerate(cands):
@@ -414,6 +418,82 @@ def _assemble(reference, names, res, matched, npts, cand_id, variables) -> xr.Da
             coords[k if k != "source" else "reference_source"] = (TEST_DIM, vals, cf_attrs(k))
     out = index_tests(xr.Dataset(data, coords=coords))  # sel(test=<reference test_id>)
     return apply_group_cf(out, "comparison")
+
+
+# ------------------------------------------------------------------------------------------------
+# dask-chunked tests: chunk by chunk
+# ------------------------------------------------------------------------------------------------
+#: prefix of the variables of the candidate tests paired with the reference tests, row by row
+_PAIRED = "paired_"
+
+
+def _paired_name(c: int, v: str) -> str:
+    return f"{_PAIRED}{c}_{v}"
+
+
+def _compare_block(block: xr.Dataset, *, names, variables, step, cs_window) -> xr.Dataset:
+    """The comparison of one chunk of reference tests with the candidate tests paired with them row by row
+    (variables ``paired_<c>_<v>``, ``paired_<c>_test_id`` '' where unpaired): :func:`compare`'s metrics of
+    every pair (:func:`_compare_pair`), assembled as :func:`compare` does."""
+    ref = block.drop_vars([v for v in block.variables if str(v).startswith(_PAIRED)])
+    table = _PairTable(ref.sizes[TEST_DIM], names, variables)
+    for c, name in enumerate(names):
+        pre, dim = _paired_name(c, ""), _paired_name(c, "step")
+        cand = xr.Dataset(
+            {
+                str(v)[len(pre) :]: block[v].rename({dim: STEP_DIM})
+                for v in block.data_vars
+                if str(v).startswith(pre) and dim in block[v].dims
+            }
+        )
+        ids = np.asarray(block[_paired_name(c, "test_id")].values).astype(str)
+        for i in np.flatnonzero(ids != ""):
+            table.cand_id[i, c] = ids[i]
+            _compare_pair(ref, i, cand, i, c, name, variables, step, cs_window, table)
+    return _assemble(ref, names, table.res, table.matched, table.npts, table.cand_id, variables)
+
+
+def _paired_candidates(ref: xr.Dataset, cands, keys, e0_tol: float, table: _PairTable, variables) -> xr.Dataset:
+    """The candidate tests paired with the reference tests (``_pair`` on the per-test coordinates, in the
+    client), row by row with the reference (lazy: gathered chunk by chunk): ``paired_<c>_<v>`` on
+    (``test``, ``paired_<c>_step``) and ``paired_<c>_test_id`` ('' where unpaired)."""
+    out = {}
+    for c, (name, cand) in enumerate(cands):
+        small = blockwise.per_test(cand)
+        rows = np.full(ref.sizes[TEST_DIM], -1)
+        for i in range(rows.size):
+            j = _pair(ref, i, small, name, keys, e0_tol, table)
+            rows[i] = -1 if j is None else j
+        have = [v for v in ("eps_a", *variables) if v in cand.data_vars]
+        taken = cand[have].isel({TEST_DIM: np.maximum(rows, 0)}).drop_vars(list(cand.coords), errors="ignore")
+        dim = _paired_name(c, "step")
+        for v in have:
+            out[_paired_name(c, v)] = taken[v].transpose(TEST_DIM, ...).rename({STEP_DIM: dim}).variable
+        ids = np.asarray(small["test_id"].values).astype(str)
+        out[_paired_name(c, "test_id")] = xr.Variable(TEST_DIM, np.where(rows >= 0, ids[np.maximum(rows, 0)], ""))
+    return xr.Dataset(out)
+
+
+def _compare_blockwise(reference, cands, left_out: str, variables, keys, e0_tol, step, cs_window) -> xr.Dataset:
+    """:func:`compare` of dask-chunked tests, lazy: the tests are paired in the client from their per-test
+    coordinates, each reference chunk is compared with its partners by :func:`_compare_block`.  The
+    attributes name the tests that no key pairs; a pair without samples or strain overlap has
+    ``matched = 0`` (its note is not gathered into the attributes), as in memory."""
+    ref_small = blockwise.per_test(reference)
+    names = [n for n, _ in cands]
+    table = _PairTable(reference.sizes[TEST_DIM], names, variables)
+    paired = _paired_candidates(ref_small, cands, keys, e0_tol, table, variables)
+    both = reference.drop_indexes(TEST_DIM, errors="ignore").assign(paired.variables)
+    both = both.chunk({TEST_DIM: blockwise.chunks_along_test(reference)})
+    kwargs = {"names": names, "variables": variables, "step": step, "cs_window": cs_window}
+    ids = np.asarray(ref_small["test_id"].values).astype(str)
+    ds = blockwise.map_tests(_compare_block, both, kwargs=kwargs, keep_coords=False, index=ids)
+    unmatched_cand = _unmatched_candidates([(n, blockwise.per_test(c)) for n, c in cands], table)
+    ds.attrs = _comparison_attrs(ref_small, names, keys, e0_tol, step, cs_window, table, unmatched_cand)
+    if left_out:
+        ds.attrs["left_out"] = left_out
+    _warn_unmatched(ds, table, unmatched_cand)
+    return ds
 
 
 # ------------------------------------------------------------------------------------------------
