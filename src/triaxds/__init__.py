@@ -66,6 +66,7 @@ _EXPORTS = {
     "compare": "triaxds.compare",
     "calibrate": "triaxds.calibration",
     "calibrate_paper_recipe": "triaxds.calibration",
+    "calibrate_many": "triaxds.cluster",
     "CalibrationResult": "triaxds.calibration",
     "RecipeResult": "triaxds.calibration",
     "fit_isotropic": "triaxds.calibration",
@@ -80,6 +81,7 @@ _SUBMODULES = (
     "blockwise",
     "calibration",
     "cli",
+    "cluster",
     "compression",
     "critical_state",
     "csl",
@@ -136,6 +138,7 @@ from .schema import SCHEMA_VERSION, build_tests, combine, validate  # noqa: E402
 
 if TYPE_CHECKING:  # what __getattr__ provides, spelled out for type checkers and IDEs
     from .calibration import CalibrationResult, RecipeResult, calibrate, calibrate_paper_recipe, fit_isotropic
+    from .cluster import calibrate_many
     from .compare import compare, ranked_table
     from .compression import fit_ncl
     from .critical_state import (
@@ -201,6 +204,7 @@ __all__ = [
     "build_report",
     "build_tests",
     "calibrate",
+    "calibrate_many",
     "calibrate_paper_recipe",
     "combine",
     "combine_sources",

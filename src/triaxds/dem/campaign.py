@@ -330,15 +330,15 @@ def _errors_of(errors, raise_on_failure: bool | None) -> Errors:
     return check_errors(errors, "campaign", DEMError)
 
 
-def _connect(dd, scheduler: str | None, workers: int, cores_per_worker: int):
+def _connect(dd, scheduler: str | None, workers: int, cores_per_worker: int, error: type[Exception] = DEMError):
     """``(client, cluster)``: a client of the scheduler at ``scheduler``, or of a new LocalCluster of
     ``workers`` one-thread processes each declaring ``cores_per_worker`` units of the resource ``cores``
-    (cluster None when the scheduler was given)."""
+    (cluster None when the scheduler was given); a scheduler not reached raises ``error``."""
     if scheduler:
         try:
             return dd.Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), None
         except (ValueError, OSError, TimeoutError) as exc:  # a malformed address, or no scheduler there
-            raise DEMError(f"--scheduler {scheduler!r}: no dask scheduler reached ({exc})") from None
+            raise error(f"--scheduler {scheduler!r}: no dask scheduler reached ({exc})") from None
     cluster = dd.LocalCluster(
         n_workers=workers,
         threads_per_worker=1,
