@@ -393,9 +393,16 @@ def simulate(
         )
     src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
     attrs = _simulation_attrs(model, models, like, groups, infos, n_inc, rec, default, opts)
-    ids = prog["ids"]
-    coords = {
-        "test_id": (TEST_DIM, np.char.add(np.char.add(ids[keep], ":"), src_of)),
+    coords = _simulated_coords(prog, keep, src_of)
+    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
+    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
+
+
+def _simulated_coords(prog: dict, keep: np.ndarray, src_of: np.ndarray) -> dict:
+    """The per-test coordinates of the simulated tests ``keep`` of the programme (``src_of``: their model's
+    source): the programme's keys, ``test_id`` = ``<programme test_id>:<source>``."""
+    return {
+        "test_id": (TEST_DIM, np.char.add(np.char.add(prog["ids"][keep], ":"), src_of)),
         "material": (TEST_DIM, prog["material"][keep]),
         "source": (TEST_DIM, src_of),
         "Cu": (TEST_DIM, prog["Cu"][keep]),
@@ -404,8 +411,6 @@ def simulate(
         "e0": (TEST_DIM, prog["e0"][keep]),
         "test_type": (TEST_DIM, prog["types"][keep]),
     }
-    data = {k: ((TEST_DIM, STEP_DIM), arrays[k]) for k in _OUTPUTS + ("sigma_a", "sigma_r") if k in arrays}
-    return validate(apply_cf(xr.Dataset(data, coords=coords, attrs=attrs)))
 
 
 def _increments(n_increments, record_every) -> tuple[int, int]:
@@ -880,7 +885,9 @@ def _simulate_blockwise(model, like: xr.Dataset, *, n_inc: int, rec: int, defaul
     small = small.isel({TEST_DIM: keep}).assign_coords(
         eps_max=(TEST_DIM, prog["eps_max"][keep]), stress_max=(TEST_DIM, prog["stress_max"][keep])
     )
-    src_of = np.array([m_.source for m_ in models], dtype=str)[model_of]
+    # the coordinates from the programme, in memory: reading them (a selection, the archive's index) runs
+    # no chunk
+    coords = _simulated_coords(prog, keep, np.array([m_.source for m_ in models], dtype=str)[model_of])
     size = blockwise.chunks_along_test(like)[0]
     chunks = tuple(min(size, keep.size - a) for a in range(0, keep.size, size))
     out = blockwise.map_tests(
@@ -891,8 +898,9 @@ def _simulate_blockwise(model, like: xr.Dataset, *, n_inc: int, rec: int, defaul
         template_rows=[rows[0] for rows in groups.values()],
         pad=True,
         chunks=chunks,
-        index=np.char.add(np.char.add(prog["ids"][keep], ":"), src_of),
+        index=coords["test_id"][1],
     )
+    out = out.assign_coords({c: (TEST_DIM, v, out[c].attrs) for c, (_, v) in coords.items()})
     infos = [{"source": models[mj].source, "loading": ld, "n_tests": len(rows)} for (mj, ld), rows in groups.items()]
     info = json.loads(out.attrs["integration"]) | {"batches": infos, "chunks": len(chunks)}
     return out.assign_attrs(integration=json.dumps(info, default=_plain))
