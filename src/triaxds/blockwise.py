@@ -21,22 +21,26 @@ from collections.abc import Callable
 import dask.array as da
 import numpy as np
 import xarray as xr
-from xarray.namedarray.pycompat import is_chunked_array
+from xarray.coding.strings import create_vlen_dtype
 
 from .blocks import per_test
-from .schema import STEP_DIM, TEST_DIM
+from .schema import STEP_DIM, TEST_DIM, is_lazy
+
+#: the dtype of the text variables of a lazy result: Python strings of any length, declared as such (netCDF
+#: writes them as variable-length strings chunk by chunk, without computing them first to find their type)
+TEXT = create_vlen_dtype(str)
 
 
 def is_dask(ds: xr.Dataset) -> bool:
     """Whether any variable of ``ds`` is a dask (chunked) array: the analyses then work block by block."""
-    return isinstance(ds, xr.Dataset) and any(is_chunked_array(v._data) for v in ds.variables.values())
+    return isinstance(ds, xr.Dataset) and any(is_lazy(v.data) for v in ds.variables.values())
 
 
 def chunks_along_test(ds: xr.Dataset) -> tuple[int, ...]:
     """The chunks along ``test`` of the dask variables of ``ds`` (the first chunked variable's; one chunk
     when none is chunked)."""
     for v in ds.variables.values():
-        if is_chunked_array(v._data) and TEST_DIM in v.dims:
+        if is_lazy(v.data) and TEST_DIM in v.dims:
             return tuple(v.chunks[v.dims.index(TEST_DIM)])
     return (ds.sizes[TEST_DIM],)
 
@@ -69,14 +73,15 @@ def _conform(out: xr.Dataset, layout: dict) -> xr.Dataset:
 
 def _block_result(block: xr.Dataset, func: Callable[..., xr.Dataset], layout: dict | None, **kwargs) -> xr.Dataset:
     """``func(block, **kwargs)`` conformed to ``layout`` (:func:`_conform`; None: as it is), with its text
-    variables as Python strings: dask joins chunks into an array of its first chunk's dtype, and a
+    variables as :data:`TEXT`: dask joins chunks into an array of its first chunk's dtype, and a
     fixed-width text dtype would cut the longer texts of later chunks."""
     out = func(block, **kwargs)
     if layout is not None:
         out = _conform(out, layout)
     text = [n for n, v in out.variables.items() if v.dtype.kind in "US" and n not in out.indexes]
-    return out.assign({n: out[n].astype(object) for n in text if n in out.data_vars}).assign_coords(
-        {n: out[n].astype(object) for n in text if n in out.coords}
+    as_text = {n: out[n].copy(data=np.asarray(out[n].values, dtype=TEXT)) for n in text}
+    return out.assign({n: v for n, v in as_text.items() if n in out.data_vars}).assign_coords(
+        {n: v for n, v in as_text.items() if n in out.coords}
     )
 
 
@@ -94,8 +99,8 @@ def _template(first: xr.Dataset, chunks: tuple[int, ...], index) -> xr.Dataset:
             continue
         shape = tuple(n if d == TEST_DIM else first.sizes[d] for d in var.dims)
         parts = tuple(chunks if d == TEST_DIM else (first.sizes[d],) for d in var.dims)
-        # text as objects: a fixed width read from one test would cut the longer texts of the others
-        dtype = object if var.dtype.kind in "US" else var.dtype
+        # text of any length (:data:`TEXT`): a fixed width read from one test would cut the others' texts
+        dtype = TEXT if var.dtype.kind in "US" else var.dtype
         out[name] = xr.Variable(var.dims, da.empty(shape, dtype=dtype, chunks=parts), var.attrs, var.encoding)
     out = out.set_coords([c for c in first.coords if c in out.variables])
     if index is not None:
@@ -155,4 +160,4 @@ def map_tests(
     return out
 
 
-__all__ = ["chunks_along_test", "is_dask", "map_tests", "whole_tests"]
+__all__ = ["TEXT", "chunks_along_test", "is_dask", "map_tests", "whole_tests"]

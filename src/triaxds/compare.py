@@ -305,18 +305,25 @@ def _pair(reference, i: int, cand, name: str, keys, e0_tol: float, table: _PairT
     return j
 
 
+def _pair_axis(n_ref: int, n_cand: int, eps_ref, eps_cand, step: float) -> tuple[str, np.ndarray]:
+    """('', the common strain axis) of a pair whose records have ``n_ref`` and ``n_cand`` finite strains
+    (``eps_*``: the strains, or their least and largest), or (the note of a pair that cannot be compared:
+    ``" (no samples)"``, ``" (no strain overlap)"``, an empty axis)."""
+    if not (n_ref >= 2 and n_cand >= 2):
+        return " (no samples)", np.empty(0)
+    axis = common_axis(eps_ref, eps_cand, step)
+    return ("" if axis.size >= 2 else " (no strain overlap)"), axis
+
+
 def _compare_pair(reference, i: int, cand, j: int, c: int, name: str, variables, step, cs_window, table) -> None:
     """The metrics of one pair on their common strain axis: RMSE and NRMSE of each variable, the peak
     of q and the critical-state means over the final ``cs_window`` of strain."""
     ref_id = str(reference["test_id"].values[i])
     eps_r = np.asarray(reference["eps_a"].values[i], float)
     eps_c = np.asarray(cand["eps_a"].values[j], float)
-    if not (np.isfinite(eps_r).sum() >= 2 and np.isfinite(eps_c).sum() >= 2):
-        table.unmatched_ref[name].append(ref_id + " (no samples)")
-        return
-    axis = common_axis(eps_r, eps_c, step)
-    if axis.size < 2:
-        table.unmatched_ref[name].append(ref_id + " (no strain overlap)")
+    note, axis = _pair_axis(np.isfinite(eps_r).sum(), np.isfinite(eps_c).sum(), eps_r, eps_c, step)
+    if note:
+        table.unmatched_ref[name].append(ref_id + note)
         return
     res = table.res
     table.matched[i, c] = 1
@@ -453,17 +460,35 @@ def _compare_block(block: xr.Dataset, *, names, variables, step, cs_window) -> x
     return _assemble(ref, names, table.res, table.matched, table.npts, table.cand_id, variables)
 
 
-def _paired_candidates(ref: xr.Dataset, cands, keys, e0_tol: float, table: _PairTable, variables) -> xr.Dataset:
-    """The candidate tests paired with the reference tests (``_pair`` on the per-test coordinates, in the
-    client), row by row with the reference (lazy: gathered chunk by chunk): ``paired_<c>_<v>`` on
-    (``test``, ``paired_<c>_step``) and ``paired_<c>_test_id`` ('' where unpaired)."""
+def _strain_spans(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(finite strains, least, largest strain) of every test's record: one pass over ``eps_a``."""
+    eps = ds["eps_a"].transpose(TEST_DIM, ...)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a test without samples: NaN span, 0 strains
+        spans = xr.Dataset({"n": eps.notnull().sum(STEP_DIM), "lo": eps.min(STEP_DIM), "hi": eps.max(STEP_DIM)})
+        spans = spans.compute()
+    return spans["n"].values, spans["lo"].values, spans["hi"].values
+
+
+def _paired_candidates(ref: xr.Dataset, cands, keys, e0_tol: float, table: _PairTable, variables, step) -> xr.Dataset:
+    """The candidate tests paired with the reference tests (``_pair`` on the per-test coordinates and
+    :func:`_pair_axis` on the strain spans, in the client, noting what :func:`compare` notes), row by row
+    with the reference (lazy: gathered chunk by chunk): ``paired_<c>_<v>`` on (``test``,
+    ``paired_<c>_step``) and ``paired_<c>_test_id`` ('' where unpaired)."""
     out = {}
+    n_r, lo_r, hi_r = _strain_spans(ref)
+    small_ref = blockwise.per_test(ref)
     for c, (name, cand) in enumerate(cands):
         small = blockwise.per_test(cand)
+        n_c, lo_c, hi_c = _strain_spans(cand)
         rows = np.full(ref.sizes[TEST_DIM], -1)
         for i in range(rows.size):
-            j = _pair(ref, i, small, name, keys, e0_tol, table)
+            j = _pair(small_ref, i, small, name, keys, e0_tol, table)
             rows[i] = -1 if j is None else j
+            if j is not None:
+                note, _ = _pair_axis(n_r[i], n_c[j], [lo_r[i], hi_r[i]], [lo_c[j], hi_c[j]], step)
+                if note:
+                    table.unmatched_ref[name].append(str(small_ref["test_id"].values[i]) + note)
         have = [v for v in ("eps_a", *variables) if v in cand.data_vars]
         taken = cand[have].isel({TEST_DIM: np.maximum(rows, 0)}).drop_vars(list(cand.coords), errors="ignore")
         dim = _paired_name(c, "step")
@@ -476,13 +501,12 @@ def _paired_candidates(ref: xr.Dataset, cands, keys, e0_tol: float, table: _Pair
 
 def _compare_blockwise(reference, cands, left_out: str, variables, keys, e0_tol, step, cs_window) -> xr.Dataset:
     """:func:`compare` of dask-chunked tests, lazy: the tests are paired in the client from their per-test
-    coordinates, each reference chunk is compared with its partners by :func:`_compare_block`.  The
-    attributes name the tests that no key pairs; a pair without samples or strain overlap has
-    ``matched = 0`` (its note is not gathered into the attributes), as in memory."""
+    coordinates and strain spans (one pass over ``eps_a``), each reference chunk is compared with its
+    partners by :func:`_compare_block`; the attributes and warnings are those of the in-memory path."""
     ref_small = blockwise.per_test(reference)
     names = [n for n, _ in cands]
     table = _PairTable(reference.sizes[TEST_DIM], names, variables)
-    paired = _paired_candidates(ref_small, cands, keys, e0_tol, table, variables)
+    paired = _paired_candidates(reference, cands, keys, e0_tol, table, variables, step)
     both = reference.drop_indexes(TEST_DIM, errors="ignore").assign(paired.variables)
     both = both.chunk({TEST_DIM: blockwise.chunks_along_test(reference)})
     kwargs = {"names": names, "variables": variables, "step": step, "cs_window": cs_window}

@@ -61,6 +61,7 @@ import netCDF4
 import numpy as np
 import pandas as pd
 import xarray as xr
+from xarray.coding.strings import check_vlen_dtype
 
 from .. import schema
 from .._version import __version__
@@ -314,7 +315,9 @@ def _check_storable(ds: xr.Dataset, where: str) -> None:
     """An :class:`ArchiveError` naming a variable netCDF cannot hold (Python objects other than strings,
     complex numbers)."""
     for name, var in ds.variables.items():
-        if var.dtype.kind == "O" and not all(isinstance(x, str) for x in var.values.ravel()):
+        # a lazy variable of declared strings (triaxds.blockwise.TEXT) is not computed to be checked
+        declared = schema.is_lazy(var.data) and check_vlen_dtype(var.dtype) is str
+        if var.dtype.kind == "O" and not declared and not all(isinstance(x, str) for x in var.values.ravel()):
             raise ArchiveError(f"{where}: variable '{name}' holds Python objects that are not strings")
         if var.dtype.kind == "c":
             raise ArchiveError(f"{where}: variable '{name}' is complex; netCDF cannot hold it")
