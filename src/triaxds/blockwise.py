@@ -141,11 +141,12 @@ def map_tests(
     xarray.Dataset whose per-test variables are dask arrays with the input's chunks along ``test``.
     """
     kwargs = dict(kwargs or {})
-    ds = whole_tests(ds, chunks)
+    small = per_test(ds)  # loaded once: whole_tests and the result's coordinates share it
+    ds = whole_tests(ds.assign_coords({c: small[c] for c in small.coords if c not in ds.indexes}), chunks)
     rows = [0] if template_rows is None else list(template_rows)
     first = func(ds.isel({TEST_DIM: rows}).compute(), **kwargs)
     if index is None and keep_coords and TEST_DIM in first.indexes and TEST_DIM in ds.indexes:
-        index = ds[TEST_DIM].values
+        index = ds.indexes[TEST_DIM]  # the input's own index, not a copy of it
     elif not keep_coords:  # the blocks index their results anew: the input's index is not theirs
         ds = ds.drop_indexes(TEST_DIM, errors="ignore")
     template = _template(first, tuple(ds.chunks[TEST_DIM]), index)
@@ -154,9 +155,16 @@ def map_tests(
     }
     args = (func, layout if pad else None)
     out = xr.map_blocks(_block_result, ds, args=args, kwargs=kwargs, template=template)
-    if keep_coords:  # the same values as the input's: taken from it, not from the blocks
-        same = [c for c in first.coords if c in ds.coords and c != TEST_DIM and ds[c].dims == (TEST_DIM,)]
-        out = out.assign_coords({c: (TEST_DIM, np.asarray(ds[c].values), first[c].attrs) for c in same})
+    return _input_coords(out, small, first) if keep_coords else out
+
+
+def _input_coords(out: xr.Dataset, small: xr.Dataset, first: xr.Dataset) -> xr.Dataset:
+    """``out`` with the per-test coordinates it shares with the input taken from the input's loaded ones
+    (``small``; the same values, in memory, not computed by every chunk), with ``first``'s attributes."""
+    same = [c for c in first.coords if c in small.coords and c != TEST_DIM and small[c].dims == (TEST_DIM,)]
+    out = out.assign_coords({c: small[c].variable.copy(deep=False) for c in same})
+    for c in same:
+        out[c].attrs = first[c].attrs
     return out
 
 
