@@ -197,7 +197,8 @@ def compare(
     ``overlap_fraction``, ``complete``,
     ``rmse_<v>``, ``nrmse_<v>`` for each compared variable, ``peak_q_error``, ``peak_q_rel_error``,
     ``eps_peak_error``, ``cs_q_error``, ``cs_p_error``, ``cs_e_error``; every variable with units and
-    long_name.  Attributes list unmatched tests and state the normalisation.
+    long_name.  Attributes list unmatched tests and state the normalisation.  Of tests chunked along
+    ``test`` (dask) the result is lazy, computed chunk by chunk of the reference (:func:`_compare_blockwise`).
 
     Raises
     ------

@@ -451,7 +451,8 @@ def extract_critical_state(
         ``q_cs_std ...`` [window standard deviations], ``delta_e, delta_eta, delta_q, delta_p`` (and
         ``_stderr``; each with its ``limit`` attribute), ``n_window``, ``eps_a_end``, ``at_critical_state``
         (bool), ``reason`` (str, '' when at critical state) and ``e_source`` (str).  The window and the
-        limits are in the attributes (``window``, ``max_delta_e`` ...).
+        limits are in the attributes (``window``, ``max_delta_e`` ...).  Of a dataset chunked along
+        ``test`` (dask) the result is lazy, computed chunk by chunk (:mod:`triaxds.blockwise`).
     """
     check_errors(errors, "extract_critical_state", FitError)
     if not isinstance(ds, xr.Dataset):

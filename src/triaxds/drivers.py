@@ -353,7 +353,8 @@ def simulate(
         tests are kept.  Attributes ``model`` (JSON of ``model.to_dict()``, called once per model),
         ``integration`` (JSON of the settings and, per batch, the ``status`` and ``messages`` of every
         test), ``model_source``, ``like_title`` and, when compression tests were simulated,
-        ``compression`` (what the model does in compression: no cap, elastic).
+        ``compression`` (what the model does in compression: no cap, elastic).  Of a ``like`` chunked
+        along ``test`` (dask) the result is lazy, integrated chunk by chunk (:func:`_simulate_blockwise`).
 
     Raises
     ------
