@@ -17,8 +17,9 @@ Rows
 * ``compare``: ``compare`` of the archive with a second simulation of its programme (100 instead of
   200 increments, source ``Model-Cu-100``), computed (``before``: both loaded first: the lazy datasets
   are read test by test, once per test, which does not finish at 10,000 tests).
-* ``calibrate_many``: 8 one-test calibrations (Model-Cu, D and phi_mu) as a serial loop and with
-  :func:`triaxds.cluster.calibrate_many` on a new LocalCluster (its start counted), results compared.
+* ``calibrate_many``: 8 one-test calibrations (Model-Cu, D, phi_mu and G_p) as a serial loop and with
+  :func:`triaxds.cluster.calibrate_many` on a new LocalCluster (its start counted) and on a running one
+  (by its scheduler address), results compared.
 
 Each row prints a digest of its result on both sides (they must agree) and the ratio before/after.
 Data: Model-Cu (DEM preset) drained and undrained tests, 200 increments (201 samples) to 20-40 % strain,
@@ -56,8 +57,9 @@ def _load() -> str:
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} cores"
 
 
-def programme(n: int, seed: int = 26):
-    """The loading programme of the benchmark's archive: n drained and undrained Model-Cu (DEM preset) tests."""
+def programme(n: int, seed: int = 26, drainage=None):
+    """The loading programme of the benchmark's archive: n drained and undrained Model-Cu (DEM preset) tests
+    (``drainage``: all of that drainage)."""
     import numpy as np
 
     import triaxds
@@ -68,7 +70,7 @@ def programme(n: int, seed: int = 26):
         Cu=rng.uniform(1.0, 6.0, n),
         confinement=rng.choice([100.0, 200.0, 500.0, 1000.0], n),
         e0=rng.uniform(0.60, 0.75, n),
-        drainage=np.where(rng.random(n) < 0.3, "undrained", "drained"),
+        drainage=np.where(rng.random(n) < 0.3, "undrained", "drained") if drainage is None else drainage,
         eps_max=rng.uniform(0.2, 0.4, n),
     )
 
@@ -182,6 +184,8 @@ def _run_stage(name, impl_src, data, work, workers, chunk, side, timeout=1800) -
 
 def calibrate_row(workers: int) -> None:
     """8 one-test calibrations: the serial loop against calibrate_many on a new LocalCluster."""
+    from dask.distributed import Client, LocalCluster
+
     import triaxds
     from triaxds.calibration import calibrate
     from triaxds.cluster import calibrate_many
@@ -191,10 +195,10 @@ def calibrate_row(workers: int) -> None:
     true = ModelCu.from_preset("dem")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        data = triaxds.simulate(true, programme(8), n_increments=N_INC)
+        data = triaxds.simulate(true, programme(8, drainage="drained"), n_increments=N_INC)
     start = with_params(true, {"D": true.params.D * 0.8, "phi_mu": true.params.phi_mu * 1.1})
     jobs = [
-        {"model": start, "data": data, "vary": ["D", "phi_mu"], "tests": [t], "n_increments": N_INC, "name": t}
+        {"model": start, "data": data, "vary": ["D", "phi_mu", "G_p"], "tests": [t], "n_increments": 2000, "name": t}
         for t in data["test_id"].values.tolist()
     ]
     t = time.perf_counter()
@@ -203,10 +207,24 @@ def calibrate_row(workers: int) -> None:
     t = time.perf_counter()
     many = calibrate_many(jobs, workers=workers, progress=False)
     t_many = time.perf_counter() - t
-    same = all(a.values == b.values and a.cost == b.cost and a.nfev == b.nfev for a, b in zip(serial, many))
+    with (
+        LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster,
+        Client(cluster) as client,
+    ):
+        calibrate_many(jobs[:workers], client, progress=False)  # imports and compilations in the workers
+        t = time.perf_counter()
+        warm = calibrate_many(jobs, cluster.scheduler_address, progress=False)
+        t_warm = time.perf_counter() - t
+    same = all(
+        a.values == b.values == c.values and a.cost == b.cost == c.cost and a.nfev == b.nfev == c.nfev
+        for a, b, c in zip(serial, many, warm)
+    )
     print(f"\n## calibrate_many: {len(jobs)} one-test calibrations, serial loop against {workers} LocalCluster workers")
-    print(f"serial {t_serial:.2f} s, calibrate_many {t_many:.2f} s (cluster start included): {t_serial / t_many:.2f}x")
-    print(f"results identical to the serial loop (values, cost, evaluations): {same}")
+    print(
+        f"serial {t_serial:.2f} s; calibrate_many on a new LocalCluster {t_many:.2f} s (its start included): "
+        f"{t_serial / t_many:.2f}x; on a running one (by its address) {t_warm:.2f} s: {t_serial / t_warm:.2f}x"
+    )
+    print(f"goal: results identical to the serial loop (values, cost, evaluations): {'met' if same else 'NOT met'}")
 
 
 def main(argv=None):
