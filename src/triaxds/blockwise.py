@@ -143,18 +143,20 @@ def map_tests(
     kwargs = dict(kwargs or {})
     small = per_test(ds)  # loaded once: whole_tests and the result's coordinates share it
     ds = whole_tests(ds.assign_coords({c: small[c] for c in small.coords if c not in ds.indexes}), chunks)
+    # the test index (a copy of test_id) does not travel with the chunks: the result gets the input's
+    # back (keep_coords) or a new one (``index``); one copy less of every test's name in the task graph
+    own_index = ds[TEST_DIM].variable if keep_coords and TEST_DIM in ds.indexes else None
+    ds = ds.drop_vars(TEST_DIM) if TEST_DIM in ds.indexes else ds
     rows = [0] if template_rows is None else list(template_rows)
     first = func(ds.isel({TEST_DIM: rows}).compute(), **kwargs)
-    if index is None and keep_coords and TEST_DIM in first.indexes and TEST_DIM in ds.indexes:
-        index = ds.indexes[TEST_DIM]  # the input's own index, not a copy of it
-    elif not keep_coords:  # the blocks index their results anew: the input's index is not theirs
-        ds = ds.drop_indexes(TEST_DIM, errors="ignore")
     template = _template(first, tuple(ds.chunks[TEST_DIM]), index)
     layout = {
         n: (v.dims, {d: first.sizes[d] for d in v.dims if d != TEST_DIM}, v.dtype) for n, v in first.variables.items()
     }
     args = (func, layout if pad else None)
     out = xr.map_blocks(_block_result, ds, args=args, kwargs=kwargs, template=template)
+    if own_index is not None:
+        out = out.assign_coords({TEST_DIM: own_index})
     return _input_coords(out, small, first) if keep_coords else out
 
 
