@@ -21,7 +21,8 @@ Rows
   :func:`triaxds.cluster.calibrate_many` on a new LocalCluster (its start counted) and on a running one
   (by its scheduler address), results compared.
 
-Each row prints a digest of its result on both sides (they must agree) and the ratio before/after.
+Each row prints a digest of its result on both sides (they must agree; read back after the measurement)
+and the ratio before/after.
 Data: Model-Cu (DEM preset) drained and undrained tests, 200 increments (201 samples) to 20-40 % strain,
 written to a temporary folder (``--tmp``, default ``/tmp``; ~50 MB at 10,000 tests, ~0.5 GB at 100,000)
 and deleted at the end.
@@ -109,8 +110,12 @@ def row_cs(data: dict, out: Path, chunk: int, side: str) -> dict:
 
     cs = extract_critical_state(_tests(data["tests"], chunk))
     triaxds.to_archive(cs, out, group="critical_state", mode="w")
-    back = triaxds.open_archive(out)["critical_state"].to_dataset()
-    return {"digest": f"{int(back['at_critical_state'].sum())} at cs, sum q_cs {np.nansum(back['q_cs'].values):.6g}"}
+
+    def digest():
+        back = triaxds.open_archive(out)["critical_state"].to_dataset()
+        return f"{int(back['at_critical_state'].sum())} at cs, sum q_cs {np.nansum(back['q_cs'].values):.6g}"
+
+    return {"digest": digest}
 
 
 def row_simulate(data: dict, out: Path, chunk: int, side: str) -> dict:
@@ -122,8 +127,12 @@ def row_simulate(data: dict, out: Path, chunk: int, side: str) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         sim = triaxds.simulate(ModelCu.from_preset("dem"), prog.chunk({"test": chunk}), n_increments=N_INC)
         triaxds.to_archive(sim, out, mode="w")
-    back = triaxds.open_archive(out, chunks={})["tests"].to_dataset()
-    return {"digest": f"sum q {float(back['q'].sum().compute()):.9g}, {back.sizes['test']} tests"}
+
+    def digest():
+        back = triaxds.open_archive(out, chunks={})["tests"].to_dataset()
+        return f"sum q {float(back['q'].sum().compute()):.9g}, {back.sizes['test']} tests"
+
+    return {"digest": digest}
 
 
 def row_compare(data: dict, out: Path, chunk: int, side: str) -> dict:
@@ -137,7 +146,9 @@ def row_compare(data: dict, out: Path, chunk: int, side: str) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = compare(ref, cand).compute()
-    return {"digest": f"{int(res['matched'].sum())} matched, sum nrmse_q {np.nansum(res['nrmse_q'].values):.9g}"}
+    return {
+        "digest": lambda: f"{int(res['matched'].sum())} matched, sum nrmse_q {np.nansum(res['nrmse_q'].values):.9g}"
+    }
 
 
 ROWS = {"cs": row_cs, "simulate": row_simulate, "compare": row_compare}
@@ -152,11 +163,12 @@ def stage(name: str, data: dict, work: str, workers: int, chunk: int, side: str)
         LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster,
         Client(cluster),
     ):
-        ROWS[name](data["warm"], work_dir / f"warm_{name}_{side}.nc", 10, side)  # imports, compilations
+        ROWS[name](data["warm"], work_dir / f"warm_{name}_{side}.nc", 10, side)["digest"]()  # imports, compilations
         base = _reset_peak()
         t = time.perf_counter()
         res = ROWS[name](data, work_dir / f"{name}_{side}.nc", chunk, side)
         res |= {"seconds": time.perf_counter() - t, "peak_mb": _peak_mb() - base, "base_mb": base}
+        res["digest"] = res["digest"]()  # read back after the measurement: not part of the row
     print("RESULT " + json.dumps(res))
 
 
