@@ -39,10 +39,12 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from . import blockwise
 from .exceptions import SchemaError
 from .schema import (
     MATCH_E0_ATOL,
     MATCH_RTOL,
+    STEP_DIM,
     TEST_DIM,
     apply_group_cf,
     cf_attrs,
@@ -198,7 +200,8 @@ def compare(
     ``eps_overlap``, ``overlap_fraction``, ``complete``,
     ``rmse_<v>``, ``nrmse_<v>`` for each compared variable, ``peak_q_error``, ``peak_q_rel_error``,
     ``eps_peak_error``, ``cs_q_error``, ``cs_p_error``, ``cs_e_error``; every variable with units and
-    long_name.  Attributes list unmatched tests and state the normalisation.
+    long_name.  Attributes list unmatched tests and state the normalisation.  Of tests chunked along
+    ``test`` (dask) the result is lazy, computed chunk by chunk of the reference (:func:`_compare_blockwise`).
 
     Raises
     ------
@@ -209,6 +212,8 @@ def compare(
     reference, cands, left_out = _compared_tests(reference, candidates)
     names = [n for n, _ in cands]
     variables = [v for v in variables if v in reference.data_vars]
+    if blockwise.is_dask(reference) or any(blockwise.is_dask(c) for _, c in cands):  # chunk by chunk, lazy
+        return _compare_blockwise(reference, cands, left_out, variables, keys, e0_tol, step, cs_window)
     table = _PairTable(reference.sizes[TEST_DIM], names, variables)
     ref_ids = [str(x) for x in reference["test_id"].values]
     for c, (name, cand) in enumerate(cands):
@@ -306,18 +311,25 @@ def _pair(reference, i: int, cand, name: str, keys, e0_tol: float, table: _PairT
     return j
 
 
+def _pair_axis(n_ref: int, n_cand: int, eps_ref, eps_cand, step: float) -> tuple[str, np.ndarray]:
+    """('', the common strain axis) of a pair whose records have ``n_ref`` and ``n_cand`` finite strains
+    (``eps_*``: the strains, or their least and largest), or (the note of a pair that cannot be compared:
+    ``" (no samples)"``, ``" (no strain overlap)"``, an empty axis)."""
+    if not (n_ref >= 2 and n_cand >= 2):
+        return " (no samples)", np.empty(0)
+    axis = common_axis(eps_ref, eps_cand, step)
+    return ("" if axis.size >= 2 else " (no strain overlap)"), axis
+
+
 def _compare_pair(reference, i: int, cand, j: int, c: int, name: str, variables, step, cs_window, table) -> None:
     """The metrics of one pair on their common strain axis: RMSE and NRMSE of each variable, the peak
     of q and the critical-state means over the final ``cs_window`` of strain."""
     ref_id = str(reference["test_id"].values[i])
     eps_r = np.asarray(reference["eps_a"].values[i], float)
     eps_c = np.asarray(cand["eps_a"].values[j], float)
-    if not (np.isfinite(eps_r).sum() >= 2 and np.isfinite(eps_c).sum() >= 2):
-        table.unmatched_ref[name].append(ref_id + " (no samples)")
-        return
-    axis = common_axis(eps_r, eps_c, step)
-    if axis.size < 2:
-        table.unmatched_ref[name].append(ref_id + " (no strain overlap)")
+    note, axis = _pair_axis(np.isfinite(eps_r).sum(), np.isfinite(eps_c).sum(), eps_r, eps_c, step)
+    if note:
+        table.unmatched_ref[name].append(ref_id + note)
         return
     res = table.res
     table.matched[i, c] = 1
@@ -425,6 +437,106 @@ def _assemble(reference, names, table: _PairTable, variables) -> xr.Dataset:
             coords[k if k != "source" else "reference_source"] = (TEST_DIM, vals, cf_attrs(k))
     out = index_tests(xr.Dataset(data, coords=coords))  # sel(test=<reference test_id>)
     return apply_group_cf(out, "comparison")
+
+
+# ------------------------------------------------------------------------------------------------
+# dask-chunked tests: chunk by chunk
+# ------------------------------------------------------------------------------------------------
+#: prefix of the variables of the candidate tests paired with the reference tests, row by row
+_PAIRED = "paired_"
+
+
+def _paired_name(c: int, v: str) -> str:
+    return f"{_PAIRED}{c}_{v}"
+
+
+def _compare_block(block: xr.Dataset, *, names, variables, step, cs_window) -> xr.Dataset:
+    """The comparison of one chunk of reference tests with the candidate tests paired with them row by row
+    (variables ``paired_<c>_<v>``, ``paired_<c>_test_id`` and ``paired_<c>_status`` '' where unpaired):
+    :func:`compare`'s metrics of
+    every pair (:func:`_compare_pair`), assembled as :func:`compare` does."""
+    ref = block.drop_vars([v for v in block.variables if str(v).startswith(_PAIRED)])
+    table = _PairTable(ref.sizes[TEST_DIM], names, variables)
+    for c, name in enumerate(names):
+        pre, dim = _paired_name(c, ""), _paired_name(c, "step")
+        cand = xr.Dataset(
+            {
+                str(v)[len(pre) :]: block[v].rename({dim: STEP_DIM})
+                for v in block.data_vars
+                if str(v).startswith(pre) and dim in block[v].dims
+            }
+        )
+        ids = np.asarray(block[_paired_name(c, "test_id")].values).astype(str)
+        status = np.asarray(block[_paired_name(c, "status")].values).astype(str)
+        for i in np.flatnonzero(ids != ""):
+            table.cand_id[i, c] = ids[i]
+            table.cand_status[i, c] = status[i]
+            _compare_pair(ref, i, cand, i, c, name, variables, step, cs_window, table)
+    return _assemble(ref, names, table, variables)
+
+
+def _strain_spans(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(finite strains, least, largest strain) of every test's record: one pass over ``eps_a``."""
+    eps = ds["eps_a"].transpose(TEST_DIM, ...)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a test without samples: NaN span, 0 strains
+        spans = xr.Dataset({"n": eps.notnull().sum(STEP_DIM), "lo": eps.min(STEP_DIM), "hi": eps.max(STEP_DIM)})
+        spans = spans.compute()
+    return spans["n"].values, spans["lo"].values, spans["hi"].values
+
+
+def _paired_candidates(ref: xr.Dataset, cands, keys, e0_tol: float, table: _PairTable, variables, step) -> xr.Dataset:
+    """The candidate tests paired with the reference tests (``_pair`` on the per-test coordinates and
+    :func:`_pair_axis` on the strain spans, in the client, noting what :func:`compare` notes), row by row
+    with the reference (lazy: gathered chunk by chunk): ``paired_<c>_<v>`` on (``test``,
+    ``paired_<c>_step``) and ``paired_<c>_test_id`` ('' where unpaired)."""
+    out = {}
+    n_r, lo_r, hi_r = _strain_spans(ref)
+    small_ref = blockwise.per_test(ref)
+    for c, (name, cand) in enumerate(cands):
+        small = blockwise.per_test(cand)
+        n_c, lo_c, hi_c = _strain_spans(cand)
+        rows = np.full(ref.sizes[TEST_DIM], -1)
+        for i in range(rows.size):
+            j = _pair(small_ref, i, small, name, keys, e0_tol, table)
+            rows[i] = -1 if j is None else j
+            if j is not None:
+                note, _ = _pair_axis(n_r[i], n_c[j], [lo_r[i], hi_r[i]], [lo_c[j], hi_c[j]], step)
+                if note:
+                    table.unmatched_ref[name].append(str(small_ref["test_id"].values[i]) + note)
+        have = [v for v in ("eps_a", *variables) if v in cand.data_vars]
+        taken = cand[have].isel({TEST_DIM: np.maximum(rows, 0)}).drop_vars(list(cand.coords), errors="ignore")
+        dim = _paired_name(c, "step")
+        for v in have:
+            out[_paired_name(c, v)] = taken[v].transpose(TEST_DIM, ...).rename({STEP_DIM: dim}).variable
+        ids = np.asarray(small["test_id"].values).astype(str)
+        out[_paired_name(c, "test_id")] = xr.Variable(TEST_DIM, np.where(rows >= 0, ids[np.maximum(rows, 0)], ""))
+        status = (
+            np.asarray(small["status"].values).astype(str) if "status" in small.variables else np.full(ids.size, "")
+        )
+        out[_paired_name(c, "status")] = xr.Variable(TEST_DIM, np.where(rows >= 0, status[np.maximum(rows, 0)], ""))
+    return xr.Dataset(out)
+
+
+def _compare_blockwise(reference, cands, left_out: str, variables, keys, e0_tol, step, cs_window) -> xr.Dataset:
+    """:func:`compare` of dask-chunked tests, lazy: the tests are paired in the client from their per-test
+    coordinates and strain spans (one pass over ``eps_a``), each reference chunk is compared with its
+    partners by :func:`_compare_block`; the attributes and warnings are those of the in-memory path."""
+    ref_small = blockwise.per_test(reference)
+    names = [n for n, _ in cands]
+    table = _PairTable(reference.sizes[TEST_DIM], names, variables)
+    paired = _paired_candidates(reference, cands, keys, e0_tol, table, variables, step)
+    both = reference.drop_indexes(TEST_DIM, errors="ignore").assign(paired.variables)
+    both = both.chunk({TEST_DIM: blockwise.chunks_along_test(reference)})
+    kwargs = {"names": names, "variables": variables, "step": step, "cs_window": cs_window}
+    ids = np.asarray(ref_small["test_id"].values).astype(str)
+    ds = blockwise.map_tests(_compare_block, both, kwargs=kwargs, keep_coords=False, index=ids)
+    unmatched_cand = _unmatched_candidates([(n, blockwise.per_test(c)) for n, c in cands], table)
+    ds.attrs = _comparison_attrs(ref_small, names, keys, e0_tol, step, cs_window, table, unmatched_cand)
+    if left_out:
+        ds.attrs["left_out"] = left_out
+    _warn_unmatched(ds, table, unmatched_cand)
+    return ds
 
 
 # ------------------------------------------------------------------------------------------------
