@@ -40,7 +40,7 @@ def chunks_along_test(ds: xr.Dataset) -> tuple[int, ...]:
     """The chunks along ``test`` of the dask variables of ``ds`` (the first chunked variable's; one chunk
     when none is chunked)."""
     for v in ds.variables.values():
-        if is_lazy(v.data) and TEST_DIM in v.dims:
+        if is_lazy(v.data) and TEST_DIM in v.dims and v.chunks is not None:
             return tuple(v.chunks[v.dims.index(TEST_DIM)])
     return (ds.sizes[TEST_DIM],)
 

@@ -468,7 +468,7 @@ def _compare_block(block: xr.Dataset, *, names, variables, step, cs_window) -> x
         )
         ids = np.asarray(block[_paired_name(c, "test_id")].values).astype(str)
         status = np.asarray(block[_paired_name(c, "status")].values).astype(str)
-        for i in np.flatnonzero(ids != ""):
+        for i in np.flatnonzero(ids != "").tolist():
             table.cand_id[i, c] = ids[i]
             table.cand_status[i, c] = status[i]
             _compare_pair(ref, i, cand, i, c, name, variables, step, cs_window, table)

@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -434,7 +435,7 @@ class _Outcome:
         self.status = np.full(n, "ok", dtype=object)
         self.messages = np.full(n, "", dtype=object)
         self.error = np.full(n, np.nan)
-        self.summary = {
+        self.summary: dict[str, Any] = {
             "names": list(_SAMPLES),
             "eps_ok": np.ones(n, dtype=bool),
             "has_value": np.zeros((n, len(_SAMPLES)), dtype=bool),

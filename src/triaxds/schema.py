@@ -24,6 +24,7 @@ import json
 from collections.abc import Hashable, Iterable, Mapping, Sequence
 from importlib import resources
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import xarray as xr
@@ -687,7 +688,7 @@ def validate(ds: xr.Dataset, *, source: str | None = None, summary: Mapping | No
     ids = np.asarray(ds["test_id"].values).astype(str) if "test_id" in ds.variables else None
     rules = {} if programme else _row_rules(ds, version)
     scanned = set(summary["names"]) if summary is not None and not programme else set()
-    if scanned and not _summary_holds(summary, rules):
+    if scanned and not _summary_holds(cast(Mapping, summary), rules):  # scanned: summary is given
         return validate(ds, source=source)  # the samples themselves say what is wrong
     found, lazy = _registered_violations(ds, reg, programme, scanned, ids, rules)
     v += found
