@@ -163,6 +163,19 @@ def test_compare_of_chunked_tests_is_lazy_and_equal_to_in_memory(tests_data):
     assert want["matched"].sum() == 16 and "T08" in want.attrs["unmatched_reference_tests"]
 
 
+def test_one_chunk_is_analysed_in_memory_and_a_lazy_result_combines_with_tests_in_memory(tests_data):
+    # a small archive opened lazily is one chunk: its simulation is in memory, with every test's status
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        one = simulate(ModelCu.from_preset("dem"), tests_data.chunk({"test": -1}), n_increments=60)
+        lazy = simulate(ModelCu.from_preset("dem"), tests_data.chunk({"test": CHUNK}), n_increments=60)
+    assert not _lazy(one) and "status" in one.coords and _lazy(lazy)
+    # data beside a lazy simulation (a figure's panel): per-test text of both is concatenated in memory
+    both = triaxds.schema.combine([tests_data.isel(test=[0, 1]), lazy.isel(test=[0, 1])])
+    assert both.sizes["test"] == 4
+    np.testing.assert_array_equal(both["q"].values[2:, :61], one["q"].values[:2])  # NaN-padded to 121 steps
+
+
 # ------------------------------------------------------------------------------------------------
 # calibrations on dask.distributed
 # ------------------------------------------------------------------------------------------------

@@ -36,6 +36,13 @@ def is_dask(ds: xr.Dataset) -> bool:
     return isinstance(ds, xr.Dataset) and any(is_lazy(v.data) for v in ds.variables.values())
 
 
+def in_chunks(ds: xr.Dataset) -> bool:
+    """Whether ``ds`` is dask-backed in more than one chunk along ``test``: the analyses then work chunk by
+    chunk and return a lazy result.  A dataset in one chunk (a small archive opened lazily, e.g. the
+    shipped DEM campaign) fits in memory by construction: it is analysed there, the result in memory."""
+    return is_dask(ds) and len(chunks_along_test(ds)) > 1
+
+
 def chunks_along_test(ds: xr.Dataset) -> tuple[int, ...]:
     """The chunks along ``test`` of the dask variables of ``ds`` (the first chunked variable's; one chunk
     when none is chunked)."""
@@ -170,4 +177,4 @@ def _input_coords(out: xr.Dataset, small: xr.Dataset, first: xr.Dataset) -> xr.D
     return out
 
 
-__all__ = ["TEXT", "chunks_along_test", "is_dask", "map_tests", "whole_tests"]
+__all__ = ["TEXT", "chunks_along_test", "in_chunks", "is_dask", "map_tests", "whole_tests"]

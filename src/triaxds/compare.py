@@ -200,8 +200,9 @@ def compare(
     ``eps_overlap``, ``overlap_fraction``, ``complete``,
     ``rmse_<v>``, ``nrmse_<v>`` for each compared variable, ``peak_q_error``, ``peak_q_rel_error``,
     ``eps_peak_error``, ``cs_q_error``, ``cs_p_error``, ``cs_e_error``; every variable with units and
-    long_name.  Attributes list unmatched tests and state the normalisation.  Of tests chunked along
-    ``test`` (dask) the result is lazy, computed chunk by chunk of the reference (:func:`_compare_blockwise`).
+    long_name.  Attributes list unmatched tests and state the normalisation.  Of tests in several dask
+    chunks along ``test`` the result is lazy, computed chunk by chunk of the reference
+    (:func:`_compare_blockwise`; one chunk: in memory, :func:`triaxds.blockwise.in_chunks`).
 
     Raises
     ------
@@ -212,7 +213,7 @@ def compare(
     reference, cands, left_out = _compared_tests(reference, candidates)
     names = [n for n, _ in cands]
     variables = [v for v in variables if v in reference.data_vars]
-    if blockwise.is_dask(reference) or any(blockwise.is_dask(c) for _, c in cands):  # chunk by chunk, lazy
+    if blockwise.in_chunks(reference) or any(blockwise.in_chunks(c) for _, c in cands):  # chunk by chunk, lazy
         return _compare_blockwise(reference, cands, left_out, variables, keys, e0_tol, step, cs_window)
     table = _PairTable(reference.sizes[TEST_DIM], names, variables)
     ref_ids = [str(x) for x in reference["test_id"].values]

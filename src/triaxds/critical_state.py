@@ -471,8 +471,9 @@ def extract_critical_state(
         ``q_cs_std ...`` [window standard deviations], ``delta_e, delta_eta, delta_q, delta_p`` (and
         ``_stderr``; each with its ``limit`` attribute), ``n_window``, ``eps_a_end``, ``at_critical_state``
         (bool), ``reason`` (str, '' when at critical state) and ``e_source`` (str).  The window and the
-        limits are in the attributes (``window``, ``max_delta_e`` ...).  Of a dataset chunked along
-        ``test`` (dask) the result is lazy, computed chunk by chunk (:mod:`triaxds.blockwise`).
+        limits are in the attributes (``window``, ``max_delta_e`` ...).  Of a dataset in several dask
+        chunks along ``test`` the result is lazy, computed chunk by chunk (:mod:`triaxds.blockwise`; one
+        chunk: in memory, :func:`triaxds.blockwise.in_chunks`).
     """
     check_errors(errors, "extract_critical_state", FitError)
     if not isinstance(ds, xr.Dataset):
@@ -484,7 +485,7 @@ def extract_critical_state(
     if not (np.isfinite(window) and window > 0):
         raise FitError(f"window must be a positive axial strain, got {window!r}")
     lim = _stationarity_limits(max_delta_e, max_delta_eta, max_delta_q, max_delta_p)
-    if blockwise.is_dask(ds):  # a lazy dataset: chunk by chunk, the result lazy too
+    if blockwise.in_chunks(ds):  # a lazy dataset in chunks: chunk by chunk, the result lazy too
         return _extract_blockwise(ds, left_out, window=window, lim=lim, min_points=min_points, errors=errors)
     ds = ds.transpose(schema.TEST_DIM, ...) if schema.STEP_DIM in ds.dims else ds
     rec, e_src = _extraction_records(ds)

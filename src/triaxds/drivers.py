@@ -362,8 +362,9 @@ def simulate(
         ``model.to_dict()``, called once per model), ``integration`` (JSON of the settings and, per batch,
         its number of tests of each status and its scalar diagnostics), ``model_source``, ``like_title``
         and, when compression tests were simulated, ``compression`` (what the model does in compression:
-        no cap, elastic).  Of a ``like`` chunked
-        along ``test`` (dask) the result is lazy, integrated chunk by chunk (:func:`_simulate_blockwise`).
+        no cap, elastic).  Of a ``like`` in several dask
+        chunks along ``test`` the result is lazy, integrated chunk by chunk (:func:`_simulate_blockwise`;
+        one chunk: in memory, :func:`triaxds.blockwise.in_chunks`).
 
     Raises
     ------
@@ -376,7 +377,7 @@ def simulate(
     errors = check_errors(opts.get("errors", DEFAULT_ERRORS), "simulate")  # once, before any batch runs
     n_inc, rec = _increments(n_increments, record_every)
     default = DEFAULT_EPS_MAX if eps_max is None else float(eps_max)
-    if blockwise.is_dask(like):  # a lazy dataset: chunk by chunk, the result lazy too
+    if blockwise.in_chunks(like):  # a lazy dataset in chunks: chunk by chunk, the result lazy too
         return _simulate_blockwise(model, like, n_inc=n_inc, rec=rec, default=default, opts=opts)
     prog = _programme(like, default)
     keep = _unique_specimens(prog)

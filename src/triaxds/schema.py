@@ -918,7 +918,10 @@ def _blank_coordinate(name: Hashable, kind: str, n: int) -> np.ndarray:
 def _conformed(ds: xr.Dataset, nstep: int, coords: Mapping[Hashable, str], samples: Mapping[Hashable, dict]):
     """``ds`` indexed by test_id, padded to ``nstep`` steps, with every coordinate of ``coords`` and
     every sample variable of ``samples`` (NaN where it lacks them): ready to be concatenated."""
-    ds = index_tests(ds.drop_encoding())
+    ds = index_tests(ds.drop_encoding()).copy()
+    for var in ds.variables.values():
+        if var.dims == (TEST_DIM,) and is_lazy(var.data):
+            var.load()  # per-test values are small; dask cannot concatenate text (object) chunks with others
     n = ds.sizes.get(STEP_DIM, 0)
     if n < nstep:
         ds = ds.pad({STEP_DIM: (0, nstep - n)})
