@@ -151,3 +151,13 @@ def test_ags4_values_that_cannot_be_right_are_refused(test_data, tmp_path, old, 
     with pytest.raises(triaxds.ReadError, match=re.escape(needle)) as err:
         read_ags4(bad)
     assert err.value.field == field and "bad.ags" in str(err.value)
+
+
+def test_the_critical_state_of_an_ags4_group_is_a_clear_error(portadown):
+    """AGS4 triaxial groups hold the values at failure per specimen, not records: a SchemaError naming the
+    dimension, not a KeyError."""
+    from triaxds.critical_state import extract_critical_state
+    from triaxds.exceptions import SchemaError
+
+    with pytest.raises(SchemaError, match=r"no 'test' dimension \(it has \['specimen'\]\)"):
+        extract_critical_state(portadown["triaxial_effective"].to_dataset())

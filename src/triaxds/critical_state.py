@@ -478,6 +478,11 @@ def extract_critical_state(
     check_errors(errors, "extract_critical_state", FitError)
     if not isinstance(ds, xr.Dataset):
         raise SchemaError(f"expected a tests dataset, got {type(ds).__name__}")
+    if schema.TEST_DIM not in ds.dims:  # e.g. an AGS4 group: values at failure per specimen, no records
+        raise SchemaError(
+            f"not a tests dataset: no '{schema.TEST_DIM}' dimension (it has {sorted(map(str, ds.dims))}); "
+            "the critical state needs each test's record (eps_a, q, p over its steps)"
+        )
     ds, left_out = _sheared_tests(ds)
     missing = [v for v in ("eps_a", "q", "p") if v not in ds.variables]
     if missing:
