@@ -249,7 +249,7 @@ def test_integrate_controlled_lands_on_every_recorded_knot_and_turns_at_reversal
     outs = (np.zeros((1, 5)), np.zeros((1, 5)), np.zeros((1, 5)))
     S.record_sample(outs, 0, 0, (0.0, START[0], 0.0))
     code, _counts, rec = S.integrate_controlled(
-        0, START, Sampled(5.0, 1.0), coords, coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
+        0, START, Sampled(5.0, 1.0), np.diff(coords), coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
     )
     assert code == S.OK and rec == 5
     np.testing.assert_array_equal(outs[0][0], coords[record])
@@ -258,9 +258,29 @@ def test_integrate_controlled_lands_on_every_recorded_knot_and_turns_at_reversal
     np.testing.assert_allclose(outs[1][0], 100.0 * np.exp(5.0 * np.array([0.0, 0.05, 0.2, 0.15, 0.3])), rtol=1e-5)
     # a failure ends the specimen and says how many samples it wrote
     code, _counts, rec = S.integrate_controlled(
-        0, START, Sampled(5.0, 1e-13), coords, coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
+        0, START, Sampled(5.0, 1e-13), np.diff(coords), coords, record, outs, _growth_settings(1e-6), 1.0, 5.0
     )
     assert code == S.NO_CONVERGENCE and rec == 1
+
+
+def test_integrate_fixed_takes_one_increment_per_interval():
+    # forward Euler on the growth law, one step per interval: p = 100 (1 + 5 h)^k exactly, the reversal too
+    coords = np.array([0.0, 0.05, 0.1, 0.2, 0.15, 0.3])
+    record = np.array([True, True, False, True, True, True])
+    outs = (np.zeros((1, 5)), np.zeros((1, 5)), np.zeros((1, 5)))
+    S.record_sample(outs, 0, 0, (0.0, START[0], 0.0))
+    code, counts, rec = S.integrate_fixed(
+        0, START, Sampled(5.0, 1.0), np.diff(coords), coords, record, outs, 64, 1.0, 5.0
+    )
+    assert code == S.OK and rec == 5 and counts[4] == 5 and counts[3] == 0 and counts[5] == 0.0
+    p = 100.0 * np.cumprod(np.r_[1.0, 1.0 + 5.0 * np.diff(coords)])
+    np.testing.assert_allclose(outs[1][0], p[record], rtol=1e-14)
+    np.testing.assert_allclose(outs[2][0], coords[record], atol=1e-15)
+    # an increment above h_max is split (2, 4, ... sub-increments) until its steps succeed
+    code, counts, _ = S.integrate_fixed(
+        0, START, Sampled(5.0, 0.03), np.diff(coords), coords, record, outs, 64, 1.0, 5.0
+    )
+    assert code == S.OK and counts[3] > 0 and counts[4] > 5
 
 
 def test_integrate_controlled_reference_is_the_same_driver_on_a_plain_step():
@@ -271,12 +291,12 @@ def test_integrate_controlled_reference_is_the_same_driver_on_a_plain_step():
     coords = np.linspace(0.0, 0.3, 7)
     record = np.ones(7, bool)
     code, rows, counts = S.integrate_controlled_reference(
-        step, lambda ea, ev, s: (ea, s[0]), START, coords, coords, record, _growth_settings(1e-5), 1.0, 5.0
+        step, lambda ea, ev, s: (ea, s[0]), START, np.diff(coords), coords, record, _growth_settings(1e-5), 1.0, 5.0
     )
     outs = (np.zeros((1, 7)), np.zeros((1, 7)))
     S.record_sample(outs, 0, 0, (0.0, START[0]))
     code2, counts2, rec = S.integrate_controlled(
-        0, START, Sampled(5.0, 1e-3), coords, coords, record, outs, _growth_settings(1e-5), 1.0, 5.0
+        0, START, Sampled(5.0, 1e-3), np.diff(coords), coords, record, outs, _growth_settings(1e-5), 1.0, 5.0
     )
     assert code == code2 == S.OK and rec == len(rows) == 7
     np.testing.assert_allclose([r[1] for r in rows], outs[1][0], rtol=1e-14)

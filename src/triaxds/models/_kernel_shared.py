@@ -6,8 +6,8 @@ constraint makes every end-of-increment quantity linear in the multiplier (:func
 consistency condition f = 0 at the end of the increment is solved by a bracketed Newton iteration
 (:func:`solve_multiplier`).  Two drivers march a specimen from one recorded strain to the next with that step:
 
-* fixed steps (:func:`split_increment`): one step per increment of the strain path, a failed return mapping
-  retried on split increments (first order in the increment);
+* fixed steps (:func:`integrate_fixed`, :func:`split_increment`): one step per increment of the strain path,
+  a failed return mapping retried on split increments (first order in the increment);
 * error-controlled steps (:func:`integrate_controlled`, the default): step doubling with local extrapolation.
   Each step h is taken once whole and once as two halves; their difference estimates the local error of
   the halves (the step is first order, so the error is about C h^2 and the difference about half of it), the
@@ -456,7 +456,30 @@ def next_step_size(hm, err, rtol, order):
 
 
 @register_jitable(error_model="numpy")
-def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p_min, e_max):
+def integrate_fixed(i, state, ctx, increments, eps_a, record, outs, max_split, p_min, e_max):
+    """One specimen along its strain path, one fixed increment per interval (:func:`split_increment`).
+
+    Parameters: as :func:`integrate_controlled`, and ``max_split`` the largest split of an increment whose
+    return mapping fails.  Returns (code, counts, rec) as :func:`integrate_controlled`, ``counts`` with the
+    split increments in place of the rejected steps and no error estimate (0).
+    """
+    counts = NO_COUNTS
+    rate, ev, rec = 0.0, 0.0, 1  # rate: d(multiplier)/d(strain) of the last plastic step
+    for k in range(1, eps_a.shape[0]):
+        code, state, dv, rate, counts = split_increment(
+            increments[k - 1], state, ctx, rate, counts, max_split, p_min, e_max
+        )
+        if code != OK:
+            return code, counts, rec
+        ev += dv
+        if record[k]:
+            record_sample(outs, i, rec, sample_of(eps_a[k], ev, state, ctx))
+            rec += 1
+    return OK, counts, rec
+
+
+@register_jitable(error_model="numpy")
+def integrate_controlled(i, state, ctx, increments, eps_a, record, outs, settings, p_min, e_max):
     """One specimen along its strain path in error-controlled steps (step doubling, local extrapolation).
 
     The steps choose their own size between two knots of the path and end exactly on each knot, so that
@@ -470,7 +493,8 @@ def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p
     i : the specimen's row of ``outs``
     state : the state at the first knot, a tuple of 5 floats whose items 0, 1, 2 are p', q [kPa] and e [1]
     ctx : the constants of the model's step (:func:`step_of`) and sample (:func:`sample_of`)
-    coords : float array, the strain of the model's steps at every knot [1] (axial, natural for NorSand)
+    increments : float array (knots - 1), the strain of the model's steps from each knot to the next [1]
+        (axial; natural for NorSand)
     eps_a : float array, the axial strain at every knot [1] (recorded)
     record : bool array, which knots are recorded (the first is recorded by the caller)
     outs : the tuple of output arrays (n, records) that :func:`sample_of` values go into
@@ -488,11 +512,11 @@ def integrate_controlled(i, state, ctx, coords, eps_a, record, outs, settings, p
     rec : the number of samples written (the caller fills the rest with NaN)
     """
     counts = NO_COUNTS
-    hm = abs(coords[1] - coords[0]) if coords.shape[0] > 1 else 0.0
+    hm = abs(increments[0]) if increments.shape[0] > 0 else 0.0
     rate, ev, rec = 0.0, 0.0, 1
-    for k in range(1, coords.shape[0]):
+    for k in range(1, eps_a.shape[0]):
         code, state, dv, hm, rate, counts = controlled_interval(
-            coords[k] - coords[k - 1], state, ctx, hm, rate, counts, settings, p_min, e_max
+            increments[k - 1], state, ctx, hm, rate, counts, settings, p_min, e_max
         )
         if code != OK:
             return code, counts, rec
@@ -652,7 +676,9 @@ bind_step(ReferenceContext, _reference_step)
 bind_sample(ReferenceContext, _reference_sample)
 
 
-def integrate_controlled_reference(step, sample, state, coords, eps_a, record, settings, p_min: float, e_max: float):
+def integrate_controlled_reference(
+    step, sample, state, increments, eps_a, record, settings, p_min: float, e_max: float
+):
     """:func:`integrate_controlled` run as plain Python for a model's reference implementation (``step`` and
     ``sample`` as :data:`ReferenceContext`): (code, recorded rows (list of tuples, the first at the start),
     counts).  The same driver as the kernels' (no second copy of it); only the step differs."""
@@ -660,7 +686,7 @@ def integrate_controlled_reference(step, sample, state, coords, eps_a, record, s
     outs = tuple(np.full((1, int(np.sum(record))), np.nan) for _ in first)
     record_sample(outs, 0, 0, first)
     code, counts, rec = integrate_controlled(
-        0, state, ReferenceContext(step, sample), coords, eps_a, record, outs, settings, p_min, e_max
+        0, state, ReferenceContext(step, sample), increments, eps_a, record, outs, settings, p_min, e_max
     )
     rows = [tuple(float(o[0, j]) for o in outs) for j in range(rec)]
     return code, rows, counts

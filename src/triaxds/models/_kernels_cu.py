@@ -234,34 +234,19 @@ def _integrate_specimen(i, state, ctx, path, record, eps_max, max_split, p_min, 
     increment per interval of the path (split when its return mapping fails).  Samples (eps_a, eps_v, q, p',
     e, x) go into row ``i`` of ``outs`` at the path points where ``record`` is true; those not reached are
     NaN.  Returns (status, counters of :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
-    ks.record_sample(outs, i, 0, _sample(eps_max * path[0], 0.0, state, ctx))
+    eps_a = eps_max * path
+    ks.record_sample(outs, i, 0, _sample(eps_a[0], 0.0, state, ctx))
+    increments = eps_max * (path[1:] - path[:-1])
     if settings[0] > 0.0:
-        coords = eps_max * path
         code, counts, rec = ks.integrate_controlled(
-            i, state, ctx, coords, coords, record, outs, settings, p_min, E_MAX_MODEL_CU
+            i, state, ctx, increments, eps_a, record, outs, settings, p_min, E_MAX_MODEL_CU
         )
-        ks.fill_unreached(outs, i, rec)
-        return code, counts
-    st = OK
-    counts = ks.NO_COUNTS
-    eps_v = 0.0
-    rec = 1
-    rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
-    for k in range(path.shape[0] - 1):
-        deps = eps_max * (path[k + 1] - path[k])
-        code, new, ev, rate, counts = ks.split_increment(
-            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_MODEL_CU
+    else:
+        code, counts, rec = ks.integrate_fixed(
+            i, state, ctx, increments, eps_a, record, outs, max_split, p_min, E_MAX_MODEL_CU
         )
-        if code != OK:
-            st = code
-            break
-        state = new
-        eps_v += ev
-        if record[k + 1]:
-            ks.record_sample(outs, i, rec, _sample(eps_max * path[k + 1], eps_v, state, ctx))
-            rec += 1
     ks.fill_unreached(outs, i, rec)
-    return st, counts
+    return code, counts
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

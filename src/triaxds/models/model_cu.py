@@ -555,7 +555,7 @@ def integrate_reference(
             step,
             lambda ea, ev, s: (ea, ev, s[1], s[0], s[2], s[3]),
             (p0, q0, e0, x0, 0.0),
-            path,
+            np.diff(path),
             path,
             np.ones(path.size, bool) if record is None else record,
             settings,

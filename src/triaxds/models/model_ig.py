@@ -551,14 +551,14 @@ def _integrate_adaptive(i, mode, mult, par, specimens, path, record, settings, o
     rtol, s_floor, h_min, max_steps, order = settings
     ctx = StepContext(mode, mult, par, 1.0 + e0[i], v_ref[i], P_LIQUEFIED * p0[i])
     state = (p0[i], q0[i], e0[i], x0[i], 1.0 + e0[i] - specific_volume_csl_ig(p0[i], v_ref[i], par[2], par[0], par[1]))
-    coords = eps_max[i] * path
-    ks.record_sample(outs, i, 0, _sample(coords[0], 0.0, state, ctx))
+    eps_a = eps_max[i] * path
+    ks.record_sample(outs, i, 0, _sample(eps_a[0], 0.0, state, ctx))
     code, c, rec = ks.integrate_controlled(
         i,
         state,
         ctx,
-        coords,
-        coords,
+        eps_max[i] * (path[1:] - path[:-1]),
+        eps_a,
         record,
         outs,
         (rtol, s_floor[i], h_min, max_steps, order),

@@ -880,11 +880,12 @@ def integrate_reference(
         return (float(ea), (e0 - s[2]) / (1.0 + e0), s[1], s[0], s[2], s[3], s[4])
 
     path = np.asarray(eps_path, dtype=float)
-    coords = -np.log1p(-path) if model.strain == "natural" else path
+    # the strain of the steps over each interval: natural ln((1 - a0)/(1 - a1)) or engineering a1 - a0
+    increments = np.log((1.0 - path[:-1]) / (1.0 - path[1:])) if model.strain == "natural" else np.diff(path)
     if settings is not None and settings[0] > 0.0:
         keep = np.ones(path.size, bool) if record is None else record
         code, rows, (mf, npl, _its, nsp, nacc, err) = ks.integrate_controlled_reference(
-            step, sample, st, coords, path, keep, settings, p_min, E_MAX_NORSAND
+            step, sample, st, increments, path, keep, settings, p_min, E_MAX_NORSAND
         )
         return rows, code, mf, npl, 0, nsp, nacc, err
     rows = [sample(path[0], 0.0, st)]
@@ -892,7 +893,7 @@ def integrate_reference(
     status = _k.OK
     for k in range(len(path) - 1):
         code, s, _ev, pl, fm, _its, sp = ks.split_reference_increment(
-            step, st, float(coords[k + 1] - coords[k]), model.max_split, p_min, E_MAX_NORSAND
+            step, st, float(increments[k]), model.max_split, p_min, E_MAX_NORSAND
         )
         nsp, npl, mf = nsp + sp, npl + pl, max(mf, fm)
         if code != _k.OK:

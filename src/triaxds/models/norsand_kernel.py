@@ -273,11 +273,11 @@ ks.bind_sample(StepContext, _sample)
 
 
 @njit(cache=True, error_model="numpy")
-def _step_coordinates(path, eps_max, vmode):
-    """The strain of NorSand's steps at every point of the path: natural -ln(1 - eps_a) or engineering eps_a."""
-    out = np.empty(path.shape[0])
-    for k in range(path.shape[0]):
-        out[k] = _axial_increment(0.0, eps_max * path[k], vmode)
+def _step_increments(path, eps_max, vmode):
+    """The strain of NorSand's steps over every interval of the path (:func:`_axial_increment`)."""
+    out = np.empty(path.shape[0] - 1)
+    for k in range(out.shape[0]):
+        out[k] = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
     return out
 
 
@@ -290,32 +290,19 @@ def _integrate_specimen(i, state, ctx, path, record, eps_max, vmode, max_split, 
     (split when its return mapping fails).  Samples (:func:`_sample`) go into row ``i`` of ``outs`` at the path
     points where ``record`` is true; those not reached are NaN.  Returns (status, counters of
     :data:`~triaxds.models._kernel_shared.NO_COUNTS`)."""
-    ks.record_sample(outs, i, 0, _sample(eps_max * path[0], 0.0, state, ctx))
+    eps_a = eps_max * path
+    ks.record_sample(outs, i, 0, _sample(eps_a[0], 0.0, state, ctx))
+    increments = _step_increments(path, eps_max, vmode)
     if settings[0] > 0.0:
-        coords = _step_coordinates(path, eps_max, vmode)
         code, counts, rec = ks.integrate_controlled(
-            i, state, ctx, coords, eps_max * path, record, outs, settings, p_min, E_MAX_NORSAND
+            i, state, ctx, increments, eps_a, record, outs, settings, p_min, E_MAX_NORSAND
         )
-        ks.fill_unreached(outs, i, rec)
-        return code, counts
-    st = OK
-    counts = ks.NO_COUNTS
-    rec = 1
-    rate = 0.0  # d(multiplier)/d(eps_a) of the last plastic step
-    for k in range(path.shape[0] - 1):
-        deps = _axial_increment(eps_max * path[k], eps_max * path[k + 1], vmode)
-        code, new, _ev, rate, counts = ks.split_increment(
-            deps, state, ctx, rate, counts, max_split, p_min, E_MAX_NORSAND
+    else:
+        code, counts, rec = ks.integrate_fixed(
+            i, state, ctx, increments, eps_a, record, outs, max_split, p_min, E_MAX_NORSAND
         )
-        if code != OK:
-            st = code
-            break
-        state = new
-        if record[k + 1]:
-            ks.record_sample(outs, i, rec, _sample(eps_max * path[k + 1], 0.0, state, ctx))
-            rec += 1
     ks.fill_unreached(outs, i, rec)
-    return st, counts
+    return code, counts
 
 
 def integrate_kernel(loading, path, eps_max, p0, e0, q0, pi0, *args):
